@@ -1,0 +1,3 @@
+from vmcbraid.cli import main
+
+raise SystemExit(main())

@@ -1,0 +1,54 @@
+"""The ``vmcbraid`` command: parses arguments, wires the layers together, nothing else.
+
+Each subcommand lives in its own module with ``register(subparsers)``; a command's
+handler returns the process exit code.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from collections.abc import Sequence
+
+from .. import __version__
+from ..model import ConfigError
+from . import solve as _solve
+
+_COMMANDS = [_solve]
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(
+        prog="vmcbraid",
+        description=(
+            "Grow braided modular structures under the Vascular Morphogenesis Controller (VMC): "
+            "solve a structure, run a module on a Raspberry Pi, collect telemetry at the station, "
+            "or run the digital twin."
+        ),
+        epilog="Run 'vmcbraid COMMAND --help' for the options of one command.",
+    )
+    parser.add_argument("--version", action="version", version=f"vmcbraid {__version__}")
+    sub = parser.add_subparsers(dest="command", metavar="COMMAND")
+    for mod in _COMMANDS:
+        mod.register(sub)
+    return parser
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    if not getattr(args, "handler", None):
+        parser.print_help()
+        return 2
+    try:
+        return int(args.handler(args) or 0)
+    except ConfigError as exc:
+        print(f"vmcbraid: error: {exc}", file=sys.stderr)
+        return 2
+    except BrokenPipeError:
+        # output piped into `head` or similar: stop quietly
+        sys.stderr.close()
+        return 0
+    except KeyboardInterrupt:
+        print("vmcbraid: interrupted", file=sys.stderr)
+        return 130

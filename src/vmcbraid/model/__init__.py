@@ -1,0 +1,48 @@
+"""The pure VMC model: genome, structure graph, equations, per-module step, solver.
+
+Nothing in this package does I/O, reads a clock or uses global randomness.
+"""
+
+from .advisor import LeafRank, rank_free_leaves, suggestion
+from .errors import ConfigError, StructureError
+from .genome import PRESETS, Genome, RunConstants
+from .solver import CompiledStructure, Solution, solve, solve_arrays
+from .structure import LEAVES_PER_MODULE, MAX_PARENTS, LeafPort, ModuleSpec, Structure
+from .vmc import (
+    ModuleState,
+    StepInputs,
+    StepOutputs,
+    clamp01,
+    step,
+    tip_success,
+    transfer_factor,
+    vessel_update,
+)
+
+__all__ = [
+    "LEAVES_PER_MODULE",
+    "MAX_PARENTS",
+    "PRESETS",
+    "CompiledStructure",
+    "ConfigError",
+    "Genome",
+    "LeafPort",
+    "LeafRank",
+    "ModuleSpec",
+    "ModuleState",
+    "RunConstants",
+    "Solution",
+    "StepInputs",
+    "StepOutputs",
+    "Structure",
+    "StructureError",
+    "clamp01",
+    "rank_free_leaves",
+    "solve",
+    "solve_arrays",
+    "step",
+    "suggestion",
+    "tip_success",
+    "transfer_factor",
+    "vessel_update",
+]

@@ -1,0 +1,47 @@
+"""Growth advice: rank the free leaves by the resource they receive."""
+
+from __future__ import annotations
+
+import re
+from collections.abc import Mapping
+from dataclasses import dataclass
+
+
+@dataclass(frozen=True, slots=True)
+class LeafRank:
+    """One free leaf in the ranking.
+
+    Attributes:
+        port: leaf port name, e.g. ``RPN2-1``.
+        R: resource arriving at that growing tip (0..1).
+        share: ``R`` divided by the summed R of all free leaves (0..1).
+    """
+
+    port: str
+    R: float
+    share: float
+
+
+def rank_free_leaves(free_leaf_R: Mapping[str, float]) -> list[LeafRank]:
+    """Free leaves from most to least resource; ties keep port-name order.
+
+    The first entry is the suggestion: the place to braid on the next module.
+    """
+    total = sum(free_leaf_R.values())
+    n = len(free_leaf_R)
+    ranks = [
+        LeafRank(port, float(r), float(r) / total if total > 0 else (1.0 / n))
+        for port, r in free_leaf_R.items()
+    ]
+    ranks.sort(key=lambda x: (-x.R, _natural_key(x.port)))
+    return ranks
+
+
+def suggestion(free_leaf_R: Mapping[str, float]) -> LeafRank | None:
+    """The free leaf with the highest R, or None when there is no free leaf."""
+    ranks = rank_free_leaves(free_leaf_R)
+    return ranks[0] if ranks else None
+
+
+def _natural_key(name: str) -> list[object]:
+    return [int(t) if t.isdigit() else t for t in re.split(r"(\d+)", name)]

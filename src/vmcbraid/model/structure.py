@@ -1,0 +1,330 @@
+"""The structure graph: RPN modules, their leaf ports and parent ports.
+
+Every module has 2 leaf ports (``RPN1-1``, ``RPN1-2``) and up to 3 parent ports. A
+connection plugs a child module's root (one of its parent ports) into a free leaf port of
+another module. A leaf port holds at most one child; connections never form a cycle.
+"""
+
+from __future__ import annotations
+
+import re
+from collections.abc import Iterable, Iterator, Mapping
+from dataclasses import dataclass, field
+from typing import Any
+
+from .errors import ConfigError, StructureError
+from .tomldoc import check_format, line_of, parse_toml, require_number
+
+LEAVES_PER_MODULE = 2
+MAX_PARENTS = 3
+STRUCTURE_FORMAT_VERSION = 1
+LEVELS = ("L0", "L1", "L2")
+
+_MODULE_ID = re.compile(r"^[A-Za-z][A-Za-z0-9_.]*$")
+
+
+@dataclass(frozen=True, slots=True, order=True)
+class LeafPort:
+    """A leaf port of a module: ``leaf`` is 1 or 2; printed as ``RPN1-2``."""
+
+    module: str
+    leaf: int
+
+    def __str__(self) -> str:
+        return f"{self.module}-{self.leaf}"
+
+    @classmethod
+    def parse(cls, text: str) -> "LeafPort":
+        """Parse ``"RPN1-2"``; raise :class:`StructureError` if malformed."""
+        if not isinstance(text, str) or "-" not in text:
+            raise StructureError(f"expected a leaf port such as 'RPN1-1' or 'RPN1-2', found {text!r}")
+        module, _, leaf = text.rpartition("-")
+        if leaf not in ("1", "2") or not _MODULE_ID.match(module):
+            raise StructureError(f"expected a leaf port such as 'RPN1-1' or 'RPN1-2', found {text!r}")
+        return cls(module, int(leaf))
+
+
+@dataclass(slots=True)
+class ModuleSpec:
+    """One module: id, level, and the sensor values of its two leaves (each 0..1).
+
+    ``light[i]`` is λ and ``tilt[i]`` is φ of leaf ``i+1`` (φ = 1 upright, 0.5 horizontal).
+    The reference solver reads them; the runtime reads real or simulated sensors instead.
+    """
+
+    id: str
+    level: str = "L0"
+    light: tuple[float, float] = (0.0, 0.0)
+    tilt: tuple[float, float] = (1.0, 1.0)
+    parents: list[LeafPort] = field(default_factory=list)  # index = parent port - 1
+
+    def leaf_port(self, leaf: int) -> LeafPort:
+        return LeafPort(self.id, leaf)
+
+
+class Structure:
+    """A mutable graph of modules; the order of insertion is kept."""
+
+    def __init__(self) -> None:
+        self._modules: dict[str, ModuleSpec] = {}
+        self._child_at: dict[LeafPort, str] = {}
+
+    # --- building -----------------------------------------------------------------
+    def add_module(
+        self,
+        module_id: str,
+        level: str = "L0",
+        light: Iterable[float] = (0.0, 0.0),
+        tilt: Iterable[float] = (1.0, 1.0),
+    ) -> ModuleSpec:
+        """Add a module with no connections. Raise if the id is taken or malformed."""
+        if not isinstance(module_id, str) or not _MODULE_ID.match(module_id):
+            raise StructureError(
+                f"module id {module_id!r} is not valid; use a letter then letters, digits, '_' or '.', e.g. 'RPN1'"
+            )
+        if module_id in self._modules:
+            raise StructureError(f"module {module_id!r} is defined twice")
+        if level not in LEVELS:
+            raise StructureError(f"level {level!r} of module {module_id!r} is not one of {', '.join(LEVELS)}")
+        spec = ModuleSpec(module_id, level, _pair(light, "light", module_id), _pair(tilt, "tilt", module_id))
+        self._modules[module_id] = spec
+        return spec
+
+    def attach(self, child: str, port: LeafPort | str) -> int:
+        """Plug the root of module ``child`` into leaf ``port``; return the parent port (1..3) used."""
+        port = LeafPort.parse(port) if isinstance(port, str) else port
+        if child not in self._modules:
+            raise StructureError(f"unknown module {child!r}")
+        if port.module not in self._modules:
+            raise StructureError(f"unknown module {port.module!r} in leaf port '{port}'")
+        if port in self._child_at:
+            raise StructureError(f"leaf port '{port}' is used twice: it already holds {self._child_at[port]!r}")
+        spec = self._modules[child]
+        if len(spec.parents) >= MAX_PARENTS:
+            raise StructureError(
+                f"module {child!r} would get a fourth parent ('{port}'); a module has at most {MAX_PARENTS} parent ports"
+            )
+        if port.module == child or child in self.ancestors(port.module):
+            raise StructureError(
+                f"plugging {child!r} into '{port}' makes a cycle: {port.module!r} already grows from {child!r}"
+            )
+        spec.parents.append(port)
+        self._child_at[port] = child
+        return len(spec.parents)
+
+    def detach(self, child: str, port: LeafPort | str) -> None:
+        """Unplug module ``child`` from leaf ``port``."""
+        port = LeafPort.parse(port) if isinstance(port, str) else port
+        if self._child_at.get(port) != child:
+            raise StructureError(f"module {child!r} is not plugged into '{port}'")
+        self._modules[child].parents.remove(port)
+        del self._child_at[port]
+
+    def remove_module(self, module_id: str) -> None:
+        """Remove a module that has no children, unplugging it from its parents."""
+        spec = self.module(module_id)
+        kids = [c for p, c in self._child_at.items() if p.module == module_id]
+        if kids:
+            raise StructureError(f"module {module_id!r} still holds children: {', '.join(sorted(kids))}")
+        for p in list(spec.parents):
+            self.detach(module_id, p)
+        del self._modules[module_id]
+
+    # --- queries --------------------------------------------------------------------
+    def __len__(self) -> int:
+        return len(self._modules)
+
+    def __iter__(self) -> Iterator[ModuleSpec]:
+        return iter(self._modules.values())
+
+    def __contains__(self, module_id: object) -> bool:
+        return module_id in self._modules
+
+    def module(self, module_id: str) -> ModuleSpec:
+        try:
+            return self._modules[module_id]
+        except KeyError:
+            raise StructureError(f"unknown module {module_id!r}") from None
+
+    @property
+    def ids(self) -> list[str]:
+        return list(self._modules)
+
+    def child_at(self, port: LeafPort | str) -> str | None:
+        port = LeafPort.parse(port) if isinstance(port, str) else port
+        return self._child_at.get(port)
+
+    def children(self, module_id: str) -> list[tuple[int, str]]:
+        """``(leaf, child id)`` pairs of a module's occupied leaf ports."""
+        return [
+            (leaf, self._child_at[LeafPort(module_id, leaf)])
+            for leaf in range(1, LEAVES_PER_MODULE + 1)
+            if LeafPort(module_id, leaf) in self._child_at
+        ]
+
+    def parent_port_of(self, child: str, port: LeafPort) -> int:
+        """The parent port (1..3) of ``child`` plugged into leaf ``port``."""
+        return self.module(child).parents.index(port) + 1
+
+    def ancestors(self, module_id: str) -> set[str]:
+        """All modules that ``module_id`` grows from (through any parent port)."""
+        seen: set[str] = set()
+        stack = [p.module for p in self.module(module_id).parents]
+        while stack:
+            m = stack.pop()
+            if m not in seen:
+                seen.add(m)
+                stack.extend(p.module for p in self._modules[m].parents)
+        return seen
+
+    def roots(self) -> list[str]:
+        """Modules with no parent connected (each generates R0)."""
+        return [m.id for m in self if not m.parents]
+
+    def free_leaves(self) -> list[LeafPort]:
+        """Leaf ports with no child: the growing tips."""
+        return [
+            LeafPort(m.id, leaf)
+            for m in self
+            for leaf in range(1, LEAVES_PER_MODULE + 1)
+            if LeafPort(m.id, leaf) not in self._child_at
+        ]
+
+    def is_tree(self) -> bool:
+        """True when there is one root and every other module has exactly one parent."""
+        return len(self.roots()) == 1 and all(len(m.parents) <= 1 for m in self)
+
+    def topological_order(self) -> list[str]:
+        """Module ids with every parent before its children (Kahn's algorithm)."""
+        indeg = {m.id: len(m.parents) for m in self}
+        order = [m for m, d in indeg.items() if d == 0]
+        i = 0
+        while i < len(order):
+            for _, c in self.children(order[i]):
+                indeg[c] -= 1
+                if indeg[c] == 0:
+                    order.append(c)
+            i += 1
+        return order
+
+    def copy(self) -> "Structure":
+        new = Structure()
+        for m in self:
+            new.add_module(m.id, m.level, m.light, m.tilt)
+        for m in self:
+            for p in m.parents:
+                new.attach(m.id, p)
+        return new
+
+    # --- files -------------------------------------------------------------------------
+    @classmethod
+    def from_toml(cls, text: str, source: str = "structure") -> "Structure":
+        """Parse a structure TOML document (format ``vmcbraid.structure``, version 1).
+
+        Each ``[[module]]`` table has ``id``, optional ``level`` (L0, L1, L2), optional
+        ``light`` and ``tilt`` (two numbers in [0, 1], leaf 1 then leaf 2) and optional
+        ``parent``: a list of up to 3 leaf ports that the module's root is plugged into.
+        """
+        doc = parse_toml(text, source)
+        check_format(doc, "structure", (STRUCTURE_FORMAT_VERSION,), source)
+        return cls.from_document(doc, source, text)
+
+    @classmethod
+    def from_document(cls, doc: Mapping[str, Any], source: str, text: str | None = None) -> "Structure":
+        """Build from an already parsed document that has a ``module`` array of tables."""
+        modules = doc.get("module")
+        if not isinstance(modules, list) or not modules or not all(isinstance(m, dict) for m in modules):
+            raise StructureError(
+                "expected at least one [[module]] table with an id", source=source, key="module", line=line_of(text, "module")
+            )
+        st = cls()
+        allowed = {"id", "level", "light", "tilt", "parent", "name", "note"}
+        for i, m in enumerate(modules):
+            where = f"module[{i}]"
+            line = line_of(text, None, "module", i)
+            unknown = sorted(set(m) - allowed)
+            if unknown:
+                raise StructureError(
+                    f"unknown key {unknown[0]!r}; a module has {', '.join(sorted(allowed))}",
+                    source=source,
+                    key=f"{where}.{unknown[0]}",
+                    line=line_of(text, unknown[0], "module", i),
+                )
+            if "id" not in m:
+                raise StructureError("missing key 'id' (e.g. id = \"RPN1\")", source=source, key=f"{where}.id", line=line)
+            for key in ("light", "tilt"):
+                if key in m:
+                    _pair(m[key], key, m["id"], source, f"{where}.{key}", line_of(text, key, "module", i))
+            try:
+                st.add_module(
+                    m["id"],
+                    m.get("level", "L0"),
+                    m.get("light", (0.0, 0.0)),
+                    m.get("tilt", (1.0, 1.0)),
+                )
+            except ConfigError as exc:
+                raise StructureError(exc.message, source=source, key=f"{where}.id", line=line) from None
+        for i, m in enumerate(modules):
+            parents = m.get("parent", [])
+            if isinstance(parents, str):
+                parents = [parents]
+            where = f"module[{i}].parent"
+            line = line_of(text, "parent", "module", i)
+            if not isinstance(parents, list):
+                raise StructureError(
+                    f"expected a list of leaf ports such as [\"RPN1-1\"], found {parents!r}",
+                    source=source,
+                    key=where,
+                    line=line,
+                )
+            for p in parents:
+                try:
+                    st.attach(m["id"], p)
+                except ConfigError as exc:
+                    raise StructureError(f"{m['id']}: {exc.message}", source=source, key=where, line=line) from None
+        return st
+
+    def to_toml(self, l_max: int | None = None) -> str:
+        """Serialise as a structure TOML document."""
+        out = ['format = "vmcbraid.structure"', f"version = {STRUCTURE_FORMAT_VERSION}"]
+        if l_max is not None:
+            out.append(f"l_max = {l_max}")
+        for m in self:
+            out += ["", "[[module]]", f'id = "{m.id}"', f'level = "{m.level}"']
+            out.append(f"light = [{m.light[0]!r}, {m.light[1]!r}]")
+            out.append(f"tilt = [{m.tilt[0]!r}, {m.tilt[1]!r}]")
+            if m.parents:
+                out.append("parent = [" + ", ".join(f'"{p}"' for p in m.parents) + "]")
+        return "\n".join(out) + "\n"
+
+
+def _pair(
+    values: Any,
+    what: str,
+    module_id: str,
+    source: str | None = None,
+    key: str | None = None,
+    line: int | None = None,
+) -> tuple[float, float]:
+    if isinstance(values, (str, bytes)) or not isinstance(values, Iterable):
+        raise StructureError(
+            f"{what} of module {module_id!r}: expected two numbers in [0, 1] (leaf 1, leaf 2), found {values!r}",
+            source=source,
+            key=key,
+            line=line,
+        )
+    vals = list(values)
+    if len(vals) != LEAVES_PER_MODULE:
+        raise StructureError(
+            f"{what} of module {module_id!r}: expected two numbers in [0, 1] (leaf 1, leaf 2), found {vals!r}",
+            source=source,
+            key=key,
+            line=line,
+        )
+    out = []
+    for v in vals:
+        try:
+            out.append(require_number(v, key=key or what, source=source or "structure", low=0.0, high=1.0, line=line))
+        except ConfigError as exc:
+            raise StructureError(exc.message, source=source, key=key or what, line=line) from None
+    return (out[0], out[1])

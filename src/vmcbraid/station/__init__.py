@@ -1,0 +1,1 @@
+"""The station PC: aggregation, connectivity, growth advice, dashboard, figures (reads only)."""

@@ -1,0 +1,1 @@
+"""Telemetry: the message schema and codec (pure) and the ZeroMQ adapters."""
