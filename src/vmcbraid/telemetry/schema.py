@@ -76,3 +76,118 @@ class IterationRecord:
             for i in range(len(self.R_out))
             if not self.child_connected[i]
         }
+
+
+# --- flat rows for CSV logs ---------------------------------------------------------------
+# The module CSV (node) and the station CSV share these columns, so the same analysis and
+# figures read logs from hardware and twin runs alike. Per-port columns end in the port
+# number: R_in_1..R_in_3 (parent ports), S_1, S_2 (leaf ports); light_raw_L_K is sensor K of
+# leaf L; accel_L_x/y/z in g. Empty cells mean "not connected". ``events`` is ';'-joined.
+
+N_PARENT_PORTS = 3
+N_LEAF_PORTS = 2
+N_LIGHT_SENSORS = 4
+
+
+def _parent_cols(name: str) -> list[str]:
+    return [f"{name}_{p + 1}" for p in range(N_PARENT_PORTS)]
+
+
+def _leaf_cols(name: str) -> list[str]:
+    return [f"{name}_{i + 1}" for i in range(N_LEAF_PORTS)]
+
+
+RECORD_COLUMNS: list[str] = (
+    ["time", "module", "boot_id", "iteration", "genome_checksum", "R", "generated"]
+    + _parent_cols("R_in")
+    + _parent_cols("parent_connected")
+    + _leaf_cols("S")
+    + _leaf_cols("V")
+    + _leaf_cols("R_out")
+    + _leaf_cols("child_connected")
+    + ["S_m"]
+    + _parent_cols("S_out")
+    + _leaf_cols("light")
+    + [f"light_raw_{i + 1}_{k + 1}" for i in range(N_LEAF_PORTS) for k in range(N_LIGHT_SENSORS)]
+    + _leaf_cols("tilt")
+    + [f"accel_{i + 1}_{a}" for i in range(N_LEAF_PORTS) for a in "xyz"]
+    + ["dropped", "events"]
+)
+
+
+def record_to_row(r: IterationRecord) -> dict[str, Any]:
+    """Flatten a record into one CSV row keyed by :data:`RECORD_COLUMNS` (None → empty cell)."""
+    row: dict[str, Any] = {
+        "time": r.time,
+        "module": r.module,
+        "boot_id": r.boot_id,
+        "iteration": r.iteration,
+        "genome_checksum": r.genome_checksum,
+        "R": r.R,
+        "generated": int(r.generated),
+        "S_m": r.S_m,
+        "dropped": r.dropped,
+        "events": ";".join(r.events),
+    }
+    for p in range(N_PARENT_PORTS):
+        row[f"R_in_{p + 1}"] = r.R_in[p]
+        row[f"parent_connected_{p + 1}"] = int(r.parent_connected[p])
+        row[f"S_out_{p + 1}"] = r.S_out[p]
+    for i in range(N_LEAF_PORTS):
+        row[f"S_{i + 1}"] = r.S[i]
+        row[f"V_{i + 1}"] = r.V[i]
+        row[f"R_out_{i + 1}"] = r.R_out[i]
+        row[f"child_connected_{i + 1}"] = int(r.child_connected[i])
+        row[f"light_{i + 1}"] = r.light[i]
+        row[f"tilt_{i + 1}"] = r.tilt[i]
+        for k in range(N_LIGHT_SENSORS):
+            row[f"light_raw_{i + 1}_{k + 1}"] = r.light_raw[i][k]
+        for a, v in zip("xyz", r.accel[i]):
+            row[f"accel_{i + 1}_{a}"] = v
+    return row
+
+
+def row_to_record(row: dict[str, Any]) -> IterationRecord:
+    """Rebuild a record from a row as read back by :mod:`csv` (strings) or pandas (numbers).
+
+    Raises ValueError or KeyError on a malformed row; callers add the file and line.
+    """
+
+    def num(key: str) -> float:
+        return float(row[key])
+
+    def opt(key: str) -> float | None:
+        v = row[key]
+        if v is None or v == "" or (isinstance(v, float) and v != v):
+            return None
+        return float(v)
+
+    def flag(key: str) -> bool:
+        return bool(int(float(row[key])))
+
+    events = row.get("events") or ""
+    if isinstance(events, float):  # pandas reads an empty column as NaN
+        events = ""
+    return IterationRecord(
+        module=str(row["module"]),
+        boot_id=str(row["boot_id"]),
+        iteration=int(float(row["iteration"])),
+        time=num("time"),
+        genome_checksum=str(row["genome_checksum"]),
+        R_in=[opt(f"R_in_{p + 1}") for p in range(N_PARENT_PORTS)],
+        R=num("R"),
+        generated=flag("generated"),
+        S=[num(f"S_{i + 1}") for i in range(N_LEAF_PORTS)],
+        V=[num(f"V_{i + 1}") for i in range(N_LEAF_PORTS)],
+        R_out=[num(f"R_out_{i + 1}") for i in range(N_LEAF_PORTS)],
+        S_m=num("S_m"),
+        S_out=[opt(f"S_out_{p + 1}") for p in range(N_PARENT_PORTS)],
+        parent_connected=[flag(f"parent_connected_{p + 1}") for p in range(N_PARENT_PORTS)],
+        child_connected=[flag(f"child_connected_{i + 1}") for i in range(N_LEAF_PORTS)],
+        light_raw=[[num(f"light_raw_{i + 1}_{k + 1}") for k in range(N_LIGHT_SENSORS)] for i in range(N_LEAF_PORTS)],
+        light=[num(f"light_{i + 1}") for i in range(N_LEAF_PORTS)],
+        accel=[[num(f"accel_{i + 1}_{a}") for a in "xyz"] for i in range(N_LEAF_PORTS)],
+        tilt=[num(f"tilt_{i + 1}") for i in range(N_LEAF_PORTS)],
+        events=[e for e in str(events).split(";") if e],
+        dropped=int(float(row.get("dropped") or 0)),
+    )
