@@ -50,6 +50,10 @@ class CompiledStructure:
     def n(self) -> int:
         return len(self.ids)
 
+    def is_forest(self) -> bool:
+        """True when no module has more than one parent."""
+        return self.e_child.size == 0 or int(np.bincount(self.e_child).max()) <= 1
+
     @classmethod
     def from_structure(cls, st: Structure) -> "CompiledStructure":
         ids = st.ids
@@ -193,6 +197,8 @@ def solve_arrays(
     """Iterate synchronously from V = V0 (and nothing sent yet) until the largest change
     of V, R_out and S_out in one iteration is at most ``tolerance``, or ``max_iterations``."""
     if engine == "vector":
+        if cs.is_forest():
+            return _solve_vector_forest(cs, genome, constants, tolerance, max_iterations)
         return _solve_vector(cs, genome, constants, tolerance, max_iterations)
     if engine == "step":
         return _solve_step(cs, genome, constants, tolerance, max_iterations)
@@ -272,21 +278,100 @@ def _solve_vector(cs: CompiledStructure, g: Genome, c: RunConstants, tol: float,
         safe = np.where(total > 0, total, 1.0)
         R_new = np.where((total > 0)[:, None], V_new * (R / safe)[:, None], (R / LEAVES_PER_MODULE)[:, None])
         # 5. S out
-        S_m = factor * S.sum(axis=1)
+        S_m_new = factor * S.sum(axis=1)
         if has_edges:
             R_child = R[cs.e_child]
-            S_child_m = S_m[cs.e_child]
+            S_child_m = S_m_new[cs.e_child]
             S_out_new = np.where(
                 R_child > 0, S_child_m * R_in / np.where(R_child > 0, R_child, 1.0), S_child_m / par_of_edge
             )
-            residual = max(np.abs(V_new - V).max(), np.abs(R_new - R_out).max(), np.abs(S_out_new - S_out).max())
+            residual = max(
+                np.abs(V_new - V).max(),
+                np.abs(R_new - R_out).max(),
+                np.abs(S_m_new - S_m).max(),
+                np.abs(S_out_new - S_out).max(),
+            )
             S_out = S_out_new
         else:
-            residual = max(np.abs(V_new - V).max(), np.abs(R_new - R_out).max())
-        V, R_out = V_new, R_new
+            residual = max(np.abs(V_new - V).max(), np.abs(R_new - R_out).max(), np.abs(S_m_new - S_m).max())
+        V, R_out, S_m = V_new, R_new, S_m_new
         if residual <= tol:
             break
     return ArraySolution(V, R_out, S, R, S_m, S_out, it, bool(residual <= tol), float(residual), tol)
+
+
+def _solve_vector_forest(cs: CompiledStructure, g: Genome, c: RunConstants, tol: float, max_it: int) -> ArraySolution:
+    """The vector engine when every module has at most one parent.
+
+    Then R of a module is what its one parent sent, and S sent up equals the module's S:
+    each iteration is two gathers and a few elementwise operations on preallocated arrays.
+    """
+    n = cs.n
+    L = LEAVES_PER_MODULE
+    # R of module m is read from slot src[m] of [R_out (flat) ..., R0]
+    src = np.full(n, n * L, dtype=np.intp)
+    src[cs.e_child] = cs.e_parent * L + cs.e_leaf
+    R_ext = np.zeros(n * L + 1)
+    R_ext[n * L] = c.R0
+    R_out = R_ext[: n * L].reshape(n, L)  # a view: writing R_out updates R_ext
+    # S at leaf port k is read from slot pidx[k] of [S_m ..., tip S (flat) ...]
+    tilt, light = np.clip(cs.tilt, 0, 1), np.clip(cs.light, 0, 1)
+    S_ext = np.empty(n + n * L)
+    S_ext[n:] = tip_success(g, c.sigma, tilt, light).ravel()
+    S_ext[:n] = 0.0
+    S_m = S_ext[:n]  # a view
+    pidx = np.arange(n, n + n * L, dtype=np.intp).reshape(n, L)
+    pidx[cs.e_parent, cs.e_leaf] = cs.e_child
+    pidx = pidx.ravel()
+    factor = transfer_factor(g, tilt.mean(axis=1), light.mean(axis=1))
+
+    V = np.full((n, L), c.V0, dtype=float)
+    V_new = np.empty_like(V)
+    S = np.empty((n, L))
+    R = np.empty(n)
+    R_new = np.empty_like(V)
+    total = np.empty(n)
+    S_m_new = np.empty(n)
+    diff2 = np.empty_like(V)
+    diff1 = np.empty(n)
+    residual = np.inf
+    it = 0
+    while it < max_it:
+        it += 1
+        np.take(R_ext, src, out=R)  # 1. R in
+        np.take(S_ext, pidx, out=S.ravel())  # 2. S in
+        V_new[...] = vessel_update(g, V, S)  # 3. vessels
+        np.add(V_new[:, 0], V_new[:, 1], out=total)  # 4. R out
+        pos = total > 0
+        if pos.all():
+            np.multiply(V_new, (R / total)[:, None], out=R_new)
+        else:
+            np.multiply(V_new, (R / np.where(pos, total, 1.0))[:, None], out=R_new)
+            R_new[~pos] = (R[~pos] / L)[:, None]
+        np.add(S[:, 0], S[:, 1], out=S_m_new)  # 5. S out
+        S_m_new *= factor
+        residual = 0.0
+        for new, old, d in ((V_new, V, diff2), (R_new, R_out, diff2), (S_m_new, S_m, diff1)):
+            np.subtract(new, old, out=d)
+            np.abs(d, out=d)
+            residual = max(residual, float(d.max()))
+        V, V_new = V_new, V
+        R_out[...] = R_new
+        S_m[...] = S_m_new
+        if residual <= tol:
+            break
+    return ArraySolution(
+        V=V.copy(),
+        R_out=R_out.copy(),
+        S_leaf=S.copy(),
+        R=R.copy(),
+        S_m=S_m.copy(),
+        S_out=S_m[cs.e_child].copy(),
+        iterations=it,
+        converged=bool(residual <= tol),
+        residual=float(residual),
+        tolerance=tol,
+    )
 
 
 def _solve_step(cs: CompiledStructure, g: Genome, c: RunConstants, tol: float, max_it: int) -> ArraySolution:
@@ -301,6 +386,7 @@ def _solve_step(cs: CompiledStructure, g: Genome, c: RunConstants, tol: float, m
     R_out = [(0.0, 0.0)] * n
     S_out = [0.0] * len(e_parent)
     outs: list[Any] = [None] * n
+    S_m = [0.0] * n
     residual = float("inf")
     it = 0
     while it < max_it:
@@ -320,6 +406,8 @@ def _solve_step(cs: CompiledStructure, g: Genome, c: RunConstants, tol: float, m
             new_states[m] = st
             new_R_out[m] = out.R_out
             outs[m] = out
+            residual = max(residual, abs(out.S_m - S_m[m]))
+            S_m[m] = out.S_m
             for k, e in enumerate(in_edges[m]):
                 new_S_out[e] = out.S_out[k]
                 residual = max(residual, abs(out.S_out[k] - S_out[e]))
