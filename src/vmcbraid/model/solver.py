@@ -300,28 +300,48 @@ def _solve_vector(cs: CompiledStructure, g: Genome, c: RunConstants, tol: float,
     return ArraySolution(V, R_out, S, R, S_m, S_out, it, bool(residual <= tol), float(residual), tol)
 
 
+def _breadth_first(cs: CompiledStructure) -> np.ndarray:
+    """Module numbers of a forest in breadth-first order (level by level, vectorised)."""
+    child = np.full((cs.n, LEAVES_PER_MODULE), -1, dtype=np.int64)
+    child[cs.e_parent, cs.e_leaf] = cs.e_child
+    has_parent = np.zeros(cs.n, dtype=bool)
+    has_parent[cs.e_child] = True
+    frontier = np.flatnonzero(~has_parent)
+    levels = [frontier]
+    while frontier.size:
+        kids = child[frontier].ravel()
+        frontier = kids[kids >= 0]
+        levels.append(frontier)
+    return np.concatenate(levels)
+
+
 def _solve_vector_forest(cs: CompiledStructure, g: Genome, c: RunConstants, tol: float, max_it: int) -> ArraySolution:
     """The vector engine when every module has at most one parent.
 
     Then R of a module is what its one parent sent, and S sent up equals the module's S:
     each iteration is two gathers and a few elementwise operations on preallocated arrays.
+    Modules are renumbered breadth-first so that the gathers read memory nearly in order.
     """
     n = cs.n
     L = LEAVES_PER_MODULE
+    perm = _breadth_first(cs)  # new number -> old number
+    inv = np.empty(n, dtype=np.int64)
+    inv[perm] = np.arange(n)
+    e_parent, e_child = inv[cs.e_parent], inv[cs.e_child]
     # R of module m is read from slot src[m] of [R_out (flat) ..., R0]
     src = np.full(n, n * L, dtype=np.intp)
-    src[cs.e_child] = cs.e_parent * L + cs.e_leaf
+    src[e_child] = e_parent * L + cs.e_leaf
     R_ext = np.zeros(n * L + 1)
     R_ext[n * L] = c.R0
     R_out = R_ext[: n * L].reshape(n, L)  # a view: writing R_out updates R_ext
     # S at leaf port k is read from slot pidx[k] of [S_m ..., tip S (flat) ...]
-    tilt, light = np.clip(cs.tilt, 0, 1), np.clip(cs.light, 0, 1)
+    tilt, light = np.clip(cs.tilt[perm], 0, 1), np.clip(cs.light[perm], 0, 1)
     S_ext = np.empty(n + n * L)
     S_ext[n:] = tip_success(g, c.sigma, tilt, light).ravel()
     S_ext[:n] = 0.0
     S_m = S_ext[:n]  # a view
     pidx = np.arange(n, n + n * L, dtype=np.intp).reshape(n, L)
-    pidx[cs.e_parent, cs.e_leaf] = cs.e_child
+    pidx[e_parent, cs.e_leaf] = e_child
     pidx = pidx.ravel()
     factor = transfer_factor(g, tilt.mean(axis=1), light.mean(axis=1))
 
@@ -340,11 +360,12 @@ def _solve_vector_forest(cs: CompiledStructure, g: Genome, c: RunConstants, tol:
         it += 1
         np.take(R_ext, src, out=R)  # 1. R in
         np.take(S_ext, pidx, out=S.ravel())  # 2. S in
-        V_new[...] = vessel_update(g, V, S)  # 3. vessels
+        vessel_update(g, V, S, out=V_new)  # 3. vessels
         np.add(V_new[:, 0], V_new[:, 1], out=total)  # 4. R out
         pos = total > 0
         if pos.all():
-            np.multiply(V_new, (R / total)[:, None], out=R_new)
+            np.divide(R, total, out=total)
+            np.multiply(V_new, total[:, None], out=R_new)
         else:
             np.multiply(V_new, (R / np.where(pos, total, 1.0))[:, None], out=R_new)
             R_new[~pos] = (R[~pos] / L)[:, None]
@@ -361,12 +382,12 @@ def _solve_vector_forest(cs: CompiledStructure, g: Genome, c: RunConstants, tol:
         if residual <= tol:
             break
     return ArraySolution(
-        V=V.copy(),
-        R_out=R_out.copy(),
-        S_leaf=S.copy(),
-        R=R.copy(),
-        S_m=S_m.copy(),
-        S_out=S_m[cs.e_child].copy(),
+        V=V[inv],
+        R_out=R_out[inv],
+        S_leaf=S[inv],
+        R=R[inv],
+        S_m=S_m[inv],
+        S_out=S_m[e_child],
         iterations=it,
         converged=bool(residual <= tol),
         residual=float(residual),

@@ -36,8 +36,20 @@ def transfer_factor(genome: Genome, tilt_m: X, light_m: X) -> X:
     return clamp01(genome.rho_c + genome.rho_phi * tilt_m + genome.rho_lambda * light_m)
 
 
-def vessel_update(genome: Genome, vessel: X, success: X) -> X:
-    """One vessel adaptation: ``V ← V + α·(S^β − V)``."""
+def vessel_update(genome: Genome, vessel: X, success: X, out: np.ndarray | None = None) -> X:
+    """One vessel adaptation: ``V ← V + α·(S^β − V)``.
+
+    With ``out`` (arrays only), the result is written there without temporaries.
+    """
+    if out is not None:
+        if genome.beta == 2.0:
+            np.multiply(success, success, out=out)
+        else:
+            np.power(success, genome.beta, out=out)
+        out -= vessel
+        out *= genome.alpha
+        out += vessel
+        return out
     if genome.beta == 2.0:
         target = success * success
     else:
