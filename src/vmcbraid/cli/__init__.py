@@ -12,9 +12,11 @@ from collections.abc import Sequence
 
 from .. import __version__
 from ..model import ConfigError
+from . import dashboard as _dashboard
+from . import plot as _plot
 from . import solve as _solve
 
-_COMMANDS = [_solve]
+_COMMANDS = [_solve, _plot, _dashboard]
 
 
 def build_parser() -> argparse.ArgumentParser:

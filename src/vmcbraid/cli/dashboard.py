@@ -1,0 +1,46 @@
+"""``vmcbraid dashboard``: the station's live dashboard fed by a recorded log.
+
+(The lead folds this under ``vmcbraid station dashboard``; the live station serves the same
+dashboard from ``vmcbraid station listen --dashboard``.)
+"""
+
+from __future__ import annotations
+
+import argparse
+
+from ..model import ConfigError
+
+
+def register(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser(
+        "dashboard",
+        help="the station's dashboard in the browser, replaying recorded telemetry",
+        description=(
+            "Serve the station's dashboard (the structure drawn as a plant, time series per module) "
+            "replaying recorded messages: a station CSV, module CSVs or a recording (JSON lines). "
+            "Open the printed address in a browser; everything is served locally (no internet needed)."
+        ),
+    )
+    p.add_argument("--replay", required=True, nargs="+", metavar="FILE", help="station CSV, module CSV(s) or recording (.jsonl)")
+    p.add_argument("--host", default="127.0.0.1", help="address to listen on (default 127.0.0.1: this PC only; 0.0.0.0 opens it)")
+    p.add_argument("--port", type=int, default=8050, help="TCP port (default 8050)")
+    p.add_argument("--speed", type=float, default=1.0, help="recorded seconds per real second (default 1)")
+    p.add_argument("--loop", action="store_true", help="start over at the end (default: hold the last state)")
+    p.add_argument("--start", type=float, default=0.0, metavar="SECONDS", help="start this many seconds into the log")
+    p.add_argument("--interval", type=float, default=1.0, metavar="SECONDS", help="refresh period of the page (default 1, at most 1)")
+    p.set_defaults(handler=run)
+
+
+def run(args: argparse.Namespace) -> int:
+    from ..station.dashboard import serve
+    from ..station.replay import RecordedStation
+
+    if args.speed <= 0:
+        raise ConfigError(f"expected a speed > 0, found {args.speed:g}", key="--speed")
+    if not 0.05 <= args.interval <= 1.0:
+        raise ConfigError(f"expected a refresh period in [0.05, 1] seconds, found {args.interval:g}", key="--interval")
+    station = RecordedStation.from_files(args.replay, speed=args.speed, loop=args.loop)
+    if args.start:
+        station.seek(station.start_time + args.start, pause=False)
+    serve(station, host=args.host, port=args.port, interval_ms=int(round(args.interval * 1000)))
+    return 0

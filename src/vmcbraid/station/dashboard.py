@@ -1,0 +1,409 @@
+"""The station's live dashboard: the structure drawn as a plant, updated every second.
+
+Built with Dash, dash-cytoscape (the graph) and Plotly (the time series); every script and
+style sheet is served from the installed packages (``serve_locally``), so it works with no
+internet. It reads the station only through :class:`~vmcbraid.station.view.StationView`.
+
+* The plant: each module a Y (root square below, leaves ``RPN2-1``/``RPN2-2`` above), root
+  module at the bottom, growth upward (positions from :func:`vmcbraid.station.plant.layout`).
+  Arrows follow the resource; a vessel's width follows V; node colour follows R on the
+  paper's scale (legend below the graph); the suggested leaf has a gold ring, a star and
+  its share. Stale modules are faded with a dashed outline; a plug that the connectivity
+  file lists but the modules do not report as connected is a dashed red line.
+* Click a node: the module's time series of S, V, R, light and tilt, and its status
+  (connected ports, gaps, restarts, last seen).
+
+Use :func:`create_app` to embed, :func:`start_server` to run it in a thread (tests, the
+station's ``listen --dashboard``) or :func:`serve` to run it in the foreground.
+"""
+
+from __future__ import annotations
+
+import threading
+from dataclasses import dataclass
+from datetime import datetime, timezone
+from typing import Any
+
+import dash
+import dash_cytoscape as cyto
+import plotly.graph_objects as go
+from dash import Input, Output, State, dcc, html
+from plotly.subplots import make_subplots
+from werkzeug.serving import BaseWSGIServer, WSGIRequestHandler, make_server
+
+from ..telemetry.schema import IterationRecord
+from .plant import MAX_WIDTH, RESOURCE_SCALE, Plant, build_plant
+from .view import StationSnapshot, StationView
+
+#: Pixels per layout unit of :mod:`vmcbraid.station.plant`.
+SCALE_X = 110.0
+SCALE_Z = 95.0
+
+STYLESHEET: list[dict[str, Any]] = [
+    {
+        "selector": "node",
+        "style": {
+            "label": "data(label)",
+            "background-color": "data(colour)",
+            "border-width": 1,
+            "border-color": "#333",
+            "font-size": 12,
+            "color": "#222",
+            "text-outline-color": "#fff",
+            "text-outline-width": 2,
+            "width": 22,
+            "height": 22,
+        },
+    },
+    {
+        "selector": "node.root",
+        "style": {"shape": "round-rectangle", "width": 30, "height": 24, "text-valign": "center",
+                  "text-halign": "right", "text-margin-x": 6, "font-weight": "bold"},
+    },
+    {"selector": "node.leaf", "style": {"text-valign": "top", "text-margin-y": -4}},
+    {
+        "selector": "node.suggested",
+        "style": {"border-width": 6, "border-color": "#ffbf00", "width": 30, "height": 30,
+                  "font-weight": "bold", "color": "#7a5a00", "font-size": 14},
+    },
+    {
+        "selector": "edge",
+        "style": {"curve-style": "straight", "target-arrow-shape": "triangle", "arrow-scale": 0.9},
+    },
+    {
+        "selector": "edge.vessel",
+        "style": {"width": "data(width)", "line-color": "#5b4a2f", "target-arrow-color": "#5b4a2f"},
+    },
+    {
+        "selector": "edge.plug",
+        "style": {"width": 2, "line-color": "#999", "line-style": "dotted", "target-arrow-shape": "none"},
+    },
+    {"selector": "edge.unplugged", "style": {"line-color": "#d00000", "line-style": "dashed", "width": 3}},
+    {"selector": ".stale", "style": {"opacity": 0.35, "border-style": "dashed", "border-width": 3, "border-color": "#555"}},
+    {"selector": "edge.stale", "style": {"line-style": "dashed"}},
+    {"selector": "node.missing", "style": {"background-color": "#cccccc", "border-style": "dashed"}},
+    {"selector": "node:selected", "style": {"overlay-color": "#00a0ff", "overlay-opacity": 0.25, "overlay-padding": 6}},
+]
+
+
+def plant_elements(plant: Plant) -> list[dict[str, Any]]:
+    """Cytoscape elements (preset positions, y downward) for a plant drawing."""
+    els: list[dict[str, Any]] = []
+    for n in plant.nodes:
+        classes = [n.kind]
+        if n.suggested:
+            classes.append("suggested")
+        if n.free:
+            classes.append("free")
+        if n.stale:
+            classes.append("stale")
+        if n.missing:
+            classes.append("missing")
+        els.append(
+            {
+                "data": {
+                    "id": n.id, "module": n.module, "label": n.label, "colour": n.colour,
+                    "R": n.R, "leaf": n.leaf, "share": n.share,
+                },
+                "position": {"x": n.x * SCALE_X, "y": -n.z * SCALE_Z},
+                "classes": " ".join(classes),
+                "grabbable": False,
+            }
+        )
+    for e in plant.edges:
+        classes = [e.kind]
+        if not e.connected:
+            classes.append("unplugged")
+        if e.stale:
+            classes.append("stale")
+        els.append(
+            {
+                "data": {"id": e.id, "source": e.source, "target": e.target, "V": e.V, "width": round(e.width, 3)},
+                "classes": " ".join(classes),
+            }
+        )
+    return els
+
+
+def _clock(t: float) -> str:
+    return datetime.fromtimestamp(t, tz=timezone.utc).strftime("%Y-%m-%d %H:%M:%S UTC")
+
+
+def _legend() -> html.Div:
+    stops = ", ".join(f"{c} {100 * x:.0f}%" for x, c in RESOURCE_SCALE)
+    return html.Div(
+        id="legend",
+        style={"display": "flex", "gap": "28px", "alignItems": "center", "flexWrap": "wrap", "fontSize": "13px"},
+        children=[
+            html.Div(
+                [
+                    html.Div("R (resource)", style={"fontWeight": "bold"}),
+                    html.Div(style={"width": "260px", "height": "14px", "background": f"linear-gradient(to right, {stops})",
+                                    "border": "1px solid #444"}, id="legend-bar"),
+                    html.Div(
+                        [html.Span("0 least"), html.Span("0.5"), html.Span("1 most")],
+                        style={"display": "flex", "justifyContent": "space-between", "width": "260px"},
+                    ),
+                ]
+            ),
+            html.Div(
+                [
+                    html.Div(style={"width": "60px", "height": f"{MAX_WIDTH:g}px", "background": "#5b4a2f",
+                                    "display": "inline-block", "verticalAlign": "middle"}),
+                    html.Span(" arrow width follows V (widest vessel of the snapshot = full width)"),
+                ]
+            ),
+            html.Div("★ gold ring: suggested leaf and its share of the free-leaf resource"),
+            html.Div("faded, dashed: stale module · red dashed line: plug not reported connected"),
+        ],
+    )
+
+
+def _timeseries(module: str, records: list[IterationRecord], focus_leaf: int) -> go.Figure:
+    fig = make_subplots(
+        rows=5, cols=1, shared_xaxes=True, vertical_spacing=0.035,
+        subplot_titles=("S (success)", "V (vessel)", "R (resource)", "λ (light)", "φ (tilt)"),
+    )
+    if records:
+        t0 = records[0].time
+        t = [r.time - t0 for r in records]
+        colours = ("#1f77b4", "#d62728")
+        for i in range(2):
+            port = f"{module}-{i + 1}"
+            width = 3 if focus_leaf == i + 1 else 1.6
+            series = (
+                [r.S[i] for r in records],
+                [r.V[i] for r in records],
+                [r.R_out[i] for r in records],
+                [r.light[i] for r in records],
+                [r.tilt[i] for r in records],
+            )
+            for row, ys in enumerate(series, 1):
+                fig.add_trace(
+                    go.Scatter(x=t, y=ys, mode="lines", name=port, legendgroup=port, showlegend=row == 1,
+                               line={"color": colours[i], "width": width}),
+                    row=row, col=1,
+                )
+        fig.add_trace(
+            go.Scatter(x=t, y=[r.R for r in records], mode="lines", name=f"{module} R",
+                       line={"color": "#555", "dash": "dash", "width": 1.2}),
+            row=3, col=1,
+        )
+        fig.update_xaxes(title_text=f"time (s) since {_clock(t0)}", row=5, col=1)
+    fig.update_layout(
+        height=620, margin={"l": 50, "r": 10, "t": 40, "b": 40}, uirevision=module,
+        title={"text": f"{module}", "x": 0.01}, legend={"orientation": "h", "y": 1.06, "x": 0.3},
+    )
+    return fig
+
+
+def _status_block(snap: StationSnapshot, module: str) -> list[Any]:
+    rec = snap.records.get(module)
+    st = snap.status.get(module)
+    rows: list[tuple[str, str]] = []
+    if st is not None:
+        ago = snap.time - st.last_seen
+        rows.append(("state", "STALE" if st.stale else "live"))
+        rows.append(("last seen", f"{_clock(st.last_seen)} ({ago:.1f} s ago)"))
+        rows.append(("gaps", str(st.gaps)))
+        rows.append(("restarts", str(st.restarts)))
+        rows.append(("boot id", st.boot_id or (rec.boot_id if rec else "")))
+    else:
+        rows.append(("state", "no message yet"))
+    plugged = snap.parents.get(module, [])
+    if rec is not None:
+        rows.append(("iteration", str(rec.iteration)))
+        parents = []
+        for p in range(len(rec.parent_connected)):
+            if rec.parent_connected[p]:
+                at = plugged[p] if p < len(plugged) else "?"
+                R_in = rec.R_in[p]
+                parents.append(f"parent port {p + 1} ← {at}" + ("" if R_in is None else f" (R {R_in:.3f})"))
+        rows.append(("parent ports", ", ".join(parents) or "none connected (generates R0)"))
+        kids = [c for c, ports in snap.parents.items() if any(x.startswith(f"{module}-") for x in ports)]
+        leaves = []
+        for i in range(len(rec.child_connected)):
+            port = f"{module}-{i + 1}"
+            child = next((c for c in kids if port in snap.parents[c]), None)
+            if rec.child_connected[i]:
+                leaves.append(f"{port}: child {child or '?'}")
+            else:
+                leaves.append(f"{port}: free (R {rec.R_out[i]:.3f})" + (f", but {child} is listed" if child else ""))
+        rows.append(("leaf ports", "; ".join(leaves)))
+        rows.append(("R, S_m", f"R {rec.R:.4f} ({'generated' if rec.generated else 'from parents'}), S_m {rec.S_m:.4f}"))
+        if rec.events:
+            rows.append(("events", ", ".join(rec.events)))
+    elif plugged:
+        rows.append(("plugged into", ", ".join(plugged)))
+    return [html.Table([html.Tr([html.Th(k, style={"textAlign": "left", "paddingRight": "12px"}), html.Td(v)]) for k, v in rows],
+                       id="status-table")]
+
+
+def create_app(view: StationView, *, interval_ms: int = 1000, history_limit: int = 600, title: str = "vmc-braid station") -> dash.Dash:
+    """Build the dashboard app reading ``view``.
+
+    Args:
+        view: the station (live aggregator or :class:`~vmcbraid.station.replay.RecordedStation`).
+        interval_ms: refresh period in milliseconds (at most 1000 for "once a second").
+        history_limit: most records per module in the time series.
+        title: page title.
+
+    Returns:
+        The Dash app; its Flask server is ``app.server``.
+    """
+    app = dash.Dash(__name__, title=title, serve_locally=True, update_title=None)
+    app.scripts.config.serve_locally = True
+    app.css.config.serve_locally = True
+    app.layout = html.Div(
+        style={"fontFamily": "DejaVu Sans, Arial, sans-serif", "margin": "10px"},
+        children=[
+            html.Div(
+                style={"display": "flex", "gap": "24px", "alignItems": "baseline", "flexWrap": "wrap"},
+                children=[
+                    html.H2(title, style={"margin": "0"}),
+                    html.Span(id="clock"),
+                    html.Span(id="suggestion", style={"fontWeight": "bold", "color": "#7a5a00"}),
+                    html.Span(id="health"),
+                ],
+            ),
+            html.Div(
+                style={"display": "flex", "gap": "12px"},
+                children=[
+                    html.Div(
+                        style={"flex": "1 1 55%", "minWidth": "420px"},
+                        children=[
+                            cyto.Cytoscape(
+                                id="plant",
+                                elements=[],
+                                layout={"name": "preset", "fit": True, "padding": 40},
+                                stylesheet=STYLESHEET,
+                                style={"width": "100%", "height": "640px", "border": "1px solid #ddd",
+                                       "background": "#fbfaf5"},
+                                autoungrabify=True,
+                                minZoom=0.2,
+                                maxZoom=4,
+                            ),
+                            _legend(),
+                        ],
+                    ),
+                    html.Div(
+                        style={"flex": "1 1 45%", "minWidth": "380px"},
+                        children=[
+                            html.Div("Click a module or leaf to see its time series and status.", id="hint"),
+                            html.Div(id="status"),
+                            dcc.Graph(id="timeseries", figure=go.Figure(), config={"displaylogo": False},
+                                      style={"display": "none"}),
+                        ],
+                    ),
+                ],
+            ),
+            dcc.Store(id="selected"),
+            dcc.Interval(id="tick", interval=interval_ms, n_intervals=0),
+        ],
+    )
+
+    @app.callback(
+        Output("plant", "elements"),
+        Output("clock", "children"),
+        Output("suggestion", "children"),
+        Output("health", "children"),
+        Input("tick", "n_intervals"),
+    )
+    def _refresh(_n: int) -> tuple[Any, ...]:
+        snap = view.snapshot()
+        plant = build_plant(snap)
+        sug = plant.suggestion
+        text = f"suggestion: braid the next module onto {sug.port} ({100 * sug.share:.0f}% of the resource)" if sug else "no free leaf"
+        stale = sorted(m for m, s in snap.status.items() if s.stale)
+        health = f"{len(plant.modules)} modules" + (f" · stale: {', '.join(stale)}" if stale else " · all live")
+        return plant_elements(plant), f"station time {_clock(snap.time)}", text, health
+
+    @app.callback(Output("selected", "data"), Input("plant", "tapNodeData"), prevent_initial_call=True)
+    def _select(data: dict[str, Any] | None) -> Any:
+        if not data:
+            return dash.no_update
+        return {"module": data.get("module"), "node": data.get("id"), "leaf": data.get("leaf", 0)}
+
+    @app.callback(
+        Output("timeseries", "figure"),
+        Output("timeseries", "style"),
+        Output("status", "children"),
+        Input("tick", "n_intervals"),
+        Input("selected", "data"),
+        State("timeseries", "figure"),
+    )
+    def _details(_n: int, sel: dict[str, Any] | None, _fig: Any) -> tuple[Any, Any, Any]:
+        if not sel or not sel.get("module"):
+            return dash.no_update, dash.no_update, dash.no_update
+        module = sel["module"]
+        snap = view.snapshot()
+        records = view.history(module, history_limit)
+        fig = _timeseries(module, records, int(sel.get("leaf") or 0))
+        head = html.H3(f"{sel.get('node')} (module {module})", id="selected-title", style={"margin": "6px 0"})
+        return fig, {"display": "block"}, [head, *_status_block(snap, module)]
+
+    return app
+
+
+class _QuietHandler(WSGIRequestHandler):
+    """Request handler that does not log every request (the page polls each second)."""
+
+    def log_request(self, code: int | str = "-", size: int | str = "-") -> None:
+        pass
+
+
+def _make_server(app: dash.Dash, host: str, port: int) -> BaseWSGIServer:
+    return make_server(host, port, app.server, threaded=True, request_handler=_QuietHandler)
+
+
+@dataclass
+class DashboardServer:
+    """A dashboard served from a background thread (see :func:`start_server`).
+
+    Attributes:
+        app: the Dash app.
+        host, port: where it listens (the port actually bound, when 0 was asked).
+    """
+
+    app: dash.Dash
+    host: str
+    port: int
+    _server: BaseWSGIServer
+    _thread: threading.Thread
+
+    @property
+    def url(self) -> str:
+        return f"http://{self.host}:{self.port}/"
+
+    def stop(self) -> None:
+        """Stop serving and wait for the thread."""
+        self._server.shutdown()
+        self._server.server_close()
+        self._thread.join(timeout=10)
+
+
+def start_server(view: StationView, host: str = "127.0.0.1", port: int = 8050, **app_kwargs: Any) -> DashboardServer:
+    """Serve the dashboard from a daemon thread; ``port=0`` picks a free port."""
+    app = create_app(view, **app_kwargs)
+    server = _make_server(app, host, port)
+    thread = threading.Thread(target=server.serve_forever, name="vmcbraid-dashboard", daemon=True)
+    thread.start()
+    return DashboardServer(app, host, server.server_port, server, thread)
+
+
+def serve(view: StationView, host: str = "127.0.0.1", port: int = 8050, **app_kwargs: Any) -> None:
+    """Serve the dashboard in the foreground until interrupted (Ctrl-C).
+
+    Args:
+        view: the station to show.
+        host: address to listen on (127.0.0.1 by default: only this PC; 0.0.0.0 to open it).
+        port: TCP port.
+        **app_kwargs: passed to :func:`create_app`.
+    """
+    app = create_app(view, **app_kwargs)
+    server = _make_server(app, host, port)
+    print(f"vmcbraid dashboard on http://{host}:{server.server_port}/ (Ctrl-C to stop)", flush=True)
+    try:
+        server.serve_forever()
+    finally:
+        server.server_close()

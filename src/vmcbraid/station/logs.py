@@ -1,0 +1,291 @@
+"""Reading module and station CSV logs, and the recorded-messages (JSON lines) format.
+
+Both CSVs share :data:`~vmcbraid.telemetry.schema.RECORD_COLUMNS`:
+
+* a **module CSV** (written by the node) has those columns first, possibly more after;
+* a **station CSV** (written by the station aggregator) has ``station_time`` first, then
+  the record columns, then ``parents`` (the leaf ports the module's root is plugged into,
+  ``;``-joined), ``last_seen``, ``stale``, ``gaps`` and ``restarts``.
+
+A file is told apart by the presence of the ``station_time`` column. Every row becomes a
+:class:`LogEntry`; a truncated or foreign file raises one :class:`ConfigError` naming the
+file and line.
+
+The **recording** format (``format = "vmcbraid.recording"``, version 1) is JSON lines: a
+header line ``{"format": "vmcbraid.recording", "version": 1}`` then one message per line,
+``{"station_time": t, "record": {IterationRecord fields}, "parents": [...], "status":
+{ModuleStatus fields}}`` (``parents`` and ``status`` optional).
+"""
+
+from __future__ import annotations
+
+import csv
+import io
+import json
+import math
+import os
+from collections.abc import Iterable
+from dataclasses import asdict, dataclass
+from pathlib import Path
+from typing import Any
+
+from ..files import atomic_write_text, read_text
+from ..model.errors import ConfigError
+from ..telemetry.schema import RECORD_COLUMNS, IterationRecord, record_to_row, row_to_record
+from .view import ModuleStatus
+
+STATION_EXTRA_COLUMNS = ["parents", "last_seen", "stale", "gaps", "restarts"]
+STATION_COLUMNS: list[str] = ["station_time", *RECORD_COLUMNS, *STATION_EXTRA_COLUMNS]
+RECORDING_FORMAT = "vmcbraid.recording"
+RECORDING_VERSION = 1
+
+
+@dataclass(slots=True)
+class LogEntry:
+    """One message as the station kept it (or one module iteration from a module CSV).
+
+    Attributes:
+        station_time: when the station had it (seconds); the record's own time for a module CSV.
+        record: the module's iteration.
+        parents: leaf ports the module's root is plugged into; None when the log does not say.
+        status: the station's view of the module's health; None when the log does not say.
+        line: 1-based line in the file it came from (0 when built in memory).
+    """
+
+    station_time: float
+    record: IterationRecord
+    parents: list[str] | None = None
+    status: ModuleStatus | None = None
+    line: int = 0
+
+
+@dataclass(slots=True)
+class Log:
+    """The entries of one log file, in file order.
+
+    Attributes:
+        path: the file.
+        kind: ``"station"``, ``"module"`` or ``"recording"``.
+        entries: its rows.
+    """
+
+    path: str
+    kind: str
+    entries: list[LogEntry]
+
+    @property
+    def modules(self) -> list[str]:
+        from .plant import natural_key
+
+        return sorted({e.record.module for e in self.entries}, key=natural_key)
+
+
+def _float(row: dict[str, Any], key: str) -> float:
+    v = float(row[key])
+    if math.isnan(v):
+        raise ValueError(f"column {key!r} is empty")
+    return v
+
+
+_TEXT_COLUMNS = {"module", "boot_id", "genome_checksum", "events", "parents"}
+_OPTIONAL_PREFIXES = ("R_in_", "S_out_")
+
+
+def _row_error(exc: Exception, row: dict[str, Any] | None = None) -> str:
+    if isinstance(exc, KeyError):
+        return f"missing value for column {exc.args[0]!r}"
+    if row is not None:
+        for key in STATION_COLUMNS:
+            if key not in row:
+                continue
+            value = row[key]
+            if key in _TEXT_COLUMNS or (value == "" and key.startswith(_OPTIONAL_PREFIXES)):
+                continue
+            try:
+                float(value)
+            except (TypeError, ValueError):
+                return f"column {key!r}: expected a number, found {value!r}"
+    return str(exc)
+
+
+def read_log(path: str | os.PathLike[str]) -> Log:
+    """Read a module CSV, a station CSV or a recording (JSON lines), told apart by content.
+
+    Raises:
+        ConfigError: naming the file and line when the file is empty, foreign (not the
+            expected columns), truncated (a short row) or holds a value that is not a number.
+    """
+    source = str(path)
+    text = read_text(path)
+    if text.lstrip().startswith("{"):
+        return _read_recording(text, source)
+    return _read_csv(text, source)
+
+
+def _read_csv(text: str, source: str) -> Log:
+    reader = csv.reader(io.StringIO(text, newline=""))
+    try:
+        header = next(reader)
+    except StopIteration:
+        raise ConfigError("empty file; expected a module or station CSV with a header row", source=source, line=1) from None
+    except csv.Error as exc:
+        raise ConfigError(f"not a CSV file ({exc})", source=source, line=1) from None
+    missing = [c for c in RECORD_COLUMNS if c not in header]
+    if missing:
+        shown = ", ".join(missing[:5]) + (" ..." if len(missing) > 5 else "")
+        raise ConfigError(
+            f"not a vmcbraid module or station CSV: the header lacks column(s) {shown} "
+            f"(expected the columns of vmcbraid.telemetry.schema.RECORD_COLUMNS)",
+            source=source,
+            line=1,
+        )
+    station = "station_time" in header
+    if station:
+        lacking = [c for c in STATION_EXTRA_COLUMNS if c not in header]
+        if lacking:
+            raise ConfigError(
+                f"station CSV header lacks column(s) {', '.join(lacking)}", source=source, line=1
+            )
+    entries: list[LogEntry] = []
+    while True:
+        try:
+            cells = next(reader)
+        except StopIteration:
+            break
+        except csv.Error as exc:
+            raise ConfigError(f"malformed CSV ({exc})", source=source, line=reader.line_num) from None
+        line = reader.line_num
+        if not cells:
+            continue
+        if len(cells) != len(header):
+            raise ConfigError(
+                f"truncated or malformed row: expected {len(header)} cells as in the header, found {len(cells)}",
+                source=source,
+                line=line,
+            )
+        row = dict(zip(header, cells))
+        try:
+            record = row_to_record(row)
+            if station:
+                entry = LogEntry(
+                    station_time=_float(row, "station_time"),
+                    record=record,
+                    parents=[p for p in row["parents"].split(";") if p],
+                    status=ModuleStatus(
+                        module=record.module,
+                        last_seen=_float(row, "last_seen"),
+                        stale=bool(int(float(row["stale"]))),
+                        gaps=int(float(row["gaps"])),
+                        restarts=int(float(row["restarts"])),
+                        boot_id=record.boot_id,
+                    ),
+                    line=line,
+                )
+            else:
+                entry = LogEntry(station_time=record.time, record=record, line=line)
+        except (ValueError, KeyError, TypeError) as exc:
+            raise ConfigError(f"bad row: {_row_error(exc, row)}", source=source, line=line) from None
+        entries.append(entry)
+    if not entries:
+        raise ConfigError("the log has a header but no rows", source=source, line=2)
+    return Log(source, "station" if station else "module", entries)
+
+
+def _read_recording(text: str, source: str) -> Log:
+    entries: list[LogEntry] = []
+    header_seen = False
+    for line_no, line in enumerate(text.splitlines(), 1):
+        if not line.strip():
+            continue
+        try:
+            doc = json.loads(line)
+        except json.JSONDecodeError as exc:
+            raise ConfigError(f"truncated or malformed JSON line ({exc.msg})", source=source, line=line_no) from None
+        if not isinstance(doc, dict):
+            raise ConfigError("expected one JSON object per line", source=source, line=line_no)
+        if not header_seen:
+            if doc.get("format") != RECORDING_FORMAT:
+                raise ConfigError(
+                    f'expected a header line {{"format": "{RECORDING_FORMAT}", "version": {RECORDING_VERSION}}}',
+                    source=source,
+                    line=line_no,
+                )
+            if doc.get("version") != RECORDING_VERSION:
+                raise ConfigError(
+                    f"unsupported {RECORDING_FORMAT} version {doc.get('version')!r}; this program reads version {RECORDING_VERSION}",
+                    source=source,
+                    line=line_no,
+                    key="version",
+                )
+            header_seen = True
+            continue
+        try:
+            record = IterationRecord.from_dict(doc["record"])
+            status = doc.get("status")
+            entries.append(
+                LogEntry(
+                    station_time=float(doc.get("station_time", record.time)),
+                    record=record,
+                    parents=None if doc.get("parents") is None else [str(p) for p in doc["parents"]],
+                    status=None if status is None else ModuleStatus(**status),
+                    line=line_no,
+                )
+            )
+        except (KeyError, TypeError, ValueError) as exc:
+            raise ConfigError(f"bad message: {_row_error(exc)}", source=source, line=line_no) from None
+    if not entries:
+        raise ConfigError("the recording holds no messages", source=source, line=1)
+    return Log(source, "recording", entries)
+
+
+# --- writing (examples, tests, and the station's own format) ------------------------------
+
+
+def station_row(entry: LogEntry) -> dict[str, Any]:
+    """One station CSV row (keys :data:`STATION_COLUMNS`) for an entry."""
+    st = entry.status or ModuleStatus(entry.record.module, last_seen=entry.station_time)
+    row = {"station_time": entry.station_time, **record_to_row(entry.record)}
+    row.update(
+        parents=";".join(entry.parents or []),
+        last_seen=st.last_seen,
+        stale=int(st.stale),
+        gaps=st.gaps,
+        restarts=st.restarts,
+    )
+    return row
+
+
+def _csv_text(columns: list[str], rows: Iterable[dict[str, Any]]) -> str:
+    buf = io.StringIO()
+    w = csv.DictWriter(buf, fieldnames=columns, lineterminator="\n")
+    w.writeheader()
+    for r in rows:
+        w.writerow({k: ("" if v is None else v) for k, v in r.items()})
+    return buf.getvalue()
+
+
+def write_station_csv(path: str | os.PathLike[str], entries: Iterable[LogEntry]) -> None:
+    """Write entries as a station CSV (atomically)."""
+    atomic_write_text(path, _csv_text(STATION_COLUMNS, (station_row(e) for e in entries)))
+
+
+def write_module_csv(path: str | os.PathLike[str], records: Iterable[IterationRecord]) -> None:
+    """Write records as a module CSV (atomically)."""
+    atomic_write_text(path, _csv_text(RECORD_COLUMNS, (record_to_row(r) for r in records)))
+
+
+def write_recording(path: str | os.PathLike[str], entries: Iterable[LogEntry]) -> None:
+    """Write entries as a recording (JSON lines, atomically)."""
+    lines = [json.dumps({"format": RECORDING_FORMAT, "version": RECORDING_VERSION})]
+    for e in entries:
+        doc: dict[str, Any] = {"station_time": e.station_time, "record": e.record.to_dict()}
+        if e.parents is not None:
+            doc["parents"] = e.parents
+        if e.status is not None:
+            doc["status"] = asdict(e.status)
+        lines.append(json.dumps(doc))
+    atomic_write_text(path, "\n".join(lines) + "\n")
+
+
+def ensure_folder(path: str | os.PathLike[str]) -> None:
+    Path(path).parent.mkdir(parents=True, exist_ok=True)

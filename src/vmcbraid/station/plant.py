@@ -1,0 +1,340 @@
+"""The structure as a plant: positions, colours and widths shared by the dashboard and figures.
+
+Pure computation over a :class:`~vmcbraid.station.view.StationSnapshot` (no Dash, no
+matplotlib). Every module is drawn as a Y: its root node below the fork and its two leaf
+nodes ``RPN1-1`` (left) and ``RPN1-2`` (right) above it. A child module's root stands above
+the leaf port it is plugged into, so the plant grows upward from the root module at the
+bottom. Coordinates are in layout units with ``z`` growing upward.
+
+Colour follows R on the paper's scale (dark red for the least resource, through red,
+orange, yellow, green and blue, to purple for the most), on the fixed range 0..1 so colours
+mean the same in every snapshot. A vessel's width follows V relative to the widest vessel of
+the snapshot (V itself spans orders of magnitude: ``V = S^β`` with ``S ≤ σ`` at a tip).
+"""
+
+from __future__ import annotations
+
+import re
+from dataclasses import dataclass, field
+
+from ..model.advisor import LeafRank, rank_free_leaves
+from ..model.structure import LEAVES_PER_MODULE, LeafPort
+from ..telemetry.schema import IterationRecord
+from .view import ModuleStatus, StationSnapshot
+
+#: The paper's resource scale: (position 0..1, colour), least resource first.
+RESOURCE_SCALE: tuple[tuple[float, str], ...] = (
+    (0.00, "#4a0000"),  # dark red: least resource
+    (0.15, "#b00000"),
+    (0.30, "#ff3c00"),
+    (0.45, "#ff9900"),
+    (0.60, "#e8d800"),
+    (0.72, "#2ca02c"),
+    (0.86, "#1f5fd0"),
+    (1.00, "#7a1fa2"),  # purple: most resource
+)
+
+#: Vessel widths (px in the dashboard, scaled to points in figures).
+MIN_WIDTH = 2.0
+MAX_WIDTH = 16.0
+
+#: Layout units: horizontal slot per leaf, height of a module's arm, gap to a child root.
+SLOT = 1.0
+ARM = 1.0
+PLUG = 0.8
+
+
+def _hex(c: str) -> tuple[int, int, int]:
+    return int(c[1:3], 16), int(c[3:5], 16), int(c[5:7], 16)
+
+
+def resource_colour(R: float) -> str:
+    """The colour of resource ``R`` (0..1, clamped) on the paper's scale, as ``#rrggbb``."""
+    x = min(max(float(R), 0.0), 1.0)
+    for (x0, c0), (x1, c1) in zip(RESOURCE_SCALE, RESOURCE_SCALE[1:]):
+        if x <= x1:
+            f = 0.0 if x1 == x0 else (x - x0) / (x1 - x0)
+            a, b = _hex(c0), _hex(c1)
+            rgb = [round(a[k] + f * (b[k] - a[k])) for k in range(3)]
+            return "#{:02x}{:02x}{:02x}".format(*rgb)
+    return RESOURCE_SCALE[-1][1]
+
+
+def vessel_width(V: float, V_max: float) -> float:
+    """Width of a vessel with value ``V`` when the widest vessel of the snapshot has ``V_max``."""
+    if V_max <= 0.0:
+        return MIN_WIDTH
+    return MIN_WIDTH + (MAX_WIDTH - MIN_WIDTH) * min(max(V / V_max, 0.0), 1.0)
+
+
+def natural_key(name: str) -> list[object]:
+    """Sort key that puts ``RPN2`` before ``RPN10``."""
+    return [int(t) if t.isdigit() else t for t in re.split(r"(\d+)", name)]
+
+
+@dataclass(slots=True)
+class PlantNode:
+    """A node of the drawing: a module's root or one of its leaves.
+
+    Attributes:
+        id: ``RPN2`` for a root, ``RPN2-1`` for a leaf.
+        module: the module id.
+        kind: ``"root"`` or ``"leaf"``.
+        leaf: 1 or 2 for a leaf, 0 for a root.
+        x, z: position in layout units (z grows upward).
+        R: resource at the node (the module's R at its root, R_out at a leaf); None without data.
+        colour: ``#rrggbb`` from :func:`resource_colour` (grey without data).
+        label: text shown next to the node.
+        free: True for a leaf with no child plugged in (a growing tip).
+        share: for a free leaf, its share of the free-leaf resource (0..1).
+        suggested: True for the free leaf with the highest R.
+        stale: the module's telemetry is stale.
+        missing: no record of the module has arrived yet.
+    """
+
+    id: str
+    module: str
+    kind: str
+    leaf: int
+    x: float
+    z: float
+    R: float | None
+    colour: str
+    label: str
+    free: bool = False
+    share: float | None = None
+    suggested: bool = False
+    stale: bool = False
+    missing: bool = False
+
+
+@dataclass(slots=True)
+class PlantEdge:
+    """An arrow of the drawing.
+
+    Attributes:
+        id: unique id, e.g. ``RPN2>RPN2-1`` or ``RPN2-1>RPN3``.
+        source, target: node ids (resource flows from source to target).
+        kind: ``"vessel"`` (root to leaf inside a module) or ``"plug"`` (leaf to child root).
+        V: the vessel value for a vessel edge (None for plugs or without data).
+        width: drawing width (see :func:`vessel_width`; plugs are :data:`MIN_WIDTH`).
+        connected: False when the connectivity file says plugged but the modules report
+            the link as not connected (or one side sent nothing yet).
+        stale: either end belongs to a stale module.
+    """
+
+    id: str
+    source: str
+    target: str
+    kind: str
+    V: float | None
+    width: float
+    connected: bool = True
+    stale: bool = False
+
+
+@dataclass(slots=True)
+class Plant:
+    """The drawing of one snapshot.
+
+    Attributes:
+        time: the snapshot's station time (seconds).
+        nodes, edges: the drawing.
+        ranking: free leaves by resource, most first (``ranking[0]`` is the suggestion).
+        modules: module ids in drawing order.
+    """
+
+    time: float
+    nodes: list[PlantNode] = field(default_factory=list)
+    edges: list[PlantEdge] = field(default_factory=list)
+    ranking: list[LeafRank] = field(default_factory=list)
+    modules: list[str] = field(default_factory=list)
+
+    @property
+    def suggestion(self) -> LeafRank | None:
+        return self.ranking[0] if self.ranking else None
+
+    def node(self, node_id: str) -> PlantNode:
+        for n in self.nodes:
+            if n.id == node_id:
+                return n
+        raise KeyError(node_id)
+
+
+def _module_ids(snapshot: StationSnapshot) -> list[str]:
+    ids = set(snapshot.records) | set(snapshot.status) | set(snapshot.parents)
+    for ports in snapshot.parents.values():
+        for p in ports:
+            try:
+                ids.add(LeafPort.parse(p).module)
+            except ValueError:
+                continue
+    return sorted(ids, key=natural_key)
+
+
+def _parent_ports(snapshot: StationSnapshot, modules: set[str]) -> dict[str, list[LeafPort]]:
+    out: dict[str, list[LeafPort]] = {}
+    for child, ports in snapshot.parents.items():
+        parsed = []
+        for p in ports:
+            try:
+                lp = LeafPort.parse(p)
+            except ValueError:
+                continue
+            if lp.module in modules and lp.module != child:
+                parsed.append(lp)
+        out[child] = parsed
+    return out
+
+
+def layout(modules: list[str], parents: dict[str, list[LeafPort]]) -> dict[str, tuple[float, float]]:
+    """Positions ``(x, z)`` of every root and leaf node, root module at the bottom.
+
+    A layered layout: each module stands on the first of its parent ports; a module's
+    two leaves share the width of what grows on them (one slot for a free leaf), so
+    branches never overlap. Modules with no parent (several roots, or a module whose
+    parent is unknown) stand side by side on the ground.
+
+    Args:
+        modules: module ids in the order to place roots.
+        parents: per module, the leaf ports its root is plugged into (first = carrier).
+
+    Returns:
+        Node id (``RPN1``, ``RPN1-1``, ...) to ``(x, z)``.
+    """
+    kids: dict[tuple[str, int], list[str]] = {}
+    carrier: dict[str, LeafPort] = {}
+    for m in modules:
+        ports = parents.get(m, [])
+        if ports:
+            carrier[m] = ports[0]
+    # drop carriers that would make a cycle (a malformed connectivity file)
+    for m in list(carrier):
+        seen = {m}
+        cur = carrier.get(m)
+        while cur is not None:
+            if cur.module in seen:
+                del carrier[m]
+                break
+            seen.add(cur.module)
+            cur = carrier.get(cur.module)
+    for m in modules:
+        if m in carrier:
+            kids.setdefault((carrier[m].module, carrier[m].leaf), []).append(m)
+
+    width_memo: dict[str, float] = {}
+
+    def width(m: str) -> float:
+        if m not in width_memo:
+            width_memo[m] = sum(leaf_width(m, leaf) for leaf in range(1, LEAVES_PER_MODULE + 1))
+        return width_memo[m]
+
+    def leaf_width(m: str, leaf: int) -> float:
+        return max(SLOT, sum(width(c) for c in kids.get((m, leaf), [])))
+
+    pos: dict[str, tuple[float, float]] = {}
+
+    def place(m: str, left: float, z_root: float) -> None:
+        z_leaf = z_root + ARM
+        leaf_x = []
+        for leaf in range(1, LEAVES_PER_MODULE + 1):
+            span = leaf_width(m, leaf)
+            children = kids.get((m, leaf), [])
+            if children:
+                x0 = left + (span - sum(width(c) for c in children)) / 2
+                for c in children:
+                    place(c, x0, z_leaf + PLUG)
+                    x0 += width(c)
+                x = sum(pos[c][0] for c in children) / len(children)
+            else:
+                x = left + span / 2
+            pos[f"{m}-{leaf}"] = (x, z_leaf)
+            leaf_x.append(x)
+            left += span
+        pos[m] = (sum(leaf_x) / len(leaf_x), z_root)
+
+    left = 0.0
+    for m in modules:
+        if m not in carrier:
+            place(m, left, 0.0)
+            left += width(m) + SLOT / 2
+    return pos
+
+
+def build_plant(snapshot: StationSnapshot) -> Plant:
+    """The drawing of a snapshot: nodes, arrows, colours, widths and the suggestion."""
+    modules = _module_ids(snapshot)
+    mset = set(modules)
+    parents = _parent_ports(snapshot, mset)
+    pos = layout(modules, parents)
+    records = snapshot.records
+
+    free_R: dict[str, float] = {}
+    for m in modules:
+        rec = records.get(m)
+        if rec is not None:
+            free_R.update(rec.free_leaf_R())
+    ranking = rank_free_leaves(free_R) if free_R else []
+    shares = {r.port: r.share for r in ranking}
+    best = ranking[0].port if ranking else None
+
+    V_max = max((v for r in records.values() for v in r.V), default=0.0)
+
+    def is_stale(m: str) -> bool:
+        st: ModuleStatus | None = snapshot.status.get(m)
+        return bool(st and st.stale)
+
+    plant = Plant(time=snapshot.time, ranking=ranking, modules=modules)
+    for m in modules:
+        rec: IterationRecord | None = records.get(m)
+        stale, missing = is_stale(m), rec is None
+        x, z = pos[m]
+        plant.nodes.append(
+            PlantNode(
+                id=m, module=m, kind="root", leaf=0, x=x, z=z,
+                R=None if rec is None else rec.R,
+                colour="#b8b8b8" if rec is None else resource_colour(rec.R),
+                label=m, stale=stale, missing=missing,
+            )
+        )
+        for leaf in range(1, LEAVES_PER_MODULE + 1):
+            nid = f"{m}-{leaf}"
+            R = None if rec is None else rec.R_out[leaf - 1]
+            free = nid in shares
+            label = nid
+            if nid == best:
+                label = f"★ {nid} {100 * shares[nid]:.0f}%"
+            x, z = pos[nid]
+            plant.nodes.append(
+                PlantNode(
+                    id=nid, module=m, kind="leaf", leaf=leaf, x=x, z=z, R=R,
+                    colour="#b8b8b8" if R is None else resource_colour(R),
+                    label=label, free=free, share=shares.get(nid), suggested=nid == best,
+                    stale=stale, missing=missing,
+                )
+            )
+            V = None if rec is None else rec.V[leaf - 1]
+            plant.edges.append(
+                PlantEdge(
+                    id=f"{m}>{nid}", source=m, target=nid, kind="vessel", V=V,
+                    width=MIN_WIDTH if V is None else vessel_width(V, V_max), stale=stale,
+                )
+            )
+    for child in modules:
+        crec = records.get(child)
+        for p in parents.get(child, []):
+            prec = records.get(p.module)
+            connected = (
+                crec is not None
+                and prec is not None
+                and prec.child_connected[p.leaf - 1]
+                and any(crec.parent_connected)
+            )
+            plant.edges.append(
+                PlantEdge(
+                    id=f"{p}>{child}", source=str(p), target=child, kind="plug", V=None,
+                    width=MIN_WIDTH, connected=connected,
+                    stale=is_stale(child) or is_stale(p.module),
+                )
+            )
+    return plant

@@ -1,0 +1,182 @@
+"""A :class:`~vmcbraid.station.view.StationView` that replays recorded messages.
+
+:class:`RecordedStation` plays back the entries of a station CSV, a module CSV or a
+recording (see :mod:`vmcbraid.station.logs`) on its own clock: at replay time ``t`` the
+snapshot holds, per module, the latest entry the station had at or before ``t``. It feeds
+the dashboard in tests and in ``vmcbraid dashboard --replay FILE``.
+"""
+
+from __future__ import annotations
+
+import bisect
+import os
+import threading
+import time
+from collections.abc import Callable, Sequence
+
+from ..model.errors import ConfigError
+from ..telemetry.schema import IterationRecord
+from .logs import LogEntry, read_log
+from .view import ModuleStatus, StationSnapshot
+
+
+class RecordedStation:
+    """Replays recorded entries as if they arrived live.
+
+    Args:
+        entries: recorded entries (any order; sorted by ``station_time``).
+        speed: recorded seconds played per wall-clock second.
+        loop: start over after the last entry (otherwise hold the last state).
+        stale_after: a module is stale when its latest entry is older than this many
+            recorded seconds (on top of the ``stale`` flag a station CSV carries).
+            Default: 3 times the median interval between a module's entries.
+        clock: monotonic wall clock in seconds (injected for tests).
+
+    Attributes:
+        start_time, end_time: station times of the first and last entry (seconds).
+    """
+
+    def __init__(
+        self,
+        entries: Sequence[LogEntry],
+        *,
+        speed: float = 1.0,
+        loop: bool = False,
+        stale_after: float | None = None,
+        clock: Callable[[], float] = time.monotonic,
+    ) -> None:
+        if not entries:
+            raise ValueError("a recorded station needs at least one entry")
+        if speed <= 0:
+            raise ValueError("speed must be > 0")
+        self._entries = sorted(entries, key=lambda e: e.station_time)
+        self._times = [e.station_time for e in self._entries]
+        self._by_module: dict[str, list[int]] = {}
+        for i, e in enumerate(self._entries):
+            self._by_module.setdefault(e.record.module, []).append(i)
+        self.start_time = self._times[0]
+        self.end_time = self._times[-1]
+        self.speed = float(speed)
+        self.loop = loop
+        self.stale_after = self._default_stale_after() if stale_after is None else float(stale_after)
+        self._clock = clock
+        self._lock = threading.Lock()
+        self._anchor_wall = clock()
+        self._anchor_time = self.start_time
+        self._paused = False
+
+    @classmethod
+    def from_file(cls, path: str | os.PathLike[str], **kwargs: object) -> "RecordedStation":
+        """Replay a station CSV, module CSV or recording file (see :func:`read_log`)."""
+        log = read_log(path)
+        return cls(log.entries, **kwargs)  # type: ignore[arg-type]
+
+    @classmethod
+    def from_files(cls, paths: Sequence[str | os.PathLike[str]], **kwargs: object) -> "RecordedStation":
+        """Replay several files together (e.g. one module CSV per module)."""
+        entries: list[LogEntry] = []
+        for p in paths:
+            entries.extend(read_log(p).entries)
+        if not entries:
+            raise ConfigError("nothing to replay", source=", ".join(map(str, paths)))
+        return cls(entries, **kwargs)  # type: ignore[arg-type]
+
+    def _default_stale_after(self) -> float:
+        steps = []
+        for idx in self._by_module.values():
+            steps += [self._times[b] - self._times[a] for a, b in zip(idx, idx[1:]) if self._times[b] > self._times[a]]
+        if not steps:
+            return 10.0
+        steps.sort()
+        return 3.0 * steps[len(steps) // 2]
+
+    # --- the replay clock -------------------------------------------------------------
+    def now(self) -> float:
+        """The replay position: the recorded station time being shown (seconds)."""
+        with self._lock:
+            if self._paused:
+                return self._anchor_time
+            t = self._anchor_time + (self._clock() - self._anchor_wall) * self.speed
+        duration = self.end_time - self.start_time
+        if t > self.end_time and self.loop and duration > 0:
+            t = self.start_time + (t - self.start_time) % duration
+        return min(t, self.end_time) if not self.loop else t
+
+    def seek(self, t: float, *, pause: bool = True) -> None:
+        """Jump to recorded station time ``t``; hold there when ``pause`` (else play on)."""
+        with self._lock:
+            self._anchor_time = float(t)
+            self._anchor_wall = self._clock()
+            self._paused = pause
+
+    def play(self) -> None:
+        """Continue from the current position."""
+        t = self.now()
+        self.seek(t, pause=False)
+
+    # --- StationView ------------------------------------------------------------------
+    def _index_at(self, t: float) -> int:
+        return bisect.bisect_right(self._times, t)
+
+    def snapshot(self) -> StationSnapshot:
+        """Per module the latest entry at or before :meth:`now`."""
+        t = self.now()
+        end = self._index_at(t)
+        snap = StationSnapshot(time=t)
+        for module, idx in self._by_module.items():
+            k = bisect.bisect_left(idx, end) - 1
+            if k < 0:
+                continue
+            entry = self._entries[idx[k]]
+            snap.records[module] = entry.record
+            if entry.parents is not None:
+                snap.parents[module] = list(entry.parents)
+            snap.status[module] = self._status(module, idx[: k + 1], entry, t)
+        return snap
+
+    def _status(self, module: str, upto: list[int], entry: LogEntry, t: float) -> ModuleStatus:
+        too_old = t - entry.station_time > self.stale_after
+        if entry.status is not None:
+            st = entry.status
+            return ModuleStatus(
+                module=module,
+                last_seen=st.last_seen,
+                stale=st.stale or too_old,
+                gaps=st.gaps,
+                restarts=st.restarts,
+                boot_id=st.boot_id or entry.record.boot_id,
+            )
+        # a module CSV or a recording without status: count gaps and restarts ourselves
+        gaps = restarts = 0
+        prev: IterationRecord | None = None
+        for i in upto:
+            r = self._entries[i].record
+            if prev is not None:
+                if r.boot_id != prev.boot_id:
+                    restarts += 1
+                elif r.iteration > prev.iteration + 1:
+                    gaps += r.iteration - prev.iteration - 1
+            prev = r
+        return ModuleStatus(
+            module=module, last_seen=entry.station_time, stale=too_old, gaps=gaps, restarts=restarts,
+            boot_id=entry.record.boot_id,
+        )
+
+    def history(self, module: str, limit: int = 600) -> list[IterationRecord]:
+        """The module's records up to :meth:`now`, oldest first, one per iteration."""
+        end = self._index_at(self.now())
+        idx = self._by_module.get(module, [])
+        k = bisect.bisect_left(idx, end)
+        out: list[IterationRecord] = []
+        seen: set[tuple[str, int]] = set()
+        for i in reversed(idx[:k]):
+            r = self._entries[i].record
+            key = (r.boot_id, r.iteration)
+            if key in seen:
+                continue
+            seen.add(key)
+            out.append(r)
+            if len(out) >= limit:
+                break
+        out.reverse()
+        return out
