@@ -261,6 +261,7 @@ def growth_figure(log: Log, at: Sequence[float] | None = None, title: str | None
                     pos[e.source], pos[e.target], arrowstyle="-", lw=1.0,
                     color="#888888" if e.connected else "#cc0000", ls=":", shrinkA=6, shrinkB=6, zorder=1,
                 )
+            arrow.set_gid(f"{e.kind}:{e.id}")
             ax.add_patch(arrow)
         for nd in plant.nodes:
             colour = "#bbbbbb" if nd.R is None else RESOURCE_CMAP(norm(nd.R))
