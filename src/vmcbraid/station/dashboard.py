@@ -190,9 +190,11 @@ def _timeseries(module: str, records: list[IterationRecord], focus_leaf: int) ->
             row=3, col=1,
         )
         fig.update_xaxes(title_text=f"time (s) since {_clock(t0)}", row=5, col=1)
+        for row in (3, 4, 5):
+            fig.update_yaxes(range=[-0.03, 1.03], row=row, col=1)
     fig.update_layout(
-        height=620, margin={"l": 50, "r": 10, "t": 40, "b": 40}, uirevision=module,
-        title={"text": f"{module}", "x": 0.01}, legend={"orientation": "h", "y": 1.06, "x": 0.3},
+        height=640, margin={"l": 50, "r": 10, "t": 70, "b": 40}, uirevision=module,
+        title={"text": f"{module}", "x": 0.01, "y": 0.985}, legend={"orientation": "h", "y": 1.1, "x": 0.2},
     )
     return fig
 
