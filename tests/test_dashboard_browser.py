@@ -34,6 +34,7 @@ CY_STATE = """() => {
   const cy = document.getElementById('plant')._cyreg.cy;
   const box = cy.container().getBoundingClientRect();
   return {
+    box: {left: box.left, top: box.top, right: box.right, bottom: box.bottom},
     nodes: cy.nodes().map(n => ({id: n.id(), classes: n.classes(), colour: n.style('background-color'),
       border: n.style('border-color'), label: n.data('label'), R: n.data('R'), opacity: Number(n.style('opacity')),
       x: box.left + n.renderedPosition('x'), y: box.top + n.renderedPosition('y')})),
@@ -143,6 +144,8 @@ def test_dashboard_in_chromium(run, station, server, browser):
     nodes2 = {n["id"]: n for n in s2["nodes"]}
     edges2 = {e["id"]: e for e in s2["edges"]}
     assert len(nodes2) == 3 * 5 and len(edges2) == 2 * 5 + 4
+    box = s2["box"]  # the view refits when the structure grows: every node is in sight
+    assert all(box["left"] < n["x"] < box["right"] and box["top"] < n["y"] < box["bottom"] for n in nodes2.values())
     changed = max(nodes1, key=lambda k: abs(nodes2[k]["R"] - nodes1[k]["R"]))
     assert abs(nodes2[changed]["R"] - nodes1[changed]["R"]) > 0.1
     assert nodes2[changed]["colour"] != nodes1[changed]["colour"]

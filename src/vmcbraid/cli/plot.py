@@ -3,8 +3,12 @@
 from __future__ import annotations
 
 import argparse
+from typing import TYPE_CHECKING
 
 from ..model import ConfigError
+
+if TYPE_CHECKING:
+    from ..station.figures import Slot
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -52,7 +56,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     g.set_defaults(handler=run_growth)
 
 
-def _slots(spec: str | None):  # type: ignore[no-untyped-def]
+def _slots(spec: str | None) -> list[Slot]:
     from ..station.figures import load_slots, parse_slots
 
     if not spec:

@@ -300,25 +300,34 @@ def create_app(view: StationView, *, interval_ms: int = 1000, history_limit: int
                 ],
             ),
             dcc.Store(id="selected"),
+            dcc.Store(id="drawn"),
             dcc.Interval(id="tick", interval=interval_ms, n_intervals=0),
         ],
     )
 
     @app.callback(
         Output("plant", "elements"),
+        Output("plant", "layout"),
+        Output("drawn", "data"),
         Output("clock", "children"),
         Output("suggestion", "children"),
         Output("health", "children"),
         Input("tick", "n_intervals"),
+        State("drawn", "data"),
     )
-    def _refresh(_n: int) -> tuple[Any, ...]:
+    def _refresh(_n: int, drawn: Any) -> tuple[Any, ...]:
         snap = view.snapshot()
         plant = build_plant(snap)
         sug = plant.suggestion
         text = f"suggestion: braid the next module onto {sug.port} ({100 * sug.share:.0f}% of the resource)" if sug else "no free leaf"
         stale = sorted(m for m, s in snap.status.items() if s.stale)
         health = f"{len(plant.modules)} modules" + (f" · stale: {', '.join(stale)}" if stale else " · all live")
-        return plant_elements(plant), f"station time {_clock(snap.time)}", text, health
+        # refit the view only when the structure changed, so a user's zoom and pan stay put
+        shape = [[e.source, e.target] for e in plant.edges]
+        layout = dash.no_update
+        if shape != drawn:
+            layout = {"name": "preset", "fit": True, "padding": 40, "animate": False, "structure": len(shape)}
+        return plant_elements(plant), layout, shape, f"station time {_clock(snap.time)}", text, health
 
     @app.callback(Output("selected", "data"), Input("plant", "tapNodeData"), prevent_initial_call=True)
     def _select(data: dict[str, Any] | None) -> Any:

@@ -32,6 +32,7 @@ from typing import Any
 from ..files import atomic_write_text, read_text
 from ..model.errors import ConfigError
 from ..telemetry.schema import RECORD_COLUMNS, IterationRecord, record_to_row, row_to_record
+from .plant import natural_key
 from .view import ModuleStatus
 
 STATION_EXTRA_COLUMNS = ["parents", "last_seen", "stale", "gaps", "restarts"]
@@ -75,8 +76,7 @@ class Log:
 
     @property
     def modules(self) -> list[str]:
-        from .plant import natural_key
-
+        """Module ids in the log, in natural order (RPN2 before RPN10)."""
         return sorted({e.record.module for e in self.entries}, key=natural_key)
 
 
