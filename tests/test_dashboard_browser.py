@@ -166,12 +166,14 @@ def test_dashboard_in_chromium(run, station, server, browser):
     )
     plot = page.evaluate(
         """() => { const g = document.querySelector('#timeseries .js-plotly-plot');
-            return {names: g.data.map(d => d.name), n: g.data[0].x.length,
+            return {names: g.data.map(d => d.name), n: g.data[0].y.filter(y => y !== null).length,
+                    breaks: g.data[0].y.filter(y => y === null).length,
                     titles: g.layout.annotations.map(a => a.text)}; }"""
     )
     assert plot["titles"] == ["S (success)", "V (vessel)", "R (resource)", "λ (light)", "φ (tilt)"]
     assert set(plot["names"]) == {"RPN2-1", "RPN2-2", "RPN2 R"}
     assert plot["n"] == len(station.history("RPN2")) > 50
+    assert plot["breaks"] == 1  # the line breaks where RPN2's telemetry was lost
     status = page.text_content("#status-table")
     for word in ("live", "last seen", "gaps", "restarts", "parent port 1 ← RPN1-1", "RPN2-1: child RPN3"):
         assert word in status, status

@@ -36,7 +36,7 @@ def test_module_figure_panels_and_slots(tmp_path):
     records = module_records(log)
     slots = load_slots(SLOTS)
     assert slots == [Slot("lamp left", 0.0, 140.0), Slot("lamp right", 140.0, 240.0)]
-    fig = module_figure(records, slots)
+    fig = module_figure(records, slots, start_time=log.start_time)
     axes = fig.axes
     assert [ax.get_ylabel() for ax in axes] == ["S (success)", "V (vessel)", "R (resource)", "λ (light)", "φ (tilt)"]
     for ax in axes:
@@ -65,6 +65,14 @@ def test_module_figure_from_station_csv_needs_a_module():
     assert len({(r.boot_id, r.iteration) for r in recs}) == len(recs)  # one point per iteration
     with pytest.raises(ConfigError, match="not in the log"):
         module_records(log, "RPN9")
+    # RPN2, braided on at iteration 15, starts 30 s into the log; its lost telemetry is a break
+    rpn2 = module_records(log, "RPN2")
+    fig = module_figure(rpn2, start_time=log.start_time)
+    line = fig.axes[0].get_lines()[0]
+    xs, ys = line.get_xdata(), line.get_ydata()
+    assert xs[0] == pytest.approx(rpn2[0].time - log.start_time) and xs[0] > 29.0
+    assert sum(1 for y in ys if y != y) == 1  # one NaN: the outage of iterations 90..99
+    assert len(ys) == len(rpn2) + 1
 
 
 def test_growth_figure_one_graph_per_snapshot(tmp_path):
@@ -74,7 +82,7 @@ def test_growth_figure_one_graph_per_snapshot(tmp_path):
     graphs, bar = fig.axes[:-1], fig.axes[-1]
     assert len(graphs) == 3
     assert "R (resource)" in bar.get_ylabel()
-    t0 = min(e.station_time for e in log.entries)
+    t0 = log.start_time
     for ax, T in zip(graphs, at):
         modules = {e.record.module for e in log.entries if e.station_time <= t0 + T}
         title = ax.get_title()

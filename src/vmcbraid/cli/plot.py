@@ -34,7 +34,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     m.add_argument(
         "--slots",
         metavar="SPEC|FILE.toml",
-        help="state slots to shade and label: 'A=0:300,B=300:600' (seconds since the log's start) "
+        help="state slots to shade and label: 'A=0:300,B=300:600' (seconds since the log's first record) "
         "or a TOML file (format vmcbraid.slots, [[slot]] name, start, end)",
     )
     m.add_argument("--title", help="figure title")
@@ -50,7 +50,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     g.add_argument(
         "--at",
         metavar="T1,T2,...",
-        help="snapshot times in seconds since the log's first row (default: 4 spread over the log)",
+        help="snapshot times in seconds since the log's first record (default: 4 spread over the log)",
     )
     g.add_argument("--title", help="figure title")
     g.set_defaults(handler=run_growth)
@@ -72,7 +72,7 @@ def run_module(args: argparse.Namespace) -> int:
 
     log = read_log(args.log)
     records = module_records(log, args.module)
-    fig = module_figure(records, _slots(args.slots), title=args.title)
+    fig = module_figure(records, _slots(args.slots), title=args.title, start_time=log.start_time)
     out = save_figure(fig, args.output)
     print(f"wrote {out}: {records[0].module}, {len(records)} iterations from {args.log}")
     return 0

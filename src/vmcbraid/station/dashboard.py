@@ -32,6 +32,7 @@ from plotly.subplots import make_subplots
 from werkzeug.serving import BaseWSGIServer, WSGIRequestHandler, make_server
 
 from ..telemetry.schema import IterationRecord
+from .logs import with_breaks
 from .plant import MAX_WIDTH, RESOURCE_SCALE, Plant, build_plant
 from .view import StationSnapshot, StationView
 
@@ -166,17 +167,17 @@ def _timeseries(module: str, records: list[IterationRecord], focus_leaf: int) ->
     )
     if records:
         t0 = records[0].time
-        t = [r.time - t0 for r in records]
+        t, rows = with_breaks([r.time - t0 for r in records], records)
         colours = ("#1f77b4", "#d62728")
         for i in range(2):
             port = f"{module}-{i + 1}"
             width = 3 if focus_leaf == i + 1 else 1.6
             series = (
-                [r.S[i] for r in records],
-                [r.V[i] for r in records],
-                [r.R_out[i] for r in records],
-                [r.light[i] for r in records],
-                [r.tilt[i] for r in records],
+                [None if r is None else r.S[i] for r in rows],
+                [None if r is None else r.V[i] for r in rows],
+                [None if r is None else r.R_out[i] for r in rows],
+                [None if r is None else r.light[i] for r in rows],
+                [None if r is None else r.tilt[i] for r in rows],
             )
             for row, ys in enumerate(series, 1):
                 fig.add_trace(
@@ -185,7 +186,7 @@ def _timeseries(module: str, records: list[IterationRecord], focus_leaf: int) ->
                     row=row, col=1,
                 )
         fig.add_trace(
-            go.Scatter(x=t, y=[r.R for r in records], mode="lines", name=f"{module} R",
+            go.Scatter(x=t, y=[None if r is None else r.R for r in rows], mode="lines", name=f"{module} R",
                        line={"color": "#555", "dash": "dash", "width": 1.2}),
             row=3, col=1,
         )

@@ -7,7 +7,8 @@
 
 Figures are built on :class:`matplotlib.figure.Figure` directly (the Agg family of
 canvases; no display, no global pyplot state) and saved as PNG, SVG or PDF by
-:func:`save_figure`. Times on the axes are seconds since the log's first entry.
+:func:`save_figure`. Times (axes, slots, snapshot times) are seconds since the log's
+first record (:attr:`~vmcbraid.station.logs.Log.start_time`).
 """
 
 from __future__ import annotations
@@ -28,7 +29,7 @@ from ..files import read_text
 from ..model.errors import ConfigError
 from ..model.tomldoc import check_format, line_of, parse_toml, require_number
 from ..telemetry.schema import IterationRecord
-from .logs import Log
+from .logs import Log, with_breaks
 from .plant import RESOURCE_SCALE, build_plant
 from .replay import RecordedStation
 
@@ -150,36 +151,41 @@ def module_figure(
     records: Sequence[IterationRecord],
     slots: Sequence[Slot] = (),
     title: str | None = None,
+    start_time: float | None = None,
 ) -> Figure:
     """The single-module figure: S, V, R, light and tilt of both leaves over time.
 
     Args:
         records: one module's records, oldest first.
-        slots: state slots to shade and label (seconds since the first record).
-        title: figure title (default: the module id and the start time).
+        slots: state slots to shade and label (seconds since ``start_time``).
+        title: figure title (default: the module id).
+        start_time: time 0 of the axis (seconds since the epoch); default the first record's
+            time. Pass :attr:`Log.start_time` so slots and times count from the log's start.
 
     Returns:
-        A figure with five stacked axes sharing the time axis (seconds since the first record).
+        A figure with five stacked axes sharing the time axis; a line breaks where records
+        are missing (e.g. telemetry lost) rather than bridging the gap.
     """
     if not records:
         raise ConfigError("no records to plot")
     module = records[0].module
-    t0 = records[0].time
-    t = [r.time - t0 for r in records]
+    t0 = records[0].time if start_time is None else start_time
+    t, rows = with_breaks([r.time - t0 for r in records], records)
+    nan = float("nan")
     fig = Figure(figsize=(8.0, 9.0), layout="constrained")
     axes = fig.subplots(len(PANELS), 1, sharex=True)
     for ax, (key, label) in zip(axes, PANELS):
         for i in range(2):
             port = f"{module}-{i + 1}"
             if key == "R":
-                ys = [r.R_out[i] for r in records]
+                ys = [nan if r is None else r.R_out[i] for r in rows]
                 name = f"R at leaf {i + 1} ({port})"
             else:
-                ys = [getattr(r, key)[i] for r in records]
+                ys = [nan if r is None else getattr(r, key)[i] for r in rows]
                 name = f"leaf {i + 1} ({port})"
             ax.plot(t, ys, color=LEAF_COLOURS[i], lw=1.4, label=name)
         if key == "R":
-            ax.plot(t, [r.R for r in records], color="#555555", lw=1.0, ls="--", label=f"{module} R")
+            ax.plot(t, [nan if r is None else r.R for r in rows], color="#555555", lw=1.0, ls="--", label=f"{module} R")
         ax.set_ylabel(label)
         ax.grid(True, alpha=0.3)
         ax.legend(loc="best", fontsize=7, ncols=3, frameon=False)
@@ -199,12 +205,13 @@ def module_figure(
 
 
 def snapshot_times(log: Log, count: int = 4) -> list[float]:
-    """``count`` snapshot times spread over the log, seconds since its first entry."""
+    """``count`` station snapshot times spread over the log, seconds since :attr:`Log.start_time`."""
     times = sorted({e.station_time for e in log.entries})
+    t0 = log.start_time
     if count <= 1 or len(times) == 1:
-        return [times[-1] - times[0]]
+        return [times[-1] - t0]
     picks = [times[round(k * (len(times) - 1) / (count - 1))] for k in range(count)]
-    return sorted({p - times[0] for p in picks})
+    return sorted({p - t0 for p in picks})
 
 
 def growth_figure(log: Log, at: Sequence[float] | None = None, title: str | None = None) -> Figure:
@@ -212,7 +219,7 @@ def growth_figure(log: Log, at: Sequence[float] | None = None, title: str | None
 
     Args:
         log: a station log (or recording) — it knows which leaf each module is plugged into.
-        at: snapshot times in seconds since the log's first entry (default: 4 spread over it).
+        at: snapshot times in seconds since the log's first record (default: 4 spread over it).
         title: figure title.
 
     Returns:
@@ -229,12 +236,14 @@ def growth_figure(log: Log, at: Sequence[float] | None = None, title: str | None
             source=log.path,
         )
     station = RecordedStation(log.entries)
-    start, end = station.start_time, station.end_time
+    start = log.start_time
+    first, last = station.start_time - start, station.end_time - start
     times = list(at) if at else snapshot_times(log)
     for T in times:
-        if not 0.0 <= T <= end - start + 1e-9:
+        if not first - 1e-9 <= T <= last + 1e-9:
             raise ConfigError(
-                f"snapshot time {T:g} s is outside the log (0 to {end - start:g} s since {_utc(start)})",
+                f"snapshot time {T:g} s is outside the log: its station rows span {first:g} to {last:g} s "
+                f"since its first record ({_utc(start)})",
                 source=log.path,
             )
     plants = []

@@ -24,9 +24,8 @@ import io
 import json
 import math
 import os
-from collections.abc import Iterable
+from collections.abc import Iterable, Sequence
 from dataclasses import asdict, dataclass
-from pathlib import Path
 from typing import Any
 
 from ..files import atomic_write_text, read_text
@@ -73,6 +72,11 @@ class Log:
     path: str
     kind: str
     entries: list[LogEntry]
+
+    @property
+    def start_time(self) -> float:
+        """Time of the earliest record in the log (seconds): time 0 of the figures' axes."""
+        return min(e.record.time for e in self.entries)
 
     @property
     def modules(self) -> list[str]:
@@ -238,6 +242,32 @@ def _read_recording(text: str, source: str) -> Log:
     return Log(source, "recording", entries)
 
 
+def with_breaks(t: list[float], records: Sequence[IterationRecord]) -> tuple[list[float], list[IterationRecord | None]]:
+    """Insert a break (None) where records are missing, so plotted lines do not bridge a gap.
+
+    Args:
+        t: times of the records (seconds), ascending.
+        records: the records.
+
+    Returns:
+        Times and records with a ``None`` record half-way into every gap longer than 2.5
+        times the median interval.
+    """
+    steps = sorted(b - a for a, b in zip(t, t[1:]) if b > a)
+    if not steps:
+        return t, list(records)
+    limit = 2.5 * steps[len(steps) // 2]
+    out_t: list[float] = []
+    out_r: list[IterationRecord | None] = []
+    for i, (ti, r) in enumerate(zip(t, records)):
+        if i and ti - t[i - 1] > limit:
+            out_t.append((ti + t[i - 1]) / 2)
+            out_r.append(None)
+        out_t.append(ti)
+        out_r.append(r)
+    return out_t, out_r
+
+
 # --- writing (examples, tests, and the station's own format) ------------------------------
 
 
@@ -286,6 +316,3 @@ def write_recording(path: str | os.PathLike[str], entries: Iterable[LogEntry]) -
         lines.append(json.dumps(doc))
     atomic_write_text(path, "\n".join(lines) + "\n")
 
-
-def ensure_folder(path: str | os.PathLike[str]) -> None:
-    Path(path).parent.mkdir(parents=True, exist_ok=True)
