@@ -12,9 +12,10 @@ from collections.abc import Sequence
 
 from .. import __version__
 from ..model import ConfigError
+from . import node as _node
 from . import solve as _solve
 
-_COMMANDS = [_solve]
+_COMMANDS = [_solve, _node]
 
 
 def build_parser() -> argparse.ArgumentParser:

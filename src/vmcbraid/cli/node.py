@@ -1,0 +1,223 @@
+"""``vmcbraid node``: run a module's VMC loop on its Pi (or on mock hardware), calibrate light."""
+
+from __future__ import annotations
+
+import argparse
+import signal
+import sys
+import threading
+import time
+from typing import Any
+
+from ..files import atomic_write_text, read_text
+from ..model import ConfigError, RunConstants
+from ..model.tomldoc import parse_toml
+from ..telemetry.publisher import NullPublisher, Publisher
+
+DEFAULT_L_MAX = 16
+DEFAULT_WAIT_MIN = 1.0
+DEFAULT_WAIT_MAX = 3.0
+
+
+def make_publisher(station: str | None, module: str | None = None) -> Publisher:
+    """The publisher a node hands its records to.
+
+    Args:
+        station: the station's ZeroMQ endpoint from ``--station`` (None: no station).
+        module: the module id, if known.
+
+    Returns:
+        :class:`NullPublisher` for now; the telemetry part wires its ZeroMQ publisher here.
+    """
+    return NullPublisher()
+
+
+def register(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser("node", help="run a module's VMC loop on its Raspberry Pi (or mock hardware); calibrate its light sensors")
+    nsub = p.add_subparsers(dest="node_command", metavar="NODE_COMMAND")
+    p.set_defaults(handler=lambda args: (p.print_help(), 2)[1])
+
+    r = nsub.add_parser(
+        "run",
+        help="run the VMC loop of this module",
+        description=(
+            "Run the VMC loop of one module: read R from the parents and S from the children over the PWM "
+            "links, update the vessels, send R and S on, read the sensors, append a CSV row, write the state "
+            "file, publish the record, wait a random time, repeat. Resumes from the state file. SIGTERM or "
+            "Ctrl-C stops after the current iteration."
+        ),
+    )
+    r.add_argument("--genome", required=True, metavar="G.toml", help="genome file (format vmcbraid.genome); never written")
+    r.add_argument("--state", required=True, metavar="S.json", help="state file (created if missing; resumed if present)")
+    r.add_argument("--wiring", metavar="W.toml", help="wiring file (default: the shipped RN board wiring)")
+    r.add_argument("--log", required=True, metavar="DIR", help="folder of the CSV log (DIR/<module>.csv)")
+    r.add_argument("--mock", action="store_true", help="simulated hardware: gpiozero MockFactory, fake MCP3008 and LIS3DH")
+    r.add_argument("--module", metavar="ID", help="module id (default: from the state file, else the host name)")
+    r.add_argument("--iterations", type=int, metavar="N", help="stop after N iterations (default: run until stopped)")
+    r.add_argument("--station", metavar="ENDPOINT", help="ZeroMQ endpoint of the station, e.g. tcp://station:5556")
+    r.add_argument("--experiment", metavar="E.toml", help="read run constants from the [constants] table of this file")
+    r.add_argument("--R0", type=float, help="resource generated with no parent connected (default 1)")
+    g = r.add_mutually_exclusive_group()
+    g.add_argument("--l-max", type=int, help=f"most leaves the structure may grow to; sigma = 1/l_max (default {DEFAULT_L_MAX})")
+    g.add_argument("--sigma", type=float, help="success scale at a growing tip (instead of --l-max)")
+    r.add_argument("--V0", type=float, help="initial vessels of a fresh state (default 1)")
+    r.add_argument("--wait-min", type=float, help=f"shortest random wait between iterations, seconds (default {DEFAULT_WAIT_MIN})")
+    r.add_argument("--wait-max", type=float, help=f"longest random wait between iterations, seconds (default {DEFAULT_WAIT_MAX})")
+    r.add_argument("--decoder", choices=("edge", "paper"), help="use this link decoder on every port (default: as in the wiring file)")
+    r.add_argument("--seed", type=int, help="seed of the random waits")
+    r.add_argument("--accept-genome", action="store_true", help="continue a state grown with another genome (logged)")
+    r.add_argument("--quiet", action="store_true", help="print nothing per iteration")
+    r.set_defaults(handler=run)
+
+    c = nsub.add_parser(
+        "calibrate",
+        help="record dark or bright readings of the light sensors into the wiring file",
+        description=(
+            "Cover the photoresistors (--dark) or light them fully (--bright), then run this: it averages "
+            "--samples readings of every sensor of the chosen leaves and writes them as 'dark' or 'bright' into "
+            "the [[leaf]] tables of the wiring file, keeping its comments."
+        ),
+    )
+    c.add_argument("--wiring", required=True, metavar="W.toml", help="wiring file to read and update")
+    which = c.add_mutually_exclusive_group(required=True)
+    which.add_argument("--dark", action="store_true", help="record the readings as 'dark'")
+    which.add_argument("--bright", action="store_true", help="record the readings as 'bright'")
+    c.add_argument("--leaf", type=int, choices=(1, 2), action="append", help="leaf to calibrate (repeatable; default both)")
+    c.add_argument("--samples", type=int, default=20, help="readings averaged per sensor (default 20)")
+    c.add_argument("--mock", action="store_true", help="simulated hardware (for trying it out)")
+    c.add_argument("--dry-run", action="store_true", help="print the readings, do not write the file")
+    c.set_defaults(handler=calibrate)
+
+
+def constants_from_args(args: argparse.Namespace) -> RunConstants:
+    """Run constants from ``--experiment`` and the single options (options win)."""
+    table: dict[str, Any] = {}
+    source = "command line"
+    if args.experiment:
+        text = read_text(args.experiment)
+        doc = parse_toml(text, args.experiment)
+        t = doc.get("constants", {})
+        if not isinstance(t, dict):
+            raise ConfigError("expected a [constants] table", source=args.experiment, key="constants")
+        table.update(t)
+        source = args.experiment
+    for opt, key in (("R0", "R0"), ("V0", "V0"), ("wait_min", "wait_min"), ("wait_max", "wait_max")):
+        v = getattr(args, opt)
+        if v is not None:
+            table[key] = v
+    if args.l_max is not None:
+        table.pop("sigma", None)
+        table["l_max"] = args.l_max
+    if args.sigma is not None:
+        table.pop("l_max", None)
+        table["sigma"] = args.sigma
+    if "l_max" not in table and "sigma" not in table:
+        table["l_max"] = DEFAULT_L_MAX
+    table.setdefault("wait_min", DEFAULT_WAIT_MIN)
+    table.setdefault("wait_max", max(DEFAULT_WAIT_MAX, table["wait_min"]))
+    return RunConstants.from_mapping(table, source=source)
+
+
+def run(args: argparse.Namespace) -> int:
+    from ..node.app import default_module_id, open_node
+
+    if args.iterations is not None and args.iterations < 1:
+        raise ConfigError(f"expected an integer >= 1, found {args.iterations}", key="--iterations")
+    constants = constants_from_args(args)
+    module = args.module or default_module_id(args.state)
+    publisher = make_publisher(args.station, module)
+    setup = open_node(
+        args.genome,
+        args.state,
+        args.wiring,
+        args.log,
+        constants,
+        module=module,
+        mock=args.mock,
+        publisher=publisher,
+        seed=args.seed,
+        accept_genome=args.accept_genome,
+        decoder=args.decoder,
+    )
+    node = setup.node
+    stop = threading.Event()
+
+    def on_signal(signum: int, frame: Any) -> None:
+        stop.set()
+
+    old = signal.signal(signal.SIGTERM, on_signal)
+    print(
+        f"vmcbraid node {node.module}: boot {node.boot_count} ({node.boot_id}), resuming after iteration {node.iteration}, "
+        f"genome {node.checksum}, log {node.log.path if node.log else '-'}, {'mock hardware' if args.mock else 'hardware'}",
+        flush=True,
+    )
+    try:
+        if args.quiet:
+            node.run(stop, iterations=args.iterations)
+        else:
+            done = 0
+            while not stop.is_set():
+                rec = node.iterate()
+                done += 1
+                leaves = " ".join(f"R{i + 1}={rec.R_out[i]:.3f}" for i in range(2))
+                ev = f"  [{'; '.join(rec.events)}]" if rec.events else ""
+                print(f"{rec.module} #{rec.iteration} R={rec.R:.3f} {leaves} S_m={rec.S_m:.4f}{ev}", flush=True)
+                if args.iterations is not None and done >= args.iterations:
+                    break
+                stop.wait(node.next_wait())
+    except KeyboardInterrupt:
+        pass
+    finally:
+        signal.signal(signal.SIGTERM, old)
+        setup.close()
+    print(f"vmcbraid node {node.module}: stopped after iteration {node.iteration}", flush=True)
+    return 0
+
+
+def calibrate(args: argparse.Namespace) -> int:
+    from ..hardware.board import open_board
+    from ..hardware.wiring import parse_wiring, set_leaf_values
+
+    text = read_text(args.wiring)
+    wiring = parse_wiring(text, args.wiring)
+    if args.samples < 1:
+        raise ConfigError(f"expected an integer >= 1, found {args.samples}", key="--samples")
+    leaves = sorted(set(args.leaf or [1, 2]))
+    key = "dark" if args.dark else "bright"
+    mock = None
+    if args.mock:
+        from ..hardware.mock import MockEnvironment, open_mock_board
+
+        level = 0.03 if args.dark else 0.93
+        mock = open_mock_board(wiring, MockEnvironment(light=[[level] * 4, [level + 0.01] * 4], noise=0.005))
+        board = mock.board
+    else:
+        board = open_board(wiring)
+    try:
+        values: dict[int, list[float]] = {}
+        for leaf in leaves:
+            sensor = board.light[leaf - 1]
+            sums = [0.0] * 4
+            for _ in range(args.samples):
+                raw = sensor.read_raw()  # type: ignore[attr-defined]
+                sums = [s + r for s, r in zip(sums, raw)]
+                time.sleep(0.01)
+            values[leaf] = [s / args.samples for s in sums]
+            print(f"leaf {leaf} {key}: " + "  ".join(f"{v:.4f}" for v in values[leaf]))
+    finally:
+        if mock is not None:
+            mock.close()
+        else:
+            board.close()
+    for leaf, vals in values.items():
+        text = set_leaf_values(text, leaf - 1, key, vals, source=args.wiring)
+    if args.dry_run:
+        print("dry run: wiring file not written")
+        return 0
+    atomic_write_text(args.wiring, text)
+    print(f"wrote {key} of leaf {', '.join(map(str, leaves))} into {args.wiring}")
+    return 0
+
+
+if __name__ == "__main__":  # pragma: no cover
+    sys.exit(2)

@@ -1,0 +1,22 @@
+"""The module runtime: ports (Neighbour / Parent / Child), the loop, state file, CSV log."""
+
+from .clock import Clock, SystemClock
+from .csvlog import COLUMNS, EXTRA_COLUMNS, CsvLog
+from .ports import Child, Neighbour, Parent
+from .runtime import GenomeChanged, Node
+from .state import NodeState, StateStore
+
+__all__ = [
+    "COLUMNS",
+    "EXTRA_COLUMNS",
+    "Child",
+    "Clock",
+    "CsvLog",
+    "GenomeChanged",
+    "Neighbour",
+    "Node",
+    "NodeState",
+    "Parent",
+    "StateStore",
+    "SystemClock",
+]
