@@ -1,0 +1,180 @@
+"""PWM links over gpiozero's MockFactory: time-based waveforms from the transmitter pin,
+both decoders, plug and unplug."""
+
+from __future__ import annotations
+
+import time
+
+import pytest
+
+from vmcbraid.hardware.links import EdgeReceiver, PaperReceiver, PwmLink, PwmTransmitter, duty_to_value, value_to_duty
+from vmcbraid.hardware.mock import IDEAL, BraidMockFactory, JitterModel, MockWire, WirePin
+from vmcbraid.node.ports import Parent
+
+pytestmark = pytest.mark.timeout(60)
+
+
+def test_duty_mapping_is_paper_encoding_and_clamped():
+    assert value_to_duty(0.0) == pytest.approx(0.2)
+    assert value_to_duty(1.0) == pytest.approx(1.0)
+    assert value_to_duty(0.5) == pytest.approx(0.6)
+    assert value_to_duty(-3) == pytest.approx(0.2)
+    assert value_to_duty(7) == pytest.approx(1.0)
+    assert value_to_duty(float("nan")) == pytest.approx(0.2)
+    for v in (0.0, 0.1, 0.37, 0.99, 1.0):
+        assert duty_to_value(value_to_duty(v)) == pytest.approx(v)
+    assert duty_to_value(0.05) == 0.0 and duty_to_value(1.2) == 1.0
+
+
+class Rig:
+    """A transmitter on one mock board and receivers on another, joined by mock wires."""
+
+    def __init__(self):
+        self.fa, self.fb = BraidMockFactory(), BraidMockFactory()
+        self.tx = PwmTransmitter(17, pin_factory=self.fa)
+        self.parts = [self.tx]
+        self.wires = []
+
+    def receiver(self, kind, pin, **kw):
+        self.fb.pin(pin, pin_class=WirePin)
+        rx = (EdgeReceiver if kind == "edge" else PaperReceiver)(pin, pin_factory=self.fb, **kw)
+        self.parts.append(rx)
+        return rx
+
+    def plug(self, pin, jitter=JitterModel(), seed=0):
+        w = MockWire(self.tx.device.pin, self.fb.pin(pin), jitter=jitter, seed=seed)
+        self.wires.append(w)
+        return w
+
+    def close(self):
+        for w in self.wires:
+            w.unplug()
+        for p in self.parts:
+            p.close()
+
+
+@pytest.fixture
+def rig():
+    r = Rig()
+    yield r
+    r.close()
+
+
+def test_transmitter_drives_pwm_pin_at_100hz(rig):
+    pin = rig.tx.device.pin
+    assert pin.frequency == 100
+    rig.tx.send(0.5)
+    assert pin.state == pytest.approx(0.6)
+    rig.tx.send(2.0)
+    assert pin.state == pytest.approx(1.0)
+
+
+def test_wire_level_follows_duty_in_time(rig):
+    rig.receiver("edge", 27)
+    rig.plug(27, jitter=IDEAL)
+    rig.tx.send(0.5)  # duty 0.6
+    pin = rig.fb.pin(27)
+    time.sleep(0.05)
+    t0 = time.monotonic()
+    highs = n = 0
+    while time.monotonic() - t0 < 0.2:
+        highs += bool(pin.state)
+        n += 1
+    assert n > 100
+    assert highs / n == pytest.approx(0.6, abs=0.05)
+
+
+def wait_value(rx, target, tol, timeout):
+    end = time.monotonic() + timeout
+    v = rx.receive()
+    while time.monotonic() < end:
+        v = rx.receive()
+        if v is not None and abs(v - target) <= tol:
+            return v
+        time.sleep(0.01)
+    return v
+
+
+@pytest.mark.parametrize("value", [0.0, 0.25, 0.5, 0.9, 1.0])
+def test_edge_decoder_round_trip(rig, value):
+    rx = rig.receiver("edge", 27)
+    rig.plug(27)
+    rig.tx.send(value)
+    time.sleep(0.25)
+    got = [rx.receive() for _ in range(3)]
+    for g in got:
+        assert g is not None
+        assert g == pytest.approx(value, abs=0.01)
+
+
+def test_edge_decoder_rejects_late_edges(rig):
+    heavy = JitterModel(edge_sd=20e-6, late_probability=0.1, late_max=3e-3)
+    rx = rig.receiver("edge", 27)
+    plain = rig.receiver("edge", 22, period_tolerance=1.0, min_spread=1.0)  # no rejection
+    rig.plug(27, jitter=heavy, seed=3)
+    rig.plug(22, jitter=heavy, seed=3)  # the same edges
+    rig.tx.send(0.4)
+    time.sleep(0.3)
+    errors, plain_errors = [], []
+    for _ in range(10):
+        errors.append(abs(rx.receive() - 0.4))
+        plain_errors.append(abs(plain.receive() - 0.4))
+        time.sleep(0.03)
+    assert max(errors) < 0.01
+    assert sum(plain_errors) > 2 * sum(errors)
+
+
+def test_paper_decoder_round_trip(rig):
+    rx = rig.receiver("paper", 22, queue_len=3000)
+    rig.plug(22)
+    q = rx.device._queue
+    for value in (0.1, 0.7):
+        rig.tx.send(value)
+        time.sleep(0.02)
+        q.queue.clear()
+        end = time.monotonic() + 30
+        while len(q.queue) < q.queue.maxlen and time.monotonic() < end:
+            time.sleep(0.02)
+        assert rx.receive() == pytest.approx(value, abs=0.03)
+
+
+@pytest.mark.parametrize("kind", ["edge", "paper"])
+def test_plug_and_unplug_are_detected(rig, kind):
+    pin = 27 if kind == "edge" else 22
+    kw = {} if kind == "edge" else {"queue_len": 500}
+    rx = rig.receiver(kind, pin, **kw)
+    rig.tx.send(0.0)  # the lowest value still shows a connection
+    time.sleep(0.1)
+    assert rx.receive() is None
+    wire = rig.plug(pin)
+    assert wait_value(rx, 0.0, 0.03, 10) == pytest.approx(0.0, abs=0.03)
+    wire.unplug()
+    rig.wires.remove(wire)
+    end = time.monotonic() + 10
+    while rx.receive() is not None and time.monotonic() < end:
+        time.sleep(0.01)
+    assert rx.receive() is None
+
+
+def test_port_logs_plug_and_unplug_events():
+    fa, fb = BraidMockFactory(), BraidMockFactory()
+    fb.pin(27, pin_class=WirePin)
+    fa.pin(6, pin_class=WirePin)
+    here = PwmLink(PwmTransmitter(17, pin_factory=fb), EdgeReceiver(27, pin_factory=fb))
+    there = PwmLink(PwmTransmitter(5, pin_factory=fa), EdgeReceiver(6, pin_factory=fa))
+    port = Parent(here, 1)
+    try:
+        events: list[str] = []
+        assert port.receive_R(events) is None and events == []
+        wire = MockWire(there.tx.device.pin, fb.pin(27))
+        there.send(0.8)
+        time.sleep(0.25)
+        assert port.receive_R(events) == pytest.approx(0.8, abs=0.01)
+        assert events == ["plug parent 1"]
+        wire.unplug()
+        time.sleep(0.1)
+        assert port.receive_R(events) is None
+        assert events == ["plug parent 1", "unplug parent 1"]
+    finally:
+        here.close()
+        there.close()

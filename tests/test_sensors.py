@@ -1,0 +1,153 @@
+"""Light (MCP3008 over mock SPI), tilt (LIS3DH at register level), LED."""
+
+from __future__ import annotations
+
+import time
+
+import pytest
+from gpiozero import MCP3008
+
+from vmcbraid.hardware.interfaces import SensorError
+from vmcbraid.hardware.led import BlinkLed, blink_rate
+from vmcbraid.hardware.light import Mcp3008Light
+from vmcbraid.hardware.mock import BraidMockFactory, FakeI2CBus, FakeLIS3DH, FakeMCP3008, MockEnvironment, accel_for_tilt
+from vmcbraid.hardware.tilt import Lis3dhTilt, tilt_from_accel
+
+pytestmark = pytest.mark.timeout(60)
+
+
+@pytest.fixture
+def spi():
+    from gpiozero import Device
+
+    f = BraidMockFactory()
+    if Device.pin_factory is None:  # gpiozero's software SPI bus wants a default factory
+        Device.pin_factory = BraidMockFactory()
+    levels = [0.0, 0.1, 0.25, 0.5, 0.75, 0.9, 1.0, 0.333]
+    adc = FakeMCP3008(levels, pin_factory=f)
+    yield f, adc, levels
+    adc.close()
+
+
+def test_fake_mcp3008_answers_gpiozero_on_every_channel(spi):
+    f, adc, levels = spi
+    for ch, level in enumerate(levels):
+        dev = MCP3008(channel=ch, pin_factory=f)
+        try:
+            assert dev.raw_value == round(level * 1023)
+            assert dev.value == pytest.approx(level, abs=1 / 1023)
+        finally:
+            dev.close()
+    assert adc.conversions >= len(levels)
+
+
+def test_light_is_calibrated_mean(spi):
+    f, adc, _ = spi
+    adc.channels = [0.2, 0.6, 0.4, 0.4, 0, 0, 0, 0]
+    light = Mcp3008Light(1, [0, 1, 2, 3], dark=[0.2, 0.2, 0.2, 0.2], bright=[0.6, 0.6, 0.6, 0.6], samples=1, pin_factory=f)
+    try:
+        r = light.read()
+        assert r.raw == pytest.approx((0.2, 0.6, 0.4, 0.4), abs=1e-3)
+        assert r.calibrated == pytest.approx((0.0, 1.0, 0.5, 0.5), abs=5e-3)
+        assert r.light == pytest.approx(0.5, abs=5e-3)
+        # slightly outside the calibration: clamped
+        adc.channels = [0.19, 0.65, 0.4, 0.4, 0, 0, 0, 0]
+        assert light.read().calibrated[:2] == pytest.approx((0.0, 1.0))
+        # far outside: a fault naming the sensor and channel
+        adc.channels = [0.2, 0.2, 1.0, 0.4, 0, 0, 0, 0]
+        with pytest.raises(SensorError, match=r"leaf 1 sensor 3 \(channel 2\).*out of range"):
+            light.read()
+    finally:
+        light.close()
+
+
+@pytest.mark.parametrize("theta, phi", [(0, 1.0), (30, 1 - 30 / 180), (90, 0.5), (135, 0.25), (180, 0.0)])
+@pytest.mark.parametrize("range_g", [2, 8])
+def test_lis3dh_tilt(theta, phi, range_g):
+    axis = (0.0, 1.0, 0.0)
+    dev = FakeLIS3DH(lambda: accel_for_tilt(theta, axis))
+    bus = FakeI2CBus(1, {0x19: dev})
+    t = Lis3dhTilt(2, bus, 1, 0x19, axis=axis, samples=3, range_g=range_g, rate_hz=50)
+    r = t.read()
+    assert r.tilt == pytest.approx(phi, abs=0.01)
+    assert sum(c * c for c in r.accel) == pytest.approx(1.0, abs=0.03)
+    # configured: 50 Hz, XYZ on; BDU, range, high resolution
+    fs = {2: 0, 8: 2}[range_g]
+    assert (0x20, 0x47) in dev.writes
+    assert (0x23, 0x80 | fs << 4 | 0x08) in dev.writes
+
+
+def test_lis3dh_absent_or_wrong_chip_is_a_clear_error():
+    bus = FakeI2CBus(1, {})
+    with pytest.raises(SensorError, match=r"I2C bus 1 address 0x18: leaf 1: no LIS3DH answered"):
+        Lis3dhTilt(1, bus, 1, 0x18)
+    other = FakeLIS3DH(lambda: (0, 0, 1), who_am_i=0x32)
+    bus.devices[0x18] = other
+    with pytest.raises(SensorError, match=r"WHO_AM_I = 0x32, expected 0x33"):
+        Lis3dhTilt(1, bus, 1, 0x18)
+
+
+def test_lis3dh_missing_at_start_comes_back():
+    bus = FakeI2CBus(1, {})
+    t = Lis3dhTilt(1, bus, 1, 0x18, strict=False)
+    assert "no LIS3DH answered" in t.problem
+    with pytest.raises(SensorError):
+        t.read()
+    bus.devices[0x18] = FakeLIS3DH(lambda: accel_for_tilt(90))
+    assert t.read().tilt == pytest.approx(0.5, abs=0.01)
+    del bus.devices[0x18]
+    with pytest.raises(SensorError, match="no LIS3DH answered"):
+        t.read()
+
+
+def test_lis3dh_reading_out_of_range():
+    g = [0.0, 0.0, 1.0]
+    bus = FakeI2CBus(1, {0x18: FakeLIS3DH(lambda: g)})
+    t = Lis3dhTilt(1, bus, 1, 0x18, range_g=4)
+    assert t.read().tilt == pytest.approx(1.0)
+    g[2] = 2.5  # shaken, or a broken sensor
+    with pytest.raises(SensorError, match=r"2\.50 g is out of range"):
+        t.read()
+
+
+def test_tilt_from_accel():
+    assert tilt_from_accel((0, 0, 1), (0, 0, 1)) == pytest.approx(1.0)
+    assert tilt_from_accel((1, 0, 0), (0, 0, 1)) == pytest.approx(0.5)
+    assert tilt_from_accel((0, 0, -2), (0, 0, 1)) == pytest.approx(0.0)
+
+
+def test_blink_rate_rises_with_resource():
+    rates = [blink_rate(r) for r in (0.0, 0.01, 0.0625, 0.25, 0.5, 1.0)]
+    assert rates == sorted(rates) and len(set(rates)) == len(rates)
+    assert rates[0] == pytest.approx(0.5) and rates[-1] == pytest.approx(10.0)
+    assert blink_rate(None) == 0.0 and blink_rate(3.0) == pytest.approx(10.0)
+
+
+def test_led_blinks_at_rate():
+    f = BraidMockFactory()
+    led = BlinkLed(12, pin_factory=f)
+    try:
+        pin = f.pin(12)
+        led.show_resource(1.0)  # 10 Hz: a change every 50 ms
+        pin.clear_states()
+        time.sleep(0.5)
+        changes = len(pin.states) - 1
+        assert 6 <= changes <= 12
+        led.show_resource(None)
+        assert led.rate == 0.0
+        pin.clear_states()
+        time.sleep(0.2)
+        assert len(pin.states) == 1 and not pin.state
+    finally:
+        led.close()
+
+
+def test_mock_environment_feeds_board(wiring, mock_boards):
+    env = MockEnvironment(light=[[0.5] * 4, [0.25] * 4], theta=[0.0, 90.0])
+    mb = mock_boards(wiring, environment=env)
+    assert mb.board.light[0].read().light == pytest.approx(0.5, abs=2e-3)
+    assert mb.board.light[1].read().light == pytest.approx(0.25, abs=2e-3)
+    assert mb.board.tilt[0].read().tilt == pytest.approx(1.0, abs=0.01)
+    assert mb.board.tilt[1].read().tilt == pytest.approx(0.5, abs=0.01)
+    env.light[1] = [0.75] * 4
+    assert mb.board.light[1].read().light == pytest.approx(0.75, abs=2e-3)
