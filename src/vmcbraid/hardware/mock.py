@@ -31,9 +31,45 @@ from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from typing import Any
 
-from gpiozero import Device
+from gpiozero import Device, OutputDevice
+from gpiozero.mixins import SharedMixin
+from gpiozero.pins import SPI
+from gpiozero.pins.spi import SPISoftware, SPISoftwareBus
 from gpiozero.exc import SPISoftwareFallback
 from gpiozero.pins.mock import MockFactory, MockPin, MockPWMPin, MockSPIDevice
+
+
+class _FactorySPIBus(SPISoftwareBus):
+    """gpiozero's software SPI bus, shared per pin factory (gpiozero shares it per pin
+    numbers only, so two mock boards in one process would end up on one bus)."""
+
+    @classmethod
+    def _shared_key(cls, clock_pin: Any, mosi_pin: Any, miso_pin: Any, *, pin_factory: Any = None) -> Any:
+        return ("vmcbraid-spi-bus", id(pin_factory), clock_pin, mosi_pin, miso_pin)
+
+
+class _FactorySPI(SPISoftware):
+    """gpiozero's software SPI interface on a :class:`_FactorySPIBus`."""
+
+    def __init__(self, clock_pin: Any, mosi_pin: Any, miso_pin: Any, select_pin: Any, *, pin_factory: Any) -> None:
+        self._bus = None
+        self._select = None
+        SPI.__init__(self, pin_factory=pin_factory)
+        try:
+            self._clock_phase = False
+            self._lsb_first = False
+            self._bits_per_word = 8
+            self._bus = _FactorySPIBus(clock_pin, mosi_pin, miso_pin, pin_factory=pin_factory)
+            self._select = OutputDevice(select_pin, active_high=False, pin_factory=pin_factory)
+        except BaseException:
+            self.close()
+            raise
+
+
+class _FactorySPIShared(SharedMixin, _FactorySPI):
+    @classmethod
+    def _shared_key(cls, clock_pin: Any, mosi_pin: Any, miso_pin: Any, select_pin: Any, pin_factory: Any) -> Any:
+        return ("vmcbraid-spi", id(pin_factory), clock_pin, select_pin)
 
 
 class BraidMockFactory(MockFactory):
@@ -55,6 +91,9 @@ class BraidMockFactory(MockFactory):
                     return existing
                 break
         return super().pin(name, pin_class=pin_class, **kwargs)
+
+    def _get_spi_class(self, shared: bool, hardware: bool) -> Any:
+        return _FactorySPIShared if shared else _FactorySPI
 
 
 @dataclass(frozen=True, slots=True)
