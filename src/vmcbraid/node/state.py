@@ -121,8 +121,14 @@ class StateStore:
         """The saved state (None: start fresh) and what happened, as event strings.
 
         A missing file starts fresh. A corrupt file, or one of another format, is moved
-        aside to ``<name>.bad-<UTC time>`` and the node starts fresh.
+        aside to ``<name>.bad-<UTC time>`` and the node starts fresh. Temp files left by a
+        crash in the middle of a write are removed.
         """
+        for stale in self.path.parent.glob(f".{self.path.name}.*.tmp"):
+            try:
+                stale.unlink()
+            except OSError:
+                pass
         if not self.path.exists():
             return None, [f"state file {self.path} not found: starting fresh"]
         try:

@@ -1,0 +1,154 @@
+"""``vmcbraid node run`` and ``calibrate`` as real processes: runs, restarts, bad input, kill -9."""
+
+from __future__ import annotations
+
+import json
+import random
+import shutil
+import signal
+import subprocess
+import time
+
+import pandas as pd
+import pytest
+
+from conftest import EXAMPLES, VMCBRAID
+from vmcbraid.hardware.wiring import default_wiring_text, parse_wiring
+from vmcbraid.node.state import NodeState
+
+GENOME = str(EXAMPLES / "genome-paper.toml")
+FAST = ["--wait-min", "0", "--wait-max", "0.002"]
+
+
+def node_run(tmp_path, *extra, timeout=60):
+    cmd = VMCBRAID + ["node", "run", "--genome", GENOME, "--state", str(tmp_path / "state.json"), "--log", str(tmp_path / "log"), "--mock", *extra]
+    return subprocess.run(cmd, capture_output=True, text=True, timeout=timeout)
+
+
+@pytest.mark.timeout(120)
+def test_run_and_resume(tmp_path):
+    r = node_run(tmp_path, "--module", "RPN3", "--iterations", "3", *FAST)
+    assert r.returncode == 0, r.stderr
+    assert "RPN3 #3" in r.stdout and "boot 1" in r.stdout
+    r = node_run(tmp_path, "--iterations", "2", *FAST)  # module id from the state file
+    assert r.returncode == 0, r.stderr
+    assert "boot 2" in r.stdout and "RPN3 #5" in r.stdout
+    df = pd.read_csv(tmp_path / "log" / "RPN3.csv")
+    assert list(df["iteration"]) == [1, 2, 3, 4, 5]
+    assert set(df["generated"]) == {1} and (df["R_out_1"] + df["R_out_2"]).round(9).eq(1.0).all()
+    assert df["light_1"].iloc[-1] == pytest.approx(0.6, abs=0.01)  # the mock environment
+    assert json.loads((tmp_path / "state.json").read_text())["iteration"] == 5
+
+
+@pytest.mark.timeout(60)
+def test_sigterm_stops_cleanly(tmp_path):
+    cmd = VMCBRAID + ["node", "run", "--genome", GENOME, "--state", str(tmp_path / "s.json"), "--log", str(tmp_path), "--mock", "--module", "M", "--quiet", "--wait-min", "0.05", "--wait-max", "0.1"]
+    p = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    deadline = time.monotonic() + 30
+    while not (tmp_path / "M.csv").exists() or len((tmp_path / "M.csv").read_text().splitlines()) < 3:
+        assert time.monotonic() < deadline and p.poll() is None
+        time.sleep(0.05)
+    p.send_signal(signal.SIGTERM)
+    out, err = p.communicate(timeout=20)
+    assert p.returncode == 0, err
+    n = json.loads((tmp_path / "s.json").read_text())["iteration"]
+    assert f"stopped after iteration {n}" in out
+
+
+@pytest.mark.timeout(60)
+@pytest.mark.parametrize(
+    "make, expect",
+    [
+        (lambda d: ("--wiring", _write(d / "w.toml", default_wiring_text().replace("tx = 22\n", "tx = 17\n"))), r"w.toml:\d+: parent\[2\].tx: GPIO17 is already used by parent 1 tx"),
+        (lambda d: ("--wiring", _write(d / "w.toml", "format = 'vmcbraid.wiring'\nversion = 1\n[[parent]]\n")), r"expected exactly 3 \[\[parent\]\] tables"),
+        (lambda d: ("--genome", _write(d / "g.toml", "format = 'vmcbraid.genome'\nversion = 1\nalpha = 2\n")), r"g.toml: .*missing key"),
+        (lambda d: ("--genome", str(d / "nope.toml")), r"nope.toml: file not found"),
+        (lambda d: ("--l-max", "0"), r"l_max: expected an integer >= 1"),
+    ],
+)
+def test_bad_input_is_one_clear_message(tmp_path, make, expect):
+    import re
+
+    args = list(make(tmp_path))
+    base = {"--genome": GENOME}
+    if args[0] == "--genome":
+        base["--genome"] = args[1]
+        args = []
+    cmd = VMCBRAID + ["node", "run", "--genome", base["--genome"], "--state", str(tmp_path / "s.json"), "--log", str(tmp_path / "log"), "--mock", "--module", "M", "--iterations", "1", *args]
+    r = subprocess.run(cmd, capture_output=True, text=True, timeout=60)
+    assert r.returncode == 2, r.stdout + r.stderr
+    assert "Traceback" not in r.stderr
+    assert re.search(expect, r.stderr), r.stderr
+    assert not (tmp_path / "s.json").exists()
+
+
+def _write(path, text):
+    path.write_text(text)
+    return str(path)
+
+
+@pytest.mark.timeout(60)
+def test_changed_genome_refused_then_accepted(tmp_path):
+    assert node_run(tmp_path, "--module", "M", "--iterations", "1", *FAST).returncode == 0
+    g = tmp_path / "g2.toml"
+    g.write_text((EXAMPLES / "genome-paper.toml").read_text().replace("alpha = 0.9", "alpha = 0.5"))
+    cmd = VMCBRAID + ["node", "run", "--genome", str(g), "--state", str(tmp_path / "state.json"), "--log", str(tmp_path / "log"), "--mock", "--iterations", "1", *FAST]
+    r = subprocess.run(cmd, capture_output=True, text=True, timeout=60)
+    assert r.returncode == 2 and "genome changed" in r.stderr and "--accept-genome" in r.stderr
+    r = subprocess.run(cmd + ["--accept-genome"], capture_output=True, text=True, timeout=60)
+    assert r.returncode == 0, r.stderr
+    assert "genome changed" in r.stdout
+
+
+@pytest.mark.timeout(60)
+def test_calibrate_writes_dark_and_bright(tmp_path):
+    w = tmp_path / "wiring.toml"
+    w.write_text(default_wiring_text())
+    r = subprocess.run(VMCBRAID + ["node", "calibrate", "--wiring", str(w), "--dark", "--mock", "--samples", "5"], capture_output=True, text=True, timeout=60)
+    assert r.returncode == 0, r.stderr
+    r = subprocess.run(VMCBRAID + ["node", "calibrate", "--wiring", str(w), "--bright", "--leaf", "2", "--mock", "--samples", "5"], capture_output=True, text=True, timeout=60)
+    assert r.returncode == 0, r.stderr
+    wiring = parse_wiring(w.read_text())
+    for leaf, dark in zip(wiring.leaves, (0.03, 0.04)):
+        assert leaf.dark == pytest.approx((dark,) * 4, abs=0.02)
+    assert wiring.leaves[0].bright == (1.0,) * 4
+    assert wiring.leaves[1].bright == pytest.approx((0.94,) * 4, abs=0.02)
+    assert "# Wiring of the RN root board" in w.read_text()  # comments kept
+
+
+@pytest.mark.timeout(240)
+def test_kill_9_fifty_times(tmp_path):
+    """Kill the node at random moments, restart: state always loads, the iteration count never
+    goes backwards, the CSV stays readable, and in the end it holds iterations 1..N once each."""
+    rng = random.Random(2018)
+    state, log = tmp_path / "state.json", tmp_path / "log"
+    csv_path = log / "RPN1.csv"
+    cmd = VMCBRAID + ["node", "run", "--genome", GENOME, "--state", str(state), "--log", str(log), "--mock", "--module", "RPN1", "--quiet", *FAST]
+    last = 0
+    progressed = 0
+    for k in range(50):
+        p = subprocess.Popen(cmd + ["--seed", str(k)], stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
+        time.sleep(rng.uniform(0.2, 1.0))  # start-up takes about 0.4 s: before, during and after it
+        p.kill()
+        _, err = p.communicate(timeout=20)
+        assert p.returncode == -signal.SIGKILL, err.decode()
+        if state.exists():
+            st = NodeState.from_json(json.loads(state.read_text()), str(state))
+            assert st.iteration >= last
+            progressed += st.iteration > last
+            last = st.iteration
+        if csv_path.exists():
+            df = pd.read_csv(csv_path)
+            raw = csv_path.read_bytes()
+            complete = df if raw.endswith(b"\n") else df.iloc[:-1]
+            its = list(complete["iteration"])
+            assert its == list(range(1, len(its) + 1))
+            assert not its or its[-1] >= last
+    assert progressed >= 25  # most runs got to iterate before being killed
+    r = subprocess.run(cmd + ["--iterations", "3"], capture_output=True, text=True, timeout=60)
+    assert r.returncode == 0, r.stderr
+    df = pd.read_csv(csv_path)
+    assert list(df["iteration"]) == list(range(1, len(df) + 1))
+    assert df["iteration"].iloc[-1] == json.loads(state.read_text())["iteration"] >= last + 3
+    assert not list(tmp_path.glob(".state.json.*.tmp"))
+    assert df["boot_id"].nunique() >= 25
