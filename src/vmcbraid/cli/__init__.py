@@ -12,11 +12,18 @@ from collections.abc import Sequence
 
 from .. import __version__
 from ..model import ConfigError
+<<<<<<< HEAD
 from . import dashboard as _dashboard
 from . import plot as _plot
 from . import solve as _solve
 
 _COMMANDS = [_solve, _plot, _dashboard]
+=======
+from . import node as _node
+from . import solve as _solve
+
+_COMMANDS = [_solve, _node]
+>>>>>>> runtime
 
 
 def build_parser() -> argparse.ArgumentParser:
