@@ -12,18 +12,14 @@ from collections.abc import Sequence
 
 from .. import __version__
 from ..model import ConfigError
-<<<<<<< HEAD
 from . import dashboard as _dashboard
+from . import node as _node
 from . import plot as _plot
 from . import solve as _solve
+from . import twin as _twin
+from . import demo as _demo
 
-_COMMANDS = [_solve, _plot, _dashboard]
-=======
-from . import node as _node
-from . import solve as _solve
-
-_COMMANDS = [_solve, _node]
->>>>>>> runtime
+_COMMANDS = [_solve, _node, _plot, _dashboard, _twin, _demo]
 
 
 def build_parser() -> argparse.ArgumentParser:

@@ -1,0 +1,489 @@
+"""The twin's physical world: geometry of Y modules, light and gravity (pure numpy).
+
+Coordinates are metres in a right-handed world frame: ``x`` to the right (as seen by the
+experimenter facing the structure), ``y`` away from the experimenter, ``z`` up.
+
+Each module has a local frame: ``z`` along its stem, ``-x`` towards leaf 1 (``RPN1-1``, the
+"left" arm when the module stands untilted) and ``+x`` towards leaf 2. The stem rises from the
+module's base to the fork; each arm leaves the fork at ``splay`` degrees from the stem, and its
+tip carries the leaf board (4 photoresistors around the tube, accelerometer, LED, child plug).
+A child module's base sits at a leaf tip and its stem follows that arm's direction; every
+module can also be leaned (tilted or bent over) relative to its mount.
+
+Light at a photoresistor (calibrated units: 1 = the bright calibration level):
+
+* ambient room light: ``ambient`` times a sum over fixed sky directions (more from above
+  than from the floor), each direction occluded by shades and by the structure's tubes;
+* lamps: point sources with intensity (calibrated units at 1 m, inverse-square), a beam
+  direction and a beam width (full width at half maximum, degrees), occluded likewise;
+* every photoresistor weights light by ``max(0, n·l)`` (Lambert), ``n`` its own direction.
+
+The result is cached per world :attr:`World.version`; sensors add noise on each reading.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+
+import numpy as np
+
+LEVEL_GEOMETRY: dict[str, "LevelGeometry"] = {}
+
+
+@dataclass(frozen=True, slots=True)
+class LevelGeometry:
+    """Shape of one module level (from the paper's description of the braided modules).
+
+    Attributes:
+        level: L0, L1 or L2.
+        yarns: number of braided yarns.
+        yarn_length: length of each yarn (metres).
+        stem: stem length from base to fork (metres).
+        arm: arm length from fork to leaf tip (metres).
+        splay: angle of each arm from the stem (degrees).
+        radius: tube radius (metres), used for self-shading.
+        base_radius: radius of the base (metres).
+    """
+
+    level: str
+    yarns: int
+    yarn_length: float
+    stem: float
+    arm: float
+    splay: float
+    radius: float
+    base_radius: float
+
+    @property
+    def height(self) -> float:
+        """Height of the untilted module, base to leaf tips (metres)."""
+        return self.stem + self.arm * math.cos(math.radians(self.splay))
+
+
+# L0: 48 yarns, about 45 cm base diameter, 70–100 cm high; L1: 24 yarns of 120 cm; L2: 12 of 80 cm.
+for _g in (
+    LevelGeometry("L0", 48, 1.6, 0.45, 0.45, 30.0, 0.05, 0.225),
+    LevelGeometry("L1", 24, 1.2, 0.35, 0.45, 30.0, 0.035, 0.05),
+    LevelGeometry("L2", 12, 0.8, 0.25, 0.30, 30.0, 0.02, 0.035),
+):
+    LEVEL_GEOMETRY[_g.level] = _g
+
+PHOTORESISTOR_AZIMUTHS = (45.0, 135.0, 225.0, 315.0)
+"""Directions (degrees) of a leaf's 4 photoresistors around the tube, in the leaf board's
+frame (0 = the board's x axis, which points away from the fork's centre line)."""
+PHOTORESISTOR_ELEVATION = 20.0
+"""Degrees each photoresistor faces towards the arm's tip (from the tube's surface normal)."""
+
+
+def rotation(axis: Sequence[float], angle_deg: float) -> np.ndarray:
+    """Rotation matrix about ``axis`` by ``angle_deg`` degrees (right hand rule)."""
+    a = np.asarray(axis, dtype=float)
+    n = np.linalg.norm(a)
+    if n == 0.0 or angle_deg == 0.0:
+        return np.eye(3)
+    x, y, z = a / n
+    t = math.radians(angle_deg)
+    c, s = math.cos(t), math.sin(t)
+    C = 1.0 - c
+    return np.array(
+        [
+            [c + x * x * C, x * y * C - z * s, x * z * C + y * s],
+            [y * x * C + z * s, c + y * y * C, y * z * C - x * s],
+            [z * x * C - y * s, z * y * C + x * s, c + z * z * C],
+        ]
+    )
+
+
+def lean_rotation(lean_deg: float, azimuth_deg: float) -> np.ndarray:
+    """Rotation that tips a frame's z axis by ``lean_deg`` towards ``azimuth_deg`` in its xy
+    plane (0 = +x, the leaf 2 side; 180 = -x, the leaf 1 side; 90 = +y)."""
+    az = math.radians(azimuth_deg)
+    return rotation((-math.sin(az), math.cos(az), 0.0), lean_deg)
+
+
+def arm_rotation(leaf: int, splay_deg: float) -> np.ndarray:
+    """Rotation from a module's frame to the frame of its arm ``leaf`` (1: -x side, 2: +x side)."""
+    return rotation((0.0, 1.0, 0.0), -splay_deg if leaf == 1 else splay_deg)
+
+
+@dataclass(slots=True)
+class Lamp:
+    """A lamp: a point source with a beam.
+
+    Attributes:
+        id: name used by events.
+        position: (x, y, z) metres.
+        intensity: calibrated light units at 1 m on the beam axis (inverse-square).
+        direction: beam direction (any length; need not be unit).
+        beam_width: full width at half maximum of the beam (degrees; 360 = all around).
+        on: switched on.
+    """
+
+    id: str
+    position: tuple[float, float, float]
+    intensity: float = 1.0
+    direction: tuple[float, float, float] = (0.0, 0.0, -1.0)
+    beam_width: float = 90.0
+    on: bool = True
+
+
+@dataclass(slots=True)
+class Shade:
+    """An opaque (or partly transparent) rectangle.
+
+    Attributes:
+        id: name used by events.
+        center: (x, y, z) metres.
+        normal: direction the rectangle faces (any length).
+        size: (width, height) metres; height runs along the world's up direction projected
+            onto the rectangle (along +y when the shade lies flat).
+        opacity: fraction of light blocked (0..1).
+    """
+
+    id: str
+    center: tuple[float, float, float]
+    normal: tuple[float, float, float] = (1.0, 0.0, 0.0)
+    size: tuple[float, float] = (1.0, 1.0)
+    opacity: float = 1.0
+
+
+@dataclass(slots=True)
+class Placement:
+    """How a module is placed: its level, mount and lean.
+
+    Attributes:
+        id: module id.
+        level: L0, L1 or L2.
+        mount: ``(module, leaf)`` of the leaf tip it grows from (None: stands on the floor).
+        position: base position on the floor (metres) when it has no mount.
+        lean: tilt or bend relative to its mount (degrees).
+        lean_azimuth: direction of the lean in its own frame (degrees; 180 = towards leaf 1).
+        turn: rotation about its own stem before leaning (degrees).
+    """
+
+    id: str
+    level: str = "L0"
+    mount: tuple[str, int] | None = None
+    position: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    lean: float = 0.0
+    lean_azimuth: float = 180.0
+    turn: float = 0.0
+
+
+@dataclass(slots=True)
+class Environment:
+    """Room light, lamps and shades. ``ambient`` is room light in calibrated units (0..1)."""
+
+    ambient: float = 0.0
+    lamps: dict[str, Lamp] = field(default_factory=dict)
+    shades: dict[str, Shade] = field(default_factory=dict)
+
+
+@dataclass(slots=True)
+class Pose:
+    """Where a module is: origin (its base) and rotation (columns = its axes in the world)."""
+
+    origin: np.ndarray
+    R: np.ndarray
+
+
+def _sky_directions() -> tuple[np.ndarray, np.ndarray]:
+    """Directions of the ambient light and their weights (ceiling brighter than floor)."""
+    dirs = []
+    weights = []
+    for elev, n, w in ((90.0, 1, 1.0), (50.0, 6, 1.0), (15.0, 8, 0.8), (-30.0, 6, 0.25)):
+        for k in range(n):
+            az = math.radians(360.0 * k / n + (30.0 if elev == 50.0 else 0.0))
+            e = math.radians(elev)
+            dirs.append((math.cos(e) * math.cos(az), math.cos(e) * math.sin(az), math.sin(e)))
+            weights.append(w)
+    d = np.array(dirs)
+    w = np.array(weights)
+    # normalise: a photoresistor facing straight up in the open sees exactly `ambient`
+    w = w / float(np.sum(w * np.maximum(0.0, d[:, 2])))
+    return d, w
+
+
+SKY_DIRECTIONS, SKY_WEIGHTS = _sky_directions()
+AMBIENT_RAY_LENGTH = 20.0
+"""Metres along which an ambient ray can be blocked."""
+
+
+class World:
+    """Geometry, environment and the noise-free sensor values derived from them.
+
+    Args:
+        environment: light sources and shades (changed in place by events; call
+            :meth:`changed` afterwards).
+        self_shading: the structure's tubes block light.
+
+    Attributes:
+        placements: per module id, its placement (insertion order).
+        version: bumped on every change; sensor caches compare it.
+    """
+
+    def __init__(self, environment: Environment | None = None, self_shading: bool = True) -> None:
+        self.environment = environment or Environment()
+        self.self_shading = self_shading
+        self.placements: dict[str, Placement] = {}
+        self.version = 0
+        self._cache_version = -1
+        self._index: dict[str, int] = {}
+        self._light = np.zeros((0, 2, 4))
+        self._up = np.zeros((0, 2, 3))
+        self._poses: dict[str, Pose] = {}
+
+    # --- changes -----------------------------------------------------------------------
+    def changed(self) -> None:
+        """Mark the world as changed (after editing the environment or a placement)."""
+        self.version += 1
+
+    def place(self, placement: Placement) -> None:
+        """Add or replace a module's placement."""
+        self.placements[placement.id] = placement
+        self.changed()
+
+    def remove(self, module: str) -> None:
+        """Take a module away (its children, if any, keep their last pose's mount)."""
+        self.placements.pop(module, None)
+        self.changed()
+
+    # --- geometry ----------------------------------------------------------------------
+    def poses(self) -> dict[str, Pose]:
+        """Pose of every module (mounted modules after their mount)."""
+        self._refresh()
+        return self._poses
+
+    def _compute_poses(self) -> dict[str, Pose]:
+        poses: dict[str, Pose] = {}
+        pending = list(self.placements.values())
+        while pending:
+            progress = False
+            rest = []
+            for p in pending:
+                g = LEVEL_GEOMETRY[p.level]
+                if p.mount is None or p.mount[0] not in self.placements:
+                    base_R = np.eye(3)
+                    origin = np.asarray(p.position, dtype=float)
+                elif p.mount[0] in poses:
+                    parent = poses[p.mount[0]]
+                    pg = LEVEL_GEOMETRY[self.placements[p.mount[0]].level]
+                    base_R = parent.R @ arm_rotation(p.mount[1], pg.splay)
+                    origin = tip_of(parent, pg, p.mount[1])
+                else:
+                    rest.append(p)
+                    continue
+                R = base_R @ rotation((0, 0, 1), p.turn) @ lean_rotation(p.lean, p.lean_azimuth)
+                poses[p.id] = Pose(origin, R)
+                del g
+                progress = True
+            if not progress:  # a mount cycle cannot happen through Structure; stand them up
+                for p in rest:
+                    poses[p.id] = Pose(np.asarray(p.position, dtype=float), np.eye(3))
+                break
+            pending = rest
+        return poses
+
+    def leaf_frame(self, module: str, leaf: int) -> tuple[np.ndarray, np.ndarray]:
+        """Position of the leaf board (tip) and its rotation (z = the arm's direction)."""
+        pose = self.poses()[module]
+        g = LEVEL_GEOMETRY[self.placements[module].level]
+        return tip_of(pose, g, leaf), pose.R @ arm_rotation(leaf, g.splay)
+
+    # --- sensors -----------------------------------------------------------------------
+    def light(self, module: str) -> np.ndarray:
+        """Noise-free calibrated light of the 4 photoresistors of both leaves, ``(2, 4)``."""
+        self._refresh()
+        return self._light[self._index[module]]
+
+    def up(self, module: str) -> np.ndarray:
+        """The "up" direction in each leaf board's axes (what its accelerometer reads, in g), ``(2, 3)``."""
+        self._refresh()
+        return self._up[self._index[module]]
+
+    def tilt(self, module: str) -> tuple[float, float]:
+        """φ of each leaf, ``1 − θ/180°`` (θ between the arm and up), noise-free."""
+        u = self.up(module)
+        return tuple(1.0 - math.acos(max(-1.0, min(1.0, float(z)))) / math.pi for z in u[:, 2])  # type: ignore[return-value]
+
+    def _refresh(self) -> None:
+        if self._cache_version == self.version:
+            return
+        self._poses = self._compute_poses()
+        ids = list(self.placements)
+        self._index = {m: i for i, m in enumerate(ids)}
+        n = len(ids)
+        pos = np.zeros((n, 2, 4, 3))
+        nrm = np.zeros((n, 2, 4, 3))
+        up = np.zeros((n, 2, 3))
+        own = np.zeros((n, 2), dtype=int)
+        segs_a, segs_b, radii = [], [], []
+        for i, m in enumerate(ids):
+            pose = self._poses[m]
+            g = LEVEL_GEOMETRY[self.placements[m].level]
+            fork = pose.origin + pose.R @ np.array([0.0, 0.0, g.stem])
+            segs_a.append(pose.origin)
+            segs_b.append(fork)
+            radii.append(g.radius)
+            for leaf in (1, 2):
+                Rl = pose.R @ arm_rotation(leaf, g.splay)
+                tip = tip_of(pose, g, leaf)
+                own[i, leaf - 1] = len(segs_a)
+                segs_a.append(fork)
+                segs_b.append(tip)
+                radii.append(g.radius)
+                up[i, leaf - 1] = Rl.T @ np.array([0.0, 0.0, 1.0])
+                # board x axis points away from the module's centre line (outwards)
+                outward = -1.0 if leaf == 1 else 1.0
+                for k, az in enumerate(PHOTORESISTOR_AZIMUTHS):
+                    a = math.radians(az)
+                    e = math.radians(PHOTORESISTOR_ELEVATION)
+                    radial = np.array([outward * math.cos(a), math.sin(a), 0.0])
+                    local_n = math.cos(e) * radial + np.array([0.0, 0.0, math.sin(e)])
+                    nrm[i, leaf - 1, k] = Rl @ local_n
+                    pos[i, leaf - 1, k] = tip + Rl @ (radial * g.radius * 1.2)
+        self._up = up
+        if n == 0:
+            self._light = np.zeros((0, 2, 4))
+        else:
+            self._light = self._compute_light(
+                pos.reshape(-1, 3),
+                nrm.reshape(-1, 3),
+                np.repeat(own.reshape(-1), 4),
+                np.array(segs_a),
+                np.array(segs_b),
+                np.array(radii),
+            ).reshape(n, 2, 4)
+        self._cache_version = self.version
+
+    def _compute_light(
+        self,
+        pos: np.ndarray,
+        nrm: np.ndarray,
+        own: np.ndarray,
+        seg_a: np.ndarray,
+        seg_b: np.ndarray,
+        radii: np.ndarray,
+    ) -> np.ndarray:
+        env = self.environment
+        total = np.zeros(len(pos))
+        # ambient: directions to infinity
+        if env.ambient > 0.0:
+            lam = np.maximum(0.0, nrm @ SKY_DIRECTIONS.T)  # (P, K)
+            ends = pos[:, None, :] + SKY_DIRECTIONS[None, :, :] * AMBIENT_RAY_LENGTH
+            vis = self._visibility(pos, ends, own, seg_a, seg_b, radii, lam > 0.0)
+            total += env.ambient * np.sum(lam * vis * SKY_WEIGHTS[None, :], axis=1)
+        lamps = [lp for lp in env.lamps.values() if lp.on and lp.intensity > 0.0]
+        if lamps:
+            lp_pos = np.array([lp.position for lp in lamps], dtype=float)  # (L, 3)
+            L = lp_pos[None, :, :] - pos[:, None, :]  # (P, L, 3)
+            r = np.maximum(np.linalg.norm(L, axis=2), 0.05)
+            ldir = L / r[:, :, None]
+            lam = np.maximum(0.0, np.einsum("pk,plk->pl", nrm, ldir))
+            beam = np.ones_like(lam)
+            for j, lp in enumerate(lamps):
+                if lp.beam_width >= 360.0:
+                    continue
+                d = np.asarray(lp.direction, dtype=float)
+                dn = np.linalg.norm(d)
+                if dn == 0.0:
+                    continue
+                cosg = np.clip(-(ldir[:, j, :] @ (d / dn)), -1.0, 1.0)
+                gamma = np.degrees(np.arccos(cosg))
+                beam[:, j] = np.power(2.0, -((2.0 * gamma / max(lp.beam_width, 1e-6)) ** 2))
+            intensity = np.array([lp.intensity for lp in lamps])
+            vis = self._visibility(pos, lp_pos[None, :, :].repeat(len(pos), axis=0), own, seg_a, seg_b, radii, lam > 0.0)
+            total += np.sum(intensity[None, :] * beam * lam * vis / (r * r), axis=1)
+        return np.clip(total, 0.0, None)
+
+    def _visibility(
+        self,
+        start: np.ndarray,
+        end: np.ndarray,
+        own: np.ndarray,
+        seg_a: np.ndarray,
+        seg_b: np.ndarray,
+        radii: np.ndarray,
+        needed: np.ndarray,
+    ) -> np.ndarray:
+        """Fraction (0..1) of light passing from ``end[p, k]`` to ``start[p]``, ``(P, K)``."""
+        P, K = end.shape[0], end.shape[1]
+        vis = np.ones((P, K))
+        D = end - start[:, None, :]  # (P, K, 3)
+        for sh in self.environment.shades.values():
+            n = np.asarray(sh.normal, dtype=float)
+            n = n / (np.linalg.norm(n) or 1.0)
+            c = np.asarray(sh.center, dtype=float)
+            denom = D @ n  # (P, K)
+            with np.errstate(divide="ignore", invalid="ignore"):
+                t = ((c - start) @ n)[:, None] / denom
+            hit = (np.abs(denom) > 1e-12) & (t > 1e-9) & (t <= 1.0)
+            H = start[:, None, :] + D * np.where(hit, t, 0.0)[:, :, None] - c
+            v_axis = np.array([0.0, 0.0, 1.0]) - n * n[2]
+            if np.linalg.norm(v_axis) < 1e-9:
+                v_axis = np.array([0.0, 1.0, 0.0]) - n * n[1]
+            v_axis /= np.linalg.norm(v_axis)
+            u_axis = np.cross(v_axis, n)
+            inside = (np.abs(H @ u_axis) <= sh.size[0] / 2) & (np.abs(H @ v_axis) <= sh.size[1] / 2)
+            vis *= np.where(hit & inside, 1.0 - sh.opacity, 1.0)
+        if self.self_shading and len(seg_a):
+            blocked = _rays_hit_tubes(start, D, own, seg_a, seg_b, radii, needed & (vis > 0.0))
+            vis = np.where(blocked, 0.0, vis)
+        return vis
+
+
+def tip_of(pose: Pose, g: LevelGeometry, leaf: int) -> np.ndarray:
+    """World position of a module's leaf tip."""
+    fork = pose.origin + pose.R @ np.array([0.0, 0.0, g.stem])
+    return fork + pose.R @ arm_rotation(leaf, g.splay) @ np.array([0.0, 0.0, g.arm])
+
+
+def _rays_hit_tubes(
+    start: np.ndarray,
+    D: np.ndarray,
+    own: np.ndarray,
+    seg_a: np.ndarray,
+    seg_b: np.ndarray,
+    radii: np.ndarray,
+    needed: np.ndarray,
+    chunk: int = 2_000_000,
+) -> np.ndarray:
+    """For each ray ``start[p] + t·D[p, k]`` (t in 0..1), whether it passes closer than a
+    tube's radius to any tube segment other than the photoresistor's own arm ``own[p]``."""
+    P, K = D.shape[:2]
+    out = np.zeros((P, K), dtype=bool)
+    idx = np.argwhere(needed)
+    if len(idx) == 0:
+        return out
+    S = len(seg_a)
+    E = seg_b - seg_a  # (S, 3)
+    step = max(1, chunk // S)
+    for lo in range(0, len(idx), step):
+        sel = idx[lo : lo + step]
+        p0 = start[sel[:, 0]]  # (M, 3)
+        d = D[sel[:, 0], sel[:, 1]]  # (M, 3)
+        dist2 = _segment_distance2(p0[:, None, :], d[:, None, :], seg_a[None, :, :], E[None, :, :])  # (M, S)
+        dist2[np.arange(len(sel)), own[sel[:, 0]]] = np.inf
+        out[sel[:, 0], sel[:, 1]] = np.any(dist2 < (radii * radii)[None, :], axis=1)
+    return out
+
+
+def _segment_distance2(p: np.ndarray, d1: np.ndarray, q: np.ndarray, d2: np.ndarray) -> np.ndarray:
+    """Squared distance between segments ``p + s·d1`` and ``q + t·d2`` (s, t in 0..1), broadcast."""
+    r = p - q
+    a = np.sum(d1 * d1, axis=-1)
+    e = np.sum(d2 * d2, axis=-1)
+    f = np.sum(d2 * r, axis=-1)
+    c = np.sum(d1 * r, axis=-1)
+    b = np.sum(d1 * d2, axis=-1)
+    denom = a * e - b * b
+    with np.errstate(divide="ignore", invalid="ignore"):
+        s = np.where(denom > 1e-12, np.clip((b * f - c * e) / denom, 0.0, 1.0), 0.0)
+        t = (b * s + f) / np.where(e > 1e-12, e, 1.0)
+    t_cl = np.clip(t, 0.0, 1.0)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        s = np.where(t != t_cl, np.clip((t_cl * b - c) / np.where(a > 1e-12, a, 1.0), 0.0, 1.0), s)
+    diff = p + d1 * s[..., None] - (q + d2 * t_cl[..., None])
+    return np.sum(diff * diff, axis=-1)
