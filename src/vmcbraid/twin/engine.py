@@ -138,6 +138,10 @@ class Twin:
         on_record: called with every record (e.g. an in-process station view).
         on_suggestion: called ``(time, ranking)`` when the suggested leaf changes.
         on_phase: called with each finished :class:`Phase`.
+        on_event: called ``(event, result)`` right after an event took effect.
+        suggestion_settle: a new suggested leaf is announced (``on_suggestion``) once it
+            has stayed the suggestion this long (virtual seconds; hides the transients
+            right after a change).
 
     Attributes:
         clock: the virtual clock.
@@ -158,6 +162,8 @@ class Twin:
         on_record: Callable[[IterationRecord], None] | None = None,
         on_suggestion: Callable[[float, list[LeafRank]], None] | None = None,
         on_phase: Callable[[Phase], None] | None = None,
+        on_event: Callable[[Event, dict[str, Any]], None] | None = None,
+        suggestion_settle: float = 5.0,
     ) -> None:
         if scenario.wiring != "fast":
             raise ConfigError(
@@ -178,6 +184,9 @@ class Twin:
         self.on_record = on_record
         self.on_suggestion = on_suggestion
         self.on_phase = on_phase
+        self.on_event = on_event
+        self.suggestion_settle = suggestion_settle
+        self._announced: str | None = None
         self._heap: list[tuple[float, int, str, Any]] = []
         self._seq = 0
         self._tmp: tempfile.TemporaryDirectory[str] | None = None
@@ -429,7 +438,9 @@ class Twin:
         if sug != self._suggested:
             self._suggested = sug
             self._suggested_since = now
-            if self.on_suggestion is not None and sug is not None:
+        if sug is not None and sug != self._announced and now - self._suggested_since >= self.suggestion_settle:
+            self._announced = sug
+            if self.on_suggestion is not None:
                 self.on_suggestion(now, ranking)
         if not ag.enabled or sug is None or now < ag.start_after:
             return
@@ -472,6 +483,8 @@ class Twin:
         except ConfigError as exc:
             raise self.scenario.error(f"at {ev.at:g} s: {exc.message}", exc.key, ev.index) from None
         self._phase = Phase(ev.index, ev.at, ev.action, ev.label, result)
+        if self.on_event is not None:
+            self.on_event(ev, result)
 
     def _do(self, ev: Event) -> dict[str, Any]:
         a, p = ev.action, ev.params

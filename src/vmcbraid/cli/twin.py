@@ -1,0 +1,167 @@
+"""``vmcbraid twin run SCENARIO.toml``: run a scenario in the digital twin."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import threading
+import time
+from pathlib import Path
+from typing import Any
+
+from ..model import ConfigError
+
+
+def register(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser(
+        "twin",
+        help="the digital twin: run scenarios with the module code in a simulated world",
+        description="The digital twin runs the same module code as a Pi against simulated lamps, shades, tilt and wires.",
+    )
+    tsub = p.add_subparsers(dest="twin_command", metavar="COMMAND")
+    r = tsub.add_parser(
+        "run",
+        help="run a scenario file",
+        description=(
+            "Run a scenario (format vmcbraid.scenario, see docs/twin.md) in the twin. The scenario is checked "
+            "completely before anything runs. A progress bar shows the virtual time on stderr; at the end a table "
+            "(or with --json a JSON summary) gives, per event, the free-leaf shares and the suggestion."
+        ),
+    )
+    r.add_argument("scenario", metavar="SCENARIO.toml", help="scenario file (examples/scenarios/ has the paper's experiments)")
+    r.add_argument("--out", metavar="DIR", help="write each module's CSV and state file there, plus summary.json and structure.toml")
+    r.add_argument("--speed", type=float, default=None, metavar="X", help="virtual seconds per real second (default: as fast as possible)")
+    r.add_argument("--json", action="store_true", help="print the JSON summary (format vmcbraid.twin-summary) on stdout")
+    r.add_argument("--until", type=float, default=None, metavar="SECONDS", help="stop at this virtual time (default: the scenario's duration)")
+    r.add_argument("--dashboard", action="store_true", help="serve the live dashboard of the run (see --port)")
+    r.add_argument("--host", default="127.0.0.1", help="dashboard address (default 127.0.0.1)")
+    r.add_argument("--port", type=int, default=8050, help="dashboard port (default 8050; 0 picks a free one)")
+    r.add_argument("--no-progress", action="store_true", help="no progress bar")
+    r.set_defaults(handler=run)
+    p.set_defaults(handler=lambda args: (p.print_help(), 2)[1])
+
+
+def run(args: argparse.Namespace) -> int:
+    from ..twin.engine import Twin
+    from ..twin.scenario import load_scenario
+
+    if args.speed is not None and args.speed <= 0:
+        raise ConfigError(f"expected a speed > 0, found {args.speed:g}", key="--speed")
+    sc = load_scenario(args.scenario)
+    if sc.wiring == "faithful":
+        return _run_faithful(args, sc)
+    view = None
+    server = None
+    if args.dashboard:
+        from ..station.twinview import TwinStationView
+
+        view = TwinStationView(stale_after=3 * sc.constants.wait_max + 1.0)
+    twin = Twin(sc, out_dir=args.out, on_record=view.record if view else None)
+    if view is not None:
+        server = start_dashboard(view, args.host, args.port)
+        print(f"vmcbraid twin: dashboard on {server.url}", file=sys.stderr, flush=True)
+    end = sc.duration if args.until is None else min(args.until, sc.duration)
+    bar = _progress(end, disabled=args.no_progress)
+    stop = threading.Event()
+    wall = time.perf_counter()
+
+    def progress(t: float) -> None:
+        if view is not None:
+            _sync_view(view, twin)
+        if bar is not None:
+            bar.n = round(min(t, end), 1)
+            bar.refresh()
+
+    try:
+        twin.run(until=end, speed=args.speed, stop=stop, progress=progress, progress_every=0.2)
+    except KeyboardInterrupt:
+        stop.set()
+        print("vmcbraid twin: interrupted", file=sys.stderr)
+        twin.close()
+        return 130
+    finally:
+        if bar is not None:
+            bar.close()
+        if server is not None:
+            server.stop()
+    wall = time.perf_counter() - wall
+    if not twin.finished:
+        twin.finish()
+    summary = twin.summary(wall_seconds=wall)
+    if args.out:
+        out = Path(args.out)
+        (out / "summary.json").write_text(json.dumps(summary, indent=2) + "\n", encoding="utf-8")
+        (out / "structure.toml").write_text(twin.structure_toml(), encoding="utf-8")
+    twin.close()
+    if args.json:
+        json.dump(summary, sys.stdout, indent=2)
+        sys.stdout.write("\n")
+    else:
+        print_summary(summary)
+    return 0
+
+
+def _run_faithful(args: argparse.Namespace, sc: Any) -> int:
+    from ..twin.faithful import run_faithful
+
+    end = sc.duration if args.until is None else min(args.until, sc.duration)
+    if args.speed not in (None, 1.0):
+        print("vmcbraid twin: faithful wiring runs in real time; --speed is ignored", file=sys.stderr)
+    wall = time.perf_counter()
+    summary = run_faithful(sc, out_dir=args.out, until=end, progress=not args.no_progress)
+    summary["wall_seconds"] = time.perf_counter() - wall
+    if args.out:
+        (Path(args.out) / "summary.json").write_text(json.dumps(summary, indent=2) + "\n", encoding="utf-8")
+    if args.json:
+        json.dump(summary, sys.stdout, indent=2)
+        sys.stdout.write("\n")
+    else:
+        print_summary(summary)
+    return 0
+
+
+def _progress(total: float, disabled: bool) -> Any:
+    if disabled:
+        return None
+    from tqdm import tqdm
+
+    return tqdm(total=round(total, 1), unit="s", unit_scale=False, desc="virtual time", file=sys.stderr, disable=None,
+                bar_format="{desc}: {percentage:3.0f}%|{bar}| {n:.0f}/{total:.0f} s [{elapsed}<{remaining}]")
+
+
+def _sync_view(view: Any, twin: Any) -> None:
+    parents = {m.id: [str(p) for p in m.parents] for m in twin.structure if m.parents}
+    view.update(twin.clock.now(), parents, set(twin.modules))
+
+
+def start_dashboard(view: Any, host: str, port: int) -> Any:
+    """Start the dashboard for ``view``; a busy default port falls back to a free one."""
+    try:
+        from ..station.dashboard import start_server
+    except ImportError as exc:
+        raise ConfigError(f"the dashboard needs the station extra ({exc}); pip install 'vmc-braid[station]'") from None
+    try:
+        return start_server(view, host, port, interval_ms=1000)
+    except OSError as exc:
+        if port == 8050:
+            print(f"vmcbraid: port 8050 is busy ({exc.strerror}); using a free port", file=sys.stderr)
+            return start_server(view, host, 0, interval_ms=1000)
+        raise ConfigError(f"cannot listen on {host}:{port} ({exc.strerror or exc}); pick another --port", key="--port") from None
+
+
+def print_summary(summary: dict[str, Any]) -> None:
+    """The summary as a table: per event, the shares (largest first) and the suggestion."""
+    print(f"scenario {summary['scenario']} · seed {summary['seed']} · {summary['wiring']} wiring · "
+          f"{summary['time']:.0f} s virtual · {summary['iterations']} iterations"
+          + (f" · {summary['wall_seconds']:.1f} s wall" if summary.get("wall_seconds") else ""))
+    for ev in summary["events"]:
+        what = ev["action"]
+        res = ev.get("result") or {}
+        if "port" in res and "module" in res:
+            what += f" {res['module']} at {res['port']}"
+        shares = "  ".join(f"{p} {s * 100:4.1f}%" for p, s in list(ev["shares"].items())[:6])
+        label = f"[{ev['label']}] " if ev.get("label") else ""
+        print(f"{ev['at']:8.0f} s  {label}{what:<28} → {ev['suggestion'] or '-':<8}  {shares}")
+    for g in summary.get("grown", []):
+        print(f"auto-grow: {g['module']} at {g['port']} ({g['time']:.0f} s)")
