@@ -1,0 +1,93 @@
+"""The layers of DESIGN.md §3: each package imports only those below it; the model is pure."""
+
+import ast
+import re
+from pathlib import Path
+
+import pytest
+
+SRC = Path(__file__).resolve().parents[1] / "src" / "vmcbraid"
+# lowest first; a module may import its own layer and any lower one
+LAYERS = ["model", "files", "telemetry", "hardware", "node", "twin", "station", "cli"]
+PURE_ALLOWED = {"__future__", "collections", "dataclasses", "hashlib", "json", "math", "re", "tomllib", "typing", "numpy"}
+
+
+def _imports(path: Path, src: Path = SRC) -> list[tuple[str, int]]:
+    """Absolute names of everything ``path`` imports (relative imports resolved)."""
+    tree = ast.parse(path.read_text(), str(path))
+    rel = path.relative_to(src.parent).parts
+    pkg = rel[:-1]
+    out = []
+    for node in ast.walk(tree):
+        if isinstance(node, ast.Import):
+            out += [(a.name, node.lineno) for a in node.names]
+        elif isinstance(node, ast.ImportFrom):
+            if node.level:
+                base = list(pkg[: len(pkg) - node.level + 1])
+                name = ".".join(base + ([node.module] if node.module else []))
+            else:
+                name = node.module or ""
+            out.append((name, node.lineno))
+    return out
+
+
+def _layer(parts: tuple[str, ...]) -> str | None:
+    if len(parts) < 2:
+        return None
+    name = parts[1].removesuffix(".py")
+    return name if name in LAYERS else None
+
+
+def layer_violations(path: Path, src: Path = SRC) -> list[str]:
+    own = _layer(path.relative_to(src.parent).parts)
+    if own is None:
+        return []
+    bad = []
+    for name, line in _imports(path, src):
+        parts = tuple(name.split("."))
+        other = _layer(parts) if parts[0] == "vmcbraid" else None
+        if other is not None and LAYERS.index(other) > LAYERS.index(own):
+            bad.append(f"{path.relative_to(src)}:{line}: layer '{own}' imports '{name}' from the higher layer '{other}'")
+    return bad
+
+
+_IMPURE = re.compile(r"(?<![\w.])(open\(|time\.|random\.|print\(|datetime\.)")
+
+
+def purity_violations(path: Path, src: Path = SRC) -> list[str]:
+    bad = []
+    for name, line in _imports(path, src):
+        top = name.split(".")[0]
+        if (top == "vmcbraid" and not name.startswith("vmcbraid.model")) or (top != "vmcbraid" and top not in PURE_ALLOWED):
+            bad.append(f"{path.name}:{line}: the pure model imports {name}")
+    for i, text in enumerate(path.read_text().splitlines(), 1):
+        code = text.split("#", 1)[0]
+        if _IMPURE.search(code):
+            bad.append(f"{path.name}:{i}: the pure model does I/O, reads a clock or uses global randomness: {text.strip()}")
+    return bad
+
+
+FILES = sorted(SRC.rglob("*.py"))
+
+
+@pytest.mark.parametrize("path", FILES, ids=lambda p: str(p.relative_to(SRC)))
+def test_imports_go_only_downwards(path):
+    assert layer_violations(path) == []
+
+
+@pytest.mark.parametrize("path", sorted((SRC / "model").rglob("*.py")), ids=lambda p: p.name)
+def test_model_is_pure(path):
+    assert purity_violations(path) == []
+
+
+def test_the_checkers_catch_violations(tmp_path):
+    src = tmp_path / "vmcbraid"
+    (src / "model").mkdir(parents=True)
+    (src / "node").mkdir()
+    up = src / "model" / "bad.py"
+    up.write_text("from ..station import view\nimport zmq\nwith open('x') as f: pass\n")
+    ok = src / "node" / "fine.py"
+    ok.write_text("from ..model import vmc\nfrom vmcbraid.telemetry import schema\n")
+    assert layer_violations(up, src) == ["model/bad.py:1: layer 'model' imports 'vmcbraid.station' from the higher layer 'station'"]
+    assert len(purity_violations(up, src)) == 3
+    assert layer_violations(ok, src) == []
