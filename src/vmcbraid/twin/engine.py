@@ -26,6 +26,8 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+import numpy as np
+
 from ..model import ConfigError, Structure
 from ..model.advisor import LeafRank, rank_free_leaves
 from ..model.structure import LEVELS, LeafPort
@@ -631,8 +633,8 @@ class Twin:
         """The structure as it stands now (``vmcbraid.structure``), light/tilt from the world."""
         st = self.structure.copy()
         for m in st:
-            light = self.world.light(m.id).mean(axis=1)
-            m.light = (min(1.0, float(light[0])), min(1.0, float(light[1])))
+            light = np.clip(self.world.light(m.id), 0.0, 1.0).mean(axis=1)
+            m.light = (float(light[0]), float(light[1]))
             m.tilt = self.world.tilt(m.id)
         return st.to_toml()
 
@@ -643,7 +645,7 @@ def reference_structure(twin: Twin, ids: Iterable[str] | None = None) -> Structu
     for m in st:
         if ids is not None and m.id not in ids:
             continue
-        light = twin.world.light(m.id).mean(axis=1)
-        m.light = (min(1.0, float(light[0])), min(1.0, float(light[1])))
+        light = np.clip(twin.world.light(m.id), 0.0, 1.0).mean(axis=1)  # as the sensors clamp each photoresistor
+        m.light = (float(light[0]), float(light[1]))
         m.tilt = twin.world.tilt(m.id)
     return st

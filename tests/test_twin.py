@@ -1,0 +1,344 @@
+"""The digital twin: physics, fast links, scenarios, the asynchronous twin against the
+reference solver, the paper's growth decisions, crash/restart, the CLI."""
+
+from __future__ import annotations
+
+import csv
+import json
+import math
+import random
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from vmcbraid.model import ConfigError, Genome, solve
+from vmcbraid.twin.engine import Twin, reference_structure
+from vmcbraid.twin.links import FastLink, LinkModel, VirtualClock
+from vmcbraid.twin.scenario import load_scenario, parse_scenario
+from vmcbraid.twin.world import Environment, Lamp, Placement, Shade, World
+
+ROOT = Path(__file__).resolve().parent.parent
+SCENARIOS = ROOT / "examples" / "scenarios"
+VMCBRAID = [sys.executable, "-m", "vmcbraid"]
+
+HEADER = """
+format = "vmcbraid.scenario"
+version = 1
+duration = {duration}
+seed = {seed}
+[constants]
+l_max = {l_max}
+wait_min = 0.5
+wait_max = 1.5
+[link]
+latency = 0.05
+noise = {noise}
+quantisation = {quantisation}
+[environment]
+ambient = 0.25
+[[environment.lamp]]
+id = "left"
+position = [-1.5, 0.0, 1.2]
+direction = [1.0, 0.0, -0.2]
+intensity = 0.8
+beam_width = 70.0
+"""
+
+
+def scenario_text(modules: list[tuple[str, str, str | None]], duration: float = 300.0, seed: int = 1, l_max: int = 16,
+                  noise: float = 0.003, quantisation: float = 0.001, events: str = "") -> str:
+    body = HEADER.format(duration=duration, seed=seed, l_max=l_max, noise=noise, quantisation=quantisation)
+    for mid, level, parent in modules:
+        body += f'[[module]]\nid = "{mid}"\nlevel = "{level}"\n' + (f'parent = "{parent}"\n' if parent else "")
+    return body + events
+
+
+# --- physics -----------------------------------------------------------------------------
+def test_upright_module_arms_read_30_degrees_and_tilting_left_makes_leaf_2_upright():
+    w = World()
+    w.place(Placement("RPN1"))
+    assert w.tilt("RPN1") == pytest.approx((1 - 30 / 180, 1 - 30 / 180))
+    assert np.linalg.norm(w.up("RPN1"), axis=1) == pytest.approx([1.0, 1.0])
+    w.placements["RPN1"].lean = 30.0  # towards leaf 1 (left)
+    w.changed()
+    assert w.tilt("RPN1") == pytest.approx((1 - 60 / 180, 1.0))
+
+
+def test_child_follows_its_arm_and_bending_over_lowers_its_tilt():
+    w = World()
+    w.place(Placement("RPN1"))
+    w.place(Placement("RPN2", "L1", ("RPN1", 1)))
+    pos1, R1 = w.leaf_frame("RPN1", 1)
+    pose2 = w.poses()["RPN2"]
+    assert pose2.origin == pytest.approx(pos1)
+    assert pose2.R[:, 2] == pytest.approx(R1[:, 2])  # the child's stem continues the arm
+    assert w.tilt("RPN2") == pytest.approx((1 - 60 / 180, 1.0))
+    w.placements["RPN2"].lean, w.placements["RPN2"].lean_azimuth = 120.0, 90.0
+    w.changed()
+    assert max(w.tilt("RPN2")) < 0.5
+
+
+def test_lamp_on_the_left_lights_the_left_leaf_and_its_lamp_side_photoresistors():
+    env = Environment(lamps={"left": Lamp("left", (-1.5, 0.0, 1.2), 0.8, (1.0, 0.0, -0.2), 70.0)})
+    w = World(env)
+    w.place(Placement("RPN1"))
+    light = w.light("RPN1")
+    assert light[0].mean() > light[1].mean() > 0.0
+    # the 4 photoresistors of a leaf face different ways: not all read the same
+    assert light[0].max() - light[0].min() > 0.1
+    env.lamps["left"].on = False
+    w.changed()
+    assert w.light("RPN1").max() == 0.0  # no ambient, no lamp: darkness
+
+
+def test_shade_and_self_shading_block_light():
+    env = Environment(ambient=0.0, lamps={"left": Lamp("left", (-1.5, 0.0, 0.85), 1.0, (1.0, 0.0, 0.0), 90.0)})
+    w = World(env)
+    w.place(Placement("RPN1"))
+    lit = w.light("RPN1")[0].mean()
+    env.shades["s"] = Shade("s", (-0.8, 0.0, 0.85), (1.0, 0.0, 0.0), (1.0, 1.0))
+    w.changed()
+    assert w.light("RPN1")[0].mean() == pytest.approx(0.0)
+    env.shades["s"].opacity = 0.5
+    w.changed()
+    assert w.light("RPN1")[0].mean() == pytest.approx(lit * 0.5)
+    # a second module standing between the lamp and RPN1 shades its left leaf
+    del env.shades["s"]
+    w.place(Placement("block", "L0", position=(-0.6, 0.0, 0.0)))
+    w.changed()
+    shaded = w.light("RPN1")[0].mean()
+    w.self_shading = False
+    w.changed()
+    assert w.light("RPN1")[0].mean() == pytest.approx(lit)
+    assert shaded < lit - 0.05
+
+
+# --- fast links --------------------------------------------------------------------------
+def test_fast_link_latency_noise_quantisation_and_unplug():
+    clock = VirtualClock()
+    model = LinkModel(latency=0.5, noise=0.0, quantisation=0.01)
+    a = FastLink(clock, model, random.Random(1), "a")
+    b = FastLink(clock, model, random.Random(2), "b")
+    assert a.receive() is None and not a.is_connected()
+    a.plug(b)
+    assert b.receive() == 0.0  # an idle transmitter sends 0 (duty 0.2): connected
+    a.send(0.4237)
+    clock.advance_to(0.4)
+    assert b.receive() == 0.0
+    clock.advance_to(0.5)
+    assert b.receive() == pytest.approx(0.42)
+    a.tx.alive = False  # a crashed module's transmitter
+    assert b.receive() is None
+    a.tx.alive = True
+    a.unplug()
+    assert b.receive() is None and a.receive() is None
+    noisy = LinkModel(latency=0.0, noise=0.01, quantisation=0.0)
+    c, d = FastLink(clock, noisy, random.Random(3), "c"), FastLink(clock, noisy, random.Random(4), "d")
+    c.plug(d)
+    c.send(0.5)
+    vals = [d.receive() for _ in range(2000)]
+    assert abs(np.mean(vals) - 0.5) < 0.002 and 0.008 < np.std(vals) < 0.012
+
+
+# --- the asynchronous twin settles to the reference solver -------------------------------
+def random_tree(rng: random.Random, n: int) -> list[tuple[str, str, str | None]]:
+    mods = [("RPN1", "L0", None)]
+    free = ["RPN1-1", "RPN1-2"]
+    level = {"RPN1": 0}
+    for k in range(2, n + 1):
+        port = free.pop(rng.randrange(len(free)))
+        parent = port.rsplit("-", 1)[0]
+        mid = f"RPN{k}"
+        level[mid] = min(level[parent] + 1, 2)
+        mods.append((mid, f"L{level[mid]}", port))
+        free += [f"{mid}-1", f"{mid}-2"]
+    return mods
+
+
+@pytest.mark.parametrize("n, seed", [(1, 11), (3, 12), (8, 13), (20, 14), (50, 15)])
+def test_async_twin_with_link_noise_settles_to_reference_shares(n, seed):
+    # sigma = 1/(leaves): a tip's S is about 0.01 here, so the link noise must be well below
+    # that: noise on S is squared into the vessels and biases them by (noise/S)^2
+    # (docs/experiments.md); 0.0005 noise and 0.0002 steps keep that bias under 0.3 %.
+    text = scenario_text(random_tree(random.Random(seed), n), duration=400.0, seed=seed, l_max=n + 1, noise=0.0005, quantisation=0.0002)
+    sc = parse_scenario(text, "tree.toml")
+    twin = Twin(sc)
+    twin.run(until=300.0)
+    sums: dict[str, float] = {}
+    samples = 100
+    for k in range(samples):
+        twin.run(until=300.0 + k + 1)
+        for r in twin.ranking():
+            sums[r.port] = sums.get(r.port, 0.0) + r.share
+    reference = solve(reference_structure(twin), sc.genome, sc.constants)
+    assert reference.converged
+    ref = {r.port: r.share for r in reference.ranking}
+    assert set(ref) == set(sums) and len(ref) == n + 1
+    worst = max(abs(sums[p] / samples - ref[p]) for p in ref)
+    assert worst < 0.01, f"largest share difference {worst:.4f}"
+    # the twin really ran asynchronously: modules did different numbers of iterations
+    counts = {m: mod.node.iteration for m, mod in twin.modules.items()}
+    if n > 1:
+        assert len(set(counts.values())) > 1
+
+
+def test_same_seed_same_run_other_seed_other_noise():
+    text = (SCENARIOS / "interactive-growth.toml").read_text()
+    runs = []
+    for seed in (5, 5, 6):
+        sc = parse_scenario(text.replace("seed = 2018", f"seed = {seed}"), "growth.toml")
+        twin = Twin(sc)
+        twin.run(until=700.0)
+        runs.append((twin.iterations, {m: r.R_out for m, r in twin.latest.items()}))
+    assert runs[0] == runs[1]
+    assert runs[0] != runs[2]
+
+
+# --- the paper's experiments ---------------------------------------------------------------
+def test_shipped_growth_scenario_makes_the_papers_decisions_in_order():
+    sc = load_scenario(SCENARIOS / "interactive-growth.toml")
+    twin = Twin(sc)
+    twin.run()
+    ph = {p.label: p for p in twin.phases}
+    assert [p.label for p in twin.phases] == ["A", "B", "C", "D", "E"]
+    # A: the lamp-side (left) leaf of the L0 module leads, by a small margin
+    assert ph["A"].suggestion == "RPN1-1" and 0.5 < ph["A"].shares["RPN1-1"] < 0.6
+    # B: the L1 module goes there; the new branch takes most of the resource
+    assert ph["B"].result["port"] == "RPN1-1"
+    assert ph["B"].shares["RPN2-1"] + ph["B"].shares["RPN2-2"] > 0.8
+    # C: the L2 module goes to the L1 module's leading leaf
+    top_b = ph["B"].suggestion
+    assert top_b in ("RPN2-1", "RPN2-2") and ph["C"].result["port"] == top_b
+    other = "RPN2-1" if top_b == "RPN2-2" else "RPN2-2"
+    # D: once RPN3 is bent over, the upright lower leaf (the other L1 leaf) takes the lead
+    assert ph["C"].suggestion in ("RPN3-1", "RPN3-2")
+    assert ph["D"].suggestion == other
+    assert ph["D"].shares[other] > max(ph["D"].shares["RPN3-1"], ph["D"].shares["RPN3-2"]) + 0.15
+    # E: the new L2 module grows there and gets most of the resource
+    assert ph["E"].result["port"] == other
+    assert ph["E"].shares["RPN4-1"] + ph["E"].shares["RPN4-2"] > 0.6
+
+
+def test_characterisation_states_move_the_shares_the_expected_way():
+    sc = load_scenario(SCENARIOS / "characterisation.toml")
+    twin = Twin(sc)
+    twin.run()
+    s = {p.label: p.shares["RPN1-1"] for p in twin.phases if p.label}
+    assert sorted(s) == list("ABCDEFGHIJ")
+    assert s["A"] == pytest.approx(0.5, abs=0.01) and s["B"] == pytest.approx(0.5, abs=0.01)
+    assert s["C"] > 0.52 and s["E"] < 0.48  # lamp left / right
+    assert s["D"] > s["C"] and s["F"] < s["E"]  # shades deepen the contrast
+    assert s["G"] < s["E"] and s["I"] < 0.4  # tilted left: the upright leaf 2 wins
+    assert s["H"] < s["G"] and s["J"] > s["I"]
+
+
+# --- crash and restart -----------------------------------------------------------------------
+def test_crashed_module_resumes_from_its_state_file(tmp_path):
+    events = """
+[[event]]
+at = 100.0
+action = "crash"
+module = "RPN2"
+[[event]]
+at = 130.0
+action = "restart"
+module = "RPN2"
+"""
+    sc = parse_scenario(scenario_text([("RPN1", "L0", None), ("RPN2", "L1", "RPN1-1")], duration=200.0, events=events), "crash.toml")
+    twin = Twin(sc, out_dir=tmp_path)
+    twin.run(until=99.9)
+    before = twin.modules["RPN2"].node.iteration
+    V_before = list(twin.latest["RPN2"].V)
+    twin.run(until=120.0)
+    assert twin.modules["RPN2"].node is None
+    # the parent sees its child gone: RPN1-1 is a free leaf again
+    assert twin.latest["RPN1"].child_connected == [False, False]
+    twin.run()
+    twin.close()
+    state = json.loads((tmp_path / "RPN2.state.json").read_text())
+    assert state["boot_count"] == 2
+    rows = list(csv.DictReader((tmp_path / "RPN2.csv").open()))
+    its = [int(r["iteration"]) for r in rows]
+    assert its == list(range(1, len(its) + 1))  # continues, never repeats or skips
+    first = next(r for r in rows if int(r["iteration"]) == before + 1)
+    assert float(first["time"]) >= 130.0
+    assert "resume iteration" in first["events"] and "boot 2" in first["events"]
+    assert [float(first["V_1"]), float(first["V_2"])] == pytest.approx(V_before, abs=0.01)
+    assert twin.phases[-1].result["resumed_iteration"] == before
+    assert twin.latest["RPN1"].child_connected == [True, False]
+
+
+# --- scenario errors -----------------------------------------------------------------------------
+def _error(text: str) -> ConfigError:
+    with pytest.raises(ConfigError) as exc:
+        parse_scenario(text, "bad.toml")
+    return exc.value
+
+
+BASE = [("RPN1", "L0", None)]
+
+
+@pytest.mark.parametrize(
+    "events, key, words",
+    [
+        ('[[event]]\nat = 10.0\naction = "tilt"\nmodule = "RPN9"\nlean = 30.0\n', "event[0].module", "unknown module 'RPN9'"),
+        ('[[event]]\nat = 50.0\naction = "mark"\n[[event]]\nat = 20.0\naction = "mark"\n', "event[1].at", "in the past"),
+        ('[[event]]\nat = -1.0\naction = "mark"\n', "event[0].at", "in the past"),
+        ('[[event]]\nat = 500.0\naction = "mark"\n', "event[0].at", "after the end"),
+        ('[[event]]\nat = 1.0\naction = "ambient"\nvalue = -0.5\n', "event[0].value", "out of range"),
+        ('[[event]]\nat = 1.0\naction = "explode"\n', "event[0].action", "unknown action"),
+        ('[[event]]\nat = 1.0\naction = "tilt"\nmodule = "RPN1"\nlaen = 3.0\n', "event[0].laen", "unknown key"),
+        ('[[event]]\nat = 1.0\naction = "lamp"\nid = "nowhere"\non = true\n', "event[0].id", "unknown lamp"),
+        ('[[event]]\nat = 1.0\naction = "add_module"\nid = "RPN2"\nparent = "RPN7-1"\n', "event[0].parent", "unknown module 'RPN7'"),
+        ('[[event]]\nat = 1.0\naction = "add_module"\nid = "RPN2"\nparent = "RPN1-3"\n', "event[0].parent", "leaf port"),
+    ],
+)
+def test_scenario_errors_name_file_key_and_line(events, key, words):
+    err = _error(scenario_text(BASE, events=events))
+    assert err.source == "bad.toml" and err.key == key
+    assert words in err.message
+    assert err.line is not None and str(err).startswith(f"bad.toml:{err.line}: {key}: ")
+
+
+def test_scenario_errors_at_the_top():
+    assert _error("format = 'vmcbraid.structure'\nversion = 1\n").key == "format"
+    text = scenario_text(BASE)
+    assert _error(text.replace("duration = 300.0", "duration = 0.0")).key == "duration"
+    assert _error(text.replace("wait_max = 1.5", "wait_max = 0.0").replace("wait_min = 0.5", "wait_min = 0.0")).key == "constants.wait_max"
+    assert _error(text + '[[module]]\nid = "RPN1"\n').key == "module[1].id"
+    assert _error(text.replace('level = "L0"', 'level = "L7"')).key == "module[0].level"
+    assert _error(text.replace("[link]", "[link]\nspeed = 3")).key == "link.speed"
+    assert _error(text.replace("noise = 0.003", "noise = 'x'")).key == "link.noise"
+
+
+# --- the CLI -----------------------------------------------------------------------------------
+@pytest.mark.timeout(120)
+def test_twin_run_json_summary_and_bad_scenario_exit_code(tmp_path):
+    p = subprocess.run([*VMCBRAID, "twin", "run", str(SCENARIOS / "interactive-growth.toml"), "--json", "--until", "700",
+                        "--out", str(tmp_path)], capture_output=True, text=True, timeout=100)
+    assert p.returncode == 0, p.stderr
+    summary = json.loads(p.stdout)
+    assert summary["format"] == "vmcbraid.twin-summary" and summary["version"] == 1
+    assert [e["label"] for e in summary["events"]] == ["A", "B"]
+    assert summary["events"][1]["result"] == {"module": "RPN2", "port": "RPN1-1"}
+    assert math.isclose(sum(summary["events"][0]["shares"].values()), 1.0, abs_tol=1e-9)
+    assert (tmp_path / "RPN1.csv").exists() and (tmp_path / "RPN2.state.json").exists()
+    assert "[[module]]" in (tmp_path / "structure.toml").read_text()
+    bad = tmp_path / "bad.toml"
+    bad.write_text(scenario_text(BASE, events='[[event]]\nat = 10.0\naction = "crash"\nmodule = "RPN5"\n'))
+    p = subprocess.run([*VMCBRAID, "twin", "run", str(bad)], capture_output=True, text=True, timeout=60)
+    assert p.returncode == 2 and "Traceback" not in p.stderr
+    assert f"{bad}:" in p.stderr and "event[0].module" in p.stderr and "unknown module 'RPN5'" in p.stderr
+
+
+@pytest.mark.timeout(120)
+def test_demo_runs_headless_for_a_bounded_time_and_prints_suggestions():
+    p = subprocess.run([*VMCBRAID, "demo", "--duration", "6", "--speed", "300", "--port", "0"],
+                       capture_output=True, text=True, timeout=100)
+    assert p.returncode == 0, p.stderr
+    assert "http://127.0.0.1:" in p.stdout
+    assert "suggestion: grow at RPN1-1" in p.stdout
+    assert "event B: add L1 module RPN2 at RPN1-1" in p.stdout
