@@ -212,8 +212,11 @@ class Twin:
         self._phase: Phase | None = None
         self._event_i = 0
         self.finished = False
+        # place every starting module first, so the light is computed once, then boot them
         for decl in scenario.modules:
-            self._new_module(decl, start=True)
+            self._new_module(decl, boot=False)
+        for mid in list(self.modules):
+            self._boot(self.modules[mid])
         if not (scenario.events and scenario.events[0].at == 0.0):
             self._phase = Phase(-1, 0.0, "start", "", {})
         for ev in scenario.events:
@@ -304,7 +307,7 @@ class Twin:
             self._tmp = None
 
     # --- modules ---------------------------------------------------------------------------
-    def _new_module(self, decl: ModuleDecl, start: bool = False) -> TwinModule:
+    def _new_module(self, decl: ModuleDecl, boot: bool = True) -> TwinModule:
         sc = self.scenario
         if decl.id in self.structure:
             raise ConfigError(f"module {decl.id!r} exists already", source=sc.source, key="id")
@@ -327,7 +330,8 @@ class Twin:
         self.modules[decl.id] = mod
         for port in decl.parents:
             self._plug(decl.id, port)
-        self._boot(mod)
+        if boot:
+            self._boot(mod)
         return mod
 
     def _plug(self, module: str, port: str, parent_port: int | None = None) -> None:

@@ -57,12 +57,12 @@ class TwinLight:
     def read(self) -> LightReading:
         if self.failed:
             raise SensorError(f"leaf {self.leaf}: simulated light sensor failure", source=f"twin {self.module}")
-        levels = self.world.light(self.module)[self.leaf - 1]
+        levels = self.world.sensor_values(self.module)[0][self.leaf - 1]
         raw = []
         cal = []
         gauss = self.rng.gauss
         for k in range(4):
-            lv = float(levels[k])
+            lv = levels[k]
             lv = 1.0 if lv > 1.0 else lv
             d, b = self.dark[k], self.bright[k]
             r = d + lv * (b - d)
@@ -99,14 +99,13 @@ class TwinTilt:
     def read(self) -> TiltReading:
         if self.failed:
             raise SensorError(f"leaf {self.leaf}: simulated accelerometer failure", source=f"twin {self.module}")
-        up = self.world.up(self.module)[self.leaf - 1]
+        up = self.world.sensor_values(self.module)[1][self.leaf - 1]
         gauss = self.rng.gauss
         n = self.noise
-        accel = (
-            float(up[0]) + (gauss(0.0, n) if n else 0.0),
-            float(up[1]) + (gauss(0.0, n) if n else 0.0),
-            float(up[2]) + (gauss(0.0, n) if n else 0.0),
-        )
+        if n:
+            accel = (up[0] + gauss(0.0, n), up[1] + gauss(0.0, n), up[2] + gauss(0.0, n))
+        else:
+            accel = (up[0], up[1], up[2])
         return TiltReading(accel=accel, tilt=tilt_from_accel(accel, (0.0, 0.0, 1.0)))
 
     def close(self) -> None:

@@ -234,6 +234,7 @@ class World:
         self._light = np.zeros((0, 2, 4))
         self._up = np.zeros((0, 2, 3))
         self._poses: dict[str, Pose] = {}
+        self._py: dict[str, tuple[list[list[float]], list[list[float]]]] = {}
 
     # --- changes -----------------------------------------------------------------------
     def changed(self) -> None:
@@ -303,6 +304,16 @@ class World:
         self._refresh()
         return self._up[self._index[module]]
 
+    def sensor_values(self, module: str) -> tuple[list[list[float]], list[list[float]]]:
+        """:meth:`light` and :meth:`up` of a module as plain lists (cached; the fast path of
+        the twin's sensors)."""
+        self._refresh()
+        v = self._py.get(module)
+        if v is None:
+            i = self._index[module]
+            v = self._py[module] = (self._light[i].tolist(), self._up[i].tolist())
+        return v
+
     def tilt(self, module: str) -> tuple[float, float]:
         """φ of each leaf, ``1 − θ/180°`` (θ between the arm and up), noise-free."""
         u = self.up(module)
@@ -311,6 +322,7 @@ class World:
     def _refresh(self) -> None:
         if self._cache_version == self.version:
             return
+        self._py = {}
         self._poses = self._compute_poses()
         ids = list(self.placements)
         self._index = {m: i for i, m in enumerate(ids)}
