@@ -342,3 +342,24 @@ def test_demo_runs_headless_for_a_bounded_time_and_prints_suggestions():
     assert "http://127.0.0.1:" in p.stdout
     assert "suggestion: grow at RPN1-1" in p.stdout
     assert "event B: add L1 module RPN2 at RPN1-1" in p.stdout
+
+
+# --- faithful mode -----------------------------------------------------------------------------
+@pytest.mark.slow
+@pytest.mark.timeout(90)
+def test_faithful_mode_runs_the_node_over_mockfactory_pwm_and_agrees_with_fast_mode(tmp_path):
+    from vmcbraid.twin.faithful import run_faithful
+
+    events = '[[event]]\nat = 0.0\naction = "mark"\n[[event]]\nat = 5.0\naction = "add_module"\nid = "RPN2"\nlevel = "L1"\nparent = "suggested"\n'
+    text = scenario_text([("RPN1", "L0", None)], duration=14.0, l_max=3, events=events).replace("wait_min = 0.5", "wait_min = 0.3").replace("wait_max = 1.5", "wait_max = 0.6")
+    faithful = run_faithful(parse_scenario(text.replace('seed = 1', 'seed = 1\nwiring = "faithful"'), "f.toml"), out_dir=tmp_path, progress=False)
+    fast = Twin(parse_scenario(text, "f.toml"))
+    fast.run()
+    assert faithful["wiring"] == "faithful"
+    assert [e["result"].get("port") for e in faithful["events"]] == [None, "RPN1-1"]
+    for ev_faithful, ph in zip(faithful["events"], fast.phases):
+        assert ev_faithful["suggestion"] == ph.suggestion
+        for port, share in ph.shares.items():
+            assert ev_faithful["shares"][port] == pytest.approx(share, abs=0.03)
+    rows = list(csv.DictReader((tmp_path / "RPN2.csv").open()))
+    assert rows and rows[-1]["parent_connected_1"] == "1"

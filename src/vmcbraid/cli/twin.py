@@ -153,7 +153,7 @@ def start_dashboard(view: Any, host: str, port: int) -> Any:
 def print_summary(summary: dict[str, Any]) -> None:
     """The summary as a table: per event, the shares (largest first) and the suggestion."""
     print(f"scenario {summary['scenario']} · seed {summary['seed']} · {summary['wiring']} wiring · "
-          f"{summary['time']:.0f} s virtual · {summary['iterations']} iterations"
+          f"{summary['time']:.0f} s {'real time' if summary['wiring'] == 'faithful' else 'virtual'} · {summary['iterations']} iterations"
           + (f" · {summary['wall_seconds']:.1f} s wall" if summary.get("wall_seconds") else ""))
     for ev in summary["events"]:
         what = ev["action"]

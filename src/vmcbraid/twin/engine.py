@@ -38,7 +38,7 @@ from ..telemetry.schema import IterationRecord
 from .links import FastLink, VirtualClock
 from .scenario import SUGGESTED, Event, ModuleDecl, Scenario
 from .sensors import TwinLight, TwinTilt
-from .world import Placement, World
+from .world import Lamp, Placement, Shade, World
 
 PublisherFactory = Callable[[str], Publisher]
 
@@ -494,51 +494,10 @@ class Twin:
 
     def _do(self, ev: Event) -> dict[str, Any]:
         a, p = ev.action, ev.params
-        env = self.world.environment
-        if a == "mark":
-            return {}
-        if a == "ambient":
-            env.ambient = p["value"]
-            self.world.changed()
-            return {}
-        if a == "lamp":
-            lamp = env.lamps.get(p["id"])
-            if lamp is None:
-                from .world import Lamp
-
-                lamp = Lamp(p["id"], tuple(p["position"]))  # type: ignore[arg-type]
-                env.lamps[p["id"]] = lamp
-            for k in ("position", "direction", "intensity", "beam_width", "on"):
-                if k in p:
-                    setattr(lamp, k, tuple(p[k]) if isinstance(p[k], (list, tuple)) else p[k])
-            self.world.changed()
-            return {}
-        if a == "remove_lamp":
-            env.lamps.pop(p["id"], None)
-            self.world.changed()
-            return {}
-        if a == "shade":
-            shade = env.shades.get(p["id"])
-            if shade is None:
-                from .world import Shade
-
-                shade = Shade(p["id"], tuple(p["center"]))  # type: ignore[arg-type]
-                env.shades[p["id"]] = shade
-            for k in ("center", "normal", "size", "opacity"):
-                if k in p:
-                    setattr(shade, k, tuple(p[k]) if isinstance(p[k], (list, tuple)) else p[k])
-            self.world.changed()
-            return {}
-        if a == "remove_shade":
-            env.shades.pop(p["id"], None)
-            self.world.changed()
-            return {}
-        if a == "tilt":
-            pl = self.world.placements[self._known(p["module"])]
-            for k in ("lean", "lean_azimuth", "turn"):
-                if k in p:
-                    setattr(pl, k, p[k])
-            self.world.changed()
+        if a in WORLD_ACTIONS:
+            if a == "tilt":
+                self._known(p["module"])
+            apply_world_event(self.world, ev)
             return {}
         if a == "add_module":
             parents = list(p["parent"])
@@ -641,6 +600,43 @@ class Twin:
             m.light = (float(light[0]), float(light[1]))
             m.tilt = self.world.tilt(m.id)
         return st.to_toml()
+
+
+
+WORLD_ACTIONS = ("mark", "ambient", "lamp", "remove_lamp", "shade", "remove_shade", "tilt")
+"""Events that change only the world (light, shades, placements), in any wiring mode."""
+
+
+def apply_world_event(world: World, ev: Event) -> None:
+    """Apply one of :data:`WORLD_ACTIONS` to ``world`` (then marks it changed)."""
+    a, p = ev.action, ev.params
+    env = world.environment
+    if a == "ambient":
+        env.ambient = p["value"]
+    elif a == "lamp":
+        lamp = env.lamps.get(p["id"])
+        if lamp is None:
+            lamp = env.lamps[p["id"]] = Lamp(p["id"], tuple(p["position"]))  # type: ignore[arg-type]
+        for k in ("position", "direction", "intensity", "beam_width", "on"):
+            if k in p:
+                setattr(lamp, k, tuple(p[k]) if isinstance(p[k], (list, tuple)) else p[k])
+    elif a == "remove_lamp":
+        env.lamps.pop(p["id"], None)
+    elif a == "shade":
+        shade = env.shades.get(p["id"])
+        if shade is None:
+            shade = env.shades[p["id"]] = Shade(p["id"], tuple(p["center"]))  # type: ignore[arg-type]
+        for k in ("center", "normal", "size", "opacity"):
+            if k in p:
+                setattr(shade, k, tuple(p[k]) if isinstance(p[k], (list, tuple)) else p[k])
+    elif a == "remove_shade":
+        env.shades.pop(p["id"], None)
+    elif a == "tilt":
+        pl = world.placements[p["module"]]
+        for k in ("lean", "lean_azimuth", "turn"):
+            if k in p:
+                setattr(pl, k, p[k])
+    world.changed()
 
 
 def reference_structure(twin: Twin, ids: Iterable[str] | None = None) -> Structure:
