@@ -152,3 +152,24 @@ def test_kill_9_fifty_times(tmp_path):
     assert df["iteration"].iloc[-1] == json.loads(state.read_text())["iteration"] >= last + 3
     assert not list(tmp_path.glob(".state.json.*.tmp"))
     assert df["boot_id"].nunique() >= 25
+
+
+@pytest.mark.timeout(60)
+def test_init_writes_shipped_files_that_run(tmp_path):
+    from vmcbraid.files import load_genome
+    from vmcbraid.model import Genome
+
+    r = subprocess.run(VMCBRAID + ["node", "init", str(tmp_path / "etc")], capture_output=True, text=True, timeout=60)
+    assert r.returncode == 0, r.stderr
+    assert load_genome(tmp_path / "etc" / "genome.toml") == Genome.PAPER
+    assert parse_wiring((tmp_path / "etc" / "wiring.toml").read_text()).board == "RN"
+    (tmp_path / "etc" / "genome.toml").write_text("edited")
+    r = subprocess.run(VMCBRAID + ["node", "init", str(tmp_path / "etc")], capture_output=True, text=True, timeout=60)
+    assert "kept" in r.stdout and (tmp_path / "etc" / "genome.toml").read_text() == "edited"
+    r = subprocess.run(
+        VMCBRAID + ["node", "run", "--genome", str(EXAMPLES / "genome-paper.toml"), "--wiring", str(tmp_path / "etc" / "wiring.toml"),
+                    "--state", str(tmp_path / "s.json"), "--log", str(tmp_path / "log"), "--mock", "--module", "M", "--iterations", "2",
+                    "--decoder", "paper", *FAST],
+        capture_output=True, text=True, timeout=60,
+    )
+    assert r.returncode == 0, r.stderr

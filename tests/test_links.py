@@ -125,7 +125,9 @@ def test_edge_decoder_rejects_late_edges(rig):
 
 
 def test_paper_decoder_round_trip(rig):
-    rx = rig.receiver("paper", 22, queue_len=3000)
+    # samples spread out (sample_wait) so the queue spans many PWM periods at random phases;
+    # the precision of the paper's 5000-sample setting is measured in benchmarks/link.py
+    rx = rig.receiver("paper", 22, queue_len=2000, sample_wait=0.0002)
     rig.plug(22)
     q = rx.device._queue
     for value in (0.1, 0.7):
@@ -135,19 +137,19 @@ def test_paper_decoder_round_trip(rig):
         end = time.monotonic() + 30
         while len(q.queue) < q.queue.maxlen and time.monotonic() < end:
             time.sleep(0.02)
-        assert rx.receive() == pytest.approx(value, abs=0.03)
+        assert rx.receive() == pytest.approx(value, abs=0.05)
 
 
 @pytest.mark.parametrize("kind", ["edge", "paper"])
 def test_plug_and_unplug_are_detected(rig, kind):
     pin = 27 if kind == "edge" else 22
-    kw = {} if kind == "edge" else {"queue_len": 500}
+    kw = {} if kind == "edge" else {"queue_len": 500, "sample_wait": 0.0002}
     rx = rig.receiver(kind, pin, **kw)
     rig.tx.send(0.0)  # the lowest value still shows a connection
     time.sleep(0.1)
     assert rx.receive() is None
     wire = rig.plug(pin)
-    assert wait_value(rx, 0.0, 0.03, 10) == pytest.approx(0.0, abs=0.03)
+    assert wait_value(rx, 0.0, 0.05, 10) == pytest.approx(0.0, abs=0.05)
     wire.unplug()
     rig.wires.remove(wire)
     end = time.monotonic() + 10

@@ -69,6 +69,14 @@ def register(sub: argparse._SubParsersAction) -> None:
     r.add_argument("--quiet", action="store_true", help="print nothing per iteration")
     r.set_defaults(handler=run)
 
+    i = nsub.add_parser(
+        "init",
+        help="write the shipped RN wiring and the paper's genome into a folder, to edit",
+        description="Write wiring.toml (the RN board's default wiring) and genome.toml (the paper's genome) into DIR; existing files are kept.",
+    )
+    i.add_argument("dir", metavar="DIR", help="folder, e.g. /etc/vmcbraid")
+    i.set_defaults(handler=init)
+
     c = nsub.add_parser(
         "calibrate",
         help="record dark or bright readings of the light sensors into the wiring file",
@@ -171,6 +179,23 @@ def run(args: argparse.Namespace) -> int:
         signal.signal(signal.SIGTERM, old)
         setup.close()
     print(f"vmcbraid node {node.module}: stopped after iteration {node.iteration}", flush=True)
+    return 0
+
+
+def init(args: argparse.Namespace) -> int:
+    from importlib import resources
+    from pathlib import Path
+
+    folder = Path(args.dir)
+    folder.mkdir(parents=True, exist_ok=True)
+    data = resources.files("vmcbraid").joinpath("data")
+    for name, shipped in (("wiring.toml", "wiring-rn.toml"), ("genome.toml", "genome-paper.toml")):
+        target = folder / name
+        if target.exists():
+            print(f"kept {target} (exists)")
+            continue
+        atomic_write_text(target, data.joinpath(shipped).read_text(encoding="utf-8"))
+        print(f"wrote {target}")
     return 0
 
 

@@ -129,8 +129,10 @@ class EdgeReceiver:
     rejected (a missed or late edge), then duties more than ``max(min_spread, 5·MAD)`` from
     the median (a late falling edge); the rest are averaged over the last ``window`` seconds.
 
-    With no edge for ``timeout_periods`` periods, a high line is a neighbour sending duty 1
-    (value 1) and a low line is no neighbour.
+    With no edge for ``timeout_periods`` periods, the line is watched for one period: steady
+    high is a neighbour sending duty 1 (value 1), steady low is no neighbour, and a toggling
+    line means the edge callbacks are late (a busy CPU), so the last periods seen are used.
+    After a second without edges the line is taken to be static and read once.
 
     Args:
         pin: GPIO pin of the input wire.
@@ -162,6 +164,7 @@ class EdgeReceiver:
         self.period_tolerance = period_tolerance
         self.min_spread = min_spread
         self.threshold = threshold
+        self.static_after = max(1.0, 4 * self.timeout)
         n = int(4 * (window + self.timeout) / self.period) + 8
         self._edges: deque[tuple[Any, bool, float]] = deque(maxlen=n)
         self._lock = threading.Lock()
@@ -188,8 +191,10 @@ class EdgeReceiver:
         base = max(0.0, time.monotonic() - arrived)
         return [(base + diff(t_last, t), s) for t, s, _ in edges], base
 
-    def duties(self) -> list[float]:
-        """Duty of each accepted period inside the window (oldest first)."""
+    def duties(self, window: float | None = None) -> list[float]:
+        """Duty of each accepted period inside the last ``window`` seconds (default: the
+        decoder's window), oldest first."""
+        window = self.window if window is None else window
         ages, _ = self._ages()
         lo, hi = self.period * (1 - self.period_tolerance), self.period * (1 + self.period_tolerance)
         out: list[float] = []
@@ -197,7 +202,7 @@ class EdgeReceiver:
             (a0, s0), (a1, s1), (a2, s2) = ages[k], ages[k + 1], ages[k + 2]
             if not (s0 and not s1 and s2):
                 continue  # not rise, fall, rise (a missed edge)
-            if a0 > self.window + self.period:
+            if a0 > window + self.period:
                 continue  # started before the window
             T = a0 - a2
             if not lo <= T <= hi:
@@ -214,11 +219,30 @@ class EdgeReceiver:
         """Measured duty (0..1); None when the neighbour is gone (no edge, line low)."""
         _, newest = self._ages()
         if newest is None or newest > self.timeout:
-            return 1.0 if self.device.pin.state else None
+            # No recent edge. Look at the line for a bit more than one period: steady high is
+            # duty 1, steady low is no neighbour; a toggling line means the edge callbacks are
+            # late (a busy CPU), so use the last periods seen.
+            if newest is None or newest > self.static_after:
+                levels = [bool(self.device.pin.state)]  # long quiet: the line is static
+            else:
+                levels = self._sample_line()
+            if all(levels):
+                return 1.0
+            if not any(levels):
+                return None
+            d = self.duties(window=float("inf"))
+            return fmean(d) if d else None
         d = self.duties()
         if not d:
             return None  # edges, but no clean period yet (just plugged in)
         return fmean(d)
+
+    def _sample_line(self) -> list[bool]:
+        levels = []
+        for _ in range(13):
+            levels.append(bool(self.device.pin.state))
+            time.sleep(self.period / 10)
+        return levels
 
     def receive(self) -> float | None:
         """Decoded value, or None when no neighbour is connected."""
