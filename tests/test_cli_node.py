@@ -173,3 +173,16 @@ def test_init_writes_shipped_files_that_run(tmp_path):
         capture_output=True, text=True, timeout=60,
     )
     assert r.returncode == 0, r.stderr
+
+
+@pytest.mark.timeout(60)
+def test_no_gpio_on_a_pc_is_a_clear_message(tmp_path):
+    import os
+
+    env = {k: v for k, v in os.environ.items() if not k.startswith("GPIOZERO_")}
+    cmd = VMCBRAID + ["node", "run", "--genome", GENOME, "--state", str(tmp_path / "s.json"), "--log", str(tmp_path / "log"), "--module", "M", "--iterations", "1"]
+    r = subprocess.run(cmd, capture_output=True, text=True, timeout=60, env=env)
+    if r.returncode == 0:
+        pytest.skip("this machine has GPIO pins")
+    assert r.returncode == 2 and "Traceback" not in r.stderr
+    assert "no GPIO pin factory could be loaded" in r.stderr and "--mock" in r.stderr

@@ -155,7 +155,7 @@ def run(args: argparse.Namespace) -> int:
 
     old = signal.signal(signal.SIGTERM, on_signal)
     print(
-        f"vmcbraid node {node.module}: boot {node.boot_count} ({node.boot_id}), resuming after iteration {node.iteration}, "
+        f"vmcbraid node {node.module}: boot {node.boot_count} ({node.boot_id}), {'resuming after iteration ' + str(node.iteration) if node.iteration else 'starting'}, "
         f"genome {node.checksum}, log {node.log.path if node.log else '-'}, {'mock hardware' if args.mock else 'hardware'}",
         flush=True,
     )
@@ -200,8 +200,8 @@ def init(args: argparse.Namespace) -> int:
 
 
 def calibrate(args: argparse.Namespace) -> int:
-    from ..hardware.board import open_board
     from ..hardware.wiring import parse_wiring, set_leaf_values
+    from ..node.app import open_hardware
 
     text = read_text(args.wiring)
     wiring = parse_wiring(text, args.wiring)
@@ -217,7 +217,7 @@ def calibrate(args: argparse.Namespace) -> int:
         mock = open_mock_board(wiring, MockEnvironment(light=[[level] * 4, [level + 0.01] * 4], noise=0.005))
         board = mock.board
     else:
-        board = open_board(wiring)
+        board = open_hardware(wiring)
     try:
         values: dict[int, list[float]] = {}
         for leaf in leaves:

@@ -12,7 +12,7 @@ from typing import Any
 from ..files import load_genome, read_text
 from ..hardware.board import Board, open_board
 from ..hardware.wiring import Wiring, default_wiring_text, parse_wiring
-from ..model import RunConstants
+from ..model import ConfigError, RunConstants
 from ..telemetry.publisher import NullPublisher, Publisher
 from .ports import Child, Parent
 from .runtime import Node
@@ -59,6 +59,22 @@ def node_for_board(
         extra_events=board.take_button_events,
         startup_events=[f"hardware: {p}" for p in board.problems],
     )
+
+
+def open_hardware(wiring: Wiring) -> Board:
+    """Open the real board; a missing or unusable pin factory becomes a clear ConfigError."""
+    from gpiozero.exc import BadPinFactory, GPIOZeroError
+
+    try:
+        return open_board(wiring)
+    except BadPinFactory as exc:
+        raise ConfigError(
+            f"no GPIO pin factory could be loaded ({exc}); on a Raspberry Pi install lgpio "
+            "(sudo apt install python3-lgpio, or pip install lgpio), elsewhere use --mock",
+            source=wiring.source,
+        ) from None
+    except GPIOZeroError as exc:
+        raise ConfigError(f"cannot open the board's pins: {exc}", source=wiring.source) from None
 
 
 @dataclass
@@ -117,7 +133,7 @@ def open_node(
         mock_board = open_mock_board(wiring)
         board = mock_board.board
     else:
-        board = open_board(wiring)
+        board = open_hardware(wiring)
     try:
         node = node_for_board(
             board,
