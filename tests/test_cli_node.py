@@ -186,3 +186,29 @@ def test_no_gpio_on_a_pc_is_a_clear_message(tmp_path):
         pytest.skip("this machine has GPIO pins")
     assert r.returncode == 2 and "Traceback" not in r.stderr
     assert "no GPIO pin factory could be loaded" in r.stderr and "--mock" in r.stderr
+
+
+def test_run_constants_from_options_and_experiment(tmp_path):
+    import argparse
+
+    from vmcbraid.cli.node import constants_from_args
+    from vmcbraid.model import ConfigError
+
+    def args(**kw):
+        base = dict(experiment=None, R0=None, V0=None, wait_min=None, wait_max=None, l_max=None, sigma=None)
+        base.update(kw)
+        return argparse.Namespace(**base)
+
+    c = constants_from_args(args())
+    assert (c.R0, c.sigma, c.V0, c.wait_min, c.wait_max) == (1.0, 1 / 16, 1.0, 1.0, 3.0)
+    c = constants_from_args(args(wait_max=0.1))
+    assert (c.wait_min, c.wait_max) == (0.1, 0.1)
+    c = constants_from_args(args(wait_min=5.0))
+    assert (c.wait_min, c.wait_max) == (5.0, 5.0)
+    e = tmp_path / "e.toml"
+    e.write_text("[constants]\nl_max = 4\nV0 = 0.5\nwait_min = 0\nwait_max = 0.5\n")
+    c = constants_from_args(args(experiment=str(e), V0=0.25))
+    assert (c.sigma, c.V0, c.wait_min, c.wait_max) == (0.25, 0.25, 0.0, 0.5)
+    assert constants_from_args(args(experiment=str(e), sigma=0.5)).sigma == 0.5
+    with pytest.raises(ConfigError, match="wait_max must be >= wait_min"):
+        constants_from_args(args(wait_min=2.0, wait_max=1.0))

@@ -121,8 +121,14 @@ def constants_from_args(args: argparse.Namespace) -> RunConstants:
         table["sigma"] = args.sigma
     if "l_max" not in table and "sigma" not in table:
         table["l_max"] = DEFAULT_L_MAX
-    table.setdefault("wait_min", DEFAULT_WAIT_MIN)
-    table.setdefault("wait_max", max(DEFAULT_WAIT_MAX, table["wait_min"]))
+    if "wait_min" not in table:
+        wm = table.get("wait_max")
+        ok = isinstance(wm, (int, float)) and not isinstance(wm, bool)
+        table["wait_min"] = min(DEFAULT_WAIT_MIN, wm) if ok else DEFAULT_WAIT_MIN
+    if "wait_max" not in table:
+        wmin = table["wait_min"]
+        ok = isinstance(wmin, (int, float)) and not isinstance(wmin, bool)
+        table["wait_max"] = max(DEFAULT_WAIT_MAX, wmin) if ok else DEFAULT_WAIT_MAX
     return RunConstants.from_mapping(table, source=source)
 
 
@@ -159,20 +165,13 @@ def run(args: argparse.Namespace) -> int:
         f"genome {node.checksum}, log {node.log.path if node.log else '-'}, {'mock hardware' if args.mock else 'hardware'}",
         flush=True,
     )
+    def show(rec: Any) -> None:
+        leaves = " ".join(f"R{i + 1}={rec.R_out[i]:.3f}" for i in range(2))
+        ev = f"  [{'; '.join(rec.events)}]" if rec.events else ""
+        print(f"{rec.module} #{rec.iteration} R={rec.R:.3f} {leaves} S_m={rec.S_m:.4f}{ev}", flush=True)
+
     try:
-        if args.quiet:
-            node.run(stop, iterations=args.iterations)
-        else:
-            done = 0
-            while not stop.is_set():
-                rec = node.iterate()
-                done += 1
-                leaves = " ".join(f"R{i + 1}={rec.R_out[i]:.3f}" for i in range(2))
-                ev = f"  [{'; '.join(rec.events)}]" if rec.events else ""
-                print(f"{rec.module} #{rec.iteration} R={rec.R:.3f} {leaves} S_m={rec.S_m:.4f}{ev}", flush=True)
-                if args.iterations is not None and done >= args.iterations:
-                    break
-                stop.wait(node.next_wait())
+        node.run(stop, iterations=args.iterations, on_record=None if args.quiet else show)
     except KeyboardInterrupt:
         pass
     finally:

@@ -255,10 +255,22 @@ class Node:
         stop: threading.Event | Callable[[], bool] | None = None,
         iterations: int | None = None,
         heartbeat_interval: float = 1.0,
+        on_record: Callable[[IterationRecord], None] | None = None,
     ) -> int:
         """Loop: iterate, then wait :meth:`next_wait` on the clock, until ``stop`` is set or
-        ``iterations`` iterations are done. During long waits a heartbeat goes to the
-        publisher every ``heartbeat_interval`` seconds. Returns the iterations done."""
+        ``iterations`` iterations are done.
+
+        Args:
+            stop: a ``threading.Event`` or a callable returning True to stop; checked before
+                every iteration and during waits (None: run until ``iterations``).
+            iterations: stop after this many iterations (None: no limit).
+            heartbeat_interval: during long waits a heartbeat goes to the publisher every
+                this many seconds.
+            on_record: called with each iteration's record (e.g. to print it).
+
+        Returns:
+            The number of iterations done.
+        """
 
         def stopped() -> bool:
             if stop is None:
@@ -269,8 +281,10 @@ class Node:
 
         done = 0
         while not stopped():
-            self.iterate()
+            record = self.iterate()
             done += 1
+            if on_record is not None:
+                on_record(record)
             if iterations is not None and done >= iterations:
                 break
             remaining = self.next_wait()
