@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import json
 import random
-import shutil
 import signal
 import subprocess
 import time
@@ -12,7 +11,7 @@ import time
 import pandas as pd
 import pytest
 
-from conftest import EXAMPLES, VMCBRAID
+from runtime_fixtures import EXAMPLES, VMCBRAID
 from vmcbraid.hardware.wiring import default_wiring_text, parse_wiring
 from vmcbraid.node.state import NodeState
 
@@ -27,6 +26,7 @@ def node_run(tmp_path, *extra, timeout=60):
 
 @pytest.mark.timeout(120)
 def test_run_and_resume(tmp_path):
+    genome_before = (EXAMPLES / "genome-paper.toml").read_bytes()
     r = node_run(tmp_path, "--module", "RPN3", "--iterations", "3", *FAST)
     assert r.returncode == 0, r.stderr
     assert "RPN3 #3" in r.stdout and "boot 1" in r.stdout
@@ -38,6 +38,7 @@ def test_run_and_resume(tmp_path):
     assert set(df["generated"]) == {1} and (df["R_out_1"] + df["R_out_2"]).round(9).eq(1.0).all()
     assert df["light_1"].iloc[-1] == pytest.approx(0.6, abs=0.01)  # the mock environment
     assert json.loads((tmp_path / "state.json").read_text())["iteration"] == 5
+    assert (EXAMPLES / "genome-paper.toml").read_bytes() == genome_before  # never written
 
 
 @pytest.mark.timeout(60)

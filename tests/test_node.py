@@ -15,6 +15,7 @@ from vmcbraid.node import COLUMNS, Child, GenomeChanged, Node, NodeState, Parent
 from vmcbraid.node.app import node_for_board
 from vmcbraid.node.csvlog import clean_event
 from vmcbraid.telemetry.schema import RECORD_COLUMNS, row_to_record
+from runtime_fixtures import mock_boards, wiring  # noqa: F401  (fixtures)
 
 pytestmark = pytest.mark.timeout(60)
 

@@ -12,6 +12,7 @@ from vmcbraid.hardware.led import BlinkLed, blink_rate
 from vmcbraid.hardware.light import Mcp3008Light
 from vmcbraid.hardware.mock import BraidMockFactory, FakeI2CBus, FakeLIS3DH, FakeMCP3008, MockEnvironment, accel_for_tilt
 from vmcbraid.hardware.tilt import Lis3dhTilt, tilt_from_accel
+from runtime_fixtures import mock_boards, wiring  # noqa: F401  (fixtures)
 
 pytestmark = pytest.mark.timeout(60)
 

@@ -6,6 +6,7 @@ import pytest
 
 from vmcbraid.hardware.wiring import default_wiring_text, parse_wiring, set_leaf_values
 from vmcbraid.model import ConfigError
+from runtime_fixtures import wiring  # noqa: F401  (fixture)
 
 TEXT = default_wiring_text()
 

@@ -1,4 +1,7 @@
-"""Shared fixtures of the runtime tests: wiring, mock boards (closed after each test)."""
+"""Shared fixtures of the runtime tests: wiring, mock boards (closed after each test).
+
+Imported by the test modules that use them (not a conftest.py, so other parts keep theirs).
+"""
 
 from __future__ import annotations
 
