@@ -393,3 +393,19 @@ def test_two_modules_settle_to_the_reference_solver(tmp_path, wiring, mock_board
     for port, R in sol.free_leaf_R.items():
         assert got[port] == pytest.approx(R, abs=0.02), port
     assert sum(got.values()) == pytest.approx(1.0, abs=0.02)
+
+
+def test_failing_state_write_does_not_stop_the_loop(tmp_path):
+    folder = tmp_path / "var"
+    node = Parts().node(state_path=folder / "state.json")
+    node.iterate()
+    (folder / "state.json").unlink()
+    folder.rmdir()
+    folder.write_text("not a folder")  # the state can no longer be written
+    node.iterate()
+    rec = node.iterate()
+    assert rec.iteration == 3 and any("state write failed" in e for e in rec.events)
+    assert not any("state write failed" in e for e in node.iterate().events)  # reported once
+    folder.unlink()
+    node.iterate()
+    assert json.loads((folder / "state.json").read_text())["iteration"] == 5

@@ -92,6 +92,8 @@ class Node:
         self.iteration = 0
         self.boot_count = 1
         self.last_record: IterationRecord | None = None
+        self._log_failing = False
+        self._state_failing = False
 
         saved: NodeState | None = None
         if self.store is not None:
@@ -204,17 +206,29 @@ class Node:
             dropped=int(getattr(self.publisher, "dropped", 0)),
         )
         if self.log is not None:
-            self.log.append(
-                record,
-                {
-                    "light_ok_1": int(not self.children[0].light_failed),
-                    "light_ok_2": int(not self.children[1].light_failed),
-                    "tilt_ok_1": int(not self.children[0].tilt_failed),
-                    "tilt_ok_2": int(not self.children[1].tilt_failed),
-                },
-            )
+            try:
+                self.log.append(
+                    record,
+                    {
+                        "light_ok_1": int(not self.children[0].light_failed),
+                        "light_ok_2": int(not self.children[1].light_failed),
+                        "tilt_ok_1": int(not self.children[0].tilt_failed),
+                        "tilt_ok_2": int(not self.children[1].tilt_failed),
+                    },
+                )
+                self._log_failing = False
+            except OSError as exc:  # disk full, card gone: keep the loop (and the links) going
+                if not self._log_failing:
+                    self._pending.append(f"log write failed: {exc}")
+                self._log_failing = True
         if self.store is not None:
-            self.store.save(self.state())
+            try:
+                self.store.save(self.state())
+                self._state_failing = False
+            except OSError as exc:
+                if not self._state_failing:
+                    self._pending.append(f"state write failed: {exc}")
+                self._state_failing = True
         try:
             self.publisher.publish(record)
         except Exception as exc:  # the publisher must not raise; never let it stop the loop
