@@ -70,18 +70,27 @@ def test_transmitter_drives_pwm_pin_at_100hz(rig):
 
 
 def test_wire_level_follows_duty_in_time(rig):
+    import random
+
     rig.receiver("edge", 27)
-    rig.plug(27, jitter=IDEAL)
+    wire = rig.plug(27, jitter=IDEAL)
     rig.tx.send(0.5)  # duty 0.6
     pin = rig.fb.pin(27)
-    time.sleep(0.05)
-    t0 = time.monotonic()
-    highs = n = 0
-    while time.monotonic() - t0 < 0.2:
-        highs += bool(pin.state)
-        n += 1
-    assert n > 100
-    assert highs / n == pytest.approx(0.6, abs=0.05)
+    time.sleep(0.15)
+    # the waveform as a function of time: exactly 60 % high, rising every 10 ms
+    t_end = time.monotonic() - 0.01
+    grid = [t_end - 0.1 + k * 1e-4 for k in range(1000)]
+    levels = [wire.level_at(t) for t in grid]
+    assert sum(levels) / len(levels) == pytest.approx(0.6, abs=0.01)
+    rises = sum(1 for a, b in zip(levels, levels[1:]) if b and not a)
+    assert rises in (9, 10, 11)
+    # and the pin reads it at the moment it is read (sampled at random moments)
+    rnd = random.Random(5)
+    highs = []
+    for _ in range(300):
+        highs.append(bool(pin.state))
+        time.sleep(rnd.uniform(0, 0.002))
+    assert sum(highs) / len(highs) == pytest.approx(0.6, abs=0.12)
 
 
 def wait_value(rx, target, tol, timeout):
