@@ -37,6 +37,8 @@ def test_run_and_resume(tmp_path):
     assert list(df["iteration"]) == [1, 2, 3, 4, 5]
     assert set(df["generated"]) == {1} and (df["R_out_1"] + df["R_out_2"]).round(9).eq(1.0).all()
     assert df["light_1"].iloc[-1] == pytest.approx(0.6, abs=0.01)  # the mock environment
+    cal = df[[f"light_cal_1_{k}" for k in range(1, 5)]].iloc[-1]
+    assert cal.mean() == pytest.approx(df["light_1"].iloc[-1]) and cal.max() - cal.min() > 0.02
     assert json.loads((tmp_path / "state.json").read_text())["iteration"] == 5
     assert (EXAMPLES / "genome-paper.toml").read_bytes() == genome_before  # never written
 

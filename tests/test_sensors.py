@@ -152,3 +152,41 @@ def test_mock_environment_feeds_board(wiring, mock_boards):
     assert mb.board.tilt[1].read().tilt == pytest.approx(0.5, abs=0.01)
     env.light[1] = [0.75] * 4
     assert mb.board.light[1].read().light == pytest.approx(0.75, abs=2e-3)
+
+
+from hypothesis import HealthCheck, given, settings  # noqa: E402
+from hypothesis import strategies as st  # noqa: E402
+
+unit = st.floats(min_value=-1.0, max_value=1.0, allow_nan=False)
+
+
+@settings(max_examples=200, deadline=None)
+@given(theta=st.floats(min_value=0.0, max_value=180.0), axis=st.tuples(unit, unit, unit).filter(lambda a: sum(c * c for c in a) > 0.01))
+def test_tilt_round_trips_through_the_register_level_fake(theta, axis):
+    """For any arm axis and tilt, the LIS3DH fake and the driver give back φ = 1 − θ/180°."""
+    bus = FakeI2CBus(1, {0x18: FakeLIS3DH(lambda: accel_for_tilt(theta, axis))})
+    phi = Lis3dhTilt(1, bus, 1, 0x18, axis=axis, samples=1).read().tilt
+    assert 0.0 <= phi <= 1.0
+    assert phi == pytest.approx(1 - theta / 180, abs=0.01)
+
+
+@settings(max_examples=40, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])  # the fake is reconfigured per example
+@given(levels=st.lists(st.floats(min_value=0.0, max_value=1.0), min_size=4, max_size=4))
+def test_light_through_the_spi_fake_is_calibrated_mean(spi, levels):
+    """Any ADC levels within the calibration margin come back as the mean of clamped
+    (raw − dark)/(bright − dark), raw quantised to 10 bits."""
+    f, adc, _ = spi
+    dark, bright = [0.05, 0.1, 0.0, 0.2], [0.95, 0.9, 1.0, 0.8]
+    adc.channels = list(levels) + [0.0] * 4
+    light = Mcp3008Light(1, [0, 1, 2, 3], dark, bright, samples=1, pin_factory=f)
+    try:
+        cal = [(round(x * 1023) / 1023 - d) / (b - d) for x, d, b in zip(levels, dark, bright)]
+        if all(-0.25 <= c <= 1.25 for c in cal):
+            r = light.read()
+            assert r.light == pytest.approx(sum(min(max(c, 0.0), 1.0) for c in cal) / 4, abs=1e-9)
+            assert 0.0 <= r.light <= 1.0
+        else:
+            with pytest.raises(SensorError, match="out of range"):
+                light.read()
+    finally:
+        light.close()

@@ -207,15 +207,7 @@ class Node:
         )
         if self.log is not None:
             try:
-                self.log.append(
-                    record,
-                    {
-                        "light_ok_1": int(not self.children[0].light_failed),
-                        "light_ok_2": int(not self.children[1].light_failed),
-                        "tilt_ok_1": int(not self.children[0].tilt_failed),
-                        "tilt_ok_2": int(not self.children[1].tilt_failed),
-                    },
-                )
+                self.log.append(record, self._extra_columns())
                 self._log_failing = False
             except OSError as exc:  # disk full, card gone: keep the loop (and the links) going
                 if not self._log_failing:
@@ -235,6 +227,17 @@ class Node:
             self._pending.append(f"publish failed: {exc}")
         self.last_record = record
         return record
+
+    def _extra_columns(self) -> dict[str, Any]:
+        """The module CSV's columns after the shared ones (see ``csvlog.EXTRA_COLUMNS``)."""
+        extra: dict[str, Any] = {}
+        for i, c in enumerate(self.children, 1):
+            cal = c.light_reading.calibrated if c.light_reading else (0.0,) * 4
+            for k, v in enumerate(cal, 1):
+                extra[f"light_cal_{i}_{k}"] = v
+            extra[f"light_ok_{i}"] = int(not c.light_failed)
+            extra[f"tilt_ok_{i}"] = int(not c.tilt_failed)
+        return extra
 
     def state(self) -> NodeState:
         """The resumable state after the last iteration."""
