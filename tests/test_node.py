@@ -409,3 +409,31 @@ def test_failing_state_write_does_not_stop_the_loop(tmp_path):
     folder.unlink()
     node.iterate()
     assert json.loads((folder / "state.json").read_text())["iteration"] == 5
+
+
+def test_plug_unplug_and_button_on_mock_hardware(tmp_path, wiring, mock_boards):
+    from vmcbraid.hardware.mock import connect, disconnect
+
+    a, b = mock_boards(wiring), mock_boards(wiring)
+    na = node_for_board(a.board, Genome.PAPER, CONSTANTS, "RPN1", None, tmp_path)
+    nb = node_for_board(b.board, Genome.PAPER, CONSTANTS, "RPN2", None, None)
+    assert na.iterate().child_connected == [False, False]
+    wires = connect(b, 3, a, 2)  # RPN2's parent port 3 into leaf RPN1-2, while running
+    time.sleep(0.25)
+    nb.iterate()
+    rec = na.iterate()
+    assert "plug leaf 2" in rec.events and rec.child_connected == [False, True]
+    assert a.board.leds[1].rate == 0.0 and a.board.leds[0].rate > 0  # only the free leaf blinks
+    time.sleep(0.2)  # the decoder's window
+    rec_b = nb.iterate()
+    assert rec_b.parent_connected == [False, False, True] and rec_b.R == pytest.approx(rec.R_out[1], abs=0.01)
+    a.factory.pin(wiring.leaves[0].button).drive_low()  # press leaf 1's button
+    a.factory.pin(wiring.leaves[0].button).drive_high()
+    disconnect(wires)
+    time.sleep(0.15)
+    rec = na.iterate()
+    assert "unplug leaf 2" in rec.events and "button leaf 1" in rec.events
+    assert "unplug parent 3" in nb.iterate().events
+    na.close()
+    df = pd.read_csv(tmp_path / "RPN1.csv")
+    assert list(df["child_connected_2"]) == [0, 1, 0]
