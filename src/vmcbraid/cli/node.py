@@ -165,6 +165,9 @@ def run(args: argparse.Namespace) -> int:
         f"genome {node.checksum}, log {node.log.path if node.log else '-'}, {'mock hardware' if args.mock else 'hardware'}",
         flush=True,
     )
+    for event in node.pending_events[1:]:  # what start-up found (state, log, hardware), also for the journal
+        print(f"vmcbraid node {node.module}: {event}", file=sys.stderr, flush=True)
+
     def show(rec: Any) -> None:
         leaves = " ".join(f"R{i + 1}={rec.R_out[i]:.3f}" for i in range(2))
         ev = f"  [{'; '.join(rec.events)}]" if rec.events else ""

@@ -144,6 +144,12 @@ class Node:
             c.read_sensors(boot_events)
         self._pending += boot_events
 
+    @property
+    def pending_events(self) -> list[str]:
+        """Events waiting for the next iteration's record (after start-up: boot, resume,
+        state or log repairs, hardware problems)."""
+        return list(self._pending)
+
     # -- one iteration ---------------------------------------------------------------------
     def iterate(self) -> IterationRecord:
         """One iteration in the paper's order: R in, S in, V, R out, S out; then sensors, log,
