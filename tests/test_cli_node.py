@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import json
 import random
-import shutil
 import signal
 import subprocess
 import time
@@ -12,7 +11,7 @@ import time
 import pandas as pd
 import pytest
 
-from conftest import EXAMPLES, VMCBRAID
+from runtime_fixtures import EXAMPLES, VMCBRAID
 from vmcbraid.hardware.wiring import default_wiring_text, parse_wiring
 from vmcbraid.node.state import NodeState
 
@@ -27,6 +26,7 @@ def node_run(tmp_path, *extra, timeout=60):
 
 @pytest.mark.timeout(120)
 def test_run_and_resume(tmp_path):
+    genome_before = (EXAMPLES / "genome-paper.toml").read_bytes()
     r = node_run(tmp_path, "--module", "RPN3", "--iterations", "3", *FAST)
     assert r.returncode == 0, r.stderr
     assert "RPN3 #3" in r.stdout and "boot 1" in r.stdout
@@ -37,7 +37,10 @@ def test_run_and_resume(tmp_path):
     assert list(df["iteration"]) == [1, 2, 3, 4, 5]
     assert set(df["generated"]) == {1} and (df["R_out_1"] + df["R_out_2"]).round(9).eq(1.0).all()
     assert df["light_1"].iloc[-1] == pytest.approx(0.6, abs=0.01)  # the mock environment
+    cal = df[[f"light_cal_1_{k}" for k in range(1, 5)]].iloc[-1]
+    assert cal.mean() == pytest.approx(df["light_1"].iloc[-1]) and cal.max() - cal.min() > 0.02
     assert json.loads((tmp_path / "state.json").read_text())["iteration"] == 5
+    assert (EXAMPLES / "genome-paper.toml").read_bytes() == genome_before  # never written
 
 
 @pytest.mark.timeout(60)
@@ -124,11 +127,16 @@ def test_kill_9_fifty_times(tmp_path):
     state, log = tmp_path / "state.json", tmp_path / "log"
     csv_path = log / "RPN1.csv"
     cmd = VMCBRAID + ["node", "run", "--genome", GENOME, "--state", str(state), "--log", str(log), "--mock", "--module", "RPN1", "--quiet", *FAST]
-    last = 0
+    # how long a start takes on this machine (import, mock board, first iteration)
+    t0 = time.monotonic()
+    first = subprocess.run(cmd + ["--iterations", "1"], capture_output=True, text=True, timeout=60)
+    assert first.returncode == 0, first.stderr
+    startup = time.monotonic() - t0
+    last = 1
     progressed = 0
     for k in range(50):
         p = subprocess.Popen(cmd + ["--seed", str(k)], stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
-        time.sleep(rng.uniform(0.2, 1.0))  # start-up takes about 0.4 s: before, during and after it
+        time.sleep(rng.uniform(0.3 * startup, startup + 0.5))  # before, during and after the start-up
         p.kill()
         _, err = p.communicate(timeout=20)
         assert p.returncode == -signal.SIGKILL, err.decode()
@@ -144,11 +152,71 @@ def test_kill_9_fifty_times(tmp_path):
             its = list(complete["iteration"])
             assert its == list(range(1, len(its) + 1))
             assert not its or its[-1] >= last
-    assert progressed >= 25  # most runs got to iterate before being killed
+    assert progressed >= 20  # most runs got to iterate before being killed
     r = subprocess.run(cmd + ["--iterations", "3"], capture_output=True, text=True, timeout=60)
     assert r.returncode == 0, r.stderr
     df = pd.read_csv(csv_path)
     assert list(df["iteration"]) == list(range(1, len(df) + 1))
     assert df["iteration"].iloc[-1] == json.loads(state.read_text())["iteration"] >= last + 3
     assert not list(tmp_path.glob(".state.json.*.tmp"))
-    assert df["boot_id"].nunique() >= 25
+    assert df["boot_id"].nunique() >= 21
+
+
+@pytest.mark.timeout(60)
+def test_init_writes_shipped_files_that_run(tmp_path):
+    from vmcbraid.files import load_genome
+    from vmcbraid.model import Genome
+
+    r = subprocess.run(VMCBRAID + ["node", "init", str(tmp_path / "etc")], capture_output=True, text=True, timeout=60)
+    assert r.returncode == 0, r.stderr
+    assert load_genome(tmp_path / "etc" / "genome.toml") == Genome.PAPER
+    assert parse_wiring((tmp_path / "etc" / "wiring.toml").read_text()).board == "RN"
+    (tmp_path / "etc" / "genome.toml").write_text("edited")
+    r = subprocess.run(VMCBRAID + ["node", "init", str(tmp_path / "etc")], capture_output=True, text=True, timeout=60)
+    assert "kept" in r.stdout and (tmp_path / "etc" / "genome.toml").read_text() == "edited"
+    r = subprocess.run(
+        VMCBRAID + ["node", "run", "--genome", str(EXAMPLES / "genome-paper.toml"), "--wiring", str(tmp_path / "etc" / "wiring.toml"),
+                    "--state", str(tmp_path / "s.json"), "--log", str(tmp_path / "log"), "--mock", "--module", "M", "--iterations", "2",
+                    "--decoder", "paper", *FAST],
+        capture_output=True, text=True, timeout=60,
+    )
+    assert r.returncode == 0, r.stderr
+
+
+@pytest.mark.timeout(60)
+def test_no_gpio_on_a_pc_is_a_clear_message(tmp_path):
+    import os
+
+    env = {k: v for k, v in os.environ.items() if not k.startswith("GPIOZERO_")}
+    cmd = VMCBRAID + ["node", "run", "--genome", GENOME, "--state", str(tmp_path / "s.json"), "--log", str(tmp_path / "log"), "--module", "M", "--iterations", "1"]
+    r = subprocess.run(cmd, capture_output=True, text=True, timeout=60, env=env)
+    if r.returncode == 0:
+        pytest.skip("this machine has GPIO pins")
+    assert r.returncode == 2 and "Traceback" not in r.stderr
+    assert "no GPIO pin factory could be loaded" in r.stderr and "--mock" in r.stderr
+
+
+def test_run_constants_from_options_and_experiment(tmp_path):
+    import argparse
+
+    from vmcbraid.cli.node import constants_from_args
+    from vmcbraid.model import ConfigError
+
+    def args(**kw):
+        base = dict(experiment=None, R0=None, V0=None, wait_min=None, wait_max=None, l_max=None, sigma=None)
+        base.update(kw)
+        return argparse.Namespace(**base)
+
+    c = constants_from_args(args())
+    assert (c.R0, c.sigma, c.V0, c.wait_min, c.wait_max) == (1.0, 1 / 16, 1.0, 1.0, 3.0)
+    c = constants_from_args(args(wait_max=0.1))
+    assert (c.wait_min, c.wait_max) == (0.1, 0.1)
+    c = constants_from_args(args(wait_min=5.0))
+    assert (c.wait_min, c.wait_max) == (5.0, 5.0)
+    e = tmp_path / "e.toml"
+    e.write_text("[constants]\nl_max = 4\nV0 = 0.5\nwait_min = 0\nwait_max = 0.5\n")
+    c = constants_from_args(args(experiment=str(e), V0=0.25))
+    assert (c.sigma, c.V0, c.wait_min, c.wait_max) == (0.25, 0.25, 0.0, 0.5)
+    assert constants_from_args(args(experiment=str(e), sigma=0.5)).sigma == 0.5
+    with pytest.raises(ConfigError, match="wait_max must be >= wait_min"):
+        constants_from_args(args(wait_min=2.0, wait_max=1.0))

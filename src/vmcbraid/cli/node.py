@@ -69,6 +69,14 @@ def register(sub: argparse._SubParsersAction) -> None:
     r.add_argument("--quiet", action="store_true", help="print nothing per iteration")
     r.set_defaults(handler=run)
 
+    i = nsub.add_parser(
+        "init",
+        help="write the shipped RN wiring and the paper's genome into a folder, to edit",
+        description="Write wiring.toml (the RN board's default wiring) and genome.toml (the paper's genome) into DIR; existing files are kept.",
+    )
+    i.add_argument("dir", metavar="DIR", help="folder, e.g. /etc/vmcbraid")
+    i.set_defaults(handler=init)
+
     c = nsub.add_parser(
         "calibrate",
         help="record dark or bright readings of the light sensors into the wiring file",
@@ -113,8 +121,14 @@ def constants_from_args(args: argparse.Namespace) -> RunConstants:
         table["sigma"] = args.sigma
     if "l_max" not in table and "sigma" not in table:
         table["l_max"] = DEFAULT_L_MAX
-    table.setdefault("wait_min", DEFAULT_WAIT_MIN)
-    table.setdefault("wait_max", max(DEFAULT_WAIT_MAX, table["wait_min"]))
+    if "wait_min" not in table:
+        wm = table.get("wait_max")
+        ok = isinstance(wm, (int, float)) and not isinstance(wm, bool)
+        table["wait_min"] = min(DEFAULT_WAIT_MIN, wm) if ok else DEFAULT_WAIT_MIN
+    if "wait_max" not in table:
+        wmin = table["wait_min"]
+        ok = isinstance(wmin, (int, float)) and not isinstance(wmin, bool)
+        table["wait_max"] = max(DEFAULT_WAIT_MAX, wmin) if ok else DEFAULT_WAIT_MAX
     return RunConstants.from_mapping(table, source=source)
 
 
@@ -147,24 +161,20 @@ def run(args: argparse.Namespace) -> int:
 
     old = signal.signal(signal.SIGTERM, on_signal)
     print(
-        f"vmcbraid node {node.module}: boot {node.boot_count} ({node.boot_id}), resuming after iteration {node.iteration}, "
+        f"vmcbraid node {node.module}: boot {node.boot_count} ({node.boot_id}), {'resuming after iteration ' + str(node.iteration) if node.iteration else 'starting'}, "
         f"genome {node.checksum}, log {node.log.path if node.log else '-'}, {'mock hardware' if args.mock else 'hardware'}",
         flush=True,
     )
+    for event in node.pending_events[1:]:  # what start-up found (state, log, hardware), also for the journal
+        print(f"vmcbraid node {node.module}: {event}", file=sys.stderr, flush=True)
+
+    def show(rec: Any) -> None:
+        leaves = " ".join(f"R{i + 1}={rec.R_out[i]:.3f}" for i in range(2))
+        ev = f"  [{'; '.join(rec.events)}]" if rec.events else ""
+        print(f"{rec.module} #{rec.iteration} R={rec.R:.3f} {leaves} S_m={rec.S_m:.4f}{ev}", flush=True)
+
     try:
-        if args.quiet:
-            node.run(stop, iterations=args.iterations)
-        else:
-            done = 0
-            while not stop.is_set():
-                rec = node.iterate()
-                done += 1
-                leaves = " ".join(f"R{i + 1}={rec.R_out[i]:.3f}" for i in range(2))
-                ev = f"  [{'; '.join(rec.events)}]" if rec.events else ""
-                print(f"{rec.module} #{rec.iteration} R={rec.R:.3f} {leaves} S_m={rec.S_m:.4f}{ev}", flush=True)
-                if args.iterations is not None and done >= args.iterations:
-                    break
-                stop.wait(node.next_wait())
+        node.run(stop, iterations=args.iterations, on_record=None if args.quiet else show)
     except KeyboardInterrupt:
         pass
     finally:
@@ -174,9 +184,26 @@ def run(args: argparse.Namespace) -> int:
     return 0
 
 
+def init(args: argparse.Namespace) -> int:
+    from importlib import resources
+    from pathlib import Path
+
+    folder = Path(args.dir)
+    folder.mkdir(parents=True, exist_ok=True)
+    data = resources.files("vmcbraid").joinpath("data")
+    for name, shipped in (("wiring.toml", "wiring-rn.toml"), ("genome.toml", "genome-paper.toml")):
+        target = folder / name
+        if target.exists():
+            print(f"kept {target} (exists)")
+            continue
+        atomic_write_text(target, data.joinpath(shipped).read_text(encoding="utf-8"))
+        print(f"wrote {target}")
+    return 0
+
+
 def calibrate(args: argparse.Namespace) -> int:
-    from ..hardware.board import open_board
     from ..hardware.wiring import parse_wiring, set_leaf_values
+    from ..node.app import open_hardware
 
     text = read_text(args.wiring)
     wiring = parse_wiring(text, args.wiring)
@@ -192,7 +219,7 @@ def calibrate(args: argparse.Namespace) -> int:
         mock = open_mock_board(wiring, MockEnvironment(light=[[level] * 4, [level + 0.01] * 4], noise=0.005))
         board = mock.board
     else:
-        board = open_board(wiring)
+        board = open_hardware(wiring)
     try:
         values: dict[int, list[float]] = {}
         for leaf in leaves:

@@ -92,6 +92,8 @@ class Node:
         self.iteration = 0
         self.boot_count = 1
         self.last_record: IterationRecord | None = None
+        self._log_failing = False
+        self._state_failing = False
 
         saved: NodeState | None = None
         if self.store is not None:
@@ -141,6 +143,12 @@ class Node:
         for c in self.children:
             c.read_sensors(boot_events)
         self._pending += boot_events
+
+    @property
+    def pending_events(self) -> list[str]:
+        """Events waiting for the next iteration's record (after start-up: boot, resume,
+        state or log repairs, hardware problems)."""
+        return list(self._pending)
 
     # -- one iteration ---------------------------------------------------------------------
     def iterate(self) -> IterationRecord:
@@ -204,23 +212,38 @@ class Node:
             dropped=int(getattr(self.publisher, "dropped", 0)),
         )
         if self.log is not None:
-            self.log.append(
-                record,
-                {
-                    "light_ok_1": int(not self.children[0].light_failed),
-                    "light_ok_2": int(not self.children[1].light_failed),
-                    "tilt_ok_1": int(not self.children[0].tilt_failed),
-                    "tilt_ok_2": int(not self.children[1].tilt_failed),
-                },
-            )
+            try:
+                self.log.append(record, self._extra_columns())
+                self._log_failing = False
+            except OSError as exc:  # disk full, card gone: keep the loop (and the links) going
+                if not self._log_failing:
+                    self._pending.append(f"log write failed: {exc}")
+                self._log_failing = True
         if self.store is not None:
-            self.store.save(self.state())
+            try:
+                self.store.save(self.state())
+                self._state_failing = False
+            except OSError as exc:
+                if not self._state_failing:
+                    self._pending.append(f"state write failed: {exc}")
+                self._state_failing = True
         try:
             self.publisher.publish(record)
         except Exception as exc:  # the publisher must not raise; never let it stop the loop
             self._pending.append(f"publish failed: {exc}")
         self.last_record = record
         return record
+
+    def _extra_columns(self) -> dict[str, Any]:
+        """The module CSV's columns after the shared ones (see ``csvlog.EXTRA_COLUMNS``)."""
+        extra: dict[str, Any] = {}
+        for i, c in enumerate(self.children, 1):
+            cal = c.light_reading.calibrated if c.light_reading else (0.0,) * 4
+            for k, v in enumerate(cal, 1):
+                extra[f"light_cal_{i}_{k}"] = v
+            extra[f"light_ok_{i}"] = int(not c.light_failed)
+            extra[f"tilt_ok_{i}"] = int(not c.tilt_failed)
+        return extra
 
     def state(self) -> NodeState:
         """The resumable state after the last iteration."""
@@ -255,10 +278,22 @@ class Node:
         stop: threading.Event | Callable[[], bool] | None = None,
         iterations: int | None = None,
         heartbeat_interval: float = 1.0,
+        on_record: Callable[[IterationRecord], None] | None = None,
     ) -> int:
         """Loop: iterate, then wait :meth:`next_wait` on the clock, until ``stop`` is set or
-        ``iterations`` iterations are done. During long waits a heartbeat goes to the
-        publisher every ``heartbeat_interval`` seconds. Returns the iterations done."""
+        ``iterations`` iterations are done.
+
+        Args:
+            stop: a ``threading.Event`` or a callable returning True to stop; checked before
+                every iteration and during waits (None: run until ``iterations``).
+            iterations: stop after this many iterations (None: no limit).
+            heartbeat_interval: during long waits a heartbeat goes to the publisher every
+                this many seconds.
+            on_record: called with each iteration's record (e.g. to print it).
+
+        Returns:
+            The number of iterations done.
+        """
 
         def stopped() -> bool:
             if stop is None:
@@ -269,8 +304,10 @@ class Node:
 
         done = 0
         while not stopped():
-            self.iterate()
+            record = self.iterate()
             done += 1
+            if on_record is not None:
+                on_record(record)
             if iterations is not None and done >= iterations:
                 break
             remaining = self.next_wait()
