@@ -14,7 +14,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from vmcbraid.model import ConfigError, Genome, solve
+from vmcbraid.model import ConfigError, LeafPort, solve
 from vmcbraid.twin.engine import Twin, reference_structure
 from vmcbraid.twin.links import FastLink, LinkModel, VirtualClock
 from vmcbraid.twin.scenario import load_scenario, parse_scenario
@@ -363,3 +363,44 @@ def test_faithful_mode_runs_the_node_over_mockfactory_pwm_and_agrees_with_fast_m
             assert ev_faithful["shares"][port] == pytest.approx(share, abs=0.03)
     rows = list(csv.DictReader((tmp_path / "RPN2.csv").open()))
     assert rows and rows[-1]["parent_connected_1"] == "1"
+
+
+# --- auto-grow, unplug/replug ------------------------------------------------------------------
+def test_autogrow_adds_modules_at_the_stable_suggestion_up_to_the_limits():
+    text = scenario_text(BASE, duration=900.0) + "[autogrow]\nstable_for = 60.0\nmax_modules = 4\nmax_level = \"L1\"\n"
+    announced: list[tuple[float, str]] = []
+    twin = Twin(parse_scenario(text, "grow.toml"), on_suggestion=lambda t, r: announced.append((t, r[0].port)))
+    twin.run()
+    assert [m for _, m, _ in twin.grown] == ["RPN2", "RPN3", "RPN4"] and len(twin.modules) == 4
+    for t, mid, port in twin.grown:
+        # grown at the suggestion announced last before, after it stayed for stable_for
+        t_sug, last = max((a for a in announced if a[0] <= t), key=lambda a: a[0])
+        assert last == port and t - t_sug >= 60.0 - 5.0 - 1e-9
+        assert twin.structure.module(mid).parents[0] == LeafPort.parse(port)
+    assert twin.grown[0][2] == "RPN1-1"  # the lamp side
+    assert twin.modules["RPN2"].level == "L1" and twin.modules["RPN4"].level == "L1"  # capped at max_level
+
+
+def test_unplug_makes_the_child_a_root_and_replug_restores_the_shares():
+    events = """
+[[event]]
+at = 100.0
+action = "unplug"
+module = "RPN2"
+[[event]]
+at = 200.0
+action = "replug"
+module = "RPN2"
+"""
+    sc = parse_scenario(scenario_text([("RPN1", "L0", None), ("RPN2", "L1", "RPN1-1")], duration=300.0, events=events), "plug.toml")
+    twin = Twin(sc)
+    twin.run()
+    before, unplugged, after = twin.phases
+    assert unplugged.result == {"ports": ["RPN1-1"]} and after.result == {"port": "RPN1-1"}
+    # unplugged: both modules generate R0, RPN1-1 is a free tip again
+    assert "RPN1-1" in unplugged.free_leaf_R
+    assert sum(unplugged.free_leaf_R.values()) == pytest.approx(2.0, abs=0.02)
+    # (single snapshots: link noise 0.003 on S of about 0.07 moves a share by about ±0.01)
+    for port, share in before.shares.items():
+        assert after.shares[port] == pytest.approx(share, abs=0.03)
+    assert twin.latest["RPN2"].parent_connected[0] and not twin.latest["RPN2"].generated

@@ -189,6 +189,7 @@ class Twin:
         self.on_event = on_event
         self.suggestion_settle = suggestion_settle
         self._announced: str | None = None
+        self._unplugged: dict[str, list[str]] = {}
         self._heap: list[tuple[float, int, str, Any]] = []
         self._seq = 0
         self._tmp: tempfile.TemporaryDirectory[str] | None = None
@@ -441,6 +442,11 @@ class Twin:
             return
         ranking = self.ranking()
         sug = ranking[0].port if ranking else None
+        if sug is not None and self._suggested is not None and sug != self._suggested:
+            # hysteresis: keep the current suggestion while it is within `margin` of the top
+            shares = {r.port: r.share for r in ranking}
+            if self._suggested in shares and shares[sug] - shares[self._suggested] <= ag.margin:
+                sug = self._suggested
         if sug != self._suggested:
             self._suggested = sug
             self._suggested_since = now
@@ -526,13 +532,18 @@ class Twin:
             return {}
         if a == "unplug":
             mid = self._known(p["module"])
-            return {"ports": self._unplug(mid, p.get("port"))}
+            ports = self._unplug(mid, p.get("port"))
+            self._unplugged.setdefault(mid, []).extend(ports)
+            return {"ports": ports}
         if a == "replug":
             mid = self._known(p["module"])
-            port = p.get("port") or self._last_ports(mid)
+            waiting = self._unplugged.get(mid, [])
+            port = p.get("port") or (waiting[0] if waiting else None)
             if port is None:
-                raise ConfigError(f"module {mid!r} was never plugged in: give the port", key="port")
+                raise ConfigError(f"module {mid!r} has not been unplugged: give the port to plug it into", key="port")
             self._plug(mid, port)
+            if port in waiting:
+                waiting.remove(port)
             return {"port": port}
         if a == "crash":
             mod = self.modules[self._known(p["module"])]
@@ -558,18 +569,6 @@ class Twin:
         if mid not in self.modules:
             raise ConfigError(f"unknown module {mid!r} (modules now: {', '.join(self.modules) or 'none'})", key="module")
         return mid
-
-    def _last_ports(self, mid: str) -> str | None:
-        for ev in reversed(self.scenario.events):
-            if ev.action == "unplug" and ev.params["module"] == mid:
-                return ev.params.get("port")
-        for d in self.scenario.modules:
-            if d.id == mid and d.parents:
-                return d.parents[0]
-        for ev in self.scenario.events:
-            if ev.action == "add_module" and ev.params["id"] == mid:
-                return None
-        return None
 
     # --- summary -----------------------------------------------------------------------------
     def summary(self, wall_seconds: float | None = None) -> dict[str, Any]:

@@ -114,6 +114,8 @@ class AutoGrow:
             a leaf of a module at ``max_level`` grows a module of ``max_level``.
         check_every: seconds between checks of the suggestion.
         start_after: no growth before this time (seconds).
+        margin: another leaf replaces the current suggestion only when its share is larger
+            by more than this (0..1); keeps near ties from resetting the stable time.
     """
 
     enabled: bool = False
@@ -122,6 +124,7 @@ class AutoGrow:
     max_level: str = "L2"
     check_every: float = 1.0
     start_after: float = 0.0
+    margin: float = 0.01
 
 
 @dataclass(frozen=True, slots=True)
@@ -507,7 +510,7 @@ def _events(v: Any, r: _Reader, duration: float) -> list[Event]:
 
 
 def _autogrow(d: Mapping[str, Any], r: _Reader) -> AutoGrow:
-    r.only(d, "autogrow", {"enabled", "stable_for", "max_modules", "max_level", "check_every", "start_after"})
+    r.only(d, "autogrow", {"enabled", "stable_for", "max_modules", "max_level", "check_every", "start_after", "margin"})
     max_level = r.text(d, "max_level", "autogrow.max_level", "L2")
     if max_level not in LEVELS:
         raise r.err(f"expected one of {', '.join(LEVELS)}, found {max_level!r}", "autogrow.max_level")
@@ -518,6 +521,7 @@ def _autogrow(d: Mapping[str, Any], r: _Reader) -> AutoGrow:
         max_level=max_level,
         check_every=r.number(d, "check_every", "autogrow.check_every", 1.0, low=0.0, low_open=True),
         start_after=r.number(d, "start_after", "autogrow.start_after", 0.0, low=0.0),
+        margin=r.number(d, "margin", "autogrow.margin", 0.01, low=0.0, high=1.0),
     )
 
 
