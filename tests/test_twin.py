@@ -404,3 +404,31 @@ module = "RPN2"
     for port, share in before.shares.items():
         assert after.shares[port] == pytest.approx(share, abs=0.03)
     assert twin.latest["RPN2"].parent_connected[0] and not twin.latest["RPN2"].generated
+
+
+# --- telemetry to a station on loopback ---------------------------------------------------------
+@pytest.mark.timeout(60)
+def test_twin_modules_publish_to_a_station_on_loopback(tmp_path):
+    pytest.importorskip("vmcbraid.station.aggregator", reason="the station (issue 4) is not merged yet")
+    from vmcbraid.cli._twinstation import open_twin_station
+    from vmcbraid.twin.engine import connectivity_toml
+
+    sc = parse_scenario(scenario_text([("RPN1", "L0", None), ("RPN2", "L1", "RPN1-1")], duration=120.0), "pub.toml")
+    conn = tmp_path / "connectivity.toml"
+    station = open_twin_station(5.0, str(tmp_path), conn, connectivity_toml({m.id: m.parents for m in sc.modules}))
+    assert station.kind == "station"
+    twin = Twin(sc, publisher_factory=station.publisher_factory, connectivity_path=conn)
+    try:
+        twin.run(speed=60.0)  # 2 s of wall time: the station receives while the twin runs
+        deadline = __import__("time").monotonic() + 5
+        while __import__("time").monotonic() < deadline:
+            snap = station.view.snapshot()
+            if set(snap.records) == {"RPN1", "RPN2"} and snap.records["RPN2"].iteration >= twin.latest["RPN2"].iteration:
+                break
+            __import__("time").sleep(0.1)
+        snap = station.view.snapshot()
+        assert snap.records["RPN2"].iteration == twin.latest["RPN2"].iteration
+        assert snap.parents.get("RPN2") == ["RPN1-1"]
+    finally:
+        twin.close()
+        station.close()

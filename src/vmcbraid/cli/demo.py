@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import argparse
 import signal
+import tempfile
+from pathlib import Path
 import sys
 import threading
 import time
@@ -30,12 +32,13 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--port", type=int, default=8050, help="dashboard port (default 8050, a free one if busy; 0 picks a free one)")
     p.add_argument("--out", metavar="DIR", help="also write the module CSVs and state files there")
     p.add_argument("--no-dashboard", action="store_true", help="only print (no web server)")
+    p.add_argument("--in-process", action="store_true", help="feed the dashboard straight from the twin instead of a station on loopback")
     p.set_defaults(handler=run)
 
 
 def run(args: argparse.Namespace) -> int:
-    from ..station.twinview import TwinStationView
-    from ..twin.engine import Twin
+    from ..twin.engine import Twin, connectivity_toml
+    from ._twinstation import open_twin_station
     from ..twin.scenario import builtin_scenario_text, load_scenario, parse_scenario
     from .twin import _sync_view, start_dashboard
 
@@ -48,7 +51,11 @@ def run(args: argparse.Namespace) -> int:
     else:
         sc = parse_scenario(builtin_scenario_text("interactive-growth"), "vmcbraid/data/scenario-interactive-growth.toml")
 
-    view = TwinStationView(stale_after=3 * sc.constants.wait_max + 1.0)
+    tmp = tempfile.TemporaryDirectory(prefix="vmcbraid-demo-")
+    conn = Path(args.out or tmp.name) / "connectivity.toml"
+    initial = connectivity_toml({m.id: list(m.parents) for m in sc.modules})
+    station = open_twin_station(3 * sc.constants.wait_max + 1.0, args.out, conn, initial, prefer_station=not args.in_process)
+    view = station.view
 
     def on_suggestion(t: float, ranking: list[Any]) -> None:
         top = ranking[0]
@@ -58,7 +65,8 @@ def run(args: argparse.Namespace) -> int:
     def on_event(ev: Any, result: dict[str, Any]) -> None:
         print(f"[{_mmss(ev.at)}] event {ev.label + ': ' if ev.label else ''}{_describe(ev, result)}", flush=True)
 
-    twin = Twin(sc, out_dir=args.out, on_record=view.record, on_suggestion=on_suggestion, on_event=on_event)
+    twin = Twin(sc, out_dir=args.out, publisher_factory=station.publisher_factory, on_record=station.on_record,
+                on_suggestion=on_suggestion, on_event=on_event, connectivity_path=conn)
     server = None
     if not args.no_dashboard:
         try:
@@ -70,6 +78,10 @@ def run(args: argparse.Namespace) -> int:
                 raise
     print(f"vmcbraid demo: scenario {sc.name} ({sc.duration / 60:.0f} min of virtual time at {args.speed:g}x: "
           f"about {sc.duration / args.speed:.0f} s)", flush=True)
+    if station.kind == "station":
+        print(f"vmcbraid demo: the modules publish over ZeroMQ to a station on {station.endpoint}", flush=True)
+    else:
+        print("vmcbraid demo: the dashboard reads the twin's records in-process (no station)", flush=True)
     if server is not None:
         print(f"vmcbraid demo: live dashboard on {server.url}  (open it in a browser; Ctrl-C stops)", flush=True)
 
@@ -79,14 +91,16 @@ def run(args: argparse.Namespace) -> int:
     signal.signal(signal.SIGTERM, lambda *_: stop.set())
 
     def progress(t: float) -> None:
-        _sync_view(view, twin)
+        if station.kind != "station":
+            _sync_view(view, twin)
         if deadline is not None and time.monotonic() >= deadline:
             stop.set()
 
     code = 0
     try:
         twin.run(speed=args.speed, stop=stop, progress=progress, progress_every=0.1)
-        _sync_view(view, twin)
+        if station.kind != "station":
+            _sync_view(view, twin)
         if not stop.is_set():
             print(f"vmcbraid demo: the scenario is over (final suggestion {twin.suggestion()})"
                   + ("; the dashboard stays up until Ctrl-C" if server is not None and deadline is None else ""), flush=True)
@@ -101,6 +115,8 @@ def run(args: argparse.Namespace) -> int:
         if server is not None:
             server.stop()
         twin.close()
+        station.close()
+        tmp.cleanup()
     return code
 
 

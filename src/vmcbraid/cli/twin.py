@@ -53,38 +53,59 @@ def run(args: argparse.Namespace) -> int:
         return _run_faithful(args, sc)
     view = None
     server = None
+    station = None
+    tmp = None
+    publisher_factory = None
+    on_record = None
+    conn = None
     if args.dashboard:
-        from ..station.twinview import TwinStationView
+        import tempfile
 
-        view = TwinStationView(stale_after=3 * sc.constants.wait_max + 1.0)
-    twin = Twin(sc, out_dir=args.out, on_record=view.record if view else None)
+        from ..twin.engine import connectivity_toml
+        from ._twinstation import open_twin_station
+
+        tmp = tempfile.TemporaryDirectory(prefix="vmcbraid-twin-")
+        conn = Path(args.out or tmp.name) / "connectivity.toml"
+        initial = connectivity_toml({m.id: list(m.parents) for m in sc.modules})
+        station = open_twin_station(3 * sc.constants.wait_max + 1.0, args.out, conn, initial)
+        view = station.view
+        publisher_factory, on_record = station.publisher_factory, station.on_record
+    twin = Twin(sc, out_dir=args.out, publisher_factory=publisher_factory, on_record=on_record, connectivity_path=conn)
     if view is not None:
         server = start_dashboard(view, args.host, args.port)
-        print(f"vmcbraid twin: dashboard on {server.url}", file=sys.stderr, flush=True)
+        print(f"vmcbraid twin: dashboard on {server.url} ({'station on ' + station.endpoint if station.kind == 'station' else 'in-process view'})",
+              file=sys.stderr, flush=True)
     end = sc.duration if args.until is None else min(args.until, sc.duration)
     bar = _progress(end, disabled=args.no_progress)
     stop = threading.Event()
     wall = time.perf_counter()
 
     def progress(t: float) -> None:
-        if view is not None:
+        if station is not None and station.kind != "station":
             _sync_view(view, twin)
         if bar is not None:
             bar.n = round(min(t, end), 1)
             bar.refresh()
+
+    def shut_down() -> None:
+        if server is not None:
+            server.stop()
+        twin.close()  # closes the modules' publishers before the station's ZeroMQ context
+        if station is not None:
+            station.close()
+        if tmp is not None:
+            tmp.cleanup()
 
     try:
         twin.run(until=end, speed=args.speed, stop=stop, progress=progress, progress_every=0.2)
     except KeyboardInterrupt:
         stop.set()
         print("vmcbraid twin: interrupted", file=sys.stderr)
-        twin.close()
+        shut_down()
         return 130
     finally:
         if bar is not None:
             bar.close()
-        if server is not None:
-            server.stop()
     wall = time.perf_counter() - wall
     if not twin.finished:
         twin.finish()
@@ -93,7 +114,7 @@ def run(args: argparse.Namespace) -> int:
         out = Path(args.out)
         (out / "summary.json").write_text(json.dumps(summary, indent=2) + "\n", encoding="utf-8")
         (out / "structure.toml").write_text(twin.structure_toml(), encoding="utf-8")
-    twin.close()
+    shut_down()
     if args.json:
         json.dump(summary, sys.stdout, indent=2)
         sys.stdout.write("\n")

@@ -144,6 +144,9 @@ class Twin:
         suggestion_settle: a new suggested leaf is announced (``on_suggestion``) once it
             has stayed the suggestion this long (virtual seconds; hides the transients
             right after a change).
+        connectivity_path: keep a station connectivity file (``vmcbraid.connectivity``)
+            there, rewritten whenever a module is plugged in or out — what the person
+            braiding would keep up to date for the station.
 
     Attributes:
         clock: the virtual clock.
@@ -166,6 +169,7 @@ class Twin:
         on_phase: Callable[[Phase], None] | None = None,
         on_event: Callable[[Event, dict[str, Any]], None] | None = None,
         suggestion_settle: float = 5.0,
+        connectivity_path: str | os.PathLike[str] | None = None,
     ) -> None:
         if scenario.wiring != "fast":
             raise ConfigError(
@@ -190,6 +194,8 @@ class Twin:
         self.suggestion_settle = suggestion_settle
         self._announced: str | None = None
         self._unplugged: dict[str, list[str]] = {}
+        self.connectivity_path = Path(connectivity_path) if connectivity_path is not None else None
+        self._connectivity_written: str | None = None
         self._heap: list[tuple[float, int, str, Any]] = []
         self._seq = 0
         self._tmp: tempfile.TemporaryDirectory[str] | None = None
@@ -218,6 +224,7 @@ class Twin:
             self._new_module(decl, boot=False)
         for mid in list(self.modules):
             self._boot(self.modules[mid])
+        self._write_connectivity()
         if not (scenario.events and scenario.events[0].at == 0.0):
             self._phase = Phase(-1, 0.0, "start", "", {})
         for ev in scenario.events:
@@ -466,6 +473,7 @@ class Twin:
         self._new_module(ModuleDecl(mid, level, [sug]))
         self._last_growth = now
         self._suggested = None
+        self._write_connectivity()
         self.grown.append((now, mid, sug))
 
     def _next_id(self) -> str:
@@ -495,6 +503,7 @@ class Twin:
         except ConfigError as exc:
             raise self.scenario.error(f"at {ev.at:g} s: {exc.message}", exc.key, ev.index) from None
         self._phase = Phase(ev.index, ev.at, ev.action, ev.label, result)
+        self._write_connectivity()
         if self.on_event is not None:
             self.on_event(ev, result)
 
@@ -570,6 +579,20 @@ class Twin:
             raise ConfigError(f"unknown module {mid!r} (modules now: {', '.join(self.modules) or 'none'})", key="module")
         return mid
 
+    def connectivity_toml(self) -> str:
+        """The structure as a station connectivity file (``vmcbraid.connectivity``, version 1)."""
+        return connectivity_toml({m.id: [str(p) for p in m.parents] for m in self.structure})
+
+    def _write_connectivity(self) -> None:
+        if self.connectivity_path is None:
+            return
+        text = self.connectivity_toml()
+        if text != self._connectivity_written:
+            from ..files import atomic_write_text
+
+            atomic_write_text(self.connectivity_path, text)
+            self._connectivity_written = text
+
     # --- summary -----------------------------------------------------------------------------
     def summary(self, wall_seconds: float | None = None) -> dict[str, Any]:
         """The documented JSON summary of a run (see docs/twin.md)."""
@@ -636,6 +659,17 @@ def apply_world_event(world: World, ev: Event) -> None:
             if k in p:
                 setattr(pl, k, p[k])
     world.changed()
+
+
+def connectivity_toml(parents: dict[str, list[str]]) -> str:
+    """A station connectivity file (``vmcbraid.connectivity``, version 1) for ``parents``
+    (per module, the leaf ports its root is plugged into)."""
+    out = ['format = "vmcbraid.connectivity"', "version = 1", "# written by the vmcbraid twin"]
+    for m, ports in parents.items():
+        out += ["", "[[module]]", f'id = "{m}"']
+        if ports:
+            out.append("parent = [" + ", ".join(f'"{p}"' for p in ports) + "]")
+    return "\n".join(out) + "\n"
 
 
 def reference_structure(twin: Twin, ids: Iterable[str] | None = None) -> Structure:

@@ -1,0 +1,102 @@
+"""Wiring a twin run to a station (used by ``vmcbraid demo`` and ``vmcbraid twin run``).
+
+With the station's aggregator installed (``vmcbraid.station.aggregator``), the twin's modules
+publish over real ZeroMQ sockets on loopback to a :class:`Station` running in this process
+(its own thread), which merges the connectivity file the twin keeps and serves the
+dashboard. Without it, an in-process :class:`~vmcbraid.station.twinview.TwinStationView`
+fed directly from the twin's records takes its place.
+"""
+
+from __future__ import annotations
+
+import socket
+import threading
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Callable
+
+
+def free_tcp_port() -> int:
+    """A TCP port on 127.0.0.1 that is free right now."""
+    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
+        s.bind(("127.0.0.1", 0))
+        return int(s.getsockname()[1])
+
+
+@dataclass
+class TwinStation:
+    """What the twin publishes to and the dashboard reads from.
+
+    Attributes:
+        view: the StationView for the dashboard.
+        kind: ``"station"`` (ZeroMQ on loopback to the real aggregator) or ``"in-process"``.
+        publisher_factory: makes each module's publisher (None: records go to ``on_record``).
+        on_record: called with every record (in-process view), or None.
+        endpoint: the station's endpoint when ``kind == "station"``.
+    """
+
+    view: Any
+    kind: str
+    publisher_factory: Callable[[str], Any] | None = None
+    on_record: Callable[[Any], None] | None = None
+    endpoint: str | None = None
+    _stop: threading.Event = field(default_factory=threading.Event)
+    _thread: threading.Thread | None = None
+    _station: Any = None
+    _context: Any = None
+
+    def close(self) -> None:
+        self._stop.set()
+        if self._thread is not None:
+            self._thread.join(timeout=10)
+        if self._station is not None:
+            self._station.close()
+        if self._context is not None:
+            self._context.term()
+
+
+def open_twin_station(stale_after: float, out_dir: str | None, connectivity_path: Path, initial_connectivity: str,
+                      prefer_station: bool = True) -> TwinStation:
+    """A real station on loopback when its code is installed, else the in-process view.
+
+    Args:
+        stale_after: virtual seconds without a record before the in-process view calls a
+            module stale (the real station uses its own default, in wall seconds).
+        out_dir: where the station CSV goes (None: no station CSV).
+        connectivity_path: the connectivity file the twin keeps (read by the station).
+        initial_connectivity: its text before the twin starts (written now).
+        prefer_station: False always uses the in-process view.
+    """
+    if prefer_station:
+        try:
+            import zmq
+
+            from ..station.aggregator import Station, StationConfig
+            from ..telemetry.zmqpub import ZmqPublisher
+        except ImportError:
+            pass
+        else:
+            from ..files import atomic_write_text
+
+            connectivity_path.parent.mkdir(parents=True, exist_ok=True)
+            atomic_write_text(connectivity_path, initial_connectivity)
+            port = free_tcp_port()
+            cfg = StationConfig(
+                endpoint=f"tcp://127.0.0.1:{port}",
+                csv_path=Path(out_dir) / "station.csv" if out_dir else None,
+                connectivity_path=connectivity_path,
+            )
+            station = Station(cfg)
+            context = zmq.Context()
+            endpoint = f"tcp://127.0.0.1:{port}"
+            ts = TwinStation(station, "station", endpoint=endpoint)
+            ts._station = station
+            ts._context = context
+            ts.publisher_factory = lambda module: ZmqPublisher(endpoint, context=context)
+            ts._thread = threading.Thread(target=station.run, args=(ts._stop,), name="vmcbraid-station", daemon=True)
+            ts._thread.start()
+            return ts
+    from ..station.twinview import TwinStationView
+
+    view = TwinStationView(stale_after=stale_after)
+    return TwinStation(view, "in-process", on_record=view.record)
