@@ -432,3 +432,44 @@ def test_twin_modules_publish_to_a_station_on_loopback(tmp_path):
     finally:
         twin.close()
         station.close()
+
+
+@pytest.mark.timeout(60)
+def test_demo_serves_the_dashboard_and_stops_cleanly_on_ctrl_c():
+    import signal
+    import urllib.request
+
+    p = subprocess.Popen([*VMCBRAID, "demo", "--port", "0", "--speed", "100"], stdout=subprocess.PIPE,
+                         stderr=subprocess.PIPE, text=True)
+    try:
+        url = None
+        for line in p.stdout:
+            if "live dashboard on " in line:
+                url = line.split("live dashboard on ")[1].split()[0]
+            if "suggestion: grow at" in line:
+                break
+        assert url is not None
+        with urllib.request.urlopen(url, timeout=10) as r:
+            assert r.status == 200 and "vmc-braid" in r.read().decode()
+        p.send_signal(signal.SIGINT)
+        out, err = p.communicate(timeout=20)
+    finally:
+        if p.poll() is None:
+            p.kill()
+    assert p.returncode == 0, err
+    assert "stopped" in out and "Traceback" not in err
+
+
+def test_autogrow_max_depth_and_remove_module():
+    text = scenario_text(BASE, duration=900.0) + "[autogrow]\nstable_for = 30.0\nmax_modules = 10\nmax_depth = 2\n"
+    twin = Twin(parse_scenario(text, "depth.toml"))
+    twin.run()
+    # depth 2: RPN1 and modules on its leaves only
+    assert len(twin.modules) == 3 and all(twin.structure.module(m).parents[0].module == "RPN1" for m in ("RPN2", "RPN3"))
+    events = '[[event]]\nat = 100.0\naction = "remove_module"\nmodule = "RPN2"\n'
+    twin = Twin(parse_scenario(scenario_text([("RPN1", "L0", None), ("RPN2", "L1", "RPN1-1"), ("RPN3", "L2", "RPN2-1")],
+                                             duration=200.0, events=events), "rm.toml"))
+    twin.run()
+    assert "RPN2" not in twin.modules and "RPN2" not in twin.structure
+    assert twin.structure.roots() == ["RPN1", "RPN3"]  # RPN3 lost its parent: a root generating R0
+    assert twin.latest["RPN3"].generated and twin.latest["RPN1"].child_connected == [False, False]

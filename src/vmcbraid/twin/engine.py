@@ -448,6 +448,9 @@ class Twin:
         if not self._all_reported():
             return
         ranking = self.ranking()
+        if ag.enabled and ag.max_depth is not None:
+            # only leaves where a module may still grow compete for the suggestion
+            ranking = [r for r in ranking if self._depth(LeafPort.parse(r.port).module) + 1 < ag.max_depth]
         sug = ranking[0].port if ranking else None
         if sug is not None and self._suggested is not None and sug != self._suggested:
             # hysteresis: keep the current suggestion while it is within `margin` of the top
@@ -475,6 +478,15 @@ class Twin:
         self._suggested = None
         self._write_connectivity()
         self.grown.append((now, mid, sug))
+
+    def _depth(self, module: str) -> int:
+        """Modules between ``module`` and a root (0 for a root), along first parents."""
+        d = 0
+        spec = self.structure.module(module)
+        while spec.parents and d <= len(self.modules):
+            spec = self.structure.module(spec.parents[0].module)
+            d += 1
+        return d
 
     def _next_id(self) -> str:
         n = len(self.modules) + 1
@@ -608,8 +620,10 @@ class Twin:
             "time": self.clock.now(),
             "wall_seconds": wall_seconds,
             "iterations": self.iterations,
-            "modules": {m: {"level": mod.level, "parents": list(self.structure.module(m).parents and [str(x) for x in self.structure.module(m).parents]), "running": mod.alive}
-                        for m, mod in self.modules.items()},
+            "modules": {
+                m: {"level": mod.level, "parents": [str(x) for x in self.structure.module(m).parents], "running": mod.alive}
+                for m, mod in self.modules.items()
+            },
             "grown": [{"time": t, "module": m, "port": p} for t, m, p in self.grown],
             "events": [ph.to_json() for ph in self.phases],
         }

@@ -114,6 +114,7 @@ class AutoGrow:
             a leaf of a module at ``max_level`` grows a module of ``max_level``.
         check_every: seconds between checks of the suggestion.
         start_after: no growth before this time (seconds).
+        max_depth: at most this many modules from the root to a tip (None: no limit).
         margin: another leaf replaces the current suggestion only when its share is larger
             by more than this (0..1); keeps near ties from resetting the stable time.
     """
@@ -125,6 +126,7 @@ class AutoGrow:
     check_every: float = 1.0
     start_after: float = 0.0
     margin: float = 0.01
+    max_depth: int | None = None
 
 
 @dataclass(frozen=True, slots=True)
@@ -510,7 +512,7 @@ def _events(v: Any, r: _Reader, duration: float) -> list[Event]:
 
 
 def _autogrow(d: Mapping[str, Any], r: _Reader) -> AutoGrow:
-    r.only(d, "autogrow", {"enabled", "stable_for", "max_modules", "max_level", "check_every", "start_after", "margin"})
+    r.only(d, "autogrow", {"enabled", "stable_for", "max_modules", "max_level", "max_depth", "check_every", "start_after", "margin"})
     max_level = r.text(d, "max_level", "autogrow.max_level", "L2")
     if max_level not in LEVELS:
         raise r.err(f"expected one of {', '.join(LEVELS)}, found {max_level!r}", "autogrow.max_level")
@@ -522,6 +524,7 @@ def _autogrow(d: Mapping[str, Any], r: _Reader) -> AutoGrow:
         check_every=r.number(d, "check_every", "autogrow.check_every", 1.0, low=0.0, low_open=True),
         start_after=r.number(d, "start_after", "autogrow.start_after", 0.0, low=0.0),
         margin=r.number(d, "margin", "autogrow.margin", 0.01, low=0.0, high=1.0),
+        max_depth=r.integer(d, "max_depth", "autogrow.max_depth", low=1) if "max_depth" in d else None,
     )
 
 
@@ -595,16 +598,9 @@ def _check_story(sc: Scenario) -> None:
                             raise sc.error(exc.message, "parent", ev.index) from None
         elif a == "remove_module":
             mid = need_module(ev)
-            try:
-                st.remove_module(mid)
-            except StructureError as exc:
-                if not uncertain:
-                    raise sc.error(exc.message, "module", ev.index) from None
-                for port in list(st.module(mid).parents):
-                    st.detach(mid, port)
-                for leaf, child in st.children(mid):
-                    st.detach(child, LeafPort(mid, leaf))
-                st.remove_module(mid)
+            for leaf, child in st.children(mid):  # its children stay, as roots
+                st.detach(child, LeafPort(mid, leaf))
+            st.remove_module(mid)
         elif a in ("unplug", "replug"):
             mid = need_module(ev)
             port = p.get("port")
