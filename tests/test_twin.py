@@ -357,7 +357,8 @@ def test_faithful_mode_runs_the_node_over_mockfactory_pwm_and_agrees_with_fast_m
     fast.run()
     assert faithful["wiring"] == "faithful"
     assert [e["result"].get("port") for e in faithful["events"]] == [None, "RPN1-1"]
-    for ev_faithful, ph in zip(faithful["events"], fast.phases):
+    assert len(faithful["events"]) == len(fast.phases) == 2
+    for ev_faithful, ph in zip(faithful["events"], fast.phases, strict=True):
         assert ev_faithful["suggestion"] == ph.suggestion
         for port, share in ph.shares.items():
             assert ev_faithful["shares"][port] == pytest.approx(share, abs=0.03)

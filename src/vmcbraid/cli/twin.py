@@ -37,6 +37,8 @@ def register(sub: argparse._SubParsersAction) -> None:
     r.add_argument("--dashboard", action="store_true", help="serve the live dashboard of the run (see --port)")
     r.add_argument("--host", default="127.0.0.1", help="dashboard address (default 127.0.0.1)")
     r.add_argument("--port", type=int, default=8050, help="dashboard port (default 8050; 0 picks a free one)")
+    r.add_argument("--station", metavar="ENDPOINT", help="also publish every record over ZeroMQ to a running station, e.g. tcp://127.0.0.1:5556 "
+                   "(start it with `vmcbraid station listen --connectivity DIR/connectivity.toml`; the twin keeps that file in --out DIR)")
     r.add_argument("--no-progress", action="store_true", help="no progress bar")
     r.set_defaults(handler=run)
     p.set_defaults(handler=lambda args: (p.print_help(), 2)[1])
@@ -70,6 +72,21 @@ def run(args: argparse.Namespace) -> int:
         station = open_twin_station(3 * sc.constants.wait_max + 1.0, args.out, conn, initial)
         view = station.view
         publisher_factory, on_record = station.publisher_factory, station.on_record
+    context = None
+    if args.station:
+        if args.dashboard:
+            raise ConfigError("use either --station (an external station) or --dashboard (a station in this process)", key="--station")
+        try:
+            import zmq
+
+            from ..telemetry.zmqpub import ZmqPublisher
+        except ImportError as exc:
+            raise ConfigError(f"publishing needs ZeroMQ and the telemetry publisher ({exc})", key="--station") from None
+        context = zmq.Context()
+        endpoint = args.station
+        publisher_factory = lambda module: ZmqPublisher(endpoint, context=context)  # noqa: E731
+    if conn is None and args.out:
+        conn = Path(args.out) / "connectivity.toml"
     twin = Twin(sc, out_dir=args.out, publisher_factory=publisher_factory, on_record=on_record, connectivity_path=conn)
     if view is not None:
         server = start_dashboard(view, args.host, args.port)
@@ -93,6 +110,8 @@ def run(args: argparse.Namespace) -> int:
         twin.close()  # closes the modules' publishers before the station's ZeroMQ context
         if station is not None:
             station.close()
+        if context is not None:
+            context.term()
         if tmp is not None:
             tmp.cleanup()
 

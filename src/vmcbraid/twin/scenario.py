@@ -534,13 +534,11 @@ def _check_story(sc: Scenario) -> None:
     from ..model import Structure
 
     st = Structure()
-    decl_error = None
     for i, m in enumerate(sc.modules):
         try:
             st.add_module(m.id, m.level)
         except StructureError as exc:
-            decl_error = ConfigError(exc.message, source=sc.source, key=f"module[{i}].id", line=line_of(sc.text, "id", table="module", index=i))
-            raise decl_error from None
+            raise ConfigError(exc.message, source=sc.source, key=f"module[{i}].id", line=line_of(sc.text, "id", table="module", index=i)) from None
     for i, m in enumerate(sc.modules):
         for p in m.parents:
             try:
@@ -551,7 +549,6 @@ def _check_story(sc: Scenario) -> None:
         raise sc.error("the scenario needs at least one [[module]] to start with", "module")
     lamps = set(sc.environment.lamps)
     shades = set(sc.environment.shades)
-    unplugged: dict[str, set[str]] = {}
     uncertain = False  # after an add at the suggested leaf, ports are only known at run time
 
     def need_module(ev: Event, key: str = "module") -> str:
@@ -608,7 +605,5 @@ def _check_story(sc: Scenario) -> None:
                 raise sc.error(f"unknown module {LeafPort.parse(port).module!r} in leaf port {port!r}", "port", ev.index)
             if a == "unplug" and port is not None and not uncertain and LeafPort.parse(port) not in st.module(mid).parents:
                 raise sc.error(f"module {mid!r} is not plugged into {port!r} at {ev.at:g} s", "port", ev.index)
-            if a == "unplug":
-                unplugged.setdefault(mid, set()).add(port or "*")
         elif a in ("tilt", "crash", "restart"):
             need_module(ev)
