@@ -460,7 +460,7 @@ def _rays_hit_tubes(
     seg_b: np.ndarray,
     radii: np.ndarray,
     needed: np.ndarray,
-    chunk: int = 2_000_000,
+    chunk: int = 1_000_000,
 ) -> np.ndarray:
     """For each ray ``start[p] + t·D[p, k]`` (t in 0..1), whether it passes closer than a
     tube's radius to any tube segment other than the photoresistor's own arm ``own[p]``."""
@@ -471,14 +471,29 @@ def _rays_hit_tubes(
         return out
     S = len(seg_a)
     E = seg_b - seg_a  # (S, 3)
+    mid = seg_a + 0.5 * E
+    reach2 = (0.5 * np.linalg.norm(E, axis=1) + radii) ** 2  # bounding sphere of each tube
+    r2 = radii * radii
     step = max(1, chunk // S)
     for lo in range(0, len(idx), step):
         sel = idx[lo : lo + step]
         p0 = start[sel[:, 0]]  # (M, 3)
         d = D[sel[:, 0], sel[:, 1]]  # (M, 3)
-        dist2 = _segment_distance2(p0[:, None, :], d[:, None, :], seg_a[None, :, :], E[None, :, :])  # (M, S)
-        dist2[np.arange(len(sel)), own[sel[:, 0]]] = np.inf
-        out[sel[:, 0], sel[:, 1]] = np.any(dist2 < (radii * radii)[None, :], axis=1)
+        # cheap pass: distance from each tube's centre to the ray; only near tubes go on
+        dd = np.maximum(np.sum(d * d, axis=1), 1e-12)
+        rel = mid[None, :, :] - p0[:, None, :]  # (M, S, 3)
+        t = np.clip(np.einsum("msk,mk->ms", rel, d) / dd[:, None], 0.0, 1.0)
+        off = rel - t[:, :, None] * d[:, None, :]
+        near = np.einsum("msk,msk->ms", off, off) < reach2[None, :]
+        near[np.arange(len(sel)), own[sel[:, 0]]] = False
+        mi, si = np.nonzero(near)
+        if len(mi) == 0:
+            continue
+        dist2 = _segment_distance2(p0[mi], d[mi], seg_a[si], E[si])
+        hit = dist2 < r2[si]
+        if np.any(hit):
+            rows = np.unique(mi[hit])
+            out[sel[rows, 0], sel[rows, 1]] = True
     return out
 
 
