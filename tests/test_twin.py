@@ -474,3 +474,23 @@ def test_autogrow_max_depth_and_remove_module():
     assert "RPN2" not in twin.modules and "RPN2" not in twin.structure
     assert twin.structure.roots() == ["RPN1", "RPN3"]  # RPN3 lost its parent: a root generating R0
     assert twin.latest["RPN3"].generated and twin.latest["RPN1"].child_connected == [False, False]
+
+
+# --- invariants on random trees (hypothesis) ----------------------------------------------------
+from hypothesis import HealthCheck, given, settings  # noqa: E402
+from hypothesis import strategies as st  # noqa: E402
+
+
+@settings(max_examples=12, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(n=st.integers(1, 12), seed=st.integers(0, 10_000))
+def test_twin_without_link_noise_conserves_resource_and_stays_in_range(n, seed):
+    text = scenario_text(random_tree(random.Random(seed), n), duration=120.0, seed=seed, l_max=n + 1, noise=0.0, quantisation=0.0)
+    text += "[sensors]\nlight_noise = 0.0\naccel_noise = 0.0\n"
+    twin = Twin(parse_scenario(text, "inv.toml"))
+    twin.run(until=100.0)
+    # with exact links and sensors, the settled asynchronous tree hands all of R0 to its tips
+    # (with noise, records of different moments disagree slightly: about 1e-3)
+    assert sum(twin.free_leaf_R().values()) == pytest.approx(1.0, abs=1e-6)
+    for rec in twin.latest.values():
+        for v in [rec.R, rec.S_m, *rec.S, *rec.V, *rec.R_out, *[x for x in rec.R_in if x is not None]]:
+            assert 0.0 <= v <= 1.0

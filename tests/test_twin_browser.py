@@ -1,0 +1,64 @@
+"""The demo's live dashboard in a real headless Chromium, fed by a running twin.
+
+The interactive-growth scenario runs in a thread at 150x (virtual seconds per second) into
+the in-process station view; the browser must show the structure grow (the modules the
+twin added appear) and star the leaf the twin suggests.
+"""
+
+from __future__ import annotations
+
+import shutil
+import threading
+from pathlib import Path
+
+import pytest
+from playwright.sync_api import sync_playwright
+
+from vmcbraid.station.dashboard import start_server
+from vmcbraid.station.twinview import TwinStationView
+from vmcbraid.twin.engine import Twin
+from vmcbraid.twin.scenario import load_scenario
+
+ROOT = Path(__file__).resolve().parents[1]
+pytestmark = [pytest.mark.slow, pytest.mark.timeout(120)]
+
+NODES = """() => {
+  const reg = document.getElementById('plant') && document.getElementById('plant')._cyreg;
+  if (!reg) return [];
+  return reg.cy.nodes().map(n => ({id: n.id(), module: n.data('module'), classes: n.classes()}));
+}"""
+
+
+def test_dashboard_shows_the_twin_growing():
+    sc = load_scenario(ROOT / "examples" / "scenarios" / "interactive-growth.toml")
+    view = TwinStationView(stale_after=10.0)
+    twin = Twin(sc, on_record=view.record)
+    stop = threading.Event()
+
+    def sync(_t: float) -> None:
+        view.update(twin.clock.now(), {m.id: [str(p) for p in m.parents] for m in twin.structure if m.parents}, set(twin.modules))
+
+    runner = threading.Thread(target=twin.run, kwargs={"speed": 150.0, "stop": stop, "progress": sync, "progress_every": 0.1})
+    server = start_server(view, host="127.0.0.1", port=0, interval_ms=300)
+    chromium = shutil.which("chromium")
+    assert chromium, "Debian's chromium is needed (make test runs scripts/ensure-chromium)"
+    runner.start()
+    try:
+        with sync_playwright() as p:
+            browser = p.chromium.launch(executable_path=chromium, args=["--no-sandbox", "--disable-gpu", "--disable-background-networking"])
+            page = browser.new_page()
+            page.goto(server.url)
+            # phase C (from 1200 s virtual, 8 s real): RPN3 is on the plant
+            page.wait_for_function("() => { const r = document.getElementById('plant') && document.getElementById('plant')._cyreg;"
+                                   " return !!r && r.cy.nodes().some(n => n.data('module') === 'RPN3'); }", timeout=60_000)
+            nodes = page.evaluate(NODES)
+            modules = {n["module"] for n in nodes}
+            assert {"RPN1", "RPN2", "RPN3"} <= modules
+            starred = [n for n in nodes if "suggested" in n["classes"]]
+            assert len(starred) == 1 and starred[0]["module"] in modules
+            browser.close()
+    finally:
+        stop.set()
+        runner.join(timeout=10)
+        server.stop()
+        twin.close()
