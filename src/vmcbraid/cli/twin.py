@@ -39,6 +39,8 @@ def register(sub: argparse._SubParsersAction) -> None:
     r.add_argument("--port", type=int, default=8050, help="dashboard port (default 8050; 0 picks a free one)")
     r.add_argument("--station", metavar="ENDPOINT", help="also publish every record over ZeroMQ to a running station, e.g. tcp://127.0.0.1:5556 "
                    "(start it with `vmcbraid station listen --connectivity DIR/connectivity.toml`; the twin keeps that file in --out DIR)")
+    r.add_argument("--decoder", choices=("edge", "paper"), default="edge",
+                   help="faithful wiring: the links' PWM decoder (default edge; paper = SmoothedInputDevice, slow to settle)")
     r.add_argument("--no-progress", action="store_true", help="no progress bar")
     r.set_defaults(handler=run)
     p.set_defaults(handler=lambda args: (p.print_help(), 2)[1])
@@ -149,7 +151,7 @@ def _run_faithful(args: argparse.Namespace, sc: Any) -> int:
     if args.speed not in (None, 1.0):
         print("vmcbraid twin: faithful wiring runs in real time; --speed is ignored", file=sys.stderr)
     wall = time.perf_counter()
-    summary = run_faithful(sc, out_dir=args.out, until=end, progress=not args.no_progress)
+    summary = run_faithful(sc, out_dir=args.out, until=end, progress=not args.no_progress, decoder=args.decoder)
     summary["wall_seconds"] = time.perf_counter() - wall
     if args.out:
         (Path(args.out) / "summary.json").write_text(json.dumps(summary, indent=2) + "\n", encoding="utf-8")
