@@ -12,9 +12,11 @@ from collections.abc import Sequence
 
 from .. import __version__
 from ..model import ConfigError
+from . import keys as _keys
 from . import solve as _solve
+from . import station as _station
 
-_COMMANDS = [_solve]
+_COMMANDS = [_solve, _station, _keys]
 
 
 def build_parser() -> argparse.ArgumentParser:

@@ -1,0 +1,213 @@
+"""``vmcbraid station listen`` and ``vmcbraid station next``: the station PC's commands."""
+
+from __future__ import annotations
+
+import argparse
+import importlib
+import json
+import logging
+import signal
+import sys
+import threading
+import time
+from pathlib import Path
+from typing import Any
+
+from ..model import ConfigError
+
+DEFAULT_ENDPOINT = "tcp://*:5556"
+
+
+def register(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser(
+        "station",
+        help="the station PC: collect module telemetry (listen), advise where to grow (next)",
+        description="The station PC: collect the modules' telemetry, log it, and advise where to grow next.",
+    )
+    ssub = p.add_subparsers(dest="station_command", metavar="SUBCOMMAND")
+
+    lp = ssub.add_parser(
+        "listen",
+        help="receive every module's state, write the station CSV, report health and connectivity",
+        description=(
+            "Bind a ZeroMQ SUB socket that the modules' publishers connect to. Keeps the latest state "
+            "of every module, writes one CSV row per module per interval (flushed), reports gaps, "
+            "restarts and stale modules, watches the connectivity file and compares it with the "
+            "connectivity inferred from the values the modules exchange. Stops on Ctrl-C or SIGTERM."
+        ),
+    )
+    lp.add_argument("--endpoint", default=DEFAULT_ENDPOINT, help=f"where to listen (default {DEFAULT_ENDPOINT})")
+    lp.add_argument("--csv", default="station.csv", metavar="FILE", help="station CSV (default station.csv; appended to)")
+    lp.add_argument("--no-csv", action="store_true", help="write no CSV")
+    lp.add_argument(
+        "--state", metavar="FILE", help="station state file used to report gaps across restarts (default: CSV name .state.json)"
+    )
+    lp.add_argument("--interval", type=float, default=1.0, help="seconds between CSV rows (default 1)")
+    lp.add_argument("--stale-after", type=float, default=5.0, help="seconds of silence before a module is stale (default 5)")
+    lp.add_argument("--history", type=int, default=600, help="records kept per module for the dashboard (default 600)")
+    lp.add_argument("--connectivity", metavar="FILE", help="hand-kept connectivity file (re-read when it changes)")
+    lp.add_argument("--infer-every", type=float, default=10.0, help="seconds between connectivity inferences (default 10)")
+    lp.add_argument("--no-infer", action="store_true", help="do not infer the connectivity")
+    lp.add_argument("--curve-secret", metavar="FILE", help="the station's NAME.key_secret: turns CURVE on")
+    lp.add_argument("--curve-admit", metavar="DIR", help="folder of admitted module public keys (*.key)")
+    lp.add_argument("--duration", type=float, help="stop after this many seconds (default: run until stopped)")
+    lp.add_argument("--dashboard", action="store_true", help="also serve the live dashboard in this process")
+    lp.add_argument("--dashboard-host", default="127.0.0.1", help="dashboard address (default 127.0.0.1)")
+    lp.add_argument("--dashboard-port", type=int, default=8050, help="dashboard port (default 8050)")
+    lp.add_argument("--log-level", default="INFO", choices=["DEBUG", "INFO", "WARNING", "ERROR"])
+    lp.set_defaults(handler=run_listen)
+
+    np_ = ssub.add_parser(
+        "next",
+        help="rank the free leaves by resource R and say where to add the next module",
+        description=(
+            "Rank the free leaves (no child connected) of the live modules by the resource R they "
+            "receive, from a station CSV (its last row per module) or by listening on an endpoint "
+            "for a few seconds (when no 'station listen' is running on it)."
+        ),
+    )
+    src = np_.add_mutually_exclusive_group(required=True)
+    src.add_argument("--csv", metavar="FILE", help="read the last interval of this station CSV")
+    src.add_argument("--endpoint", help="listen here for --wait seconds, e.g. tcp://*:5556")
+    np_.add_argument("--wait", type=float, default=3.0, help="seconds to listen with --endpoint (default 3)")
+    np_.add_argument("--include-stale", action="store_true", help="also rank leaves of stale modules")
+    np_.add_argument("--json", action="store_true", help="print one JSON object")
+    np_.set_defaults(handler=run_next)
+
+    p.set_defaults(handler=lambda args: (p.print_help(), 2)[1])
+
+
+def _positive(value: float, name: str) -> float:
+    if not value > 0:
+        raise ConfigError(f"expected a number of seconds > 0, found {value}", key=name)
+    return value
+
+
+def _config(args: argparse.Namespace) -> Any:
+    from ..station.aggregator import StationConfig
+
+    return StationConfig(
+        endpoint=args.endpoint,
+        csv_path=None if args.no_csv else Path(args.csv),
+        state_path=Path(args.state) if args.state else None,
+        interval=_positive(args.interval, "--interval"),
+        stale_after=_positive(args.stale_after, "--stale-after"),
+        history=max(1, args.history),
+        connectivity_path=Path(args.connectivity) if args.connectivity else None,
+        infer_every=0.0 if args.no_infer else _positive(args.infer_every, "--infer-every"),
+        curve_secret=Path(args.curve_secret) if args.curve_secret else None,
+        curve_admit=Path(args.curve_admit) if args.curve_admit else None,
+    )
+
+
+def run_listen(args: argparse.Namespace) -> int:
+    logging.basicConfig(
+        level=getattr(logging, args.log_level),
+        format="%(asctime)s %(levelname)s %(message)s",
+        stream=sys.stderr,
+    )
+    from ..station.aggregator import Station
+
+    station = Station(_config(args))
+    stop = threading.Event()
+
+    def _stop(signum: int, _frame: Any) -> None:
+        logging.getLogger("vmcbraid.station").info("stopping (signal %d)", signum)
+        stop.set()
+
+    signal.signal(signal.SIGTERM, _stop)
+    signal.signal(signal.SIGINT, _stop)
+    log = logging.getLogger("vmcbraid.station")
+    log.info("listening on %s (CSV %s, interval %.3g s)", args.endpoint, "none" if args.no_csv else args.csv, args.interval)
+    dash_thread = _start_dashboard(args, station, stop) if args.dashboard else None
+    if args.duration is not None:
+        timer = threading.Timer(args.duration, stop.set)
+        timer.daemon = True
+        timer.start()
+    station.run(stop)
+    c = station.counters
+    log.info(
+        "stopped: %d messages received, %d accepted, %d rejected, %d modules",
+        c["received"],
+        c["accepted"],
+        c["rejected"] + c["rejected_handshake"],
+        len(station.snapshot().status),
+    )
+    if dash_thread is not None:
+        dash_thread.join(timeout=5)
+    return 0
+
+
+def _start_dashboard(args: argparse.Namespace, station: Any, stop: threading.Event) -> threading.Thread | None:
+    """Serve the dashboard (``vmcbraid.station.dashboard.serve``) in a thread, if installed."""
+    log = logging.getLogger("vmcbraid.station")
+    try:
+        dashboard = importlib.import_module("vmcbraid.station.dashboard")
+    except ImportError as exc:
+        log.error("dashboard not available (%s); listening without it", exc)
+        return None
+    serve = getattr(dashboard, "serve", None)
+    if serve is None:
+        log.error("dashboard not available (vmcbraid.station.dashboard has no serve()); listening without it")
+        return None
+
+    def _serve() -> None:
+        try:
+            serve(station, args.dashboard_host, args.dashboard_port, stop)
+        except Exception as exc:  # the station keeps collecting when the dashboard fails
+            log.error("dashboard stopped: %s", exc)
+
+    t = threading.Thread(target=_serve, name="dashboard", daemon=True)
+    t.start()
+    log.info("dashboard on http://%s:%d/", args.dashboard_host, args.dashboard_port)
+    return t
+
+
+def run_next(args: argparse.Namespace) -> int:
+    from ..station.advice import advice_lines, rank_from_records
+
+    if args.csv:
+        from ..station.csvlog import read_latest
+
+        t, records, extra = read_latest(args.csv)
+        stale = {m for m, e in extra.items() if e.get("stale") == "1"}
+        source = f"{args.csv}, interval at {_fmt_time(t)}"
+    else:
+        from ..station.aggregator import Station, StationConfig
+
+        logging.basicConfig(level=logging.WARNING, format="%(levelname)s %(message)s", stream=sys.stderr)
+        station = Station(StationConfig(endpoint=args.endpoint, interval=max(args.wait, 0.1), infer_every=0))
+        end = time.monotonic() + max(0.0, args.wait)
+        try:
+            while time.monotonic() < end:
+                station.poll(min(0.1, max(0.0, end - time.monotonic())))
+            snap = station.snapshot()
+        finally:
+            station.close()
+        records = snap.records
+        stale = set()
+        source = f"{args.wait:g} s listening on {args.endpoint}"
+    if not args.include_stale:
+        left_out = stale & set(records)
+    else:
+        left_out = set()
+    ranking = rank_from_records(records, exclude=left_out)
+    if args.json:
+        doc = {
+            "source": source,
+            "modules": sorted(records),
+            "stale": sorted(left_out),
+            "ranking": [{"port": r.port, "R": r.R, "share": r.share} for r in ranking],
+            "suggestion": ranking[0].port if ranking else None,
+        }
+        print(json.dumps(doc, indent=2))
+        return 0 if ranking else 1
+    print(f"{len(records)} module(s) from {source}")
+    print()
+    for line in advice_lines(ranking, stale=left_out):
+        print(line)
+    return 0 if ranking else 1
+
+
+def _fmt_time(t: float) -> str:
+    return time.strftime("%Y-%m-%d %H:%M:%S", time.localtime(t)) if t else "?"

@@ -1,0 +1,87 @@
+"""CurveZMQ key files: making key pairs and reading them, with clear errors.
+
+Key files are pyzmq's certificate files (``zmq.auth``): ``NAME.key`` holds the public key,
+``NAME.key_secret`` the public and the secret key. Give every module and the station its
+own pair; copy the modules' ``.key`` files into the station's admitted-keys folder and the
+station's ``.key`` file onto every module.
+"""
+
+from __future__ import annotations
+
+import os
+import re
+from pathlib import Path
+
+import zmq
+import zmq.auth
+
+from ..model import ConfigError
+
+_NAME = re.compile(r"^[A-Za-z][A-Za-z0-9_.-]*$")
+
+
+def curve_available() -> bool:
+    """True when the installed libzmq supports CURVE."""
+    return bool(zmq.has("curve"))
+
+
+def new_keypair(folder: str | os.PathLike[str], name: str) -> tuple[Path, Path]:
+    """Make ``NAME.key`` (public) and ``NAME.key_secret`` (secret, mode 0600) in ``folder``.
+
+    Raises:
+        ConfigError: bad name, existing files (never overwritten), or no CURVE support.
+
+    Returns:
+        The paths of the public and the secret key file.
+    """
+    if not _NAME.match(name or ""):
+        raise ConfigError(f"key name {name!r} is not valid; use a letter then letters, digits, '_', '.' or '-'", key="NAME")
+    if not curve_available():
+        raise ConfigError("this libzmq has no CURVE support (zmq.has('curve') is False)")
+    folder = Path(folder)
+    public, secret = folder / f"{name}.key", folder / f"{name}.key_secret"
+    for p in (public, secret):
+        if p.exists():
+            raise ConfigError("exists already; refusing to overwrite a key (remove it first)", source=str(p))
+    try:
+        folder.mkdir(parents=True, exist_ok=True)
+        pub, sec = zmq.auth.create_certificates(str(folder), name)
+        os.chmod(sec, 0o600)
+    except OSError as exc:
+        raise ConfigError(f"cannot write keys: {exc.strerror}", source=str(folder)) from None
+    return Path(pub), Path(sec)
+
+
+def load_public(path: str | os.PathLike[str]) -> bytes:
+    """Read the public key (z85) from a ``.key`` or ``.key_secret`` file."""
+    public, _ = _load(path)
+    return public
+
+
+def load_secret(path: str | os.PathLike[str]) -> tuple[bytes, bytes]:
+    """Read ``(public, secret)`` (z85) from a ``.key_secret`` file."""
+    public, secret = _load(path)
+    if not secret:
+        raise ConfigError("holds no secret key; expected a NAME.key_secret file", source=str(path))
+    return public, secret
+
+
+def _load(path: str | os.PathLike[str]) -> tuple[bytes, bytes | None]:
+    p = Path(path)
+    if not p.is_file():
+        raise ConfigError("key file not found", source=str(p))
+    try:
+        public, secret = zmq.auth.load_certificate(str(p))
+    except (ValueError, OSError, KeyError) as exc:
+        raise ConfigError(f"not a ZeroMQ certificate file ({exc})", source=str(p)) from None
+    if not public or len(public) != 40:
+        raise ConfigError("holds no valid public key", source=str(p))
+    return public, secret
+
+
+def admitted_keys(folder: str | os.PathLike[str]) -> list[Path]:
+    """The public key files (``*.key``) in an admitted-keys folder."""
+    p = Path(folder)
+    if not p.is_dir():
+        raise ConfigError("admitted-keys folder not found", source=str(p))
+    return sorted(p.glob("*.key"))
