@@ -1,0 +1,23 @@
+"""Shared fixtures: free loopback ports."""
+
+from __future__ import annotations
+
+import socket
+import sys
+from pathlib import Path
+
+import pytest
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+
+
+def free_port() -> int:
+    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+@pytest.fixture
+def endpoint() -> str:
+    """A tcp endpoint on 127.0.0.1 with a port that was free a moment ago."""
+    return f"tcp://127.0.0.1:{free_port()}"

@@ -1,0 +1,150 @@
+"""Publisher and station over real ZeroMQ sockets on loopback."""
+
+from __future__ import annotations
+
+import json
+import threading
+import time
+from pathlib import Path
+
+import pandas as pd
+import pytest
+import zmq
+from stationproc import publisher, wait_for
+from telemetry_records import make_record
+
+from vmcbraid.station.aggregator import Station, StationConfig
+from vmcbraid.station.csvlog import CSV_COLUMNS
+from vmcbraid.telemetry.codec import encode, iteration_envelope
+from vmcbraid.telemetry.publisher import Publisher
+from vmcbraid.telemetry.schema import row_to_record
+from vmcbraid.telemetry.zmqpub import ZmqPublisher
+
+pytestmark = pytest.mark.timeout(60)
+
+
+def test_publisher_without_station_drops_and_counts(endpoint: str) -> None:
+    pub: Publisher = ZmqPublisher(endpoint)
+    for i in range(500):
+        pub.publish(make_record(iteration=i))
+        pub.heartbeat("RPN1", "boot-a", i, 1.0)
+    assert pub.dropped == 1000
+    pub.close()
+    pub.close()
+    pub.publish(make_record())  # after close: counted, not raised
+    assert pub.dropped == 1001
+
+
+def test_publisher_counts_drops_at_the_high_water_mark(endpoint: str) -> None:
+    # a station that binds but never reads: queues fill up and sends start to fail
+    ctx = zmq.Context()
+    sub = ctx.socket(zmq.SUB)
+    sub.setsockopt(zmq.RCVHWM, 10)
+    sub.setsockopt(zmq.SUBSCRIBE, b"")
+    sub.bind(endpoint)
+    pub = ZmqPublisher(endpoint, sndhwm=10)
+    # a bound socket takes new connections (and sends its subscription) only when touched
+    wait_for(lambda: (sub.getsockopt(zmq.EVENTS), pub.heartbeat("RPN1", "b", 0, 0.0), pub.subscribed)[2], what="subscription")
+    n = 20_000
+    sent0, dropped0 = pub.sent, pub.dropped
+    rec = make_record()
+    for _ in range(n):
+        pub.publish(rec)
+    assert pub.dropped - dropped0 > 0
+    assert (pub.sent - sent0) + (pub.dropped - dropped0) == n
+    pub.close()
+    sub.close(linger=0)
+    ctx.term()
+
+
+def test_station_collects_writes_csv_and_serves_snapshots(endpoint: str, tmp_path: Path) -> None:
+    csv = tmp_path / "station.csv"
+    station = Station(StationConfig(endpoint=endpoint, csv_path=csv, interval=0.2, history=5, infer_every=0.5))
+    stop = threading.Event()
+    runner = threading.Thread(target=station.run, args=(stop,))
+    runner.start()
+    procs = [
+        publisher(tmp_path, endpoint.replace("*", "127.0.0.1"), "RPN1", "--count", "40", "--rate", "50"),
+        publisher(tmp_path, endpoint, "RPN2", "--count", "40", "--rate", "50", "--parent", "RPN1-1", "--R", "0.5"),
+    ]
+    try:
+        snaps = []
+        def both() -> bool:
+            s = station.snapshot()
+            snaps.append(s)
+            return {"RPN1", "RPN2"} <= set(s.records) and all(r.iteration >= 30 for r in s.records.values())
+        wait_for(both, what="records of both modules")
+        for p in procs:
+            p.p.wait(timeout=15)
+            assert "done 40" in p.text()
+    finally:
+        stop.set()
+        runner.join(timeout=10)
+    snap = station.snapshot()
+    assert set(snap.status) == {"RPN1", "RPN2"}
+    assert all(st.gaps == 0 and st.restarts == 0 for st in snap.status.values())
+    hist = station.history("RPN1", limit=3)
+    assert [r.iteration for r in hist] == [37, 38, 39]
+    assert len(station.history("RPN1")) == 5 and station.history("nobody") == []
+    assert station.counters["heartbeats"] >= 10 and station.counters["rejected"] == 0
+    # a snapshot is a copy: changing it does not change the station
+    snap.status["RPN1"].gaps = 99
+    assert station.snapshot().status["RPN1"].gaps == 0
+    df = pd.read_csv(csv)
+    assert list(df.columns) == CSV_COLUMNS
+    assert set(df["module"]) == {"RPN1", "RPN2"}
+    last = df[df["module"] == "RPN2"].iloc[-1].to_dict()
+    rec = row_to_record(last)
+    assert rec.iteration == 39 and rec.R_in[0] == 0.5 and rec.module == "RPN2"
+    assert last["gaps"] == 0 and last["restarts"] == 0 and last["messages"] >= 40
+    assert df.groupby("station_time")["module"].count().max() == 2  # one row per module per interval
+    state = json.loads((tmp_path / "station.state.json").read_text())
+    assert state["modules"]["RPN2"]["iteration"] == 39
+
+
+def test_bad_messages_are_counted_and_dropped(endpoint: str, caplog: pytest.LogCaptureFixture) -> None:
+    station = Station(StationConfig(endpoint=endpoint, interval=0.2, infer_every=0))
+    ctx = zmq.Context()
+    rogue = ctx.socket(zmq.PUB)
+    rogue.connect(endpoint)
+    good = encode(iteration_envelope(make_record("RPN7"), 0, time.time()))
+    bad = [
+        [b"\x00\xff garbage"],
+        [b'{"hello": "world"}'],
+        [json.dumps({"format": "vmcbraid.telemetry", "version": 99}).encode()],
+        [good + b" " * 70_000],
+        [b"frame one", good],
+        [good.replace(b'"R":1.0', b'"R":"one"')],
+    ]
+    try:
+        def deliver() -> bool:
+            for frames in bad:
+                rogue.send_multipart(frames)
+            rogue.send(good)
+            station.poll(0.05)
+            return station.counters["accepted"] > 0
+        with caplog.at_level("WARNING", logger="vmcbraid.station"):
+            wait_for(deliver, what="messages through")
+            for _ in range(5):
+                station.poll(0.05)
+        c = station.counters
+        for reason in ("malformed", "foreign", "version", "oversized", "multipart", "invalid"):
+            assert c[f"rejected_{reason}"] >= 1, (reason, c)
+        assert c["received"] == c["accepted"] + c["rejected"]
+        assert "dropped a malformed message" in caplog.text
+        assert set(station.snapshot().records) == {"RPN7"}
+    finally:
+        rogue.close(linger=0)
+        ctx.term()
+        station.close()
+
+
+def test_two_stations_cannot_share_an_endpoint(endpoint: str) -> None:
+    from vmcbraid.model import ConfigError
+
+    first = Station(StationConfig(endpoint=endpoint))
+    try:
+        with pytest.raises(ConfigError, match="is another station running"):
+            Station(StationConfig(endpoint=endpoint))
+    finally:
+        first.close()
