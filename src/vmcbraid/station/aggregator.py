@@ -164,17 +164,24 @@ class Station:
         # libzmq cuts the connection of a peer that sends a frame larger than this (a memory
         # guard); frames between max_message_bytes and this are counted as oversized.
         sub.setsockopt(zmq.MAXMSGSIZE, max(16 * c.max_message_bytes, 1 << 20))
-        if c.curve_secret is not None:
-            self._setup_curve(sub)
-        elif c.curve_admit is not None:
-            raise ConfigError("--curve-admit needs the station's secret key (--curve-secret) too")
-        sub.setsockopt(zmq.SUBSCRIBE, b"")
         try:
-            sub.bind(c.endpoint)
-        except zmq.ZMQError as exc:
-            sub.close()
-            hint = " (is another station running on it?)" if exc.errno == zmq.EADDRINUSE else ""
-            raise ConfigError(f"cannot listen on {c.endpoint}: {exc.strerror}{hint}", key="endpoint") from None
+            if c.curve_secret is not None:
+                self._setup_curve(sub)
+            elif c.curve_admit is not None:
+                raise ConfigError("--curve-admit needs the station's secret key (--curve-secret) too")
+            sub.setsockopt(zmq.SUBSCRIBE, b"")
+            try:
+                sub.bind(c.endpoint)
+            except zmq.ZMQError as exc:
+                hint = " (is another station running on it?)" if exc.errno == zmq.EADDRINUSE else ""
+                raise ConfigError(f"cannot listen on {c.endpoint}: {exc.strerror}{hint}", key="endpoint") from None
+        except BaseException:
+            if self._monitor is not None:
+                sub.disable_monitor()
+                self._monitor.close(linger=0)
+                self._monitor = None
+            sub.close(linger=0)
+            raise
         return sub
 
     def _setup_curve(self, sub: zmq.Socket[Any]) -> None:
