@@ -1,0 +1,151 @@
+"""`vmcbraid station listen` as a real process with real publisher processes.
+
+Kill the station and restart it: the publishers keep running, the station resumes from its
+state file and reports the gap. Kill a publisher and restart it: the station sees the new
+boot id. Edit the connectivity file while it runs: good edits are taken, a bad edit is
+reported with its line and the last good connectivity is kept.
+"""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import time
+from pathlib import Path
+
+import pandas as pd
+import pytest
+from stationproc import VMCBRAID, Proc, last_iteration, publisher, wait_for
+
+pytestmark = [pytest.mark.timeout(120), pytest.mark.slow]
+
+CONNECTIVITY = """format = "vmcbraid.connectivity"
+version = 1
+
+[[module]]
+id = "RPN1"
+
+[[module]]
+id = "RPN2"
+parent = ["RPN1-1"]
+
+[[module]]
+id = "RPN3"
+parent = ["RPN1-2"]
+"""
+
+
+def _rows(csv: Path) -> pd.DataFrame:
+    return pd.read_csv(csv) if csv.exists() and csv.stat().st_size > 0 else pd.DataFrame()
+
+
+def _latest(csv: Path) -> dict[str, dict]:
+    df = _rows(csv)
+    if df.empty:
+        return {}
+    return {m: g.iloc[-1].to_dict() for m, g in df.groupby("module")}
+
+
+def test_station_and_publishers_survive_each_others_restarts(tmp_path: Path, endpoint: str) -> None:
+    csv = tmp_path / "station.csv"
+    conn = tmp_path / "connectivity.toml"
+    conn.write_text(CONNECTIVITY)
+    listen = [*VMCBRAID, "station", "listen", "--endpoint", endpoint, "--csv", str(csv), "--interval", "0.2",
+              "--stale-after", "1.0", "--connectivity", str(conn), "--infer-every", "1"]
+    station = Proc("station1", listen, tmp_path)
+    pubs = {
+        "RPN1": publisher(tmp_path, endpoint, "RPN1"),
+        "RPN2": publisher(tmp_path, endpoint, "RPN2", "--parent", "RPN1-1", "--R", "0.5"),
+        "RPN3": publisher(tmp_path, endpoint, "RPN3", "--parent", "RPN1-2", "--R", "0.5"),
+    }
+    procs = [station, *pubs.values()]
+    try:
+        wait_for(lambda: set(_latest(csv)) == set(pubs), what="rows of all three modules")
+        first = _latest(csv)
+        assert first["RPN2"]["parents"] == "RPN1-1" and first["RPN1"]["gaps"] == 0
+
+        # --- kill the station hard; the publishers keep going ------------------------------
+        station.kill()
+        before = {m: last_iteration(p) for m, p in pubs.items()}
+        time.sleep(1.5)
+        assert all(p.alive() for p in pubs.values())
+        assert all(last_iteration(p) >= before[m] + 20 for m, p in pubs.items()), "publishers stalled without a station"
+        station = Proc("station2", listen, tmp_path)
+        procs.append(station)
+        wait_for(lambda: all(r["gaps"] > 0 for r in _latest(csv).values()), what="gaps reported after restart")
+        log2 = station.text()
+        assert "resumed from" in log2
+        for m in pubs:
+            assert f"{m}: gap of" in log2 and "while the station was down" in log2
+        after = _latest(csv)
+        assert all(after[m]["restarts"] == 0 and after[m]["boot_id"] == first[m]["boot_id"] for m in pubs)
+        assert pd.read_csv(csv)["station_time"].is_monotonic_increasing
+
+        # --- kill a publisher; the station sees it stale, then a new boot id ---------------
+        old_boot = after["RPN2"]["boot_id"]
+        pubs["RPN2"].kill()
+        wait_for(lambda: _latest(csv)["RPN2"]["stale"] == 1, what="RPN2 stale")
+        pubs["RPN2"] = publisher(tmp_path, endpoint, "RPN2", "--parent", "RPN1-1", "--R", "0.5", name="RPN2b")
+        procs.append(pubs["RPN2"])
+        wait_for(lambda: _latest(csv)["RPN2"]["restarts"] == 1, what="RPN2 restart")
+        row = _latest(csv)["RPN2"]
+        assert row["boot_id"] != old_boot and row["stale"] == 0
+        assert "RPN2: stale" in station.text() and "RPN2: restarted" in station.text()
+
+        # --- edit the connectivity file while running ---------------------------------------
+        conn.write_text(CONNECTIVITY.replace('parent = ["RPN1-2"]', 'parent = ["RPN1-1"]'))  # port used twice
+        wait_for(lambda: "keeping the last good connectivity" in station.text(), what="bad edit reported")
+        assert f"{conn}:13" in station.text() and "used twice" in station.text()
+        time.sleep(0.5)
+        assert _latest(csv)["RPN3"]["parents"] == "RPN1-2"
+        conn.write_text(CONNECTIVITY.replace('id = "RPN3"\nparent = ["RPN1-2"]', 'id = "RPN3"\nparent = ["RPN2-2"]'))
+        wait_for(lambda: _latest(csv)["RPN3"]["parents"] == "RPN2-2", what="good edit taken")
+
+        # --- growth advice from the CSV while the station runs --------------------------------
+        nxt = subprocess.run([*VMCBRAID, "station", "next", "--csv", str(csv), "--json"], capture_output=True, text=True, timeout=30)
+        assert nxt.returncode == 0, nxt.stderr
+        doc = json.loads(nxt.stdout)
+        assert doc["modules"] == ["RPN1", "RPN2", "RPN3"]
+        assert doc["suggestion"] == doc["ranking"][0]["port"]
+        assert {r["port"] for r in doc["ranking"]} == {f"{m}-{i}" for m in pubs for i in (1, 2)}
+        assert station.term() == 0
+        assert "stopped:" in station.text()
+    finally:
+        for p in procs:
+            p.kill()
+
+
+def test_station_next_listens_live(tmp_path: Path, endpoint: str) -> None:
+    pub = publisher(tmp_path, endpoint, "RPN1", "--R", "1.0")
+    try:
+        out = subprocess.run(
+            [*VMCBRAID, "station", "next", "--endpoint", endpoint, "--wait", "1.5"], capture_output=True, text=True, timeout=30
+        )
+    finally:
+        pub.kill()
+    assert out.returncode == 0, out.stderr
+    assert "1 module(s)" in out.stdout
+    assert "add the next module at RPN1-1 (50.0% of the resource)" in out.stdout
+
+
+def test_station_listen_refuses_bad_setup_cleanly(tmp_path: Path, endpoint: str) -> None:
+    missing = subprocess.run(
+        [*VMCBRAID, "station", "listen", "--endpoint", endpoint, "--no-csv", "--connectivity", str(tmp_path / "nope.toml")],
+        capture_output=True, text=True, timeout=30,
+    )
+    assert missing.returncode == 2 and "connectivity file not found" in missing.stderr and "Traceback" not in missing.stderr
+    (tmp_path / "other.csv").write_text("x,y\n1,2\n")
+    other = subprocess.run(
+        [*VMCBRAID, "station", "listen", "--endpoint", endpoint, "--csv", str(tmp_path / "other.csv")],
+        capture_output=True, text=True, timeout=30,
+    )
+    assert other.returncode == 2 and "other columns" in other.stderr
+    ok = subprocess.run(
+        [*VMCBRAID, "station", "listen", "--endpoint", endpoint, "--no-csv", "--duration", "0.5", "--dashboard",
+         "--dashboard-port", "0"],
+        capture_output=True, text=True, timeout=30,
+    )
+    assert ok.returncode == 0, ok.stderr
+    assert "stopped: 0 messages received" in ok.stderr
+    # until the dashboard helper's module lands, the hook says so instead of failing
+    assert "dashboard on http" in ok.stderr or "dashboard not available" in ok.stderr
