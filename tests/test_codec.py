@@ -178,3 +178,11 @@ def test_encode_refuses_nan_and_huge_records() -> None:
     rec.events = ["x" * 1000] * 100
     with pytest.raises(EncodeError):
         encode(iteration_envelope(rec, 0, 1.0))
+
+
+def test_wire_record_has_every_field_of_the_record() -> None:
+    from dataclasses import fields
+
+    from vmcbraid.telemetry.codec import _RecordV1
+
+    assert [f.name for f in fields(IterationRecord)] == list(_RecordV1.__struct_fields__)

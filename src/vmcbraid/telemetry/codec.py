@@ -11,18 +11,23 @@ Pure: no sockets, no clock. A message is one ZeroMQ frame holding one UTF-8 JSON
 ``"heartbeat"`` (``record`` is null; ``iteration`` and ``time`` say where the node is).
 ``seq`` counts every message of one boot of the node from 0, so the station finds gaps.
 
-:func:`decode` raises :class:`DecodeError` for anything that is not a valid message of a
-known version: malformed bytes, foreign JSON, an oversized frame, a wrong type or length
-anywhere, non-finite numbers. It never raises anything else.
+:func:`encode` uses the stdlib :mod:`json` (refusing NaN and infinity). :func:`decode`
+parses and type-checks in one pass with msgspec against a typed mirror of the record
+(:class:`_RecordV1`, kept field for field equal to :class:`IterationRecord` by a test), and
+raises :class:`DecodeError` for anything that is not a valid message of a known version:
+malformed bytes, foreign JSON, an oversized frame, a wrong type or length anywhere,
+non-finite numbers. It never raises anything else. Keys a version-1 reader does not know
+are ignored, so optional fields can be added to the record without a new version.
 """
 
 from __future__ import annotations
 
 import json
-import math
 import re
 from dataclasses import dataclass, fields
-from typing import Any
+from typing import Annotated, Any, Literal
+
+import msgspec
 
 from .schema import N_LEAF_PORTS, N_LIGHT_SENSORS, N_PARENT_PORTS, IterationRecord
 
@@ -137,12 +142,11 @@ def encode(env: Envelope) -> bytes:
     return data
 
 
-def _reject_constant(name: str) -> Any:
-    raise DecodeError(f"non-finite number {name} in message", "malformed")
-
-
 def decode(data: bytes, max_bytes: int = MAX_MESSAGE_BYTES) -> Envelope:
     """Decode and validate one message frame.
+
+    Parsing and type checking is done by msgspec against :class:`_EnvelopeV1`; only when
+    that fails is the message looked at again to say why (malformed, foreign, version).
 
     Args:
         data: the frame's bytes.
@@ -159,68 +163,95 @@ def decode(data: bytes, max_bytes: int = MAX_MESSAGE_BYTES) -> Envelope:
     if len(data) > max_bytes:
         raise DecodeError(f"message of {len(data)} bytes is larger than {max_bytes}", "oversized")
     try:
-        text = bytes(data).decode("utf-8")
-        obj = json.loads(text, parse_constant=_reject_constant)
-    except DecodeError:
-        raise
-    except (UnicodeDecodeError, ValueError, RecursionError) as exc:
-        raise DecodeError(f"not a JSON message ({exc.__class__.__name__}: {str(exc)[:80]})", "malformed") from None
-    if not isinstance(obj, dict) or obj.get("format") != FORMAT:
-        raise DecodeError(f"not a {FORMAT} message", "foreign")
-    version = obj.get("version")
-    if type(version) is not int or version not in SUPPORTED_VERSIONS:
-        raise DecodeError(f"unsupported message version {version!r}; this station reads {SUPPORTED_VERSIONS}", "version")
+        env = _DECODER_V1.decode(data)
+    except Exception as exc:  # msgspec.DecodeError / ValidationError, or anything unexpected
+        raise _why(data, exc) from None
     try:
-        return _envelope_v1(obj)
+        return _envelope_v1(env)
     except DecodeError:
         raise
-    except Exception as exc:  # defensive: validation below should catch all, but never crash the caller
+    except Exception as exc:  # defensive: never crash the caller
         raise DecodeError(f"invalid message ({exc.__class__.__name__}: {exc})") from None
 
 
-# --- validation -----------------------------------------------------------------------------
+def _why(data: bytes, exc: BaseException) -> DecodeError:
+    """Classify a message that did not decode as a version-1 envelope."""
+    try:
+        obj = msgspec.json.decode(data)
+    except Exception as exc2:
+        return DecodeError(f"not a JSON message ({str(exc2)[:80]})", "malformed")
+    if not isinstance(obj, dict) or obj.get("format") != FORMAT:
+        return DecodeError(f"not a {FORMAT} message", "foreign")
+    version = obj.get("version")
+    if type(version) is not int or version not in SUPPORTED_VERSIONS:
+        return DecodeError(f"unsupported message version {_short(version)}; this station reads {SUPPORTED_VERSIONS}", "version")
+    return DecodeError(f"invalid message: {str(exc)[:200]}")
 
 
-def _str(obj: dict[str, Any], key: str, max_chars: int = MAX_ID_CHARS, pattern: re.Pattern[str] | None = None) -> str:
-    v = obj.get(key)
-    if not isinstance(v, str) or len(v) > max_chars or (pattern is not None and not pattern.match(v)):
-        raise DecodeError(f"{key}: expected a string of at most {max_chars} characters, found {_short(v)}")
-    return v
+# --- validation (version 1) --------------------------------------------------------------------
+
+_MAXF = 1.7976931348623157e308
+Num = Annotated[float, msgspec.Meta(ge=-_MAXF, le=_MAXF)]  # finite: rejects inf and NaN
+Count = Annotated[int, msgspec.Meta(ge=0, le=2**63 - 1)]
+ModuleId = Annotated[str, msgspec.Meta(pattern=_MODULE_ID.pattern, max_length=MAX_ID_CHARS)]
+Ident = Annotated[str, msgspec.Meta(max_length=MAX_ID_CHARS)]
+Checksum = Annotated[str, msgspec.Meta(max_length=128)]
 
 
-def _int(obj: dict[str, Any], key: str) -> int:
-    v = obj.get(key)
-    if type(v) is not int or v < 0 or v >= 2**63:
-        raise DecodeError(f"{key}: expected an integer >= 0, found {_short(v)}")
-    return v
+def _n(n: int) -> msgspec.Meta:
+    return msgspec.Meta(min_length=n, max_length=n)
 
 
-def _num(v: Any, key: str) -> float:
-    if type(v) is float:
-        if not math.isfinite(v):  # cannot come from json.loads with our parse_constant; kept for safety
-            raise DecodeError(f"{key}: expected a finite number")
-        return v
-    if type(v) is int:
-        return float(v)
-    raise DecodeError(f"{key}: expected a number, found {_short(v)}")
+P, L, K = N_PARENT_PORTS, N_LEAF_PORTS, N_LIGHT_SENSORS
 
 
-def _nums(v: Any, key: str, n: int) -> list[float]:
-    if type(v) is not list or len(v) != n:
-        raise DecodeError(f"{key}: expected a list of {n} numbers, found {_short(v)}")
-    return [_num(x, key) for x in v]
+class _RecordV1(msgspec.Struct):
+    """Wire form of :class:`IterationRecord` (version 1). Unknown keys are ignored."""
+
+    module: ModuleId
+    boot_id: Ident
+    iteration: Count
+    time: Num
+    genome_checksum: Checksum
+    R_in: Annotated[list[Num | None], _n(P)]
+    R: Num
+    generated: bool
+    S: Annotated[list[Num], _n(L)]
+    V: Annotated[list[Num], _n(L)]
+    R_out: Annotated[list[Num], _n(L)]
+    S_m: Num
+    S_out: Annotated[list[Num | None], _n(P)]
+    parent_connected: Annotated[list[bool], _n(P)]
+    child_connected: Annotated[list[bool], _n(L)]
+    light_raw: Annotated[list[Annotated[list[Num], _n(K)]], _n(L)] = msgspec.field(
+        default_factory=lambda: [[0.0] * K for _ in range(L)]
+    )
+    light: Annotated[list[Num], _n(L)] = msgspec.field(default_factory=lambda: [0.0] * L)
+    accel: Annotated[list[Annotated[list[Num], _n(3)]], _n(L)] = msgspec.field(
+        default_factory=lambda: [[0.0, 0.0, 1.0] for _ in range(L)]
+    )
+    tilt: Annotated[list[Num], _n(L)] = msgspec.field(default_factory=lambda: [1.0] * L)
+    events: Annotated[
+        list[Annotated[str, msgspec.Meta(max_length=MAX_EVENT_CHARS)]], msgspec.Meta(max_length=MAX_EVENTS)
+    ] = msgspec.field(default_factory=list)
+    dropped: Count = 0
 
 
-def _opt_nums(v: Any, key: str, n: int) -> list[float | None]:
-    if type(v) is not list or len(v) != n:
-        raise DecodeError(f"{key}: expected a list of {n} numbers or nulls, found {_short(v)}")
-    return [None if x is None else _num(x, key) for x in v]
+class _EnvelopeV1(msgspec.Struct):
+    format: Literal["vmcbraid.telemetry"]
+    version: Literal[1]
+    kind: Literal["iteration", "heartbeat"]
+    module: ModuleId
+    boot_id: Ident
+    seq: Count
+    sent: Num
+    genome_checksum: Checksum
+    iteration: Count
+    time: Num
+    record: _RecordV1 | None = None
 
 
-def _flags(v: Any, key: str, n: int) -> list[bool]:
-    if type(v) is not list or len(v) != n or not all(type(x) is bool for x in v):
-        raise DecodeError(f"{key}: expected a list of {n} booleans, found {_short(v)}")
-    return list(v)
+_DECODER_V1 = msgspec.json.Decoder(_EnvelopeV1)
 
 
 def _short(v: Any) -> str:
@@ -228,80 +259,26 @@ def _short(v: Any) -> str:
     return text if len(text) <= 60 else text[:57] + "..."
 
 
-def _envelope_v1(obj: dict[str, Any]) -> Envelope:
-    kind = obj.get("kind")
-    if kind not in KINDS:
-        raise DecodeError(f"kind: expected one of {', '.join(KINDS)}, found {_short(kind)}")
-    module = _str(obj, "module", pattern=_MODULE_ID)
-    boot_id = _str(obj, "boot_id")
-    genome_checksum = _str(obj, "genome_checksum", 128)
-    seq = _int(obj, "seq")
-    iteration = _int(obj, "iteration")
-    sent = _num(obj.get("sent"), "sent")
-    time = _num(obj.get("time"), "time")
-    raw = obj.get("record")
+def _envelope_v1(e: _EnvelopeV1) -> Envelope:
     record: IterationRecord | None = None
-    if kind == "heartbeat":
-        if raw is not None:
+    if e.kind == "heartbeat":
+        if e.record is not None:
             raise DecodeError("record: a heartbeat carries no record")
     else:
-        if not isinstance(raw, dict):
+        r = e.record
+        if r is None:
             raise DecodeError("record: an iteration message needs a record object")
-        record = _record_v1(raw)
-        if (record.module, record.boot_id, record.iteration, record.genome_checksum) != (
-            module,
-            boot_id,
-            iteration,
-            genome_checksum,
+        if (r.module, r.boot_id, r.iteration, r.genome_checksum, r.time) != (
+            e.module,
+            e.boot_id,
+            e.iteration,
+            e.genome_checksum,
+            e.time,
         ):
-            raise DecodeError("record: module, boot_id, iteration or genome_checksum differ from the envelope")
-        if record.time != time:
-            raise DecodeError("record: time differs from the envelope")
-    return Envelope(kind, module, boot_id, seq, sent, genome_checksum, iteration, time, record, 1)
-
-
-def _record_v1(r: dict[str, Any]) -> IterationRecord:
-    """Validate a version-1 record. Unknown keys are ignored (later optional fields)."""
-    P, L, K = N_PARENT_PORTS, N_LEAF_PORTS, N_LIGHT_SENSORS
-    generated = r.get("generated")
-    if type(generated) is not bool:
-        raise DecodeError(f"record.generated: expected a boolean, found {_short(generated)}")
-    light_raw = r.get("light_raw", [[0.0] * K for _ in range(L)])
-    if type(light_raw) is not list or len(light_raw) != L:
-        raise DecodeError(f"record.light_raw: expected {L} lists of {K} numbers")
-    accel = r.get("accel", [[0.0, 0.0, 1.0] for _ in range(L)])
-    if type(accel) is not list or len(accel) != L:
-        raise DecodeError(f"record.accel: expected {L} lists of 3 numbers")
-    events = r.get("events", [])
-    if (
-        type(events) is not list
-        or len(events) > MAX_EVENTS
-        or not all(isinstance(e, str) and len(e) <= MAX_EVENT_CHARS for e in events)
-    ):
-        raise DecodeError(f"record.events: expected at most {MAX_EVENTS} strings of at most {MAX_EVENT_CHARS} characters")
-    dropped = r.get("dropped", 0)
-    if type(dropped) is not int or dropped < 0:
-        raise DecodeError(f"record.dropped: expected an integer >= 0, found {_short(dropped)}")
-    return IterationRecord(
-        module=_str(r, "module", pattern=_MODULE_ID),
-        boot_id=_str(r, "boot_id"),
-        iteration=_int(r, "iteration"),
-        time=_num(r.get("time"), "record.time"),
-        genome_checksum=_str(r, "genome_checksum", 128),
-        R_in=_opt_nums(r.get("R_in"), "record.R_in", P),
-        R=_num(r.get("R"), "record.R"),
-        generated=generated,
-        S=_nums(r.get("S"), "record.S", L),
-        V=_nums(r.get("V"), "record.V", L),
-        R_out=_nums(r.get("R_out"), "record.R_out", L),
-        S_m=_num(r.get("S_m"), "record.S_m"),
-        S_out=_opt_nums(r.get("S_out"), "record.S_out", P),
-        parent_connected=_flags(r.get("parent_connected"), "record.parent_connected", P),
-        child_connected=_flags(r.get("child_connected"), "record.child_connected", L),
-        light_raw=[_nums(x, "record.light_raw", K) for x in light_raw],
-        light=_nums(r.get("light", [0.0] * L), "record.light", L),
-        accel=[_nums(x, "record.accel", 3) for x in accel],
-        tilt=_nums(r.get("tilt", [1.0] * L), "record.tilt", L),
-        events=list(events),
-        dropped=dropped,
-    )
+            raise DecodeError("record: module, boot_id, iteration, time or genome_checksum differ from the envelope")
+        record = IterationRecord(
+            r.module, r.boot_id, r.iteration, r.time, r.genome_checksum, r.R_in, r.R, r.generated, r.S, r.V,
+            r.R_out, r.S_m, r.S_out, r.parent_connected, r.child_connected, r.light_raw, r.light, r.accel,
+            r.tilt, r.events, r.dropped,
+        )
+    return Envelope(e.kind, e.module, e.boot_id, e.seq, e.sent, e.genome_checksum, e.iteration, e.time, record, 1)

@@ -1,0 +1,239 @@
+"""Station benchmark: many simulated publishers on loopback, one station.
+
+Phase 1 ("steady"): N publishers (default 1000; real :class:`ZmqPublisher` sockets spread
+over a few worker processes) each send one full iteration record at R Hz (default 10) for
+D seconds. Reports the messages per second the station ingested, the end-to-end latency
+(node's send time to the station's receive time, same clock) p50/p99/max, and the loss
+(messages handed to ZeroMQ by the publishers but never accepted by the station, plus the
+publishers' own dropped counts).
+
+Phase 2 ("burst"): the same sockets send as fast as they can for B seconds, to measure what
+the station can ingest at most (one station process, one core).
+
+The station runs in this process: the real :class:`~vmcbraid.station.aggregator.Station`
+with its CSV written each second into a temporary folder and inference on. Prints one
+table; never fails on a timing. Bounded: about D + B + 15 s.
+
+    .venv/bin/python benchmarks/station.py [--publishers 1000] [--rate 10] [--duration 15]
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import platform
+import statistics
+import subprocess
+import sys
+import tempfile
+import time
+import uuid
+from pathlib import Path
+
+import zmq
+
+from vmcbraid.station.aggregator import Station, StationConfig
+from vmcbraid.telemetry.codec import Envelope
+from vmcbraid.telemetry.schema import IterationRecord
+from vmcbraid.telemetry.zmqpub import ZmqPublisher
+
+BURST_BASE = 1_000_000_000  # iteration numbers of the burst phase start here
+
+
+def _record(module: str, boot: str) -> IterationRecord:
+    return IterationRecord(
+        module=module, boot_id=boot, iteration=0, time=0.0, genome_checksum="c0ffee",
+        R_in=[0.25, None, None], R=0.25, generated=False, S=[0.05, 0.03], V=[0.0025, 0.0009],
+        R_out=[0.18, 0.07], S_m=0.072, S_out=[0.072, None, None],
+        parent_connected=[True, False, False], child_connected=[False, False],
+        light_raw=[[0.61, 0.59, 0.6, 0.62], [0.3, 0.31, 0.29, 0.3]], light=[0.6, 0.3],
+        accel=[[0.01, 0.02, 0.98], [0.0, 0.03, 0.99]], tilt=[0.83, 0.83], events=[],
+    )
+
+
+def worker(args: argparse.Namespace) -> int:
+    """One worker process: ``count`` publishers, ids ``SIM<first>``..."""
+    ctx = zmq.Context()
+    pubs, recs = [], []
+    for k in range(args.count):
+        m = f"SIM{args.first + k}"
+        pubs.append(ZmqPublisher(args.endpoint, context=ctx, linger=2.0))
+        recs.append(_record(m, uuid.uuid4().hex))
+    go = Path(args.go)
+    # warm-up: heartbeats until every socket has seen the station's subscription
+    while not all(p.subscribed for p in pubs) or not go.exists():
+        for p, r in zip(pubs, recs):
+            if not p.subscribed:
+                p.heartbeat(r.module, r.boot_id, 0, time.time())
+        time.sleep(0.1)
+        if all(p.subscribed for p in pubs):
+            Path(args.ready).touch()
+    start, duration, rate = json.loads(go.read_text()).values()
+    base = [(p.sent, p.dropped) for p in pubs]
+    n = len(pubs)
+    period = 1.0 / rate
+    # phase 1: each publisher at `rate` Hz, spread evenly over the period
+    i = 0
+    total = int(duration * rate) * n
+    while i < total:
+        due = start + (i // n) * period + (i % n) * period / n
+        delay = due - time.time()
+        if delay > 0.001:  # send what is due in batches of about 1 ms, sleep in between
+            time.sleep(delay)
+        k = i % n
+        r = recs[k]
+        r.iteration = i // n
+        r.time = time.time()
+        pubs[k].publish(r)
+        i += 1
+    steady = {"sent": sum(p.sent - s for p, (s, _) in zip(pubs, base)), "dropped": sum(p.dropped - d for p, (_, d) in zip(pubs, base))}
+    # phase 2: as fast as possible
+    time.sleep(1.0)
+    base = [(p.sent, p.dropped) for p in pubs]
+    end = time.time() + args.burst
+    it = BURST_BASE
+    while time.time() < end:
+        for p, r in zip(pubs, recs):
+            r.iteration = it
+            r.time = time.time()
+            p.publish(r)
+        it += 1
+    burst = {"sent": sum(p.sent - s for p, (s, _) in zip(pubs, base)), "dropped": sum(p.dropped - d for p, (_, d) in zip(pubs, base))}
+    for p in pubs:
+        p.close()
+    ctx.term()
+    Path(args.result).write_text(json.dumps({"steady": steady, "burst": burst}))
+    return 0
+
+
+def _pct(xs: list[float], q: float) -> float:
+    if not xs:
+        return float("nan")
+    xs = sorted(xs)
+    return xs[min(len(xs) - 1, int(q * len(xs)))]
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--publishers", type=int, default=1000)
+    ap.add_argument("--processes", type=int, default=4, help="worker processes the publishers are spread over")
+    ap.add_argument("--rate", type=float, default=10.0, help="messages per second per publisher (phase 1)")
+    ap.add_argument("--duration", type=float, default=15.0, help="seconds of phase 1")
+    ap.add_argument("--burst", type=float, default=5.0, help="seconds of phase 2 (0: skip)")
+    ap.add_argument("--port", type=int, default=0, help="loopback port (default: a free one)")
+    ap.add_argument("--worker", action="store_true", help=argparse.SUPPRESS)
+    ap.add_argument("--endpoint", help=argparse.SUPPRESS)
+    ap.add_argument("--first", type=int, help=argparse.SUPPRESS)
+    ap.add_argument("--count", type=int, help=argparse.SUPPRESS)
+    ap.add_argument("--go", help=argparse.SUPPRESS)
+    ap.add_argument("--ready", help=argparse.SUPPRESS)
+    ap.add_argument("--result", help=argparse.SUPPRESS)
+    args = ap.parse_args()
+    if args.worker:
+        return worker(args)
+
+    import socket
+
+    port = args.port
+    if not port:
+        with socket.socket() as s:
+            s.bind(("127.0.0.1", 0))
+            port = s.getsockname()[1]
+    endpoint = f"tcp://127.0.0.1:{port}"
+    tmp = Path(tempfile.mkdtemp(prefix="vmcbraid-bench-"))
+    lat = {False: [], True: []}
+    got = {False: 0, True: 0}
+    first_last = {False: [None, None], True: [None, None]}
+
+    def observe(env: Envelope, t: float) -> None:
+        if env.record is None:
+            return
+        b = env.iteration >= BURST_BASE
+        got[b] += 1
+        lat[b].append(t - env.sent)
+        fl = first_last[b]
+        if fl[0] is None:
+            fl[0] = t
+        fl[1] = t
+
+    station = Station(StationConfig(endpoint=endpoint, csv_path=tmp / "station.csv", interval=1.0, stale_after=5.0,
+                                    history=60, infer_every=10.0), observer=observe)
+    per = [args.publishers // args.processes + (1 if k < args.publishers % args.processes else 0) for k in range(args.processes)]
+    go = tmp / "go.json"
+    procs = []
+    first = 0
+    for k, count in enumerate(per):
+        cmd = [sys.executable, __file__, "--worker", "--endpoint", endpoint, "--first", str(first), "--count", str(count),
+               "--go", str(go), "--ready", str(tmp / f"ready{k}"), "--result", str(tmp / f"result{k}.json"), "--burst", str(args.burst)]
+        procs.append(subprocess.Popen(cmd))
+        first += count
+    t_setup = time.monotonic()
+    while not all((tmp / f"ready{k}").exists() for k in range(len(per))):
+        station.poll(0.05)
+        if time.monotonic() - t_setup > 60 or any(p.poll() not in (None, 0) for p in procs):
+            print("workers did not get ready", file=sys.stderr)
+            for p in procs:
+                p.kill()
+            return 1
+    setup = time.monotonic() - t_setup
+    start = time.time() + 1.0
+    go.write_text(json.dumps({"start": start, "duration": args.duration, "rate": args.rate}))
+    cpu0 = time.process_time()
+    t_end = start + args.duration + 1.0 + args.burst + 3.0
+    quiet_since = None
+    while True:
+        n = station.poll(0.05)
+        now = time.time()
+        if now > t_end and all(p.poll() is not None for p in procs):
+            quiet_since = quiet_since or now
+            if n:
+                quiet_since = now
+            if now - quiet_since > 1.0:
+                break
+        if now > t_end + 30:
+            break
+    cpu = time.process_time() - cpu0
+    for p in procs:
+        p.wait(timeout=30)
+    results = [json.loads((tmp / f"result{k}.json").read_text()) for k in range(len(per))]
+    station.close()
+    sent = {b: sum(r["burst" if b else "steady"]["sent"] for r in results) for b in (False, True)}
+    dropped = {b: sum(r["burst" if b else "steady"]["dropped"] for r in results) for b in (False, True)}
+    rows = station.counters
+    print(f"station benchmark: {args.publishers} publishers in {args.processes} processes on {endpoint}")
+    print(f"machine: {os.cpu_count()} CPUs, {_cpu_model()}, Python {platform.python_version()}, pyzmq {zmq.__version__}, libzmq {zmq.zmq_version()}")
+    print(f"setup (all sockets subscribed): {setup:.1f} s; station CPU during the run: {cpu:.1f} s")
+    print()
+    print(f"{'phase':<28} {'offered/s':>10} {'ingested/s':>11} {'p50 ms':>8} {'p99 ms':>8} {'max ms':>8} {'lost':>8} {'pub-dropped':>12}")
+    for b, name in ((False, f"steady {args.rate:g} Hz x {args.duration:g} s"), (True, f"burst {args.burst:g} s (max rate)")):
+        if b and args.burst <= 0:
+            continue
+        span = (first_last[b][1] or 0) - (first_last[b][0] or 0)
+        offered = args.publishers * args.rate if not b else sent[b] / args.burst
+        rate = got[b] / span if span > 0 else float("nan")
+        lost = sent[b] - got[b]
+        ms = [x * 1000 for x in lat[b]]
+        print(f"{name:<28} {offered:>10.0f} {rate:>11.0f} {_pct(ms, .5):>8.2f} {_pct(ms, .99):>8.2f} {max(ms or [0]):>8.1f} "
+              f"{lost:>8d} {dropped[b]:>12d}")
+    print()
+    print(f"messages: {rows['received']} received, {rows['accepted']} accepted, {rows['rejected']} rejected; "
+          f"station CSV rows: {sum(1 for _ in open(tmp / 'station.csv')) - 1}")
+    steady_ms = [x * 1000 for x in lat[False]]
+    if steady_ms:
+        print(f"steady latency mean {statistics.fmean(steady_ms):.2f} ms over {len(steady_ms)} messages")
+    return 0
+
+
+def _cpu_model() -> str:
+    try:
+        for line in open("/proc/cpuinfo"):
+            if line.startswith("model name"):
+                return line.split(":", 1)[1].strip()
+    except OSError:
+        pass
+    return platform.processor() or "unknown CPU"
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
