@@ -33,7 +33,7 @@ from pathlib import Path
 
 import zmq
 
-from vmcbraid.station.aggregator import Station, StationConfig
+from vmcbraid.station.aggregator import Station, StationConfig, tune_gc
 from vmcbraid.telemetry.codec import Envelope
 from vmcbraid.telemetry.schema import IterationRecord
 from vmcbraid.telemetry.zmqpub import ZmqPublisher
@@ -122,6 +122,7 @@ def main() -> int:
     ap.add_argument("--duration", type=float, default=15.0, help="seconds of phase 1")
     ap.add_argument("--burst", type=float, default=5.0, help="seconds of phase 2 (0: skip)")
     ap.add_argument("--port", type=int, default=0, help="loopback port (default: a free one)")
+    ap.add_argument("--default-gc", action="store_true", help="keep Python's default GC thresholds (to compare)")
     ap.add_argument("--worker", action="store_true", help=argparse.SUPPRESS)
     ap.add_argument("--endpoint", help=argparse.SUPPRESS)
     ap.add_argument("--first", type=int, help=argparse.SUPPRESS)
@@ -132,6 +133,11 @@ def main() -> int:
     args = ap.parse_args()
     if args.worker:
         return worker(args)
+    import logging
+
+    logging.basicConfig(level=logging.ERROR)  # the station's per-module log lines are not the point here
+    if not args.default_gc:
+        tune_gc()  # as `vmcbraid station listen` does
 
     import socket
 
@@ -179,7 +185,7 @@ def main() -> int:
     setup = time.monotonic() - t_setup
     start = time.time() + 1.0
     go.write_text(json.dumps({"start": start, "duration": args.duration, "rate": args.rate}))
-    cpu0 = time.process_time()
+    cpu0, main0 = time.process_time(), time.thread_time()
     t_end = start + args.duration + 1.0 + args.burst + 3.0
     quiet_since = None
     while True:
@@ -193,7 +199,7 @@ def main() -> int:
                 break
         if now > t_end + 30:
             break
-    cpu = time.process_time() - cpu0
+    cpu, cpu_main = time.process_time() - cpu0, time.thread_time() - main0
     for p in procs:
         p.wait(timeout=30)
     results = [json.loads((tmp / f"result{k}.json").read_text()) for k in range(len(per))]
@@ -201,9 +207,11 @@ def main() -> int:
     sent = {b: sum(r["burst" if b else "steady"]["sent"] for r in results) for b in (False, True)}
     dropped = {b: sum(r["burst" if b else "steady"]["dropped"] for r in results) for b in (False, True)}
     rows = station.counters
-    print(f"station benchmark: {args.publishers} publishers in {args.processes} processes on {endpoint}")
+    print(f"station benchmark: {args.publishers} publishers in {args.processes} processes on {endpoint}"
+          f"{' (default GC thresholds)' if args.default_gc else ''}")
     print(f"machine: {os.cpu_count()} CPUs, {_cpu_model()}, Python {platform.python_version()}, pyzmq {zmq.__version__}, libzmq {zmq.zmq_version()}")
-    print(f"setup (all sockets subscribed): {setup:.1f} s; station CPU during the run: {cpu:.1f} s")
+    print(f"setup (all sockets subscribed): {setup:.1f} s; station CPU during the run: {cpu:.1f} s "
+          f"({cpu_main:.1f} s Python thread, {cpu - cpu_main:.1f} s libzmq I/O thread); load average {os.getloadavg()[0]:.1f}")
     print()
     print(f"{'phase':<28} {'offered/s':>10} {'ingested/s':>11} {'p50 ms':>8} {'p99 ms':>8} {'max ms':>8} {'lost':>8} {'pub-dropped':>12}")
     for b, name in ((False, f"steady {args.rate:g} Hz x {args.duration:g} s"), (True, f"burst {args.burst:g} s (max rate)")):

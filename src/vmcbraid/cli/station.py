@@ -106,8 +106,9 @@ def run_listen(args: argparse.Namespace) -> int:
         format="%(asctime)s %(levelname)s %(message)s",
         stream=sys.stderr,
     )
-    from ..station.aggregator import Station
+    from ..station.aggregator import Station, tune_gc
 
+    tune_gc()
     station = Station(_config(args))
     stop = threading.Event()
 

@@ -15,8 +15,10 @@ from __future__ import annotations
 
 import collections
 import dataclasses
+import gc
 import json
 import logging
+import queue
 import threading
 import time as _time
 from collections.abc import Callable
@@ -26,7 +28,7 @@ from typing import Any
 
 import zmq
 
-from ..files import atomic_write_json
+from ..files import atomic_write_text
 from ..model import ConfigError
 from ..model.advisor import LeafRank
 from ..telemetry.codec import MAX_MESSAGE_BYTES, DecodeError, Envelope, decode
@@ -84,6 +86,19 @@ class StationConfig:
 Observer = Callable[[Envelope, float], None]
 
 
+def tune_gc(gen0: int = 50_000) -> None:
+    """Make Python's cyclic garbage collector run less often in a station process.
+
+    The station keeps a history of records (lists inside lists) for every module; with
+    the default threshold (700 allocations) the collector scans them so often that it
+    triples the cost of decoding a message (benchmarks/station.py). Records hold no
+    cycles, so collecting every ``gen0`` allocations loses nothing. Process-wide: called
+    by ``vmcbraid station listen`` and the benchmark, not by :class:`Station` itself.
+    """
+    _, g1, g2 = gc.get_threshold()
+    gc.set_threshold(max(gen0, gc.get_threshold()[0]), max(g1, 20), max(g2, 100))
+
+
 class Station:
     """The aggregator (a :class:`~vmcbraid.station.view.StationView`).
 
@@ -135,6 +150,9 @@ class Station:
         except BaseException:
             self._teardown()
             raise
+        self._jobs: queue.Queue[Any] = queue.Queue(maxsize=4)
+        self._writer = threading.Thread(target=self._write_loop, name="station-writer", daemon=True)
+        self._writer.start()
         self._poller = zmq.Poller()
         self._poller.register(self._sub, zmq.POLLIN)
         now = self._clock()
@@ -397,43 +415,68 @@ class Station:
         with self._lock:
             parents = self.parents()
             inferred = inferred_parents(self._links)
-            rows = []
+            items = []
             for m in sorted(self._records):
                 h = self._health[m]
                 st = h.status
-                rows.append(
-                    station_row(
-                        self._records[m],
-                        parents=parents.get(m, []),
-                        inferred_parents=inferred.get(m, []),
-                        last_seen=st.last_seen,
-                        stale=st.stale,
-                        gaps=st.gaps,
-                        restarts=st.restarts,
-                        seq=h.seq,
-                        messages=h.messages,
-                    )
+                items.append(
+                    (self._records[m], parents.get(m, []), inferred.get(m, []), st.last_seen, st.stale, st.gaps,
+                     st.restarts, h.seq, h.messages)
                 )
             state = {m: h.to_state() for m, h in self._health.items()}
             ranking = rank_from_records(self._records, exclude=stale)
-        if self._csv is not None:
+        if self._csv is not None or self.config.state_path is not None:
+            # formatting 1000 rows takes tens of milliseconds: done by the writer thread, so
+            # receiving goes on meanwhile (a crash loses at most the intervals in this queue)
             try:
-                self._csv.write_interval(now, rows)
-            except OSError as exc:
-                log.error("station CSV %s: cannot write (%s); will retry next interval", self._csv.path, exc)
-        if self.config.state_path is not None:
-            try:
-                atomic_write_json(
-                    self.config.state_path,
-                    {"format": STATE_FORMAT, "version": STATE_VERSION, "saved": now, "modules": state},
-                )
-            except OSError as exc:
-                log.error("station state %s: cannot write (%s)", self.config.state_path, exc)
+                self._jobs.put((now, items, state), timeout=max(1.0, self.config.interval))
+            except queue.Full:
+                self.counters["intervals_not_written"] += 1
+                log.error("station writer is behind (disk too slow?); the interval at %.3f is not written", now)
         if ranking:
             best = ranking[0].port
             if best != self._last_advice:
                 self._last_advice = best
                 log.info("advice: add the next module at %s (R %.4f, %.1f%% of the resource)", best, ranking[0].R, 100 * ranking[0].share)
+
+    def _write_loop(self) -> None:
+        """The writer thread: station CSV rows and the state file, one interval at a time."""
+        while True:
+            job = self._jobs.get()
+            try:
+                if job is None:
+                    return
+                self._write_job(*job)
+            except Exception as exc:  # the writer must outlive any one bad interval
+                log.error("station writer: interval not written (%s: %s)", type(exc).__name__, exc)
+            finally:
+                self._jobs.task_done()
+
+    def _write_job(self, now: float, items: list[Any], state: dict[str, Any]) -> None:
+        """Write one interval (in the writer thread)."""
+        if self._csv is not None:
+            rows = [
+                station_row(rec, parents=p, inferred_parents=inf, last_seen=ls, stale=stl, gaps=g, restarts=rs,
+                            seq=sq, messages=n)
+                for rec, p, inf, ls, stl, g, rs, sq, n in items
+            ]
+            try:
+                self._csv.write_interval(now, rows)
+            except OSError as exc:
+                log.error("station CSV %s: cannot write (%s); the rows of this interval are lost", self._csv.path, exc)
+        if self.config.state_path is not None:
+            try:
+                # compact JSON: the C encoder (indentation would make it several times slower)
+                doc = {"format": STATE_FORMAT, "version": STATE_VERSION, "saved": now, "modules": state}
+                atomic_write_text(self.config.state_path, json.dumps(doc, separators=(",", ":")) + "\n")
+            except OSError as exc:
+                log.error("station state %s: cannot write (%s)", self.config.state_path, exc)
+
+    def flush(self, timeout: float = 10.0) -> None:
+        """Wait until the writer thread has written every interval handed to it."""
+        end = _time.monotonic() + timeout
+        while self._jobs.unfinished_tasks and _time.monotonic() < end and self._writer.is_alive():
+            _time.sleep(0.01)
 
     def _infer(self, stale: set[str]) -> None:
         with self._lock:
@@ -464,6 +507,10 @@ class Station:
 
     def _teardown(self) -> None:
         self._closed = True
+        writer = getattr(self, "_writer", None)
+        if writer is not None and writer.is_alive():
+            self._jobs.put(None)
+            writer.join(timeout=30)
         sub = getattr(self, "_sub", None)
         if sub is not None and self._monitor is not None:
             try:
