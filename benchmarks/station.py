@@ -211,7 +211,7 @@ def main() -> int:
           f"{' (default GC thresholds)' if args.default_gc else ''}")
     print(f"machine: {os.cpu_count()} CPUs, {_cpu_model()}, Python {platform.python_version()}, pyzmq {zmq.__version__}, libzmq {zmq.zmq_version()}")
     print(f"setup (all sockets subscribed): {setup:.1f} s; station CPU during the run: {cpu:.1f} s "
-          f"({cpu_main:.1f} s Python thread, {cpu - cpu_main:.1f} s libzmq I/O thread); load average {os.getloadavg()[0]:.1f}")
+          f"({cpu_main:.1f} s receiving thread, {cpu - cpu_main:.1f} s libzmq I/O and CSV writer threads); load average {os.getloadavg()[0]:.1f}")
     print()
     print(f"{'phase':<28} {'offered/s':>10} {'ingested/s':>11} {'p50 ms':>8} {'p99 ms':>8} {'max ms':>8} {'lost':>8} {'pub-dropped':>12}")
     for b, name in ((False, f"steady {args.rate:g} Hz x {args.duration:g} s"), (True, f"burst {args.burst:g} s (max rate)")):
