@@ -141,11 +141,28 @@ def test_station_listen_refuses_bad_setup_cleanly(tmp_path: Path, endpoint: str)
     )
     assert other.returncode == 2 and "other columns" in other.stderr
     ok = subprocess.run(
-        [*VMCBRAID, "station", "listen", "--endpoint", endpoint, "--no-csv", "--duration", "0.5", "--dashboard",
-         "--dashboard-port", "0"],
+        [*VMCBRAID, "station", "listen", "--endpoint", endpoint, "--no-csv", "--duration", "0.5"],
         capture_output=True, text=True, timeout=30,
     )
     assert ok.returncode == 0, ok.stderr
     assert "stopped: 0 messages received" in ok.stderr
-    # until the dashboard helper's module lands, the hook says so instead of failing
-    assert "dashboard on http" in ok.stderr or "dashboard not available" in ok.stderr
+
+
+def test_station_listen_serves_the_live_dashboard(tmp_path: Path, endpoint: str) -> None:
+    import urllib.request
+
+    from conftest import free_port
+
+    port = free_port()
+    station = Proc("station", [*VMCBRAID, "station", "listen", "--endpoint", endpoint, "--no-csv", "--interval", "0.2",
+                               "--dashboard", "--dashboard-port", str(port)], tmp_path)
+    pub = publisher(tmp_path, endpoint, "RPN1")
+    try:
+        wait_for(lambda: "dashboard on http" in station.text(), what="dashboard started")
+        wait_for(lambda: "RPN1: first message" in station.text(), what="a message")
+        with urllib.request.urlopen(f"http://127.0.0.1:{port}/", timeout=10) as r:
+            assert r.status == 200 and b"<html" in r.read().lower()
+        assert station.term() == 0
+    finally:
+        pub.kill()
+        station.kill()

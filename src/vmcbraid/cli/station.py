@@ -120,12 +120,16 @@ def run_listen(args: argparse.Namespace) -> int:
     signal.signal(signal.SIGINT, _stop)
     log = logging.getLogger("vmcbraid.station")
     log.info("listening on %s (CSV %s, interval %.3g s)", args.endpoint, "none" if args.no_csv else args.csv, args.interval)
-    dash_thread = _start_dashboard(args, station, stop) if args.dashboard else None
+    dash = _start_dashboard(args, station, stop) if args.dashboard else None
     if args.duration is not None:
         timer = threading.Timer(args.duration, stop.set)
         timer.daemon = True
         timer.start()
-    station.run(stop)
+    try:
+        station.run(stop)
+    finally:
+        if dash is not None:
+            dash.stop()
     c = station.counters
     log.info(
         "stopped: %d messages received, %d accepted, %d rejected, %d modules",
@@ -134,34 +138,32 @@ def run_listen(args: argparse.Namespace) -> int:
         c["rejected"] + c["rejected_handshake"],
         len(station.snapshot().status),
     )
-    if dash_thread is not None:
-        dash_thread.join(timeout=5)
     return 0
 
 
-def _start_dashboard(args: argparse.Namespace, station: Any, stop: threading.Event) -> threading.Thread | None:
-    """Serve the dashboard (``vmcbraid.station.dashboard.serve``) in a thread, if installed."""
+def _start_dashboard(args: argparse.Namespace, station: Any, stop: threading.Event) -> Any:
+    """Serve the live dashboard from this process (``vmcbraid.station.dashboard``), if installed.
+
+    Returns:
+        Something with ``stop()`` (the dashboard server), or None when there is no dashboard.
+    """
     log = logging.getLogger("vmcbraid.station")
     try:
         dashboard = importlib.import_module("vmcbraid.station.dashboard")
     except ImportError as exc:
         log.error("dashboard not available (%s); listening without it", exc)
         return None
-    serve = getattr(dashboard, "serve", None)
-    if serve is None:
-        log.error("dashboard not available (vmcbraid.station.dashboard has no serve()); listening without it")
+    start_server = getattr(dashboard, "start_server", None)
+    if start_server is None:
+        log.error("dashboard not available (vmcbraid.station.dashboard has no start_server()); listening without it")
         return None
-
-    def _serve() -> None:
-        try:
-            serve(station, args.dashboard_host, args.dashboard_port, stop)
-        except Exception as exc:  # the station keeps collecting when the dashboard fails
-            log.error("dashboard stopped: %s", exc)
-
-    t = threading.Thread(target=_serve, name="dashboard", daemon=True)
-    t.start()
-    log.info("dashboard on http://%s:%d/", args.dashboard_host, args.dashboard_port)
-    return t
+    try:
+        server = start_server(station, host=args.dashboard_host, port=args.dashboard_port)
+    except Exception as exc:  # e.g. the port is taken: the station keeps collecting
+        log.error("dashboard not started (%s); listening without it", exc)
+        return None
+    log.info("dashboard on %s", getattr(server, "url", f"http://{args.dashboard_host}:{args.dashboard_port}/"))
+    return server
 
 
 def run_next(args: argparse.Namespace) -> int:
