@@ -98,6 +98,13 @@ def test_station_collects_writes_csv_and_serves_snapshots(endpoint: str, tmp_pat
     assert rec.iteration == 39 and rec.R_in[0] == 0.5 and rec.module == "RPN2"
     assert last["gaps"] == 0 and last["restarts"] == 0 and last["messages"] >= 40
     assert df.groupby("station_time")["module"].count().max() == 2  # one row per module per interval
+    # the dashboard's and figures' reader takes the station's CSV as it is
+    from vmcbraid.station.logs import read_log
+
+    log = read_log(csv)
+    assert log.kind == "station" and log.modules == ["RPN1", "RPN2"]
+    last_rpn2 = [e for e in log.entries if e.record.module == "RPN2"][-1]
+    assert last_rpn2.record == rec and last_rpn2.status is not None and last_rpn2.status.gaps == 0
     state = json.loads((tmp_path / "station.state.json").read_text())
     assert state["modules"]["RPN2"]["iteration"] == 39
 
