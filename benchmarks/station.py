@@ -33,7 +33,7 @@ from pathlib import Path
 
 import zmq
 
-from vmcbraid.station.aggregator import Station, StationConfig, tune_gc
+from vmcbraid.station.aggregator import Station, StationConfig
 from vmcbraid.telemetry.codec import Envelope
 from vmcbraid.telemetry.schema import IterationRecord
 from vmcbraid.telemetry.zmqpub import ZmqPublisher
@@ -122,7 +122,8 @@ def main() -> int:
     ap.add_argument("--duration", type=float, default=15.0, help="seconds of phase 1")
     ap.add_argument("--burst", type=float, default=5.0, help="seconds of phase 2 (0: skip)")
     ap.add_argument("--port", type=int, default=0, help="loopback port (default: a free one)")
-    ap.add_argument("--default-gc", action="store_true", help="keep Python's default GC thresholds (to compare)")
+    ap.add_argument("--per-second", action="store_true", help="also print p50/p99 latency per second")
+    ap.add_argument("--no-csv", action="store_true", help="write no station CSV (to compare)")
     ap.add_argument("--worker", action="store_true", help=argparse.SUPPRESS)
     ap.add_argument("--endpoint", help=argparse.SUPPRESS)
     ap.add_argument("--first", type=int, help=argparse.SUPPRESS)
@@ -136,8 +137,6 @@ def main() -> int:
     import logging
 
     logging.basicConfig(level=logging.ERROR)  # the station's per-module log lines are not the point here
-    if not args.default_gc:
-        tune_gc()  # as `vmcbraid station listen` does
 
     import socket
 
@@ -149,6 +148,7 @@ def main() -> int:
     endpoint = f"tcp://127.0.0.1:{port}"
     tmp = Path(tempfile.mkdtemp(prefix="vmcbraid-bench-"))
     lat = {False: [], True: []}
+    per_sec: dict = {}
     got = {False: 0, True: 0}
     first_last = {False: [None, None], True: [None, None]}
 
@@ -158,12 +158,15 @@ def main() -> int:
         b = env.iteration >= BURST_BASE
         got[b] += 1
         lat[b].append(t - env.sent)
+        if args.per_second:
+            per_sec.setdefault((b, int(t)), []).append(t - env.sent)
         fl = first_last[b]
         if fl[0] is None:
             fl[0] = t
         fl[1] = t
 
-    station = Station(StationConfig(endpoint=endpoint, csv_path=tmp / "station.csv", interval=1.0, stale_after=5.0,
+    station = Station(StationConfig(endpoint=endpoint, csv_path=None if args.no_csv else tmp / "station.csv",
+                                    state_path=tmp / "station.state.json", interval=1.0, stale_after=5.0,
                                     history=60, infer_every=10.0), observer=observe)
     per = [args.publishers // args.processes + (1 if k < args.publishers % args.processes else 0) for k in range(args.processes)]
     go = tmp / "go.json"
@@ -208,7 +211,7 @@ def main() -> int:
     dropped = {b: sum(r["burst" if b else "steady"]["dropped"] for r in results) for b in (False, True)}
     rows = station.counters
     print(f"station benchmark: {args.publishers} publishers in {args.processes} processes on {endpoint}"
-          f"{' (default GC thresholds)' if args.default_gc else ''}")
+)
     print(f"machine: {os.cpu_count()} CPUs, {_cpu_model()}, Python {platform.python_version()}, pyzmq {zmq.__version__}, libzmq {zmq.zmq_version()}")
     print(f"setup (all sockets subscribed): {setup:.1f} s; station CPU during the run: {cpu:.1f} s "
           f"({cpu_main:.1f} s receiving thread, {cpu - cpu_main:.1f} s libzmq I/O and CSV writer threads); load average {os.getloadavg()[0]:.1f}")
@@ -226,7 +229,12 @@ def main() -> int:
               f"{lost:>8d} {dropped[b]:>12d}")
     print()
     print(f"messages: {rows['received']} received, {rows['accepted']} accepted, {rows['rejected']} rejected; "
-          f"station CSV rows: {sum(1 for _ in open(tmp / 'station.csv')) - 1}")
+          f"station CSV rows: {0 if args.no_csv else sum(1 for _ in open(tmp / 'station.csv')) - 1}")
+    if args.per_second:
+        t0 = min(k[1] for k in per_sec)
+        for (b, sec), xs in sorted(per_sec.items()):
+            ms = [x * 1000 for x in xs]
+            print(f"  {'burst' if b else 'steady'} second {sec - t0:3d}: {len(ms):6d} msgs  p50 {_pct(ms, .5):8.2f} ms  p99 {_pct(ms, .99):8.2f} ms")
     steady_ms = [x * 1000 for x in lat[False]]
     if steady_ms:
         print(f"steady latency mean {statistics.fmean(steady_ms):.2f} ms over {len(steady_ms)} messages")

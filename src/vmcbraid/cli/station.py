@@ -106,9 +106,8 @@ def run_listen(args: argparse.Namespace) -> int:
         format="%(asctime)s %(levelname)s %(message)s",
         stream=sys.stderr,
     )
-    from ..station.aggregator import Station, tune_gc
+    from ..station.aggregator import Station
 
-    tune_gc()
     station = Station(_config(args))
     stop = threading.Event()
 

@@ -15,13 +15,12 @@ from __future__ import annotations
 
 import collections
 import dataclasses
-import gc
 import json
 import logging
 import queue
 import threading
 import time as _time
-from collections.abc import Callable
+from collections.abc import Callable, Iterator, Mapping
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -86,17 +85,35 @@ class StationConfig:
 Observer = Callable[[Envelope, float], None]
 
 
-def tune_gc(gen0: int = 50_000) -> None:
-    """Make Python's cyclic garbage collector run less often in a station process.
+def _records_of(raw: list[bytes]) -> list[IterationRecord]:
+    out = []
+    for data in raw:
+        try:
+            rec = decode(data).record
+        except DecodeError:  # pragma: no cover - the bytes were decoded once already
+            continue
+        if rec is not None:
+            out.append(rec)
+    return out
 
-    The station keeps a history of records (lists inside lists) for every module; with
-    the default threshold (700 allocations) the collector scans them so often that it
-    triples the cost of decoding a message (benchmarks/station.py). Records hold no
-    cycles, so collecting every ``gen0`` allocations loses nothing. Process-wide: called
-    by ``vmcbraid station listen`` and the benchmark, not by :class:`Station` itself.
-    """
-    _, g1, g2 = gc.get_threshold()
-    gc.set_threshold(max(gen0, gc.get_threshold()[0]), max(g1, 20), max(g2, 100))
+
+class _LazyHistories(Mapping[str, list[IterationRecord]]):
+    """Histories decoded only for the modules the inference actually compares."""
+
+    def __init__(self, raw: dict[str, list[bytes]]) -> None:
+        self._raw = raw
+        self._done: dict[str, list[IterationRecord]] = {}
+
+    def __getitem__(self, module: str) -> list[IterationRecord]:
+        if module not in self._done:
+            self._done[module] = _records_of(self._raw[module])
+        return self._done[module]
+
+    def __iter__(self) -> Iterator[str]:
+        return iter(self._raw)
+
+    def __len__(self) -> int:
+        return len(self._raw)
 
 
 class Station:
@@ -128,7 +145,9 @@ class Station:
         self._observer = observer
         self._lock = threading.RLock()
         self._records: dict[str, IterationRecord] = {}
-        self._history: dict[str, collections.deque[IterationRecord]] = {}
+        # history as the messages' bytes: not tracked by Python's cyclic GC (a million small
+        # lists of decoded records made every full collection stall the station for 0.3 s)
+        self._history: dict[str, collections.deque[bytes]] = {}
         self._health: dict[str, ModuleHealth] = {}
         self._links: list[InferredLink] = []
         self.disagreements: list[str] = []
@@ -261,12 +280,14 @@ class Station:
 
     def history(self, module: str, limit: int = 600) -> list[IterationRecord]:
         """The module's latest records, oldest first (at most ``limit``)."""
+        if limit <= 0:
+            return []
         with self._lock:
             h = self._history.get(module)
             if not h:
                 return []
-            items = list(h)
-        return items[-limit:] if limit > 0 else []
+            raw = list(h)[-limit:]
+        return _records_of(raw)
 
     # --- more reading -------------------------------------------------------------------------
     def parents(self) -> dict[str, list[str]]:
@@ -324,26 +345,26 @@ class Station:
             except zmq.Again:
                 break
             frames.append((parts, clock()))
-        decoded: list[tuple[Envelope, float]] = []
+        decoded: list[tuple[Envelope, float, bytes]] = []
         for parts, t in frames:
             self.counters["received"] += 1
             if len(parts) != 1:
                 self._bad("multipart", f"{len(parts)} frames, expected 1")
                 continue
             try:
-                decoded.append((decode(parts[0], self.config.max_message_bytes), t))
+                decoded.append((decode(parts[0], self.config.max_message_bytes), t, parts[0]))
             except DecodeError as exc:
                 self._bad(exc.reason, str(exc))
         if decoded:
             with self._lock:
-                for env, t in decoded:
-                    self._apply(env, t)
+                for env, t, raw in decoded:
+                    self._apply(env, t, raw)
             if self._observer is not None:
-                for env, t in decoded:
+                for env, t, _ in decoded:
                     self._observer(env, t)
         return len(frames)
 
-    def _apply(self, env: Envelope, now: float) -> None:
+    def _apply(self, env: Envelope, now: float, raw: bytes) -> None:
         m = env.module
         h = self._health.get(m)
         if h is None:
@@ -358,7 +379,7 @@ class Station:
         hist = self._history.get(m)
         if hist is None:
             hist = self._history[m] = collections.deque(maxlen=max(1, self.config.history))
-        hist.append(env.record)
+        hist.append(raw)
 
     def _bad(self, reason: str, detail: str) -> None:
         self.counters[f"rejected_{reason}"] += 1
@@ -481,9 +502,9 @@ class Station:
     def _infer(self, stale: set[str]) -> None:
         with self._lock:
             window = 30
-            hists = {m: list(h)[-3 * window :] for m, h in self._history.items()}
+            hists = _LazyHistories({m: list(h)[-window:] for m, h in self._history.items()})
             latest = {m: r for m, r in self._records.items() if m not in stale}
-        links = infer_links(hists, tolerance=self.config.infer_tolerance, window=window, exclude=stale)
+        links = infer_links(hists, tolerance=self.config.infer_tolerance, window=window, latest=latest)
         file_parents = {}
         if self._watcher is not None and self._watcher.current is not None:
             file_parents = self._watcher.current.parents()

@@ -45,6 +45,7 @@ def infer_links(
     tolerance: float = 0.02,
     window: int = 30,
     exclude: set[str] | frozenset[str] = frozenset(),
+    latest: Mapping[str, IterationRecord] | None = None,
 ) -> list[InferredLink]:
     """Suggest which leaf port each connected parent port of each module is plugged into.
 
@@ -53,12 +54,22 @@ def infer_links(
         tolerance: largest mean mismatch accepted (values 0..1).
         window: most recent records of the child compared.
         exclude: modules to leave out (e.g. stale ones).
+        latest: the latest record per module to consider (default: the last of each
+            history); histories are then only read for the modules actually compared.
 
     Returns:
         Links sorted by child and parent port.
     """
-    latest = {m: h[-1] for m, h in histories.items() if h and m not in exclude}
-    times = {m: [r.time for r in histories[m]] for m in latest}
+    if latest is None:
+        latest = {m: h[-1] for m, h in histories.items() if h}
+    latest = {m: r for m, r in latest.items() if m not in exclude}
+    times: dict[str, list[float]] = {}
+
+    def times_of(m: str) -> list[float]:
+        if m not in times:
+            times[m] = [r.time for r in histories[m]]
+        return times[m]
+
     # occupied leaf ports sorted by the R they send now
     leaves = sorted(
         (r.R_out[i], m, i) for m, r in latest.items() for i in range(len(r.R_out)) if r.child_connected[i]
@@ -75,7 +86,7 @@ def infer_links(
             for _, n, i in leaves[lo:hi]:
                 if n == m:
                     continue
-                err, k = _mismatch(histories[m][-window:], p, histories[n], times[n], i)
+                err, k = _mismatch(histories[m][-window:], p, histories[n], times_of(n), i)
                 if k:
                     scored.append((err, m, p, n, i, k))
     scored.sort(key=lambda t: (t[0], t[1], t[2], t[3], t[4]))
