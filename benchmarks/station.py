@@ -7,14 +7,16 @@ D seconds. Reports the messages per second the station ingested, the end-to-end 
 (messages handed to ZeroMQ by the publishers but never accepted by the station, plus the
 publishers' own dropped counts).
 
-Phase 2 ("burst"): the same sockets send as fast as they can for B seconds, to measure what
-the station can ingest at most (one station process, one core).
+Phase 2 ("backlog"): the station stops reading while every publisher queues K more
+messages (default 50, so 50,000); then the station drains the backlog. On a 2-core machine
+publishers sending flat out would take the CPU from the station, so this measures what the
+station itself can ingest at most (messages per second while draining), and the loss.
 
 The station runs in this process: the real :class:`~vmcbraid.station.aggregator.Station`
 with its CSV written each second into a temporary folder and inference on. Prints one
-table; never fails on a timing. Bounded: about D + B + 15 s.
+table; never fails on a timing. Bounded: about D + 20 s.
 
-    .venv/bin/python benchmarks/station.py [--publishers 1000] [--rate 10] [--duration 15]
+    .venv/bin/python benchmarks/station.py [--publishers 1000] [--rate 10] [--duration 15] [--backlog 50]
 """
 
 from __future__ import annotations
@@ -88,17 +90,17 @@ def worker(args: argparse.Namespace) -> int:
         pubs[k].publish(r)
         i += 1
     steady = {"sent": sum(p.sent - s for p, (s, _) in zip(pubs, base)), "dropped": sum(p.dropped - d for p, (_, d) in zip(pubs, base))}
-    # phase 2: as fast as possible
-    time.sleep(1.0)
+    # phase 2: when told, queue `backlog` messages per publisher as fast as possible
+    burst_go = Path(args.go + ".backlog")
+    deadline = time.time() + 60
+    while args.backlog > 0 and not burst_go.exists() and time.time() < deadline:
+        time.sleep(0.05)
     base = [(p.sent, p.dropped) for p in pubs]
-    end = time.time() + args.burst
-    it = BURST_BASE
-    while time.time() < end:
+    for it in range(BURST_BASE, BURST_BASE + args.backlog):
         for p, r in zip(pubs, recs):
             r.iteration = it
             r.time = time.time()
             p.publish(r)
-        it += 1
     burst = {"sent": sum(p.sent - s for p, (s, _) in zip(pubs, base)), "dropped": sum(p.dropped - d for p, (_, d) in zip(pubs, base))}
     for p in pubs:
         p.close()
@@ -117,10 +119,10 @@ def _pct(xs: list[float], q: float) -> float:
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--publishers", type=int, default=1000)
-    ap.add_argument("--processes", type=int, default=4, help="worker processes the publishers are spread over")
+    ap.add_argument("--processes", type=int, default=2, help="worker processes the publishers are spread over")
     ap.add_argument("--rate", type=float, default=10.0, help="messages per second per publisher (phase 1)")
     ap.add_argument("--duration", type=float, default=15.0, help="seconds of phase 1")
-    ap.add_argument("--burst", type=float, default=5.0, help="seconds of phase 2 (0: skip)")
+    ap.add_argument("--backlog", type=int, default=50, help="messages per publisher queued in phase 2 (0: skip)")
     ap.add_argument("--port", type=int, default=0, help="loopback port (default: a free one)")
     ap.add_argument("--per-second", action="store_true", help="also print p50/p99 latency per second")
     ap.add_argument("--no-csv", action="store_true", help="write no station CSV (to compare)")
@@ -174,7 +176,7 @@ def main() -> int:
     first = 0
     for k, count in enumerate(per):
         cmd = [sys.executable, __file__, "--worker", "--endpoint", endpoint, "--first", str(first), "--count", str(count),
-               "--go", str(go), "--ready", str(tmp / f"ready{k}"), "--result", str(tmp / f"result{k}.json"), "--burst", str(args.burst)]
+               "--go", str(go), "--ready", str(tmp / f"ready{k}"), "--result", str(tmp / f"result{k}.json"), "--backlog", str(args.backlog)]
         procs.append(subprocess.Popen(cmd))
         first += count
     t_setup = time.monotonic()
@@ -189,22 +191,33 @@ def main() -> int:
     start = time.time() + 1.0
     go.write_text(json.dumps({"start": start, "duration": args.duration, "rate": args.rate}))
     cpu0, main0 = time.process_time(), time.thread_time()
-    t_end = start + args.duration + 1.0 + args.burst + 3.0
-    quiet_since = None
-    while True:
-        n = station.poll(0.05)
-        now = time.time()
-        if now > t_end and all(p.poll() is not None for p in procs):
-            quiet_since = quiet_since or now
-            if n:
-                quiet_since = now
-            if now - quiet_since > 1.0:
-                break
-        if now > t_end + 30:
-            break
+    # phase 1: receive while the publishers send at their rate
+    t_end = start + args.duration + 0.5
+    while time.time() < t_end or (time.time() < t_end + 10 and got[False] < args.publishers * args.rate * args.duration):
+        station.poll(0.05)
+    for _ in range(10):  # stragglers
+        station.poll(0.02)
     cpu, cpu_main = time.process_time() - cpu0, time.thread_time() - main0
+    # phase 2: stop reading; let the publishers queue a backlog; then drain it
+    drain = float("nan")
+    if args.backlog > 0:
+        Path(str(go) + ".backlog").touch()
+        while not all((tmp / f"result{k}.json").exists() for k in range(len(per))):
+            time.sleep(0.05)
+        time.sleep(1.0)  # let libzmq move what it can while nobody reads
+        want = args.publishers * args.backlog
+        t0 = time.perf_counter()
+        t_last = t0
+        while got[True] < want and time.perf_counter() - t_last < 2.0:
+            if station.poll(0.05):
+                t_last = time.perf_counter()
+        drain = t_last - t0
     for p in procs:
-        p.wait(timeout=30)
+        try:
+            p.wait(timeout=30)
+        except subprocess.TimeoutExpired:
+            p.kill()
+            raise
     results = [json.loads((tmp / f"result{k}.json").read_text()) for k in range(len(per))]
     station.close()
     sent = {b: sum(r["burst" if b else "steady"]["sent"] for r in results) for b in (False, True)}
@@ -213,20 +226,24 @@ def main() -> int:
     print(f"station benchmark: {args.publishers} publishers in {args.processes} processes on {endpoint}"
 )
     print(f"machine: {os.cpu_count()} CPUs, {_cpu_model()}, Python {platform.python_version()}, pyzmq {zmq.__version__}, libzmq {zmq.zmq_version()}")
-    print(f"setup (all sockets subscribed): {setup:.1f} s; station CPU during the run: {cpu:.1f} s "
+    print(f"setup (all sockets subscribed): {setup:.1f} s; station CPU during phase 1: {cpu:.1f} s "
           f"({cpu_main:.1f} s receiving thread, {cpu - cpu_main:.1f} s libzmq I/O and CSV writer threads); load average {os.getloadavg()[0]:.1f}")
     print()
     print(f"{'phase':<28} {'offered/s':>10} {'ingested/s':>11} {'p50 ms':>8} {'p99 ms':>8} {'max ms':>8} {'lost':>8} {'pub-dropped':>12}")
-    for b, name in ((False, f"steady {args.rate:g} Hz x {args.duration:g} s"), (True, f"burst {args.burst:g} s (max rate)")):
-        if b and args.burst <= 0:
+    for b, name in ((False, f"steady {args.rate:g} Hz x {args.duration:g} s"), (True, f"backlog {args.backlog} per publisher")):
+        if b and args.backlog <= 0:
             continue
-        span = (first_last[b][1] or 0) - (first_last[b][0] or 0)
-        offered = args.publishers * args.rate if not b else sent[b] / args.burst
-        rate = got[b] / span if span > 0 else float("nan")
         lost = sent[b] - got[b]
-        ms = [x * 1000 for x in lat[b]]
-        print(f"{name:<28} {offered:>10.0f} {rate:>11.0f} {_pct(ms, .5):>8.2f} {_pct(ms, .99):>8.2f} {max(ms or [0]):>8.1f} "
-              f"{lost:>8d} {dropped[b]:>12d}")
+        if not b:
+            span = (first_last[b][1] or 0) - (first_last[b][0] or 0)
+            rate = got[b] / span if span > 0 else float("nan")
+            ms = [x * 1000 for x in lat[b]]
+            print(f"{name:<28} {args.publishers * args.rate:>10.0f} {rate:>11.0f} {_pct(ms, .5):>8.2f} {_pct(ms, .99):>8.2f} "
+                  f"{max(ms or [0]):>8.1f} {lost:>8d} {dropped[b]:>12d}")
+        else:
+            rate = got[b] / drain if drain > 0 else float("nan")
+            print(f"{name:<28} {'-':>10} {rate:>11.0f} {'-':>8} {'-':>8} {'-':>8} {lost:>8d} {dropped[b]:>12d}"
+                  f"   ({got[b]} drained in {drain:.2f} s)")
     print()
     print(f"messages: {rows['received']} received, {rows['accepted']} accepted, {rows['rejected']} rejected; "
           f"station CSV rows: {0 if args.no_csv else sum(1 for _ in open(tmp / 'station.csv')) - 1}")
