@@ -72,11 +72,16 @@ def test_station_and_publishers_survive_each_others_restarts(tmp_path: Path, end
         assert all(last_iteration(p) >= before[m] + 20 for m, p in pubs.items()), "publishers stalled without a station"
         station = Proc("station2", listen, tmp_path)
         procs.append(station)
-        wait_for(lambda: all(r["gaps"] > 0 for r in _latest(csv).values()), what="gaps reported after restart")
+        # every message sent during the outage either arrives late (libzmq queued it on the
+        # publisher's side, up to its high-water mark) or is missing from the sequence (a gap)
+        wait_for(
+            lambda: all(r["gaps"] > 0 or r["late"] > 0 for r in _latest(csv).values()),
+            what="the outage accounted for in every module's row",
+        )
         log2 = station.text()
-        assert "resumed from" in log2
+        assert "resumed from" in log2 and "the station was down for" in log2
         for m in pubs:
-            assert f"{m}: gap of" in log2 and "while the station was down" in log2
+            assert f"{m}: gap of" in log2 or f"{m}: nothing lost while the station was down" in log2
         after = _latest(csv)
         assert all(after[m]["restarts"] == 0 and after[m]["boot_id"] == first[m]["boot_id"] for m in pubs)
         assert pd.read_csv(csv)["station_time"].is_monotonic_increasing

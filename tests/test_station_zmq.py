@@ -155,3 +155,44 @@ def test_two_stations_cannot_share_an_endpoint(endpoint: str) -> None:
             Station(StationConfig(endpoint=endpoint))
     finally:
         first.close()
+
+
+def test_station_outage_longer_than_the_queue_shows_as_drops_and_gaps(endpoint: str, tmp_path: Path) -> None:
+    cfg = dict(endpoint=endpoint, csv_path=tmp_path / "s.csv", interval=0.1, infer_every=0)
+    first = Station(StationConfig(**cfg))
+    pub = ZmqPublisher(endpoint, sndhwm=5)
+    i = 0
+    def seen() -> bool:
+        nonlocal i
+        pub.publish(make_record(iteration=i, time=time.time()))
+        i += 1
+        first.poll(0.02)
+        return "RPN1" in first.snapshot().records
+    wait_for(seen, what="first message")
+    for _ in range(5):
+        first.poll(0.02)
+    first.close()  # the station goes away; the publisher's queue holds 5, the rest is dropped
+    time.sleep(0.3)
+    dropped0 = pub.dropped
+    for _ in range(50):
+        pub.publish(make_record(iteration=i, time=time.time()))
+        i += 1
+        time.sleep(0.002)
+    dropped = pub.dropped - dropped0
+    assert dropped >= 40  # counted on the publisher's side
+    time.sleep(0.2)
+    second = Station(StationConfig(**cfg))  # resumes from s.state.json
+    try:
+        def caught_up() -> bool:
+            pub.publish(make_record(iteration=i, time=time.time()))
+            second.poll(0.05)
+            h = second.health("RPN1")
+            return h is not None and h.messages > h.late > 0  # the queued ones, then fresh ones
+        wait_for(caught_up, what="the queued and then fresh messages")
+        h = second.health("RPN1")
+        assert h is not None
+        assert h.status.gaps >= dropped  # every dropped message is a gap in the sequence
+        assert h.late >= 1  # what the publisher queued arrived after the restart
+    finally:
+        second.close()
+        pub.close()

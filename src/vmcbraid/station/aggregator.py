@@ -156,6 +156,7 @@ class Station:
         self._bad_since_tick: collections.Counter[str] = collections.Counter()
         self._last_advice: str | None = None
         self._closed = False
+        self._started = self._clock()
         self._own_context = context is None
         self._context = context if context is not None else zmq.Context()
         self._auth: Any = None
@@ -264,8 +265,15 @@ class Station:
             log.warning("station state %s cannot be read (%s); starting without it", path, exc)
             return
         self._health.update(modules)
-        ago = self._clock() - float(doc.get("saved", 0.0))
-        log.info("resumed from %s: %d module(s), saved %.1f s ago", path, len(modules), ago)
+        saved = float(doc.get("saved", 0.0))
+        log.info(
+            "resumed from %s: %d module(s); the station was down for %.1f s (last interval at %s). Messages the "
+            "modules queued meanwhile arrive now; lost ones show as gaps",
+            path,
+            len(modules),
+            self._clock() - saved,
+            _time.strftime("%H:%M:%S", _time.localtime(saved)),
+        )
 
     # --- StationView -------------------------------------------------------------------------
     def snapshot(self) -> StationSnapshot:
@@ -369,6 +377,8 @@ class Station:
         h = self._health.get(m)
         if h is None:
             h = self._health[m] = ModuleHealth.new(m, now)
+        if env.sent < self._started:
+            h.late += 1
         for line in h.observe(env, now):
             (log.info if "first message" in line or "back after" in line else log.warning)(line)
         self.counters["accepted"] += 1
@@ -442,7 +452,7 @@ class Station:
                 st = h.status
                 items.append(
                     (self._records[m], parents.get(m, []), inferred.get(m, []), st.last_seen, st.stale, st.gaps,
-                     st.restarts, h.seq, h.messages)
+                     st.restarts, h.seq, h.messages, h.late)
                 )
             state = {m: h.to_state() for m, h in self._health.items()}
             ranking = rank_from_records(self._records, exclude=stale)
@@ -478,8 +488,8 @@ class Station:
         if self._csv is not None:
             rows = [
                 station_row(rec, parents=p, inferred_parents=inf, last_seen=ls, stale=stl, gaps=g, restarts=rs,
-                            seq=sq, messages=n)
-                for rec, p, inf, ls, stl, g, rs, sq, n in items
+                            seq=sq, messages=n, late=lt)
+                for rec, p, inf, ls, stl, g, rs, sq, n, lt in items
             ]
             try:
                 self._csv.write_interval(now, rows)

@@ -31,6 +31,7 @@ STATION_COLUMNS: list[str] = [
     "restarts",
     "seq",
     "messages",
+    "late",
 ]
 """Station columns after the record columns (see docs/telemetry.md)."""
 
@@ -121,6 +122,7 @@ def station_row(
     restarts: int,
     seq: int,
     messages: int,
+    late: int = 0,
 ) -> dict[str, Any]:
     """One CSV row: the record's shared columns plus the station columns."""
     row = record_to_row(record)
@@ -133,6 +135,7 @@ def station_row(
         restarts=restarts,
         seq=seq,
         messages=messages,
+        late=late,
     )
     return row
 

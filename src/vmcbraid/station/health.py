@@ -6,7 +6,7 @@ every message of one boot of a node from 0, so a jump is a gap; a new boot id is
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from typing import Any
 
 from ..telemetry.codec import Envelope
@@ -25,6 +25,8 @@ class ModuleHealth:
         out_of_order: messages whose sequence number did not increase within one boot.
         resumed: True when this entry was restored from a station state file and no
             message arrived since.
+        late: messages received that were sent before this station run started (queued by
+            the module's publisher while the station was down, delivered on reconnection).
     """
 
     status: ModuleStatus
@@ -33,7 +35,7 @@ class ModuleHealth:
     messages: int = 0
     out_of_order: int = 0
     resumed: bool = False
-    notes: list[str] = field(default_factory=list)
+    late: int = 0
 
     def observe(self, env: Envelope, now: float) -> list[str]:
         """Take one message; return log lines about what changed (gap, restart, back)."""
@@ -57,6 +59,8 @@ class ModuleHealth:
                 st.gaps += missed
                 when = " while the station was down" if self.resumed else ""
                 out.append(f"{m}: gap of {missed} messages{when} (seq {self.seq + 1}..{env.seq - 1})")
+            elif missed == 0 and self.resumed:
+                out.append(f"{m}: nothing lost while the station was down (seq {env.seq} follows {self.seq})")
             elif missed < 0:
                 self.out_of_order += 1
                 out.append(f"{m}: sequence went back ({env.seq} after {self.seq}): two nodes with the same module id?")
