@@ -113,3 +113,20 @@ def test_node_with_curve_keys(tmp_path: Path, endpoint: str) -> None:
     finally:
         for p in (good, rogue, station):
             p.kill()
+
+
+@pytest.mark.parametrize(
+    ("extra", "words"),
+    [
+        (["--station", "nonsense"], "cannot connect to the station at 'nonsense'"),
+        (["--station", "tcp://127.0.0.1:9", "--curve-secret", "x.key_secret"], "needs both --curve-secret and --curve-server"),
+        (["--station", "tcp://127.0.0.1:9", "--curve-secret", "x.key_secret", "--curve-server", "s.key"], "key file not found"),
+    ],
+)
+def test_node_station_options_fail_cleanly(tmp_path: Path, extra: list[str], words: str) -> None:
+    import subprocess
+
+    cmd = [*VMCBRAID, "node", "run", "--genome", GENOME, "--state", str(tmp_path / "s.json"), "--log", str(tmp_path / "log"),
+           "--mock", "--module", "RPN1", "--iterations", "1", "--wait-max", "0.1", *extra]
+    out = subprocess.run(cmd, capture_output=True, text=True, timeout=60, cwd=tmp_path)
+    assert out.returncode == 2 and words in out.stderr and "Traceback" not in out.stderr, out.stderr
