@@ -196,3 +196,44 @@ def test_station_outage_longer_than_the_queue_shows_as_drops_and_gaps(endpoint: 
     finally:
         second.close()
         pub.close()
+
+
+def test_station_infers_connectivity_and_reports_a_wrong_file(endpoint: str, tmp_path: Path, caplog: pytest.LogCaptureFixture) -> None:
+    from test_station_pure import EXAMPLE, records_of_structure
+
+    hist = records_of_structure(EXAMPLE, t0=time.time(), n=12, noise=0.003)
+    # the hand-kept file has RPN3 and RPN4 swapped
+    conn = tmp_path / "c.toml"
+    conn.write_text(
+        'format = "vmcbraid.connectivity"\nversion = 1\n'
+        '[[module]]\nid = "RPN1"\n[[module]]\nid = "RPN2"\nparent = ["RPN1-1"]\n'
+        '[[module]]\nid = "RPN3"\nparent = ["RPN2-2"]\n[[module]]\nid = "RPN4"\nparent = ["RPN2-1"]\n'
+        '[[module]]\nid = "RPN5"\nparent = ["RPN3-2"]\n'
+    )
+    station = Station(StationConfig(endpoint=endpoint, csv_path=tmp_path / "s.csv", interval=0.2, infer_every=0.3,
+                                    connectivity_path=conn))
+    pubs = {m: ZmqPublisher(endpoint) for m in hist}
+    try:
+        wait_for(lambda: (station.poll(0.05), [p.heartbeat(m, "b", 0, 0.0) for m, p in pubs.items()],
+                          all(p.subscribed for p in pubs.values()))[2], what="subscriptions")
+        for k in range(12):
+            for m, p in pubs.items():
+                p.publish(hist[m][k])
+            station.poll(0.02)
+        with caplog.at_level("WARNING", logger="vmcbraid.station"):
+            wait_for(lambda: (station.poll(0.1), station.inferred_links())[1] and station.disagreements, what="inference")
+        from vmcbraid.station.inference import inferred_parents
+
+        assert inferred_parents(station.inferred_links()) == {
+            "RPN2": ["RPN1-1"], "RPN3": ["RPN2-1"], "RPN4": ["RPN2-2"], "RPN5": ["RPN3-2"]
+        }
+        assert any("RPN3: inferred plugged into RPN2-1, not in the file" in d for d in station.disagreements)
+        assert "connectivity: RPN3: inferred plugged into RPN2-1" in caplog.text
+        assert station.snapshot().parents["RPN3"] == ["RPN2-2"]  # the file wins in the snapshot
+    finally:
+        for p in pubs.values():
+            p.close()
+        station.close()
+    df = pd.read_csv(tmp_path / "s.csv")
+    last = {m: g.iloc[-1] for m, g in df.groupby("module")}
+    assert last["RPN3"]["parents"] == "RPN2-2" and last["RPN3"]["inferred_parents"] == "RPN2-1"

@@ -157,6 +157,8 @@ class Station:
         self._last_advice: str | None = None
         self._closed = False
         self._started = self._clock()
+        self._since_tick = 0
+        self._ticked = False
         self._own_context = context is None
         self._context = context if context is not None else zmq.Context()
         self._auth: Any = None
@@ -382,6 +384,7 @@ class Station:
         for line in h.observe(env, now):
             (log.info if "first message" in line or "back after" in line else log.warning)(line)
         self.counters["accepted"] += 1
+        self._since_tick += 1
         if env.record is None:
             self.counters["heartbeats"] += 1
             return
@@ -421,6 +424,8 @@ class Station:
     def tick(self) -> None:
         """The interval's work: health, connectivity, inference, CSV rows, state file."""
         now = self._clock()
+        self._since_tick = 0
+        self._ticked = True
         self._next_tick = max(self._next_tick + self.config.interval, now + 0.25 * self.config.interval)
         if self._bad_since_tick and sum(self._bad_logged.values()) >= 5:
             summary = ", ".join(f"{k} {v}" for k, v in sorted(self._bad_since_tick.items()))
@@ -531,7 +536,8 @@ class Station:
         if self._closed:
             return
         try:
-            self.tick()
+            if self._since_tick or not self._ticked:  # what came after the last interval
+                self.tick()
         except Exception as exc:  # pragma: no cover - never fail on the way out
             log.error("last interval not written: %s", exc)
         self._teardown()

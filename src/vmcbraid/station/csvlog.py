@@ -94,7 +94,7 @@ class StationCsv:
         w = csv.DictWriter(buf, fieldnames=CSV_COLUMNS, lineterminator="\n", extrasaction="ignore")
         n = 0
         for row in rows:
-            w.writerow({"station_time": f"{station_time:.3f}", **row})
+            w.writerow({"station_time": f"{station_time:.6f}", **row})
             n += 1
         if n:
             self._file.write(buf.getvalue())
