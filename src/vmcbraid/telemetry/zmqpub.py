@@ -79,7 +79,7 @@ class ZmqPublisher:
             assert self._context is not None
             socket = self._context.socket(zmq.XPUB)
         self._socket = socket
-        self._xpub = socket.socket_type == zmq.XPUB
+        self._xpub = socket.type == zmq.XPUB
         socket.setsockopt(zmq.SNDHWM, sndhwm)
         socket.setsockopt(zmq.LINGER, int(linger * 1000))
         if self._xpub:
