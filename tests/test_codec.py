@@ -110,7 +110,8 @@ def _message(**changes: object) -> dict:
         ["R_in", "R", "generated", "S", "V", "R_out", "S_m", "S_out", "parent_connected", "child_connected",
          "light_raw", "light", "accel", "tilt", "events", "dropped", "module", "boot_id", "iteration", "time"]
     ),
-    st.one_of(st.none(), st.text(max_size=5), st.lists(st.integers(), max_size=4), st.dictionaries(st.text(max_size=3), st.integers(), max_size=2)),
+    # small integers: a JSON integer in a number field is taken as that float (exact below 2**53)
+    st.one_of(st.none(), st.text(max_size=5), st.lists(st.integers(-1000, 1000), max_size=4), st.dictionaries(st.text(max_size=3), st.integers(), max_size=2)),
 )
 def test_every_record_field_is_checked(field: str, value: object) -> None:
     obj = _message(**{f"record__{field}": value})
