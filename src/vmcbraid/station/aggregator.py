@@ -460,20 +460,15 @@ class Station:
                      st.restarts, h.seq, h.messages, h.late)
                 )
             state = {m: h.to_state() for m, h in self._health.items()}
-            ranking = rank_from_records(self._records, exclude=stale)
-        if self._csv is not None or self.config.state_path is not None:
-            # formatting 1000 rows takes tens of milliseconds: done by the writer thread, so
-            # receiving goes on meanwhile (a crash loses at most the intervals in this queue)
-            try:
-                self._jobs.put((now, items, state), timeout=max(1.0, self.config.interval))
-            except queue.Full:
-                self.counters["intervals_not_written"] += 1
-                log.error("station writer is behind (disk too slow?); the interval at %.3f is not written", now)
-        if ranking:
-            best = ranking[0].port
-            if best != self._last_advice:
-                self._last_advice = best
-                log.info("advice: add the next module at %s (R %.4f, %.1f%% of the resource)", best, ranking[0].R, 100 * ranking[0].share)
+            records = dict(self._records)
+        # formatting 1000 rows and ranking 2000 leaves take tens of milliseconds: done by the
+        # writer thread, so receiving goes on meanwhile (a crash loses at most the intervals
+        # waiting in this queue, normally none)
+        try:
+            self._jobs.put((now, items, state, records, stale), timeout=max(1.0, self.config.interval))
+        except queue.Full:
+            self.counters["intervals_not_written"] += 1
+            log.error("station writer is behind (disk too slow?); the interval at %.3f is not written", now)
 
     def _write_loop(self) -> None:
         """The writer thread: station CSV rows and the state file, one interval at a time."""
@@ -488,8 +483,15 @@ class Station:
             finally:
                 self._jobs.task_done()
 
-    def _write_job(self, now: float, items: list[Any], state: dict[str, Any]) -> None:
-        """Write one interval (in the writer thread)."""
+    def _write_job(
+        self, now: float, items: list[Any], state: dict[str, Any], records: dict[str, IterationRecord], stale: set[str]
+    ) -> None:
+        """Write one interval and log a changed growth advice (in the writer thread)."""
+        ranking = rank_from_records(records, exclude=stale)
+        if ranking and ranking[0].port != self._last_advice:
+            best = ranking[0]
+            self._last_advice = best.port
+            log.info("advice: add the next module at %s (R %.4f, %.1f%% of the resource)", best.port, best.R, 100 * best.share)
         if self._csv is not None:
             rows = [
                 station_row(rec, parents=p, inferred_parents=inf, last_seen=ls, stale=stl, gaps=g, restarts=rs,
