@@ -34,7 +34,7 @@ from ..telemetry.codec import MAX_MESSAGE_BYTES, DecodeError, Envelope, decode
 from ..telemetry.schema import IterationRecord
 from .advice import rank_from_records
 from .connectivity import ConnectivityWatcher
-from .csvlog import StationCsv, station_row
+from .csvlog import StationCsv, format_rows, station_row
 from .health import ModuleHealth
 from .inference import InferredLink, compare_connectivity, infer_links, inferred_parents
 from .view import StationSnapshot
@@ -83,6 +83,7 @@ class StationConfig:
 
 
 Observer = Callable[[Envelope, float], None]
+_ROWS_PER_SLICE = 100  # CSV rows formatted between two drains of the socket (a few ms)
 
 
 def _records_of(raw: list[bytes]) -> list[IterationRecord]:
@@ -159,6 +160,7 @@ class Station:
         self._started = self._clock()
         self._since_tick = 0
         self._ticked = False
+        self._job: Iterator[None] | None = None
         self._own_context = context is None
         self._context = context if context is not None else zmq.Context()
         self._auth: Any = None
@@ -336,43 +338,71 @@ class Station:
         Returns:
             The number of messages taken from the socket.
         """
-        wait = max(0.0, min(timeout, self._next_tick - self._clock()))
+        wait = 0.0 if self._job is not None else max(0.0, min(timeout, self._next_tick - self._clock()))
         n = 0
         if self._poller.poll(int(wait * 1000)):
             n = self._drain()
+        if self._job is not None:
+            self._step()
         if self._monitor is not None:
             self._check_monitor()
         if self._clock() >= self._next_tick:
             self.tick()
         return n
 
+    def _step(self) -> None:
+        """One slice of the interval's formatting work (a few milliseconds), between drains."""
+        try:
+            next(self._job)  # type: ignore[arg-type]
+        except StopIteration:
+            self._job = None
+        except Exception as exc:  # never let one interval stop the station
+            self._job = None
+            log.error("interval not written (%s: %s)", type(exc).__name__, exc)
+
+    def _finish_job(self) -> None:
+        while self._job is not None:
+            self._step()
+
     def _drain(self, limit: int = 5000) -> int:
-        frames: list[tuple[list[bytes], float]] = []
-        sub, clock = self._sub, self._clock
+        """Take up to ``limit`` waiting messages: receive all, decode all, apply under one lock."""
+        frames: list[tuple[bytes, float]] = []
+        sub, clock, recv, append = self._sub, self._clock, self._sub.recv, frames.append
+        more, RCVMORE = sub.getsockopt, zmq.RCVMORE  # (the .rcvmore property is slow)
+        multipart = 0
         for _ in range(limit):
             try:
-                parts = sub.recv_multipart(zmq.NOBLOCK)
+                data = recv(zmq.NOBLOCK)
             except zmq.Again:
                 break
-            frames.append((parts, clock()))
-        decoded: list[tuple[Envelope, float, bytes]] = []
-        for parts, t in frames:
-            self.counters["received"] += 1
-            if len(parts) != 1:
-                self._bad("multipart", f"{len(parts)} frames, expected 1")
+            if more(RCVMORE):  # not one of ours: drain and count the whole multipart message
+                while more(RCVMORE):
+                    recv(zmq.NOBLOCK)
+                multipart += 1
                 continue
+            append((data, clock()))
+        n = len(frames) + multipart
+        self.counters["received"] += n
+        for _ in range(multipart):
+            self._bad("multipart", "more than one frame, expected 1")
+        decoded: list[tuple[Envelope, float, bytes]] = []
+        max_bytes = self.config.max_message_bytes
+        for data, t in frames:
             try:
-                decoded.append((decode(parts[0], self.config.max_message_bytes), t, parts[0]))
+                decoded.append((decode(data, max_bytes), t, data))
             except DecodeError as exc:
                 self._bad(exc.reason, str(exc))
         if decoded:
             with self._lock:
+                apply = self._apply
                 for env, t, raw in decoded:
-                    self._apply(env, t, raw)
+                    apply(env, t, raw)
+                self.counters["accepted"] += len(decoded)
+                self._since_tick += len(decoded)
             if self._observer is not None:
                 for env, t, _ in decoded:
                     self._observer(env, t)
-        return len(frames)
+        return n
 
     def _apply(self, env: Envelope, now: float, raw: bytes) -> None:
         m = env.module
@@ -381,14 +411,15 @@ class Station:
             h = self._health[m] = ModuleHealth.new(m, now)
         if env.sent < self._started:
             h.late += 1
-        for line in h.observe(env, now):
-            (log.info if "first message" in line or "back after" in line else log.warning)(line)
-        self.counters["accepted"] += 1
-        self._since_tick += 1
-        if env.record is None:
+        lines = h.observe(env, now)
+        if lines:
+            for line in lines:
+                (log.info if "first message" in line or "back after" in line else log.warning)(line)
+        record = env.record
+        if record is None:
             self.counters["heartbeats"] += 1
             return
-        self._records[m] = env.record
+        self._records[m] = record
         hist = self._history.get(m)
         if hist is None:
             hist = self._history[m] = collections.deque(maxlen=max(1, self.config.history))
@@ -448,24 +479,54 @@ class Station:
         if now >= self._next_infer:
             self._next_infer = now + self.config.infer_every
             self._infer(stale)
-        with self._lock:
+        # formatting 1000 rows and ranking 2000 leaves take tens of milliseconds: done in
+        # slices between drains (a thread would have to fight the receiving loop for the GIL),
+        # the file I/O and fsync by the writer thread
+        self._finish_job()
+        self._job = self._interval_job(now, stale)
+
+    def _interval_job(self, now: float, stale: set[str]) -> Iterator[None]:
+        """The work of one interval in slices of a few ms; ends by handing the text to the writer.
+
+        Runs in the receiving thread (the only one that changes the station's state), so it
+        reads records and health without the lock; a row shows its module as it was when the
+        row was formatted, within milliseconds of ``now``.
+        """
+        ranking = rank_from_records(self._records, exclude=stale)
+        if ranking and ranking[0].port != self._last_advice:
+            best = ranking[0]
+            self._last_advice = best.port
+            log.info("advice: add the next module at %s (R %.4f, %.1f%% of the resource)", best.port, best.R, 100 * best.share)
+        yield
+        parts: list[str] = []
+        n_rows = 0
+        if self._csv is not None:
             parents = self.parents()
             inferred = inferred_parents(self._links)
-            items = []
-            for m in sorted(self._records):
-                h = self._health[m]
-                st = h.status
-                items.append(
-                    (self._records[m], parents.get(m, []), inferred.get(m, []), st.last_seen, st.stale, st.gaps,
-                     st.restarts, h.seq, h.messages, h.late)
-                )
-            state = {m: h.to_state() for m, h in self._health.items()}
-            records = dict(self._records)
-        # formatting 1000 rows and ranking 2000 leaves take tens of milliseconds: done by the
-        # writer thread, so receiving goes on meanwhile (a crash loses at most the intervals
-        # waiting in this queue, normally none)
+            modules = sorted(self._records)
+            yield
+            for i in range(0, len(modules), _ROWS_PER_SLICE):
+                rows = []
+                for m in modules[i : i + _ROWS_PER_SLICE]:
+                    h = self._health[m]
+                    st = h.status
+                    rows.append(
+                        station_row(self._records[m], parents=parents.get(m, []), inferred_parents=inferred.get(m, []),
+                                    last_seen=st.last_seen, stale=st.stale, gaps=st.gaps, restarts=st.restarts,
+                                    seq=h.seq, messages=h.messages, late=h.late)
+                    )
+                text, k = format_rows(now, rows)
+                parts.append(text)
+                n_rows += k
+                yield
+        state = {m: h.to_state() for m, h in self._health.items()}
+        state_text = None
+        if self.config.state_path is not None:
+            # compact JSON: the C encoder (indentation would make it several times slower)
+            doc = {"format": STATE_FORMAT, "version": STATE_VERSION, "saved": now, "modules": state}
+            state_text = json.dumps(doc, separators=(",", ":")) + "\n"
         try:
-            self._jobs.put((now, items, state, records, stale), timeout=max(1.0, self.config.interval))
+            self._jobs.put(("".join(parts), n_rows, state_text), timeout=max(1.0, self.config.interval))
         except queue.Full:
             self.counters["intervals_not_written"] += 1
             log.error("station writer is behind (disk too slow?); the interval at %.3f is not written", now)
@@ -483,35 +544,22 @@ class Station:
             finally:
                 self._jobs.task_done()
 
-    def _write_job(
-        self, now: float, items: list[Any], state: dict[str, Any], records: dict[str, IterationRecord], stale: set[str]
-    ) -> None:
-        """Write one interval and log a changed growth advice (in the writer thread)."""
-        ranking = rank_from_records(records, exclude=stale)
-        if ranking and ranking[0].port != self._last_advice:
-            best = ranking[0]
-            self._last_advice = best.port
-            log.info("advice: add the next module at %s (R %.4f, %.1f%% of the resource)", best.port, best.R, 100 * best.share)
+    def _write_job(self, csv_text: str, n_rows: int, state_text: str | None) -> None:
+        """Write one interval's CSV rows and the state file (in the writer thread: I/O only)."""
         if self._csv is not None:
-            rows = [
-                station_row(rec, parents=p, inferred_parents=inf, last_seen=ls, stale=stl, gaps=g, restarts=rs,
-                            seq=sq, messages=n, late=lt)
-                for rec, p, inf, ls, stl, g, rs, sq, n, lt in items
-            ]
             try:
-                self._csv.write_interval(now, rows)
+                self._csv.write_text(csv_text, n_rows)
             except OSError as exc:
                 log.error("station CSV %s: cannot write (%s); the rows of this interval are lost", self._csv.path, exc)
-        if self.config.state_path is not None:
+        if state_text is not None and self.config.state_path is not None:
             try:
-                # compact JSON: the C encoder (indentation would make it several times slower)
-                doc = {"format": STATE_FORMAT, "version": STATE_VERSION, "saved": now, "modules": state}
-                atomic_write_text(self.config.state_path, json.dumps(doc, separators=(",", ":")) + "\n")
+                atomic_write_text(self.config.state_path, state_text)
             except OSError as exc:
                 log.error("station state %s: cannot write (%s)", self.config.state_path, exc)
 
     def flush(self, timeout: float = 10.0) -> None:
-        """Wait until the writer thread has written every interval handed to it."""
+        """Finish the interval being formatted; wait until the writer thread has written it."""
+        self._finish_job()
         end = _time.monotonic() + timeout
         while self._jobs.unfinished_tasks and _time.monotonic() < end and self._writer.is_alive():
             _time.sleep(0.01)
@@ -540,6 +588,7 @@ class Station:
         try:
             if self._since_tick or not self._ticked:  # what came after the last interval
                 self.tick()
+            self._finish_job()
         except Exception as exc:  # pragma: no cover - never fail on the way out
             log.error("last interval not written: %s", exc)
         self._teardown()

@@ -90,25 +90,37 @@ class StationCsv:
         Returns:
             The number of rows written.
         """
-        buf = io.StringIO()
-        w = csv.DictWriter(buf, fieldnames=CSV_COLUMNS, lineterminator="\n", extrasaction="ignore")
-        n = 0
-        for row in rows:
-            w.writerow({"station_time": f"{station_time:.6f}", **row})
-            n += 1
-        if n:
-            self._file.write(buf.getvalue())
-            self._file.flush()
-            if self.fsync:
-                os.fsync(self._file.fileno())
-            self.rows_written += n
+        text, n = format_rows(station_time, rows)
+        self.write_text(text, n)
         return n
+
+    def write_text(self, text: str, n_rows: int) -> None:
+        """Append already formatted rows (see :func:`format_rows`) with one write; flush, fsync."""
+        if not n_rows:
+            return
+        self._file.write(text)
+        self._file.flush()
+        if self.fsync:
+            os.fsync(self._file.fileno())
+        self.rows_written += n_rows
 
     def close(self) -> None:
         try:
             self._file.close()
         except OSError:  # pragma: no cover
             pass
+
+
+def format_rows(station_time: float, rows: Iterable[Mapping[str, Any]]) -> tuple[str, int]:
+    """CSV text of rows (without header) in :data:`CSV_COLUMNS` order, and the row count."""
+    buf = io.StringIO()
+    w = csv.DictWriter(buf, fieldnames=CSV_COLUMNS, lineterminator="\n", extrasaction="ignore")
+    n = 0
+    stamp = f"{station_time:.6f}"
+    for row in rows:
+        w.writerow({"station_time": stamp, **row})
+        n += 1
+    return buf.getvalue(), n
 
 
 def station_row(
