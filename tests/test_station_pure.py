@@ -238,3 +238,16 @@ def test_csv_with_other_header_is_refused(tmp_path: Path) -> None:
     with pytest.raises(ConfigError) as info:
         StationCsv(path)
     assert "other columns" in str(info.value) and info.value.line == 1
+
+
+def test_watcher_with_a_bad_file_from_the_start(tmp_path: Path, caplog: pytest.LogCaptureFixture) -> None:
+    path = tmp_path / "c.toml"
+    path.write_text(GOOD.replace('parent = ["RPN2-1"]', 'parent = ["RPN2-3"]'))
+    w = ConnectivityWatcher(path)
+    with caplog.at_level(logging.ERROR, logger="vmcbraid.station"):
+        assert not w.check()
+    assert w.current is None and w.error is not None and w.error.line == 13
+    assert "no good connectivity yet" in caplog.text and "RPN2-3" in caplog.text
+    path.write_text(GOOD)
+    os.utime(path, ns=(5, 5))
+    assert w.check() and w.current is not None and w.error is None
