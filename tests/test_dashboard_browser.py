@@ -207,11 +207,11 @@ def _free_port() -> int:
 
 
 def test_dashboard_command_serves_a_replay(browser):
-    """`vmcbraid dashboard --replay` as a real process, opened in the browser."""
+    """`vmcbraid station dashboard --replay` as a real process, opened in the browser."""
     port = _free_port()
     log = ROOT / "examples" / "logs" / "growth-station.csv"
     proc = subprocess.Popen(
-        [sys.executable, "-m", "vmcbraid", "dashboard", "--replay", str(log), "--port", str(port), "--start", "1000"],
+        [sys.executable, "-m", "vmcbraid", "station", "dashboard", "--replay", str(log), "--port", str(port), "--start", "1000"],
         stdout=subprocess.PIPE, stderr=subprocess.PIPE, env={**os.environ, "PYTHONUNBUFFERED": "1"},
     )
     try:

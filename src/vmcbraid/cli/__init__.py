@@ -12,14 +12,13 @@ from collections.abc import Sequence
 
 from .. import __version__
 from ..model import ConfigError
-from . import dashboard as _dashboard
 from . import keys as _keys
 from . import node as _node
 from . import plot as _plot
 from . import solve as _solve
 from . import station as _station
 
-_COMMANDS = [_solve, _node, _station, _keys, _plot, _dashboard]
+_COMMANDS = [_solve, _node, _station, _keys, _plot]
 
 
 

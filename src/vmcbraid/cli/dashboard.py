@@ -1,7 +1,7 @@
-"""``vmcbraid dashboard``: the station's live dashboard fed by a recorded log.
+"""``vmcbraid station dashboard``: the station's live dashboard fed by a recorded log.
 
-(The lead folds this under ``vmcbraid station dashboard``; the live station serves the same
-dashboard from ``vmcbraid station listen --dashboard``.)
+Registered under ``vmcbraid station`` by :mod:`vmcbraid.cli.station`; the live station serves
+the same dashboard from ``vmcbraid station listen --dashboard``.
 """
 
 from __future__ import annotations

@@ -14,6 +14,7 @@ from pathlib import Path
 from typing import Any
 
 from ..model import ConfigError
+from . import dashboard as _dashboard
 
 DEFAULT_ENDPOINT = "tcp://*:5556"
 
@@ -21,7 +22,7 @@ DEFAULT_ENDPOINT = "tcp://*:5556"
 def register(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser(
         "station",
-        help="the station PC: collect module telemetry (listen), advise where to grow (next)",
+        help="the station PC: collect module telemetry (listen), advise where to grow (next), show it (dashboard)",
         description="The station PC: collect the modules' telemetry, log it, and advise where to grow next.",
     )
     ssub = p.add_subparsers(dest="station_command", metavar="SUBCOMMAND")
@@ -73,6 +74,8 @@ def register(sub: argparse._SubParsersAction) -> None:
     np_.add_argument("--include-stale", action="store_true", help="also rank leaves of stale modules")
     np_.add_argument("--json", action="store_true", help="print one JSON object")
     np_.set_defaults(handler=run_next)
+
+    _dashboard.register(ssub)
 
     p.set_defaults(handler=lambda args: (p.print_help(), 2)[1])
 

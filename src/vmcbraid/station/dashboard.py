@@ -414,7 +414,7 @@ def serve(view: StationView, host: str = "127.0.0.1", port: int = 8050, **app_kw
     """
     app = create_app(view, **app_kwargs)
     server = _make_server(app, host, port)
-    print(f"vmcbraid dashboard on http://{host}:{server.server_port}/ (Ctrl-C to stop)", flush=True)
+    print(f"vmcbraid station dashboard on http://{host}:{server.server_port}/ (Ctrl-C to stop)", flush=True)
     try:
         server.serve_forever()
     finally:

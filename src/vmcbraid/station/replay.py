@@ -3,7 +3,7 @@
 :class:`RecordedStation` plays back the entries of a station CSV, a module CSV or a
 recording (see :mod:`vmcbraid.station.logs`) on its own clock: at replay time ``t`` the
 snapshot holds, per module, the latest entry the station had at or before ``t``. It feeds
-the dashboard in tests and in ``vmcbraid dashboard --replay FILE``.
+the dashboard in tests and in ``vmcbraid station dashboard --replay FILE``.
 """
 
 from __future__ import annotations
