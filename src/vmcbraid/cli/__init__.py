@@ -12,14 +12,16 @@ from collections.abc import Sequence
 
 from .. import __version__
 from ..model import ConfigError
-from . import dashboard as _dashboard
+from . import keys as _keys
 from . import node as _node
 from . import plot as _plot
 from . import solve as _solve
+from . import station as _station
 from . import twin as _twin
 from . import demo as _demo
 
-_COMMANDS = [_solve, _node, _plot, _dashboard, _twin, _demo]
+_COMMANDS = [_solve, _node, _station, _keys, _plot, _twin, _demo]
+
 
 
 def build_parser() -> argparse.ArgumentParser:

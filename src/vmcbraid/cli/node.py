@@ -19,17 +19,43 @@ DEFAULT_WAIT_MIN = 1.0
 DEFAULT_WAIT_MAX = 3.0
 
 
-def make_publisher(station: str | None, module: str | None = None) -> Publisher:
+def make_publisher(
+    station: str | None,
+    module: str | None = None,
+    curve_secret: str | None = None,
+    curve_server: str | None = None,
+) -> Publisher:
     """The publisher a node hands its records to.
 
     Args:
         station: the station's ZeroMQ endpoint from ``--station`` (None: no station).
-        module: the module id, if known.
+        module: the module id, if known (unused: every message names its module).
+        curve_secret: the module's ``NAME.key_secret`` for CurveZMQ (with ``curve_server``).
+        curve_server: the station's public ``.key`` file.
 
     Returns:
-        :class:`NullPublisher` for now; the telemetry part wires its ZeroMQ publisher here.
+        A :class:`~vmcbraid.telemetry.zmqpub.ZmqPublisher` connecting to ``station``, or a
+        :class:`NullPublisher` without a station.
+
+    Raises:
+        ConfigError: only one of the CURVE files given, a key file that cannot be read, or
+            an endpoint ZeroMQ cannot connect to.
     """
-    return NullPublisher()
+    if (curve_secret is None) != (curve_server is None):
+        raise ConfigError("CURVE needs both --curve-secret and --curve-server", key="--curve-secret")
+    if station is None:
+        if curve_secret is not None:
+            raise ConfigError("--curve-secret needs --station", key="--curve-secret")
+        return NullPublisher()
+    import zmq
+
+    from ..telemetry.zmqpub import ZmqPublisher, load_curve_client
+
+    curve = load_curve_client(curve_secret, curve_server) if curve_secret and curve_server else None
+    try:
+        return ZmqPublisher(station, curve=curve)
+    except zmq.ZMQError as exc:  # a malformed endpoint
+        raise ConfigError(f"cannot connect to the station at {station!r}: {exc}", key="--station") from None
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -55,6 +81,8 @@ def register(sub: argparse._SubParsersAction) -> None:
     r.add_argument("--module", metavar="ID", help="module id (default: from the state file, else the host name)")
     r.add_argument("--iterations", type=int, metavar="N", help="stop after N iterations (default: run until stopped)")
     r.add_argument("--station", metavar="ENDPOINT", help="ZeroMQ endpoint of the station, e.g. tcp://station:5556")
+    r.add_argument("--curve-secret", metavar="FILE", help="this module's NAME.key_secret: CurveZMQ to the station")
+    r.add_argument("--curve-server", metavar="FILE", help="the station's public .key file (with --curve-secret)")
     r.add_argument("--experiment", metavar="E.toml", help="read run constants from the [constants] table of this file")
     r.add_argument("--R0", type=float, help="resource generated with no parent connected (default 1)")
     g = r.add_mutually_exclusive_group()
@@ -139,7 +167,7 @@ def run(args: argparse.Namespace) -> int:
         raise ConfigError(f"expected an integer >= 1, found {args.iterations}", key="--iterations")
     constants = constants_from_args(args)
     module = args.module or default_module_id(args.state)
-    publisher = make_publisher(args.station, module)
+    publisher = make_publisher(args.station, module, args.curve_secret, args.curve_server)
     setup = open_node(
         args.genome,
         args.state,

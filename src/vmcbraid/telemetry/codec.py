@@ -1,0 +1,284 @@
+"""The telemetry message codec: a versioned JSON envelope around an iteration record.
+
+Pure: no sockets, no clock. A message is one ZeroMQ frame holding one UTF-8 JSON object::
+
+    {"format": "vmcbraid.telemetry", "version": 1, "kind": "iteration",
+     "module": "RPN2", "boot_id": "4f0c...", "seq": 17, "sent": 1765540000.25,
+     "genome_checksum": "9b1d...", "iteration": 412, "time": 1765540000.24,
+     "record": {...IterationRecord fields...}}
+
+``kind`` is ``"iteration"`` (``record`` holds the full :class:`IterationRecord`) or
+``"heartbeat"`` (``record`` is null; ``iteration`` and ``time`` say where the node is).
+``seq`` counts every message of one boot of the node from 0, so the station finds gaps.
+
+:func:`encode` uses the stdlib :mod:`json` (refusing NaN and infinity). :func:`decode`
+parses and type-checks in one pass with msgspec against a typed mirror of the record
+(:class:`_RecordV1`, kept field for field equal to :class:`IterationRecord` by a test), and
+raises :class:`DecodeError` for anything that is not a valid message of a known version:
+malformed bytes, foreign JSON, an oversized frame, a wrong type or length anywhere,
+non-finite numbers. It never raises anything else. Keys a version-1 reader does not know
+are ignored, so optional fields can be added to the record without a new version.
+"""
+
+from __future__ import annotations
+
+import json
+import re
+from dataclasses import dataclass, fields
+from typing import Annotated, Any, Literal
+
+import msgspec
+
+from .schema import N_LEAF_PORTS, N_LIGHT_SENSORS, N_PARENT_PORTS, IterationRecord
+
+FORMAT = "vmcbraid.telemetry"
+VERSION = 1
+SUPPORTED_VERSIONS = (1,)
+KINDS = ("iteration", "heartbeat")
+MAX_MESSAGE_BYTES = 64 * 1024
+"""Largest message accepted (bytes); a full record is about 1.5 kB."""
+MAX_ID_CHARS = 64
+MAX_EVENTS = 64
+MAX_EVENT_CHARS = 256
+
+_MODULE_ID = re.compile(r"^[A-Za-z][A-Za-z0-9_.]*$")
+_RECORD_FIELDS = [f.name for f in fields(IterationRecord)]
+
+
+class DecodeError(ValueError):
+    """A message is malformed, foreign, oversized or of an unknown version.
+
+    Attributes:
+        reason: a short category for counting: ``malformed``, ``oversized``, ``foreign``,
+            ``version`` or ``invalid``.
+    """
+
+    def __init__(self, message: str, reason: str = "invalid") -> None:
+        super().__init__(message)
+        self.reason = reason
+
+
+class EncodeError(ValueError):
+    """A record cannot be encoded (e.g. a NaN value or an oversized event list)."""
+
+
+@dataclass(frozen=True, slots=True)
+class Envelope:
+    """One decoded telemetry message.
+
+    Attributes:
+        kind: ``"iteration"`` or ``"heartbeat"``.
+        module: module id.
+        boot_id: id of this start of the node process.
+        seq: message number within this boot (0, 1, 2, ...).
+        sent: node wall-clock time of sending (seconds since the Unix epoch).
+        genome_checksum: checksum of the node's genome.
+        iteration: the node's iteration count.
+        time: time of the iteration (the record's ``time``; for a heartbeat, when it was made).
+        record: the iteration's record (None for a heartbeat).
+        version: envelope version the message was written in.
+    """
+
+    kind: str
+    module: str
+    boot_id: str
+    seq: int
+    sent: float
+    genome_checksum: str
+    iteration: int
+    time: float
+    record: IterationRecord | None = None
+    version: int = VERSION
+
+
+def iteration_envelope(record: IterationRecord, seq: int, sent: float) -> Envelope:
+    """The envelope of one iteration's record."""
+    return Envelope(
+        kind="iteration",
+        module=record.module,
+        boot_id=record.boot_id,
+        seq=seq,
+        sent=sent,
+        genome_checksum=record.genome_checksum,
+        iteration=record.iteration,
+        time=record.time,
+        record=record,
+    )
+
+
+def heartbeat_envelope(
+    module: str, boot_id: str, iteration: int, time: float, seq: int, sent: float, genome_checksum: str = ""
+) -> Envelope:
+    """The envelope of a heartbeat (no record)."""
+    return Envelope("heartbeat", module, boot_id, seq, sent, genome_checksum, iteration, time, None)
+
+
+def encode(env: Envelope) -> bytes:
+    """Encode an envelope as one compact UTF-8 JSON frame.
+
+    Raises:
+        EncodeError: a value cannot be represented (NaN, infinity, not JSON) or the message
+            would be larger than :data:`MAX_MESSAGE_BYTES`.
+    """
+    obj: dict[str, Any] = {
+        "format": FORMAT,
+        "version": VERSION,
+        "kind": env.kind,
+        "module": env.module,
+        "boot_id": env.boot_id,
+        "seq": env.seq,
+        "sent": env.sent,
+        "genome_checksum": env.genome_checksum,
+        "iteration": env.iteration,
+        "time": env.time,
+        "record": None if env.record is None else {k: getattr(env.record, k) for k in _RECORD_FIELDS},
+    }
+    try:
+        data = json.dumps(obj, separators=(",", ":"), allow_nan=False, ensure_ascii=False).encode("utf-8")
+    except (TypeError, ValueError) as exc:
+        raise EncodeError(f"cannot encode message of {env.module!r}: {exc}") from None
+    if len(data) > MAX_MESSAGE_BYTES:
+        raise EncodeError(f"message of {env.module!r} is {len(data)} bytes, more than {MAX_MESSAGE_BYTES}")
+    return data
+
+
+def decode(data: bytes, max_bytes: int = MAX_MESSAGE_BYTES) -> Envelope:
+    """Decode and validate one message frame.
+
+    Parsing and type checking is done by msgspec against :class:`_EnvelopeV1`; only when
+    that fails is the message looked at again to say why (malformed, foreign, version).
+
+    Args:
+        data: the frame's bytes.
+        max_bytes: larger frames are rejected without parsing.
+
+    Returns:
+        The envelope, with a validated :class:`IterationRecord` for kind ``iteration``.
+
+    Raises:
+        DecodeError: for any message that is not a valid envelope of a supported version.
+    """
+    if not isinstance(data, (bytes, bytearray, memoryview)):
+        raise DecodeError(f"expected bytes, got {type(data).__name__}", "malformed")
+    if len(data) > max_bytes:
+        raise DecodeError(f"message of {len(data)} bytes is larger than {max_bytes}", "oversized")
+    try:
+        env = _DECODER_V1.decode(data)
+    except Exception as exc:  # msgspec.DecodeError / ValidationError, or anything unexpected
+        raise _why(data, exc) from None
+    try:
+        return _envelope_v1(env)
+    except DecodeError:
+        raise
+    except Exception as exc:  # defensive: never crash the caller
+        raise DecodeError(f"invalid message ({exc.__class__.__name__}: {exc})") from None
+
+
+def _why(data: bytes, exc: BaseException) -> DecodeError:
+    """Classify a message that did not decode as a version-1 envelope."""
+    try:
+        obj = msgspec.json.decode(data)
+    except Exception as exc2:
+        return DecodeError(f"not a JSON message ({str(exc2)[:80]})", "malformed")
+    if not isinstance(obj, dict) or obj.get("format") != FORMAT:
+        return DecodeError(f"not a {FORMAT} message", "foreign")
+    version = obj.get("version")
+    if type(version) is not int or version not in SUPPORTED_VERSIONS:
+        return DecodeError(f"unsupported message version {_short(version)}; this station reads {SUPPORTED_VERSIONS}", "version")
+    return DecodeError(f"invalid message: {str(exc)[:200]}")
+
+
+# --- validation (version 1) --------------------------------------------------------------------
+
+_MAXF = 1.7976931348623157e308
+Num = Annotated[float, msgspec.Meta(ge=-_MAXF, le=_MAXF)]  # finite: rejects inf and NaN
+Count = Annotated[int, msgspec.Meta(ge=0, le=2**63 - 1)]
+ModuleId = Annotated[str, msgspec.Meta(pattern=_MODULE_ID.pattern, max_length=MAX_ID_CHARS)]
+Ident = Annotated[str, msgspec.Meta(max_length=MAX_ID_CHARS)]
+Checksum = Annotated[str, msgspec.Meta(max_length=128)]
+
+
+def _n(n: int) -> msgspec.Meta:
+    return msgspec.Meta(min_length=n, max_length=n)
+
+
+P, L, K = N_PARENT_PORTS, N_LEAF_PORTS, N_LIGHT_SENSORS
+
+
+class _RecordV1(msgspec.Struct):
+    """Wire form of :class:`IterationRecord` (version 1). Unknown keys are ignored."""
+
+    module: ModuleId
+    boot_id: Ident
+    iteration: Count
+    time: Num
+    genome_checksum: Checksum
+    R_in: Annotated[list[Num | None], _n(P)]
+    R: Num
+    generated: bool
+    S: Annotated[list[Num], _n(L)]
+    V: Annotated[list[Num], _n(L)]
+    R_out: Annotated[list[Num], _n(L)]
+    S_m: Num
+    S_out: Annotated[list[Num | None], _n(P)]
+    parent_connected: Annotated[list[bool], _n(P)]
+    child_connected: Annotated[list[bool], _n(L)]
+    light_raw: Annotated[list[Annotated[list[Num], _n(K)]], _n(L)] = msgspec.field(
+        default_factory=lambda: [[0.0] * K for _ in range(L)]
+    )
+    light: Annotated[list[Num], _n(L)] = msgspec.field(default_factory=lambda: [0.0] * L)
+    accel: Annotated[list[Annotated[list[Num], _n(3)]], _n(L)] = msgspec.field(
+        default_factory=lambda: [[0.0, 0.0, 1.0] for _ in range(L)]
+    )
+    tilt: Annotated[list[Num], _n(L)] = msgspec.field(default_factory=lambda: [1.0] * L)
+    events: Annotated[
+        list[Annotated[str, msgspec.Meta(max_length=MAX_EVENT_CHARS)]], msgspec.Meta(max_length=MAX_EVENTS)
+    ] = msgspec.field(default_factory=list)
+    dropped: Count = 0
+
+
+class _EnvelopeV1(msgspec.Struct):
+    format: Literal["vmcbraid.telemetry"]
+    version: Literal[1]
+    kind: Literal["iteration", "heartbeat"]
+    module: ModuleId
+    boot_id: Ident
+    seq: Count
+    sent: Num
+    genome_checksum: Checksum
+    iteration: Count
+    time: Num
+    record: _RecordV1 | None = None
+
+
+_DECODER_V1 = msgspec.json.Decoder(_EnvelopeV1)
+
+
+def _short(v: Any) -> str:
+    text = repr(v)
+    return text if len(text) <= 60 else text[:57] + "..."
+
+
+def _envelope_v1(e: _EnvelopeV1) -> Envelope:
+    record: IterationRecord | None = None
+    if e.kind == "heartbeat":
+        if e.record is not None:
+            raise DecodeError("record: a heartbeat carries no record")
+    else:
+        r = e.record
+        if r is None:
+            raise DecodeError("record: an iteration message needs a record object")
+        if (r.module, r.boot_id, r.iteration, r.genome_checksum, r.time) != (
+            e.module,
+            e.boot_id,
+            e.iteration,
+            e.genome_checksum,
+            e.time,
+        ):
+            raise DecodeError("record: module, boot_id, iteration, time or genome_checksum differ from the envelope")
+        record = IterationRecord(
+            r.module, r.boot_id, r.iteration, r.time, r.genome_checksum, r.R_in, r.R, r.generated, r.S, r.V,
+            r.R_out, r.S_m, r.S_out, r.parent_connected, r.child_connected, r.light_raw, r.light, r.accel,
+            r.tilt, r.events, r.dropped,
+        )
+    return Envelope(e.kind, e.module, e.boot_id, e.seq, e.sent, e.genome_checksum, e.iteration, e.time, record, 1)
