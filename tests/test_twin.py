@@ -494,3 +494,43 @@ def test_twin_without_link_noise_conserves_resource_and_stays_in_range(n, seed):
     for rec in twin.latest.values():
         for v in [rec.R, rec.S_m, *rec.S, *rec.V, *rec.R_out, *[x for x in rec.R_in if x is not None]]:
             assert 0.0 <= v <= 1.0
+
+
+@pytest.mark.slow
+@pytest.mark.timeout(120)
+def test_twin_run_publishes_to_a_station_listen_process_that_advises_the_same_leaf(tmp_path):
+    import signal
+    import time as _t
+
+    from vmcbraid.cli._twinstation import free_tcp_port
+
+    port = free_tcp_port()
+    conn = tmp_path / "connectivity.toml"
+    conn.write_text('format = "vmcbraid.connectivity"\nversion = 1\n[[module]]\nid = "RPN1"\n')
+    csv_path = tmp_path / "station.csv"
+    station = subprocess.Popen([*VMCBRAID, "station", "listen", "--endpoint", f"tcp://127.0.0.1:{port}", "--csv", str(csv_path),
+                                "--connectivity", str(conn), "--interval", "0.5"], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    try:
+        _t.sleep(1.5)
+        p = subprocess.run([*VMCBRAID, "twin", "run", str(SCENARIOS / "interactive-growth.toml"), "--station", f"tcp://127.0.0.1:{port}",
+                            "--speed", "300", "--until", "1500", "--out", str(tmp_path), "--json", "--no-progress"],
+                           capture_output=True, text=True, timeout=60)
+        assert p.returncode == 0, p.stderr
+        twin_suggestion = json.loads(p.stdout)["events"][-1]["suggestion"]
+        _t.sleep(1.5)
+    finally:
+        station.send_signal(signal.SIGTERM)
+        station.communicate(timeout=20)
+    assert station.returncode == 0
+    # the station merged the connectivity file the twin kept, and ranks the free leaves the same way
+    assert "RPN3" in conn.read_text()
+    nxt = subprocess.run([*VMCBRAID, "station", "next", "--csv", str(csv_path), "--include-stale", "--json"],
+                         capture_output=True, text=True, timeout=60)
+    assert nxt.returncode == 0, nxt.stderr
+    advice = json.loads(nxt.stdout)
+    assert advice["modules"] == ["RPN1", "RPN2", "RPN3"]
+    ranking = {r["port"]: r["share"] for r in advice["ranking"]}
+    assert set(ranking) == {"RPN1-2", "RPN2-1", "RPN3-1", "RPN3-2"}
+    # the top two (RPN3's leaves) are within noise of each other; the twin's choice is one of them
+    assert twin_suggestion in sorted(ranking, key=ranking.get)[-2:]
+    assert sum(ranking[p] for p in ("RPN3-1", "RPN3-2")) > 0.6
