@@ -1,8 +1,9 @@
 """The demo's live dashboard in a real headless Chromium, fed by a running twin.
 
-The interactive-growth scenario runs in a thread at 150x (virtual seconds per second) into
-the in-process station view; the browser must show the structure grow (the modules the
-twin added appear) and star the leaf the twin suggests.
+The interactive-growth scenario runs in a thread at 150x (virtual seconds per second); its
+modules publish over ZeroMQ to the station aggregator on loopback, as in ``vmcbraid demo``
+(and, in a second test, into the in-process view of ``demo --in-process``). The browser must
+show the structure grow (the modules the twin added appear) and star one leaf.
 """
 
 from __future__ import annotations
@@ -15,7 +16,8 @@ import pytest
 from playwright.sync_api import sync_playwright
 
 from vmcbraid.station.dashboard import start_server
-from vmcbraid.station.twinview import TwinStationView
+from vmcbraid.cli._twinstation import open_twin_station
+from vmcbraid.twin.engine import connectivity_toml
 from vmcbraid.twin.engine import Twin
 from vmcbraid.twin.scenario import load_scenario
 
@@ -29,14 +31,19 @@ NODES = """() => {
 }"""
 
 
-def test_dashboard_shows_the_twin_growing():
+@pytest.mark.parametrize("prefer_station", [True, False], ids=["station", "in-process"])
+def test_dashboard_shows_the_twin_growing(tmp_path, prefer_station):
     sc = load_scenario(ROOT / "examples" / "scenarios" / "interactive-growth.toml")
-    view = TwinStationView(stale_after=10.0)
-    twin = Twin(sc, on_record=view.record)
+    conn = tmp_path / "connectivity.toml"
+    station = open_twin_station(10.0, str(tmp_path), conn, connectivity_toml({m.id: m.parents for m in sc.modules}), prefer_station)
+    assert station.kind == ("station" if prefer_station else "in-process")
+    view = station.view
+    twin = Twin(sc, publisher_factory=station.publisher_factory, on_record=station.on_record, connectivity_path=conn)
     stop = threading.Event()
 
     def sync(_t: float) -> None:
-        view.update(twin.clock.now(), {m.id: [str(p) for p in m.parents] for m in twin.structure if m.parents}, set(twin.modules))
+        if station.kind != "station":
+            view.update(twin.clock.now(), {m.id: [str(p) for p in m.parents] for m in twin.structure if m.parents}, set(twin.modules))
 
     runner = threading.Thread(target=twin.run, kwargs={"speed": 150.0, "stop": stop, "progress": sync, "progress_every": 0.1})
     server = start_server(view, host="127.0.0.1", port=0, interval_ms=300)
@@ -62,3 +69,4 @@ def test_dashboard_shows_the_twin_growing():
         runner.join(timeout=10)
         server.stop()
         twin.close()
+        station.close()
