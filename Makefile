@@ -3,6 +3,8 @@
 PYTHON ?= python3
 VENV ?= .venv
 BIN := $(VENV)/bin
+# e.g. make demo DEMO_ARGS='--duration 60 --speed 50'
+DEMO_ARGS ?=
 
 .PHONY: demo test bench venv clean
 
@@ -15,7 +17,7 @@ $(VENV)/.installed: pyproject.toml
 venv: $(VENV)/.installed
 
 demo: $(VENV)/.installed
-	$(BIN)/vmcbraid solve examples/paper-five-modules.toml
+	$(BIN)/vmcbraid demo $(DEMO_ARGS)
 
 test: $(VENV)/.installed
 	scripts/ensure-chromium

@@ -251,3 +251,14 @@ def test_watcher_with_a_bad_file_from_the_start(tmp_path: Path, caplog: pytest.L
     path.write_text(GOOD)
     os.utime(path, ns=(5, 5))
     assert w.check() and w.current is not None and w.error is None
+
+
+def test_a_disagreement_is_reported_once_two_rounds_see_it() -> None:
+    from vmcbraid.station.inference import DisagreementFilter
+
+    f = DisagreementFilter()
+    assert f.update(["a", "b"]) == ([], [])  # first sighting: maybe a transient
+    assert f.update(["a"]) == (["a"], ["a"])  # seen twice: confirmed and new; b was a transient
+    assert f.update(["a", "b"]) == (["a"], [])  # still confirmed, not new; b seen once again
+    assert f.update(["b"]) == (["b"], ["b"])
+    assert f.update([]) == ([], [])

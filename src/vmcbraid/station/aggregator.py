@@ -36,7 +36,7 @@ from .advice import rank_from_records
 from .connectivity import ConnectivityWatcher
 from .csvlog import StationCsv, format_rows, station_row
 from .health import ModuleHealth
-from .inference import InferredLink, compare_connectivity, infer_links, inferred_parents
+from .inference import DisagreementFilter, InferredLink, compare_connectivity, infer_links, inferred_parents
 from .view import StationSnapshot
 
 log = logging.getLogger("vmcbraid.station")
@@ -152,6 +152,7 @@ class Station:
         self._health: dict[str, ModuleHealth] = {}
         self._links: list[InferredLink] = []
         self.disagreements: list[str] = []
+        self._confirm = DisagreementFilter()
         self.counters: collections.Counter[str] = collections.Counter()
         self._bad_logged: collections.Counter[str] = collections.Counter()
         self._bad_since_tick: collections.Counter[str] = collections.Counter()
@@ -574,10 +575,10 @@ class Station:
         if self._watcher is not None and self._watcher.current is not None:
             file_parents = self._watcher.current.parents()
         dis = compare_connectivity(file_parents, links, latest) if self._watcher is not None else []
+        confirmed, new = self._confirm.update(dis)
         with self._lock:
             self._links = links
-            new = [d for d in dis if d not in self.disagreements]
-            self.disagreements = dis
+            self.disagreements = confirmed
         for d in new:
             log.warning("connectivity: %s", d)
 

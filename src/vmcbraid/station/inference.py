@@ -182,3 +182,23 @@ def compare_connectivity(
             elif prec is not None and port not in got and n_connected:
                 out.append(f"the file has {m} on {port}, but the values sent there do not match {m}'s")
     return out
+
+
+class DisagreementFilter:
+    """Confirms a disagreement only when two inference rounds in a row report it.
+
+    Just after a module is plugged in, its values are still settling and the match can
+    fail for one round; such a transient is not reported.
+    """
+
+    def __init__(self) -> None:
+        self._last_round: set[str] = set()
+        self._confirmed: list[str] = []
+
+    def update(self, round_: Sequence[str]) -> tuple[list[str], list[str]]:
+        """Feed one round's disagreements; return (confirmed now, newly confirmed)."""
+        confirmed = [d for d in round_ if d in self._last_round]
+        new = [d for d in confirmed if d not in self._confirmed]
+        self._last_round = set(round_)
+        self._confirmed = confirmed
+        return confirmed, new
