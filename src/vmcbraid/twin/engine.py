@@ -43,20 +43,40 @@ from .world import Lamp, Placement, Shade, World
 PublisherFactory = Callable[[str], Publisher]
 
 
-class _QuickStateStore(StateStore):
-    """The runtime's state store, writing with temp file + rename but without fsync.
+class _TwinStateStore(StateStore):
+    """The runtime's state store as the twin uses it: the runtime's file format, written
+    with temp file + rename but without fsync, at most every ``period`` virtual seconds,
+    and always when the node stops (crash, removal, end of run: :meth:`flush`).
 
-    A twin "crash" drops a node object, not the machine's power, so the rename alone makes
-    the state survive it; skipping fsync keeps fast mode fast. The format is the runtime's.
+    A twin "crash" drops a node object, not the machine's power: the state it resumes from
+    is the one of its last iteration either way, because the crash flushes it first.
+    Writing the file after every iteration cost about ten times the rest of an iteration.
     """
 
+    def __init__(self, path: Path, clock: VirtualClock, period: float = 10.0) -> None:
+        super().__init__(path)
+        self._clock = clock
+        self._period = period
+        self._pending: NodeState | None = None
+        self._written_at = float("-inf")
+
     def save(self, state: NodeState) -> None:
+        self._pending = state
+        if self._clock.now() - self._written_at >= self._period:
+            self.flush()
+
+    def flush(self) -> None:
+        """Write the latest state now (no-op when it is already on disk)."""
+        if self._pending is None:
+            return
         import json
 
         self.path.parent.mkdir(parents=True, exist_ok=True)
         tmp = self.path.with_name(f".{self.path.name}.twin.tmp")
-        tmp.write_text(json.dumps(state.to_json(), separators=(",", ":")), encoding="utf-8")
+        tmp.write_text(json.dumps(self._pending.to_json(), separators=(",", ":")), encoding="utf-8")
         os.replace(tmp, self.path)
+        self._pending = None
+        self._written_at = self._clock.now()
 
 
 @dataclass(slots=True)
@@ -301,6 +321,8 @@ class Twin:
             self._close_phase()
             self._phase = None
         for m in self.modules.values():
+            if m.node is not None and isinstance(m.node.store, _TwinStateStore):
+                m.node.store.flush()
             if m.node is not None and m.node.log is not None:
                 m.node.log.close()
         self.finished = True
@@ -385,7 +407,7 @@ class Twin:
             fsync_log=False,
         )
         if node.store is not None:
-            node.store = _QuickStateStore(node.store.path)
+            node.store = _TwinStateStore(node.store.path, self.clock)
         mod.node = node
         mod.generation += 1
         # the first iteration comes within one wait: modules start out of step
@@ -395,6 +417,8 @@ class Twin:
         node = mod.node
         if node is None:
             return
+        if isinstance(node.store, _TwinStateStore):
+            node.store.flush()
         if node.log is not None:
             node.log.close()
         try:
