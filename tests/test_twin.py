@@ -534,3 +534,13 @@ def test_twin_run_publishes_to_a_station_listen_process_that_advises_the_same_le
     # the top two (RPN3's leaves) are within noise of each other; the twin's choice is one of them
     assert twin_suggestion in sorted(ranking, key=ranking.get)[-2:]
     assert sum(ranking[p] for p in ("RPN3-1", "RPN3-2")) > 0.6
+
+
+def test_scenario_without_wait_bounds_gets_the_nodes_default() -> None:
+    from vmcbraid.twin.scenario import DEFAULT_WAIT, parse_scenario
+
+    text = 'format = "vmcbraid.scenario"\nversion = 1\nduration = 60\n[[module]]\nid = "RPN1"\n'
+    sc = parse_scenario(text, "minimal.toml")
+    assert (sc.constants.wait_min, sc.constants.wait_max) == DEFAULT_WAIT == (1.0, 3.0)
+    with pytest.raises(ConfigError, match="wait_max"):
+        parse_scenario(text + "[constants]\nwait_max = 0.0\n", "zero.toml")

@@ -26,6 +26,7 @@ from .links import LinkModel
 from .world import Environment, Lamp, Shade
 
 SCENARIO_FORMAT_VERSION = 1
+DEFAULT_WAIT = (1.0, 3.0)  # seconds between iterations when the scenario gives no wait bounds
 WIRING_MODES = ("fast", "faithful")
 SUGGESTED = "suggested"
 
@@ -205,6 +206,9 @@ def parse_scenario(text: str, source: str = "scenario", base_dir: str | os.PathL
     constants_doc = doc.get("constants", {})
     if not isinstance(constants_doc, Mapping):
         raise r.err("expected a table [constants]", "constants")
+    if "wait_min" not in constants_doc and "wait_max" not in constants_doc:
+        # as a node started without wait options: a random wait of 1..3 s between iterations
+        constants_doc = {**constants_doc, "wait_min": DEFAULT_WAIT[0], "wait_max": DEFAULT_WAIT[1]}
     constants = RunConstants.from_mapping(constants_doc, source, text)
     if constants.wait_max <= 0.0:
         raise r.err("the twin needs a wait between iterations: set wait_max > 0 (seconds)", "constants.wait_max")
