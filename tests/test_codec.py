@@ -111,16 +111,72 @@ def _message(**changes: object) -> dict:
          "light_raw", "light", "accel", "tilt", "events", "dropped", "module", "boot_id", "iteration", "time"]
     ),
     # small integers: a JSON integer in a number field is taken as that float (exact below 2**53)
-    st.one_of(st.none(), st.text(max_size=5), st.lists(st.integers(-1000, 1000), max_size=4), st.dictionaries(st.text(max_size=3), st.integers(), max_size=2)),
+    st.one_of(
+        st.none(),
+        st.text(max_size=5),
+        st.lists(st.integers(-1000, 1000), max_size=4),
+        st.lists(st.none() | st.integers(0, 1) | st.floats(0, 1), min_size=3, max_size=3),
+        st.lists(st.booleans(), min_size=2, max_size=3),
+        st.lists(st.lists(st.integers(-5, 5), min_size=3, max_size=4), min_size=2, max_size=2),
+        st.lists(st.text(max_size=4), max_size=2),
+        st.dictionaries(st.text(max_size=3), st.integers(), max_size=2),
+    ),
 )
 def test_every_record_field_is_checked(field: str, value: object) -> None:
     obj = _message(**{f"record__{field}": value})
     try:
         env = decode(json.dumps(obj).encode())
+        accepted = True
     except DecodeError:
-        return
-    # the only values that may pass are those of the right shape (e.g. None where optional)
-    assert getattr(env.record, field) == value
+        accepted = False
+    # an oracle written from the record's documented shape, independent of the codec
+    assert accepted == _valid_record_value(field, value), (field, value)
+    if accepted:
+        assert getattr(env.record, field) == value
+
+
+_ORIGINAL_RECORD = _message()["record"]
+_LISTS = {  # field: (length, kind of each element)
+    "R_in": (3, "number or null"),
+    "S_out": (3, "number or null"),
+    "S": (2, "number"),
+    "V": (2, "number"),
+    "R_out": (2, "number"),
+    "light": (2, "number"),
+    "tilt": (2, "number"),
+    "parent_connected": (3, "bool"),
+    "child_connected": (2, "bool"),
+    "light_raw": (2, "4 numbers"),
+    "accel": (2, "3 numbers"),
+}
+
+
+def _valid_record_value(field: str, value: object) -> bool:
+    def number(x: object) -> bool:
+        return type(x) in (int, float)
+
+    def element(kind: str, x: object) -> bool:
+        if kind == "number":
+            return number(x)
+        if kind == "number or null":
+            return x is None or number(x)
+        if kind == "bool":
+            return type(x) is bool
+        n = int(kind.split()[0])
+        return isinstance(x, list) and len(x) == n and all(number(y) for y in x)
+
+    if field in ("module", "boot_id", "iteration", "time", "genome_checksum"):
+        return value == _ORIGINAL_RECORD[field]  # must agree with the envelope
+    if field in ("R", "S_m"):
+        return number(value)
+    if field == "generated":
+        return type(value) is bool
+    if field == "dropped":
+        return type(value) is int and value >= 0
+    if field == "events":
+        return isinstance(value, list) and all(isinstance(e, str) for e in value)
+    n, kind = _LISTS[field]
+    return isinstance(value, list) and len(value) == n and all(element(kind, x) for x in value)
 
 
 @pytest.mark.parametrize(
