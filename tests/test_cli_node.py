@@ -136,7 +136,14 @@ def test_kill_9_fifty_times(tmp_path):
     progressed = 0
     for k in range(50):
         p = subprocess.Popen(cmd + ["--seed", str(k)], stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
-        time.sleep(rng.uniform(0.3 * startup, startup + 0.5))  # before, during and after the start-up
+        if k % 2:
+            # at a random moment: before, during or after the start-up
+            time.sleep(rng.uniform(0.3 * startup, startup + 0.5))
+        else:
+            # once this run has iterated (whatever the machine's speed), then a little later:
+            # in the middle of a later iteration, its CSV row or its state write
+            _wait_for_iteration_after(state, last, p)
+            time.sleep(rng.uniform(0.0, 0.1))
         p.kill()
         _, err = p.communicate(timeout=20)
         assert p.returncode == -signal.SIGKILL, err.decode()
@@ -152,14 +159,28 @@ def test_kill_9_fifty_times(tmp_path):
             its = list(complete["iteration"])
             assert its == list(range(1, len(its) + 1))
             assert not its or its[-1] >= last
-    assert progressed >= 20  # most runs got to iterate before being killed
+    assert progressed >= 25  # every other run was killed only after it had iterated
     r = subprocess.run(cmd + ["--iterations", "3"], capture_output=True, text=True, timeout=60)
     assert r.returncode == 0, r.stderr
     df = pd.read_csv(csv_path)
     assert list(df["iteration"]) == list(range(1, len(df) + 1))
     assert df["iteration"].iloc[-1] == json.loads(state.read_text())["iteration"] >= last + 3
     assert not list(tmp_path.glob(".state.json.*.tmp"))
-    assert df["boot_id"].nunique() >= 21
+    assert df["boot_id"].nunique() >= 26  # those runs, the first and the last left rows
+
+
+def _wait_for_iteration_after(state, last: int, proc, timeout: float = 60.0) -> None:
+    end = time.monotonic() + timeout
+    while time.monotonic() < end:
+        if proc.poll() is not None:
+            raise AssertionError(f"node exited early: {proc.stderr.read().decode()}")
+        try:
+            if json.loads(state.read_text())["iteration"] > last:
+                return
+        except (OSError, ValueError, KeyError):
+            pass  # not written yet
+        time.sleep(0.01)
+    raise AssertionError(f"node did not iterate past {last} within {timeout} s")
 
 
 @pytest.mark.timeout(60)
