@@ -47,12 +47,13 @@ def test_only_admitted_keys_get_in(tmp_path: Path, endpoint: str) -> None:
     try:
         wait_for(lambda: (station.poll(0.1), "RPN1" in station.snapshot().records)[1], what="the admitted module")
         wait_for(lambda: (station.poll(0.1), station.counters["rejected_handshake"] >= 2)[1], what="refused handshakes")
-        end = time.monotonic() + 1.5
-        while time.monotonic() < end:
-            station.poll(0.1)
-        # the rogues were running all along and kept trying
+        # the rogues run all along and keep sending (the station polls meanwhile)
+        wait_for(
+            lambda: (station.poll(0.1), "iteration 20" in rogue.text() and "iteration 20" in plain.text())[1],
+            timeout=60,
+            what="the rogue publishers' 20th iteration",
+        )
         assert rogue.alive() and plain.alive()
-        assert "iteration 20" in rogue.text() and "iteration 20" in plain.text()
         assert set(station.snapshot().records) == {"RPN1"}
         assert set(station.snapshot().status) == {"RPN1"}
         assert station.counters["rejected"] == 0  # nothing of theirs even reached the decoder

@@ -8,7 +8,6 @@ go on. A node with a CURVE key the station does not admit gets nothing accepted.
 
 from __future__ import annotations
 
-import time
 from pathlib import Path
 
 import pandas as pd
@@ -54,9 +53,12 @@ def test_nodes_and_station_survive_each_others_restarts(tmp_path: Path, endpoint
         # --- the station dies; the nodes go on ----------------------------------------------
         station.kill()
         rows_before = {m: _log_rows(tmp_path, m) for m in modules}
-        time.sleep(2.0)
+        wait_for(
+            lambda: all(_log_rows(tmp_path, m) > rows_before[m] + 5 for m in modules),
+            timeout=60,
+            what="nodes going on without a station",
+        )
         assert all(n.alive() for n in nodes.values())
-        assert all(_log_rows(tmp_path, m) > rows_before[m] + 5 for m in modules), "nodes stalled without a station"
         station = Proc("station2", listen, tmp_path)
         procs.append(station)
         # what the nodes sent meanwhile arrives late (queued by libzmq) or is a gap

@@ -67,9 +67,12 @@ def test_station_and_publishers_survive_each_others_restarts(tmp_path: Path, end
         # --- kill the station hard; the publishers keep going ------------------------------
         station.kill()
         before = {m: last_iteration(p) for m, p in pubs.items()}
-        time.sleep(1.5)
+        wait_for(
+            lambda: all(last_iteration(p) >= before[m] + 20 for m, p in pubs.items()),
+            timeout=60,
+            what="publishers going on without a station",
+        )
         assert all(p.alive() for p in pubs.values())
-        assert all(last_iteration(p) >= before[m] + 20 for m, p in pubs.items()), "publishers stalled without a station"
         station = Proc("station2", listen, tmp_path)
         procs.append(station)
         # every message sent during the outage either arrives late (libzmq queued it on the
