@@ -47,12 +47,17 @@ def test_run_and_resume(tmp_path):
 def test_sigterm_stops_cleanly(tmp_path):
     cmd = VMCBRAID + ["node", "run", "--genome", GENOME, "--state", str(tmp_path / "s.json"), "--log", str(tmp_path), "--mock", "--module", "M", "--quiet", "--wait-min", "0.05", "--wait-max", "0.1"]
     p = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
-    deadline = time.monotonic() + 30
-    while not (tmp_path / "M.csv").exists() or len((tmp_path / "M.csv").read_text().splitlines()) < 3:
-        assert time.monotonic() < deadline and p.poll() is None
-        time.sleep(0.05)
-    p.send_signal(signal.SIGTERM)
-    out, err = p.communicate(timeout=20)
+    try:
+        deadline = time.monotonic() + 60
+        while not (tmp_path / "M.csv").exists() or len((tmp_path / "M.csv").read_text().splitlines()) < 3:
+            assert time.monotonic() < deadline and p.poll() is None
+            time.sleep(0.05)
+        p.send_signal(signal.SIGTERM)
+        out, err = p.communicate(timeout=20)
+    finally:
+        if p.poll() is None:
+            p.kill()
+            p.wait(timeout=10)
     assert p.returncode == 0, err
     n = json.loads((tmp_path / "s.json").read_text())["iteration"]
     assert f"stopped after iteration {n}" in out

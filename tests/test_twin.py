@@ -410,7 +410,6 @@ module = "RPN2"
 # --- telemetry to a station on loopback ---------------------------------------------------------
 @pytest.mark.timeout(60)
 def test_twin_modules_publish_to_a_station_on_loopback(tmp_path):
-    pytest.importorskip("vmcbraid.station.aggregator", reason="the station (issue 4) is not merged yet")
     from vmcbraid.cli._twinstation import open_twin_station
     from vmcbraid.twin.engine import connectivity_toml
 
@@ -499,8 +498,7 @@ def test_twin_without_link_noise_conserves_resource_and_stays_in_range(n, seed):
 @pytest.mark.slow
 @pytest.mark.timeout(120)
 def test_twin_run_publishes_to_a_station_listen_process_that_advises_the_same_leaf(tmp_path):
-    import signal
-    import time as _t
+    from stationproc import Proc, wait_for
 
     from vmcbraid.cli._twinstation import free_tcp_port
 
@@ -508,20 +506,24 @@ def test_twin_run_publishes_to_a_station_listen_process_that_advises_the_same_le
     conn = tmp_path / "connectivity.toml"
     conn.write_text('format = "vmcbraid.connectivity"\nversion = 1\n[[module]]\nid = "RPN1"\n')
     csv_path = tmp_path / "station.csv"
-    station = subprocess.Popen([*VMCBRAID, "station", "listen", "--endpoint", f"tcp://127.0.0.1:{port}", "--csv", str(csv_path),
-                                "--connectivity", str(conn), "--interval", "0.5"], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    station = Proc("station", [*VMCBRAID, "station", "listen", "--endpoint", f"tcp://127.0.0.1:{port}", "--csv", str(csv_path),
+                               "--connectivity", str(conn), "--interval", "0.5"], tmp_path)
     try:
-        _t.sleep(1.5)
+        wait_for(lambda: "listening on" in station.text() or not station.alive(), timeout=60, what="station listening")
+        assert station.alive(), station.text()
         p = subprocess.run([*VMCBRAID, "twin", "run", str(SCENARIOS / "interactive-growth.toml"), "--station", f"tcp://127.0.0.1:{port}",
                             "--speed", "300", "--until", "1500", "--out", str(tmp_path), "--json", "--no-progress"],
                            capture_output=True, text=True, timeout=60)
         assert p.returncode == 0, p.stderr
         twin_suggestion = json.loads(p.stdout)["events"][-1]["suggestion"]
-        _t.sleep(1.5)
+        # the station has taken in the last module added (RPN3, at 1200 s)
+        wait_for(lambda: csv_path.exists() and "RPN3" in csv_path.read_text(), timeout=60, what="RPN3 in the station CSV")
     finally:
-        station.send_signal(signal.SIGTERM)
-        station.communicate(timeout=20)
-    assert station.returncode == 0
+        try:
+            rc = station.term(timeout=30)
+        finally:
+            station.kill()
+    assert rc == 0, station.text()
     # the station merged the connectivity file the twin kept, and ranks the free leaves the same way
     assert "RPN3" in conn.read_text()
     nxt = subprocess.run([*VMCBRAID, "station", "next", "--csv", str(csv_path), "--include-stale", "--json"],
