@@ -2,9 +2,9 @@
 
 from __future__ import annotations
 
+import logging
 import subprocess
 import sys
-import time
 from pathlib import Path
 
 import pytest
@@ -30,7 +30,8 @@ def test_keys_new_command(tmp_path: Path) -> None:
     assert bad.returncode == 2 and "not valid" in bad.stderr
 
 
-def test_only_admitted_keys_get_in(tmp_path: Path, endpoint: str) -> None:
+def test_only_admitted_keys_get_in(tmp_path: Path, endpoint: str, caplog: pytest.LogCaptureFixture) -> None:
+    caplog.set_level(logging.INFO, logger="vmcbraid.station")
     keys, admitted = tmp_path / "keys", tmp_path / "admitted"
     new_keypair(keys, "station")
     new_keypair(keys, "RPN1")
@@ -60,9 +61,11 @@ def test_only_admitted_keys_get_in(tmp_path: Path, endpoint: str) -> None:
         # admit the rogue's key while the station runs: a publisher started with it from then on
         # gets in (libzmq does not retry a connection whose handshake was refused)
         (admitted / "ROGUE.key").write_bytes((keys / "ROGUE.key").read_bytes())
-        end = time.monotonic() + 0.5
-        while time.monotonic() < end:
-            station.poll(0.1)
+        wait_for(
+            lambda: (station.poll(0.1), "CURVE: admitted keys re-read (2 key(s))" in caplog.text)[1],
+            timeout=30,
+            what="the station re-reading its admitted keys",
+        )
         late = publisher(tmp_path, endpoint, "RPN66", "--curve-secret", str(keys / "ROGUE.key_secret"), "--curve-server", server, name="late")
         wait_for(lambda: (station.poll(0.1), "RPN66" in station.snapshot().records)[1], timeout=20, what="newly admitted key")
         assert "RPN67" not in station.snapshot().records

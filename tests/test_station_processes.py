@@ -126,8 +126,10 @@ def test_station_and_publishers_survive_each_others_restarts(tmp_path: Path, end
 def test_station_next_listens_live(tmp_path: Path, endpoint: str) -> None:
     pub = publisher(tmp_path, endpoint, "RPN1", "--R", "1.0")
     try:
+        # the publisher is up and sending before the listening window opens
+        wait_for(lambda: last_iteration(pub) >= 1, timeout=60, what="the publisher's first messages")
         out = subprocess.run(
-            [*VMCBRAID, "station", "next", "--endpoint", endpoint, "--wait", "1.5"], capture_output=True, text=True, timeout=30
+            [*VMCBRAID, "station", "next", "--endpoint", endpoint, "--wait", "3"], capture_output=True, text=True, timeout=60
         )
     finally:
         pub.kill()
