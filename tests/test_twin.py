@@ -325,7 +325,14 @@ def test_twin_run_json_summary_and_bad_scenario_exit_code(tmp_path):
     assert [e["label"] for e in summary["events"]] == ["A", "B"]
     assert summary["events"][1]["result"] == {"module": "RPN2", "port": "RPN1-1"}
     assert math.isclose(sum(summary["events"][0]["shares"].values()), 1.0, abs_tol=1e-9)
-    assert (tmp_path / "RPN1.csv").exists() and (tmp_path / "RPN2.state.json").exists()
+    # the same files as on a Pi: every iteration in the CSV, the state file at the last one
+    import pandas as pd
+
+    for m in ("RPN1", "RPN2"):
+        df = pd.read_csv(tmp_path / f"{m}.csv")
+        assert list(df["iteration"]) == list(range(1, len(df) + 1)) and len(df) > 10
+        state = json.loads((tmp_path / f"{m}.state.json").read_text())
+        assert state["iteration"] == df["iteration"].iloc[-1]
     assert "[[module]]" in (tmp_path / "structure.toml").read_text()
     bad = tmp_path / "bad.toml"
     bad.write_text(scenario_text(BASE, events='[[event]]\nat = 10.0\naction = "crash"\nmodule = "RPN5"\n'))
