@@ -1,6 +1,7 @@
 """Malformed genome and structure files give one clear error naming the file and key."""
 
 import json
+from pathlib import Path
 import subprocess
 import sys
 import textwrap
@@ -189,3 +190,27 @@ def test_shipped_examples_load_and_solve():
     assert len(st) == 5 and c.sigma == pytest.approx(1 / 16)
     sol = solve(st, g, c)
     assert sol.converged and abs(sum(sol.free_leaf_R.values()) - 1.0) < 1e-9
+
+
+GENOME_PATH = str(Path(__file__).resolve().parents[1] / "examples" / "genome-paper.toml")
+
+
+def test_a_missing_optional_package_is_one_clear_line(tmp_path):
+    # as on a station PC installed with '.[station]' only: gpiozero is not there
+    code = (
+        "import sys; sys.modules['gpiozero'] = None\n"
+        "from vmcbraid.cli import main\n"
+        f"raise SystemExit(main(['node', 'run', '--mock', '--module', 'RPN1', '--iterations', '1', '--genome', {GENOME_PATH!r},"
+        f" '--state', {str(tmp_path / 's.json')!r}, '--log', {str(tmp_path)!r}]))\n"
+    )
+    r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=60)
+    assert r.returncode == 2, r.stderr
+    assert "Traceback" not in r.stderr
+    assert "needs the Python package 'gpiozero'" in r.stderr and "vmc-braid[pi]" in r.stderr
+
+
+@pytest.mark.parametrize("opt, value", [("--tolerance", "-1"), ("--max-iterations", "0")])
+def test_cli_solve_rejects_bad_numbers(tmp_path, opt, value):
+    s = _write(tmp_path, "s.toml", GOOD_STRUCTURE)
+    r = _cli("solve", str(s), opt, value)
+    assert r.returncode == 2 and "Traceback" not in r.stderr and opt in r.stderr

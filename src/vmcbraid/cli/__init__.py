@@ -20,6 +20,18 @@ from . import station as _station
 from . import twin as _twin
 from . import demo as _demo
 
+# optional packages and the extra of pyproject.toml that brings each
+_EXTRAS = {
+    "gpiozero": "pi",
+    "smbus2": "pi",
+    "zmq": "station",
+    "pandas": "station",
+    "matplotlib": "station",
+    "dash": "station",
+    "dash_cytoscape": "station",
+    "plotly": "station",
+}
+
 _COMMANDS = [_solve, _node, _station, _keys, _plot, _twin, _demo]
 
 
@@ -51,6 +63,16 @@ def main(argv: Sequence[str] | None = None) -> int:
         return int(args.handler(args) or 0)
     except ConfigError as exc:
         print(f"vmcbraid: error: {exc}", file=sys.stderr)
+        return 2
+    except ModuleNotFoundError as exc:
+        extra = _EXTRAS.get((exc.name or "").split(".")[0])
+        if extra is None:
+            raise
+        print(
+            f"vmcbraid: error: this command needs the Python package '{exc.name}', which is not installed: "
+            f"pip install 'vmc-braid[{extra}]'",
+            file=sys.stderr,
+        )
         return 2
     except BrokenPipeError:
         # output piped into `head` or similar: stop quietly

@@ -6,7 +6,7 @@ import argparse
 import json
 
 from ..files import load_genome, load_structure
-from ..model import Genome, solve
+from ..model import ConfigError, Genome, solve
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -29,6 +29,10 @@ def register(sub: argparse._SubParsersAction) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
+    if not args.tolerance >= 0:
+        raise ConfigError(f"expected a tolerance >= 0, found {args.tolerance:g}", key="--tolerance")
+    if args.max_iterations < 1:
+        raise ConfigError(f"expected at least 1 iteration, found {args.max_iterations}", key="--max-iterations")
     structure, constants = load_structure(args.structure)
     genome = load_genome(args.genome) if args.genome else Genome.PAPER
     sol = solve(structure, genome, constants, tolerance=args.tolerance, max_iterations=args.max_iterations)

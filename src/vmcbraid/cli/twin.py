@@ -38,7 +38,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     r.add_argument("--host", default="127.0.0.1", help="dashboard address (default 127.0.0.1)")
     r.add_argument("--port", type=int, default=8050, help="dashboard port (default 8050; 0 picks a free one)")
     r.add_argument("--station", metavar="ENDPOINT", help="also publish every record over ZeroMQ to a running station, e.g. tcp://127.0.0.1:5556 "
-                   "(start it with `vmcbraid station listen --connectivity DIR/connectivity.toml`; the twin keeps that file in --out DIR)")
+                   "(the twin keeps DIR/connectivity.toml for `station listen --connectivity`: start the twin first, it writes the file at once)")
     r.add_argument("--decoder", choices=("edge", "paper"), default="edge",
                    help="faithful wiring: the links' PWM decoder (default edge; paper = SmoothedInputDevice, slow to settle)")
     r.add_argument("--no-progress", action="store_true", help="no progress bar")

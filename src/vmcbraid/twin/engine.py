@@ -513,8 +513,10 @@ class Twin:
         return d
 
     def _next_id(self) -> str:
+        """The next free ``RPNn`` for auto-grow, skipping ids that add_module events name."""
+        reserved = {e.params.get("id") for e in self.scenario.events if e.action == "add_module"}
         n = len(self.modules) + 1
-        while f"RPN{n}" in self.modules:
+        while f"RPN{n}" in self.modules or f"RPN{n}" in reserved:
             n += 1
         return f"RPN{n}"
 
