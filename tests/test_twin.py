@@ -553,3 +553,13 @@ def test_scenario_without_wait_bounds_gets_the_nodes_default() -> None:
     assert (sc.constants.wait_min, sc.constants.wait_max) == DEFAULT_WAIT == (1.0, 3.0)
     with pytest.raises(ConfigError, match="wait_max"):
         parse_scenario(text + "[constants]\nwait_max = 0.0\n", "zero.toml")
+
+
+def test_autogrow_leaves_the_ids_of_add_module_events_free():
+    events = '[[event]]\nat = 600.0\naction = "add_module"\nid = "RPN2"\nlevel = "L1"\nparent = "suggested"\n'
+    text = scenario_text(BASE, duration=700.0, events=events) + "[autogrow]\nstable_for = 60.0\nmax_modules = 6\n"
+    twin = Twin(parse_scenario(text, "grow-and-add.toml"))
+    twin.run()
+    grown = [m for _, m, _ in twin.grown]
+    assert grown and "RPN2" not in grown and grown[0] == "RPN3"
+    assert "RPN2" in twin.modules  # the event could still add it at 600 s
