@@ -79,6 +79,38 @@ class _TwinStateStore(StateStore):
         self._written_at = self._clock.now()
 
 
+def run_summary(
+    sc: Scenario,
+    time: float,
+    wall_seconds: float | None,
+    iterations: int,
+    structure: Structure,
+    levels: dict[str, str],
+    running: dict[str, bool],
+    grown: Iterable[tuple[float, str, str]],
+    phases: Iterable[Any],
+) -> dict[str, Any]:
+    """The documented JSON summary of a run (docs/twin.md), for both wiring modes."""
+    return {
+        "format": "vmcbraid.twin-summary",
+        "version": 1,
+        "scenario": sc.name,
+        "source": sc.source,
+        "seed": sc.seed,
+        "wiring": sc.wiring,
+        "duration": sc.duration,
+        "time": time,
+        "wall_seconds": wall_seconds,
+        "iterations": iterations,
+        "modules": {
+            m: {"level": level, "parents": [str(x) for x in structure.module(m).parents], "running": running[m]}
+            for m, level in levels.items()
+        },
+        "grown": [{"time": t, "module": m, "port": p} for t, m, p in grown],
+        "events": [ph.to_json() for ph in phases],
+    }
+
+
 @dataclass(slots=True)
 class TwinModule:
     """One simulated module: its wires, sensors and (while running) its node.
@@ -634,25 +666,9 @@ class Twin:
     # --- summary -----------------------------------------------------------------------------
     def summary(self, wall_seconds: float | None = None) -> dict[str, Any]:
         """The documented JSON summary of a run (see docs/twin.md)."""
-        sc = self.scenario
-        return {
-            "format": "vmcbraid.twin-summary",
-            "version": 1,
-            "scenario": sc.name,
-            "source": sc.source,
-            "seed": sc.seed,
-            "wiring": sc.wiring,
-            "duration": sc.duration,
-            "time": self.clock.now(),
-            "wall_seconds": wall_seconds,
-            "iterations": self.iterations,
-            "modules": {
-                m: {"level": mod.level, "parents": [str(x) for x in self.structure.module(m).parents], "running": mod.alive}
-                for m, mod in self.modules.items()
-            },
-            "grown": [{"time": t, "module": m, "port": p} for t, m, p in self.grown],
-            "events": [ph.to_json() for ph in self.phases],
-        }
+        running = {m: mod.alive for m, mod in self.modules.items()}
+        return run_summary(self.scenario, self.clock.now(), wall_seconds, self.iterations, self.structure,
+                           {m: mod.level for m, mod in self.modules.items()}, running, self.grown, self.phases)
 
     def structure_toml(self) -> str:
         """The structure as it stands now (``vmcbraid.structure``), light/tilt from the world."""

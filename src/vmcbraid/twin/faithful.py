@@ -32,7 +32,7 @@ from ..model import ConfigError, Structure
 from ..model.advisor import rank_free_leaves
 from ..model.structure import LeafPort
 from ..telemetry.schema import IterationRecord
-from .engine import WORLD_ACTIONS, Phase, apply_world_event
+from .engine import WORLD_ACTIONS, Phase, apply_world_event, run_summary
 from .scenario import SUGGESTED, Event, ModuleDecl, Scenario
 from .world import Placement, World
 
@@ -292,23 +292,9 @@ class FaithfulRun:
             self._tmp.cleanup()
 
     def summary(self) -> dict[str, Any]:
-        sc = self.scenario
-        return {
-            "format": "vmcbraid.twin-summary",
-            "version": 1,
-            "scenario": sc.name,
-            "source": sc.source,
-            "seed": sc.seed,
-            "wiring": "faithful",
-            "duration": sc.duration,
-            "time": self.now(),
-            "wall_seconds": None,
-            "iterations": self.iterations,
-            "modules": {m: {"level": mod.level, "parents": [str(x) for x in self.structure.module(m).parents], "running": mod.node is not None}
-                        for m, mod in self.modules.items()},
-            "grown": [],
-            "events": [ph.to_json() for ph in self.phases],
-        }
+        running = {m: mod.node is not None for m, mod in self.modules.items()}
+        return run_summary(self.scenario, self.now(), None, self.iterations, self.structure,
+                           {m: mod.level for m, mod in self.modules.items()}, running, [], self.phases)
 
 
 def run_faithful(scenario: Scenario, out_dir: str | Path | None = None, until: float | None = None,
