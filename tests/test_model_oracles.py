@@ -174,3 +174,17 @@ def test_structure_detach_and_remove():
     s.attach("RPN2", "RPN1-1")
     s.remove_module("RPN2")
     assert s.ids == ["RPN1"] and s.child_at("RPN1-1") is None
+
+
+def test_topological_order_puts_every_parent_first():
+    s = Structure()
+    for m in ("RPN3", "RPN1", "RPN2", "RPN4"):  # inserted out of order on purpose
+        s.add_module(m)
+    s.attach("RPN2", "RPN1-1")
+    s.attach("RPN3", "RPN2-1")
+    s.attach("RPN3", "RPN4-2")  # two parents
+    order = s.topological_order()
+    assert sorted(order) == sorted(s.ids)
+    for m in s:
+        for p in m.parents:
+            assert order.index(p.module) < order.index(m.id)

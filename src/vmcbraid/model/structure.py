@@ -58,9 +58,6 @@ class ModuleSpec:
     tilt: tuple[float, float] = (1.0, 1.0)
     parents: list[LeafPort] = field(default_factory=list)  # index = parent port - 1
 
-    def leaf_port(self, leaf: int) -> LeafPort:
-        return LeafPort(self.id, leaf)
-
 
 class Structure:
     """A mutable graph of modules; the order of insertion is kept."""
@@ -189,10 +186,6 @@ class Structure:
             for leaf in range(1, LEAVES_PER_MODULE + 1)
             if LeafPort(m.id, leaf) not in self._child_at
         ]
-
-    def is_tree(self) -> bool:
-        """True when there is one root and every other module has exactly one parent."""
-        return len(self.roots()) == 1 and all(len(m.parents) <= 1 for m in self)
 
     def topological_order(self) -> list[str]:
         """Module ids with every parent before its children (Kahn's algorithm)."""

@@ -338,8 +338,3 @@ class Node:
                 port.close()
             except Exception:
                 pass
-
-
-def log_path(log_dir: str | os.PathLike[str], module: str) -> Path:
-    """Where the CSV of ``module`` goes in ``log_dir``."""
-    return Path(log_dir) / f"{module}.csv"

@@ -93,11 +93,6 @@ def parse_connectivity(text: str, source: str = "connectivity") -> Connectivity:
     return Connectivity(structure, source)
 
 
-def load_connectivity(path: str | os.PathLike[str]) -> Connectivity:
-    """Read and validate a connectivity file."""
-    return parse_connectivity(read_text(path), source=str(path))
-
-
 class ConnectivityWatcher:
     """Re-reads a connectivity file when it changes; keeps the last good version.
 
