@@ -17,9 +17,9 @@ import random
 import time
 
 from vmcbraid.model import Genome, RunConstants, Structure, solve
-from vmcbraid.station.dashboard import plant_elements
-from vmcbraid.station.plant import build_plant
-from vmcbraid.station.view import ModuleStatus, StationSnapshot
+from vmcbraid.views.dashboard import plant_elements
+from vmcbraid.views.plant import build_plant
+from vmcbraid.views.view import ModuleStatus, StationSnapshot
 from vmcbraid.telemetry.schema import IterationRecord
 
 

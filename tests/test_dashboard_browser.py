@@ -20,10 +20,10 @@ import pytest
 from playwright.sync_api import Page, sync_playwright
 
 from vmcbraid.model.advisor import rank_free_leaves
-from vmcbraid.station.dashboard import start_server
-from vmcbraid.station.plant import resource_colour
-from vmcbraid.station.replay import RecordedStation
-from vmcbraid.station.sample import run_sample
+from vmcbraid.views.dashboard import start_server
+from vmcbraid.views.plant import resource_colour
+from vmcbraid.views.replay import RecordedStation
+from helpers.sample import run_sample
 
 ROOT = Path(__file__).resolve().parents[1]
 ARTIFACTS = ROOT / "test-artifacts"

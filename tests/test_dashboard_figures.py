@@ -9,7 +9,7 @@ import pytest
 
 from vmcbraid.cli import main
 from vmcbraid.model.errors import ConfigError
-from vmcbraid.station.figures import (
+from vmcbraid.views.figures import (
     Slot,
     growth_figure,
     load_slots,
@@ -18,7 +18,7 @@ from vmcbraid.station.figures import (
     parse_slots,
     save_figure,
 )
-from vmcbraid.station.logs import read_log
+from vmcbraid.views.logs import read_log
 
 ROOT = Path(__file__).resolve().parents[1]
 LOGS = ROOT / "examples" / "logs"

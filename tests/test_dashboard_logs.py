@@ -8,16 +8,15 @@ from pathlib import Path
 import pytest
 
 from vmcbraid.model.errors import ConfigError
-from vmcbraid.station.logs import (
-    STATION_COLUMNS,
+from vmcbraid.views.logs import (
     read_log,
     write_module_csv,
     write_recording,
     write_station_csv,
 )
-from vmcbraid.station.replay import RecordedStation
-from vmcbraid.station.sample import run_sample
-from vmcbraid.telemetry.schema import RECORD_COLUMNS
+from vmcbraid.views.replay import RecordedStation
+from helpers.sample import run_sample
+from vmcbraid.telemetry.schema import RECORD_COLUMNS, STATION_CSV_COLUMNS
 
 ROOT = Path(__file__).resolve().parents[1]
 EXAMPLES = ROOT / "examples" / "logs"
@@ -32,7 +31,7 @@ def test_station_csv_round_trip(run, tmp_path):
     p = tmp_path / "station.csv"
     write_station_csv(p, run.entries)
     with open(p, newline="") as f:
-        assert next(csv.reader(f)) == STATION_COLUMNS
+        assert next(csv.reader(f)) == STATION_CSV_COLUMNS
     log = read_log(p)
     assert log.kind == "station"
     assert [e.record for e in log.entries] == [e.record for e in run.entries]

@@ -7,7 +7,7 @@ import dataclasses
 import pytest
 
 from vmcbraid.model.advisor import rank_free_leaves
-from vmcbraid.station.plant import (
+from vmcbraid.views.plant import (
     MAX_WIDTH,
     MIN_WIDTH,
     RESOURCE_SCALE,
@@ -17,9 +17,9 @@ from vmcbraid.station.plant import (
     vessel_width,
 )
 from vmcbraid.model.structure import LeafPort
-from vmcbraid.station.replay import RecordedStation
-from vmcbraid.station.sample import run_sample
-from vmcbraid.station.view import StationSnapshot
+from vmcbraid.views.replay import RecordedStation
+from helpers.sample import run_sample
+from vmcbraid.views.view import StationSnapshot
 
 
 @pytest.fixture(scope="module")

@@ -16,7 +16,8 @@ from vmcbraid.model import ConfigError, Genome
 from vmcbraid.model.solver import CompiledStructure, solve_arrays
 from vmcbraid.station.advice import rank_from_records
 from vmcbraid.station.connectivity import ConnectivityWatcher, parse_connectivity
-from vmcbraid.station.csvlog import CSV_COLUMNS, STATION_COLUMNS, StationCsv, read_latest, station_row
+from vmcbraid.station.csvlog import StationCsv, read_latest, station_row
+from vmcbraid.telemetry.schema import STATION_CSV_COLUMNS, STATION_EXTRA_COLUMNS
 from vmcbraid.station.health import ModuleHealth
 from vmcbraid.station.inference import compare_connectivity, infer_links, inferred_parents
 from vmcbraid.telemetry.codec import heartbeat_envelope, iteration_envelope
@@ -217,9 +218,9 @@ def test_csv_rows_read_back_with_pandas_and_survive_a_half_written_line(tmp_path
     with open(path, "a") as f:  # a crash in the middle of a row
         f.write("101.000,17650,RPN1,boot-a,")
     df = pd.read_csv(path)
-    assert list(df.columns) == CSV_COLUMNS
+    assert list(df.columns) == STATION_CSV_COLUMNS
     assert list(df.columns[1 : 1 + len(RECORD_COLUMNS)]) == RECORD_COLUMNS
-    assert df.columns[-len(STATION_COLUMNS) :].tolist() == STATION_COLUMNS
+    assert df.columns[-len(STATION_EXTRA_COLUMNS) :].tolist() == STATION_EXTRA_COLUMNS
     assert row_to_record(df.iloc[1].to_dict()) == recs[1]
     # reopening cuts the half row and appends cleanly
     w = StationCsv(path)

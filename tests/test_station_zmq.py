@@ -14,7 +14,7 @@ from stationproc import publisher, wait_for
 from telemetry_records import make_record
 
 from vmcbraid.station.aggregator import Station, StationConfig
-from vmcbraid.station.csvlog import CSV_COLUMNS
+from vmcbraid.telemetry.schema import STATION_CSV_COLUMNS
 from vmcbraid.telemetry.codec import encode, iteration_envelope
 from vmcbraid.telemetry.publisher import Publisher
 from vmcbraid.telemetry.schema import row_to_record
@@ -91,7 +91,7 @@ def test_station_collects_writes_csv_and_serves_snapshots(endpoint: str, tmp_pat
     snap.status["RPN1"].gaps = 99
     assert station.snapshot().status["RPN1"].gaps == 0
     df = pd.read_csv(csv)
-    assert list(df.columns) == CSV_COLUMNS
+    assert list(df.columns) == STATION_CSV_COLUMNS
     assert set(df["module"]) == {"RPN1", "RPN2"}
     last = df[df["module"] == "RPN2"].iloc[-1].to_dict()
     rec = row_to_record(last)
@@ -99,7 +99,7 @@ def test_station_collects_writes_csv_and_serves_snapshots(endpoint: str, tmp_pat
     assert last["gaps"] == 0 and last["restarts"] == 0 and last["messages"] >= 40
     assert df.groupby("station_time")["module"].count().max() == 2  # one row per module per interval
     # the dashboard's and figures' reader takes the station's CSV as it is
-    from vmcbraid.station.logs import read_log
+    from vmcbraid.views.logs import read_log
 
     log = read_log(csv)
     assert log.kind == "station" and log.modules == ["RPN1", "RPN2"]

@@ -15,7 +15,7 @@ from pathlib import Path
 import pytest
 from playwright.sync_api import sync_playwright
 
-from vmcbraid.station.dashboard import start_server
+from vmcbraid.views.dashboard import start_server
 from vmcbraid.cli._twinstation import open_twin_station
 from vmcbraid.twin.engine import connectivity_toml
 from vmcbraid.twin.engine import Twin

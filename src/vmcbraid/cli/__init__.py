@@ -11,6 +11,7 @@ import sys
 from collections.abc import Sequence
 
 from .. import __version__
+from ..hardware.interfaces import HardwareError
 from ..model import ConfigError
 from . import keys as _keys
 from . import node as _node
@@ -64,6 +65,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     except ConfigError as exc:
         print(f"vmcbraid: error: {exc}", file=sys.stderr)
         return 2
+    except HardwareError as exc:
+        print(f"vmcbraid: error: hardware: {exc}", file=sys.stderr)
+        return 3
     except ModuleNotFoundError as exc:
         extra = _EXTRAS.get((exc.name or "").split(".")[0])
         if extra is None:

@@ -3,7 +3,7 @@
 With the station's aggregator installed (``vmcbraid.station.aggregator``), the twin's modules
 publish over real ZeroMQ sockets on loopback to a :class:`Station` running in this process
 (its own thread), which merges the connectivity file the twin keeps and serves the
-dashboard. Without it, an in-process :class:`~vmcbraid.station.twinview.TwinStationView`
+dashboard. Without it, an in-process :class:`~vmcbraid.views.twinview.TwinStationView`
 fed directly from the twin's records takes its place.
 """
 
@@ -96,7 +96,7 @@ def open_twin_station(stale_after: float, out_dir: str | None, connectivity_path
             ts._thread = threading.Thread(target=station.run, args=(ts._stop,), name="vmcbraid-station", daemon=True)
             ts._thread.start()
             return ts
-    from ..station.twinview import TwinStationView
+    from ..views.twinview import TwinStationView
 
     view = TwinStationView(stale_after=stale_after)
     return TwinStation(view, "in-process", on_record=view.record)

@@ -32,8 +32,8 @@ def register(sub: argparse._SubParsersAction) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from ..station.dashboard import serve
-    from ..station.replay import RecordedStation
+    from ..views.dashboard import serve
+    from ..views.replay import RecordedStation
 
     if args.speed <= 0:
         raise ConfigError(f"expected a speed > 0, found {args.speed:g}", key="--speed")

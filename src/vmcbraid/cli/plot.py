@@ -8,7 +8,7 @@ from typing import TYPE_CHECKING
 from ..model import ConfigError
 
 if TYPE_CHECKING:
-    from ..station.figures import Slot
+    from ..views.figures import Slot
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -57,7 +57,7 @@ def register(sub: argparse._SubParsersAction) -> None:
 
 
 def _slots(spec: str | None) -> list[Slot]:
-    from ..station.figures import load_slots, parse_slots
+    from ..views.figures import load_slots, parse_slots
 
     if not spec:
         return []
@@ -67,8 +67,8 @@ def _slots(spec: str | None) -> list[Slot]:
 
 
 def run_module(args: argparse.Namespace) -> int:
-    from ..station.figures import module_figure, module_records, save_figure
-    from ..station.logs import read_log
+    from ..views.figures import module_figure, module_records, save_figure
+    from ..views.logs import read_log
 
     log = read_log(args.log)
     records = module_records(log, args.module)
@@ -79,8 +79,8 @@ def run_module(args: argparse.Namespace) -> int:
 
 
 def run_growth(args: argparse.Namespace) -> int:
-    from ..station.figures import growth_figure, save_figure
-    from ..station.logs import read_log
+    from ..views.figures import growth_figure, save_figure
+    from ..views.logs import read_log
 
     at = None
     if args.at:

@@ -144,20 +144,20 @@ def run_listen(args: argparse.Namespace) -> int:
 
 
 def _start_dashboard(args: argparse.Namespace, station: Any, stop: threading.Event) -> Any:
-    """Serve the live dashboard from this process (``vmcbraid.station.dashboard``), if installed.
+    """Serve the live dashboard from this process (``vmcbraid.views.dashboard``), if installed.
 
     Returns:
         Something with ``stop()`` (the dashboard server), or None when there is no dashboard.
     """
     log = logging.getLogger("vmcbraid.station")
     try:
-        dashboard = importlib.import_module("vmcbraid.station.dashboard")
+        dashboard = importlib.import_module("vmcbraid.views.dashboard")
     except ImportError as exc:
         log.error("dashboard not available (%s); listening without it", exc)
         return None
     start_server = getattr(dashboard, "start_server", None)
     if start_server is None:
-        log.error("dashboard not available (vmcbraid.station.dashboard has no start_server()); listening without it")
+        log.error("dashboard not available (vmcbraid.views.dashboard has no start_server()); listening without it")
         return None
     try:
         server = start_server(station, host=args.dashboard_host, port=args.dashboard_port)

@@ -180,7 +180,7 @@ def _sync_view(view: Any, twin: Any) -> None:
 def start_dashboard(view: Any, host: str, port: int) -> Any:
     """Start the dashboard for ``view``; a busy default port falls back to a free one."""
     try:
-        from ..station.dashboard import start_server
+        from ..views.dashboard import start_server
     except ImportError as exc:
         raise ConfigError(f"the dashboard needs the station extra ({exc}); pip install 'vmc-braid[station]'") from None
     try:

@@ -4,6 +4,6 @@ Importing this package does not import gpiozero; the device modules (``links``, 
 ``led``, ``board``, ``mock``) do.
 """
 
-from .interfaces import Led, LightReading, LightSensor, SensorError, TiltReading, TiltSensor, ValueLink
+from .interfaces import HardwareError, Led, LightReading, LightSensor, SensorError, TiltReading, TiltSensor, ValueLink
 
-__all__ = ["Led", "LightReading", "LightSensor", "SensorError", "TiltReading", "TiltSensor", "ValueLink"]
+__all__ = ["HardwareError", "Led", "LightReading", "LightSensor", "SensorError", "TiltReading", "TiltSensor", "ValueLink"]

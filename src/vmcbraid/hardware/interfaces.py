@@ -10,10 +10,29 @@ from __future__ import annotations
 from dataclasses import dataclass
 from typing import Protocol, runtime_checkable
 
-from ..model import ConfigError
 
 
-class SensorError(ConfigError):
+class HardwareError(Exception):
+    """A part of the module's hardware is absent, does not answer, or misbehaves.
+
+    Not a :class:`~vmcbraid.model.ConfigError`: the files were right, the hardware was not.
+    The command line prints it as ``vmcbraid: error: hardware: SOURCE: MESSAGE`` (exit 3).
+
+    Args:
+        message: what failed and what was expected.
+        source: the bus and address, the ADC channel or the pin, if known.
+    """
+
+    def __init__(self, message: str, *, source: str | None = None) -> None:
+        self.message = message
+        self.source = source
+        super().__init__(str(self))
+
+    def __str__(self) -> str:
+        return f"{self.source}: {self.message}" if self.source else self.message
+
+
+class SensorError(HardwareError):
     """A sensor is absent, does not answer, or gave a reading out of range.
 
     The node logs it as an event and keeps the sensor's last good value; it never stops the

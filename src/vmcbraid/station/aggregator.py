@@ -3,7 +3,7 @@
 :class:`Station` keeps the latest record and a bounded history per module, their health
 (last seen, gaps, restarts, stale), the connectivity file (re-read on change) and the
 inferred connectivity; it writes the station CSV at a fixed interval. It implements
-:class:`~vmcbraid.station.view.StationView`, so a dashboard in the same process reads it
+:class:`~vmcbraid.views.view.StationView`, so a dashboard in the same process reads it
 through :meth:`Station.snapshot` and :meth:`Station.history` while another thread runs
 :meth:`Station.run`.
 
@@ -37,7 +37,7 @@ from .connectivity import ConnectivityWatcher
 from .csvlog import StationCsv, format_rows, station_row
 from .health import ModuleHealth
 from .inference import DisagreementFilter, InferredLink, compare_connectivity, infer_links, inferred_parents
-from .view import StationSnapshot
+from ..views.view import StationSnapshot
 
 log = logging.getLogger("vmcbraid.station")
 
@@ -118,7 +118,7 @@ class _LazyHistories(Mapping[str, list[IterationRecord]]):
 
 
 class Station:
-    """The aggregator (a :class:`~vmcbraid.station.view.StationView`).
+    """The aggregator (a :class:`~vmcbraid.views.view.StationView`).
 
     Args:
         config: see :class:`StationConfig`.

@@ -1,7 +1,7 @@
 """The station CSV: per interval, one row per module, flushed at the end of each interval.
 
 Columns: ``station_time``, then the shared :data:`~vmcbraid.telemetry.schema.RECORD_COLUMNS`
-(the module's latest record, as in the module CSV), then :data:`STATION_COLUMNS`. Each
+(the module's latest record, as in the module CSV), then :data:`~vmcbraid.telemetry.schema.STATION_EXTRA_COLUMNS`. Each
 interval is written with one ``write`` and flushed (and fsynced), so a crash loses at most
 the current interval and the file stays readable by pandas. An existing file with the same
 header is appended to; a half-written last line (from a crash mid-write) is cut off first.
@@ -18,24 +18,10 @@ from pathlib import Path
 from typing import Any
 
 from ..model import ConfigError
-from ..telemetry.schema import RECORD_COLUMNS, IterationRecord, record_to_row, row_to_record
+from ..telemetry.schema import STATION_CSV_COLUMNS, STATION_EXTRA_COLUMNS, IterationRecord, record_to_row, row_to_record
 
 log = logging.getLogger("vmcbraid.station")
 
-STATION_COLUMNS: list[str] = [
-    "parents",
-    "inferred_parents",
-    "last_seen",
-    "stale",
-    "gaps",
-    "restarts",
-    "seq",
-    "messages",
-    "late",
-]
-"""Station columns after the record columns (see docs/telemetry.md)."""
-
-CSV_COLUMNS: list[str] = ["station_time"] + RECORD_COLUMNS + STATION_COLUMNS
 
 
 class StationCsv:
@@ -53,7 +39,7 @@ class StationCsv:
         self.path = Path(path)
         self.fsync = fsync
         self.rows_written = 0
-        header = ",".join(CSV_COLUMNS)
+        header = ",".join(STATION_CSV_COLUMNS)
         try:
             if self.path.exists() and self.path.stat().st_size > 0:
                 self._repair(header)
@@ -112,9 +98,9 @@ class StationCsv:
 
 
 def format_rows(station_time: float, rows: Iterable[Mapping[str, Any]]) -> tuple[str, int]:
-    """CSV text of rows (without header) in :data:`CSV_COLUMNS` order, and the row count."""
+    """CSV text of rows (without header) in :data:`STATION_CSV_COLUMNS` order, and the row count."""
     buf = io.StringIO()
-    w = csv.DictWriter(buf, fieldnames=CSV_COLUMNS, lineterminator="\n", extrasaction="ignore")
+    w = csv.DictWriter(buf, fieldnames=STATION_CSV_COLUMNS, lineterminator="\n", extrasaction="ignore")
     n = 0
     stamp = f"{station_time:.6f}"
     for row in rows:
@@ -190,5 +176,5 @@ def read_latest(path: str | os.PathLike[str]) -> tuple[float, dict[str, Iteratio
             # a half-written last row after a crash: skip that module's broken row
             log.warning("%s: the last row of %s cannot be read; skipped", p, m)
             continue
-        extra[m] = {k: row.get(k) or "" for k in ["station_time"] + STATION_COLUMNS}
+        extra[m] = {k: row.get(k) or "" for k in STATION_CSV_COLUMNS[:1] + STATION_EXTRA_COLUMNS}
     return last_time, records, extra

@@ -10,7 +10,7 @@ from dataclasses import dataclass
 from typing import Any
 
 from ..telemetry.codec import Envelope
-from .view import ModuleStatus
+from ..views.view import ModuleStatus
 
 
 @dataclass(slots=True)

@@ -113,6 +113,23 @@ RECORD_COLUMNS: list[str] = (
     + [f"accel_{i + 1}_{a}" for i in range(N_LEAF_PORTS) for a in "xyz"]
     + ["dropped", "events"]
 )
+"""The columns of a module CSV (one row per iteration), in order."""
+
+STATION_EXTRA_COLUMNS: list[str] = [
+    "parents",
+    "inferred_parents",
+    "last_seen",
+    "stale",
+    "gaps",
+    "restarts",
+    "seq",
+    "messages",
+    "late",
+]
+"""What the station adds to a module's record in each station CSV row (docs/telemetry.md)."""
+
+STATION_CSV_COLUMNS: list[str] = ["station_time", *RECORD_COLUMNS, *STATION_EXTRA_COLUMNS]
+"""The columns of a station CSV, in order: the one schema that writers and readers share."""
 
 
 def record_to_row(r: IterationRecord) -> dict[str, Any]:

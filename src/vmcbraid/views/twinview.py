@@ -1,4 +1,4 @@
-"""An in-process :class:`~vmcbraid.station.view.StationView` fed by the twin's records.
+"""An in-process :class:`~vmcbraid.views.view.StationView` fed by the twin's records.
 
 Used by ``vmcbraid demo`` and ``vmcbraid twin run --dashboard`` so the dashboard shows a twin
 run live without a separate station process. Times are the twin's virtual seconds.

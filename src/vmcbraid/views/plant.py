@@ -1,6 +1,6 @@
 """The structure as a plant: positions, colours and widths shared by the dashboard and figures.
 
-Pure computation over a :class:`~vmcbraid.station.view.StationSnapshot` (no Dash, no
+Pure computation over a :class:`~vmcbraid.views.view.StationSnapshot` (no Dash, no
 matplotlib). Every module is drawn as a Y: its root node below the fork and its two leaf
 nodes ``RPN1-1`` (left) and ``RPN1-2`` (right) above it. A child module's root stands above
 the leaf port it is plugged into, so the plant grows upward from the root module at the

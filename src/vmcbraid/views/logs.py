@@ -30,12 +30,12 @@ from typing import Any
 
 from ..files import atomic_write_text, read_text
 from ..model.errors import ConfigError
-from ..telemetry.schema import RECORD_COLUMNS, IterationRecord, record_to_row, row_to_record
+from ..telemetry.schema import RECORD_COLUMNS, STATION_CSV_COLUMNS, IterationRecord, record_to_row, row_to_record
 from .plant import natural_key
 from .view import ModuleStatus
 
-STATION_EXTRA_COLUMNS = ["parents", "last_seen", "stale", "gaps", "restarts"]
-STATION_COLUMNS: list[str] = ["station_time", *RECORD_COLUMNS, *STATION_EXTRA_COLUMNS]
+# the station columns this reader needs (a subset of STATION_EXTRA_COLUMNS; the others are optional)
+_NEEDED_STATION_COLUMNS = ["parents", "last_seen", "stale", "gaps", "restarts"]
 RECORDING_FORMAT = "vmcbraid.recording"
 RECORDING_VERSION = 1
 
@@ -99,7 +99,7 @@ def _row_error(exc: Exception, row: dict[str, Any] | None = None) -> str:
     if isinstance(exc, KeyError):
         return f"missing value for column {exc.args[0]!r}"
     if row is not None:
-        for key in STATION_COLUMNS:
+        for key in STATION_CSV_COLUMNS:
             if key not in row:
                 continue
             value = row[key]
@@ -145,7 +145,7 @@ def _read_csv(text: str, source: str) -> Log:
         )
     station = "station_time" in header
     if station:
-        lacking = [c for c in STATION_EXTRA_COLUMNS if c not in header]
+        lacking = [c for c in _NEEDED_STATION_COLUMNS if c not in header]
         if lacking:
             raise ConfigError(
                 f"station CSV header lacks column(s) {', '.join(lacking)}", source=source, line=1
@@ -272,7 +272,7 @@ def with_breaks(t: list[float], records: Sequence[IterationRecord]) -> tuple[lis
 
 
 def station_row(entry: LogEntry) -> dict[str, Any]:
-    """One station CSV row (keys :data:`STATION_COLUMNS`) for an entry."""
+    """One station CSV row (keys :data:`STATION_CSV_COLUMNS`) for an entry."""
     st = entry.status or ModuleStatus(entry.record.module, last_seen=entry.station_time)
     row = {"station_time": entry.station_time, **record_to_row(entry.record)}
     row.update(
@@ -296,7 +296,7 @@ def _csv_text(columns: list[str], rows: Iterable[dict[str, Any]]) -> str:
 
 def write_station_csv(path: str | os.PathLike[str], entries: Iterable[LogEntry]) -> None:
     """Write entries as a station CSV (atomically)."""
-    atomic_write_text(path, _csv_text(STATION_COLUMNS, (station_row(e) for e in entries)))
+    atomic_write_text(path, _csv_text(STATION_CSV_COLUMNS, (station_row(e) for e in entries)))
 
 
 def write_module_csv(path: str | os.PathLike[str], records: Iterable[IterationRecord]) -> None:

@@ -2,10 +2,10 @@
 
 Built with Dash, dash-cytoscape (the graph) and Plotly (the time series); every script and
 style sheet is served from the installed packages (``serve_locally``), so it works with no
-internet. It reads the station only through :class:`~vmcbraid.station.view.StationView`.
+internet. It reads the station only through :class:`~vmcbraid.views.view.StationView`.
 
 * The plant: each module a Y (root square below, leaves ``RPN2-1``/``RPN2-2`` above), root
-  module at the bottom, growth upward (positions from :func:`vmcbraid.station.plant.layout`).
+  module at the bottom, growth upward (positions from :func:`vmcbraid.views.plant.layout`).
   Arrows follow the resource; a vessel's width follows V; node colour follows R on the
   paper's scale (legend below the graph); the suggested leaf has a gold ring, a star and
   its share. Stale modules are faded with a dashed outline; a plug that the connectivity
@@ -36,7 +36,7 @@ from .logs import with_breaks
 from .plant import MAX_WIDTH, RESOURCE_SCALE, Plant, build_plant
 from .view import StationSnapshot, StationView
 
-#: Pixels per layout unit of :mod:`vmcbraid.station.plant`.
+#: Pixels per layout unit of :mod:`vmcbraid.views.plant`.
 SCALE_X = 110.0
 SCALE_Z = 95.0
 
@@ -246,7 +246,7 @@ def create_app(view: StationView, *, interval_ms: int = 1000, history_limit: int
     """Build the dashboard app reading ``view``.
 
     Args:
-        view: the station (live aggregator or :class:`~vmcbraid.station.replay.RecordedStation`).
+        view: the station (live aggregator or :class:`~vmcbraid.views.replay.RecordedStation`).
         interval_ms: refresh period in milliseconds (at most 1000 for "once a second").
         history_limit: most records per module in the time series.
         title: page title.

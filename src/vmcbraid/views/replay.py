@@ -1,7 +1,7 @@
-"""A :class:`~vmcbraid.station.view.StationView` that replays recorded messages.
+"""A :class:`~vmcbraid.views.view.StationView` that replays recorded messages.
 
 :class:`RecordedStation` plays back the entries of a station CSV, a module CSV or a
-recording (see :mod:`vmcbraid.station.logs`) on its own clock: at replay time ``t`` the
+recording (see :mod:`vmcbraid.views.logs`) on its own clock: at replay time ``t`` the
 snapshot holds, per module, the latest entry the station had at or before ``t``. It feeds
 the dashboard in tests and in ``vmcbraid station dashboard --replay FILE``.
 """

@@ -8,7 +8,7 @@
 Figures are built on :class:`matplotlib.figure.Figure` directly (the Agg family of
 canvases; no display, no global pyplot state) and saved as PNG, SVG or PDF by
 :func:`save_figure`. Times (axes, slots, snapshot times) are seconds since the log's
-first record (:attr:`~vmcbraid.station.logs.Log.start_time`).
+first record (:attr:`~vmcbraid.views.logs.Log.start_time`).
 """
 
 from __future__ import annotations
