@@ -6,6 +6,7 @@ Nothing in this package does I/O, reads a clock or uses global randomness.
 from .advisor import LeafRank, rank_free_leaves, suggestion
 from .errors import ConfigError, StructureError
 from .genome import PRESETS, Genome, RunConstants
+from .ids import MODULE_ID_MAX_CHARS, MODULE_ID_RULE, check_module_id, is_module_id
 from .solver import CompiledStructure, Solution, solve, solve_arrays
 from .structure import LEAVES_PER_MODULE, MAX_PARENTS, LeafPort, ModuleSpec, Structure
 from .vmc import (
@@ -20,6 +21,10 @@ from .vmc import (
 )
 
 __all__ = [
+    "MODULE_ID_MAX_CHARS",
+    "MODULE_ID_RULE",
+    "check_module_id",
+    "is_module_id",
     "LEAVES_PER_MODULE",
     "MAX_PARENTS",
     "PRESETS",

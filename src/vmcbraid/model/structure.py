@@ -7,12 +7,12 @@ another module. A leaf port holds at most one child; connections never form a cy
 
 from __future__ import annotations
 
-import re
 from collections.abc import Iterable, Iterator, Mapping
 from dataclasses import dataclass, field
 from typing import Any
 
 from .errors import ConfigError, StructureError
+from .ids import MODULE_ID_RULE, is_module_id
 from .tomldoc import check_format, line_of, parse_toml, require_number
 
 LEAVES_PER_MODULE = 2
@@ -20,7 +20,6 @@ MAX_PARENTS = 3
 STRUCTURE_FORMAT_VERSION = 1
 LEVELS = ("L0", "L1", "L2")
 
-_MODULE_ID = re.compile(r"^[A-Za-z][A-Za-z0-9_.]*$")
 
 
 @dataclass(frozen=True, slots=True, order=True)
@@ -39,7 +38,7 @@ class LeafPort:
         if not isinstance(text, str) or "-" not in text:
             raise StructureError(f"expected a leaf port such as 'RPN1-1' or 'RPN1-2', found {text!r}")
         module, _, leaf = text.rpartition("-")
-        if leaf not in ("1", "2") or not _MODULE_ID.match(module):
+        if leaf not in ("1", "2") or not is_module_id(module):
             raise StructureError(f"expected a leaf port such as 'RPN1-1' or 'RPN1-2', found {text!r}")
         return cls(module, int(leaf))
 
@@ -75,9 +74,9 @@ class Structure:
         tilt: Iterable[float] = (1.0, 1.0),
     ) -> ModuleSpec:
         """Add a module with no connections. Raise if the id is taken or malformed."""
-        if not isinstance(module_id, str) or not _MODULE_ID.match(module_id):
+        if not isinstance(module_id, str) or not is_module_id(module_id):
             raise StructureError(
-                f"module id {module_id!r} is not valid; use a letter then letters, digits, '_' or '.', e.g. 'RPN1'"
+                f"module id {module_id!r} is not valid; expected {MODULE_ID_RULE}, e.g. 'RPN1'"
             )
         if module_id in self._modules:
             raise StructureError(f"module {module_id!r} is defined twice")

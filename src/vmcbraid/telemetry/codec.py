@@ -23,12 +23,12 @@ are ignored, so optional fields can be added to the record without a new version
 from __future__ import annotations
 
 import json
-import re
 from dataclasses import dataclass, fields
 from typing import Annotated, Any, Literal
 
 import msgspec
 
+from ..model.ids import MODULE_ID_MAX_CHARS, MODULE_ID_REGEX
 from .schema import N_LEAF_PORTS, N_LIGHT_SENSORS, N_PARENT_PORTS, IterationRecord
 
 FORMAT = "vmcbraid.telemetry"
@@ -41,7 +41,6 @@ MAX_ID_CHARS = 64
 MAX_EVENTS = 64
 MAX_EVENT_CHARS = 256
 
-_MODULE_ID = re.compile(r"^[A-Za-z][A-Za-z0-9_.]*$")
 _RECORD_FIELDS = [f.name for f in fields(IterationRecord)]
 
 
@@ -193,7 +192,7 @@ def _why(data: bytes, exc: BaseException) -> DecodeError:
 _MAXF = 1.7976931348623157e308
 Num = Annotated[float, msgspec.Meta(ge=-_MAXF, le=_MAXF)]  # finite: rejects inf and NaN
 Count = Annotated[int, msgspec.Meta(ge=0, le=2**63 - 1)]
-ModuleId = Annotated[str, msgspec.Meta(pattern=_MODULE_ID.pattern, max_length=MAX_ID_CHARS)]
+ModuleId = Annotated[str, msgspec.Meta(pattern=MODULE_ID_REGEX, max_length=MODULE_ID_MAX_CHARS)]
 Ident = Annotated[str, msgspec.Meta(max_length=MAX_ID_CHARS)]
 Checksum = Annotated[str, msgspec.Meta(max_length=128)]
 
