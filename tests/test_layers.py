@@ -1,4 +1,4 @@
-"""The layers of DESIGN.md §3: each package imports only those below it; the model is pure."""
+"""The layers of docs/architecture.md: each package imports only those below it; the model is pure."""
 
 import ast
 import re

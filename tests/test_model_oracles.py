@@ -1,4 +1,4 @@
-"""Analytic oracles for the VMC equations (DESIGN.md §2)."""
+"""Analytic oracles for the VMC equations (docs/model.md)."""
 
 import math
 

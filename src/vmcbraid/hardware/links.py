@@ -1,4 +1,4 @@
-"""PWM value links between neighbouring modules (DESIGN.md §1).
+"""PWM value links between neighbouring modules (docs/pi.md).
 
 A value ``v`` in [0, 1] is sent as a PWM signal at 100 Hz with duty cycle ``0.2 + 0.8·v``,
 so a connected neighbour is always seen (duty ≥ 0.2) and an unplugged wire reads as low.

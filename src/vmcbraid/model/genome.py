@@ -17,7 +17,7 @@ EXPERIMENT_FORMAT_VERSION = 1
 
 @dataclass(frozen=True, slots=True)
 class Genome:
-    """The eight VMC parameters (DESIGN.md §2). Immutable.
+    """The eight VMC parameters (docs/model.md). Immutable.
 
     Attributes:
         omega_c, omega_phi, omega_lambda: production of success at a growing tip

@@ -1,4 +1,4 @@
-"""The VMC equations of DESIGN.md §2 and the per-module step.
+"""The VMC equations (docs/model.md) and the per-module step.
 
 The equation functions accept floats or numpy arrays alike, so the per-module
 :func:`step` (called by the Pi runtime and the twin) and the vectorised reference solver
@@ -112,7 +112,7 @@ class StepOutputs:
 
 
 def step(genome: Genome, constants: RunConstants, state: ModuleState, inputs: StepInputs) -> tuple[ModuleState, StepOutputs]:
-    """One VMC iteration of one module, in the paper's order (DESIGN.md §2).
+    """One VMC iteration of one module, in the paper's order (docs/model.md).
 
     1. R in, 2. S in, 3. vessels, 4. R out, 5. S out. Pure: no I/O, no clock.
     """

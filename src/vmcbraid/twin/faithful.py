@@ -76,7 +76,7 @@ class FaithfulRun:
         scenario: the checked scenario (its ``wiring`` may be anything; this runs it faithfully).
         out_dir: module CSVs and state files (default: a temporary folder).
         decoder: ``edge`` (default) or ``paper`` (``SmoothedInputDevice``; its 5000-sample
-            queue takes about 11 s to fill on mocked pins, see DESIGN.md §5).
+            queue can take about 11 s to fill on mocked pins, docs/performance.md).
     """
 
     def __init__(self, scenario: Scenario, out_dir: str | Path | None = None, decoder: str = "edge") -> None:
