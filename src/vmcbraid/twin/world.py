@@ -189,6 +189,22 @@ class Pose:
     R: np.ndarray
 
 
+@dataclass(slots=True)
+class _Rays:
+    """Per photoresistor ``p`` and ray ``k`` (room-light directions, then lamps): the ray
+    ``start[p] + t·D[p, k]`` (t in 0..1), the light it brings when no tube blocks it, and
+    whether one does. A photoresistor's light is the sum over its unblocked rays."""
+
+    start: np.ndarray
+    D: np.ndarray
+    term: np.ndarray
+    blocked: np.ndarray
+    own: np.ndarray
+    seg_a: np.ndarray = field(default_factory=lambda: np.zeros((0, 3)))
+    seg_b: np.ndarray = field(default_factory=lambda: np.zeros((0, 3)))
+    radii: np.ndarray = field(default_factory=lambda: np.zeros(0))
+
+
 def _sky_directions() -> tuple[np.ndarray, np.ndarray]:
     """Directions of the ambient light and their weights (ceiling brighter than floor)."""
     dirs = []
@@ -235,16 +251,31 @@ class World:
         self._up = np.zeros((0, 2, 3))
         self._poses: dict[str, Pose] = {}
         self._py: dict[str, tuple[list[list[float]], list[list[float]]]] = {}
+        # changes since the last refresh: modules only added (the light of the others is
+        # then updated for the new tubes' shadows alone), or anything else (recomputed)
+        self._appended: list[str] = []
+        self._full = True
+        self._rays: _Rays | None = None
 
     # --- changes -----------------------------------------------------------------------
     def changed(self) -> None:
         """Mark the world as changed (after editing the environment or a placement)."""
         self.version += 1
+        self._full = True
 
     def place(self, placement: Placement) -> None:
-        """Add or replace a module's placement."""
+        """Add or replace a module's placement.
+
+        Adding a module to a world whose light is known updates only what the new module
+        changes (its own sensors, and the shadows its tubes cast on the others); the light
+        is the same as a full recomputation's (``tests/test_twin.py``)."""
+        new = placement.id not in self.placements
         self.placements[placement.id] = placement
-        self.changed()
+        self.version += 1
+        if new:
+            self._appended.append(placement.id)
+        else:
+            self._full = True
 
     def remove(self, module: str) -> None:
         """Take a module away (its children, if any, keep their last pose's mount)."""
@@ -258,28 +289,17 @@ class World:
         return self._poses
 
     def _compute_poses(self) -> dict[str, Pose]:
-        poses: dict[str, Pose] = {}
+        self._poses = poses = {}
         pending = list(self.placements.values())
         while pending:
             progress = False
             rest = []
             for p in pending:
-                g = LEVEL_GEOMETRY[p.level]
-                if p.mount is None or p.mount[0] not in self.placements:
-                    base_R = np.eye(3)
-                    origin = np.asarray(p.position, dtype=float)
-                elif p.mount[0] in poses:
-                    parent = poses[p.mount[0]]
-                    pg = LEVEL_GEOMETRY[self.placements[p.mount[0]].level]
-                    base_R = parent.R @ arm_rotation(p.mount[1], pg.splay)
-                    origin = tip_of(parent, pg, p.mount[1])
+                if p.mount is None or p.mount[0] not in self.placements or p.mount[0] in poses:
+                    poses[p.id] = self._pose_of(p)
+                    progress = True
                 else:
                     rest.append(p)
-                    continue
-                R = base_R @ rotation((0, 0, 1), p.turn) @ lean_rotation(p.lean, p.lean_azimuth)
-                poses[p.id] = Pose(origin, R)
-                del g
-                progress = True
             if not progress:  # a mount cycle cannot happen through Structure; stand them up
                 for p in rest:
                     poses[p.id] = Pose(np.asarray(p.position, dtype=float), np.eye(3))
@@ -319,20 +339,58 @@ class World:
         u = self.up(module)
         return tuple(1.0 - math.acos(max(-1.0, min(1.0, float(z)))) / math.pi for z in u[:, 2])  # type: ignore[return-value]
 
+    def leaf_values(self) -> tuple[dict[str, int], np.ndarray, np.ndarray]:
+        """Every module's noise-free λ and φ at once: the row of each module, λ ``(n, 2)``
+        (the mean of each leaf's 4 photoresistors, each clamped to 1 as the sensors do) and
+        φ ``(n, 2)`` (as :meth:`tilt`)."""
+        self._refresh()
+        light = np.clip(self._light, 0.0, 1.0).mean(axis=2) if len(self._light) else np.zeros((0, 2))
+        tilt = 1.0 - np.arccos(np.clip(self._up[:, :, 2], -1.0, 1.0)) / math.pi if len(self._up) else np.zeros((0, 2))
+        return self._index, light, tilt
+
     def _refresh(self) -> None:
         if self._cache_version == self.version:
             return
         self._py = {}
-        self._poses = self._compute_poses()
-        ids = list(self.placements)
-        self._index = {m: i for i, m in enumerate(ids)}
+        if not self._full and self._rays is not None and self._can_append():
+            self._append(self._appended)
+        else:
+            self._poses = self._compute_poses()
+            self._rays = None
+            self._index = {}
+            self._up = np.zeros((0, 2, 3))
+            self._append(list(self.placements))
+        self._appended = []
+        self._full = False
+        self._cache_version = self.version
+
+    def _can_append(self) -> bool:
+        """True when the modules added since the last refresh can be posed on those before:
+        each mounts on a module already posed (or stands on the floor), and no module posed
+        before was waiting for one of them as its mount."""
+        posed = set(self._poses)
+        for m in self._appended:
+            p = self.placements.get(m)
+            if p is None or m in posed:
+                return False
+            if p.mount is not None and p.mount[0] in self.placements and p.mount[0] not in posed:
+                return False
+            posed.add(m)
+        added = set(self._appended)
+        return not any(p.mount is not None and p.mount[0] in added for m, p in self.placements.items() if m not in added)
+
+    def _append(self, ids: list[str]) -> None:
+        """Pose ``ids`` (after the modules already posed) and add their sensors and tubes."""
         n = len(ids)
         pos = np.zeros((n, 2, 4, 3))
         nrm = np.zeros((n, 2, 4, 3))
         up = np.zeros((n, 2, 3))
         own = np.zeros((n, 2), dtype=int)
+        first_seg = 0 if self._rays is None else len(self._rays.seg_a)
         segs_a, segs_b, radii = [], [], []
         for i, m in enumerate(ids):
+            if m not in self._poses:
+                self._poses[m] = self._pose_of(self.placements[m])
             pose = self._poses[m]
             g = LEVEL_GEOMETRY[self.placements[m].level]
             fork = pose.origin + pose.R @ np.array([0.0, 0.0, g.stem])
@@ -342,7 +400,7 @@ class World:
             for leaf in (1, 2):
                 Rl = pose.R @ arm_rotation(leaf, g.splay)
                 tip = tip_of(pose, g, leaf)
-                own[i, leaf - 1] = len(segs_a)
+                own[i, leaf - 1] = first_seg + len(segs_a)
                 segs_a.append(fork)
                 segs_b.append(tip)
                 radii.append(g.radius)
@@ -356,37 +414,62 @@ class World:
                     local_n = math.cos(e) * radial + np.array([0.0, 0.0, math.sin(e)])
                     nrm[i, leaf - 1, k] = Rl @ local_n
                     pos[i, leaf - 1, k] = tip + Rl @ (radial * g.radius * 1.2)
-        self._up = up
-        if n == 0:
-            self._light = np.zeros((0, 2, 4))
+        base = len(self._index)
+        for i, m in enumerate(ids):
+            self._index[m] = base + i
+        self._up = np.concatenate([self._up, up]) if len(self._up) else up
+        seg = (np.array(segs_a).reshape(-1, 3), np.array(segs_b).reshape(-1, 3), np.array(radii, dtype=float))
+        new = self._rays_of(pos.reshape(-1, 3), nrm.reshape(-1, 3), np.repeat(own.reshape(-1), 4))
+        if self._rays is None:
+            rays = new
+            rays.seg_a, rays.seg_b, rays.radii = seg
         else:
-            self._light = self._compute_light(
-                pos.reshape(-1, 3),
-                nrm.reshape(-1, 3),
-                np.repeat(own.reshape(-1), 4),
-                np.array(segs_a),
-                np.array(segs_b),
-                np.array(radii),
-            ).reshape(n, 2, 4)
-        self._cache_version = self.version
+            rays = self._rays
+            if self.self_shading and n:
+                # the new tubes' shadows on the sensors there before
+                rays.blocked |= _rays_hit_tubes(rays.start, rays.D, np.full(len(rays.start), -1), *seg,
+                                                (rays.term > 0.0) & ~rays.blocked)
+            rays.seg_a = np.concatenate([rays.seg_a, seg[0]])
+            rays.seg_b = np.concatenate([rays.seg_b, seg[1]])
+            rays.radii = np.concatenate([rays.radii, seg[2]])
+            rays.start = np.concatenate([rays.start, new.start])
+            rays.D = np.concatenate([rays.D, new.D])
+            rays.term = np.concatenate([rays.term, new.term])
+            rays.blocked = np.concatenate([rays.blocked, new.blocked])
+            rays.own = np.concatenate([rays.own, new.own])
+        if self.self_shading and n and len(rays.seg_a):
+            # the new sensors' rays against every tube (their own arm excepted)
+            lo = len(rays.start) - len(new.start)
+            rays.blocked[lo:] = _rays_hit_tubes(rays.start[lo:], rays.D[lo:], rays.own[lo:], rays.seg_a, rays.seg_b,
+                                                rays.radii, rays.term[lo:] > 0.0)
+        self._rays = rays
+        total = np.where(rays.blocked, 0.0, rays.term).sum(axis=1)
+        self._light = np.clip(total, 0.0, None).reshape(-1, 2, 4)
 
-    def _compute_light(
-        self,
-        pos: np.ndarray,
-        nrm: np.ndarray,
-        own: np.ndarray,
-        seg_a: np.ndarray,
-        seg_b: np.ndarray,
-        radii: np.ndarray,
-    ) -> np.ndarray:
+    def _pose_of(self, p: Placement) -> Pose:
+        if p.mount is None or p.mount[0] not in self.placements:
+            base_R = np.eye(3)
+            origin = np.asarray(p.position, dtype=float)
+        else:
+            parent = self._poses[p.mount[0]]
+            pg = LEVEL_GEOMETRY[self.placements[p.mount[0]].level]
+            base_R = parent.R @ arm_rotation(p.mount[1], pg.splay)
+            origin = tip_of(parent, pg, p.mount[1])
+        return Pose(origin, base_R @ rotation((0, 0, 1), p.turn) @ lean_rotation(p.lean, p.lean_azimuth))
+
+    def _rays_of(self, pos: np.ndarray, nrm: np.ndarray, own: np.ndarray) -> "_Rays":
+        """Every ray that brings light to the photoresistors at ``pos`` facing ``nrm``: the
+        room light's directions, then the lamps; each with its contribution when no tube is
+        in the way (Lambert, beam, distance and shades included). Tubes are not tested here."""
         env = self.environment
-        total = np.zeros(len(pos))
-        # ambient: directions to infinity
+        P = len(pos)
+        starts, terms = [], []
         if env.ambient > 0.0:
             lam = np.maximum(0.0, nrm @ SKY_DIRECTIONS.T)  # (P, K)
-            ends = pos[:, None, :] + SKY_DIRECTIONS[None, :, :] * AMBIENT_RAY_LENGTH
-            vis = self._visibility(pos, ends, own, seg_a, seg_b, radii, lam > 0.0)
-            total += env.ambient * np.sum(lam * vis * SKY_WEIGHTS[None, :], axis=1)
+            D = np.broadcast_to(SKY_DIRECTIONS[None, :, :] * AMBIENT_RAY_LENGTH, (P, len(SKY_DIRECTIONS), 3))
+            vis = self._shade_visibility(pos, D)
+            starts.append(D)
+            terms.append(env.ambient * (lam * vis * SKY_WEIGHTS[None, :]))
         lamps = [lp for lp in env.lamps.values() if lp.on and lp.intensity > 0.0]
         if lamps:
             lp_pos = np.array([lp.position for lp in lamps], dtype=float)  # (L, 3)
@@ -406,24 +489,21 @@ class World:
                 gamma = np.degrees(np.arccos(cosg))
                 beam[:, j] = np.power(2.0, -((2.0 * gamma / max(lp.beam_width, 1e-6)) ** 2))
             intensity = np.array([lp.intensity for lp in lamps])
-            vis = self._visibility(pos, lp_pos[None, :, :].repeat(len(pos), axis=0), own, seg_a, seg_b, radii, lam > 0.0)
-            total += np.sum(intensity[None, :] * beam * lam * vis / (r * r), axis=1)
-        return np.clip(total, 0.0, None)
+            vis = self._shade_visibility(pos, L)
+            starts.append(L)
+            terms.append(intensity[None, :] * beam * lam * vis / (r * r))
+        if not terms:
+            D = np.zeros((P, 0, 3))
+            term = np.zeros((P, 0))
+        else:
+            D = np.concatenate(starts, axis=1)
+            term = np.concatenate(terms, axis=1)
+        return _Rays(start=pos, D=np.ascontiguousarray(D), term=term, blocked=np.zeros(term.shape, dtype=bool), own=own)
 
-    def _visibility(
-        self,
-        start: np.ndarray,
-        end: np.ndarray,
-        own: np.ndarray,
-        seg_a: np.ndarray,
-        seg_b: np.ndarray,
-        radii: np.ndarray,
-        needed: np.ndarray,
-    ) -> np.ndarray:
-        """Fraction (0..1) of light passing from ``end[p, k]`` to ``start[p]``, ``(P, K)``."""
-        P, K = end.shape[0], end.shape[1]
+    def _shade_visibility(self, start: np.ndarray, D: np.ndarray) -> np.ndarray:
+        """Fraction (0..1) of light passing the shades along ``start[p] + t·D[p, k]``, ``(P, K)``."""
+        P, K = D.shape[0], D.shape[1]
         vis = np.ones((P, K))
-        D = end - start[:, None, :]  # (P, K, 3)
         for sh in self.environment.shades.values():
             n = np.asarray(sh.normal, dtype=float)
             n = n / (np.linalg.norm(n) or 1.0)
@@ -440,9 +520,6 @@ class World:
             u_axis = np.cross(v_axis, n)
             inside = (np.abs(H @ u_axis) <= sh.size[0] / 2) & (np.abs(H @ v_axis) <= sh.size[1] / 2)
             vis *= np.where(hit & inside, 1.0 - sh.opacity, 1.0)
-        if self.self_shading and len(seg_a):
-            blocked = _rays_hit_tubes(start, D, own, seg_a, seg_b, radii, needed & (vis > 0.0))
-            vis = np.where(blocked, 0.0, vis)
         return vis
 
 
@@ -485,7 +562,9 @@ def _rays_hit_tubes(
         t = np.clip(np.einsum("msk,mk->ms", rel, d) / dd[:, None], 0.0, 1.0)
         off = rel - t[:, :, None] * d[:, None, :]
         near = np.einsum("msk,msk->ms", off, off) < reach2[None, :]
-        near[np.arange(len(sel)), own[sel[:, 0]]] = False
+        own_sel = own[sel[:, 0]]
+        mine = own_sel >= 0
+        near[np.flatnonzero(mine), own_sel[mine]] = False
         mi, si = np.nonzero(near)
         if len(mi) == 0:
             continue

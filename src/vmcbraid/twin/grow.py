@@ -1,0 +1,332 @@
+"""The fast growth evaluator: auto-grow by steady states instead of running every node.
+
+The asynchronous twin (:class:`vmcbraid.twin.engine.Twin`) runs each module's real node code
+and grows by watching the modules' noisy records until the suggested leaf has stayed the same
+for ``autogrow.stable_for`` seconds. Here the same growth is computed directly: at every step
+each leaf's light and tilt are read from the same :class:`~vmcbraid.twin.world.World`
+(geometry, lamps, shades, self-shading, gravity — noise-free), the steady state of the VMC on
+the structure is solved, and a module is braided onto the suggested leaf, exactly as auto-grow
+would (the same level rule, ``max_depth`` filter, next free ``RPNn`` id, module budget and
+hysteresis). Between steps the scenario's timed events are applied at the times a *growth
+clock* estimates (see :class:`GrowthClock`), so a lamp that moves at 1800 s moves between the
+same two growths as in the twin.
+
+Everything is deterministic; with ``noise`` a seeded Gaussian noise is added to each leaf's
+light and tilt at every step (an approximation of the twin's sensor noise, for studies of
+robustness). ``docs/evolve.md`` states how far the decisions agree with the twin's.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable
+from dataclasses import dataclass, field, replace
+from typing import Any
+
+import numpy as np
+
+from ..model import ConfigError, Genome, RunConstants, Structure
+from ..model.advisor import LeafRank, rank_free_leaves
+from ..model.structure import LEVELS, LeafPort
+from .engine import WORLD_ACTIONS, apply_world_event
+from .scenario import SUGGESTED, AutoGrow, Event, ModuleDecl, Scenario
+from .world import Environment, Placement, World
+
+SteadyState = Callable[[Structure, Genome, RunConstants], dict[str, float]]
+"""A function from a structure (with each leaf's light and tilt) to the R at its free leaves."""
+
+
+def steady_state(structure: Structure, genome: Genome, constants: RunConstants) -> dict[str, float]:
+    """R at every free leaf at the VMC's steady state (the model's reference solver).
+
+    The one place where the growth evaluator calls the solver, so that switching engines
+    is a one-line change. Raises :class:`GrowthError` when the solver does not converge.
+    """
+    from ..model import solve
+
+    sol = solve(structure, genome, constants)
+    if not sol.converged:
+        raise GrowthError(f"the solver did not converge in {sol.iterations} iterations (residual {sol.residual:.3g})")
+    return sol.free_leaf_R
+
+
+class GrowthError(RuntimeError):
+    """A growth that cannot go on (the solver did not converge, no leaf to grow on, ...)."""
+
+
+@dataclass(frozen=True, slots=True)
+class Decision:
+    """One module braided on.
+
+    Attributes:
+        module, level: the new module.
+        port: the leaf port it was braided onto.
+        time: when (virtual seconds; for auto-grow the growth clock's estimate).
+        source: ``"autogrow"`` or ``"event"`` (an ``add_module`` event).
+        share: the port's share of the summed free-leaf R at that moment (NaN for an
+            ``add_module`` event with an explicit port).
+    """
+
+    module: str
+    level: str
+    port: str
+    time: float
+    source: str
+    share: float = float("nan")
+
+    def to_json(self) -> dict[str, Any]:
+        return {"module": self.module, "level": self.level, "port": self.port, "time": self.time,
+                "source": self.source, "share": None if math.isnan(self.share) else self.share}
+
+
+@dataclass(frozen=True, slots=True)
+class GrowthClock:
+    """When auto-grow grows, estimated without running the nodes.
+
+    In the twin a new suggestion is established a moment after a change (the modules must
+    report, and the first records after a plug-in carry transients) and auto-grow adds the
+    module once it has stayed the suggestion for ``stable_for``. Here each change (the start,
+    a growth, an event that changes the suggestion) establishes the suggestion ``settle``
+    seconds later, and the module grows ``stable_for`` after that.
+
+    Attributes:
+        settle: seconds from a change to the new suggestion (default: one check interval
+            plus the longest wait between iterations, what the twin needs for every module
+            to report once).
+    """
+
+    settle: float | None = None
+
+    def settle_for(self, sc: Scenario) -> float:
+        if self.settle is not None:
+            return self.settle
+        return sc.autogrow.check_every + sc.constants.wait_max
+
+
+@dataclass(slots=True)
+class Growth:
+    """The result of a growth.
+
+    Attributes:
+        scenario: the scenario grown (with the genome used).
+        world: the world at the end: placements of every module and the environment after
+            the events applied.
+        structure: what is plugged into what at the end, each leaf's light and tilt filled in.
+        levels: each module's level.
+        decisions: the modules braided on, in order.
+        time: the virtual time reached (the scenario's duration, or the last growth when
+            events are not applied).
+        steps: steady states solved.
+    """
+
+    scenario: Scenario
+    world: World
+    structure: Structure
+    levels: dict[str, str]
+    decisions: list[Decision] = field(default_factory=list)
+    time: float = 0.0
+    steps: int = 0
+
+    @property
+    def ports(self) -> list[str]:
+        """The leaf ports grown onto, in order (the decision sequence)."""
+        return [d.port for d in self.decisions]
+
+
+def autogrow_settings(sc: Scenario, max_modules: int | None = None) -> AutoGrow:
+    """The scenario's auto-grow settings, enabled, with ``max_modules`` if given."""
+    ag = sc.autogrow
+    return replace(ag, enabled=True, max_modules=ag.max_modules if max_modules is None else max_modules)
+
+
+def grow(
+    scenario: Scenario,
+    genome: Genome | None = None,
+    *,
+    max_modules: int | None = None,
+    events: bool = True,
+    environment: Environment | None = None,
+    noise: float = 0.0,
+    seed: int | None = None,
+    clock: GrowthClock = GrowthClock(),
+    solver: SteadyState = steady_state,
+) -> Growth:
+    """Grow ``scenario``'s starting structure under its auto-grow rules, by steady states.
+
+    Args:
+        scenario: the environment, starting structure, constants, events and auto-grow rules.
+        genome: the genome (default: the scenario's).
+        max_modules: the module budget (default: ``autogrow.max_modules``); auto-grow is on
+            even when the scenario does not enable it, unless the budget is already reached.
+        events: apply the scenario's timed events (world events and ``add_module``) at the
+            growth clock's times, until the scenario's duration. Without events growth goes
+            on until the budget, whatever the duration.
+        environment: use this environment instead of the scenario's (a variant); it is
+            copied, never changed.
+        noise: standard deviation of a Gaussian noise added to each leaf's light and tilt at
+            every step (0: none). ``seed`` seeds it.
+        clock: estimates when auto-grow grows (see :class:`GrowthClock`).
+        solver: the steady-state function (default :func:`steady_state`).
+
+    Raises:
+        ConfigError: an event the evaluator cannot apply (crash, restart, unplug, replug).
+        GrowthError: the solver did not converge.
+    """
+    sc = scenario if genome is None else replace(scenario, genome=genome)
+    g = sc.genome
+    ag = autogrow_settings(sc, max_modules)
+    if max_modules is None and not sc.autogrow.enabled:
+        ag = replace(ag, enabled=False, max_modules=0)
+    env = _copy_environment(sc.environment if environment is None else environment)
+    world = World(env, sc.self_shading)
+    structure = Structure()
+    levels: dict[str, str] = {}
+    for decl in sc.modules:
+        _place(world, structure, levels, decl)
+    for decl in sc.modules:
+        for p in decl.parents:
+            structure.attach(decl.id, p)
+    rng = np.random.default_rng(seed) if noise > 0.0 else None
+    reserved = {e.params.get("id") for e in sc.events if e.action == "add_module"}
+    out = Growth(sc, world, structure, levels)
+    settle = clock.settle_for(sc)
+
+    def ranking() -> list[LeafRank]:
+        _fill_sensors(world, structure, rng, noise)
+        out.steps += 1
+        return rank_free_leaves(solver(structure, g, sc.constants))
+
+    def candidates(r: list[LeafRank]) -> list[LeafRank]:
+        if ag.max_depth is None:
+            return r
+        return [x for x in r if _depth(structure, LeafPort.parse(x.port).module) + 1 < ag.max_depth]
+
+    pending = [e for e in sc.events if events]
+    for e in pending:
+        if e.action not in WORLD_ACTIONS and e.action != "add_module":
+            raise ConfigError(
+                f"the growth evaluator applies world events and add_module; a {e.action!r} event needs the "
+                "asynchronous twin (vmcbraid twin run)", source=sc.source, key=f"event[{e.index}].action")
+    end = sc.duration if events else math.inf
+    suggested: LeafRank | None = None
+    since = settle  # the suggestion is established a moment after the start
+    last_growth = 0.0
+    current = candidates(ranking())
+    suggested = current[0] if current else None
+    now = 0.0
+    while True:
+        can_grow = suggested is not None and len(structure) < ag.max_modules
+        t_grow = max(max(since, last_growth) + ag.stable_for, ag.start_after) if can_grow else math.inf
+        t_event = pending[0].at if pending else math.inf
+        if pending and t_event <= t_grow and t_event <= end:  # events first at equal times, as in the twin
+            ev = pending.pop(0)
+            now = ev.at
+            if ev.action == "add_module":
+                _add_module_event(sc, ev, world, structure, levels, out, ranking)
+            else:
+                apply_world_event(world, ev)
+            new = candidates(ranking())
+            top = _keep_with_margin(new, suggested, ag.margin)
+            if top is None or suggested is None or top.port != suggested.port:
+                since = now + settle
+            suggested = top
+            continue
+        if t_grow > end or not can_grow:
+            break
+        assert suggested is not None
+        now = t_grow
+        port = LeafPort.parse(suggested.port)
+        parent_level = levels[port.module]
+        level = LEVELS[min(LEVELS.index(parent_level) + 1, LEVELS.index(ag.max_level))]
+        mid = _next_id(structure, reserved)
+        _place(world, structure, levels, ModuleDecl(mid, level, [suggested.port]))
+        structure.attach(mid, port)
+        out.decisions.append(Decision(mid, level, suggested.port, now, "autogrow", suggested.share))
+        last_growth = now
+        since = now + settle
+        current = candidates(ranking())
+        suggested = current[0] if current else None
+    out.time = now if end == math.inf else end
+    _fill_sensors(world, structure, None, 0.0)
+    return out
+
+
+def _keep_with_margin(ranking: list[LeafRank], current: LeafRank | None, margin: float) -> LeafRank | None:
+    """The twin's hysteresis: keep the current suggestion while it is within ``margin`` of the top."""
+    if not ranking:
+        return None
+    top = ranking[0]
+    if current is None or top.port == current.port:
+        return top
+    for r in ranking:
+        if r.port == current.port:
+            return r if top.share - r.share <= margin else top
+    return top
+
+
+def _add_module_event(sc: Scenario, ev: Event, world: World, structure: Structure, levels: dict[str, str],
+                      out: Growth, ranking: Callable[[], list[LeafRank]]) -> None:
+    p = ev.params
+    parents = list(p["parent"])
+    share = float("nan")
+    if parents == [SUGGESTED]:
+        r = ranking()  # the twin takes the suggestion of the moment, without max_depth or hysteresis
+        if not r:
+            raise GrowthError(f"event[{ev.index}] at {ev.at:g} s: no free leaf to braid onto")
+        parents, share = [r[0].port], r[0].share
+    decl = ModuleDecl(p["id"], p["level"], parents, tuple(p.get("position", (0.0, 0.0, 0.0))),  # type: ignore[arg-type]
+                      p.get("lean", 0.0), p.get("lean_azimuth", 180.0), p.get("turn", 0.0))
+    try:
+        _place(world, structure, levels, decl)
+        for port in parents:
+            structure.attach(decl.id, port)
+    except ConfigError as exc:
+        raise sc.error(f"at {ev.at:g} s: {exc.message}", "parent", ev.index) from None
+    out.decisions.append(Decision(decl.id, decl.level, parents[0], ev.at, "event", share))
+
+
+def _place(world: World, structure: Structure, levels: dict[str, str], decl: ModuleDecl) -> None:
+    structure.add_module(decl.id, decl.level)
+    levels[decl.id] = decl.level
+    mount = None
+    if decl.parents:
+        first = LeafPort.parse(decl.parents[0])
+        mount = (first.module, first.leaf)
+    world.place(Placement(decl.id, decl.level, mount, decl.position, decl.lean, decl.lean_azimuth, decl.turn))
+
+
+def _fill_sensors(world: World, structure: Structure, rng: np.random.Generator | None, noise: float) -> None:
+    """Each leaf's λ and φ from the world (:meth:`World.leaf_values`), plus noise if asked."""
+    index, light, tilt = world.leaf_values()
+    if rng is not None:
+        light = np.clip(light + rng.normal(0.0, noise, light.shape), 0.0, 1.0)
+        tilt = np.clip(tilt + rng.normal(0.0, noise, tilt.shape), 0.0, 1.0)
+    lt, tt = light.tolist(), tilt.tolist()
+    for m in structure:
+        i = index[m.id]
+        m.light = (lt[i][0], lt[i][1])
+        m.tilt = (tt[i][0], tt[i][1])
+
+
+def _depth(structure: Structure, module: str) -> int:
+    d = 0
+    spec = structure.module(module)
+    while spec.parents and d <= len(structure):
+        spec = structure.module(spec.parents[0].module)
+        d += 1
+    return d
+
+
+def _next_id(structure: Structure, reserved: set[Any]) -> str:
+    n = len(structure) + 1
+    while f"RPN{n}" in structure or f"RPN{n}" in reserved:
+        n += 1
+    return f"RPN{n}"
+
+
+def _copy_environment(env: Environment) -> Environment:
+    return Environment(
+        ambient=env.ambient,
+        lamps={k: replace(v) for k, v in env.lamps.items()},
+        shades={k: replace(v) for k, v in env.shades.items()},
+    )
