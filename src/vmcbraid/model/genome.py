@@ -209,3 +209,12 @@ class RunConstants:
                 "wait_max must be >= wait_min", source=source, key="wait_max", line=line_of(text, "wait_max")
             )
         return cls(**kw)
+
+
+def parameter_range(key: str) -> tuple[float | None, float | None, bool, bool]:
+    """The range a genome parameter is validated against: ``(low, high, low_open,
+    high_open)``, None where unbounded (every parameter must also be finite)."""
+    if key not in Genome.KEYS:
+        raise KeyError(key)
+    r = _RANGES.get(key, {})
+    return r.get("low"), r.get("high"), bool(r.get("low_open", False)), bool(r.get("high_open", False))

@@ -19,7 +19,7 @@ robustness). ``docs/evolve.md`` states how far the decisions agree with the twin
 from __future__ import annotations
 
 import math
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field, replace
 from typing import Any
 
@@ -65,6 +65,8 @@ class Decision:
         source: ``"autogrow"`` or ``"event"`` (an ``add_module`` event).
         share: the port's share of the summed free-leaf R at that moment (NaN for an
             ``add_module`` event with an explicit port).
+        best, best_share: the evaluator's own suggestion then and its share (the same as
+            ``port`` unless the growth follows given ports, see :func:`grow`).
     """
 
     module: str
@@ -73,10 +75,15 @@ class Decision:
     time: float
     source: str
     share: float = float("nan")
+    best: str | None = None
+    best_share: float = float("nan")
 
     def to_json(self) -> dict[str, Any]:
+        def num(x: float) -> float | None:
+            return None if math.isnan(x) else x
+
         return {"module": self.module, "level": self.level, "port": self.port, "time": self.time,
-                "source": self.source, "share": None if math.isnan(self.share) else self.share}
+                "source": self.source, "share": num(self.share), "best": self.best, "best_share": num(self.best_share)}
 
 
 @dataclass(frozen=True, slots=True)
@@ -150,6 +157,7 @@ def grow(
     seed: int | None = None,
     clock: GrowthClock = GrowthClock(),
     solver: SteadyState = steady_state,
+    follow: Sequence[str] | None = None,
 ) -> Growth:
     """Grow ``scenario``'s starting structure under its auto-grow rules, by steady states.
 
@@ -167,6 +175,11 @@ def grow(
             every step (0: none). ``seed`` seeds it.
         clock: estimates when auto-grow grows (see :class:`GrowthClock`).
         solver: the steady-state function (default :func:`steady_state`).
+        follow: braid onto these ports in this order instead of the suggestions (auto-grow
+            and ``add_module`` at the suggested leaf alike), and record the evaluator's own
+            suggestion at each step beside them (``Decision.best``): how another growth's
+            decisions compare with the steady states on the same structures. Growth stops
+            when the list is used up.
 
     Raises:
         ConfigError: an event the evaluator cannot apply (crash, restart, unplug, replug).
@@ -201,6 +214,7 @@ def grow(
             return r
         return [x for x in r if _depth(structure, LeafPort.parse(x.port).module) + 1 < ag.max_depth]
 
+    forced = None if follow is None else list(follow)
     pending = [e for e in sc.events if events]
     for e in pending:
         if e.action not in WORLD_ACTIONS and e.action != "add_module":
@@ -222,7 +236,7 @@ def grow(
             ev = pending.pop(0)
             now = ev.at
             if ev.action == "add_module":
-                _add_module_event(sc, ev, world, structure, levels, out, ranking)
+                _add_module_event(sc, ev, world, structure, levels, out, ranking, forced)
             else:
                 apply_world_event(world, ev)
             new = candidates(ranking())
@@ -235,13 +249,18 @@ def grow(
             break
         assert suggested is not None
         now = t_grow
+        best = suggested
+        if forced is not None:
+            if not forced:
+                break
+            suggested = _forced(forced.pop(0), current, structure)
         port = LeafPort.parse(suggested.port)
         parent_level = levels[port.module]
         level = LEVELS[min(LEVELS.index(parent_level) + 1, LEVELS.index(ag.max_level))]
         mid = _next_id(structure, reserved)
         _place(world, structure, levels, ModuleDecl(mid, level, [suggested.port]))
         structure.attach(mid, port)
-        out.decisions.append(Decision(mid, level, suggested.port, now, "autogrow", suggested.share))
+        out.decisions.append(Decision(mid, level, suggested.port, now, "autogrow", suggested.share, best.port, best.share))
         last_growth = now
         since = now + settle
         current = candidates(ranking())
@@ -249,6 +268,13 @@ def grow(
     out.time = now if end == math.inf else end
     _fill_sensors(world, structure, None, 0.0)
     return out
+
+
+def _forced(port: str, ranking: list[LeafRank], structure: Structure) -> LeafRank:
+    for r in ranking:
+        if r.port == port:
+            return r
+    raise GrowthError(f"cannot follow {port!r}: not a free leaf of the structure ({len(structure)} modules)")
 
 
 def _keep_with_margin(ranking: list[LeafRank], current: LeafRank | None, margin: float) -> LeafRank | None:
@@ -265,15 +291,20 @@ def _keep_with_margin(ranking: list[LeafRank], current: LeafRank | None, margin:
 
 
 def _add_module_event(sc: Scenario, ev: Event, world: World, structure: Structure, levels: dict[str, str],
-                      out: Growth, ranking: Callable[[], list[LeafRank]]) -> None:
+                      out: Growth, ranking: Callable[[], list[LeafRank]], forced: list[str] | None) -> None:
     p = ev.params
     parents = list(p["parent"])
-    share = float("nan")
+    share = best_share = float("nan")
+    best = None
     if parents == [SUGGESTED]:
         r = ranking()  # the twin takes the suggestion of the moment, without max_depth or hysteresis
         if not r:
             raise GrowthError(f"event[{ev.index}] at {ev.at:g} s: no free leaf to braid onto")
-        parents, share = [r[0].port], r[0].share
+        best, best_share = r[0].port, r[0].share
+        chosen = r[0] if forced is None or not forced else _forced(forced.pop(0), r, structure)
+        parents, share = [chosen.port], chosen.share
+    elif forced:
+        forced.pop(0)
     decl = ModuleDecl(p["id"], p["level"], parents, tuple(p.get("position", (0.0, 0.0, 0.0))),  # type: ignore[arg-type]
                       p.get("lean", 0.0), p.get("lean_azimuth", 180.0), p.get("turn", 0.0))
     try:
@@ -282,7 +313,7 @@ def _add_module_event(sc: Scenario, ev: Event, world: World, structure: Structur
             structure.attach(decl.id, port)
     except ConfigError as exc:
         raise sc.error(f"at {ev.at:g} s: {exc.message}", "parent", ev.index) from None
-    out.decisions.append(Decision(decl.id, decl.level, parents[0], ev.at, "event", share))
+    out.decisions.append(Decision(decl.id, decl.level, parents[0], ev.at, "event", share, best or parents[0], best_share))
 
 
 def _place(world: World, structure: Structure, levels: dict[str, str], decl: ModuleDecl) -> None:
@@ -330,3 +361,14 @@ def _copy_environment(env: Environment) -> Environment:
         lamps={k: replace(v) for k, v in env.lamps.items()},
         shades={k: replace(v) for k, v in env.shades.items()},
     )
+
+
+def twin_decisions(twin: Any) -> list[tuple[float, str, str]]:
+    """The modules a finished :class:`~vmcbraid.twin.engine.Twin` braided on, in order:
+    ``(time, module, port)`` for auto-grow and for ``add_module`` events alike."""
+    out = [(t, m, p) for t, m, p in twin.grown]
+    for ph in twin.phases:
+        if ph.action == "add_module" and "module" in ph.result:
+            port = ph.result["port"]
+            out.append((ph.at, ph.result["module"], port if isinstance(port, str) else port[0]))
+    return sorted(out, key=lambda x: x[0])
