@@ -20,6 +20,7 @@ from . import solve as _solve
 from . import station as _station
 from . import twin as _twin
 from . import demo as _demo
+from . import evolve as _evolve
 
 # optional packages and the extra of pyproject.toml that brings each
 _EXTRAS = {
@@ -31,9 +32,11 @@ _EXTRAS = {
     "dash": "station",
     "dash_cytoscape": "station",
     "plotly": "station",
+    "cma": "evolve",
+    "distributed": "evolve",
 }
 
-_COMMANDS = [_solve, _node, _station, _keys, _plot, _twin, _demo]
+_COMMANDS = [_solve, _node, _station, _keys, _plot, _twin, _demo, _evolve]
 
 
 
@@ -56,7 +59,7 @@ def build_parser() -> argparse.ArgumentParser:
 
 def main(argv: Sequence[str] | None = None) -> int:
     parser = build_parser()
-    args = parser.parse_args(argv)
+    args = parser.parse_args(_evolve.shorthand(list(sys.argv[1:] if argv is None else argv)))
     if not getattr(args, "handler", None):
         parser.print_help()
         return 2

@@ -55,6 +55,17 @@ def register(sub: argparse._SubParsersAction) -> None:
     g.add_argument("--title", help="figure title")
     g.set_defaults(handler=run_growth)
 
+    e = kinds.add_parser(
+        "evolution",
+        help="a genome search: fitness over the generations and the searched parameters' traces",
+        description="The evolution figure of a `vmcbraid evolve run` folder: best, median and best-so-far fitness per "
+        "generation (the start genome's dashed), and each searched parameter of each generation's best.",
+    )
+    e.add_argument("dir", metavar="DIR", help="the --out folder of `vmcbraid evolve run` (its history.csv)")
+    e.add_argument("-o", "--output", required=True, metavar="OUT", help="output file: .png, .svg or .pdf")
+    e.add_argument("--title", help="figure title")
+    e.set_defaults(handler=run_evolution)
+
 
 def _slots(spec: str | None) -> list[Slot]:
     from ..views.figures import load_slots, parse_slots
@@ -92,4 +103,14 @@ def run_growth(args: argparse.Namespace) -> int:
     fig = growth_figure(log, at, title=args.title)
     out = save_figure(fig, args.output)
     print(f"wrote {out}: {len(fig.axes) - 1} snapshots from {args.log}")
+    return 0
+
+
+def run_evolution(args: argparse.Namespace) -> int:
+    from ..evolve.plot import evolution_figure, read_history
+    from ..views.figures import save_figure
+
+    fig = evolution_figure(args.dir, title=args.title)
+    out = save_figure(fig, args.output)
+    print(f"wrote {out}: {len(read_history(args.dir))} generations from {args.dir}")
     return 0

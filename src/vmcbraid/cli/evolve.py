@@ -1,0 +1,189 @@
+"""``vmcbraid evolve``: search the genome for an objective (CMA-ES), check it in the twin."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import sys
+from pathlib import Path
+from typing import Any
+
+from ..model import ConfigError
+
+SUBCOMMANDS = ("run", "check")
+
+
+def register(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser(
+        "evolve",
+        help="evolve the genome for an objective (CMA-ES over fast twin growths), check the result in the twin",
+        description=(
+            "Search the VMC genome with CMA-ES so that the structure auto-grown in an environment scores best on an "
+            "objective (light, height, reach of a target, spread, or a weighted sum), then replay the result in the "
+            "asynchronous twin. The guide and the config format: docs/evolve.md. "
+            "'vmcbraid evolve CONFIG.toml --out DIR' is short for 'vmcbraid evolve run CONFIG.toml --out DIR'."
+        ),
+    )
+    esub = p.add_subparsers(dest="evolve_command", metavar="COMMAND")
+    r = esub.add_parser(
+        "run",
+        help="run (or resume) a search",
+        description=(
+            "Run the search of CONFIG (format vmcbraid.evolve) into DIR: after every generation DIR gets "
+            "checkpoint.pickle, history.csv, best-genome.toml and summary.json. The same command on the same DIR "
+            "resumes where it stopped (after a crash, a kill or Ctrl-C); with the same seed a resumed run ends as an "
+            "uninterrupted one. Ctrl-C stops after the running generation is saved (twice: at once). Evaluations run "
+            "on this machine's cores (--workers) or on an existing Dask cluster (--scheduler)."
+        ),
+    )
+    r.add_argument("config", metavar="CONFIG.toml", help="the evolution config (examples/evolve/ has one)")
+    r.add_argument("--out", required=True, metavar="DIR", help="folder for the checkpoint and the outputs (resumed if it holds a run)")
+    r.add_argument("--workers", type=int, default=None, metavar="N",
+                   help="worker processes on this machine (default: every core this process may use; 1: no pool)")
+    r.add_argument("--scheduler", metavar="tcp://HOST:8786", help="send the evaluations to this Dask scheduler instead")
+    r.add_argument("--json", action="store_true", help="print the run's summary as JSON on stdout")
+    r.add_argument("--no-progress", action="store_true", help="no progress bar")
+    r.set_defaults(handler=run)
+    c = esub.add_parser(
+        "check",
+        help="replay the best genome and the start genome in the asynchronous twin",
+        description=(
+            "Grow the run's environment with the best genome of DIR and with the start genome (the paper's by "
+            "default), once in the fast evaluator and once in the asynchronous twin (the real node code, link "
+            "noise, random waits, auto-grow to the budget), and show both objectives and both decision sequences."
+        ),
+    )
+    c.add_argument("dir", metavar="DIR", help="the --out folder of a run")
+    c.add_argument("--config", metavar="CONFIG.toml", help="the run's config (default: the one the run recorded)")
+    c.add_argument("--seeds", type=int, default=1, metavar="K", help="twin runs per genome, seeds 1..K after the scenario's (default 1)")
+    c.add_argument("--json", action="store_true", help="print the comparison as JSON on stdout")
+    c.set_defaults(handler=check)
+    p.set_defaults(handler=lambda args: (p.print_help(), 2)[1])
+
+
+def shorthand(argv: list[str]) -> list[str]:
+    """``evolve CONFIG ...`` means ``evolve run CONFIG ...``."""
+    if len(argv) >= 2 and argv[0] == "evolve" and argv[1] not in SUBCOMMANDS and not argv[1].startswith("-"):
+        return ["evolve", "run", *argv[1:]]
+    return argv
+
+
+def _executor(args: argparse.Namespace, problem: Any) -> Any:
+    from ..evolve.executors import DaskExecutor, PoolExecutor, SerialExecutor, available_cores
+
+    if args.scheduler:
+        if args.workers is not None:
+            raise ConfigError("give either --workers (this machine) or --scheduler (a Dask cluster)", key="--workers")
+        return DaskExecutor(problem, args.scheduler)
+    workers = available_cores() if args.workers is None else args.workers
+    if workers < 1:
+        raise ConfigError(f"expected at least 1 worker, found {workers}", key="--workers")
+    return SerialExecutor(problem) if workers == 1 else PoolExecutor(problem, workers)
+
+
+def run(args: argparse.Namespace) -> int:
+    from ..evolve.config import load_evolve_config
+    from ..evolve.problem import Problem
+    from ..evolve.run import run_search
+    from ..files import atomic_write_text
+
+    cfg = load_evolve_config(args.config)
+    out = Path(args.out)
+    if out.exists() and not out.is_dir():
+        raise ConfigError("exists and is not a folder", source=str(out), key="--out")
+    problem = Problem.from_config(cfg)
+    executor = _executor(args, problem)
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+        atomic_write_text(out / "run.json", json.dumps({"format": "vmcbraid.evolve-run", "version": 1,
+                                                        "config": str(Path(args.config).resolve()),
+                                                        "fingerprint": cfg.fingerprint()}, indent=2) + "\n")
+        print(f"vmcbraid evolve: {cfg.name}: {len(cfg.searched)} parameters, {cfg.generations} generations, "
+              f"{len(problem.environments)} environment(s), on {executor.description}; output in {out}", file=sys.stderr)
+        try:
+            state, info = run_search(cfg, out, executor, progress=not args.no_progress)
+        except KeyboardInterrupt:
+            print(f"vmcbraid evolve: stopped; the last saved generation is in {out}: run the same command to resume",
+                  file=sys.stderr)
+            return 130
+    finally:
+        executor.close()
+    if args.json:
+        json.dump(info, sys.stdout, indent=2)
+        sys.stdout.write("\n")
+    else:
+        _print_run(info)
+    if state.stop_reason == "interrupted":
+        print(f"vmcbraid evolve: stopped after generation {state.generation}; run the same command to resume", file=sys.stderr)
+        return 130
+    return 0
+
+
+def _fmt(x: Any) -> str:
+    return "failed" if x is None else f"{x:.4g}"
+
+
+def _print_run(info: dict[str, Any]) -> None:
+    best, start = info["best"], info["start"] or {}
+    print(f"{info['name']}: generation {info['generation']}/{info['generations']}, {info['evaluations']} evaluations "
+          f"({info['failed']} failed), step size {info['sigma']:.3g}, stopped: {info['stopped']}")
+    print(f"  start genome ({start.get('genome', '?')}): fitness {_fmt(start.get('fitness'))}  {_objs(start.get('objectives') or {})}")
+    print(f"  best (generation {best['generation']}): fitness {_fmt(best['fitness'])}  {_objs(best['objectives'])}")
+    print("  best genome: " + ", ".join(f"{k} {v:.4g}" for k, v in best["genome"].items()))
+    print(f"  wrote {info['out']}/best-genome.toml, history.csv, summary.json")
+
+
+def _objs(d: dict[str, float]) -> str:
+    return " ".join(f"{k} {v:.4g}" for k, v in d.items())
+
+
+def check(args: argparse.Namespace) -> int:
+    from ..evolve.check import check_genomes
+    from ..evolve.config import load_evolve_config
+    from ..files import load_genome, read_text
+
+    d = Path(args.dir)
+    if args.seeds < 1:
+        raise ConfigError(f"expected at least 1 seed, found {args.seeds}", key="--seeds")
+    config = args.config
+    if config is None:
+        rp = d / "run.json"
+        try:
+            config = json.loads(read_text(rp))["config"]
+        except ConfigError:
+            raise ConfigError("no run.json here; expected the --out folder of `vmcbraid evolve run` (or give --config)",
+                              source=str(d)) from None
+        except (ValueError, KeyError, TypeError):
+            raise ConfigError("not a run record (expected a 'config' key); give --config", source=str(rp)) from None
+    cfg = load_evolve_config(config)
+    best = load_genome(d / "best-genome.toml")
+    seeds = [cfg.scenario.seed + k for k in range(args.seeds)]
+    checks = check_genomes(cfg, {f"start ({cfg.start_name})": cfg.start, "best": best}, seeds)
+    if args.json:
+        json.dump({"format": "vmcbraid.evolve-check", "version": 1, "config": str(config), "weights": cfg.weights,
+                   "budget": cfg.budget, "genomes": [c.to_json() for c in checks]}, sys.stdout, indent=2)
+        sys.stdout.write("\n")
+        return 0
+    names = list(cfg.weights)
+    print(f"{cfg.name}: grown to {cfg.budget} modules in {cfg.environment}; fitness = "
+          + " + ".join(f"{w:g}·{k}" for k, w in cfg.weights.items()))
+    head = f"{'genome':<16} {'where':<18} {'fitness':>9} " + " ".join(f"{n:>10}" for n in names) + "  modules  same decisions"
+    print(head)
+    for c in checks:
+        rows = [("fast evaluator", c.fast, None)] + [(f"twin, seed {r.seed}", r, c.agreement(r)) for r in c.twin]
+        for label, r, same in rows:
+            fit = "failed" if not math.isfinite(r.fitness) else f"{r.fitness:.4f}"
+            vals = " ".join(f"{r.objectives.get(n, float('nan')):10.4f}" for n in names)
+            agree = "" if same is None else f"{same}/{len(c.fast.ports)}"
+            print(f"{c.name:<16} {label:<18} {fit:>9} {vals}  {r.modules:>7}  {agree}")
+    print()
+    for c in checks:
+        print(f"{c.name} decisions:")
+        print(f"  fast evaluator: {' '.join(c.fast.ports)}")
+        for r in c.twin:
+            print(f"  twin, seed {r.seed}:  {' '.join(r.ports)}")
+            if r.modules < cfg.budget:
+                print(f"  (the twin grew {r.modules} of {cfg.budget} modules by the end of the scenario, "
+                      f"{r.time:g} s: a longer duration lets it reach the budget)")
+    return 0

@@ -1,0 +1,84 @@
+"""The evolution figure: fitness over the generations and the searched parameters' traces."""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+from pathlib import Path
+from typing import Any
+
+from ..model import ConfigError, Genome
+
+
+def read_history(out_dir: str | os.PathLike[str]) -> Any:
+    """``DIR/history.csv`` as a pandas DataFrame (ConfigError when missing or malformed)."""
+    import pandas as pd
+
+    p = Path(out_dir) / "history.csv"
+    if not p.is_file():
+        raise ConfigError("no history.csv here; expected the --out folder of `vmcbraid evolve run`", source=str(out_dir))
+    try:
+        df = pd.read_csv(p)
+    except Exception as exc:
+        raise ConfigError(f"cannot read the history ({exc})", source=str(p)) from None
+    missing = [c for c in ("generation", "best_fitness", "median_fitness", "best_so_far") if c not in df.columns]
+    if missing:
+        raise ConfigError(f"not an evolution history: no column {missing[0]!r}", source=str(p))
+    return df
+
+
+def evolution_figure(out_dir: str | os.PathLike[str], title: str | None = None) -> Any:
+    """Top: best, median and best-so-far fitness per generation (the start genome's as a
+    dashed line). Below: each searched parameter of each generation's best, within its
+    search bounds."""
+    import matplotlib
+
+    matplotlib.use("Agg", force=False)
+    import matplotlib.pyplot as plt
+    import numpy as np
+
+    df = read_history(out_dir)
+    info: dict[str, Any] = {}
+    sp = Path(out_dir) / "summary.json"
+    if sp.is_file():
+        try:
+            info = json.loads(sp.read_text(encoding="utf-8"))
+        except (OSError, ValueError):
+            info = {}
+    searched = [k for k in info.get("searched", Genome.KEYS) if k in df.columns]
+    bounds = info.get("bounds", {})
+    n = len(searched)
+    cols = 4
+    rows = math.ceil(n / cols) if n else 0
+    fig = plt.figure(figsize=(10, 3.6 + 2.0 * rows), layout="constrained")
+    grid = fig.add_gridspec(1 + rows, cols, height_ratios=[2.2] + [1.0] * rows)
+    ax = fig.add_subplot(grid[0, :])
+    g = df["generation"].to_numpy()
+
+    def finite(col: str) -> Any:
+        v = df[col].to_numpy(dtype=float)
+        return np.where(np.isfinite(v), v, np.nan)
+
+    ax.plot(g, finite("best_so_far"), color="C3", lw=2.0, label="best so far")
+    ax.plot(g, finite("best_fitness"), color="C0", marker="o", ms=3, lw=1.0, label="best of the generation")
+    ax.plot(g, finite("median_fitness"), color="C0", ls=":", lw=1.0, label="median of the generation")
+    start = (info.get("start") or {}).get("fitness")
+    if start is not None:
+        ax.axhline(start, color="0.4", ls="--", lw=1.0, label=f"start genome ({(info.get('start') or {}).get('genome', 'start')})")
+    weights = info.get("weights") or {}
+    what = " + ".join(f"{w:g}·{k}" for k, w in weights.items()) if weights else "fitness"
+    ax.set_ylabel("fitness (higher is better)")
+    ax.set_xlabel("generation")
+    ax.set_title(title or f"{info.get('name', Path(out_dir).name)}: fitness = {what}", loc="left", fontsize=11)
+    ax.grid(alpha=0.3)
+    ax.legend(loc="lower right", fontsize=8)
+    for i, k in enumerate(searched):
+        a = fig.add_subplot(grid[1 + i // cols, i % cols])
+        a.plot(g, df[k].to_numpy(dtype=float), color="C2", lw=1.2)
+        if k in bounds:
+            a.set_ylim(*bounds[k])
+        a.set_title(k, fontsize=9, loc="left")
+        a.tick_params(labelsize=7)
+        a.grid(alpha=0.3)
+    return fig
