@@ -29,6 +29,7 @@ from ..model import ConfigError, Genome, RunConstants, Structure
 from ..model.advisor import LeafRank, rank_free_leaves
 from ..model.structure import LEVELS, LeafPort
 from .engine import WORLD_ACTIONS, apply_world_event
+from .linkstate import link_steady_state
 from .scenario import SUGGESTED, AutoGrow, Event, ModuleDecl, Scenario
 from .world import Environment, Placement, World
 
@@ -157,6 +158,7 @@ def grow(
     seed: int | None = None,
     clock: GrowthClock = GrowthClock(),
     solver: SteadyState = steady_state,
+    links: bool = True,
     follow: Sequence[str] | None = None,
 ) -> Growth:
     """Grow ``scenario``'s starting structure under its auto-grow rules, by steady states.
@@ -174,7 +176,11 @@ def grow(
         noise: standard deviation of a Gaussian noise added to each leaf's light and tilt at
             every step (0: none). ``seed`` seeds it.
         clock: estimates when auto-grow grows (see :class:`GrowthClock`).
-        solver: the steady-state function (default :func:`steady_state`).
+        solver: the noise-free steady-state function (default :func:`steady_state`).
+        links: take the steady state as the modules see it through the scenario's links
+            (``[link]`` noise and quantisation, :mod:`vmcbraid.twin.linkstate`) rather than
+            the noise-free one; both are the same when the links are ideal. Structures with
+            a module on several parents always use ``solver``.
         follow: braid onto these ports in this order instead of the suggestions (auto-grow
             and ``add_module`` at the suggested leaf alike), and record the evaluator's own
             suggestion at each step beside them (``Decision.best``): how another growth's
@@ -204,10 +210,13 @@ def grow(
     out = Growth(sc, world, structure, levels)
     settle = clock.settle_for(sc)
 
+    link = sc.link
+
     def ranking() -> list[LeafRank]:
         _fill_sensors(world, structure, rng, noise)
         out.steps += 1
-        return rank_free_leaves(solver(structure, g, sc.constants))
+        free = link_steady_state(structure, g, sc.constants, link.noise, link.quantisation) if links else None
+        return rank_free_leaves(solver(structure, g, sc.constants) if free is None else free)
 
     def candidates(r: list[LeafRank]) -> list[LeafRank]:
         if ag.max_depth is None:

@@ -1,0 +1,122 @@
+"""The VMC's steady state on a tree as the twin's links let the modules see it.
+
+In the asynchronous twin every value a module reads from a neighbour has passed a link:
+Gaussian noise (``link.noise``) is added, the reading is rounded to ``link.quantisation`` and
+clamped to [0, 1] (:class:`vmcbraid.twin.links.FastLink`). For the paper's genome the
+success signals (≈ σ·0.6 at a tip) are far above that noise and the noise-free steady state
+predicts what the modules do. A genome whose tips produce very little success is another
+matter: its signals drown in the link noise, and the clamp at 0 biases every reading
+upwards — the parent's vessel towards a child then holds E[reading^β], not S^β.
+
+:func:`link_steady_state` computes, on a tree, the stationary *expected* values under that
+link model, in one pass from the tips to the roots and one back:
+
+* success: a free leaf produces ``tip_success`` (the model's equation); a module sends
+  ``S_m = transfer_factor · Σ_i S_i`` where an occupied leaf contributes the expected reading
+  of its child's ``S_m``;
+* vessels: ``V_i = S_i^β`` at a free leaf, ``E[reading(S_child)^β]`` at an occupied one (the
+  vessel update ``V ← V + α(S^β − V)`` is linear in ``S^β``, so this is its stationary mean);
+* resource: a root generates R₀, a module splits its R by ``V_i / Σ V`` (equally when 0),
+  and a child receives the expected reading of its share.
+
+With ``noise = 0`` and ``quantisation = 0`` every reading is the value itself and this is the
+exact noise-free steady state (tested against :func:`vmcbraid.model.solve`). The expectations
+are exact sums over the quantised readings' probabilities (no sampling), so the result is
+deterministic.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable
+
+import numpy as np
+
+from ..model import Genome, RunConstants, Structure
+from ..model.vmc import tip_success, transfer_factor
+
+_PHI_X = np.linspace(-9.0, 9.0, 18001)
+_PHI = 0.5 * (1.0 + np.array([math.erf(x / math.sqrt(2.0)) for x in _PHI_X]))
+_GH_Z, _GH_W = np.polynomial.hermite_e.hermegauss(40)
+_GH_W = _GH_W / _GH_W.sum()
+
+
+def _cdf(x: np.ndarray) -> np.ndarray:
+    return np.interp(x, _PHI_X, _PHI, left=0.0, right=1.0)
+
+
+def expected_reading(x: np.ndarray, noise: float, quantisation: float,
+                     f: Callable[[np.ndarray], np.ndarray] | None = None) -> np.ndarray:
+    """``E[f(reading)]`` of a link carrying ``x`` (each clamped to [0, 1] as a transmitter
+    does): reading = clamp(round((x + noise·Z) / q)·q, 0, 1), Z standard normal. ``f``
+    defaults to the identity."""
+    x = np.clip(np.asarray(x, dtype=float), 0.0, 1.0)
+    f = f or (lambda v: v)
+    q = quantisation
+    if noise <= 0.0:
+        r = np.round(x / q) * q if q > 0.0 else x
+        return f(np.clip(r, 0.0, 1.0))
+    if q <= 0.0:
+        r = np.clip(x[..., None] + noise * _GH_Z, 0.0, 1.0)
+        return (f(r) * _GH_W).sum(axis=-1)
+    m = int(math.ceil(7.0 * noise / q)) + 1
+    k = np.round(x / q)[..., None] + np.arange(-m, m + 1)
+    lower = _cdf(((k - 0.5) * q - x[..., None]) / noise)
+    upper = _cdf(((k + 0.5) * q - x[..., None]) / noise)
+    p = upper - lower
+    total = p.sum(axis=-1, keepdims=True)
+    p = p / np.where(total > 0.0, total, 1.0)
+    return (f(np.clip(k * q, 0.0, 1.0)) * p).sum(axis=-1)
+
+
+def link_steady_state(structure: Structure, genome: Genome, constants: RunConstants, noise: float,
+                      quantisation: float) -> dict[str, float] | None:
+    """Expected R at every free leaf at steady state under the link model (module docstring);
+    None when the structure is not a forest (a module with several parents)."""
+    mods = list(structure)
+    if any(len(m.parents) > 1 for m in mods):
+        return None
+    ids = [m.id for m in mods]
+    index = {m: i for i, m in enumerate(ids)}
+    n = len(ids)
+    order = structure.topological_order()
+    depth = np.zeros(n, dtype=int)
+    parent = np.full(n, -1)
+    pleaf = np.zeros(n, dtype=int)
+    child = np.full((n, 2), -1)
+    for mid in order:
+        i = index[mid]
+        spec = structure.module(mid)
+        if spec.parents:
+            p = index[spec.parents[0].module]
+            parent[i], pleaf[i] = p, spec.parents[0].leaf - 1
+            child[p, pleaf[i]] = i
+            depth[i] = depth[p] + 1
+    tilt = np.clip(np.array([m.tilt for m in mods], dtype=float).reshape(n, 2), 0.0, 1.0)
+    light = np.clip(np.array([m.light for m in mods], dtype=float).reshape(n, 2), 0.0, 1.0)
+    beta = genome.beta
+    S_in = tip_success(genome, constants.sigma, tilt, light)
+    V = S_in**beta
+    factor = transfer_factor(genome, tilt.mean(axis=1), light.mean(axis=1))
+    S_m = np.zeros(n)
+    levels = [np.flatnonzero(depth == d) for d in range(int(depth.max()) + 1 if n else 0)]
+    for lv in reversed(levels):  # tips to roots
+        for leaf in (0, 1):
+            rows = lv[child[lv, leaf] >= 0]
+            if rows.size:
+                s = S_m[child[rows, leaf]]
+                S_in[rows, leaf] = expected_reading(s, noise, quantisation)
+                V[rows, leaf] = expected_reading(s, noise, quantisation, lambda r: r**beta)
+        S_m[lv] = factor[lv] * (S_in[lv, 0] + S_in[lv, 1])
+    R = np.zeros(n)
+    R_out = np.zeros((n, 2))
+    for lv in levels:  # roots to tips
+        roots = lv[parent[lv] < 0]
+        R[roots] = constants.R0
+        kids = lv[parent[lv] >= 0]
+        if kids.size:
+            R[kids] = expected_reading(R_out[parent[kids], pleaf[kids]], noise, quantisation)
+        total = V[lv].sum(axis=1)
+        safe = np.where(total > 0.0, total, 1.0)
+        R_out[lv] = np.where((total > 0.0)[:, None], V[lv] * (R[lv] / safe)[:, None], (R[lv] / 2.0)[:, None])
+    return {f"{ids[i]}-{leaf + 1}": float(R_out[i, leaf]) for i in range(n) for leaf in (0, 1) if child[i, leaf] < 0}
