@@ -29,7 +29,7 @@ from ..model import ConfigError, Genome, RunConstants, Structure
 from ..model.advisor import LeafRank, rank_free_leaves
 from ..model.structure import LEVELS, LeafPort
 from .engine import WORLD_ACTIONS, apply_world_event
-from .linkstate import link_steady_state
+from .linkstate import link_state
 from .scenario import SUGGESTED, AutoGrow, Event, ModuleDecl, Scenario
 from .world import Environment, Placement, World
 
@@ -95,7 +95,11 @@ class GrowthClock:
     report, and the first records after a plug-in carry transients) and auto-grow adds the
     module once it has stayed the suggestion for ``stable_for``. Here each change (the start,
     a growth, an event that changes the suggestion) establishes the suggestion ``settle``
-    seconds later, and the module grows ``stable_for`` after that.
+    seconds later, and the module grows ``stable_for`` after that — later when link noise
+    topples the suggestion now and then: with ``p`` the estimated chance that it survives one
+    check (snapshots of the link-aware steady state, :mod:`vmcbraid.twin.linkstate`) and
+    ``N = stable_for / check_every`` checks in a row needed, the expected number of checks
+    is ``(1 − p^N) / ((1 − p)·p^N)``.
 
     Attributes:
         settle: seconds from a change to the new suggestion (default: one check interval
@@ -125,6 +129,8 @@ class Growth:
         time: the virtual time reached (the scenario's duration, or the last growth when
             events are not applied).
         steps: steady states solved.
+        stability: for each suggestion, the estimated chance that it survives one of the
+            twin's checks under link noise (1: always).
     """
 
     scenario: Scenario
@@ -134,6 +140,7 @@ class Growth:
     decisions: list[Decision] = field(default_factory=list)
     time: float = 0.0
     steps: int = 0
+    stability: list[float] = field(default_factory=list)
 
     @property
     def ports(self) -> list[str]:
@@ -159,6 +166,7 @@ def grow(
     clock: GrowthClock = GrowthClock(),
     solver: SteadyState = steady_state,
     links: bool = True,
+    stability_samples: int = 128,
     follow: Sequence[str] | None = None,
 ) -> Growth:
     """Grow ``scenario``'s starting structure under its auto-grow rules, by steady states.
@@ -169,8 +177,8 @@ def grow(
         max_modules: the module budget (default: ``autogrow.max_modules``); auto-grow is on
             even when the scenario does not enable it, unless the budget is already reached.
         events: apply the scenario's timed events (world events and ``add_module``) at the
-            growth clock's times, until the scenario's duration. Without events growth goes
-            on until the budget, whatever the duration.
+            growth clock's times. Growth ends at the budget or at the scenario's duration,
+            whichever comes first, as in the twin.
         environment: use this environment instead of the scenario's (a variant); it is
             copied, never changed.
         noise: standard deviation of a Gaussian noise added to each leaf's light and tilt at
@@ -181,6 +189,9 @@ def grow(
             (``[link]`` noise and quantisation, :mod:`vmcbraid.twin.linkstate`) rather than
             the noise-free one; both are the same when the links are ideal. Structures with
             a module on several parents always use ``solver``.
+        stability_samples: with ``links``, snapshots drawn per step to estimate how often
+            the suggestion survives a check of the twin's auto-grow; a suggestion that link
+            noise keeps toppling takes longer to grow (see :class:`GrowthClock`). 0: never.
         follow: braid onto these ports in this order instead of the suggestions (auto-grow
             and ``add_module`` at the suggested leaf alike), and record the evaluator's own
             suggestion at each step beside them (``Decision.best``): how another growth's
@@ -211,17 +222,43 @@ def grow(
     settle = clock.settle_for(sc)
 
     link = sc.link
+    n_checks = max(1, math.ceil(ag.stable_for / ag.check_every - 1e-9))
+    snap_rng = np.random.default_rng([0 if seed is None else seed, 104729])
+    state: list[Any] = [None]
 
     def ranking() -> list[LeafRank]:
         _fill_sensors(world, structure, rng, noise)
         out.steps += 1
-        free = link_steady_state(structure, g, sc.constants, link.noise, link.quantisation) if links else None
-        return rank_free_leaves(solver(structure, g, sc.constants) if free is None else free)
+        st = link_state(structure, g, sc.constants, link.noise, link.quantisation) if links else None
+        state[0] = st
+        return rank_free_leaves(solver(structure, g, sc.constants) if st is None else st.free_leaf_R())
 
     def candidates(r: list[LeafRank]) -> list[LeafRank]:
         if ag.max_depth is None:
             return r
         return [x for x in r if _depth(structure, LeafPort.parse(x.port).module) + 1 < ag.max_depth]
+
+    def extra_wait(sug: LeafRank | None, allowed: list[LeafRank]) -> float:
+        """Expected seconds beyond ``stable_for`` until ``sug`` has stayed the suggestion for
+        ``stable_for``: the twin's checks see snapshots, and in each the suggestion survives
+        only while no allowed leaf's share beats it by more than ``margin``."""
+        st = state[0]
+        if sug is None or st is None or len(allowed) < 2 or stability_samples <= 0:
+            return 0.0
+        ports, R = st.snapshots(stability_samples, snap_rng)
+        total = R.sum(axis=1, keepdims=True)
+        shares = np.where(total > 0.0, R / np.where(total > 0.0, total, 1.0), 1.0 / R.shape[1])
+        col = {p: i for i, p in enumerate(ports)}
+        cols = [col[x.port] for x in allowed]
+        ok = shares[:, cols].max(axis=1) - shares[:, col[sug.port]] <= ag.margin
+        p = float(ok.mean())
+        out.stability.append(p)
+        if p >= 1.0:
+            return 0.0
+        if p <= 0.0:
+            return math.inf
+        checks = (1.0 - p**n_checks) / ((1.0 - p) * p**n_checks)
+        return max(0.0, (checks - n_checks) * ag.check_every)
 
     forced = None if follow is None else list(follow)
     pending = [e for e in sc.events if events]
@@ -230,16 +267,17 @@ def grow(
             raise ConfigError(
                 f"the growth evaluator applies world events and add_module; a {e.action!r} event needs the "
                 "asynchronous twin (vmcbraid twin run)", source=sc.source, key=f"event[{e.index}].action")
-    end = sc.duration if events else math.inf
+    end = sc.duration
     suggested: LeafRank | None = None
     since = settle  # the suggestion is established a moment after the start
     last_growth = 0.0
     current = candidates(ranking())
     suggested = current[0] if current else None
+    wait = extra_wait(suggested, current)
     now = 0.0
     while True:
         can_grow = suggested is not None and len(structure) < ag.max_modules
-        t_grow = max(max(since, last_growth) + ag.stable_for, ag.start_after) if can_grow else math.inf
+        t_grow = max(max(since, last_growth) + ag.stable_for + wait, ag.start_after) if can_grow else math.inf
         t_event = pending[0].at if pending else math.inf
         if pending and t_event <= t_grow and t_event <= end:  # events first at equal times, as in the twin
             ev = pending.pop(0)
@@ -253,6 +291,7 @@ def grow(
             if top is None or suggested is None or top.port != suggested.port:
                 since = now + settle
             suggested = top
+            wait = extra_wait(suggested, new)
             continue
         if t_grow > end or not can_grow:
             break
@@ -274,7 +313,8 @@ def grow(
         since = now + settle
         current = candidates(ranking())
         suggested = current[0] if current else None
-    out.time = now if end == math.inf else end
+        wait = extra_wait(suggested, current)
+    out.time = end
     _fill_sensors(world, structure, None, 0.0)
     return out
 

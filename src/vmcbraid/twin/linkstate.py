@@ -29,6 +29,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Callable
+from dataclasses import dataclass
 
 import numpy as np
 
@@ -69,10 +70,89 @@ def expected_reading(x: np.ndarray, noise: float, quantisation: float,
     return (f(np.clip(k * q, 0.0, 1.0)) * p).sum(axis=-1)
 
 
+def sample_reading(x: np.ndarray, noise: float, quantisation: float, rng: np.random.Generator) -> np.ndarray:
+    """One random reading of a link carrying each ``x``, as :class:`~vmcbraid.twin.links.FastLink` reads it."""
+    v = np.clip(x, 0.0, 1.0)
+    if noise > 0.0:
+        v = v + rng.normal(0.0, noise, np.shape(v))
+    if quantisation > 0.0:
+        v = np.round(v / quantisation) * quantisation
+    return np.clip(v, 0.0, 1.0)
+
+
+@dataclass(slots=True)
+class LinkState:
+    """The expected steady state on a forest under the link model, and what one needs to
+    draw snapshots around it (:meth:`snapshots`)."""
+
+    ids: list[str]
+    free: list[tuple[int, int]]
+    levels: list[np.ndarray]
+    parent: np.ndarray
+    pleaf: np.ndarray
+    child: np.ndarray
+    tip: np.ndarray
+    factor: np.ndarray
+    S_m: np.ndarray
+    V: np.ndarray
+    R_out: np.ndarray
+    genome: Genome
+    R0: float
+    noise: float
+    quantisation: float
+
+    def free_leaf_R(self) -> dict[str, float]:
+        return {f"{self.ids[i]}-{leaf + 1}": float(self.R_out[i, leaf]) for i, leaf in self.free}
+
+    def snapshots(self, samples: int, rng: np.random.Generator) -> tuple[list[str], np.ndarray]:
+        """``samples`` snapshots of the free leaves' R as the modules' latest records would
+        show them: every link reading drawn afresh around the steady state, each vessel
+        ``(1 − α)·E[V] + α·reading^β`` (a vessel mostly holds its latest reading), success
+        summed up and resource split down with those readings. Returns the free ports and
+        an array ``(samples, ports)``."""
+        g = self.genome
+        n, M = len(self.ids), samples
+        a, beta = g.alpha, g.beta
+        S_in = np.repeat(self.tip[:, :, None], M, axis=2)
+        V = np.repeat(self.V[:, :, None], M, axis=2)
+        S_m = np.zeros((n, M))
+        nz, q = self.noise, self.quantisation
+        for lv in reversed(self.levels):
+            for leaf in (0, 1):
+                rows = lv[self.child[lv, leaf] >= 0]
+                if rows.size:
+                    r = sample_reading(S_m[self.child[rows, leaf]], nz, q, rng)
+                    S_in[rows, leaf] = r
+                    V[rows, leaf] = (1.0 - a) * self.V[rows, leaf][:, None] + a * r**beta
+            S_m[lv] = self.factor[lv][:, None] * (S_in[lv, 0] + S_in[lv, 1])
+        R = np.zeros((n, M))
+        R_out = np.zeros((n, 2, M))
+        for lv in self.levels:
+            roots = lv[self.parent[lv] < 0]
+            R[roots] = self.R0
+            kids = lv[self.parent[lv] >= 0]
+            if kids.size:
+                R[kids] = sample_reading(R_out[self.parent[kids], self.pleaf[kids]], nz, q, rng)
+            total = V[lv].sum(axis=1)
+            safe = np.where(total > 0.0, total, 1.0)
+            R_out[lv] = np.where((total > 0.0)[:, None, :], V[lv] * (R[lv] / safe)[:, None, :], (R[lv] / 2.0)[:, None, :])
+        ports = [f"{self.ids[i]}-{leaf + 1}" for i, leaf in self.free]
+        rows = np.array([i for i, _ in self.free], dtype=int)
+        cols = np.array([leaf for _, leaf in self.free], dtype=int)
+        return ports, R_out[rows, cols].T
+
+
 def link_steady_state(structure: Structure, genome: Genome, constants: RunConstants, noise: float,
                       quantisation: float) -> dict[str, float] | None:
     """Expected R at every free leaf at steady state under the link model (module docstring);
     None when the structure is not a forest (a module with several parents)."""
+    st = link_state(structure, genome, constants, noise, quantisation)
+    return None if st is None else st.free_leaf_R()
+
+
+def link_state(structure: Structure, genome: Genome, constants: RunConstants, noise: float,
+               quantisation: float) -> LinkState | None:
+    """The :class:`LinkState` of a forest (None: a module has several parents)."""
     mods = list(structure)
     if any(len(m.parents) > 1 for m in mods):
         return None
@@ -95,7 +175,8 @@ def link_steady_state(structure: Structure, genome: Genome, constants: RunConsta
     tilt = np.clip(np.array([m.tilt for m in mods], dtype=float).reshape(n, 2), 0.0, 1.0)
     light = np.clip(np.array([m.light for m in mods], dtype=float).reshape(n, 2), 0.0, 1.0)
     beta = genome.beta
-    S_in = tip_success(genome, constants.sigma, tilt, light)
+    tip = tip_success(genome, constants.sigma, tilt, light)
+    S_in = tip.copy()
     V = S_in**beta
     factor = transfer_factor(genome, tilt.mean(axis=1), light.mean(axis=1))
     S_m = np.zeros(n)
@@ -119,4 +200,6 @@ def link_steady_state(structure: Structure, genome: Genome, constants: RunConsta
         total = V[lv].sum(axis=1)
         safe = np.where(total > 0.0, total, 1.0)
         R_out[lv] = np.where((total > 0.0)[:, None], V[lv] * (R[lv] / safe)[:, None], (R[lv] / 2.0)[:, None])
-    return {f"{ids[i]}-{leaf + 1}": float(R_out[i, leaf]) for i in range(n) for leaf in (0, 1) if child[i, leaf] < 0}
+    free = [(i, leaf) for i in range(n) for leaf in (0, 1) if child[i, leaf] < 0]
+    return LinkState(ids, free, levels, parent, pleaf, child, tip, factor, S_m, V, R_out, genome, constants.R0,
+                     noise, quantisation)
