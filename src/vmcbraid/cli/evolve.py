@@ -166,8 +166,9 @@ def check(args: argparse.Namespace) -> int:
         sys.stdout.write("\n")
         return 0
     names = list(cfg.weights)
-    print(f"{cfg.name}: grown to {cfg.budget} modules in {cfg.environment}; fitness = "
-          + " + ".join(f"{w:g}·{k}" for k, w in cfg.weights.items()))
+    from ..evolve.plot import formula
+
+    print(f"{cfg.name}: grown to {cfg.budget} modules in {cfg.environment}; fitness = {formula(cfg.weights)}")
     head = f"{'genome':<16} {'where':<18} {'fitness':>9} " + " ".join(f"{n:>10}" for n in names) + "  modules  same decisions"
     print(head)
     for c in checks:

@@ -9,6 +9,16 @@ from pathlib import Path
 from typing import Any
 
 from ..model import ConfigError, Genome
+from .objectives import OBJECTIVES
+
+
+def formula(weights: dict[str, float]) -> str:
+    """The fitness as a formula, with the sign of each objective's score: ``−1·reach``."""
+    parts = []
+    for k, w in weights.items():
+        sign = 1.0 if k not in OBJECTIVES or OBJECTIVES[k].higher_is_better else -1.0
+        parts.append(f"{sign * w:g}·{k}")
+    return " + ".join(parts).replace("+ -", "− ").replace("-", "−")
 
 
 def read_history(out_dir: str | os.PathLike[str]) -> Any:
@@ -67,15 +77,25 @@ def evolution_figure(out_dir: str | os.PathLike[str], title: str | None = None) 
     if start is not None:
         ax.axhline(start, color="0.4", ls="--", lw=1.0, label=f"start genome ({(info.get('start') or {}).get('genome', 'start')})")
     weights = info.get("weights") or {}
-    what = " + ".join(f"{w:g}·{k}" for k, w in weights.items()) if weights else "fitness"
+    what = formula(weights) if weights else "fitness"
     ax.set_ylabel("fitness (higher is better)")
     ax.set_xlabel("generation")
     ax.set_title(title or f"{info.get('name', Path(out_dir).name)}: fitness = {what}", loc="left", fontsize=11)
     ax.grid(alpha=0.3)
     ax.legend(loc="lower right", fontsize=8)
+    # the parameters of the best so far: those of the generation where it was found
+    bsf = df["best_so_far"].to_numpy(dtype=float)
+    prev = np.concatenate([[-np.inf], bsf[:-1]])
+    improved = (bsf > prev) & (df["best_fitness"].to_numpy(dtype=float) >= bsf)
+    found = np.maximum.accumulate(np.where(improved, np.arange(len(df)), -1))
     for i, k in enumerate(searched):
         a = fig.add_subplot(grid[1 + i // cols, i % cols])
-        a.plot(g, df[k].to_numpy(dtype=float), color="C2", lw=1.2)
+        v = df[k].to_numpy(dtype=float)
+        a.plot(g, v, color="C2", lw=1.0, alpha=0.6, label="best of the generation")
+        best = np.where(found >= 0, v[np.maximum(found, 0)], np.nan)
+        a.step(g, best, where="post", color="C3", lw=1.5, label="best so far")
+        if i == 0:
+            a.legend(fontsize=6, loc="best")
         if k in bounds:
             a.set_ylim(*bounds[k])
         a.set_title(k, fontsize=9, loc="left")

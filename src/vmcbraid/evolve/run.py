@@ -9,6 +9,7 @@ writes, into its folder:
   samples from it), the history and the best so far: a resumed run continues exactly as an
   uninterrupted one would;
 * ``history.csv`` — one row per generation;
+* ``evaluations.csv`` — one row per evaluation (generation 0: the start genome);
 * ``best-genome.toml`` — the best genome so far (``format = "vmcbraid.genome"``);
 * ``summary.json`` — the run's summary (also what ``--json`` prints).
 
@@ -62,6 +63,7 @@ class RunState:
     evaluations: int = 0
     failed: int = 0
     history: list[dict[str, Any]] = field(default_factory=list)
+    evaluated: list[dict[str, Any]] = field(default_factory=list)
     best_fitness: float = -math.inf
     best_values: dict[str, float] | None = None
     best_generation: int = 0
@@ -179,6 +181,20 @@ def history_csv(state: RunState) -> str:
     return buf.getvalue()
 
 
+def evaluations_csv(cfg: EvolveConfig, state: RunState) -> str:
+    buf = io.StringIO()
+    w = csv.DictWriter(buf, ["generation", "index", "fitness", "failed", "error", *cfg.searched], lineterminator="\n")
+    w.writeheader()
+    for row in state.evaluated:
+        w.writerow({k: (repr(v) if isinstance(v, float) else v) for k, v in row.items()})
+    return buf.getvalue()
+
+
+def _record(state: RunState, generation: int, index: int, values: dict[str, float], r: Evaluation) -> None:
+    state.evaluated.append({"generation": generation, "index": index, "fitness": r.fitness, "failed": int(r.failed),
+                            "error": r.error or "", **values})
+
+
 def best_genome(cfg: EvolveConfig, state: RunState) -> Genome:
     return cfg.genome(state.best_values) if state.best_values is not None else cfg.start
 
@@ -233,6 +249,7 @@ def _save(cfg: EvolveConfig, state: RunState, out: Path, extra: dict[str, Any] |
     from ..files import atomic_write_text
 
     atomic_write_text(out / "history.csv", history_csv(state))
+    atomic_write_text(out / "evaluations.csv", evaluations_csv(cfg, state))
     best = best_genome(cfg, state)
     note = (f"# evolved by vmcbraid evolve ({cfg.name}): fitness {state.best_fitness:.6g} at generation "
             f"{state.best_generation} of {state.generation}\n") if state.best_values is not None else ""
@@ -278,6 +295,7 @@ def run_search(
         with Stopper() as stopper:
             if state.start is None:
                 state.start = executor.map([(_searched(cfg, cfg.start.to_dict()), 0)])[0]
+                _record(state, 0, 0, _searched(cfg, cfg.start.to_dict()), state.start)
                 state.evaluations += 1
                 state.failed += int(state.start.failed)
                 if math.isfinite(state.start.fitness):  # generation 0: the start genome
@@ -331,6 +349,8 @@ def _generation(cfg: EvolveConfig, state: RunState, executor: Executor) -> None:
     np.random.set_state(state.numpy_random)
     es.tell(X, losses)
     state.numpy_random = np.random.get_state()
+    for i, (v, r) in enumerate(zip(values, results)):
+        _record(state, gen, i, v, r)
     fits = [r.fitness for r in results]
     order = sorted(range(len(fits)), key=lambda i: (-fits[i] if math.isfinite(fits[i]) else math.inf, i))
     ib = order[0]
