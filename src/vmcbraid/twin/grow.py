@@ -286,7 +286,7 @@ def grow(
                 _add_module_event(sc, ev, world, structure, levels, out, ranking, forced)
             else:
                 apply_world_event(world, ev)
-            new = candidates(ranking())
+            current = new = candidates(ranking())
             top = _keep_with_margin(new, suggested, ag.margin)
             if top is None or suggested is None or top.port != suggested.port:
                 since = now + settle

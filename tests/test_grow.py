@@ -1,0 +1,202 @@
+"""The twin's fast growth evaluator (twin/grow.py) against the asynchronous twin, the
+link-aware steady state against the model's solver and the twin's links, and the World's
+incremental light against a full recomputation."""
+
+from __future__ import annotations
+
+import dataclasses
+import random
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from vmcbraid.model import ConfigError, Genome, RunConstants, Structure, solve
+from vmcbraid.twin.engine import Twin
+from vmcbraid.twin.grow import grow, twin_decisions
+from vmcbraid.twin.links import FastLink, LinkModel, VirtualClock
+from vmcbraid.twin.linkstate import expected_reading, link_steady_state
+from vmcbraid.twin.scenario import load_scenario, parse_scenario
+from vmcbraid.twin.world import Placement, World
+
+ROOT = Path(__file__).resolve().parents[1]
+SCENARIOS = ROOT / "examples" / "scenarios"
+NEAR_TIE = 0.005  # shares closer than half a point: link noise decides, not the model
+
+
+def _twin_ports(sc):
+    tw = Twin(sc)
+    try:
+        tw.run()
+        return [p for _, _, p in twin_decisions(tw)]
+    finally:
+        tw.close()
+
+
+@pytest.mark.parametrize("name", ["autogrow.toml", "interactive-growth.toml"])
+def test_fast_growth_makes_the_twins_decisions(name):
+    """Both ways on the shipped environment: the same decisions in the same order up to the
+    first near tie, and wherever the twin chose otherwise, the steady state on the twin's own
+    structure had its choice within half a point of the top (docs/evolve.md)."""
+    path = SCENARIOS / name
+    twin = _twin_ports(load_scenario(path))
+    fast = grow(load_scenario(path)).ports
+    assert len(twin) == len(fast) >= 3
+    followed = grow(load_scenario(path), follow=twin)
+    assert followed.ports == twin
+    ties = [i for i, d in enumerate(followed.decisions) if d.port != d.best]
+    for i in ties:
+        d = followed.decisions[i]
+        assert abs(d.best_share - d.share) <= NEAR_TIE, (i, d)
+    first = ties[0] if ties else len(twin)
+    assert fast[:first] == twin[:first]
+    assert followed.decisions[0].port == fast[0]
+
+
+def test_interactive_growth_decisions_are_the_papers():
+    g = grow(load_scenario(SCENARIOS / "interactive-growth.toml"))
+    assert [(d.module, d.port, d.source) for d in g.decisions] == [
+        ("RPN2", "RPN1-1", "event"), ("RPN3", "RPN2-2", "event"), ("RPN4", "RPN2-1", "event")]
+    # the bend of the L2 branch (a world event at 1800 s) is applied before the last decision
+    assert g.world.placements["RPN3"].lean == 120.0
+
+
+def test_timed_events_fall_between_the_same_growths_as_in_the_twin():
+    text = (SCENARIOS / "autogrow.toml").read_text().replace("at = 1800.0", "at = 400.0")
+    sc = parse_scenario(text, "autogrow-400.toml")
+    g = grow(sc)
+    before = [d for d in g.decisions if d.time < 400.0]
+    assert len(before) == 3  # growth at about 122, 245, 368 s, then the lamp moves
+    assert g.world.environment.lamps["lamp"].position == (1.5, 0.0, 1.2)
+    assert sc.environment.lamps["lamp"].position == (-1.5, 0.0, 1.2)  # the scenario is not changed
+    twin = _twin_ports(parse_scenario(text, "autogrow-400.toml"))
+    followed = grow(parse_scenario(text, "autogrow-400.toml"), follow=twin)
+    assert all(abs(d.best_share - d.share) <= NEAR_TIE for d in followed.decisions)
+    without = grow(sc, events=False)
+    assert without.world.environment.lamps["lamp"].position == (-1.5, 0.0, 1.2)
+    assert without.ports != g.ports  # the moved lamp changes where it grows
+
+
+def test_low_signal_genome_the_link_model_predicts_the_twin():
+    """A genome whose tips produce almost no success: through noisy, quantised links the
+    twin grows the newest branch every time; the noise-free steady state would not, the
+    link-aware one does."""
+    genome = Genome(omega_c=-0.314, omega_phi=0.0871, omega_lambda=0.875, rho_c=0.259, rho_phi=0.454,
+                    rho_lambda=0.346, alpha=0.9, beta=0.751)
+    path = ROOT / "examples" / "evolve" / "shelf.toml"
+    sc = dataclasses.replace(load_scenario(path), duration=800.0)
+    twin = _twin_ports(dataclasses.replace(sc, genome=genome))
+    aware = grow(load_scenario(path), genome, max_modules=12, events=False, links=True).ports
+    ideal = grow(load_scenario(path), genome, max_modules=12, events=False, links=False).ports
+    n = min(len(twin), 6)
+    assert n >= 4
+    assert aware[:n] == twin[:n]
+    assert ideal[:n] != twin[:n]
+
+
+def test_growth_is_deterministic_and_respects_the_rules():
+    sc = load_scenario(SCENARIOS / "autogrow.toml")
+    a, b = grow(sc, max_modules=10), grow(sc, max_modules=10)
+    assert a.ports == b.ports and [d.time for d in a.decisions] == [d.time for d in b.decisions]
+    levels = [d.level for d in a.decisions]
+    assert levels[0] == "L1" and set(levels[1:]) == {"L2"}
+    assert [d.module for d in a.decisions] == [f"RPN{k}" for k in range(2, 11)]
+    deep = grow(dataclasses.replace(sc, autogrow=dataclasses.replace(sc.autogrow, max_depth=3)), max_modules=10)
+    for m in deep.structure:
+        depth, spec = 0, m
+        while spec.parents:
+            spec = deep.structure.module(spec.parents[0].module)
+            depth += 1
+        assert depth < 3
+    noisy = [grow(sc, max_modules=6, noise=0.05, seed=s).ports for s in (1, 1, 2)]
+    assert noisy[0] == noisy[1]
+
+
+def test_growth_ends_at_the_duration():
+    sc = load_scenario(SCENARIOS / "autogrow.toml")
+    short = grow(dataclasses.replace(sc, duration=300.0), max_modules=10)
+    assert len(short.structure) == 3 and short.time == 300.0  # growths at about 122 and 245 s
+
+
+def test_events_the_evaluator_cannot_apply_are_refused():
+    text = (SCENARIOS / "autogrow.toml").read_text() + '\n[[event]]\nat = 2000.0\naction = "crash"\nmodule = "RPN1"\n'
+    sc = parse_scenario(text, "crash.toml")
+    with pytest.raises(ConfigError, match="crash") as exc:
+        grow(sc)
+    assert exc.value.key == "event[1].action"
+    assert len(grow(sc, events=False).structure) == 8
+
+
+def _random_tree(rng, n):
+    st = Structure()
+    st.add_module("M0", light=rng.random(2), tilt=rng.random(2))
+    free = ["M0-1", "M0-2"]
+    for i in range(1, n):
+        port = free.pop(int(rng.integers(len(free))))
+        st.add_module(f"M{i}", light=rng.random(2), tilt=rng.random(2))
+        st.attach(f"M{i}", port)
+        free += [f"M{i}-1", f"M{i}-2"]
+    return st
+
+
+def test_link_steady_state_without_noise_is_the_model_solvers():
+    rng = np.random.default_rng(5)
+    for _ in range(60):
+        n = int(rng.integers(1, 40))
+        st = _random_tree(rng, n)
+        g = Genome(*rng.uniform(-1, 1, 6), alpha=float(rng.uniform(0.2, 1)), beta=float(rng.uniform(0.3, 5)))
+        c = RunConstants(R0=float(rng.uniform(0.2, 1)), sigma=1.0 / (n + 1))
+        ref = solve(st, g, c, tolerance=1e-14, max_iterations=100_000).free_leaf_R
+        got = link_steady_state(st, g, c, 0.0, 0.0)
+        assert got.keys() == ref.keys()
+        assert max(abs(got[k] - ref[k]) for k in ref) < 1e-10
+
+
+def test_expected_reading_is_what_the_twins_links_read():
+    clock = VirtualClock()
+    model = LinkModel(latency=0.0, noise=0.003, quantisation=0.001)
+    a, b = FastLink(clock, model, random.Random(1), "a"), FastLink(clock, model, random.Random(2), "b")
+    a.plug(b)
+    for x in (0.0, 0.0004, 0.002, 0.03, 0.5, 0.999):
+        b.send(x)
+        reads = np.array([a.receive() for _ in range(60_000)])
+        for f in (None, lambda r: r**0.6, lambda r: r**2.0):
+            values = reads if f is None else f(reads)
+            got = float(expected_reading(np.array([x]), model.noise, model.quantisation, f)[0])
+            assert got == pytest.approx(values.mean(), abs=4 * values.std() / np.sqrt(len(reads)) + 1e-9)
+
+
+def test_world_adds_modules_with_the_light_of_a_full_recomputation():
+    g = grow(load_scenario(SCENARIOS / "interactive-growth.toml"), max_modules=14, events=False)
+    placements = list(g.world.placements.values())
+    inc = World(g.world.environment, True)
+    for p in placements:  # one at a time, the light read after each: the incremental path
+        inc.place(dataclasses.replace(p))
+        inc.light(p.id)
+    full = World(g.world.environment, True)
+    for p in placements:
+        full.place(dataclasses.replace(p))
+    for m in g.world.placements:
+        assert np.array_equal(inc.light(m), full.light(m))
+        assert np.array_equal(inc.up(m), full.up(m))
+    # tubes shade: the light differs from a world without self-shading
+    flat = World(g.world.environment, False)
+    for p in placements:
+        flat.place(dataclasses.replace(p))
+    assert any(not np.array_equal(flat.light(m), full.light(m)) for m in g.world.placements)
+    # any other change recomputes everything: bending a module moves its children's sensors
+    inc.placements["RPN6"].lean = 60.0
+    inc.changed()
+    full.placements["RPN6"].lean = 60.0
+    full.changed()
+    fresh = World(g.world.environment, True)
+    for p in inc.placements.values():
+        fresh.place(dataclasses.replace(p))
+    for m in g.world.placements:
+        assert np.array_equal(inc.light(m), fresh.light(m))
+    # a module placed before the one it mounts on stands on the floor, then moves onto it
+    late = World(g.world.environment, True)
+    late.place(Placement("B", "L1", ("A", 1)))
+    late.light("B")
+    late.place(Placement("A", "L0"))
+    assert late.poses()["B"].origin[2] > 0.8
