@@ -1,0 +1,367 @@
+"""``vmcbraid evolve``: config, objectives, the search on every executor (this process, a
+process pool, a real Dask LocalCluster), a killed pool worker, SIGKILL and Ctrl-C with
+resume, failed evaluations, the outputs and the check in the asynchronous twin."""
+
+from __future__ import annotations
+
+import json
+import os
+import random
+import signal
+import subprocess
+import threading
+import time
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+import pytest
+
+from runtime_fixtures import VMCBRAID
+from vmcbraid.cli import main
+from vmcbraid.evolve.config import load_evolve_config, parse_evolve_config
+from vmcbraid.evolve.executors import DaskExecutor, PoolExecutor, SerialExecutor
+from vmcbraid.evolve.objectives import OBJECTIVES, evaluate_objectives, fitness, tips
+from vmcbraid.evolve.problem import FAILED, Problem, evaluate
+from vmcbraid.evolve.run import run_search
+from vmcbraid.files import load_genome
+from vmcbraid.model import ConfigError, Genome, Structure
+from vmcbraid.twin.world import Placement, World
+
+ROOT = Path(__file__).resolve().parents[1]
+SHELF = ROOT / "examples" / "evolve" / "shelf.toml"
+OUTPUTS = ("history.csv", "evaluations.csv", "best-genome.toml")
+
+
+def small_config(tmp_path: Path, name: str = "small.toml", generations: int = 3, population: int = 6,
+                 budget: int = 5, extra: str = "") -> Path:
+    p = tmp_path / name
+    p.write_text(f'''format = "vmcbraid.evolve"
+version = 1
+name = "small"
+seed = 4
+environment = "{SHELF}"
+[evaluation]
+budget = {budget}
+[objective]
+weights = {{ reach = 1.0, height = 0.1 }}
+target = [2.4, 0.0, 2.0]
+[variants]
+count = 1
+[[variants.lamp]]
+id = "window"
+position = [[1.8, 2.2], "keep", [2.4, 2.8]]
+[optimiser]
+generations = {generations}
+population = {population}
+[optimiser.fixed]
+alpha = 0.9
+{extra}''')
+    return p
+
+
+def outputs(d: Path) -> dict[str, str]:
+    return {f: (d / f).read_text() for f in OUTPUTS}
+
+
+@pytest.fixture(scope="session")
+def dask_client():
+    """ONE real Dask cluster (2 worker processes) for the whole test session."""
+    from distributed import Client, LocalCluster
+
+    cluster = LocalCluster(n_workers=2, threads_per_worker=1, processes=True, dashboard_address=None)
+    client = Client(cluster)
+    yield client
+    client.close()
+    cluster.close()
+
+
+@pytest.fixture(scope="module")
+def reference(tmp_path_factory):
+    """The small search run in this process: what every other executor must reproduce."""
+    tmp = tmp_path_factory.mktemp("reference")
+    cfg = load_evolve_config(small_config(tmp))
+    ex = SerialExecutor(Problem.from_config(cfg))
+    state, info = run_search(cfg, tmp / "out", ex, progress=False)
+    return tmp, state, info, outputs(tmp / "out")
+
+
+# --- config ------------------------------------------------------------------------------
+BAD = [
+    ("colour = 1\n", "colour", 10, "unknown key"),
+    ("[optimiser.bounds]\nbeta = [-1.0, 2.0]\n", "optimiser.bounds.beta", 22, "leaves the genome's range"),
+    ("[optimiser.bounds]\nalpha = [0.1, 0.5]\n", "optimiser.bounds.alpha", 22, "a fixed parameter has no bounds"),
+    ("[optimiser.bounds]\nomega_c = [0.5, 0.2]\n", "optimiser.bounds.omega_c", 22, "low < high"),
+    ("[optimiser.bounds]\nzeta = [0.0, 1.0]\n", "optimiser.bounds.zeta", 22, "not a genome parameter"),
+]
+
+
+@pytest.mark.parametrize("tail, key, line, message", BAD)
+def test_bad_config_names_file_line_and_key(tmp_path, capsys, tail, key, line, message):
+    p = small_config(tmp_path)
+    text = p.read_text()
+    if tail.startswith("colour"):
+        text = text.replace('name = "small"\n', 'name = "small"\n' + tail)
+        line = 4
+    else:
+        text += tail
+    p.write_text(text)
+    with pytest.raises(ConfigError) as exc:
+        load_evolve_config(p)
+    assert exc.value.key == key and exc.value.line == line and message in str(exc.value)
+    assert main(["evolve", "run", str(p), "--out", str(tmp_path / "o"), "--workers", "1"]) == 2
+    err = capsys.readouterr().err
+    assert err.startswith(f"vmcbraid: error: {p}:{line}: {key}: ")
+    assert "Traceback" not in err
+
+
+@pytest.mark.parametrize("edit, key, message", [
+    (("weights = { reach = 1.0, height = 0.1 }", "weights = { reach = 1.0, shine = 1.0 }"), "objective.weights.shine", "unknown objective"),
+    (("target = [2.4, 0.0, 2.0]\n", ""), "objective.target", "needs target"),
+    (('id = "window"', 'id = "sun"'), "variants.lamp[0].id", "unknown lamp 'sun'"),
+    (("budget = 5", "budget = 0"), "evaluation.budget", ">= 1"),
+    (("generations = 3", "generations = 2.5"), "optimiser.generations", "integer"),
+    (("[optimiser.fixed]\nalpha = 0.9", "[optimiser.fixed]\nalpha = 1.5"), "optimiser.fixed.alpha", "out of range"),
+    (("[optimiser.fixed]\nalpha = 0.9", "[optimiser.bounds]\nalpha = [0.0, 0.5]"), "optimiser.bounds.alpha", "range for alpha (in (0, 1])"),
+    (('"keep", [2.4, 2.8]]', '"keep"]'), "variants.lamp[0].position", "one per coordinate"),
+    (('format = "vmcbraid.evolve"', 'format = "vmcbraid.genome"'), "format", "not a evolve file"),
+])
+def test_bad_config_values(tmp_path, edit, key, message):
+    p = small_config(tmp_path)
+    text = p.read_text()
+    assert edit[0] in text
+    p.write_text(text.replace(edit[0], edit[1]))
+    with pytest.raises(ConfigError) as exc:
+        load_evolve_config(p)
+    assert exc.value.key == key and message in str(exc.value)
+
+
+def test_config_fixes_parameters_and_takes_bounds(tmp_path):
+    p = small_config(tmp_path, extra="omega_c = 0.0\n[optimiser.bounds]\nbeta = [1.0, 3.0]\n")
+    cfg = load_evolve_config(p)
+    assert cfg.searched == ("omega_phi", "omega_lambda", "rho_c", "rho_phi", "rho_lambda", "beta")
+    assert cfg.bounds["beta"] == (1.0, 3.0) and cfg.bounds["rho_c"] == (-1.0, 1.0)
+    g = cfg.genome({k: 0.25 for k in cfg.searched} | {"beta": 2.5})
+    assert g.alpha == 0.9 and g.omega_c == 0.0 and g.beta == 2.5 and g.rho_phi == 0.25
+    too_few = "\n".join(f"{k} = 0.5" for k in Genome.KEYS if k not in ("alpha", "beta"))
+    with pytest.raises(ConfigError, match="at least 2 parameters"):
+        parse_evolve_config(small_config(tmp_path, "few.toml", extra=too_few).read_text(), "few.toml", tmp_path)
+
+
+# --- objectives --------------------------------------------------------------------------
+def test_objectives_of_one_upright_module():
+    st = Structure()
+    st.add_module("RPN1", "L0")
+    world = World()
+    world.place(Placement("RPN1", "L0"))
+    t = tips(st, world)
+    x = 0.45 * np.sin(np.radians(30.0))
+    z = 0.45 + 0.45 * np.cos(np.radians(30.0))
+    assert np.allclose(sorted(t[:, 0]), [-x, x]) and np.allclose(t[:, 2], z)
+    v = evaluate_objectives(st, world, list(OBJECTIVES), target=(1.0, 0.0, z))
+    assert v["height"] == pytest.approx(z)
+    assert v["spread"] == pytest.approx(2 * x)
+    assert v["reach"] == pytest.approx(1.0 - x)
+    assert v["light"] == 0.0 and v["light_per_module"] == 0.0  # a dark world
+    world.environment.ambient = 0.5
+    world.changed()
+    lit = evaluate_objectives(st, world, ["light", "light_per_module"])
+    assert lit["light"] > 0.3 and lit["light_per_module"] == lit["light"]
+    assert fitness(v, {"reach": 2.0, "height": 1.0}) == pytest.approx(-2.0 * (1.0 - x) + z)
+    assert np.isnan(fitness({"reach": float("nan")}, {"reach": 1.0}))
+
+
+# --- the search on every executor ---------------------------------------------------------
+def test_search_improves_on_the_start_and_writes_its_outputs(reference):
+    tmp, state, info, out = reference
+    hist = pd.read_csv(tmp / "out" / "history.csv")
+    assert list(hist["generation"]) == [1, 2, 3]
+    assert list(hist["evaluations"]) == [7, 13, 19]
+    assert (hist["best_fitness"] >= hist["median_fitness"]).all() and (hist["median_fitness"] >= hist["worst_fitness"]).all()
+    assert hist["best_so_far"].is_monotonic_increasing and (hist["sigma"] > 0).all()
+    assert info["best"]["fitness"] > info["start"]["fitness"]
+    best = load_genome(tmp / "out" / "best-genome.toml")
+    assert best.to_dict() == info["best"]["genome"] and best.alpha == 0.9
+    evals = pd.read_csv(tmp / "out" / "evaluations.csv")
+    assert len(evals) == 19 and list(evals["generation"].unique()) == [0, 1, 2, 3]
+    assert evals["fitness"].max() == pytest.approx(info["best"]["fitness"])
+
+
+def test_same_seed_same_search_on_a_pool_and_on_dask(reference, dask_client, tmp_path):
+    ref_tmp, _, _, want = reference
+    cfg = load_evolve_config(small_config(ref_tmp))
+    problem = Problem.from_config(cfg)
+    for name, ex in (("pool", PoolExecutor(problem, 2)), ("dask", DaskExecutor(problem, dask_client))):
+        try:
+            run_search(cfg, tmp_path / name, ex, progress=False)
+        finally:
+            ex.close()
+        assert outputs(tmp_path / name) == want, name
+
+
+@pytest.mark.timeout(300)
+def test_cli_runs_on_a_dask_scheduler(reference, dask_client, tmp_path):
+    ref_tmp, _, info, want = reference
+    r = subprocess.run(VMCBRAID + ["evolve", str(small_config(ref_tmp)), "--out", str(tmp_path / "o"),
+                                   "--scheduler", dask_client.scheduler.address, "--json", "--no-progress"],
+                       capture_output=True, text=True, timeout=240)
+    assert r.returncode == 0, r.stderr
+    summary = json.loads(r.stdout)
+    assert summary["executor"].startswith("Dask cluster") and summary["workers"] == 2
+    assert summary["best"] == info["best"]
+    assert outputs(tmp_path / "o") == want
+
+
+def test_a_killed_pool_worker_is_replaced_and_its_evaluations_redone(reference, tmp_path):
+    ref_tmp, _, _, want = reference
+    cfg = load_evolve_config(small_config(ref_tmp))
+    ex = PoolExecutor(Problem.from_config(cfg), 2)
+    killed: list[int] = []
+    real_map = ex.map
+
+    def map_and_kill(tasks):
+        if tasks[0][1] == 2 and not killed:  # generation 2: kill a worker while it evaluates
+            def kill():
+                time.sleep(0.02)
+                pid = ex.pids()[0]
+                os.kill(pid, signal.SIGKILL)
+                killed.append(pid)
+            t = threading.Thread(target=kill)
+            t.start()
+            try:
+                return real_map(tasks)
+            finally:
+                t.join()
+        return real_map(tasks)
+
+    ex.map = map_and_kill  # type: ignore[method-assign]
+    try:
+        run_search(cfg, tmp_path / "o", ex, progress=False)
+    finally:
+        ex.close()
+    assert killed and ex.restarts >= 1
+    assert killed[0] not in ex.pids()
+    assert outputs(tmp_path / "o") == want
+
+
+def test_failed_growths_get_the_worst_fitness_and_are_counted(tmp_path):
+    env = tmp_path / "two-parents.toml"
+    env.write_text(SHELF.read_text().replace('[[module]]\nid = "RPN1"\nlevel = "L0"\n', '''[[module]]
+id = "RPN1"
+level = "L0"
+[[module]]
+id = "RPN2"
+level = "L0"
+position = [1.0, 0.0, 0.0]
+[[module]]
+id = "RPN3"
+level = "L1"
+parent = ["RPN1-2", "RPN2-1"]
+'''))
+    fixed = "\n".join(f"{k} = {getattr(Genome.PAPER, k)}" for k in Genome.KEYS if k not in ("alpha", "beta"))
+    p = small_config(tmp_path, generations=2, population=4,
+                     extra=f"{fixed}\n[optimiser.bounds]\nalpha = [0.000001, 0.00001]\n").read_text()
+    p = p.replace("alpha = 0.9\n", "").replace(str(SHELF), str(env)).replace("budget = 5", "budget = 4")
+    (tmp_path / "fail.toml").write_text(p)
+    cfg = load_evolve_config(tmp_path / "fail.toml")
+    state, info = run_search(cfg, tmp_path / "o", SerialExecutor(Problem.from_config(cfg)), progress=False)
+    hist = pd.read_csv(tmp_path / "o" / "history.csv")
+    assert list(hist["failed"]) == [4, 4] and info["failed"] == 8
+    assert np.isneginf(hist["worst_fitness"]).all() and np.isneginf(hist["best_fitness"]).all()
+    assert info["best"]["fitness"] == info["start"]["fitness"] is not None  # the start genome grows
+    evals = pd.read_csv(tmp_path / "o" / "evaluations.csv")
+    assert evals["error"].iloc[1:].str.contains("did not converge").all()
+    assert evaluate(Problem.from_config(cfg), {"alpha": 0.5, "beta": 2.0}).fitness > FAILED
+
+
+# --- the command line, resume, kill --------------------------------------------------------
+def test_cli_outputs_plot_check_and_the_genome_loads_everywhere(reference, tmp_path, capsys):
+    ref_tmp, _, info, want = reference
+    out = tmp_path / "o"
+    assert main(["evolve", "run", str(small_config(ref_tmp)), "--out", str(out), "--workers", "1", "--json", "--no-progress"]) == 0
+    summary = json.loads(capsys.readouterr().out)
+    assert summary["format"] == "vmcbraid.evolve-summary" and summary["best"] == info["best"]
+    assert outputs(out) == want
+    # the same command again: nothing left to do, the same result
+    assert main(["evolve", "run", str(small_config(ref_tmp)), "--out", str(out), "--workers", "1", "--no-progress"]) == 0
+    assert "generation 3/3" in capsys.readouterr().out and outputs(out) == want
+    # another config into the same folder is refused
+    other = small_config(tmp_path, "other.toml", extra="[optimiser.bounds]\nbeta = [1.0, 3.0]\n")
+    assert main(["evolve", "run", str(other), "--out", str(out), "--workers", "1"]) == 2
+    assert "another config" in capsys.readouterr().err
+    for suffix in (".png", ".svg", ".pdf"):
+        assert main(["plot", "evolution", str(out), "-o", str(tmp_path / f"evo{suffix}")]) == 0
+        assert (tmp_path / f"evo{suffix}").stat().st_size > 5000
+    assert (tmp_path / "evo.png").read_bytes()[:4] == b"\x89PNG"
+    capsys.readouterr()
+    assert main(["evolve", "check", str(out), "--json"]) == 0
+    check = json.loads(capsys.readouterr().out)
+    names = [g["name"] for g in check["genomes"]]
+    assert names == ["start (paper)", "best"]
+    for g in check["genomes"]:
+        assert len(g["twin"]) == 1 and g["twin"][0]["modules"] == 5 and len(g["fast"]["ports"]) == 4
+        assert 0 <= g["twin"][0]["same_decisions_from_start"] <= 4
+    assert check["genomes"][1]["genome"] == info["best"]["genome"]
+    # a twin scenario and a node load the best genome as it is
+    scen = tmp_path / "scenario.toml"
+    scen.write_text(SHELF.read_text().replace('wiring = "fast"', f'wiring = "fast"\ngenome = "{out / "best-genome.toml"}"'))
+    assert main(["twin", "run", str(scen), "--until", "20", "--json", "--no-progress"]) == 0
+    assert json.loads(capsys.readouterr().out)["time"] == 20.0
+    r = subprocess.run(VMCBRAID + ["node", "run", "--genome", str(out / "best-genome.toml"), "--state", str(tmp_path / "s.json"),
+                                   "--log", str(tmp_path / "log"), "--mock", "--module", "RPN1", "--iterations", "2",
+                                   "--wait-min", "0", "--wait-max", "0.002"], capture_output=True, text=True, timeout=60)
+    assert r.returncode == 0, r.stderr
+
+
+def _run_cli(cfg: Path, out: Path, *extra: str) -> subprocess.Popen:
+    return subprocess.Popen(VMCBRAID + ["evolve", "run", str(cfg), "--out", str(out), "--no-progress", *extra],
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, start_new_session=True)
+
+
+@pytest.mark.slow
+@pytest.mark.timeout(400)
+def test_sigkill_at_a_random_moment_then_resume_ends_as_an_uninterrupted_run(tmp_path):
+    cfg_path = small_config(tmp_path, generations=10, population=8, budget=8)
+    cfg = load_evolve_config(cfg_path)
+    run_search(cfg, tmp_path / "whole", SerialExecutor(Problem.from_config(cfg)), progress=False)
+    want = outputs(tmp_path / "whole")
+    t0 = time.monotonic()
+    p = _run_cli(cfg_path, tmp_path / "full", "--workers", "2")
+    assert p.wait(timeout=240) == 0, p.stderr.read()
+    full = time.monotonic() - t0
+    assert outputs(tmp_path / "full") == want
+    delay = random.uniform(0.2, 0.9) * full
+    p = _run_cli(cfg_path, tmp_path / "o", "--workers", "2")
+    time.sleep(delay)
+    os.killpg(p.pid, signal.SIGKILL)  # the run and its pool workers, at once
+    p.wait(timeout=30)
+    done = pd.read_csv(tmp_path / "o" / "history.csv") if (tmp_path / "o" / "history.csv").exists() else None
+    p = _run_cli(cfg_path, tmp_path / "o", "--workers", "2")
+    assert p.wait(timeout=240) == 0, p.stderr.read()
+    assert outputs(tmp_path / "o") == want, f"killed after {delay:.2f} s ({0 if done is None else len(done)} generations saved)"
+
+
+@pytest.mark.slow
+@pytest.mark.timeout(400)
+def test_ctrl_c_stops_after_saving_and_the_same_command_resumes(tmp_path):
+    cfg_path = small_config(tmp_path, generations=40, population=8, budget=6)
+    cfg = load_evolve_config(cfg_path)
+    run_search(cfg, tmp_path / "whole", SerialExecutor(Problem.from_config(cfg)), progress=False)
+    want = outputs(tmp_path / "whole")
+    p = _run_cli(cfg_path, tmp_path / "o", "--workers", "2")
+    deadline = time.monotonic() + 120
+    while time.monotonic() < deadline:
+        f = tmp_path / "o" / "history.csv"
+        if f.exists() and len(f.read_text().splitlines()) >= 3:
+            break
+        time.sleep(0.05)
+    os.killpg(p.pid, signal.SIGINT)  # as a terminal does: the run and its workers
+    assert p.wait(timeout=60) == 130
+    err = p.stderr.read()
+    assert "stopping after this generation is saved" in err and "run the same command to resume" in err
+    saved = pd.read_csv(tmp_path / "o" / "history.csv")
+    summary = json.loads((tmp_path / "o" / "summary.json").read_text())
+    assert 2 <= len(saved) < 40 and summary["generation"] == len(saved) and summary["stopped"] == "interrupted"
+    p = _run_cli(cfg_path, tmp_path / "o", "--workers", "2")
+    assert p.wait(timeout=240) == 0, p.stderr.read()
+    assert outputs(tmp_path / "o") == want
