@@ -365,3 +365,17 @@ def test_ctrl_c_stops_after_saving_and_the_same_command_resumes(tmp_path):
     p = _run_cli(cfg_path, tmp_path / "o", "--workers", "2")
     assert p.wait(timeout=240) == 0, p.stderr.read()
     assert outputs(tmp_path / "o") == want
+
+
+def test_the_template_in_docs_runs(tmp_path):
+    """docs/evolve.md's config template loads from the repository's root and runs."""
+    import dataclasses
+    import re
+
+    text = (ROOT / "docs" / "evolve.md").read_text()
+    block = next(b for b in re.findall(r"```toml\n(.*?)```", text, re.S) if 'format = "vmcbraid.evolve"' in b)
+    cfg = parse_evolve_config(block, "docs/evolve.md", base_dir=ROOT)
+    assert cfg.variants == 2 and cfg.searched == ("omega_c", "omega_phi", "omega_lambda", "rho_c", "rho_phi", "rho_lambda", "beta")
+    cfg = dataclasses.replace(cfg, generations=1, population=3, budget=4)
+    state, info = run_search(cfg, tmp_path / "o", SerialExecutor(Problem.from_config(cfg)), progress=False)
+    assert state.generation == 1 and info["evaluations"] == 4 and info["failed"] == 0

@@ -51,23 +51,28 @@ def expected_reading(x: np.ndarray, noise: float, quantisation: float,
     """``E[f(reading)]`` of a link carrying ``x`` (each clamped to [0, 1] as a transmitter
     does): reading = clamp(round((x + noise·Z) / q)·q, 0, 1), Z standard normal. ``f``
     defaults to the identity."""
+    return expected_readings(x, noise, quantisation, [f or (lambda v: v)])[0]
+
+
+def expected_readings(x: np.ndarray, noise: float, quantisation: float,
+                      fs: list[Callable[[np.ndarray], np.ndarray]]) -> list[np.ndarray]:
+    """:func:`expected_reading` for several functions of the same readings at once."""
     x = np.clip(np.asarray(x, dtype=float), 0.0, 1.0)
-    f = f or (lambda v: v)
     q = quantisation
     if noise <= 0.0:
-        r = np.round(x / q) * q if q > 0.0 else x
-        return f(np.clip(r, 0.0, 1.0))
+        r = np.clip(np.round(x / q) * q, 0.0, 1.0) if q > 0.0 else x
+        return [f(r) for f in fs]
     if q <= 0.0:
         r = np.clip(x[..., None] + noise * _GH_Z, 0.0, 1.0)
-        return (f(r) * _GH_W).sum(axis=-1)
+        return [(f(r) * _GH_W).sum(axis=-1) for f in fs]
     m = int(math.ceil(7.0 * noise / q)) + 1
-    k = np.round(x / q)[..., None] + np.arange(-m, m + 1)
-    lower = _cdf(((k - 0.5) * q - x[..., None]) / noise)
-    upper = _cdf(((k + 0.5) * q - x[..., None]) / noise)
-    p = upper - lower
+    k = np.round(x / q)[..., None] + np.arange(-m - 1, m + 1)
+    edges = _cdf(((k + 0.5) * q - x[..., None]) / noise)
+    p = np.diff(edges, axis=-1)
     total = p.sum(axis=-1, keepdims=True)
     p = p / np.where(total > 0.0, total, 1.0)
-    return (f(np.clip(k * q, 0.0, 1.0)) * p).sum(axis=-1)
+    r = np.clip(k[..., 1:] * q, 0.0, 1.0)
+    return [(f(r) * p).sum(axis=-1) for f in fs]
 
 
 def sample_reading(x: np.ndarray, noise: float, quantisation: float, rng: np.random.Generator) -> np.ndarray:
@@ -118,12 +123,13 @@ class LinkState:
         S_m = np.zeros((n, M))
         nz, q = self.noise, self.quantisation
         for lv in reversed(self.levels):
-            for leaf in (0, 1):
-                rows = lv[self.child[lv, leaf] >= 0]
-                if rows.size:
-                    r = sample_reading(S_m[self.child[rows, leaf]], nz, q, rng)
-                    S_in[rows, leaf] = r
-                    V[rows, leaf] = (1.0 - a) * self.V[rows, leaf][:, None] + a * r**beta
+            ch = self.child[lv]
+            occ = ch >= 0
+            if occ.any():
+                rows, leaves = np.nonzero(occ)
+                r = sample_reading(S_m[ch[rows, leaves]], nz, q, rng)
+                S_in[lv[rows], leaves] = r
+                V[lv[rows], leaves] = (1.0 - a) * self.V[lv[rows], leaves][:, None] + a * (r * r if beta == 2.0 else r**beta)
             S_m[lv] = self.factor[lv][:, None] * (S_in[lv, 0] + S_in[lv, 1])
         R = np.zeros((n, M))
         R_out = np.zeros((n, 2, M))
@@ -181,13 +187,15 @@ def link_state(structure: Structure, genome: Genome, constants: RunConstants, no
     factor = transfer_factor(genome, tilt.mean(axis=1), light.mean(axis=1))
     S_m = np.zeros(n)
     levels = [np.flatnonzero(depth == d) for d in range(int(depth.max()) + 1 if n else 0)]
+    power = (lambda r: r * r) if beta == 2.0 else (lambda r: r**beta)
     for lv in reversed(levels):  # tips to roots
-        for leaf in (0, 1):
-            rows = lv[child[lv, leaf] >= 0]
-            if rows.size:
-                s = S_m[child[rows, leaf]]
-                S_in[rows, leaf] = expected_reading(s, noise, quantisation)
-                V[rows, leaf] = expected_reading(s, noise, quantisation, lambda r: r**beta)
+        ch = child[lv]
+        occ = ch >= 0
+        if occ.any():
+            rows, leaves = np.nonzero(occ)
+            mean, vessel = expected_readings(S_m[ch[rows, leaves]], noise, quantisation, [lambda r: r, power])
+            S_in[lv[rows], leaves] = mean
+            V[lv[rows], leaves] = vessel
         S_m[lv] = factor[lv] * (S_in[lv, 0] + S_in[lv, 1])
     R = np.zeros(n)
     R_out = np.zeros((n, 2))

@@ -1,0 +1,156 @@
+"""Genome evolution: the growth evaluator against the asynchronous twin, and evaluations per
+second on 1 and 2 pool workers and on a Dask LocalCluster of 2 workers.
+
+1. The same 20-module auto-grow (examples/scenarios/autogrow.toml with max_modules = 20, its
+   lamp moving at 1800 s), once by the fast growth evaluator (twin/grow.py: steady states on
+   the twin's World) and once by the asynchronous twin (every module's node code, link noise,
+   random waits), side by side: wall time of each, the ratio, and whether they made the same
+   decisions.
+2. Evaluations per second of the shipped example (examples/evolve/reach.toml: a 12-module
+   growth in each of 3 environments per evaluation) on a fixed set of genomes: in this
+   process, on a process pool of 1 and of 2 workers, and on a Dask LocalCluster of 2 worker
+   processes; the pools and the cluster are started and warmed up before the clock starts.
+   Scaling efficiency = rate(2 workers) / (2 × rate(1 worker)).
+
+Other processes on the machine take cores from the pool: the load average is printed
+before and after.
+
+    .venv/bin/python benchmarks/evolve.py [--genomes 48] [--repeat 3]
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import os
+import platform
+import sys
+import time
+from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "src"))
+
+import numpy as np  # noqa: E402
+
+from vmcbraid.evolve.config import load_evolve_config  # noqa: E402
+from vmcbraid.evolve.executors import DaskExecutor, PoolExecutor, SerialExecutor, available_cores  # noqa: E402
+from vmcbraid.evolve.problem import Problem  # noqa: E402
+from vmcbraid.twin.engine import Twin  # noqa: E402
+from vmcbraid.twin.grow import grow, twin_decisions  # noqa: E402
+from vmcbraid.twin.scenario import load_scenario  # noqa: E402
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def machine() -> str:
+    cpu = "?"
+    try:
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            if line.startswith("model name"):
+                cpu = line.split(":", 1)[1].strip()
+                break
+    except OSError:
+        pass
+    return (f"{platform.node()} · {cpu} · {os.cpu_count()} cores ({available_cores()} usable) · "
+            f"Python {platform.python_version()} · numpy {np.__version__}")
+
+
+def load() -> str:
+    try:
+        return " ".join(f"{x:.2f}" for x in os.getloadavg())
+    except OSError:
+        return "?"
+
+
+def growth_vs_twin(repeat: int) -> None:
+    path = ROOT / "examples" / "scenarios" / "autogrow.toml"
+    sc = load_scenario(path)
+    sc = dataclasses.replace(sc, duration=2600.0, autogrow=dataclasses.replace(sc.autogrow, max_modules=20))
+    fast_times = []
+    for _ in range(max(5, repeat)):
+        t = time.perf_counter()
+        g = grow(dataclasses.replace(sc, environment=load_scenario(path).environment))
+        fast_times.append(time.perf_counter() - t)
+    twin_times = []
+    for _ in range(max(1, repeat // 2)):
+        s = dataclasses.replace(load_scenario(path), duration=2600.0, autogrow=sc.autogrow)
+        t = time.perf_counter()
+        tw = Twin(s)
+        tw.run()
+        twin_times.append(time.perf_counter() - t)
+        ports = [p for _, _, p in twin_decisions(tw)]
+        tw.close()
+    fast, slow = min(fast_times), min(twin_times)
+    same = sum(a == b for a, b in zip(g.ports, ports))
+    first = next((i for i, (a, b) in enumerate(zip(g.ports, ports)) if a != b), len(ports))
+    print("\n1. a 20-module auto-grow (autogrow.toml, max_modules 20, 2600 s virtual), best of the runs")
+    print(f"   {'':34} {'wall':>10} {'modules':>8}")
+    print(f"   {'fast growth evaluator':34} {fast * 1000:8.1f} ms {len(g.structure):>8}")
+    print(f"   {'asynchronous twin (node code)':34} {slow * 1000:8.1f} ms {len(ports) + 1:>8}")
+    print(f"   the evaluator is {slow / fast:.0f}x faster; decisions: {same} of {len(ports)} the same "
+          f"(the same up to decision {first})")
+
+
+def rates(genomes: int, repeat: int) -> None:
+    cfg = load_evolve_config(ROOT / "examples" / "evolve" / "reach.toml")
+    problem = Problem.from_config(cfg)
+    rng = np.random.default_rng(12)
+    tasks = []
+    for _ in range(genomes):
+        v = {k: float(rng.uniform(*cfg.bounds[k])) for k in cfg.searched}
+        tasks.append((v, 1))
+    warm = tasks[:4]
+    rows = []
+
+    def measure(name: str, ex, workers: int) -> None:
+        try:
+            ex.map(warm)  # start the processes, import, first growths
+            best = None
+            results = None
+            for _ in range(repeat):
+                t = time.perf_counter()
+                results = ex.map(tasks)
+                dt = time.perf_counter() - t
+                best = dt if best is None else min(best, dt)
+            rows.append((name, workers, len(tasks) / best, [r.fitness for r in results]))
+        finally:
+            ex.close()
+
+    measure("this process (--workers 1)", SerialExecutor(problem), 1)
+    measure("process pool, 1 worker", PoolExecutor(problem, 1), 1)
+    measure("process pool, 2 workers", PoolExecutor(problem, 2), 2)
+    from distributed import Client, LocalCluster
+
+    cluster = LocalCluster(n_workers=2, threads_per_worker=1, processes=True, dashboard_address=None)
+    client = Client(cluster)
+    try:
+        measure("Dask LocalCluster, 2 workers", DaskExecutor(problem, client), 2)
+    finally:
+        client.close()
+        cluster.close()
+    print(f"\n2. evaluations per second: examples/evolve/reach.toml ({cfg.budget} modules x "
+          f"{len(problem.environments)} environments per evaluation), {len(tasks)} genomes, best of {repeat}")
+    print(f"   {'':34} {'eval/s':>8} {'speed-up':>9} {'efficiency':>11}")
+    base = rows[1][2]
+    for name, w, r, _ in rows:
+        print(f"   {name:34} {r:8.2f} {r / base:8.2f}x {r / base / w * 100:10.0f} %")
+    same = all(row[3] == rows[0][3] for row in rows)
+    print(f"   the same fitness values on every executor: {'yes' if same else 'NO'}")
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--genomes", type=int, default=48, help="genomes per measurement (default 48)")
+    ap.add_argument("--repeat", type=int, default=3, help="repetitions, the best counts (default 3)")
+    args = ap.parse_args()
+    print("vmcbraid benchmark: genome evolution")
+    print("command:", " ".join([Path(sys.executable).name, *sys.argv]))
+    print("machine:", machine())
+    print("load average before:", load())
+    growth_vs_twin(args.repeat)
+    rates(args.genomes, args.repeat)
+    print("\nload average after:", load())
+
+
+if __name__ == "__main__":
+    main()
