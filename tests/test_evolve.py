@@ -289,6 +289,7 @@ def test_cli_outputs_plot_check_and_the_genome_loads_everywhere(reference, tmp_p
     other = small_config(tmp_path, "other.toml", extra="[optimiser.bounds]\nbeta = [1.0, 3.0]\n")
     assert main(["evolve", "run", str(other), "--out", str(out), "--workers", "1"]) == 2
     assert "another config" in capsys.readouterr().err
+    assert json.loads((out / "run.json").read_text())["config"] == str(small_config(ref_tmp).resolve())
     for suffix in (".png", ".svg", ".pdf"):
         assert main(["plot", "evolution", str(out), "-o", str(tmp_path / f"evo{suffix}")]) == 0
         assert (tmp_path / f"evo{suffix}").stat().st_size > 5000

@@ -86,8 +86,6 @@ def run(args: argparse.Namespace) -> int:
     from ..evolve.config import load_evolve_config
     from ..evolve.problem import Problem
     from ..evolve.run import run_search
-    from ..files import atomic_write_text
-
     cfg = load_evolve_config(args.config)
     out = Path(args.out)
     if out.exists() and not out.is_dir():
@@ -95,10 +93,6 @@ def run(args: argparse.Namespace) -> int:
     problem = Problem.from_config(cfg)
     executor = _executor(args, problem)
     try:
-        out.mkdir(parents=True, exist_ok=True)
-        atomic_write_text(out / "run.json", json.dumps({"format": "vmcbraid.evolve-run", "version": 1,
-                                                        "config": str(Path(args.config).resolve()),
-                                                        "fingerprint": cfg.fingerprint()}, indent=2) + "\n")
         print(f"vmcbraid evolve: {cfg.name}: {len(cfg.searched)} parameters, {cfg.generations} generations, "
               f"{len(problem.environments)} environment(s), on {executor.description}; output in {out}", file=sys.stderr)
         try:

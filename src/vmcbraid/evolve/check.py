@@ -83,7 +83,7 @@ def check_genomes(cfg: EvolveConfig, genomes: dict[str, Genome], seeds: list[int
                             time=g.time)
         check = GenomeCheck(name, genome, fast)
         for seed in seeds:
-            sc = replace(cfg.scenario, genome=genome, seed=seed, environment=_copy_env(cfg.scenario.environment),
+            sc = replace(cfg.scenario, genome=genome, seed=seed, wiring="fast", environment=_copy_env(cfg.scenario.environment),
                          autogrow=autogrow_settings(cfg.scenario, cfg.budget))
             if not cfg.events:
                 sc = replace(sc, events=[])

@@ -150,7 +150,7 @@ class DaskExecutor:
         address: the scheduler, e.g. ``tcp://10.0.0.5:8786``; or an existing ``Client``.
     """
 
-    def __init__(self, problem: Problem, address: Any, timeout: float = 30.0) -> None:
+    def __init__(self, problem: Problem, address: Any, timeout: float = 10.0) -> None:
         from distributed import Client
 
         self.problem = problem

@@ -273,6 +273,11 @@ def run_search(
     resumed_from = None if state is None else state.generation
     if state is None:
         state = _new_state(cfg)
+    from ..files import atomic_write_text
+
+    atomic_write_text(out / "run.json", json.dumps({"format": "vmcbraid.evolve-run", "version": 1,
+                                                    "config": str(Path(cfg.source).resolve()),
+                                                    "fingerprint": state.fingerprint}, indent=2) + "\n")
     wall = time.perf_counter()
     evals_before = state.evaluations
     bar = None
