@@ -303,7 +303,12 @@ def test_cli_outputs_plot_check_and_the_genome_loads_everywhere(reference, tmp_p
         assert len(g["twin"]) == 1 and g["twin"][0]["modules"] == 5 and len(g["fast"]["ports"]) == 4
         assert 0 <= g["twin"][0]["same_decisions_from_start"] <= 4
     assert check["genomes"][1]["genome"] == info["best"]["genome"]
-    # a twin scenario and a node load the best genome as it is
+    # twin run --genome, a twin scenario and a node load the best genome as it is
+    assert main(["twin", "run", str(SHELF), "--genome", str(out / "best-genome.toml"), "--until", "150", "--json",
+                 "--no-progress"]) == 0
+    captured = capsys.readouterr()
+    assert load_genome(out / "best-genome.toml").checksum() in captured.err
+    assert json.loads(captured.out)["grown"][0]["port"] == check["genomes"][1]["twin"][0]["ports"][0]
     scen = tmp_path / "scenario.toml"
     scen.write_text(SHELF.read_text().replace('wiring = "fast"', f'wiring = "fast"\ngenome = "{out / "best-genome.toml"}"'))
     assert main(["twin", "run", str(scen), "--until", "20", "--json", "--no-progress"]) == 0

@@ -30,6 +30,9 @@ def register(sub: argparse._SubParsersAction) -> None:
         ),
     )
     r.add_argument("scenario", metavar="SCENARIO.toml", help="scenario file (examples/scenarios/ has the paper's experiments)")
+    r.add_argument("--genome", metavar="GENOME.toml",
+                   help="run with this genome file (format vmcbraid.genome, e.g. the best-genome.toml of `vmcbraid evolve`) "
+                   "instead of the scenario's")
     r.add_argument("--out", metavar="DIR", help="write each module's CSV and state file there, plus summary.json and structure.toml")
     r.add_argument("--speed", type=float, default=None, metavar="X", help="virtual seconds per real second (default: as fast as possible)")
     r.add_argument("--json", action="store_true", help="print the JSON summary (format vmcbraid.twin-summary) on stdout")
@@ -53,6 +56,13 @@ def run(args: argparse.Namespace) -> int:
     if args.speed is not None and args.speed <= 0:
         raise ConfigError(f"expected a speed > 0, found {args.speed:g}", key="--speed")
     sc = load_scenario(args.scenario)
+    if args.genome:
+        import dataclasses
+
+        from ..files import load_genome
+
+        sc = dataclasses.replace(sc, genome=load_genome(args.genome))
+        print(f"vmcbraid twin: genome from {args.genome} (checksum {sc.genome.checksum()})", file=sys.stderr)
     if sc.wiring == "faithful":
         return _run_faithful(args, sc)
     view = None
