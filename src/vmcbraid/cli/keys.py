@@ -4,8 +4,6 @@ from __future__ import annotations
 
 import argparse
 
-from ..telemetry.curve import new_keypair
-
 
 def register(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser(
@@ -29,6 +27,8 @@ def register(sub: argparse._SubParsersAction) -> None:
 
 
 def run_new(args: argparse.Namespace) -> int:
+    from ..telemetry.curve import new_keypair  # needs pyzmq: only this command does
+
     public, secret = new_keypair(args.dir, args.name)
     print(f"public key: {public}")
     print(f"secret key: {secret}  (keep it on this machine only)")
