@@ -229,7 +229,7 @@ def grow(
     def ranking() -> list[LeafRank]:
         _fill_sensors(world, structure, rng, noise)
         out.steps += 1
-        st = link_state(structure, g, sc.constants, link.noise, link.quantisation) if links else None
+        st = link_state(structure, g, sc.constants, link.noise, link.quantisation, stability_samples, snap_rng) if links else None
         state[0] = st
         return rank_free_leaves(solver(structure, g, sc.constants) if st is None else st.free_leaf_R())
 
@@ -243,9 +243,9 @@ def grow(
         ``stable_for``: the twin's checks see snapshots, and in each the suggestion survives
         only while no allowed leaf's share beats it by more than ``margin``."""
         st = state[0]
-        if sug is None or st is None or len(allowed) < 2 or stability_samples <= 0:
+        if sug is None or st is None or len(allowed) < 2 or st.samples.shape[0] == 0:
             return 0.0
-        ports, R = st.snapshots(stability_samples, snap_rng)
+        ports, R = st.ports, st.samples
         total = R.sum(axis=1, keepdims=True)
         shares = np.where(total > 0.0, R / np.where(total > 0.0, total, 1.0), 1.0 / R.shape[1])
         col = {p: i for i, p in enumerate(ports)}

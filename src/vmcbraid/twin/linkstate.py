@@ -30,6 +30,7 @@ from __future__ import annotations
 import math
 from collections.abc import Callable
 from dataclasses import dataclass
+from functools import lru_cache
 
 import numpy as np
 
@@ -75,77 +76,26 @@ def expected_readings(x: np.ndarray, noise: float, quantisation: float,
     return [(f(r) * p).sum(axis=-1) for f in fs]
 
 
-def sample_reading(x: np.ndarray, noise: float, quantisation: float, rng: np.random.Generator) -> np.ndarray:
-    """One random reading of a link carrying each ``x``, as :class:`~vmcbraid.twin.links.FastLink` reads it."""
-    v = np.clip(x, 0.0, 1.0)
-    if noise > 0.0:
-        v = v + rng.normal(0.0, noise, np.shape(v))
-    if quantisation > 0.0:
-        v = np.round(v / quantisation) * quantisation
-    return np.clip(v, 0.0, 1.0)
-
-
 @dataclass(slots=True)
 class LinkState:
-    """The expected steady state on a forest under the link model, and what one needs to
-    draw snapshots around it (:meth:`snapshots`)."""
+    """The expected steady state on a forest under the link model, and snapshots around it.
 
-    ids: list[str]
-    free: list[tuple[int, int]]
-    levels: list[np.ndarray]
-    parent: np.ndarray
-    pleaf: np.ndarray
-    child: np.ndarray
-    tip: np.ndarray
-    factor: np.ndarray
-    S_m: np.ndarray
-    V: np.ndarray
-    R_out: np.ndarray
-    genome: Genome
-    R0: float
-    noise: float
-    quantisation: float
+    Attributes:
+        ports: the free leaves (``RPN2-1``), in module order.
+        R: expected R at each free leaf.
+        samples: ``(samples, ports)`` snapshots of the free leaves' R as the modules' latest
+            records would show them (empty when none were asked for): every link reading
+            drawn afresh around the steady state, each vessel ``(1 − α)·E[V] + α·reading^β``
+            (a vessel mostly holds its latest reading), success summed up and resource split
+            down with those readings.
+    """
+
+    ports: list[str]
+    R: np.ndarray
+    samples: np.ndarray
 
     def free_leaf_R(self) -> dict[str, float]:
-        return {f"{self.ids[i]}-{leaf + 1}": float(self.R_out[i, leaf]) for i, leaf in self.free}
-
-    def snapshots(self, samples: int, rng: np.random.Generator) -> tuple[list[str], np.ndarray]:
-        """``samples`` snapshots of the free leaves' R as the modules' latest records would
-        show them: every link reading drawn afresh around the steady state, each vessel
-        ``(1 − α)·E[V] + α·reading^β`` (a vessel mostly holds its latest reading), success
-        summed up and resource split down with those readings. Returns the free ports and
-        an array ``(samples, ports)``."""
-        g = self.genome
-        n, M = len(self.ids), samples
-        a, beta = g.alpha, g.beta
-        S_in = np.repeat(self.tip[:, :, None], M, axis=2)
-        V = np.repeat(self.V[:, :, None], M, axis=2)
-        S_m = np.zeros((n, M))
-        nz, q = self.noise, self.quantisation
-        for lv in reversed(self.levels):
-            ch = self.child[lv]
-            occ = ch >= 0
-            if occ.any():
-                rows, leaves = np.nonzero(occ)
-                r = sample_reading(S_m[ch[rows, leaves]], nz, q, rng)
-                S_in[lv[rows], leaves] = r
-                V[lv[rows], leaves] = (1.0 - a) * self.V[lv[rows], leaves][:, None] + a * (r * r if beta == 2.0 else r**beta)
-            S_m[lv] = self.factor[lv][:, None] * (S_in[lv, 0] + S_in[lv, 1])
-        R = np.zeros((n, M))
-        R_out = np.zeros((n, 2, M))
-        for lv in self.levels:
-            roots = lv[self.parent[lv] < 0]
-            R[roots] = self.R0
-            kids = lv[self.parent[lv] >= 0]
-            if kids.size:
-                R[kids] = sample_reading(R_out[self.parent[kids], self.pleaf[kids]], nz, q, rng)
-            total = V[lv].sum(axis=1)
-            safe = np.where(total > 0.0, total, 1.0)
-            R_out[lv] = np.where((total > 0.0)[:, None, :], V[lv] * (R[lv] / safe)[:, None, :], (R[lv] / 2.0)[:, None, :])
-        ports = [f"{self.ids[i]}-{leaf + 1}" for i, leaf in self.free]
-        rows = np.array([i for i, _ in self.free], dtype=int)
-        cols = np.array([leaf for _, leaf in self.free], dtype=int)
-        return ports, R_out[rows, cols].T
+        return dict(zip(self.ports, self.R.tolist()))
 
 
 def link_steady_state(structure: Structure, genome: Genome, constants: RunConstants, noise: float,
@@ -156,58 +106,105 @@ def link_steady_state(structure: Structure, genome: Genome, constants: RunConsta
     return None if st is None else st.free_leaf_R()
 
 
-def link_state(structure: Structure, genome: Genome, constants: RunConstants, noise: float,
-               quantisation: float) -> LinkState | None:
-    """The :class:`LinkState` of a forest (None: a module has several parents)."""
+@lru_cache(maxsize=16)
+def _reading_table(noise: float, quantisation: float, beta: float) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """``E[reading]`` and ``log E[reading^β]`` on a grid of carried values ``x``, for
+    interpolation: the grid is uniform in ``u = log(x + noise)`` (fine where the clamp at 0
+    bends the readings, logarithmic above) plus fine points within 12 noise widths of 1.
+    Returns ``x``, ``u``, the means and the logarithms of the vessels."""
+    u = np.linspace(math.log(noise), math.log(1.0 + noise), 1201)
+    x = np.unique(np.clip(np.concatenate([np.exp(u) - noise, np.linspace(1.0 - 12.0 * noise, 1.0, 193)]), 0.0, 1.0))
+    power = (lambda r: r * r) if beta == 2.0 else (lambda r: r**beta)
+    mean, vessel = expected_readings(x, noise, quantisation, [lambda r: r, power])
+    return x, np.log(x + noise), mean, np.log(np.maximum(vessel, 1e-300))
+
+
+def link_state(structure: Structure, genome: Genome, constants: RunConstants, noise: float, quantisation: float,
+               samples: int = 0, rng: np.random.Generator | None = None) -> LinkState | None:
+    """The expected steady state (and ``samples`` snapshots, drawn from ``rng``) of a forest
+    under the link model; None when a module has several parents.
+
+    With noise the expected readings are interpolated in a table computed once per noise,
+    quantisation and β (relative error below 10⁻⁵, ``tests/test_grow.py``); without noise
+    they are exact."""
     mods = list(structure)
     if any(len(m.parents) > 1 for m in mods):
         return None
-    ids = [m.id for m in mods]
-    index = {m: i for i, m in enumerate(ids)}
-    n = len(ids)
-    order = structure.topological_order()
-    depth = np.zeros(n, dtype=int)
+    n = len(mods)
+    index = {m.id: i for i, m in enumerate(mods)}
     parent = np.full(n, -1)
     pleaf = np.zeros(n, dtype=int)
     child = np.full((n, 2), -1)
-    for mid in order:
-        i = index[mid]
+    depth = np.zeros(n, dtype=int)
+    for mid in structure.topological_order():
         spec = structure.module(mid)
         if spec.parents:
-            p = index[spec.parents[0].module]
+            i, p = index[mid], index[spec.parents[0].module]
             parent[i], pleaf[i] = p, spec.parents[0].leaf - 1
             child[p, pleaf[i]] = i
             depth[i] = depth[p] + 1
-    tilt = np.clip(np.array([m.tilt for m in mods], dtype=float).reshape(n, 2), 0.0, 1.0)
-    light = np.clip(np.array([m.light for m in mods], dtype=float).reshape(n, 2), 0.0, 1.0)
-    beta = genome.beta
-    tip = tip_success(genome, constants.sigma, tilt, light)
-    S_in = tip.copy()
-    V = S_in**beta
-    factor = transfer_factor(genome, tilt.mean(axis=1), light.mean(axis=1))
-    S_m = np.zeros(n)
-    levels = [np.flatnonzero(depth == d) for d in range(int(depth.max()) + 1 if n else 0)]
+    sensors = np.array([(*m.tilt, *m.light) for m in mods], dtype=float).reshape(n, 4)
+    tilt = np.clip(sensors[:, :2], 0.0, 1.0)
+    light = np.clip(sensors[:, 2:], 0.0, 1.0)
+    g = genome
+    beta, a = g.beta, g.alpha
     power = (lambda r: r * r) if beta == 2.0 else (lambda r: r**beta)
+    tip = tip_success(g, constants.sigma, tilt, light)
+    factor = transfer_factor(g, tilt.mean(axis=1), light.mean(axis=1))
+    M = samples if noise > 0.0 or quantisation > 0.0 else 0
+    C = 1 + M  # column 0: the expected state; 1..M: snapshots
+    S_in = np.repeat(tip[:, :, None], C, axis=2)
+    V = power(S_in)
+    S_m = np.zeros((n, C))
+    if noise > 0.0:
+        xs, us, mean_t, log_vessel_t = _reading_table(noise, quantisation, beta)
+
+        def expect(x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+            x = np.clip(x, 0.0, 1.0)
+            return np.interp(x, xs, mean_t), np.exp(np.interp(np.log(x + noise), us, log_vessel_t))
+    else:
+        def expect(x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+            m = expected_readings(x, 0.0, quantisation, [lambda r: r])[0]
+            return m, power(m)
+    if M:
+        assert rng is not None
+        z_s = rng.standard_normal((n, M)) * noise  # the reading of each module's S by its parent
+        z_r = rng.standard_normal((n, M)) * noise  # the reading of each module's R from its parent
+
+        def sample(x: np.ndarray, z: np.ndarray) -> np.ndarray:
+            v = np.clip(x, 0.0, 1.0) + z
+            if quantisation > 0.0:
+                v = np.round(v / quantisation) * quantisation
+            return np.clip(v, 0.0, 1.0)
+    levels = [np.flatnonzero(depth == d) for d in range(int(depth.max()) + 1 if n else 0)]
     for lv in reversed(levels):  # tips to roots
         ch = child[lv]
-        occ = ch >= 0
-        if occ.any():
-            rows, leaves = np.nonzero(occ)
-            mean, vessel = expected_readings(S_m[ch[rows, leaves]], noise, quantisation, [lambda r: r, power])
-            S_in[lv[rows], leaves] = mean
-            V[lv[rows], leaves] = vessel
-        S_m[lv] = factor[lv] * (S_in[lv, 0] + S_in[lv, 1])
-    R = np.zeros(n)
-    R_out = np.zeros((n, 2))
+        rows, leaves = np.nonzero(ch >= 0)
+        if rows.size:
+            at, kid = lv[rows], ch[rows, leaves]
+            mean, vessel = expect(S_m[kid, 0])
+            S_in[at, leaves, 0] = mean
+            V[at, leaves, 0] = vessel
+            if M:
+                r = sample(S_m[kid, 1:], z_s[kid])
+                S_in[at, leaves, 1:] = r
+                V[at, leaves, 1:] = (1.0 - a) * vessel[:, None] + a * power(r)
+        S_m[lv] = factor[lv][:, None] * (S_in[lv, 0] + S_in[lv, 1])
+    R = np.zeros((n, C))
+    R_out = np.zeros((n, 2, C))
     for lv in levels:  # roots to tips
-        roots = lv[parent[lv] < 0]
-        R[roots] = constants.R0
-        kids = lv[parent[lv] >= 0]
+        has = parent[lv] >= 0
+        R[lv[~has]] = constants.R0
+        kids = lv[has]
         if kids.size:
-            R[kids] = expected_reading(R_out[parent[kids], pleaf[kids]], noise, quantisation)
+            sent = R_out[parent[kids], pleaf[kids]]
+            R[kids, 0] = expect(sent[:, 0])[0]
+            if M:
+                R[kids, 1:] = sample(sent[:, 1:], z_r[kids])
         total = V[lv].sum(axis=1)
         safe = np.where(total > 0.0, total, 1.0)
-        R_out[lv] = np.where((total > 0.0)[:, None], V[lv] * (R[lv] / safe)[:, None], (R[lv] / 2.0)[:, None])
-    free = [(i, leaf) for i in range(n) for leaf in (0, 1) if child[i, leaf] < 0]
-    return LinkState(ids, free, levels, parent, pleaf, child, tip, factor, S_m, V, R_out, genome, constants.R0,
-                     noise, quantisation)
+        R_out[lv] = np.where((total > 0.0)[:, None, :], V[lv] * (R[lv] / safe)[:, None, :], (R[lv] / 2.0)[:, None, :])
+    fi, fl = np.nonzero(child < 0)
+    ports = [f"{mods[i].id}-{leaf + 1}" for i, leaf in zip(fi.tolist(), fl.tolist())]
+    out = R_out[fi, fl]
+    return LinkState(ports, out[:, 0].copy(), out[:, 1:].T.copy())
