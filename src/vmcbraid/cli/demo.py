@@ -25,7 +25,7 @@ def register(sub: argparse._SubParsersAction) -> None:
             "appears. Ctrl-C stops it."
         ),
     )
-    p.add_argument("--scenario", metavar="FILE", help="another scenario file (default: the built-in interactive growth)")
+    p.add_argument("--scenario", metavar="FILE|NAME", help="another scenario file or built-in scenario name (default: the built-in interactive growth; see 'vmcbraid twin list')")
     p.add_argument("--speed", type=float, default=25.0, metavar="X", help="virtual seconds per real second (default 25: the 50 min experiment in 2 min)")
     p.add_argument("--duration", type=float, default=None, metavar="SECONDS", help="stop after this many real seconds (default: run until Ctrl-C)")
     p.add_argument("--host", default="127.0.0.1", help="dashboard address (default 127.0.0.1: this PC only)")
@@ -39,7 +39,8 @@ def register(sub: argparse._SubParsersAction) -> None:
 def run(args: argparse.Namespace) -> int:
     from ..twin.engine import Twin, connectivity_toml
     from ._twinstation import open_twin_station
-    from ..twin.scenario import builtin_scenario_text, load_scenario, parse_scenario
+    from ..twin.builtin import resolve_scenario
+    from ..twin.scenario import builtin_scenario_text, parse_scenario
     from .twin import _sync_view, start_dashboard
 
     if args.speed <= 0:
@@ -47,9 +48,9 @@ def run(args: argparse.Namespace) -> int:
     if args.duration is not None and args.duration <= 0:
         raise ConfigError(f"expected a duration > 0 seconds, found {args.duration:g}", key="--duration")
     if args.scenario:
-        sc = load_scenario(args.scenario)
+        sc = resolve_scenario(args.scenario)
     else:
-        sc = parse_scenario(builtin_scenario_text("interactive-growth"), "vmcbraid/data/scenario-interactive-growth.toml")
+        sc = parse_scenario(builtin_scenario_text("interactive-growth"), "vmcbraid/data/scenarios/interactive-growth.toml")
 
     tmp = tempfile.TemporaryDirectory(prefix="vmcbraid-demo-")
     conn = Path(args.out or tmp.name) / "connectivity.toml"

@@ -1,4 +1,4 @@
-"""``vmcbraid twin run SCENARIO.toml``: run a scenario in the digital twin."""
+"""``vmcbraid twin run SCENARIO``: run a scenario (a file or a built-in name) in the digital twin; ``twin list``."""
 
 from __future__ import annotations
 
@@ -24,12 +24,13 @@ def register(sub: argparse._SubParsersAction) -> None:
         "run",
         help="run a scenario file",
         description=(
-            "Run a scenario (format vmcbraid.scenario, see docs/twin.md) in the twin. The scenario is checked "
+            "Run a scenario (format vmcbraid.scenario, see docs/twin.md) in the twin: a file, or a built-in scenario by "
+            "name ('vmcbraid twin list' shows them). The scenario is checked "
             "completely before anything runs. A progress bar shows the virtual time on stderr; at the end a table "
             "(or with --json a JSON summary) gives, per event, the free-leaf shares and the suggestion."
         ),
     )
-    r.add_argument("scenario", metavar="SCENARIO.toml", help="scenario file (examples/scenarios/ has the paper's experiments)")
+    r.add_argument("scenario", metavar="SCENARIO", help="scenario file, or the name of a built-in scenario (see 'vmcbraid twin list'), e.g. characterisation")
     r.add_argument("--out", metavar="DIR", help="write each module's CSV and state file there, plus summary.json and structure.toml")
     r.add_argument("--speed", type=float, default=None, metavar="X", help="virtual seconds per real second (default: as fast as possible)")
     r.add_argument("--json", action="store_true", help="print the JSON summary (format vmcbraid.twin-summary) on stdout")
@@ -43,16 +44,54 @@ def register(sub: argparse._SubParsersAction) -> None:
                    help="faithful wiring: the links' PWM decoder (default edge; paper = SmoothedInputDevice, slow to settle)")
     r.add_argument("--no-progress", action="store_true", help="no progress bar")
     r.set_defaults(handler=run)
+    ls = tsub.add_parser(
+        "list",
+        help="list the built-in scenarios and genomes (run one with 'vmcbraid twin run NAME')",
+        description=(
+            "List the scenarios and genomes shipped inside the package: name, duration, wiring mode, modules at "
+            "the start and description. 'vmcbraid twin run NAME' runs one; the files are in the folder printed last."
+        ),
+    )
+    ls.add_argument("--json", action="store_true", help="print one JSON object (scenarios and genomes)")
+    ls.set_defaults(handler=list_builtin)
     p.set_defaults(handler=lambda args: (p.print_help(), 2)[1])
 
 
+def list_builtin(args: argparse.Namespace) -> int:
+    from importlib import resources
+
+    from ..twin.builtin import SCENARIO_FOLDER, builtin_genomes, builtin_scenario_names, load_builtin_scenario
+
+    scenarios = []
+    for name in builtin_scenario_names():
+        sc = load_builtin_scenario(name)
+        scenarios.append({"name": name, "duration": sc.duration, "wiring": sc.wiring, "modules": len(sc.modules),
+                          "events": len(sc.events), "description": sc.description})
+    genomes = [{"name": g.name, "file": g.resource} for g in builtin_genomes()]
+    folder = str(resources.files("vmcbraid").joinpath(*SCENARIO_FOLDER))
+    if args.json:
+        json.dump({"scenarios": scenarios, "genomes": genomes, "folder": folder}, sys.stdout, indent=2)
+        sys.stdout.write("\n")
+        return 0
+    width = max([len(s["name"]) for s in scenarios] + [4])
+    print("built-in scenarios (run one with 'vmcbraid twin run NAME'):")
+    for s in scenarios:
+        mods = f"{s['modules']} module{'s' if s['modules'] != 1 else ''}"
+        print(f"  {s['name']:<{width}}  {s['duration']:>6.0f} s  {s['wiring']:<8}  {mods:<10}  {s['description']}")
+    print("built-in genomes (the paper's is genome = \"paper\" in a scenario; 'vmcbraid node init DIR' copies it to edit):")
+    for g in genomes:
+        print(f"  {g['name']:<{width}}  {g['file']}")
+    print(f"folder: {folder}")
+    return 0
+
+
 def run(args: argparse.Namespace) -> int:
+    from ..twin.builtin import resolve_scenario
     from ..twin.engine import Twin
-    from ..twin.scenario import load_scenario
 
     if args.speed is not None and args.speed <= 0:
         raise ConfigError(f"expected a speed > 0, found {args.speed:g}", key="--speed")
-    sc = load_scenario(args.scenario)
+    sc = resolve_scenario(args.scenario)
     if sc.wiring == "faithful":
         return _run_faithful(args, sc)
     view = None

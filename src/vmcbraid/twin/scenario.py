@@ -184,8 +184,9 @@ def load_scenario(path: str | os.PathLike[str]) -> Scenario:
 
 
 def builtin_scenario_text(name: str = "interactive-growth") -> str:
-    """The text of a scenario shipped inside the package (``vmcbraid/data/scenario-NAME.toml``)."""
-    return resources.files("vmcbraid").joinpath("data", f"scenario-{name}.toml").read_text(encoding="utf-8")
+    """The text of a scenario shipped inside the package (``vmcbraid/data/scenarios/NAME.toml``;
+    :mod:`vmcbraid.twin.builtin` lists them)."""
+    return resources.files("vmcbraid").joinpath("data", "scenarios", f"{name}.toml").read_text(encoding="utf-8")
 
 
 def parse_scenario(text: str, source: str = "scenario", base_dir: str | os.PathLike[str] | None = None) -> Scenario:

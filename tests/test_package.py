@@ -1,0 +1,132 @@
+"""What the wheel carries: built-in scenarios and genome by name, installed outside the checkout."""
+
+from __future__ import annotations
+
+import json
+import os
+import shutil
+import subprocess
+import sys
+import sysconfig
+import zipfile
+from pathlib import Path
+
+import pytest
+
+from runtime_fixtures import VMCBRAID
+from vmcbraid.model import ConfigError, Genome
+from vmcbraid.twin.builtin import builtin_genomes, builtin_scenario_names, load_builtin_scenario, resolve_scenario
+
+ROOT = Path(__file__).resolve().parents[1]
+DATA = ROOT / "src" / "vmcbraid" / "data"
+
+
+def test_examples_are_the_package_data_not_a_copy():
+    # examples/scenarios and examples/genome-paper.toml are links into the package data:
+    # one copy, so a scenario added to either place is the same file
+    assert (ROOT / "examples" / "scenarios").resolve() == (DATA / "scenarios").resolve()
+    assert (ROOT / "examples" / "genome-paper.toml").resolve() == (DATA / "genome-paper.toml").resolve()
+    assert {"characterisation", "interactive-growth", "autogrow"} <= set(builtin_scenario_names())
+    assert builtin_scenario_names() == sorted(p.stem for p in (ROOT / "examples" / "scenarios").glob("*.toml"))
+
+
+def test_every_builtin_scenario_loads_and_the_genome_is_the_papers():
+    for name in builtin_scenario_names():
+        sc = load_builtin_scenario(name)
+        assert sc.name == name and sc.duration > 0 and sc.modules
+    from vmcbraid.files import load_genome
+
+    [paper] = [g for g in builtin_genomes() if g.name == "paper"]
+    assert load_genome(ROOT / "src" / paper.resource) == Genome.PAPER
+
+
+def test_a_scenario_added_to_the_folder_is_picked_up(tmp_path, monkeypatch):
+    # the folder is read as it is: simulate a later example by pointing the package at a copy
+    import vmcbraid.twin.builtin as builtin
+
+    copy = tmp_path / "scenarios"
+    shutil.copytree(DATA / "scenarios", copy)
+    text = (copy / "autogrow.toml").read_text().replace('name = "autogrow"', 'name = "later"')
+    (copy / "later.toml").write_text(text)
+    monkeypatch.setattr(builtin, "_scenario_folder", lambda: copy)
+    assert "later" in builtin_scenario_names()
+    assert resolve_scenario("later").name == "later"
+
+
+def test_resolve_prefers_an_existing_file_and_names_the_choices(tmp_path, monkeypatch):
+    monkeypatch.chdir(tmp_path)
+    (tmp_path / "characterisation").write_text((DATA / "scenarios" / "autogrow.toml").read_text())
+    assert resolve_scenario("characterisation").name == "autogrow"  # the file, not the built-in
+    with pytest.raises(ConfigError, match=r"nosuch: file not found; .*built-in scenario \(autogrow, characterisation, interactive-growth"):
+        resolve_scenario("nosuch")
+    with pytest.raises(ConfigError, match=r"nosuch.toml: file not found"):
+        resolve_scenario("nosuch.toml")
+
+
+def test_twin_list_and_run_by_name(tmp_path):
+    r = subprocess.run(VMCBRAID + ["twin", "list", "--json"], capture_output=True, text=True, timeout=60, cwd=tmp_path)
+    assert r.returncode == 0, r.stderr
+    doc = json.loads(r.stdout)
+    assert [s["name"] for s in doc["scenarios"]] == builtin_scenario_names()
+    assert [g["name"] for g in doc["genomes"]] == ["paper"]
+    r = subprocess.run(VMCBRAID + ["twin", "list"], capture_output=True, text=True, timeout=60, cwd=tmp_path)
+    assert r.returncode == 0 and "characterisation" in r.stdout and "states A-J" in r.stdout
+    r = subprocess.run(VMCBRAID + ["twin", "run", "characterisation", "--until", "610", "--json", "--no-progress"],
+                       capture_output=True, text=True, timeout=120, cwd=tmp_path)
+    assert r.returncode == 0, r.stderr
+    summary = json.loads(r.stdout)
+    assert summary["scenario"] == "characterisation" and [e["label"] for e in summary["events"]][:3] == ["A", "B", "C"]
+    r = subprocess.run(VMCBRAID + ["twin", "run", "characterisatio"], capture_output=True, text=True, timeout=60, cwd=tmp_path)
+    assert r.returncode == 2 and "vmcbraid twin list" in r.stderr and "Traceback" not in r.stderr
+
+
+def _copy_project(dest: Path) -> Path:
+    dest.mkdir()
+    shutil.copy(ROOT / "pyproject.toml", dest)
+    shutil.copy(ROOT / "README.md", dest)
+    shutil.copytree(ROOT / "src", dest / "src", ignore=shutil.ignore_patterns("__pycache__", "*.egg-info"))
+    return dest
+
+
+@pytest.mark.slow
+@pytest.mark.timeout(600)
+def test_wheel_installed_outside_the_checkout_runs_a_builtin_scenario(tmp_path):
+    """Build the wheel, install it in a fresh venv (no checkout on the path), run from there."""
+    src = _copy_project(tmp_path / "project")  # the build writes build/ and egg-info: not into the checkout
+    dist = tmp_path / "dist"
+    pip_env = {k: v for k, v in os.environ.items() if k != "PYTHONPATH"}
+    r = subprocess.run([sys.executable, "-m", "pip", "wheel", "--no-deps", "-q", "-w", str(dist), str(src)],
+                       capture_output=True, text=True, timeout=300, env=pip_env)
+    assert r.returncode == 0, r.stderr
+    [wheel] = dist.glob("vmc_braid-*.whl")
+    names = set(zipfile.ZipFile(wheel).namelist())
+    for name in builtin_scenario_names():
+        assert f"vmcbraid/data/scenarios/{name}.toml" in names
+    assert {"vmcbraid/data/genome-paper.toml", "vmcbraid/data/wiring-rn.toml"} <= names
+
+    venv = tmp_path / "venv"
+    subprocess.run([sys.executable, "-m", "venv", str(venv)], check=True, timeout=120)
+    # the project's dependencies are the ones already installed here (fast, no downloads);
+    # a path in a .pth file is added to sys.path but its own .pth files (this checkout's
+    # editable install) are not run, so vmcbraid can only come from the wheel
+    py = venv / "bin" / "python"
+    site = subprocess.run([str(py), "-c", "import sysconfig; print(sysconfig.get_paths()['purelib'])"],
+                          capture_output=True, text=True, check=True).stdout.strip()
+    Path(site, "vmcbraid-test-deps.pth").write_text(sysconfig.get_paths()["purelib"] + "\n")
+    r = subprocess.run([str(py), "-m", "pip", "install", "-q", "--no-deps", str(wheel)], capture_output=True, text=True, timeout=300, env=pip_env)
+    assert r.returncode == 0, r.stderr
+    run_dir = tmp_path / "elsewhere"
+    run_dir.mkdir()
+    env = {k: v for k, v in os.environ.items() if k not in ("PYTHONPATH", "VIRTUAL_ENV")}
+    where = subprocess.run([str(py), "-c", "import vmcbraid; print(vmcbraid.__file__)"], capture_output=True, text=True, cwd=run_dir, env=env)
+    assert where.returncode == 0 and Path(where.stdout.strip()).is_relative_to(venv), where.stdout + where.stderr
+    exe = str(venv / "bin" / "vmcbraid")
+    r = subprocess.run([exe, "twin", "list"], capture_output=True, text=True, cwd=run_dir, env=env, timeout=60)
+    assert r.returncode == 0, r.stderr
+    assert "characterisation" in r.stdout and str(venv) in r.stdout  # the folder inside the venv
+    r = subprocess.run([exe, "twin", "run", "interactive-growth", "--until", "400", "--json", "--no-progress", "--out", str(run_dir / "run")],
+                       capture_output=True, text=True, cwd=run_dir, env=env, timeout=300)
+    assert r.returncode == 0, r.stderr
+    summary = json.loads(r.stdout)
+    assert summary["scenario"] == "interactive-growth" and Path(summary["source"]).is_relative_to(venv)
+    assert (run_dir / "run" / "RPN1.csv").exists()
