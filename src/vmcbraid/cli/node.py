@@ -59,7 +59,7 @@ def make_publisher(
 
 
 def register(sub: argparse._SubParsersAction) -> None:
-    p = sub.add_parser("node", help="run a module's VMC loop on its Raspberry Pi (or mock hardware); calibrate its light sensors")
+    p = sub.add_parser("node", help="run a module's VMC loop on its Raspberry Pi (or mock hardware); calibrate, self-test, pinout, service")
     nsub = p.add_subparsers(dest="node_command", metavar="NODE_COMMAND")
     p.set_defaults(handler=lambda args: (p.print_help(), 2)[1])
 
@@ -123,6 +123,10 @@ def register(sub: argparse._SubParsersAction) -> None:
     c.add_argument("--mock", action="store_true", help="simulated hardware (for trying it out)")
     c.add_argument("--dry-run", action="store_true", help="print the readings, do not write the file")
     c.set_defaults(handler=calibrate)
+
+    from . import bringup as _bringup
+
+    _bringup.register_node(nsub)
 
 
 def constants_from_args(args: argparse.Namespace) -> RunConstants:

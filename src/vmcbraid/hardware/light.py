@@ -70,6 +70,13 @@ class Mcp3008Light:
             out.append(sum(vals) / len(vals))
         return tuple(out)  # type: ignore[return-value]
 
+    def read_sensor(self, k: int) -> float:
+        """One conversion of photoresistor ``k`` (0..3) as an ADC fraction (no averaging)."""
+        try:
+            return self._adcs[k].raw_value / 1023.0
+        except Exception as exc:
+            raise SensorError(f"leaf {self.leaf} sensor {k + 1} (channel {self.channels[k]}): read failed: {exc}", source=self._source) from None
+
     def read(self) -> LightReading:
         """Read and calibrate; raise :class:`SensorError` for a reading out of range."""
         raw = self.read_raw()

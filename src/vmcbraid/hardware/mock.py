@@ -16,6 +16,8 @@ Used by ``vmcbraid node run --mock``, the tests and the benchmarks; the real cla
 * :class:`FakeLIS3DH` / :class:`FakeI2CBus` — the LIS3DH accelerometer at register level
   (WHO_AM_I, CTRL_REG1/4, STATUS_REG, OUT_X_L.. with auto-increment) behind an object with
   smbus2's ``SMBus`` methods.
+* :class:`MockFaults` — building faults (no ADC, a floating or shorted channel, a LIS3DH at
+  the wrong address or missing, a pin stuck low or high) for ``vmcbraid node selftest``.
 """
 
 from __future__ import annotations
@@ -27,8 +29,8 @@ import random
 import threading
 import time
 import warnings
-from collections.abc import Callable, Sequence
-from dataclasses import dataclass
+from collections.abc import Callable, Mapping, Sequence
+from dataclasses import dataclass, field
 from typing import Any
 
 from gpiozero import Device, OutputDevice
@@ -144,6 +146,19 @@ class WirePin(MockPin):
             self._call_when_changed()
 
 
+class StuckPin(MockPWMPin):
+    """An output pin shorted to GND (``stuck=False``) or 3V3 (``stuck=True``): driving it
+    changes nothing, reading it gives the stuck level, and a wire from it carries that level."""
+
+    stuck: bool = False
+
+    def _get_state(self) -> Any:
+        return self.stuck
+
+    def _change_state(self, value: Any) -> bool:
+        return False
+
+
 class MockWire:
     """A plugged-in wire from a transmitter's PWM pin to a :class:`WirePin`.
 
@@ -184,6 +199,8 @@ class MockWire:
     def _tx(self) -> tuple[float, float | None]:
         """Transmitter's (duty or level, frequency or None)."""
         pin = self.tx_pin
+        if isinstance(pin, StuckPin):
+            return float(pin.stuck), None
         if pin.function != "output":
             return 0.0, None
         return float(pin._state), pin._frequency
@@ -278,10 +295,21 @@ class FakeMCP3008(MockSPIDevice):
         super().__init__(clock_pin, mosi_pin, miso_pin, select_pin, pin_factory=pin_factory)
         self.channels = channels
         self.conversions = 0
+        self.floating: set[int] = set()
+        """Channels with an open input: each conversion reads the charge left on the sample
+        capacitor by the previous one, drifting (a broken joint, a missing divider)."""
+        self.shorted: dict[int, float] = {}
+        """Channel -> 0.0 (shorted to GND) or 1.0 (shorted to VREF)."""
+        self._last = 0.0
+        self._rng = random.Random(0)
         self._started = False
         self._command: list[int] = []
 
     def level(self, channel: int) -> float:
+        if channel in self.shorted:
+            return self.shorted[channel]
+        if channel in self.floating:
+            return min(max(self._last + self._rng.gauss(0.0, 0.03), 0.0), 1.0)
         ch = self.channels
         v = ch(channel) if callable(ch) else ch[channel]
         return float(v)
@@ -302,6 +330,7 @@ class FakeMCP3008(MockSPIDevice):
                 single, d2, d1, d0 = self._command
                 channel = d2 << 2 | d1 << 1 | d0
                 level = min(max(self.level(channel), 0.0), 1.0) if single else 0.0
+                self._last = level
                 code = min(1023, int(round(level * 1023)))
                 self.conversions += 1
                 # one sample clock, the null bit, then B9..B0
@@ -470,6 +499,26 @@ class MockEnvironment:
 
 
 @dataclass
+class MockFaults:
+    """Faults built into a simulated board (``open_mock_board(..., faults=)``).
+
+    Attributes:
+        adc: False: no MCP3008 on the SPI bus (every conversion reads 0, DOUT stays low).
+        floating_channels: MCP3008 channels with an open input.
+        shorted_channels: MCP3008 channel -> 0.0 (shorted to GND) or 1.0 (to VREF).
+        accel_at: per leaf, the I2C address its LIS3DH really answers at (None: not
+            fitted); None: as the wiring says. Two leaves at one address: the first answers.
+        stuck_pins: BCM pin -> the level an output pin is stuck at (False: shorted to GND).
+    """
+
+    adc: bool = True
+    floating_channels: frozenset[int] = frozenset()
+    shorted_channels: Mapping[int, float] = field(default_factory=dict)
+    accel_at: Sequence[int | None] | None = None
+    stuck_pins: Mapping[int, bool] = field(default_factory=dict)
+
+
+@dataclass
 class MockBoard:
     """A :class:`~vmcbraid.hardware.board.Board` on simulated hardware, with the simulation.
 
@@ -485,7 +534,7 @@ class MockBoard:
 
     board: Any
     factory: BraidMockFactory
-    adc: FakeMCP3008
+    adc: FakeMCP3008 | None
     bus: FakeI2CBus
     accels: list[FakeLIS3DH]
     environment: MockEnvironment
@@ -507,17 +556,22 @@ class MockBoard:
             w.unplug()
         self.wires.clear()
         self.board.close()
-        self.adc.close()
+        if self.adc is not None:
+            self.adc.close()
 
 
-def open_mock_board(wiring: Any, environment: MockEnvironment | None = None, accelerometers: bool = True) -> MockBoard:
+def open_mock_board(
+    wiring: Any, environment: MockEnvironment | None = None, accelerometers: bool = True, faults: MockFaults | None = None
+) -> MockBoard:
     """Build the simulated hardware for ``wiring`` and open the real board classes on it.
 
     Args:
         wiring: a :class:`~vmcbraid.hardware.wiring.Wiring`.
         environment: what the sensors see (default: :class:`MockEnvironment`).
         accelerometers: False leaves the I2C bus empty (a board with no LIS3DH answering).
+        faults: building faults to simulate (default: none).
     """
+    faults = faults or MockFaults()
     from .board import open_board
 
     env = environment or MockEnvironment()
@@ -528,22 +582,30 @@ def open_mock_board(wiring: Any, environment: MockEnvironment | None = None, acc
         Device.pin_factory = BraidMockFactory()
     for port in list(wiring.parents) + [lf.port for lf in wiring.leaves]:
         factory.pin(port.rx, pin_class=WirePin)
+    for pin, level in faults.stuck_pins.items():
+        stuck = factory.pin(pin, pin_class=StuckPin)
+        stuck.stuck = bool(level)
     sclk, mosi, miso, selects = SPI_BUS_PINS[wiring.spi_port]
-    adc = FakeMCP3008(
-        env.channel_levels([lf.light_channels for lf in wiring.leaves]),
-        clock_pin=sclk,
-        mosi_pin=mosi,
-        miso_pin=miso,
-        select_pin=selects[wiring.spi_device],
-        pin_factory=factory,
-    )
+    adc = None
+    if faults.adc:
+        adc = FakeMCP3008(
+            env.channel_levels([lf.light_channels for lf in wiring.leaves]),
+            clock_pin=sclk,
+            mosi_pin=mosi,
+            miso_pin=miso,
+            select_pin=selects[wiring.spi_device],
+            pin_factory=factory,
+        )
+        adc.floating = set(faults.floating_channels)
+        adc.shorted = dict(faults.shorted_channels)
     accels = []
-    devices = {}
+    devices: dict[int, FakeLIS3DH] = {}
+    where = list(faults.accel_at) if faults.accel_at is not None else [lf.accel_address for lf in wiring.leaves]
     for i, lf in enumerate(wiring.leaves):
         dev = FakeLIS3DH((lambda i=i, axis=lf.axis: accel_for_tilt(env.theta[i], axis)))
         accels.append(dev)
-        if accelerometers:
-            devices[lf.accel_address] = dev
+        if accelerometers and where[i] is not None and where[i] not in devices:
+            devices[where[i]] = dev
     bus = FakeI2CBus(wiring.i2c_bus, devices)
     with warnings.catch_warnings():
         # "failed to initialize hardware SPI, falling back to software": expected on mock pins
@@ -570,3 +632,41 @@ def disconnect(wires: Sequence[MockWire]) -> None:
     """Unplug wires made by :func:`plug` or :func:`connect`."""
     for w in wires:
         w.unplug()
+
+
+class MockPerson:
+    """A simulated person at a simulated board, for ``vmcbraid node selftest --mock``.
+
+    Tilting an arm turns the mock environment's ``theta`` of that leaf by ``degrees``;
+    watching an LED counts the changes of the LED pin over ``watch`` seconds, as an eye
+    would. ``log`` receives what is asked and done (e.g. ``print`` to stderr).
+    """
+
+    def __init__(self, mock: MockBoard, log: Callable[[str], None] | None = None, degrees: float = 50.0, watch: float = 0.8) -> None:
+        self.mock = mock
+        self.log = log or (lambda text: None)
+        self.degrees = degrees
+        self.watch = watch
+        self._saved: dict[int, float] = {}
+
+    def tilt(self, leaf: int, text: str) -> bool:
+        env = self.mock.environment
+        self._saved[leaf] = env.theta[leaf - 1]
+        env.theta[leaf - 1] = min(180.0, env.theta[leaf - 1] + self.degrees)
+        self.log(f"{text}\n  (mock: the simulated arm of leaf {leaf} tilts by {self.degrees:.0f} degrees)")
+        return True
+
+    def untilt(self, leaf: int, text: str) -> bool:
+        if leaf in self._saved:
+            self.mock.environment.theta[leaf - 1] = self._saved.pop(leaf)
+        self.log(f"{text}\n  (mock: it is put back)")
+        return True
+
+    def sees_blinking(self, leaf: int, text: str) -> bool | None:
+        pin = self.mock.factory.pin(self.mock.wiring.leaves[leaf - 1].led)
+        pin.clear_states()
+        time.sleep(self.watch)
+        changes = len(pin.states) - 1
+        seen = changes >= 2
+        self.log(f"{text}\n  (mock: the LED pin changed {changes} times in {self.watch:g} s: {'yes' if seen else 'no'})")
+        return seen
