@@ -161,6 +161,10 @@ def _open_real_board(wiring: object) -> object:
         raise HardwareError(
             f"no GPIO pin factory could be loaded ({exc}); on a Raspberry Pi install lgpio (sudo apt install python3-lgpio), "
             "on a PC try --mock", source="GPIO") from None
+    except ImportError as exc:  # GPIOZERO_PIN_FACTORY names a factory whose library is not installed
+        raise HardwareError(
+            f"the GPIO pin factory cannot be loaded ({exc}); on a Raspberry Pi install lgpio (sudo apt install python3-lgpio) "
+            "or unset GPIOZERO_PIN_FACTORY; on a PC try --mock", source="GPIO") from None
     except SensorError:
         raise
     except Exception as exc:  # a pin in use (the node running?), no permission, ...

@@ -461,7 +461,16 @@ class Selftest:
         for kind, n, port, _link in ports:
             part, where = f"rx {kind} {n}", _pin(port.rx)
             got = heard.get((kind, n))
-            if got is None:
+            partner = next((rx for rx, tx in pairs.items() if tx == (kind, n)), None)  # who hears this plug's tx
+            if got is None and partner is not None and partner != (kind, n):
+                # the cable is in (the other end hears this plug), but nothing comes back
+                bad_tx = not tx_ok.get(partner, True)
+                self.add(part, where, FAIL,
+                         f"hears nothing, although rx {partner[0]} {partner[1]} hears this plug's tx over the cable: "
+                         + (f"tx {partner[0]} {partner[1]} cannot send (see its line)" if bad_tx else
+                            f"this receiver's pin, or the cable's wire from tx {partner[0]} {partner[1]}, is broken"),
+                         "rx-no-signal")
+            elif got is None:
                 self.add(part, where, SKIP, "no cable on this plug")
             elif isinstance(got, float):
                 self.add(part, where, FAIL, f"receives {got:.3f}, which no transmitter of this board sends: unplug the cable to "
