@@ -26,9 +26,8 @@ MARK_RESERVED = "-"
 MARK_UART = "~"
 MARK_CONFLICT = "!"
 LEGEND = (
-    f"{MARK_BUS} bus pin used by the board's chips (SPI: MCP3008, I2C: both LIS3DH)   "
-    f"{MARK_RESERVED} reserved: leave free   {MARK_UART} UART (serial console)   "
-    f"{MARK_CONFLICT} conflict: two roles on one pin, or a role on a reserved pin"
+    f"{MARK_BUS} a bus the board's chips use (SPI: the MCP3008, I2C: both LIS3DH)   {MARK_RESERVED} reserved: leave free\n"
+    f"{MARK_UART} UART (serial console)   {MARK_CONFLICT} conflict: two roles on one pin, or a role on a reserved pin"
 )
 
 
