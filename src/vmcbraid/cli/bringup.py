@@ -51,6 +51,10 @@ def register_node(nsub: argparse._SubParsersAction) -> None:
     st.add_argument("--json", action="store_true", help="print the result as one JSON object (format vmcbraid.selftest) instead of the table")
     st.set_defaults(handler=selftest)
 
+    from . import service as _service
+
+    _service.register_node(nsub)
+
 
 def pinout(args: argparse.Namespace) -> int:
     from ..files import read_text

@@ -77,6 +77,10 @@ def register(sub: argparse._SubParsersAction) -> None:
 
     _dashboard.register(ssub)
 
+    from . import service as _service
+
+    _service.register_station(ssub)
+
     p.set_defaults(handler=lambda args: (p.print_help(), 2)[1])
 
 
