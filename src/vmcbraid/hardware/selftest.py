@@ -59,6 +59,28 @@ SWEEP = (0.0, 0.25, 0.5, 0.75, 1.0)
 SIGNATURE = {("parent", 1): 0.1, ("parent", 2): 0.3, ("parent", 3): 0.5, ("leaf", 1): 0.7, ("leaf", 2): 0.9}
 """A value per transmitter, far enough apart to tell which one a receiver hears."""
 
+FAULTS = {
+    "adc-error": "the MCP3008 cannot be opened or read at all",
+    "adc-no-answer": "every conversion reads 0 (or 1023): the MCP3008 does not answer on its SPI bus",
+    "channel-shorted-low": "a photoresistor channel reads 0: shorted to GND, or its photoresistor is open",
+    "channel-shorted-high": "a photoresistor channel reads 1023: shorted to 3V3, or its resistor to GND is open",
+    "channel-floating": "a photoresistor channel is an open input: it drifts, or follows the channel read before it",
+    "accel-missing": "no LIS3DH answers at the leaf's address",
+    "accel-wrong-address": "the leaf's LIS3DH answers at another address than the wiring file's",
+    "accel-wrong-chip": "the device at the address is not a LIS3DH (WHO_AM_I is not 0x33)",
+    "accel-read-error": "the LIS3DH answers WHO_AM_I but cannot be set up or read",
+    "accel-not-1g": "the LIS3DH does not read about 1 g at rest",
+    "accel-swapped": "tilting leaf 1's arm moved leaf 2's LIS3DH: the two addresses are swapped",
+    "accel-tilt-not-seen": "tilting leaf 1's arm moved neither LIS3DH",
+    "pin-stuck": "an output pin (LED or link transmitter) does not follow when driven high and low",
+    "led-not-seen": "the LED pin drives, but the person did not see the LED blink",
+    "rx-no-signal": "a receiver hears nothing although the cable's other end hears this plug",
+    "rx-unknown-signal": "a receiver decodes a value that no transmitter of this board sends",
+    "rx-inaccurate": "a receiver on the loop-back cable decodes the sweep outside the decoder's accuracy",
+    "no-loopback": "no receiver hears any transmitter: no loop-back cable is plugged in",
+}
+"""Every ``fault`` code a check can give, with what it means (docs/build.md explains each)."""
+
 
 @dataclass
 class Check:
@@ -202,6 +224,7 @@ class Selftest:
         return SelftestResult(self.checks, self.wiring.board, self.wiring.source, self.mock, time.monotonic() - t0)
 
     def add(self, part: str, where: str, status: str, detail: str, fault: str | None = None, **values: Any) -> Check:
+        assert fault is None or fault in FAULTS, fault
         c = Check(part, where, status, detail, fault, values)
         self.checks.append(c)
         return c
