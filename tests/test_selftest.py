@@ -47,7 +47,8 @@ def test_a_good_board_passes_every_line(mock_boards, wiring):  # noqa: F811
     by = {c.part: c for c in r.checks}
     assert by["rx parent 1"].values["from"] == "tx leaf 1" and by["rx leaf 1"].values["from"] == "tx parent 1"
     assert by["rx leaf 1"].values["max_error"] <= 0.01
-    assert "on its arm" in by["LIS3DH leaf 1"].detail and by["LIS3DH leaf 1"].values["moved_deg"] > 40
+    assert "on leaf 1's arm" in by["LIS3DH leaf 1"].detail and by["LIS3DH leaf 1"].values["moved_deg"] > 40
+    assert "not on leaf 1's arm" in by["LIS3DH leaf 2"].detail
     assert by["LIS3DH leaf 2"].values["moved_deg"] < 1
     assert "blinking seen" in by["LED leaf 2"].detail
     assert by["light leaf 1 sensor 1"].values["mean"] == pytest.approx(0.62, abs=0.002)  # the mock environment

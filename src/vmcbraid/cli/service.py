@@ -253,6 +253,8 @@ def _notes(paths: Sequence[tuple[str, str]]) -> list[str]:
 
 
 def _install(unit: Unit, args: argparse.Namespace, notes: list[str]) -> int:
+    if (args.user or default_user()) == "root":
+        notes = notes + ["note: the service would run as root; give the user it should run as with --user (e.g. --user pi)"]
     for n in notes:
         print(n, file=sys.stderr)
     if args.dry_run:

@@ -14,7 +14,7 @@ node uses:
 * each **PWM transmitter** pin drives high and low (PWM stopped for the moment, read back);
 * with a **loop-back cable** between a leaf plug and a parent plug, each receiver on it
   decodes a sweep of values within the decoder's documented accuracy (docs/performance.md:
-  the edge decoder within ±0.01, the paper's within ±0.05).
+  the edge decoder within ±0.01, the paper's within ±0.1).
 
 A failing part is a result (``status = "FAIL"`` and a ``fault`` code), never an exception;
 :attr:`SelftestResult.passed` says whether every line passed.
@@ -50,10 +50,13 @@ G_RANGE = (0.85, 1.15)
 """At rest a LIS3DH reads 1 g; outside this range (g) it is not at rest or broken."""
 TILT_SEEN_DEG = 15.0
 """An arm tilted by the person moves its LIS3DH's reading by at least this many degrees."""
-LOOPBACK_TOLERANCE = {"edge": 0.01, "paper": 0.05}
-"""Largest accepted loop-back error per decoder (value units), from docs/performance.md."""
-LOOPBACK_SETTLE = {"edge": 1.5, "paper": 15.0}
-"""Seconds a receiver may take to reach a new value (the paper's decoder fills a queue)."""
+LOOPBACK_TOLERANCE = {"edge": 0.01, "paper": 0.1}
+"""Largest accepted loop-back error per decoder (value units), from docs/performance.md: the
+edge decoder settles within ±0.01 in 0.1 s; the paper's decoder, whose precision depends on
+how fast its thread samples, was measured with errors up to 0.08."""
+LOOPBACK_SETTLE = {"edge": 1.5, "paper": 30.0}
+"""Seconds a receiver may take to reach a new value (the paper's decoder refills a queue of
+5000 samples: 11 s at the 460 samples/s seen on a Pi)."""
 SWEEP = (0.0, 0.25, 0.5, 0.75, 1.0)
 """Values sent over a loop-back cable."""
 SIGNATURE = {("parent", 1): 0.1, ("parent", 2): 0.3, ("parent", 3): 0.5, ("leaf", 1): 0.7, ("leaf", 2): 0.9}
@@ -388,8 +391,9 @@ class Selftest:
             c.values["moved_deg"] = round(m, 1)
         a1, a2 = (f"0x{lf.accel_address:02x}" for lf in w.leaves)
         if moved[0] >= TILT_SEEN_DEG and moved[0] > moved[1]:
-            for c in checks:
-                c.detail += f"; on its arm (tilting leaf 1 moved {a1} by {moved[0]:.0f}°)"
+            checks[0].detail += f"; on leaf 1's arm (it moved {moved[0]:.0f}° when that arm was tilted)"
+            for c, m in zip(checks[1:], moved[1:]):
+                c.detail += f"; not on leaf 1's arm (it moved {m:.0f}° when that arm was tilted)"
         elif moved[1] >= TILT_SEEN_DEG:
             for c in checks:
                 c.status, c.fault = FAIL, "accel-swapped"
@@ -539,7 +543,7 @@ class Selftest:
                 match: tuple[str, int] | None = None
                 if v is not None:
                     match = min(SIGNATURE, key=lambda key: abs(SIGNATURE[key] - v))
-                    if abs(SIGNATURE[match] - v) > 0.05:
+                    if abs(SIGNATURE[match] - v) > 0.09:  # half the spacing of the signatures
                         match = None
                 out[(kind, n)] = match if match is not None else v
             elapsed = time.monotonic() - start
@@ -561,7 +565,9 @@ class Selftest:
                 tol = LOOPBACK_TOLERANCE[port.decoder]
                 end = time.monotonic() + LOOPBACK_SETTLE[port.decoder]
                 v = link.receive()
-                while (v is None or abs(v - value) > tol) and time.monotonic() < end:
+                # settled: within half the tolerance (the paper's decoder first averages
+                # old samples with new ones), or the time is up and it is measured as it is
+                while (v is None or abs(v - value) > tol / 2) and time.monotonic() < end:
                     self.sleep(0.02)
                     v = link.receive()
                 if v is None or abs(v - value) > 4 * tol:
