@@ -161,6 +161,7 @@ def test_install_writes_the_unit_and_says_what_next(tmp_path):
     "args, expect",
     [
         (["node", "install-service", "--user", "bad user"], r"--user: expected a user name"),
+        (["node", "install-service", "--module", "RPN 1"], r"--module: expected a module id"),
         (["node", "install-service", "--exec", "vmcbraid"], r"--exec: expected the absolute path"),
         (["node", "install-service", "--curve-secret", "m.key_secret"], r"CURVE needs both"),
         (["node", "install-service", "--", "--bogus"], r"would not start: unrecognized arguments: --bogus"),

@@ -154,7 +154,9 @@ def node_unit(args: argparse.Namespace) -> Unit:
     argv = [exe, "node", "run", "--quiet", "--genome", _abs(args.genome), "--wiring", _abs(args.wiring),
             "--state", _abs(args.state), "--log", _abs(args.log)]
     if args.module:
-        argv += ["--module", args.module]
+        from ..model.ids import check_module_id
+
+        argv += ["--module", check_module_id(args.module, key="--module")]
     if args.station:
         argv += ["--station", args.station]
     if (args.curve_secret is None) != (args.curve_server is None):
