@@ -58,7 +58,9 @@ LOOPBACK_SETTLE = {"edge": 1.5, "paper": 30.0}
 """Seconds a receiver may take to reach a new value (the paper's decoder refills a queue of
 5000 samples: 11 s at the 460 samples/s seen on a Pi)."""
 SWEEP = (0.0, 0.25, 0.5, 0.75, 1.0)
-"""Values sent over a loop-back cable."""
+"""Values sent over a loop-back cable. Their duties (0.2 + 0.8·v) are whole percents: gpiozero's
+lgpio pins set a PWM duty in whole percents (truncated), so other values would be off by up
+to 0.0125 before any receiver sees them."""
 SIGNATURE = {("parent", 1): 0.1, ("parent", 2): 0.3, ("parent", 3): 0.5, ("leaf", 1): 0.7, ("leaf", 2): 0.9}
 """A value per transmitter, far enough apart to tell which one a receiver hears."""
 
@@ -554,7 +556,8 @@ class Selftest:
 
     def _sweep(self, ports: list[tuple[str, int, Any, Any]], pairs: dict[tuple[str, int], Any]) -> dict[tuple[str, int], tuple[float | None, float]]:
         """Send each sweep value on every transmitter that a receiver hears; per receiver the
-        largest error after settling (None: it never settled) and the value where it was."""
+        largest error after settling (the median of 5 readings per value; None: it never
+        settled) and the value where it was."""
         links = {(k, n): (port, link) for k, n, port, link in ports}
         worst: dict[tuple[str, int], tuple[float | None, float]] = {rx: (0.0, SWEEP[0]) for rx in pairs}
         for value in SWEEP:
@@ -579,7 +582,9 @@ class Selftest:
                     self.sleep(0.02)
                     r = link.receive()
                     errs.append(1.0 if r is None else abs(r - value))
-                err = max(errs)
+                # the median of 5 readings: one stale reading (the decoder's callbacks late on
+                # a busy CPU) is not a fault of the wiring, a bad contact shows in most of them
+                err = sorted(errs)[len(errs) // 2]
                 if worst[rx][0] is not None and err > worst[rx][0]:
                     worst[rx] = (err, value)
         return worst
