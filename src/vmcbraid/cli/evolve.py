@@ -31,7 +31,7 @@ def register(sub: argparse._SubParsersAction) -> None:
         help="run (or resume) a search",
         description=(
             "Run the search of CONFIG (format vmcbraid.evolve) into DIR: after every generation DIR gets "
-            "checkpoint.pickle, history.csv, best-genome.toml and summary.json. The same command on the same DIR "
+            "checkpoint.pickle, history.csv, evaluations.csv, best-genome.toml and summary.json. The same command on the same DIR "
             "resumes where it stopped (after a crash, a kill or Ctrl-C); with the same seed a resumed run ends as an "
             "uninterrupted one. Ctrl-C stops after the running generation is saved (twice: at once). Evaluations run "
             "on this machine's cores (--workers) or on an existing Dask cluster (--scheduler)."
