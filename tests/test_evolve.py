@@ -385,3 +385,12 @@ def test_the_template_in_docs_runs(tmp_path):
     cfg = dataclasses.replace(cfg, generations=1, population=3, budget=4)
     state, info = run_search(cfg, tmp_path / "o", SerialExecutor(Problem.from_config(cfg)), progress=False)
     assert state.generation == 1 and info["evaluations"] == 4 and info["failed"] == 0
+
+
+def test_an_evaluation_without_noise_depends_on_the_genome_alone(reference):
+    ref_tmp, state, _, _ = reference
+    cfg = load_evolve_config(small_config(ref_tmp))
+    problem = Problem.from_config(cfg)
+    values = state.best_values
+    a, b = evaluate(problem, values, generation=1), evaluate(problem, values, generation=7)
+    assert a.fitness == b.fitness and a.ports == b.ports and a.objectives == b.objectives

@@ -115,7 +115,8 @@ def evaluate(problem: Problem, values: Mapping[str, float], generation: int = 0)
             fits = []
             for rep in range(problem.repeats):
                 g = grow(problem.scenario, genome, max_modules=problem.budget, events=problem.events, environment=env,
-                         noise=problem.noise, seed=_noise_seed(problem.seed, generation, k, rep))
+                         noise=problem.noise, seed=_noise_seed(problem.seed, generation, k, rep),
+                         stability_seed=[problem.seed, k, rep])
                 if k == 0 and rep == 0:
                     ports = g.ports
                 vals = evaluate_objectives(g.structure, g.world, names, problem.target)
@@ -136,7 +137,9 @@ def evaluate(problem: Problem, values: Mapping[str, float], generation: int = 0)
 
 
 def _noise_seed(seed: int, generation: int, environment: int, repeat: int) -> list[int]:
-    # the same for every candidate of a generation: candidates are compared on the same noise
+    # the same for every candidate of a generation: candidates are compared on the same noise.
+    # The growth clock's snapshots are seeded without the generation: without sensor noise an
+    # evaluation is a function of the genome alone.
     return [seed, generation, environment, repeat]
 
 

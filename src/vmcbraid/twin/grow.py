@@ -167,6 +167,7 @@ def grow(
     solver: SteadyState = steady_state,
     links: bool = True,
     stability_samples: int = 128,
+    stability_seed: int | Sequence[int] = 0,
     follow: Sequence[str] | None = None,
 ) -> Growth:
     """Grow ``scenario``'s starting structure under its auto-grow rules, by steady states.
@@ -192,6 +193,7 @@ def grow(
         stability_samples: with ``links``, snapshots drawn per step to estimate how often
             the suggestion survives a check of the twin's auto-grow; a suggestion that link
             noise keeps toppling takes longer to grow (see :class:`GrowthClock`). 0: never.
+        stability_seed: seeds those snapshots (an integer or a sequence of integers).
         follow: braid onto these ports in this order instead of the suggestions (auto-grow
             and ``add_module`` at the suggested leaf alike), and record the evaluator's own
             suggestion at each step beside them (``Decision.best``): how another growth's
@@ -216,14 +218,14 @@ def grow(
     for decl in sc.modules:
         for p in decl.parents:
             structure.attach(decl.id, p)
-    rng = np.random.default_rng(seed) if noise > 0.0 else None
+    rng = np.random.default_rng(_seed_words(seed)) if noise > 0.0 else None
     reserved = {e.params.get("id") for e in sc.events if e.action == "add_module"}
     out = Growth(sc, world, structure, levels)
     settle = clock.settle_for(sc)
 
     link = sc.link
     n_checks = max(1, math.ceil(ag.stable_for / ag.check_every - 1e-9))
-    snap_rng = np.random.default_rng([0 if seed is None else seed, 104729])
+    snap_rng = np.random.default_rng([*_seed_words(stability_seed), 104729])
     state: list[Any] = [None]
 
     def ranking() -> list[LeafRank]:
@@ -324,6 +326,14 @@ def _forced(port: str, ranking: list[LeafRank], structure: Structure) -> LeafRan
         if r.port == port:
             return r
     raise GrowthError(f"cannot follow {port!r}: not a free leaf of the structure ({len(structure)} modules)")
+
+
+def _seed_words(seed: int | Sequence[int] | None) -> list[int]:
+    if seed is None:
+        return [0]
+    if isinstance(seed, int):
+        return [seed]
+    return [int(x) for x in seed]
 
 
 def _keep_with_margin(ranking: list[LeafRank], current: LeafRank | None, margin: float) -> LeafRank | None:
