@@ -15,20 +15,23 @@ Pure: no sockets, no clock. A message is one ZeroMQ frame holding one UTF-8 JSON
 parses and type-checks in one pass with msgspec against a typed mirror of the record
 (:class:`_RecordV1`, kept field for field equal to :class:`IterationRecord` by a test), and
 raises :class:`DecodeError` for anything that is not a valid message of a known version:
-malformed bytes, foreign JSON, an oversized frame, a wrong type or length anywhere,
-non-finite numbers. It never raises anything else. Keys a version-1 reader does not know
+malformed bytes, foreign JSON, an oversized frame, a wrong type or length anywhere, a
+number outside its documented range (:data:`RANGES`, non-finite ones included), a module id
+that is not one (:mod:`vmcbraid.model.ids`), control characters in a string. It never
+raises anything else; its ``reason`` and ``field`` say why, for counting. Keys a version-1 reader does not know
 are ignored, so optional fields can be added to the record without a new version.
 """
 
 from __future__ import annotations
 
 import json
+import re
 from dataclasses import dataclass, fields
 from typing import Annotated, Any, Literal
 
 import msgspec
 
-from ..model.ids import MODULE_ID_MAX_CHARS, MODULE_ID_REGEX
+from ..model.ids import MODULE_ID_MAX_CHARS, MODULE_ID_REGEX, MODULE_ID_RULE
 from .schema import N_LEAF_PORTS, N_LIGHT_SENSORS, N_PARENT_PORTS, IterationRecord
 
 FORMAT = "vmcbraid.telemetry"
@@ -44,17 +47,26 @@ MAX_EVENT_CHARS = 256
 _RECORD_FIELDS = [f.name for f in fields(IterationRecord)]
 
 
+REASONS = ("malformed", "oversized", "foreign", "version", "invalid", "range", "id")
+"""Every :attr:`DecodeError.reason`, in the order the station reports them."""
+
+
 class DecodeError(ValueError):
-    """A message is malformed, foreign, oversized or of an unknown version.
+    """A message is malformed, foreign, oversized, of an unknown version, or out of range.
 
     Attributes:
-        reason: a short category for counting: ``malformed``, ``oversized``, ``foreign``,
-            ``version`` or ``invalid``.
+        reason: a short category for counting (:data:`REASONS`): ``malformed`` (not UTF-8
+            JSON), ``oversized``, ``foreign`` (not our format), ``version``, ``invalid`` (a
+            wrong type, length or shape), ``range`` (a number outside its documented range,
+            :data:`RANGES`) or ``id`` (a module id that does not match the pattern of
+            :mod:`vmcbraid.model.ids`).
+        field: where in the message, e.g. ``record.R`` or ``module`` (empty when unknown).
     """
 
-    def __init__(self, message: str, reason: str = "invalid") -> None:
+    def __init__(self, message: str, reason: str = "invalid", field: str = "") -> None:
         super().__init__(message)
         self.reason = reason
+        self.field = field
 
 
 class EncodeError(ValueError):
@@ -175,26 +187,85 @@ def decode(data: bytes, max_bytes: int = MAX_MESSAGE_BYTES) -> Envelope:
 
 def _why(data: bytes, exc: BaseException) -> DecodeError:
     """Classify a message that did not decode as a version-1 envelope."""
+    text = str(exc)
+    obj: Any = None
     try:
         obj = msgspec.json.decode(data)
     except Exception as exc2:
-        return DecodeError(f"not a JSON message ({str(exc2)[:80]})", "malformed")
-    if not isinstance(obj, dict) or obj.get("format") != FORMAT:
-        return DecodeError(f"not a {FORMAT} message", "foreign")
-    version = obj.get("version")
-    if type(version) is not int or version not in SUPPORTED_VERSIONS:
-        return DecodeError(f"unsupported message version {_short(version)}; this station reads {SUPPORTED_VERSIONS}", "version")
-    return DecodeError(f"invalid message: {str(exc)[:200]}")
+        # JSON with a number beyond a double (1e999) is well-formed: a range error, if the
+        # typed pass got that far
+        if not (str(exc2).startswith("Number out of range") and text.startswith("Number out of range")):
+            return DecodeError(f"not a JSON message ({str(exc2)[:80]})", "malformed")
+    else:
+        if not isinstance(obj, dict) or obj.get("format") != FORMAT:
+            return DecodeError(f"not a {FORMAT} message", "foreign")
+        version = obj.get("version")
+        if type(version) is not int or version not in SUPPORTED_VERSIONS:
+            return DecodeError(f"unsupported message version {_short(version)}; this station reads {SUPPORTED_VERSIONS}", "version")
+    at = _AT.search(text)
+    field = _INDEX.sub("", at.group(1)) if at else ""
+    if field in ("module", "record.module") and ("matching regex" in text or "of length" in text):
+        return DecodeError(f"{field}: not a module id ({MODULE_ID_RULE}): {text[:160]}", "id", field)
+    if text.startswith(_RANGE_ERRORS) and field:
+        low, high = RANGES.get(field.rsplit(".", 1)[-1], (0, MAX_COUNT))
+        return DecodeError(f"{field}: outside its range {low:g}..{high:g} ({text[:120]})", "range", field)
+    if obj is None and not field:
+        return DecodeError(f"not a JSON message ({text[:80]})", "malformed")
+    return DecodeError(f"invalid message: {text[:200]}", "invalid", field)
+
+
+_AT = re.compile(r" - at `\$\.?([^`]*)`$")
+_INDEX = re.compile(r"\[\d+\]")
+_RANGE_ERRORS = ("Expected `float` >=", "Expected `float` <=", "Expected `int` >=", "Expected `int` <=", "Number out of range")
 
 
 # --- validation (version 1) --------------------------------------------------------------------
 
-_MAXF = 1.7976931348623157e308
-Num = Annotated[float, msgspec.Meta(ge=-_MAXF, le=_MAXF)]  # finite: rejects inf and NaN
-Count = Annotated[int, msgspec.Meta(ge=0, le=2**63 - 1)]
+MAX_COUNT = 2**53
+"""Largest ``seq``, ``iteration`` and ``dropped`` (integers exact as a double, as pandas reads them)."""
+
+MAX_TIME = 1e10
+"""Largest ``time`` and ``sent`` (seconds since the Unix epoch: the year 2286)."""
+
+RANGES: dict[str, tuple[float, float]] = {
+    "sent": (0.0, MAX_TIME),
+    "time": (0.0, MAX_TIME),
+    "R_in": (0.0, 1.0),
+    "R": (0.0, float(N_PARENT_PORTS)),
+    "S": (0.0, 1.0),
+    "V": (0.0, 1000.0),
+    "R_out": (0.0, float(N_PARENT_PORTS)),
+    "S_m": (0.0, float(N_LEAF_PORTS)),
+    "S_out": (0.0, float(N_LEAF_PORTS)),
+    "light_raw": (0.0, 1.0),
+    "light": (0.0, 1.0),
+    "accel": (-16.0, 16.0),
+    "tilt": (0.0, 1.0),
+}
+"""The accepted range (inclusive) of every numeric field of a version-1 message.
+
+Why these (docs/telemetry.md): a value on a link (``R_in``, and ``S`` as read from a child)
+is clamped into 0..1 by every link; a module's ``R`` is the sum of up to 3 parent ports (or
+the generated R0 <= 1), and ``R_out`` shares it out; ``S_m`` is a factor in 0..1 times the
+sum of the 2 leaves' S, and ``S_out`` shares it out; ``V`` moves from the run constant V0
+toward S**beta <= 1 (1000 leaves room for any V0 in use); light, raw light and tilt are
+0..1 by construction; an accelerometer reads at most its full scale, 16 g.
+"""
+
+def _num(name: str) -> Any:
+    low, high = RANGES[name]
+    return Annotated[float, msgspec.Meta(ge=low, le=high)]
+
+
+Count = Annotated[int, msgspec.Meta(ge=0, le=MAX_COUNT)]
 ModuleId = Annotated[str, msgspec.Meta(pattern=MODULE_ID_REGEX, max_length=MODULE_ID_MAX_CHARS)]
 Ident = Annotated[str, msgspec.Meta(max_length=MAX_ID_CHARS)]
 Checksum = Annotated[str, msgspec.Meta(max_length=128)]
+Event = Annotated[str, msgspec.Meta(max_length=MAX_EVENT_CHARS)]
+
+Time = _num("time")
+RIn, R_, S_, V_, ROut, Sm, SOut = (_num(k) for k in ("R_in", "R", "S", "V", "R_out", "S_m", "S_out"))
+LightRaw, Light, Accel, Tilt = (_num(k) for k in ("light_raw", "light", "accel", "tilt"))
 
 
 def _n(n: int) -> msgspec.Meta:
@@ -210,29 +281,27 @@ class _RecordV1(msgspec.Struct):
     module: ModuleId
     boot_id: Ident
     iteration: Count
-    time: Num
+    time: Time
     genome_checksum: Checksum
-    R_in: Annotated[list[Num | None], _n(P)]
-    R: Num
+    R_in: Annotated[list[RIn | None], _n(P)]
+    R: R_
     generated: bool
-    S: Annotated[list[Num], _n(L)]
-    V: Annotated[list[Num], _n(L)]
-    R_out: Annotated[list[Num], _n(L)]
-    S_m: Num
-    S_out: Annotated[list[Num | None], _n(P)]
+    S: Annotated[list[S_], _n(L)]
+    V: Annotated[list[V_], _n(L)]
+    R_out: Annotated[list[ROut], _n(L)]
+    S_m: Sm
+    S_out: Annotated[list[SOut | None], _n(P)]
     parent_connected: Annotated[list[bool], _n(P)]
     child_connected: Annotated[list[bool], _n(L)]
-    light_raw: Annotated[list[Annotated[list[Num], _n(K)]], _n(L)] = msgspec.field(
+    light_raw: Annotated[list[Annotated[list[LightRaw], _n(K)]], _n(L)] = msgspec.field(
         default_factory=lambda: [[0.0] * K for _ in range(L)]
     )
-    light: Annotated[list[Num], _n(L)] = msgspec.field(default_factory=lambda: [0.0] * L)
-    accel: Annotated[list[Annotated[list[Num], _n(3)]], _n(L)] = msgspec.field(
+    light: Annotated[list[Light], _n(L)] = msgspec.field(default_factory=lambda: [0.0] * L)
+    accel: Annotated[list[Annotated[list[Accel], _n(3)]], _n(L)] = msgspec.field(
         default_factory=lambda: [[0.0, 0.0, 1.0] for _ in range(L)]
     )
-    tilt: Annotated[list[Num], _n(L)] = msgspec.field(default_factory=lambda: [1.0] * L)
-    events: Annotated[
-        list[Annotated[str, msgspec.Meta(max_length=MAX_EVENT_CHARS)]], msgspec.Meta(max_length=MAX_EVENTS)
-    ] = msgspec.field(default_factory=list)
+    tilt: Annotated[list[Tilt], _n(L)] = msgspec.field(default_factory=lambda: [1.0] * L)
+    events: Annotated[list[Event], msgspec.Meta(max_length=MAX_EVENTS)] = msgspec.field(default_factory=list)
     dropped: Count = 0
 
 
@@ -243,10 +312,10 @@ class _EnvelopeV1(msgspec.Struct):
     module: ModuleId
     boot_id: Ident
     seq: Count
-    sent: Num
+    sent: Time
     genome_checksum: Checksum
     iteration: Count
-    time: Num
+    time: Time
     record: _RecordV1 | None = None
 
 
@@ -259,6 +328,10 @@ def _short(v: Any) -> str:
 
 
 def _envelope_v1(e: _EnvelopeV1) -> Envelope:
+    # control characters (a newline would forge a line of the station's log) and other
+    # unprintable characters are refused in every string; module ids are checked by pattern
+    if not (e.boot_id.isprintable() and e.genome_checksum.isprintable()):
+        raise DecodeError("boot_id, genome_checksum: control or unprintable characters", "invalid", "boot_id")
     record: IterationRecord | None = None
     if e.kind == "heartbeat":
         if e.record is not None:
@@ -275,6 +348,8 @@ def _envelope_v1(e: _EnvelopeV1) -> Envelope:
             e.time,
         ):
             raise DecodeError("record: module, boot_id, iteration, time or genome_checksum differ from the envelope")
+        if r.events and not all(ev.isprintable() for ev in r.events):
+            raise DecodeError("record.events: control or unprintable characters", "invalid", "record.events")
         record = IterationRecord(
             r.module, r.boot_id, r.iteration, r.time, r.genome_checksum, r.R_in, r.R, r.generated, r.S, r.V,
             r.R_out, r.S_m, r.S_out, r.parent_connected, r.child_connected, r.light_raw, r.light, r.accel,
