@@ -58,9 +58,9 @@ def test_only_admitted_keys_get_in(tmp_path: Path, endpoint: str, caplog: pytest
         assert set(station.snapshot().records) == {"RPN1"}
         assert set(station.snapshot().status) == {"RPN1"}
         assert station.counters["rejected"] == 0  # nothing of theirs even reached the decoder
-        # admit the rogue's key while the station runs: a publisher started with it from then on
-        # gets in (libzmq does not retry a connection whose handshake was refused)
-        (admitted / "ROGUE.key").write_bytes((keys / "ROGUE.key").read_bytes())
+        # admit the rogue's key (as module RPN66) while the station runs: a publisher started
+        # with it from then on gets in (libzmq does not retry a connection whose handshake was refused)
+        (admitted / "RPN66.key").write_bytes((keys / "ROGUE.key").read_bytes())
         wait_for(
             lambda: (station.poll(0.1), "CURVE: admitted keys re-read (2 key(s))" in caplog.text)[1],
             timeout=30,
@@ -81,3 +81,76 @@ def test_curve_needs_both_files(tmp_path: Path, endpoint: str) -> None:
         Station(StationConfig(endpoint=endpoint, curve_secret=tmp_path / "station.key_secret"))
     with pytest.raises(ConfigError, match="holds no secret key"):
         Station(StationConfig(endpoint=endpoint, curve_secret=tmp_path / "station.key", curve_admit=tmp_path))
+
+
+def test_a_key_publishes_only_as_the_module_it_was_admitted_as(tmp_path: Path, endpoint: str, caplog: pytest.LogCaptureFixture) -> None:
+    """Issue 14, item 6: an admitted key publishing under another module id is refused and counted;
+    a module replaced by a new Pi (new key, same id) gets in, the old Pi's key is out at once."""
+    caplog.set_level(logging.INFO, logger="vmcbraid.station")
+    keys, admitted = tmp_path / "keys", tmp_path / "admitted"
+    for name in ("station", "RPN1", "RPN2", "RPN2new"):
+        new_keypair(keys, name)
+    admitted.mkdir()
+    for m in ("RPN1", "RPN2"):
+        (admitted / f"{m}.key").write_bytes((keys / f"{m}.key").read_bytes())
+    station = Station(
+        StationConfig(endpoint=endpoint, curve_secret=keys / "station.key_secret", curve_admit=admitted, interval=0.2, infer_every=0)
+    )
+    server = str(keys / "station.key")
+
+    def curve(name: str) -> tuple[str, ...]:
+        return ("--curve-secret", str(keys / f"{name}.key_secret"), "--curve-server", server)
+
+    good = publisher(tmp_path, endpoint, "RPN1", *curve("RPN1"))
+    forger = publisher(tmp_path, endpoint, "RPN7", *curve("RPN1"), name="forger")  # RPN1's key, another id
+    thief = publisher(tmp_path, endpoint, "RPN2", *curve("RPN1"), name="thief")  # RPN1's key as RPN2
+    old_pi = publisher(tmp_path, endpoint, "RPN2", *curve("RPN2"), name="oldpi")
+    procs = [good, forger, thief, old_pi]
+    try:
+        wait_for(lambda: (station.poll(0.1), {"RPN1", "RPN2"} <= set(station.snapshot().records))[1], what="RPN1 and RPN2")
+        wait_for(lambda: (station.poll(0.1), station.counters["rejected_identity"] >= 40)[1], timeout=30,
+                 what="the forgers' messages refused")
+        assert set(station.snapshot().status) == {"RPN1", "RPN2"}
+        assert "a CURVE key admitted as RPN1 (public key " in caplog.text
+        assert "sent a message as RPN7" in caplog.text and "sent a message as RPN2" in caplog.text
+        assert station.rejected()["reasons"]["identity"] == station.counters["rejected_identity"]
+        # every RPN2 message accepted so far came from the old Pi (its boot id), none from the thief
+        boot_old = next(ln.split()[1] for ln in old_pi.text().splitlines() if ln.startswith("boot "))
+        assert station.snapshot().status["RPN2"].boot_id == boot_old and station.health("RPN2").status.restarts == 0
+
+        # RPN2 gets a new Pi: its new public key replaces RPN2.key; the old Pi, still connected, is out
+        (admitted / "RPN2.key").write_bytes((keys / "RPN2new.key").read_bytes())
+        wait_for(lambda: (station.poll(0.1), "CURVE: admitted keys re-read" in caplog.text)[1], timeout=30, what="re-read")
+        refused0 = station.counters["rejected_identity"]
+        new_pi = publisher(tmp_path, endpoint, "RPN2", *curve("RPN2new"), name="newpi")
+        procs.append(new_pi)
+        wait_for(lambda: (station.poll(0.1), station.health("RPN2").status.restarts >= 1)[1], timeout=30, what="the new Pi")
+        boot_new = next(ln.split()[1] for ln in new_pi.text().splitlines() if ln.startswith("boot "))
+        wait_for(lambda: (station.poll(0.1), station.counters["rejected_identity"] >= refused0 + 20)[1], timeout=30,
+                 what="the old Pi refused")
+        assert station.snapshot().status["RPN2"].boot_id == boot_new
+        assert station.health("RPN2").status.restarts == 1  # the old Pi never came back in
+        assert "admitted under no module id (or since removed)" in caplog.text
+        assert old_pi.alive() and forger.alive() and thief.alive()
+    finally:
+        for p in procs:
+            p.term()
+        station.close()
+
+
+def test_key_ids_come_from_the_file_names(tmp_path: Path) -> None:
+    from vmcbraid.telemetry.curve import key_ids
+
+    new_keypair(tmp_path / "k", "A")
+    new_keypair(tmp_path / "k", "B")
+    (tmp_path / "adm").mkdir()
+    a = (tmp_path / "k" / "A.key").read_bytes()
+    (tmp_path / "adm" / "RPN1.key").write_bytes(a)
+    (tmp_path / "adm" / "RPN9.key").write_bytes(a)  # one key, two modules (one Pi carrying two)
+    (tmp_path / "adm" / "not-an-id.key").write_bytes((tmp_path / "k" / "B.key").read_bytes())
+    (tmp_path / "adm" / "junk.key").write_text("not a certificate")
+    ids, problems = key_ids(tmp_path / "adm")
+    assert ids[load_public(tmp_path / "k" / "A.key").decode()] == {"RPN1", "RPN9"}
+    assert ids[load_public(tmp_path / "k" / "B.key").decode()] == frozenset()
+    assert any("not-an-id.key: the file name is not a module id" in p for p in problems)
+    assert any("junk.key" in p for p in problems)

@@ -14,6 +14,7 @@ from pathlib import Path
 from typing import Any
 
 from ..model import ConfigError
+from ..station import bounds
 from . import dashboard as _dashboard
 
 DEFAULT_ENDPOINT = "tcp://*:5556"
@@ -45,12 +46,29 @@ def register(sub: argparse._SubParsersAction) -> None:
     )
     lp.add_argument("--interval", type=float, default=1.0, help="seconds between CSV rows (default 1)")
     lp.add_argument("--stale-after", type=float, default=5.0, help="seconds of silence before a module is stale (default 5)")
-    lp.add_argument("--history", type=int, default=600, help="records kept per module for the dashboard (default 600)")
+    lp.add_argument("--history", type=int, default=bounds.HISTORY, help="records kept per module for the dashboard (default %(default)s)")
     lp.add_argument("--connectivity", metavar="FILE", help="hand-kept connectivity file (re-read when it changes)")
     lp.add_argument("--infer-every", type=float, default=10.0, help="seconds between connectivity inferences (default 10)")
     lp.add_argument("--no-infer", action="store_true", help="do not infer the connectivity")
     lp.add_argument("--curve-secret", metavar="FILE", help="the station's NAME.key_secret: turns CURVE on")
     lp.add_argument("--curve-admit", metavar="DIR", help="folder of admitted module public keys (*.key)")
+    limits = lp.add_argument_group(
+        "bounds", "what the station keeps at most, whatever it is sent (docs/security.md, \"Bounds\")"
+    )
+    limits.add_argument("--max-modules", type=int, default=bounds.MAX_MODULES, metavar="N",
+                        help="modules tracked at most; messages of new ids beyond are dropped unless a retired module "
+                             "can be forgotten (default %(default)s)")
+    limits.add_argument("--stale-rows-for", type=float, default=bounds.STALE_ROWS_FOR, metavar="S",
+                        help="seconds a stale module still gets CSV rows; then it is retired with one summary line "
+                             "until it sends again (default %(default)g)")
+    limits.add_argument("--max-rate", type=float, default=bounds.MAX_RATE, metavar="HZ",
+                        help="messages per second per module id, above a burst; more are dropped and counted "
+                             "(default %(default)g; 0: no limit)")
+    limits.add_argument("--max-burst", type=float, default=bounds.MAX_BURST, metavar="N",
+                        help="messages per module id accepted at once above the rate, e.g. a module's queue after a "
+                             "station outage (default %(default)g)")
+    limits.add_argument("--clock-step", type=float, default=bounds.CLOCK_STEP, metavar="S",
+                        help="report a step of the wall clock larger than this (default %(default)g s)")
     lp.add_argument("--duration", type=float, help="stop after this many seconds (default: run until stopped)")
     lp.add_argument("--dashboard", action="store_true", help="also serve the live dashboard in this process")
     lp.add_argument("--dashboard-host", default="127.0.0.1", help="dashboard address (default 127.0.0.1)")
@@ -86,6 +104,15 @@ def _positive(value: float, name: str) -> float:
     return value
 
 
+def _bound(value: float, name: str, *, low: float, integer: bool = False) -> Any:
+    import math
+
+    if not (math.isfinite(value) and value >= low):
+        what = "an integer" if integer else "a number"
+        raise ConfigError(f"expected {what} >= {low:g}, found {value}", key=name)
+    return value
+
+
 def _config(args: argparse.Namespace) -> Any:
     from ..station.aggregator import StationConfig
 
@@ -100,6 +127,11 @@ def _config(args: argparse.Namespace) -> Any:
         infer_every=0.0 if args.no_infer else _positive(args.infer_every, "--infer-every"),
         curve_secret=Path(args.curve_secret) if args.curve_secret else None,
         curve_admit=Path(args.curve_admit) if args.curve_admit else None,
+        max_modules=_bound(args.max_modules, "--max-modules", low=1, integer=True),
+        stale_rows_for=_bound(args.stale_rows_for, "--stale-rows-for", low=0),
+        max_rate=_bound(args.max_rate, "--max-rate", low=0),
+        max_burst=_bound(args.max_burst, "--max-burst", low=1),
+        clock_step=_bound(args.clock_step, "--clock-step", low=0.001),
     )
 
 
@@ -133,12 +165,17 @@ def run_listen(args: argparse.Namespace) -> int:
         if dash is not None:
             dash.stop()
     c = station.counters
+    rej = station.rejected()
+    why = ", ".join(f"{k} {v}" for k, v in rej["reasons"].items())
+    fields = ", ".join(f"{k} {v}" for k, v in list(rej["fields"].items())[:10])
     log.info(
-        "stopped: %d messages received, %d accepted, %d rejected, %d modules",
+        "stopped: %d messages received, %d accepted, %d rejected%s, %d modules%s",
         c["received"],
         c["accepted"],
-        c["rejected"] + c["rejected_handshake"],
+        rej["total"],
+        f" ({why})" if why else "",
         len(station.snapshot().status),
+        f"; refused fields: {fields}" if fields else "",
     )
     return 0
 

@@ -7,8 +7,12 @@ inferred connectivity; it writes the station CSV at a fixed interval. It impleme
 through :meth:`Station.snapshot` and :meth:`Station.history` while another thread runs
 :meth:`Station.run`.
 
-Input is never trusted: malformed, oversized, foreign or unknown-version messages are
-counted by reason and dropped with a (rate-limited) log line.
+Input is never trusted: malformed, oversized, foreign, unknown-version and out-of-range
+messages are counted by reason and dropped with a (rate-limited) log line. Its resources are
+bounded (:class:`StationConfig`, docs/security.md "Bounds"): the modules it tracks, the rows
+of stale ones, each module's message rate, each peer's queue and frame size. With CURVE, a
+key may publish only under the module id it was admitted as. Interval work runs on the
+monotonic clock; steps of the wall clock are logged and written into the CSV.
 """
 
 from __future__ import annotations
@@ -17,6 +21,7 @@ import collections
 import dataclasses
 import json
 import logging
+import os
 import queue
 import threading
 import time as _time
@@ -30,8 +35,10 @@ import zmq
 from ..files import atomic_write_text
 from ..model import ConfigError
 from ..model.advisor import LeafRank
-from ..telemetry.codec import MAX_MESSAGE_BYTES, DecodeError, Envelope, decode
+from ..model.ids import is_module_id
+from ..telemetry.codec import MAX_MESSAGE_BYTES, MAX_TIME, REASONS, DecodeError, Envelope, decode
 from ..telemetry.schema import IterationRecord
+from . import bounds
 from .advice import rank_from_records
 from .connectivity import ConnectivityWatcher
 from .csvlog import StationCsv, format_rows, station_row
@@ -44,6 +51,8 @@ log = logging.getLogger("vmcbraid.station")
 STATE_FORMAT = "vmcbraid.station-state"
 STATE_VERSION = 1
 DEFAULT_ENDPOINT = "tcp://*:5556"
+
+_LOG_FIRST = 5  # log lines of a kind before they are summed up per interval
 
 
 @dataclass(slots=True)
@@ -62,9 +71,21 @@ class StationConfig:
         infer_every: seconds between inferences of the connectivity (0: never).
         infer_tolerance: largest mean mismatch (0..1) accepted when matching R and S.
         curve_secret: the station's ``.key_secret`` file; turns CURVE on.
-        curve_admit: folder of admitted module public keys (``*.key``); needed with CURVE.
-        rcvhwm: messages queued in the SUB socket before libzmq drops.
-        max_message_bytes: larger messages are counted as oversized and dropped.
+        curve_admit: folder of admitted module public keys, one ``MODULE.key`` per module:
+            the file name is the module id the key may publish as. Needed with CURVE.
+        rcvhwm: messages libzmq queues per connected peer before it drops that peer's.
+        max_message_bytes: larger messages are counted as oversized and dropped; libzmq
+            disconnects a peer whose frame is larger than twice this.
+        max_modules: modules tracked at most (records, history, health); a message of a
+            new module id beyond this is dropped (``rejected_max_modules``), unless a
+            retired module can be forgotten to make room.
+        stale_rows_for: seconds a stale module still gets CSV rows; then it is retired (no
+            more rows until it sends again; one summary line in the log).
+        max_rate, max_burst: per module id, messages per second and the burst above that
+            (a token bucket; 0: no limit); more are dropped (``rejected_rate``).
+        clock_step: a difference of more than this many seconds between the wall and the
+            monotonic clock's progress is logged as a wall-clock step and written into the
+            CSV's ``clock_step`` column.
     """
 
     endpoint: str = DEFAULT_ENDPOINT
@@ -72,14 +93,19 @@ class StationConfig:
     state_path: Path | None = None
     interval: float = 1.0
     stale_after: float = 5.0
-    history: int = 600
+    history: int = bounds.HISTORY
     connectivity_path: Path | None = None
     infer_every: float = 10.0
     infer_tolerance: float = 0.02
     curve_secret: Path | None = None
     curve_admit: Path | None = None
-    rcvhwm: int = 200_000
+    rcvhwm: int = bounds.RCVHWM
     max_message_bytes: int = MAX_MESSAGE_BYTES
+    max_modules: int = bounds.MAX_MODULES
+    stale_rows_for: float = bounds.STALE_ROWS_FOR
+    max_rate: float = bounds.MAX_RATE
+    max_burst: float = bounds.MAX_BURST
+    clock_step: float = bounds.CLOCK_STEP
 
 
 Observer = Callable[[Envelope, float], None]
@@ -123,8 +149,10 @@ class Station:
     Args:
         config: see :class:`StationConfig`.
         context: ZeroMQ context (default: a new one, terminated by :meth:`close`).
-        clock: the station's wall clock (seconds since the Unix epoch).
-        observer: called with every accepted envelope and its receive time (benchmarks).
+        clock: the station's wall clock (seconds since the Unix epoch): ``station_time``,
+            ``last_seen`` and the state file.
+        monotonic: the clock of every duration and schedule (intervals, stale, rate limits).
+        observer: called with every accepted envelope and its receive time (wall clock; benchmarks).
 
     Attributes:
         counters: messages received, accepted, heartbeats and rejected by reason.
@@ -139,10 +167,21 @@ class Station:
         *,
         context: zmq.Context[Any] | None = None,
         clock: Callable[[], float] = _time.time,
+        monotonic: Callable[[], float] = _time.monotonic,
         observer: Observer | None = None,
     ) -> None:
         self.config = config
         self._clock = clock
+        self._mono = monotonic
+        self._offset = clock() - monotonic()  # wall minus monotonic: a change is a wall-clock step
+        self._clock_step = 0.0  # steps seen since the last interval (seconds)
+        self.clock_steps: list[tuple[float, float]] = []  # (wall time after, step), the latest 100
+        self._retired: dict[str, None] = {}  # retired modules, oldest first (forgotten first)
+        self._key_ids: dict[str, frozenset[str]] | None = None  # CURVE key (z85) -> module ids
+        self._identity_logged: set[tuple[str | None, str]] = set()
+        self._state_failing = False
+        self._bound_notes: collections.Counter[str] = collections.Counter()  # per interval
+        self._refused_fields: collections.Counter[str] = collections.Counter()  # range/id per field
         self._observer = observer
         self._lock = threading.RLock()
         self._records: dict[str, IterationRecord] = {}
@@ -180,9 +219,9 @@ class Station:
         self._writer.start()
         self._poller = zmq.Poller()
         self._poller.register(self._sub, zmq.POLLIN)
-        now = self._clock()
-        self._next_tick = now + config.interval
-        self._next_infer = now + min(config.infer_every, 3 * config.interval) if config.infer_every > 0 else float("inf")
+        mono = self._mono()
+        self._next_tick = mono + config.interval
+        self._next_infer = mono + min(config.infer_every, 3 * config.interval) if config.infer_every > 0 else float("inf")
 
     # --- setup ------------------------------------------------------------------------------
     def _setup_files(self) -> None:
@@ -205,8 +244,9 @@ class Station:
         sub.setsockopt(zmq.LINGER, 0)
         sub.setsockopt(zmq.RCVHWM, c.rcvhwm)
         # libzmq cuts the connection of a peer that sends a frame larger than this (a memory
-        # guard); frames between max_message_bytes and this are counted as oversized.
-        sub.setsockopt(zmq.MAXMSGSIZE, max(16 * c.max_message_bytes, 1 << 20))
+        # guard: at most rcvhwm frames of this size queue per peer); frames between
+        # max_message_bytes and this are counted as oversized.
+        sub.setsockopt(zmq.MAXMSGSIZE, 2 * c.max_message_bytes)
         try:
             if c.curve_secret is not None:
                 self._setup_curve(sub)
@@ -239,6 +279,7 @@ class Station:
             raise ConfigError("CURVE needs a folder of admitted module keys (--curve-admit)")
         keys = admitted_keys(c.curve_admit)
         public, secret = load_secret(c.curve_secret)  # type: ignore[arg-type]
+        self._load_key_ids()
         self._auth = ThreadAuthenticator(self._context, log=logging.getLogger("vmcbraid.station.auth"))
         self._auth.start()
         self._auth.configure_curve(domain="*", location=str(c.curve_admit))
@@ -249,7 +290,17 @@ class Station:
         self._monitor = sub.get_monitor_socket(
             zmq.EVENT_HANDSHAKE_FAILED_AUTH | zmq.EVENT_HANDSHAKE_FAILED_PROTOCOL | zmq.EVENT_HANDSHAKE_FAILED_NO_DETAIL
         )
-        log.info("CURVE on: %d admitted module key(s) in %s", len(keys), c.curve_admit)
+        log.info("CURVE on: %d admitted module key(s) in %s; each key publishes only as the module its file is named after",
+                 len(keys), c.curve_admit)
+
+    def _load_key_ids(self) -> None:
+        """Read which module id each admitted key may publish as (its file name: ``RPN1.key``)."""
+        from ..telemetry.curve import key_ids
+
+        ids, problems = key_ids(self.config.curve_admit)  # type: ignore[arg-type]
+        for line in problems:
+            log.warning("CURVE: %s", line)
+        self._key_ids = ids
 
     def _keys_state(self) -> Any:
         folder = Path(self.config.curve_admit)  # type: ignore[arg-type]
@@ -259,26 +310,59 @@ class Station:
             return None
 
     def _load_state(self, path: Path) -> None:
+        """Resume from the state file; a file that cannot be used is moved aside (never fatal)."""
         if not path.exists():
             return
+        now, mono = self._clock(), self._mono()
         try:
+            if not path.is_file():
+                raise ValueError("not a regular file")
+            if path.stat().st_size > 64 * 1024 * 1024:
+                raise ValueError("larger than 64 MB")
             doc = json.loads(path.read_text(encoding="utf-8"))
-            if doc.get("format") != STATE_FORMAT or doc.get("version") != STATE_VERSION:
+            if not isinstance(doc, dict) or doc.get("format") != STATE_FORMAT or doc.get("version") != STATE_VERSION:
                 raise ValueError(f"expected format {STATE_FORMAT!r} version {STATE_VERSION}")
-            modules = {m: ModuleHealth.from_state(m, d) for m, d in doc["modules"].items()}
-        except (OSError, ValueError, KeyError, TypeError, AttributeError) as exc:
-            log.warning("station state %s cannot be read (%s); starting without it", path, exc)
+            saved = doc.get("saved")
+            if type(saved) not in (int, float) or not 0 <= saved <= MAX_TIME:  # NaN fails both
+                raise ValueError(f"saved: expected seconds since the epoch, found {saved!r}"[:200])
+            mods = doc.get("modules")
+            if not isinstance(mods, dict):
+                raise ValueError("modules: expected an object")
+            modules = {m: ModuleHealth.from_state(m, d, mono, now) for m, d in mods.items()}
+        except (OSError, ValueError, KeyError, TypeError, AttributeError, RecursionError, UnicodeDecodeError) as exc:
+            aside = self._move_aside(path)
+            where = f"moved aside to {aside.name}" if aside is not None else "left in place (cannot be moved)"
+            log.warning("station state %s cannot be used (%s: %s); %s; starting without it",
+                        path, type(exc).__name__, str(exc)[:200], where)
             return
+        if len(modules) > self.config.max_modules:  # keep the most recently seen ones
+            keep = sorted(modules, key=lambda m: modules[m].status.last_seen)[-self.config.max_modules :]
+            log.warning("station state %s: %d modules, more than --max-modules %d; resuming the %d seen last",
+                        path, len(modules), self.config.max_modules, len(keep))
+            modules = {m: modules[m] for m in keep}
         self._health.update(modules)
-        saved = float(doc.get("saved", 0.0))
         log.info(
             "resumed from %s: %d module(s); the station was down for %.1f s (last interval at %s). Messages the "
             "modules queued meanwhile arrive now; lost ones show as gaps",
             path,
             len(modules),
-            self._clock() - saved,
-            _time.strftime("%H:%M:%S", _time.localtime(saved)),
+            now - saved,
+            _time.strftime("%Y-%m-%d %H:%M:%S", _time.localtime(saved)),
         )
+
+    @staticmethod
+    def _move_aside(path: Path) -> Path | None:
+        stamp = _time.strftime("%Y%m%dT%H%M%SZ", _time.gmtime())
+        aside = path.with_name(f"{path.name}.bad-{stamp}")
+        n = 1
+        while aside.exists():
+            n += 1
+            aside = path.with_name(f"{path.name}.bad-{stamp}-{n}")
+        try:
+            os.replace(path, aside)
+        except OSError:
+            return None
+        return aside
 
     # --- StationView -------------------------------------------------------------------------
     def snapshot(self) -> StationSnapshot:
@@ -339,7 +423,7 @@ class Station:
         Returns:
             The number of messages taken from the socket.
         """
-        wait = 0.0 if self._job is not None else max(0.0, min(timeout, self._next_tick - self._clock()))
+        wait = 0.0 if self._job is not None else max(0.0, min(timeout, self._next_tick - self._mono()))
         n = 0
         if self._poller.poll(int(wait * 1000)):
             n = self._drain()
@@ -347,9 +431,27 @@ class Station:
             self._step()
         if self._monitor is not None:
             self._check_monitor()
-        if self._clock() >= self._next_tick:
+        self._check_clock()
+        if self._mono() >= self._next_tick:
             self.tick()
         return n
+
+    def _check_clock(self) -> None:
+        """Notice a step of the wall clock (NTP after a boot without RTC, a hand-set clock)."""
+        wall, mono = self._clock(), self._mono()
+        offset = wall - mono
+        step = offset - self._offset
+        if abs(step) <= self.config.clock_step:
+            return  # (slow drift and slewing are followed without a report)
+        self._offset = offset
+        self._clock_step += step
+        self.counters["clock_steps"] += 1
+        self.clock_steps = (self.clock_steps + [(wall, step)])[-100:]
+        log.warning(
+            "the wall clock stepped by %+.3f s (now %s); intervals, stale and rate limits follow the monotonic clock, "
+            "station_time and last_seen the wall clock (the step is in the CSV's clock_step column)",
+            step, _time.strftime("%Y-%m-%d %H:%M:%S", _time.localtime(wall)),
+        )
 
     def _step(self) -> None:
         """One slice of the interval's formatting work (a few milliseconds), between drains."""
@@ -367,13 +469,18 @@ class Station:
 
     def _drain(self, limit: int = 5000) -> int:
         """Take up to ``limit`` waiting messages: receive all, decode all, apply under one lock."""
-        frames: list[tuple[bytes, float]] = []
-        sub, clock, recv, append = self._sub, self._clock, self._sub.recv, frames.append
+        frames: list[tuple[bytes, float, str | None]] = []
+        sub, mono, recv, append = self._sub, self._mono, self._sub.recv, frames.append
         more, RCVMORE = sub.getsockopt, zmq.RCVMORE  # (the .rcvmore property is slow)
+        curve = self._key_ids is not None
         multipart = 0
         for _ in range(limit):
             try:
-                data = recv(zmq.NOBLOCK)
+                if curve:  # the frame carries the peer's CURVE key (its ZAP User-Id)
+                    frame = recv(zmq.NOBLOCK, copy=False)
+                    data, user = frame.bytes, frame.get("User-Id")
+                else:
+                    data, user = recv(zmq.NOBLOCK), None
             except zmq.Again:
                 break
             if more(RCVMORE):  # not one of ours: drain and count the whole multipart message
@@ -381,59 +488,131 @@ class Station:
                     recv(zmq.NOBLOCK)
                 multipart += 1
                 continue
-            append((data, clock()))
+            append((data, mono(), user))
         n = len(frames) + multipart
         self.counters["received"] += n
         for _ in range(multipart):
             self._bad("multipart", "more than one frame, expected 1")
         decoded: list[tuple[Envelope, float, bytes]] = []
         max_bytes = self.config.max_message_bytes
-        for data, t in frames:
+        key_ids = self._key_ids
+        for data, t, user in frames:
             try:
-                decoded.append((decode(data, max_bytes), t, data))
+                env = decode(data, max_bytes)
             except DecodeError as exc:
+                if exc.field and exc.reason in ("range", "id"):
+                    self._refused_fields[f"{exc.reason} {exc.field}"] += 1
                 self._bad(exc.reason, str(exc))
+                continue
+            if key_ids is not None and env.module not in key_ids.get(user or "", ()):
+                self._refuse_identity(env.module, user)
+                continue
+            decoded.append((env, t, data))
         if decoded:
+            offset = self._offset  # receive times on the wall clock, as shown and logged
+            accepted: list[tuple[Envelope, float]] = []
+            keep = accepted.append
             with self._lock:
                 apply = self._apply
                 for env, t, raw in decoded:
-                    apply(env, t, raw)
-                self.counters["accepted"] += len(decoded)
-                self._since_tick += len(decoded)
+                    if apply(env, t, t + offset, raw):
+                        keep((env, t + offset))
+                self.counters["accepted"] += len(accepted)
+                self._since_tick += len(accepted)
             if self._observer is not None:
-                for env, t, _ in decoded:
+                for env, t in accepted:
                     self._observer(env, t)
         return n
 
-    def _apply(self, env: Envelope, now: float, raw: bytes) -> None:
+    def _refuse_identity(self, module: str, user: str | None) -> None:
+        assert self._key_ids is not None
+        pair = (user, module)
+        if pair not in self._identity_logged and len(self._identity_logged) < 100:
+            # the first refusal of each key and id is logged (then summed up per interval)
+            self._identity_logged.add(pair)
+            self._bad_logged["identity"] = 0
+        may = sorted(self._key_ids.get(user or "", ()))
+        as_ = f"admitted as {', '.join(may)}" if may else "admitted under no module id (or since removed)"
+        self._bad("identity", f"a CURVE key {as_} (public key {(user or '?')[:8]}...) sent a message as {module}")
+        self._bad_logged["identity"] = _LOG_FIRST
+
+    def _apply(self, env: Envelope, mono: float, now: float, raw: bytes) -> bool:
+        """Take one decoded message; False when a bound refused it."""
+        c = self.config
         m = env.module
         h = self._health.get(m)
         if h is None:
-            h = self._health[m] = ModuleHealth.new(m, now)
+            if not self._make_room(m):
+                return False
+            h = self._health[m] = ModuleHealth.new(m, now, mono, burst=c.max_burst)
+        elif h.retired:
+            self._retired.pop(m, None)
+        if not h.allow(mono, c.max_rate, c.max_burst):
+            self.counters["rejected_rate"] += 1
+            self.counters["rejected"] += 1
+            self._bound_notes[f"rate {m}"] += 1
+            return False
         if env.sent < self._started:
             h.late += 1
-        lines = h.observe(env, now)
+        lines = h.observe(env, now, mono)
         if lines:
             for line in lines:
                 (log.info if "first message" in line or "back after" in line else log.warning)(line)
         record = env.record
         if record is None:
             self.counters["heartbeats"] += 1
-            return
+            return True
         self._records[m] = record
         hist = self._history.get(m)
         if hist is None:
-            hist = self._history[m] = collections.deque(maxlen=max(1, self.config.history))
+            hist = self._history[m] = collections.deque(maxlen=max(1, c.history))
         hist.append(raw)
+        return True
+
+    def _make_room(self, module: str) -> bool:
+        """Room for one more module: under the cap, or by forgetting the oldest retired one."""
+        if len(self._health) < self.config.max_modules:
+            return True
+        if self._retired:
+            old = next(iter(self._retired))
+            self._forget(old)
+            self.counters["forgotten"] += 1
+            self._bound_notes["forgotten"] += 1
+            if self.counters["forgotten"] <= _LOG_FIRST:
+                log.warning("bound: %d modules tracked (--max-modules); forgot %s (retired) to make room for %s",
+                            self.config.max_modules, old, module)
+            return True
+        self.counters["rejected_max_modules"] += 1
+        self.counters["rejected"] += 1
+        if self._bound_notes["max_modules"] == 0 and self.counters["rejected_max_modules"] == 1:
+            log.warning("bound hit: %d modules tracked (--max-modules), none retired; messages of new module ids "
+                        "(first: %s) are dropped until a module is retired (stale for --stale-after + --stale-rows-for)",
+                        self.config.max_modules, module)
+        self._bound_notes["max_modules"] += 1
+        return False
+
+    def _forget(self, module: str) -> None:
+        self._retired.pop(module, None)
+        self._health.pop(module, None)
+        self._records.pop(module, None)
+        self._history.pop(module, None)
 
     def _bad(self, reason: str, detail: str) -> None:
         self.counters[f"rejected_{reason}"] += 1
         self.counters["rejected"] += 1
         self._bad_since_tick[reason] += 1
-        if self._bad_logged[reason] < 5:
+        if self._bad_logged[reason] < _LOG_FIRST:
             self._bad_logged[reason] += 1
-            more = " (further ones are summed up per interval)" if self._bad_logged[reason] == 5 else ""
+            more = " (further ones are summed up per interval)" if self._bad_logged[reason] == _LOG_FIRST else ""
             log.warning("dropped a %s message: %s%s", reason, detail, more)
+
+    def rejected(self) -> dict[str, Any]:
+        """What was refused so far, by reason, and the fields of range and id refusals."""
+        with self._lock:
+            reasons = {r: n for r in (*REASONS, "multipart", "identity", "max_modules", "rate", "handshake")
+                       if (n := self.counters[f"rejected_{r}"])}
+            return {"total": self.counters["rejected"] + self.counters["rejected_handshake"], "reasons": reasons,
+                    "fields": dict(sorted(self._refused_fields.items()))}
 
     def _check_monitor(self) -> None:
         from zmq.utils.monitor import recv_monitor_message
@@ -455,43 +634,74 @@ class Station:
 
     def tick(self) -> None:
         """The interval's work: health, connectivity, inference, CSV rows, state file."""
-        now = self._clock()
+        now, mono = self._clock(), self._mono()
+        c = self.config
         self._since_tick = 0
         self._ticked = True
-        self._next_tick = max(self._next_tick + self.config.interval, now + 0.25 * self.config.interval)
-        if self._bad_since_tick and sum(self._bad_logged.values()) >= 5:
+        self._next_tick = max(self._next_tick + c.interval, mono + 0.25 * c.interval)
+        if self._bad_since_tick and sum(self._bad_logged.values()) >= _LOG_FIRST:
             summary = ", ".join(f"{k} {v}" for k, v in sorted(self._bad_since_tick.items()))
-            log.warning("dropped bad messages in the last interval: %s", summary)
+            fields = ", ".join(f"{k} {v}" for k, v in self._refused_fields.most_common(5))
+            log.warning("dropped bad messages in the last interval: %s%s", summary,
+                        f" (so far by field: {fields})" if fields else "")
         self._bad_since_tick.clear()
+        self._log_bounds()
         if self._watcher is not None:
             self._watcher.check()
         if self._auth is not None:
             stamp = self._keys_state()
             if stamp != self._keys_stamp:
                 self._keys_stamp = stamp
-                self._auth.configure_curve(domain="*", location=str(self.config.curve_admit))
+                self._auth.configure_curve(domain="*", location=str(c.curve_admit))
+                self._load_key_ids()
                 log.info("CURVE: admitted keys re-read (%d key(s))", len(stamp or []))
         with self._lock:
-            for h in self._health.values():
-                line = h.check_stale(now, self.config.stale_after)
+            retire_after = c.stale_after + c.stale_rows_for
+            for m, h in self._health.items():
+                line = h.check_stale(mono, c.stale_after)
                 if line:
                     log.warning(line)
+                line = h.check_retired(mono, retire_after)
+                if line:
+                    self._retired[m] = None
+                    self.counters["retired"] += 1
+                    if self.counters["retired"] <= 50 or self.counters["retired"] % 1000 == 0:
+                        log.warning(line)
             stale = {m for m, h in self._health.items() if h.status.stale}
-        if now >= self._next_infer:
-            self._next_infer = now + self.config.infer_every
+        if mono >= self._next_infer:
+            self._next_infer = mono + c.infer_every
             self._infer(stale)
         # formatting 1000 rows and ranking 2000 leaves take tens of milliseconds: done in
         # slices between drains (a thread would have to fight the receiving loop for the GIL),
         # the file I/O and fsync by the writer thread
         self._finish_job()
-        self._job = self._interval_job(now, stale)
+        step, self._clock_step = self._clock_step, 0.0
+        self._job = self._interval_job(now, stale, step)
 
-    def _interval_job(self, now: float, stale: set[str]) -> Iterator[None]:
+    def _log_bounds(self) -> None:
+        """One line per bound hit in the last interval (the first hits were logged as they came)."""
+        notes = self._bound_notes
+        if not notes:
+            return
+        c = self.config
+        rate = {k[5:]: v for k, v in notes.items() if k.startswith("rate ")}
+        if rate:
+            top = ", ".join(f"{m} {v}" for m, v in sorted(rate.items(), key=lambda kv: -kv[1])[:5])
+            log.warning("bound hit: rate limit (%g messages/s per module, burst %g): dropped %d message(s) of %d module(s) "
+                        "in the last interval (%s)", c.max_rate, c.max_burst, sum(rate.values()), len(rate), top)
+        if notes["max_modules"]:
+            log.warning("bound hit: %d modules tracked (--max-modules): dropped %d message(s) of new module ids in the "
+                        "last interval", c.max_modules, notes["max_modules"])
+        if notes["forgotten"] > 1:
+            log.warning("bound: forgot %d retired module(s) in the last interval to make room for new ids", notes["forgotten"])
+        notes.clear()
+
+    def _interval_job(self, now: float, stale: set[str], clock_step: float = 0.0) -> Iterator[None]:
         """The work of one interval in slices of a few ms; ends by handing the text to the writer.
 
         Runs in the receiving thread (the only one that changes the station's state), so it
         reads records and health without the lock; a row shows its module as it was when the
-        row was formatted, within milliseconds of ``now``.
+        row was formatted, within milliseconds of ``now``. Retired modules get no row.
         """
         ranking = rank_from_records(self._records, exclude=stale)
         if ranking and ranking[0].port != self._last_advice:
@@ -501,10 +711,12 @@ class Station:
         yield
         parts: list[str] = []
         n_rows = 0
+        step = f"{clock_step:.3f}" if clock_step else 0
         if self._csv is not None:
             parents = self.parents()
             inferred = inferred_parents(self._links)
-            modules = sorted(self._records)
+            retired = self._retired
+            modules = sorted(m for m in self._records if m not in retired)
             yield
             for i in range(0, len(modules), _ROWS_PER_SLICE):
                 rows = []
@@ -514,17 +726,18 @@ class Station:
                     rows.append(
                         station_row(self._records[m], parents=parents.get(m, []), inferred_parents=inferred.get(m, []),
                                     last_seen=st.last_seen, stale=st.stale, gaps=st.gaps, restarts=st.restarts,
-                                    seq=h.seq, messages=h.messages, late=h.late)
+                                    seq=h.seq, messages=h.messages, late=h.late, clock_step=step)
                     )
-                text, k = format_rows(now, rows)
+                text, k = format_rows(now, rows, self._csv.columns)
                 parts.append(text)
                 n_rows += k
                 yield
-        state = {m: h.to_state() for m, h in self._health.items()}
         state_text = None
         if self.config.state_path is not None:
+            state = {m: h.to_state() for m, h in self._health.items()}
             # compact JSON: the C encoder (indentation would make it several times slower)
-            doc = {"format": STATE_FORMAT, "version": STATE_VERSION, "saved": now, "modules": state}
+            doc = {"format": STATE_FORMAT, "version": STATE_VERSION, "saved": now, "modules": state,
+                   "rejected": self.rejected(), "clock_steps": [[round(t, 3), round(d, 3)] for t, d in self.clock_steps]}
             state_text = json.dumps(doc, separators=(",", ":")) + "\n"
         try:
             self._jobs.put(("".join(parts), n_rows, state_text), timeout=max(1.0, self.config.interval))
@@ -548,15 +761,19 @@ class Station:
     def _write_job(self, csv_text: str, n_rows: int, state_text: str | None) -> None:
         """Write one interval's CSV rows and the state file (in the writer thread: I/O only)."""
         if self._csv is not None:
-            try:
-                self._csv.write_text(csv_text, n_rows)
-            except OSError as exc:
-                log.error("station CSV %s: cannot write (%s); the rows of this interval are lost", self._csv.path, exc)
+            self._csv.write_text(csv_text, n_rows)  # keeps what the disk refuses, retries next time
         if state_text is not None and self.config.state_path is not None:
             try:
                 atomic_write_text(self.config.state_path, state_text)
             except OSError as exc:
-                log.error("station state %s: cannot write (%s)", self.config.state_path, exc)
+                if not self._state_failing:
+                    log.error("station state %s: cannot write (%s); the last good one stays, retried every interval",
+                              self.config.state_path, exc.strerror or exc)
+                self._state_failing = True
+            else:
+                if self._state_failing:
+                    log.warning("station state %s: written again", self.config.state_path)
+                self._state_failing = False
 
     def flush(self, timeout: float = 10.0) -> None:
         """Finish the interval being formatted; wait until the writer thread has written it."""

@@ -2,17 +2,20 @@
 
 Columns: ``station_time``, then the shared :data:`~vmcbraid.telemetry.schema.RECORD_COLUMNS`
 (the module's latest record, as in the module CSV), then :data:`~vmcbraid.telemetry.schema.STATION_EXTRA_COLUMNS`. Each
-interval is written with one ``write`` and flushed (and fsynced), so a crash loses at most
-the current interval and the file stays readable by pandas. An existing file with the same
+interval is written with one ``write`` and fsynced, so a crash loses at most the current
+interval and the file stays readable by pandas. A failed write (a full disk) is cut back to
+the last full row and retried with the next interval. An existing file with the same
 header is appended to; a half-written last line (from a crash mid-write) is cut off first.
 """
 
 from __future__ import annotations
 
+import collections
 import csv
 import io
 import logging
 import os
+import time
 from collections.abc import Iterable, Mapping
 from pathlib import Path
 from typing import Any
@@ -24,12 +27,28 @@ log = logging.getLogger("vmcbraid.station")
 
 
 
+MAX_PENDING_BYTES = 16 * 1024 * 1024
+"""Rows kept in memory while the disk refuses them (about 16,000 rows); older ones are dropped."""
+
+
 class StationCsv:
-    """Appends interval rows to a station CSV file.
+    """Appends interval rows to a station CSV file; never leaves a torn row behind.
+
+    Each interval is one ``write`` of whole rows. When a write fails (a full disk, an I/O
+    error) the file is truncated back to its last full row, the rows are kept in memory and
+    written again with the next interval (at most :data:`MAX_PENDING_BYTES`; beyond that
+    the oldest are dropped and counted in ``rows_lost``). The first failure is logged with
+    what happens next, the recovery with what was caught up.
 
     Args:
         path: the CSV file (created with a header if missing).
         fsync: also fsync after each interval (survives a power cut, not only a crash).
+
+    Attributes:
+        columns: the file's columns (:data:`STATION_CSV_COLUMNS`, or an earlier version's,
+            which were a prefix of them).
+        rows_written, rows_lost: rows in the file / dropped after a long failure.
+        pending_rows: rows waiting for the disk.
 
     Raises:
         ConfigError: the file exists with a different header, or cannot be opened.
@@ -39,27 +58,48 @@ class StationCsv:
         self.path = Path(path)
         self.fsync = fsync
         self.rows_written = 0
-        header = ",".join(STATION_CSV_COLUMNS)
+        self.rows_lost = 0
+        self.columns = list(STATION_CSV_COLUMNS)
+        self._pending: collections.deque[tuple[bytes, int]] = collections.deque()
+        self._pending_bytes = 0
+        self._failing_since: float | None = None
+        self._torn = False  # a failed write could not be truncated away: retry that first
+        self._fd = -1
         try:
-            if self.path.exists() and self.path.stat().st_size > 0:
-                self._repair(header)
-                self._file = open(self.path, "a", encoding="utf-8", newline="")
-            else:
-                self._file = open(self.path, "w", encoding="utf-8", newline="")
-                self._file.write(header + "\n")
-                self._file.flush()
+            if self.path.exists() and not self.path.is_file():
+                raise ConfigError("is not a regular file", source=str(self.path))
+            fresh = not self.path.exists() or self.path.stat().st_size == 0
+            if not fresh:
+                self._repair()
+            self._fd = os.open(self.path, os.O_WRONLY | os.O_APPEND | os.O_CREAT, 0o644)
+            self._size = os.fstat(self._fd).st_size
+            if fresh:
+                self._append((",".join(self.columns) + "\n").encode("utf-8"))
         except OSError as exc:
+            if self._fd >= 0:
+                os.close(self._fd)
             raise ConfigError(f"cannot write the station CSV: {exc.strerror}", source=str(self.path)) from None
 
-    def _repair(self, header: str) -> None:
+    @property
+    def pending_rows(self) -> int:
+        return sum(n for _, n in self._pending)
+
+    def _repair(self) -> None:
+        header = ",".join(STATION_CSV_COLUMNS)
         with open(self.path, "rb") as f:
-            first = f.readline().decode("utf-8", "replace").rstrip("\r\n")
+            first = f.readline(1 << 20).decode("utf-8", "replace").rstrip("\r\n")
+            cols = first.split(",")
             if first != header:
-                raise ConfigError(
-                    "exists with other columns; give a new file name (or move the old file away)",
-                    source=str(self.path),
-                    line=1,
-                )
+                if first and cols == STATION_CSV_COLUMNS[: len(cols)] and "late" in cols:
+                    log.warning("station CSV %s has the columns of an earlier version (without %s); appending in that layout",
+                                self.path, ", ".join(STATION_CSV_COLUMNS[len(cols):]))
+                    self.columns = cols
+                else:
+                    raise ConfigError(
+                        "exists with other columns; give a new file name (or move the old file away)",
+                        source=str(self.path),
+                        line=1,
+                    )
             f.seek(0, os.SEEK_END)
             size = f.tell()
             f.seek(max(0, size - 65536))
@@ -74,33 +114,97 @@ class StationCsv:
         """Write one interval's rows (dicts with record and station columns); flush.
 
         Returns:
-            The number of rows written.
+            The number of rows given (written now, or kept to be written when the disk lets).
         """
-        text, n = format_rows(station_time, rows)
+        text, n = format_rows(station_time, rows, self.columns)
         self.write_text(text, n)
         return n
 
-    def write_text(self, text: str, n_rows: int) -> None:
-        """Append already formatted rows (see :func:`format_rows`) with one write; flush, fsync."""
-        if not n_rows:
-            return
-        self._file.write(text)
-        self._file.flush()
-        if self.fsync:
-            os.fsync(self._file.fileno())
-        self.rows_written += n_rows
+    def write_text(self, text: str, n_rows: int) -> bool:
+        """Append already formatted rows (see :func:`format_rows`) with one write; fsync.
+
+        Returns:
+            True when these rows and all that waited before them are in the file.
+        """
+        if n_rows:
+            data = text.encode("utf-8")
+            self._pending.append((data, n_rows))
+            self._pending_bytes += len(data)
+            while self._pending_bytes > MAX_PENDING_BYTES and len(self._pending) > 1:
+                old, k = self._pending.popleft()
+                self._pending_bytes -= len(old)
+                self.rows_lost += k
+                if self.rows_lost == k:
+                    log.error("station CSV %s: more than %d MB of rows wait for the disk; dropping the oldest "
+                              "(counted in rows_lost)", self.path, MAX_PENDING_BYTES >> 20)
+        return self._write_pending()
+
+    def _write_pending(self) -> bool:
+        if not self._pending:
+            return True
+        caught = len(self._pending)
+        rows = 0
+        try:
+            while self._pending:
+                data, n = self._pending[0]
+                self._append(data)
+                self._pending.popleft()
+                self._pending_bytes -= len(data)
+                self.rows_written += n
+                rows += n
+        except OSError as exc:
+            if self._failing_since is None:
+                self._failing_since = time.monotonic()
+                cut = "ends at its last full row" if not self._torn else "could not be cut back to its last full row yet"
+                log.error("station CSV %s: cannot write (%s); the file %s; %d row(s) kept in memory and written "
+                          "again with every interval", self.path, exc.strerror or exc, cut, self.pending_rows)
+            return False
+        if self._failing_since is not None:
+            log.warning("station CSV %s: written again after %.0f s; caught up %d row(s) of %d interval(s)%s", self.path,
+                        time.monotonic() - self._failing_since, rows, caught,
+                        f"; {self.rows_lost} row(s) lost" if self.rows_lost else "")
+            self._failing_since = None
+        return True
+
+    def _append(self, data: bytes) -> None:
+        """Append whole rows or nothing: on an error, truncate back to the last full row."""
+        fd = self._fd
+        if self._torn:  # an earlier failed write is still in the file
+            os.ftruncate(fd, self._size)
+            self._torn = False
+        start = self._size
+        try:
+            view = memoryview(data)
+            while view:
+                k = os.write(fd, view)
+                view = view[k:]
+            if self.fsync:
+                os.fsync(fd)
+        except OSError:
+            try:
+                os.ftruncate(fd, start)
+            except OSError:
+                self._torn = True
+            raise
+        self._size = start + len(data)
 
     def close(self) -> None:
+        if self._fd < 0:
+            return
+        if self._pending and not self._write_pending():
+            log.error("station CSV %s: %d row(s) could not be written before closing (the disk refused them)",
+                      self.path, self.pending_rows)
         try:
-            self._file.close()
+            os.close(self._fd)
         except OSError:  # pragma: no cover
             pass
+        self._fd = -1
 
 
-def format_rows(station_time: float, rows: Iterable[Mapping[str, Any]]) -> tuple[str, int]:
-    """CSV text of rows (without header) in :data:`STATION_CSV_COLUMNS` order, and the row count."""
+def format_rows(station_time: float, rows: Iterable[Mapping[str, Any]], columns: list[str] | None = None) -> tuple[str, int]:
+    """CSV text of rows (without header) in :data:`STATION_CSV_COLUMNS` order (or ``columns``), and the row count."""
     buf = io.StringIO()
-    w = csv.DictWriter(buf, fieldnames=STATION_CSV_COLUMNS, lineterminator="\n", extrasaction="ignore")
+    w = csv.DictWriter(buf, fieldnames=columns or STATION_CSV_COLUMNS, lineterminator="\n", extrasaction="ignore")
     n = 0
     stamp = f"{station_time:.6f}"
     for row in rows:
@@ -121,8 +225,13 @@ def station_row(
     seq: int,
     messages: int,
     late: int = 0,
+    clock_step: float | str = 0,
 ) -> dict[str, Any]:
-    """One CSV row: the record's shared columns plus the station columns."""
+    """One CSV row: the record's shared columns plus the station columns.
+
+    ``clock_step`` is the step of the station's wall clock seen since the previous interval
+    (seconds; 0 when none).
+    """
     row = record_to_row(record)
     row.update(
         parents=";".join(parents),
@@ -134,6 +243,7 @@ def station_row(
         seq=seq,
         messages=messages,
         late=late,
+        clock_step=clock_step,
     )
     return row
 

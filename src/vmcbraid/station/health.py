@@ -1,15 +1,20 @@
-"""Per-module health as the station sees it: last seen, gaps, restarts, stale.
+"""Per-module health as the station sees it: last seen, gaps, restarts, stale, retired.
 
-Pure bookkeeping: the caller passes the station's clock reading. Sequence numbers count
-every message of one boot of a node from 0, so a jump is a gap; a new boot id is a restart.
+Pure bookkeeping: the caller passes the station's clock readings, the wall clock (``now``,
+for what is shown and saved) and a monotonic one (``mono``, for every duration: stale,
+retired, the rate limit), so a step of the wall clock changes no duration. Sequence numbers
+count every message of one boot of a node from 0, so a jump is a gap; a new boot id is a
+restart.
 """
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 from typing import Any
 
-from ..telemetry.codec import Envelope
+from ..model.ids import is_module_id
+from ..telemetry.codec import MAX_COUNT, MAX_TIME, Envelope
 from ..views.view import ModuleStatus
 
 
@@ -27,6 +32,10 @@ class ModuleHealth:
             message arrived since.
         late: messages received that were sent before this station run started (queued by
             the module's publisher while the station was down, delivered on reconnection).
+        seen_mono: monotonic time of the last message (durations are measured on it).
+        retired: stale for so long that it gets no more CSV rows until it sends again.
+        tokens, token_time: the module's rate-limit bucket (messages, monotonic time).
+        refused: messages of this module refused by the station's bounds (rate limit).
     """
 
     status: ModuleStatus
@@ -36,15 +45,41 @@ class ModuleHealth:
     out_of_order: int = 0
     resumed: bool = False
     late: int = 0
+    seen_mono: float = 0.0
+    retired: bool = False
+    tokens: float = 0.0
+    token_time: float = 0.0
+    refused: int = 0
 
-    def observe(self, env: Envelope, now: float) -> list[str]:
-        """Take one message; return log lines about what changed (gap, restart, back)."""
+    def allow(self, mono: float, rate: float, burst: float) -> bool:
+        """Take one message from the rate-limit bucket (``rate`` per second, ``burst`` at most)."""
+        if rate <= 0:
+            return True
+        tokens = min(burst, self.tokens + (mono - self.token_time) * rate)
+        self.token_time = mono
+        if tokens < 1.0:
+            self.tokens = tokens
+            self.refused += 1
+            return False
+        self.tokens = tokens - 1.0
+        return True
+
+    def observe(self, env: Envelope, now: float, mono: float | None = None) -> list[str]:
+        """Take one message; return log lines about what changed (gap, restart, back).
+
+        Args:
+            env: the message.
+            now: station wall-clock time (shown as ``last_seen``).
+            mono: station monotonic time (default ``now``, for callers with one clock).
+        """
+        mono = now if mono is None else mono
         out: list[str] = []
         st = self.status
         m = env.module
         if st.stale:
-            out.append(f"{m}: back after {now - st.last_seen:.1f} s without messages")
+            out.append(f"{m}: back after {mono - self.seen_mono:.1f} s without messages")
             st.stale = False
+        self.retired = False
         if st.boot_id and env.boot_id != st.boot_id:
             st.restarts += 1
             out.append(
@@ -68,19 +103,35 @@ class ModuleHealth:
             out.append(f"{m}: first message (boot {env.boot_id[:8]}, seq {env.seq}, iteration {env.iteration})")
         st.boot_id = env.boot_id
         st.last_seen = now
+        self.seen_mono = mono
         self.seq = env.seq
         self.iteration = env.iteration
         self.messages += 1
         self.resumed = False
         return out
 
-    def check_stale(self, now: float, stale_after: float) -> str | None:
-        """Mark the module stale after ``stale_after`` seconds of silence; return a log line."""
+    def check_stale(self, mono: float, stale_after: float) -> str | None:
+        """Mark the module stale after ``stale_after`` seconds of silence; return a log line.
+
+        ``mono`` is the station's monotonic clock (the wall clock for callers that have one clock).
+        """
         st = self.status
-        if not st.stale and now - st.last_seen > stale_after:
+        if not st.stale and mono - self.seen_mono > stale_after:
             st.stale = True
-            return f"{st.module}: stale (no message for {now - st.last_seen:.1f} s)"
+            return f"{st.module}: stale (no message for {mono - self.seen_mono:.1f} s)"
         return None
+
+    def check_retired(self, mono: float, after: float) -> str | None:
+        """Retire a stale module silent for ``after`` seconds: no more CSV rows; a summary line."""
+        st = self.status
+        if self.retired or not st.stale or mono - self.seen_mono <= after:
+            return None
+        self.retired = True
+        return (
+            f"{st.module}: stale for {mono - self.seen_mono:.0f} s: no more CSV rows until it sends again "
+            f"(summary: {self.messages} message(s) this run, last iteration {self.iteration}, gaps {st.gaps}, "
+            f"restarts {st.restarts}, refused {self.refused})"
+        )
 
     # --- station state file ----------------------------------------------------------------
     def to_state(self) -> dict[str, Any]:
@@ -95,17 +146,37 @@ class ModuleHealth:
         }
 
     @classmethod
-    def from_state(cls, module: str, data: dict[str, Any]) -> "ModuleHealth":
-        st = ModuleStatus(
-            module=module,
-            last_seen=float(data["last_seen"]),
-            stale=True,
-            gaps=int(data["gaps"]),
-            restarts=int(data["restarts"]),
-            boot_id=str(data["boot_id"]),
-        )
-        return cls(status=st, seq=int(data["seq"]), iteration=int(data["iteration"]), resumed=True)
+    def from_state(cls, module: str, data: dict[str, Any], mono: float = 0.0, now: float | None = None) -> "ModuleHealth":
+        """Rebuild from the station state file (:meth:`to_state`).
+
+        Raises:
+            ValueError: the module id or a value is not what :meth:`to_state` writes (a
+                module id; integers 0..2**53, ``seq``/``iteration`` may be -1; a finite time).
+        """
+        if not is_module_id(module):
+            raise ValueError(f"module {module!r} is not a module id")
+        if not isinstance(data, dict):
+            raise ValueError(f"{module}: expected an object, found {type(data).__name__}")
+
+        def count(key: str, low: int = 0) -> int:
+            v = data[key]
+            if type(v) is not int or not low <= v <= MAX_COUNT:
+                raise ValueError(f"{module}.{key}: expected an integer {low}..2**53, found {v!r}"[:200])
+            return v
+
+        last_seen = data["last_seen"]
+        if type(last_seen) not in (int, float) or not math.isfinite(last_seen) or not 0 <= last_seen <= MAX_TIME:
+            raise ValueError(f"{module}.last_seen: expected seconds since the epoch, found {last_seen!r}"[:200])
+        boot = data["boot_id"]
+        if not isinstance(boot, str) or len(boot) > 64 or not boot.isprintable():
+            raise ValueError(f"{module}.boot_id: expected a boot id, found {boot!r}"[:200])
+        st = ModuleStatus(module=module, last_seen=float(last_seen), stale=True, gaps=count("gaps"),
+                          restarts=count("restarts"), boot_id=boot)
+        # how long ago it was seen, on this run's monotonic clock (0 when the wall clock is behind)
+        ago = 0.0 if now is None else max(0.0, now - st.last_seen)
+        return cls(status=st, seq=count("seq", -1), iteration=count("iteration", -1), resumed=True, seen_mono=mono - ago)
 
     @classmethod
-    def new(cls, module: str, now: float) -> "ModuleHealth":
-        return cls(status=ModuleStatus(module=module, last_seen=now))
+    def new(cls, module: str, now: float, mono: float | None = None, burst: float = 0.0) -> "ModuleHealth":
+        mono = now if mono is None else mono
+        return cls(status=ModuleStatus(module=module, last_seen=now), seen_mono=mono, tokens=burst, token_time=mono)

@@ -4,6 +4,9 @@ Key files are pyzmq's certificate files (``zmq.auth``): ``NAME.key`` holds the p
 ``NAME.key_secret`` the public and the secret key. Give every module and the station its
 own pair; copy the modules' ``.key`` files into the station's admitted-keys folder and the
 station's ``.key`` file onto every module.
+
+A key admitted as ``RPN1.key`` may publish only as module ``RPN1``: the file name binds the
+key to a module id (:func:`key_ids`); the station refuses its messages under any other id.
 """
 
 from __future__ import annotations
@@ -16,6 +19,7 @@ import zmq
 import zmq.auth
 
 from ..model import ConfigError
+from ..model.ids import MODULE_ID_RULE, is_module_id
 
 _NAME = re.compile(r"^[A-Za-z][A-Za-z0-9_.-]*$")
 
@@ -85,3 +89,37 @@ def admitted_keys(folder: str | os.PathLike[str]) -> list[Path]:
     if not p.is_dir():
         raise ConfigError("admitted-keys folder not found", source=str(p))
     return sorted(p.glob("*.key"))
+
+
+def key_ids(folder: str | os.PathLike[str]) -> tuple[dict[str, frozenset[str]], list[str]]:
+    """Which module ids each admitted key may publish as: the names of its ``.key`` files.
+
+    ``RPN1.key`` admits its key as module ``RPN1``. The same key under two names may publish
+    as both (one Pi carrying two modules); a file whose name is not a module id admits its
+    key under no id, so no message with it is accepted.
+
+    Returns:
+        ``({z85 public key: frozenset of module ids}, [problems, one line each])``; the keys
+        are z85 text, as the station's authenticator gives them (the ZAP User-Id).
+    """
+    ids: dict[str, set[str]] = {}
+    problems: list[str] = []
+    try:
+        files = sorted(Path(folder).glob("*.key"))
+    except OSError as exc:
+        return {}, [f"{folder}: cannot list the admitted keys ({exc.strerror})"]
+    for f in files:
+        try:
+            public = load_public(f).decode("ascii")
+        except (ConfigError, UnicodeDecodeError) as exc:
+            problems.append(f"{f}: {exc}; not admitted")
+            continue
+        if is_module_id(f.stem):
+            ids.setdefault(public, set()).add(f.stem)
+        else:
+            ids.setdefault(public, set())
+            problems.append(
+                f"{f}: the file name is not a module id ({MODULE_ID_RULE}); its key gets through the handshake but "
+                f"no message with it is accepted (name the file after the module, e.g. RPN1.key)"
+            )
+    return {k: frozenset(v) for k, v in ids.items()}, problems

@@ -125,6 +125,7 @@ STATION_EXTRA_COLUMNS: list[str] = [
     "seq",
     "messages",
     "late",
+    "clock_step",
 ]
 """What the station adds to a module's record in each station CSV row (docs/telemetry.md)."""
 

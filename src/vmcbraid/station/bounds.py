@@ -1,0 +1,30 @@
+"""The station's resource bounds and their defaults (docs/security.md, "Bounds").
+
+Chosen for a few hundred real modules, each sending about one message a second (up to 10
+in fast runs), whose publishers queue up to 1000 messages (their SNDHWM) while the station is
+away. One place for the defaults: :class:`~vmcbraid.station.aggregator.StationConfig` and
+``vmcbraid station listen`` both read them. No pyzmq here, so the command line can show them.
+"""
+
+from __future__ import annotations
+
+MAX_MODULES = 500
+"""Modules tracked at most (latest record, history, health, CSV rows)."""
+
+STALE_ROWS_FOR = 60.0
+"""Seconds a stale module still gets CSV rows; then it is retired (one summary line)."""
+
+MAX_RATE = 50.0
+"""Messages per second per module id (token bucket refill; 0: no limit)."""
+
+MAX_BURST = 1500.0
+"""Messages per module id accepted at once above the rate (a module's queue after an outage)."""
+
+RCVHWM = 2000
+"""Messages libzmq queues per connected peer before dropping that peer's."""
+
+CLOCK_STEP = 1.0
+"""A wall-clock step larger than this (seconds) is logged and written into the CSV."""
+
+HISTORY = 600
+"""Messages kept per module for the dashboard and the inference (as bytes, ~0.75 kB each)."""
