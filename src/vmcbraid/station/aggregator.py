@@ -604,7 +604,7 @@ class Station:
         if self._bad_logged[reason] < _LOG_FIRST:
             self._bad_logged[reason] += 1
             more = " (further ones are summed up per interval)" if self._bad_logged[reason] == _LOG_FIRST else ""
-            log.warning("dropped a %s message: %s%s", reason, detail, more)
+            log.warning("dropped %s %s message: %s%s", "an" if reason[0] in "aeiou" else "a", reason, detail, more)
 
     def rejected(self) -> dict[str, Any]:
         """What was refused so far, by reason, and the fields of range and id refusals."""
@@ -737,7 +737,8 @@ class Station:
             state = {m: h.to_state() for m, h in self._health.items()}
             # compact JSON: the C encoder (indentation would make it several times slower)
             doc = {"format": STATE_FORMAT, "version": STATE_VERSION, "saved": now, "modules": state,
-                   "rejected": self.rejected(), "clock_steps": [[round(t, 3), round(d, 3)] for t, d in self.clock_steps]}
+                   "counters": dict(sorted(self.counters.items())), "rejected": self.rejected(),
+                   "clock_steps": [[round(t, 3), round(d, 3)] for t, d in self.clock_steps]}
             state_text = json.dumps(doc, separators=(",", ":")) + "\n"
         try:
             self._jobs.put(("".join(parts), n_rows, state_text), timeout=max(1.0, self.config.interval))
