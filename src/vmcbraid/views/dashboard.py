@@ -14,11 +14,15 @@ internet. It reads the station only through :class:`~vmcbraid.views.view.Station
   (connected ports, gaps, restarts, last seen).
 
 Use :func:`create_app` to embed, :func:`start_server` to run it in a thread (tests, the
-station's ``listen --dashboard``) or :func:`serve` to run it in the foreground.
+station's ``listen --dashboard``) or :func:`serve` to run it in the foreground. Both serve
+with waitress: a fixed pool of threads, a cap on open connections, idle connections closed,
+and a request the app cannot serve answered 4xx with one log line (:func:`guard_requests`).
 """
 
 from __future__ import annotations
 
+import collections
+import logging
 import threading
 from dataclasses import dataclass
 from datetime import datetime, timezone
@@ -26,10 +30,13 @@ from typing import Any
 
 import dash
 import dash_cytoscape as cyto
+import flask
 import plotly.graph_objects as go
+import waitress
+import waitress.wasyncore
 from dash import Input, Output, State, dcc, html
 from plotly.subplots import make_subplots
-from werkzeug.serving import BaseWSGIServer, WSGIRequestHandler, make_server
+from werkzeug.exceptions import HTTPException
 
 from ..telemetry.schema import IterationRecord
 from .logs import with_breaks
@@ -357,15 +364,66 @@ def create_app(view: StationView, *, interval_ms: int = 1000, history_limit: int
     return app
 
 
-class _QuietHandler(WSGIRequestHandler):
-    """Request handler that does not log every request (the page polls each second)."""
+# --- serving -------------------------------------------------------------------------------------
+# waitress: a fixed pool of worker threads (idle connections cost no thread, they wait in its
+# event loop), a cap on open connections (beyond it new ones wait in the listen backlog),
+# idle connections closed, request sizes capped, malformed HTTP answered 400 by its parser.
 
-    def log_request(self, code: int | str = "-", size: int | str = "-") -> None:
-        pass
+SERVER_THREADS = 8
+"""Worker threads answering requests (a browser's page polls once a second)."""
+
+SERVER_CONNECTIONS = 100
+"""Open connections at most; beyond, new connections wait in the kernel's listen queue."""
+
+SERVER_IDLE_TIMEOUT = 30
+"""Seconds after which a connection without a request in progress is closed."""
+
+SERVER_MAX_BODY = 32 * 1024 * 1024
+"""Largest request body (bytes): a callback carries the time-series figure back (~0.5 MB)."""
+
+SERVER_MAX_HEADER = 64 * 1024
+"""Largest request line plus headers (bytes)."""
+
+_http_log = logging.getLogger("vmcbraid.dashboard")
 
 
-def _make_server(app: dash.Dash, host: str, port: int) -> BaseWSGIServer:
-    return make_server(host, port, app.server, threaded=True, request_handler=_QuietHandler)
+def guard_requests(server: flask.Flask) -> None:
+    """Answer a request the app cannot serve with 4xx and one log line, never a 500 with a traceback.
+
+    Every request the page makes is well formed; one that makes the app raise (a body that is
+    not the JSON a callback expects, a resource path that does not exist, values of the wrong
+    type) comes from something else: GET and HEAD get 404, other methods 400. HTTP errors the
+    app raises itself (404, 405, 415, ...) pass unchanged.
+    """
+    counts: collections.Counter[str] = collections.Counter()
+
+    def refuse(exc: Exception) -> Any:
+        if isinstance(exc, HTTPException):
+            return exc
+        req = flask.request
+        code = 404 if req.method in ("GET", "HEAD") else 400
+        kind = type(exc).__name__
+        counts[kind] += 1
+        if counts[kind] <= 5:  # then quiet: a scanner must not flood the log
+            what = " ".join(str(exc).split())[:200]  # one line, whatever the exception says
+            _http_log.warning("dashboard: answered %d to %s %r (%s: %s)%s", code, req.method, req.path[:200], kind,
+                              what, " (further ones of this kind are not logged)" if counts[kind] == 5 else "")
+        _http_log.debug("dashboard: the request raised", exc_info=exc)
+        return flask.Response(f"{code} {'Not Found' if code == 404 else 'Bad Request'}\n", status=code, mimetype="text/plain")
+
+    server.register_error_handler(Exception, refuse)
+    server.extensions["vmcbraid_refused"] = counts
+
+
+def _make_server(app: dash.Dash, host: str, port: int, *, threads: int = SERVER_THREADS,
+                 connections: int = SERVER_CONNECTIONS, idle_timeout: int = SERVER_IDLE_TIMEOUT) -> Any:
+    guard_requests(app.server)
+    return waitress.create_server(
+        app.server, host=host, port=port, threads=threads, connection_limit=connections,
+        channel_timeout=idle_timeout, cleanup_interval=max(1, min(10, idle_timeout)),
+        max_request_body_size=SERVER_MAX_BODY, max_request_header_size=SERVER_MAX_HEADER,
+        asyncore_use_poll=True, expose_tracebacks=False, ident="vmcbraid", clear_untrusted_proxy_headers=True,
+    )
 
 
 @dataclass
@@ -380,27 +438,43 @@ class DashboardServer:
     app: dash.Dash
     host: str
     port: int
-    _server: BaseWSGIServer
+    _server: Any
     _thread: threading.Thread
 
     @property
     def url(self) -> str:
         return f"http://{self.host}:{self.port}/"
 
+    @property
+    def refused(self) -> dict[str, int]:
+        """Requests answered 4xx because the app could not serve them, by exception type."""
+        return dict(self.app.server.extensions.get("vmcbraid_refused", {}))
+
     def stop(self) -> None:
-        """Stop serving and wait for the thread."""
-        self._server.shutdown()
-        self._server.server_close()
+        """Stop serving: close every connection, wait for the thread and the workers."""
+        srv = self._server
+        try:  # closing runs in the server's own loop (its sockets are not touched from here)
+            srv.trigger.pull_trigger(lambda: waitress.wasyncore.close_all(srv._map))
+        except OSError:  # pragma: no cover - already closed
+            pass
         self._thread.join(timeout=10)
+        srv.task_dispatcher.shutdown(timeout=5)
 
 
-def start_server(view: StationView, host: str = "127.0.0.1", port: int = 8050, **app_kwargs: Any) -> DashboardServer:
-    """Serve the dashboard from a daemon thread; ``port=0`` picks a free port."""
+def start_server(view: StationView, host: str = "127.0.0.1", port: int = 8050, *, threads: int = SERVER_THREADS,
+                 connections: int = SERVER_CONNECTIONS, idle_timeout: int = SERVER_IDLE_TIMEOUT,
+                 **app_kwargs: Any) -> DashboardServer:
+    """Serve the dashboard from a daemon thread; ``port=0`` picks a free port.
+
+    Args:
+        threads, connections, idle_timeout: the server's bounds (:data:`SERVER_THREADS`, ...).
+        **app_kwargs: passed to :func:`create_app`.
+    """
     app = create_app(view, **app_kwargs)
-    server = _make_server(app, host, port)
-    thread = threading.Thread(target=server.serve_forever, name="vmcbraid-dashboard", daemon=True)
+    server = _make_server(app, host, port, threads=threads, connections=connections, idle_timeout=idle_timeout)
+    thread = threading.Thread(target=server.run, name="vmcbraid-dashboard", daemon=True)
     thread.start()
-    return DashboardServer(app, host, server.server_port, server, thread)
+    return DashboardServer(app, host, int(server.effective_port), server, thread)
 
 
 def serve(view: StationView, host: str = "127.0.0.1", port: int = 8050, **app_kwargs: Any) -> None:
@@ -410,12 +484,14 @@ def serve(view: StationView, host: str = "127.0.0.1", port: int = 8050, **app_kw
         view: the station to show.
         host: address to listen on (127.0.0.1 by default: only this PC; 0.0.0.0 to open it).
         port: TCP port.
-        **app_kwargs: passed to :func:`create_app`.
+        **app_kwargs: passed to :func:`create_app`; ``threads``, ``connections`` and
+            ``idle_timeout`` to the server.
     """
+    server_kw = {k: app_kwargs.pop(k) for k in ("threads", "connections", "idle_timeout") if k in app_kwargs}
     app = create_app(view, **app_kwargs)
-    server = _make_server(app, host, port)
-    print(f"vmcbraid station dashboard on http://{host}:{server.server_port}/ (Ctrl-C to stop)", flush=True)
+    server = _make_server(app, host, port, **server_kw)
+    print(f"vmcbraid station dashboard on http://{host}:{server.effective_port}/ (Ctrl-C to stop)", flush=True)
     try:
-        server.serve_forever()
+        server.run()
     finally:
-        server.server_close()
+        server.close()
