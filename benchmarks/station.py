@@ -13,10 +13,12 @@ publishers sending flat out would take the CPU from the station, so this measure
 station itself can ingest at most (messages per second while draining), and the loss.
 
 The station runs in this process: the real :class:`~vmcbraid.station.aggregator.Station`
-with its CSV written each second into a temporary folder and inference on. Prints one
-table; never fails on a timing. Bounded: about D + 20 s.
+with its CSV written each second into a temporary folder and inference on. By default it
+runs twice, side by side in one table: with the station's bounds on (per-module rate limit,
+module cap; docs/security.md) and off, each with fresh publishers. Never fails on a
+timing. Bounded: about 2 x (D + 20) s.
 
-    .venv/bin/python benchmarks/station.py [--publishers 1000] [--rate 10] [--duration 15] [--backlog 50]
+    .venv/bin/python benchmarks/station.py [--publishers 1000] [--rate 10] [--duration 15] [--backlog 50] [--bounds both]
 """
 
 from __future__ import annotations
@@ -116,6 +118,15 @@ def _pct(xs: list[float], q: float) -> float:
     return xs[min(len(xs) - 1, int(q * len(xs)))]
 
 
+BOUNDS = {
+    # the station's defaults, with the module cap raised for 1000 publishers (the default 500
+    # suits a few hundred real modules; a larger installation passes --max-modules)
+    "bounds on": {"max_modules": 2000},
+    # no rate limit, no cap (the range checks of the codec and the monotonic clock stay)
+    "bounds off": {"max_modules": 10**9, "max_rate": 0.0},
+}
+
+
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--publishers", type=int, default=1000)
@@ -126,6 +137,8 @@ def main() -> int:
     ap.add_argument("--port", type=int, default=0, help="loopback port (default: a free one)")
     ap.add_argument("--per-second", action="store_true", help="also print p50/p99 latency per second")
     ap.add_argument("--no-csv", action="store_true", help="write no station CSV (to compare)")
+    ap.add_argument("--bounds", choices=["on", "off", "both"], default="both",
+                    help="run with the station's bounds (rate limit, module cap) on, off, or both side by side (default)")
     ap.add_argument("--worker", action="store_true", help=argparse.SUPPRESS)
     ap.add_argument("--endpoint", help=argparse.SUPPRESS)
     ap.add_argument("--first", type=int, help=argparse.SUPPRESS)
@@ -139,7 +152,31 @@ def main() -> int:
     import logging
 
     logging.basicConfig(level=logging.ERROR)  # the station's per-module log lines are not the point here
+    labels = {"on": ["bounds on"], "off": ["bounds off"], "both": ["bounds on", "bounds off"]}[args.bounds]
+    print(f"station benchmark: {args.publishers} publishers in {args.processes} processes, 127.0.0.1; "
+          f"`{' '.join(['python', *sys.argv])}`")
+    print(f"machine: {os.cpu_count()} CPUs, {_cpu_model()}, Python {platform.python_version()}, pyzmq {zmq.__version__}, "
+          f"libzmq {zmq.zmq_version()}; load average before {os.getloadavg()[0]:.1f}")
+    results = []
+    for label in labels:
+        res = run_once(args, label, BOUNDS[label])
+        if res is None:
+            return 1
+        results.append(res)
+    print()
+    print(f"{'run':<11} {'phase':<28} {'offered/s':>10} {'ingested/s':>11} {'p50 ms':>8} {'p99 ms':>8} {'max ms':>8} "
+          f"{'lost':>8} {'pub-dropped':>12} {'refused':>8}")
+    for res in results:
+        for row in res["rows"]:
+            print(f"{res['label']:<11} {row}")
+    print()
+    for res in results:
+        print(f"{res['label']}: {res['summary']}")
+    return 0
 
+
+def run_once(args: argparse.Namespace, label: str, bounds: dict) -> dict | None:
+    """One station, fresh publishers: phase 1 (steady) and phase 2 (backlog)."""
     import socket
 
     port = args.port
@@ -169,7 +206,7 @@ def main() -> int:
 
     station = Station(StationConfig(endpoint=endpoint, csv_path=None if args.no_csv else tmp / "station.csv",
                                     state_path=tmp / "station.state.json", interval=1.0, stale_after=5.0,
-                                    history=60, infer_every=10.0), observer=observe)
+                                    history=60, infer_every=10.0, **bounds), observer=observe)
     per = [args.publishers // args.processes + (1 if k < args.publishers % args.processes else 0) for k in range(args.processes)]
     go = tmp / "go.json"
     procs = []
@@ -186,7 +223,8 @@ def main() -> int:
             print("workers did not get ready", file=sys.stderr)
             for p in procs:
                 p.kill()
-            return 1
+            station.close()
+            return None
     setup = time.monotonic() - t_setup
     start = time.time() + 1.0
     go.write_text(json.dumps({"start": start, "duration": args.duration, "rate": args.rate}))
@@ -198,6 +236,7 @@ def main() -> int:
     for _ in range(10):  # stragglers
         station.poll(0.02)
     cpu, cpu_main = time.process_time() - cpu0, time.thread_time() - main0
+    load = os.getloadavg()[0]
     # phase 2: stop reading; let the publishers queue a backlog; then drain it
     drain = float("nan")
     if args.backlog > 0:
@@ -222,14 +261,9 @@ def main() -> int:
     station.close()
     sent = {b: sum(r["burst" if b else "steady"]["sent"] for r in results) for b in (False, True)}
     dropped = {b: sum(r["burst" if b else "steady"]["dropped"] for r in results) for b in (False, True)}
-    rows = station.counters
-    print(f"station benchmark: {args.publishers} publishers in {args.processes} processes on {endpoint}"
-)
-    print(f"machine: {os.cpu_count()} CPUs, {_cpu_model()}, Python {platform.python_version()}, pyzmq {zmq.__version__}, libzmq {zmq.zmq_version()}")
-    print(f"setup (all sockets subscribed): {setup:.1f} s; station CPU during phase 1: {cpu:.1f} s "
-          f"({cpu_main:.1f} s receiving thread, {cpu - cpu_main:.1f} s libzmq I/O and CSV writer threads); load average {os.getloadavg()[0]:.1f}")
-    print()
-    print(f"{'phase':<28} {'offered/s':>10} {'ingested/s':>11} {'p50 ms':>8} {'p99 ms':>8} {'max ms':>8} {'lost':>8} {'pub-dropped':>12}")
+    c = station.counters
+    refused = c["rejected"]
+    rows = []
     for b, name in ((False, f"steady {args.rate:g} Hz x {args.duration:g} s"), (True, f"backlog {args.backlog} per publisher")):
         if b and args.backlog <= 0:
             continue
@@ -238,24 +272,23 @@ def main() -> int:
             span = (first_last[b][1] or 0) - (first_last[b][0] or 0)
             rate = got[b] / span if span > 0 else float("nan")
             ms = [x * 1000 for x in lat[b]]
-            print(f"{name:<28} {args.publishers * args.rate:>10.0f} {rate:>11.0f} {_pct(ms, .5):>8.2f} {_pct(ms, .99):>8.2f} "
-                  f"{max(ms or [0]):>8.1f} {lost:>8d} {dropped[b]:>12d}")
+            rows.append(f"{name:<28} {args.publishers * args.rate:>10.0f} {rate:>11.0f} {_pct(ms, .5):>8.2f} {_pct(ms, .99):>8.2f} "
+                        f"{max(ms or [0]):>8.1f} {lost:>8d} {dropped[b]:>12d} {refused:>8d}")
         else:
             rate = got[b] / drain if drain > 0 else float("nan")
-            print(f"{name:<28} {'-':>10} {rate:>11.0f} {'-':>8} {'-':>8} {'-':>8} {lost:>8d} {dropped[b]:>12d}"
-                  f"   ({got[b]} drained in {drain:.2f} s)")
-    print()
-    print(f"messages: {rows['received']} received, {rows['accepted']} accepted, {rows['rejected']} rejected; "
-          f"station CSV rows: {0 if args.no_csv else sum(1 for _ in open(tmp / 'station.csv')) - 1}")
+            rows.append(f"{name:<28} {'-':>10} {rate:>11.0f} {'-':>8} {'-':>8} {'-':>8} {lost:>8d} {dropped[b]:>12d} {refused:>8d}"
+                        f"   ({got[b]} drained in {drain:.2f} s)")
     if args.per_second:
         t0 = min(k[1] for k in per_sec)
         for (b, sec), xs in sorted(per_sec.items()):
             ms = [x * 1000 for x in xs]
-            print(f"  {'burst' if b else 'steady'} second {sec - t0:3d}: {len(ms):6d} msgs  p50 {_pct(ms, .5):8.2f} ms  p99 {_pct(ms, .99):8.2f} ms")
+            rows.append(f"  {'burst' if b else 'steady'} second {sec - t0:3d}: {len(ms):6d} msgs  p50 {_pct(ms, .5):8.2f} ms  p99 {_pct(ms, .99):8.2f} ms")
+    n_csv = 0 if args.no_csv else sum(1 for _ in open(tmp / "station.csv")) - 1
     steady_ms = [x * 1000 for x in lat[False]]
-    if steady_ms:
-        print(f"steady latency mean {statistics.fmean(steady_ms):.2f} ms over {len(steady_ms)} messages")
-    return 0
+    summary = (f"setup {setup:.1f} s; station CPU in phase 1 {cpu:.1f} s ({cpu_main:.1f} s receiving thread); load average "
+               f"{load:.1f}; {c['received']} received, {c['accepted']} accepted, {c['rejected']} rejected; CSV rows {n_csv}"
+               + (f"; steady latency mean {statistics.fmean(steady_ms):.2f} ms" if steady_ms else ""))
+    return {"label": label, "rows": rows, "summary": summary}
 
 
 def _cpu_model() -> str:

@@ -407,3 +407,26 @@ def test_a_full_disk_never_leaves_a_torn_row_and_nothing_is_lost(tiny_fs: Path, 
     gaps = [b - a for a, b in zip(times, times[1:])]
     assert max(gaps) < 5.0, f"a hole of {max(gaps):.1f} s in the station CSV"
     assert df.groupby("station_time")["module"].count().max() == 3
+
+
+def test_history_is_bounded_in_messages_and_in_bytes(endpoint: str) -> None:
+    from vmcbraid.station import bounds
+
+    station = Station(StationConfig(endpoint=endpoint, interval=1.0, infer_every=0, history=20))
+    raw = _Raw(endpoint)
+    try:
+        raw.wait_subscribed(lambda: station.poll(0.01))
+        small = [_message("RPN1", k) for k in range(50)]
+        big = [_message("RPN2", k, events=[f"{j:03d}" + "x" * 250 for j in range(60)]) for k in range(50)]
+        for a, b in zip(small, big):
+            raw.send(a)
+            raw.send(b)
+        wait_for(lambda: (station.poll(0.02), station.counters["received"] >= 100)[1], what="all messages")
+        assert station.counters["accepted"] == 100
+        assert len(station.history("RPN1", 1000)) == 20  # the newest 20
+        kept = station.history("RPN2", 1000)
+        assert 1 <= len(kept) < 20 and kept[-1].iteration == 49  # fewer of the big ones, the newest kept
+        assert sum(len(b) for b in big[-len(kept):]) <= 20 * bounds.HISTORY_BYTES_EACH
+    finally:
+        raw.close()
+        station.close()

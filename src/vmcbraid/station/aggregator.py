@@ -188,6 +188,7 @@ class Station:
         # history as the messages' bytes: not tracked by Python's cyclic GC (a million small
         # lists of decoded records made every full collection stall the station for 0.3 s)
         self._history: dict[str, collections.deque[bytes]] = {}
+        self._history_bytes: dict[str, int] = {}
         self._health: dict[str, ModuleHealth] = {}
         self._links: list[InferredLink] = []
         self.disagreements: list[str] = []
@@ -565,8 +566,16 @@ class Station:
         self._records[m] = record
         hist = self._history.get(m)
         if hist is None:
-            hist = self._history[m] = collections.deque(maxlen=max(1, c.history))
+            hist = self._history[m] = collections.deque()
+            self._history_bytes[m] = 0
         hist.append(raw)
+        size = self._history_bytes[m] + len(raw)
+        # at most `history` messages, and at most HISTORY_BYTES_EACH bytes a message on average
+        # (a real one is 0.7-0.8 kB; a module sending bigger ones keeps fewer)
+        limit, budget = max(1, c.history), max(1, c.history) * bounds.HISTORY_BYTES_EACH
+        while len(hist) > limit or (size > budget and len(hist) > 1):
+            size -= len(hist.popleft())
+        self._history_bytes[m] = size
         return True
 
     def _make_room(self, module: str) -> bool:
@@ -596,6 +605,7 @@ class Station:
         self._health.pop(module, None)
         self._records.pop(module, None)
         self._history.pop(module, None)
+        self._history_bytes.pop(module, None)
 
     def _bad(self, reason: str, detail: str) -> None:
         self.counters[f"rejected_{reason}"] += 1

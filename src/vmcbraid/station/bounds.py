@@ -28,3 +28,8 @@ CLOCK_STEP = 1.0
 
 HISTORY = 600
 """Messages kept per module for the dashboard and the inference (as bytes, ~0.75 kB each)."""
+
+HISTORY_BYTES_EACH = 1024
+"""History bytes per kept message on average: a module's history holds at most
+``HISTORY * HISTORY_BYTES_EACH`` bytes (600 kB), so the histories of all modules hold at most
+``MAX_MODULES`` times that (300 MB), whatever size the messages are."""
