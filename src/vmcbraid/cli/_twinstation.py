@@ -85,6 +85,9 @@ def open_twin_station(stale_after: float, out_dir: str | None, connectivity_path
                 endpoint=f"tcp://127.0.0.1:{port}",
                 csv_path=Path(out_dir) / "station.csv" if out_dir else None,
                 connectivity_path=connectivity_path,
+                # the twin's own modules, faster than real time: no rate limit, no module cap
+                max_rate=0.0,
+                max_modules=1_000_000,
             )
             station = Station(cfg)
             context = zmq.Context()
