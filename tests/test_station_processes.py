@@ -65,6 +65,9 @@ def test_station_and_publishers_survive_each_others_restarts(tmp_path: Path, end
         assert first["RPN2"]["parents"] == "RPN1-1" and first["RPN1"]["gaps"] == 0
 
         # --- kill the station hard; the publishers keep going ------------------------------
+        # (once its state file knows all three: the CSV rows of an interval are written first)
+        state = tmp_path / "station.state.json"
+        wait_for(lambda: state.exists() and set(json.loads(state.read_text())["modules"]) == set(pubs), what="the state file")
         station.kill()
         before = {m: last_iteration(p) for m, p in pubs.items()}
         wait_for(

@@ -441,10 +441,10 @@ class Station:
         """Notice a step of the wall clock (NTP after a boot without RTC, a hand-set clock)."""
         wall, mono = self._clock(), self._mono()
         offset = wall - mono
-        step = offset - self._offset
+        step = offset - self._offset  # since the last poll, a fraction of a second ago
+        self._offset = offset  # (so slow drift and NTP's slewing are followed without a report)
         if abs(step) <= self.config.clock_step:
-            return  # (slow drift and slewing are followed without a report)
-        self._offset = offset
+            return
         self._clock_step += step
         self.counters["clock_steps"] += 1
         self.clock_steps = (self.clock_steps + [(wall, step)])[-100:]
