@@ -38,6 +38,7 @@ from dash import Input, Output, State, dcc, html
 from plotly.subplots import make_subplots
 from werkzeug.exceptions import HTTPException
 
+from ..model import ConfigError
 from ..telemetry.schema import IterationRecord
 from .logs import with_breaks
 from .plant import MAX_WIDTH, RESOURCE_SCALE, Plant, build_plant
@@ -417,13 +418,25 @@ def guard_requests(server: flask.Flask) -> None:
 
 def _make_server(app: dash.Dash, host: str, port: int, *, threads: int = SERVER_THREADS,
                  connections: int = SERVER_CONNECTIONS, idle_timeout: int = SERVER_IDLE_TIMEOUT) -> Any:
+    """The waitress server of ``app``.
+
+    Raises:
+        ConfigError: the address cannot be listened on (taken, not an address of this PC, a
+            port outside 0..65535).
+    """
     guard_requests(app.server)
-    return waitress.create_server(
-        app.server, host=host, port=port, threads=threads, connection_limit=connections,
-        channel_timeout=idle_timeout, cleanup_interval=max(1, min(10, idle_timeout)),
-        max_request_body_size=SERVER_MAX_BODY, max_request_header_size=SERVER_MAX_HEADER,
-        asyncore_use_poll=True, expose_tracebacks=False, ident="vmcbraid", clear_untrusted_proxy_headers=True,
-    )
+    if type(port) is not int or not 0 <= port <= 65535:
+        raise ConfigError(f"expected a TCP port 0..65535, found {port!r}", key="port")
+    try:
+        return waitress.create_server(
+            app.server, host=host, port=port, threads=threads, connection_limit=connections,
+            channel_timeout=idle_timeout, cleanup_interval=max(1, min(10, idle_timeout)),
+            max_request_body_size=SERVER_MAX_BODY, max_request_header_size=SERVER_MAX_HEADER,
+            asyncore_use_poll=True, expose_tracebacks=False, ident="vmcbraid", clear_untrusted_proxy_headers=True,
+        )
+    except (OSError, ValueError, OverflowError) as exc:
+        why = exc.strerror if isinstance(exc, OSError) and exc.strerror else str(exc)
+        raise ConfigError(f"cannot listen on {host}:{port}: {why}", key="port") from None
 
 
 @dataclass
