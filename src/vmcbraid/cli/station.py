@@ -143,7 +143,8 @@ def run_listen(args: argparse.Namespace) -> int:
     )
     from ..station.aggregator import Station
 
-    station = Station(_config(args))
+    config = _config(args)
+    station = Station(config)
     stop = threading.Event()
 
     def _stop(signum: int, _frame: Any) -> None:
@@ -154,6 +155,10 @@ def run_listen(args: argparse.Namespace) -> int:
     signal.signal(signal.SIGINT, _stop)
     log = logging.getLogger("vmcbraid.station")
     log.info("listening on %s (CSV %s, interval %.3g s)", args.endpoint, "none" if args.no_csv else args.csv, args.interval)
+    log.info("bounds: %d modules, rows for %g s after stale (%g s), %s per module; history %d messages",
+             config.max_modules, config.stale_rows_for, config.stale_after,
+             f"{config.max_rate:g} messages/s (burst {config.max_burst:g})" if config.max_rate > 0 else "no rate limit",
+             config.history)
     dash = _start_dashboard(args, station, stop) if args.dashboard else None
     if args.duration is not None:
         timer = threading.Timer(args.duration, stop.set)
