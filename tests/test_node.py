@@ -106,12 +106,14 @@ class Parts:
         self.lights = [MemoryLight(f"leaf {i + 1}", self.journal, light[i]) for i in range(2)]
         self.tilts = [MemoryTilt(f"leaf {i + 1}", self.journal, tilt[i]) for i in range(2)]
 
-    def node(self, genome=Genome.PAPER, constants=CONSTANTS, module="RPN1", **kw):
+    def node(self, genome=Genome.PAPER, constants=CONSTANTS, module="RPN1", state_path=None, log_dir=None, **kw):
         parents = [Parent(link, p + 1) for p, link in enumerate(self.plinks)]
         children = [Child(self.clinks[i], i + 1, self.lights[i], self.tilts[i]) for i in range(2)]
         kw.setdefault("clock", VirtualClock())
         kw.setdefault("rng", random.Random(1))
-        return Node(genome, constants, module, parents, children, **kw)
+        if state_path is None and log_dir is None:
+            return Node(genome, constants, module, parents, children, **kw)
+        return Node.from_files(genome, constants, module, parents, children, state_path=state_path, log_dir=log_dir, **kw)
 
 
 # --- the loop ---------------------------------------------------------------------------------
@@ -268,6 +270,7 @@ def test_changed_genome_is_reported_not_mixed(tmp_path):
     state = tmp_path / "state.json"
     node = Parts().node(state_path=state)
     node.iterate()
+    node.close()
     other = Genome(0.1, 0.5, 0.4, 0.9, 0.1, 0.0, 0.9, 2.0)
     with pytest.raises(GenomeChanged, match=r"genome changed.*--accept-genome"):
         Parts().node(genome=other, state_path=state)
@@ -279,9 +282,19 @@ def test_changed_genome_is_reported_not_mixed(tmp_path):
 
 def test_state_of_another_module_is_refused(tmp_path):
     state = tmp_path / "state.json"
-    Parts().node(module="RPN1", state_path=state).iterate()
+    node = Parts().node(module="RPN1", state_path=state)
+    node.iterate()
+    node.close()
     with pytest.raises(ConfigError, match="belongs to module 'RPN1', not 'RPN2'"):
-        Parts().node(module="RPN2", state_path=state)
+        Parts().node(module="RPN2", state_path=state, log_dir=tmp_path / "log")
+    assert not (tmp_path / "log" / "RPN2.csv").exists()  # refused before the log was opened
+    # the constructor checks it too, for a store handed in as an object
+    from vmcbraid.node import StateStore
+
+    store = StateStore(state)
+    with pytest.raises(ConfigError, match="belongs to module 'RPN1', not 'RPN2'"):
+        Parts().node(module="RPN2", store=store)
+    store.close()
 
 
 def test_torn_csv_line_is_cut_and_log_ahead_of_state(tmp_path):
@@ -399,8 +412,9 @@ def test_failing_state_write_does_not_stop_the_loop(tmp_path):
     folder = tmp_path / "var"
     node = Parts().node(state_path=folder / "state.json")
     node.iterate()
-    (folder / "state.json").unlink()
-    folder.rmdir()
+    import shutil
+
+    shutil.rmtree(folder)
     folder.write_text("not a folder")  # the state can no longer be written
     node.iterate()
     rec = node.iterate()
@@ -409,6 +423,7 @@ def test_failing_state_write_does_not_stop_the_loop(tmp_path):
     folder.unlink()
     node.iterate()
     assert json.loads((folder / "state.json").read_text())["iteration"] == 5
+    assert any("disk writes work again" in e for e in node.iterate().events)
 
 
 def test_plug_unplug_and_button_on_mock_hardware(tmp_path, wiring, mock_boards):

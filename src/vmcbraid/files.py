@@ -58,10 +58,12 @@ def load_structure(path: str | os.PathLike[str]) -> tuple[Structure, RunConstant
     return structure, constants
 
 
-def atomic_write_text(path: str | os.PathLike[str], text: str) -> None:
+def atomic_write_text(path: str | os.PathLike[str], text: str, fsync: bool = True) -> None:
     """Write ``text`` so that ``path`` holds either the old or the new content, never a mix.
 
-    Temp file in the same folder, fsync, rename over the target, fsync of the folder.
+    Temp file in the same folder, fsync, rename over the target, fsync of the folder
+    (``fsync=False`` skips both fsyncs: still never a mix, but a power cut may lose the write;
+    the digital twin uses it, since a twin crash never cuts the power).
     """
     p = Path(path)
     folder = p.parent if str(p.parent) else Path(".")
@@ -70,7 +72,8 @@ def atomic_write_text(path: str | os.PathLike[str], text: str) -> None:
         with os.fdopen(fd, "w", encoding="utf-8") as f:
             f.write(text)
             f.flush()
-            os.fsync(f.fileno())
+            if fsync:
+                os.fsync(f.fileno())
         os.replace(tmp, p)
     except BaseException:
         try:
@@ -78,6 +81,8 @@ def atomic_write_text(path: str | os.PathLike[str], text: str) -> None:
         except FileNotFoundError:
             pass
         raise
+    if not fsync:
+        return
     dir_fd = os.open(folder, os.O_RDONLY)
     try:
         os.fsync(dir_fd)
@@ -85,6 +90,6 @@ def atomic_write_text(path: str | os.PathLike[str], text: str) -> None:
         os.close(dir_fd)
 
 
-def atomic_write_json(path: str | os.PathLike[str], data: Any) -> None:
+def atomic_write_json(path: str | os.PathLike[str], data: Any, fsync: bool = True) -> None:
     """Atomically write ``data`` as indented JSON (see :func:`atomic_write_text`)."""
-    atomic_write_text(path, json.dumps(data, indent=2, sort_keys=True) + "\n")
+    atomic_write_text(path, json.dumps(data, indent=2, sort_keys=True) + "\n", fsync=fsync)

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import logging
 import signal
 import sys
 import threading
@@ -10,7 +11,7 @@ import time
 from typing import Any
 
 from ..files import atomic_write_text, read_text
-from ..model import ConfigError, RunConstants
+from ..model import ConfigError, RunConstants, check_module_id
 from ..model.tomldoc import parse_toml
 from ..telemetry.publisher import NullPublisher, Publisher
 
@@ -69,8 +70,9 @@ def register(sub: argparse._SubParsersAction) -> None:
         description=(
             "Run the VMC loop of one module: read R from the parents and S from the children over the PWM "
             "links, update the vessels, send R and S on, read the sensors, append a CSV row, write the state "
-            "file, publish the record, wait a random time, repeat. Resumes from the state file. SIGTERM or "
-            "Ctrl-C stops after the current iteration."
+            "file, publish the record, wait a random time, repeat. Resumes from the state file, which it locks "
+            "(a second node on the same state file refuses to start). On a full disk the state is written first "
+            "when space returns. SIGTERM or Ctrl-C stops after the current iteration."
         ),
     )
     r.add_argument("--genome", required=True, metavar="G.toml", help="genome file (format vmcbraid.genome); never written")
@@ -78,7 +80,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     r.add_argument("--wiring", metavar="W.toml", help="wiring file (default: the shipped RN board wiring)")
     r.add_argument("--log", required=True, metavar="DIR", help="folder of the CSV log (DIR/<module>.csv)")
     r.add_argument("--mock", action="store_true", help="simulated hardware: gpiozero MockFactory, fake MCP3008 and LIS3DH")
-    r.add_argument("--module", metavar="ID", help="module id (default: from the state file, else the host name)")
+    r.add_argument("--module", metavar="ID", help="module id: a letter, then up to 31 letters, digits, '_' or '.' (default: from the state file, else the host name)")
     r.add_argument("--iterations", type=int, metavar="N", help="stop after N iterations (default: run until stopped)")
     r.add_argument("--station", metavar="ENDPOINT", help="ZeroMQ endpoint of the station, e.g. tcp://station:5556")
     r.add_argument("--curve-secret", metavar="FILE", help="this module's NAME.key_secret: CurveZMQ to the station")
@@ -165,6 +167,8 @@ def run(args: argparse.Namespace) -> int:
 
     if args.iterations is not None and args.iterations < 1:
         raise ConfigError(f"expected an integer >= 1, found {args.iterations}", key="--iterations")
+    if args.module is not None:
+        check_module_id(args.module, key="--module")  # it names the CSV file: never a path
     constants = constants_from_args(args)
     module = args.module or default_module_id(args.state)
     publisher = make_publisher(args.station, module, args.curve_secret, args.curve_server)
@@ -182,6 +186,13 @@ def run(args: argparse.Namespace) -> int:
         decoder=args.decoder,
     )
     node = setup.node
+    # the node's own warnings (a full or read-only disk, and when writes work again) on stderr
+    handler = logging.StreamHandler(sys.stderr)
+    handler.setFormatter(logging.Formatter("vmcbraid node: %(levelname)s: %(message)s"))
+    node_log = logging.getLogger("vmcbraid.node")
+    node_log.addHandler(handler)
+    node_log.setLevel(logging.INFO)
+    node_log.propagate = False
     stop = threading.Event()
 
     def on_signal(signum: int, frame: Any) -> None:
@@ -208,6 +219,7 @@ def run(args: argparse.Namespace) -> int:
     finally:
         signal.signal(signal.SIGTERM, old)
         setup.close()
+        node_log.removeHandler(handler)
     print(f"vmcbraid node {node.module}: stopped after iteration {node.iteration}", flush=True)
     return 0
 

@@ -6,16 +6,15 @@ import os
 import random
 import socket
 from dataclasses import dataclass
-from pathlib import Path
 from typing import Any
 
 from ..files import load_genome, read_text
 from ..hardware.board import Board, open_board
 from ..hardware.wiring import Wiring, default_wiring_text, parse_wiring
-from ..model import ConfigError, RunConstants
+from ..model import MODULE_ID_RULE, ConfigError, RunConstants, is_module_id
 from ..telemetry.publisher import NullPublisher, Publisher
 from .ports import Child, Parent
-from .runtime import Node
+from .runtime import Node, open_node_files
 from .state import StateStore
 
 
@@ -24,6 +23,16 @@ def load_wiring(path: str | os.PathLike[str] | None) -> Wiring:
     if path is None:
         return parse_wiring(default_wiring_text(), "vmcbraid/data/wiring-rn.toml")
     return parse_wiring(read_text(path), str(path))
+
+
+def ports_for_board(board: Board, V0: float = 1.0) -> tuple[list[Parent], list[Child]]:
+    """The node's ports over the links, sensors and LEDs of ``board``."""
+    parents = [Parent(link, p) for p, link in enumerate(board.parent_links, 1)]
+    children = [
+        Child(link, i, board.light[i - 1], board.tilt[i - 1], board.leds[i - 1], V=V0)
+        for i, link in enumerate(board.leaf_links, 1)
+    ]
+    return parents, children
 
 
 def node_for_board(
@@ -38,24 +47,21 @@ def node_for_board(
     accept_genome: bool = False,
     fsync_log: bool = True,
 ) -> Node:
-    """A :class:`Node` over the links, sensors and LEDs of ``board``."""
-    parents = [Parent(link, p) for p, link in enumerate(board.parent_links, 1)]
-    children = [
-        Child(link, i, board.light[i - 1], board.tilt[i - 1], board.leds[i - 1], V=constants.V0)
-        for i, link in enumerate(board.leaf_links, 1)
-    ]
-    return Node(
+    """A :class:`Node` over the links, sensors and LEDs of ``board``, keeping its files at
+    ``state_path`` and in ``log_dir`` (:meth:`Node.from_files`)."""
+    parents, children = ports_for_board(board, constants.V0)
+    return Node.from_files(
         genome,
         constants,
         module,
         parents,
         children,
-        rng=rng,
-        publisher=publisher or NullPublisher(),
         state_path=state_path,
         log_dir=log_dir,
+        fsync=fsync_log,
+        rng=rng,
+        publisher=publisher or NullPublisher(),
         accept_genome=accept_genome,
-        fsync_log=fsync_log,
         extra_events=board.take_button_events,
         startup_events=[f"hardware: {p}" for p in board.problems],
     )
@@ -94,12 +100,23 @@ class NodeSetup:
 
 
 def default_module_id(state_path: str | os.PathLike[str] | None) -> str:
-    """The module id in the state file if there is one, else the host name."""
+    """The module id in the state file if it has a valid one, else the host name.
+
+    Raises:
+        ConfigError: the host name is not a valid module id (then ``--module`` is needed).
+    """
     if state_path is not None:
-        m = StateStore(state_path).peek_module()
+        m = StateStore.peek(state_path)
         if m:
             return m
-    return socket.gethostname().split(".")[0] or "RPN"
+    host = socket.gethostname().split(".")[0]
+    if not is_module_id(host):
+        raise ConfigError(
+            f"no module id: the state file has none and the host name {host[:40]!r} is not one "
+            f"({MODULE_ID_RULE}); give --module ID",
+            key="--module",
+        )
+    return host
 
 
 def open_node(
@@ -125,28 +142,38 @@ def open_node(
         wiring = wiring.with_decoder(decoder)
     if module is None:
         module = default_module_id(state_path)
-    Path(log_dir).mkdir(parents=True, exist_ok=True)
+    # the state file's lock first: a second node on it stops here, before it touches the pins
+    files = open_node_files(state_path, log_dir, module)
     mock_board = None
-    if mock:
-        from ..hardware.mock import open_mock_board
-
-        mock_board = open_mock_board(wiring)
-        board = mock_board.board
-    else:
-        board = open_hardware(wiring)
     try:
-        node = node_for_board(
-            board,
+        if mock:
+            from ..hardware.mock import open_mock_board
+
+            mock_board = open_mock_board(wiring)
+            board = mock_board.board
+        else:
+            board = open_hardware(wiring)
+    except BaseException:
+        files.close()
+        raise
+    try:
+        parents, children = ports_for_board(board, constants.V0)
+        node = Node(
             genome,
             constants,
-            module,
-            state_path,
-            log_dir,
-            publisher=publisher,
+            files.module,
+            parents,
+            children,
+            store=files.store,
+            log=files.log,
             rng=random.Random(seed),
+            publisher=publisher or NullPublisher(),
             accept_genome=accept_genome,
+            extra_events=board.take_button_events,
+            startup_events=[f"hardware: {p}" for p in board.problems],
         )
     except BaseException:
+        files.close()
         if mock_board is not None:
             mock_board.close()
         else:

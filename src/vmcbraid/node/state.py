@@ -2,11 +2,13 @@
 
 JSON, ``format = "vmcbraid.state"``, ``version = 1``, written atomically (temp file, fsync,
 rename, fsync of the folder) after every iteration. Copying it to a replacement Pi resumes
-that module there.
+that module there. :class:`StateStore` holds a lock on it while a node runs and keeps a
+little space in reserve for it on a full disk.
 """
 
 from __future__ import annotations
 
+import errno
 import json
 import math
 import os
@@ -16,7 +18,7 @@ from pathlib import Path
 from typing import Any
 
 from ..files import atomic_write_json
-from ..model import ConfigError
+from ..model import ConfigError, check_module_id, is_module_id
 
 STATE_FORMAT = "vmcbraid.state"
 STATE_FORMAT_VERSION = 1
@@ -111,12 +113,142 @@ class NodeState:
         )
 
 
+RESERVE_BYTES = 64 * 1024
+"""Space a state store keeps allocated beside its file (``<state>.reserve``) and gives up when
+the disk is full, so that the state can still be written."""
+
+
+class StateLocked(ConfigError):
+    """Another process holds the lock of this state file (another node runs on it)."""
+
+
 class StateStore:
-    """Loads and saves a :class:`NodeState` at ``path``."""
+    """Loads and saves a :class:`NodeState` at ``path``.
 
-    def __init__(self, path: str | os.PathLike[str]) -> None:
+    Writes are atomic (temp file, fsync, rename, fsync of the folder). While the store is
+    open it holds an exclusive lock (``flock``) on ``<path>.lock``, so a second node on the
+    same state file refuses to start (:class:`StateLocked`); the kernel drops the lock when
+    the process ends, however it ends. It also keeps ``reserve`` bytes allocated in
+    ``<path>.reserve``: when the disk is full, the reserve is given up and the state written
+    into that space; it is allocated again once the disk has room (:attr:`has_reserve`).
+
+    Args:
+        path: the state file.
+        fsync: fsync every write (False: still atomic, but a power cut may lose the last write).
+        lock: take the lock (False: the caller makes sure no one else writes this file).
+        reserve: bytes kept for the state on a full disk (0: none).
+
+    Raises:
+        StateLocked: another process holds the lock.
+        ConfigError: the lock file cannot be created (e.g. a read-only file system).
+    """
+
+    def __init__(self, path: str | os.PathLike[str], fsync: bool = True, lock: bool = True, reserve: int = RESERVE_BYTES) -> None:
         self.path = Path(path)
+        self.fsync = fsync
+        self.reserve = max(0, int(reserve))
+        self.lock_path = self.path.with_name(self.path.name + ".lock")
+        self.reserve_path = self.path.with_name(self.path.name + ".reserve")
+        self._lock_fd: int | None = None
+        self._reserve_ok = self.reserve == 0
+        if lock:
+            self._acquire()
+        if self.reserve:
+            self._make_reserve()
 
+    # -- the lock --------------------------------------------------------------------------
+    def _acquire(self) -> None:
+        import fcntl
+
+        try:
+            self.path.parent.mkdir(parents=True, exist_ok=True)
+            fd = os.open(self.lock_path, os.O_RDWR | os.O_CREAT | os.O_CLOEXEC, 0o644)
+        except OSError as exc:
+            raise ConfigError(
+                f"cannot create the lock file {self.lock_path.name} ({exc.strerror or exc}); "
+                "the node needs a folder it can write its state in",
+                source=str(self.path),
+            ) from None
+        try:
+            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except OSError as exc:
+            holder = ""
+            try:
+                pid = os.pread(fd, 32, 0).decode("ascii", "replace").strip()
+                holder = f" (pid {pid})" if pid.isdigit() else ""
+            except OSError:
+                pass
+            os.close(fd)
+            if exc.errno in (errno.EWOULDBLOCK, errno.EAGAIN, errno.EACCES):
+                raise StateLocked(
+                    f"another node{holder} is running on this state file (it holds {self.lock_path.name}); "
+                    "stop it first, or give this node its own --state",
+                    source=str(self.path),
+                ) from None
+            raise ConfigError(f"cannot lock {self.lock_path.name} ({exc.strerror or exc})", source=str(self.path)) from None
+        try:
+            os.ftruncate(fd, 0)
+            os.pwrite(fd, f"{os.getpid()}\n".encode("ascii"), 0)
+        except OSError:
+            pass  # the pid is only for the message of a second node; a full disk may refuse it
+        self._lock_fd = fd
+
+    @property
+    def locked(self) -> bool:
+        """Whether this store holds the lock."""
+        return self._lock_fd is not None
+
+    def close(self) -> None:
+        """Release the lock (the reserve stays allocated for the next start)."""
+        if self._lock_fd is not None:
+            fd, self._lock_fd = self._lock_fd, None
+            try:
+                os.close(fd)  # closing the descriptor drops the flock
+            except OSError:
+                pass
+
+    # -- the reserve -----------------------------------------------------------------------
+    @property
+    def has_reserve(self) -> bool:
+        """True when the reserve is allocated (always True with ``reserve = 0``): the disk
+        had room beyond what the state needs at the last write."""
+        return self._reserve_ok
+
+    def _make_reserve(self) -> bool:
+        if self._reserve_ok:
+            return True
+        try:
+            if self.reserve_path.exists() and self.reserve_path.stat().st_size >= self.reserve:
+                self._reserve_ok = True
+                return True
+            st = os.statvfs(self.path.parent)
+            if st.f_bavail * st.f_frsize < 2 * self.reserve:
+                return False  # no room: do not take the last blocks from the state
+            fd = os.open(self.reserve_path, os.O_WRONLY | os.O_CREAT | os.O_CLOEXEC, 0o644)
+            try:
+                os.posix_fallocate(fd, 0, self.reserve)
+            finally:
+                os.close(fd)
+        except OSError:
+            try:
+                self.reserve_path.unlink()
+            except OSError:
+                pass
+            return False
+        self._reserve_ok = True
+        return True
+
+    def _give_up_reserve(self) -> bool:
+        try:
+            self.reserve_path.unlink()
+        except FileNotFoundError:
+            return False
+        except OSError:
+            return False
+        self._reserve_ok = False
+        return True
+
+    # -- loading and saving ----------------------------------------------------------------
     def load(self) -> tuple[NodeState | None, list[str]]:
         """The saved state (None: start fresh) and what happened, as event strings.
 
@@ -134,7 +266,9 @@ class StateStore:
         try:
             text = self.path.read_text(encoding="utf-8")
             doc = json.loads(text)
-            return NodeState.from_json(doc, str(self.path)), []
+            state = NodeState.from_json(doc, str(self.path))
+            check_module_id(state.module, source=str(self.path), key="module")
+            return state, []
         except (OSError, UnicodeDecodeError, json.JSONDecodeError, ConfigError) as exc:
             reason = exc.msg if isinstance(exc, json.JSONDecodeError) else str(exc)
             aside = self.move_aside()
@@ -151,15 +285,33 @@ class StateStore:
         return aside
 
     def peek_module(self) -> str | None:
-        """The module id in the state file, or None (never raises)."""
+        """The module id in the state file if it is a valid one, else None (never raises)."""
+        return self.peek(self.path)
+
+    @staticmethod
+    def peek(path: str | os.PathLike[str]) -> str | None:
+        """The module id in the state file at ``path`` if it is a valid one, else None
+        (never raises, takes no lock)."""
         try:
-            doc = json.loads(self.path.read_text(encoding="utf-8"))
+            doc = json.loads(Path(path).read_text(encoding="utf-8"))
             m = doc.get("module")
-            return m if isinstance(m, str) and m else None
+            return m if is_module_id(m) else None
         except Exception:
             return None
 
     def save(self, state: NodeState) -> None:
-        """Write atomically."""
+        """Write atomically; on a full disk give up the reserve and write into its space.
+
+        Raises:
+            OSError: the state could not be written (the file keeps its last content).
+        """
         self.path.parent.mkdir(parents=True, exist_ok=True)
-        atomic_write_json(self.path, state.to_json())
+        try:
+            atomic_write_json(self.path, state.to_json(), fsync=self.fsync)
+        except OSError as exc:
+            if exc.errno not in (errno.ENOSPC, errno.EDQUOT) or not self._give_up_reserve():
+                raise
+            atomic_write_json(self.path, state.to_json(), fsync=self.fsync)
+            return
+        if not self._reserve_ok:
+            self._make_reserve()
