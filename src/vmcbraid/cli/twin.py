@@ -53,8 +53,8 @@ def run(args: argparse.Namespace) -> int:
     if args.speed is not None and args.speed <= 0:
         raise ConfigError(f"expected a speed > 0, found {args.speed:g}", key="--speed")
     sc = load_scenario(args.scenario)
-    if sc.wiring == "faithful":
-        return _run_faithful(args, sc)
+    if sc.wiring == "faithful" and args.speed not in (None, 1.0):
+        print("vmcbraid twin: faithful wiring runs in real time; --speed is ignored", file=sys.stderr)
     view = None
     server = None
     station = None
@@ -89,13 +89,14 @@ def run(args: argparse.Namespace) -> int:
         publisher_factory = lambda module: ZmqPublisher(endpoint, context=context)  # noqa: E731
     if conn is None and args.out:
         conn = Path(args.out) / "connectivity.toml"
-    twin = Twin(sc, out_dir=args.out, publisher_factory=publisher_factory, on_record=on_record, connectivity_path=conn)
+    twin = Twin(sc, out_dir=args.out, publisher_factory=publisher_factory, on_record=on_record, connectivity_path=conn,
+                decoder=args.decoder)
     if view is not None:
         server = start_dashboard(view, args.host, args.port)
         print(f"vmcbraid twin: dashboard on {server.url} ({'station on ' + station.endpoint if station.kind == 'station' else 'in-process view'})",
               file=sys.stderr, flush=True)
     end = sc.duration if args.until is None else min(args.until, sc.duration)
-    bar = _progress(end, disabled=args.no_progress)
+    bar = _progress(end, disabled=args.no_progress, desc="real time" if sc.wiring == "faithful" else "virtual time")
     stop = threading.Event()
     wall = time.perf_counter()
 
@@ -144,31 +145,12 @@ def run(args: argparse.Namespace) -> int:
     return 0
 
 
-def _run_faithful(args: argparse.Namespace, sc: Any) -> int:
-    from ..twin.faithful import run_faithful
-
-    end = sc.duration if args.until is None else min(args.until, sc.duration)
-    if args.speed not in (None, 1.0):
-        print("vmcbraid twin: faithful wiring runs in real time; --speed is ignored", file=sys.stderr)
-    wall = time.perf_counter()
-    summary = run_faithful(sc, out_dir=args.out, until=end, progress=not args.no_progress, decoder=args.decoder)
-    summary["wall_seconds"] = time.perf_counter() - wall
-    if args.out:
-        (Path(args.out) / "summary.json").write_text(json.dumps(summary, indent=2) + "\n", encoding="utf-8")
-    if args.json:
-        json.dump(summary, sys.stdout, indent=2)
-        sys.stdout.write("\n")
-    else:
-        print_summary(summary)
-    return 0
-
-
-def _progress(total: float, disabled: bool) -> Any:
+def _progress(total: float, disabled: bool, desc: str = "virtual time") -> Any:
     if disabled:
         return None
     from tqdm import tqdm
 
-    return tqdm(total=round(total, 1), unit="s", unit_scale=False, desc="virtual time", file=sys.stderr, disable=None,
+    return tqdm(total=round(total, 1), unit="s", unit_scale=False, desc=desc, file=sys.stderr, disable=None,
                 bar_format="{desc}: {percentage:3.0f}%|{bar}| {n:.0f}/{total:.0f} s [{elapsed}<{remaining}]")
 
 

@@ -1,27 +1,24 @@
-"""The twin in fast mode: the runtime's :class:`~vmcbraid.node.Node` per module, in virtual time.
+"""The twin's story: a scenario told once, over either wiring back end.
 
-One :class:`~vmcbraid.twin.links.VirtualClock` drives everything. Each module's node iterates
-at its own random waits (drawn by the node itself from its seeded rng, ``wait_min`` ..
-``wait_max``), so modules run asynchronously; values between them travel over
-:class:`~vmcbraid.twin.links.FastLink` ends (latency, noise, quantisation). A heap orders
-node iterations, scenario events and periodic checks (suggestion, auto-grow). Everything
-random comes from the scenario's seed, so a run is reproducible.
-
-Each module writes the same CSV log and state file as on a Pi (when an output folder is
-given), publishes every record to a publisher (e.g. ZeroMQ to a station on loopback), and can
-be crashed (its node object is dropped and its transmitters die) and restarted (a new node
-resumes from the state file, as after a real crash).
+:class:`Twin` is what a scenario means — the structure at the start, the timed events (the
+table of :mod:`vmcbraid.twin.events`), the free-leaf ranking and suggestion, auto-grow,
+module placement in the world, the phases and the run summary, the reference structure for
+the solver, the connectivity file — and it is the same whatever runs the modules. The
+modules themselves run on a wiring back end (:mod:`vmcbraid.twin.wiring`): fast (one virtual
+clock, in-memory links, far faster than real time) or faithful (real time, gpiozero
+``MockFactory`` PWM pins, a thread per node). Both run the runtime's own
+:class:`~vmcbraid.node.Node` with its state store, CSV log and publisher, so each module
+writes the same files as on a Pi and can be crashed and restarted from its state file.
 """
 
 from __future__ import annotations
 
 import heapq
 import os
-import random
 import tempfile
 import threading
 import time as _time
-from collections.abc import Callable, Iterable
+from collections.abc import Callable, Iterable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -31,52 +28,20 @@ import numpy as np
 from ..model import ConfigError, Structure
 from ..model.advisor import LeafRank, rank_free_leaves
 from ..model.structure import LEVELS, LeafPort
-from ..node import Child, Node, Parent, StateStore
-from ..node.state import NodeState
-from ..telemetry.publisher import NullPublisher, Publisher
+from ..node import Child, CsvLog, Node, Parent, StateStore
+from ..telemetry.publisher import Publisher
 from ..telemetry.schema import IterationRecord
-from .links import FastLink, VirtualClock
+from .events import AUTOGROW_NEEDS, EVENTS
 from .scenario import SUGGESTED, Event, ModuleDecl, Scenario
-from .sensors import TwinLight, TwinTilt
-from .world import Lamp, Placement, Shade, World
+from .wiring import FastWiring, Wiring
+from .world import Placement, World
 
 PublisherFactory = Callable[[str], Publisher]
 
-
-class _TwinStateStore(StateStore):
-    """The runtime's state store as the twin uses it: the runtime's file format, written
-    with temp file + rename but without fsync, at most every ``period`` virtual seconds,
-    and always when the node stops (crash, removal, end of run: :meth:`flush`).
-
-    A twin "crash" drops a node object, not the machine's power: the state it resumes from
-    is the one of its last iteration either way, because the crash flushes it first.
-    Writing the file after every iteration cost about ten times the rest of an iteration.
-    """
-
-    def __init__(self, path: Path, clock: VirtualClock, period: float = 10.0) -> None:
-        super().__init__(path)
-        self._clock = clock
-        self._period = period
-        self._pending: NodeState | None = None
-        self._written_at = float("-inf")
-
-    def save(self, state: NodeState) -> None:
-        self._pending = state
-        if self._clock.now() - self._written_at >= self._period:
-            self.flush()
-
-    def flush(self) -> None:
-        """Write the latest state now (no-op when it is already on disk)."""
-        if self._pending is None:
-            return
-        import json
-
-        self.path.parent.mkdir(parents=True, exist_ok=True)
-        tmp = self.path.with_name(f".{self.path.name}.twin.tmp")
-        tmp.write_text(json.dumps(self._pending.to_json(), separators=(",", ":")), encoding="utf-8")
-        os.replace(tmp, self.path)
-        self._pending = None
-        self._written_at = self._clock.now()
+STATE_EVERY = 10.0
+"""Seconds (of the run's clock) between two writes of a twin module's state file; it is also
+written whenever the node stops (crash, removal, end of the run), which is all a restart
+reads. (Writing it after every iteration made fast runs with files about four times slower.)"""
 
 
 def run_summary(
@@ -89,15 +54,16 @@ def run_summary(
     running: dict[str, bool],
     grown: Iterable[tuple[float, str, str]],
     phases: Iterable[Any],
+    wiring: str | None = None,
 ) -> dict[str, Any]:
-    """The documented JSON summary of a run (docs/twin.md), for both wiring modes."""
+    """The documented JSON summary of a run (docs/twin.md)."""
     return {
         "format": "vmcbraid.twin-summary",
         "version": 1,
         "scenario": sc.name,
         "source": sc.source,
         "seed": sc.seed,
-        "wiring": sc.wiring,
+        "wiring": wiring or sc.wiring,
         "duration": sc.duration,
         "time": time,
         "wall_seconds": wall_seconds,
@@ -111,35 +77,35 @@ def run_summary(
     }
 
 
-@dataclass(slots=True)
 class TwinModule:
-    """One simulated module: its wires, sensors and (while running) its node.
+    """One module of the twin as the story sees it.
 
     Attributes:
         id, level: module id and level.
-        parent_links: the 3 parent-port link ends (index 0 = parent port 1).
-        leaf_links: the 2 leaf-port link ends.
-        node: the running node (None while crashed).
-        rng: the module's own randomness (waits, noise).
-        boots: starts so far.
-        generation: bumped at every crash so stale scheduled iterations are dropped.
+        plugged: parent port (1..3) -> the leaf port it is plugged into.
+        running: its node is up (False after a crash, until a restart).
+        node: its node (None while crashed; after the end of the run, the closed node).
     """
 
-    id: str
-    level: str
-    parent_links: list[FastLink]
-    leaf_links: list[FastLink]
-    lights: list[TwinLight]
-    tilts: list[TwinTilt]
-    rng: random.Random
-    node: Node | None = None
-    boots: int = 0
-    generation: int = 0
-    plugged: dict[int, str] = field(default_factory=dict)  # parent port -> leaf port name
+    __slots__ = ("id", "level", "plugged", "running", "last_iteration", "_twin", "_final")
+
+    def __init__(self, id: str, level: str, twin: "Twin") -> None:
+        self.id = id
+        self.level = level
+        self.plugged: dict[int, str] = {}
+        self.running = False
+        self.last_iteration = 0
+        self._twin = twin
+        self._final: Node | None = None
+
+    @property
+    def node(self) -> Node | None:
+        n = self._twin.wiring.node(self.id)
+        return n if n is not None else self._final
 
     @property
     def alive(self) -> bool:
-        return self.node is not None
+        return self.running
 
 
 @dataclass(slots=True)
@@ -181,31 +147,67 @@ class Phase:
         }
 
 
+class _StoryPublisher:
+    """Every node's publisher in the twin: hands each record to the story, then to the
+    publisher the caller asked for (e.g. ZeroMQ to a station)."""
+
+    __slots__ = ("twin", "inner")
+
+    def __init__(self, twin: "Twin", inner: Publisher | None) -> None:
+        self.twin = twin
+        self.inner = inner
+
+    @property
+    def dropped(self) -> int:
+        return int(getattr(self.inner, "dropped", 0)) if self.inner is not None else 0
+
+    def publish(self, record: IterationRecord) -> None:
+        self.twin._record(record)
+        if self.inner is not None:
+            self.inner.publish(record)
+
+    def heartbeat(self, module: str, boot_id: str, iteration: int, time: float) -> None:
+        if self.inner is not None:
+            self.inner.heartbeat(module, boot_id, iteration, time)
+
+    def close(self) -> None:
+        if self.inner is not None:
+            self.inner.close()
+
+
 class Twin:
-    """A scenario running in fast mode.
+    """A scenario running in the twin, in the scenario's wiring (or the one given).
 
     Args:
         scenario: the checked scenario.
         out_dir: folder for the module CSVs and state files (None: no CSV; state files go to
             a temporary folder only if the scenario crashes modules).
         publisher_factory: makes each module's publisher (default: none).
-        on_record: called with every record (e.g. an in-process station view).
+        on_record: called with every record (e.g. an in-process station view; in faithful
+            wiring from the nodes' threads).
         on_suggestion: called ``(time, ranking)`` when the suggested leaf changes.
         on_phase: called with each finished :class:`Phase`.
         on_event: called ``(event, result)`` right after an event took effect.
         suggestion_settle: a new suggested leaf is announced (``on_suggestion``) once it
-            has stayed the suggestion this long (virtual seconds; hides the transients
-            right after a change).
+            has stayed the suggestion this long (seconds; hides the transients right after
+            a change).
         connectivity_path: keep a station connectivity file (``vmcbraid.connectivity``)
             there, rewritten whenever a module is plugged in or out — what the person
             braiding would keep up to date for the station.
+        wiring: ``"fast"``, ``"faithful"`` or a :class:`~vmcbraid.twin.wiring.Wiring` back end
+            (default: the scenario's ``wiring``).
+        decoder: faithful wiring's link decoder, ``edge`` or ``paper``.
+
+    Raises:
+        ConfigError: the wiring cannot do one of the scenario's events (or auto-grow), named
+            with the file and line of the event.
 
     Attributes:
-        clock: the virtual clock.
+        wiring: the back end.
         world: the simulated world.
         structure: what is physically plugged into what.
-        modules: the simulated modules.
-        latest: the latest record of each module.
+        modules: the modules (:class:`TwinModule`).
+        latest: the latest record of each running module.
         phases: finished phases so far (the run's summary).
         iterations: node iterations run.
         grown: modules added by auto-grow, as ``(time, module, port)``.
@@ -222,15 +224,10 @@ class Twin:
         on_event: Callable[[Event, dict[str, Any]], None] | None = None,
         suggestion_settle: float = 5.0,
         connectivity_path: str | os.PathLike[str] | None = None,
+        wiring: Wiring | str | None = None,
+        decoder: str = "edge",
     ) -> None:
-        if scenario.wiring != "fast":
-            raise ConfigError(
-                f"wiring = {scenario.wiring!r}: this engine runs fast mode; use vmcbraid.twin.faithful for faithful mode",
-                source=scenario.source,
-                key="wiring",
-            )
         self.scenario = scenario
-        self.clock = VirtualClock(0.0)
         self.world = World(scenario.environment, scenario.self_shading)
         self.structure = Structure()
         self.modules: dict[str, TwinModule] = {}
@@ -244,38 +241,53 @@ class Twin:
         self.on_phase = on_phase
         self.on_event = on_event
         self.suggestion_settle = suggestion_settle
-        self._announced: str | None = None
-        self._unplugged: dict[str, list[str]] = {}
         self.connectivity_path = Path(connectivity_path) if connectivity_path is not None else None
+        self.finished = False
+        self._lock = threading.Lock()  # latest and iterations (faithful nodes publish from threads)
+        self._announced: str | None = None
+        self._suggested: str | None = None
+        self._suggested_since = 0.0
+        self._last_growth = 0.0
+        self._unplugged: dict[str, list[str]] = {}  # module -> leaf ports it was unplugged from
         self._connectivity_written: str | None = None
-        self._heap: list[tuple[float, int, str, Any]] = []
+        self._agenda: list[tuple[float, int, int, str, Any]] = []
         self._seq = 0
+        self._next_event = 0  # index of the first scenario event not applied yet
+        self._reserved_at: tuple[int, frozenset[str]] = (-1, frozenset())
+        self._phase: Phase | None = None
         self._tmp: tempfile.TemporaryDirectory[str] | None = None
+
+        if wiring is None:
+            wiring = scenario.wiring
+        if isinstance(wiring, str):
+            if wiring == "fast":
+                wiring = FastWiring(scenario, self.world)
+            elif wiring == "faithful":
+                from .faithful import FaithfulWiring
+
+                wiring = FaithfulWiring(scenario, self.world, decoder)
+            else:
+                raise ConfigError(f"unknown wiring {wiring!r}; expected fast or faithful", source=scenario.source, key="wiring")
+        self.wiring: Wiring = wiring
+        self._check_wiring()
+
         needs_state = any(e.action in ("crash", "restart") for e in scenario.events)
-        if out_dir is not None:
-            self.out_dir: Path | None = Path(out_dir)
+        self.out_dir: Path | None = Path(out_dir) if out_dir is not None else None
+        if self.out_dir is not None:
             self.out_dir.mkdir(parents=True, exist_ok=True)
             self.state_dir: Path | None = self.out_dir
             self.log_dir: Path | None = self.out_dir
         else:
-            self.out_dir = None
             self.log_dir = None
+            self.state_dir = None
             if needs_state:
                 self._tmp = tempfile.TemporaryDirectory(prefix="vmcbraid-twin-")
                 self.state_dir = Path(self._tmp.name)
-            else:
-                self.state_dir = None
-        self._suggested: str | None = None
-        self._suggested_since = 0.0
-        self._last_growth = 0.0
-        self._phase: Phase | None = None
-        self._event_i = 0
-        self.finished = False
-        # place every starting module first, so the light is computed once, then boot them
+        # place every starting module first (the light is computed once), then boot them
         for decl in scenario.modules:
-            self._new_module(decl, boot=False)
-        for mid in list(self.modules):
-            self._boot(self.modules[mid])
+            self._add(decl)
+        for decl in scenario.modules:
+            self._start(decl.id)
         self._write_connectivity()
         if not (scenario.events and scenario.events[0].at == 0.0):
             self._phase = Phase(-1, 0.0, "start", "", {})
@@ -283,12 +295,32 @@ class Twin:
             self._push(ev.at, "event", ev)
         self._push(0.0, "check", None)
 
-    # --- scheduling ------------------------------------------------------------------------
+    def _check_wiring(self) -> None:
+        """Refuse, before anything runs, an event (or auto-grow) the back end cannot do."""
+        sc, can = self.scenario, self.wiring.can
+        for ev in sc.events:
+            missing = EVENTS[ev.action].needs_of(ev) - can
+            if missing:
+                raise sc.error(f"{ev.action} events need a wiring that can {', '.join(sorted(missing))} modules; "
+                               f"the {self.wiring.name} wiring cannot", "action", ev.index)
+        if sc.autogrow.enabled and AUTOGROW_NEEDS - can:
+            raise sc.error(f"auto-grow needs a wiring that can {', '.join(sorted(AUTOGROW_NEEDS - can))} modules; "
+                           f"the {self.wiring.name} wiring cannot", "autogrow.enabled")
+
+    # --- time --------------------------------------------------------------------------------
+    @property
+    def clock(self) -> Any:
+        """The run's clock (virtual in fast wiring, real seconds since the start in faithful)."""
+        return self.wiring.clock
+
+    def now(self) -> float:
+        """The run's time (seconds since its start)."""
+        return float(self.wiring.clock.now())
+
     def _push(self, t: float, kind: str, payload: Any) -> None:
-        # at equal times: events first, then checks, then iterations (seq keeps file order)
-        rank = {"event": 0, "check": 1, "iter": 2}[kind]
+        # at equal times: events first (in file order), then the check; node iterations after both
         self._seq += 1
-        heapq.heappush(self._heap, (t, rank * 10**12 + self._seq, kind, payload))
+        heapq.heappush(self._agenda, (t, 0 if kind == "event" else 1, self._seq, kind, payload))
 
     def run(
         self,
@@ -298,192 +330,259 @@ class Twin:
         progress: Callable[[float], None] | None = None,
         progress_every: float = 1.0,
     ) -> None:
-        """Run to ``until`` (default: the scenario's duration) or until ``stop`` is set.
+        """Run to ``until`` (default: the scenario's duration) or until ``stop`` is set; run()
+        again continues. At the end of the duration the run is finished (:meth:`finish`).
 
         Args:
-            until: virtual time to stop at (seconds).
-            speed: virtual seconds per wall second (None: as fast as possible).
+            until: run time to stop at (seconds).
+            speed: fast wiring: virtual seconds per wall second (None: as fast as possible);
+                faithful wiring runs in real time.
             stop: set it (e.g. from a signal handler) to end the run early.
-            progress: called with the virtual time about every ``progress_every`` wall seconds.
+            progress: called with the run time about every ``progress_every`` wall seconds.
         """
         end = self.scenario.duration if until is None else min(until, self.scenario.duration)
         wall0 = _time.monotonic()
-        t0 = self.clock.now()
-        last_progress = wall0
-        heap = self._heap
-        while heap and heap[0][0] <= end:
-            if stop is not None and stop.is_set():
-                break
-            t = heap[0][0]
-            if speed is not None:
+        t0 = self.now()
+        last = [wall0]
+
+        def stopped() -> bool:
+            return stop is not None and stop.is_set()
+
+        pace = None
+        if speed is not None and self.wiring.virtual:
+            def pace(t: float) -> bool:
                 target = wall0 + (t - t0) / speed
                 while True:
                     delay = target - _time.monotonic()
-                    if delay <= 0 or (stop is not None and stop.is_set()):
+                    if delay <= 0 or stopped():
                         break
                     if stop is not None:
                         stop.wait(min(delay, 0.1))
                     else:
                         _time.sleep(min(delay, 0.1))
-                if stop is not None and stop.is_set():
-                    break
-            _, _, kind, payload = heapq.heappop(heap)
-            self.clock.advance_to(t)
-            if kind == "iter":
-                self._iterate(*payload)
-            elif kind == "event":
+                return not stopped()
+
+        tick = None
+        if progress is not None:
+            def tick() -> None:
+                w = _time.monotonic()
+                if w - last[0] >= progress_every:
+                    last[0] = w
+                    progress(self.now())
+
+        agenda = self._agenda
+        while agenda and agenda[0][0] <= end and not stopped():
+            t = agenda[0][0]
+            self.wiring.advance(t, False, pace, stop, tick)
+            if stopped() or (pace is not None and not pace(t)):
+                break
+            _, _, _, kind, payload = heapq.heappop(agenda)
+            if kind == "event":
                 self._apply_event(payload)
             else:
                 self._check()
-            if progress is not None:
-                w = _time.monotonic()
-                if w - last_progress >= progress_every:
-                    last_progress = w
-                    progress(self.clock.now())
-        if not (stop is not None and stop.is_set()):
-            self.clock.advance_to(end)
-        if self.clock.now() >= self.scenario.duration and not self.finished:
+            if tick is not None:
+                tick()
+        if not stopped():
+            self.wiring.advance(end, True, pace, stop, tick)
+        if self.now() >= self.scenario.duration and not self.finished:
             self.finish()
         if progress is not None:
-            progress(self.clock.now())
+            progress(self.now())
 
     def finish(self) -> None:
-        """Close the last phase and the modules' logs (called at the end of the duration)."""
+        """End the run: close the last phase and stop every node (its last state written,
+        its log and publisher closed). ``modules[m].node`` still shows the closed node."""
         if self._phase is not None:
             self._close_phase()
             self._phase = None
-        for m in self.modules.values():
-            if m.node is not None and isinstance(m.node.store, _TwinStateStore):
-                m.node.store.flush()
-            if m.node is not None and m.node.log is not None:
-                m.node.log.close()
+        for mod in self.modules.values():
+            if mod.running:
+                mod._final = self.wiring.node(mod.id)
+                self.wiring.stop(mod.id)
         self.finished = True
 
     def close(self) -> None:
-        """Stop every node (logs and publishers closed) and remove temporary files."""
-        for m in self.modules.values():
-            if m.node is not None:
-                self._close_node(m)
+        """Stop every node and release the back end; remove temporary files."""
+        self.wiring.close()
         if self._tmp is not None:
             self._tmp.cleanup()
             self._tmp = None
 
-    # --- modules ---------------------------------------------------------------------------
-    def _new_module(self, decl: ModuleDecl, boot: bool = True) -> TwinModule:
+    # --- modules -----------------------------------------------------------------------------
+    def _add(self, decl: ModuleDecl) -> TwinModule:
+        """Put a module into the structure and the world and plug it into its parents."""
         sc = self.scenario
         if decl.id in self.structure:
             raise ConfigError(f"module {decl.id!r} exists already", source=sc.source, key="id")
-        rng = random.Random(f"{sc.seed}:{decl.id}")
-        links_rng = random.Random(f"{sc.seed}:{decl.id}:links")
-        parent_links = [FastLink(self.clock, sc.link, links_rng, f"{decl.id} parent {k}") for k in (1, 2, 3)]
-        leaf_links = [FastLink(self.clock, sc.link, links_rng, f"{decl.id} leaf {k}") for k in (1, 2)]
-        sens_rng = random.Random(f"{sc.seed}:{decl.id}:sensors")
-        lights = [TwinLight(self.world, decl.id, k, sens_rng, sc.sensors.light_noise) for k in (1, 2)]
-        tilts = [TwinTilt(self.world, decl.id, k, sens_rng, sc.sensors.accel_noise) for k in (1, 2)]
-        mod = TwinModule(decl.id, decl.level, parent_links, leaf_links, lights, tilts, rng)
         self.structure.add_module(decl.id, decl.level)
         mount = None
         if decl.parents:
             first = LeafPort.parse(decl.parents[0])
             mount = (first.module, first.leaf)
-        self.world.place(
-            Placement(decl.id, decl.level, mount, decl.position, decl.lean, decl.lean_azimuth, decl.turn)
-        )
-        self.modules[decl.id] = mod
+        self.world.place(Placement(decl.id, decl.level, mount, decl.position, decl.lean, decl.lean_azimuth, decl.turn))
+        mod = self.modules[decl.id] = TwinModule(decl.id, decl.level, self)
         for port in decl.parents:
             self._plug(decl.id, port)
-        if boot:
-            self._boot(mod)
         return mod
 
-    def _plug(self, module: str, port: str, parent_port: int | None = None) -> None:
+    def _plug(self, module: str, port: str) -> None:
         lp = LeafPort.parse(port)
         self.structure.attach(module, lp)
         mod = self.modules[module]
-        if parent_port is None:
-            parent_port = next(k for k in (1, 2, 3) if k not in mod.plugged)
-        mod.plugged[parent_port] = str(lp)
-        mod.parent_links[parent_port - 1].plug(self.modules[lp.module].leaf_links[lp.leaf - 1])
+        k = next(k for k in (1, 2, 3) if k not in mod.plugged)
+        mod.plugged[k] = str(lp)
+        self.wiring.plug(module, k, lp)
 
     def _unplug(self, module: str, port: str | None) -> list[str]:
         mod = self.modules[module]
         done = []
         for k, p in list(mod.plugged.items()):
             if port is None or p == port:
-                mod.parent_links[k - 1].unplug()
+                self.wiring.unplug(module, k, LeafPort.parse(p))
                 self.structure.detach(module, p)
                 del mod.plugged[k]
                 done.append(p)
         return done
 
-    def _boot(self, mod: TwinModule) -> None:
-        sc = self.scenario
-        state_path = self.state_dir / f"{mod.id}.state.json" if self.state_dir is not None else None
-        publisher = self.publisher_factory(mod.id) if self.publisher_factory is not None else NullPublisher()
-        for link in [*mod.parent_links, *mod.leaf_links]:
-            link.tx.reset()
-            link.tx.alive = True
-        mod.boots += 1
-        node = Node(
-            sc.genome,
-            sc.constants,
-            mod.id,
-            parents=[Parent(link, k + 1) for k, link in enumerate(mod.parent_links)],
-            children=[Child(mod.leaf_links[k], k + 1, mod.lights[k], mod.tilts[k]) for k in (0, 1)],
-            clock=self.clock,
-            rng=mod.rng,
-            publisher=publisher,
-            state_path=state_path,
-            log_dir=self.log_dir,
-            boot_id=f"{mod.rng.getrandbits(48):012x}",
-            fsync_log=False,
-        )
-        if node.store is not None:
-            node.store = _TwinStateStore(node.store.path, self.clock)
-        mod.node = node
-        mod.generation += 1
-        # the first iteration comes within one wait: modules start out of step
-        self._push(self.clock.now() + mod.rng.uniform(0.0, sc.constants.wait_max), "iter", (mod.id, mod.generation))
+    def _start(self, module: str) -> Node:
+        node = self.wiring.start(module, self._make_node)
+        self.modules[module].running = True
+        return node
 
-    def _close_node(self, mod: TwinModule) -> None:
-        node = mod.node
-        if node is None:
-            return
-        if isinstance(node.store, _TwinStateStore):
-            node.store.flush()
-        if node.log is not None:
-            node.log.close()
+    def _stop(self, module: str) -> None:
+        mod = self.modules[module]
+        node = self.wiring.node(module)
+        if node is not None:
+            mod.last_iteration = node.iteration
+        self.wiring.stop(module)
+        mod.running = False
+        with self._lock:
+            self.latest.pop(module, None)
+
+    def _make_node(
+        self,
+        module: str,
+        parents: Sequence[Parent],
+        children: Sequence[Child],
+        *,
+        clock: Any,
+        rng: Any,
+        boot_id: str | None = None,
+        extra_events: Callable[[], list[str]] | None = None,
+        startup_events: Sequence[str] = (),
+    ) -> Node:
+        """The runtime's node for ``module``, with the twin's state store, CSV log and publisher."""
+        store = log = None
+        publisher = _StoryPublisher(self, self.publisher_factory(module) if self.publisher_factory is not None else None)
         try:
-            node.publisher.close()
-        except Exception:
-            pass
-        mod.node = None
+            if self.state_dir is not None:
+                # a twin crash never cuts the power: no fsync; one run per folder: no lock
+                store = StateStore(self.state_dir / f"{module}.state.json", fsync=False, lock=False, reserve=0)
+            if self.log_dir is not None:
+                log = CsvLog(self.log_dir, module, fsync=False)
+            return Node(
+                self.scenario.genome, self.scenario.constants, module, parents, children,
+                clock=clock, rng=rng, publisher=publisher, store=store, log=log, boot_id=boot_id,
+                save_every=STATE_EVERY, extra_events=extra_events, startup_events=startup_events,
+            )
+        except BaseException:
+            if log is not None:
+                log.close()
+            publisher.close()
+            raise
 
-    def _crash(self, mod: TwinModule) -> None:
-        self._close_node(mod)
-        mod.generation += 1
-        for link in [*mod.parent_links, *mod.leaf_links]:
-            link.tx.alive = False
-        self.latest.pop(mod.id, None)
-
-    def _iterate(self, module: str, generation: int) -> None:
-        mod = self.modules.get(module)
-        if mod is None or mod.node is None or mod.generation != generation:
-            return
-        rec = mod.node.iterate()
-        self.iterations += 1
-        self.latest[module] = rec
+    def _record(self, rec: IterationRecord) -> None:
+        with self._lock:
+            self.latest[rec.module] = rec
+            self.iterations += 1
         if self.on_record is not None:
             self.on_record(rec)
-        self._push(self.clock.now() + mod.node.next_wait(), "iter", (module, generation))
+
+    def known(self, module: str) -> str:
+        """``module`` if it is in the twin now; else a ConfigError naming the modules there are."""
+        if module not in self.modules:
+            raise ConfigError(f"unknown module {module!r} (modules now: {', '.join(self.modules) or 'none'})", key="module")
+        return module
+
+    # --- what events do (called from the table in twin/events.py) ------------------------------
+    def add_module(self, module: str, level: str, parents: list[str], position: tuple[float, ...] = (0.0, 0.0, 0.0),
+                   lean: float = 0.0, lean_azimuth: float = 180.0, turn: float = 0.0) -> list[str]:
+        """Braid a module on (``parents == ["suggested"]``: at the suggested leaf); boot it;
+        return the leaf ports it went into."""
+        if parents == [SUGGESTED]:
+            sug = self._decision(depth_limit=False)
+            if sug is None:
+                raise ConfigError("no free leaf has reported a resource yet: nothing to suggest", key="parent")
+            parents = [sug]
+        try:
+            self._add(ModuleDecl(module, level, parents, position, lean, lean_azimuth, turn))  # type: ignore[arg-type]
+        except ConfigError as exc:
+            raise ConfigError(exc.message, key="parent") from None
+        self._start(module)
+        return parents
+
+    def remove_module(self, module: str) -> None:
+        """Take a module away; its children stay, as roots."""
+        for leaf, child in self.structure.children(module):
+            self._unplug(child, f"{module}-{leaf}")
+        self._unplug(module, None)
+        if self.modules[module].running:
+            self._stop(module)
+        self.wiring.remove(module)
+        del self.modules[module]
+        self._unplugged.pop(module, None)
+        self.structure.remove_module(module)
+        self.world.remove(module)
+
+    def unplug(self, module: str, port: str | None) -> list[str]:
+        """Pull the module's root out of ``port`` (None: all its parents); remembered for a
+        replug without a port. Returns the ports it was pulled out of."""
+        ports = self._unplug(module, port)
+        self._unplugged.setdefault(module, []).extend(ports)
+        return ports
+
+    def replug(self, module: str, port: str | None) -> str:
+        """Plug the module back into ``port`` (None: the first port it was unplugged from)."""
+        waiting = self._unplugged.get(module, [])
+        port = port or (waiting[0] if waiting else None)
+        if port is None:
+            raise ConfigError(f"module {module!r} has not been unplugged: give the port to plug it into", key="port")
+        self._plug(module, port)
+        if port in waiting:
+            waiting.remove(port)
+        return port
+
+    def crash(self, module: str, down: float | None, ev: Event) -> int:
+        """The module's Pi goes down (restarting after ``down`` seconds if given); returns the
+        iteration it had reached (the one its state file holds)."""
+        mod = self.modules[module]
+        if mod.running:
+            self._stop(module)
+        if down is not None:
+            t = self.now() + down
+            self._push(t, "event", Event(ev.index, t, "restart", {"module": module}, ev.label))
+        return mod.last_iteration
+
+    def restart(self, module: str) -> tuple[int, int]:
+        """Boot the module again (it resumes from its state file); returns
+        ``(resumed iteration, boot count)``."""
+        node = self.wiring.node(module) if self.modules[module].running else None
+        if node is None:
+            node = self._start(module)
+        return node.iteration, node.boot_count
 
     # --- suggestion and auto-grow ------------------------------------------------------------
     def free_leaf_R(self) -> dict[str, float]:
-        """R at every free leaf of the running modules, as their latest records report it."""
+        """R at every free leaf of the running modules, as their latest records report it
+        (a leaf the structure says is plugged is left out even before its module reports it)."""
         out: dict[str, float] = {}
-        for rec in self.latest.values():
+        with self._lock:
+            records = list(self.latest.values())
+        for rec in records:
             out.update(rec.free_leaf_R())
-        return out
+        child_at = self.structure.child_at
+        return {p: r for p, r in out.items() if child_at(p) is None}
 
     def ranking(self) -> list[LeafRank]:
         """Free leaves from most to least R (the first is the suggestion)."""
@@ -494,19 +593,51 @@ class Twin:
         r = self.ranking()
         return r[0].port if r else None
 
+    def _reserved(self) -> frozenset[str]:
+        """Leaves that later events plug into (an explicit add_module parent or replug port,
+        or the port an unplugged module waits to be replugged into): auto-grow and a
+        suggested add never take them, so no event finds its leaf taken."""
+        if self._reserved_at[0] != self._next_event:
+            ports: set[str] = set()
+            for ev in self.scenario.events[self._next_event:]:
+                if ev.action == "add_module" and ev.params["parent"] != [SUGGESTED]:
+                    ports.update(ev.params["parent"])
+                elif ev.action == "replug" and ev.params.get("port"):
+                    ports.add(ev.params["port"])
+            self._reserved_at = (self._next_event, frozenset(ports))
+        reserved = set(self._reserved_at[1])
+        later = self.scenario.events[self._next_event:]
+        for mid, waiting in self._unplugged.items():
+            if waiting and any(e.action == "replug" and e.params["module"] == mid and not e.params.get("port") for e in later):
+                reserved.update(waiting)
+        return frozenset(reserved)
+
+    def _decision_ranking(self, depth_limit: bool) -> list[LeafRank]:
+        ranking = self.ranking()
+        reserved = self._reserved()
+        if reserved:
+            ranking = [r for r in ranking if r.port not in reserved]
+        ag = self.scenario.autogrow
+        if depth_limit and ag.enabled and ag.max_depth is not None:
+            # only leaves where a module may still grow compete for the suggestion
+            ranking = [r for r in ranking if self._depth(LeafPort.parse(r.port).module) + 1 < ag.max_depth]
+        return ranking
+
+    def _decision(self, depth_limit: bool) -> str | None:
+        r = self._decision_ranking(depth_limit)
+        return r[0].port if r else None
+
     def _all_reported(self) -> bool:
-        return all(m in self.latest for m, mod in self.modules.items() if mod.alive)
+        with self._lock:
+            return all(m in self.latest for m, mod in self.modules.items() if mod.running)
 
     def _check(self) -> None:
-        now = self.clock.now()
+        now = self.now()
         ag = self.scenario.autogrow
         self._push(now + (ag.check_every if ag.enabled else 1.0), "check", None)
         if not self._all_reported():
             return
-        ranking = self.ranking()
-        if ag.enabled and ag.max_depth is not None:
-            # only leaves where a module may still grow compete for the suggestion
-            ranking = [r for r in ranking if self._depth(LeafPort.parse(r.port).module) + 1 < ag.max_depth]
+        ranking = self._decision_ranking(depth_limit=True)
         sug = ranking[0].port if ranking else None
         if sug is not None and self._suggested is not None and sug != self._suggested:
             # hysteresis: keep the current suggestion while it is within `margin` of the top
@@ -529,7 +660,8 @@ class Twin:
         parent_level = self.modules[LeafPort.parse(sug).module].level
         level = LEVELS[min(LEVELS.index(parent_level) + 1, LEVELS.index(ag.max_level))]
         mid = self._next_id()
-        self._new_module(ModuleDecl(mid, level, [sug]))
+        self._add(ModuleDecl(mid, level, [sug]))
+        self._start(mid)
         self._last_growth = now
         self._suggested = None
         self._write_connectivity()
@@ -557,7 +689,7 @@ class Twin:
         ph = self._phase
         if ph is None:
             return
-        ph.end = self.clock.now()
+        ph.end = self.now()
         ranking = self.ranking()
         ph.free_leaf_R = {r.port: r.R for r in ranking}
         ph.shares = {r.port: r.share for r in ranking}
@@ -568,86 +700,17 @@ class Twin:
 
     def _apply_event(self, ev: Event) -> None:
         self._close_phase()
+        events = self.scenario.events
+        if self._next_event < len(events) and events[self._next_event] is ev:
+            self._next_event += 1
         try:
-            result = self._do(ev)
+            result = EVENTS[ev.action].run(self, ev)
         except ConfigError as exc:
             raise self.scenario.error(f"at {ev.at:g} s: {exc.message}", exc.key, ev.index) from None
         self._phase = Phase(ev.index, ev.at, ev.action, ev.label, result)
         self._write_connectivity()
         if self.on_event is not None:
             self.on_event(ev, result)
-
-    def _do(self, ev: Event) -> dict[str, Any]:
-        a, p = ev.action, ev.params
-        if a in WORLD_ACTIONS:
-            if a == "tilt":
-                self._known(p["module"])
-            apply_world_event(self.world, ev)
-            return {}
-        if a == "add_module":
-            parents = list(p["parent"])
-            if parents == [SUGGESTED]:
-                sug = self.suggestion()
-                if sug is None:
-                    raise ConfigError("no free leaf has reported a resource yet: nothing to suggest", key="parent")
-                parents = [sug]
-            decl = ModuleDecl(p["id"], p["level"], parents, tuple(p.get("position", (0.0, 0.0, 0.0))),  # type: ignore[arg-type]
-                              p.get("lean", 0.0), p.get("lean_azimuth", 180.0), p.get("turn", 0.0))
-            try:
-                self._new_module(decl)
-            except ConfigError as exc:
-                raise ConfigError(exc.message, key="parent") from None
-            return {"module": p["id"], "port": parents[0] if len(parents) == 1 else parents}
-        if a == "remove_module":
-            mid = self._known(p["module"])
-            mod = self.modules[mid]
-            for leaf, child in self.structure.children(mid):
-                self._unplug(child, f"{mid}-{leaf}")
-            self._unplug(mid, None)
-            self._crash(mod)
-            del self.modules[mid]
-            self.structure.remove_module(mid)
-            self.world.remove(mid)
-            return {}
-        if a == "unplug":
-            mid = self._known(p["module"])
-            ports = self._unplug(mid, p.get("port"))
-            self._unplugged.setdefault(mid, []).extend(ports)
-            return {"ports": ports}
-        if a == "replug":
-            mid = self._known(p["module"])
-            waiting = self._unplugged.get(mid, [])
-            port = p.get("port") or (waiting[0] if waiting else None)
-            if port is None:
-                raise ConfigError(f"module {mid!r} has not been unplugged: give the port to plug it into", key="port")
-            self._plug(mid, port)
-            if port in waiting:
-                waiting.remove(port)
-            return {"port": port}
-        if a == "crash":
-            mod = self.modules[self._known(p["module"])]
-            self._crash(mod)
-            if "down" in p:
-                self._push(self.clock.now() + p["down"], "event", Event(ev.index, self.clock.now() + p["down"], "restart", {"module": mod.id}, ev.label))
-            return {"iteration": self._iteration_of(mod)}
-        if a == "restart":
-            mod = self.modules[self._known(p["module"])]
-            if mod.node is None:
-                self._boot(mod)
-            assert mod.node is not None
-            return {"resumed_iteration": mod.node.iteration, "boot": mod.node.boot_count}
-        raise ConfigError(f"unknown action {a!r}", key="action")
-
-    def _iteration_of(self, mod: TwinModule) -> int:
-        if self.state_dir is None:
-            return -1
-        st, _ = StateStore(self.state_dir / f"{mod.id}.state.json").load()
-        return st.iteration if st else 0
-
-    def _known(self, mid: str) -> str:
-        if mid not in self.modules:
-            raise ConfigError(f"unknown module {mid!r} (modules now: {', '.join(self.modules) or 'none'})", key="module")
-        return mid
 
     def connectivity_toml(self) -> str:
         """The structure as a station connectivity file (``vmcbraid.connectivity``, version 1)."""
@@ -666,55 +729,14 @@ class Twin:
     # --- summary -----------------------------------------------------------------------------
     def summary(self, wall_seconds: float | None = None) -> dict[str, Any]:
         """The documented JSON summary of a run (see docs/twin.md)."""
-        running = {m: mod.alive for m, mod in self.modules.items()}
-        return run_summary(self.scenario, self.clock.now(), wall_seconds, self.iterations, self.structure,
-                           {m: mod.level for m, mod in self.modules.items()}, running, self.grown, self.phases)
+        running = {m: mod.running for m, mod in self.modules.items()}
+        return run_summary(self.scenario, self.now(), wall_seconds, self.iterations, self.structure,
+                           {m: mod.level for m, mod in self.modules.items()}, running, self.grown, self.phases,
+                           wiring=self.wiring.name)
 
     def structure_toml(self) -> str:
         """The structure as it stands now (``vmcbraid.structure``), light/tilt from the world."""
-        st = self.structure.copy()
-        for m in st:
-            light = np.clip(self.world.light(m.id), 0.0, 1.0).mean(axis=1)
-            m.light = (float(light[0]), float(light[1]))
-            m.tilt = self.world.tilt(m.id)
-        return st.to_toml()
-
-
-
-WORLD_ACTIONS = ("mark", "ambient", "lamp", "remove_lamp", "shade", "remove_shade", "tilt")
-"""Events that change only the world (light, shades, placements), in any wiring mode."""
-
-
-def apply_world_event(world: World, ev: Event) -> None:
-    """Apply one of :data:`WORLD_ACTIONS` to ``world`` (then marks it changed)."""
-    a, p = ev.action, ev.params
-    env = world.environment
-    if a == "ambient":
-        env.ambient = p["value"]
-    elif a == "lamp":
-        lamp = env.lamps.get(p["id"])
-        if lamp is None:
-            lamp = env.lamps[p["id"]] = Lamp(p["id"], tuple(p["position"]))  # type: ignore[arg-type]
-        for k in ("position", "direction", "intensity", "beam_width", "on"):
-            if k in p:
-                setattr(lamp, k, tuple(p[k]) if isinstance(p[k], (list, tuple)) else p[k])
-    elif a == "remove_lamp":
-        env.lamps.pop(p["id"], None)
-    elif a == "shade":
-        shade = env.shades.get(p["id"])
-        if shade is None:
-            shade = env.shades[p["id"]] = Shade(p["id"], tuple(p["center"]))  # type: ignore[arg-type]
-        for k in ("center", "normal", "size", "opacity"):
-            if k in p:
-                setattr(shade, k, tuple(p[k]) if isinstance(p[k], (list, tuple)) else p[k])
-    elif a == "remove_shade":
-        env.shades.pop(p["id"], None)
-    elif a == "tilt":
-        pl = world.placements[p["module"]]
-        for k in ("lean", "lean_azimuth", "turn"):
-            if k in p:
-                setattr(pl, k, p[k])
-    world.changed()
+        return reference_structure(self).to_toml()
 
 
 def connectivity_toml(parents: dict[str, list[str]]) -> str:

@@ -22,6 +22,7 @@ from ..model import ConfigError, Genome, RunConstants
 from ..model.structure import LEVELS, LeafPort
 from ..model.errors import StructureError
 from ..model.tomldoc import check_format, line_of, parse_toml, require_number
+from .events import EVENTS
 from .links import LinkModel
 from .world import Environment, Lamp, Shade
 
@@ -30,36 +31,9 @@ DEFAULT_WAIT = (1.0, 3.0)  # seconds between iterations when the scenario gives 
 WIRING_MODES = ("fast", "faithful")
 SUGGESTED = "suggested"
 
-ACTIONS: dict[str, dict[str, str]] = {
-    # action: {key: kind}; kinds: module, port-or-suggested, ports, level, number, vector3, pair, bool, id, text
-    "mark": {},
-    "ambient": {"value": "nonneg"},
-    "lamp": {"id": "id", "position": "vector3", "direction": "vector3", "intensity": "nonneg", "beam_width": "angle360", "on": "bool"},
-    "remove_lamp": {"id": "id"},
-    "shade": {"id": "id", "center": "vector3", "normal": "vector3", "size": "pair", "opacity": "unit"},
-    "remove_shade": {"id": "id"},
-    "tilt": {"module": "module", "lean": "angle", "lean_azimuth": "angle", "turn": "angle"},
-    "add_module": {"id": "newmodule", "level": "level", "parent": "parent", "lean": "angle", "lean_azimuth": "angle", "turn": "angle", "position": "vector3"},
-    "remove_module": {"module": "module"},
-    "unplug": {"module": "module", "port": "port"},
-    "replug": {"module": "module", "port": "port"},
-    "crash": {"module": "module", "down": "positive"},
-    "restart": {"module": "module"},
-}
-REQUIRED: dict[str, tuple[str, ...]] = {
-    "ambient": ("value",),
-    "lamp": ("id",),
-    "remove_lamp": ("id",),
-    "shade": ("id",),
-    "remove_shade": ("id",),
-    "tilt": ("module",),
-    "add_module": ("id", "parent"),
-    "remove_module": ("module",),
-    "unplug": ("module",),
-    "replug": ("module",),
-    "crash": ("module",),
-    "restart": ("module",),
-}
+# the keys of each action come from the one table of event types (twin/events.py)
+ACTIONS: dict[str, dict[str, str]] = {name: dict(e.keys) for name, e in EVENTS.items()}
+REQUIRED: dict[str, tuple[str, ...]] = {name: e.required for name, e in EVENTS.items() if e.required}
 
 
 @dataclass(slots=True)
@@ -609,5 +583,5 @@ def _check_story(sc: Scenario) -> None:
                 raise sc.error(f"unknown module {LeafPort.parse(port).module!r} in leaf port {port!r}", "port", ev.index)
             if a == "unplug" and port is not None and not uncertain and LeafPort.parse(port) not in st.module(mid).parents:
                 raise sc.error(f"module {mid!r} is not plugged into {port!r} at {ev.at:g} s", "port", ev.index)
-        elif a in ("tilt", "crash", "restart"):
+        elif ACTIONS[a].get("module") == "module":  # any other event acting on a module (tilt, crash, ...)
             need_module(ev)

@@ -1,0 +1,189 @@
+"""What each scenario event means: its keys, what it needs of the wiring, what it does.
+
+This table is the one place that defines an event type. The scenario reader takes each
+action's keys and required keys from it (``vmcbraid.twin.scenario.ACTIONS`` / ``REQUIRED``);
+the twin (:class:`vmcbraid.twin.engine.Twin`) checks before a run that its wiring back end
+can do what every event :attr:`EventType.needs`, and runs an event by calling its
+:attr:`EventType.run` with the twin — the same story in fast and in faithful wiring.
+
+Adding an event type is adding one :class:`EventType` to :data:`EVENTS`.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from typing import TYPE_CHECKING, Any
+
+if TYPE_CHECKING:  # pragma: no cover
+    from .engine import Twin
+    from .scenario import Event
+
+CAPABILITIES = frozenset({"start", "stop", "plug", "unplug", "remove"})
+"""What a wiring back end may be able to do to a module (see :class:`vmcbraid.twin.wiring.Wiring`):
+boot its node, switch it off (crash), plug one of its parent ports into a leaf, pull it out,
+take the module away."""
+
+
+@dataclass(frozen=True)
+class EventType:
+    """One action of the scenario format.
+
+    Attributes:
+        name: the ``action`` value.
+        keys: the event's keys and their kinds, for the reader: ``module`` (an existing
+            module), ``newmodule``, ``id`` (a lamp or shade), ``level``, ``parent`` (leaf ports
+            or "suggested"), ``port`` (one leaf port), ``nonneg``, ``positive``, ``unit``,
+            ``angle``, ``angle360``, ``vector3``, ``pair``, ``bool``.
+        required: keys the event must have.
+        needs: what the wiring back end must be able to do (:data:`CAPABILITIES`); a
+            callable of the event when it depends on its keys.
+        run: what the event does to the twin; returns the summary's ``result``.
+        doc: one line for the docs and messages.
+    """
+
+    name: str
+    keys: dict[str, str]
+    run: Callable[["Twin", "Event"], dict[str, Any]]
+    required: tuple[str, ...] = ()
+    needs: frozenset[str] | Callable[["Event"], frozenset[str]] = field(default=frozenset())
+    doc: str = ""
+
+    def needs_of(self, ev: "Event") -> frozenset[str]:
+        """What the wiring must do for ``ev``."""
+        return self.needs(ev) if callable(self.needs) else self.needs
+
+
+# --- the world -----------------------------------------------------------------------------
+def _set(obj: Any, p: dict[str, Any], keys: tuple[str, ...]) -> None:
+    for k in keys:
+        if k in p:
+            setattr(obj, k, tuple(p[k]) if isinstance(p[k], (list, tuple)) else p[k])
+
+
+def _ambient(tw: "Twin", ev: "Event") -> dict[str, Any]:
+    tw.world.environment.ambient = ev.params["value"]
+    tw.world.changed()
+    return {}
+
+
+def _lamp(tw: "Twin", ev: "Event") -> dict[str, Any]:
+    from .world import Lamp
+
+    p = ev.params
+    lamps = tw.world.environment.lamps
+    lamp = lamps.get(p["id"])
+    if lamp is None:
+        lamp = lamps[p["id"]] = Lamp(p["id"], tuple(p["position"]))  # type: ignore[arg-type]
+    _set(lamp, p, ("position", "direction", "intensity", "beam_width", "on"))
+    tw.world.changed()
+    return {}
+
+
+def _remove_lamp(tw: "Twin", ev: "Event") -> dict[str, Any]:
+    tw.world.environment.lamps.pop(ev.params["id"], None)
+    tw.world.changed()
+    return {}
+
+
+def _shade(tw: "Twin", ev: "Event") -> dict[str, Any]:
+    from .world import Shade
+
+    p = ev.params
+    shades = tw.world.environment.shades
+    shade = shades.get(p["id"])
+    if shade is None:
+        shade = shades[p["id"]] = Shade(p["id"], tuple(p["center"]))  # type: ignore[arg-type]
+    _set(shade, p, ("center", "normal", "size", "opacity"))
+    tw.world.changed()
+    return {}
+
+
+def _remove_shade(tw: "Twin", ev: "Event") -> dict[str, Any]:
+    tw.world.environment.shades.pop(ev.params["id"], None)
+    tw.world.changed()
+    return {}
+
+
+def _tilt(tw: "Twin", ev: "Event") -> dict[str, Any]:
+    pl = tw.world.placements[tw.known(ev.params["module"])]
+    _set(pl, ev.params, ("lean", "lean_azimuth", "turn"))
+    tw.world.changed()
+    return {}
+
+
+# --- the structure and the modules ---------------------------------------------------------
+def _add_module(tw: "Twin", ev: "Event") -> dict[str, Any]:
+    p = ev.params
+    parents = tw.add_module(
+        p["id"], p["level"], list(p["parent"]), tuple(p.get("position", (0.0, 0.0, 0.0))),
+        p.get("lean", 0.0), p.get("lean_azimuth", 180.0), p.get("turn", 0.0),
+    )
+    return {"module": p["id"], "port": parents[0] if len(parents) == 1 else parents}
+
+
+def _remove_module(tw: "Twin", ev: "Event") -> dict[str, Any]:
+    tw.remove_module(tw.known(ev.params["module"]))
+    return {}
+
+
+def _unplug(tw: "Twin", ev: "Event") -> dict[str, Any]:
+    return {"ports": tw.unplug(tw.known(ev.params["module"]), ev.params.get("port"))}
+
+
+def _replug(tw: "Twin", ev: "Event") -> dict[str, Any]:
+    return {"port": tw.replug(tw.known(ev.params["module"]), ev.params.get("port"))}
+
+
+def _crash(tw: "Twin", ev: "Event") -> dict[str, Any]:
+    return {"iteration": tw.crash(tw.known(ev.params["module"]), ev.params.get("down"), ev)}
+
+
+def _restart(tw: "Twin", ev: "Event") -> dict[str, Any]:
+    resumed, boot = tw.restart(tw.known(ev.params["module"]))
+    return {"resumed_iteration": resumed, "boot": boot}
+
+
+_PLACEMENT = {"lean": "angle", "lean_azimuth": "angle", "turn": "angle"}
+
+EVENTS: dict[str, EventType] = {
+    e.name: e
+    for e in (
+        EventType("mark", {}, lambda tw, ev: {}, doc="nothing: a point where the summary takes the shares"),
+        EventType("ambient", {"value": "nonneg"}, _ambient, ("value",), doc="room light"),
+        EventType(
+            "lamp",
+            {"id": "id", "position": "vector3", "direction": "vector3", "intensity": "nonneg", "beam_width": "angle360", "on": "bool"},
+            _lamp, ("id",), doc="move, aim, dim or switch a lamp; a new id with a position adds one",
+        ),
+        EventType("remove_lamp", {"id": "id"}, _remove_lamp, ("id",), doc="take a lamp away"),
+        EventType(
+            "shade", {"id": "id", "center": "vector3", "normal": "vector3", "size": "pair", "opacity": "unit"},
+            _shade, ("id",), doc="place or move a shade (a new one needs a center)",
+        ),
+        EventType("remove_shade", {"id": "id"}, _remove_shade, ("id",), doc="take a shade away"),
+        EventType("tilt", {"module": "module", **_PLACEMENT}, _tilt, ("module",), doc="tilt or bend a module (its children follow)"),
+        EventType(
+            "add_module", {"id": "newmodule", "level": "level", "parent": "parent", **_PLACEMENT, "position": "vector3"},
+            _add_module, ("id", "parent"), frozenset({"start", "plug"}),
+            doc="braid a module on; parent = \"suggested\" takes the suggested leaf at that moment",
+        ),
+        EventType("remove_module", {"module": "module"}, _remove_module, ("module",), frozenset({"remove", "unplug"}),
+                  doc="take a module away (its children become roots)"),
+        EventType("unplug", {"module": "module", "port": "port"}, _unplug, ("module",), frozenset({"unplug"}),
+                  doc="pull the module's root out of port (default: all its parents)"),
+        EventType("replug", {"module": "module", "port": "port"}, _replug, ("module",), frozenset({"plug"}),
+                  doc="plug it back (default: where it was unplugged from)"),
+        EventType(
+            "crash", {"module": "module", "down": "positive"}, _crash, ("module",),
+            lambda ev: frozenset({"stop", "start"}) if "down" in ev.params else frozenset({"stop"}),
+            doc="the module's Pi crashes (restarts after down seconds if given)",
+        ),
+        EventType("restart", {"module": "module"}, _restart, ("module",), frozenset({"start"}),
+                  doc="it boots again and resumes from its state file"),
+    )
+}
+"""Every event type, by action name."""
+
+AUTOGROW_NEEDS = frozenset({"start", "plug"})
+"""What auto-grow needs of the wiring back end."""
