@@ -194,8 +194,8 @@ class Twin:
         connectivity_path: keep a station connectivity file (``vmcbraid.connectivity``)
             there, rewritten whenever a module is plugged in or out — what the person
             braiding would keep up to date for the station.
-        wiring: ``"fast"``, ``"faithful"`` or a :class:`~vmcbraid.twin.wiring.Wiring` back end
-            (default: the scenario's ``wiring``).
+        wiring: ``"fast"``, ``"faithful"`` (default: the scenario's ``wiring``), or a factory
+            ``(scenario, world) -> Wiring`` of another back end (:class:`~vmcbraid.twin.wiring.Wiring`).
         decoder: faithful wiring's link decoder, ``edge`` or ``paper``.
 
     Raises:
@@ -224,7 +224,7 @@ class Twin:
         on_event: Callable[[Event, dict[str, Any]], None] | None = None,
         suggestion_settle: float = 5.0,
         connectivity_path: str | os.PathLike[str] | None = None,
-        wiring: Wiring | str | None = None,
+        wiring: str | Callable[[Scenario, World], Wiring] | None = None,
         decoder: str = "edge",
     ) -> None:
         self.scenario = scenario
@@ -259,16 +259,16 @@ class Twin:
 
         if wiring is None:
             wiring = scenario.wiring
-        if isinstance(wiring, str):
-            if wiring == "fast":
-                wiring = FastWiring(scenario, self.world)
-            elif wiring == "faithful":
-                from .faithful import FaithfulWiring
+        if wiring == "fast":
+            self.wiring: Wiring = FastWiring(scenario, self.world)
+        elif wiring == "faithful":
+            from .faithful import FaithfulWiring
 
-                wiring = FaithfulWiring(scenario, self.world, decoder)
-            else:
-                raise ConfigError(f"unknown wiring {wiring!r}; expected fast or faithful", source=scenario.source, key="wiring")
-        self.wiring: Wiring = wiring
+            self.wiring = FaithfulWiring(scenario, self.world, decoder)
+        elif callable(wiring):
+            self.wiring = wiring(scenario, self.world)
+        else:
+            raise ConfigError(f"unknown wiring {wiring!r}; expected fast or faithful", source=scenario.source, key="wiring")
         self._check_wiring()
 
         needs_state = any(e.action in ("crash", "restart") for e in scenario.events)
@@ -396,10 +396,10 @@ class Twin:
         if self._phase is not None:
             self._close_phase()
             self._phase = None
-        for mod in self.modules.values():
-            if mod.running:
-                mod._final = self.wiring.node(mod.id)
-                self.wiring.stop(mod.id)
+        running = [mod for mod in self.modules.values() if mod.running]
+        for mod in running:
+            mod._final = self.wiring.node(mod.id)
+        self.wiring.stop(*(mod.id for mod in running))
         self.finished = True
 
     def close(self) -> None:
@@ -574,15 +574,19 @@ class Twin:
 
     # --- suggestion and auto-grow ------------------------------------------------------------
     def free_leaf_R(self) -> dict[str, float]:
-        """R at every free leaf of the running modules, as their latest records report it
-        (a leaf the structure says is plugged is left out even before its module reports it)."""
+        """R at every free leaf of the running modules, as their latest records report it —
+        what the station sees — except a leaf a running module has just been plugged into
+        (left out even before its parent's next record shows it). The leaf of a crashed
+        module is a free tip, as its parent sees it."""
         out: dict[str, float] = {}
         with self._lock:
             records = list(self.latest.values())
         for rec in records:
             out.update(rec.free_leaf_R())
-        child_at = self.structure.child_at
-        return {p: r for p, r in out.items() if child_at(p) is None}
+        child_at, modules = self.structure.child_at, self.modules
+        for p in [p for p in out if (c := child_at(p)) is not None and modules[c].running]:
+            del out[p]
+        return out
 
     def ranking(self) -> list[LeafRank]:
         """Free leaves from most to least R (the first is the suggestion)."""
@@ -613,10 +617,11 @@ class Twin:
         return frozenset(reserved)
 
     def _decision_ranking(self, depth_limit: bool) -> list[LeafRank]:
-        ranking = self.ranking()
+        """The ranking where a module may be braided on: not a leaf that holds one (a crashed
+        module too), not one a later event needs (:meth:`_reserved`)."""
+        child_at = self.structure.child_at
         reserved = self._reserved()
-        if reserved:
-            ranking = [r for r in ranking if r.port not in reserved]
+        ranking = [r for r in self.ranking() if r.port not in reserved and child_at(r.port) is None]
         ag = self.scenario.autogrow
         if depth_limit and ag.enabled and ag.max_depth is not None:
             # only leaves where a module may still grow compete for the suggestion

@@ -147,17 +147,18 @@ class FaithfulWiring:
         thread.start()
         return node
 
-    def stop(self, module: str) -> None:
-        b = self._boards.pop(module, None)
-        if b is None:
-            return
-        b.stop.set()
-        b.thread.join(timeout=30)
-        for key, leaf in list(self._links.items()):
-            if key[0] == module or leaf.module == module:
-                self._disconnect(key)
-        b.node.close()
-        b.mock.close()
+    def stop(self, *modules: str) -> None:
+        boards = [(m, b) for m in modules if (b := self._boards.pop(m, None)) is not None]
+        for _, b in boards:  # every loop ends after its current iteration, before any wire is cut
+            b.stop.set()
+        for _, b in boards:
+            b.thread.join(timeout=30)
+        for module, b in boards:
+            for key, leaf in list(self._links.items()):
+                if key[0] == module or leaf.module == module:
+                    self._disconnect(key)
+            b.node.close()
+            b.mock.close()
 
     def plug(self, child: str, parent_port: int, leaf: LeafPort) -> None:
         key = (child, parent_port)
@@ -198,12 +199,7 @@ class FaithfulWiring:
                 time.sleep(min(FEED_PERIOD, remaining))
 
     def close(self) -> None:
-        for mid in reversed(list(self._boards)):
-            b = self._boards.get(mid)
-            if b is not None:
-                b.stop.set()
-        for mid in reversed(list(self._boards)):
-            self.stop(mid)
+        self.stop(*reversed(list(self._boards)))
 
 
 def run_faithful(scenario: Scenario, out_dir: str | Path | None = None, until: float | None = None,

@@ -58,9 +58,10 @@ class Wiring(Protocol):
         """Boot ``module``'s node (a new module, or one resuming after a crash)."""
         ...
 
-    def stop(self, module: str) -> None:
-        """Switch ``module`` off: its node is closed (state written, log and publisher closed)
-        and its transmitters go quiet, so its neighbours see it unplugged."""
+    def stop(self, *modules: str) -> None:
+        """Switch ``modules`` off together: their nodes are closed (state written, log and
+        publisher closed) and their transmitters go quiet, so their neighbours see them
+        unplugged. (Together: none of them runs on to see another one go.)"""
         ...
 
     def plug(self, child: str, parent_port: int, leaf: LeafPort) -> None:
@@ -162,16 +163,17 @@ class FastWiring:
         self._push(self.clock.now() + m.rng.uniform(0.0, self.scenario.constants.wait_max), module, m.generation)
         return m.node
 
-    def stop(self, module: str) -> None:
-        m = self._modules.get(module)
-        if m is None:
-            return
-        node, m.node = m.node, None
-        m.generation += 1
-        for link in [*m.parent_links, *m.leaf_links]:
-            link.tx.alive = False
-        if node is not None:
-            node.close()
+    def stop(self, *modules: str) -> None:
+        for module in modules:
+            m = self._modules.get(module)
+            if m is None:
+                continue
+            node, m.node = m.node, None
+            m.generation += 1
+            for link in [*m.parent_links, *m.leaf_links]:
+                link.tx.alive = False
+            if node is not None:
+                node.close()
 
     def plug(self, child: str, parent_port: int, leaf: LeafPort) -> None:
         self._module(child).parent_links[parent_port - 1].plug(self._module(leaf.module).leaf_links[leaf.leaf - 1])
@@ -214,5 +216,4 @@ class FastWiring:
         clock.advance_to(t)
 
     def close(self) -> None:
-        for mid in list(self._modules):
-            self.stop(mid)
+        self.stop(*self._modules)

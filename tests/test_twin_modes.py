@@ -1,0 +1,254 @@
+"""The twin's event scenarios in both wiring modes: the same story over fast wiring (virtual
+clock) and faithful wiring (gpiozero MockFactory PWM pins in real time, marked slow: a few
+seconds each); auto-grow next to add_module and replug events; events a back end cannot do."""
+
+from __future__ import annotations
+
+import csv
+import json
+
+import pytest
+
+from vmcbraid.model import ConfigError
+from vmcbraid.twin.engine import Twin
+from vmcbraid.twin.events import CAPABILITIES, EVENTS
+from vmcbraid.twin.scenario import ACTIONS, REQUIRED, parse_scenario
+from vmcbraid.twin.wiring import FastWiring
+
+MODES = ["fast", pytest.param("faithful", marks=[pytest.mark.slow, pytest.mark.timeout(120)])]
+
+# short enough for real time: iterations every 0.2..0.4 s, events a few seconds apart
+HEADER = """
+format = "vmcbraid.scenario"
+version = 1
+duration = {duration}
+seed = {seed}
+[constants]
+l_max = 4
+wait_min = 0.2
+wait_max = 0.4
+[environment]
+ambient = 0.25
+[[environment.lamp]]
+id = "left"
+position = [-1.5, 0.0, 1.2]
+direction = [1.0, 0.0, -0.2]
+intensity = 0.8
+beam_width = 70.0
+"""
+
+
+def text(modules, events="", duration=8.0, seed=1, extra=""):
+    body = HEADER.format(duration=duration, seed=seed)
+    for mid, level, parent in modules:
+        body += f'[[module]]\nid = "{mid}"\nlevel = "{level}"\n' + (f'parent = "{parent}"\n' if parent else "")
+    return body + events + extra
+
+
+def event(at, action, **keys):
+    out = f'[[event]]\nat = {at}\naction = "{action}"\n'
+    for k, v in keys.items():
+        out += f"{k} = {json.dumps(v)}\n"
+    return out
+
+
+def run(mode, body, out_dir=None, name="modes.toml", records=None):
+    on_record = records.append if records is not None else None
+    twin = Twin(parse_scenario(body, name), out_dir=out_dir, wiring=mode, on_record=on_record)
+    try:
+        twin.run()
+    except BaseException:
+        twin.close()
+        raise
+    return twin
+
+
+def mostly(records, module, t0, t1, test, share=0.8):
+    """``test`` holds for at least ``share`` of ``module``'s records between t0 and t1 (real
+    time under a loaded CPU may make a PWM link read as unplugged for an iteration)."""
+    got = [test(r) for r in records if r.module == module and t0 <= r.time <= t1]
+    return len(got) >= 3 and sum(got) >= share * len(got)
+
+
+@pytest.mark.parametrize("mode", MODES)
+def test_unplug_then_replug_without_port(mode):
+    # faithful mode raised KeyError: 'port' here before the story was told once
+    body = text([("RPN1", "L0", None), ("RPN2", "L1", "RPN1-1")],
+                event(2.5, "unplug", module="RPN2") + event(5.0, "replug", module="RPN2"))
+    records = []
+    twin = run(mode, body, records=records)
+    try:
+        start, unplugged, replugged = twin.phases
+        assert unplugged.result == {"ports": ["RPN1-1"]} and replugged.result == {"port": "RPN1-1"}
+        assert [str(p) for p in twin.structure.module("RPN2").parents] == ["RPN1-1"]
+        summary = twin.summary()
+        assert summary["wiring"] == mode and summary["modules"]["RPN2"] == {"level": "L1", "parents": ["RPN1-1"], "running": True}
+    finally:
+        twin.close()
+    # plugged, unplugged (both modules roots generating R0; RPN1-1 a free tip), plugged again
+    for t0, t1, plugged in ((1.0, 2.5, True), (3.5, 5.0, False), (6.5, 8.0, True)):
+        assert mostly(records, "RPN2", t0, t1, lambda r: r.parent_connected[0] == plugged and r.generated != plugged), (t0, plugged)
+        assert mostly(records, "RPN1", t0, t1, lambda r: r.child_connected == [plugged, False]), (t0, plugged)
+    assert "RPN1-1" in unplugged.free_leaf_R and "RPN1-1" not in replugged.free_leaf_R
+
+
+@pytest.mark.parametrize("mode", MODES)
+def test_crash_then_restart_resumes_from_the_state_file(mode, tmp_path):
+    body = text([("RPN1", "L0", None), ("RPN2", "L1", "RPN1-1")], event(2.5, "crash", module="RPN2", down=2.0), duration=7.0)
+    records = []
+    twin = run(mode, body, tmp_path, records=records)
+    try:
+        crash, restart = twin.phases[-2:]
+        assert crash.action == "crash" and restart.action == "restart" and restart.at == pytest.approx(4.5, abs=0.2)
+        k = crash.result["iteration"]
+        assert k > 0 and restart.result == {"resumed_iteration": k, "boot": 2}
+        assert "RPN1-1" in crash.free_leaf_R  # its parent saw it go: a free tip again
+    finally:
+        twin.close()
+    assert mostly(records, "RPN1", 3.0, 4.5, lambda r: r.child_connected == [False, False])
+    assert mostly(records, "RPN1", 5.5, 7.0, lambda r: r.child_connected == [True, False])
+    rows = list(csv.DictReader((tmp_path / "RPN2.csv").open()))
+    its = [int(r["iteration"]) for r in rows]
+    assert its == list(range(1, len(its) + 1))  # continues after the crash: never repeats or skips
+    first = rows[k]
+    assert "boot 2" in first["events"] and f"resume iteration {k}" in first["events"]
+    assert float(first["time"]) >= 4.4  # the run's clock in both modes
+    state = json.loads((tmp_path / "RPN2.state.json").read_text())
+    assert state["boot_count"] == 2 and state["iteration"] == its[-1]  # the end of the run writes the last state
+
+
+@pytest.mark.parametrize("mode", MODES)
+def test_remove_module_leaves_its_children_as_roots(mode):
+    body = text([("RPN1", "L0", None), ("RPN2", "L1", "RPN1-1"), ("RPN3", "L2", "RPN2-1")], event(2.5, "remove_module", module="RPN2"), duration=5.0)
+    twin = run(mode, body)
+    try:
+        assert twin.phases[-1].result == {}
+        assert "RPN2" not in twin.modules and "RPN2" not in twin.structure
+        assert twin.structure.roots() == ["RPN1", "RPN3"]
+        assert twin.latest["RPN3"].generated and twin.latest["RPN1"].child_connected == [False, False]
+        assert set(twin.phases[-1].free_leaf_R) == {"RPN1-1", "RPN1-2", "RPN3-1", "RPN3-2"}
+    finally:
+        twin.close()
+
+
+@pytest.mark.parametrize("mode", MODES)
+def test_add_module_at_the_suggested_leaf_and_auto_grow(mode):
+    grow = "[autogrow]\nstable_for = 1.5\ncheck_every = 0.25\nmax_modules = 3\nstart_after = 3.0\n"
+    body = text([("RPN1", "L0", None)], event(0.0, "mark") + event(2.5, "add_module", id="B1", level="L1", parent="suggested"),
+                duration=8.0, extra=grow)
+    announced, records = [], []
+    twin = Twin(parse_scenario(body, "grow.toml"), wiring=mode, suggestion_settle=1.0, on_record=records.append,
+                on_suggestion=lambda t, r: announced.append((t, r[0].port)))
+    try:
+        twin.run()
+        mark, added = twin.phases
+        assert mark.suggestion == "RPN1-1"  # the lamp side
+        assert added.result == {"module": "B1", "port": "RPN1-1"}
+        assert len(twin.modules) == 3 and len(twin.grown) == 1
+        t, mid, port = twin.grown[0]
+        assert mid == "RPN3" and port.startswith("B1-") and t >= 3.0  # the new branch takes the resource
+        assert [str(p) for p in twin.structure.module(mid).parents] == [port]
+        assert announced and announced[0][1] == "RPN1-1"
+        assert set(twin.latest) == {"RPN1", "B1", "RPN3"}
+        assert mostly(records, "RPN3", t + 1.0, 8.0, lambda r: r.parent_connected[0] and not r.generated)
+    finally:
+        twin.close()
+
+
+# --- auto-grow next to events that plug modules ------------------------------------------------
+FAST_HEADER_GROW = "[autogrow]\nstable_for = 60.0\nmax_modules = 3\n"
+
+
+def _long(modules, events="", seed=1, duration=200.0, grow=FAST_HEADER_GROW):
+    return text(modules, events, duration=duration, seed=seed).replace("wait_min = 0.2", "wait_min = 0.5").replace("wait_max = 0.4", "wait_max = 1.5") + grow
+
+
+def test_auto_grow_and_an_add_module_at_the_same_moment_never_share_a_leaf():
+    # on main, seeds 3, 17 and 19 stopped mid-run: "leaf port 'RPN1-1' is used twice" (no file, no line)
+    for seed in range(1, 21):
+        first = Twin(parse_scenario(_long([("RPN1", "L0", None)], seed=seed), "alone.toml"))
+        first.run(until=150.0)
+        t_grow = first.grown[0][0]
+        ev = event(t_grow, "add_module", id="B1", level="L1", parent="suggested")
+        twin = Twin(parse_scenario(_long([("RPN1", "L0", None)], ev, seed=seed), "same-moment.toml"))
+        twin.run()
+        assert twin.phases[-1].result == {"module": "B1", "port": "RPN1-1"}, seed
+        assert all(port != "RPN1-1" for _, _, port in twin.grown), (seed, twin.grown)
+        ports = [str(p) for m in twin.structure for p in m.parents]
+        assert len(ports) == len(set(ports)) == len(twin.modules) - 1
+
+
+def test_auto_grow_leaves_free_the_leaf_a_later_event_plugs_into():
+    # auto-grow took RPN1-1 at 61 s, then the event at 111 s failed: "leaf port 'RPN1-1' is used twice"
+    ev = event(111.0, "add_module", id="B1", level="L1", parent="RPN1-1")
+    twin = Twin(parse_scenario(_long([("RPN1", "L0", None)], ev), "later.toml"))
+    twin.run()
+    assert twin.phases[-1].result == {"module": "B1", "port": "RPN1-1"}
+    assert twin.grown and twin.grown[0][2] == "RPN1-2"  # the best leaf that no event needs
+    # ... and the leaf an unplugged module waits to be replugged into
+    evs = event(20.0, "unplug", module="RPN2") + event(150.0, "replug", module="RPN2")
+    twin = Twin(parse_scenario(_long([("RPN1", "L0", None), ("RPN2", "L1", "RPN1-1")], evs, grow=FAST_HEADER_GROW.replace("3", "5")), "replug.toml"))
+    twin.run()
+    assert twin.phases[-1].result == {"port": "RPN1-1"}
+    assert len(twin.grown) >= 2 and "RPN1-1" not in [p for _, _, p in twin.grown]
+
+
+# --- what a back end cannot do ---------------------------------------------------------------
+class NoRemoval(FastWiring):
+    """Fast wiring that cannot take a module away."""
+
+    can = CAPABILITIES - {"remove"}
+
+
+def test_a_wiring_that_cannot_do_an_event_says_so_before_the_run():
+    body = text([("RPN1", "L0", None), ("RPN2", "L1", "RPN1-1")], event(1.0, "mark") + event(2.0, "remove_module", module="RPN2"))
+    sc = parse_scenario(body, "remove.toml")
+    with pytest.raises(ConfigError) as exc:
+        Twin(sc, wiring=NoRemoval)
+    err = exc.value
+    assert err.source == "remove.toml" and err.key == "event[1].action" and err.line == body.splitlines().index('action = "remove_module"') + 1
+    assert "remove_module events need a wiring that can remove modules; the fast wiring cannot" in err.message
+    Twin(sc, wiring=FastWiring).close()  # the full back end takes it
+
+
+def test_every_action_of_the_scenario_format_has_one_definition():
+    assert set(ACTIONS) == set(EVENTS)
+    from vmcbraid.twin.scenario import Event
+
+    for name, e in EVENTS.items():
+        assert ACTIONS[name] == e.keys and REQUIRED.get(name, ()) == e.required
+        for params in ({"module": "RPN1"}, {"module": "RPN1", "down": 1.0}):
+            assert e.needs_of(Event(0, 0.0, name, params)) <= CAPABILITIES
+    assert EVENTS["crash"].needs_of(Event(0, 0.0, "crash", {"module": "RPN1", "down": 1.0})) == {"stop", "start"}
+
+
+@pytest.mark.parametrize("where", ["module", "event"])
+def test_module_ids_of_a_scenario_are_never_paths(where, tmp_path):
+    if where == "module":
+        body = text([("RPN1", "L0", None), ("../pwned", "L1", "RPN1-1")])
+        key = "module[1].id"
+    else:
+        body = text([("RPN1", "L0", None)], event(1.0, "add_module", id="../pwned", parent="RPN1-1"))
+        key = "event[0].id"
+    with pytest.raises(ConfigError) as exc:
+        parse_scenario(body, "ids.toml")
+    assert exc.value.key == key and exc.value.line is not None and "'../pwned'" in exc.value.message
+    assert not list(tmp_path.parent.glob("pwned*"))
+
+
+@pytest.mark.slow
+@pytest.mark.timeout(120)
+def test_run_faithful_replug_without_port_resumes_as_in_fast_mode():
+    """run_faithful (the faithful entry point before the story was one) raised KeyError: 'port'
+    on a replug without a port; its unplug returned {} where fast mode gave the ports."""
+    from vmcbraid.twin.faithful import run_faithful
+
+    body = text([("RPN1", "L0", None), ("RPN2", "L1", "RPN1-1")],
+                event(1.5, "unplug", module="RPN2") + event(3.0, "replug", module="RPN2"), duration=5.0)
+    faithful = run_faithful(parse_scenario(body.replace("seed = 1", 'seed = 1\nwiring = "faithful"'), "replug.toml"), progress=False)
+    fast = Twin(parse_scenario(body, "replug.toml"))
+    fast.run()
+    fast.close()
+    assert faithful["wiring"] == "faithful"
+    assert [e["result"] for e in faithful["events"]] == [p.result for p in fast.phases] == [{}, {"ports": ["RPN1-1"]}, {"port": "RPN1-1"}]
+    assert faithful["modules"]["RPN2"]["parents"] == ["RPN1-1"]
