@@ -17,7 +17,7 @@ from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any
 
-from ..files import atomic_write_json
+from ..files import atomic_write_text
 from ..model import ConfigError, check_module_id, is_module_id
 
 STATE_FORMAT = "vmcbraid.state"
@@ -129,8 +129,9 @@ class StateStore:
     open it holds an exclusive lock (``flock``) on ``<path>.lock``, so a second node on the
     same state file refuses to start (:class:`StateLocked`); the kernel drops the lock when
     the process ends, however it ends. It also keeps ``reserve`` bytes allocated in
-    ``<path>.reserve``: when the disk is full, the reserve is given up and the state written
-    into that space; it is allocated again once the disk has room (:attr:`has_reserve`).
+    ``<path>.reserve``: when the disk is full, the state is written into the blocks of that
+    file and the two files are swapped, so the state is still saved after every iteration
+    (the reserve is allocated again once the disk has room: :attr:`has_reserve`).
 
     Args:
         path: the state file.
@@ -230,23 +231,33 @@ class StateStore:
             finally:
                 os.close(fd)
         except OSError:
-            try:
-                self.reserve_path.unlink()
-            except OSError:
-                pass
             return False
         self._reserve_ok = True
         return True
 
-    def _give_up_reserve(self) -> bool:
+    def _save_into_reserve(self, text: str) -> None:
+        """Write the state on a full disk: into the blocks the reserve file already holds
+        (padded with spaces, which JSON ignores, to the file's own size, so nothing new is
+        allocated and nothing another process fills the disk with can take that space), then
+        swap it with the state file in one step (``renameat2(RENAME_EXCHANGE)``). The old
+        state becomes the reserve: the two files take turns while the disk stays full."""
+        data = text.encode("utf-8")
+        size = self.reserve_path.stat().st_size
+        fd = os.open(self.reserve_path, os.O_WRONLY | os.O_CLOEXEC)
         try:
-            self.reserve_path.unlink()
-        except FileNotFoundError:
-            return False
-        except OSError:
-            return False
-        self._reserve_ok = False
-        return True
+            padded = data + b" " * max(0, size - len(data))
+            if os.pwrite(fd, padded, 0) != len(padded):
+                raise OSError(errno.ENOSPC, os.strerror(errno.ENOSPC))
+            if len(padded) > size:
+                os.ftruncate(fd, len(padded))
+            if self.fsync:
+                os.fsync(fd)
+        finally:
+            os.close(fd)
+        _exchange(self.reserve_path, self.path)
+        if self.fsync:
+            _fsync_folder(self.path.parent)
+        self._reserve_ok = False  # what is left of it is the old state's file
 
     # -- loading and saving ----------------------------------------------------------------
     def load(self) -> tuple[NodeState | None, list[str]]:
@@ -300,18 +311,51 @@ class StateStore:
             return None
 
     def save(self, state: NodeState) -> None:
-        """Write atomically; on a full disk give up the reserve and write into its space.
+        """Write atomically; on a full disk write into the reserve's space (see
+        :meth:`_save_into_reserve`).
 
         Raises:
             OSError: the state could not be written (the file keeps its last content).
         """
         self.path.parent.mkdir(parents=True, exist_ok=True)
+        text = state_text(state)
         try:
-            atomic_write_json(self.path, state.to_json(), fsync=self.fsync)
+            atomic_write_text(self.path, text, fsync=self.fsync)
         except OSError as exc:
-            if exc.errno not in (errno.ENOSPC, errno.EDQUOT) or not self._give_up_reserve():
+            if exc.errno not in (errno.ENOSPC, errno.EDQUOT) or not self.reserve or not self.reserve_path.exists():
                 raise
-            atomic_write_json(self.path, state.to_json(), fsync=self.fsync)
+            try:
+                self._save_into_reserve(text)
+            except OSError:
+                raise exc from None
             return
         if not self._reserve_ok:
             self._make_reserve()
+
+
+def state_text(state: NodeState) -> str:
+    """The state file's text: the one way the state format is written."""
+    return json.dumps(state.to_json(), indent=2, sort_keys=True) + "\n"
+
+
+def _exchange(a: Path, b: Path) -> None:
+    """Swap two files in one step (Linux ``renameat2`` with ``RENAME_EXCHANGE``)."""
+    import ctypes
+
+    libc = ctypes.CDLL(None, use_errno=True)
+    try:
+        renameat2 = libc.renameat2
+    except AttributeError:
+        raise OSError(errno.ENOSYS, "renameat2 is not available") from None
+    AT_FDCWD, RENAME_EXCHANGE = -100, 2
+    if renameat2(AT_FDCWD, os.fsencode(a), AT_FDCWD, os.fsencode(b), RENAME_EXCHANGE) != 0:
+        e = ctypes.get_errno()
+        raise OSError(e, os.strerror(e))
+
+
+def _fsync_folder(folder: Path) -> None:
+    fd = os.open(folder, os.O_RDONLY)
+    try:
+        os.fsync(fd)
+    finally:
+        os.close(fd)
