@@ -180,8 +180,8 @@ def bench_loop(quick: bool) -> None:
         for files in (False, True):
             parents = [Parent(_Link(0.5 if p == 0 else None), p + 1) for p in range(3)]
             children = [Child(_Link(0.05 if i == 0 else None), i + 1, _Light(), _Tilt()) for i in range(2)]
-            node = Node(Genome.PAPER, constants, "B1", parents, children, rng=random.Random(1),
-                        state_path=Path(d, f"m{files}.json") if files else None, log_dir=Path(d, "log") if files else None)
+            node = Node.from_files(Genome.PAPER, constants, "B1", parents, children, rng=random.Random(1),
+                                   state_path=Path(d, f"m{files}.json") if files else None, log_dir=Path(d, "log") if files else None)
             cpu, wall = per_iteration(node, n)
             node.close()
             label = "in-memory links and sensors" + (" + CSV + state (fsync)" if files else "")

@@ -452,3 +452,27 @@ def test_plug_unplug_and_button_on_mock_hardware(tmp_path, wiring, mock_boards):
     na.close()
     df = pd.read_csv(tmp_path / "RPN1.csv")
     assert list(df["child_connected_2"]) == [0, 1, 0]
+
+
+def test_run_hands_its_stop_event_to_any_clock():
+    """Node.run waits on the injected clock, whatever its class: the stop event goes with
+    every wait, so a real-time clock can return at once when it is set."""
+    import threading
+
+    class EventClock(VirtualClock):
+        def __init__(self):
+            super().__init__()
+            self.events = []
+
+        def sleep(self, seconds, stop=None):
+            self.events.append(stop)
+            super().sleep(seconds)
+            if len(self.events) == 7:
+                stop.set()  # as a signal handler would, in the middle of a wait
+
+    clock = EventClock()
+    stop = threading.Event()
+    node = Parts().node(clock=clock)
+    done = node.run(stop, heartbeat_interval=0.25)
+    assert clock.events and all(e is stop for e in clock.events)
+    assert len(clock.events) == 7 and 1 <= done <= 7  # stopped in that wait, not after it

@@ -3,8 +3,8 @@
 from .clock import Clock, SystemClock
 from .csvlog import COLUMNS, EXTRA_COLUMNS, CsvLog
 from .ports import Child, Neighbour, Parent
-from .runtime import GenomeChanged, Node
-from .state import NodeState, StateStore
+from .runtime import GenomeChanged, Node, NodeFiles, open_node_files
+from .state import NodeState, StateLocked, StateStore
 
 __all__ = [
     "COLUMNS",
@@ -15,8 +15,11 @@ __all__ = [
     "GenomeChanged",
     "Neighbour",
     "Node",
+    "NodeFiles",
     "NodeState",
     "Parent",
+    "StateLocked",
     "StateStore",
     "SystemClock",
+    "open_node_files",
 ]
