@@ -74,7 +74,7 @@ class FaithfulWiring:
         scenario: the scenario (seed, sensor noise).
         world: the twin's world (fed to the boards' sensors).
         decoder: ``edge`` (default) or ``paper`` (gpiozero's ``SmoothedInputDevice``; its
-            5000-sample queue takes about 11 s to fill on mocked pins).
+            5000-sample queue can take about 11 s to fill on mocked pins, docs/performance.md).
 
     Raises:
         ConfigError: gpiozero is not installed.
