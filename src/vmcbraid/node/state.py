@@ -254,7 +254,10 @@ class StateStore:
                 os.fsync(fd)
         finally:
             os.close(fd)
-        _exchange(self.reserve_path, self.path)
+        if self.path.exists():
+            _exchange(self.reserve_path, self.path)
+        else:  # the first state of this file
+            os.replace(self.reserve_path, self.path)
         if self.fsync:
             _fsync_folder(self.path.parent)
         self._reserve_ok = False  # what is left of it is the old state's file
