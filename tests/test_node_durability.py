@@ -262,3 +262,53 @@ def test_default_module_id_takes_only_valid_ids(tmp_path, monkeypatch):
         default_module_id(state)
     state.write_text(json.dumps({"module": "RPN4"}))
     assert default_module_id(state) == "RPN4"
+
+
+def test_state_store_and_csv_log_on_a_full_disk(tiny_fs):
+    """The parts alone: the state store takes turns between its file and its reserve while the
+    disk is full (every save lands, nothing new is allocated); the log never ends torn and
+    writes the rows it held once there is room."""
+    from vmcbraid.node import CsvLog, NodeState, StateStore
+    from vmcbraid.telemetry.schema import IterationRecord
+
+    d = tiny_fs(256)
+    store = StateStore(d / "state.json")
+    assert store.locked and store.has_reserve and (d / "state.json.reserve").stat().st_size == 64 * 1024
+    store.save(NodeState("RPN1", iteration=1))
+    log = CsvLog(d / "log", "RPN1", fsync=True)
+
+    def record(i):
+        return IterationRecord(module="RPN1", boot_id="b", iteration=i, time=float(i), genome_checksum="g",
+                               R_in=[None] * 3, R=1.0, generated=True, S=[0.0, 0.0], V=[1.0, 1.0], R_out=[0.5, 0.5],
+                               S_m=0.0, S_out=[None] * 3, parent_connected=[False] * 3, child_connected=[False] * 2,
+                               light_raw=[[0.0] * 4] * 2, light=[0.0, 0.0], accel=[[0.0, 0.0, 1.0]] * 2, tilt=[1.0, 1.0])
+
+    log.append(record(1))
+    filler = fill(d)
+    i = 1
+    while True:  # the last page of the file takes a few more rows
+        i += 1
+        try:
+            log.append(record(i))
+        except OSError:
+            break
+        assert i < 100
+    written = i - 1
+    free = os.statvfs(d).f_bavail
+    for j in range(i, i + 10):
+        store.save(NodeState("RPN1", iteration=j))  # on the full disk
+        if j > i:
+            with pytest.raises(OSError):
+                log.append(record(j))
+        assert csv_iterations(log.path) == list(range(1, written + 1)) and log.pending_rows == j - written
+    assert os.statvfs(d).f_bavail == free and not store.has_reserve
+    loaded, events = store.load()
+    assert loaded is not None and loaded.iteration == i + 9 and events == []
+    filler.unlink()
+    store.save(NodeState("RPN1", iteration=i + 10))
+    assert store.has_reserve  # room again: the reserve is back
+    log.flush()
+    assert csv_iterations(log.path) == list(range(1, i + 10)) and log.pending_rows == 0
+    log.close()
+    store.close()
+    assert StateStore(d / "state.json").load()[0].iteration == i + 10
