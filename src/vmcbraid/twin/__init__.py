@@ -1,6 +1,8 @@
 """The digital twin: the module runtime's own Node code in a simulated world.
 
-``world`` (geometry, light, gravity), ``sensors`` (the hardware interfaces over the world),
-``links`` (virtual clock and in-memory value links), ``scenario`` (scenario files),
-``engine`` (the simulation: nodes, events, auto-grow), ``faithful`` (gpiozero MockFactory mode).
+``engine`` (the scenario's story, told once: :class:`~vmcbraid.twin.engine.Twin`), ``events``
+(the one table of event types), ``wiring`` (the back-end interface and fast wiring: virtual
+clock, in-memory links), ``faithful`` (faithful wiring: gpiozero MockFactory PWM pins in real
+time), ``world`` (geometry, light, gravity), ``sensors`` (the hardware interfaces over the
+world), ``links`` (virtual clock and fast links), ``scenario`` (scenario files).
 """
