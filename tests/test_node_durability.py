@@ -4,6 +4,7 @@ Real processes (`vmcbraid node run --mock`)."""
 
 from __future__ import annotations
 
+import io
 import json
 import os
 import signal
@@ -103,10 +104,15 @@ def fill(folder: Path) -> Path:
     return filler
 
 
-def csv_iterations(path: Path) -> list[int]:
+def csv_iterations(path: Path, live: bool = False) -> list[int]:
+    """Iterations in the CSV. At rest it must end in a complete row; while the node is
+    writing (``live``), a row it is in the middle of writing is left out."""
     raw = path.read_bytes()
-    assert raw.endswith(b"\n"), "the CSV ends in a torn row"
-    return list(pd.read_csv(path)["iteration"])
+    if live:
+        raw = raw[: raw.rfind(b"\n") + 1]
+    else:
+        assert raw.endswith(b"\n"), "the CSV ends in a torn row"
+    return list(pd.read_csv(io.BytesIO(raw))["iteration"])
 
 
 def state_iteration(path: Path) -> int:
@@ -135,7 +141,7 @@ def test_full_disk_keeps_the_state_then_writes_everything_when_space_returns(tin
         assert held_from <= full_at + 10 < node.iteration - 40
         freed_at = node.iteration
         filler.unlink()  # space returns
-        node.wait_for(lambda: csv_iterations(log / "RPN1.csv")[-1] >= node.iteration - 1, label="the CSV to catch up")
+        node.wait_for(lambda: csv_iterations(log / "RPN1.csv", live=True)[-1] >= node.iteration - 1, label="the CSV to catch up")
         rc = node.term()
     finally:
         node.kill()
