@@ -214,3 +214,17 @@ def test_tabulated_expected_readings_are_within_1e_5_of_the_exact_sums():
         got_vessel = np.exp(np.interp(np.log(x + 0.003), us, log_vessel))
         assert np.max(np.abs(got_mean - want_mean) / want_mean) < 1e-5
         assert np.max(np.abs(got_vessel - want_vessel) / want_vessel) < 1e-5
+
+
+def test_leaves_that_later_events_name_are_left_free_as_in_the_twin():
+    text = (SCENARIOS / "autogrow.toml").read_text() + (
+        '\n[[event]]\nat = 2000.0\naction = "add_module"\nid = "RPN30"\nlevel = "L2"\nparent = "RPN1-1"\n')
+    plain = grow(load_scenario(SCENARIOS / "autogrow.toml"))
+    assert plain.ports[0] == "RPN1-1"  # where auto-grow would braid the second module
+    g = grow(parse_scenario(text, "reserved.toml"))
+    assert g.ports[0] == "RPN1-2" and "RPN1-1" not in g.ports[:-1]
+    assert g.decisions[-1].module == "RPN30" and g.decisions[-1].port == "RPN1-1"
+    twin = _twin_ports(parse_scenario(text, "reserved.toml"))
+    assert twin[0] == "RPN1-2" and twin[-1] == "RPN1-1" and "RPN1-1" not in twin[:-1]
+    followed = grow(parse_scenario(text, "reserved.toml"), follow=twin)
+    assert all(abs(d.best_share - d.share) <= NEAR_TIE for d in followed.decisions if d.source == "autogrow")

@@ -28,10 +28,28 @@ import numpy as np
 from ..model import ConfigError, Genome, RunConstants, Structure
 from ..model.advisor import LeafRank, rank_free_leaves
 from ..model.structure import LEVELS, LeafPort
-from .engine import WORLD_ACTIONS, apply_world_event
+from .events import EVENTS
 from .linkstate import link_state
 from .scenario import SUGGESTED, AutoGrow, Event, ModuleDecl, Scenario
 from .world import Environment, Placement, World
+
+WORLD_ACTIONS = frozenset(name for name, e in EVENTS.items() if isinstance(e.needs, frozenset) and not e.needs)
+"""Events that change only the world (light, shades, placements): the twin's own event types
+that need nothing of a wiring back end."""
+
+
+class _WorldOnly:
+    """What a world event's :attr:`~vmcbraid.twin.events.EventType.run` needs of a twin."""
+
+    def __init__(self, world: World) -> None:
+        self.world = world
+
+    def known(self, module: str) -> str:
+        if module not in self.world.placements:
+            raise ConfigError(f"unknown module {module!r} (modules now: {', '.join(self.world.placements) or 'none'})",
+                              key="module")
+        return module
+
 
 SteadyState = Callable[[Structure, Genome, RunConstants], dict[str, float]]
 """A function from a structure (with each leaf's light and tilt) to the R at its free leaves."""
@@ -219,7 +237,7 @@ def grow(
         for p in decl.parents:
             structure.attach(decl.id, p)
     rng = np.random.default_rng(_seed_words(seed)) if noise > 0.0 else None
-    reserved = {e.params.get("id") for e in sc.events if e.action == "add_module"}
+    reserved_ids = {e.params.get("id") for e in sc.events if e.action == "add_module"}
     out = Growth(sc, world, structure, levels)
     settle = clock.settle_for(sc)
 
@@ -235,7 +253,16 @@ def grow(
         state[0] = st
         return rank_free_leaves(solver(structure, g, sc.constants) if st is None else st.free_leaf_R())
 
+    def reserved() -> set[str]:
+        """Leaves that later add_module events name: neither auto-grow nor a suggested add
+        takes them (as in the twin)."""
+        return {port for e in pending if e.action == "add_module" and e.params["parent"] != [SUGGESTED]
+                for port in e.params["parent"]}
+
     def candidates(r: list[LeafRank]) -> list[LeafRank]:
+        taken = reserved()
+        if taken:
+            r = [x for x in r if x.port not in taken]
         if ag.max_depth is None:
             return r
         return [x for x in r if _depth(structure, LeafPort.parse(x.port).module) + 1 < ag.max_depth]
@@ -285,9 +312,9 @@ def grow(
             ev = pending.pop(0)
             now = ev.at
             if ev.action == "add_module":
-                _add_module_event(sc, ev, world, structure, levels, out, ranking, forced)
+                _add_module_event(sc, ev, world, structure, levels, out, ranking, forced, reserved())
             else:
-                apply_world_event(world, ev)
+                EVENTS[ev.action].run(_WorldOnly(world), ev)  # type: ignore[arg-type]
             current = new = candidates(ranking())
             top = _keep_with_margin(new, suggested, ag.margin)
             if top is None or suggested is None or top.port != suggested.port:
@@ -307,7 +334,7 @@ def grow(
         port = LeafPort.parse(suggested.port)
         parent_level = levels[port.module]
         level = LEVELS[min(LEVELS.index(parent_level) + 1, LEVELS.index(ag.max_level))]
-        mid = _next_id(structure, reserved)
+        mid = _next_id(structure, reserved_ids)
         _place(world, structure, levels, ModuleDecl(mid, level, [suggested.port]))
         structure.attach(mid, port)
         out.decisions.append(Decision(mid, level, suggested.port, now, "autogrow", suggested.share, best.port, best.share))
@@ -350,13 +377,15 @@ def _keep_with_margin(ranking: list[LeafRank], current: LeafRank | None, margin:
 
 
 def _add_module_event(sc: Scenario, ev: Event, world: World, structure: Structure, levels: dict[str, str],
-                      out: Growth, ranking: Callable[[], list[LeafRank]], forced: list[str] | None) -> None:
+                      out: Growth, ranking: Callable[[], list[LeafRank]], forced: list[str] | None,
+                      reserved: set[str]) -> None:
     p = ev.params
     parents = list(p["parent"])
     share = best_share = float("nan")
     best = None
     if parents == [SUGGESTED]:
-        r = ranking()  # the twin takes the suggestion of the moment, without max_depth or hysteresis
+        # the twin takes the suggestion of the moment, without max_depth or hysteresis
+        r = [x for x in ranking() if x.port not in reserved]
         if not r:
             raise GrowthError(f"event[{ev.index}] at {ev.at:g} s: no free leaf to braid onto")
         best, best_share = r[0].port, r[0].share
