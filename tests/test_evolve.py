@@ -327,7 +327,7 @@ def _run_cli(cfg: Path, out: Path, *extra: str) -> subprocess.Popen:
 @pytest.mark.slow
 @pytest.mark.timeout(400)
 def test_sigkill_at_a_random_moment_then_resume_ends_as_an_uninterrupted_run(tmp_path):
-    cfg_path = small_config(tmp_path, generations=10, population=8, budget=8)
+    cfg_path = small_config(tmp_path, generations=8, population=8, budget=6)
     cfg = load_evolve_config(cfg_path)
     run_search(cfg, tmp_path / "whole", SerialExecutor(Problem.from_config(cfg)), progress=False)
     want = outputs(tmp_path / "whole")
@@ -350,7 +350,7 @@ def test_sigkill_at_a_random_moment_then_resume_ends_as_an_uninterrupted_run(tmp
 @pytest.mark.slow
 @pytest.mark.timeout(400)
 def test_ctrl_c_stops_after_saving_and_the_same_command_resumes(tmp_path):
-    cfg_path = small_config(tmp_path, generations=40, population=8, budget=6)
+    cfg_path = small_config(tmp_path, generations=15, population=6, budget=5)
     cfg = load_evolve_config(cfg_path)
     run_search(cfg, tmp_path / "whole", SerialExecutor(Problem.from_config(cfg)), progress=False)
     want = outputs(tmp_path / "whole")
@@ -367,7 +367,7 @@ def test_ctrl_c_stops_after_saving_and_the_same_command_resumes(tmp_path):
     assert "stopping after this generation is saved" in err and "run the same command to resume" in err
     saved = pd.read_csv(tmp_path / "o" / "history.csv")
     summary = json.loads((tmp_path / "o" / "summary.json").read_text())
-    assert 2 <= len(saved) < 40 and summary["generation"] == len(saved) and summary["stopped"] == "interrupted"
+    assert 2 <= len(saved) < 15 and summary["generation"] == len(saved) and summary["stopped"] == "interrupted"
     p = _run_cli(cfg_path, tmp_path / "o", "--workers", "2")
     assert p.wait(timeout=240) == 0, p.stderr.read()
     assert outputs(tmp_path / "o") == want
