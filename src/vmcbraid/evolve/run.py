@@ -41,7 +41,7 @@ import numpy as np
 from ..model import ConfigError, Genome
 from .config import EvolveConfig
 from .executors import Executor
-from .problem import Evaluation, Problem
+from .problem import Evaluation
 
 CHECKPOINT = "checkpoint.pickle"
 CHECKPOINT_VERSION = 1
