@@ -298,7 +298,7 @@ def test_cli_outputs_plot_check_and_the_genome_loads_everywhere(reference, tmp_p
     assert main(["evolve", "check", str(out), "--json"]) == 0
     check = json.loads(capsys.readouterr().out)
     names = [g["name"] for g in check["genomes"]]
-    assert names == ["start (paper)", "best"]
+    assert names == ["paper", "best"]
     for g in check["genomes"]:
         assert len(g["twin"]) == 1 and g["twin"][0]["modules"] == 5 and len(g["fast"]["ports"]) == 4
         assert 0 <= g["twin"][0]["same_decisions_from_start"] <= 4

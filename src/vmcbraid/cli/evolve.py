@@ -47,10 +47,11 @@ def register(sub: argparse._SubParsersAction) -> None:
     r.set_defaults(handler=run)
     c = esub.add_parser(
         "check",
-        help="replay the best genome and the start genome in the asynchronous twin",
+        help="replay the best genome and the paper's genome in the asynchronous twin",
         description=(
-            "Grow the run's environment with the best genome of DIR and with the start genome (the paper's by "
-            "default), once in the fast evaluator and once in the asynchronous twin (the real node code, link "
+            "Grow the run's environment with the best genome of DIR and with the paper's genome (and the start "
+            "genome when the run started from another), once in the fast evaluator and once per seed in the "
+            "asynchronous twin (the real node code, link "
             "noise, random waits, auto-grow to the budget), and show both objectives and both decision sequences."
         ),
     )
@@ -153,7 +154,10 @@ def check(args: argparse.Namespace) -> int:
     cfg = load_evolve_config(config)
     best = load_genome(d / "best-genome.toml")
     seeds = [cfg.scenario.seed + k for k in range(args.seeds)]
-    checks = check_genomes(cfg, {f"start ({cfg.start_name})": cfg.start, "best": best}, seeds)
+    from ..model import Genome
+
+    genomes = {"paper": Genome.PAPER} if cfg.start == Genome.PAPER else {"paper": Genome.PAPER, f"start ({cfg.start_name})": cfg.start}
+    checks = check_genomes(cfg, {**genomes, "best": best}, seeds)
     if args.json:
         json.dump({"format": "vmcbraid.evolve-check", "version": 1, "config": str(config), "weights": cfg.weights,
                    "budget": cfg.budget, "genomes": [c.to_json() for c in checks]}, sys.stdout, indent=2)
