@@ -6,7 +6,8 @@ Nothing in this package does I/O, reads a clock or uses global randomness.
 from .advisor import LeafRank, rank_free_leaves, suggestion
 from .errors import ConfigError, StructureError
 from .genome import PRESETS, Genome, RunConstants
-from .solver import CompiledStructure, Solution, solve, solve_arrays
+from .solver import ENGINES, ArraySolution, CompiledStructure, Cycle, Solution, named_solution, solve, solve_arrays, steady_state
+from .tree import NotAForestError
 from .structure import LEAVES_PER_MODULE, MAX_PARENTS, LeafPort, ModuleSpec, Structure
 from .vmc import (
     ModuleState,
@@ -23,13 +24,17 @@ __all__ = [
     "LEAVES_PER_MODULE",
     "MAX_PARENTS",
     "PRESETS",
+    "ArraySolution",
     "CompiledStructure",
+    "Cycle",
+    "ENGINES",
     "ConfigError",
     "Genome",
     "LeafPort",
     "LeafRank",
     "ModuleSpec",
     "ModuleState",
+    "NotAForestError",
     "RunConstants",
     "Solution",
     "StepInputs",
@@ -39,7 +44,9 @@ __all__ = [
     "clamp01",
     "rank_free_leaves",
     "solve",
+    "named_solution",
     "solve_arrays",
+    "steady_state",
     "step",
     "suggestion",
     "tip_success",

@@ -1,12 +1,17 @@
-"""Reference solver: synchronous iteration of a whole structure until convergence.
+"""Reference solver: the steady state of a whole structure.
 
-Every module updates at once from what its neighbours sent in the previous iteration
-(Jacobi style): R from parents, S from children. Two engines compute the same numbers:
+Engines:
 
-* ``"vector"`` — numpy array operations over all modules and connections per
-  iteration (no Python loop over modules); made for trees of a million modules.
-* ``"step"`` — a straightforward loop that calls :func:`vmcbraid.model.vmc.step` per
-  module, as the Pi runtime does; the oracle for the vector engine.
+* ``"exact"`` — forests only: S in one bottom-up pass, ``V = S^β``, R in one top-down pass
+  (:mod:`vmcbraid.model.tree`); no iteration. The default for forests.
+* ``"vector"`` — synchronous iteration (every module updates at once from what its
+  neighbours sent in the previous iteration, Jacobi style) as numpy array operations over
+  all modules and connections (:mod:`vmcbraid.model.iterate`); the default for
+  structures with several parents, and the engine for transients.
+* ``"step"`` — the same iteration as a plain loop calling :func:`vmcbraid.model.vmc.step`
+  per module, as the Pi runtime does; the oracle for the vector engine.
+
+Several steady states, cycles and starts from a plant's vessels: :mod:`vmcbraid.model.multistart`.
 """
 
 from __future__ import annotations
@@ -16,12 +21,15 @@ from typing import Any, Literal
 
 import numpy as np
 
-from .advisor import LeafRank, rank_free_leaves
+from .advisor import LeafRank, _natural_key, rank_free_leaves
 from .genome import Genome, RunConstants
+from .iterate import BatchPlan, CycleRecord, iterate
 from .structure import LEAVES_PER_MODULE, Structure
+from .tree import NotAForestError, TreePlan, exact_tree
 from .vmc import ModuleState, StepInputs, step, tip_success, transfer_factor, vessel_update
 
-Engine = Literal["vector", "step"]
+Engine = Literal["auto", "exact", "vector", "step"]
+ENGINES = ("auto", "exact", "vector", "step")
 
 
 @dataclass(slots=True)
@@ -45,6 +53,7 @@ class CompiledStructure:
     tilt: np.ndarray
     light: np.ndarray
     in_edges: list[list[int]] = field(default_factory=list)
+    _cache: dict[str, Any] = field(default_factory=dict, repr=False, compare=False)
 
     @property
     def n(self) -> int:
@@ -52,7 +61,54 @@ class CompiledStructure:
 
     def is_forest(self) -> bool:
         """True when no module has more than one parent."""
-        return self.e_child.size == 0 or int(np.bincount(self.e_child).max()) <= 1
+        if "forest" not in self._cache:
+            self._cache["forest"] = self.e_child.size == 0 or int(np.bincount(self.e_child).max()) <= 1
+        return bool(self._cache["forest"])
+
+    def tree_plan(self) -> TreePlan:
+        """The breadth-first plan of the exact engine (built once, then reused).
+
+        Raises :class:`~vmcbraid.model.tree.NotAForestError` when a module has several parents.
+        """
+        plan = self._cache.get("tree_plan")
+        if plan is None:
+            plan = self._cache["tree_plan"] = TreePlan.build(self.e_parent, self.e_leaf, self.e_child, self.n)
+        return plan
+
+    def batch_plan(self, genome: Genome, constants: RunConstants) -> BatchPlan:
+        """Index arrays of the iterative engine for this genome and these constants (cached)."""
+        key = (genome, constants.sigma, constants.R0)
+        cached = self._cache.get("batch_plan")
+        if cached is not None and cached[0] == key:
+            return cached[1]
+        bp = BatchPlan.build(
+            self.e_parent, self.e_leaf, self.e_child, self.leaf_edge, self.in_edges, self.tilt, self.light, genome, constants
+        )
+        self._cache["batch_plan"] = (key, bp)
+        return bp
+
+    def port_names(self) -> list[str]:
+        """Names of the leaf ports in flat slot order (``module*2 + leaf``)."""
+        names = self._cache.get("port_names")
+        if names is None:
+            names = self._cache["port_names"] = [f"{m}-{leaf + 1}" for m in self.ids for leaf in range(LEAVES_PER_MODULE)]
+        return names
+
+    def free_slots(self) -> np.ndarray:
+        """Flat slots of the free leaf ports, in natural order of their names (RPN2-1 before RPN10-1)."""
+        slots = self._cache.get("free_slots")
+        if slots is None:
+            names = self.port_names()
+            free = np.flatnonzero(self.leaf_edge.ravel() < 0)
+            slots = np.array(sorted(free.tolist(), key=lambda k: _natural_key(names[k])), dtype=np.intp)
+            self._cache["free_slots"] = slots
+        return slots
+
+    def multi_parent(self) -> list[int]:
+        """Modules with more than one parent, in module order."""
+        if self.e_child.size == 0:
+            return []
+        return np.flatnonzero(np.bincount(self.e_child, minlength=self.n) > 1).tolist()
 
     @classmethod
     def from_structure(cls, st: Structure) -> "CompiledStructure":
@@ -138,6 +194,49 @@ class ArraySolution:
 
 
 @dataclass(slots=True)
+class Cycle:
+    """An iteration that does not settle: what the free-leaf R do over its cycle.
+
+    Attributes:
+        period: iterations per cycle; None when no period was found (the iteration kept
+            moving until ``max_iterations``; the figures are then over ``iterations`` more).
+        iterations: iterations the figures are taken over.
+        R_range: ``port -> (min, max)`` of R at every free leaf over those iterations.
+        rank_changes: free leaves whose place in the ranking changes over the cycle.
+        leaders: free leaves that rank first at some iteration of the cycle.
+        amplitude: the largest change of any value in one iteration during the cycle.
+    """
+
+    period: int | None
+    iterations: int
+    R_range: dict[str, tuple[float, float]]
+    rank_changes: list[str]
+    leaders: list[str]
+    amplitude: float
+
+    @classmethod
+    def from_record(cls, rec: CycleRecord, free_ports: list[str]) -> "Cycle":
+        return cls(
+            period=rec.period,
+            iterations=rec.iterations,
+            R_range={p: (float(rec.R_min[i]), float(rec.R_max[i])) for i, p in enumerate(free_ports)},
+            rank_changes=[p for i, p in enumerate(free_ports) if rec.pos_min[i] != rec.pos_max[i]],
+            leaders=[free_ports[i] for i in rec.leaders],
+            amplitude=float(rec.amplitude),
+        )
+
+    def to_json(self) -> dict[str, Any]:
+        return {
+            "period": self.period,
+            "iterations": self.iterations,
+            "R_range": {p: [lo, hi] for p, (lo, hi) in self.R_range.items()},
+            "rank_changes": self.rank_changes,
+            "leaders": self.leaders,
+            "amplitude": self.amplitude,
+        }
+
+
+@dataclass(slots=True)
 class Solution:
     """The solver's result keyed by module and port names.
 
@@ -147,6 +246,12 @@ class Solution:
         free_leaf_R: resource at each free leaf port.
         ranking: free leaves from most to least R with their shares.
         suggestion: the first of ``ranking`` (or None).
+        iterations: iterations run (0 for the exact engine). converged: a steady state
+            was reached (always True for the exact engine). residual: the last iteration's
+            largest change (0 for the exact engine). tolerance: the stopping tolerance.
+        engine: ``"exact"``, ``"vector"`` or ``"step"``.
+        cycle: when the iteration did not settle and cycles were looked for, what it does.
+        arrays: the same numbers as arrays in the compiled structure's module order.
     """
 
     S: dict[str, float]
@@ -159,17 +264,22 @@ class Solution:
     converged: bool
     residual: float
     tolerance: float
+    engine: str = "vector"
+    cycle: Cycle | None = None
+    arrays: "ArraySolution | None" = field(default=None, repr=False, compare=False)
 
     @property
     def suggestion(self) -> LeafRank | None:
         return self.ranking[0] if self.ranking else None
 
     def to_json(self) -> dict[str, Any]:
-        """The documented JSON object of ``vmcbraid solve --json`` (docs/model.md)."""
-        sug = self.suggestion
+        """One steady state as in ``vmcbraid solve --json`` (docs/model.md).
+
+        When the iteration did not settle, ``suggestion`` is null: the other values are
+        those of the last iteration, not a steady state.
+        """
+        sug = self.suggestion if self.converged else None
         return {
-            "format": "vmcbraid.solution",
-            "version": 1,
             "free_leaf_R": self.free_leaf_R,
             "shares": {r.port: r.share for r in self.ranking},
             "ranking": [r.port for r in self.ranking],
@@ -182,6 +292,8 @@ class Solution:
             "converged": self.converged,
             "residual": self.residual,
             "tolerance": self.tolerance,
+            "engine": self.engine,
+            "cycle": None if self.cycle is None else self.cycle.to_json(),
         }
 
 
@@ -194,125 +306,169 @@ def solve_arrays(
     max_iterations: int = 10_000,
     engine: Engine = "vector",
 ) -> ArraySolution:
-    """Iterate synchronously from V = V0 (and nothing sent yet) until the largest change
-    of V, R_out and S_out in one iteration is at most ``tolerance``, or ``max_iterations``."""
+    """The steady state as arrays.
+
+    ``"vector"`` (the default here) and ``"step"`` iterate synchronously from V = V0 (and
+    nothing sent yet) until the largest change of V, R_out and S_out in one iteration is at
+    most ``tolerance``, or ``max_iterations``: use them for transients. ``"exact"`` solves a
+    forest in two passes (``iterations`` 0); ``"auto"`` is ``"exact"`` on forests and
+    ``"vector"`` otherwise.
+    """
+    if engine == "auto":
+        engine = "exact" if cs.is_forest() else "vector"
+    if engine == "exact":
+        return _solve_exact(cs, genome, constants, cs.tilt, cs.light, tolerance)
     if engine == "vector":
         if cs.is_forest():
             return _solve_vector_forest(cs, genome, constants, tolerance, max_iterations)
         return _solve_vector(cs, genome, constants, tolerance, max_iterations)
     if engine == "step":
         return _solve_step(cs, genome, constants, tolerance, max_iterations)
-    raise ValueError(f"unknown engine {engine!r}; expected 'vector' or 'step'")
+    raise ValueError(f"unknown engine {engine!r}; expected one of {', '.join(ENGINES)}")
 
 
 def solve(
-    structure: Structure,
+    structure: Structure | CompiledStructure,
     genome: Genome = Genome.PAPER,
     constants: RunConstants | None = None,
     *,
     tolerance: float = 1e-12,
     max_iterations: int = 10_000,
-    engine: Engine = "vector",
+    engine: Engine = "auto",
 ) -> Solution:
-    """Solve a structure and name the results by module and port (see :class:`Solution`)."""
+    """The steady state reached from V = V0, named by module and port (see :class:`Solution`).
+
+    ``engine="auto"`` (default): the exact two-pass engine on forests, where the steady
+    state is unique; synchronous iteration (``"vector"``) from V0 with cycle detection
+    otherwise. With several parents there can be several stable steady states: this
+    returns the one reached from V0 only; :func:`vmcbraid.model.steady_states` finds them all.
+    """
     if constants is None:
         constants = RunConstants()
-    cs = CompiledStructure.from_structure(structure)
+    cs = structure if isinstance(structure, CompiledStructure) else CompiledStructure.from_structure(structure)
+    if engine == "auto":
+        engine = "exact" if cs.is_forest() else "vector"
+    if engine == "vector" and not cs.is_forest():
+        bp = cs.batch_plan(genome, constants)
+        V = np.full((1, cs.n, LEAVES_PER_MODULE), constants.V0)
+        b = iterate(bp, genome, V, tolerance=tolerance, max_iterations=max_iterations, free_slots=cs.free_slots())
+        a = _row(b, 0, tolerance)
+        rec = b.cycles[0]
+        cycle = None if rec is None else Cycle.from_record(rec, [cs.port_names()[k] for k in cs.free_slots()])
+        return named_solution(cs, a, engine="vector", cycle=cycle)
     a = solve_arrays(cs, genome, constants, tolerance=tolerance, max_iterations=max_iterations, engine=engine)
-    V: dict[str, float] = {}
-    R_port: dict[str, float] = {}
-    free: dict[str, float] = {}
-    for i, m in enumerate(cs.ids):
-        for leaf in range(LEAVES_PER_MODULE):
-            name = f"{m}-{leaf + 1}"
-            V[name] = float(a.V[i, leaf])
-            R_port[name] = float(a.R_out[i, leaf])
-            if cs.leaf_edge[i, leaf] < 0:
-                free[name] = float(a.R_out[i, leaf])
+    return named_solution(cs, a, engine=engine)
+
+
+def steady_state(
+    structure: Structure | CompiledStructure,
+    genome: Genome = Genome.PAPER,
+    constants: RunConstants | None = None,
+    *,
+    tilt: np.ndarray | None = None,
+    light: np.ndarray | None = None,
+) -> Solution:
+    """The exact steady state of a forest (trees, or several trees), in two passes.
+
+    Args:
+        structure: a :class:`Structure`, or a :class:`CompiledStructure` compiled once and
+            reused (its breadth-first plan is cached on it, so repeated calls on the same
+            compiled structure cost two vectorised passes and building the result).
+        genome, constants: as for :func:`solve` (default: the paper's genome, R0 = 1, σ = 1).
+        tilt, light: ``(n, 2)`` leaf sensor values (φ, λ) in the compiled structure's
+            module order, instead of those stored in the structure (e.g. from a simulated
+            world at every call).
+
+    Returns:
+        A :class:`Solution` with ``engine="exact"``, ``iterations=0``, ``converged=True``:
+        ``free_leaf_R``, ``ranking`` (and ``suggestion``), V, R, S per port and module, and
+        the same as arrays in ``Solution.arrays``.
+
+    Raises:
+        NotAForestError: a module has several parents (then the steady state need not be
+            unique: use :func:`vmcbraid.model.steady_states`).
+    """
+    if constants is None:
+        constants = RunConstants()
+    cs = structure if isinstance(structure, CompiledStructure) else CompiledStructure.from_structure(structure)
+    t = cs.tilt if tilt is None else _sensor_array(tilt, cs.n, "tilt")
+    lt = cs.light if light is None else _sensor_array(light, cs.n, "light")
+    return named_solution(cs, _solve_exact(cs, genome, constants, t, lt, 0.0), engine="exact")
+
+
+def _sensor_array(x: Any, n: int, what: str) -> np.ndarray:
+    a = np.asarray(x, dtype=float)
+    if a.shape != (n, LEAVES_PER_MODULE):
+        raise ValueError(f"{what}: expected an array of shape ({n}, {LEAVES_PER_MODULE}), found {a.shape}")
+    return a
+
+
+def _solve_exact(
+    cs: CompiledStructure, g: Genome, c: RunConstants, tilt: np.ndarray, light: np.ndarray, tol: float
+) -> ArraySolution:
+    t = exact_tree(cs.tree_plan(), g, c, tilt, light)
+    return ArraySolution(t.V, t.R_out, t.S_leaf, t.R, t.S_m, t.S_out, 0, True, 0.0, tol)
+
+
+def named_solution(
+    cs: CompiledStructure, a: ArraySolution, *, engine: str = "vector", cycle: Cycle | None = None
+) -> Solution:
+    """Name an :class:`ArraySolution` by module and port."""
+    names = cs.port_names()
+    V_flat = a.V.ravel().tolist()
+    R_flat = a.R_out.ravel().tolist()
+    V = dict(zip(names, V_flat))
+    R_port = dict(zip(names, R_flat))
+    slots = cs.free_slots().tolist()  # natural name order: ties keep it (as rank_free_leaves)
+    free = {names[k]: R_flat[k] for k in slots}
     return Solution(
-        S={m: float(a.S_m[i]) for i, m in enumerate(cs.ids)},
-        R={m: float(a.R[i]) for i, m in enumerate(cs.ids)},
+        S=dict(zip(cs.ids, a.S_m.tolist())),
+        R=dict(zip(cs.ids, a.R.tolist())),
         V=V,
         R_port=R_port,
         free_leaf_R=free,
-        ranking=rank_free_leaves(free),
+        ranking=_rank(free),
         iterations=a.iterations,
         converged=a.converged,
         residual=a.residual,
-        tolerance=tolerance,
+        tolerance=a.tolerance,
+        engine=engine,
+        cycle=cycle,
+        arrays=a,
+    )
+
+
+def _rank(free: dict[str, float]) -> list[LeafRank]:
+    """:func:`rank_free_leaves` for a dict already in natural port order (a stable sort keeps it on ties)."""
+    total = sum(free.values())
+    n = len(free)
+    items = sorted(free.items(), key=lambda kv: -kv[1])
+    if total > 0:
+        return [LeafRank(p, r, r / total) for p, r in items]
+    return [LeafRank(p, r, 1.0 / n) for p, r in items]
+
+
+def _row(b: Any, k: int, tol: float) -> ArraySolution:
+    """Start ``k`` of a batch result as an :class:`ArraySolution`."""
+    return ArraySolution(
+        V=b.V[k],
+        R_out=b.R_out[k],
+        S_leaf=b.S_leaf[k],
+        R=b.R[k],
+        S_m=b.S_m[k],
+        S_out=b.S_out[k],
+        iterations=int(b.iterations[k]),
+        converged=bool(b.converged[k]),
+        residual=float(b.residual[k]),
+        tolerance=tol,
     )
 
 
 def _solve_vector(cs: CompiledStructure, g: Genome, c: RunConstants, tol: float, max_it: int) -> ArraySolution:
-    n = cs.n
-    free = cs.leaf_edge < 0
-    child_edge = np.where(free, 0, cs.leaf_edge)
-    tip_S = tip_success(g, c.sigma, np.clip(cs.tilt, 0, 1), np.clip(cs.light, 0, 1))
-    factor = transfer_factor(g, np.clip(cs.tilt, 0, 1).mean(axis=1), np.clip(cs.light, 0, 1).mean(axis=1))
-    n_par = np.bincount(cs.e_child, minlength=n)
-    generated = n_par == 0
-    par_of_edge = n_par[cs.e_child]
-    has_edges = cs.e_child.size > 0
-    flat_in = cs.e_parent * LEAVES_PER_MODULE + cs.e_leaf
-
-    V = np.full((n, LEAVES_PER_MODULE), c.V0, dtype=float)
-    R_out = np.zeros((n, LEAVES_PER_MODULE))
-    S_out = np.zeros(cs.e_child.size)
-    residual = np.inf
-    it = 0
-    S = tip_S.copy()
-    R = np.zeros(n)
-    S_m = np.zeros(n)
-    while it < max_it:
-        it += 1
-        # 1. R in (from what parents sent last iteration)
-        R_in = R_out.ravel()[flat_in]
-        R = np.bincount(cs.e_child, weights=R_in, minlength=n) if has_edges else np.zeros(n)
-        R[generated] = c.R0
-        # 2. S in
-        S = np.where(free, tip_S, S_out[child_edge]) if has_edges else tip_S
-        # 3. vessels
-        V_new = vessel_update(g, V, S)
-        # 4. R out
-        total = V_new.sum(axis=1)
-        safe = np.where(total > 0, total, 1.0)
-        R_new = np.where((total > 0)[:, None], V_new * (R / safe)[:, None], (R / LEAVES_PER_MODULE)[:, None])
-        # 5. S out
-        S_m_new = factor * S.sum(axis=1)
-        if has_edges:
-            R_child = R[cs.e_child]
-            S_child_m = S_m_new[cs.e_child]
-            S_out_new = np.where(
-                R_child > 0, S_child_m * R_in / np.where(R_child > 0, R_child, 1.0), S_child_m / par_of_edge
-            )
-            residual = max(
-                np.abs(V_new - V).max(),
-                np.abs(R_new - R_out).max(),
-                np.abs(S_m_new - S_m).max(),
-                np.abs(S_out_new - S_out).max(),
-            )
-            S_out = S_out_new
-        else:
-            residual = max(np.abs(V_new - V).max(), np.abs(R_new - R_out).max(), np.abs(S_m_new - S_m).max())
-        V, R_out, S_m = V_new, R_new, S_m_new
-        if residual <= tol:
-            break
-    return ArraySolution(V, R_out, S, R, S_m, S_out, it, bool(residual <= tol), float(residual), tol)
-
-
-def _breadth_first(cs: CompiledStructure) -> np.ndarray:
-    """Module numbers of a forest in breadth-first order (level by level, vectorised)."""
-    child = np.full((cs.n, LEAVES_PER_MODULE), -1, dtype=np.int64)
-    child[cs.e_parent, cs.e_leaf] = cs.e_child
-    has_parent = np.zeros(cs.n, dtype=bool)
-    has_parent[cs.e_child] = True
-    frontier = np.flatnonzero(~has_parent)
-    levels = [frontier]
-    while frontier.size:
-        kids = child[frontier].ravel()
-        frontier = kids[kids >= 0]
-        levels.append(frontier)
-    return np.concatenate(levels)
+    """The batched iteration (:mod:`vmcbraid.model.iterate`) with one start, V = V0."""
+    bp = cs.batch_plan(g, c)
+    V = np.full((1, cs.n, LEAVES_PER_MODULE), c.V0)
+    return _row(iterate(bp, g, V, tolerance=tol, max_iterations=max_it, detect_cycles=False), 0, tol)
 
 
 def _solve_vector_forest(cs: CompiledStructure, g: Genome, c: RunConstants, tol: float, max_it: int) -> ArraySolution:
@@ -324,9 +480,8 @@ def _solve_vector_forest(cs: CompiledStructure, g: Genome, c: RunConstants, tol:
     """
     n = cs.n
     L = LEAVES_PER_MODULE
-    perm = _breadth_first(cs)  # new number -> old number
-    inv = np.empty(n, dtype=np.int64)
-    inv[perm] = np.arange(n)
+    plan = cs.tree_plan()
+    perm, inv = plan.perm, plan.inv  # new number <-> old number (breadth-first)
     e_parent, e_child = inv[cs.e_parent], inv[cs.e_child]
     # R of module m is read from slot src[m] of [R_out (flat) ..., R0]
     src = np.full(n, n * L, dtype=np.intp)
