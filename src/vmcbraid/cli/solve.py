@@ -1,29 +1,65 @@
-"""``vmcbraid solve``: the steady state of a structure and where to grow next."""
+"""``vmcbraid solve``: the steady states of a structure and where to grow next."""
 
 from __future__ import annotations
 
 import argparse
 import json
 
+import numpy as np
+
 from ..files import load_genome, load_structure
-from ..model import ConfigError, Genome, solve
+from ..model import CompiledStructure, ConfigError, Genome
+from ..model.multistart import DEFAULT_STARTS, FoundCycle, FoundState, InitialState, SteadyStates, steady_states
+from ..node.plantstate import read_plant_state
+
+#: exit codes: settled; not settled within --max-iterations (no period found); bad input; a cycle
+EXIT_SETTLED, EXIT_NOT_SETTLED, EXIT_BAD_INPUT, EXIT_CYCLE = 0, 1, 2, 3
+#: states shown side by side in the table (the rest are summarised)
+SIDE_BY_SIDE = 4
 
 
 def register(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser(
         "solve",
-        help="steady state of a structure: free leaves ranked by resource, and the suggestion",
+        help="steady states of a structure: free leaves ranked by resource, and the suggestion",
         description=(
-            "Iterate the VMC synchronously on every module of STRUCTURE until it converges, "
-            "with the leaf sensor values (light, tilt) written in the structure file. Prints "
-            "the free leaves ranked by resource R with their shares and the suggested leaf to "
-            "braid the next module onto."
+            "The steady state of the VMC on STRUCTURE, with the leaf sensor values (light, tilt) "
+            "written in the structure file: the free leaves ranked by resource R with their shares "
+            "and the suggested leaf to braid the next module onto. On a tree (no module with "
+            "several parents) the steady state is unique and computed exactly. With several "
+            "parents there can be several stable steady states (which one a plant is in depends on "
+            "its history) or cycles: solve iterates from --starts starts (V0, extreme and seeded "
+            "random vessels), reports every distinct stable steady state with the share of starts "
+            "that reached it, and with --from the one that the plant's own vessels lead to."
+        ),
+        epilog=(
+            "exit status: 0 settled; 1 did not settle within --max-iterations (no period found); "
+            "2 bad input; 3 the iteration cycles (no suggestion is settled). The status is that of "
+            "the start from V0, or from the plant's state with --from."
         ),
     )
     p.add_argument("structure", metavar="STRUCTURE.toml", help="structure file (format vmcbraid.structure)")
     p.add_argument("--genome", metavar="G.toml", help="genome file (default: the paper's preset)")
     p.add_argument("--json", action="store_true", help="print one JSON object (documented in docs/model.md)")
-    p.add_argument("--tolerance", type=float, default=1e-12, help="stop when no value changes by more (default 1e-12)")
+    p.add_argument(
+        "--from",
+        dest="from_",
+        metavar="STATE",
+        action="append",
+        help=(
+            "start from the plant's current vessels: a node state file, a folder of them (the twin's "
+            "output folder) or a module/station CSV log (last row per module); may be repeated"
+        ),
+    )
+    p.add_argument(
+        "--starts",
+        type=int,
+        default=DEFAULT_STARTS,
+        metavar="K",
+        help=f"starts for structures with several parents: V0, one extreme per parent port, the rest random (default {DEFAULT_STARTS})",
+    )
+    p.add_argument("--seed", type=int, default=0, help="seed of the random starts (default 0)")
+    p.add_argument("--tolerance", type=float, default=1e-12, help="settled when no value changes by more (default 1e-12)")
     p.add_argument("--max-iterations", type=int, default=10_000, help="give up after this many iterations (default 10000)")
     p.set_defaults(handler=run)
 
@@ -33,22 +69,274 @@ def run(args: argparse.Namespace) -> int:
         raise ConfigError(f"expected a tolerance >= 0, found {args.tolerance:g}", key="--tolerance")
     if args.max_iterations < 1:
         raise ConfigError(f"expected at least 1 iteration, found {args.max_iterations}", key="--max-iterations")
+    if args.starts < 1:
+        raise ConfigError(f"expected at least 1 start, found {args.starts}", key="--starts")
     structure, constants = load_structure(args.structure)
     genome = load_genome(args.genome) if args.genome else Genome.PAPER
-    sol = solve(structure, genome, constants, tolerance=args.tolerance, max_iterations=args.max_iterations)
+    cs = CompiledStructure.from_structure(structure)
+    initial = None
+    notes: list[str] = []
+    if args.from_:
+        plant = read_plant_state(args.from_)
+        known = [m for m in plant.modules if m in cs.ids]
+        if not known:
+            raise ConfigError(
+                f"none of the modules in the state ({', '.join(sorted(plant.modules)) or 'none'}) is in {args.structure}",
+                source=", ".join(plant.sources),
+            )
+        initial = InitialState.from_modules(cs, plant.modules, constants, source=", ".join(plant.sources))
+        other = sorted(set(plant.modules) - set(cs.ids))
+        if other:
+            notes.append(f"modules in the state but not in the structure (ignored): {', '.join(other)}")
+        if initial.missing:
+            notes.append(f"modules without a state (started at V0, nothing sent): {', '.join(initial.missing)}")
+        sums = plant.checksums() - {genome.checksum()}
+        if sums:
+            notes.append(
+                f"the state was written with genome checksum {', '.join(sorted(sums))}; solving with {genome.checksum()}"
+            )
+    res = steady_states(
+        cs,
+        genome,
+        constants,
+        starts=args.starts,
+        rng=np.random.default_rng(args.seed),
+        seed=args.seed,
+        initial=initial,
+        tolerance=args.tolerance,
+        max_iterations=args.max_iterations,
+    )
+    code = _exit_code(res)
     if args.json:
-        doc = sol.to_json()
+        doc = res.to_json()
         doc["genome_checksum"] = genome.checksum()
+        doc["notes"] = notes
         print(json.dumps(doc, indent=2))
-        return 0 if sol.converged else 1
-    print(f"structure {args.structure}: {len(structure)} modules, {len(sol.free_leaf_R)} free leaves")
-    state = "converged" if sol.converged else "NOT converged"
-    print(f"{state} after {sol.iterations} iterations (largest last change {sol.residual:.2e}, tolerance {sol.tolerance:.0e})")
-    print()
-    print(f"{'rank':>4}  {'leaf':<12} {'R':>8}  {'share':>6}")
-    for i, r in enumerate(sol.ranking, 1):
-        print(f"{i:>4}  {r.port:<12} {r.R:8.4f}  {100 * r.share:5.1f}%")
-    print()
-    if sol.suggestion:
-        print(f"add the next module at {sol.suggestion.port} ({100 * sol.suggestion.share:.1f}% of the resource)")
-    return 0 if sol.converged else 1
+        return code
+    for line in report_lines(res, cs, args.structure, notes):
+        print(line)
+    return code
+
+
+def _exit_code(res: SteadyStates) -> int:
+    r = res.reached
+    if isinstance(r, FoundState):
+        return EXIT_SETTLED
+    return EXIT_CYCLE if r.cycle.period is not None else EXIT_NOT_SETTLED
+
+
+def _pct(x: float) -> str:
+    return f"{100 * x:.0f}%"
+
+
+def _starts_text(res: SteadyStates, members: list[int]) -> str:
+    K = len(res.start_kinds)
+    text = f"{len(members)} of {K} starts ({_pct(len(members) / K)})"
+    if 0 in members:
+        text += ", including V0"
+    return text
+
+
+def _origin(res: SteadyStates) -> str:
+    return "the plant's vessels" if res.reached_from == "plant" else "V0"
+
+
+def report_lines(res: SteadyStates, cs: CompiledStructure, name: str, notes: list[str]) -> list[str]:
+    """The table ``vmcbraid solve`` prints."""
+    sol = res.reached.solution
+    multi = cs.multi_parent()
+    head = f"structure {name}: {cs.n} modules, {len(sol.free_leaf_R)} free leaves"
+    if multi:
+        parts = []
+        for m in multi:
+            ports = [f"{cs.ids[int(cs.e_parent[e])]}-{int(cs.e_leaf[e]) + 1}" for e in cs.in_edges[m]]
+            parts.append(f"{cs.ids[m]} hangs from {len(ports)} parents ({', '.join(ports)})")
+        head += "; " + "; ".join(parts)
+    out = [head]
+    if res.initial is not None:
+        out.append(f"from the plant's state: {res.initial.source}")
+    out += [f"note: {n}" for n in notes]
+    if res.method == "exact":
+        out.append("exact steady state: a tree has exactly one, computed in two passes (no iteration)")
+        if res.initial is not None:
+            out.append("the plant's vessels do not change it: on a tree every history ends in this state")
+        out += ["", *_ranking_table([res.reached])]  # type: ignore[list-item]
+        out += ["", _advice(res.states)]
+        return out
+    out.append(_found_line(res))
+    if res.history_dependent:
+        same = res.suggestion_same_in_all
+        sug = {s for s in res.suggestions if s}
+        n_out = len(res.states) + len(res.cycles)
+        what = "stable steady states" if not res.cycles else "outcomes (steady states and cycles)"
+        out.append(
+            f"WARNING: {n_out} {what}: the next growth depends on which one the plant is in (its history). "
+            + (
+                f"The suggested leaf is {next(iter(sug))} in all of them."
+                if same and sug
+                else "The suggested leaf is not the same in all of them."
+            )
+        )
+    elif res.uniqueness == "sampled":
+        out.append(
+            f"one steady state from all {len(res.start_kinds)} starts (sampled, not proved: more starts with --starts)"
+        )
+    once = [s.label for s in res.states if len(s.starts) == 1]
+    if len(res.states) > 2 and len(once) > len(res.states) // 2:
+        out.append(f"{len(once)} states were reached by a single start: more --starts may find more states")
+    out.append("")
+    reached = res.reached
+    out.append(f"{_outcome_name(reached)} is where the iteration from {_origin(res)} ends")
+    for s in res.states + res.unstable:
+        out.append(_state_line(res, s))
+    for c in res.cycles:
+        out.append(_cycle_line(res, c))
+    out.append("")
+    if isinstance(reached, FoundState):
+        shown = [reached] + [s for s in res.states if s is not reached][: SIDE_BY_SIDE - 1]
+        if len(shown) > 1:
+            out.append("free leaves by R in " + ", then ".join(_outcome_name(s) for s in shown) + ":")
+        out += _ranking_table(shown)
+        rest = [s for s in res.states if s not in shown]
+        if rest:
+            counts: dict[str, int] = {}
+            for s in rest:
+                counts[s.suggestion or "none"] = counts.get(s.suggestion or "none", 0) + 1
+            out.append(
+                f"{len(rest)} more states ({rest[0].label}–{rest[-1].label}, see --json) suggest "
+                + ", ".join(f"{p} ({k})" for p, k in counts.items())
+            )
+        out.append("")
+        if not reached.stable:
+            out.append(
+                f"the iteration from {_origin(res)} settled on {reached.label}, which a small push leaves: "
+                "a real plant does not stay there"
+            )
+        out.append(_advice([reached] + [s for s in res.states if s is not reached]))
+        return out
+    out += _cycle_table(reached)
+    out.append("")
+    cyc = reached.cycle
+    if cyc.period is None:
+        out.append(
+            f"NOT settled: no steady state after {res.max_iterations} iterations and no period found; "
+            f"the figures are over the next {cyc.iterations} iterations. No suggestion."
+        )
+    elif cyc.rank_changes:
+        out.append(
+            f"NOT settled: the iteration cycles with period {cyc.period}; the ranking changes over the cycle "
+            f"({', '.join(cyc.rank_changes)}). No suggestion."
+        )
+    else:
+        out.append(
+            f"NOT settled: the iteration cycles with period {cyc.period}, but the ranking of the free leaves stays the "
+            f"same over the cycle: {cyc.leaders[0] if cyc.leaders else 'none'} leads throughout (not a settled suggestion)."
+        )
+    return out
+
+
+def _outcome_name(o: FoundState | FoundCycle) -> str:
+    return f"state {o.label}" if isinstance(o, FoundState) and o.stable else o.label
+
+
+def _found_line(res: SteadyStates) -> str:
+    kinds: dict[str, int] = {}
+    for k in res.start_kinds:
+        kinds[k] = kinds.get(k, 0) + 1
+    starts = ", ".join(f"{v} {k}" if k != "V0" else "V0" for k, v in kinds.items())
+    found = [f"{len(res.states)} stable steady state{'s' if len(res.states) != 1 else ''}"]
+    if res.cycles:
+        found.append(f"{len(res.cycles)} cycle{'s' if len(res.cycles) != 1 else ''}")
+    if res.unstable:
+        found.append(f"{len(res.unstable)} unstable steady state{'s' if len(res.unstable) != 1 else ''}")
+    return f"{len(res.start_kinds)} starts ({starts}, seed {res.seed}): " + ", ".join(found)
+
+
+def _state_line(res: SteadyStates, s: FoundState) -> str:
+    name = f"state {s.label}" if s.stable else f"{s.label} (not stable)"
+    text = f"{name}: {_starts_text(res, s.starts)}; after {s.solution.iterations} iterations"
+    if len(s.parent_split) <= 3:
+        feeds = []
+        for child, split in s.parent_split.items():
+            fed = [f"{p} {_pct(v)}" for p, v in split.items() if p not in s.starved]
+            starved = [p for p in split if p in s.starved]
+            piece = f"{child} fed through {', '.join(fed)}" if fed else f"{child} gets no resource"
+            if starved and fed:
+                piece += f" (no flow from {', '.join(starved)})"
+            feeds.append(piece)
+        if feeds:
+            text += "; " + "; ".join(feeds)
+    elif s.starved:
+        text += f"; no flow on {len(s.starved)} links: {', '.join(s.starved)}"
+    if s.suggestion:
+        text += f"; suggests {s.suggestion}"
+    return text
+
+
+def _cycle_line(res: SteadyStates, c: FoundCycle) -> str:
+    cyc = c.cycle
+    what = f"period {cyc.period}" if cyc.period is not None else f"no period within {res.max_iterations} iterations"
+    swing = sorted(((hi - lo, p) for p, (lo, hi) in cyc.R_range.items()), reverse=True)
+    text = f"{c.label}: {_starts_text(res, c.starts)}; {what}"
+    moving = [(d, p) for d, p in swing if d > 1e-9]
+    if moving:
+        text += f"; R swings by up to {moving[0][0]:.4f} ({moving[0][1]})"
+    else:
+        text += "; the free leaves' R stay constant (inner vessels swing)"
+    if cyc.rank_changes:
+        text += f"; rank changes: {', '.join(cyc.rank_changes)}"
+    if cyc.leaders:
+        text += f"; leading: {', '.join(cyc.leaders)}"
+    return text
+
+
+def _ranking_table(states: list[FoundState]) -> list[str]:
+    """``rank leaf R share`` of the first state, then the same of the others side by side."""
+    first = states[0].solution
+    head = f"{'rank':>4}  {'leaf':<12} {'R':>8}  {'share':>6}"
+    for s in states[1:]:
+        head += f"   {s.label + ':':>3}{'rank':>5} {'R':>8} {'share':>6}"
+    lines = [head]
+    others = [({r.port: (i, r) for i, r in enumerate(s.solution.ranking, 1)}) for s in states[1:]]
+    for i, r in enumerate(first.ranking, 1):
+        line = f"{i:>4}  {r.port:<12} {r.R:8.4f}  {100 * r.share:5.1f}%"
+        for o in others:
+            j, q = o[r.port]
+            line += f"   {'':>3}{j:>5} {q.R:8.4f} {100 * q.share:5.1f}%"
+        lines.append(line)
+    return lines
+
+
+def _cycle_table(c: FoundCycle) -> list[str]:
+    lines = [f"{'leaf':<12} {'R min':>8} {'R max':>8}  rank changes"]
+    order = sorted(c.cycle.R_range.items(), key=lambda kv: -kv[1][1])
+    for port, (lo, hi) in order:
+        lines.append(f"{port:<12} {lo:8.4f} {hi:8.4f}  {'yes' if port in c.cycle.rank_changes else ''}")
+    return lines
+
+
+def _advice(states: list[FoundState]) -> str:
+    """Where to add the next module: in the first state, and how the others agree."""
+    first = states[0]
+    sug = first.solution.suggestion
+    if sug is None:
+        return "no free leaf: nowhere to add a module"
+    text = f"add the next module at {sug.port} ({100 * sug.share:.1f}% of the resource"
+    if len(states) == 1:
+        return text + ")"
+    name = f"state {first.label}" if first.stable else first.label
+    same = [s.solution.suggestion.share for s in states[1:] if s.solution.suggestion and s.solution.suggestion.port == sug.port]
+    text += f" in {name}"
+    if same:
+        lo, hi = min(same), max(same)
+        share = f"{100 * lo:.1f}%" if abs(hi - lo) < 5e-4 else f"{100 * lo:.1f}–{100 * hi:.1f}%"
+        text += f"; {share} in {len(same)} other state{'s' if len(same) != 1 else ''}"
+    text += ")"
+    other: dict[str, list[str]] = {}
+    for s in states[1:]:
+        q = s.solution.suggestion
+        if q is not None and q.port != sug.port:
+            other.setdefault(q.port, []).append(s.label)
+    if other:
+        text += "; but " + "; ".join(f"{', '.join(labels)} suggest{'s' if len(labels) == 1 else ''} {port}" for port, labels in other.items())
+    return text

@@ -32,7 +32,8 @@ DEFAULT_STARTS = 16
 SAME_STATE = 1e-6
 #: relative size of the push that tells a stable steady state from an unstable one
 PUSH = 1e-6
-#: a parent link is starved when it carries less than this share of its parent's R
+#: a parent link is starved when it carries less than this share of its child's R (all
+#: links of a module are starved when the module gets less than this share of all R)
 STARVED_SHARE = 1e-6
 L = LEAVES_PER_MODULE
 
@@ -108,7 +109,9 @@ class FoundState:
         starts: indices of the sampled starts that ended here.
         fraction: their share of the sampled starts (1.0 on a forest: proved).
         starved: leaf ports holding a module with several parents that send it (almost)
-            no resource in this state: the parent links that carry no flow.
+            no resource in this state: the parent links that carry no flow (less than
+            ``STARVED_SHARE`` of the module's R, or all its links when the module itself
+            gets less than that share of all R).
         parent_split: module with several parents → ``{parent leaf port: share of its R}``.
         stable: False when a small push away from it does not come back (see ``_stable``).
     """
@@ -214,8 +217,12 @@ class SteadyStates:
 
     @property
     def suggestion_same_in_all(self) -> bool:
-        """True when every steady state suggests the same leaf and no start cycles."""
-        return not self.cycles and len(set(self.suggestions)) <= 1
+        """True when every stable steady state suggests the same leaf and every cycle has
+        that leaf first at every iteration."""
+        leads = set(self.suggestions)
+        for c in self.cycles:
+            leads.update(c.cycle.leaders or [None])
+        return len(leads) <= 1
 
     @property
     def converged(self) -> bool:
@@ -464,15 +471,18 @@ def _found(
     names = cs.port_names()
     split: dict[str, dict[str, float]] = {}
     starved = []
+    is_root = np.ones(cs.n, dtype=bool)
+    is_root[cs.e_child] = False
+    R_total = float(a.R[is_root].sum())  # R0 times the number of roots
     for m in cs.multi_parent():
         R_m = float(a.R[m])
+        fed = R_m > STARVED_SHARE * R_total
         shares = {}
         for e in cs.in_edges[m]:
             slot = int(cs.e_parent[e]) * L + int(cs.e_leaf[e])
             r = float(a.R_out.ravel()[slot])
             shares[names[slot]] = r / R_m if R_m > 0 else 0.0
-            R_p = float(a.R[int(cs.e_parent[e])])
-            if R_p <= 0 or r <= STARVED_SHARE * R_p:
+            if not fed or r <= STARVED_SHARE * R_m:
                 starved.append(names[slot])
         split[cs.ids[m]] = shares
     return FoundState(label, sol, starts, fraction, starved, split, stable)
