@@ -37,28 +37,41 @@ UNSETTLED_WINDOW = 256
 class BatchPlan:
     """Index arrays of a compiled structure for the batched iteration (built once).
 
+    Leaf ports are flat slots ``module*2 + leaf``; slot ``2n`` of the resource array is a
+    constant 0 (what a missing parent sends). A connection whose child has one parent sends
+    up the child's whole ``S_m``, so only the connections into modules with several parents
+    ("split" connections) carry a separate ``S`` sent.
+
     Attributes:
         n, E: modules and connections.
-        free: ``(n, 2)`` True at free leaf ports. child_edge: connection at each occupied
-            port (0 where free, masked by ``free``).
-        tip_S: ``(n, 2)`` production of each leaf as a tip. factor: ``(n,)`` transfer factor.
-        generated: ``(n,)`` True for modules without a parent (they generate R0).
-        in_pad: ``(n, 3)`` the module's connections, padded with ``E`` (a zero column).
-        flat_in: per connection, the flat leaf slot ``parent*2 + leaf`` it is plugged into.
-        e_child: per connection, the child. par_of_edge: the child's number of parents.
+        free: ``(n, 2)`` True at free leaf ports.
+        tip_S: ``(2n,)`` production of each leaf slot as a tip. factor: ``(n,)`` transfer factor.
+        generated: modules without a parent (they generate R0).
+        first_slot: ``(n,)`` the leaf slot each module's parent port 1 is plugged into
+            (``2n`` when none); extra_in: per further parent port, (modules, slots).
+        single_edges, single_slot, single_child: connections into modules with one parent,
+            their slot and that child.
+        split_edges: connections into modules with several parents; split_slot,
+            split_child, split_par: their slot, child and the child's number of parents.
+        e_child: per connection, the child.
     """
 
     n: int
     E: int
     free: np.ndarray
-    child_edge: np.ndarray
     tip_S: np.ndarray
     factor: np.ndarray
     generated: np.ndarray
-    in_pad: np.ndarray
-    flat_in: np.ndarray
+    first_slot: np.ndarray
+    extra_in: list[tuple[np.ndarray, np.ndarray]]
+    single_edges: np.ndarray
+    single_slot: np.ndarray
+    single_child: np.ndarray
+    split_edges: np.ndarray
+    split_slot: np.ndarray
+    split_child: np.ndarray
+    split_par: np.ndarray
     e_child: np.ndarray
-    par_of_edge: np.ndarray
     R0: float
 
     @classmethod
@@ -75,24 +88,37 @@ class BatchPlan:
         constants: RunConstants,
     ) -> "BatchPlan":
         n, E = leaf_edge.shape[0], e_child.size
-        free = leaf_edge < 0
         t, lt = np.clip(tilt, 0.0, 1.0), np.clip(light, 0.0, 1.0)
-        in_pad = np.full((n, MAX_PARENTS), E, dtype=np.intp)
+        flat_in = (e_parent * L + e_leaf).astype(np.intp)
+        first_slot = np.full(n, n * L, dtype=np.intp)
+        extra: list[tuple[list[int], list[int]]] = [([], []) for _ in range(MAX_PARENTS - 1)]
         for m, edges in enumerate(in_edges):
-            in_pad[m, : len(edges)] = edges
+            if edges:
+                first_slot[m] = flat_in[edges[0]]
+            for k, e in enumerate(edges[1:]):
+                extra[k][0].append(m)
+                extra[k][1].append(int(flat_in[e]))
         n_par = np.bincount(e_child, minlength=n)
+        par_e = n_par[e_child]
+        single = np.flatnonzero(par_e == 1)
+        split = np.flatnonzero(par_e > 1)
         return cls(
             n=n,
             E=E,
-            free=free,
-            child_edge=np.where(free, 0, leaf_edge),
-            tip_S=tip_success(genome, constants.sigma, t, lt),
-            factor=transfer_factor(genome, t.mean(axis=1), lt.mean(axis=1)),
-            generated=n_par == 0,
-            in_pad=in_pad,
-            flat_in=(e_parent * L + e_leaf).astype(np.intp),
+            free=leaf_edge < 0,
+            tip_S=np.asarray(tip_success(genome, constants.sigma, t, lt), dtype=float).ravel(),
+            factor=np.asarray(transfer_factor(genome, t.mean(axis=1), lt.mean(axis=1)), dtype=float),
+            generated=np.flatnonzero(n_par == 0),
+            first_slot=first_slot,
+            extra_in=[(np.asarray(ms, dtype=np.intp), np.asarray(sl, dtype=np.intp)) for ms, sl in extra if ms],
+            single_edges=single.astype(np.intp),
+            single_slot=flat_in[single],
+            single_child=e_child[single].astype(np.intp),
+            split_edges=split.astype(np.intp),
+            split_slot=flat_in[split],
+            split_child=e_child[split].astype(np.intp),
+            split_par=par_e[split].astype(float),
             e_child=e_child.astype(np.intp),
-            par_of_edge=n_par[e_child].astype(float),
             R0=constants.R0,
         )
 
@@ -109,42 +135,169 @@ class StepResult:
     S: np.ndarray  # (K, n, 2) success at each leaf port, read this iteration
 
 
+class _Work:
+    """The state of K starts in flat arrays, with buffers to iterate in place.
+
+    ``V``: ``(K, 2n)``; ``R_ext``: ``(K, 2n + 1)``, R sent per slot and a constant 0;
+    ``S_m``: ``(K, n)``; ``S_split``: ``(K, len(split_edges))``, S sent on the split
+    connections. The S sent on a single-parent connection is its child's ``S_m``.
+    """
+
+    def __init__(self, p: BatchPlan, V: np.ndarray, R_out: np.ndarray, S_out: np.ndarray) -> None:
+        K, n = V.shape[0], p.n
+        self.p = p
+        self.V = np.array(V, dtype=float).reshape(K, n * L)
+        self.R_ext = np.zeros((K, n * L + 1))
+        self.R_ext[:, : n * L] = np.asarray(R_out, dtype=float).reshape(K, n * L)
+        S_out = np.asarray(S_out, dtype=float).reshape(K, p.E)
+        self.S_m = np.zeros((K, n))
+        # before the first iteration, what a single-parent child sent up stands for its S_m
+        self.S_m[:, p.single_child] = S_out[:, p.single_edges]
+        self.S_split = S_out[:, p.split_edges].copy()
+        self.R = np.zeros((K, n))
+        self._new()
+
+    def _new(self) -> None:
+        K, n = self.V.shape[0], self.p.n
+        self.S = np.empty((K, n * L))
+        self.S[:] = self.p.tip_S
+        self.V2 = np.empty((K, n * L))
+        self.R_ext2 = np.zeros((K, n * L + 1))
+        self.S_m2 = np.empty((K, n))
+        self.S_split2 = np.empty_like(self.S_split)
+        self.tot = np.empty((K, n))
+        self.bufL = np.empty((K, n * L))
+        self.bufn = np.empty((K, n))
+
+    @property
+    def R_out(self) -> np.ndarray:
+        return self.R_ext[:, : self.p.n * L]
+
+    def S_out(self, rows: np.ndarray | slice = slice(None)) -> np.ndarray:
+        """S sent on every connection ``(k, E)``."""
+        p = self.p
+        S_m = self.S_m[rows]
+        out = np.empty((S_m.shape[0], p.E))
+        out[:] = S_m[:, p.e_child]
+        out[:, p.split_edges] = self.S_split[rows]
+        return out
+
+    def step(self, genome: Genome) -> np.ndarray:
+        """One iteration in place; returns each start's largest change (V, R sent, S_m, S sent)."""
+        p = self.p
+        n = p.n
+        K = self.V.shape[0]
+        R, S, R_ext = self.R, self.S, self.R_ext
+        # 1. R in: what the parents sent last iteration
+        np.take(R_ext, p.first_slot, axis=1, out=R)
+        for ms, slots in p.extra_in:
+            R[:, ms] += R_ext[:, slots]
+        R[:, p.generated] = p.R0
+        # 2. S in: a child's S (sent last iteration); free ports keep the tip's S
+        if p.single_slot.size:
+            S[:, p.single_slot] = self.S_m[:, p.single_child]
+        if p.split_slot.size:
+            S[:, p.split_slot] = self.S_split
+        # 3. vessels: V + alpha (S^beta - V)
+        V, Vn = self.V, self.V2
+        if genome.beta == 2.0:
+            np.multiply(S, S, out=Vn)
+        else:
+            np.power(S, genome.beta, out=Vn)
+        Vn -= V
+        Vn *= genome.alpha
+        Vn += V
+        # 4. R out: R V_i / (V_1 + V_2), half each when both are 0
+        V3 = Vn.reshape(K, n, L)
+        tot = self.tot
+        np.add(V3[:, :, 0], V3[:, :, 1], out=tot)
+        zero = tot <= 0.0
+        anyzero = bool(zero.any())
+        if anyzero:
+            tot[zero] = 1.0
+        np.divide(R, tot, out=tot)
+        Rn3 = self.R_ext2[:, : n * L].reshape(K, n, L)
+        np.multiply(V3, tot[:, :, None], out=Rn3)
+        if anyzero:
+            Rn3[zero] = (R[zero] / L)[:, None]
+        # 5. S out: S_m = factor (S_1 + S_2), split over several parents by their part of R
+        S3 = S.reshape(K, n, L)
+        Sm = self.S_m2
+        np.add(S3[:, :, 0], S3[:, :, 1], out=Sm)
+        Sm *= p.factor
+        if p.split_edges.size:
+            Rc = R[:, p.split_child]
+            Ssp = self.S_split2
+            np.multiply(Sm[:, p.split_child], R_ext[:, p.split_slot], out=Ssp)
+            posc = Rc > 0.0
+            if posc.all():
+                Ssp /= Rc
+            else:
+                np.divide(Ssp, Rc, out=Ssp, where=posc)
+                eq = Sm[:, p.split_child] / p.split_par
+                Ssp[~posc] = eq[~posc]
+        # largest change per start (a single-parent connection sends its child's S_m)
+        res = _maxabs(Vn, V, self.bufL)
+        np.maximum(res, _maxabs(self.R_ext2[:, : n * L], R_ext[:, : n * L], self.bufL), out=res)
+        np.maximum(res, _maxabs(Sm, self.S_m, self.bufn), out=res)
+        if p.split_edges.size:
+            np.maximum(res, np.abs(self.S_split2 - self.S_split).max(axis=1), out=res)
+        # swap the buffers: the new state becomes the current one
+        self.V, self.V2 = self.V2, self.V
+        self.R_ext, self.R_ext2 = self.R_ext2, self.R_ext
+        self.S_m, self.S_m2 = self.S_m2, self.S_m
+        self.S_split, self.S_split2 = self.S_split2, self.S_split
+        return res
+
+    def state(self) -> tuple[np.ndarray, ...]:
+        """Copies of what the next iteration depends on (for cycle snapshots)."""
+        return (self.V.copy(), self.R_out.copy(), self.S_m.copy(), self.S_split.copy())
+
+    def distance(self, snap: tuple[np.ndarray, ...], eps: float, candidates: np.ndarray) -> np.ndarray:
+        """Per start, whether the state is within ``eps`` of ``snap`` (checked where ``candidates``)."""
+        dist = _maxabs(self.V, snap[0], self.bufL)
+        near = candidates & (dist <= eps)
+        if near.any():
+            np.maximum(dist, _maxabs(self.R_out, snap[1], self.bufL), out=dist)
+            np.maximum(dist, _maxabs(self.S_m, snap[2], self.bufn), out=dist)
+            if self.S_split.shape[1]:
+                np.maximum(dist, np.abs(self.S_split - snap[3]).max(axis=1), out=dist)
+            near &= dist <= eps
+        return near
+
+    def keep(self, rows: np.ndarray) -> None:
+        """Keep only the starts in ``rows`` (a boolean mask)."""
+        self.V, self.R_ext, self.S_m = self.V[rows], self.R_ext[rows], self.S_m[rows]
+        self.S_split, self.R = self.S_split[rows], self.R[rows]
+        S = self.S[rows]
+        self._new()
+        self.S[:] = S
+
+    def result(self, idx: np.ndarray | slice = slice(None)) -> StepResult:
+        """The current state of some starts, shaped ``(k, n, 2)`` etc. (copies)."""
+        n = self.p.n
+        k = self.V[idx].shape[0]
+        return StepResult(
+            V=self.V[idx].reshape(k, n, L).copy(),
+            R_out=self.R_out[idx].reshape(k, n, L).copy(),
+            S_out=self.S_out(idx),
+            S_m=self.S_m[idx].copy(),
+            R=self.R[idx].copy(),
+            S=self.S[idx].reshape(k, n, L).copy(),
+        )
+
+
+def _maxabs(a: np.ndarray, b: np.ndarray, buf: np.ndarray) -> np.ndarray:
+    np.subtract(a, b, out=buf)
+    np.abs(buf, out=buf)
+    return buf.max(axis=1, initial=0.0)
+
+
 def batch_step(p: BatchPlan, genome: Genome, V: np.ndarray, R_out: np.ndarray, S_out: np.ndarray) -> StepResult:
-    """One synchronous VMC iteration of every module, for K states at once."""
-    K = V.shape[0]
-    n = p.n
-    # 1. R in: what the parents sent last iteration
-    R_in = np.empty((K, p.E + 1))
-    np.take(R_out.reshape(K, n * L), p.flat_in, axis=1, out=R_in[:, : p.E])
-    R_in[:, p.E] = 0.0
-    g = R_in[:, p.in_pad]  # (K, n, 3)
-    R = g[:, :, 0] + g[:, :, 1] + g[:, :, 2]
-    R[:, p.generated] = p.R0
-    # 2. S in
-    if p.E:
-        S = np.where(p.free, p.tip_S, S_out[:, p.child_edge])
-    else:
-        S = np.broadcast_to(p.tip_S, (K, n, L)).copy()
-    # 3. vessels
-    V_new = vessel_update(genome, V, S)
-    # 4. R out
-    total = V_new[:, :, 0] + V_new[:, :, 1]
-    pos = total > 0.0
-    R_new = V_new * (R / np.where(pos, total, 1.0))[:, :, None]
-    if not pos.all():
-        R_new = np.where(pos[:, :, None], R_new, (R / L)[:, :, None])
-    # 5. S out
-    S_m_new = p.factor * (S[:, :, 0] + S[:, :, 1])
-    if p.E:
-        R_child = R[:, p.e_child]
-        S_child_m = S_m_new[:, p.e_child]
-        posc = R_child > 0.0
-        S_out_new = S_child_m * R_in[:, : p.E] / np.where(posc, R_child, 1.0)
-        if not posc.all():
-            S_out_new = np.where(posc, S_out_new, S_child_m / p.par_of_edge)
-    else:
-        S_out_new = np.zeros((K, 0))
-    return StepResult(V_new, R_new, S_out_new, S_m_new, R, S)
+    """One synchronous VMC iteration of every module, for K states ``(K, n, 2)`` at once."""
+    w = _Work(p, V, R_out, S_out)
+    w.step(genome)
+    return w.result()
 
 
 @dataclass(slots=True)
@@ -269,19 +422,18 @@ def iterate(
     """
     K0 = V.shape[0]
     n, E = p.n, p.E
-    V = np.array(V, dtype=float, copy=True)
-    R_out = np.zeros((K0, n, L)) if R_out is None else np.array(R_out, dtype=float, copy=True)
-    S_out = np.zeros((K0, E)) if S_out is None else np.array(S_out, dtype=float, copy=True)
+    R_out = np.zeros((K0, n, L)) if R_out is None else R_out
+    S_out = np.zeros((K0, E)) if S_out is None else S_out
     if free_slots is None:
         free_slots = np.flatnonzero(p.free.ravel())
     eps_c = max(1e-9, 1e3 * tolerance) if cycle_tolerance is None else cycle_tolerance
     move_min = 100.0 * eps_c
-
+    w = _Work(p, V, R_out, S_out)
     out = BatchResult(
-        V=V.copy(),
-        R_out=R_out.copy(),
+        V=np.array(V, dtype=float, copy=True).reshape(K0, n, L),
+        R_out=np.array(R_out, dtype=float, copy=True).reshape(K0, n, L),
         S_leaf=np.zeros((K0, n, L)),
-        S_out=S_out.copy(),
+        S_out=np.array(S_out, dtype=float, copy=True).reshape(K0, E),
         S_m=np.zeros((K0, n)),
         R=np.zeros((K0, n)),
         iterations=np.zeros(K0, dtype=np.int64),
@@ -290,19 +442,17 @@ def iterate(
         cycles=[None] * K0,
     )
     rows = np.arange(K0)  # batch row -> start index
-    S_m = np.zeros((K0, n))
     resid = np.full(K0, np.inf)
-    snap: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None
+    snap: tuple[np.ndarray, ...] | None = None
     snap_it = 0
     next_snap = 1
     recorders: dict[int, _Recorder] = {}  # start index -> its record in progress
     it = 0
     limit = max_iterations
     extended = False
-    last: StepResult | None = None
     while rows.size:
         if it >= limit:
-            if not detect_cycles or extended or last is None:
+            if not detect_cycles or extended or it == 0:
                 break
             # not settled within max_iterations: record a window of further iterations
             extended = True
@@ -310,80 +460,65 @@ def iterate(
             limit = it + window - 1
             for r, k in enumerate(rows.tolist()):
                 if k not in recorders:
-                    recorders[k] = _Recorder(None, window, last.R_out[r].ravel()[free_slots], float(resid[r]))
+                    recorders[k] = _Recorder(None, window, w.R_out[r, free_slots], float(resid[r]))
             if limit <= it:
                 break
         it += 1
-        s = batch_step(p, genome, V, R_out, S_out)
-        resid = _max_change(s, V, R_out, S_out, S_m)
-        V, R_out, S_out, S_m = s.V, s.R_out, s.S_out, s.S_m
-        last = s
+        resid = w.step(genome)
         done = resid <= tolerance
         leave = done.copy()
         if detect_cycles:
             started: set[int] = set()
             if snap is not None:
-                dist = np.maximum.reduce(
-                    [_rowmax(np.abs(V - snap[0])), _rowmax(np.abs(R_out - snap[1])), _rowmax(np.abs(S_out - snap[2]))]
-                )
-                for r in np.flatnonzero((dist <= eps_c) & (resid > move_min) & ~done).tolist():
+                near = w.distance(snap, eps_c, (resid > move_min) & ~done)
+                for r in np.flatnonzero(near).tolist():
                     k = int(rows[r])
                     if k not in recorders:
                         period = it - snap_it
-                        recorders[k] = rec = _Recorder(period, period, R_out[r].ravel()[free_slots], float(resid[r]))
+                        recorders[k] = rec = _Recorder(period, period, w.R_out[r, free_slots], float(resid[r]))
                         started.add(k)
                         leave[r] = rec.left <= 0
-            for r, k in enumerate(rows.tolist()):
-                rec = recorders.get(k)
-                if rec is not None and not done[r] and k not in started:
-                    leave[r] = rec.add(R_out[r].ravel()[free_slots], float(resid[r]))
+            if recorders:
+                for r, k in enumerate(rows.tolist()):
+                    rec = recorders.get(k)
+                    if rec is not None and not done[r] and k not in started:
+                        leave[r] = rec.add(w.R_out[r, free_slots], float(resid[r]))
             if it == next_snap:
-                snap = (V.copy(), R_out.copy(), S_out.copy())
+                snap = w.state()
                 snap_it = it
                 next_snap *= 2
         if leave.any():
             idx = np.flatnonzero(leave)
-            _store(out, rows[idx], idx, s, resid, done, it, recorders)
+            _store(out, rows[idx], w.result(idx), resid[idx], done[idx], it, recorders)
             keep = ~leave
             rows = rows[keep]
-            V, R_out, S_out, S_m, resid = V[keep], R_out[keep], S_out[keep], S_m[keep], resid[keep]
-            if snap is not None:
-                snap = (snap[0][keep], snap[1][keep], snap[2][keep])
-            last = StepResult(V, R_out, S_out, S_m, s.R[keep], s.S[keep])
-    if rows.size and last is not None:
+            resid = resid[keep]
+            if rows.size:
+                w.keep(keep)
+                if snap is not None:
+                    snap = tuple(x[keep] for x in snap)
+    if rows.size:
         # ran out of iterations (no cycle detection, or the record window ended)
-        _store(out, rows, np.arange(rows.size), last, resid, np.zeros(rows.size, dtype=bool), it, recorders)
+        _store(out, rows, w.result(), resid, np.zeros(rows.size, dtype=bool), it, recorders)
     return out
 
 
 def _store(
     out: BatchResult,
     ks: np.ndarray,
-    idx: np.ndarray,
     s: StepResult,
     resid: np.ndarray,
     done: np.ndarray,
     it: int,
     recorders: dict[int, "_Recorder"],
 ) -> None:
-    """Copy the final state of batch rows ``idx`` (starts ``ks``) into ``out``."""
-    out.V[ks], out.R_out[ks], out.S_out[ks], out.S_m[ks] = s.V[idx], s.R_out[idx], s.S_out[idx], s.S_m[idx]
-    out.S_leaf[ks], out.R[ks] = s.S[idx], s.R[idx]
+    """Copy the final state ``s`` of starts ``ks`` into ``out``."""
+    out.V[ks], out.R_out[ks], out.S_out[ks], out.S_m[ks] = s.V, s.R_out, s.S_out, s.S_m
+    out.S_leaf[ks], out.R[ks] = s.S, s.R
     out.iterations[ks] = it
-    out.residual[ks] = resid[idx]
-    out.converged[ks] = done[idx]
-    for r, k in zip(idx.tolist(), ks.tolist()):
+    out.residual[ks] = resid
+    out.converged[ks] = done
+    for j, k in enumerate(ks.tolist()):
         rec = recorders.pop(k, None)
-        if rec is not None and not done[r]:
+        if rec is not None and not done[j]:
             out.cycles[k] = rec.record()
-
-
-def _rowmax(a: np.ndarray) -> np.ndarray:
-    return a.reshape(a.shape[0], -1).max(axis=1, initial=0.0)
-
-
-def _max_change(s: StepResult, V: np.ndarray, R_out: np.ndarray, S_out: np.ndarray, S_m: np.ndarray) -> np.ndarray:
-    parts = [_rowmax(np.abs(s.V - V)), _rowmax(np.abs(s.R_out - R_out)), _rowmax(np.abs(s.S_m - S_m))]
-    if S_out.shape[1]:
-        parts.append(_rowmax(np.abs(s.S_out - S_out)))
-    return np.maximum.reduce(parts)

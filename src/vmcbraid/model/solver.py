@@ -168,6 +168,50 @@ class CompiledStructure:
         )
 
 
+    @classmethod
+    def random_braided(cls, n: int, rng: np.random.Generator, several: float = 0.05) -> "CompiledStructure":
+        """Like :meth:`random_tree`, but each new module is also plugged into one or two more
+        free leaf ports (of the modules before it) with probability ``several``: a structure
+        with loops, for benchmarks and studies of several parents."""
+        free = [0, 1]
+        ep: list[int] = []
+        el: list[int] = []
+        ec: list[int] = []
+        in_edges: list[list[int]] = [[]]
+        picks = rng.random((n, 4))
+        for child in range(1, n):
+            k_par = 1
+            if picks[child, 0] < several and len(free) >= 2:
+                k_par = 2 if picks[child, 1] < 0.7 or len(free) < 3 else 3
+            mine = []
+            for j in range(k_par):
+                k = int(picks[child, 2 + min(j, 1)] * len(free)) if j < 2 else int(rng.random() * len(free))
+                port = free[k]
+                free[k] = free[-1]
+                free.pop()
+                mine.append(len(ep))
+                p_, l_ = divmod(port, 2)
+                ep.append(p_)
+                el.append(l_)
+                ec.append(child)
+            in_edges.append(mine)
+            free.extend((2 * child, 2 * child + 1))
+        e_parent = np.asarray(ep, dtype=np.int64)
+        e_leaf = np.asarray(el, dtype=np.int64)
+        leaf_edge = np.full((n, LEAVES_PER_MODULE), -1, dtype=np.int64)
+        leaf_edge[e_parent, e_leaf] = np.arange(len(ep))
+        return cls(
+            ids=[f"M{i}" for i in range(n)],
+            e_parent=e_parent,
+            e_leaf=e_leaf,
+            e_child=np.asarray(ec, dtype=np.int64),
+            leaf_edge=leaf_edge,
+            tilt=rng.random((n, LEAVES_PER_MODULE)),
+            light=rng.random((n, LEAVES_PER_MODULE)),
+            in_edges=in_edges,
+        )
+
+
 @dataclass(slots=True)
 class ArraySolution:
     """The solver's raw result.
