@@ -9,10 +9,10 @@ has settled or when its cycle has been recorded; the others go on.
 **Settled**: the largest change of any V, R sent, S of a module or S sent in one iteration
 is ≤ ``tolerance``.
 
-**Cycle** (Brent's scheme): the state (V, R sent, S sent) is copied at iterations 1, 2, 4,
-8, …; when a later state of a start comes back within ``cycle_tolerance`` of that copy
-while it still moves by more than ``100 · cycle_tolerance`` per iteration, the distance in
-iterations is its period. The start then runs one more period while the free-leaf R are
+**Cycle**: the state (V, R sent, S sent; or the shares, see ``share_tolerance``) is copied
+at iterations 1, 2, 4, 8, … (Brent's scheme) and every 64 iterations; when a later state of
+a start comes back within ``cycle_tolerance`` of a copy while it still moves by more than
+``100 · cycle_tolerance`` per iteration, the distance in iterations is its period. The start then runs one more period while the free-leaf R are
 recorded (their range, which leaves change rank, which leaves lead), and leaves the batch.
 
 **Not settling**: a start still moving after ``max_iterations`` without a period found runs
@@ -31,6 +31,7 @@ from .vmc import tip_success, transfer_factor, vessel_update
 
 L = LEAVES_PER_MODULE
 UNSETTLED_WINDOW = 256
+SHORT_WINDOW = 64
 
 
 @dataclass(slots=True)
@@ -143,9 +144,10 @@ class _Work:
     connections. The S sent on a single-parent connection is its child's ``S_m``.
     """
 
-    def __init__(self, p: BatchPlan, V: np.ndarray, R_out: np.ndarray, S_out: np.ndarray) -> None:
+    def __init__(self, p: BatchPlan, V: np.ndarray, R_out: np.ndarray, S_out: np.ndarray, shares: bool = False) -> None:
         K, n = V.shape[0], p.n
         self.p = p
+        self.shares = shares
         self.V = np.array(V, dtype=float).reshape(K, n * L)
         self.R_ext = np.zeros((K, n * L + 1))
         self.R_ext[:, : n * L] = np.asarray(R_out, dtype=float).reshape(K, n * L)
@@ -155,6 +157,11 @@ class _Work:
         self.S_m[:, p.single_child] = S_out[:, p.single_edges]
         self.S_split = S_out[:, p.split_edges].copy()
         self.R = np.zeros((K, n))
+        if shares:
+            V3 = self.V.reshape(K, n, L)
+            tot = V3[:, :, 0] + V3[:, :, 1]
+            self.F = np.where(tot > 0, V3[:, :, 0] / np.where(tot > 0, tot, 1.0), 0.5)
+            self.G = np.broadcast_to(1.0 / p.split_par, (K, p.split_par.size)).copy()
         self._new()
 
     def _new(self) -> None:
@@ -168,6 +175,9 @@ class _Work:
         self.tot = np.empty((K, n))
         self.bufL = np.empty((K, n * L))
         self.bufn = np.empty((K, n))
+        if self.shares:
+            self.F2 = np.empty((K, n))
+            self.G2 = np.empty((K, self.p.split_par.size))
 
     @property
     def R_out(self) -> np.ndarray:
@@ -215,6 +225,10 @@ class _Work:
         anyzero = bool(zero.any())
         if anyzero:
             tot[zero] = 1.0
+        if self.shares:
+            np.divide(V3[:, :, 0], tot, out=self.F2)
+            if anyzero:
+                self.F2[zero] = 0.5
         np.divide(R, tot, out=tot)
         Rn3 = self.R_ext2[:, : n * L].reshape(K, n, L)
         np.multiply(V3, tot[:, :, None], out=Rn3)
@@ -232,16 +246,28 @@ class _Work:
             posc = Rc > 0.0
             if posc.all():
                 Ssp /= Rc
+                if self.shares:
+                    np.divide(R_ext[:, p.split_slot], Rc, out=self.G2)
             else:
                 np.divide(Ssp, Rc, out=Ssp, where=posc)
                 eq = Sm[:, p.split_child] / p.split_par
                 Ssp[~posc] = eq[~posc]
+                if self.shares:
+                    self.G2[:] = 1.0 / p.split_par
+                    np.divide(R_ext[:, p.split_slot], Rc, out=self.G2, where=posc)
         # largest change per start (a single-parent connection sends its child's S_m)
         res = _maxabs(Vn, V, self.bufL)
         np.maximum(res, _maxabs(self.R_ext2[:, : n * L], R_ext[:, : n * L], self.bufL), out=res)
         np.maximum(res, _maxabs(Sm, self.S_m, self.bufn), out=res)
         if p.split_edges.size:
             np.maximum(res, np.abs(self.S_split2 - self.S_split).max(axis=1), out=res)
+        if self.shares:
+            sres = _maxabs(self.F2, self.F, self.bufn)
+            if self.G.shape[1]:
+                np.maximum(sres, np.abs(self.G2 - self.G).max(axis=1), out=sres)
+            self.F, self.F2 = self.F2, self.F
+            self.G, self.G2 = self.G2, self.G
+            self.share_residual = sres
         # swap the buffers: the new state becomes the current one
         self.V, self.V2 = self.V2, self.V
         self.R_ext, self.R_ext2 = self.R_ext2, self.R_ext
@@ -250,11 +276,19 @@ class _Work:
         return res
 
     def state(self) -> tuple[np.ndarray, ...]:
-        """Copies of what the next iteration depends on (for cycle snapshots)."""
+        """Copies of what the next iteration depends on (for cycle snapshots); with shares,
+        the shares alone (they fix every other value)."""
+        if self.shares:
+            return (self.F.copy(), self.G.copy())
         return (self.V.copy(), self.R_out.copy(), self.S_m.copy(), self.S_split.copy())
 
     def distance(self, snap: tuple[np.ndarray, ...], eps: float, candidates: np.ndarray) -> np.ndarray:
         """Per start, whether the state is within ``eps`` of ``snap`` (checked where ``candidates``)."""
+        if self.shares:
+            dist = _maxabs(self.F, snap[0], self.bufn)
+            if self.G.shape[1]:
+                np.maximum(dist, np.abs(self.G - snap[1]).max(axis=1), out=dist)
+            return candidates & (dist <= eps)
         dist = _maxabs(self.V, snap[0], self.bufL)
         near = candidates & (dist <= eps)
         if near.any():
@@ -269,6 +303,8 @@ class _Work:
         """Keep only the starts in ``rows`` (a boolean mask)."""
         self.V, self.R_ext, self.S_m = self.V[rows], self.R_ext[rows], self.S_m[rows]
         self.S_split, self.R = self.S_split[rows], self.R[rows]
+        if self.shares:
+            self.F, self.G = self.F[rows], self.G[rows]
         S = self.S[rows]
         self._new()
         self.S[:] = S
@@ -335,6 +371,8 @@ class BatchResult:
         iterations: ``(K,)`` iterations run until settled (or recorded).
         residual: ``(K,)`` the last largest change. converged: ``(K,)`` settled.
         cycles: per start, its :class:`CycleRecord` or None when it settled.
+        shares: with ``share_tolerance``, ``(K, n + splits)``: each module's split
+            ``V_1/(V_1+V_2)``, then each split connection's part of its child's R.
     """
 
     V: np.ndarray
@@ -347,6 +385,7 @@ class BatchResult:
     residual: np.ndarray
     converged: np.ndarray
     cycles: list[CycleRecord | None] = field(default_factory=list)
+    shares: np.ndarray | None = None
 
 
 class _Recorder:
@@ -404,6 +443,7 @@ def iterate(
     detect_cycles: bool = True,
     free_slots: np.ndarray | None = None,
     cycle_tolerance: float | None = None,
+    share_tolerance: float | None = None,
 ) -> BatchResult:
     """Iterate K starts synchronously until each settles, cycles or runs out of iterations.
 
@@ -419,6 +459,12 @@ def iterate(
             the cycle records use (default: all free slots in module order).
         cycle_tolerance: how close a state must come back to count as a period (default
             ``max(1e-9, 1000·tolerance)``).
+        share_tolerance: also require that no *share* changes by more in one iteration:
+            the split ``V_1/(V_1+V_2)`` of every module and the part ``R_{p→m}/R_m`` of every
+            connection into a module with several parents. Shares are scale-free: deep in a
+            large structure R and V are tiny and their absolute changes fall below
+            ``tolerance`` long before the shares have settled. With it, cycles are looked
+            for in the shares (which fix every other value of a state).
     """
     K0 = V.shape[0]
     n, E = p.n, p.E
@@ -428,7 +474,9 @@ def iterate(
         free_slots = np.flatnonzero(p.free.ravel())
     eps_c = max(1e-9, 1e3 * tolerance) if cycle_tolerance is None else cycle_tolerance
     move_min = 100.0 * eps_c
-    w = _Work(p, V, R_out, S_out)
+    use_shares = share_tolerance is not None
+    w = _Work(p, V, R_out, S_out, shares=use_shares)
+    n_split = p.split_edges.size
     out = BatchResult(
         V=np.array(V, dtype=float, copy=True).reshape(K0, n, L),
         R_out=np.array(R_out, dtype=float, copy=True).reshape(K0, n, L),
@@ -440,11 +488,14 @@ def iterate(
         residual=np.full(K0, np.inf),
         converged=np.zeros(K0, dtype=bool),
         cycles=[None] * K0,
+        shares=np.zeros((K0, n + n_split)) if use_shares else None,
     )
     rows = np.arange(K0)  # batch row -> start index
     resid = np.full(K0, np.inf)
-    snap: tuple[np.ndarray, ...] | None = None
-    snap_it = 0
+    # two copies of the state: one taken at iterations 1, 2, 4, 8, ... (Brent: any period,
+    # found within twice the time the start needs to reach its cycle), one every
+    # SHORT_WINDOW iterations (short periods, found within SHORT_WINDOW iterations)
+    snaps: dict[str, tuple[int, tuple[np.ndarray, ...]]] = {}
     next_snap = 1
     recorders: dict[int, _Recorder] = {}  # start index -> its record in progress
     it = 0
@@ -466,11 +517,16 @@ def iterate(
         it += 1
         resid = w.step(genome)
         done = resid <= tolerance
+        if use_shares:
+            moving = w.share_residual
+            done &= moving <= share_tolerance  # type: ignore[operator]
+        else:
+            moving = resid
         leave = done.copy()
         if detect_cycles:
             started: set[int] = set()
-            if snap is not None:
-                near = w.distance(snap, eps_c, (resid > move_min) & ~done)
+            for snap_it, snap in sorted(snaps.values(), key=lambda x: -x[0]):  # the latest first
+                near = w.distance(snap, eps_c, (moving > move_min) & ~done)
                 for r in np.flatnonzero(near).tolist():
                     k = int(rows[r])
                     if k not in recorders:
@@ -484,22 +540,26 @@ def iterate(
                     if rec is not None and not done[r] and k not in started:
                         leave[r] = rec.add(w.R_out[r, free_slots], float(resid[r]))
             if it == next_snap:
-                snap = w.state()
-                snap_it = it
+                snaps["brent"] = (it, w.state())
                 next_snap *= 2
+            elif it % SHORT_WINDOW == 0:
+                snaps["short"] = (it, w.state())
         if leave.any():
             idx = np.flatnonzero(leave)
             _store(out, rows[idx], w.result(idx), resid[idx], done[idx], it, recorders)
+            if use_shares:
+                out.shares[rows[idx]] = np.concatenate([w.F[idx], w.G[idx]], axis=1)  # type: ignore[index]
             keep = ~leave
             rows = rows[keep]
             resid = resid[keep]
             if rows.size:
                 w.keep(keep)
-                if snap is not None:
-                    snap = tuple(x[keep] for x in snap)
+                snaps = {name: (t, tuple(x[keep] for x in sn)) for name, (t, sn) in snaps.items()}
     if rows.size:
         # ran out of iterations (no cycle detection, or the record window ended)
         _store(out, rows, w.result(), resid, np.zeros(rows.size, dtype=bool), it, recorders)
+        if use_shares:
+            out.shares[rows] = np.concatenate([w.F, w.G], axis=1)  # type: ignore[index]
     return out
 
 

@@ -27,8 +27,9 @@ from .structure import LEAVES_PER_MODULE, MAX_PARENTS, Structure
 SOLUTION_FORMAT = "vmcbraid.solution"
 SOLUTION_VERSION = 2
 DEFAULT_STARTS = 16
-#: two end states are the same steady state when no V, R sent or S sent differs by more
-#: than this, each relative to the largest value of its kind
+#: two end states are the same steady state when no share differs by more than this: the
+#: split V_1/(V_1+V_2) of any module, or the part of its R a module with several parents
+#: gets through any one of them (these fix every other value of a steady state)
 SAME_STATE = 1e-6
 #: relative size of the push that tells a stable steady state from an unstable one
 PUSH = 1e-6
@@ -345,15 +346,24 @@ def steady_states(
     bp = cs.batch_plan(genome, constants)
     free_slots = cs.free_slots()
     free_ports = [cs.port_names()[k] for k in free_slots.tolist()]
-    b = iterate(bp, genome, V, R_out, S_out, tolerance=tolerance, max_iterations=max_iterations, free_slots=free_slots)
+    b = iterate(
+        bp,
+        genome,
+        V,
+        R_out,
+        S_out,
+        tolerance=tolerance,
+        max_iterations=max_iterations,
+        free_slots=free_slots,
+        share_tolerance=tolerance,
+    )
     total = V.shape[0]
-    # cluster the settled ends
+    # cluster the settled ends by their shares (which fix every other value)
     settled = [k for k in range(total) if b.converged[k]]
-    scale = [_scale(x[settled]) if settled else 1.0 for x in (b.V, b.R_out, b.S_out)]
     groups: list[list[int]] = []
     for k in settled:
         for grp in groups:
-            if _same(b, grp[0], k, scale):
+            if _same(b.shares[grp[0]], b.shares[k]):
                 grp.append(k)
                 break
         else:
@@ -368,7 +378,7 @@ def steady_states(
                 break
         else:
             cyc_groups.append([k])
-    stable = _stable(bp, genome, b, [g[0] for g in groups], scale, rng, tolerance, max_iterations)
+    stable = _stable(bp, genome, b, [g[0] for g in groups], rng, tolerance, max_iterations)
     outcome_of: dict[int, Outcome] = {}
     order = sorted(range(len(groups)), key=lambda i: (not stable[i], -len(_sampled(groups[i], K)), groups[i][0]))
     states, unstable = [], []
@@ -412,11 +422,8 @@ def _scale(x: np.ndarray) -> float:
     return m if m > 0 else 1.0
 
 
-def _same(b: Any, i: int, j: int, scale: list[float]) -> bool:
-    for x, s in zip((b.V, b.R_out, b.S_out), scale):
-        if x[i].size and float(np.abs(x[i] - x[j]).max()) > SAME_STATE * s:
-            return False
-    return True
+def _same(a: np.ndarray, b: np.ndarray) -> bool:
+    return bool(np.abs(a - b).max(initial=0.0) <= SAME_STATE)
 
 
 def _same_cycle(b: Any, i: int, j: int) -> bool:
@@ -435,32 +442,35 @@ def _stable(
     genome: Genome,
     b: Any,
     reps: list[int],
-    scale: list[float],
     rng: np.random.Generator,
     tolerance: float,
     max_iterations: int,
 ) -> list[bool]:
     """Whether each settled end state comes back after a small push (``PUSH``, relative).
 
-    Every vessel ``V`` becomes ``V·(1 + PUSH·u) + PUSH·v·w`` with ``u`` uniform in [-1, 1],
-    ``w`` in [0, 1] and ``v`` the largest vessel of all end states; the pushed state is
-    iterated, and the state is stable when it settles back on the same values. A start
+    Every vessel ``V_i`` becomes ``V_i·(1 + PUSH·u) + PUSH·(V_1 + V_2)·w`` with ``u`` uniform in
+    [-1, 1] and ``w`` in [0, 1] (a starved link gets a share of about ``PUSH`` of its
+    module's vessels); the pushed state is iterated, and the state is stable when it settles
+    back on the same shares. A start
     with symmetric vessels can settle on a symmetric steady state that is not stable (the
     synchronous iteration keeps the symmetry); a real plant's noise leaves it.
     """
     if not reps:
         return []
     V = b.V[reps]
-    V = V * (1.0 + PUSH * rng.uniform(-1.0, 1.0, V.shape)) + PUSH * scale[0] * rng.uniform(0.0, 1.0, V.shape)
-    c = iterate(bp, genome, V, b.R_out[reps], b.S_out[reps], tolerance=tolerance, max_iterations=max_iterations)
-    out = []
-    for j, k in enumerate(reps):
-        back = bool(c.converged[j])
-        for x, y, s in zip((b.V, b.R_out, b.S_out), (c.V, c.R_out, c.S_out), scale):
-            if back and x[k].size and float(np.abs(x[k] - y[j]).max()) > SAME_STATE * s:
-                back = False
-        out.append(back)
-    return out
+    local = V.sum(axis=2, keepdims=True)  # each module's V_1 + V_2: its own scale
+    V = V * (1.0 + PUSH * rng.uniform(-1.0, 1.0, V.shape)) + PUSH * local * rng.uniform(0.0, 1.0, V.shape)
+    c = iterate(
+        bp,
+        genome,
+        V,
+        b.R_out[reps],
+        b.S_out[reps],
+        tolerance=tolerance,
+        max_iterations=max_iterations,
+        share_tolerance=tolerance,
+    )
+    return [bool(c.converged[j]) and _same(b.shares[k], c.shares[j]) for j, k in enumerate(reps)]
 
 
 def _found(

@@ -395,7 +395,15 @@ def solve(
     if engine == "vector" and not cs.is_forest():
         bp = cs.batch_plan(genome, constants)
         V = np.full((1, cs.n, LEAVES_PER_MODULE), constants.V0)
-        b = iterate(bp, genome, V, tolerance=tolerance, max_iterations=max_iterations, free_slots=cs.free_slots())
+        b = iterate(
+            bp,
+            genome,
+            V,
+            tolerance=tolerance,
+            max_iterations=max_iterations,
+            free_slots=cs.free_slots(),
+            share_tolerance=tolerance,
+        )
         a = _row(b, 0, tolerance)
         rec = b.cycles[0]
         cycle = None if rec is None else Cycle.from_record(rec, [cs.port_names()[k] for k in cs.free_slots()])
