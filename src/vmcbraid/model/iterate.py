@@ -582,3 +582,53 @@ def _store(
         rec = recorders.pop(k, None)
         if rec is not None and not done[j]:
             out.cycles[k] = rec.record()
+
+
+#: starts iterated together in one batch: as many as keep K·n at most this many modules.
+#: Batching removes per-operation overhead on small structures (about 17 times less time
+#: per start at 20 modules and 32 starts); on large ones every operation is memory-bound
+#: already and a batch larger than the cache is slower than several smaller ones
+#: (benchmarks/solver.py, section multi).
+CHUNK_MODULES = 65_536
+
+
+def iterate_chunked(
+    p: BatchPlan,
+    genome: Genome,
+    V: np.ndarray,
+    R_out: np.ndarray | None = None,
+    S_out: np.ndarray | None = None,
+    *,
+    chunk_modules: int = CHUNK_MODULES,
+    **kwargs: object,
+) -> BatchResult:
+    """:func:`iterate` over batches of at most ``max(1, chunk_modules // n)`` starts."""
+    K = V.shape[0]
+    size = max(1, chunk_modules // max(1, p.n))
+    if K <= size:
+        return iterate(p, genome, V, R_out, S_out, **kwargs)  # type: ignore[arg-type]
+    parts = [
+        iterate(
+            p,
+            genome,
+            V[a : a + size],
+            None if R_out is None else R_out[a : a + size],
+            None if S_out is None else S_out[a : a + size],
+            **kwargs,  # type: ignore[arg-type]
+        )
+        for a in range(0, K, size)
+    ]
+    cat = lambda name: np.concatenate([getattr(x, name) for x in parts])  # noqa: E731
+    return BatchResult(
+        V=cat("V"),
+        R_out=cat("R_out"),
+        S_leaf=cat("S_leaf"),
+        S_out=cat("S_out"),
+        S_m=cat("S_m"),
+        R=cat("R"),
+        iterations=cat("iterations"),
+        residual=cat("residual"),
+        converged=cat("converged"),
+        cycles=[c for x in parts for c in x.cycles],
+        shares=None if parts[0].shares is None else cat("shares"),
+    )

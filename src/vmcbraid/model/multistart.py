@@ -20,7 +20,7 @@ from typing import Any
 import numpy as np
 
 from .genome import Genome, RunConstants
-from .iterate import batch_step, iterate
+from .iterate import batch_step, iterate_chunked
 from .solver import ArraySolution, CompiledStructure, Cycle, Solution, _row, _solve_exact, named_solution
 from .structure import LEAVES_PER_MODULE, MAX_PARENTS, Structure
 
@@ -346,7 +346,7 @@ def steady_states(
     bp = cs.batch_plan(genome, constants)
     free_slots = cs.free_slots()
     free_ports = [cs.port_names()[k] for k in free_slots.tolist()]
-    b = iterate(
+    b = iterate_chunked(
         bp,
         genome,
         V,
@@ -460,7 +460,7 @@ def _stable(
     V = b.V[reps]
     local = V.sum(axis=2, keepdims=True)  # each module's V_1 + V_2: its own scale
     V = V * (1.0 + PUSH * rng.uniform(-1.0, 1.0, V.shape)) + PUSH * local * rng.uniform(0.0, 1.0, V.shape)
-    c = iterate(
+    c = iterate_chunked(
         bp,
         genome,
         V,

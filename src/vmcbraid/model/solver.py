@@ -168,6 +168,24 @@ class CompiledStructure:
         )
 
 
+    def breadth_first(self) -> "CompiledStructure":
+        """The same forest with its modules numbered breadth-first (roots, then level by
+        level): the exact engine then reads and writes its arrays in order, without
+        renumbering (which costs a random-access gather per array on large structures)."""
+        perm = self.tree_plan().perm
+        inv = np.empty(self.n, dtype=np.int64)
+        inv[perm] = np.arange(self.n)
+        return CompiledStructure(
+            ids=[self.ids[i] for i in perm.tolist()],
+            e_parent=inv[self.e_parent],
+            e_leaf=self.e_leaf.copy(),
+            e_child=inv[self.e_child],
+            leaf_edge=self.leaf_edge[perm],
+            tilt=self.tilt[perm],
+            light=self.light[perm],
+            in_edges=[self.in_edges[i] for i in perm.tolist()],
+        )
+
     @classmethod
     def random_braided(cls, n: int, rng: np.random.Generator, several: float = 0.05) -> "CompiledStructure":
         """Like :meth:`random_tree`, but each new module is also plugged into one or two more

@@ -47,6 +47,8 @@ class TreePlan:
         e_new: per connection of the compiled structure, the child's new number (so
             ``S_out[e] = S_m[e_new[e]]``).
         levels: number of levels (the depth + 1).
+        identity: the modules are numbered breadth-first already (``perm`` is the identity),
+            so the passes read and write the arrays in place, without renumbering.
     """
 
     perm: np.ndarray
@@ -56,6 +58,7 @@ class TreePlan:
     free: np.ndarray
     e_new: np.ndarray
     levels: int
+    identity: bool = False
 
     @classmethod
     def build(cls, e_parent: np.ndarray, e_leaf: np.ndarray, e_child: np.ndarray, n: int) -> "TreePlan":
@@ -83,7 +86,8 @@ class TreePlan:
         slot = np.full(n, n * L, dtype=np.intp)
         slot[inv[e_child]] = inv[e_parent] * L + e_leaf
         free = child[perm] < 0
-        return cls(perm, inv, tuple(bounds), slot, free, inv[e_child], len(levels))
+        identity = bool(np.array_equal(perm, np.arange(n)))
+        return cls(perm, inv, tuple(bounds), slot, free, inv[e_child], len(levels), identity)
 
 
 @dataclass(slots=True)
@@ -115,13 +119,16 @@ def exact_tree(
     the compiled structure's module order (clamped into [0, 1] here)."""
     perm = plan.perm
     n = perm.size
-    t = np.clip(tilt[perm], 0.0, 1.0)
-    lt = np.clip(light[perm], 0.0, 1.0)
+    t = np.clip(tilt, 0.0, 1.0)
+    lt = np.clip(light, 0.0, 1.0)
+    tip = tip_success(genome, constants.sigma, t, lt)
     factor = transfer_factor(genome, 0.5 * (t[:, 0] + t[:, 1]), 0.5 * (lt[:, 0] + lt[:, 1]))
+    if not plan.identity:  # renumber breadth-first (a gather of the n modules' values)
+        tip, factor = tip[perm], factor[perm]
     # S at leaf slots: the tip's production, overwritten by the child's S where occupied;
     # slot 2n is a sink for the roots
     S_flat = np.empty(n * L + 1)
-    S_flat[: n * L] = tip_success(genome, constants.sigma, t, lt).ravel()
+    S_flat[: n * L] = tip.ravel()
     S_leaf = S_flat[: n * L].reshape(n, L)
     S_m = np.empty(n)
     slot = plan.slot
@@ -148,6 +155,8 @@ def exact_tree(
     for a, b in plan.bounds:
         np.take(R_flat, slot[a:b], out=R[a:b])
         np.multiply(frac[a:b], R[a:b, None], out=R_out[a:b])
+    if plan.identity:
+        return TreeArrays(V=V, R_out=R_out, S_leaf=S_leaf, R=R, S_m=S_m, S_out=S_m[plan.e_new])
     inv = plan.inv
     return TreeArrays(
         V=V[inv],
