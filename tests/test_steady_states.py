@@ -404,7 +404,8 @@ def test_cli_cycle_exits_3_with_no_suggestion():
     assert doc["cycle"]["period"] == 2 and set(doc["cycle"]["rank_changes"]) == {"M2-2", "M3-2"}
     t = _cli("solve", str(CYCLE))
     assert t.returncode == 3
-    assert "NOT settled: the iteration cycles with period 2" in t.stdout and "No suggestion." in t.stdout
+    assert "NOT settled: the iteration cycles with period 2; M4-1 has the most R at every iteration" in t.stdout
+    assert "M2-2, M3-2 change places. No suggestion is settled." in t.stdout
     assert "add the next module" not in t.stdout
 
 

@@ -172,7 +172,11 @@ def report_lines(res: SteadyStates, cs: CompiledStructure, name: str, notes: lis
         out.append(
             f"WARNING: {n_out} {what}: the next growth depends on which one the plant is in (its history). "
             + (
-                f"The suggested leaf is {next(iter(sug))} in all of them."
+                (
+                    f"The suggested leaf is {next(iter(sug))} in all of them."
+                    if not res.cycles
+                    else f"{next(iter(sug))} has the most R in all of them (at every iteration of the cycles)."
+                )
                 if same and sug
                 else "The suggested leaf is not the same in all of them."
             )
@@ -218,20 +222,19 @@ def report_lines(res: SteadyStates, cs: CompiledStructure, name: str, notes: lis
     out.append("")
     cyc = reached.cycle
     if cyc.period is None:
-        out.append(
+        text = (
             f"NOT settled: no steady state after {res.max_iterations} iterations and no period found; "
-            f"the figures are over the next {cyc.iterations} iterations. No suggestion."
-        )
-    elif cyc.rank_changes:
-        out.append(
-            f"NOT settled: the iteration cycles with period {cyc.period}; the ranking changes over the cycle "
-            f"({', '.join(cyc.rank_changes)}). No suggestion."
+            f"the figures are over the next {cyc.iterations} iterations"
         )
     else:
-        out.append(
-            f"NOT settled: the iteration cycles with period {cyc.period}, but the ranking of the free leaves stays the "
-            f"same over the cycle: {cyc.leaders[0] if cyc.leaders else 'none'} leads throughout (not a settled suggestion)."
-        )
+        text = f"NOT settled: the iteration cycles with period {cyc.period}"
+    if len(cyc.leaders) == 1:
+        text += f"; {cyc.leaders[0]} has the most R at every iteration"
+    elif cyc.leaders:
+        text += f"; the leaf with the most R changes between {', '.join(cyc.leaders)}"
+    if cyc.rank_changes:
+        text += f"; {', '.join(cyc.rank_changes)} change places"
+    out.append(text + ". No suggestion is settled.")
     return out
 
 
