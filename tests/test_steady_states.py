@@ -476,3 +476,20 @@ def test_cli_from_an_empty_folder_and_bad_starts(tmp_path):
     assert r.returncode == 2 and "no node state files" in r.stderr
     r = _cli("solve", str(TWO_PARENTS), "--starts", "0")
     assert r.returncode == 2 and "--starts" in r.stderr
+
+
+def test_small_tree_loop_equals_the_level_passes():
+    from vmcbraid.model import tree
+
+    for n in (1, 2, 7, 60, 128):
+        cs = CompiledStructure.random_tree(n, np.random.default_rng(n))
+        c = RunConstants.for_max_leaves(n + 1)
+        plan = cs.tree_plan()
+        small = tree._exact_small(plan, PAPER, c, cs.tilt, cs.light)
+        old, tree.SMALL = tree.SMALL, 0
+        try:
+            levels = tree.exact_tree(plan, PAPER, c, cs.tilt, cs.light)
+        finally:
+            tree.SMALL = old
+        for name in ("V", "R_out", "S_leaf", "R", "S_m", "S_out"):
+            np.testing.assert_allclose(getattr(small, name), getattr(levels, name), rtol=0, atol=1e-15)
