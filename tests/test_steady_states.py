@@ -67,11 +67,13 @@ def _step_all(cs, g, c, V, R_out, S_out):
     return nV, nR, nS
 
 
-def _iterate_steps(cs, g, c, V, tol=1e-12, max_it=3000):
+def _iterate_steps(cs, g, c, V, tol=1e-12, max_it=3000, min_it=0):
+    """Iterate from vessels V with nothing sent; settled when, after at least ``min_it``
+    iterations, no value changes by more than ``tol`` in one iteration."""
     V = [list(v) for v in np.asarray(V).tolist()]
     R_out = [[0.0, 0.0] for _ in range(cs.n)]
     S_out = [0.0] * cs.e_child.size
-    for _ in range(max_it):
+    for it in range(max_it):
         nV, nR, nS = _step_all(cs, g, c, V, R_out, S_out)
         change = max(
             max(abs(a - b) for x, y in zip(nV, V) for a, b in zip(x, y)),
@@ -79,7 +81,7 @@ def _iterate_steps(cs, g, c, V, tol=1e-12, max_it=3000):
             max((abs(a - b) for a, b in zip(nS, S_out)), default=0.0),
         )
         V, R_out, S_out = nV, nR, nS
-        if change <= tol:
+        if change <= tol and it + 1 >= min_it:
             return np.array(V), np.array(R_out), np.array(S_out), True
     return np.array(V), np.array(R_out), np.array(S_out), False
 
@@ -96,9 +98,11 @@ def _step_residual(cs, g, c, a):
 
 
 def _near(a_V, a_R, b, scale=1e-6):
-    sV = max(float(np.abs(b.V).max()), 1e-300)
+    """The same steady state: every R sent within ``scale`` of the largest. (R is what a
+    state means for growth; V can still be decaying towards 0 at ports whose success is 0,
+    where the split between two such ports keeps the ratio of their starting vessels.)"""
     sR = max(float(np.abs(b.R_out).max()), 1e-300)
-    return float(np.abs(a_V - b.V).max()) <= scale * sV and float(np.abs(a_R - b.R_out).max()) <= scale * sR
+    return float(np.abs(a_R - b.R_out).max()) <= scale * sR
 
 
 # --- A. the exact engine on trees ------------------------------------------------------------
@@ -274,8 +278,27 @@ def test_from_the_plant_vessels_reports_the_state_they_lead_to():
 
 
 # --- B. several parents: random structures (hypothesis) ------------------------------------------
+# The oracle below stops on absolute changes only: where a vessel's target is tiny (1e-30)
+# its R can stay on a plateau while the vessel decays from V0, and a stop on absolute
+# changes comes too early. So it runs at least 1500 iterations, with alpha >= 0.2 (a
+# decay of 1e-30 in at most 310) and practical weights; omega_c and rho_c > 0, so that every
+# port carries some success (where both ports of a module carry none, their vessels decay
+# together and the split keeps the ratio they started with: docs/model.md).
+loop_genomes = st.builds(
+    Genome,
+    omega_c=st.floats(min_value=1e-3, max_value=1.0),
+    omega_phi=weight,
+    omega_lambda=weight,
+    rho_c=st.floats(min_value=1e-3, max_value=1.0),
+    rho_phi=weight,
+    rho_lambda=weight,
+    alpha=st.floats(min_value=0.2, max_value=1.0),
+    beta=st.floats(min_value=0.5, max_value=4.0),
+)
+
+
 @settings(max_examples=25, deadline=None, suppress_health_check=[HealthCheck.too_slow])
-@given(structures(max_modules=7, multi_parent=True), genomes, st.integers(0, 2**32 - 1))
+@given(structures(max_modules=7, multi_parent=True).map(_rounded), loop_genomes, st.integers(0, 2**32 - 1))
 def test_every_reported_state_satisfies_the_equations_and_holds_every_start(s, g, seed):
     c = _constants(s)
     cs = CompiledStructure.from_structure(s)
@@ -291,8 +314,10 @@ def test_every_reported_state_satisfies_the_equations_and_holds_every_start(s, g
     V0s, kinds = make_starts(cs, c, 8, np.random.default_rng(seed))
     assert kinds == res.start_kinds
     for k in (0, 1, 7):  # V0, an extreme start and a random one, iterated independently
-        V, R_out, _, settled = _iterate_steps(cs, g, c, V0s[k], max_it=3000)
         o = members[k]
+        # an unstable state is left after a while by rounding alone: stop there at once
+        at_least = 0 if o in res.unstable else 1500
+        V, R_out, _, settled = _iterate_steps(cs, g, c, V0s[k], max_it=4000, min_it=at_least)
         if settled:
             assert o in res.states + res.unstable and _near(V, R_out, o.solution.arrays)
         else:
@@ -396,14 +421,14 @@ def test_cli_json_version_2_fields():
     assert tree["engine"] == "exact" and len(tree["states"]) == 1 and tree["starts"]["count"] == 0
 
 
-def test_cli_cycle_exits_3_with_no_suggestion():
+def test_cli_cycle_exits_4_with_no_suggestion():
     r = _cli("solve", str(CYCLE), "--json")
-    assert r.returncode == 3, r.stderr
+    assert r.returncode == 4, r.stderr
     doc = json.loads(r.stdout)
     assert doc["converged"] is False and doc["suggestion"] is None
     assert doc["cycle"]["period"] == 2 and set(doc["cycle"]["rank_changes"]) == {"M2-2", "M3-2"}
     t = _cli("solve", str(CYCLE))
-    assert t.returncode == 3
+    assert t.returncode == 4
     assert "NOT settled: the iteration cycles with period 2; M4-1 has the most R at every iteration" in t.stdout
     assert "M2-2, M3-2 change places. No suggestion is settled." in t.stdout
     assert "add the next module" not in t.stdout

@@ -13,7 +13,8 @@ from ..model.multistart import DEFAULT_STARTS, FoundCycle, FoundState, InitialSt
 from ..node.plantstate import read_plant_state
 
 #: exit codes: settled; not settled within --max-iterations (no period found); bad input; a cycle
-EXIT_SETTLED, EXIT_NOT_SETTLED, EXIT_BAD_INPUT, EXIT_CYCLE = 0, 1, 2, 3
+#: (3 is taken by hardware errors, see vmcbraid.cli)
+EXIT_SETTLED, EXIT_NOT_SETTLED, EXIT_BAD_INPUT, EXIT_CYCLE = 0, 1, 2, 4
 #: states shown side by side in the table (the rest are summarised)
 SIDE_BY_SIDE = 4
 
@@ -34,7 +35,7 @@ def register(sub: argparse._SubParsersAction) -> None:
         ),
         epilog=(
             "exit status: 0 settled; 1 did not settle within --max-iterations (no period found); "
-            "2 bad input; 3 the iteration cycles (no suggestion is settled). The status is that of "
+            "2 bad input; 4 the iteration cycles (no suggestion is settled). The status is that of "
             "the start from V0, or from the plant's state with --from."
         ),
     )

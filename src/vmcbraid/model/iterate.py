@@ -9,10 +9,11 @@ has settled or when its cycle has been recorded; the others go on.
 **Settled**: the largest change of any V, R sent, S of a module or S sent in one iteration
 is ≤ ``tolerance``.
 
-**Cycle**: the state (V, R sent, S sent; or the shares, see ``share_tolerance``) is copied
+**Cycle**: the state (V, R sent, S sent, and with ``share_tolerance`` the shares) is copied
 at iterations 1, 2, 4, 8, … (Brent's scheme) and every 64 iterations; when a later state of
-a start comes back within ``cycle_tolerance`` of a copy while it still moves by more than
-``100 · cycle_tolerance`` per iteration, the distance in iterations is its period. The start then runs one more period while the free-leaf R are
+a start comes back within ``cycle_tolerance`` of a copy (every value and every share) while
+it still moves by more than ``100 · cycle_tolerance`` per iteration (its shares, with
+``share_tolerance``), the distance in iterations is its period. The start then runs one more period while the free-leaf R are
 recorded (their range, which leaves change rank, which leaves lead), and leaves the batch.
 
 **Not settling**: a start still moving after ``max_iterations`` without a period found runs
@@ -276,21 +277,24 @@ class _Work:
         return res
 
     def state(self) -> tuple[np.ndarray, ...]:
-        """Copies of what the next iteration depends on (for cycle snapshots); with shares,
-        the shares alone (they fix every other value)."""
-        if self.shares:
-            return (self.F.copy(), self.G.copy())
-        return (self.V.copy(), self.R_out.copy(), self.S_m.copy(), self.S_split.copy())
+        """Copies of what the next iteration depends on (for cycle snapshots), and with
+        shares the shares too."""
+        full = (self.V.copy(), self.R_out.copy(), self.S_m.copy(), self.S_split.copy())
+        return full + ((self.F.copy(), self.G.copy()) if self.shares else ())
 
     def distance(self, snap: tuple[np.ndarray, ...], eps: float, candidates: np.ndarray) -> np.ndarray:
-        """Per start, whether the state is within ``eps`` of ``snap`` (checked where ``candidates``)."""
-        if self.shares:
-            dist = _maxabs(self.F, snap[0], self.bufn)
+        """Per start, whether the state is within ``eps`` of ``snap`` (checked where
+        ``candidates``): every value, and with shares every share too (a transient can pass
+        through the same shares twice while the values still move)."""
+        near = candidates.copy()
+        if self.shares and near.any():
+            dist = _maxabs(self.F, snap[4], self.bufn)
             if self.G.shape[1]:
-                np.maximum(dist, np.abs(self.G - snap[1]).max(axis=1), out=dist)
-            return candidates & (dist <= eps)
-        dist = _maxabs(self.V, snap[0], self.bufL)
-        near = candidates & (dist <= eps)
+                np.maximum(dist, np.abs(self.G - snap[5]).max(axis=1), out=dist)
+            near &= dist <= eps
+        if near.any():
+            dist = _maxabs(self.V, snap[0], self.bufL)
+            near &= dist <= eps
         if near.any():
             np.maximum(dist, _maxabs(self.R_out, snap[1], self.bufL), out=dist)
             np.maximum(dist, _maxabs(self.S_m, snap[2], self.bufn), out=dist)
@@ -463,8 +467,8 @@ def iterate(
             the split ``V_1/(V_1+V_2)`` of every module and the part ``R_{p→m}/R_m`` of every
             connection into a module with several parents. Shares are scale-free: deep in a
             large structure R and V are tiny and their absolute changes fall below
-            ``tolerance`` long before the shares have settled. With it, cycles are looked
-            for in the shares (which fix every other value of a state).
+            ``tolerance`` long before the shares have settled. With it, a cycle must also
+            come back in the shares, and move in them.
     """
     K0 = V.shape[0]
     n, E = p.n, p.E
