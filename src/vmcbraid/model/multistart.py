@@ -23,6 +23,7 @@ from .genome import Genome, RunConstants
 from .iterate import batch_step, iterate_chunked
 from .solver import ArraySolution, CompiledStructure, Cycle, Solution, _row, _solve_exact, named_solution
 from .structure import LEAVES_PER_MODULE, MAX_PARENTS, Structure
+from .vmc import clamp01
 
 SOLUTION_FORMAT = "vmcbraid.solution"
 SOLUTION_VERSION = 2
@@ -498,6 +499,113 @@ def _found(
     return FoundState(label, sol, starts, fraction, starved, split, stable)
 
 
+# --- a running plant: its records ------------------------------------------------------------
+def plant_structure(structure: Structure, records: Mapping[str, Any]) -> Structure:
+    """A copy of ``structure`` with each module's leaf sensors (``light``, ``tilt``) as its
+    latest record reports them (records: module → an object with ``light`` and ``tilt``,
+    e.g. a telemetry ``IterationRecord``); modules without a record keep theirs."""
+    st = structure.copy()
+    for m in st:
+        rec = records.get(m.id)
+        if rec is not None:
+            m.light = (min(max(float(rec.light[0]), 0.0), 1.0), min(max(float(rec.light[1]), 0.0), 1.0))
+            m.tilt = (min(max(float(rec.tilt[0]), 0.0), 1.0), min(max(float(rec.tilt[1]), 0.0), 1.0))
+    return st
+
+
+def constants_from_records(
+    structure: Structure, records: Mapping[str, Any], genome: Genome, default: RunConstants | None = None
+) -> RunConstants:
+    """The run constants a plant runs with, read off its records.
+
+    ``sigma``: a free tip sends ``S = σ · clamp(ω_c + ω_φ φ + ω_λ λ)``, so σ is the median of
+    ``S / clamp(...)`` over the free leaves that produce (records need ``S``, ``light``,
+    ``tilt``, ``child_connected``). ``R0``: the ``R`` of a module that generated it
+    (``generated``). Whatever cannot be read comes from ``default`` (σ = 1 / free leaves).
+    """
+    ratios = []
+    R0 = None
+    for m in structure:
+        rec = records.get(m.id)
+        if rec is None:
+            continue
+        if getattr(rec, "generated", False) and R0 is None:
+            R0 = float(rec.R)
+        for i in range(L):
+            if rec.child_connected[i]:
+                continue
+            prod = clamp01(genome.omega_c + genome.omega_phi * float(rec.tilt[i]) + genome.omega_lambda * float(rec.light[i]))
+            if prod > 1e-6 and float(rec.S[i]) > 0.0:
+                ratios.append(float(rec.S[i]) / prod)
+    if default is None:
+        default = RunConstants(sigma=1.0 / max(1, len(structure.free_leaves())))
+    sigma = float(np.median(ratios)) if ratios else default.sigma
+    sigma = min(max(sigma, 1e-12), 1.0)
+    R0 = default.R0 if R0 is None else min(max(R0, 0.0), 1.0)
+    return RunConstants(R0=R0, sigma=sigma, V0=default.V0, wait_min=default.wait_min, wait_max=default.wait_max)
+
+
+def plant_steady_states(
+    structure: Structure,
+    records: Mapping[str, Any],
+    genome: Genome = Genome.PAPER,
+    constants: RunConstants | None = None,
+    *,
+    starts: int = DEFAULT_STARTS,
+    rng: np.random.Generator | None = None,
+    seed: int | None = None,
+    tolerance: float = 1e-12,
+    max_iterations: int = 10_000,
+) -> SteadyStates:
+    """:func:`steady_states` of a running plant: its structure, the leaf sensors and the
+    vessels, R sent and S sent of each module's latest record (``V``, ``R_out``, ``S_out``
+    per parent port). ``constants`` default to :func:`constants_from_records`."""
+    st = plant_structure(structure, records)
+    c = constants if constants is not None else constants_from_records(st, records, genome)
+    cs = CompiledStructure.from_structure(st)
+    modules = {m: {"V": r.V, "R_out": r.R_out, "S_out": r.S_out} for m, r in records.items()}
+    initial = InitialState.from_modules(cs, modules, c, source="the modules' latest records")
+    return steady_states(
+        cs,
+        genome,
+        c,
+        starts=starts,
+        rng=rng,
+        seed=seed,
+        initial=initial,
+        tolerance=tolerance,
+        max_iterations=max_iterations,
+    )
+
+
+def history_summary(res: SteadyStates) -> dict[str, Any]:
+    """What growth advice needs to say about history, as a small JSON object.
+
+    Keys: ``history_dependent``; ``uniqueness``; ``states`` and ``cycles`` (counts);
+    ``reached`` (label of the outcome of the plant's vessels, or of V0) and
+    ``reached_from``; ``settled`` (that outcome is a steady state); ``settled_suggestion``
+    (its suggested leaf, or null when it cycles); ``suggestions`` (per stable state);
+    ``suggestion_same_in_all``; ``starved_links`` of the outcome.
+    """
+    r = res.reached
+    settled = isinstance(r, FoundState)
+    sug = r.solution.suggestion if settled else None
+    return {
+        "history_dependent": res.history_dependent,
+        "uniqueness": res.uniqueness,
+        "states": len(res.states),
+        "cycles": len(res.cycles),
+        "reached": r.label,
+        "reached_from": res.reached_from,
+        "settled": settled,
+        "settled_suggestion": None if sug is None else sug.port,
+        "settled_share": None if sug is None else sug.share,
+        "suggestions": res.suggestions,
+        "suggestion_same_in_all": res.suggestion_same_in_all,
+        "starved_links": list(r.starved) if settled else [],
+    }
+
+
 def equation_residual(cs: CompiledStructure, genome: Genome, constants: RunConstants, a: ArraySolution) -> float:
     """How far a state is from the steady-state equations: the largest change of V, R sent
     or S sent in one synchronous iteration from it (0 at an exact steady state)."""
@@ -516,7 +624,11 @@ __all__ = [
     "FoundState",
     "InitialState",
     "SteadyStates",
+    "constants_from_records",
     "equation_residual",
+    "history_summary",
     "make_starts",
+    "plant_steady_states",
+    "plant_structure",
     "steady_states",
 ]
