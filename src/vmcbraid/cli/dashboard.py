@@ -28,6 +28,9 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--loop", action="store_true", help="start over at the end (default: hold the last state)")
     p.add_argument("--start", type=float, default=0.0, metavar="SECONDS", help="start this many seconds into the log")
     p.add_argument("--interval", type=float, default=1.0, metavar="SECONDS", help="refresh period of the page (default 1, at most 1)")
+    p.add_argument(
+        "--genome", metavar="G.toml", help="the modules' genome, for the badge on history-dependent suggestions (default: the paper's)"
+    )
     p.set_defaults(handler=run)
 
 
@@ -42,5 +45,8 @@ def run(args: argparse.Namespace) -> int:
     station = RecordedStation.from_files(args.replay, speed=args.speed, loop=args.loop)
     if args.start:
         station.seek(station.start_time + args.start, pause=False)
-    serve(station, host=args.host, port=args.port, interval_ms=int(round(args.interval * 1000)))
+    from ..files import load_genome
+
+    genome = load_genome(args.genome) if args.genome else None
+    serve(station, host=args.host, port=args.port, interval_ms=int(round(args.interval * 1000)), genome=genome)
     return 0

@@ -13,7 +13,8 @@ import time
 from pathlib import Path
 from typing import Any
 
-from ..model import ConfigError
+from ..files import load_genome, read_text
+from ..model import ConfigError, Genome
 from . import dashboard as _dashboard
 
 DEFAULT_ENDPOINT = "tcp://*:5556"
@@ -55,6 +56,9 @@ def register(sub: argparse._SubParsersAction) -> None:
     lp.add_argument("--dashboard", action="store_true", help="also serve the live dashboard in this process")
     lp.add_argument("--dashboard-host", default="127.0.0.1", help="dashboard address (default 127.0.0.1)")
     lp.add_argument("--dashboard-port", type=int, default=8050, help="dashboard port (default 8050)")
+    lp.add_argument(
+        "--genome", metavar="G.toml", help="the modules' genome, for the dashboard's history badge (default: the paper's)"
+    )
     lp.add_argument("--log-level", default="INFO", choices=["DEBUG", "INFO", "WARNING", "ERROR"])
     lp.set_defaults(handler=run_listen)
 
@@ -64,7 +68,10 @@ def register(sub: argparse._SubParsersAction) -> None:
         description=(
             "Rank the free leaves (no child connected) of the live modules by the resource R they "
             "receive, from a station CSV (its last row per module) or by listening on an endpoint "
-            "for a few seconds (when no 'station listen' is running on it)."
+            "for a few seconds (when no 'station listen' is running on it). When modules hang from "
+            "several parents the plant can settle in more than one steady state: then it also says "
+            "which one the modules' current vessels lead to and whether the suggestion depends on "
+            "the plant's history (the connectivity comes from the station CSV, or --connectivity)."
         ),
     )
     src = np_.add_mutually_exclusive_group(required=True)
@@ -73,6 +80,10 @@ def register(sub: argparse._SubParsersAction) -> None:
     np_.add_argument("--wait", type=float, default=3.0, help="seconds to listen with --endpoint (default 3)")
     np_.add_argument("--include-stale", action="store_true", help="also rank leaves of stale modules")
     np_.add_argument("--json", action="store_true", help="print one JSON object")
+    np_.add_argument(
+        "--connectivity", metavar="FILE", help="connectivity file (default: the station CSV's parents column)"
+    )
+    np_.add_argument("--genome", metavar="G.toml", help="the modules' genome (default: the paper's)")
     np_.set_defaults(handler=run_next)
 
     _dashboard.register(ssub)
@@ -160,7 +171,8 @@ def _start_dashboard(args: argparse.Namespace, station: Any, stop: threading.Eve
         log.error("dashboard not available (vmcbraid.views.dashboard has no start_server()); listening without it")
         return None
     try:
-        server = start_server(station, host=args.dashboard_host, port=args.dashboard_port)
+        genome = load_genome(args.genome) if getattr(args, "genome", None) else None
+        server = start_server(station, host=args.dashboard_host, port=args.dashboard_port, genome=genome)
     except Exception as exc:  # e.g. the port is taken: the station keeps collecting
         log.error("dashboard not started (%s); listening without it", exc)
         return None
@@ -170,13 +182,20 @@ def _start_dashboard(args: argparse.Namespace, station: Any, stop: threading.Eve
 
 def run_next(args: argparse.Namespace) -> int:
     from ..station.advice import advice_lines, rank_from_records
+    from ..views.plant import HistoryAdvisor
+    from ..views.view import StationSnapshot
 
+    parents: dict[str, list[str]] = {}
     if args.csv:
         from ..station.csvlog import read_latest
 
         t, records, extra = read_latest(args.csv)
         stale = {m for m, e in extra.items() if e.get("stale") == "1"}
         source = f"{args.csv}, interval at {_fmt_time(t)}"
+        for m, e in extra.items():
+            ports = [p for p in (e.get("parents") or "").split(";") if p]
+            if ports:
+                parents[m] = ports
     else:
         from ..station.aggregator import Station, StationConfig
 
@@ -192,11 +211,34 @@ def run_next(args: argparse.Namespace) -> int:
         records = snap.records
         stale = set()
         source = f"{args.wait:g} s listening on {args.endpoint}"
+    if args.connectivity:
+        from ..station.connectivity import parse_connectivity
+
+        conn = parse_connectivity(read_text(args.connectivity), source=args.connectivity)
+        parents = {m: ps for m, ps in conn.parents().items() if ps}
     if not args.include_stale:
         left_out = stale & set(records)
     else:
         left_out = set()
     ranking = rank_from_records(records, exclude=left_out)
+    genome = load_genome(args.genome) if args.genome else Genome.PAPER
+    live = {m: r for m, r in records.items() if m not in left_out}
+    several = sorted(m for m, r in live.items() if sum(bool(c) for c in r.parent_connected) > 1)
+    history = None
+    if parents or not several:
+        history = HistoryAdvisor(genome)(StationSnapshot(time=0.0, records=live, parents=parents))
+    notes = []
+    if several and not parents:
+        notes.append(
+            f"{', '.join(several)} report several parents connected, but no connectivity is known: "
+            "give --connectivity to tell whether the suggestion depends on the plant's history"
+        )
+    sums = {r.genome_checksum for r in live.values() if r.genome_checksum} - {genome.checksum()}
+    if history is not None and history.get("several_parents") and sums:
+        notes.append(
+            f"the modules run genome {', '.join(sorted(sums))}; the steady states were found with {genome.checksum()} "
+            "(give the modules' genome with --genome)"
+        )
     if args.json:
         doc = {
             "source": source,
@@ -204,6 +246,9 @@ def run_next(args: argparse.Namespace) -> int:
             "stale": sorted(left_out),
             "ranking": [{"port": r.port, "R": r.R, "share": r.share} for r in ranking],
             "suggestion": ranking[0].port if ranking else None,
+            "history_dependent": None if history is None else history["history_dependent"],
+            "history": history,
+            "notes": notes,
         }
         print(json.dumps(doc, indent=2))
         return 0 if ranking else 1
@@ -211,7 +256,37 @@ def run_next(args: argparse.Namespace) -> int:
     print()
     for line in advice_lines(ranking, stale=left_out):
         print(line)
+    for line in history_lines(history):
+        print(line)
+    for n in notes:
+        print(f"note: {n}")
     return 0 if ranking else 1
+
+
+def history_lines(h: dict[str, Any] | None) -> list[str]:
+    """What ``station next`` adds when modules hang from several parents."""
+    if not h or not h.get("several_parents"):
+        return []
+    who = ", ".join(h["several_parents"])
+    if not h["history_dependent"]:
+        return [f"{who} on several parents: one steady state found ({h['uniqueness']}): the suggestion does not depend on history"]
+    n = h["states"] + h["cycles"]
+    out = [f"WARNING: {who} on several parents: {n} possible steady states; the next growth depends on which one the plant is in."]
+    if h["settled"]:
+        share = f" ({100 * h['settled_share']:.1f}%)" if h.get("settled_share") is not None else ""
+        out.append(
+            f"From the modules' current vessels the plant settles in state {h['reached']}"
+            + (f" (no flow from {', '.join(h['starved_links'])})" if h["starved_links"] else "")
+            + f", where the suggestion is {h['settled_suggestion']}{share}."
+        )
+    else:
+        out.append(f"From the modules' current vessels the plant does not settle ({h['reached']}): no settled suggestion.")
+    out.append(
+        "The suggested leaf is the same in all of them."
+        if h["suggestion_same_in_all"]
+        else "The suggested leaf is not the same in all of them: " + ", ".join(str(x) for x in h["suggestions"]) + "."
+    )
+    return out
 
 
 def _fmt_time(t: float) -> str:

@@ -30,6 +30,7 @@ import numpy as np
 
 from ..model import ConfigError, Structure
 from ..model.advisor import LeafRank, rank_free_leaves
+from ..model.multistart import history_summary, plant_steady_states
 from ..model.structure import LEVELS, LeafPort
 from ..node import Child, Node, Parent, StateStore
 from ..node.state import NodeState
@@ -91,6 +92,7 @@ def run_summary(
     phases: Iterable[Any],
 ) -> dict[str, Any]:
     """The documented JSON summary of a run (docs/twin.md), for both wiring modes."""
+    phases = list(phases)
     return {
         "format": "vmcbraid.twin-summary",
         "version": 1,
@@ -107,6 +109,7 @@ def run_summary(
             for m, level in levels.items()
         },
         "grown": [{"time": t, "module": m, "port": p} for t, m, p in grown],
+        "history_dependent": any(bool(ph.history and ph.history.get("history_dependent")) for ph in phases),
         "events": [ph.to_json() for ph in phases],
     }
 
@@ -155,6 +158,10 @@ class Phase:
         free_leaf_R: R at each free leaf then.
         shares: each free leaf's share of the summed free-leaf R.
         suggestion: the free leaf with the highest R.
+        history: whether that suggestion depends on the plant's history — with modules on
+            several parents the plant can settle in more than one steady state
+            (:func:`vmcbraid.model.multistart.history_summary` of the steady states found
+            from the modules' vessels then; see :func:`phase_history`).
     """
 
     index: int
@@ -166,6 +173,7 @@ class Phase:
     free_leaf_R: dict[str, float] = field(default_factory=dict)
     shares: dict[str, float] = field(default_factory=dict)
     suggestion: str | None = None
+    history: dict[str, Any] | None = None
 
     def to_json(self) -> dict[str, Any]:
         return {
@@ -178,7 +186,24 @@ class Phase:
             "free_leaf_R": self.free_leaf_R,
             "shares": self.shares,
             "suggestion": self.suggestion,
+            "history": self.history,
         }
+
+
+def phase_history(structure: Structure, records: dict[str, Any], genome: Any, constants: Any) -> dict[str, Any] | None:
+    """Whether the suggestion depends on the plant's history: the steady states of the
+    structure from the modules' latest records (vessels, sensors), with the run's genome and
+    constants; :func:`~vmcbraid.model.multistart.history_summary` plus ``several_parents``.
+    None before any module has reported."""
+    if not records or len(structure) == 0:
+        return None
+    multi = [m.id for m in structure if len(m.parents) > 1]
+    if not multi:
+        return {"history_dependent": False, "uniqueness": "proved", "several_parents": []}
+    res = plant_steady_states(structure, records, genome, constants, rng=np.random.default_rng(0))
+    out = history_summary(res)
+    out["several_parents"] = multi
+    return out
 
 
 class Twin:
@@ -562,6 +587,7 @@ class Twin:
         ph.free_leaf_R = {r.port: r.R for r in ranking}
         ph.shares = {r.port: r.share for r in ranking}
         ph.suggestion = ranking[0].port if ranking else None
+        ph.history = phase_history(self.structure, dict(self.latest), self.scenario.genome, self.scenario.constants)
         self.phases.append(ph)
         if self.on_phase is not None:
             self.on_phase(ph)

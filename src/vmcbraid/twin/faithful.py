@@ -32,7 +32,7 @@ from ..model import ConfigError, Structure
 from ..model.advisor import rank_free_leaves
 from ..model.structure import LeafPort
 from ..telemetry.schema import IterationRecord
-from .engine import WORLD_ACTIONS, Phase, apply_world_event, run_summary
+from .engine import WORLD_ACTIONS, Phase, apply_world_event, phase_history, run_summary
 from .scenario import SUGGESTED, Event, ModuleDecl, Scenario
 from .world import Placement, World
 
@@ -205,6 +205,9 @@ class FaithfulRun:
         ph.free_leaf_R = {x.port: x.R for x in r}
         ph.shares = {x.port: x.share for x in r}
         ph.suggestion = r[0].port if r else None
+        with self.lock:
+            latest = dict(self.latest)
+        ph.history = phase_history(self.structure, latest, self.scenario.genome, self.scenario.constants)
         self.phases.append(ph)
 
     def apply(self, ev: Event) -> dict[str, Any]:

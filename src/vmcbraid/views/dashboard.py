@@ -10,6 +10,9 @@ internet. It reads the station only through :class:`~vmcbraid.views.view.Station
   paper's scale (legend below the graph); the suggested leaf has a gold ring, a star and
   its share. Stale modules are faded with a dashed outline; a plug that the connectivity
   file lists but the modules do not report as connected is a dashed red line.
+* A badge next to the suggestion when modules hang from several parents and the plant can
+  settle in more than one steady state (``HistoryAdvisor``): which one its vessels lead to,
+  and whether the suggested leaf is the same in all of them.
 * Click a node: the module's time series of S, V, R, light and tilt, and its status
   (connected ports, gaps, restarts, last seen).
 
@@ -33,8 +36,18 @@ from werkzeug.serving import BaseWSGIServer, WSGIRequestHandler, make_server
 
 from ..telemetry.schema import IterationRecord
 from .logs import with_breaks
-from .plant import MAX_WIDTH, RESOURCE_SCALE, Plant, build_plant
+from ..model import Genome
+from .plant import MAX_WIDTH, RESOURCE_SCALE, HistoryAdvisor, Plant, build_plant, history_text
 from .view import StationSnapshot, StationView
+
+#: The badge shown when the suggestion depends on the plant's history.
+HISTORY_BADGE = {
+    "background": "#fff1d6",
+    "border": "1px solid #d08a00",
+    "borderRadius": "4px",
+    "padding": "2px 8px",
+    "color": "#6b4500",
+}
 
 #: Pixels per layout unit of :mod:`vmcbraid.views.plant`.
 SCALE_X = 110.0
@@ -242,7 +255,14 @@ def _status_block(snap: StationSnapshot, module: str) -> list[Any]:
                        id="status-table")]
 
 
-def create_app(view: StationView, *, interval_ms: int = 1000, history_limit: int = 600, title: str = "vmc-braid station") -> dash.Dash:
+def create_app(
+    view: StationView,
+    *,
+    interval_ms: int = 1000,
+    history_limit: int = 600,
+    title: str = "vmc-braid station",
+    genome: Genome | None = None,
+) -> dash.Dash:
     """Build the dashboard app reading ``view``.
 
     Args:
@@ -250,10 +270,13 @@ def create_app(view: StationView, *, interval_ms: int = 1000, history_limit: int
         interval_ms: refresh period in milliseconds (at most 1000 for "once a second").
         history_limit: most records per module in the time series.
         title: page title.
+        genome: the genome the modules run (default: the paper's), for the badge that says
+            whether the suggestion depends on the plant's history (modules on several parents).
 
     Returns:
         The Dash app; its Flask server is ``app.server``.
     """
+    advisor = HistoryAdvisor(genome)
     app = dash.Dash(__name__, title=title, serve_locally=True, update_title=None)
     app.scripts.config.serve_locally = True
     app.css.config.serve_locally = True
@@ -266,6 +289,7 @@ def create_app(view: StationView, *, interval_ms: int = 1000, history_limit: int
                     html.H2(title, style={"margin": "0"}),
                     html.Span(id="clock"),
                     html.Span(id="suggestion", style={"fontWeight": "bold", "color": "#7a5a00"}),
+                    html.Span(id="history", style={"display": "none"}),
                     html.Span(id="health"),
                 ],
             ),
@@ -312,6 +336,8 @@ def create_app(view: StationView, *, interval_ms: int = 1000, history_limit: int
         Output("drawn", "data"),
         Output("clock", "children"),
         Output("suggestion", "children"),
+        Output("history", "children"),
+        Output("history", "style"),
         Output("health", "children"),
         Input("tick", "n_intervals"),
         State("drawn", "data"),
@@ -321,6 +347,8 @@ def create_app(view: StationView, *, interval_ms: int = 1000, history_limit: int
         plant = build_plant(snap)
         sug = plant.suggestion
         text = f"suggestion: braid the next module onto {sug.port} ({100 * sug.share:.0f}% of the resource)" if sug else "no free leaf"
+        badge = history_text(advisor(snap))
+        badge_style = HISTORY_BADGE if badge else {"display": "none"}
         stale = sorted(m for m, s in snap.status.items() if s.stale)
         health = f"{len(plant.modules)} modules" + (f" · stale: {', '.join(stale)}" if stale else " · all live")
         # refit the view only when the structure changed, so a user's zoom and pan stay put
@@ -328,7 +356,7 @@ def create_app(view: StationView, *, interval_ms: int = 1000, history_limit: int
         layout = dash.no_update
         if shape != drawn:
             layout = {"name": "preset", "fit": True, "padding": 40, "animate": False, "structure": len(shape)}
-        return plant_elements(plant), layout, shape, f"station time {_clock(snap.time)}", text, health
+        return plant_elements(plant), layout, shape, f"station time {_clock(snap.time)}", text, badge, badge_style, health
 
     @app.callback(Output("selected", "data"), Input("plant", "tapNodeData"), prevent_initial_call=True)
     def _select(data: dict[str, Any] | None) -> Any:

@@ -16,8 +16,13 @@ from __future__ import annotations
 
 import re
 from dataclasses import dataclass, field
+from typing import Any
 
+import numpy as np
+
+from ..model import ConfigError, Genome, Structure
 from ..model.advisor import LeafRank, rank_free_leaves
+from ..model.multistart import history_summary, plant_steady_states
 from ..model.structure import LEAVES_PER_MODULE, LeafPort
 from ..telemetry.schema import IterationRecord
 from .view import ModuleStatus, StationSnapshot
@@ -338,3 +343,79 @@ def build_plant(snapshot: StationSnapshot) -> Plant:
                 )
             )
     return plant
+
+
+# --- does the suggestion depend on the plant's history? -------------------------------------
+#: seconds of station time between two analyses of the same structure
+HISTORY_EVERY = 5.0
+
+
+def snapshot_structure(snapshot: StationSnapshot) -> Structure | None:
+    """The structure the connectivity (``snapshot.parents``) and the records describe, or
+    None when they do not make one (a port used twice, a cycle: a bad connectivity file)."""
+    modules = _module_ids(snapshot)
+    st = Structure()
+    try:
+        for m in modules:
+            st.add_module(m)
+        for m, ports in _parent_ports(snapshot, set(modules)).items():
+            for p in ports:
+                st.attach(m, p)
+    except ConfigError:
+        return None
+    return st
+
+
+class HistoryAdvisor:
+    """Whether the live suggestion depends on the plant's history, from snapshots.
+
+    On a plant with a module on several parents it runs
+    :func:`vmcbraid.model.multistart.plant_steady_states` from the modules' latest vessels
+    and sensors, at most every ``every`` seconds of station time for the same structure
+    (and at once when the structure changes). The answer is
+    :func:`~vmcbraid.model.multistart.history_summary` plus ``several_parents`` (the modules
+    with several parents) and ``genome_checksum`` (of the genome assumed); None when the
+    structure is unknown or no module has reported yet.
+
+    Args:
+        genome: the genome the modules run (default: the paper's); the analysis needs it,
+            the telemetry carries only its checksum.
+        every: seconds between analyses.
+    """
+
+    def __init__(self, genome: Genome | None = None, every: float = HISTORY_EVERY, starts: int = 16) -> None:
+        self.genome = genome or Genome.PAPER
+        self.every = every
+        self.starts = starts
+        self._key: object = None
+        self._time = float("-inf")
+        self._last: dict[str, Any] | None = None
+
+    def __call__(self, snapshot: StationSnapshot) -> dict[str, Any] | None:
+        st = snapshot_structure(snapshot)
+        if st is None or not snapshot.records:
+            return None
+        multi = [m.id for m in st if len(m.parents) > 1]
+        key = tuple((m.id, tuple(str(p) for p in m.parents)) for m in st)
+        if key == self._key and snapshot.time - self._time < self.every:
+            return self._last
+        if not multi:
+            out: dict[str, Any] = {"history_dependent": False, "uniqueness": "proved", "several_parents": []}
+        else:
+            records = {m: r for m, r in snapshot.records.items() if m in st}
+            res = plant_steady_states(st, records, self.genome, starts=self.starts, rng=np.random.default_rng(0))
+            out = history_summary(res)
+            out["several_parents"] = multi
+        out["genome_checksum"] = self.genome.checksum()
+        self._key, self._time, self._last = key, snapshot.time, out
+        return out
+
+
+def history_text(h: dict[str, Any] | None) -> str:
+    """One line for a person deciding where to braid (empty when history does not matter)."""
+    if not h or not h.get("history_dependent"):
+        return ""
+    n = h["states"] + h["cycles"]
+    where = "it settles in state " + h["reached"] if h.get("settled") else f"it is in {h['reached']}, not settled"
+    same = "the suggested leaf is the same in all" if h.get("suggestion_same_in_all") else "the suggested leaf differs between them"
+    return f"⚠ {n} possible steady states (modules on several parents): {where}; {same}"
