@@ -416,6 +416,11 @@ def history_text(h: dict[str, Any] | None) -> str:
     if not h or not h.get("history_dependent"):
         return ""
     n = h["states"] + h["cycles"]
-    where = "it settles in state " + h["reached"] if h.get("settled") else f"it is in {h['reached']}, not settled"
-    same = "the suggested leaf is the same in all" if h.get("suggestion_same_in_all") else "the suggested leaf differs between them"
+    if h.get("settled"):
+        where = "the plant settles in state " + h["reached"]
+        if h.get("starved_links"):
+            where += f" (no flow from {', '.join(h['starved_links'])})"
+    else:
+        where = f"the plant is in {h['reached']}, not settled"
+    same = "the suggested leaf is the same in all of them" if h.get("suggestion_same_in_all") else "the suggested leaf differs between them"
     return f"⚠ {n} possible steady states (modules on several parents): {where}; {same}"
