@@ -211,13 +211,7 @@ class _Work:
             S[:, p.split_slot] = self.S_split
         # 3. vessels: V + alpha (S^beta - V)
         V, Vn = self.V, self.V2
-        if genome.beta == 2.0:
-            np.multiply(S, S, out=Vn)
-        else:
-            np.power(S, genome.beta, out=Vn)
-        Vn -= V
-        Vn *= genome.alpha
-        Vn += V
+        vessel_update(genome, V, S, out=Vn)
         # 4. R out: R V_i / (V_1 + V_2), half each when both are 0
         V3 = Vn.reshape(K, n, L)
         tot = self.tot

@@ -22,7 +22,7 @@ import numpy as np
 from .genome import Genome, RunConstants
 from .iterate import batch_step, iterate_chunked
 from .solver import ArraySolution, CompiledStructure, Cycle, Solution, _row, _solve_exact, named_solution
-from .structure import LEAVES_PER_MODULE, MAX_PARENTS, Structure
+from .structure import LEAVES_PER_MODULE, Structure
 from .vmc import clamp01
 
 SOLUTION_FORMAT = "vmcbraid.solution"
@@ -619,7 +619,6 @@ def equation_residual(cs: CompiledStructure, genome: Genome, constants: RunConst
 
 __all__ = [
     "DEFAULT_STARTS",
-    "MAX_PARENTS",
     "FoundCycle",
     "FoundState",
     "InitialState",

@@ -21,11 +21,11 @@ from typing import Any, Literal
 
 import numpy as np
 
-from .advisor import LeafRank, _natural_key, rank_free_leaves
+from .advisor import LeafRank, _natural_key
 from .genome import Genome, RunConstants
 from .iterate import BatchPlan, CycleRecord, iterate
 from .structure import LEAVES_PER_MODULE, Structure
-from .tree import NotAForestError, TreePlan, exact_tree
+from .tree import TreePlan, exact_tree
 from .vmc import ModuleState, StepInputs, step, tip_success, transfer_factor, vessel_update
 
 Engine = Literal["auto", "exact", "vector", "step"]
