@@ -31,7 +31,7 @@ import time
 
 import numpy as np
 
-from vmcbraid.model import CompiledStructure, Genome, RunConstants, solve_arrays, steady_state
+from vmcbraid.model import CompiledStructure, Genome, RunConstants, solve, solve_arrays, steady_state
 from vmcbraid.model.multistart import steady_states
 
 PAPER = Genome.PAPER
@@ -187,10 +187,10 @@ def section_multi(args: argparse.Namespace) -> None:
     c = _constants(tree)
     t_multi = best_of(lambda: steady_states(tree, PAPER, c, starts=K), 5)
     t_exact = best_of(lambda: solve_arrays(tree, PAPER, c, engine="exact"), 5)
-    t_iter = best_of(lambda: solve_arrays(tree, PAPER, c, engine="vector"), 3)
+    t_iter = best_of(lambda: solve(tree, PAPER, c, engine="vector"), 3)
     print(
-        f"tree of {n} modules: steady_states(starts={K}) {1e3 * t_multi:.2f} ms (exact {1e3 * t_exact:.2f} ms "
-        f"+ naming); iterating from V0 alone {1e3 * t_iter:.1f} ms"
+        f"tree of {n} modules: steady_states(starts={K}) {1e3 * t_multi:.1f} ms (the exact pass {1e3 * t_exact:.2f} ms, "
+        f"the rest naming the result); solve() iterating from V0, named too: {1e3 * t_iter:.1f} ms"
     )
     print()
     print(f"## the same {K} starts iterated one by one, all in one batch, and in batches of K*n <= {CHUNK_MODULES}")
