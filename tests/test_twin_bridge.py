@@ -134,9 +134,7 @@ def _run(folder, seed, later, read_at, end):
         states = json.loads(report.stdout)["states"]
         assert sorted(tuple(s["starved_links"]) for s in states) == [("RPN1-1",), ("RPN2-1",)]
 
-        twin.run(until=read_at)
-        for m in twin.modules.values():
-            m.node.store.flush()  # the state files as the modules would have written them by now
+        twin.run(until=read_at)  # the state files as the modules wrote them (at most 10 s ago)
         pred = _cli("solve", str(structure), "--from", str(out), "--json")
         assert pred.returncode == 0, pred.stderr
         doc = json.loads(pred.stdout)
