@@ -270,7 +270,7 @@ parent = ["RPN1-2", "RPN2-1"]
     assert np.isneginf(hist["worst_fitness"]).all() and np.isneginf(hist["best_fitness"]).all()
     assert info["best"]["fitness"] == info["start"]["fitness"] is not None  # the start genome grows
     evals = pd.read_csv(tmp_path / "o" / "evaluations.csv")
-    assert evals["error"].iloc[1:].str.contains("did not converge").all()
+    assert evals["error"].iloc[1:].str.contains("did not settle").all()
     assert evaluate(Problem.from_config(cfg), {"alpha": 0.5, "beta": 2.0}).fitness > FAILED
 
 

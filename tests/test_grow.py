@@ -11,7 +11,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from vmcbraid.model import ConfigError, Genome, RunConstants, Structure, solve
+from vmcbraid.model import ConfigError, Genome, RunConstants, Structure, solve, steady_state
 from vmcbraid.twin.engine import Twin
 from vmcbraid.twin.grow import grow, twin_decisions
 from vmcbraid.twin.links import FastLink, LinkModel, VirtualClock
@@ -146,10 +146,12 @@ def test_link_steady_state_without_noise_is_the_model_solvers():
         st = _random_tree(rng, n)
         g = Genome(*rng.uniform(-1, 1, 6), alpha=float(rng.uniform(0.2, 1)), beta=float(rng.uniform(0.3, 5)))
         c = RunConstants(R0=float(rng.uniform(0.2, 1)), sigma=1.0 / (n + 1))
-        ref = solve(st, g, c, tolerance=1e-14, max_iterations=100_000).free_leaf_R
+        ref = steady_state(st, g, c).free_leaf_R  # the model's exact engine
         got = link_steady_state(st, g, c, 0.0, 0.0)
         assert got.keys() == ref.keys()
-        assert max(abs(got[k] - ref[k]) for k in ref) < 1e-10
+        assert max(abs(got[k] - ref[k]) for k in ref) < 1e-12
+        it = solve(st, g, c, engine="vector", tolerance=1e-14, max_iterations=100_000).free_leaf_R
+        assert max(abs(got[k] - it[k]) for k in it) < 1e-10
 
 
 def test_expected_reading_is_what_the_twins_links_read():

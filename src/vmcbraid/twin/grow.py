@@ -56,16 +56,25 @@ SteadyState = Callable[[Structure, Genome, RunConstants], dict[str, float]]
 
 
 def steady_state(structure: Structure, genome: Genome, constants: RunConstants) -> dict[str, float]:
-    """R at every free leaf at the VMC's steady state (the model's reference solver).
+    """R at every free leaf at the VMC's steady state: the model's exact engine on a forest,
+    and on a structure with a module on several parents the state the iteration reaches from
+    V0 (one of possibly several, as the plant's own start would).
 
-    The one place where the growth evaluator calls the solver, so that switching engines
-    is a one-line change. Raises :class:`GrowthError` when the solver does not converge.
+    The one place where the growth evaluator calls the solver. Raises :class:`GrowthError`
+    when the iteration does not converge (or cycles).
     """
-    from ..model import solve
+    from ..model import NotAForestError, solve
+    from ..model import steady_state as exact
 
+    try:
+        return exact(structure, genome, constants).free_leaf_R
+    except NotAForestError:
+        pass
     sol = solve(structure, genome, constants)
-    if not sol.converged:
-        raise GrowthError(f"the solver did not converge in {sol.iterations} iterations (residual {sol.residual:.3g})")
+    if not sol.converged or sol.cycle is not None:
+        period = getattr(sol.cycle, "period", None)
+        cyc = f", it cycles with period {period}" if period else ""
+        raise GrowthError(f"the solver did not settle in {sol.iterations} iterations (residual {sol.residual:.3g}{cyc})")
     return sol.free_leaf_R
 
 

@@ -20,7 +20,7 @@ link model, in one pass from the tips to the roots and one back:
   and a child receives the expected reading of its share.
 
 With ``noise = 0`` and ``quantisation = 0`` every reading is the value itself and this is the
-exact noise-free steady state (tested against :func:`vmcbraid.model.solve`). The expectations
+exact noise-free steady state (tested against :func:`vmcbraid.model.steady_state`). The expectations
 are sums over the quantised readings' probabilities (no sampling; :func:`link_state`
 interpolates them in a table made once per β, within 10⁻⁵), so the result is deterministic.
 """
