@@ -163,8 +163,16 @@ class Node:
                 self._pending.append(f"log is ahead of the state: continue after iteration {log.last_iteration}")
                 self.iteration = log.last_iteration
         self._pending.insert(0, f"boot {self.boot_count}")
-        # sensors are read at the end of every iteration; read them once before the first
         boot_events: list[str] = []
+        if saved is not None:
+            # Until its first iteration a node's transmitters would send 0, and a neighbour
+            # reading them then takes that for the module's success or resource: one such
+            # reading moves a vessel by α towards 0. Send what was sent before the stop instead.
+            for c, r in zip(self.children, saved.R_out):
+                c.send_R(r, boot_events)
+            for p, s in zip(self.parents, saved.S_out):
+                p.send_S(s, boot_events)
+        # sensors are read at the end of every iteration; read them once before the first
         for c in self.children:
             c.read_sensors(boot_events)
         self._pending += boot_events
