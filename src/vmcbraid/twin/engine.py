@@ -39,6 +39,7 @@ from .links import FastLink, VirtualClock
 from .scenario import SUGGESTED, Event, ModuleDecl, Scenario
 from .sensors import TwinLight, TwinTilt
 from .world import Lamp, Placement, Shade, World
+from .worldlog import WORLD_FILE, WorldLog
 
 PublisherFactory = Callable[[str], Publisher]
 
@@ -231,7 +232,7 @@ class Twin:
             )
         self.scenario = scenario
         self.clock = VirtualClock(0.0)
-        self.world = World(scenario.environment, scenario.self_shading)
+        self.world = World(scenario.environment, scenario.self_shading, clock=self.clock.now)
         self.structure = Structure()
         self.modules: dict[str, TwinModule] = {}
         self.latest: dict[str, IterationRecord] = {}
@@ -276,6 +277,8 @@ class Twin:
             self._new_module(decl, boot=False)
         for mid in list(self.modules):
             self._boot(self.modules[mid])
+        # the world's states over the run, for the 3D view and `vmcbraid export` (world.jsonl)
+        self.world_log = WorldLog(self.out_dir / WORLD_FILE if self.out_dir is not None else None)
         self._write_connectivity()
         if not (scenario.events and scenario.events[0].at == 0.0):
             self._phase = Phase(-1, 0.0, "start", "", {})
@@ -364,6 +367,7 @@ class Twin:
         for m in self.modules.values():
             if m.node is not None:
                 self._close_node(m)
+        self.world_log.close()
         if self._tmp is not None:
             self._tmp.cleanup()
             self._tmp = None
@@ -654,6 +658,8 @@ class Twin:
         return connectivity_toml({m.id: [str(p) for p in m.parents] for m in self.structure})
 
     def _write_connectivity(self) -> None:
+        # called after every change of the structure: the world log follows it too
+        self.world_log.observe(self.world, self.clock.now())
         if self.connectivity_path is None:
             return
         text = self.connectivity_toml()

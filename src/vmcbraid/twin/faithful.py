@@ -35,6 +35,7 @@ from ..telemetry.schema import IterationRecord
 from .engine import WORLD_ACTIONS, Phase, apply_world_event, run_summary
 from .scenario import SUGGESTED, Event, ModuleDecl, Scenario
 from .world import Placement, World
+from .worldlog import WORLD_FILE, WorldLog
 
 FAITHFUL_ACTIONS = (*WORLD_ACTIONS, "add_module", "unplug", "replug", "crash", "restart")
 
@@ -91,7 +92,7 @@ class FaithfulRun:
 
         self.scenario = scenario
         self.wiring = load_wiring(None).with_decoder(decoder)
-        self.world = World(scenario.environment, scenario.self_shading)
+        self.world = World(scenario.environment, scenario.self_shading, clock=lambda: self.now())
         self.structure = Structure()
         self.modules: dict[str, _Module] = {}
         self.latest: dict[str, IterationRecord] = {}
@@ -105,6 +106,7 @@ class FaithfulRun:
         self.out_dir = Path(out_dir)
         self.out_dir.mkdir(parents=True, exist_ok=True)
         self.t0 = time.monotonic()
+        self.world_log = WorldLog(self.out_dir / WORLD_FILE if self._tmp is None else None)
         for d in scenario.modules:
             self._place(d)
         for d in scenario.modules:
@@ -267,6 +269,7 @@ class FaithfulRun:
                 self._pending.sort(key=lambda e: e.at)
                 while self._pending and self._pending[0].at <= self.now():
                     self.apply(self._pending.pop(0))
+                self.world_log.observe(self.world, self.now())
                 for m in self.modules.values():
                     if m.mock is not None:
                         light, theta = self._environment(m.id)
@@ -288,6 +291,7 @@ class FaithfulRun:
                 m.stop.set()
         for m in reversed(list(self.modules.values())):
             self._halt(m)
+        self.world_log.close()
         if self._tmp is not None:
             self._tmp.cleanup()
 

@@ -23,6 +23,7 @@ from ..model.structure import LEVELS, LeafPort
 from ..model.errors import StructureError
 from ..model.tomldoc import check_format, line_of, parse_toml, require_number
 from .links import LinkModel
+from .sun import Sun
 from .world import Environment, Lamp, Shade
 
 SCENARIO_FORMAT_VERSION = 1
@@ -214,7 +215,7 @@ def parse_scenario(text: str, source: str = "scenario", base_dir: str | os.PathL
         raise r.err("the twin needs a wait between iterations: set wait_max > 0 (seconds)", "constants.wait_max")
     link = _link(r.table(doc, "link"), r)
     sensors = _sensors(r.table(doc, "sensors"), r)
-    env, self_shading = _environment(r.table(doc, "environment"), r)
+    env, self_shading = _environment(r.table(doc, "environment"), r, duration)
     modules = _modules(doc.get("module", []), r)
     events = _events(doc.get("event", []), r, duration)
     autogrow = _autogrow(r.table(doc, "autogrow"), r)
@@ -376,9 +377,70 @@ def _shade(d: Any, r: _Reader, key: str, table: str | None, index: int | None, e
     )
 
 
-def _environment(d: Mapping[str, Any], r: _Reader) -> tuple[Environment, bool]:
-    r.only(d, "environment", {"ambient", "self_shading", "lamp", "shade"})
+_SUN_KEYS = {"latitude", "longitude", "date", "time", "end_time", "speed", "utc_offset", "north", "intensity", "diffuse"}
+
+
+def _clock_hours(v: Any, r: _Reader, key: str) -> float:
+    """A local time of day (TOML time ``06:30:00`` or a string ``"06:30"``) as hours 0..24."""
+    import datetime as dt
+
+    if isinstance(v, str):
+        try:
+            v = dt.time.fromisoformat(v)
+        except ValueError:
+            raise r.err(f'expected a time of day such as "06:30" or 06:30:00, found {v!r}', key) from None
+    if not isinstance(v, dt.time) or isinstance(v, dt.datetime):
+        raise r.err(f'expected a time of day such as "06:30" or 06:30:00, found {v!r}', key)
+    if v.tzinfo is not None:
+        raise r.err("expected a local time of day without a time zone (give utc_offset instead)", key)
+    return v.hour + v.minute / 60.0 + (v.second + v.microsecond / 1e6) / 3600.0
+
+
+def _sun(d: Any, r: _Reader, duration: float) -> Sun:
+    import datetime as dt
+
+    if not isinstance(d, Mapping):
+        raise r.err("expected a table [environment.sun]", "environment.sun")
+    r.only(d, "environment.sun", _SUN_KEYS)
+    lat = r.number(d, "latitude", "environment.sun.latitude", low=-90.0, high=90.0)
+    lon = r.number(d, "longitude", "environment.sun.longitude", low=-180.0, high=180.0)
+    if "date" not in d:
+        raise r.err('missing key; expected a date such as 2024-06-21', "environment.sun.date")
+    date = d["date"]
+    if isinstance(date, str):
+        try:
+            date = dt.date.fromisoformat(date)
+        except ValueError:
+            raise r.err(f"expected a date such as 2024-06-21, found {date!r}", "environment.sun.date") from None
+    if isinstance(date, dt.datetime) or not isinstance(date, dt.date):
+        raise r.err(f"expected a date such as 2024-06-21 (no time of day: that is `time`), found {date!r}", "environment.sun.date")
+    start = _clock_hours(d.get("time", "12:00"), r, "environment.sun.time")
+    if "end_time" in d and "speed" in d:
+        raise r.err("give either end_time (the day's course over the scenario) or speed, not both", "environment.sun.speed")
+    speed = r.number(d, "speed", "environment.sun.speed", default=1.0, low=0.0, low_open=True, high=1e6)
+    if "end_time" in d:
+        end = _clock_hours(d["end_time"], r, "environment.sun.end_time")
+        if end <= start:
+            raise r.err(f"end_time must be after time ({start:g} h); the sun's course stays within one day", "environment.sun.end_time")
+        speed = (end - start) * 3600.0 / duration
+    return Sun(
+        latitude=lat,
+        longitude=lon,
+        date=date,
+        time=start,
+        utc_offset=r.number(d, "utc_offset", "environment.sun.utc_offset", default=float(round(lon / 15.0)), low=-14.0, high=14.0),
+        speed=speed,
+        north=r.number(d, "north", "environment.sun.north", default=0.0, low=-360.0, high=360.0),
+        intensity=r.number(d, "intensity", "environment.sun.intensity", default=1.0, low=0.0),
+        diffuse=r.number(d, "diffuse", "environment.sun.diffuse", default=0.2, low=0.0),
+    )
+
+
+def _environment(d: Mapping[str, Any], r: _Reader, duration: float = 1.0) -> tuple[Environment, bool]:
+    r.only(d, "environment", {"ambient", "self_shading", "lamp", "shade", "sun"})
     env = Environment(ambient=r.number(d, "ambient", "environment.ambient", default=0.0, low=0.0))
+    if "sun" in d:
+        env.sun = _sun(d["sun"], r, duration)
     self_shading = r.boolean(d, "self_shading", "environment.self_shading", default=True)
     lamps = d.get("lamp", [])
     if not isinstance(lamps, list):

@@ -16,6 +16,8 @@ Light at a photoresistor (calibrated units: 1 = the bright calibration level):
   than from the floor), each direction occluded by shades and by the structure's tubes;
 * lamps: point sources with intensity (calibrated units at 1 m, inverse-square), a beam
   direction and a beam width (full width at half maximum, degrees), occluded likewise;
+* the sun (optional, :mod:`vmcbraid.twin.sun`): parallel light from its direction at the
+  world's clock time, and its sky light added to the room light, occluded likewise;
 * every photoresistor weights light by ``max(0, n·l)`` (Lambert), ``n`` its own direction.
 
 The result is cached per world :attr:`World.version`; sensors add noise on each reading.
@@ -24,10 +26,12 @@ The result is cached per world :attr:`World.version`; sensors add noise on each 
 from __future__ import annotations
 
 import math
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 
 import numpy as np
+
+from .sun import Sun
 
 LEVEL_GEOMETRY: dict[str, "LevelGeometry"] = {}
 
@@ -174,11 +178,13 @@ class Placement:
 
 @dataclass(slots=True)
 class Environment:
-    """Room light, lamps and shades. ``ambient`` is room light in calibrated units (0..1)."""
+    """Room light, lamps, shades and the sun. ``ambient`` is room light in calibrated units
+    (0..1); ``sun`` (None: no sun) follows the world's clock."""
 
     ambient: float = 0.0
     lamps: dict[str, Lamp] = field(default_factory=dict)
     shades: dict[str, Shade] = field(default_factory=dict)
+    sun: Sun | None = None
 
 
 @dataclass(slots=True)
@@ -208,7 +214,7 @@ def _sky_directions() -> tuple[np.ndarray, np.ndarray]:
 
 SKY_DIRECTIONS, SKY_WEIGHTS = _sky_directions()
 AMBIENT_RAY_LENGTH = 20.0
-"""Metres along which an ambient ray can be blocked."""
+"""Metres along which an ambient (or sun) ray can be blocked."""
 
 
 class World:
@@ -218,15 +224,21 @@ class World:
         environment: light sources and shades (changed in place by events; call
             :meth:`changed` afterwards).
         self_shading: the structure's tubes block light.
+        clock: the run's time in seconds (the twin's virtual clock); the sun, if any, stands
+            where it stands at that time (recomputed every :meth:`Sun.step` seconds).
 
     Attributes:
         placements: per module id, its placement (insertion order).
         version: bumped on every change; sensor caches compare it.
     """
 
-    def __init__(self, environment: Environment | None = None, self_shading: bool = True) -> None:
+    def __init__(self, environment: Environment | None = None, self_shading: bool = True,
+                 clock: Callable[[], float] | None = None) -> None:
         self.environment = environment or Environment()
         self.self_shading = self_shading
+        self.clock = clock
+        self._sun_step = 0
+        self._cache_sun_step = 0
         self.placements: dict[str, Placement] = {}
         self.version = 0
         self._cache_version = -1
@@ -319,8 +331,16 @@ class World:
         u = self.up(module)
         return tuple(1.0 - math.acos(max(-1.0, min(1.0, float(z)))) / math.pi for z in u[:, 2])  # type: ignore[return-value]
 
+    def sun_time(self) -> float:
+        """The time (seconds) at which the sun of the current light stands: the clock's time
+        rounded down to the sun's step (0 without a sun or a clock)."""
+        return self._sun_step * self.environment.sun.step() if self.environment.sun is not None else 0.0
+
     def _refresh(self) -> None:
-        if self._cache_version == self.version:
+        sun = self.environment.sun
+        if sun is not None and self.clock is not None:
+            self._sun_step = int(self.clock() // sun.step())
+        if self._cache_version == self.version and self._cache_sun_step == self._sun_step:
             return
         self._py = {}
         self._poses = self._compute_poses()
@@ -369,6 +389,7 @@ class World:
                 np.array(radii),
             ).reshape(n, 2, 4)
         self._cache_version = self.version
+        self._cache_sun_step = self._sun_step
 
     def _compute_light(
         self,
@@ -381,12 +402,21 @@ class World:
     ) -> np.ndarray:
         env = self.environment
         total = np.zeros(len(pos))
-        # ambient: directions to infinity
-        if env.ambient > 0.0:
+        ambient = env.ambient
+        if env.sun is not None:
+            sun_dir, direct, sky = env.sun.light(self.sun_time())
+            ambient += sky
+            if direct > 0.0:  # parallel rays from the sun's direction
+                lam = np.maximum(0.0, nrm @ sun_dir)[:, None]  # (P, 1)
+                ends = pos[:, None, :] + sun_dir[None, None, :] * AMBIENT_RAY_LENGTH
+                vis = self._visibility(pos, ends, own, seg_a, seg_b, radii, lam > 0.0)
+                total += direct * lam[:, 0] * vis[:, 0]
+        # ambient (room light and the sun's sky): directions to infinity
+        if ambient > 0.0:
             lam = np.maximum(0.0, nrm @ SKY_DIRECTIONS.T)  # (P, K)
             ends = pos[:, None, :] + SKY_DIRECTIONS[None, :, :] * AMBIENT_RAY_LENGTH
             vis = self._visibility(pos, ends, own, seg_a, seg_b, radii, lam > 0.0)
-            total += env.ambient * np.sum(lam * vis * SKY_WEIGHTS[None, :], axis=1)
+            total += ambient * np.sum(lam * vis * SKY_WEIGHTS[None, :], axis=1)
         lamps = [lp for lp in env.lamps.values() if lp.on and lp.intensity > 0.0]
         if lamps:
             lp_pos = np.array([lp.position for lp in lamps], dtype=float)  # (L, 3)
