@@ -1,0 +1,141 @@
+"""A recorded run read back for the 3D view and ``vmcbraid export``: records plus geometry.
+
+``RUN`` is either
+
+* **a log file** — a station CSV, a module CSV or a recording (:func:`~vmcbraid.views.logs.read_log`);
+  the twin's ``world.jsonl`` beside it is used when present (or the one given); or
+* **a twin output folder** (``vmcbraid twin run --out DIR``) — its ``station.csv`` when there
+  is one (``twin run --dashboard --out``), else its module CSVs together, and its
+  ``world.jsonl``.
+
+With a world log the poses are the twin's; without one (hardware runs) they are estimated
+from the accelerometer columns (:mod:`vmcbraid.views.poses`). Times are the records' own
+``time`` (the twin's virtual seconds, the Pi's clock); ``--at`` counts seconds from the
+run's first record, as ``vmcbraid plot`` does.
+"""
+
+from __future__ import annotations
+
+import bisect
+import os
+from dataclasses import dataclass
+from pathlib import Path
+
+from ..model.errors import ConfigError
+from ..telemetry.schema import IterationRecord
+from ..twin.worldlog import WORLD_FILE, WorldLog
+from .logs import LogEntry, read_log
+from .scene import AVERAGE_READINGS, Scene, averaged_accel, build_scene, tilt_failures
+from .view import ModuleStatus, StationSnapshot
+
+
+@dataclass
+class Run:
+    """A run's records by module (sorted by time) and, for twin runs, its world log.
+
+    Attributes:
+        source: what was read (for messages).
+        world: the twin's world log, or None.
+        start, end: the first and last record time (seconds).
+    """
+
+    source: str
+    entries: list[LogEntry]
+    world: WorldLog | None
+
+    def __post_init__(self) -> None:
+        if not self.entries:
+            raise ConfigError("no records in the run", source=self.source)
+        self._by: dict[str, list[LogEntry]] = {}
+        for e in sorted(self.entries, key=lambda e: (e.record.time, e.station_time)):
+            self._by.setdefault(e.record.module, []).append(e)
+        self._times = {m: [e.record.time for e in es] for m, es in self._by.items()}
+        self.start = min(ts[0] for ts in self._times.values())
+        self.end = max(ts[-1] for ts in self._times.values())
+
+    @property
+    def modules(self) -> list[str]:
+        return list(self._by)
+
+    def time_of(self, since_start: float, key: str = "--at") -> float:
+        """Run time of ``since_start`` seconds after the first record; a time outside the
+        run is a :class:`ConfigError`."""
+        t = self.start + float(since_start)
+        if not (since_start >= 0.0 and t <= self.end + 1e-9):
+            raise ConfigError(
+                f"{since_start:g} s is outside the run: expected 0 to {self.end - self.start:.1f} s since its first record",
+                source=self.source, key=key,
+            )
+        return t
+
+    def records_until(self, module: str, t: float) -> list[IterationRecord]:
+        k = bisect.bisect_right(self._times.get(module, []), t)
+        return [e.record for e in self._by.get(module, [])[:k]]
+
+    def snapshot(self, t: float) -> StationSnapshot:
+        """Per module its latest row at or before ``t`` (run time); parents from the
+        station CSV, else from the world log's mounts."""
+        snap = StationSnapshot(time=t)
+        world = self.world.at(t) if self.world is not None else None
+        mounts = {p.id: [f"{p.mount[0]}-{p.mount[1]}"] for p in world.placements if p.mount} if world is not None else {}
+        present = {p.id for p in world.placements} if world is not None else None
+        for m, es in self._by.items():
+            k = bisect.bisect_right(self._times[m], t) - 1
+            if k < 0 or (present is not None and m not in present):
+                continue
+            e = es[k]
+            snap.records[m] = e.record
+            if e.parents is not None:
+                snap.parents[m] = list(e.parents)
+            elif m in mounts:
+                snap.parents[m] = mounts[m]
+            st = e.status
+            snap.status[m] = st if st is not None else ModuleStatus(m, e.record.time, boot_id=e.record.boot_id)
+        return snap
+
+    def scene(self, t: float, poses: str = "world") -> Scene:
+        """The scene at run time ``t``: records at or before it, the world then."""
+        snap = self.snapshot(t)
+        failed = {}
+        accel = {}
+        for m in snap.records:
+            upto = self.records_until(m, t)
+            failed[m] = tilt_failures(upto)
+            accel[m] = averaged_accel(upto[-AVERAGE_READINGS:])
+        world = self.world.at(t) if self.world is not None else None
+        return build_scene(snap, world=world, poses=poses, failed=failed, accel=accel, time=t, start=self.start)
+
+
+def load_run(path: str | os.PathLike[str], world: str | os.PathLike[str] | None = None) -> Run:
+    """Read ``RUN`` (a log file or a twin output folder, see the module docstring).
+
+    Args:
+        path: the log file or folder.
+        world: a world log to use instead of the one found beside the log.
+    """
+    p = Path(path)
+    if p.is_dir():
+        station = p / "station.csv"
+        if station.is_file():
+            files = [station]
+        else:
+            files = sorted(x for x in p.glob("*.csv") if x.is_file())
+        if not files:
+            raise ConfigError("no station.csv and no module CSV in this folder; expected a twin --out folder or a log file",
+                              source=str(p))
+        entries: list[LogEntry] = []
+        for f in files:
+            entries.extend(read_log(f).entries)
+        found = p / WORLD_FILE
+    elif p.exists():
+        entries = read_log(p).entries
+        found = p.parent / WORLD_FILE
+    else:
+        raise ConfigError("no such file or folder; expected a station CSV, a module CSV, a recording or a twin --out folder",
+                          source=str(p))
+    wl = None
+    if world is not None:
+        wl = WorldLog.load(world)
+    elif found.is_file():
+        wl = WorldLog.load(found)
+    return Run(str(p), entries, wl)
