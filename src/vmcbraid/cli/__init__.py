@@ -20,6 +20,7 @@ from . import solve as _solve
 from . import station as _station
 from . import twin as _twin
 from . import demo as _demo
+from . import export as _export
 
 # optional packages and the extra of pyproject.toml that brings each
 _EXTRAS = {
@@ -31,9 +32,11 @@ _EXTRAS = {
     "dash": "station",
     "dash_cytoscape": "station",
     "plotly": "station",
+    "trimesh": "station",
+    "astral": "twin",
 }
 
-_COMMANDS = [_solve, _node, _station, _keys, _plot, _twin, _demo]
+_COMMANDS = [_solve, _node, _station, _keys, _plot, _export, _twin, _demo]
 
 
 

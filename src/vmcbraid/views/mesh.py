@@ -90,7 +90,7 @@ _SPHERE = _unit_sphere(6, 10)
 
 
 def spheres(center: np.ndarray, radius: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Low-polygon spheres (48 vertices each) at ``center`` (n, 3) of ``radius`` (n,)."""
+    """Low-polygon spheres (52 vertices each) at ``center`` (n, 3) of ``radius`` (n,)."""
     c = np.asarray(center, dtype=float).reshape(-1, 3)
     r = np.broadcast_to(np.asarray(radius, dtype=float), (len(c),))
     sv, sf = _SPHERE

@@ -1,0 +1,69 @@
+"""``vmcbraid export RUN --at T -o plant.glb``: the structure at one moment for design tools."""
+
+from __future__ import annotations
+
+import argparse
+
+from ..model import ConfigError
+
+
+def register(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser(
+        "export",
+        help="the structure at a moment as a mesh (GLB, OBJ, PLY) or a graph (GraphML, JSON) for design tools",
+        description=(
+            "Write the grown structure at time T of a run as a 3D mesh for design tools (Blender, Rhino, ...): "
+            "each module's braided Y as tubes and nodes, in metres with z up, the tube radius showing V and the "
+            "colour R as in the dashboard's 3D view; or its structure graph for networkx users. RUN is a station "
+            "CSV, a module CSV or a recording (the twin's world.jsonl beside it is used when present), or a twin "
+            "output folder (twin run --out DIR: its station.csv or module CSVs, and its world.jsonl). With the "
+            "twin's world the poses are the twin's; otherwise they are estimated from the modules' accelerometers."
+        ),
+        epilog="Formats by the suffix of -o: .glb (glTF binary), .obj, .ply, .graphml, .json (networkx node-link). "
+        "See docs/dashboard.md (\"Export\").",
+    )
+    p.add_argument("run", metavar="RUN", help="a station CSV, module CSV, recording (.jsonl) or a twin --out folder")
+    p.add_argument("--at", required=True, metavar="T",
+                   help="seconds since the run's first record (as `vmcbraid plot --at`), or 'end' for the last record")
+    p.add_argument("-o", "--output", required=True, metavar="OUT", help="output file: .glb, .obj, .ply, .graphml or .json")
+    p.add_argument("--poses", choices=("world", "sensors"), default="world",
+                   help="world: the twin's own poses (default, when the run has a world.jsonl); sensors: estimated from "
+                   "the accelerometers")
+    p.add_argument("--world", metavar="FILE", help="the twin's world log to use (default: world.jsonl beside the log or in the folder)")
+    p.add_argument("--environment", action="store_true", help="also write the lamps and shades (twin runs) as objects")
+    p.set_defaults(handler=run)
+
+
+def run(args: argparse.Namespace) -> int:
+    from ..views.export import EXPORT_FORMATS, export_scene
+    from ..views.run import load_run
+
+    from pathlib import Path
+
+    suffix = Path(args.output).suffix.lower()
+    if suffix not in EXPORT_FORMATS:
+        raise ConfigError(f"unknown output format {suffix or '(no suffix)'!r}; expected one of {', '.join(EXPORT_FORMATS)}",
+                          key="-o")
+    at: float | None
+    if args.at.strip().lower() == "end":
+        at = None
+    else:
+        try:
+            at = float(args.at)
+        except ValueError:
+            raise ConfigError(f"expected seconds since the run's first record (or 'end'), found {args.at!r}", key="--at") from None
+        if at != at:
+            raise ConfigError("expected a number of seconds, found nan", key="--at")
+    r = load_run(args.run, args.world)
+    t = r.end if at is None else r.time_of(at)
+    scene = r.scene(t, args.poses)
+    info = export_scene(scene, args.output, environment=args.environment)
+    what = (f"{info['objects']} objects, {info['vertices']} vertices" if "objects" in info
+            else f"{info['nodes']} nodes, {info['edges']} edges")
+    lo, hi = info["bounds"]
+    print(f"wrote {info['path']}: {info['modules']} modules at {t - r.start:.1f} s ({what}; "
+          f"{hi[0] - lo[0]:.2f} × {hi[1] - lo[1]:.2f} × {hi[2] - lo[2]:.2f} m; poses from "
+          f"{'the twin' if scene.poses_from == 'world' else 'the accelerometers'})")
+    if scene.flagged:
+        print(f"note: no measured pose for {', '.join(scene.flagged)} (design pose or disagreeing accelerometers)")
+    return 0
