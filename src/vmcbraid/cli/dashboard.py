@@ -28,6 +28,8 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--loop", action="store_true", help="start over at the end (default: hold the last state)")
     p.add_argument("--start", type=float, default=0.0, metavar="SECONDS", help="start this many seconds into the log")
     p.add_argument("--interval", type=float, default=1.0, metavar="SECONDS", help="refresh period of the page (default 1, at most 1)")
+    p.add_argument("--world", metavar="FILE", help="the twin's world log for the 3D tab (default: world.jsonl beside the first "
+                   "replayed file, when there is one; without it the 3D poses come from the accelerometers)")
     p.set_defaults(handler=run)
 
 
@@ -42,5 +44,11 @@ def run(args: argparse.Namespace) -> int:
     station = RecordedStation.from_files(args.replay, speed=args.speed, loop=args.loop)
     if args.start:
         station.seek(station.start_time + args.start, pause=False)
-    serve(station, host=args.host, port=args.port, interval_ms=int(round(args.interval * 1000)))
+    from pathlib import Path
+
+    from ..twin.worldlog import WORLD_FILE, WorldLog
+
+    found = Path(args.replay[0]).parent / WORLD_FILE
+    world = WorldLog.load(args.world) if args.world else WorldLog.load(found) if found.is_file() else None
+    serve(station, host=args.host, port=args.port, interval_ms=int(round(args.interval * 1000)), world_log=world)
     return 0

@@ -70,7 +70,7 @@ def run(args: argparse.Namespace) -> int:
     server = None
     if not args.no_dashboard:
         try:
-            server = start_dashboard(view, args.host, args.port)
+            server = start_dashboard(view, args.host, args.port, world_log=twin.world_log)
         except ConfigError as exc:
             if args.port == 8050 and "station extra" in str(exc):
                 print(f"vmcbraid demo: {exc}; running without the dashboard", file=sys.stderr)

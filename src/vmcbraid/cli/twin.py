@@ -91,7 +91,7 @@ def run(args: argparse.Namespace) -> int:
         conn = Path(args.out) / "connectivity.toml"
     twin = Twin(sc, out_dir=args.out, publisher_factory=publisher_factory, on_record=on_record, connectivity_path=conn)
     if view is not None:
-        server = start_dashboard(view, args.host, args.port)
+        server = start_dashboard(view, args.host, args.port, world_log=twin.world_log)
         print(f"vmcbraid twin: dashboard on {server.url} ({'station on ' + station.endpoint if station.kind == 'station' else 'in-process view'})",
               file=sys.stderr, flush=True)
     end = sc.duration if args.until is None else min(args.until, sc.duration)
@@ -177,18 +177,19 @@ def _sync_view(view: Any, twin: Any) -> None:
     view.update(twin.clock.now(), parents, set(twin.modules))
 
 
-def start_dashboard(view: Any, host: str, port: int) -> Any:
-    """Start the dashboard for ``view``; a busy default port falls back to a free one."""
+def start_dashboard(view: Any, host: str, port: int, **app_kwargs: Any) -> Any:
+    """Start the dashboard for ``view``; a busy default port falls back to a free one.
+    ``app_kwargs`` go to :func:`vmcbraid.views.dashboard.create_app` (e.g. ``world_log``)."""
     try:
         from ..views.dashboard import start_server
     except ImportError as exc:
         raise ConfigError(f"the dashboard needs the station extra ({exc}); pip install 'vmc-braid[station]'") from None
     try:
-        return start_server(view, host, port, interval_ms=1000)
+        return start_server(view, host, port, interval_ms=1000, **app_kwargs)
     except OSError as exc:
         if port == 8050:
             print(f"vmcbraid: port 8050 is busy ({exc.strerror}); using a free port", file=sys.stderr)
-            return start_server(view, host, 0, interval_ms=1000)
+            return start_server(view, host, 0, interval_ms=1000, **app_kwargs)
         raise ConfigError(f"cannot listen on {host}:{port} ({exc.strerror or exc}); pick another --port", key="--port") from None
 
 

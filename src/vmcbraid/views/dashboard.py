@@ -12,6 +12,7 @@ internet. It reads the station only through :class:`~vmcbraid.views.view.Station
   file lists but the modules do not report as connected is a dashed red line.
 * Click a node: the module's time series of S, V, R, light and tilt, and its status
   (connected ports, gaps, restarts, last seen).
+* The "3D" tab beside the graph: the plant in space (:mod:`vmcbraid.views.dashboard3d`).
 
 Use :func:`create_app` to embed, :func:`start_server` to run it in a thread (tests, the
 station's ``listen --dashboard``) or :func:`serve` to run it in the foreground.
@@ -34,6 +35,7 @@ from werkzeug.serving import BaseWSGIServer, WSGIRequestHandler, make_server
 from ..telemetry.schema import IterationRecord
 from .logs import with_breaks
 from .plant import MAX_WIDTH, RESOURCE_SCALE, Plant, build_plant
+from .dashboard3d import layout_3d, register_3d
 from .view import StationSnapshot, StationView
 
 #: Pixels per layout unit of :mod:`vmcbraid.views.plant`.
@@ -124,6 +126,10 @@ def plant_elements(plant: Plant) -> list[dict[str, Any]]:
             }
         )
     return els
+
+
+_TAB = {"padding": "6px", "lineHeight": "20px"}
+_TAB_ON = {**_TAB, "fontWeight": "bold", "borderTop": "3px solid #7a5a00"}
 
 
 def _clock(t: float) -> str:
@@ -242,7 +248,8 @@ def _status_block(snap: StationSnapshot, module: str) -> list[Any]:
                        id="status-table")]
 
 
-def create_app(view: StationView, *, interval_ms: int = 1000, history_limit: int = 600, title: str = "vmc-braid station") -> dash.Dash:
+def create_app(view: StationView, *, interval_ms: int = 1000, history_limit: int = 600, title: str = "vmc-braid station",
+               world_log: Any = None) -> dash.Dash:
     """Build the dashboard app reading ``view``.
 
     Args:
@@ -250,6 +257,8 @@ def create_app(view: StationView, *, interval_ms: int = 1000, history_limit: int
         interval_ms: refresh period in milliseconds (at most 1000 for "once a second").
         history_limit: most records per module in the time series.
         title: page title.
+        world_log: the twin's :class:`~vmcbraid.twin.worldlog.WorldLog` (live or read back):
+            the 3D tab's poses, lamps, shades and sun; None: poses from the accelerometers.
 
     Returns:
         The Dash app; its Flask server is ``app.server``.
@@ -274,7 +283,7 @@ def create_app(view: StationView, *, interval_ms: int = 1000, history_limit: int
                 children=[
                     html.Div(
                         style={"flex": "1 1 55%", "minWidth": "420px"},
-                        children=[
+                        children=[dcc.Tabs(id="plant-view", value="graph", style={"height": "34px"}, children=[dcc.Tab(label="plant graph", value="graph", style=_TAB, selected_style=_TAB_ON, children=[
                             cyto.Cytoscape(
                                 id="plant",
                                 elements=[],
@@ -287,7 +296,7 @@ def create_app(view: StationView, *, interval_ms: int = 1000, history_limit: int
                                 maxZoom=4,
                             ),
                             _legend(),
-                        ],
+                        ]), dcc.Tab(label="3D", value="3d", style=_TAB, selected_style=_TAB_ON, children=[layout_3d(world_log is not None)])])],
                     ),
                     html.Div(
                         style={"flex": "1 1 45%", "minWidth": "380px"},
@@ -329,6 +338,8 @@ def create_app(view: StationView, *, interval_ms: int = 1000, history_limit: int
         if shape != drawn:
             layout = {"name": "preset", "fit": True, "padding": 40, "animate": False, "structure": len(shape)}
         return plant_elements(plant), layout, shape, f"station time {_clock(snap.time)}", text, health
+
+    register_3d(app, view, world_log)
 
     @app.callback(Output("selected", "data"), Input("plant", "tapNodeData"), prevent_initial_call=True)
     def _select(data: dict[str, Any] | None) -> Any:

@@ -285,7 +285,7 @@ def build_scene(
     use_world = poses == "world" and world is not None
     placed = {p.id: p for p in world.placements} if world is not None else {}
     parents = {m: list(p) for m, p in snapshot.parents.items() if m in ids}
-    if use_world:
+    if world is not None:
         for m in ids:  # the world knows where a module stands even when the connectivity does not
             p = placed.get(m)
             if p is not None and p.mount is not None and not parents.get(m):
