@@ -163,11 +163,13 @@ def _environment(fig: go.Figure, scene: Scene, centre: np.ndarray) -> None:
                 verts, faces = cone(p, d, lp.beam_width / 2.0, 0.5)
                 fig.add_trace(go.Mesh3d(x=verts[:, 0], y=verts[:, 1], z=verts[:, 2], i=faces[:, 0], j=faces[:, 1], k=faces[:, 2],
                                         color="#ffd84a", opacity=0.18, hoverinfo="skip", showlegend=False, name=f"beam {lp.id}"))
-    for sh in scene.shades:
+    reach = 2.5
+    for k, sh in enumerate(scene.shades):
         verts, faces = rectangle(sh.center, sh.normal, sh.size)
+        reach = max(reach, float(np.max(np.linalg.norm(verts - centre, axis=1))) * 1.15)
         fig.add_trace(go.Mesh3d(x=verts[:, 0], y=verts[:, 1], z=verts[:, 2], i=faces[:, 0], j=faces[:, 1], k=faces[:, 2],
-                                color="#5a5a5a", opacity=0.12 + 0.3 * sh.opacity, name=f"shade {sh.id}", showlegend=True,
-                                hovertemplate=f"shade {sh.id} (opacity {sh.opacity:g})<extra></extra>"))
+                                color="#6b6b6b", opacity=0.05 + 0.2 * sh.opacity, legendgroup="shades", showlegend=k == 0,
+                                name=f"shades ({len(scene.shades)})", hovertemplate=f"shade {sh.id} (opacity {sh.opacity:g})<extra></extra>"))
     if scene.sun is not None:
         elev, az = scene.sun.position(scene.time)
         d = scene.sun.direction(scene.time)
@@ -179,8 +181,8 @@ def _environment(fig: go.Figure, scene: Scene, centre: np.ndarray) -> None:
         label = f"sun {clock}: elevation {elev:.0f}°, azimuth {az:.0f}°"
         if elev <= 0.0:
             label = f"sun {clock}: below the horizon ({elev:.0f}°)"
-        far = centre + 2.5 * d
-        near = centre + 1.0 * d
+        far = centre + reach * d
+        near = centre + 0.4 * reach * d
         colour = "#ff9f1c" if elev > 0 else "#9aa0a6"
         fig.add_trace(go.Scatter3d(
             x=[far[0], near[0]], y=[far[1], near[1]], z=[far[2], near[2]], mode="lines+markers+text",
