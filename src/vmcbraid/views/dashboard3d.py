@@ -16,7 +16,6 @@ moment or the poses' source changed.
 
 from __future__ import annotations
 
-import threading
 from typing import Any
 
 import dash
@@ -64,6 +63,7 @@ def layout_3d(has_world: bool) -> html.Div:
                     dcc.Checklist(id="plant3d-env", options=[{"label": " lamps and shades", "value": "env"}], value=[], inline=True),
                     html.Button("download", id="plant3d-download-button"),
                     dcc.Download(id="plant3d-download"),
+                    dcc.Store(id="plant3d-drawn"),
                 ],
             ),
         ],
@@ -79,8 +79,6 @@ def _marks(span: float) -> dict[float, str]:
 def register_3d(app: dash.Dash, view: StationView, world_log: WorldLog | None = None) -> Timeline:
     """Add the 3D tab's callbacks to ``app``; returns the timeline it keeps."""
     timeline = Timeline(view, world_log)
-    last: dict[str, Any] = {"key": None}
-    lock = threading.Lock()
 
     @app.callback(
         Output("plant3d", "figure"),
@@ -89,22 +87,23 @@ def register_3d(app: dash.Dash, view: StationView, world_log: WorldLog | None = 
         Output("plant3d-time", "value"),
         Output("plant3d-follow", "value"),
         Output("plant3d-caption", "children"),
+        Output("plant3d-drawn", "data"),
         Input("tick", "n_intervals"),
         Input("plant-view", "value"),
         Input("plant3d-time", "value"),
         Input("plant3d-follow", "value"),
         Input("plant3d-poses", "value"),
         State("plant3d-time", "max"),
+        State("plant3d-drawn", "data"),
     )
-    def _update(_n: int, tab: str, value: float | None, follow: list[str] | None, poses: str, old_max: float | None) -> tuple[Any, ...]:
+    def _update(_n: int, tab: str, value: float | None, follow: list[str] | None, poses: str, old_max: float | None,
+                drawn: Any) -> tuple[Any, ...]:
         timeline.update()
         if tab != "3d":
-            with lock:
-                last["key"] = None  # redraw when the tab comes back
-            return (dash.no_update,) * 6
+            return (dash.no_update,) * 6 + (None,)  # redraw when the tab comes back
         span = timeline.span()
         if span is None:
-            return dash.no_update, 1, {}, 1, dash.no_update, "no module has reported yet"
+            return dash.no_update, 1, {}, 1, dash.no_update, "no module has reported yet", None
         length = span[1] - span[0]
         trigger = dash.ctx.triggered_id
         following = bool(follow)
@@ -113,19 +112,16 @@ def register_3d(app: dash.Dash, view: StationView, world_log: WorldLog | None = 
         t = span[1] if following or value is None else span[0] + min(max(float(value), 0.0), length)
         frame = timeline.at(t)
         assert frame is not None
-        key = (frame.time, poses)
+        key = [frame.time, poses]
         out_value = length if following else dash.no_update
         out_follow = (["follow"] if following else []) if following != bool(follow) else dash.no_update
-        with lock:
-            same = last["key"] == key
-            last["key"] = key
-        if same:
-            return dash.no_update, length, _marks(length), out_value, out_follow, dash.no_update
+        if drawn == key:  # this browser shows that moment already
+            return dash.no_update, length, _marks(length), out_value, out_follow, dash.no_update, dash.no_update
         scene = timeline.scene(frame.time, poses)
         assert scene is not None
         fig = figure_3d(scene, height=HEIGHT)
         caption = f"{scene.time - scene.start:.1f} s since the first record · " + legend_text(scene)
-        return fig, length, _marks(length), out_value, out_follow, caption
+        return fig, length, _marks(length), out_value, out_follow, caption, key
 
     @app.callback(Output("selected", "data", allow_duplicate=True), Input("plant3d", "clickData"), prevent_initial_call=True)
     def _click(data: dict[str, Any] | None) -> Any:

@@ -386,7 +386,7 @@ class Timeline:
 
     :meth:`update` (each refresh) takes the station's snapshot and keeps it when a record
     changed; the first call also rebuilds up to :data:`BACKFILL` earlier moments from the
-    station's history. Each moment keeps which accelerometers were failed then.
+    station's history (all it keeps, sampled to 200 moments). Each moment keeps which accelerometers were failed then.
 
     Args:
         view: the station.
@@ -394,7 +394,7 @@ class Timeline:
         max_frames: the oldest moments are thinned out beyond this many.
     """
 
-    BACKFILL = 600
+    BACKFILL = 100_000
 
     def __init__(self, view: StationView, world_log: WorldLog | None = None, max_frames: int = 20000) -> None:
         self.view = view

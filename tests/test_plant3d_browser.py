@@ -1,0 +1,187 @@
+"""The dashboard's 3D tab in a real headless Chromium with software WebGL (SwiftShader).
+
+A twin run of the interactive-growth scenario (RPN3 bent over by 120° at 1800 s) is
+replayed with its world log; the test opens the 3D tab, checks what Plotly draws (tubes,
+markers, the suggestion, the lamp), that the bent branch hangs down, moves the time slider
+back before the bend, switches the poses to the accelerometers, clicks through to a
+module's time series, downloads a GLB, and takes screenshots (test-artifacts/plant3d-*.png).
+A second test feeds the tab live from a running twin (its world log in memory).
+"""
+
+from __future__ import annotations
+
+import shutil
+import subprocess
+import sys
+import threading
+from pathlib import Path
+
+import pytest
+import trimesh
+from playwright.sync_api import Page, sync_playwright
+
+from vmcbraid.twin.engine import Twin
+from vmcbraid.twin.scenario import load_scenario
+from vmcbraid.views.dashboard import start_server
+from vmcbraid.views.replay import RecordedStation
+from vmcbraid.views.run import load_run
+from vmcbraid.views.twinview import TwinStationView
+
+ROOT = Path(__file__).resolve().parents[1]
+ARTIFACTS = ROOT / "test-artifacts"
+ARGS = ["--no-sandbox", "--use-angle=swiftshader", "--enable-unsafe-swiftshader", "--disable-background-networking"]
+pytestmark = [pytest.mark.slow, pytest.mark.timeout(240)]
+
+FIGURE = """() => { const g = document.querySelector('#plant3d .js-plotly-plot');
+  if (!g || !g._fullData || !g._fullData.length) return null;
+  const nodes = g._fullData.find(d => d.name === 'modules and leaves');
+  const mesh = g._fullData.find(d => d.type === 'mesh3d' && d.name === 'modules');
+  const arr = a => a ? Array.from(a) : [];
+  return {names: g._fullData.map(d => d.name), types: g._fullData.map(d => d.type),
+          ids: nodes ? arr(nodes.customdata) : [], x: nodes ? arr(nodes.x) : [], y: nodes ? arr(nodes.y) : [],
+          z: nodes ? arr(nodes.z) : [], vertices: mesh ? mesh.x.length : 0,
+          caption: document.getElementById('plant3d-caption').textContent}; }"""
+
+
+def _node(fig: dict, node: str) -> tuple[float, float, float]:
+    k = fig["ids"].index(node)
+    return fig["x"][k], fig["y"][k], fig["z"][k]
+
+
+@pytest.fixture(scope="module")
+def run_dir(tmp_path_factory) -> Path:
+    out = tmp_path_factory.mktemp("ig3d")
+    p = subprocess.run([sys.executable, "-m", "vmcbraid", "twin", "run", str(ROOT / "examples" / "scenarios" / "interactive-growth.toml"),
+                        "--out", str(out), "--no-progress"], capture_output=True, text=True, timeout=120)
+    assert p.returncode == 0, p.stderr
+    return out
+
+
+@pytest.fixture(scope="module")
+def browser():
+    chromium = shutil.which("chromium")
+    assert chromium, "Debian's chromium is needed (make test runs scripts/ensure-chromium)"
+    with sync_playwright() as p:
+        b = p.chromium.launch(executable_path=chromium, args=ARGS)
+        yield b
+        b.close()
+
+
+def _wait_caption(page: Page, text: str) -> dict:
+    page.wait_for_function("(t) => { const c = document.getElementById('plant3d-caption');"
+                           " return c && c.textContent.includes(t) && document.querySelector('#plant3d .js-plotly-plot'); }",
+                           arg=text, timeout=30_000)
+    page.wait_for_timeout(800)
+    return page.evaluate(FIGURE)
+
+
+def test_the_3d_tab_shows_the_bent_branch_replayed(run_dir, browser, tmp_path):
+    run = load_run(run_dir)
+    station = RecordedStation(run.entries)
+    station.seek(run.end)
+    server = start_server(station, host="127.0.0.1", port=0, interval_ms=400, world_log=run.world)
+    page = browser.new_page(viewport={"width": 1500, "height": 1000}, accept_downloads=True)
+    urls: list[str] = []
+    page.on("request", lambda r: urls.append(r.url))
+    try:
+        page.goto(server.url)
+        page.wait_for_selector("#plant-view")
+        page.locator("#plant-view .tab", has_text="3D").click()
+        fig = _wait_caption(page, "poses from the twin's world")
+        assert "mesh3d" in fig["types"] and fig["vertices"] > 0
+        assert {"RPN1", "RPN2-1", "RPN3", "RPN4-2"} <= set(fig["ids"])
+        assert any(n and n.startswith("suggested: ") for n in fig["names"])
+        assert any(n and n.startswith("lamp left") for n in fig["names"])
+        # RPN3 is bent over by 120°: both its leaf tips hang below its base
+        base = _node(fig, "RPN3")
+        assert _node(fig, "RPN3-1")[2] < base[2] - 0.1 and _node(fig, "RPN3-2")[2] < base[2] - 0.1
+        ARTIFACTS.mkdir(exist_ok=True)
+        page.screenshot(path=str(ARTIFACTS / "plant3d-front.png"))
+        # orbit: look from the side, where the bend is plain to see
+        page.evaluate("() => Plotly.relayout(document.querySelector('#plant3d .js-plotly-plot'),"
+                      " {'scene.camera': {eye: {x: 2.0, y: 0.2, z: 0.4}}})")
+        page.wait_for_timeout(1000)
+        page.screenshot(path=str(ARTIFACTS / "plant3d-side.png"))
+
+        # the time slider: back before the bend (1700 s since the first record), follow switches off
+        span = run.end - run.start
+        _set_slider(page, 1700.0 / span)
+        fig2 = _wait_caption(page, "1")
+        page.wait_for_function("() => !document.querySelector('#plant3d-follow input').checked", timeout=10_000)
+        fig2 = page.evaluate(FIGURE)
+        t_shown = float(fig2["caption"].split(" s since")[0])
+        assert t_shown < 1800.0 and "RPN4" not in fig2["ids"]
+        base = _node(fig2, "RPN3")
+        assert _node(fig2, "RPN3-1")[2] > base[2] and _node(fig2, "RPN3-2")[2] > base[2]  # upright before the bend
+
+        # poses from the accelerometers: the same bend (within the documented error)
+        page.get_by_text("accelerometers").click()
+        page.get_by_text(" follow").click()
+        fig3 = _wait_caption(page, "accelerometers")
+        for node in ("RPN3-1", "RPN3-2", "RPN4-2"):
+            a, b = _node(fig, node), _node(fig3, node)
+            assert sum((p - q) ** 2 for p, q in zip(a, b)) ** 0.5 < 0.03 * 2.5, node
+
+        # click-through: a click on a leaf marker shows the module's time series, as in the graph
+        page.evaluate("""() => { const g = document.querySelector('#plant3d .js-plotly-plot');
+            const d = g._fullData.findIndex(t => t.name === 'modules and leaves');
+            const k = Array.from(g._fullData[d].customdata).indexOf('RPN3-2');
+            g.emit('plotly_click', {points: [{curveNumber: d, pointNumber: k, customdata: 'RPN3-2',
+                                              x: g._fullData[d].x[k], y: g._fullData[d].y[k], z: g._fullData[d].z[k]}]}); }""")
+        page.wait_for_function("() => { const t = document.getElementById('selected-title'); return t && t.textContent.includes('RPN3-2'); }",
+                               timeout=10_000)
+        page.wait_for_function("() => { const g = document.querySelector('#timeseries .js-plotly-plot'); return g && g.data && g.data.length === 11; }",
+                               timeout=10_000)
+
+        # download the structure as GLB
+        with page.expect_download(timeout=30_000) as dl:
+            page.click("#plant3d-download-button")
+        path = tmp_path / "plant.glb"
+        dl.value.save_as(path)
+        back = trimesh.load(path)
+        assert sorted(back.geometry) == ["RPN1", "RPN2", "RPN3", "RPN4"]
+        page.screenshot(path=str(ARTIFACTS / "plant3d-dashboard.png"), full_page=True)
+        base_url = server.url.rstrip("/")
+        assert urls and all(u.startswith(base_url) for u in urls), [u for u in urls if not u.startswith(base_url)]
+    finally:
+        page.close()
+        server.stop()
+
+
+def _set_slider(page: Page, fraction: float) -> None:
+    """Click the slider's track at ``fraction`` of its width (a person's click)."""
+    box = page.locator("#plant3d-time").bounding_box()
+    assert box is not None
+    page.mouse.click(box["x"] + 8 + fraction * (box["width"] - 16), box["y"] + box["height"] / 2)
+
+
+def test_the_3d_tab_follows_a_live_twin(browser):
+    sc = load_scenario(ROOT / "examples" / "scenarios" / "interactive-growth.toml")
+    view = TwinStationView(stale_after=10.0)
+    twin = Twin(sc, on_record=view.record)
+    stop = threading.Event()
+
+    def sync(_t: float) -> None:
+        view.update(twin.clock.now(), {m.id: [str(p) for p in m.parents] for m in twin.structure if m.parents}, set(twin.modules))
+
+    runner = threading.Thread(target=twin.run, kwargs={"speed": 200.0, "stop": stop, "progress": sync, "progress_every": 0.1})
+    server = start_server(view, host="127.0.0.1", port=0, interval_ms=300, world_log=twin.world_log)
+    runner.start()
+    page = browser.new_page(viewport={"width": 1400, "height": 950})
+    try:
+        page.goto(server.url)
+        page.locator("#plant-view .tab", has_text="3D").click()
+        # after the bend at 1800 s (9 s real): RPN3's tips hang below its base, live
+        page.wait_for_function("""() => { const g = document.querySelector('#plant3d .js-plotly-plot');
+            if (!g || !g._fullData) return false; const n = g._fullData.find(d => d.name === 'modules and leaves');
+            if (!n) return false; const ids = Array.from(n.customdata); const k = ids.indexOf('RPN3'), a = ids.indexOf('RPN3-1');
+            return k >= 0 && a >= 0 && n.z[a] < n.z[k] - 0.1; }""", timeout=90_000)
+        fig = page.evaluate(FIGURE)
+        assert "the twin's world" in fig["caption"]
+        page.screenshot(path=str(ARTIFACTS / "plant3d-live.png"))
+    finally:
+        page.close()
+        stop.set()
+        runner.join(timeout=10)
+        server.stop()
+        twin.close()
