@@ -46,6 +46,68 @@ def test_the_twin_writes_its_world_log_and_it_reads_back(run_dir):
     assert [lp.id for lp in bent.lamps] == ["left"]
 
 
+BOTH_WIRINGS = """
+format = "vmcbraid.scenario"
+version = 1
+duration = 4.0
+seed = 3
+[constants]
+l_max = 4
+wait_min = 0.2
+wait_max = 0.4
+[environment]
+ambient = 0.2
+[environment.sun]
+latitude = 48.21
+longitude = 16.37
+date = 2024-06-21
+time = "06:00"
+speed = 3600.0
+[[module]]
+id = "RPN1"
+level = "L0"
+[[event]]
+at = 1.5
+action = "add_module"
+id = "RPN2"
+level = "L1"
+parent = "RPN1-1"
+[[event]]
+at = 2.5
+action = "tilt"
+module = "RPN2"
+lean = 90.0
+"""
+
+
+@pytest.mark.parametrize("wiring", ["fast", pytest.param("faithful", marks=[pytest.mark.slow, pytest.mark.timeout(120)])])
+def test_both_wirings_write_the_world_log_on_their_own_clock(wiring, tmp_path):
+    from vmcbraid.twin.engine import Twin
+    from vmcbraid.twin.scenario import parse_scenario
+
+    twin = Twin(parse_scenario(BOTH_WIRINGS, "both.toml"), out_dir=tmp_path, wiring=wiring)
+    try:
+        # the world's clock is the back end's: the sun stands where it stands at the run's time
+        assert twin.world.clock is not None and abs(twin.world.clock() - twin.now()) < 0.5
+        twin.run()
+        sun = twin.scenario.environment.sun
+        twin.world.light("RPN1")
+        assert twin.world.sun_time() == pytest.approx(twin.world.clock() // sun.step() * sun.step())
+        assert twin.world.sun_time() >= 3.0  # the sun moved with the run (one step is 1/60 s here)
+    finally:
+        twin.close()
+    log = WorldLog.load(tmp_path / WORLD_FILE)
+    states = log.states
+    assert [len(s.placements) for s in states] == [1, 2, 2]  # start, +RPN2, the tilt
+    assert [{p.id: p.lean for p in s.placements}.get("RPN2") for s in states] == [None, 0.0, 90.0]
+    assert states[0].time < 0.5 and states[0].sun is not None and states[0].sun.speed == 3600.0
+    # times are the run's clock: virtual exactly at the events, real at or just after them
+    assert 1.5 <= states[1].time < 2.5 and 2.5 <= states[2].time < 3.5
+    if wiring == "fast":
+        assert [s.time for s in states] == [0.0, 1.5, 2.5]
+    assert twin.world_log.states == states  # the file holds what the run kept in memory
+
+
 def test_a_broken_world_log_is_one_error(run_dir, tmp_path):
     bad = tmp_path / "world.jsonl"
     bad.write_text('{"format": "vmcbraid.world", "version": 1}\n{"time": 1.0, "modules": [{"id": "A"}]}\n', encoding="utf-8")

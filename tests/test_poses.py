@@ -212,8 +212,10 @@ def _run(seed: int, fail: dict[str, tuple[bool, bool]] | None = None, fail_at: f
     if fail:
         twin.run(until=fail_at)
         for m, (f1, f2) in fail.items():
-            twin.modules[m].tilts[0].failed = f1
-            twin.modules[m].tilts[1].failed = f2
+            # the running node's leaf boards: their accelerometers are the twin's TwinTilt sensors
+            leaves = twin.modules[m].node.children
+            leaves[0].tilt.failed = f1
+            leaves[1].tilt.failed = f2
     twin.run()
     twin.close()
     return twin, Run("poses.toml", entries, twin.world_log)

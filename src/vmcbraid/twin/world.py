@@ -224,8 +224,9 @@ class World:
         environment: light sources and shades (changed in place by events; call
             :meth:`changed` afterwards).
         self_shading: the structure's tubes block light.
-        clock: the run's time in seconds (the twin's virtual clock); the sun, if any, stands
-            where it stands at that time (recomputed every :meth:`Sun.step` seconds).
+        clock: the run's time in seconds (the twin's clock: virtual in fast wiring, real in
+            faithful); the sun, if any, stands where it stands at that time (recomputed
+            every :meth:`Sun.step` seconds).
 
     Attributes:
         placements: per module id, its placement (insertion order).
