@@ -64,10 +64,30 @@ def layout_3d(has_world: bool) -> html.Div:
                     html.Button("download", id="plant3d-download-button"),
                     dcc.Download(id="plant3d-download"),
                     dcc.Store(id="plant3d-drawn"),
+                    dcc.Store(id="plant3d-ui"),
                 ],
             ),
         ],
     )
+
+
+def _following(value: float | None, follow: bool, old_max: float, ui: Any) -> bool:
+    """Whether the tab follows the newest moment, from what the person did since the
+    browser applied the last answer (``ui``: the follow and slider value it set).
+
+    Not from which input triggered the call: a refresh tick sent before the answer to a
+    slider move or a follow click carries the person's change too, and the browser keeps
+    only the newest answer of a callback, so every call has to see the change. Ticking
+    "follow" follows; moving the slider off the end (follow ticked or not) stops following.
+    """
+    if not isinstance(ui, dict):
+        return follow
+    if follow != bool(ui.get("follow")):
+        return follow  # the person ticked or cleared "follow"
+    last = ui.get("value")
+    if value is not None and (last is None or abs(float(value) - float(last)) > 1e-6) and value < old_max - 1e-6:
+        return False  # the person moved the slider away from the newest moment
+    return follow
 
 
 def _marks(span: float) -> dict[float, str]:
@@ -88,6 +108,7 @@ def register_3d(app: dash.Dash, view: StationView, world_log: WorldLog | None = 
         Output("plant3d-follow", "value"),
         Output("plant3d-caption", "children"),
         Output("plant3d-drawn", "data"),
+        Output("plant3d-ui", "data"),
         Input("tick", "n_intervals"),
         Input("plant-view", "value"),
         Input("plant3d-time", "value"),
@@ -95,33 +116,33 @@ def register_3d(app: dash.Dash, view: StationView, world_log: WorldLog | None = 
         Input("plant3d-poses", "value"),
         State("plant3d-time", "max"),
         State("plant3d-drawn", "data"),
+        State("plant3d-ui", "data"),
     )
     def _update(_n: int, tab: str, value: float | None, follow: list[str] | None, poses: str, old_max: float | None,
-                drawn: Any) -> tuple[Any, ...]:
+                drawn: Any, ui: Any) -> tuple[Any, ...]:
         timeline.update()
         if tab != "3d":
-            return (dash.no_update,) * 6 + (None,)  # redraw when the tab comes back
+            return (dash.no_update,) * 6 + (None, dash.no_update)  # redraw when the tab comes back
         span = timeline.span()
         if span is None:
-            return dash.no_update, 1, {}, 1, dash.no_update, "no module has reported yet", None
+            return dash.no_update, 1, {}, 1, dash.no_update, "no module has reported yet", None, None
         length = span[1] - span[0]
-        trigger = dash.ctx.triggered_id
-        following = bool(follow)
-        if trigger == "plant3d-time" and value is not None and value < (old_max or length) - 1e-6:
-            following = False
+        following = _following(value, bool(follow), old_max if old_max is not None else length, ui)
         t = span[1] if following or value is None else span[0] + min(max(float(value), 0.0), length)
         frame = timeline.at(t)
         assert frame is not None
         key = [frame.time, poses]
-        out_value = length if following else dash.no_update
+        out_value = length if following and (value is None or abs(float(value) - length) > 1e-9) else dash.no_update
         out_follow = (["follow"] if following else []) if following != bool(follow) else dash.no_update
+        shown = {"follow": following, "value": length if following else value}
+        out_ui = shown if shown != ui else dash.no_update
         if drawn == key:  # this browser shows that moment already
-            return dash.no_update, length, _marks(length), out_value, out_follow, dash.no_update, dash.no_update
+            return dash.no_update, length, _marks(length), out_value, out_follow, dash.no_update, dash.no_update, out_ui
         scene = timeline.scene(frame.time, poses)
         assert scene is not None
         fig = figure_3d(scene, height=HEIGHT)
         caption = f"{scene.time - scene.start:.1f} s since the first record · " + legend_text(scene)
-        return fig, length, _marks(length), out_value, out_follow, caption, key
+        return fig, length, _marks(length), out_value, out_follow, caption, key, out_ui
 
     @app.callback(Output("selected", "data", allow_duplicate=True), Input("plant3d", "clickData"), prevent_initial_call=True)
     def _click(data: dict[str, Any] | None) -> Any:
