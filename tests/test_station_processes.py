@@ -61,6 +61,8 @@ def test_station_and_publishers_survive_each_others_restarts(tmp_path: Path, end
     procs = [station, *pubs.values()]
     try:
         wait_for(lambda: set(_latest(csv)) == set(pubs), what="rows of all three modules")
+        # the writer writes an interval's rows, then the state file the next station resumes from
+        wait_for(lambda: csv.with_suffix(".state.json").exists(), what="the station's state file")
         first = _latest(csv)
         assert first["RPN2"]["parents"] == "RPN1-1" and first["RPN1"]["gaps"] == 0
 
