@@ -30,6 +30,9 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--interval", type=float, default=1.0, metavar="SECONDS", help="refresh period of the page (default 1, at most 1)")
     p.add_argument("--world", metavar="FILE", help="the twin's world log for the 3D tab (default: world.jsonl beside the first "
                    "replayed file, when there is one; without it the 3D poses come from the accelerometers)")
+    p.add_argument(
+        "--genome", metavar="G.toml", help="the modules' genome, for the badge on history-dependent suggestions (default: the paper's)"
+    )
     p.set_defaults(handler=run)
 
 
@@ -46,9 +49,12 @@ def run(args: argparse.Namespace) -> int:
         station.seek(station.start_time + args.start, pause=False)
     from pathlib import Path
 
+    from ..files import load_genome
     from ..twin.worldlog import WORLD_FILE, WorldLog
 
+    genome = load_genome(args.genome) if args.genome else None
     found = Path(args.replay[0]).parent / WORLD_FILE
     world = WorldLog.load(args.world) if args.world else WorldLog.load(found) if found.is_file() else None
-    serve(station, host=args.host, port=args.port, interval_ms=int(round(args.interval * 1000)), world_log=world)
+    serve(station, host=args.host, port=args.port, interval_ms=int(round(args.interval * 1000)), genome=genome,
+          world_log=world)
     return 0

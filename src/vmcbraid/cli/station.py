@@ -13,7 +13,9 @@ import time
 from pathlib import Path
 from typing import Any
 
-from ..model import ConfigError
+from ..files import load_genome, read_text
+from ..model import ConfigError, Genome
+from ..station import bounds
 from . import dashboard as _dashboard
 
 DEFAULT_ENDPOINT = "tcp://*:5556"
@@ -45,16 +47,36 @@ def register(sub: argparse._SubParsersAction) -> None:
     )
     lp.add_argument("--interval", type=float, default=1.0, help="seconds between CSV rows (default 1)")
     lp.add_argument("--stale-after", type=float, default=5.0, help="seconds of silence before a module is stale (default 5)")
-    lp.add_argument("--history", type=int, default=600, help="records kept per module for the dashboard (default 600)")
+    lp.add_argument("--history", type=int, default=bounds.HISTORY, help="records kept per module for the dashboard (default %(default)s)")
     lp.add_argument("--connectivity", metavar="FILE", help="hand-kept connectivity file (re-read when it changes)")
     lp.add_argument("--infer-every", type=float, default=10.0, help="seconds between connectivity inferences (default 10)")
     lp.add_argument("--no-infer", action="store_true", help="do not infer the connectivity")
     lp.add_argument("--curve-secret", metavar="FILE", help="the station's NAME.key_secret: turns CURVE on")
     lp.add_argument("--curve-admit", metavar="DIR", help="folder of admitted module public keys (*.key)")
+    limits = lp.add_argument_group(
+        "bounds", "what the station keeps at most, whatever it is sent (docs/security.md, \"Bounds\")"
+    )
+    limits.add_argument("--max-modules", type=int, default=bounds.MAX_MODULES, metavar="N",
+                        help="modules tracked at most; messages of new ids beyond are dropped unless a retired module "
+                             "can be forgotten (default %(default)s)")
+    limits.add_argument("--stale-rows-for", type=float, default=bounds.STALE_ROWS_FOR, metavar="S",
+                        help="seconds a stale module still gets CSV rows; then it is retired with one summary line "
+                             "until it sends again (default %(default)g)")
+    limits.add_argument("--max-rate", type=float, default=bounds.MAX_RATE, metavar="HZ",
+                        help="messages per second per module id, above a burst; more are dropped and counted "
+                             "(default %(default)g; 0: no limit)")
+    limits.add_argument("--max-burst", type=float, default=bounds.MAX_BURST, metavar="N",
+                        help="messages per module id accepted at once above the rate, e.g. a module's queue after a "
+                             "station outage (default %(default)g)")
+    limits.add_argument("--clock-step", type=float, default=bounds.CLOCK_STEP, metavar="S",
+                        help="report a step of the wall clock larger than this (default %(default)g s)")
     lp.add_argument("--duration", type=float, help="stop after this many seconds (default: run until stopped)")
     lp.add_argument("--dashboard", action="store_true", help="also serve the live dashboard in this process")
     lp.add_argument("--dashboard-host", default="127.0.0.1", help="dashboard address (default 127.0.0.1)")
     lp.add_argument("--dashboard-port", type=int, default=8050, help="dashboard port (default 8050)")
+    lp.add_argument(
+        "--genome", metavar="G.toml", help="the modules' genome, for the dashboard's history badge (default: the paper's)"
+    )
     lp.add_argument("--log-level", default="INFO", choices=["DEBUG", "INFO", "WARNING", "ERROR"])
     lp.set_defaults(handler=run_listen)
 
@@ -64,7 +86,10 @@ def register(sub: argparse._SubParsersAction) -> None:
         description=(
             "Rank the free leaves (no child connected) of the live modules by the resource R they "
             "receive, from a station CSV (its last row per module) or by listening on an endpoint "
-            "for a few seconds (when no 'station listen' is running on it)."
+            "for a few seconds (when no 'station listen' is running on it). When modules hang from "
+            "several parents the plant can settle in more than one steady state: then it also says "
+            "which one the modules' current vessels lead to and whether the suggestion depends on "
+            "the plant's history (the connectivity comes from the station CSV, or --connectivity)."
         ),
     )
     src = np_.add_mutually_exclusive_group(required=True)
@@ -73,6 +98,10 @@ def register(sub: argparse._SubParsersAction) -> None:
     np_.add_argument("--wait", type=float, default=3.0, help="seconds to listen with --endpoint (default 3)")
     np_.add_argument("--include-stale", action="store_true", help="also rank leaves of stale modules")
     np_.add_argument("--json", action="store_true", help="print one JSON object")
+    np_.add_argument(
+        "--connectivity", metavar="FILE", help="connectivity file (default: the station CSV's parents column)"
+    )
+    np_.add_argument("--genome", metavar="G.toml", help="the modules' genome (default: the paper's)")
     np_.set_defaults(handler=run_next)
 
     _dashboard.register(ssub)
@@ -90,6 +119,15 @@ def _positive(value: float, name: str) -> float:
     return value
 
 
+def _bound(value: float, name: str, *, low: float, integer: bool = False) -> Any:
+    import math
+
+    if not (math.isfinite(value) and value >= low):
+        what = "an integer" if integer else "a number"
+        raise ConfigError(f"expected {what} >= {low:g}, found {value}", key=name)
+    return value
+
+
 def _config(args: argparse.Namespace) -> Any:
     from ..station.aggregator import StationConfig
 
@@ -104,6 +142,11 @@ def _config(args: argparse.Namespace) -> Any:
         infer_every=0.0 if args.no_infer else _positive(args.infer_every, "--infer-every"),
         curve_secret=Path(args.curve_secret) if args.curve_secret else None,
         curve_admit=Path(args.curve_admit) if args.curve_admit else None,
+        max_modules=_bound(args.max_modules, "--max-modules", low=1, integer=True),
+        stale_rows_for=_bound(args.stale_rows_for, "--stale-rows-for", low=0),
+        max_rate=_bound(args.max_rate, "--max-rate", low=0),
+        max_burst=_bound(args.max_burst, "--max-burst", low=1),
+        clock_step=_bound(args.clock_step, "--clock-step", low=0.001),
     )
 
 
@@ -115,7 +158,8 @@ def run_listen(args: argparse.Namespace) -> int:
     )
     from ..station.aggregator import Station
 
-    station = Station(_config(args))
+    config = _config(args)
+    station = Station(config)
     stop = threading.Event()
 
     def _stop(signum: int, _frame: Any) -> None:
@@ -126,6 +170,10 @@ def run_listen(args: argparse.Namespace) -> int:
     signal.signal(signal.SIGINT, _stop)
     log = logging.getLogger("vmcbraid.station")
     log.info("listening on %s (CSV %s, interval %.3g s)", args.endpoint, "none" if args.no_csv else args.csv, args.interval)
+    log.info("bounds: %d modules, rows for %g s after stale (%g s), %s per module; history %d messages",
+             config.max_modules, config.stale_rows_for, config.stale_after,
+             f"{config.max_rate:g} messages/s (burst {config.max_burst:g})" if config.max_rate > 0 else "no rate limit",
+             config.history)
     dash = _start_dashboard(args, station, stop) if args.dashboard else None
     if args.duration is not None:
         timer = threading.Timer(args.duration, stop.set)
@@ -137,12 +185,17 @@ def run_listen(args: argparse.Namespace) -> int:
         if dash is not None:
             dash.stop()
     c = station.counters
+    rej = station.rejected()
+    why = ", ".join(f"{k} {v}" for k, v in rej["reasons"].items())
+    fields = ", ".join(f"{k} {v}" for k, v in list(rej["fields"].items())[:10])
     log.info(
-        "stopped: %d messages received, %d accepted, %d rejected, %d modules",
+        "stopped: %d messages received, %d accepted, %d rejected%s, %d modules%s",
         c["received"],
         c["accepted"],
-        c["rejected"] + c["rejected_handshake"],
+        rej["total"],
+        f" ({why})" if why else "",
         len(station.snapshot().status),
+        f"; refused fields: {fields}" if fields else "",
     )
     return 0
 
@@ -164,7 +217,8 @@ def _start_dashboard(args: argparse.Namespace, station: Any, stop: threading.Eve
         log.error("dashboard not available (vmcbraid.views.dashboard has no start_server()); listening without it")
         return None
     try:
-        server = start_server(station, host=args.dashboard_host, port=args.dashboard_port)
+        genome = load_genome(args.genome) if getattr(args, "genome", None) else None
+        server = start_server(station, host=args.dashboard_host, port=args.dashboard_port, genome=genome)
     except Exception as exc:  # e.g. the port is taken: the station keeps collecting
         log.error("dashboard not started (%s); listening without it", exc)
         return None
@@ -174,13 +228,20 @@ def _start_dashboard(args: argparse.Namespace, station: Any, stop: threading.Eve
 
 def run_next(args: argparse.Namespace) -> int:
     from ..station.advice import advice_lines, rank_from_records
+    from ..views.plant import HistoryAdvisor
+    from ..views.view import StationSnapshot
 
+    parents: dict[str, list[str]] = {}
     if args.csv:
         from ..station.csvlog import read_latest
 
         t, records, extra = read_latest(args.csv)
         stale = {m for m, e in extra.items() if e.get("stale") == "1"}
         source = f"{args.csv}, interval at {_fmt_time(t)}"
+        for m, e in extra.items():
+            ports = [p for p in (e.get("parents") or "").split(";") if p]
+            if ports:
+                parents[m] = ports
     else:
         from ..station.aggregator import Station, StationConfig
 
@@ -196,11 +257,34 @@ def run_next(args: argparse.Namespace) -> int:
         records = snap.records
         stale = set()
         source = f"{args.wait:g} s listening on {args.endpoint}"
+    if args.connectivity:
+        from ..station.connectivity import parse_connectivity
+
+        conn = parse_connectivity(read_text(args.connectivity), source=args.connectivity)
+        parents = {m: ps for m, ps in conn.parents().items() if ps}
     if not args.include_stale:
         left_out = stale & set(records)
     else:
         left_out = set()
     ranking = rank_from_records(records, exclude=left_out)
+    genome = load_genome(args.genome) if args.genome else Genome.PAPER
+    live = {m: r for m, r in records.items() if m not in left_out}
+    several = sorted(m for m, r in live.items() if sum(bool(c) for c in r.parent_connected) > 1)
+    history = None
+    if parents or not several:
+        history = HistoryAdvisor(genome)(StationSnapshot(time=0.0, records=live, parents=parents))
+    notes = []
+    if several and not parents:
+        notes.append(
+            f"{', '.join(several)} report several parents connected, but no connectivity is known: "
+            "give --connectivity to tell whether the suggestion depends on the plant's history"
+        )
+    sums = {r.genome_checksum for r in live.values() if r.genome_checksum} - {genome.checksum()}
+    if history is not None and history.get("several_parents") and sums:
+        notes.append(
+            f"the modules run genome {', '.join(sorted(sums))}; the steady states were found with {genome.checksum()} "
+            "(give the modules' genome with --genome)"
+        )
     if args.json:
         doc = {
             "source": source,
@@ -208,6 +292,9 @@ def run_next(args: argparse.Namespace) -> int:
             "stale": sorted(left_out),
             "ranking": [{"port": r.port, "R": r.R, "share": r.share} for r in ranking],
             "suggestion": ranking[0].port if ranking else None,
+            "history_dependent": None if history is None else history["history_dependent"],
+            "history": history,
+            "notes": notes,
         }
         print(json.dumps(doc, indent=2))
         return 0 if ranking else 1
@@ -215,7 +302,37 @@ def run_next(args: argparse.Namespace) -> int:
     print()
     for line in advice_lines(ranking, stale=left_out):
         print(line)
+    for line in history_lines(history):
+        print(line)
+    for n in notes:
+        print(f"note: {n}")
     return 0 if ranking else 1
+
+
+def history_lines(h: dict[str, Any] | None) -> list[str]:
+    """What ``station next`` adds when modules hang from several parents."""
+    if not h or not h.get("several_parents"):
+        return []
+    who = ", ".join(h["several_parents"])
+    if not h["history_dependent"]:
+        return [f"{who} on several parents: one steady state found ({h['uniqueness']}): the suggestion does not depend on history"]
+    n = h["states"] + h["cycles"]
+    out = [f"WARNING: {who} on several parents: {n} possible steady states; the next growth depends on which one the plant is in."]
+    if h["settled"]:
+        share = f" ({100 * h['settled_share']:.1f}%)" if h.get("settled_share") is not None else ""
+        out.append(
+            f"From the modules' current vessels the plant settles in state {h['reached']}"
+            + (f" (no flow from {', '.join(h['starved_links'])})" if h["starved_links"] else "")
+            + f", where the suggestion is {h['settled_suggestion']}{share}."
+        )
+    else:
+        out.append(f"From the modules' current vessels the plant does not settle ({h['reached']}): no settled suggestion.")
+    out.append(
+        "The suggested leaf is the same in all of them."
+        if h["suggestion_same_in_all"]
+        else "The suggested leaf is not the same in all of them: " + ", ".join(str(x) for x in h["suggestions"]) + "."
+    )
+    return out
 
 
 def _fmt_time(t: float) -> str:
