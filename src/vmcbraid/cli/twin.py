@@ -31,6 +31,9 @@ def register(sub: argparse._SubParsersAction) -> None:
         ),
     )
     r.add_argument("scenario", metavar="SCENARIO", help="scenario file, or the name of a built-in scenario (see 'vmcbraid twin list'), e.g. characterisation")
+    r.add_argument("--genome", metavar="GENOME.toml",
+                   help="run with this genome file (format vmcbraid.genome, e.g. the best-genome.toml of `vmcbraid evolve`) "
+                   "instead of the scenario's")
     r.add_argument("--out", metavar="DIR", help="write each module's CSV and state file there, plus summary.json and structure.toml")
     r.add_argument("--speed", type=float, default=None, metavar="X", help="virtual seconds per real second (default: as fast as possible)")
     r.add_argument("--json", action="store_true", help="print the JSON summary (format vmcbraid.twin-summary) on stdout")
@@ -92,6 +95,13 @@ def run(args: argparse.Namespace) -> int:
     if args.speed is not None and args.speed <= 0:
         raise ConfigError(f"expected a speed > 0, found {args.speed:g}", key="--speed")
     sc = resolve_scenario(args.scenario)
+    if args.genome:
+        import dataclasses
+
+        from ..files import load_genome
+
+        sc = dataclasses.replace(sc, genome=load_genome(args.genome))
+        print(f"vmcbraid twin: genome from {args.genome} (checksum {sc.genome.checksum()})", file=sys.stderr)
     if sc.wiring == "faithful" and args.speed not in (None, 1.0):
         print("vmcbraid twin: faithful wiring runs in real time; --speed is ignored", file=sys.stderr)
     view = None
