@@ -20,6 +20,7 @@ from . import solve as _solve
 from . import station as _station
 from . import twin as _twin
 from . import demo as _demo
+from . import export as _export
 from . import evolve as _evolve
 
 # optional packages and the extra of pyproject.toml that brings each
@@ -32,11 +33,13 @@ _EXTRAS = {
     "dash": "station",
     "dash_cytoscape": "station",
     "plotly": "station",
+    "trimesh": "station",
+    "astral": "twin",
     "cma": "evolve",
     "distributed": "evolve",
 }
 
-_COMMANDS = [_solve, _node, _station, _keys, _plot, _twin, _demo, _evolve]
+_COMMANDS = [_solve, _node, _station, _keys, _plot, _export, _twin, _demo, _evolve]
 
 
 

@@ -141,7 +141,7 @@ def run(args: argparse.Namespace) -> int:
     twin = Twin(sc, out_dir=args.out, publisher_factory=publisher_factory, on_record=on_record, connectivity_path=conn,
                 decoder=args.decoder)
     if view is not None:
-        server = start_dashboard(view, args.host, args.port, genome=sc.genome)
+        server = start_dashboard(view, args.host, args.port, genome=sc.genome, world_log=twin.world_log)
         print(f"vmcbraid twin: dashboard on {server.url} ({'station on ' + station.endpoint if station.kind == 'station' else 'in-process view'})",
               file=sys.stderr, flush=True)
     end = sc.duration if args.until is None else min(args.until, sc.duration)
@@ -208,19 +208,20 @@ def _sync_view(view: Any, twin: Any) -> None:
     view.update(twin.clock.now(), parents, set(twin.modules))
 
 
-def start_dashboard(view: Any, host: str, port: int, genome: Any = None) -> Any:
+def start_dashboard(view: Any, host: str, port: int, genome: Any = None, **app_kwargs: Any) -> Any:
     """Start the dashboard for ``view``; a busy default port falls back to a free one.
-    ``genome``: the scenario's (for the badge on history-dependent suggestions)."""
+    ``genome``: the scenario's (for the badge on history-dependent suggestions); ``app_kwargs``
+    go to :func:`vmcbraid.views.dashboard.create_app` (e.g. ``world_log``)."""
     try:
         from ..views.dashboard import start_server
     except ImportError as exc:
         raise ConfigError(f"the dashboard needs the station extra ({exc}); pip install 'vmc-braid[station]'") from None
     try:
-        return start_server(view, host, port, interval_ms=1000, genome=genome)
+        return start_server(view, host, port, interval_ms=1000, genome=genome, **app_kwargs)
     except OSError as exc:
         if port == 8050:
             print(f"vmcbraid: port 8050 is busy ({exc.strerror}); using a free port", file=sys.stderr)
-            return start_server(view, host, 0, interval_ms=1000, genome=genome)
+            return start_server(view, host, 0, interval_ms=1000, genome=genome, **app_kwargs)
         raise ConfigError(f"cannot listen on {host}:{port} ({exc.strerror or exc}); pick another --port", key="--port") from None
 
 

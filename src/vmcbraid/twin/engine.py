@@ -36,6 +36,7 @@ from .events import AUTOGROW_NEEDS, EVENTS
 from .scenario import SUGGESTED, Event, ModuleDecl, Scenario
 from .wiring import FastWiring, Wiring
 from .world import Placement, World
+from .worldlog import WORLD_FILE, WorldLog
 
 PublisherFactory = Callable[[str], Publisher]
 
@@ -235,6 +236,9 @@ class Twin:
         phases: finished phases so far (the run's summary).
         iterations: node iterations run.
         grown: modules added by auto-grow, as ``(time, module, port)``.
+        world_log: the world's states over the run (:class:`~vmcbraid.twin.worldlog.WorldLog`),
+            one per change (event, module placed or removed); with ``out_dir`` also written
+            to ``out_dir/world.jsonl``.
     """
 
     def __init__(
@@ -252,6 +256,7 @@ class Twin:
         decoder: str = "edge",
     ) -> None:
         self.scenario = scenario
+        # the world's clock (the sun's position) is the back end's, given once it exists below
         self.world = World(scenario.environment, scenario.self_shading)
         self.structure = Structure()
         self.modules: dict[str, TwinModule] = {}
@@ -294,6 +299,8 @@ class Twin:
         else:
             raise ConfigError(f"unknown wiring {wiring!r}; expected fast or faithful", source=scenario.source, key="wiring")
         self._check_wiring()
+        # the sun stands where it stands at the run's time: virtual in fast wiring, real in faithful
+        self.world.clock = self.wiring.clock.now
 
         needs_state = any(e.action in ("crash", "restart") for e in scenario.events)
         self.out_dir: Path | None = Path(out_dir) if out_dir is not None else None
@@ -312,6 +319,8 @@ class Twin:
             self._add(decl)
         for decl in scenario.modules:
             self._start(decl.id)
+        # the world's states over the run, for the 3D view and `vmcbraid export` (world.jsonl)
+        self.world_log = WorldLog(self.out_dir / WORLD_FILE if self.out_dir is not None else None)
         self._write_connectivity()
         if not (scenario.events and scenario.events[0].at == 0.0):
             self._phase = Phase(-1, 0.0, "start", "", {})
@@ -427,8 +436,9 @@ class Twin:
         self.finished = True
 
     def close(self) -> None:
-        """Stop every node and release the back end; remove temporary files."""
+        """Stop every node and release the back end; close the world log; remove temporary files."""
         self.wiring.close()
+        self.world_log.close()
         if self._tmp is not None:
             self._tmp.cleanup()
             self._tmp = None
@@ -749,6 +759,8 @@ class Twin:
         return connectivity_toml({m.id: [str(p) for p in m.parents] for m in self.structure})
 
     def _write_connectivity(self) -> None:
+        # called after every event, auto-grow step and the start: the world log follows them too
+        self.world_log.observe(self.world, self.now())
         if self.connectivity_path is None:
             return
         text = self.connectivity_toml()

@@ -16,6 +16,8 @@ Light at a photoresistor (calibrated units: 1 = the bright calibration level):
   than from the floor), each direction occluded by shades and by the structure's tubes;
 * lamps: point sources with intensity (calibrated units at 1 m, inverse-square), a beam
   direction and a beam width (full width at half maximum, degrees), occluded likewise;
+* the sun (optional, :mod:`vmcbraid.twin.sun`): parallel light from its direction at the
+  world's clock time, and its sky light added to the room light, occluded likewise;
 * every photoresistor weights light by ``max(0, n·l)`` (Lambert), ``n`` its own direction.
 
 The result is cached per world :attr:`World.version`; sensors add noise on each reading.
@@ -24,10 +26,12 @@ The result is cached per world :attr:`World.version`; sensors add noise on each 
 from __future__ import annotations
 
 import math
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 
 import numpy as np
+
+from .sun import Sun
 
 LEVEL_GEOMETRY: dict[str, "LevelGeometry"] = {}
 
@@ -174,11 +178,13 @@ class Placement:
 
 @dataclass(slots=True)
 class Environment:
-    """Room light, lamps and shades. ``ambient`` is room light in calibrated units (0..1)."""
+    """Room light, lamps, shades and the sun. ``ambient`` is room light in calibrated units
+    (0..1); ``sun`` (None: no sun) follows the world's clock."""
 
     ambient: float = 0.0
     lamps: dict[str, Lamp] = field(default_factory=dict)
     shades: dict[str, Shade] = field(default_factory=dict)
+    sun: Sun | None = None
 
 
 @dataclass(slots=True)
@@ -191,7 +197,7 @@ class Pose:
 
 @dataclass(slots=True)
 class _Rays:
-    """Per photoresistor ``p`` and ray ``k`` (room-light directions, then lamps): the ray
+    """Per photoresistor ``p`` and ray ``k`` (room-light directions, the sun, then lamps): the ray
     ``start[p] + t·D[p, k]`` (t in 0..1), the light it brings when no tube blocks it, and
     whether one does. A photoresistor's light is the sum over its unblocked rays."""
 
@@ -224,7 +230,7 @@ def _sky_directions() -> tuple[np.ndarray, np.ndarray]:
 
 SKY_DIRECTIONS, SKY_WEIGHTS = _sky_directions()
 AMBIENT_RAY_LENGTH = 20.0
-"""Metres along which an ambient ray can be blocked."""
+"""Metres along which an ambient (or sun) ray can be blocked."""
 
 
 class World:
@@ -234,15 +240,22 @@ class World:
         environment: light sources and shades (changed in place by events; call
             :meth:`changed` afterwards).
         self_shading: the structure's tubes block light.
+        clock: the run's time in seconds (the twin's clock: virtual in fast wiring, real in
+            faithful); the sun, if any, stands where it stands at that time (recomputed
+            every :meth:`Sun.step` seconds).
 
     Attributes:
         placements: per module id, its placement (insertion order).
         version: bumped on every change; sensor caches compare it.
     """
 
-    def __init__(self, environment: Environment | None = None, self_shading: bool = True) -> None:
+    def __init__(self, environment: Environment | None = None, self_shading: bool = True,
+                 clock: Callable[[], float] | None = None) -> None:
         self.environment = environment or Environment()
         self.self_shading = self_shading
+        self.clock = clock
+        self._sun_step = 0
+        self._cache_sun_step = 0
         self.placements: dict[str, Placement] = {}
         self.version = 0
         self._cache_version = -1
@@ -348,8 +361,18 @@ class World:
         tilt = 1.0 - np.arccos(np.clip(self._up[:, :, 2], -1.0, 1.0)) / math.pi if len(self._up) else np.zeros((0, 2))
         return self._index, light, tilt
 
+    def sun_time(self) -> float:
+        """The time (seconds) at which the sun of the current light stands: the clock's time
+        rounded down to the sun's step (0 without a sun or a clock)."""
+        return self._sun_step * self.environment.sun.step() if self.environment.sun is not None else 0.0
+
     def _refresh(self) -> None:
-        if self._cache_version == self.version:
+        sun = self.environment.sun
+        if sun is not None and self.clock is not None:
+            self._sun_step = int(self.clock() // sun.step())
+        if self._cache_sun_step != self._sun_step:
+            self._full = True  # the sun moved: every ray's light changes
+        elif self._cache_version == self.version:
             return
         self._py = {}
         if not self._full and self._rays is not None and self._can_append():
@@ -363,6 +386,7 @@ class World:
         self._appended = []
         self._full = False
         self._cache_version = self.version
+        self._cache_sun_step = self._sun_step
 
     def _can_append(self) -> bool:
         """True when the modules added since the last refresh can be posed on those before:
@@ -459,17 +483,29 @@ class World:
 
     def _rays_of(self, pos: np.ndarray, nrm: np.ndarray, own: np.ndarray) -> "_Rays":
         """Every ray that brings light to the photoresistors at ``pos`` facing ``nrm``: the
-        room light's directions, then the lamps; each with its contribution when no tube is
-        in the way (Lambert, beam, distance and shades included). Tubes are not tested here."""
+        room light's directions (with the sun's sky light), the sun, then the lamps; each with
+        its contribution when no tube is in the way (Lambert, beam, distance and shades
+        included). Tubes are not tested here. The sun stands at :meth:`sun_time` (the same
+        for every ray of one refresh: a move of the sun recomputes them all)."""
         env = self.environment
         P = len(pos)
         starts, terms = [], []
-        if env.ambient > 0.0:
+        ambient, direct = env.ambient, 0.0
+        if env.sun is not None:
+            sun_dir, direct, sky = env.sun.light(self.sun_time())
+            ambient += sky
+        if ambient > 0.0:
             lam = np.maximum(0.0, nrm @ SKY_DIRECTIONS.T)  # (P, K)
             D = np.broadcast_to(SKY_DIRECTIONS[None, :, :] * AMBIENT_RAY_LENGTH, (P, len(SKY_DIRECTIONS), 3))
             vis = self._shade_visibility(pos, D)
             starts.append(D)
-            terms.append(env.ambient * (lam * vis * SKY_WEIGHTS[None, :]))
+            terms.append(ambient * (lam * vis * SKY_WEIGHTS[None, :]))
+        if direct > 0.0:  # parallel rays from the sun's direction
+            lam = np.maximum(0.0, nrm @ np.asarray(sun_dir, dtype=float))[:, None]  # (P, 1)
+            D = np.broadcast_to(np.asarray(sun_dir, dtype=float)[None, None, :] * AMBIENT_RAY_LENGTH, (P, 1, 3))
+            vis = self._shade_visibility(pos, D)
+            starts.append(D)
+            terms.append(direct * lam * vis)
         lamps = [lp for lp in env.lamps.values() if lp.on and lp.intensity > 0.0]
         if lamps:
             lp_pos = np.array([lp.position for lp in lamps], dtype=float)  # (L, 3)

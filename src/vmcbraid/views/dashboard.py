@@ -15,6 +15,7 @@ internet. It reads the station only through :class:`~vmcbraid.views.view.Station
   and whether the suggested leaf is the same in all of them.
 * Click a node: the module's time series of S, V, R, light and tilt, and its status
   (connected ports, gaps, restarts, last seen).
+* The "3D" tab beside the graph: the plant in space (:mod:`vmcbraid.views.dashboard3d`).
 
 Use :func:`create_app` to embed, :func:`start_server` to run it in a thread (tests, the
 station's ``listen --dashboard``) or :func:`serve` to run it in the foreground. Both serve
@@ -41,10 +42,10 @@ from dash import Input, Output, State, dcc, html
 from plotly.subplots import make_subplots
 from werkzeug.exceptions import HTTPException
 
-from ..model import ConfigError
+from ..model import ConfigError, Genome
 from ..telemetry.schema import IterationRecord
+from .dashboard3d import layout_3d, register_3d
 from .logs import with_breaks
-from ..model import Genome
 from .plant import MAX_WIDTH, RESOURCE_SCALE, HistoryAdvisor, Plant, build_plant, history_text
 from .view import StationSnapshot, StationView
 
@@ -145,6 +146,10 @@ def plant_elements(plant: Plant) -> list[dict[str, Any]]:
             }
         )
     return els
+
+
+_TAB = {"padding": "6px", "lineHeight": "20px"}
+_TAB_ON = {**_TAB, "fontWeight": "bold", "borderTop": "3px solid #7a5a00"}
 
 
 def _clock(t: float) -> str:
@@ -270,6 +275,7 @@ def create_app(
     history_limit: int = 600,
     title: str = "vmc-braid station",
     genome: Genome | None = None,
+    world_log: Any = None,
 ) -> dash.Dash:
     """Build the dashboard app reading ``view``.
 
@@ -280,6 +286,8 @@ def create_app(
         title: page title.
         genome: the genome the modules run (default: the paper's), for the badge that says
             whether the suggestion depends on the plant's history (modules on several parents).
+        world_log: the twin's :class:`~vmcbraid.twin.worldlog.WorldLog` (live or read back):
+            the 3D tab's poses, lamps, shades and sun; None: poses from the accelerometers.
 
     Returns:
         The Dash app; its Flask server is ``app.server``.
@@ -306,7 +314,7 @@ def create_app(
                 children=[
                     html.Div(
                         style={"flex": "1 1 55%", "minWidth": "420px"},
-                        children=[
+                        children=[dcc.Tabs(id="plant-view", value="graph", style={"height": "34px"}, children=[dcc.Tab(label="plant graph", value="graph", style=_TAB, selected_style=_TAB_ON, children=[
                             cyto.Cytoscape(
                                 id="plant",
                                 elements=[],
@@ -319,7 +327,7 @@ def create_app(
                                 maxZoom=4,
                             ),
                             _legend(),
-                        ],
+                        ]), dcc.Tab(label="3D", value="3d", style=_TAB, selected_style=_TAB_ON, children=[layout_3d(world_log is not None)])])],
                     ),
                     html.Div(
                         style={"flex": "1 1 45%", "minWidth": "380px"},
@@ -365,6 +373,8 @@ def create_app(
         if shape != drawn:
             layout = {"name": "preset", "fit": True, "padding": 40, "animate": False, "structure": len(shape)}
         return plant_elements(plant), layout, shape, f"station time {_clock(snap.time)}", text, badge, badge_style, health
+
+    register_3d(app, view, world_log)
 
     @app.callback(Output("selected", "data"), Input("plant", "tapNodeData"), prevent_initial_call=True)
     def _select(data: dict[str, Any] | None) -> Any:
