@@ -119,6 +119,85 @@ def _reading_table(noise: float, quantisation: float, beta: float) -> tuple[np.n
     return x, np.log(x + noise), mean, np.log(np.maximum(vessel, 1e-300))
 
 
+@dataclass(frozen=True, slots=True)
+class Forest:
+    """A forest numbered breadth-first for the passes of :func:`link_state`.
+
+    Modules are renumbered level by level (roots first, then their children in the order
+    of their parents and leaves), so that every level is one contiguous slice and the
+    children of one level's occupied leaves are exactly the next level, in order: a pass
+    does a handful of array operations per level, none per module. A *flat leaf* is
+    ``2 · position + leaf`` (leaf 0 or 1).
+
+    Attributes:
+        order: the structure index (insertion order) of each position.
+        bounds: ``(start, stop)`` of each level's positions, roots first.
+        occupied: per level, the flat leaves that hold a child (the next level's modules).
+        parent_leaf: the flat leaf of each position's parent (``-1`` for a root).
+        free: the flat leaves of the free leaves, in the structure's order (leaf 1 first).
+        ports: their names (``RPN2-1``).
+    """
+
+    order: np.ndarray
+    bounds: tuple[tuple[int, int], ...]
+    occupied: tuple[np.ndarray, ...]
+    parent_leaf: np.ndarray
+    free: np.ndarray
+    ports: tuple[str, ...]
+
+    @classmethod
+    def build(cls, ids: list[str], parents: list[tuple[int, int] | None]) -> "Forest":
+        """From the modules' ids in structure order and each one's parent ``(structure
+        index, leaf 0 or 1)`` (None: a root). The links must form a forest."""
+        n = len(ids)
+        kids = [[-1, -1] for _ in range(n)]
+        for i, par in enumerate(parents):
+            if par is not None:
+                kids[par[0]][par[1]] = i
+        level = [i for i, par in enumerate(parents) if par is None]
+        order: list[int] = []
+        pos = [0] * n
+        bounds, occupied, parent_leaf = [], [], [-1] * len(level)
+        while level:
+            lo = len(order)
+            for i in level:
+                pos[i] = len(order)
+                order.append(i)
+            bounds.append((lo, len(order)))
+            nxt, occ = [], []
+            for i in level:
+                for leaf in (0, 1):
+                    c = kids[i][leaf]
+                    if c >= 0:
+                        occ.append(2 * pos[i] + leaf)
+                        nxt.append(c)
+            occupied.append(np.array(occ, dtype=np.intp))
+            parent_leaf += occ
+            level = nxt
+        if len(order) != n:
+            raise ValueError("the links do not form a forest")
+        free, ports = [], []
+        for i in range(n):
+            for leaf in (0, 1):
+                if kids[i][leaf] < 0:
+                    free.append(2 * pos[i] + leaf)
+                    ports.append(f"{ids[i]}-{leaf + 1}")
+        return cls(np.array(order, dtype=np.intp), tuple(bounds), tuple(occupied),
+                   np.array(parent_leaf, dtype=np.intp), np.array(free, dtype=np.intp), tuple(ports))
+
+    @classmethod
+    def of(cls, structure: Structure) -> "Forest | None":
+        """The forest of a structure; None when a module has several parents."""
+        mods = list(structure)
+        index = {m.id: i for i, m in enumerate(mods)}
+        parents: list[tuple[int, int] | None] = []
+        for m in mods:
+            if len(m.parents) > 1:
+                return None
+            parents.append((index[m.parents[0].module], m.parents[0].leaf - 1) if m.parents else None)
+        return cls.build([m.id for m in mods], parents)
+
+
 def link_state(structure: Structure, genome: Genome, constants: RunConstants, noise: float, quantisation: float,
                samples: int = 0, rng: np.random.Generator | None = None) -> LinkState | None:
     """The expected steady state (and ``samples`` snapshots, drawn from ``rng``) of a forest
@@ -127,25 +206,26 @@ def link_state(structure: Structure, genome: Genome, constants: RunConstants, no
     With noise the expected readings are interpolated in a table computed once per noise,
     quantisation and β (relative error below 10⁻⁵, ``tests/test_grow.py``); without noise
     they are exact."""
-    mods = list(structure)
-    if any(len(m.parents) > 1 for m in mods):
+    forest = Forest.of(structure)
+    if forest is None:
         return None
-    n = len(mods)
-    index = {m.id: i for i, m in enumerate(mods)}
-    parent = np.full(n, -1)
-    pleaf = np.zeros(n, dtype=int)
-    child = np.full((n, 2), -1)
-    depth = np.zeros(n, dtype=int)
-    for mid in structure.topological_order():
-        spec = structure.module(mid)
-        if spec.parents:
-            i, p = index[mid], index[spec.parents[0].module]
-            parent[i], pleaf[i] = p, spec.parents[0].leaf - 1
-            child[p, pleaf[i]] = i
-            depth[i] = depth[p] + 1
-    sensors = np.array([(*m.tilt, *m.light) for m in mods], dtype=float).reshape(n, 4)
-    tilt = np.clip(sensors[:, :2], 0.0, 1.0)
-    light = np.clip(sensors[:, 2:], 0.0, 1.0)
+    mods = list(structure)
+    sensors = np.array([(*m.tilt, *m.light) for m in mods], dtype=float).reshape(len(mods), 4)
+    return forest_link_state(forest, sensors[:, :2], sensors[:, 2:], genome, constants, noise, quantisation,
+                             samples, rng)
+
+
+_clip = np.clip if not hasattr(np, "_core") else np._core.umath.clip  # the ufunc: no Python wrapper per call
+
+
+def forest_link_state(forest: Forest, tilt: np.ndarray, light: np.ndarray, genome: Genome, constants: RunConstants,
+                      noise: float, quantisation: float, samples: int = 0,
+                      rng: np.random.Generator | None = None) -> LinkState:
+    """:func:`link_state` on a :class:`Forest` with each module's ``tilt`` and ``light``
+    ``(n, 2)`` in the structure's order (the fast path of the growth evaluator)."""
+    n = len(forest.order)
+    tilt = _clip(tilt, 0.0, 1.0)
+    light = _clip(light, 0.0, 1.0)
     g = genome
     beta, a = g.beta, g.alpha
     power = (lambda r: r * r) if beta == 2.0 else (lambda r: r**beta)
@@ -153,58 +233,72 @@ def link_state(structure: Structure, genome: Genome, constants: RunConstants, no
     factor = transfer_factor(g, tilt.mean(axis=1), light.mean(axis=1))
     M = samples if noise > 0.0 or quantisation > 0.0 else 0
     C = 1 + M  # column 0: the expected state; 1..M: snapshots
-    S_in = np.repeat(tip[:, :, None], C, axis=2)
+    order = forest.order
+    S_in = np.repeat(tip[order].reshape(2 * n, 1), C, axis=1)  # per flat leaf
     V = power(S_in)
-    S_m = np.zeros((n, C))
+    factor = factor[order][:, None]
+    S_m = np.empty((n, C))
+    q = quantisation
     if noise > 0.0:
         xs, us, mean_t, log_vessel_t = _reading_table(noise, quantisation, beta)
 
-        def expect(x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-            x = np.clip(x, 0.0, 1.0)
+        def expect(x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:  # x clamped to [0, 1]
             return np.interp(x, xs, mean_t), np.exp(np.interp(np.log(x + noise), us, log_vessel_t))
+
+        def expect_mean(x: np.ndarray) -> np.ndarray:
+            return np.interp(x, xs, mean_t)
     else:
+        def expect_mean(x: np.ndarray) -> np.ndarray:
+            return _clip(np.rint(x / q) * q, 0.0, 1.0) if q > 0.0 else x
+
         def expect(x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-            m = expected_readings(x, 0.0, quantisation, [lambda r: r])[0]
+            m = expect_mean(x)
             return m, power(m)
     if M:
         assert rng is not None
-        z_s = rng.standard_normal((n, M)) * noise  # the reading of each module's S by its parent
-        z_r = rng.standard_normal((n, M)) * noise  # the reading of each module's R from its parent
+        # the reading of each module's S by its parent, and of its R from its parent (drawn in
+        # the structure's order, used in the forest's)
+        z_s = (rng.standard_normal((n, M)) * noise)[order]
+        z_r = (rng.standard_normal((n, M)) * noise)[order]
 
-        def sample(x: np.ndarray, z: np.ndarray) -> np.ndarray:
-            v = np.clip(x, 0.0, 1.0) + z
-            if quantisation > 0.0:
-                v = np.round(v / quantisation) * quantisation
-            return np.clip(v, 0.0, 1.0)
-    levels = [np.flatnonzero(depth == d) for d in range(int(depth.max()) + 1 if n else 0)]
-    for lv in reversed(levels):  # tips to roots
-        ch = child[lv]
-        rows, leaves = np.nonzero(ch >= 0)
-        if rows.size:
-            at, kid = lv[rows], ch[rows, leaves]
-            mean, vessel = expect(S_m[kid, 0])
-            S_in[at, leaves, 0] = mean
-            V[at, leaves, 0] = vessel
+        def sample(x: np.ndarray, z: np.ndarray) -> np.ndarray:  # x clamped to [0, 1]
+            v = x + z
+            if q > 0.0:
+                v = np.rint(v / q) * q
+            return _clip(v, 0.0, 1.0)
+    bounds, occupied = forest.bounds, forest.occupied
+    for d in range(len(bounds) - 1, -1, -1):  # tips to roots
+        lo, hi = bounds[d]
+        if d + 1 < len(bounds):
+            occ = occupied[d]
+            clo, chi = bounds[d + 1]
+            x = _clip(S_m[clo:chi], 0.0, 1.0)
+            mean, vessel = expect(x[:, 0])
+            S_in[occ, 0] = mean
+            V[occ, 0] = vessel
             if M:
-                r = sample(S_m[kid, 1:], z_s[kid])
-                S_in[at, leaves, 1:] = r
-                V[at, leaves, 1:] = (1.0 - a) * vessel[:, None] + a * power(r)
-        S_m[lv] = factor[lv][:, None] * (S_in[lv, 0] + S_in[lv, 1])
-    R = np.zeros((n, C))
-    R_out = np.zeros((n, 2, C))
-    for lv in levels:  # roots to tips
-        has = parent[lv] >= 0
-        R[lv[~has]] = constants.R0
-        kids = lv[has]
-        if kids.size:
-            sent = R_out[parent[kids], pleaf[kids]]
-            R[kids, 0] = expect(sent[:, 0])[0]
+                r = sample(x[:, 1:], z_s[clo:chi])
+                S_in[occ, 1:] = r
+                V[occ, 1:] = (1.0 - a) * vessel[:, None] + a * power(r)
+        S_m[lo:hi] = factor[lo:hi] * (S_in[2 * lo : 2 * hi : 2] + S_in[2 * lo + 1 : 2 * hi : 2])
+    R = np.empty((n, C))
+    R_out = np.empty((2 * n, C))
+    parent_leaf = forest.parent_leaf
+    for d, (lo, hi) in enumerate(bounds):  # roots to tips
+        if d == 0:
+            R[lo:hi] = constants.R0
+        else:
+            sent = _clip(R_out[parent_leaf[lo:hi]], 0.0, 1.0)
+            R[lo:hi, 0] = expect_mean(sent[:, 0])
             if M:
-                R[kids, 1:] = sample(sent[:, 1:], z_r[kids])
-        total = V[lv].sum(axis=1)
-        safe = np.where(total > 0.0, total, 1.0)
-        R_out[lv] = np.where((total > 0.0)[:, None, :], V[lv] * (R[lv] / safe)[:, None, :], (R[lv] / 2.0)[:, None, :])
-    fi, fl = np.nonzero(child < 0)
-    ports = [f"{mods[i].id}-{leaf + 1}" for i, leaf in zip(fi.tolist(), fl.tolist())]
-    out = R_out[fi, fl]
-    return LinkState(ports, out[:, 0].copy(), out[:, 1:].T.copy())
+                R[lo:hi, 1:] = sample(sent[:, 1:], z_r[lo:hi])
+        V1, V2 = V[2 * lo : 2 * hi : 2], V[2 * lo + 1 : 2 * hi : 2]
+        total = V1 + V2
+        pos = total > 0.0
+        Rl = R[lo:hi]
+        split = Rl / np.where(pos, total, 1.0)
+        half = Rl / 2.0
+        R_out[2 * lo : 2 * hi : 2] = np.where(pos, V1 * split, half)
+        R_out[2 * lo + 1 : 2 * hi : 2] = np.where(pos, V2 * split, half)
+    out = R_out[forest.free]
+    return LinkState(list(forest.ports), out[:, 0].copy(), out[:, 1:].T.copy())

@@ -565,6 +565,12 @@ def tip_of(pose: Pose, g: LevelGeometry, leaf: int) -> np.ndarray:
     return fork + pose.R @ arm_rotation(leaf, g.splay) @ np.array([0.0, 0.0, g.arm])
 
 
+def _dot(u: np.ndarray, v: np.ndarray) -> np.ndarray:
+    """``Σ_k u[..., k]·v[..., k]`` over the last axis of length 3, summed in the order
+    ``np.sum`` does (the same bits) without its slow reduction over a short axis."""
+    return u[..., 0] * v[..., 0] + u[..., 1] * v[..., 1] + u[..., 2] * v[..., 2]
+
+
 def _rays_hit_tubes(
     start: np.ndarray,
     D: np.ndarray,
@@ -576,56 +582,76 @@ def _rays_hit_tubes(
     chunk: int = 1_000_000,
 ) -> np.ndarray:
     """For each ray ``start[p] + t·D[p, k]`` (t in 0..1), whether it passes closer than a
-    tube's radius to any tube segment other than the photoresistor's own arm ``own[p]``."""
+    tube's radius to any tube segment other than the photoresistor's own arm ``own[p]``.
+
+    Only rays that pass near a tube's bounding sphere are measured exactly (first against
+    one sphere around all the tubes, then each tube's); the exact distance decides."""
     P, K = D.shape[:2]
     out = np.zeros((P, K), dtype=bool)
-    idx = np.argwhere(needed)
-    if len(idx) == 0:
-        return out
+    pi, ki = np.nonzero(needed)
     S = len(seg_a)
+    if len(pi) == 0 or S == 0:
+        return out
     E = seg_b - seg_a  # (S, 3)
     mid = seg_a + 0.5 * E
-    reach2 = (0.5 * np.linalg.norm(E, axis=1) + radii) ** 2  # bounding sphere of each tube
+    reach = 0.5 * np.sqrt(_dot(E, E)) + radii  # bounding sphere of each tube
+    p0 = start[pi]  # (M, 3)
+    d = D[pi, ki]  # (M, 3)
+    dd = np.maximum(_dot(d, d), 1e-12)
+    if S > 1:  # one sphere around every tube: most rays pass far from all of them
+        c = mid.mean(axis=0)
+        rel = mid - c
+        rb = float(np.max(np.sqrt(_dot(rel, rel)) + reach)) * (1.0 + 1e-9)
+        rel = c - p0
+        t = np.clip(_dot(rel, d) / dd, 0.0, 1.0)
+        off = rel - t[:, None] * d
+        keep = np.flatnonzero(_dot(off, off) < rb * rb)
+        if len(keep) == 0:
+            return out
+        if len(keep) < len(pi):
+            pi, ki, p0, d, dd = pi[keep], ki[keep], p0[keep], d[keep], dd[keep]
+    reach2 = reach * reach * (1.0 + 1e-9)
     r2 = radii * radii
+    mx, my, mz = mid[:, 0], mid[:, 1], mid[:, 2]
     step = max(1, chunk // S)
-    for lo in range(0, len(idx), step):
-        sel = idx[lo : lo + step]
-        p0 = start[sel[:, 0]]  # (M, 3)
-        d = D[sel[:, 0], sel[:, 1]]  # (M, 3)
+    for lo in range(0, len(pi), step):
+        hi = lo + step
+        q, e = p0[lo:hi], d[lo:hi]
+        qx, qy, qz = q[:, 0:1], q[:, 1:2], q[:, 2:3]
+        ex, ey, ez = e[:, 0:1], e[:, 1:2], e[:, 2:3]
         # cheap pass: distance from each tube's centre to the ray; only near tubes go on
-        dd = np.maximum(np.sum(d * d, axis=1), 1e-12)
-        rel = mid[None, :, :] - p0[:, None, :]  # (M, S, 3)
-        t = np.clip(np.einsum("msk,mk->ms", rel, d) / dd[:, None], 0.0, 1.0)
-        off = rel - t[:, :, None] * d[:, None, :]
-        near = np.einsum("msk,msk->ms", off, off) < reach2[None, :]
-        own_sel = own[sel[:, 0]]
-        mine = own_sel >= 0
-        near[np.flatnonzero(mine), own_sel[mine]] = False
+        rx, ry, rz = mx - qx, my - qy, mz - qz  # (m, S)
+        t = np.clip((rx * ex + ry * ey + rz * ez) / dd[lo:hi, None], 0.0, 1.0)
+        rx -= t * ex
+        ry -= t * ey
+        rz -= t * ez
+        near = rx * rx + ry * ry + rz * rz < reach2
+        own_sel = own[pi[lo:hi]]
+        mine = np.flatnonzero(own_sel >= 0)
+        near[mine, own_sel[mine]] = False
         mi, si = np.nonzero(near)
         if len(mi) == 0:
             continue
-        dist2 = _segment_distance2(p0[mi], d[mi], seg_a[si], E[si])
-        hit = dist2 < r2[si]
-        if np.any(hit):
-            rows = np.unique(mi[hit])
-            out[sel[rows, 0], sel[rows, 1]] = True
+        hit = _segment_distance2(q[mi], e[mi], seg_a[si], E[si]) < r2[si]
+        if hit.any():
+            rows = mi[hit] + lo
+            out[pi[rows], ki[rows]] = True
     return out
 
 
 def _segment_distance2(p: np.ndarray, d1: np.ndarray, q: np.ndarray, d2: np.ndarray) -> np.ndarray:
-    """Squared distance between segments ``p + s·d1`` and ``q + t·d2`` (s, t in 0..1), broadcast."""
+    """Squared distance between segments ``p + s·d1`` and ``q + t·d2`` (s, t in 0..1), ``(M, 3)`` each."""
     r = p - q
-    a = np.sum(d1 * d1, axis=-1)
-    e = np.sum(d2 * d2, axis=-1)
-    f = np.sum(d2 * r, axis=-1)
-    c = np.sum(d1 * r, axis=-1)
-    b = np.sum(d1 * d2, axis=-1)
+    a = _dot(d1, d1)
+    e = _dot(d2, d2)
+    f = _dot(d2, r)
+    c = _dot(d1, r)
+    b = _dot(d1, d2)
     denom = a * e - b * b
-    with np.errstate(divide="ignore", invalid="ignore"):
-        s = np.where(denom > 1e-12, np.clip((b * f - c * e) / denom, 0.0, 1.0), 0.0)
-        t = (b * s + f) / np.where(e > 1e-12, e, 1.0)
+    ok = denom > 1e-12
+    s = np.where(ok, np.clip((b * f - c * e) / np.where(ok, denom, 1.0), 0.0, 1.0), 0.0)
+    t = (b * s + f) / np.where(e > 1e-12, e, 1.0)
     t_cl = np.clip(t, 0.0, 1.0)
-    with np.errstate(divide="ignore", invalid="ignore"):
-        s = np.where(t != t_cl, np.clip((t_cl * b - c) / np.where(a > 1e-12, a, 1.0), 0.0, 1.0), s)
-    diff = p + d1 * s[..., None] - (q + d2 * t_cl[..., None])
-    return np.sum(diff * diff, axis=-1)
+    s = np.where(t != t_cl, np.clip((t_cl * b - c) / np.where(a > 1e-12, a, 1.0), 0.0, 1.0), s)
+    diff = p + d1 * s[:, None] - (q + d2 * t_cl[:, None])
+    return _dot(diff, diff)
