@@ -215,7 +215,12 @@ def link_state(structure: Structure, genome: Genome, constants: RunConstants, no
                              samples, rng)
 
 
-_clip = np.clip if not hasattr(np, "_core") else np._core.umath.clip  # the ufunc: no Python wrapper per call
+try:  # the ufunc and the compiled interpolation behind np.clip and np.interp, without their Python wrappers
+    from numpy._core.multiarray import interp as _interp
+    from numpy._core.umath import clip as _clip
+except ImportError:  # numpy 1.x
+    from numpy.core.multiarray import interp as _interp  # type: ignore[no-redef]
+    from numpy.core.umath import clip as _clip  # type: ignore[no-redef]
 
 
 def forest_link_state(forest: Forest, tilt: np.ndarray, light: np.ndarray, genome: Genome, constants: RunConstants,
@@ -228,44 +233,24 @@ def forest_link_state(forest: Forest, tilt: np.ndarray, light: np.ndarray, genom
     light = _clip(light, 0.0, 1.0)
     g = genome
     beta, a = g.beta, g.alpha
-    power = (lambda r: r * r) if beta == 2.0 else (lambda r: r**beta)
+    square = beta == 2.0
     tip = tip_success(g, constants.sigma, tilt, light)
-    factor = transfer_factor(g, tilt.mean(axis=1), light.mean(axis=1))
+    factor = transfer_factor(g, (tilt[:, 0] + tilt[:, 1]) / 2.0, (light[:, 0] + light[:, 1]) / 2.0)
     M = samples if noise > 0.0 or quantisation > 0.0 else 0
     C = 1 + M  # column 0: the expected state; 1..M: snapshots
     order = forest.order
     S_in = np.repeat(tip[order].reshape(2 * n, 1), C, axis=1)  # per flat leaf
-    V = power(S_in)
+    V = S_in * S_in if square else S_in**beta
     factor = factor[order][:, None]
     S_m = np.empty((n, C))
     q = quantisation
-    if noise > 0.0:
-        xs, us, mean_t, log_vessel_t = _reading_table(noise, quantisation, beta)
-
-        def expect(x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:  # x clamped to [0, 1]
-            return np.interp(x, xs, mean_t), np.exp(np.interp(np.log(x + noise), us, log_vessel_t))
-
-        def expect_mean(x: np.ndarray) -> np.ndarray:
-            return np.interp(x, xs, mean_t)
-    else:
-        def expect_mean(x: np.ndarray) -> np.ndarray:
-            return _clip(np.rint(x / q) * q, 0.0, 1.0) if q > 0.0 else x
-
-        def expect(x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-            m = expect_mean(x)
-            return m, power(m)
+    table = _reading_table(noise, quantisation, beta) if noise > 0.0 else None
     if M:
         assert rng is not None
         # the reading of each module's S by its parent, and of its R from its parent (drawn in
         # the structure's order, used in the forest's)
         z_s = (rng.standard_normal((n, M)) * noise)[order]
         z_r = (rng.standard_normal((n, M)) * noise)[order]
-
-        def sample(x: np.ndarray, z: np.ndarray) -> np.ndarray:  # x clamped to [0, 1]
-            v = x + z
-            if q > 0.0:
-                v = np.rint(v / q) * q
-            return _clip(v, 0.0, 1.0)
     bounds, occupied = forest.bounds, forest.occupied
     for d in range(len(bounds) - 1, -1, -1):  # tips to roots
         lo, hi = bounds[d]
@@ -273,32 +258,65 @@ def forest_link_state(forest: Forest, tilt: np.ndarray, light: np.ndarray, genom
             occ = occupied[d]
             clo, chi = bounds[d + 1]
             x = _clip(S_m[clo:chi], 0.0, 1.0)
-            mean, vessel = expect(x[:, 0])
-            S_in[occ, 0] = mean
+            x0 = x[:, 0]
+            if table is not None:
+                xs, us, mean_t, log_vessel_t = table
+                S_in[occ, 0] = _interp(x0, xs, mean_t)
+                vessel = np.exp(_interp(np.log(x0 + noise), us, log_vessel_t))
+            else:
+                m = _clip(np.rint(x0 / q) * q, 0.0, 1.0) if q > 0.0 else x0
+                S_in[occ, 0] = m
+                vessel = m * m if square else m**beta
             V[occ, 0] = vessel
             if M:
-                r = sample(x[:, 1:], z_s[clo:chi])
+                r = x[:, 1:]
+                r += z_s[clo:chi]
+                if q > 0.0:
+                    r /= q
+                    np.rint(r, out=r)
+                    r *= q
+                _clip(r, 0.0, 1.0, out=r)
                 S_in[occ, 1:] = r
-                V[occ, 1:] = (1.0 - a) * vessel[:, None] + a * power(r)
-        S_m[lo:hi] = factor[lo:hi] * (S_in[2 * lo : 2 * hi : 2] + S_in[2 * lo + 1 : 2 * hi : 2])
-    R = np.empty((n, C))
+                # a vessel mostly holds its latest reading
+                pr = r * r if square else r**beta
+                pr *= a
+                pr += ((1.0 - a) * vessel)[:, None]
+                V[occ, 1:] = pr
+        s = S_m[lo:hi]
+        np.add(S_in[2 * lo : 2 * hi : 2], S_in[2 * lo + 1 : 2 * hi : 2], out=s)
+        s *= factor[lo:hi]
     R_out = np.empty((2 * n, C))
     parent_leaf = forest.parent_leaf
     for d, (lo, hi) in enumerate(bounds):  # roots to tips
         if d == 0:
-            R[lo:hi] = constants.R0
+            Rl = np.full((hi - lo, C), float(constants.R0))
         else:
-            sent = _clip(R_out[parent_leaf[lo:hi]], 0.0, 1.0)
-            R[lo:hi, 0] = expect_mean(sent[:, 0])
+            Rl = _clip(R_out[parent_leaf[lo:hi]], 0.0, 1.0)
+            r0 = Rl[:, 0]
+            if table is not None:
+                Rl[:, 0] = _interp(r0, table[0], table[2])
+            elif q > 0.0:
+                Rl[:, 0] = _clip(np.rint(r0 / q) * q, 0.0, 1.0)
             if M:
-                R[lo:hi, 1:] = sample(sent[:, 1:], z_r[lo:hi])
+                r = Rl[:, 1:]
+                r += z_r[lo:hi]
+                if q > 0.0:
+                    r /= q
+                    np.rint(r, out=r)
+                    r *= q
+                _clip(r, 0.0, 1.0, out=r)
         V1, V2 = V[2 * lo : 2 * hi : 2], V[2 * lo + 1 : 2 * hi : 2]
         total = V1 + V2
-        pos = total > 0.0
-        Rl = R[lo:hi]
-        split = Rl / np.where(pos, total, 1.0)
-        half = Rl / 2.0
-        R_out[2 * lo : 2 * hi : 2] = np.where(pos, V1 * split, half)
-        R_out[2 * lo + 1 : 2 * hi : 2] = np.where(pos, V2 * split, half)
+        out1, out2 = R_out[2 * lo : 2 * hi : 2], R_out[2 * lo + 1 : 2 * hi : 2]
+        if (total > 0.0).all():
+            Rl /= total
+            np.multiply(V1, Rl, out=out1)
+            np.multiply(V2, Rl, out=out2)
+        else:  # no vessel to follow: the resource is split equally
+            pos = total > 0.0
+            split = Rl / np.where(pos, total, 1.0)
+            half = Rl / 2.0
+            out1[...] = np.where(pos, V1 * split, half)
+            out2[...] = np.where(pos, V2 * split, half)
     out = R_out[forest.free]
     return LinkState(list(forest.ports), out[:, 0].copy(), out[:, 1:].T.copy())

@@ -28,6 +28,7 @@ from __future__ import annotations
 import math
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
+from functools import lru_cache
 
 import numpy as np
 
@@ -110,6 +111,39 @@ def lean_rotation(lean_deg: float, azimuth_deg: float) -> np.ndarray:
 def arm_rotation(leaf: int, splay_deg: float) -> np.ndarray:
     """Rotation from a module's frame to the frame of its arm ``leaf`` (1: -x side, 2: +x side)."""
     return rotation((0.0, 1.0, 0.0), -splay_deg if leaf == 1 else splay_deg)
+
+
+@dataclass(frozen=True, slots=True)
+class _LevelFrames:
+    """What :meth:`World._append` needs of a level, computed once: stem and arm lengths,
+    tube radius, each arm's rotation ``(2, 3, 3)``, and each photoresistor's direction and
+    offset from the tip in its arm's frame ``(2, 4, 3)``."""
+
+    stem: float
+    arm: float
+    radius: float
+    arms: np.ndarray
+    normals: np.ndarray
+    offsets: np.ndarray
+
+
+@lru_cache(maxsize=None)
+def _level_frames(level: str) -> _LevelFrames:
+    g = LEVEL_GEOMETRY[level]
+    normals = np.zeros((2, 4, 3))
+    offsets = np.zeros((2, 4, 3))
+    e = math.radians(PHOTORESISTOR_ELEVATION)
+    for leaf in (1, 2):
+        outward = -1.0 if leaf == 1 else 1.0  # the board's x axis points away from the module's centre line
+        for k, az in enumerate(PHOTORESISTOR_AZIMUTHS):
+            a = math.radians(az)
+            radial = np.array([outward * math.cos(a), math.sin(a), 0.0])
+            normals[leaf - 1, k] = math.cos(e) * radial + np.array([0.0, 0.0, math.sin(e)])
+            offsets[leaf - 1, k] = radial * g.radius * 1.2
+    arms = np.stack([arm_rotation(1, g.splay), arm_rotation(2, g.splay)])
+    for x in (arms, normals, offsets):
+        x.flags.writeable = False
+    return _LevelFrames(g.stem, g.arm, g.radius, arms, normals, offsets)
 
 
 @dataclass(slots=True)
@@ -209,6 +243,9 @@ class _Rays:
     seg_a: np.ndarray = field(default_factory=lambda: np.zeros((0, 3)))
     seg_b: np.ndarray = field(default_factory=lambda: np.zeros((0, 3)))
     radii: np.ndarray = field(default_factory=lambda: np.zeros(0))
+    par: int = 0
+    """The first ``par`` rays of every photoresistor are parallel (the room light's directions
+    and the sun): ``D[:, k]`` is the same for all of them."""
 
 
 def _sky_directions() -> tuple[np.ndarray, np.ndarray]:
@@ -406,43 +443,32 @@ class World:
     def _append(self, ids: list[str]) -> None:
         """Pose ``ids`` (after the modules already posed) and add their sensors and tubes."""
         n = len(ids)
-        pos = np.zeros((n, 2, 4, 3))
-        nrm = np.zeros((n, 2, 4, 3))
-        up = np.zeros((n, 2, 3))
-        own = np.zeros((n, 2), dtype=int)
-        first_seg = 0 if self._rays is None else len(self._rays.seg_a)
-        segs_a, segs_b, radii = [], [], []
-        for i, m in enumerate(ids):
+        for m in ids:
             if m not in self._poses:
                 self._poses[m] = self._pose_of(self.placements[m])
-            pose = self._poses[m]
-            g = LEVEL_GEOMETRY[self.placements[m].level]
-            fork = pose.origin + pose.R @ np.array([0.0, 0.0, g.stem])
-            segs_a.append(pose.origin)
-            segs_b.append(fork)
-            radii.append(g.radius)
-            for leaf in (1, 2):
-                Rl = pose.R @ arm_rotation(leaf, g.splay)
-                tip = tip_of(pose, g, leaf)
-                own[i, leaf - 1] = first_seg + len(segs_a)
-                segs_a.append(fork)
-                segs_b.append(tip)
-                radii.append(g.radius)
-                up[i, leaf - 1] = Rl.T @ np.array([0.0, 0.0, 1.0])
-                # board x axis points away from the module's centre line (outwards)
-                outward = -1.0 if leaf == 1 else 1.0
-                for k, az in enumerate(PHOTORESISTOR_AZIMUTHS):
-                    a = math.radians(az)
-                    e = math.radians(PHOTORESISTOR_ELEVATION)
-                    radial = np.array([outward * math.cos(a), math.sin(a), 0.0])
-                    local_n = math.cos(e) * radial + np.array([0.0, 0.0, math.sin(e)])
-                    nrm[i, leaf - 1, k] = Rl @ local_n
-                    pos[i, leaf - 1, k] = tip + Rl @ (radial * g.radius * 1.2)
+        first_seg = 0 if self._rays is None else len(self._rays.seg_a)
+        frames = [_level_frames(self.placements[m].level) for m in ids]
+        O = np.array([self._poses[m].origin for m in ids], dtype=float).reshape(n, 3)
+        R = np.array([self._poses[m].R for m in ids], dtype=float).reshape(n, 3, 3)
+        stem = np.array([f.stem for f in frames]).reshape(n, 1)
+        arm = np.array([f.arm for f in frames]).reshape(n, 1, 1)
+        radius = np.array([f.radius for f in frames])
+        fork = O + R[:, :, 2] * stem
+        Rl = R[:, None] @ np.array([f.arms for f in frames]).reshape(n, 2, 3, 3)  # each arm's frame
+        tip = fork[:, None, :] + Rl[..., 2] * arm  # (n, 2, 3)
+        up = np.ascontiguousarray(Rl[..., 2, :])  # the world's z in each board's axes
+        # the photoresistors: facing outwards from the tube, tilted towards the tip
+        nrm = np.einsum("nlij,nlkj->nlki", Rl, np.array([f.normals for f in frames]).reshape(n, 2, 4, 3))
+        pos = tip[:, :, None, :] + np.einsum("nlij,nlkj->nlki", Rl, np.array([f.offsets for f in frames]).reshape(n, 2, 4, 3))
+        segs_a = np.stack([O, fork, fork], axis=1).reshape(-1, 3)  # stem, arm 1, arm 2
+        segs_b = np.concatenate([fork[:, None, :], tip], axis=1).reshape(-1, 3)
+        own = first_seg + 3 * np.arange(n)[:, None] + np.array([1, 2])
+        radii = np.repeat(radius, 3)
         base = len(self._index)
         for i, m in enumerate(ids):
             self._index[m] = base + i
         self._up = np.concatenate([self._up, up]) if len(self._up) else up
-        seg = (np.array(segs_a).reshape(-1, 3), np.array(segs_b).reshape(-1, 3), np.array(radii, dtype=float))
+        seg = (segs_a, segs_b, radii)
         new = self._rays_of(pos.reshape(-1, 3), nrm.reshape(-1, 3), np.repeat(own.reshape(-1), 4))
         if self._rays is None:
             rays = new
@@ -452,7 +478,7 @@ class World:
             if self.self_shading and n:
                 # the new tubes' shadows on the sensors there before
                 rays.blocked |= _rays_hit_tubes(rays.start, rays.D, np.full(len(rays.start), -1), *seg,
-                                                (rays.term > 0.0) & ~rays.blocked)
+                                                (rays.term > 0.0) & ~rays.blocked, rays.par)
             rays.seg_a = np.concatenate([rays.seg_a, seg[0]])
             rays.seg_b = np.concatenate([rays.seg_b, seg[1]])
             rays.radii = np.concatenate([rays.radii, seg[2]])
@@ -465,7 +491,7 @@ class World:
             # the new sensors' rays against every tube (their own arm excepted)
             lo = len(rays.start) - len(new.start)
             rays.blocked[lo:] = _rays_hit_tubes(rays.start[lo:], rays.D[lo:], rays.own[lo:], rays.seg_a, rays.seg_b,
-                                                rays.radii, rays.term[lo:] > 0.0)
+                                                rays.radii, rays.term[lo:] > 0.0, rays.par)
         self._rays = rays
         total = np.where(rays.blocked, 0.0, rays.term).sum(axis=1)
         self._light = np.clip(total, 0.0, None).reshape(-1, 2, 4)
@@ -477,9 +503,13 @@ class World:
         else:
             parent = self._poses[p.mount[0]]
             pg = LEVEL_GEOMETRY[self.placements[p.mount[0]].level]
-            base_R = parent.R @ arm_rotation(p.mount[1], pg.splay)
+            base_R = parent.R @ _level_frames(pg.level).arms[p.mount[1] - 1]
             origin = tip_of(parent, pg, p.mount[1])
-        return Pose(origin, base_R @ rotation((0, 0, 1), p.turn) @ lean_rotation(p.lean, p.lean_azimuth))
+        if p.turn:
+            base_R = base_R @ rotation((0, 0, 1), p.turn)
+        if p.lean:
+            base_R = base_R @ lean_rotation(p.lean, p.lean_azimuth)
+        return Pose(origin, base_R)
 
     def _rays_of(self, pos: np.ndarray, nrm: np.ndarray, own: np.ndarray) -> "_Rays":
         """Every ray that brings light to the photoresistors at ``pos`` facing ``nrm``: the
@@ -534,7 +564,9 @@ class World:
         else:
             D = np.concatenate(starts, axis=1)
             term = np.concatenate(terms, axis=1)
-        return _Rays(start=pos, D=np.ascontiguousarray(D), term=term, blocked=np.zeros(term.shape, dtype=bool), own=own)
+        par = sum(t.shape[1] for t in terms[: len(terms) - bool(lamps)])
+        return _Rays(start=pos, D=np.ascontiguousarray(D), term=term, blocked=np.zeros(term.shape, dtype=bool), own=own,
+                     par=par)
 
     def _shade_visibility(self, start: np.ndarray, D: np.ndarray) -> np.ndarray:
         """Fraction (0..1) of light passing the shades along ``start[p] + t·D[p, k]``, ``(P, K)``."""
@@ -561,14 +593,19 @@ class World:
 
 def tip_of(pose: Pose, g: LevelGeometry, leaf: int) -> np.ndarray:
     """World position of a module's leaf tip."""
-    fork = pose.origin + pose.R @ np.array([0.0, 0.0, g.stem])
-    return fork + pose.R @ arm_rotation(leaf, g.splay) @ np.array([0.0, 0.0, g.arm])
+    fork = pose.origin + pose.R[:, 2] * g.stem
+    arm = _level_frames(g.level).arms[leaf - 1] if LEVEL_GEOMETRY.get(g.level) is g else arm_rotation(leaf, g.splay)
+    return fork + (pose.R @ arm)[:, 2] * g.arm
 
 
 def _dot(u: np.ndarray, v: np.ndarray) -> np.ndarray:
     """``Σ_k u[..., k]·v[..., k]`` over the last axis of length 3, summed in the order
     ``np.sum`` does (the same bits) without its slow reduction over a short axis."""
     return u[..., 0] * v[..., 0] + u[..., 1] * v[..., 1] + u[..., 2] * v[..., 2]
+
+
+def _norm(u: np.ndarray) -> np.ndarray:
+    return np.sqrt(_dot(u, u))
 
 
 def _rays_hit_tubes(
@@ -579,63 +616,95 @@ def _rays_hit_tubes(
     seg_b: np.ndarray,
     radii: np.ndarray,
     needed: np.ndarray,
+    par: int = 0,
     chunk: int = 1_000_000,
 ) -> np.ndarray:
-    """For each ray ``start[p] + t·D[p, k]`` (t in 0..1), whether it passes closer than a
-    tube's radius to any tube segment other than the photoresistor's own arm ``own[p]``.
+    """For each ray ``start[p] + t·D[p, k]`` (t in 0..1) with ``needed[p, k]``, whether it
+    passes closer than a tube's radius to any tube segment other than the photoresistor's
+    own arm ``own[p]``; the first ``par`` rays of every photoresistor are parallel.
 
-    Only rays that pass near a tube's bounding sphere are measured exactly (first against
-    one sphere around all the tubes, then each tube's); the exact distance decides."""
+    The exact segment distance decides; only pairs that may be close are measured: a
+    module's 3 tubes (consecutive segments) lie in one sphere, and a ray is measured
+    against a module's tubes only where it passes that sphere. The distances of parallel
+    rays to the spheres are a few matrix products; the other rays (lamps) are taken a
+    leaf at a time (its 4 photoresistors are consecutive in ``start``): the rays of a leaf
+    towards one lamp stay within a distance ρ of one central ray."""
     P, K = D.shape[:2]
     out = np.zeros((P, K), dtype=bool)
-    pi, ki = np.nonzero(needed)
     S = len(seg_a)
-    if len(pi) == 0 or S == 0:
+    if S == 0 or P == 0 or not needed.any():
         return out
     E = seg_b - seg_a  # (S, 3)
     mid = seg_a + 0.5 * E
-    reach = 0.5 * np.sqrt(_dot(E, E)) + radii  # bounding sphere of each tube
-    p0 = start[pi]  # (M, 3)
-    d = D[pi, ki]  # (M, 3)
-    dd = np.maximum(_dot(d, d), 1e-12)
-    if S > 1:  # one sphere around every tube: most rays pass far from all of them
-        c = mid.mean(axis=0)
-        rel = mid - c
-        rb = float(np.max(np.sqrt(_dot(rel, rel)) + reach)) * (1.0 + 1e-9)
-        rel = c - p0
-        t = np.clip(_dot(rel, d) / dd, 0.0, 1.0)
-        off = rel - t[:, None] * d
-        keep = np.flatnonzero(_dot(off, off) < rb * rb)
-        if len(keep) == 0:
-            return out
-        if len(keep) < len(pi):
-            pi, ki, p0, d, dd = pi[keep], ki[keep], p0[keep], d[keep], dd[keep]
-    reach2 = reach * reach * (1.0 + 1e-9)
+    reach = 0.5 * _norm(E) + radii  # bounding sphere of each tube
+    gs = 3 if S % 3 == 0 else 1
+    tm = mid.reshape(-1, gs, 3)
+    C = tm.mean(axis=1)  # a sphere around each module's tubes, (T, 3)
+    Q = (_norm(tm - C[:, None, :]) + reach.reshape(-1, gs)).max(axis=1)  # (T,)
+    T = len(C)
     r2 = radii * radii
-    mx, my, mz = mid[:, 0], mid[:, 1], mid[:, 2]
-    step = max(1, chunk // S)
-    for lo in range(0, len(pi), step):
-        hi = lo + step
-        q, e = p0[lo:hi], d[lo:hi]
-        qx, qy, qz = q[:, 0:1], q[:, 1:2], q[:, 2:3]
-        ex, ey, ez = e[:, 0:1], e[:, 1:2], e[:, 2:3]
-        # cheap pass: distance from each tube's centre to the ray; only near tubes go on
-        rx, ry, rz = mx - qx, my - qy, mz - qz  # (m, S)
-        t = np.clip((rx * ex + ry * ey + rz * ez) / dd[lo:hi, None], 0.0, 1.0)
-        rx -= t * ex
-        ry -= t * ey
-        rz -= t * ez
-        near = rx * rx + ry * ry + rz * rz < reach2
-        own_sel = own[pi[lo:hi]]
-        mine = np.flatnonzero(own_sel >= 0)
-        near[mine, own_sel[mine]] = False
-        mi, si = np.nonzero(near)
-        if len(mi) == 0:
-            continue
-        hit = _segment_distance2(q[mi], e[mi], seg_a[si], E[si]) < r2[si]
-        if hit.any():
-            rows = mi[hit] + lo
-            out[pi[rows], ki[rows]] = True
+    v = np.arange(gs)
+
+    def measure(p: np.ndarray, j: np.ndarray, k: np.ndarray) -> None:
+        """The rays ``(p, k)`` against the tubes of modules ``j``, exactly."""
+        pp, ks = np.repeat(p, gs), np.repeat(k, gs)
+        ss = (j[:, None] * gs + v).reshape(-1)
+        keep = np.flatnonzero(ss != own[pp])
+        pp, ss, ks = pp[keep], ss[keep], ks[keep]
+        hit = _segment_distance2(start[pp], D[pp, ks], seg_a[ss], E[ss]) < r2[ss]
+        out[pp[hit], ks[hit]] = True
+
+    if par:  # parallel rays: the distance of sphere centre C to p + t·L·u, t in 0..1, for all p at once
+        L = _norm(D[0, :par])  # (par,)
+        U = D[0, :par] / L[:, None]
+        Cu = C @ U.T  # (T, par)
+        CC = _dot(C, C)
+        lim = Q * (1.0 + 1e-9) + 1e-9
+        need = needed[:, :par]
+        rows = np.flatnonzero(need.any(axis=1))
+        step = max(1, chunk // (T * par))
+        for lo in range(0, len(rows), step):
+            pr = rows[lo : lo + step]
+            q = start[pr]
+            w2 = CC - 2.0 * (q @ C.T) + _dot(q, q)[:, None]  # |C - p|², (m, T)
+            s = Cu[None, :, :] - (q @ U.T)[:, None, :]  # along the ray, (m, T, par)
+            t = np.clip(s, 0.0, L)
+            d2 = w2[:, :, None] - t * (2.0 * s - t)
+            pi, j, k = np.nonzero((d2 < (lim * lim)[None, :, None]) & need[pr][:, None, :])
+            if len(pi):
+                measure(pr[pi], j, k)
+    if par < K:  # rays towards lamps, a leaf at a time
+        gp = 4 if P % 4 == 0 else 1
+        st = start.reshape(-1, gp, 3)
+        Dg = D[:, par:].reshape(-1, gp, K - par, 3)
+        centre = st.mean(axis=1)  # (G, 3)
+        Dc = Dg.mean(axis=1)  # (G, K - par, 3)
+        rho = (_norm(st - centre[:, None, :])[:, :, None] + _norm(Dg - Dc[:, None, :, :])).max(axis=1)
+        gi, kk = np.nonzero(needed[:, par:].reshape(-1, gp, K - par).any(axis=1))
+        cx, cy, cz = C[:, 0], C[:, 1], C[:, 2]
+        u = np.arange(gp)
+        step = max(1, chunk // T)
+        for lo in range(0, len(gi), step):
+            g, k = gi[lo : lo + step], kk[lo : lo + step]
+            q, e = centre[g], Dc[g, k]  # (m, 3)
+            dd = np.maximum(_dot(e, e), 1e-12)[:, None]
+            ex, ey, ez = e[:, 0:1], e[:, 1:2], e[:, 2:3]
+            rx, ry, rz = cx - q[:, 0:1], cy - q[:, 1:2], cz - q[:, 2:3]  # (m, T)
+            t = np.clip((rx * ex + ry * ey + rz * ez) / dd, 0.0, 1.0)
+            rx -= t * ex
+            ry -= t * ey
+            rz -= t * ez
+            lim = (Q + rho[g, k][:, None]) * (1.0 + 1e-9) + 1e-12
+            a, b = np.nonzero(rx * rx + ry * ry + rz * rz < lim * lim)
+            if len(a) == 0:
+                continue
+            pp = (g[a] * gp)[:, None] + u  # every ray of those leaves towards that lamp
+            ks = np.repeat(k[a] + par, gp)
+            jj = np.repeat(b, gp)
+            pp = pp.reshape(-1)
+            keep = np.flatnonzero(needed[pp, ks])
+            if len(keep):
+                measure(pp[keep], jj[keep], ks[keep])
     return out
 
 
