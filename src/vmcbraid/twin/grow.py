@@ -29,7 +29,7 @@ from ..model import ConfigError, Genome, RunConstants, Structure
 from ..model.advisor import LeafRank, rank_free_leaves
 from ..model.structure import LEVELS, LeafPort
 from .events import EVENTS
-from .linkstate import link_state
+from .linkstate import Forest, forest_link_state
 from .scenario import SUGGESTED, AutoGrow, Event, ModuleDecl, Scenario
 from .world import Environment, Placement, World
 
@@ -255,12 +255,32 @@ def grow(
     snap_rng = np.random.default_rng([*_seed_words(stability_seed), 104729])
     state: list[Any] = [None]
 
-    def ranking() -> list[LeafRank]:
-        _fill_sensors(world, structure, rng, noise)
+    def ranking(needed: bool = True) -> list[LeafRank]:
+        """The free leaves ranked by the steady state of the structure in the world now.
+        Not ``needed`` (nothing can grow any more): only the sensor noise is drawn, so that
+        the draws after it stay the same."""
+        index, light, tilt = world.leaf_values()
+        if rng is not None:
+            light = np.clip(light + rng.normal(0.0, noise, light.shape), 0.0, 1.0)
+            tilt = np.clip(tilt + rng.normal(0.0, noise, tilt.shape), 0.0, 1.0)
+        state[0] = None
+        if not needed:
+            return []
         out.steps += 1
-        st = link_state(structure, g, sc.constants, link.noise, link.quantisation, stability_samples, snap_rng) if links else None
-        state[0] = st
-        return rank_free_leaves(solver(structure, g, sc.constants) if st is None else st.free_leaf_R())
+        forest = Forest.of(structure) if links else None
+        if forest is None:  # the noise-free steady state (a module on several parents always)
+            _set_sensors(structure, index, light, tilt)
+            return rank_free_leaves(solver(structure, g, sc.constants))
+        rows = np.fromiter((index[m.id] for m in structure), dtype=np.intp, count=len(structure))
+        st = state[0] = forest_link_state(forest, tilt[rows], light[rows], g, sc.constants, link.noise,
+                                          link.quantisation, stability_samples, snap_rng)
+        return rank_free_leaves(st.free_leaf_R())
+
+    def can_still_grow() -> bool:
+        """Whether a ranking can still be used: auto-grow has not reached the budget, or a
+        later add_module event braids onto the suggested leaf."""
+        return len(structure) < ag.max_modules or any(
+            e.action == "add_module" and e.params["parent"] == [SUGGESTED] for e in pending)
 
     def reserved() -> set[str]:
         """Leaves that later add_module events name: neither auto-grow nor a suggested add
@@ -324,7 +344,7 @@ def grow(
                 _add_module_event(sc, ev, world, structure, levels, out, ranking, forced, reserved())
             else:
                 EVENTS[ev.action].run(_WorldOnly(world), ev)  # type: ignore[arg-type]
-            current = new = candidates(ranking())
+            current = new = candidates(ranking(can_still_grow()))
             top = _keep_with_margin(new, suggested, ag.margin)
             if top is None or suggested is None or top.port != suggested.port:
                 since = now + settle
@@ -349,11 +369,11 @@ def grow(
         out.decisions.append(Decision(mid, level, suggested.port, now, "autogrow", suggested.share, best.port, best.share))
         last_growth = now
         since = now + settle
-        current = candidates(ranking())
+        current = candidates(ranking(can_still_grow()))
         suggested = current[0] if current else None
         wait = extra_wait(suggested, current)
     out.time = end
-    _fill_sensors(world, structure, None, 0.0)
+    _fill_sensors(world, structure)
     return out
 
 
@@ -423,12 +443,12 @@ def _place(world: World, structure: Structure, levels: dict[str, str], decl: Mod
     world.place(Placement(decl.id, decl.level, mount, decl.position, decl.lean, decl.lean_azimuth, decl.turn))
 
 
-def _fill_sensors(world: World, structure: Structure, rng: np.random.Generator | None, noise: float) -> None:
-    """Each leaf's λ and φ from the world (:meth:`World.leaf_values`), plus noise if asked."""
-    index, light, tilt = world.leaf_values()
-    if rng is not None:
-        light = np.clip(light + rng.normal(0.0, noise, light.shape), 0.0, 1.0)
-        tilt = np.clip(tilt + rng.normal(0.0, noise, tilt.shape), 0.0, 1.0)
+def _fill_sensors(world: World, structure: Structure) -> None:
+    """Each leaf's λ and φ from the world (:meth:`World.leaf_values`)."""
+    _set_sensors(structure, *world.leaf_values())
+
+
+def _set_sensors(structure: Structure, index: dict[str, int], light: np.ndarray, tilt: np.ndarray) -> None:
     lt, tt = light.tolist(), tilt.tolist()
     for m in structure:
         i = index[m.id]

@@ -243,9 +243,6 @@ class _Rays:
     seg_a: np.ndarray = field(default_factory=lambda: np.zeros((0, 3)))
     seg_b: np.ndarray = field(default_factory=lambda: np.zeros((0, 3)))
     radii: np.ndarray = field(default_factory=lambda: np.zeros(0))
-    par: int = 0
-    """The first ``par`` rays of every photoresistor are parallel (the room light's directions
-    and the sun): ``D[:, k]`` is the same for all of them."""
 
 
 def _sky_directions() -> tuple[np.ndarray, np.ndarray]:
@@ -478,7 +475,7 @@ class World:
             if self.self_shading and n:
                 # the new tubes' shadows on the sensors there before
                 rays.blocked |= _rays_hit_tubes(rays.start, rays.D, np.full(len(rays.start), -1), *seg,
-                                                (rays.term > 0.0) & ~rays.blocked, rays.par)
+                                                (rays.term > 0.0) & ~rays.blocked)
             rays.seg_a = np.concatenate([rays.seg_a, seg[0]])
             rays.seg_b = np.concatenate([rays.seg_b, seg[1]])
             rays.radii = np.concatenate([rays.radii, seg[2]])
@@ -491,7 +488,7 @@ class World:
             # the new sensors' rays against every tube (their own arm excepted)
             lo = len(rays.start) - len(new.start)
             rays.blocked[lo:] = _rays_hit_tubes(rays.start[lo:], rays.D[lo:], rays.own[lo:], rays.seg_a, rays.seg_b,
-                                                rays.radii, rays.term[lo:] > 0.0, rays.par)
+                                                rays.radii, rays.term[lo:] > 0.0)
         self._rays = rays
         total = np.where(rays.blocked, 0.0, rays.term).sum(axis=1)
         self._light = np.clip(total, 0.0, None).reshape(-1, 2, 4)
@@ -564,9 +561,7 @@ class World:
         else:
             D = np.concatenate(starts, axis=1)
             term = np.concatenate(terms, axis=1)
-        par = sum(t.shape[1] for t in terms[: len(terms) - bool(lamps)])
-        return _Rays(start=pos, D=np.ascontiguousarray(D), term=term, blocked=np.zeros(term.shape, dtype=bool), own=own,
-                     par=par)
+        return _Rays(start=pos, D=np.ascontiguousarray(D), term=term, blocked=np.zeros(term.shape, dtype=bool), own=own)
 
     def _shade_visibility(self, start: np.ndarray, D: np.ndarray) -> np.ndarray:
         """Fraction (0..1) of light passing the shades along ``start[p] + t·D[p, k]``, ``(P, K)``."""
@@ -599,13 +594,8 @@ def tip_of(pose: Pose, g: LevelGeometry, leaf: int) -> np.ndarray:
 
 
 def _dot(u: np.ndarray, v: np.ndarray) -> np.ndarray:
-    """``Σ_k u[..., k]·v[..., k]`` over the last axis of length 3, summed in the order
-    ``np.sum`` does (the same bits) without its slow reduction over a short axis."""
-    return u[..., 0] * v[..., 0] + u[..., 1] * v[..., 1] + u[..., 2] * v[..., 2]
-
-
-def _norm(u: np.ndarray) -> np.ndarray:
-    return np.sqrt(_dot(u, u))
+    """Row-wise dot products of ``(M, 3)`` arrays."""
+    return np.einsum("ij,ij->i", u, v)
 
 
 def _rays_hit_tubes(
@@ -616,111 +606,65 @@ def _rays_hit_tubes(
     seg_b: np.ndarray,
     radii: np.ndarray,
     needed: np.ndarray,
-    par: int = 0,
     chunk: int = 1_000_000,
 ) -> np.ndarray:
     """For each ray ``start[p] + t·D[p, k]`` (t in 0..1) with ``needed[p, k]``, whether it
     passes closer than a tube's radius to any tube segment other than the photoresistor's
-    own arm ``own[p]``; the first ``par`` rays of every photoresistor are parallel.
+    own arm ``own[p]``.
 
-    The exact segment distance decides; only pairs that may be close are measured: a
-    module's 3 tubes (consecutive segments) lie in one sphere, and a ray is measured
-    against a module's tubes only where it passes that sphere. The distances of parallel
-    rays to the spheres are a few matrix products; the other rays (lamps) are taken a
-    leaf at a time (its 4 photoresistors are consecutive in ``start``): the rays of a leaf
-    towards one lamp stay within a distance ρ of one central ray."""
+    Only the pairs where the ray passes a tube's bounding sphere are measured exactly (the
+    segment distance decides). Both passes are a fixed number of array operations,
+    whatever the numbers of rays and tubes: what costs time here is the number of numpy
+    calls, not their size."""
     P, K = D.shape[:2]
     out = np.zeros((P, K), dtype=bool)
     S = len(seg_a)
-    if S == 0 or P == 0 or not needed.any():
+    pi, ki = np.nonzero(needed)
+    if S == 0 or len(pi) == 0:
         return out
     E = seg_b - seg_a  # (S, 3)
     mid = seg_a + 0.5 * E
-    reach = 0.5 * _norm(E) + radii  # bounding sphere of each tube
-    gs = 3 if S % 3 == 0 else 1
-    tm = mid.reshape(-1, gs, 3)
-    C = tm.mean(axis=1)  # a sphere around each module's tubes, (T, 3)
-    Q = (_norm(tm - C[:, None, :]) + reach.reshape(-1, gs)).max(axis=1)  # (T,)
-    T = len(C)
+    ee = _dot(E, E)
+    reach = 0.5 * np.sqrt(ee) + radii  # bounding sphere of each tube
+    lim = reach * reach * (1.0 + 1e-9) + 1e-12
+    mm = _dot(mid, mid)
     r2 = radii * radii
-    v = np.arange(gs)
-
-    def measure(p: np.ndarray, j: np.ndarray, k: np.ndarray) -> None:
-        """The rays ``(p, k)`` against the tubes of modules ``j``, exactly."""
-        pp, ks = np.repeat(p, gs), np.repeat(k, gs)
-        ss = (j[:, None] * gs + v).reshape(-1)
-        keep = np.flatnonzero(ss != own[pp])
-        pp, ss, ks = pp[keep], ss[keep], ks[keep]
-        hit = _segment_distance2(start[pp], D[pp, ks], seg_a[ss], E[ss]) < r2[ss]
-        out[pp[hit], ks[hit]] = True
-
-    if par:  # parallel rays: the distance of sphere centre C to p + t·L·u, t in 0..1, for all p at once
-        L = _norm(D[0, :par])  # (par,)
-        U = D[0, :par] / L[:, None]
-        Cu = C @ U.T  # (T, par)
-        CC = _dot(C, C)
-        lim = Q * (1.0 + 1e-9) + 1e-9
-        need = needed[:, :par]
-        rows = np.flatnonzero(need.any(axis=1))
-        step = max(1, chunk // (T * par))
-        for lo in range(0, len(rows), step):
-            pr = rows[lo : lo + step]
-            q = start[pr]
-            w2 = CC - 2.0 * (q @ C.T) + _dot(q, q)[:, None]  # |C - p|², (m, T)
-            s = Cu[None, :, :] - (q @ U.T)[:, None, :]  # along the ray, (m, T, par)
-            t = np.clip(s, 0.0, L)
-            d2 = w2[:, :, None] - t * (2.0 * s - t)
-            pi, j, k = np.nonzero((d2 < (lim * lim)[None, :, None]) & need[pr][:, None, :])
-            if len(pi):
-                measure(pr[pi], j, k)
-    if par < K:  # rays towards lamps, a leaf at a time
-        gp = 4 if P % 4 == 0 else 1
-        st = start.reshape(-1, gp, 3)
-        Dg = D[:, par:].reshape(-1, gp, K - par, 3)
-        centre = st.mean(axis=1)  # (G, 3)
-        Dc = Dg.mean(axis=1)  # (G, K - par, 3)
-        rho = (_norm(st - centre[:, None, :])[:, :, None] + _norm(Dg - Dc[:, None, :, :])).max(axis=1)
-        gi, kk = np.nonzero(needed[:, par:].reshape(-1, gp, K - par).any(axis=1))
-        cx, cy, cz = C[:, 0], C[:, 1], C[:, 2]
-        u = np.arange(gp)
-        step = max(1, chunk // T)
-        for lo in range(0, len(gi), step):
-            g, k = gi[lo : lo + step], kk[lo : lo + step]
-            q, e = centre[g], Dc[g, k]  # (m, 3)
-            dd = np.maximum(_dot(e, e), 1e-12)[:, None]
-            ex, ey, ez = e[:, 0:1], e[:, 1:2], e[:, 2:3]
-            rx, ry, rz = cx - q[:, 0:1], cy - q[:, 1:2], cz - q[:, 2:3]  # (m, T)
-            t = np.clip((rx * ex + ry * ey + rz * ez) / dd, 0.0, 1.0)
-            rx -= t * ex
-            ry -= t * ey
-            rz -= t * ez
-            lim = (Q + rho[g, k][:, None]) * (1.0 + 1e-9) + 1e-12
-            a, b = np.nonzero(rx * rx + ry * ry + rz * rz < lim * lim)
-            if len(a) == 0:
-                continue
-            pp = (g[a] * gp)[:, None] + u  # every ray of those leaves towards that lamp
-            ks = np.repeat(k[a] + par, gp)
-            jj = np.repeat(b, gp)
-            pp = pp.reshape(-1)
-            keep = np.flatnonzero(needed[pp, ks])
-            if len(keep):
-                measure(pp[keep], jj[keep], ks[keep])
+    step = max(1, chunk // S)
+    for lo in range(0, len(pi), step):
+        p, k = pi[lo : lo + step], ki[lo : lo + step]
+        q, d = start[p], D[p, k]  # (m, 3)
+        dd = np.maximum(_dot(d, d), 1e-12)[:, None]
+        # distance² from each sphere's centre to the ray segment, (m, S)
+        along = d @ mid.T - _dot(d, q)[:, None]
+        t = np.clip(along / dd, 0.0, 1.0)
+        d2 = (mm - 2.0 * (q @ mid.T)) + (_dot(q, q)[:, None] - t * (2.0 * along - t * dd))
+        near = d2 < lim
+        mine = np.flatnonzero(own[p] >= 0)
+        near[mine, own[p[mine]]] = False
+        a, sg = np.nonzero(near)
+        if len(a) == 0:
+            continue
+        hit = _segment_distance2(q[a], d[a], seg_a[sg], E[sg], dd[a, 0], ee[sg]) < r2[sg]
+        out[p[a[hit]], k[a[hit]]] = True
     return out
 
 
-def _segment_distance2(p: np.ndarray, d1: np.ndarray, q: np.ndarray, d2: np.ndarray) -> np.ndarray:
-    """Squared distance between segments ``p + s·d1`` and ``q + t·d2`` (s, t in 0..1), ``(M, 3)`` each."""
+def _segment_distance2(p: np.ndarray, d1: np.ndarray, q: np.ndarray, d2: np.ndarray,
+                       a: np.ndarray | None = None, e: np.ndarray | None = None) -> np.ndarray:
+    """Squared distance between segments ``p + s·d1`` and ``q + t·d2`` (s, t in 0..1), ``(M, 3)``
+    each; ``a`` and ``e`` are ``|d1|²`` and ``|d2|²`` if known."""
     r = p - q
-    a = _dot(d1, d1)
-    e = _dot(d2, d2)
+    a = _dot(d1, d1) if a is None else a
+    e = _dot(d2, d2) if e is None else e
     f = _dot(d2, r)
     c = _dot(d1, r)
     b = _dot(d1, d2)
     denom = a * e - b * b
-    ok = denom > 1e-12
-    s = np.where(ok, np.clip((b * f - c * e) / np.where(ok, denom, 1.0), 0.0, 1.0), 0.0)
-    t = (b * s + f) / np.where(e > 1e-12, e, 1.0)
+    s = np.clip(np.divide(b * f - c * e, denom, out=np.zeros_like(denom), where=denom > 1e-12), 0.0, 1.0)
+    t = np.divide(b * s + f, e, out=b * s + f, where=e > 1e-12)
     t_cl = np.clip(t, 0.0, 1.0)
-    s = np.where(t != t_cl, np.clip((t_cl * b - c) / np.where(a > 1e-12, a, 1.0), 0.0, 1.0), s)
-    diff = p + d1 * s[:, None] - (q + d2 * t_cl[:, None])
+    redo = t != t_cl
+    if redo.any():
+        s = np.where(redo, np.clip(np.divide(t_cl * b - c, a, out=t_cl * b - c, where=a > 1e-12), 0.0, 1.0), s)
+    diff = r + d1 * s[:, None] - d2 * t_cl[:, None]
     return _dot(diff, diff)
