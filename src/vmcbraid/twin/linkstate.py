@@ -28,6 +28,7 @@ interpolates them in a table made once per β, within 10⁻⁵), so the result i
 from __future__ import annotations
 
 import math
+from bisect import bisect_right
 from collections.abc import Callable
 from dataclasses import dataclass
 from functools import lru_cache
@@ -136,6 +137,7 @@ class Forest:
         parent_leaf: the flat leaf of each position's parent (``-1`` for a root).
         free: the flat leaves of the free leaves, in the structure's order (leaf 1 first).
         ports: their names (``RPN2-1``).
+        child: per flat leaf, the position of the module plugged into it (``-1``: free).
     """
 
     order: np.ndarray
@@ -144,6 +146,7 @@ class Forest:
     parent_leaf: np.ndarray
     free: np.ndarray
     ports: tuple[str, ...]
+    child: tuple[int, ...]
 
     @classmethod
     def build(cls, ids: list[str], parents: list[tuple[int, int] | None]) -> "Forest":
@@ -177,13 +180,16 @@ class Forest:
         if len(order) != n:
             raise ValueError("the links do not form a forest")
         free, ports = [], []
+        child = [-1] * (2 * n)
         for i in range(n):
             for leaf in (0, 1):
                 if kids[i][leaf] < 0:
                     free.append(2 * pos[i] + leaf)
                     ports.append(f"{ids[i]}-{leaf + 1}")
+                else:
+                    child[2 * pos[i] + leaf] = pos[kids[i][leaf]]
         return cls(np.array(order, dtype=np.intp), tuple(bounds), tuple(occupied),
-                   np.array(parent_leaf, dtype=np.intp), np.array(free, dtype=np.intp), tuple(ports))
+                   np.array(parent_leaf, dtype=np.intp), np.array(free, dtype=np.intp), tuple(ports), tuple(child))
 
     @classmethod
     def of(cls, structure: Structure) -> "Forest | None":
@@ -223,88 +229,132 @@ except ImportError:  # numpy 1.x
     from numpy.core.umath import clip as _clip  # type: ignore[no-redef]
 
 
+@lru_cache(maxsize=16)
+def _reading_lists(noise: float, quantisation: float, beta: float) -> tuple[list[float], ...]:
+    """:func:`_reading_table` as lists, for the expected state's scalar pass."""
+    return tuple(t.tolist() for t in _reading_table(noise, quantisation, beta))
+
+
+def _interp1(x: float, xp: list[float], fp: list[float]) -> float:
+    """``np.interp`` of one number (the same arithmetic, so the same result)."""
+    j = bisect_right(xp, x) - 1
+    if j < 0:
+        return fp[0]
+    if j >= len(xp) - 1:
+        return fp[-1]
+    if xp[j] == x:
+        return fp[j]
+    return (fp[j + 1] - fp[j]) / (xp[j + 1] - xp[j]) * (x - xp[j]) + fp[j]
+
+
 def forest_link_state(forest: Forest, tilt: np.ndarray, light: np.ndarray, genome: Genome, constants: RunConstants,
                       noise: float, quantisation: float, samples: int = 0,
                       rng: np.random.Generator | None = None) -> LinkState:
     """:func:`link_state` on a :class:`Forest` with each module's ``tilt`` and ``light``
-    ``(n, 2)`` in the structure's order (the fast path of the growth evaluator)."""
+    ``(n, 2)`` in the structure's order (the fast path of the growth evaluator).
+
+    The expected state is one pass over the modules in plain Python (a plant's modules are
+    few, and numpy's cost per call would be most of the time); the snapshots are one pass
+    per level of the tree over arrays of all snapshots."""
     n = len(forest.order)
     tilt = _clip(tilt, 0.0, 1.0)
     light = _clip(light, 0.0, 1.0)
     g = genome
     beta, a = g.beta, g.alpha
     square = beta == 2.0
-    tip = tip_success(g, constants.sigma, tilt, light)
-    factor = transfer_factor(g, (tilt[:, 0] + tilt[:, 1]) / 2.0, (light[:, 0] + light[:, 1]) / 2.0)
-    M = samples if noise > 0.0 or quantisation > 0.0 else 0
-    C = 1 + M  # column 0: the expected state; 1..M: snapshots
     order = forest.order
-    S_in = np.repeat(tip[order].reshape(2 * n, 1), C, axis=1)  # per flat leaf
-    V = S_in * S_in if square else S_in**beta
-    factor = factor[order][:, None]
-    S_m = np.empty((n, C))
+    tip = tip_success(g, constants.sigma, tilt, light)[order].reshape(2 * n)  # per flat leaf
+    vtip = tip * tip if square else tip**beta
+    factor = transfer_factor(g, (tilt[:, 0] + tilt[:, 1]) / 2.0, (light[:, 0] + light[:, 1]) / 2.0)[order]
     q = quantisation
-    table = _reading_table(noise, quantisation, beta) if noise > 0.0 else None
-    if M:
-        assert rng is not None
-        # the reading of each module's S by its parent, and of its R from its parent (drawn in
-        # the structure's order, used in the forest's)
-        z_s = (rng.standard_normal((n, M)) * noise)[order]
-        z_r = (rng.standard_normal((n, M)) * noise)[order]
+    # --- the expected state: tips to roots, then roots to tips
+    S0, V0, fac, child = tip.tolist(), vtip.tolist(), factor.tolist(), forest.child
+    Sm = [0.0] * n
+    if noise > 0.0:
+        xs, us, mean_t, log_vessel_t = _reading_lists(noise, quantisation, beta)
+    for i in range(n - 1, -1, -1):
+        for f in (2 * i, 2 * i + 1):
+            c = child[f]
+            if c >= 0:
+                x = Sm[c]
+                x = 0.0 if x < 0.0 else 1.0 if x > 1.0 else x
+                if noise > 0.0:
+                    S0[f] = _interp1(x, xs, mean_t)
+                    V0[f] = math.exp(_interp1(math.log(x + noise), us, log_vessel_t))
+                else:
+                    m = x if q <= 0.0 else min(1.0, max(0.0, round(x / q) * q))
+                    S0[f] = m
+                    V0[f] = m * m if square else m**beta
+        Sm[i] = fac[i] * (S0[2 * i] + S0[2 * i + 1])
+    R0 = float(constants.R0)
+    out0 = [0.0] * (2 * n)
+    for i, pl in enumerate(forest.parent_leaf.tolist()):
+        if pl < 0:
+            r = R0
+        else:
+            x = out0[pl]
+            x = 0.0 if x < 0.0 else 1.0 if x > 1.0 else x
+            if noise > 0.0:
+                r = _interp1(x, xs, mean_t)
+            else:
+                r = x if q <= 0.0 else min(1.0, max(0.0, round(x / q) * q))
+        v1, v2 = V0[2 * i], V0[2 * i + 1]
+        total = v1 + v2
+        if total > 0.0:
+            r /= total
+            out0[2 * i], out0[2 * i + 1] = v1 * r, v2 * r
+        else:  # no vessel to follow: the resource is split equally
+            out0[2 * i] = out0[2 * i + 1] = r / 2.0
+    R = np.array([out0[f] for f in forest.free.tolist()])
+    M = samples if noise > 0.0 or quantisation > 0.0 else 0
+    if not M:
+        return LinkState(list(forest.ports), R, np.zeros((0, len(R))))
+    # --- the snapshots
+    assert rng is not None
+    # the reading of each module's S by its parent, and of its R from its parent (drawn in the
+    # structure's order, used in the forest's)
+    z_s = (rng.standard_normal((n, M)) * noise)[order]
+    z_r = (rng.standard_normal((n, M)) * noise)[order]
+    S_in = np.repeat(tip[:, None], M, axis=1)
+    V = np.repeat(vtip[:, None], M, axis=1)
+    vessel = np.array(V0)
+    factor = factor[:, None]
+    S_m = np.empty((n, M))
     bounds, occupied = forest.bounds, forest.occupied
     for d in range(len(bounds) - 1, -1, -1):  # tips to roots
         lo, hi = bounds[d]
         if d + 1 < len(bounds):
             occ = occupied[d]
             clo, chi = bounds[d + 1]
-            x = _clip(S_m[clo:chi], 0.0, 1.0)
-            x0 = x[:, 0]
-            if table is not None:
-                xs, us, mean_t, log_vessel_t = table
-                S_in[occ, 0] = _interp(x0, xs, mean_t)
-                vessel = np.exp(_interp(np.log(x0 + noise), us, log_vessel_t))
-            else:
-                m = _clip(np.rint(x0 / q) * q, 0.0, 1.0) if q > 0.0 else x0
-                S_in[occ, 0] = m
-                vessel = m * m if square else m**beta
-            V[occ, 0] = vessel
-            if M:
-                r = x[:, 1:]
-                r += z_s[clo:chi]
-                if q > 0.0:
-                    r /= q
-                    np.rint(r, out=r)
-                    r *= q
-                _clip(r, 0.0, 1.0, out=r)
-                S_in[occ, 1:] = r
-                # a vessel mostly holds its latest reading
-                pr = r * r if square else r**beta
-                pr *= a
-                pr += ((1.0 - a) * vessel)[:, None]
-                V[occ, 1:] = pr
+            r = _clip(S_m[clo:chi], 0.0, 1.0)
+            r += z_s[clo:chi]
+            if q > 0.0:
+                r /= q
+                np.rint(r, out=r)
+                r *= q
+            _clip(r, 0.0, 1.0, out=r)
+            S_in[occ] = r
+            # a vessel mostly holds its latest reading
+            pr = r * r if square else r**beta
+            pr *= a
+            pr += ((1.0 - a) * vessel[occ])[:, None]
+            V[occ] = pr
         s = S_m[lo:hi]
         np.add(S_in[2 * lo : 2 * hi : 2], S_in[2 * lo + 1 : 2 * hi : 2], out=s)
         s *= factor[lo:hi]
-    R_out = np.empty((2 * n, C))
+    R_out = np.empty((2 * n, M))
     parent_leaf = forest.parent_leaf
     for d, (lo, hi) in enumerate(bounds):  # roots to tips
         if d == 0:
-            Rl = np.full((hi - lo, C), float(constants.R0))
+            Rl = np.full((hi - lo, M), R0)
         else:
             Rl = _clip(R_out[parent_leaf[lo:hi]], 0.0, 1.0)
-            r0 = Rl[:, 0]
-            if table is not None:
-                Rl[:, 0] = _interp(r0, table[0], table[2])
-            elif q > 0.0:
-                Rl[:, 0] = _clip(np.rint(r0 / q) * q, 0.0, 1.0)
-            if M:
-                r = Rl[:, 1:]
-                r += z_r[lo:hi]
-                if q > 0.0:
-                    r /= q
-                    np.rint(r, out=r)
-                    r *= q
-                _clip(r, 0.0, 1.0, out=r)
+            Rl += z_r[lo:hi]
+            if q > 0.0:
+                Rl /= q
+                np.rint(Rl, out=Rl)
+                Rl *= q
+            _clip(Rl, 0.0, 1.0, out=Rl)
         V1, V2 = V[2 * lo : 2 * hi : 2], V[2 * lo + 1 : 2 * hi : 2]
         total = V1 + V2
         out1, out2 = R_out[2 * lo : 2 * hi : 2], R_out[2 * lo + 1 : 2 * hi : 2]
@@ -318,5 +368,4 @@ def forest_link_state(forest: Forest, tilt: np.ndarray, light: np.ndarray, genom
             half = Rl / 2.0
             out1[...] = np.where(pos, V1 * split, half)
             out2[...] = np.where(pos, V2 * split, half)
-    out = R_out[forest.free]
-    return LinkState(list(forest.ports), out[:, 0].copy(), out[:, 1:].T.copy())
+    return LinkState(list(forest.ports), R, R_out[forest.free].T.copy())

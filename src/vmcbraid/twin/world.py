@@ -240,9 +240,41 @@ class _Rays:
     term: np.ndarray
     blocked: np.ndarray
     own: np.ndarray
-    seg_a: np.ndarray = field(default_factory=lambda: np.zeros((0, 3)))
-    seg_b: np.ndarray = field(default_factory=lambda: np.zeros((0, 3)))
-    radii: np.ndarray = field(default_factory=lambda: np.zeros(0))
+    dd: np.ndarray = field(default_factory=lambda: np.zeros((0, 0)))
+    """``|D[p, k]|²``."""
+    tubes: "_Tubes" = field(default_factory=lambda: _Tubes.of(np.zeros((0, 3)), np.zeros((0, 3)), np.zeros(0)))
+
+
+@dataclass(frozen=True, slots=True)
+class _Tubes:
+    """The structure's tubes (each module's stem and two arms, consecutive) as segments
+    ``a + t·E`` (t in 0..1) of radius ``√r2``, with the bounding sphere of each (centre
+    ``mid``, ``|mid|²`` and the squared radius ``lim``, a little generous)."""
+
+    a: np.ndarray
+    E: np.ndarray
+    ee: np.ndarray
+    r2: np.ndarray
+    mid: np.ndarray
+    mm: np.ndarray
+    lim: np.ndarray
+
+    @classmethod
+    def of(cls, seg_a: np.ndarray, seg_b: np.ndarray, radii: np.ndarray) -> "_Tubes":
+        E = seg_b - seg_a
+        ee = np.einsum("ij,ij->i", E, E)
+        mid = seg_a + 0.5 * E
+        reach = 0.5 * np.sqrt(ee) + radii
+        return cls(seg_a, E, ee, radii * radii, mid, np.einsum("ij,ij->i", mid, mid), reach * reach * (1.0 + 1e-9) + 1e-12)
+
+    def __len__(self) -> int:
+        return len(self.a)
+
+    def __add__(self, other: "_Tubes") -> "_Tubes":
+        return _Tubes(*(np.concatenate([x, y]) for x, y in zip(self._fields(), other._fields())))
+
+    def _fields(self) -> tuple[np.ndarray, ...]:
+        return self.a, self.E, self.ee, self.r2, self.mid, self.mm, self.lim
 
 
 def _sky_directions() -> tuple[np.ndarray, np.ndarray]:
@@ -443,7 +475,7 @@ class World:
         for m in ids:
             if m not in self._poses:
                 self._poses[m] = self._pose_of(self.placements[m])
-        first_seg = 0 if self._rays is None else len(self._rays.seg_a)
+        first_seg = 0 if self._rays is None else len(self._rays.tubes)
         frames = [_level_frames(self.placements[m].level) for m in ids]
         O = np.array([self._poses[m].origin for m in ids], dtype=float).reshape(n, 3)
         R = np.array([self._poses[m].R for m in ids], dtype=float).reshape(n, 3, 3)
@@ -465,30 +497,29 @@ class World:
         for i, m in enumerate(ids):
             self._index[m] = base + i
         self._up = np.concatenate([self._up, up]) if len(self._up) else up
-        seg = (segs_a, segs_b, radii)
+        tubes = _Tubes.of(segs_a, segs_b, radii)
         new = self._rays_of(pos.reshape(-1, 3), nrm.reshape(-1, 3), np.repeat(own.reshape(-1), 4))
         if self._rays is None:
             rays = new
-            rays.seg_a, rays.seg_b, rays.radii = seg
+            rays.tubes = tubes
         else:
             rays = self._rays
             if self.self_shading and n:
                 # the new tubes' shadows on the sensors there before
-                rays.blocked |= _rays_hit_tubes(rays.start, rays.D, np.full(len(rays.start), -1), *seg,
+                rays.blocked |= _rays_hit_tubes(rays.start, rays.D, rays.dd, np.full(len(rays.start), -1), tubes,
                                                 (rays.term > 0.0) & ~rays.blocked)
-            rays.seg_a = np.concatenate([rays.seg_a, seg[0]])
-            rays.seg_b = np.concatenate([rays.seg_b, seg[1]])
-            rays.radii = np.concatenate([rays.radii, seg[2]])
+            rays.tubes = rays.tubes + tubes
             rays.start = np.concatenate([rays.start, new.start])
             rays.D = np.concatenate([rays.D, new.D])
+            rays.dd = np.concatenate([rays.dd, new.dd])
             rays.term = np.concatenate([rays.term, new.term])
             rays.blocked = np.concatenate([rays.blocked, new.blocked])
             rays.own = np.concatenate([rays.own, new.own])
-        if self.self_shading and n and len(rays.seg_a):
+        if self.self_shading and n and len(rays.tubes):
             # the new sensors' rays against every tube (their own arm excepted)
             lo = len(rays.start) - len(new.start)
-            rays.blocked[lo:] = _rays_hit_tubes(rays.start[lo:], rays.D[lo:], rays.own[lo:], rays.seg_a, rays.seg_b,
-                                                rays.radii, rays.term[lo:] > 0.0)
+            rays.blocked[lo:] = _rays_hit_tubes(rays.start[lo:], rays.D[lo:], rays.dd[lo:], rays.own[lo:], rays.tubes,
+                                                rays.term[lo:] > 0.0)
         self._rays = rays
         total = np.where(rays.blocked, 0.0, rays.term).sum(axis=1)
         self._light = np.clip(total, 0.0, None).reshape(-1, 2, 4)
@@ -561,7 +592,9 @@ class World:
         else:
             D = np.concatenate(starts, axis=1)
             term = np.concatenate(terms, axis=1)
-        return _Rays(start=pos, D=np.ascontiguousarray(D), term=term, blocked=np.zeros(term.shape, dtype=bool), own=own)
+        D = np.ascontiguousarray(D)
+        return _Rays(start=pos, D=D, term=term, blocked=np.zeros(term.shape, dtype=bool), own=own,
+                     dd=np.einsum("pkc,pkc->pk", D, D))
 
     def _shade_visibility(self, start: np.ndarray, D: np.ndarray) -> np.ndarray:
         """Fraction (0..1) of light passing the shades along ``start[p] + t·D[p, k]``, ``(P, K)``."""
@@ -601,50 +634,41 @@ def _dot(u: np.ndarray, v: np.ndarray) -> np.ndarray:
 def _rays_hit_tubes(
     start: np.ndarray,
     D: np.ndarray,
+    dd: np.ndarray,
     own: np.ndarray,
-    seg_a: np.ndarray,
-    seg_b: np.ndarray,
-    radii: np.ndarray,
+    tubes: _Tubes,
     needed: np.ndarray,
     chunk: int = 1_000_000,
 ) -> np.ndarray:
-    """For each ray ``start[p] + t·D[p, k]`` (t in 0..1) with ``needed[p, k]``, whether it
-    passes closer than a tube's radius to any tube segment other than the photoresistor's
-    own arm ``own[p]``.
+    """For each ray ``start[p] + t·D[p, k]`` (t in 0..1, ``dd = |D|²``) with ``needed[p, k]``,
+    whether it passes closer than a tube's radius to any of ``tubes`` other than the
+    photoresistor's own arm ``own[p]`` (an index into ``tubes``, or −1).
 
     Only the pairs where the ray passes a tube's bounding sphere are measured exactly (the
     segment distance decides). Both passes are a fixed number of array operations,
-    whatever the numbers of rays and tubes: what costs time here is the number of numpy
-    calls, not their size."""
+    whatever the numbers of rays and tubes: for a plant's few hundred rays what costs time
+    is the number of numpy calls, not their size."""
     P, K = D.shape[:2]
     out = np.zeros((P, K), dtype=bool)
-    S = len(seg_a)
+    S = len(tubes)
     pi, ki = np.nonzero(needed)
     if S == 0 or len(pi) == 0:
         return out
-    E = seg_b - seg_a  # (S, 3)
-    mid = seg_a + 0.5 * E
-    ee = _dot(E, E)
-    reach = 0.5 * np.sqrt(ee) + radii  # bounding sphere of each tube
-    lim = reach * reach * (1.0 + 1e-9) + 1e-12
-    mm = _dot(mid, mid)
-    r2 = radii * radii
     step = max(1, chunk // S)
     for lo in range(0, len(pi), step):
         p, k = pi[lo : lo + step], ki[lo : lo + step]
-        q, d = start[p], D[p, k]  # (m, 3)
-        dd = np.maximum(_dot(d, d), 1e-12)[:, None]
+        q, d, dk = start[p], D[p, k], np.maximum(dd[p, k], 1e-12)[:, None]
         # distance² from each sphere's centre to the ray segment, (m, S)
-        along = d @ mid.T - _dot(d, q)[:, None]
-        t = np.clip(along / dd, 0.0, 1.0)
-        d2 = (mm - 2.0 * (q @ mid.T)) + (_dot(q, q)[:, None] - t * (2.0 * along - t * dd))
-        near = d2 < lim
+        along = d @ tubes.mid.T - _dot(d, q)[:, None]
+        t = np.clip(along / dk, 0.0, 1.0)
+        d2 = (tubes.mm - 2.0 * (q @ tubes.mid.T)) + (_dot(q, q)[:, None] - t * (2.0 * along - t * dk))
+        near = d2 < tubes.lim
         mine = np.flatnonzero(own[p] >= 0)
         near[mine, own[p[mine]]] = False
         a, sg = np.nonzero(near)
         if len(a) == 0:
             continue
-        hit = _segment_distance2(q[a], d[a], seg_a[sg], E[sg], dd[a, 0], ee[sg]) < r2[sg]
+        hit = _segment_distance2(q[a], d[a], tubes.a[sg], tubes.E[sg], dk[a, 0], tubes.ee[sg]) < tubes.r2[sg]
         out[p[a[hit]], k[a[hit]]] = True
     return out
 
