@@ -317,7 +317,7 @@ def forest_link_state(forest: Forest, tilt: np.ndarray, light: np.ndarray, genom
     z_r = (rng.standard_normal((n, M)) * noise)[order]
     S_in = np.repeat(tip[:, None], M, axis=1)
     V = np.repeat(vtip[:, None], M, axis=1)
-    vessel = np.array(V0)
+    held = ((1.0 - a) * np.array(V0))[:, None]  # a vessel mostly holds its latest reading
     factor = factor[:, None]
     S_m = np.empty((n, M))
     bounds, occupied = forest.bounds, forest.occupied
@@ -334,16 +334,17 @@ def forest_link_state(forest: Forest, tilt: np.ndarray, light: np.ndarray, genom
                 r *= q
             _clip(r, 0.0, 1.0, out=r)
             S_in[occ] = r
-            # a vessel mostly holds its latest reading
             pr = r * r if square else r**beta
             pr *= a
-            pr += ((1.0 - a) * vessel[occ])[:, None]
+            pr += held[occ]
             V[occ] = pr
         s = S_m[lo:hi]
         np.add(S_in[2 * lo : 2 * hi : 2], S_in[2 * lo + 1 : 2 * hi : 2], out=s)
         s *= factor[lo:hi]
     R_out = np.empty((2 * n, M))
     parent_leaf = forest.parent_leaf
+    totals = V[0::2] + V[1::2]
+    positive = bool((totals > 0.0).all())
     for d, (lo, hi) in enumerate(bounds):  # roots to tips
         if d == 0:
             Rl = np.full((hi - lo, M), R0)
@@ -356,9 +357,9 @@ def forest_link_state(forest: Forest, tilt: np.ndarray, light: np.ndarray, genom
                 Rl *= q
             _clip(Rl, 0.0, 1.0, out=Rl)
         V1, V2 = V[2 * lo : 2 * hi : 2], V[2 * lo + 1 : 2 * hi : 2]
-        total = V1 + V2
+        total = totals[lo:hi]
         out1, out2 = R_out[2 * lo : 2 * hi : 2], R_out[2 * lo + 1 : 2 * hi : 2]
-        if (total > 0.0).all():
+        if positive or (total > 0.0).all():
             Rl /= total
             np.multiply(V1, Rl, out=out1)
             np.multiply(V2, Rl, out=out2)
