@@ -66,7 +66,7 @@ class GenomeCheck:
 
 def _copy_env(env: Environment) -> Environment:
     return Environment(ambient=env.ambient, lamps={k: replace(v) for k, v in env.lamps.items()},
-                       shades={k: replace(v) for k, v in env.shades.items()})
+                       shades={k: replace(v) for k, v in env.shades.items()}, sun=env.sun)
 
 
 def check_genomes(cfg: EvolveConfig, genomes: dict[str, Genome], seeds: list[int] | None = None) -> list[GenomeCheck]:

@@ -151,7 +151,7 @@ def environment_variants(cfg: EvolveConfig) -> list[Environment]:
     base = cfg.scenario.environment
     for _ in range(cfg.variants):
         env = Environment(ambient=base.ambient, lamps={k: replace(v) for k, v in base.lamps.items()},
-                          shades={k: replace(v) for k, v in base.shades.items()})
+                          shades={k: replace(v) for k, v in base.shades.items()}, sun=base.sun)
         for lv in cfg.lamps:
             lamp = env.lamps[lv.id]
             lamp.position = _draw3(rng, lamp.position, lv.position)  # type: ignore[assignment]

@@ -30,6 +30,7 @@ from ..model.advisor import LeafRank, rank_free_leaves
 from ..model.structure import LEVELS, LeafPort
 from .events import EVENTS
 from .linkstate import Forest, forest_link_state
+from .sensors import leaf_noise
 from .scenario import SUGGESTED, AutoGrow, Event, ModuleDecl, Scenario
 from .world import Environment, Placement, World
 
@@ -237,7 +238,10 @@ def grow(
     if max_modules is None and not sc.autogrow.enabled:
         ag = replace(ag, enabled=False, max_modules=0)
     env = _copy_environment(sc.environment if environment is None else environment)
-    world = World(env, sc.self_shading)
+    # the world's clock is the growth clock's time: the sun (if any) stands where it stands then
+    clock_now = [0.0]
+    world = World(env, sc.self_shading, clock=(lambda: clock_now[0]) if env.sun is not None else None)
+    sun_step = env.sun.step() if env.sun is not None else math.inf
     structure = Structure()
     levels: dict[str, str] = {}
     for decl in sc.modules:
@@ -251,6 +255,7 @@ def grow(
     settle = clock.settle_for(sc)
 
     link = sc.link
+    sensor_noise = leaf_noise(sc.sensors.light_noise, sc.sensors.accel_noise)
     n_checks = max(1, math.ceil(ag.stable_for / ag.check_every - 1e-9))
     snap_rng = np.random.default_rng([*_seed_words(stability_seed), 104729])
     state: list[Any] = [None]
@@ -273,7 +278,7 @@ def grow(
             return rank_free_leaves(solver(structure, g, sc.constants))
         rows = np.fromiter((index[m.id] for m in structure), dtype=np.intp, count=len(structure))
         st = state[0] = forest_link_state(forest, tilt[rows], light[rows], g, sc.constants, link.noise,
-                                          link.quantisation, stability_samples, snap_rng)
+                                          link.quantisation, stability_samples, snap_rng, sensor_noise)
         return rank_free_leaves(st.free_leaf_R())
 
     def can_still_grow() -> bool:
@@ -296,13 +301,13 @@ def grow(
             return r
         return [x for x in r if _depth(structure, LeafPort.parse(x.port).module) + 1 < ag.max_depth]
 
-    def extra_wait(sug: LeafRank | None, allowed: list[LeafRank]) -> float:
-        """Expected seconds beyond ``stable_for`` until ``sug`` has stayed the suggestion for
-        ``stable_for``: the twin's checks see snapshots, and in each the suggestion survives
-        only while no allowed leaf's share beats it by more than ``margin``."""
+    def survival(sug: LeafRank | None, allowed: list[LeafRank]) -> float:
+        """The estimated chance that ``sug`` survives one of the twin's checks: the checks
+        see snapshots, and in each the suggestion survives only while no allowed leaf's
+        share beats it by more than ``margin``."""
         st = state[0]
         if sug is None or st is None or len(allowed) < 2 or st.samples.shape[0] == 0:
-            return 0.0
+            return 1.0
         ports, R = st.ports, st.samples
         total = R.sum(axis=1, keepdims=True)
         shares = np.where(total > 0.0, R / np.where(total > 0.0, total, 1.0), 1.0 / R.shape[1])
@@ -311,12 +316,34 @@ def grow(
         ok = shares[:, cols].max(axis=1) - shares[:, col[sug.port]] <= ag.margin
         p = float(ok.mean())
         out.stability.append(p)
-        if p >= 1.0:
-            return 0.0
-        if p <= 0.0:
-            return math.inf
-        checks = (1.0 - p**n_checks) / ((1.0 - p) * p**n_checks)
-        return max(0.0, (checks - n_checks) * ag.check_every)
+        return p
+
+    # The run of checks the suggestion has survived (see GrowthClock): it starts at run_start;
+    # p_cur is the survival per check since t_last (the last ranking).
+    c = ag.check_every
+
+    def establish(t: float, p: float) -> None:
+        """A new suggestion at ``t`` (a change, a growth, the start): its run starts once it settles."""
+        nonlocal since, run_start, t_last, p_cur
+        since = run_start = t_last = t + settle
+        p_cur = p
+
+    def carry_on(t: float, p: float) -> None:
+        """The same suggestion ranked again at ``t``, now surviving a check with ``p``: the
+        run went on since the last ranking, toppled now and then with the chance before."""
+        nonlocal run_start, t_last, p_cur
+        a = max(t_last, run_start)
+        if t > a and p_cur < 1.0:
+            pm = p_cur ** ((t - a) / c)
+            length = pm * (a - run_start) / c + p_cur * (1.0 - pm) / (1.0 - p_cur)  # expected, in checks
+            run_start = t - length * c
+        t_last = max(t, t_last)
+        p_cur = p
+
+    def growth_time() -> float:
+        length = max(0.0, (t_last - run_start) / c)
+        extra = (_expected_checks(length, p_cur, n_checks) - (n_checks - length)) * c
+        return max(run_start + ag.stable_for + max(0.0, extra), ag.start_after)
 
     forced = None if follow is None else list(follow)
     pending = [e for e in sc.events if events]
@@ -327,34 +354,50 @@ def grow(
                 "asynchronous twin (vmcbraid twin run)", source=sc.source, key=f"event[{e.index}].action")
     end = sc.duration
     suggested: LeafRank | None = None
-    since = settle  # the suggestion is established a moment after the start
-    last_growth = 0.0
+    since = run_start = t_last = 0.0
+    p_cur = 1.0
     current = candidates(ranking())
     suggested = current[0] if current else None
-    wait = extra_wait(suggested, current)
+    establish(0.0, survival(suggested, current))  # the suggestion is established a moment after the start
     now = 0.0
+    next_tick = _tick_after(0.0, sun_step)  # when the sun moves on (never without a sun)
+
+    def advance(t: float) -> float:
+        nonlocal next_tick
+        clock_now[0] = t
+        if t >= next_tick:
+            next_tick = _tick_after(t, sun_step)
+        return t
+
     while True:
         can_grow = suggested is not None and len(structure) < ag.max_modules
-        t_grow = max(max(since, last_growth) + ag.stable_for + wait, ag.start_after) if can_grow else math.inf
+        t_grow = growth_time() if can_grow else math.inf
         t_event = pending[0].at if pending else math.inf
-        if pending and t_event <= t_grow and t_event <= end:  # events first at equal times, as in the twin
-            ev = pending.pop(0)
-            now = ev.at
-            if ev.action == "add_module":
-                _add_module_event(sc, ev, world, structure, levels, out, ranking, forced, reserved())
+        # the sun moving on changes the light like a world event (growth first at equal times:
+        # the modules' records do not show the new light yet)
+        t_sun = next_tick if next_tick < t_grow and next_tick < t_event and can_still_grow() else math.inf
+        if (pending and t_event <= t_grow and t_event <= end) or t_sun <= end:  # events first at equal times, as in the twin
+            if t_sun < t_event:
+                now = advance(t_sun)
             else:
-                EVENTS[ev.action].run(_WorldOnly(world), ev)  # type: ignore[arg-type]
+                ev = pending.pop(0)
+                now = advance(ev.at)
+                if ev.action == "add_module":
+                    _add_module_event(sc, ev, world, structure, levels, out, ranking, forced, reserved())
+                else:
+                    EVENTS[ev.action].run(_WorldOnly(world), ev)  # type: ignore[arg-type]
             current = new = candidates(ranking(can_still_grow()))
             top = _keep_with_margin(new, suggested, ag.margin)
             if top is None or suggested is None or top.port != suggested.port:
-                since = now + settle
+                establish(now, survival(top, new))
+            else:
+                carry_on(now, survival(top, new))
             suggested = top
-            wait = extra_wait(suggested, new)
             continue
         if t_grow > end or not can_grow:
             break
         assert suggested is not None
-        now = t_grow
+        now = advance(t_grow)
         best = suggested
         if forced is not None:
             if not forced:
@@ -367,14 +410,41 @@ def grow(
         _place(world, structure, levels, ModuleDecl(mid, level, [suggested.port]))
         structure.attach(mid, port)
         out.decisions.append(Decision(mid, level, suggested.port, now, "autogrow", suggested.share, best.port, best.share))
-        last_growth = now
-        since = now + settle
         current = candidates(ranking(can_still_grow()))
         suggested = current[0] if current else None
-        wait = extra_wait(suggested, current)
+        establish(now, survival(suggested, current))
     out.time = end
+    advance(end)  # the world as it is at the end (where the sun stands then)
     _fill_sensors(world, structure)
     return out
+
+
+def _expected_checks(length: float, p: float, n: int) -> float:
+    """Expected checks until a run of ``n`` surviving checks is complete, from a run of
+    ``length``, each check survived with chance ``p``:
+    ``(1 − p^n)/((1 − p)·p^n) − (1 − p^L)/((1 − p)·p^L)``."""
+    if p >= 1.0:
+        return max(0.0, n - length)
+    if p <= 0.0:
+        return math.inf
+    try:
+        full = (1.0 - p**n) / ((1.0 - p) * p**n)
+        done = (1.0 - p**length) / ((1.0 - p) * p**length) if length > 0.0 else 0.0
+    except (OverflowError, ZeroDivisionError):
+        return math.inf
+    return max(0.0, full - done)
+
+
+def _tick_after(t: float, step: float) -> float:
+    """The first time after ``t`` at which the world's sun, recomputed every ``step``
+    seconds (:meth:`World.sun_time`), stands somewhere else; infinite for no sun."""
+    if not math.isfinite(step):
+        return math.inf
+    k = math.floor(t / step) + 1
+    tick = k * step
+    while tick // step < k:  # the world computes the step as clock // step
+        tick = math.nextafter(tick, math.inf)
+    return tick
 
 
 def _forced(port: str, ranking: list[LeafRank], structure: Structure) -> LeafRank:
@@ -477,6 +547,7 @@ def _copy_environment(env: Environment) -> Environment:
         ambient=env.ambient,
         lamps={k: replace(v) for k, v in env.lamps.items()},
         shades={k: replace(v) for k, v in env.shades.items()},
+        sun=env.sun,  # frozen: shared
     )
 
 

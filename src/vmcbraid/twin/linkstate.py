@@ -249,9 +249,12 @@ def _interp1(x: float, xp: list[float], fp: list[float]) -> float:
 
 def forest_link_state(forest: Forest, tilt: np.ndarray, light: np.ndarray, genome: Genome, constants: RunConstants,
                       noise: float, quantisation: float, samples: int = 0,
-                      rng: np.random.Generator | None = None) -> LinkState:
+                      rng: np.random.Generator | None = None, sensor_noise: tuple[float, float] = (0.0, 0.0)) -> LinkState:
     """:func:`link_state` on a :class:`Forest` with each module's ``tilt`` and ``light``
     ``(n, 2)`` in the structure's order (the fast path of the growth evaluator).
+    ``sensor_noise``: the standard deviations of a leaf's λ and φ as its sensors read them
+    (:func:`vmcbraid.twin.sensors.leaf_noise`); each snapshot draws them afresh too, and a
+    free leaf's vessel then mostly holds its latest success.
 
     The expected state is one pass over the modules in plain Python (a plant's modules are
     few, and numpy's cost per call would be most of the time); the snapshots are one pass
@@ -315,10 +318,20 @@ def forest_link_state(forest: Forest, tilt: np.ndarray, light: np.ndarray, genom
     # structure's order, used in the forest's)
     z_s = (rng.standard_normal((n, M)) * noise)[order]
     z_r = (rng.standard_normal((n, M)) * noise)[order]
-    S_in = np.repeat(tip[:, None], M, axis=1)
-    V = np.repeat(vtip[:, None], M, axis=1)
     held = ((1.0 - a) * np.array(V0))[:, None]  # a vessel mostly holds its latest reading
-    factor = factor[:, None]
+    sl, st = sensor_noise
+    if sl > 0.0 or st > 0.0:  # what each leaf's sensors read in this snapshot
+        light_s = _clip(light[order][:, :, None] + rng.standard_normal((n, 2, M)) * sl, 0.0, 1.0)
+        tilt_s = _clip(tilt[order][:, :, None] + rng.standard_normal((n, 2, M)) * st, 0.0, 1.0)
+        S_in = tip_success(g, constants.sigma, tilt_s, light_s).reshape(2 * n, M)
+        V = S_in * S_in if square else S_in**beta
+        V *= a
+        V += held
+        factor = transfer_factor(g, (tilt_s[:, 0] + tilt_s[:, 1]) / 2.0, (light_s[:, 0] + light_s[:, 1]) / 2.0)
+    else:
+        S_in = np.repeat(tip[:, None], M, axis=1)
+        V = np.repeat(vtip[:, None], M, axis=1)
+        factor = factor[:, None]
     S_m = np.empty((n, M))
     bounds, occupied = forest.bounds, forest.occupied
     for d in range(len(bounds) - 1, -1, -1):  # tips to roots

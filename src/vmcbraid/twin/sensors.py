@@ -17,7 +17,20 @@ from ..hardware.interfaces import LightReading, SensorError, TiltReading
 from ..hardware.tilt import tilt_from_accel
 from .world import World
 
+import math
+
 ADC_LEVELS = 1023.0
+DARK = 0.05
+"""The ADC fraction a twin photoresistor reads in the dark (its calibration)."""
+BRIGHT = 0.9
+"""... and in full light."""
+
+
+def leaf_noise(light_noise: float, accel_noise: float) -> tuple[float, float]:
+    """What the sensors' noise amounts to on a leaf's λ and φ (standard deviations): λ is
+    the mean of 4 calibrated readings, each with ``light_noise / (BRIGHT − DARK)``; φ moves
+    by the angle the accelerometer's noise turns "up", ``accel_noise`` radians (at 1 g) over π."""
+    return light_noise / (BRIGHT - DARK) / 2.0, accel_noise / math.pi
 
 
 class TwinLight:
@@ -42,8 +55,8 @@ class TwinLight:
         leaf: int,
         rng: random.Random,
         noise: float = 0.004,
-        dark: tuple[float, float, float, float] = (0.05, 0.05, 0.05, 0.05),
-        bright: tuple[float, float, float, float] = (0.9, 0.9, 0.9, 0.9),
+        dark: tuple[float, float, float, float] = (DARK, DARK, DARK, DARK),
+        bright: tuple[float, float, float, float] = (BRIGHT, BRIGHT, BRIGHT, BRIGHT),
     ) -> None:
         self.world = world
         self.module = module

@@ -597,26 +597,39 @@ class World:
                      dd=np.einsum("pkc,pkc->pk", D, D))
 
     def _shade_visibility(self, start: np.ndarray, D: np.ndarray) -> np.ndarray:
-        """Fraction (0..1) of light passing the shades along ``start[p] + t·D[p, k]``, ``(P, K)``."""
+        """Fraction (0..1) of light passing the shades along ``start[p] + t·D[p, k]``, ``(P, K)``
+        (every shade at once)."""
         P, K = D.shape[0], D.shape[1]
-        vis = np.ones((P, K))
-        for sh in self.environment.shades.values():
-            n = np.asarray(sh.normal, dtype=float)
-            n = n / (np.linalg.norm(n) or 1.0)
-            c = np.asarray(sh.center, dtype=float)
-            denom = D @ n  # (P, K)
-            with np.errstate(divide="ignore", invalid="ignore"):
-                t = ((c - start) @ n)[:, None] / denom
-            hit = (np.abs(denom) > 1e-12) & (t > 1e-9) & (t <= 1.0)
-            H = start[:, None, :] + D * np.where(hit, t, 0.0)[:, :, None] - c
-            v_axis = np.array([0.0, 0.0, 1.0]) - n * n[2]
-            if np.linalg.norm(v_axis) < 1e-9:
-                v_axis = np.array([0.0, 1.0, 0.0]) - n * n[1]
-            v_axis /= np.linalg.norm(v_axis)
-            u_axis = np.cross(v_axis, n)
-            inside = (np.abs(H @ u_axis) <= sh.size[0] / 2) & (np.abs(H @ v_axis) <= sh.size[1] / 2)
-            vis *= np.where(hit & inside, 1.0 - sh.opacity, 1.0)
-        return vis
+        shades = self.environment.shades.values()
+        if not shades:
+            return np.ones((P, K))
+        n, c, u, v, hu, hv, transmit = _shade_frames(
+            tuple((tuple(sh.center), tuple(sh.normal), tuple(sh.size), float(sh.opacity)) for sh in shades))
+        denom = D @ n.T  # (P, K, S)
+        with np.errstate(divide="ignore", invalid="ignore"):
+            t = np.einsum("psk,sk->ps", c[None, :, :] - start[:, None, :], n)[:, None, :] / denom
+        hit = (np.abs(denom) > 1e-12) & (t > 1e-9) & (t <= 1.0)
+        H = start[:, None, None, :] + D[:, :, None, :] * np.where(hit, t, 0.0)[..., None] - c  # (P, K, S, 3)
+        inside = (np.abs(np.einsum("pksj,sj->pks", H, u)) <= hu) & (np.abs(np.einsum("pksj,sj->pks", H, v)) <= hv)
+        return np.where(hit & inside, transmit, 1.0).prod(axis=2)
+
+
+@lru_cache(maxsize=256)
+def _shade_frames(shades: tuple[tuple[tuple[float, ...], tuple[float, ...], tuple[float, ...], float], ...]) -> tuple[np.ndarray, ...]:
+    """Per shade (centre, normal, size, opacity): its unit normal, centre, in-plane axes
+    (v as near "up" as the plane allows), half sizes and the light it lets through."""
+    out: list[list[object]] = [[], [], [], [], [], [], []]
+    for center, normal, size, opacity in shades:
+        n = np.asarray(normal, dtype=float)
+        n = n / (np.linalg.norm(n) or 1.0)
+        v_axis = np.array([0.0, 0.0, 1.0]) - n * n[2]
+        if np.linalg.norm(v_axis) < 1e-9:
+            v_axis = np.array([0.0, 1.0, 0.0]) - n * n[1]
+        v_axis /= np.linalg.norm(v_axis)
+        u_axis = np.cross(v_axis, n)
+        for lst, x in zip(out, (n, np.asarray(center, dtype=float), u_axis, v_axis, size[0] / 2, size[1] / 2, 1.0 - opacity)):
+            lst.append(x)
+    return tuple(np.array(x) for x in out)
 
 
 def tip_of(pose: Pose, g: LevelGeometry, leaf: int) -> np.ndarray:
