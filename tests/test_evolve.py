@@ -394,3 +394,35 @@ def test_an_evaluation_without_noise_depends_on_the_genome_alone(reference):
     values = state.best_values
     a, b = evaluate(problem, values, generation=1), evaluate(problem, values, generation=7)
     assert a.fitness == b.fitness and a.ports == b.ports and a.objectives == b.objectives
+
+
+def test_an_environment_with_a_sun_keeps_it_in_every_variant(tmp_path):
+    """The window examples: the evaluation grows under the moving sun, in the scenario's own
+    environment and in the variants (which move the shades, not the sun)."""
+    winter = ROOT / "examples" / "scenarios" / "window-winter.toml"
+    p = tmp_path / "sun.toml"
+    p.write_text(f'''format = "vmcbraid.evolve"
+version = 1
+environment = "{winter}"
+[evaluation]
+budget = 5
+[objective]
+weights = {{ light = 1.0 }}
+[variants]
+count = 1
+[[variants.shade]]
+id = "glass"
+center = ["keep", "keep", [1.45, 1.55]]
+[optimiser]
+generations = 1
+''')
+    cfg = load_evolve_config(p)
+    problem = Problem.from_config(cfg)
+    assert all(env.sun is cfg.scenario.environment.sun for env in problem.environments)
+    paper = {k: v for k, v in cfg.start.to_dict().items() if k in cfg.searched}
+    ev = evaluate(problem, paper)
+    assert not ev.failed and np.isfinite(ev.fitness)
+    from vmcbraid.twin.grow import grow
+
+    assert ev.ports == grow(cfg.scenario, cfg.start, max_modules=5, stability_seed=[cfg.seed, 0, 0]).ports
+    assert ev.ports[0] == "RPN1-2"  # towards the window, once the sun reaches it

@@ -230,3 +230,50 @@ def test_leaves_that_later_events_name_are_left_free_as_in_the_twin():
     assert twin[0] == "RPN1-2" and twin[-1] == "RPN1-1" and "RPN1-1" not in twin[:-1]
     followed = grow(parse_scenario(text, "reserved.toml"), follow=twin)
     assert all(abs(d.best_share - d.share) <= NEAR_TIE for d in followed.decisions if d.source == "autogrow")
+
+
+def test_the_sun_moves_in_the_evaluators_world_as_in_the_twin():
+    """window-winter: the low sun comes in through the window and the plant grows towards it.
+    The evaluator's world runs on the growth clock, so the sun stands where it stands in the
+    twin: the same decisions in the same order, at about the same times (the growth clock
+    waits while sensor noise keeps toppling the near tie of the morning)."""
+    path = SCENARIOS / "window-winter.toml"
+    sc = load_scenario(path)
+    assert sc.environment.sun is not None
+    fast = grow(load_scenario(path))
+    tw = Twin(load_scenario(path))
+    try:
+        tw.run()
+        twin = twin_decisions(tw)
+    finally:
+        tw.close()
+    assert len(twin) == len(fast.decisions) == 4
+    assert [p for _, _, p in twin] == fast.ports
+    for (t, _, _), d in zip(twin, fast.decisions):
+        assert abs(t - d.time) < 120.0, (t, d)
+    followed = grow(load_scenario(path), follow=[p for _, _, p in twin])
+    assert all(d.port == d.best for d in followed.decisions)
+    # without the clock the sun would stand still at dawn: the first growth would come 4 minutes
+    # after the start, not when the sun reaches the window
+    assert fast.decisions[0].time > 900.0
+    # the world at the end is the world of the scenario's end
+    assert fast.world.sun_time() == pytest.approx(sc.duration, abs=sc.environment.sun.step())
+
+
+def test_world_moves_the_sun_with_the_light_of_a_full_recomputation():
+    g = grow(load_scenario(SCENARIOS / "window-winter.toml"), max_modules=8, events=False)
+    placements = list(g.world.placements.values())
+    clock = [0.0]
+    moving = World(g.world.environment, True, clock=lambda: clock[0])
+    for p in placements:
+        moving.place(dataclasses.replace(p))
+    seen = set()
+    for t in np.arange(0.0, 3600.0, 41.0):  # the sun rises, crosses the window, sets behind the wall
+        clock[0] = float(t)
+        fresh = World(g.world.environment, True, clock=lambda t=t: float(t))
+        for p in placements:
+            fresh.place(dataclasses.replace(p))
+        for m in moving.placements:
+            assert np.array_equal(moving.light(m), fresh.light(m)), (t, m)
+        seen.add(round(float(moving.light("RPN1").sum()), 6))
+    assert len(seen) > 20  # the light did change with the sun

@@ -242,6 +242,12 @@ class _Rays:
     own: np.ndarray
     dd: np.ndarray = field(default_factory=lambda: np.zeros((0, 0)))
     """``|D[p, k]|²``."""
+    nrm: np.ndarray = field(default_factory=lambda: np.zeros((0, 3)))
+    """Each photoresistor's direction."""
+    sky_base: np.ndarray = field(default_factory=lambda: np.zeros((0, 0)))
+    """The room light's rays' light per unit of room light (when there is room light: the
+    first columns; a move of the sun changes only their scale and the sun's own column)."""
+    has_sun: bool = False
     tubes: "_Tubes" = field(default_factory=lambda: _Tubes.of(np.zeros((0, 3)), np.zeros((0, 3)), np.zeros(0)))
 
 
@@ -437,6 +443,10 @@ class World:
         if sun is not None and self.clock is not None:
             self._sun_step = int(self.clock() // sun.step())
         if self._cache_sun_step != self._sun_step:
+            self._py = {}
+            if self._cache_version == self.version and not self._full and self._move_sun():
+                self._cache_sun_step = self._sun_step  # the sun alone moved on
+                return
             self._full = True  # the sun moved: every ray's light changes
         elif self._cache_version == self.version:
             return
@@ -512,6 +522,8 @@ class World:
             rays.start = np.concatenate([rays.start, new.start])
             rays.D = np.concatenate([rays.D, new.D])
             rays.dd = np.concatenate([rays.dd, new.dd])
+            rays.nrm = np.concatenate([rays.nrm, new.nrm])
+            rays.sky_base = np.concatenate([rays.sky_base, new.sky_base])
             rays.term = np.concatenate([rays.term, new.term])
             rays.blocked = np.concatenate([rays.blocked, new.blocked])
             rays.own = np.concatenate([rays.own, new.own])
@@ -552,18 +564,18 @@ class World:
         if env.sun is not None:
             sun_dir, direct, sky = env.sun.light(self.sun_time())
             ambient += sky
+        sky_base = np.zeros((P, 0))
         if ambient > 0.0:
             lam = np.maximum(0.0, nrm @ SKY_DIRECTIONS.T)  # (P, K)
             D = np.broadcast_to(SKY_DIRECTIONS[None, :, :] * AMBIENT_RAY_LENGTH, (P, len(SKY_DIRECTIONS), 3))
             vis = self._shade_visibility(pos, D)
             starts.append(D)
-            terms.append(ambient * (lam * vis * SKY_WEIGHTS[None, :]))
+            sky_base = lam * vis * SKY_WEIGHTS[None, :]
+            terms.append(ambient * sky_base)
         if direct > 0.0:  # parallel rays from the sun's direction
-            lam = np.maximum(0.0, nrm @ np.asarray(sun_dir, dtype=float))[:, None]  # (P, 1)
-            D = np.broadcast_to(np.asarray(sun_dir, dtype=float)[None, None, :] * AMBIENT_RAY_LENGTH, (P, 1, 3))
-            vis = self._shade_visibility(pos, D)
+            D, term = self._sun_rays(pos, nrm, sun_dir, direct)
             starts.append(D)
-            terms.append(direct * lam * vis)
+            terms.append(term)
         lamps = [lp for lp in env.lamps.values() if lp.on and lp.intensity > 0.0]
         if lamps:
             lp_pos = np.array([lp.position for lp in lamps], dtype=float)  # (L, 3)
@@ -594,7 +606,41 @@ class World:
             term = np.concatenate(terms, axis=1)
         D = np.ascontiguousarray(D)
         return _Rays(start=pos, D=D, term=term, blocked=np.zeros(term.shape, dtype=bool), own=own,
-                     dd=np.einsum("pkc,pkc->pk", D, D))
+                     dd=np.einsum("pkc,pkc->pk", D, D), nrm=nrm, sky_base=sky_base, has_sun=direct > 0.0)
+
+    def _sun_rays(self, pos: np.ndarray, nrm: np.ndarray, sun_dir: np.ndarray, direct: float) -> tuple[np.ndarray, np.ndarray]:
+        """The sun's ray of each photoresistor, ``(P, 1, 3)``, and the light it brings, ``(P, 1)``."""
+        lam = np.maximum(0.0, nrm @ np.asarray(sun_dir, dtype=float))[:, None]  # (P, 1)
+        D = np.broadcast_to(np.asarray(sun_dir, dtype=float)[None, None, :] * AMBIENT_RAY_LENGTH, (len(pos), 1, 3))
+        return D, direct * lam * self._shade_visibility(pos, D)
+
+    def _move_sun(self) -> bool:
+        """The light after the sun alone moved on, without recomputing the rest: the room
+        light's rays scaled to the new sky light, the sun's own rays anew (Lambert, shades,
+        tubes). The same light as a full recomputation (``tests/test_grow.py``). False when
+        the rays are not the same kind as before (the sun rose or set): recompute all."""
+        rays = self._rays
+        env = self.environment
+        if rays is None or env.sun is None:
+            return False
+        sun_dir, direct, sky = env.sun.light(self.sun_time())
+        ambient = env.ambient + sky
+        ks = rays.sky_base.shape[1]
+        if (ambient > 0.0) != (ks > 0) or (direct > 0.0) != rays.has_sun:
+            return False
+        if ks:
+            rays.term[:, :ks] = ambient * rays.sky_base
+        if rays.has_sun:
+            D, term = self._sun_rays(rays.start, rays.nrm, sun_dir, direct)
+            rays.D[:, ks] = D[:, 0]
+            rays.dd[:, ks] = np.einsum("pkc,pkc->pk", D, D)[:, 0]
+            rays.term[:, ks] = term[:, 0]
+            rays.blocked[:, ks] = False
+            if self.self_shading and len(rays.tubes):
+                rays.blocked[:, ks] = _rays_hit_tubes(rays.start, rays.D[:, ks : ks + 1], rays.dd[:, ks : ks + 1],
+                                                      rays.own, rays.tubes, term > 0.0)[:, 0]
+        self._light = np.clip(np.where(rays.blocked, 0.0, rays.term).sum(axis=1), 0.0, None).reshape(-1, 2, 4)
+        return True
 
     def _shade_visibility(self, start: np.ndarray, D: np.ndarray) -> np.ndarray:
         """Fraction (0..1) of light passing the shades along ``start[p] + t·D[p, k]``, ``(P, K)``
