@@ -29,7 +29,7 @@ from vmcbraid.model import ConfigError, Genome, Structure
 from vmcbraid.twin.world import Placement, World
 
 ROOT = Path(__file__).resolve().parents[1]
-SHELF = ROOT / "examples" / "evolve" / "shelf.toml"
+SHELF = ROOT / "examples" / "scenarios" / "shelf.toml"
 OUTPUTS = ("history.csv", "evaluations.csv", "best-genome.toml")
 
 

@@ -83,7 +83,7 @@ def test_low_signal_genome_the_link_model_predicts_the_twin():
     link-aware one does."""
     genome = Genome(omega_c=-0.314, omega_phi=0.0871, omega_lambda=0.875, rho_c=0.259, rho_phi=0.454,
                     rho_lambda=0.346, alpha=0.9, beta=0.751)
-    path = ROOT / "examples" / "evolve" / "shelf.toml"
+    path = SCENARIOS / "shelf.toml"
     sc = dataclasses.replace(load_scenario(path), duration=800.0)
     twin = _twin_ports(dataclasses.replace(sc, genome=genome))
     aware = grow(load_scenario(path), genome, max_modules=12, events=False, links=True).ports

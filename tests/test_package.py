@@ -15,6 +15,7 @@ import pytest
 
 from runtime_fixtures import VMCBRAID
 from vmcbraid.model import ConfigError, Genome
+from vmcbraid.evolve.builtin import builtin_config_names, resolve_config
 from vmcbraid.twin.builtin import builtin_genomes, builtin_scenario_names, load_builtin_scenario, resolve_scenario
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -26,6 +27,9 @@ def test_examples_are_the_package_data_not_a_copy():
     # one copy, so a scenario added to either place is the same file
     assert (ROOT / "examples" / "scenarios").resolve() == (DATA / "scenarios").resolve()
     assert (ROOT / "examples" / "genome-paper.toml").resolve() == (DATA / "genome-paper.toml").resolve()
+    assert (ROOT / "examples" / "evolve").resolve() == (DATA / "evolve").resolve()
+    assert builtin_config_names() == sorted(p.stem for p in (ROOT / "examples" / "evolve").glob("*.toml"))
+    assert "reach" in builtin_config_names()
     assert {"characterisation", "interactive-growth", "autogrow"} <= set(builtin_scenario_names())
     assert builtin_scenario_names() == sorted(p.stem for p in (ROOT / "examples" / "scenarios").glob("*.toml"))
 
@@ -38,6 +42,42 @@ def test_every_builtin_scenario_loads_and_the_genome_is_the_papers():
 
     [paper] = [g for g in builtin_genomes() if g.name == "paper"]
     assert load_genome(ROOT / "src" / paper.resource) == Genome.PAPER
+
+
+def test_every_builtin_evolve_config_grows_in_a_builtin_scenario(tmp_path, monkeypatch):
+    from vmcbraid.evolve.config import load_evolve_config
+
+    monkeypatch.chdir(tmp_path)  # nothing relative to the checkout
+    for name in builtin_config_names():
+        cfg = load_evolve_config(resolve_config(name))
+        assert cfg.name == name and cfg.scenario.name in builtin_scenario_names()
+        assert Path(cfg.scenario.source).resolve().parent == (DATA / "scenarios").resolve()
+    assert resolve_config("reach") == Path(str(DATA / "evolve" / "reach.toml"))
+    (tmp_path / "reach").write_text("a file wins")
+    assert resolve_config("reach") == Path("reach")
+    with pytest.raises(ConfigError, match=r"nosuch: file not found; .*built-in one \(reach"):
+        resolve_config("nosuch")
+
+
+def test_evolve_list_and_run_by_name(tmp_path):
+    r = subprocess.run(VMCBRAID + ["evolve", "list", "--json"], capture_output=True, text=True, timeout=60, cwd=tmp_path)
+    assert r.returncode == 0, r.stderr
+    doc = json.loads(r.stdout)
+    assert [c["name"] for c in doc["configs"]] == builtin_config_names()
+    [reach] = [c for c in doc["configs"] if c["name"] == "reach"]
+    assert reach["environment"] == "shelf" and reach["budget"] == 12
+    r = subprocess.run(VMCBRAID + ["evolve", "list"], capture_output=True, text=True, timeout=60, cwd=tmp_path)
+    assert r.returncode == 0 and "reach" in r.stdout and "vmcbraid evolve run NAME" in r.stdout
+    r = subprocess.run(VMCBRAID + ["evolve", "run", "reac", "--out", str(tmp_path / "x")], capture_output=True, text=True,
+                       timeout=60, cwd=tmp_path)
+    assert r.returncode == 2 and "vmcbraid evolve list" in r.stderr and "Traceback" not in r.stderr
+    # a config of one's own grows in a built-in scenario by name; a wrong name is one error naming the key
+    bad = tmp_path / "mine.toml"
+    bad.write_text('format = "vmcbraid.evolve"\nversion = 1\nenvironment = "shelfs"\n[evaluation]\nbudget = 3\n'
+                   '[objective]\nweights = { height = 1.0 }\n[optimiser]\ngenerations = 1\n')
+    r = subprocess.run(VMCBRAID + ["evolve", "run", str(bad), "--out", str(tmp_path / "y")], capture_output=True, text=True,
+                       timeout=60, cwd=tmp_path)
+    assert r.returncode == 2 and f"{bad}:3: environment: no scenario file" in r.stderr and "shelf" in r.stderr, r.stderr
 
 
 def test_a_scenario_added_to_the_folder_is_picked_up(tmp_path, monkeypatch):
@@ -103,6 +143,8 @@ def test_wheel_installed_outside_the_checkout_runs_a_builtin_scenario(tmp_path):
     for name in builtin_scenario_names():
         assert f"vmcbraid/data/scenarios/{name}.toml" in names
     assert {"vmcbraid/data/genome-paper.toml", "vmcbraid/data/wiring-rn.toml"} <= names
+    for name in builtin_config_names():
+        assert f"vmcbraid/data/evolve/{name}.toml" in names
 
     venv = tmp_path / "venv"
     subprocess.run([sys.executable, "-m", "venv", str(venv)], check=True, timeout=120)
@@ -130,3 +172,14 @@ def test_wheel_installed_outside_the_checkout_runs_a_builtin_scenario(tmp_path):
     summary = json.loads(r.stdout)
     assert summary["scenario"] == "interactive-growth" and Path(summary["source"]).is_relative_to(venv)
     assert (run_dir / "run" / "RPN1.csv").exists()
+    # the built-in evolution configs, and a tiny search of one's own in a built-in scenario
+    r = subprocess.run([exe, "evolve", "list"], capture_output=True, text=True, cwd=run_dir, env=env, timeout=60)
+    assert r.returncode == 0 and "reach" in r.stdout and str(venv) in r.stdout, r.stderr
+    (run_dir / "tiny.toml").write_text('format = "vmcbraid.evolve"\nversion = 1\nenvironment = "shelf"\n'
+                                       '[evaluation]\nbudget = 3\n[objective]\nweights = { height = 1.0 }\n'
+                                       '[optimiser]\ngenerations = 1\npopulation = 4\n')
+    r = subprocess.run([exe, "evolve", "run", "tiny.toml", "--out", "tiny", "--workers", "1", "--no-progress", "--json"],
+                       capture_output=True, text=True, cwd=run_dir, env=env, timeout=300)
+    assert r.returncode == 0, r.stderr
+    info = json.loads(r.stdout)
+    assert info["evaluations"] == 5 and info["failed"] == 0 and (run_dir / "tiny" / "best-genome.toml").exists()

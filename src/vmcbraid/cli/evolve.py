@@ -11,7 +11,7 @@ from typing import Any
 
 from ..model import ConfigError
 
-SUBCOMMANDS = ("run", "check")
+SUBCOMMANDS = ("run", "check", "list")
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -37,7 +37,7 @@ def register(sub: argparse._SubParsersAction) -> None:
             "on this machine's cores (--workers) or on an existing Dask cluster (--scheduler)."
         ),
     )
-    r.add_argument("config", metavar="CONFIG.toml", help="the evolution config (examples/evolve/ has one)")
+    r.add_argument("config", metavar="CONFIG", help="the evolution config: a file, or the name of a built-in one (vmcbraid evolve list), e.g. reach")
     r.add_argument("--out", required=True, metavar="DIR", help="folder for the checkpoint and the outputs (resumed if it holds a run)")
     r.add_argument("--workers", type=int, default=None, metavar="N",
                    help="worker processes on this machine (default: every core this process may use; 1: no pool)")
@@ -56,10 +56,19 @@ def register(sub: argparse._SubParsersAction) -> None:
         ),
     )
     c.add_argument("dir", metavar="DIR", help="the --out folder of a run")
-    c.add_argument("--config", metavar="CONFIG.toml", help="the run's config (default: the one the run recorded)")
+    c.add_argument("--config", metavar="CONFIG", help="the run's config, a file or a built-in name (default: the one the run recorded)")
     c.add_argument("--seeds", type=int, default=1, metavar="K", help="twin runs per genome, seeds 1..K after the scenario's (default 1)")
     c.add_argument("--json", action="store_true", help="print the comparison as JSON on stdout")
     c.set_defaults(handler=check)
+    ls = esub.add_parser(
+        "list",
+        help="list the built-in evolution configs (run one with 'vmcbraid evolve run NAME --out DIR')",
+        description=("List the evolution configs shipped with vmcbraid: name, the built-in scenario it grows in, the "
+                     "budget, the objective and the generations. Run one by name with 'vmcbraid evolve run NAME --out DIR'; "
+                     "copy its file (the folder is printed) to change it."),
+    )
+    ls.add_argument("--json", action="store_true", help="print the list as JSON")
+    ls.set_defaults(handler=list_configs)
     p.set_defaults(handler=lambda args: (p.print_help(), 2)[1])
 
 
@@ -83,11 +92,37 @@ def _executor(args: argparse.Namespace, problem: Any) -> Any:
     return SerialExecutor(problem) if workers == 1 else PoolExecutor(problem, workers)
 
 
+def list_configs(args: argparse.Namespace) -> int:
+    from ..evolve.builtin import builtin_config_names, config_folder, resolve_config
+    from ..evolve.config import load_evolve_config
+    from ..evolve.plot import formula
+
+    configs = []
+    for name in builtin_config_names():
+        cfg = load_evolve_config(resolve_config(name))
+        configs.append({"name": name, "environment": cfg.scenario.name, "budget": cfg.budget,
+                        "environments": 1 + cfg.variants, "fitness": formula(cfg.weights),
+                        "generations": cfg.generations, "description": cfg.description})
+    folder = str(config_folder())
+    if args.json:
+        json.dump({"configs": configs, "folder": folder}, sys.stdout, indent=2)
+        sys.stdout.write("\n")
+        return 0
+    width = max([len(c["name"]) for c in configs] + [4])
+    print("built-in evolution configs (run one with 'vmcbraid evolve run NAME --out DIR'):")
+    for c in configs:
+        print(f"  {c['name']:<{width}}  in {c['environment']} (+{c['environments'] - 1} variants), {c['budget']} modules, "
+              f"{c['generations']} generations, fitness = {c['fitness']}: {c['description']}")
+    print(f"folder: {folder}")
+    return 0
+
+
 def run(args: argparse.Namespace) -> int:
+    from ..evolve.builtin import resolve_config
     from ..evolve.config import load_evolve_config
     from ..evolve.problem import Problem
     from ..evolve.run import run_search
-    cfg = load_evolve_config(args.config)
+    cfg = load_evolve_config(resolve_config(args.config))
     out = Path(args.out)
     if out.exists() and not out.is_dir():
         raise ConfigError("exists and is not a folder", source=str(out), key="--out")
@@ -151,7 +186,9 @@ def check(args: argparse.Namespace) -> int:
                               source=str(d)) from None
         except (ValueError, KeyError, TypeError):
             raise ConfigError("not a run record (expected a 'config' key); give --config", source=str(rp)) from None
-    cfg = load_evolve_config(config)
+    from ..evolve.builtin import resolve_config
+
+    cfg = load_evolve_config(resolve_config(config))
     best = load_genome(d / "best-genome.toml")
     seeds = [cfg.scenario.seed + k for k in range(args.seeds)]
     from ..model import Genome

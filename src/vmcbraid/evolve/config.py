@@ -140,10 +140,7 @@ def parse_evolve_config(text: str, source: str = "evolve", base_dir: str | os.Pa
     description = r.string(doc, "description", "", default="")
     seed = r.integer(doc, "seed", "", default=1, low=0)
     env_name = r.string(doc, "environment", "")
-    env_path = Path(env_name)
-    if not env_path.is_absolute():
-        env_path = base / env_path
-    scenario = load_scenario(env_path)
+    scenario = _environment(r, env_name, base)
 
     ev = r.table(doc, "evaluation")
     r.only(ev, "evaluation", {"budget", "events", "repeats", "noise"})
@@ -213,7 +210,7 @@ def parse_evolve_config(text: str, source: str = "evolve", base_dir: str | os.Pa
         if (low is not None and (lo <= low if low_open else lo < low)) or (high is not None and (hi >= high if high_open else hi > high)):
             raise r.err(f"[{lo:g}, {hi:g}] leaves the genome's range for {k} ({rng})", "optimiser.bounds", k)
         bounds[k] = (lo, hi)
-    cfg = EvolveConfig(source, text, name, description, seed, env_path, scenario, budget, events, repeats, noise,
+    cfg = EvolveConfig(source, text, name, description, seed, Path(scenario.source), scenario, budget, events, repeats, noise,
                        weights, target, variants, aggregate, lamps, shades, generations, population, sigma0, start,
                        start_name, fixed, bounds)
     if len(cfg.searched) < 2:
@@ -267,6 +264,23 @@ def _shade(d: Any, i: int, r: "_Reader", sc: Scenario) -> ShadeVariation:
     center = r.ranges(d, "center", path, 3, index=("variants.shade", i)) if "center" in d else (None, None, None)
     opacity = r.range(d, "opacity", path, low=0.0, high=1.0, index=("variants.shade", i)) if "opacity" in d else None
     return ShadeVariation(sid, center, opacity)  # type: ignore[arg-type]
+
+
+def _environment(r: "_Reader", name: str, base: Path) -> Scenario:
+    """The scenario ``environment`` names: a file (relative to the config's folder), or else
+    the name of a built-in scenario (``vmcbraid twin list``)."""
+    from ..twin.builtin import builtin_scenario_names, load_builtin_scenario
+
+    path = Path(name)
+    if not path.is_absolute():
+        path = base / path
+    if path.exists() or "/" in name or os.sep in name or name.endswith(".toml"):
+        return load_scenario(path)
+    names = builtin_scenario_names()
+    if name in names:
+        return load_builtin_scenario(name)
+    raise r.err(f"no scenario file {str(path)!r} and no built-in scenario {name!r}; expected a scenario file "
+                f"(relative to this file) or one of {', '.join(names) or 'none'} (vmcbraid twin list)", "", "environment")
 
 
 class _Reader:

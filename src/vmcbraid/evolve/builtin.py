@@ -1,0 +1,47 @@
+"""The evolution configs shipped inside the package, found by name.
+
+Every ``vmcbraid/data/evolve/NAME.toml`` is a built-in config called ``NAME`` (``reach``);
+``examples/evolve`` in the repository is a link to that folder, so there is one copy. The
+scenario a built-in config grows in is a built-in scenario too (``environment = "shelf"``),
+so it resolves inside an installed package as in the checkout.
+"""
+
+from __future__ import annotations
+
+import os
+from importlib import resources
+from importlib.abc import Traversable
+from pathlib import Path
+
+from ..model import ConfigError
+
+CONFIG_FOLDER = ("data", "evolve")
+"""Where the built-in evolution configs are, inside the ``vmcbraid`` package."""
+
+
+def config_folder() -> Traversable:
+    return resources.files("vmcbraid").joinpath(*CONFIG_FOLDER)
+
+
+def builtin_config_names() -> list[str]:
+    """Names of the built-in evolution configs, sorted."""
+    folder = config_folder()
+    if not folder.is_dir():
+        return []
+    return sorted(p.name[: -len(".toml")] for p in folder.iterdir() if p.name.endswith(".toml") and p.is_file())
+
+
+def resolve_config(arg: str | os.PathLike[str], key: str = "config") -> Path:
+    """A config file's path, or the path of the built-in config ``arg``.
+
+    An existing file always wins; otherwise a plain name (no folder, no ``.toml``) is looked
+    up among the built-in configs. Anything else is a :class:`ConfigError` naming both."""
+    text = os.fspath(arg)
+    if Path(text).exists():
+        return Path(text)
+    plain = os.sep not in text and "/" not in text and not text.endswith(".toml")
+    names = builtin_config_names()
+    if plain and text in names:
+        return Path(str(config_folder().joinpath(f"{text}.toml")))
+    raise ConfigError(f"file not found; expected an evolution config file or the name of a built-in one "
+                      f"({', '.join(names) or 'none'}; see 'vmcbraid evolve list')", source=text)
