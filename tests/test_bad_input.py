@@ -96,7 +96,7 @@ STRUCTURE_CASES = {
     "not TOML": ("[[module]\nid = 1\n", None, "not valid TOML"),
     "no modules": ('format = "vmcbraid.structure"\nversion = 1\n', "module", "at least one [[module]]"),
     "foreign file": (GOOD_GENOME, "format", "not a structure file"),
-    "bad constants": (GOOD_STRUCTURE + "\n[constants]\nl_max = 0\n", "l_max", "integer >= 1"),
+    "bad constants": (GOOD_STRUCTURE + "\n[constants]\nl_max = 0\n", "constants.l_max", "expected an integer in [1, 1000000]"),
 }
 
 

@@ -57,7 +57,8 @@ def test_pin_of_spi_or_i2c_bus():
         ("accel_address = 0x19", "accel_address = 0x18", "set the jumper of one LIS3DH"),
         ("accel_address = 0x19", "accel_address = 0x1d", "expected 0x18 or 0x19"),
         ("range_g = 2", "range_g = 3", "expected one of 2, 4, 8, 16"),
-        ("queue_len = 5000", "queue_len = 0", "expected an integer >= 1"),
+        ("queue_len = 5000", "queue_len = 0", "expected an integer in [1, 1000000]"),
+        ("queue_len = 5000", "queue_len = 1000000000000000000000000000000", "expected an integer in [1, 1000000]"),
         ("tx = 24\n", "tx = 24\ncolour = 1\n", "unknown key"),
         ("bus = 1", "bus = 1\n[oops]", "unknown key"),
     ],
@@ -67,6 +68,20 @@ def test_malformed_wiring(old, new, expect):
     err = bad(TEXT.replace(old, new, 1))
     assert expect in str(err)
     assert str(err).startswith("w.toml")
+
+
+def test_a_key_is_located_in_its_own_table():
+    # regression: the [decoder.edge] threshold was reported at the [decoder.paper] threshold's line
+    lines = TEXT.splitlines()
+    edge = next(i for i, ln in enumerate(lines) if ln.startswith("[decoder.edge]"))
+    at = next(i for i in range(edge, len(lines)) if lines[i].startswith("threshold"))
+    text = "\n".join(lines[:at] + ["threshold = 1.5"] + lines[at + 1 :]) + "\n"
+    err = bad(text)
+    assert err.key == "decoder.edge.threshold" and err.line == at + 1
+    assert str(err).startswith(f"w.toml:{at + 1}: decoder.edge.threshold: 1.5 is out of range")
+    paper = next(i for i, ln in enumerate(lines) if ln.startswith("[decoder.paper]"))
+    paper_line = next(i for i in range(paper, len(lines)) if lines[i].startswith("threshold")) + 1
+    assert paper_line != err.line
 
 
 def test_wrong_number_of_ports():

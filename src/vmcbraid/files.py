@@ -2,33 +2,109 @@
 
 This sits just above the pure model: it turns paths into text for the model's parsers
 and writes state files atomically (temp file, fsync, rename, fsync of the folder).
+
+Every reader refuses, with one :class:`~vmcbraid.model.ConfigError` naming the file, what
+is not a regular file (a FIFO, a device, a socket: reading one could block forever or never
+end) and files larger than a bound (:data:`MAX_CONFIG_BYTES` for configuration and state,
+:data:`MAX_LOG_BYTES` for logs), before reading anything.
 """
 
 from __future__ import annotations
 
 import json
 import os
+import stat
 import tempfile
 from pathlib import Path
 from typing import Any
 
 from .model import ConfigError, Genome, RunConstants, Structure
-from .model.tomldoc import parse_toml
+from .model.genome import Experiment
+from .model.reader import format_of, read_toml
+from .model.structure import parse_structure
+
+MAX_CONFIG_BYTES = 64 * 1024 * 1024
+"""Largest configuration or state file read (64 MiB: a structure of 500,000 modules)."""
+MAX_LOG_BYTES = 4 * 1024 * 1024 * 1024
+"""Largest log (CSV or recording) read into memory (4 GiB)."""
+
+_KINDS = {
+    stat.S_IFIFO: "a FIFO (named pipe)",
+    stat.S_IFCHR: "a character device",
+    stat.S_IFBLK: "a block device",
+    stat.S_IFSOCK: "a socket",
+}
 
 
-def read_text(path: str | os.PathLike[str]) -> str:
-    """Read a UTF-8 text file; raise :class:`ConfigError` naming the file on any problem."""
+def _describe(mode: int) -> str:
+    return _KINDS.get(stat.S_IFMT(mode), "not a regular file")
+
+
+def check_input_file(path: str | os.PathLike[str], what: str = "file") -> Path:
+    """Refuse, before opening it, a path that does not exist or is not a regular file."""
     p = Path(path)
     try:
-        return p.read_text(encoding="utf-8")
+        st = p.stat()
+    except FileNotFoundError:
+        raise ConfigError(f"{what} not found", source=str(p)) from None
+    except (OSError, ValueError) as exc:
+        raise ConfigError(f"cannot read: {getattr(exc, 'strerror', None) or exc}", source=str(p)) from None
+    if stat.S_ISDIR(st.st_mode):
+        raise ConfigError(f"is a folder, expected a {what}", source=str(p))
+    if not stat.S_ISREG(st.st_mode):
+        raise ConfigError(f"is {_describe(st.st_mode)}; expected a regular {what}", source=str(p))
+    return p
+
+
+def read_bytes(path: str | os.PathLike[str], max_bytes: int = MAX_CONFIG_BYTES) -> bytes:
+    """Read a regular file of at most ``max_bytes``; raise :class:`ConfigError` naming the file otherwise.
+
+    The file is opened without blocking and checked with ``fstat`` before anything is read,
+    so a FIFO or a device is refused at once instead of hanging.
+    """
+    p = Path(path)
+    flags = os.O_RDONLY | getattr(os, "O_NONBLOCK", 0) | getattr(os, "O_CLOEXEC", 0)
+    try:
+        fd = os.open(p, flags)
     except FileNotFoundError:
         raise ConfigError("file not found", source=str(p)) from None
     except IsADirectoryError:
         raise ConfigError("is a folder, expected a file", source=str(p)) from None
-    except UnicodeDecodeError as exc:
-        raise ConfigError(f"not a UTF-8 text file ({exc.reason} at byte {exc.start})", source=str(p)) from None
+    except (OSError, ValueError) as exc:
+        raise ConfigError(f"cannot read: {getattr(exc, 'strerror', None) or exc}", source=str(p)) from None
+    try:
+        st = os.fstat(fd)
+        if stat.S_ISDIR(st.st_mode):
+            raise ConfigError("is a folder, expected a file", source=str(p))
+        if not stat.S_ISREG(st.st_mode):
+            raise ConfigError(f"is {_describe(st.st_mode)}; expected a regular file", source=str(p))
+        if st.st_size > max_bytes:
+            raise ConfigError(f"is {st.st_size} bytes; this reader takes files of at most {max_bytes} bytes", source=str(p))
+        chunks = []
+        total = 0
+        while True:
+            chunk = os.read(fd, min(1 << 20, max_bytes + 1 - total))
+            if not chunk:
+                break
+            chunks.append(chunk)
+            total += len(chunk)
+            if total > max_bytes:
+                raise ConfigError(f"grew beyond {max_bytes} bytes while being read", source=str(p))
+        return b"".join(chunks)
     except OSError as exc:
-        raise ConfigError(f"cannot read: {exc.strerror}", source=str(p)) from None
+        raise ConfigError(f"cannot read: {exc.strerror or exc}", source=str(p)) from None
+    finally:
+        os.close(fd)
+
+
+def read_text(path: str | os.PathLike[str], max_bytes: int = MAX_CONFIG_BYTES) -> str:
+    """Read a UTF-8 text file (a regular file of at most ``max_bytes``); raise :class:`ConfigError` naming the file on any problem."""
+    data = read_bytes(path, max_bytes)
+    try:
+        return data.decode("utf-8")
+    except UnicodeDecodeError as exc:
+        line = data.count(b"\n", 0, exc.start) + 1
+        raise ConfigError(f"not a UTF-8 text file ({exc.reason} at byte {exc.start})", source=str(path), line=line) from None
 
 
 def load_genome(path: str | os.PathLike[str]) -> Genome:
@@ -39,23 +115,23 @@ def load_genome(path: str | os.PathLike[str]) -> Genome:
 def load_structure(path: str | os.PathLike[str]) -> tuple[Structure, RunConstants]:
     """Load a structure TOML file and its optional ``[constants]`` table.
 
-    Without ``l_max`` or ``sigma`` in ``[constants]``, σ is 1 / (number of free leaves),
-    the largest σ that keeps every summed success in [0, 1] for this structure.
+    What ``[constants]`` does not give follows the one default rule of docs/model.md
+    (σ = 1/16, from L_max = 16); :func:`vmcbraid.model.genome.leaves_warning` says when the
+    structure has more free leaves than that.
     """
-    text = read_text(path)
+    return parse_structure(read_text(path), source=str(path))
+
+
+def load_experiment(path: str | os.PathLike[str]) -> Experiment:
+    """Load the run constants of an experiment file (``vmcbraid.experiment``) or of a
+    structure file's ``[constants]`` table; either is checked completely."""
     source = str(path)
-    structure = Structure.from_toml(text, source=source)
-    doc = parse_toml(text, source)
-    table = doc.get("constants", {})
-    if not isinstance(table, dict):
-        raise ConfigError("expected a [constants] table", source=source, key="constants")
-    constants = RunConstants.from_mapping(table, source=f"{source} [constants]", text=text)
-    if "l_max" not in table and "sigma" not in table:
-        n_free = max(1, len(structure.free_leaves()))
-        constants = RunConstants(
-            R0=constants.R0, sigma=1.0 / n_free, V0=constants.V0, wait_min=constants.wait_min, wait_max=constants.wait_max
-        )
-    return structure, constants
+    text = read_text(path)
+    doc = read_toml(text, source)
+    if format_of(doc.data) == "structure":
+        parse_structure(text, source)
+        return Experiment.from_constants_table(doc.root.table("constants"), name=Path(source).stem)
+    return Experiment.from_toml(text, source)
 
 
 def atomic_write_text(path: str | os.PathLike[str], text: str) -> None:

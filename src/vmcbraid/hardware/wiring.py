@@ -14,7 +14,7 @@ from importlib import resources
 from typing import Any
 
 from ..model import ConfigError
-from ..model.tomldoc import check_format, line_of, parse_toml, require_number
+from ..model.reader import Table, found, read_toml
 
 WIRING_FORMAT_VERSION = 1
 N_PARENT_PORTS = 3
@@ -173,118 +173,89 @@ def default_wiring_text() -> str:
     return resources.files("vmcbraid").joinpath("data/wiring-rn.toml").read_text(encoding="utf-8")
 
 
+QUEUE_LEN_LIMIT = 1_000_000
+"""The most samples the paper's decoder may average (5000 in the paper)."""
+
+
 def parse_wiring(text: str, source: str = "wiring") -> Wiring:
     """Parse and validate a wiring document; raise one :class:`ConfigError` naming the key."""
-    doc = parse_toml(text, source)
-    check_format(doc, "wiring", (WIRING_FORMAT_VERSION,), source)
-    r = _Reader(text, source)
-    allowed = {"format", "version", "board", "description", "link", "decoder", "spi", "i2c", "accel", "light", "parent", "leaf"}
-    r.no_unknown(doc, allowed, None)
+    doc = read_toml(text, source, "wiring", (WIRING_FORMAT_VERSION,))
+    root = doc.root
+    root.only({"format", "version", "board", "description", "link", "decoder", "spi", "i2c", "accel", "light", "parent", "leaf"})
+    board = root.text("board", "board", max_len=100)
+    root.text("description", None)
+    link = root.table("link")
+    link.only({"frequency", "decoder"})
+    frequency = link.number("frequency", 100.0, low=1.0, high=10_000.0, unit=" Hz")
+    default_decoder = link.choice("decoder", DECODERS, "edge")
 
-    board = doc.get("board", "board")
-    if not isinstance(board, str):
-        r.fail("expected a string", "board")
-    link = r.table(doc, "link")
-    r.no_unknown(link, {"frequency", "decoder"}, "link")
-    frequency = r.number(link, "frequency", "link", default=100.0, low=1.0, high=10_000.0)
-    default_decoder = r.choice(link, "decoder", "link", DECODERS, default="edge")
-
-    dec = r.table(doc, "decoder")
-    r.no_unknown(dec, {"paper", "edge"}, "decoder")
-    pt = r.table(dec, "paper", "decoder")
-    r.no_unknown(pt, {"queue_len", "threshold", "sample_wait"}, "decoder.paper")
+    dec = root.table("decoder")
+    dec.only({"paper", "edge"})
+    pt = dec.table("paper")
+    pt.only({"queue_len", "threshold", "sample_wait"})
     paper = PaperDecoderConfig(
-        queue_len=r.integer(pt, "queue_len", "decoder.paper", default=5000, low=1),
-        threshold=r.number(pt, "threshold", "decoder.paper", default=0.1, low=0.0, high=1.0),
-        sample_wait=r.number(pt, "sample_wait", "decoder.paper", default=0.0, low=0.0, high=1.0),
+        queue_len=pt.integer("queue_len", 5000, low=1, high=QUEUE_LEN_LIMIT),
+        threshold=pt.number("threshold", 0.1, low=0.0, high=1.0),
+        sample_wait=pt.number("sample_wait", 0.0, low=0.0, high=1.0, unit=" s"),
     )
-    et = r.table(dec, "edge", "decoder")
-    r.no_unknown(et, {"window", "timeout_periods", "period_tolerance", "threshold"}, "decoder.edge")
+    et = dec.table("edge")
+    et.only({"window", "timeout_periods", "period_tolerance", "threshold"})
     edge = EdgeDecoderConfig(
-        window=r.number(et, "window", "decoder.edge", default=0.1, low=0.0, high=10.0, low_open=True),
-        timeout_periods=r.number(et, "timeout_periods", "decoder.edge", default=5.0, low=1.0, high=1000.0),
-        period_tolerance=r.number(et, "period_tolerance", "decoder.edge", default=0.1, low=0.0, high=1.0, low_open=True),
-        threshold=r.number(et, "threshold", "decoder.edge", default=0.1, low=0.0, high=1.0),
+        window=et.number("window", 0.1, low=0.0, high=10.0, low_open=True, unit=" s"),
+        timeout_periods=et.number("timeout_periods", 5.0, low=1.0, high=1000.0),
+        period_tolerance=et.number("period_tolerance", 0.1, low=0.0, high=1.0, low_open=True),
+        threshold=et.number("threshold", 0.1, low=0.0, high=1.0),
     )
 
-    spi = r.table(doc, "spi")
-    r.no_unknown(spi, {"port", "device"}, "spi")
-    spi_port = r.integer(spi, "port", "spi", default=0, low=0, high=1)
-    spi_device = r.integer(spi, "device", "spi", default=0, low=0, high=2 if spi_port == 1 else 1)
-    i2c = r.table(doc, "i2c")
-    r.no_unknown(i2c, {"bus"}, "i2c")
-    i2c_bus = r.integer(i2c, "bus", "i2c", default=1, low=0, high=255)
-    accel = r.table(doc, "accel")
-    r.no_unknown(accel, {"samples", "range_g", "rate_hz"}, "accel")
-    accel_samples = r.integer(accel, "samples", "accel", default=4, low=1, high=100)
-    accel_range = r.integer(accel, "range_g", "accel", default=2)
-    if accel_range not in ACCEL_RANGES:
-        r.fail(f"expected one of {', '.join(map(str, ACCEL_RANGES))} (g), found {accel_range}", "range_g", "accel")
-    accel_rate = r.integer(accel, "rate_hz", "accel", default=100)
-    if accel_rate not in ACCEL_RATES:
-        r.fail(f"expected one of {', '.join(map(str, ACCEL_RATES))} (Hz), found {accel_rate}", "rate_hz", "accel")
-    light = r.table(doc, "light")
-    r.no_unknown(light, {"samples"}, "light")
-    light_samples = r.integer(light, "samples", "light", default=2, low=1, high=100)
+    spi = root.table("spi")
+    spi.only({"port", "device"})
+    spi_port = spi.integer("port", 0, low=0, high=1)
+    spi_device = spi.integer("device", 0, low=0, high=2 if spi_port == 1 else 1)
+    i2c = root.table("i2c")
+    i2c.only({"bus"})
+    i2c_bus = i2c.integer("bus", 1, low=0, high=255)
+    accel = root.table("accel")
+    accel.only({"samples", "range_g", "rate_hz"})
+    accel_samples = accel.integer("samples", 4, low=1, high=100)
+    accel_range = accel.choice("range_g", ACCEL_RANGES, 2)
+    accel_rate = accel.choice("rate_hz", ACCEL_RATES, 100)
+    light = root.table("light")
+    light.only({"samples"})
+    light_samples = light.integer("samples", 2, low=1, high=100)
 
-    parents_raw = r.array_of_tables(doc, "parent", N_PARENT_PORTS)
     parents = []
-    for p, t in enumerate(parents_raw):
-        where = f"parent[{p + 1}]"
-        r.no_unknown(t, {"tx", "rx", "decoder"}, where, table="parent", index=p)
-        parents.append(
-            PortWiring(
-                tx=r.pin(t, "tx", where, "parent", p),
-                rx=r.pin(t, "rx", where, "parent", p),
-                decoder=r.choice(t, "decoder", where, DECODERS, default=default_decoder, table="parent", index=p),
-            )
-        )
-    leaves_raw = r.array_of_tables(doc, "leaf", N_LEAF_PORTS)
+    for t in root.tables("parent", low=N_PARENT_PORTS, high=N_PARENT_PORTS, base=1):
+        t.only({"tx", "rx", "decoder"})
+        parents.append(PortWiring(tx=_pin(t, "tx"), rx=_pin(t, "rx"), decoder=t.choice("decoder", DECODERS, default_decoder)))
     leaves = []
-    for i, t in enumerate(leaves_raw):
-        where = f"leaf[{i + 1}]"
-        r.no_unknown(
-            t,
-            {"tx", "rx", "decoder", "led", "button", "light_channels", "dark", "bright", "accel_address", "axis"},
-            where,
-            table="leaf",
-            index=i,
-        )
-        channels = r.int_list(t, "light_channels", where, N_LIGHT_SENSORS, 0, 7, "leaf", i)
-        dark = r.float_list(t, "dark", where, N_LIGHT_SENSORS, (0.0,) * N_LIGHT_SENSORS, "leaf", i)
-        bright = r.float_list(t, "bright", where, N_LIGHT_SENSORS, (1.0,) * N_LIGHT_SENSORS, "leaf", i)
+    for i, t in enumerate(root.tables("leaf", low=N_LEAF_PORTS, high=N_LEAF_PORTS, base=1)):
+        t.only({"tx", "rx", "decoder", "led", "button", "light_channels", "dark", "bright", "accel_address", "axis"})
+        channels = t.integers("light_channels", N_LIGHT_SENSORS, low=0, high=7)
+        dark = t.numbers("dark", N_LIGHT_SENSORS, (0.0,) * N_LIGHT_SENSORS, low=0.0, high=1.0)
+        bright = t.numbers("bright", N_LIGHT_SENSORS, (1.0,) * N_LIGHT_SENSORS, low=0.0, high=1.0)
         for k in range(N_LIGHT_SENSORS):
             if not bright[k] > dark[k]:
-                r.fail(
+                raise t.error(
                     f"sensor {k + 1}: bright ({bright[k]:g}) must be above dark ({dark[k]:g}); recalibrate with 'vmcbraid node calibrate'",
                     "bright",
-                    where,
-                    table="leaf",
-                    index=i,
                 )
         address = t.get("accel_address", LIS3DH_ADDRESSES[i % 2])
         if isinstance(address, bool) or address not in LIS3DH_ADDRESSES:
-            r.fail(f"expected 0x18 or 0x19 (the LIS3DH address jumper), found {address!r}", "accel_address", where, table="leaf", index=i)
-        axis = r.float_list(t, "axis", where, 3, (0.0, 0.0, 1.0), "leaf", i, low=-1.0, high=1.0)
+            raise t.error(f"expected 0x18 or 0x19 (the LIS3DH address jumper), found {found(address)}", "accel_address")
+        axis = t.numbers("axis", 3, (0.0, 0.0, 1.0), low=-1.0, high=1.0)
         if sum(c * c for c in axis) < 1e-6:
-            r.fail("expected a non-zero vector (the arm's axis in the accelerometer's axes)", "axis", where, table="leaf", index=i)
-        button = None
-        if "button" in t:
-            button = r.pin(t, "button", where, "leaf", i)
+            raise t.error("expected a non-zero vector (the arm's axis in the accelerometer's axes)", "axis")
+        button = _pin(t, "button") if "button" in t else None
         leaves.append(
             LeafWiring(
-                port=PortWiring(
-                    tx=r.pin(t, "tx", where, "leaf", i),
-                    rx=r.pin(t, "rx", where, "leaf", i),
-                    decoder=r.choice(t, "decoder", where, DECODERS, default=default_decoder, table="leaf", index=i),
-                ),
-                led=r.pin(t, "led", where, "leaf", i),
+                port=PortWiring(tx=_pin(t, "tx"), rx=_pin(t, "rx"), decoder=t.choice("decoder", DECODERS, default_decoder)),
+                led=_pin(t, "led"),
                 button=button,
-                light_channels=tuple(channels),  # type: ignore[arg-type]
-                dark=tuple(dark),  # type: ignore[arg-type]
-                bright=tuple(bright),  # type: ignore[arg-type]
+                light_channels=channels,  # type: ignore[arg-type]
+                dark=dark,  # type: ignore[arg-type]
+                bright=bright,  # type: ignore[arg-type]
                 accel_address=int(address),
-                axis=tuple(axis),  # type: ignore[arg-type]
+                axis=axis,  # type: ignore[arg-type]
             )
         )
 
@@ -304,22 +275,33 @@ def parse_wiring(text: str, source: str = "wiring") -> Wiring:
         edge=edge,
         source=source,
     )
-    _check_conflicts(w, r)
+    _check_conflicts(w, root)
     return w
 
 
-def _check_conflicts(w: Wiring, r: "_Reader") -> None:
+def _pin(t: Table, key: str) -> int:
+    if key not in t:
+        raise t.error(f"missing key; expected a BCM GPIO number {min(GPIO_PINS)}..{max(GPIO_PINS)}", key)
+    v = t.get(key)
+    if isinstance(v, bool) or not isinstance(v, int) or v not in GPIO_PINS:
+        raise t.error(f"expected a BCM GPIO number {min(GPIO_PINS)}..{max(GPIO_PINS)} of the 40-pin header, found {found(v)} (no such pin)", key)
+    return int(v)
+
+
+def _check_conflicts(w: Wiring, root: Table) -> None:
     # no pin used twice (walk in file order so the error names the second use)
     seen: dict[int, str] = {}
     blocked = dict(RESERVED_PINS)
     blocked.update(SPI_PINS[w.spi_port])
     blocked.update(I2C_PINS.get(w.i2c_bus, {}))
+    tables = {"parent": root.tables("parent", base=1), "leaf": root.tables("leaf", base=1)}
 
     def claim(pin: int, what: str, key: str, table: str, index: int) -> None:
+        t = tables[table][index]
         if pin in seen:
-            r.fail(f"GPIO{pin} is already used by {seen[pin]}; every pin may be used once", key, f"{table}[{index + 1}]", table=table, index=index)
+            raise t.error(f"GPIO{pin} is already used by {seen[pin]}; every pin may be used once", key)
         if pin in blocked:
-            r.fail(f"GPIO{pin} is {blocked[pin]}; choose another pin", key, f"{table}[{index + 1}]", table=table, index=index)
+            raise t.error(f"GPIO{pin} is {blocked[pin]}; choose another pin", key)
         seen[pin] = what
 
     for p, port in enumerate(w.parents):
@@ -335,101 +317,13 @@ def _check_conflicts(w: Wiring, r: "_Reader") -> None:
     for i, leaf in enumerate(w.leaves):
         for k, c in enumerate(leaf.light_channels):
             if c in channels:
-                r.fail(f"MCP3008 channel {c} is already used by {channels[c]}", "light_channels", f"leaf[{i + 1}]", table="leaf", index=i)
+                raise tables["leaf"][i].error(f"MCP3008 channel {c} is already used by {channels[c]}", "light_channels")
             channels[c] = f"leaf {i + 1} sensor {k + 1}"
     if w.leaves[0].accel_address == w.leaves[1].accel_address:
-        r.fail(
+        raise tables["leaf"][1].error(
             f"both leaves use I2C address 0x{w.leaves[1].accel_address:02x}; set the jumper of one LIS3DH to the other address",
             "accel_address",
-            "leaf[2]",
-            table="leaf",
-            index=1,
         )
-
-
-class _Reader:
-    """Typed access to a parsed document with errors naming file, key and line."""
-
-    def __init__(self, text: str, source: str) -> None:
-        self.text = text
-        self.source = source
-
-    def fail(self, message: str, key: str | None, where: str | None = None, table: str | None = None, index: int | None = None) -> None:
-        full = key if where is None else f"{where}.{key}" if key else where
-        line = line_of(self.text, key, table=table, index=index) if table else line_of(self.text, key)
-        raise ConfigError(message, source=self.source, key=full, line=line)
-
-    def no_unknown(self, t: dict[str, Any], allowed: set[str], where: str | None, table: str | None = None, index: int | None = None) -> None:
-        unknown = sorted(set(t) - allowed)
-        if unknown:
-            self.fail(f"unknown key; expected one of {', '.join(sorted(allowed))}", unknown[0], where, table, index)
-
-    def table(self, doc: dict[str, Any], key: str, where: str | None = None) -> dict[str, Any]:
-        t = doc.get(key, {})
-        if not isinstance(t, dict):
-            self.fail(f"expected a [{key}] table", key, where)
-        return t
-
-    def array_of_tables(self, doc: dict[str, Any], key: str, n: int) -> list[dict[str, Any]]:
-        arr = doc.get(key)
-        if not isinstance(arr, list) or not all(isinstance(t, dict) for t in arr):
-            self.fail(f"expected {n} [[{key}]] tables", key)
-        if len(arr) != n:
-            self.fail(f"expected exactly {n} [[{key}]] tables, found {len(arr)}", key)
-        return arr
-
-    def number(self, t: dict[str, Any], key: str, where: str, default: float, **rng: Any) -> float:
-        if key not in t:
-            return default
-        return require_number(t[key], key=f"{where}.{key}", source=self.source, line=line_of(self.text, key), **rng)
-
-    def integer(self, t: dict[str, Any], key: str, where: str, default: int, low: int | None = None, high: int | None = None) -> int:
-        if key not in t:
-            return default
-        v = t[key]
-        if isinstance(v, bool) or not isinstance(v, int) or (low is not None and v < low) or (high is not None and v > high):
-            lo = "" if low is None else f" >= {low}"
-            hi = "" if high is None else f" <= {high}"
-            self.fail(f"expected an integer{lo}{' and' if lo and hi else ''}{hi}, found {v!r}", key, where)
-        return int(v)
-
-    def choice(self, t: dict[str, Any], key: str, where: str, options: tuple[str, ...], default: str, table: str | None = None, index: int | None = None) -> str:
-        v = t.get(key, default)
-        if v not in options:
-            self.fail(f"expected one of {', '.join(repr(o) for o in options)}, found {v!r}", key, where, table, index)
-        return str(v)
-
-    def pin(self, t: dict[str, Any], key: str, where: str, table: str, index: int) -> int:
-        if key not in t:
-            self.fail("missing key; expected a BCM GPIO number 2..27", key, where, table, index)
-        v = t[key]
-        if isinstance(v, bool) or not isinstance(v, int) or v not in GPIO_PINS:
-            self.fail(f"expected a BCM GPIO number 0..27 of the 40-pin header, found {v!r} (no such pin)", key, where, table, index)
-        return int(v)
-
-    def int_list(self, t: dict[str, Any], key: str, where: str, n: int, low: int, high: int, table: str, index: int) -> list[int]:
-        v = t.get(key)
-        if (
-            not isinstance(v, list)
-            or len(v) != n
-            or not all(isinstance(x, int) and not isinstance(x, bool) and low <= x <= high for x in v)
-        ):
-            self.fail(f"expected a list of {n} integers {low}..{high}, found {v!r}", key, where, table, index)
-        return list(v)  # type: ignore[arg-type]
-
-    def float_list(
-        self, t: dict[str, Any], key: str, where: str, n: int, default: tuple[float, ...], table: str, index: int, low: float = 0.0, high: float = 1.0
-    ) -> list[float]:
-        if key not in t:
-            return list(default)
-        v = t[key]
-        if (
-            not isinstance(v, list)
-            or len(v) != n
-            or not all(isinstance(x, (int, float)) and not isinstance(x, bool) and low <= x <= high for x in v)
-        ):
-            self.fail(f"expected a list of {n} numbers in [{low:g}, {high:g}], found {v!r}", key, where, table, index)
-        return [float(x) for x in v]
 
 
 def set_leaf_values(text: str, leaf_index: int, key: str, values: list[float], source: str = "wiring") -> str:

@@ -12,14 +12,18 @@ from dataclasses import dataclass, field
 from typing import Any
 
 from .errors import ConfigError, StructureError
+from .genome import RunConstants
 from .ids import MODULE_ID_RULE, is_module_id
-from .tomldoc import check_format, line_of, parse_toml, require_number
+from .reader import Document, Table, found, read_toml, require_number, short
 
 LEAVES_PER_MODULE = 2
 MAX_PARENTS = 3
 STRUCTURE_FORMAT_VERSION = 1
 LEVELS = ("L0", "L1", "L2")
-
+MODULE_KEYS = ("id", "level", "light", "tilt", "parent", "name", "note")
+"""The keys of a ``[[module]]`` table of a structure file."""
+TOP_KEYS = ("format", "version", "name", "description", "constants", "module")
+"""The top-level keys of a structure file."""
 
 
 @dataclass(frozen=True, slots=True, order=True)
@@ -75,13 +79,11 @@ class Structure:
     ) -> ModuleSpec:
         """Add a module with no connections. Raise if the id is taken or malformed."""
         if not isinstance(module_id, str) or not is_module_id(module_id):
-            raise StructureError(
-                f"module id {module_id!r} is not valid; expected {MODULE_ID_RULE}, e.g. 'RPN1'"
-            )
+            raise StructureError(f"module id {short(module_id)} is not valid; expected {MODULE_ID_RULE}, e.g. 'RPN1'")
         if module_id in self._modules:
             raise StructureError(f"module {module_id!r} is defined twice")
-        if level not in LEVELS:
-            raise StructureError(f"level {level!r} of module {module_id!r} is not one of {', '.join(LEVELS)}")
+        if not isinstance(level, str) or level not in LEVELS:
+            raise StructureError(f"level {short(level)} of module {module_id!r} is not one of {', '.join(LEVELS)}")
         spec = ModuleSpec(module_id, level, _pair(light, "light", module_id), _pair(tilt, "tilt", module_id))
         self._modules[module_id] = spec
         return spec
@@ -205,8 +207,17 @@ class Structure:
             new.add_module(m.id, m.level, m.light, m.tilt)
         for m in self:
             for p in m.parents:
-                new.attach(m.id, p)
+                new._attach_unchecked(m.id, p)  # a copy of a valid structure is valid
         return new
+
+    def _attach_unchecked(self, child: str, port: LeafPort) -> None:
+        """Plug without the cycle check (callers check the whole structure once)."""
+        self._modules[child].parents.append(port)
+        self._child_at[port] = child
+
+    def has_cycle(self) -> bool:
+        """True when some module grows (through its parents) from itself."""
+        return len(self.topological_order()) != len(self._modules)
 
     # --- files -------------------------------------------------------------------------
     @classmethod
@@ -216,71 +227,100 @@ class Structure:
         Each ``[[module]]`` table has ``id``, optional ``level`` (L0, L1, L2), optional
         ``light`` and ``tilt`` (two numbers in [0, 1], leaf 1 then leaf 2) and optional
         ``parent``: a list of up to 3 leaf ports that the module's root is plugged into.
+        The optional ``[constants]`` table is checked by :meth:`RunConstants.from_table`
+        (see :func:`vmcbraid.files.load_structure`); any other key is an error.
         """
-        doc = parse_toml(text, source)
-        check_format(doc, "structure", (STRUCTURE_FORMAT_VERSION,), source)
-        return cls.from_document(doc, source, text)
+        return parse_structure(text, source)[0]
 
     @classmethod
-    def from_document(cls, doc: Mapping[str, Any], source: str, text: str | None = None) -> "Structure":
+    def from_document(cls, doc: Mapping[str, Any] | Document, source: str, text: str | None = None) -> "Structure":
         """Build from an already parsed document that has a ``module`` array of tables."""
-        modules = doc.get("module")
-        if not isinstance(modules, list) or not modules or not all(isinstance(m, dict) for m in modules):
-            raise StructureError(
-                "expected at least one [[module]] table with an id", source=source, key="module", line=line_of(text, "module")
-            )
+        d = doc if isinstance(doc, Document) else Document(doc, source, text)
+        return cls.from_tables(d.root, MODULE_KEYS)
+
+    @classmethod
+    def from_tables(cls, root: Table, module_keys: tuple[str, ...] = MODULE_KEYS) -> "Structure":
+        """Build from the ``[[module]]`` tables of ``root`` (a structure or connectivity file).
+
+        Linear in the number of modules: lines are looked up only for an error, and cycles are
+        checked once for the whole structure.
+        """
+        tables = root.tables("module", low=1, what="each with an id")
         st = cls()
-        allowed = {"id", "level", "light", "tilt", "parent", "name", "note"}
-        for i, m in enumerate(modules):
-            where = f"module[{i}]"
-            line = line_of(text, None, "module", i)
-            unknown = sorted(set(m) - allowed)
-            if unknown:
-                raise StructureError(
-                    f"unknown key {unknown[0]!r}; a module has {', '.join(sorted(allowed))}",
-                    source=source,
-                    key=f"{where}.{unknown[0]}",
-                    line=line_of(text, unknown[0], "module", i),
-                )
-            if "id" not in m:
-                raise StructureError("missing key 'id' (e.g. id = \"RPN1\")", source=source, key=f"{where}.id", line=line)
+        for t in tables:
+            t.only(module_keys)
+            if "id" not in t:
+                raise StructureError('missing key \'id\' (e.g. id = "RPN1")', source=t.source, key=t.key("id"), line=t.line())
+            mid = t.get("id")
             for key in ("light", "tilt"):
-                if key in m:
-                    _pair(m[key], key, m["id"], source, f"{where}.{key}", line_of(text, key, "module", i))
+                if key in t:
+                    _pair(t.get(key), key, mid if is_module_id(mid) else "?", t.source, t.key(key), t.line(key))
+            if "name" in t:
+                t.text("name", max_len=200)
+            if "note" in t:
+                t.text("note")
+            level = t.get("level", "L0")
             try:
-                st.add_module(
-                    m["id"],
-                    m.get("level", "L0"),
-                    m.get("light", (0.0, 0.0)),
-                    m.get("tilt", (1.0, 1.0)),
-                )
+                st.add_module(mid, level, t.get("light", (0.0, 0.0)), t.get("tilt", (1.0, 1.0)))
             except ConfigError as exc:
-                raise StructureError(exc.message, source=source, key=f"{where}.id", line=line) from None
-        for i, m in enumerate(modules):
-            parents = m.get("parent", [])
-            if isinstance(parents, str):
-                parents = [parents]
-            where = f"module[{i}].parent"
-            line = line_of(text, "parent", "module", i)
-            if not isinstance(parents, list):
-                raise StructureError(
-                    f"expected a list of leaf ports such as [\"RPN1-1\"], found {parents!r}",
-                    source=source,
-                    key=where,
-                    line=line,
-                )
-            for p in parents:
+                k = "level" if exc.message.startswith("level ") else "id"
+                raise StructureError(exc.message, source=t.source, key=t.key(k), line=t.line(k)) from None
+        plugs: list[tuple[Table, str, LeafPort]] = []
+        for t in tables:
+            mid = t.get("id")
+            if "parent" not in t:
+                continue
+            ports = t.strings("parent", single=True, what='leaf ports such as "RPN1-1"', max_items=MAX_PARENTS + 1)
+            for p in ports:
                 try:
-                    st.attach(m["id"], p)
+                    port = LeafPort.parse(p)
+                    st._check_plug(mid, port)
                 except ConfigError as exc:
-                    raise StructureError(f"{m['id']}: {exc.message}", source=source, key=where, line=line) from None
+                    raise StructureError(f"{mid}: {exc.message}", source=t.source, key=t.key("parent"), line=t.line("parent")) from None
+                st._attach_unchecked(mid, port)
+                plugs.append((t, mid, port))
+        if st.has_cycle():
+            # find the plug (in file order) that closes the first cycle, as attach() would
+            again = cls()
+            for m in st:
+                again.add_module(m.id, m.level, m.light, m.tilt)
+            for t, mid, port in plugs:
+                try:
+                    again.attach(mid, port)
+                except ConfigError as exc:
+                    raise StructureError(f"{mid}: {exc.message}", source=t.source, key=t.key("parent"), line=t.line("parent")) from None
         return st
 
-    def to_toml(self, l_max: int | None = None) -> str:
-        """Serialise as a structure TOML document."""
+    def _check_plug(self, child: str, port: LeafPort) -> None:
+        """What :meth:`attach` checks, except the cycle (O(1))."""
+        if port.module not in self._modules:
+            raise StructureError(f"unknown module {port.module!r} in leaf port '{port}'")
+        if port in self._child_at:
+            raise StructureError(f"leaf port '{port}' is used twice: it already holds {self._child_at[port]!r}")
+        if len(self._modules[child].parents) >= MAX_PARENTS:
+            raise StructureError(
+                f"module {child!r} would get a fourth parent ('{port}'); a module has at most {MAX_PARENTS} parent ports"
+            )
+        if port.module == child:
+            raise StructureError(f"plugging {child!r} into '{port}' makes a cycle: a module cannot hold itself")
+
+    def to_toml(self, l_max: int | None = None, constants: Any = None) -> str:
+        """Serialise as a structure TOML document that :meth:`from_toml` reads back.
+
+        ``l_max`` (or ``constants``, a :class:`~vmcbraid.model.RunConstants`) is written in
+        the ``[constants]`` table, where :func:`vmcbraid.files.load_structure` reads it.
+        """
         out = ['format = "vmcbraid.structure"', f"version = {STRUCTURE_FORMAT_VERSION}"]
-        if l_max is not None:
-            out.append(f"l_max = {l_max}")
+        if l_max is not None or constants is not None:
+            out += ["", "[constants]"]
+            if constants is not None:
+                out.append(f"R0 = {float(constants.R0)!r}")
+            if l_max is not None:
+                out.append(f"l_max = {int(l_max)}")
+            elif constants is not None:
+                out.append(f"sigma = {float(constants.sigma)!r}")
+            if constants is not None:
+                out += [f"V0 = {float(constants.V0)!r}", f"wait_min = {float(constants.wait_min)!r}", f"wait_max = {float(constants.wait_max)!r}"]
         for m in self:
             out += ["", "[[module]]", f'id = "{m.id}"', f'level = "{m.level}"']
             out.append(f"light = [{m.light[0]!r}, {m.light[1]!r}]")
@@ -298,21 +338,12 @@ def _pair(
     key: str | None = None,
     line: int | None = None,
 ) -> tuple[float, float]:
-    if isinstance(values, (str, bytes)) or not isinstance(values, Iterable):
-        raise StructureError(
-            f"{what} of module {module_id!r}: expected two numbers in [0, 1] (leaf 1, leaf 2), found {values!r}",
-            source=source,
-            key=key,
-            line=line,
-        )
+    expected = f"{what} of module {module_id!r}: expected two numbers in [0, 1] (leaf 1, leaf 2)"
+    if isinstance(values, (str, bytes, dict)) or not isinstance(values, Iterable):
+        raise StructureError(f"{expected}, found {found(values)}", source=source, key=key, line=line)
     vals = list(values)
     if len(vals) != LEAVES_PER_MODULE:
-        raise StructureError(
-            f"{what} of module {module_id!r}: expected two numbers in [0, 1] (leaf 1, leaf 2), found {vals!r}",
-            source=source,
-            key=key,
-            line=line,
-        )
+        raise StructureError(f"{expected}, found {found(vals)}", source=source, key=key, line=line)
     out = []
     for v in vals:
         try:
@@ -320,3 +351,19 @@ def _pair(
         except ConfigError as exc:
             raise StructureError(exc.message, source=source, key=key or what, line=line) from None
     return (out[0], out[1])
+
+
+def parse_structure(text: str, source: str = "structure") -> tuple[Structure, RunConstants]:
+    """Parse a structure file and its optional ``[constants]`` table (one parse of the text).
+
+    Returns:
+        The structure and its :class:`~vmcbraid.model.RunConstants`: what the table gives,
+        the default rule (docs/model.md) for the rest.
+    """
+    doc = read_toml(text, source, "structure", (STRUCTURE_FORMAT_VERSION,))
+    root = doc.root
+    root.only(TOP_KEYS)
+    root.text("name", None, max_len=200)
+    root.text("description", None)
+    constants = RunConstants.from_table(root.table("constants"))
+    return Structure.from_tables(root, MODULE_KEYS), constants

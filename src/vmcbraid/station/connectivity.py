@@ -28,7 +28,7 @@ from pathlib import Path
 
 from ..files import read_text
 from ..model import ConfigError, Structure
-from ..model.tomldoc import check_format, line_of, parse_toml
+from ..model.reader import read_toml
 
 CONNECTIVITY_FORMAT_VERSION = 1
 _MODULE_KEYS = ("id", "parent", "note")
@@ -67,29 +67,11 @@ def parse_connectivity(text: str, source: str = "connectivity") -> Connectivity:
     Raises:
         ConfigError: with the source, key and line of the first problem.
     """
-    doc = parse_toml(text, source)
-    check_format(doc, "connectivity", (CONNECTIVITY_FORMAT_VERSION,), source)
-    unknown_top = sorted(set(doc) - {"format", "version", "module", "note"})
-    if unknown_top:
-        raise ConfigError(
-            f"unknown key {unknown_top[0]!r}; a connectivity file has format, version, note and [[module]] tables",
-            source=source,
-            key=unknown_top[0],
-            line=line_of(text, unknown_top[0]),
-        )
-    modules = doc.get("module")
-    if isinstance(modules, list):
-        for i, m in enumerate(modules):
-            if isinstance(m, dict):
-                bad = sorted(set(m) - set(_MODULE_KEYS))
-                if bad:
-                    raise ConfigError(
-                        f"unknown key {bad[0]!r}; a module here has {', '.join(_MODULE_KEYS)}",
-                        source=source,
-                        key=f"module[{i}].{bad[0]}",
-                        line=line_of(text, bad[0], "module", i),
-                    )
-    structure = Structure.from_document(doc, source, text)
+    doc = read_toml(text, source, "connectivity", (CONNECTIVITY_FORMAT_VERSION,))
+    root = doc.root
+    root.only(("format", "version", "module", "note"), hint="format, version, note and [[module]] tables")
+    root.text("note", None)
+    structure = Structure.from_tables(root, _MODULE_KEYS)
     return Connectivity(structure, source)
 
 
@@ -131,6 +113,8 @@ class ConnectivityWatcher:
             text = read_text(self.path)
         except ConfigError as exc:
             return self._bad(exc)
+        except Exception as exc:
+            return self._bad(ConfigError(f"cannot read ({type(exc).__name__}: {exc})", source=str(self.path)))
         if text == self._text:
             return False
         self._text = text
@@ -138,6 +122,8 @@ class ConnectivityWatcher:
             new = parse_connectivity(text, source=str(self.path))
         except ConfigError as exc:
             return self._bad(exc)
+        except Exception as exc:  # a reader bug must never stop the station: keep the last good file
+            return self._bad(ConfigError(f"cannot read the connectivity ({type(exc).__name__}: {exc})", source=str(self.path)))
         self.current = new
         self.error = None
         self.loads += 1
