@@ -4,11 +4,14 @@ from __future__ import annotations
 
 import json
 import random
+import re
 import signal
 import subprocess
 import time
 
 import pandas as pd
+import re
+
 import pytest
 
 from runtime_fixtures import EXAMPLES, VMCBRAID
@@ -240,9 +243,23 @@ def test_run_constants_from_options_and_experiment(tmp_path):
     c = constants_from_args(args(wait_min=5.0))
     assert (c.wait_min, c.wait_max) == (5.0, 5.0)
     e = tmp_path / "e.toml"
-    e.write_text("[constants]\nl_max = 4\nV0 = 0.5\nwait_min = 0\nwait_max = 0.5\n")
+    e.write_text('format = "vmcbraid.experiment"\nversion = 1\n[constants]\nl_max = 4\nV0 = 0.5\nwait_min = 0\nwait_max = 0.5\n')
     c = constants_from_args(args(experiment=str(e), V0=0.25))
     assert (c.sigma, c.V0, c.wait_min, c.wait_max) == (0.25, 0.25, 0.0, 0.5)
     assert constants_from_args(args(experiment=str(e), sigma=0.5)).sigma == 0.5
     with pytest.raises(ConfigError, match="wait_max must be >= wait_min"):
         constants_from_args(args(wait_min=2.0, wait_max=1.0))
+    # a structure file's [constants] serve too; anything else is refused by its format
+    s = tmp_path / "s.toml"
+    s.write_text('format = "vmcbraid.structure"\nversion = 1\n[constants]\nl_max = 8\n[[module]]\nid = "RPN1"\n')
+    assert constants_from_args(args(experiment=str(s))).sigma == 1 / 8
+    for text, words in [
+        ("[constants]\nl_max = 4\n", 'missing key; expected format = "vmcbraid.experiment"'),
+        ('format = "vmcbraid.genome"\nversion = 1\n', "this is not an experiment file"),
+        ('format = "vmcbraid.experiment"\nversion = 1\n[constants]\nl_max = 4\nlmax = 3\n', "unknown key 'lmax'"),
+        ('format = "vmcbraid.experiment"\nversion = 1\n[constant]\nl_max = 4\n', "unknown key 'constant'"),
+    ]:
+        e.write_text(text)
+        with pytest.raises(ConfigError, match=re.escape(words)) as info:
+            constants_from_args(args(experiment=str(e)))
+        assert info.value.source == str(e)

@@ -244,11 +244,15 @@ def test_replacement_pi_resumes_from_copied_state(tmp_path):
     "content, why",
     [
         ("{not json", "Expecting property name"),
-        ('{"format": "vmcbraid.genome", "version": 1}', "expected format = 'vmcbraid.state'"),
+        ('{"format": "vmcbraid.genome", "version": 1}', "this is not a state file: expected format = 'vmcbraid.state'"),
         ("", "Expecting value"),
-        (json.dumps({**NodeState("RPN1").to_json(), "iteration": -3}), "iteration and boot_count must be >= 0"),
-        (json.dumps({**NodeState("RPN1").to_json(), "V": [0.5]}), "V: expected a list of 2 values"),
-        (json.dumps({**NodeState("RPN1").to_json(), "R": 7}), "R: expected a number in [0, 1], found 7"),
+        (json.dumps({**NodeState("RPN1").to_json(), "iteration": -3}), "iteration: -3 is out of range; expected an integer in [0"),
+        (json.dumps({**NodeState("RPN1").to_json(), "V": [0.5]}), "V: expected a list of 2 numbers in [0, 1], found [0.5]"),
+        (json.dumps({**NodeState("RPN1").to_json(), "R": 7}), "R: 7 is out of range; expected a number in [0, 3]"),
+        # hostile: nesting deeper than any state file, a module id that is a path, an integer of 5000 digits
+        ('{"format": "vmcbraid.state", "version": 1, "V": ' + "[" * 5000 + "]" * 5000 + "}", "nested deeper than 16 levels"),
+        (json.dumps({**NodeState("RPN1").to_json(), "module": "../pwned"}), "module: expected a module id"),
+        ('{"format": "vmcbraid.state", "version": 1, "iteration": ' + "9" * 5000 + "}", "not valid JSON"),
     ],
 )
 def test_corrupt_state_is_moved_aside(tmp_path, content, why):

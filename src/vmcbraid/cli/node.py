@@ -9,14 +9,10 @@ import threading
 import time
 from typing import Any
 
-from ..files import atomic_write_text, read_text
+from ..files import atomic_write_text, load_experiment, read_text
 from ..model import ConfigError, RunConstants
-from ..model.tomldoc import parse_toml
+from ..model.genome import DEFAULT_L_MAX, DEFAULT_WAIT_MAX, DEFAULT_WAIT_MIN
 from ..telemetry.publisher import NullPublisher, Publisher
-
-DEFAULT_L_MAX = 16
-DEFAULT_WAIT_MIN = 1.0
-DEFAULT_WAIT_MAX = 3.0
 
 
 def make_publisher(
@@ -126,17 +122,15 @@ def register(sub: argparse._SubParsersAction) -> None:
 
 
 def constants_from_args(args: argparse.Namespace) -> RunConstants:
-    """Run constants from ``--experiment`` and the single options (options win)."""
+    """Run constants from ``--experiment`` and the single options (options win).
+
+    What neither gives follows the one default rule of docs/model.md (σ = 1/16, waits 1..3 s).
+    """
     table: dict[str, Any] = {}
     source = "command line"
     if args.experiment:
-        text = read_text(args.experiment)
-        doc = parse_toml(text, args.experiment)
-        t = doc.get("constants", {})
-        if not isinstance(t, dict):
-            raise ConfigError("expected a [constants] table", source=args.experiment, key="constants")
-        table.update(t)
-        source = args.experiment
+        table.update(load_experiment(args.experiment).given)  # checked completely, errors name its lines
+        source = f"{args.experiment} and the command line"
     for opt, key in (("R0", "R0"), ("V0", "V0"), ("wait_min", "wait_min"), ("wait_max", "wait_max")):
         v = getattr(args, opt)
         if v is not None:
@@ -147,16 +141,6 @@ def constants_from_args(args: argparse.Namespace) -> RunConstants:
     if args.sigma is not None:
         table.pop("l_max", None)
         table["sigma"] = args.sigma
-    if "l_max" not in table and "sigma" not in table:
-        table["l_max"] = DEFAULT_L_MAX
-    if "wait_min" not in table:
-        wm = table.get("wait_max")
-        ok = isinstance(wm, (int, float)) and not isinstance(wm, bool)
-        table["wait_min"] = min(DEFAULT_WAIT_MIN, wm) if ok else DEFAULT_WAIT_MIN
-    if "wait_max" not in table:
-        wmin = table["wait_min"]
-        ok = isinstance(wmin, (int, float)) and not isinstance(wmin, bool)
-        table["wait_max"] = max(DEFAULT_WAIT_MAX, wmin) if ok else DEFAULT_WAIT_MAX
     return RunConstants.from_mapping(table, source=source)
 
 

@@ -164,7 +164,8 @@ def check_format(
     if fmt is None:
         raise fail(f'missing key; expected format = "{expected}" at the top of the file', "format")
     if fmt != expected:
-        raise fail(f'this is not a {kind} file: expected format = "{expected}", found {_found(fmt)}', "format")
+        article = "an" if kind[:1] in "aeiou" else "a"
+        raise fail(f'this is not {article} {kind} file: expected format = "{expected}", found {_found(fmt)}', "format")
     version = doc.get("version")
     if isinstance(version, bool) or not isinstance(version, int):
         raise fail(f"missing or not an integer; expected version = {versions[-1]}", "version")
@@ -172,6 +173,25 @@ def check_format(
         allowed = ", ".join(str(v) for v in versions)
         raise fail(f"unsupported version {_short(version)}; this vmcbraid reads version {allowed}", "version")
     return version
+
+
+_PATH_PART = re.compile(r"([^.\[\]]+)|\[(\d+)\]")
+
+
+def path_of(key: str | None, base: int = 0) -> tuple[str | int, ...]:
+    """The document path of an error key: ``"module[2].parent"`` → ``("module", 2, "parent")``.
+
+    ``base`` is subtracted from indices (1 for the ports of a wiring file, ``parent[1]``).
+    """
+    if not key:
+        return ()
+    out: list[str | int] = []
+    for m in _PATH_PART.finditer(key):
+        if m.group(1) is not None:
+            out.append(m.group(1))
+        else:
+            out.append(int(m.group(2)) - base)
+    return tuple(out)
 
 
 def format_of(data: Mapping[str, Any]) -> str | None:

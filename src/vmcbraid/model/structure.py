@@ -188,6 +188,10 @@ class Structure:
             if LeafPort(m.id, leaf) not in self._child_at
         ]
 
+    def free_leaf_count(self) -> int:
+        """How many leaf ports have no child (``len(free_leaves())`` in O(1))."""
+        return LEAVES_PER_MODULE * len(self._modules) - len(self._child_at)
+
     def topological_order(self) -> list[str]:
         """Module ids with every parent before its children (Kahn's algorithm)."""
         indeg = {m.id: len(m.parents) for m in self}

@@ -11,12 +11,18 @@ import json
 import math
 import os
 import time
+from collections.abc import Mapping
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any
 
-from ..files import atomic_write_json
+from ..files import atomic_write_json, read_text
 from ..model import ConfigError
+from ..model.ids import check_module_id, is_module_id
+from ..model.reader import MAX_INT, Document, Table, check_number, found, read_json
+
+MAX_STATE_BYTES = 1024 * 1024
+"""Largest state file read (a real one is about 1 KB)."""
 
 STATE_FORMAT = "vmcbraid.state"
 STATE_FORMAT_VERSION = 1
@@ -61,53 +67,59 @@ class NodeState:
         return {"format": STATE_FORMAT, "version": STATE_FORMAT_VERSION, **d}
 
     @classmethod
-    def from_json(cls, doc: Any, source: str) -> "NodeState":
-        """Validate a parsed state document; raise :class:`ConfigError` naming the key."""
-        if not isinstance(doc, dict):
-            raise ConfigError("expected a JSON object", source=source)
-        if doc.get("format") != STATE_FORMAT:
-            raise ConfigError(f"expected format = {STATE_FORMAT!r}, found {doc.get('format')!r}", source=source, key="format")
-        if doc.get("version") != STATE_FORMAT_VERSION:
-            raise ConfigError(f"unsupported version {doc.get('version')!r}; this vmcbraid reads version {STATE_FORMAT_VERSION}", source=source, key="version")
+    def from_json(cls, doc: Any, source: str, text: str | None = None) -> "NodeState":
+        """Validate a parsed state document; raise :class:`ConfigError` naming the key.
 
-        def need(key: str, kind: type | tuple[type, ...]) -> Any:
-            if key not in doc:
-                raise ConfigError("missing key", source=source, key=key)
-            v = doc[key]
-            if isinstance(v, bool) and kind is not bool or not isinstance(v, kind):
-                raise ConfigError(f"expected {getattr(kind, '__name__', kind)}, found {v!r}", source=source, key=key)
-            return v
+        Every value must be one the node can write: ``iteration`` and ``boot_count``
+        integers in [0, 2**53], ``module`` a module id, ``R`` and ``R_out`` in [0, 3] (up to
+        three parents' resource), ``R_in``, ``S`` and ``V`` in [0, 1], ``S_m`` and ``S_out``
+        in [0, 2] (two leaves' success), ``time`` in [0, 1e11] s.
+        """
+        if not isinstance(doc, Mapping):
+            raise ConfigError(f"expected a JSON object, found {found(doc)}", source=source)
+        d = Document(doc, source, text, "json")
+        d.check_format("state", (STATE_FORMAT_VERSION,))
+        return cls.from_table(d.root)
 
-        def num(v: Any, key: str, low: float = 0.0, high: float | None = 1.0) -> float:
-            if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v) or v < low or (high is not None and v > high + 1e-9):
-                rng = f">= {low:g}" if high is None else f"in [{low:g}, {high:g}]"
-                raise ConfigError(f"expected a number {rng}, found {v!r}", source=source, key=key)
-            return float(v)
+    @classmethod
+    def from_text(cls, text: str, source: str) -> "NodeState":
+        """Parse and validate the text of a state file (errors name the line)."""
+        d = read_json(text, source, "state", (STATE_FORMAT_VERSION,))
+        return cls.from_table(d.root)
 
-        def nums(key: str, n: int, optional: bool = False, high: float | None = 1.0) -> list[Any]:
-            v = need(key, list)
-            if len(v) != n:
-                raise ConfigError(f"expected a list of {n} values, found {len(v)}", source=source, key=key)
-            return [None if (optional and x is None) else num(x, f"{key}[{i}]", high=high) for i, x in enumerate(v)]
+    @classmethod
+    def from_table(cls, t: Table) -> "NodeState":
+        t.only({"format", "version", *cls.__dataclass_fields__})
+        tol = 1e-9
 
-        iteration = need("iteration", int)
-        boot_count = need("boot_count", int)
-        if iteration < 0 or boot_count < 0:
-            raise ConfigError("iteration and boot_count must be >= 0", source=source, key="iteration")
+        def values(key: str, n: int, high: float, optional: bool = False) -> list[Any]:
+            v = t.get(key)
+            if key not in t:
+                raise t.error(f"missing key; expected a list of {n} numbers in [0, {high:g}]", key)
+            if not isinstance(v, list) or len(v) != n:
+                raise t.error(f"expected a list of {n} numbers in [0, {high:g}]{' or null' if optional else ''}, found {found(v)}", key)
+            return [
+                None if (optional and x is None)
+                else check_number(x, low=0.0, high=high + tol, fail=lambda m, i=i: t.error(m, f"{key}[{i}]"))
+                for i, x in enumerate(v)
+            ]
+
+        if "module" not in t:
+            raise t.error("missing key; expected the module id", "module")
         return cls(
-            module=need("module", str),
-            iteration=iteration,
-            boot_count=boot_count,
-            boot_id=need("boot_id", str),
-            genome_checksum=need("genome_checksum", str),
-            time=num(need("time", (int, float)), "time", high=None),
-            V=nums("V", 2, high=None),
-            R=num(need("R", (int, float)), "R"),
-            R_in=nums("R_in", 3, optional=True),
-            S=nums("S", 2),
-            R_out=nums("R_out", 2),
-            S_m=num(need("S_m", (int, float)), "S_m", high=None),
-            S_out=nums("S_out", 3, optional=True, high=None),
+            module=check_module_id(t.get("module"), source=t.source, key="module", line=t.line("module")),
+            iteration=t.integer("iteration", low=0, high=MAX_INT),
+            boot_count=t.integer("boot_count", low=0, high=MAX_INT),
+            boot_id=t.text("boot_id", max_len=64),
+            genome_checksum=t.text("genome_checksum", max_len=64),
+            time=t.number("time", low=0.0, high=1e11, unit=" s"),
+            V=values("V", 2, 1.0),
+            R=t.number("R", low=0.0, high=3.0 + tol),
+            R_in=values("R_in", 3, 1.0, optional=True),
+            S=values("S", 2, 1.0),
+            R_out=values("R_out", 2, 3.0),
+            S_m=t.number("S_m", low=0.0, high=2.0 + tol),
+            S_out=values("S_out", 3, 2.0, optional=True),
         )
 
 
@@ -132,11 +144,10 @@ class StateStore:
         if not self.path.exists():
             return None, [f"state file {self.path} not found: starting fresh"]
         try:
-            text = self.path.read_text(encoding="utf-8")
-            doc = json.loads(text)
-            return NodeState.from_json(doc, str(self.path)), []
-        except (OSError, UnicodeDecodeError, json.JSONDecodeError, ConfigError) as exc:
-            reason = exc.msg if isinstance(exc, json.JSONDecodeError) else str(exc)
+            text = read_text(self.path, MAX_STATE_BYTES)
+            return NodeState.from_text(text, str(self.path)), []
+        except (ConfigError, ValueError, RecursionError) as exc:
+            reason = str(exc) if isinstance(exc, ConfigError) else f"{type(exc).__name__}: {exc}"
             aside = self.move_aside()
             return None, [f"state file {self.path} unreadable ({reason}): moved aside to {aside.name}, starting fresh"]
 
@@ -153,9 +164,9 @@ class StateStore:
     def peek_module(self) -> str | None:
         """The module id in the state file, or None (never raises)."""
         try:
-            doc = json.loads(self.path.read_text(encoding="utf-8"))
+            doc = json.loads(read_text(self.path, MAX_STATE_BYTES))
             m = doc.get("module")
-            return m if isinstance(m, str) and m else None
+            return m if is_module_id(m) else None
         except Exception:
             return None
 

@@ -19,14 +19,16 @@ from pathlib import Path
 from typing import Any
 
 from ..model import ConfigError, Genome, RunConstants
-from ..model.structure import LEVELS, LeafPort
 from ..model.errors import StructureError
-from ..model.tomldoc import check_format, line_of, parse_toml, require_number
+from ..model.genome import DEFAULT_WAIT_MAX, DEFAULT_WAIT_MIN, leaves_warning
+from ..model.ids import check_module_id
+from ..model.reader import Document, Table, found, path_of, read_toml
+from ..model.structure import LEVELS, LeafPort
 from .links import LinkModel
 from .world import Environment, Lamp, Shade
 
 SCENARIO_FORMAT_VERSION = 1
-DEFAULT_WAIT = (1.0, 3.0)  # seconds between iterations when the scenario gives no wait bounds
+DEFAULT_WAIT = (DEFAULT_WAIT_MIN, DEFAULT_WAIT_MAX)  # seconds between iterations when the scenario gives no wait bounds
 WIRING_MODES = ("fast", "faithful")
 SUGGESTED = "suggested"
 
@@ -158,28 +160,51 @@ class Scenario:
     autogrow: AutoGrow
     source: str = "scenario"
     text: str | None = None
+    document: Document | None = None
+    warnings: list[str] = field(default_factory=list)  # printed before a run (e.g. more free leaves than 1/sigma)
+    event_ports: set[str] = field(default_factory=set)  # leaf ports add_module events plug into by name
 
     def error(self, message: str, key: str | None = None, event: int | None = None) -> ConfigError:
-        """A :class:`ConfigError` located in this scenario (``event`` = event index)."""
-        line = None
+        """A :class:`ConfigError` located in this scenario (``event`` = event index; ``key``
+        relative to that event, else a full key such as ``constants.wait_max``)."""
         if event is not None:
-            line = line_of(self.text, key, table="event", index=event)
             key = f"event[{event}].{key}" if key else f"event[{event}]"
-        elif key:
-            line = line_of(self.text, key.split(".")[-1])
+        doc = self.document
+        if doc is None and self.text:
+            try:
+                doc = self.document = read_toml(self.text, self.source)
+            except ConfigError:
+                doc = None
+        line = doc.line(path_of(key)) if doc is not None and key else None
         return ConfigError(message, source=self.source, key=key, line=line)
 
 
 # --- loading -----------------------------------------------------------------------------
+TOP_KEYS = ("format", "version", "name", "description", "duration", "seed", "wiring", "genome",
+            "constants", "link", "sensors", "environment", "module", "event", "autogrow")
+DURATION_LIMIT = 365 * 86400.0
+"""The longest scenario (seconds of virtual time): one year."""
+SEED_LIMIT = 2**63 - 1
+MAX_MODULES = 10_000
+"""The most modules a scenario may start with, add, or auto-grow to."""
+MAX_EVENTS = 100_000
+LAMP_LIMIT = 1000.0
+"""The largest lamp intensity or room light accepted."""
+SPACE_LIMIT = 1000.0
+"""The largest coordinate or size accepted (metres)."""
+
+
 def load_scenario(path: str | os.PathLike[str]) -> Scenario:
     """Read and check a scenario file; raise :class:`ConfigError` naming file and key."""
+    from ..files import read_text
+
     p = Path(path)
     try:
-        text = p.read_text(encoding="utf-8")
-    except FileNotFoundError:
-        raise ConfigError("file not found; expected a scenario TOML file", source=str(p)) from None
-    except (OSError, UnicodeDecodeError) as exc:
-        raise ConfigError(f"cannot read the file ({exc})", source=str(p)) from None
+        text = read_text(p)
+    except ConfigError as exc:
+        if exc.message == "file not found":
+            raise ConfigError("file not found; expected a scenario TOML file", source=str(p)) from None
+        raise
     return parse_scenario(text, str(p), base_dir=p.parent)
 
 
@@ -190,345 +215,238 @@ def builtin_scenario_text(name: str = "interactive-growth") -> str:
 
 def parse_scenario(text: str, source: str = "scenario", base_dir: str | os.PathLike[str] | None = None) -> Scenario:
     """Parse and check scenario text (see :func:`load_scenario`)."""
-    doc = parse_toml(text, source)
-    check_format(doc, "scenario", (SCENARIO_FORMAT_VERSION,), source)
-    r = _Reader(doc, source, text)
-    r.only(doc, None, {"format", "version", "name", "description", "duration", "seed", "wiring", "genome",
-                       "constants", "link", "sensors", "environment", "module", "event", "autogrow"})
-    name = r.text(doc, "name", default=Path(source).stem)
-    description = r.text(doc, "description", default="")
-    duration = r.number(doc, "duration", low=0.0, low_open=True)
-    seed = r.integer(doc, "seed", default=0)
-    wiring = r.text(doc, "wiring", default="fast")
-    if wiring not in WIRING_MODES:
-        raise r.err(f"expected one of {', '.join(WIRING_MODES)}, found {wiring!r}", "wiring")
-    genome = _genome(doc.get("genome", "paper"), r, base_dir)
-    constants_doc = doc.get("constants", {})
-    if not isinstance(constants_doc, Mapping):
-        raise r.err("expected a table [constants]", "constants")
-    if "wait_min" not in constants_doc and "wait_max" not in constants_doc:
-        # as a node started without wait options: a random wait of 1..3 s between iterations
-        constants_doc = {**constants_doc, "wait_min": DEFAULT_WAIT[0], "wait_max": DEFAULT_WAIT[1]}
-    constants = RunConstants.from_mapping(constants_doc, source, text)
+    doc = read_toml(text, source, "scenario", (SCENARIO_FORMAT_VERSION,))
+    root = doc.root
+    root.only(TOP_KEYS)
+    name = root.text("name", Path(source).stem, max_len=200)
+    description = root.text("description", "")
+    duration = root.number("duration", low=0.0, high=DURATION_LIMIT, low_open=True, unit=" s")
+    seed = root.integer("seed", 0, low=0, high=SEED_LIMIT)
+    wiring = root.choice("wiring", WIRING_MODES, "fast")
+    genome = _genome(root, base_dir)
+    constants = RunConstants.from_table(root.table("constants"))
     if constants.wait_max <= 0.0:
-        raise r.err("the twin needs a wait between iterations: set wait_max > 0 (seconds)", "constants.wait_max")
-    link = _link(r.table(doc, "link"), r)
-    sensors = _sensors(r.table(doc, "sensors"), r)
-    env, self_shading = _environment(r.table(doc, "environment"), r)
-    modules = _modules(doc.get("module", []), r)
-    events = _events(doc.get("event", []), r, duration)
-    autogrow = _autogrow(r.table(doc, "autogrow"), r)
+        raise root.table("constants").error("the twin needs a wait between iterations: set wait_max > 0 (seconds)", "wait_max")
+    link = _link(root.table("link"))
+    sensors = _sensors(root.table("sensors"))
+    env, self_shading = _environment(root.table("environment"))
+    modules = _modules(root)
+    events = _events(root, duration)
+    autogrow = _autogrow(root.table("autogrow"))
     sc = Scenario(name, description, duration, seed, wiring, genome, constants, link, sensors, env, self_shading,
-                  modules, events, autogrow, source, text)
+                  modules, events, autogrow, source, text, doc)
     _check_story(sc)
     return sc
 
 
-class _Reader:
-    def __init__(self, doc: Mapping[str, Any], source: str, text: str) -> None:
-        self.doc = doc
-        self.source = source
-        self.text_ = text
-
-    def err(self, message: str, key: str, table: str | None = None, index: int | None = None) -> ConfigError:
-        leaf = key.split(".")[-1]
-        line = line_of(self.text_, leaf, table=table, index=index) if table else line_of(self.text_, leaf)
-        return ConfigError(message, source=self.source, key=key, line=line)
-
-    def only(self, d: Mapping[str, Any], prefix: str | None, allowed: set[str], table: str | None = None, index: int | None = None) -> None:
-        for k in d:
-            if k not in allowed:
-                full = f"{prefix}.{k}" if prefix else k
-                raise self.err(f"unknown key; expected one of {', '.join(sorted(allowed))}", full, table, index)
-
-    def table(self, d: Mapping[str, Any], key: str) -> Mapping[str, Any]:
-        v = d.get(key, {})
-        if not isinstance(v, Mapping):
-            raise self.err(f"expected a table [{key}], found {type(v).__name__}", key)
-        return v
-
-    def number(self, d: Mapping[str, Any], key: str, full: str | None = None, default: float | None = None,
-               table: str | None = None, index: int | None = None, **rng: Any) -> float:
-        full = full or key
-        if key not in d:
-            if default is None:
-                raise self.err("missing key; expected a number", full, table, index)
-            return default
-        line = line_of(self.text_, key, table=table, index=index) if table else line_of(self.text_, key)
-        return require_number(d[key], key=full, source=self.source, line=line, **rng)
-
-    def integer(self, d: Mapping[str, Any], key: str, full: str | None = None, default: int | None = None, low: int | None = None,
-                table: str | None = None, index: int | None = None) -> int:
-        full = full or key
-        if key not in d:
-            if default is None:
-                raise self.err("missing key; expected an integer", full, table, index)
-            return default
-        v = d[key]
-        if isinstance(v, bool) or not isinstance(v, int):
-            raise self.err(f"expected an integer, found {v!r}", full, table, index)
-        if low is not None and v < low:
-            raise self.err(f"expected an integer >= {low}, found {v}", full, table, index)
-        return v
-
-    def text(self, d: Mapping[str, Any], key: str, full: str | None = None, default: str | None = None,
-             table: str | None = None, index: int | None = None) -> str:
-        full = full or key
-        if key not in d:
-            if default is None:
-                raise self.err("missing key; expected a string", full, table, index)
-            return default
-        v = d[key]
-        if not isinstance(v, str):
-            raise self.err(f"expected a string, found {v!r}", full, table, index)
-        return v
-
-    def boolean(self, d: Mapping[str, Any], key: str, full: str | None = None, default: bool = False,
-                table: str | None = None, index: int | None = None) -> bool:
-        full = full or key
-        if key not in d:
-            return default
-        v = d[key]
-        if not isinstance(v, bool):
-            raise self.err(f"expected true or false, found {v!r}", full, table, index)
-        return v
-
-    def vector(self, d: Mapping[str, Any], key: str, n: int, full: str | None = None, default: tuple[float, ...] | None = None,
-               table: str | None = None, index: int | None = None, low: float | None = None, nonzero: bool = False) -> tuple[float, ...]:
-        full = full or key
-        if key not in d:
-            if default is None:
-                raise self.err(f"missing key; expected a list of {n} numbers", full, table, index)
-            return default
-        v = d[key]
-        if not isinstance(v, list) or len(v) != n or any(isinstance(x, bool) or not isinstance(x, (int, float)) for x in v):
-            raise self.err(f"expected a list of {n} numbers, found {v!r}", full, table, index)
-        out = tuple(float(x) for x in v)
-        if any(not math.isfinite(x) for x in out) or (low is not None and any(x < low for x in out)):
-            raise self.err(f"expected {n} finite numbers{'' if low is None else f' >= {low:g}'}, found {v!r}", full, table, index)
-        if nonzero and all(x == 0.0 for x in out):
-            raise self.err("expected a direction, found the zero vector", full, table, index)
-        return out
-
-
-def _genome(v: Any, r: _Reader, base_dir: str | os.PathLike[str] | None) -> Genome:
+def _genome(root: Table, base_dir: str | os.PathLike[str] | None) -> Genome:
+    v = root.get("genome", "paper")
     if isinstance(v, Mapping):
-        return Genome.from_mapping(dict(v), r.source, r.text_)
+        return Genome.from_table(root.table("genome"), allow=())
     if v == "paper":
         return Genome.PAPER
-    if isinstance(v, str):
+    if isinstance(v, str) and 0 < len(v) <= 4096:
         p = Path(v)
         if not p.is_absolute() and base_dir is not None:
             p = Path(base_dir) / p
         from ..files import load_genome
 
         return load_genome(p)
-    raise r.err(f'expected "paper", a genome file name or a [genome] table, found {v!r}', "genome")
+    raise root.error(f'expected "paper", a genome file name or a [genome] table, found {found(v)}', "genome")
 
 
-def _link(d: Mapping[str, Any], r: _Reader) -> LinkModel:
-    r.only(d, "link", {"latency", "noise", "quantisation"})
+def _link(t: Table) -> LinkModel:
+    t.only({"latency", "noise", "quantisation"})
     return LinkModel(
-        latency=r.number(d, "latency", "link.latency", default=0.05, low=0.0),
-        noise=r.number(d, "noise", "link.noise", default=0.003, low=0.0, high=0.2),
-        quantisation=r.number(d, "quantisation", "link.quantisation", default=0.001, low=0.0, high=0.2),
+        latency=t.number("latency", 0.05, low=0.0, high=60.0, unit=" s"),
+        noise=t.number("noise", 0.003, low=0.0, high=0.2),
+        quantisation=t.number("quantisation", 0.001, low=0.0, high=0.2),
     )
 
 
-def _sensors(d: Mapping[str, Any], r: _Reader) -> SensorModel:
-    r.only(d, "sensors", {"light_noise", "accel_noise"})
+def _sensors(t: Table) -> SensorModel:
+    t.only({"light_noise", "accel_noise"})
     return SensorModel(
-        light_noise=r.number(d, "light_noise", "sensors.light_noise", default=0.004, low=0.0, high=0.5),
-        accel_noise=r.number(d, "accel_noise", "sensors.accel_noise", default=0.01, low=0.0, high=0.5),
+        light_noise=t.number("light_noise", 0.004, low=0.0, high=0.5),
+        accel_noise=t.number("accel_noise", 0.01, low=0.0, high=0.5),
     )
 
 
-def _lamp(d: Any, r: _Reader, key: str, table: str | None, index: int | None, existing: Lamp | None = None) -> Lamp:
-    if not isinstance(d, Mapping):
-        raise r.err("expected a table", key, table, index)
+def _vector(t: Table, key: str, n: int, default: Any = None, *, low: float = -SPACE_LIMIT, nonzero: bool = False) -> tuple[float, ...]:
+    from ..model.reader import REQUIRED
+
+    v = t.numbers(key, n, REQUIRED if default is None else default, low=low, high=SPACE_LIMIT,
+                  what=f"a list of {n} numbers in [{low:g}, {SPACE_LIMIT:g}]")
+    if nonzero and all(x == 0.0 for x in v):
+        raise t.error("expected a direction, found the zero vector", key)
+    return v
+
+
+def _lamp(t: Table, existing: Lamp | None = None) -> Lamp:
     base = existing or Lamp(id="", position=(0.0, 0.0, 0.0))
-    lamp_id = r.text(d, "id", f"{key}.id", table=table, index=index)
-    if existing is None and "position" not in d:
-        raise r.err(f"missing key; a new lamp {lamp_id!r} needs a position [x, y, z] (metres)", f"{key}.position", table, index)
+    lamp_id = t.text("id", max_len=100, nonempty=True)
+    if existing is None and "position" not in t:
+        raise t.error(f"missing key; a new lamp {lamp_id!r} needs a position [x, y, z] (metres)", "position")
     return Lamp(
         id=lamp_id,
-        position=r.vector(d, "position", 3, f"{key}.position", base.position, table, index),  # type: ignore[arg-type]
-        intensity=r.number(d, "intensity", f"{key}.intensity", base.intensity, table, index, low=0.0),
-        direction=r.vector(d, "direction", 3, f"{key}.direction", base.direction, table, index, nonzero=True),  # type: ignore[arg-type]
-        beam_width=r.number(d, "beam_width", f"{key}.beam_width", base.beam_width, table, index, low=0.0, high=360.0, low_open=True),
-        on=r.boolean(d, "on", f"{key}.on", base.on, table, index),
+        position=_vector(t, "position", 3, base.position),  # type: ignore[arg-type]
+        intensity=t.number("intensity", base.intensity, low=0.0, high=LAMP_LIMIT),
+        direction=_vector(t, "direction", 3, base.direction, nonzero=True),  # type: ignore[arg-type]
+        beam_width=t.number("beam_width", base.beam_width, low=0.0, high=360.0, low_open=True, unit=" degrees"),
+        on=t.boolean("on", base.on),
     )
 
 
-def _shade(d: Any, r: _Reader, key: str, table: str | None, index: int | None, existing: Shade | None = None) -> Shade:
-    if not isinstance(d, Mapping):
-        raise r.err("expected a table", key, table, index)
+def _shade(t: Table, existing: Shade | None = None) -> Shade:
     base = existing or Shade(id="", center=(0.0, 0.0, 0.0))
-    shade_id = r.text(d, "id", f"{key}.id", table=table, index=index)
-    if existing is None and "center" not in d:
-        raise r.err(f"missing key; a new shade {shade_id!r} needs a center [x, y, z] (metres)", f"{key}.center", table, index)
+    shade_id = t.text("id", max_len=100, nonempty=True)
+    if existing is None and "center" not in t:
+        raise t.error(f"missing key; a new shade {shade_id!r} needs a center [x, y, z] (metres)", "center")
     return Shade(
         id=shade_id,
-        center=r.vector(d, "center", 3, f"{key}.center", base.center, table, index),  # type: ignore[arg-type]
-        normal=r.vector(d, "normal", 3, f"{key}.normal", base.normal, table, index, nonzero=True),  # type: ignore[arg-type]
-        size=r.vector(d, "size", 2, f"{key}.size", base.size, table, index, low=0.0),  # type: ignore[arg-type]
-        opacity=r.number(d, "opacity", f"{key}.opacity", base.opacity, table, index, low=0.0, high=1.0),
+        center=_vector(t, "center", 3, base.center),  # type: ignore[arg-type]
+        normal=_vector(t, "normal", 3, base.normal, nonzero=True),  # type: ignore[arg-type]
+        size=_vector(t, "size", 2, base.size, low=0.0),  # type: ignore[arg-type]
+        opacity=t.number("opacity", base.opacity, low=0.0, high=1.0),
     )
 
 
-def _environment(d: Mapping[str, Any], r: _Reader) -> tuple[Environment, bool]:
-    r.only(d, "environment", {"ambient", "self_shading", "lamp", "shade"})
-    env = Environment(ambient=r.number(d, "ambient", "environment.ambient", default=0.0, low=0.0))
-    self_shading = r.boolean(d, "self_shading", "environment.self_shading", default=True)
-    lamps = d.get("lamp", [])
-    if not isinstance(lamps, list):
-        raise r.err("expected [[environment.lamp]] tables", "environment.lamp")
-    for i, ld in enumerate(lamps):
-        if isinstance(ld, Mapping):
-            r.only(ld, f"environment.lamp[{i}]", {"id", "position", "direction", "intensity", "beam_width", "on"}, "environment.lamp", i)
-        lamp = _lamp(ld, r, f"environment.lamp[{i}]", "environment.lamp", i)
+def _environment(t: Table) -> tuple[Environment, bool]:
+    t.only({"ambient", "self_shading", "lamp", "shade"})
+    env = Environment(ambient=t.number("ambient", 0.0, low=0.0, high=LAMP_LIMIT))
+    self_shading = t.boolean("self_shading", True)
+    for lt in t.tables("lamp", high=1000):
+        lt.only({"id", "position", "direction", "intensity", "beam_width", "on"})
+        lamp = _lamp(lt)
         if lamp.id in env.lamps:
-            raise r.err(f"lamp {lamp.id!r} is defined twice", f"environment.lamp[{i}].id", "environment.lamp", i)
+            raise lt.error(f"lamp {lamp.id!r} is defined twice", "id")
         env.lamps[lamp.id] = lamp
-    shades = d.get("shade", [])
-    if not isinstance(shades, list):
-        raise r.err("expected [[environment.shade]] tables", "environment.shade")
-    for i, sd in enumerate(shades):
-        if isinstance(sd, Mapping):
-            r.only(sd, f"environment.shade[{i}]", {"id", "center", "normal", "size", "opacity"}, "environment.shade", i)
-        shade = _shade(sd, r, f"environment.shade[{i}]", "environment.shade", i)
+    for st in t.tables("shade", high=1000):
+        st.only({"id", "center", "normal", "size", "opacity"})
+        shade = _shade(st)
         if shade.id in env.shades:
-            raise r.err(f"shade {shade.id!r} is defined twice", f"environment.shade[{i}].id", "environment.shade", i)
+            raise st.error(f"shade {shade.id!r} is defined twice", "id")
         env.shades[shade.id] = shade
     return env, self_shading
 
 
-def _placement_keys(d: Mapping[str, Any], r: _Reader, key: str, table: str, index: int) -> dict[str, Any]:
+def _placement_keys(t: Table) -> dict[str, Any]:
     return {
-        "lean": r.number(d, "lean", f"{key}.lean", 0.0, table, index, low=-180.0, high=180.0),
-        "lean_azimuth": r.number(d, "lean_azimuth", f"{key}.lean_azimuth", 180.0, table, index, low=-360.0, high=360.0),
-        "turn": r.number(d, "turn", f"{key}.turn", 0.0, table, index, low=-360.0, high=360.0),
-        "position": r.vector(d, "position", 3, f"{key}.position", (0.0, 0.0, 0.0), table, index),
+        "lean": t.number("lean", 0.0, low=-180.0, high=180.0, unit=" degrees"),
+        "lean_azimuth": t.number("lean_azimuth", 180.0, low=-360.0, high=360.0, unit=" degrees"),
+        "turn": t.number("turn", 0.0, low=-360.0, high=360.0, unit=" degrees"),
+        "position": _vector(t, "position", 3, (0.0, 0.0, 0.0)),
     }
 
 
-def _parents(v: Any, r: _Reader, key: str, table: str, index: int, allow_suggested: bool) -> list[str]:
+def _module_id(t: Table, key: str) -> str:
+    if key not in t:
+        raise t.error('missing key; expected a module id such as "RPN1"', key)
+    return check_module_id(t.get(key), source=t.source, key=t.key(key), line=t.line(key))
+
+
+def _parents(t: Table, key: str, allow_suggested: bool) -> list[str]:
+    v = t.get(key, [])
     items = [v] if isinstance(v, str) else v
     if not isinstance(items, list) or not all(isinstance(x, str) for x in items):
         alt = ' or "suggested"' if allow_suggested else ""
-        raise r.err(f"expected a leaf port such as 'RPN1-1' (or a list of up to 3){alt}, found {v!r}", key, table, index)
+        raise t.error(f"expected a leaf port such as 'RPN1-1' (or a list of up to 3){alt}, found {found(v)}", key)
     if len(items) > 3:
-        raise r.err(f"a module has at most 3 parent ports, found {len(items)}", key, table, index)
+        raise t.error(f"a module has at most 3 parent ports, found {len(items)}", key)
     if SUGGESTED in items:
         if not allow_suggested or len(items) != 1:
-            raise r.err('"suggested" stands alone and only in add_module events', key, table, index)
+            raise t.error('"suggested" stands alone and only in add_module events', key)
         return [SUGGESTED]
     for x in items:
         try:
             LeafPort.parse(x)
         except StructureError as exc:
-            raise r.err(exc.message, key, table, index) from None
+            raise t.error(exc.message, key) from None
     return list(items)
 
 
-def _modules(v: Any, r: _Reader) -> list[ModuleDecl]:
-    if not isinstance(v, list):
-        raise r.err("expected [[module]] tables", "module")
+def _modules(root: Table) -> list[ModuleDecl]:
     out = []
-    for i, d in enumerate(v):
-        key = f"module[{i}]"
-        if not isinstance(d, Mapping):
-            raise r.err("expected a table", key, "module", i)
-        r.only(d, key, {"id", "level", "parent", "lean", "lean_azimuth", "turn", "position"}, "module", i)
-        mid = r.text(d, "id", f"{key}.id", table="module", index=i)
-        level = r.text(d, "level", f"{key}.level", "L0", "module", i)
-        if level not in LEVELS:
-            raise r.err(f"expected one of {', '.join(LEVELS)}, found {level!r}", f"{key}.level", "module", i)
-        parents = _parents(d.get("parent", []), r, f"{key}.parent", "module", i, allow_suggested=False)
-        out.append(ModuleDecl(mid, level, parents, **_placement_keys(d, r, key, "module", i)))
+    for t in root.tables("module", high=MAX_MODULES):
+        t.only({"id", "level", "parent", "lean", "lean_azimuth", "turn", "position"})
+        mid = _module_id(t, "id")
+        level = t.choice("level", LEVELS, "L0")
+        parents = _parents(t, "parent", allow_suggested=False)
+        out.append(ModuleDecl(mid, level, parents, **_placement_keys(t)))
     return out
 
 
-def _events(v: Any, r: _Reader, duration: float) -> list[Event]:
-    if not isinstance(v, list):
-        raise r.err("expected [[event]] tables", "event")
+def _events(root: Table, duration: float) -> list[Event]:
     out: list[Event] = []
     last = 0.0
-    for i, d in enumerate(v):
-        key = f"event[{i}]"
-        if not isinstance(d, Mapping):
-            raise r.err("expected a table", key, "event", i)
-        at = r.number(d, "at", f"{key}.at", table="event", index=i)
+    for i, t in enumerate(root.tables("event", high=MAX_EVENTS)):
+        at = t.number("at", low=-DURATION_LIMIT, high=DURATION_LIMIT, unit=" s")
         if at < 0.0:
-            raise r.err(f"{at:g} s is in the past: events happen at 0 s or later", f"{key}.at", "event", i)
+            raise t.error(f"{at:g} s is in the past: events happen at 0 s or later", "at")
         if at < last:
-            raise r.err(f"{at:g} s is in the past: the event before it is at {last:g} s (list events in time order)", f"{key}.at", "event", i)
+            raise t.error(f"{at:g} s is in the past: the event before it is at {last:g} s (list events in time order)", "at")
         if at > duration:
-            raise r.err(f"{at:g} s is after the end of the scenario (duration = {duration:g} s)", f"{key}.at", "event", i)
+            raise t.error(f"{at:g} s is after the end of the scenario (duration = {duration:g} s)", "at")
         last = at
-        action = r.text(d, "action", f"{key}.action", table="event", index=i)
+        action = t.text("action", max_len=100)
         if action not in ACTIONS:
-            raise r.err(f"unknown action {action!r}; expected one of {', '.join(ACTIONS)}", f"{key}.action", "event", i)
+            raise t.error(f"unknown action {action!r}; expected one of {', '.join(ACTIONS)}", "action")
         spec = ACTIONS[action]
-        r.only(d, key, {"at", "action", "label", *spec}, "event", i)
+        t.only({"at", "action", "label", *spec})
         for req in REQUIRED.get(action, ()):
-            if req not in d:
-                raise r.err(f"missing key; a {action} event needs {req!r}", f"{key}.{req}", "event", i)
-        label = r.text(d, "label", f"{key}.label", "", "event", i)
+            if req not in t:
+                raise t.error(f"missing key; a {action} event needs {req!r}", req)
+        label = t.text("label", "", max_len=200)
         params: dict[str, Any] = {}
         for k, kind in spec.items():
-            if k not in d:
+            if k not in t:
                 continue
-            full = f"{key}.{k}"
-            val = d[k]
-            if kind in ("module", "newmodule", "id"):
-                params[k] = r.text(d, k, full, table="event", index=i)
+            if kind in ("module", "newmodule"):
+                params[k] = _module_id(t, k)
+            elif kind == "id":
+                params[k] = t.text(k, max_len=100, nonempty=True)
             elif kind == "level":
-                params[k] = r.text(d, k, full, table="event", index=i)
-                if params[k] not in LEVELS:
-                    raise r.err(f"expected one of {', '.join(LEVELS)}, found {val!r}", full, "event", i)
+                params[k] = t.choice(k, LEVELS)
             elif kind == "parent":
-                params[k] = _parents(val, r, full, "event", i, allow_suggested=True)
+                params[k] = _parents(t, k, allow_suggested=True)
             elif kind == "port":
-                params[k] = _parents(val, r, full, "event", i, allow_suggested=False)[0] if isinstance(val, str) else None
-                if params[k] is None:
-                    raise r.err(f"expected one leaf port such as 'RPN1-1', found {val!r}", full, "event", i)
+                val = t.get(k)
+                if not isinstance(val, str):
+                    raise t.error(f"expected one leaf port such as 'RPN1-1', found {found(val)}", k)
+                params[k] = _parents(t, k, allow_suggested=False)[0]
             elif kind == "nonneg":
-                params[k] = r.number(d, k, full, table="event", index=i, low=0.0)
+                params[k] = t.number(k, low=0.0, high=LAMP_LIMIT)
             elif kind == "positive":
-                params[k] = r.number(d, k, full, table="event", index=i, low=0.0, low_open=True)
+                params[k] = t.number(k, low=0.0, high=DURATION_LIMIT, low_open=True, unit=" s")
             elif kind == "unit":
-                params[k] = r.number(d, k, full, table="event", index=i, low=0.0, high=1.0)
+                params[k] = t.number(k, low=0.0, high=1.0)
             elif kind == "angle":
-                params[k] = r.number(d, k, full, table="event", index=i, low=-360.0, high=360.0)
+                params[k] = t.number(k, low=-360.0, high=360.0, unit=" degrees")
             elif kind == "angle360":
-                params[k] = r.number(d, k, full, table="event", index=i, low=0.0, high=360.0, low_open=True)
+                params[k] = t.number(k, low=0.0, high=360.0, low_open=True, unit=" degrees")
             elif kind == "vector3":
-                params[k] = r.vector(d, k, 3, full, table="event", index=i, nonzero=(k in ("direction", "normal")))
+                params[k] = _vector(t, k, 3, nonzero=(k in ("direction", "normal")))
             elif kind == "pair":
-                params[k] = r.vector(d, k, 2, full, table="event", index=i, low=0.0)
+                params[k] = _vector(t, k, 2, low=0.0)
             elif kind == "bool":
-                params[k] = r.boolean(d, k, full, table="event", index=i)
+                params[k] = t.boolean(k)
         if action == "add_module":
             params.setdefault("level", "L2")
         out.append(Event(i, at, action, params, label))
     return out
 
 
-def _autogrow(d: Mapping[str, Any], r: _Reader) -> AutoGrow:
-    r.only(d, "autogrow", {"enabled", "stable_for", "max_modules", "max_level", "max_depth", "check_every", "start_after", "margin"})
-    max_level = r.text(d, "max_level", "autogrow.max_level", "L2")
-    if max_level not in LEVELS:
-        raise r.err(f"expected one of {', '.join(LEVELS)}, found {max_level!r}", "autogrow.max_level")
+def _autogrow(t: Table) -> AutoGrow:
+    t.only({"enabled", "stable_for", "max_modules", "max_level", "max_depth", "check_every", "start_after", "margin"})
     return AutoGrow(
-        enabled=r.boolean(d, "enabled", "autogrow.enabled", default=bool(d)),
-        stable_for=r.number(d, "stable_for", "autogrow.stable_for", 60.0, low=0.0, low_open=True),
-        max_modules=r.integer(d, "max_modules", "autogrow.max_modules", 5, low=1),
-        max_level=max_level,
-        check_every=r.number(d, "check_every", "autogrow.check_every", 1.0, low=0.0, low_open=True),
-        start_after=r.number(d, "start_after", "autogrow.start_after", 0.0, low=0.0),
-        margin=r.number(d, "margin", "autogrow.margin", 0.01, low=0.0, high=1.0),
-        max_depth=r.integer(d, "max_depth", "autogrow.max_depth", low=1) if "max_depth" in d else None,
+        enabled=t.boolean("enabled", bool(t.data)),
+        stable_for=t.number("stable_for", 60.0, low=0.0, high=DURATION_LIMIT, low_open=True, unit=" s"),
+        max_modules=t.integer("max_modules", 5, low=1, high=MAX_MODULES),
+        max_level=t.choice("max_level", LEVELS, "L2"),
+        check_every=t.number("check_every", 1.0, low=0.0, high=DURATION_LIMIT, low_open=True, unit=" s"),
+        start_after=t.number("start_after", 0.0, low=0.0, high=DURATION_LIMIT, unit=" s"),
+        margin=t.number("margin", 0.01, low=0.0, high=1.0),
+        max_depth=t.integer("max_depth", None, low=1, high=MAX_MODULES),
     )
 
 
@@ -542,18 +460,26 @@ def _check_story(sc: Scenario) -> None:
         try:
             st.add_module(m.id, m.level)
         except StructureError as exc:
-            raise ConfigError(exc.message, source=sc.source, key=f"module[{i}].id", line=line_of(sc.text, "id", table="module", index=i)) from None
+            raise sc.error(exc.message, f"module[{i}].id") from None
     for i, m in enumerate(sc.modules):
         for p in m.parents:
             try:
                 st.attach(m.id, p)
             except StructureError as exc:
-                raise ConfigError(exc.message, source=sc.source, key=f"module[{i}].parent", line=line_of(sc.text, "parent", table="module", index=i)) from None
+                raise sc.error(exc.message, f"module[{i}].parent") from None
     if not sc.modules:
         raise sc.error("the scenario needs at least one [[module]] to start with", "module")
     lamps = set(sc.environment.lamps)
     shades = set(sc.environment.shades)
     uncertain = False  # after an add at the suggested leaf, ports are only known at run time
+    most_free = 0  # the most free leaves the story can reach (auto-grow adds at most one per module)
+
+    def count_free() -> None:
+        nonlocal most_free
+        grow = max(0, sc.autogrow.max_modules - len(st)) if sc.autogrow.enabled else 0
+        most_free = max(most_free, st.free_leaf_count() + grow)
+
+    count_free()
 
     def need_module(ev: Event, key: str = "module") -> str:
         mid = ev.params[key]
@@ -588,6 +514,7 @@ def _check_story(sc: Scenario) -> None:
             if p["parent"] == [SUGGESTED]:
                 uncertain = True
             else:
+                sc.event_ports.update(p["parent"])
                 for port in p["parent"]:
                     pm = LeafPort.parse(port).module
                     if pm not in st:
@@ -611,3 +538,8 @@ def _check_story(sc: Scenario) -> None:
                 raise sc.error(f"module {mid!r} is not plugged into {port!r} at {ev.at:g} s", "port", ev.index)
         elif a in ("tilt", "crash", "restart"):
             need_module(ev)
+        count_free()
+    warning = leaves_warning(most_free, sc.constants.sigma)
+    if warning:
+        grown = " (counting auto-grow up to max_modules)" if sc.autogrow.enabled else ""
+        sc.warnings.append(f"{sc.source}: the structure can reach {warning}{grown}")

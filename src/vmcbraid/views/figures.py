@@ -13,6 +13,7 @@ first record (:attr:`~vmcbraid.views.logs.Log.start_time`).
 
 from __future__ import annotations
 
+import math
 import os
 from collections.abc import Sequence
 from dataclasses import dataclass
@@ -27,7 +28,7 @@ from matplotlib.patches import FancyArrowPatch
 
 from ..files import read_text
 from ..model.errors import ConfigError
-from ..model.tomldoc import check_format, line_of, parse_toml, require_number
+from ..model.reader import read_toml, short
 from ..telemetry.schema import IterationRecord
 from .logs import Log, with_breaks
 from .plant import RESOURCE_SCALE, build_plant
@@ -79,12 +80,14 @@ def parse_slots(spec: str, source: str = "--slots") -> list[Slot]:
             if not eq or not colon or not name.strip():
                 raise ValueError
             start, end = float(a), float(b)
+            if not (math.isfinite(start) and math.isfinite(end)):
+                raise ValueError
         except ValueError:
             raise ConfigError(
-                f"slot {item!r}: expected NAME=START:END in seconds, e.g. A=0:300", source=source
+                f"slot {short(item)}: expected NAME=START:END in finite seconds, e.g. A=0:300", source=source
             ) from None
         if not start < end:
-            raise ConfigError(f"slot {item!r}: start must be before end", source=source)
+            raise ConfigError(f"slot {short(item)}: start must be before end", source=source)
         slots.append(Slot(name.strip(), start, end))
     return slots
 
@@ -94,22 +97,21 @@ def load_slots(path: str | os.PathLike[str]) -> list[Slot]:
 
     Each ``[[slot]]`` table has ``name``, ``start`` and ``end`` (seconds since the log's start).
     """
-    source = str(path)
-    text = read_text(path)
-    doc = parse_toml(text, source)
-    check_format(doc, "slots", (SLOTS_FORMAT_VERSION,), source)
-    tables = doc.get("slot")
-    if not isinstance(tables, list) or not tables:
-        raise ConfigError("expected at least one [[slot]] table with name, start, end", source=source, key="slot")
+    return parse_slots_file(read_text(path), str(path))
+
+
+def parse_slots_file(text: str, source: str = "slots") -> list[Slot]:
+    """Parse the text of a slots file (see :func:`load_slots`)."""
+    root = read_toml(text, source, "slots", (SLOTS_FORMAT_VERSION,)).root
+    root.only({"format", "version", "description", "slot"})
+    root.text("description", None)
     out = []
-    for i, t in enumerate(tables):
-        line = line_of(text, None, "slot", i)
-        if not isinstance(t, dict) or not isinstance(t.get("name"), str):
-            raise ConfigError('missing key name (e.g. name = "lamp left")', source=source, key=f"slot[{i}].name", line=line)
-        start = require_number(t.get("start"), key=f"slot[{i}].start", source=source, line=line_of(text, "start", "slot", i))
-        end = require_number(t.get("end"), key=f"slot[{i}].end", source=source, low=start, low_open=True,
-                             line=line_of(text, "end", "slot", i))
-        out.append(Slot(t["name"], start, end))
+    for t in root.tables("slot", low=1, high=1000, what="each with name, start, end"):
+        t.only({"name", "start", "end"})
+        name = t.text("name", max_len=100)
+        start = t.number("start", low=-1e11, high=1e11, unit=" s")
+        end = t.number("end", low=start, high=1e11, low_open=True, unit=" s")
+        out.append(Slot(name, start, end))
     return out
 
 
