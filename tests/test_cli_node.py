@@ -74,7 +74,7 @@ def test_sigterm_stops_cleanly(tmp_path):
         (lambda d: ("--wiring", _write(d / "w.toml", "format = 'vmcbraid.wiring'\nversion = 1\n[[parent]]\n")), r"expected exactly 3 \[\[parent\]\] tables"),
         (lambda d: ("--genome", _write(d / "g.toml", "format = 'vmcbraid.genome'\nversion = 1\nalpha = 2\n")), r"g.toml: .*missing key"),
         (lambda d: ("--genome", str(d / "nope.toml")), r"nope.toml: file not found"),
-        (lambda d: ("--l-max", "0"), r"l_max: expected an integer >= 1"),
+        (lambda d: ("--l-max", "0"), r"^vmcbraid: error: --l-max: 0 is out of range; expected an integer in \[1, 1000000\][^\n]*\n$"),
     ],
 )
 def test_bad_input_is_one_clear_message(tmp_path, make, expect):

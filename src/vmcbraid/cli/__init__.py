@@ -13,6 +13,7 @@ from collections.abc import Sequence
 from .. import __version__
 from ..hardware.interfaces import HardwareError
 from ..model import ConfigError
+from ._args import Parser, parse_args
 from . import keys as _keys
 from . import node as _node
 from . import plot as _plot
@@ -38,7 +39,7 @@ _COMMANDS = [_solve, _node, _station, _keys, _plot, _twin, _demo]
 
 
 def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(
+    parser = Parser(
         prog="vmcbraid",
         description=(
             "Grow braided modular structures under the Vascular Morphogenesis Controller (VMC): "
@@ -56,7 +57,9 @@ def build_parser() -> argparse.ArgumentParser:
 
 def main(argv: Sequence[str] | None = None) -> int:
     parser = build_parser()
-    args = parser.parse_args(argv)
+    args = parse_args(parser, argv)
+    if isinstance(args, int):  # --help, --version or a bad option (already printed)
+        return args
     if not getattr(args, "handler", None):
         parser.print_help()
         return 2

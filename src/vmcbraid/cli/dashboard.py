@@ -7,8 +7,11 @@ the same dashboard from ``vmcbraid station listen --dashboard``.
 from __future__ import annotations
 
 import argparse
+import errno
+import socket
 
 from ..model import ConfigError
+from ._args import number, port, positive_speed, seconds
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -23,11 +26,11 @@ def register(sub: argparse._SubParsersAction) -> None:
     )
     p.add_argument("--replay", required=True, nargs="+", metavar="FILE", help="station CSV, module CSV(s) or recording (.jsonl)")
     p.add_argument("--host", default="127.0.0.1", help="address to listen on (default 127.0.0.1: this PC only; 0.0.0.0 opens it)")
-    p.add_argument("--port", type=int, default=8050, help="TCP port (default 8050)")
-    p.add_argument("--speed", type=float, default=1.0, help="recorded seconds per real second (default 1)")
+    p.add_argument("--port", type=port(), default=8050, help="TCP port 0..65535 (default 8050; 0 picks a free one)")
+    p.add_argument("--speed", type=positive_speed(), default=1.0, help="recorded seconds per real second, in (0, 1e6] (default 1)")
     p.add_argument("--loop", action="store_true", help="start over at the end (default: hold the last state)")
-    p.add_argument("--start", type=float, default=0.0, metavar="SECONDS", help="start this many seconds into the log")
-    p.add_argument("--interval", type=float, default=1.0, metavar="SECONDS", help="refresh period of the page (default 1, at most 1)")
+    p.add_argument("--start", type=seconds(low_open=False), default=0.0, metavar="SECONDS", help="start this many seconds into the log, 0..1e9 (default 0)")
+    p.add_argument("--interval", type=number(0.05, 1.0, unit=" s"), default=1.0, metavar="SECONDS", help="refresh period of the page, 0.05..1 s (default 1)")
     p.set_defaults(handler=run)
 
 
@@ -35,12 +38,16 @@ def run(args: argparse.Namespace) -> int:
     from ..views.dashboard import serve
     from ..views.replay import RecordedStation
 
-    if args.speed <= 0:
-        raise ConfigError(f"expected a speed > 0, found {args.speed:g}", key="--speed")
-    if not 0.05 <= args.interval <= 1.0:
-        raise ConfigError(f"expected a refresh period in [0.05, 1] seconds, found {args.interval:g}", key="--interval")
     station = RecordedStation.from_files(args.replay, speed=args.speed, loop=args.loop)
     if args.start:
         station.seek(station.start_time + args.start, pause=False)
-    serve(station, host=args.host, port=args.port, interval_ms=int(round(args.interval * 1000)))
+    try:
+        serve(station, host=args.host, port=args.port, interval_ms=int(round(args.interval * 1000)))
+    except OSError as exc:
+        if exc.errno not in _LISTEN_ERRORS and not isinstance(exc, socket.gaierror):
+            raise
+        raise ConfigError(f"cannot listen on {args.host}:{args.port} ({exc.strerror or exc}); pick another --host or --port", key="--port") from None
     return 0
+
+
+_LISTEN_ERRORS = {errno.EADDRINUSE, errno.EACCES, errno.EADDRNOTAVAIL, errno.EPERM}

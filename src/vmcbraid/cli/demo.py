@@ -12,6 +12,7 @@ import time
 from typing import Any
 
 from ..model import ConfigError
+from ._args import port, positive_speed, seconds
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -26,10 +27,10 @@ def register(sub: argparse._SubParsersAction) -> None:
         ),
     )
     p.add_argument("--scenario", metavar="FILE", help="another scenario file (default: the built-in interactive growth)")
-    p.add_argument("--speed", type=float, default=25.0, metavar="X", help="virtual seconds per real second (default 25: the 50 min experiment in 2 min)")
-    p.add_argument("--duration", type=float, default=None, metavar="SECONDS", help="stop after this many real seconds (default: run until Ctrl-C)")
+    p.add_argument("--speed", type=positive_speed(), default=25.0, metavar="X", help="virtual seconds per real second, in (0, 1e6] (default 25: the 50 min experiment in 2 min)")
+    p.add_argument("--duration", type=seconds(), default=None, metavar="SECONDS", help="stop after this many real seconds, in (0, 1e9] (default: run until Ctrl-C)")
     p.add_argument("--host", default="127.0.0.1", help="dashboard address (default 127.0.0.1: this PC only)")
-    p.add_argument("--port", type=int, default=8050, help="dashboard port (default 8050, a free one if busy; 0 picks a free one)")
+    p.add_argument("--port", type=port(), default=8050, help="dashboard port 0..65535 (default 8050, a free one if busy; 0 picks a free one)")
     p.add_argument("--out", metavar="DIR", help="also write the module CSVs and state files there")
     p.add_argument("--no-dashboard", action="store_true", help="only print (no web server)")
     p.add_argument("--in-process", action="store_true", help="feed the dashboard straight from the twin instead of a station on loopback")
@@ -42,10 +43,6 @@ def run(args: argparse.Namespace) -> int:
     from ..twin.scenario import builtin_scenario_text, load_scenario, parse_scenario
     from .twin import _sync_view, start_dashboard
 
-    if args.speed <= 0:
-        raise ConfigError(f"expected a speed > 0, found {args.speed:g}", key="--speed")
-    if args.duration is not None and args.duration <= 0:
-        raise ConfigError(f"expected a duration > 0 seconds, found {args.duration:g}", key="--duration")
     if args.scenario:
         sc = load_scenario(args.scenario)
     else:

@@ -11,7 +11,8 @@ from typing import Any
 
 from ..files import atomic_write_text, load_experiment, read_text
 from ..model import ConfigError, RunConstants
-from ..model.genome import DEFAULT_L_MAX, DEFAULT_WAIT_MAX, DEFAULT_WAIT_MIN
+from ._args import integer, module_id, number, seconds
+from ..model.genome import DEFAULT_L_MAX, DEFAULT_WAIT_MAX, DEFAULT_WAIT_MIN, L_MAX_LIMIT, WAIT_LIMIT
 from ..telemetry.publisher import NullPublisher, Publisher
 
 
@@ -74,21 +75,21 @@ def register(sub: argparse._SubParsersAction) -> None:
     r.add_argument("--wiring", metavar="W.toml", help="wiring file (default: the shipped RN board wiring)")
     r.add_argument("--log", required=True, metavar="DIR", help="folder of the CSV log (DIR/<module>.csv)")
     r.add_argument("--mock", action="store_true", help="simulated hardware: gpiozero MockFactory, fake MCP3008 and LIS3DH")
-    r.add_argument("--module", metavar="ID", help="module id (default: from the state file, else the host name)")
-    r.add_argument("--iterations", type=int, metavar="N", help="stop after N iterations (default: run until stopped)")
+    r.add_argument("--module", type=module_id, metavar="ID", help="module id: a letter, then up to 31 letters, digits, '_' or '.' (default: from the state file, else the host name)")
+    r.add_argument("--iterations", type=integer(1), metavar="N", help="stop after N iterations, N >= 1 (default: run until stopped)")
     r.add_argument("--station", metavar="ENDPOINT", help="ZeroMQ endpoint of the station, e.g. tcp://station:5556")
     r.add_argument("--curve-secret", metavar="FILE", help="this module's NAME.key_secret: CurveZMQ to the station")
     r.add_argument("--curve-server", metavar="FILE", help="the station's public .key file (with --curve-secret)")
     r.add_argument("--experiment", metavar="E.toml", help="read run constants from the [constants] table of this file")
-    r.add_argument("--R0", type=float, help="resource generated with no parent connected (default 1)")
+    r.add_argument("--R0", type=number(0.0, 1.0), help="resource generated with no parent connected, 0..1 (default 1)")
     g = r.add_mutually_exclusive_group()
-    g.add_argument("--l-max", type=int, help=f"most leaves the structure may grow to; sigma = 1/l_max (default {DEFAULT_L_MAX})")
-    g.add_argument("--sigma", type=float, help="success scale at a growing tip (instead of --l-max)")
-    r.add_argument("--V0", type=float, help="initial vessels of a fresh state (default 1)")
-    r.add_argument("--wait-min", type=float, help=f"shortest random wait between iterations, seconds (default {DEFAULT_WAIT_MIN})")
-    r.add_argument("--wait-max", type=float, help=f"longest random wait between iterations, seconds (default {DEFAULT_WAIT_MAX})")
+    g.add_argument("--l-max", type=integer(1, L_MAX_LIMIT), help=f"most leaves the structure may grow to, 1..{L_MAX_LIMIT}; sigma = 1/l_max (default {DEFAULT_L_MAX}; see docs/model.md)")
+    g.add_argument("--sigma", type=number(0.0, 1.0, low_open=True), help="success scale at a growing tip, in (0, 1] (instead of --l-max)")
+    r.add_argument("--V0", type=number(0.0, 1.0), help="initial vessels of a fresh state, 0..1 (default 1)")
+    r.add_argument("--wait-min", type=seconds(high=WAIT_LIMIT, low_open=False), help=f"shortest random wait between iterations, 0..{WAIT_LIMIT:g} s (default {DEFAULT_WAIT_MIN:g})")
+    r.add_argument("--wait-max", type=seconds(high=WAIT_LIMIT, low_open=False), help=f"longest random wait between iterations, 0..{WAIT_LIMIT:g} s (default {DEFAULT_WAIT_MAX:g})")
     r.add_argument("--decoder", choices=("edge", "paper"), help="use this link decoder on every port (default: as in the wiring file)")
-    r.add_argument("--seed", type=int, help="seed of the random waits")
+    r.add_argument("--seed", type=integer(0, 2**63 - 1), help="seed of the random waits, 0..2**63-1")
     r.add_argument("--accept-genome", action="store_true", help="continue a state grown with another genome (logged)")
     r.add_argument("--quiet", action="store_true", help="print nothing per iteration")
     r.set_defaults(handler=run)
@@ -114,8 +115,8 @@ def register(sub: argparse._SubParsersAction) -> None:
     which = c.add_mutually_exclusive_group(required=True)
     which.add_argument("--dark", action="store_true", help="record the readings as 'dark'")
     which.add_argument("--bright", action="store_true", help="record the readings as 'bright'")
-    c.add_argument("--leaf", type=int, choices=(1, 2), action="append", help="leaf to calibrate (repeatable; default both)")
-    c.add_argument("--samples", type=int, default=20, help="readings averaged per sensor (default 20)")
+    c.add_argument("--leaf", type=integer(1, 2), action="append", help="leaf to calibrate, 1 or 2 (repeatable; default both)")
+    c.add_argument("--samples", type=integer(1, 10_000), default=20, help="readings averaged per sensor, 1..10000 (default 20)")
     c.add_argument("--mock", action="store_true", help="simulated hardware (for trying it out)")
     c.add_argument("--dry-run", action="store_true", help="print the readings, do not write the file")
     c.set_defaults(handler=calibrate)
@@ -147,8 +148,6 @@ def constants_from_args(args: argparse.Namespace) -> RunConstants:
 def run(args: argparse.Namespace) -> int:
     from ..node.app import default_module_id, open_node
 
-    if args.iterations is not None and args.iterations < 1:
-        raise ConfigError(f"expected an integer >= 1, found {args.iterations}", key="--iterations")
     constants = constants_from_args(args)
     module = args.module or default_module_id(args.state)
     publisher = make_publisher(args.station, module, args.curve_secret, args.curve_server)
@@ -219,8 +218,6 @@ def calibrate(args: argparse.Namespace) -> int:
 
     text = read_text(args.wiring)
     wiring = parse_wiring(text, args.wiring)
-    if args.samples < 1:
-        raise ConfigError(f"expected an integer >= 1, found {args.samples}", key="--samples")
     leaves = sorted(set(args.leaf or [1, 2]))
     key = "dark" if args.dark else "bright"
     mock = None

@@ -6,6 +6,8 @@ import argparse
 from typing import TYPE_CHECKING
 
 from ..model import ConfigError
+from ..model.reader import short
+from ._args import module_id
 
 if TYPE_CHECKING:
     from ..views.figures import Slot
@@ -30,7 +32,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     )
     m.add_argument("log", metavar="LOG.csv", help="a module CSV or the station CSV")
     m.add_argument("-o", "--output", required=True, metavar="OUT", help="output file: .png, .svg or .pdf")
-    m.add_argument("--module", help="which module (needed when the log holds several, e.g. the station CSV)")
+    m.add_argument("--module", type=module_id, help="which module (needed when the log holds several, e.g. the station CSV)")
     m.add_argument(
         "--slots",
         metavar="SPEC|FILE.toml",
@@ -86,8 +88,12 @@ def run_growth(args: argparse.Namespace) -> int:
     if args.at:
         try:
             at = [float(x) for x in args.at.split(",") if x.strip()]
+            if not at or len(at) > 100 or not all(0.0 <= t <= 1e11 for t in at):
+                raise ValueError
         except ValueError:
-            raise ConfigError(f"expected seconds separated by commas, e.g. 60,120,240; found {args.at!r}", key="--at") from None
+            raise ConfigError(
+                f"expected 1 to 100 times in seconds (0..1e11) separated by commas, e.g. 60,120,240; found {short(args.at)}", key="--at"
+            ) from None
     log = read_log(args.log)
     fig = growth_figure(log, at, title=args.title)
     out = save_figure(fig, args.output)

@@ -7,6 +7,7 @@ import json
 
 from ..files import load_genome, load_structure
 from ..model import ConfigError, Genome, solve
+from ._args import integer, number
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -23,16 +24,12 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("structure", metavar="STRUCTURE.toml", help="structure file (format vmcbraid.structure)")
     p.add_argument("--genome", metavar="G.toml", help="genome file (default: the paper's preset)")
     p.add_argument("--json", action="store_true", help="print one JSON object (documented in docs/model.md)")
-    p.add_argument("--tolerance", type=float, default=1e-12, help="stop when no value changes by more (default 1e-12)")
-    p.add_argument("--max-iterations", type=int, default=10_000, help="give up after this many iterations (default 10000)")
+    p.add_argument("--tolerance", type=number(0.0, 1.0), default=1e-12, help="stop when no value changes by more, in [0, 1] (default 1e-12)")
+    p.add_argument("--max-iterations", type=integer(1, 100_000_000), default=10_000, help="give up after this many iterations, 1..1e8 (default 10000)")
     p.set_defaults(handler=run)
 
 
 def run(args: argparse.Namespace) -> int:
-    if not args.tolerance >= 0:
-        raise ConfigError(f"expected a tolerance >= 0, found {args.tolerance:g}", key="--tolerance")
-    if args.max_iterations < 1:
-        raise ConfigError(f"expected at least 1 iteration, found {args.max_iterations}", key="--max-iterations")
     structure, constants = load_structure(args.structure)
     genome = load_genome(args.genome) if args.genome else Genome.PAPER
     sol = solve(structure, genome, constants, tolerance=args.tolerance, max_iterations=args.max_iterations)

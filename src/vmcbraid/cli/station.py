@@ -14,6 +14,7 @@ from pathlib import Path
 from typing import Any
 
 from ..model import ConfigError
+from ._args import integer, port, seconds
 from . import dashboard as _dashboard
 
 DEFAULT_ENDPOINT = "tcp://*:5556"
@@ -43,18 +44,18 @@ def register(sub: argparse._SubParsersAction) -> None:
     lp.add_argument(
         "--state", metavar="FILE", help="station state file used to report gaps across restarts (default: CSV name .state.json)"
     )
-    lp.add_argument("--interval", type=float, default=1.0, help="seconds between CSV rows (default 1)")
-    lp.add_argument("--stale-after", type=float, default=5.0, help="seconds of silence before a module is stale (default 5)")
-    lp.add_argument("--history", type=int, default=600, help="records kept per module for the dashboard (default 600)")
+    lp.add_argument("--interval", type=seconds(high=3600.0), default=1.0, help="seconds between CSV rows, in (0, 3600] (default 1)")
+    lp.add_argument("--stale-after", type=seconds(high=86400.0), default=5.0, help="seconds of silence before a module is stale, in (0, 86400] (default 5)")
+    lp.add_argument("--history", type=integer(1, 1_000_000), default=600, help="records kept per module for the dashboard, 1..1e6 (default 600)")
     lp.add_argument("--connectivity", metavar="FILE", help="hand-kept connectivity file (re-read when it changes)")
-    lp.add_argument("--infer-every", type=float, default=10.0, help="seconds between connectivity inferences (default 10)")
+    lp.add_argument("--infer-every", type=seconds(high=86400.0), default=10.0, help="seconds between connectivity inferences, in (0, 86400] (default 10)")
     lp.add_argument("--no-infer", action="store_true", help="do not infer the connectivity")
     lp.add_argument("--curve-secret", metavar="FILE", help="the station's NAME.key_secret: turns CURVE on")
     lp.add_argument("--curve-admit", metavar="DIR", help="folder of admitted module public keys (*.key)")
-    lp.add_argument("--duration", type=float, help="stop after this many seconds (default: run until stopped)")
+    lp.add_argument("--duration", type=seconds(), help="stop after this many seconds, in (0, 1e9] (default: run until stopped)")
     lp.add_argument("--dashboard", action="store_true", help="also serve the live dashboard in this process")
     lp.add_argument("--dashboard-host", default="127.0.0.1", help="dashboard address (default 127.0.0.1)")
-    lp.add_argument("--dashboard-port", type=int, default=8050, help="dashboard port (default 8050)")
+    lp.add_argument("--dashboard-port", type=port(), default=8050, help="dashboard port 0..65535 (default 8050; 0 picks a free one)")
     lp.add_argument("--log-level", default="INFO", choices=["DEBUG", "INFO", "WARNING", "ERROR"])
     lp.set_defaults(handler=run_listen)
 
@@ -70,7 +71,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     src = np_.add_mutually_exclusive_group(required=True)
     src.add_argument("--csv", metavar="FILE", help="read the last interval of this station CSV")
     src.add_argument("--endpoint", help="listen here for --wait seconds, e.g. tcp://*:5556")
-    np_.add_argument("--wait", type=float, default=3.0, help="seconds to listen with --endpoint (default 3)")
+    np_.add_argument("--wait", type=seconds(high=3600.0), default=3.0, help="seconds to listen with --endpoint, in (0, 3600] (default 3)")
     np_.add_argument("--include-stale", action="store_true", help="also rank leaves of stale modules")
     np_.add_argument("--json", action="store_true", help="print one JSON object")
     np_.set_defaults(handler=run_next)

@@ -11,6 +11,7 @@ from pathlib import Path
 from typing import Any
 
 from ..model import ConfigError
+from ._args import port, positive_speed, seconds
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -31,12 +32,12 @@ def register(sub: argparse._SubParsersAction) -> None:
     )
     r.add_argument("scenario", metavar="SCENARIO.toml", help="scenario file (examples/scenarios/ has the paper's experiments)")
     r.add_argument("--out", metavar="DIR", help="write each module's CSV and state file there, plus summary.json and structure.toml")
-    r.add_argument("--speed", type=float, default=None, metavar="X", help="virtual seconds per real second (default: as fast as possible)")
+    r.add_argument("--speed", type=positive_speed(), default=None, metavar="X", help="virtual seconds per real second, in (0, 1e6] (default: as fast as possible)")
     r.add_argument("--json", action="store_true", help="print the JSON summary (format vmcbraid.twin-summary) on stdout")
-    r.add_argument("--until", type=float, default=None, metavar="SECONDS", help="stop at this virtual time (default: the scenario's duration)")
+    r.add_argument("--until", type=seconds(low_open=False), default=None, metavar="SECONDS", help="stop at this virtual time, 0..1e9 s (default: the scenario's duration)")
     r.add_argument("--dashboard", action="store_true", help="serve the live dashboard of the run (see --port)")
     r.add_argument("--host", default="127.0.0.1", help="dashboard address (default 127.0.0.1)")
-    r.add_argument("--port", type=int, default=8050, help="dashboard port (default 8050; 0 picks a free one)")
+    r.add_argument("--port", type=port(), default=8050, help="dashboard port 0..65535 (default 8050; 0 picks a free one)")
     r.add_argument("--station", metavar="ENDPOINT", help="also publish every record over ZeroMQ to a running station, e.g. tcp://127.0.0.1:5556 "
                    "(the twin keeps DIR/connectivity.toml for `station listen --connectivity`: start the twin first, it writes the file at once)")
     r.add_argument("--decoder", choices=("edge", "paper"), default="edge",
@@ -50,8 +51,6 @@ def run(args: argparse.Namespace) -> int:
     from ..twin.engine import Twin
     from ..twin.scenario import load_scenario
 
-    if args.speed is not None and args.speed <= 0:
-        raise ConfigError(f"expected a speed > 0, found {args.speed:g}", key="--speed")
     sc = load_scenario(args.scenario)
     if sc.wiring == "faithful":
         return _run_faithful(args, sc)

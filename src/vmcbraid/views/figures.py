@@ -311,15 +311,19 @@ def save_figure(fig: Figure, path: str | os.PathLike[str]) -> Path:
     """Save as PNG, SVG or PDF, chosen by the file's suffix; SVG keeps text as text.
 
     Raises:
-        ConfigError: the suffix is not one of .png, .svg, .pdf.
+        ConfigError: the suffix is not one of .png, .svg, .pdf, or the file (or its folder)
+            cannot be written.
     """
     p = Path(path)
     fmt = p.suffix.lower().lstrip(".")
     if fmt not in FORMATS:
         raise ConfigError(f"unknown figure format {p.suffix!r}; use .png, .svg or .pdf", source=str(p))
-    if str(p.parent):
-        p.parent.mkdir(parents=True, exist_ok=True)
-    with matplotlib.rc_context({"svg.fonttype": "none", "pdf.fonttype": 42}):
-        fig.savefig(p, format=fmt, dpi=150)
+    try:
+        if str(p.parent):
+            p.parent.mkdir(parents=True, exist_ok=True)
+        with matplotlib.rc_context({"svg.fonttype": "none", "pdf.fonttype": 42}):
+            fig.savefig(p, format=fmt, dpi=150)
+    except OSError as exc:
+        raise ConfigError(f"cannot write the figure: {exc.strerror or exc}", source=str(p)) from None
     return p
 

@@ -1,0 +1,118 @@
+"""Command-line values with documented ranges and one-line errors.
+
+Every numeric option of ``vmcbraid`` is parsed by one of the ``type=`` functions here, so a
+value outside its range (or ``inf``, ``nan``, ``1e400``, a port of 70000) is refused before
+anything runs with exactly one line on stderr::
+
+    vmcbraid: error: --port: 70000 is out of range; expected an integer in [0, 65535] (see 'vmcbraid twin run --help')
+
+and exit code 2. :class:`Parser` gives every argparse error that form (argparse's own, e.g.
+a missing required option, too).
+
+Usage in a command module::
+
+    from ._args import integer, number, port, seconds
+    p.add_argument("--port", type=port(), default=8050, help="TCP port 0..65535 (default 8050)")
+"""
+
+from __future__ import annotations
+
+import argparse
+import re
+import sys
+from collections.abc import Callable
+from typing import Any, NoReturn
+
+from ..model import ConfigError
+from ..model.ids import check_module_id
+from ..model.reader import MAX_INT, check_integer, check_number, short
+
+SECONDS_LIMIT = 1e9
+"""The longest duration any option takes (seconds, about 31 years)."""
+
+
+class Parser(argparse.ArgumentParser):
+    """An ArgumentParser whose errors are one line, ``vmcbraid: error: OPTION: message``, exit 2."""
+
+    def error(self, message: str) -> NoReturn:
+        message = re.sub(r"^argument ([^:]+): ", r"\1: ", message)
+        self.exit(2, f"vmcbraid: error: {message} (see '{self.prog} --help')\n")
+
+    def exit(self, status: int = 0, message: str | None = None) -> NoReturn:
+        if message:
+            sys.stderr.write(message)
+        raise SystemExit(status)
+
+
+def _fail(message: str) -> argparse.ArgumentTypeError:
+    return argparse.ArgumentTypeError(message)
+
+
+def _parse_float(text: str) -> float:
+    try:
+        return float(text)
+    except (TypeError, ValueError):
+        raise _fail(f"expected a number, found {short(text)}") from None
+
+
+def number(
+    low: float | None = None,
+    high: float | None = None,
+    *,
+    low_open: bool = False,
+    high_open: bool = False,
+    unit: str = "",
+) -> Callable[[str], float]:
+    """A ``type=`` for a finite number in the range (``inf`` and ``nan`` are refused)."""
+
+    def parse(text: str) -> float:
+        value = _parse_float(text)
+        return check_number(value, low=low, high=high, low_open=low_open, high_open=high_open, unit=unit, fail=_fail)
+
+    parse.__name__ = "number"
+    return parse
+
+
+def integer(low: int | None = None, high: int | None = None) -> Callable[[str], int]:
+    """A ``type=`` for an integer in ``[low, high]`` (within ±2**53 when unbounded)."""
+
+    def parse(text: str) -> int:
+        s = str(text).strip()
+        if not re.fullmatch(r"[+-]?\d{1,30}", s):
+            raise _fail(f"expected an integer, found {short(text)}")
+        return check_integer(int(s), low=low if low is not None else -MAX_INT, high=high if high is not None else MAX_INT, fail=_fail)
+
+    parse.__name__ = "integer"
+    return parse
+
+
+def seconds(low: float = 0.0, high: float = SECONDS_LIMIT, *, low_open: bool = True) -> Callable[[str], float]:
+    """A ``type=`` for a duration in seconds, by default in (0, 1e9]."""
+    return number(low, high, low_open=low_open, unit=" s")
+
+
+def port(low: int = 0) -> Callable[[str], int]:
+    """A ``type=`` for a TCP port in ``[low, 65535]`` (0: let the system pick a free one)."""
+    return integer(low, 65535)
+
+
+def module_id(text: str) -> str:
+    """A ``type=`` for a module id (the pattern of :mod:`vmcbraid.model.ids`)."""
+    try:
+        return check_module_id(text)
+    except ConfigError as exc:
+        raise _fail(exc.message) from None
+
+
+def positive_speed() -> Callable[[str], float]:
+    """Virtual (or recorded) seconds per real second: a number in (0, 1e6]."""
+    return number(0.0, 1e6, low_open=True)
+
+
+def parse_args(parser: argparse.ArgumentParser, argv: Any) -> argparse.Namespace | int:
+    """``parser.parse_args(argv)``, or the exit code when argparse stops (``--help``, an error)."""
+    try:
+        return parser.parse_args(argv)
+    except SystemExit as exc:
+        code = exc.code
+        return code if isinstance(code, int) else (0 if code is None else 2)
