@@ -3,7 +3,8 @@
 Each structure is a random tree (seeded): module k hangs from a random free leaf of the
 modules before it, with light and tilt on every module, as `vmcbraid solve` reads it.
 Times are wall seconds of `files.load_structure` (read, parse, validate, build) and of
-`station.connectivity.parse_connectivity` on the same modules, best of --repeat.
+`station.connectivity.parse_connectivity` on the same modules, best of --repeat; the
+standard library's TOML parser alone is timed on the same text for comparison.
 
     .venv/bin/python benchmarks/readers.py [--sizes 1000 4000 20000] [--repeat 3]
 """
@@ -17,6 +18,7 @@ import random
 import sys
 import tempfile
 import time
+import tomllib
 from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "src"))
@@ -55,7 +57,7 @@ def main() -> None:
     args = ap.parse_args()
     print(f"machine: {platform.machine()} {platform.processor() or ''} {os.cpu_count()} cores, Python {platform.python_version()}")
     print(f"command: {' '.join([Path(sys.executable).name, *sys.argv])}")
-    print(f"{'modules':>8} {'bytes':>10} {'load_structure s':>17} {'connectivity s':>15}")
+    print(f"{'modules':>8} {'bytes':>10} {'load_structure s':>17} {'of which tomllib s':>19} {'connectivity s':>15}")
     with tempfile.TemporaryDirectory() as tmp:
         for n in args.sizes:
             path = Path(tmp) / f"s{n}.toml"
@@ -63,7 +65,9 @@ def main() -> None:
             conn = tree_text(n, "connectivity")
             t_s = best(lambda: load_structure(path), args.repeat)
             t_c = best(lambda: parse_connectivity(conn, "c.toml"), args.repeat)
-            print(f"{n:>8} {path.stat().st_size:>10} {t_s:>17.3f} {t_c:>15.3f}", flush=True)
+            text = path.read_text()
+            t_t = best(lambda: tomllib.loads(text), args.repeat)
+            print(f"{n:>8} {path.stat().st_size:>10} {t_s:>17.3f} {t_t:>19.3f} {t_c:>15.3f}", flush=True)
             if max(t_s, t_c) > args.limit:
                 print("(larger sizes skipped)")
                 break

@@ -14,6 +14,7 @@ from .. import __version__
 from ..hardware.interfaces import HardwareError
 from ..model import ConfigError
 from ._args import Parser, parse_args
+from . import check as _check
 from . import keys as _keys
 from . import node as _node
 from . import plot as _plot
@@ -34,7 +35,7 @@ _EXTRAS = {
     "plotly": "station",
 }
 
-_COMMANDS = [_solve, _node, _station, _keys, _plot, _twin, _demo]
+_COMMANDS = [_solve, _check, _node, _station, _keys, _plot, _twin, _demo]
 
 
 

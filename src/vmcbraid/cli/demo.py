@@ -47,6 +47,8 @@ def run(args: argparse.Namespace) -> int:
         sc = load_scenario(args.scenario)
     else:
         sc = parse_scenario(builtin_scenario_text("interactive-growth"), "vmcbraid/data/scenario-interactive-growth.toml")
+    for warning in sc.warnings:
+        print(f"vmcbraid: warning: {warning}", file=sys.stderr, flush=True)
 
     tmp = tempfile.TemporaryDirectory(prefix="vmcbraid-demo-")
     conn = Path(args.out or tmp.name) / "connectivity.toml"

@@ -4,9 +4,11 @@ from __future__ import annotations
 
 import argparse
 import json
+import sys
 
 from ..files import load_genome, load_structure
-from ..model import ConfigError, Genome, solve
+from ..model import Genome, solve
+from ..model.genome import leaves_warning
 from ._args import integer, number
 
 
@@ -31,6 +33,9 @@ def register(sub: argparse._SubParsersAction) -> None:
 
 def run(args: argparse.Namespace) -> int:
     structure, constants = load_structure(args.structure)
+    warning = leaves_warning(structure.free_leaf_count(), constants.sigma)
+    if warning:
+        print(f"vmcbraid: warning: {args.structure}: {warning}", file=sys.stderr)
     genome = load_genome(args.genome) if args.genome else Genome.PAPER
     sol = solve(structure, genome, constants, tolerance=args.tolerance, max_iterations=args.max_iterations)
     if args.json:

@@ -14,6 +14,7 @@ from pathlib import Path
 from typing import Any
 
 from ..model import ConfigError
+from ..model.genome import leaves_warning
 from ._args import integer, port, seconds
 from . import dashboard as _dashboard
 
@@ -198,6 +199,9 @@ def run_next(args: argparse.Namespace) -> int:
     else:
         left_out = set()
     ranking = rank_from_records(records, exclude=left_out)
+    warning = leaves_warning(len(ranking))
+    if warning:
+        print(f"vmcbraid: warning: {warning}", file=sys.stderr)
     if args.json:
         doc = {
             "source": source,

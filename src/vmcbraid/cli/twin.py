@@ -52,6 +52,8 @@ def run(args: argparse.Namespace) -> int:
     from ..twin.scenario import load_scenario
 
     sc = load_scenario(args.scenario)
+    for warning in sc.warnings:
+        print(f"vmcbraid: warning: {warning}", file=sys.stderr, flush=True)
     if sc.wiring == "faithful":
         return _run_faithful(args, sc)
     view = None

@@ -8,6 +8,7 @@ Pure: parses text, never touches hardware.
 from __future__ import annotations
 
 import json
+import os
 import re
 from dataclasses import dataclass, field
 from importlib import resources
@@ -175,6 +176,15 @@ def default_wiring_text() -> str:
 
 QUEUE_LEN_LIMIT = 1_000_000
 """The most samples the paper's decoder may average (5000 in the paper)."""
+
+
+def load_wiring(path: str | os.PathLike[str] | None = None) -> Wiring:
+    """Read and check the wiring file at ``path`` (None: the shipped RN board wiring)."""
+    if path is None:
+        return parse_wiring(default_wiring_text(), "vmcbraid/data/wiring-rn.toml")
+    from ..files import read_text
+
+    return parse_wiring(read_text(path), str(path))
 
 
 def parse_wiring(text: str, source: str = "wiring") -> Wiring:

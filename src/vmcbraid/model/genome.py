@@ -228,19 +228,25 @@ _CONSTANT_RANGES = (
 )
 
 
-def leaves_warning(free_leaves: int, sigma: float = DEFAULT_SIGMA) -> str | None:
+def leaves_warning(free_leaves: int, sigma: float | None = None) -> str | None:
     """The warning a tool prints when a structure has more growing tips than ``1/sigma``.
 
     With ``n`` free leaves each producing up to σ, summed success reaches ``n·σ``, which can
     exceed the [0, 1] a wire carries (the transmitters clip it). Returns None when it fits.
+    ``sigma=None`` means σ is not known (the station's view of running modules) and the
+    default rule is assumed.
     """
-    if free_leaves * sigma <= 1.0 + 1e-9:
+    s = DEFAULT_SIGMA if sigma is None else sigma
+    if free_leaves * s <= 1.0 + 1e-9:
         return None
-    l_max = 1.0 / sigma
+    l_max = 1.0 / s
     shown = f"{l_max:.0f}" if abs(l_max - round(l_max)) < 1e-6 else f"{l_max:.3g}"
+    which = f"the default sigma = 1/{shown}" if sigma is None else f"sigma = 1/{shown} (l_max {shown})"
+    unless = f"unless the modules run with --l-max >= {free_leaves}, " if sigma is None else ""
+    fix = "" if sigma is None else f"; set l_max >= {free_leaves} in [constants] (or --l-max)"
     return (
-        f"{free_leaves} free leaves but sigma = 1/{shown} (l_max {shown}): summed success can exceed the wires' [0, 1]; "
-        f"set l_max >= {free_leaves} in [constants] (or --l-max) — see docs/model.md, 'Run constants'"
+        f"{free_leaves} free leaves, more than 1/sigma with {which}: {unless}summed success can exceed "
+        f"the wires' [0, 1]{fix} (see docs/model.md, 'Run constants')"
     )
 
 

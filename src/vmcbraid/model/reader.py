@@ -291,7 +291,8 @@ class Table:
     # checks
     def only(self, allowed: Iterable[str], hint: str | None = None) -> None:
         """Reject any key that is not in ``allowed`` (the first one, at its own line)."""
-        allowed = set(allowed)
+        if not isinstance(allowed, (set, frozenset)):
+            allowed = set(allowed)
         for k in self.data:
             if k not in allowed:
                 expected = hint or ", ".join(sorted(allowed))

@@ -251,14 +251,18 @@ class Structure:
         """
         tables = root.tables("module", low=1, what="each with an id")
         st = cls()
+        allowed = frozenset(module_keys)
         for t in tables:
-            t.only(module_keys)
+            t.only(allowed, hint=", ".join(module_keys))
             if "id" not in t:
                 raise StructureError('missing key \'id\' (e.g. id = "RPN1")', source=t.source, key=t.key("id"), line=t.line())
             mid = t.get("id")
             for key in ("light", "tilt"):
                 if key in t:
-                    _pair(t.get(key), key, mid if is_module_id(mid) else "?", t.source, t.key(key), t.line(key))
+                    try:
+                        _pair(t.get(key), key, mid if is_module_id(mid) else "?")
+                    except ConfigError as exc:  # the line is looked up only now
+                        raise StructureError(exc.message, source=t.source, key=t.key(key), line=t.line(key)) from None
             if "name" in t:
                 t.text("name", max_len=200)
             if "note" in t:
@@ -284,15 +288,22 @@ class Structure:
                 st._attach_unchecked(mid, port)
                 plugs.append((t, mid, port))
         if st.has_cycle():
-            # find the plug (in file order) that closes the first cycle, as attach() would
-            again = cls()
-            for m in st:
-                again.add_module(m.id, m.level, m.light, m.tilt)
-            for t, mid, port in plugs:
-                try:
-                    again.attach(mid, port)
-                except ConfigError as exc:
-                    raise StructureError(f"{mid}: {exc.message}", source=t.source, key=t.key("parent"), line=t.line("parent")) from None
+            # the plug (in file order) that closes the first cycle, as attach() one by one would
+            # find it: the shortest prefix of the plugs that has a cycle (binary search, O(n log n))
+            lo, hi = 1, len(plugs)
+            while lo < hi:
+                mid = (lo + hi) // 2
+                if _has_cycle(st.ids, [(c, p.module) for _, c, p in plugs[:mid]]):
+                    hi = mid
+                else:
+                    lo = mid + 1
+            t, mid_id, port = plugs[lo - 1]
+            raise StructureError(
+                f"{mid_id}: plugging {mid_id!r} into '{port}' makes a cycle: {port.module!r} already grows from {mid_id!r}",
+                source=t.source,
+                key=t.key("parent"),
+                line=t.line("parent"),
+            )
         return st
 
     def _check_plug(self, child: str, port: LeafPort) -> None:
@@ -342,6 +353,10 @@ def _pair(
     key: str | None = None,
     line: int | None = None,
 ) -> tuple[float, float]:
+    if type(values) in (list, tuple) and len(values) == LEAVES_PER_MODULE:
+        a, b = values
+        if type(a) in (float, int) and type(b) in (float, int) and 0.0 <= a <= 1.0 and 0.0 <= b <= 1.0:
+            return (float(a), float(b))  # the common case, without building error texts
     expected = f"{what} of module {module_id!r}: expected two numbers in [0, 1] (leaf 1, leaf 2)"
     if isinstance(values, (str, bytes, dict)) or not isinstance(values, Iterable):
         raise StructureError(f"{expected}, found {found(values)}", source=source, key=key, line=line)
@@ -355,6 +370,25 @@ def _pair(
         except ConfigError as exc:
             raise StructureError(exc.message, source=source, key=key or what, line=line) from None
     return (out[0], out[1])
+
+
+def _has_cycle(ids: list[str], edges: list[tuple[str, str]]) -> bool:
+    """True when the graph of (child, parent module) edges has a cycle (Kahn's algorithm)."""
+    indeg = dict.fromkeys(ids, 0)
+    kids: dict[str, list[str]] = {}
+    for child, parent in edges:
+        indeg[child] += 1
+        kids.setdefault(parent, []).append(child)
+    todo = [m for m, d in indeg.items() if d == 0]
+    seen = 0
+    while todo:
+        m = todo.pop()
+        seen += 1
+        for c in kids.get(m, ()):
+            indeg[c] -= 1
+            if indeg[c] == 0:
+                todo.append(c)
+    return seen != len(indeg)
 
 
 def parse_structure(text: str, source: str = "structure") -> tuple[Structure, RunConstants]:

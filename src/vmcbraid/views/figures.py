@@ -13,7 +13,6 @@ first record (:attr:`~vmcbraid.views.logs.Log.start_time`).
 
 from __future__ import annotations
 
-import math
 import os
 from collections.abc import Sequence
 from dataclasses import dataclass
@@ -26,16 +25,15 @@ from matplotlib.cm import ScalarMappable
 from matplotlib.figure import Figure
 from matplotlib.patches import FancyArrowPatch
 
-from ..files import read_text
 from ..model.errors import ConfigError
-from ..model.reader import read_toml, short
+from .slots import Slot, load_slots, parse_slots, parse_slots_file  # noqa: F401  (re-exported)
 from ..telemetry.schema import IterationRecord
 from .logs import Log, with_breaks
 from .plant import RESOURCE_SCALE, build_plant
 from .replay import RecordedStation
 
 FORMATS = ("png", "svg", "pdf")
-SLOTS_FORMAT_VERSION = 1
+from .slots import SLOTS_FORMAT_VERSION  # noqa: E402,F401
 
 #: The paper's resource scale as a matplotlib colour map (0 = least, 1 = most resource).
 RESOURCE_CMAP = LinearSegmentedColormap.from_list("vmc_resource", [(x, c) for x, c in RESOURCE_SCALE])
@@ -48,71 +46,6 @@ PANELS = (
     ("tilt", "φ (tilt)"),
 )
 LEAF_COLOURS = ("#1f77b4", "#d62728")
-
-
-@dataclass(frozen=True, slots=True)
-class Slot:
-    """A labelled state slot of an experiment (e.g. "lamp left").
-
-    Attributes:
-        name: label shown on the figure.
-        start, end: seconds since the log's first entry.
-    """
-
-    name: str
-    start: float
-    end: float
-
-
-def parse_slots(spec: str, source: str = "--slots") -> list[Slot]:
-    """Parse ``"A=0:300,B=300:600"`` (name = start : end, seconds since the log's start).
-
-    Raises:
-        ConfigError: naming the item that is not ``NAME=START:END`` with START < END.
-    """
-    slots = []
-    for item in (s.strip() for s in spec.split(",")):
-        if not item:
-            continue
-        name, eq, span = item.rpartition("=")
-        a, colon, b = span.partition(":")
-        try:
-            if not eq or not colon or not name.strip():
-                raise ValueError
-            start, end = float(a), float(b)
-            if not (math.isfinite(start) and math.isfinite(end)):
-                raise ValueError
-        except ValueError:
-            raise ConfigError(
-                f"slot {short(item)}: expected NAME=START:END in finite seconds, e.g. A=0:300", source=source
-            ) from None
-        if not start < end:
-            raise ConfigError(f"slot {short(item)}: start must be before end", source=source)
-        slots.append(Slot(name.strip(), start, end))
-    return slots
-
-
-def load_slots(path: str | os.PathLike[str]) -> list[Slot]:
-    """Read a slots TOML file (``format = "vmcbraid.slots"``, ``version = 1``).
-
-    Each ``[[slot]]`` table has ``name``, ``start`` and ``end`` (seconds since the log's start).
-    """
-    return parse_slots_file(read_text(path), str(path))
-
-
-def parse_slots_file(text: str, source: str = "slots") -> list[Slot]:
-    """Parse the text of a slots file (see :func:`load_slots`)."""
-    root = read_toml(text, source, "slots", (SLOTS_FORMAT_VERSION,)).root
-    root.only({"format", "version", "description", "slot"})
-    root.text("description", None)
-    out = []
-    for t in root.tables("slot", low=1, high=1000, what="each with name, start, end"):
-        t.only({"name", "start", "end"})
-        name = t.text("name", max_len=100)
-        start = t.number("start", low=-1e11, high=1e11, unit=" s")
-        end = t.number("end", low=start, high=1e11, low_open=True, unit=" s")
-        out.append(Slot(name, start, end))
-    return out
 
 
 def module_records(log: Log, module: str | None = None) -> list[IterationRecord]:

@@ -28,8 +28,10 @@ from collections.abc import Iterable, Sequence
 from dataclasses import asdict, dataclass
 from typing import Any
 
-from ..files import atomic_write_text, read_text
+from ..files import MAX_LOG_BYTES, atomic_write_text, read_text
 from ..model.errors import ConfigError
+from ..model.ids import MODULE_ID_RULE, is_module_id
+from ..model.reader import MAX_INT, short
 from ..telemetry.schema import RECORD_COLUMNS, STATION_CSV_COLUMNS, IterationRecord, record_to_row, row_to_record
 from .plant import natural_key
 from .view import ModuleStatus
@@ -93,11 +95,75 @@ def _float(row: dict[str, Any], key: str) -> float:
 
 _TEXT_COLUMNS = {"module", "boot_id", "genome_checksum", "events", "parents"}
 _OPTIONAL_PREFIXES = ("R_in_", "S_out_")
+TIME_LIMIT = 1e11
+"""Largest time in a log (seconds since the epoch, or virtual seconds): the year 5138."""
+_TOL = 1e-9
+
+
+def _cell_ranges() -> dict[str, tuple[float, float, bool]]:
+    """Per numeric column: (low, high, integer). What a node, the twin or the station writes."""
+    out: dict[str, tuple[float, float, bool]] = {}
+    for c in STATION_CSV_COLUMNS:
+        if c in ("time", "station_time", "last_seen"):
+            out[c] = (0.0, TIME_LIMIT, False)
+        elif c in ("iteration", "dropped", "gaps", "restarts"):
+            out[c] = (0.0, float(MAX_INT), True)
+        elif c == "stale" or c.startswith(("generated", "parent_connected_", "child_connected_")):
+            out[c] = (0.0, 1.0, True)
+        elif c == "R" or c.startswith("R_out_"):
+            out[c] = (0.0, 3.0, False)  # up to three parents' resource
+        elif c == "S_m" or c.startswith("S_out_"):
+            out[c] = (0.0, 2.0, False)  # two leaves' success
+        elif c.startswith(("R_in_", "S_", "V_", "light", "tilt_")):
+            out[c] = (0.0, 1.0, False)
+        elif c.startswith("accel_"):
+            out[c] = (-16.0, 16.0, False)  # g: the LIS3DH's largest full scale
+    return out
+
+
+CELL_RANGES = _cell_ranges()
+"""The documented range of every numeric column the log readers take (docs/security.md)."""
+
+
+def _checked_cells(row: dict[str, Any], columns: Iterable[str]) -> dict[str, Any]:
+    """The numeric cells of ``row`` as floats, each finite and in its :data:`CELL_RANGES` range.
+
+    Raises:
+        ValueError: naming the column, the value and its range.
+    """
+    out: dict[str, Any] = {}
+    for c in columns:
+        rng = CELL_RANGES.get(c)
+        if rng is None:
+            continue
+        v = row[c]
+        if (v is None or v == "") and c.startswith(_OPTIONAL_PREFIXES):
+            out[c] = ""
+            continue
+        if isinstance(v, str):
+            try:
+                x = float(v)
+            except ValueError:
+                raise ValueError(f"column {c!r}: expected a number, found {short(v)}") from None
+        elif isinstance(v, (int, float)):  # a recording's JSON numbers (a bool is 0/1)
+            x = float(v) if not (isinstance(v, int) and abs(v) > 1e300) else math.inf
+        else:
+            raise ValueError(f"column {c!r}: expected a number, found {short(v)}")
+        low, high, integer = rng
+        kind = "an integer" if integer else "a number"
+        if not math.isfinite(x) or not low - _TOL <= x <= high + _TOL or (integer and x != int(x)):
+            raise ValueError(f"column {c!r}: {short(v)} is out of range; expected {kind} in [{low:g}, {high:g}]")
+        out[c] = x
+    if "module" in row and not is_module_id(row["module"]):
+        raise ValueError(f"column 'module': expected a module id ({MODULE_ID_RULE}), found {short(row['module'])}")
+    return out
 
 
 def _row_error(exc: Exception, row: dict[str, Any] | None = None) -> str:
     if isinstance(exc, KeyError):
         return f"missing value for column {exc.args[0]!r}"
+    if str(exc).startswith("column "):
+        return str(exc)
     if row is not None:
         for key in STATION_CSV_COLUMNS:
             if key not in row:
@@ -120,7 +186,7 @@ def read_log(path: str | os.PathLike[str]) -> Log:
             expected columns), truncated (a short row) or holds a value that is not a number.
     """
     source = str(path)
-    text = read_text(path)
+    text = read_text(path, MAX_LOG_BYTES)
     if text.lstrip().startswith("{"):
         return _read_recording(text, source)
     return _read_csv(text, source)
@@ -169,6 +235,7 @@ def _read_csv(text: str, source: str) -> Log:
             )
         row = dict(zip(header, cells))
         try:
+            row.update(_checked_cells(row, header))
             record = row_to_record(row)
             if station:
                 entry = LogEntry(
@@ -187,7 +254,7 @@ def _read_csv(text: str, source: str) -> Log:
                 )
             else:
                 entry = LogEntry(station_time=record.time, record=record, line=line)
-        except (ValueError, KeyError, TypeError) as exc:
+        except (ValueError, KeyError, TypeError, OverflowError) as exc:
             raise ConfigError(f"bad row: {_row_error(exc, row)}", source=source, line=line) from None
         entries.append(entry)
     if not entries:
@@ -202,9 +269,11 @@ def _read_recording(text: str, source: str) -> Log:
         if not line.strip():
             continue
         try:
-            doc = json.loads(line)
+            doc = json.loads(line, parse_constant=_no_constant)
         except json.JSONDecodeError as exc:
             raise ConfigError(f"truncated or malformed JSON line ({exc.msg})", source=source, line=line_no) from None
+        except (ValueError, RecursionError) as exc:
+            raise ConfigError(f"malformed JSON line ({type(exc).__name__}: {short(str(exc), 80)})", source=source, line=line_no) from None
         if not isinstance(doc, dict):
             raise ConfigError("expected one JSON object per line", source=source, line=line_no)
         if not header_seen:
@@ -224,22 +293,38 @@ def _read_recording(text: str, source: str) -> Log:
             header_seen = True
             continue
         try:
-            record = IterationRecord.from_dict(doc["record"])
+            given = doc["record"]
+            if not isinstance(given, dict):
+                raise TypeError(f"'record' is {short(given)}, expected an object")
+            row = record_to_row(IterationRecord.from_dict(given))
+            row.update(_checked_cells(row, RECORD_COLUMNS))
+            record = row_to_record(row)
             status = doc.get("status")
+            if status is not None and not isinstance(status, dict):
+                raise TypeError(f"'status' is {short(status)}, expected an object")
+            st_time = doc.get("station_time", record.time)
+            stamp = _checked_cells({"station_time": st_time}, ["station_time"])["station_time"]
+            parents = doc.get("parents")
+            if parents is not None and (not isinstance(parents, list) or not all(isinstance(p, str) for p in parents)):
+                raise TypeError(f"'parents' is {short(parents)}, expected a list of leaf ports")
             entries.append(
                 LogEntry(
-                    station_time=float(doc.get("station_time", record.time)),
+                    station_time=stamp,
                     record=record,
-                    parents=None if doc.get("parents") is None else [str(p) for p in doc["parents"]],
+                    parents=None if parents is None else list(parents),
                     status=None if status is None else ModuleStatus(**status),
                     line=line_no,
                 )
             )
-        except (KeyError, TypeError, ValueError) as exc:
+        except (KeyError, TypeError, ValueError, IndexError, OverflowError, AttributeError) as exc:
             raise ConfigError(f"bad message: {_row_error(exc)}", source=source, line=line_no) from None
     if not entries:
         raise ConfigError("the recording holds no messages", source=source, line=1)
     return Log(source, "recording", entries)
+
+
+def _no_constant(name: str) -> Any:
+    raise ValueError(f"{name} is not a number a log may hold")
 
 
 def with_breaks(t: list[float], records: Sequence[IterationRecord]) -> tuple[list[float], list[IterationRecord | None]]:

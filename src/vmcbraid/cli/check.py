@@ -1,0 +1,199 @@
+"""``vmcbraid check FILE...``: validate any file vmcbraid reads, by its ``format`` key.
+
+Nothing is run, written, moved or opened for writing: each file is read (bounded, regular
+files only) and checked by the same reader the command that uses it would call. Prints
+``FILE: ok (...)`` on stdout, or the located error ``vmcbraid: error: FILE:LINE: KEY: ...``
+on stderr; exit 0 when every file is good, 2 otherwise.
+
+The registry :data:`CHECKERS` maps a format kind (``vmcbraid.<kind>``) to a function that
+takes the path and returns a one-line summary (raising :class:`ConfigError` when the file is
+bad). A new format adds one entry here (or calls :func:`add_format` before ``check`` runs)::
+
+    add_format("evolve", lambda path: summary_of(load_evolve_config(path)))
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import re
+import sys
+from collections.abc import Callable
+from pathlib import Path
+
+from ..model import ConfigError
+
+Checker = Callable[[Path], str]
+"""Takes the path of a file of its kind; returns a one-line summary or raises ConfigError."""
+
+
+def _genome(path: Path) -> str:
+    from ..files import load_genome
+
+    return f"genome, checksum {load_genome(path).checksum()}"
+
+
+def _structure(path: Path) -> str:
+    from ..files import load_structure
+    from ..model.genome import leaves_warning
+
+    st, c = load_structure(path)
+    _warn(leaves_warning(st.free_leaf_count(), c.sigma), path)
+    return f"structure, {len(st)} modules, {st.free_leaf_count()} free leaves, sigma = {c.sigma:g}"
+
+
+def _wiring(path: Path) -> str:
+    from ..hardware.wiring import load_wiring
+
+    w = load_wiring(path)
+    return f"wiring of board {w.board!r}, {len(w.all_pins())} GPIO pins"
+
+
+def _scenario(path: Path) -> str:
+    from ..twin.scenario import load_scenario
+
+    sc = load_scenario(path)
+    for w in sc.warnings:
+        _warn(w)
+    return f"scenario {sc.name!r}, {len(sc.modules)} modules, {len(sc.events)} events, {sc.duration:g} s, {sc.wiring} wiring"
+
+
+def _connectivity(path: Path) -> str:
+    from ..files import read_text
+    from ..station.connectivity import parse_connectivity
+
+    return f"connectivity, {parse_connectivity(read_text(path), str(path)).summary()}"
+
+
+def _experiment(path: Path) -> str:
+    from ..files import load_experiment
+
+    c = load_experiment(path).constants
+    return f"experiment, R0 = {c.R0:g}, sigma = {c.sigma:g}, V0 = {c.V0:g}, wait {c.wait_min:g}..{c.wait_max:g} s"
+
+
+def _state(path: Path) -> str:
+    from ..files import read_text
+    from ..node.state import MAX_STATE_BYTES, NodeState
+
+    s = NodeState.from_text(read_text(path, MAX_STATE_BYTES), str(path))  # read only: never moved aside
+    return f"node state of {s.module}, iteration {s.iteration}, boot {s.boot_count}"
+
+
+def _slots(path: Path) -> str:
+    from ..views.slots import load_slots
+
+    return f"slots, {len(load_slots(path))} slots"
+
+
+def _log(path: Path) -> str:
+    from ..views.logs import read_log
+
+    log = read_log(path)
+    return f"{log.kind} log, {len(log.entries)} rows, modules {', '.join(log.modules)}"
+
+
+CHECKERS: dict[str, Checker] = {
+    "genome": _genome,
+    "structure": _structure,
+    "wiring": _wiring,
+    "scenario": _scenario,
+    "connectivity": _connectivity,
+    "experiment": _experiment,
+    "state": _state,
+    "slots": _slots,
+    "recording": _log,
+}
+"""Format kind → checker. Module and station CSVs (no ``format`` key) are told by their header."""
+
+
+def add_format(kind: str, checker: Checker) -> None:
+    """Add (or replace) the checker of ``vmcbraid.<kind>`` files."""
+    CHECKERS[kind] = checker
+
+
+def _warn(message: str | None, path: Path | None = None) -> None:
+    if message:
+        print(f"vmcbraid: warning: {f'{path}: ' if path else ''}{message}", file=sys.stderr)
+
+
+def register(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser(
+        "check",
+        help="validate files vmcbraid reads (genome, structure, wiring, scenario, ...) without running anything",
+        description=(
+            "Check each FILE with the reader that the command using it would call, chosen by the file's "
+            "format key (format = \"vmcbraid.<kind>\"; module and station CSVs by their header). Prints "
+            "'FILE: ok (...)' or the located error, and runs, writes or moves nothing. Exit 0 when every "
+            f"file is good, 2 otherwise. Kinds: {', '.join(sorted(CHECKERS))}, and CSV logs."
+        ),
+    )
+    p.add_argument("files", nargs="+", metavar="FILE", help="files to check")
+    p.set_defaults(handler=run)
+
+
+def kind_of(path: Path, text: str) -> str:
+    """The format kind of a file's text: its ``format`` key, or ``log`` for a module/station CSV."""
+    from ..model.reader import format_of, read_json, read_toml
+
+    head = text.lstrip()
+    if head.startswith("{"):
+        try:
+            kind = format_of(read_json(text, str(path)).data)  # a JSON file (node state)
+        except ConfigError as whole:
+            try:  # a recording: JSON lines, the first one its header
+                kind = format_of(json.loads(head.split("\n", 1)[0]))
+            except (ValueError, AttributeError, RecursionError):
+                kind = None
+            if kind != "recording":
+                raise whole from None
+    else:
+        first = head.split("\n", 1)[0]
+        looks_csv = path.suffix.lower() == ".csv" or re.fullmatch(r"[\w\" ]+(,[\w\" ]+)+\r?", first) is not None
+        try:
+            kind = format_of(read_toml(text, str(path)).data)
+        except ConfigError:
+            if looks_csv:
+                return "log"
+            raise
+        if looks_csv and kind is None:
+            return "log"
+    if kind is None:
+        raise ConfigError(
+            f'missing or foreign format key; expected format = "vmcbraid.<kind>" with a kind of {", ".join(sorted(CHECKERS))}',
+            source=str(path),
+            key="format",
+        )
+    if kind not in CHECKERS:
+        raise ConfigError(
+            f"vmcbraid check does not know format 'vmcbraid.{kind}'; it knows {', '.join(sorted(CHECKERS))}",
+            source=str(path),
+            key="format",
+        )
+    return kind
+
+
+def check_file(path: str | os.PathLike[str]) -> str:
+    """Check one file; return its summary or raise :class:`ConfigError`."""
+    from ..files import MAX_LOG_BYTES, check_input_file, read_text
+
+    p = check_input_file(path)
+    text = read_text(p, MAX_LOG_BYTES)
+    kind = kind_of(p, text)
+    if kind == "log":
+        return _log(p)
+    return CHECKERS[kind](p)
+
+
+def run(args: argparse.Namespace) -> int:
+    bad = 0
+    for f in args.files:
+        try:
+            summary = check_file(f)
+        except ConfigError as exc:
+            bad += 1
+            print(f"vmcbraid: error: {exc}", file=sys.stderr)
+            continue
+        print(f"{f}: ok ({summary})", flush=True)
+    return 2 if bad else 0
