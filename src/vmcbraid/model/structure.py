@@ -221,7 +221,7 @@ class Structure:
 
     def has_cycle(self) -> bool:
         """True when some module grows (through its parents) from itself."""
-        return len(self.topological_order()) != len(self._modules)
+        return _has_cycle(list(self._modules), [(child, port.module) for port, child in self._child_at.items()])
 
     # --- files -------------------------------------------------------------------------
     @classmethod
