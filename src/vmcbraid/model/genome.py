@@ -124,9 +124,15 @@ class Genome:
         return hashlib.sha256(canonical.encode("ascii")).hexdigest()[:16]
 
 
+WEIGHT_LIMIT = 1e6
+"""The largest magnitude of a production or transfer weight (ω, ρ): sums of weights times
+sensor values in [0, 1] then never overflow."""
+BETA_LIMIT = 1000.0
+"""The largest competition exponent β."""
 _RANGES: dict[str, dict[str, Any]] = {
+    **{k: {"low": -WEIGHT_LIMIT, "high": WEIGHT_LIMIT} for k in ("omega_c", "omega_phi", "omega_lambda", "rho_c", "rho_phi", "rho_lambda")},
     "alpha": {"low": 0.0, "high": 1.0, "low_open": True},
-    "beta": {"low": 0.0, "low_open": True},
+    "beta": {"low": 0.0, "high": BETA_LIMIT, "low_open": True},
 }
 
 

@@ -101,6 +101,8 @@ def parse_toml(text: str, source: str) -> dict[str, Any]:
     except tomllib.TOMLDecodeError as exc:
         match = _TOML_LINE.search(str(exc))
         line = int(match.group(1)) if match else None
+        if line is None and "end of document" in str(exc):
+            line = max(1, text.count("\n") + (0 if text.endswith("\n") else 1))
         raise ConfigError(f"not valid TOML ({exc})", source=source, line=line) from None
     except RecursionError:
         raise _too_deep(text, source) from None
@@ -123,13 +125,15 @@ def read_json(text: str, source: str, kind: str | None = None, versions: Iterabl
     if not isinstance(text, str):
         raise ConfigError(f"expected text, found {type(text).__name__}", source=source)
     try:
-        data = json.loads(text, parse_constant=_no_constant)
+        data = json.loads(text)  # NaN and Infinity parse; every number accessor refuses them, located
     except json.JSONDecodeError as exc:
         raise ConfigError(f"not valid JSON ({exc.msg})", source=source, line=exc.lineno) from None
     except RecursionError:
         raise _too_deep(text, source) from None
-    except ValueError as exc:  # NaN/Infinity, or an integer of more digits than Python converts
-        raise ConfigError(f"not valid JSON ({exc})", source=source) from None
+    except ValueError as exc:  # an integer of more digits than Python converts
+        m = re.search(r"\d{1000,}", text)
+        line = text.count("\n", 0, m.start()) + 1 if m else None
+        raise ConfigError(f"not valid JSON ({exc})", source=source, line=line) from None
     if not isinstance(data, dict):
         raise ConfigError(f"expected a JSON object {{...}}, found {_found(data)}", source=source, line=1)
     _check_depth(data, text, source)
@@ -144,10 +148,6 @@ def document(data: Mapping[str, Any], source: str, text: str | None = None) -> D
     if not isinstance(data, Mapping):
         raise ConfigError(f"expected a table, found {_found(data)}", source=source)
     return Document(data, source, text)
-
-
-def _no_constant(name: str) -> Any:
-    raise ValueError(f"{name} is not a number vmcbraid accepts")
 
 
 def check_format(
@@ -556,6 +556,8 @@ def _range_text(low: float | None, high: float | None, low_open: bool = False, h
 def _num(x: float | None) -> str:
     if isinstance(x, int) and not isinstance(x, bool) and abs(x) < 10**16:
         return str(x)
+    if isinstance(x, float) and x.is_integer() and abs(x) < 1e16:
+        return str(int(x))
     return f"{x:g}"
 
 

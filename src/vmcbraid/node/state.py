@@ -10,6 +10,7 @@ from __future__ import annotations
 import json
 import math
 import os
+import re
 import time
 from collections.abc import Mapping
 from dataclasses import asdict, dataclass, field
@@ -110,8 +111,8 @@ class NodeState:
             module=check_module_id(t.get("module"), source=t.source, key="module", line=t.line("module")),
             iteration=t.integer("iteration", low=0, high=MAX_INT),
             boot_count=t.integer("boot_count", low=0, high=MAX_INT),
-            boot_id=t.text("boot_id", max_len=64),
-            genome_checksum=t.text("genome_checksum", max_len=64),
+            boot_id=_token(t, "boot_id", _BOOT_ID, "letters, digits, '_' or '-'"),
+            genome_checksum=_token(t, "genome_checksum", _CHECKSUM, "hex digits"),
             time=t.number("time", low=0.0, high=1e11, unit=" s"),
             V=values("V", 2, 1.0),
             R=t.number("R", low=0.0, high=3.0 + tol),
@@ -121,6 +122,17 @@ class NodeState:
             S_m=t.number("S_m", low=0.0, high=2.0 + tol),
             S_out=values("S_out", 3, 2.0, optional=True),
         )
+
+
+_BOOT_ID = re.compile(r"[A-Za-z0-9_-]{0,64}")
+_CHECKSUM = re.compile(r"[0-9a-f]{0,64}")
+
+
+def _token(t: Table, key: str, pattern: re.Pattern[str], what: str) -> str:
+    v = t.text(key, max_len=64)
+    if not pattern.fullmatch(v):
+        raise t.error(f"expected up to 64 {what}, found {found(v)}", key)
+    return v
 
 
 class StateStore:

@@ -22,7 +22,7 @@ from ..model import ConfigError, Genome, RunConstants
 from ..model.errors import StructureError
 from ..model.genome import DEFAULT_WAIT_MAX, DEFAULT_WAIT_MIN, leaves_warning
 from ..model.ids import check_module_id
-from ..model.reader import Document, Table, found, path_of, read_toml
+from ..model.reader import Document, Table, found, path_of, read_toml, short
 from ..model.structure import LEVELS, LeafPort
 from .links import LinkModel
 from .world import Environment, Lamp, Shade
@@ -251,7 +251,12 @@ def _genome(root: Table, base_dir: str | os.PathLike[str] | None) -> Genome:
             p = Path(base_dir) / p
         from ..files import load_genome
 
-        return load_genome(p)
+        try:
+            return load_genome(p)
+        except ConfigError as exc:
+            if exc.line is None and exc.key is None:  # the file itself: not found, unreadable
+                raise root.error(f"genome file {short(str(p), 80)}: {exc.message}", "genome") from None
+            raise
     raise root.error(f'expected "paper", a genome file name or a [genome] table, found {found(v)}', "genome")
 
 
