@@ -284,3 +284,60 @@ def test_the_cli_refuses_a_fifo_through_a_real_process(tmp_path):
     os.mkfifo(fifo)
     r = subprocess.run([sys.executable, "-m", "vmcbraid", "solve", str(fifo)], capture_output=True, text=True, timeout=30)
     assert r.returncode == 2 and r.stderr == f"vmcbraid: error: {fifo}: is a FIFO (named pipe); expected a regular file\n"
+
+
+# --- the connectivity file of a running station (issue 14 item 1) ------------------------------------
+CONNECTIVITY = 'format = "vmcbraid.connectivity"\nversion = 1\n[[module]]\nid = "RPN1"\n[[module]]\nid = "RPN2"\nparent = ["RPN1-1"]\n'
+HOSTILE_EDITS = [
+    CONNECTIVITY.replace('["RPN1-1"]', "[1, 2]"),
+    CONNECTIVITY.replace('["RPN1-1"]', '[["RPN1-1"]]'),
+    CONNECTIVITY.replace('["RPN1-1"]', "[1]"),
+    CONNECTIVITY.replace('["RPN1-1"]', "[" * 3000 + "]" * 3000),
+    CONNECTIVITY.replace('id = "RPN2"', 'id = "' + "R" * 300 + '"'),
+    "\x00\xff" * 10,
+]
+
+
+def test_watcher_keeps_the_last_good_connectivity_through_hostile_edits(tmp_path, caplog):
+    import logging
+
+    from vmcbraid.station.connectivity import ConnectivityWatcher
+
+    path = tmp_path / "c.toml"
+    path.write_text(CONNECTIVITY)
+    w = ConnectivityWatcher(path)
+    assert w.check() and w.current is not None
+    for n, text in enumerate(HOSTILE_EDITS):
+        path.write_text(text)
+        os.utime(path, ns=(10 + n, 10 + n))
+        with caplog.at_level(logging.ERROR, logger="vmcbraid.station"):
+            assert w.check() is False  # never raises
+        assert w.current is not None and w.current.parents()["RPN2"] == ["RPN1-1"]
+        assert w.error is not None and w.error.source == str(path) and "keeping the last good connectivity" in caplog.text
+    path.unlink()
+    os.mkfifo(path)  # not even a FIFO in its place stops it
+    assert w.check() is False and "FIFO" in w.error.message
+
+
+@pytest.mark.timeout(120)
+def test_a_running_station_survives_hostile_connectivity_edits_and_starts_with_a_bad_file(tmp_path, endpoint):
+    from stationproc import VMCBRAID, Proc, wait_for
+
+    path = tmp_path / "c.toml"
+    path.write_text(HOSTILE_EDITS[0])  # bad from the start: the station runs without connectivity
+    st = Proc("station", [*VMCBRAID, "station", "listen", "--endpoint", endpoint, "--no-csv", "--interval", "0.2",
+                          "--connectivity", str(path), "--no-infer"], tmp_path)
+    try:
+        wait_for(lambda: "no good connectivity yet" in st.text(), what="the start-up error line")
+        assert st.alive()
+        path.write_text(CONNECTIVITY)
+        wait_for(lambda: "connectivity: loaded" in st.text(), what="the good file")
+        for text in HOSTILE_EDITS:
+            path.write_text(text)
+            time.sleep(0.5)  # a few intervals: the station looks at the file every interval
+            assert st.alive(), st.text()
+        assert st.text().count("keeping the last good connectivity") >= 3
+        assert "Traceback" not in st.text()
+    finally:
+        code = st.term()
+    assert code == 0, st.text()
