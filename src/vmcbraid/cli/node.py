@@ -148,6 +148,13 @@ def constants_from_args(args: argparse.Namespace) -> RunConstants:
 def run(args: argparse.Namespace) -> int:
     from ..node.app import default_module_id, open_node
 
+    from pathlib import Path
+
+    from ..files import check_input_file
+
+    for p in (args.curve_secret, args.curve_server, args.state):
+        if p is not None and Path(p).exists():
+            check_input_file(p)  # a FIFO or a device would block (a missing file is its reader's to report)
     constants = constants_from_args(args)
     module = args.module or default_module_id(args.state)
     publisher = make_publisher(args.station, module, args.curve_secret, args.curve_server)

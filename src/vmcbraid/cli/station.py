@@ -82,6 +82,15 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.set_defaults(handler=lambda args: (p.print_help(), 2)[1])
 
 
+def _refuse_non_regular(*paths: str | None) -> None:
+    """A path that exists must be a regular file (a FIFO or device would block or never end)."""
+    from ..files import check_input_file
+
+    for p in paths:
+        if p is not None and Path(p).exists():
+            check_input_file(p)
+
+
 def _positive(value: float, name: str) -> float:
     if not value > 0:
         raise ConfigError(f"expected a number of seconds > 0, found {value}", key=name)
@@ -113,6 +122,7 @@ def run_listen(args: argparse.Namespace) -> int:
     )
     from ..station.aggregator import Station
 
+    _refuse_non_regular(args.connectivity, args.curve_secret, args.state, None if args.no_csv else args.csv)
     station = Station(_config(args))
     stop = threading.Event()
 
@@ -174,7 +184,10 @@ def run_next(args: argparse.Namespace) -> int:
     from ..station.advice import advice_lines, rank_from_records
 
     if args.csv:
+        from ..files import check_input_file
         from ..station.csvlog import read_latest
+
+        check_input_file(args.csv, "station CSV")
 
         t, records, extra = read_latest(args.csv)
         stale = {m for m, e in extra.items() if e.get("stale") == "1"}

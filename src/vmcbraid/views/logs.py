@@ -125,6 +125,10 @@ CELL_RANGES = _cell_ranges()
 """The documented range of every numeric column the log readers take (docs/security.md)."""
 
 
+def _fmt(x: float) -> str:
+    return str(int(x)) if x.is_integer() and abs(x) < 1e16 else f"{x:g}"
+
+
 def _checked_cells(row: dict[str, Any], columns: Iterable[str]) -> dict[str, Any]:
     """The numeric cells of ``row`` as floats, each finite and in its :data:`CELL_RANGES` range.
 
@@ -152,7 +156,7 @@ def _checked_cells(row: dict[str, Any], columns: Iterable[str]) -> dict[str, Any
         low, high, integer = rng
         kind = "an integer" if integer else "a number"
         if not math.isfinite(x) or not low - _TOL <= x <= high + _TOL or (integer and x != int(x)):
-            raise ValueError(f"column {c!r}: {short(v)} is out of range; expected {kind} in [{low:g}, {high:g}]")
+            raise ValueError(f"column {c!r}: {short(v)} is out of range; expected {kind} in [{_fmt(low)}, {_fmt(high)}]")
         out[c] = x
     if "module" in row and not is_module_id(row["module"]):
         raise ValueError(f"column 'module': expected a module id ({MODULE_ID_RULE}), found {short(row['module'])}")
