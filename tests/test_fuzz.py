@@ -547,6 +547,8 @@ def test_hostile_files_through_a_real_process(tmp_path):
 def _report():
     t0 = time.perf_counter()
     yield
+    for k in ("crashes", "hangs", "silently accepted", "unclean"):
+        FIGURES[k] += 0  # present in the report even when none happened
     FIGURES["seconds"] = round(time.perf_counter() - t0, 1)
     FIGURES["scale"] = SCALE
     target = os.environ.get("VMCBRAID_FUZZ_REPORT")
