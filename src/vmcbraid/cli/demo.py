@@ -26,7 +26,7 @@ def register(sub: argparse._SubParsersAction) -> None:
             "appears. Ctrl-C stops it."
         ),
     )
-    p.add_argument("--scenario", metavar="FILE", help="another scenario file (default: the built-in interactive growth)")
+    p.add_argument("--scenario", metavar="FILE|NAME", help="another scenario file or built-in scenario name (default: the built-in interactive growth; see 'vmcbraid twin list')")
     p.add_argument("--speed", type=positive_speed(), default=25.0, metavar="X", help="virtual seconds per real second, in (0, 1e6] (default 25: the 50 min experiment in 2 min)")
     p.add_argument("--duration", type=seconds(), default=None, metavar="SECONDS", help="stop after this many real seconds, in (0, 1e9] (default: run until Ctrl-C)")
     p.add_argument("--host", default="127.0.0.1", help="dashboard address (default 127.0.0.1: this PC only)")
@@ -40,13 +40,14 @@ def register(sub: argparse._SubParsersAction) -> None:
 def run(args: argparse.Namespace) -> int:
     from ..twin.engine import Twin, connectivity_toml
     from ._twinstation import open_twin_station
-    from ..twin.scenario import builtin_scenario_text, load_scenario, parse_scenario
+    from ..twin.builtin import resolve_scenario
+    from ..twin.scenario import builtin_scenario_text, parse_scenario
     from .twin import _sync_view, start_dashboard
 
     if args.scenario:
-        sc = load_scenario(args.scenario)
+        sc = resolve_scenario(args.scenario)
     else:
-        sc = parse_scenario(builtin_scenario_text("interactive-growth"), "vmcbraid/data/scenario-interactive-growth.toml")
+        sc = parse_scenario(builtin_scenario_text("interactive-growth"), "vmcbraid/data/scenarios/interactive-growth.toml")
     for warning in sc.warnings:
         print(f"vmcbraid: warning: {warning}", file=sys.stderr, flush=True)
 

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import logging
 import signal
 import sys
 import threading
@@ -10,7 +11,7 @@ import time
 from typing import Any
 
 from ..files import atomic_write_text, load_experiment, read_text
-from ..model import ConfigError, RunConstants
+from ..model import ConfigError, RunConstants, check_module_id
 from ._args import integer, module_id, number, seconds
 from ..model.genome import DEFAULT_L_MAX, DEFAULT_WAIT_MAX, DEFAULT_WAIT_MIN, L_MAX_LIMIT, WAIT_LIMIT
 from ..telemetry.publisher import NullPublisher, Publisher
@@ -56,7 +57,7 @@ def make_publisher(
 
 
 def register(sub: argparse._SubParsersAction) -> None:
-    p = sub.add_parser("node", help="run a module's VMC loop on its Raspberry Pi (or mock hardware); calibrate its light sensors")
+    p = sub.add_parser("node", help="run a module's VMC loop on its Raspberry Pi (or mock hardware); calibrate, self-test, pinout, service")
     nsub = p.add_subparsers(dest="node_command", metavar="NODE_COMMAND")
     p.set_defaults(handler=lambda args: (p.print_help(), 2)[1])
 
@@ -66,8 +67,9 @@ def register(sub: argparse._SubParsersAction) -> None:
         description=(
             "Run the VMC loop of one module: read R from the parents and S from the children over the PWM "
             "links, update the vessels, send R and S on, read the sensors, append a CSV row, write the state "
-            "file, publish the record, wait a random time, repeat. Resumes from the state file. SIGTERM or "
-            "Ctrl-C stops after the current iteration."
+            "file, publish the record, wait a random time, repeat. Resumes from the state file, which it locks "
+            "(a second node on the same state file refuses to start). On a full disk the state is written first "
+            "when space returns. SIGTERM or Ctrl-C stops after the current iteration."
         ),
     )
     r.add_argument("--genome", required=True, metavar="G.toml", help="genome file (format vmcbraid.genome); never written")
@@ -121,6 +123,10 @@ def register(sub: argparse._SubParsersAction) -> None:
     c.add_argument("--dry-run", action="store_true", help="print the readings, do not write the file")
     c.set_defaults(handler=calibrate)
 
+    from . import bringup as _bringup
+
+    _bringup.register_node(nsub)
+
 
 def constants_from_args(args: argparse.Namespace) -> RunConstants:
     """Run constants from ``--experiment`` and the single options (options win).
@@ -155,6 +161,8 @@ def run(args: argparse.Namespace) -> int:
     for p in (args.curve_secret, args.curve_server, args.state):
         if p is not None and Path(p).exists():
             check_input_file(p)  # a FIFO or a device would block (a missing file is its reader's to report)
+    if args.module is not None:
+        check_module_id(args.module, key="--module")  # it names the CSV file: never a path
     constants = constants_from_args(args)
     module = args.module or default_module_id(args.state)
     publisher = make_publisher(args.station, module, args.curve_secret, args.curve_server)
@@ -172,6 +180,13 @@ def run(args: argparse.Namespace) -> int:
         decoder=args.decoder,
     )
     node = setup.node
+    # the node's own warnings (a full or read-only disk, and when writes work again) on stderr
+    handler = logging.StreamHandler(sys.stderr)
+    handler.setFormatter(logging.Formatter("vmcbraid node: %(levelname)s: %(message)s"))
+    node_log = logging.getLogger("vmcbraid.node")
+    node_log.addHandler(handler)
+    node_log.setLevel(logging.INFO)
+    node_log.propagate = False
     stop = threading.Event()
 
     def on_signal(signum: int, frame: Any) -> None:
@@ -198,6 +213,7 @@ def run(args: argparse.Namespace) -> int:
     finally:
         signal.signal(signal.SIGTERM, old)
         setup.close()
+        node_log.removeHandler(handler)
     print(f"vmcbraid node {node.module}: stopped after iteration {node.iteration}", flush=True)
     return 0
 
