@@ -430,6 +430,8 @@ def _numeric_options() -> list[tuple[list[str], str, str, object]]:
             if isinstance(a, argparse._SubParsersAction):
                 for name, sp in a.choices.items():
                     walk(sp, path + [name])
+            elif a.type in (int, float):
+                raise AssertionError(f"{' '.join(path)} {a.option_strings}: a bare {a.type.__name__} type has no range; use vmcbraid.cli._args")
             elif a.type is not None and a.option_strings and getattr(a.type, "__name__", "") in ("number", "integer"):
                 out.append((path, a.option_strings[-1], a.help or "", a.type))
 

@@ -21,6 +21,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from ..model import ConfigError
+from ._args import module_id, port
 
 UNIT_DIR = "/etc/systemd/system"
 DEFAULT_EXEC = "/home/pi/vmcbraid-venv/bin/vmcbraid"
@@ -216,7 +217,7 @@ def register_node(nsub: argparse._SubParsersAction) -> None:
     p.add_argument("--wiring", default=NODE_DEFAULTS["wiring"], metavar="W.toml", help=f"wiring file (default {NODE_DEFAULTS['wiring']})")
     p.add_argument("--state", default=NODE_DEFAULTS["state"], metavar="S.json", help=f"state file (default {NODE_DEFAULTS['state']})")
     p.add_argument("--log", default=NODE_DEFAULTS["log"], metavar="DIR", help=f"CSV log folder (default {NODE_DEFAULTS['log']})")
-    p.add_argument("--module", metavar="ID", help="module id (default: the node's own: the state file's, else the host name)")
+    p.add_argument("--module", type=module_id, metavar="ID", help="module id (default: the node's own: the state file's, else the host name)")
     p.add_argument("--station", metavar="ENDPOINT", help="the station's ZeroMQ endpoint, e.g. tcp://station.local:5556 (default: none)")
     p.add_argument("--curve-secret", metavar="FILE", help="this module's NAME.key_secret (CurveZMQ)")
     p.add_argument("--curve-server", metavar="FILE", help="the station's public .key file (CurveZMQ)")
@@ -241,7 +242,7 @@ def register_station(ssub: argparse._SubParsersAction) -> None:
     p.add_argument("--curve-admit", metavar="DIR", help="folder of admitted module public keys")
     p.add_argument("--dashboard", action="store_true", help="also serve the dashboard")
     p.add_argument("--dashboard-host", default="0.0.0.0", help="dashboard address (default 0.0.0.0: the lab network)")
-    p.add_argument("--dashboard-port", type=int, default=8050, help="dashboard port (default 8050)")
+    p.add_argument("--dashboard-port", type=port(), default=8050, help="dashboard port 0..65535 (default 8050)")
     _common(p, "vmcbraid-station")
     p.set_defaults(handler=install_station)
 
