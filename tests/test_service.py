@@ -165,7 +165,7 @@ def test_install_writes_the_unit_and_says_what_next(tmp_path):
         (["node", "install-service", "--exec", "vmcbraid"], r"--exec: expected the absolute path"),
         (["node", "install-service", "--curve-secret", "m.key_secret"], r"CURVE needs both"),
         (["node", "install-service", "--", "--bogus"], r"would not start: unrecognized arguments: --bogus"),
-        (["node", "install-service", "--", "--l-max", "x"], r"would not start: argument --l-max: invalid int value: 'x'"),
+        (["node", "install-service", "--", "--l-max", "x"], r"would not start: --l-max: expected an integer, found 'x'"),
         (["node", "install-service", "--log", "/tmp/a\nb"], r"control characters cannot go into a systemd unit"),
         (["station", "install-service", "--output", "/proc/no/such"], r"cannot write the unit .*run with sudo, or --dry-run"),
     ],

@@ -4,7 +4,7 @@ Every numeric option of ``vmcbraid`` is parsed by one of the ``type=`` functions
 value outside its range (or ``inf``, ``nan``, ``1e400``, a port of 70000) is refused before
 anything runs with exactly one line on stderr::
 
-    vmcbraid: error: --port: 70000 is out of range; expected an integer in [0, 65535] (see 'vmcbraid twin run --help')
+    vmcbraid: error: --port: 70000 is out of range; expected an integer in [0, 65535]
 
 and exit code 2. :class:`Parser` gives every argparse error that form (argparse's own, e.g.
 a missing required option, too).
@@ -36,7 +36,7 @@ class Parser(argparse.ArgumentParser):
 
     def error(self, message: str) -> NoReturn:
         message = re.sub(r"^argument ([^:]+): ", r"\1: ", message)
-        self.exit(2, f"vmcbraid: error: {message} (see '{self.prog} --help')\n")
+        self.exit(2, f"vmcbraid: error: {message}\n")
 
     def exit(self, status: int = 0, message: str | None = None) -> NoReturn:
         if message:
