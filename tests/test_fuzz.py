@@ -16,9 +16,10 @@ each option's ``--help`` documents.
 
 Most cases run in this process through ``vmcbraid.cli.main([...])``; a few run through a real
 ``python -m vmcbraid``. ``VMCBRAID_FUZZ_SCALE=N`` makes the corpus and the hypothesis runs N
-times larger (a benchmark run; the default keeps the whole suite well under a minute), and
-``VMCBRAID_FUZZ_REPORT=FILE`` writes the figures (inputs tried, clean errors, accepted,
-crashes, hangs) as JSON. The figures in docs/security.md come from that report.
+times larger (a benchmark run; the default keeps the whole suite about a minute). The figures
+(inputs tried, clean errors, accepted, crashes, hangs) are written as JSON to
+``test-artifacts/fuzz-files.json`` at every run (``VMCBRAID_FUZZ_REPORT=FILE`` elsewhere);
+the figures in docs/security.md come from there.
 """
 
 from __future__ import annotations
@@ -553,6 +554,6 @@ def _report():
         FIGURES[k] += 0  # present in the report even when none happened
     FIGURES["seconds"] = round(time.perf_counter() - t0, 1)
     FIGURES["scale"] = SCALE
-    target = os.environ.get("VMCBRAID_FUZZ_REPORT")
-    if target:
-        Path(target).write_text(json.dumps(dict(sorted(FIGURES.items())), indent=2) + "\n")
+    target = Path(os.environ.get("VMCBRAID_FUZZ_REPORT") or ROOT / "test-artifacts" / "fuzz-files.json")
+    target.parent.mkdir(parents=True, exist_ok=True)
+    target.write_text(json.dumps(dict(sorted(FIGURES.items())), indent=2) + "\n")

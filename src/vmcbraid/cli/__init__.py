@@ -33,6 +33,7 @@ _EXTRAS = {
     "dash": "station",
     "dash_cytoscape": "station",
     "plotly": "station",
+    "waitress": "station",
 }
 
 _COMMANDS = [_solve, _check, _node, _station, _keys, _plot, _twin, _demo]
