@@ -22,12 +22,15 @@ def spi():
     from gpiozero import Device
 
     f = BraidMockFactory()
-    if Device.pin_factory is None:  # gpiozero's software SPI bus wants a default factory
-        Device.pin_factory = BraidMockFactory()
+    # gpiozero's software SPI bus claims its pins on the default factory: a fresh one per test,
+    # so that a device another test left to the garbage collector cannot hold GPIO11
+    old = Device.pin_factory
+    Device.pin_factory = BraidMockFactory()
     levels = [0.0, 0.1, 0.25, 0.5, 0.75, 0.9, 1.0, 0.333]
     adc = FakeMCP3008(levels, pin_factory=f)
     yield f, adc, levels
     adc.close()
+    Device.pin_factory = old
 
 
 def test_fake_mcp3008_answers_gpiozero_on_every_channel(spi):
