@@ -31,6 +31,9 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--loop", action="store_true", help="start over at the end (default: hold the last state)")
     p.add_argument("--start", type=seconds(low_open=False), default=0.0, metavar="SECONDS", help="start this many seconds into the log, 0..1e9 (default 0)")
     p.add_argument("--interval", type=number(0.05, 1.0, unit=" s"), default=1.0, metavar="SECONDS", help="refresh period of the page, 0.05..1 s (default 1)")
+    p.add_argument(
+        "--genome", metavar="G.toml", help="the modules' genome, for the badge on history-dependent suggestions (default: the paper's)"
+    )
     p.set_defaults(handler=run)
 
 
@@ -41,8 +44,11 @@ def run(args: argparse.Namespace) -> int:
     station = RecordedStation.from_files(args.replay, speed=args.speed, loop=args.loop)
     if args.start:
         station.seek(station.start_time + args.start, pause=False)
+    from ..files import load_genome
+
+    genome = load_genome(args.genome) if args.genome else None
     try:
-        serve(station, host=args.host, port=args.port, interval_ms=int(round(args.interval * 1000)))
+        serve(station, host=args.host, port=args.port, interval_ms=int(round(args.interval * 1000)), genome=genome)
     except OSError as exc:
         if exc.errno not in _LISTEN_ERRORS and not isinstance(exc, socket.gaierror):
             raise
