@@ -22,6 +22,7 @@ from . import solve as _solve
 from . import station as _station
 from . import twin as _twin
 from . import demo as _demo
+from . import evolve as _evolve
 
 # optional packages and the extra of pyproject.toml that brings each
 _EXTRAS = {
@@ -34,9 +35,11 @@ _EXTRAS = {
     "dash_cytoscape": "station",
     "plotly": "station",
     "waitress": "station",
+    "cma": "evolve",
+    "distributed": "evolve",
 }
 
-_COMMANDS = [_solve, _check, _node, _station, _keys, _plot, _twin, _demo]
+_COMMANDS = [_solve, _check, _node, _station, _keys, _plot, _twin, _demo, _evolve]
 
 
 
@@ -59,7 +62,7 @@ def build_parser() -> argparse.ArgumentParser:
 
 def main(argv: Sequence[str] | None = None) -> int:
     parser = build_parser()
-    args = parse_args(parser, argv)
+    args = parse_args(parser, _evolve.shorthand(list(sys.argv[1:] if argv is None else argv)))
     if isinstance(args, int):  # --help, --version or a bad option (already printed)
         return args
     if not getattr(args, "handler", None):

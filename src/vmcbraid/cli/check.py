@@ -87,6 +87,13 @@ def _slots(path: Path) -> str:
     return f"slots, {len(load_slots(path))} slots"
 
 
+def _evolve(path: Path) -> str:
+    from ..evolve.config import load_evolve_config
+
+    cfg = load_evolve_config(path)
+    return f"evolve config {cfg.name!r}, {len(cfg.searched)} parameters searched, {cfg.generations} generations of {cfg.population}"
+
+
 def _log(path: Path) -> str:
     from ..views.logs import read_log
 
@@ -104,6 +111,7 @@ CHECKERS: dict[str, Checker] = {
     "state": _state,
     "slots": _slots,
     "recording": _log,
+    "evolve": _evolve,
 }
 """Format kind → checker. Module and station CSVs (no ``format`` key) are told by their header."""
 

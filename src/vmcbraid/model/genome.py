@@ -290,3 +290,12 @@ class Experiment:
         """An experiment from the ``[constants]`` table of any file (experiment, structure)."""
         constants = RunConstants.from_table(table)
         return cls(name, description, constants, dict(table.data), table.source)
+
+
+def parameter_range(key: str) -> tuple[float | None, float | None, bool, bool]:
+    """The range a genome parameter is validated against: ``(low, high, low_open,
+    high_open)``, None where unbounded (every parameter must also be finite)."""
+    if key not in Genome.KEYS:
+        raise KeyError(key)
+    r = _RANGES.get(key, {})
+    return r.get("low"), r.get("high"), bool(r.get("low_open", False)), bool(r.get("high_open", False))
