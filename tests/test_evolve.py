@@ -124,7 +124,7 @@ def test_bad_config_names_file_line_and_key(tmp_path, capsys, tail, key, line, m
     (("[optimiser.fixed]\nalpha = 0.9", "[optimiser.fixed]\nalpha = 1.5"), "optimiser.fixed.alpha", "out of range"),
     (("[optimiser.fixed]\nalpha = 0.9", "[optimiser.bounds]\nalpha = [0.0, 0.5]"), "optimiser.bounds.alpha", "range for alpha (in (0, 1])"),
     (('"keep", [2.4, 2.8]]', '"keep"]'), "variants.lamp[0].position", "one per coordinate"),
-    (('format = "vmcbraid.evolve"', 'format = "vmcbraid.genome"'), "format", "not a evolve file"),
+    (('format = "vmcbraid.evolve"', 'format = "vmcbraid.genome"'), "format", "not an evolve file"),
 ])
 def test_bad_config_values(tmp_path, edit, key, message):
     p = small_config(tmp_path)

@@ -10,6 +10,7 @@ from pathlib import Path
 from typing import Any
 
 from ..model import ConfigError
+from ._args import integer
 
 SUBCOMMANDS = ("run", "check")
 
@@ -39,8 +40,8 @@ def register(sub: argparse._SubParsersAction) -> None:
     )
     r.add_argument("config", metavar="CONFIG.toml", help="the evolution config (examples/evolve/ has one)")
     r.add_argument("--out", required=True, metavar="DIR", help="folder for the checkpoint and the outputs (resumed if it holds a run)")
-    r.add_argument("--workers", type=int, default=None, metavar="N",
-                   help="worker processes on this machine (default: every core this process may use; 1: no pool)")
+    r.add_argument("--workers", type=integer(1, 1024), default=None, metavar="N",
+                   help="worker processes on this machine, 1..1024 (default: every core this process may use; 1: no pool)")
     r.add_argument("--scheduler", metavar="tcp://HOST:8786", help="send the evaluations to this Dask scheduler instead")
     r.add_argument("--json", action="store_true", help="print the run's summary as JSON on stdout")
     r.add_argument("--no-progress", action="store_true", help="no progress bar")
@@ -57,7 +58,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     )
     c.add_argument("dir", metavar="DIR", help="the --out folder of a run")
     c.add_argument("--config", metavar="CONFIG.toml", help="the run's config (default: the one the run recorded)")
-    c.add_argument("--seeds", type=int, default=1, metavar="K", help="twin runs per genome, seeds 1..K after the scenario's (default 1)")
+    c.add_argument("--seeds", type=integer(1, 10_000), default=1, metavar="K", help="twin runs per genome, 1..10000: seeds 1..K after the scenario's (default 1)")
     c.add_argument("--json", action="store_true", help="print the comparison as JSON on stdout")
     c.set_defaults(handler=check)
     p.set_defaults(handler=lambda args: (p.print_help(), 2)[1])
