@@ -26,6 +26,7 @@ from ..model.reader import Document, Table, found, path_of, read_toml, short
 from ..model.structure import LEVELS, LeafPort
 from .events import EVENTS
 from .links import LinkModel
+from .sun import Sun
 from .world import Environment, Lamp, Shade
 
 SCENARIO_FORMAT_VERSION = 1
@@ -204,7 +205,7 @@ def parse_scenario(text: str, source: str = "scenario", base_dir: str | os.PathL
         raise root.table("constants").error("the twin needs a wait between iterations: set wait_max > 0 (seconds)", "wait_max")
     link = _link(root.table("link"))
     sensors = _sensors(root.table("sensors"))
-    env, self_shading = _environment(root.table("environment"))
+    env, self_shading = _environment(root.table("environment"), duration)
     modules = _modules(root)
     events = _events(root, duration)
     autogrow = _autogrow(root.table("autogrow"))
@@ -291,9 +292,69 @@ def _shade(t: Table, existing: Shade | None = None) -> Shade:
     )
 
 
-def _environment(t: Table) -> tuple[Environment, bool]:
-    t.only({"ambient", "self_shading", "lamp", "shade"})
+_SUN_KEYS = {"latitude", "longitude", "date", "time", "end_time", "speed", "utc_offset", "north", "intensity", "diffuse"}
+
+
+def _clock_hours(t: Table, key: str, default: str) -> float:
+    """A local time of day (TOML time ``06:30:00`` or a string ``"06:30"``) as hours 0..24."""
+    import datetime as dt
+
+    v = t.get(key, default)
+    if isinstance(v, str):
+        try:
+            v = dt.time.fromisoformat(v)
+        except ValueError:
+            raise t.error(f'expected a time of day such as "06:30" or 06:30:00, found {found(v)}', key) from None
+    if not isinstance(v, dt.time) or isinstance(v, dt.datetime):
+        raise t.error(f'expected a time of day such as "06:30" or 06:30:00, found {found(v)}', key)
+    if v.tzinfo is not None:
+        raise t.error("expected a local time of day without a time zone (give utc_offset instead)", key)
+    return v.hour + v.minute / 60.0 + (v.second + v.microsecond / 1e6) / 3600.0
+
+
+def _sun(t: Table, duration: float) -> Sun:
+    import datetime as dt
+
+    t.only(_SUN_KEYS)
+    lat = t.number("latitude", low=-90.0, high=90.0, unit=" degrees")
+    lon = t.number("longitude", low=-180.0, high=180.0, unit=" degrees")
+    if "date" not in t:
+        raise t.error("missing key; expected a date such as 2024-06-21", "date")
+    date = t.get("date")
+    if isinstance(date, str):
+        try:
+            date = dt.date.fromisoformat(date)
+        except ValueError:
+            raise t.error(f"expected a date such as 2024-06-21, found {found(date)}", "date") from None
+    if isinstance(date, dt.datetime) or not isinstance(date, dt.date):
+        raise t.error(f"expected a date such as 2024-06-21 (no time of day: that is `time`), found {found(date)}", "date")
+    start = _clock_hours(t, "time", "12:00")
+    if "end_time" in t and "speed" in t:
+        raise t.error("give either end_time (the day's course over the scenario) or speed, not both", "speed")
+    speed = t.number("speed", 1.0, low=0.0, low_open=True, high=1e6)
+    if "end_time" in t:
+        end = _clock_hours(t, "end_time", "12:00")
+        if end <= start:
+            raise t.error(f"end_time must be after time ({start:g} h); the sun's course stays within one day", "end_time")
+        speed = (end - start) * 3600.0 / duration
+    return Sun(
+        latitude=lat,
+        longitude=lon,
+        date=date,
+        time=start,
+        utc_offset=t.number("utc_offset", float(round(lon / 15.0)), low=-14.0, high=14.0, unit=" h"),
+        speed=speed,
+        north=t.number("north", 0.0, low=-360.0, high=360.0, unit=" degrees"),
+        intensity=t.number("intensity", 1.0, low=0.0, high=LAMP_LIMIT),
+        diffuse=t.number("diffuse", 0.2, low=0.0, high=LAMP_LIMIT),
+    )
+
+
+def _environment(t: Table, duration: float = 1.0) -> tuple[Environment, bool]:
+    t.only({"ambient", "self_shading", "lamp", "shade", "sun"})
     env = Environment(ambient=t.number("ambient", 0.0, low=0.0, high=LAMP_LIMIT))
+    if "sun" in t:
+        env.sun = _sun(t.table("sun"), duration)
     self_shading = t.boolean("self_shading", True)
     for lt in t.tables("lamp", high=1000):
         lt.only({"id", "position", "direction", "intensity", "beam_width", "on"})
