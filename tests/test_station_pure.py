@@ -263,3 +263,26 @@ def test_a_disagreement_is_reported_once_two_rounds_see_it() -> None:
     assert f.update(["a", "b"]) == (["a"], [])  # still confirmed, not new; b seen once again
     assert f.update(["b"]) == (["b"], ["b"])
     assert f.update([]) == ([], [])
+
+
+@pytest.mark.parametrize(
+    "column, value",
+    [("R", "-5"), ("R", "1e300"), ("light_1", "5"), ("tilt_2", "7"), ("V_1", "-1"), ("iteration", "inf"),
+     ("time", "-1e9"), ("module", "RPN9\n"), ("module", "../x"), ("station_time", "inf"), ("station_time", "nan")],
+)
+def test_station_next_skips_a_row_no_station_writes(tmp_path: Path, caplog: pytest.LogCaptureFixture, column: str, value: str) -> None:
+    path = tmp_path / "station.csv"
+    w = StationCsv(path)
+    good = make_record("RPN1", iteration=3)
+    hostile = make_record("RPN2", R_in=[0.5, None, None], R=0.5, iteration=4)
+    rows = [station_row(r, parents=[], inferred_parents=[], last_seen=5.0, stale=False, gaps=0, restarts=0, seq=1, messages=1)
+            for r in (good, hostile)]
+    w.write_interval(100.0, rows)
+    w.close()
+    df = pd.read_csv(path, dtype=str, keep_default_na=False)
+    df.loc[1, column] = value  # a hand edit of RPN2's row
+    df.to_csv(path, index=False)
+    with caplog.at_level(logging.WARNING):
+        t, latest, _ = read_latest(path)
+    assert t == 100.0 and latest == {"RPN1": good}
+    assert "skipped" in caplog.text

@@ -21,6 +21,7 @@ from pathlib import Path
 from typing import Any
 
 from ..model import ConfigError
+from ..views.logs import TIME_LIMIT, check_cells
 from ..telemetry.schema import STATION_CSV_COLUMNS, STATION_EXTRA_COLUMNS, IterationRecord, record_to_row, row_to_record
 
 log = logging.getLogger("vmcbraid.station")
@@ -268,6 +269,7 @@ def read_latest(path: str | os.PathLike[str]) -> tuple[float, dict[str, Iteratio
         reader = csv.DictReader(f)
         if reader.fieldnames is None or "station_time" not in reader.fieldnames or "module" not in reader.fieldnames:
             raise ConfigError("not a station CSV (expected a header with station_time and module)", source=str(p), line=1)
+        lines: dict[str, int] = {}
         for row in reader:
             if row.get("module") is None or row.get("station_time") in (None, ""):
                 continue
@@ -275,16 +277,21 @@ def read_latest(path: str | os.PathLike[str]) -> tuple[float, dict[str, Iteratio
                 t = float(row["station_time"])
             except ValueError:
                 continue
+            if not 0.0 <= t <= TIME_LIMIT:  # NaN and inf too
+                log.warning("%s:%d: station_time %r is out of range; row skipped", p, reader.line_num, row["station_time"])
+                continue
             last_time = max(last_time, t)
             latest[row["module"]] = row
+            lines[row["module"]] = reader.line_num
     records: dict[str, IterationRecord] = {}
     extra: dict[str, dict[str, str]] = {}
     for m, row in latest.items():
         try:
+            check_cells({k: v for k, v in row.items() if k is not None})
             records[m] = row_to_record(row)
-        except (KeyError, ValueError, TypeError):
-            # a half-written last row after a crash: skip that module's broken row
-            log.warning("%s: the last row of %s cannot be read; skipped", p, m)
+        except (KeyError, ValueError, TypeError) as exc:
+            # a half-written last row after a crash, or a value no station writes: skip that row
+            log.warning("%s:%d: the last row of %r cannot be read (%s); skipped", p, lines[m], m[:40], exc)
             continue
         extra[m] = {k: row.get(k) or "" for k in STATION_CSV_COLUMNS[:1] + STATION_EXTRA_COLUMNS}
     return last_time, records, extra

@@ -163,6 +163,16 @@ def _checked_cells(row: dict[str, Any], columns: Iterable[str]) -> dict[str, Any
     return out
 
 
+def check_cells(row: dict[str, Any]) -> dict[str, Any]:
+    """The numeric cells of a log row as floats, each in its :data:`CELL_RANGES` range, and
+    its module id checked (for readers of log rows outside this module).
+
+    Raises:
+        ValueError: naming the column, the value and its range.
+    """
+    return _checked_cells(row, row.keys())
+
+
 def _row_error(exc: Exception, row: dict[str, Any] | None = None) -> str:
     if isinstance(exc, KeyError):
         return f"missing value for column {exc.args[0]!r}"
