@@ -44,7 +44,8 @@ GENOME_CASES = {
     "wrong type": (GOOD_GENOME.replace("alpha = 0.9", 'alpha = "fast"'), "alpha", "expected a number"),
     "alpha out of range": (GOOD_GENOME.replace("alpha = 0.9", "alpha = 1.5"), "alpha", "(0, 1]"),
     "alpha zero": (GOOD_GENOME.replace("alpha = 0.9", "alpha = 0.0"), "alpha", "(0, 1]"),
-    "beta not positive": (GOOD_GENOME.replace("beta = 2.0", "beta = -1.0"), "beta", "> 0"),
+    "beta not positive": (GOOD_GENOME.replace("beta = 2.0", "beta = -1.0"), "beta", "(0, 1000]"),
+    "weight too large": (GOOD_GENOME.replace("rho_c = 0.9", "rho_c = 1e308"), "rho_c", "[-1000000, 1000000]"),
     "not finite": (GOOD_GENOME.replace("rho_c = 0.9", "rho_c = nan"), "rho_c", "finite"),
     "unknown key": (GOOD_GENOME + "gamma = 1.0\n", "gamma", "unknown key"),
     "not TOML": ("omega_c = = 1\n", None, "not valid TOML"),
@@ -96,7 +97,7 @@ STRUCTURE_CASES = {
     "not TOML": ("[[module]\nid = 1\n", None, "not valid TOML"),
     "no modules": ('format = "vmcbraid.structure"\nversion = 1\n', "module", "at least one [[module]]"),
     "foreign file": (GOOD_GENOME, "format", "not a structure file"),
-    "bad constants": (GOOD_STRUCTURE + "\n[constants]\nl_max = 0\n", "l_max", "integer >= 1"),
+    "bad constants": (GOOD_STRUCTURE + "\n[constants]\nl_max = 0\n", "constants.l_max", "expected an integer in [1, 1000000]"),
 }
 
 

@@ -13,6 +13,8 @@ from collections.abc import Sequence
 from .. import __version__
 from ..hardware.interfaces import HardwareError
 from ..model import ConfigError
+from ._args import Parser, parse_args
+from . import check as _check
 from . import keys as _keys
 from . import node as _node
 from . import plot as _plot
@@ -33,18 +35,19 @@ _EXTRAS = {
     "dash": "station",
     "dash_cytoscape": "station",
     "plotly": "station",
+    "waitress": "station",
     "trimesh": "station",
     "astral": "twin",
     "cma": "evolve",
     "distributed": "evolve",
 }
 
-_COMMANDS = [_solve, _node, _station, _keys, _plot, _export, _twin, _demo, _evolve]
+_COMMANDS = [_solve, _check, _node, _station, _keys, _plot, _export, _twin, _demo, _evolve]
 
 
 
 def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(
+    parser = Parser(
         prog="vmcbraid",
         description=(
             "Grow braided modular structures under the Vascular Morphogenesis Controller (VMC): "
@@ -62,7 +65,9 @@ def build_parser() -> argparse.ArgumentParser:
 
 def main(argv: Sequence[str] | None = None) -> int:
     parser = build_parser()
-    args = parser.parse_args(_evolve.shorthand(list(sys.argv[1:] if argv is None else argv)))
+    args = parse_args(parser, _evolve.shorthand(list(sys.argv[1:] if argv is None else argv)))
+    if isinstance(args, int):  # --help, --version or a bad option (already printed)
+        return args
     if not getattr(args, "handler", None):
         parser.print_help()
         return 2

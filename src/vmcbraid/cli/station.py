@@ -15,6 +15,8 @@ from typing import Any
 
 from ..files import load_genome, read_text
 from ..model import ConfigError, Genome
+from ..model.genome import leaves_warning
+from ._args import integer, number, port, seconds
 from ..station import bounds
 from . import dashboard as _dashboard
 
@@ -45,35 +47,35 @@ def register(sub: argparse._SubParsersAction) -> None:
     lp.add_argument(
         "--state", metavar="FILE", help="station state file used to report gaps across restarts (default: CSV name .state.json)"
     )
-    lp.add_argument("--interval", type=float, default=1.0, help="seconds between CSV rows (default 1)")
-    lp.add_argument("--stale-after", type=float, default=5.0, help="seconds of silence before a module is stale (default 5)")
-    lp.add_argument("--history", type=int, default=bounds.HISTORY, help="records kept per module for the dashboard (default %(default)s)")
+    lp.add_argument("--interval", type=seconds(high=3600.0), default=1.0, help="seconds between CSV rows, in (0, 3600] (default 1)")
+    lp.add_argument("--stale-after", type=seconds(high=86400.0), default=5.0, help="seconds of silence before a module is stale, in (0, 86400] (default 5)")
+    lp.add_argument("--history", type=integer(1, 1_000_000), default=bounds.HISTORY, help="records kept per module for the dashboard, 1..1e6 (default %(default)s)")
     lp.add_argument("--connectivity", metavar="FILE", help="hand-kept connectivity file (re-read when it changes)")
-    lp.add_argument("--infer-every", type=float, default=10.0, help="seconds between connectivity inferences (default 10)")
+    lp.add_argument("--infer-every", type=seconds(high=86400.0), default=10.0, help="seconds between connectivity inferences, in (0, 86400] (default 10)")
     lp.add_argument("--no-infer", action="store_true", help="do not infer the connectivity")
     lp.add_argument("--curve-secret", metavar="FILE", help="the station's NAME.key_secret: turns CURVE on")
     lp.add_argument("--curve-admit", metavar="DIR", help="folder of admitted module public keys (*.key)")
     limits = lp.add_argument_group(
         "bounds", "what the station keeps at most, whatever it is sent (docs/security.md, \"Bounds\")"
     )
-    limits.add_argument("--max-modules", type=int, default=bounds.MAX_MODULES, metavar="N",
-                        help="modules tracked at most; messages of new ids beyond are dropped unless a retired module "
+    limits.add_argument("--max-modules", type=integer(1, 1_000_000), default=bounds.MAX_MODULES, metavar="N",
+                        help="modules tracked at most, 1..1e6; messages of new ids beyond are dropped unless a retired module "
                              "can be forgotten (default %(default)s)")
-    limits.add_argument("--stale-rows-for", type=float, default=bounds.STALE_ROWS_FOR, metavar="S",
-                        help="seconds a stale module still gets CSV rows; then it is retired with one summary line "
+    limits.add_argument("--stale-rows-for", type=number(0.0, 1e9, unit=" s"), default=bounds.STALE_ROWS_FOR, metavar="S",
+                        help="seconds a stale module still gets CSV rows, in [0, 1e9]; then it is retired with one summary line "
                              "until it sends again (default %(default)g)")
-    limits.add_argument("--max-rate", type=float, default=bounds.MAX_RATE, metavar="HZ",
-                        help="messages per second per module id, above a burst; more are dropped and counted "
+    limits.add_argument("--max-rate", type=number(0.0, 1e6), default=bounds.MAX_RATE, metavar="HZ",
+                        help="messages per second per module id above a burst, in [0, 1e6]; more are dropped and counted "
                              "(default %(default)g; 0: no limit)")
-    limits.add_argument("--max-burst", type=float, default=bounds.MAX_BURST, metavar="N",
-                        help="messages per module id accepted at once above the rate, e.g. a module's queue after a "
+    limits.add_argument("--max-burst", type=number(1.0, 1e9), default=bounds.MAX_BURST, metavar="N",
+                        help="messages per module id accepted at once above the rate, in [1, 1e9], e.g. a module's queue after a "
                              "station outage (default %(default)g)")
-    limits.add_argument("--clock-step", type=float, default=bounds.CLOCK_STEP, metavar="S",
-                        help="report a step of the wall clock larger than this (default %(default)g s)")
-    lp.add_argument("--duration", type=float, help="stop after this many seconds (default: run until stopped)")
+    limits.add_argument("--clock-step", type=number(0.001, 86400.0, unit=" s"), default=bounds.CLOCK_STEP, metavar="S",
+                        help="report a step of the wall clock larger than this, in [0.001, 86400] s (default %(default)g s)")
+    lp.add_argument("--duration", type=seconds(), help="stop after this many seconds, in (0, 1e9] (default: run until stopped)")
     lp.add_argument("--dashboard", action="store_true", help="also serve the live dashboard in this process")
     lp.add_argument("--dashboard-host", default="127.0.0.1", help="dashboard address (default 127.0.0.1)")
-    lp.add_argument("--dashboard-port", type=int, default=8050, help="dashboard port (default 8050)")
+    lp.add_argument("--dashboard-port", type=port(), default=8050, help="dashboard port 0..65535 (default 8050; 0 picks a free one)")
     lp.add_argument(
         "--genome", metavar="G.toml", help="the modules' genome, for the dashboard's history badge (default: the paper's)"
     )
@@ -95,7 +97,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     src = np_.add_mutually_exclusive_group(required=True)
     src.add_argument("--csv", metavar="FILE", help="read the last interval of this station CSV")
     src.add_argument("--endpoint", help="listen here for --wait seconds, e.g. tcp://*:5556")
-    np_.add_argument("--wait", type=float, default=3.0, help="seconds to listen with --endpoint (default 3)")
+    np_.add_argument("--wait", type=seconds(high=3600.0), default=3.0, help="seconds to listen with --endpoint, in (0, 3600] (default 3)")
     np_.add_argument("--include-stale", action="store_true", help="also rank leaves of stale modules")
     np_.add_argument("--json", action="store_true", help="print one JSON object")
     np_.add_argument(
@@ -111,6 +113,15 @@ def register(sub: argparse._SubParsersAction) -> None:
     _service.register_station(ssub)
 
     p.set_defaults(handler=lambda args: (p.print_help(), 2)[1])
+
+
+def _refuse_non_regular(*paths: str | None) -> None:
+    """A path that exists must be a regular file (a FIFO or device would block or never end)."""
+    from ..files import check_input_file
+
+    for p in paths:
+        if p is not None and Path(p).exists():
+            check_input_file(p)
 
 
 def _positive(value: float, name: str) -> float:
@@ -158,6 +169,7 @@ def run_listen(args: argparse.Namespace) -> int:
     )
     from ..station.aggregator import Station
 
+    _refuse_non_regular(args.connectivity, args.curve_secret, args.state, None if args.no_csv else args.csv)
     config = _config(args)
     station = Station(config)
     stop = threading.Event()
@@ -233,7 +245,10 @@ def run_next(args: argparse.Namespace) -> int:
 
     parents: dict[str, list[str]] = {}
     if args.csv:
+        from ..files import check_input_file
         from ..station.csvlog import read_latest
+
+        check_input_file(args.csv, "station CSV")
 
         t, records, extra = read_latest(args.csv)
         stale = {m for m, e in extra.items() if e.get("stale") == "1"}
@@ -267,6 +282,9 @@ def run_next(args: argparse.Namespace) -> int:
     else:
         left_out = set()
     ranking = rank_from_records(records, exclude=left_out)
+    warning = leaves_warning(len(ranking))
+    if warning:
+        print(f"vmcbraid: warning: {warning}", file=sys.stderr)
     genome = load_genome(args.genome) if args.genome else Genome.PAPER
     live = {m: r for m, r in records.items() if m not in left_out}
     several = sorted(m for m, r in live.items() if sum(bool(c) for c in r.parent_connected) > 1)

@@ -11,6 +11,7 @@ from pathlib import Path
 from typing import Any
 
 from ..model import ConfigError
+from ._args import port, positive_speed, seconds
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -35,12 +36,12 @@ def register(sub: argparse._SubParsersAction) -> None:
                    help="run with this genome file (format vmcbraid.genome, e.g. the best-genome.toml of `vmcbraid evolve`) "
                    "instead of the scenario's")
     r.add_argument("--out", metavar="DIR", help="write each module's CSV and state file there, plus summary.json and structure.toml")
-    r.add_argument("--speed", type=float, default=None, metavar="X", help="virtual seconds per real second (default: as fast as possible)")
+    r.add_argument("--speed", type=positive_speed(), default=None, metavar="X", help="virtual seconds per real second, in (0, 1e6] (default: as fast as possible)")
     r.add_argument("--json", action="store_true", help="print the JSON summary (format vmcbraid.twin-summary) on stdout")
-    r.add_argument("--until", type=float, default=None, metavar="SECONDS", help="stop at this virtual time (default: the scenario's duration)")
+    r.add_argument("--until", type=seconds(low_open=False), default=None, metavar="SECONDS", help="stop at this virtual time, 0..1e9 s (default: the scenario's duration)")
     r.add_argument("--dashboard", action="store_true", help="serve the live dashboard of the run (see --port)")
     r.add_argument("--host", default="127.0.0.1", help="dashboard address (default 127.0.0.1)")
-    r.add_argument("--port", type=int, default=8050, help="dashboard port (default 8050; 0 picks a free one)")
+    r.add_argument("--port", type=port(), default=8050, help="dashboard port 0..65535 (default 8050; 0 picks a free one)")
     r.add_argument("--station", metavar="ENDPOINT", help="also publish every record over ZeroMQ to a running station, e.g. tcp://127.0.0.1:5556 "
                    "(the twin keeps DIR/connectivity.toml for `station listen --connectivity`: start the twin first, it writes the file at once)")
     r.add_argument("--decoder", choices=("edge", "paper"), default="edge",
@@ -92,8 +93,6 @@ def run(args: argparse.Namespace) -> int:
     from ..twin.builtin import resolve_scenario
     from ..twin.engine import Twin
 
-    if args.speed is not None and args.speed <= 0:
-        raise ConfigError(f"expected a speed > 0, found {args.speed:g}", key="--speed")
     sc = resolve_scenario(args.scenario)
     if args.genome:
         import dataclasses
@@ -102,6 +101,8 @@ def run(args: argparse.Namespace) -> int:
 
         sc = dataclasses.replace(sc, genome=load_genome(args.genome))
         print(f"vmcbraid twin: genome from {args.genome} (checksum {sc.genome.checksum()})", file=sys.stderr)
+    for warning in sc.warnings:
+        print(f"vmcbraid: warning: {warning}", file=sys.stderr, flush=True)
     if sc.wiring == "faithful" and args.speed not in (None, 1.0):
         print("vmcbraid twin: faithful wiring runs in real time; --speed is ignored", file=sys.stderr)
     view = None
