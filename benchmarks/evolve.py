@@ -5,12 +5,15 @@ second on 1 and 2 pool workers and on a Dask LocalCluster of 2 workers.
    lamp moving at 1800 s), once by the fast growth evaluator (twin/grow.py: steady states on
    the twin's World) and once by the asynchronous twin (every module's node code, link noise,
    random waits), side by side: wall time of each, the ratio, and whether they made the same
-   decisions.
-2. Evaluations per second of the shipped example (examples/evolve/reach.toml: a 12-module
+   decisions. The same for a growth under the sun (window-winter: 5 modules over a winter
+   day, the sun moving every 2.5 virtual seconds).
+2. Evaluations per second of the shipped example (the built-in config reach: a 12-module
    growth in each of 3 environments per evaluation) on a fixed set of genomes: in this
    process, on a process pool of 1 and of 2 workers, and on a Dask LocalCluster of 2 worker
    processes; the pools and the cluster are started and warmed up before the clock starts.
-   Scaling efficiency = rate(2 workers) / (2 × rate(1 worker)).
+   Scaling efficiency = rate(2 workers) / (2 × rate(1 worker)). Then the cost of a task
+   itself: the same with a budget of 1 module (one steady state per environment), in the
+   process and on a pool of 1 worker.
 
 Other processes on the machine take cores from the pool: the load average is printed
 before and after.
@@ -32,6 +35,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "src"))
 
 import numpy as np  # noqa: E402
 
+from vmcbraid.evolve.builtin import resolve_config  # noqa: E402
 from vmcbraid.evolve.config import load_evolve_config  # noqa: E402
 from vmcbraid.evolve.executors import DaskExecutor, PoolExecutor, SerialExecutor, available_cores  # noqa: E402
 from vmcbraid.evolve.problem import Problem  # noqa: E402
@@ -62,37 +66,49 @@ def load() -> str:
         return "?"
 
 
-def growth_vs_twin(repeat: int) -> None:
-    path = ROOT / "examples" / "scenarios" / "autogrow.toml"
-    sc = load_scenario(path)
-    sc = dataclasses.replace(sc, duration=2600.0, autogrow=dataclasses.replace(sc.autogrow, max_modules=20))
+def _side_by_side(title: str, sc, repeat: int) -> None:
+    """The evaluator (best of ``max(5, repeat)``) and the twin (best of ``max(1, repeat // 2)``)
+    on the same scenario; the environment is copied by ``grow`` (never changed)."""
     fast_times = []
     for _ in range(max(5, repeat)):
         t = time.perf_counter()
-        g = grow(dataclasses.replace(sc, environment=load_scenario(path).environment))
+        g = grow(sc)
         fast_times.append(time.perf_counter() - t)
     twin_times = []
     for _ in range(max(1, repeat // 2)):
-        s = dataclasses.replace(load_scenario(path), duration=2600.0, autogrow=sc.autogrow)
+        s = dataclasses.replace(sc, environment=dataclasses.replace(
+            sc.environment, lamps={k: dataclasses.replace(v) for k, v in sc.environment.lamps.items()},
+            shades={k: dataclasses.replace(v) for k, v in sc.environment.shades.items()}))
         t = time.perf_counter()
         tw = Twin(s)
         tw.run()
         twin_times.append(time.perf_counter() - t)
-        ports = [p for _, _, p in twin_decisions(tw)]
+        decisions = twin_decisions(tw)
         tw.close()
+    ports = [p for _, _, p in decisions]
     fast, slow = min(fast_times), min(twin_times)
     same = sum(a == b for a, b in zip(g.ports, ports))
-    first = next((i for i, (a, b) in enumerate(zip(g.ports, ports)) if a != b), len(ports))
-    print("\n1. a 20-module auto-grow (autogrow.toml, max_modules 20, 2600 s virtual), best of the runs")
-    print(f"   {'':34} {'wall':>10} {'modules':>8}")
-    print(f"   {'fast growth evaluator':34} {fast * 1000:8.1f} ms {len(g.structure):>8}")
-    print(f"   {'asynchronous twin (node code)':34} {slow * 1000:8.1f} ms {len(ports) + 1:>8}")
+    first = next((i for i, (a, b) in enumerate(zip(g.ports, ports)) if a != b), min(len(ports), len(g.ports)))
+    print(f"\n{title}, best of the runs")
+    print(f"   {'':34} {'wall':>10} {'modules':>8}  decision times (s)")
+    print(f"   {'fast growth evaluator':34} {fast * 1000:8.1f} ms {len(g.structure):>8}  "
+          + " ".join(f"{d.time:.0f}" for d in g.decisions))
+    print(f"   {'asynchronous twin (node code)':34} {slow * 1000:8.1f} ms {len(sc.modules) + len(ports):>8}  "
+          + " ".join(f"{t:.0f}" for t, _, _ in decisions))
     print(f"   the evaluator is {slow / fast:.0f}x faster; decisions: {same} of {len(ports)} the same "
-          f"(the same up to decision {first})")
+          f"(the same up to decision {first}; the evaluator made {len(g.ports)})")
+
+
+def growth_vs_twin(repeat: int) -> None:
+    sc = load_scenario(ROOT / "examples" / "scenarios" / "autogrow.toml")
+    sc = dataclasses.replace(sc, duration=2600.0, autogrow=dataclasses.replace(sc.autogrow, max_modules=20))
+    _side_by_side("1. a 20-module auto-grow (autogrow.toml, max_modules 20, 2600 s virtual)", sc, repeat)
+    winter = load_scenario(ROOT / "examples" / "scenarios" / "window-winter.toml")
+    _side_by_side("   a growth under the sun (window-winter.toml: 5 modules, a winter day in 3600 s virtual)", winter, repeat)
 
 
 def rates(genomes: int, repeat: int) -> None:
-    cfg = load_evolve_config(ROOT / "examples" / "evolve" / "reach.toml")
+    cfg = load_evolve_config(resolve_config("reach"))
     problem = Problem.from_config(cfg)
     rng = np.random.default_rng(12)
     tasks = []
@@ -128,7 +144,7 @@ def rates(genomes: int, repeat: int) -> None:
     finally:
         client.close()
         cluster.close()
-    print(f"\n2. evaluations per second: examples/evolve/reach.toml ({cfg.budget} modules x "
+    print(f"\n2. evaluations per second: the built-in config reach ({cfg.budget} modules x "
           f"{len(problem.environments)} environments per evaluation), {len(tasks)} genomes, best of {repeat}")
     print(f"   {'':34} {'eval/s':>8} {'speed-up':>9} {'efficiency':>11}")
     base = rows[1][2]
@@ -136,6 +152,25 @@ def rates(genomes: int, repeat: int) -> None:
         print(f"   {name:34} {r:8.2f} {r / base:8.2f}x {r / base / w * 100:10.0f} %")
     same = all(row[3] == rows[0][3] for row in rows)
     print(f"   the same fitness values on every executor: {'yes' if same else 'NO'}")
+    # what a task costs besides its growths: a budget of 1 module is one steady state per environment
+    tiny = Problem.from_config(dataclasses.replace(cfg, budget=1))
+    cost = {}
+    for name, ex in (("this process", SerialExecutor(tiny)), ("process pool, 1 worker", PoolExecutor(tiny, 1))):
+        try:
+            ex.map(warm)
+            best = None
+            for _ in range(repeat):
+                t = time.perf_counter()
+                ex.map(tasks)
+                dt = time.perf_counter() - t
+                best = dt if best is None else min(best, dt)
+            cost[name] = best / len(tasks)
+        finally:
+            ex.close()
+    over = cost["process pool, 1 worker"] - cost["this process"]
+    print(f"   a task with a budget of 1 module: {cost['this process'] * 1000:.2f} ms in the process, "
+          f"{cost['process pool, 1 worker'] * 1000:.2f} ms on the pool: {over * 1000:.2f} ms per task to send it and "
+          f"its result ({over / (1.0 / rows[1][2]) * 100:.1f} % of a reach evaluation)")
 
 
 def main() -> None:
