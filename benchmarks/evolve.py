@@ -10,7 +10,8 @@ second on 1 and 2 pool workers and on a Dask LocalCluster of 2 workers.
 2. Evaluations per second of the shipped example (the built-in config reach: a 12-module
    growth in each of 3 environments per evaluation) on a fixed set of genomes: in this
    process, on a process pool of 1 and of 2 workers, and on a Dask LocalCluster of 2 worker
-   processes; the pools and the cluster are started and warmed up before the clock starts.
+   processes; the pools and the cluster are started and warmed up before the clock starts,
+   and they take turns (each round runs every executor once; the best round counts).
    Scaling efficiency = rate(2 workers) / (2 × rate(1 worker)). Then the cost of a task
    itself: the same with a budget of 1 module (one steady state per environment), in the
    process and on a pool of 1 worker.
@@ -116,34 +117,33 @@ def rates(genomes: int, repeat: int) -> None:
         v = {k: float(rng.uniform(*cfg.bounds[k])) for k in cfg.searched}
         tasks.append((v, 1))
     warm = tasks[:4]
-    rows = []
-
-    def measure(name: str, ex, workers: int) -> None:
-        try:
-            ex.map(warm)  # start the processes, import, first growths
-            best = None
-            results = None
-            for _ in range(repeat):
-                t = time.perf_counter()
-                results = ex.map(tasks)
-                dt = time.perf_counter() - t
-                best = dt if best is None else min(best, dt)
-            rows.append((name, workers, len(tasks) / best, [r.fitness for r in results]))
-        finally:
-            ex.close()
-
-    measure("this process (--workers 1)", SerialExecutor(problem), 1)
-    measure("process pool, 1 worker", PoolExecutor(problem, 1), 1)
-    measure("process pool, 2 workers", PoolExecutor(problem, 2), 2)
     from distributed import Client, LocalCluster
 
     cluster = LocalCluster(n_workers=2, threads_per_worker=1, processes=True, dashboard_address=None)
     client = Client(cluster)
+    executors = [("this process (--workers 1)", SerialExecutor(problem), 1),
+                 ("process pool, 1 worker", PoolExecutor(problem, 1), 1),
+                 ("process pool, 2 workers", PoolExecutor(problem, 2), 2),
+                 ("Dask LocalCluster, 2 workers", DaskExecutor(problem, client), 2)]
+    best: dict[str, float] = {}
+    results: dict[str, list[float]] = {}
     try:
-        measure("Dask LocalCluster, 2 workers", DaskExecutor(problem, client), 2)
+        for _, ex, _ in executors:
+            ex.map(warm)  # start the processes, import, first growths
+        # the executors take turns, so that the machine's other load falls on all of them alike
+        for _ in range(repeat):
+            for name, ex, _ in executors:
+                t = time.perf_counter()
+                res = ex.map(tasks)
+                dt = time.perf_counter() - t
+                best[name] = min(best.get(name, dt), dt)
+                results[name] = [r.fitness for r in res]
     finally:
+        for _, ex, _ in executors:
+            ex.close()
         client.close()
         cluster.close()
+    rows = [(name, w, len(tasks) / best[name], results[name]) for name, _, w in executors]
     print(f"\n2. evaluations per second: the built-in config reach ({cfg.budget} modules x "
           f"{len(problem.environments)} environments per evaluation), {len(tasks)} genomes, best of {repeat}")
     print(f"   {'':34} {'eval/s':>8} {'speed-up':>9} {'efficiency':>11}")
