@@ -10,6 +10,7 @@ import pytest
 from vmcbraid.cli import main
 from vmcbraid.model.errors import ConfigError
 from vmcbraid.views.figures import (
+    VESSEL_LW,
     Slot,
     growth_figure,
     load_slots,
@@ -38,7 +39,8 @@ def test_module_figure_panels_and_slots(tmp_path):
     assert slots == [Slot("lamp left", 0.0, 140.0), Slot("lamp right", 140.0, 240.0)]
     fig = module_figure(records, slots, start_time=log.start_time)
     axes = fig.axes
-    assert [ax.get_ylabel() for ax in axes] == ["S (success)", "V (vessel)", "R (resource)", "λ (light)", "φ (tilt)"]
+    assert [ax.get_ylabel() for ax in axes] == ["S (success)", "V (vessel, log)", "R (resource)", "λ (light)", "φ (tilt)"]
+    assert axes[1].get_yscale() == "log"  # V spans orders of magnitude
     for ax in axes:
         labels = [ln.get_label() for ln in ax.get_lines()]
         assert any("RPN1-1" in lb for lb in labels) and any("RPN1-2" in lb for lb in labels)
@@ -51,7 +53,7 @@ def test_module_figure_panels_and_slots(tmp_path):
     assert [t.get_text() for t in axes[0].texts] == ["lamp left", "lamp right"]
     out = save_figure(fig, tmp_path / "module.svg")
     texts = _svg_texts(out)
-    for want in ("S (success)", "V (vessel)", "R (resource)", "λ (light)", "φ (tilt)", "lamp left", "lamp right",
+    for want in ("S (success)", "V (vessel, log)", "R (resource)", "λ (light)", "φ (tilt)", "lamp left", "lamp right",
                  "leaf 1 (RPN1-1)", "leaf 2 (RPN1-2)"):
         assert want in texts, want
 
@@ -81,12 +83,13 @@ def test_growth_figure_one_graph_per_snapshot(tmp_path):
     fig = growth_figure(log, at)
     graphs, bar = fig.axes[:-1], fig.axes[-1]
     assert len(graphs) == 3
+    per_V = []  # line width above the thinnest, per unit of V: one scale for every panel
     assert "R (resource)" in bar.get_ylabel()
     t0 = log.start_time
     for ax, T in zip(graphs, at):
         modules = {e.record.module for e in log.entries if e.station_time <= t0 + T}
         title = ax.get_title()
-        assert title.startswith(f"t = {T:g} s, {len(modules)} module")
+        assert title.startswith(f"t = {T:g} s\n{len(modules)} module")
         shown = {t.get_text() for t in ax.texts}
         assert modules <= shown  # every module labelled
         # one arrow per vessel (2 per module) plus one per plug
@@ -101,11 +104,15 @@ def test_growth_figure_one_graph_per_snapshot(tmp_path):
         V = {f"{m}>{m}-{i + 1}": r.V[i] for m, r in snap.items() for i in range(2)}
         by_V = sorted(vessels, key=lambda k: V[k])
         assert [vessels[k] for k in by_V] == sorted(vessels.values())
-        assert max(vessels.values()) > 1.5 * min(vessels.values())
+        per_V += [(vessels[k] - VESSEL_LW[0]) / V[k] for k in vessels]
+    assert max(per_V) == pytest.approx(min(per_V), rel=1e-6)
+    # the thickest vessel of the figure is drawn at full width; the key shows the scale
+    key = fig.legends[0]
+    assert "one scale" in key.get_title().get_text() and len(key.get_lines()) == 3
     out = save_figure(fig, tmp_path / "growth.svg")
     texts = _svg_texts(out)
     assert {"RPN1", "RPN2", "RPN3", "RPN4", "RPN5"} <= set(texts)
-    assert any(t.startswith("suggested RPN") for t in texts)
+    assert any(re.search(r"★ RPN\d-\d \d+%", t) for t in texts)
 
 
 @pytest.mark.parametrize("suffix, magic", [(".png", b"\x89PNG"), (".pdf", b"%PDF"), (".svg", b"<?xml")])

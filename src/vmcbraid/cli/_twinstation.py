@@ -44,6 +44,8 @@ class TwinStation:
     _thread: threading.Thread | None = None
     _station: Any = None
     _context: Any = None
+    run_clock: Callable[[], float] = lambda: 0.0
+    """The run's clock (the twin's ``now``, set once the twin exists): the station's time."""
 
     def close(self) -> None:
         self._stop.set()
@@ -62,7 +64,8 @@ def open_twin_station(stale_after: float, out_dir: str | None, connectivity_path
     Args:
         stale_after: virtual seconds without a record before the in-process view calls a
             module stale (the real station uses its own default, in wall seconds).
-        out_dir: where the station CSV goes (None: no station CSV).
+        out_dir: the run's folder (unused: the twin writes its station CSV itself, on the
+            run's clock; see :mod:`vmcbraid.twin.stationlog`).
         connectivity_path: the connectivity file the twin keeps (read by the station).
         initial_connectivity: its text before the twin starts (written now).
         prefer_station: False always uses the in-process view.
@@ -83,16 +86,21 @@ def open_twin_station(stale_after: float, out_dir: str | None, connectivity_path
             port = free_tcp_port()
             cfg = StationConfig(
                 endpoint=f"tcp://127.0.0.1:{port}",
-                csv_path=Path(out_dir) / "station.csv" if out_dir else None,
+                csv_path=None,  # the twin writes DIR/station.csv itself, on the run's clock
                 connectivity_path=connectivity_path,
                 # the twin's own modules, faster than real time: no rate limit, no module cap
                 max_rate=0.0,
                 max_modules=1_000_000,
+                # the station's time is the run's (virtual seconds in fast wiring): it runs
+                # faster than the wall clock, which is no clock step
+                clock_step=float("inf"),
             )
-            station = Station(cfg)
+            holder: list[TwinStation] = []
+            station = Station(cfg, clock=lambda: holder[0].run_clock() if holder else 0.0)
             context = zmq.Context()
             endpoint = f"tcp://127.0.0.1:{port}"
             ts = TwinStation(station, "station", endpoint=endpoint)
+            holder.append(ts)
             ts._station = station
             ts._context = context
             ts.publisher_factory = lambda module: ZmqPublisher(endpoint, context=context)

@@ -1,4 +1,12 @@
-"""``vmcbraid plot``: the paper's figures from module or station CSV logs (PNG, SVG, PDF)."""
+"""``vmcbraid plot``: the paper's figures from module or station CSV logs (PNG, SVG, PDF).
+
+Each figure is a subcommand registered in :func:`register` with its own handler. A new
+figure (e.g. ``plot evolution``) adds a parser to the ``kinds`` subparsers, calls
+:func:`add_figure_options` on it (``-o``, ``--width``, ``--height``, ``--dpi``,
+``--font-size``, ``--style``, ``--title``) and builds its figure inside
+``figure_style(args).context()``, then saves it with ``save_figure(fig, args.output,
+figure_style(args))``.
+"""
 
 from __future__ import annotations
 
@@ -8,7 +16,35 @@ from typing import TYPE_CHECKING
 from ..model import ConfigError
 
 if TYPE_CHECKING:
-    from ..views.figures import Slot
+    from ..views.figures import FigureStyle, Slot
+
+
+def add_figure_options(p: argparse.ArgumentParser) -> None:
+    """The output and journal options every figure takes."""
+    p.add_argument("-o", "--output", required=True, metavar="OUT", help="output file: .png, .svg or .pdf")
+    p.add_argument("--width", metavar="W", help="figure width: 1col (3.5 in, one journal column), 2col (7.2 in, "
+                   "the default), or a length such as 89mm, 8.9cm, 3.5in")
+    p.add_argument("--height", metavar="H", help="figure height, as --width (default: fits the content)")
+    p.add_argument("--dpi", type=float, default=300.0, help="dots per inch of a PNG (default 300)")
+    p.add_argument("--font-size", type=float, metavar="PT", help="font size in points (default 8, or the style's)")
+    p.add_argument("--style", metavar="STYLE", help="a matplotlib style sheet: a name (e.g. seaborn-v0_8-paper, "
+                   "grayscale) or a .mplstyle file")
+    p.add_argument("--title", help="figure title")
+
+
+def figure_style(args: argparse.Namespace) -> FigureStyle:
+    """The :class:`~vmcbraid.views.figures.FigureStyle` of :func:`add_figure_options`' options."""
+    from ..views.figures import FigureStyle, parse_width
+
+    if not 20 <= args.dpi <= 2400:
+        raise ConfigError(f"expected a dpi between 20 and 2400, found {args.dpi:g}", key="--dpi")
+    if args.font_size is not None and not 3 <= args.font_size <= 40:
+        raise ConfigError(f"expected a font size between 3 and 40 points, found {args.font_size:g}", key="--font-size")
+    return FigureStyle(
+        width=parse_width(args.width) if args.width else None,
+        height=parse_width(args.height, key="--height") if args.height else None,
+        dpi=args.dpi, font_size=args.font_size, style=args.style,
+    )
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -17,8 +53,9 @@ def register(sub: argparse._SubParsersAction) -> None:
         help="figures from logs: the single-module figure and the growth figure (PNG, SVG, PDF)",
         description=(
             "Draw the paper's figures from a module CSV (written by a node) or the station CSV "
-            "(written by the station), from hardware and twin runs alike. Works headless. The "
-            "output format follows the suffix of -o: .png, .svg or .pdf."
+            "(written by the station, or by 'twin run --out DIR' as DIR/station.csv), from hardware and twin runs "
+            "alike. Works headless. The output format follows the suffix of -o: .png, .svg or .pdf. Sized for a "
+            "journal: --width 1col or 2col, --dpi, --font-size, --style. Times are seconds since the run's start."
         ),
     )
     kinds = p.add_subparsers(dest="figure", metavar="FIGURE", required=True)
@@ -26,18 +63,22 @@ def register(sub: argparse._SubParsersAction) -> None:
     m = kinds.add_parser(
         "module",
         help="stacked time series of S, V, R, light and tilt of one module's two leaves",
-        description="The single-module figure: S, V, R, light and tilt of both leaves over time, with labelled state slots.",
+        description=(
+            "The single-module figure: S, V, R, light and tilt of both leaves over time, with labelled state slots. "
+            "For a twin run's folder the slots come from its summary.json (the labelled events) unless --slots is "
+            "given; notable events of the log (restarts, faults) are marked."
+        ),
     )
     m.add_argument("log", metavar="LOG.csv", help="a module CSV or the station CSV")
-    m.add_argument("-o", "--output", required=True, metavar="OUT", help="output file: .png, .svg or .pdf")
     m.add_argument("--module", help="which module (needed when the log holds several, e.g. the station CSV)")
     m.add_argument(
         "--slots",
-        metavar="SPEC|FILE.toml",
-        help="state slots to shade and label: 'A=0:300,B=300:600' (seconds since the log's first record) "
-        "or a TOML file (format vmcbraid.slots, [[slot]] name, start, end)",
+        metavar="SPEC|FILE",
+        help="state slots to shade and label: 'A=0:300,B=300:600' (seconds since the run's start), a TOML file "
+        "(format vmcbraid.slots, [[slot]] name, start, end), a twin summary.json, or 'none' (default: the "
+        "summary.json beside the log, if any)",
     )
-    m.add_argument("--title", help="figure title")
+    add_figure_options(m)
     m.set_defaults(handler=run_module)
 
     g = kinds.add_parser(
@@ -46,50 +87,56 @@ def register(sub: argparse._SubParsersAction) -> None:
         description="The growth figure: one graph of the structure per snapshot time, from the station CSV.",
     )
     g.add_argument("log", metavar="STATION.csv", help="the station CSV (it knows which leaf each module is plugged into)")
-    g.add_argument("-o", "--output", required=True, metavar="OUT", help="output file: .png, .svg or .pdf")
     g.add_argument(
         "--at",
         metavar="T1,T2,...",
-        help="snapshot times in seconds since the log's first record (default: 4 spread over the log)",
+        help="snapshot times: seconds (or mm:ss) since the run's start, e.g. 600,1200,40:00 "
+        "(default: 4 spread over the log)",
     )
-    g.add_argument("--title", help="figure title")
+    add_figure_options(g)
     g.set_defaults(handler=run_growth)
 
 
-def _slots(spec: str | None) -> list[Slot]:
-    from ..views.figures import load_slots, parse_slots
+def _slots(spec: str | None, log_path: str) -> tuple[list[Slot], str]:
+    from ..views.figures import find_summary, load_slots, load_summary_slots, parse_slots
 
-    if not spec:
-        return []
+    if spec is None:
+        found = find_summary(log_path)
+        if found is None:
+            return [], ""
+        return load_summary_slots(found), f", slots from {found}"
+    if spec.strip().lower() == "none":
+        return [], ""
     if spec.endswith(".toml"):
-        return load_slots(spec)
-    return parse_slots(spec)
+        return load_slots(spec), ""
+    if spec.endswith(".json"):
+        return load_summary_slots(spec), ""
+    return parse_slots(spec), ""
 
 
 def run_module(args: argparse.Namespace) -> int:
     from ..views.figures import module_figure, module_records, save_figure
     from ..views.logs import read_log
 
+    style = figure_style(args)
     log = read_log(args.log)
     records = module_records(log, args.module)
-    fig = module_figure(records, _slots(args.slots), title=args.title, start_time=log.start_time)
-    out = save_figure(fig, args.output)
-    print(f"wrote {out}: {records[0].module}, {len(records)} iterations from {args.log}")
+    slots, where = _slots(args.slots, args.log)
+    fig = module_figure(records, slots, title=args.title, start_time=log.run_start, style=style)
+    out = save_figure(fig, args.output, style)
+    print(f"wrote {out}: {records[0].module}, {len(records)} iterations from {args.log}{where}")
     return 0
 
 
 def run_growth(args: argparse.Namespace) -> int:
-    from ..views.figures import growth_figure, save_figure
+    from ..views.figures import growth_figure, parse_times, save_figure
     from ..views.logs import read_log
 
-    at = None
-    if args.at:
-        try:
-            at = [float(x) for x in args.at.split(",") if x.strip()]
-        except ValueError:
-            raise ConfigError(f"expected seconds separated by commas, e.g. 60,120,240; found {args.at!r}", key="--at") from None
+    style = figure_style(args)
+    at = parse_times(args.at) if args.at else None
     log = read_log(args.log)
-    fig = growth_figure(log, at, title=args.title)
-    out = save_figure(fig, args.output)
-    print(f"wrote {out}: {len(fig.axes) - 1} snapshots from {args.log}")
+    fig = growth_figure(log, at, title=args.title, style=style)
+    out = save_figure(fig, args.output, style)
+    panels = sum(1 for ax in fig.axes if ax.get_visible()) - 1  # less the colour bar
+    print(f"wrote {out}: {panels} snapshots from {args.log}")
     return 0

@@ -33,6 +33,7 @@ from ..telemetry.publisher import Publisher
 from ..telemetry.schema import IterationRecord
 from .events import AUTOGROW_NEEDS, EVENTS
 from .scenario import SUGGESTED, Event, ModuleDecl, Scenario
+from .stationlog import STATION_FILE, TwinStationLog
 from .wiring import FastWiring, Wiring
 from .world import Placement, World
 
@@ -256,6 +257,9 @@ class Twin:
         self._reserved_at: tuple[int, frozenset[str]] = (-1, frozenset())
         self._phase: Phase | None = None
         self._tmp: tempfile.TemporaryDirectory[str] | None = None
+        self.station_log: TwinStationLog | None = None
+        self._parents_now: dict[str, list[str]] = {}  # copies for the station log (faithful nodes'
+        self._present_now: set[str] = set()           # threads read them while the story changes)
 
         if wiring is None:
             wiring = scenario.wiring
@@ -277,6 +281,11 @@ class Twin:
             self.out_dir.mkdir(parents=True, exist_ok=True)
             self.state_dir: Path | None = self.out_dir
             self.log_dir: Path | None = self.out_dir
+            # the station CSV on the run's clock, as a station would write it (no station needed)
+            self.station_log = TwinStationLog(
+                self.out_dir / STATION_FILE, parents=lambda: self._parents_now, present=lambda: self._present_now,
+                stale_after=3 * scenario.constants.wait_max + 1.0,
+            )
         else:
             self.log_dir = None
             self.state_dir = None
@@ -400,11 +409,16 @@ class Twin:
         for mod in running:
             mod._final = self.wiring.node(mod.id)
         self.wiring.stop(*(mod.id for mod in running))
+        if self.station_log is not None:
+            self.station_log.close(self.now())
         self.finished = True
 
     def close(self) -> None:
-        """Stop every node and release the back end; remove temporary files."""
+        """Stop every node and release the back end; remove temporary files. (An unfinished
+        run's station CSV keeps the rows up to now.)"""
         self.wiring.close()
+        if self.station_log is not None:
+            self.station_log.close(self.now())
         if self._tmp is not None:
             self._tmp.cleanup()
             self._tmp = None
@@ -496,6 +510,8 @@ class Twin:
         with self._lock:
             self.latest[rec.module] = rec
             self.iterations += 1
+        if self.station_log is not None:
+            self.station_log.record(rec)
         if self.on_record is not None:
             self.on_record(rec)
 
@@ -722,6 +738,8 @@ class Twin:
         return connectivity_toml({m.id: [str(p) for p in m.parents] for m in self.structure})
 
     def _write_connectivity(self) -> None:
+        self._parents_now = {m.id: [str(p) for p in m.parents] for m in self.structure if m.parents}
+        self._present_now = set(self.modules)
         if self.connectivity_path is None:
             return
         text = self.connectivity_toml()

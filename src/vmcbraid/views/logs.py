@@ -79,6 +79,14 @@ class Log:
         return min(e.record.time for e in self.entries)
 
     @property
+    def run_start(self) -> float:
+        """Time 0 of the figures' axes: the run's start (0) when the log carries run time (a
+        twin run), else :attr:`start_time` (see :mod:`vmcbraid.views.timefmt`)."""
+        from .timefmt import axis_origin
+
+        return axis_origin(self.start_time)
+
+    @property
     def modules(self) -> list[str]:
         """Module ids in the log, in natural order (RPN2 before RPN10)."""
         return sorted({e.record.module for e in self.entries}, key=natural_key)

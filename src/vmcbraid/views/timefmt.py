@@ -1,0 +1,52 @@
+"""One way to show a run's time, for the dashboard, the figures and the console.
+
+A run has one time axis. A twin run's records, station rows and events carry **run time**:
+seconds since the run's start (virtual seconds in fast wiring, real ones in faithful
+wiring). A hardware run's carry **wall time**: seconds since the Unix epoch. The two are
+told apart by size: no wall-clock time of this project is before 2001-09-09 (10⁹ s), and no
+run lasts 30 years, so a time below :data:`RUN_TIME_LIMIT` is run time.
+
+* run time is shown as ``mm:ss`` (``h:mm:ss`` past an hour) or in seconds since the run's
+  start (time 0 of the axis is the run's start, whatever the log's first row);
+* wall time is shown as local time, and axes count seconds since the log's first record.
+"""
+
+from __future__ import annotations
+
+import time as _time
+
+RUN_TIME_LIMIT = 1e9
+"""Times below this (seconds) are run time (since the run's start), above it wall time."""
+
+
+def is_run_time(t: float) -> bool:
+    """True when ``t`` is a run's time (seconds since its start), not a wall-clock time."""
+    return t < RUN_TIME_LIMIT
+
+
+def clock_text(t: float) -> str:
+    """``12:05`` (run time, mm:ss; ``1:02:05`` past an hour) or ``2026-05-01 14:02:07`` (local wall time)."""
+    if is_run_time(t):
+        s = int(max(t, 0.0))
+        h, rest = divmod(s, 3600)
+        return f"{h}:{rest // 60:02d}:{rest % 60:02d}" if h else f"{rest // 60:02d}:{rest % 60:02d}"
+    return _time.strftime("%Y-%m-%d %H:%M:%S", _time.localtime(t))
+
+
+def header_text(t: float) -> str:
+    """The dashboard header's clock: ``run time 12:05`` or ``station time 2026-05-01 14:02:07``."""
+    return f"run time {clock_text(t)}" if is_run_time(t) else f"station time {clock_text(t)}"
+
+
+def axis_origin(first: float) -> float:
+    """Time 0 of a time axis whose first record is at ``first``: the run's start (0) for run
+    time, the first record for wall time."""
+    return 0.0 if is_run_time(first) else first
+
+
+def axis_label(origin: float) -> str:
+    """The label of a time axis counting from ``origin`` (see :func:`axis_origin`)."""
+    if is_run_time(origin):
+        return "time (s) since the run's start"
+    zone = _time.strftime("%Z", _time.localtime(origin))
+    return f"time (s) since {clock_text(origin)}{' ' + zone if zone else ''}"
