@@ -2,12 +2,20 @@
 
 Each subcommand lives in its own module with ``register(subparsers)``; a command's
 handler returns the process exit code.
+
+``VMCBRAID_RUN_FOR=SECONDS`` in the environment bounds any command: after that many seconds
+it is stopped as by Ctrl-C (it keeps and writes what it has) and exits with code 0. The
+README/docs command test sets it for the commands that run until stopped (``station listen``,
+``station dashboard``, ``demo``, ``node run``), so they can be shown as a user types them.
 """
 
 from __future__ import annotations
 
 import argparse
+import os
+import signal
 import sys
+import threading
 from collections.abc import Sequence
 
 from .. import __version__
@@ -54,12 +62,50 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
+RUN_FOR = "VMCBRAID_RUN_FOR"
+_run_for_expired = threading.Event()
+
+
+def run_for_expired() -> bool:
+    """True once the ``VMCBRAID_RUN_FOR`` bound has stopped this command (its Ctrl-C was expected)."""
+    return _run_for_expired.is_set()
+
+
+def interrupted_code() -> int:
+    """Exit code of a command stopped by Ctrl-C: 130, or 0 when ``VMCBRAID_RUN_FOR`` stopped it."""
+    return 0 if run_for_expired() else 130
+
+
+def _arm_run_for() -> threading.Timer | None:
+    text = os.environ.get(RUN_FOR)
+    if not text:
+        return None
+    try:
+        seconds = float(text)
+        if not 0 < seconds < 1e7:
+            raise ValueError
+    except ValueError:
+        print(f"vmcbraid: error: {RUN_FOR}: expected seconds > 0, found {text!r}", file=sys.stderr)
+        raise SystemExit(2) from None
+
+    def expire() -> None:
+        _run_for_expired.set()
+        print(f"vmcbraid: {RUN_FOR}={text}: stopping as by Ctrl-C", file=sys.stderr, flush=True)
+        os.kill(os.getpid(), signal.SIGINT)
+
+    timer = threading.Timer(seconds, expire)
+    timer.daemon = True
+    timer.start()
+    return timer
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
     if not getattr(args, "handler", None):
         parser.print_help()
         return 2
+    timer = _arm_run_for() if argv is None else None
     try:
         return int(args.handler(args) or 0)
     except ConfigError as exc:
@@ -83,5 +129,10 @@ def main(argv: Sequence[str] | None = None) -> int:
         sys.stderr.close()
         return 0
     except KeyboardInterrupt:
+        if run_for_expired():
+            return 0
         print("vmcbraid: interrupted", file=sys.stderr)
         return 130
+    finally:
+        if timer is not None:
+            timer.cancel()

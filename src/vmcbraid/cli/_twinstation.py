@@ -47,6 +47,12 @@ class TwinStation:
     run_clock: Callable[[], float] = lambda: 0.0
     """The run's clock (the twin's ``now``, set once the twin exists): the station's time."""
 
+    def expect_change(self) -> None:
+        """The twin made a change itself (an event, an auto-grown module): the station does
+        not report the settling values as connectivity disagreements."""
+        if self._station is not None:
+            self._station.expect_change()
+
     def close(self) -> None:
         self._stop.set()
         if self._thread is not None:

@@ -27,17 +27,23 @@ def register(sub: argparse._SubParsersAction) -> None:
             "Run a scenario (format vmcbraid.scenario, see docs/twin.md) in the twin: a file, or a built-in scenario by "
             "name ('vmcbraid twin list' shows them). The scenario is checked "
             "completely before anything runs. A progress bar shows the virtual time on stderr; at the end a table "
-            "(or with --json a JSON summary) gives, per event, the free-leaf shares and the suggestion."
+            "(or with --json a JSON summary) gives, per event, the free-leaf shares and the suggestion. With --out, "
+            "DIR/station.csv (the station's format, on the run's clock) is what 'vmcbraid plot growth' reads. "
+            "Ctrl-C stops the run and keeps what ran (summary, structure, tables, CSVs)."
         ),
     )
     r.add_argument("scenario", metavar="SCENARIO", help="scenario file, or the name of a built-in scenario (see 'vmcbraid twin list'), e.g. characterisation")
-    r.add_argument("--out", metavar="DIR", help="write each module's CSV and state file there, plus summary.json and structure.toml")
+    r.add_argument("--out", metavar="DIR", help="write each module's CSV and state file there, plus station.csv (for "
+                   "'vmcbraid plot growth'), summary.json, structure.toml and connectivity.toml")
     r.add_argument("--speed", type=float, default=None, metavar="X", help="virtual seconds per real second (default: as fast as possible)")
     r.add_argument("--json", action="store_true", help="print the JSON summary (format vmcbraid.twin-summary) on stdout")
     r.add_argument("--until", type=float, default=None, metavar="SECONDS", help="stop at this virtual time (default: the scenario's duration)")
     r.add_argument("--dashboard", action="store_true", help="serve the live dashboard of the run (see --port)")
     r.add_argument("--host", default="127.0.0.1", help="dashboard address (default 127.0.0.1)")
-    r.add_argument("--port", type=int, default=8050, help="dashboard port (default 8050; 0 picks a free one)")
+    r.add_argument("--port", type=int, default=None, help="dashboard port (default 8050, or a free one when it is busy; "
+                   "a port given here that is busy is an error; 0 picks a free one)")
+    r.add_argument("--linger", type=float, default=None, metavar="SECONDS",
+                   help="with --dashboard: keep the page up this long after the run (default: until Ctrl-C; 0: exit at once)")
     r.add_argument("--station", metavar="ENDPOINT", help="also publish every record over ZeroMQ to a running station, e.g. tcp://127.0.0.1:5556 "
                    "(the twin keeps DIR/connectivity.toml for `station listen --connectivity`: start the twin first, it writes the file at once)")
     r.add_argument("--decoder", choices=("edge", "paper"), default="edge",
@@ -88,9 +94,16 @@ def list_builtin(args: argparse.Namespace) -> int:
 def run(args: argparse.Namespace) -> int:
     from ..twin.builtin import resolve_scenario
     from ..twin.engine import Twin
+    from . import interrupted_code
+    from ._serve import open_dashboard, wait_until_stopped
+    from ._story import print_table, stop_on_signals
 
     if args.speed is not None and args.speed <= 0:
         raise ConfigError(f"expected a speed > 0, found {args.speed:g}", key="--speed")
+    if args.linger is not None and not args.linger >= 0:
+        raise ConfigError(f"expected seconds >= 0, found {args.linger:g}", key="--linger")
+    if args.station and args.dashboard:
+        raise ConfigError("use either --station (an external station) or --dashboard (a station in this process)", key="--station")
     sc = resolve_scenario(args.scenario)
     if sc.wiring == "faithful" and args.speed not in (None, 1.0):
         print("vmcbraid twin: faithful wiring runs in real time; --speed is ignored", file=sys.stderr)
@@ -101,22 +114,8 @@ def run(args: argparse.Namespace) -> int:
     publisher_factory = None
     on_record = None
     conn = None
-    if args.dashboard:
-        import tempfile
-
-        from ..twin.engine import connectivity_toml
-        from ._twinstation import open_twin_station
-
-        tmp = tempfile.TemporaryDirectory(prefix="vmcbraid-twin-")
-        conn = Path(args.out or tmp.name) / "connectivity.toml"
-        initial = connectivity_toml({m.id: list(m.parents) for m in sc.modules})
-        station = open_twin_station(3 * sc.constants.wait_max + 1.0, args.out, conn, initial)
-        view = station.view
-        publisher_factory, on_record = station.publisher_factory, station.on_record
     context = None
     if args.station:
-        if args.dashboard:
-            raise ConfigError("use either --station (an external station) or --dashboard (a station in this process)", key="--station")
         try:
             import zmq
 
@@ -126,62 +125,95 @@ def run(args: argparse.Namespace) -> int:
         context = zmq.Context()
         endpoint = args.station
         publisher_factory = lambda module: ZmqPublisher(endpoint, context=context)  # noqa: E731
-    if conn is None and args.out:
-        conn = Path(args.out) / "connectivity.toml"
-    twin = Twin(sc, out_dir=args.out, publisher_factory=publisher_factory, on_record=on_record, connectivity_path=conn,
-                decoder=args.decoder)
-    if view is not None:
-        server = start_dashboard(view, args.host, args.port)
-        print(f"vmcbraid twin: dashboard on {server.url} ({'station on ' + station.endpoint if station.kind == 'station' else 'in-process view'})",
-              file=sys.stderr, flush=True)
-    end = sc.duration if args.until is None else min(args.until, sc.duration)
-    bar = _progress(end, disabled=args.no_progress, desc="real time" if sc.wiring == "faithful" else "virtual time")
     stop = threading.Event()
-    wall = time.perf_counter()
+    twin = None
+    try:
+        if args.dashboard:
+            import tempfile
 
-    def progress(t: float) -> None:
-        if station is not None and station.kind != "station":
-            _sync_view(view, twin)
-        if bar is not None:
-            bar.n = round(min(t, end), 1)
-            bar.refresh()
+            from ..twin.engine import connectivity_toml
+            from ._twinstation import open_twin_station
 
-    def shut_down() -> None:
+            tmp = tempfile.TemporaryDirectory(prefix="vmcbraid-twin-")
+            conn = Path(args.out or tmp.name) / "connectivity.toml"
+            initial = connectivity_toml({m.id: list(m.parents) for m in sc.modules})
+            station = open_twin_station(3 * sc.constants.wait_max + 1.0, args.out, conn, initial)
+            view = station.view
+            publisher_factory, on_record = station.publisher_factory, station.on_record
+            # the dashboard first: a port that cannot be used is an error before anything is written
+            server = open_dashboard(view, args.host, args.port, prog="vmcbraid twin")
+        if conn is None and args.out:
+            conn = Path(args.out) / "connectivity.toml"
+        on_event = (lambda ev, result: station.expect_change()) if station is not None else None
+        twin = Twin(sc, out_dir=args.out, publisher_factory=publisher_factory, on_record=on_record, connectivity_path=conn,
+                    decoder=args.decoder, on_event=on_event)
+        if station is not None:
+            station.run_clock = twin.now
+        if server is not None:
+            print(f"vmcbraid twin: dashboard on {server.url} ({'station on ' + station.endpoint if station.kind == 'station' else 'in-process view'})",
+                  file=sys.stderr, flush=True)
+        end = sc.duration if args.until is None else min(args.until, sc.duration)
+        bar = _progress(end, disabled=args.no_progress, desc="real time" if sc.wiring == "faithful" else "virtual time")
+        wall = time.perf_counter()
+
+        grown = [0]
+
+        def progress(t: float) -> None:
+            if station is not None and len(twin.grown) != grown[0]:
+                grown[0] = len(twin.grown)
+                station.expect_change()  # the twin's own change: no connectivity alarm while values settle
+            if station is not None and station.kind != "station":
+                _sync_view(view, twin)
+            if bar is not None:
+                bar.n = round(min(t, end), 1)
+                bar.refresh()
+
+        with stop_on_signals(stop):
+            try:
+                twin.run(until=end, speed=args.speed, stop=stop, progress=progress, progress_every=0.2)
+            finally:
+                if bar is not None:
+                    bar.close()
+        interrupted = stop.is_set()
+        wall = time.perf_counter() - wall
+        if not twin.finished:
+            twin.finish()  # the last phase's shares, every node's last state, the station CSV's last rows
+        summary = twin.summary(wall_seconds=wall)
+        if interrupted:
+            summary["interrupted"] = True
+        if args.out:
+            out = Path(args.out)
+            (out / "summary.json").write_text(json.dumps(summary, indent=2) + "\n", encoding="utf-8")
+            (out / "structure.toml").write_text(twin.structure_toml(), encoding="utf-8")
+        if args.json:
+            json.dump(summary, sys.stdout, indent=2)
+            sys.stdout.write("\n")
+        else:
+            print_table(summary, sc, interrupted=interrupted)
+        sys.stdout.flush()
+        if interrupted:
+            kept = f"; {args.out} has what ran: module CSVs, station.csv, summary.json, structure.toml" if args.out else ""
+            print(f"vmcbraid twin: interrupted at {summary['time']:.0f} s of {end:.0f} s{kept}", file=sys.stderr, flush=True)
+            return interrupted_code()
+        if server is not None and args.linger != 0:
+            if station is not None and station.kind != "station":
+                _sync_view(view, twin)
+            how = f"for {args.linger:g} s" if args.linger is not None else "until Ctrl-C"
+            print(f"vmcbraid twin: the run is over; the dashboard on {server.url} stays up {how}", file=sys.stderr, flush=True)
+            with stop_on_signals(stop):
+                wait_until_stopped(stop, args.linger)
+        return 0
+    finally:
         if server is not None:
             server.stop()
-        twin.close()  # closes the modules' publishers before the station's ZeroMQ context
+        if twin is not None:
+            twin.close()  # closes the modules' publishers before the station's ZeroMQ context
         if station is not None:
             station.close()
         if context is not None:
             context.term()
         if tmp is not None:
             tmp.cleanup()
-
-    try:
-        twin.run(until=end, speed=args.speed, stop=stop, progress=progress, progress_every=0.2)
-    except KeyboardInterrupt:
-        stop.set()
-        print("vmcbraid twin: interrupted", file=sys.stderr)
-        shut_down()
-        return 130
-    finally:
-        if bar is not None:
-            bar.close()
-    wall = time.perf_counter() - wall
-    if not twin.finished:
-        twin.finish()
-    summary = twin.summary(wall_seconds=wall)
-    if args.out:
-        out = Path(args.out)
-        (out / "summary.json").write_text(json.dumps(summary, indent=2) + "\n", encoding="utf-8")
-        (out / "structure.toml").write_text(twin.structure_toml(), encoding="utf-8")
-    shut_down()
-    if args.json:
-        json.dump(summary, sys.stdout, indent=2)
-        sys.stdout.write("\n")
-    else:
-        print_summary(summary)
-    return 0
 
 
 def _progress(total: float, disabled: bool, desc: str = "virtual time") -> Any:
@@ -198,33 +230,16 @@ def _sync_view(view: Any, twin: Any) -> None:
     view.update(twin.clock.now(), parents, set(twin.modules))
 
 
-def start_dashboard(view: Any, host: str, port: int) -> Any:
-    """Start the dashboard for ``view``; a busy default port falls back to a free one."""
-    try:
-        from ..views.dashboard import start_server
-    except ImportError as exc:
-        raise ConfigError(f"the dashboard needs the station extra ({exc}); pip install 'vmc-braid[station]'") from None
-    try:
-        return start_server(view, host, port, interval_ms=1000)
-    except OSError as exc:
-        if port == 8050:
-            print(f"vmcbraid: port 8050 is busy ({exc.strerror}); using a free port", file=sys.stderr)
-            return start_server(view, host, 0, interval_ms=1000)
-        raise ConfigError(f"cannot listen on {host}:{port} ({exc.strerror or exc}); pick another --port", key="--port") from None
+def start_dashboard(view: Any, host: str, port: int | None, **app_kwargs: Any) -> Any:
+    """Start the dashboard for ``view`` (see :func:`vmcbraid.cli._serve.open_dashboard`):
+    ``port=None`` is the default port, or a free one when it is busy."""
+    from ._serve import open_dashboard
+
+    return open_dashboard(view, host, port, prog="vmcbraid", **app_kwargs)
 
 
-def print_summary(summary: dict[str, Any]) -> None:
-    """The summary as a table: per event, the shares (largest first) and the suggestion."""
-    print(f"scenario {summary['scenario']} · seed {summary['seed']} · {summary['wiring']} wiring · "
-          f"{summary['time']:.0f} s {'real time' if summary['wiring'] == 'faithful' else 'virtual'} · {summary['iterations']} iterations"
-          + (f" · {summary['wall_seconds']:.1f} s wall" if summary.get("wall_seconds") else ""))
-    for ev in summary["events"]:
-        what = ev["action"]
-        res = ev.get("result") or {}
-        if "port" in res and "module" in res:
-            what += f" {res['module']} at {res['port']}"
-        shares = "  ".join(f"{p} {s * 100:4.1f}%" for p, s in list(ev["shares"].items())[:6])
-        label = f"[{ev['label']}] " if ev.get("label") else ""
-        print(f"{ev['at']:8.0f} s  {label}{what:<28} → {ev['suggestion'] or '-':<8}  {shares}")
-    for g in summary.get("grown", []):
-        print(f"auto-grow: {g['module']} at {g['port']} ({g['time']:.0f} s)")
+def print_summary(summary: dict[str, Any], scenario: Any = None) -> None:
+    """The summary as a table (:func:`vmcbraid.cli._story.print_table`)."""
+    from ._story import print_table
+
+    print_table(summary, scenario)

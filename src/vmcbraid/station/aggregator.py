@@ -193,6 +193,7 @@ class Station:
         self._links: list[InferredLink] = []
         self.disagreements: list[str] = []
         self._confirm = DisagreementFilter()
+        self._quiet_until = float("-inf")  # monotonic time until which disagreements are expected
         self.counters: collections.Counter[str] = collections.Counter()
         self._bad_logged: collections.Counter[str] = collections.Counter()
         self._bad_since_tick: collections.Counter[str] = collections.Counter()
@@ -793,6 +794,13 @@ class Station:
         while self._jobs.unfinished_tasks and _time.monotonic() < end and self._writer.is_alive():
             _time.sleep(0.01)
 
+    def expect_change(self, settle: float | None = None) -> None:
+        """The structure or its environment changes now on purpose (the twin's own scripted
+        event, say): the connectivity disagreements of the next ``settle`` seconds (default
+        two inference rounds) are transients of that change and are not reported."""
+        until = self._mono() + (2 * self.config.infer_every if settle is None else float(settle))
+        self._quiet_until = max(self._quiet_until, until)
+
     def _infer(self, stale: set[str]) -> None:
         with self._lock:
             window = 30
@@ -803,6 +811,8 @@ class Station:
         if self._watcher is not None and self._watcher.current is not None:
             file_parents = self._watcher.current.parents()
         dis = compare_connectivity(file_parents, links, latest) if self._watcher is not None else []
+        if self._mono() < self._quiet_until:
+            dis = []  # a change the caller announced (expect_change): its transient is no disagreement
         confirmed, new = self._confirm.update(dis)
         with self._lock:
             self._links = links

@@ -22,6 +22,7 @@ and a request the app cannot serve answered 4xx with one log line (:func:`guard_
 from __future__ import annotations
 
 import collections
+import errno
 import logging
 import threading
 from dataclasses import dataclass
@@ -387,6 +388,13 @@ SERVER_MAX_HEADER = 64 * 1024
 
 _http_log = logging.getLogger("vmcbraid.dashboard")
 
+DEFAULT_PORT = 8050
+"""The dashboard's port unless one is given; when it is busy the commands take a free one."""
+
+
+class PortInUse(ConfigError):
+    """The port is taken by another program (``EADDRINUSE``)."""
+
 
 def guard_requests(server: flask.Flask) -> None:
     """Answer a request the app cannot serve with 4xx and one log line, never a 500 with a traceback.
@@ -436,6 +444,8 @@ def _make_server(app: dash.Dash, host: str, port: int, *, threads: int = SERVER_
         )
     except (OSError, ValueError, OverflowError) as exc:
         why = exc.strerror if isinstance(exc, OSError) and exc.strerror else str(exc)
+        if isinstance(exc, OSError) and exc.errno == errno.EADDRINUSE:
+            raise PortInUse(f"cannot listen on {host}:{port}: {why}", key="port") from None
         raise ConfigError(f"cannot listen on {host}:{port}: {why}", key="port") from None
 
 
