@@ -23,24 +23,39 @@ def register(sub: argparse._SubParsersAction) -> None:
     )
     p.add_argument("--replay", required=True, nargs="+", metavar="FILE", help="station CSV, module CSV(s) or recording (.jsonl)")
     p.add_argument("--host", default="127.0.0.1", help="address to listen on (default 127.0.0.1: this PC only; 0.0.0.0 opens it)")
-    p.add_argument("--port", type=int, default=8050, help="TCP port (default 8050)")
+    p.add_argument("--port", type=int, default=None, help="TCP port (default 8050, or a free one when it is busy; a port "
+                   "given here that is busy is an error; 0 picks a free one)")
     p.add_argument("--speed", type=float, default=1.0, help="recorded seconds per real second (default 1)")
     p.add_argument("--loop", action="store_true", help="start over at the end (default: hold the last state)")
     p.add_argument("--start", type=float, default=0.0, metavar="SECONDS", help="start this many seconds into the log")
     p.add_argument("--interval", type=float, default=1.0, metavar="SECONDS", help="refresh period of the page (default 1, at most 1)")
+    p.add_argument("--duration", type=float, default=None, metavar="SECONDS", help="stop after this many seconds (default: until Ctrl-C)")
     p.set_defaults(handler=run)
 
 
 def run(args: argparse.Namespace) -> int:
-    from ..views.dashboard import serve
+    import threading
+
     from ..views.replay import RecordedStation
+    from ._serve import open_dashboard, wait_until_stopped
+    from ._story import stop_on_signals
 
     if args.speed <= 0:
         raise ConfigError(f"expected a speed > 0, found {args.speed:g}", key="--speed")
+    if args.duration is not None and not args.duration > 0:
+        raise ConfigError(f"expected a duration > 0 seconds, found {args.duration:g}", key="--duration")
     if not 0.05 <= args.interval <= 1.0:
         raise ConfigError(f"expected a refresh period in [0.05, 1] seconds, found {args.interval:g}", key="--interval")
     station = RecordedStation.from_files(args.replay, speed=args.speed, loop=args.loop)
     if args.start:
         station.seek(station.start_time + args.start, pause=False)
-    serve(station, host=args.host, port=args.port, interval_ms=int(round(args.interval * 1000)))
+    server = open_dashboard(station, args.host, args.port, prog="vmcbraid station dashboard",
+                            interval_ms=int(round(args.interval * 1000)))
+    print(f"vmcbraid station dashboard on {server.url} (Ctrl-C to stop)", flush=True)
+    stop = threading.Event()
+    try:
+        with stop_on_signals(stop):
+            wait_until_stopped(stop, args.duration)
+    finally:
+        server.stop()
     return 0

@@ -72,7 +72,8 @@ def register(sub: argparse._SubParsersAction) -> None:
     lp.add_argument("--duration", type=float, help="stop after this many seconds (default: run until stopped)")
     lp.add_argument("--dashboard", action="store_true", help="also serve the live dashboard in this process")
     lp.add_argument("--dashboard-host", default="127.0.0.1", help="dashboard address (default 127.0.0.1)")
-    lp.add_argument("--dashboard-port", type=int, default=8050, help="dashboard port (default 8050)")
+    lp.add_argument("--dashboard-port", type=int, default=None, help="dashboard port (default 8050, or a free one when it is "
+                    "busy; a port given here that is busy is an error; 0 picks a free one)")
     lp.add_argument("--log-level", default="INFO", choices=["DEBUG", "INFO", "WARNING", "ERROR"])
     lp.set_defaults(handler=run_listen)
 
@@ -163,7 +164,11 @@ def run_listen(args: argparse.Namespace) -> int:
              config.max_modules, config.stale_rows_for, config.stale_after,
              f"{config.max_rate:g} messages/s (burst {config.max_burst:g})" if config.max_rate > 0 else "no rate limit",
              config.history)
-    dash = _start_dashboard(args, station, stop) if args.dashboard else None
+    try:
+        dash = _start_dashboard(args, station, stop) if args.dashboard else None
+    except BaseException:
+        station.close()
+        raise
     if args.duration is not None:
         timer = threading.Timer(args.duration, stop.set)
         timer.daemon = True
@@ -197,20 +202,16 @@ def _start_dashboard(args: argparse.Namespace, station: Any, stop: threading.Eve
     """
     log = logging.getLogger("vmcbraid.station")
     try:
-        dashboard = importlib.import_module("vmcbraid.views.dashboard")
+        importlib.import_module("vmcbraid.views.dashboard")
     except ImportError as exc:
         log.error("dashboard not available (%s); listening without it", exc)
         return None
-    start_server = getattr(dashboard, "start_server", None)
-    if start_server is None:
-        log.error("dashboard not available (vmcbraid.views.dashboard has no start_server()); listening without it")
-        return None
-    try:
-        server = start_server(station, host=args.dashboard_host, port=args.dashboard_port)
-    except Exception as exc:  # e.g. the port is taken: the station keeps collecting
-        log.error("dashboard not started (%s); listening without it", exc)
-        return None
-    log.info("dashboard on %s", getattr(server, "url", f"http://{args.dashboard_host}:{args.dashboard_port}/"))
+    from ._serve import open_dashboard
+
+    # a busy default port: a free one (logged); a busy port given with --dashboard-port: an error
+    server = open_dashboard(station, args.dashboard_host, args.dashboard_port, prog="vmcbraid station listen",
+                            key="--dashboard-port")
+    log.info("dashboard on %s", server.url)
     return server
 
 

@@ -135,7 +135,9 @@ def run(args: argparse.Namespace) -> int:
             from ._twinstation import open_twin_station
 
             tmp = tempfile.TemporaryDirectory(prefix="vmcbraid-twin-")
-            conn = Path(args.out or tmp.name) / "connectivity.toml"
+            # the station's connectivity file in a temporary folder (copied into --out at the end):
+            # a dashboard port that cannot be used is an error before anything is written
+            conn = Path(tmp.name) / "connectivity.toml"
             initial = connectivity_toml({m.id: list(m.parents) for m in sc.modules})
             station = open_twin_station(3 * sc.constants.wait_max + 1.0, args.out, conn, initial)
             view = station.view
@@ -208,6 +210,8 @@ def run(args: argparse.Namespace) -> int:
             server.stop()
         if twin is not None:
             twin.close()  # closes the modules' publishers before the station's ZeroMQ context
+            if tmp is not None and args.out and conn is not None and conn.is_file():
+                (Path(args.out) / "connectivity.toml").write_text(conn.read_text(encoding="utf-8"), encoding="utf-8")
         if station is not None:
             station.close()
         if context is not None:

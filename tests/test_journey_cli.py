@@ -1,0 +1,196 @@
+"""A new user's path through the commands (issue 10): the twin run table, Ctrl-C on a real
+process, busy ports held by another socket, the bounded demo, quiet stations after the
+twin's own events."""
+
+from __future__ import annotations
+
+import json
+import os
+import re
+import signal
+import socket
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pandas as pd
+import pytest
+
+from vmcbraid.cli import main
+from vmcbraid.cli._story import describe
+from vmcbraid.cli.demo import fitting_speed
+
+ROOT = Path(__file__).resolve().parents[1]
+ENV = {**os.environ, "PYTHONUNBUFFERED": "1"}
+
+
+def _cli(*args: str) -> list[str]:
+    return [sys.executable, "-m", "vmcbraid", *args]
+
+
+def test_twin_table_has_a_header_and_stays_aligned(capsys):
+    assert main(["twin", "run", "autogrow", "--no-progress"]) == 0
+    lines = capsys.readouterr().out.splitlines()
+    head = lines[1]
+    assert re.match(r"\s*at\s+shares at\s+event\s+suggestion\s+free-leaf shares", head)
+    col = head.index("suggestion")
+    rows = [ln for ln in lines[2:] if not ln.startswith("auto-grow")]
+    assert len(rows) == 2 and any("[lamp moves right]" in r for r in rows)
+    for r in rows:  # the suggestion column starts at the same place in every row
+        assert re.match(r"RPN\d+-\d ", r[col:]), r
+    # the start row says when its shares were taken (after modules were grown), not "0 s"
+    assert rows[0].split()[:2] == ["00:00", "30:00"]
+    assert main(["twin", "run", "interactive-growth", "--no-progress"]) == 0
+    out = capsys.readouterr().out
+    assert "[D] tilt RPN3 by 120°" in out and "[B] add L1 module RPN2 at RPN1-1 (suggested)" in out
+
+
+def test_describe_events():
+    assert describe("tilt", {"module": "RPN3", "lean": 120.0}) == "tilt RPN3 by 120°"
+    assert describe("lamp", {"id": "left", "on": True}) == "lamp left on"
+    assert describe("ambient", {"value": 0.25}) == "room light 0.25"
+    assert describe("crash", {"module": "RPN2", "down": 30.0}) == "crash RPN2, back after 30 s"
+
+
+def test_ctrl_c_on_twin_run_keeps_what_ran(tmp_path):
+    """A real SIGINT to a real `twin run --out` process: summary, structure, tables and CSVs stay."""
+    out = tmp_path / "run"
+    proc = subprocess.Popen(_cli("twin", "run", "interactive-growth", "--speed", "150", "--out", str(out), "--no-progress"),
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=ENV, cwd=tmp_path)
+    try:
+        deadline = time.monotonic() + 60
+        station = out / "station.csv"
+        while time.monotonic() < deadline:  # wait until RPN2 (braided on at 10:00) has rows
+            if station.exists() and "RPN2" in station.read_text():
+                break
+            time.sleep(0.2)
+        else:
+            pytest.fail("the run did not reach RPN2")
+        proc.send_signal(signal.SIGINT)
+        stdout, stderr = proc.communicate(timeout=60)
+    finally:
+        proc.kill()
+    assert proc.returncode == 130, stderr
+    assert re.search(r"vmcbraid twin: interrupted at \d+ s of 3000 s", stderr), stderr
+    assert "Traceback" not in stderr
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["interrupted"] is True and 600 < summary["time"] < 3000
+    assert [e["label"] for e in summary["events"]][:2] == ["A", "B"]
+    assert "INTERRUPTED" in stdout and "[B] add L1 module RPN2" in stdout
+    assert (out / "structure.toml").read_text().count("[[module]]") == 2
+    df = pd.read_csv(out / "station.csv")
+    assert df["station_time"].max() == pytest.approx(summary["time"], abs=1.0)
+    assert set(df["module"]) == {"RPN1", "RPN2"}
+    assert len(pd.read_csv(out / "RPN2.csv")) > 10
+
+
+def _held_port() -> socket.socket:
+    s = socket.socket(socket.AF_INET, socket.SOCK_STREAM)
+    s.bind(("127.0.0.1", 0))
+    s.listen(1)
+    return s
+
+
+def test_a_busy_port_given_is_one_error(tmp_path, capsys):
+    held = _held_port()
+    port = str(held.getsockname()[1])
+    try:
+        assert main(["twin", "run", "characterisation", "--dashboard", "--port", port, "--linger", "0",
+                     "--no-progress", "--out", str(tmp_path / "r")]) == 2
+        err = capsys.readouterr().err.strip().splitlines()
+        assert len(err) == 1 and err[0].startswith(f"vmcbraid: error: --port: cannot listen on 127.0.0.1:{port}")
+        assert "pick another --port" in err[0]
+        assert not (tmp_path / "r").exists()  # nothing written before the error
+        assert main(["station", "dashboard", "--replay", str(ROOT / "examples/logs/growth-station.csv"),
+                     "--port", port, "--duration", "1"]) == 2
+        assert "vmcbraid: error: --port: cannot listen" in capsys.readouterr().err
+        assert main(["demo", "--port", port, "--duration", "1", "--speed", "100"]) == 2
+        assert "vmcbraid: error: --port: cannot listen" in capsys.readouterr().err
+    finally:
+        held.close()
+
+
+def test_a_busy_default_port_takes_a_free_one(monkeypatch, tmp_path, capsys):
+    import vmcbraid.views.dashboard as dashboard
+
+    held = _held_port()
+    busy = held.getsockname()[1]
+    monkeypatch.setattr(dashboard, "DEFAULT_PORT", busy)  # the default port, held by another socket
+    try:
+        assert main(["twin", "run", "characterisation", "--dashboard", "--linger", "0", "--no-progress", "--json"]) == 0
+        err = capsys.readouterr().err
+        m = re.search(rf"vmcbraid twin: port {busy} is busy; the dashboard is on http://127.0.0.1:(\d+)/ instead", err)
+        assert m and int(m.group(1)) != busy, err
+        assert main(["station", "dashboard", "--replay", str(ROOT / "examples/logs/growth-station.csv"),
+                     "--duration", "1"]) == 0
+        cap = capsys.readouterr()
+        assert f"port {busy} is busy" in cap.err and re.search(r"dashboard on http://127.0.0.1:\d+/", cap.out)
+        assert main(["demo", "--duration", "2", "--speed", "100"]) == 0
+        cap = capsys.readouterr()
+        assert f"vmcbraid demo: port {busy} is busy" in cap.err
+        assert "live dashboard on http://127.0.0.1:" in cap.out and f":{busy}/" not in cap.out
+    finally:
+        held.close()
+
+
+def test_fitting_speed():
+    assert fitting_speed(3000, None, None) == 25.0
+    assert fitting_speed(3000, 60, None) == pytest.approx(3000 / 57)
+    assert fitting_speed(3000, 60, 10.0) == 10.0  # a speed given is kept
+
+
+def test_bounded_demo_shows_the_whole_story(capsys):
+    """`demo --duration 12` plays all of the interactive growth: the tilt (D) and the last module (E)."""
+    t0 = time.monotonic()
+    assert main(["demo", "--duration", "12", "--no-dashboard"]) == 0
+    took = time.monotonic() - t0
+    out = capsys.readouterr().out
+    assert "event D: tilt RPN3 by 120°" in out and "event E: add L2 module RPN4" in out
+    last = out.strip().splitlines()[-1]
+    assert last.startswith("vmcbraid demo: the whole scenario: RPN2 at RPN1-1 (suggested) 10:00")
+    assert "tilt RPN3 by 120° 30:00" in last and "RPN4 at RPN2-1 (suggested) 40:00" in last and "final suggestion RPN4-" in last
+    assert took < 40
+
+
+def test_station_quiet_after_an_expected_change(endpoint, tmp_path, caplog):
+    """The twin's own change (Station.expect_change): no disagreement while values settle; a
+    lasting one is reported once the settling time is over."""
+    sys.path.insert(0, str(Path(__file__).parent))
+    from stationproc import wait_for
+    from test_station_pure import EXAMPLE, records_of_structure
+
+    from vmcbraid.station.aggregator import Station, StationConfig
+    from vmcbraid.telemetry.zmqpub import ZmqPublisher
+
+    hist = records_of_structure(EXAMPLE, t0=time.time(), n=12, noise=0.003)
+    conn = tmp_path / "c.toml"  # RPN3 and RPN4 swapped: a real disagreement
+    conn.write_text(
+        'format = "vmcbraid.connectivity"\nversion = 1\n'
+        '[[module]]\nid = "RPN1"\n[[module]]\nid = "RPN2"\nparent = ["RPN1-1"]\n'
+        '[[module]]\nid = "RPN3"\nparent = ["RPN2-2"]\n[[module]]\nid = "RPN4"\nparent = ["RPN2-1"]\n'
+        '[[module]]\nid = "RPN5"\nparent = ["RPN3-2"]\n'
+    )
+    station = Station(StationConfig(endpoint=endpoint, interval=0.2, infer_every=0.3, connectivity_path=conn))
+    pubs = {m: ZmqPublisher(endpoint) for m in hist}
+    try:
+        wait_for(lambda: (station.poll(0.05), [p.heartbeat(m, "b", 0, 0.0) for m, p in pubs.items()],
+                          all(p.subscribed for p in pubs.values()))[2], what="subscriptions")
+        station.expect_change(settle=2.0)
+        quiet_until = time.monotonic() + 1.8
+        for k in range(12):
+            for m, p in pubs.items():
+                p.publish(hist[m][k])
+            station.poll(0.02)
+        with caplog.at_level("WARNING", logger="vmcbraid.station"):
+            while time.monotonic() < quiet_until:
+                station.poll(0.05)
+                assert station.disagreements == []
+            assert station.inferred_links()  # it did infer meanwhile
+            assert "connectivity:" not in caplog.text
+            wait_for(lambda: (station.poll(0.1), station.disagreements)[1], what="the lasting disagreement")
+        assert "connectivity: RPN3: inferred plugged into RPN2-1" in caplog.text
+    finally:
+        for p in pubs.values():
+            p.close()
+        station.close()
