@@ -99,3 +99,64 @@ def test_set_leaf_values_keeps_the_rest_of_the_file():
     assert parse_wiring(out).leaves[0].bright == (0.9, 0.9, 0.8, 0.9)
     with pytest.raises(ConfigError, match="must be above dark"):
         set_leaf_values(TEXT, 0, "bright", [0.0, 0.5, 0.5, 0.5])
+
+
+LEAF1_MULTILINE = """\
+# leaf 1 calibrated by hand
+dark = [
+    0.02,  # sensor 1
+    0.03,
+    0.02,
+    0.02,
+]   # measured under a black cloth
+bright = [0.9, 0.9,
+          0.9, 0.9]"""
+
+
+def _multiline_wiring() -> str:
+    """The shipped wiring, leaf 1's calibration as multi-line arrays with comments."""
+    base = default_wiring_text()
+    plain = "dark = [0.0, 0.0, 0.0, 0.0]\nbright = [1.0, 1.0, 1.0, 1.0]"
+    assert base.count(plain) == 2
+    text = base.replace(plain, LEAF1_MULTILINE, 1)
+    return text.replace(plain, plain + "  # not calibrated yet", 1)
+
+
+def test_set_leaf_values_edits_toml_as_toml_with_multiline_arrays_and_comments():
+    text = _multiline_wiring()
+    start = parse_wiring(text)
+    assert start.leaves[0].dark == (0.02, 0.03, 0.02, 0.02)
+    out = set_leaf_values(text, 0, "dark", [0.05, 0.06, 0.07, 0.08])
+    out = set_leaf_values(out, 1, "bright", [0.8, 0.85, 0.9, 0.95])
+    w = parse_wiring(out)
+    assert w.leaves[0].dark == (0.05, 0.06, 0.07, 0.08)
+    assert w.leaves[0].bright == start.leaves[0].bright and w.leaves[1].dark == start.leaves[1].dark
+    assert w.leaves[1].bright == (0.8, 0.85, 0.9, 0.95)
+    # comments, the other arrays' layout and everything outside the edited values stay
+    for kept in ("# leaf 1 calibrated by hand", "# measured under a black cloth", "# not calibrated yet",
+                 "bright = [0.9, 0.9,\n          0.9, 0.9]"):
+        assert kept in out, kept
+    assert out[: out.index("[[leaf]]")] == text[: text.index("[[leaf]]")]
+    # the multi-line array is still one
+    dark = out[out.index("dark = [") : out.index("]", out.index("dark = ["))]
+    assert dark.count("\n") == 5  # one value a line
+
+
+def test_calibrate_mock_on_a_multiline_wiring_file(tmp_path, capsys):
+    from vmcbraid.cli import main
+
+    f = tmp_path / "wiring.toml"
+    f.write_text(_multiline_wiring())
+    assert main(["node", "calibrate", "--mock", "--dark", "--wiring", str(f), "--samples", "3"]) == 0
+    text = f.read_text()
+    w = parse_wiring(text)
+    assert 0.01 < w.leaves[0].dark[0] < 0.06 and 0.01 < w.leaves[1].dark[0] < 0.07
+    assert "# measured under a black cloth" in text and "# not calibrated yet" in text
+    # a broken file is reported with its own line number, and not written
+    bad_text = _multiline_wiring().replace("    0.03,\n", "    0.03,,\n")
+    f.write_text(bad_text)
+    assert main(["node", "calibrate", "--mock", "--dark", "--wiring", str(f), "--samples", "1"]) == 2
+    err = capsys.readouterr().err
+    line = bad_text.splitlines().index("    0.03,,") + 1
+    assert f"{f}:{line}" in err and "not valid TOML" in err
+    assert f.read_text() == bad_text

@@ -7,8 +7,6 @@ Pure: parses text, never touches hardware.
 
 from __future__ import annotations
 
-import json
-import re
 from dataclasses import dataclass, field
 from importlib import resources
 from typing import Any
@@ -435,33 +433,31 @@ class _Reader:
 def set_leaf_values(text: str, leaf_index: int, key: str, values: list[float], source: str = "wiring") -> str:
     """Return ``text`` with ``key = [values]`` set in the ``leaf_index``-th ``[[leaf]]`` table.
 
-    Comments and everything else in the file stay as they are. The result is parsed again
-    and validated, so a file that would become invalid raises :class:`ConfigError`.
+    The file is edited as TOML (tomlkit), never by pattern matching: comments, blank lines,
+    the order of keys and the layout of every other value stay as they are; an array that
+    spanned several lines still does (comments inside the old array's values go with them). The file is checked before (errors name its own lines)
+    and the result is parsed again and validated, so a file that would become invalid
+    raises :class:`ConfigError`.
     """
-    lines = text.splitlines(keepends=True)
-    header = re.compile(r"^\s*\[\[\s*leaf\s*\]\]")
-    starts = [i for i, ln in enumerate(lines) if header.match(ln)]
-    if leaf_index >= len(starts):
+    import tomlkit
+    from tomlkit.exceptions import TOMLKitError
+    from tomlkit.items import AoT, Array, Table
+
+    parse_wiring(text, source)  # a bad file is reported with its own line numbers
+    try:
+        doc = tomlkit.parse(text)
+    except TOMLKitError as exc:  # pragma: no cover - parse_wiring refused it first
+        raise ConfigError(f"not valid TOML: {exc}", source=source, line=getattr(exc, "line", None)) from None
+    leaves = doc.get("leaf")
+    if not isinstance(leaves, AoT) or leaf_index >= len(leaves) or not isinstance(leaves[leaf_index], Table):
         raise ConfigError(f"no [[leaf]] table number {leaf_index + 1}", source=source, key="leaf")
-    start = starts[leaf_index]
-    any_header = re.compile(r"^\s*\[")
-    stop = next((i for i in range(start + 1, len(lines)) if any_header.match(lines[i])), len(lines))
-    pattern = re.compile(r"^(\s*)" + re.escape(key) + r"\s*=\s*\[[^\]]*\](.*)$", re.DOTALL)
-    new_value = "[" + ", ".join(json.dumps(round(float(v), 4)) for v in values) + "]"
-    for i in range(start + 1, stop):
-        m = pattern.match(lines[i])
-        if m:
-            rest = m.group(2)
-            lines[i] = f"{m.group(1)}{key} = {new_value}{rest if rest.endswith(chr(10)) else rest + chr(10)}"
-            break
-    else:
-        # insert after the last non-blank line of the table
-        at = stop
-        while at > start + 1 and not lines[at - 1].strip():
-            at -= 1
-        if at > 0 and not lines[at - 1].endswith("\n"):
-            lines[at - 1] += "\n"
-        lines.insert(at, f"{key} = {new_value}\n")
-    out = "".join(lines)
+    table = leaves[leaf_index]
+    new = tomlkit.array()
+    new.extend(round(float(v), 4) for v in values)
+    old = table.get(key)
+    if isinstance(old, Array) and "\n" in old.as_string():
+        new.multiline(True)
+    table[key] = new  # tomlkit keeps the comment after the value
+    out = tomlkit.dumps(doc)
     parse_wiring(out, source)
     return out
