@@ -194,3 +194,47 @@ def test_station_quiet_after_an_expected_change(endpoint, tmp_path, caplog):
         for p in pubs.values():
             p.close()
         station.close()
+
+
+def test_node_run_on_a_pc_without_mock_is_one_line_and_creates_nothing(tmp_path):
+    env = {k: v for k, v in ENV.items() if k != "GPIOZERO_PIN_FACTORY"}
+    try:
+        import lgpio  # noqa: F401
+    except ImportError:
+        pass
+    else:  # pragma: no cover - a machine with a GPIO library
+        pytest.skip("lgpio is installed here: this is not a PC without GPIO")
+    r = subprocess.run(_cli("node", "run", "--genome", str(ROOT / "examples/genome-paper.toml"), "--state",
+                            str(tmp_path / "state" / "s.json"), "--log", str(tmp_path / "log"), "--module", "RPN1",
+                            "--iterations", "1"), capture_output=True, text=True, env=env, timeout=60)
+    assert r.returncode == 2
+    lines = r.stderr.strip().splitlines()
+    assert len(lines) == 1 and lines[0].startswith("vmcbraid: error: ") and "use --mock" in lines[0], r.stderr
+    assert "PinFactoryFallback" not in r.stderr
+    assert sorted(p.name for p in tmp_path.iterdir()) == []  # no log folder, no state file
+
+
+def test_files_are_written_with_the_users_umask(tmp_path):
+    def umask_022() -> None:
+        os.umask(0o022)
+
+    r = subprocess.run(_cli("node", "init", str(tmp_path / "cfg")), capture_output=True, text=True, env=ENV,
+                       preexec_fn=umask_022, timeout=60)
+    assert r.returncode == 0, r.stderr
+    for name in ("wiring.toml", "genome.toml"):
+        assert (tmp_path / "cfg" / name).stat().st_mode & 0o777 == 0o644
+    # a replaced file keeps its mode (calibrate rewrites the wiring file)
+    wiring = tmp_path / "cfg" / "wiring.toml"
+    wiring.chmod(0o640)
+    assert main(["node", "calibrate", "--mock", "--dark", "--wiring", str(wiring), "--samples", "1"]) == 0
+    assert wiring.stat().st_mode & 0o777 == 0o640
+
+
+def test_keys_new_hints_name_the_real_paths(tmp_path, capsys):
+    keys = tmp_path / "keys"
+    assert main(["keys", "new", "RPN1", "--dir", str(keys)]) == 0
+    out = capsys.readouterr().out
+    assert f"cp {keys / 'RPN1.key'} admitted/" in out
+    assert f"--curve-secret {keys / 'RPN1.key_secret'} --curve-server {keys / 'station.key'}" in out
+    assert main(["keys", "new", "station", "--dir", str(keys)]) == 0
+    assert f"--curve-secret {keys / 'station.key_secret'} --curve-admit admitted" in capsys.readouterr().out

@@ -8,7 +8,8 @@ from __future__ import annotations
 
 import json
 import os
-import tempfile
+import secrets
+import stat
 from pathlib import Path
 from typing import Any
 
@@ -58,17 +59,36 @@ def load_structure(path: str | os.PathLike[str]) -> tuple[Structure, RunConstant
     return structure, constants
 
 
+def _create_temp(folder: Path, name: str) -> tuple[int, str]:
+    """A new temporary file beside the target, created with mode 0666 less the umask (the
+    kernel applies it, as for any new file; ``tempfile.mkstemp`` would make it 0600)."""
+    for _ in range(100):
+        tmp = str(folder / f".{name}.{secrets.token_hex(6)}.tmp")
+        try:
+            return os.open(tmp, os.O_WRONLY | os.O_CREAT | os.O_EXCL | getattr(os, "O_CLOEXEC", 0), 0o666), tmp
+        except FileExistsError:
+            continue
+    raise FileExistsError(f"no free temporary name beside {folder / name}")  # pragma: no cover
+
+
 def atomic_write_text(path: str | os.PathLike[str], text: str, fsync: bool = True) -> None:
     """Write ``text`` so that ``path`` holds either the old or the new content, never a mix.
 
     Temp file in the same folder, fsync, rename over the target, fsync of the folder
     (``fsync=False`` skips both fsyncs: still never a mix, but a power cut may lose the write;
     the digital twin uses it, since a twin crash never cuts the power).
+
+    A new file gets the user's umask (0644 under umask 022), as ``open()`` would give it; a
+    replaced file keeps its mode.
     """
     p = Path(path)
     folder = p.parent if str(p.parent) else Path(".")
-    fd, tmp = tempfile.mkstemp(prefix=f".{p.name}.", suffix=".tmp", dir=folder)
+    fd, tmp = _create_temp(folder, p.name)
     try:
+        try:
+            os.fchmod(fd, stat.S_IMODE(os.stat(p).st_mode))  # a replaced file keeps its mode
+        except FileNotFoundError:
+            pass
         with os.fdopen(fd, "w", encoding="utf-8") as f:
             f.write(text)
             f.flush()

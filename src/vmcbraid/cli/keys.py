@@ -29,10 +29,21 @@ def register(sub: argparse._SubParsersAction) -> None:
 
 
 def run_new(args: argparse.Namespace) -> int:
+    from pathlib import Path
+
     public, secret = new_keypair(args.dir, args.name)
     print(f"public key: {public}")
     print(f"secret key: {secret}  (keep it on this machine only)")
     print()
-    print("station: vmcbraid station listen --curve-secret station.key_secret --curve-admit DIR_OF_MODULE_KEYS")
-    print("module:  copy its NAME.key into the station's DIR_OF_MODULE_KEYS; give the node the station's .key")
+    folder = Path(args.dir)
+    station_public = folder / "station.key"
+    if args.name == "station":
+        print(f"station: vmcbraid station listen --curve-secret {secret} --curve-admit admitted")
+        print(f"         (admitted/ holds the admitted modules' public keys, e.g. cp {folder / 'RPN1.key'} admitted/)")
+        print(f"modules: give each node {public} (--curve-server)")
+    else:
+        print(f"station: mkdir -p admitted && cp {public} admitted/   (the folder of --curve-admit; "
+              f"the file name {Path(public).name} admits it as {args.name} only)")
+        print(f"module:  vmcbraid node run ... --station tcp://STATION-PC:5556 --curve-secret {secret} "
+              f"--curve-server {station_public}")
     return 0

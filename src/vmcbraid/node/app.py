@@ -67,18 +67,37 @@ def node_for_board(
     )
 
 
+def load_pin_factory(wiring: Wiring) -> None:
+    """Load gpiozero's pin factory (no pin is claimed), quietly: gpiozero warns once for every
+    factory it falls back from (lgpio, RPi.GPIO, pigpio, native) before it finds one or gives
+    up; those warnings are left out, and a failure is one ConfigError saying what to install.
+    """
+    import warnings
+
+    from gpiozero import Device
+    from gpiozero.exc import BadPinFactory, PinFactoryFallback
+
+    if Device.pin_factory is not None:
+        return
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", PinFactoryFallback)
+        try:
+            Device.pin_factory = Device._default_pin_factory()
+        except BadPinFactory as exc:
+            raise ConfigError(
+                f"no GPIO pin factory could be loaded ({exc}); on a Raspberry Pi install lgpio "
+                "(sudo apt install python3-lgpio, or pip install lgpio), elsewhere use --mock",
+                source=wiring.source,
+            ) from None
+
+
 def open_hardware(wiring: Wiring) -> Board:
     """Open the real board; a missing or unusable pin factory becomes a clear ConfigError."""
-    from gpiozero.exc import BadPinFactory, GPIOZeroError
+    from gpiozero.exc import GPIOZeroError
 
+    load_pin_factory(wiring)
     try:
         return open_board(wiring)
-    except BadPinFactory as exc:
-        raise ConfigError(
-            f"no GPIO pin factory could be loaded ({exc}); on a Raspberry Pi install lgpio "
-            "(sudo apt install python3-lgpio, or pip install lgpio), elsewhere use --mock",
-            source=wiring.source,
-        ) from None
     except GPIOZeroError as exc:
         raise ConfigError(f"cannot open the board's pins: {exc}", source=wiring.source) from None
 
@@ -142,6 +161,8 @@ def open_node(
         wiring = wiring.with_decoder(decoder)
     if module is None:
         module = default_module_id(state_path)
+    if not mock:
+        load_pin_factory(wiring)  # no pin factory (a PC without --mock): an error before any file is made
     # the state file's lock first: a second node on it stops here, before it touches the pins
     files = open_node_files(state_path, log_dir, module)
     mock_board = None
