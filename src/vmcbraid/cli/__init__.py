@@ -3,10 +3,11 @@
 Each subcommand lives in its own module with ``register(subparsers)``; a command's
 handler returns the process exit code.
 
-``VMCBRAID_RUN_FOR=SECONDS`` in the environment bounds any command: after that many seconds
-it is stopped as by Ctrl-C (it keeps and writes what it has) and exits with code 0. The
-README/docs command test sets it for the commands that run until stopped (``station listen``,
-``station dashboard``, ``demo``, ``node run``), so they can be shown as a user types them.
+``VMCBRAID_RUN_FOR=SECONDS`` in the environment bounds the commands that run until stopped
+(``demo``, ``station listen``, ``station dashboard``, ``node run`` without ``--iterations``,
+``twin run --dashboard``; their parsers set ``until_stopped``): after that many seconds such a
+command is stopped as by Ctrl-C (it keeps and writes what it has) and exits with code 0. The
+README/docs command test sets it, so those commands can be shown as a user types them.
 """
 
 from __future__ import annotations
@@ -105,7 +106,10 @@ def main(argv: Sequence[str] | None = None) -> int:
     if not getattr(args, "handler", None):
         parser.print_help()
         return 2
-    timer = _arm_run_for() if argv is None else None
+    until_stopped = getattr(args, "until_stopped", False)
+    if callable(until_stopped):
+        until_stopped = until_stopped(args)
+    timer = _arm_run_for() if argv is None and until_stopped else None
     try:
         return int(args.handler(args) or 0)
     except ConfigError as exc:

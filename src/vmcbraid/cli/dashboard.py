@@ -30,7 +30,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--start", type=float, default=0.0, metavar="SECONDS", help="start this many seconds into the log")
     p.add_argument("--interval", type=float, default=1.0, metavar="SECONDS", help="refresh period of the page (default 1, at most 1)")
     p.add_argument("--duration", type=float, default=None, metavar="SECONDS", help="stop after this many seconds (default: until Ctrl-C)")
-    p.set_defaults(handler=run)
+    p.set_defaults(handler=run, until_stopped=lambda a: a.duration is None)
 
 
 def run(args: argparse.Namespace) -> int:

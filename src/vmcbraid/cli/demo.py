@@ -35,7 +35,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--out", metavar="DIR", help="also write the module CSVs and state files there")
     p.add_argument("--no-dashboard", action="store_true", help="only print (no web server)")
     p.add_argument("--in-process", action="store_true", help="feed the dashboard straight from the twin instead of a station on loopback")
-    p.set_defaults(handler=run)
+    p.set_defaults(handler=run, until_stopped=True)
 
 
 DEFAULT_SPEED = 25.0
@@ -56,7 +56,6 @@ def run(args: argparse.Namespace) -> int:
     from ..twin.builtin import resolve_scenario
     from ..twin.engine import Twin, connectivity_toml
     from ..twin.scenario import builtin_scenario_text, parse_scenario
-    from . import interrupted_code
     from ._serve import open_dashboard
     from ._story import decisions_line, describe, stop_on_signals
     from ._twinstation import open_twin_station
@@ -142,9 +141,7 @@ def run(args: argparse.Namespace) -> int:
         summary = twin.summary()
         ended = "the whole scenario" if over else f"stopped at {clock_text(summary['time'])} of {clock_text(sc.duration)}"
         print(f"vmcbraid demo: {ended}: {decisions_line(summary, sc)}", flush=True)
-        if got and not over and not (deadline is not None and time.monotonic() >= deadline):
-            return interrupted_code()
-        return 0
+        return 0  # Ctrl-C is how a demo is stopped
     finally:
         if server is not None:
             server.stop()

@@ -97,7 +97,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     r.add_argument("--seed", type=int, help="seed of the random waits")
     r.add_argument("--accept-genome", action="store_true", help="continue a state grown with another genome (logged)")
     r.add_argument("--quiet", action="store_true", help="print nothing per iteration")
-    r.set_defaults(handler=run)
+    r.set_defaults(handler=run, until_stopped=lambda a: a.iterations is None)
 
     i = nsub.add_parser(
         "init",

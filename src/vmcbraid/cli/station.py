@@ -75,7 +75,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     lp.add_argument("--dashboard-port", type=int, default=None, help="dashboard port (default 8050, or a free one when it is "
                     "busy; a port given here that is busy is an error; 0 picks a free one)")
     lp.add_argument("--log-level", default="INFO", choices=["DEBUG", "INFO", "WARNING", "ERROR"])
-    lp.set_defaults(handler=run_listen)
+    lp.set_defaults(handler=run_listen, until_stopped=lambda a: a.duration is None)
 
     np_ = ssub.add_parser(
         "next",
@@ -96,11 +96,62 @@ def register(sub: argparse._SubParsersAction) -> None:
 
     _dashboard.register(ssub)
 
+    cp = ssub.add_parser(
+        "connectivity",
+        help="the hand-kept connectivity file: write a template to start from (init)",
+        description="The connectivity file says which leaf port each module's root is plugged into (docs/telemetry.md).",
+    )
+    csub = cp.add_subparsers(dest="connectivity_command", metavar="SUBCOMMAND")
+    ci = csub.add_parser(
+        "init",
+        help="write a connectivity file with the base module, to edit while braiding",
+        description=(
+            "Write FILE (format vmcbraid.connectivity) with the base module and a commented example of a module "
+            "plugged into a leaf, for 'vmcbraid station listen --connectivity FILE'. An existing file is kept."
+        ),
+    )
+    ci.add_argument("file", metavar="FILE", help="the file to write, e.g. connectivity.toml")
+    ci.add_argument("--base", default="RPN1", metavar="ID", help="the base module's id (default RPN1)")
+    ci.set_defaults(handler=run_connectivity_init)
+    cp.set_defaults(handler=lambda args: (cp.print_help(), 2)[1])
+
     from . import service as _service
 
     _service.register_station(ssub)
 
     p.set_defaults(handler=lambda args: (p.print_help(), 2)[1])
+
+
+CONNECTIVITY_TEMPLATE = """\
+# Which leaf port each module's root is plugged into: keep it up to date while braiding.
+# The station re-reads this file when it changes (docs/telemetry.md, "The connectivity file").
+format = "vmcbraid.connectivity"
+version = 1
+
+[[module]]
+id = "{base}"                  # the base: no parent
+
+# [[module]]
+# id = "RPN2"
+# parent = ["{base}-1"]        # leaf ports its root is plugged into (up to 3)
+# note = "braided today"       # optional
+"""
+
+
+def run_connectivity_init(args: argparse.Namespace) -> int:
+    from ..files import atomic_write_text
+    from ..model import check_module_id
+
+    check_module_id(args.base, key="--base")
+    path = Path(args.file)
+    if path.exists():
+        print(f"kept {path} (exists)")
+        return 0
+    if not path.parent.is_dir():
+        raise ConfigError("the folder does not exist", source=str(path.parent))
+    atomic_write_text(path, CONNECTIVITY_TEMPLATE.format(base=args.base))
+    print(f"wrote {path}: the base module {args.base}; add a [[module]] for each module braided on")
+    return 0
 
 
 def _positive(value: float, name: str) -> float:

@@ -49,7 +49,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     r.add_argument("--decoder", choices=("edge", "paper"), default="edge",
                    help="faithful wiring: the links' PWM decoder (default edge; paper = SmoothedInputDevice, slow to settle)")
     r.add_argument("--no-progress", action="store_true", help="no progress bar")
-    r.set_defaults(handler=run)
+    r.set_defaults(handler=run, until_stopped=lambda a: a.dashboard or a.station is not None)
     ls = tsub.add_parser(
         "list",
         help="list the built-in scenarios and genomes (run one with 'vmcbraid twin run NAME')",

@@ -230,7 +230,9 @@ class Station:
         c = self.config
         if c.connectivity_path is not None:
             if not Path(c.connectivity_path).is_file():
-                raise ConfigError("connectivity file not found", source=str(c.connectivity_path))
+                raise ConfigError("connectivity file not found; start one with 'vmcbraid station connectivity init "
+                                  f"{c.connectivity_path}' (or leave out --connectivity: the station then shows the "
+                                  "inferred connectivity)", source=str(c.connectivity_path))
             self._watcher = ConnectivityWatcher(c.connectivity_path)
             self._watcher.check()
         if c.state_path is None and c.csv_path is not None:
