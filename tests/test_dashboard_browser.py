@@ -170,7 +170,9 @@ def test_dashboard_in_chromium(run, station, server, browser):
                     breaks: g.data[0].y.filter(y => y === null).length,
                     titles: g.layout.annotations.map(a => a.text)}; }"""
     )
-    assert plot["titles"] == ["S (success)", "V (vessel)", "R (resource)", "λ (light)", "φ (tilt)"]
+    assert plot["titles"][:3] == ["S (success)", "V (vessel)", "R (resource)"]
+    assert plot["titles"][3].startswith("λ (light): mean of the leaf's 4 photoresistors")  # one-line help
+    assert plot["titles"][4].startswith("φ (tilt): 1 − arm's angle from vertical")
     assert set(plot["names"]) == {"RPN2-1", "RPN2-2", "RPN2 R"}
     assert plot["n"] == len(station.history("RPN2")) > 50
     assert plot["breaks"] == 1  # the line breaks where RPN2's telemetry was lost

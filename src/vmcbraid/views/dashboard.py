@@ -26,7 +26,6 @@ import errno
 import logging
 import threading
 from dataclasses import dataclass
-from datetime import datetime, timezone
 from typing import Any
 
 import dash
@@ -43,6 +42,7 @@ from ..model import ConfigError
 from ..telemetry.schema import IterationRecord
 from .logs import with_breaks
 from .plant import MAX_WIDTH, RESOURCE_SCALE, Plant, build_plant
+from .timefmt import axis_label, axis_origin, clock_text, header_text
 from .view import StationSnapshot, StationView
 
 #: Pixels per layout unit of :mod:`vmcbraid.views.plant`.
@@ -57,24 +57,23 @@ STYLESHEET: list[dict[str, Any]] = [
             "background-color": "data(colour)",
             "border-width": 1,
             "border-color": "#333",
-            "font-size": 16,
+            "font-size": "data(fs)",
             "color": "#222",
             "text-outline-color": "#fff",
             "text-outline-width": 2,
-            "width": 26,
-            "height": 26,
+            "width": "data(size)",
+            "height": "data(size)",
         },
     },
     {
         "selector": "node.root",
-        "style": {"shape": "round-rectangle", "width": 34, "height": 28, "text-valign": "center",
+        "style": {"shape": "round-rectangle", "text-valign": "center",
                   "text-halign": "right", "text-margin-x": 6, "font-weight": "bold"},
     },
     {"selector": "node.leaf", "style": {"text-valign": "top", "text-margin-y": -4}},
     {
         "selector": "node.suggested",
-        "style": {"border-width": 7, "border-color": "#ffbf00", "width": 36, "height": 36,
-                  "font-weight": "bold", "color": "#7a5a00", "font-size": 19},
+        "style": {"border-width": 7, "border-color": "#ffbf00", "font-weight": "bold", "color": "#7a5a00"},
     },
     {
         "selector": "edge",
@@ -96,8 +95,37 @@ STYLESHEET: list[dict[str, Any]] = [
 ]
 
 
-def plant_elements(plant: Plant) -> list[dict[str, Any]]:
-    """Cytoscape elements (preset positions, y downward) for a plant drawing."""
+LABEL_PX = 15.0
+"""Size on screen (px) of the node labels, whatever the number of modules."""
+
+
+def _extent(plant: Plant) -> tuple[float, float]:
+    xs = [n.x * SCALE_X for n in plant.nodes] or [0.0]
+    zs = [n.z * SCALE_Z for n in plant.nodes] or [0.0]
+    return max(xs) - min(xs), max(zs) - min(zs)
+
+
+def fit_zoom(plant: Plant, canvas: tuple[float, float] | None, padding: float = 40.0) -> float:
+    """The zoom at which the drawing fills a canvas of ``canvas`` pixels (as cytoscape's fit)."""
+    w, h = _extent(plant)
+    cw, ch = canvas or (900.0, 600.0)
+    return max(0.05, min(4.0, (cw - 2 * padding) / max(w + 160.0, 1.0), (ch - 2 * padding) / max(h + 60.0, 1.0)))
+
+
+def plant_elements(plant: Plant, canvas: tuple[float, float] | None = None) -> list[dict[str, Any]]:
+    """Cytoscape elements (preset positions, y downward) for a plant drawing.
+
+    Node and label sizes follow the zoom at which the drawing fills ``canvas`` (width, height
+    in pixels, as the page reports it), so labels read the same on screen at 3 or 30 modules;
+    where leaves stand too close for their names, a leaf shows only its number (the suggested
+    leaf always its name and share).
+    """
+    zoom = fit_zoom(plant, canvas)
+    fs = LABEL_PX / zoom
+    size = min(26.0 / zoom, 0.42 * SCALE_X)
+    leaf_gap_px = SCALE_X * zoom  # leaves stand at least one slot apart
+    short = leaf_gap_px < 7.5 * LABEL_PX * 0.62  # "RPN12-1" does not fit between two leaves
+    tiny = leaf_gap_px < 1.6 * LABEL_PX
     els: list[dict[str, Any]] = []
     for n in plant.nodes:
         classes = [n.kind]
@@ -109,11 +137,16 @@ def plant_elements(plant: Plant) -> list[dict[str, Any]]:
             classes.append("stale")
         if n.missing:
             classes.append("missing")
+        label = n.label
+        if n.kind == "leaf" and not n.suggested and short:
+            label = "" if tiny else str(n.leaf)
+        big = 1.25 if n.kind == "root" else (1.4 if n.suggested else 1.0)
         els.append(
             {
                 "data": {
-                    "id": n.id, "module": n.module, "label": n.label, "colour": n.colour,
-                    "R": n.R, "leaf": n.leaf, "share": n.share,
+                    "id": n.id, "module": n.module, "label": label, "colour": n.colour,
+                    "R": n.R, "leaf": n.leaf, "share": n.share, "fs": round(fs * (1.15 if n.suggested else 1.0), 2),
+                    "size": round(size * big, 2), "name": n.label,
                 },
                 "position": {"x": n.x * SCALE_X, "y": -n.z * SCALE_Z},
                 "classes": " ".join(classes),
@@ -136,7 +169,11 @@ def plant_elements(plant: Plant) -> list[dict[str, Any]]:
 
 
 def _clock(t: float) -> str:
-    return datetime.fromtimestamp(t, tz=timezone.utc).strftime("%Y-%m-%d %H:%M:%S UTC")
+    return clock_text(t)
+
+
+HELP_LIGHT = "λ (light): mean of the leaf's 4 photoresistors, 0 dark … 1 bright"
+HELP_TILT = "φ (tilt): 1 − arm's angle from vertical / 180°; 0.83 upright, 0.5 level"
 
 
 def _legend() -> html.Div:
@@ -160,11 +197,12 @@ def _legend() -> html.Div:
                 [
                     html.Div(style={"width": "60px", "height": f"{MAX_WIDTH:g}px", "background": "#5b4a2f",
                                     "display": "inline-block", "verticalAlign": "middle"}),
-                    html.Span(" arrow width follows V (widest vessel of the snapshot = full width)"),
+                    html.Span(" arrow width follows V (widest vessel now = full width)"),
                 ]
             ),
             html.Div("★ gold ring: suggested leaf and its share of the free-leaf resource"),
-            html.Div("faded, dashed: stale module · red dashed line: plug not reported connected"),
+            html.Div("faded, dashed: stale module · red dashed line: plug not reported connected · a leaning "
+                     "module is drawn at its measured lean"),
         ],
     )
 
@@ -172,10 +210,10 @@ def _legend() -> html.Div:
 def _timeseries(module: str, records: list[IterationRecord], focus_leaf: int) -> go.Figure:
     fig = make_subplots(
         rows=5, cols=1, shared_xaxes=True, vertical_spacing=0.035,
-        subplot_titles=("S (success)", "V (vessel)", "R (resource)", "λ (light)", "φ (tilt)"),
+        subplot_titles=("S (success)", "V (vessel)", "R (resource)", HELP_LIGHT, HELP_TILT),
     )
     if records:
-        t0 = records[0].time
+        t0 = axis_origin(records[0].time)
         t, rows = with_breaks([r.time - t0 for r in records], records)
         colours = ("#1f77b4", "#d62728")
         for i in range(2):
@@ -199,13 +237,14 @@ def _timeseries(module: str, records: list[IterationRecord], focus_leaf: int) ->
                        line={"color": "#555", "dash": "dash", "width": 1.2}),
             row=3, col=1,
         )
-        fig.update_xaxes(title_text=f"time (s) since {_clock(t0)}", row=5, col=1)
+        fig.update_xaxes(title_text=axis_label(t0), row=5, col=1)
         for row in (3, 4, 5):
             fig.update_yaxes(range=[-0.03, 1.03], row=row, col=1)
     fig.update_layout(
         height=640, margin={"l": 50, "r": 10, "t": 70, "b": 40}, uirevision=module,
         title={"text": f"{module}", "x": 0.01, "y": 0.985}, legend={"orientation": "h", "y": 1.1, "x": 0.2},
     )
+    fig.update_annotations(font_size=12)
     return fig
 
 
@@ -216,7 +255,7 @@ def _status_block(snap: StationSnapshot, module: str) -> list[Any]:
     if st is not None:
         ago = snap.time - st.last_seen
         rows.append(("state", "STALE" if st.stale else "live"))
-        rows.append(("last seen", f"{_clock(st.last_seen)} ({ago:.1f} s ago)"))
+        rows.append(("last seen", f"{clock_text(st.last_seen)} ({ago:.1f} s ago)"))
         rows.append(("gaps", str(st.gaps)))
         rows.append(("restarts", str(st.restarts)))
         rows.append(("boot id", st.boot_id or (rec.boot_id if rec else "")))
@@ -244,11 +283,40 @@ def _status_block(snap: StationSnapshot, module: str) -> list[Any]:
         rows.append(("leaf ports", "; ".join(leaves)))
         rows.append(("R, S_m", f"R {rec.R:.4f} ({'generated' if rec.generated else 'from parents'}), S_m {rec.S_m:.4f}"))
         if rec.events:
-            rows.append(("events", ", ".join(rec.events)))
+            rows.append(("events (latest record)", ", ".join(rec.events)))
     elif plugged:
         rows.append(("plugged into", ", ".join(plugged)))
     return [html.Table([html.Tr([html.Th(k, style={"textAlign": "left", "paddingRight": "12px"}), html.Td(v)]) for k, v in rows],
                        id="status-table")]
+
+
+RECENT_EVENTS = 8
+"""Events of the whole structure shown under "last events"."""
+
+
+def _collect_events(view: StationView, snap: StationSnapshot, recent: collections.deque[tuple[float, str, str]],
+                    seen: dict[str, tuple[str, int]]) -> None:
+    """Add the events of every module's records since the last refresh (newest last)."""
+    new = []
+    for m, rec in snap.records.items():
+        last = seen.get(m)
+        if last == (rec.boot_id, rec.iteration):
+            continue
+        for r in view.history(m, 20):
+            if last is not None and r.boot_id == last[0] and r.iteration <= last[1]:
+                continue
+            new += [(r.time, m, e) for e in r.events]
+        seen[m] = (rec.boot_id, rec.iteration)
+    for item in sorted(new):
+        recent.append(item)
+
+
+def _recent_block(recent: collections.deque[tuple[float, str, str]]) -> Any:
+    if not recent:
+        return html.Div("last events of the structure: none yet", id="recent-none", style={"color": "#666"})
+    items = [html.Li(f"{clock_text(t)}  {m}: {e}") for t, m, e in reversed(recent)]
+    return html.Details([html.Summary(f"last events of the structure ({len(recent)})"),
+                         html.Ul(items, id="recent-list", style={"margin": "2px 0", "paddingLeft": "18px"})], open=True)
 
 
 def create_app(view: StationView, *, interval_ms: int = 1000, history_limit: int = 600, title: str = "vmc-braid station") -> dash.Dash:
@@ -266,42 +334,48 @@ def create_app(view: StationView, *, interval_ms: int = 1000, history_limit: int
     app = dash.Dash(__name__, title=title, serve_locally=True, update_title=None)
     app.scripts.config.serve_locally = True
     app.css.config.serve_locally = True
+    # the page fills the window: the header on top, below it the plant (filling what is
+    # left of the height, its legend under it) and the details column, which scrolls itself
     app.layout = html.Div(
-        style={"fontFamily": "DejaVu Sans, Arial, sans-serif", "margin": "10px"},
+        style={"fontFamily": "DejaVu Sans, Arial, sans-serif", "margin": "0", "padding": "8px 10px",
+               "height": "100vh", "boxSizing": "border-box", "display": "flex", "flexDirection": "column"},
         children=[
             html.Div(
-                style={"display": "flex", "gap": "24px", "alignItems": "baseline", "flexWrap": "wrap"},
+                style={"display": "flex", "gap": "24px", "alignItems": "baseline", "flexWrap": "wrap", "flex": "0 0 auto"},
                 children=[
-                    html.H2(title, style={"margin": "0"}),
+                    html.H2(title, style={"margin": "0", "fontSize": "22px"}),
                     html.Span(id="clock"),
                     html.Span(id="suggestion", style={"fontWeight": "bold", "color": "#7a5a00"}),
                     html.Span(id="health"),
                 ],
             ),
             html.Div(
-                style={"display": "flex", "gap": "12px"},
+                style={"display": "flex", "gap": "12px", "flex": "1 1 auto", "minHeight": "0", "marginTop": "6px"},
                 children=[
                     html.Div(
-                        style={"flex": "1 1 55%", "minWidth": "420px"},
+                        id="plant-column",
+                        style={"flex": "1 1 58%", "minWidth": "420px", "display": "flex", "flexDirection": "column",
+                               "minHeight": "0"},
                         children=[
                             cyto.Cytoscape(
                                 id="plant",
                                 elements=[],
                                 layout={"name": "preset", "fit": True, "padding": 40},
                                 stylesheet=STYLESHEET,
-                                style={"width": "100%", "height": "640px", "border": "1px solid #ddd",
-                                       "background": "#fbfaf5"},
+                                style={"width": "100%", "flex": "1 1 auto", "minHeight": "300px", "height": "100%",
+                                       "border": "1px solid #ddd", "background": "#fbfaf5"},
                                 autoungrabify=True,
-                                minZoom=0.2,
+                                minZoom=0.05,
                                 maxZoom=4,
                             ),
                             _legend(),
                         ],
                     ),
                     html.Div(
-                        style={"flex": "1 1 45%", "minWidth": "380px"},
+                        style={"flex": "1 1 42%", "minWidth": "380px", "overflowY": "auto", "minHeight": "0"},
                         children=[
                             html.Div("Click a module or leaf to see its time series and status.", id="hint"),
+                            html.Div(id="recent", style={"fontSize": "13px", "margin": "4px 0"}),
                             html.Div(id="status"),
                             dcc.Graph(id="timeseries", figure=go.Figure(), config={"displaylogo": False},
                                       style={"display": "none"}),
@@ -311,9 +385,19 @@ def create_app(view: StationView, *, interval_ms: int = 1000, history_limit: int
             ),
             dcc.Store(id="selected"),
             dcc.Store(id="drawn"),
+            dcc.Store(id="canvas"),
             dcc.Interval(id="tick", interval=interval_ms, n_intervals=0),
         ],
     )
+    # the plant's size in the window, for node and label sizes that read the same at any size
+    app.clientside_callback(
+        "function(n){var e=document.getElementById('plant');"
+        "return e ? [e.clientWidth, e.clientHeight] : window.dash_clientside.no_update;}",
+        Output("canvas", "data"),
+        Input("tick", "n_intervals"),
+    )
+    recent_events: collections.deque[tuple[float, str, str]] = collections.deque(maxlen=RECENT_EVENTS)
+    seen_events: dict[str, tuple[str, int]] = {}
 
     @app.callback(
         Output("plant", "elements"),
@@ -322,22 +406,30 @@ def create_app(view: StationView, *, interval_ms: int = 1000, history_limit: int
         Output("clock", "children"),
         Output("suggestion", "children"),
         Output("health", "children"),
+        Output("recent", "children"),
         Input("tick", "n_intervals"),
         State("drawn", "data"),
+        State("canvas", "data"),
     )
-    def _refresh(_n: int, drawn: Any) -> tuple[Any, ...]:
+    def _refresh(_n: int, drawn: Any, canvas: Any) -> tuple[Any, ...]:
         snap = view.snapshot()
         plant = build_plant(snap)
         sug = plant.suggestion
         text = f"suggestion: braid the next module onto {sug.port} ({100 * sug.share:.0f}% of the resource)" if sug else "no free leaf"
         stale = sorted(m for m, s in snap.status.items() if s.stale)
-        health = f"{len(plant.modules)} modules" + (f" · stale: {', '.join(stale)}" if stale else " · all live")
-        # refit the view only when the structure changed, so a user's zoom and pan stay put
-        shape = [[e.source, e.target] for e in plant.edges]
+        n = len(plant.modules)
+        health = f"{n} module{'s' if n != 1 else ''}" + (f" · stale: {', '.join(stale)}" if stale else " · all live")
+        size = None
+        if isinstance(canvas, list) and len(canvas) == 2 and all(isinstance(v, (int, float)) and v > 50 for v in canvas):
+            size = (float(canvas[0]), float(canvas[1]))
+        # refit the view only when the structure or the window changed, so a user's zoom and pan stay put
+        shape = [[e.source, e.target] for e in plant.edges] + [[str(size)]]
         layout = dash.no_update
         if shape != drawn:
             layout = {"name": "preset", "fit": True, "padding": 40, "animate": False, "structure": len(shape)}
-        return plant_elements(plant), layout, shape, f"station time {_clock(snap.time)}", text, health
+        _collect_events(view, snap, recent_events, seen_events)
+        recent = _recent_block(recent_events)
+        return plant_elements(plant, size), layout, shape, header_text(snap.time), text, health, recent
 
     @app.callback(Output("selected", "data"), Input("plant", "tapNodeData"), prevent_initial_call=True)
     def _select(data: dict[str, Any] | None) -> Any:

@@ -14,6 +14,7 @@ the snapshot (V itself spans orders of magnitude: ``V = S^β`` with ``S ≤ σ``
 
 from __future__ import annotations
 
+import math
 import re
 from dataclasses import dataclass, field
 
@@ -261,13 +262,125 @@ def layout(modules: list[str], parents: dict[str, list[LeafPort]]) -> dict[str, 
     return pos
 
 
-def build_plant(snapshot: StationSnapshot) -> Plant:
-    """The drawing of a snapshot: nodes, arrows, colours, widths and the suggestion."""
+ARM_SPLAY = 30.0
+"""Degrees between a module's stem and each arm (every level, docs/twin.md)."""
+
+
+def _arm(leaf: int) -> tuple[tuple[float, float, float], ...]:
+    """Rotation from a module's frame to its arm ``leaf``'s (about y by ∓30°), as rows."""
+    t = math.radians(-ARM_SPLAY if leaf == 1 else ARM_SPLAY)
+    c, s = math.cos(t), math.sin(t)
+    return ((c, 0.0, s), (0.0, 1.0, 0.0), (-s, 0.0, c))
+
+
+def _up_in_module(rec: IterationRecord) -> tuple[float, float, float] | None:
+    """World "up" in the module's own frame (x towards leaf 2, z along its stem), from its
+    two leaves' accelerometers (each reads up in its board's axes; the boards sit on arms
+    splayed ±30° about the module's y axis). None without a usable reading."""
+    acc = [0.0, 0.0, 0.0]
+    n = 0
+    for leaf, a in enumerate(rec.accel, start=1):
+        v = [float(x) for x in a]
+        g = math.sqrt(sum(x * x for x in v))
+        if not 0.5 <= g <= 2.0:  # no reading, or not at rest
+            continue
+        R = _arm(leaf)
+        for i in range(3):
+            acc[i] += sum(R[i][k] * v[k] for k in range(3)) / g
+        n += 1
+    if not n:
+        return None
+    norm = math.sqrt(sum(x * x for x in acc)) or 1.0
+    return (acc[0] / norm, acc[1] / norm, acc[2] / norm)
+
+
+def module_leans(records: dict[str, IterationRecord], carrier: dict[str, str]) -> dict[str, float]:
+    """Per module, how far it leans from where it stands (degrees; positive: towards its
+    leaf 1, the left in the drawing), from its accelerometers.
+
+    The lean is the angle between the "up" the module's accelerometers read and the "up" of
+    its design pose: a root stands upright; a child module continues its parent's arm (drawn
+    upright on the leaf in the schematic). Its side is that of the lean's component across
+    the drawing (a lean straight towards or away from the viewer is drawn to the left).
+
+    Args:
+        records: latest record per module.
+        carrier: per child module, the leaf port (``RPN2-1``) it stands on.
+    """
+    ups = {m: u for m, r in records.items() if (u := _up_in_module(r)) is not None}
+    out: dict[str, float] = {}
+    for m, up in ups.items():
+        port = carrier.get(m)
+        if port is None:
+            design = (0.0, 0.0, 1.0)
+        else:
+            parent, _, leaf = port.rpartition("-")
+            if parent not in ups or leaf not in ("1", "2"):
+                continue
+            R = _arm(int(leaf))  # the child's frame is its parent's turned onto that arm
+            pu = ups[parent]
+            design = tuple(sum(R[k][i] * pu[k] for k in range(3)) for i in range(3))  # R^T · up
+        cos = max(-1.0, min(1.0, sum(a * b for a, b in zip(up, design))))
+        angle = math.degrees(math.acos(cos))
+        out[m] = angle if up[0] - design[0] >= -1e-3 else -angle
+    return {m: a for m, a in out.items() if abs(a) >= LEAN_SHOWN}
+
+
+LEAN_SHOWN = 5.0
+"""Leans smaller than this (degrees) are drawn upright (sensor noise, small bends)."""
+
+
+def _rotate_branches(pos: dict[str, tuple[float, float]], modules: list[str], carrier: dict[str, str],
+                     leans: dict[str, float]) -> dict[str, tuple[float, float]]:
+    """Turn each leaning module, with everything that grows on it, about its root node."""
+    kids: dict[str, list[str]] = {}
+    for m, port in carrier.items():
+        kids.setdefault(port.rpartition("-")[0], []).append(m)
+
+    def subtree(m: str) -> list[str]:
+        out, todo = [], [m]
+        while todo:
+            cur = todo.pop()
+            if cur in out:
+                continue
+            out.append(cur)
+            todo.extend(kids.get(cur, []))
+        return out
+
+    order = [m for m in modules if m not in carrier]
+    i = 0
+    while i < len(order):  # roots first, then down the tree
+        order.extend(k for k in kids.get(order[i], []) if k not in order)
+        i += 1
+    for m in order:
+        a = leans.get(m)
+        if not a or m not in pos:
+            continue
+        cx, cz = pos[m]
+        c, s = math.cos(math.radians(a)), math.sin(math.radians(a))
+        for sub in subtree(m):
+            for nid in (sub, f"{sub}-1", f"{sub}-2"):
+                if nid in pos and nid != m:
+                    x, z = pos[nid][0] - cx, pos[nid][1] - cz
+                    pos[nid] = (cx + c * x - s * z, cz + s * x + c * z)
+    return pos
+
+
+def build_plant(snapshot: StationSnapshot, tilt: bool = True) -> Plant:
+    """The drawing of a snapshot: nodes, arrows, colours, widths and the suggestion.
+
+    With ``tilt``, a module that leans (measured by its accelerometers, :func:`module_leans`)
+    is drawn turned by its lean about its root, with everything that grows on it."""
     modules = _module_ids(snapshot)
     mset = set(modules)
     parents = _parent_ports(snapshot, mset)
     pos = layout(modules, parents)
     records = snapshot.records
+    if tilt:
+        carrier = {m: str(ports[0]) for m, ports in parents.items() if ports}
+        leans = module_leans({m: r for m, r in records.items() if m in mset}, carrier)
+        if leans:
+            pos = _rotate_branches(pos, modules, carrier, leans)
 
     free_R: dict[str, float] = {}
     for m in modules:
