@@ -24,6 +24,7 @@ from __future__ import annotations
 import collections
 import errno
 import logging
+import os
 import threading
 from dataclasses import dataclass
 from typing import Any
@@ -71,6 +72,7 @@ STYLESHEET: list[dict[str, Any]] = [
                   "text-halign": "right", "text-margin-x": 6, "font-weight": "bold"},
     },
     {"selector": "node.leaf", "style": {"text-valign": "top", "text-margin-y": -4}},
+    {"selector": "node.root.compact", "style": {"text-halign": "center", "text-valign": "center", "text-margin-x": 0}},
     {
         "selector": "node.suggested",
         "style": {"border-width": 7, "border-color": "#ffbf00", "font-weight": "bold", "color": "#7a5a00"},
@@ -126,6 +128,12 @@ def plant_elements(plant: Plant, canvas: tuple[float, float] | None = None) -> l
     leaf_gap_px = SCALE_X * zoom  # leaves stand at least one slot apart
     short = leaf_gap_px < 7.5 * LABEL_PX * 0.62  # "RPN12-1" does not fit between two leaves
     tiny = leaf_gap_px < 1.6 * LABEL_PX
+    # roots stand at least two slots apart; a name beside the node must fit in between
+    roots = [n.label for n in plant.nodes if n.kind == "root"]
+    longest = max((len(r) for r in roots), default=4)
+    compact = 2 * leaf_gap_px < 0.68 * 1.25 * LABEL_PX * longest + size * zoom * 1.25 + 14
+    prefix = os.path.commonprefix(roots) if len(roots) > 1 else ""
+    prefix = prefix.rstrip("0123456789")
     els: list[dict[str, Any]] = []
     for n in plant.nodes:
         classes = [n.kind]
@@ -138,8 +146,18 @@ def plant_elements(plant: Plant, canvas: tuple[float, float] | None = None) -> l
         if n.missing:
             classes.append("missing")
         label = n.label
-        if n.kind == "leaf" and not n.suggested and short:
-            label = "" if tiny else str(n.leaf)
+        if n.kind == "leaf" and short:
+            # where names do not fit: a free leaf shows its number (an occupied one carries its
+            # child, which is named), the suggested one its star and share
+            if n.suggested:
+                label = f"★ {100 * (n.share or 0):.0f}%"
+            else:
+                label = "" if tiny or not n.free else str(n.leaf)
+        elif n.suggested and leaf_gap_px < 0.62 * 1.15 * LABEL_PX * len(n.label) + 10:
+            label = f"★ {100 * (n.share or 0):.0f}%"
+        if n.kind == "root" and compact:
+            classes.append("compact")  # the module's number on its node (the ids' common prefix left out)
+            label = n.label[len(prefix):] or n.label
         big = 1.25 if n.kind == "root" else (1.4 if n.suggested else 1.0)
         els.append(
             {
@@ -180,29 +198,30 @@ def _legend() -> html.Div:
     stops = ", ".join(f"{c} {100 * x:.0f}%" for x, c in RESOURCE_SCALE)
     return html.Div(
         id="legend",
-        style={"display": "flex", "gap": "28px", "alignItems": "center", "flexWrap": "wrap", "fontSize": "13px"},
+        style={"display": "flex", "columnGap": "16px", "rowGap": "2px", "alignItems": "center", "flexWrap": "wrap",
+               "fontSize": "12px", "flex": "0 0 auto", "paddingTop": "4px"},
         children=[
             html.Div(
                 [
-                    html.Div("R (resource)", style={"fontWeight": "bold"}),
-                    html.Div(style={"width": "260px", "height": "14px", "background": f"linear-gradient(to right, {stops})",
-                                    "border": "1px solid #444"}, id="legend-bar"),
                     html.Div(
-                        [html.Span("0 least"), html.Span("0.5"), html.Span("1 most")],
-                        style={"display": "flex", "justifyContent": "space-between", "width": "260px"},
+                        [html.B("R "), html.Span("0 least"), html.Span("0.5"), html.Span("1 most")],
+                        style={"display": "flex", "justifyContent": "space-between", "width": "200px"},
                     ),
+                    html.Div(style={"width": "200px", "height": "10px", "background": f"linear-gradient(to right, {stops})",
+                                    "border": "1px solid #444"}, id="legend-bar"),
                 ]
             ),
-            html.Div(
+            html.Span(
                 [
-                    html.Div(style={"width": "60px", "height": f"{MAX_WIDTH:g}px", "background": "#5b4a2f",
-                                    "display": "inline-block", "verticalAlign": "middle"}),
-                    html.Span(" arrow width follows V (widest vessel now = full width)"),
+                    html.Span(style={"width": "40px", "height": f"{MAX_WIDTH / 1.5:g}px", "background": "#5b4a2f",
+                                     "display": "inline-block", "verticalAlign": "middle"}),
+                    " arrow width: V (widest now = full)",
                 ]
             ),
-            html.Div("★ gold ring: suggested leaf and its share of the free-leaf resource"),
-            html.Div("faded, dashed: stale module · red dashed line: plug not reported connected · a leaning "
-                     "module is drawn at its measured lean"),
+            html.Span("★ gold ring: suggested leaf, its share of the free-leaf R"),
+            html.Span("faded, dashed: stale module"),
+            html.Span("red dashed: plug not reported connected"),
+            html.Span("a leaning module is drawn at its measured lean"),
         ],
     )
 
@@ -302,7 +321,7 @@ def _collect_events(view: StationView, snap: StationSnapshot, recent: collection
         last = seen.get(m)
         if last == (rec.boot_id, rec.iteration):
             continue
-        for r in view.history(m, 20):
+        for r in view.history(m, 20 if last is not None else 600):
             if last is not None and r.boot_id == last[0] and r.iteration <= last[1]:
                 continue
             new += [(r.time, m, e) for e in r.events]
@@ -334,6 +353,7 @@ def create_app(view: StationView, *, interval_ms: int = 1000, history_limit: int
     app = dash.Dash(__name__, title=title, serve_locally=True, update_title=None)
     app.scripts.config.serve_locally = True
     app.css.config.serve_locally = True
+    app.index_string = app.index_string.replace("{%css%}", "{%css%}<style>html, body {margin: 0}</style>")
     # the page fills the window: the header on top, below it the plant (filling what is
     # left of the height, its legend under it) and the details column, which scrolls itself
     app.layout = html.Div(
