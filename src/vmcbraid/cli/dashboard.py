@@ -29,6 +29,9 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--loop", action="store_true", help="start over at the end (default: hold the last state)")
     p.add_argument("--start", type=float, default=0.0, metavar="SECONDS", help="start this many seconds into the log")
     p.add_argument("--interval", type=float, default=1.0, metavar="SECONDS", help="refresh period of the page (default 1, at most 1)")
+    p.add_argument(
+        "--genome", metavar="G.toml", help="the modules' genome, for the badge on history-dependent suggestions (default: the paper's)"
+    )
     p.add_argument("--duration", type=float, default=None, metavar="SECONDS", help="stop after this many seconds (default: until Ctrl-C)")
     p.set_defaults(handler=run, until_stopped=lambda a: a.duration is None)
 
@@ -49,8 +52,11 @@ def run(args: argparse.Namespace) -> int:
     station = RecordedStation.from_files(args.replay, speed=args.speed, loop=args.loop)
     if args.start:
         station.seek(station.start_time + args.start, pause=False)
+    from ..files import load_genome
+
+    genome = load_genome(args.genome) if args.genome else None
     server = open_dashboard(station, args.host, args.port, prog="vmcbraid station dashboard",
-                            interval_ms=int(round(args.interval * 1000)))
+                            interval_ms=int(round(args.interval * 1000)), genome=genome)
     print(f"vmcbraid station dashboard on {server.url} (Ctrl-C to stop)", flush=True)
     stop = threading.Event()
     try:

@@ -81,7 +81,7 @@ def run(args: argparse.Namespace) -> int:
         view = station.view
         if not args.no_dashboard:
             try:
-                server = open_dashboard(view, args.host, args.port, prog="vmcbraid demo")
+                server = open_dashboard(view, args.host, args.port, prog="vmcbraid demo", genome=sc.genome)
             except ConfigError as exc:
                 if args.port is None and "station extra" in str(exc):
                     print(f"vmcbraid demo: {exc}; running without the dashboard", file=sys.stderr)

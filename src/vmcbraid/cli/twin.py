@@ -33,6 +33,9 @@ def register(sub: argparse._SubParsersAction) -> None:
         ),
     )
     r.add_argument("scenario", metavar="SCENARIO", help="scenario file, or the name of a built-in scenario (see 'vmcbraid twin list'), e.g. characterisation")
+    r.add_argument("--genome", metavar="GENOME.toml",
+                   help="run with this genome file (format vmcbraid.genome, e.g. the best-genome.toml of `vmcbraid evolve`) "
+                   "instead of the scenario's")
     r.add_argument("--out", metavar="DIR", help="write each module's CSV and state file there, plus station.csv (for "
                    "'vmcbraid plot growth'), summary.json, structure.toml and connectivity.toml")
     r.add_argument("--speed", type=float, default=None, metavar="X", help="virtual seconds per real second (default: as fast as possible)")
@@ -105,6 +108,13 @@ def run(args: argparse.Namespace) -> int:
     if args.station and args.dashboard:
         raise ConfigError("use either --station (an external station) or --dashboard (a station in this process)", key="--station")
     sc = resolve_scenario(args.scenario)
+    if args.genome:
+        import dataclasses
+
+        from ..files import load_genome
+
+        sc = dataclasses.replace(sc, genome=load_genome(args.genome))
+        print(f"vmcbraid twin: genome from {args.genome} (checksum {sc.genome.checksum()})", file=sys.stderr)
     if sc.wiring == "faithful" and args.speed not in (None, 1.0):
         print("vmcbraid twin: faithful wiring runs in real time; --speed is ignored", file=sys.stderr)
     view = None
@@ -143,7 +153,7 @@ def run(args: argparse.Namespace) -> int:
             view = station.view
             publisher_factory, on_record = station.publisher_factory, station.on_record
             # the dashboard first: a port that cannot be used is an error before anything is written
-            server = open_dashboard(view, args.host, args.port, prog="vmcbraid twin")
+            server = open_dashboard(view, args.host, args.port, prog="vmcbraid twin", genome=sc.genome)
         if conn is None and args.out:
             conn = Path(args.out) / "connectivity.toml"
         on_event = (lambda ev, result: station.expect_change()) if station is not None else None
