@@ -27,9 +27,12 @@ from pathlib import Path
 import pytest
 
 ROOT = Path(__file__).resolve().parents[1]
-RUN_FOR = "4"  # seconds a command that runs until stopped is given
+RUN_FOR = "3"  # seconds a command that runs until stopped is given
 NOT_RUN = re.compile(r"^<!--\s*not run:\s*(.+?)\s*-->\s*$")
 RUN = re.compile(r"^<!--\s*run\s*-->\s*$", re.M)
+# never run, whatever the marks say: they would change the environment the test runs in (an
+# editable install from the copy) or the machine, or run the test suite itself
+NEVER = re.compile(r"(^|[;&|]\s*)(sudo\s|pip3?\s+install|\S*python3?\s+-m\s+pip\s|make(\s|$))")
 
 pytestmark = [pytest.mark.slow, pytest.mark.timeout(900)]
 
@@ -103,6 +106,10 @@ def _run_file(doc: str, default_run: bool, tmp_path: Path) -> list[str]:
         if why is not None:
             continue
         for line, cmd in cmds:
+            if NEVER.search(cmd):
+                failures.append(f"{doc}:{line}: {cmd}\n  installs packages, needs root or runs make: put it in a block "
+                                "marked <!-- not run: REASON -->")
+                continue
             run = re.sub(r"\b(5556|8050)\b", lambda m: ports[m.group(1)], cmd)
             try:
                 r = subprocess.run(["bash", "-c", run], cwd=copy, env=env, capture_output=True, text=True, timeout=240)
@@ -128,6 +135,10 @@ def test_shell_blocks_parse_the_convention():
         ([(18, "z")], "not marked <!-- run -->"),
     ]
     assert [why for _, _, why in shell_blocks(text, default_run=True)] == [None, "needs a Pi", None, None]
+    for cmd in ("pip install -e '.[evolve]'", "sudo vmcbraid x", "make demo", ".venv/bin/python -m pip install x", "a; make test"):
+        assert NEVER.search(cmd), cmd
+    for cmd in ("vmcbraid node install-service --dry-run", ".venv/bin/python benchmarks/link.py", "vmcbraid demo --make"):
+        assert not NEVER.search(cmd), cmd
 
 
 def test_readme_commands_run_as_written(tmp_path):

@@ -61,8 +61,8 @@ def test_ctrl_c_on_twin_run_keeps_what_ran(tmp_path):
     try:
         deadline = time.monotonic() + 60
         station = out / "station.csv"
-        while time.monotonic() < deadline:  # wait until RPN2 (braided on at 10:00) has rows
-            if station.exists() and "RPN2" in station.read_text():
+        while time.monotonic() < deadline:  # wait until RPN2 (braided on at 10:00) has run a while
+            if station.exists() and station.read_text().count(",RPN2,") >= 30:
                 break
             time.sleep(0.2)
         else:
