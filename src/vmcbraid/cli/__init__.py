@@ -22,6 +22,8 @@ from collections.abc import Sequence
 from .. import __version__
 from ..hardware.interfaces import HardwareError
 from ..model import ConfigError
+from ._args import Parser, parse_args
+from . import check as _check
 from . import keys as _keys
 from . import node as _node
 from . import plot as _plot
@@ -29,6 +31,7 @@ from . import solve as _solve
 from . import station as _station
 from . import twin as _twin
 from . import demo as _demo
+from . import export as _export
 from . import evolve as _evolve
 
 # optional packages and the extra of pyproject.toml that brings each
@@ -41,16 +44,19 @@ _EXTRAS = {
     "dash": "station",
     "dash_cytoscape": "station",
     "plotly": "station",
+    "waitress": "station",
+    "trimesh": "station",
+    "astral": "twin",
     "cma": "evolve",
     "distributed": "evolve",
 }
 
-_COMMANDS = [_solve, _node, _station, _keys, _plot, _twin, _demo, _evolve]
+_COMMANDS = [_solve, _check, _node, _station, _keys, _plot, _export, _twin, _demo, _evolve]
 
 
 
 def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(
+    parser = Parser(
         prog="vmcbraid",
         description=(
             "Grow braided modular structures under the Vascular Morphogenesis Controller (VMC): "
@@ -105,7 +111,9 @@ def _arm_run_for() -> threading.Timer | None:
 
 def main(argv: Sequence[str] | None = None) -> int:
     parser = build_parser()
-    args = parser.parse_args(_evolve.shorthand(list(sys.argv[1:] if argv is None else argv)))
+    args = parse_args(parser, _evolve.shorthand(list(sys.argv[1:] if argv is None else argv)))
+    if isinstance(args, int):  # --help, --version or a bad option (already printed)
+        return args
     if not getattr(args, "handler", None):
         parser.print_help()
         return 2

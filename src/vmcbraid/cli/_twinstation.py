@@ -117,3 +117,26 @@ def open_twin_station(stale_after: float, out_dir: str | None, connectivity_path
 
     view = TwinStationView(stale_after=stale_after)
     return TwinStation(view, "in-process", on_record=view.record)
+
+
+class LateWorldLog:
+    """The twin's world log for a dashboard started before the twin exists (so that a port
+    that cannot be used is an error before the twin writes anything): reads go to
+    :attr:`target` (the twin's :class:`~vmcbraid.twin.worldlog.WorldLog`) once it is set."""
+
+    def __init__(self) -> None:
+        self.target: Any = None
+
+    def at(self, time: float) -> Any:
+        return self.target.at(time) if self.target is not None else None
+
+    def states(self) -> list[Any]:
+        return self.target.states() if self.target is not None else []
+
+    def __len__(self) -> int:
+        return len(self.target) if self.target is not None else 0
+
+    def __getattr__(self, name: str) -> Any:
+        if self.target is None:
+            raise AttributeError(name)
+        return getattr(self.target, name)

@@ -7,8 +7,11 @@ the same dashboard from ``vmcbraid station listen --dashboard``.
 from __future__ import annotations
 
 import argparse
+import errno
+import socket
 
 from ..model import ConfigError
+from ._args import number, port, positive_speed, seconds
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -23,12 +26,14 @@ def register(sub: argparse._SubParsersAction) -> None:
     )
     p.add_argument("--replay", required=True, nargs="+", metavar="FILE", help="station CSV, module CSV(s) or recording (.jsonl)")
     p.add_argument("--host", default="127.0.0.1", help="address to listen on (default 127.0.0.1: this PC only; 0.0.0.0 opens it)")
-    p.add_argument("--port", type=int, default=None, help="TCP port (default 8050, or a free one when it is busy; a port "
-                   "given here that is busy is an error; 0 picks a free one)")
-    p.add_argument("--speed", type=float, default=1.0, help="recorded seconds per real second (default 1)")
+    p.add_argument("--port", type=port(), default=None, help="TCP port 0..65535 (default 8050, or a free one when it is busy; "
+                   "a port given here that is busy is an error; 0 picks a free one)")
+    p.add_argument("--speed", type=positive_speed(), default=1.0, help="recorded seconds per real second, in (0, 1e6] (default 1)")
     p.add_argument("--loop", action="store_true", help="start over at the end (default: hold the last state)")
-    p.add_argument("--start", type=float, default=0.0, metavar="SECONDS", help="start this many seconds into the log")
-    p.add_argument("--interval", type=float, default=1.0, metavar="SECONDS", help="refresh period of the page (default 1, at most 1)")
+    p.add_argument("--start", type=seconds(low_open=False), default=0.0, metavar="SECONDS", help="start this many seconds into the log, 0..1e9 (default 0)")
+    p.add_argument("--interval", type=number(0.05, 1.0, unit=" s"), default=1.0, metavar="SECONDS", help="refresh period of the page, 0.05..1 s (default 1)")
+    p.add_argument("--world", metavar="FILE", help="the twin's world log for the 3D tab (default: world.jsonl beside the first "
+                   "replayed file, when there is one; without it the 3D poses come from the accelerometers)")
     p.add_argument(
         "--genome", metavar="G.toml", help="the modules' genome, for the badge on history-dependent suggestions (default: the paper's)"
     )
@@ -43,20 +48,21 @@ def run(args: argparse.Namespace) -> int:
     from ._serve import open_dashboard, wait_until_stopped
     from ._story import stop_on_signals
 
-    if args.speed <= 0:
-        raise ConfigError(f"expected a speed > 0, found {args.speed:g}", key="--speed")
     if args.duration is not None and not args.duration > 0:
         raise ConfigError(f"expected a duration > 0 seconds, found {args.duration:g}", key="--duration")
-    if not 0.05 <= args.interval <= 1.0:
-        raise ConfigError(f"expected a refresh period in [0.05, 1] seconds, found {args.interval:g}", key="--interval")
     station = RecordedStation.from_files(args.replay, speed=args.speed, loop=args.loop)
     if args.start:
         station.seek(station.start_time + args.start, pause=False)
+    from pathlib import Path
+
     from ..files import load_genome
+    from ..twin.worldlog import WORLD_FILE, WorldLog
 
     genome = load_genome(args.genome) if args.genome else None
+    found = Path(args.replay[0]).parent / WORLD_FILE
+    world = WorldLog.load(args.world) if args.world else WorldLog.load(found) if found.is_file() else None
     server = open_dashboard(station, args.host, args.port, prog="vmcbraid station dashboard",
-                            interval_ms=int(round(args.interval * 1000)), genome=genome)
+                            interval_ms=int(round(args.interval * 1000)), genome=genome, world_log=world)
     print(f"vmcbraid station dashboard on {server.url} (Ctrl-C to stop)", flush=True)
     stop = threading.Event()
     try:
@@ -65,3 +71,6 @@ def run(args: argparse.Namespace) -> int:
     finally:
         server.stop()
     return 0
+
+
+_LISTEN_ERRORS = {errno.EADDRINUSE, errno.EACCES, errno.EADDRNOTAVAIL, errno.EPERM}

@@ -11,6 +11,7 @@ import time
 from typing import Any
 
 from ..model import ConfigError
+from ._args import port, positive_speed, seconds
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -25,13 +26,14 @@ def register(sub: argparse._SubParsersAction) -> None:
         ),
     )
     p.add_argument("--scenario", metavar="FILE|NAME", help="another scenario file or built-in scenario name (default: the built-in interactive growth; see 'vmcbraid twin list')")
-    p.add_argument("--speed", type=float, default=None, metavar="X", help="virtual seconds per real second (default 25: the "
-                   "50 min experiment in 2 min; with --duration: the speed that fits the whole scenario into it)")
-    p.add_argument("--duration", type=float, default=None, metavar="SECONDS", help="stop after this many real seconds "
-                   "(default: run until Ctrl-C); without --speed the whole scenario is played within it")
+    p.add_argument("--speed", type=positive_speed(), default=None, metavar="X", help="virtual seconds per real second, in "
+                   "(0, 1e6] (default 25: the 50 min experiment in 2 min; with --duration: the speed that fits the whole "
+                   "scenario into it)")
+    p.add_argument("--duration", type=seconds(), default=None, metavar="SECONDS", help="stop after this many real seconds, "
+                   "in (0, 1e9] (default: run until Ctrl-C); without --speed the whole scenario is played within it")
     p.add_argument("--host", default="127.0.0.1", help="dashboard address (default 127.0.0.1: this PC only)")
-    p.add_argument("--port", type=int, default=None, help="dashboard port (default 8050, or a free one when it is busy; a "
-                   "port given here that is busy is an error; 0 picks a free one)")
+    p.add_argument("--port", type=port(), default=None, help="dashboard port 0..65535 (default 8050, or a free one when it "
+                   "is busy; a port given here that is busy is an error; 0 picks a free one)")
     p.add_argument("--out", metavar="DIR", help="also write the module CSVs and state files there")
     p.add_argument("--no-dashboard", action="store_true", help="only print (no web server)")
     p.add_argument("--in-process", action="store_true", help="feed the dashboard straight from the twin instead of a station on loopback")
@@ -58,18 +60,16 @@ def run(args: argparse.Namespace) -> int:
     from ..twin.scenario import builtin_scenario_text, parse_scenario
     from ._serve import open_dashboard
     from ._story import decisions_line, describe, stop_on_signals
-    from ._twinstation import open_twin_station
+    from ._twinstation import LateWorldLog, open_twin_station
     from .twin import _sync_view
     from ..views.timefmt import clock_text
 
-    if args.speed is not None and args.speed <= 0:
-        raise ConfigError(f"expected a speed > 0, found {args.speed:g}", key="--speed")
-    if args.duration is not None and not args.duration > 0:
-        raise ConfigError(f"expected a duration > 0 seconds, found {args.duration:g}", key="--duration")
     if args.scenario:
         sc = resolve_scenario(args.scenario)
     else:
         sc = parse_scenario(builtin_scenario_text("interactive-growth"), "vmcbraid/data/scenarios/interactive-growth.toml")
+    for warning in sc.warnings:
+        print(f"vmcbraid: warning: {warning}", file=sys.stderr, flush=True)
     speed = fitting_speed(sc.duration, args.duration, args.speed)
 
     tmp = tempfile.TemporaryDirectory(prefix="vmcbraid-demo-")
@@ -79,9 +79,11 @@ def run(args: argparse.Namespace) -> int:
         initial = connectivity_toml({m.id: list(m.parents) for m in sc.modules})
         station = open_twin_station(3 * sc.constants.wait_max + 1.0, args.out, conn, initial, prefer_station=not args.in_process)
         view = station.view
+        world_log = LateWorldLog()
         if not args.no_dashboard:
             try:
-                server = open_dashboard(view, args.host, args.port, prog="vmcbraid demo", genome=sc.genome)
+                server = open_dashboard(view, args.host, args.port, prog="vmcbraid demo", genome=sc.genome,
+                                    world_log=world_log)
             except ConfigError as exc:
                 if args.port is None and "station extra" in str(exc):
                     print(f"vmcbraid demo: {exc}; running without the dashboard", file=sys.stderr)
@@ -101,6 +103,7 @@ def run(args: argparse.Namespace) -> int:
         twin = Twin(sc, out_dir=args.out, publisher_factory=station.publisher_factory, on_record=station.on_record,
                     on_suggestion=on_suggestion, on_event=on_event, connectivity_path=conn)
         station.run_clock = twin.now
+        world_log.target = twin.world_log  # the 3D tab's world
         print(f"vmcbraid demo: scenario {sc.name} ({clock_text(sc.duration)} of virtual time at {speed:.3g}x: "
               f"about {sc.duration / speed:.0f} s)", flush=True)
         if station.kind == "station":

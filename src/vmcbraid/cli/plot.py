@@ -14,6 +14,7 @@ import argparse
 from typing import TYPE_CHECKING
 
 from ..model import ConfigError
+from ._args import module_id
 
 if TYPE_CHECKING:
     from ..views.figures import FigureStyle, Slot
@@ -70,7 +71,7 @@ def register(sub: argparse._SubParsersAction) -> None:
         ),
     )
     m.add_argument("log", metavar="LOG.csv", help="a module CSV or the station CSV")
-    m.add_argument("--module", help="which module (needed when the log holds several, e.g. the station CSV)")
+    m.add_argument("--module", type=module_id, help="which module (needed when the log holds several, e.g. the station CSV)")
     m.add_argument(
         "--slots",
         metavar="SPEC|FILE",

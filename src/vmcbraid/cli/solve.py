@@ -4,13 +4,16 @@ from __future__ import annotations
 
 import argparse
 import json
+import sys
 
 import numpy as np
 
 from ..files import load_genome, load_structure
 from ..model import CompiledStructure, ConfigError, Genome
 from ..model.multistart import DEFAULT_STARTS, FoundCycle, FoundState, InitialState, SteadyStates, steady_states
+from ..model.genome import leaves_warning
 from ..node.plantstate import read_plant_state
+from ._args import integer, number
 
 #: exit codes: settled; not settled within --max-iterations (no period found); bad input; a cycle
 #: (3 is taken by hardware errors, see vmcbraid.cli)
@@ -54,25 +57,22 @@ def register(sub: argparse._SubParsersAction) -> None:
     )
     p.add_argument(
         "--starts",
-        type=int,
+        type=integer(1, 1_000_000),
         default=DEFAULT_STARTS,
         metavar="K",
-        help=f"starts for structures with several parents: V0, one extreme per parent port, the rest random (default {DEFAULT_STARTS})",
+        help=f"starts for structures with several parents, 1..1e6: V0, one extreme per parent port, the rest random (default {DEFAULT_STARTS})",
     )
-    p.add_argument("--seed", type=int, default=0, help="seed of the random starts (default 0)")
-    p.add_argument("--tolerance", type=float, default=1e-12, help="settled when no value changes by more (default 1e-12)")
-    p.add_argument("--max-iterations", type=int, default=10_000, help="give up after this many iterations (default 10000)")
+    p.add_argument("--seed", type=integer(0, 2**63 - 1), default=0, help="seed of the random starts, 0..2**63-1 (default 0)")
+    p.add_argument("--tolerance", type=number(0.0, 1.0), default=1e-12, help="settled when no value changes by more, in [0, 1] (default 1e-12)")
+    p.add_argument("--max-iterations", type=integer(1, 100_000_000), default=10_000, help="give up after this many iterations, 1..1e8 (default 10000)")
     p.set_defaults(handler=run)
 
 
 def run(args: argparse.Namespace) -> int:
-    if not args.tolerance >= 0:
-        raise ConfigError(f"expected a tolerance >= 0, found {args.tolerance:g}", key="--tolerance")
-    if args.max_iterations < 1:
-        raise ConfigError(f"expected at least 1 iteration, found {args.max_iterations}", key="--max-iterations")
-    if args.starts < 1:
-        raise ConfigError(f"expected at least 1 start, found {args.starts}", key="--starts")
     structure, constants = load_structure(args.structure)
+    warning = leaves_warning(structure.free_leaf_count(), constants.sigma)
+    if warning:
+        print(f"vmcbraid: warning: {args.structure}: {warning}", file=sys.stderr)
     genome = load_genome(args.genome) if args.genome else Genome.PAPER
     cs = CompiledStructure.from_structure(structure)
     initial = None

@@ -11,6 +11,7 @@ from pathlib import Path
 from typing import Any
 
 from ..model import ConfigError
+from ._args import port, positive_speed, seconds
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -38,14 +39,14 @@ def register(sub: argparse._SubParsersAction) -> None:
                    "instead of the scenario's")
     r.add_argument("--out", metavar="DIR", help="write each module's CSV and state file there, plus station.csv (for "
                    "'vmcbraid plot growth'), summary.json, structure.toml and connectivity.toml")
-    r.add_argument("--speed", type=float, default=None, metavar="X", help="virtual seconds per real second (default: as fast as possible)")
+    r.add_argument("--speed", type=positive_speed(), default=None, metavar="X", help="virtual seconds per real second, in (0, 1e6] (default: as fast as possible)")
     r.add_argument("--json", action="store_true", help="print the JSON summary (format vmcbraid.twin-summary) on stdout")
-    r.add_argument("--until", type=float, default=None, metavar="SECONDS", help="stop at this virtual time (default: the scenario's duration)")
+    r.add_argument("--until", type=seconds(low_open=False), default=None, metavar="SECONDS", help="stop at this virtual time, 0..1e9 s (default: the scenario's duration)")
     r.add_argument("--dashboard", action="store_true", help="serve the live dashboard of the run (see --port)")
     r.add_argument("--host", default="127.0.0.1", help="dashboard address (default 127.0.0.1)")
-    r.add_argument("--port", type=int, default=None, help="dashboard port (default 8050, or a free one when it is busy; "
+    r.add_argument("--port", type=port(), default=None, help="dashboard port (default 8050, or a free one when it is busy; "
                    "a port given here that is busy is an error; 0 picks a free one)")
-    r.add_argument("--linger", type=float, default=None, metavar="SECONDS",
+    r.add_argument("--linger", type=seconds(low_open=False), default=None, metavar="SECONDS",
                    help="with --dashboard: keep the page up this long after the run (default: until Ctrl-C; 0: exit at once)")
     r.add_argument("--station", metavar="ENDPOINT", help="also publish every record over ZeroMQ to a running station, e.g. tcp://127.0.0.1:5556 "
                    "(the twin keeps DIR/connectivity.toml for `station listen --connectivity`: start the twin first, it writes the file at once)")
@@ -101,10 +102,6 @@ def run(args: argparse.Namespace) -> int:
     from ._serve import open_dashboard, wait_until_stopped
     from ._story import print_table, stop_on_signals
 
-    if args.speed is not None and args.speed <= 0:
-        raise ConfigError(f"expected a speed > 0, found {args.speed:g}", key="--speed")
-    if args.linger is not None and not args.linger >= 0:
-        raise ConfigError(f"expected seconds >= 0, found {args.linger:g}", key="--linger")
     if args.station and args.dashboard:
         raise ConfigError("use either --station (an external station) or --dashboard (a station in this process)", key="--station")
     sc = resolve_scenario(args.scenario)
@@ -115,6 +112,8 @@ def run(args: argparse.Namespace) -> int:
 
         sc = dataclasses.replace(sc, genome=load_genome(args.genome))
         print(f"vmcbraid twin: genome from {args.genome} (checksum {sc.genome.checksum()})", file=sys.stderr)
+    for warning in sc.warnings:
+        print(f"vmcbraid: warning: {warning}", file=sys.stderr, flush=True)
     if sc.wiring == "faithful" and args.speed not in (None, 1.0):
         print("vmcbraid twin: faithful wiring runs in real time; --speed is ignored", file=sys.stderr)
     view = None
@@ -142,7 +141,7 @@ def run(args: argparse.Namespace) -> int:
             import tempfile
 
             from ..twin.engine import connectivity_toml
-            from ._twinstation import open_twin_station
+            from ._twinstation import LateWorldLog, open_twin_station
 
             tmp = tempfile.TemporaryDirectory(prefix="vmcbraid-twin-")
             # the station's connectivity file in a temporary folder (copied into --out at the end):
@@ -153,7 +152,9 @@ def run(args: argparse.Namespace) -> int:
             view = station.view
             publisher_factory, on_record = station.publisher_factory, station.on_record
             # the dashboard first: a port that cannot be used is an error before anything is written
-            server = open_dashboard(view, args.host, args.port, prog="vmcbraid twin", genome=sc.genome)
+            world_log = LateWorldLog()
+            server = open_dashboard(view, args.host, args.port, prog="vmcbraid twin", genome=sc.genome,
+                                    world_log=world_log)
         if conn is None and args.out:
             conn = Path(args.out) / "connectivity.toml"
         on_event = (lambda ev, result: station.expect_change()) if station is not None else None
@@ -161,6 +162,8 @@ def run(args: argparse.Namespace) -> int:
                     decoder=args.decoder, on_event=on_event)
         if station is not None:
             station.run_clock = twin.now
+        if server is not None:
+            world_log.target = twin.world_log  # the 3D tab's world
         if server is not None:
             print(f"vmcbraid twin: dashboard on {server.url} ({'station on ' + station.endpoint if station.kind == 'station' else 'in-process view'})",
                   file=sys.stderr, flush=True)

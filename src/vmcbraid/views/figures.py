@@ -33,7 +33,7 @@ from matplotlib.patches import FancyArrowPatch
 
 from ..files import read_text
 from ..model.errors import ConfigError
-from ..model.tomldoc import check_format, line_of, parse_toml, require_number
+from .slots import Slot, load_slots, parse_slots, parse_slots_file  # noqa: F401  (re-exported)
 from ..telemetry.schema import IterationRecord
 from .logs import Log, with_breaks
 from .plant import RESOURCE_SCALE, build_plant
@@ -41,7 +41,7 @@ from .replay import RecordedStation
 from .timefmt import axis_label, axis_origin, clock_text, is_run_time
 
 FORMATS = ("png", "svg", "pdf")
-SLOTS_FORMAT_VERSION = 1
+from .slots import SLOTS_FORMAT_VERSION  # noqa: E402,F401
 
 #: The paper's resource scale as a matplotlib colour map (0 = least, 1 = most resource).
 RESOURCE_CMAP = LinearSegmentedColormap.from_list("vmc_resource", [(x, c) for x, c in RESOURCE_SCALE])
@@ -54,70 +54,6 @@ PANELS = (
     ("tilt", "φ (tilt)"),
 )
 LEAF_COLOURS = ("#1f77b4", "#d62728")
-
-
-@dataclass(frozen=True, slots=True)
-class Slot:
-    """A labelled state slot of an experiment (e.g. "lamp left").
-
-    Attributes:
-        name: label shown on the figure.
-        start, end: seconds since the log's first entry.
-    """
-
-    name: str
-    start: float
-    end: float
-
-
-def parse_slots(spec: str, source: str = "--slots") -> list[Slot]:
-    """Parse ``"A=0:300,B=300:600"`` (name = start : end, seconds since the log's start).
-
-    Raises:
-        ConfigError: naming the item that is not ``NAME=START:END`` with START < END.
-    """
-    slots = []
-    for item in (s.strip() for s in spec.split(",")):
-        if not item:
-            continue
-        name, eq, span = item.rpartition("=")
-        a, colon, b = span.partition(":")
-        try:
-            if not eq or not colon or not name.strip():
-                raise ValueError
-            start, end = float(a), float(b)
-        except ValueError:
-            raise ConfigError(
-                f"slot {item!r}: expected NAME=START:END in seconds, e.g. A=0:300", source=source
-            ) from None
-        if not start < end:
-            raise ConfigError(f"slot {item!r}: start must be before end", source=source)
-        slots.append(Slot(name.strip(), start, end))
-    return slots
-
-
-def load_slots(path: str | os.PathLike[str]) -> list[Slot]:
-    """Read a slots TOML file (``format = "vmcbraid.slots"``, ``version = 1``).
-
-    Each ``[[slot]]`` table has ``name``, ``start`` and ``end`` (seconds since the log's start).
-    """
-    source = str(path)
-    text = read_text(path)
-    doc = parse_toml(text, source)
-    check_format(doc, "slots", (SLOTS_FORMAT_VERSION,), source)
-    tables = doc.get("slot")
-    if not isinstance(tables, list) or not tables:
-        raise ConfigError("expected at least one [[slot]] table with name, start, end", source=source, key="slot")
-    out = []
-    for i, t in enumerate(tables):
-        line = line_of(text, None, "slot", i)
-        if not isinstance(t, dict) or not isinstance(t.get("name"), str):
-            raise ConfigError('missing key name (e.g. name = "lamp left")', source=source, key=f"slot[{i}].name", line=line)
-        start = require_number(t.get("start"), key=f"slot[{i}].start", source=source, line=line_of(text, "start", "slot", i))
-        end = require_number(t.get("end"), key=f"slot[{i}].end", source=source, low=start, low_open=True,
-                             line=line_of(text, "end", "slot", i))
-        out.append(Slot(t["name"], start, end))
-    return out
 
 
 def module_records(log: Log, module: str | None = None) -> list[IterationRecord]:
@@ -402,8 +338,9 @@ def parse_times(text: str, key: str = "--at") -> list[float]:
             raise ConfigError(f"expected seconds or mm:ss separated by commas, e.g. 600,1200,30:00; found {item!r}",
                               key=key) from None
         out.append(v)
-    if not out:
-        raise ConfigError("expected at least one time, e.g. 600,1200", key=key)
+    if not out or len(out) > 100 or not all(0.0 <= t <= 1e11 for t in out):
+        raise ConfigError(f"expected 1 to 100 times (seconds or mm:ss, 0..1e11) separated by commas, e.g. 600,1200; "
+                          f"found {text[:60]!r}", key=key)
     return out
 
 
@@ -617,16 +554,20 @@ def save_figure(fig: Figure, path: str | os.PathLike[str], style: FigureStyle | 
     """Save as PNG, SVG or PDF, chosen by the file's suffix; SVG keeps text as text.
 
     Raises:
-        ConfigError: the suffix is not one of .png, .svg, .pdf.
+        ConfigError: the suffix is not one of .png, .svg, .pdf, or the file (or its folder)
+            cannot be written.
     """
     p = Path(path)
     fmt = p.suffix.lower().lstrip(".")
     if fmt not in FORMATS:
         raise ConfigError(f"unknown figure format {p.suffix!r}; use .png, .svg or .pdf", source=str(p))
-    if str(p.parent):
-        p.parent.mkdir(parents=True, exist_ok=True)
     style = style or FigureStyle()
-    with style.context():
-        fig.savefig(p, format=fmt, dpi=style.dpi)
+    try:
+        if str(p.parent):
+            p.parent.mkdir(parents=True, exist_ok=True)
+        with style.context():
+            fig.savefig(p, format=fmt, dpi=style.dpi)
+    except OSError as exc:
+        raise ConfigError(f"cannot write the figure: {exc.strerror or exc}", source=str(p)) from None
     return p
 
