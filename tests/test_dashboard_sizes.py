@@ -81,8 +81,15 @@ def _wait_drawn(page, modules: int) -> dict:
         "(n) => { const el = document.getElementById('plant'); return el && el._cyreg && "
         "el._cyreg.cy.nodes().length === 3 * n; }",
         arg=modules, timeout=20_000)
-    page.wait_for_timeout(1500)  # two refreshes: the canvas size reported, the labels sized for it
-    return page.evaluate(LABELS)
+    # the canvas size is reported, then the labels are sized for it: wait until the drawing is stable
+    state = page.evaluate(LABELS)
+    for _ in range(30):
+        page.wait_for_timeout(700)
+        again = page.evaluate(LABELS)
+        if again == state:
+            return state
+        state = again
+    return state
 
 
 @pytest.mark.parametrize("modules", [8, 30])
