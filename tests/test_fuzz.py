@@ -464,6 +464,7 @@ def test_every_numeric_option_has_a_documented_range_and_keeps_to_it():
         ("solve",): ["s.toml"],
         ("twin", "run"): ["s.toml"],
         ("plot", "module"): ["l.csv", "-o", "o.png"],
+        ("plot", "growth"): ["l.csv", "-o", "o.png"],
         ("station", "next"): ["--csv", "x.csv"],
         ("evolve", "run"): ["c.toml", "--out", "o"],
         ("evolve", "check"): ["d"],

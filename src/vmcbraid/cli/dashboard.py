@@ -37,7 +37,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument(
         "--genome", metavar="G.toml", help="the modules' genome, for the badge on history-dependent suggestions (default: the paper's)"
     )
-    p.add_argument("--duration", type=float, default=None, metavar="SECONDS", help="stop after this many seconds (default: until Ctrl-C)")
+    p.add_argument("--duration", type=seconds(), default=None, metavar="SECONDS", help="stop after this many seconds, in (0, 1e9] (default: until Ctrl-C)")
     p.set_defaults(handler=run, until_stopped=lambda a: a.duration is None)
 
 

@@ -14,7 +14,7 @@ import argparse
 from typing import TYPE_CHECKING
 
 from ..model import ConfigError
-from ._args import module_id
+from ._args import module_id, number
 
 if TYPE_CHECKING:
     from ..views.figures import FigureStyle, Slot
@@ -26,8 +26,8 @@ def add_figure_options(p: argparse.ArgumentParser) -> None:
     p.add_argument("--width", metavar="W", help="figure width: 1col (3.5 in, one journal column), 2col (7.2 in, "
                    "the default), or a length such as 89mm, 8.9cm, 3.5in")
     p.add_argument("--height", metavar="H", help="figure height, as --width (default: fits the content)")
-    p.add_argument("--dpi", type=float, default=300.0, help="dots per inch of a PNG (default 300)")
-    p.add_argument("--font-size", type=float, metavar="PT", help="font size in points (default 8, or the style's)")
+    p.add_argument("--dpi", type=number(20, 2400), default=300.0, help="dots per inch of a PNG, 20..2400 (default 300)")
+    p.add_argument("--font-size", type=number(3, 40), metavar="PT", help="font size in points, 3..40 (default 8, or the style's)")
     p.add_argument("--style", metavar="STYLE", help="a matplotlib style sheet: a name (e.g. seaborn-v0_8-paper, "
                    "grayscale) or a .mplstyle file")
     p.add_argument("--title", help="figure title")

@@ -44,10 +44,10 @@ def register(sub: argparse._SubParsersAction) -> None:
     r.add_argument("--until", type=seconds(low_open=False), default=None, metavar="SECONDS", help="stop at this virtual time, 0..1e9 s (default: the scenario's duration)")
     r.add_argument("--dashboard", action="store_true", help="serve the live dashboard of the run (see --port)")
     r.add_argument("--host", default="127.0.0.1", help="dashboard address (default 127.0.0.1)")
-    r.add_argument("--port", type=port(), default=None, help="dashboard port (default 8050, or a free one when it is busy; "
+    r.add_argument("--port", type=port(), default=None, help="dashboard port 0..65535 (default 8050, or a free one when it is busy; "
                    "a port given here that is busy is an error; 0 picks a free one)")
     r.add_argument("--linger", type=seconds(low_open=False), default=None, metavar="SECONDS",
-                   help="with --dashboard: keep the page up this long after the run (default: until Ctrl-C; 0: exit at once)")
+                   help="with --dashboard: keep the page up this long after the run, 0..1e9 s (default: until Ctrl-C; 0: exit at once)")
     r.add_argument("--station", metavar="ENDPOINT", help="also publish every record over ZeroMQ to a running station, e.g. tcp://127.0.0.1:5556 "
                    "(the twin keeps DIR/connectivity.toml for `station listen --connectivity`: start the twin first, it writes the file at once)")
     r.add_argument("--decoder", choices=("edge", "paper"), default="edge",
