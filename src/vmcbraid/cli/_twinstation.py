@@ -44,6 +44,14 @@ class TwinStation:
     _thread: threading.Thread | None = None
     _station: Any = None
     _context: Any = None
+    run_clock: Callable[[], float] = lambda: 0.0
+    """The run's clock (the twin's ``now``, set once the twin exists): the station's time."""
+
+    def expect_change(self) -> None:
+        """The twin made a change itself (an event, an auto-grown module): the station does
+        not report the settling values as connectivity disagreements."""
+        if self._station is not None:
+            self._station.expect_change()
 
     def close(self) -> None:
         self._stop.set()
@@ -62,7 +70,8 @@ def open_twin_station(stale_after: float, out_dir: str | None, connectivity_path
     Args:
         stale_after: virtual seconds without a record before the in-process view calls a
             module stale (the real station uses its own default, in wall seconds).
-        out_dir: where the station CSV goes (None: no station CSV).
+        out_dir: the run's folder (unused: the twin writes its station CSV itself, on the
+            run's clock; see :mod:`vmcbraid.twin.stationlog`).
         connectivity_path: the connectivity file the twin keeps (read by the station).
         initial_connectivity: its text before the twin starts (written now).
         prefer_station: False always uses the in-process view.
@@ -83,16 +92,21 @@ def open_twin_station(stale_after: float, out_dir: str | None, connectivity_path
             port = free_tcp_port()
             cfg = StationConfig(
                 endpoint=f"tcp://127.0.0.1:{port}",
-                csv_path=Path(out_dir) / "station.csv" if out_dir else None,
+                csv_path=None,  # the twin writes DIR/station.csv itself, on the run's clock
                 connectivity_path=connectivity_path,
                 # the twin's own modules, faster than real time: no rate limit, no module cap
                 max_rate=0.0,
                 max_modules=1_000_000,
+                # the station's time is the run's (virtual seconds in fast wiring): it runs
+                # faster than the wall clock, which is no clock step
+                clock_step=float("inf"),
             )
-            station = Station(cfg)
+            holder: list[TwinStation] = []
+            station = Station(cfg, clock=lambda: holder[0].run_clock() if holder else 0.0)
             context = zmq.Context()
             endpoint = f"tcp://127.0.0.1:{port}"
             ts = TwinStation(station, "station", endpoint=endpoint)
+            holder.append(ts)
             ts._station = station
             ts._context = context
             ts.publisher_factory = lambda module: ZmqPublisher(endpoint, context=context)
@@ -103,3 +117,26 @@ def open_twin_station(stale_after: float, out_dir: str | None, connectivity_path
 
     view = TwinStationView(stale_after=stale_after)
     return TwinStation(view, "in-process", on_record=view.record)
+
+
+class LateWorldLog:
+    """The twin's world log for a dashboard started before the twin exists (so that a port
+    that cannot be used is an error before the twin writes anything): reads go to
+    :attr:`target` (the twin's :class:`~vmcbraid.twin.worldlog.WorldLog`) once it is set."""
+
+    def __init__(self) -> None:
+        self.target: Any = None
+
+    def at(self, time: float) -> Any:
+        return self.target.at(time) if self.target is not None else None
+
+    def states(self) -> list[Any]:
+        return self.target.states() if self.target is not None else []
+
+    def __len__(self) -> int:
+        return len(self.target) if self.target is not None else 0
+
+    def __getattr__(self, name: str) -> Any:
+        if self.target is None:
+            raise AttributeError(name)
+        return getattr(self.target, name)
