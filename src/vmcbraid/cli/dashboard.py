@@ -26,7 +26,8 @@ def register(sub: argparse._SubParsersAction) -> None:
     )
     p.add_argument("--replay", required=True, nargs="+", metavar="FILE", help="station CSV, module CSV(s) or recording (.jsonl)")
     p.add_argument("--host", default="127.0.0.1", help="address to listen on (default 127.0.0.1: this PC only; 0.0.0.0 opens it)")
-    p.add_argument("--port", type=port(), default=8050, help="TCP port 0..65535 (default 8050; 0 picks a free one)")
+    p.add_argument("--port", type=port(), default=None, help="TCP port 0..65535 (default 8050, or a free one when it is busy; "
+                   "a port given here that is busy is an error; 0 picks a free one)")
     p.add_argument("--speed", type=positive_speed(), default=1.0, help="recorded seconds per real second, in (0, 1e6] (default 1)")
     p.add_argument("--loop", action="store_true", help="start over at the end (default: hold the last state)")
     p.add_argument("--start", type=seconds(low_open=False), default=0.0, metavar="SECONDS", help="start this many seconds into the log, 0..1e9 (default 0)")
@@ -36,13 +37,19 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument(
         "--genome", metavar="G.toml", help="the modules' genome, for the badge on history-dependent suggestions (default: the paper's)"
     )
-    p.set_defaults(handler=run)
+    p.add_argument("--duration", type=seconds(), default=None, metavar="SECONDS", help="stop after this many seconds, in (0, 1e9] (default: until Ctrl-C)")
+    p.set_defaults(handler=run, until_stopped=lambda a: a.duration is None)
 
 
 def run(args: argparse.Namespace) -> int:
-    from ..views.dashboard import serve
-    from ..views.replay import RecordedStation
+    import threading
 
+    from ..views.replay import RecordedStation
+    from ._serve import open_dashboard, wait_until_stopped
+    from ._story import stop_on_signals
+
+    if args.duration is not None and not args.duration > 0:
+        raise ConfigError(f"expected a duration > 0 seconds, found {args.duration:g}", key="--duration")
     station = RecordedStation.from_files(args.replay, speed=args.speed, loop=args.loop)
     if args.start:
         station.seek(station.start_time + args.start, pause=False)
@@ -54,13 +61,15 @@ def run(args: argparse.Namespace) -> int:
     genome = load_genome(args.genome) if args.genome else None
     found = Path(args.replay[0]).parent / WORLD_FILE
     world = WorldLog.load(args.world) if args.world else WorldLog.load(found) if found.is_file() else None
+    server = open_dashboard(station, args.host, args.port, prog="vmcbraid station dashboard",
+                            interval_ms=int(round(args.interval * 1000)), genome=genome, world_log=world)
+    print(f"vmcbraid station dashboard on {server.url} (Ctrl-C to stop)", flush=True)
+    stop = threading.Event()
     try:
-        serve(station, host=args.host, port=args.port, interval_ms=int(round(args.interval * 1000)), genome=genome,
-              world_log=world)
-    except OSError as exc:
-        if exc.errno not in _LISTEN_ERRORS and not isinstance(exc, socket.gaierror):
-            raise
-        raise ConfigError(f"cannot listen on {args.host}:{args.port} ({exc.strerror or exc}); pick another --host or --port", key="--port") from None
+        with stop_on_signals(stop):
+            wait_until_stopped(stop, args.duration)
+    finally:
+        server.stop()
     return 0
 
 

@@ -75,12 +75,13 @@ def register(sub: argparse._SubParsersAction) -> None:
     lp.add_argument("--duration", type=seconds(), help="stop after this many seconds, in (0, 1e9] (default: run until stopped)")
     lp.add_argument("--dashboard", action="store_true", help="also serve the live dashboard in this process")
     lp.add_argument("--dashboard-host", default="127.0.0.1", help="dashboard address (default 127.0.0.1)")
-    lp.add_argument("--dashboard-port", type=port(), default=8050, help="dashboard port 0..65535 (default 8050; 0 picks a free one)")
+    lp.add_argument("--dashboard-port", type=port(), default=None, help="dashboard port 0..65535 (default 8050, or a free "
+                    "one when it is busy; a port given here that is busy is an error; 0 picks a free one)")
     lp.add_argument(
         "--genome", metavar="G.toml", help="the modules' genome, for the dashboard's history badge (default: the paper's)"
     )
     lp.add_argument("--log-level", default="INFO", choices=["DEBUG", "INFO", "WARNING", "ERROR"])
-    lp.set_defaults(handler=run_listen)
+    lp.set_defaults(handler=run_listen, until_stopped=lambda a: a.duration is None)
 
     np_ = ssub.add_parser(
         "next",
@@ -108,11 +109,62 @@ def register(sub: argparse._SubParsersAction) -> None:
 
     _dashboard.register(ssub)
 
+    cp = ssub.add_parser(
+        "connectivity",
+        help="the hand-kept connectivity file: write a template to start from (init)",
+        description="The connectivity file says which leaf port each module's root is plugged into (docs/telemetry.md).",
+    )
+    csub = cp.add_subparsers(dest="connectivity_command", metavar="SUBCOMMAND")
+    ci = csub.add_parser(
+        "init",
+        help="write a connectivity file with the base module, to edit while braiding",
+        description=(
+            "Write FILE (format vmcbraid.connectivity) with the base module and a commented example of a module "
+            "plugged into a leaf, for 'vmcbraid station listen --connectivity FILE'. An existing file is kept."
+        ),
+    )
+    ci.add_argument("file", metavar="FILE", help="the file to write, e.g. connectivity.toml")
+    ci.add_argument("--base", default="RPN1", metavar="ID", help="the base module's id (default RPN1)")
+    ci.set_defaults(handler=run_connectivity_init)
+    cp.set_defaults(handler=lambda args: (cp.print_help(), 2)[1])
+
     from . import service as _service
 
     _service.register_station(ssub)
 
     p.set_defaults(handler=lambda args: (p.print_help(), 2)[1])
+
+
+CONNECTIVITY_TEMPLATE = """\
+# Which leaf port each module's root is plugged into: keep it up to date while braiding.
+# The station re-reads this file when it changes (docs/telemetry.md, "The connectivity file").
+format = "vmcbraid.connectivity"
+version = 1
+
+[[module]]
+id = "{base}"                  # the base: no parent
+
+# [[module]]
+# id = "RPN2"
+# parent = ["{base}-1"]        # leaf ports its root is plugged into (up to 3)
+# note = "braided today"       # optional
+"""
+
+
+def run_connectivity_init(args: argparse.Namespace) -> int:
+    from ..files import atomic_write_text
+    from ..model import check_module_id
+
+    check_module_id(args.base, key="--base")
+    path = Path(args.file)
+    if path.exists():
+        print(f"kept {path} (exists)")
+        return 0
+    if not path.parent.is_dir():
+        raise ConfigError("the folder does not exist", source=str(path.parent))
+    atomic_write_text(path, CONNECTIVITY_TEMPLATE.format(base=args.base))
+    print(f"wrote {path}: the base module {args.base}; add a [[module]] for each module braided on")
+    return 0
 
 
 def _refuse_non_regular(*paths: str | None) -> None:
@@ -186,7 +238,11 @@ def run_listen(args: argparse.Namespace) -> int:
              config.max_modules, config.stale_rows_for, config.stale_after,
              f"{config.max_rate:g} messages/s (burst {config.max_burst:g})" if config.max_rate > 0 else "no rate limit",
              config.history)
-    dash = _start_dashboard(args, station, stop) if args.dashboard else None
+    try:
+        dash = _start_dashboard(args, station, stop) if args.dashboard else None
+    except BaseException:
+        station.close()
+        raise
     if args.duration is not None:
         timer = threading.Timer(args.duration, stop.set)
         timer.daemon = True
@@ -220,21 +276,17 @@ def _start_dashboard(args: argparse.Namespace, station: Any, stop: threading.Eve
     """
     log = logging.getLogger("vmcbraid.station")
     try:
-        dashboard = importlib.import_module("vmcbraid.views.dashboard")
+        importlib.import_module("vmcbraid.views.dashboard")
     except ImportError as exc:
         log.error("dashboard not available (%s); listening without it", exc)
         return None
-    start_server = getattr(dashboard, "start_server", None)
-    if start_server is None:
-        log.error("dashboard not available (vmcbraid.views.dashboard has no start_server()); listening without it")
-        return None
-    try:
-        genome = load_genome(args.genome) if getattr(args, "genome", None) else None
-        server = start_server(station, host=args.dashboard_host, port=args.dashboard_port, genome=genome)
-    except Exception as exc:  # e.g. the port is taken: the station keeps collecting
-        log.error("dashboard not started (%s); listening without it", exc)
-        return None
-    log.info("dashboard on %s", getattr(server, "url", f"http://{args.dashboard_host}:{args.dashboard_port}/"))
+    from ._serve import open_dashboard
+
+    genome = load_genome(args.genome) if getattr(args, "genome", None) else None
+    # a busy default port: a free one (logged); a busy port given with --dashboard-port: an error
+    server = open_dashboard(station, args.dashboard_host, args.dashboard_port, prog="vmcbraid station listen",
+                            key="--dashboard-port", genome=genome)
+    log.info("dashboard on %s", server.url)
     return server
 
 

@@ -26,10 +26,11 @@ and a request the app cannot serve answered 4xx with one log line (:func:`guard_
 from __future__ import annotations
 
 import collections
+import errno
 import logging
+import os
 import threading
 from dataclasses import dataclass
-from datetime import datetime, timezone
 from typing import Any
 
 import dash
@@ -47,6 +48,7 @@ from ..telemetry.schema import IterationRecord
 from .dashboard3d import layout_3d, register_3d
 from .logs import with_breaks
 from .plant import MAX_WIDTH, RESOURCE_SCALE, HistoryAdvisor, Plant, build_plant, history_text
+from .timefmt import axis_label, axis_origin, clock_text, header_text
 from .view import StationSnapshot, StationView
 
 #: The badge shown when the suggestion depends on the plant's history.
@@ -70,24 +72,24 @@ STYLESHEET: list[dict[str, Any]] = [
             "background-color": "data(colour)",
             "border-width": 1,
             "border-color": "#333",
-            "font-size": 16,
+            "font-size": "data(fs)",
             "color": "#222",
             "text-outline-color": "#fff",
             "text-outline-width": 2,
-            "width": 26,
-            "height": 26,
+            "width": "data(size)",
+            "height": "data(size)",
         },
     },
     {
         "selector": "node.root",
-        "style": {"shape": "round-rectangle", "width": 34, "height": 28, "text-valign": "center",
+        "style": {"shape": "round-rectangle", "text-valign": "center",
                   "text-halign": "right", "text-margin-x": 6, "font-weight": "bold"},
     },
     {"selector": "node.leaf", "style": {"text-valign": "top", "text-margin-y": -4}},
+    {"selector": "node.root.compact", "style": {"text-halign": "center", "text-valign": "center", "text-margin-x": 0}},
     {
         "selector": "node.suggested",
-        "style": {"border-width": 7, "border-color": "#ffbf00", "width": 36, "height": 36,
-                  "font-weight": "bold", "color": "#7a5a00", "font-size": 19},
+        "style": {"border-width": 7, "border-color": "#ffbf00", "font-weight": "bold", "color": "#7a5a00"},
     },
     {
         "selector": "edge",
@@ -109,8 +111,43 @@ STYLESHEET: list[dict[str, Any]] = [
 ]
 
 
-def plant_elements(plant: Plant) -> list[dict[str, Any]]:
-    """Cytoscape elements (preset positions, y downward) for a plant drawing."""
+LABEL_PX = 15.0
+"""Size on screen (px) of the node labels, whatever the number of modules."""
+
+
+def _extent(plant: Plant) -> tuple[float, float]:
+    xs = [n.x * SCALE_X for n in plant.nodes] or [0.0]
+    zs = [n.z * SCALE_Z for n in plant.nodes] or [0.0]
+    return max(xs) - min(xs), max(zs) - min(zs)
+
+
+def fit_zoom(plant: Plant, canvas: tuple[float, float] | None, padding: float = 40.0) -> float:
+    """The zoom at which the drawing fills a canvas of ``canvas`` pixels (as cytoscape's fit)."""
+    w, h = _extent(plant)
+    cw, ch = canvas or (900.0, 600.0)
+    return max(0.05, min(4.0, (cw - 2 * padding) / max(w + 160.0, 1.0), (ch - 2 * padding) / max(h + 60.0, 1.0)))
+
+
+def plant_elements(plant: Plant, canvas: tuple[float, float] | None = None) -> list[dict[str, Any]]:
+    """Cytoscape elements (preset positions, y downward) for a plant drawing.
+
+    Node and label sizes follow the zoom at which the drawing fills ``canvas`` (width, height
+    in pixels, as the page reports it), so labels read the same on screen at 3 or 30 modules;
+    where leaves stand too close for their names, a leaf shows only its number (the suggested
+    leaf always its name and share).
+    """
+    zoom = fit_zoom(plant, canvas)
+    fs = LABEL_PX / zoom
+    size = min(26.0 / zoom, 0.42 * SCALE_X)
+    leaf_gap_px = SCALE_X * zoom  # leaves stand at least one slot apart
+    short = leaf_gap_px < 7.5 * LABEL_PX * 0.62  # "RPN12-1" does not fit between two leaves
+    tiny = leaf_gap_px < 1.6 * LABEL_PX
+    # roots stand at least two slots apart; a name beside the node must fit in between
+    roots = [n.label for n in plant.nodes if n.kind == "root"]
+    longest = max((len(r) for r in roots), default=4)
+    compact = 2 * leaf_gap_px < 0.68 * 1.25 * LABEL_PX * longest + size * zoom * 1.25 + 14
+    prefix = os.path.commonprefix(roots) if len(roots) > 1 else ""
+    prefix = prefix.rstrip("0123456789")
     els: list[dict[str, Any]] = []
     for n in plant.nodes:
         classes = [n.kind]
@@ -122,11 +159,26 @@ def plant_elements(plant: Plant) -> list[dict[str, Any]]:
             classes.append("stale")
         if n.missing:
             classes.append("missing")
+        label = n.label
+        if n.kind == "leaf" and short:
+            # where names do not fit: a free leaf shows its number (an occupied one carries its
+            # child, which is named), the suggested one its star and share
+            if n.suggested:
+                label = f"★ {100 * (n.share or 0):.0f}%"
+            else:
+                label = "" if tiny or not n.free else str(n.leaf)
+        elif n.suggested and leaf_gap_px < 0.62 * 1.15 * LABEL_PX * len(n.label) + 10:
+            label = f"★ {100 * (n.share or 0):.0f}%"
+        if n.kind == "root" and compact:
+            classes.append("compact")  # the module's number on its node (the ids' common prefix left out)
+            label = n.label[len(prefix):] or n.label
+        big = 1.25 if n.kind == "root" else (1.4 if n.suggested else 1.0)
         els.append(
             {
                 "data": {
-                    "id": n.id, "module": n.module, "label": n.label, "colour": n.colour,
-                    "R": n.R, "leaf": n.leaf, "share": n.share,
+                    "id": n.id, "module": n.module, "label": label, "colour": n.colour,
+                    "R": n.R, "leaf": n.leaf, "share": n.share, "fs": round(fs * (1.15 if n.suggested else 1.0), 2),
+                    "size": round(size * big, 2), "name": n.label,
                 },
                 "position": {"x": n.x * SCALE_X, "y": -n.z * SCALE_Z},
                 "classes": " ".join(classes),
@@ -153,35 +205,41 @@ _TAB_ON = {**_TAB, "fontWeight": "bold", "borderTop": "3px solid #7a5a00"}
 
 
 def _clock(t: float) -> str:
-    return datetime.fromtimestamp(t, tz=timezone.utc).strftime("%Y-%m-%d %H:%M:%S UTC")
+    return clock_text(t)
+
+
+HELP_LIGHT = "λ (light): mean of the leaf's 4 photoresistors, 0 dark … 1 bright"
+HELP_TILT = "φ (tilt): 1 − arm's angle from vertical / 180°; 0.83 upright, 0.5 level"
 
 
 def _legend() -> html.Div:
     stops = ", ".join(f"{c} {100 * x:.0f}%" for x, c in RESOURCE_SCALE)
     return html.Div(
         id="legend",
-        style={"display": "flex", "gap": "28px", "alignItems": "center", "flexWrap": "wrap", "fontSize": "13px"},
+        style={"display": "flex", "columnGap": "16px", "rowGap": "2px", "alignItems": "center", "flexWrap": "wrap",
+               "fontSize": "12px", "flex": "0 0 auto", "paddingTop": "4px"},
         children=[
             html.Div(
                 [
-                    html.Div("R (resource)", style={"fontWeight": "bold"}),
-                    html.Div(style={"width": "260px", "height": "14px", "background": f"linear-gradient(to right, {stops})",
-                                    "border": "1px solid #444"}, id="legend-bar"),
                     html.Div(
-                        [html.Span("0 least"), html.Span("0.5"), html.Span("1 most")],
-                        style={"display": "flex", "justifyContent": "space-between", "width": "260px"},
+                        [html.B("R "), html.Span("0 least"), html.Span("0.5"), html.Span("1 most")],
+                        style={"display": "flex", "justifyContent": "space-between", "width": "200px"},
                     ),
+                    html.Div(style={"width": "200px", "height": "10px", "background": f"linear-gradient(to right, {stops})",
+                                    "border": "1px solid #444"}, id="legend-bar"),
                 ]
             ),
-            html.Div(
+            html.Span(
                 [
-                    html.Div(style={"width": "60px", "height": f"{MAX_WIDTH:g}px", "background": "#5b4a2f",
-                                    "display": "inline-block", "verticalAlign": "middle"}),
-                    html.Span(" arrow width follows V (widest vessel of the snapshot = full width)"),
+                    html.Span(style={"width": "40px", "height": f"{MAX_WIDTH / 1.5:g}px", "background": "#5b4a2f",
+                                     "display": "inline-block", "verticalAlign": "middle"}),
+                    " arrow width: V (widest now = full)",
                 ]
             ),
-            html.Div("★ gold ring: suggested leaf and its share of the free-leaf resource"),
-            html.Div("faded, dashed: stale module · red dashed line: plug not reported connected"),
+            html.Span("★ gold ring: suggested leaf, its share of the free-leaf R"),
+            html.Span("faded, dashed: stale module"),
+            html.Span("red dashed: plug not reported connected"),
+            html.Span("a leaning module is drawn at its measured lean"),
         ],
     )
 
@@ -189,10 +247,10 @@ def _legend() -> html.Div:
 def _timeseries(module: str, records: list[IterationRecord], focus_leaf: int) -> go.Figure:
     fig = make_subplots(
         rows=5, cols=1, shared_xaxes=True, vertical_spacing=0.035,
-        subplot_titles=("S (success)", "V (vessel)", "R (resource)", "λ (light)", "φ (tilt)"),
+        subplot_titles=("S (success)", "V (vessel)", "R (resource)", HELP_LIGHT, HELP_TILT),
     )
     if records:
-        t0 = records[0].time
+        t0 = axis_origin(records[0].time)
         t, rows = with_breaks([r.time - t0 for r in records], records)
         colours = ("#1f77b4", "#d62728")
         for i in range(2):
@@ -216,13 +274,14 @@ def _timeseries(module: str, records: list[IterationRecord], focus_leaf: int) ->
                        line={"color": "#555", "dash": "dash", "width": 1.2}),
             row=3, col=1,
         )
-        fig.update_xaxes(title_text=f"time (s) since {_clock(t0)}", row=5, col=1)
+        fig.update_xaxes(title_text=axis_label(t0), row=5, col=1)
         for row in (3, 4, 5):
             fig.update_yaxes(range=[-0.03, 1.03], row=row, col=1)
     fig.update_layout(
         height=640, margin={"l": 50, "r": 10, "t": 70, "b": 40}, uirevision=module,
         title={"text": f"{module}", "x": 0.01, "y": 0.985}, legend={"orientation": "h", "y": 1.1, "x": 0.2},
     )
+    fig.update_annotations(font_size=12)
     return fig
 
 
@@ -233,7 +292,7 @@ def _status_block(snap: StationSnapshot, module: str) -> list[Any]:
     if st is not None:
         ago = snap.time - st.last_seen
         rows.append(("state", "STALE" if st.stale else "live"))
-        rows.append(("last seen", f"{_clock(st.last_seen)} ({ago:.1f} s ago)"))
+        rows.append(("last seen", f"{clock_text(st.last_seen)} ({ago:.1f} s ago)"))
         rows.append(("gaps", str(st.gaps)))
         rows.append(("restarts", str(st.restarts)))
         rows.append(("boot id", st.boot_id or (rec.boot_id if rec else "")))
@@ -261,11 +320,40 @@ def _status_block(snap: StationSnapshot, module: str) -> list[Any]:
         rows.append(("leaf ports", "; ".join(leaves)))
         rows.append(("R, S_m", f"R {rec.R:.4f} ({'generated' if rec.generated else 'from parents'}), S_m {rec.S_m:.4f}"))
         if rec.events:
-            rows.append(("events", ", ".join(rec.events)))
+            rows.append(("events (latest record)", ", ".join(rec.events)))
     elif plugged:
         rows.append(("plugged into", ", ".join(plugged)))
     return [html.Table([html.Tr([html.Th(k, style={"textAlign": "left", "paddingRight": "12px"}), html.Td(v)]) for k, v in rows],
                        id="status-table")]
+
+
+RECENT_EVENTS = 8
+"""Events of the whole structure shown under "last events"."""
+
+
+def _collect_events(view: StationView, snap: StationSnapshot, recent: collections.deque[tuple[float, str, str]],
+                    seen: dict[str, tuple[str, int]]) -> None:
+    """Add the events of every module's records since the last refresh (newest last)."""
+    new = []
+    for m, rec in snap.records.items():
+        last = seen.get(m)
+        if last == (rec.boot_id, rec.iteration):
+            continue
+        for r in view.history(m, 20 if last is not None else 600):
+            if last is not None and r.boot_id == last[0] and r.iteration <= last[1]:
+                continue
+            new += [(r.time, m, e) for e in r.events]
+        seen[m] = (rec.boot_id, rec.iteration)
+    for item in sorted(new):
+        recent.append(item)
+
+
+def _recent_block(recent: collections.deque[tuple[float, str, str]]) -> Any:
+    if not recent:
+        return html.Div("last events of the structure: none yet", id="recent-none", style={"color": "#666"})
+    items = [html.Li(f"{clock_text(t)}  {m}: {e}") for t, m, e in reversed(recent)]
+    return html.Details([html.Summary(f"last events of the structure ({len(recent)})"),
+                         html.Ul(items, id="recent-list", style={"margin": "2px 0", "paddingLeft": "18px"})], open=True)
 
 
 def create_app(
@@ -296,13 +384,17 @@ def create_app(
     app = dash.Dash(__name__, title=title, serve_locally=True, update_title=None)
     app.scripts.config.serve_locally = True
     app.css.config.serve_locally = True
+    app.index_string = app.index_string.replace("{%css%}", "{%css%}<style>html, body {margin: 0}</style>")
+    # the page fills the window: the header on top, below it the plant (filling what is
+    # left of the height, its legend under it) and the details column, which scrolls itself
     app.layout = html.Div(
-        style={"fontFamily": "DejaVu Sans, Arial, sans-serif", "margin": "10px"},
+        style={"fontFamily": "DejaVu Sans, Arial, sans-serif", "margin": "0", "padding": "8px 10px",
+               "height": "100vh", "boxSizing": "border-box", "display": "flex", "flexDirection": "column"},
         children=[
             html.Div(
-                style={"display": "flex", "gap": "24px", "alignItems": "baseline", "flexWrap": "wrap"},
+                style={"display": "flex", "gap": "24px", "alignItems": "baseline", "flexWrap": "wrap", "flex": "0 0 auto"},
                 children=[
-                    html.H2(title, style={"margin": "0"}),
+                    html.H2(title, style={"margin": "0", "fontSize": "22px"}),
                     html.Span(id="clock"),
                     html.Span(id="suggestion", style={"fontWeight": "bold", "color": "#7a5a00"}),
                     html.Span(id="history", style={"display": "none"}),
@@ -310,29 +402,34 @@ def create_app(
                 ],
             ),
             html.Div(
-                style={"display": "flex", "gap": "12px"},
+                style={"display": "flex", "gap": "12px", "flex": "1 1 auto", "minHeight": "0", "marginTop": "6px"},
                 children=[
                     html.Div(
-                        style={"flex": "1 1 55%", "minWidth": "420px"},
-                        children=[dcc.Tabs(id="plant-view", value="graph", style={"height": "34px"}, children=[dcc.Tab(label="plant graph", value="graph", style=_TAB, selected_style=_TAB_ON, children=[
+                        id="plant-column",
+                        style={"flex": "1 1 58%", "minWidth": "420px", "display": "flex", "flexDirection": "column",
+                               "minHeight": "0"},
+                        children=[dcc.Tabs(id="plant-view", value="graph", style={"height": "34px", "flex": "0 0 auto"},
+                                           parent_style={"flex": "1 1 auto", "display": "flex", "flexDirection": "column", "minHeight": "0"}, content_style={"flex": "1 1 auto", "display": "flex", "flexDirection": "column", "minHeight": "0"},
+                                           children=[dcc.Tab(label="plant graph", value="graph", style=_TAB, selected_style=_TAB_ON, children=[html.Div(style={**{"flex": "1 1 auto", "display": "flex", "flexDirection": "column", "minHeight": "0"}, "height": "100%"}, children=[
                             cyto.Cytoscape(
                                 id="plant",
                                 elements=[],
                                 layout={"name": "preset", "fit": True, "padding": 40},
                                 stylesheet=STYLESHEET,
-                                style={"width": "100%", "height": "640px", "border": "1px solid #ddd",
-                                       "background": "#fbfaf5"},
+                                style={"width": "100%", "flex": "1 1 auto", "minHeight": "300px", "height": "100%",
+                                       "border": "1px solid #ddd", "background": "#fbfaf5"},
                                 autoungrabify=True,
-                                minZoom=0.2,
+                                minZoom=0.05,
                                 maxZoom=4,
                             ),
                             _legend(),
-                        ]), dcc.Tab(label="3D", value="3d", style=_TAB, selected_style=_TAB_ON, children=[layout_3d(world_log is not None)])])],
+                        ])]), dcc.Tab(label="3D", value="3d", style=_TAB, selected_style=_TAB_ON, children=[layout_3d(world_log is not None)])])],
                     ),
                     html.Div(
-                        style={"flex": "1 1 45%", "minWidth": "380px"},
+                        style={"flex": "1 1 42%", "minWidth": "380px", "overflowY": "auto", "minHeight": "0"},
                         children=[
                             html.Div("Click a module or leaf to see its time series and status.", id="hint"),
+                            html.Div(id="recent", style={"fontSize": "13px", "margin": "4px 0"}),
                             html.Div(id="status"),
                             dcc.Graph(id="timeseries", figure=go.Figure(), config={"displaylogo": False},
                                       style={"display": "none"}),
@@ -342,9 +439,19 @@ def create_app(
             ),
             dcc.Store(id="selected"),
             dcc.Store(id="drawn"),
+            dcc.Store(id="canvas"),
             dcc.Interval(id="tick", interval=interval_ms, n_intervals=0),
         ],
     )
+    # the plant's size in the window, for node and label sizes that read the same at any size
+    app.clientside_callback(
+        "function(n){var e=document.getElementById('plant');"
+        "return e ? [e.clientWidth, e.clientHeight] : window.dash_clientside.no_update;}",
+        Output("canvas", "data"),
+        Input("tick", "n_intervals"),
+    )
+    recent_events: collections.deque[tuple[float, str, str]] = collections.deque(maxlen=RECENT_EVENTS)
+    seen_events: dict[str, tuple[str, int]] = {}
 
     @app.callback(
         Output("plant", "elements"),
@@ -355,10 +462,12 @@ def create_app(
         Output("history", "children"),
         Output("history", "style"),
         Output("health", "children"),
+        Output("recent", "children"),
         Input("tick", "n_intervals"),
         State("drawn", "data"),
+        State("canvas", "data"),
     )
-    def _refresh(_n: int, drawn: Any) -> tuple[Any, ...]:
+    def _refresh(_n: int, drawn: Any, canvas: Any) -> tuple[Any, ...]:
         snap = view.snapshot()
         plant = build_plant(snap)
         sug = plant.suggestion
@@ -366,13 +475,20 @@ def create_app(
         badge = history_text(advisor(snap))
         badge_style = HISTORY_BADGE if badge else {"display": "none"}
         stale = sorted(m for m, s in snap.status.items() if s.stale)
-        health = f"{len(plant.modules)} modules" + (f" · stale: {', '.join(stale)}" if stale else " · all live")
-        # refit the view only when the structure changed, so a user's zoom and pan stay put
-        shape = [[e.source, e.target] for e in plant.edges]
+        n = len(plant.modules)
+        health = f"{n} module{'s' if n != 1 else ''}" + (f" · stale: {', '.join(stale)}" if stale else " · all live")
+        size = None
+        if isinstance(canvas, list) and len(canvas) == 2 and all(isinstance(v, (int, float)) and v > 50 for v in canvas):
+            size = (float(canvas[0]), float(canvas[1]))
+        # refit the view only when the structure or the window changed, so a user's zoom and pan stay put
+        shape = [[e.source, e.target] for e in plant.edges] + [[str(size)]]
         layout = dash.no_update
         if shape != drawn:
             layout = {"name": "preset", "fit": True, "padding": 40, "animate": False, "structure": len(shape)}
-        return plant_elements(plant), layout, shape, f"station time {_clock(snap.time)}", text, badge, badge_style, health
+        _collect_events(view, snap, recent_events, seen_events)
+        recent = _recent_block(recent_events)
+        return (plant_elements(plant, size), layout, shape, header_text(snap.time), text, badge, badge_style, health,
+                recent)
 
     register_3d(app, view, world_log)
 
@@ -425,6 +541,13 @@ SERVER_MAX_HEADER = 64 * 1024
 
 _http_log = logging.getLogger("vmcbraid.dashboard")
 
+DEFAULT_PORT = 8050
+"""The dashboard's port unless one is given; when it is busy the commands take a free one."""
+
+
+class PortInUse(ConfigError):
+    """The port is taken by another program (``EADDRINUSE``)."""
+
 
 def guard_requests(server: flask.Flask) -> None:
     """Answer a request the app cannot serve with 4xx and one log line, never a 500 with a traceback.
@@ -474,6 +597,8 @@ def _make_server(app: dash.Dash, host: str, port: int, *, threads: int = SERVER_
         )
     except (OSError, ValueError, OverflowError) as exc:
         why = exc.strerror if isinstance(exc, OSError) and exc.strerror else str(exc)
+        if isinstance(exc, OSError) and exc.errno == errno.EADDRINUSE:
+            raise PortInUse(f"cannot listen on {host}:{port}: {why}", key="port") from None
         raise ConfigError(f"cannot listen on {host}:{port}: {why}", key="port") from None
 
 
