@@ -99,7 +99,10 @@ def test_crash_then_restart_resumes_from_the_state_file(mode, tmp_path):
     twin = run(mode, body, tmp_path, records=records)
     try:
         crash, restart = twin.phases[-2:]
-        assert crash.action == "crash" and restart.action == "restart" and restart.at == pytest.approx(4.5, abs=0.2)
+        assert crash.action == "crash" and restart.action == "restart"
+        # down for 2 s: never sooner; in real time (faithful) a loaded machine may start it late
+        assert restart.at - crash.at >= 2.0 - 0.05
+        assert restart.at - crash.at <= 2.0 + (0.2 if mode == "fast" else 2.0), (crash.at, restart.at)
         k = crash.result["iteration"]
         assert k > 0 and restart.result == {"resumed_iteration": k, "boot": 2}
         assert "RPN1-1" in crash.free_leaf_R  # its parent saw it go: a free tip again

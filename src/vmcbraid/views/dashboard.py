@@ -47,7 +47,7 @@ from ..model import ConfigError, Genome
 from ..telemetry.schema import IterationRecord
 from .dashboard3d import layout_3d, register_3d
 from .logs import with_breaks
-from .plant import MAX_WIDTH, RESOURCE_SCALE, HistoryAdvisor, Plant, build_plant, history_text
+from .plant import MAX_WIDTH, RESOURCE_SCALE, HistoryAdvisor, Plant, PlantNode, build_plant, history_text
 from .timefmt import axis_label, axis_origin, clock_text, header_text
 from .view import StationSnapshot, StationView
 
@@ -128,6 +128,49 @@ def fit_zoom(plant: Plant, canvas: tuple[float, float] | None, padding: float = 
     return max(0.05, min(4.0, (cw - 2 * padding) / max(w + 160.0, 1.0), (ch - 2 * padding) / max(h + 60.0, 1.0)))
 
 
+_CHAR_EM = 0.72
+"""Width of a label's character in ems, on the wide side (digits and ★ in bold sans-serif)."""
+
+
+def _leaf_labels(plant: Plant, zoom: float, fs: float, size: float, short: bool, tiny: bool) -> dict[str, str]:
+    """The text above each leaf: its name where names fit between leaves, else the suggested
+    leaf's star and share and free leaves' numbers; then, in order of importance (the suggested
+    leaf first), a label whose box on screen would touch one already placed is left out."""
+    leaf_gap_px = SCALE_X * zoom
+    wanted: list[tuple[int, PlantNode, str]] = []
+    for n in plant.nodes:
+        if n.kind != "leaf":
+            continue
+        label = n.label
+        if short:
+            # an occupied leaf carries its child, which is named
+            if n.suggested:
+                label = f"★ {100 * (n.share or 0):.0f}%"
+            else:
+                label = "" if tiny or not n.free else str(n.leaf)
+        elif n.suggested and leaf_gap_px < 0.62 * 1.15 * LABEL_PX * len(n.label) + 10:
+            label = f"★ {100 * (n.share or 0):.0f}%"
+        wanted.append((0 if n.suggested else (1 if n.free else 2), n, label))
+    out: dict[str, str] = {}
+    placed: list[tuple[float, float, float, float]] = []
+    for _, n, label in sorted(wanted, key=lambda w: w[0]):
+        if not label:
+            out[n.id] = ""
+            continue
+        px = LABEL_PX * (1.15 if n.suggested else 1.0)
+        node_px = size * zoom * (1.4 if n.suggested else 1.0) + (7 if n.suggested else 1) * zoom  # with its border
+        w = _CHAR_EM * px * len(label) + 6  # the text's white outline on both sides
+        x, y = n.x * SCALE_X * zoom, -n.z * SCALE_Z * zoom
+        bottom = y - node_px / 2 - 4 * zoom + 2
+        box = (x - w / 2, bottom - 1.3 * px, x + w / 2, bottom)
+        if not n.suggested and any(box[0] < b[2] and b[0] < box[2] and box[1] < b[3] and b[1] < box[3] for b in placed):
+            out[n.id] = ""
+            continue
+        placed.append(box)
+        out[n.id] = label
+    return out
+
+
 def plant_elements(plant: Plant, canvas: tuple[float, float] | None = None) -> list[dict[str, Any]]:
     """Cytoscape elements (preset positions, y downward) for a plant drawing.
 
@@ -149,6 +192,7 @@ def plant_elements(plant: Plant, canvas: tuple[float, float] | None = None) -> l
     prefix = os.path.commonprefix(roots) if len(roots) > 1 else ""
     prefix = prefix.rstrip("0123456789")
     els: list[dict[str, Any]] = []
+    labels = _leaf_labels(plant, zoom, fs, size, short, tiny)
     for n in plant.nodes:
         classes = [n.kind]
         if n.suggested:
@@ -159,16 +203,7 @@ def plant_elements(plant: Plant, canvas: tuple[float, float] | None = None) -> l
             classes.append("stale")
         if n.missing:
             classes.append("missing")
-        label = n.label
-        if n.kind == "leaf" and short:
-            # where names do not fit: a free leaf shows its number (an occupied one carries its
-            # child, which is named), the suggested one its star and share
-            if n.suggested:
-                label = f"★ {100 * (n.share or 0):.0f}%"
-            else:
-                label = "" if tiny or not n.free else str(n.leaf)
-        elif n.suggested and leaf_gap_px < 0.62 * 1.15 * LABEL_PX * len(n.label) + 10:
-            label = f"★ {100 * (n.share or 0):.0f}%"
+        label = labels.get(n.id, n.label)
         if n.kind == "root" and compact:
             classes.append("compact")  # the module's number on its node (the ids' common prefix left out)
             label = n.label[len(prefix):] or n.label
