@@ -16,17 +16,21 @@ moment or the poses' source changed.
 
 from __future__ import annotations
 
+import json
 from typing import Any
 
 import dash
 from dash import Input, Output, State, dcc, html
 
 from ..twin.worldlog import WorldLog
-from .plant3d import figure_3d, legend_text
+from .plant3d import GL_PIXEL_RATIO_JS, figure_dict, legend_text
 from .scene import Timeline
 from .view import StationView
 
 HEIGHT = 640
+CONFIG = {"displaylogo": False, "scrollZoom": True, "plotGlPixelRatio": 1}
+"""The graph's Plotly config; the browser replaces ``plotGlPixelRatio`` by its screen's pixel
+ratio when the page opens (:data:`~vmcbraid.views.plant3d.GL_PIXEL_RATIO_JS`)."""
 
 
 def layout_3d(has_world: bool) -> html.Div:
@@ -38,8 +42,8 @@ def layout_3d(has_world: bool) -> html.Div:
     return html.Div(
         id="plant3d-tab",
         children=[
-            dcc.Graph(id="plant3d", figure={"data": [], "layout": {"height": HEIGHT}},
-                      config={"displaylogo": False, "scrollZoom": True}, style={"height": f"{HEIGHT}px"}),
+            dcc.Graph(id="plant3d", figure={"data": [], "layout": {"height": HEIGHT}}, config=CONFIG,
+                      style={"height": f"{HEIGHT}px"}),
             html.Div(
                 style={"display": "flex", "gap": "14px", "alignItems": "center", "flexWrap": "wrap", "fontSize": "13px"},
                 children=[
@@ -100,6 +104,14 @@ def register_3d(app: dash.Dash, view: StationView, world_log: WorldLog | None = 
     """Add the 3D tab's callbacks to ``app``; returns the timeline it keeps."""
     timeline = Timeline(view, world_log)
 
+    # the WebGL canvas at the screen's pixel ratio (Plotly's default, 2, draws four times the
+    # pixels of an ordinary screen: the slowest part of a redraw in software WebGL)
+    app.clientside_callback(
+        "function(_id) { return Object.assign({}, " + json.dumps(CONFIG) + ", {plotGlPixelRatio: " + GL_PIXEL_RATIO_JS + "}); }",
+        Output("plant3d", "config"),
+        Input("plant3d-tab", "id"),
+    )
+
     @app.callback(
         Output("plant3d", "figure"),
         Output("plant3d-time", "max"),
@@ -140,7 +152,7 @@ def register_3d(app: dash.Dash, view: StationView, world_log: WorldLog | None = 
             return dash.no_update, length, _marks(length), out_value, out_follow, dash.no_update, dash.no_update, out_ui
         scene = timeline.scene(frame.time, poses)
         assert scene is not None
-        fig = figure_3d(scene, height=HEIGHT)
+        fig = figure_dict(scene, height=HEIGHT)
         caption = f"{scene.time - scene.start:.1f} s since the first record · " + legend_text(scene)
         return fig, length, _marks(length), out_value, out_follow, caption, key, out_ui
 

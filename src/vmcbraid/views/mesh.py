@@ -61,6 +61,33 @@ def tubes(a: np.ndarray, b: np.ndarray, radius: np.ndarray, sides: int = 10, cap
     return verts.reshape(-1, 3), (f[None, :, :] + offsets).reshape(-1, 3)
 
 
+def discs(center: np.ndarray, normal: np.ndarray, radius: np.ndarray, sides: int = 10) -> tuple[np.ndarray, np.ndarray]:
+    """Flat discs (triangle fans) at ``center`` (n, 3) facing ``normal`` (n, 3), of ``radius``
+    (n,), their rims where :func:`tubes` with the same ``sides`` puts a tube's ring.
+
+    Returns:
+        ``(vertices (n·(sides + 1), 3), faces (n·sides, 3))``: disc ``i`` owns a block of
+        each, its centre first.
+    """
+    c = np.asarray(center, dtype=float).reshape(-1, 3)
+    d = np.asarray(normal, dtype=float).reshape(-1, 3)
+    r = np.broadcast_to(np.asarray(radius, dtype=float), (len(c),))
+    n = len(c)
+    if n == 0:
+        return np.zeros((0, 3)), np.zeros((0, 3), dtype=np.int64)
+    length = np.linalg.norm(d, axis=1)
+    axis = d / np.where(length > 1e-12, length, 1.0)[:, None]
+    axis[length <= 1e-12] = (0.0, 0.0, 1.0)
+    u, v = _frames(axis)
+    ang = np.linspace(0.0, 2.0 * math.pi, sides, endpoint=False)
+    ring = c[:, None, :] + r[:, None, None] * (np.cos(ang)[None, :, None] * u[:, None, :] + np.sin(ang)[None, :, None] * v[:, None, :])
+    verts = np.concatenate([c[:, None, :], ring], axis=1)  # (n, 1 + s, 3)
+    k = np.arange(sides)
+    f = np.stack([np.zeros(sides, dtype=np.int64), 1 + k, 1 + (k + 1) % sides], 1)
+    offsets = (np.arange(n) * (sides + 1))[:, None, None]
+    return verts.reshape(-1, 3), (f[None, :, :] + offsets).reshape(-1, 3)
+
+
 def tube_counts(sides: int = 10, caps: bool = True) -> tuple[int, int]:
     """Vertices and faces of one tube made by :func:`tubes`."""
     return 2 * sides + (2 if caps else 0), 2 * sides + (2 * sides if caps else 0)
