@@ -373,6 +373,18 @@ class World:
         self._refresh()
         return self._poses
 
+    def poses_only(self) -> dict[str, Pose]:
+        """The same poses as :meth:`poses`, without bringing the sensors' light up to date
+        (:meth:`poses` refreshes both; the light's rays cost far more): for views of the
+        structure."""
+        if self._cache_version == self.version and not self._full and not self._appended:
+            return self._poses
+        cached = self._poses
+        try:
+            return self._compute_poses()
+        finally:
+            self._poses = cached
+
     def _compute_poses(self) -> dict[str, Pose]:
         self._poses = poses = {}
         pending = list(self.placements.values())

@@ -79,8 +79,9 @@ class WorldState:
         return w
 
     def poses(self) -> dict[str, Pose]:
-        """Every module's pose (see :meth:`vmcbraid.twin.world.World.poses`)."""
-        return self.world().poses()
+        """Every module's pose (see :meth:`vmcbraid.twin.world.World.poses`; the light is not
+        computed)."""
+        return self.world().poses_only()
 
     def levels(self) -> dict[str, str]:
         return {p.id: p.level for p in self.placements}

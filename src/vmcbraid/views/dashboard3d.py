@@ -148,13 +148,17 @@ def register_3d(app: dash.Dash, view: StationView, world_log: WorldLog | None = 
         out_follow = (["follow"] if following else []) if following != bool(follow) else dash.no_update
         shown = {"follow": following, "value": length if following else value}
         out_ui = shown if shown != ui else dash.no_update
+        # the slider's end and marks on the first answer and when the run grew (each new value
+        # re-renders the slider)
+        same = old_max == length and drawn is not None
+        out_max, out_marks = (dash.no_update, dash.no_update) if same else (length, _marks(length))
         if drawn == key:  # this browser shows that moment already
-            return dash.no_update, length, _marks(length), out_value, out_follow, dash.no_update, dash.no_update, out_ui
+            return dash.no_update, out_max, out_marks, out_value, out_follow, dash.no_update, dash.no_update, out_ui
         scene = timeline.scene(frame.time, poses)
         assert scene is not None
         fig = figure_dict(scene, height=HEIGHT)
         caption = f"{scene.time - scene.start:.1f} s since the first record · " + legend_text(scene)
-        return fig, length, _marks(length), out_value, out_follow, caption, key, out_ui
+        return fig, out_max, out_marks, out_value, out_follow, caption, key, out_ui
 
     @app.callback(Output("selected", "data", allow_duplicate=True), Input("plant3d", "clickData"), prevent_initial_call=True)
     def _click(data: dict[str, Any] | None) -> Any:

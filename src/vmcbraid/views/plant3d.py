@@ -18,21 +18,26 @@ One :class:`~vmcbraid.views.scene.Scene` becomes one figure:
 Orbit and zoom are Plotly's; ``uirevision`` keeps the camera when the figure is updated.
 
 **Built for the frame rate** (docs/performance.md, "The plant in space"): in software WebGL
-(SwiftShader, the browser test's Chromium) the redraw is the slow part, and its cost grows
-with the triangles drawn, the WebGL pixels and every text Plotly turns into triangles. So
+(SwiftShader, the browser test's Chromium) the redraw is the slow part: its cost grows with
+the triangles drawn, the WebGL pixels, every text Plotly turns into triangles and every change
+of the axes. So
 
 * :func:`figure_dict` builds the figure as plain JSON-ready data (no ``graph_objects``
   validation on every update) with the arrays as base64 typed arrays (float32 positions,
   16-bit indices), what ``dcc.Graph`` takes as it is; :func:`figure_3d` wraps it in a
   validated ``go.Figure`` for scripts;
 * a tube is a :data:`SIDES`-sided cylinder with a cap at its far end only (the near end sits
-  in its parent's tube or on the floor): half the triangles of a 12-sided tube capped at both
-  ends, and the same look at the view's size;
+  in its parent's tube or on the floor): 18 triangles where a 12-sided tube capped at both
+  ends has 48; at the view's size it looks the same (zoomed in close, its six faces show);
+* the tubes carry R as numbers on a colour scale (``intensity``), not a colour string per
+  vertex for the browser to parse;
 * the labels that change from moment to moment (the suggestion's share, the "⚠" of a pose
   that was not measured) are scene annotations, drawn as SVG over the WebGL canvas, not
   text meshes rebuilt on every update;
-* the colour bar hangs on an opaque marker of size 0: a transparent trace would make Plotly
-  draw every object twice (its transparency pass);
+* the colour bar hangs on an opaque degenerate triangle (a transparent trace would make
+  Plotly draw every object twice, its transparency pass) spanning the structure's corners
+  padded by the thickest tube: the data's bounds stay put while V changes the tubes, and so
+  do Plotly's scale and axes (it rebuilds their ticks, text and lines when the bounds move);
 * the axes are declared linear (Plotly does not scan every vertex to guess their type);
 * the dashboard draws the WebGL canvas at the screen's pixel ratio (``plotGlPixelRatio``;
   Plotly's own default is 2, four times the pixels on an ordinary screen).
@@ -50,17 +55,24 @@ import plotly.graph_objects as go
 
 from .mesh import cone, discs, rectangle, tubes
 from .plant import RESOURCE_SCALE, resource_colour
+from ..twin.world import LEVEL_GEOMETRY
 from .scene import Scene, V_SCALE_MIN
 
 NO_DATA = "#b8b8b8"
 SUGGESTED = "#ffbf00"
 FLAG = "#d00000"
-SIDES = 8
-"""Sides of a tube in the view (the export draws 16)."""
+SIDES = 6
+"""Sides of a tube in the view (the export draws 16): at the view's size a hexagon reads as a
+round tube; the software renderer's cost grows with the triangles."""
 GL_PIXEL_RATIO_JS = "Math.max(1, Math.min(2, window.devicePixelRatio || 1))"
 """The WebGL canvas's pixel ratio the dashboard asks Plotly for: the screen's own."""
 
 _COLORSCALE = [[x, c] for x, c in RESOURCE_SCALE]
+_NO_DATA_AT = -0.25
+"""The tubes' colour value of "no data": the tubes carry R as numbers on a scale that runs
+from -0.25 (grey) to 1; R = 0 … 1 is the paper's scale, grey sits below it with a gap (the
+scale is sampled into a texture, and a gap keeps R = 0 clear of the grey)."""
+_MESH_COLORSCALE = [[0.0, NO_DATA], [0.1, NO_DATA]] + [[0.2 + 0.8 * x, c] for x, c in RESOURCE_SCALE]
 _LIGHTING = {"ambient": 0.55, "diffuse": 0.7, "specular": 0.15, "roughness": 0.6}
 _LIGHT_POSITION = {"x": 100, "y": -200, "z": 300}
 _AXIS_LOOK = {"showbackground": True, "gridcolor": "white", "gridwidth": 2, "linecolor": "white", "ticks": "",
@@ -82,11 +94,6 @@ def _indices(faces: np.ndarray) -> tuple[dict[str, str], dict[str, str], dict[st
     return typed_array(faces[:, 0], dtype), typed_array(faces[:, 1], dtype), typed_array(faces[:, 2], dtype)
 
 
-def tube_colours(values: np.ndarray) -> list[str]:
-    """``#rrggbb`` of each R value (grey for NaN)."""
-    return [NO_DATA if not math.isfinite(v) else resource_colour(v) for v in values]
-
-
 def plant_mesh(seg: dict[str, np.ndarray], sel: np.ndarray, sides: int = SIDES) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """The view's triangles of the tubes ``sel`` of :meth:`Scene.segments`: each an open
     tube with a flat cap at its far end (a stem's where its arms leave, an arm's at its leaf
@@ -106,13 +113,16 @@ def plant_mesh(seg: dict[str, np.ndarray], sel: np.ndarray, sides: int = SIDES) 
     return verts, faces, owner
 
 
-def _mesh_trace(seg: dict[str, np.ndarray], sel: np.ndarray, colours: list[str], name: str, opacity: float) -> dict[str, Any]:
+def _mesh_trace(seg: dict[str, np.ndarray], sel: np.ndarray, name: str, opacity: float) -> dict[str, Any]:
     verts, faces, owner = plant_mesh(seg, sel)
     i, j, k = _indices(faces)
+    value = seg["R"][owner]
     return {
         "type": "mesh3d", "x": typed_array(verts[:, 0]), "y": typed_array(verts[:, 1]), "z": typed_array(verts[:, 2]),
-        "i": i, "j": j, "k": k, "vertexcolor": [colours[t] for t in owner], "opacity": opacity, "flatshading": False,
-        "name": name, "hoverinfo": "skip", "showlegend": False, "lighting": _LIGHTING, "lightposition": _LIGHT_POSITION,
+        "i": i, "j": j, "k": k, "intensity": typed_array(np.where(np.isfinite(value), np.clip(value, 0.0, 1.0), _NO_DATA_AT)),
+        "intensitymode": "vertex", "colorscale": _MESH_COLORSCALE, "cmin": _NO_DATA_AT, "cmax": 1.0, "showscale": False,
+        "opacity": opacity, "flatshading": False, "name": name, "hoverinfo": "skip", "showlegend": False,
+        "lighting": _LIGHTING, "lightposition": _LIGHT_POSITION,
     }
 
 
@@ -133,12 +143,11 @@ def figure_dict(scene: Scene, *, height: int = 640, environment: bool = True, ti
     annotations: list[dict[str, Any]] = []
     seg = scene.segments()
     n = len(scene.modules)
-    colours = tube_colours(seg["R"])
     stale = np.array([scene.modules[i].stale for i in seg["module"]], dtype=bool) if n else np.zeros(0, dtype=bool)
     if n:
-        data.append(_mesh_trace(seg, ~stale, colours, "modules", 1.0))
+        data.append(_mesh_trace(seg, ~stale, "modules", 1.0))
         if np.any(stale):
-            data.append(_mesh_trace(seg, stale, colours, "stale modules", 0.3))
+            data.append(_mesh_trace(seg, stale, "stale modules", 0.3))
     # clickable nodes: roots and leaf tips, in the order module, its leaf 1, its leaf 2
     tips = scene.tips() if n else np.zeros((0, 2, 3))
     sug = scene.suggestion
@@ -194,11 +203,16 @@ def figure_dict(scene: Scene, *, height: int = 640, environment: bool = True, ti
     centre = (lo + hi) / 2.0
     if environment:
         data += _environment(scene, centre)
-    # the colour scale of R, as the legend: it hangs on a degenerate triangle (no pixels, and
-    # opaque: a transparent trace would send every object through Plotly's transparency pass)
-    c = [float(centre[0])] * 3, [float(centre[1])] * 3, [float(lo[2])] * 3
+    # the colour scale of R, as the legend, hangs on a degenerate triangle (no pixels; opaque:
+    # a transparent trace would send every object through Plotly's transparency pass) from
+    # the lowest to the highest corner of the structure padded by the thickest tube there can
+    # be: the data's bounds, whatever V does, so that Plotly keeps its scale and its axes
+    # (their ticks, text and lines are rebuilt whenever the bounds move)
+    pad = max(g.radius for g in LEVEL_GEOMETRY.values())
+    a, b = lo - pad, hi + pad
     data.append({
-        "type": "mesh3d", "x": c[0], "y": c[1], "z": c[2], "i": [0], "j": [1], "k": [2], "intensity": [0.5, 0.5, 0.5],
+        "type": "mesh3d", "x": [float(a[0]), float(b[0]), float(a[0])], "y": [float(a[1]), float(b[1]), float(a[1])],
+        "z": [float(a[2]), float(b[2]), float(a[2])], "i": [0], "j": [1], "k": [2], "intensity": [0.5, 0.5, 0.5],
         "colorscale": _COLORSCALE, "cmin": 0.0, "cmax": 1.0, "showscale": True, "hoverinfo": "skip", "showlegend": False,
         "name": "R scale", "colorbar": {"title": {"text": "R"}, "len": 0.6, "thickness": 14, "tickvals": [0, 0.25, 0.5, 0.75, 1],
                                         "outlinewidth": 0, "ticks": ""},

@@ -290,7 +290,7 @@ def build_scene(
             p = placed.get(m)
             if p is not None and p.mount is not None and not parents.get(m):
                 parents[m] = [f"{p.mount[0]}-{p.mount[1]}"]
-    wposes = world.world(time).poses() if use_world else {}
+    wposes = world.poses() if use_world else {}  # poses do not depend on the time, the sun does
     need_estimate = [m for m in ids if m not in wposes]
     est = None
     if need_estimate:
