@@ -40,6 +40,11 @@ FIGURE = """() => { const g = document.querySelector('#plant3d .js-plotly-plot')
   return {names: g._fullData.map(d => d.name), types: g._fullData.map(d => d.type),
           ids: nodes ? arr(nodes.customdata) : [], x: nodes ? arr(nodes.x) : [], y: nodes ? arr(nodes.y) : [],
           z: nodes ? arr(nodes.z) : [], vertices: mesh ? mesh.x.length : 0,
+          intensity: mesh && mesh.intensity ? arr(mesh.intensity) : [],
+          labels: Array.from(document.querySelectorAll('#plant3d .annotation-text')).map(e => e.textContent),
+          ratio: g._context.plotGlPixelRatio, screen: window.devicePixelRatio,
+          transparent: g._fullLayout.scene._scene.glplot.objects.filter(o => o.isTransparent && o.isTransparent())
+                         .map(o => o._trace.name),
           caption: document.getElementById('plant3d-caption').textContent}; }"""
 
 
@@ -91,6 +96,12 @@ def test_the_3d_tab_shows_the_bent_branch_replayed(run_dir, browser, tmp_path):
         assert "mesh3d" in fig["types"] and fig["vertices"] > 0
         assert {"RPN1", "RPN2-1", "RPN3", "RPN4-2"} <= set(fig["ids"])
         assert any(n and n.startswith("suggested: ") for n in fig["names"])
+        # the tubes' R, one value per vertex, on the R scale; the suggestion's label drawn as SVG
+        assert len(fig["intensity"]) == fig["vertices"] and 0.0 <= min(fig["intensity"]) <= max(fig["intensity"]) <= 1.0
+        assert any(t.startswith("★ RPN4-2 ") and t.endswith("%") for t in fig["labels"]), fig["labels"]
+        # the WebGL canvas at the screen's pixel ratio; only the lamp's beam is see-through
+        assert fig["ratio"] == fig["screen"] == 1
+        assert fig["transparent"] == ["beam left"], fig["transparent"]
         assert any(n and n.startswith("lamp left") for n in fig["names"])
         # RPN3 is bent over by 120°: both its leaf tips hang below its base
         base = _node(fig, "RPN3")

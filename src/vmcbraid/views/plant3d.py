@@ -34,10 +34,13 @@ of the axes. So
 * the labels that change from moment to moment (the suggestion's share, the "⚠" of a pose
   that was not measured) are scene annotations, drawn as SVG over the WebGL canvas, not
   text meshes rebuilt on every update;
-* the colour bar hangs on an opaque degenerate triangle (a transparent trace would make
-  Plotly draw every object twice, its transparency pass) spanning the structure's corners
-  padded by the thickest tube: the data's bounds stay put while V changes the tubes, and so
-  do Plotly's scale and axes (it rebuilds their ticks, text and lines when the bounds move);
+* what is always there is opaque: one see-through trace makes Plotly draw every object twice
+  (its transparency pass), so the markers are opaque (Plotly makes markers of several sizes
+  70 % opaque by default) and the colour bar hangs on an opaque degenerate triangle (no
+  pixels); only stale modules, the lamps' beams and the shades are see-through;
+* that triangle spans the structure's corners padded by the thickest tube: the data's bounds
+  stay put while V changes the tubes, and so do Plotly's scale and axes (it rebuilds their
+  ticks, text and lines when the bounds move);
 * the axes are declared linear (Plotly does not scan every vertex to guess their type);
 * the dashboard draws the WebGL canvas at the screen's pixel ratio (``plotGlPixelRatio``;
   Plotly's own default is 2, four times the pixels on an ordinary screen).
@@ -174,7 +177,7 @@ def figure_dict(scene: Scene, *, height: int = 640, environment: bool = True, ti
     data.append({
         "type": "scatter3d", "x": typed_array(pos[:, 0]), "y": typed_array(pos[:, 1]), "z": typed_array(pos[:, 2]),
         "mode": "markers", "customdata": ids, "text": text, "hovertemplate": "%{text}<extra></extra>",
-        "marker": {"color": cols, "size": [6, 5, 5] * n, "symbol": ["square", "circle", "circle"] * n,
+        "marker": {"color": cols, "size": [6, 5, 5] * n, "symbol": ["square", "circle", "circle"] * n, "opacity": 1.0,
                    "line": {"color": "#333", "width": 1}},
         "name": "modules and leaves", "showlegend": False,
     })
@@ -184,7 +187,7 @@ def figure_dict(scene: Scene, *, height: int = 640, environment: bool = True, ti
         data.append({
             "type": "scatter3d", "x": [float(p[0])], "y": [float(p[1])], "z": [float(p[2])], "mode": "markers",
             "customdata": [sug.port], "text": [label], "hovertemplate": "%{text}<extra></extra>",
-            "marker": {"color": SUGGESTED, "size": 11, "symbol": "diamond", "line": {"color": "#7a5a00", "width": 2}},
+            "marker": {"color": SUGGESTED, "size": 11, "symbol": "diamond", "opacity": 1.0, "line": {"color": "#7a5a00", "width": 2}},
             "name": f"suggested: {sug.port}",
         })
         annotations.append(_annotation(*p, label, "#7a5a00", 14))
