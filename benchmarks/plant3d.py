@@ -7,16 +7,33 @@
    direction, no twist), with the twin's accelerometer noise (0.01 g per axis) on single
    readings and averaged over 8 (the 3D view's default), as tip error per metre of path;
 3. vmcbraid export of 500 modules to GLB, OBJ, PLY;
-4. the 3D view of a 50-module plant in headless Chromium (SwiftShader): the figure built by
-   the server, then drawn with Plotly.react, frames per second over 20 different moments.
+4. the 3D view of a 50-module plant in headless Chromium (SwiftShader, the browser test's
+   flags), the former figure (benchmarks/_plant3d_before.py, Plotly's default WebGL pixel
+   ratio 2) and the current one (vmcbraid.views.plant3d, the dashboard's pixel ratio 1 on
+   this headless screen) side by side, taking turns so that the machine's other load falls on
+   both alike; once without and once with an environment (a lamp, a shade, the sun):
+   a. the pipeline, frame after frame over 12 different moments: the server's part (build
+      the scene, the figure, its JSON) and the browser's (JSON.parse, Plotly.react, and
+      waiting until the frame is painted: the next animation frame, Plotly's picking pass,
+      the WebGL work finished — a one-pixel readPixels — and one more animation frame);
+   b. the dashboard itself, end to end: a replay of 40 moments, the 3D tab open, the time
+      slider clicked to another moment 12 times; from the click (pointerdown) to the new
+      figure painted, through the Dash callback, HTTP, dash-renderer and dcc.Graph.
+   Frames per second = 1000 / (ms per update).
 """
 
 from __future__ import annotations
 
+import argparse
+import contextlib
+import os
 import platform
+import statistics
+import subprocess
 import sys
 import tempfile
 import time
+from datetime import date
 from pathlib import Path
 
 import numpy as np
@@ -24,18 +41,34 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests"))
 from test_poses import path_length, random_world, true_tips  # noqa: E402
 
+import _plant3d_before as before  # noqa: E402
 from vmcbraid.telemetry.schema import IterationRecord  # noqa: E402
-from vmcbraid.twin.world import Environment, Placement, World  # noqa: E402
+from vmcbraid.twin.sun import Sun  # noqa: E402
+from vmcbraid.twin.world import Environment, Lamp, Placement, Shade, World  # noqa: E402
 from vmcbraid.views.export import export_scene  # noqa: E402
-from vmcbraid.views.plant3d import figure_3d  # noqa: E402
+from vmcbraid.views.plant3d import figure_dict  # noqa: E402
 from vmcbraid.views.poses import estimate_poses  # noqa: E402
 from vmcbraid.views.scene import build_scene  # noqa: E402
 from vmcbraid.views.view import StationSnapshot  # noqa: E402
 
 
-def tree(n: int, seed: int = 0) -> tuple[World, list[str], dict, dict]:
+ARGS = ["--no-sandbox", "--use-angle=swiftshader", "--enable-unsafe-swiftshader", "--disable-background-networking"]
+ROOM = Environment(
+    ambient=0.1,
+    lamps={"left": Lamp("left", (-4.0, -1.0, 4.0), 0.8, (1.0, 0.3, -0.4), 70.0)},
+    shades={"screen": Shade("screen", (2.5, 0.0, 2.0), (1.0, 0.0, 0.0), (2.0, 2.0), 0.8)},
+    sun=Sun(48.2, 16.4, date(2025, 6, 21), time=10.0, utc_offset=2.0),
+)
+"""The environment of the second 3D-view measurement: a lamp with its beam, a shade, the sun."""
+
+
+def load() -> str:
+    return " ".join(f"{x:.2f}" for x in os.getloadavg())
+
+
+def tree(n: int, seed: int = 0, environment: Environment | None = None) -> tuple[World, list[str], dict, dict]:
     rng = np.random.default_rng(seed)
-    w = World(Environment())
+    w = World(environment or Environment())
     w.place(Placement("RPN1", "L0"))
     ids, parents, levels = ["RPN1"], {"RPN1": []}, {"RPN1": "L0"}
     free = [("RPN1", 1), ("RPN1", 2)]
@@ -50,11 +83,12 @@ def tree(n: int, seed: int = 0) -> tuple[World, list[str], dict, dict]:
     return w, ids, parents, levels
 
 
-def snapshot(w: World, ids: list[str], parents: dict, rng: np.random.Generator) -> StationSnapshot:
-    snap = StationSnapshot(time=0.0)
+def snapshot(w: World, ids: list[str], parents: dict, rng: np.random.Generator, k: int = 1) -> StationSnapshot:
+    """Every module's record at moment ``k`` (iteration ``k``, time ``k`` s): random R and V."""
+    snap = StationSnapshot(time=float(k))
     for m in ids:
         R = float(rng.uniform(0, 1))
-        snap.records[m] = IterationRecord(m, "b", 1, 0.0, "x", [None] * 3, R, False, [0.1, 0.1],
+        snap.records[m] = IterationRecord(m, "b", k, float(k), "x", [None] * 3, R, False, [0.1, 0.1],
                                           [float(x) for x in 10 ** rng.uniform(-3, 0, 2)], [R / 2, R / 2], 0.1, [None] * 3,
                                           [bool(parents[m])] + [False] * 2, [False, False], accel=w.up(m).tolist())
         if parents[m]:
@@ -67,9 +101,24 @@ def snapshot(w: World, ids: list[str], parents: dict, rng: np.random.Generator) 
 
 
 def main() -> int:
-    print(f"machine: {platform.machine()}, {platform.processor() or platform.platform()}, Python {platform.python_version()}")
-    print(f"command: {' '.join([Path(sys.executable).name, *sys.argv])}\n")
-    print("1. pose estimation (estimate_poses, median of 20)")
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0], formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--parts", default="1234", help="which of the parts 1-4 to run (default: 1234)")
+    parts = ap.parse_args().parts
+    print(f"machine: {platform.machine()}, {platform.processor() or platform.platform()}, {os.cpu_count()} cores, "
+          f"Python {platform.python_version()}")
+    print(f"command: {' '.join([Path(sys.executable).name, *sys.argv])}")
+    if "1" in parts:
+        poses()
+    if "2" in parts:
+        accuracy()
+    if "3" in parts:
+        export()
+    if "4" in parts:
+        view()
+    return 0
+
+def poses() -> None:
+    print("\n1. pose estimation (estimate_poses, median of 20)")
     for n in (100, 1000):
         w, ids, parents, levels = tree(n)
         acc = {m: w.up(m).tolist() for m in ids}
@@ -81,6 +130,9 @@ def main() -> int:
         err = float(np.abs(est.tips() - true_tips(w, ids)).max())
         print(f"   {n:5d} modules: {1000 * np.median(times):6.1f} ms   (max tip error noise-free {err:.1e} m)")
 
+
+
+def accuracy() -> None:
     print("\n2. accuracy: tip error per metre of tube path, 300 random 8-module trees, leans <= 120°, no twist")
     rng = np.random.default_rng(7)
     trees = [random_world(rng, 8) for _ in range(300)]
@@ -96,6 +148,9 @@ def main() -> int:
         print(f"   {label:26s} median {np.median(r):.2f}  p95 {np.percentile(r, 95):.2f}  p99 {np.percentile(r, 99):.2f}  "
               f"max {r.max():.1f} cm/m")
 
+
+
+def export() -> None:
     print("\n3. export (build the meshes and write the file, median of 3)")
     w, ids, parents, levels = tree(500, 1)
     snap = snapshot(w, ids, parents, np.random.default_rng(1))
@@ -112,38 +167,209 @@ def main() -> int:
             size = (Path(tmp) / f"p{suffix}").stat().st_size
             print(f"   500 modules {suffix}: {np.median(times):5.2f} s  ({info['vertices']} vertices, {size / 1e6:.1f} MB)")
 
-    print("\n4. the 3D view of 50 modules in Chromium (SwiftShader): server figure + Plotly.react per frame")
-    w, ids, parents, levels = tree(50, 2)
-    frames = []
-    build = []
-    for k in range(20):
-        snap = snapshot(w, ids, parents, np.random.default_rng(100 + k))
-        t = time.perf_counter()
-        fig = figure_3d(build_scene(snap, world=WorldState.of(w, 0.0)))
-        js = fig.to_json()
-        build.append(time.perf_counter() - t)
-        frames.append(js)
-    print(f"   server: build scene + figure + JSON {1000 * np.median(build):.0f} ms per frame ({len(frames[0]) / 1e3:.0f} kB)")
+
+def view() -> None:
+    print(f"\n4. the 3D view of 50 modules in Chromium ({chromium_version()}, SwiftShader), former figure vs current one")
+    print(f"   load average before: {load()}")
+    results = {}
+    for env_name, env in (("no environment", None), ("a lamp, a shade, the sun", ROOM)):
+        results[env_name] = pipeline(env), dashboard(env)
+    print(f"   load average after: {load()}\n")
+    print("   ms per update (median), frames/s = 1000 / ms; former | current | speed-up")
+    for env_name, (pipe, dash) in results.items():
+        print(f"   50 modules, {env_name}:")
+        for label, key in (("server: scene + figure + JSON", "server"), ("browser: parse + Plotly.react + painted", "browser"),
+                           ("pipeline, both", "total")):
+            a, b = pipe["old"][key], pipe["new"][key]
+            print(f"     {label:42s} {a:6.0f} | {b:6.0f} ms | {a / b:4.1f}x")
+        a, b = pipe["old"]["total"], pipe["new"]["total"]
+        print(f"     {'pipeline frames/s':42s} {1000 / a:6.1f} | {1000 / b:6.1f}")
+        print(f"     {'figure JSON (kB)':42s} {pipe['old']['kB']:6.0f} | {pipe['new']['kB']:6.0f}")
+        (a, a90), (b, b90) = dash["old"], dash["new"]
+        print(f"     {'dashboard: slider click to painted':42s} {a:6.0f} | {b:6.0f} ms | {a / b:4.1f}x")
+        print(f"     {'  (9 in 10 updates within)':42s} {a90:6.0f} | {b90:6.0f} ms")
+        print(f"     {'dashboard frames/s':42s} {1000 / a:6.1f} | {1000 / b:6.1f}")
+
+
+def chromium_version() -> str:
+    try:
+        out = subprocess.run(["/usr/bin/chromium", "--version"], capture_output=True, text=True, timeout=30).stdout
+    except OSError:
+        return "chromium"
+    return out.split(" built")[0].strip() or "chromium"
+
+
+SYNC_JS = """
+window.__raf = () => new Promise(r => requestAnimationFrame(() => r()));
+window.__painted = async (gd) => {
+  // the next animation frame (Plotly's WebGL redraw), its picking pass (a timeout), the WebGL
+  // work finished (a one-pixel readPixels waits for it), and the frame after that on screen
+  await window.__raf(); await new Promise(r => setTimeout(r, 0));
+  const s = gd._fullLayout && gd._fullLayout.scene && gd._fullLayout.scene._scene;
+  if (s && s.glplot) { const gl = s.glplot.gl; gl.bindFramebuffer(gl.FRAMEBUFFER, null);
+                       gl.readPixels(0, 0, 1, 1, gl.RGBA, gl.UNSIGNED_BYTE, new Uint8Array(4)); }
+  await window.__raf();
+};
+"""
+
+FRAMES_JS = """async ([frames, config]) => {
+  const gd = document.getElementById('g'); const out = [];
+  for (const f of frames) { const t0 = performance.now(); const d = JSON.parse(f);
+    await Plotly.react(gd, d.data, d.layout, config); await window.__painted(gd); out.push(performance.now() - t0); }
+  return out; }"""
+
+PATHS = {
+    # former: the go.Figure of benchmarks/_plant3d_before.py, Plotly's default config
+    "old": (lambda scene: before.figure_3d(scene).to_json(), {}),
+    # current: the dict the dashboard sends, at the pixel ratio the dashboard asks for here
+    "new": (None, {"plotGlPixelRatio": 1}),
+}
+
+
+@contextlib.contextmanager
+def former(on: bool):
+    """The former scene building (``on``): the twin's poses came from ``World.poses``, which
+    brings the sensors' light up to date first (now ``World.poses_only``)."""
+    from vmcbraid.twin.worldlog import WorldState
+
+    current = WorldState.poses
+    if on:
+        WorldState.poses = lambda self: self.world().poses()  # type: ignore[method-assign]
+    try:
+        yield
+    finally:
+        WorldState.poses = current  # type: ignore[method-assign]
+
+
+def _new_json(scene) -> str:
+    from plotly.io.json import to_json_plotly
+
+    return to_json_plotly(figure_dict(scene))
+
+
+def pipeline(env: Environment | None, moments: int = 12, rounds: int = 3) -> dict[str, dict[str, float]]:
+    """4a: server and browser ms per frame (medians), the two paths taking turns."""
     from playwright.sync_api import sync_playwright
     import plotly.offline
 
-    args = ["--no-sandbox", "--use-angle=swiftshader", "--enable-unsafe-swiftshader", "--disable-background-networking"]
+    from vmcbraid.twin.worldlog import WorldState
+
+    w, ids, parents, _ = tree(50, 2, env)
+    world = WorldState.of(w, 0.0)
+    snaps = [snapshot(w, ids, parents, np.random.default_rng(100 + k), k + 1) for k in range(moments + 1)]
+    server: dict[str, list[float]] = {"old": [], "new": []}
+    frames: dict[str, list[str]] = {}
+    for name, (build, _cfg) in PATHS.items():
+        build = build or _new_json
+        frames[name] = []
+        for snap in snaps:
+            with former(name == "old"):
+                t = time.perf_counter()
+                js = build(build_scene(snap, world=world))
+                server[name].append(time.perf_counter() - t)
+            frames[name].append(js)
+    browser: dict[str, list[float]] = {"old": [], "new": []}
     with tempfile.TemporaryDirectory() as tmp, sync_playwright() as p:
         page_file = Path(tmp) / "p.html"
-        page_file.write_text("<html><head><script>" + plotly.offline.get_plotlyjs() + "</script></head>"
+        page_file.write_text("<html><head><script>" + plotly.offline.get_plotlyjs() + "</script><script>" + SYNC_JS + "</script></head>"
                              "<body><div id='g' style='width:900px;height:640px'></div></body></html>", encoding="utf-8")
-        b = p.chromium.launch(executable_path="/usr/bin/chromium", args=args)
-        page = b.new_page(viewport={"width": 1000, "height": 700})
-        page.goto(page_file.as_uri())
-        page.evaluate("(f) => { const d = JSON.parse(f); return Plotly.newPlot('g', d.data, d.layout); }", frames[0])
-        ms = page.evaluate("""async (frames) => { const t0 = performance.now();
-            for (const f of frames) { const d = JSON.parse(f); await Plotly.react('g', d.data, d.layout);
-              await new Promise(r => requestAnimationFrame(() => r())); }
-            return (performance.now() - t0) / frames.length; }""", frames)
+        b = p.chromium.launch(executable_path="/usr/bin/chromium", args=ARGS)
+        pages = {}
+        for name, (_build, cfg) in PATHS.items():
+            page = b.new_page(viewport={"width": 1000, "height": 700})
+            page.goto(page_file.as_uri())
+            page.evaluate("([f, c]) => { const d = JSON.parse(f); return Plotly.newPlot('g', d.data, d.layout, c); }", [frames[name][0], cfg])
+            pages[name] = page
+        for _ in range(rounds):
+            for name, (_build, cfg) in PATHS.items():
+                pages[name].bring_to_front()
+                browser[name] += pages[name].evaluate(FRAMES_JS, [frames[name][1:], cfg])
         b.close()
-    total = ms + 1000 * float(np.median(build))
-    print(f"   browser: Plotly.react + paint {ms:.0f} ms per frame; with the server's part {total:.0f} ms: {1000 / total:.1f} frames/s")
-    return 0
+    out = {}
+    for name in PATHS:
+        s_ms = 1000 * statistics.median(server[name][1:])
+        b_ms = statistics.median(browser[name])
+        out[name] = {"server": s_ms, "browser": b_ms, "total": s_ms + b_ms, "kB": len(frames[name][1]) / 1e3}
+    return out
+
+
+def _replay(env: Environment | None, moments: int):
+    """A replay of ``moments`` seconds of a 50-module plant, and its world log."""
+    from vmcbraid.twin.worldlog import WorldLog
+    from vmcbraid.views.logs import LogEntry
+    from vmcbraid.views.replay import RecordedStation
+
+    w, ids, parents, _ = tree(50, 2, env)
+    entries = []
+    for k in range(1, moments + 1):
+        snap = snapshot(w, ids, parents, np.random.default_rng(300 + k), k)
+        entries += [LogEntry(float(k), rec, snap.parents.get(m)) for m, rec in snap.records.items()]
+    station = RecordedStation(entries)
+    station.seek(float(moments))
+    log = WorldLog()
+    log.observe(w, 0.0)
+    return station, log
+
+
+MEASURE_JS = """() => { const gd = document.querySelector('#plant3d .js-plotly-plot');
+  window.__update = new Promise(resolve => { let t0 = null;
+    document.addEventListener('pointerdown', () => { t0 = performance.now(); }, {capture: true, once: true});
+    const done = async () => { gd.removeListener('plotly_afterplot', done); await window.__painted(gd);
+                               resolve(performance.now() - t0); };
+    gd.on('plotly_afterplot', done); }); }"""
+
+
+def dashboard(env: Environment | None, clicks: int = 12, rounds: int = 2) -> dict[str, tuple[float, float]]:
+    """4b: the dashboard, slider click to the new figure painted (median and 90th percentile
+    ms), the two paths taking turns."""
+    from playwright.sync_api import sync_playwright
+
+    from vmcbraid.views import dashboard3d
+    from vmcbraid.views.dashboard import start_server
+
+    paths = {
+        "old": (before.figure_3d, {"displaylogo": False, "scrollZoom": True}, "2"),
+        "new": (dashboard3d.figure_dict, dashboard3d.CONFIG, dashboard3d.GL_PIXEL_RATIO_JS),
+    }
+    times: dict[str, list[float]] = {"old": [], "new": []}
+    # the slider snaps to its five marks; every click moves it to another one (two to warm up)
+    fractions = [0.25, 0.75] + [0.5, 0.0, 0.75, 0.25, 1.0, 0.5, 0.25, 0.75, 0.0, 1.0, 0.25, 0.5][:clicks]
+
+    def run(browser, name: str) -> None:
+        station, log = _replay(env, 40)
+        server = start_server(station, host="127.0.0.1", port=0, interval_ms=1000, world_log=log)
+        page = browser.new_page(viewport={"width": 1500, "height": 1000})
+        try:
+            page.goto(server.url)
+            page.add_script_tag(content=SYNC_JS)
+            page.locator("#plant-view .tab", has_text="3D").click()
+            page.wait_for_function("() => { const g = document.querySelector('#plant3d .js-plotly-plot');"
+                                   " return g && g._fullData && g._fullData.length > 3; }", timeout=60_000)
+            box = page.locator("#plant3d-time").bounding_box()
+            assert box is not None
+            for k, f in enumerate(fractions):
+                page.evaluate(MEASURE_JS)
+                page.mouse.click(box["x"] + 8 + f * (box["width"] - 16), box["y"] + box["height"] / 2)
+                ms = page.evaluate("() => window.__update")
+                if k >= 2:
+                    times[name].append(ms)
+                page.wait_for_timeout(100)
+        finally:
+            page.close()
+            server.stop()
+
+    with sync_playwright() as p:
+        b = p.chromium.launch(executable_path="/usr/bin/chromium", args=ARGS)
+        try:
+            for _ in range(rounds):
+                for name, (fig, config, ratio) in paths.items():
+                    dashboard3d.figure_dict, dashboard3d.CONFIG, dashboard3d.GL_PIXEL_RATIO_JS = fig, config, ratio
+                    with former(name == "old"):
+                        run(b, name)
+        finally:
+            dashboard3d.figure_dict, dashboard3d.CONFIG, dashboard3d.GL_PIXEL_RATIO_JS = paths["new"]
+            b.close()
+    return {name: (statistics.median(v), float(np.percentile(v, 90))) for name, v in times.items()}
 
 
 if __name__ == "__main__":

@@ -196,6 +196,23 @@ def test_the_datas_bounds_stay_put_while_V_changes_the_tubes():
         np.testing.assert_array_equal(hi, bounds[0][1])
 
 
+def test_the_sun_moves_the_bounds_only_by_whole_degrees():
+    w, ids, parents = _world(environment=ROOM)
+    state = WorldState.of(w, 0.0)
+    bounds, sun = [], ROOM.sun
+    assert sun is not None
+    for t in (1.0, 2.0, 3.0):  # the sun moves by a few thousandths of a degree
+        fig = figure_dict(build_scene(_snapshot(w, ids, parents, int(t) + 10), world=state, time=t))
+        pts = np.concatenate([np.stack([_decode(tr[c]) for c in "xyz"], 1) for tr in fig["data"]])
+        bounds.append((pts.min(axis=0).tolist(), pts.max(axis=0).tolist()))
+        drawn = _trace(fig, next(n for n in (tr.get("name") or "" for tr in fig["data"]) if n.startswith("sun ")))
+        far, near = (np.array([drawn[c][k] for c in "xyz"]) for k in (0, 1))
+        d = (far - near) / np.linalg.norm(far - near)
+        true = sun.direction(t)
+        assert np.degrees(np.arccos(np.clip(d @ true, -1, 1))) < 1.0  # within a degree of the true direction
+    assert bounds[0] == bounds[1] == bounds[2]
+
+
 def test_what_is_drawn_on_every_update_is_opaque_and_without_webgl_text():
     """A transparent trace sends every object through Plotly's transparency pass; WebGL text
     is turned into triangles on the CPU whenever it changes."""

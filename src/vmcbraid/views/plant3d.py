@@ -40,7 +40,9 @@ of the axes. So
   pixels); only stale modules, the lamps' beams and the shades are see-through;
 * that triangle spans the structure's corners padded by the thickest tube: the data's bounds
   stay put while V changes the tubes, and so do Plotly's scale and axes (it rebuilds their
-  ticks, text and lines when the bounds move);
+  ticks, text and lines when the bounds move); the sun, which stands beyond the structure,
+  is drawn at the whole degrees of elevation and azimuth its label shows, so it moves the
+  bounds only when those change;
 * the axes are declared linear (Plotly does not scan every vertex to guess their type);
 * the dashboard draws the WebGL canvas at the screen's pixel ratio (``plotGlPixelRatio``;
   Plotly's own default is 2, four times the pixels on an ordinary screen).
@@ -58,6 +60,7 @@ import plotly.graph_objects as go
 
 from .mesh import cone, discs, rectangle, tubes
 from .plant import RESOURCE_SCALE, resource_colour
+from ..twin.sun import direction_from
 from ..twin.world import LEVEL_GEOMETRY
 from .scene import Scene, V_SCALE_MIN
 
@@ -278,7 +281,9 @@ def _environment(scene: Scene, centre: np.ndarray) -> list[dict[str, Any]]:
                     "name": f"shades ({len(scene.shades)})", "hovertemplate": f"shade {sh.id} (opacity {sh.opacity:g})<extra></extra>"})
     if scene.sun is not None:
         elev, az = scene.sun.position(scene.time)
-        d = scene.sun.direction(scene.time)
+        # drawn at the whole degrees its label shows: the sun moves the data's bounds (and
+        # with them Plotly's scale and axes) only when those change
+        d = direction_from(round(elev), round(az), scene.sun.north)
         when = scene.sun.moment(scene.time)
         local = when.timestamp() + scene.sun.utc_offset * 3600.0
         clock = _dt.datetime.fromtimestamp(local, tz=_dt.timezone.utc).strftime("%H:%M")
@@ -291,7 +296,7 @@ def _environment(scene: Scene, centre: np.ndarray) -> list[dict[str, Any]]:
         out.append({
             "type": "scatter3d", "x": [far[0], near[0]], "y": [far[1], near[1]], "z": [far[2], near[2]],
             "mode": "lines+markers+text", "line": {"color": colour, "width": 5, "dash": "dash"},
-            "marker": {"size": [16, 0.1], "color": colour, "symbol": "circle"},
+            "marker": {"size": [16, 0.1], "color": colour, "symbol": "circle", "opacity": 1.0},
             "text": ["☀", ""], "textposition": "top center", "textfont": {"size": 18, "color": colour},
             "name": label, "hovertemplate": f"{label}<extra></extra>",
         })
