@@ -104,7 +104,7 @@ def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0], formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--parts", default="1234", help="which of the parts 1-4 to run (default: 1234)")
     parts = ap.parse_args().parts
-    print(f"machine: {platform.machine()}, {platform.processor() or platform.platform()}, {os.cpu_count()} cores, "
+    print(f"machine: {cpu_model()}, {os.cpu_count()} cores, {platform.system()} {platform.release()}, "
           f"Python {platform.python_version()}")
     print(f"command: {' '.join([Path(sys.executable).name, *sys.argv])}")
     if "1" in parts:
@@ -189,6 +189,16 @@ def view() -> None:
         print(f"     {'dashboard: slider click to painted':42s} {a:6.0f} | {b:6.0f} ms | {a / b:4.1f}x")
         print(f"     {'  (9 in 10 updates within)':42s} {a90:6.0f} | {b90:6.0f} ms")
         print(f"     {'dashboard frames/s':42s} {1000 / a:6.1f} | {1000 / b:6.1f}")
+
+
+def cpu_model() -> str:
+    try:
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            if line.startswith("model name"):
+                return line.split(":", 1)[1].strip()
+    except OSError:
+        pass
+    return platform.processor() or platform.machine()
 
 
 def chromium_version() -> str:
