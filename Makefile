@@ -5,6 +5,8 @@ VENV ?= .venv
 BIN := $(VENV)/bin
 # e.g. make demo DEMO_ARGS='--duration 60 --speed 50'
 DEMO_ARGS ?=
+# test processes (pytest-xdist); a file's tests stay in one process. make test TEST_WORKERS=0 runs serially
+TEST_WORKERS ?= 3
 
 .PHONY: demo test bench venv clean
 
@@ -21,7 +23,7 @@ demo: $(VENV)/.installed
 
 test: $(VENV)/.installed
 	scripts/ensure-chromium
-	$(BIN)/python -m pytest
+	$(BIN)/python -m pytest -n $(TEST_WORKERS) --dist loadfile
 
 bench: $(VENV)/.installed
 	$(BIN)/python benchmarks/solver.py

@@ -82,11 +82,13 @@ def _wait_drawn(page, modules: int) -> dict:
         "el._cyreg.cy.nodes().length === 3 * n; }",
         arg=modules, timeout=20_000)
     # the canvas size is reported, then the labels are sized for it: wait until the drawing is stable
-    state = page.evaluate(LABELS)
-    for _ in range(30):
+    # (three equal readings in a row: on a loaded machine one refresh can take longer than a reading's gap)
+    state, same = page.evaluate(LABELS), 0
+    for _ in range(40):
         page.wait_for_timeout(700)
         again = page.evaluate(LABELS)
-        if again == state:
+        same = same + 1 if again == state else 0
+        if same == 2:
             return state
         state = again
     return state
