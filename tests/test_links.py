@@ -7,7 +7,16 @@ import time
 
 import pytest
 
-from vmcbraid.hardware.links import EdgeReceiver, PaperReceiver, PwmLink, PwmTransmitter, duty_to_value, value_to_duty
+from vmcbraid.hardware.links import (
+    WHOLE_PERCENT_FACTORIES,
+    EdgeReceiver,
+    PaperReceiver,
+    PwmLink,
+    PwmTransmitter,
+    duty_step_of,
+    duty_to_value,
+    value_to_duty,
+)
 from vmcbraid.hardware.mock import IDEAL, BraidMockFactory, JitterModel, MockWire, WirePin
 from vmcbraid.node.ports import Parent
 
@@ -24,6 +33,37 @@ def test_duty_mapping_is_paper_encoding_and_clamped():
     for v in (0.0, 0.1, 0.37, 0.99, 1.0):
         assert duty_to_value(value_to_duty(v)) == pytest.approx(v)
     assert duty_to_value(0.05) == 0.0 and duty_to_value(1.2) == 1.0
+
+
+def test_whole_percent_pins_get_the_nearest_percent_not_one_cut_down():
+    # gpiozero's lgpio pins keep int(duty * 100): 0.2 + 0.8 * 0.1125 = 0.29 became 28 %
+    from importlib.metadata import entry_points
+
+    from gpiozero.pins.mock import MockFactory
+
+    names = {e.name: e.value.rsplit(":", 1)[1] for e in entry_points(group="gpiozero_pin_factories")}
+    assert names["lgpio"] in WHOLE_PERCENT_FACTORIES and names["mock"] not in WHOLE_PERCENT_FACTORIES
+    factory = MockFactory(pin_class="mockpwmpin")
+    assert duty_step_of(factory) is None
+    tx = PwmTransmitter(18, pin_factory=factory, duty_step=0.01)
+    plain = PwmTransmitter(19, pin_factory=factory, duty_step=None)
+    try:
+        worst, worst_plain = 0.0, 0.0
+        for i in range(801):
+            v = i / 800
+            tx.send(v)
+            plain.send(v)
+            kept = int(tx.device.pin.state * 100) / 100  # what a whole-percent pin puts on the wire
+            assert duty_to_value(kept) == pytest.approx(tx.value, abs=1e-12)
+            worst = max(worst, abs(duty_to_value(kept) - v))
+            worst_plain = max(worst_plain, abs(duty_to_value(int(plain.device.pin.state * 100) / 100) - v))
+        assert worst <= 0.00625 + 1e-9  # half a percent of duty: inside the edge decoder's ±0.01
+        assert worst_plain > 0.01  # handed as it is, the same pin cuts it by up to 0.0125
+        tx.send(1.0)
+        assert tx.device.pin.state == 1.0 and tx.value == 1.0
+    finally:
+        tx.close()
+        plain.close()
 
 
 class Rig:

@@ -45,6 +45,29 @@ def duty_to_value(duty: float) -> float:
     return min(max((duty - DUTY_OFFSET) / DUTY_SPAN, 0.0), 1.0)
 
 
+WHOLE_PERCENT_FACTORIES = frozenset({"LGPIOFactory", "RGPIOFactory"})
+"""gpiozero pin factories whose PWM pins keep the duty in whole percents, cut down
+(``int(duty * 100)``): lgpio, the default on Raspberry Pi OS Bookworm, and rgpio."""
+
+
+def duty_step_of(pin_factory: Any) -> float | None:
+    """The duty resolution of a pin factory's PWM pins: 0.01 for gpiozero's lgpio and rgpio
+    pins, None where a pin keeps the duty it is given."""
+    return 0.01 if type(pin_factory).__name__ in WHOLE_PERCENT_FACTORIES else None
+
+
+def quantize_duty(duty: float, step: float | None) -> tuple[float, float]:
+    """``(handed, sent)``: the duty to hand a pin of resolution ``step`` and the duty it then
+    puts on the wire, the multiple of ``step`` nearest to ``duty``. A pin that cuts the duty
+    down to its step is handed half a step more, so it lands on the nearest one (an error of at
+    most half a step, ±0.00625 in value at whole percents, instead of up to −0.0125)."""
+    if not step:
+        return duty, duty
+    k = round(duty / step)
+    sent = min(k * step, 1.0)
+    return (sent if sent >= 1.0 - step / 2 else (k + 0.5) * step), sent
+
+
 class PwmTransmitter:
     """Sends a value as PWM: a gpiozero ``PWMOutputDevice`` at ``frequency`` Hz.
 
@@ -53,18 +76,27 @@ class PwmTransmitter:
         frequency: PWM frequency in Hz (100 in the paper).
         pin_factory: gpiozero pin factory (None: gpiozero's default, see
             ``GPIOZERO_PIN_FACTORY``).
+        duty_step: the pin's duty resolution; "auto" asks :func:`duty_step_of` (whole
+            percents on lgpio and rgpio pins), None for a pin that keeps any duty.
+
+    ``value`` is what the wire carries: the value sent, rounded to the pin's resolution.
     """
 
-    def __init__(self, pin: Any, frequency: float = DEFAULT_FREQUENCY, pin_factory: Any = None) -> None:
+    def __init__(self, pin: Any, frequency: float = DEFAULT_FREQUENCY, pin_factory: Any = None,
+                 duty_step: float | None | str = "auto") -> None:
         self.device = PWMOutputDevice(pin, frequency=frequency, initial_value=value_to_duty(0.0), pin_factory=pin_factory)
+        self.duty_step = duty_step_of(self.device.pin_factory) if duty_step == "auto" else duty_step
+        self._handed: float | None = None
         self.value = 0.0
+        self.send(0.0)
 
     def send(self, value: float) -> None:
         """Send ``value`` (clamped into 0..1)."""
-        duty = value_to_duty(value)
-        self.value = duty_to_value(duty)
-        if self.device.value != duty:
-            self.device.value = duty
+        handed, sent = quantize_duty(value_to_duty(value), self.duty_step)  # type: ignore[arg-type]
+        self.value = duty_to_value(sent)
+        if handed != self._handed:
+            self.device.value = handed
+            self._handed = handed
 
     def close(self) -> None:
         self.device.close()

@@ -58,9 +58,9 @@ LOOPBACK_SETTLE = {"edge": 1.5, "paper": 30.0}
 """Seconds a receiver may take to reach a new value (the paper's decoder refills a queue of
 5000 samples: 11 s at the 460 samples/s seen on a Pi)."""
 SWEEP = (0.0, 0.25, 0.5, 0.75, 1.0)
-"""Values sent over a loop-back cable. Their duties (0.2 + 0.8·v) are whole percents: gpiozero's
-lgpio pins set a PWM duty in whole percents (truncated), so other values would be off by up
-to 0.0125 before any receiver sees them."""
+"""Values sent over a loop-back cable. Their duties (0.2 + 0.8·v) are whole percents, which
+gpiozero's lgpio pins carry exactly (other values arrive rounded to the nearest percent by
+the transmitter, within 0.00625)."""
 SIGNATURE = {("parent", 1): 0.1, ("parent", 2): 0.3, ("parent", 3): 0.5, ("leaf", 1): 0.7, ("leaf", 2): 0.9}
 """A value per transmitter, far enough apart to tell which one a receiver hears."""
 
