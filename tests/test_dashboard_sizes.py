@@ -112,6 +112,13 @@ def test_dashboard_fills_the_window_and_labels_read(logs, browser, tmp_path, mod
         header = page.text_content("#health")
         assert header.startswith(f"{modules} modules")
         assert page.text_content("#clock") == "run time 1:00:00"
+        # 31 growing tips at 30 modules, more than 1/sigma = 16: said in the header, the whole warning on hover
+        warn = page.locator("#leaves-warning")
+        if modules == 30:
+            assert warn.is_visible() and warn.text_content() == "⚠ 31 free leaves > 1/σ"
+            assert warn.get_attribute("title").startswith("31 free leaves, more than 1/sigma with the default sigma = 1/16")
+        else:
+            assert not warn.is_visible()
         labelled = [n for n in state["nodes"] if n["label"]]
         # every module is named, at a size one can read, and no two labels overlap
         assert {n["id"] for n in labelled if "-" not in n["id"]} == {f"RPN{i}" for i in range(1, modules + 1)}

@@ -237,3 +237,27 @@ def test_station_infers_connectivity_and_reports_a_wrong_file(endpoint: str, tmp
     df = pd.read_csv(tmp_path / "s.csv")
     last = {m: g.iloc[-1] for m, g in df.groupby("module")}
     assert last["RPN3"]["parents"] == "RPN2-2" and last["RPN3"]["inferred_parents"] == "RPN2-1"
+
+
+def test_station_says_when_the_plant_has_more_free_leaves_than_one_over_sigma(endpoint: str, tmp_path: Path, caplog) -> None:
+    # 9 modules with both leaves free: 18 growing tips, more than 1/sigma = 16 of the default rule
+    station = Station(StationConfig(endpoint=endpoint, csv_path=None, interval=0.2))
+    pub = ZmqPublisher(endpoint.replace("*", "127.0.0.1"))
+    try:
+        def send(n: int, k: int) -> None:
+            for i in range(1, n + 1):
+                pub.publish(make_record(f"RPN{i}", "b", k, 1.0 + k))
+        wait_for(lambda: (send(1, 0), station.poll(0.05), station.health("RPN1"))[2], what="a first record")
+        with caplog.at_level("INFO", logger="vmcbraid.station"):
+            wait_for(lambda: (send(8, 1), station.poll(0.05), len(station.snapshot().records) == 8)[2], what="8 modules")
+            station.tick()
+            assert "free leaves, more than 1/sigma" not in caplog.text  # 16 tips fit
+            wait_for(lambda: (send(9, 2), station.poll(0.05), len(station.snapshot().records) == 9)[2], what="9 modules")
+            station.tick()
+            station.tick()
+        warned = [r for r in caplog.records if "free leaves, more than 1/sigma" in r.getMessage()]
+        assert len(warned) == 1 and warned[0].levelname == "WARNING"  # said once, not every interval
+        assert warned[0].getMessage().startswith("18 free leaves") and "--l-max >= 18" in warned[0].getMessage()
+    finally:
+        pub.close()
+        station.close()

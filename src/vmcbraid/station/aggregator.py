@@ -35,6 +35,7 @@ import zmq
 from ..files import atomic_write_text
 from ..model import ConfigError
 from ..model.advisor import LeafRank
+from ..model.genome import leaves_warning
 from ..model.ids import is_module_id
 from ..telemetry.codec import MAX_MESSAGE_BYTES, MAX_TIME, REASONS, DecodeError, Envelope, decode
 from ..telemetry.schema import IterationRecord
@@ -198,6 +199,7 @@ class Station:
         self._bad_logged: collections.Counter[str] = collections.Counter()
         self._bad_since_tick: collections.Counter[str] = collections.Counter()
         self._last_advice: str | None = None
+        self._leaves_warning: str | None = None
         self._closed = False
         self._started = self._clock()
         self._since_tick = 0
@@ -721,6 +723,14 @@ class Station:
             best = ranking[0]
             self._last_advice = best.port
             log.info("advice: add the next module at %s (R %.4f, %.1f%% of the resource)", best.port, best.R, 100 * best.share)
+        # more growing tips than 1/sigma: said when it starts, and when it is over
+        warning = leaves_warning(len(ranking)) if ranking else None
+        if (warning is None) != (self._leaves_warning is None):
+            if warning:
+                log.warning("%s", warning)
+            else:
+                log.info("free leaves: %d, within 1/sigma again", len(ranking))
+        self._leaves_warning = warning
         yield
         parts: list[str] = []
         n_rows = 0

@@ -44,6 +44,7 @@ from plotly.subplots import make_subplots
 from werkzeug.exceptions import HTTPException
 
 from ..model import ConfigError, Genome
+from ..model.genome import leaves_warning
 from ..telemetry.schema import IterationRecord
 from .dashboard3d import layout_3d, register_3d
 from .logs import with_breaks
@@ -59,6 +60,10 @@ HISTORY_BADGE = {
     "padding": "2px 8px",
     "color": "#6b4500",
 }
+
+LEAVES_WARNING = {**HISTORY_BADGE, "background": "#ffe3e0", "border": "1px solid #c0392b", "color": "#7b1c12",
+                  "cursor": "help"}
+"""More growing tips than 1/σ (the whole warning is its tooltip)."""
 
 #: Pixels per layout unit of :mod:`vmcbraid.views.plant`.
 SCALE_X = 110.0
@@ -434,6 +439,7 @@ def create_app(
                     html.Span(id="suggestion", style={"fontWeight": "bold", "color": "#7a5a00"}),
                     html.Span(id="history", style={"display": "none"}),
                     html.Span(id="health"),
+                    html.Span(id="leaves-warning", style={"display": "none"}),
                 ],
             ),
             html.Div(
@@ -498,6 +504,9 @@ def create_app(
         Output("history", "style"),
         Output("health", "children"),
         Output("recent", "children"),
+        Output("leaves-warning", "children"),
+        Output("leaves-warning", "title"),
+        Output("leaves-warning", "style"),
         Input("tick", "n_intervals"),
         State("drawn", "data"),
         State("canvas", "data"),
@@ -522,8 +531,11 @@ def create_app(
             layout = {"name": "preset", "fit": True, "padding": 40, "animate": False, "structure": len(shape)}
         _collect_events(view, snap, recent_events, seen_events)
         recent = _recent_block(recent_events)
+        free = sum(1 for nd in plant.nodes if nd.free)
+        warning = leaves_warning(free) if free else None
+        warn = (f"⚠ {free} free leaves > 1/σ", warning, LEAVES_WARNING) if warning else ("", "", {"display": "none"})
         return (plant_elements(plant, size), layout, shape, header_text(snap.time), text, badge, badge_style, health,
-                recent)
+                recent, *warn)
 
     register_3d(app, view, world_log)
 
