@@ -204,6 +204,40 @@ def test_world_adds_modules_with_the_light_of_a_full_recomputation():
     assert late.poses()["B"].origin[2] > 0.8
 
 
+def test_world_after_a_change_of_light_tests_only_the_changed_rays_with_the_light_of_a_full_recomputation():
+    """A lamp that moves, a shade put up, the room light and a lamp's beam changed: the rays
+    whose geometry did not change keep their shadows (only the changed ones are tested
+    again), and the light is still a fresh world's to the last bit; a module bent after it
+    moves the tubes and every ray is tested again."""
+    from vmcbraid.twin.world import Shade
+
+    g = grow(load_scenario(SCENARIOS / "interactive-growth.toml"), max_modules=14, events=False)
+    placements = list(g.world.placements.values())
+    env = dataclasses.replace(g.world.environment, lamps={k: dataclasses.replace(v) for k, v in g.world.environment.lamps.items()},
+                              shades=dict(g.world.environment.shades))
+    world = World(env, True)
+    for p in placements:
+        world.place(dataclasses.replace(p))
+    lamp = next(iter(env.lamps.values()))
+    before = {m: world.light(m).copy() for m in world.placements}
+    changes = [
+        lambda: setattr(lamp, "position", (lamp.position[0] + 0.7, lamp.position[1] - 0.3, lamp.position[2] + 0.2)),
+        lambda: env.shades.__setitem__("s", Shade("s", (0.3, 0.4, 1.2), (0.0, 1.0, 0.0), (0.5, 0.5), 0.8)),
+        lambda: setattr(env, "ambient", env.ambient + 0.1),
+        lambda: setattr(lamp, "beam_width", 40.0),
+        lambda: setattr(world.placements["RPN6"], "lean", 50.0),
+    ]
+    for change in changes:
+        change()
+        world.changed()
+        fresh = World(env, True)
+        for p in world.placements.values():
+            fresh.place(dataclasses.replace(p))
+        for m in world.placements:
+            assert np.array_equal(world.light(m), fresh.light(m)), (change, m)
+    assert any(not np.array_equal(before[m], world.light(m)) for m in world.placements)
+
+
 def test_tabulated_expected_readings_are_within_1e_5_of_the_exact_sums():
     from vmcbraid.twin.linkstate import _reading_table, expected_readings
 

@@ -454,11 +454,12 @@ class World:
         if not self._full and self._rays is not None and self._can_append():
             self._append(self._appended)
         else:
+            before = self._rays
             self._poses = self._compute_poses()
             self._rays = None
             self._index = {}
             self._up = np.zeros((0, 2, 3))
-            self._append(list(self.placements))
+            self._append(list(self.placements), before)
         self._appended = []
         self._full = False
         self._cache_version = self.version
@@ -479,8 +480,14 @@ class World:
         added = set(self._appended)
         return not any(p.mount is not None and p.mount[0] in added for m, p in self.placements.items() if m not in added)
 
-    def _append(self, ids: list[str]) -> None:
-        """Pose ``ids`` (after the modules already posed) and add their sensors and tubes."""
+    def _append(self, ids: list[str], before: "_Rays | None" = None) -> None:
+        """Pose ``ids`` (after the modules already posed) and add their sensors and tubes.
+
+        ``before``: the rays of the last refresh, when this one recomputes every module (the
+        world has no rays now). A ray with the same start, direction, own arm and tubes as
+        then is blocked as it was, if it was tested then (it brought light): only the rays
+        that changed are tested again (a lamp that moved, a shade, the room light switched
+        on), and the light is the same as a recomputation's to the last bit."""
         n = len(ids)
         for m in ids:
             if m not in self._poses:
@@ -512,7 +519,9 @@ class World:
         if self._rays is None:
             rays = new
             rays.tubes = tubes
+            known = _known_blocked(before, rays)  # the same geometry as before: only changed rays are tested
         else:
+            known = None
             rays = self._rays
             if self.self_shading and n:
                 # the new tubes' shadows on the sensors there before
@@ -530,8 +539,13 @@ class World:
         if self.self_shading and n and len(rays.tubes):
             # the new sensors' rays against every tube (their own arm excepted)
             lo = len(rays.start) - len(new.start)
+            needed = rays.term[lo:] > 0.0
+            if known is not None:
+                needed &= ~known[0]
             rays.blocked[lo:] = _rays_hit_tubes(rays.start[lo:], rays.D[lo:], rays.dd[lo:], rays.own[lo:], rays.tubes,
-                                                rays.term[lo:] > 0.0)
+                                                needed)
+            if known is not None:
+                rays.blocked |= known[1]
         self._rays = rays
         total = np.where(rays.blocked, 0.0, rays.term).sum(axis=1)
         self._light = np.clip(total, 0.0, None).reshape(-1, 2, 4)
@@ -683,6 +697,20 @@ def tip_of(pose: Pose, g: LevelGeometry, leaf: int) -> np.ndarray:
     fork = pose.origin + pose.R[:, 2] * g.stem
     arm = _level_frames(g.level).arms[leaf - 1] if LEVEL_GEOMETRY.get(g.level) is g else arm_rotation(leaf, g.splay)
     return fork + (pose.R @ arm)[:, 2] * g.arm
+
+
+def _known_blocked(before: _Rays | None, rays: _Rays) -> tuple[np.ndarray, np.ndarray] | None:
+    """Which of ``rays`` were tested against the same tubes in ``before`` (the same
+    photoresistor start, own arm and ray, and the ray brought light then) and whether each
+    was blocked, ``(P, K)`` each; None when the sensors or the tubes are not the same."""
+    if before is None or before.D.shape != rays.D.shape or len(before.tubes) != len(rays.tubes):
+        return None
+    t0, t1 = before.tubes, rays.tubes
+    if not (np.array_equal(before.start, rays.start) and np.array_equal(before.own, rays.own)
+            and np.array_equal(t0.a, t1.a) and np.array_equal(t0.E, t1.E) and np.array_equal(t0.r2, t1.r2)):
+        return None
+    tested = (before.D == rays.D).all(axis=2) & (before.term > 0.0)
+    return tested, before.blocked & tested
 
 
 def _dot(u: np.ndarray, v: np.ndarray) -> np.ndarray:
