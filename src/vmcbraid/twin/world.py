@@ -229,6 +229,20 @@ class Pose:
     R: np.ndarray
 
 
+def _append_rows(buffers: dict[str, np.ndarray], name: str, view: np.ndarray, rows: np.ndarray) -> np.ndarray:
+    """``view`` followed by ``rows``: written after ``view`` into its buffer (kept in
+    ``buffers[name]``) when that has room, into a new buffer of twice the size when not, so
+    that adding a module copies only its own rows."""
+    n, m = len(view), len(rows)
+    buf = buffers.get(name)
+    if buf is None or view.base is not buf or len(buf) < n + m:
+        buf = np.empty((max(2 * (n + m), 16), *rows.shape[1:]), dtype=rows.dtype)
+        buf[:n] = view
+        buffers[name] = buf
+    buf[n : n + m] = rows
+    return buf[: n + m]
+
+
 @dataclass(slots=True)
 class _Rays:
     """Per photoresistor ``p`` and ray ``k`` (room-light directions, the sun, then lamps): the ray
@@ -240,18 +254,26 @@ class _Rays:
     term: np.ndarray
     blocked: np.ndarray
     own: np.ndarray
-    dd: np.ndarray = field(default_factory=lambda: np.zeros((0, 0)))
+    dd: np.ndarray
     """``|D[p, k]|²``."""
-    nrm: np.ndarray = field(default_factory=lambda: np.zeros((0, 3)))
+    nrm: np.ndarray
     """Each photoresistor's direction."""
-    sky_base: np.ndarray = field(default_factory=lambda: np.zeros((0, 0)))
+    sky_base: np.ndarray
     """The room light's rays' light per unit of room light (when there is room light: the
     first columns; a move of the sun changes only their scale and the sun's own column)."""
-    has_sun: bool = False
-    tubes: "_Tubes" = field(default_factory=lambda: _Tubes.of(np.zeros((0, 3)), np.zeros((0, 3)), np.zeros(0)))
+    has_sun: bool
+    tubes: "_Tubes"
+    _buffers: dict[str, np.ndarray] = field(default_factory=dict)
+
+    ROWS = ("start", "D", "term", "blocked", "own", "dd", "nrm", "sky_base")
+
+    def extend(self, new: "_Rays") -> None:
+        """Add ``new``'s photoresistors after these (in place)."""
+        for name in self.ROWS:
+            setattr(self, name, _append_rows(self._buffers, name, getattr(self, name), getattr(new, name)))
 
 
-@dataclass(frozen=True, slots=True)
+@dataclass(slots=True)
 class _Tubes:
     """The structure's tubes (each module's stem and two arms, consecutive) as segments
     ``a + t·E`` (t in 0..1) of radius ``√r2``, with the bounding sphere of each (centre
@@ -264,6 +286,9 @@ class _Tubes:
     mid: np.ndarray
     mm: np.ndarray
     lim: np.ndarray
+    _buffers: dict[str, np.ndarray] = field(default_factory=dict)
+
+    FIELDS = ("a", "E", "ee", "r2", "mid", "mm", "lim")
 
     @classmethod
     def of(cls, seg_a: np.ndarray, seg_b: np.ndarray, radii: np.ndarray) -> "_Tubes":
@@ -276,11 +301,10 @@ class _Tubes:
     def __len__(self) -> int:
         return len(self.a)
 
-    def __add__(self, other: "_Tubes") -> "_Tubes":
-        return _Tubes(*(np.concatenate([x, y]) for x, y in zip(self._fields(), other._fields())))
-
-    def _fields(self) -> tuple[np.ndarray, ...]:
-        return self.a, self.E, self.ee, self.r2, self.mid, self.mm, self.lim
+    def extend(self, other: "_Tubes") -> None:
+        """Add ``other``'s tubes after these (in place)."""
+        for name in self.FIELDS:
+            setattr(self, name, _append_rows(self._buffers, name, getattr(self, name), getattr(other, name)))
 
 
 def _sky_directions() -> tuple[np.ndarray, np.ndarray]:
@@ -303,6 +327,8 @@ def _sky_directions() -> tuple[np.ndarray, np.ndarray]:
 SKY_DIRECTIONS, SKY_WEIGHTS = _sky_directions()
 AMBIENT_RAY_LENGTH = 20.0
 """Metres along which an ambient (or sun) ray can be blocked."""
+_SKY_RAYS = SKY_DIRECTIONS * AMBIENT_RAY_LENGTH
+_SKY_RAYS.flags.writeable = False
 
 
 class World:
@@ -515,10 +541,9 @@ class World:
             self._index[m] = base + i
         self._up = np.concatenate([self._up, up]) if len(self._up) else up
         tubes = _Tubes.of(segs_a, segs_b, radii)
-        new = self._rays_of(pos.reshape(-1, 3), nrm.reshape(-1, 3), np.repeat(own.reshape(-1), 4))
+        new = self._rays_of(pos.reshape(-1, 3), nrm.reshape(-1, 3), np.repeat(own.reshape(-1), 4), tubes)
         if self._rays is None:
             rays = new
-            rays.tubes = tubes
             known = _known_blocked(before, rays)  # the same geometry as before: only changed rays are tested
         else:
             known = None
@@ -527,15 +552,8 @@ class World:
                 # the new tubes' shadows on the sensors there before
                 rays.blocked |= _rays_hit_tubes(rays.start, rays.D, rays.dd, np.full(len(rays.start), -1), tubes,
                                                 (rays.term > 0.0) & ~rays.blocked)
-            rays.tubes = rays.tubes + tubes
-            rays.start = np.concatenate([rays.start, new.start])
-            rays.D = np.concatenate([rays.D, new.D])
-            rays.dd = np.concatenate([rays.dd, new.dd])
-            rays.nrm = np.concatenate([rays.nrm, new.nrm])
-            rays.sky_base = np.concatenate([rays.sky_base, new.sky_base])
-            rays.term = np.concatenate([rays.term, new.term])
-            rays.blocked = np.concatenate([rays.blocked, new.blocked])
-            rays.own = np.concatenate([rays.own, new.own])
+            rays.tubes.extend(tubes)
+            rays.extend(new)
         if self.self_shading and n and len(rays.tubes):
             # the new sensors' rays against every tube (their own arm excepted)
             lo = len(rays.start) - len(new.start)
@@ -565,11 +583,11 @@ class World:
             base_R = base_R @ lean_rotation(p.lean, p.lean_azimuth)
         return Pose(origin, base_R)
 
-    def _rays_of(self, pos: np.ndarray, nrm: np.ndarray, own: np.ndarray) -> "_Rays":
+    def _rays_of(self, pos: np.ndarray, nrm: np.ndarray, own: np.ndarray, tubes: "_Tubes") -> "_Rays":
         """Every ray that brings light to the photoresistors at ``pos`` facing ``nrm``: the
         room light's directions (with the sun's sky light), the sun, then the lamps; each with
         its contribution when no tube is in the way (Lambert, beam, distance and shades
-        included). Tubes are not tested here. The sun stands at :meth:`sun_time` (the same
+        included), with ``tubes`` (they are not tested here). The sun stands at :meth:`sun_time` (the same
         for every ray of one refresh: a move of the sun recomputes them all)."""
         env = self.environment
         P = len(pos)
@@ -581,7 +599,7 @@ class World:
         sky_base = np.zeros((P, 0))
         if ambient > 0.0:
             lam = np.maximum(0.0, nrm @ SKY_DIRECTIONS.T)  # (P, K)
-            D = np.broadcast_to(SKY_DIRECTIONS[None, :, :] * AMBIENT_RAY_LENGTH, (P, len(SKY_DIRECTIONS), 3))
+            D = np.broadcast_to(_SKY_RAYS, (P, *_SKY_RAYS.shape))
             vis = self._shade_visibility(pos, D)
             starts.append(D)
             sky_base = lam * vis * SKY_WEIGHTS[None, :]
@@ -620,7 +638,7 @@ class World:
             term = np.concatenate(terms, axis=1)
         D = np.ascontiguousarray(D)
         return _Rays(start=pos, D=D, term=term, blocked=np.zeros(term.shape, dtype=bool), own=own,
-                     dd=np.einsum("pkc,pkc->pk", D, D), nrm=nrm, sky_base=sky_base, has_sun=direct > 0.0)
+                     dd=np.einsum("pkc,pkc->pk", D, D), nrm=nrm, sky_base=sky_base, has_sun=direct > 0.0, tubes=tubes)
 
     def _sun_rays(self, pos: np.ndarray, nrm: np.ndarray, sun_dir: np.ndarray, direct: float) -> tuple[np.ndarray, np.ndarray]:
         """The sun's ray of each photoresistor, ``(P, 1, 3)``, and the light it brings, ``(P, 1)``."""
@@ -656,13 +674,12 @@ class World:
         self._light = np.clip(np.where(rays.blocked, 0.0, rays.term).sum(axis=1), 0.0, None).reshape(-1, 2, 4)
         return True
 
-    def _shade_visibility(self, start: np.ndarray, D: np.ndarray) -> np.ndarray:
+    def _shade_visibility(self, start: np.ndarray, D: np.ndarray) -> np.ndarray | float:
         """Fraction (0..1) of light passing the shades along ``start[p] + t·D[p, k]``, ``(P, K)``
-        (every shade at once)."""
-        P, K = D.shape[0], D.shape[1]
+        (every shade at once; 1.0 without shades)."""
         shades = self.environment.shades.values()
         if not shades:
-            return np.ones((P, K))
+            return 1.0
         n, c, u, v, hu, hv, transmit = _shade_frames(
             tuple((tuple(sh.center), tuple(sh.normal), tuple(sh.size), float(sh.opacity)) for sh in shades))
         denom = D @ n.T  # (P, K, S)
