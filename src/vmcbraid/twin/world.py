@@ -545,23 +545,26 @@ class World:
         if self._rays is None:
             rays = new
             known = _known_blocked(before, rays)  # the same geometry as before: only changed rays are tested
+            needed = rays.term > 0.0
+            if known is not None:
+                needed &= ~known[0]
         else:
             known = None
             rays = self._rays
+            lo = len(rays.start)
+            # the sensors there before: only their lit rays that pass the new tubes' bounding
+            # sphere can fall into the new shadows (still unblocked, they missed every older tube)
+            passing = (rays.term > 0.0) & ~rays.blocked
             if self.self_shading and n:
-                # the new tubes' shadows on the sensors there before
-                rays.blocked |= _rays_hit_tubes(rays.start, rays.D, rays.dd, np.full(len(rays.start), -1), tubes,
-                                                (rays.term > 0.0) & ~rays.blocked)
+                passing &= _rays_near_sphere(rays.start, rays.D, rays.dd, *_enclosing_sphere(tubes))
             rays.tubes.extend(tubes)
             rays.extend(new)
+            needed = np.empty(rays.term.shape, dtype=bool)
+            needed[:lo] = passing
+            needed[lo:] = new.term > 0.0
         if self.self_shading and n and len(rays.tubes):
-            # the new sensors' rays against every tube (their own arm excepted)
-            lo = len(rays.start) - len(new.start)
-            needed = rays.term[lo:] > 0.0
-            if known is not None:
-                needed &= ~known[0]
-            rays.blocked[lo:] = _rays_hit_tubes(rays.start[lo:], rays.D[lo:], rays.dd[lo:], rays.own[lo:], rays.tubes,
-                                                needed)
+            # the new sensors' rays and those old ones against every tube (their own arm excepted)
+            rays.blocked |= _rays_hit_tubes(rays.start, rays.D, rays.dd, rays.own, rays.tubes, needed)
             if known is not None:
                 rays.blocked |= known[1]
         self._rays = rays
@@ -714,6 +717,25 @@ def tip_of(pose: Pose, g: LevelGeometry, leaf: int) -> np.ndarray:
     fork = pose.origin + pose.R[:, 2] * g.stem
     arm = _level_frames(g.level).arms[leaf - 1] if LEVEL_GEOMETRY.get(g.level) is g else arm_rotation(leaf, g.splay)
     return fork + (pose.R @ arm)[:, 2] * g.arm
+
+
+def _enclosing_sphere(tubes: _Tubes) -> tuple[np.ndarray, float]:
+    """A sphere around every one of ``tubes``' bounding spheres (centre, squared radius, a
+    little generous): a ray that misses it misses all of them."""
+    c = tubes.mid.mean(axis=0)
+    reach = np.sqrt(((tubes.mid - c) ** 2).sum(axis=1)) + np.sqrt(tubes.lim)
+    r = float(reach.max()) * (1.0 + 1e-6) + 1e-9
+    return c, r * r
+
+
+def _rays_near_sphere(start: np.ndarray, D: np.ndarray, dd: np.ndarray, centre: np.ndarray, r2: float) -> np.ndarray:
+    """Whether each ray ``start[p] + t·D[p, k]`` (t in 0..1, ``dd = |D|²``) passes within
+    ``√r2`` of ``centre``, ``(P, K)``."""
+    w = centre - start  # (P, 3)
+    along = np.einsum("pkc,pc->pk", D, w)
+    dk = np.maximum(dd, 1e-12)
+    t = np.clip(along / dk, 0.0, 1.0)
+    return np.einsum("pc,pc->p", w, w)[:, None] - t * (2.0 * along - t * dk) < r2
 
 
 def _known_blocked(before: _Rays | None, rays: _Rays) -> tuple[np.ndarray, np.ndarray] | None:
