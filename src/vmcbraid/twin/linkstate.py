@@ -133,20 +133,23 @@ class Forest:
     Attributes:
         order: the structure index (insertion order) of each position.
         bounds: ``(start, stop)`` of each level's positions, roots first.
-        occupied: per level, the flat leaves that hold a child (the next level's modules).
+        occupied: per level, the flat leaves that hold a child (the next level's modules;
+            a slice when there is one).
         parent_leaf: the flat leaf of each position's parent (``-1`` for a root).
         free: the flat leaves of the free leaves, in the structure's order (leaf 1 first).
         ports: their names (``RPN2-1``).
         child: per flat leaf, the position of the module plugged into it (``-1``: free).
+        occupied_all: every level's ``occupied``, one after the other.
     """
 
     order: np.ndarray
     bounds: tuple[tuple[int, int], ...]
-    occupied: tuple[np.ndarray, ...]
+    occupied: tuple[np.ndarray | slice, ...]
     parent_leaf: np.ndarray
     free: np.ndarray
     ports: tuple[str, ...]
     child: tuple[int, ...]
+    occupied_all: np.ndarray
 
     @classmethod
     def build(cls, ids: list[str], parents: list[tuple[int, int] | None]) -> "Forest":
@@ -174,7 +177,7 @@ class Forest:
                     if c >= 0:
                         occ.append(2 * pos[i] + leaf)
                         nxt.append(c)
-            occupied.append(np.array(occ, dtype=np.intp))
+            occupied.append(occ)
             parent_leaf += occ
             level = nxt
         if len(order) != n:
@@ -188,8 +191,11 @@ class Forest:
                     ports.append(f"{ids[i]}-{leaf + 1}")
                 else:
                     child[2 * pos[i] + leaf] = pos[kids[i][leaf]]
-        return cls(np.array(order, dtype=np.intp), tuple(bounds), tuple(occupied),
-                   np.array(parent_leaf, dtype=np.intp), np.array(free, dtype=np.intp), tuple(ports), tuple(child))
+        roots = bounds[0][1] if bounds else 0
+        # a level with one occupied leaf (a chain) indexes it by a slice: no index array
+        occ_levels = tuple(slice(occ[0], occ[0] + 1) if len(occ) == 1 else np.array(occ, dtype=np.intp) for occ in occupied)
+        return cls(np.array(order, dtype=np.intp), tuple(bounds), occ_levels, np.array(parent_leaf, dtype=np.intp),
+                   np.array(free, dtype=np.intp), tuple(ports), tuple(child), np.array(parent_leaf[roots:], dtype=np.intp))
 
     @classmethod
     def of(cls, structure: Structure) -> "Forest | None":
@@ -347,22 +353,24 @@ def forest_link_state(forest: Forest, tilt: np.ndarray, light: np.ndarray, genom
                 r *= q
             _clip(r, 0.0, 1.0, out=r)
             S_in[occ] = r
-            pr = r * r if square else r**beta
-            pr *= a
-            pr += held[occ]
-            V[occ] = pr
         s = S_m[lo:hi]
         np.add(S_in[2 * lo : 2 * hi : 2], S_in[2 * lo + 1 : 2 * hi : 2], out=s)
         s *= factor[lo:hi]
+    occ = forest.occupied_all  # the vessels towards the children hold their readings
+    if len(occ):
+        r = S_in[occ]
+        pr = r * r if square else r**beta
+        pr *= a
+        pr += held[occ]
+        V[occ] = pr
     R_out = np.empty((2 * n, M))
-    parent_leaf = forest.parent_leaf
     totals = V[0::2] + V[1::2]
     positive = bool((totals > 0.0).all())
     for d, (lo, hi) in enumerate(bounds):  # roots to tips
         if d == 0:
             Rl = np.full((hi - lo, M), R0)
         else:
-            Rl = _clip(R_out[parent_leaf[lo:hi]], 0.0, 1.0)
+            Rl = _clip(R_out[occupied[d - 1]], 0.0, 1.0)  # the parents' leaves of this level, in order
             Rl += z_r[lo:hi]
             if q > 0.0:
                 Rl /= q
