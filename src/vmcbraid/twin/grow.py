@@ -314,7 +314,7 @@ def grow(
         col = {p: i for i, p in enumerate(ports)}
         cols = [col[x.port] for x in allowed]
         ok = shares[:, cols].max(axis=1) - shares[:, col[sug.port]] <= ag.margin
-        p = float(ok.mean())
+        p = np.count_nonzero(ok) / ok.size  # the mean
         out.stability.append(p)
         return p
 

@@ -34,6 +34,11 @@ import numpy as np
 
 from .sun import Sun
 
+try:  # the ufunc behind np.clip, without its Python wrapper (a plant's arrays are small: calls cost)
+    from numpy._core.umath import clip as _clip
+except ImportError:  # numpy 1.x
+    from numpy.core.umath import clip as _clip  # type: ignore[no-redef]
+
 LEVEL_GEOMETRY: dict[str, "LevelGeometry"] = {}
 
 
@@ -455,8 +460,8 @@ class World:
         (the mean of each leaf's 4 photoresistors, each clamped to 1 as the sensors do) and
         φ ``(n, 2)`` (as :meth:`tilt`)."""
         self._refresh()
-        light = np.clip(self._light, 0.0, 1.0).mean(axis=2) if len(self._light) else np.zeros((0, 2))
-        tilt = 1.0 - np.arccos(np.clip(self._up[:, :, 2], -1.0, 1.0)) / math.pi if len(self._up) else np.zeros((0, 2))
+        light = np.add.reduce(_clip(self._light, 0.0, 1.0), axis=2) / 4 if len(self._light) else np.zeros((0, 2))  # the mean
+        tilt = 1.0 - np.arccos(_clip(self._up[:, :, 2], -1.0, 1.0)) / math.pi if len(self._up) else np.zeros((0, 2))
         return self._index, light, tilt
 
     def sun_time(self) -> float:
@@ -569,7 +574,7 @@ class World:
                 rays.blocked |= known[1]
         self._rays = rays
         total = np.where(rays.blocked, 0.0, rays.term).sum(axis=1)
-        self._light = np.clip(total, 0.0, None).reshape(-1, 2, 4)
+        self._light = np.maximum(total, 0.0).reshape(-1, 2, 4)
 
     def _pose_of(self, p: Placement) -> Pose:
         if p.mount is None or p.mount[0] not in self.placements:
@@ -615,10 +620,10 @@ class World:
         if lamps:
             lp_pos = np.array([lp.position for lp in lamps], dtype=float)  # (L, 3)
             L = lp_pos[None, :, :] - pos[:, None, :]  # (P, L, 3)
-            r = np.maximum(np.linalg.norm(L, axis=2), 0.05)
+            r = np.maximum(np.sqrt(np.add.reduce(L * L, axis=2)), 0.05)  # np.linalg.norm's own arithmetic
             ldir = L / r[:, :, None]
             lam = np.maximum(0.0, np.einsum("pk,plk->pl", nrm, ldir))
-            beam = np.ones_like(lam)
+            beam = np.ones(lam.shape)
             for j, lp in enumerate(lamps):
                 if lp.beam_width >= 360.0:
                     continue
@@ -626,7 +631,7 @@ class World:
                 dn = np.linalg.norm(d)
                 if dn == 0.0:
                     continue
-                cosg = np.clip(-(ldir[:, j, :] @ (d / dn)), -1.0, 1.0)
+                cosg = _clip(-(ldir[:, j, :] @ (d / dn)), -1.0, 1.0)
                 gamma = np.degrees(np.arccos(cosg))
                 beam[:, j] = np.power(2.0, -((2.0 * gamma / max(lp.beam_width, 1e-6)) ** 2))
             intensity = np.array([lp.intensity for lp in lamps])
@@ -674,7 +679,7 @@ class World:
             if self.self_shading and len(rays.tubes):
                 rays.blocked[:, ks] = _rays_hit_tubes(rays.start, rays.D[:, ks : ks + 1], rays.dd[:, ks : ks + 1],
                                                       rays.own, rays.tubes, term > 0.0)[:, 0]
-        self._light = np.clip(np.where(rays.blocked, 0.0, rays.term).sum(axis=1), 0.0, None).reshape(-1, 2, 4)
+        self._light = np.maximum(np.where(rays.blocked, 0.0, rays.term).sum(axis=1), 0.0).reshape(-1, 2, 4)
         return True
 
     def _shade_visibility(self, start: np.ndarray, D: np.ndarray) -> np.ndarray | float:
@@ -734,7 +739,7 @@ def _rays_near_sphere(start: np.ndarray, D: np.ndarray, dd: np.ndarray, centre: 
     w = centre - start  # (P, 3)
     along = np.einsum("pkc,pc->pk", D, w)
     dk = np.maximum(dd, 1e-12)
-    t = np.clip(along / dk, 0.0, 1.0)
+    t = _clip(along / dk, 0.0, 1.0)
     return np.einsum("pc,pc->p", w, w)[:, None] - t * (2.0 * along - t * dk) < r2
 
 
@@ -777,7 +782,7 @@ def _rays_hit_tubes(
     P, K = D.shape[:2]
     out = np.zeros((P, K), dtype=bool)
     S = len(tubes)
-    pi, ki = np.nonzero(needed)
+    pi, ki = needed.nonzero()
     if S == 0 or len(pi) == 0:
         return out
     step = max(1, chunk // S)
@@ -786,12 +791,12 @@ def _rays_hit_tubes(
         q, d, dk = start[p], D[p, k], np.maximum(dd[p, k], 1e-12)[:, None]
         # distance² from each sphere's centre to the ray segment, (m, S)
         along = d @ tubes.mid.T - _dot(d, q)[:, None]
-        t = np.clip(along / dk, 0.0, 1.0)
+        t = _clip(along / dk, 0.0, 1.0)
         d2 = (tubes.mm - 2.0 * (q @ tubes.mid.T)) + (_dot(q, q)[:, None] - t * (2.0 * along - t * dk))
         near = d2 < tubes.lim
-        mine = np.flatnonzero(own[p] >= 0)
+        mine = (own[p] >= 0).nonzero()[0]
         near[mine, own[p[mine]]] = False
-        a, sg = np.nonzero(near)
+        a, sg = near.nonzero()
         if len(a) == 0:
             continue
         hit = _segment_distance2(q[a], d[a], tubes.a[sg], tubes.E[sg], dk[a, 0], tubes.ee[sg]) < tubes.r2[sg]
@@ -810,11 +815,11 @@ def _segment_distance2(p: np.ndarray, d1: np.ndarray, q: np.ndarray, d2: np.ndar
     c = _dot(d1, r)
     b = _dot(d1, d2)
     denom = a * e - b * b
-    s = np.clip(np.divide(b * f - c * e, denom, out=np.zeros_like(denom), where=denom > 1e-12), 0.0, 1.0)
+    s = _clip(np.divide(b * f - c * e, denom, out=np.zeros(denom.shape), where=denom > 1e-12), 0.0, 1.0)
     t = np.divide(b * s + f, e, out=b * s + f, where=e > 1e-12)
-    t_cl = np.clip(t, 0.0, 1.0)
+    t_cl = _clip(t, 0.0, 1.0)
     redo = t != t_cl
     if redo.any():
-        s = np.where(redo, np.clip(np.divide(t_cl * b - c, a, out=t_cl * b - c, where=a > 1e-12), 0.0, 1.0), s)
+        s = np.where(redo, _clip(np.divide(t_cl * b - c, a, out=t_cl * b - c, where=a > 1e-12), 0.0, 1.0), s)
     diff = r + d1 * s[:, None] - d2 * t_cl[:, None]
     return _dot(diff, diff)
