@@ -151,6 +151,35 @@ def _level_frames(level: str) -> _LevelFrames:
     return _LevelFrames(g.stem, g.arm, g.radius, arms, normals, offsets)
 
 
+@dataclass(frozen=True, slots=True)
+class _ModuleFrames:
+    """:class:`_LevelFrames` of ``n`` modules stacked for :meth:`World._append`: stem ``(n, 1)``,
+    arm ``(n, 1, 1)``, arms ``(n, 2, 3, 3)``, normals and offsets ``(n, 2, 4, 3)``, each tube's
+    radius ``(3n,)`` and each photoresistor pair's own arm relative to the first new tube ``(n, 2)``."""
+
+    stem: np.ndarray
+    arm: np.ndarray
+    arms: np.ndarray
+    normals: np.ndarray
+    offsets: np.ndarray
+    radii: np.ndarray
+    own: np.ndarray
+
+
+@lru_cache(maxsize=64)
+def _frames_of(levels: tuple[str, ...]) -> _ModuleFrames:
+    n = len(levels)
+    frames = [_level_frames(level) for level in levels]
+    out = _ModuleFrames(
+        np.array([f.stem for f in frames]).reshape(n, 1), np.array([f.arm for f in frames]).reshape(n, 1, 1),
+        np.array([f.arms for f in frames]).reshape(n, 2, 3, 3), np.array([f.normals for f in frames]).reshape(n, 2, 4, 3),
+        np.array([f.offsets for f in frames]).reshape(n, 2, 4, 3), np.repeat(np.array([f.radius for f in frames]), 3),
+        3 * np.arange(n)[:, None] + np.array([1, 2]))
+    for x in (out.stem, out.arm, out.arms, out.normals, out.offsets, out.radii, out.own):
+        x.flags.writeable = False
+    return out
+
+
 @dataclass(slots=True)
 class Lamp:
     """A lamp: a point source with a beam.
@@ -524,23 +553,21 @@ class World:
             if m not in self._poses:
                 self._poses[m] = self._pose_of(self.placements[m])
         first_seg = 0 if self._rays is None else len(self._rays.tubes)
-        frames = [_level_frames(self.placements[m].level) for m in ids]
+        f = _frames_of(tuple(self.placements[m].level for m in ids))
         O = np.array([self._poses[m].origin for m in ids], dtype=float).reshape(n, 3)
         R = np.array([self._poses[m].R for m in ids], dtype=float).reshape(n, 3, 3)
-        stem = np.array([f.stem for f in frames]).reshape(n, 1)
-        arm = np.array([f.arm for f in frames]).reshape(n, 1, 1)
-        radius = np.array([f.radius for f in frames])
-        fork = O + R[:, :, 2] * stem
-        Rl = R[:, None] @ np.array([f.arms for f in frames]).reshape(n, 2, 3, 3)  # each arm's frame
-        tip = fork[:, None, :] + Rl[..., 2] * arm  # (n, 2, 3)
+        fork = O + R[:, :, 2] * f.stem
+        Rl = R[:, None] @ f.arms  # each arm's frame
+        tip = fork[:, None, :] + Rl[..., 2] * f.arm  # (n, 2, 3)
         up = np.ascontiguousarray(Rl[..., 2, :])  # the world's z in each board's axes
         # the photoresistors: facing outwards from the tube, tilted towards the tip
-        nrm = np.einsum("nlij,nlkj->nlki", Rl, np.array([f.normals for f in frames]).reshape(n, 2, 4, 3))
-        pos = tip[:, :, None, :] + np.einsum("nlij,nlkj->nlki", Rl, np.array([f.offsets for f in frames]).reshape(n, 2, 4, 3))
-        segs_a = np.stack([O, fork, fork], axis=1).reshape(-1, 3)  # stem, arm 1, arm 2
-        segs_b = np.concatenate([fork[:, None, :], tip], axis=1).reshape(-1, 3)
-        own = first_seg + 3 * np.arange(n)[:, None] + np.array([1, 2])
-        radii = np.repeat(radius, 3)
+        nrm = np.einsum("nlij,nlkj->nlki", Rl, f.normals)
+        pos = tip[:, :, None, :] + np.einsum("nlij,nlkj->nlki", Rl, f.offsets)
+        fork1 = fork[:, None, :]
+        segs_a = np.concatenate([O[:, None, :], fork1, fork1], axis=1).reshape(-1, 3)  # stem, arm 1, arm 2
+        segs_b = np.concatenate([fork1, tip], axis=1).reshape(-1, 3)
+        own = first_seg + f.own
+        radii = f.radii
         base = len(self._index)
         for i, m in enumerate(ids):
             self._index[m] = base + i
@@ -737,7 +764,7 @@ def _rays_near_sphere(start: np.ndarray, D: np.ndarray, dd: np.ndarray, centre: 
     """Whether each ray ``start[p] + t·D[p, k]`` (t in 0..1, ``dd = |D|²``) passes within
     ``√r2`` of ``centre``, ``(P, K)``."""
     w = centre - start  # (P, 3)
-    along = np.einsum("pkc,pc->pk", D, w)
+    along = (D @ w[:, :, None])[..., 0]
     dk = np.maximum(dd, 1e-12)
     t = _clip(along / dk, 0.0, 1.0)
     return np.einsum("pc,pc->p", w, w)[:, None] - t * (2.0 * along - t * dk) < r2
