@@ -140,6 +140,7 @@ class Forest:
         ports: their names (``RPN2-1``).
         child: per flat leaf, the position of the module plugged into it (``-1``: free).
         occupied_all: every level's ``occupied``, one after the other.
+        in_order: positions are the structure's order (``order`` is 0, 1, 2, ...).
     """
 
     order: np.ndarray
@@ -150,6 +151,7 @@ class Forest:
     ports: tuple[str, ...]
     child: tuple[int, ...]
     occupied_all: np.ndarray
+    in_order: bool
 
     @classmethod
     def build(cls, ids: list[str], parents: list[tuple[int, int] | None]) -> "Forest":
@@ -195,7 +197,8 @@ class Forest:
         # a level with one occupied leaf (a chain) indexes it by a slice: no index array
         occ_levels = tuple(slice(occ[0], occ[0] + 1) if len(occ) == 1 else np.array(occ, dtype=np.intp) for occ in occupied)
         return cls(np.array(order, dtype=np.intp), tuple(bounds), occ_levels, np.array(parent_leaf, dtype=np.intp),
-                   np.array(free, dtype=np.intp), tuple(ports), tuple(child), np.array(parent_leaf[roots:], dtype=np.intp))
+                   np.array(free, dtype=np.intp), tuple(ports), tuple(child), np.array(parent_leaf[roots:], dtype=np.intp),
+                   order == list(range(n)))
 
     @classmethod
     def of(cls, structure: Structure) -> "Forest | None":
@@ -272,9 +275,13 @@ def forest_link_state(forest: Forest, tilt: np.ndarray, light: np.ndarray, genom
     beta, a = g.beta, g.alpha
     square = beta == 2.0
     order = forest.order
-    tip = tip_success(g, constants.sigma, tilt, light)[order].reshape(2 * n)  # per flat leaf
+
+    def ordered(x: np.ndarray) -> np.ndarray:  # rows in the forest's order
+        return x if forest.in_order else x[order]
+
+    tip = ordered(tip_success(g, constants.sigma, tilt, light)).reshape(2 * n)  # per flat leaf
     vtip = tip * tip if square else tip**beta
-    factor = transfer_factor(g, (tilt[:, 0] + tilt[:, 1]) / 2.0, (light[:, 0] + light[:, 1]) / 2.0)[order]
+    factor = ordered(transfer_factor(g, (tilt[:, 0] + tilt[:, 1]) / 2.0, (light[:, 0] + light[:, 1]) / 2.0))
     q = quantisation
     # --- the expected state: tips to roots, then roots to tips
     S0, V0, fac, child = tip.tolist(), vtip.tolist(), factor.tolist(), forest.child
@@ -322,13 +329,13 @@ def forest_link_state(forest: Forest, tilt: np.ndarray, light: np.ndarray, genom
     assert rng is not None
     # the reading of each module's S by its parent, and of its R from its parent (drawn in the
     # structure's order, used in the forest's)
-    z_s = (rng.standard_normal((n, M)) * noise)[order]
-    z_r = (rng.standard_normal((n, M)) * noise)[order]
+    z_s = ordered(rng.standard_normal((n, M)) * noise)
+    z_r = ordered(rng.standard_normal((n, M)) * noise)
     held = ((1.0 - a) * np.array(V0))[:, None]  # a vessel mostly holds its latest reading
     sl, st = sensor_noise
     if sl > 0.0 or st > 0.0:  # what each leaf's sensors read in this snapshot
-        light_s = _clip(light[order][:, :, None] + rng.standard_normal((n, 2, M)) * sl, 0.0, 1.0)
-        tilt_s = _clip(tilt[order][:, :, None] + rng.standard_normal((n, 2, M)) * st, 0.0, 1.0)
+        light_s = _clip(ordered(light)[:, :, None] + rng.standard_normal((n, 2, M)) * sl, 0.0, 1.0)
+        tilt_s = _clip(ordered(tilt)[:, :, None] + rng.standard_normal((n, 2, M)) * st, 0.0, 1.0)
         S_in = tip_success(g, constants.sigma, tilt_s, light_s).reshape(2 * n, M)
         V = S_in * S_in if square else S_in**beta
         V *= a
@@ -345,14 +352,17 @@ def forest_link_state(forest: Forest, tilt: np.ndarray, light: np.ndarray, genom
         if d + 1 < len(bounds):
             occ = occupied[d]
             clo, chi = bounds[d + 1]
-            r = _clip(S_m[clo:chi], 0.0, 1.0)
+            in_place = type(occ) is slice  # a chain's level: the readings go straight into S_in
+            r = S_in[occ] if in_place else np.empty((chi - clo, M))
+            _clip(S_m[clo:chi], 0.0, 1.0, out=r)
             r += z_s[clo:chi]
             if q > 0.0:
                 r /= q
                 np.rint(r, out=r)
                 r *= q
             _clip(r, 0.0, 1.0, out=r)
-            S_in[occ] = r
+            if not in_place:
+                S_in[occ] = r
         s = S_m[lo:hi]
         np.add(S_in[2 * lo : 2 * hi : 2], S_in[2 * lo + 1 : 2 * hi : 2], out=s)
         s *= factor[lo:hi]
@@ -364,6 +374,7 @@ def forest_link_state(forest: Forest, tilt: np.ndarray, light: np.ndarray, genom
         pr += held[occ]
         V[occ] = pr
     R_out = np.empty((2 * n, M))
+    V3, R3 = V.reshape(n, 2, M), R_out.reshape(n, 2, M)  # (module, leaf, snapshot) views
     totals = V[0::2] + V[1::2]
     positive = bool((totals > 0.0).all())
     for d, (lo, hi) in enumerate(bounds):  # roots to tips
@@ -377,14 +388,13 @@ def forest_link_state(forest: Forest, tilt: np.ndarray, light: np.ndarray, genom
                 np.rint(Rl, out=Rl)
                 Rl *= q
             _clip(Rl, 0.0, 1.0, out=Rl)
-        V1, V2 = V[2 * lo : 2 * hi : 2], V[2 * lo + 1 : 2 * hi : 2]
         total = totals[lo:hi]
-        out1, out2 = R_out[2 * lo : 2 * hi : 2], R_out[2 * lo + 1 : 2 * hi : 2]
         if positive or (total > 0.0).all():
             Rl /= total
-            np.multiply(V1, Rl, out=out1)
-            np.multiply(V2, Rl, out=out2)
+            np.multiply(V3[lo:hi], Rl[:, None, :], out=R3[lo:hi])
         else:  # no vessel to follow: the resource is split equally
+            V1, V2 = V[2 * lo : 2 * hi : 2], V[2 * lo + 1 : 2 * hi : 2]
+            out1, out2 = R_out[2 * lo : 2 * hi : 2], R_out[2 * lo + 1 : 2 * hi : 2]
             pos = total > 0.0
             split = Rl / np.where(pos, total, 1.0)
             half = Rl / 2.0
