@@ -363,6 +363,26 @@ AMBIENT_RAY_LENGTH = 20.0
 """Metres along which an ambient (or sun) ray can be blocked."""
 _SKY_RAYS = SKY_DIRECTIONS * AMBIENT_RAY_LENGTH
 _SKY_RAYS.flags.writeable = False
+_OPEN = 1.0
+"""The shades' visibility when there are none."""
+
+
+@lru_cache(maxsize=64)
+def _sky_rays(P: int) -> np.ndarray:
+    """The room light's rays of ``P`` photoresistors, ``(P, K, 3)`` (one read-only array)."""
+    return np.broadcast_to(_SKY_RAYS, (P, *_SKY_RAYS.shape))
+
+
+@lru_cache(maxsize=64)
+def _unit(direction: tuple[float, ...]) -> np.ndarray | None:
+    """``direction`` divided by its length (None: of length 0)."""
+    d = np.asarray(direction, dtype=float)
+    dn = np.linalg.norm(d)
+    if dn == 0.0:
+        return None
+    u = d / dn
+    u.flags.writeable = False
+    return u
 
 
 class World:
@@ -631,14 +651,17 @@ class World:
         if env.sun is not None:
             sun_dir, direct, sky = env.sun.light(self.sun_time())
             ambient += sky
-        sky_base = np.zeros((P, 0))
         if ambient > 0.0:
             lam = np.maximum(0.0, nrm @ SKY_DIRECTIONS.T)  # (P, K)
-            D = np.broadcast_to(_SKY_RAYS, (P, *_SKY_RAYS.shape))
+            D = _sky_rays(P)
             vis = self._shade_visibility(pos, D)
+            if vis is not _OPEN:  # (times 1 changes nothing)
+                lam = lam * vis
             starts.append(D)
-            sky_base = lam * vis * SKY_WEIGHTS[None, :]
+            sky_base = lam * SKY_WEIGHTS[None, :]
             terms.append(ambient * sky_base)
+        else:
+            sky_base = np.zeros((P, 0))
         if direct > 0.0:  # parallel rays from the sun's direction
             D, term = self._sun_rays(pos, nrm, sun_dir, direct)
             starts.append(D)
@@ -654,17 +677,19 @@ class World:
             for j, lp in enumerate(lamps):
                 if lp.beam_width >= 360.0:
                     continue
-                d = np.asarray(lp.direction, dtype=float)
-                dn = np.linalg.norm(d)
-                if dn == 0.0:
+                axis = _unit(tuple(lp.direction))
+                if axis is None:
                     continue
-                cosg = _clip(-(ldir[:, j, :] @ (d / dn)), -1.0, 1.0)
+                cosg = _clip(-(ldir[:, j, :] @ axis), -1.0, 1.0)
                 gamma = np.degrees(np.arccos(cosg))
                 beam[:, j] = np.power(2.0, -((2.0 * gamma / max(lp.beam_width, 1e-6)) ** 2))
             intensity = np.array([lp.intensity for lp in lamps])
             vis = self._shade_visibility(pos, L)
+            light = intensity[None, :] * beam * lam
+            if vis is not _OPEN:
+                light = light * vis
             starts.append(L)
-            terms.append(intensity[None, :] * beam * lam * vis / (r * r))
+            terms.append(light / (r * r))
         if not terms:
             D = np.zeros((P, 0, 3))
             term = np.zeros((P, 0))
@@ -714,7 +739,7 @@ class World:
         (every shade at once; 1.0 without shades)."""
         shades = self.environment.shades.values()
         if not shades:
-            return 1.0
+            return _OPEN
         n, c, u, v, hu, hv, transmit = _shade_frames(
             tuple((tuple(sh.center), tuple(sh.normal), tuple(sh.size), float(sh.opacity)) for sh in shades))
         denom = D @ n.T  # (P, K, S)
