@@ -779,9 +779,10 @@ def tip_of(pose: Pose, g: LevelGeometry, leaf: int) -> np.ndarray:
 def _enclosing_sphere(tubes: _Tubes) -> tuple[np.ndarray, float]:
     """A sphere around every one of ``tubes``' bounding spheres (centre, squared radius, a
     little generous): a ray that misses it misses all of them."""
-    c = tubes.mid.mean(axis=0)
-    reach = np.sqrt(((tubes.mid - c) ** 2).sum(axis=1)) + np.sqrt(tubes.lim)
-    r = float(reach.max()) * (1.0 + 1e-6) + 1e-9
+    c = np.add.reduce(tubes.mid, axis=0) / len(tubes)
+    off = tubes.mid - c
+    reach = np.sqrt(_dot(off, off)) + np.sqrt(tubes.lim)
+    r = float(np.maximum.reduce(reach)) * (1.0 + 1e-6) + 1e-9
     return c, r * r
 
 
