@@ -16,13 +16,18 @@ import numpy as np
 from .genome import Genome, RunConstants
 from .structure import LEAVES_PER_MODULE, MAX_PARENTS
 
+try:  # the ufunc behind np.clip, without its Python wrapper (the growth evaluator clamps small arrays often)
+    from numpy._core.umath import clip as _clip
+except ImportError:  # numpy 1.x
+    from numpy.core.umath import clip as _clip  # type: ignore[no-redef]
+
 X = TypeVar("X", float, np.ndarray)
 
 
 def clamp01(x: X) -> X:
     """Clamp to [0, 1] (floats stay floats, arrays stay arrays)."""
     if isinstance(x, np.ndarray):
-        return np.clip(x, 0.0, 1.0)
+        return _clip(x, 0.0, 1.0)
     return min(max(x, 0.0), 1.0)
 
 

@@ -309,11 +309,16 @@ def grow(
         if sug is None or st is None or len(allowed) < 2 or st.samples.shape[0] == 0:
             return 1.0
         ports, R = st.ports, st.samples
-        total = R.sum(axis=1, keepdims=True)
-        shares = np.where(total > 0.0, R / np.where(total > 0.0, total, 1.0), 1.0 / R.shape[1])
+        total = np.add.reduce(R, axis=1, keepdims=True)
+        positive = total > 0.0
+        if positive.all():
+            shares = R / total
+        else:
+            shares = np.where(positive, R / np.where(positive, total, 1.0), 1.0 / R.shape[1])
         col = {p: i for i, p in enumerate(ports)}
         cols = [col[x.port] for x in allowed]
-        ok = shares[:, cols].max(axis=1) - shares[:, col[sug.port]] <= ag.margin
+        best = np.maximum.reduce(shares if len(cols) == len(ports) else shares[:, cols], axis=1)
+        ok = best - shares[:, col[sug.port]] <= ag.margin
         p = np.count_nonzero(ok) / ok.size  # the mean
         out.stability.append(p)
         return p
