@@ -5,7 +5,6 @@ from __future__ import annotations
 import re
 from collections.abc import Mapping
 from dataclasses import dataclass
-from functools import lru_cache
 
 
 @dataclass(frozen=True, slots=True)
@@ -44,6 +43,5 @@ def suggestion(free_leaf_R: Mapping[str, float]) -> LeafRank | None:
     return ranks[0] if ranks else None
 
 
-@lru_cache(maxsize=4096)
-def _natural_key(name: str) -> tuple[object, ...]:
-    return tuple(int(t) if t.isdigit() else t for t in re.split(r"(\d+)", name))
+def _natural_key(name: str) -> list[object]:
+    return [int(t) if t.isdigit() else t for t in re.split(r"(\d+)", name)]
