@@ -43,5 +43,8 @@ def suggestion(free_leaf_R: Mapping[str, float]) -> LeafRank | None:
     return ranks[0] if ranks else None
 
 
+_DIGITS = re.compile(r"(\d+)")
+
+
 def _natural_key(name: str) -> list[object]:
-    return [int(t) if t.isdigit() else t for t in re.split(r"(\d+)", name)]
+    return [int(t) if t.isdigit() else t for t in _DIGITS.split(name)]
