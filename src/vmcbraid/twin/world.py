@@ -810,6 +810,15 @@ def _known_blocked(before: _Rays | None, rays: _Rays) -> tuple[np.ndarray, np.nd
     return tested, before.blocked & tested
 
 
+def _nonzero2(mask: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """``mask.nonzero()`` of a 2-D array, by way of the flat indices (several times faster
+    for a few hits in a small array)."""
+    cols = max(mask.shape[1], 1)
+    flat = mask.ravel().nonzero()[0]
+    rows = flat // cols
+    return rows, flat - rows * cols
+
+
 def _dot(u: np.ndarray, v: np.ndarray) -> np.ndarray:
     """Row-wise dot products of ``(M, 3)`` arrays."""
     return np.einsum("ij,ij->i", u, v)
@@ -835,7 +844,7 @@ def _rays_hit_tubes(
     P, K = D.shape[:2]
     out = np.zeros((P, K), dtype=bool)
     S = len(tubes)
-    pi, ki = needed.nonzero()
+    pi, ki = _nonzero2(needed)
     if S == 0 or len(pi) == 0:
         return out
     step = max(1, chunk // S)
@@ -849,7 +858,7 @@ def _rays_hit_tubes(
         near = d2 < tubes.lim
         mine = (own[p] >= 0).nonzero()[0]
         near[mine, own[p[mine]]] = False
-        a, sg = near.nonzero()
+        a, sg = _nonzero2(near)
         if len(a) == 0:
             continue
         hit = _segment_distance2(q[a], d[a], tubes.a[sg], tubes.E[sg], dk[a, 0], tubes.ee[sg]) < tubes.r2[sg]
