@@ -878,10 +878,12 @@ def _segment_distance2(p: np.ndarray, d1: np.ndarray, q: np.ndarray, d2: np.ndar
     b = _dot(d1, d2)
     denom = a * e - b * b
     s = _clip(np.divide(b * f - c * e, denom, out=np.zeros(denom.shape), where=denom > 1e-12), 0.0, 1.0)
-    t = np.divide(b * s + f, e, out=b * s + f, where=e > 1e-12)
+    bsf = b * s + f
+    t = np.divide(bsf, e, out=bsf, where=e > 1e-12)
     t_cl = _clip(t, 0.0, 1.0)
     redo = t != t_cl
     if redo.any():
-        s = np.where(redo, _clip(np.divide(t_cl * b - c, a, out=t_cl * b - c, where=a > 1e-12), 0.0, 1.0), s)
+        tbc = t_cl * b - c
+        s = np.where(redo, _clip(np.divide(tbc, a, out=tbc, where=a > 1e-12), 0.0, 1.0), s)
     diff = r + d1 * s[:, None] - d2 * t_cl[:, None]
     return _dot(diff, diff)
