@@ -110,20 +110,10 @@ def register(sub: argparse._SubParsersAction) -> None:
 
 
 def _slots(spec: str | None, log_path: str) -> tuple[list[Slot], str]:
-    from ..views.figures import find_summary, load_slots, load_summary_slots, parse_slots
+    from ..views.figures import slots_for
 
-    if spec is None:
-        found = find_summary(log_path)
-        if found is None:
-            return [], ""
-        return load_summary_slots(found), f", slots from {found}"
-    if spec.strip().lower() == "none":
-        return [], ""
-    if spec.endswith(".toml"):
-        return load_slots(spec), ""
-    if spec.endswith(".json"):
-        return load_summary_slots(spec), ""
-    return parse_slots(spec), ""
+    slots, found = slots_for(spec, log_path)
+    return slots, (f", slots from {found}" if found is not None else "")
 
 
 def run_module(args: argparse.Namespace) -> int:

@@ -97,7 +97,7 @@ def list_builtin(args: argparse.Namespace) -> int:
 
 def run(args: argparse.Namespace) -> int:
     from ..twin.builtin import resolve_scenario
-    from ..twin.engine import Twin
+    from ..twin.engine import Twin, write_run_files
     from . import interrupted_code
     from ._serve import open_dashboard, wait_until_stopped
     from ._story import print_table, stop_on_signals
@@ -197,9 +197,7 @@ def run(args: argparse.Namespace) -> int:
         if interrupted:
             summary["interrupted"] = True
         if args.out:
-            out = Path(args.out)
-            (out / "summary.json").write_text(json.dumps(summary, indent=2) + "\n", encoding="utf-8")
-            (out / "structure.toml").write_text(twin.structure_toml(), encoding="utf-8")
+            write_run_files(twin, args.out, summary)
         if args.json:
             json.dump(summary, sys.stdout, indent=2)
             sys.stdout.write("\n")

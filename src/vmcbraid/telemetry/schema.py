@@ -132,6 +132,10 @@ STATION_EXTRA_COLUMNS: list[str] = [
 STATION_CSV_COLUMNS: list[str] = ["station_time", *RECORD_COLUMNS, *STATION_EXTRA_COLUMNS]
 """The columns of a station CSV, in order: the one schema that writers and readers share."""
 
+TEXT_COLUMNS: frozenset[str] = frozenset({"module", "boot_id", "genome_checksum", "events", "parents", "inferred_parents"})
+"""The columns of a module or station CSV that hold text (ids, checksums, ``;``-joined events
+and leaf ports); every other column is a number (an empty cell: no value)."""
+
 
 def record_to_row(r: IterationRecord) -> dict[str, Any]:
     """Flatten a record into one CSV row keyed by :data:`RECORD_COLUMNS` (None → empty cell)."""

@@ -801,6 +801,22 @@ class Twin:
         return reference_structure(self).to_toml()
 
 
+SUMMARY_FILE = "summary.json"
+"""The run's summary in the output folder (format ``vmcbraid.twin-summary``, docs/twin.md)."""
+STRUCTURE_FILE = "structure.toml"
+"""The structure at the end of the run in the output folder (``vmcbraid.structure``)."""
+
+
+def write_run_files(twin: Twin, out_dir: str | os.PathLike[str], summary: dict[str, Any]) -> None:
+    """Write what ``twin run --out DIR`` keeps besides the CSVs: ``DIR/summary.json`` (``summary``)
+    and ``DIR/structure.toml`` (the structure as it stands, each leaf's light and tilt from the world)."""
+    import json
+
+    out = Path(out_dir)
+    (out / SUMMARY_FILE).write_text(json.dumps(summary, indent=2) + "\n", encoding="utf-8")
+    (out / STRUCTURE_FILE).write_text(twin.structure_toml(), encoding="utf-8")
+
+
 def connectivity_toml(parents: dict[str, list[str]]) -> str:
     """A station connectivity file (``vmcbraid.connectivity``, version 1) for ``parents``
     (per module, the leaf ports its root is plugged into)."""

@@ -56,12 +56,13 @@ PANELS = (
 LEAF_COLOURS = ("#1f77b4", "#d62728")
 
 
-def module_records(log: Log, module: str | None = None) -> list[IterationRecord]:
+def module_records(log: Log, module: str | None = None, key: str = "--module") -> list[IterationRecord]:
     """The records of one module in a log, one per iteration, oldest first.
 
     Args:
         log: a module or station log.
         module: the module to take; may be omitted when the log holds only one.
+        key: how the caller chooses the module, named in the error (``--module``, ``module=``).
 
     Raises:
         ConfigError: the module is not in the log, or the log holds several and none was chosen.
@@ -70,7 +71,7 @@ def module_records(log: Log, module: str | None = None) -> list[IterationRecord]
     if module is None:
         if len(modules) != 1:
             raise ConfigError(
-                f"the log holds modules {', '.join(modules)}; choose one with --module", source=log.path
+                f"the log holds modules {', '.join(modules)}; choose one with {key}", source=log.path
             )
         module = modules[0]
     if module not in modules:
@@ -202,6 +203,33 @@ def load_summary_slots(path: str | os.PathLike[str]) -> list[Slot]:
     if not isinstance(doc, dict) or doc.get("format") != "vmcbraid.twin-summary":
         raise ConfigError('expected a twin run summary (format "vmcbraid.twin-summary")', source=str(path))
     return slots_from_summary(doc)
+
+
+def slots_for(spec: str | None, log_path: str | os.PathLike[str]) -> tuple[list[Slot], Path | None]:
+    """The state slots of ``plot module --slots SPEC`` for a log, and the summary they came from.
+
+    Args:
+        spec: ``'A=0:300,B=300:600'`` (seconds since the run's start), a slots TOML file
+            (``.toml``, format ``vmcbraid.slots``), a twin ``summary.json`` (``.json``), ``'none'``,
+            or None: the ``summary.json`` beside the log (a twin run's folder), if there is one.
+        log_path: the log the figure is drawn from.
+
+    Returns:
+        The slots, and the ``summary.json`` found beside the log when ``spec`` is None and one
+        was there (else None).
+    """
+    if spec is None:
+        found = find_summary(log_path)
+        if found is None:
+            return [], None
+        return load_summary_slots(found), found
+    if spec.strip().lower() == "none":
+        return [], None
+    if spec.endswith(".toml"):
+        return load_slots(spec), None
+    if spec.endswith(".json"):
+        return load_summary_slots(spec), None
+    return parse_slots(spec), None
 
 
 _QUIET_EVENT = re.compile(r"^(boot 1|state file .* not found.*|log .*|genome .*)$")

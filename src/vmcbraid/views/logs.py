@@ -32,7 +32,7 @@ from ..files import MAX_LOG_BYTES, atomic_write_text, read_text
 from ..model.errors import ConfigError
 from ..model.ids import MODULE_ID_RULE, is_module_id
 from ..model.reader import MAX_INT, short
-from ..telemetry.schema import RECORD_COLUMNS, STATION_CSV_COLUMNS, IterationRecord, record_to_row, row_to_record
+from ..telemetry.schema import RECORD_COLUMNS, STATION_CSV_COLUMNS, TEXT_COLUMNS, IterationRecord, record_to_row, row_to_record
 from .plant import natural_key
 from .view import ModuleStatus
 
@@ -101,7 +101,6 @@ def _float(row: dict[str, Any], key: str) -> float:
     return v
 
 
-_TEXT_COLUMNS = {"module", "boot_id", "genome_checksum", "events", "parents"}
 _OPTIONAL_PREFIXES = ("R_in_", "S_out_")
 TIME_LIMIT = 1e11
 """Largest time in a log (seconds since the epoch, or virtual seconds): the year 5138."""
@@ -191,7 +190,7 @@ def _row_error(exc: Exception, row: dict[str, Any] | None = None) -> str:
             if key not in row:
                 continue
             value = row[key]
-            if key in _TEXT_COLUMNS or (value == "" and key.startswith(_OPTIONAL_PREFIXES)):
+            if key in TEXT_COLUMNS or (value == "" and key.startswith(_OPTIONAL_PREFIXES)):
                 continue
             try:
                 float(value)
