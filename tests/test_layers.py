@@ -8,7 +8,7 @@ import pytest
 
 SRC = Path(__file__).resolve().parents[1] / "src" / "vmcbraid"
 # lowest first; a module may import its own layer and any lower one
-LAYERS = ["model", "files", "telemetry", "hardware", "node", "twin", "views", "station", "evolve", "cli"]
+LAYERS = ["model", "files", "telemetry", "hardware", "node", "twin", "views", "station", "evolve", "api", "cli"]
 PURE_ALLOWED = {"__future__", "collections", "dataclasses", "hashlib", "json", "math", "re", "tomllib", "typing", "numpy"}
 
 
@@ -27,7 +27,10 @@ def _imports(path: Path, src: Path = SRC) -> list[tuple[str, int]]:
                 name = ".".join(base + ([node.module] if node.module else []))
             else:
                 name = node.module or ""
-            out.append((name, node.lineno))
+            if name == "vmcbraid":  # `from .. import station`: the names are the package's modules
+                out += [(f"vmcbraid.{a.name}", node.lineno) for a in node.names]
+            else:
+                out.append((name, node.lineno))
     return out
 
 
@@ -80,6 +83,31 @@ def test_model_is_pure(path):
     assert purity_violations(path) == []
 
 
+def _api_names() -> set[str]:
+    import vmcbraid
+
+    return {n for n in vmcbraid.__all__ if n != "__version__"}
+
+
+def api_importers(src: Path = SRC, api_names: set[str] | None = None) -> list[str]:
+    """Files of the package that import ``vmcbraid.api``, or one of the names ``vmcbraid``
+    re-exports from it (``from vmcbraid import solve``): the API is a door for users, and the
+    code behind it never goes through it (``vmcbraid/__init__`` loads it by name, lazily)."""
+    names = _api_names() if api_names is None else api_names
+    bad = []
+    for path in sorted(src.rglob("*.py")):
+        for name, line in _imports(path, src):
+            top = name.split(".")
+            if top[:2] == ["vmcbraid", "api"] or (len(top) == 2 and top[0] == "vmcbraid" and top[1] in names):
+                bad.append(f"{path.relative_to(src)}:{line}: imports {name}")
+    return bad
+
+
+def test_nothing_in_the_package_imports_the_api():
+    assert (SRC / "api.py").is_file()
+    assert api_importers() == []
+
+
 def test_the_checkers_catch_violations(tmp_path):
     src = tmp_path / "vmcbraid"
     (src / "model").mkdir(parents=True)
@@ -91,3 +119,18 @@ def test_the_checkers_catch_violations(tmp_path):
     assert layer_violations(up, src) == ["model/bad.py:1: layer 'model' imports 'vmcbraid.station' from the higher layer 'station'"]
     assert len(purity_violations(up, src)) == 3
     assert layer_violations(ok, src) == []
+    # the API sits just below the command line: it may use every layer under it, and nothing
+    # under it may use the API (nor, below the CLI, may the API be skipped by the CLI's layer)
+    api = src / "api.py"
+    api.write_text("from .evolve import run\nfrom .views import figures\nfrom .cli import main\n")
+    (src / "views").mkdir()
+    up_to_api = src / "views" / "door.py"
+    up_to_api.write_text("from .. import api, __version__\nfrom vmcbraid.api import solve\nfrom vmcbraid import read_log\n")
+    assert layer_violations(api, src) == ["api.py:3: layer 'api' imports 'vmcbraid.cli' from the higher layer 'cli'"]
+    assert layer_violations(up_to_api, src) == [
+        "views/door.py:1: layer 'views' imports 'vmcbraid.api' from the higher layer 'api'",
+        "views/door.py:2: layer 'views' imports 'vmcbraid.api' from the higher layer 'api'",
+    ]
+    assert api_importers(src, {"solve", "read_log"}) == [
+        "views/door.py:1: imports vmcbraid.api", "views/door.py:2: imports vmcbraid.api", "views/door.py:3: imports vmcbraid.read_log",
+    ]

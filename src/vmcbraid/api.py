@@ -59,6 +59,17 @@ __all__ = [
 ]
 
 
+def _need(module: str, what: str) -> Any:
+    """Import an optional package, or say which extra brings it."""
+    from importlib import import_module
+
+    try:
+        return import_module(module)
+    except ImportError as exc:
+        raise ImportError(f"{what} needs {module.split('.')[0]} ({exc}); install it with: "
+                          f"pip install 'vmc-braid[notebook]'") from exc
+
+
 # --- structures and genomes ---------------------------------------------------------------------
 
 
@@ -328,19 +339,23 @@ def read_log(path: PathLike) -> pandas.DataFrame:
     Raises:
         ConfigError: a missing, empty, foreign or malformed file, naming the file and line.
     """
-    import pandas as pd
+    pd = _need("pandas", "read_log")
 
     from .telemetry.schema import STATION_CSV_COLUMNS, TEXT_COLUMNS
     from .views.logs import station_row
 
     p, log = _read(path)
     if log.kind == "recording":
-        df = pd.DataFrame([station_row(e) for e in log.entries], columns=STATION_CSV_COLUMNS)
+        blank = dict.fromkeys(TEXT_COLUMNS, "")  # what a recording does not carry, as an empty cell
+        df = pd.DataFrame([{**blank, **station_row(e)} for e in log.entries], columns=STATION_CSV_COLUMNS)
+        for c in df.columns:
+            if c not in TEXT_COLUMNS:  # as pandas reads the same rows from a CSV (None: NaN)
+                df[c] = pd.to_numeric(df[c])
     else:
         df = pd.read_csv(p, dtype=dict.fromkeys(TEXT_COLUMNS, str))
     for c in df.columns:
         if c in TEXT_COLUMNS:
-            df[c] = df[c].fillna("")
+            df[c] = df[c].fillna("").astype(str)
     df.attrs["path"] = str(p)
     df.attrs["kind"] = log.kind
     return df
@@ -376,6 +391,7 @@ def module_figure(
     Raises:
         ConfigError: a bad log or slots, or a module that is not in the log, naming them.
     """
+    _need("matplotlib", "module_figure")
     from .views.figures import module_figure as _module_figure
     from .views.figures import module_records, slots_for
 
@@ -409,6 +425,7 @@ def growth_figure(
     Raises:
         ConfigError: a bad log, a module CSV (no connectivity) or a time outside the log.
     """
+    _need("matplotlib", "growth_figure")
     from .views.figures import growth_figure as _growth_figure
     from .views.figures import parse_times
 
@@ -427,6 +444,7 @@ def save_figure(fig: Figure, path: PathLike, style: FigureStyle | None = None) -
     Raises:
         ConfigError: an unknown suffix, or a file that cannot be written, naming it.
     """
+    _need("matplotlib", "save_figure")
     from .views.figures import save_figure as _save_figure
 
     return _save_figure(fig, path, style)
