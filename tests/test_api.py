@@ -180,6 +180,13 @@ def test_bad_structure_or_genome_is_one_error_naming_the_file(tmp_path):
         assert str(err.value).startswith(f"{bad}:5: module[0].level: level 'L9'")
     with pytest.raises(ConfigError, match=r"nosuch\.toml: file not found"):
         vmcbraid.solve(tmp_path / "nosuch.toml")
+    loops = EXAMPLES / "two-parents.toml"
+    with pytest.raises(ConfigError, match=r"^starts: 0 is out of range; expected an integer in \[1, 1000000\]"):
+        vmcbraid.steady_states(loops, starts=0)
+    with pytest.raises(ConfigError, match=r"^seed: expected an integer .*found 1\.5"):
+        vmcbraid.steady_states(loops, seed=1.5)
+    with pytest.raises(ConfigError, match=r"^max_iterations: 0 is out of range"):
+        vmcbraid.solve(loops, max_iterations=0)
     genome = tmp_path / "g.toml"
     genome.write_text((EXAMPLES / "genome-paper.toml").read_text().replace("format", "formt", 1))
     with pytest.raises(ConfigError, match=re.escape(str(genome))):
@@ -239,9 +246,11 @@ def test_run_scenario_without_files_with_a_genome_and_its_errors(tmp_path):
     run = vmcbraid.run_scenario(sc, genome=genome, until=30)
     assert run.out is None and run.station_csv is None and run.summary["time"] == 30.0 and run.twin.finished
     assert run.twin.scenario.genome == Genome.PAPER and run.summary["modules"] and list(tmp_path.iterdir()) == [genome]
-    with pytest.raises(ConfigError, match=r"until: expected a run time in seconds in \[0, 1e9\], found -1"):
+    with pytest.raises(ConfigError, match=r"^until: -1 is out of range; expected a number in \[0, 1000000000\]"):
         vmcbraid.run_scenario(sc, until=-1)
-    with pytest.raises(ConfigError, match=r"speed: expected virtual seconds per real second"):
+    with pytest.raises(ConfigError, match=r"^until: expected a number .*found the string '600'"):
+        vmcbraid.run_scenario(sc, until="600")
+    with pytest.raises(ConfigError, match=r"^speed: 0 is out of range; expected a number in \(0, 1000000\]"):
         vmcbraid.run_scenario(sc, speed=0)
     with pytest.raises(ConfigError, match=re.escape(f"{tmp_path / 'none.toml'}: file not found")):
         vmcbraid.run_scenario(sc, genome=tmp_path / "none.toml")

@@ -32,6 +32,7 @@ from .model import solve as _solve
 from .model.genome import leaves_warning
 from .model.multistart import DEFAULT_STARTS, SteadyStates
 from .model.multistart import steady_states as _steady_states
+from .model.reader import check_integer, require_number
 
 if TYPE_CHECKING:
     import pandas
@@ -122,6 +123,16 @@ def _structure(
     return st, constants
 
 
+def _integer(value: Any, key: str, low: int, high: int) -> int:
+    return check_integer(value, low=low, high=high, fail=lambda m: ConfigError(m, key=key))
+
+
+def _iteration(tolerance: Any, max_iterations: Any) -> tuple[float, int]:
+    """The ranges of ``vmcbraid solve --tolerance`` and ``--max-iterations``."""
+    return (require_number(tolerance, key="tolerance", source=None, low=0.0, high=1.0),
+            _integer(max_iterations, "max_iterations", 1, 100_000_000))
+
+
 def solve(
     structure: Structure | CompiledStructure | PathLike,
     genome: Genome | PathLike | None = None,
@@ -150,6 +161,7 @@ def solve(
     Raises:
         ConfigError: a bad structure or genome file, naming it.
     """
+    tolerance, max_iterations = _iteration(tolerance, max_iterations)
     st, constants = _structure(structure, constants)
     return _solve(st, _genome(genome), constants, tolerance=tolerance, max_iterations=max_iterations)
 
@@ -185,6 +197,9 @@ def steady_states(
     """
     import numpy as np
 
+    tolerance, max_iterations = _iteration(tolerance, max_iterations)
+    starts = _integer(starts, "starts", 1, 1_000_000)  # the ranges of `vmcbraid solve --starts --seed`
+    seed = _integer(seed, "seed", 0, 2**63 - 1)
     st, constants = _structure(structure, constants)
     return _steady_states(st, _genome(genome), constants, starts=starts, rng=np.random.default_rng(seed), seed=seed,
                           tolerance=tolerance, max_iterations=max_iterations)
@@ -271,15 +286,15 @@ def run_scenario(
     """
     from .twin.engine import Twin, write_run_files
 
+    if until is not None:  # the ranges of `twin run --until` and `--speed`
+        until = require_number(until, key="until", source=None, low=0.0, high=1e9)
+    if speed is not None:
+        speed = require_number(speed, key="speed", source=None, low=0.0, high=1e6, low_open=True)
     sc = scenario if not isinstance(scenario, (str, os.PathLike)) else load_scenario(scenario)
     if genome is not None:
         sc = dataclasses.replace(sc, genome=_genome(genome))
     for warning in sc.warnings:
         warnings.warn(warning, stacklevel=2)
-    if until is not None and not 0.0 <= until <= 1e9:
-        raise ConfigError(f"expected a run time in seconds in [0, 1e9], found {until!r}", key="until")
-    if speed is not None and not 0.0 < speed <= 1e6:
-        raise ConfigError(f"expected virtual seconds per real second in (0, 1e6], found {speed!r}", key="speed")
     folder = Path(out) if out is not None else None
     twin = Twin(sc, out_dir=folder, connectivity_path=folder / "connectivity.toml" if folder is not None else None)
     try:
