@@ -87,53 +87,147 @@ def reference(tmp_path_factory):
 
 
 # --- config ------------------------------------------------------------------------------
-BAD = [
-    ("colour = 1\n", "colour", 10, "unknown key"),
-    ("[optimiser.bounds]\nbeta = [-1.0, 2.0]\n", "optimiser.bounds.beta", 22, "leaves the genome's range"),
-    ("[optimiser.bounds]\nalpha = [0.1, 0.5]\n", "optimiser.bounds.alpha", 22, "a fixed parameter has no bounds"),
-    ("[optimiser.bounds]\nomega_c = [0.5, 0.2]\n", "optimiser.bounds.omega_c", 22, "low < high"),
-    ("[optimiser.bounds]\nzeta = [0.0, 1.0]\n", "optimiser.bounds.zeta", 22, "not a genome parameter"),
+RICH = """\
+format = "vmcbraid.evolve"
+version = 1
+name = "rich"
+seed = 4
+environment = "{shelf}"
+
+[evaluation]
+budget = 5
+repeats = 1
+noise = 0.0
+
+[objective]
+weights = {{ reach = 1.0, height = 0.1 }}
+target = [2.4, 0.0, 2.0]
+
+[variants]
+count = 2
+aggregate = "mean"
+
+[[variants.lamp]]
+id = "window"
+position = [[1.8, 2.2], "keep", [2.4, 2.8]]
+
+[[variants.lamp]]
+id = "window"
+intensity = [1.2, 1.5]
+
+[[variants.shade]]
+id = "shelf"
+center = [[0.7, 0.9], "keep", 2.0]
+opacity = [0.8, 1.0]
+
+[optimiser]
+generations = 3
+population = 6
+sigma0 = 0.3
+fixed = {{ alpha = 0.9 }}
+
+[optimiser.bounds]
+beta = [0.5, 4.0]
+"""
+"""A config with every kind of table: the line numbers below are this text's (after the edit)."""
+
+BAD_CONFIGS = [
+    # (edits: (old, new) pairs, line, key, part of the message)
+    ([('name = "rich"\n', 'name = "rich"\ncolour = 1\n')], 4, "colour", "unknown key 'colour'"),
+    ([("format = \"vmcbraid.evolve\"", "format = \"vmcbraid.genome\"")], 1, "format", "this is not an evolve file"),
+    ([("version = 1", "version = 2")], 2, "version", "unsupported version 2"),
+    ([("seed = 4", "seed = -1")], 4, "seed", "expected an integer in [0, "),
+    ([("environment = ", 'environment = "nowhere/shelf.toml"\n#')], 5, "environment", "no scenario file"),
+    ([("environment = ", 'environment = "garden"\n#')], 5, "environment", "no built-in scenario 'garden'"),
+    ([("budget = 5", "budget = 0")], 8, "evaluation.budget", "0 is out of range; expected an integer in [1, 10000]"),
+    ([("repeats = 1", "repeats = 1\nseed = 3")], 10, "evaluation.seed", "unknown key 'seed'"),  # seed is a top-level key
+    ([("noise = 0.0", "noise = 0.9")], 10, "evaluation.noise", "0.9 is out of range; expected a number in [0, 0.5]"),
+    ([("height = 0.1", "shine = 0.1")], 13, "objective.weights.shine", "unknown objective 'shine'"),
+    ([("weights = { reach = 1.0, height = 0.1 }", "weights = {}")], 13, "objective.weights", "at least one objective weight"),
+    ([("target = [2.4, 0.0, 2.0]\n", "")], 12, "objective.target", "the reach objective needs target"),
+    ([("target = [2.4, 0.0, 2.0]", "target = [2.4, 0.0]")], 14, "objective.target", "expected a list of 3 numbers"),
+    ([("count = 2", "count = -1")], 17, "variants.count", "out of range"),
+    ([('aggregate = "mean"', 'aggregate = "median"')], 18, "variants.aggregate", "expected one of 'mean', 'worst'"),
+    ([('"keep", [2.4, 2.8]]', '"keep"]')], 22, "variants.lamp[0].position", "one per coordinate"),
+    ([('[2.4, 2.8]]', '[2.8, 2.4]]')], 22, "variants.lamp[0].position", "(item 3 of 3, the z coordinate)"),
+    ([('id = "window"\nintensity', 'id = "sun"\nintensity')], 25, "variants.lamp[1].id", "unknown lamp 'sun'"),
+    ([("intensity = [1.2, 1.5]", "intensity = [1.5, 1.2]")], 26, "variants.lamp[1].intensity", "(low > high)"),
+    ([("intensity = [1.2, 1.5]", "intensity = -1")], 26, "variants.lamp[1].intensity", "is out of range"),
+    ([('id = "shelf"', 'id = "shelf"\nposition = [0, 0, 0]')], 30, "variants.shade[0].position", "unknown key 'position'"),
+    ([('"keep", 2.0]', '"keep", "up"]')], 30, "variants.shade[0].center", "or \"keep\", found the string 'up' (item 3 of 3"),
+    ([("opacity = [0.8, 1.0]", "opacity = [0.8, 1.5]")], 31, "variants.shade[0].opacity", "each in [0, 1]"),
+    ([("generations = 3", "generations = 2.5")], 34, "optimiser.generations", "expected an integer"),
+    ([("sigma0 = 0.3", "sigma0 = 0.3\nstart = \"nowhere.toml\"")], 37, "optimiser.start", "no genome file"),
+    ([("alpha = 0.9", "alpha = 1.5")], 37, "optimiser.fixed.alpha", "1.5 is out of range; expected a number in (0, 1]"),
+    ([("alpha = 0.9", "alpha = 0.9, zeta = 1")], 37, "optimiser.fixed.zeta", "not a genome parameter"),
+    ([("alpha = 0.9", "alpha = 0.9, " + ", ".join(f"{k} = 0.5" for k in Genome.KEYS[:6]))], 37, "optimiser.fixed",
+     "CMA-ES searches at least 2 parameters; 1 left"),
+    ([("beta = [0.5, 4.0]", "beta = [-1.0, 4.0]")], 40, "optimiser.bounds.beta", "leaves the genome's range for beta (in (0, 1000])"),
+    ([("beta = [0.5, 4.0]", "beta = [4.0, 0.5]")], 40, "optimiser.bounds.beta", "expected [low, high] with low < high"),
+    ([("beta = [0.5, 4.0]", "beta = [0.5, 4.0]\nalpha = [0.1, 0.5]")], 41, "optimiser.bounds.alpha", "a fixed parameter has no bounds"),
+    ([("beta = [0.5, 4.0]", "beta = [0.5, 4.0]\nzeta = [0.0, 1.0]")], 41, "optimiser.bounds.zeta", "not a genome parameter"),
+    # a table written inline: its keys are on the line of the table's key
+    ([("[evaluation]\nbudget = 5\nrepeats = 1\nnoise = 0.0\n", ""), ("seed = 4", "seed = 4\nevaluation = { budget = 5, noise = 0.9 }")],
+     5, "evaluation.noise", "out of range"),
+    # the nesting bound every file has, before any key is read
+    ([("seed = 4", "seed = 4\nx = " + "[" * 20 + "]" * 20)], 5, None, "nested deeper than 16 levels"),
 ]
 
 
-@pytest.mark.parametrize("tail, key, line, message", BAD)
-def test_bad_config_names_file_line_and_key(tmp_path, capsys, tail, key, line, message):
-    p = small_config(tmp_path)
-    text = p.read_text()
-    if tail.startswith("colour"):
-        text = text.replace('name = "small"\n', 'name = "small"\n' + tail)
-        line = 4
-    else:
-        text += tail
+@pytest.mark.parametrize("edits, line, key, message", BAD_CONFIGS, ids=[f"{c[2]}:{c[1]}" for c in BAD_CONFIGS])
+def test_a_bad_config_names_its_file_the_line_of_the_key_in_its_own_table_and_the_key(tmp_path, capsys, edits, line, key, message):
+    text = RICH.format(shelf=SHELF)
+    parse_evolve_config(text, "rich.toml")  # the config itself is good
+    for old, new in edits:
+        assert text.count(old) >= 1, old
+        text = text.replace(old, new, 1)
+    p = tmp_path / "bad.toml"
     p.write_text(text)
     with pytest.raises(ConfigError) as exc:
         load_evolve_config(p)
-    assert exc.value.key == key and exc.value.line == line and message in str(exc.value)
-    assert main(["evolve", "run", str(p), "--out", str(tmp_path / "o"), "--workers", "1"]) == 2
+    e = exc.value
+    assert (e.source, e.line, e.key) == (str(p), line, key), str(e)
+    assert message in e.message, str(e)
+    if key is not None:  # the line named is the key's own, or its table's when the key is missing
+        written = text.splitlines()[line - 1]
+        assert any(part.split("[")[0] in written for part in key.split(".")), (written, key)
+    if 'format = "vmcbraid.evolve"' not in text:
+        return  # vmcbraid check reads a file by its format: this one is checked as a genome
+    assert main(["check", str(p)]) == 2
     err = capsys.readouterr().err
-    assert err.startswith(f"vmcbraid: error: {p}:{line}: {key}: ")
-    assert "Traceback" not in err
+    assert err == f"vmcbraid: error: {e}\n" and err.startswith(f"vmcbraid: error: {p}:{line}: " + (f"{key}: " if key else ""))
 
 
-@pytest.mark.parametrize("edit, key, message", [
-    (("weights = { reach = 1.0, height = 0.1 }", "weights = { reach = 1.0, shine = 1.0 }"), "objective.weights.shine", "unknown objective"),
-    (("target = [2.4, 0.0, 2.0]\n", ""), "objective.target", "needs target"),
-    (('id = "window"', 'id = "sun"'), "variants.lamp[0].id", "unknown lamp 'sun'"),
-    (("budget = 5", "budget = 0"), "evaluation.budget", ">= 1"),
-    (("generations = 3", "generations = 2.5"), "optimiser.generations", "integer"),
-    (("[optimiser.fixed]\nalpha = 0.9", "[optimiser.fixed]\nalpha = 1.5"), "optimiser.fixed.alpha", "out of range"),
-    (("[optimiser.fixed]\nalpha = 0.9", "[optimiser.bounds]\nalpha = [0.0, 0.5]"), "optimiser.bounds.alpha", "range for alpha (in (0, 1])"),
-    (('"keep", [2.4, 2.8]]', '"keep"]'), "variants.lamp[0].position", "one per coordinate"),
-    (('format = "vmcbraid.evolve"', 'format = "vmcbraid.genome"'), "format", "not an evolve file"),
-])
-def test_bad_config_values(tmp_path, edit, key, message):
-    p = small_config(tmp_path)
-    text = p.read_text()
-    assert edit[0] in text
-    p.write_text(text.replace(edit[0], edit[1]))
-    with pytest.raises(ConfigError) as exc:
-        load_evolve_config(p)
-    assert exc.value.key == key and message in str(exc.value)
+def test_evolve_run_and_check_refuse_a_bad_config_with_the_same_line(tmp_path, capsys):
+    p = small_config(tmp_path, extra="[optimiser.bounds]\nbeta = [-1.0, 2.0]\n")
+    for argv in (["evolve", "run", str(p), "--out", str(tmp_path / "o"), "--workers", "1"], ["check", str(p)]):
+        assert main(argv) == 2
+        err = capsys.readouterr().err
+        assert err.startswith(f"vmcbraid: error: {p}:22: optimiser.bounds.beta: [-1, 2] leaves the genome's range") and "Traceback" not in err
+    assert not (tmp_path / "o").exists()
+
+
+def test_a_path_the_file_system_refuses_is_a_located_error(tmp_path):
+    """Regression: a 300-character environment name raised OSError (name too long) from the
+    file-existence test instead of an error at the key."""
+    text = small_config(tmp_path).read_text()
+    for bad in ("A" * 300, "a\\u0000b"):
+        p = tmp_path / "long.toml"
+        p.write_text("\n".join(f'environment = "{bad}"' if ln.startswith("environment") else ln for ln in text.splitlines()))
+        with pytest.raises(ConfigError) as exc:
+            load_evolve_config(p)
+        assert (exc.value.line, exc.value.key) == (5, "environment") and "no scenario file" in exc.value.message
+
+
+def test_a_fifo_as_environment_or_start_is_refused_at_once(tmp_path):
+    fifo = tmp_path / "f.toml"
+    os.mkfifo(fifo)
+    for edit in (("environment = ", f'environment = "{fifo}"\n#'), ("population = 6", f'population = 6\nstart = "{fifo}"')):
+        p = small_config(tmp_path)
+        p.write_text(p.read_text().replace(*edit, 1))
+        with pytest.raises(ConfigError) as exc:
+            load_evolve_config(p)
+        assert exc.value.source == str(fifo) and "FIFO" in exc.value.message
 
 
 def test_config_fixes_parameters_and_takes_bounds(tmp_path):

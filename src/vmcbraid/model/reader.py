@@ -9,8 +9,8 @@ same error: one :class:`~vmcbraid.model.ConfigError` that reads
   the nesting depth, and check ``format = "vmcbraid.<kind>"`` and ``version``.
 * :class:`Table` is a view of one table of the document. Its accessors (:meth:`Table.number`,
   :meth:`Table.integer`, :meth:`Table.text`, :meth:`Table.choice`, :meth:`Table.boolean`,
-  :meth:`Table.numbers`, :meth:`Table.integers`, :meth:`Table.strings`, :meth:`Table.table`,
-  :meth:`Table.tables`) check type and range, and :meth:`Table.only` rejects unknown keys.
+  :meth:`Table.numbers`, :meth:`Table.integers`, :meth:`Table.interval`, :meth:`Table.strings`,
+  :meth:`Table.table`, :meth:`Table.tables`) check type and range, and :meth:`Table.only` rejects unknown keys.
   An error names the key by its full path in the file (``decoder.edge.threshold``,
   ``module[2].parent``) and the line where *that* key is written: keys are looked up in their
   own table, never by name alone.
@@ -412,6 +412,29 @@ class Table:
             raise self.error(f"expected {what}, found {_found(v)}", k)
         return tuple(check_integer(x, low=low, high=high, fail=lambda m: self.error(f"expected {what}, found {_found(v)}", k)) for x in v)
 
+    def interval(
+        self,
+        k: str,
+        default: Any = REQUIRED,
+        *,
+        low: float | None = None,
+        high: float | None = None,
+        low_open: bool = False,
+        high_open: bool = False,
+        strict: bool = False,
+        single: bool = False,
+        what: str | None = None,
+    ) -> tuple[float, float]:
+        """``[low, high]``: two finite numbers in order, both in the range (:func:`check_interval`)."""
+        if k not in self.data:
+            if default is REQUIRED:
+                raise self.error(f"missing key; expected {_interval_what(low, high, low_open, high_open, strict, single, what)}", k)
+            return default
+        return check_interval(
+            self.data[k], low=low, high=high, low_open=low_open, high_open=high_open, strict=strict, single=single,
+            what=what, fail=lambda m: self.error(m, k),
+        )
+
     def strings(self, k: str, default: Any = REQUIRED, *, max_items: int | None = None, single: bool = False, what: str = "strings") -> list[str]:
         """A list of strings (with ``single``, one string is taken as a list of one)."""
         most = f" (at most {max_items})" if max_items is not None else ""
@@ -519,6 +542,54 @@ def check_integer(value: Any, *, low: int | None = None, high: int | None = None
             rng = _range_text(-MAX_INT, MAX_INT)
         raise fail(f"{_short(value)} is out of range; expected an integer{rng}")
     return value
+
+
+def check_interval(
+    value: Any,
+    *,
+    low: float | None = None,
+    high: float | None = None,
+    low_open: bool = False,
+    high_open: bool = False,
+    strict: bool = False,
+    single: bool = False,
+    what: str | None = None,
+    fail: Any = None,
+) -> tuple[float, float]:
+    """``value`` as ``(lo, hi)``: a list of two finite numbers with ``lo <= hi`` (``lo < hi``
+    when ``strict``), both ends in the range; with ``single`` one number ``x`` is ``(x, x)``.
+    Else ``fail(message)`` is raised; ``what`` names the expected value in the message."""
+    if fail is None:
+        fail = ConfigError
+    expected = _interval_what(low, high, low_open, high_open, strict, single, what)
+    if single and _is_finite(value):
+        ends = [value, value]
+    elif isinstance(value, list) and len(value) == 2 and all(_is_finite(x) for x in value):
+        ends = list(value)
+    else:
+        raise fail(f"expected {expected}, found {_found(value)}")
+    lo, hi = float(ends[0]), float(ends[1])
+    if lo > hi or (strict and lo == hi):
+        raise fail(f"expected {expected}, found {_found(value)} (low {'>=' if strict else '>'} high)")
+    for x in (lo, hi):
+        if (low is not None and (x <= low if low_open else x < low)) or (high is not None and (x >= high if high_open else x > high)):
+            raise fail(f"{_found(value)} is out of range; expected {expected}")
+    return lo, hi
+
+
+def _is_finite(x: Any) -> bool:
+    return not isinstance(x, bool) and isinstance(x, (int, float)) and abs(x) <= 1e300 and math.isfinite(x)
+
+
+def _interval_what(
+    low: float | None, high: float | None, low_open: bool, high_open: bool, strict: bool, single: bool, what: str | None
+) -> str:
+    rng = _range_text(low, high, low_open, high_open)
+    if what is None:
+        what = f"[low, high] with low {'<' if strict else '<='} high"
+        if single:
+            what = "a number or " + what
+    return what + (f", each{rng}" if rng else "")
 
 
 def require_number(
