@@ -32,6 +32,7 @@ import random
 import re
 import subprocess
 import sys
+import tempfile
 import time
 from collections import Counter
 from pathlib import Path
@@ -92,6 +93,7 @@ TOML_BASES = {
     "connectivity": _connectivity_text,
     "experiment": _experiment_text,
     "slots": lambda: (EXAMPLES / "logs" / "growth-slots.toml").read_text(),
+    "evolve": lambda: (EXAMPLES / "evolve" / "reach.toml").read_text(),  # its environment: the built-in "shelf"
 }
 
 
@@ -328,11 +330,12 @@ _scalars = st.one_of(
     st.floats(allow_nan=True, allow_infinity=True),
     st.booleans(),
     st.text(max_size=40),
-    st.sampled_from(["RPN1", "RPN1-1", "RPN2-2", "paper", "edge", "L0", "L2", "suggested", "tilt", "add_module"]),
+    st.sampled_from(["RPN1", "RPN1-1", "RPN2-2", "paper", "edge", "L0", "L2", "suggested", "tilt", "add_module", "shelf", "window", "reach"]),
 )
 _values = st.recursive(_scalars, lambda inner: st.lists(inner, max_size=4) | st.dictionaries(st.sampled_from(["id", "x", "parent", "at"]), inner, max_size=3), max_leaves=12)
 _KEYS = ["id", "parent", "level", "light", "tilt", "at", "action", "module", "tx", "rx", "led", "threshold", "queue_len", "l_max",
-         "sigma", "R0", "V0", "wait_min", "wait_max", "duration", "seed", "name", "start", "end", "x"]
+         "sigma", "R0", "V0", "wait_min", "wait_max", "duration", "seed", "name", "start", "end", "x",
+         "environment", "budget", "weights", "target", "count", "position", "generations", "alpha"]
 
 
 def _toml_value(v: object) -> str:
@@ -353,17 +356,23 @@ def _toml_value(v: object) -> str:
 
 @st.composite
 def _documents(draw: st.DrawFn) -> tuple[str, str]:
-    kind = draw(st.sampled_from(["genome", "structure", "wiring", "scenario", "connectivity", "experiment", "slots"]))
+    kind = draw(st.sampled_from(["genome", "structure", "wiring", "scenario", "connectivity", "experiment", "slots", "evolve"]))
     top = draw(st.dictionaries(st.sampled_from(_KEYS), _values, max_size=4))
     out = [f'format = "vmcbraid.{kind}"', "version = 1"] + [f"{k} = {_toml_value(v)}" for k, v in top.items() if k not in ("format", "version")]
-    for table in draw(st.lists(st.sampled_from(["module", "event", "parent", "leaf", "slot", "constants", "link", "decoder.edge", "environment"]), max_size=4)):
+    for table in draw(st.lists(st.sampled_from(["module", "event", "parent", "leaf", "slot", "constants", "link", "decoder.edge", "environment",
+                                                 "evaluation", "objective.weights", "variants.lamp", "optimiser.fixed"]), max_size=4)):
         body = draw(st.dictionaries(st.sampled_from(_KEYS), _values, min_size=1, max_size=4))
-        header = f"[[{table}]]" if table in ("module", "event", "parent", "leaf", "slot") else f"[{table}]"
+        header = f"[[{table}]]" if table in ("module", "event", "parent", "leaf", "slot", "variants.lamp") else f"[{table}]"
         out += [header] + [f"{k} = {_toml_value(v)}" for k, v in body.items()]
     return kind, "\n".join(out) + "\n"
 
 
+_EMPTY = tempfile.TemporaryDirectory(prefix="vmcbraid-fuzz-")  # removed when the run ends
+_EMPTY_FOLDER = Path(_EMPTY.name)
+
+
 def _parse(kind: str, text: str, source: str) -> object:
+    from vmcbraid.evolve.config import parse_evolve_config
     from vmcbraid.hardware.wiring import parse_wiring
     from vmcbraid.model.genome import Experiment
     from vmcbraid.model.structure import parse_structure
@@ -379,6 +388,7 @@ def _parse(kind: str, text: str, source: str) -> object:
         "connectivity": parse_connectivity,
         "experiment": Experiment.from_toml,
         "slots": parse_slots_file,
+        "evolve": lambda t, s: parse_evolve_config(t, s, base_dir=_EMPTY_FOLDER),  # its file names resolve to nothing
         "state": NodeState.from_text,
     }[kind](text, source)
 
@@ -404,7 +414,7 @@ def test_any_document_gives_a_value_or_one_located_error(doc):
 
 
 @settings(max_examples=100 * SCALE, deadline=None, suppress_health_check=[HealthCheck.too_slow])
-@given(st.sampled_from(["genome", "structure", "wiring", "scenario", "connectivity", "experiment", "slots", "state"]), st.text(max_size=300))
+@given(st.sampled_from(["genome", "structure", "wiring", "scenario", "connectivity", "experiment", "slots", "evolve", "state"]), st.text(max_size=300))
 def test_any_text_gives_a_value_or_one_located_error(kind, text):
     _only_config_errors(kind, text)
 

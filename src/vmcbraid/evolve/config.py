@@ -276,11 +276,20 @@ def _coordinates(t: Table, k: str) -> tuple[Range | None, Range | None, Range | 
     return out[0], out[1], out[2]
 
 
-def _exists(path: Path) -> bool:
+def _referenced(t: Table, k: str, name: str, base: Path, what: str) -> Path | None:
+    """The file key ``k`` names (relative to the config's folder), or None when there is none;
+    a folder is an error at the key. What the file holds is checked by its own reader."""
+    path = Path(name)
+    if not path.is_absolute():
+        path = base / path
     try:
-        return path.exists()
+        folder = path.is_dir()
+        exists = folder or path.exists()
     except (OSError, ValueError):  # a name too long for the file system, a NUL byte
-        return False
+        return None
+    if folder:
+        raise t.error(f"{short(str(path), 200)} is a folder; expected {what}", k)
+    return path if exists else None
 
 
 def _environment(root: Table, base: Path) -> Scenario:
@@ -289,24 +298,20 @@ def _environment(root: Table, base: Path) -> Scenario:
     from ..twin.builtin import builtin_scenario_names, load_builtin_scenario
 
     name = root.text("environment", max_len=MAX_PATH, nonempty=True)
-    path = Path(name)
-    if not path.is_absolute():
-        path = base / path
-    if _exists(path):
-        return load_scenario(path)
     names = builtin_scenario_names()
+    expected = f"a scenario file (relative to this file) or one of {', '.join(names) or 'none'} (vmcbraid twin list)"
+    path = _referenced(root, "environment", name, base, expected)
+    if path is not None:
+        return load_scenario(path)
     if name in names:
         return load_builtin_scenario(name)
-    raise root.error(f"no scenario file {short(str(path), 200)} and no built-in scenario {short(name)}; expected a scenario "
-                     f"file (relative to this file) or one of {', '.join(names) or 'none'} (vmcbraid twin list)", "environment")
+    raise root.error(f"no scenario file {short(str(base / name), 200)} and no built-in scenario {short(name)}; expected {expected}", "environment")
 
 
 def _start_genome(op: Table, name: str, base: Path) -> Genome:
     """The genome file ``optimiser.start`` names (relative to the config's folder)."""
-    path = Path(name)
-    if not path.is_absolute():
-        path = base / path
-    if not _exists(path):
-        raise op.error(f'no genome file {short(str(path), 200)}; expected "paper" or a genome file (relative to this file)',
-                       "start")
+    expected = '"paper" or a genome file (relative to this file)'
+    path = _referenced(op, "start", name, base, expected)
+    if path is None:
+        raise op.error(f"no genome file {short(str(base / name), 200)}; expected {expected}", "start")
     return load_genome(path)
