@@ -20,7 +20,7 @@ from vmcbraid.cli import main
 from vmcbraid.files import MAX_CONFIG_BYTES, load_experiment, load_structure, read_text
 from vmcbraid.model import ConfigError, Genome, RunConstants, Structure
 from vmcbraid.model.genome import DEFAULT_L_MAX, DEFAULT_SIGMA, leaves_warning
-from vmcbraid.model.reader import MAX_DEPTH, Locator, path_of, read_json, read_toml
+from vmcbraid.model.reader import MAX_DEPTH, Locator, check_interval, path_of, read_json, read_toml
 from vmcbraid.twin.scenario import parse_scenario
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -99,6 +99,50 @@ def test_json_locator_and_path_of():
     assert loc.line(("V", 1)) == next(i for i, ln in enumerate(lines, 1) if '"V"' in ln)
     assert path_of("module[2].parent") == ("module", 2, "parent")
     assert path_of("parent[1].tx", base=1) == ("parent", 0, "tx")
+
+
+# --- intervals -------------------------------------------------------------------------------------
+def test_interval_reads_ordered_pairs_in_range_and_locates_every_refusal():
+    text = textwrap.dedent(
+        """\
+        [a]
+        span = [0.5, 2]
+        same = [1.0, 1.0]
+        one = 3
+        [[b]]
+        span = [1, 2]
+        [[b]]
+        span = [2, 1]
+        """
+    )
+    a = read_toml(text, "i.toml").root.table("a")
+    assert a.interval("span") == (0.5, 2.0) and a.interval("same") == (1.0, 1.0)
+    assert a.interval("one", single=True) == (3.0, 3.0) and a.interval("none", None) is None
+    cases = [
+        (lambda: a.interval("same", strict=True), 3, "a.same", "expected [low, high] with low < high, found [1.0, 1.0] (low >= high)"),
+        (lambda: a.interval("one"), 4, "a.one", "expected [low, high] with low <= high, found 3"),
+        (lambda: a.interval("span", high=1.0), 2, "a.span", "[0.5, 2] is out of range; expected [low, high] with low <= high, each <= 1"),
+        (lambda: a.interval("span", low=0.5, low_open=True), 2, "a.span", "each > 0.5"),
+        (lambda: a.interval("none"), 1, "a.none", "missing key; expected [low, high] with low <= high"),
+        (lambda: read_toml(text, "i.toml").root.tables("b")[1].interval("span"), 8, "b[1].span", "found [2, 1] (low > high)"),
+    ]
+    for call, line, key, message in cases:
+        err = _error(call)
+        assert (err.source, err.line, err.key) == ("i.toml", line, key) and message in err.message, str(err)
+
+
+@pytest.mark.parametrize("value", [[float("nan"), 1.0], [0.0, float("inf")], [True, 2], [1, "2"], [1, 2, 3], [], "1", None, [10**400, 1],
+                                   [[0, 1], 2]])
+def test_check_interval_refuses_what_is_not_two_finite_numbers(value):
+    err = _error(lambda: check_interval(value, single=True))
+    assert err.message.startswith("expected a number or [low, high] with low <= high, found ") and len(err.message) < 200
+
+
+def test_check_interval_names_what_the_caller_expects():
+    fail = []
+    with pytest.raises(ValueError):
+        check_interval("up", single=True, what='a number, [low, high] or "keep"', low=0, fail=lambda m: fail.append(m) or ValueError(m))
+    assert fail == ['expected a number, [low, high] or "keep", each >= 0, found the string \'up\'']
 
 
 # --- unknown keys in every format ------------------------------------------------------------------
@@ -189,6 +233,32 @@ def test_scenario_lists_the_ports_its_events_plug_into():
     assert parse_scenario(text, "s.toml").event_ports == {"RPN1-1"}
 
 
+# --- JSON files commands are given ----------------------------------------------------------------
+DEEP_JSON = '{"format": "vmcbraid.state", "a": ' + "[" * 5000 + "]" * 5000 + "}"
+
+
+def test_json_files_given_to_commands_get_the_readers_checks(tmp_path, capsys):
+    """Regression: a node state (``solve --from``) and a twin summary (``plot module --slots``)
+    were parsed with a bare json.loads: nesting 5000 deep was a RecursionError traceback."""
+    deep = _write(tmp_path, "deep.json", DEEP_JSON)
+    log = ROOT / "examples" / "logs" / "growth-RPN1.csv"
+    for argv in (["solve", str(ROOT / "examples" / "two-parents.toml"), "--from", str(deep)],
+                 ["plot", "module", str(log), "--slots", str(deep), "-o", str(tmp_path / "m.png")]):
+        assert main(argv) == 2, argv
+        err = capsys.readouterr().err
+        assert err == f"vmcbraid: error: {deep}:1: arrays or tables nested deeper than {MAX_DEPTH} levels; no vmcbraid file nests that deep\n"
+    assert not (tmp_path / "m.png").exists()
+
+
+def test_a_world_log_line_nested_too_deep_is_an_error_at_its_line(tmp_path):
+    from vmcbraid.twin.worldlog import WORLD_FORMAT, WORLD_VERSION, WorldLog
+
+    head = json.dumps({"format": WORLD_FORMAT, "version": WORLD_VERSION})
+    for line in ('{"a": ' + "[" * 5000 + "]" * 5000 + "}", '{"t": ' + "9" * 5000 + "}"):
+        err = _error(WorldLog.load, _write(tmp_path, "world.jsonl", head + "\n" + line + "\n"))
+        assert err.line == 2 and "malformed JSON line" in err.message and len(str(err)) < 300, str(err)
+
+
 # --- files that are not files ---------------------------------------------------------------------
 @pytest.mark.timeout(20)
 def test_a_fifo_is_refused_at_once_by_every_reader(tmp_path):
@@ -204,7 +274,8 @@ def test_a_fifo_is_refused_at_once_by_every_reader(tmp_path):
     t.join(5)
     assert done, "reading a FIFO blocked"
     assert "FIFO" in done[0].message and done[0].source == str(fifo)
-    for argv in (["solve", str(fifo)], ["check", str(fifo)], ["twin", "run", str(fifo)], ["plot", "module", str(fifo), "-o", str(tmp_path / "x.png")]):
+    for argv in (["solve", str(fifo)], ["check", str(fifo)], ["twin", "run", str(fifo)], ["plot", "module", str(fifo), "-o", str(tmp_path / "x.png")],
+                 ["evolve", "run", str(fifo), "--out", str(tmp_path / "o")]):
         r = _run(argv)
         assert r.returncode == 2 and r.err.count("\n") == 1 and "FIFO" in r.err, (argv, r.err)
 

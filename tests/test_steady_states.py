@@ -485,7 +485,8 @@ def test_cli_from_node_state_files_and_a_csv_log(tmp_path):
     "make, words",
     [
         (lambda p: p.write_text(json.dumps({"format": "vmcbraid.station-state", "version": 1})), "station CSV"),
-        (lambda p: p.write_text("{not json"), "not JSON"),
+        (lambda p: p.write_text("{not json"), "not valid JSON"),
+        (lambda p: p.write_text("{\"a\": " + "[" * 5000 + "]" * 5000 + "}"), "nested deeper than 16 levels"),
         (lambda p: p.write_text("a,b\n1,2\n"), "lacks the column(s) module"),
         (lambda p: p.write_text(json.dumps({"format": "vmcbraid.state", "version": 1, "module": "M1"})), "missing key"),
     ],

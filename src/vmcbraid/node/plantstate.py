@@ -17,7 +17,6 @@ from __future__ import annotations
 
 import csv
 import io
-import json
 import os
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -25,6 +24,7 @@ from typing import Any
 
 from ..files import read_text
 from ..model import ConfigError
+from ..model.reader import read_json
 from ..telemetry.schema import row_to_record
 from .state import STATE_FORMAT, NodeState
 
@@ -89,10 +89,7 @@ def read_plant_state(paths: list[str | os.PathLike[str]]) -> PlantState:
 def _json(path: Path, text: str | None = None) -> Any:
     if text is None:
         text = read_text(path)
-    try:
-        return json.loads(text)
-    except json.JSONDecodeError as exc:
-        raise ConfigError(f"not JSON ({exc.msg})", source=str(path), line=exc.lineno) from None
+    return read_json(text, str(path)).data  # the one reader: syntax, nesting and huge numbers, located
 
 
 def _add_state(out: PlantState, doc: Any, source: str) -> None:

@@ -34,6 +34,7 @@ from pathlib import Path
 from typing import IO, Any
 
 from ..model import ConfigError
+from ..model.reader import short
 from .sun import Sun
 from .world import LEVEL_GEOMETRY, Environment, Lamp, Placement, Pose, Shade, World
 
@@ -213,6 +214,9 @@ class WorldLog:
                 d = json.loads(line)
             except json.JSONDecodeError as exc:
                 raise ConfigError(f"not JSON ({exc.msg}); expected one JSON object per line", source=source, line=n) from None
+            except (ValueError, RecursionError) as exc:  # nested too deep, an integer of too many digits
+                raise ConfigError(f"malformed JSON line ({type(exc).__name__}: {short(str(exc), 80)}); expected one JSON object per line",
+                                  source=source, line=n) from None
             if n == 1:
                 if not isinstance(d, dict) or d.get("format") != WORLD_FORMAT:
                     raise ConfigError(f"expected a header line with format = {WORLD_FORMAT!r}", source=source, line=1)

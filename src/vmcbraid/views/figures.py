@@ -192,14 +192,10 @@ def find_summary(log_path: str | os.PathLike[str]) -> Path | None:
 
 def load_summary_slots(path: str | os.PathLike[str]) -> list[Slot]:
     """Slots from a twin run's ``summary.json`` (:func:`slots_from_summary`)."""
-    import json
+    from ..model.reader import read_json
 
-    text = read_text(path)
-    try:
-        doc = json.loads(text)
-    except json.JSONDecodeError as exc:
-        raise ConfigError(f"not JSON ({exc.msg})", source=str(path), line=exc.lineno) from None
-    if not isinstance(doc, dict) or doc.get("format") != "vmcbraid.twin-summary":
+    doc = read_json(read_text(path), str(path)).data  # the one reader: syntax, nesting and huge numbers, located
+    if doc.get("format") != "vmcbraid.twin-summary":
         raise ConfigError('expected a twin run summary (format "vmcbraid.twin-summary")', source=str(path))
     return slots_from_summary(doc)
 
