@@ -143,6 +143,7 @@ BAD_CONFIGS = [
     ([("repeats = 1", "repeats = 1\nseed = 3")], 10, "evaluation.seed", "unknown key 'seed'"),  # seed is a top-level key
     ([("noise = 0.0", "noise = 0.9")], 10, "evaluation.noise", "0.9 is out of range; expected a number in [0, 0.5]"),
     ([("height = 0.1", "shine = 0.1")], 13, "objective.weights.shine", "unknown objective 'shine'"),
+    ([("height = 0.1", "height = 1e7")], 13, "objective.weights.height", "1e+07 is out of range; expected a number in [-1000000, 1000000]"),
     ([("weights = { reach = 1.0, height = 0.1 }", "weights = {}")], 13, "objective.weights", "at least one objective weight"),
     ([("target = [2.4, 0.0, 2.0]\n", "")], 12, "objective.target", "the reach objective needs target"),
     ([("target = [2.4, 0.0, 2.0]", "target = [2.4, 0.0]")], 14, "objective.target", "expected a list of 3 numbers"),
@@ -153,8 +154,9 @@ BAD_CONFIGS = [
     ([('id = "window"\nintensity', 'id = "sun"\nintensity')], 25, "variants.lamp[1].id", "unknown lamp 'sun'"),
     ([("intensity = [1.2, 1.5]", "intensity = [1.5, 1.2]")], 26, "variants.lamp[1].intensity", "(low > high)"),
     ([("intensity = [1.2, 1.5]", "intensity = -1")], 26, "variants.lamp[1].intensity", "is out of range"),
+    ([("[2.4, 2.8]]", "[2.4, 2000]]")], 22, "variants.lamp[0].position", "[2.4, 2000] is out of range"),
     ([('id = "shelf"', 'id = "shelf"\nposition = [0, 0, 0]')], 30, "variants.shade[0].position", "unknown key 'position'"),
-    ([('"keep", 2.0]', '"keep", "up"]')], 30, "variants.shade[0].center", "or \"keep\", found the string 'up' (item 3 of 3"),
+    ([('"keep", 2.0]', '"keep", "up"]')], 30, "variants.shade[0].center", "in [-1000, 1000] metres, or \"keep\", found the string 'up' (item 3 of 3, the z coordinate)"),
     ([("opacity = [0.8, 1.0]", "opacity = [0.8, 1.5]")], 31, "variants.shade[0].opacity", "each in [0, 1]"),
     ([("generations = 3", "generations = 2.5")], 34, "optimiser.generations", "expected an integer"),
     ([("sigma0 = 0.3", "sigma0 = 0.3\nstart = \"nowhere.toml\"")], 37, "optimiser.start", "no genome file"),

@@ -141,8 +141,11 @@ def test_check_interval_refuses_what_is_not_two_finite_numbers(value):
 def test_check_interval_names_what_the_caller_expects():
     fail = []
     with pytest.raises(ValueError):
-        check_interval("up", single=True, what='a number, [low, high] or "keep"', low=0, fail=lambda m: fail.append(m) or ValueError(m))
-    assert fail == ['expected a number, [low, high] or "keep", each >= 0, found the string \'up\'']
+        check_interval("up", single=True, what='a number, [low, high] >= 0 or "keep"', low=0, fail=lambda m: fail.append(m) or ValueError(m))
+    with pytest.raises(ValueError):
+        check_interval([-1, 0], what='a number, [low, high] >= 0 or "keep"', low=0, fail=lambda m: fail.append(m) or ValueError(m))
+    assert fail == ['expected a number, [low, high] >= 0 or "keep", found the string \'up\'',
+                    '[-1, 0] is out of range; expected a number, [low, high] >= 0 or "keep"']
 
 
 # --- unknown keys in every format ------------------------------------------------------------------

@@ -22,7 +22,7 @@ from ..files import load_genome, read_text
 from ..model import ConfigError, Genome
 from ..model.genome import parameter_range
 from ..model.reader import Table, check_interval, found, parse_toml, read_toml, short
-from ..twin.scenario import MAX_MODULES, SEED_LIMIT, Scenario, load_scenario
+from ..twin.scenario import LAMP_LIMIT, MAX_MODULES, SEED_LIMIT, SPACE_LIMIT, Scenario, load_scenario
 from .objectives import OBJECTIVES
 
 EVOLVE_FORMAT_VERSION = 1
@@ -36,6 +36,8 @@ MAX_VARIANTS = 1000
 or ``[[variants.shade]]`` tables."""
 MAX_GENERATIONS = 1_000_000
 MAX_POPULATION = 10_000
+WEIGHT_LIMIT = 1e6
+"""Largest objective weight, either sign (the genome's weights have the same bound)."""
 MAX_PATH = 4096
 """Longest file name ``environment`` or ``optimiser.start`` may give (Linux's PATH_MAX)."""
 
@@ -167,8 +169,9 @@ def parse_evolve_config(text: str, source: str = "evolve", base_dir: str | os.Pa
     for k in wt:
         if k not in OBJECTIVES:
             raise wt.error(f"unknown objective {short(k)}; expected one of {', '.join(OBJECTIVES)}", k)
-        weights[k] = wt.number(k)
-    target = ob.numbers("target", 3, None, what="a list of 3 numbers [x, y, z] (metres)")
+        weights[k] = wt.number(k, low=-WEIGHT_LIMIT, high=WEIGHT_LIMIT)
+    target = ob.numbers("target", 3, None, low=-SPACE_LIMIT, high=SPACE_LIMIT,
+                        what=f"a list of 3 numbers [x, y, z] in [{-SPACE_LIMIT:g}, {SPACE_LIMIT:g}] (metres)")
     if any(OBJECTIVES[k].needs_target for k in weights) and target is None:
         raise ob.error("missing key; the reach objective needs target = [x, y, z] (metres)", "target")
 
@@ -237,7 +240,7 @@ def _lamp(t: Table, sc: Scenario) -> LampVariation:
     if lid not in sc.environment.lamps:
         known = ", ".join(sc.environment.lamps) or "none"
         raise t.error(f"unknown lamp {short(lid)}; the environment's lamps: {known}", "id")
-    return LampVariation(lid, _coordinates(t, "position"), _range(t, "intensity", low=0.0))  # type: ignore[arg-type]
+    return LampVariation(lid, _coordinates(t, "position"), _range(t, "intensity", low=0.0, high=LAMP_LIMIT))  # type: ignore[arg-type]
 
 
 def _shade(t: Table, sc: Scenario) -> ShadeVariation:
@@ -256,7 +259,8 @@ def _range(t: Table, k: str, low: float | None = None, high: float | None = None
     return Range(*t.interval(k, low=low, high=high, single=True))
 
 
-_COORDINATE = 'a number (fixed), [low, high] with low <= high (drawn at random) or "keep"'
+_COORDINATE = (f'a number (fixed), [low, high] with low <= high (drawn at random), in [{-SPACE_LIMIT:g}, {SPACE_LIMIT:g}] metres, '
+               'or "keep"')
 
 
 def _coordinates(t: Table, k: str) -> tuple[Range | None, Range | None, Range | None]:
@@ -271,7 +275,7 @@ def _coordinates(t: Table, k: str) -> tuple[Range | None, Range | None, Range | 
         if x == "keep":
             out.append(None)
             continue
-        out.append(Range(*check_interval(x, single=True, what=_COORDINATE,
+        out.append(Range(*check_interval(x, single=True, what=_COORDINATE, low=-SPACE_LIMIT, high=SPACE_LIMIT,
                                          fail=lambda m, i=i: t.error(f"{m} (item {i + 1} of 3, the {'xyz'[i]} coordinate)", k))))
     return out[0], out[1], out[2]
 

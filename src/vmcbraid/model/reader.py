@@ -558,7 +558,8 @@ def check_interval(
 ) -> tuple[float, float]:
     """``value`` as ``(lo, hi)``: a list of two finite numbers with ``lo <= hi`` (``lo < hi``
     when ``strict``), both ends in the range; with ``single`` one number ``x`` is ``(x, x)``.
-    Else ``fail(message)`` is raised; ``what`` names the expected value in the message."""
+    Else ``fail(message)`` is raised. ``what`` replaces the description of the expected value
+    in the message (range included: it is not added)."""
     if fail is None:
         fail = ConfigError
     expected = _interval_what(low, high, low_open, high_open, strict, single, what)
@@ -584,11 +585,12 @@ def _is_finite(x: Any) -> bool:
 def _interval_what(
     low: float | None, high: float | None, low_open: bool, high_open: bool, strict: bool, single: bool, what: str | None
 ) -> str:
+    if what is not None:
+        return what
     rng = _range_text(low, high, low_open, high_open)
-    if what is None:
-        what = f"[low, high] with low {'<' if strict else '<='} high"
-        if single:
-            what = "a number or " + what
+    what = f"[low, high] with low {'<' if strict else '<='} high"
+    if single:
+        what = "a number or " + what
     return what + (f", each{rng}" if rng else "")
 
 
