@@ -19,7 +19,7 @@ from pathlib import Path
 from typing import Any
 
 from ..files import load_genome, read_text
-from ..model import ConfigError, Genome
+from ..model import Genome
 from ..model.genome import parameter_range
 from ..model.reader import Table, check_interval, found, parse_toml, read_toml, short
 from ..twin.scenario import LAMP_LIMIT, MAX_MODULES, SEED_LIMIT, SPACE_LIMIT, Scenario, load_scenario
