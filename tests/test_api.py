@@ -359,3 +359,9 @@ def test_save_figure_writes_each_format_and_refuses_others(tmp_path):
     assert vmcbraid.save_figure(fig, str(tmp_path / "g.svg")).read_text().lstrip().startswith(("<?xml", "<svg"))
     with pytest.raises(ConfigError, match=re.escape(f"{tmp_path / 'g.gif'}: unknown figure format '.gif'")):
         vmcbraid.save_figure(fig, tmp_path / "g.gif")
+
+
+def test_steady_states_from_a_state_that_is_not_there_is_one_clear_error(tmp_path):
+    with pytest.raises(vmcbraid.ConfigError) as e:
+        vmcbraid.steady_states(EXAMPLES / "two-parents.toml", from_state=tmp_path / "no-such-run")
+    assert "no-such-run" in str(e.value)

@@ -18,6 +18,8 @@ import sys
 
 import pytest
 
+import vmcbraid
+
 from vmcbraid.twin.engine import Twin, reference_structure
 from vmcbraid.twin.scenario import load_scenario
 
@@ -140,6 +142,9 @@ def _run(folder, seed, later, read_at, end):
         doc = json.loads(pred.stdout)
         assert doc["reached_from"] == "plant" and doc["from"]["missing"] == []
         predicted = next(s for s in doc["states"] if s["label"] == doc["reached"])
+        # the Python API reads the same state files to the same answer
+        api = vmcbraid.steady_states(structure, from_state=out)
+        assert api.reached_from == "plant" and api.to_json()["reached"] == doc["reached"] and api.notes == doc["notes"]
 
         twin.run()
         landed = _starved(twin)

@@ -175,6 +175,7 @@ def steady_states(
     seed: int = 0,
     tolerance: float = 1e-12,
     max_iterations: int = 10_000,
+    from_state: PathLike | Sequence[PathLike] | None = None,
 ) -> SteadyStates:
     """Every stable steady state and cycle, as ``vmcbraid solve`` finds them (``--json`` is ``.to_json()``).
 
@@ -185,6 +186,10 @@ def steady_states(
     Args:
         structure, genome, constants: as for :func:`solve`.
         starts: sampled starts (structures with several parents). seed: of the random starts.
+        from_state: the plant's own saved state (``solve --from``): a node state file, a
+            folder of them (a twin run's ``--out``), or a module or station CSV, or a list of
+            these; ``.reached`` is then the state the plant's vessels lead to, and ``.notes``
+            says what did not match (modules missing from either side, another genome).
 
     Example::
 
@@ -201,8 +206,20 @@ def steady_states(
     starts = _integer(starts, "starts", 1, 1_000_000)  # the ranges of `vmcbraid solve --starts --seed`
     seed = _integer(seed, "seed", 0, 2**63 - 1)
     st, constants = _structure(structure, constants)
-    return _steady_states(st, _genome(genome), constants, starts=starts, rng=np.random.default_rng(seed), seed=seed,
-                          tolerance=tolerance, max_iterations=max_iterations)
+    g = _genome(genome)
+    initial, notes = None, []
+    if from_state is not None:
+        from .node.plantstate import initial_from_state
+
+        cs = st if isinstance(st, CompiledStructure) else CompiledStructure.from_structure(st)
+        paths = [from_state] if isinstance(from_state, (str, os.PathLike)) else list(from_state)
+        name = os.fspath(structure) if isinstance(structure, (str, os.PathLike)) else "the structure"
+        initial, notes = initial_from_state(paths, cs, constants, g, name)
+        st = cs
+    res = _steady_states(st, g, constants, starts=starts, rng=np.random.default_rng(seed), seed=seed,
+                         initial=initial, tolerance=tolerance, max_iterations=max_iterations)
+    res.notes = notes
+    return res
 
 
 # --- the digital twin ---------------------------------------------------------------------------

@@ -9,10 +9,10 @@ import sys
 import numpy as np
 
 from ..files import load_genome, load_structure
-from ..model import CompiledStructure, ConfigError, Genome
-from ..model.multistart import DEFAULT_STARTS, FoundCycle, FoundState, InitialState, SteadyStates, steady_states
+from ..model import CompiledStructure, Genome
+from ..model.multistart import DEFAULT_STARTS, FoundCycle, FoundState, SteadyStates, steady_states
 from ..model.genome import leaves_warning
-from ..node.plantstate import read_plant_state
+from ..node.plantstate import initial_from_state
 from ._args import integer, number
 
 #: exit codes: settled; not settled within --max-iterations (no period found); bad input; a cycle
@@ -78,24 +78,7 @@ def run(args: argparse.Namespace) -> int:
     initial = None
     notes: list[str] = []
     if args.from_:
-        plant = read_plant_state(args.from_)
-        known = [m for m in plant.modules if m in cs.ids]
-        if not known:
-            raise ConfigError(
-                f"none of the modules in the state ({', '.join(sorted(plant.modules)) or 'none'}) is in {args.structure}",
-                source=", ".join(plant.sources),
-            )
-        initial = InitialState.from_modules(cs, plant.modules, constants, source=", ".join(plant.sources))
-        other = sorted(set(plant.modules) - set(cs.ids))
-        if other:
-            notes.append(f"modules in the state but not in the structure (ignored): {', '.join(other)}")
-        if initial.missing:
-            notes.append(f"modules without a state (started at V0, nothing sent): {', '.join(initial.missing)}")
-        sums = plant.checksums() - {genome.checksum()}
-        if sums:
-            notes.append(
-                f"the state was written with genome checksum {', '.join(sorted(sums))}; solving with {genome.checksum()}"
-            )
+        initial, notes = initial_from_state(args.from_, cs, constants, genome, args.structure)
     res = steady_states(
         cs,
         genome,

@@ -182,6 +182,7 @@ class SteadyStates:
         initial: the plant's state, when given.
         seed: the seed the random starts came from, when known (for reports).
         tolerance, max_iterations: the iteration's settings.
+        notes: what did not match when the plant's state was read (filled by the caller).
     """
 
     method: str
@@ -195,6 +196,7 @@ class SteadyStates:
     tolerance: float = 1e-12
     max_iterations: int = 10_000
     unstable: list[FoundState] = field(default_factory=list)
+    notes: list[str] = field(default_factory=list)
 
     @property
     def uniqueness(self) -> str:

@@ -23,7 +23,8 @@ from pathlib import Path
 from typing import Any
 
 from ..files import read_text
-from ..model import ConfigError
+from ..model import CompiledStructure, ConfigError, Genome, RunConstants
+from ..model.multistart import InitialState
 from ..model.reader import read_json
 from ..telemetry.schema import row_to_record
 from .state import STATE_FORMAT, NodeState
@@ -155,3 +156,36 @@ def _add_csv(out: PlantState, text: str, source: str) -> None:
             },
             f"{source}:{line}",
         )
+
+
+def initial_from_state(
+    paths: list[str | os.PathLike[str]],
+    cs: CompiledStructure,
+    constants: RunConstants,
+    genome: Genome,
+    structure_name: str = "the structure",
+) -> tuple[InitialState, list[str]]:
+    """The start of the iteration from the plant's own saved vessels (``solve --from``), and
+    notes on what did not match: modules in the state but not in the structure (ignored),
+    modules without a state (started at V0), another genome's checksum.
+
+    Raises:
+        ConfigError: no source can be read, or none of its modules is in the structure.
+    """
+    plant = read_plant_state(paths)
+    if not any(m in cs.ids for m in plant.modules):
+        raise ConfigError(
+            f"none of the modules in the state ({', '.join(sorted(plant.modules)) or 'none'}) is in {structure_name}",
+            source=", ".join(plant.sources),
+        )
+    initial = InitialState.from_modules(cs, plant.modules, constants, source=", ".join(plant.sources))
+    notes: list[str] = []
+    other = sorted(set(plant.modules) - set(cs.ids))
+    if other:
+        notes.append(f"modules in the state but not in the structure (ignored): {', '.join(other)}")
+    if initial.missing:
+        notes.append(f"modules without a state (started at V0, nothing sent): {', '.join(initial.missing)}")
+    sums = plant.checksums() - {genome.checksum()}
+    if sums:
+        notes.append(f"the state was written with genome checksum {', '.join(sorted(sums))}; solving with {genome.checksum()}")
+    return initial, notes
