@@ -522,3 +522,18 @@ generations = 1
 
     assert ev.ports == grow(cfg.scenario, cfg.start, max_modules=5, stability_seed=[cfg.seed, 0, 0]).ports
     assert ev.ports[0] == "RPN1-2"  # towards the window, once the sun reaches it
+
+
+def test_check_names_the_population_cma_es_will_use(tmp_path, capsys):
+    import cma
+    import numpy as np
+
+    text = (ROOT / "src/vmcbraid/data/evolve/reach.toml").read_text()
+    bare = "\n".join(line for line in text.splitlines() if not line.startswith("population")) + "\n"
+    p = tmp_path / "reach.toml"
+    p.write_text(bare)  # its environment is the built-in scenario 'shelf'
+    assert main(["check", str(p)]) == 0
+    out = capsys.readouterr().out
+    n = load_evolve_config(p).searched
+    default = cma.CMAEvolutionStrategy(np.zeros(len(n)), 0.3, {"verbose": -9}).popsize
+    assert f"generations of {default} (CMA-ES's default)" in out, out

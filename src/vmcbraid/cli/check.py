@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
 import os
 import re
 import sys
@@ -91,7 +92,10 @@ def _evolve(path: Path) -> str:
     from ..evolve.config import load_evolve_config
 
     cfg = load_evolve_config(path)
-    return f"evolve config {cfg.name!r}, {len(cfg.searched)} parameters searched, {cfg.generations} generations of {cfg.population}"
+    n = len(cfg.searched)
+    # pycma's own default population when the config names none: 4 + floor(3 ln n)
+    pop = cfg.population if cfg.population is not None else f"{4 + int(3 * math.log(max(n, 1)))} (CMA-ES's default)"
+    return f"evolve config {cfg.name!r}, {n} parameters searched, {cfg.generations} generations of {pop}"
 
 
 def _log(path: Path) -> str:
