@@ -150,7 +150,7 @@ def test_parse_width_and_times():
 
 
 def test_twin_station_csv_is_on_the_run_clock(autogrow):
-    df = pd.read_csv(autogrow / "station.csv")
+    df = pd.read_csv(autogrow / "station.csv", dtype={"events": str})  # as docs/telemetry.md shows
     summary = json.loads((autogrow / "summary.json").read_text())
     assert df["station_time"].min() == pytest.approx(1.0) and df["station_time"].max() == pytest.approx(summary["time"])
     # about one row per module per second of run time, never a row before the module existed
