@@ -3,8 +3,9 @@
 from __future__ import annotations
 
 import re
-from collections.abc import Mapping
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass
+from typing import Any
 
 
 @dataclass(frozen=True, slots=True)
@@ -22,10 +23,13 @@ class LeafRank:
     share: float
 
 
-def rank_free_leaves(free_leaf_R: Mapping[str, float]) -> list[LeafRank]:
+def rank_free_leaves(free_leaf_R: Mapping[str, float],
+                     port_key: Callable[[str], Any] | None = None) -> list[LeafRank]:
     """Free leaves from most to least resource; ties keep port-name order.
 
-    The first entry is the suggestion: the place to braid on the next module.
+    The first entry is the suggestion: the place to braid on the next module. ``port_key``
+    orders port names (default :func:`natural_key`; a caller that ranks the same names
+    again and again may pass a cached version of it).
     """
     total = sum(free_leaf_R.values())
     n = len(free_leaf_R)
@@ -33,7 +37,8 @@ def rank_free_leaves(free_leaf_R: Mapping[str, float]) -> list[LeafRank]:
         LeafRank(port, float(r), float(r) / total if total > 0 else (1.0 / n))
         for port, r in free_leaf_R.items()
     ]
-    ranks.sort(key=lambda x: (-x.R, _natural_key(x.port)))
+    key = natural_key if port_key is None else port_key
+    ranks.sort(key=lambda x: (-x.R, key(x.port)))
     return ranks
 
 
@@ -46,5 +51,9 @@ def suggestion(free_leaf_R: Mapping[str, float]) -> LeafRank | None:
 _DIGITS = re.compile(r"(\d+)")
 
 
-def _natural_key(name: str) -> list[object]:
+def natural_key(name: str) -> list[object]:
+    """Sort key of a port name in natural order (``RPN2-1`` before ``RPN10-1``)."""
     return [int(t) if t.isdigit() else t for t in _DIGITS.split(name)]
+
+
+_natural_key = natural_key

@@ -21,12 +21,13 @@ from __future__ import annotations
 import math
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field, replace
+from functools import lru_cache
 from typing import Any
 
 import numpy as np
 
 from ..model import ConfigError, Genome, RunConstants, Structure
-from ..model.advisor import LeafRank, rank_free_leaves
+from ..model.advisor import LeafRank, natural_key, rank_free_leaves
 from ..model.structure import LEVELS, LeafPort
 from .events import EVENTS
 from .linkstate import Forest, forest_link_state
@@ -279,7 +280,7 @@ def grow(
         rows = np.fromiter((index[m.id] for m in structure), dtype=np.intp, count=len(structure))
         st = state[0] = forest_link_state(forest, tilt[rows], light[rows], g, sc.constants, link.noise,
                                           link.quantisation, stability_samples, snap_rng, sensor_noise)
-        return rank_free_leaves(st.free_leaf_R())
+        return rank_free_leaves(st.free_leaf_R(), _port_key)
 
     def can_still_grow() -> bool:
         """Whether a ranking can still be used: auto-grow has not reached the budget, or a
@@ -422,6 +423,10 @@ def grow(
     advance(end)  # the world as it is at the end (where the sun stands then)
     _fill_sensors(world, structure)
     return out
+
+
+_port_key = lru_cache(maxsize=4096)(natural_key)
+"""The ranking's order of port names, cached (a growth ranks the same names at every step)."""
 
 
 def _expected_checks(length: float, p: float, n: int) -> float:
