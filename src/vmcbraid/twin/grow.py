@@ -21,12 +21,13 @@ from __future__ import annotations
 import math
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field, replace
+from functools import lru_cache
 from typing import Any
 
 import numpy as np
 
 from ..model import ConfigError, Genome, RunConstants, Structure
-from ..model.advisor import LeafRank, rank_free_leaves
+from ..model.advisor import LeafRank, natural_key, rank_free_leaves
 from ..model.structure import LEVELS, LeafPort
 from .events import EVENTS
 from .linkstate import Forest, forest_link_state
@@ -279,7 +280,7 @@ def grow(
         rows = np.fromiter((index[m.id] for m in structure), dtype=np.intp, count=len(structure))
         st = state[0] = forest_link_state(forest, tilt[rows], light[rows], g, sc.constants, link.noise,
                                           link.quantisation, stability_samples, snap_rng, sensor_noise)
-        return rank_free_leaves(st.free_leaf_R())
+        return rank_free_leaves(st.free_leaf_R(), _port_key)
 
     def can_still_grow() -> bool:
         """Whether a ranking can still be used: auto-grow has not reached the budget, or a
@@ -309,12 +310,17 @@ def grow(
         if sug is None or st is None or len(allowed) < 2 or st.samples.shape[0] == 0:
             return 1.0
         ports, R = st.ports, st.samples
-        total = R.sum(axis=1, keepdims=True)
-        shares = np.where(total > 0.0, R / np.where(total > 0.0, total, 1.0), 1.0 / R.shape[1])
+        total = np.add.reduce(R, axis=1, keepdims=True)
+        positive = total > 0.0
+        if positive.all():
+            shares = R / total
+        else:
+            shares = np.where(positive, R / np.where(positive, total, 1.0), 1.0 / R.shape[1])
         col = {p: i for i, p in enumerate(ports)}
         cols = [col[x.port] for x in allowed]
-        ok = shares[:, cols].max(axis=1) - shares[:, col[sug.port]] <= ag.margin
-        p = float(ok.mean())
+        best = np.maximum.reduce(shares if len(cols) == len(ports) else shares[:, cols], axis=1)
+        ok = best - shares[:, col[sug.port]] <= ag.margin
+        p = np.count_nonzero(ok) / ok.size  # the mean
         out.stability.append(p)
         return p
 
@@ -417,6 +423,10 @@ def grow(
     advance(end)  # the world as it is at the end (where the sun stands then)
     _fill_sensors(world, structure)
     return out
+
+
+_port_key = lru_cache(maxsize=4096)(natural_key)
+"""The ranking's order of port names, cached (a growth ranks the same names at every step)."""
 
 
 def _expected_checks(length: float, p: float, n: int) -> float:

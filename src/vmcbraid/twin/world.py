@@ -34,6 +34,11 @@ import numpy as np
 
 from .sun import Sun
 
+try:  # the ufunc behind np.clip, without its Python wrapper (a plant's arrays are small: calls cost)
+    from numpy._core.umath import clip as _clip
+except ImportError:  # numpy 1.x
+    from numpy.core.umath import clip as _clip  # type: ignore[no-redef]
+
 LEVEL_GEOMETRY: dict[str, "LevelGeometry"] = {}
 
 
@@ -146,6 +151,35 @@ def _level_frames(level: str) -> _LevelFrames:
     return _LevelFrames(g.stem, g.arm, g.radius, arms, normals, offsets)
 
 
+@dataclass(frozen=True, slots=True)
+class _ModuleFrames:
+    """:class:`_LevelFrames` of ``n`` modules stacked for :meth:`World._append`: stem ``(n, 1)``,
+    arm ``(n, 1, 1)``, arms ``(n, 2, 3, 3)``, normals and offsets ``(n, 2, 4, 3)``, each tube's
+    radius ``(3n,)`` and each photoresistor pair's own arm relative to the first new tube ``(n, 2)``."""
+
+    stem: np.ndarray
+    arm: np.ndarray
+    arms: np.ndarray
+    normals: np.ndarray
+    offsets: np.ndarray
+    radii: np.ndarray
+    own: np.ndarray
+
+
+@lru_cache(maxsize=64)
+def _frames_of(levels: tuple[str, ...]) -> _ModuleFrames:
+    n = len(levels)
+    frames = [_level_frames(level) for level in levels]
+    out = _ModuleFrames(
+        np.array([f.stem for f in frames]).reshape(n, 1), np.array([f.arm for f in frames]).reshape(n, 1, 1),
+        np.array([f.arms for f in frames]).reshape(n, 2, 3, 3), np.array([f.normals for f in frames]).reshape(n, 2, 4, 3),
+        np.array([f.offsets for f in frames]).reshape(n, 2, 4, 3), np.repeat(np.array([f.radius for f in frames]), 3),
+        3 * np.arange(n)[:, None] + np.array([1, 2]))
+    for x in (out.stem, out.arm, out.arms, out.normals, out.offsets, out.radii, out.own):
+        x.flags.writeable = False
+    return out
+
+
 @dataclass(slots=True)
 class Lamp:
     """A lamp: a point source with a beam.
@@ -229,6 +263,20 @@ class Pose:
     R: np.ndarray
 
 
+def _append_rows(buffers: dict[str, np.ndarray], name: str, view: np.ndarray, rows: np.ndarray) -> np.ndarray:
+    """``view`` followed by ``rows``: written after ``view`` into its buffer (kept in
+    ``buffers[name]``) when that has room, into a new buffer of twice the size when not, so
+    that adding a module copies only its own rows."""
+    n, m = len(view), len(rows)
+    buf = buffers.get(name)
+    if buf is None or view.base is not buf or len(buf) < n + m:
+        buf = np.empty((max(2 * (n + m), 16), *rows.shape[1:]), dtype=rows.dtype)
+        buf[:n] = view
+        buffers[name] = buf
+    buf[n : n + m] = rows
+    return buf[: n + m]
+
+
 @dataclass(slots=True)
 class _Rays:
     """Per photoresistor ``p`` and ray ``k`` (room-light directions, the sun, then lamps): the ray
@@ -240,18 +288,26 @@ class _Rays:
     term: np.ndarray
     blocked: np.ndarray
     own: np.ndarray
-    dd: np.ndarray = field(default_factory=lambda: np.zeros((0, 0)))
+    dd: np.ndarray
     """``|D[p, k]|²``."""
-    nrm: np.ndarray = field(default_factory=lambda: np.zeros((0, 3)))
+    nrm: np.ndarray
     """Each photoresistor's direction."""
-    sky_base: np.ndarray = field(default_factory=lambda: np.zeros((0, 0)))
+    sky_base: np.ndarray
     """The room light's rays' light per unit of room light (when there is room light: the
     first columns; a move of the sun changes only their scale and the sun's own column)."""
-    has_sun: bool = False
-    tubes: "_Tubes" = field(default_factory=lambda: _Tubes.of(np.zeros((0, 3)), np.zeros((0, 3)), np.zeros(0)))
+    has_sun: bool
+    tubes: "_Tubes"
+    _buffers: dict[str, np.ndarray] = field(default_factory=dict)
+
+    ROWS = ("start", "D", "term", "blocked", "own", "dd", "nrm", "sky_base")
+
+    def extend(self, new: "_Rays") -> None:
+        """Add ``new``'s photoresistors after these (in place)."""
+        for name in self.ROWS:
+            setattr(self, name, _append_rows(self._buffers, name, getattr(self, name), getattr(new, name)))
 
 
-@dataclass(frozen=True, slots=True)
+@dataclass(slots=True)
 class _Tubes:
     """The structure's tubes (each module's stem and two arms, consecutive) as segments
     ``a + t·E`` (t in 0..1) of radius ``√r2``, with the bounding sphere of each (centre
@@ -264,6 +320,9 @@ class _Tubes:
     mid: np.ndarray
     mm: np.ndarray
     lim: np.ndarray
+    _buffers: dict[str, np.ndarray] = field(default_factory=dict)
+
+    FIELDS = ("a", "E", "ee", "r2", "mid", "mm", "lim")
 
     @classmethod
     def of(cls, seg_a: np.ndarray, seg_b: np.ndarray, radii: np.ndarray) -> "_Tubes":
@@ -276,11 +335,10 @@ class _Tubes:
     def __len__(self) -> int:
         return len(self.a)
 
-    def __add__(self, other: "_Tubes") -> "_Tubes":
-        return _Tubes(*(np.concatenate([x, y]) for x, y in zip(self._fields(), other._fields())))
-
-    def _fields(self) -> tuple[np.ndarray, ...]:
-        return self.a, self.E, self.ee, self.r2, self.mid, self.mm, self.lim
+    def extend(self, other: "_Tubes") -> None:
+        """Add ``other``'s tubes after these (in place)."""
+        for name in self.FIELDS:
+            setattr(self, name, _append_rows(self._buffers, name, getattr(self, name), getattr(other, name)))
 
 
 def _sky_directions() -> tuple[np.ndarray, np.ndarray]:
@@ -303,6 +361,28 @@ def _sky_directions() -> tuple[np.ndarray, np.ndarray]:
 SKY_DIRECTIONS, SKY_WEIGHTS = _sky_directions()
 AMBIENT_RAY_LENGTH = 20.0
 """Metres along which an ambient (or sun) ray can be blocked."""
+_SKY_RAYS = SKY_DIRECTIONS * AMBIENT_RAY_LENGTH
+_SKY_RAYS.flags.writeable = False
+_OPEN = 1.0
+"""The shades' visibility when there are none."""
+
+
+@lru_cache(maxsize=64)
+def _sky_rays(P: int) -> np.ndarray:
+    """The room light's rays of ``P`` photoresistors, ``(P, K, 3)`` (one read-only array)."""
+    return np.broadcast_to(_SKY_RAYS, (P, *_SKY_RAYS.shape))
+
+
+@lru_cache(maxsize=64)
+def _unit(direction: tuple[float, ...]) -> np.ndarray | None:
+    """``direction`` divided by its length (None: of length 0)."""
+    d = np.asarray(direction, dtype=float)
+    dn = np.linalg.norm(d)
+    if dn == 0.0:
+        return None
+    u = d / dn
+    u.flags.writeable = False
+    return u
 
 
 class World:
@@ -441,8 +521,8 @@ class World:
         (the mean of each leaf's 4 photoresistors, each clamped to 1 as the sensors do) and
         φ ``(n, 2)`` (as :meth:`tilt`)."""
         self._refresh()
-        light = np.clip(self._light, 0.0, 1.0).mean(axis=2) if len(self._light) else np.zeros((0, 2))
-        tilt = 1.0 - np.arccos(np.clip(self._up[:, :, 2], -1.0, 1.0)) / math.pi if len(self._up) else np.zeros((0, 2))
+        light = np.add.reduce(_clip(self._light, 0.0, 1.0), axis=2) / 4 if len(self._light) else np.zeros((0, 2))  # the mean
+        tilt = 1.0 - np.arccos(_clip(self._up[:, :, 2], -1.0, 1.0)) / math.pi if len(self._up) else np.zeros((0, 2))
         return self._index, light, tilt
 
     def sun_time(self) -> float:
@@ -466,11 +546,12 @@ class World:
         if not self._full and self._rays is not None and self._can_append():
             self._append(self._appended)
         else:
+            before = self._rays
             self._poses = self._compute_poses()
             self._rays = None
             self._index = {}
             self._up = np.zeros((0, 2, 3))
-            self._append(list(self.placements))
+            self._append(list(self.placements), before)
         self._appended = []
         self._full = False
         self._cache_version = self.version
@@ -491,62 +572,68 @@ class World:
         added = set(self._appended)
         return not any(p.mount is not None and p.mount[0] in added for m, p in self.placements.items() if m not in added)
 
-    def _append(self, ids: list[str]) -> None:
-        """Pose ``ids`` (after the modules already posed) and add their sensors and tubes."""
+    def _append(self, ids: list[str], before: "_Rays | None" = None) -> None:
+        """Pose ``ids`` (after the modules already posed) and add their sensors and tubes.
+
+        ``before``: the rays of the last refresh, when this one recomputes every module (the
+        world has no rays now). A ray with the same start, direction, own arm and tubes as
+        then is blocked as it was, if it was tested then (it brought light): only the rays
+        that changed are tested again (a lamp that moved, a shade, the room light switched
+        on), and the light is the same as a recomputation's to the last bit."""
         n = len(ids)
         for m in ids:
             if m not in self._poses:
                 self._poses[m] = self._pose_of(self.placements[m])
         first_seg = 0 if self._rays is None else len(self._rays.tubes)
-        frames = [_level_frames(self.placements[m].level) for m in ids]
+        f = _frames_of(tuple(self.placements[m].level for m in ids))
         O = np.array([self._poses[m].origin for m in ids], dtype=float).reshape(n, 3)
         R = np.array([self._poses[m].R for m in ids], dtype=float).reshape(n, 3, 3)
-        stem = np.array([f.stem for f in frames]).reshape(n, 1)
-        arm = np.array([f.arm for f in frames]).reshape(n, 1, 1)
-        radius = np.array([f.radius for f in frames])
-        fork = O + R[:, :, 2] * stem
-        Rl = R[:, None] @ np.array([f.arms for f in frames]).reshape(n, 2, 3, 3)  # each arm's frame
-        tip = fork[:, None, :] + Rl[..., 2] * arm  # (n, 2, 3)
+        fork = O + R[:, :, 2] * f.stem
+        Rl = R[:, None] @ f.arms  # each arm's frame
+        tip = fork[:, None, :] + Rl[..., 2] * f.arm  # (n, 2, 3)
         up = np.ascontiguousarray(Rl[..., 2, :])  # the world's z in each board's axes
         # the photoresistors: facing outwards from the tube, tilted towards the tip
-        nrm = np.einsum("nlij,nlkj->nlki", Rl, np.array([f.normals for f in frames]).reshape(n, 2, 4, 3))
-        pos = tip[:, :, None, :] + np.einsum("nlij,nlkj->nlki", Rl, np.array([f.offsets for f in frames]).reshape(n, 2, 4, 3))
-        segs_a = np.stack([O, fork, fork], axis=1).reshape(-1, 3)  # stem, arm 1, arm 2
-        segs_b = np.concatenate([fork[:, None, :], tip], axis=1).reshape(-1, 3)
-        own = first_seg + 3 * np.arange(n)[:, None] + np.array([1, 2])
-        radii = np.repeat(radius, 3)
+        nrm = np.einsum("nlij,nlkj->nlki", Rl, f.normals)
+        pos = tip[:, :, None, :] + np.einsum("nlij,nlkj->nlki", Rl, f.offsets)
+        fork1 = fork[:, None, :]
+        segs_a = np.concatenate([O[:, None, :], fork1, fork1], axis=1).reshape(-1, 3)  # stem, arm 1, arm 2
+        segs_b = np.concatenate([fork1, tip], axis=1).reshape(-1, 3)
+        own = first_seg + f.own
+        radii = f.radii
         base = len(self._index)
         for i, m in enumerate(ids):
             self._index[m] = base + i
         self._up = np.concatenate([self._up, up]) if len(self._up) else up
         tubes = _Tubes.of(segs_a, segs_b, radii)
-        new = self._rays_of(pos.reshape(-1, 3), nrm.reshape(-1, 3), np.repeat(own.reshape(-1), 4))
+        new = self._rays_of(pos.reshape(-1, 3), nrm.reshape(-1, 3), np.repeat(own.reshape(-1), 4), tubes)
         if self._rays is None:
             rays = new
-            rays.tubes = tubes
+            known = _known_blocked(before, rays)  # the same geometry as before: only changed rays are tested
+            needed = rays.term > 0.0
+            if known is not None:
+                needed &= ~known[0]
         else:
+            known = None
             rays = self._rays
+            lo = len(rays.start)
+            # the sensors there before: only their lit rays that pass the new tubes' bounding
+            # sphere can fall into the new shadows (still unblocked, they missed every older tube)
+            passing = (rays.term > 0.0) & ~rays.blocked
             if self.self_shading and n:
-                # the new tubes' shadows on the sensors there before
-                rays.blocked |= _rays_hit_tubes(rays.start, rays.D, rays.dd, np.full(len(rays.start), -1), tubes,
-                                                (rays.term > 0.0) & ~rays.blocked)
-            rays.tubes = rays.tubes + tubes
-            rays.start = np.concatenate([rays.start, new.start])
-            rays.D = np.concatenate([rays.D, new.D])
-            rays.dd = np.concatenate([rays.dd, new.dd])
-            rays.nrm = np.concatenate([rays.nrm, new.nrm])
-            rays.sky_base = np.concatenate([rays.sky_base, new.sky_base])
-            rays.term = np.concatenate([rays.term, new.term])
-            rays.blocked = np.concatenate([rays.blocked, new.blocked])
-            rays.own = np.concatenate([rays.own, new.own])
+                passing &= _rays_near_sphere(rays.start, rays.D, rays.dd, *_enclosing_sphere(tubes))
+            rays.tubes.extend(tubes)
+            rays.extend(new)
+            needed = np.empty(rays.term.shape, dtype=bool)
+            needed[:lo] = passing
+            needed[lo:] = new.term > 0.0
         if self.self_shading and n and len(rays.tubes):
-            # the new sensors' rays against every tube (their own arm excepted)
-            lo = len(rays.start) - len(new.start)
-            rays.blocked[lo:] = _rays_hit_tubes(rays.start[lo:], rays.D[lo:], rays.dd[lo:], rays.own[lo:], rays.tubes,
-                                                rays.term[lo:] > 0.0)
+            # the new sensors' rays and those old ones against every tube (their own arm excepted)
+            rays.blocked |= _rays_hit_tubes(rays.start, rays.D, rays.dd, rays.own, rays.tubes, needed)
+            if known is not None:
+                rays.blocked |= known[1]
         self._rays = rays
         total = np.where(rays.blocked, 0.0, rays.term).sum(axis=1)
-        self._light = np.clip(total, 0.0, None).reshape(-1, 2, 4)
+        self._light = np.maximum(total, 0.0).reshape(-1, 2, 4)
 
     def _pose_of(self, p: Placement) -> Pose:
         if p.mount is None or p.mount[0] not in self.placements:
@@ -563,11 +650,11 @@ class World:
             base_R = base_R @ lean_rotation(p.lean, p.lean_azimuth)
         return Pose(origin, base_R)
 
-    def _rays_of(self, pos: np.ndarray, nrm: np.ndarray, own: np.ndarray) -> "_Rays":
+    def _rays_of(self, pos: np.ndarray, nrm: np.ndarray, own: np.ndarray, tubes: "_Tubes") -> "_Rays":
         """Every ray that brings light to the photoresistors at ``pos`` facing ``nrm``: the
         room light's directions (with the sun's sky light), the sun, then the lamps; each with
         its contribution when no tube is in the way (Lambert, beam, distance and shades
-        included). Tubes are not tested here. The sun stands at :meth:`sun_time` (the same
+        included), with ``tubes`` (they are not tested here). The sun stands at :meth:`sun_time` (the same
         for every ray of one refresh: a move of the sun recomputes them all)."""
         env = self.environment
         P = len(pos)
@@ -576,14 +663,17 @@ class World:
         if env.sun is not None:
             sun_dir, direct, sky = env.sun.light(self.sun_time())
             ambient += sky
-        sky_base = np.zeros((P, 0))
         if ambient > 0.0:
             lam = np.maximum(0.0, nrm @ SKY_DIRECTIONS.T)  # (P, K)
-            D = np.broadcast_to(SKY_DIRECTIONS[None, :, :] * AMBIENT_RAY_LENGTH, (P, len(SKY_DIRECTIONS), 3))
+            D = _sky_rays(P)
             vis = self._shade_visibility(pos, D)
+            if vis is not _OPEN:  # (times 1 changes nothing)
+                lam = lam * vis
             starts.append(D)
-            sky_base = lam * vis * SKY_WEIGHTS[None, :]
+            sky_base = lam * SKY_WEIGHTS[None, :]
             terms.append(ambient * sky_base)
+        else:
+            sky_base = np.zeros((P, 0))
         if direct > 0.0:  # parallel rays from the sun's direction
             D, term = self._sun_rays(pos, nrm, sun_dir, direct)
             starts.append(D)
@@ -592,24 +682,26 @@ class World:
         if lamps:
             lp_pos = np.array([lp.position for lp in lamps], dtype=float)  # (L, 3)
             L = lp_pos[None, :, :] - pos[:, None, :]  # (P, L, 3)
-            r = np.maximum(np.linalg.norm(L, axis=2), 0.05)
+            r = np.maximum(np.sqrt(np.add.reduce(L * L, axis=2)), 0.05)  # np.linalg.norm's own arithmetic
             ldir = L / r[:, :, None]
             lam = np.maximum(0.0, np.einsum("pk,plk->pl", nrm, ldir))
-            beam = np.ones_like(lam)
+            beam = np.ones(lam.shape)
             for j, lp in enumerate(lamps):
                 if lp.beam_width >= 360.0:
                     continue
-                d = np.asarray(lp.direction, dtype=float)
-                dn = np.linalg.norm(d)
-                if dn == 0.0:
+                axis = _unit(tuple(lp.direction))
+                if axis is None:
                     continue
-                cosg = np.clip(-(ldir[:, j, :] @ (d / dn)), -1.0, 1.0)
+                cosg = _clip(-(ldir[:, j, :] @ axis), -1.0, 1.0)
                 gamma = np.degrees(np.arccos(cosg))
                 beam[:, j] = np.power(2.0, -((2.0 * gamma / max(lp.beam_width, 1e-6)) ** 2))
             intensity = np.array([lp.intensity for lp in lamps])
             vis = self._shade_visibility(pos, L)
+            light = intensity[None, :] * beam * lam
+            if vis is not _OPEN:
+                light = light * vis
             starts.append(L)
-            terms.append(intensity[None, :] * beam * lam * vis / (r * r))
+            terms.append(light / (r * r))
         if not terms:
             D = np.zeros((P, 0, 3))
             term = np.zeros((P, 0))
@@ -618,7 +710,7 @@ class World:
             term = np.concatenate(terms, axis=1)
         D = np.ascontiguousarray(D)
         return _Rays(start=pos, D=D, term=term, blocked=np.zeros(term.shape, dtype=bool), own=own,
-                     dd=np.einsum("pkc,pkc->pk", D, D), nrm=nrm, sky_base=sky_base, has_sun=direct > 0.0)
+                     dd=np.einsum("pkc,pkc->pk", D, D), nrm=nrm, sky_base=sky_base, has_sun=direct > 0.0, tubes=tubes)
 
     def _sun_rays(self, pos: np.ndarray, nrm: np.ndarray, sun_dir: np.ndarray, direct: float) -> tuple[np.ndarray, np.ndarray]:
         """The sun's ray of each photoresistor, ``(P, 1, 3)``, and the light it brings, ``(P, 1)``."""
@@ -651,16 +743,15 @@ class World:
             if self.self_shading and len(rays.tubes):
                 rays.blocked[:, ks] = _rays_hit_tubes(rays.start, rays.D[:, ks : ks + 1], rays.dd[:, ks : ks + 1],
                                                       rays.own, rays.tubes, term > 0.0)[:, 0]
-        self._light = np.clip(np.where(rays.blocked, 0.0, rays.term).sum(axis=1), 0.0, None).reshape(-1, 2, 4)
+        self._light = np.maximum(np.where(rays.blocked, 0.0, rays.term).sum(axis=1), 0.0).reshape(-1, 2, 4)
         return True
 
-    def _shade_visibility(self, start: np.ndarray, D: np.ndarray) -> np.ndarray:
+    def _shade_visibility(self, start: np.ndarray, D: np.ndarray) -> np.ndarray | float:
         """Fraction (0..1) of light passing the shades along ``start[p] + t·D[p, k]``, ``(P, K)``
-        (every shade at once)."""
-        P, K = D.shape[0], D.shape[1]
+        (every shade at once; 1.0 without shades)."""
         shades = self.environment.shades.values()
         if not shades:
-            return np.ones((P, K))
+            return _OPEN
         n, c, u, v, hu, hv, transmit = _shade_frames(
             tuple((tuple(sh.center), tuple(sh.normal), tuple(sh.size), float(sh.opacity)) for sh in shades))
         denom = D @ n.T  # (P, K, S)
@@ -697,6 +788,49 @@ def tip_of(pose: Pose, g: LevelGeometry, leaf: int) -> np.ndarray:
     return fork + (pose.R @ arm)[:, 2] * g.arm
 
 
+def _enclosing_sphere(tubes: _Tubes) -> tuple[np.ndarray, float]:
+    """A sphere around every one of ``tubes``' bounding spheres (centre, squared radius, a
+    little generous): a ray that misses it misses all of them."""
+    c = np.add.reduce(tubes.mid, axis=0) / len(tubes)
+    off = tubes.mid - c
+    reach = np.sqrt(_dot(off, off)) + np.sqrt(tubes.lim)
+    r = float(np.maximum.reduce(reach)) * (1.0 + 1e-6) + 1e-9
+    return c, r * r
+
+
+def _rays_near_sphere(start: np.ndarray, D: np.ndarray, dd: np.ndarray, centre: np.ndarray, r2: float) -> np.ndarray:
+    """Whether each ray ``start[p] + t·D[p, k]`` (t in 0..1, ``dd = |D|²``) passes within
+    ``√r2`` of ``centre``, ``(P, K)``."""
+    w = centre - start  # (P, 3)
+    along = (D @ w[:, :, None])[..., 0]
+    dk = np.maximum(dd, 1e-12)
+    t = _clip(along / dk, 0.0, 1.0)
+    return np.einsum("pc,pc->p", w, w)[:, None] - t * (2.0 * along - t * dk) < r2
+
+
+def _known_blocked(before: _Rays | None, rays: _Rays) -> tuple[np.ndarray, np.ndarray] | None:
+    """Which of ``rays`` were tested against the same tubes in ``before`` (the same
+    photoresistor start, own arm and ray, and the ray brought light then) and whether each
+    was blocked, ``(P, K)`` each; None when the sensors or the tubes are not the same."""
+    if before is None or before.D.shape != rays.D.shape or len(before.tubes) != len(rays.tubes):
+        return None
+    t0, t1 = before.tubes, rays.tubes
+    if not (np.array_equal(before.start, rays.start) and np.array_equal(before.own, rays.own)
+            and np.array_equal(t0.a, t1.a) and np.array_equal(t0.E, t1.E) and np.array_equal(t0.r2, t1.r2)):
+        return None
+    tested = (before.D == rays.D).all(axis=2) & (before.term > 0.0)
+    return tested, before.blocked & tested
+
+
+def _nonzero2(mask: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """``mask.nonzero()`` of a 2-D array, by way of the flat indices (several times faster
+    for a few hits in a small array)."""
+    cols = max(mask.shape[1], 1)
+    flat = mask.ravel().nonzero()[0]
+    rows = flat // cols
+    return rows, flat - rows * cols
+
+
 def _dot(u: np.ndarray, v: np.ndarray) -> np.ndarray:
     """Row-wise dot products of ``(M, 3)`` arrays."""
     return np.einsum("ij,ij->i", u, v)
@@ -722,7 +856,7 @@ def _rays_hit_tubes(
     P, K = D.shape[:2]
     out = np.zeros((P, K), dtype=bool)
     S = len(tubes)
-    pi, ki = np.nonzero(needed)
+    pi, ki = _nonzero2(needed)
     if S == 0 or len(pi) == 0:
         return out
     step = max(1, chunk // S)
@@ -731,12 +865,12 @@ def _rays_hit_tubes(
         q, d, dk = start[p], D[p, k], np.maximum(dd[p, k], 1e-12)[:, None]
         # distance² from each sphere's centre to the ray segment, (m, S)
         along = d @ tubes.mid.T - _dot(d, q)[:, None]
-        t = np.clip(along / dk, 0.0, 1.0)
+        t = _clip(along / dk, 0.0, 1.0)
         d2 = (tubes.mm - 2.0 * (q @ tubes.mid.T)) + (_dot(q, q)[:, None] - t * (2.0 * along - t * dk))
         near = d2 < tubes.lim
-        mine = np.flatnonzero(own[p] >= 0)
+        mine = (own[p] >= 0).nonzero()[0]
         near[mine, own[p[mine]]] = False
-        a, sg = np.nonzero(near)
+        a, sg = _nonzero2(near)
         if len(a) == 0:
             continue
         hit = _segment_distance2(q[a], d[a], tubes.a[sg], tubes.E[sg], dk[a, 0], tubes.ee[sg]) < tubes.r2[sg]
@@ -755,11 +889,13 @@ def _segment_distance2(p: np.ndarray, d1: np.ndarray, q: np.ndarray, d2: np.ndar
     c = _dot(d1, r)
     b = _dot(d1, d2)
     denom = a * e - b * b
-    s = np.clip(np.divide(b * f - c * e, denom, out=np.zeros_like(denom), where=denom > 1e-12), 0.0, 1.0)
-    t = np.divide(b * s + f, e, out=b * s + f, where=e > 1e-12)
-    t_cl = np.clip(t, 0.0, 1.0)
+    s = _clip(np.divide(b * f - c * e, denom, out=np.zeros(denom.shape), where=denom > 1e-12), 0.0, 1.0)
+    bsf = b * s + f
+    t = np.divide(bsf, e, out=bsf, where=e > 1e-12)
+    t_cl = _clip(t, 0.0, 1.0)
     redo = t != t_cl
     if redo.any():
-        s = np.where(redo, np.clip(np.divide(t_cl * b - c, a, out=t_cl * b - c, where=a > 1e-12), 0.0, 1.0), s)
+        tbc = t_cl * b - c
+        s = np.where(redo, _clip(np.divide(tbc, a, out=tbc, where=a > 1e-12), 0.0, 1.0), s)
     diff = r + d1 * s[:, None] - d2 * t_cl[:, None]
     return _dot(diff, diff)
