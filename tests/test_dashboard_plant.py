@@ -101,3 +101,28 @@ def test_stale_and_unplugged_are_flagged(run):
     snap.parents["RPN9"] = ["RPN5-1"]
     plant = build_plant(snap)
     assert plant.node("RPN9").missing and plant.node("RPN9").R is None
+
+
+def test_last_events_keep_every_event_however_many_records_arrive_between_refreshes():
+    # a fast twin sends dozens of records per module between two refreshes of the page
+    import collections
+
+    from telemetry_records import make_record
+    from vmcbraid.views.dashboard import RECENT_EVENTS, _collect_events
+    from vmcbraid.views.logs import LogEntry
+
+    entries = []
+    for k in range(200):
+        rec = make_record("RPN1", "b", k, float(k))
+        if k == 120:
+            rec = dataclasses.replace(rec, events=["tilt 40 deg"])
+        entries.append(LogEntry(station_time=float(k), record=rec))
+    station = RecordedStation(entries)
+    recent: collections.deque = collections.deque(maxlen=RECENT_EVENTS)
+    seen: dict = {}
+    station.seek(10.0)
+    _collect_events(station, station.snapshot(), recent, seen)
+    assert [e for _, _, e in recent] == ["boot"]
+    station.seek(199.0)  # 189 records later, the event 79 records before the newest
+    _collect_events(station, station.snapshot(), recent, seen)
+    assert [(t, m, e) for t, m, e in recent] == [(0.0, "RPN1", "boot"), (120.0, "RPN1", "tilt 40 deg")]

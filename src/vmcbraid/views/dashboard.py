@@ -379,7 +379,9 @@ def _collect_events(view: StationView, snap: StationSnapshot, recent: collection
         last = seen.get(m)
         if last == (rec.boot_id, rec.iteration):
             continue
-        for r in view.history(m, 20 if last is not None else 600):
+        # back to the record seen last (however many arrived since, up to the history kept)
+        since = rec.iteration - last[1] if last is not None and last[0] == rec.boot_id else 600
+        for r in view.history(m, min(600, max(20, since + 1))):
             if last is not None and r.boot_id == last[0] and r.iteration <= last[1]:
                 continue
             new += [(r.time, m, e) for e in r.events]
