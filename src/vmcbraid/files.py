@@ -15,6 +15,8 @@ import json
 import os
 import secrets
 import stat
+from importlib import resources
+from importlib.abc import Traversable
 from pathlib import Path
 from typing import Any
 
@@ -188,3 +190,29 @@ def atomic_write_text(path: str | os.PathLike[str], text: str, fsync: bool = Tru
 def atomic_write_json(path: str | os.PathLike[str], data: Any, fsync: bool = True) -> None:
     """Atomically write ``data`` as indented JSON (see :func:`atomic_write_text`)."""
     atomic_write_text(path, json.dumps(data, indent=2, sort_keys=True) + "\n", fsync=fsync)
+
+
+# --- built-in files (package data) ------------------------------------------------------------
+def package_folder(*parts: str) -> Traversable:
+    """A folder of the package's data, e.g. ``package_folder("data", "scenarios")``."""
+    return resources.files("vmcbraid").joinpath(*parts)
+
+
+def builtin_names(folder: Traversable) -> list[str]:
+    """The names of the ``*.toml`` files in a package folder, sorted, without the suffix."""
+    if not folder.is_dir():
+        return []
+    return sorted(p.name[: -len(".toml")] for p in folder.iterdir() if p.name.endswith(".toml") and p.is_file())
+
+
+def builtin_choice(arg: str | os.PathLike[str], folder: Traversable) -> tuple[Path | None, str | None, list[str]]:
+    """How a command-line argument names a file: ``(path, None, names)`` when it is an
+    existing file (a file always wins), ``(None, name, names)`` when it is a plain name (no
+    folder, no ``.toml``) of a built-in file in ``folder``, else ``(None, None, names)``;
+    ``names`` are the built-in ones, for the error."""
+    text = os.fspath(arg)
+    names = builtin_names(folder)
+    if Path(text).exists():
+        return Path(text), None, names
+    plain = os.sep not in text and "/" not in text and not text.endswith(".toml")
+    return None, (text if plain and text in names else None), names

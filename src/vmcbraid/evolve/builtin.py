@@ -9,10 +9,10 @@ so it resolves inside an installed package as in the checkout.
 from __future__ import annotations
 
 import os
-from importlib import resources
 from importlib.abc import Traversable
 from pathlib import Path
 
+from ..files import builtin_choice, builtin_names, package_folder
 from ..model import ConfigError
 
 CONFIG_FOLDER = ("data", "evolve")
@@ -20,15 +20,12 @@ CONFIG_FOLDER = ("data", "evolve")
 
 
 def config_folder() -> Traversable:
-    return resources.files("vmcbraid").joinpath(*CONFIG_FOLDER)
+    return package_folder(*CONFIG_FOLDER)
 
 
 def builtin_config_names() -> list[str]:
     """Names of the built-in evolution configs, sorted."""
-    folder = config_folder()
-    if not folder.is_dir():
-        return []
-    return sorted(p.name[: -len(".toml")] for p in folder.iterdir() if p.name.endswith(".toml") and p.is_file())
+    return builtin_names(config_folder())
 
 
 def resolve_config(arg: str | os.PathLike[str], key: str = "config") -> Path:
@@ -36,12 +33,10 @@ def resolve_config(arg: str | os.PathLike[str], key: str = "config") -> Path:
 
     An existing file always wins; otherwise a plain name (no folder, no ``.toml``) is looked
     up among the built-in configs. Anything else is a :class:`ConfigError` naming both."""
-    text = os.fspath(arg)
-    if Path(text).exists():
-        return Path(text)
-    plain = os.sep not in text and "/" not in text and not text.endswith(".toml")
-    names = builtin_config_names()
-    if plain and text in names:
-        return Path(str(config_folder().joinpath(f"{text}.toml")))
+    path, name, names = builtin_choice(arg, config_folder())
+    if path is not None:
+        return path
+    if name is not None:
+        return Path(str(config_folder().joinpath(f"{name}.toml")))
     raise ConfigError(f"file not found; expected an evolution config file or the name of a built-in one "
-                      f"({', '.join(names) or 'none'}; see 'vmcbraid evolve list')", source=text)
+                      f"({', '.join(names) or 'none'}; see 'vmcbraid evolve list')", source=os.fspath(arg))

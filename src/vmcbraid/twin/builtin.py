@@ -12,8 +12,8 @@ import os
 from dataclasses import dataclass
 from importlib import resources
 from importlib.abc import Traversable
-from pathlib import Path
 
+from ..files import builtin_choice, builtin_names, package_folder
 from ..model import ConfigError
 from .scenario import Scenario, load_scenario
 
@@ -22,15 +22,12 @@ SCENARIO_FOLDER = ("data", "scenarios")
 
 
 def _scenario_folder() -> Traversable:
-    return resources.files("vmcbraid").joinpath(*SCENARIO_FOLDER)
+    return package_folder(*SCENARIO_FOLDER)
 
 
 def builtin_scenario_names() -> list[str]:
     """Names of the built-in scenarios, sorted (``characterisation``, ...)."""
-    folder = _scenario_folder()
-    if not folder.is_dir():
-        return []
-    return sorted(p.name[: -len(".toml")] for p in folder.iterdir() if p.name.endswith(".toml") and p.is_file())
+    return builtin_names(_scenario_folder())
 
 
 def builtin_scenario_text(name: str) -> str:
@@ -58,16 +55,14 @@ def resolve_scenario(arg: str | os.PathLike[str]) -> Scenario:
     up among the built-in scenarios. Anything else is a :class:`ConfigError` that names both
     possibilities.
     """
-    text = os.fspath(arg)
-    if Path(text).exists():
-        return load_scenario(text)
-    plain = os.sep not in text and "/" not in text and not text.endswith(".toml")
-    names = builtin_scenario_names()
-    if plain and text in names:
-        return load_builtin_scenario(text)
+    path, name, names = builtin_choice(arg, _scenario_folder())
+    if path is not None:
+        return load_scenario(path)
+    if name is not None:
+        return load_builtin_scenario(name)
     raise ConfigError(
         f"file not found; expected a scenario file or the name of a built-in scenario ({', '.join(names) or 'none'}; see 'vmcbraid twin list')",
-        source=text,
+        source=os.fspath(arg),
     )
 
 

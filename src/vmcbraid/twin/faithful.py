@@ -30,7 +30,7 @@ import numpy as np
 
 from ..model import ConfigError
 from ..model.structure import LeafPort
-from ..node import Node
+from ..node import Node, SystemClock
 from .events import CAPABILITIES
 from .scenario import Scenario
 from .wiring import NodeFactory, Pace
@@ -40,23 +40,16 @@ FEED_PERIOD = 0.1
 """Seconds between two updates of the boards' simulated sensors from the world."""
 
 
-class RunClock:
+class RunClock(SystemClock):
     """Real time in seconds since the run started (the clock of faithful runs and of their
-    nodes, so their records' ``time`` is on the same axis as the scenario's events)."""
+    nodes, so their records' ``time`` is on the same axis as the scenario's events); waits as
+    the system clock's."""
 
     def __init__(self) -> None:
         self._t0 = time.monotonic()
 
     def now(self) -> float:
         return time.monotonic() - self._t0
-
-    def sleep(self, seconds: float, stop: threading.Event | None = None) -> None:
-        if seconds <= 0:
-            return
-        if stop is None:
-            time.sleep(seconds)
-        else:
-            stop.wait(seconds)
 
 
 @dataclass
