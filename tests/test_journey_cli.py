@@ -141,16 +141,17 @@ def test_fitting_speed():
 
 
 def test_bounded_demo_shows_the_whole_story(capsys):
-    """`demo --duration 12` plays all of the interactive growth: the tilt (D) and the last module (E)."""
-    t0 = time.monotonic()
+    """`demo --duration 12` plays all of the interactive growth: the tilt (D) and the last module (E),
+    at the speed that fits 50 virtual minutes into the 12 s (no wall-clock assertion: a slow machine
+    only takes longer)."""
     assert main(["demo", "--duration", "12", "--no-dashboard"]) == 0
-    took = time.monotonic() - t0
     out = capsys.readouterr().out
+    speed = fitting_speed(3000, 12, None)
+    assert out.splitlines()[0] == f"vmcbraid demo: scenario interactive-growth (50:00 of virtual time at {speed:.0f}x: about {3000 / speed:.0f} s)"
     assert "event D: tilt RPN3 by 120°" in out and "event E: add L2 module RPN4" in out
     last = out.strip().splitlines()[-1]
     assert last.startswith("vmcbraid demo: the whole scenario: RPN2 at RPN1-1 (suggested) 10:00")
     assert "tilt RPN3 by 120° 30:00" in last and "RPN4 at RPN2-1 (suggested) 40:00" in last and "final suggestion RPN4-" in last
-    assert took < 40
 
 
 def test_station_quiet_after_an_expected_change(endpoint, tmp_path, caplog):
