@@ -763,19 +763,25 @@ class World:
         return np.where(hit & inside, transmit, 1.0).prod(axis=2)
 
 
+def shade_axes(normal: "np.typing.ArrayLike") -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """A shade's unit normal and its in-plane axes ``(n, u, v)``: ``v`` the world's up
+    projected onto the plane (+y where the shade lies flat), ``u = v × n``."""
+    n = np.asarray(normal, dtype=float)
+    n = n / (np.linalg.norm(n) or 1.0)
+    v_axis = np.array([0.0, 0.0, 1.0]) - n * n[2]
+    if np.linalg.norm(v_axis) < 1e-9:
+        v_axis = np.array([0.0, 1.0, 0.0]) - n * n[1]
+    v_axis /= np.linalg.norm(v_axis)
+    return n, np.cross(v_axis, n), v_axis
+
+
 @lru_cache(maxsize=256)
 def _shade_frames(shades: tuple[tuple[tuple[float, ...], tuple[float, ...], tuple[float, ...], float], ...]) -> tuple[np.ndarray, ...]:
     """Per shade (centre, normal, size, opacity): its unit normal, centre, in-plane axes
     (v as near "up" as the plane allows), half sizes and the light it lets through."""
     out: list[list[object]] = [[], [], [], [], [], [], []]
     for center, normal, size, opacity in shades:
-        n = np.asarray(normal, dtype=float)
-        n = n / (np.linalg.norm(n) or 1.0)
-        v_axis = np.array([0.0, 0.0, 1.0]) - n * n[2]
-        if np.linalg.norm(v_axis) < 1e-9:
-            v_axis = np.array([0.0, 1.0, 0.0]) - n * n[1]
-        v_axis /= np.linalg.norm(v_axis)
-        u_axis = np.cross(v_axis, n)
+        n, u_axis, v_axis = shade_axes(normal)
         for lst, x in zip(out, (n, np.asarray(center, dtype=float), u_axis, v_axis, size[0] / 2, size[1] / 2, 1.0 - opacity)):
             lst.append(x)
     return tuple(np.array(x) for x in out)

@@ -11,6 +11,8 @@ import math
 
 import numpy as np
 
+from ..twin.world import shade_axes
+
 
 def _frames(axis: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Two unit vectors across each unit ``axis`` (n, 3), forming a right-handed frame."""
@@ -149,13 +151,7 @@ def cone(apex: np.ndarray, direction: np.ndarray, half_angle_deg: float, length:
 def rectangle(center: np.ndarray, normal: np.ndarray, size: tuple[float, float], thickness: float = 0.0) -> tuple[np.ndarray, np.ndarray]:
     """A shade: a rectangle (or a thin box when ``thickness`` > 0) as the twin's world
     places it (height along the world's up projected onto it, along +y when it lies flat)."""
-    n = np.asarray(normal, dtype=float)
-    n = n / (np.linalg.norm(n) or 1.0)
-    vax = np.array([0.0, 0.0, 1.0]) - n * n[2]
-    if np.linalg.norm(vax) < 1e-9:
-        vax = np.array([0.0, 1.0, 0.0]) - n * n[1]
-    vax /= np.linalg.norm(vax)
-    uax = np.cross(vax, n)
+    n, uax, vax = shade_axes(normal)
     c = np.asarray(center, dtype=float)
     w, h = size[0] / 2.0, size[1] / 2.0
     quad = np.array([c - w * uax - h * vax, c + w * uax - h * vax, c + w * uax + h * vax, c - w * uax + h * vax])
