@@ -230,11 +230,9 @@ def link_state(structure: Structure, genome: Genome, constants: RunConstants, no
                              samples, rng)
 
 
-try:  # the ufunc and the compiled interpolation behind np.clip and np.interp, without their Python wrappers
-    from numpy._core.multiarray import interp as _interp
+try:  # the ufunc behind np.clip, without its Python wrapper
     from numpy._core.umath import clip as _clip
 except ImportError:  # numpy 1.x
-    from numpy.core.multiarray import interp as _interp  # type: ignore[no-redef]
     from numpy.core.umath import clip as _clip  # type: ignore[no-redef]
 
 
@@ -254,6 +252,17 @@ def _interp1(x: float, xp: list[float], fp: list[float]) -> float:
     if xp[j] == x:
         return fp[j]
     return (fp[j + 1] - fp[j]) / (xp[j + 1] - xp[j]) * (x - xp[j]) + fp[j]
+
+
+def _over_the_wire(x: np.ndarray, noise: np.ndarray, q: float) -> None:
+    """In place: values already clipped to [0, 1] as a receiver reads them — the link's noise
+    added, rounded to the step ``q`` (none when 0), clipped to [0, 1] again."""
+    x += noise
+    if q > 0.0:
+        x /= q
+        np.rint(x, out=x)
+        x *= q
+    _clip(x, 0.0, 1.0, out=x)
 
 
 def forest_link_state(forest: Forest, tilt: np.ndarray, light: np.ndarray, genome: Genome, constants: RunConstants,
@@ -355,12 +364,7 @@ def forest_link_state(forest: Forest, tilt: np.ndarray, light: np.ndarray, genom
             in_place = type(occ) is slice  # a chain's level: the readings go straight into S_in
             r = S_in[occ] if in_place else np.empty((chi - clo, M))
             _clip(S_m[clo:chi], 0.0, 1.0, out=r)
-            r += z_s[clo:chi]
-            if q > 0.0:
-                r /= q
-                np.rint(r, out=r)
-                r *= q
-            _clip(r, 0.0, 1.0, out=r)
+            _over_the_wire(r, z_s[clo:chi], q)
             if not in_place:
                 S_in[occ] = r
         s = S_m[lo:hi]
@@ -382,12 +386,7 @@ def forest_link_state(forest: Forest, tilt: np.ndarray, light: np.ndarray, genom
             Rl = np.full((hi - lo, M), R0)
         else:
             Rl = _clip(R_out[occupied[d - 1]], 0.0, 1.0)  # the parents' leaves of this level, in order
-            Rl += z_r[lo:hi]
-            if q > 0.0:
-                Rl /= q
-                np.rint(Rl, out=Rl)
-                Rl *= q
-            _clip(Rl, 0.0, 1.0, out=Rl)
+            _over_the_wire(Rl, z_r[lo:hi], q)
         total = totals[lo:hi]
         if positive or (total > 0.0).all():
             Rl /= total
