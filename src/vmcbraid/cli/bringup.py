@@ -192,8 +192,6 @@ def selftest(args: argparse.Namespace) -> int:
     mock = None
     notes: list[str] = []
     if args.mock:
-        from gpiozero.exc import SPISoftwareFallback
-
         from ..hardware.mock import MockPerson, connect, open_mock_board
 
         mock = open_mock_board(wiring, faults=mock_faults(args.mock_fault, wiring))  # type: ignore[arg-type]

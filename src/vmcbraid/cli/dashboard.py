@@ -8,7 +8,6 @@ from __future__ import annotations
 
 import argparse
 import errno
-import socket
 
 from ..model import ConfigError
 from ._args import number, port, positive_speed, seconds

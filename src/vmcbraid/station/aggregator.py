@@ -36,7 +36,6 @@ from ..files import atomic_write_text
 from ..model import ConfigError
 from ..model.advisor import LeafRank
 from ..model.genome import leaves_warning
-from ..model.ids import is_module_id
 from ..telemetry.codec import MAX_MESSAGE_BYTES, MAX_TIME, REASONS, DecodeError, Envelope, decode
 from ..telemetry.schema import IterationRecord
 from . import bounds

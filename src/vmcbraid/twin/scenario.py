@@ -10,7 +10,6 @@ line, before anything runs. The format is documented in ``docs/twin.md``.
 
 from __future__ import annotations
 
-import math
 import os
 from collections.abc import Mapping
 from dataclasses import dataclass, field

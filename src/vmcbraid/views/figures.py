@@ -33,7 +33,7 @@ from matplotlib.patches import FancyArrowPatch
 
 from ..files import read_text
 from ..model.errors import ConfigError
-from .slots import Slot, load_slots, parse_slots, parse_slots_file  # noqa: F401  (re-exported)
+from .slots import Slot, load_slots, parse_slots
 from ..telemetry.schema import IterationRecord
 from .logs import Log, with_breaks
 from .plant import RESOURCE_SCALE, build_plant
@@ -41,7 +41,6 @@ from .replay import RecordedStation
 from .timefmt import axis_label, axis_origin, clock_text, is_run_time
 
 FORMATS = ("png", "svg", "pdf")
-from .slots import SLOTS_FORMAT_VERSION  # noqa: E402,F401
 
 #: The paper's resource scale as a matplotlib colour map (0 = least, 1 = most resource).
 RESOURCE_CMAP = LinearSegmentedColormap.from_list("vmc_resource", [(x, c) for x, c in RESOURCE_SCALE])

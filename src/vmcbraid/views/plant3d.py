@@ -52,7 +52,6 @@ from __future__ import annotations
 
 import base64
 import datetime as _dt
-import math
 from typing import Any
 
 import numpy as np
