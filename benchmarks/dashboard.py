@@ -17,10 +17,10 @@ import random
 import time
 
 from vmcbraid.model import Genome, RunConstants, Structure, solve
+from vmcbraid.telemetry.schema import IterationRecord
 from vmcbraid.views.dashboard import plant_elements
 from vmcbraid.views.plant import build_plant
 from vmcbraid.views.view import ModuleStatus, StationSnapshot
-from vmcbraid.telemetry.schema import IterationRecord
 
 
 def snapshot_of(n: int, seed: int = 1) -> StationSnapshot:
@@ -36,10 +36,20 @@ def snapshot_of(n: int, seed: int = 1) -> StationSnapshot:
     for m in st:
         V = [sol.V[f"{m.id}-{i}"] for i in (1, 2)]
         snap.records[m.id] = IterationRecord(
-            module=m.id, boot_id="b", iteration=1, time=999.0, genome_checksum="x",
-            R_in=[None if not m.parents else sol.R[m.id], None, None], R=sol.R[m.id], generated=not m.parents,
-            S=[v**0.5 for v in V], V=V, R_out=[sol.R_port[f"{m.id}-{i}"] for i in (1, 2)], S_m=sol.S[m.id],
-            S_out=[sol.S[m.id] if m.parents else None, None, None], parent_connected=[bool(m.parents), False, False],
+            module=m.id,
+            boot_id="b",
+            iteration=1,
+            time=999.0,
+            genome_checksum="x",
+            R_in=[None if not m.parents else sol.R[m.id], None, None],
+            R=sol.R[m.id],
+            generated=not m.parents,
+            S=[v**0.5 for v in V],
+            V=V,
+            R_out=[sol.R_port[f"{m.id}-{i}"] for i in (1, 2)],
+            S_m=sol.S[m.id],
+            S_out=[sol.S[m.id] if m.parents else None, None, None],
+            parent_connected=[bool(m.parents), False, False],
             child_connected=[st.child_at(f"{m.id}-{i}") is not None for i in (1, 2)],
         )
         snap.status[m.id] = ModuleStatus(m.id, last_seen=999.0)

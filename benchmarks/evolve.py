@@ -34,15 +34,15 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "src"))
 
-import numpy as np  # noqa: E402
+import numpy as np
 
-from vmcbraid.evolve.builtin import resolve_config  # noqa: E402
-from vmcbraid.evolve.config import load_evolve_config  # noqa: E402
-from vmcbraid.evolve.executors import DaskExecutor, PoolExecutor, SerialExecutor, available_cores  # noqa: E402
-from vmcbraid.evolve.problem import Problem  # noqa: E402
-from vmcbraid.twin.engine import Twin  # noqa: E402
-from vmcbraid.twin.grow import grow, twin_decisions  # noqa: E402
-from vmcbraid.twin.scenario import load_scenario  # noqa: E402
+from vmcbraid.evolve.builtin import resolve_config
+from vmcbraid.evolve.config import load_evolve_config
+from vmcbraid.evolve.executors import DaskExecutor, PoolExecutor, SerialExecutor, available_cores
+from vmcbraid.evolve.problem import Problem
+from vmcbraid.twin.engine import Twin
+from vmcbraid.twin.grow import grow, twin_decisions
+from vmcbraid.twin.scenario import load_scenario
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -56,8 +56,10 @@ def machine() -> str:
                 break
     except OSError:
         pass
-    return (f"{platform.node()} · {cpu} · {os.cpu_count()} cores ({available_cores()} usable) · "
-            f"Python {platform.python_version()} · numpy {np.__version__}")
+    return (
+        f"{platform.node()} · {cpu} · {os.cpu_count()} cores ({available_cores()} usable) · "
+        f"Python {platform.python_version()} · numpy {np.__version__}"
+    )
 
 
 def load() -> str:
@@ -77,9 +79,14 @@ def _side_by_side(title: str, sc, repeat: int) -> None:
         fast_times.append(time.perf_counter() - t)
     twin_times = []
     for _ in range(max(1, repeat // 2)):
-        s = dataclasses.replace(sc, environment=dataclasses.replace(
-            sc.environment, lamps={k: dataclasses.replace(v) for k, v in sc.environment.lamps.items()},
-            shades={k: dataclasses.replace(v) for k, v in sc.environment.shades.items()}))
+        s = dataclasses.replace(
+            sc,
+            environment=dataclasses.replace(
+                sc.environment,
+                lamps={k: dataclasses.replace(v) for k, v in sc.environment.lamps.items()},
+                shades={k: dataclasses.replace(v) for k, v in sc.environment.shades.items()},
+            ),
+        )
         t = time.perf_counter()
         tw = Twin(s)
         tw.run()
@@ -92,12 +99,18 @@ def _side_by_side(title: str, sc, repeat: int) -> None:
     first = next((i for i, (a, b) in enumerate(zip(g.ports, ports)) if a != b), min(len(ports), len(g.ports)))
     print(f"\n{title}, best of the runs")
     print(f"   {'':34} {'wall':>10} {'modules':>8}  decision times (s)")
-    print(f"   {'fast growth evaluator':34} {fast * 1000:8.1f} ms {len(g.structure):>8}  "
-          + " ".join(f"{d.time:.0f}" for d in g.decisions))
-    print(f"   {'asynchronous twin (node code)':34} {slow * 1000:8.1f} ms {len(sc.modules) + len(ports):>8}  "
-          + " ".join(f"{t:.0f}" for t, _, _ in decisions))
-    print(f"   the evaluator is {slow / fast:.0f}x faster; decisions: {same} of {len(ports)} the same "
-          f"(the same up to decision {first}; the evaluator made {len(g.ports)})")
+    print(
+        f"   {'fast growth evaluator':34} {fast * 1000:8.1f} ms {len(g.structure):>8}  "
+        + " ".join(f"{d.time:.0f}" for d in g.decisions)
+    )
+    print(
+        f"   {'asynchronous twin (node code)':34} {slow * 1000:8.1f} ms {len(sc.modules) + len(ports):>8}  "
+        + " ".join(f"{t:.0f}" for t, _, _ in decisions)
+    )
+    print(
+        f"   the evaluator is {slow / fast:.0f}x faster; decisions: {same} of {len(ports)} the same "
+        f"(the same up to decision {first}; the evaluator made {len(g.ports)})"
+    )
 
 
 def growth_vs_twin(repeat: int) -> None:
@@ -105,7 +118,9 @@ def growth_vs_twin(repeat: int) -> None:
     sc = dataclasses.replace(sc, duration=2600.0, autogrow=dataclasses.replace(sc.autogrow, max_modules=20))
     _side_by_side("1. a 20-module auto-grow (autogrow.toml, max_modules 20, 2600 s virtual)", sc, repeat)
     winter = load_scenario(ROOT / "examples" / "scenarios" / "window-winter.toml")
-    _side_by_side("   a growth under the sun (window-winter.toml: 5 modules, a winter day in 3600 s virtual)", winter, repeat)
+    _side_by_side(
+        "   a growth under the sun (window-winter.toml: 5 modules, a winter day in 3600 s virtual)", winter, repeat
+    )
 
 
 def rates(genomes: int, repeat: int) -> None:
@@ -121,10 +136,12 @@ def rates(genomes: int, repeat: int) -> None:
 
     cluster = LocalCluster(n_workers=2, threads_per_worker=1, processes=True, dashboard_address=None)
     client = Client(cluster)
-    executors = [("this process (--workers 1)", SerialExecutor(problem), 1),
-                 ("process pool, 1 worker", PoolExecutor(problem, 1), 1),
-                 ("process pool, 2 workers", PoolExecutor(problem, 2), 2),
-                 ("Dask LocalCluster, 2 workers", DaskExecutor(problem, client), 2)]
+    executors = [
+        ("this process (--workers 1)", SerialExecutor(problem), 1),
+        ("process pool, 1 worker", PoolExecutor(problem, 1), 1),
+        ("process pool, 2 workers", PoolExecutor(problem, 2), 2),
+        ("Dask LocalCluster, 2 workers", DaskExecutor(problem, client), 2),
+    ]
     best: dict[str, float] = {}
     results: dict[str, list[float]] = {}
     try:
@@ -144,8 +161,10 @@ def rates(genomes: int, repeat: int) -> None:
         client.close()
         cluster.close()
     rows = [(name, w, len(tasks) / best[name], results[name]) for name, _, w in executors]
-    print(f"\n2. evaluations per second: the built-in config reach ({cfg.budget} modules x "
-          f"{len(problem.environments)} environments per evaluation), {len(tasks)} genomes, best of {repeat}")
+    print(
+        f"\n2. evaluations per second: the built-in config reach ({cfg.budget} modules x "
+        f"{len(problem.environments)} environments per evaluation), {len(tasks)} genomes, best of {repeat}"
+    )
     print(f"   {'':34} {'eval/s':>8} {'speed-up':>9} {'efficiency':>11}")
     base = rows[1][2]
     for name, w, r, _ in rows:
@@ -168,9 +187,11 @@ def rates(genomes: int, repeat: int) -> None:
         finally:
             ex.close()
     over = cost["process pool, 1 worker"] - cost["this process"]
-    print(f"   a task with a budget of 1 module: {cost['this process'] * 1000:.2f} ms in the process, "
-          f"{cost['process pool, 1 worker'] * 1000:.2f} ms on the pool: {over * 1000:.2f} ms per task to send it and "
-          f"its result ({over / (1.0 / rows[1][2]) * 100:.1f} % of a reach evaluation)")
+    print(
+        f"   a task with a budget of 1 module: {cost['this process'] * 1000:.2f} ms in the process, "
+        f"{cost['process pool, 1 worker'] * 1000:.2f} ms on the pool: {over * 1000:.2f} ms per task to send it and "
+        f"its result ({over / (1.0 / rows[1][2]) * 100:.1f} % of a reach evaluation)"
+    )
 
 
 def main() -> None:

@@ -28,13 +28,13 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent / "src"))
 
-from vmcbraid.hardware.interfaces import LightReading, TiltReading  # noqa: E402
-from vmcbraid.hardware.links import EdgeReceiver, PaperReceiver, PwmTransmitter  # noqa: E402
-from vmcbraid.hardware.mock import BraidMockFactory, JitterModel, MockWire, WirePin, open_mock_board  # noqa: E402
-from vmcbraid.hardware.wiring import default_wiring_text, parse_wiring  # noqa: E402
-from vmcbraid.model import Genome, RunConstants  # noqa: E402
-from vmcbraid.node import Child, Node, Parent  # noqa: E402
-from vmcbraid.node.app import node_for_board  # noqa: E402
+from vmcbraid.hardware.interfaces import LightReading, TiltReading
+from vmcbraid.hardware.links import EdgeReceiver, PaperReceiver, PwmTransmitter
+from vmcbraid.hardware.mock import BraidMockFactory, JitterModel, MockWire, WirePin, open_mock_board
+from vmcbraid.hardware.wiring import default_wiring_text, parse_wiring
+from vmcbraid.model import Genome, RunConstants
+from vmcbraid.node import Child, Node, Parent
+from vmcbraid.node.app import node_for_board
 
 STEPS = [(0.2, 0.7), (0.7, 0.1), (0.1, 0.55), (0.55, 0.9)]
 
@@ -62,8 +62,10 @@ JITTER_MODELS = {
 
 
 def describe(j: JitterModel) -> str:
-    return (f"every edge displaced by N(0, {j.edge_sd * 1e6:.0f} us), {j.late_probability:.0%} of edges "
-            f"late by U(0, {j.late_max * 1e3:.0f} ms)")
+    return (
+        f"every edge displaced by N(0, {j.edge_sd * 1e6:.0f} us), {j.late_probability:.0%} of edges "
+        f"late by U(0, {j.late_max * 1e3:.0f} ms)"
+    )
 
 
 def bench_links(queue_len: int, quick: bool, seed: int) -> None:
@@ -74,7 +76,9 @@ def bench_links(queue_len: int, quick: bool, seed: int) -> None:
     edge = EdgeReceiver(27, pin_factory=fb)
     paper = PaperReceiver(22, queue_len=queue_len, pin_factory=fb)
     q = paper.device._queue
-    print("100 Hz PWM; the simulated wire lays out edges one period ahead and delivers them every 5 ms with their timestamps")
+    print(
+        "100 Hz PWM; the simulated wire lays out edges one period ahead and delivers them every 5 ms with their timestamps"
+    )
     steps = STEPS[:2] if quick else STEPS
     for name, jitter in JITTER_MODELS.items():
         wires = [MockWire(tx.device.pin, fb.pin(27), jitter, seed), MockWire(tx.device.pin, fb.pin(22), jitter, seed)]
@@ -87,7 +91,9 @@ def bench_links(queue_len: int, quick: bool, seed: int) -> None:
         fill = time.monotonic() - t0
         print()
         print(f"jitter model '{name}': {describe(jitter)}")
-        print(f"paper decoder: queue of {queue_len} samples filled in {fill:.2f} s = {queue_len / fill:.0f} samples/s here")
+        print(
+            f"paper decoder: queue of {queue_len} samples filled in {fill:.2f} s = {queue_len / fill:.0f} samples/s here"
+        )
         horizon = max(1.5, 3.0 * fill)
         rows = []
         for v0, v1 in steps:
@@ -108,16 +114,20 @@ def bench_links(queue_len: int, quick: bool, seed: int) -> None:
                 ss_p.append(float("nan") if p_ is None else p_ - v1)
                 time.sleep(0.01)
             rows.append((v0, v1, tr_e, tr_p, ss_e, ss_p))
-        print(f"{'step':>10} | {'edge: t(±0.01)':>14} {'t(±0.002)':>9} {'mean err':>9} {'max|err|':>8} | "
-              f"{'paper: t(±0.01)':>15} {'t(±0.002)':>9} {'mean err':>9} {'max|err|':>8}")
+        print(
+            f"{'step':>10} | {'edge: t(±0.01)':>14} {'t(±0.002)':>9} {'mean err':>9} {'max|err|':>8} | "
+            f"{'paper: t(±0.01)':>15} {'t(±0.002)':>9} {'mean err':>9} {'max|err|':>8}"
+        )
         for v0, v1, tr_e, tr_p, ss_e, ss_p in rows:
             print(
                 f"{v0:4.2f}->{v1:4.2f} | {fmt(settle_time(tr_e, v1, 0.01)):>14} {fmt(settle_time(tr_e, v1, 0.002)):>9} "
                 f"{statistics.fmean(ss_e):+9.5f} {max(map(abs, ss_e)):8.5f} | {fmt(settle_time(tr_p, v1, 0.01)):>15} "
                 f"{fmt(settle_time(tr_p, v1, 0.002)):>9} {statistics.fmean(ss_p):+9.5f} {max(map(abs, ss_p)):8.5f}"
             )
-        print(f"(t: seconds after the step from which the decoded value stays within the band, observed for {horizon:.1f} s; "
-              "'never': not within that time. errors in value units over the following second)")
+        print(
+            f"(t: seconds after the step from which the decoded value stays within the band, observed for {horizon:.1f} s; "
+            "'never': not within that time. errors in value units over the following second)"
+        )
         for w in wires:
             w.unplug()
         time.sleep(0.1)
@@ -180,8 +190,16 @@ def bench_loop(quick: bool) -> None:
         for files in (False, True):
             parents = [Parent(_Link(0.5 if p == 0 else None), p + 1) for p in range(3)]
             children = [Child(_Link(0.05 if i == 0 else None), i + 1, _Light(), _Tilt()) for i in range(2)]
-            node = Node.from_files(Genome.PAPER, constants, "B1", parents, children, rng=random.Random(1),
-                                   state_path=Path(d, f"m{files}.json") if files else None, log_dir=Path(d, "log") if files else None)
+            node = Node.from_files(
+                Genome.PAPER,
+                constants,
+                "B1",
+                parents,
+                children,
+                rng=random.Random(1),
+                state_path=Path(d, f"m{files}.json") if files else None,
+                log_dir=Path(d, "log") if files else None,
+            )
             cpu, wall = per_iteration(node, n)
             node.close()
             label = "in-memory links and sensors" + (" + CSV + state (fsync)" if files else "")
@@ -189,27 +207,44 @@ def bench_loop(quick: bool) -> None:
         wiring = parse_wiring(default_wiring_text())
         for files in (False, True):
             mb = open_mock_board(wiring)
-            node = node_for_board(mb.board, Genome.PAPER, constants, "B2",
-                                  Path(d, f"h{files}.json") if files else None, Path(d, "log2") if files else None)
+            node = node_for_board(
+                mb.board,
+                Genome.PAPER,
+                constants,
+                "B2",
+                Path(d, f"h{files}.json") if files else None,
+                Path(d, "log2") if files else None,
+            )
             cpu, wall = per_iteration(node, n // 4)
             mb.close()
             label = "mock hardware (edge decoders, soft-SPI ADC, I2C)" + (" + files" if files else "")
             print(f"{label:<48} {cpu:10.3f} {wall:8.3f}")
-    print("(mock hardware: 8 MCP3008 conversions x 2 samples bit-banged through Python mock pins per iteration;"
-          " a Pi uses hardware SPI)")
+    print(
+        "(mock hardware: 8 MCP3008 conversions x 2 samples bit-banged through Python mock pins per iteration;"
+        " a Pi uses hardware SPI)"
+    )
 
 
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--quick", action="store_true", help="fewer steps and iterations")
-    ap.add_argument("--queue-len", type=int, default=5000, help="queue of the paper decoder (default 5000, the paper's)")
+    ap.add_argument(
+        "--queue-len", type=int, default=5000, help="queue of the paper decoder (default 5000, the paper's)"
+    )
     ap.add_argument("--seed", type=int, default=1)
     args = ap.parse_args()
     import subprocess
 
     model = ""
     try:
-        model = next((ln.split(":", 1)[1].strip() for ln in subprocess.run(["lscpu"], capture_output=True, text=True).stdout.splitlines() if ln.startswith("Model name")), "")
+        model = next(
+            (
+                ln.split(":", 1)[1].strip()
+                for ln in subprocess.run(["lscpu"], capture_output=True, text=True).stdout.splitlines()
+                if ln.startswith("Model name")
+            ),
+            "",
+        )
     except OSError:
         pass
     print(f"machine: {os.cpu_count()} CPUs, {model or platform.processor()}, Python {platform.python_version()}")

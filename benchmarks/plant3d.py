@@ -39,18 +39,16 @@ from pathlib import Path
 import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests"))
-from test_poses import path_length, random_world, true_tips  # noqa: E402
-
-import _plant3d_before as before  # noqa: E402
-from vmcbraid.telemetry.schema import IterationRecord  # noqa: E402
-from vmcbraid.twin.sun import Sun  # noqa: E402
-from vmcbraid.twin.world import Environment, Lamp, Placement, Shade, World  # noqa: E402
-from vmcbraid.views.export import export_scene  # noqa: E402
-from vmcbraid.views.plant3d import figure_dict  # noqa: E402
-from vmcbraid.views.poses import estimate_poses  # noqa: E402
-from vmcbraid.views.scene import build_scene  # noqa: E402
-from vmcbraid.views.view import StationSnapshot  # noqa: E402
-
+import _plant3d_before as before
+from test_poses import path_length, random_world, true_tips
+from vmcbraid.telemetry.schema import IterationRecord
+from vmcbraid.twin.sun import Sun
+from vmcbraid.twin.world import Environment, Lamp, Placement, Shade, World
+from vmcbraid.views.export import export_scene
+from vmcbraid.views.plant3d import figure_dict
+from vmcbraid.views.poses import estimate_poses
+from vmcbraid.views.scene import build_scene
+from vmcbraid.views.view import StationSnapshot
 
 ARGS = ["--no-sandbox", "--use-angle=swiftshader", "--enable-unsafe-swiftshader", "--disable-background-networking"]
 ROOM = Environment(
@@ -76,9 +74,18 @@ def tree(n: int, seed: int = 0, environment: Environment | None = None) -> tuple
         pm, leaf = free.pop(int(rng.integers(len(free))))
         m = f"RPN{k}"
         lv = "L1" if levels[pm] == "L0" else "L2"
-        w.place(Placement(m, lv, (pm, leaf), lean=float(rng.uniform(0, 60)) if rng.random() < 0.3 else 0.0,
-                          lean_azimuth=float(rng.uniform(-180, 180))))
-        ids.append(m); parents[m] = [f"{pm}-{leaf}"]; levels[m] = lv
+        w.place(
+            Placement(
+                m,
+                lv,
+                (pm, leaf),
+                lean=float(rng.uniform(0, 60)) if rng.random() < 0.3 else 0.0,
+                lean_azimuth=float(rng.uniform(-180, 180)),
+            )
+        )
+        ids.append(m)
+        parents[m] = [f"{pm}-{leaf}"]
+        levels[m] = lv
         free += [(m, 1), (m, 2)]
     return w, ids, parents, levels
 
@@ -88,9 +95,24 @@ def snapshot(w: World, ids: list[str], parents: dict, rng: np.random.Generator, 
     snap = StationSnapshot(time=float(k))
     for m in ids:
         R = float(rng.uniform(0, 1))
-        snap.records[m] = IterationRecord(m, "b", k, float(k), "x", [None] * 3, R, False, [0.1, 0.1],
-                                          [float(x) for x in 10 ** rng.uniform(-3, 0, 2)], [R / 2, R / 2], 0.1, [None] * 3,
-                                          [bool(parents[m])] + [False] * 2, [False, False], accel=w.up(m).tolist())
+        snap.records[m] = IterationRecord(
+            m,
+            "b",
+            k,
+            float(k),
+            "x",
+            [None] * 3,
+            R,
+            False,
+            [0.1, 0.1],
+            [float(x) for x in 10 ** rng.uniform(-3, 0, 2)],
+            [R / 2, R / 2],
+            0.1,
+            [None] * 3,
+            [bool(parents[m])] + [False] * 2,
+            [False, False],
+            accel=w.up(m).tolist(),
+        )
         if parents[m]:
             snap.parents[m] = parents[m]
     for m in ids:
@@ -101,11 +123,15 @@ def snapshot(w: World, ids: list[str], parents: dict, rng: np.random.Generator, 
 
 
 def main() -> int:
-    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0], formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap = argparse.ArgumentParser(
+        description=__doc__.split("\n\n")[0], formatter_class=argparse.RawDescriptionHelpFormatter
+    )
     ap.add_argument("--parts", default="1234", help="which of the parts 1-4 to run (default: 1234)")
     parts = ap.parse_args().parts
-    print(f"machine: {cpu_model()}, {os.cpu_count()} cores, {platform.system()} {platform.release()}, "
-          f"Python {platform.python_version()}")
+    print(
+        f"machine: {cpu_model()}, {os.cpu_count()} cores, {platform.system()} {platform.release()}, "
+        f"Python {platform.python_version()}"
+    )
     print(f"command: {' '.join([Path(sys.executable).name, *sys.argv])}")
     if "1" in parts:
         poses()
@@ -116,6 +142,7 @@ def main() -> int:
     if "4" in parts:
         view()
     return 0
+
 
 def poses() -> None:
     print("\n1. pose estimation (estimate_poses, median of 20)")
@@ -131,7 +158,6 @@ def poses() -> None:
         print(f"   {n:5d} modules: {1000 * np.median(times):6.1f} ms   (max tip error noise-free {err:.1e} m)")
 
 
-
 def accuracy() -> None:
     print("\n2. accuracy: tip error per metre of tube path, 300 random 8-module trees, leans <= 120°, no twist")
     rng = np.random.default_rng(7)
@@ -140,14 +166,17 @@ def accuracy() -> None:
         nr = np.random.default_rng(3)
         ratios = []
         for w, ids, parents, levels in trees:
-            est = estimate_poses(parents, {m: (w.up(m) + nr.normal(0, noise, (2, 3))).tolist() for m in ids}, levels, modules=ids)
+            est = estimate_poses(
+                parents, {m: (w.up(m) + nr.normal(0, noise, (2, 3))).tolist() for m in ids}, levels, modules=ids
+            )
             err = np.linalg.norm(est.tips() - true_tips(w, ids), axis=2)
             for i, m in enumerate(ids):
                 ratios.extend(err[i] / path_length(m, parents, levels))
         r = np.array(ratios) * 100
-        print(f"   {label:26s} median {np.median(r):.2f}  p95 {np.percentile(r, 95):.2f}  p99 {np.percentile(r, 99):.2f}  "
-              f"max {r.max():.1f} cm/m")
-
+        print(
+            f"   {label:26s} median {np.median(r):.2f}  p95 {np.percentile(r, 95):.2f}  p99 {np.percentile(r, 99):.2f}  "
+            f"max {r.max():.1f} cm/m"
+        )
 
 
 def export() -> None:
@@ -165,11 +194,15 @@ def export() -> None:
                 info = export_scene(scene, Path(tmp) / f"p{suffix}")
                 times.append(time.perf_counter() - t)
             size = (Path(tmp) / f"p{suffix}").stat().st_size
-            print(f"   500 modules {suffix}: {np.median(times):5.2f} s  ({info['vertices']} vertices, {size / 1e6:.1f} MB)")
+            print(
+                f"   500 modules {suffix}: {np.median(times):5.2f} s  ({info['vertices']} vertices, {size / 1e6:.1f} MB)"
+            )
 
 
 def view() -> None:
-    print(f"\n4. the 3D view of 50 modules in Chromium ({chromium_version()}, SwiftShader), former figure vs current one")
+    print(
+        f"\n4. the 3D view of 50 modules in Chromium ({chromium_version()}, SwiftShader), former figure vs current one"
+    )
     print(f"   load average before: {load()}")
     results = {}
     for env_name, env in (("no environment", None), ("a lamp, a shade, the sun", ROOM)):
@@ -178,8 +211,11 @@ def view() -> None:
     print("   ms per update (median), frames/s = 1000 / ms; former | current | speed-up")
     for env_name, (pipe, dash) in results.items():
         print(f"   50 modules, {env_name}:")
-        for label, key in (("server: scene + figure + JSON", "server"), ("browser: parse + Plotly.react + painted", "browser"),
-                           ("pipeline, both", "total")):
+        for label, key in (
+            ("server: scene + figure + JSON", "server"),
+            ("browser: parse + Plotly.react + painted", "browser"),
+            ("pipeline, both", "total"),
+        ):
             a, b = pipe["old"][key], pipe["new"][key]
             print(f"     {label:42s} {a:6.0f} | {b:6.0f} ms | {a / b:4.1f}x")
         a, b = pipe["old"]["total"], pipe["new"]["total"]
@@ -259,8 +295,8 @@ def _new_json(scene) -> str:
 
 def pipeline(env: Environment | None, moments: int = 12, rounds: int = 3) -> dict[str, dict[str, float]]:
     """4a: server and browser ms per frame (medians), the two paths taking turns."""
-    from playwright.sync_api import sync_playwright
     import plotly.offline
+    from playwright.sync_api import sync_playwright
 
     from vmcbraid.twin.worldlog import WorldState
 
@@ -281,14 +317,20 @@ def pipeline(env: Environment | None, moments: int = 12, rounds: int = 3) -> dic
     browser: dict[str, list[float]] = {"old": [], "new": []}
     with tempfile.TemporaryDirectory() as tmp, sync_playwright() as p:
         page_file = Path(tmp) / "p.html"
-        page_file.write_text("<html><head><script>" + plotly.offline.get_plotlyjs() + "</script><script>" + SYNC_JS + "</script></head>"
-                             "<body><div id='g' style='width:900px;height:640px'></div></body></html>", encoding="utf-8")
+        page_file.write_text(
+            "<html><head><script>" + plotly.offline.get_plotlyjs() + "</script><script>" + SYNC_JS + "</script></head>"
+            "<body><div id='g' style='width:900px;height:640px'></div></body></html>",
+            encoding="utf-8",
+        )
         b = p.chromium.launch(executable_path="/usr/bin/chromium", args=ARGS)
         pages = {}
         for name, (_build, cfg) in PATHS.items():
             page = b.new_page(viewport={"width": 1000, "height": 700})
             page.goto(page_file.as_uri())
-            page.evaluate("([f, c]) => { const d = JSON.parse(f); return Plotly.newPlot('g', d.data, d.layout, c); }", [frames[name][0], cfg])
+            page.evaluate(
+                "([f, c]) => { const d = JSON.parse(f); return Plotly.newPlot('g', d.data, d.layout, c); }",
+                [frames[name][0], cfg],
+            )
             pages[name] = page
         for _ in range(rounds):
             for name, (_build, cfg) in PATHS.items():
@@ -353,8 +395,11 @@ def dashboard(env: Environment | None, clicks: int = 12, rounds: int = 2) -> dic
             page.goto(server.url)
             page.add_script_tag(content=SYNC_JS)
             page.locator("#plant-view .tab", has_text="3D").click()
-            page.wait_for_function("() => { const g = document.querySelector('#plant3d .js-plotly-plot');"
-                                   " return g && g._fullData && g._fullData.length > 3; }", timeout=60_000)
+            page.wait_for_function(
+                "() => { const g = document.querySelector('#plant3d .js-plotly-plot');"
+                " return g && g._fullData && g._fullData.length > 3; }",
+                timeout=60_000,
+            )
             box = page.locator("#plant3d-time").bounding_box()
             assert box is not None
             for k, f in enumerate(fractions):

@@ -23,15 +23,15 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "src"))
 
-from vmcbraid.files import load_structure  # noqa: E402
-from vmcbraid.station.connectivity import parse_connectivity  # noqa: E402
+from vmcbraid.files import load_structure
+from vmcbraid.station.connectivity import parse_connectivity
 
 
 def tree_text(n: int, kind: str = "structure") -> str:
     rng = random.Random(n)
     out = [f'format = "vmcbraid.{kind}"', "version = 1", ""]
     free = ["RPN1-1", "RPN1-2"]
-    extra = 'light = [0.5, 0.25]\ntilt = [0.83, 0.83]\n' if kind == "structure" else ""
+    extra = "light = [0.5, 0.25]\ntilt = [0.83, 0.83]\n" if kind == "structure" else ""
     out.append(f'[[module]]\nid = "RPN1"\n{extra}')
     for k in range(2, n + 1):
         port = free.pop(rng.randrange(len(free)))
@@ -55,7 +55,9 @@ def main() -> None:
     ap.add_argument("--repeat", type=int, default=3)
     ap.add_argument("--limit", type=float, default=120.0, help="skip larger sizes once one takes longer (s)")
     args = ap.parse_args()
-    print(f"machine: {platform.machine()} {platform.processor() or ''} {os.cpu_count()} cores, Python {platform.python_version()}")
+    print(
+        f"machine: {platform.machine()} {platform.processor() or ''} {os.cpu_count()} cores, Python {platform.python_version()}"
+    )
     print(f"command: {' '.join([Path(sys.executable).name, *sys.argv])}")
     print(f"{'modules':>8} {'bytes':>10} {'load_structure s':>17} {'of which tomllib s':>19} {'connectivity s':>15}")
     with tempfile.TemporaryDirectory() as tmp:

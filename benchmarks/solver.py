@@ -155,7 +155,9 @@ def section_small(args: argparse.Namespace) -> None:
     it = best_of(iterating, 3) / (calls // 10)
     its = solve_arrays(cs, PAPER, c, engine="vector").iterations
     print(f"## one steady state of a {n}-module tree (depth {cs.tree_plan().levels - 1}), per call")
-    print(f"exact, compiled structure reused, new sensors each call : {1e6 * a:8.1f} us  (Solution with names and ranking)")
+    print(
+        f"exact, compiled structure reused, new sensors each call : {1e6 * a:8.1f} us  (Solution with names and ranking)"
+    )
     print(f"exact, structure compiled again each call               : {1e6 * b:8.1f} us")
     print(f"iterating to 1e-12 ({its} iterations, vector engine)       : {1e6 * it:8.1f} us   ratio {it / a:.0f}x")
     print()
@@ -169,7 +171,9 @@ def section_multi(args: argparse.Namespace) -> None:
     n = args.multi_size
     K = 16
     print(f"## steady_states: {K} starts on {n} modules (V0, extremes, random)")
-    print(f"{'several':>8} {'2-3 parents':>12} {'time':>8} {'states':>7} {'cycles':>7} {'unstable':>9} {'iterations':>11}")
+    print(
+        f"{'several':>8} {'2-3 parents':>12} {'time':>8} {'states':>7} {'cycles':>7} {'unstable':>9} {'iterations':>11}"
+    )
     for p in args.several:
         cs = CompiledStructure.random_braided(n, np.random.default_rng(args.seed), p)
         c = _constants(cs)

@@ -47,12 +47,26 @@ BURST_BASE = 1_000_000_000  # iteration numbers of the burst phase start here
 
 def _record(module: str, boot: str) -> IterationRecord:
     return IterationRecord(
-        module=module, boot_id=boot, iteration=0, time=0.0, genome_checksum="c0ffee",
-        R_in=[0.25, None, None], R=0.25, generated=False, S=[0.05, 0.03], V=[0.0025, 0.0009],
-        R_out=[0.18, 0.07], S_m=0.072, S_out=[0.072, None, None],
-        parent_connected=[True, False, False], child_connected=[False, False],
-        light_raw=[[0.61, 0.59, 0.6, 0.62], [0.3, 0.31, 0.29, 0.3]], light=[0.6, 0.3],
-        accel=[[0.01, 0.02, 0.98], [0.0, 0.03, 0.99]], tilt=[0.83, 0.83], events=[],
+        module=module,
+        boot_id=boot,
+        iteration=0,
+        time=0.0,
+        genome_checksum="c0ffee",
+        R_in=[0.25, None, None],
+        R=0.25,
+        generated=False,
+        S=[0.05, 0.03],
+        V=[0.0025, 0.0009],
+        R_out=[0.18, 0.07],
+        S_m=0.072,
+        S_out=[0.072, None, None],
+        parent_connected=[True, False, False],
+        child_connected=[False, False],
+        light_raw=[[0.61, 0.59, 0.6, 0.62], [0.3, 0.31, 0.29, 0.3]],
+        light=[0.6, 0.3],
+        accel=[[0.01, 0.02, 0.98], [0.0, 0.03, 0.99]],
+        tilt=[0.83, 0.83],
+        events=[],
     )
 
 
@@ -91,7 +105,10 @@ def worker(args: argparse.Namespace) -> int:
         r.time = time.time()
         pubs[k].publish(r)
         i += 1
-    steady = {"sent": sum(p.sent - s for p, (s, _) in zip(pubs, base)), "dropped": sum(p.dropped - d for p, (_, d) in zip(pubs, base))}
+    steady = {
+        "sent": sum(p.sent - s for p, (s, _) in zip(pubs, base)),
+        "dropped": sum(p.dropped - d for p, (_, d) in zip(pubs, base)),
+    }
     # phase 2: when told, queue `backlog` messages per publisher as fast as possible
     burst_go = Path(args.go + ".backlog")
     deadline = time.time() + 60
@@ -103,7 +120,10 @@ def worker(args: argparse.Namespace) -> int:
             r.iteration = it
             r.time = time.time()
             p.publish(r)
-    burst = {"sent": sum(p.sent - s for p, (s, _) in zip(pubs, base)), "dropped": sum(p.dropped - d for p, (_, d) in zip(pubs, base))}
+    burst = {
+        "sent": sum(p.sent - s for p, (s, _) in zip(pubs, base)),
+        "dropped": sum(p.dropped - d for p, (_, d) in zip(pubs, base)),
+    }
     for p in pubs:
         p.close()
     ctx.term()
@@ -137,8 +157,12 @@ def main() -> int:
     ap.add_argument("--port", type=int, default=0, help="loopback port (default: a free one)")
     ap.add_argument("--per-second", action="store_true", help="also print p50/p99 latency per second")
     ap.add_argument("--no-csv", action="store_true", help="write no station CSV (to compare)")
-    ap.add_argument("--bounds", choices=["on", "off", "both"], default="both",
-                    help="run with the station's bounds (rate limit, module cap) on, off, or both side by side (default)")
+    ap.add_argument(
+        "--bounds",
+        choices=["on", "off", "both"],
+        default="both",
+        help="run with the station's bounds (rate limit, module cap) on, off, or both side by side (default)",
+    )
     ap.add_argument("--worker", action="store_true", help=argparse.SUPPRESS)
     ap.add_argument("--endpoint", help=argparse.SUPPRESS)
     ap.add_argument("--first", type=int, help=argparse.SUPPRESS)
@@ -153,10 +177,14 @@ def main() -> int:
 
     logging.basicConfig(level=logging.ERROR)  # the station's per-module log lines are not the point here
     labels = {"on": ["bounds on"], "off": ["bounds off"], "both": ["bounds on", "bounds off"]}[args.bounds]
-    print(f"station benchmark: {args.publishers} publishers in {args.processes} processes, 127.0.0.1; "
-          f"`{' '.join(['python', *sys.argv])}`")
-    print(f"machine: {os.cpu_count()} CPUs, {_cpu_model()}, Python {platform.python_version()}, pyzmq {zmq.__version__}, "
-          f"libzmq {zmq.zmq_version()}; load average before {os.getloadavg()[0]:.1f}")
+    print(
+        f"station benchmark: {args.publishers} publishers in {args.processes} processes, 127.0.0.1; "
+        f"`{' '.join(['python', *sys.argv])}`"
+    )
+    print(
+        f"machine: {os.cpu_count()} CPUs, {_cpu_model()}, Python {platform.python_version()}, pyzmq {zmq.__version__}, "
+        f"libzmq {zmq.zmq_version()}; load average before {os.getloadavg()[0]:.1f}"
+    )
     results = []
     for label in labels:
         res = run_once(args, label, BOUNDS[label])
@@ -164,8 +192,10 @@ def main() -> int:
             return 1
         results.append(res)
     print()
-    print(f"{'run':<11} {'phase':<28} {'offered/s':>10} {'ingested/s':>11} {'p50 ms':>8} {'p99 ms':>8} {'max ms':>8} "
-          f"{'lost':>8} {'pub-dropped':>12} {'refused':>8}")
+    print(
+        f"{'run':<11} {'phase':<28} {'offered/s':>10} {'ingested/s':>11} {'p50 ms':>8} {'p99 ms':>8} {'max ms':>8} "
+        f"{'lost':>8} {'pub-dropped':>12} {'refused':>8}"
+    )
     for res in results:
         for row in res["rows"]:
             print(f"{res['label']:<11} {row}")
@@ -204,16 +234,46 @@ def run_once(args: argparse.Namespace, label: str, bounds: dict) -> dict | None:
             fl[0] = t
         fl[1] = t
 
-    station = Station(StationConfig(endpoint=endpoint, csv_path=None if args.no_csv else tmp / "station.csv",
-                                    state_path=tmp / "station.state.json", interval=1.0, stale_after=5.0,
-                                    history=60, infer_every=10.0, **bounds), observer=observe)
-    per = [args.publishers // args.processes + (1 if k < args.publishers % args.processes else 0) for k in range(args.processes)]
+    station = Station(
+        StationConfig(
+            endpoint=endpoint,
+            csv_path=None if args.no_csv else tmp / "station.csv",
+            state_path=tmp / "station.state.json",
+            interval=1.0,
+            stale_after=5.0,
+            history=60,
+            infer_every=10.0,
+            **bounds,
+        ),
+        observer=observe,
+    )
+    per = [
+        args.publishers // args.processes + (1 if k < args.publishers % args.processes else 0)
+        for k in range(args.processes)
+    ]
     go = tmp / "go.json"
     procs = []
     first = 0
     for k, count in enumerate(per):
-        cmd = [sys.executable, __file__, "--worker", "--endpoint", endpoint, "--first", str(first), "--count", str(count),
-               "--go", str(go), "--ready", str(tmp / f"ready{k}"), "--result", str(tmp / f"result{k}.json"), "--backlog", str(args.backlog)]
+        cmd = [
+            sys.executable,
+            __file__,
+            "--worker",
+            "--endpoint",
+            endpoint,
+            "--first",
+            str(first),
+            "--count",
+            str(count),
+            "--go",
+            str(go),
+            "--ready",
+            str(tmp / f"ready{k}"),
+            "--result",
+            str(tmp / f"result{k}.json"),
+            "--backlog",
+            str(args.backlog),
+        ]
         procs.append(subprocess.Popen(cmd))
         first += count
     t_setup = time.monotonic()
@@ -231,7 +291,9 @@ def run_once(args: argparse.Namespace, label: str, bounds: dict) -> dict | None:
     cpu0, main0 = time.process_time(), time.thread_time()
     # phase 1: receive while the publishers send at their rate
     t_end = start + args.duration + 0.5
-    while time.time() < t_end or (time.time() < t_end + 10 and got[False] < args.publishers * args.rate * args.duration):
+    while time.time() < t_end or (
+        time.time() < t_end + 10 and got[False] < args.publishers * args.rate * args.duration
+    ):
         station.poll(0.05)
     for _ in range(10):  # stragglers
         station.poll(0.02)
@@ -264,7 +326,10 @@ def run_once(args: argparse.Namespace, label: str, bounds: dict) -> dict | None:
     c = station.counters
     refused = c["rejected"]
     rows = []
-    for b, name in ((False, f"steady {args.rate:g} Hz x {args.duration:g} s"), (True, f"backlog {args.backlog} per publisher")):
+    for b, name in (
+        (False, f"steady {args.rate:g} Hz x {args.duration:g} s"),
+        (True, f"backlog {args.backlog} per publisher"),
+    ):
         if b and args.backlog <= 0:
             continue
         lost = sent[b] - got[b]
@@ -272,22 +337,30 @@ def run_once(args: argparse.Namespace, label: str, bounds: dict) -> dict | None:
             span = (first_last[b][1] or 0) - (first_last[b][0] or 0)
             rate = got[b] / span if span > 0 else float("nan")
             ms = [x * 1000 for x in lat[b]]
-            rows.append(f"{name:<28} {args.publishers * args.rate:>10.0f} {rate:>11.0f} {_pct(ms, .5):>8.2f} {_pct(ms, .99):>8.2f} "
-                        f"{max(ms or [0]):>8.1f} {lost:>8d} {dropped[b]:>12d} {refused:>8d}")
+            rows.append(
+                f"{name:<28} {args.publishers * args.rate:>10.0f} {rate:>11.0f} {_pct(ms, 0.5):>8.2f} {_pct(ms, 0.99):>8.2f} "
+                f"{max(ms or [0]):>8.1f} {lost:>8d} {dropped[b]:>12d} {refused:>8d}"
+            )
         else:
             rate = got[b] / drain if drain > 0 else float("nan")
-            rows.append(f"{name:<28} {'-':>10} {rate:>11.0f} {'-':>8} {'-':>8} {'-':>8} {lost:>8d} {dropped[b]:>12d} {refused:>8d}"
-                        f"   ({got[b]} drained in {drain:.2f} s)")
+            rows.append(
+                f"{name:<28} {'-':>10} {rate:>11.0f} {'-':>8} {'-':>8} {'-':>8} {lost:>8d} {dropped[b]:>12d} {refused:>8d}"
+                f"   ({got[b]} drained in {drain:.2f} s)"
+            )
     if args.per_second:
         t0 = min(k[1] for k in per_sec)
         for (b, sec), xs in sorted(per_sec.items()):
             ms = [x * 1000 for x in xs]
-            rows.append(f"  {'burst' if b else 'steady'} second {sec - t0:3d}: {len(ms):6d} msgs  p50 {_pct(ms, .5):8.2f} ms  p99 {_pct(ms, .99):8.2f} ms")
+            rows.append(
+                f"  {'burst' if b else 'steady'} second {sec - t0:3d}: {len(ms):6d} msgs  p50 {_pct(ms, 0.5):8.2f} ms  p99 {_pct(ms, 0.99):8.2f} ms"
+            )
     n_csv = 0 if args.no_csv else sum(1 for _ in open(tmp / "station.csv")) - 1
     steady_ms = [x * 1000 for x in lat[False]]
-    summary = (f"setup {setup:.1f} s; station CPU in phase 1 {cpu:.1f} s ({cpu_main:.1f} s receiving thread); load average "
-               f"{load:.1f}; {c['received']} received, {c['accepted']} accepted, {c['rejected']} rejected; CSV rows {n_csv}"
-               + (f"; steady latency mean {statistics.fmean(steady_ms):.2f} ms" if steady_ms else ""))
+    summary = (
+        f"setup {setup:.1f} s; station CPU in phase 1 {cpu:.1f} s ({cpu_main:.1f} s receiving thread); load average "
+        f"{load:.1f}; {c['received']} received, {c['accepted']} accepted, {c['rejected']} rejected; CSV rows {n_csv}"
+        + (f"; steady latency mean {statistics.fmean(steady_ms):.2f} ms" if steady_ms else "")
+    )
     return {"label": label, "rows": rows, "summary": summary}
 
 

@@ -21,8 +21,8 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "src"))
 
-from vmcbraid.twin.engine import Twin  # noqa: E402
-from vmcbraid.twin.scenario import parse_scenario  # noqa: E402
+from vmcbraid.twin.engine import Twin
+from vmcbraid.twin.scenario import parse_scenario
 
 HEADER = """
 format = "vmcbraid.scenario"
@@ -80,7 +80,9 @@ def main() -> None:
     ap.add_argument("--seconds", type=float, default=120.0, help="simulated seconds per run (default 120)")
     ap.add_argument("--repeat", type=int, default=3, help="runs per figure; the best is shown (default 3)")
     args = ap.parse_args()
-    print(f"machine: {platform.machine()} {platform.processor() or ''} · Python {platform.python_version()} · {platform.platform()}")
+    print(
+        f"machine: {platform.machine()} {platform.processor() or ''} · Python {platform.python_version()} · {platform.platform()}"
+    )
     print(f"simulated {args.seconds:g} s per run, best of {args.repeat}; ratio = simulated seconds per wall second")
     try:
         import os
@@ -88,7 +90,9 @@ def main() -> None:
         print(f"load average before: {os.getloadavg()[0]:.2f} on {os.cpu_count()} CPUs")
     except OSError:
         pass
-    print(f"{'modules':>8} {'set-up s':>9} {'iterations':>11} {'no files':>10} {'CSV+state':>10} {'files/no files':>15}")
+    print(
+        f"{'modules':>8} {'set-up s':>9} {'iterations':>11} {'no files':>10} {'CSV+state':>10} {'files/no files':>15}"
+    )
     for n in args.sizes:
         runs = [measure(n, args.seconds, files=False) for _ in range(args.repeat)]
         setup = min(r[0] for r in runs)

@@ -33,7 +33,9 @@ class Proc:
         self.out = folder / f"{name}.out"
         self.err = folder / f"{name}.err"
         with open(self.out, "ab") as o, open(self.err, "ab") as e:
-            self.p = subprocess.Popen(args, stdout=o, stderr=e, stdin=subprocess.DEVNULL, env={**os.environ, "PYTHONUNBUFFERED": "1"})
+            self.p = subprocess.Popen(
+                args, stdout=o, stderr=e, stdin=subprocess.DEVNULL, env={**os.environ, "PYTHONUNBUFFERED": "1"}
+            )
 
     def text(self) -> str:
         return self.out.read_text(errors="replace") + self.err.read_text(errors="replace")
@@ -53,7 +55,9 @@ class Proc:
 
 
 def publisher(folder: Path, endpoint: str, module: str, *extra: str, name: str | None = None) -> Proc:
-    return Proc(name or module, [sys.executable, str(PUBLISH), "--endpoint", endpoint, "--module", module, *extra], folder)
+    return Proc(
+        name or module, [sys.executable, str(PUBLISH), "--endpoint", endpoint, "--module", module, *extra], folder
+    )
 
 
 def last_iteration(proc: Proc) -> int:

@@ -24,8 +24,18 @@ from vmcbraid.telemetry.schema import RECORD_COLUMNS, STATION_CSV_COLUMNS, TEXT_
 ROOT = Path(__file__).resolve().parents[1]
 EXAMPLES = ROOT / "examples"
 SESSION_MARK = "<!-- the notebook session: tests/test_api.py runs this block"
-API_NAMES = ["load_structure", "load_genome", "solve", "steady_states", "load_scenario", "run_scenario",
-             "read_log", "module_figure", "growth_figure", "save_figure"]
+API_NAMES = [
+    "load_structure",
+    "load_genome",
+    "solve",
+    "steady_states",
+    "load_scenario",
+    "run_scenario",
+    "read_log",
+    "module_figure",
+    "growth_figure",
+    "save_figure",
+]
 
 
 def python_block_after(text: str, mark: str | None = None) -> str:
@@ -166,7 +176,7 @@ def test_load_structure_and_its_constants_reach_solve(tmp_path):
     assert c4.sigma == pytest.approx(1 / 4)
     with pytest.warns(UserWarning, match=r"small\.toml: .*l_max"):
         from_file = vmcbraid.solve(small)
-    assert from_file.S == pytest.approx(vmcbraid.solve(st, constants=c4).S)
+    assert pytest.approx(vmcbraid.solve(st, constants=c4).S) == from_file.S
     # a Structure object alone follows the default rule (sigma 1/16): a quarter of the success
     assert vmcbraid.solve(st).S["RPN1"] == pytest.approx(from_file.S["RPN1"] / 4)
 
@@ -211,25 +221,40 @@ def test_load_scenario_by_name_or_file_and_its_errors(tmp_path):
     sc = vmcbraid.load_scenario("autogrow")
     assert sc.name == "autogrow" and [m.id for m in sc.modules] == ["RPN1"]
     assert vmcbraid.load_scenario(EXAMPLES / "scenarios" / "autogrow.toml").duration == sc.duration
-    with pytest.raises(ConfigError, match=r"^autogro: file not found; .*built-in scenario \(autogrow, characterisation"):
+    with pytest.raises(
+        ConfigError, match=r"^autogro: file not found; .*built-in scenario \(autogrow, characterisation"
+    ):
         vmcbraid.load_scenario("autogro")
     bad = tmp_path / "bad.toml"
-    bad.write_text((EXAMPLES / "scenarios" / "autogrow.toml").read_text().replace("duration = 3600.0", "duration = -1.0"))
+    bad.write_text(
+        (EXAMPLES / "scenarios" / "autogrow.toml").read_text().replace("duration = 3600.0", "duration = -1.0")
+    )
     with pytest.raises(ConfigError) as err:
         vmcbraid.load_scenario(bad)
     assert str(err.value).startswith(f"{bad}:8: duration:")
 
 
 def test_run_scenario_writes_what_twin_run_writes(session, tmp_path):
-    r = subprocess.run(VMCBRAID + ["twin", "run", "autogrow", "--until", "600", "--out", "cli", "--json", "--no-progress"],
-                       capture_output=True, text=True, timeout=120, cwd=tmp_path)
+    r = subprocess.run(
+        VMCBRAID + ["twin", "run", "autogrow", "--until", "600", "--out", "cli", "--json", "--no-progress"],
+        capture_output=True,
+        text=True,
+        timeout=120,
+        cwd=tmp_path,
+    )
     assert r.returncode == 0, r.stderr
     api, cli = session["folder"] / "run", tmp_path / "cli"
     assert sorted(p.name for p in api.iterdir()) == sorted(p.name for p in cli.iterdir())
-    mine, theirs, printed = json.loads((api / "summary.json").read_text()), json.loads((cli / "summary.json").read_text()), json.loads(r.stdout)
+    mine, theirs, printed = (
+        json.loads((api / "summary.json").read_text()),
+        json.loads((cli / "summary.json").read_text()),
+        json.loads(r.stdout),
+    )
     for s in (mine, theirs, printed):
         s.pop("wall_seconds")
-    assert mine == theirs == printed and mine == {k: v for k, v in session["ns"]["run"].summary.items() if k != "wall_seconds"}
+    assert mine == theirs == printed and mine == {
+        k: v for k, v in session["ns"]["run"].summary.items() if k != "wall_seconds"
+    }
     for name in ("structure.toml", "connectivity.toml", "world.jsonl"):
         assert (api / name).read_text() == (cli / name).read_text(), name
     # the same station log, but for each boot's random id and the folder named in the events
@@ -281,7 +306,8 @@ def test_read_log_keeps_every_column_with_text_as_text(session, tmp_path):
 
 
 def test_read_log_reads_a_recording_and_a_run_folder(session, tmp_path):
-    from vmcbraid.views.logs import read_log as entries, write_recording
+    from vmcbraid.views.logs import read_log as entries
+    from vmcbraid.views.logs import write_recording
 
     csv_path = EXAMPLES / "logs" / "growth-station.csv"
     rec = tmp_path / "growth.jsonl"
@@ -304,7 +330,9 @@ def test_bad_logs_give_the_readers_own_error(session, tmp_path):
         vmcbraid.read_log(cut)
     with pytest.raises(ConfigError) as theirs:
         checked(cut)
-    assert str(mine.value) == str(theirs.value) and re.match(rf"{re.escape(str(cut))}:\d+: truncated or malformed row", str(mine.value))
+    assert str(mine.value) == str(theirs.value) and re.match(
+        rf"{re.escape(str(cut))}:\d+: truncated or malformed row", str(mine.value)
+    )
     empty = tmp_path / "empty"
     empty.mkdir()
     with pytest.raises(ConfigError, match=rf"^{re.escape(str(empty))}: is a folder without station.csv"):
@@ -319,7 +347,9 @@ def test_bad_logs_give_the_readers_own_error(session, tmp_path):
 
 
 def test_module_figure_from_a_log_with_slots(session):
-    fig = vmcbraid.module_figure(EXAMPLES / "logs" / "growth-RPN1.csv", slots=str(EXAMPLES / "logs" / "growth-slots.toml"))
+    fig = vmcbraid.module_figure(
+        EXAMPLES / "logs" / "growth-RPN1.csv", slots=str(EXAMPLES / "logs" / "growth-slots.toml")
+    )
     assert len(fig.axes) == 5
     assert {"lamp left", "lamp right"} <= {t.get_text() for ax in fig.axes for t in ax.texts}
     fig = vmcbraid.module_figure(EXAMPLES / "logs" / "growth-RPN1.csv", slots="A=0:50,B=50:100", title="mine")
@@ -353,7 +383,9 @@ def test_growth_figure_at_times_and_its_errors(tmp_path):
 
 
 def test_save_figure_writes_each_format_and_refuses_others(tmp_path):
-    fig = vmcbraid.growth_figure(EXAMPLES / "logs" / "growth-station.csv", style=vmcbraid.FigureStyle(width=3.5, dpi=100))
+    fig = vmcbraid.growth_figure(
+        EXAMPLES / "logs" / "growth-station.csv", style=vmcbraid.FigureStyle(width=3.5, dpi=100)
+    )
     png = vmcbraid.save_figure(fig, tmp_path / "g.png", vmcbraid.FigureStyle(width=3.5, dpi=100))
     assert png_size(png)[0] == 350
     assert vmcbraid.save_figure(fig, str(tmp_path / "g.svg")).read_text().lstrip().startswith(("<?xml", "<svg"))

@@ -1,10 +1,10 @@
 """Malformed genome and structure files give one clear error naming the file and key."""
 
 import json
-from pathlib import Path
 import subprocess
 import sys
 import textwrap
+from pathlib import Path
 
 import pytest
 
@@ -81,10 +81,26 @@ def test_genome_error_names_the_line(tmp_path):
 STRUCTURE_CASES = {
     "missing id": (GOOD_STRUCTURE.replace('id = "RPN3"\n', ""), "module[2].id", "missing key 'id'"),
     "wrong type": (GOOD_STRUCTURE.replace("light = [0.5, 0.5]", 'light = "bright"'), "module[0].light", "two numbers"),
-    "out of range": (GOOD_STRUCTURE.replace("light = [0.5, 0.5]", "light = [0.5, 1.5]"), "module[0].light", "out of range"),
-    "port used twice": (GOOD_STRUCTURE.replace('parent = ["RPN2-2"]', 'parent = ["RPN1-1"]'), "module[2].parent", "used twice"),
-    "cycle": (GOOD_STRUCTURE.replace('id = "RPN1"\n', 'id = "RPN1"\nparent = ["RPN3-1"]\n'), "module[2].parent", "cycle"),
-    "unknown module": (GOOD_STRUCTURE.replace('parent = ["RPN2-2"]', 'parent = ["RPN9-2"]'), "module[2].parent", "unknown module 'RPN9'"),
+    "out of range": (
+        GOOD_STRUCTURE.replace("light = [0.5, 0.5]", "light = [0.5, 1.5]"),
+        "module[0].light",
+        "out of range",
+    ),
+    "port used twice": (
+        GOOD_STRUCTURE.replace('parent = ["RPN2-2"]', 'parent = ["RPN1-1"]'),
+        "module[2].parent",
+        "used twice",
+    ),
+    "cycle": (
+        GOOD_STRUCTURE.replace('id = "RPN1"\n', 'id = "RPN1"\nparent = ["RPN3-1"]\n'),
+        "module[2].parent",
+        "cycle",
+    ),
+    "unknown module": (
+        GOOD_STRUCTURE.replace('parent = ["RPN2-2"]', 'parent = ["RPN9-2"]'),
+        "module[2].parent",
+        "unknown module 'RPN9'",
+    ),
     "bad port": (GOOD_STRUCTURE.replace('parent = ["RPN2-2"]', 'parent = ["RPN2-3"]'), "module[2].parent", "leaf port"),
     "duplicate id": (GOOD_STRUCTURE.replace('id = "RPN3"', 'id = "RPN2"'), "module[2].id", "defined twice"),
     "fourth parent": (
@@ -93,11 +109,19 @@ STRUCTURE_CASES = {
         "module[4].parent",
         "fourth parent",
     ),
-    "unknown key": (GOOD_STRUCTURE.replace('id = "RPN1"', 'id = "RPN1"\ncolour = "red"'), "module[0].colour", "unknown key"),
+    "unknown key": (
+        GOOD_STRUCTURE.replace('id = "RPN1"', 'id = "RPN1"\ncolour = "red"'),
+        "module[0].colour",
+        "unknown key",
+    ),
     "not TOML": ("[[module]\nid = 1\n", None, "not valid TOML"),
     "no modules": ('format = "vmcbraid.structure"\nversion = 1\n', "module", "at least one [[module]]"),
     "foreign file": (GOOD_GENOME, "format", "not a structure file"),
-    "bad constants": (GOOD_STRUCTURE + "\n[constants]\nl_max = 0\n", "constants.l_max", "expected an integer in [1, 1000000]"),
+    "bad constants": (
+        GOOD_STRUCTURE + "\n[constants]\nl_max = 0\n",
+        "constants.l_max",
+        "expected an integer in [1, 1000000]",
+    ),
 }
 
 

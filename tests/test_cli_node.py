@@ -10,8 +10,6 @@ import subprocess
 import time
 
 import pandas as pd
-import re
-
 import pytest
 
 from runtime_fixtures import EXAMPLES, VMCBRAID
@@ -23,7 +21,18 @@ FAST = ["--wait-min", "0", "--wait-max", "0.002"]
 
 
 def node_run(tmp_path, *extra, timeout=60):
-    cmd = VMCBRAID + ["node", "run", "--genome", GENOME, "--state", str(tmp_path / "state.json"), "--log", str(tmp_path / "log"), "--mock", *extra]
+    cmd = VMCBRAID + [
+        "node",
+        "run",
+        "--genome",
+        GENOME,
+        "--state",
+        str(tmp_path / "state.json"),
+        "--log",
+        str(tmp_path / "log"),
+        "--mock",
+        *extra,
+    ]
     return subprocess.run(cmd, capture_output=True, text=True, timeout=timeout)
 
 
@@ -48,7 +57,24 @@ def test_run_and_resume(tmp_path):
 
 @pytest.mark.timeout(60)
 def test_sigterm_stops_cleanly(tmp_path):
-    cmd = VMCBRAID + ["node", "run", "--genome", GENOME, "--state", str(tmp_path / "s.json"), "--log", str(tmp_path), "--mock", "--module", "M", "--quiet", "--wait-min", "0.05", "--wait-max", "0.1"]
+    cmd = VMCBRAID + [
+        "node",
+        "run",
+        "--genome",
+        GENOME,
+        "--state",
+        str(tmp_path / "s.json"),
+        "--log",
+        str(tmp_path),
+        "--mock",
+        "--module",
+        "M",
+        "--quiet",
+        "--wait-min",
+        "0.05",
+        "--wait-max",
+        "0.1",
+    ]
     p = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     try:
         deadline = time.monotonic() + 60
@@ -70,11 +96,23 @@ def test_sigterm_stops_cleanly(tmp_path):
 @pytest.mark.parametrize(
     "make, expect",
     [
-        (lambda d: ("--wiring", _write(d / "w.toml", default_wiring_text().replace("tx = 22\n", "tx = 17\n"))), r"w.toml:\d+: parent\[2\].tx: GPIO17 is already used by parent 1 tx"),
-        (lambda d: ("--wiring", _write(d / "w.toml", "format = 'vmcbraid.wiring'\nversion = 1\n[[parent]]\n")), r"expected exactly 3 \[\[parent\]\] tables"),
-        (lambda d: ("--genome", _write(d / "g.toml", "format = 'vmcbraid.genome'\nversion = 1\nalpha = 2\n")), r"g.toml: .*missing key"),
+        (
+            lambda d: ("--wiring", _write(d / "w.toml", default_wiring_text().replace("tx = 22\n", "tx = 17\n"))),
+            r"w.toml:\d+: parent\[2\].tx: GPIO17 is already used by parent 1 tx",
+        ),
+        (
+            lambda d: ("--wiring", _write(d / "w.toml", "format = 'vmcbraid.wiring'\nversion = 1\n[[parent]]\n")),
+            r"expected exactly 3 \[\[parent\]\] tables",
+        ),
+        (
+            lambda d: ("--genome", _write(d / "g.toml", "format = 'vmcbraid.genome'\nversion = 1\nalpha = 2\n")),
+            r"g.toml: .*missing key",
+        ),
         (lambda d: ("--genome", str(d / "nope.toml")), r"nope.toml: file not found"),
-        (lambda d: ("--l-max", "0"), r"^vmcbraid: error: --l-max: 0 is out of range; expected an integer in \[1, 1000000\][^\n]*\n$"),
+        (
+            lambda d: ("--l-max", "0"),
+            r"^vmcbraid: error: --l-max: 0 is out of range; expected an integer in \[1, 1000000\][^\n]*\n$",
+        ),
     ],
 )
 def test_bad_input_is_one_clear_message(tmp_path, make, expect):
@@ -85,7 +123,22 @@ def test_bad_input_is_one_clear_message(tmp_path, make, expect):
     if args[0] == "--genome":
         base["--genome"] = args[1]
         args = []
-    cmd = VMCBRAID + ["node", "run", "--genome", base["--genome"], "--state", str(tmp_path / "s.json"), "--log", str(tmp_path / "log"), "--mock", "--module", "M", "--iterations", "1", *args]
+    cmd = VMCBRAID + [
+        "node",
+        "run",
+        "--genome",
+        base["--genome"],
+        "--state",
+        str(tmp_path / "s.json"),
+        "--log",
+        str(tmp_path / "log"),
+        "--mock",
+        "--module",
+        "M",
+        "--iterations",
+        "1",
+        *args,
+    ]
     r = subprocess.run(cmd, capture_output=True, text=True, timeout=60)
     assert r.returncode == 2, r.stdout + r.stderr
     assert "Traceback" not in r.stderr
@@ -103,7 +156,20 @@ def test_changed_genome_refused_then_accepted(tmp_path):
     assert node_run(tmp_path, "--module", "M", "--iterations", "1", *FAST).returncode == 0
     g = tmp_path / "g2.toml"
     g.write_text((EXAMPLES / "genome-paper.toml").read_text().replace("alpha = 0.9", "alpha = 0.5"))
-    cmd = VMCBRAID + ["node", "run", "--genome", str(g), "--state", str(tmp_path / "state.json"), "--log", str(tmp_path / "log"), "--mock", "--iterations", "1", *FAST]
+    cmd = VMCBRAID + [
+        "node",
+        "run",
+        "--genome",
+        str(g),
+        "--state",
+        str(tmp_path / "state.json"),
+        "--log",
+        str(tmp_path / "log"),
+        "--mock",
+        "--iterations",
+        "1",
+        *FAST,
+    ]
     r = subprocess.run(cmd, capture_output=True, text=True, timeout=60)
     assert r.returncode == 2 and "genome changed" in r.stderr and "--accept-genome" in r.stderr
     r = subprocess.run(cmd + ["--accept-genome"], capture_output=True, text=True, timeout=60)
@@ -115,9 +181,19 @@ def test_changed_genome_refused_then_accepted(tmp_path):
 def test_calibrate_writes_dark_and_bright(tmp_path):
     w = tmp_path / "wiring.toml"
     w.write_text(default_wiring_text())
-    r = subprocess.run(VMCBRAID + ["node", "calibrate", "--wiring", str(w), "--dark", "--mock", "--samples", "5"], capture_output=True, text=True, timeout=60)
+    r = subprocess.run(
+        VMCBRAID + ["node", "calibrate", "--wiring", str(w), "--dark", "--mock", "--samples", "5"],
+        capture_output=True,
+        text=True,
+        timeout=60,
+    )
     assert r.returncode == 0, r.stderr
-    r = subprocess.run(VMCBRAID + ["node", "calibrate", "--wiring", str(w), "--bright", "--leaf", "2", "--mock", "--samples", "5"], capture_output=True, text=True, timeout=60)
+    r = subprocess.run(
+        VMCBRAID + ["node", "calibrate", "--wiring", str(w), "--bright", "--leaf", "2", "--mock", "--samples", "5"],
+        capture_output=True,
+        text=True,
+        timeout=60,
+    )
     assert r.returncode == 0, r.stderr
     wiring = parse_wiring(w.read_text())
     for leaf, dark in zip(wiring.leaves, (0.03, 0.04)):
@@ -134,7 +210,21 @@ def test_kill_9_fifty_times(tmp_path):
     rng = random.Random(2018)
     state, log = tmp_path / "state.json", tmp_path / "log"
     csv_path = log / "RPN1.csv"
-    cmd = VMCBRAID + ["node", "run", "--genome", GENOME, "--state", str(state), "--log", str(log), "--mock", "--module", "RPN1", "--quiet", *FAST]
+    cmd = VMCBRAID + [
+        "node",
+        "run",
+        "--genome",
+        GENOME,
+        "--state",
+        str(state),
+        "--log",
+        str(log),
+        "--mock",
+        "--module",
+        "RPN1",
+        "--quiet",
+        *FAST,
+    ]
     # how long a start takes on this machine (import, mock board, first iteration)
     t0 = time.monotonic()
     first = subprocess.run(cmd + ["--iterations", "1"], capture_output=True, text=True, timeout=60)
@@ -204,10 +294,30 @@ def test_init_writes_shipped_files_that_run(tmp_path):
     r = subprocess.run(VMCBRAID + ["node", "init", str(tmp_path / "etc")], capture_output=True, text=True, timeout=60)
     assert "kept" in r.stdout and (tmp_path / "etc" / "genome.toml").read_text() == "edited"
     r = subprocess.run(
-        VMCBRAID + ["node", "run", "--genome", str(EXAMPLES / "genome-paper.toml"), "--wiring", str(tmp_path / "etc" / "wiring.toml"),
-                    "--state", str(tmp_path / "s.json"), "--log", str(tmp_path / "log"), "--mock", "--module", "M", "--iterations", "2",
-                    "--decoder", "paper", *FAST],
-        capture_output=True, text=True, timeout=60,
+        VMCBRAID
+        + [
+            "node",
+            "run",
+            "--genome",
+            str(EXAMPLES / "genome-paper.toml"),
+            "--wiring",
+            str(tmp_path / "etc" / "wiring.toml"),
+            "--state",
+            str(tmp_path / "s.json"),
+            "--log",
+            str(tmp_path / "log"),
+            "--mock",
+            "--module",
+            "M",
+            "--iterations",
+            "2",
+            "--decoder",
+            "paper",
+            *FAST,
+        ],
+        capture_output=True,
+        text=True,
+        timeout=60,
     )
     assert r.returncode == 0, r.stderr
 
@@ -217,7 +327,20 @@ def test_no_gpio_on_a_pc_is_a_clear_message(tmp_path):
     import os
 
     env = {k: v for k, v in os.environ.items() if not k.startswith("GPIOZERO_")}
-    cmd = VMCBRAID + ["node", "run", "--genome", GENOME, "--state", str(tmp_path / "s.json"), "--log", str(tmp_path / "log"), "--module", "M", "--iterations", "1"]
+    cmd = VMCBRAID + [
+        "node",
+        "run",
+        "--genome",
+        GENOME,
+        "--state",
+        str(tmp_path / "s.json"),
+        "--log",
+        str(tmp_path / "log"),
+        "--module",
+        "M",
+        "--iterations",
+        "1",
+    ]
     r = subprocess.run(cmd, capture_output=True, text=True, timeout=60, env=env)
     if r.returncode == 0:
         pytest.skip("this machine has GPIO pins")
@@ -243,7 +366,9 @@ def test_run_constants_from_options_and_experiment(tmp_path):
     c = constants_from_args(args(wait_min=5.0))
     assert (c.wait_min, c.wait_max) == (5.0, 5.0)
     e = tmp_path / "e.toml"
-    e.write_text('format = "vmcbraid.experiment"\nversion = 1\n[constants]\nl_max = 4\nV0 = 0.5\nwait_min = 0\nwait_max = 0.5\n')
+    e.write_text(
+        'format = "vmcbraid.experiment"\nversion = 1\n[constants]\nl_max = 4\nV0 = 0.5\nwait_min = 0\nwait_max = 0.5\n'
+    )
     c = constants_from_args(args(experiment=str(e), V0=0.25))
     assert (c.sigma, c.V0, c.wait_min, c.wait_max) == (0.25, 0.25, 0.0, 0.5)
     assert constants_from_args(args(experiment=str(e), sigma=0.5)).sigma == 0.5

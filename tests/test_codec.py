@@ -7,8 +7,8 @@ import json
 import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
-from telemetry_records import make_record
 
+from telemetry_records import make_record
 from vmcbraid.telemetry.codec import (
     MAX_MESSAGE_BYTES,
     DecodeError,
@@ -90,7 +90,13 @@ def test_random_bytes_rejected_cleanly(data: bytes) -> None:
 
 
 @settings(max_examples=300, deadline=None)
-@given(st.recursive(st.none() | st.booleans() | st.floats(allow_nan=False, allow_infinity=False) | st.text(max_size=10), lambda c: st.lists(c) | st.dictionaries(st.text(max_size=8), c), max_leaves=30))
+@given(
+    st.recursive(
+        st.none() | st.booleans() | st.floats(allow_nan=False, allow_infinity=False) | st.text(max_size=10),
+        lambda c: st.lists(c) | st.dictionaries(st.text(max_size=8), c),
+        max_leaves=30,
+    )
+)
 def test_random_json_rejected_cleanly(obj: object) -> None:
     with pytest.raises(DecodeError):
         decode(json.dumps(obj).encode())
@@ -113,8 +119,28 @@ def _message(**changes: object) -> dict:
 @settings(max_examples=200, deadline=None)
 @given(
     st.sampled_from(
-        ["R_in", "R", "generated", "S", "V", "R_out", "S_m", "S_out", "parent_connected", "child_connected",
-         "light_raw", "light", "accel", "tilt", "events", "dropped", "module", "boot_id", "iteration", "time"]
+        [
+            "R_in",
+            "R",
+            "generated",
+            "S",
+            "V",
+            "R_out",
+            "S_m",
+            "S_out",
+            "parent_connected",
+            "child_connected",
+            "light_raw",
+            "light",
+            "accel",
+            "tilt",
+            "events",
+            "dropped",
+            "module",
+            "boot_id",
+            "iteration",
+            "time",
+        ]
     ),
     # small integers: a JSON integer in a number field is taken as that float (exact below 2**53)
     st.one_of(
@@ -122,7 +148,9 @@ def _message(**changes: object) -> dict:
         st.text(max_size=5),
         st.lists(st.integers(-1000, 1000), max_size=4),
         st.lists(st.none() | st.integers(0, 1) | st.floats(0, 1), min_size=3, max_size=3),
-        st.lists(st.floats(-50, 2000) | st.sampled_from([-0.0, 1e-300, 1e300, -1e300, 3.0000001]), min_size=2, max_size=3),
+        st.lists(
+            st.floats(-50, 2000) | st.sampled_from([-0.0, 1e-300, 1e300, -1e300, 3.0000001]), min_size=2, max_size=3
+        ),
         st.floats(-10, 2000) | st.integers(-5, 5) | st.sampled_from([1e300, -1e300, 2**53, 2**53 + 1, -1]),
         st.lists(st.booleans(), min_size=2, max_size=3),
         st.lists(st.lists(st.integers(-5, 5), min_size=3, max_size=4), min_size=2, max_size=2),
@@ -160,8 +188,17 @@ _LISTS = {  # field: (length, kind of each element)
 
 
 _RANGE = {  # field: documented range, inclusive (docs/telemetry.md, "Ranges")
-    "R_in": (0, 1), "R": (0, 3), "S": (0, 1), "V": (0, 1000), "R_out": (0, 3), "S_m": (0, 2), "S_out": (0, 2),
-    "light_raw": (0, 1), "light": (0, 1), "accel": (-16, 16), "tilt": (0, 1),
+    "R_in": (0, 1),
+    "R": (0, 3),
+    "S": (0, 1),
+    "V": (0, 1000),
+    "R_out": (0, 3),
+    "S_m": (0, 2),
+    "S_out": (0, 2),
+    "light_raw": (0, 1),
+    "light": (0, 1),
+    "accel": (-16, 16),
+    "tilt": (0, 1),
 }
 
 
@@ -295,8 +332,17 @@ def test_out_of_range_values_are_refused_with_reason_and_field(changes: dict, fi
 
 
 def test_edges_of_the_ranges_are_accepted() -> None:
-    obj = _message(record__R=3, record__S_m=2, record__V=[0, 1000], record__accel=[[-16, 16, 0], [0, 0, 1]],
-                   record__light=[0, 1], record__R_in=[1, 0, None], time=0, record__time=0, sent=1e10)
+    obj = _message(
+        record__R=3,
+        record__S_m=2,
+        record__V=[0, 1000],
+        record__accel=[[-16, 16, 0], [0, 0, 1]],
+        record__light=[0, 1],
+        record__R_in=[1, 0, None],
+        time=0,
+        record__time=0,
+        sent=1e10,
+    )
     env = decode(json.dumps(obj).encode())
     assert env.record is not None and env.record.R == 3 and env.record.V == [0, 1000]
 
@@ -315,9 +361,14 @@ def test_bad_module_ids_are_refused_as_id(module: str) -> None:
     assert info.value.reason == "id" and info.value.field == "module"
 
 
-@pytest.mark.parametrize("changes", [{"boot_id": "b1\nforged log line", "record__boot_id": "b1\nforged log line"},
-                                     {"record__events": ["ok", "bad\x1b[31m"]},
-                                     {"genome_checksum": "g\r", "record__genome_checksum": "g\r"}])
+@pytest.mark.parametrize(
+    "changes",
+    [
+        {"boot_id": "b1\nforged log line", "record__boot_id": "b1\nforged log line"},
+        {"record__events": ["ok", "bad\x1b[31m"]},
+        {"genome_checksum": "g\r", "record__genome_checksum": "g\r"},
+    ],
+)
 def test_control_characters_in_strings_are_refused(changes: dict) -> None:
     with pytest.raises(DecodeError) as info:
         decode(json.dumps(_message(**changes)).encode())

@@ -8,8 +8,8 @@ import sys
 from pathlib import Path
 
 import pytest
-from stationproc import publisher, wait_for
 
+from stationproc import publisher, wait_for
 from vmcbraid.model import ConfigError
 from vmcbraid.station.aggregator import Station, StationConfig
 from vmcbraid.telemetry.curve import load_public, load_secret, new_keypair
@@ -39,11 +39,21 @@ def test_only_admitted_keys_get_in(tmp_path: Path, endpoint: str, caplog: pytest
     admitted.mkdir()
     (admitted / "RPN1.key").write_bytes((keys / "RPN1.key").read_bytes())
     station = Station(
-        StationConfig(endpoint=endpoint, curve_secret=keys / "station.key_secret", curve_admit=admitted, interval=0.2, infer_every=0)
+        StationConfig(
+            endpoint=endpoint,
+            curve_secret=keys / "station.key_secret",
+            curve_admit=admitted,
+            interval=0.2,
+            infer_every=0,
+        )
     )
     server = str(keys / "station.key")
-    good = publisher(tmp_path, endpoint, "RPN1", "--curve-secret", str(keys / "RPN1.key_secret"), "--curve-server", server)
-    rogue = publisher(tmp_path, endpoint, "RPN66", "--curve-secret", str(keys / "ROGUE.key_secret"), "--curve-server", server)
+    good = publisher(
+        tmp_path, endpoint, "RPN1", "--curve-secret", str(keys / "RPN1.key_secret"), "--curve-server", server
+    )
+    rogue = publisher(
+        tmp_path, endpoint, "RPN66", "--curve-secret", str(keys / "ROGUE.key_secret"), "--curve-server", server
+    )
     plain = publisher(tmp_path, endpoint, "RPN67")  # no CURVE at all
     try:
         wait_for(lambda: (station.poll(0.1), "RPN1" in station.snapshot().records)[1], what="the admitted module")
@@ -66,8 +76,19 @@ def test_only_admitted_keys_get_in(tmp_path: Path, endpoint: str, caplog: pytest
             timeout=30,
             what="the station re-reading its admitted keys",
         )
-        late = publisher(tmp_path, endpoint, "RPN66", "--curve-secret", str(keys / "ROGUE.key_secret"), "--curve-server", server, name="late")
-        wait_for(lambda: (station.poll(0.1), "RPN66" in station.snapshot().records)[1], timeout=20, what="newly admitted key")
+        late = publisher(
+            tmp_path,
+            endpoint,
+            "RPN66",
+            "--curve-secret",
+            str(keys / "ROGUE.key_secret"),
+            "--curve-server",
+            server,
+            name="late",
+        )
+        wait_for(
+            lambda: (station.poll(0.1), "RPN66" in station.snapshot().records)[1], timeout=20, what="newly admitted key"
+        )
         assert "RPN67" not in station.snapshot().records
     finally:
         for p in (good, rogue, plain) + ((late,) if "late" in dir() else ()):
@@ -83,7 +104,9 @@ def test_curve_needs_both_files(tmp_path: Path, endpoint: str) -> None:
         Station(StationConfig(endpoint=endpoint, curve_secret=tmp_path / "station.key", curve_admit=tmp_path))
 
 
-def test_a_key_publishes_only_as_the_module_it_was_admitted_as(tmp_path: Path, endpoint: str, caplog: pytest.LogCaptureFixture) -> None:
+def test_a_key_publishes_only_as_the_module_it_was_admitted_as(
+    tmp_path: Path, endpoint: str, caplog: pytest.LogCaptureFixture
+) -> None:
     """Issue 14, item 6: an admitted key publishing under another module id is refused and counted;
     a module replaced by a new Pi (new key, same id) gets in, the old Pi's key is out at once."""
     caplog.set_level(logging.INFO, logger="vmcbraid.station")
@@ -94,7 +117,13 @@ def test_a_key_publishes_only_as_the_module_it_was_admitted_as(tmp_path: Path, e
     for m in ("RPN1", "RPN2"):
         (admitted / f"{m}.key").write_bytes((keys / f"{m}.key").read_bytes())
     station = Station(
-        StationConfig(endpoint=endpoint, curve_secret=keys / "station.key_secret", curve_admit=admitted, interval=0.2, infer_every=0)
+        StationConfig(
+            endpoint=endpoint,
+            curve_secret=keys / "station.key_secret",
+            curve_admit=admitted,
+            interval=0.2,
+            infer_every=0,
+        )
     )
     server = str(keys / "station.key")
 
@@ -107,9 +136,14 @@ def test_a_key_publishes_only_as_the_module_it_was_admitted_as(tmp_path: Path, e
     old_pi = publisher(tmp_path, endpoint, "RPN2", *curve("RPN2"), name="oldpi")
     procs = [good, forger, thief, old_pi]
     try:
-        wait_for(lambda: (station.poll(0.1), {"RPN1", "RPN2"} <= set(station.snapshot().records))[1], what="RPN1 and RPN2")
-        wait_for(lambda: (station.poll(0.1), station.counters["rejected_identity"] >= 40)[1], timeout=30,
-                 what="the forgers' messages refused")
+        wait_for(
+            lambda: (station.poll(0.1), {"RPN1", "RPN2"} <= set(station.snapshot().records))[1], what="RPN1 and RPN2"
+        )
+        wait_for(
+            lambda: (station.poll(0.1), station.counters["rejected_identity"] >= 40)[1],
+            timeout=30,
+            what="the forgers' messages refused",
+        )
         assert set(station.snapshot().status) == {"RPN1", "RPN2"}
         assert "a CURVE key admitted as RPN1 (public key " in caplog.text
         assert "sent a message as RPN7" in caplog.text and "sent a message as RPN2" in caplog.text
@@ -120,14 +154,21 @@ def test_a_key_publishes_only_as_the_module_it_was_admitted_as(tmp_path: Path, e
 
         # RPN2 gets a new Pi: its new public key replaces RPN2.key; the old Pi, still connected, is out
         (admitted / "RPN2.key").write_bytes((keys / "RPN2new.key").read_bytes())
-        wait_for(lambda: (station.poll(0.1), "CURVE: admitted keys re-read" in caplog.text)[1], timeout=30, what="re-read")
+        wait_for(
+            lambda: (station.poll(0.1), "CURVE: admitted keys re-read" in caplog.text)[1], timeout=30, what="re-read"
+        )
         refused0 = station.counters["rejected_identity"]
         new_pi = publisher(tmp_path, endpoint, "RPN2", *curve("RPN2new"), name="newpi")
         procs.append(new_pi)
-        wait_for(lambda: (station.poll(0.1), station.health("RPN2").status.restarts >= 1)[1], timeout=30, what="the new Pi")
+        wait_for(
+            lambda: (station.poll(0.1), station.health("RPN2").status.restarts >= 1)[1], timeout=30, what="the new Pi"
+        )
         boot_new = next(ln.split()[1] for ln in new_pi.text().splitlines() if ln.startswith("boot "))
-        wait_for(lambda: (station.poll(0.1), station.counters["rejected_identity"] >= refused0 + 20)[1], timeout=30,
-                 what="the old Pi refused")
+        wait_for(
+            lambda: (station.poll(0.1), station.counters["rejected_identity"] >= refused0 + 20)[1],
+            timeout=30,
+            what="the old Pi refused",
+        )
         assert station.snapshot().status["RPN2"].boot_id == boot_new
         assert station.health("RPN2").status.restarts == 1  # the old Pi never came back in
         assert "admitted under no module id (or since removed)" in caplog.text

@@ -19,11 +19,11 @@ from pathlib import Path
 import pytest
 from playwright.sync_api import Page, sync_playwright
 
+from helpers.sample import run_sample
 from vmcbraid.model.advisor import rank_free_leaves
 from vmcbraid.views.dashboard import start_server
 from vmcbraid.views.plant import resource_colour
 from vmcbraid.views.replay import RecordedStation
-from helpers.sample import run_sample
 
 ROOT = Path(__file__).resolve().parents[1]
 ARTIFACTS = ROOT / "test-artifacts"
@@ -150,10 +150,14 @@ def test_dashboard_in_chromium(run, station, server, browser):
     assert abs(nodes2[changed]["R"] - nodes1[changed]["R"]) > 0.1
     assert nodes2[changed]["colour"] != nodes1[changed]["colour"]
     assert nodes2[changed]["colour"] == _rgb(resource_colour(nodes2[changed]["R"]))
-    v_changed = max((k for k in edges1 if edges1[k]["V"] is not None),
-                    key=lambda k: abs(edges2[k]["V"] - edges1[k]["V"]) / max(edges1[k]["V"], 1e-12))
+    v_changed = max(
+        (k for k in edges1 if edges1[k]["V"] is not None),
+        key=lambda k: abs(edges2[k]["V"] - edges1[k]["V"]) / max(edges1[k]["V"], 1e-12),
+    )
     assert edges2[v_changed]["V"] != edges1[v_changed]["V"]
-    assert (edges2[v_changed]["width"] - edges1[v_changed]["width"]) * (edges2[v_changed]["V"] - edges1[v_changed]["V"]) > 0
+    assert (edges2[v_changed]["width"] - edges1[v_changed]["width"]) * (
+        edges2[v_changed]["V"] - edges1[v_changed]["V"]
+    ) > 0
 
     # 3. click a leaf: its module's time series and status appear
     target = nodes2["RPN2-1"]
@@ -188,7 +192,9 @@ def test_dashboard_in_chromium(run, station, server, browser):
         else:
             assert "stale" not in n["classes"] and n["opacity"] == 1.0, n
     assert "stale: RPN2" in page.text_content("#health")
-    page.wait_for_function("() => document.getElementById('status-table').textContent.includes('STALE')", timeout=10_000)
+    page.wait_for_function(
+        "() => document.getElementById('status-table').textContent.includes('STALE')", timeout=10_000
+    )
 
     # back to live for the screenshot of the whole plant with a module selected
     _wait_for_time(page, station, _at(run, 115))
@@ -213,8 +219,22 @@ def test_dashboard_command_serves_a_replay(browser):
     port = _free_port()
     log = ROOT / "examples" / "logs" / "growth-station.csv"
     proc = subprocess.Popen(
-        [sys.executable, "-m", "vmcbraid", "station", "dashboard", "--replay", str(log), "--port", str(port), "--start", "1000"],
-        stdout=subprocess.PIPE, stderr=subprocess.PIPE, env={**os.environ, "PYTHONUNBUFFERED": "1"},
+        [
+            sys.executable,
+            "-m",
+            "vmcbraid",
+            "station",
+            "dashboard",
+            "--replay",
+            str(log),
+            "--port",
+            str(port),
+            "--start",
+            "1000",
+        ],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        env={**os.environ, "PYTHONUNBUFFERED": "1"},
     )
     try:
         url = f"http://127.0.0.1:{port}/"

@@ -39,7 +39,13 @@ def test_module_figure_panels_and_slots(tmp_path):
     assert slots == [Slot("lamp left", 0.0, 140.0), Slot("lamp right", 140.0, 240.0)]
     fig = module_figure(records, slots, start_time=log.start_time)
     axes = fig.axes
-    assert [ax.get_ylabel() for ax in axes] == ["S (success)", "V (vessel, log)", "R (resource)", "λ (light)", "φ (tilt)"]
+    assert [ax.get_ylabel() for ax in axes] == [
+        "S (success)",
+        "V (vessel, log)",
+        "R (resource)",
+        "λ (light)",
+        "φ (tilt)",
+    ]
     assert axes[1].get_yscale() == "log"  # V spans orders of magnitude
     for ax in axes:
         labels = [ln.get_label() for ln in ax.get_lines()]
@@ -53,8 +59,17 @@ def test_module_figure_panels_and_slots(tmp_path):
     assert [t.get_text() for t in axes[0].texts] == ["lamp left", "lamp right"]
     out = save_figure(fig, tmp_path / "module.svg")
     texts = _svg_texts(out)
-    for want in ("S (success)", "V (vessel, log)", "R (resource)", "λ (light)", "φ (tilt)", "lamp left", "lamp right",
-                 "leaf 1 (RPN1-1)", "leaf 2 (RPN1-2)"):
+    for want in (
+        "S (success)",
+        "V (vessel, log)",
+        "R (resource)",
+        "λ (light)",
+        "φ (tilt)",
+        "lamp left",
+        "lamp right",
+        "leaf 1 (RPN1-1)",
+        "leaf 2 (RPN1-2)",
+    ):
         assert want in texts, want
 
 
@@ -94,7 +109,9 @@ def test_growth_figure_one_graph_per_snapshot(tmp_path):
         assert modules <= shown  # every module labelled
         # one arrow per vessel (2 per module) plus one per plug
         assert len(ax.patches) == 2 * len(modules) + (len(modules) - 1)
-        vessels = {p.get_gid().split(":", 1)[1]: p.get_linewidth() for p in ax.patches if p.get_gid().startswith("vessel:")}
+        vessels = {
+            p.get_gid().split(":", 1)[1]: p.get_linewidth() for p in ax.patches if p.get_gid().startswith("vessel:")
+        }
         assert len(vessels) == 2 * len(modules)
         # width follows V: the vessels in order of their V in the log are in order of width
         snap = {}
@@ -147,6 +164,9 @@ def test_cli_plot_errors_name_file_and_line(tmp_path, capsys):
 
 
 def test_parse_slots():
-    assert parse_slots("lamp left=0:150, lamp right=150:300") == [Slot("lamp left", 0, 150), Slot("lamp right", 150, 300)]
+    assert parse_slots("lamp left=0:150, lamp right=150:300") == [
+        Slot("lamp left", 0, 150),
+        Slot("lamp right", 150, 300),
+    ]
     with pytest.raises(ConfigError, match="start must be before end"):
         parse_slots("A=5:1")

@@ -7,7 +7,9 @@ from pathlib import Path
 
 import pytest
 
+from helpers.sample import run_sample
 from vmcbraid.model.errors import ConfigError
+from vmcbraid.telemetry.schema import RECORD_COLUMNS, STATION_CSV_COLUMNS
 from vmcbraid.views.logs import (
     read_log,
     write_module_csv,
@@ -15,8 +17,6 @@ from vmcbraid.views.logs import (
     write_station_csv,
 )
 from vmcbraid.views.replay import RecordedStation
-from helpers.sample import run_sample
-from vmcbraid.telemetry.schema import RECORD_COLUMNS, STATION_CSV_COLUMNS
 
 ROOT = Path(__file__).resolve().parents[1]
 EXAMPLES = ROOT / "examples" / "logs"
@@ -57,7 +57,8 @@ def test_recording_round_trip(run, tmp_path):
     log = read_log(p)
     assert log.kind == "recording"
     assert [(e.station_time, e.record, e.parents, e.status) for e in log.entries] == [
-        (e.station_time, e.record, e.parents, e.status) for e in run.entries]
+        (e.station_time, e.record, e.parents, e.status) for e in run.entries
+    ]
 
 
 def test_shipped_logs_are_the_sample_run(run, tmp_path):
@@ -118,7 +119,9 @@ def test_replay_snapshot_and_history(run):
     assert snap.time == t
     assert sorted(snap.records) == ["RPN1", "RPN2", "RPN3", "RPN4"]  # RPN5 is braided on at iteration 85
     for m, rec in snap.records.items():
-        latest = max((e for e in run.entries if e.record.module == m and e.station_time <= t), key=lambda e: e.station_time)
+        latest = max(
+            (e for e in run.entries if e.record.module == m and e.station_time <= t), key=lambda e: e.station_time
+        )
         assert rec == latest.record and snap.parents[m] == latest.parents
     hist = st.history("RPN2")
     assert [r.iteration for r in hist] == list(range(0, snap.records["RPN2"].iteration + 1))

@@ -6,7 +6,9 @@ import dataclasses
 
 import pytest
 
+from helpers.sample import run_sample
 from vmcbraid.model.advisor import rank_free_leaves
+from vmcbraid.model.structure import LeafPort
 from vmcbraid.views.plant import (
     MAX_WIDTH,
     MIN_WIDTH,
@@ -16,9 +18,7 @@ from vmcbraid.views.plant import (
     resource_colour,
     vessel_width,
 )
-from vmcbraid.model.structure import LeafPort
 from vmcbraid.views.replay import RecordedStation
-from helpers.sample import run_sample
 from vmcbraid.views.view import StationSnapshot
 
 
@@ -71,7 +71,10 @@ def test_build_plant_counts_colours_suggestion(run):
     vessels = [e for e in plant.edges if e.kind == "vessel"]
     plugs = [e for e in plant.edges if e.kind == "plug"]
     assert len(vessels) == 8 and {(e.source, e.target) for e in plugs} == {
-        ("RPN1-1", "RPN2"), ("RPN2-1", "RPN3"), ("RPN3-1", "RPN4")}
+        ("RPN1-1", "RPN2"),
+        ("RPN2-1", "RPN3"),
+        ("RPN3-1", "RPN4"),
+    }
     assert all(e.connected for e in plugs)
     free = {}
     for rec in snap.records.values():

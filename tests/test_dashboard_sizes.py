@@ -45,10 +45,16 @@ def _run(tmp: Path, name: str, text: str) -> Path:
 def logs(tmp_path_factory):
     tmp = tmp_path_factory.mktemp("sizes")
     grow8 = builtin_scenario_text("autogrow")
-    grow30 = (grow8.replace("max_modules = 8", "max_modules = 30\nmax_depth = 5")
-              .replace("stable_for = 120.0", "stable_for = 40.0").replace('name = "autogrow"', 'name = "autogrow30"'))
-    return {8: _run(tmp, "grow8", grow8), 30: _run(tmp, "grow30", grow30),
-            "tilt": _run(tmp, "tilt", builtin_scenario_text("interactive-growth"))}
+    grow30 = (
+        grow8.replace("max_modules = 8", "max_modules = 30\nmax_depth = 5")
+        .replace("stable_for = 120.0", "stable_for = 40.0")
+        .replace('name = "autogrow"', 'name = "autogrow30"')
+    )
+    return {
+        8: _run(tmp, "grow8", grow8),
+        30: _run(tmp, "grow30", grow30),
+        "tilt": _run(tmp, "tilt", builtin_scenario_text("interactive-growth")),
+    }
 
 
 @pytest.fixture(scope="module")
@@ -80,7 +86,9 @@ def _wait_drawn(page, modules: int) -> dict:
     page.wait_for_function(
         "(n) => { const el = document.getElementById('plant'); return el && el._cyreg && "
         "el._cyreg.cy.nodes().length === 3 * n; }",
-        arg=modules, timeout=20_000)
+        arg=modules,
+        timeout=20_000,
+    )
     # the canvas size is reported, then the labels are sized for it: wait until the drawing is stable
     # (three equal readings in a row: on a loaded machine one refresh can take longer than a reading's gap)
     state, same = page.evaluate(LABELS), 0
@@ -116,7 +124,9 @@ def test_dashboard_fills_the_window_and_labels_read(logs, browser, tmp_path, mod
         warn = page.locator("#leaves-warning")
         if modules == 30:
             assert warn.is_visible() and warn.text_content() == "⚠ 31 free leaves > 1/σ"
-            assert warn.get_attribute("title").startswith("31 free leaves, more than 1/sigma with the default sigma = 1/16")
+            assert warn.get_attribute("title").startswith(
+                "31 free leaves, more than 1/sigma with the default sigma = 1/16"
+            )
         else:
             assert not warn.is_visible()
         labelled = [n for n in state["nodes"] if n["label"]]
@@ -126,7 +136,12 @@ def test_dashboard_fills_the_window_and_labels_read(logs, browser, tmp_path, mod
             assert n["fs"] >= 12.5, n
         for a, b in combinations(labelled, 2):
             la, lb = a["lb"], b["lb"]
-            overlap = la["x1"] < lb["x2"] - 1 and lb["x1"] < la["x2"] - 1 and la["y1"] < lb["y2"] - 1 and lb["y1"] < la["y2"] - 1
+            overlap = (
+                la["x1"] < lb["x2"] - 1
+                and lb["x1"] < la["x2"] - 1
+                and la["y1"] < lb["y2"] - 1
+                and lb["y1"] < la["y2"] - 1
+            )
             assert not overlap, (a["id"], a["label"], b["id"], b["label"])
         # the drawing stays inside the canvas
         for n in state["nodes"]:

@@ -97,8 +97,13 @@ def _run_file(doc: str, default_run: bool, tmp_path: Path) -> list[str]:
     text = (ROOT / doc).read_text(encoding="utf-8")
     blocks = shell_blocks(text, default_run)
     copy = _fresh_copy(tmp_path / "repo")
-    env = {**os.environ, "VMCBRAID_RUN_FOR": RUN_FOR, "PATH": f"{Path(sys.prefix) / 'bin'}:{os.environ['PATH']}",
-           "PYTHONUNBUFFERED": "1", "MPLBACKEND": "Agg"}
+    env = {
+        **os.environ,
+        "VMCBRAID_RUN_FOR": RUN_FOR,
+        "PATH": f"{Path(sys.prefix) / 'bin'}:{os.environ['PATH']}",
+        "PYTHONUNBUFFERED": "1",
+        "MPLBACKEND": "Agg",
+    }
     ports = {"5556": str(_free_port()), "8050": str(_free_port())}
     failures = []
     ran = 0
@@ -107,8 +112,10 @@ def _run_file(doc: str, default_run: bool, tmp_path: Path) -> list[str]:
             continue
         for line, cmd in cmds:
             if NEVER.search(cmd):
-                failures.append(f"{doc}:{line}: {cmd}\n  installs packages, needs root or runs make: put it in a block "
-                                "marked <!-- not run: REASON -->")
+                failures.append(
+                    f"{doc}:{line}: {cmd}\n  installs packages, needs root or runs make: put it in a block "
+                    "marked <!-- not run: REASON -->"
+                )
                 continue
             run = re.sub(r"\b(5556|8050)\b", lambda m: ports[m.group(1)], cmd)
             try:
@@ -125,8 +132,10 @@ def _run_file(doc: str, default_run: bool, tmp_path: Path) -> list[str]:
 
 
 def test_shell_blocks_parse_the_convention():
-    text = "x\n```sh\na --b \\\n  c   # note\n# only a comment\n\nd\n```\n<!-- not run: needs a Pi -->\n```sh\nsudo x\n```\n" \
-           "<!-- run -->\n```sh\ny\n```\n```sh\nz\n```\n"
+    text = (
+        "x\n```sh\na --b \\\n  c   # note\n# only a comment\n\nd\n```\n<!-- not run: needs a Pi -->\n```sh\nsudo x\n```\n"
+        "<!-- run -->\n```sh\ny\n```\n```sh\nz\n```\n"
+    )
     blocks = shell_blocks(text, default_run=False)
     assert [(cmds, why) for _, cmds, why in blocks] == [
         ([(3, "a --b    c   # note"), (7, "d")], "not marked <!-- run -->"),
@@ -135,9 +144,19 @@ def test_shell_blocks_parse_the_convention():
         ([(18, "z")], "not marked <!-- run -->"),
     ]
     assert [why for _, _, why in shell_blocks(text, default_run=True)] == [None, "needs a Pi", None, None]
-    for cmd in ("pip install -e '.[evolve]'", "sudo vmcbraid x", "make demo", ".venv/bin/python -m pip install x", "a; make test"):
+    for cmd in (
+        "pip install -e '.[evolve]'",
+        "sudo vmcbraid x",
+        "make demo",
+        ".venv/bin/python -m pip install x",
+        "a; make test",
+    ):
         assert NEVER.search(cmd), cmd
-    for cmd in ("vmcbraid node install-service --dry-run", ".venv/bin/python benchmarks/link.py", "vmcbraid demo --make"):
+    for cmd in (
+        "vmcbraid node install-service --dry-run",
+        ".venv/bin/python benchmarks/link.py",
+        "vmcbraid demo --make",
+    ):
         assert not NEVER.search(cmd), cmd
 
 
@@ -146,7 +165,9 @@ def test_readme_commands_run_as_written(tmp_path):
     assert not failures, "README commands that fail when copied:\n" + "\n".join(failures)
 
 
-DOCS = sorted(p.name for p in (ROOT / "docs").glob("*.md") if RUN.search((ROOT / "docs" / p.name).read_text(encoding="utf-8")))
+DOCS = sorted(
+    p.name for p in (ROOT / "docs").glob("*.md") if RUN.search((ROOT / "docs" / p.name).read_text(encoding="utf-8"))
+)
 
 
 @pytest.mark.parametrize("doc", DOCS)

@@ -33,8 +33,14 @@ SHELF = ROOT / "examples" / "scenarios" / "shelf.toml"
 OUTPUTS = ("history.csv", "evaluations.csv", "best-genome.toml")
 
 
-def small_config(tmp_path: Path, name: str = "small.toml", generations: int = 3, population: int = 6,
-                 budget: int = 5, extra: str = "") -> Path:
+def small_config(
+    tmp_path: Path,
+    name: str = "small.toml",
+    generations: int = 3,
+    population: int = 6,
+    budget: int = 5,
+    extra: str = "",
+) -> Path:
     p = tmp_path / name
     p.write_text(f'''format = "vmcbraid.evolve"
 version = 1
@@ -134,50 +140,103 @@ beta = [0.5, 4.0]
 BAD_CONFIGS = [
     # (edits: (old, new) pairs, line, key, part of the message)
     ([('name = "rich"\n', 'name = "rich"\ncolour = 1\n')], 4, "colour", "unknown key 'colour'"),
-    ([("format = \"vmcbraid.evolve\"", "format = \"vmcbraid.genome\"")], 1, "format", "this is not an evolve file"),
+    ([('format = "vmcbraid.evolve"', 'format = "vmcbraid.genome"')], 1, "format", "this is not an evolve file"),
     ([("version = 1", "version = 2")], 2, "version", "unsupported version 2"),
     ([("seed = 4", "seed = -1")], 4, "seed", "expected an integer in [0, "),
     ([("environment = ", 'environment = "nowhere/shelf.toml"\n#')], 5, "environment", "no scenario file"),
     ([("environment = ", 'environment = "garden"\n#')], 5, "environment", "no built-in scenario 'garden'"),
     ([("budget = 5", "budget = 0")], 8, "evaluation.budget", "0 is out of range; expected an integer in [1, 10000]"),
-    ([("repeats = 1", "repeats = 1\nseed = 3")], 10, "evaluation.seed", "unknown key 'seed'"),  # seed is a top-level key
+    (
+        [("repeats = 1", "repeats = 1\nseed = 3")],
+        10,
+        "evaluation.seed",
+        "unknown key 'seed'",
+    ),  # seed is a top-level key
     ([("noise = 0.0", "noise = 0.9")], 10, "evaluation.noise", "0.9 is out of range; expected a number in [0, 0.5]"),
     ([("height = 0.1", "shine = 0.1")], 13, "objective.weights.shine", "unknown objective 'shine'"),
-    ([("height = 0.1", "height = 1e7")], 13, "objective.weights.height", "1e+07 is out of range; expected a number in [-1000000, 1000000]"),
-    ([("weights = { reach = 1.0, height = 0.1 }", "weights = {}")], 13, "objective.weights", "at least one objective weight"),
+    (
+        [("height = 0.1", "height = 1e7")],
+        13,
+        "objective.weights.height",
+        "1e+07 is out of range; expected a number in [-1000000, 1000000]",
+    ),
+    (
+        [("weights = { reach = 1.0, height = 0.1 }", "weights = {}")],
+        13,
+        "objective.weights",
+        "at least one objective weight",
+    ),
     ([("target = [2.4, 0.0, 2.0]\n", "")], 12, "objective.target", "the reach objective needs target"),
     ([("target = [2.4, 0.0, 2.0]", "target = [2.4, 0.0]")], 14, "objective.target", "expected a list of 3 numbers"),
     ([("count = 2", "count = -1")], 17, "variants.count", "out of range"),
     ([('aggregate = "mean"', 'aggregate = "median"')], 18, "variants.aggregate", "expected one of 'mean', 'worst'"),
     ([('"keep", [2.4, 2.8]]', '"keep"]')], 22, "variants.lamp[0].position", "one per coordinate"),
-    ([('[2.4, 2.8]]', '[2.8, 2.4]]')], 22, "variants.lamp[0].position", "(item 3 of 3, the z coordinate)"),
+    ([("[2.4, 2.8]]", "[2.8, 2.4]]")], 22, "variants.lamp[0].position", "(item 3 of 3, the z coordinate)"),
     ([('id = "window"\nintensity', 'id = "sun"\nintensity')], 25, "variants.lamp[1].id", "unknown lamp 'sun'"),
     ([("intensity = [1.2, 1.5]", "intensity = [1.5, 1.2]")], 26, "variants.lamp[1].intensity", "(low > high)"),
     ([("intensity = [1.2, 1.5]", "intensity = -1")], 26, "variants.lamp[1].intensity", "is out of range"),
     ([("[2.4, 2.8]]", "[2.4, 2000]]")], 22, "variants.lamp[0].position", "[2.4, 2000] is out of range"),
-    ([('id = "shelf"', 'id = "shelf"\nposition = [0, 0, 0]')], 30, "variants.shade[0].position", "unknown key 'position'"),
-    ([('"keep", 2.0]', '"keep", "up"]')], 30, "variants.shade[0].center", "in [-1000, 1000] metres, or \"keep\", found the string 'up' (item 3 of 3, the z coordinate)"),
+    (
+        [('id = "shelf"', 'id = "shelf"\nposition = [0, 0, 0]')],
+        30,
+        "variants.shade[0].position",
+        "unknown key 'position'",
+    ),
+    (
+        [('"keep", 2.0]', '"keep", "up"]')],
+        30,
+        "variants.shade[0].center",
+        "in [-1000, 1000] metres, or \"keep\", found the string 'up' (item 3 of 3, the z coordinate)",
+    ),
     ([("opacity = [0.8, 1.0]", "opacity = [0.8, 1.5]")], 31, "variants.shade[0].opacity", "each in [0, 1]"),
     ([("generations = 3", "generations = 2.5")], 34, "optimiser.generations", "expected an integer"),
-    ([("sigma0 = 0.3", "sigma0 = 0.3\nstart = \"nowhere.toml\"")], 37, "optimiser.start", "no genome file"),
+    ([("sigma0 = 0.3", 'sigma0 = 0.3\nstart = "nowhere.toml"')], 37, "optimiser.start", "no genome file"),
     ([("alpha = 0.9", "alpha = 1.5")], 37, "optimiser.fixed.alpha", "1.5 is out of range; expected a number in (0, 1]"),
     ([("alpha = 0.9", "alpha = 0.9, zeta = 1")], 37, "optimiser.fixed.zeta", "not a genome parameter"),
-    ([("alpha = 0.9", "alpha = 0.9, " + ", ".join(f"{k} = 0.5" for k in Genome.KEYS[:6]))], 37, "optimiser.fixed",
-     "CMA-ES searches at least 2 parameters; 1 left"),
-    ([("beta = [0.5, 4.0]", "beta = [-1.0, 4.0]")], 40, "optimiser.bounds.beta", "leaves the genome's range for beta (in (0, 1000])"),
+    (
+        [("alpha = 0.9", "alpha = 0.9, " + ", ".join(f"{k} = 0.5" for k in Genome.KEYS[:6]))],
+        37,
+        "optimiser.fixed",
+        "CMA-ES searches at least 2 parameters; 1 left",
+    ),
+    (
+        [("beta = [0.5, 4.0]", "beta = [-1.0, 4.0]")],
+        40,
+        "optimiser.bounds.beta",
+        "leaves the genome's range for beta (in (0, 1000])",
+    ),
     ([("beta = [0.5, 4.0]", "beta = [4.0, 0.5]")], 40, "optimiser.bounds.beta", "expected [low, high] with low < high"),
-    ([("beta = [0.5, 4.0]", "beta = [0.5, 4.0]\nalpha = [0.1, 0.5]")], 41, "optimiser.bounds.alpha", "a fixed parameter has no bounds"),
-    ([("beta = [0.5, 4.0]", "beta = [0.5, 4.0]\nzeta = [0.0, 1.0]")], 41, "optimiser.bounds.zeta", "not a genome parameter"),
+    (
+        [("beta = [0.5, 4.0]", "beta = [0.5, 4.0]\nalpha = [0.1, 0.5]")],
+        41,
+        "optimiser.bounds.alpha",
+        "a fixed parameter has no bounds",
+    ),
+    (
+        [("beta = [0.5, 4.0]", "beta = [0.5, 4.0]\nzeta = [0.0, 1.0]")],
+        41,
+        "optimiser.bounds.zeta",
+        "not a genome parameter",
+    ),
     # a table written inline: its keys are on the line of the table's key
-    ([("[evaluation]\nbudget = 5\nrepeats = 1\nnoise = 0.0\n", ""), ("seed = 4", "seed = 4\nevaluation = { budget = 5, noise = 0.9 }")],
-     5, "evaluation.noise", "out of range"),
+    (
+        [
+            ("[evaluation]\nbudget = 5\nrepeats = 1\nnoise = 0.0\n", ""),
+            ("seed = 4", "seed = 4\nevaluation = { budget = 5, noise = 0.9 }"),
+        ],
+        5,
+        "evaluation.noise",
+        "out of range",
+    ),
     # the nesting bound every file has, before any key is read
     ([("seed = 4", "seed = 4\nx = " + "[" * 20 + "]" * 20)], 5, None, "nested deeper than 16 levels"),
 ]
 
 
 @pytest.mark.parametrize("edits, line, key, message", BAD_CONFIGS, ids=[f"{c[2]}:{c[1]}" for c in BAD_CONFIGS])
-def test_a_bad_config_names_its_file_the_line_of_the_key_in_its_own_table_and_the_key(tmp_path, capsys, edits, line, key, message):
+def test_a_bad_config_names_its_file_the_line_of_the_key_in_its_own_table_and_the_key(
+    tmp_path, capsys, edits, line, key, message
+):
     text = RICH.format(shelf=SHELF)
     parse_evolve_config(text, "rich.toml")  # the config itself is good
     for old, new in edits:
@@ -197,7 +256,9 @@ def test_a_bad_config_names_its_file_the_line_of_the_key_in_its_own_table_and_th
         return  # vmcbraid check reads a file by its format: this one is checked as a genome
     assert main(["check", str(p)]) == 2
     err = capsys.readouterr().err
-    assert err == f"vmcbraid: error: {e}\n" and err.startswith(f"vmcbraid: error: {p}:{line}: " + (f"{key}: " if key else ""))
+    assert err == f"vmcbraid: error: {e}\n" and err.startswith(
+        f"vmcbraid: error: {p}:{line}: " + (f"{key}: " if key else "")
+    )
 
 
 def test_evolve_run_and_check_refuse_a_bad_config_with_the_same_line(tmp_path, capsys):
@@ -205,7 +266,10 @@ def test_evolve_run_and_check_refuse_a_bad_config_with_the_same_line(tmp_path, c
     for argv in (["evolve", "run", str(p), "--out", str(tmp_path / "o"), "--workers", "1"], ["check", str(p)]):
         assert main(argv) == 2
         err = capsys.readouterr().err
-        assert err.startswith(f"vmcbraid: error: {p}:22: optimiser.bounds.beta: [-1, 2] leaves the genome's range") and "Traceback" not in err
+        assert (
+            err.startswith(f"vmcbraid: error: {p}:22: optimiser.bounds.beta: [-1, 2] leaves the genome's range")
+            and "Traceback" not in err
+        )
     assert not (tmp_path / "o").exists()
 
 
@@ -215,7 +279,9 @@ def test_a_path_the_file_system_refuses_is_a_located_error(tmp_path):
     text = small_config(tmp_path).read_text()
     for bad in ("A" * 300, "a\\u0000b"):
         p = tmp_path / "long.toml"
-        p.write_text("\n".join(f'environment = "{bad}"' if ln.startswith("environment") else ln for ln in text.splitlines()))
+        p.write_text(
+            "\n".join(f'environment = "{bad}"' if ln.startswith("environment") else ln for ln in text.splitlines())
+        )
         with pytest.raises(ConfigError) as exc:
             load_evolve_config(p)
         assert (exc.value.line, exc.value.key) == (5, "environment") and "no scenario file" in exc.value.message
@@ -224,7 +290,10 @@ def test_a_path_the_file_system_refuses_is_a_located_error(tmp_path):
 def test_a_fifo_as_environment_or_start_is_refused_at_once(tmp_path):
     fifo = tmp_path / "f.toml"
     os.mkfifo(fifo)
-    for edit in (("environment = ", f'environment = "{fifo}"\n#'), ("population = 6", f'population = 6\nstart = "{fifo}"')):
+    for edit in (
+        ("environment = ", f'environment = "{fifo}"\n#'),
+        ("population = 6", f'population = 6\nstart = "{fifo}"'),
+    ):
         p = small_config(tmp_path)
         p.write_text(p.read_text().replace(*edit, 1))
         with pytest.raises(ConfigError) as exc:
@@ -273,7 +342,9 @@ def test_search_improves_on_the_start_and_writes_its_outputs(reference):
     hist = pd.read_csv(tmp / "out" / "history.csv")
     assert list(hist["generation"]) == [1, 2, 3]
     assert list(hist["evaluations"]) == [7, 13, 19]
-    assert (hist["best_fitness"] >= hist["median_fitness"]).all() and (hist["median_fitness"] >= hist["worst_fitness"]).all()
+    assert (hist["best_fitness"] >= hist["median_fitness"]).all() and (
+        hist["median_fitness"] >= hist["worst_fitness"]
+    ).all()
     assert hist["best_so_far"].is_monotonic_increasing and (hist["sigma"] > 0).all()
     assert info["best"]["fitness"] > info["start"]["fitness"]
     best = load_genome(tmp / "out" / "best-genome.toml")
@@ -298,9 +369,22 @@ def test_same_seed_same_search_on_a_pool_and_on_dask(reference, dask_client, tmp
 @pytest.mark.timeout(300)
 def test_cli_runs_on_a_dask_scheduler(reference, dask_client, tmp_path):
     ref_tmp, _, info, want = reference
-    r = subprocess.run(VMCBRAID + ["evolve", str(small_config(ref_tmp)), "--out", str(tmp_path / "o"),
-                                   "--scheduler", dask_client.scheduler.address, "--json", "--no-progress"],
-                       capture_output=True, text=True, timeout=240)
+    r = subprocess.run(
+        VMCBRAID
+        + [
+            "evolve",
+            str(small_config(ref_tmp)),
+            "--out",
+            str(tmp_path / "o"),
+            "--scheduler",
+            dask_client.scheduler.address,
+            "--json",
+            "--no-progress",
+        ],
+        capture_output=True,
+        text=True,
+        timeout=240,
+    )
     assert r.returncode == 0, r.stderr
     summary = json.loads(r.stdout)
     assert summary["executor"].startswith("Dask cluster") and summary["workers"] == 2
@@ -317,11 +401,13 @@ def test_a_killed_pool_worker_is_replaced_and_its_evaluations_redone(reference, 
 
     def map_and_kill(tasks):
         if tasks[0][1] == 2 and not killed:  # generation 2: kill a worker while it evaluates
+
             def kill():
                 time.sleep(0.02)
                 pid = ex.pids()[0]
                 os.kill(pid, signal.SIGKILL)
                 killed.append(pid)
+
             t = threading.Thread(target=kill)
             t.start()
             try:
@@ -342,7 +428,10 @@ def test_a_killed_pool_worker_is_replaced_and_its_evaluations_redone(reference, 
 
 def test_failed_growths_get_the_worst_fitness_and_are_counted(tmp_path):
     env = tmp_path / "two-parents.toml"
-    env.write_text(SHELF.read_text().replace('[[module]]\nid = "RPN1"\nlevel = "L0"\n', '''[[module]]
+    env.write_text(
+        SHELF.read_text().replace(
+            '[[module]]\nid = "RPN1"\nlevel = "L0"\n',
+            """[[module]]
 id = "RPN1"
 level = "L0"
 [[module]]
@@ -353,10 +442,13 @@ position = [1.0, 0.0, 0.0]
 id = "RPN3"
 level = "L1"
 parent = ["RPN1-2", "RPN2-1"]
-'''))
+""",
+        )
+    )
     fixed = "\n".join(f"{k} = {getattr(Genome.PAPER, k)}" for k in Genome.KEYS if k not in ("alpha", "beta"))
-    p = small_config(tmp_path, generations=2, population=4,
-                     extra=f"{fixed}\n[optimiser.bounds]\nalpha = [0.000001, 0.00001]\n").read_text()
+    p = small_config(
+        tmp_path, generations=2, population=4, extra=f"{fixed}\n[optimiser.bounds]\nalpha = [0.000001, 0.00001]\n"
+    ).read_text()
     p = p.replace("alpha = 0.9\n", "").replace(str(SHELF), str(env)).replace("budget = 5", "budget = 4")
     (tmp_path / "fail.toml").write_text(p)
     cfg = load_evolve_config(tmp_path / "fail.toml")
@@ -374,12 +466,29 @@ parent = ["RPN1-2", "RPN2-1"]
 def test_cli_outputs_plot_check_and_the_genome_loads_everywhere(reference, tmp_path, capsys):
     ref_tmp, _, info, want = reference
     out = tmp_path / "o"
-    assert main(["evolve", "run", str(small_config(ref_tmp)), "--out", str(out), "--workers", "1", "--json", "--no-progress"]) == 0
+    assert (
+        main(
+            [
+                "evolve",
+                "run",
+                str(small_config(ref_tmp)),
+                "--out",
+                str(out),
+                "--workers",
+                "1",
+                "--json",
+                "--no-progress",
+            ]
+        )
+        == 0
+    )
     summary = json.loads(capsys.readouterr().out)
     assert summary["format"] == "vmcbraid.evolve-summary" and summary["best"] == info["best"]
     assert outputs(out) == want
     # the same command again: nothing left to do, the same result
-    assert main(["evolve", "run", str(small_config(ref_tmp)), "--out", str(out), "--workers", "1", "--no-progress"]) == 0
+    assert (
+        main(["evolve", "run", str(small_config(ref_tmp)), "--out", str(out), "--workers", "1", "--no-progress"]) == 0
+    )
     assert "generation 3/3" in capsys.readouterr().out and outputs(out) == want
     # another config into the same folder is refused
     other = small_config(tmp_path, "other.toml", extra="[optimiser.bounds]\nbeta = [1.0, 3.0]\n")
@@ -400,24 +509,67 @@ def test_cli_outputs_plot_check_and_the_genome_loads_everywhere(reference, tmp_p
         assert 0 <= g["twin"][0]["same_decisions_from_start"] <= 4
     assert check["genomes"][1]["genome"] == info["best"]["genome"]
     # twin run --genome, a twin scenario and a node load the best genome as it is
-    assert main(["twin", "run", str(SHELF), "--genome", str(out / "best-genome.toml"), "--until", "150", "--json",
-                 "--no-progress"]) == 0
+    assert (
+        main(
+            [
+                "twin",
+                "run",
+                str(SHELF),
+                "--genome",
+                str(out / "best-genome.toml"),
+                "--until",
+                "150",
+                "--json",
+                "--no-progress",
+            ]
+        )
+        == 0
+    )
     captured = capsys.readouterr()
     assert load_genome(out / "best-genome.toml").checksum() in captured.err
     assert json.loads(captured.out)["grown"][0]["port"] == check["genomes"][1]["twin"][0]["ports"][0]
     scen = tmp_path / "scenario.toml"
-    scen.write_text(SHELF.read_text().replace('wiring = "fast"', f'wiring = "fast"\ngenome = "{out / "best-genome.toml"}"'))
+    scen.write_text(
+        SHELF.read_text().replace('wiring = "fast"', f'wiring = "fast"\ngenome = "{out / "best-genome.toml"}"')
+    )
     assert main(["twin", "run", str(scen), "--until", "20", "--json", "--no-progress"]) == 0
     assert json.loads(capsys.readouterr().out)["time"] == 20.0
-    r = subprocess.run(VMCBRAID + ["node", "run", "--genome", str(out / "best-genome.toml"), "--state", str(tmp_path / "s.json"),
-                                   "--log", str(tmp_path / "log"), "--mock", "--module", "RPN1", "--iterations", "2",
-                                   "--wait-min", "0", "--wait-max", "0.002"], capture_output=True, text=True, timeout=60)
+    r = subprocess.run(
+        VMCBRAID
+        + [
+            "node",
+            "run",
+            "--genome",
+            str(out / "best-genome.toml"),
+            "--state",
+            str(tmp_path / "s.json"),
+            "--log",
+            str(tmp_path / "log"),
+            "--mock",
+            "--module",
+            "RPN1",
+            "--iterations",
+            "2",
+            "--wait-min",
+            "0",
+            "--wait-max",
+            "0.002",
+        ],
+        capture_output=True,
+        text=True,
+        timeout=60,
+    )
     assert r.returncode == 0, r.stderr
 
 
 def _run_cli(cfg: Path, out: Path, *extra: str) -> subprocess.Popen:
-    return subprocess.Popen(VMCBRAID + ["evolve", "run", str(cfg), "--out", str(out), "--no-progress", *extra],
-                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, start_new_session=True)
+    return subprocess.Popen(
+        VMCBRAID + ["evolve", "run", str(cfg), "--out", str(out), "--no-progress", *extra],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+        start_new_session=True,
+    )
 
 
 @pytest.mark.slow
@@ -440,7 +592,9 @@ def test_sigkill_at_a_random_moment_then_resume_ends_as_an_uninterrupted_run(tmp
     done = pd.read_csv(tmp_path / "o" / "history.csv") if (tmp_path / "o" / "history.csv").exists() else None
     p = _run_cli(cfg_path, tmp_path / "o", "--workers", "2")
     assert p.wait(timeout=240) == 0, p.stderr.read()
-    assert outputs(tmp_path / "o") == want, f"killed after {delay:.2f} s ({0 if done is None else len(done)} generations saved)"
+    assert outputs(tmp_path / "o") == want, (
+        f"killed after {delay:.2f} s ({0 if done is None else len(done)} generations saved)"
+    )
 
 
 @pytest.mark.slow
@@ -477,7 +631,15 @@ def test_the_template_in_docs_runs(tmp_path):
     text = (ROOT / "docs" / "evolve.md").read_text()
     block = next(b for b in re.findall(r"```toml\n(.*?)```", text, re.S) if 'format = "vmcbraid.evolve"' in b)
     cfg = parse_evolve_config(block, "docs/evolve.md", base_dir=ROOT)
-    assert cfg.variants == 2 and cfg.searched == ("omega_c", "omega_phi", "omega_lambda", "rho_c", "rho_phi", "rho_lambda", "beta")
+    assert cfg.variants == 2 and cfg.searched == (
+        "omega_c",
+        "omega_phi",
+        "omega_lambda",
+        "rho_c",
+        "rho_phi",
+        "rho_lambda",
+        "beta",
+    )
     cfg = dataclasses.replace(cfg, generations=1, population=3, budget=4)
     state, info = run_search(cfg, tmp_path / "o", SerialExecutor(Problem.from_config(cfg)), progress=False)
     assert state.generation == 1 and info["evaluations"] == 4 and info["failed"] == 0

@@ -80,7 +80,9 @@ lean = 90.0
 """
 
 
-@pytest.mark.parametrize("wiring", ["fast", pytest.param("faithful", marks=[pytest.mark.slow, pytest.mark.timeout(120)])])
+@pytest.mark.parametrize(
+    "wiring", ["fast", pytest.param("faithful", marks=[pytest.mark.slow, pytest.mark.timeout(120)])]
+)
 def test_both_wirings_write_the_world_log_on_their_own_clock(wiring, tmp_path):
     from vmcbraid.twin.engine import Twin
     from vmcbraid.twin.scenario import parse_scenario
@@ -110,9 +112,13 @@ def test_both_wirings_write_the_world_log_on_their_own_clock(wiring, tmp_path):
 
 def test_a_broken_world_log_is_one_error(run_dir, tmp_path):
     bad = tmp_path / "world.jsonl"
-    bad.write_text('{"format": "vmcbraid.world", "version": 1}\n{"time": 1.0, "modules": [{"id": "A"}]}\n', encoding="utf-8")
+    bad.write_text(
+        '{"format": "vmcbraid.world", "version": 1}\n{"time": 1.0, "modules": [{"id": "A"}]}\n', encoding="utf-8"
+    )
     p = cli("export", run_dir, "--at", "0", "-o", tmp_path / "x.glb", "--world", bad)
-    assert p.returncode == 2 and p.stderr.count("\n") == 1 and "world.jsonl:2" in p.stderr and "Traceback" not in p.stderr
+    assert (
+        p.returncode == 2 and p.stderr.count("\n") == 1 and "world.jsonl:2" in p.stderr and "Traceback" not in p.stderr
+    )
 
 
 @pytest.mark.parametrize("suffix", [".glb", ".obj", ".ply"])
@@ -134,7 +140,9 @@ def test_export_mesh_reads_back_with_its_modules_vertices_and_bounds(run_dir, tm
         assert sorted(back.geometry) == ["RPN1", "RPN2", "RPN3", "RPN4"]
         assert all(len(g.vertices) == per_module for g in back.geometry.values())
         # the file's root node turns z-up into glTF's y-up; undo it to compare
-        pts = np.concatenate([trimesh.transform_points(back.geometry[n].vertices, back.graph[n][0]) for n in back.geometry])
+        pts = np.concatenate(
+            [trimesh.transform_points(back.geometry[n].vertices, back.graph[n][0]) for n in back.geometry]
+        )
         pts = trimesh.transform_points(pts, np.linalg.inv(Z_UP_TO_Y_UP))
         assert back.bounds[1][1] == pytest.approx(pts[:, 2].max())  # y up in the file
     else:
@@ -142,7 +150,12 @@ def test_export_mesh_reads_back_with_its_modules_vertices_and_bounds(run_dir, tm
         pts = np.asarray(back.vertices)
         assert len(pts) == 4 * per_module
         if suffix == ".obj":
-            assert [line.split()[1] for line in out.read_text().splitlines() if line.startswith("o ")] == ["RPN1", "RPN2", "RPN3", "RPN4"]
+            assert [line.split()[1] for line in out.read_text().splitlines() if line.startswith("o ")] == [
+                "RPN1",
+                "RPN2",
+                "RPN3",
+                "RPN4",
+            ]
         assert back.visual.kind == "vertex"
     # metres, z up: the root's base on the floor, bounds = tube ends plus at most a node's radius
     assert pts[:, 2].min() == pytest.approx(lo[2], abs=1e-6) == pytest.approx(0.0)
@@ -159,7 +172,9 @@ def test_export_with_lamps_and_shades_and_render_it(run_dir, tmp_path):
     assert sorted(back.geometry) == ["RPN1", "RPN2", "RPN3", "lamp left"]
     # RPN3 is bent over: its tips hang below its fork, in the file too (z = -glTF z... back to z up)
     g = back.geometry["RPN3"]
-    pts = trimesh.transform_points(trimesh.transform_points(g.vertices, back.graph["RPN3"][0]), np.linalg.inv(Z_UP_TO_Y_UP))
+    pts = trimesh.transform_points(
+        trimesh.transform_points(g.vertices, back.graph["RPN3"][0]), np.linalg.inv(Z_UP_TO_Y_UP)
+    )
     assert pts[:, 2].min() < pts[0, 2] - 0.15
     _render(back, ARTIFACTS / "export-glb.png")
 
@@ -173,13 +188,25 @@ def _render(back: trimesh.Scene, png: Path) -> None:
     ax = fig.add_subplot(projection="3d")
     allp = []
     for name, geom in back.geometry.items():
-        pts = trimesh.transform_points(trimesh.transform_points(geom.vertices, back.graph[name][0]), np.linalg.inv(Z_UP_TO_Y_UP))
+        pts = trimesh.transform_points(
+            trimesh.transform_points(geom.vertices, back.graph[name][0]), np.linalg.inv(Z_UP_TO_Y_UP)
+        )
         allp.append(pts)
-        ax.add_collection3d(Poly3DCollection(pts[geom.faces], facecolors=geom.visual.vertex_colors[geom.faces[:, 0]] / 255.0,
-                                             edgecolors="none"))
+        ax.add_collection3d(
+            Poly3DCollection(
+                pts[geom.faces], facecolors=geom.visual.vertex_colors[geom.faces[:, 0]] / 255.0, edgecolors="none"
+            )
+        )
     p = np.concatenate(allp)
     c, r = (p.min(0) + p.max(0)) / 2, (p.max(0) - p.min(0)).max() / 2
-    ax.set(xlim=(c[0] - r, c[0] + r), ylim=(c[1] - r, c[1] + r), zlim=(0, 2 * r), xlabel="x (m)", ylabel="y (m)", zlabel="z (m)")
+    ax.set(
+        xlim=(c[0] - r, c[0] + r),
+        ylim=(c[1] - r, c[1] + r),
+        zlim=(0, 2 * r),
+        xlabel="x (m)",
+        ylabel="y (m)",
+        zlabel="z (m)",
+    )
     ax.view_init(elev=20, azim=-60)
     png.parent.mkdir(exist_ok=True)
     fig.savefig(png)
@@ -210,11 +237,14 @@ def test_export_from_a_station_csv_estimates_poses_from_the_accelerometers(tmp_p
     assert -0.06 < back.bounds[0][2] <= 0.0  # the root stands on the floor (a leaning tube's rim dips by its radius)
 
 
-@pytest.mark.parametrize("args, words", [
-    (["--at", "5000"], ["--at", "5000 s is outside the run", "since its first record"]),
-    (["--at", "-3"], ["--at", "outside the run"]),
-    (["--at", "soon"], ["--at", "expected seconds"]),
-])
+@pytest.mark.parametrize(
+    "args, words",
+    [
+        (["--at", "5000"], ["--at", "5000 s is outside the run", "since its first record"]),
+        (["--at", "-3"], ["--at", "outside the run"]),
+        (["--at", "soon"], ["--at", "expected seconds"]),
+    ],
+)
 def test_a_time_outside_the_run_is_one_clear_error(run_dir, tmp_path, args, words):
     p = cli("export", run_dir, *args, "-o", tmp_path / "x.glb")
     assert p.returncode == 2 and p.stdout == ""

@@ -85,8 +85,24 @@ def test_growth_labels_never_collide_on_the_8_module_autogrow_run(autogrow, widt
 
 def test_growth_figure_speaks_run_time(autogrow, tmp_path, capsys):
     out = tmp_path / "g.png"
-    assert main(["plot", "growth", str(autogrow / "station.csv"), "--at", "600,20:00,3600", "-o", str(out),
-                 "--width", "1col", "--dpi", "200"]) == 0
+    assert (
+        main(
+            [
+                "plot",
+                "growth",
+                str(autogrow / "station.csv"),
+                "--at",
+                "600,20:00,3600",
+                "-o",
+                str(out),
+                "--width",
+                "1col",
+                "--dpi",
+                "200",
+            ]
+        )
+        == 0
+    )
     assert "3 snapshots" in capsys.readouterr().out
     w, h = struct.unpack(">II", out.read_bytes()[16:24])
     assert w == pytest.approx(3.5 * 200, abs=2)  # one journal column at 200 dpi
@@ -108,8 +124,20 @@ def test_characterisation_in_two_commands(characterisation, tmp_path, capsys):
     assert slot_labels == list("ABCDEFGHIJ")
     assert fig.axes[-1].get_xlabel() == "time (s) since the run's start"
     assert _collisions(fig) == []
-    assert main(["plot", "growth", str(characterisation / "station.csv"), "--at", "5:00,25:00,45:00",
-                 "-o", str(tmp_path / "g.pdf")]) == 0
+    assert (
+        main(
+            [
+                "plot",
+                "growth",
+                str(characterisation / "station.csv"),
+                "--at",
+                "5:00,25:00,45:00",
+                "-o",
+                str(tmp_path / "g.pdf"),
+            ]
+        )
+        == 0
+    )
 
 
 def _summary_slots(run: Path):
@@ -128,8 +156,22 @@ def test_module_figure_sizes_fonts_and_style(characterisation, tmp_path):
         assert fig.axes[0].yaxis.label.get_fontsize() == 7
         assert _collisions(fig) == []
     out = tmp_path / "gray.svg"
-    assert main(["plot", "module", str(characterisation / "RPN1.csv"), "--style", "grayscale", "--font-size", "9",
-                 "-o", str(out)]) == 0
+    assert (
+        main(
+            [
+                "plot",
+                "module",
+                str(characterisation / "RPN1.csv"),
+                "--style",
+                "grayscale",
+                "--font-size",
+                "9",
+                "-o",
+                str(out),
+            ]
+        )
+        == 0
+    )
     assert "font-size: 9px" in out.read_text() or "font: 9px" in out.read_text() or "9px" in out.read_text()
     assert main(["plot", "module", str(characterisation / "RPN1.csv"), "--style", "no-such-style", "-o", str(out)]) == 2
     assert main(["plot", "module", str(characterisation / "RPN1.csv"), "--width", "3furlong", "-o", str(out)]) == 2

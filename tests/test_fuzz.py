@@ -55,14 +55,57 @@ FIGURES: Counter[str] = Counter()
 FREE_TEXT_KEYS = {"description", "note"}  # the only keys where a 300-character text is valid
 
 # --- the corpus ------------------------------------------------------------------------------------
-NEVER_VALID = ["nan", "inf", "-inf", "+inf", "1e308", "-1e308", "100000000000000000000000000000", "-100000000000000000000000000000",
-               "[" * 40 + "]" * 40, '"' + "A" * 300 + '"']
+NEVER_VALID = [
+    "nan",
+    "inf",
+    "-inf",
+    "+inf",
+    "1e308",
+    "-1e308",
+    "100000000000000000000000000000",
+    "-100000000000000000000000000000",
+    "[" * 40 + "]" * 40,
+    '"' + "A" * 300 + '"',
+]
 """TOML values that no key of any vmcbraid file accepts (the long text only in FREE_TEXT_KEYS)."""
-MAYBE = ["-1", "0", "1", "0.5", "2", "-0.0", "1e-320", '"x"', '""', "true", "[]", "[1]", "[1, 2]", '[["RPN1-1"]]', "{}",
-         '{a = 1}', '"RPN1-1"', '"../pwned"', '"RPN1\\n"', '"RPN9-1"', "1979-05-27T07:32:00Z", "9223372036854775807"]
+MAYBE = [
+    "-1",
+    "0",
+    "1",
+    "0.5",
+    "2",
+    "-0.0",
+    "1e-320",
+    '"x"',
+    '""',
+    "true",
+    "[]",
+    "[1]",
+    "[1, 2]",
+    '[["RPN1-1"]]',
+    "{}",
+    "{a = 1}",
+    '"RPN1-1"',
+    '"../pwned"',
+    '"RPN1\\n"',
+    '"RPN9-1"',
+    "1979-05-27T07:32:00Z",
+    "9223372036854775807",
+]
 """TOML values that some keys accept: the reader must decide cleanly either way."""
-JUNK = [b"", b"\x00" * 64, b"\xef\xbb\xbf", b"\xff\xfe\xfd", b"[" * 100_000, b"a = " + b"[" * 5000, b"=\n" * 1000,
-        b'format = "vmcbraid.' + b"x" * 10_000 + b'"\n', b"\n" * 100_000, b"# only a comment\n", b'"""\n' * 3]
+JUNK = [
+    b"",
+    b"\x00" * 64,
+    b"\xef\xbb\xbf",
+    b"\xff\xfe\xfd",
+    b"[" * 100_000,
+    b"a = " + b"[" * 5000,
+    b"=\n" * 1000,
+    b'format = "vmcbraid.' + b"x" * 10_000 + b'"\n',
+    b"\n" * 100_000,
+    b"# only a comment\n",
+    b'"""\n' * 3,
+]
 
 _KEY_LINE = re.compile(r'^(\s*)([A-Za-z0-9_."\'-]+)(\s*=\s*)(.*?)(\s*#.*)?$')
 _HEADER = re.compile(r"^\s*\[")
@@ -70,8 +113,10 @@ _ERROR = re.compile(r"^vmcbraid: error: (?P<file>.+?)(?::(?P<line>\d+))?: (?P<re
 
 
 def _connectivity_text() -> str:
-    return 'format = "vmcbraid.connectivity"\nversion = 1\nnote = "braided by hand"\n\n[[module]]\nid = "RPN1"\n\n' \
-           '[[module]]\nid = "RPN2"\nparent = ["RPN1-1"]\n\n[[module]]\nid = "RPN3"\nparent = ["RPN2-1", "RPN1-2"]\nnote = "two parents"\n'
+    return (
+        'format = "vmcbraid.connectivity"\nversion = 1\nnote = "braided by hand"\n\n[[module]]\nid = "RPN1"\n\n'
+        '[[module]]\nid = "RPN2"\nparent = ["RPN1-1"]\n\n[[module]]\nid = "RPN3"\nparent = ["RPN2-1", "RPN1-2"]\nnote = "two parents"\n'
+    )
 
 
 def _experiment_text() -> str:
@@ -79,8 +124,21 @@ def _experiment_text() -> str:
 
 
 def _state_text() -> str:
-    s = NodeState("RPN1", iteration=12, boot_count=2, boot_id="ab12cd34", genome_checksum=Genome.PAPER.checksum(), time=1780272000.0,
-                  V=[0.2, 0.1], R=1.0, R_in=[None, 0.5, None], S=[0.05, 0.02], R_out=[0.6, 0.4], S_m=0.06, S_out=[None, 0.06, None])
+    s = NodeState(
+        "RPN1",
+        iteration=12,
+        boot_count=2,
+        boot_id="ab12cd34",
+        genome_checksum=Genome.PAPER.checksum(),
+        time=1780272000.0,
+        V=[0.2, 0.1],
+        R=1.0,
+        R_in=[None, 0.5, None],
+        S=[0.05, 0.02],
+        R_out=[0.6, 0.4],
+        S_m=0.06,
+        S_out=[None, 0.06, None],
+    )
     return json.dumps(s.to_json(), indent=2, sort_keys=True) + "\n"
 
 
@@ -113,14 +171,19 @@ def _mutations(text: str, rng: random.Random, per_line: int) -> list[tuple[str, 
         values = NEVER_VALID + rng.sample(MAYBE, min(per_line, len(MAYBE)))
         for v in values:
             never = v in NEVER_VALID and not (v.startswith('"') and key in FREE_TEXT_KEYS)
-            put(f"line {i + 1}: {key} = {v[:20]}", lines[:i] + [f"{m.group(1)}{m.group(2)}{m.group(3)}{v}"] + lines[i + 1:], never, key)
-        put(f"line {i + 1} deleted", lines[:i] + lines[i + 1:], False)
-        put(f"line {i + 1} doubled", lines[: i + 1] + [ln] + lines[i + 1:], True)  # a key defined twice is never TOML
+            put(
+                f"line {i + 1}: {key} = {v[:20]}",
+                lines[:i] + [f"{m.group(1)}{m.group(2)}{m.group(3)}{v}"] + lines[i + 1 :],
+                never,
+                key,
+            )
+        put(f"line {i + 1} deleted", lines[:i] + lines[i + 1 :], False)
+        put(f"line {i + 1} doubled", lines[: i + 1] + [ln] + lines[i + 1 :], True)  # a key defined twice is never TOML
     # an unknown key at the top and in every table
     put("unknown top-level key", ["zz_unknown = 1"] + lines, True)
     for i, ln in enumerate(lines):
         if _HEADER.match(ln):
-            put(f"unknown key in the table at line {i + 1}", lines[: i + 1] + ["zz_unknown = 1"] + lines[i + 1:], True)
+            put(f"unknown key in the table at line {i + 1}", lines[: i + 1] + ["zz_unknown = 1"] + lines[i + 1 :], True)
     raw = text.encode()
     for _ in range(4 * per_line):
         cut = rng.randrange(len(raw))
@@ -137,20 +200,56 @@ def _mutations(text: str, rng: random.Random, per_line: int) -> list[tuple[str, 
 def _json_mutations(text: str, rng: random.Random) -> list[tuple[str, bytes, bool, str | None]]:
     doc = json.loads(text)
     out: list[tuple[str, bytes, bool, str | None]] = []
-    hostile = [float("nan"), float("inf"), 1e308, -1, 10**30, -(10**30), "x", "A" * 300, None, True, [], {}, [1], "../pwned", "RPN1\n", 0.5, 3, 2**53 + 1]
+    hostile = [
+        float("nan"),
+        float("inf"),
+        1e308,
+        -1,
+        10**30,
+        -(10**30),
+        "x",
+        "A" * 300,
+        None,
+        True,
+        [],
+        {},
+        [1],
+        "../pwned",
+        "RPN1\n",
+        0.5,
+        3,
+        2**53 + 1,
+    ]
     for key in doc:
         for v in hostile:
             d = dict(doc)
             d[key] = v
-            never = (isinstance(v, float) and (v != v or abs(v) == float("inf") or abs(v) >= 1e300)) or (isinstance(v, int) and abs(v) >= 10**30) \
+            never = (
+                (isinstance(v, float) and (v != v or abs(v) == float("inf") or abs(v) >= 1e300))
+                or (isinstance(v, int) and abs(v) >= 10**30)
                 or v in ("../pwned", "RPN1\n", "A" * 300)
+            )
             out.append((f"{key} = {str(v)[:20]}", json.dumps(d).encode(), never, key))
         d = dict(doc)
         del d[key]
         out.append((f"{key} missing", json.dumps(d).encode(), key not in ("format", "version") and True, key))
     out.append(("unknown key", json.dumps({**doc, "zz_unknown": 1}).encode(), True, "zz_unknown"))
-    out.append(("deep nesting", ('{"format": "vmcbraid.state", "version": 1, "V": ' + "[" * 5000 + "]" * 5000 + "}").encode(), True, None))
-    out.append(("huge integer", ('{"format": "vmcbraid.state", "version": 1, "iteration": ' + "9" * 5000 + "}").encode(), True, None))
+    out.append(
+        (
+            "deep nesting",
+            ('{"format": "vmcbraid.state", "version": 1, "V": ' + "[" * 5000 + "]" * 5000 + "}").encode(),
+            True,
+            None,
+        )
+    )
+    out.append(
+        (
+            "huge integer",
+            ('{"format": "vmcbraid.state", "version": 1, "iteration": ' + "9" * 5000 + "}").encode(),
+            True,
+            None,
+        )
+    )
     raw = text.encode()
     for _ in range(20):
         cut = rng.randrange(len(raw))
@@ -163,7 +262,11 @@ def _json_mutations(text: str, rng: random.Random) -> list[tuple[str, bytes, boo
 def _csv_mutations(path: Path, rows: int, rng: random.Random, n: int) -> list[tuple[str, bytes, bool, str | None]]:
     lines = path.read_text().splitlines()[: rows + 1]
     header = lines[0].split(",")
-    numeric = [i for i, c in enumerate(header) if c not in ("module", "boot_id", "genome_checksum", "events", "parents", "inferred_parents")]
+    numeric = [
+        i
+        for i, c in enumerate(header)
+        if c not in ("module", "boot_id", "genome_checksum", "events", "parents", "inferred_parents")
+    ]
     never_cells = ["inf", "-inf", "nan", "1e308", "-1e308", "-5", "7", "1e400", "x", "1e18"]
     out: list[tuple[str, bytes, bool, str | None]] = [("good", ("\n".join(lines) + "\n").encode(), False, None)]
     for _ in range(n):
@@ -173,11 +276,20 @@ def _csv_mutations(path: Path, rows: int, rng: random.Random, n: int) -> list[tu
         cells = lines[r].split(",")
         if header[c] in ("seq", "messages", "late") and v in ("-5", "7"):
             continue  # station bookkeeping columns the figures do not read
-        if v in ("7", "-5") and (header[c] in ("station_time", "time", "last_seen", "iteration", "dropped", "gaps", "restarts")
-                                 or header[c].startswith("accel_")):
+        if v in ("7", "-5") and (
+            header[c] in ("station_time", "time", "last_seen", "iteration", "dropped", "gaps", "restarts")
+            or header[c].startswith("accel_")
+        ):
             continue  # 7 is a fine time, count or acceleration (g), -5 a fine acceleration
         cells[c] = v
-        out.append((f"row {r} {header[c]} = {v}", ("\n".join(lines[:r] + [",".join(cells)] + lines[r + 1:]) + "\n").encode(), header[c] not in ("seq", "messages", "late"), header[c]))
+        out.append(
+            (
+                f"row {r} {header[c]} = {v}",
+                ("\n".join(lines[:r] + [",".join(cells)] + lines[r + 1 :]) + "\n").encode(),
+                header[c] not in ("seq", "messages", "late"),
+                header[c],
+            )
+        )
     for _ in range(n // 4):
         cut = rng.randrange(len(lines[0]) + 1, len("\n".join(lines)))
         out.append((f"truncated at {cut}", "\n".join(lines).encode()[:cut], False, None))
@@ -196,7 +308,7 @@ def _run_cli(argv: list[str]) -> tuple[int | None, str, str, BaseException | Non
     with contextlib.redirect_stdout(out), contextlib.redirect_stderr(err):
         try:
             code = main(argv)
-        except BaseException as e:  # noqa: BLE001 - a crash is what the suite counts
+        except BaseException as e:
             exc = e
     return code, out.getvalue(), err.getvalue(), exc
 
@@ -296,11 +408,25 @@ def test_log_readers_under_hostile_cells(tmp_path, log, rows):
         path = tmp_path / f"plot{n}.csv"
         path.write_bytes(data)
         out = tmp_path / f"plot{n}.png"
-        _judge(f"plot module {log}: {what}", path, ["plot", "module", str(path), "-o", str(out), "--module", "RPN1"], must_fail, problems)
+        _judge(
+            f"plot module {log}: {what}",
+            path,
+            ["plot", "module", str(path), "-o", str(out), "--module", "RPN1"],
+            must_fail,
+            problems,
+        )
         if station:
-            _judge(f"plot growth {log}: {what}", path, ["plot", "growth", str(path), "-o", str(out)], must_fail, problems)
+            _judge(
+                f"plot growth {log}: {what}", path, ["plot", "growth", str(path), "-o", str(out)], must_fail, problems
+            )
         if must_fail:  # a good log would be served until stopped: only bad ones go to the CLI
-            _judge(f"dashboard --replay {log}: {what}", path, ["station", "dashboard", "--replay", str(path), "--port", "0"], True, problems)
+            _judge(
+                f"dashboard --replay {log}: {what}",
+                path,
+                ["station", "dashboard", "--replay", str(path), "--port", "0"],
+                True,
+                problems,
+            )
     assert not problems, "\n".join(problems[:20])
 
 
@@ -311,10 +437,25 @@ def test_recordings_under_hostile_messages(tmp_path):
     write_recording(good, read_log(EXAMPLES / "logs" / "growth-station.csv").entries[:10])
     lines = good.read_text().splitlines()
     problems: list[str] = []
-    hostile = ['{"record": 1}', '{"record": {"module": "RPN1"}}', "[1, 2]", "{", "NaN", '{"station_time": Infinity, "record": {}}',
-               "[" * 5000, '{"parents": 5, "record": ' + json.dumps(json.loads(lines[1])["record"]) + "}"]
+    hostile = [
+        '{"record": 1}',
+        '{"record": {"module": "RPN1"}}',
+        "[1, 2]",
+        "{",
+        "NaN",
+        '{"station_time": Infinity, "record": {}}',
+        "[" * 5000,
+        '{"parents": 5, "record": ' + json.dumps(json.loads(lines[1])["record"]) + "}",
+    ]
     rec = json.loads(lines[1])
-    for field, v in [("time", float("inf")), ("R", -5), ("V", [1e308, 0]), ("iteration", 1e18), ("module", "../x"), ("S_m", "x")]:
+    for field, v in [
+        ("time", float("inf")),
+        ("R", -5),
+        ("V", [1e308, 0]),
+        ("iteration", 1e18),
+        ("module", "../x"),
+        ("S_m", "x"),
+    ]:
         r = {**rec, "record": {**rec["record"], field: v}}
         hostile.append(json.dumps(r))
     for n, h in enumerate(hostile):
@@ -330,12 +471,66 @@ _scalars = st.one_of(
     st.floats(allow_nan=True, allow_infinity=True),
     st.booleans(),
     st.text(max_size=40),
-    st.sampled_from(["RPN1", "RPN1-1", "RPN2-2", "paper", "edge", "L0", "L2", "suggested", "tilt", "add_module", "shelf", "window", "reach"]),
+    st.sampled_from(
+        [
+            "RPN1",
+            "RPN1-1",
+            "RPN2-2",
+            "paper",
+            "edge",
+            "L0",
+            "L2",
+            "suggested",
+            "tilt",
+            "add_module",
+            "shelf",
+            "window",
+            "reach",
+        ]
+    ),
 )
-_values = st.recursive(_scalars, lambda inner: st.lists(inner, max_size=4) | st.dictionaries(st.sampled_from(["id", "x", "parent", "at"]), inner, max_size=3), max_leaves=12)
-_KEYS = ["id", "parent", "level", "light", "tilt", "at", "action", "module", "tx", "rx", "led", "threshold", "queue_len", "l_max",
-         "sigma", "R0", "V0", "wait_min", "wait_max", "duration", "seed", "name", "start", "end", "x",
-         "environment", "budget", "weights", "target", "count", "position", "generations", "alpha"]
+_values = st.recursive(
+    _scalars,
+    lambda inner: (
+        st.lists(inner, max_size=4) | st.dictionaries(st.sampled_from(["id", "x", "parent", "at"]), inner, max_size=3)
+    ),
+    max_leaves=12,
+)
+_KEYS = [
+    "id",
+    "parent",
+    "level",
+    "light",
+    "tilt",
+    "at",
+    "action",
+    "module",
+    "tx",
+    "rx",
+    "led",
+    "threshold",
+    "queue_len",
+    "l_max",
+    "sigma",
+    "R0",
+    "V0",
+    "wait_min",
+    "wait_max",
+    "duration",
+    "seed",
+    "name",
+    "start",
+    "end",
+    "x",
+    "environment",
+    "budget",
+    "weights",
+    "target",
+    "count",
+    "position",
+    "generations",
+    "alpha",
+]
 
 
 def _toml_value(v: object) -> str:
@@ -356,13 +551,39 @@ def _toml_value(v: object) -> str:
 
 @st.composite
 def _documents(draw: st.DrawFn) -> tuple[str, str]:
-    kind = draw(st.sampled_from(["genome", "structure", "wiring", "scenario", "connectivity", "experiment", "slots", "evolve"]))
+    kind = draw(
+        st.sampled_from(["genome", "structure", "wiring", "scenario", "connectivity", "experiment", "slots", "evolve"])
+    )
     top = draw(st.dictionaries(st.sampled_from(_KEYS), _values, max_size=4))
-    out = [f'format = "vmcbraid.{kind}"', "version = 1"] + [f"{k} = {_toml_value(v)}" for k, v in top.items() if k not in ("format", "version")]
-    for table in draw(st.lists(st.sampled_from(["module", "event", "parent", "leaf", "slot", "constants", "link", "decoder.edge", "environment",
-                                                 "evaluation", "objective.weights", "variants.lamp", "optimiser.fixed"]), max_size=4)):
+    out = [f'format = "vmcbraid.{kind}"', "version = 1"] + [
+        f"{k} = {_toml_value(v)}" for k, v in top.items() if k not in ("format", "version")
+    ]
+    for table in draw(
+        st.lists(
+            st.sampled_from(
+                [
+                    "module",
+                    "event",
+                    "parent",
+                    "leaf",
+                    "slot",
+                    "constants",
+                    "link",
+                    "decoder.edge",
+                    "environment",
+                    "evaluation",
+                    "objective.weights",
+                    "variants.lamp",
+                    "optimiser.fixed",
+                ]
+            ),
+            max_size=4,
+        )
+    ):
         body = draw(st.dictionaries(st.sampled_from(_KEYS), _values, min_size=1, max_size=4))
-        header = f"[[{table}]]" if table in ("module", "event", "parent", "leaf", "slot", "variants.lamp") else f"[{table}]"
+        header = (
+            f"[[{table}]]" if table in ("module", "event", "parent", "leaf", "slot", "variants.lamp") else f"[{table}]"
+        )
         out += [header] + [f"{k} = {_toml_value(v)}" for k, v in body.items()]
     return kind, "\n".join(out) + "\n"
 
@@ -407,14 +628,21 @@ def _only_config_errors(kind: str, text: str) -> None:
         FIGURES["accepted"] += 1
 
 
-@settings(max_examples=150 * SCALE, deadline=None, suppress_health_check=[HealthCheck.too_slow, HealthCheck.data_too_large])
+@settings(
+    max_examples=150 * SCALE, deadline=None, suppress_health_check=[HealthCheck.too_slow, HealthCheck.data_too_large]
+)
 @given(_documents())
 def test_any_document_gives_a_value_or_one_located_error(doc):
     _only_config_errors(*doc)
 
 
 @settings(max_examples=100 * SCALE, deadline=None, suppress_health_check=[HealthCheck.too_slow])
-@given(st.sampled_from(["genome", "structure", "wiring", "scenario", "connectivity", "experiment", "slots", "evolve", "state"]), st.text(max_size=300))
+@given(
+    st.sampled_from(
+        ["genome", "structure", "wiring", "scenario", "connectivity", "experiment", "slots", "evolve", "state"]
+    ),
+    st.text(max_size=300),
+)
 def test_any_text_gives_a_value_or_one_located_error(kind, text):
     _only_config_errors(kind, text)
 
@@ -426,8 +654,30 @@ _RANGE = re.compile(
     r"|N >= (?P<n>\d+)"
     r"|(?P<one>1) or (?P<two>2)"
 )
-HOSTILE_NUMBERS = ["nan", "inf", "-inf", "1e308", "-1e308", "1e400", "-1", "0", "1", "0.5", "70000", "65535", "100000000000000000000000000000",
-                   "x", "", "0x10", "1_000", " 5 ", "-0", "3.0", "1e-9", "99999999999"]
+HOSTILE_NUMBERS = [
+    "nan",
+    "inf",
+    "-inf",
+    "1e308",
+    "-1e308",
+    "1e400",
+    "-1",
+    "0",
+    "1",
+    "0.5",
+    "70000",
+    "65535",
+    "100000000000000000000000000000",
+    "x",
+    "",
+    "0x10",
+    "1_000",
+    " 5 ",
+    "-0",
+    "3.0",
+    "1e-9",
+    "99999999999",
+]
 
 
 def _numeric_options() -> list[tuple[list[str], str, str, object]]:
@@ -442,7 +692,9 @@ def _numeric_options() -> list[tuple[list[str], str, str, object]]:
                 for name, sp in a.choices.items():
                     walk(sp, path + [name])
             elif a.type in (int, float):
-                raise AssertionError(f"{' '.join(path)} {a.option_strings}: a bare {a.type.__name__} type has no range; use vmcbraid.cli._args")
+                raise AssertionError(
+                    f"{' '.join(path)} {a.option_strings}: a bare {a.type.__name__} type has no range; use vmcbraid.cli._args"
+                )
             elif a.type is not None and a.option_strings and getattr(a.type, "__name__", "") in ("number", "integer"):
                 out.append((path, a.option_strings[-1], a.help or "", a.type))
 
@@ -457,7 +709,12 @@ def _documented_range(help_text: str) -> tuple[float, float, bool, bool]:
         return float(m.group("lo")), float(m.group("hi")), m.group("lo_b") == "(", m.group("hi_b") == ")"
     if m.group("a") is not None:
         b = m.group("b")
-        return float(m.group("a").replace("_", "")), float(2**63 - 1 if b == "2**63-1" else b.replace("_", "")), False, False
+        return (
+            float(m.group("a").replace("_", "")),
+            float(2**63 - 1 if b == "2**63-1" else b.replace("_", "")),
+            False,
+            False,
+        )
     if m.group("n") is not None:
         return float(m.group("n")), float(2**53), False, False
     return 1.0, 2.0, False, False
@@ -510,10 +767,19 @@ def test_every_numeric_option_has_a_documented_range_and_keeps_to_it():
     "argv, words",
     [
         (["station", "listen", "--duration", "inf", "--no-csv"], "--duration: expected a finite number"),
-        (["station", "dashboard", "--replay", "x.csv", "--port", "70000"], "--port: 70000 is out of range; expected an integer in [0, 65535]"),
+        (
+            ["station", "dashboard", "--replay", "x.csv", "--port", "70000"],
+            "--port: 70000 is out of range; expected an integer in [0, 65535]",
+        ),
         (["station", "dashboard", "--replay", "x.csv", "--port", "-1"], "--port: -1 is out of range"),
-        (["solve", "examples/paper-five-modules.toml", "--tolerance", "inf"], "--tolerance: expected a finite number in [0, 1]"),
-        (["node", "run", "--genome", "g", "--state", "s", "--log", "l", "--module", "R" * 300], "--module: expected a module id"),
+        (
+            ["solve", "examples/paper-five-modules.toml", "--tolerance", "inf"],
+            "--tolerance: expected a finite number in [0, 1]",
+        ),
+        (
+            ["node", "run", "--genome", "g", "--state", "s", "--log", "l", "--module", "R" * 300],
+            "--module: expected a module id",
+        ),
         (["twin", "run", "x.toml", "--speed", "nan"], "--speed: expected a finite number in (0, 1000000]"),
     ],
 )
@@ -534,9 +800,16 @@ def test_hostile_files_through_a_real_process(tmp_path):
     fifo = tmp_path / "fifo.toml"
     os.mkfifo(fifo)
     deep = tmp_path / "deep.toml"
-    deep.write_text('format = "vmcbraid.connectivity"\nversion = 1\n[[module]]\nid = "A"\nparent = ' + "[" * 3000 + "]" * 3000 + "\n")
+    deep.write_text(
+        'format = "vmcbraid.connectivity"\nversion = 1\n[[module]]\nid = "A"\nparent = '
+        + "[" * 3000
+        + "]" * 3000
+        + "\n"
+    )
     bad_parent = tmp_path / "p.toml"
-    bad_parent.write_text('format = "vmcbraid.structure"\nversion = 1\n[[module]]\nid = "A"\n[[module]]\nid = "B"\nparent = [1]\n')
+    bad_parent.write_text(
+        'format = "vmcbraid.structure"\nversion = 1\n[[module]]\nid = "A"\n[[module]]\nid = "B"\nparent = [1]\n'
+    )
     csv = tmp_path / "inf.csv"
     lines = (EXAMPLES / "logs" / "growth-RPN1.csv").read_text().splitlines()[:5]
     header = lines[0].split(",")
@@ -548,7 +821,10 @@ def test_hostile_files_through_a_real_process(tmp_path):
         (["check", str(deep)], "nested deeper than 16 levels"),
         (["solve", str(bad_parent)], "module[1].parent: expected a list of leaf ports"),
         (["plot", "module", str(csv), "-o", str(tmp_path / "x.png")], "column 'iteration': 'inf' is out of range"),
-        (["plot", "module", str(EXAMPLES / "logs" / "growth-RPN1.csv"), "-o", "/proc/no/such/x.png"], "cannot write the figure"),
+        (
+            ["plot", "module", str(EXAMPLES / "logs" / "growth-RPN1.csv"), "-o", "/proc/no/such/x.png"],
+            "cannot write the figure",
+        ),
     ]:
         r = subprocess.run([sys.executable, "-m", "vmcbraid", *argv], capture_output=True, text=True, timeout=60)
         FIGURES["inputs"] += 1

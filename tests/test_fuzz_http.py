@@ -17,16 +17,15 @@ import logging
 import random
 import socket
 import threading
-import time
 from pathlib import Path
 from typing import Any
 
 import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
-from stationproc import wait_for
 
 from helpers.sample import run_sample
+from stationproc import wait_for
 from vmcbraid.views.dashboard import SERVER_THREADS, start_server
 from vmcbraid.views.replay import RecordedStation
 
@@ -82,7 +81,7 @@ def request(port: int, raw: bytes, timeout: float = 20.0) -> str:
                 data += chunk
         except ConnectionResetError:
             pass
-        except socket.timeout:
+        except TimeoutError:
             raise AssertionError(f"no answer within {timeout} s (a hang) to {raw[:200]!r}") from None
     if not data:
         return "closed"
@@ -91,9 +90,16 @@ def request(port: int, raw: bytes, timeout: float = 20.0) -> str:
     return first[1].decode()
 
 
-def http(method: str, path: str, body: bytes | str = b"", headers: dict[str, str] | None = None, version: str = "HTTP/1.1") -> bytes:
+def http(
+    method: str, path: str, body: bytes | str = b"", headers: dict[str, str] | None = None, version: str = "HTTP/1.1"
+) -> bytes:
     body = body.encode() if isinstance(body, str) else body
-    hs = {"Host": "127.0.0.1", "Connection": "close", **({"Content-Length": str(len(body))} if body else {}), **(headers or {})}
+    hs = {
+        "Host": "127.0.0.1",
+        "Connection": "close",
+        **({"Content-Length": str(len(body))} if body else {}),
+        **(headers or {}),
+    }
     head = f"{method} {path} {version}\r\n" + "".join(f"{k}: {v}\r\n" for k, v in hs.items()) + "\r\n"
     return head.encode("latin-1", "replace") + body
 
@@ -107,7 +113,11 @@ def _callbacks(srv) -> list[dict]:
     """The app's real callbacks as the page calls them (output spec, inputs, states)."""
     out = []
     for key, cb in srv.app.callback_map.items():
-        outputs = [{"id": o.component_id, "property": o.component_property} for o in cb["output"]] if isinstance(cb.get("output"), list) else None
+        outputs = (
+            [{"id": o.component_id, "property": o.component_property} for o in cb["output"]]
+            if isinstance(cb.get("output"), list)
+            else None
+        )
         out.append({"output": key, "inputs": cb["inputs"], "state": cb.get("state", []), "outputs": outputs})
     return out
 
@@ -127,9 +137,29 @@ def _valid_body(cb: dict, values: list[Any], state_values: list[Any]) -> dict:
     }
 
 
-HOSTILE_JSON: list[Any] = [None, True, 0, -1, 2**70, 1e308, "", "x", "RPN1\n", "../../etc/passwd", [], [1, [2, [3]]], {},
-                           {"module": 5}, {"module": [1]}, {"module": "RPN1", "leaf": "x"}, {"module": "RPN1", "leaf": 10**20},
-                           {"module": "NOPE", "node": None}, {"id": {"$ne": 1}}, "\u0000" * 10, "é" * 1000]
+HOSTILE_JSON: list[Any] = [
+    None,
+    True,
+    0,
+    -1,
+    2**70,
+    1e308,
+    "",
+    "x",
+    "RPN1\n",
+    "../../etc/passwd",
+    [],
+    [1, [2, [3]]],
+    {},
+    {"module": 5},
+    {"module": [1]},
+    {"module": "RPN1", "leaf": "x"},
+    {"module": "RPN1", "leaf": 10**20},
+    {"module": "NOPE", "node": None},
+    {"id": {"$ne": 1}},
+    "\u0000" * 10,
+    "é" * 1000,
+]
 
 
 def corpus(srv, seed: int = SEED, n_random: int = 200) -> list[tuple[str, bytes]]:
@@ -143,8 +173,17 @@ def corpus(srv, seed: int = SEED, n_random: int = 200) -> list[tuple[str, bytes]
         ("update: an array", update("[1,2]")),
         ("update: empty object", update("{}")),
         ("update: output a number", update({"output": 5})),
-        ("update: unknown output", update({"output": "nope.children", "outputs": {"id": "nope", "property": "children"},
-                                           "inputs": [], "changedPropIds": []})),
+        (
+            "update: unknown output",
+            update(
+                {
+                    "output": "nope.children",
+                    "outputs": {"id": "nope", "property": "children"},
+                    "inputs": [],
+                    "changedPropIds": [],
+                }
+            ),
+        ),
         ("update: deep nesting", update("[" * 100_000)),
         ("update: not UTF-8", http("POST", UPDATE, b"\xff\xfe{}", {"Content-Type": "application/json"})),
         ("update: form body", http("POST", UPDATE, "a=b", {"Content-Type": "application/x-www-form-urlencoded"})),
@@ -161,13 +200,40 @@ def corpus(srv, seed: int = SEED, n_random: int = 200) -> list[tuple[str, bytes]
         ("method with NUL", b"G\x00T / HTTP/1.1\r\nHost: x\r\n\r\n"),
         ("huge header", http("GET", "/", headers={"X-Big": "a" * 100_000})),
         ("many headers", b"GET / HTTP/1.1\r\n" + b"".join(b"X-%d: y\r\n" % k for k in range(5000)) + b"\r\n"),
-        ("negative Content-Length", b"POST " + UPDATE.encode() + b" HTTP/1.1\r\nHost: x\r\nContent-Length: -5\r\n\r\n{}"),
-        ("Content-Length not a number", b"POST " + UPDATE.encode() + b" HTTP/1.1\r\nHost: x\r\nContent-Length: abc\r\n\r\n{}"),
-        ("Content-Length too large", b"POST " + UPDATE.encode() + b" HTTP/1.1\r\nHost: x\r\nContent-Type: application/json\r\nContent-Length: 99999999999\r\n\r\n{}"),
-        ("Content-Length longer than the body", b"POST " + UPDATE.encode() + b" HTTP/1.1\r\nHost: x\r\nContent-Type: application/json\r\nContent-Length: 500\r\n\r\n{}"),
-        ("two Content-Lengths", b"POST " + UPDATE.encode() + b" HTTP/1.1\r\nHost: x\r\nContent-Length: 2\r\nContent-Length: 3\r\n\r\n{}"),
-        ("chunked junk", b"POST " + UPDATE.encode() + b" HTTP/1.1\r\nHost: x\r\nTransfer-Encoding: chunked\r\n\r\nzz\r\n"),
-        ("chunked and Content-Length", b"POST " + UPDATE.encode() + b" HTTP/1.1\r\nHost: x\r\nTransfer-Encoding: chunked\r\nContent-Length: 4\r\n\r\n0\r\n\r\n"),
+        (
+            "negative Content-Length",
+            b"POST " + UPDATE.encode() + b" HTTP/1.1\r\nHost: x\r\nContent-Length: -5\r\n\r\n{}",
+        ),
+        (
+            "Content-Length not a number",
+            b"POST " + UPDATE.encode() + b" HTTP/1.1\r\nHost: x\r\nContent-Length: abc\r\n\r\n{}",
+        ),
+        (
+            "Content-Length too large",
+            b"POST "
+            + UPDATE.encode()
+            + b" HTTP/1.1\r\nHost: x\r\nContent-Type: application/json\r\nContent-Length: 99999999999\r\n\r\n{}",
+        ),
+        (
+            "Content-Length longer than the body",
+            b"POST "
+            + UPDATE.encode()
+            + b" HTTP/1.1\r\nHost: x\r\nContent-Type: application/json\r\nContent-Length: 500\r\n\r\n{}",
+        ),
+        (
+            "two Content-Lengths",
+            b"POST " + UPDATE.encode() + b" HTTP/1.1\r\nHost: x\r\nContent-Length: 2\r\nContent-Length: 3\r\n\r\n{}",
+        ),
+        (
+            "chunked junk",
+            b"POST " + UPDATE.encode() + b" HTTP/1.1\r\nHost: x\r\nTransfer-Encoding: chunked\r\n\r\nzz\r\n",
+        ),
+        (
+            "chunked and Content-Length",
+            b"POST "
+            + UPDATE.encode()
+            + b" HTTP/1.1\r\nHost: x\r\nTransfer-Encoding: chunked\r\nContent-Length: 4\r\n\r\n0\r\n\r\n",
+        ),
         ("long URL", http("GET", "/" + "a" * 70_000)),
         ("percent junk", http("GET", "/%ff%00%2e%2e")),
         ("query junk", http("GET", "/?%ff=%00&a[]=1&" + "x=" * 1000)),
@@ -185,7 +251,9 @@ def corpus(srv, seed: int = SEED, n_random: int = 200) -> list[tuple[str, bytes]
             for v in HOSTILE_JSON:
                 vals = [None] * (n_in + n_st)
                 vals[k] = v
-                cases.append((f"callback {cb['output'][:40]} value {k}", update(_valid_body(cb, vals[:n_in], vals[n_in:]))))
+                cases.append(
+                    (f"callback {cb['output'][:40]} value {k}", update(_valid_body(cb, vals[:n_in], vals[n_in:])))
+                )
         body = _valid_body(cb, [1] * n_in, [None] * n_st)
         for key in list(body):
             broken = dict(body)
@@ -193,8 +261,9 @@ def corpus(srv, seed: int = SEED, n_random: int = 200) -> list[tuple[str, bytes]
             cases.append((f"callback without {key}", update(broken)))
             for v in (None, 5, "x", [[]], {"a": {}}):
                 cases.append((f"callback {key} = {v!r}", update({**body, key: v})))
-    templates = [raw for _, raw in cases[:5]] + [update(_valid_body(cb, [1] * len(cb["inputs"]), [None] * len(cb["state"])))
-                                                for cb in _callbacks(srv)]
+    templates = [raw for _, raw in cases[:5]] + [
+        update(_valid_body(cb, [1] * len(cb["inputs"]), [None] * len(cb["state"]))) for cb in _callbacks(srv)
+    ]
     for k in range(n_random):  # byte mutations of valid requests
         data = bytearray(rng.choice(templates))
         for _ in range(rng.randint(1, 6)):
@@ -232,8 +301,16 @@ def test_seeded_junk_gets_4xx_never_5xx_nor_a_traceback(server, log_text, capfd)
             assert status == VALID[name], (name, status)
     out, err = capfd.readouterr()
     tracebacks = sum("Traceback" in x for x in log_text) + out.count("Traceback") + err.count("Traceback")
-    _write({"seed": SEED, "inputs": len(cases), "statuses": dict(sorted(outcomes.items())), "5xx": len(fives),
-            "tracebacks": tracebacks, "refused_by_the_app": server.refused})
+    _write(
+        {
+            "seed": SEED,
+            "inputs": len(cases),
+            "statuses": dict(sorted(outcomes.items())),
+            "5xx": len(fives),
+            "tracebacks": tracebacks,
+            "refused_by_the_app": server.refused,
+        }
+    )
     assert not fives, fives[:5]
     assert tracebacks == 0, [x for x in log_text if "Traceback" in x][:2] or err[-2000:]
     assert request(server.port, http("GET", "/")) == "200"  # still serving
@@ -244,34 +321,82 @@ def test_seeded_junk_gets_4xx_never_5xx_nor_a_traceback(server, log_text, capfd)
 
 @st.composite
 def raw_requests(draw: st.DrawFn) -> bytes:
-    method = draw(st.sampled_from(["GET", "POST", "HEAD", "PUT", "DELETE", "OPTIONS", "PATCH"]) | st.text("ABCDEFGHIJKLMNOPQRSTUVWXYZ", min_size=1, max_size=10))
-    path = draw(st.sampled_from(["/", "/_dash-layout", "/_dash-dependencies", UPDATE, "/_dash-component-suites/dash/",
-                                 "/assets/", "/_reload-hash", "/_favicon.ico"]))
+    method = draw(
+        st.sampled_from(["GET", "POST", "HEAD", "PUT", "DELETE", "OPTIONS", "PATCH"])
+        | st.text("ABCDEFGHIJKLMNOPQRSTUVWXYZ", min_size=1, max_size=10)
+    )
+    path = draw(
+        st.sampled_from(
+            [
+                "/",
+                "/_dash-layout",
+                "/_dash-dependencies",
+                UPDATE,
+                "/_dash-component-suites/dash/",
+                "/assets/",
+                "/_reload-hash",
+                "/_favicon.ico",
+            ]
+        )
+    )
     path += draw(st.text(st.characters(min_codepoint=33, max_codepoint=126), max_size=30))
-    headers = draw(st.dictionaries(st.sampled_from(["Content-Type", "Accept", "Cookie", "X-Dash", "Content-Encoding", "Range",
-                                                    "If-None-Match", "Accept-Encoding"]),
-                                   st.text(st.characters(min_codepoint=32, max_codepoint=126), max_size=40), max_size=4))
-    body = draw(st.one_of(st.binary(max_size=300), st.builds(lambda v: json.dumps(v).encode(),
-                                                              st.recursive(st.none() | st.integers() | st.text(max_size=8),
-                                                                           lambda c: st.lists(c, max_size=3) | st.dictionaries(st.text(max_size=6), c, max_size=3),
-                                                                           max_leaves=10))))
+    headers = draw(
+        st.dictionaries(
+            st.sampled_from(
+                [
+                    "Content-Type",
+                    "Accept",
+                    "Cookie",
+                    "X-Dash",
+                    "Content-Encoding",
+                    "Range",
+                    "If-None-Match",
+                    "Accept-Encoding",
+                ]
+            ),
+            st.text(st.characters(min_codepoint=32, max_codepoint=126), max_size=40),
+            max_size=4,
+        )
+    )
+    body = draw(
+        st.one_of(
+            st.binary(max_size=300),
+            st.builds(
+                lambda v: json.dumps(v).encode(),
+                st.recursive(
+                    st.none() | st.integers() | st.text(max_size=8),
+                    lambda c: st.lists(c, max_size=3) | st.dictionaries(st.text(max_size=6), c, max_size=3),
+                    max_leaves=10,
+                ),
+            ),
+        )
+    )
     return http(method, path, body, headers)
 
 
-@settings(max_examples=150, deadline=None, derandomize=True, suppress_health_check=[HealthCheck.function_scoped_fixture])
+@settings(
+    max_examples=150, deadline=None, derandomize=True, suppress_health_check=[HealthCheck.function_scoped_fixture]
+)
 @given(raw=raw_requests())
 def test_random_requests_never_get_a_5xx(server, raw: bytes) -> None:
     status = request(server.port, raw)
     assert not status.startswith("5"), (status, raw[:300])
 
 
-@settings(max_examples=200, deadline=None, derandomize=True, suppress_health_check=[HealthCheck.function_scoped_fixture])
+@settings(
+    max_examples=200, deadline=None, derandomize=True, suppress_health_check=[HealthCheck.function_scoped_fixture]
+)
 @given(data=st.data())
 def test_random_callback_payloads_never_get_a_5xx(server, data) -> None:
     cb = data.draw(st.sampled_from(_callbacks(server)))
-    value = st.recursive(st.none() | st.booleans() | st.integers() | st.floats(allow_nan=False) | st.text(max_size=10),
-                         lambda c: st.lists(c, max_size=3) | st.dictionaries(st.sampled_from(["module", "leaf", "node", "id", "x"]), c, max_size=3),
-                         max_leaves=8)
+    value = st.recursive(
+        st.none() | st.booleans() | st.integers() | st.floats(allow_nan=False) | st.text(max_size=10),
+        lambda c: (
+            st.lists(c, max_size=3)
+            | st.dictionaries(st.sampled_from(["module", "leaf", "node", "id", "x"]), c, max_size=3)
+        ),
+        max_leaves=8,
+    )
     vals = data.draw(st.lists(value, min_size=len(cb["inputs"]), max_size=len(cb["inputs"])))
     states = data.draw(st.lists(value, min_size=len(cb["state"]), max_size=len(cb["state"])))
     status = request(server.port, update(_valid_body(cb, vals, states)))
@@ -298,7 +423,7 @@ def test_300_idle_connections_do_not_make_300_threads(log_text) -> None:
             s.settimeout(10)
             try:
                 closed += s.recv(1) == b""
-            except (ConnectionResetError, socket.timeout):
+            except (TimeoutError, ConnectionResetError):
                 closed += 1
         assert closed == 100  # every accepted idle connection was closed by the server
     finally:

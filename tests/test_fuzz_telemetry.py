@@ -25,11 +25,19 @@ import pytest
 import zmq
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
+
 from stationproc import wait_for
 from telemetry_records import make_record
-
 from vmcbraid.station.aggregator import Station, StationConfig
-from vmcbraid.telemetry.codec import MAX_MESSAGE_BYTES, DecodeError, Envelope, decode, encode, heartbeat_envelope, iteration_envelope
+from vmcbraid.telemetry.codec import (
+    MAX_MESSAGE_BYTES,
+    DecodeError,
+    Envelope,
+    decode,
+    encode,
+    heartbeat_envelope,
+    iteration_envelope,
+)
 
 pytestmark = pytest.mark.timeout(300)
 
@@ -40,11 +48,33 @@ ARTIFACTS = Path(__file__).resolve().parents[1] / "test-artifacts"
 
 ID = re.compile(r"[A-Za-z][A-Za-z0-9_.]{0,31}")
 RANGES = {  # field: (low, high), inclusive
-    "sent": (0, 1e10), "time": (0, 1e10), "R_in": (0, 1), "R": (0, 3), "S": (0, 1), "V": (0, 1000), "R_out": (0, 3),
-    "S_m": (0, 2), "S_out": (0, 2), "light_raw": (0, 1), "light": (0, 1), "accel": (-16, 16), "tilt": (0, 1),
+    "sent": (0, 1e10),
+    "time": (0, 1e10),
+    "R_in": (0, 1),
+    "R": (0, 3),
+    "S": (0, 1),
+    "V": (0, 1000),
+    "R_out": (0, 3),
+    "S_m": (0, 2),
+    "S_out": (0, 2),
+    "light_raw": (0, 1),
+    "light": (0, 1),
+    "accel": (-16, 16),
+    "tilt": (0, 1),
 }
-SHAPES = {"R_in": (3,), "S_out": (3,), "S": (2,), "V": (2,), "R_out": (2,), "light": (2,), "tilt": (2,),
-          "light_raw": (2, 4), "accel": (2, 3), "parent_connected": (3,), "child_connected": (2,)}
+SHAPES = {
+    "R_in": (3,),
+    "S_out": (3,),
+    "S": (2,),
+    "V": (2,),
+    "R_out": (2,),
+    "light": (2,),
+    "tilt": (2,),
+    "light_raw": (2, 4),
+    "accel": (2, 3),
+    "parent_connected": (3,),
+    "child_connected": (2,),
+}
 
 
 def _numbers(value: Any, shape: tuple[int, ...], none_ok: bool) -> list[float]:
@@ -73,7 +103,12 @@ def check_accepted(env: Envelope) -> None:
     if env.kind == "heartbeat":
         assert r is None
         return
-    assert r is not None and (r.module, r.boot_id, r.iteration, r.time) == (env.module, env.boot_id, env.iteration, env.time)
+    assert r is not None and (r.module, r.boot_id, r.iteration, r.time) == (
+        env.module,
+        env.boot_id,
+        env.iteration,
+        env.time,
+    )
     for name, (low, high) in RANGES.items():
         if name in ("sent", "time"):
             continue
@@ -86,7 +121,11 @@ def check_accepted(env: Envelope) -> None:
         assert len(v) == SHAPES[name][0] and all(type(b) is bool for b in v)
     assert type(r.generated) is bool
     assert type(r.dropped) is int and 0 <= r.dropped <= 2**53
-    assert isinstance(r.events, list) and len(r.events) <= 64 and all(isinstance(e, str) and e.isprintable() and len(e) <= 256 for e in r.events)
+    assert (
+        isinstance(r.events, list)
+        and len(r.events) <= 64
+        and all(isinstance(e, str) and e.isprintable() and len(e) <= 256 for e in r.events)
+    )
 
 
 def classify(data: bytes) -> tuple[str, Envelope | None]:
@@ -102,10 +141,53 @@ def classify(data: bytes) -> tuple[str, Envelope | None]:
 # --- the seeded corpus -------------------------------------------------------------------------------
 
 HOSTILE_VALUES: list[Any] = [
-    None, True, False, 0, -1, 1, 2, 2**53, 2**53 + 1, 2**63, -(2**63), 10**30, -0.0, 1e-320, 0.5, 1.0000001, 3.5, 17,
-    -5.0, 1e15, -1e9, 1e300, -1e300, 1.7976931348623157e308, "", "x", "1", "NaN", "RPN1\n", "RPN1\r\n", "../pwned",
-    "\u0000", "\x1b[31m", "a" * 300, "é" * 40, [], [None], [0.5], [0.5, 0.5], [0.5, 0.5, 0.5], [[0.5] * 4] * 2,
-    [[0.0, 0.0, 1.0]] * 2, [1e308, -1e308], [True, False], {}, {"a": 1}, [[[[[]]]]],
+    None,
+    True,
+    False,
+    0,
+    -1,
+    1,
+    2,
+    2**53,
+    2**53 + 1,
+    2**63,
+    -(2**63),
+    10**30,
+    -0.0,
+    1e-320,
+    0.5,
+    1.0000001,
+    3.5,
+    17,
+    -5.0,
+    1e15,
+    -1e9,
+    1e300,
+    -1e300,
+    1.7976931348623157e308,
+    "",
+    "x",
+    "1",
+    "NaN",
+    "RPN1\n",
+    "RPN1\r\n",
+    "../pwned",
+    "\u0000",
+    "\x1b[31m",
+    "a" * 300,
+    "é" * 40,
+    [],
+    [None],
+    [0.5],
+    [0.5, 0.5],
+    [0.5, 0.5, 0.5],
+    [[0.5] * 4] * 2,
+    [[0.0, 0.0, 1.0]] * 2,
+    [1e308, -1e308],
+    [True, False],
+    {},
+    {"a": 1},
+    [[[[[]]]]],
 ]
 RAW_NUMBERS = ["NaN", "Infinity", "-Infinity", "1e999", "-1e999", "1e400", "0x10", "01", "1.", ".5", "+1", "1e", "--1"]
 
@@ -141,7 +223,9 @@ def _delete(obj: Any, path: tuple) -> None:
 def _seeds(rng: random.Random) -> list[dict]:
     rec = make_record("RPN2", "9f2c4e0a6b1d4c3e", 412, 1_765_540_000.25, R=0.5, R_in=[0.5, None, None])
     it = json.loads(encode(iteration_envelope(rec, 431, 1_765_540_000.26)))
-    hb = json.loads(encode(heartbeat_envelope("RPN2", "9f2c4e0a6b1d4c3e", 412, 1_765_540_000.9, 432, 1_765_540_000.9, "g0")))
+    hb = json.loads(
+        encode(heartbeat_envelope("RPN2", "9f2c4e0a6b1d4c3e", 412, 1_765_540_000.9, 432, 1_765_540_000.9, "g0"))
+    )
     return [it, hb]
 
 
@@ -155,7 +239,11 @@ def corpus(seed: int = SEED, n_mutations: int = 3000) -> list[bytes]:
             for value in HOSTILE_VALUES:
                 obj = json.loads(json.dumps(base))
                 _set(obj, path, value)
-                if path in (("module",), ("record", "module")) and "record" in obj and isinstance(obj.get("record"), dict):
+                if (
+                    path in (("module",), ("record", "module"))
+                    and "record" in obj
+                    and isinstance(obj.get("record"), dict)
+                ):
                     obj["record"]["module"] = value if path == ("module",) else obj["record"]["module"]
                 out.append(json.dumps(obj, ensure_ascii=rng.random() < 0.5).encode())
             obj = json.loads(json.dumps(base))
@@ -188,9 +276,17 @@ def corpus(seed: int = SEED, n_mutations: int = 3000) -> list[bytes]:
             depth = rng.choice([10, 1000, 100_000])
             data = bytearray(good.replace(b'"events":[]', b'"events":' + b"[" * depth + b"]" * depth))
         else:  # duplicate keys, unknown keys, a second object
-            data = bytearray(data[:-1] + rng.choice([b',"R":-1}', b',"future":[1,2,3]}', b',"module":"RPN9"}', b'}{}']))
+            data = bytearray(data[:-1] + rng.choice([b',"R":-1}', b',"future":[1,2,3]}', b',"module":"RPN9"}', b"}{}"]))
         out.append(bytes(data))
-    out += [b"", b"\xff" * 10, b"[" * 200_000, b"{" * 200_000, good * 3, good + b" " * 70_000, "é".encode("latin-1") + good]
+    out += [
+        b"",
+        b"\xff" * 10,
+        b"[" * 200_000,
+        b"{" * 200_000,
+        good * 3,
+        good + b" " * 70_000,
+        "é".encode("latin-1") + good,
+    ]
     return out
 
 
@@ -223,8 +319,16 @@ def test_seeded_corpus_through_the_codec(seeded: list[bytes]) -> None:
             outcome = "crash"
         slowest = max(slowest, time.perf_counter() - t)
         outcomes[outcome] += 1
-    _write_figures("codec", {"seed": SEED, "inputs": len(seeded), "outcomes": dict(sorted(outcomes.items())),
-                             "crashes": len(crashes), "slowest_ms": round(1000 * slowest, 2)})
+    _write_figures(
+        "codec",
+        {
+            "seed": SEED,
+            "inputs": len(seeded),
+            "outcomes": dict(sorted(outcomes.items())),
+            "crashes": len(crashes),
+            "slowest_ms": round(1000 * slowest, 2),
+        },
+    )
     assert not crashes, crashes[:5]
     assert corpus()[:50] == seeded[:50]  # seeded: the same corpus every time
     assert outcomes["accepted"] > 50  # the corpus does reach the accepting paths too
@@ -262,8 +366,11 @@ def test_seeded_corpus_through_a_real_station(seeded: list[bytes], endpoint: str
             for data in seeded[k : k + 500]:
                 pub.send(data)
                 sent += 1
-            wait_for(lambda: (station.poll(0.02), station.counters["received"] >= sent)[1], timeout=60,
-                     what=f"the station taking {sent} messages")
+            wait_for(
+                lambda: (station.poll(0.02), station.counters["received"] >= sent)[1],
+                timeout=60,
+                what=f"the station taking {sent} messages",
+            )
         elapsed = time.monotonic() - t0
         c = station.counters
         assert c["received"] == len(seeded)
@@ -280,17 +387,38 @@ def test_seeded_corpus_through_a_real_station(seeded: list[bytes], endpoint: str
         pub.close(linger=0)
         ctx.term()
         station.close()
-    _write_figures("station", {"inputs": len(seeded), "cut_by_libzmq": len(whole) - len(seeded), "received": c["received"], "accepted": c["accepted"],
-                               "rejected": {k[9:]: v for k, v in sorted(c.items()) if k.startswith("rejected_")},
-                               "seconds": round(elapsed, 1), "station_alive": True})
+    _write_figures(
+        "station",
+        {
+            "inputs": len(seeded),
+            "cut_by_libzmq": len(whole) - len(seeded),
+            "received": c["received"],
+            "accepted": c["accepted"],
+            "rejected": {k[9:]: v for k, v in sorted(c.items()) if k.startswith("rejected_")},
+            "seconds": round(elapsed, 1),
+            "station_alive": True,
+        },
+    )
 
 
 # --- hypothesis ------------------------------------------------------------------------------------
 
-json_leaf = st.none() | st.booleans() | st.integers(-(2**70), 2**70) | st.floats(allow_nan=False, allow_infinity=False) | st.text(max_size=12)
-json_value = st.recursive(json_leaf, lambda c: st.lists(c, max_size=4) | st.dictionaries(st.text(max_size=6), c, max_size=4), max_leaves=12)
-wide_number = st.one_of(st.floats(-1e12, 1e12), st.floats(allow_nan=False, allow_infinity=False), st.integers(-(2**64), 2**64),
-                        st.sampled_from([0.0, -0.0, 1.0, 2.0, 3.0, 16.0, -16.0, 1000.0, 1e10, 2**53, 2**53 + 1]))
+json_leaf = (
+    st.none()
+    | st.booleans()
+    | st.integers(-(2**70), 2**70)
+    | st.floats(allow_nan=False, allow_infinity=False)
+    | st.text(max_size=12)
+)
+json_value = st.recursive(
+    json_leaf, lambda c: st.lists(c, max_size=4) | st.dictionaries(st.text(max_size=6), c, max_size=4), max_leaves=12
+)
+wide_number = st.one_of(
+    st.floats(-1e12, 1e12),
+    st.floats(allow_nan=False, allow_infinity=False),
+    st.integers(-(2**64), 2**64),
+    st.sampled_from([0.0, -0.0, 1.0, 2.0, 3.0, 16.0, -16.0, 1000.0, 1e10, 2**53, 2**53 + 1]),
+)
 
 
 @st.composite
@@ -304,7 +432,11 @@ def envelopes(draw: st.DrawFn) -> bytes:
             _set(obj, path, draw(st.one_of(json_value, wide_number)))
         except (KeyError, IndexError, TypeError):
             pass  # an earlier replacement changed the shape
-    if draw(st.booleans()) and isinstance(obj.get("record"), dict) and isinstance(obj["record"].get("time"), (int, float)):
+    if (
+        draw(st.booleans())
+        and isinstance(obj.get("record"), dict)
+        and isinstance(obj["record"].get("time"), (int, float))
+    ):
         obj["time"] = obj["record"]["time"]  # keep envelope and record in step, so range checks are reached
     return json.dumps(obj).encode()
 

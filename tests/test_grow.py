@@ -56,7 +56,10 @@ def test_fast_growth_makes_the_twins_decisions(name):
 def test_interactive_growth_decisions_are_the_papers():
     g = grow(load_scenario(SCENARIOS / "interactive-growth.toml"))
     assert [(d.module, d.port, d.source) for d in g.decisions] == [
-        ("RPN2", "RPN1-1", "event"), ("RPN3", "RPN2-2", "event"), ("RPN4", "RPN2-1", "event")]
+        ("RPN2", "RPN1-1", "event"),
+        ("RPN3", "RPN2-2", "event"),
+        ("RPN4", "RPN2-1", "event"),
+    ]
     # the bend of the L2 branch (a world event at 1800 s) is applied before the last decision
     assert g.world.placements["RPN3"].lean == 120.0
 
@@ -81,8 +84,16 @@ def test_low_signal_genome_the_link_model_predicts_the_twin():
     """A genome whose tips produce almost no success: through noisy, quantised links the
     twin grows the newest branch every time; the noise-free steady state would not, the
     link-aware one does."""
-    genome = Genome(omega_c=-0.314, omega_phi=0.0871, omega_lambda=0.875, rho_c=0.259, rho_phi=0.454,
-                    rho_lambda=0.346, alpha=0.9, beta=0.751)
+    genome = Genome(
+        omega_c=-0.314,
+        omega_phi=0.0871,
+        omega_lambda=0.875,
+        rho_c=0.259,
+        rho_phi=0.454,
+        rho_lambda=0.346,
+        alpha=0.9,
+        beta=0.751,
+    )
     path = SCENARIOS / "shelf.toml"
     sc = dataclasses.replace(load_scenario(path), duration=800.0)
     twin = _twin_ports(dataclasses.replace(sc, genome=genome))
@@ -213,8 +224,11 @@ def test_world_after_a_change_of_light_tests_only_the_changed_rays_with_the_ligh
 
     g = grow(load_scenario(SCENARIOS / "interactive-growth.toml"), max_modules=14, events=False)
     placements = list(g.world.placements.values())
-    env = dataclasses.replace(g.world.environment, lamps={k: dataclasses.replace(v) for k, v in g.world.environment.lamps.items()},
-                              shades=dict(g.world.environment.shades))
+    env = dataclasses.replace(
+        g.world.environment,
+        lamps={k: dataclasses.replace(v) for k, v in g.world.environment.lamps.items()},
+        shades=dict(g.world.environment.shades),
+    )
     world = World(env, True)
     for p in placements:
         world.place(dataclasses.replace(p))
@@ -254,7 +268,8 @@ def test_tabulated_expected_readings_are_within_1e_5_of_the_exact_sums():
 
 def test_leaves_that_later_events_name_are_left_free_as_in_the_twin():
     text = (SCENARIOS / "autogrow.toml").read_text() + (
-        '\n[[event]]\nat = 2000.0\naction = "add_module"\nid = "RPN30"\nlevel = "L2"\nparent = "RPN1-1"\n')
+        '\n[[event]]\nat = 2000.0\naction = "add_module"\nid = "RPN30"\nlevel = "L2"\nparent = "RPN1-1"\n'
+    )
     plain = grow(load_scenario(SCENARIOS / "autogrow.toml"))
     assert plain.ports[0] == "RPN1-1"  # where auto-grow would braid the second module
     g = grow(parse_scenario(text, "reserved.toml"))

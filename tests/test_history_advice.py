@@ -115,7 +115,9 @@ def test_history_advisor_reads_snapshots_and_caches(bridge):
     assert h["history_dependent"] and h["starved_links"] == ["RPN2-1"]
     assert adv(snap) is h  # the same structure within 5 s: not recomputed
     text = history_text(h)
-    assert text.startswith("⚠ 2 possible steady states") and "settles in state" in text and "no flow from RPN2-1" in text
+    assert (
+        text.startswith("⚠ 2 possible steady states") and "settles in state" in text and "no flow from RPN2-1" in text
+    )
     tree = RecordedStation.from_files([str(TREE_CSV)])
     tree.seek(tree.end_time)
     assert history_text(HistoryAdvisor()(tree.snapshot())) == ""

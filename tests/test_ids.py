@@ -12,7 +12,8 @@ def test_valid_ids(good):
 
 
 @pytest.mark.parametrize(
-    "bad", ["RPN1\n", "\nRPN1", "../pwned", "a/b", "1RPN", "RPN-1", "", " RPN1", "x" * (MODULE_ID_MAX_CHARS + 1), None, 7]
+    "bad",
+    ["RPN1\n", "\nRPN1", "../pwned", "a/b", "1RPN", "RPN-1", "", " RPN1", "x" * (MODULE_ID_MAX_CHARS + 1), None, 7],
 )
 def test_invalid_ids_are_refused_with_the_rule(bad):
     assert not is_module_id(bad)

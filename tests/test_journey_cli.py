@@ -56,8 +56,14 @@ def test_describe_events():
 def test_ctrl_c_on_twin_run_keeps_what_ran(tmp_path):
     """A real SIGINT to a real `twin run --out` process: summary, structure, tables and CSVs stay."""
     out = tmp_path / "run"
-    proc = subprocess.Popen(_cli("twin", "run", "interactive-growth", "--speed", "150", "--out", str(out), "--no-progress"),
-                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=ENV, cwd=tmp_path)
+    proc = subprocess.Popen(
+        _cli("twin", "run", "interactive-growth", "--speed", "150", "--out", str(out), "--no-progress"),
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+        env=ENV,
+        cwd=tmp_path,
+    )
     try:
         deadline = time.monotonic() + 60
         station = out / "station.csv"
@@ -96,14 +102,43 @@ def test_a_busy_port_given_is_one_error(tmp_path, capsys):
     held = _held_port()
     port = str(held.getsockname()[1])
     try:
-        assert main(["twin", "run", "characterisation", "--dashboard", "--port", port, "--linger", "0",
-                     "--no-progress", "--out", str(tmp_path / "r")]) == 2
+        assert (
+            main(
+                [
+                    "twin",
+                    "run",
+                    "characterisation",
+                    "--dashboard",
+                    "--port",
+                    port,
+                    "--linger",
+                    "0",
+                    "--no-progress",
+                    "--out",
+                    str(tmp_path / "r"),
+                ]
+            )
+            == 2
+        )
         err = capsys.readouterr().err.strip().splitlines()
         assert len(err) == 1 and err[0].startswith(f"vmcbraid: error: --port: cannot listen on 127.0.0.1:{port}")
         assert "pick another --port" in err[0]
         assert not (tmp_path / "r").exists()  # nothing written before the error
-        assert main(["station", "dashboard", "--replay", str(ROOT / "examples/logs/growth-station.csv"),
-                     "--port", port, "--duration", "1"]) == 2
+        assert (
+            main(
+                [
+                    "station",
+                    "dashboard",
+                    "--replay",
+                    str(ROOT / "examples/logs/growth-station.csv"),
+                    "--port",
+                    port,
+                    "--duration",
+                    "1",
+                ]
+            )
+            == 2
+        )
         assert "vmcbraid: error: --port: cannot listen" in capsys.readouterr().err
         assert main(["demo", "--port", port, "--duration", "1", "--speed", "100"]) == 2
         assert "vmcbraid: error: --port: cannot listen" in capsys.readouterr().err
@@ -122,8 +157,12 @@ def test_a_busy_default_port_takes_a_free_one(monkeypatch, tmp_path, capsys):
         err = capsys.readouterr().err
         m = re.search(rf"vmcbraid twin: port {busy} is busy; the dashboard is on http://127.0.0.1:(\d+)/ instead", err)
         assert m and int(m.group(1)) != busy, err
-        assert main(["station", "dashboard", "--replay", str(ROOT / "examples/logs/growth-station.csv"),
-                     "--duration", "1"]) == 0
+        assert (
+            main(
+                ["station", "dashboard", "--replay", str(ROOT / "examples/logs/growth-station.csv"), "--duration", "1"]
+            )
+            == 0
+        )
         cap = capsys.readouterr()
         assert f"port {busy} is busy" in cap.err and re.search(r"dashboard on http://127.0.0.1:\d+/", cap.out)
         assert main(["demo", "--duration", "2", "--speed", "100"]) == 0
@@ -147,11 +186,18 @@ def test_bounded_demo_shows_the_whole_story(capsys):
     assert main(["demo", "--duration", "12", "--no-dashboard"]) == 0
     out = capsys.readouterr().out
     speed = fitting_speed(3000, 12, None)
-    assert out.splitlines()[0] == f"vmcbraid demo: scenario interactive-growth (50:00 of virtual time at {speed:.0f}x: about {3000 / speed:.0f} s)"
+    assert (
+        out.splitlines()[0]
+        == f"vmcbraid demo: scenario interactive-growth (50:00 of virtual time at {speed:.0f}x: about {3000 / speed:.0f} s)"
+    )
     assert "event D: tilt RPN3 by 120°" in out and "event E: add L2 module RPN4" in out
     last = out.strip().splitlines()[-1]
     assert last.startswith("vmcbraid demo: the whole scenario: RPN2 at RPN1-1 (suggested) 10:00")
-    assert "tilt RPN3 by 120° 30:00" in last and "RPN4 at RPN2-1 (suggested) 40:00" in last and "final suggestion RPN4-" in last
+    assert (
+        "tilt RPN3 by 120° 30:00" in last
+        and "RPN4 at RPN2-1 (suggested) 40:00" in last
+        and "final suggestion RPN4-" in last
+    )
 
 
 def test_station_quiet_after_an_expected_change(endpoint, tmp_path, caplog):
@@ -160,7 +206,6 @@ def test_station_quiet_after_an_expected_change(endpoint, tmp_path, caplog):
     sys.path.insert(0, str(Path(__file__).parent))
     from stationproc import wait_for
     from test_station_pure import EXAMPLE, records_of_structure
-
     from vmcbraid.station.aggregator import Station, StationConfig
     from vmcbraid.telemetry.zmqpub import ZmqPublisher
 
@@ -175,8 +220,14 @@ def test_station_quiet_after_an_expected_change(endpoint, tmp_path, caplog):
     station = Station(StationConfig(endpoint=endpoint, interval=0.2, infer_every=0.3, connectivity_path=conn))
     pubs = {m: ZmqPublisher(endpoint) for m in hist}
     try:
-        wait_for(lambda: (station.poll(0.05), [p.heartbeat(m, "b", 0, 0.0) for m, p in pubs.items()],
-                          all(p.subscribed for p in pubs.values()))[2], what="subscriptions")
+        wait_for(
+            lambda: (
+                station.poll(0.05),
+                [p.heartbeat(m, "b", 0, 0.0) for m, p in pubs.items()],
+                all(p.subscribed for p in pubs.values()),
+            )[2],
+            what="subscriptions",
+        )
         station.expect_change(settle=2.0)
         quiet_until = time.monotonic() + 1.8
         for k in range(12):
@@ -205,9 +256,26 @@ def test_node_run_on_a_pc_without_mock_is_one_line_and_creates_nothing(tmp_path)
         pass
     else:  # pragma: no cover - a machine with a GPIO library
         pytest.skip("lgpio is installed here: this is not a PC without GPIO")
-    r = subprocess.run(_cli("node", "run", "--genome", str(ROOT / "examples/genome-paper.toml"), "--state",
-                            str(tmp_path / "state" / "s.json"), "--log", str(tmp_path / "log"), "--module", "RPN1",
-                            "--iterations", "1"), capture_output=True, text=True, env=env, timeout=60)
+    r = subprocess.run(
+        _cli(
+            "node",
+            "run",
+            "--genome",
+            str(ROOT / "examples/genome-paper.toml"),
+            "--state",
+            str(tmp_path / "state" / "s.json"),
+            "--log",
+            str(tmp_path / "log"),
+            "--module",
+            "RPN1",
+            "--iterations",
+            "1",
+        ),
+        capture_output=True,
+        text=True,
+        env=env,
+        timeout=60,
+    )
     assert r.returncode == 2
     lines = r.stderr.strip().splitlines()
     assert len(lines) == 1 and lines[0].startswith("vmcbraid: error: ") and "use --mock" in lines[0], r.stderr
@@ -219,8 +287,14 @@ def test_files_are_written_with_the_users_umask(tmp_path):
     def umask_022() -> None:
         os.umask(0o022)
 
-    r = subprocess.run(_cli("node", "init", str(tmp_path / "cfg")), capture_output=True, text=True, env=ENV,
-                       preexec_fn=umask_022, timeout=60)
+    r = subprocess.run(
+        _cli("node", "init", str(tmp_path / "cfg")),
+        capture_output=True,
+        text=True,
+        env=ENV,
+        preexec_fn=umask_022,
+        timeout=60,
+    )
     assert r.returncode == 0, r.stderr
     for name in ("wiring.toml", "genome.toml"):
         assert (tmp_path / "cfg" / name).stat().st_mode & 0o777 == 0o644

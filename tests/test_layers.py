@@ -9,7 +9,18 @@ import pytest
 SRC = Path(__file__).resolve().parents[1] / "src" / "vmcbraid"
 # lowest first; a module may import its own layer and any lower one
 LAYERS = ["model", "files", "telemetry", "hardware", "node", "twin", "views", "station", "evolve", "api", "cli"]
-PURE_ALLOWED = {"__future__", "collections", "dataclasses", "hashlib", "json", "math", "re", "tomllib", "typing", "numpy"}
+PURE_ALLOWED = {
+    "__future__",
+    "collections",
+    "dataclasses",
+    "hashlib",
+    "json",
+    "math",
+    "re",
+    "tomllib",
+    "typing",
+    "numpy",
+}
 
 
 def _imports(path: Path, src: Path = SRC) -> list[tuple[str, int]]:
@@ -50,7 +61,9 @@ def layer_violations(path: Path, src: Path = SRC) -> list[str]:
         parts = tuple(name.split("."))
         other = _layer(parts) if parts[0] == "vmcbraid" else None
         if other is not None and LAYERS.index(other) > LAYERS.index(own):
-            bad.append(f"{path.relative_to(src)}:{line}: layer '{own}' imports '{name}' from the higher layer '{other}'")
+            bad.append(
+                f"{path.relative_to(src)}:{line}: layer '{own}' imports '{name}' from the higher layer '{other}'"
+            )
     return bad
 
 
@@ -61,12 +74,16 @@ def purity_violations(path: Path, src: Path = SRC) -> list[str]:
     bad = []
     for name, line in _imports(path, src):
         top = name.split(".")[0]
-        if (top == "vmcbraid" and not name.startswith("vmcbraid.model")) or (top != "vmcbraid" and top not in PURE_ALLOWED):
+        if (top == "vmcbraid" and not name.startswith("vmcbraid.model")) or (
+            top != "vmcbraid" and top not in PURE_ALLOWED
+        ):
             bad.append(f"{path.name}:{line}: the pure model imports {name}")
     for i, text in enumerate(path.read_text().splitlines(), 1):
         code = text.split("#", 1)[0]
         if _IMPURE.search(code):
-            bad.append(f"{path.name}:{i}: the pure model does I/O, reads a clock or uses global randomness: {text.strip()}")
+            bad.append(
+                f"{path.name}:{i}: the pure model does I/O, reads a clock or uses global randomness: {text.strip()}"
+            )
     return bad
 
 
@@ -116,7 +133,9 @@ def test_the_checkers_catch_violations(tmp_path):
     up.write_text("from ..station import view\nimport zmq\nwith open('x') as f: pass\n")
     ok = src / "node" / "fine.py"
     ok.write_text("from ..model import vmc\nfrom vmcbraid.telemetry import schema\n")
-    assert layer_violations(up, src) == ["model/bad.py:1: layer 'model' imports 'vmcbraid.station' from the higher layer 'station'"]
+    assert layer_violations(up, src) == [
+        "model/bad.py:1: layer 'model' imports 'vmcbraid.station' from the higher layer 'station'"
+    ]
     assert len(purity_violations(up, src)) == 3
     assert layer_violations(ok, src) == []
     # the API sits just below the command line: it may use every layer under it, and nothing
@@ -125,12 +144,16 @@ def test_the_checkers_catch_violations(tmp_path):
     api.write_text("from .evolve import run\nfrom .views import figures\nfrom .cli import main\n")
     (src / "views").mkdir()
     up_to_api = src / "views" / "door.py"
-    up_to_api.write_text("from .. import api, __version__\nfrom vmcbraid.api import solve\nfrom vmcbraid import read_log\n")
+    up_to_api.write_text(
+        "from .. import api, __version__\nfrom vmcbraid.api import solve\nfrom vmcbraid import read_log\n"
+    )
     assert layer_violations(api, src) == ["api.py:3: layer 'api' imports 'vmcbraid.cli' from the higher layer 'cli'"]
     assert layer_violations(up_to_api, src) == [
         "views/door.py:1: layer 'views' imports 'vmcbraid.api' from the higher layer 'api'",
         "views/door.py:2: layer 'views' imports 'vmcbraid.api' from the higher layer 'api'",
     ]
     assert api_importers(src, {"solve", "read_log"}) == [
-        "views/door.py:1: imports vmcbraid.api", "views/door.py:2: imports vmcbraid.api", "views/door.py:3: imports vmcbraid.read_log",
+        "views/door.py:1: imports vmcbraid.api",
+        "views/door.py:2: imports vmcbraid.api",
+        "views/door.py:3: imports vmcbraid.read_log",
     ]

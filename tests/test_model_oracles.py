@@ -103,7 +103,7 @@ def test_equal_split_when_vessels_are_zero():
 def test_success_split_between_parents_follows_resource():
     c = RunConstants(sigma=0.5)
     _, out = step(PAPER, c, ModuleState((0.25, 0.25)), StepInputs([0.3, None, 0.1], [None, None], [1, 1], [1, 1]))
-    assert out.R == pytest.approx(0.4)
+    assert pytest.approx(0.4) == out.R
     assert not out.generated
     assert out.S_out[1] is None
     assert out.S_out[0] == pytest.approx(out.S_m * 0.75)
@@ -113,13 +113,17 @@ def test_success_split_between_parents_follows_resource():
 
 
 def test_success_split_equally_when_parents_send_no_resource():
-    _, out = step(PAPER, RunConstants(sigma=0.5), ModuleState((1, 1)), StepInputs([0.0, 0.0, None], [None, None], [1, 1], [0, 0]))
+    _, out = step(
+        PAPER, RunConstants(sigma=0.5), ModuleState((1, 1)), StepInputs([0.0, 0.0, None], [None, None], [1, 1], [0, 0])
+    )
     assert out.R == 0.0 and not out.generated
     assert out.S_out[0] == out.S_out[1] == pytest.approx(out.S_m / 2)
 
 
 def test_root_generates_R0_without_parent():
-    _, out = step(PAPER, RunConstants(R0=0.7), ModuleState((1, 1)), StepInputs([None, None, None], [None, None], [1, 1], [1, 1]))
+    _, out = step(
+        PAPER, RunConstants(R0=0.7), ModuleState((1, 1)), StepInputs([None, None, None], [None, None], [1, 1], [1, 1])
+    )
     assert out.generated and out.R == 0.7
     assert sum(out.R_out) == pytest.approx(0.7)
     assert out.S_out == (None, None, None)
@@ -127,7 +131,7 @@ def test_root_generates_R0_without_parent():
 
 def test_child_success_replaces_tip_production():
     _, out = step(PAPER, RunConstants(sigma=0.1), ModuleState((1, 1)), StepInputs([None], [0.03, None], [1, 1], [1, 1]))
-    assert out.S == (0.03, pytest.approx(0.1))
+    assert (0.03, pytest.approx(0.1)) == out.S
 
 
 def test_ranking_orders_by_resource_then_name():

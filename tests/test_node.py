@@ -9,13 +9,13 @@ import time
 import pandas as pd
 import pytest
 
+from runtime_fixtures import mock_boards, wiring  # noqa: F401  (fixtures)
 from vmcbraid.hardware.interfaces import LightReading, SensorError, TiltReading
 from vmcbraid.model import ConfigError, Genome, ModuleState, RunConstants, StepInputs, step
 from vmcbraid.node import COLUMNS, Child, GenomeChanged, Node, NodeState, Parent
 from vmcbraid.node.app import node_for_board
 from vmcbraid.node.csvlog import clean_event
 from vmcbraid.telemetry.schema import RECORD_COLUMNS, row_to_record
-from runtime_fixtures import mock_boards, wiring  # noqa: F401  (fixtures)
 
 pytestmark = pytest.mark.timeout(60)
 
@@ -113,7 +113,9 @@ class Parts:
         kw.setdefault("rng", random.Random(1))
         if state_path is None and log_dir is None:
             return Node(genome, constants, module, parents, children, **kw)
-        return Node.from_files(genome, constants, module, parents, children, state_path=state_path, log_dir=log_dir, **kw)
+        return Node.from_files(
+            genome, constants, module, parents, children, state_path=state_path, log_dir=log_dir, **kw
+        )
 
 
 # --- the loop ---------------------------------------------------------------------------------
@@ -139,9 +141,14 @@ def test_iteration_computes_the_models_step():
     node = parts.node(publisher=pub)
     rec = node.iterate()
     # sensors read at start-up are the inputs of the first iteration
-    _, out = step(Genome.PAPER, CONSTANTS, ModuleState((1.0, 1.0)), StepInputs([0.5, None, 0.2], [0.1, None], [0.9, 0.6], [0.8, 0.3]))
-    assert rec.R == pytest.approx(0.7) and not rec.generated
-    assert rec.S == pytest.approx(list(out.S)) and rec.V == pytest.approx(list(out.V))
+    _, out = step(
+        Genome.PAPER,
+        CONSTANTS,
+        ModuleState((1.0, 1.0)),
+        StepInputs([0.5, None, 0.2], [0.1, None], [0.9, 0.6], [0.8, 0.3]),
+    )
+    assert pytest.approx(0.7) == rec.R and not rec.generated
+    assert pytest.approx(list(out.S)) == rec.S and pytest.approx(list(out.V)) == rec.V
     assert rec.R_out == pytest.approx(list(out.R_out))
     assert rec.S_out[0] == pytest.approx(out.S_out[0]) and rec.S_out[1] is None
     assert [c.V for c in node.children] == pytest.approx(list(out.V))
@@ -161,7 +168,7 @@ def test_root_generates_R0_and_plug_events():
     assert rec.generated and rec.R == 1.0 and sum(rec.R_out) == pytest.approx(1.0)
     parts.plinks[1].value = 0.4
     rec = node.iterate()
-    assert rec.events == ["plug parent 2"] and rec.R == pytest.approx(0.4)
+    assert rec.events == ["plug parent 2"] and pytest.approx(0.4) == rec.R
     parts.plinks[1].value = None
     assert node.iterate().events == ["unplug parent 2"]
 
@@ -214,7 +221,7 @@ def test_state_and_csv_and_resume(tmp_path):
     assert list(df.columns) == COLUMNS and list(df.columns[: len(RECORD_COLUMNS)]) == RECORD_COLUMNS
     assert list(df["iteration"]) == [1, 2, 3, 4]
     back = row_to_record(df.iloc[-1].to_dict())
-    assert back.V == pytest.approx(last.V) and back.R_in == [pytest.approx(0.6), None, None]
+    assert pytest.approx(last.V) == back.V and back.R_in == [pytest.approx(0.6), None, None]
 
     # restart: resumes iteration count and vessels
     parts2 = Parts(R_in=(0.6, None, None))
@@ -248,11 +255,20 @@ def test_replacement_pi_resumes_from_copied_state(tmp_path):
         ("{not json", "Expecting property name"),
         ('{"format": "vmcbraid.genome", "version": 1}', "this is not a state file: expected format = 'vmcbraid.state'"),
         ("", "Expecting value"),
-        (json.dumps({**NodeState("RPN1").to_json(), "iteration": -3}), "iteration: -3 is out of range; expected an integer in [0"),
-        (json.dumps({**NodeState("RPN1").to_json(), "V": [0.5]}), "V: expected a list of 2 numbers in [0, 1], found [0.5]"),
+        (
+            json.dumps({**NodeState("RPN1").to_json(), "iteration": -3}),
+            "iteration: -3 is out of range; expected an integer in [0",
+        ),
+        (
+            json.dumps({**NodeState("RPN1").to_json(), "V": [0.5]}),
+            "V: expected a list of 2 numbers in [0, 1], found [0.5]",
+        ),
         (json.dumps({**NodeState("RPN1").to_json(), "R": 7}), "R: 7 is out of range; expected a number in [0, 3]"),
         # hostile: nesting deeper than any state file, a module id that is a path, an integer of 5000 digits
-        ('{"format": "vmcbraid.state", "version": 1, "V": ' + "[" * 5000 + "]" * 5000 + "}", "nested deeper than 16 levels"),
+        (
+            '{"format": "vmcbraid.state", "version": 1, "V": ' + "[" * 5000 + "]" * 5000 + "}",
+            "nested deeper than 16 levels",
+        ),
         (json.dumps({**NodeState("RPN1").to_json(), "module": "../pwned"}), "module: expected a module id"),
         ('{"format": "vmcbraid.state", "version": 1, "iteration": ' + "9" * 5000 + "}", "not valid JSON"),
     ],
@@ -445,7 +461,7 @@ def test_plug_unplug_and_button_on_mock_hardware(tmp_path, wiring, mock_boards):
     assert a.board.leds[1].rate == 0.0 and a.board.leds[0].rate > 0  # only the free leaf blinks
     time.sleep(0.2)  # the decoder's window
     rec_b = nb.iterate()
-    assert rec_b.parent_connected == [False, False, True] and rec_b.R == pytest.approx(rec.R_out[1], abs=0.01)
+    assert rec_b.parent_connected == [False, False, True] and pytest.approx(rec.R_out[1], abs=0.01) == rec_b.R
     a.factory.pin(wiring.leaves[0].button).drive_low()  # press leaf 1's button
     a.factory.pin(wiring.leaves[0].button).drive_high()
     disconnect(wires)

@@ -34,8 +34,10 @@ class NodeProc:
         self.out: list[str] = []
         self.err: list[str] = []
         self.iteration = 0
-        self._threads = [threading.Thread(target=self._read, args=(self.p.stdout, self.out, True), daemon=True),
-                         threading.Thread(target=self._read, args=(self.p.stderr, self.err, False), daemon=True)]
+        self._threads = [
+            threading.Thread(target=self._read, args=(self.p.stdout, self.out, True), daemon=True),
+            threading.Thread(target=self._read, args=(self.p.stderr, self.err, False), daemon=True),
+        ]
         for t in self._threads:
             t.start()
 
@@ -78,9 +80,15 @@ def tiny_fs(tmp_path):
     def mount(kib: int, name: str = "fs") -> Path:
         where = tmp_path / name
         where.mkdir()
-        r = subprocess.run(["mount", "-t", "tmpfs", "-o", f"size={kib}k,mode=0755", "tmpfs", str(where)], capture_output=True, text=True)
+        r = subprocess.run(
+            ["mount", "-t", "tmpfs", "-o", f"size={kib}k,mode=0755", "tmpfs", str(where)],
+            capture_output=True,
+            text=True,
+        )
         if r.returncode != 0:
-            pytest.skip(f"cannot mount a tmpfs here (the full-disk and read-only tests need root and mount): {r.stderr.strip()}")
+            pytest.skip(
+                f"cannot mount a tmpfs here (the full-disk and read-only tests need root and mount): {r.stderr.strip()}"
+            )
         mounted.append(where)
         return where
 
@@ -133,7 +141,9 @@ def test_full_disk_keeps_the_state_then_writes_everything_when_space_returns(tin
         node.wait_for(lambda: node.iteration >= full_at + 60, label="60 iterations on the full disk")
         # loud once: one error line for the whole time the disk was full
         errors = [line for line in node.err if "ERROR" in line]
-        assert len(errors) == 1 and "No space left on device" in errors[0] and "keeping the state in memory" in errors[0]
+        assert (
+            len(errors) == 1 and "No space left on device" in errors[0] and "keeping the state in memory" in errors[0]
+        )
         # the state is still written on the full disk (the reserve): nothing of it lost if the power went now
         assert state_iteration(state) >= node.iteration - 3
         # the CSV stopped at a complete row (the last page of the file took a few more); the rows since are held in memory
@@ -141,7 +151,9 @@ def test_full_disk_keeps_the_state_then_writes_everything_when_space_returns(tin
         assert held_from <= full_at + 10 < node.iteration - 40
         freed_at = node.iteration
         filler.unlink()  # space returns
-        node.wait_for(lambda: csv_iterations(log / "RPN1.csv", live=True)[-1] >= node.iteration - 1, label="the CSV to catch up")
+        node.wait_for(
+            lambda: csv_iterations(log / "RPN1.csv", live=True)[-1] >= node.iteration - 1, label="the CSV to catch up"
+        )
         rc = node.term()
     finally:
         node.kill()
@@ -151,7 +163,9 @@ def test_full_disk_keeps_the_state_then_writes_everything_when_space_returns(tin
     its = csv_iterations(log / "RPN1.csv")
     lost_rows = stopped - len(its)
     lost_state = stopped - state_iteration(state)
-    print(f"full disk for {freed_at - full_at} of {stopped} iterations: CSV rows lost {lost_rows}, iterations of state lost {lost_state}")
+    print(
+        f"full disk for {freed_at - full_at} of {stopped} iterations: CSV rows lost {lost_rows}, iterations of state lost {lost_state}"
+    )
     assert its == list(range(1, stopped + 1)) and lost_rows == 0  # every row, once, in order
     assert lost_state == 0
 
@@ -195,9 +209,13 @@ def test_read_only_file_system_is_one_clear_error(tiny_fs, tmp_path):
     assert len(lines) == 1 and lines[0].startswith(f"vmcbraid: error: {state}: cannot create the lock file")
     assert "Read-only file system" in lines[0]
     # a writable state folder but a read-only log folder
-    r = subprocess.run(node_cmd(tmp_path / "state.json", log, *FAST, "--iterations", "2"), capture_output=True, text=True, timeout=60)
+    r = subprocess.run(
+        node_cmd(tmp_path / "state.json", log, *FAST, "--iterations", "2"), capture_output=True, text=True, timeout=60
+    )
     assert r.returncode == 2 and "Traceback" not in r.stderr, r.stderr
-    assert r.stderr.startswith(f"vmcbraid: error: {log / 'RPN1.csv'}: cannot write the CSV log here (Read-only file system)")
+    assert r.stderr.startswith(
+        f"vmcbraid: error: {log / 'RPN1.csv'}: cannot write the CSV log here (Read-only file system)"
+    )
     assert state_iteration(state) == 2  # untouched
 
 
@@ -206,8 +224,12 @@ def test_a_second_node_on_the_same_state_file_refuses(tmp_path):
     first = NodeProc(node_cmd(state, log, "--module", "RPN1", "--wait-min", "0.05", "--wait-max", "0.1"))
     try:
         first.wait_for(lambda: first.iteration >= 3, label="the first node to iterate")
-        second = subprocess.run(node_cmd(state, log / "other", "--module", "RPN1", "--iterations", "1"),
-                                capture_output=True, text=True, timeout=60)
+        second = subprocess.run(
+            node_cmd(state, log / "other", "--module", "RPN1", "--iterations", "1"),
+            capture_output=True,
+            text=True,
+            timeout=60,
+        )
         assert second.returncode == 2, second.stdout + second.stderr
         assert second.stderr.splitlines() == [
             f"vmcbraid: error: {state}: another node (pid {first.p.pid}) is running on this state file "
@@ -223,15 +245,21 @@ def test_a_second_node_on_the_same_state_file_refuses(tmp_path):
     its = csv_iterations(log / "RPN1.csv")
     assert its == list(range(1, len(its) + 1))  # one node wrote, each iteration once
     # the lock goes with the process: now the second one may start
-    r = subprocess.run(node_cmd(state, log, "--iterations", "1", "--wait-max", "0.01"), capture_output=True, text=True, timeout=60)
+    r = subprocess.run(
+        node_cmd(state, log, "--iterations", "1", "--wait-max", "0.01"), capture_output=True, text=True, timeout=60
+    )
     assert r.returncode == 0, r.stderr
     assert f"RPN1 #{its[-1] + 1} " in r.stdout
 
 
 @pytest.mark.parametrize("module, shown", [("../viaopt", "'../viaopt'"), ("x" * 300, "'" + "x" * 40 + "'...")])
 def test_module_option_is_never_a_path(tmp_path, module, shown):
-    r = subprocess.run(node_cmd(tmp_path / "state.json", tmp_path / "log", "--module", module, "--iterations", "1"),
-                       capture_output=True, text=True, timeout=60)
+    r = subprocess.run(
+        node_cmd(tmp_path / "state.json", tmp_path / "log", "--module", module, "--iterations", "1"),
+        capture_output=True,
+        text=True,
+        timeout=60,
+    )
     assert r.returncode == 2 and "Traceback" not in r.stderr, r.stderr
     assert r.stderr.splitlines() == [
         f"vmcbraid: error: --module: expected a module id (a letter, then up to 31 letters, digits, '_' or '.'), found {shown}"
@@ -245,7 +273,9 @@ def test_module_id_of_a_state_file_is_never_a_path(tmp_path):
     state, log = tmp_path / "var" / "state.json", tmp_path / "var" / "log"
     state.parent.mkdir()
     state.write_text(json.dumps({**NodeState("RPN1").to_json(), "module": "../pwned"}))
-    r = subprocess.run(node_cmd(state, log, "--module", "RPN1", "--iterations", "1"), capture_output=True, text=True, timeout=60)
+    r = subprocess.run(
+        node_cmd(state, log, "--module", "RPN1", "--iterations", "1"), capture_output=True, text=True, timeout=60
+    )
     assert r.returncode == 0, r.stderr
     assert not list(tmp_path.rglob("pwned*"))
     assert len(list(state.parent.glob("state.json.bad-*"))) == 1  # moved aside as any bad value
@@ -284,10 +314,27 @@ def test_state_store_and_csv_log_on_a_full_disk(tiny_fs):
     log = CsvLog(d / "log", "RPN1", fsync=True)
 
     def record(i):
-        return IterationRecord(module="RPN1", boot_id="b", iteration=i, time=float(i), genome_checksum="g",
-                               R_in=[None] * 3, R=1.0, generated=True, S=[0.0, 0.0], V=[1.0, 1.0], R_out=[0.5, 0.5],
-                               S_m=0.0, S_out=[None] * 3, parent_connected=[False] * 3, child_connected=[False] * 2,
-                               light_raw=[[0.0] * 4] * 2, light=[0.0, 0.0], accel=[[0.0, 0.0, 1.0]] * 2, tilt=[1.0, 1.0])
+        return IterationRecord(
+            module="RPN1",
+            boot_id="b",
+            iteration=i,
+            time=float(i),
+            genome_checksum="g",
+            R_in=[None] * 3,
+            R=1.0,
+            generated=True,
+            S=[0.0, 0.0],
+            V=[1.0, 1.0],
+            R_out=[0.5, 0.5],
+            S_m=0.0,
+            S_out=[None] * 3,
+            parent_connected=[False] * 3,
+            child_connected=[False] * 2,
+            light_raw=[[0.0] * 4] * 2,
+            light=[0.0, 0.0],
+            accel=[[0.0, 0.0, 1.0]] * 2,
+            tilt=[1.0, 1.0],
+        )
 
     log.append(record(1))
     filler = fill(d)

@@ -12,8 +12,8 @@ from pathlib import Path
 
 import pandas as pd
 import pytest
-from stationproc import VMCBRAID, Proc, wait_for
 
+from stationproc import VMCBRAID, Proc, wait_for
 from vmcbraid.telemetry.curve import new_keypair
 
 pytestmark = [pytest.mark.timeout(150), pytest.mark.slow]
@@ -29,8 +29,28 @@ def _latest(csv: Path) -> dict[str, dict]:
 
 
 def _node(tmp: Path, module: str, endpoint: str, *extra: str, name: str | None = None) -> Proc:
-    cmd = [*VMCBRAID, "node", "run", "--genome", GENOME, "--state", str(tmp / f"{module}.json"), "--log", str(tmp / "logs"),
-           "--mock", "--module", module, "--quiet", "--wait-min", "0.05", "--wait-max", "0.1", "--station", endpoint, *extra]
+    cmd = [
+        *VMCBRAID,
+        "node",
+        "run",
+        "--genome",
+        GENOME,
+        "--state",
+        str(tmp / f"{module}.json"),
+        "--log",
+        str(tmp / "logs"),
+        "--mock",
+        "--module",
+        module,
+        "--quiet",
+        "--wait-min",
+        "0.05",
+        "--wait-max",
+        "0.1",
+        "--station",
+        endpoint,
+        *extra,
+    ]
     return Proc(name or module, cmd, tmp)
 
 
@@ -41,7 +61,19 @@ def _log_rows(tmp: Path, module: str) -> int:
 
 def test_nodes_and_station_survive_each_others_restarts(tmp_path: Path, endpoint: str) -> None:
     csv = tmp_path / "station.csv"
-    listen = [*VMCBRAID, "station", "listen", "--endpoint", endpoint, "--csv", str(csv), "--interval", "0.2", "--stale-after", "1.5"]
+    listen = [
+        *VMCBRAID,
+        "station",
+        "listen",
+        "--endpoint",
+        endpoint,
+        "--csv",
+        str(csv),
+        "--interval",
+        "0.2",
+        "--stale-after",
+        "1.5",
+    ]
     station = Proc("station1", listen, tmp_path)
     modules = ["RPN1", "RPN2", "RPN3"]
     nodes = {m: _node(tmp_path, m, endpoint) for m in modules}
@@ -62,8 +94,11 @@ def test_nodes_and_station_survive_each_others_restarts(tmp_path: Path, endpoint
         station = Proc("station2", listen, tmp_path)
         procs.append(station)
         # what the nodes sent meanwhile arrives late (queued by libzmq) or is a gap
-        wait_for(lambda: all(r["gaps"] > 0 or r["late"] > 0 for r in _latest(csv).values()), timeout=30,
-                 what="the outage accounted for in every module's row")
+        wait_for(
+            lambda: all(r["gaps"] > 0 or r["late"] > 0 for r in _latest(csv).values()),
+            timeout=30,
+            what="the outage accounted for in every module's row",
+        )
         log2 = station.text()
         assert "resumed from" in log2 and "the station was down for" in log2
         for m in modules:
@@ -101,8 +136,25 @@ def test_node_with_curve_keys(tmp_path: Path, endpoint: str) -> None:
     admitted.mkdir()
     (admitted / "RPN1.key").write_bytes((keys / "RPN1.key").read_bytes())
     csv = tmp_path / "station.csv"
-    station = Proc("station", [*VMCBRAID, "station", "listen", "--endpoint", endpoint, "--csv", str(csv), "--interval", "0.2",
-                               "--curve-secret", str(keys / "station.key_secret"), "--curve-admit", str(admitted)], tmp_path)
+    station = Proc(
+        "station",
+        [
+            *VMCBRAID,
+            "station",
+            "listen",
+            "--endpoint",
+            endpoint,
+            "--csv",
+            str(csv),
+            "--interval",
+            "0.2",
+            "--curve-secret",
+            str(keys / "station.key_secret"),
+            "--curve-admit",
+            str(admitted),
+        ],
+        tmp_path,
+    )
     server = str(keys / "station.key")
     good = _node(tmp_path, "RPN1", endpoint, "--curve-secret", str(keys / "RPN1.key_secret"), "--curve-server", server)
     rogue = _node(tmp_path, "RPN9", endpoint, "--curve-secret", str(keys / "RPN9.key_secret"), "--curve-server", server)
@@ -121,14 +173,37 @@ def test_node_with_curve_keys(tmp_path: Path, endpoint: str) -> None:
     ("extra", "words"),
     [
         (["--station", "nonsense"], "cannot connect to the station at 'nonsense'"),
-        (["--station", "tcp://127.0.0.1:9", "--curve-secret", "x.key_secret"], "needs both --curve-secret and --curve-server"),
-        (["--station", "tcp://127.0.0.1:9", "--curve-secret", "x.key_secret", "--curve-server", "s.key"], "key file not found"),
+        (
+            ["--station", "tcp://127.0.0.1:9", "--curve-secret", "x.key_secret"],
+            "needs both --curve-secret and --curve-server",
+        ),
+        (
+            ["--station", "tcp://127.0.0.1:9", "--curve-secret", "x.key_secret", "--curve-server", "s.key"],
+            "key file not found",
+        ),
     ],
 )
 def test_node_station_options_fail_cleanly(tmp_path: Path, extra: list[str], words: str) -> None:
     import subprocess
 
-    cmd = [*VMCBRAID, "node", "run", "--genome", GENOME, "--state", str(tmp_path / "s.json"), "--log", str(tmp_path / "log"),
-           "--mock", "--module", "RPN1", "--iterations", "1", "--wait-max", "0.1", *extra]
+    cmd = [
+        *VMCBRAID,
+        "node",
+        "run",
+        "--genome",
+        GENOME,
+        "--state",
+        str(tmp_path / "s.json"),
+        "--log",
+        str(tmp_path / "log"),
+        "--mock",
+        "--module",
+        "RPN1",
+        "--iterations",
+        "1",
+        "--wait-max",
+        "0.1",
+        *extra,
+    ]
     out = subprocess.run(cmd, capture_output=True, text=True, timeout=60, cwd=tmp_path)
     assert out.returncode == 2 and words in out.stderr and "Traceback" not in out.stderr, out.stderr

@@ -14,8 +14,8 @@ from pathlib import Path
 import pytest
 
 from runtime_fixtures import VMCBRAID
-from vmcbraid.model import ConfigError, Genome
 from vmcbraid.evolve.builtin import builtin_config_names, resolve_config
+from vmcbraid.model import ConfigError, Genome
 from vmcbraid.twin.builtin import builtin_genomes, builtin_scenario_names, load_builtin_scenario, resolve_scenario
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -60,7 +60,9 @@ def test_every_builtin_evolve_config_grows_in_a_builtin_scenario(tmp_path, monke
 
 
 def test_evolve_list_and_run_by_name(tmp_path):
-    r = subprocess.run(VMCBRAID + ["evolve", "list", "--json"], capture_output=True, text=True, timeout=60, cwd=tmp_path)
+    r = subprocess.run(
+        VMCBRAID + ["evolve", "list", "--json"], capture_output=True, text=True, timeout=60, cwd=tmp_path
+    )
     assert r.returncode == 0, r.stderr
     doc = json.loads(r.stdout)
     assert [c["name"] for c in doc["configs"]] == builtin_config_names()
@@ -68,15 +70,27 @@ def test_evolve_list_and_run_by_name(tmp_path):
     assert reach["environment"] == "shelf" and reach["budget"] == 12
     r = subprocess.run(VMCBRAID + ["evolve", "list"], capture_output=True, text=True, timeout=60, cwd=tmp_path)
     assert r.returncode == 0 and "reach" in r.stdout and "vmcbraid evolve run NAME" in r.stdout
-    r = subprocess.run(VMCBRAID + ["evolve", "run", "reac", "--out", str(tmp_path / "x")], capture_output=True, text=True,
-                       timeout=60, cwd=tmp_path)
+    r = subprocess.run(
+        VMCBRAID + ["evolve", "run", "reac", "--out", str(tmp_path / "x")],
+        capture_output=True,
+        text=True,
+        timeout=60,
+        cwd=tmp_path,
+    )
     assert r.returncode == 2 and "vmcbraid evolve list" in r.stderr and "Traceback" not in r.stderr
     # a config of one's own grows in a built-in scenario by name; a wrong name is one error naming the key
     bad = tmp_path / "mine.toml"
-    bad.write_text('format = "vmcbraid.evolve"\nversion = 1\nenvironment = "shelfs"\n[evaluation]\nbudget = 3\n'
-                   '[objective]\nweights = { height = 1.0 }\n[optimiser]\ngenerations = 1\n')
-    r = subprocess.run(VMCBRAID + ["evolve", "run", str(bad), "--out", str(tmp_path / "y")], capture_output=True, text=True,
-                       timeout=60, cwd=tmp_path)
+    bad.write_text(
+        'format = "vmcbraid.evolve"\nversion = 1\nenvironment = "shelfs"\n[evaluation]\nbudget = 3\n'
+        "[objective]\nweights = { height = 1.0 }\n[optimiser]\ngenerations = 1\n"
+    )
+    r = subprocess.run(
+        VMCBRAID + ["evolve", "run", str(bad), "--out", str(tmp_path / "y")],
+        capture_output=True,
+        text=True,
+        timeout=60,
+        cwd=tmp_path,
+    )
     assert r.returncode == 2 and f"{bad}:3: environment: no scenario file" in r.stderr and "shelf" in r.stderr, r.stderr
 
 
@@ -97,7 +111,10 @@ def test_resolve_prefers_an_existing_file_and_names_the_choices(tmp_path, monkey
     monkeypatch.chdir(tmp_path)
     (tmp_path / "characterisation").write_text((DATA / "scenarios" / "autogrow.toml").read_text())
     assert resolve_scenario("characterisation").name == "autogrow"  # the file, not the built-in
-    with pytest.raises(ConfigError, match=r"nosuch: file not found; .*built-in scenario \(autogrow, characterisation, interactive-growth"):
+    with pytest.raises(
+        ConfigError,
+        match=r"nosuch: file not found; .*built-in scenario \(autogrow, characterisation, interactive-growth",
+    ):
         resolve_scenario("nosuch")
     with pytest.raises(ConfigError, match=r"nosuch.toml: file not found"):
         resolve_scenario("nosuch.toml")
@@ -111,12 +128,19 @@ def test_twin_list_and_run_by_name(tmp_path):
     assert [g["name"] for g in doc["genomes"]] == ["paper"]
     r = subprocess.run(VMCBRAID + ["twin", "list"], capture_output=True, text=True, timeout=60, cwd=tmp_path)
     assert r.returncode == 0 and "characterisation" in r.stdout and "states A-J" in r.stdout
-    r = subprocess.run(VMCBRAID + ["twin", "run", "characterisation", "--until", "610", "--json", "--no-progress"],
-                       capture_output=True, text=True, timeout=120, cwd=tmp_path)
+    r = subprocess.run(
+        VMCBRAID + ["twin", "run", "characterisation", "--until", "610", "--json", "--no-progress"],
+        capture_output=True,
+        text=True,
+        timeout=120,
+        cwd=tmp_path,
+    )
     assert r.returncode == 0, r.stderr
     summary = json.loads(r.stdout)
     assert summary["scenario"] == "characterisation" and [e["label"] for e in summary["events"]][:3] == ["A", "B", "C"]
-    r = subprocess.run(VMCBRAID + ["twin", "run", "characterisatio"], capture_output=True, text=True, timeout=60, cwd=tmp_path)
+    r = subprocess.run(
+        VMCBRAID + ["twin", "run", "characterisatio"], capture_output=True, text=True, timeout=60, cwd=tmp_path
+    )
     assert r.returncode == 2 and "vmcbraid twin list" in r.stderr and "Traceback" not in r.stderr
 
 
@@ -135,8 +159,13 @@ def test_wheel_installed_outside_the_checkout_runs_a_builtin_scenario(tmp_path):
     src = _copy_project(tmp_path / "project")  # the build writes build/ and egg-info: not into the checkout
     dist = tmp_path / "dist"
     pip_env = {k: v for k, v in os.environ.items() if k != "PYTHONPATH"}
-    r = subprocess.run([sys.executable, "-m", "pip", "wheel", "--no-deps", "-q", "-w", str(dist), str(src)],
-                       capture_output=True, text=True, timeout=300, env=pip_env)
+    r = subprocess.run(
+        [sys.executable, "-m", "pip", "wheel", "--no-deps", "-q", "-w", str(dist), str(src)],
+        capture_output=True,
+        text=True,
+        timeout=300,
+        env=pip_env,
+    )
     assert r.returncode == 0, r.stderr
     [wheel] = dist.glob("vmc_braid-*.whl")
     names = set(zipfile.ZipFile(wheel).namelist())
@@ -152,22 +181,55 @@ def test_wheel_installed_outside_the_checkout_runs_a_builtin_scenario(tmp_path):
     # a path in a .pth file is added to sys.path but its own .pth files (this checkout's
     # editable install) are not run, so vmcbraid can only come from the wheel
     py = venv / "bin" / "python"
-    site = subprocess.run([str(py), "-c", "import sysconfig; print(sysconfig.get_paths()['purelib'])"],
-                          capture_output=True, text=True, check=True).stdout.strip()
+    site = subprocess.run(
+        [str(py), "-c", "import sysconfig; print(sysconfig.get_paths()['purelib'])"],
+        capture_output=True,
+        text=True,
+        check=True,
+    ).stdout.strip()
     Path(site, "vmcbraid-test-deps.pth").write_text(sysconfig.get_paths()["purelib"] + "\n")
-    r = subprocess.run([str(py), "-m", "pip", "install", "-q", "--no-deps", str(wheel)], capture_output=True, text=True, timeout=300, env=pip_env)
+    r = subprocess.run(
+        [str(py), "-m", "pip", "install", "-q", "--no-deps", str(wheel)],
+        capture_output=True,
+        text=True,
+        timeout=300,
+        env=pip_env,
+    )
     assert r.returncode == 0, r.stderr
     run_dir = tmp_path / "elsewhere"
     run_dir.mkdir()
     env = {k: v for k, v in os.environ.items() if k not in ("PYTHONPATH", "VIRTUAL_ENV")}
-    where = subprocess.run([str(py), "-c", "import vmcbraid; print(vmcbraid.__file__)"], capture_output=True, text=True, cwd=run_dir, env=env)
+    where = subprocess.run(
+        [str(py), "-c", "import vmcbraid; print(vmcbraid.__file__)"],
+        capture_output=True,
+        text=True,
+        cwd=run_dir,
+        env=env,
+    )
     assert where.returncode == 0 and Path(where.stdout.strip()).is_relative_to(venv), where.stdout + where.stderr
     exe = str(venv / "bin" / "vmcbraid")
     r = subprocess.run([exe, "twin", "list"], capture_output=True, text=True, cwd=run_dir, env=env, timeout=60)
     assert r.returncode == 0, r.stderr
     assert "characterisation" in r.stdout and str(venv) in r.stdout  # the folder inside the venv
-    r = subprocess.run([exe, "twin", "run", "interactive-growth", "--until", "400", "--json", "--no-progress", "--out", str(run_dir / "run")],
-                       capture_output=True, text=True, cwd=run_dir, env=env, timeout=300)
+    r = subprocess.run(
+        [
+            exe,
+            "twin",
+            "run",
+            "interactive-growth",
+            "--until",
+            "400",
+            "--json",
+            "--no-progress",
+            "--out",
+            str(run_dir / "run"),
+        ],
+        capture_output=True,
+        text=True,
+        cwd=run_dir,
+        env=env,
+        timeout=300,
+    )
     assert r.returncode == 0, r.stderr
     summary = json.loads(r.stdout)
     assert summary["scenario"] == "interactive-growth" and Path(summary["source"]).is_relative_to(venv)
@@ -175,11 +237,19 @@ def test_wheel_installed_outside_the_checkout_runs_a_builtin_scenario(tmp_path):
     # the built-in evolution configs, and a tiny search of one's own in a built-in scenario
     r = subprocess.run([exe, "evolve", "list"], capture_output=True, text=True, cwd=run_dir, env=env, timeout=60)
     assert r.returncode == 0 and "reach" in r.stdout and str(venv) in r.stdout, r.stderr
-    (run_dir / "tiny.toml").write_text('format = "vmcbraid.evolve"\nversion = 1\nenvironment = "shelf"\n'
-                                       '[evaluation]\nbudget = 3\n[objective]\nweights = { height = 1.0 }\n'
-                                       '[optimiser]\ngenerations = 1\npopulation = 4\n')
-    r = subprocess.run([exe, "evolve", "run", "tiny.toml", "--out", "tiny", "--workers", "1", "--no-progress", "--json"],
-                       capture_output=True, text=True, cwd=run_dir, env=env, timeout=300)
+    (run_dir / "tiny.toml").write_text(
+        'format = "vmcbraid.evolve"\nversion = 1\nenvironment = "shelf"\n'
+        "[evaluation]\nbudget = 3\n[objective]\nweights = { height = 1.0 }\n"
+        "[optimiser]\ngenerations = 1\npopulation = 4\n"
+    )
+    r = subprocess.run(
+        [exe, "evolve", "run", "tiny.toml", "--out", "tiny", "--workers", "1", "--no-progress", "--json"],
+        capture_output=True,
+        text=True,
+        cwd=run_dir,
+        env=env,
+        timeout=300,
+    )
     assert r.returncode == 0, r.stderr
     info = json.loads(r.stdout)
     assert info["evaluations"] == 5 and info["failed"] == 0 and (run_dir / "tiny" / "best-genome.toml").exists()

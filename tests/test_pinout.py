@@ -22,7 +22,9 @@ from vmcbraid.hardware.pinout import (
 from vmcbraid.hardware.wiring import default_wiring_text
 
 pytestmark = pytest.mark.timeout(60)
-ROW = re.compile(r"^(?P<lrole>.*?)\s+(?P<lmark>[!*~-]?)\s+(?P<lname>\S+) \((?P<l> ?\d+)\) \((?P<r> ?\d+)\) (?P<rname>\S+)\s*(?P<rmark>[!*~-]?)\s*(?P<rrole>.*)$")
+ROW = re.compile(
+    r"^(?P<lrole>.*?)\s+(?P<lmark>[!*~-]?)\s+(?P<lname>\S+) \((?P<l> ?\d+)\) \((?P<r> ?\d+)\) (?P<rname>\S+)\s*(?P<rmark>[!*~-]?)\s*(?P<rrole>.*)$"
+)
 
 
 def rows(text: str) -> dict[int, tuple[str, str, str]]:
@@ -64,7 +66,12 @@ def test_shipped_wiring_drawn_pin_by_pin(wiring):  # noqa: F811
 
 
 def test_a_conflict_and_a_uart_pin_are_marked(tmp_path):
-    bad = default_wiring_text().replace("tx = 22\n", "tx = 17\n").replace("button = 20", "button = 14").replace("led = 26", "led = 7")
+    bad = (
+        default_wiring_text()
+        .replace("tx = 22\n", "tx = 17\n")
+        .replace("button = 20", "button = 14")
+        .replace("led = 26", "led = 7")
+    )
     plan = roles_from_text(bad, "w.toml")
     text = render_header(plan)
     got = rows(text)
@@ -80,7 +87,10 @@ def test_a_conflict_and_a_uart_pin_are_marked(tmp_path):
     r = subprocess.run(VMCBRAID + ["node", "pinout", "--wiring", str(w)], capture_output=True, text=True, timeout=60)
     assert r.returncode == 2
     assert rows(r.stdout)[11][1] == MARK_CONFLICT
-    assert re.fullmatch(r"vmcbraid: error: .*w\.toml:\d+: parent\[2\]\.tx: GPIO17 is already used by parent 1 tx; every pin may be used once\n", r.stderr)
+    assert re.fullmatch(
+        r"vmcbraid: error: .*w\.toml:\d+: parent\[2\]\.tx: GPIO17 is already used by parent 1 tx; every pin may be used once\n",
+        r.stderr,
+    )
 
 
 def test_pins_that_do_not_exist_are_listed(tmp_path):
@@ -97,5 +107,10 @@ def test_cli_shipped_wiring(tmp_path):
     assert "parent plug 1  tx GPIO17 (pin 11)   rx GPIO27 (pin 13)" in r.stdout
     r = subprocess.run(VMCBRAID + ["node", "pinout", "--markdown"], capture_output=True, text=True, timeout=60)
     assert r.returncode == 0 and r.stdout.startswith("| part | connections |")
-    r = subprocess.run(VMCBRAID + ["node", "pinout", "--wiring", str(tmp_path / "none.toml")], capture_output=True, text=True, timeout=60)
+    r = subprocess.run(
+        VMCBRAID + ["node", "pinout", "--wiring", str(tmp_path / "none.toml")],
+        capture_output=True,
+        text=True,
+        timeout=60,
+    )
     assert r.returncode == 2 and "none.toml: file not found" in r.stderr

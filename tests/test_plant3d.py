@@ -34,7 +34,9 @@ ROOM = Environment(
 )
 
 
-def _world(n: int = 7, seed: int = 3, environment: Environment | None = None) -> tuple[World, list[str], dict[str, list[str]]]:
+def _world(
+    n: int = 7, seed: int = 3, environment: Environment | None = None
+) -> tuple[World, list[str], dict[str, list[str]]]:
     rng = np.random.default_rng(seed)
     w = World(environment or Environment())
     w.place(Placement("RPN1", "L0"))
@@ -44,7 +46,9 @@ def _world(n: int = 7, seed: int = 3, environment: Environment | None = None) ->
         pm, leaf = free.pop(int(rng.integers(len(free))))
         m = f"RPN{k}"
         lv = "L1" if levels[pm] == "L0" else "L2"
-        w.place(Placement(m, lv, (pm, leaf), lean=float(rng.uniform(0, 90)), lean_azimuth=float(rng.uniform(-180, 180))))
+        w.place(
+            Placement(m, lv, (pm, leaf), lean=float(rng.uniform(0, 90)), lean_azimuth=float(rng.uniform(-180, 180)))
+        )
         ids.append(m)
         parents[m] = [f"{pm}-{leaf}"]
         levels[m] = lv
@@ -52,8 +56,15 @@ def _world(n: int = 7, seed: int = 3, environment: Environment | None = None) ->
     return w, ids, parents
 
 
-def _snapshot(w: World, ids: list[str], parents: dict[str, list[str]], seed: int, *, no_data: str | None = None,
-              stale: str | None = None) -> StationSnapshot:
+def _snapshot(
+    w: World,
+    ids: list[str],
+    parents: dict[str, list[str]],
+    seed: int,
+    *,
+    no_data: str | None = None,
+    stale: str | None = None,
+) -> StationSnapshot:
     """Every module's record with random R and V (``no_data``: that module has no record yet)."""
     rng = np.random.default_rng(seed)
     snap = StationSnapshot(time=float(seed))
@@ -61,9 +72,24 @@ def _snapshot(w: World, ids: list[str], parents: dict[str, list[str]], seed: int
         if m == no_data:
             continue
         R = float(rng.uniform(0, 1))
-        snap.records[m] = IterationRecord(m, "b", seed, float(seed), "x", [None], R, not parents[m], [0.1, 0.1],
-                                          [float(x) for x in 10 ** rng.uniform(-3, 0, 2)], [R / 2, R / 3], 0.1, [None],
-                                          [bool(parents[m])], [False, False], accel=w.up(m).tolist())
+        snap.records[m] = IterationRecord(
+            m,
+            "b",
+            seed,
+            float(seed),
+            "x",
+            [None],
+            R,
+            not parents[m],
+            [0.1, 0.1],
+            [float(x) for x in 10 ** rng.uniform(-3, 0, 2)],
+            [R / 2, R / 3],
+            0.1,
+            [None],
+            [bool(parents[m])],
+            [False, False],
+            accel=w.up(m).tolist(),
+        )
         snap.status[m] = ModuleStatus(m, 0.0, stale=m == stale)
     for m in ids:
         if parents[m]:
@@ -132,16 +158,16 @@ def test_the_tubes_colour_scale_is_the_papers_with_grey_for_no_data():
     scale = plant3d._MESH_COLORSCALE
     lo = plant3d._NO_DATA_AT
     pos = np.array([x for x, _ in scale])
-    rgb = np.array([[int(c[i:i + 2], 16) for i in (1, 3, 5)] for _, c in scale], dtype=float)
+    rgb = np.array([[int(c[i : i + 2], 16) for i in (1, 3, 5)] for _, c in scale], dtype=float)
 
     def shown(value: float) -> np.ndarray:
         f = (value - lo) / (1.0 - lo)
         return np.array([np.interp(f, pos, rgb[:, k]) for k in range(3)])
 
     for R in np.linspace(0.0, 1.0, 41):
-        want = [int(resource_colour(R)[i:i + 2], 16) for i in (1, 3, 5)]
+        want = [int(resource_colour(R)[i : i + 2], 16) for i in (1, 3, 5)]
         assert shown(R) == pytest.approx(want, abs=1.0), R
-    assert shown(lo) == pytest.approx([int(NO_DATA[i:i + 2], 16) for i in (1, 3, 5)])
+    assert shown(lo) == pytest.approx([int(NO_DATA[i : i + 2], 16) for i in (1, 3, 5)])
     # the grey stays a full scale step away from R = 0 (the scale is sampled into a texture)
     assert (0.0 - lo) / (1.0 - lo) - pos[1] > 0.05
 

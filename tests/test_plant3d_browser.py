@@ -56,8 +56,22 @@ def _node(fig: dict, node: str) -> tuple[float, float, float]:
 @pytest.fixture(scope="module")
 def run_dir(tmp_path_factory) -> Path:
     out = tmp_path_factory.mktemp("ig3d")
-    p = subprocess.run([sys.executable, "-m", "vmcbraid", "twin", "run", str(ROOT / "examples" / "scenarios" / "interactive-growth.toml"),
-                        "--out", str(out), "--no-progress"], capture_output=True, text=True, timeout=120)
+    p = subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "vmcbraid",
+            "twin",
+            "run",
+            str(ROOT / "examples" / "scenarios" / "interactive-growth.toml"),
+            "--out",
+            str(out),
+            "--no-progress",
+        ],
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
     assert p.returncode == 0, p.stderr
     return out
 
@@ -73,9 +87,12 @@ def browser():
 
 
 def _wait_caption(page: Page, text: str) -> dict:
-    page.wait_for_function("(t) => { const c = document.getElementById('plant3d-caption');"
-                           " return c && c.textContent.includes(t) && document.querySelector('#plant3d .js-plotly-plot'); }",
-                           arg=text, timeout=30_000)
+    page.wait_for_function(
+        "(t) => { const c = document.getElementById('plant3d-caption');"
+        " return c && c.textContent.includes(t) && document.querySelector('#plant3d .js-plotly-plot'); }",
+        arg=text,
+        timeout=30_000,
+    )
     page.wait_for_timeout(800)
     return page.evaluate(FIGURE)
 
@@ -109,8 +126,10 @@ def test_the_3d_tab_shows_the_bent_branch_replayed(run_dir, browser, tmp_path):
         ARTIFACTS.mkdir(exist_ok=True)
         page.screenshot(path=str(ARTIFACTS / "plant3d-front.png"))
         # orbit: look from the side, where the bend is plain to see
-        page.evaluate("() => Plotly.relayout(document.querySelector('#plant3d .js-plotly-plot'),"
-                      " {'scene.camera': {eye: {x: 2.0, y: 0.2, z: 0.4}}})")
+        page.evaluate(
+            "() => Plotly.relayout(document.querySelector('#plant3d .js-plotly-plot'),"
+            " {'scene.camera': {eye: {x: 2.0, y: 0.2, z: 0.4}}})"
+        )
         page.wait_for_timeout(1000)
         page.screenshot(path=str(ARTIFACTS / "plant3d-side.png"))
 
@@ -139,10 +158,14 @@ def test_the_3d_tab_shows_the_bent_branch_replayed(run_dir, browser, tmp_path):
             const k = Array.from(g._fullData[d].customdata).indexOf('RPN3-2');
             g.emit('plotly_click', {points: [{curveNumber: d, pointNumber: k, customdata: 'RPN3-2',
                                               x: g._fullData[d].x[k], y: g._fullData[d].y[k], z: g._fullData[d].z[k]}]}); }""")
-        page.wait_for_function("() => { const t = document.getElementById('selected-title'); return t && t.textContent.includes('RPN3-2'); }",
-                               timeout=10_000)
-        page.wait_for_function("() => { const g = document.querySelector('#timeseries .js-plotly-plot'); return g && g.data && g.data.length === 11; }",
-                               timeout=10_000)
+        page.wait_for_function(
+            "() => { const t = document.getElementById('selected-title'); return t && t.textContent.includes('RPN3-2'); }",
+            timeout=10_000,
+        )
+        page.wait_for_function(
+            "() => { const g = document.querySelector('#timeseries .js-plotly-plot'); return g && g.data && g.data.length === 11; }",
+            timeout=10_000,
+        )
 
         # download the structure as GLB
         with page.expect_download(timeout=30_000) as dl:
@@ -173,9 +196,15 @@ def test_the_3d_tab_follows_a_live_twin(browser):
     stop = threading.Event()
 
     def sync(_t: float) -> None:
-        view.update(twin.clock.now(), {m.id: [str(p) for p in m.parents] for m in twin.structure if m.parents}, set(twin.modules))
+        view.update(
+            twin.clock.now(),
+            {m.id: [str(p) for p in m.parents] for m in twin.structure if m.parents},
+            set(twin.modules),
+        )
 
-    runner = threading.Thread(target=twin.run, kwargs={"speed": 200.0, "stop": stop, "progress": sync, "progress_every": 0.1})
+    runner = threading.Thread(
+        target=twin.run, kwargs={"speed": 200.0, "stop": stop, "progress": sync, "progress_every": 0.1}
+    )
     server = start_server(view, host="127.0.0.1", port=0, interval_ms=300, world_log=twin.world_log)
     runner.start()
     page = browser.new_page(viewport={"width": 1400, "height": 950})
@@ -183,10 +212,13 @@ def test_the_3d_tab_follows_a_live_twin(browser):
         page.goto(server.url)
         page.locator("#plant-view .tab", has_text="3D").click()
         # after the bend at 1800 s (9 s real): RPN3's tips hang below its base, live
-        page.wait_for_function("""() => { const g = document.querySelector('#plant3d .js-plotly-plot');
+        page.wait_for_function(
+            """() => { const g = document.querySelector('#plant3d .js-plotly-plot');
             if (!g || !g._fullData) return false; const n = g._fullData.find(d => d.name === 'modules and leaves');
             if (!n) return false; const ids = Array.from(n.customdata); const k = ids.indexOf('RPN3'), a = ids.indexOf('RPN3-1');
-            return k >= 0 && a >= 0 && n.z[a] < n.z[k] - 0.1; }""", timeout=90_000)
+            return k >= 0 && a >= 0 && n.z[a] < n.z[k] - 0.1; }""",
+            timeout=90_000,
+        )
         fig = page.evaluate(FIGURE)
         assert "the twin's world" in fig["caption"]
         page.screenshot(path=str(ARTIFACTS / "plant3d-live.png"))

@@ -12,9 +12,9 @@ import pytest
 from vmcbraid.twin.engine import Twin
 from vmcbraid.twin.scenario import parse_scenario
 from vmcbraid.twin.world import LEVEL_GEOMETRY, Environment, Placement, World
+from vmcbraid.views.logs import LogEntry
 from vmcbraid.views.poses import DESIGN, DISAGREE, MEASURED, ONE_LEAF, depth_order, estimate_poses, lean_between
 from vmcbraid.views.run import Run
-from vmcbraid.views.logs import LogEntry
 
 TOLERANCE_PER_METRE = 0.03
 """The documented accuracy (docs/dashboard.md): every tip within 3 cm per metre of tube path
@@ -88,7 +88,9 @@ def test_the_heading_comes_from_the_design():
     w = World(Environment())
     w.place(Placement("A", "L0", turn=70.0))
     w.place(Placement("B", "L1", ("A", 1)))
-    est = estimate_poses({"B": ["A-1"]}, {m: w.up(m).tolist() for m in "AB"}, {"A": "L0", "B": "L1"}, modules=["A", "B"])
+    est = estimate_poses(
+        {"B": ["A-1"]}, {m: w.up(m).tolist() for m in "AB"}, {"A": "L0", "B": "L1"}, modules=["A", "B"]
+    )
     design = World(Environment())
     design.place(Placement("A", "L0"))
     design.place(Placement("B", "L1", ("A", 1)))
@@ -103,8 +105,12 @@ def test_zero_nan_and_out_of_range_readings_fall_back_to_the_design_pose_and_are
     w.place(Placement("C", "L2", ("B", 2), lean=45.0))
     up = {m: w.up(m).tolist() for m in "ABC"}
     for bad in ([0.0, 0.0, 0.0], [math.nan, 0.0, 1.0], [0.0, 0.0, 3.0], [0.0, math.inf, 0.0]):
-        est = estimate_poses({"B": ["A-1"], "C": ["B-2"]}, {**up, "B": [bad, bad]}, {"A": "L0", "B": "L1", "C": "L2"},
-                             modules=["A", "B", "C"])
+        est = estimate_poses(
+            {"B": ["A-1"], "C": ["B-2"]},
+            {**up, "B": [bad, bad]},
+            {"A": "L0", "B": "L1", "C": "L2"},
+            modules=["A", "B", "C"],
+        )
         assert list(est.status) == [MEASURED, DESIGN, MEASURED], bad
         assert est.flagged() == ["B"]
         # B stands as designed: continuing A's leaf-1 arm
@@ -116,8 +122,12 @@ def test_zero_nan_and_out_of_range_readings_fall_back_to_the_design_pose_and_are
         # and base follow B's design pose
         np.testing.assert_allclose(est.R[2][2], w.poses()["C"].R[2], atol=1e-9)
     # one bad leaf: the other one is enough
-    est = estimate_poses({"B": ["A-1"], "C": ["B-2"]}, {**up, "B": [[0.0, 0.0, 0.0], up["B"][1]]},
-                         {"A": "L0", "B": "L1", "C": "L2"}, modules=["A", "B", "C"])
+    est = estimate_poses(
+        {"B": ["A-1"], "C": ["B-2"]},
+        {**up, "B": [[0.0, 0.0, 0.0], up["B"][1]]},
+        {"A": "L0", "B": "L1", "C": "L2"},
+        modules=["A", "B", "C"],
+    )
     assert list(est.status) == [MEASURED, ONE_LEAF, MEASURED] and est.flagged() == []
     np.testing.assert_allclose(est.tips(), true_tips(w, ["A", "B", "C"]), atol=1e-9)
 
@@ -259,7 +269,12 @@ def test_a_failed_accelerometer_in_a_twin_run_gives_the_design_pose_flagged():
     assert before.modules[i].pose == MEASURED and before.tips()[i, :, 2].max() < before.origin[i, 2]
     j = scene.ids.index("RPN4")
     truth = run.scene(170.0, "world")
-    design = scene.R[scene.ids.index("RPN2")] @ np.array([[math.cos(math.radians(30)), 0, math.sin(math.radians(30))],
-                                                          [0, 1, 0], [-math.sin(math.radians(30)), 0, math.cos(math.radians(30))]])
+    design = scene.R[scene.ids.index("RPN2")] @ np.array(
+        [
+            [math.cos(math.radians(30)), 0, math.sin(math.radians(30))],
+            [0, 1, 0],
+            [-math.sin(math.radians(30)), 0, math.cos(math.radians(30))],
+        ]
+    )
     np.testing.assert_allclose(scene.R[j], design, atol=1e-9)  # continues RPN2's leaf-2 arm
     assert np.linalg.norm(scene.tips()[j] - truth.tips()[j], axis=1).max() > 0.2  # which is not where it is

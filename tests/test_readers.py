@@ -17,8 +17,8 @@ from pathlib import Path
 import pytest
 
 from vmcbraid.cli import main
-from vmcbraid.files import MAX_CONFIG_BYTES, load_experiment, load_structure, read_text
-from vmcbraid.model import ConfigError, Genome, RunConstants, Structure
+from vmcbraid.files import MAX_CONFIG_BYTES, load_structure, read_text
+from vmcbraid.model import ConfigError, Genome, RunConstants
 from vmcbraid.model.genome import DEFAULT_L_MAX, DEFAULT_SIGMA, leaves_warning
 from vmcbraid.model.reader import MAX_DEPTH, Locator, check_interval, path_of, read_json, read_toml
 from vmcbraid.twin.scenario import parse_scenario
@@ -119,33 +119,73 @@ def test_interval_reads_ordered_pairs_in_range_and_locates_every_refusal():
     assert a.interval("span") == (0.5, 2.0) and a.interval("same") == (1.0, 1.0)
     assert a.interval("one", single=True) == (3.0, 3.0) and a.interval("none", None) is None
     cases = [
-        (lambda: a.interval("same", strict=True), 3, "a.same", "expected [low, high] with low < high, found [1.0, 1.0] (low >= high)"),
+        (
+            lambda: a.interval("same", strict=True),
+            3,
+            "a.same",
+            "expected [low, high] with low < high, found [1.0, 1.0] (low >= high)",
+        ),
         (lambda: a.interval("one"), 4, "a.one", "expected [low, high] with low <= high, found 3"),
-        (lambda: a.interval("span", high=1.0), 2, "a.span", "[0.5, 2] is out of range; expected [low, high] with low <= high, each <= 1"),
+        (
+            lambda: a.interval("span", high=1.0),
+            2,
+            "a.span",
+            "[0.5, 2] is out of range; expected [low, high] with low <= high, each <= 1",
+        ),
         (lambda: a.interval("span", low=0.5, low_open=True), 2, "a.span", "each > 0.5"),
         (lambda: a.interval("none"), 1, "a.none", "missing key; expected [low, high] with low <= high"),
-        (lambda: read_toml(text, "i.toml").root.tables("b")[1].interval("span"), 8, "b[1].span", "found [2, 1] (low > high)"),
+        (
+            lambda: read_toml(text, "i.toml").root.tables("b")[1].interval("span"),
+            8,
+            "b[1].span",
+            "found [2, 1] (low > high)",
+        ),
     ]
     for call, line, key, message in cases:
         err = _error(call)
         assert (err.source, err.line, err.key) == ("i.toml", line, key) and message in err.message, str(err)
 
 
-@pytest.mark.parametrize("value", [[float("nan"), 1.0], [0.0, float("inf")], [True, 2], [1, "2"], [1, 2, 3], [], "1", None, [10**400, 1],
-                                   [[0, 1], 2]])
+@pytest.mark.parametrize(
+    "value",
+    [
+        [float("nan"), 1.0],
+        [0.0, float("inf")],
+        [True, 2],
+        [1, "2"],
+        [1, 2, 3],
+        [],
+        "1",
+        None,
+        [10**400, 1],
+        [[0, 1], 2],
+    ],
+)
 def test_check_interval_refuses_what_is_not_two_finite_numbers(value):
     err = _error(lambda: check_interval(value, single=True))
-    assert err.message.startswith("expected a number or [low, high] with low <= high, found ") and len(err.message) < 200
+    assert (
+        err.message.startswith("expected a number or [low, high] with low <= high, found ") and len(err.message) < 200
+    )
 
 
 def test_check_interval_names_what_the_caller_expects():
     fail = []
     with pytest.raises(ValueError):
-        check_interval("up", single=True, what='a number, [low, high] >= 0 or "keep"', low=0, fail=lambda m: fail.append(m) or ValueError(m))
+        check_interval(
+            "up",
+            single=True,
+            what='a number, [low, high] >= 0 or "keep"',
+            low=0,
+            fail=lambda m: fail.append(m) or ValueError(m),
+        )
     with pytest.raises(ValueError):
-        check_interval([-1, 0], what='a number, [low, high] >= 0 or "keep"', low=0, fail=lambda m: fail.append(m) or ValueError(m))
-    assert fail == ['expected a number, [low, high] >= 0 or "keep", found the string \'up\'',
-                    '[-1, 0] is out of range; expected a number, [low, high] >= 0 or "keep"']
+        check_interval(
+            [-1, 0], what='a number, [low, high] >= 0 or "keep"', low=0, fail=lambda m: fail.append(m) or ValueError(m)
+        )
+    assert fail == [
+        "expected a number, [low, high] >= 0 or \"keep\", found the string 'up'",
+        '[-1, 0] is out of range; expected a number, [low, high] >= 0 or "keep"',
+    ]
 
 
 # --- unknown keys in every format ------------------------------------------------------------------
@@ -160,7 +200,13 @@ def test_check_interval_names_what_the_caller_expects():
 def test_structure_files_reject_unknown_keys(tmp_path, text, key):
     err = _error(load_structure, _write(tmp_path, "s.toml", text))
     assert err.key == key and "unknown key" in err.message
-    assert err.line == text.splitlines().index(next(ln for ln in text.splitlines() if ln.startswith(key.split(".")[-1]) or ln == f"[{key}]")) + 1
+    assert (
+        err.line
+        == text.splitlines().index(
+            next(ln for ln in text.splitlines() if ln.startswith(key.split(".")[-1]) or ln == f"[{key}]")
+        )
+        + 1
+    )
 
 
 def test_to_toml_writes_l_max_where_the_loader_reads_it(tmp_path):
@@ -179,9 +225,21 @@ def test_to_toml_writes_l_max_where_the_loader_reads_it(tmp_path):
     [
         ("genome", Genome.PAPER.to_toml() + "gamma = 1\n", "gamma"),
         ("connectivity", 'format = "vmcbraid.connectivity"\nversion = 1\nextra = 1\n[[module]]\nid = "A"\n', "extra"),
-        ("experiment", 'format = "vmcbraid.experiment"\nversion = 1\n[constants]\nsigma = 0.5\nRO = 1\n', "constants.RO"),
-        ("scenario", 'format = "vmcbraid.scenario"\nversion = 1\nduration = 10.0\n[environment]\nambiant = 1\n[[module]]\nid = "A"\n', "environment.ambiant"),
-        ("slots", 'format = "vmcbraid.slots"\nversion = 1\n[[slot]]\nname = "a"\nstart = 0\nend = 1\ncolour = "red"\n', "slot[0].colour"),
+        (
+            "experiment",
+            'format = "vmcbraid.experiment"\nversion = 1\n[constants]\nsigma = 0.5\nRO = 1\n',
+            "constants.RO",
+        ),
+        (
+            "scenario",
+            'format = "vmcbraid.scenario"\nversion = 1\nduration = 10.0\n[environment]\nambiant = 1\n[[module]]\nid = "A"\n',
+            "environment.ambiant",
+        ),
+        (
+            "slots",
+            'format = "vmcbraid.slots"\nversion = 1\n[[slot]]\nname = "a"\nstart = 0\nend = 1\ncolour = "red"\n',
+            "slot[0].colour",
+        ),
     ],
 )
 def test_every_format_rejects_unknown_keys(tmp_path, kind, text, key):
@@ -196,7 +254,9 @@ def test_one_default_sigma_for_solve_twin_node_and_python(tmp_path):
     _, c = load_structure(_write(tmp_path, "s.toml", STRUCTURE))
     assert c.sigma == DEFAULT_SIGMA == 1 / DEFAULT_L_MAX == 1 / 16  # was 1/(free leaves) in solve
     assert RunConstants().sigma == DEFAULT_SIGMA
-    sc = parse_scenario('format = "vmcbraid.scenario"\nversion = 1\nduration = 10.0\n[[module]]\nid = "RPN1"\n', "s.toml")
+    sc = parse_scenario(
+        'format = "vmcbraid.scenario"\nversion = 1\nduration = 10.0\n[[module]]\nid = "RPN1"\n', "s.toml"
+    )
     assert sc.constants.sigma == DEFAULT_SIGMA  # was 1 in the twin
     assert (sc.constants.wait_min, sc.constants.wait_max) == (1.0, 3.0)
     import argparse
@@ -208,7 +268,9 @@ def test_one_default_sigma_for_solve_twin_node_and_python(tmp_path):
 
 
 def test_warning_when_a_structure_has_more_free_leaves_than_l_max(tmp_path, capsys):
-    modules = ['[[module]]\nid = "RPN1"\n'] + [f'[[module]]\nid = "RPN{k}"\nparent = ["RPN{k - 1}-1"]\n' for k in range(2, 18)]
+    modules = ['[[module]]\nid = "RPN1"\n'] + [
+        f'[[module]]\nid = "RPN{k}"\nparent = ["RPN{k - 1}-1"]\n' for k in range(2, 18)
+    ]
     text = 'format = "vmcbraid.structure"\nversion = 1\n' + "".join(modules)  # 17 modules in a chain: 18 free leaves
     path = _write(tmp_path, "big.toml", text)
     assert main(["solve", str(path)]) == 0
@@ -245,11 +307,16 @@ def test_json_files_given_to_commands_get_the_readers_checks(tmp_path, capsys):
     were parsed with a bare json.loads: nesting 5000 deep was a RecursionError traceback."""
     deep = _write(tmp_path, "deep.json", DEEP_JSON)
     log = ROOT / "examples" / "logs" / "growth-RPN1.csv"
-    for argv in (["solve", str(ROOT / "examples" / "two-parents.toml"), "--from", str(deep)],
-                 ["plot", "module", str(log), "--slots", str(deep), "-o", str(tmp_path / "m.png")]):
+    for argv in (
+        ["solve", str(ROOT / "examples" / "two-parents.toml"), "--from", str(deep)],
+        ["plot", "module", str(log), "--slots", str(deep), "-o", str(tmp_path / "m.png")],
+    ):
         assert main(argv) == 2, argv
         err = capsys.readouterr().err
-        assert err == f"vmcbraid: error: {deep}:1: arrays or tables nested deeper than {MAX_DEPTH} levels; no vmcbraid file nests that deep\n"
+        assert (
+            err
+            == f"vmcbraid: error: {deep}:1: arrays or tables nested deeper than {MAX_DEPTH} levels; no vmcbraid file nests that deep\n"
+        )
     assert not (tmp_path / "m.png").exists()
 
 
@@ -277,8 +344,13 @@ def test_a_fifo_is_refused_at_once_by_every_reader(tmp_path):
     t.join(5)
     assert done, "reading a FIFO blocked"
     assert "FIFO" in done[0].message and done[0].source == str(fifo)
-    for argv in (["solve", str(fifo)], ["check", str(fifo)], ["twin", "run", str(fifo)], ["plot", "module", str(fifo), "-o", str(tmp_path / "x.png")],
-                 ["evolve", "run", str(fifo), "--out", str(tmp_path / "o")]):
+    for argv in (
+        ["solve", str(fifo)],
+        ["check", str(fifo)],
+        ["twin", "run", str(fifo)],
+        ["plot", "module", str(fifo), "-o", str(tmp_path / "x.png")],
+        ["evolve", "run", str(fifo), "--out", str(tmp_path / "o")],
+    ):
         r = _run(argv)
         assert r.returncode == 2 and r.err.count("\n") == 1 and "FIFO" in r.err, (argv, r.err)
 
@@ -308,7 +380,10 @@ def test_deep_nesting_is_one_error_not_a_recursion(depth):
 # --- linear structure loader -----------------------------------------------------------------------
 def _tree(n: int) -> str:
     out = ['format = "vmcbraid.structure"\nversion = 1\n', '[[module]]\nid = "RPN1"\nlight = [0.5, 0.2]\n']
-    out += [f'[[module]]\nid = "RPN{k}"\nparent = ["RPN{k // 2}-{k % 2 + 1}"]\nlight = [0.5, 0.2]\n' for k in range(2, n + 1)]
+    out += [
+        f'[[module]]\nid = "RPN{k}"\nparent = ["RPN{k // 2}-{k % 2 + 1}"]\nlight = [0.5, 0.2]\n'
+        for k in range(2, n + 1)
+    ]
     return "".join(out)
 
 
@@ -356,8 +431,12 @@ def _run(argv: list[str]) -> _Out:
 def test_the_cli_refuses_a_fifo_through_a_real_process(tmp_path):
     fifo = tmp_path / "s.toml"
     os.mkfifo(fifo)
-    r = subprocess.run([sys.executable, "-m", "vmcbraid", "solve", str(fifo)], capture_output=True, text=True, timeout=30)
-    assert r.returncode == 2 and r.stderr == f"vmcbraid: error: {fifo}: is a FIFO (named pipe); expected a regular file\n"
+    r = subprocess.run(
+        [sys.executable, "-m", "vmcbraid", "solve", str(fifo)], capture_output=True, text=True, timeout=30
+    )
+    assert (
+        r.returncode == 2 and r.stderr == f"vmcbraid: error: {fifo}: is a FIFO (named pipe); expected a regular file\n"
+    )
 
 
 # --- the connectivity file of a running station (issue 14 item 1) ------------------------------------
@@ -387,7 +466,9 @@ def test_watcher_keeps_the_last_good_connectivity_through_hostile_edits(tmp_path
         with caplog.at_level(logging.ERROR, logger="vmcbraid.station"):
             assert w.check() is False  # never raises
         assert w.current is not None and w.current.parents()["RPN2"] == ["RPN1-1"]
-        assert w.error is not None and w.error.source == str(path) and "keeping the last good connectivity" in caplog.text
+        assert (
+            w.error is not None and w.error.source == str(path) and "keeping the last good connectivity" in caplog.text
+        )
     path.unlink()
     os.mkfifo(path)  # not even a FIFO in its place stops it
     assert w.check() is False and "FIFO" in w.error.message
@@ -399,8 +480,23 @@ def test_a_running_station_survives_hostile_connectivity_edits_and_starts_with_a
 
     path = tmp_path / "c.toml"
     path.write_text(HOSTILE_EDITS[0])  # bad from the start: the station runs without connectivity
-    st = Proc("station", [*VMCBRAID, "station", "listen", "--endpoint", endpoint, "--no-csv", "--interval", "0.2",
-                          "--connectivity", str(path), "--no-infer"], tmp_path)
+    st = Proc(
+        "station",
+        [
+            *VMCBRAID,
+            "station",
+            "listen",
+            "--endpoint",
+            endpoint,
+            "--no-csv",
+            "--interval",
+            "0.2",
+            "--connectivity",
+            str(path),
+            "--no-infer",
+        ],
+        tmp_path,
+    )
     try:
         wait_for(lambda: "no good connectivity yet" in st.text(), what="the start-up error line")
         assert st.alive()

@@ -44,7 +44,12 @@ def test_relative_links_resolve(doc):
 
 def test_nothing_cites_a_file_outside_the_repository():
     offenders = []
-    for p in [*DOCS, *(ROOT / "src").rglob("*.py"), *(ROOT / "tests").rglob("*.py"), *(ROOT / "benchmarks").rglob("*.py")]:
+    for p in [
+        *DOCS,
+        *(ROOT / "src").rglob("*.py"),
+        *(ROOT / "tests").rglob("*.py"),
+        *(ROOT / "benchmarks").rglob("*.py"),
+    ]:
         if p == Path(__file__).resolve():
             continue
         if "DESIGN.md" in p.read_text(encoding="utf-8"):

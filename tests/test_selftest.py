@@ -19,8 +19,10 @@ PARTS = (
     ["MCP3008"]
     + [f"light leaf {i} sensor {k}" for i in (1, 2) for k in (1, 2, 3, 4)]
     + ["LIS3DH leaf 1", "LIS3DH leaf 2", "LED leaf 1", "LED leaf 2"]
-    + [f"tx parent {p}" for p in (1, 2, 3)] + ["tx leaf 1", "tx leaf 2"]
-    + [f"rx parent {p}" for p in (1, 2, 3)] + ["rx leaf 1", "rx leaf 2"]
+    + [f"tx parent {p}" for p in (1, 2, 3)]
+    + ["tx leaf 1", "tx leaf 2"]
+    + [f"rx parent {p}" for p in (1, 2, 3)]
+    + ["rx leaf 1", "rx leaf 2"]
     + ["loop-back cable"]
 )
 
@@ -60,16 +62,40 @@ def test_a_good_board_passes_every_line(mock_boards, wiring):  # noqa: F811
 FAULTS = {
     # name: (faults, cable, expected failing part -> fault code)
     "missing ADC": (MockFaults(adc=False), True, {"MCP3008": "adc-no-answer"}),
-    "floating channel": (MockFaults(floating_channels=frozenset({5})), True, {"light leaf 2 sensor 2": "channel-floating"}),
-    "channel shorted to GND": (MockFaults(shorted_channels={2: 0.0}), True, {"light leaf 1 sensor 3": "channel-shorted-low"}),
-    "channel shorted to 3V3": (MockFaults(shorted_channels={7: 1.0}), True, {"light leaf 2 sensor 4": "channel-shorted-high"}),
+    "floating channel": (
+        MockFaults(floating_channels=frozenset({5})),
+        True,
+        {"light leaf 2 sensor 2": "channel-floating"},
+    ),
+    "channel shorted to GND": (
+        MockFaults(shorted_channels={2: 0.0}),
+        True,
+        {"light leaf 1 sensor 3": "channel-shorted-low"},
+    ),
+    "channel shorted to 3V3": (
+        MockFaults(shorted_channels={7: 1.0}),
+        True,
+        {"light leaf 2 sensor 4": "channel-shorted-high"},
+    ),
     "LIS3DH missing": (MockFaults(accel_at=(0x18, None)), True, {"LIS3DH leaf 2": "accel-missing"}),
     "LIS3DH jumper at the other address": (MockFaults(accel_at=(0x19, None)), True, {"LIS3DH leaf 1": "accel-missing"}),
-    "swapped LIS3DH addresses": (MockFaults(accel_at=(0x19, 0x18)), True, {"LIS3DH leaf 1": "accel-swapped", "LIS3DH leaf 2": "accel-swapped"}),
+    "swapped LIS3DH addresses": (
+        MockFaults(accel_at=(0x19, 0x18)),
+        True,
+        {"LIS3DH leaf 1": "accel-swapped", "LIS3DH leaf 2": "accel-swapped"},
+    ),
     "stuck transmitter pin": (MockFaults(stuck_pins={22: False}), True, {"tx parent 2": "pin-stuck"}),
     "stuck LED pin": (MockFaults(stuck_pins={26: True}), True, {"LED leaf 2": "pin-stuck"}),
-    "stuck transmitter on the cable": (MockFaults(stuck_pins={5: False}), True, {"tx leaf 1": "pin-stuck", "rx parent 1": "rx-no-signal"}),
-    "transmitter on the cable stuck high": (MockFaults(stuck_pins={5: True}), True, {"tx leaf 1": "pin-stuck", "rx parent 1": "rx-unknown-signal"}),
+    "stuck transmitter on the cable": (
+        MockFaults(stuck_pins={5: False}),
+        True,
+        {"tx leaf 1": "pin-stuck", "rx parent 1": "rx-no-signal"},
+    ),
+    "transmitter on the cable stuck high": (
+        MockFaults(stuck_pins={5: True}),
+        True,
+        {"tx leaf 1": "pin-stuck", "rx parent 1": "rx-unknown-signal"},
+    ),
     "no loop-back cable": (MockFaults(), False, {"loop-back cable": "no-loopback"}),
 }
 
@@ -113,7 +139,11 @@ def test_answers_from_a_terminal(mock_boards, wiring):  # noqa: F811
     person = TerminalPerson(stdin=io.StringIO("\n\nn\nmaybe\ny\n"), stderr=err)
     r = run_selftest(mb.board, wiring, person=person, mock=True)
     got = {c.part: c.fault for c in r.failures()}
-    assert got == {"LIS3DH leaf 1": "accel-tilt-not-seen", "LIS3DH leaf 2": "accel-tilt-not-seen", "LED leaf 1": "led-not-seen"}
+    assert got == {
+        "LIS3DH leaf 1": "accel-tilt-not-seen",
+        "LIS3DH leaf 2": "accel-tilt-not-seen",
+        "LED leaf 1": "led-not-seen",
+    }
     assert err.getvalue().count("[y/n]") == 3 and "Tilt the arm of leaf 1" in err.getvalue()
     # standard input closed: no answers, nothing fails for want of one
     mb2 = mock_boards(wiring)
@@ -132,12 +162,17 @@ def test_cli_mock_passes_and_reports_faults_with_exit_codes():
     assert r.returncode == 0, r.stderr
     doc = json.loads(r.stdout)
     assert doc["passed"] and doc["mock"] and [c["part"] for c in doc["checks"]] == PARTS
-    r = run_cli("--mock", "--no-ask", "--mock-fault", "no-adc", "--mock-fault", "stuck-tx", "--mock-fault", "no-cable", "--json")
+    r = run_cli(
+        "--mock", "--no-ask", "--mock-fault", "no-adc", "--mock-fault", "stuck-tx", "--mock-fault", "no-cable", "--json"
+    )
     assert r.returncode == 1, r.stderr
     assert json.loads(r.stdout)["failed"] == ["MCP3008", "tx parent 2", "loop-back cable"]
     r = run_cli("--mock", "--mock-fault", "swapped-accel")  # the simulated person tilts leaf 1
     assert r.returncode == 1
-    assert [ln.split()[:3] for ln in r.stdout.splitlines() if " FAIL " in ln] == [["LIS3DH", "leaf", "1"], ["LIS3DH", "leaf", "2"]]
+    assert [ln.split()[:3] for ln in r.stdout.splitlines() if " FAIL " in ln] == [
+        ["LIS3DH", "leaf", "1"],
+        ["LIS3DH", "leaf", "2"],
+    ]
     assert "swapped" in r.stdout and "Tilt the arm of leaf 1" in r.stderr
     assert r.stdout.rstrip().splitlines()[-1].startswith("self-test of board RN (mock): FAIL: 2 of 24 lines")
 

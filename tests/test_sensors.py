@@ -7,12 +7,19 @@ import time
 import pytest
 from gpiozero import MCP3008
 
+from runtime_fixtures import mock_boards, wiring  # noqa: F401  (fixtures)
 from vmcbraid.hardware.interfaces import SensorError
 from vmcbraid.hardware.led import BlinkLed, blink_rate
 from vmcbraid.hardware.light import Mcp3008Light
-from vmcbraid.hardware.mock import BraidMockFactory, FakeI2CBus, FakeLIS3DH, FakeMCP3008, MockEnvironment, accel_for_tilt
+from vmcbraid.hardware.mock import (
+    BraidMockFactory,
+    FakeI2CBus,
+    FakeLIS3DH,
+    FakeMCP3008,
+    MockEnvironment,
+    accel_for_tilt,
+)
 from vmcbraid.hardware.tilt import Lis3dhTilt, tilt_from_accel
-from runtime_fixtures import mock_boards, wiring  # noqa: F401  (fixtures)
 
 pytestmark = pytest.mark.timeout(60)
 
@@ -48,7 +55,9 @@ def test_fake_mcp3008_answers_gpiozero_on_every_channel(spi):
 def test_light_is_calibrated_mean(spi):
     f, adc, _ = spi
     adc.channels = [0.2, 0.6, 0.4, 0.4, 0, 0, 0, 0]
-    light = Mcp3008Light(1, [0, 1, 2, 3], dark=[0.2, 0.2, 0.2, 0.2], bright=[0.6, 0.6, 0.6, 0.6], samples=1, pin_factory=f)
+    light = Mcp3008Light(
+        1, [0, 1, 2, 3], dark=[0.2, 0.2, 0.2, 0.2], bright=[0.6, 0.6, 0.6, 0.6], samples=1, pin_factory=f
+    )
     try:
         r = light.read()
         assert r.raw == pytest.approx((0.2, 0.6, 0.4, 0.4), abs=1e-3)
@@ -168,7 +177,10 @@ unit = st.floats(min_value=-1.0, max_value=1.0, allow_nan=False)
 
 
 @settings(max_examples=200, deadline=None)
-@given(theta=st.floats(min_value=0.0, max_value=180.0), axis=st.tuples(unit, unit, unit).filter(lambda a: sum(c * c for c in a) > 0.01))
+@given(
+    theta=st.floats(min_value=0.0, max_value=180.0),
+    axis=st.tuples(unit, unit, unit).filter(lambda a: sum(c * c for c in a) > 0.01),
+)
 def test_tilt_round_trips_through_the_register_level_fake(theta, axis):
     """For any arm axis and tilt, the LIS3DH fake and the driver give back φ = 1 − θ/180°."""
     bus = FakeI2CBus(1, {0x18: FakeLIS3DH(lambda: accel_for_tilt(theta, axis))})
@@ -177,7 +189,9 @@ def test_tilt_round_trips_through_the_register_level_fake(theta, axis):
     assert phi == pytest.approx(1 - theta / 180, abs=0.01)
 
 
-@settings(max_examples=40, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])  # the fake is reconfigured per example
+@settings(
+    max_examples=40, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture]
+)  # the fake is reconfigured per example
 @given(levels=st.lists(st.floats(min_value=0.0, max_value=1.0), min_size=4, max_size=4))
 def test_light_through_the_spi_fake_is_calibrated_mean(spi, levels):
     """Any ADC levels within the calibration margin come back as the mean of clamped

@@ -8,16 +8,15 @@ from __future__ import annotations
 import json
 import math
 import subprocess
-import threading
 import time
 from pathlib import Path
 
 import pandas as pd
 import pytest
 import zmq
+
 from stationproc import VMCBRAID, Proc, publisher, wait_for
 from telemetry_records import make_record
-
 from vmcbraid.station.aggregator import Station, StationConfig
 from vmcbraid.telemetry.codec import encode, iteration_envelope
 from vmcbraid.telemetry.zmqpub import ZmqPublisher
@@ -52,6 +51,7 @@ class _Raw:
                 return self.sock.recv(zmq.NOBLOCK)[:1] == b"\x01"
             except zmq.Again:
                 return False
+
         wait_for(sub, timeout=timeout, what="the station's subscription")
 
     def send(self, data: bytes) -> None:
@@ -75,12 +75,16 @@ class SteppedWall:
         return time.time() + self.offset
 
 
-def test_a_wall_clock_step_neither_stalls_nor_hides_the_intervals(endpoint: str, tmp_path: Path,
-                                                                   caplog: pytest.LogCaptureFixture) -> None:
+def test_a_wall_clock_step_neither_stalls_nor_hides_the_intervals(
+    endpoint: str, tmp_path: Path, caplog: pytest.LogCaptureFixture
+) -> None:
     wall = SteppedWall()
     csv = tmp_path / "s.csv"
-    station = Station(StationConfig(endpoint=endpoint, csv_path=csv, interval=0.1, stale_after=2.0, infer_every=0),
-                      clock=wall, monotonic=time.monotonic)
+    station = Station(
+        StationConfig(endpoint=endpoint, csv_path=csv, interval=0.1, stale_after=2.0, infer_every=0),
+        clock=wall,
+        monotonic=time.monotonic,
+    )
     pub = ZmqPublisher(endpoint)
     i = 0
 
@@ -92,6 +96,7 @@ def test_a_wall_clock_step_neither_stalls_nor_hides_the_intervals(endpoint: str,
             station.poll(0.02)
             station.flush()
             return pred()
+
         wait_for(go, what=what)
 
     def intervals() -> list[float]:
@@ -144,9 +149,28 @@ def _state(path: Path) -> dict:
 def test_ten_thousand_forged_ids_neither_fill_the_disk_nor_the_memory(endpoint: str, tmp_path: Path) -> None:
     csv, state = tmp_path / "station.csv", tmp_path / "station.state.json"
     cap = 200
-    station = Proc("station", [*VMCBRAID, "station", "listen", "--endpoint", endpoint, "--csv", str(csv), "--interval", "0.2",
-                               "--stale-after", "0.5", "--stale-rows-for", "1", "--max-modules", str(cap), "--no-infer"],
-                   tmp_path)
+    station = Proc(
+        "station",
+        [
+            *VMCBRAID,
+            "station",
+            "listen",
+            "--endpoint",
+            endpoint,
+            "--csv",
+            str(csv),
+            "--interval",
+            "0.2",
+            "--stale-after",
+            "0.5",
+            "--stale-rows-for",
+            "1",
+            "--max-modules",
+            str(cap),
+            "--no-infer",
+        ],
+        tmp_path,
+    )
     raw = _Raw(endpoint)
     # big messages (64 events of 250 characters, about 17 kB): on main every id kept them
     events = [f"{k:03d}" + "x" * 246 for k in range(64)]
@@ -159,13 +183,18 @@ def test_ten_thousand_forged_ids_neither_fill_the_disk_nor_the_memory(endpoint: 
             for k in range(1000):
                 raw.send(_message(f"FORGED{batch * 1000 + k}", 0, events=events))
             sent += 1000
-            wait_for(lambda: _state(state).get("counters", {}).get("received", 0) >= sent, timeout=60,
-                     what=f"the station taking {sent} forged messages")
+            wait_for(
+                lambda: _state(state).get("counters", {}).get("received", 0) >= sent,
+                timeout=60,
+                what=f"the station taking {sent} forged messages",
+            )
             if batch in (0, 9):
                 rss[batch] = _rss_kb(station.p.pid)
         # stop forging: every forged id goes stale, is retired and gets no more rows
         wait_for(lambda: "no more CSV rows until it sends again" in station.text(), what="retired modules")
-        wait_for(lambda: len(_state(state).get("modules", {})) <= cap and "bound hit:" in station.text(), what="the bound")
+        wait_for(
+            lambda: len(_state(state).get("modules", {})) <= cap and "bound hit:" in station.text(), what="the bound"
+        )
 
         def saved() -> float:
             return _state(state).get("saved", 0.0)
@@ -199,7 +228,10 @@ def test_ten_thousand_forged_ids_neither_fill_the_disk_nor_the_memory(endpoint: 
     st = _state(state)
     assert st["counters"]["received"] == sent == 10_000
     assert len(st["modules"]) <= cap
-    assert f"bound: {cap} modules tracked (--max-modules); forgot FORGED" in log or f"bound hit: {cap} modules tracked" in log
+    assert (
+        f"bound: {cap} modules tracked (--max-modules); forgot FORGED" in log
+        or f"bound hit: {cap} modules tracked" in log
+    )
     df = pd.read_csv(csv)
     assert df.groupby("station_time")["module"].count().max() <= cap  # rows per interval are capped
     # memory stays flat: the last 9,000 ids cost less than a few MB (on main: about 36 kB each, 320 MB)
@@ -216,12 +248,20 @@ def test_a_flooding_module_is_rate_limited_and_others_are_not(endpoint: str, cap
             return self.t
 
     mono = Frozen()
-    station = Station(StationConfig(endpoint=endpoint, interval=1.0, infer_every=0, max_rate=10, max_burst=20),
-                      monotonic=mono)
+    station = Station(
+        StationConfig(endpoint=endpoint, interval=1.0, infer_every=0, max_rate=10, max_burst=20), monotonic=mono
+    )
     flood, calm = ZmqPublisher(endpoint, sndhwm=10_000), ZmqPublisher(endpoint)
     try:
-        wait_for(lambda: (station.poll(0.02), flood.heartbeat("RPN1", "b", 0, 1.0), calm.heartbeat("RPN2", "c", 0, 1.0),
-                          flood.subscribed and calm.subscribed)[3], what="subscriptions")
+        wait_for(
+            lambda: (
+                station.poll(0.02),
+                flood.heartbeat("RPN1", "b", 0, 1.0),
+                calm.heartbeat("RPN2", "c", 0, 1.0),
+                flood.subscribed and calm.subscribed,
+            )[3],
+            what="subscriptions",
+        )
         wait_for(lambda: (station.poll(0.02), station.health("RPN1") and station.health("RPN2"))[1], what="both known")
         base = {m: station.health(m).messages for m in ("RPN1", "RPN2")}
         received0 = station.counters["received"]
@@ -255,8 +295,11 @@ def test_a_flooding_module_is_rate_limited_and_others_are_not(endpoint: str, cap
 @pytest.mark.slow
 def test_bad_ids_and_out_of_range_values_are_refused_counted_and_shown(endpoint: str, tmp_path: Path) -> None:
     csv, state = tmp_path / "station.csv", tmp_path / "station.state.json"
-    station = Proc("station", [*VMCBRAID, "station", "listen", "--endpoint", endpoint, "--csv", str(csv), "--interval", "0.2",
-                               "--no-infer"], tmp_path)
+    station = Proc(
+        "station",
+        [*VMCBRAID, "station", "listen", "--endpoint", endpoint, "--csv", str(csv), "--interval", "0.2", "--no-infer"],
+        tmp_path,
+    )
     raw = _Raw(endpoint)
     hostile = {
         "id module": [_message("RPN1\n"), _message("RPN1\r\n"), _message("../pwned")],
@@ -276,7 +319,10 @@ def test_bad_ids_and_out_of_range_values_are_refused_counted_and_shown(endpoint:
                 n += 1
         raw.send(_message("RPN2", 0))
         wait_for(lambda: _state(state).get("counters", {}).get("received", 0) >= n + 1, what="all messages")
-        wait_for(lambda: set(pd.read_csv(csv)["module"]) == {"RPN2"} if csv.stat().st_size > 600 else False, what="RPN2's row")
+        wait_for(
+            lambda: set(pd.read_csv(csv)["module"]) == {"RPN2"} if csv.stat().st_size > 600 else False,
+            what="RPN2's row",
+        )
     finally:
         raw.close()
         assert station.term() == 0
@@ -296,8 +342,14 @@ def test_bad_ids_and_out_of_range_values_are_refused_counted_and_shown(endpoint:
 
 
 def _good_state() -> dict:
-    return {"format": "vmcbraid.station-state", "version": 1, "saved": time.time() - 5,
-            "modules": {"RPN1": {"boot_id": "b", "seq": 3, "iteration": 3, "gaps": 0, "restarts": 0, "last_seen": time.time() - 5}}}
+    return {
+        "format": "vmcbraid.station-state",
+        "version": 1,
+        "saved": time.time() - 5,
+        "modules": {
+            "RPN1": {"boot_id": "b", "seq": 3, "iteration": 3, "gaps": 0, "restarts": 0, "last_seen": time.time() - 5}
+        },
+    }
 
 
 def _with(path: str, value: object) -> str:
@@ -331,11 +383,29 @@ def test_a_bad_station_state_is_moved_aside_and_the_station_starts(case: str, en
     state = tmp_path / "station.state.json"
     text = BAD_STATES[case]
     state.write_bytes(text.encode("utf-8", "surrogateescape"))
-    out = subprocess.run([*VMCBRAID, "station", "listen", "--endpoint", endpoint, "--csv", str(tmp_path / "station.csv"),
-                          "--interval", "0.1", "--duration", "0.5"], capture_output=True, text=True, timeout=60)
+    out = subprocess.run(
+        [
+            *VMCBRAID,
+            "station",
+            "listen",
+            "--endpoint",
+            endpoint,
+            "--csv",
+            str(tmp_path / "station.csv"),
+            "--interval",
+            "0.1",
+            "--duration",
+            "0.5",
+        ],
+        capture_output=True,
+        text=True,
+        timeout=60,
+    )
     assert out.returncode == 0, out.stderr[-2000:]
     assert "Traceback" not in out.stderr
-    assert f"station state {state} cannot be used" in out.stderr and "moved aside to station.state.json.bad-" in out.stderr
+    assert (
+        f"station state {state} cannot be used" in out.stderr and "moved aside to station.state.json.bad-" in out.stderr
+    )
     aside = list(tmp_path.glob("station.state.json.bad-*"))
     assert len(aside) == 1 and aside[0].read_bytes() == text.encode("utf-8", "surrogateescape")
     assert json.loads(state.read_text())["format"] == "vmcbraid.station-state"  # a new, good one was written
@@ -344,8 +414,24 @@ def test_a_bad_station_state_is_moved_aside_and_the_station_starts(case: str, en
 def test_a_good_station_state_is_resumed(endpoint: str, tmp_path: Path) -> None:
     state = tmp_path / "station.state.json"
     state.write_text(json.dumps(_good_state()))
-    out = subprocess.run([*VMCBRAID, "station", "listen", "--endpoint", endpoint, "--csv", str(tmp_path / "station.csv"),
-                          "--interval", "0.1", "--duration", "0.3"], capture_output=True, text=True, timeout=60)
+    out = subprocess.run(
+        [
+            *VMCBRAID,
+            "station",
+            "listen",
+            "--endpoint",
+            endpoint,
+            "--csv",
+            str(tmp_path / "station.csv"),
+            "--interval",
+            "0.1",
+            "--duration",
+            "0.3",
+        ],
+        capture_output=True,
+        text=True,
+        timeout=60,
+    )
     assert out.returncode == 0 and "resumed from" in out.stderr and "1 module(s)" in out.stderr
     assert not list(tmp_path.glob("*.bad-*"))
 
@@ -358,7 +444,9 @@ def tiny_fs(tmp_path: Path):
     """A 384 kB tmpfs mounted for the test (root only), unmounted after it."""
     mnt = tmp_path / "tiny"
     mnt.mkdir()
-    r = subprocess.run(["mount", "-t", "tmpfs", "-o", "size=384k,mode=0755", "tmpfs", str(mnt)], capture_output=True, text=True)
+    r = subprocess.run(
+        ["mount", "-t", "tmpfs", "-o", "size=384k,mode=0755", "tmpfs", str(mnt)], capture_output=True, text=True
+    )
     if r.returncode != 0:
         pytest.skip(f"cannot mount a tmpfs here ({r.stderr.strip()}); the full-disk test needs root")
     try:
@@ -380,8 +468,24 @@ def test_a_full_disk_never_leaves_a_torn_row_and_nothing_is_lost(tiny_fs: Path, 
     csv = tiny_fs / "station.csv"
     filler = tiny_fs / "filler"
     filler.write_bytes(b"\0" * 300 * 1024)  # freed later: the disk "gets space back"
-    station = Proc("station", [*VMCBRAID, "station", "listen", "--endpoint", endpoint, "--csv", str(csv), "--interval", "0.1",
-                               "--no-infer", "--stale-after", "30"], tmp_path)
+    station = Proc(
+        "station",
+        [
+            *VMCBRAID,
+            "station",
+            "listen",
+            "--endpoint",
+            endpoint,
+            "--csv",
+            str(csv),
+            "--interval",
+            "0.1",
+            "--no-infer",
+            "--stale-after",
+            "30",
+        ],
+        tmp_path,
+    )
     pubs = [publisher(tmp_path, endpoint, f"RPN{k}", "--rate", "20") for k in (1, 2, 3)]
     try:
         wait_for(lambda: "cannot write (No space left on device)" in station.text(), timeout=90, what="the disk full")
@@ -426,7 +530,7 @@ def test_history_is_bounded_in_messages_and_in_bytes(endpoint: str) -> None:
         assert len(station.history("RPN1", 1000)) == 20  # the newest 20
         kept = station.history("RPN2", 1000)
         assert 1 <= len(kept) < 20 and kept[-1].iteration == 49  # fewer of the big ones, the newest kept
-        assert sum(len(b) for b in big[-len(kept):]) <= 20 * bounds.HISTORY_BYTES_EACH
+        assert sum(len(b) for b in big[-len(kept) :]) <= 20 * bounds.HISTORY_BYTES_EACH
     finally:
         raw.close()
         station.close()

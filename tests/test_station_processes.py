@@ -15,6 +15,7 @@ from pathlib import Path
 
 import pandas as pd
 import pytest
+
 from stationproc import VMCBRAID, Proc, last_iteration, publisher, wait_for
 
 pytestmark = [pytest.mark.timeout(120), pytest.mark.slow]
@@ -50,8 +51,23 @@ def test_station_and_publishers_survive_each_others_restarts(tmp_path: Path, end
     csv = tmp_path / "station.csv"
     conn = tmp_path / "connectivity.toml"
     conn.write_text(CONNECTIVITY)
-    listen = [*VMCBRAID, "station", "listen", "--endpoint", endpoint, "--csv", str(csv), "--interval", "0.2",
-              "--stale-after", "1.0", "--connectivity", str(conn), "--infer-every", "1"]
+    listen = [
+        *VMCBRAID,
+        "station",
+        "listen",
+        "--endpoint",
+        endpoint,
+        "--csv",
+        str(csv),
+        "--interval",
+        "0.2",
+        "--stale-after",
+        "1.0",
+        "--connectivity",
+        str(conn),
+        "--infer-every",
+        "1",
+    ]
     station = Proc("station1", listen, tmp_path)
     pubs = {
         "RPN1": publisher(tmp_path, endpoint, "RPN1"),
@@ -67,7 +83,9 @@ def test_station_and_publishers_survive_each_others_restarts(tmp_path: Path, end
         # --- kill the station hard; the publishers keep going ------------------------------
         # (once its state file knows all three: the CSV rows of an interval are written first)
         state = tmp_path / "station.state.json"
-        wait_for(lambda: state.exists() and set(json.loads(state.read_text())["modules"]) == set(pubs), what="the state file")
+        wait_for(
+            lambda: state.exists() and set(json.loads(state.read_text())["modules"]) == set(pubs), what="the state file"
+        )
         station.kill()
         before = {m: last_iteration(p) for m, p in pubs.items()}
         wait_for(
@@ -113,7 +131,9 @@ def test_station_and_publishers_survive_each_others_restarts(tmp_path: Path, end
         wait_for(lambda: _latest(csv)["RPN3"]["parents"] == "RPN2-2", what="good edit taken")
 
         # --- growth advice from the CSV while the station runs --------------------------------
-        nxt = subprocess.run([*VMCBRAID, "station", "next", "--csv", str(csv), "--json"], capture_output=True, text=True, timeout=30)
+        nxt = subprocess.run(
+            [*VMCBRAID, "station", "next", "--csv", str(csv), "--json"], capture_output=True, text=True, timeout=30
+        )
         assert nxt.returncode == 0, nxt.stderr
         doc = json.loads(nxt.stdout)
         assert doc["modules"] == ["RPN1", "RPN2", "RPN3"]
@@ -132,7 +152,10 @@ def test_station_next_listens_live(tmp_path: Path, endpoint: str) -> None:
         # the publisher is up and sending before the listening window opens
         wait_for(lambda: last_iteration(pub) >= 1, timeout=60, what="the publisher's first messages")
         out = subprocess.run(
-            [*VMCBRAID, "station", "next", "--endpoint", endpoint, "--wait", "3"], capture_output=True, text=True, timeout=60
+            [*VMCBRAID, "station", "next", "--endpoint", endpoint, "--wait", "3"],
+            capture_output=True,
+            text=True,
+            timeout=60,
         )
     finally:
         pub.kill()
@@ -143,19 +166,38 @@ def test_station_next_listens_live(tmp_path: Path, endpoint: str) -> None:
 
 def test_station_listen_refuses_bad_setup_cleanly(tmp_path: Path, endpoint: str) -> None:
     missing = subprocess.run(
-        [*VMCBRAID, "station", "listen", "--endpoint", endpoint, "--no-csv", "--connectivity", str(tmp_path / "nope.toml")],
-        capture_output=True, text=True, timeout=30,
+        [
+            *VMCBRAID,
+            "station",
+            "listen",
+            "--endpoint",
+            endpoint,
+            "--no-csv",
+            "--connectivity",
+            str(tmp_path / "nope.toml"),
+        ],
+        capture_output=True,
+        text=True,
+        timeout=30,
     )
-    assert missing.returncode == 2 and "connectivity file not found" in missing.stderr and "Traceback" not in missing.stderr
+    assert (
+        missing.returncode == 2
+        and "connectivity file not found" in missing.stderr
+        and "Traceback" not in missing.stderr
+    )
     (tmp_path / "other.csv").write_text("x,y\n1,2\n")
     other = subprocess.run(
         [*VMCBRAID, "station", "listen", "--endpoint", endpoint, "--csv", str(tmp_path / "other.csv")],
-        capture_output=True, text=True, timeout=30,
+        capture_output=True,
+        text=True,
+        timeout=30,
     )
     assert other.returncode == 2 and "other columns" in other.stderr
     ok = subprocess.run(
         [*VMCBRAID, "station", "listen", "--endpoint", endpoint, "--no-csv", "--duration", "0.5"],
-        capture_output=True, text=True, timeout=30,
+        capture_output=True,
+        text=True,
+        timeout=30,
     )
     assert ok.returncode == 0, ok.stderr
     assert "stopped: 0 messages received" in ok.stderr
@@ -167,8 +209,23 @@ def test_station_listen_serves_the_live_dashboard(tmp_path: Path, endpoint: str)
     from conftest import free_port
 
     port = free_port()
-    station = Proc("station", [*VMCBRAID, "station", "listen", "--endpoint", endpoint, "--no-csv", "--interval", "0.2",
-                               "--dashboard", "--dashboard-port", str(port)], tmp_path)
+    station = Proc(
+        "station",
+        [
+            *VMCBRAID,
+            "station",
+            "listen",
+            "--endpoint",
+            endpoint,
+            "--no-csv",
+            "--interval",
+            "0.2",
+            "--dashboard",
+            "--dashboard-port",
+            str(port),
+        ],
+        tmp_path,
+    )
     pub = publisher(tmp_path, endpoint, "RPN1")
     try:
         wait_for(lambda: "dashboard on http" in station.text(), what="dashboard started")

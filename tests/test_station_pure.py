@@ -9,19 +9,24 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 import pytest
-from telemetry_records import make_record
 
+from telemetry_records import make_record
 from vmcbraid.files import load_structure
 from vmcbraid.model import ConfigError, Genome
 from vmcbraid.model.solver import CompiledStructure, solve_arrays
 from vmcbraid.station.advice import rank_from_records
 from vmcbraid.station.connectivity import ConnectivityWatcher, parse_connectivity
 from vmcbraid.station.csvlog import StationCsv, read_latest, station_row
-from vmcbraid.telemetry.schema import STATION_CSV_COLUMNS, STATION_EXTRA_COLUMNS
 from vmcbraid.station.health import ModuleHealth
 from vmcbraid.station.inference import compare_connectivity, infer_links, inferred_parents
 from vmcbraid.telemetry.codec import heartbeat_envelope, iteration_envelope
-from vmcbraid.telemetry.schema import RECORD_COLUMNS, IterationRecord, row_to_record
+from vmcbraid.telemetry.schema import (
+    RECORD_COLUMNS,
+    STATION_CSV_COLUMNS,
+    STATION_EXTRA_COLUMNS,
+    IterationRecord,
+    row_to_record,
+)
 
 EXAMPLE = Path(__file__).resolve().parent.parent / "examples" / "paper-five-modules.toml"
 
@@ -125,7 +130,9 @@ def test_watcher_rereads_and_keeps_last_good(tmp_path: Path, caplog: pytest.LogC
 # --- inference -------------------------------------------------------------------------------
 
 
-def records_of_structure(path: Path, t0: float = 1000.0, n: int = 5, noise: float = 0.0, seed: int = 0) -> dict[str, list[IterationRecord]]:
+def records_of_structure(
+    path: Path, t0: float = 1000.0, n: int = 5, noise: float = 0.0, seed: int = 0
+) -> dict[str, list[IterationRecord]]:
     """Per module, ``n`` records of a solved structure's steady state, as the modules would send."""
     st, constants = load_structure(path)
     cs = CompiledStructure.from_structure(st)
@@ -142,10 +149,19 @@ def records_of_structure(path: Path, t0: float = 1000.0, n: int = 5, noise: floa
                 S_out[port] = float(a.S_out[e]) + noise * rng.uniform(-1, 1)
             recs.append(
                 IterationRecord(
-                    module=m, boot_id="b", iteration=k, time=t0 + k + 0.1 * idx, genome_checksum="g",
-                    R_in=R_in, R=float(a.R[idx]), generated=not cs.in_edges[idx],
-                    S=[float(x) for x in a.S_leaf[idx]], V=[float(x) for x in a.V[idx]],
-                    R_out=[float(x) for x in a.R_out[idx]], S_m=float(a.S_m[idx]), S_out=S_out,
+                    module=m,
+                    boot_id="b",
+                    iteration=k,
+                    time=t0 + k + 0.1 * idx,
+                    genome_checksum="g",
+                    R_in=R_in,
+                    R=float(a.R[idx]),
+                    generated=not cs.in_edges[idx],
+                    S=[float(x) for x in a.S_leaf[idx]],
+                    V=[float(x) for x in a.V[idx]],
+                    R_out=[float(x) for x in a.R_out[idx]],
+                    S_m=float(a.S_m[idx]),
+                    S_out=S_out,
                     parent_connected=[r is not None for r in R_in],
                     child_connected=[bool(cs.leaf_edge[idx, i] >= 0) for i in range(2)],
                 )
@@ -176,7 +192,10 @@ def test_inference_reports_a_wrong_file() -> None:
     assert any(d.startswith("RPN3: inferred plugged into RPN2-1") for d in dis), dis
     assert any("the file has RPN3 on RPN2-2" in d for d in dis), dis
     file_parents.pop("RPN5")
-    assert any("RPN5 publishes but is not in the connectivity file" in d for d in compare_connectivity(file_parents, links, latest))
+    assert any(
+        "RPN5 publishes but is not in the connectivity file" in d
+        for d in compare_connectivity(file_parents, links, latest)
+    )
 
 
 def test_inference_finds_nothing_for_unrelated_values() -> None:
@@ -196,7 +215,7 @@ def test_advice_ranks_free_leaves_of_live_modules() -> None:
     ranking = rank_from_records(latest)
     total = sum(r.R for r in ranking)
     assert total == pytest.approx(1.0, abs=1e-9)  # resource conserved over the free leaves of a tree
-    assert ranking[0].R == max(r.R for r in ranking)
+    assert max(r.R for r in ranking) == ranking[0].R
     without = rank_from_records(latest, exclude={ranking[0].port.split("-")[0]})
     assert ranking[0].port not in {r.port for r in without}
 
@@ -209,8 +228,17 @@ def test_csv_rows_read_back_with_pandas_and_survive_a_half_written_line(tmp_path
     w = StationCsv(path)
     recs = [make_record("RPN1", iteration=3), make_record("RPN2", R_in=[0.5, None, None], R=0.5, iteration=4)]
     rows = [
-        station_row(r, parents=["RPN1-1"] if r.module == "RPN2" else [], inferred_parents=[], last_seen=5.0,
-                    stale=False, gaps=2, restarts=1, seq=9, messages=10)
+        station_row(
+            r,
+            parents=["RPN1-1"] if r.module == "RPN2" else [],
+            inferred_parents=[],
+            last_seen=5.0,
+            stale=False,
+            gaps=2,
+            restarts=1,
+            seq=9,
+            messages=10,
+        )
         for r in recs
     ]
     assert w.write_interval(100.0, rows) == 2
@@ -267,16 +295,33 @@ def test_a_disagreement_is_reported_once_two_rounds_see_it() -> None:
 
 @pytest.mark.parametrize(
     "column, value",
-    [("R", "-5"), ("R", "1e300"), ("light_1", "5"), ("tilt_2", "7"), ("V_1", "-1"), ("iteration", "inf"),
-     ("time", "-1e9"), ("module", "RPN9\n"), ("module", "../x"), ("station_time", "inf"), ("station_time", "nan")],
+    [
+        ("R", "-5"),
+        ("R", "1e300"),
+        ("light_1", "5"),
+        ("tilt_2", "7"),
+        ("V_1", "-1"),
+        ("iteration", "inf"),
+        ("time", "-1e9"),
+        ("module", "RPN9\n"),
+        ("module", "../x"),
+        ("station_time", "inf"),
+        ("station_time", "nan"),
+    ],
 )
-def test_station_next_skips_a_row_no_station_writes(tmp_path: Path, caplog: pytest.LogCaptureFixture, column: str, value: str) -> None:
+def test_station_next_skips_a_row_no_station_writes(
+    tmp_path: Path, caplog: pytest.LogCaptureFixture, column: str, value: str
+) -> None:
     path = tmp_path / "station.csv"
     w = StationCsv(path)
     good = make_record("RPN1", iteration=3)
     hostile = make_record("RPN2", R_in=[0.5, None, None], R=0.5, iteration=4)
-    rows = [station_row(r, parents=[], inferred_parents=[], last_seen=5.0, stale=False, gaps=0, restarts=0, seq=1, messages=1)
-            for r in (good, hostile)]
+    rows = [
+        station_row(
+            r, parents=[], inferred_parents=[], last_seen=5.0, stale=False, gaps=0, restarts=0, seq=1, messages=1
+        )
+        for r in (good, hostile)
+    ]
     w.write_interval(100.0, rows)
     w.close()
     df = pd.read_csv(path, dtype=str, keep_default_na=False)

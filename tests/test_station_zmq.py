@@ -10,14 +10,13 @@ from pathlib import Path
 import pandas as pd
 import pytest
 import zmq
+
 from stationproc import publisher, wait_for
 from telemetry_records import make_record
-
 from vmcbraid.station.aggregator import Station, StationConfig
-from vmcbraid.telemetry.schema import STATION_CSV_COLUMNS
 from vmcbraid.telemetry.codec import encode, iteration_envelope
 from vmcbraid.telemetry.publisher import Publisher
-from vmcbraid.telemetry.schema import row_to_record
+from vmcbraid.telemetry.schema import STATION_CSV_COLUMNS, row_to_record
 from vmcbraid.telemetry.zmqpub import ZmqPublisher
 
 pytestmark = pytest.mark.timeout(60)
@@ -44,7 +43,9 @@ def test_publisher_counts_drops_at_the_high_water_mark(endpoint: str) -> None:
     sub.bind(endpoint)
     pub = ZmqPublisher(endpoint, sndhwm=10)
     # a bound socket takes new connections (and sends its subscription) only when touched
-    wait_for(lambda: (sub.getsockopt(zmq.EVENTS), pub.heartbeat("RPN1", "b", 0, 0.0), pub.subscribed)[2], what="subscription")
+    wait_for(
+        lambda: (sub.getsockopt(zmq.EVENTS), pub.heartbeat("RPN1", "b", 0, 0.0), pub.subscribed)[2], what="subscription"
+    )
     n = 20_000
     sent0, dropped0 = pub.sent, pub.dropped
     rec = make_record()
@@ -69,10 +70,12 @@ def test_station_collects_writes_csv_and_serves_snapshots(endpoint: str, tmp_pat
     ]
     try:
         snaps = []
+
         def both() -> bool:
             s = station.snapshot()
             snaps.append(s)
             return {"RPN1", "RPN2"} <= set(s.records) and all(r.iteration >= 30 for r in s.records.values())
+
         wait_for(both, what="records of both modules")
         for p in procs:
             p.p.wait(timeout=15)
@@ -124,12 +127,14 @@ def test_bad_messages_are_counted_and_dropped(endpoint: str, caplog: pytest.LogC
         [good.replace(b'"R":1.0', b'"R":"one"')],
     ]
     try:
+
         def deliver() -> bool:
             for frames in bad:
                 rogue.send_multipart(frames)
             rogue.send(good)
             station.poll(0.05)
             return station.counters["accepted"] > 0
+
         with caplog.at_level("WARNING", logger="vmcbraid.station"):
             wait_for(deliver, what="messages through")
             for _ in range(5):
@@ -162,12 +167,14 @@ def test_station_outage_longer_than_the_queue_shows_as_drops_and_gaps(endpoint: 
     first = Station(StationConfig(**cfg))
     pub = ZmqPublisher(endpoint, sndhwm=5)
     i = 0
+
     def seen() -> bool:
         nonlocal i
         pub.publish(make_record(iteration=i, time=time.time()))
         i += 1
         first.poll(0.02)
         return "RPN1" in first.snapshot().records
+
     wait_for(seen, what="first message")
     for _ in range(5):
         first.poll(0.02)
@@ -183,11 +190,13 @@ def test_station_outage_longer_than_the_queue_shows_as_drops_and_gaps(endpoint: 
     time.sleep(0.2)
     second = Station(StationConfig(**cfg))  # resumes from s.state.json
     try:
+
         def caught_up() -> bool:
             pub.publish(make_record(iteration=i, time=time.time()))
             second.poll(0.05)
             h = second.health("RPN1")
             return h is not None and h.messages > h.late > 0  # the queued ones, then fresh ones
+
         wait_for(caught_up, what="the queued and then fresh messages")
         h = second.health("RPN1")
         assert h is not None
@@ -198,7 +207,9 @@ def test_station_outage_longer_than_the_queue_shows_as_drops_and_gaps(endpoint: 
         pub.close()
 
 
-def test_station_infers_connectivity_and_reports_a_wrong_file(endpoint: str, tmp_path: Path, caplog: pytest.LogCaptureFixture) -> None:
+def test_station_infers_connectivity_and_reports_a_wrong_file(
+    endpoint: str, tmp_path: Path, caplog: pytest.LogCaptureFixture
+) -> None:
     from test_station_pure import EXAMPLE, records_of_structure
 
     hist = records_of_structure(EXAMPLE, t0=time.time(), n=12, noise=0.003)
@@ -210,22 +221,36 @@ def test_station_infers_connectivity_and_reports_a_wrong_file(endpoint: str, tmp
         '[[module]]\nid = "RPN3"\nparent = ["RPN2-2"]\n[[module]]\nid = "RPN4"\nparent = ["RPN2-1"]\n'
         '[[module]]\nid = "RPN5"\nparent = ["RPN3-2"]\n'
     )
-    station = Station(StationConfig(endpoint=endpoint, csv_path=tmp_path / "s.csv", interval=0.2, infer_every=0.3,
-                                    connectivity_path=conn))
+    station = Station(
+        StationConfig(
+            endpoint=endpoint, csv_path=tmp_path / "s.csv", interval=0.2, infer_every=0.3, connectivity_path=conn
+        )
+    )
     pubs = {m: ZmqPublisher(endpoint) for m in hist}
     try:
-        wait_for(lambda: (station.poll(0.05), [p.heartbeat(m, "b", 0, 0.0) for m, p in pubs.items()],
-                          all(p.subscribed for p in pubs.values()))[2], what="subscriptions")
+        wait_for(
+            lambda: (
+                station.poll(0.05),
+                [p.heartbeat(m, "b", 0, 0.0) for m, p in pubs.items()],
+                all(p.subscribed for p in pubs.values()),
+            )[2],
+            what="subscriptions",
+        )
         for k in range(12):
             for m, p in pubs.items():
                 p.publish(hist[m][k])
             station.poll(0.02)
         with caplog.at_level("WARNING", logger="vmcbraid.station"):
-            wait_for(lambda: (station.poll(0.1), station.inferred_links())[1] and station.disagreements, what="inference")
+            wait_for(
+                lambda: (station.poll(0.1), station.inferred_links())[1] and station.disagreements, what="inference"
+            )
         from vmcbraid.station.inference import inferred_parents
 
         assert inferred_parents(station.inferred_links()) == {
-            "RPN2": ["RPN1-1"], "RPN3": ["RPN2-1"], "RPN4": ["RPN2-2"], "RPN5": ["RPN3-2"]
+            "RPN2": ["RPN1-1"],
+            "RPN3": ["RPN2-1"],
+            "RPN4": ["RPN2-2"],
+            "RPN5": ["RPN3-2"],
         }
         assert any("RPN3: inferred plugged into RPN2-1, not in the file" in d for d in station.disagreements)
         assert "connectivity: RPN3: inferred plugged into RPN2-1" in caplog.text
@@ -239,20 +264,28 @@ def test_station_infers_connectivity_and_reports_a_wrong_file(endpoint: str, tmp
     assert last["RPN3"]["parents"] == "RPN2-2" and last["RPN3"]["inferred_parents"] == "RPN2-1"
 
 
-def test_station_says_when_the_plant_has_more_free_leaves_than_one_over_sigma(endpoint: str, tmp_path: Path, caplog) -> None:
+def test_station_says_when_the_plant_has_more_free_leaves_than_one_over_sigma(
+    endpoint: str, tmp_path: Path, caplog
+) -> None:
     # 9 modules with both leaves free: 18 growing tips, more than 1/sigma = 16 of the default rule
     station = Station(StationConfig(endpoint=endpoint, csv_path=None, interval=0.2))
     pub = ZmqPublisher(endpoint.replace("*", "127.0.0.1"))
     try:
+
         def send(n: int, k: int) -> None:
             for i in range(1, n + 1):
                 pub.publish(make_record(f"RPN{i}", "b", k, 1.0 + k))
+
         wait_for(lambda: (send(1, 0), station.poll(0.05), station.health("RPN1"))[2], what="a first record")
         with caplog.at_level("INFO", logger="vmcbraid.station"):
-            wait_for(lambda: (send(8, 1), station.poll(0.05), len(station.snapshot().records) == 8)[2], what="8 modules")
+            wait_for(
+                lambda: (send(8, 1), station.poll(0.05), len(station.snapshot().records) == 8)[2], what="8 modules"
+            )
             station.tick()
             assert "free leaves, more than 1/sigma" not in caplog.text  # 16 tips fit
-            wait_for(lambda: (send(9, 2), station.poll(0.05), len(station.snapshot().records) == 9)[2], what="9 modules")
+            wait_for(
+                lambda: (send(9, 2), station.poll(0.05), len(station.snapshot().records) == 9)[2], what="9 modules"
+            )
             station.tick()
             station.tick()
         warned = [r for r in caplog.records if "free leaves, more than 1/sigma" in r.getMessage()]

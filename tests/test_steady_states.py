@@ -30,8 +30,8 @@ from vmcbraid.model import (
     Structure,
     solve,
     solve_arrays,
-    step,
     steady_state,
+    step,
 )
 from vmcbraid.model.multistart import InitialState, equation_residual, make_starts, steady_states
 from vmcbraid.node.state import NodeState, StateStore
@@ -141,7 +141,13 @@ def test_exact_tree_engine_agrees_with_iterating_to_1e_12(s, g, R0):
     # point is about tolerance / alpha
     it = solve_arrays(cs, g, c, engine="vector", tolerance=1e-15, max_iterations=200_000)
     assert exact.converged and exact.iterations == 0
-    for x, y in ((exact.V, it.V), (exact.R_out, it.R_out), (exact.S_m, it.S_m), (exact.R, it.R), (exact.S_out, it.S_out)):
+    for x, y in (
+        (exact.V, it.V),
+        (exact.R_out, it.R_out),
+        (exact.S_m, it.S_m),
+        (exact.R, it.R),
+        (exact.S_out, it.S_out),
+    ):
         np.testing.assert_allclose(x, y, rtol=0, atol=1e-12)
 
 
@@ -261,7 +267,9 @@ def test_smallest_example_updated_one_module_at_a_time_ends_in_a_reported_state(
     hits = [x.label for x in res.states if _near(np.array(V), np.array(R_out), x.solution.arrays)]
     assert len(hits) == 1
     # and the start from those vessels is predicted to stay there
-    plant = steady_states(cs, PAPER, c, initial=InitialState(V=np.array(V), R_out=np.array(R_out), S_out=np.array(S_out)))
+    plant = steady_states(
+        cs, PAPER, c, initial=InitialState(V=np.array(V), R_out=np.array(R_out), S_out=np.array(S_out))
+    )
     assert plant.reached.label == hits[0]
 
 
@@ -397,7 +405,11 @@ def test_cli_prints_both_states_of_the_smallest_example():
     assert "The suggested leaf is M3-1 in all of them." in out
     assert "state A:" in out and "state B:" in out
     assert "no flow from M2-1" in out and "no flow from M1-1" in out
-    rows = [line.split() for line in out.splitlines() if line.split()[:1] and line.split()[0].isdigit() and "-" in line.split()[1]]
+    rows = [
+        line.split()
+        for line in out.splitlines()
+        if line.split()[:1] and line.split()[0].isdigit() and "-" in line.split()[1]
+    ]
     assert [row[1] for row in rows] == ["M3-1", "M2-2", "M3-2"]
     # both states side by side: R of M2-2 in A and in B
     m22 = next(row for row in rows if row[1] == "M2-2")
@@ -468,10 +480,20 @@ def test_cli_from_node_state_files_and_a_csv_log(tmp_path):
     for m in ("M1", "M2"):
         cells = dict.fromkeys(RECORD_COLUMNS, "0")
         cells.update(
-            module=m, boot_id="b", genome_checksum=PAPER.checksum(), events="",
-            V_1=repr(sol.V[f"{m}-1"]), V_2=repr(sol.V[f"{m}-2"]),
-            R_out_1=repr(sol.R_port[f"{m}-1"]), R_out_2=repr(sol.R_port[f"{m}-2"]),
-            S_out_1="", S_out_2="", S_out_3="", R_in_1="", R_in_2="", R_in_3="",
+            module=m,
+            boot_id="b",
+            genome_checksum=PAPER.checksum(),
+            events="",
+            V_1=repr(sol.V[f"{m}-1"]),
+            V_2=repr(sol.V[f"{m}-2"]),
+            R_out_1=repr(sol.R_port[f"{m}-1"]),
+            R_out_2=repr(sol.R_port[f"{m}-2"]),
+            S_out_1="",
+            S_out_2="",
+            S_out_3="",
+            R_in_1="",
+            R_in_2="",
+            R_in_3="",
         )
         rows.append(",".join(cells[k] for k in RECORD_COLUMNS))
     log = tmp_path / "log.csv"
@@ -486,7 +508,7 @@ def test_cli_from_node_state_files_and_a_csv_log(tmp_path):
     [
         (lambda p: p.write_text(json.dumps({"format": "vmcbraid.station-state", "version": 1})), "station CSV"),
         (lambda p: p.write_text("{not json"), "not valid JSON"),
-        (lambda p: p.write_text("{\"a\": " + "[" * 5000 + "]" * 5000 + "}"), "nested deeper than 16 levels"),
+        (lambda p: p.write_text('{"a": ' + "[" * 5000 + "]" * 5000 + "}"), "nested deeper than 16 levels"),
         (lambda p: p.write_text("a,b\n1,2\n"), "lacks the column(s) module"),
         (lambda p: p.write_text(json.dumps({"format": "vmcbraid.state", "version": 1, "module": "M1"})), "missing key"),
     ],

@@ -23,10 +23,10 @@ from vmcbraid.twin.world import Environment, Placement, Shade, World
 ROOT = Path(__file__).resolve().parents[1]
 
 PLACES = [  # latitude, longitude, utc offset
-    (48.21, 16.37, 1.0),    # Vienna
+    (48.21, 16.37, 1.0),  # Vienna
     (-33.87, 151.21, 10.0),  # Sydney
-    (64.15, -21.94, 0.0),   # Reykjavik
-    (1.35, 103.82, 8.0),    # Singapore
+    (64.15, -21.94, 0.0),  # Reykjavik
+    (1.35, 103.82, 8.0),  # Singapore
     (40.71, -74.01, -5.0),  # New York
 ]
 DATES = [dt.date(2024, 3, 20), dt.date(2024, 6, 21), dt.date(2025, 9, 23), dt.date(2025, 12, 21)]
@@ -73,7 +73,9 @@ def _world(t_hours: float, shade: bool = False, leaf_turn: float = 0.0) -> World
     env = Environment(sun=sun)
     if shade:
         d = sun.direction(0.0)
-        env.shades["board"] = Shade("board", tuple((np.array([0.0, 0.0, 0.8]) + 0.6 * d).tolist()), tuple(d.tolist()), (1.5, 1.5))
+        env.shades["board"] = Shade(
+            "board", tuple((np.array([0.0, 0.0, 0.8]) + 0.6 * d).tolist()), tuple(d.tolist()), (1.5, 1.5)
+        )
     w = World(env, self_shading=True, clock=lambda: 0.0)
     w.place(Placement("RPN1", "L0", turn=leaf_turn))
     return w
@@ -124,9 +126,17 @@ def test_the_sun_table_is_read_and_a_bad_value_is_one_error_naming_the_key_and_l
     sc = parse_scenario(SUN_SCENARIO.format(date='"2024-12-21"'), "s.toml")
     assert sc.environment.sun.date == dt.date(2024, 12, 21)
     bad = [
-        (SUN_SCENARIO.format(date="2024-06-21").replace("latitude = 48.21", "latitude = 95"), "environment.sun.latitude", 6),
+        (
+            SUN_SCENARIO.format(date="2024-06-21").replace("latitude = 48.21", "latitude = 95"),
+            "environment.sun.latitude",
+            6,
+        ),
         (SUN_SCENARIO.format(date='"June"'), "environment.sun.date", 8),
-        (SUN_SCENARIO.format(date="2024-06-21").replace('end_time = "18:00"', 'end_time = "05:00"'), "environment.sun.end_time", 10),
+        (
+            SUN_SCENARIO.format(date="2024-06-21").replace('end_time = "18:00"', 'end_time = "05:00"'),
+            "environment.sun.end_time",
+            10,
+        ),
         (SUN_SCENARIO.format(date="2024-06-21").replace('time = "06:00"', 'time = "25:00"'), "environment.sun.time", 9),
         (SUN_SCENARIO.format(date="2024-06-21").replace("longitude", "longtitude"), "environment.sun.longtitude", 7),
     ]

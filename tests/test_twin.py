@@ -48,8 +48,15 @@ beam_width = 70.0
 """
 
 
-def scenario_text(modules: list[tuple[str, str, str | None]], duration: float = 300.0, seed: int = 1, l_max: int = 16,
-                  noise: float = 0.003, quantisation: float = 0.001, events: str = "") -> str:
+def scenario_text(
+    modules: list[tuple[str, str, str | None]],
+    duration: float = 300.0,
+    seed: int = 1,
+    l_max: int = 16,
+    noise: float = 0.003,
+    quantisation: float = 0.001,
+    events: str = "",
+) -> str:
     body = HEADER.format(duration=duration, seed=seed, l_max=l_max, noise=noise, quantisation=quantisation)
     for mid, level, parent in modules:
         body += f'[[module]]\nid = "{mid}"\nlevel = "{level}"\n' + (f'parent = "{parent}"\n' if parent else "")
@@ -163,7 +170,9 @@ def test_async_twin_with_link_noise_settles_to_reference_shares(n, seed):
     # sigma = 1/(leaves): a tip's S is about 0.01 here, so the link noise must be well below
     # that: noise on S is squared into the vessels and biases them by (noise/S)^2
     # (docs/experiments.md); 0.0005 noise and 0.0002 steps keep that bias under 0.3 %.
-    text = scenario_text(random_tree(random.Random(seed), n), duration=400.0, seed=seed, l_max=n + 1, noise=0.0005, quantisation=0.0002)
+    text = scenario_text(
+        random_tree(random.Random(seed), n), duration=400.0, seed=seed, l_max=n + 1, noise=0.0005, quantisation=0.0002
+    )
     sc = parse_scenario(text, "tree.toml")
     twin = Twin(sc)
     twin.run(until=300.0)
@@ -247,7 +256,9 @@ at = 130.0
 action = "restart"
 module = "RPN2"
 """
-    sc = parse_scenario(scenario_text([("RPN1", "L0", None), ("RPN2", "L1", "RPN1-1")], duration=200.0, events=events), "crash.toml")
+    sc = parse_scenario(
+        scenario_text([("RPN1", "L0", None), ("RPN2", "L1", "RPN1-1")], duration=200.0, events=events), "crash.toml"
+    )
     twin = Twin(sc, out_dir=tmp_path)
     twin.run(until=99.9)
     before = twin.modules["RPN2"].node.iteration
@@ -284,16 +295,32 @@ BASE = [("RPN1", "L0", None)]
 @pytest.mark.parametrize(
     "events, key, words",
     [
-        ('[[event]]\nat = 10.0\naction = "tilt"\nmodule = "RPN9"\nlean = 30.0\n', "event[0].module", "unknown module 'RPN9'"),
-        ('[[event]]\nat = 50.0\naction = "mark"\n[[event]]\nat = 20.0\naction = "mark"\n', "event[1].at", "in the past"),
+        (
+            '[[event]]\nat = 10.0\naction = "tilt"\nmodule = "RPN9"\nlean = 30.0\n',
+            "event[0].module",
+            "unknown module 'RPN9'",
+        ),
+        (
+            '[[event]]\nat = 50.0\naction = "mark"\n[[event]]\nat = 20.0\naction = "mark"\n',
+            "event[1].at",
+            "in the past",
+        ),
         ('[[event]]\nat = -1.0\naction = "mark"\n', "event[0].at", "in the past"),
         ('[[event]]\nat = 500.0\naction = "mark"\n', "event[0].at", "after the end"),
         ('[[event]]\nat = 1.0\naction = "ambient"\nvalue = -0.5\n', "event[0].value", "out of range"),
         ('[[event]]\nat = 1.0\naction = "explode"\n', "event[0].action", "unknown action"),
         ('[[event]]\nat = 1.0\naction = "tilt"\nmodule = "RPN1"\nlaen = 3.0\n', "event[0].laen", "unknown key"),
         ('[[event]]\nat = 1.0\naction = "lamp"\nid = "nowhere"\non = true\n', "event[0].id", "unknown lamp"),
-        ('[[event]]\nat = 1.0\naction = "add_module"\nid = "RPN2"\nparent = "RPN7-1"\n', "event[0].parent", "unknown module 'RPN7'"),
-        ('[[event]]\nat = 1.0\naction = "add_module"\nid = "RPN2"\nparent = "RPN1-3"\n', "event[0].parent", "leaf port"),
+        (
+            '[[event]]\nat = 1.0\naction = "add_module"\nid = "RPN2"\nparent = "RPN7-1"\n',
+            "event[0].parent",
+            "unknown module 'RPN7'",
+        ),
+        (
+            '[[event]]\nat = 1.0\naction = "add_module"\nid = "RPN2"\nparent = "RPN1-3"\n',
+            "event[0].parent",
+            "leaf port",
+        ),
     ],
 )
 def test_scenario_errors_name_file_key_and_line(events, key, words):
@@ -307,7 +334,10 @@ def test_scenario_errors_at_the_top():
     assert _error("format = 'vmcbraid.structure'\nversion = 1\n").key == "format"
     text = scenario_text(BASE)
     assert _error(text.replace("duration = 300.0", "duration = 0.0")).key == "duration"
-    assert _error(text.replace("wait_max = 1.5", "wait_max = 0.0").replace("wait_min = 0.5", "wait_min = 0.0")).key == "constants.wait_max"
+    assert (
+        _error(text.replace("wait_max = 1.5", "wait_max = 0.0").replace("wait_min = 0.5", "wait_min = 0.0")).key
+        == "constants.wait_max"
+    )
     assert _error(text + '[[module]]\nid = "RPN1"\n').key == "module[1].id"
     assert _error(text.replace('level = "L0"', 'level = "L7"')).key == "module[0].level"
     assert _error(text.replace("[link]", "[link]\nspeed = 3")).key == "link.speed"
@@ -317,8 +347,22 @@ def test_scenario_errors_at_the_top():
 # --- the CLI -----------------------------------------------------------------------------------
 @pytest.mark.timeout(120)
 def test_twin_run_json_summary_and_bad_scenario_exit_code(tmp_path):
-    p = subprocess.run([*VMCBRAID, "twin", "run", str(SCENARIOS / "interactive-growth.toml"), "--json", "--until", "700",
-                        "--out", str(tmp_path)], capture_output=True, text=True, timeout=100)
+    p = subprocess.run(
+        [
+            *VMCBRAID,
+            "twin",
+            "run",
+            str(SCENARIOS / "interactive-growth.toml"),
+            "--json",
+            "--until",
+            "700",
+            "--out",
+            str(tmp_path),
+        ],
+        capture_output=True,
+        text=True,
+        timeout=100,
+    )
     assert p.returncode == 0, p.stderr
     summary = json.loads(p.stdout)
     assert summary["format"] == "vmcbraid.twin-summary" and summary["version"] == 1
@@ -343,8 +387,12 @@ def test_twin_run_json_summary_and_bad_scenario_exit_code(tmp_path):
 
 @pytest.mark.timeout(120)
 def test_demo_runs_headless_for_a_bounded_time_and_prints_suggestions():
-    p = subprocess.run([*VMCBRAID, "demo", "--duration", "6", "--speed", "300", "--port", "0"],
-                       capture_output=True, text=True, timeout=100)
+    p = subprocess.run(
+        [*VMCBRAID, "demo", "--duration", "6", "--speed", "300", "--port", "0"],
+        capture_output=True,
+        text=True,
+        timeout=100,
+    )
     assert p.returncode == 0, p.stderr
     assert "http://127.0.0.1:" in p.stdout
     assert "suggestion: grow at RPN1-1" in p.stdout
@@ -358,8 +406,16 @@ def test_faithful_mode_runs_the_node_over_mockfactory_pwm_and_agrees_with_fast_m
     from vmcbraid.twin.faithful import run_faithful
 
     events = '[[event]]\nat = 0.0\naction = "mark"\n[[event]]\nat = 5.0\naction = "add_module"\nid = "RPN2"\nlevel = "L1"\nparent = "suggested"\n'
-    text = scenario_text([("RPN1", "L0", None)], duration=14.0, l_max=3, events=events).replace("wait_min = 0.5", "wait_min = 0.3").replace("wait_max = 1.5", "wait_max = 0.6")
-    faithful = run_faithful(parse_scenario(text.replace('seed = 1', 'seed = 1\nwiring = "faithful"'), "f.toml"), out_dir=tmp_path, progress=False)
+    text = (
+        scenario_text([("RPN1", "L0", None)], duration=14.0, l_max=3, events=events)
+        .replace("wait_min = 0.5", "wait_min = 0.3")
+        .replace("wait_max = 1.5", "wait_max = 0.6")
+    )
+    faithful = run_faithful(
+        parse_scenario(text.replace("seed = 1", 'seed = 1\nwiring = "faithful"'), "f.toml"),
+        out_dir=tmp_path,
+        progress=False,
+    )
     fast = Twin(parse_scenario(text, "f.toml"))
     fast.run()
     assert faithful["wiring"] == "faithful"
@@ -375,7 +431,7 @@ def test_faithful_mode_runs_the_node_over_mockfactory_pwm_and_agrees_with_fast_m
 
 # --- auto-grow, unplug/replug ------------------------------------------------------------------
 def test_autogrow_adds_modules_at_the_stable_suggestion_up_to_the_limits():
-    text = scenario_text(BASE, duration=900.0) + "[autogrow]\nstable_for = 60.0\nmax_modules = 4\nmax_level = \"L1\"\n"
+    text = scenario_text(BASE, duration=900.0) + '[autogrow]\nstable_for = 60.0\nmax_modules = 4\nmax_level = "L1"\n'
     announced: list[tuple[float, str]] = []
     twin = Twin(parse_scenario(text, "grow.toml"), on_suggestion=lambda t, r: announced.append((t, r[0].port)))
     twin.run()
@@ -400,7 +456,9 @@ at = 200.0
 action = "replug"
 module = "RPN2"
 """
-    sc = parse_scenario(scenario_text([("RPN1", "L0", None), ("RPN2", "L1", "RPN1-1")], duration=300.0, events=events), "plug.toml")
+    sc = parse_scenario(
+        scenario_text([("RPN1", "L0", None), ("RPN2", "L1", "RPN1-1")], duration=300.0, events=events), "plug.toml"
+    )
     twin = Twin(sc)
     twin.run()
     before, unplugged, after = twin.phases
@@ -430,7 +488,10 @@ def test_twin_modules_publish_to_a_station_on_loopback(tmp_path):
         deadline = __import__("time").monotonic() + 5
         while __import__("time").monotonic() < deadline:
             snap = station.view.snapshot()
-            if set(snap.records) == {"RPN1", "RPN2"} and snap.records["RPN2"].iteration >= twin.latest["RPN2"].iteration:
+            if (
+                set(snap.records) == {"RPN1", "RPN2"}
+                and snap.records["RPN2"].iteration >= twin.latest["RPN2"].iteration
+            ):
                 break
             __import__("time").sleep(0.1)
         snap = station.view.snapshot()
@@ -446,8 +507,9 @@ def test_demo_serves_the_dashboard_and_stops_cleanly_on_ctrl_c():
     import signal
     import urllib.request
 
-    p = subprocess.Popen([*VMCBRAID, "demo", "--port", "0", "--speed", "100"], stdout=subprocess.PIPE,
-                         stderr=subprocess.PIPE, text=True)
+    p = subprocess.Popen(
+        [*VMCBRAID, "demo", "--port", "0", "--speed", "100"], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True
+    )
     try:
         url = None
         for line in p.stdout:
@@ -472,10 +534,20 @@ def test_autogrow_max_depth_and_remove_module():
     twin = Twin(parse_scenario(text, "depth.toml"))
     twin.run()
     # depth 2: RPN1 and modules on its leaves only
-    assert len(twin.modules) == 3 and all(twin.structure.module(m).parents[0].module == "RPN1" for m in ("RPN2", "RPN3"))
+    assert len(twin.modules) == 3 and all(
+        twin.structure.module(m).parents[0].module == "RPN1" for m in ("RPN2", "RPN3")
+    )
     events = '[[event]]\nat = 100.0\naction = "remove_module"\nmodule = "RPN2"\n'
-    twin = Twin(parse_scenario(scenario_text([("RPN1", "L0", None), ("RPN2", "L1", "RPN1-1"), ("RPN3", "L2", "RPN2-1")],
-                                             duration=200.0, events=events), "rm.toml"))
+    twin = Twin(
+        parse_scenario(
+            scenario_text(
+                [("RPN1", "L0", None), ("RPN2", "L1", "RPN1-1"), ("RPN3", "L2", "RPN2-1")],
+                duration=200.0,
+                events=events,
+            ),
+            "rm.toml",
+        )
+    )
     twin.run()
     assert "RPN2" not in twin.modules and "RPN2" not in twin.structure
     assert twin.structure.roots() == ["RPN1", "RPN3"]  # RPN3 lost its parent: a root generating R0
@@ -490,7 +562,9 @@ from hypothesis import strategies as st  # noqa: E402
 @settings(max_examples=12, deadline=None, suppress_health_check=[HealthCheck.too_slow])
 @given(n=st.integers(1, 12), seed=st.integers(0, 10_000))
 def test_twin_without_link_noise_conserves_resource_and_stays_in_range(n, seed):
-    text = scenario_text(random_tree(random.Random(seed), n), duration=120.0, seed=seed, l_max=n + 1, noise=0.0, quantisation=0.0)
+    text = scenario_text(
+        random_tree(random.Random(seed), n), duration=120.0, seed=seed, l_max=n + 1, noise=0.0, quantisation=0.0
+    )
     text += "[sensors]\nlight_noise = 0.0\naccel_noise = 0.0\n"
     twin = Twin(parse_scenario(text, "inv.toml"))
     twin.run(until=100.0)
@@ -506,25 +580,59 @@ def test_twin_without_link_noise_conserves_resource_and_stays_in_range(n, seed):
 @pytest.mark.timeout(120)
 def test_twin_run_publishes_to_a_station_listen_process_that_advises_the_same_leaf(tmp_path):
     from stationproc import Proc, wait_for
-
     from vmcbraid.cli._twinstation import free_tcp_port
 
     port = free_tcp_port()
     conn = tmp_path / "connectivity.toml"
     conn.write_text('format = "vmcbraid.connectivity"\nversion = 1\n[[module]]\nid = "RPN1"\n')
     csv_path = tmp_path / "station.csv"
-    station = Proc("station", [*VMCBRAID, "station", "listen", "--endpoint", f"tcp://127.0.0.1:{port}", "--csv", str(csv_path),
-                               "--connectivity", str(conn), "--interval", "0.5"], tmp_path)
+    station = Proc(
+        "station",
+        [
+            *VMCBRAID,
+            "station",
+            "listen",
+            "--endpoint",
+            f"tcp://127.0.0.1:{port}",
+            "--csv",
+            str(csv_path),
+            "--connectivity",
+            str(conn),
+            "--interval",
+            "0.5",
+        ],
+        tmp_path,
+    )
     try:
         wait_for(lambda: "listening on" in station.text() or not station.alive(), timeout=60, what="station listening")
         assert station.alive(), station.text()
-        p = subprocess.run([*VMCBRAID, "twin", "run", str(SCENARIOS / "interactive-growth.toml"), "--station", f"tcp://127.0.0.1:{port}",
-                            "--speed", "300", "--until", "1500", "--out", str(tmp_path), "--json", "--no-progress"],
-                           capture_output=True, text=True, timeout=60)
+        p = subprocess.run(
+            [
+                *VMCBRAID,
+                "twin",
+                "run",
+                str(SCENARIOS / "interactive-growth.toml"),
+                "--station",
+                f"tcp://127.0.0.1:{port}",
+                "--speed",
+                "300",
+                "--until",
+                "1500",
+                "--out",
+                str(tmp_path),
+                "--json",
+                "--no-progress",
+            ],
+            capture_output=True,
+            text=True,
+            timeout=60,
+        )
         assert p.returncode == 0, p.stderr
         twin_suggestion = json.loads(p.stdout)["events"][-1]["suggestion"]
         # the station has taken in the last module added (RPN3, at 1200 s)
-        wait_for(lambda: csv_path.exists() and "RPN3" in csv_path.read_text(), timeout=60, what="RPN3 in the station CSV")
+        wait_for(
+            lambda: csv_path.exists() and "RPN3" in csv_path.read_text(), timeout=60, what="RPN3 in the station CSV"
+        )
     finally:
         try:
             rc = station.term(timeout=30)
@@ -533,8 +641,12 @@ def test_twin_run_publishes_to_a_station_listen_process_that_advises_the_same_le
     assert rc == 0, station.text()
     # the station merged the connectivity file the twin kept, and ranks the free leaves the same way
     assert "RPN3" in conn.read_text()
-    nxt = subprocess.run([*VMCBRAID, "station", "next", "--csv", str(csv_path), "--include-stale", "--json"],
-                         capture_output=True, text=True, timeout=60)
+    nxt = subprocess.run(
+        [*VMCBRAID, "station", "next", "--csv", str(csv_path), "--include-stale", "--json"],
+        capture_output=True,
+        text=True,
+        timeout=60,
+    )
     assert nxt.returncode == 0, nxt.stderr
     advice = json.loads(nxt.stdout)
     assert advice["modules"] == ["RPN1", "RPN2", "RPN3"]

@@ -19,7 +19,6 @@ import sys
 import pytest
 
 import vmcbraid
-
 from vmcbraid.twin.engine import Twin, reference_structure
 from vmcbraid.twin.scenario import load_scenario
 

@@ -15,11 +15,10 @@ from pathlib import Path
 import pytest
 from playwright.sync_api import sync_playwright
 
-from vmcbraid.views.dashboard import start_server
 from vmcbraid.cli._twinstation import open_twin_station
-from vmcbraid.twin.engine import connectivity_toml
-from vmcbraid.twin.engine import Twin
+from vmcbraid.twin.engine import Twin, connectivity_toml
 from vmcbraid.twin.scenario import load_scenario
+from vmcbraid.views.dashboard import start_server
 
 ROOT = Path(__file__).resolve().parents[1]
 pytestmark = [pytest.mark.slow, pytest.mark.timeout(120)]
@@ -35,7 +34,9 @@ NODES = """() => {
 def test_dashboard_shows_the_twin_growing(tmp_path, prefer_station):
     sc = load_scenario(ROOT / "examples" / "scenarios" / "interactive-growth.toml")
     conn = tmp_path / "connectivity.toml"
-    station = open_twin_station(10.0, str(tmp_path), conn, connectivity_toml({m.id: m.parents for m in sc.modules}), prefer_station)
+    station = open_twin_station(
+        10.0, str(tmp_path), conn, connectivity_toml({m.id: m.parents for m in sc.modules}), prefer_station
+    )
     assert station.kind == ("station" if prefer_station else "in-process")
     view = station.view
     twin = Twin(sc, publisher_factory=station.publisher_factory, on_record=station.on_record, connectivity_path=conn)
@@ -43,21 +44,32 @@ def test_dashboard_shows_the_twin_growing(tmp_path, prefer_station):
 
     def sync(_t: float) -> None:
         if station.kind != "station":
-            view.update(twin.clock.now(), {m.id: [str(p) for p in m.parents] for m in twin.structure if m.parents}, set(twin.modules))
+            view.update(
+                twin.clock.now(),
+                {m.id: [str(p) for p in m.parents] for m in twin.structure if m.parents},
+                set(twin.modules),
+            )
 
-    runner = threading.Thread(target=twin.run, kwargs={"speed": 150.0, "stop": stop, "progress": sync, "progress_every": 0.1})
+    runner = threading.Thread(
+        target=twin.run, kwargs={"speed": 150.0, "stop": stop, "progress": sync, "progress_every": 0.1}
+    )
     server = start_server(view, host="127.0.0.1", port=0, interval_ms=300)
     chromium = shutil.which("chromium")
     assert chromium, "Debian's chromium is needed (make test runs scripts/ensure-chromium)"
     runner.start()
     try:
         with sync_playwright() as p:
-            browser = p.chromium.launch(executable_path=chromium, args=["--no-sandbox", "--disable-gpu", "--disable-background-networking"])
+            browser = p.chromium.launch(
+                executable_path=chromium, args=["--no-sandbox", "--disable-gpu", "--disable-background-networking"]
+            )
             page = browser.new_page()
             page.goto(server.url)
             # phase C (from 1200 s virtual, 8 s real): RPN3 is on the plant
-            page.wait_for_function("() => { const r = document.getElementById('plant') && document.getElementById('plant')._cyreg;"
-                                   " return !!r && r.cy.nodes().some(n => n.data('module') === 'RPN3'); }", timeout=60_000)
+            page.wait_for_function(
+                "() => { const r = document.getElementById('plant') && document.getElementById('plant')._cyreg;"
+                " return !!r && r.cy.nodes().some(n => n.data('module') === 'RPN3'); }",
+                timeout=60_000,
+            )
             nodes = page.evaluate(NODES)
             modules = {n["module"] for n in nodes}
             assert {"RPN1", "RPN2", "RPN3"} <= modules

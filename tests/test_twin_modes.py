@@ -73,8 +73,10 @@ def mostly(records, module, t0, t1, test, share=0.8):
 @pytest.mark.parametrize("mode", MODES)
 def test_unplug_then_replug_without_port(mode):
     # faithful mode raised KeyError: 'port' here before the story was told once
-    body = text([("RPN1", "L0", None), ("RPN2", "L1", "RPN1-1")],
-                event(2.5, "unplug", module="RPN2") + event(5.0, "replug", module="RPN2"))
+    body = text(
+        [("RPN1", "L0", None), ("RPN2", "L1", "RPN1-1")],
+        event(2.5, "unplug", module="RPN2") + event(5.0, "replug", module="RPN2"),
+    )
     records = []
     twin = run(mode, body, records=records)
     try:
@@ -82,19 +84,28 @@ def test_unplug_then_replug_without_port(mode):
         assert unplugged.result == {"ports": ["RPN1-1"]} and replugged.result == {"port": "RPN1-1"}
         assert [str(p) for p in twin.structure.module("RPN2").parents] == ["RPN1-1"]
         summary = twin.summary()
-        assert summary["wiring"] == mode and summary["modules"]["RPN2"] == {"level": "L1", "parents": ["RPN1-1"], "running": True}
+        assert summary["wiring"] == mode and summary["modules"]["RPN2"] == {
+            "level": "L1",
+            "parents": ["RPN1-1"],
+            "running": True,
+        }
     finally:
         twin.close()
     # plugged, unplugged (both modules roots generating R0; RPN1-1 a free tip), plugged again
     for t0, t1, plugged in ((1.0, 2.5, True), (3.5, 5.0, False), (6.5, 8.0, True)):
-        assert mostly(records, "RPN2", t0, t1, lambda r: r.parent_connected[0] == plugged and r.generated != plugged), (t0, plugged)
+        assert mostly(records, "RPN2", t0, t1, lambda r: r.parent_connected[0] == plugged and r.generated != plugged), (
+            t0,
+            plugged,
+        )
         assert mostly(records, "RPN1", t0, t1, lambda r: r.child_connected == [plugged, False]), (t0, plugged)
     assert "RPN1-1" in unplugged.free_leaf_R and "RPN1-1" not in replugged.free_leaf_R
 
 
 @pytest.mark.parametrize("mode", MODES)
 def test_crash_then_restart_resumes_from_the_state_file(mode, tmp_path):
-    body = text([("RPN1", "L0", None), ("RPN2", "L1", "RPN1-1")], event(2.5, "crash", module="RPN2", down=2.0), duration=7.0)
+    body = text(
+        [("RPN1", "L0", None), ("RPN2", "L1", "RPN1-1")], event(2.5, "crash", module="RPN2", down=2.0), duration=7.0
+    )
     records = []
     twin = run(mode, body, tmp_path, records=records)
     try:
@@ -122,7 +133,11 @@ def test_crash_then_restart_resumes_from_the_state_file(mode, tmp_path):
 
 @pytest.mark.parametrize("mode", MODES)
 def test_remove_module_leaves_its_children_as_roots(mode):
-    body = text([("RPN1", "L0", None), ("RPN2", "L1", "RPN1-1"), ("RPN3", "L2", "RPN2-1")], event(2.5, "remove_module", module="RPN2"), duration=5.0)
+    body = text(
+        [("RPN1", "L0", None), ("RPN2", "L1", "RPN1-1"), ("RPN3", "L2", "RPN2-1")],
+        event(2.5, "remove_module", module="RPN2"),
+        duration=5.0,
+    )
     twin = run(mode, body)
     try:
         assert twin.phases[-1].result == {}
@@ -137,11 +152,20 @@ def test_remove_module_leaves_its_children_as_roots(mode):
 @pytest.mark.parametrize("mode", MODES)
 def test_add_module_at_the_suggested_leaf_and_auto_grow(mode):
     grow = "[autogrow]\nstable_for = 1.5\ncheck_every = 0.25\nmax_modules = 3\nstart_after = 3.0\n"
-    body = text([("RPN1", "L0", None)], event(0.0, "mark") + event(2.5, "add_module", id="B1", level="L1", parent="suggested"),
-                duration=8.0, extra=grow)
+    body = text(
+        [("RPN1", "L0", None)],
+        event(0.0, "mark") + event(2.5, "add_module", id="B1", level="L1", parent="suggested"),
+        duration=8.0,
+        extra=grow,
+    )
     announced, records = [], []
-    twin = Twin(parse_scenario(body, "grow.toml"), wiring=mode, suggestion_settle=1.0, on_record=records.append,
-                on_suggestion=lambda t, r: announced.append((t, r[0].port)))
+    twin = Twin(
+        parse_scenario(body, "grow.toml"),
+        wiring=mode,
+        suggestion_settle=1.0,
+        on_record=records.append,
+        on_suggestion=lambda t, r: announced.append((t, r[0].port)),
+    )
     try:
         twin.run()
         mark, added = twin.phases
@@ -163,7 +187,12 @@ FAST_HEADER_GROW = "[autogrow]\nstable_for = 60.0\nmax_modules = 3\n"
 
 
 def _long(modules, events="", seed=1, duration=200.0, grow=FAST_HEADER_GROW):
-    return text(modules, events, duration=duration, seed=seed).replace("wait_min = 0.2", "wait_min = 0.5").replace("wait_max = 0.4", "wait_max = 1.5") + grow
+    return (
+        text(modules, events, duration=duration, seed=seed)
+        .replace("wait_min = 0.2", "wait_min = 0.5")
+        .replace("wait_max = 0.4", "wait_max = 1.5")
+        + grow
+    )
 
 
 def test_auto_grow_and_an_add_module_at_the_same_moment_never_share_a_leaf():
@@ -190,7 +219,12 @@ def test_auto_grow_leaves_free_the_leaf_a_later_event_plugs_into():
     assert twin.grown and twin.grown[0][2] == "RPN1-2"  # the best leaf that no event needs
     # ... and the leaf an unplugged module waits to be replugged into
     evs = event(20.0, "unplug", module="RPN2") + event(150.0, "replug", module="RPN2")
-    twin = Twin(parse_scenario(_long([("RPN1", "L0", None), ("RPN2", "L1", "RPN1-1")], evs, grow=FAST_HEADER_GROW.replace("3", "5")), "replug.toml"))
+    twin = Twin(
+        parse_scenario(
+            _long([("RPN1", "L0", None), ("RPN2", "L1", "RPN1-1")], evs, grow=FAST_HEADER_GROW.replace("3", "5")),
+            "replug.toml",
+        )
+    )
     twin.run()
     assert twin.phases[-1].result == {"port": "RPN1-1"}
     assert len(twin.grown) >= 2 and "RPN1-1" not in [p for _, _, p in twin.grown]
@@ -204,12 +238,19 @@ class NoRemoval(FastWiring):
 
 
 def test_a_wiring_that_cannot_do_an_event_says_so_before_the_run():
-    body = text([("RPN1", "L0", None), ("RPN2", "L1", "RPN1-1")], event(1.0, "mark") + event(2.0, "remove_module", module="RPN2"))
+    body = text(
+        [("RPN1", "L0", None), ("RPN2", "L1", "RPN1-1")],
+        event(1.0, "mark") + event(2.0, "remove_module", module="RPN2"),
+    )
     sc = parse_scenario(body, "remove.toml")
     with pytest.raises(ConfigError) as exc:
         Twin(sc, wiring=NoRemoval)
     err = exc.value
-    assert err.source == "remove.toml" and err.key == "event[1].action" and err.line == body.splitlines().index('action = "remove_module"') + 1
+    assert (
+        err.source == "remove.toml"
+        and err.key == "event[1].action"
+        and err.line == body.splitlines().index('action = "remove_module"') + 1
+    )
     assert "remove_module events need a wiring that can remove modules; the fast wiring cannot" in err.message
     Twin(sc, wiring=FastWiring).close()  # the full back end takes it
 
@@ -246,12 +287,21 @@ def test_run_faithful_replug_without_port_resumes_as_in_fast_mode():
     on a replug without a port; its unplug returned {} where fast mode gave the ports."""
     from vmcbraid.twin.faithful import run_faithful
 
-    body = text([("RPN1", "L0", None), ("RPN2", "L1", "RPN1-1")],
-                event(1.5, "unplug", module="RPN2") + event(3.0, "replug", module="RPN2"), duration=5.0)
-    faithful = run_faithful(parse_scenario(body.replace("seed = 1", 'seed = 1\nwiring = "faithful"'), "replug.toml"), progress=False)
+    body = text(
+        [("RPN1", "L0", None), ("RPN2", "L1", "RPN1-1")],
+        event(1.5, "unplug", module="RPN2") + event(3.0, "replug", module="RPN2"),
+        duration=5.0,
+    )
+    faithful = run_faithful(
+        parse_scenario(body.replace("seed = 1", 'seed = 1\nwiring = "faithful"'), "replug.toml"), progress=False
+    )
     fast = Twin(parse_scenario(body, "replug.toml"))
     fast.run()
     fast.close()
     assert faithful["wiring"] == "faithful"
-    assert [e["result"] for e in faithful["events"]] == [p.result for p in fast.phases] == [{}, {"ports": ["RPN1-1"]}, {"port": "RPN1-1"}]
+    assert (
+        [e["result"] for e in faithful["events"]]
+        == [p.result for p in fast.phases]
+        == [{}, {"ports": ["RPN1-1"]}, {"port": "RPN1-1"}]
+    )
     assert faithful["modules"]["RPN2"]["parents"] == ["RPN1-1"]

@@ -4,9 +4,9 @@ from __future__ import annotations
 
 import pytest
 
+from runtime_fixtures import wiring  # noqa: F401  (fixture)
 from vmcbraid.hardware.wiring import default_wiring_text, parse_wiring, set_leaf_values
 from vmcbraid.model import ConfigError
-from runtime_fixtures import wiring  # noqa: F401  (fixture)
 
 TEXT = default_wiring_text()
 
@@ -52,7 +52,11 @@ def test_pin_of_spi_or_i2c_bus():
         ('decoder = "edge"', 'decoder = "fast"', "expected one of 'edge', 'paper'"),
         ("version = 1", "version = 7", "unsupported version 7"),
         ('format = "vmcbraid.wiring"', 'format = "vmcbraid.genome"', "this is not a wiring file"),
-        ("light_channels = [4, 5, 6, 7]", "light_channels = [3, 5, 6, 7]", "MCP3008 channel 3 is already used by leaf 1 sensor 4"),
+        (
+            "light_channels = [4, 5, 6, 7]",
+            "light_channels = [3, 5, 6, 7]",
+            "MCP3008 channel 3 is already used by leaf 1 sensor 4",
+        ),
         ("light_channels = [4, 5, 6, 7]", "light_channels = [4, 5, 6]", "expected a list of 4 integers 0..7"),
         ("accel_address = 0x19", "accel_address = 0x18", "set the jumper of one LIS3DH"),
         ("accel_address = 0x19", "accel_address = 0x1d", "expected 0x18 or 0x19"),
@@ -148,8 +152,12 @@ def test_set_leaf_values_edits_toml_as_toml_with_multiline_arrays_and_comments()
     assert w.leaves[0].bright == start.leaves[0].bright and w.leaves[1].dark == start.leaves[1].dark
     assert w.leaves[1].bright == (0.8, 0.85, 0.9, 0.95)
     # comments, the other arrays' layout and everything outside the edited values stay
-    for kept in ("# leaf 1 calibrated by hand", "# measured under a black cloth", "# not calibrated yet",
-                 "bright = [0.9, 0.9,\n          0.9, 0.9]"):
+    for kept in (
+        "# leaf 1 calibrated by hand",
+        "# measured under a black cloth",
+        "# not calibrated yet",
+        "bright = [0.9, 0.9,\n          0.9, 0.9]",
+    ):
         assert kept in out, kept
     assert out[: out.index("[[leaf]]")] == text[: text.index("[[leaf]]")]
     # the multi-line array is still one

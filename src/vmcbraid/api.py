@@ -67,8 +67,9 @@ def _need(module: str, what: str) -> Any:
     try:
         return import_module(module)
     except ImportError as exc:
-        raise ImportError(f"{what} needs {module.split('.')[0]} ({exc}); install it with: "
-                          f"pip install 'vmc-braid[notebook]'") from exc
+        raise ImportError(
+            f"{what} needs {module.split('.')[0]} ({exc}); install it with: pip install 'vmc-braid[notebook]'"
+        ) from exc
 
 
 # --- structures and genomes ---------------------------------------------------------------------
@@ -129,8 +130,10 @@ def _integer(value: Any, key: str, low: int, high: int) -> int:
 
 def _iteration(tolerance: Any, max_iterations: Any) -> tuple[float, int]:
     """The ranges of ``vmcbraid solve --tolerance`` and ``--max-iterations``."""
-    return (require_number(tolerance, key="tolerance", source=None, low=0.0, high=1.0),
-            _integer(max_iterations, "max_iterations", 1, 100_000_000))
+    return (
+        require_number(tolerance, key="tolerance", source=None, low=0.0, high=1.0),
+        _integer(max_iterations, "max_iterations", 1, 100_000_000),
+    )
 
 
 def solve(
@@ -216,8 +219,17 @@ def steady_states(
         name = os.fspath(structure) if isinstance(structure, (str, os.PathLike)) else "the structure"
         initial, notes = initial_from_state(paths, cs, constants, g, name)
         st = cs
-    res = _steady_states(st, g, constants, starts=starts, rng=np.random.default_rng(seed), seed=seed,
-                         initial=initial, tolerance=tolerance, max_iterations=max_iterations)
+    res = _steady_states(
+        st,
+        g,
+        constants,
+        starts=starts,
+        rng=np.random.default_rng(seed),
+        seed=seed,
+        initial=initial,
+        tolerance=tolerance,
+        max_iterations=max_iterations,
+    )
     res.notes = notes
     return res
 

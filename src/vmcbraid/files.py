@@ -81,7 +81,9 @@ def read_bytes(path: str | os.PathLike[str], max_bytes: int = MAX_CONFIG_BYTES) 
         if not stat.S_ISREG(st.st_mode):
             raise ConfigError(f"is {_describe(st.st_mode)}; expected a regular file", source=str(p))
         if st.st_size > max_bytes:
-            raise ConfigError(f"is {st.st_size} bytes; this reader takes files of at most {max_bytes} bytes", source=str(p))
+            raise ConfigError(
+                f"is {st.st_size} bytes; this reader takes files of at most {max_bytes} bytes", source=str(p)
+            )
         chunks = []
         total = 0
         while True:
@@ -106,7 +108,9 @@ def read_text(path: str | os.PathLike[str], max_bytes: int = MAX_CONFIG_BYTES) -
         return data.decode("utf-8")
     except UnicodeDecodeError as exc:
         line = data.count(b"\n", 0, exc.start) + 1
-        raise ConfigError(f"not a UTF-8 text file ({exc.reason} at byte {exc.start})", source=str(path), line=line) from None
+        raise ConfigError(
+            f"not a UTF-8 text file ({exc.reason} at byte {exc.start})", source=str(path), line=line
+        ) from None
 
 
 def load_genome(path: str | os.PathLike[str]) -> Genome:

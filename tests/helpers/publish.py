@@ -17,9 +17,8 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
-from telemetry_records import make_record  # noqa: E402
-
-from vmcbraid.telemetry.zmqpub import ZmqPublisher, load_curve_client  # noqa: E402
+from telemetry_records import make_record
+from vmcbraid.telemetry.zmqpub import ZmqPublisher, load_curve_client
 
 
 def main() -> int:

@@ -98,8 +98,12 @@ def run_sample(script: SampleScript | None = None) -> SampleRun:
 
     for k in range(sc.iterations):
         if k in sc.grow_at:
-            free_R = {str(LeafPort(m, i + 1)): o.R_out[i] for m, o in outputs.items() for i in range(LEAVES_PER_MODULE)
-                      if st.child_at(LeafPort(m, i + 1)) is None}
+            free_R = {
+                str(LeafPort(m, i + 1)): o.R_out[i]
+                for m, o in outputs.items()
+                for i in range(LEAVES_PER_MODULE)
+                if st.child_at(LeafPort(m, i + 1)) is None
+            }
             best = suggestion(free_R)
             if best is not None:
                 new = f"RPN{len(st) + 1}"

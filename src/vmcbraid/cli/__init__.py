@@ -22,17 +22,17 @@ from collections.abc import Sequence
 from .. import __version__
 from ..hardware.interfaces import HardwareError
 from ..model import ConfigError
-from ._args import Parser, parse_args
 from . import check as _check
+from . import demo as _demo
+from . import evolve as _evolve
+from . import export as _export
 from . import keys as _keys
 from . import node as _node
 from . import plot as _plot
 from . import solve as _solve
 from . import station as _station
 from . import twin as _twin
-from . import demo as _demo
-from . import export as _export
-from . import evolve as _evolve
+from ._args import Parser, parse_args
 
 # optional packages and the extra of pyproject.toml that brings each
 _EXTRAS = {
@@ -52,7 +52,6 @@ _EXTRAS = {
 }
 
 _COMMANDS = [_solve, _check, _node, _station, _keys, _plot, _export, _twin, _demo, _evolve]
-
 
 
 def build_parser() -> argparse.ArgumentParser:

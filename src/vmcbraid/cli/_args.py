@@ -80,7 +80,9 @@ def integer(low: int | None = None, high: int | None = None) -> Callable[[str], 
         s = str(text).strip()
         if not re.fullmatch(r"[+-]?\d{1,30}", s):
             raise _fail(f"expected an integer, found {short(text)}")
-        return check_integer(int(s), low=low if low is not None else -MAX_INT, high=high if high is not None else MAX_INT, fail=_fail)
+        return check_integer(
+            int(s), low=low if low is not None else -MAX_INT, high=high if high is not None else MAX_INT, fail=_fail
+        )
 
     parse.__name__ = "integer"
     return parse

@@ -36,8 +36,10 @@ def open_dashboard(view: Any, host: str, port: int | None, *, prog: str, key: st
         return start_server(view, host, want, **app_kwargs)
     except PortInUse as exc:
         if port is not None:
-            raise ConfigError(f"{exc.message}: the port is in use by another program; pick another {key} "
-                              f"(0 takes a free one)", key=key) from None
+            raise ConfigError(
+                f"{exc.message}: the port is in use by another program; pick another {key} (0 takes a free one)",
+                key=key,
+            ) from None
         server = start_server(view, host, 0, **app_kwargs)
         print(f"{prog}: port {want} is busy; the dashboard is on {server.url} instead", file=sys.stderr, flush=True)
         return server

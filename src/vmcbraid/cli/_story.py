@@ -56,7 +56,9 @@ def describe(action: str, params: dict[str, Any], result: dict[str, Any] | None 
         down = f", back after {p['down']:g} s" if p.get("down") is not None else ""
         return f"crash {p['module']}{down}"
     if action == "restart":
-        return f"restart {p['module']}" + (f" (resumes at iteration {res['resumed_iteration']})" if "resumed_iteration" in res else "")
+        return f"restart {p['module']}" + (
+            f" (resumes at iteration {res['resumed_iteration']})" if "resumed_iteration" in res else ""
+        )
     return action.replace("_", " ")
 
 
@@ -64,10 +66,12 @@ def print_table(summary: dict[str, Any], scenario: Any, interrupted: bool = Fals
     """The run summary as a table: per event, when, what, the suggestion and the shares —
     taken at the end of the event's phase (the "shares at" column), largest first."""
     faithful = summary["wiring"] == "faithful"
-    print(f"scenario {summary['scenario']} · seed {summary['seed']} · {summary['wiring']} wiring · "
-          f"{summary['time']:.0f} s {'real time' if faithful else 'virtual'} · {summary['iterations']} iterations"
-          + (f" · {summary['wall_seconds']:.1f} s wall" if summary.get("wall_seconds") else "")
-          + (" · INTERRUPTED" if interrupted else ""))
+    print(
+        f"scenario {summary['scenario']} · seed {summary['seed']} · {summary['wiring']} wiring · "
+        f"{summary['time']:.0f} s {'real time' if faithful else 'virtual'} · {summary['iterations']} iterations"
+        + (f" · {summary['wall_seconds']:.1f} s wall" if summary.get("wall_seconds") else "")
+        + (" · INTERRUPTED" if interrupted else "")
+    )
     events = {ev.index: ev for ev in getattr(scenario, "events", [])}
     rows = []
     for ev in summary["events"]:

@@ -11,9 +11,10 @@ from __future__ import annotations
 
 import socket
 import threading
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Callable
+from typing import Any
 
 
 def free_tcp_port() -> int:
@@ -63,8 +64,13 @@ class TwinStation:
             self._context.term()
 
 
-def open_twin_station(stale_after: float, out_dir: str | None, connectivity_path: Path, initial_connectivity: str,
-                      prefer_station: bool = True) -> TwinStation:
+def open_twin_station(
+    stale_after: float,
+    out_dir: str | None,
+    connectivity_path: Path,
+    initial_connectivity: str,
+    prefer_station: bool = True,
+) -> TwinStation:
     """A real station on loopback when its code is installed, else the in-process view.
 
     Args:

@@ -23,7 +23,11 @@ def register_node(nsub: argparse._SubParsersAction) -> None:
         ),
     )
     po.add_argument("--wiring", metavar="W.toml", help="wiring file (default: the shipped RN board wiring)")
-    po.add_argument("--markdown", action="store_true", help="print only the per-part wiring table, as Markdown (as in docs/build.md)")
+    po.add_argument(
+        "--markdown",
+        action="store_true",
+        help="print only the per-part wiring table, as Markdown (as in docs/build.md)",
+    )
     po.set_defaults(handler=pinout)
 
     st = nsub.add_parser(
@@ -41,14 +45,31 @@ def register_node(nsub: argparse._SubParsersAction) -> None:
         ),
     )
     st.add_argument("--wiring", metavar="W.toml", help="wiring file (default: the shipped RN board wiring)")
-    st.add_argument("--mock", action="store_true",
-                    help="simulated board (gpiozero MockFactory, fake MCP3008 and LIS3DH) with a loop-back cable between "
-                         "leaf plug 1 and parent plug 1; questions are answered by a simulated person")
-    st.add_argument("--mock-fault", action="append", default=[], choices=sorted(MOCK_FAULTS), metavar="FAULT",
-                    help=f"with --mock: build this fault into the simulated board, to see how it shows (repeatable): {', '.join(sorted(MOCK_FAULTS))}")
-    st.add_argument("--no-ask", action="store_true", help="ask nothing: LEDs are tested by reading their pins back, the LIS3DH's arm is not checked")
+    st.add_argument(
+        "--mock",
+        action="store_true",
+        help="simulated board (gpiozero MockFactory, fake MCP3008 and LIS3DH) with a loop-back cable between "
+        "leaf plug 1 and parent plug 1; questions are answered by a simulated person",
+    )
+    st.add_argument(
+        "--mock-fault",
+        action="append",
+        default=[],
+        choices=sorted(MOCK_FAULTS),
+        metavar="FAULT",
+        help=f"with --mock: build this fault into the simulated board, to see how it shows (repeatable): {', '.join(sorted(MOCK_FAULTS))}",
+    )
+    st.add_argument(
+        "--no-ask",
+        action="store_true",
+        help="ask nothing: LEDs are tested by reading their pins back, the LIS3DH's arm is not checked",
+    )
     st.add_argument("--no-loopback", action="store_true", help="no loop-back cable at hand: skip the receivers")
-    st.add_argument("--json", action="store_true", help="print the result as one JSON object (format vmcbraid.selftest) instead of the table")
+    st.add_argument(
+        "--json",
+        action="store_true",
+        help="print the result as one JSON object (format vmcbraid.selftest) instead of the table",
+    )
     st.set_defaults(handler=selftest)
 
     from . import service as _service
@@ -58,7 +79,13 @@ def register_node(nsub: argparse._SubParsersAction) -> None:
 
 def pinout(args: argparse.Namespace) -> int:
     from ..files import read_text
-    from ..hardware.pinout import plan_from_wiring, render_header, roles_from_text, wiring_table_markdown, wiring_table_text
+    from ..hardware.pinout import (
+        plan_from_wiring,
+        render_header,
+        roles_from_text,
+        wiring_table_markdown,
+        wiring_table_text,
+    )
     from ..node.app import load_wiring
 
     try:
@@ -164,17 +191,23 @@ def _open_real_board(wiring: object) -> object:
     except BadPinFactory as exc:
         raise HardwareError(
             f"no GPIO pin factory could be loaded ({exc}); on a Raspberry Pi install lgpio (sudo apt install python3-lgpio), "
-            "on a PC try --mock", source="GPIO") from None
+            "on a PC try --mock",
+            source="GPIO",
+        ) from None
     except ImportError as exc:  # GPIOZERO_PIN_FACTORY names a factory whose library is not installed
         raise HardwareError(
             f"the GPIO pin factory cannot be loaded ({exc}); on a Raspberry Pi install lgpio (sudo apt install python3-lgpio) "
-            "or unset GPIOZERO_PIN_FACTORY; on a PC try --mock", source="GPIO") from None
+            "or unset GPIOZERO_PIN_FACTORY; on a PC try --mock",
+            source="GPIO",
+        ) from None
     except SensorError:
         raise
     except Exception as exc:  # a pin in use (the node running?), no permission, ...
         raise HardwareError(
             f"cannot open the board's pins: {type(exc).__name__}: {exc}; is the node running? stop it first "
-            "(sudo systemctl stop vmcbraid-node); is this user in the gpio group?", source=str(getattr(wiring, "source", "wiring"))) from None
+            "(sudo systemctl stop vmcbraid-node); is this user in the gpio group?",
+            source=str(getattr(wiring, "source", "wiring")),
+        ) from None
 
 
 def selftest(args: argparse.Namespace) -> int:
@@ -188,7 +221,7 @@ def selftest(args: argparse.Namespace) -> int:
     wiring = load_wiring(args.wiring)
     if args.mock_fault and not args.mock:
         raise ConfigError("--mock-fault needs --mock", key="--mock-fault")
-    say = (lambda text: print(text, file=sys.stderr, flush=True))
+    say = lambda text: print(text, file=sys.stderr, flush=True)
     mock = None
     notes: list[str] = []
     if args.mock:
@@ -206,7 +239,9 @@ def selftest(args: argparse.Namespace) -> int:
         notes += [str(w.message) for w in caught]
         spidev = f"/dev/spidev{wiring.spi_port}.{wiring.spi_device}"
         if not os.path.exists(spidev):
-            notes.append(f"SPI not enabled ({spidev} missing): gpiozero bit-bangs the SPI pins instead (sudo raspi-config nonint do_spi 0)")
+            notes.append(
+                f"SPI not enabled ({spidev} missing): gpiozero bit-bangs the SPI pins instead (sudo raspi-config nonint do_spi 0)"
+            )
         person = None if args.no_ask else TerminalPerson()
     notes += list(getattr(board, "problems", []))
     try:

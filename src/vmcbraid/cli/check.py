@@ -136,7 +136,7 @@ def register(sub: argparse._SubParsersAction) -> None:
         help="validate files vmcbraid reads (genome, structure, wiring, scenario, ...) without running anything",
         description=(
             "Check each FILE with the reader that the command using it would call, chosen by the file's "
-            "format key (format = \"vmcbraid.<kind>\"; module and station CSVs by their header). Prints "
+            'format key (format = "vmcbraid.<kind>"; module and station CSVs by their header). Prints '
             "'FILE: ok (...)' or the located error, and runs, writes or moves nothing. Exit 0 when every "
             f"file is good, 2 otherwise. Kinds: {', '.join(sorted(CHECKERS))}, and CSV logs."
         ),

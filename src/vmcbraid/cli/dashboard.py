@@ -23,20 +23,55 @@ def register(sub: argparse._SubParsersAction) -> None:
             "Open the printed address in a browser; everything is served locally (no internet needed)."
         ),
     )
-    p.add_argument("--replay", required=True, nargs="+", metavar="FILE", help="station CSV, module CSV(s) or recording (.jsonl)")
-    p.add_argument("--host", default="127.0.0.1", help="address to listen on (default 127.0.0.1: this PC only; 0.0.0.0 opens it)")
-    p.add_argument("--port", type=port(), default=None, help="TCP port 0..65535 (default 8050, or a free one when it is busy; "
-                   "a port given here that is busy is an error; 0 picks a free one)")
-    p.add_argument("--speed", type=positive_speed(), default=1.0, help="recorded seconds per real second, in (0, 1e6] (default 1)")
-    p.add_argument("--loop", action="store_true", help="start over at the end (default: hold the last state)")
-    p.add_argument("--start", type=seconds(low_open=False), default=0.0, metavar="SECONDS", help="start this many seconds into the log, 0..1e9 (default 0)")
-    p.add_argument("--interval", type=number(0.05, 1.0, unit=" s"), default=1.0, metavar="SECONDS", help="refresh period of the page, 0.05..1 s (default 1)")
-    p.add_argument("--world", metavar="FILE", help="the twin's world log for the 3D tab (default: world.jsonl beside the first "
-                   "replayed file, when there is one; without it the 3D poses come from the accelerometers)")
     p.add_argument(
-        "--genome", metavar="G.toml", help="the modules' genome, for the badge on history-dependent suggestions (default: the paper's)"
+        "--replay", required=True, nargs="+", metavar="FILE", help="station CSV, module CSV(s) or recording (.jsonl)"
     )
-    p.add_argument("--duration", type=seconds(), default=None, metavar="SECONDS", help="stop after this many seconds, in (0, 1e9] (default: until Ctrl-C)")
+    p.add_argument(
+        "--host", default="127.0.0.1", help="address to listen on (default 127.0.0.1: this PC only; 0.0.0.0 opens it)"
+    )
+    p.add_argument(
+        "--port",
+        type=port(),
+        default=None,
+        help="TCP port 0..65535 (default 8050, or a free one when it is busy; "
+        "a port given here that is busy is an error; 0 picks a free one)",
+    )
+    p.add_argument(
+        "--speed", type=positive_speed(), default=1.0, help="recorded seconds per real second, in (0, 1e6] (default 1)"
+    )
+    p.add_argument("--loop", action="store_true", help="start over at the end (default: hold the last state)")
+    p.add_argument(
+        "--start",
+        type=seconds(low_open=False),
+        default=0.0,
+        metavar="SECONDS",
+        help="start this many seconds into the log, 0..1e9 (default 0)",
+    )
+    p.add_argument(
+        "--interval",
+        type=number(0.05, 1.0, unit=" s"),
+        default=1.0,
+        metavar="SECONDS",
+        help="refresh period of the page, 0.05..1 s (default 1)",
+    )
+    p.add_argument(
+        "--world",
+        metavar="FILE",
+        help="the twin's world log for the 3D tab (default: world.jsonl beside the first "
+        "replayed file, when there is one; without it the 3D poses come from the accelerometers)",
+    )
+    p.add_argument(
+        "--genome",
+        metavar="G.toml",
+        help="the modules' genome, for the badge on history-dependent suggestions (default: the paper's)",
+    )
+    p.add_argument(
+        "--duration",
+        type=seconds(),
+        default=None,
+        metavar="SECONDS",
+        help="stop after this many seconds, in (0, 1e9] (default: until Ctrl-C)",
+    )
     p.set_defaults(handler=run, until_stopped=lambda a: a.duration is None)
 
 
@@ -60,8 +95,15 @@ def run(args: argparse.Namespace) -> int:
     genome = load_genome(args.genome) if args.genome else None
     found = Path(args.replay[0]).parent / WORLD_FILE
     world = WorldLog.load(args.world) if args.world else WorldLog.load(found) if found.is_file() else None
-    server = open_dashboard(station, args.host, args.port, prog="vmcbraid station dashboard",
-                            interval_ms=int(round(args.interval * 1000)), genome=genome, world_log=world)
+    server = open_dashboard(
+        station,
+        args.host,
+        args.port,
+        prog="vmcbraid station dashboard",
+        interval_ms=int(round(args.interval * 1000)),
+        genome=genome,
+        world_log=world,
+    )
     print(f"vmcbraid station dashboard on {server.url} (Ctrl-C to stop)", flush=True)
     stop = threading.Event()
     try:

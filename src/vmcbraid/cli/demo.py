@@ -3,11 +3,11 @@
 from __future__ import annotations
 
 import argparse
-import tempfile
-from pathlib import Path
 import sys
+import tempfile
 import threading
 import time
+from pathlib import Path
 from typing import Any
 
 from ..model import ConfigError
@@ -25,18 +25,43 @@ def register(sub: argparse._SubParsersAction) -> None:
             "appears; at the end one line sums up the decisions. Ctrl-C stops it."
         ),
     )
-    p.add_argument("--scenario", metavar="FILE|NAME", help="another scenario file or built-in scenario name (default: the built-in interactive growth; see 'vmcbraid twin list')")
-    p.add_argument("--speed", type=positive_speed(), default=None, metavar="X", help="virtual seconds per real second, in "
-                   "(0, 1e6] (default 25: the 50 min experiment in 2 min; with --duration: the speed that fits the whole "
-                   "scenario into it)")
-    p.add_argument("--duration", type=seconds(), default=None, metavar="SECONDS", help="stop after this many real seconds, "
-                   "in (0, 1e9] (default: run until Ctrl-C); without --speed the whole scenario is played within it")
+    p.add_argument(
+        "--scenario",
+        metavar="FILE|NAME",
+        help="another scenario file or built-in scenario name (default: the built-in interactive growth; see 'vmcbraid twin list')",
+    )
+    p.add_argument(
+        "--speed",
+        type=positive_speed(),
+        default=None,
+        metavar="X",
+        help="virtual seconds per real second, in "
+        "(0, 1e6] (default 25: the 50 min experiment in 2 min; with --duration: the speed that fits the whole "
+        "scenario into it)",
+    )
+    p.add_argument(
+        "--duration",
+        type=seconds(),
+        default=None,
+        metavar="SECONDS",
+        help="stop after this many real seconds, "
+        "in (0, 1e9] (default: run until Ctrl-C); without --speed the whole scenario is played within it",
+    )
     p.add_argument("--host", default="127.0.0.1", help="dashboard address (default 127.0.0.1: this PC only)")
-    p.add_argument("--port", type=port(), default=None, help="dashboard port 0..65535 (default 8050, or a free one when it "
-                   "is busy; a port given here that is busy is an error; 0 picks a free one)")
+    p.add_argument(
+        "--port",
+        type=port(),
+        default=None,
+        help="dashboard port 0..65535 (default 8050, or a free one when it "
+        "is busy; a port given here that is busy is an error; 0 picks a free one)",
+    )
     p.add_argument("--out", metavar="DIR", help="also write the module CSVs and state files there")
     p.add_argument("--no-dashboard", action="store_true", help="only print (no web server)")
-    p.add_argument("--in-process", action="store_true", help="feed the dashboard straight from the twin instead of a station on loopback")
+    p.add_argument(
+        "--in-process",
+        action="store_true",
+        help="feed the dashboard straight from the twin instead of a station on loopback",
+    )
     p.set_defaults(handler=run, until_stopped=True)
 
 
@@ -58,16 +83,18 @@ def run(args: argparse.Namespace) -> int:
     from ..twin.builtin import resolve_scenario
     from ..twin.engine import Twin, connectivity_toml
     from ..twin.scenario import builtin_scenario_text, parse_scenario
+    from ..views.timefmt import clock_text
     from ._serve import open_dashboard
     from ._story import decisions_line, describe, stop_on_signals
     from ._twinstation import LateWorldLog, open_twin_station
     from .twin import _sync_view
-    from ..views.timefmt import clock_text
 
     if args.scenario:
         sc = resolve_scenario(args.scenario)
     else:
-        sc = parse_scenario(builtin_scenario_text("interactive-growth"), "vmcbraid/data/scenarios/interactive-growth.toml")
+        sc = parse_scenario(
+            builtin_scenario_text("interactive-growth"), "vmcbraid/data/scenarios/interactive-growth.toml"
+        )
     for warning in sc.warnings:
         print(f"vmcbraid: warning: {warning}", file=sys.stderr, flush=True)
     speed = fitting_speed(sc.duration, args.duration, args.speed)
@@ -77,13 +104,16 @@ def run(args: argparse.Namespace) -> int:
     try:
         conn = Path(args.out or tmp.name) / "connectivity.toml"
         initial = connectivity_toml({m.id: list(m.parents) for m in sc.modules})
-        station = open_twin_station(3 * sc.constants.wait_max + 1.0, args.out, conn, initial, prefer_station=not args.in_process)
+        station = open_twin_station(
+            3 * sc.constants.wait_max + 1.0, args.out, conn, initial, prefer_station=not args.in_process
+        )
         view = station.view
         world_log = LateWorldLog()
         if not args.no_dashboard:
             try:
-                server = open_dashboard(view, args.host, args.port, prog="vmcbraid demo", genome=sc.genome,
-                                    world_log=world_log)
+                server = open_dashboard(
+                    view, args.host, args.port, prog="vmcbraid demo", genome=sc.genome, world_log=world_log
+                )
             except ConfigError as exc:
                 if args.port is None and "station extra" in str(exc):
                     print(f"vmcbraid demo: {exc}; running without the dashboard", file=sys.stderr)
@@ -93,19 +123,32 @@ def run(args: argparse.Namespace) -> int:
         def on_suggestion(t: float, ranking: list[Any]) -> None:
             top = ranking[0]
             others = ", ".join(f"{r.port} {r.share * 100:.0f}%" for r in ranking[1:4])
-            print(f"[{clock_text(t)}] suggestion: grow at {top.port} ({top.share * 100:.0f}% of the resource; then {others or 'nothing'})", flush=True)
+            print(
+                f"[{clock_text(t)}] suggestion: grow at {top.port} ({top.share * 100:.0f}% of the resource; then {others or 'nothing'})",
+                flush=True,
+            )
 
         def on_event(ev: Any, result: dict[str, Any]) -> None:
             what = "start" if ev.action == "mark" else describe(ev.action, ev.params, result)
             print(f"[{clock_text(ev.at)}] event {ev.label + ': ' if ev.label else ''}{what}", flush=True)
             station.expect_change()  # the twin's own change: no connectivity alarm while values settle
 
-        twin = Twin(sc, out_dir=args.out, publisher_factory=station.publisher_factory, on_record=station.on_record,
-                    on_suggestion=on_suggestion, on_event=on_event, connectivity_path=conn)
+        twin = Twin(
+            sc,
+            out_dir=args.out,
+            publisher_factory=station.publisher_factory,
+            on_record=station.on_record,
+            on_suggestion=on_suggestion,
+            on_event=on_event,
+            connectivity_path=conn,
+        )
         station.run_clock = twin.now
         world_log.target = twin.world_log  # the 3D tab's world
-        print(f"vmcbraid demo: scenario {sc.name} ({clock_text(sc.duration)} of virtual time at {speed:.3g}x: "
-              f"about {sc.duration / speed:.0f} s)", flush=True)
+        print(
+            f"vmcbraid demo: scenario {sc.name} ({clock_text(sc.duration)} of virtual time at {speed:.3g}x: "
+            f"about {sc.duration / speed:.0f} s)",
+            flush=True,
+        )
         if station.kind == "station":
             print(f"vmcbraid demo: the modules publish over ZeroMQ to a station on {station.endpoint}", flush=True)
         else:
@@ -133,8 +176,11 @@ def run(args: argparse.Namespace) -> int:
                 _sync_view(view, twin)
             over = twin.finished
             if over and not got:
-                print(f"vmcbraid demo: the scenario is over at {clock_text(twin.now())}"
-                      + ("; the dashboard stays up until Ctrl-C" if server is not None and deadline is None else ""), flush=True)
+                print(
+                    f"vmcbraid demo: the scenario is over at {clock_text(twin.now())}"
+                    + ("; the dashboard stays up until Ctrl-C" if server is not None and deadline is None else ""),
+                    flush=True,
+                )
                 while not stop.is_set() and server is not None:
                     if deadline is not None and time.monotonic() >= deadline:
                         break
@@ -142,7 +188,9 @@ def run(args: argparse.Namespace) -> int:
         if not twin.finished:
             twin.finish()
         summary = twin.summary()
-        ended = "the whole scenario" if over else f"stopped at {clock_text(summary['time'])} of {clock_text(sc.duration)}"
+        ended = (
+            "the whole scenario" if over else f"stopped at {clock_text(summary['time'])} of {clock_text(sc.duration)}"
+        )
         print(f"vmcbraid demo: {ended}: {decisions_line(summary, sc)}", flush=True)
         return 0  # Ctrl-C is how a demo is stopped
     finally:
@@ -153,5 +201,3 @@ def run(args: argparse.Namespace) -> int:
         if station is not None:
             station.close()
         tmp.cleanup()
-
-

@@ -38,10 +38,24 @@ def register(sub: argparse._SubParsersAction) -> None:
             "on this machine's cores (--workers) or on an existing Dask cluster (--scheduler)."
         ),
     )
-    r.add_argument("config", metavar="CONFIG", help="the evolution config: a file, or the name of a built-in one (vmcbraid evolve list), e.g. reach")
-    r.add_argument("--out", required=True, metavar="DIR", help="folder for the checkpoint and the outputs (resumed if it holds a run)")
-    r.add_argument("--workers", type=integer(1, 1024), default=None, metavar="N",
-                   help="worker processes on this machine, 1..1024 (default: every core this process may use; 1: no pool)")
+    r.add_argument(
+        "config",
+        metavar="CONFIG",
+        help="the evolution config: a file, or the name of a built-in one (vmcbraid evolve list), e.g. reach",
+    )
+    r.add_argument(
+        "--out",
+        required=True,
+        metavar="DIR",
+        help="folder for the checkpoint and the outputs (resumed if it holds a run)",
+    )
+    r.add_argument(
+        "--workers",
+        type=integer(1, 1024),
+        default=None,
+        metavar="N",
+        help="worker processes on this machine, 1..1024 (default: every core this process may use; 1: no pool)",
+    )
     r.add_argument("--scheduler", metavar="tcp://HOST:8786", help="send the evaluations to this Dask scheduler instead")
     r.add_argument("--json", action="store_true", help="print the run's summary as JSON on stdout")
     r.add_argument("--no-progress", action="store_true", help="no progress bar")
@@ -57,16 +71,28 @@ def register(sub: argparse._SubParsersAction) -> None:
         ),
     )
     c.add_argument("dir", metavar="DIR", help="the --out folder of a run")
-    c.add_argument("--config", metavar="CONFIG", help="the run's config, a file or a built-in name (default: the one the run recorded)")
-    c.add_argument("--seeds", type=integer(1, 10_000), default=1, metavar="K", help="twin runs per genome, 1..10000: seeds 1..K after the scenario's (default 1)")
+    c.add_argument(
+        "--config",
+        metavar="CONFIG",
+        help="the run's config, a file or a built-in name (default: the one the run recorded)",
+    )
+    c.add_argument(
+        "--seeds",
+        type=integer(1, 10_000),
+        default=1,
+        metavar="K",
+        help="twin runs per genome, 1..10000: seeds 1..K after the scenario's (default 1)",
+    )
     c.add_argument("--json", action="store_true", help="print the comparison as JSON on stdout")
     c.set_defaults(handler=check)
     ls = esub.add_parser(
         "list",
         help="list the built-in evolution configs (run one with 'vmcbraid evolve run NAME --out DIR')",
-        description=("List the evolution configs shipped with vmcbraid: name, the built-in scenario it grows in, the "
-                     "budget, the objective and the generations. Run one by name with 'vmcbraid evolve run NAME --out DIR'; "
-                     "copy its file (the folder is printed) to change it."),
+        description=(
+            "List the evolution configs shipped with vmcbraid: name, the built-in scenario it grows in, the "
+            "budget, the objective and the generations. Run one by name with 'vmcbraid evolve run NAME --out DIR'; "
+            "copy its file (the folder is printed) to change it."
+        ),
     )
     ls.add_argument("--json", action="store_true", help="print the list as JSON")
     ls.set_defaults(handler=list_configs)
@@ -101,9 +127,17 @@ def list_configs(args: argparse.Namespace) -> int:
     configs = []
     for name in builtin_config_names():
         cfg = load_evolve_config(resolve_config(name))
-        configs.append({"name": name, "environment": cfg.scenario.name, "budget": cfg.budget,
-                        "environments": 1 + cfg.variants, "fitness": formula(cfg.weights),
-                        "generations": cfg.generations, "description": cfg.description})
+        configs.append(
+            {
+                "name": name,
+                "environment": cfg.scenario.name,
+                "budget": cfg.budget,
+                "environments": 1 + cfg.variants,
+                "fitness": formula(cfg.weights),
+                "generations": cfg.generations,
+                "description": cfg.description,
+            }
+        )
     folder = str(config_folder())
     if args.json:
         json.dump({"configs": configs, "folder": folder}, sys.stdout, indent=2)
@@ -112,8 +146,10 @@ def list_configs(args: argparse.Namespace) -> int:
     width = max([len(c["name"]) for c in configs] + [4])
     print("built-in evolution configs (run one with 'vmcbraid evolve run NAME --out DIR'):")
     for c in configs:
-        print(f"  {c['name']:<{width}}  in {c['environment']} (+{c['environments'] - 1} variants), {c['budget']} modules, "
-              f"{c['generations']} generations, fitness = {c['fitness']}: {c['description']}")
+        print(
+            f"  {c['name']:<{width}}  in {c['environment']} (+{c['environments'] - 1} variants), {c['budget']} modules, "
+            f"{c['generations']} generations, fitness = {c['fitness']}: {c['description']}"
+        )
     print(f"folder: {folder}")
     return 0
 
@@ -123,6 +159,7 @@ def run(args: argparse.Namespace) -> int:
     from ..evolve.config import load_evolve_config
     from ..evolve.problem import Problem
     from ..evolve.run import run_search
+
     cfg = load_evolve_config(resolve_config(args.config))
     out = Path(args.out)
     if out.exists() and not out.is_dir():
@@ -130,13 +167,18 @@ def run(args: argparse.Namespace) -> int:
     problem = Problem.from_config(cfg)
     executor = _executor(args, problem)
     try:
-        print(f"vmcbraid evolve: {cfg.name}: {len(cfg.searched)} parameters, {cfg.generations} generations, "
-              f"{len(problem.environments)} environment(s), on {executor.description}; output in {out}", file=sys.stderr)
+        print(
+            f"vmcbraid evolve: {cfg.name}: {len(cfg.searched)} parameters, {cfg.generations} generations, "
+            f"{len(problem.environments)} environment(s), on {executor.description}; output in {out}",
+            file=sys.stderr,
+        )
         try:
             state, info = run_search(cfg, out, executor, progress=not args.no_progress)
         except KeyboardInterrupt:
-            print(f"vmcbraid evolve: stopped; the last saved generation is in {out}: run the same command to resume",
-                  file=sys.stderr)
+            print(
+                f"vmcbraid evolve: stopped; the last saved generation is in {out}: run the same command to resume",
+                file=sys.stderr,
+            )
             return 130
     finally:
         executor.close()
@@ -146,7 +188,10 @@ def run(args: argparse.Namespace) -> int:
     else:
         _print_run(info)
     if state.stop_reason == "interrupted":
-        print(f"vmcbraid evolve: stopped after generation {state.generation}; run the same command to resume", file=sys.stderr)
+        print(
+            f"vmcbraid evolve: stopped after generation {state.generation}; run the same command to resume",
+            file=sys.stderr,
+        )
         return 130
     return 0
 
@@ -157,9 +202,13 @@ def _fmt(x: Any) -> str:
 
 def _print_run(info: dict[str, Any]) -> None:
     best, start = info["best"], info["start"] or {}
-    print(f"{info['name']}: generation {info['generation']}/{info['generations']}, {info['evaluations']} evaluations "
-          f"({info['failed']} failed), step size {info['sigma']:.3g}, stopped: {info['stopped']}")
-    print(f"  start genome ({start.get('genome', '?')}): fitness {_fmt(start.get('fitness'))}  {_objs(start.get('objectives') or {})}")
+    print(
+        f"{info['name']}: generation {info['generation']}/{info['generations']}, {info['evaluations']} evaluations "
+        f"({info['failed']} failed), step size {info['sigma']:.3g}, stopped: {info['stopped']}"
+    )
+    print(
+        f"  start genome ({start.get('genome', '?')}): fitness {_fmt(start.get('fitness'))}  {_objs(start.get('objectives') or {})}"
+    )
     print(f"  best (generation {best['generation']}): fitness {_fmt(best['fitness'])}  {_objs(best['objectives'])}")
     print("  best genome: " + ", ".join(f"{k} {v:.4g}" for k, v in best["genome"].items()))
     print(f"  wrote {info['out']}/best-genome.toml, history.csv, summary.json")
@@ -183,8 +232,9 @@ def check(args: argparse.Namespace) -> int:
         try:
             config = json.loads(read_text(rp))["config"]
         except ConfigError:
-            raise ConfigError("no run.json here; expected the --out folder of `vmcbraid evolve run` (or give --config)",
-                              source=str(d)) from None
+            raise ConfigError(
+                "no run.json here; expected the --out folder of `vmcbraid evolve run` (or give --config)", source=str(d)
+            ) from None
         except (ValueError, KeyError, TypeError):
             raise ConfigError("not a run record (expected a 'config' key); give --config", source=str(rp)) from None
     from ..evolve.builtin import resolve_config
@@ -194,18 +244,36 @@ def check(args: argparse.Namespace) -> int:
     seeds = [cfg.scenario.seed + k for k in range(args.seeds)]
     from ..model import Genome
 
-    genomes = {"paper": Genome.PAPER} if cfg.start == Genome.PAPER else {"paper": Genome.PAPER, f"start ({cfg.start_name})": cfg.start}
+    genomes = (
+        {"paper": Genome.PAPER}
+        if cfg.start == Genome.PAPER
+        else {"paper": Genome.PAPER, f"start ({cfg.start_name})": cfg.start}
+    )
     checks = check_genomes(cfg, {**genomes, "best": best}, seeds)
     if args.json:
-        json.dump({"format": "vmcbraid.evolve-check", "version": 1, "config": str(config), "weights": cfg.weights,
-                   "budget": cfg.budget, "genomes": [c.to_json() for c in checks]}, sys.stdout, indent=2)
+        json.dump(
+            {
+                "format": "vmcbraid.evolve-check",
+                "version": 1,
+                "config": str(config),
+                "weights": cfg.weights,
+                "budget": cfg.budget,
+                "genomes": [c.to_json() for c in checks],
+            },
+            sys.stdout,
+            indent=2,
+        )
         sys.stdout.write("\n")
         return 0
     names = list(cfg.weights)
     from ..evolve.plot import formula
 
     print(f"{cfg.name}: grown to {cfg.budget} modules in {cfg.environment}; fitness = {formula(cfg.weights)}")
-    head = f"{'genome':<16} {'where':<18} {'fitness':>9} " + " ".join(f"{n:>10}" for n in names) + "  modules  same decisions"
+    head = (
+        f"{'genome':<16} {'where':<18} {'fitness':>9} "
+        + " ".join(f"{n:>10}" for n in names)
+        + "  modules  same decisions"
+    )
     print(head)
     for c in checks:
         rows = [("fast evaluator", c.fast, None)] + [(f"twin, seed {r.seed}", r, c.agreement(r)) for r in c.twin]
@@ -221,6 +289,8 @@ def check(args: argparse.Namespace) -> int:
         for r in c.twin:
             print(f"  twin, seed {r.seed}:  {' '.join(r.ports)}")
             if r.modules < cfg.budget:
-                print(f"  (the twin grew {r.modules} of {cfg.budget} modules by the end of the scenario, "
-                      f"{r.time:g} s: a longer duration lets it reach the budget)")
+                print(
+                    f"  (the twin grew {r.modules} of {cfg.budget} modules by the end of the scenario, "
+                    f"{r.time:g} s: a longer duration lets it reach the budget)"
+                )
     return 0

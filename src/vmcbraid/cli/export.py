@@ -20,30 +20,45 @@ def register(sub: argparse._SubParsersAction) -> None:
             "twin's world the poses are the twin's; otherwise they are estimated from the modules' accelerometers."
         ),
         epilog="Formats by the suffix of -o: .glb (glTF binary), .obj, .ply, .graphml, .json (networkx node-link). "
-        "See docs/dashboard.md (\"Export\").",
+        'See docs/dashboard.md ("Export").',
     )
     p.add_argument("run", metavar="RUN", help="a station CSV, module CSV, recording (.jsonl) or a twin --out folder")
-    p.add_argument("--at", required=True, metavar="T",
-                   help="seconds since the run's first record (as `vmcbraid plot --at`), or 'end' for the last record")
-    p.add_argument("-o", "--output", required=True, metavar="OUT", help="output file: .glb, .obj, .ply, .graphml or .json")
-    p.add_argument("--poses", choices=("world", "sensors"), default="world",
-                   help="world: the twin's own poses (default, when the run has a world.jsonl); sensors: estimated from "
-                   "the accelerometers")
-    p.add_argument("--world", metavar="FILE", help="the twin's world log to use (default: world.jsonl beside the log or in the folder)")
+    p.add_argument(
+        "--at",
+        required=True,
+        metavar="T",
+        help="seconds since the run's first record (as `vmcbraid plot --at`), or 'end' for the last record",
+    )
+    p.add_argument(
+        "-o", "--output", required=True, metavar="OUT", help="output file: .glb, .obj, .ply, .graphml or .json"
+    )
+    p.add_argument(
+        "--poses",
+        choices=("world", "sensors"),
+        default="world",
+        help="world: the twin's own poses (default, when the run has a world.jsonl); sensors: estimated from "
+        "the accelerometers",
+    )
+    p.add_argument(
+        "--world",
+        metavar="FILE",
+        help="the twin's world log to use (default: world.jsonl beside the log or in the folder)",
+    )
     p.add_argument("--environment", action="store_true", help="also write the lamps and shades (twin runs) as objects")
     p.set_defaults(handler=run)
 
 
 def run(args: argparse.Namespace) -> int:
+    from pathlib import Path
+
     from ..views.export import EXPORT_FORMATS, export_scene
     from ..views.run import load_run
 
-    from pathlib import Path
-
     suffix = Path(args.output).suffix.lower()
     if suffix not in EXPORT_FORMATS:
-        raise ConfigError(f"unknown output format {suffix or '(no suffix)'!r}; expected one of {', '.join(EXPORT_FORMATS)}",
-                          key="-o")
+        raise ConfigError(
+            f"unknown output format {suffix or '(no suffix)'!r}; expected one of {', '.join(EXPORT_FORMATS)}", key="-o"
+        )
     at: float | None
     if args.at.strip().lower() == "end":
         at = None
@@ -51,19 +66,26 @@ def run(args: argparse.Namespace) -> int:
         try:
             at = float(args.at)
         except ValueError:
-            raise ConfigError(f"expected seconds since the run's first record (or 'end'), found {args.at!r}", key="--at") from None
+            raise ConfigError(
+                f"expected seconds since the run's first record (or 'end'), found {args.at!r}", key="--at"
+            ) from None
         if at != at:
             raise ConfigError("expected a number of seconds, found nan", key="--at")
     r = load_run(args.run, args.world)
     t = r.end if at is None else r.time_of(at)
     scene = r.scene(t, args.poses)
     info = export_scene(scene, args.output, environment=args.environment)
-    what = (f"{info['objects']} objects, {info['vertices']} vertices" if "objects" in info
-            else f"{info['nodes']} nodes, {info['edges']} edges")
+    what = (
+        f"{info['objects']} objects, {info['vertices']} vertices"
+        if "objects" in info
+        else f"{info['nodes']} nodes, {info['edges']} edges"
+    )
     lo, hi = info["bounds"]
-    print(f"wrote {info['path']}: {info['modules']} modules at {t - r.start:.1f} s ({what}; "
-          f"{hi[0] - lo[0]:.2f} × {hi[1] - lo[1]:.2f} × {hi[2] - lo[2]:.2f} m; poses from "
-          f"{'the twin' if scene.poses_from == 'world' else 'the accelerometers'})")
+    print(
+        f"wrote {info['path']}: {info['modules']} modules at {t - r.start:.1f} s ({what}; "
+        f"{hi[0] - lo[0]:.2f} × {hi[1] - lo[1]:.2f} × {hi[2] - lo[2]:.2f} m; poses from "
+        f"{'the twin' if scene.poses_from == 'world' else 'the accelerometers'})"
+    )
     if scene.flagged:
         print(f"note: no measured pose for {', '.join(scene.flagged)} (design pose or disagreeing accelerometers)")
     return 0

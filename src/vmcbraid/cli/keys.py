@@ -28,6 +28,7 @@ def register(sub: argparse._SubParsersAction) -> None:
 
 def run_new(args: argparse.Namespace) -> int:
     from pathlib import Path
+
     from ..telemetry.curve import new_keypair  # needs pyzmq: only this command does
 
     public, secret = new_keypair(args.dir, args.name)
@@ -41,8 +42,12 @@ def run_new(args: argparse.Namespace) -> int:
         print(f"         (admitted/ holds the admitted modules' public keys, e.g. cp {folder / 'RPN1.key'} admitted/)")
         print(f"modules: give each node {public} (--curve-server)")
     else:
-        print(f"station: mkdir -p admitted && cp {public} admitted/   (the folder of --curve-admit; "
-              f"the file name {Path(public).name} admits it as {args.name} only)")
-        print(f"module:  vmcbraid node run ... --station tcp://STATION-PC:5556 --curve-secret {secret} "
-              f"--curve-server {station_public}")
+        print(
+            f"station: mkdir -p admitted && cp {public} admitted/   (the folder of --curve-admit; "
+            f"the file name {Path(public).name} admits it as {args.name} only)"
+        )
+        print(
+            f"module:  vmcbraid node run ... --station tcp://STATION-PC:5556 --curve-secret {secret} "
+            f"--curve-server {station_public}"
+        )
     return 0

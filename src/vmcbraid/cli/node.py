@@ -12,9 +12,9 @@ from typing import Any
 
 from ..files import atomic_write_text, load_experiment, read_text
 from ..model import ConfigError, RunConstants, check_module_id
-from ._args import integer, module_id, number, seconds
 from ..model.genome import DEFAULT_L_MAX, DEFAULT_WAIT_MAX, DEFAULT_WAIT_MIN, L_MAX_LIMIT, WAIT_LIMIT
 from ..telemetry.publisher import NullPublisher, Publisher
+from ._args import integer, module_id, number, seconds
 
 
 def make_publisher(
@@ -57,7 +57,10 @@ def make_publisher(
 
 
 def register(sub: argparse._SubParsersAction) -> None:
-    p = sub.add_parser("node", help="run a module's VMC loop on its Raspberry Pi (or mock hardware); calibrate, self-test, pinout, service")
+    p = sub.add_parser(
+        "node",
+        help="run a module's VMC loop on its Raspberry Pi (or mock hardware); calibrate, self-test, pinout, service",
+    )
     nsub = p.add_subparsers(dest="node_command", metavar="NODE_COMMAND")
     p.set_defaults(handler=lambda args: (p.print_help(), 2)[1])
 
@@ -72,25 +75,61 @@ def register(sub: argparse._SubParsersAction) -> None:
             "when space returns. SIGTERM or Ctrl-C stops after the current iteration."
         ),
     )
-    r.add_argument("--genome", required=True, metavar="G.toml", help="genome file (format vmcbraid.genome); never written")
-    r.add_argument("--state", required=True, metavar="S.json", help="state file (created if missing; resumed if present)")
+    r.add_argument(
+        "--genome", required=True, metavar="G.toml", help="genome file (format vmcbraid.genome); never written"
+    )
+    r.add_argument(
+        "--state", required=True, metavar="S.json", help="state file (created if missing; resumed if present)"
+    )
     r.add_argument("--wiring", metavar="W.toml", help="wiring file (default: the shipped RN board wiring)")
     r.add_argument("--log", required=True, metavar="DIR", help="folder of the CSV log (DIR/<module>.csv)")
-    r.add_argument("--mock", action="store_true", help="simulated hardware: gpiozero MockFactory, fake MCP3008 and LIS3DH")
-    r.add_argument("--module", type=module_id, metavar="ID", help="module id: a letter, then up to 31 letters, digits, '_' or '.' (default: from the state file, else the host name)")
-    r.add_argument("--iterations", type=integer(1), metavar="N", help="stop after N iterations, N >= 1 (default: run until stopped)")
+    r.add_argument(
+        "--mock", action="store_true", help="simulated hardware: gpiozero MockFactory, fake MCP3008 and LIS3DH"
+    )
+    r.add_argument(
+        "--module",
+        type=module_id,
+        metavar="ID",
+        help="module id: a letter, then up to 31 letters, digits, '_' or '.' (default: from the state file, else the host name)",
+    )
+    r.add_argument(
+        "--iterations",
+        type=integer(1),
+        metavar="N",
+        help="stop after N iterations, N >= 1 (default: run until stopped)",
+    )
     r.add_argument("--station", metavar="ENDPOINT", help="ZeroMQ endpoint of the station, e.g. tcp://station:5556")
     r.add_argument("--curve-secret", metavar="FILE", help="this module's NAME.key_secret: CurveZMQ to the station")
     r.add_argument("--curve-server", metavar="FILE", help="the station's public .key file (with --curve-secret)")
     r.add_argument("--experiment", metavar="E.toml", help="read run constants from the [constants] table of this file")
     r.add_argument("--R0", type=number(0.0, 1.0), help="resource generated with no parent connected, 0..1 (default 1)")
     g = r.add_mutually_exclusive_group()
-    g.add_argument("--l-max", type=integer(1, L_MAX_LIMIT), help=f"most leaves the structure may grow to, 1..{L_MAX_LIMIT}; sigma = 1/l_max (default {DEFAULT_L_MAX}; see docs/model.md)")
-    g.add_argument("--sigma", type=number(0.0, 1.0, low_open=True), help="success scale at a growing tip, in (0, 1] (instead of --l-max)")
+    g.add_argument(
+        "--l-max",
+        type=integer(1, L_MAX_LIMIT),
+        help=f"most leaves the structure may grow to, 1..{L_MAX_LIMIT}; sigma = 1/l_max (default {DEFAULT_L_MAX}; see docs/model.md)",
+    )
+    g.add_argument(
+        "--sigma",
+        type=number(0.0, 1.0, low_open=True),
+        help="success scale at a growing tip, in (0, 1] (instead of --l-max)",
+    )
     r.add_argument("--V0", type=number(0.0, 1.0), help="initial vessels of a fresh state, 0..1 (default 1)")
-    r.add_argument("--wait-min", type=seconds(high=WAIT_LIMIT, low_open=False), help=f"shortest random wait between iterations, 0..{WAIT_LIMIT:g} s (default {DEFAULT_WAIT_MIN:g})")
-    r.add_argument("--wait-max", type=seconds(high=WAIT_LIMIT, low_open=False), help=f"longest random wait between iterations, 0..{WAIT_LIMIT:g} s (default {DEFAULT_WAIT_MAX:g})")
-    r.add_argument("--decoder", choices=("edge", "paper"), help="use this link decoder on every port (default: as in the wiring file)")
+    r.add_argument(
+        "--wait-min",
+        type=seconds(high=WAIT_LIMIT, low_open=False),
+        help=f"shortest random wait between iterations, 0..{WAIT_LIMIT:g} s (default {DEFAULT_WAIT_MIN:g})",
+    )
+    r.add_argument(
+        "--wait-max",
+        type=seconds(high=WAIT_LIMIT, low_open=False),
+        help=f"longest random wait between iterations, 0..{WAIT_LIMIT:g} s (default {DEFAULT_WAIT_MAX:g})",
+    )
+    r.add_argument(
+        "--decoder",
+        choices=("edge", "paper"),
+        help="use this link decoder on every port (default: as in the wiring file)",
+    )
     r.add_argument("--seed", type=integer(0, 2**63 - 1), help="seed of the random waits, 0..2**63-1")
     r.add_argument("--accept-genome", action="store_true", help="continue a state grown with another genome (logged)")
     r.add_argument("--quiet", action="store_true", help="print nothing per iteration")
@@ -117,8 +156,12 @@ def register(sub: argparse._SubParsersAction) -> None:
     which = c.add_mutually_exclusive_group(required=True)
     which.add_argument("--dark", action="store_true", help="record the readings as 'dark'")
     which.add_argument("--bright", action="store_true", help="record the readings as 'bright'")
-    c.add_argument("--leaf", type=integer(1, 2), action="append", help="leaf to calibrate, 1 or 2 (repeatable; default both)")
-    c.add_argument("--samples", type=integer(1, 10_000), default=20, help="readings averaged per sensor, 1..10000 (default 20)")
+    c.add_argument(
+        "--leaf", type=integer(1, 2), action="append", help="leaf to calibrate, 1 or 2 (repeatable; default both)"
+    )
+    c.add_argument(
+        "--samples", type=integer(1, 10_000), default=20, help="readings averaged per sensor, 1..10000 (default 20)"
+    )
     c.add_argument("--mock", action="store_true", help="simulated hardware (for trying it out)")
     c.add_argument("--dry-run", action="store_true", help="print the readings, do not write the file")
     c.set_defaults(handler=calibrate)
@@ -152,11 +195,10 @@ def constants_from_args(args: argparse.Namespace) -> RunConstants:
 
 
 def run(args: argparse.Namespace) -> int:
-    from ..node.app import default_module_id, open_node
-
     from pathlib import Path
 
     from ..files import check_input_file
+    from ..node.app import default_module_id, open_node
 
     for p in (args.curve_secret, args.curve_server, args.state):
         if p is not None and Path(p).exists():

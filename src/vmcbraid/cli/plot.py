@@ -23,13 +23,22 @@ if TYPE_CHECKING:
 def add_figure_options(p: argparse.ArgumentParser) -> None:
     """The output and journal options every figure takes."""
     p.add_argument("-o", "--output", required=True, metavar="OUT", help="output file: .png, .svg or .pdf")
-    p.add_argument("--width", metavar="W", help="figure width: 1col (3.5 in, one journal column), 2col (7.2 in, "
-                   "the default), or a length such as 89mm, 8.9cm, 3.5in")
+    p.add_argument(
+        "--width",
+        metavar="W",
+        help="figure width: 1col (3.5 in, one journal column), 2col (7.2 in, "
+        "the default), or a length such as 89mm, 8.9cm, 3.5in",
+    )
     p.add_argument("--height", metavar="H", help="figure height, as --width (default: fits the content)")
     p.add_argument("--dpi", type=number(20, 2400), default=300.0, help="dots per inch of a PNG, 20..2400 (default 300)")
-    p.add_argument("--font-size", type=number(3, 40), metavar="PT", help="font size in points, 3..40 (default 8, or the style's)")
-    p.add_argument("--style", metavar="STYLE", help="a matplotlib style sheet: a name (e.g. seaborn-v0_8-paper, "
-                   "grayscale) or a .mplstyle file")
+    p.add_argument(
+        "--font-size", type=number(3, 40), metavar="PT", help="font size in points, 3..40 (default 8, or the style's)"
+    )
+    p.add_argument(
+        "--style",
+        metavar="STYLE",
+        help="a matplotlib style sheet: a name (e.g. seaborn-v0_8-paper, grayscale) or a .mplstyle file",
+    )
     p.add_argument("--title", help="figure title")
 
 
@@ -44,7 +53,9 @@ def figure_style(args: argparse.Namespace) -> FigureStyle:
     return FigureStyle(
         width=parse_width(args.width) if args.width else None,
         height=parse_width(args.height, key="--height") if args.height else None,
-        dpi=args.dpi, font_size=args.font_size, style=args.style,
+        dpi=args.dpi,
+        font_size=args.font_size,
+        style=args.style,
     )
 
 
@@ -71,7 +82,9 @@ def register(sub: argparse._SubParsersAction) -> None:
         ),
     )
     m.add_argument("log", metavar="LOG.csv", help="a module CSV or the station CSV")
-    m.add_argument("--module", type=module_id, help="which module (needed when the log holds several, e.g. the station CSV)")
+    m.add_argument(
+        "--module", type=module_id, help="which module (needed when the log holds several, e.g. the station CSV)"
+    )
     m.add_argument(
         "--slots",
         metavar="SPEC|FILE",
@@ -87,7 +100,9 @@ def register(sub: argparse._SubParsersAction) -> None:
         help="the structure at several times: V as arrow width, R as colour",
         description="The growth figure: one graph of the structure per snapshot time, from the station CSV.",
     )
-    g.add_argument("log", metavar="STATION.csv", help="the station CSV (it knows which leaf each module is plugged into)")
+    g.add_argument(
+        "log", metavar="STATION.csv", help="the station CSV (it knows which leaf each module is plugged into)"
+    )
     g.add_argument(
         "--at",
         metavar="T1,T2,...",

@@ -77,8 +77,14 @@ def _exec_lines(argv: Sequence[str]) -> str:
     return "ExecStart=" + " \\\n".join(lines)
 
 
-def render_unit(description: str, user: str, group: str | None, argv: Sequence[str], supplementary: Sequence[str] = (),
-                after_network: bool = True) -> str:
+def render_unit(
+    description: str,
+    user: str,
+    group: str | None,
+    argv: Sequence[str],
+    supplementary: Sequence[str] = (),
+    after_network: bool = True,
+) -> str:
     """The text of a service unit running ``argv`` as ``user``."""
     if not _USER.match(user):
         raise ConfigError(f"expected a user name (letters, digits, _ . -), found {user!r}", key="--user")
@@ -152,8 +158,20 @@ def _abs(path: str) -> str:
 def node_unit(args: argparse.Namespace) -> Unit:
     """The node's unit from the options of ``vmcbraid node install-service``."""
     exe = args.exec or default_exec()
-    argv = [exe, "node", "run", "--quiet", "--genome", _abs(args.genome), "--wiring", _abs(args.wiring),
-            "--state", _abs(args.state), "--log", _abs(args.log)]
+    argv = [
+        exe,
+        "node",
+        "run",
+        "--quiet",
+        "--genome",
+        _abs(args.genome),
+        "--wiring",
+        _abs(args.wiring),
+        "--state",
+        _abs(args.state),
+        "--log",
+        _abs(args.log),
+    ]
     if args.module:
         from ..model.ids import check_module_id
 
@@ -168,8 +186,13 @@ def node_unit(args: argparse.Namespace) -> Unit:
         argv += ["--curve-secret", _abs(args.curve_secret), "--curve-server", _abs(args.curve_server)]
     argv += list(args.extra or [])
     _check_command(argv)
-    text = render_unit("vmc-braid module runtime (VMC loop)", args.user or default_user(), args.group, argv,
-                       supplementary=("gpio", "spi", "i2c"))
+    text = render_unit(
+        "vmc-braid module runtime (VMC loop)",
+        args.user or default_user(),
+        args.group,
+        argv,
+        supplementary=("gpio", "spi", "i2c"),
+    )
     return Unit(f"{args.name}.service", text)
 
 
@@ -187,19 +210,29 @@ def station_unit(args: argparse.Namespace) -> Unit:
         argv += ["--dashboard", "--dashboard-host", args.dashboard_host, "--dashboard-port", str(args.dashboard_port)]
     argv += list(args.extra or [])
     _check_command(argv)
-    text = render_unit("vmc-braid station (telemetry, station CSV, growth advice)", args.user or default_user(), args.group, argv)
+    text = render_unit(
+        "vmc-braid station (telemetry, station CSV, growth advice)", args.user or default_user(), args.group, argv
+    )
     return Unit(f"{args.name}.service", text)
 
 
 def _common(p: argparse.ArgumentParser, name: str) -> None:
     p.add_argument("--user", help="the user the service runs as (default: the user who ran sudo, else you)")
     p.add_argument("--group", help="its group (default: the user's own)")
-    p.add_argument("--exec", metavar="PATH", help="absolute path of the vmcbraid program (default: the one of this installation)")
+    p.add_argument(
+        "--exec", metavar="PATH", help="absolute path of the vmcbraid program (default: the one of this installation)"
+    )
     p.add_argument("--name", default=name, help=f"unit name (default {name})")
-    p.add_argument("--output", default=UNIT_DIR, metavar="DIR", help=f"folder the unit is written to (default {UNIT_DIR})")
+    p.add_argument(
+        "--output", default=UNIT_DIR, metavar="DIR", help=f"folder the unit is written to (default {UNIT_DIR})"
+    )
     p.add_argument("--dry-run", action="store_true", help="print the unit, write nothing")
-    p.add_argument("extra", nargs="*", metavar="-- OPTION",
-                   help="after '--': further options of the command, e.g. -- --l-max 8 --decoder paper")
+    p.add_argument(
+        "extra",
+        nargs="*",
+        metavar="-- OPTION",
+        help="after '--': further options of the command, e.g. -- --l-max 8 --decoder paper",
+    )
 
 
 def register_node(nsub: argparse._SubParsersAction) -> None:
@@ -213,12 +246,38 @@ def register_node(nsub: argparse._SubParsersAction) -> None:
             "of the node are checked before anything is written."
         ),
     )
-    p.add_argument("--genome", default=NODE_DEFAULTS["genome"], metavar="G.toml", help=f"genome file (default {NODE_DEFAULTS['genome']})")
-    p.add_argument("--wiring", default=NODE_DEFAULTS["wiring"], metavar="W.toml", help=f"wiring file (default {NODE_DEFAULTS['wiring']})")
-    p.add_argument("--state", default=NODE_DEFAULTS["state"], metavar="S.json", help=f"state file (default {NODE_DEFAULTS['state']})")
-    p.add_argument("--log", default=NODE_DEFAULTS["log"], metavar="DIR", help=f"CSV log folder (default {NODE_DEFAULTS['log']})")
-    p.add_argument("--module", type=module_id, metavar="ID", help="module id (default: the node's own: the state file's, else the host name)")
-    p.add_argument("--station", metavar="ENDPOINT", help="the station's ZeroMQ endpoint, e.g. tcp://station.local:5556 (default: none)")
+    p.add_argument(
+        "--genome",
+        default=NODE_DEFAULTS["genome"],
+        metavar="G.toml",
+        help=f"genome file (default {NODE_DEFAULTS['genome']})",
+    )
+    p.add_argument(
+        "--wiring",
+        default=NODE_DEFAULTS["wiring"],
+        metavar="W.toml",
+        help=f"wiring file (default {NODE_DEFAULTS['wiring']})",
+    )
+    p.add_argument(
+        "--state",
+        default=NODE_DEFAULTS["state"],
+        metavar="S.json",
+        help=f"state file (default {NODE_DEFAULTS['state']})",
+    )
+    p.add_argument(
+        "--log", default=NODE_DEFAULTS["log"], metavar="DIR", help=f"CSV log folder (default {NODE_DEFAULTS['log']})"
+    )
+    p.add_argument(
+        "--module",
+        type=module_id,
+        metavar="ID",
+        help="module id (default: the node's own: the state file's, else the host name)",
+    )
+    p.add_argument(
+        "--station",
+        metavar="ENDPOINT",
+        help="the station's ZeroMQ endpoint, e.g. tcp://station.local:5556 (default: none)",
+    )
     p.add_argument("--curve-secret", metavar="FILE", help="this module's NAME.key_secret (CurveZMQ)")
     p.add_argument("--curve-server", metavar="FILE", help="the station's public .key file (CurveZMQ)")
     _common(p, "vmcbraid-node")
@@ -235,8 +294,17 @@ def register_station(ssub: argparse._SubParsersAction) -> None:
             "sudo, then: sudo systemctl daemon-reload && sudo systemctl enable --now NAME."
         ),
     )
-    p.add_argument("--endpoint", default=STATION_DEFAULTS["endpoint"], help=f"where to listen (default {STATION_DEFAULTS['endpoint']})")
-    p.add_argument("--csv", default=STATION_DEFAULTS["csv"], metavar="FILE", help=f"station CSV (default {STATION_DEFAULTS['csv']})")
+    p.add_argument(
+        "--endpoint",
+        default=STATION_DEFAULTS["endpoint"],
+        help=f"where to listen (default {STATION_DEFAULTS['endpoint']})",
+    )
+    p.add_argument(
+        "--csv",
+        default=STATION_DEFAULTS["csv"],
+        metavar="FILE",
+        help=f"station CSV (default {STATION_DEFAULTS['csv']})",
+    )
     p.add_argument("--connectivity", metavar="FILE", help="hand-kept connectivity file")
     p.add_argument("--curve-secret", metavar="FILE", help="the station's NAME.key_secret: turns CURVE on")
     p.add_argument("--curve-admit", metavar="DIR", help="folder of admitted module public keys")
@@ -257,7 +325,9 @@ def _notes(paths: Sequence[tuple[str, str]]) -> list[str]:
 
 def _install(unit: Unit, args: argparse.Namespace, notes: list[str]) -> int:
     if (args.user or default_user()) == "root":
-        notes = notes + ["note: the service would run as root; give the user it should run as with --user (e.g. --user pi)"]
+        notes = notes + [
+            "note: the service would run as root; give the user it should run as with --user (e.g. --user pi)"
+        ]
     for n in notes:
         print(n, file=sys.stderr)
     if args.dry_run:
@@ -270,7 +340,10 @@ def _install(unit: Unit, args: argparse.Namespace, notes: list[str]) -> int:
     try:
         atomic_write_text(target, unit.text)
     except OSError as exc:
-        raise ConfigError(f"cannot write the unit ({exc.strerror or exc}); run with sudo, or --dry-run to print it", source=str(target)) from None
+        raise ConfigError(
+            f"cannot write the unit ({exc.strerror or exc}); run with sudo, or --dry-run to print it",
+            source=str(target),
+        ) from None
     name = unit.name.removesuffix(".service")
     print(f"wrote {target}")
     print(f"next: sudo systemctl daemon-reload && sudo systemctl enable --now {name}   (logs: journalctl -u {name} -f)")
@@ -280,9 +353,13 @@ def _install(unit: Unit, args: argparse.Namespace, notes: list[str]) -> int:
 def install_node(args: argparse.Namespace) -> int:
     unit = node_unit(args)
     state_dir = os.path.dirname(_abs(args.state))
-    notes = _notes([(_abs(args.genome), f"vmcbraid node init {os.path.dirname(_abs(args.genome))}"),
-                    (_abs(args.wiring), f"vmcbraid node init {os.path.dirname(_abs(args.wiring))}"),
-                    (state_dir, f"sudo mkdir -p {state_dir} && sudo chown {args.user or default_user()} {state_dir}")])
+    notes = _notes(
+        [
+            (_abs(args.genome), f"vmcbraid node init {os.path.dirname(_abs(args.genome))}"),
+            (_abs(args.wiring), f"vmcbraid node init {os.path.dirname(_abs(args.wiring))}"),
+            (state_dir, f"sudo mkdir -p {state_dir} && sudo chown {args.user or default_user()} {state_dir}"),
+        ]
+    )
     return _install(unit, args, notes)
 
 

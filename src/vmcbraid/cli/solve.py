@@ -10,8 +10,8 @@ import numpy as np
 
 from ..files import load_genome, load_structure
 from ..model import CompiledStructure, Genome
-from ..model.multistart import DEFAULT_STARTS, FoundCycle, FoundState, SteadyStates, steady_states
 from ..model.genome import leaves_warning
+from ..model.multistart import DEFAULT_STARTS, FoundCycle, FoundState, SteadyStates, steady_states
 from ..node.plantstate import initial_from_state
 from ._args import integer, number
 
@@ -62,9 +62,21 @@ def register(sub: argparse._SubParsersAction) -> None:
         metavar="K",
         help=f"starts for structures with several parents, 1..1e6: V0, one extreme per parent port, the rest random (default {DEFAULT_STARTS})",
     )
-    p.add_argument("--seed", type=integer(0, 2**63 - 1), default=0, help="seed of the random starts, 0..2**63-1 (default 0)")
-    p.add_argument("--tolerance", type=number(0.0, 1.0), default=1e-12, help="settled when no value changes by more, in [0, 1] (default 1e-12)")
-    p.add_argument("--max-iterations", type=integer(1, 100_000_000), default=10_000, help="give up after this many iterations, 1..1e8 (default 10000)")
+    p.add_argument(
+        "--seed", type=integer(0, 2**63 - 1), default=0, help="seed of the random starts, 0..2**63-1 (default 0)"
+    )
+    p.add_argument(
+        "--tolerance",
+        type=number(0.0, 1.0),
+        default=1e-12,
+        help="settled when no value changes by more, in [0, 1] (default 1e-12)",
+    )
+    p.add_argument(
+        "--max-iterations",
+        type=integer(1, 100_000_000),
+        default=10_000,
+        help="give up after this many iterations, 1..1e8 (default 10000)",
+    )
     p.set_defaults(handler=run)
 
 
@@ -312,7 +324,11 @@ def _advice(states: list[FoundState]) -> str:
     if len(states) == 1:
         return text + ")"
     name = f"state {first.label}" if first.stable else first.label
-    same = [s.solution.suggestion.share for s in states[1:] if s.solution.suggestion and s.solution.suggestion.port == sug.port]
+    same = [
+        s.solution.suggestion.share
+        for s in states[1:]
+        if s.solution.suggestion and s.solution.suggestion.port == sug.port
+    ]
     text += f" in {name}"
     if same:
         lo, hi = min(same), max(same)
@@ -325,5 +341,7 @@ def _advice(states: list[FoundState]) -> str:
         if q is not None and q.port != sug.port:
             other.setdefault(q.port, []).append(s.label)
     if other:
-        text += "; but " + "; ".join(f"{', '.join(labels)} suggest{'s' if len(labels) == 1 else ''} {port}" for port, labels in other.items())
+        text += "; but " + "; ".join(
+            f"{', '.join(labels)} suggest{'s' if len(labels) == 1 else ''} {port}" for port, labels in other.items()
+        )
     return text

@@ -16,9 +16,9 @@ from typing import Any
 from ..files import load_genome, read_text
 from ..model import ConfigError, Genome
 from ..model.genome import leaves_warning
-from ._args import integer, number, port, seconds
 from ..station import bounds
 from . import dashboard as _dashboard
+from ._args import integer, number, port, seconds
 
 DEFAULT_ENDPOINT = "tcp://*:5556"
 
@@ -42,43 +42,98 @@ def register(sub: argparse._SubParsersAction) -> None:
         ),
     )
     lp.add_argument("--endpoint", default=DEFAULT_ENDPOINT, help=f"where to listen (default {DEFAULT_ENDPOINT})")
-    lp.add_argument("--csv", default="station.csv", metavar="FILE", help="station CSV (default station.csv; appended to)")
+    lp.add_argument(
+        "--csv", default="station.csv", metavar="FILE", help="station CSV (default station.csv; appended to)"
+    )
     lp.add_argument("--no-csv", action="store_true", help="write no CSV")
     lp.add_argument(
-        "--state", metavar="FILE", help="station state file used to report gaps across restarts (default: CSV name .state.json)"
+        "--state",
+        metavar="FILE",
+        help="station state file used to report gaps across restarts (default: CSV name .state.json)",
     )
-    lp.add_argument("--interval", type=seconds(high=3600.0), default=1.0, help="seconds between CSV rows, in (0, 3600] (default 1)")
-    lp.add_argument("--stale-after", type=seconds(high=86400.0), default=5.0, help="seconds of silence before a module is stale, in (0, 86400] (default 5)")
-    lp.add_argument("--history", type=integer(1, 1_000_000), default=bounds.HISTORY, help="records kept per module for the dashboard, 1..1e6 (default %(default)s)")
+    lp.add_argument(
+        "--interval", type=seconds(high=3600.0), default=1.0, help="seconds between CSV rows, in (0, 3600] (default 1)"
+    )
+    lp.add_argument(
+        "--stale-after",
+        type=seconds(high=86400.0),
+        default=5.0,
+        help="seconds of silence before a module is stale, in (0, 86400] (default 5)",
+    )
+    lp.add_argument(
+        "--history",
+        type=integer(1, 1_000_000),
+        default=bounds.HISTORY,
+        help="records kept per module for the dashboard, 1..1e6 (default %(default)s)",
+    )
     lp.add_argument("--connectivity", metavar="FILE", help="hand-kept connectivity file (re-read when it changes)")
-    lp.add_argument("--infer-every", type=seconds(high=86400.0), default=10.0, help="seconds between connectivity inferences, in (0, 86400] (default 10)")
+    lp.add_argument(
+        "--infer-every",
+        type=seconds(high=86400.0),
+        default=10.0,
+        help="seconds between connectivity inferences, in (0, 86400] (default 10)",
+    )
     lp.add_argument("--no-infer", action="store_true", help="do not infer the connectivity")
     lp.add_argument("--curve-secret", metavar="FILE", help="the station's NAME.key_secret: turns CURVE on")
     lp.add_argument("--curve-admit", metavar="DIR", help="folder of admitted module public keys (*.key)")
     limits = lp.add_argument_group(
-        "bounds", "what the station keeps at most, whatever it is sent (docs/security.md, \"Bounds\")"
+        "bounds", 'what the station keeps at most, whatever it is sent (docs/security.md, "Bounds")'
     )
-    limits.add_argument("--max-modules", type=integer(1, 1_000_000), default=bounds.MAX_MODULES, metavar="N",
-                        help="modules tracked at most, 1..1e6; messages of new ids beyond are dropped unless a retired module "
-                             "can be forgotten (default %(default)s)")
-    limits.add_argument("--stale-rows-for", type=number(0.0, 1e9, unit=" s"), default=bounds.STALE_ROWS_FOR, metavar="S",
-                        help="seconds a stale module still gets CSV rows, in [0, 1e9]; then it is retired with one summary line "
-                             "until it sends again (default %(default)g)")
-    limits.add_argument("--max-rate", type=number(0.0, 1e6), default=bounds.MAX_RATE, metavar="HZ",
-                        help="messages per second per module id above a burst, in [0, 1e6]; more are dropped and counted "
-                             "(default %(default)g; 0: no limit)")
-    limits.add_argument("--max-burst", type=number(1.0, 1e9), default=bounds.MAX_BURST, metavar="N",
-                        help="messages per module id accepted at once above the rate, in [1, 1e9], e.g. a module's queue after a "
-                             "station outage (default %(default)g)")
-    limits.add_argument("--clock-step", type=number(0.001, 86400.0, unit=" s"), default=bounds.CLOCK_STEP, metavar="S",
-                        help="report a step of the wall clock larger than this, in [0.001, 86400] s (default %(default)g s)")
-    lp.add_argument("--duration", type=seconds(), help="stop after this many seconds, in (0, 1e9] (default: run until stopped)")
+    limits.add_argument(
+        "--max-modules",
+        type=integer(1, 1_000_000),
+        default=bounds.MAX_MODULES,
+        metavar="N",
+        help="modules tracked at most, 1..1e6; messages of new ids beyond are dropped unless a retired module "
+        "can be forgotten (default %(default)s)",
+    )
+    limits.add_argument(
+        "--stale-rows-for",
+        type=number(0.0, 1e9, unit=" s"),
+        default=bounds.STALE_ROWS_FOR,
+        metavar="S",
+        help="seconds a stale module still gets CSV rows, in [0, 1e9]; then it is retired with one summary line "
+        "until it sends again (default %(default)g)",
+    )
+    limits.add_argument(
+        "--max-rate",
+        type=number(0.0, 1e6),
+        default=bounds.MAX_RATE,
+        metavar="HZ",
+        help="messages per second per module id above a burst, in [0, 1e6]; more are dropped and counted "
+        "(default %(default)g; 0: no limit)",
+    )
+    limits.add_argument(
+        "--max-burst",
+        type=number(1.0, 1e9),
+        default=bounds.MAX_BURST,
+        metavar="N",
+        help="messages per module id accepted at once above the rate, in [1, 1e9], e.g. a module's queue after a "
+        "station outage (default %(default)g)",
+    )
+    limits.add_argument(
+        "--clock-step",
+        type=number(0.001, 86400.0, unit=" s"),
+        default=bounds.CLOCK_STEP,
+        metavar="S",
+        help="report a step of the wall clock larger than this, in [0.001, 86400] s (default %(default)g s)",
+    )
+    lp.add_argument(
+        "--duration", type=seconds(), help="stop after this many seconds, in (0, 1e9] (default: run until stopped)"
+    )
     lp.add_argument("--dashboard", action="store_true", help="also serve the live dashboard in this process")
     lp.add_argument("--dashboard-host", default="127.0.0.1", help="dashboard address (default 127.0.0.1)")
-    lp.add_argument("--dashboard-port", type=port(), default=None, help="dashboard port 0..65535 (default 8050, or a free "
-                    "one when it is busy; a port given here that is busy is an error; 0 picks a free one)")
     lp.add_argument(
-        "--genome", metavar="G.toml", help="the modules' genome, for the dashboard's history badge (default: the paper's)"
+        "--dashboard-port",
+        type=port(),
+        default=None,
+        help="dashboard port 0..65535 (default 8050, or a free "
+        "one when it is busy; a port given here that is busy is an error; 0 picks a free one)",
+    )
+    lp.add_argument(
+        "--genome",
+        metavar="G.toml",
+        help="the modules' genome, for the dashboard's history badge (default: the paper's)",
     )
     lp.add_argument("--log-level", default="INFO", choices=["DEBUG", "INFO", "WARNING", "ERROR"])
     lp.set_defaults(handler=run_listen, until_stopped=lambda a: a.duration is None)
@@ -98,7 +153,12 @@ def register(sub: argparse._SubParsersAction) -> None:
     src = np_.add_mutually_exclusive_group(required=True)
     src.add_argument("--csv", metavar="FILE", help="read the last interval of this station CSV")
     src.add_argument("--endpoint", help="listen here for --wait seconds, e.g. tcp://*:5556")
-    np_.add_argument("--wait", type=seconds(high=3600.0), default=3.0, help="seconds to listen with --endpoint, in (0, 3600] (default 3)")
+    np_.add_argument(
+        "--wait",
+        type=seconds(high=3600.0),
+        default=3.0,
+        help="seconds to listen with --endpoint, in (0, 3600] (default 3)",
+    )
     np_.add_argument("--include-stale", action="store_true", help="also rank leaves of stale modules")
     np_.add_argument("--json", action="store_true", help="print one JSON object")
     np_.add_argument(
@@ -233,11 +293,17 @@ def run_listen(args: argparse.Namespace) -> int:
     signal.signal(signal.SIGTERM, _stop)
     signal.signal(signal.SIGINT, _stop)
     log = logging.getLogger("vmcbraid.station")
-    log.info("listening on %s (CSV %s, interval %.3g s)", args.endpoint, "none" if args.no_csv else args.csv, args.interval)
-    log.info("bounds: %d modules, rows for %g s after stale (%g s), %s per module; history %d messages",
-             config.max_modules, config.stale_rows_for, config.stale_after,
-             f"{config.max_rate:g} messages/s (burst {config.max_burst:g})" if config.max_rate > 0 else "no rate limit",
-             config.history)
+    log.info(
+        "listening on %s (CSV %s, interval %.3g s)", args.endpoint, "none" if args.no_csv else args.csv, args.interval
+    )
+    log.info(
+        "bounds: %d modules, rows for %g s after stale (%g s), %s per module; history %d messages",
+        config.max_modules,
+        config.stale_rows_for,
+        config.stale_after,
+        f"{config.max_rate:g} messages/s (burst {config.max_burst:g})" if config.max_rate > 0 else "no rate limit",
+        config.history,
+    )
     try:
         dash = _start_dashboard(args, station, stop) if args.dashboard else None
     except BaseException:
@@ -284,8 +350,14 @@ def _start_dashboard(args: argparse.Namespace, station: Any, stop: threading.Eve
 
     genome = load_genome(args.genome) if getattr(args, "genome", None) else None
     # a busy default port: a free one (logged); a busy port given with --dashboard-port: an error
-    server = open_dashboard(station, args.dashboard_host, args.dashboard_port, prog="vmcbraid station listen",
-                            key="--dashboard-port", genome=genome)
+    server = open_dashboard(
+        station,
+        args.dashboard_host,
+        args.dashboard_port,
+        prog="vmcbraid station listen",
+        key="--dashboard-port",
+        genome=genome,
+    )
     log.info("dashboard on %s", server.url)
     return server
 
@@ -385,9 +457,13 @@ def history_lines(h: dict[str, Any] | None) -> list[str]:
         return []
     who = ", ".join(h["several_parents"])
     if not h["history_dependent"]:
-        return [f"{who} on several parents: one steady state found ({h['uniqueness']}): the suggestion does not depend on history"]
+        return [
+            f"{who} on several parents: one steady state found ({h['uniqueness']}): the suggestion does not depend on history"
+        ]
     n = h["states"] + h["cycles"]
-    out = [f"WARNING: {who} on several parents: {n} possible steady states; the next growth depends on which one the plant is in."]
+    out = [
+        f"WARNING: {who} on several parents: {n} possible steady states; the next growth depends on which one the plant is in."
+    ]
     if h["settled"]:
         share = f" ({100 * h['settled_share']:.1f}%)" if h.get("settled_share") is not None else ""
         out.append(
@@ -396,7 +472,9 @@ def history_lines(h: dict[str, Any] | None) -> list[str]:
             + f", where the suggestion is {h['settled_suggestion']}{share}."
         )
     else:
-        out.append(f"From the modules' current vessels the plant does not settle ({h['reached']}): no settled suggestion.")
+        out.append(
+            f"From the modules' current vessels the plant does not settle ({h['reached']}): no settled suggestion."
+        )
     out.append(
         "The suggested leaf is the same in all of them."
         if h["suggestion_same_in_all"]

@@ -33,25 +33,68 @@ def register(sub: argparse._SubParsersAction) -> None:
             "Ctrl-C stops the run and keeps what ran (summary, structure, tables, CSVs)."
         ),
     )
-    r.add_argument("scenario", metavar="SCENARIO", help="scenario file, or the name of a built-in scenario (see 'vmcbraid twin list'), e.g. characterisation")
-    r.add_argument("--genome", metavar="GENOME.toml",
-                   help="run with this genome file (format vmcbraid.genome, e.g. the best-genome.toml of `vmcbraid evolve`) "
-                   "instead of the scenario's")
-    r.add_argument("--out", metavar="DIR", help="write each module's CSV and state file there, plus station.csv (for "
-                   "'vmcbraid plot growth'), summary.json, structure.toml and connectivity.toml")
-    r.add_argument("--speed", type=positive_speed(), default=None, metavar="X", help="virtual seconds per real second, in (0, 1e6] (default: as fast as possible)")
-    r.add_argument("--json", action="store_true", help="print the JSON summary (format vmcbraid.twin-summary) on stdout")
-    r.add_argument("--until", type=seconds(low_open=False), default=None, metavar="SECONDS", help="stop at this virtual time, 0..1e9 s (default: the scenario's duration)")
+    r.add_argument(
+        "scenario",
+        metavar="SCENARIO",
+        help="scenario file, or the name of a built-in scenario (see 'vmcbraid twin list'), e.g. characterisation",
+    )
+    r.add_argument(
+        "--genome",
+        metavar="GENOME.toml",
+        help="run with this genome file (format vmcbraid.genome, e.g. the best-genome.toml of `vmcbraid evolve`) "
+        "instead of the scenario's",
+    )
+    r.add_argument(
+        "--out",
+        metavar="DIR",
+        help="write each module's CSV and state file there, plus station.csv (for "
+        "'vmcbraid plot growth'), summary.json, structure.toml and connectivity.toml",
+    )
+    r.add_argument(
+        "--speed",
+        type=positive_speed(),
+        default=None,
+        metavar="X",
+        help="virtual seconds per real second, in (0, 1e6] (default: as fast as possible)",
+    )
+    r.add_argument(
+        "--json", action="store_true", help="print the JSON summary (format vmcbraid.twin-summary) on stdout"
+    )
+    r.add_argument(
+        "--until",
+        type=seconds(low_open=False),
+        default=None,
+        metavar="SECONDS",
+        help="stop at this virtual time, 0..1e9 s (default: the scenario's duration)",
+    )
     r.add_argument("--dashboard", action="store_true", help="serve the live dashboard of the run (see --port)")
     r.add_argument("--host", default="127.0.0.1", help="dashboard address (default 127.0.0.1)")
-    r.add_argument("--port", type=port(), default=None, help="dashboard port 0..65535 (default 8050, or a free one when it is busy; "
-                   "a port given here that is busy is an error; 0 picks a free one)")
-    r.add_argument("--linger", type=seconds(low_open=False), default=None, metavar="SECONDS",
-                   help="with --dashboard: keep the page up this long after the run, 0..1e9 s (default: until Ctrl-C; 0: exit at once)")
-    r.add_argument("--station", metavar="ENDPOINT", help="also publish every record over ZeroMQ to a running station, e.g. tcp://127.0.0.1:5556 "
-                   "(the twin keeps DIR/connectivity.toml for `station listen --connectivity`: start the twin first, it writes the file at once)")
-    r.add_argument("--decoder", choices=("edge", "paper"), default="edge",
-                   help="faithful wiring: the links' PWM decoder (default edge; paper = SmoothedInputDevice, slow to settle)")
+    r.add_argument(
+        "--port",
+        type=port(),
+        default=None,
+        help="dashboard port 0..65535 (default 8050, or a free one when it is busy; "
+        "a port given here that is busy is an error; 0 picks a free one)",
+    )
+    r.add_argument(
+        "--linger",
+        type=seconds(low_open=False),
+        default=None,
+        metavar="SECONDS",
+        help="with --dashboard: keep the page up this long after the run, 0..1e9 s (default: until Ctrl-C; 0: exit at once)",
+    )
+    r.add_argument(
+        "--station",
+        metavar="ENDPOINT",
+        help="also publish every record over ZeroMQ to a running station, e.g. tcp://127.0.0.1:5556 "
+        "(the twin keeps DIR/connectivity.toml for `station listen --connectivity`: start the twin first, it writes the file at once)",
+    )
+    r.add_argument(
+        "--decoder",
+        choices=("edge", "paper"),
+        default="edge",
+        help="faithful wiring: the links' PWM decoder (default edge; paper = SmoothedInputDevice, slow to settle)",
+    )
     r.add_argument("--no-progress", action="store_true", help="no progress bar")
     r.set_defaults(handler=run, until_stopped=lambda a: a.dashboard or a.station is not None)
     ls = tsub.add_parser(
@@ -75,8 +118,16 @@ def list_builtin(args: argparse.Namespace) -> int:
     scenarios = []
     for name in builtin_scenario_names():
         sc = load_builtin_scenario(name)
-        scenarios.append({"name": name, "duration": sc.duration, "wiring": sc.wiring, "modules": len(sc.modules),
-                          "events": len(sc.events), "description": sc.description})
+        scenarios.append(
+            {
+                "name": name,
+                "duration": sc.duration,
+                "wiring": sc.wiring,
+                "modules": len(sc.modules),
+                "events": len(sc.events),
+                "description": sc.description,
+            }
+        )
     genomes = [{"name": g.name, "file": g.resource} for g in builtin_genomes()]
     folder = str(resources.files("vmcbraid").joinpath(*SCENARIO_FOLDER))
     if args.json:
@@ -88,7 +139,9 @@ def list_builtin(args: argparse.Namespace) -> int:
     for s in scenarios:
         mods = f"{s['modules']} module{'s' if s['modules'] != 1 else ''}"
         print(f"  {s['name']:<{width}}  {s['duration']:>6.0f} s  {s['wiring']:<8}  {mods:<10}  {s['description']}")
-    print("built-in genomes (the paper's is genome = \"paper\" in a scenario; 'vmcbraid node init DIR' copies it to edit):")
+    print(
+        "built-in genomes (the paper's is genome = \"paper\" in a scenario; 'vmcbraid node init DIR' copies it to edit):"
+    )
     for g in genomes:
         print(f"  {g['name']:<{width}}  {g['file']}")
     print(f"folder: {folder}")
@@ -103,7 +156,9 @@ def run(args: argparse.Namespace) -> int:
     from ._story import print_table, stop_on_signals
 
     if args.station and args.dashboard:
-        raise ConfigError("use either --station (an external station) or --dashboard (a station in this process)", key="--station")
+        raise ConfigError(
+            "use either --station (an external station) or --dashboard (a station in this process)", key="--station"
+        )
     sc = resolve_scenario(args.scenario)
     if args.genome:
         import dataclasses
@@ -133,7 +188,7 @@ def run(args: argparse.Namespace) -> int:
             raise ConfigError(f"publishing needs ZeroMQ and the telemetry publisher ({exc})", key="--station") from None
         context = zmq.Context()
         endpoint = args.station
-        publisher_factory = lambda module: ZmqPublisher(endpoint, context=context)  # noqa: E731
+        publisher_factory = lambda module: ZmqPublisher(endpoint, context=context)
     stop = threading.Event()
     twin = None
     try:
@@ -153,20 +208,31 @@ def run(args: argparse.Namespace) -> int:
             publisher_factory, on_record = station.publisher_factory, station.on_record
             # the dashboard first: a port that cannot be used is an error before anything is written
             world_log = LateWorldLog()
-            server = open_dashboard(view, args.host, args.port, prog="vmcbraid twin", genome=sc.genome,
-                                    world_log=world_log)
+            server = open_dashboard(
+                view, args.host, args.port, prog="vmcbraid twin", genome=sc.genome, world_log=world_log
+            )
         if conn is None and args.out:
             conn = Path(args.out) / "connectivity.toml"
         on_event = (lambda ev, result: station.expect_change()) if station is not None else None
-        twin = Twin(sc, out_dir=args.out, publisher_factory=publisher_factory, on_record=on_record, connectivity_path=conn,
-                    decoder=args.decoder, on_event=on_event)
+        twin = Twin(
+            sc,
+            out_dir=args.out,
+            publisher_factory=publisher_factory,
+            on_record=on_record,
+            connectivity_path=conn,
+            decoder=args.decoder,
+            on_event=on_event,
+        )
         if station is not None:
             station.run_clock = twin.now
         if server is not None:
             world_log.target = twin.world_log  # the 3D tab's world
         if server is not None:
-            print(f"vmcbraid twin: dashboard on {server.url} ({'station on ' + station.endpoint if station.kind == 'station' else 'in-process view'})",
-                  file=sys.stderr, flush=True)
+            print(
+                f"vmcbraid twin: dashboard on {server.url} ({'station on ' + station.endpoint if station.kind == 'station' else 'in-process view'})",
+                file=sys.stderr,
+                flush=True,
+            )
         end = sc.duration if args.until is None else min(args.until, sc.duration)
         bar = _progress(end, disabled=args.no_progress, desc="real time" if sc.wiring == "faithful" else "virtual time")
         wall = time.perf_counter()
@@ -205,14 +271,24 @@ def run(args: argparse.Namespace) -> int:
             print_table(summary, sc, interrupted=interrupted)
         sys.stdout.flush()
         if interrupted:
-            kept = f"; {args.out} has what ran: module CSVs, station.csv, summary.json, structure.toml" if args.out else ""
-            print(f"vmcbraid twin: interrupted at {summary['time']:.0f} s of {end:.0f} s{kept}", file=sys.stderr, flush=True)
+            kept = (
+                f"; {args.out} has what ran: module CSVs, station.csv, summary.json, structure.toml" if args.out else ""
+            )
+            print(
+                f"vmcbraid twin: interrupted at {summary['time']:.0f} s of {end:.0f} s{kept}",
+                file=sys.stderr,
+                flush=True,
+            )
             return interrupted_code()
         if server is not None and args.linger != 0:
             if station is not None and station.kind != "station":
                 _sync_view(view, twin)
             how = f"for {args.linger:g} s" if args.linger is not None else "until Ctrl-C"
-            print(f"vmcbraid twin: the run is over; the dashboard on {server.url} stays up {how}", file=sys.stderr, flush=True)
+            print(
+                f"vmcbraid twin: the run is over; the dashboard on {server.url} stays up {how}",
+                file=sys.stderr,
+                flush=True,
+            )
             with stop_on_signals(stop):
                 wait_until_stopped(stop, args.linger)
         return 0
@@ -236,8 +312,15 @@ def _progress(total: float, disabled: bool, desc: str = "virtual time") -> Any:
         return None
     from tqdm import tqdm
 
-    return tqdm(total=round(total, 1), unit="s", unit_scale=False, desc=desc, file=sys.stderr, disable=None,
-                bar_format="{desc}: {percentage:3.0f}%|{bar}| {n:.0f}/{total:.0f} s [{elapsed}<{remaining}]")
+    return tqdm(
+        total=round(total, 1),
+        unit="s",
+        unit_scale=False,
+        desc=desc,
+        file=sys.stderr,
+        disable=None,
+        bar_format="{desc}: {percentage:3.0f}%|{bar}| {n:.0f}/{total:.0f} s [{elapsed}<{remaining}]",
+    )
 
 
 def _sync_view(view: Any, twin: Any) -> None:

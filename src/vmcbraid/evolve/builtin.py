@@ -38,5 +38,8 @@ def resolve_config(arg: str | os.PathLike[str], key: str = "config") -> Path:
         return path
     if name is not None:
         return Path(str(config_folder().joinpath(f"{name}.toml")))
-    raise ConfigError(f"file not found; expected an evolution config file or the name of a built-in one "
-                      f"({', '.join(names) or 'none'}; see 'vmcbraid evolve list')", source=os.fspath(arg))
+    raise ConfigError(
+        f"file not found; expected an evolution config file or the name of a built-in one "
+        f"({', '.join(names) or 'none'}; see 'vmcbraid evolve list')",
+        source=os.fspath(arg),
+    )

@@ -35,9 +35,15 @@ class GrowthReport:
     time: float | None = None
 
     def to_json(self) -> dict[str, Any]:
-        return {"fitness": self.fitness if math.isfinite(self.fitness) else None, "objectives": self.objectives,
-                "ports": self.ports, "modules": self.modules, "wall_seconds": self.seconds, "seed": self.seed,
-                "time": self.time}
+        return {
+            "fitness": self.fitness if math.isfinite(self.fitness) else None,
+            "objectives": self.objectives,
+            "ports": self.ports,
+            "modules": self.modules,
+            "wall_seconds": self.seconds,
+            "seed": self.seed,
+            "time": self.time,
+        }
 
 
 @dataclass(slots=True)
@@ -59,14 +65,22 @@ class GenomeCheck:
         return n
 
     def to_json(self) -> dict[str, Any]:
-        return {"name": self.name, "genome": self.genome.to_dict(), "checksum": self.genome.checksum(),
-                "fast": self.fast.to_json(),
-                "twin": [dict(r.to_json(), same_decisions_from_start=self.agreement(r)) for r in self.twin]}
+        return {
+            "name": self.name,
+            "genome": self.genome.to_dict(),
+            "checksum": self.genome.checksum(),
+            "fast": self.fast.to_json(),
+            "twin": [dict(r.to_json(), same_decisions_from_start=self.agreement(r)) for r in self.twin],
+        }
 
 
 def _copy_env(env: Environment) -> Environment:
-    return Environment(ambient=env.ambient, lamps={k: replace(v) for k, v in env.lamps.items()},
-                       shades={k: replace(v) for k, v in env.shades.items()}, sun=env.sun)
+    return Environment(
+        ambient=env.ambient,
+        lamps={k: replace(v) for k, v in env.lamps.items()},
+        shades={k: replace(v) for k, v in env.shades.items()},
+        sun=env.sun,
+    )
 
 
 def check_genomes(cfg: EvolveConfig, genomes: dict[str, Genome], seeds: list[int] | None = None) -> list[GenomeCheck]:
@@ -79,12 +93,19 @@ def check_genomes(cfg: EvolveConfig, genomes: dict[str, Genome], seeds: list[int
         t = time.perf_counter()
         g = grow(cfg.scenario, genome, max_modules=cfg.budget, events=cfg.events)
         vals = evaluate_objectives(g.structure, g.world, names, cfg.target)
-        fast = GrowthReport(fitness(vals, cfg.weights), vals, g.ports, len(g.structure), time.perf_counter() - t,
-                            time=g.time)
+        fast = GrowthReport(
+            fitness(vals, cfg.weights), vals, g.ports, len(g.structure), time.perf_counter() - t, time=g.time
+        )
         check = GenomeCheck(name, genome, fast)
         for seed in seeds:
-            sc = replace(cfg.scenario, genome=genome, seed=seed, wiring="fast", environment=_copy_env(cfg.scenario.environment),
-                         autogrow=autogrow_settings(cfg.scenario, cfg.budget))
+            sc = replace(
+                cfg.scenario,
+                genome=genome,
+                seed=seed,
+                wiring="fast",
+                environment=_copy_env(cfg.scenario.environment),
+                autogrow=autogrow_settings(cfg.scenario, cfg.budget),
+            )
             if not cfg.events:
                 sc = replace(sc, events=[])
             t = time.perf_counter()
@@ -93,8 +114,17 @@ def check_genomes(cfg: EvolveConfig, genomes: dict[str, Genome], seeds: list[int
                 tw.run()
                 vals = evaluate_objectives(tw.structure, tw.world, names, cfg.target)
                 ports = [p for _, _, p in twin_decisions(tw)]
-                check.twin.append(GrowthReport(fitness(vals, cfg.weights), vals, ports, len(tw.structure),
-                                               time.perf_counter() - t, seed, tw.clock.now()))
+                check.twin.append(
+                    GrowthReport(
+                        fitness(vals, cfg.weights),
+                        vals,
+                        ports,
+                        len(tw.structure),
+                        time.perf_counter() - t,
+                        seed,
+                        tw.clock.now(),
+                    )
+                )
             finally:
                 tw.close()
         out.append(check)

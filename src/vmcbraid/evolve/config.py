@@ -27,8 +27,18 @@ from .objectives import OBJECTIVES
 
 EVOLVE_FORMAT_VERSION = 1
 AGGREGATES = ("mean", "worst")
-TOP_KEYS = ("format", "version", "name", "description", "seed", "environment", "evaluation", "objective", "variants",
-            "optimiser")
+TOP_KEYS = (
+    "format",
+    "version",
+    "name",
+    "description",
+    "seed",
+    "environment",
+    "evaluation",
+    "objective",
+    "variants",
+    "optimiser",
+)
 MAX_REPEATS = 1000
 """Most growths per genome and environment (``evaluation.repeats``)."""
 MAX_VARIANTS = 1000
@@ -141,7 +151,9 @@ def load_evolve_config(path: str | os.PathLike[str]) -> EvolveConfig:
     return parse_evolve_config(read_text(p), str(p), base_dir=p.parent)
 
 
-def parse_evolve_config(text: str, source: str = "evolve", base_dir: str | os.PathLike[str] | None = None) -> EvolveConfig:
+def parse_evolve_config(
+    text: str, source: str = "evolve", base_dir: str | os.PathLike[str] | None = None
+) -> EvolveConfig:
     """Parse and check config text (see :func:`load_evolve_config`)."""
     root = read_toml(text, source, "evolve", (EVOLVE_FORMAT_VERSION,)).root
     base = Path(base_dir) if base_dir is not None else Path(".")
@@ -155,7 +167,9 @@ def parse_evolve_config(text: str, source: str = "evolve", base_dir: str | os.Pa
     ev.only({"budget", "events", "repeats", "noise"})
     budget = ev.integer("budget", low=1, high=MAX_MODULES)
     if budget < len(scenario.modules):
-        raise ev.error(f"the environment starts with {len(scenario.modules)} modules; the budget must be at least that", "budget")
+        raise ev.error(
+            f"the environment starts with {len(scenario.modules)} modules; the budget must be at least that", "budget"
+        )
     events = ev.boolean("events", True)
     repeats = ev.integer("repeats", 1, low=1, high=MAX_REPEATS)
     noise = ev.number("noise", 0.0, low=0.0, high=0.5)
@@ -170,8 +184,14 @@ def parse_evolve_config(text: str, source: str = "evolve", base_dir: str | os.Pa
         if k not in OBJECTIVES:
             raise wt.error(f"unknown objective {short(k)}; expected one of {', '.join(OBJECTIVES)}", k)
         weights[k] = wt.number(k, low=-WEIGHT_LIMIT, high=WEIGHT_LIMIT)
-    target = ob.numbers("target", 3, None, low=-SPACE_LIMIT, high=SPACE_LIMIT,
-                        what=f"a list of 3 numbers [x, y, z] in [{-SPACE_LIMIT:g}, {SPACE_LIMIT:g}] (metres)")
+    target = ob.numbers(
+        "target",
+        3,
+        None,
+        low=-SPACE_LIMIT,
+        high=SPACE_LIMIT,
+        what=f"a list of 3 numbers [x, y, z] in [{-SPACE_LIMIT:g}, {SPACE_LIMIT:g}] (metres)",
+    )
     if any(OBJECTIVES[k].needs_target for k in weights) and target is None:
         raise ob.error("missing key; the reach objective needs target = [x, y, z] (metres)", "target")
 
@@ -204,14 +224,41 @@ def parse_evolve_config(text: str, source: str = "evolve", base_dir: str | os.Pa
             raise bd.error(f"{k} is fixed in [optimiser.fixed]; a fixed parameter has no bounds", k)
         lo, hi = bd.interval(k, strict=True)
         low, high, low_open, high_open = parameter_range(k)
-        if (low is not None and (lo <= low if low_open else lo < low)) or (high is not None and (hi >= high if high_open else hi > high)):
+        if (low is not None and (lo <= low if low_open else lo < low)) or (
+            high is not None and (hi >= high if high_open else hi > high)
+        ):
             raise bd.error(f"[{lo:g}, {hi:g}] leaves the genome's range for {k} ({_range_words(k)})", k)
         bounds[k] = (lo, hi)
-    cfg = EvolveConfig(source, text, name, description, seed, Path(scenario.source), scenario, budget, events, repeats, noise,
-                       weights, target, variants, aggregate, lamps, shades, generations, population, sigma0, start,
-                       start_name, fixed, bounds)
+    cfg = EvolveConfig(
+        source,
+        text,
+        name,
+        description,
+        seed,
+        Path(scenario.source),
+        scenario,
+        budget,
+        events,
+        repeats,
+        noise,
+        weights,
+        target,
+        variants,
+        aggregate,
+        lamps,
+        shades,
+        generations,
+        population,
+        sigma0,
+        start,
+        start_name,
+        fixed,
+        bounds,
+    )
     if len(cfg.searched) < 2:
-        raise op.error(f"CMA-ES searches at least 2 parameters; {len(cfg.searched)} left after [optimiser.fixed]", "fixed")
+        raise op.error(
+            f"CMA-ES searches at least 2 parameters; {len(cfg.searched)} left after [optimiser.fixed]", "fixed"
+        )
     return cfg
 
 
@@ -259,8 +306,10 @@ def _range(t: Table, k: str, low: float | None = None, high: float | None = None
     return Range(*t.interval(k, low=low, high=high, single=True))
 
 
-_COORDINATE = (f'a number (fixed), [low, high] with low <= high (drawn at random), in [{-SPACE_LIMIT:g}, {SPACE_LIMIT:g}] metres, '
-               'or "keep"')
+_COORDINATE = (
+    f"a number (fixed), [low, high] with low <= high (drawn at random), in [{-SPACE_LIMIT:g}, {SPACE_LIMIT:g}] metres, "
+    'or "keep"'
+)
 
 
 def _coordinates(t: Table, k: str) -> tuple[Range | None, Range | None, Range | None]:
@@ -275,8 +324,18 @@ def _coordinates(t: Table, k: str) -> tuple[Range | None, Range | None, Range | 
         if x == "keep":
             out.append(None)
             continue
-        out.append(Range(*check_interval(x, single=True, what=_COORDINATE, low=-SPACE_LIMIT, high=SPACE_LIMIT,
-                                         fail=lambda m, i=i: t.error(f"{m} (item {i + 1} of 3, the {'xyz'[i]} coordinate)", k))))
+        out.append(
+            Range(
+                *check_interval(
+                    x,
+                    single=True,
+                    what=_COORDINATE,
+                    low=-SPACE_LIMIT,
+                    high=SPACE_LIMIT,
+                    fail=lambda m, i=i: t.error(f"{m} (item {i + 1} of 3, the {'xyz'[i]} coordinate)", k),
+                )
+            )
+        )
     return out[0], out[1], out[2]
 
 
@@ -309,7 +368,10 @@ def _environment(root: Table, base: Path) -> Scenario:
         return load_scenario(path)
     if name in names:
         return load_builtin_scenario(name)
-    raise root.error(f"no scenario file {short(str(base / name), 200)} and no built-in scenario {short(name)}; expected {expected}", "environment")
+    raise root.error(
+        f"no scenario file {short(str(base / name), 200)} and no built-in scenario {short(name)}; expected {expected}",
+        "environment",
+    )
 
 
 def _start_genome(op: Table, name: str, base: Path) -> Genome:

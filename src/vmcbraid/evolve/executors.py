@@ -91,13 +91,16 @@ class PoolExecutor:
         self.workers = workers
         self.description = f"{workers} worker processes"
         self.restarts = 0
-        self._ctx = multiprocessing.get_context("forkserver" if "forkserver" in multiprocessing.get_all_start_methods() else "spawn")
+        self._ctx = multiprocessing.get_context(
+            "forkserver" if "forkserver" in multiprocessing.get_all_start_methods() else "spawn"
+        )
         self._pool: ProcessPoolExecutor | None = None
 
     def _start(self) -> ProcessPoolExecutor:
         if self._pool is None:
-            self._pool = ProcessPoolExecutor(self.workers, mp_context=self._ctx, initializer=_init_worker,
-                                             initargs=(self.problem,))
+            self._pool = ProcessPoolExecutor(
+                self.workers, mp_context=self._ctx, initializer=_init_worker, initargs=(self.problem,)
+            )
         return self._pool
 
     def pids(self) -> list[int]:
@@ -160,9 +163,11 @@ class DaskExecutor:
         except OSError as exc:
             from ..model import ConfigError
 
-            raise ConfigError(f"cannot reach the Dask scheduler at {address} ({exc}); start one with "
-                              "`dask scheduler` and workers with `dask worker ADDRESS` (docs/evolve.md)",
-                              key="--scheduler") from None
+            raise ConfigError(
+                f"cannot reach the Dask scheduler at {address} ({exc}); start one with "
+                "`dask scheduler` and workers with `dask worker ADDRESS` (docs/evolve.md)",
+                key="--scheduler",
+            ) from None
         self.address = self.client.scheduler.address
         self._problem = self.client.scatter(problem, broadcast=True, hash=False)
         self.workers = max(1, len(self.client.scheduler_info(n_workers=-1).get("workers", {})))

@@ -27,7 +27,9 @@ def read_history(out_dir: str | os.PathLike[str]) -> Any:
 
     p = Path(out_dir) / "history.csv"
     if not p.is_file():
-        raise ConfigError("no history.csv here; expected the --out folder of `vmcbraid evolve run`", source=str(out_dir))
+        raise ConfigError(
+            "no history.csv here; expected the --out folder of `vmcbraid evolve run`", source=str(out_dir)
+        )
     try:
         df = pd.read_csv(p)
     except Exception as exc:
@@ -75,7 +77,13 @@ def evolution_figure(out_dir: str | os.PathLike[str], title: str | None = None) 
     ax.plot(g, finite("median_fitness"), color="C0", ls=":", lw=1.0, label="median of the generation")
     start = (info.get("start") or {}).get("fitness")
     if start is not None:
-        ax.axhline(start, color="0.4", ls="--", lw=1.0, label=f"start genome ({(info.get('start') or {}).get('genome', 'start')})")
+        ax.axhline(
+            start,
+            color="0.4",
+            ls="--",
+            lw=1.0,
+            label=f"start genome ({(info.get('start') or {}).get('genome', 'start')})",
+        )
     weights = info.get("weights") or {}
     what = formula(weights) if weights else "fitness"
     ax.set_ylabel("fitness (higher is better)")

@@ -57,7 +57,7 @@ class Problem:
     searched: tuple[str, ...]
 
     @classmethod
-    def from_config(cls, cfg: EvolveConfig) -> "Problem":
+    def from_config(cls, cfg: EvolveConfig) -> Problem:
         sc = replace(cfg.scenario, text=None)
         return cls(
             scenario=sc,
@@ -114,9 +114,16 @@ def evaluate(problem: Problem, values: Mapping[str, float], generation: int = 0)
         for k, env in enumerate(problem.environments):
             fits = []
             for rep in range(problem.repeats):
-                g = grow(problem.scenario, genome, max_modules=problem.budget, events=problem.events, environment=env,
-                         noise=problem.noise, seed=_noise_seed(problem.seed, generation, k, rep),
-                         stability_seed=[problem.seed, k, rep])
+                g = grow(
+                    problem.scenario,
+                    genome,
+                    max_modules=problem.budget,
+                    events=problem.events,
+                    environment=env,
+                    noise=problem.noise,
+                    seed=_noise_seed(problem.seed, generation, k, rep),
+                    stability_seed=[problem.seed, k, rep],
+                )
                 if k == 0 and rep == 0:
                     ports = g.ports
                 vals = evaluate_objectives(g.structure, g.world, names, problem.target)
@@ -133,7 +140,9 @@ def evaluate(problem: Problem, values: Mapping[str, float], generation: int = 0)
         return Evaluation(agg, {n: sums[n] / count for n in names}, per_env, None, ports)
     except Exception as exc:  # a failed growth is a result, never a crash of the run
         where = traceback.extract_tb(exc.__traceback__)[-1]
-        return Evaluation(FAILED, error=f"{type(exc).__name__}: {exc} ({where.filename.rsplit('/', 1)[-1]}:{where.lineno})")
+        return Evaluation(
+            FAILED, error=f"{type(exc).__name__}: {exc} ({where.filename.rsplit('/', 1)[-1]}:{where.lineno})"
+        )
 
 
 def _noise_seed(seed: int, generation: int, environment: int, repeat: int) -> list[int]:
@@ -150,8 +159,12 @@ def environment_variants(cfg: EvolveConfig) -> list[Environment]:
     out = []
     base = cfg.scenario.environment
     for _ in range(cfg.variants):
-        env = Environment(ambient=base.ambient, lamps={k: replace(v) for k, v in base.lamps.items()},
-                          shades={k: replace(v) for k, v in base.shades.items()}, sun=base.sun)
+        env = Environment(
+            ambient=base.ambient,
+            lamps={k: replace(v) for k, v in base.lamps.items()},
+            shades={k: replace(v) for k, v in base.shades.items()},
+            sun=base.sun,
+        )
         for lv in cfg.lamps:
             lamp = env.lamps[lv.id]
             lamp.position = _draw3(rng, lamp.position, lv.position)  # type: ignore[assignment]

@@ -48,8 +48,17 @@ CHECKPOINT_VERSION = 1
 FAILED_LOSS = 1e12
 """What CMA-ES is told for a failed evaluation (it minimises minus the fitness)."""
 
-HISTORY_COLUMNS = ["generation", "evaluations", "best_fitness", "median_fitness", "worst_fitness", "failed",
-                   "sigma", "best_so_far", *Genome.KEYS]
+HISTORY_COLUMNS = [
+    "generation",
+    "evaluations",
+    "best_fitness",
+    "median_fitness",
+    "worst_fitness",
+    "failed",
+    "sigma",
+    "best_so_far",
+    *Genome.KEYS,
+]
 
 
 @dataclass(slots=True)
@@ -82,7 +91,7 @@ class Stopper:
         self.requested = False
         self._old: Any = None
 
-    def __enter__(self) -> "Stopper":
+    def __enter__(self) -> Stopper:
         if threading.current_thread() is threading.main_thread():
             self._old = signal.signal(signal.SIGINT, self._handle)
         return self
@@ -91,8 +100,11 @@ class Stopper:
         if self.requested:
             raise KeyboardInterrupt
         self.requested = True
-        print("\nvmcbraid evolve: stopping after this generation is saved (Ctrl-C again to stop now)",
-              file=sys.stderr, flush=True)
+        print(
+            "\nvmcbraid evolve: stopping after this generation is saved (Ctrl-C again to stop now)",
+            file=sys.stderr,
+            flush=True,
+        )
 
     def __exit__(self, *exc: Any) -> None:
         if self._old is not None:
@@ -146,13 +158,17 @@ def load_state(out: Path, cfg: EvolveConfig) -> RunState | None:
         with p.open("rb") as f:
             state = pickle.load(f)
     except Exception as exc:
-        raise ConfigError(f"cannot read the checkpoint ({type(exc).__name__}: {exc}); delete it to start afresh",
-                          source=str(p)) from None
+        raise ConfigError(
+            f"cannot read the checkpoint ({type(exc).__name__}: {exc}); delete it to start afresh", source=str(p)
+        ) from None
     if not isinstance(state, RunState) or state.version != CHECKPOINT_VERSION:
         raise ConfigError("not a checkpoint of this vmcbraid version; use another --out", source=str(p))
     if state.fingerprint != cfg.fingerprint():
-        raise ConfigError(f"{out} holds a run of another config (or the config or its environment changed since); "
-                          "use another --out, or delete the folder to start afresh", source=cfg.source)
+        raise ConfigError(
+            f"{out} holds a run of another config (or the config or its environment changed since); "
+            "use another --out, or delete the folder to start afresh",
+            source=cfg.source,
+        )
     return state
 
 
@@ -191,8 +207,16 @@ def evaluations_csv(cfg: EvolveConfig, state: RunState) -> str:
 
 
 def _record(state: RunState, generation: int, index: int, values: dict[str, float], r: Evaluation) -> None:
-    state.evaluated.append({"generation": generation, "index": index, "fitness": r.fitness, "failed": int(r.failed),
-                            "error": r.error or "", **values})
+    state.evaluated.append(
+        {
+            "generation": generation,
+            "index": index,
+            "fitness": r.fitness,
+            "failed": int(r.failed),
+            "error": r.error or "",
+            **values,
+        }
+    )
 
 
 def best_genome(cfg: EvolveConfig, state: RunState) -> Genome:
@@ -230,7 +254,9 @@ def summary(cfg: EvolveConfig, state: RunState, out: Path, extra: dict[str, Any]
             "checksum": best.checksum(),
             "ports": state.best_ports,
         },
-        "start": None if start is None else {
+        "start": None
+        if start is None
+        else {
             "genome": cfg.start_name,
             "fitness": _num(start.fitness),
             "objectives": start.objectives,
@@ -251,8 +277,14 @@ def _save(cfg: EvolveConfig, state: RunState, out: Path, extra: dict[str, Any] |
     atomic_write_text(out / "history.csv", history_csv(state))
     atomic_write_text(out / "evaluations.csv", evaluations_csv(cfg, state))
     best = best_genome(cfg, state)
-    note = (f"# evolved by vmcbraid evolve ({cfg.name}): fitness {state.best_fitness:.6g} at generation "
-            f"{state.best_generation} of {state.generation}\n") if state.best_values is not None else ""
+    note = (
+        (
+            f"# evolved by vmcbraid evolve ({cfg.name}): fitness {state.best_fitness:.6g} at generation "
+            f"{state.best_generation} of {state.generation}\n"
+        )
+        if state.best_values is not None
+        else ""
+    )
     atomic_write_text(out / "best-genome.toml", note + best.to_toml(name=f"{cfg.name}-best"))
     atomic_write_text(out / "summary.json", json.dumps(summary(cfg, state, out, extra), indent=2) + "\n")
     _atomic_bytes(out / CHECKPOINT, pickle.dumps(state, protocol=pickle.HIGHEST_PROTOCOL))
@@ -275,25 +307,47 @@ def run_search(
         state = _new_state(cfg)
     from ..files import atomic_write_text
 
-    atomic_write_text(out / "run.json", json.dumps({"format": "vmcbraid.evolve-run", "version": 1,
-                                                    "config": str(Path(cfg.source).resolve()),
-                                                    "fingerprint": state.fingerprint}, indent=2) + "\n")
+    atomic_write_text(
+        out / "run.json",
+        json.dumps(
+            {
+                "format": "vmcbraid.evolve-run",
+                "version": 1,
+                "config": str(Path(cfg.source).resolve()),
+                "fingerprint": state.fingerprint,
+            },
+            indent=2,
+        )
+        + "\n",
+    )
     wall = time.perf_counter()
     evals_before = state.evaluations
     bar = None
     if progress:
         from tqdm import tqdm
 
-        bar = tqdm(total=cfg.generations, initial=min(state.generation, cfg.generations), unit="gen",
-                   desc="evolve", file=sys.stderr, disable=None, dynamic_ncols=True)
+        bar = tqdm(
+            total=cfg.generations,
+            initial=min(state.generation, cfg.generations),
+            unit="gen",
+            desc="evolve",
+            file=sys.stderr,
+            disable=None,
+            dynamic_ncols=True,
+        )
         if state.best_values is not None:
             bar.set_postfix_str(f"best {state.best_fitness:.4g}")
 
     def extra() -> dict[str, Any]:
         dt = time.perf_counter() - wall
         n = state.evaluations - evals_before
-        return {"executor": executor.description, "workers": executor.workers, "resumed_from": resumed_from,
-                "wall_seconds": dt, "evaluations_per_second": (n / dt) if dt > 0 and n else None}
+        return {
+            "executor": executor.description,
+            "workers": executor.workers,
+            "resumed_from": resumed_from,
+            "wall_seconds": dt,
+            "evaluations_per_second": (n / dt) if dt > 0 and n else None,
+        }
 
     interrupted = False
     try:
@@ -370,17 +424,19 @@ def _generation(cfg: EvolveConfig, state: RunState, executor: Executor) -> None:
         state.best_objectives = results[ib].objectives
         state.best_ports = results[ib].ports
     genome = cfg.genome(values[ib]).to_dict()
-    state.history.append({
-        "generation": gen,
-        "evaluations": state.evaluations,
-        "best_fitness": fits[ib],
-        "median_fitness": _median(fits),
-        "worst_fitness": min(fits),
-        "failed": n_failed,
-        "sigma": float(es.sigma),
-        "best_so_far": state.best_fitness,
-        **genome,
-    })
+    state.history.append(
+        {
+            "generation": gen,
+            "evaluations": state.evaluations,
+            "best_fitness": fits[ib],
+            "median_fitness": _median(fits),
+            "worst_fitness": min(fits),
+            "failed": n_failed,
+            "sigma": float(es.sigma),
+            "best_so_far": state.best_fitness,
+            **genome,
+        }
+    )
 
 
 def _median(xs: list[float]) -> float:

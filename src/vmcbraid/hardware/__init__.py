@@ -6,4 +6,13 @@ Importing this package does not import gpiozero; the device modules (``links``, 
 
 from .interfaces import HardwareError, Led, LightReading, LightSensor, SensorError, TiltReading, TiltSensor, ValueLink
 
-__all__ = ["HardwareError", "Led", "LightReading", "LightSensor", "SensorError", "TiltReading", "TiltSensor", "ValueLink"]
+__all__ = [
+    "HardwareError",
+    "Led",
+    "LightReading",
+    "LightSensor",
+    "SensorError",
+    "TiltReading",
+    "TiltSensor",
+    "ValueLink",
+]

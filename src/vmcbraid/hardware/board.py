@@ -68,7 +68,13 @@ def open_link(port: PortWiring, wiring: Wiring, pin_factory: Any = None) -> PwmL
         rx: PaperReceiver | EdgeReceiver
         if port.decoder == "paper":
             c = wiring.paper
-            rx = PaperReceiver(port.rx, queue_len=c.queue_len, threshold=c.threshold, sample_wait=c.sample_wait, pin_factory=pin_factory)
+            rx = PaperReceiver(
+                port.rx,
+                queue_len=c.queue_len,
+                threshold=c.threshold,
+                sample_wait=c.sample_wait,
+                pin_factory=pin_factory,
+            )
         else:
             e = wiring.edge
             rx = EdgeReceiver(
@@ -106,7 +112,9 @@ def open_board(wiring: Wiring, pin_factory: Any = None, i2c_bus: Any = None) -> 
 
             i2c_bus = smbus2.SMBus(wiring.i2c_bus)
         except (OSError, ImportError) as exc:
-            problems.append(f"I2C bus {wiring.i2c_bus}: cannot open /dev/i2c-{wiring.i2c_bus} ({exc}); enable I2C with raspi-config")
+            problems.append(
+                f"I2C bus {wiring.i2c_bus}: cannot open /dev/i2c-{wiring.i2c_bus} ({exc}); enable I2C with raspi-config"
+            )
             i2c_bus = _AbsentBus(wiring.i2c_bus)
     opened: list[Any] = []
     try:
@@ -120,7 +128,16 @@ def open_board(wiring: Wiring, pin_factory: Any = None, i2c_bus: Any = None) -> 
             leaf_links.append(open_link(lw.port, wiring, pin_factory))
             opened.append(leaf_links[-1])
             light.append(
-                Mcp3008Light(i, lw.light_channels, lw.dark, lw.bright, wiring.light_samples, wiring.spi_port, wiring.spi_device, pin_factory)
+                Mcp3008Light(
+                    i,
+                    lw.light_channels,
+                    lw.dark,
+                    lw.bright,
+                    wiring.light_samples,
+                    wiring.spi_port,
+                    wiring.spi_device,
+                    pin_factory,
+                )
             )
             opened.append(light[-1])
             t = Lis3dhTilt(
@@ -141,7 +158,7 @@ def open_board(wiring: Wiring, pin_factory: Any = None, i2c_bus: Any = None) -> 
             opened.append(leds[-1])
             if lw.button is not None:
                 b = Button(lw.button, pull_up=True, pin_factory=pin_factory)
-                b.when_pressed = (lambda leaf: (lambda: board._press(leaf)))(i)
+                b.when_pressed = (lambda leaf: lambda: board._press(leaf))(i)
                 buttons.append(b)
                 opened.append(b)
             else:

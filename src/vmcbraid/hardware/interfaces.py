@@ -11,7 +11,6 @@ from dataclasses import dataclass
 from typing import Protocol, runtime_checkable
 
 
-
 class HardwareError(Exception):
     """A part of the module's hardware is absent, does not answer, or misbehaves.
 

@@ -44,7 +44,9 @@ class BlinkLed:
 
     def show_resource(self, R: float | None) -> None:
         rate = blink_rate(R)
-        if rate == self._rate or (rate > 0 and self._rate > 0 and abs(rate - self._rate) <= self.tolerance * self._rate):
+        if rate == self._rate or (
+            rate > 0 and self._rate > 0 and abs(rate - self._rate) <= self.tolerance * self._rate
+        ):
             return
         self._rate = rate
         if rate == 0.0:

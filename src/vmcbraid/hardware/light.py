@@ -66,7 +66,10 @@ class Mcp3008Light:
             try:
                 vals = [adc.raw_value / 1023.0 for _ in range(self.samples)]
             except Exception as exc:
-                raise SensorError(f"leaf {self.leaf} sensor {k + 1} (channel {self.channels[k]}): read failed: {exc}", source=self._source) from None
+                raise SensorError(
+                    f"leaf {self.leaf} sensor {k + 1} (channel {self.channels[k]}): read failed: {exc}",
+                    source=self._source,
+                ) from None
             out.append(sum(vals) / len(vals))
         return tuple(out)  # type: ignore[return-value]
 
@@ -75,7 +78,9 @@ class Mcp3008Light:
         try:
             return self._adcs[k].raw_value / 1023.0
         except Exception as exc:
-            raise SensorError(f"leaf {self.leaf} sensor {k + 1} (channel {self.channels[k]}): read failed: {exc}", source=self._source) from None
+            raise SensorError(
+                f"leaf {self.leaf} sensor {k + 1} (channel {self.channels[k]}): read failed: {exc}", source=self._source
+            ) from None
 
     def read(self) -> LightReading:
         """Read and calibrate; raise :class:`SensorError` for a reading out of range."""

@@ -82,9 +82,16 @@ class PwmTransmitter:
     ``value`` is what the wire carries: the value sent, rounded to the pin's resolution.
     """
 
-    def __init__(self, pin: Any, frequency: float = DEFAULT_FREQUENCY, pin_factory: Any = None,
-                 duty_step: float | None | str = "auto") -> None:
-        self.device = PWMOutputDevice(pin, frequency=frequency, initial_value=value_to_duty(0.0), pin_factory=pin_factory)
+    def __init__(
+        self,
+        pin: Any,
+        frequency: float = DEFAULT_FREQUENCY,
+        pin_factory: Any = None,
+        duty_step: float | str | None = "auto",
+    ) -> None:
+        self.device = PWMOutputDevice(
+            pin, frequency=frequency, initial_value=value_to_duty(0.0), pin_factory=pin_factory
+        )
         self.duty_step = duty_step_of(self.device.pin_factory) if duty_step == "auto" else duty_step
         self._handed: float | None = None
         self.value = 0.0

@@ -34,11 +34,11 @@ from dataclasses import dataclass, field
 from typing import Any
 
 from gpiozero import Device, OutputDevice
+from gpiozero.exc import SPISoftwareFallback
 from gpiozero.mixins import SharedMixin
 from gpiozero.pins import SPI
-from gpiozero.pins.spi import SPISoftware, SPISoftwareBus
-from gpiozero.exc import SPISoftwareFallback
 from gpiozero.pins.mock import MockFactory, MockPin, MockPWMPin, MockSPIDevice
+from gpiozero.pins.spi import SPISoftware, SPISoftwareBus
 
 
 class _FactorySPIBus(SPISoftwareBus):
@@ -174,7 +174,9 @@ class MockWire:
         tick: seconds between wake-ups of the thread.
     """
 
-    def __init__(self, tx_pin: Any, rx_pin: WirePin, jitter: JitterModel = JitterModel(), seed: int = 0, tick: float = 0.005) -> None:
+    def __init__(
+        self, tx_pin: Any, rx_pin: WirePin, jitter: JitterModel = JitterModel(), seed: int = 0, tick: float = 0.005
+    ) -> None:
         if not isinstance(rx_pin, WirePin):
             raise TypeError(f"receiver pin {rx_pin!r} is not a WirePin")
         self.tx_pin = tx_pin
@@ -561,7 +563,10 @@ class MockBoard:
 
 
 def open_mock_board(
-    wiring: Any, environment: MockEnvironment | None = None, accelerometers: bool = True, faults: MockFaults | None = None
+    wiring: Any,
+    environment: MockEnvironment | None = None,
+    accelerometers: bool = True,
+    faults: MockFaults | None = None,
 ) -> MockBoard:
     """Build the simulated hardware for ``wiring`` and open the real board classes on it.
 
@@ -614,14 +619,23 @@ def open_mock_board(
     return MockBoard(board, factory, adc, bus, accels, env, wiring, [])
 
 
-def plug(sender: MockBoard, sender_port: tuple[str, int], receiver: MockBoard, receiver_port: tuple[str, int], jitter: JitterModel = JitterModel(), seed: int = 0) -> MockWire:
+def plug(
+    sender: MockBoard,
+    sender_port: tuple[str, int],
+    receiver: MockBoard,
+    receiver_port: tuple[str, int],
+    jitter: JitterModel = JitterModel(),
+    seed: int = 0,
+) -> MockWire:
     """One wire from ``sender``'s transmitter of a port to ``receiver``'s receiver of a port."""
     w = MockWire(sender.tx_pin(*sender_port), receiver.rx_pin(*receiver_port), jitter=jitter, seed=seed)
     sender.wires.append(w)
     return w
 
 
-def connect(child: MockBoard, parent_port: int, parent: MockBoard, leaf: int, jitter: JitterModel = JitterModel(), seed: int = 0) -> tuple[MockWire, MockWire]:
+def connect(
+    child: MockBoard, parent_port: int, parent: MockBoard, leaf: int, jitter: JitterModel = JitterModel(), seed: int = 0
+) -> tuple[MockWire, MockWire]:
     """Plug ``child``'s parent port into ``parent``'s leaf port: two wires, one each way."""
     up = plug(child, ("parent", parent_port), parent, ("leaf", leaf), jitter, seed)
     down = plug(parent, ("leaf", leaf), child, ("parent", parent_port), jitter, seed + 1)
@@ -642,7 +656,9 @@ class MockPerson:
     would. ``log`` receives what is asked and done (e.g. ``print`` to stderr).
     """
 
-    def __init__(self, mock: MockBoard, log: Callable[[str], None] | None = None, degrees: float = 50.0, watch: float = 0.8) -> None:
+    def __init__(
+        self, mock: MockBoard, log: Callable[[str], None] | None = None, degrees: float = 50.0, watch: float = 0.8
+    ) -> None:
         self.mock = mock
         self.log = log or (lambda text: None)
         self.degrees = degrees
@@ -668,5 +684,7 @@ class MockPerson:
         time.sleep(self.watch)
         changes = len(pin.states) - 1
         seen = changes >= 2
-        self.log(f"{text}\n  (mock: the LED pin changed {changes} times in {self.watch:g} s: {'yes' if seen else 'no'})")
+        self.log(
+            f"{text}\n  (mock: the LED pin changed {changes} times in {self.watch:g} s: {'yes' if seen else 'no'})"
+        )
         return seen

@@ -110,7 +110,9 @@ def plan_from_wiring(wiring: Wiring) -> PinPlan:
         roles.setdefault(leaf.led, []).append(f"leaf {i} LED")
         if leaf.button is not None:
             roles.setdefault(leaf.button, []).append(f"leaf {i} button")
-    return PinPlan(roles, wiring.spi_port, wiring.spi_device, wiring.i2c_bus, f"board {wiring.board} · wiring {wiring.source}")
+    return PinPlan(
+        roles, wiring.spi_port, wiring.spi_device, wiring.i2c_bus, f"board {wiring.board} · wiring {wiring.source}"
+    )
 
 
 def roles_from_text(text: str, source: str) -> PinPlan:
@@ -151,8 +153,14 @@ def roles_from_text(text: str, source: str) -> PinPlan:
         return v if isinstance(v, int) and not isinstance(v, bool) else default
 
     board = doc.get("board", "?")
-    return PinPlan(roles, number("spi", "port", 0), number("spi", "device", 0), number("i2c", "bus", 1),
-                   f"board {board} · wiring {source}", problems)
+    return PinPlan(
+        roles,
+        number("spi", "port", 0),
+        number("spi", "device", 0),
+        number("i2c", "bus", 1),
+        f"board {board} · wiring {source}",
+        problems,
+    )
 
 
 @dataclass(frozen=True, slots=True)
@@ -214,7 +222,9 @@ def render_header(plan: PinPlan) -> str:
     lw = max(len(t) for _, t in left)
     lines = [plan.title, "40-pin header J8 (pin 1 is the square pad; BCM GPIO numbers as in the wiring file)", ""]
     for (a, b), (ma, ta), (mb, tb) in zip(rows, left, right):
-        lines.append(f"{ta:>{lw}} {ma or ' '} {a.name:>6} ({a.physical:2d}) ({b.physical:2d}) {b.name:<6} {mb or ' '} {tb}".rstrip())
+        lines.append(
+            f"{ta:>{lw}} {ma or ' '} {a.name:>6} ({a.physical:2d}) ({b.physical:2d}) {b.name:<6} {mb or ' '} {tb}".rstrip()
+        )
     lines += ["", LEGEND]
     notes = [f"{MARK_CONFLICT} {why}" for why in plan.conflicts().values()]
     notes += [f"{MARK_UART} {why}" for why in plan.uart_warnings().values()]
@@ -232,7 +242,9 @@ def wiring_rows(wiring: Wiring) -> list[tuple[str, Sequence[str]]]:
     """Per part, its connections: (part, [connection, ...]); the basis of the wiring tables."""
     rows: list[tuple[str, Sequence[str]]] = []
     for p, port in enumerate(wiring.parents, 1):
-        rows.append((f"parent plug {p}", [f"tx {_pin(port.tx)}", f"rx {_pin(port.rx)}", "GND", f"decoder {port.decoder}"]))
+        rows.append(
+            (f"parent plug {p}", [f"tx {_pin(port.tx)}", f"rx {_pin(port.rx)}", "GND", f"decoder {port.decoder}"])
+        )
     for i, leaf in enumerate(wiring.leaves, 1):
         conn = [f"tx {_pin(leaf.port.tx)}", f"rx {_pin(leaf.port.rx)}", "GND", f"decoder {leaf.port.decoder}"]
         rows.append((f"leaf plug {i}", conn))
@@ -242,17 +254,43 @@ def wiring_rows(wiring: Wiring) -> list[tuple[str, Sequence[str]]]:
         chans = ", ".join(f"LDR {k} to CH{c} (pin {c + 1})" for k, c in enumerate(leaf.light_channels, 1))
         rows.append((f"leaf {i} light", [f"MCP3008 {chans}"]))
         level = "GND" if leaf.accel_address == 0x18 else "3V3"
-        rows.append((f"leaf {i} LIS3DH", [f"I2C{wiring.i2c_bus} address 0x{leaf.accel_address:02x} (SDO/SA0 to {level})", f"arm axis {list(leaf.axis)}"]))
+        rows.append(
+            (
+                f"leaf {i} LIS3DH",
+                [
+                    f"I2C{wiring.i2c_bus} address 0x{leaf.accel_address:02x} (SDO/SA0 to {level})",
+                    f"arm axis {list(leaf.axis)}",
+                ],
+            )
+        )
     plan = plan_from_wiring(wiring)
     bus = sorted(plan.bus_pins().items(), key=lambda kv: physical_pin(kv[0]))
 
     def chip_pin(label: str) -> str:
         return label.split(" -> ")[1].split(" ", 1)[1]  # "MCP3008 DIN (11)" -> "DIN (11)"
 
-    rows.append(("MCP3008", [f"{chip_pin(b)} to GPIO{pin} (pin {physical_pin(pin)}, {b.split(' -> ')[0]})" for pin, b in bus if "SPI" in b]
-                 + ["VDD (16), VREF (15) to 3V3", "AGND (14), DGND (9) to GND"]))
-    rows.append(("LIS3DH (both)", [f"{b.split()[-1]} to GPIO{pin} (pin {physical_pin(pin)}, {b.split(' -> ')[0]})" for pin, b in bus if "I2C" in b]
-                 + ["VIN to 3V3", "GND to GND"]))
+    rows.append(
+        (
+            "MCP3008",
+            [
+                f"{chip_pin(b)} to GPIO{pin} (pin {physical_pin(pin)}, {b.split(' -> ')[0]})"
+                for pin, b in bus
+                if "SPI" in b
+            ]
+            + ["VDD (16), VREF (15) to 3V3", "AGND (14), DGND (9) to GND"],
+        )
+    )
+    rows.append(
+        (
+            "LIS3DH (both)",
+            [
+                f"{b.split()[-1]} to GPIO{pin} (pin {physical_pin(pin)}, {b.split(' -> ')[0]})"
+                for pin, b in bus
+                if "I2C" in b
+            ]
+            + ["VIN to 3V3", "GND to GND"],
+        )
+    )
     return rows
 
 

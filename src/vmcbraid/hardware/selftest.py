@@ -150,9 +150,17 @@ class SelftestResult:
             lines.append(f"{c.part:<{pw}}  {c.where:<{ww}}  {c.status:<6}  {c.detail}")
         fails = self.failures()
         skipped = sum(c.status == SKIP for c in self.checks)
-        verdict = "PASS" if not fails else f"FAIL: {len(fails)} of {len(self.checks)} lines ({', '.join(c.part for c in fails)})"
-        lines += ["", f"self-test of board {self.board}{' (mock)' if self.mock else ''}: {verdict}"
-                  + (f"; {skipped} skipped" if skipped else "") + f"  [{self.seconds:.1f} s]"]
+        verdict = (
+            "PASS"
+            if not fails
+            else f"FAIL: {len(fails)} of {len(self.checks)} lines ({', '.join(c.part for c in fails)})"
+        )
+        lines += [
+            "",
+            f"self-test of board {self.board}{' (mock)' if self.mock else ''}: {verdict}"
+            + (f"; {skipped} skipped" if skipped else "")
+            + f"  [{self.seconds:.1f} s]",
+        ]
         return "\n".join(lines) + "\n"
 
 
@@ -247,24 +255,42 @@ class Selftest:
         except SensorError as exc:
             self.add("MCP3008", where, FAIL, f"cannot read: {exc}", "adc-error")
             for i, k, c in sensors:
-                self.add(f"light leaf {i + 1} sensor {k + 1}", f"MCP3008 CH{c}", SKIP, "not tested (the MCP3008 cannot be read)")
+                self.add(
+                    f"light leaf {i + 1} sensor {k + 1}",
+                    f"MCP3008 CH{c}",
+                    SKIP,
+                    "not tested (the MCP3008 cannot be read)",
+                )
             return
         every = [v for vals in samples.values() for v in vals]
         spi_note = "".join(f"; {n}" for n in self.notes if "SPI" in n)
         if max(every) <= 0.0 or min(every) >= 1.0:
             level = "0 (DOUT stays low)" if max(every) <= 0.0 else "1023 (DOUT stays high)"
             self.add(
-                "MCP3008", where, FAIL,
+                "MCP3008",
+                where,
+                FAIL,
                 f"does not answer: every conversion of every channel reads {level}; check its power (VDD, VREF to 3V3, "
                 f"AGND, DGND to GND), its four SPI wires (vmcbraid node pinout) and that SPI is enabled (ls /dev/spidev{w.spi_port}.{w.spi_device})"
                 + spi_note,
                 "adc-no-answer",
             )
             for i, k, c in sensors:
-                self.add(f"light leaf {i + 1} sensor {k + 1}", f"MCP3008 CH{c}", SKIP, "not tested (the MCP3008 does not answer)")
+                self.add(
+                    f"light leaf {i + 1} sensor {k + 1}",
+                    f"MCP3008 CH{c}",
+                    SKIP,
+                    "not tested (the MCP3008 does not answer)",
+                )
             return
-        self.add("MCP3008", where, OK, f"answers: {len(sensors)} channels read {min(every) * 1023:.0f}..{max(every) * 1023:.0f} of 1023" + spi_note,
-                 conversions=len(every))
+        self.add(
+            "MCP3008",
+            where,
+            OK,
+            f"answers: {len(sensors)} channels read {min(every) * 1023:.0f}..{max(every) * 1023:.0f} of 1023"
+            + spi_note,
+            conversions=len(every),
+        )
         means = {key: sum(v) / len(v) for key, v in samples.items()}
         for i, k, c in sensors:
             vals = samples[(i, k)]
@@ -272,17 +298,41 @@ class Selftest:
             lo, hi = min(vals), max(vals)
             stats = {"min": round(lo, 4), "max": round(hi, 4), "mean": round(means[(i, k)], 4)}
             if hi <= SHORT_LOW:
-                self.add(part, at, FAIL, f"reads {hi * 1023:.0f}: shorted to GND, or its photoresistor is open or missing", "channel-shorted-low", **stats)
+                self.add(
+                    part,
+                    at,
+                    FAIL,
+                    f"reads {hi * 1023:.0f}: shorted to GND, or its photoresistor is open or missing",
+                    "channel-shorted-low",
+                    **stats,
+                )
                 continue
             if lo >= SHORT_HIGH:
-                self.add(part, at, FAIL, f"reads {lo * 1023:.0f}: shorted to 3V3, or its resistor to GND is open or missing", "channel-shorted-high", **stats)
+                self.add(
+                    part,
+                    at,
+                    FAIL,
+                    f"reads {lo * 1023:.0f}: shorted to 3V3, or its resistor to GND is open or missing",
+                    "channel-shorted-high",
+                    **stats,
+                )
                 continue
             follows = self._follows_previous(i, k, means)
             stats["follows_previous"] = round(follows, 4)
             if hi - lo > FLOAT_SPREAD or follows > FLOAT_SPREAD:
-                why = (f"moves by {follows:.2f} with the channel read before it" if follows > FLOAT_SPREAD
-                       else f"spreads over {lo:.2f}..{hi:.2f} in {len(vals)} conversions")
-                self.add(part, at, FAIL, f"floating: {why}; an open input (a broken joint, the divider not connected)", "channel-floating", **stats)
+                why = (
+                    f"moves by {follows:.2f} with the channel read before it"
+                    if follows > FLOAT_SPREAD
+                    else f"spreads over {lo:.2f}..{hi:.2f} in {len(vals)} conversions"
+                )
+                self.add(
+                    part,
+                    at,
+                    FAIL,
+                    f"floating: {why}; an open input (a broken joint, the divider not connected)",
+                    "channel-floating",
+                    **stats,
+                )
                 continue
             self.add(part, at, OK, f"{means[(i, k)]:.3f} ({lo:.3f}..{hi:.3f})", **stats)
 
@@ -322,23 +372,47 @@ class Selftest:
                     level = "GND" if lf.accel_address == 0x18 else "3V3"
                     fix = f"leaf {i + 1}'s SDO/SA0 goes to {level} (0x{lf.accel_address:02x})"
                     if others:
-                        self.add(part, where, FAIL,
-                                 f"no LIS3DH at 0x{lf.accel_address:02x} ({who}); 0x{found[0]:02x} answers, leaf {others[0] + 1}'s address: "
-                                 f"leaf {i + 1}'s LIS3DH is missing or its cable (SDA, SCL, VIN, GND) is off, or its address jumper "
-                                 f"is at 0x{found[0]:02x} like leaf {others[0] + 1}'s ({fix})", "accel-missing", found=[f"0x{a:02x}" for a in found])
+                        self.add(
+                            part,
+                            where,
+                            FAIL,
+                            f"no LIS3DH at 0x{lf.accel_address:02x} ({who}); 0x{found[0]:02x} answers, leaf {others[0] + 1}'s address: "
+                            f"leaf {i + 1}'s LIS3DH is missing or its cable (SDA, SCL, VIN, GND) is off, or its address jumper "
+                            f"is at 0x{found[0]:02x} like leaf {others[0] + 1}'s ({fix})",
+                            "accel-missing",
+                            found=[f"0x{a:02x}" for a in found],
+                        )
                     else:
-                        self.add(part, where, FAIL, f"no LIS3DH at 0x{lf.accel_address:02x} ({who}), but one answers at "
-                                 f"0x{found[0]:02x}: its address jumper is set wrong ({fix}), or set accel_address in the wiring file",
-                                 "accel-wrong-address", found=[f"0x{a:02x}" for a in found])
+                        self.add(
+                            part,
+                            where,
+                            FAIL,
+                            f"no LIS3DH at 0x{lf.accel_address:02x} ({who}), but one answers at "
+                            f"0x{found[0]:02x}: its address jumper is set wrong ({fix}), or set accel_address in the wiring file",
+                            "accel-wrong-address",
+                            found=[f"0x{a:02x}" for a in found],
+                        )
                 else:
-                    self.add(part, where, FAIL,
-                             f"no LIS3DH answers ({who}); check its cable (SDA, SCL, VIN, GND), that I2C is enabled "
-                             f"(ls /dev/i2c-{w.i2c_bus}) and i2cdetect -y {w.i2c_bus}", "accel-missing")
+                    self.add(
+                        part,
+                        where,
+                        FAIL,
+                        f"no LIS3DH answers ({who}); check its cable (SDA, SCL, VIN, GND), that I2C is enabled "
+                        f"(ls /dev/i2c-{w.i2c_bus}) and i2cdetect -y {w.i2c_bus}",
+                        "accel-missing",
+                    )
                 continue
             if who != LIS3DH_ID:
                 ok = False
                 self._rest.append(None)
-                self.add(part, where, FAIL, f"the device answers WHO_AM_I = 0x{who:02x}, expected 0x{LIS3DH_ID:02x}: not a LIS3DH", "accel-wrong-chip", who_am_i=who)
+                self.add(
+                    part,
+                    where,
+                    FAIL,
+                    f"the device answers WHO_AM_I = 0x{who:02x}, expected 0x{LIS3DH_ID:02x}: not a LIS3DH",
+                    "accel-wrong-chip",
+                    who_am_i=who,
+                )
                 continue
             try:
                 tilt.setup()
@@ -353,8 +427,15 @@ class Selftest:
             if not G_RANGE[0] <= g <= G_RANGE[1]:
                 ok = False
                 self._rest.append(None)
-                self.add(part, where, FAIL, f"WHO_AM_I 0x33, but reads {g:.2f} g, expected about 1 g at rest (keep the module still; "
-                         f"else the sensor is broken)", "accel-not-1g", **vec)
+                self.add(
+                    part,
+                    where,
+                    FAIL,
+                    f"WHO_AM_I 0x33, but reads {g:.2f} g, expected about 1 g at rest (keep the module still; "
+                    f"else the sensor is broken)",
+                    "accel-not-1g",
+                    **vec,
+                )
                 continue
             self._rest.append(accel)
             theta = _angle(accel, lf.axis)
@@ -377,7 +458,9 @@ class Selftest:
         led = self.board.leds[0]
         led.device.on()  # shows which arm is leaf 1
         try:
-            answered = self.person.tilt(1, "Tilt the arm of leaf 1 (plug 1, its LED is lit now) by about 45 degrees and hold it there")
+            answered = self.person.tilt(
+                1, "Tilt the arm of leaf 1 (plug 1, its LED is lit now) by about 45 degrees and hold it there"
+            )
             after = [self.board.tilt[i].read_accel() for i in range(len(w.leaves))]
         finally:
             led.device.off()
@@ -399,8 +482,10 @@ class Selftest:
         elif moved[1] >= TILT_SEEN_DEG:
             for c in checks:
                 c.status, c.fault = FAIL, "accel-swapped"
-                c.detail = (f"swapped: tilting leaf 1's arm moved the LIS3DH at {a2} (leaf 2's) by {moved[1]:.0f}° and {a1} by "
-                            f"{moved[0]:.0f}°; swap the two address jumpers, or the accel_address of the two [[leaf]] tables")
+                c.detail = (
+                    f"swapped: tilting leaf 1's arm moved the LIS3DH at {a2} (leaf 2's) by {moved[1]:.0f}° and {a1} by "
+                    f"{moved[0]:.0f}°; swap the two address jumpers, or the accel_address of the two [[leaf]] tables"
+                )
         else:
             for c in checks:
                 c.status, c.fault = FAIL, "accel-tilt-not-seen"
@@ -422,7 +507,9 @@ class Selftest:
                 continue
             dev.blink(on_time=0.25, off_time=0.25, background=True)
             try:
-                seen = self.person.sees_blinking(i + 1, f"Does the LED of leaf {i + 1} (plug {i + 1}) blink, twice a second?")
+                seen = self.person.sees_blinking(
+                    i + 1, f"Does the LED of leaf {i + 1} (plug {i + 1}) blink, twice a second?"
+                )
             finally:
                 dev.off()
             if seen is None:
@@ -430,8 +517,14 @@ class Selftest:
             elif seen:
                 self.add(part, where, OK, "the pin drives high and low; blinking seen")
             else:
-                self.add(part, where, FAIL, "the pin drives high and low but the LED was not seen blinking: check its polarity "
-                         "(anode to the resistor), the resistor and the solder joints", "led-not-seen")
+                self.add(
+                    part,
+                    where,
+                    FAIL,
+                    "the pin drives high and low but the LED was not seen blinking: check its polarity "
+                    "(anode to the resistor), the resistor and the solder joints",
+                    "led-not-seen",
+                )
 
     @staticmethod
     def _drive_and_read(pin: Any) -> str | None:
@@ -443,9 +536,9 @@ class Selftest:
         if high and not low:
             return None
         if not high and not low:
-            return f"stuck low: driven high it reads low"
+            return "stuck low: driven high it reads low"
         if high and low:
-            return f"stuck high: driven low it reads high"
+            return "stuck high: driven low it reads high"
         return "inverted: it reads the opposite of what it is driven to"
 
     # -- transmitters ----------------------------------------------------------------------
@@ -471,7 +564,13 @@ class Selftest:
             if stuck is None:
                 self.add(f"tx {kind} {n}", _pin(port.tx), OK, "the pin drives high and low")
             else:
-                self.add(f"tx {kind} {n}", _pin(port.tx), FAIL, stuck + " (shorted to GND or 3V3?); this plug cannot send", "pin-stuck")
+                self.add(
+                    f"tx {kind} {n}",
+                    _pin(port.tx),
+                    FAIL,
+                    stuck + " (shorted to GND or 3V3?); this plug cannot send",
+                    "pin-stuck",
+                )
         return ok
 
     # -- receivers over a loop-back cable ------------------------------------------------------
@@ -494,42 +593,90 @@ class Selftest:
             if got is None and partner is not None and partner != (kind, n):
                 # the cable is in (the other end hears this plug), but nothing comes back
                 bad_tx = not tx_ok.get(partner, True)
-                self.add(part, where, FAIL,
-                         f"hears nothing, although rx {partner[0]} {partner[1]} hears this plug's tx over the cable: "
-                         + (f"tx {partner[0]} {partner[1]} cannot send (see its line)" if bad_tx else
-                            f"this receiver's pin, or the cable's wire from tx {partner[0]} {partner[1]}, is broken"),
-                         "rx-no-signal")
+                self.add(
+                    part,
+                    where,
+                    FAIL,
+                    f"hears nothing, although rx {partner[0]} {partner[1]} hears this plug's tx over the cable: "
+                    + (
+                        f"tx {partner[0]} {partner[1]} cannot send (see its line)"
+                        if bad_tx
+                        else f"this receiver's pin, or the cable's wire from tx {partner[0]} {partner[1]}, is broken"
+                    ),
+                    "rx-no-signal",
+                )
             elif got is None:
                 self.add(part, where, SKIP, "no cable on this plug")
             elif isinstance(got, float):
-                self.add(part, where, FAIL, f"receives {got:.3f}, which no transmitter of this board sends: unplug the cable to "
-                         "another module; a steady 1.000 is a line shorted to 3V3", "rx-unknown-signal", value=round(got, 4))
+                self.add(
+                    part,
+                    where,
+                    FAIL,
+                    f"receives {got:.3f}, which no transmitter of this board sends: unplug the cable to "
+                    "another module; a steady 1.000 is a line shorted to 3V3",
+                    "rx-unknown-signal",
+                    value=round(got, 4),
+                )
             else:
                 tol = LOOPBACK_TOLERANCE[port.decoder]
                 err, worst = errors[(kind, n)]
                 src = f"{got[0]} {got[1]}"
-                vals = {"from": f"tx {src}", "max_error": None if err is None else round(err, 5), "tolerance": tol, "decoder": port.decoder}
+                vals = {
+                    "from": f"tx {src}",
+                    "max_error": None if err is None else round(err, 5),
+                    "tolerance": tol,
+                    "decoder": port.decoder,
+                }
                 if err is None:
-                    self.add(part, where, FAIL, f"hears tx {src} over the cable, but never settles to {worst:.2f} within "
-                             f"{LOOPBACK_SETTLE[port.decoder]:.0f} s", "rx-inaccurate", **vals)
+                    self.add(
+                        part,
+                        where,
+                        FAIL,
+                        f"hears tx {src} over the cable, but never settles to {worst:.2f} within "
+                        f"{LOOPBACK_SETTLE[port.decoder]:.0f} s",
+                        "rx-inaccurate",
+                        **vals,
+                    )
                 elif err <= tol:
-                    self.add(part, where, OK, f"from tx {src} over the cable: {len(SWEEP)} values, largest error {err:.4f} "
-                             f"(limit {tol:g}, {port.decoder} decoder)", **vals)
+                    self.add(
+                        part,
+                        where,
+                        OK,
+                        f"from tx {src} over the cable: {len(SWEEP)} values, largest error {err:.4f} "
+                        f"(limit {tol:g}, {port.decoder} decoder)",
+                        **vals,
+                    )
                 else:
-                    self.add(part, where, FAIL, f"from tx {src} over the cable: largest error {err:.4f} at {worst:.2f}, above the "
-                             f"{port.decoder} decoder's {tol:g}: a bad contact, or a noisy line", "rx-inaccurate", **vals)
+                    self.add(
+                        part,
+                        where,
+                        FAIL,
+                        f"from tx {src} over the cable: largest error {err:.4f} at {worst:.2f}, above the "
+                        f"{port.decoder} decoder's {tol:g}: a bad contact, or a noisy line",
+                        "rx-inaccurate",
+                        **vals,
+                    )
         cables = sorted({tuple(sorted([f"{k} {n}", f"{t[0]} {t[1]}"])) for (k, n), t in pairs.items()})
         if cables:
-            self.add("loop-back cable", ", ".join(" <-> ".join(c) for c in cables), OK, f"{len(pairs)} receivers tested")
+            self.add(
+                "loop-back cable", ", ".join(" <-> ".join(c) for c in cables), OK, f"{len(pairs)} receivers tested"
+            )
         else:
             stuck = [f"tx {k} {n}" for (k, n), good in tx_ok.items() if not good]
-            self.add("loop-back cable", "-", FAIL,
-                     "no loop-back cable found: plug a cable between a leaf plug and a parent plug to test the receivers "
-                     "(or --no-loopback to skip them)" + (f"; {', '.join(stuck)} cannot send" if stuck else ""), "no-loopback")
+            self.add(
+                "loop-back cable",
+                "-",
+                FAIL,
+                "no loop-back cable found: plug a cable between a leaf plug and a parent plug to test the receivers "
+                "(or --no-loopback to skip them)" + (f"; {', '.join(stuck)} cannot send" if stuck else ""),
+                "no-loopback",
+            )
         for _kind, _n, _port, link in ports:
             link.send(0.0)
 
-    def _who_hears_whom(self, ports: list[tuple[str, int, Any, Any]]) -> dict[tuple[str, int], tuple[str, int] | float | None]:
+    def _who_hears_whom(
+        self, ports: list[tuple[str, int, Any, Any]]
+    ) -> dict[tuple[str, int], tuple[str, int] | float | None]:
         """Per receiver, the transmitter whose signature value it decodes (or the value, or None).
 
         Receivers are read for at least a third of the slowest decoder's settling time, and
@@ -554,7 +701,9 @@ class Selftest:
             if elapsed >= slowest:
                 return out
 
-    def _sweep(self, ports: list[tuple[str, int, Any, Any]], pairs: dict[tuple[str, int], Any]) -> dict[tuple[str, int], tuple[float | None, float]]:
+    def _sweep(
+        self, ports: list[tuple[str, int, Any, Any]], pairs: dict[tuple[str, int], Any]
+    ) -> dict[tuple[str, int], tuple[float | None, float]]:
         """Send each sweep value on every transmitter that a receiver hears; per receiver the
         largest error after settling (the median of 5 readings per value; None: it never
         settled) and the value where it was."""
@@ -590,7 +739,13 @@ class Selftest:
         return worst
 
 
-def run_selftest(board: Any, wiring: Wiring, person: Person | None = None, loopback: bool = True, mock: bool = False,
-                 notes: Sequence[str] = ()) -> SelftestResult:
+def run_selftest(
+    board: Any,
+    wiring: Wiring,
+    person: Person | None = None,
+    loopback: bool = True,
+    mock: bool = False,
+    notes: Sequence[str] = (),
+) -> SelftestResult:
     """Run every check on ``board`` (see :class:`Selftest`)."""
     return Selftest(board, wiring, person=person, loopback=loopback, mock=mock, notes=notes).run()

@@ -118,7 +118,10 @@ class Lis3dhTilt:
         sens = HR_SENSITIVITY_MG[self.range_g] / 1000.0
         acc = [0.0, 0.0, 0.0]
         for _ in range(self.samples):
-            data = self._io("reading OUT_X_L..OUT_Z_H", lambda: self.bus.read_i2c_block_data(self.address, OUT_X_L | AUTO_INCREMENT, 6))
+            data = self._io(
+                "reading OUT_X_L..OUT_Z_H",
+                lambda: self.bus.read_i2c_block_data(self.address, OUT_X_L | AUTO_INCREMENT, 6),
+            )
             for i in range(3):
                 raw = data[2 * i] | data[2 * i + 1] << 8
                 if raw & 0x8000:

@@ -145,13 +145,22 @@ class Wiring:
                 used[leaf.button] = f"leaf {i} button"
         return used
 
-    def with_decoder(self, decoder: str) -> "Wiring":
+    def with_decoder(self, decoder: str) -> Wiring:
         """A copy with every port using ``decoder``."""
         if decoder not in DECODERS:
             raise ConfigError(f"unknown decoder {decoder!r}; expected one of {', '.join(DECODERS)}", key="decoder")
         parents = tuple(PortWiring(p.tx, p.rx, decoder) for p in self.parents)
         leaves = tuple(
-            LeafWiring(PortWiring(lf.port.tx, lf.port.rx, decoder), lf.led, lf.button, lf.light_channels, lf.dark, lf.bright, lf.accel_address, lf.axis)
+            LeafWiring(
+                PortWiring(lf.port.tx, lf.port.rx, decoder),
+                lf.led,
+                lf.button,
+                lf.light_channels,
+                lf.dark,
+                lf.bright,
+                lf.accel_address,
+                lf.axis,
+            )
             for lf in self.leaves
         )
         return _replace(self, parents=parents, leaves=leaves)
@@ -189,7 +198,22 @@ def parse_wiring(text: str, source: str = "wiring") -> Wiring:
     """Parse and validate a wiring document; raise one :class:`ConfigError` naming the key."""
     doc = read_toml(text, source, "wiring", (WIRING_FORMAT_VERSION,))
     root = doc.root
-    root.only({"format", "version", "board", "description", "link", "decoder", "spi", "i2c", "accel", "light", "parent", "leaf"})
+    root.only(
+        {
+            "format",
+            "version",
+            "board",
+            "description",
+            "link",
+            "decoder",
+            "spi",
+            "i2c",
+            "accel",
+            "light",
+            "parent",
+            "leaf",
+        }
+    )
     board = root.text("board", "board", max_len=100)
     root.text("description", None)
     link = root.table("link")
@@ -234,7 +258,9 @@ def parse_wiring(text: str, source: str = "wiring") -> Wiring:
     parents = []
     for t in root.tables("parent", low=N_PARENT_PORTS, high=N_PARENT_PORTS, base=1):
         t.only({"tx", "rx", "decoder"})
-        parents.append(PortWiring(tx=_pin(t, "tx"), rx=_pin(t, "rx"), decoder=t.choice("decoder", DECODERS, default_decoder)))
+        parents.append(
+            PortWiring(tx=_pin(t, "tx"), rx=_pin(t, "rx"), decoder=t.choice("decoder", DECODERS, default_decoder))
+        )
     leaves = []
     for i, t in enumerate(root.tables("leaf", low=N_LEAF_PORTS, high=N_LEAF_PORTS, base=1)):
         t.only({"tx", "rx", "decoder", "led", "button", "light_channels", "dark", "bright", "accel_address", "axis"})
@@ -256,7 +282,9 @@ def parse_wiring(text: str, source: str = "wiring") -> Wiring:
         button = _pin(t, "button") if "button" in t else None
         leaves.append(
             LeafWiring(
-                port=PortWiring(tx=_pin(t, "tx"), rx=_pin(t, "rx"), decoder=t.choice("decoder", DECODERS, default_decoder)),
+                port=PortWiring(
+                    tx=_pin(t, "tx"), rx=_pin(t, "rx"), decoder=t.choice("decoder", DECODERS, default_decoder)
+                ),
                 led=_pin(t, "led"),
                 button=button,
                 light_channels=channels,  # type: ignore[arg-type]
@@ -292,7 +320,10 @@ def _pin(t: Table, key: str) -> int:
         raise t.error(f"missing key; expected a BCM GPIO number {min(GPIO_PINS)}..{max(GPIO_PINS)}", key)
     v = t.get(key)
     if isinstance(v, bool) or not isinstance(v, int) or v not in GPIO_PINS:
-        raise t.error(f"expected a BCM GPIO number {min(GPIO_PINS)}..{max(GPIO_PINS)} of the 40-pin header, found {found(v)} (no such pin)", key)
+        raise t.error(
+            f"expected a BCM GPIO number {min(GPIO_PINS)}..{max(GPIO_PINS)} of the 40-pin header, found {found(v)} (no such pin)",
+            key,
+        )
     return int(v)
 
 

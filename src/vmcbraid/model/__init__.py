@@ -7,9 +7,19 @@ from .advisor import LeafRank, rank_free_leaves, suggestion
 from .errors import ConfigError, StructureError
 from .genome import PRESETS, Genome, RunConstants
 from .ids import MODULE_ID_MAX_CHARS, MODULE_ID_RULE, check_module_id, is_module_id
-from .solver import ENGINES, ArraySolution, CompiledStructure, Cycle, Solution, named_solution, solve, solve_arrays, steady_state
-from .tree import NotAForestError
+from .solver import (
+    ENGINES,
+    ArraySolution,
+    CompiledStructure,
+    Cycle,
+    Solution,
+    named_solution,
+    solve,
+    solve_arrays,
+    steady_state,
+)
 from .structure import LEAVES_PER_MODULE, MAX_PARENTS, LeafPort, ModuleSpec, Structure
+from .tree import NotAForestError
 from .vmc import (
     ModuleState,
     StepInputs,
@@ -22,18 +32,16 @@ from .vmc import (
 )
 
 __all__ = [
-    "MODULE_ID_MAX_CHARS",
-    "MODULE_ID_RULE",
-    "check_module_id",
-    "is_module_id",
+    "ENGINES",
     "LEAVES_PER_MODULE",
     "MAX_PARENTS",
+    "MODULE_ID_MAX_CHARS",
+    "MODULE_ID_RULE",
     "PRESETS",
     "ArraySolution",
     "CompiledStructure",
-    "Cycle",
-    "ENGINES",
     "ConfigError",
+    "Cycle",
     "Genome",
     "LeafPort",
     "LeafRank",
@@ -46,10 +54,12 @@ __all__ = [
     "StepOutputs",
     "Structure",
     "StructureError",
+    "check_module_id",
     "clamp01",
+    "is_module_id",
+    "named_solution",
     "rank_free_leaves",
     "solve",
-    "named_solution",
     "solve_arrays",
     "steady_state",
     "step",

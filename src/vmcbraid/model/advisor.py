@@ -23,8 +23,7 @@ class LeafRank:
     share: float
 
 
-def rank_free_leaves(free_leaf_R: Mapping[str, float],
-                     port_key: Callable[[str], Any] | None = None) -> list[LeafRank]:
+def rank_free_leaves(free_leaf_R: Mapping[str, float], port_key: Callable[[str], Any] | None = None) -> list[LeafRank]:
     """Free leaves from most to least resource; ties keep port-name order.
 
     The first entry is the suggestion: the place to braid on the next module. ``port_key``
@@ -33,10 +32,7 @@ def rank_free_leaves(free_leaf_R: Mapping[str, float],
     """
     total = sum(free_leaf_R.values())
     n = len(free_leaf_R)
-    ranks = [
-        LeafRank(port, float(r), float(r) / total if total > 0 else (1.0 / n))
-        for port, r in free_leaf_R.items()
-    ]
+    ranks = [LeafRank(port, float(r), float(r) / total if total > 0 else (1.0 / n)) for port, r in free_leaf_R.items()]
     key = natural_key if port_key is None else port_key
     ranks.sort(key=lambda x: (-x.R, key(x.port)))
     return ranks

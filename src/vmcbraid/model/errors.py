@@ -45,7 +45,7 @@ class ConfigError(ValueError):
             where += f"{self.key}: "
         return where + self.message
 
-    def located(self, source: str | None = None, line: int | None = None) -> "ConfigError":
+    def located(self, source: str | None = None, line: int | None = None) -> ConfigError:
         """Return a copy with ``source`` and ``line`` filled in where still unknown."""
         return type(self)(
             self.message,

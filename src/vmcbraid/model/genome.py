@@ -46,7 +46,7 @@ class Genome:
     alpha: float
     beta: float
 
-    PAPER: ClassVar["Genome"]
+    PAPER: ClassVar[Genome]
     KEYS: ClassVar[tuple[str, ...]] = (
         "omega_c",
         "omega_phi",
@@ -67,12 +67,12 @@ class Genome:
             require_number(getattr(self, k), key=k, source=source, **_RANGES.get(k, {}))
 
     @classmethod
-    def from_mapping(cls, data: Mapping[str, Any], source: str = "genome", text: str | None = None) -> "Genome":
+    def from_mapping(cls, data: Mapping[str, Any], source: str = "genome", text: str | None = None) -> Genome:
         """Build a genome from a mapping with exactly the eight keys (lines found in ``text``)."""
         return cls.from_table(document(data, source, text).root, allow=())
 
     @classmethod
-    def from_table(cls, table: Table, allow: tuple[str, ...] = ("name", "description")) -> "Genome":
+    def from_table(cls, table: Table, allow: tuple[str, ...] = ("name", "description")) -> Genome:
         """Read the eight parameters from a table of a document (a genome file, a scenario's
         ``[genome]`` table); other keys than those and ``allow`` are rejected."""
         table.only(
@@ -88,7 +88,7 @@ class Genome:
         return cls(**{k: table.number(k, **_RANGES.get(k, {})) for k in cls.KEYS})
 
     @classmethod
-    def from_toml(cls, text: str, source: str = "genome") -> "Genome":
+    def from_toml(cls, text: str, source: str = "genome") -> Genome:
         """Parse a genome TOML document (see ``examples/genome-paper.toml``)."""
         doc = read_toml(text, source, "genome", (GENOME_FORMAT_VERSION,))
         return cls.from_table(doc.root)
@@ -130,7 +130,10 @@ sensor values in [0, 1] then never overflow."""
 BETA_LIMIT = 1000.0
 """The largest competition exponent β."""
 _RANGES: dict[str, dict[str, Any]] = {
-    **{k: {"low": -WEIGHT_LIMIT, "high": WEIGHT_LIMIT} for k in ("omega_c", "omega_phi", "omega_lambda", "rho_c", "rho_phi", "rho_lambda")},
+    **{
+        k: {"low": -WEIGHT_LIMIT, "high": WEIGHT_LIMIT}
+        for k in ("omega_c", "omega_phi", "omega_lambda", "rho_c", "rho_phi", "rho_lambda")
+    },
     "alpha": {"low": 0.0, "high": 1.0, "low_open": True},
     "beta": {"low": 0.0, "high": BETA_LIMIT, "low_open": True},
 }
@@ -182,19 +185,19 @@ class RunConstants:
         return 1.0 / self.sigma
 
     @classmethod
-    def for_max_leaves(cls, l_max: int, **kwargs: float) -> "RunConstants":
+    def for_max_leaves(cls, l_max: int, **kwargs: float) -> RunConstants:
         """Constants with ``sigma = 1/l_max`` so summed success stays in [0, 1]."""
         if isinstance(l_max, bool) or not isinstance(l_max, int) or not 1 <= l_max <= L_MAX_LIMIT:
             raise ConfigError(f"expected an integer in [1, {L_MAX_LIMIT}], found {l_max!r}", key="l_max")
         return cls(sigma=1.0 / l_max, **kwargs)
 
     @classmethod
-    def from_mapping(cls, data: Mapping[str, Any], source: str = "experiment", text: str | None = None) -> "RunConstants":
+    def from_mapping(cls, data: Mapping[str, Any], source: str = "experiment", text: str | None = None) -> RunConstants:
         """Read ``R0``, ``l_max`` or ``sigma``, ``V0``, ``wait_min``, ``wait_max`` (all optional)."""
         return cls.from_table(document(data, source, text).root)
 
     @classmethod
-    def from_table(cls, table: Table) -> "RunConstants":
+    def from_table(cls, table: Table) -> RunConstants:
         """Read a ``[constants]`` table; what is not given follows the default rule.
 
         Defaults: R0 = 1, σ = 1/DEFAULT_L_MAX (1/16), V0 = 1, wait 1..3 s (given only
@@ -217,7 +220,10 @@ class RunConstants:
         if "wait_max" not in kw:
             kw["wait_max"] = max(DEFAULT_WAIT_MAX, kw["wait_min"])
         if kw["wait_max"] < kw["wait_min"]:
-            raise table.error(f"wait_max must be >= wait_min (found wait_min {kw['wait_min']:g}, wait_max {kw['wait_max']:g})", "wait_max")
+            raise table.error(
+                f"wait_max must be >= wait_min (found wait_min {kw['wait_min']:g}, wait_max {kw['wait_max']:g})",
+                "wait_max",
+            )
         return cls(**kw)
 
 
@@ -275,7 +281,7 @@ class Experiment:
     source: str = "experiment"
 
     @classmethod
-    def from_toml(cls, text: str, source: str = "experiment") -> "Experiment":
+    def from_toml(cls, text: str, source: str = "experiment") -> Experiment:
         """Parse an experiment file: ``format``, ``version``, optional ``name``, ``description``
         and the ``[constants]`` table."""
         doc = read_toml(text, source, "experiment", (EXPERIMENT_FORMAT_VERSION,))
@@ -286,7 +292,7 @@ class Experiment:
         )
 
     @classmethod
-    def from_constants_table(cls, table: Table, name: str = "", description: str = "") -> "Experiment":
+    def from_constants_table(cls, table: Table, name: str = "", description: str = "") -> Experiment:
         """An experiment from the ``[constants]`` table of any file (experiment, structure)."""
         constants = RunConstants.from_table(table)
         return cls(name, description, constants, dict(table.data), table.source)

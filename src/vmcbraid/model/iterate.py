@@ -88,7 +88,7 @@ class BatchPlan:
         light: np.ndarray,
         genome: Genome,
         constants: RunConstants,
-    ) -> "BatchPlan":
+    ) -> BatchPlan:
         n, E = leaf_edge.shape[0], e_child.size
         t, lt = np.clip(tilt, 0.0, 1.0), np.clip(light, 0.0, 1.0)
         flat_in = (e_parent * L + e_leaf).astype(np.intp)
@@ -568,7 +568,7 @@ def _store(
     resid: np.ndarray,
     done: np.ndarray,
     it: int,
-    recorders: dict[int, "_Recorder"],
+    recorders: dict[int, _Recorder],
 ) -> None:
     """Copy the final state ``s`` of starts ``ks`` into ``out``."""
     out.V[ks], out.R_out[ks], out.S_out[ks], out.S_m[ks] = s.V, s.R_out, s.S_out, s.S_m
@@ -603,7 +603,7 @@ def iterate_chunked(
     """:func:`iterate` over batches of at most ``max(1, chunk_modules // n)`` starts."""
     K = V.shape[0]
     size = max(1, chunk_modules // max(1, p.n))
-    if K <= size:
+    if size >= K:
         return iterate(p, genome, V, R_out, S_out, **kwargs)  # type: ignore[arg-type]
     parts = [
         iterate(
@@ -616,7 +616,7 @@ def iterate_chunked(
         )
         for a in range(0, K, size)
     ]
-    cat = lambda name: np.concatenate([getattr(x, name) for x in parts])  # noqa: E731
+    cat = lambda name: np.concatenate([getattr(x, name) for x in parts])
     return BatchResult(
         V=cat("V"),
         R_out=cat("R_out"),

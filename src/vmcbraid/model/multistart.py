@@ -65,7 +65,7 @@ class InitialState:
         modules: Mapping[str, Mapping[str, Sequence[float | None]]],
         constants: RunConstants,
         source: str = "plant",
-    ) -> "InitialState":
+    ) -> InitialState:
         """Build from each module's last values.
 
         Args:
@@ -536,7 +536,9 @@ def constants_from_records(
         for i in range(L):
             if rec.child_connected[i]:
                 continue
-            prod = clamp01(genome.omega_c + genome.omega_phi * float(rec.tilt[i]) + genome.omega_lambda * float(rec.light[i]))
+            prod = clamp01(
+                genome.omega_c + genome.omega_phi * float(rec.tilt[i]) + genome.omega_lambda * float(rec.light[i])
+            )
             if prod > 1e-6 and float(rec.S[i]) > 0.0:
                 ratios.append(float(rec.S[i]) / prod)
     if default is None:

@@ -69,7 +69,7 @@ class Document:
         self._locator: Locator | None = None
 
     @property
-    def root(self) -> "Table":
+    def root(self) -> Table:
         """The top-level table."""
         return Table(self, self.data, (), "")
 
@@ -198,7 +198,7 @@ def format_of(data: Mapping[str, Any]) -> str | None:
     """The kind named by a parsed file's ``format`` key (``"wiring"`` for ``vmcbraid.wiring``), or None."""
     fmt = data.get("format") if isinstance(data, Mapping) else None
     if isinstance(fmt, str) and fmt.startswith("vmcbraid."):
-        return fmt[len("vmcbraid."):]
+        return fmt[len("vmcbraid.") :]
     return None
 
 
@@ -247,7 +247,7 @@ class Table:
         name: its name in errors (``leaf[1]`` for wiring ports, ``module[0]``).
     """
 
-    __slots__ = ("doc", "data", "path", "name")
+    __slots__ = ("data", "doc", "name", "path")
 
     def __init__(self, doc: Document, data: Mapping[str, Any], path: tuple[str | int, ...], name: str) -> None:
         self.doc = doc
@@ -318,10 +318,18 @@ class Table:
         """A finite number (an integer is taken as a float) in the given range."""
         if k not in self.data:
             if default is REQUIRED:
-                raise self.error(f"missing key; expected a number{_range_text(low, high, low_open, high_open)}{unit}", k)
+                raise self.error(
+                    f"missing key; expected a number{_range_text(low, high, low_open, high_open)}{unit}", k
+                )
             return default
         return check_number(
-            self.data[k], low=low, high=high, low_open=low_open, high_open=high_open, unit=unit, fail=lambda m: self.error(m, k)
+            self.data[k],
+            low=low,
+            high=high,
+            low_open=low_open,
+            high_open=high_open,
+            unit=unit,
+            fail=lambda m: self.error(m, k),
         )
 
     def integer(self, k: str, default: Any = REQUIRED, *, low: int | None = None, high: int | None = None) -> int:
@@ -393,16 +401,31 @@ class Table:
         if not isinstance(v, list) or len(v) != n:
             raise self.error(f"expected {what}, found {_found(v)}", k)
         return tuple(
-            check_number(x, low=low, high=high, low_open=low_open, fail=lambda m, i=i: self.error(f"{m} (item {i + 1} of {n})", k))
+            check_number(
+                x,
+                low=low,
+                high=high,
+                low_open=low_open,
+                fail=lambda m, i=i: self.error(f"{m} (item {i + 1} of {n})", k),
+            )
             for i, x in enumerate(v)
         )
 
     def integers(
-        self, k: str, n: int, default: Any = REQUIRED, *, low: int | None = None, high: int | None = None, what: str | None = None
+        self,
+        k: str,
+        n: int,
+        default: Any = REQUIRED,
+        *,
+        low: int | None = None,
+        high: int | None = None,
+        what: str | None = None,
     ) -> tuple[int, ...]:
         """A list of exactly ``n`` integers, each in ``[low, high]``."""
         if what is None:
-            what = f"a list of {n} integers" + (f" {low}..{high}" if low is not None and high is not None else _range_text(low, high))
+            what = f"a list of {n} integers" + (
+                f" {low}..{high}" if low is not None and high is not None else _range_text(low, high)
+            )
         if k not in self.data:
             if default is REQUIRED:
                 raise self.error(f"missing key; expected {what}", k)
@@ -410,7 +433,10 @@ class Table:
         v = self.data[k]
         if not isinstance(v, list) or len(v) != n:
             raise self.error(f"expected {what}, found {_found(v)}", k)
-        return tuple(check_integer(x, low=low, high=high, fail=lambda m: self.error(f"expected {what}, found {_found(v)}", k)) for x in v)
+        return tuple(
+            check_integer(x, low=low, high=high, fail=lambda m: self.error(f"expected {what}, found {_found(v)}", k))
+            for x in v
+        )
 
     def interval(
         self,
@@ -428,14 +454,31 @@ class Table:
         """``[low, high]``: two finite numbers in order, both in the range (:func:`check_interval`)."""
         if k not in self.data:
             if default is REQUIRED:
-                raise self.error(f"missing key; expected {_interval_what(low, high, low_open, high_open, strict, single, what)}", k)
+                raise self.error(
+                    f"missing key; expected {_interval_what(low, high, low_open, high_open, strict, single, what)}", k
+                )
             return default
         return check_interval(
-            self.data[k], low=low, high=high, low_open=low_open, high_open=high_open, strict=strict, single=single,
-            what=what, fail=lambda m: self.error(m, k),
+            self.data[k],
+            low=low,
+            high=high,
+            low_open=low_open,
+            high_open=high_open,
+            strict=strict,
+            single=single,
+            what=what,
+            fail=lambda m: self.error(m, k),
         )
 
-    def strings(self, k: str, default: Any = REQUIRED, *, max_items: int | None = None, single: bool = False, what: str = "strings") -> list[str]:
+    def strings(
+        self,
+        k: str,
+        default: Any = REQUIRED,
+        *,
+        max_items: int | None = None,
+        single: bool = False,
+        what: str = "strings",
+    ) -> list[str]:
         """A list of strings (with ``single``, one string is taken as a list of one)."""
         most = f" (at most {max_items})" if max_items is not None else ""
         if k not in self.data:
@@ -452,7 +495,7 @@ class Table:
         return list(v)
 
     # sub-tables
-    def table(self, k: str, *, required: bool = False) -> "Table":
+    def table(self, k: str, *, required: bool = False) -> Table:
         """The sub-table ``[k]`` (an empty one when it is absent and not ``required``)."""
         if k not in self.data:
             if required:
@@ -471,7 +514,7 @@ class Table:
         high: int | None = None,
         base: int = 0,
         what: str | None = None,
-    ) -> list["Table"]:
+    ) -> list[Table]:
         """The array of tables ``[[k]]``: between ``low`` and ``high`` of them.
 
         ``base`` is the number of the first one in errors: 0 for ``module[0]``, 1 for the
@@ -483,7 +526,11 @@ class Table:
         elif high is not None:
             count = f"{low} to {high} {header} tables"
         else:
-            count = (f"at least one {header} table" if low == 1 else f"at least {low} {header} tables") if low else f"{header} tables"
+            count = (
+                (f"at least one {header} table" if low == 1 else f"at least {low} {header} tables")
+                if low
+                else f"{header} tables"
+            )
         what = f" ({what})" if what else ""
         v = self.data.get(k, [])
         if not isinstance(v, list):
@@ -573,7 +620,9 @@ def check_interval(
     if lo > hi or (strict and lo == hi):
         raise fail(f"expected {expected}, found {_found(value)} (low {'>=' if strict else '>'} high)")
     for x in (lo, hi):
-        if (low is not None and (x <= low if low_open else x < low)) or (high is not None and (x >= high if high_open else x > high)):
+        if (low is not None and (x <= low if low_open else x < low)) or (
+            high is not None and (x >= high if high_open else x > high)
+        ):
             raise fail(f"{_found(value)} is out of range; expected {expected}")
     return lo, hi
 
@@ -758,7 +807,7 @@ class Locator:
                 parts = _key_parts(m.group(1))
                 for j in range(1, len(parts) + 1):
                     index.setdefault(table + parts[:j], no)
-                depth, ml = _scan_value(line[m.end():], 0, None)
+                depth, ml = _scan_value(line[m.end() :], 0, None)
 
     def _scan_json(self, text: str) -> None:
         # a stack of [kind, current key or index] per open container

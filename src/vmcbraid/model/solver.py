@@ -82,7 +82,15 @@ class CompiledStructure:
         if cached is not None and cached[0] == key:
             return cached[1]
         bp = BatchPlan.build(
-            self.e_parent, self.e_leaf, self.e_child, self.leaf_edge, self.in_edges, self.tilt, self.light, genome, constants
+            self.e_parent,
+            self.e_leaf,
+            self.e_child,
+            self.leaf_edge,
+            self.in_edges,
+            self.tilt,
+            self.light,
+            genome,
+            constants,
         )
         self._cache["batch_plan"] = (key, bp)
         return bp
@@ -91,7 +99,9 @@ class CompiledStructure:
         """Names of the leaf ports in flat slot order (``module*2 + leaf``)."""
         names = self._cache.get("port_names")
         if names is None:
-            names = self._cache["port_names"] = [f"{m}-{leaf + 1}" for m in self.ids for leaf in range(LEAVES_PER_MODULE)]
+            names = self._cache["port_names"] = [
+                f"{m}-{leaf + 1}" for m in self.ids for leaf in range(LEAVES_PER_MODULE)
+            ]
         return names
 
     def free_slots(self) -> np.ndarray:
@@ -111,7 +121,7 @@ class CompiledStructure:
         return np.flatnonzero(np.bincount(self.e_child, minlength=self.n) > 1).tolist()
 
     @classmethod
-    def from_structure(cls, st: Structure) -> "CompiledStructure":
+    def from_structure(cls, st: Structure) -> CompiledStructure:
         ids = st.ids
         index = {m: i for i, m in enumerate(ids)}
         ep, el, ec = [], [], []
@@ -137,7 +147,7 @@ class CompiledStructure:
         )
 
     @classmethod
-    def random_tree(cls, n: int, rng: np.random.Generator) -> "CompiledStructure":
+    def random_tree(cls, n: int, rng: np.random.Generator) -> CompiledStructure:
         """A random tree of ``n`` modules grown by attaching each new module to a uniformly
         chosen free leaf port of the modules before it; random sensors. Built in arrays,
         for benchmarks and large studies."""
@@ -167,8 +177,7 @@ class CompiledStructure:
             in_edges=in_edges,
         )
 
-
-    def breadth_first(self) -> "CompiledStructure":
+    def breadth_first(self) -> CompiledStructure:
         """The same forest with its modules numbered breadth-first (roots, then level by
         level): the exact engine then reads and writes its arrays in order, without
         renumbering (which costs a random-access gather per array on large structures)."""
@@ -187,7 +196,7 @@ class CompiledStructure:
         )
 
     @classmethod
-    def random_braided(cls, n: int, rng: np.random.Generator, several: float = 0.05) -> "CompiledStructure":
+    def random_braided(cls, n: int, rng: np.random.Generator, several: float = 0.05) -> CompiledStructure:
         """Like :meth:`random_tree`, but each new module is also plugged into one or two more
         free leaf ports (of the modules before it) with probability ``several``: a structure
         with loops, for benchmarks and studies of several parents."""
@@ -277,7 +286,7 @@ class Cycle:
     amplitude: float
 
     @classmethod
-    def from_record(cls, rec: CycleRecord, free_ports: list[str]) -> "Cycle":
+    def from_record(cls, rec: CycleRecord, free_ports: list[str]) -> Cycle:
         return cls(
             period=rec.period,
             iterations=rec.iterations,
@@ -328,7 +337,7 @@ class Solution:
     tolerance: float
     engine: str = "vector"
     cycle: Cycle | None = None
-    arrays: "ArraySolution | None" = field(default=None, repr=False, compare=False)
+    arrays: ArraySolution | None = field(default=None, repr=False, compare=False)
 
     @property
     def suggestion(self) -> LeafRank | None:

@@ -37,7 +37,7 @@ class LeafPort:
         return f"{self.module}-{self.leaf}"
 
     @classmethod
-    def parse(cls, text: str) -> "LeafPort":
+    def parse(cls, text: str) -> LeafPort:
         """Parse ``"RPN1-2"``; raise :class:`StructureError` if malformed."""
         if not isinstance(text, str) or "-" not in text:
             raise StructureError(f"expected a leaf port such as 'RPN1-1' or 'RPN1-2', found {text!r}")
@@ -205,7 +205,7 @@ class Structure:
             i += 1
         return order
 
-    def copy(self) -> "Structure":
+    def copy(self) -> Structure:
         new = Structure()
         for m in self:
             new.add_module(m.id, m.level, m.light, m.tilt)
@@ -225,7 +225,7 @@ class Structure:
 
     # --- files -------------------------------------------------------------------------
     @classmethod
-    def from_toml(cls, text: str, source: str = "structure") -> "Structure":
+    def from_toml(cls, text: str, source: str = "structure") -> Structure:
         """Parse a structure TOML document (format ``vmcbraid.structure``, version 1).
 
         Each ``[[module]]`` table has ``id``, optional ``level`` (L0, L1, L2), optional
@@ -237,13 +237,13 @@ class Structure:
         return parse_structure(text, source)[0]
 
     @classmethod
-    def from_document(cls, doc: Mapping[str, Any] | Document, source: str, text: str | None = None) -> "Structure":
+    def from_document(cls, doc: Mapping[str, Any] | Document, source: str, text: str | None = None) -> Structure:
         """Build from an already parsed document that has a ``module`` array of tables."""
         d = doc if isinstance(doc, Document) else Document(doc, source, text)
         return cls.from_tables(d.root, MODULE_KEYS)
 
     @classmethod
-    def from_tables(cls, root: Table, module_keys: tuple[str, ...] = MODULE_KEYS) -> "Structure":
+    def from_tables(cls, root: Table, module_keys: tuple[str, ...] = MODULE_KEYS) -> Structure:
         """Build from the ``[[module]]`` tables of ``root`` (a structure or connectivity file).
 
         Linear in the number of modules: lines are looked up only for an error, and cycles are
@@ -255,7 +255,9 @@ class Structure:
         for t in tables:
             t.only(allowed, hint=", ".join(module_keys))
             if "id" not in t:
-                raise StructureError('missing key \'id\' (e.g. id = "RPN1")', source=t.source, key=t.key("id"), line=t.line())
+                raise StructureError(
+                    "missing key 'id' (e.g. id = \"RPN1\")", source=t.source, key=t.key("id"), line=t.line()
+                )
             mid = t.get("id")
             for key in ("light", "tilt"):
                 if key in t:
@@ -284,7 +286,9 @@ class Structure:
                     port = LeafPort.parse(p)
                     st._check_plug(mid, port)
                 except ConfigError as exc:
-                    raise StructureError(f"{mid}: {exc.message}", source=t.source, key=t.key("parent"), line=t.line("parent")) from None
+                    raise StructureError(
+                        f"{mid}: {exc.message}", source=t.source, key=t.key("parent"), line=t.line("parent")
+                    ) from None
                 st._attach_unchecked(mid, port)
                 plugs.append((t, mid, port))
         if st.has_cycle():
@@ -335,7 +339,11 @@ class Structure:
             elif constants is not None:
                 out.append(f"sigma = {float(constants.sigma)!r}")
             if constants is not None:
-                out += [f"V0 = {float(constants.V0)!r}", f"wait_min = {float(constants.wait_min)!r}", f"wait_max = {float(constants.wait_max)!r}"]
+                out += [
+                    f"V0 = {float(constants.V0)!r}",
+                    f"wait_min = {float(constants.wait_min)!r}",
+                    f"wait_max = {float(constants.wait_max)!r}",
+                ]
         for m in self:
             out += ["", "[[module]]", f'id = "{m.id}"', f'level = "{m.level}"']
             out.append(f"light = [{m.light[0]!r}, {m.light[1]!r}]")

@@ -65,7 +65,7 @@ class TreePlan:
     parent_slot: tuple[int, ...] = ()
 
     @classmethod
-    def build(cls, e_parent: np.ndarray, e_leaf: np.ndarray, e_child: np.ndarray, n: int) -> "TreePlan":
+    def build(cls, e_parent: np.ndarray, e_leaf: np.ndarray, e_child: np.ndarray, n: int) -> TreePlan:
         """Plan the passes for a forest given by its connections (parent, leaf 0/1, child)."""
         if e_child.size and int(np.bincount(e_child, minlength=n).max()) > 1:
             raise NotAForestError("a module has several parents: the exact engine solves forests only")
@@ -94,7 +94,16 @@ class TreePlan:
         pslot = np.full(n, -1, dtype=np.int64)
         pslot[e_child] = e_parent * L + e_leaf
         return cls(
-            perm, inv, tuple(bounds), slot, free, inv[e_child], len(levels), identity, tuple(perm.tolist()), tuple(pslot.tolist())
+            perm,
+            inv,
+            tuple(bounds),
+            slot,
+            free,
+            inv[e_child],
+            len(levels),
+            identity,
+            tuple(perm.tolist()),
+            tuple(pslot.tolist()),
         )
 
 
@@ -183,7 +192,9 @@ def exact_tree(
     )
 
 
-def _exact_small(plan: TreePlan, genome: Genome, constants: RunConstants, tilt: np.ndarray, light: np.ndarray) -> TreeArrays:
+def _exact_small(
+    plan: TreePlan, genome: Genome, constants: RunConstants, tilt: np.ndarray, light: np.ndarray
+) -> TreeArrays:
     """The two passes as a loop over the modules (the same equation functions, on floats)."""
     n = len(plan.order)
     T = np.clip(tilt, 0.0, 1.0).tolist()

@@ -69,7 +69,7 @@ class ModuleState:
     V: tuple[float, float]
 
     @classmethod
-    def initial(cls, constants: RunConstants) -> "ModuleState":
+    def initial(cls, constants: RunConstants) -> ModuleState:
         return cls((constants.V0,) * LEAVES_PER_MODULE)
 
 
@@ -116,14 +116,20 @@ class StepOutputs:
     light_m: float
 
 
-def step(genome: Genome, constants: RunConstants, state: ModuleState, inputs: StepInputs) -> tuple[ModuleState, StepOutputs]:
+def step(
+    genome: Genome, constants: RunConstants, state: ModuleState, inputs: StepInputs
+) -> tuple[ModuleState, StepOutputs]:
     """One VMC iteration of one module, in the paper's order (docs/model.md).
 
     1. R in, 2. S in, 3. vessels, 4. R out, 5. S out. Pure: no I/O, no clock.
     """
     if len(inputs.R_in) > MAX_PARENTS:
         raise ValueError(f"at most {MAX_PARENTS} parent ports, got {len(inputs.R_in)}")
-    if len(inputs.S_child) != LEAVES_PER_MODULE or len(inputs.tilt) != LEAVES_PER_MODULE or len(inputs.light) != LEAVES_PER_MODULE:
+    if (
+        len(inputs.S_child) != LEAVES_PER_MODULE
+        or len(inputs.tilt) != LEAVES_PER_MODULE
+        or len(inputs.light) != LEAVES_PER_MODULE
+    ):
         raise ValueError(f"S_child, tilt and light need one value per leaf port ({LEAVES_PER_MODULE})")
     tilt = [clamp01(float(x)) for x in inputs.tilt]
     light = [clamp01(float(x)) for x in inputs.light]

@@ -26,7 +26,12 @@ from typing import Any
 from ..model import check_module_id
 from ..telemetry.schema import RECORD_COLUMNS, IterationRecord, record_to_row
 
-EXTRA_COLUMNS = [f"light_cal_{i}_{k}" for i in (1, 2) for k in (1, 2, 3, 4)] + ["light_ok_1", "light_ok_2", "tilt_ok_1", "tilt_ok_2"]
+EXTRA_COLUMNS = [f"light_cal_{i}_{k}" for i in (1, 2) for k in (1, 2, 3, 4)] + [
+    "light_ok_1",
+    "light_ok_2",
+    "tilt_ok_1",
+    "tilt_ok_2",
+]
 """After the shared columns: ``light_cal_L_K``, the calibrated reading (0..1) of sensor K of
 leaf L (``light_L`` is their mean); ``light_ok_L`` / ``tilt_ok_L``, 1 when that leaf's sensor
 gave a fresh reading this iteration, 0 when it failed and its last good value is logged."""

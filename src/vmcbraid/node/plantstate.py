@@ -187,5 +187,7 @@ def initial_from_state(
         notes.append(f"modules without a state (started at V0, nothing sent): {', '.join(initial.missing)}")
     sums = plant.checksums() - {genome.checksum()}
     if sums:
-        notes.append(f"the state was written with genome checksum {', '.join(sorted(sums))}; solving with {genome.checksum()}")
+        notes.append(
+            f"the state was written with genome checksum {', '.join(sorted(sums))}; solving with {genome.checksum()}"
+        )
     return initial, notes

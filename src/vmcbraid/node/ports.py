@@ -97,7 +97,9 @@ class Child(Neighbour):
         R_out: resource last sent.
     """
 
-    def __init__(self, link: ValueLink, number: int, light: LightSensor, tilt: TiltSensor, led: Led | None = None, V: float = 1.0) -> None:
+    def __init__(
+        self, link: ValueLink, number: int, light: LightSensor, tilt: TiltSensor, led: Led | None = None, V: float = 1.0
+    ) -> None:
         super().__init__(link, f"leaf {number}")
         self.number = number
         self.light = light

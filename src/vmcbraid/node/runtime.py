@@ -26,7 +26,6 @@ from .csvlog import CsvLog, clean_event
 from .ports import Child, Parent
 from .state import NodeState, StateStore
 
-
 _logger = logging.getLogger("vmcbraid.node")
 
 
@@ -135,7 +134,8 @@ class Node:
                 msg = f"genome changed: the state was grown with genome {saved.genome_checksum}, this genome is {self.checksum}"
                 if not accept_genome:
                     raise GenomeChanged(
-                        msg + "; pass --accept-genome to continue this state with the new genome, or start a new state file",
+                        msg
+                        + "; pass --accept-genome to continue this state with the new genome, or start a new state file",
                         source=str(store.path if store else ""),
                         key="genome_checksum",
                     )
@@ -156,7 +156,9 @@ class Node:
 
         if log is not None:
             if log.module != self.module:
-                raise ConfigError(f"the CSV log {log.path} is the log of module {log.module!r}, not {self.module!r}", key="module")
+                raise ConfigError(
+                    f"the CSV log {log.path} is the log of module {log.module!r}, not {self.module!r}", key="module"
+                )
             self._pending += log.events
             if log.last_iteration is not None and log.last_iteration > self.iteration:
                 # the CSV row of an iteration is written before its state: a crash between the two
@@ -190,7 +192,7 @@ class Node:
         fsync: bool = True,
         lock: bool = True,
         **kwargs: Any,
-    ) -> "Node":
+    ) -> Node:
         """A node keeping its state at ``state_path`` and its CSV log in ``log_dir`` (the
         paths case: :func:`open_node_files`, then the constructor with its store and log).
         Other keyword arguments go to the constructor."""
@@ -287,8 +289,11 @@ class Node:
                     log.flush()  # the row of an iteration goes to disk before its state
                 except OSError as exc:
                     self._begin_trouble(f"log write failed: {exc}")
-            if store is not None and (self.disk_trouble or self.save_every <= 0.0
-                                      or float(self.clock.now()) - self._saved_at >= self.save_every):
+            if store is not None and (
+                self.disk_trouble
+                or self.save_every <= 0.0
+                or float(self.clock.now()) - self._saved_at >= self.save_every
+            ):
                 try:
                     self._save_state()
                 except OSError as exc:
@@ -324,7 +329,9 @@ class Node:
         self._pending.append(what)
         _logger.error(
             "module %s: %s; keeping the state in memory and writing it again as soon as the disk takes it "
-            "(then the CSV rows held meanwhile)", self.module, what,
+            "(then the CSV rows held meanwhile)",
+            self.module,
+            what,
         )
 
     def _end_trouble(self) -> None:
@@ -333,7 +340,9 @@ class Node:
         dropped = self.log.dropped_rows if self.log is not None else 0
         what = f"disk writes work again after {n} iterations: state at iteration {self._saved_iteration}"
         if self.log is not None:
-            what += f", the CSV rows held in memory written" + (f" except {dropped} dropped (too many held)" if dropped else "")
+            what += ", the CSV rows held in memory written" + (
+                f" except {dropped} dropped (too many held)" if dropped else ""
+            )
         self._pending.append(what)
         _logger.warning("module %s: %s", self.module, what)
 
@@ -440,12 +449,22 @@ class Node:
             try:
                 self._save_state()
             except OSError as exc:
-                _logger.error("module %s: the last state (iteration %d) could not be written: %s", self.module, self.iteration, exc)
+                _logger.error(
+                    "module %s: the last state (iteration %d) could not be written: %s",
+                    self.module,
+                    self.iteration,
+                    exc,
+                )
         if self.log is not None:
             try:
                 self.log.flush()
             except OSError as exc:
-                _logger.error("module %s: %d CSV rows held in memory could not be written: %s", self.module, self.log.pending_rows, exc)
+                _logger.error(
+                    "module %s: %d CSV rows held in memory could not be written: %s",
+                    self.module,
+                    self.log.pending_rows,
+                    exc,
+                )
             self.log.close()
         try:
             self.publisher.close()

@@ -69,7 +69,7 @@ class NodeState:
         return {"format": STATE_FORMAT, "version": STATE_FORMAT_VERSION, **d}
 
     @classmethod
-    def from_json(cls, doc: Any, source: str, text: str | None = None) -> "NodeState":
+    def from_json(cls, doc: Any, source: str, text: str | None = None) -> NodeState:
         """Validate a parsed state document; raise :class:`ConfigError` naming the key.
 
         Every value must be one the node can write: ``iteration`` and ``boot_count``
@@ -84,13 +84,13 @@ class NodeState:
         return cls.from_table(d.root)
 
     @classmethod
-    def from_text(cls, text: str, source: str) -> "NodeState":
+    def from_text(cls, text: str, source: str) -> NodeState:
         """Parse and validate the text of a state file (errors name the line)."""
         d = read_json(text, source, "state", (STATE_FORMAT_VERSION,))
         return cls.from_table(d.root)
 
     @classmethod
-    def from_table(cls, t: Table) -> "NodeState":
+    def from_table(cls, t: Table) -> NodeState:
         t.only({"format", "version", *cls.__dataclass_fields__})
         tol = 1e-9
 
@@ -99,9 +99,13 @@ class NodeState:
             if key not in t:
                 raise t.error(f"missing key; expected a list of {n} numbers in [0, {high:g}]", key)
             if not isinstance(v, list) or len(v) != n:
-                raise t.error(f"expected a list of {n} numbers in [0, {high:g}]{' or null' if optional else ''}, found {found(v)}", key)
+                raise t.error(
+                    f"expected a list of {n} numbers in [0, {high:g}]{' or null' if optional else ''}, found {found(v)}",
+                    key,
+                )
             return [
-                None if (optional and x is None)
+                None
+                if (optional and x is None)
                 else check_number(x, low=0.0, high=high + tol, fail=lambda m, i=i: t.error(m, f"{key}[{i}]"))
                 for i, x in enumerate(v)
             ]
@@ -167,7 +171,9 @@ class StateStore:
         ConfigError: the lock file cannot be created (e.g. a read-only file system).
     """
 
-    def __init__(self, path: str | os.PathLike[str], fsync: bool = True, lock: bool = True, reserve: int = RESERVE_BYTES) -> None:
+    def __init__(
+        self, path: str | os.PathLike[str], fsync: bool = True, lock: bool = True, reserve: int = RESERVE_BYTES
+    ) -> None:
         self.path = Path(path)
         self.fsync = fsync
         self.reserve = max(0, int(reserve))
@@ -209,7 +215,9 @@ class StateStore:
                     "stop it first, or give this node its own --state",
                     source=str(self.path),
                 ) from None
-            raise ConfigError(f"cannot lock {self.lock_path.name} ({exc.strerror or exc})", source=str(self.path)) from None
+            raise ConfigError(
+                f"cannot lock {self.lock_path.name} ({exc.strerror or exc})", source=str(self.path)
+            ) from None
         try:
             os.ftruncate(fd, 0)
             os.pwrite(fd, f"{os.getpid()}\n".encode("ascii"), 0)

@@ -38,13 +38,13 @@ from ..model.advisor import LeafRank
 from ..model.genome import leaves_warning
 from ..telemetry.codec import MAX_MESSAGE_BYTES, MAX_TIME, REASONS, DecodeError, Envelope, decode
 from ..telemetry.schema import IterationRecord
+from ..views.view import StationSnapshot
 from . import bounds
 from .advice import rank_from_records
 from .connectivity import ConnectivityWatcher
 from .csvlog import StationCsv, format_rows, station_row
 from .health import ModuleHealth
 from .inference import DisagreementFilter, InferredLink, compare_connectivity, infer_links, inferred_parents
-from ..views.view import StationSnapshot
 
 log = logging.getLogger("vmcbraid.station")
 
@@ -224,16 +224,21 @@ class Station:
         self._poller.register(self._sub, zmq.POLLIN)
         mono = self._mono()
         self._next_tick = mono + config.interval
-        self._next_infer = mono + min(config.infer_every, 3 * config.interval) if config.infer_every > 0 else float("inf")
+        self._next_infer = (
+            mono + min(config.infer_every, 3 * config.interval) if config.infer_every > 0 else float("inf")
+        )
 
     # --- setup ------------------------------------------------------------------------------
     def _setup_files(self) -> None:
         c = self.config
         if c.connectivity_path is not None:
             if not Path(c.connectivity_path).is_file():
-                raise ConfigError("connectivity file not found; start one with 'vmcbraid station connectivity init "
-                                  f"{c.connectivity_path}' (or leave out --connectivity: the station then shows the "
-                                  "inferred connectivity)", source=str(c.connectivity_path))
+                raise ConfigError(
+                    "connectivity file not found; start one with 'vmcbraid station connectivity init "
+                    f"{c.connectivity_path}' (or leave out --connectivity: the station then shows the "
+                    "inferred connectivity)",
+                    source=str(c.connectivity_path),
+                )
             self._watcher = ConnectivityWatcher(c.connectivity_path)
             self._watcher.check()
         if c.state_path is None and c.csv_path is not None:
@@ -295,8 +300,11 @@ class Station:
         self._monitor = sub.get_monitor_socket(
             zmq.EVENT_HANDSHAKE_FAILED_AUTH | zmq.EVENT_HANDSHAKE_FAILED_PROTOCOL | zmq.EVENT_HANDSHAKE_FAILED_NO_DETAIL
         )
-        log.info("CURVE on: %d admitted module key(s) in %s; each key publishes only as the module its file is named after",
-                 len(keys), c.curve_admit)
+        log.info(
+            "CURVE on: %d admitted module key(s) in %s; each key publishes only as the module its file is named after",
+            len(keys),
+            c.curve_admit,
+        )
 
     def _load_key_ids(self) -> None:
         """Read which module id each admitted key may publish as (its file name: ``RPN1.key``)."""
@@ -337,13 +345,23 @@ class Station:
         except (OSError, ValueError, KeyError, TypeError, AttributeError, RecursionError, UnicodeDecodeError) as exc:
             aside = self._move_aside(path)
             where = f"moved aside to {aside.name}" if aside is not None else "left in place (cannot be moved)"
-            log.warning("station state %s cannot be used (%s: %s); %s; starting without it",
-                        path, type(exc).__name__, str(exc)[:200], where)
+            log.warning(
+                "station state %s cannot be used (%s: %s); %s; starting without it",
+                path,
+                type(exc).__name__,
+                str(exc)[:200],
+                where,
+            )
             return
         if len(modules) > self.config.max_modules:  # keep the most recently seen ones
             keep = sorted(modules, key=lambda m: modules[m].status.last_seen)[-self.config.max_modules :]
-            log.warning("station state %s: %d modules, more than --max-modules %d; resuming the %d seen last",
-                        path, len(modules), self.config.max_modules, len(keep))
+            log.warning(
+                "station state %s: %d modules, more than --max-modules %d; resuming the %d seen last",
+                path,
+                len(modules),
+                self.config.max_modules,
+                len(keep),
+            )
             modules = {m: modules[m] for m in keep}
         self._health.update(modules)
         log.info(
@@ -455,7 +473,8 @@ class Station:
         log.warning(
             "the wall clock stepped by %+.3f s (now %s); intervals, stale and rate limits follow the monotonic clock, "
             "station_time and last_seen the wall clock (the step is in the CSV's clock_step column)",
-            step, _time.strftime("%Y-%m-%d %H:%M:%S", _time.localtime(wall)),
+            step,
+            _time.strftime("%Y-%m-%d %H:%M:%S", _time.localtime(wall)),
         )
 
     def _step(self) -> None:
@@ -592,15 +611,22 @@ class Station:
             self.counters["forgotten"] += 1
             self._bound_notes["forgotten"] += 1
             if self.counters["forgotten"] <= _LOG_FIRST:
-                log.warning("bound: %d modules tracked (--max-modules); forgot %s (retired) to make room for %s",
-                            self.config.max_modules, old, module)
+                log.warning(
+                    "bound: %d modules tracked (--max-modules); forgot %s (retired) to make room for %s",
+                    self.config.max_modules,
+                    old,
+                    module,
+                )
             return True
         self.counters["rejected_max_modules"] += 1
         self.counters["rejected"] += 1
         if self._bound_notes["max_modules"] == 0 and self.counters["rejected_max_modules"] == 1:
-            log.warning("bound hit: %d modules tracked (--max-modules), none retired; messages of new module ids "
-                        "(first: %s) are dropped until a module is retired (stale for --stale-after + --stale-rows-for)",
-                        self.config.max_modules, module)
+            log.warning(
+                "bound hit: %d modules tracked (--max-modules), none retired; messages of new module ids "
+                "(first: %s) are dropped until a module is retired (stale for --stale-after + --stale-rows-for)",
+                self.config.max_modules,
+                module,
+            )
         self._bound_notes["max_modules"] += 1
         return False
 
@@ -623,10 +649,16 @@ class Station:
     def rejected(self) -> dict[str, Any]:
         """What was refused so far, by reason, and the fields of range and id refusals."""
         with self._lock:
-            reasons = {r: n for r in (*REASONS, "multipart", "identity", "max_modules", "rate", "handshake")
-                       if (n := self.counters[f"rejected_{r}"])}
-            return {"total": self.counters["rejected"] + self.counters["rejected_handshake"], "reasons": reasons,
-                    "fields": dict(sorted(self._refused_fields.items()))}
+            reasons = {
+                r: n
+                for r in (*REASONS, "multipart", "identity", "max_modules", "rate", "handshake")
+                if (n := self.counters[f"rejected_{r}"])
+            }
+            return {
+                "total": self.counters["rejected"] + self.counters["rejected_handshake"],
+                "reasons": reasons,
+                "fields": dict(sorted(self._refused_fields.items())),
+            }
 
     def _check_monitor(self) -> None:
         from zmq.utils.monitor import recv_monitor_message
@@ -656,8 +688,11 @@ class Station:
         if self._bad_since_tick and sum(self._bad_logged.values()) >= _LOG_FIRST:
             summary = ", ".join(f"{k} {v}" for k, v in sorted(self._bad_since_tick.items()))
             fields = ", ".join(f"{k} {v}" for k, v in self._refused_fields.most_common(5))
-            log.warning("dropped bad messages in the last interval: %s%s", summary,
-                        f" (so far by field: {fields})" if fields else "")
+            log.warning(
+                "dropped bad messages in the last interval: %s%s",
+                summary,
+                f" (so far by field: {fields})" if fields else "",
+            )
         self._bad_since_tick.clear()
         self._log_bounds()
         if self._watcher is not None:
@@ -701,13 +736,26 @@ class Station:
         rate = {k[5:]: v for k, v in notes.items() if k.startswith("rate ")}
         if rate:
             top = ", ".join(f"{m} {v}" for m, v in sorted(rate.items(), key=lambda kv: -kv[1])[:5])
-            log.warning("bound hit: rate limit (%g messages/s per module, burst %g): dropped %d message(s) of %d module(s) "
-                        "in the last interval (%s)", c.max_rate, c.max_burst, sum(rate.values()), len(rate), top)
+            log.warning(
+                "bound hit: rate limit (%g messages/s per module, burst %g): dropped %d message(s) of %d module(s) "
+                "in the last interval (%s)",
+                c.max_rate,
+                c.max_burst,
+                sum(rate.values()),
+                len(rate),
+                top,
+            )
         if notes["max_modules"]:
-            log.warning("bound hit: %d modules tracked (--max-modules): dropped %d message(s) of new module ids in the "
-                        "last interval", c.max_modules, notes["max_modules"])
+            log.warning(
+                "bound hit: %d modules tracked (--max-modules): dropped %d message(s) of new module ids in the "
+                "last interval",
+                c.max_modules,
+                notes["max_modules"],
+            )
         if notes["forgotten"] > 1:
-            log.warning("bound: forgot %d retired module(s) in the last interval to make room for new ids", notes["forgotten"])
+            log.warning(
+                "bound: forgot %d retired module(s) in the last interval to make room for new ids", notes["forgotten"]
+            )
         notes.clear()
 
     def _interval_job(self, now: float, stale: set[str], clock_step: float = 0.0) -> Iterator[None]:
@@ -721,7 +769,12 @@ class Station:
         if ranking and ranking[0].port != self._last_advice:
             best = ranking[0]
             self._last_advice = best.port
-            log.info("advice: add the next module at %s (R %.4f, %.1f%% of the resource)", best.port, best.R, 100 * best.share)
+            log.info(
+                "advice: add the next module at %s (R %.4f, %.1f%% of the resource)",
+                best.port,
+                best.R,
+                100 * best.share,
+            )
         # more growing tips than 1/sigma: said when it starts, and when it is over
         warning = leaves_warning(len(ranking)) if ranking else None
         if (warning is None) != (self._leaves_warning is None):
@@ -746,9 +799,19 @@ class Station:
                     h = self._health[m]
                     st = h.status
                     rows.append(
-                        station_row(self._records[m], parents=parents.get(m, []), inferred_parents=inferred.get(m, []),
-                                    last_seen=st.last_seen, stale=st.stale, gaps=st.gaps, restarts=st.restarts,
-                                    seq=h.seq, messages=h.messages, late=h.late, clock_step=step)
+                        station_row(
+                            self._records[m],
+                            parents=parents.get(m, []),
+                            inferred_parents=inferred.get(m, []),
+                            last_seen=st.last_seen,
+                            stale=st.stale,
+                            gaps=st.gaps,
+                            restarts=st.restarts,
+                            seq=h.seq,
+                            messages=h.messages,
+                            late=h.late,
+                            clock_step=step,
+                        )
                     )
                 text, k = format_rows(now, rows, self._csv.columns)
                 parts.append(text)
@@ -758,9 +821,15 @@ class Station:
         if self.config.state_path is not None:
             state = {m: h.to_state() for m, h in self._health.items()}
             # compact JSON: the C encoder (indentation would make it several times slower)
-            doc = {"format": STATE_FORMAT, "version": STATE_VERSION, "saved": now, "modules": state,
-                   "counters": dict(sorted(self.counters.items())), "rejected": self.rejected(),
-                   "clock_steps": [[round(t, 3), round(d, 3)] for t, d in self.clock_steps]}
+            doc = {
+                "format": STATE_FORMAT,
+                "version": STATE_VERSION,
+                "saved": now,
+                "modules": state,
+                "counters": dict(sorted(self.counters.items())),
+                "rejected": self.rejected(),
+                "clock_steps": [[round(t, 3), round(d, 3)] for t, d in self.clock_steps],
+            }
             state_text = json.dumps(doc, separators=(",", ":")) + "\n"
         try:
             self._jobs.put(("".join(parts), n_rows, state_text), timeout=max(1.0, self.config.interval))
@@ -790,8 +859,11 @@ class Station:
                 atomic_write_text(self.config.state_path, state_text)
             except OSError as exc:
                 if not self._state_failing:
-                    log.error("station state %s: cannot write (%s); the last good one stays, retried every interval",
-                              self.config.state_path, exc.strerror or exc)
+                    log.error(
+                        "station state %s: cannot write (%s); the last good one stays, retried every interval",
+                        self.config.state_path,
+                        exc.strerror or exc,
+                    )
                 self._state_failing = True
             else:
                 if self._state_failing:

@@ -123,7 +123,9 @@ class ConnectivityWatcher:
         except ConfigError as exc:
             return self._bad(exc)
         except Exception as exc:  # a reader bug must never stop the station: keep the last good file
-            return self._bad(ConfigError(f"cannot read the connectivity ({type(exc).__name__}: {exc})", source=str(self.path)))
+            return self._bad(
+                ConfigError(f"cannot read the connectivity ({type(exc).__name__}: {exc})", source=str(self.path))
+            )
         self.current = new
         self.error = None
         self.loads += 1
@@ -135,9 +137,7 @@ class ConnectivityWatcher:
             if self.current is None:
                 log.error("connectivity: %s; no good connectivity yet, using none until the file is fixed", exc)
             else:
-                log.error(
-                    "connectivity: %s; keeping the last good connectivity (%s)", exc, self.current.summary()
-                )
+                log.error("connectivity: %s; keeping the last good connectivity (%s)", exc, self.current.summary())
         self.error = exc
         self._text = None
         return False

@@ -21,11 +21,10 @@ from pathlib import Path
 from typing import Any
 
 from ..model import ConfigError
-from ..views.logs import TIME_LIMIT, check_cells
 from ..telemetry.schema import STATION_CSV_COLUMNS, STATION_EXTRA_COLUMNS, IterationRecord, record_to_row, row_to_record
+from ..views.logs import TIME_LIMIT, check_cells
 
 log = logging.getLogger("vmcbraid.station")
-
 
 
 MAX_PENDING_BYTES = 16 * 1024 * 1024
@@ -92,8 +91,11 @@ class StationCsv:
             cols = first.split(",")
             if first != header:
                 if first and cols == STATION_CSV_COLUMNS[: len(cols)] and "late" in cols:
-                    log.warning("station CSV %s has the columns of an earlier version (without %s); appending in that layout",
-                                self.path, ", ".join(STATION_CSV_COLUMNS[len(cols):]))
+                    log.warning(
+                        "station CSV %s has the columns of an earlier version (without %s); appending in that layout",
+                        self.path,
+                        ", ".join(STATION_CSV_COLUMNS[len(cols) :]),
+                    )
                     self.columns = cols
                 else:
                     raise ConfigError(
@@ -136,8 +138,12 @@ class StationCsv:
                 self._pending_bytes -= len(old)
                 self.rows_lost += k
                 if self.rows_lost == k:
-                    log.error("station CSV %s: more than %d MB of rows wait for the disk; dropping the oldest "
-                              "(counted in rows_lost)", self.path, MAX_PENDING_BYTES >> 20)
+                    log.error(
+                        "station CSV %s: more than %d MB of rows wait for the disk; dropping the oldest "
+                        "(counted in rows_lost)",
+                        self.path,
+                        MAX_PENDING_BYTES >> 20,
+                    )
         return self._write_pending()
 
     def _write_pending(self) -> bool:
@@ -156,14 +162,27 @@ class StationCsv:
         except OSError as exc:
             if self._failing_since is None:
                 self._failing_since = time.monotonic()
-                cut = "ends at its last full row" if not self._torn else "could not be cut back to its last full row yet"
-                log.error("station CSV %s: cannot write (%s); the file %s; %d row(s) kept in memory and written "
-                          "again with every interval", self.path, exc.strerror or exc, cut, self.pending_rows)
+                cut = (
+                    "ends at its last full row" if not self._torn else "could not be cut back to its last full row yet"
+                )
+                log.error(
+                    "station CSV %s: cannot write (%s); the file %s; %d row(s) kept in memory and written "
+                    "again with every interval",
+                    self.path,
+                    exc.strerror or exc,
+                    cut,
+                    self.pending_rows,
+                )
             return False
         if self._failing_since is not None:
-            log.warning("station CSV %s: written again after %.0f s; caught up %d row(s) of %d interval(s)%s", self.path,
-                        time.monotonic() - self._failing_since, rows, caught,
-                        f"; {self.rows_lost} row(s) lost" if self.rows_lost else "")
+            log.warning(
+                "station CSV %s: written again after %.0f s; caught up %d row(s) of %d interval(s)%s",
+                self.path,
+                time.monotonic() - self._failing_since,
+                rows,
+                caught,
+                f"; {self.rows_lost} row(s) lost" if self.rows_lost else "",
+            )
             self._failing_since = None
         return True
 
@@ -193,8 +212,11 @@ class StationCsv:
         if self._fd < 0:
             return
         if self._pending and not self._write_pending():
-            log.error("station CSV %s: %d row(s) could not be written before closing (the disk refused them)",
-                      self.path, self.pending_rows)
+            log.error(
+                "station CSV %s: %d row(s) could not be written before closing (the disk refused them)",
+                self.path,
+                self.pending_rows,
+            )
         try:
             os.close(self._fd)
         except OSError:  # pragma: no cover
@@ -202,7 +224,9 @@ class StationCsv:
         self._fd = -1
 
 
-def format_rows(station_time: float, rows: Iterable[Mapping[str, Any]], columns: list[str] | None = None) -> tuple[str, int]:
+def format_rows(
+    station_time: float, rows: Iterable[Mapping[str, Any]], columns: list[str] | None = None
+) -> tuple[str, int]:
     """CSV text of rows (without header) in :data:`STATION_CSV_COLUMNS` order (or ``columns``), and the row count."""
     buf = io.StringIO()
     w = csv.DictWriter(buf, fieldnames=columns or STATION_CSV_COLUMNS, lineterminator="\n", extrasaction="ignore")
@@ -268,7 +292,9 @@ def read_latest(path: str | os.PathLike[str]) -> tuple[float, dict[str, Iteratio
     with f:
         reader = csv.DictReader(f)
         if reader.fieldnames is None or "station_time" not in reader.fieldnames or "module" not in reader.fieldnames:
-            raise ConfigError("not a station CSV (expected a header with station_time and module)", source=str(p), line=1)
+            raise ConfigError(
+                "not a station CSV (expected a header with station_time and module)", source=str(p), line=1
+            )
         lines: dict[str, int] = {}
         for row in reader:
             if row.get("module") is None or row.get("station_time") in (None, ""):
@@ -278,7 +304,9 @@ def read_latest(path: str | os.PathLike[str]) -> tuple[float, dict[str, Iteratio
             except ValueError:
                 continue
             if not 0.0 <= t <= TIME_LIMIT:  # NaN and inf too
-                log.warning("%s:%d: station_time %r is out of range; row skipped", p, reader.line_num, row["station_time"])
+                log.warning(
+                    "%s:%d: station_time %r is out of range; row skipped", p, reader.line_num, row["station_time"]
+                )
                 continue
             last_time = max(last_time, t)
             latest[row["module"]] = row

@@ -146,7 +146,7 @@ class ModuleHealth:
         }
 
     @classmethod
-    def from_state(cls, module: str, data: dict[str, Any], mono: float = 0.0, now: float | None = None) -> "ModuleHealth":
+    def from_state(cls, module: str, data: dict[str, Any], mono: float = 0.0, now: float | None = None) -> ModuleHealth:
         """Rebuild from the station state file (:meth:`to_state`).
 
         Raises:
@@ -170,13 +170,21 @@ class ModuleHealth:
         boot = data["boot_id"]
         if not isinstance(boot, str) or len(boot) > 64 or not boot.isprintable():
             raise ValueError(f"{module}.boot_id: expected a boot id, found {boot!r}"[:200])
-        st = ModuleStatus(module=module, last_seen=float(last_seen), stale=True, gaps=count("gaps"),
-                          restarts=count("restarts"), boot_id=boot)
+        st = ModuleStatus(
+            module=module,
+            last_seen=float(last_seen),
+            stale=True,
+            gaps=count("gaps"),
+            restarts=count("restarts"),
+            boot_id=boot,
+        )
         # how long ago it was seen, on this run's monotonic clock (0 when the wall clock is behind)
         ago = 0.0 if now is None else max(0.0, now - st.last_seen)
-        return cls(status=st, seq=count("seq", -1), iteration=count("iteration", -1), resumed=True, seen_mono=mono - ago)
+        return cls(
+            status=st, seq=count("seq", -1), iteration=count("iteration", -1), resumed=True, seen_mono=mono - ago
+        )
 
     @classmethod
-    def new(cls, module: str, now: float, mono: float | None = None, burst: float = 0.0) -> "ModuleHealth":
+    def new(cls, module: str, now: float, mono: float | None = None, burst: float = 0.0) -> ModuleHealth:
         mono = now if mono is None else mono
         return cls(status=ModuleStatus(module=module, last_seen=now), seen_mono=mono, tokens=burst, token_time=mono)

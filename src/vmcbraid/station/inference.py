@@ -71,9 +71,7 @@ def infer_links(
         return times[m]
 
     # occupied leaf ports sorted by the R they send now
-    leaves = sorted(
-        (r.R_out[i], m, i) for m, r in latest.items() for i in range(len(r.R_out)) if r.child_connected[i]
-    )
+    leaves = sorted((r.R_out[i], m, i) for m, r in latest.items() for i in range(len(r.R_out)) if r.child_connected[i])
     values = [v for v, _, _ in leaves]
     wide = 3 * tolerance
     scored: list[tuple[float, str, int, str, int, int]] = []  # error, child, p, parent module, leaf, samples
@@ -170,9 +168,7 @@ def compare_connectivity(
         got = set(inferred.get(m, []))
         want = set(in_file)
         if got - want:
-            extra = ", ".join(
-                p + (" (ambiguous)" if (m, p) in ambiguous else "") for p in sorted(got - want)
-            )
+            extra = ", ".join(p + (" (ambiguous)" if (m, p) in ambiguous else "") for p in sorted(got - want))
             out.append(f"{m}: inferred plugged into {extra}, not in the file")
         for port in in_file:
             parent, _, leaf = port.rpartition("-")

@@ -201,7 +201,9 @@ def _why(data: bytes, exc: BaseException) -> DecodeError:
             return DecodeError(f"not a {FORMAT} message", "foreign")
         version = obj.get("version")
         if type(version) is not int or version not in SUPPORTED_VERSIONS:
-            return DecodeError(f"unsupported message version {_short(version)}; this station reads {SUPPORTED_VERSIONS}", "version")
+            return DecodeError(
+                f"unsupported message version {_short(version)}; this station reads {SUPPORTED_VERSIONS}", "version"
+            )
     at = _AT.search(text)
     field = _INDEX.sub("", at.group(1)) if at else ""
     if field in ("module", "record.module") and ("matching regex" in text or "of length" in text):
@@ -216,7 +218,13 @@ def _why(data: bytes, exc: BaseException) -> DecodeError:
 
 _AT = re.compile(r" - at `\$\.?([^`]*)`$")
 _INDEX = re.compile(r"\[\d+\]")
-_RANGE_ERRORS = ("Expected `float` >=", "Expected `float` <=", "Expected `int` >=", "Expected `int` <=", "Number out of range")
+_RANGE_ERRORS = (
+    "Expected `float` >=",
+    "Expected `float` <=",
+    "Expected `int` >=",
+    "Expected `int` <=",
+    "Number out of range",
+)
 
 
 # --- validation (version 1) --------------------------------------------------------------------
@@ -251,6 +259,7 @@ sum of the 2 leaves' S, and ``S_out`` shares it out; ``V`` moves from the run co
 toward S**beta <= 1 (1000 leaves room for any V0 in use); light, raw light and tilt are
 0..1 by construction; an accelerometer reads at most its full scale, 16 g.
 """
+
 
 def _num(name: str) -> Any:
     low, high = RANGES[name]
@@ -351,8 +360,26 @@ def _envelope_v1(e: _EnvelopeV1) -> Envelope:
         if r.events and not all(ev.isprintable() for ev in r.events):
             raise DecodeError("record.events: control or unprintable characters", "invalid", "record.events")
         record = IterationRecord(
-            r.module, r.boot_id, r.iteration, r.time, r.genome_checksum, r.R_in, r.R, r.generated, r.S, r.V,
-            r.R_out, r.S_m, r.S_out, r.parent_connected, r.child_connected, r.light_raw, r.light, r.accel,
-            r.tilt, r.events, r.dropped,
+            r.module,
+            r.boot_id,
+            r.iteration,
+            r.time,
+            r.genome_checksum,
+            r.R_in,
+            r.R,
+            r.generated,
+            r.S,
+            r.V,
+            r.R_out,
+            r.S_m,
+            r.S_out,
+            r.parent_connected,
+            r.child_connected,
+            r.light_raw,
+            r.light,
+            r.accel,
+            r.tilt,
+            r.events,
+            r.dropped,
         )
     return Envelope(e.kind, e.module, e.boot_id, e.seq, e.sent, e.genome_checksum, e.iteration, e.time, record, 1)

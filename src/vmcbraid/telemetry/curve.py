@@ -39,7 +39,9 @@ def new_keypair(folder: str | os.PathLike[str], name: str) -> tuple[Path, Path]:
         The paths of the public and the secret key file.
     """
     if not _NAME.match(name or ""):
-        raise ConfigError(f"key name {name!r} is not valid; use a letter then letters, digits, '_', '.' or '-'", key="NAME")
+        raise ConfigError(
+            f"key name {name!r} is not valid; use a letter then letters, digits, '_', '.' or '-'", key="NAME"
+        )
     if not curve_available():
         raise ConfigError("this libzmq has no CURVE support (zmq.has('curve') is False)")
     folder = Path(folder)

@@ -66,16 +66,12 @@ class IterationRecord:
         return asdict(self)
 
     @classmethod
-    def from_dict(cls, data: dict[str, Any]) -> "IterationRecord":
+    def from_dict(cls, data: dict[str, Any]) -> IterationRecord:
         return cls(**data)
 
     def free_leaf_R(self) -> dict[str, float]:
         """R at this module's free leaf ports, keyed ``RPN1-1``/``RPN1-2``."""
-        return {
-            f"{self.module}-{i + 1}": self.R_out[i]
-            for i in range(len(self.R_out))
-            if not self.child_connected[i]
-        }
+        return {f"{self.module}-{i + 1}": self.R_out[i] for i in range(len(self.R_out)) if not self.child_connected[i]}
 
 
 # --- flat rows for CSV logs ---------------------------------------------------------------
@@ -132,7 +128,9 @@ STATION_EXTRA_COLUMNS: list[str] = [
 STATION_CSV_COLUMNS: list[str] = ["station_time", *RECORD_COLUMNS, *STATION_EXTRA_COLUMNS]
 """The columns of a station CSV, in order: the one schema that writers and readers share."""
 
-TEXT_COLUMNS: frozenset[str] = frozenset({"module", "boot_id", "genome_checksum", "events", "parents", "inferred_parents"})
+TEXT_COLUMNS: frozenset[str] = frozenset(
+    {"module", "boot_id", "genome_checksum", "events", "parents", "inferred_parents"}
+)
 """The columns of a module or station CSV that hold text (ids, checksums, ``;``-joined events
 and leaf ports); every other column is a number (an empty cell: no value)."""
 

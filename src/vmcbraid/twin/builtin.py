@@ -38,7 +38,10 @@ def builtin_scenario_text(name: str) -> str:
 def _builtin_file(name: str) -> Traversable:
     names = builtin_scenario_names()
     if name not in names:
-        raise ConfigError(f"no built-in scenario {name!r}; the built-in scenarios are {', '.join(names) or 'none'} (vmcbraid twin list)", key="scenario")
+        raise ConfigError(
+            f"no built-in scenario {name!r}; the built-in scenarios are {', '.join(names) or 'none'} (vmcbraid twin list)",
+            key="scenario",
+        )
     return _scenario_folder().joinpath(f"{name}.toml")
 
 

@@ -92,9 +92,9 @@ class TwinModule:
         node: its node (None while crashed; after the end of the run, the closed node).
     """
 
-    __slots__ = ("id", "level", "plugged", "running", "last_iteration", "_twin", "_final")
+    __slots__ = ("_final", "_twin", "id", "last_iteration", "level", "plugged", "running")
 
-    def __init__(self, id: str, level: str, twin: "Twin") -> None:
+    def __init__(self, id: str, level: str, twin: Twin) -> None:
         self.id = id
         self.level = level
         self.plugged: dict[int, str] = {}
@@ -177,9 +177,9 @@ class _StoryPublisher:
     """Every node's publisher in the twin: hands each record to the story, then to the
     publisher the caller asked for (e.g. ZeroMQ to a station)."""
 
-    __slots__ = ("twin", "inner")
+    __slots__ = ("inner", "twin")
 
-    def __init__(self, twin: "Twin", inner: Publisher | None) -> None:
+    def __init__(self, twin: Twin, inner: Publisher | None) -> None:
         self.twin = twin
         self.inner = inner
 
@@ -288,7 +288,7 @@ class Twin:
         self._tmp: tempfile.TemporaryDirectory[str] | None = None
         self.station_log: TwinStationLog | None = None
         self._parents_now: dict[str, list[str]] = {}  # copies for the station log (faithful nodes'
-        self._present_now: set[str] = set()           # threads read them while the story changes)
+        self._present_now: set[str] = set()  # threads read them while the story changes)
 
         if wiring is None:
             wiring = scenario.wiring
@@ -301,7 +301,9 @@ class Twin:
         elif callable(wiring):
             self.wiring = wiring(scenario, self.world)
         else:
-            raise ConfigError(f"unknown wiring {wiring!r}; expected fast or faithful", source=scenario.source, key="wiring")
+            raise ConfigError(
+                f"unknown wiring {wiring!r}; expected fast or faithful", source=scenario.source, key="wiring"
+            )
         self._check_wiring()
         # the sun stands where it stands at the run's time: virtual in fast wiring, real in faithful
         self.world.clock = self.wiring.clock.now
@@ -314,7 +316,9 @@ class Twin:
             self.log_dir: Path | None = self.out_dir
             # the station CSV on the run's clock, as a station would write it (no station needed)
             self.station_log = TwinStationLog(
-                self.out_dir / STATION_FILE, parents=lambda: self._parents_now, present=lambda: self._present_now,
+                self.out_dir / STATION_FILE,
+                parents=lambda: self._parents_now,
+                present=lambda: self._present_now,
                 stale_after=3 * scenario.constants.wait_max + 1.0,
             )
         else:
@@ -343,11 +347,18 @@ class Twin:
         for ev in sc.events:
             missing = EVENTS[ev.action].needs_of(ev) - can
             if missing:
-                raise sc.error(f"{ev.action} events need a wiring that can {', '.join(sorted(missing))} modules; "
-                               f"the {self.wiring.name} wiring cannot", "action", ev.index)
+                raise sc.error(
+                    f"{ev.action} events need a wiring that can {', '.join(sorted(missing))} modules; "
+                    f"the {self.wiring.name} wiring cannot",
+                    "action",
+                    ev.index,
+                )
         if sc.autogrow.enabled and AUTOGROW_NEEDS - can:
-            raise sc.error(f"auto-grow needs a wiring that can {', '.join(sorted(AUTOGROW_NEEDS - can))} modules; "
-                           f"the {self.wiring.name} wiring cannot", "autogrow.enabled")
+            raise sc.error(
+                f"auto-grow needs a wiring that can {', '.join(sorted(AUTOGROW_NEEDS - can))} modules; "
+                f"the {self.wiring.name} wiring cannot",
+                "autogrow.enabled",
+            )
 
     # --- time --------------------------------------------------------------------------------
     @property
@@ -392,6 +403,7 @@ class Twin:
 
         pace = None
         if speed is not None and self.wiring.virtual:
+
             def pace(t: float) -> bool:
                 target = wall0 + (t - t0) / speed
                 while True:
@@ -406,6 +418,7 @@ class Twin:
 
         tick = None
         if progress is not None:
+
             def tick() -> None:
                 w = _time.monotonic()
                 if w - last[0] >= progress_every:
@@ -522,7 +535,9 @@ class Twin:
     ) -> Node:
         """The runtime's node for ``module``, with the twin's state store, CSV log and publisher."""
         store = log = None
-        publisher = _StoryPublisher(self, self.publisher_factory(module) if self.publisher_factory is not None else None)
+        publisher = _StoryPublisher(
+            self, self.publisher_factory(module) if self.publisher_factory is not None else None
+        )
         try:
             if self.state_dir is not None:
                 # a twin crash never cuts the power: no fsync; one run per folder: no lock
@@ -530,9 +545,20 @@ class Twin:
             if self.log_dir is not None:
                 log = CsvLog(self.log_dir, module, fsync=False)
             return Node(
-                self.scenario.genome, self.scenario.constants, module, parents, children,
-                clock=clock, rng=rng, publisher=publisher, store=store, log=log, boot_id=boot_id,
-                save_every=STATE_EVERY, extra_events=extra_events, startup_events=startup_events,
+                self.scenario.genome,
+                self.scenario.constants,
+                module,
+                parents,
+                children,
+                clock=clock,
+                rng=rng,
+                publisher=publisher,
+                store=store,
+                log=log,
+                boot_id=boot_id,
+                save_every=STATE_EVERY,
+                extra_events=extra_events,
+                startup_events=startup_events,
             )
         except BaseException:
             if log is not None:
@@ -552,12 +578,22 @@ class Twin:
     def known(self, module: str) -> str:
         """``module`` if it is in the twin now; else a ConfigError naming the modules there are."""
         if module not in self.modules:
-            raise ConfigError(f"unknown module {module!r} (modules now: {', '.join(self.modules) or 'none'})", key="module")
+            raise ConfigError(
+                f"unknown module {module!r} (modules now: {', '.join(self.modules) or 'none'})", key="module"
+            )
         return module
 
     # --- what events do (called from the table in twin/events.py) ------------------------------
-    def add_module(self, module: str, level: str, parents: list[str], position: tuple[float, ...] = (0.0, 0.0, 0.0),
-                   lean: float = 0.0, lean_azimuth: float = 180.0, turn: float = 0.0) -> list[str]:
+    def add_module(
+        self,
+        module: str,
+        level: str,
+        parents: list[str],
+        position: tuple[float, ...] = (0.0, 0.0, 0.0),
+        lean: float = 0.0,
+        lean_azimuth: float = 180.0,
+        turn: float = 0.0,
+    ) -> list[str]:
         """Braid a module on (``parents == ["suggested"]``: at the suggested leaf); boot it;
         return the leaf ports it went into."""
         if parents == [SUGGESTED]:
@@ -653,16 +689,18 @@ class Twin:
         suggested add never take them, so no event finds its leaf taken."""
         if self._reserved_at[0] != self._next_event:
             ports: set[str] = set()
-            for ev in self.scenario.events[self._next_event:]:
+            for ev in self.scenario.events[self._next_event :]:
                 if ev.action == "add_module" and ev.params["parent"] != [SUGGESTED]:
                     ports.update(ev.params["parent"])
                 elif ev.action == "replug" and ev.params.get("port"):
                     ports.add(ev.params["port"])
             self._reserved_at = (self._next_event, frozenset(ports))
         reserved = set(self._reserved_at[1])
-        later = self.scenario.events[self._next_event:]
+        later = self.scenario.events[self._next_event :]
         for mid, waiting in self._unplugged.items():
-            if waiting and any(e.action == "replug" and e.params["module"] == mid and not e.params.get("port") for e in later):
+            if waiting and any(
+                e.action == "replug" and e.params["module"] == mid and not e.params.get("port") for e in later
+            ):
                 reserved.update(waiting)
         return frozenset(reserved)
 
@@ -792,9 +830,18 @@ class Twin:
     def summary(self, wall_seconds: float | None = None) -> dict[str, Any]:
         """The documented JSON summary of a run (see docs/twin.md)."""
         running = {m: mod.running for m, mod in self.modules.items()}
-        return run_summary(self.scenario, self.now(), wall_seconds, self.iterations, self.structure,
-                           {m: mod.level for m, mod in self.modules.items()}, running, self.grown, self.phases,
-                           wiring=self.wiring.name)
+        return run_summary(
+            self.scenario,
+            self.now(),
+            wall_seconds,
+            self.iterations,
+            self.structure,
+            {m: mod.level for m, mod in self.modules.items()},
+            running,
+            self.grown,
+            self.phases,
+            wiring=self.wiring.name,
+        )
 
     def structure_toml(self) -> str:
         """The structure as it stands now (``vmcbraid.structure``), light/tilt from the world."""

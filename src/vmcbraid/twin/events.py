@@ -44,12 +44,12 @@ class EventType:
 
     name: str
     keys: dict[str, str]
-    run: Callable[["Twin", "Event"], dict[str, Any]]
+    run: Callable[[Twin, Event], dict[str, Any]]
     required: tuple[str, ...] = ()
-    needs: frozenset[str] | Callable[["Event"], frozenset[str]] = field(default=frozenset())
+    needs: frozenset[str] | Callable[[Event], frozenset[str]] = field(default=frozenset())
     doc: str = ""
 
-    def needs_of(self, ev: "Event") -> frozenset[str]:
+    def needs_of(self, ev: Event) -> frozenset[str]:
         """What the wiring must do for ``ev``."""
         return self.needs(ev) if callable(self.needs) else self.needs
 
@@ -61,13 +61,13 @@ def _set(obj: Any, p: dict[str, Any], keys: tuple[str, ...]) -> None:
             setattr(obj, k, tuple(p[k]) if isinstance(p[k], (list, tuple)) else p[k])
 
 
-def _ambient(tw: "Twin", ev: "Event") -> dict[str, Any]:
+def _ambient(tw: Twin, ev: Event) -> dict[str, Any]:
     tw.world.environment.ambient = ev.params["value"]
     tw.world.changed()
     return {}
 
 
-def _lamp(tw: "Twin", ev: "Event") -> dict[str, Any]:
+def _lamp(tw: Twin, ev: Event) -> dict[str, Any]:
     from .world import Lamp
 
     p = ev.params
@@ -80,13 +80,13 @@ def _lamp(tw: "Twin", ev: "Event") -> dict[str, Any]:
     return {}
 
 
-def _remove_lamp(tw: "Twin", ev: "Event") -> dict[str, Any]:
+def _remove_lamp(tw: Twin, ev: Event) -> dict[str, Any]:
     tw.world.environment.lamps.pop(ev.params["id"], None)
     tw.world.changed()
     return {}
 
 
-def _shade(tw: "Twin", ev: "Event") -> dict[str, Any]:
+def _shade(tw: Twin, ev: Event) -> dict[str, Any]:
     from .world import Shade
 
     p = ev.params
@@ -99,13 +99,13 @@ def _shade(tw: "Twin", ev: "Event") -> dict[str, Any]:
     return {}
 
 
-def _remove_shade(tw: "Twin", ev: "Event") -> dict[str, Any]:
+def _remove_shade(tw: Twin, ev: Event) -> dict[str, Any]:
     tw.world.environment.shades.pop(ev.params["id"], None)
     tw.world.changed()
     return {}
 
 
-def _tilt(tw: "Twin", ev: "Event") -> dict[str, Any]:
+def _tilt(tw: Twin, ev: Event) -> dict[str, Any]:
     pl = tw.world.placements[tw.known(ev.params["module"])]
     _set(pl, ev.params, ("lean", "lean_azimuth", "turn"))
     tw.world.changed()
@@ -113,33 +113,38 @@ def _tilt(tw: "Twin", ev: "Event") -> dict[str, Any]:
 
 
 # --- the structure and the modules ---------------------------------------------------------
-def _add_module(tw: "Twin", ev: "Event") -> dict[str, Any]:
+def _add_module(tw: Twin, ev: Event) -> dict[str, Any]:
     p = ev.params
     parents = tw.add_module(
-        p["id"], p["level"], list(p["parent"]), tuple(p.get("position", (0.0, 0.0, 0.0))),
-        p.get("lean", 0.0), p.get("lean_azimuth", 180.0), p.get("turn", 0.0),
+        p["id"],
+        p["level"],
+        list(p["parent"]),
+        tuple(p.get("position", (0.0, 0.0, 0.0))),
+        p.get("lean", 0.0),
+        p.get("lean_azimuth", 180.0),
+        p.get("turn", 0.0),
     )
     return {"module": p["id"], "port": parents[0] if len(parents) == 1 else parents}
 
 
-def _remove_module(tw: "Twin", ev: "Event") -> dict[str, Any]:
+def _remove_module(tw: Twin, ev: Event) -> dict[str, Any]:
     tw.remove_module(tw.known(ev.params["module"]))
     return {}
 
 
-def _unplug(tw: "Twin", ev: "Event") -> dict[str, Any]:
+def _unplug(tw: Twin, ev: Event) -> dict[str, Any]:
     return {"ports": tw.unplug(tw.known(ev.params["module"]), ev.params.get("port"))}
 
 
-def _replug(tw: "Twin", ev: "Event") -> dict[str, Any]:
+def _replug(tw: Twin, ev: Event) -> dict[str, Any]:
     return {"port": tw.replug(tw.known(ev.params["module"]), ev.params.get("port"))}
 
 
-def _crash(tw: "Twin", ev: "Event") -> dict[str, Any]:
+def _crash(tw: Twin, ev: Event) -> dict[str, Any]:
     return {"iteration": tw.crash(tw.known(ev.params["module"]), ev.params.get("down"), ev)}
 
 
-def _restart(tw: "Twin", ev: "Event") -> dict[str, Any]:
+def _restart(tw: Twin, ev: Event) -> dict[str, Any]:
     resumed, boot = tw.restart(tw.known(ev.params["module"]))
     return {"resumed_iteration": resumed, "boot": boot}
 
@@ -153,34 +158,82 @@ EVENTS: dict[str, EventType] = {
         EventType("ambient", {"value": "nonneg"}, _ambient, ("value",), doc="room light"),
         EventType(
             "lamp",
-            {"id": "id", "position": "vector3", "direction": "vector3", "intensity": "nonneg", "beam_width": "angle360", "on": "bool"},
-            _lamp, ("id",), doc="move, aim, dim or switch a lamp; a new id with a position adds one",
+            {
+                "id": "id",
+                "position": "vector3",
+                "direction": "vector3",
+                "intensity": "nonneg",
+                "beam_width": "angle360",
+                "on": "bool",
+            },
+            _lamp,
+            ("id",),
+            doc="move, aim, dim or switch a lamp; a new id with a position adds one",
         ),
         EventType("remove_lamp", {"id": "id"}, _remove_lamp, ("id",), doc="take a lamp away"),
         EventType(
-            "shade", {"id": "id", "center": "vector3", "normal": "vector3", "size": "pair", "opacity": "unit"},
-            _shade, ("id",), doc="place or move a shade (a new one needs a center)",
+            "shade",
+            {"id": "id", "center": "vector3", "normal": "vector3", "size": "pair", "opacity": "unit"},
+            _shade,
+            ("id",),
+            doc="place or move a shade (a new one needs a center)",
         ),
         EventType("remove_shade", {"id": "id"}, _remove_shade, ("id",), doc="take a shade away"),
-        EventType("tilt", {"module": "module", **_PLACEMENT}, _tilt, ("module",), doc="tilt or bend a module (its children follow)"),
         EventType(
-            "add_module", {"id": "newmodule", "level": "level", "parent": "parent", **_PLACEMENT, "position": "vector3"},
-            _add_module, ("id", "parent"), frozenset({"start", "plug"}),
-            doc="braid a module on; parent = \"suggested\" takes the suggested leaf at that moment",
+            "tilt",
+            {"module": "module", **_PLACEMENT},
+            _tilt,
+            ("module",),
+            doc="tilt or bend a module (its children follow)",
         ),
-        EventType("remove_module", {"module": "module"}, _remove_module, ("module",), frozenset({"remove", "unplug"}),
-                  doc="take a module away (its children become roots)"),
-        EventType("unplug", {"module": "module", "port": "port"}, _unplug, ("module",), frozenset({"unplug"}),
-                  doc="pull the module's root out of port (default: all its parents)"),
-        EventType("replug", {"module": "module", "port": "port"}, _replug, ("module",), frozenset({"plug"}),
-                  doc="plug it back (default: where it was unplugged from)"),
         EventType(
-            "crash", {"module": "module", "down": "positive"}, _crash, ("module",),
+            "add_module",
+            {"id": "newmodule", "level": "level", "parent": "parent", **_PLACEMENT, "position": "vector3"},
+            _add_module,
+            ("id", "parent"),
+            frozenset({"start", "plug"}),
+            doc='braid a module on; parent = "suggested" takes the suggested leaf at that moment',
+        ),
+        EventType(
+            "remove_module",
+            {"module": "module"},
+            _remove_module,
+            ("module",),
+            frozenset({"remove", "unplug"}),
+            doc="take a module away (its children become roots)",
+        ),
+        EventType(
+            "unplug",
+            {"module": "module", "port": "port"},
+            _unplug,
+            ("module",),
+            frozenset({"unplug"}),
+            doc="pull the module's root out of port (default: all its parents)",
+        ),
+        EventType(
+            "replug",
+            {"module": "module", "port": "port"},
+            _replug,
+            ("module",),
+            frozenset({"plug"}),
+            doc="plug it back (default: where it was unplugged from)",
+        ),
+        EventType(
+            "crash",
+            {"module": "module", "down": "positive"},
+            _crash,
+            ("module",),
             lambda ev: frozenset({"stop", "start"}) if "down" in ev.params else frozenset({"stop"}),
             doc="the module's Pi crashes (restarts after down seconds if given)",
         ),
-        EventType("restart", {"module": "module"}, _restart, ("module",), frozenset({"start"}),
-                  doc="it boots again and resumes from its state file"),
+        EventType(
+            "restart",
+            {"module": "module"},
+            _restart,
+            ("module",),
+            frozenset({"start"}),
+            doc="it boots again and resumes from its state file",
+        ),
     )
 }
 """Every event type, by action name."""

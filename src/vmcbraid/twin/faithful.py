@@ -81,8 +81,11 @@ class FaithfulWiring:
         try:
             from ..hardware.mock import MockEnvironment  # noqa: F401
         except ImportError as exc:
-            raise ConfigError(f"faithful wiring needs gpiozero ({exc}); pip install 'vmc-braid[pi]'",
-                              source=scenario.source, key="wiring") from None
+            raise ConfigError(
+                f"faithful wiring needs gpiozero ({exc}); pip install 'vmc-braid[pi]'",
+                source=scenario.source,
+                key="wiring",
+            ) from None
         from ..node.app import load_wiring
 
         self.scenario = scenario
@@ -120,13 +123,20 @@ class FaithfulWiring:
 
         sc = self.scenario
         light, theta = self._environment(module)
-        env = MockEnvironment(light=light, theta=theta, noise=sc.sensors.light_noise, seed=zlib.crc32(f"{sc.seed}:{module}".encode()))
+        env = MockEnvironment(
+            light=light, theta=theta, noise=sc.sensors.light_noise, seed=zlib.crc32(f"{sc.seed}:{module}".encode())
+        )
         mock = open_mock_board(self.wiring, env)
         try:
             parents, children = ports_for_board(mock.board, sc.constants.V0)
             node = make_node(
-                module, parents, children, clock=self.clock, rng=random.Random(f"{sc.seed}:{module}"),
-                extra_events=mock.board.take_button_events, startup_events=[f"hardware: {p}" for p in mock.board.problems],
+                module,
+                parents,
+                children,
+                clock=self.clock,
+                rng=random.Random(f"{sc.seed}:{module}"),
+                extra_events=mock.board.take_button_events,
+                startup_events=[f"hardware: {p}" for p in mock.board.problems],
             )
         except BaseException:
             mock.close()
@@ -173,8 +183,14 @@ class FaithfulWiring:
         b = self._boards.get(module)
         return b.node if b is not None else None
 
-    def advance(self, t: float, inclusive: bool, pace: Pace | None, stop: threading.Event | None,
-                tick: Callable[[], None] | None) -> None:
+    def advance(
+        self,
+        t: float,
+        inclusive: bool,
+        pace: Pace | None,
+        stop: threading.Event | None,
+        tick: Callable[[], None] | None,
+    ) -> None:
         """Wait in real time until ``t``, feeding the boards' sensors every 0.1 s."""
         while True:
             for mid, b in self._boards.items():
@@ -195,8 +211,13 @@ class FaithfulWiring:
         self.stop(*reversed(list(self._boards)))
 
 
-def run_faithful(scenario: Scenario, out_dir: str | Path | None = None, until: float | None = None,
-                 progress: bool = True, decoder: str = "edge") -> dict[str, Any]:
+def run_faithful(
+    scenario: Scenario,
+    out_dir: str | Path | None = None,
+    until: float | None = None,
+    progress: bool = True,
+    decoder: str = "edge",
+) -> dict[str, Any]:
     """Run ``scenario`` in faithful wiring for ``until`` seconds (default: its duration);
     return the summary. (The same as ``Twin(scenario, out_dir, wiring="faithful")``.)"""
     from .engine import Twin
@@ -209,6 +230,7 @@ def run_faithful(scenario: Scenario, out_dir: str | Path | None = None, until: f
         end = scenario.duration if until is None else min(until, scenario.duration)
         bar = tqdm(total=round(end), unit="s", desc="real time", file=sys.stderr, disable=None)
     try:
+
         def show(t: float) -> None:
             if bar is not None:
                 bar.n = min(round(t), bar.total)

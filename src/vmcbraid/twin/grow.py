@@ -31,8 +31,8 @@ from ..model.advisor import LeafRank, natural_key, rank_free_leaves
 from ..model.structure import LEVELS, LeafPort
 from .events import EVENTS
 from .linkstate import Forest, forest_link_state
-from .sensors import leaf_noise
 from .scenario import SUGGESTED, AutoGrow, Event, ModuleDecl, Scenario
+from .sensors import leaf_noise
 from .world import Environment, Placement, World
 
 WORLD_ACTIONS = frozenset(name for name, e in EVENTS.items() if isinstance(e.needs, frozenset) and not e.needs)
@@ -48,8 +48,9 @@ class _WorldOnly:
 
     def known(self, module: str) -> str:
         if module not in self.world.placements:
-            raise ConfigError(f"unknown module {module!r} (modules now: {', '.join(self.world.placements) or 'none'})",
-                              key="module")
+            raise ConfigError(
+                f"unknown module {module!r} (modules now: {', '.join(self.world.placements) or 'none'})", key="module"
+            )
         return module
 
 
@@ -76,7 +77,9 @@ def steady_state(structure: Structure, genome: Genome, constants: RunConstants) 
     if not sol.converged or sol.cycle is not None:
         period = getattr(sol.cycle, "period", None)
         cyc = f", it cycles with period {period}" if period else ""
-        raise GrowthError(f"the solver did not settle in {sol.iterations} iterations (residual {sol.residual:.3g}{cyc})")
+        raise GrowthError(
+            f"the solver did not settle in {sol.iterations} iterations (residual {sol.residual:.3g}{cyc})"
+        )
     return sol.free_leaf_R
 
 
@@ -112,8 +115,16 @@ class Decision:
         def num(x: float) -> float | None:
             return None if math.isnan(x) else x
 
-        return {"module": self.module, "level": self.level, "port": self.port, "time": self.time,
-                "source": self.source, "share": num(self.share), "best": self.best, "best_share": num(self.best_share)}
+        return {
+            "module": self.module,
+            "level": self.level,
+            "port": self.port,
+            "time": self.time,
+            "source": self.source,
+            "share": num(self.share),
+            "best": self.best,
+            "best_share": num(self.best_share),
+        }
 
 
 @dataclass(frozen=True, slots=True)
@@ -278,21 +289,36 @@ def grow(
             _set_sensors(structure, index, light, tilt)
             return rank_free_leaves(solver(structure, g, sc.constants))
         rows = np.fromiter((index[m.id] for m in structure), dtype=np.intp, count=len(structure))
-        st = state[0] = forest_link_state(forest, tilt[rows], light[rows], g, sc.constants, link.noise,
-                                          link.quantisation, stability_samples, snap_rng, sensor_noise)
+        st = state[0] = forest_link_state(
+            forest,
+            tilt[rows],
+            light[rows],
+            g,
+            sc.constants,
+            link.noise,
+            link.quantisation,
+            stability_samples,
+            snap_rng,
+            sensor_noise,
+        )
         return rank_free_leaves(st.free_leaf_R(), _port_key)
 
     def can_still_grow() -> bool:
         """Whether a ranking can still be used: auto-grow has not reached the budget, or a
         later add_module event braids onto the suggested leaf."""
         return len(structure) < ag.max_modules or any(
-            e.action == "add_module" and e.params["parent"] == [SUGGESTED] for e in pending)
+            e.action == "add_module" and e.params["parent"] == [SUGGESTED] for e in pending
+        )
 
     def reserved() -> set[str]:
         """Leaves that later add_module events name: neither auto-grow nor a suggested add
         takes them (as in the twin)."""
-        return {port for e in pending if e.action == "add_module" and e.params["parent"] != [SUGGESTED]
-                for port in e.params["parent"]}
+        return {
+            port
+            for e in pending
+            if e.action == "add_module" and e.params["parent"] != [SUGGESTED]
+            for port in e.params["parent"]
+        }
 
     def candidates(r: list[LeafRank]) -> list[LeafRank]:
         taken = reserved()
@@ -357,7 +383,10 @@ def grow(
         if e.action not in WORLD_ACTIONS and e.action != "add_module":
             raise ConfigError(
                 f"the growth evaluator applies world events and add_module; a {e.action!r} event needs the "
-                "asynchronous twin (vmcbraid twin run)", source=sc.source, key=f"event[{e.index}].action")
+                "asynchronous twin (vmcbraid twin run)",
+                source=sc.source,
+                key=f"event[{e.index}].action",
+            )
     end = sc.duration
     suggested: LeafRank | None = None
     since = run_start = t_last = 0.0
@@ -382,7 +411,9 @@ def grow(
         # the sun moving on changes the light like a world event (growth first at equal times:
         # the modules' records do not show the new light yet)
         t_sun = next_tick if next_tick < t_grow and next_tick < t_event and can_still_grow() else math.inf
-        if (pending and t_event <= t_grow and t_event <= end) or t_sun <= end:  # events first at equal times, as in the twin
+        if (
+            pending and t_event <= t_grow and t_event <= end
+        ) or t_sun <= end:  # events first at equal times, as in the twin
             if t_sun < t_event:
                 now = advance(t_sun)
             else:
@@ -415,7 +446,9 @@ def grow(
         mid = _next_id(structure, reserved_ids)
         _place(world, structure, levels, ModuleDecl(mid, level, [suggested.port]))
         structure.attach(mid, port)
-        out.decisions.append(Decision(mid, level, suggested.port, now, "autogrow", suggested.share, best.port, best.share))
+        out.decisions.append(
+            Decision(mid, level, suggested.port, now, "autogrow", suggested.share, best.port, best.share)
+        )
         current = candidates(ranking(can_still_grow()))
         suggested = current[0] if current else None
         establish(now, survival(suggested, current))
@@ -485,9 +518,17 @@ def _keep_with_margin(ranking: list[LeafRank], current: LeafRank | None, margin:
     return top
 
 
-def _add_module_event(sc: Scenario, ev: Event, world: World, structure: Structure, levels: dict[str, str],
-                      out: Growth, ranking: Callable[[], list[LeafRank]], forced: list[str] | None,
-                      reserved: set[str]) -> None:
+def _add_module_event(
+    sc: Scenario,
+    ev: Event,
+    world: World,
+    structure: Structure,
+    levels: dict[str, str],
+    out: Growth,
+    ranking: Callable[[], list[LeafRank]],
+    forced: list[str] | None,
+    reserved: set[str],
+) -> None:
     p = ev.params
     parents = list(p["parent"])
     share = best_share = float("nan")
@@ -502,15 +543,24 @@ def _add_module_event(sc: Scenario, ev: Event, world: World, structure: Structur
         parents, share = [chosen.port], chosen.share
     elif forced:
         forced.pop(0)
-    decl = ModuleDecl(p["id"], p["level"], parents, tuple(p.get("position", (0.0, 0.0, 0.0))),  # type: ignore[arg-type]
-                      p.get("lean", 0.0), p.get("lean_azimuth", 180.0), p.get("turn", 0.0))
+    decl = ModuleDecl(
+        p["id"],
+        p["level"],
+        parents,
+        tuple(p.get("position", (0.0, 0.0, 0.0))),  # type: ignore[arg-type]
+        p.get("lean", 0.0),
+        p.get("lean_azimuth", 180.0),
+        p.get("turn", 0.0),
+    )
     try:
         _place(world, structure, levels, decl)
         for port in parents:
             structure.attach(decl.id, port)
     except ConfigError as exc:
         raise sc.error(f"at {ev.at:g} s: {exc.message}", "parent", ev.index) from None
-    out.decisions.append(Decision(decl.id, decl.level, parents[0], ev.at, "event", share, best or parents[0], best_share))
+    out.decisions.append(
+        Decision(decl.id, decl.level, parents[0], ev.at, "event", share, best or parents[0], best_share)
+    )
 
 
 def _place(world: World, structure: Structure, levels: dict[str, str], decl: ModuleDecl) -> None:

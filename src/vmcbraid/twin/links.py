@@ -60,7 +60,7 @@ class LinkModel:
 class Transmitter:
     """The sending half of one link end: a delay line of (arrival time, value)."""
 
-    __slots__ = ("clock", "latency", "alive", "_current", "_pending")
+    __slots__ = ("_current", "_pending", "alive", "clock", "latency")
 
     def __init__(self, clock: VirtualClock, latency: float) -> None:
         self.clock = clock
@@ -105,7 +105,7 @@ class FastLink:
         peer: the other end (None: nothing plugged in).
     """
 
-    __slots__ = ("clock", "model", "rng", "name", "tx", "peer", "closed")
+    __slots__ = ("clock", "closed", "model", "name", "peer", "rng", "tx")
 
     def __init__(self, clock: VirtualClock, model: LinkModel, rng: random.Random, name: str) -> None:
         self.clock = clock
@@ -117,7 +117,7 @@ class FastLink:
         self.closed = False
 
     # --- plugging (done by the twin, never by the node) ----------------------------------
-    def plug(self, other: "FastLink") -> None:
+    def plug(self, other: FastLink) -> None:
         """Connect this end and ``other`` (both directions)."""
         if self.peer is not None or other.peer is not None:
             raise ValueError(f"{self.name} or {other.name} is already plugged in")

@@ -48,16 +48,18 @@ def _cdf(x: np.ndarray) -> np.ndarray:
     return np.interp(x, _PHI_X, _PHI, left=0.0, right=1.0)
 
 
-def expected_reading(x: np.ndarray, noise: float, quantisation: float,
-                     f: Callable[[np.ndarray], np.ndarray] | None = None) -> np.ndarray:
+def expected_reading(
+    x: np.ndarray, noise: float, quantisation: float, f: Callable[[np.ndarray], np.ndarray] | None = None
+) -> np.ndarray:
     """``E[f(reading)]`` of a link carrying ``x`` (each clamped to [0, 1] as a transmitter
     does): reading = clamp(round((x + noise·Z) / q)·q, 0, 1), Z standard normal. ``f``
     defaults to the identity."""
     return expected_readings(x, noise, quantisation, [f or (lambda v: v)])[0]
 
 
-def expected_readings(x: np.ndarray, noise: float, quantisation: float,
-                      fs: list[Callable[[np.ndarray], np.ndarray]]) -> list[np.ndarray]:
+def expected_readings(
+    x: np.ndarray, noise: float, quantisation: float, fs: list[Callable[[np.ndarray], np.ndarray]]
+) -> list[np.ndarray]:
     """:func:`expected_reading` for several functions of the same readings at once."""
     x = np.clip(np.asarray(x, dtype=float), 0.0, 1.0)
     q = quantisation
@@ -99,8 +101,9 @@ class LinkState:
         return dict(zip(self.ports, self.R.tolist()))
 
 
-def link_steady_state(structure: Structure, genome: Genome, constants: RunConstants, noise: float,
-                      quantisation: float) -> dict[str, float] | None:
+def link_steady_state(
+    structure: Structure, genome: Genome, constants: RunConstants, noise: float, quantisation: float
+) -> dict[str, float] | None:
     """Expected R at every free leaf at steady state under the link model (module docstring);
     None when the structure is not a forest (a module with several parents)."""
     st = link_state(structure, genome, constants, noise, quantisation)
@@ -108,7 +111,9 @@ def link_steady_state(structure: Structure, genome: Genome, constants: RunConsta
 
 
 @lru_cache(maxsize=16)
-def _reading_table(noise: float, quantisation: float, beta: float) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+def _reading_table(
+    noise: float, quantisation: float, beta: float
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     """``E[reading]`` and ``log E[reading^β]`` on a grid of carried values ``x``, for
     interpolation: the grid is uniform in ``u = log(x + noise)`` (fine where the clamp at 0
     bends the readings, logarithmic above) plus fine points within 12 noise widths of 1.
@@ -154,7 +159,7 @@ class Forest:
     in_order: bool
 
     @classmethod
-    def build(cls, ids: list[str], parents: list[tuple[int, int] | None]) -> "Forest":
+    def build(cls, ids: list[str], parents: list[tuple[int, int] | None]) -> Forest:
         """From the modules' ids in structure order and each one's parent ``(structure
         index, leaf 0 or 1)`` (None: a root). The links must form a forest."""
         n = len(ids)
@@ -195,13 +200,23 @@ class Forest:
                     child[2 * pos[i] + leaf] = pos[kids[i][leaf]]
         roots = bounds[0][1] if bounds else 0
         # a level with one occupied leaf (a chain) indexes it by a slice: no index array
-        occ_levels = tuple(slice(occ[0], occ[0] + 1) if len(occ) == 1 else np.array(occ, dtype=np.intp) for occ in occupied)
-        return cls(np.array(order, dtype=np.intp), tuple(bounds), occ_levels, np.array(parent_leaf, dtype=np.intp),
-                   np.array(free, dtype=np.intp), tuple(ports), tuple(child), np.array(parent_leaf[roots:], dtype=np.intp),
-                   order == list(range(n)))
+        occ_levels = tuple(
+            slice(occ[0], occ[0] + 1) if len(occ) == 1 else np.array(occ, dtype=np.intp) for occ in occupied
+        )
+        return cls(
+            np.array(order, dtype=np.intp),
+            tuple(bounds),
+            occ_levels,
+            np.array(parent_leaf, dtype=np.intp),
+            np.array(free, dtype=np.intp),
+            tuple(ports),
+            tuple(child),
+            np.array(parent_leaf[roots:], dtype=np.intp),
+            order == list(range(n)),
+        )
 
     @classmethod
-    def of(cls, structure: Structure) -> "Forest | None":
+    def of(cls, structure: Structure) -> Forest | None:
         """The forest of a structure; None when a module has several parents."""
         mods = list(structure)
         index = {m.id: i for i, m in enumerate(mods)}
@@ -213,8 +228,15 @@ class Forest:
         return cls.build([m.id for m in mods], parents)
 
 
-def link_state(structure: Structure, genome: Genome, constants: RunConstants, noise: float, quantisation: float,
-               samples: int = 0, rng: np.random.Generator | None = None) -> LinkState | None:
+def link_state(
+    structure: Structure,
+    genome: Genome,
+    constants: RunConstants,
+    noise: float,
+    quantisation: float,
+    samples: int = 0,
+    rng: np.random.Generator | None = None,
+) -> LinkState | None:
     """The expected steady state (and ``samples`` snapshots, drawn from ``rng``) of a forest
     under the link model; None when a module has several parents.
 
@@ -226,8 +248,9 @@ def link_state(structure: Structure, genome: Genome, constants: RunConstants, no
         return None
     mods = list(structure)
     sensors = np.array([(*m.tilt, *m.light) for m in mods], dtype=float).reshape(len(mods), 4)
-    return forest_link_state(forest, sensors[:, :2], sensors[:, 2:], genome, constants, noise, quantisation,
-                             samples, rng)
+    return forest_link_state(
+        forest, sensors[:, :2], sensors[:, 2:], genome, constants, noise, quantisation, samples, rng
+    )
 
 
 try:  # the ufunc behind np.clip, without its Python wrapper
@@ -265,9 +288,18 @@ def _over_the_wire(x: np.ndarray, noise: np.ndarray, q: float) -> None:
     _clip(x, 0.0, 1.0, out=x)
 
 
-def forest_link_state(forest: Forest, tilt: np.ndarray, light: np.ndarray, genome: Genome, constants: RunConstants,
-                      noise: float, quantisation: float, samples: int = 0,
-                      rng: np.random.Generator | None = None, sensor_noise: tuple[float, float] = (0.0, 0.0)) -> LinkState:
+def forest_link_state(
+    forest: Forest,
+    tilt: np.ndarray,
+    light: np.ndarray,
+    genome: Genome,
+    constants: RunConstants,
+    noise: float,
+    quantisation: float,
+    samples: int = 0,
+    rng: np.random.Generator | None = None,
+    sensor_noise: tuple[float, float] = (0.0, 0.0),
+) -> LinkState:
     """:func:`link_state` on a :class:`Forest` with each module's ``tilt`` and ``light``
     ``(n, 2)`` in the structure's order (the fast path of the growth evaluator).
     ``sensor_noise``: the standard deviations of a leaf's λ and φ as its sensors read them

@@ -154,8 +154,23 @@ class Scenario:
 
 
 # --- loading -----------------------------------------------------------------------------
-TOP_KEYS = ("format", "version", "name", "description", "duration", "seed", "wiring", "genome",
-            "constants", "link", "sensors", "environment", "module", "event", "autogrow")
+TOP_KEYS = (
+    "format",
+    "version",
+    "name",
+    "description",
+    "duration",
+    "seed",
+    "wiring",
+    "genome",
+    "constants",
+    "link",
+    "sensors",
+    "environment",
+    "module",
+    "event",
+    "autogrow",
+)
 DURATION_LIMIT = 365 * 86400.0
 """The longest scenario (seconds of virtual time): one year."""
 SEED_LIMIT = 2**63 - 1
@@ -201,15 +216,34 @@ def parse_scenario(text: str, source: str = "scenario", base_dir: str | os.PathL
     genome = _genome(root, base_dir)
     constants = RunConstants.from_table(root.table("constants"))
     if constants.wait_max <= 0.0:
-        raise root.table("constants").error("the twin needs a wait between iterations: set wait_max > 0 (seconds)", "wait_max")
+        raise root.table("constants").error(
+            "the twin needs a wait between iterations: set wait_max > 0 (seconds)", "wait_max"
+        )
     link = _link(root.table("link"))
     sensors = _sensors(root.table("sensors"))
     env, self_shading = _environment(root.table("environment"), duration)
     modules = _modules(root)
     events = _events(root, duration)
     autogrow = _autogrow(root.table("autogrow"))
-    sc = Scenario(name, description, duration, seed, wiring, genome, constants, link, sensors, env, self_shading,
-                  modules, events, autogrow, source, text, doc)
+    sc = Scenario(
+        name,
+        description,
+        duration,
+        seed,
+        wiring,
+        genome,
+        constants,
+        link,
+        sensors,
+        env,
+        self_shading,
+        modules,
+        events,
+        autogrow,
+        source,
+        text,
+        doc,
+    )
     _check_story(sc)
     return sc
 
@@ -252,11 +286,19 @@ def _sensors(t: Table) -> SensorModel:
     )
 
 
-def _vector(t: Table, key: str, n: int, default: Any = None, *, low: float = -SPACE_LIMIT, nonzero: bool = False) -> tuple[float, ...]:
+def _vector(
+    t: Table, key: str, n: int, default: Any = None, *, low: float = -SPACE_LIMIT, nonzero: bool = False
+) -> tuple[float, ...]:
     from ..model.reader import REQUIRED
 
-    v = t.numbers(key, n, REQUIRED if default is None else default, low=low, high=SPACE_LIMIT,
-                  what=f"a list of {n} numbers in [{low:g}, {SPACE_LIMIT:g}]")
+    v = t.numbers(
+        key,
+        n,
+        REQUIRED if default is None else default,
+        low=low,
+        high=SPACE_LIMIT,
+        what=f"a list of {n} numbers in [{low:g}, {SPACE_LIMIT:g}]",
+    )
     if nonzero and all(x == 0.0 for x in v):
         raise t.error("expected a direction, found the zero vector", key)
     return v
@@ -291,7 +333,18 @@ def _shade(t: Table, existing: Shade | None = None) -> Shade:
     )
 
 
-_SUN_KEYS = {"latitude", "longitude", "date", "time", "end_time", "speed", "utc_offset", "north", "intensity", "diffuse"}
+_SUN_KEYS = {
+    "latitude",
+    "longitude",
+    "date",
+    "time",
+    "end_time",
+    "speed",
+    "utc_offset",
+    "north",
+    "intensity",
+    "diffuse",
+}
 
 
 def _clock_hours(t: Table, key: str, default: str) -> float:
@@ -326,7 +379,9 @@ def _sun(t: Table, duration: float) -> Sun:
         except ValueError:
             raise t.error(f"expected a date such as 2024-06-21, found {found(date)}", "date") from None
     if isinstance(date, dt.datetime) or not isinstance(date, dt.date):
-        raise t.error(f"expected a date such as 2024-06-21 (no time of day: that is `time`), found {found(date)}", "date")
+        raise t.error(
+            f"expected a date such as 2024-06-21 (no time of day: that is `time`), found {found(date)}", "date"
+        )
     start = _clock_hours(t, "time", "12:00")
     if "end_time" in t and "speed" in t:
         raise t.error("give either end_time (the day's course over the scenario) or speed, not both", "speed")
@@ -334,7 +389,9 @@ def _sun(t: Table, duration: float) -> Sun:
     if "end_time" in t:
         end = _clock_hours(t, "end_time", "12:00")
         if end <= start:
-            raise t.error(f"end_time must be after time ({start:g} h); the sun's course stays within one day", "end_time")
+            raise t.error(
+                f"end_time must be after time ({start:g} h); the sun's course stays within one day", "end_time"
+            )
         speed = (end - start) * 3600.0 / duration
     return Sun(
         latitude=lat,
@@ -424,7 +481,9 @@ def _events(root: Table, duration: float) -> list[Event]:
         if at < 0.0:
             raise t.error(f"{at:g} s is in the past: events happen at 0 s or later", "at")
         if at < last:
-            raise t.error(f"{at:g} s is in the past: the event before it is at {last:g} s (list events in time order)", "at")
+            raise t.error(
+                f"{at:g} s is in the past: the event before it is at {last:g} s (list events in time order)", "at"
+            )
         if at > duration:
             raise t.error(f"{at:g} s is after the end of the scenario (duration = {duration:g} s)", "at")
         last = at
@@ -532,19 +591,27 @@ def _check_story(sc: Scenario) -> None:
         a, p = ev.action, ev.params
         if a == "lamp":
             if p["id"] not in lamps and "position" not in p:
-                raise sc.error(f"unknown lamp {p['id']!r}; a new lamp needs a position [x, y, z] (metres)", "id", ev.index)
+                raise sc.error(
+                    f"unknown lamp {p['id']!r}; a new lamp needs a position [x, y, z] (metres)", "id", ev.index
+                )
             lamps.add(p["id"])
         elif a == "remove_lamp":
             if p["id"] not in lamps:
-                raise sc.error(f"unknown lamp {p['id']!r} (lamps then: {', '.join(sorted(lamps)) or 'none'})", "id", ev.index)
+                raise sc.error(
+                    f"unknown lamp {p['id']!r} (lamps then: {', '.join(sorted(lamps)) or 'none'})", "id", ev.index
+                )
             lamps.discard(p["id"])
         elif a == "shade":
             if p["id"] not in shades and "center" not in p:
-                raise sc.error(f"unknown shade {p['id']!r}; a new shade needs a center [x, y, z] (metres)", "id", ev.index)
+                raise sc.error(
+                    f"unknown shade {p['id']!r}; a new shade needs a center [x, y, z] (metres)", "id", ev.index
+                )
             shades.add(p["id"])
         elif a == "remove_shade":
             if p["id"] not in shades:
-                raise sc.error(f"unknown shade {p['id']!r} (shades then: {', '.join(sorted(shades)) or 'none'})", "id", ev.index)
+                raise sc.error(
+                    f"unknown shade {p['id']!r} (shades then: {', '.join(sorted(shades)) or 'none'})", "id", ev.index
+                )
             shades.discard(p["id"])
         elif a == "add_module":
             try:
@@ -558,7 +625,9 @@ def _check_story(sc: Scenario) -> None:
                 for port in p["parent"]:
                     pm = LeafPort.parse(port).module
                     if pm not in st:
-                        raise sc.error(f"unknown module {pm!r} in leaf port {port!r} at {ev.at:g} s", "parent", ev.index)
+                        raise sc.error(
+                            f"unknown module {pm!r} in leaf port {port!r} at {ev.at:g} s", "parent", ev.index
+                        )
                     try:
                         st.attach(p["id"], port)
                     except StructureError as exc:
@@ -573,8 +642,15 @@ def _check_story(sc: Scenario) -> None:
             mid = need_module(ev)
             port = p.get("port")
             if port is not None and LeafPort.parse(port).module not in st:
-                raise sc.error(f"unknown module {LeafPort.parse(port).module!r} in leaf port {port!r}", "port", ev.index)
-            if a == "unplug" and port is not None and not uncertain and LeafPort.parse(port) not in st.module(mid).parents:
+                raise sc.error(
+                    f"unknown module {LeafPort.parse(port).module!r} in leaf port {port!r}", "port", ev.index
+                )
+            if (
+                a == "unplug"
+                and port is not None
+                and not uncertain
+                and LeafPort.parse(port) not in st.module(mid).parents
+            ):
                 raise sc.error(f"module {mid!r} is not plugged into {port!r} at {ev.at:g} s", "port", ev.index)
         elif ACTIONS[a].get("module") == "module":  # any other event acting on a module (tilt, crash, ...)
             need_module(ev)

@@ -11,13 +11,12 @@ and φ comes from the runtime's own :func:`~vmcbraid.hardware.tilt.tilt_from_acc
 
 from __future__ import annotations
 
+import math
 import random
 
 from ..hardware.interfaces import LightReading, SensorError, TiltReading
 from ..hardware.tilt import tilt_from_accel
 from .world import World
-
-import math
 
 ADC_LEVELS = 1023.0
 DARK = 0.05

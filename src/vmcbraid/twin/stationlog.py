@@ -28,7 +28,7 @@ STATION_FILE = "station.csv"
 
 
 class _Seen:
-    __slots__ = ("record", "boot_id", "restarts", "gaps", "messages")
+    __slots__ = ("boot_id", "gaps", "messages", "record", "restarts")
 
     def __init__(self, rec: IterationRecord) -> None:
         self.record = rec
@@ -113,9 +113,16 @@ class TwinStationLog:
                 continue  # retired, as at a station
             row = {"station_time": round(t, 6), **record_to_row(s.record)}
             row.update(
-                parents=";".join(parents.get(m, [])), inferred_parents="", last_seen=s.record.time,
-                stale=int(age > self.stale_after), gaps=s.gaps, restarts=s.restarts, seq="", messages=s.messages,
-                late=0, clock_step=0,
+                parents=";".join(parents.get(m, [])),
+                inferred_parents="",
+                last_seen=s.record.time,
+                stale=int(age > self.stale_after),
+                gaps=s.gaps,
+                restarts=s.restarts,
+                seq="",
+                messages=s.messages,
+                late=0,
+                clock_step=0,
             )
             w.writerow(["" if row.get(c) is None else row.get(c, "") for c in STATION_CSV_COLUMNS])
             n += 1

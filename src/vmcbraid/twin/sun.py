@@ -60,7 +60,7 @@ class Sun:
     def moment(self, t: float) -> _dt.datetime:
         """The moment (UTC, aware) at scenario time ``t`` seconds."""
         local = _dt.datetime.combine(self.date, _dt.time(0, 0)) + _dt.timedelta(hours=self.time, seconds=t * self.speed)
-        return (local - _dt.timedelta(hours=self.utc_offset)).replace(tzinfo=_dt.timezone.utc)
+        return (local - _dt.timedelta(hours=self.utc_offset)).replace(tzinfo=_dt.UTC)
 
     def step(self) -> float:
         """Scenario seconds between two recomputations of the sun (it moves 15° an hour:
@@ -83,7 +83,11 @@ class Sun:
     def light(self, t: float) -> tuple[np.ndarray, float, float]:
         """(direction, direct light, sky light) at scenario time ``t``."""
         elev, az = self.position(t)
-        return direction_from(elev, az, self.north), self.intensity * direct_factor(elev), self.diffuse * sky_factor(elev)
+        return (
+            direction_from(elev, az, self.north),
+            self.intensity * direct_factor(elev),
+            self.diffuse * sky_factor(elev),
+        )
 
 
 def direction_from(elevation_deg: float, azimuth_deg: float, north_deg: float) -> np.ndarray:

@@ -80,8 +80,14 @@ class Wiring(Protocol):
         """The running node of ``module`` (None while it is off)."""
         ...
 
-    def advance(self, t: float, inclusive: bool, pace: Pace | None, stop: threading.Event | None,
-                tick: Callable[[], None] | None) -> None:
+    def advance(
+        self,
+        t: float,
+        inclusive: bool,
+        pace: Pace | None,
+        stop: threading.Event | None,
+        tick: Callable[[], None] | None,
+    ) -> None:
         """Let the modules run until run time ``t`` (with ``inclusive``, also what happens at
         exactly ``t``); ``pace`` (if given) holds virtual time back to a speed; ``tick`` (if
         given) is called now and then (progress); return early when ``stop`` is set."""
@@ -193,8 +199,14 @@ class FastWiring:
         self._seq += 1
         heapq.heappush(self._heap, (t, self._seq, module, generation))
 
-    def advance(self, t: float, inclusive: bool, pace: Pace | None, stop: threading.Event | None,
-                tick: Callable[[], None] | None) -> None:
+    def advance(
+        self,
+        t: float,
+        inclusive: bool,
+        pace: Pace | None,
+        stop: threading.Event | None,
+        tick: Callable[[], None] | None,
+    ) -> None:
         heap = self._heap
         clock = self.clock
         modules = self._modules

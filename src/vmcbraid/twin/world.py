@@ -28,7 +28,7 @@ from __future__ import annotations
 import math
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
-from functools import lru_cache
+from functools import cache, lru_cache
 
 import numpy as np
 
@@ -39,7 +39,7 @@ try:  # the ufunc behind np.clip, without its Python wrapper (a plant's arrays a
 except ImportError:  # numpy 1.x
     from numpy.core.umath import clip as _clip  # type: ignore[no-redef]
 
-LEVEL_GEOMETRY: dict[str, "LevelGeometry"] = {}
+LEVEL_GEOMETRY: dict[str, LevelGeometry] = {}
 
 
 @dataclass(frozen=True, slots=True)
@@ -132,7 +132,7 @@ class _LevelFrames:
     offsets: np.ndarray
 
 
-@lru_cache(maxsize=None)
+@cache
 def _level_frames(level: str) -> _LevelFrames:
     g = LEVEL_GEOMETRY[level]
     normals = np.zeros((2, 4, 3))
@@ -171,10 +171,14 @@ def _frames_of(levels: tuple[str, ...]) -> _ModuleFrames:
     n = len(levels)
     frames = [_level_frames(level) for level in levels]
     out = _ModuleFrames(
-        np.array([f.stem for f in frames]).reshape(n, 1), np.array([f.arm for f in frames]).reshape(n, 1, 1),
-        np.array([f.arms for f in frames]).reshape(n, 2, 3, 3), np.array([f.normals for f in frames]).reshape(n, 2, 4, 3),
-        np.array([f.offsets for f in frames]).reshape(n, 2, 4, 3), np.repeat(np.array([f.radius for f in frames]), 3),
-        3 * np.arange(n)[:, None] + np.array([1, 2]))
+        np.array([f.stem for f in frames]).reshape(n, 1),
+        np.array([f.arm for f in frames]).reshape(n, 1, 1),
+        np.array([f.arms for f in frames]).reshape(n, 2, 3, 3),
+        np.array([f.normals for f in frames]).reshape(n, 2, 4, 3),
+        np.array([f.offsets for f in frames]).reshape(n, 2, 4, 3),
+        np.repeat(np.array([f.radius for f in frames]), 3),
+        3 * np.arange(n)[:, None] + np.array([1, 2]),
+    )
     for x in (out.stem, out.arm, out.arms, out.normals, out.offsets, out.radii, out.own):
         x.flags.writeable = False
     return out
@@ -296,12 +300,12 @@ class _Rays:
     """The room light's rays' light per unit of room light (when there is room light: the
     first columns; a move of the sun changes only their scale and the sun's own column)."""
     has_sun: bool
-    tubes: "_Tubes"
+    tubes: _Tubes
     _buffers: dict[str, np.ndarray] = field(default_factory=dict)
 
     ROWS = ("start", "D", "term", "blocked", "own", "dd", "nrm", "sky_base")
 
-    def extend(self, new: "_Rays") -> None:
+    def extend(self, new: _Rays) -> None:
         """Add ``new``'s photoresistors after these (in place)."""
         for name in self.ROWS:
             setattr(self, name, _append_rows(self._buffers, name, getattr(self, name), getattr(new, name)))
@@ -325,17 +329,19 @@ class _Tubes:
     FIELDS = ("a", "E", "ee", "r2", "mid", "mm", "lim")
 
     @classmethod
-    def of(cls, seg_a: np.ndarray, seg_b: np.ndarray, radii: np.ndarray) -> "_Tubes":
+    def of(cls, seg_a: np.ndarray, seg_b: np.ndarray, radii: np.ndarray) -> _Tubes:
         E = seg_b - seg_a
         ee = np.einsum("ij,ij->i", E, E)
         mid = seg_a + 0.5 * E
         reach = 0.5 * np.sqrt(ee) + radii
-        return cls(seg_a, E, ee, radii * radii, mid, np.einsum("ij,ij->i", mid, mid), reach * reach * (1.0 + 1e-9) + 1e-12)
+        return cls(
+            seg_a, E, ee, radii * radii, mid, np.einsum("ij,ij->i", mid, mid), reach * reach * (1.0 + 1e-9) + 1e-12
+        )
 
     def __len__(self) -> int:
         return len(self.a)
 
-    def extend(self, other: "_Tubes") -> None:
+    def extend(self, other: _Tubes) -> None:
         """Add ``other``'s tubes after these (in place)."""
         for name in self.FIELDS:
             setattr(self, name, _append_rows(self._buffers, name, getattr(self, name), getattr(other, name)))
@@ -401,8 +407,12 @@ class World:
         version: bumped on every change; sensor caches compare it.
     """
 
-    def __init__(self, environment: Environment | None = None, self_shading: bool = True,
-                 clock: Callable[[], float] | None = None) -> None:
+    def __init__(
+        self,
+        environment: Environment | None = None,
+        self_shading: bool = True,
+        clock: Callable[[], float] | None = None,
+    ) -> None:
         self.environment = environment or Environment()
         self.self_shading = self_shading
         self.clock = clock
@@ -521,7 +531,9 @@ class World:
         (the mean of each leaf's 4 photoresistors, each clamped to 1 as the sensors do) and
         φ ``(n, 2)`` (as :meth:`tilt`)."""
         self._refresh()
-        light = np.add.reduce(_clip(self._light, 0.0, 1.0), axis=2) / 4 if len(self._light) else np.zeros((0, 2))  # the mean
+        light = (
+            np.add.reduce(_clip(self._light, 0.0, 1.0), axis=2) / 4 if len(self._light) else np.zeros((0, 2))
+        )  # the mean
         tilt = 1.0 - np.arccos(_clip(self._up[:, :, 2], -1.0, 1.0)) / math.pi if len(self._up) else np.zeros((0, 2))
         return self._index, light, tilt
 
@@ -570,9 +582,11 @@ class World:
                 return False
             posed.add(m)
         added = set(self._appended)
-        return not any(p.mount is not None and p.mount[0] in added for m, p in self.placements.items() if m not in added)
+        return not any(
+            p.mount is not None and p.mount[0] in added for m, p in self.placements.items() if m not in added
+        )
 
-    def _append(self, ids: list[str], before: "_Rays | None" = None) -> None:
+    def _append(self, ids: list[str], before: _Rays | None = None) -> None:
         """Pose ``ids`` (after the modules already posed) and add their sensors and tubes.
 
         ``before``: the rays of the last refresh, when this one recomputes every module (the
@@ -650,7 +664,7 @@ class World:
             base_R = base_R @ lean_rotation(p.lean, p.lean_azimuth)
         return Pose(origin, base_R)
 
-    def _rays_of(self, pos: np.ndarray, nrm: np.ndarray, own: np.ndarray, tubes: "_Tubes") -> "_Rays":
+    def _rays_of(self, pos: np.ndarray, nrm: np.ndarray, own: np.ndarray, tubes: _Tubes) -> _Rays:
         """Every ray that brings light to the photoresistors at ``pos`` facing ``nrm``: the
         room light's directions (with the sun's sky light), the sun, then the lamps; each with
         its contribution when no tube is in the way (Lambert, beam, distance and shades
@@ -709,10 +723,22 @@ class World:
             D = np.concatenate(starts, axis=1)
             term = np.concatenate(terms, axis=1)
         D = np.ascontiguousarray(D)
-        return _Rays(start=pos, D=D, term=term, blocked=np.zeros(term.shape, dtype=bool), own=own,
-                     dd=np.einsum("pkc,pkc->pk", D, D), nrm=nrm, sky_base=sky_base, has_sun=direct > 0.0, tubes=tubes)
+        return _Rays(
+            start=pos,
+            D=D,
+            term=term,
+            blocked=np.zeros(term.shape, dtype=bool),
+            own=own,
+            dd=np.einsum("pkc,pkc->pk", D, D),
+            nrm=nrm,
+            sky_base=sky_base,
+            has_sun=direct > 0.0,
+            tubes=tubes,
+        )
 
-    def _sun_rays(self, pos: np.ndarray, nrm: np.ndarray, sun_dir: np.ndarray, direct: float) -> tuple[np.ndarray, np.ndarray]:
+    def _sun_rays(
+        self, pos: np.ndarray, nrm: np.ndarray, sun_dir: np.ndarray, direct: float
+    ) -> tuple[np.ndarray, np.ndarray]:
         """The sun's ray of each photoresistor, ``(P, 1, 3)``, and the light it brings, ``(P, 1)``."""
         lam = np.maximum(0.0, nrm @ np.asarray(sun_dir, dtype=float))[:, None]  # (P, 1)
         D = np.broadcast_to(np.asarray(sun_dir, dtype=float)[None, None, :] * AMBIENT_RAY_LENGTH, (len(pos), 1, 3))
@@ -741,8 +767,9 @@ class World:
             rays.term[:, ks] = term[:, 0]
             rays.blocked[:, ks] = False
             if self.self_shading and len(rays.tubes):
-                rays.blocked[:, ks] = _rays_hit_tubes(rays.start, rays.D[:, ks : ks + 1], rays.dd[:, ks : ks + 1],
-                                                      rays.own, rays.tubes, term > 0.0)[:, 0]
+                rays.blocked[:, ks] = _rays_hit_tubes(
+                    rays.start, rays.D[:, ks : ks + 1], rays.dd[:, ks : ks + 1], rays.own, rays.tubes, term > 0.0
+                )[:, 0]
         self._light = np.maximum(np.where(rays.blocked, 0.0, rays.term).sum(axis=1), 0.0).reshape(-1, 2, 4)
         return True
 
@@ -753,7 +780,8 @@ class World:
         if not shades:
             return _OPEN
         n, c, u, v, hu, hv, transmit = _shade_frames(
-            tuple((tuple(sh.center), tuple(sh.normal), tuple(sh.size), float(sh.opacity)) for sh in shades))
+            tuple((tuple(sh.center), tuple(sh.normal), tuple(sh.size), float(sh.opacity)) for sh in shades)
+        )
         denom = D @ n.T  # (P, K, S)
         with np.errstate(divide="ignore", invalid="ignore"):
             t = np.einsum("psk,sk->ps", c[None, :, :] - start[:, None, :], n)[:, None, :] / denom
@@ -763,7 +791,7 @@ class World:
         return np.where(hit & inside, transmit, 1.0).prod(axis=2)
 
 
-def shade_axes(normal: "np.typing.ArrayLike") -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+def shade_axes(normal: np.typing.ArrayLike) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """A shade's unit normal and its in-plane axes ``(n, u, v)``: ``v`` the world's up
     projected onto the plane (+y where the shade lies flat), ``u = v × n``."""
     n = np.asarray(normal, dtype=float)
@@ -776,13 +804,17 @@ def shade_axes(normal: "np.typing.ArrayLike") -> tuple[np.ndarray, np.ndarray, n
 
 
 @lru_cache(maxsize=256)
-def _shade_frames(shades: tuple[tuple[tuple[float, ...], tuple[float, ...], tuple[float, ...], float], ...]) -> tuple[np.ndarray, ...]:
+def _shade_frames(
+    shades: tuple[tuple[tuple[float, ...], tuple[float, ...], tuple[float, ...], float], ...],
+) -> tuple[np.ndarray, ...]:
     """Per shade (centre, normal, size, opacity): its unit normal, centre, in-plane axes
     (v as near "up" as the plane allows), half sizes and the light it lets through."""
     out: list[list[object]] = [[], [], [], [], [], [], []]
     for center, normal, size, opacity in shades:
         n, u_axis, v_axis = shade_axes(normal)
-        for lst, x in zip(out, (n, np.asarray(center, dtype=float), u_axis, v_axis, size[0] / 2, size[1] / 2, 1.0 - opacity)):
+        for lst, x in zip(
+            out, (n, np.asarray(center, dtype=float), u_axis, v_axis, size[0] / 2, size[1] / 2, 1.0 - opacity)
+        ):
             lst.append(x)
     return tuple(np.array(x) for x in out)
 
@@ -821,8 +853,13 @@ def _known_blocked(before: _Rays | None, rays: _Rays) -> tuple[np.ndarray, np.nd
     if before is None or before.D.shape != rays.D.shape or len(before.tubes) != len(rays.tubes):
         return None
     t0, t1 = before.tubes, rays.tubes
-    if not (np.array_equal(before.start, rays.start) and np.array_equal(before.own, rays.own)
-            and np.array_equal(t0.a, t1.a) and np.array_equal(t0.E, t1.E) and np.array_equal(t0.r2, t1.r2)):
+    if not (
+        np.array_equal(before.start, rays.start)
+        and np.array_equal(before.own, rays.own)
+        and np.array_equal(t0.a, t1.a)
+        and np.array_equal(t0.E, t1.E)
+        and np.array_equal(t0.r2, t1.r2)
+    ):
         return None
     tested = (before.D == rays.D).all(axis=2) & (before.term > 0.0)
     return tested, before.blocked & tested
@@ -884,8 +921,14 @@ def _rays_hit_tubes(
     return out
 
 
-def _segment_distance2(p: np.ndarray, d1: np.ndarray, q: np.ndarray, d2: np.ndarray,
-                       a: np.ndarray | None = None, e: np.ndarray | None = None) -> np.ndarray:
+def _segment_distance2(
+    p: np.ndarray,
+    d1: np.ndarray,
+    q: np.ndarray,
+    d2: np.ndarray,
+    a: np.ndarray | None = None,
+    e: np.ndarray | None = None,
+) -> np.ndarray:
     """Squared distance between segments ``p + s·d1`` and ``q + t·d2`` (s, t in 0..1), ``(M, 3)``
     each; ``a`` and ``e`` are ``|d1|²`` and ``|d2|²`` if known."""
     r = p - q

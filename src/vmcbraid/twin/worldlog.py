@@ -57,7 +57,7 @@ class WorldState:
     sun: Sun | None = None
 
     @classmethod
-    def of(cls, world: World, time: float) -> "WorldState":
+    def of(cls, world: World, time: float) -> WorldState:
         env = world.environment
         return cls(
             time=float(time),
@@ -71,8 +71,12 @@ class WorldState:
 
     def world(self, time: float | None = None) -> World:
         """A world with this state (its sun at ``time``, default this state's time)."""
-        env = Environment(self.ambient, {lp.id: replace(lp) for lp in self.lamps},
-                          {sh.id: replace(sh) for sh in self.shades}, self.sun)
+        env = Environment(
+            self.ambient,
+            {lp.id: replace(lp) for lp in self.lamps},
+            {sh.id: replace(sh) for sh in self.shades},
+            self.sun,
+        )
         t = self.time if time is None else float(time)
         w = World(env, self.self_shading, clock=lambda: t)
         for p in self.placements:
@@ -93,41 +97,89 @@ class WorldState:
             "ambient": self.ambient,
             "self_shading": self.self_shading,
             "modules": [
-                {"id": p.id, "level": p.level, "mount": list(p.mount) if p.mount else None, "position": list(p.position),
-                 "lean": p.lean, "lean_azimuth": p.lean_azimuth, "turn": p.turn}
+                {
+                    "id": p.id,
+                    "level": p.level,
+                    "mount": list(p.mount) if p.mount else None,
+                    "position": list(p.position),
+                    "lean": p.lean,
+                    "lean_azimuth": p.lean_azimuth,
+                    "turn": p.turn,
+                }
                 for p in self.placements
             ],
-            "lamps": [{**asdict(lp), "position": list(lp.position), "direction": list(lp.direction)} for lp in self.lamps],
-            "shades": [{**asdict(sh), "center": list(sh.center), "normal": list(sh.normal), "size": list(sh.size)} for sh in self.shades],
+            "lamps": [
+                {**asdict(lp), "position": list(lp.position), "direction": list(lp.direction)} for lp in self.lamps
+            ],
+            "shades": [
+                {**asdict(sh), "center": list(sh.center), "normal": list(sh.normal), "size": list(sh.size)}
+                for sh in self.shades
+            ],
             "sun": None if self.sun is None else {**asdict(self.sun), "date": self.sun.date.isoformat()},
         }
 
     @classmethod
-    def from_json(cls, d: dict[str, Any]) -> "WorldState":
+    def from_json(cls, d: dict[str, Any]) -> WorldState:
         placements = []
         for m in d["modules"]:
             mount = m.get("mount")
             if m["level"] not in LEVEL_GEOMETRY:
                 raise ValueError(f"unknown level {m['level']!r}")
-            placements.append(Placement(
-                str(m["id"]), str(m["level"]), (str(mount[0]), int(mount[1])) if mount else None,
-                tuple(float(x) for x in m.get("position", (0, 0, 0))),  # type: ignore[arg-type]
-                float(m.get("lean", 0.0)), float(m.get("lean_azimuth", 180.0)), float(m.get("turn", 0.0)),
-            ))
-        lamps = tuple(Lamp(str(x["id"]), tuple(map(float, x["position"])), float(x.get("intensity", 1.0)),  # type: ignore[arg-type]
-                           tuple(map(float, x.get("direction", (0, 0, -1)))), float(x.get("beam_width", 90.0)),  # type: ignore[arg-type]
-                           bool(x.get("on", True))) for x in d.get("lamps", []))
-        shades = tuple(Shade(str(x["id"]), tuple(map(float, x["center"])), tuple(map(float, x.get("normal", (1, 0, 0)))),  # type: ignore[arg-type]
-                             tuple(map(float, x.get("size", (1, 1)))), float(x.get("opacity", 1.0)))  # type: ignore[arg-type]
-                       for x in d.get("shades", []))
+            placements.append(
+                Placement(
+                    str(m["id"]),
+                    str(m["level"]),
+                    (str(mount[0]), int(mount[1])) if mount else None,
+                    tuple(float(x) for x in m.get("position", (0, 0, 0))),  # type: ignore[arg-type]
+                    float(m.get("lean", 0.0)),
+                    float(m.get("lean_azimuth", 180.0)),
+                    float(m.get("turn", 0.0)),
+                )
+            )
+        lamps = tuple(
+            Lamp(
+                str(x["id"]),
+                tuple(map(float, x["position"])),
+                float(x.get("intensity", 1.0)),  # type: ignore[arg-type]
+                tuple(map(float, x.get("direction", (0, 0, -1)))),
+                float(x.get("beam_width", 90.0)),  # type: ignore[arg-type]
+                bool(x.get("on", True)),
+            )
+            for x in d.get("lamps", [])
+        )
+        shades = tuple(
+            Shade(
+                str(x["id"]),
+                tuple(map(float, x["center"])),
+                tuple(map(float, x.get("normal", (1, 0, 0)))),  # type: ignore[arg-type]
+                tuple(map(float, x.get("size", (1, 1)))),
+                float(x.get("opacity", 1.0)),
+            )  # type: ignore[arg-type]
+            for x in d.get("shades", [])
+        )
         s = d.get("sun")
         sun = None
         if s is not None:
-            sun = Sun(float(s["latitude"]), float(s["longitude"]), _dt.date.fromisoformat(s["date"]), float(s.get("time", 12.0)),
-                      float(s.get("utc_offset", 0.0)), float(s.get("speed", 1.0)), float(s.get("north", 0.0)),
-                      float(s.get("intensity", 1.0)), float(s.get("diffuse", 0.2)))
-        return cls(float(d["time"]), tuple(placements), float(d.get("ambient", 0.0)), bool(d.get("self_shading", True)),
-                   lamps, shades, sun)
+            sun = Sun(
+                float(s["latitude"]),
+                float(s["longitude"]),
+                _dt.date.fromisoformat(s["date"]),
+                float(s.get("time", 12.0)),
+                float(s.get("utc_offset", 0.0)),
+                float(s.get("speed", 1.0)),
+                float(s.get("north", 0.0)),
+                float(s.get("intensity", 1.0)),
+                float(s.get("diffuse", 0.2)),
+            )
+        return cls(
+            float(d["time"]),
+            tuple(placements),
+            float(d.get("ambient", 0.0)),
+            bool(d.get("self_shading", True)),
+            lamps,
+            shades,
+            sun,
+        )
 
 
 class WorldLog:
@@ -197,7 +249,7 @@ class WorldLog:
                 self._file = None
 
     @classmethod
-    def load(cls, path: str | os.PathLike[str]) -> "WorldLog":
+    def load(cls, path: str | os.PathLike[str]) -> WorldLog:
         """Read a ``world.jsonl``; a foreign or broken file is one :class:`ConfigError`
         naming the file and line."""
         from ..files import read_text
@@ -214,16 +266,24 @@ class WorldLog:
             try:
                 d = json.loads(line)
             except json.JSONDecodeError as exc:
-                raise ConfigError(f"not JSON ({exc.msg}); expected one JSON object per line", source=source, line=n) from None
+                raise ConfigError(
+                    f"not JSON ({exc.msg}); expected one JSON object per line", source=source, line=n
+                ) from None
             except (ValueError, RecursionError) as exc:  # nested too deep, an integer of too many digits
-                raise ConfigError(f"malformed JSON line ({type(exc).__name__}: {short(str(exc), 80)}); expected one JSON object per line",
-                                  source=source, line=n) from None
+                raise ConfigError(
+                    f"malformed JSON line ({type(exc).__name__}: {short(str(exc), 80)}); expected one JSON object per line",
+                    source=source,
+                    line=n,
+                ) from None
             if n == 1:
                 if not isinstance(d, dict) or d.get("format") != WORLD_FORMAT:
                     raise ConfigError(f"expected a header line with format = {WORLD_FORMAT!r}", source=source, line=1)
                 if d.get("version") != WORLD_VERSION:
-                    raise ConfigError(f"version {d.get('version')!r} of {WORLD_FORMAT} is not known; expected {WORLD_VERSION}",
-                                      source=source, line=1)
+                    raise ConfigError(
+                        f"version {d.get('version')!r} of {WORLD_FORMAT} is not known; expected {WORLD_VERSION}",
+                        source=source,
+                        line=1,
+                    )
                 continue
             try:
                 if not isinstance(d, dict):
@@ -240,5 +300,7 @@ def header() -> dict[str, Any]:
     return {
         "format": WORLD_FORMAT,
         "version": WORLD_VERSION,
-        "levels": {k: {"stem": g.stem, "arm": g.arm, "splay": g.splay, "radius": g.radius} for k, g in LEVEL_GEOMETRY.items()},
+        "levels": {
+            k: {"stem": g.stem, "arm": g.arm, "splay": g.splay, "radius": g.radius} for k, g in LEVEL_GEOMETRY.items()
+        },
     }

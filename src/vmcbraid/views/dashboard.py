@@ -61,8 +61,13 @@ HISTORY_BADGE = {
     "color": "#6b4500",
 }
 
-LEAVES_WARNING = {**HISTORY_BADGE, "background": "#ffe3e0", "border": "1px solid #c0392b", "color": "#7b1c12",
-                  "cursor": "help"}
+LEAVES_WARNING = {
+    **HISTORY_BADGE,
+    "background": "#ffe3e0",
+    "border": "1px solid #c0392b",
+    "color": "#7b1c12",
+    "cursor": "help",
+}
 """More growing tips than 1/σ (the whole warning is its tooltip)."""
 
 #: Pixels per layout unit of :mod:`vmcbraid.views.plant`.
@@ -87,8 +92,13 @@ STYLESHEET: list[dict[str, Any]] = [
     },
     {
         "selector": "node.root",
-        "style": {"shape": "round-rectangle", "text-valign": "center",
-                  "text-halign": "right", "text-margin-x": 6, "font-weight": "bold"},
+        "style": {
+            "shape": "round-rectangle",
+            "text-valign": "center",
+            "text-halign": "right",
+            "text-margin-x": 6,
+            "font-weight": "bold",
+        },
     },
     {"selector": "node.leaf", "style": {"text-valign": "top", "text-margin-y": -4}},
     {"selector": "node.root.compact", "style": {"text-halign": "center", "text-valign": "center", "text-margin-x": 0}},
@@ -109,7 +119,10 @@ STYLESHEET: list[dict[str, Any]] = [
         "style": {"width": 2, "line-color": "#999", "line-style": "dotted", "target-arrow-shape": "none"},
     },
     {"selector": "edge.unplugged", "style": {"line-color": "#d00000", "line-style": "dashed", "width": 3}},
-    {"selector": ".stale", "style": {"opacity": 0.35, "border-style": "dashed", "border-width": 3, "border-color": "#555"}},
+    {
+        "selector": ".stale",
+        "style": {"opacity": 0.35, "border-style": "dashed", "border-width": 3, "border-color": "#555"},
+    },
     {"selector": "edge.stale", "style": {"line-style": "dashed"}},
     {"selector": "node.missing", "style": {"background-color": "#cccccc", "border-style": "dashed"}},
     {"selector": "node:selected", "style": {"overlay-color": "#00a0ff", "overlay-opacity": 0.25, "overlay-padding": 6}},
@@ -211,14 +224,21 @@ def plant_elements(plant: Plant, canvas: tuple[float, float] | None = None) -> l
         label = labels.get(n.id, n.label)
         if n.kind == "root" and compact:
             classes.append("compact")  # the module's number on its node (the ids' common prefix left out)
-            label = n.label[len(prefix):] or n.label
+            label = n.label[len(prefix) :] or n.label
         big = 1.25 if n.kind == "root" else (1.4 if n.suggested else 1.0)
         els.append(
             {
                 "data": {
-                    "id": n.id, "module": n.module, "label": label, "colour": n.colour,
-                    "R": n.R, "leaf": n.leaf, "share": n.share, "fs": round(fs * (1.15 if n.suggested else 1.0), 2),
-                    "size": round(size * big, 2), "name": n.label,
+                    "id": n.id,
+                    "module": n.module,
+                    "label": label,
+                    "colour": n.colour,
+                    "R": n.R,
+                    "leaf": n.leaf,
+                    "share": n.share,
+                    "fs": round(fs * (1.15 if n.suggested else 1.0), 2),
+                    "size": round(size * big, 2),
+                    "name": n.label,
                 },
                 "position": {"x": n.x * SCALE_X, "y": -n.z * SCALE_Z},
                 "classes": " ".join(classes),
@@ -256,8 +276,16 @@ def _legend() -> html.Div:
     stops = ", ".join(f"{c} {100 * x:.0f}%" for x, c in RESOURCE_SCALE)
     return html.Div(
         id="legend",
-        style={"display": "flex", "columnGap": "16px", "rowGap": "2px", "alignItems": "center", "flexWrap": "wrap",
-               "fontSize": "12px", "flex": "0 0 auto", "paddingTop": "4px"},
+        style={
+            "display": "flex",
+            "columnGap": "16px",
+            "rowGap": "2px",
+            "alignItems": "center",
+            "flexWrap": "wrap",
+            "fontSize": "12px",
+            "flex": "0 0 auto",
+            "paddingTop": "4px",
+        },
         children=[
             html.Div(
                 [
@@ -265,14 +293,28 @@ def _legend() -> html.Div:
                         [html.B("R "), html.Span("0 least"), html.Span("0.5"), html.Span("1 most")],
                         style={"display": "flex", "justifyContent": "space-between", "width": "200px"},
                     ),
-                    html.Div(style={"width": "200px", "height": "10px", "background": f"linear-gradient(to right, {stops})",
-                                    "border": "1px solid #444"}, id="legend-bar"),
+                    html.Div(
+                        style={
+                            "width": "200px",
+                            "height": "10px",
+                            "background": f"linear-gradient(to right, {stops})",
+                            "border": "1px solid #444",
+                        },
+                        id="legend-bar",
+                    ),
                 ]
             ),
             html.Span(
                 [
-                    html.Span(style={"width": "40px", "height": f"{MAX_WIDTH / 1.5:g}px", "background": "#5b4a2f",
-                                     "display": "inline-block", "verticalAlign": "middle"}),
+                    html.Span(
+                        style={
+                            "width": "40px",
+                            "height": f"{MAX_WIDTH / 1.5:g}px",
+                            "background": "#5b4a2f",
+                            "display": "inline-block",
+                            "verticalAlign": "middle",
+                        }
+                    ),
                     " arrow width: V (widest now = full)",
                 ]
             ),
@@ -286,7 +328,10 @@ def _legend() -> html.Div:
 
 def _timeseries(module: str, records: list[IterationRecord], focus_leaf: int) -> go.Figure:
     fig = make_subplots(
-        rows=5, cols=1, shared_xaxes=True, vertical_spacing=0.035,
+        rows=5,
+        cols=1,
+        shared_xaxes=True,
+        vertical_spacing=0.035,
         subplot_titles=("S (success)", "V (vessel)", "R (resource)", HELP_LIGHT, HELP_TILT),
     )
     if records:
@@ -305,21 +350,38 @@ def _timeseries(module: str, records: list[IterationRecord], focus_leaf: int) ->
             )
             for row, ys in enumerate(series, 1):
                 fig.add_trace(
-                    go.Scatter(x=t, y=ys, mode="lines", name=port, legendgroup=port, showlegend=row == 1,
-                               line={"color": colours[i], "width": width}),
-                    row=row, col=1,
+                    go.Scatter(
+                        x=t,
+                        y=ys,
+                        mode="lines",
+                        name=port,
+                        legendgroup=port,
+                        showlegend=row == 1,
+                        line={"color": colours[i], "width": width},
+                    ),
+                    row=row,
+                    col=1,
                 )
         fig.add_trace(
-            go.Scatter(x=t, y=[None if r is None else r.R for r in rows], mode="lines", name=f"{module} R",
-                       line={"color": "#555", "dash": "dash", "width": 1.2}),
-            row=3, col=1,
+            go.Scatter(
+                x=t,
+                y=[None if r is None else r.R for r in rows],
+                mode="lines",
+                name=f"{module} R",
+                line={"color": "#555", "dash": "dash", "width": 1.2},
+            ),
+            row=3,
+            col=1,
         )
         fig.update_xaxes(title_text=axis_label(t0), row=5, col=1)
         for row in (3, 4, 5):
             fig.update_yaxes(range=[-0.03, 1.03], row=row, col=1)
     fig.update_layout(
-        height=640, margin={"l": 50, "r": 10, "t": 70, "b": 40}, uirevision=module,
-        title={"text": f"{module}", "x": 0.01, "y": 0.985}, legend={"orientation": "h", "y": 1.1, "x": 0.2},
+        height=640,
+        margin={"l": 50, "r": 10, "t": 70, "b": 40},
+        uirevision=module,
+        title={"text": f"{module}", "x": 0.01, "y": 0.985},
+        legend={"orientation": "h", "y": 1.1, "x": 0.2},
     )
     fig.update_annotations(font_size=12)
     return fig
@@ -358,21 +420,31 @@ def _status_block(snap: StationSnapshot, module: str) -> list[Any]:
             else:
                 leaves.append(f"{port}: free (R {rec.R_out[i]:.3f})" + (f", but {child} is listed" if child else ""))
         rows.append(("leaf ports", "; ".join(leaves)))
-        rows.append(("R, S_m", f"R {rec.R:.4f} ({'generated' if rec.generated else 'from parents'}), S_m {rec.S_m:.4f}"))
+        rows.append(
+            ("R, S_m", f"R {rec.R:.4f} ({'generated' if rec.generated else 'from parents'}), S_m {rec.S_m:.4f}")
+        )
         if rec.events:
             rows.append(("events (latest record)", ", ".join(rec.events)))
     elif plugged:
         rows.append(("plugged into", ", ".join(plugged)))
-    return [html.Table([html.Tr([html.Th(k, style={"textAlign": "left", "paddingRight": "12px"}), html.Td(v)]) for k, v in rows],
-                       id="status-table")]
+    return [
+        html.Table(
+            [html.Tr([html.Th(k, style={"textAlign": "left", "paddingRight": "12px"}), html.Td(v)]) for k, v in rows],
+            id="status-table",
+        )
+    ]
 
 
 RECENT_EVENTS = 8
 """Events of the whole structure shown under "last events"."""
 
 
-def _collect_events(view: StationView, snap: StationSnapshot, recent: collections.deque[tuple[float, str, str]],
-                    seen: dict[str, tuple[str, int]]) -> None:
+def _collect_events(
+    view: StationView,
+    snap: StationSnapshot,
+    recent: collections.deque[tuple[float, str, str]],
+    seen: dict[str, tuple[str, int]],
+) -> None:
     """Add the events of every module's records since the last refresh (newest last)."""
     new = []
     for m, rec in snap.records.items():
@@ -394,8 +466,13 @@ def _recent_block(recent: collections.deque[tuple[float, str, str]]) -> Any:
     if not recent:
         return html.Div("last events of the structure: none yet", id="recent-none", style={"color": "#666"})
     items = [html.Li(f"{clock_text(t)}  {m}: {e}") for t, m, e in reversed(recent)]
-    return html.Details([html.Summary(f"last events of the structure ({len(recent)})"),
-                         html.Ul(items, id="recent-list", style={"margin": "2px 0", "paddingLeft": "18px"})], open=True)
+    return html.Details(
+        [
+            html.Summary(f"last events of the structure ({len(recent)})"),
+            html.Ul(items, id="recent-list", style={"margin": "2px 0", "paddingLeft": "18px"}),
+        ],
+        open=True,
+    )
 
 
 def create_app(
@@ -430,11 +507,24 @@ def create_app(
     # the page fills the window: the header on top, below it the plant (filling what is
     # left of the height, its legend under it) and the details column, which scrolls itself
     app.layout = html.Div(
-        style={"fontFamily": "DejaVu Sans, Arial, sans-serif", "margin": "0", "padding": "8px 10px",
-               "height": "100vh", "boxSizing": "border-box", "display": "flex", "flexDirection": "column"},
+        style={
+            "fontFamily": "DejaVu Sans, Arial, sans-serif",
+            "margin": "0",
+            "padding": "8px 10px",
+            "height": "100vh",
+            "boxSizing": "border-box",
+            "display": "flex",
+            "flexDirection": "column",
+        },
         children=[
             html.Div(
-                style={"display": "flex", "gap": "24px", "alignItems": "baseline", "flexWrap": "wrap", "flex": "0 0 auto"},
+                style={
+                    "display": "flex",
+                    "gap": "24px",
+                    "alignItems": "baseline",
+                    "flexWrap": "wrap",
+                    "flex": "0 0 auto",
+                },
                 children=[
                     html.H2(title, style={"margin": "0", "fontSize": "22px"}),
                     html.Span(id="clock"),
@@ -449,24 +539,80 @@ def create_app(
                 children=[
                     html.Div(
                         id="plant-column",
-                        style={"flex": "1 1 58%", "minWidth": "420px", "display": "flex", "flexDirection": "column",
-                               "minHeight": "0"},
-                        children=[dcc.Tabs(id="plant-view", value="graph", style={"height": "34px", "flex": "0 0 auto"},
-                                           parent_style={"flex": "1 1 auto", "display": "flex", "flexDirection": "column", "minHeight": "0"}, content_style={"flex": "1 1 auto", "display": "flex", "flexDirection": "column", "minHeight": "0"},
-                                           children=[dcc.Tab(label="plant graph", value="graph", style=_TAB, selected_style=_TAB_ON, children=[html.Div(style={**{"flex": "1 1 auto", "display": "flex", "flexDirection": "column", "minHeight": "0"}, "height": "100%"}, children=[
-                            cyto.Cytoscape(
-                                id="plant",
-                                elements=[],
-                                layout={"name": "preset", "fit": True, "padding": 40},
-                                stylesheet=STYLESHEET,
-                                style={"width": "100%", "flex": "1 1 auto", "minHeight": "300px", "height": "100%",
-                                       "border": "1px solid #ddd", "background": "#fbfaf5"},
-                                autoungrabify=True,
-                                minZoom=0.05,
-                                maxZoom=4,
-                            ),
-                            _legend(),
-                        ])]), dcc.Tab(label="3D", value="3d", style=_TAB, selected_style=_TAB_ON, children=[layout_3d(world_log is not None)])])],
+                        style={
+                            "flex": "1 1 58%",
+                            "minWidth": "420px",
+                            "display": "flex",
+                            "flexDirection": "column",
+                            "minHeight": "0",
+                        },
+                        children=[
+                            dcc.Tabs(
+                                id="plant-view",
+                                value="graph",
+                                style={"height": "34px", "flex": "0 0 auto"},
+                                parent_style={
+                                    "flex": "1 1 auto",
+                                    "display": "flex",
+                                    "flexDirection": "column",
+                                    "minHeight": "0",
+                                },
+                                content_style={
+                                    "flex": "1 1 auto",
+                                    "display": "flex",
+                                    "flexDirection": "column",
+                                    "minHeight": "0",
+                                },
+                                children=[
+                                    dcc.Tab(
+                                        label="plant graph",
+                                        value="graph",
+                                        style=_TAB,
+                                        selected_style=_TAB_ON,
+                                        children=[
+                                            html.Div(
+                                                style={
+                                                    **{
+                                                        "flex": "1 1 auto",
+                                                        "display": "flex",
+                                                        "flexDirection": "column",
+                                                        "minHeight": "0",
+                                                    },
+                                                    "height": "100%",
+                                                },
+                                                children=[
+                                                    cyto.Cytoscape(
+                                                        id="plant",
+                                                        elements=[],
+                                                        layout={"name": "preset", "fit": True, "padding": 40},
+                                                        stylesheet=STYLESHEET,
+                                                        style={
+                                                            "width": "100%",
+                                                            "flex": "1 1 auto",
+                                                            "minHeight": "300px",
+                                                            "height": "100%",
+                                                            "border": "1px solid #ddd",
+                                                            "background": "#fbfaf5",
+                                                        },
+                                                        autoungrabify=True,
+                                                        minZoom=0.05,
+                                                        maxZoom=4,
+                                                    ),
+                                                    _legend(),
+                                                ],
+                                            )
+                                        ],
+                                    ),
+                                    dcc.Tab(
+                                        label="3D",
+                                        value="3d",
+                                        style=_TAB,
+                                        selected_style=_TAB_ON,
+                                        children=[layout_3d(world_log is not None)],
+                                    ),
+                                ],
+                            )
+                        ],
                     ),
                     html.Div(
                         style={"flex": "1 1 42%", "minWidth": "380px", "overflowY": "auto", "minHeight": "0"},
@@ -474,8 +620,12 @@ def create_app(
                             html.Div("Click a module or leaf to see its time series and status.", id="hint"),
                             html.Div(id="recent", style={"fontSize": "13px", "margin": "4px 0"}),
                             html.Div(id="status"),
-                            dcc.Graph(id="timeseries", figure=go.Figure(), config={"displaylogo": False},
-                                      style={"display": "none"}),
+                            dcc.Graph(
+                                id="timeseries",
+                                figure=go.Figure(),
+                                config={"displaylogo": False},
+                                style={"display": "none"},
+                            ),
                         ],
                     ),
                 ],
@@ -517,14 +667,22 @@ def create_app(
         snap = view.snapshot()
         plant = build_plant(snap)
         sug = plant.suggestion
-        text = f"suggestion: braid the next module onto {sug.port} ({100 * sug.share:.0f}% of the resource)" if sug else "no free leaf"
+        text = (
+            f"suggestion: braid the next module onto {sug.port} ({100 * sug.share:.0f}% of the resource)"
+            if sug
+            else "no free leaf"
+        )
         badge = history_text(advisor(snap))
         badge_style = HISTORY_BADGE if badge else {"display": "none"}
         stale = sorted(m for m, s in snap.status.items() if s.stale)
         n = len(plant.modules)
         health = f"{n} module{'s' if n != 1 else ''}" + (f" · stale: {', '.join(stale)}" if stale else " · all live")
         size = None
-        if isinstance(canvas, list) and len(canvas) == 2 and all(isinstance(v, (int, float)) and v > 50 for v in canvas):
+        if (
+            isinstance(canvas, list)
+            and len(canvas) == 2
+            and all(isinstance(v, (int, float)) and v > 50 for v in canvas)
+        ):
             size = (float(canvas[0]), float(canvas[1]))
         # refit the view only when the structure or the window changed, so a user's zoom and pan stay put
         shape = [[e.source, e.target] for e in plant.edges] + [[str(size)]]
@@ -536,8 +694,18 @@ def create_app(
         free = sum(1 for nd in plant.nodes if nd.free)
         warning = leaves_warning(free) if free else None
         warn = (f"⚠ {free} free leaves > 1/σ", warning, LEAVES_WARNING) if warning else ("", "", {"display": "none"})
-        return (plant_elements(plant, size), layout, shape, header_text(snap.time), text, badge, badge_style, health,
-                recent, *warn)
+        return (
+            plant_elements(plant, size),
+            layout,
+            shape,
+            header_text(snap.time),
+            text,
+            badge,
+            badge_style,
+            health,
+            recent,
+            *warn,
+        )
 
     register_3d(app, view, world_log)
 
@@ -617,17 +785,33 @@ def guard_requests(server: flask.Flask) -> None:
         counts[kind] += 1
         if counts[kind] <= 5:  # then quiet: a scanner must not flood the log
             what = " ".join(str(exc).split())[:200]  # one line, whatever the exception says
-            _http_log.warning("dashboard: answered %d to %s %r (%s: %s)%s", code, req.method, req.path[:200], kind,
-                              what, " (further ones of this kind are not logged)" if counts[kind] == 5 else "")
+            _http_log.warning(
+                "dashboard: answered %d to %s %r (%s: %s)%s",
+                code,
+                req.method,
+                req.path[:200],
+                kind,
+                what,
+                " (further ones of this kind are not logged)" if counts[kind] == 5 else "",
+            )
         _http_log.debug("dashboard: the request raised", exc_info=exc)
-        return flask.Response(f"{code} {'Not Found' if code == 404 else 'Bad Request'}\n", status=code, mimetype="text/plain")
+        return flask.Response(
+            f"{code} {'Not Found' if code == 404 else 'Bad Request'}\n", status=code, mimetype="text/plain"
+        )
 
     server.register_error_handler(Exception, refuse)
     server.extensions["vmcbraid_refused"] = counts
 
 
-def _make_server(app: dash.Dash, host: str, port: int, *, threads: int = SERVER_THREADS,
-                 connections: int = SERVER_CONNECTIONS, idle_timeout: int = SERVER_IDLE_TIMEOUT) -> Any:
+def _make_server(
+    app: dash.Dash,
+    host: str,
+    port: int,
+    *,
+    threads: int = SERVER_THREADS,
+    connections: int = SERVER_CONNECTIONS,
+    idle_timeout: int = SERVER_IDLE_TIMEOUT,
+) -> Any:
     """The waitress server of ``app``.
 
     Raises:
@@ -639,10 +823,19 @@ def _make_server(app: dash.Dash, host: str, port: int, *, threads: int = SERVER_
         raise ConfigError(f"expected a TCP port 0..65535, found {port!r}", key="port")
     try:
         return waitress.create_server(
-            app.server, host=host, port=port, threads=threads, connection_limit=connections,
-            channel_timeout=idle_timeout, cleanup_interval=max(1, min(10, idle_timeout)),
-            max_request_body_size=SERVER_MAX_BODY, max_request_header_size=SERVER_MAX_HEADER,
-            asyncore_use_poll=True, expose_tracebacks=False, ident="vmcbraid", clear_untrusted_proxy_headers=True,
+            app.server,
+            host=host,
+            port=port,
+            threads=threads,
+            connection_limit=connections,
+            channel_timeout=idle_timeout,
+            cleanup_interval=max(1, min(10, idle_timeout)),
+            max_request_body_size=SERVER_MAX_BODY,
+            max_request_header_size=SERVER_MAX_HEADER,
+            asyncore_use_poll=True,
+            expose_tracebacks=False,
+            ident="vmcbraid",
+            clear_untrusted_proxy_headers=True,
         )
     except (OSError, ValueError, OverflowError) as exc:
         why = exc.strerror if isinstance(exc, OSError) and exc.strerror else str(exc)
@@ -686,9 +879,16 @@ class DashboardServer:
         srv.task_dispatcher.shutdown(timeout=5)
 
 
-def start_server(view: StationView, host: str = "127.0.0.1", port: int = 8050, *, threads: int = SERVER_THREADS,
-                 connections: int = SERVER_CONNECTIONS, idle_timeout: int = SERVER_IDLE_TIMEOUT,
-                 **app_kwargs: Any) -> DashboardServer:
+def start_server(
+    view: StationView,
+    host: str = "127.0.0.1",
+    port: int = 8050,
+    *,
+    threads: int = SERVER_THREADS,
+    connections: int = SERVER_CONNECTIONS,
+    idle_timeout: int = SERVER_IDLE_TIMEOUT,
+    **app_kwargs: Any,
+) -> DashboardServer:
     """Serve the dashboard from a daemon thread; ``port=0`` picks a free port.
 
     Args:

@@ -42,29 +42,74 @@ def layout_3d(has_world: bool) -> html.Div:
     return html.Div(
         id="plant3d-tab",
         children=[
-            dcc.Graph(id="plant3d", figure={"data": [], "layout": {"height": HEIGHT}}, config=CONFIG,
-                      style={"height": f"{HEIGHT}px"}),
+            dcc.Graph(
+                id="plant3d",
+                figure={"data": [], "layout": {"height": HEIGHT}},
+                config=CONFIG,
+                style={"height": f"{HEIGHT}px"},
+            ),
             html.Div(
-                style={"display": "flex", "gap": "14px", "alignItems": "center", "flexWrap": "wrap", "fontSize": "13px"},
+                style={
+                    "display": "flex",
+                    "gap": "14px",
+                    "alignItems": "center",
+                    "flexWrap": "wrap",
+                    "fontSize": "13px",
+                },
                 children=[
-                    html.Div(dcc.Slider(id="plant3d-time", min=0, max=1, value=1, step=None, marks={},
-                                        updatemode="mouseup", tooltip={"placement": "bottom"}),
-                             style={"flex": "1 1 320px", "minWidth": "260px"}),
-                    dcc.Checklist(id="plant3d-follow", options=[{"label": " follow", "value": "follow"}], value=["follow"],
-                                  inline=True),
+                    html.Div(
+                        dcc.Slider(
+                            id="plant3d-time",
+                            min=0,
+                            max=1,
+                            value=1,
+                            step=None,
+                            marks={},
+                            updatemode="mouseup",
+                            tooltip={"placement": "bottom"},
+                        ),
+                        style={"flex": "1 1 320px", "minWidth": "260px"},
+                    ),
+                    dcc.Checklist(
+                        id="plant3d-follow",
+                        options=[{"label": " follow", "value": "follow"}],
+                        value=["follow"],
+                        inline=True,
+                    ),
                     html.Span("poses:"),
-                    dcc.RadioItems(id="plant3d-poses", options=options, value="world" if has_world else "sensors", inline=True,
-                                   inputStyle={"marginLeft": "6px"}),
+                    dcc.RadioItems(
+                        id="plant3d-poses",
+                        options=options,
+                        value="world" if has_world else "sensors",
+                        inline=True,
+                        inputStyle={"marginLeft": "6px"},
+                    ),
                 ],
             ),
             html.Div(
-                style={"display": "flex", "gap": "10px", "alignItems": "center", "flexWrap": "wrap", "fontSize": "13px",
-                       "marginTop": "4px"},
+                style={
+                    "display": "flex",
+                    "gap": "10px",
+                    "alignItems": "center",
+                    "flexWrap": "wrap",
+                    "fontSize": "13px",
+                    "marginTop": "4px",
+                },
                 children=[
                     html.Span(id="plant3d-caption"),
-                    dcc.Dropdown(id="plant3d-format", clearable=False, value="glb", style={"width": "120px"},
-                                 options=[{"label": x, "value": x} for x in ("glb", "obj", "ply", "graphml", "json")]),
-                    dcc.Checklist(id="plant3d-env", options=[{"label": " lamps and shades", "value": "env"}], value=[], inline=True),
+                    dcc.Dropdown(
+                        id="plant3d-format",
+                        clearable=False,
+                        value="glb",
+                        style={"width": "120px"},
+                        options=[{"label": x, "value": x} for x in ("glb", "obj", "ply", "graphml", "json")],
+                    ),
+                    dcc.Checklist(
+                        id="plant3d-env",
+                        options=[{"label": " lamps and shades", "value": "env"}],
+                        value=[],
+                        inline=True,
+                    ),
                     html.Button("download", id="plant3d-download-button"),
                     dcc.Download(id="plant3d-download"),
                     dcc.Store(id="plant3d-drawn"),
@@ -107,7 +152,11 @@ def register_3d(app: dash.Dash, view: StationView, world_log: WorldLog | None = 
     # the WebGL canvas at the screen's pixel ratio (Plotly's default, 2, draws four times the
     # pixels of an ordinary screen: the slowest part of a redraw in software WebGL)
     app.clientside_callback(
-        "function(_id) { return Object.assign({}, " + json.dumps(CONFIG) + ", {plotGlPixelRatio: " + GL_PIXEL_RATIO_JS + "}); }",
+        "function(_id) { return Object.assign({}, "
+        + json.dumps(CONFIG)
+        + ", {plotGlPixelRatio: "
+        + GL_PIXEL_RATIO_JS
+        + "}); }",
         Output("plant3d", "config"),
         Input("plant3d-tab", "id"),
     )
@@ -130,8 +179,16 @@ def register_3d(app: dash.Dash, view: StationView, world_log: WorldLog | None = 
         State("plant3d-drawn", "data"),
         State("plant3d-ui", "data"),
     )
-    def _update(_n: int, tab: str, value: float | None, follow: list[str] | None, poses: str, old_max: float | None,
-                drawn: Any, ui: Any) -> tuple[Any, ...]:
+    def _update(
+        _n: int,
+        tab: str,
+        value: float | None,
+        follow: list[str] | None,
+        poses: str,
+        old_max: float | None,
+        drawn: Any,
+        ui: Any,
+    ) -> tuple[Any, ...]:
         timeline.update()
         if tab != "3d":
             return (dash.no_update,) * 6 + (None, dash.no_update)  # redraw when the tab comes back
@@ -160,7 +217,9 @@ def register_3d(app: dash.Dash, view: StationView, world_log: WorldLog | None = 
         caption = f"{scene.time - scene.start:.1f} s since the first record · " + legend_text(scene)
         return fig, out_max, out_marks, out_value, out_follow, caption, key, out_ui
 
-    @app.callback(Output("selected", "data", allow_duplicate=True), Input("plant3d", "clickData"), prevent_initial_call=True)
+    @app.callback(
+        Output("selected", "data", allow_duplicate=True), Input("plant3d", "clickData"), prevent_initial_call=True
+    )
     def _click(data: dict[str, Any] | None) -> Any:
         if not data or not data.get("points"):
             return dash.no_update
@@ -182,7 +241,9 @@ def register_3d(app: dash.Dash, view: StationView, world_log: WorldLog | None = 
         State("plant3d-env", "value"),
         prevent_initial_call=True,
     )
-    def _download(_clicks: int, fmt: str, value: float | None, follow: list[str] | None, poses: str, env: list[str] | None) -> Any:
+    def _download(
+        _clicks: int, fmt: str, value: float | None, follow: list[str] | None, poses: str, env: list[str] | None
+    ) -> Any:
         from .export import export_bytes
 
         span = timeline.span()

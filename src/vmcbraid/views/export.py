@@ -88,14 +88,14 @@ def plant_parts(scene: Scene, environment: bool = False) -> list[MeshPart]:
             count = 0
             for part in range(3):  # tubes: stem, arm 1, arm 2
                 k = part * n + i
-                vs.append(tv[k * per_v:(k + 1) * per_v])
-                fs.append(tf[k * per_f:(k + 1) * per_f] - k * per_v + count)
+                vs.append(tv[k * per_v : (k + 1) * per_v])
+                fs.append(tf[k * per_f : (k + 1) * per_f] - k * per_v + count)
                 cs.append(np.tile(_rgba(Rv[part, i]), (per_v, 1)))
                 count += per_v
             for part, R in ((0, Rv[0, i]), (1, Rv[1, i]), (2, Rv[2, i])):  # nodes: fork, tip 1, tip 2
                 k = part * n + i
-                vs.append(sv[k * ps_v:(k + 1) * ps_v])
-                fs.append(sf[k * ps_f:(k + 1) * ps_f] - k * ps_v + count)
+                vs.append(sv[k * ps_v : (k + 1) * ps_v])
+                fs.append(sf[k * ps_f : (k + 1) * ps_f] - k * ps_v + count)
                 cs.append(np.tile(_rgba(R), (ps_v, 1)))
                 count += ps_v
             parts.append(MeshPart(m.id, np.concatenate(vs), np.concatenate(fs), np.concatenate(cs).astype(np.uint8)))
@@ -140,8 +140,9 @@ def export_bytes(scene: Scene, suffix: str, environment: bool = False) -> tuple[
     """The file's bytes for a suffix of :data:`EXPORT_FORMATS` (the dashboard's download)."""
     suffix = suffix.lower()
     if suffix not in EXPORT_FORMATS:
-        raise ConfigError(f"unknown output format {suffix or '(no suffix)'!r}; expected one of {', '.join(EXPORT_FORMATS)}",
-                          key="-o")
+        raise ConfigError(
+            f"unknown output format {suffix or '(no suffix)'!r}; expected one of {', '.join(EXPORT_FORMATS)}", key="-o"
+        )
     lo, hi = scene.bounds()
     base = {"format": suffix[1:], "modules": len(scene.modules), "bounds": [lo.tolist(), hi.tolist()]}
     if suffix in GRAPH_FORMATS:
@@ -151,9 +152,15 @@ def export_bytes(scene: Scene, suffix: str, environment: bool = False) -> tuple[
     import trimesh
 
     parts = plant_parts(scene, environment)
-    meshes = [trimesh.Trimesh(vertices=pt.vertices, faces=pt.faces, vertex_colors=pt.colours, process=False) for pt in parts]
-    info = {**base, "objects": len(parts), "vertices": int(sum(len(pt.vertices) for pt in parts)),
-            "faces": int(sum(len(pt.faces) for pt in parts))}
+    meshes = [
+        trimesh.Trimesh(vertices=pt.vertices, faces=pt.faces, vertex_colors=pt.colours, process=False) for pt in parts
+    ]
+    info = {
+        **base,
+        "objects": len(parts),
+        "vertices": int(sum(len(pt.vertices) for pt in parts)),
+        "faces": int(sum(len(pt.faces) for pt in parts)),
+    }
     if suffix == ".ply":
         merged = trimesh.util.concatenate(meshes) if meshes else trimesh.Trimesh()
         return bytes(merged.export(file_type="ply")), info
@@ -182,18 +189,48 @@ def structure_graph(scene: Scene) -> dict[str, Any]:
 
     for i, m in enumerate(scene.modules):
         o = scene.origin[i]
-        nodes.append({"id": m.id, "kind": "root", "module": m.id, "level": m.level, "R": num(m.R),
-                      "x": float(o[0]), "y": float(o[1]), "z": float(o[2]), "pose": m.pose_text, "flagged": m.flagged,
-                      "stale": m.stale})
+        nodes.append(
+            {
+                "id": m.id,
+                "kind": "root",
+                "module": m.id,
+                "level": m.level,
+                "R": num(m.R),
+                "x": float(o[0]),
+                "y": float(o[1]),
+                "z": float(o[2]),
+                "pose": m.pose_text,
+                "flagged": m.flagged,
+                "stale": m.stale,
+            }
+        )
         for leaf in (1, 2):
             port = f"{m.id}-{leaf}"
             t = tips[i, leaf - 1]
-            node = {"id": port, "kind": "leaf", "module": m.id, "level": m.level, "R": num(m.R_out[leaf - 1]),
-                    "x": float(t[0]), "y": float(t[1]), "z": float(t[2]), "free": port in shares, "suggested": port == sug}
+            node = {
+                "id": port,
+                "kind": "leaf",
+                "module": m.id,
+                "level": m.level,
+                "R": num(m.R_out[leaf - 1]),
+                "x": float(t[0]),
+                "y": float(t[1]),
+                "z": float(t[2]),
+                "free": port in shares,
+                "suggested": port == sug,
+            }
             if port in shares:
                 node["share"] = float(shares[port])
             nodes.append(node)
-            edges.append({"source": m.id, "target": port, "kind": "vessel", "V": num(m.V[leaf - 1]), "R_out": num(m.R_out[leaf - 1])})
+            edges.append(
+                {
+                    "source": m.id,
+                    "target": port,
+                    "kind": "vessel",
+                    "V": num(m.V[leaf - 1]),
+                    "R_out": num(m.R_out[leaf - 1]),
+                }
+            )
     ids = {m.id for m in scene.modules}
     for child, ports in scene.parents.items():
         if child not in ids:
@@ -202,10 +239,18 @@ def structure_graph(scene: Scene) -> dict[str, Any]:
             if p.rpartition("-")[0] in ids:
                 edges.append({"source": p, "target": child, "kind": "plug"})
     return {
-        "directed": True, "multigraph": False,
-        "graph": {"name": "vmc-braid structure", "time": scene.time, "since_start": scene.time - scene.start,
-                  "units": "metres, z up", "poses": scene.poses_from, "suggestion": sug},
-        "nodes": nodes, "edges": edges,
+        "directed": True,
+        "multigraph": False,
+        "graph": {
+            "name": "vmc-braid structure",
+            "time": scene.time,
+            "since_start": scene.time - scene.start,
+            "units": "metres, z up",
+            "poses": scene.poses_from,
+            "suggestion": sug,
+        },
+        "nodes": nodes,
+        "edges": edges,
     }
 
 
@@ -216,7 +261,15 @@ def graphml(graph: dict[str, Any]) -> bytes:
     types: dict[tuple[str, str], str] = {}
 
     def kind(v: Any) -> str:
-        return "boolean" if isinstance(v, bool) else "double" if isinstance(v, float) else "int" if isinstance(v, int) else "string"
+        return (
+            "boolean"
+            if isinstance(v, bool)
+            else "double"
+            if isinstance(v, float)
+            else "int"
+            if isinstance(v, int)
+            else "string"
+        )
 
     for where, items in (("node", graph["nodes"]), ("edge", graph["edges"])):
         for it in items:

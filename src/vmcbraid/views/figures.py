@@ -25,19 +25,19 @@ from typing import Any
 
 import matplotlib
 import matplotlib.transforms
-from matplotlib.colors import LinearSegmentedColormap, Normalize
-from matplotlib.cm import ScalarMappable
 from matplotlib.backends.backend_agg import FigureCanvasAgg
+from matplotlib.cm import ScalarMappable
+from matplotlib.colors import LinearSegmentedColormap, Normalize
 from matplotlib.figure import Figure
 from matplotlib.patches import FancyArrowPatch
 
 from ..files import read_text
 from ..model.errors import ConfigError
-from .slots import Slot, load_slots, parse_slots
 from ..telemetry.schema import IterationRecord
 from .logs import Log, with_breaks
 from .plant import RESOURCE_SCALE, build_plant
 from .replay import RecordedStation
+from .slots import Slot, load_slots, parse_slots
 from .timefmt import axis_label, axis_origin, clock_text, is_run_time
 
 FORMATS = ("png", "svg", "pdf")
@@ -69,9 +69,7 @@ def module_records(log: Log, module: str | None = None, key: str = "--module") -
     modules = log.modules
     if module is None:
         if len(modules) != 1:
-            raise ConfigError(
-                f"the log holds modules {', '.join(modules)}; choose one with {key}", source=log.path
-            )
+            raise ConfigError(f"the log holds modules {', '.join(modules)}; choose one with {key}", source=log.path)
         module = modules[0]
     if module not in modules:
         raise ConfigError(f"module {module!r} is not in the log (it holds {', '.join(modules)})", source=log.path)
@@ -114,7 +112,9 @@ def parse_width(text: str, key: str = "--width") -> float:
     if not 1.0 <= inches <= 30.0:  # NaN fails too
         raise ConfigError(
             f"expected a width such as 1col (3.5 in, one journal column), 2col (7.2 in), 89mm, 8.9cm or 3.5in "
-            f"(1 to 30 inches), found {text!r}", key=key)
+            f"(1 to 30 inches), found {text!r}",
+            key=key,
+        )
     return inches
 
 
@@ -144,7 +144,9 @@ class FigureStyle:
             if self.style not in mstyle.available and not Path(self.style).is_file():
                 raise ConfigError(
                     f"unknown style {self.style!r}: expected a matplotlib style sheet file or one of "
-                    f"{', '.join(sorted(mstyle.available)[:8])}, ...", key="--style")
+                    f"{', '.join(sorted(mstyle.available)[:8])}, ...",
+                    key="--style",
+                )
             try:
                 stack.enter_context(mstyle.context(self.style))
             except (OSError, ValueError) as exc:
@@ -152,9 +154,18 @@ class FigureStyle:
         rc: dict[str, object] = {"svg.fonttype": "none", "pdf.fonttype": 42}
         fs = self.font_size if self.font_size is not None else (None if self.style else 8.0)
         if fs is not None:
-            rc.update({"font.size": fs, "axes.titlesize": fs, "axes.labelsize": fs, "legend.fontsize": fs,
-                       "xtick.labelsize": fs * 0.9, "ytick.labelsize": fs * 0.9, "figure.titlesize": fs * 1.15,
-                       "legend.title_fontsize": fs})
+            rc.update(
+                {
+                    "font.size": fs,
+                    "axes.titlesize": fs,
+                    "axes.labelsize": fs,
+                    "legend.fontsize": fs,
+                    "xtick.labelsize": fs * 0.9,
+                    "ytick.labelsize": fs * 0.9,
+                    "figure.titlesize": fs * 1.15,
+                    "legend.title_fontsize": fs,
+                }
+            )
         stack.enter_context(matplotlib.rc_context(rc))
         return stack
 
@@ -274,15 +285,22 @@ def module_figure(
         return _module_figure(records, slots, title, start_time, style)
 
 
-def _module_figure(records: Sequence[IterationRecord], slots: Sequence[Slot], title: str | None,
-                   start_time: float | None, style: FigureStyle) -> Figure:
+def _module_figure(
+    records: Sequence[IterationRecord],
+    slots: Sequence[Slot],
+    title: str | None,
+    start_time: float | None,
+    style: FigureStyle,
+) -> Figure:
     module = records[0].module
     t0 = axis_origin(records[0].time) if start_time is None else start_time
     t, rows = with_breaks([r.time - t0 for r in records], records)
     nan = float("nan")
     fs = _fs()
-    fig = Figure(figsize=style.size(WIDTH_PRESETS["2col"], lambda w: 0.9 + 5 * max(0.85, 0.14 * w + 0.1 * fs / 8)),
-                 layout="constrained")
+    fig = Figure(
+        figsize=style.size(WIDTH_PRESETS["2col"], lambda w: 0.9 + 5 * max(0.85, 0.14 * w + 0.1 * fs / 8)),
+        layout="constrained",
+    )
     FigureCanvasAgg(fig)
     axes = fig.subplots(len(PANELS), 1, sharex=True)
     handles = []
@@ -299,8 +317,9 @@ def _module_figure(records: Sequence[IterationRecord], slots: Sequence[Slot], ti
             if key == "S":
                 handles.append(ln)
         if key == "R":
-            (ln,) = ax.plot(t, [nan if r is None else r.R for r in rows], color="#555555", lw=0.9, ls="--",
-                            label=f"{module} R")
+            (ln,) = ax.plot(
+                t, [nan if r is None else r.R for r in rows], color="#555555", lw=0.9, ls="--", label=f"{module} R"
+            )
             handles.append(ln)
         ax.set_ylabel(label)
         ax.grid(True, alpha=0.3)
@@ -314,19 +333,43 @@ def _module_figure(records: Sequence[IterationRecord], slots: Sequence[Slot], ti
         for ax in axes:
             ax.axvspan(s.start, s.end, color="#f0e6c8" if j % 2 == 0 else "#d9e8f5", alpha=0.6, lw=0, zorder=0)
         axes[0].text(
-            (s.start + s.end) / 2, 1.02, s.name, transform=axes[0].get_xaxis_transform(),
-            ha="center", va="bottom", fontweight="bold", gid=f"slot:{s.name}",
+            (s.start + s.end) / 2,
+            1.02,
+            s.name,
+            transform=axes[0].get_xaxis_transform(),
+            ha="center",
+            va="bottom",
+            fontweight="bold",
+            gid=f"slot:{s.name}",
         )
     for tm, text in event_markers(records):
         for ax in axes:
             ax.axvline(tm - t0, color="#666666", lw=0.8, ls=":", zorder=1)
-        axes[-1].text(tm - t0, 0.02, " " + text[:40], transform=axes[-1].get_xaxis_transform(), rotation=90,
-                      ha="left", va="bottom", fontsize=fs * 0.75, color="#444444", gid="event")
+        axes[-1].text(
+            tm - t0,
+            0.02,
+            " " + text[:40],
+            transform=axes[-1].get_xaxis_transform(),
+            rotation=90,
+            ha="left",
+            va="bottom",
+            fontsize=fs * 0.75,
+            color="#444444",
+            gid="event",
+        )
     axes[-1].set_xlabel(axis_label(t0))
     narrow = fig.get_figwidth() < 5.0
-    fig.legend(handles=handles, loc="outside lower center", ncols=3, frameon=False,
-               handlelength=1.2 if narrow else 2.0, columnspacing=0.8 if narrow else 2.0)
-    fig.suptitle(title or (f"{module} per leaf" if narrow else f"{module}: success, vessels, resource and sensors per leaf"))
+    fig.legend(
+        handles=handles,
+        loc="outside lower center",
+        ncols=3,
+        frameon=False,
+        handlelength=1.2 if narrow else 2.0,
+        columnspacing=0.8 if narrow else 2.0,
+    )
+    fig.suptitle(
+        title or (f"{module} per leaf" if narrow else f"{module}: success, vessels, resource and sensors per leaf")
+    )
     return fig
 
 
@@ -358,12 +401,16 @@ def parse_times(text: str, key: str = "--at") -> list[float]:
             for p in parts:
                 v = v * 60 + p
         except ValueError:
-            raise ConfigError(f"expected seconds or mm:ss separated by commas, e.g. 600,1200,30:00; found {item!r}",
-                              key=key) from None
+            raise ConfigError(
+                f"expected seconds or mm:ss separated by commas, e.g. 600,1200,30:00; found {item!r}", key=key
+            ) from None
         out.append(v)
     if not out or len(out) > 100 or not all(0.0 <= t <= 1e11 for t in out):
-        raise ConfigError(f"expected 1 to 100 times (seconds or mm:ss, 0..1e11) separated by commas, e.g. 600,1200; "
-                          f"found {text[:60]!r}", key=key)
+        raise ConfigError(
+            f"expected 1 to 100 times (seconds or mm:ss, 0..1e11) separated by commas, e.g. 600,1200; "
+            f"found {text[:60]!r}",
+            key=key,
+        )
     return out
 
 
@@ -381,8 +428,9 @@ VESSEL_LW = (0.6, 5.0)
 """Line widths (points) of a vessel with V = 0 and with the figure's largest V."""
 
 
-def growth_figure(log: Log, at: Sequence[float] | None = None, title: str | None = None,
-                  style: FigureStyle | None = None) -> Figure:
+def growth_figure(
+    log: Log, at: Sequence[float] | None = None, title: str | None = None, style: FigureStyle | None = None
+) -> Figure:
     """The growth figure: the structure at each snapshot time.
 
     Args:
@@ -441,8 +489,11 @@ def _growth_figure(log: Log, at: Sequence[float] | None, title: str | None, styl
     rows = -(-n // cols)
     panel_w = (width - 0.7) / cols
     panel_h = panel_w * span_z / span_x
-    height = style.height if style.height is not None else min(
-        10.0, max(2.4, rows * (panel_h + 0.45 * fs / 8) + 0.9 * fs / 8 + 0.5))
+    height = (
+        style.height
+        if style.height is not None
+        else min(10.0, max(2.4, rows * (panel_h + 0.45 * fs / 8) + 0.9 * fs / 8 + 0.5))
+    )
     fig = Figure(figsize=(width, height), layout="constrained")
     FigureCanvasAgg(fig)  # text extents for placing the labels
     grid = fig.subplots(rows, cols, squeeze=False)
@@ -461,15 +512,28 @@ def _growth_figure(log: Log, at: Sequence[float] | None, title: str | None, styl
             if e.kind == "vessel":
                 w = lw0 if e.V is None or V_max <= 0 else lw0 + (lw1 - lw0) * min(max(e.V / V_max, 0.0), 1.0)
                 arrow = FancyArrowPatch(
-                    pos[e.source], pos[e.target], arrowstyle="-|>", mutation_scale=4 + 1.6 * w,
-                    lw=w, color="#5b4a2f", shrinkA=marker_pt * 0.6, shrinkB=marker_pt * 0.6, zorder=1,
+                    pos[e.source],
+                    pos[e.target],
+                    arrowstyle="-|>",
+                    mutation_scale=4 + 1.6 * w,
+                    lw=w,
+                    color="#5b4a2f",
+                    shrinkA=marker_pt * 0.6,
+                    shrinkB=marker_pt * 0.6,
+                    zorder=1,
                     alpha=0.45 if e.stale else 1.0,
                 )
             else:
                 arrow = FancyArrowPatch(
-                    pos[e.source], pos[e.target], arrowstyle="-", lw=0.8,
-                    color="#888888" if e.connected else "#cc0000", ls=":", shrinkA=marker_pt * 0.6,
-                    shrinkB=marker_pt * 0.6, zorder=1,
+                    pos[e.source],
+                    pos[e.target],
+                    arrowstyle="-",
+                    lw=0.8,
+                    color="#888888" if e.connected else "#cc0000",
+                    ls=":",
+                    shrinkA=marker_pt * 0.6,
+                    shrinkB=marker_pt * 0.6,
+                    zorder=1,
                 )
             arrow.set_gid(f"{e.kind}:{e.id}")
             ax.add_patch(arrow)
@@ -477,10 +541,15 @@ def _growth_figure(log: Log, at: Sequence[float] | None, title: str | None, styl
             colour = "#bbbbbb" if nd.R is None else RESOURCE_CMAP(norm(nd.R))
             size = (marker_pt * (1.25 if nd.kind == "root" else 1.0)) ** 2
             ax.scatter(
-                [nd.x], [nd.z], s=size * (1.6 if nd.suggested else 1.0), c=[colour],
+                [nd.x],
+                [nd.z],
+                s=size * (1.6 if nd.suggested else 1.0),
+                c=[colour],
                 marker="s" if nd.kind == "root" else "o",
                 edgecolors="#ffbf00" if nd.suggested else "#333333",
-                linewidths=2.0 if nd.suggested else 0.5, zorder=3, alpha=0.5 if nd.stale else 1.0,
+                linewidths=2.0 if nd.suggested else 0.5,
+                zorder=3,
+                alpha=0.5 if nd.stale else 1.0,
             )
         ax.set_xlim(min(xs) - 0.7, max(xs) + 0.7)
         ax.set_ylim(min(zs) - 0.4, max(zs) + 0.5)
@@ -495,16 +564,24 @@ def _growth_figure(log: Log, at: Sequence[float] | None, title: str | None, styl
         if sug:
             sub += ("\n" if narrow else ", ") + f"★ {sug.port} {100 * sug.share:.0f}%"
         ax.set_title(sub)
-    bar = fig.colorbar(ScalarMappable(norm=norm, cmap=RESOURCE_CMAP), ax=grid.ravel().tolist(), shrink=0.8,
-                       pad=0.02, aspect=25)
+    bar = fig.colorbar(
+        ScalarMappable(norm=norm, cmap=RESOURCE_CMAP), ax=grid.ravel().tolist(), shrink=0.8, pad=0.02, aspect=25
+    )
     bar.set_label("R (resource)")
     if V_max > 0:
         from matplotlib.lines import Line2D
 
         keys = [V_max, V_max / 2, V_max / 10]
-        handles = [Line2D([], [], color="#5b4a2f", lw=lw0 + (lw1 - lw0) * v / V_max, label=f"V = {v:.3g}") for v in keys]
-        fig.legend(handles=handles, loc="outside lower center", ncols=3, frameon=False,
-                   title="arrow width: V (one scale)" if narrow else "arrow width follows V (one scale for all panels)")
+        handles = [
+            Line2D([], [], color="#5b4a2f", lw=lw0 + (lw1 - lw0) * v / V_max, label=f"V = {v:.3g}") for v in keys
+        ]
+        fig.legend(
+            handles=handles,
+            loc="outside lower center",
+            ncols=3,
+            frameon=False,
+            title="arrow width: V (one scale)" if narrow else "arrow width follows V (one scale for all panels)",
+        )
     since = "" if is_run_time(start) else f" (t since {clock_text(start)})"
     default = f"Growth{since}" if narrow else f"Growth of the structure{since}: colour R, width V, ★ suggested leaf"
     fig.suptitle(title or default)
@@ -539,29 +616,52 @@ def place_labels(fig: Figure, ax: Any, plant: Any, marker_pt: float) -> list[Any
     for nd in plant.nodes:
         x, y = trans.transform((nd.x, nd.z))
         obstacles.append(matplotlib.transforms.Bbox([[x - r, y - r], [x + r, y + r]]))
-    order = sorted(plant.nodes, key=lambda nd: (0 if nd.kind == "root" else 1 if nd.suggested else 2 if nd.free else 3))
+    order = sorted(plant.nodes, key=lambda nd: 0 if nd.kind == "root" else 1 if nd.suggested else 2 if nd.free else 3)
     placed: list[Any] = []
     texts = []
     gap = marker_pt * 0.75 + 1.0
     for nd in order:
         if nd.kind == "root":
             candidates = [(nd.module, dict(fontweight="bold"))]
-            spots = [((gap, 0), "left", "center"), ((-gap, 0), "right", "center"), ((0, -gap), "center", "top"),
-                     ((0, gap), "center", "bottom")]
+            spots = [
+                ((gap, 0), "left", "center"),
+                ((-gap, 0), "right", "center"),
+                ((0, -gap), "center", "top"),
+                ((0, gap), "center", "bottom"),
+            ]
         else:
             colour = "#8a6d00" if nd.suggested else "#222222"
             candidates = [(nd.id, dict(color=colour)), (str(nd.leaf), dict(color=colour))]
-            spots = [((0, gap), "center", "bottom"), (((-1 if nd.leaf == 1 else 1) * gap, 0), "right" if nd.leaf == 1 else "left", "center"),
-                     (((1 if nd.leaf == 1 else -1) * gap, 0), "left" if nd.leaf == 1 else "right", "center"), ((0, -gap), "center", "top")]
+            spots = [
+                ((0, gap), "center", "bottom"),
+                (((-1 if nd.leaf == 1 else 1) * gap, 0), "right" if nd.leaf == 1 else "left", "center"),
+                (((1 if nd.leaf == 1 else -1) * gap, 0), "left" if nd.leaf == 1 else "right", "center"),
+                ((0, -gap), "center", "top"),
+            ]
         done = False
         for text, kw in candidates:
             for (dx, dy), ha, va in spots:
-                t = ax.annotate(text, (nd.x, nd.z), xytext=(dx, dy), textcoords="offset points", ha=ha, va=va,
-                                fontsize=fs * (1.0 if nd.kind == "root" else 0.85), zorder=4, **kw)
+                t = ax.annotate(
+                    text,
+                    (nd.x, nd.z),
+                    xytext=(dx, dy),
+                    textcoords="offset points",
+                    ha=ha,
+                    va=va,
+                    fontsize=fs * (1.0 if nd.kind == "root" else 0.85),
+                    zorder=4,
+                    **kw,
+                )
                 t.set_in_layout(False)
                 bb = t.get_window_extent(renderer)
-                inside = bb.x0 >= axbox.x0 - 2 and bb.x1 <= axbox.x1 + 2 and bb.y0 >= axbox.y0 - 2 and bb.y1 <= axbox.y1 + 2
-                if inside and not any(_overlaps(bb, o) for o in placed) and not any(_overlaps(bb, o, 0.0) for o in obstacles):
+                inside = (
+                    bb.x0 >= axbox.x0 - 2 and bb.x1 <= axbox.x1 + 2 and bb.y0 >= axbox.y0 - 2 and bb.y1 <= axbox.y1 + 2
+                )
+                if (
+                    inside
+                    and not any(_overlaps(bb, o) for o in placed)
+                    and not any(_overlaps(bb, o, 0.0) for o in obstacles)
+                ):
                     placed.append(bb)
                     t.set_gid(f"label:{nd.id}")
                     texts.append(t)
@@ -593,4 +693,3 @@ def save_figure(fig: Figure, path: str | os.PathLike[str], style: FigureStyle | 
     except OSError as exc:
         raise ConfigError(f"cannot write the figure: {exc.strerror or exc}", source=str(p)) from None
     return p
-

@@ -32,7 +32,14 @@ from ..files import MAX_LOG_BYTES, atomic_write_text, read_text
 from ..model.errors import ConfigError
 from ..model.ids import MODULE_ID_RULE, is_module_id
 from ..model.reader import MAX_INT, short
-from ..telemetry.schema import RECORD_COLUMNS, STATION_CSV_COLUMNS, TEXT_COLUMNS, IterationRecord, record_to_row, row_to_record
+from ..telemetry.schema import (
+    RECORD_COLUMNS,
+    STATION_CSV_COLUMNS,
+    TEXT_COLUMNS,
+    IterationRecord,
+    record_to_row,
+    row_to_record,
+)
 from .plant import natural_key
 from .view import ModuleStatus
 
@@ -163,7 +170,9 @@ def _checked_cells(row: dict[str, Any], columns: Iterable[str]) -> dict[str, Any
         low, high, integer = rng
         kind = "an integer" if integer else "a number"
         if not math.isfinite(x) or not low - _TOL <= x <= high + _TOL or (integer and x != int(x)):
-            raise ValueError(f"column {c!r}: {short(v)} is out of range; expected {kind} in [{_fmt(low)}, {_fmt(high)}]")
+            raise ValueError(
+                f"column {c!r}: {short(v)} is out of range; expected {kind} in [{_fmt(low)}, {_fmt(high)}]"
+            )
         out[c] = x
     if "module" in row and not is_module_id(row["module"]):
         raise ValueError(f"column 'module': expected a module id ({MODULE_ID_RULE}), found {short(row['module'])}")
@@ -218,7 +227,9 @@ def _read_csv(text: str, source: str) -> Log:
     try:
         header = next(reader)
     except StopIteration:
-        raise ConfigError("empty file; expected a module or station CSV with a header row", source=source, line=1) from None
+        raise ConfigError(
+            "empty file; expected a module or station CSV with a header row", source=source, line=1
+        ) from None
     except csv.Error as exc:
         raise ConfigError(f"not a CSV file ({exc})", source=source, line=1) from None
     missing = [c for c in RECORD_COLUMNS if c not in header]
@@ -234,9 +245,7 @@ def _read_csv(text: str, source: str) -> Log:
     if station:
         lacking = [c for c in _NEEDED_STATION_COLUMNS if c not in header]
         if lacking:
-            raise ConfigError(
-                f"station CSV header lacks column(s) {', '.join(lacking)}", source=source, line=1
-            )
+            raise ConfigError(f"station CSV header lacks column(s) {', '.join(lacking)}", source=source, line=1)
     entries: list[LogEntry] = []
     while True:
         try:
@@ -294,7 +303,9 @@ def _read_recording(text: str, source: str) -> Log:
         except json.JSONDecodeError as exc:
             raise ConfigError(f"truncated or malformed JSON line ({exc.msg})", source=source, line=line_no) from None
         except (ValueError, RecursionError) as exc:
-            raise ConfigError(f"malformed JSON line ({type(exc).__name__}: {short(str(exc), 80)})", source=source, line=line_no) from None
+            raise ConfigError(
+                f"malformed JSON line ({type(exc).__name__}: {short(str(exc), 80)})", source=source, line=line_no
+            ) from None
         if not isinstance(doc, dict):
             raise ConfigError("expected one JSON object per line", source=source, line=line_no)
         if not header_seen:
@@ -421,4 +432,3 @@ def write_recording(path: str | os.PathLike[str], entries: Iterable[LogEntry]) -
             doc["status"] = asdict(e.status)
         lines.append(json.dumps(doc))
     atomic_write_text(path, "\n".join(lines) + "\n")
-

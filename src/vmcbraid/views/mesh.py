@@ -23,7 +23,9 @@ def _frames(axis: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     return u, v
 
 
-def tubes(a: np.ndarray, b: np.ndarray, radius: np.ndarray, sides: int = 10, caps: bool = True) -> tuple[np.ndarray, np.ndarray]:
+def tubes(
+    a: np.ndarray, b: np.ndarray, radius: np.ndarray, sides: int = 10, caps: bool = True
+) -> tuple[np.ndarray, np.ndarray]:
     """Cylinders from ``a[i]`` to ``b[i]`` (n, 3) of ``radius[i]`` (n,).
 
     Returns:
@@ -82,7 +84,9 @@ def discs(center: np.ndarray, normal: np.ndarray, radius: np.ndarray, sides: int
     axis[length <= 1e-12] = (0.0, 0.0, 1.0)
     u, v = _frames(axis)
     ang = np.linspace(0.0, 2.0 * math.pi, sides, endpoint=False)
-    ring = c[:, None, :] + r[:, None, None] * (np.cos(ang)[None, :, None] * u[:, None, :] + np.sin(ang)[None, :, None] * v[:, None, :])
+    ring = c[:, None, :] + r[:, None, None] * (
+        np.cos(ang)[None, :, None] * u[:, None, :] + np.sin(ang)[None, :, None] * v[:, None, :]
+    )
     verts = np.concatenate([c[:, None, :], ring], axis=1)  # (n, 1 + s, 3)
     k = np.arange(sides)
     f = np.stack([np.zeros(sides, dtype=np.int64), 1 + k, 1 + (k + 1) % sides], 1)
@@ -98,8 +102,14 @@ def tube_counts(sides: int = 10, caps: bool = True) -> tuple[int, int]:
 def _unit_sphere(rings: int, sides: int) -> tuple[np.ndarray, np.ndarray]:
     lat = np.linspace(0.0, math.pi, rings + 1)[1:-1]
     lon = np.linspace(0.0, 2.0 * math.pi, sides, endpoint=False)
-    body = np.stack([np.sin(lat)[:, None] * np.cos(lon)[None, :], np.sin(lat)[:, None] * np.sin(lon)[None, :],
-                     np.repeat(np.cos(lat)[:, None], sides, axis=1)], axis=2).reshape(-1, 3)
+    body = np.stack(
+        [
+            np.sin(lat)[:, None] * np.cos(lon)[None, :],
+            np.sin(lat)[:, None] * np.sin(lon)[None, :],
+            np.repeat(np.cos(lat)[:, None], sides, axis=1),
+        ],
+        axis=2,
+    ).reshape(-1, 3)
     verts = np.concatenate([[[0.0, 0.0, 1.0]], body, [[0.0, 0.0, -1.0]]])
     faces = []
     k = np.arange(sides)
@@ -133,22 +143,29 @@ def sphere_counts() -> tuple[int, int]:
     return len(_SPHERE[0]), len(_SPHERE[1])
 
 
-def cone(apex: np.ndarray, direction: np.ndarray, half_angle_deg: float, length: float, sides: int = 24) -> tuple[np.ndarray, np.ndarray]:
+def cone(
+    apex: np.ndarray, direction: np.ndarray, half_angle_deg: float, length: float, sides: int = 24
+) -> tuple[np.ndarray, np.ndarray]:
     """An open cone (a lamp's beam): apex, axis ``direction``, half opening angle, slant length."""
     d = np.asarray(direction, dtype=float)
     d = d / (np.linalg.norm(d) or 1.0)
     half = math.radians(min(max(half_angle_deg, 1.0), 89.0))
     u, v = _frames(d[None, :])
     ang = np.linspace(0.0, 2.0 * math.pi, sides, endpoint=False)
-    rim = (np.asarray(apex, dtype=float) + d * length * math.cos(half)
-           + length * math.sin(half) * (np.cos(ang)[:, None] * u[0] + np.sin(ang)[:, None] * v[0]))
+    rim = (
+        np.asarray(apex, dtype=float)
+        + d * length * math.cos(half)
+        + length * math.sin(half) * (np.cos(ang)[:, None] * u[0] + np.sin(ang)[:, None] * v[0])
+    )
     verts = np.concatenate([np.asarray(apex, dtype=float)[None, :], rim])
     k = np.arange(sides)
     faces = np.stack([np.zeros(sides, dtype=int), 1 + k, 1 + (k + 1) % sides], 1)
     return verts, faces
 
 
-def rectangle(center: np.ndarray, normal: np.ndarray, size: tuple[float, float], thickness: float = 0.0) -> tuple[np.ndarray, np.ndarray]:
+def rectangle(
+    center: np.ndarray, normal: np.ndarray, size: tuple[float, float], thickness: float = 0.0
+) -> tuple[np.ndarray, np.ndarray]:
     """A shade: a rectangle (or a thin box when ``thickness`` > 0) as the twin's world
     places it (height along the world's up projected onto it, along +y when it lies flat)."""
     n, uax, vax = shade_axes(normal)
@@ -159,6 +176,20 @@ def rectangle(center: np.ndarray, normal: np.ndarray, size: tuple[float, float],
         return quad, np.array([[0, 1, 2], [0, 2, 3]])
     t = n * thickness / 2.0
     verts = np.concatenate([quad - t, quad + t])
-    faces = np.array([[0, 2, 1], [0, 3, 2], [4, 5, 6], [4, 6, 7], [0, 1, 5], [0, 5, 4], [1, 2, 6], [1, 6, 5],
-                      [2, 3, 7], [2, 7, 6], [3, 0, 4], [3, 4, 7]])
+    faces = np.array(
+        [
+            [0, 2, 1],
+            [0, 3, 2],
+            [4, 5, 6],
+            [4, 6, 7],
+            [0, 1, 5],
+            [0, 5, 4],
+            [1, 2, 6],
+            [1, 6, 5],
+            [2, 3, 7],
+            [2, 7, 6],
+            [3, 0, 4],
+            [3, 4, 7],
+        ]
+    )
     return verts, faces

@@ -335,8 +335,9 @@ LEAN_SHOWN = 5.0
 """Leans smaller than this (degrees) are drawn upright (sensor noise, small bends)."""
 
 
-def _rotate_branches(pos: dict[str, tuple[float, float]], modules: list[str], carrier: dict[str, str],
-                     leans: dict[str, float]) -> dict[str, tuple[float, float]]:
+def _rotate_branches(
+    pos: dict[str, tuple[float, float]], modules: list[str], carrier: dict[str, str], leans: dict[str, float]
+) -> dict[str, tuple[float, float]]:
     """Turn each leaning module, with everything that grows on it, about its root node."""
     kids: dict[str, list[str]] = {}
     for m, port in carrier.items():
@@ -409,10 +410,17 @@ def build_plant(snapshot: StationSnapshot, tilt: bool = True) -> Plant:
         x, z = pos[m]
         plant.nodes.append(
             PlantNode(
-                id=m, module=m, kind="root", leaf=0, x=x, z=z,
+                id=m,
+                module=m,
+                kind="root",
+                leaf=0,
+                x=x,
+                z=z,
                 R=None if rec is None else rec.R,
                 colour="#b8b8b8" if rec is None else resource_colour(rec.R),
-                label=m, stale=stale, missing=missing,
+                label=m,
+                stale=stale,
+                missing=missing,
             )
         )
         for leaf in range(1, LEAVES_PER_MODULE + 1):
@@ -425,17 +433,32 @@ def build_plant(snapshot: StationSnapshot, tilt: bool = True) -> Plant:
             x, z = pos[nid]
             plant.nodes.append(
                 PlantNode(
-                    id=nid, module=m, kind="leaf", leaf=leaf, x=x, z=z, R=R,
+                    id=nid,
+                    module=m,
+                    kind="leaf",
+                    leaf=leaf,
+                    x=x,
+                    z=z,
+                    R=R,
                     colour="#b8b8b8" if R is None else resource_colour(R),
-                    label=label, free=free, share=shares.get(nid), suggested=nid == best,
-                    stale=stale, missing=missing,
+                    label=label,
+                    free=free,
+                    share=shares.get(nid),
+                    suggested=nid == best,
+                    stale=stale,
+                    missing=missing,
                 )
             )
             V = None if rec is None else rec.V[leaf - 1]
             plant.edges.append(
                 PlantEdge(
-                    id=f"{m}>{nid}", source=m, target=nid, kind="vessel", V=V,
-                    width=MIN_WIDTH if V is None else vessel_width(V, V_max), stale=stale,
+                    id=f"{m}>{nid}",
+                    source=m,
+                    target=nid,
+                    kind="vessel",
+                    V=V,
+                    width=MIN_WIDTH if V is None else vessel_width(V, V_max),
+                    stale=stale,
                 )
             )
     for child in modules:
@@ -450,8 +473,13 @@ def build_plant(snapshot: StationSnapshot, tilt: bool = True) -> Plant:
             )
             plant.edges.append(
                 PlantEdge(
-                    id=f"{p}>{child}", source=str(p), target=child, kind="plug", V=None,
-                    width=MIN_WIDTH, connected=connected,
+                    id=f"{p}>{child}",
+                    source=str(p),
+                    target=child,
+                    kind="plug",
+                    V=None,
+                    width=MIN_WIDTH,
+                    connected=connected,
                     stale=is_stale(child) or is_stale(p.module),
                 )
             )
@@ -535,5 +563,9 @@ def history_text(h: dict[str, Any] | None) -> str:
             where += f" (no flow from {', '.join(h['starved_links'])})"
     else:
         where = f"the plant is in {h['reached']}, not settled"
-    same = "the suggested leaf is the same in all of them" if h.get("suggestion_same_in_all") else "the suggested leaf differs between them"
+    same = (
+        "the suggested leaf is the same in all of them"
+        if h.get("suggestion_same_in_all")
+        else "the suggested leaf differs between them"
+    )
     return f"⚠ {n} possible steady states (modules on several parents): {where}; {same}"

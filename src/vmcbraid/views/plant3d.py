@@ -57,11 +57,11 @@ from typing import Any
 import numpy as np
 import plotly.graph_objects as go
 
-from .mesh import cone, discs, rectangle, tubes
-from .plant import RESOURCE_SCALE, resource_colour
 from ..twin.sun import direction_from
 from ..twin.world import LEVEL_GEOMETRY
-from .scene import Scene, V_SCALE_MIN
+from .mesh import cone, discs, rectangle, tubes
+from .plant import RESOURCE_SCALE, resource_colour
+from .scene import V_SCALE_MIN, Scene
 
 NO_DATA = "#b8b8b8"
 SUGGESTED = "#ffbf00"
@@ -80,8 +80,14 @@ scale is sampled into a texture, and a gap keeps R = 0 clear of the grey)."""
 _MESH_COLORSCALE = [[0.0, NO_DATA], [0.1, NO_DATA]] + [[0.2 + 0.8 * x, c] for x, c in RESOURCE_SCALE]
 _LIGHTING = {"ambient": 0.55, "diffuse": 0.7, "specular": 0.15, "roughness": 0.6}
 _LIGHT_POSITION = {"x": 100, "y": -200, "z": 300}
-_AXIS_LOOK = {"showbackground": True, "gridcolor": "white", "gridwidth": 2, "linecolor": "white", "ticks": "",
-              "zerolinecolor": "white"}
+_AXIS_LOOK = {
+    "showbackground": True,
+    "gridcolor": "white",
+    "gridwidth": 2,
+    "linecolor": "white",
+    "ticks": "",
+    "zerolinecolor": "white",
+}
 """What the axes took from Plotly's default template (``go.Figure`` applies it; a plain dict
 figure does not): panels with white grid lines."""
 _TYPED = {np.dtype("<f4"): "f4", np.dtype("<u2"): "u2", np.dtype("<u4"): "u4"}
@@ -99,7 +105,9 @@ def _indices(faces: np.ndarray) -> tuple[dict[str, str], dict[str, str], dict[st
     return typed_array(faces[:, 0], dtype), typed_array(faces[:, 1], dtype), typed_array(faces[:, 2], dtype)
 
 
-def plant_mesh(seg: dict[str, np.ndarray], sel: np.ndarray, sides: int = SIDES) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+def plant_mesh(
+    seg: dict[str, np.ndarray], sel: np.ndarray, sides: int = SIDES
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """The view's triangles of the tubes ``sel`` of :meth:`Scene.segments`: each an open
     tube with a flat cap at its far end (a stem's where its arms leave, an arm's at its leaf
     tip); the near end sits in the parent's tube or on the floor.
@@ -123,18 +131,41 @@ def _mesh_trace(seg: dict[str, np.ndarray], sel: np.ndarray, name: str, opacity:
     i, j, k = _indices(faces)
     value = seg["R"][owner]
     return {
-        "type": "mesh3d", "x": typed_array(verts[:, 0]), "y": typed_array(verts[:, 1]), "z": typed_array(verts[:, 2]),
-        "i": i, "j": j, "k": k, "intensity": typed_array(np.where(np.isfinite(value), np.clip(value, 0.0, 1.0), _NO_DATA_AT)),
-        "intensitymode": "vertex", "colorscale": _MESH_COLORSCALE, "cmin": _NO_DATA_AT, "cmax": 1.0, "showscale": False,
-        "opacity": opacity, "flatshading": False, "name": name, "hoverinfo": "skip", "showlegend": False,
-        "lighting": _LIGHTING, "lightposition": _LIGHT_POSITION,
+        "type": "mesh3d",
+        "x": typed_array(verts[:, 0]),
+        "y": typed_array(verts[:, 1]),
+        "z": typed_array(verts[:, 2]),
+        "i": i,
+        "j": j,
+        "k": k,
+        "intensity": typed_array(np.where(np.isfinite(value), np.clip(value, 0.0, 1.0), _NO_DATA_AT)),
+        "intensitymode": "vertex",
+        "colorscale": _MESH_COLORSCALE,
+        "cmin": _NO_DATA_AT,
+        "cmax": 1.0,
+        "showscale": False,
+        "opacity": opacity,
+        "flatshading": False,
+        "name": name,
+        "hoverinfo": "skip",
+        "showlegend": False,
+        "lighting": _LIGHTING,
+        "lightposition": _LIGHT_POSITION,
     }
 
 
-def _annotation(x: float, y: float, z: float, text: str, colour: str, size: int, *, right: bool = False) -> dict[str, Any]:
+def _annotation(
+    x: float, y: float, z: float, text: str, colour: str, size: int, *, right: bool = False
+) -> dict[str, Any]:
     """A label at a point of the scene, drawn as SVG over the canvas (above it, or to its right)."""
-    a: dict[str, Any] = {"x": float(x), "y": float(y), "z": float(z), "text": text, "showarrow": False,
-                         "font": {"color": colour, "size": size}}
+    a: dict[str, Any] = {
+        "x": float(x),
+        "y": float(y),
+        "z": float(z),
+        "text": text,
+        "showarrow": False,
+        "font": {"color": colour, "size": size},
+    }
     if right:
         a.update(xanchor="left", xshift=9)
     else:
@@ -142,7 +173,9 @@ def _annotation(x: float, y: float, z: float, text: str, colour: str, size: int,
     return a
 
 
-def figure_dict(scene: Scene, *, height: int = 640, environment: bool = True, title: str | None = None) -> dict[str, Any]:
+def figure_dict(
+    scene: Scene, *, height: int = 640, environment: bool = True, title: str | None = None
+) -> dict[str, Any]:
     """The figure of a scene (see the module docstring) as a plain dict: ``{"data", "layout"}``."""
     data: list[dict[str, Any]] = []
     annotations: list[dict[str, Any]] = []
@@ -176,33 +209,69 @@ def figure_dict(scene: Scene, *, height: int = 640, environment: bool = True, ti
             if port in shares:
                 t += f" · free leaf, {100 * shares[port]:.0f}% of the free-leaf R"
             text.append(t)
-    data.append({
-        "type": "scatter3d", "x": typed_array(pos[:, 0]), "y": typed_array(pos[:, 1]), "z": typed_array(pos[:, 2]),
-        "mode": "markers", "customdata": ids, "text": text, "hovertemplate": "%{text}<extra></extra>",
-        "marker": {"color": cols, "size": [6, 5, 5] * n, "symbol": ["square", "circle", "circle"] * n, "opacity": 1.0,
-                   "line": {"color": "#333", "width": 1}},
-        "name": "modules and leaves", "showlegend": False,
-    })
+    data.append(
+        {
+            "type": "scatter3d",
+            "x": typed_array(pos[:, 0]),
+            "y": typed_array(pos[:, 1]),
+            "z": typed_array(pos[:, 2]),
+            "mode": "markers",
+            "customdata": ids,
+            "text": text,
+            "hovertemplate": "%{text}<extra></extra>",
+            "marker": {
+                "color": cols,
+                "size": [6, 5, 5] * n,
+                "symbol": ["square", "circle", "circle"] * n,
+                "opacity": 1.0,
+                "line": {"color": "#333", "width": 1},
+            },
+            "name": "modules and leaves",
+            "showlegend": False,
+        }
+    )
     if sug is not None and sug.port in ids:
         p = pos[ids.index(sug.port)]
         label = f"★ {sug.port} {100 * sug.share:.0f}%"
-        data.append({
-            "type": "scatter3d", "x": [float(p[0])], "y": [float(p[1])], "z": [float(p[2])], "mode": "markers",
-            "customdata": [sug.port], "text": [label], "hovertemplate": "%{text}<extra></extra>",
-            "marker": {"color": SUGGESTED, "size": 11, "symbol": "diamond", "opacity": 1.0, "line": {"color": "#7a5a00", "width": 2}},
-            "name": f"suggested: {sug.port}",
-        })
+        data.append(
+            {
+                "type": "scatter3d",
+                "x": [float(p[0])],
+                "y": [float(p[1])],
+                "z": [float(p[2])],
+                "mode": "markers",
+                "customdata": [sug.port],
+                "text": [label],
+                "hovertemplate": "%{text}<extra></extra>",
+                "marker": {
+                    "color": SUGGESTED,
+                    "size": 11,
+                    "symbol": "diamond",
+                    "opacity": 1.0,
+                    "line": {"color": "#7a5a00", "width": 2},
+                },
+                "name": f"suggested: {sug.port}",
+            }
+        )
         annotations.append(_annotation(*p, label, "#7a5a00", 14))
     flagged = [i for i, m in enumerate(scene.modules) if m.flagged]
     if flagged:
         forks = scene.forks()[flagged]
         labels = [f"⚠ {scene.modules[i].id}: {scene.modules[i].pose_text}" for i in flagged]
-        data.append({
-            "type": "scatter3d", "x": forks[:, 0].tolist(), "y": forks[:, 1].tolist(), "z": forks[:, 2].tolist(),
-            "mode": "markers", "customdata": [scene.modules[i].id for i in flagged], "text": labels,
-            "marker": {"color": FLAG, "size": 8, "symbol": "x"}, "name": "pose not measured",
-            "hovertemplate": "%{text}<extra></extra>",
-        })
+        data.append(
+            {
+                "type": "scatter3d",
+                "x": forks[:, 0].tolist(),
+                "y": forks[:, 1].tolist(),
+                "z": forks[:, 2].tolist(),
+                "mode": "markers",
+                "customdata": [scene.modules[i].id for i in flagged],
+                "text": labels,
+                "marker": {"color": FLAG, "size": 8, "symbol": "x"},
+                "name": "pose not measured",
+                "hovertemplate": "%{text}<extra></extra>",
+            }
+        )
         annotations += [_annotation(*f, label, FLAG, 12, right=True) for f, label in zip(forks, labels)]
     lo, hi = scene.bounds()
     centre = (lo + hi) / 2.0
@@ -215,16 +284,38 @@ def figure_dict(scene: Scene, *, height: int = 640, environment: bool = True, ti
     # (their ticks, text and lines are rebuilt whenever the bounds move)
     pad = max(g.radius for g in LEVEL_GEOMETRY.values())
     a, b = lo - pad, hi + pad
-    data.append({
-        "type": "mesh3d", "x": [float(a[0]), float(b[0]), float(a[0])], "y": [float(a[1]), float(b[1]), float(a[1])],
-        "z": [float(a[2]), float(b[2]), float(a[2])], "i": [0], "j": [1], "k": [2], "intensity": [0.5, 0.5, 0.5],
-        "colorscale": _COLORSCALE, "cmin": 0.0, "cmax": 1.0, "showscale": True, "hoverinfo": "skip", "showlegend": False,
-        "name": "R scale", "colorbar": {"title": {"text": "R"}, "len": 0.6, "thickness": 14, "tickvals": [0, 0.25, 0.5, 0.75, 1],
-                                        "outlinewidth": 0, "ticks": ""},
-    })
+    data.append(
+        {
+            "type": "mesh3d",
+            "x": [float(a[0]), float(b[0]), float(a[0])],
+            "y": [float(a[1]), float(b[1]), float(a[1])],
+            "z": [float(a[2]), float(b[2]), float(a[2])],
+            "i": [0],
+            "j": [1],
+            "k": [2],
+            "intensity": [0.5, 0.5, 0.5],
+            "colorscale": _COLORSCALE,
+            "cmin": 0.0,
+            "cmax": 1.0,
+            "showscale": True,
+            "hoverinfo": "skip",
+            "showlegend": False,
+            "name": "R scale",
+            "colorbar": {
+                "title": {"text": "R"},
+                "len": 0.6,
+                "thickness": 14,
+                "tickvals": [0, 0.25, 0.5, 0.75, 1],
+                "outlinewidth": 0,
+                "ticks": "",
+            },
+        }
+    )
     axis = {"type": "linear", **_AXIS_LOOK}
     layout: dict[str, Any] = {
-        "height": height, "margin": {"l": 0, "r": 0, "t": 30 if title else 6, "b": 0}, "uirevision": "plant3d",
+        "height": height,
+        "margin": {"l": 0, "r": 0, "t": 30 if title else 6, "b": 0},
+        "uirevision": "plant3d",
         "legend": {"x": 0.0, "y": 1.0, "bgcolor": "rgba(255,255,255,0.7)"},
         "scene": {
             "aspectmode": "data",
@@ -234,7 +325,9 @@ def figure_dict(scene: Scene, *, height: int = 640, environment: bool = True, ti
             "camera": {"eye": {"x": 1.1, "y": -1.7, "z": 0.7}, "up": {"x": 0, "y": 0, "z": 1}},
             "annotations": annotations,
         },
-        "paper_bgcolor": "#fbfaf5", "font": {"color": "#2a3f5f"}, "hoverlabel": {"align": "left"},
+        "paper_bgcolor": "#fbfaf5",
+        "font": {"color": "#2a3f5f"},
+        "hoverlabel": {"align": "left"},
     }
     if title:
         layout["title"] = {"text": title, "x": 0.01}
@@ -255,29 +348,73 @@ def _environment(scene: Scene, centre: np.ndarray) -> list[dict[str, Any]]:
         d = d / (np.linalg.norm(d) or 1.0)
         colour = "#f2b400" if lp.on else "#888888"
         label = f"lamp {lp.id}" + ("" if lp.on else " (off)")
-        out.append({
-            "type": "scatter3d", "x": [p[0]], "y": [p[1]], "z": [p[2]], "mode": "markers+text", "text": [label],
-            "textposition": "top center",
-            "marker": {"color": colour, "size": 9, "symbol": "diamond-open", "line": {"width": 3, "color": colour}},
-            "name": f"{label}: intensity {lp.intensity:g}, beam {lp.beam_width:g}°", "hovertemplate": f"{label}<extra></extra>",
-        })
+        out.append(
+            {
+                "type": "scatter3d",
+                "x": [p[0]],
+                "y": [p[1]],
+                "z": [p[2]],
+                "mode": "markers+text",
+                "text": [label],
+                "textposition": "top center",
+                "marker": {"color": colour, "size": 9, "symbol": "diamond-open", "line": {"width": 3, "color": colour}},
+                "name": f"{label}: intensity {lp.intensity:g}, beam {lp.beam_width:g}°",
+                "hovertemplate": f"{label}<extra></extra>",
+            }
+        )
         if lp.beam_width < 360.0:
             end = p + 0.6 * d
-            out.append({"type": "scatter3d", "x": [p[0], end[0]], "y": [p[1], end[1]], "z": [p[2], end[2]], "mode": "lines",
-                        "line": {"color": colour, "width": 6}, "hoverinfo": "skip", "showlegend": False})
+            out.append(
+                {
+                    "type": "scatter3d",
+                    "x": [p[0], end[0]],
+                    "y": [p[1], end[1]],
+                    "z": [p[2], end[2]],
+                    "mode": "lines",
+                    "line": {"color": colour, "width": 6},
+                    "hoverinfo": "skip",
+                    "showlegend": False,
+                }
+            )
             if lp.on:
                 verts, faces = cone(p, d, lp.beam_width / 2.0, 0.5)
-                out.append({"type": "mesh3d", "x": verts[:, 0].tolist(), "y": verts[:, 1].tolist(), "z": verts[:, 2].tolist(),
-                            "i": faces[:, 0].tolist(), "j": faces[:, 1].tolist(), "k": faces[:, 2].tolist(),
-                            "color": "#ffd84a", "opacity": 0.18, "hoverinfo": "skip", "showlegend": False, "name": f"beam {lp.id}"})
+                out.append(
+                    {
+                        "type": "mesh3d",
+                        "x": verts[:, 0].tolist(),
+                        "y": verts[:, 1].tolist(),
+                        "z": verts[:, 2].tolist(),
+                        "i": faces[:, 0].tolist(),
+                        "j": faces[:, 1].tolist(),
+                        "k": faces[:, 2].tolist(),
+                        "color": "#ffd84a",
+                        "opacity": 0.18,
+                        "hoverinfo": "skip",
+                        "showlegend": False,
+                        "name": f"beam {lp.id}",
+                    }
+                )
     reach = 2.5
     for k, sh in enumerate(scene.shades):
         verts, faces = rectangle(sh.center, sh.normal, sh.size)
         reach = max(reach, float(np.max(np.linalg.norm(verts - centre, axis=1))) * 1.15)
-        out.append({"type": "mesh3d", "x": verts[:, 0].tolist(), "y": verts[:, 1].tolist(), "z": verts[:, 2].tolist(),
-                    "i": faces[:, 0].tolist(), "j": faces[:, 1].tolist(), "k": faces[:, 2].tolist(),
-                    "color": "#6b6b6b", "opacity": 0.05 + 0.2 * sh.opacity, "legendgroup": "shades", "showlegend": k == 0,
-                    "name": f"shades ({len(scene.shades)})", "hovertemplate": f"shade {sh.id} (opacity {sh.opacity:g})<extra></extra>"})
+        out.append(
+            {
+                "type": "mesh3d",
+                "x": verts[:, 0].tolist(),
+                "y": verts[:, 1].tolist(),
+                "z": verts[:, 2].tolist(),
+                "i": faces[:, 0].tolist(),
+                "j": faces[:, 1].tolist(),
+                "k": faces[:, 2].tolist(),
+                "color": "#6b6b6b",
+                "opacity": 0.05 + 0.2 * sh.opacity,
+                "legendgroup": "shades",
+                "showlegend": k == 0,
+                "name": f"shades ({len(scene.shades)})",
+                "hovertemplate": f"shade {sh.id} (opacity {sh.opacity:g})<extra></extra>",
+            }
+        )
     if scene.sun is not None:
         elev, az = scene.sun.position(scene.time)
         # drawn at the whole degrees its label shows: the sun moves the data's bounds (and
@@ -285,20 +422,29 @@ def _environment(scene: Scene, centre: np.ndarray) -> list[dict[str, Any]]:
         d = direction_from(round(elev), round(az), scene.sun.north)
         when = scene.sun.moment(scene.time)
         local = when.timestamp() + scene.sun.utc_offset * 3600.0
-        clock = _dt.datetime.fromtimestamp(local, tz=_dt.timezone.utc).strftime("%H:%M")
+        clock = _dt.datetime.fromtimestamp(local, tz=_dt.UTC).strftime("%H:%M")
         label = f"sun {clock}: elevation {elev:.0f}°, azimuth {az:.0f}°"
         if elev <= 0.0:
             label = f"sun {clock}: below the horizon ({elev:.0f}°)"
         far = centre + reach * d
         near = centre + 0.4 * reach * d
         colour = "#ff9f1c" if elev > 0 else "#9aa0a6"
-        out.append({
-            "type": "scatter3d", "x": [far[0], near[0]], "y": [far[1], near[1]], "z": [far[2], near[2]],
-            "mode": "lines+markers+text", "line": {"color": colour, "width": 5, "dash": "dash"},
-            "marker": {"size": [16, 0.1], "color": colour, "symbol": "circle", "opacity": 1.0},
-            "text": ["☀", ""], "textposition": "top center", "textfont": {"size": 18, "color": colour},
-            "name": label, "hovertemplate": f"{label}<extra></extra>",
-        })
+        out.append(
+            {
+                "type": "scatter3d",
+                "x": [far[0], near[0]],
+                "y": [far[1], near[1]],
+                "z": [far[2], near[2]],
+                "mode": "lines+markers+text",
+                "line": {"color": colour, "width": 5, "dash": "dash"},
+                "marker": {"size": [16, 0.1], "color": colour, "symbol": "circle", "opacity": 1.0},
+                "text": ["☀", ""],
+                "textposition": "top center",
+                "textfont": {"size": 18, "color": colour},
+                "name": label,
+                "hovertemplate": f"{label}<extra></extra>",
+            }
+        )
     for t in out:  # plain floats for the JSON
         for key in ("x", "y", "z"):
             if isinstance(t.get(key), list):
@@ -310,8 +456,10 @@ def legend_text(scene: Scene) -> str:
     """One line under the figure: what tube radius and colour mean, and the poses' source."""
     src = "the twin's world" if scene.poses_from == "world" else "the modules' accelerometers (heading from the design)"
     flagged = scene.flagged
-    return (f"tube radius: V on a fixed log scale ({V_SCALE_MIN:g} … 1), colour: R (0 least … 1 most) · poses from {src}"
-            + (f" · ⚠ not measured: {', '.join(flagged)}" if flagged else ""))
+    return (
+        f"tube radius: V on a fixed log scale ({V_SCALE_MIN:g} … 1), colour: R (0 least … 1 most) · poses from {src}"
+        + (f" · ⚠ not measured: {', '.join(flagged)}" if flagged else "")
+    )
 
 
 def figure_json_size(fig: go.Figure | dict[str, Any]) -> int:

@@ -156,8 +156,11 @@ def lean_between(g_m: np.ndarray, g_d: np.ndarray) -> np.ndarray:
     # along the stem, where every axis across the stem fits
     across = np.stack([-(g_m[:, 1] + g_d[:, 1]), g_m[:, 0] + g_d[:, 0], np.zeros(m)], axis=1)
     n_across = np.linalg.norm(across, axis=1)
-    across = np.where((n_across > 1e-9)[:, None], across / np.where(n_across > 1e-9, n_across, 1.0)[:, None],
-                      np.array([1.0, 0.0, 0.0]))
+    across = np.where(
+        (n_across > 1e-9)[:, None],
+        across / np.where(n_across > 1e-9, n_across, 1.0)[:, None],
+        np.array([1.0, 0.0, 0.0]),
+    )
     exact = np.where((n_exact > 1e-12)[:, None], exact / np.where(n_exact > 1e-12, n_exact, 1.0)[:, None], across)
     a = exact
     pm = g_m - np.sum(a * g_m, axis=1)[:, None] * a

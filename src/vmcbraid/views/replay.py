@@ -66,13 +66,13 @@ class RecordedStation:
         self._paused = False
 
     @classmethod
-    def from_file(cls, path: str | os.PathLike[str], **kwargs: object) -> "RecordedStation":
+    def from_file(cls, path: str | os.PathLike[str], **kwargs: object) -> RecordedStation:
         """Replay a station CSV, module CSV or recording file (see :func:`read_log`)."""
         log = read_log(path)
         return cls(log.entries, **kwargs)  # type: ignore[arg-type]
 
     @classmethod
-    def from_files(cls, paths: Sequence[str | os.PathLike[str]], **kwargs: object) -> "RecordedStation":
+    def from_files(cls, paths: Sequence[str | os.PathLike[str]], **kwargs: object) -> RecordedStation:
         """Replay several files together (e.g. one module CSV per module)."""
         entries: list[LogEntry] = []
         for p in paths:
@@ -158,7 +158,11 @@ class RecordedStation:
                     gaps += r.iteration - prev.iteration - 1
             prev = r
         return ModuleStatus(
-            module=module, last_seen=entry.station_time, stale=too_old, gaps=gaps, restarts=restarts,
+            module=module,
+            last_seen=entry.station_time,
+            stale=too_old,
+            gaps=gaps,
+            restarts=restarts,
             boot_id=entry.record.boot_id,
         )
 

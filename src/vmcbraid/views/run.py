@@ -64,7 +64,8 @@ class Run:
         if not (since_start >= 0.0 and t <= self.end + 1e-9):
             raise ConfigError(
                 f"{since_start:g} s is outside the run: expected 0 to {self.end - self.start:.1f} s since its first record",
-                source=self.source, key=key,
+                source=self.source,
+                key=key,
             )
         return t
 
@@ -77,7 +78,9 @@ class Run:
         station CSV, else from the world log's mounts."""
         snap = StationSnapshot(time=t)
         world = self.world.at(t) if self.world is not None else None
-        mounts = {p.id: [f"{p.mount[0]}-{p.mount[1]}"] for p in world.placements if p.mount} if world is not None else {}
+        mounts = (
+            {p.id: [f"{p.mount[0]}-{p.mount[1]}"] for p in world.placements if p.mount} if world is not None else {}
+        )
         present = {p.id for p in world.placements} if world is not None else None
         for m, es in self._by.items():
             k = bisect.bisect_right(self._times[m], t) - 1
@@ -121,8 +124,10 @@ def load_run(path: str | os.PathLike[str], world: str | os.PathLike[str] | None 
         else:
             files = sorted(x for x in p.glob("*.csv") if x.is_file())
         if not files:
-            raise ConfigError("no station.csv and no module CSV in this folder; expected a twin --out folder or a log file",
-                              source=str(p))
+            raise ConfigError(
+                "no station.csv and no module CSV in this folder; expected a twin --out folder or a log file",
+                source=str(p),
+            )
         entries: list[LogEntry] = []
         for f in files:
             entries.extend(read_log(f).entries)
@@ -131,8 +136,10 @@ def load_run(path: str | os.PathLike[str], world: str | os.PathLike[str] | None 
         entries = read_log(p).entries
         found = p.parent / WORLD_FILE
     else:
-        raise ConfigError("no such file or folder; expected a station CSV, a module CSV, a recording or a twin --out folder",
-                          source=str(p))
+        raise ConfigError(
+            "no such file or folder; expected a station CSV, a module CSV, a recording or a twin --out folder",
+            source=str(p),
+        )
     wl = None
     if world is not None:
         wl = WorldLog.load(world)

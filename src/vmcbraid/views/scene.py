@@ -170,8 +170,11 @@ class Scene:
         for i, m in enumerate(self.modules):
             v1, v2 = m.V
             stem_V = None if v1 is None or v2 is None else v1 + v2
-            radius[i], radius[n + i], radius[2 * n + i] = (tube_radius(m.level, stem_V), tube_radius(m.level, v1),
-                                                           tube_radius(m.level, v2))
+            radius[i], radius[n + i], radius[2 * n + i] = (
+                tube_radius(m.level, stem_V),
+                tube_radius(m.level, v1),
+                tube_radius(m.level, v2),
+            )
             for k, val in ((i, m.R), (n + i, m.R_out[0]), (2 * n + i, m.R_out[1])):
                 value[k] = np.nan if val is None else val
         module = np.tile(np.arange(n), 3)
@@ -210,7 +213,9 @@ def tilt_failures(records: Sequence[IterationRecord]) -> list[bool]:
     return out
 
 
-def averaged_accel(records: Sequence[IterationRecord], n: int = AVERAGE_READINGS, within_deg: float = AVERAGE_WITHIN_DEG) -> list[list[float]]:
+def averaged_accel(
+    records: Sequence[IterationRecord], n: int = AVERAGE_READINGS, within_deg: float = AVERAGE_WITHIN_DEG
+) -> list[list[float]]:
     """Per leaf, the mean of the latest readings (up to ``n``, same boot) that agree with
     the newest one within ``within_deg``; the newest alone when it is not usable."""
     if not records:
@@ -337,17 +342,31 @@ def build_scene(
             level = est.levels[j]  # type: ignore[union-attr]
             pose = int(est.status[j])  # type: ignore[union-attr]
             flagged = pose in (DESIGN, DISAGREE)
-        mods.append(ModuleView(
-            id=m, level=level,
-            R=None if rec is None else rec.R,
-            R_out=[None, None] if rec is None else list(rec.R_out),
-            V=[None, None] if rec is None else list(rec.V),
-            stale=bool(st and st.stale), missing=rec is None, pose=pose, flagged=flagged,
-        ))
+        mods.append(
+            ModuleView(
+                id=m,
+                level=level,
+                R=None if rec is None else rec.R,
+                R_out=[None, None] if rec is None else list(rec.R_out),
+                V=[None, None] if rec is None else list(rec.V),
+                stale=bool(st and st.stale),
+                missing=rec is None,
+                pose=pose,
+                flagged=flagged,
+            )
+        )
     return Scene(
-        time=float(time), start=float(start), modules=mods, origin=origin, R=R, parents=parents, ranking=ranking,
-        lamps=world.lamps if world is not None else (), shades=world.shades if world is not None else (),
-        sun=world.sun if world is not None else None, poses_from="world" if use_world and not need_estimate else "sensors",
+        time=float(time),
+        start=float(start),
+        modules=mods,
+        origin=origin,
+        R=R,
+        parents=parents,
+        ranking=ranking,
+        lamps=world.lamps if world is not None else (),
+        shades=world.shades if world is not None else (),
+        sun=world.sun if world is not None else None,
+        poses_from="world" if use_world and not need_estimate else "sensors",
     )
 
 
@@ -362,8 +381,11 @@ class Frame:
     accel: dict[str, list[list[float]]] = field(default_factory=dict)
 
 
-def snapshot_at(records_by_module: Mapping[str, Sequence[tuple[float, IterationRecord, list[str] | None]]], t: float,
-                parents: Mapping[str, list[str]] | None = None) -> StationSnapshot:
+def snapshot_at(
+    records_by_module: Mapping[str, Sequence[tuple[float, IterationRecord, list[str] | None]]],
+    t: float,
+    parents: Mapping[str, list[str]] | None = None,
+) -> StationSnapshot:
     """Per module the latest ``(time, record, parents)`` at or before ``t`` (lists sorted by time)."""
     snap = StationSnapshot(time=t)
     for m, rows in records_by_module.items():
@@ -471,7 +493,8 @@ class Timeline:
                 self._started = True
                 self._backfill(snap)
             key = tuple(sorted((m, r.boot_id, r.iteration) for m, r in snap.records.items())) + (
-                tuple(sorted((m, tuple(p)) for m, p in snap.parents.items())),)
+                tuple(sorted((m, tuple(p)) for m, p in snap.parents.items())),
+            )
             if snap.records and key != self._key:
                 self._key = key
                 accel = {}
@@ -483,7 +506,9 @@ class Timeline:
                         self._accel[m] = averaged_accel(hist[-AVERAGE_READINGS:]) if hist else averaged_accel([rec])
                     accel[m] = self._accel.get(m) or averaged_accel([rec])
                 t = max(r.time for r in snap.records.values())
-                self._append(Frame(t, snap, {m: list(self._failed.get(m, [False, False])) for m in snap.records}, accel))
+                self._append(
+                    Frame(t, snap, {m: list(self._failed.get(m, [False, False])) for m in snap.records}, accel)
+                )
             return self._frames[-1] if self._frames else None
 
     def span(self) -> tuple[float, float] | None:
@@ -506,5 +531,12 @@ class Timeline:
         if frame is None or span is None:
             return None
         world = self.world_log.at(frame.time) if self.world_log is not None else None
-        return build_scene(frame.snapshot, world=world, poses=poses, failed=frame.failed, accel=frame.accel,
-                           time=frame.time, start=span[0])
+        return build_scene(
+            frame.snapshot,
+            world=world,
+            poses=poses,
+            failed=frame.failed,
+            accel=frame.accel,
+            time=frame.time,
+            start=span[0],
+        )

@@ -81,5 +81,3 @@ def parse_slots_file(text: str, source: str = "slots") -> list[Slot]:
         end = t.number("end", low=start, high=1e11, low_open=True, unit=" s")
         out.append(Slot(name, start, end))
     return out
-
-

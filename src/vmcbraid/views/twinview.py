@@ -10,8 +10,8 @@ from __future__ import annotations
 import threading
 from collections import deque
 
-from .view import ModuleStatus, StationSnapshot
 from ..telemetry.schema import IterationRecord
+from .view import ModuleStatus, StationSnapshot
 
 
 class TwinStationView:
@@ -69,7 +69,10 @@ class TwinStationView:
             return StationSnapshot(
                 time=self._now,
                 records=dict(self._latest),
-                status={m: ModuleStatus(s.module, s.last_seen, s.stale, s.gaps, s.restarts, s.boot_id) for m, s in self._status.items()},
+                status={
+                    m: ModuleStatus(s.module, s.last_seen, s.stale, s.gaps, s.restarts, s.boot_id)
+                    for m, s in self._status.items()
+                },
                 parents={m: list(p) for m, p in self._parents.items()},
             )
 
