@@ -28,7 +28,7 @@ import numpy as np
 
 from .genome import Genome, RunConstants
 from .structure import LEAVES_PER_MODULE, MAX_PARENTS
-from .vmc import tip_success, transfer_factor, vessel_update
+from .vmc import resource_split, success_split, tip_success, transfer_factor, vessel_update
 
 L = LEAVES_PER_MODULE
 UNSETTLED_WINDOW = 256
@@ -214,21 +214,18 @@ class _Work:
         vessel_update(genome, V, S, out=Vn)
         # 4. R out: R V_i / (V_1 + V_2), half each when both are 0
         V3 = Vn.reshape(K, n, L)
-        tot = self.tot
-        np.add(V3[:, :, 0], V3[:, :, 1], out=tot)
-        zero = tot <= 0.0
-        anyzero = bool(zero.any())
-        if anyzero:
-            tot[zero] = 1.0
-        if self.shares:
-            np.divide(V3[:, :, 0], tot, out=self.F2)
-            if anyzero:
-                self.F2[zero] = 0.5
-        np.divide(R, tot, out=tot)
         Rn3 = self.R_ext2[:, : n * L].reshape(K, n, L)
-        np.multiply(V3, tot[:, :, None], out=Rn3)
-        if anyzero:
-            Rn3[zero] = (R[zero] / L)[:, None]
+        resource_split(R, V3[:, :, 0], V3[:, :, 1], out1=Rn3[:, :, 0], out2=Rn3[:, :, 1])
+        if self.shares:  # each module's split V_1 / (V_1 + V_2), half when both are 0
+            tot = self.tot
+            np.add(V3[:, :, 0], V3[:, :, 1], out=tot)
+            zero = tot <= 0.0
+            if zero.any():
+                tot[zero] = 1.0
+                np.divide(V3[:, :, 0], tot, out=self.F2)
+                self.F2[zero] = 0.5
+            else:
+                np.divide(V3[:, :, 0], tot, out=self.F2)
         # 5. S out: S_m = factor (S_1 + S_2), split over several parents by their part of R
         S3 = S.reshape(K, n, L)
         Sm = self.S_m2
@@ -236,20 +233,15 @@ class _Work:
         Sm *= p.factor
         if p.split_edges.size:
             Rc = R[:, p.split_child]
-            Ssp = self.S_split2
-            np.multiply(Sm[:, p.split_child], R_ext[:, p.split_slot], out=Ssp)
-            posc = Rc > 0.0
-            if posc.all():
-                Ssp /= Rc
-                if self.shares:
-                    np.divide(R_ext[:, p.split_slot], Rc, out=self.G2)
-            else:
-                np.divide(Ssp, Rc, out=Ssp, where=posc)
-                eq = Sm[:, p.split_child] / p.split_par
-                Ssp[~posc] = eq[~posc]
-                if self.shares:
+            R_split = R_ext[:, p.split_slot]
+            self.S_split2 = success_split(Sm[:, p.split_child], R_split, Rc, p.split_par)
+            if self.shares:  # each split connection's part of its child's R, equal parts when R is 0
+                posc = Rc > 0.0
+                if posc.all():
+                    np.divide(R_split, Rc, out=self.G2)
+                else:
                     self.G2[:] = 1.0 / p.split_par
-                    np.divide(R_ext[:, p.split_slot], Rc, out=self.G2, where=posc)
+                    np.divide(R_split, Rc, out=self.G2, where=posc)
         # largest change per start (a single-parent connection sends its child's S_m)
         res = _maxabs(Vn, V, self.bufL)
         np.maximum(res, _maxabs(self.R_ext2[:, : n * L], R_ext[:, : n * L], self.bufL), out=res)

@@ -26,7 +26,7 @@ from .genome import Genome, RunConstants
 from .iterate import BatchPlan, CycleRecord, iterate
 from .structure import LEAVES_PER_MODULE, Structure
 from .tree import TreePlan, exact_tree
-from .vmc import ModuleState, StepInputs, step, tip_success, transfer_factor, vessel_update
+from .vmc import ModuleState, StepInputs, resource_split, step, tip_success, transfer_factor, vessel_update
 
 Engine = Literal["auto", "exact", "vector", "step"]
 ENGINES = ("auto", "exact", "vector", "step")
@@ -584,7 +584,6 @@ def _solve_vector_forest(cs: CompiledStructure, g: Genome, c: RunConstants, tol:
     S = np.empty((n, L))
     R = np.empty(n)
     R_new = np.empty_like(V)
-    total = np.empty(n)
     S_m_new = np.empty(n)
     diff2 = np.empty_like(V)
     diff1 = np.empty(n)
@@ -595,14 +594,7 @@ def _solve_vector_forest(cs: CompiledStructure, g: Genome, c: RunConstants, tol:
         np.take(R_ext, src, out=R)  # 1. R in
         np.take(S_ext, pidx, out=S.ravel())  # 2. S in
         vessel_update(g, V, S, out=V_new)  # 3. vessels
-        np.add(V_new[:, 0], V_new[:, 1], out=total)  # 4. R out
-        pos = total > 0
-        if pos.all():
-            np.divide(R, total, out=total)
-            np.multiply(V_new, total[:, None], out=R_new)
-        else:
-            np.multiply(V_new, (R / np.where(pos, total, 1.0))[:, None], out=R_new)
-            R_new[~pos] = (R[~pos] / L)[:, None]
+        resource_split(R, V_new[:, 0], V_new[:, 1], out1=R_new[:, 0], out2=R_new[:, 1])  # 4. R out
         np.add(S[:, 0], S[:, 1], out=S_m_new)  # 5. S out
         S_m_new *= factor
         residual = 0.0

@@ -17,13 +17,14 @@ Python work is one loop step per *level*, never per module.
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass
 
 import numpy as np
 
 from .genome import Genome, RunConstants
-from .structure import LEAVES_PER_MODULE
-from .vmc import tip_success, transfer_factor
+from .structure import LEAVES_PER_MODULE, Structure
+from .vmc import resource_split, tip_success, transfer_factor, vessel_target
 
 L = LEAVES_PER_MODULE
 
@@ -32,25 +33,48 @@ class NotAForestError(ValueError):
     """The exact engine was asked to solve a structure with a module that has several parents."""
 
 
+#: up to this many modules the plan is made and the passes run as a plain loop over the
+#: modules (fewer operations than one numpy call per level; about 4 times faster at 20 modules)
+SMALL = 128
+
+
+def _level_index(occ: list[int]) -> np.ndarray | slice:
+    """The flat leaves of one level that hold a child: a slice when there is one (a chain's
+    level: no index array), else an index array."""
+    return slice(occ[0], occ[0] + 1) if len(occ) == 1 else np.array(occ, dtype=np.intp)
+
+
 @dataclass(frozen=True, slots=True)
 class TreePlan:
-    """A forest renumbered breadth-first, with what the two passes need.
+    """A forest renumbered breadth-first, with what the passes over it need.
+
+    Modules are renumbered level by level: the roots first (in module order), then the
+    children of each level's modules in the order of their parents and leaves, so that every
+    level is one contiguous range and the children plugged into one level's occupied leaves
+    are exactly the next level, in order. A *flat leaf* is ``2 · module + leaf`` (leaf 0 or
+    1). The exact engine here and the twin's link-aware state both pass over this plan.
 
     Attributes:
-        perm: new number → module number of the compiled structure (roots first, then
-            level by level).
+        perm: new number → module number (roots first, then level by level).
         inv: module number → new number.
         bounds: ``(start, end)`` of each level in the new numbering, roots first.
-        slot: per module (new numbering), the flat leaf slot ``parent*2 + leaf`` of its
-            parent that it is plugged into; roots point at the extra slot ``2n``.
+        slot: per module (new numbering), the flat leaf (new numbering) of its parent that
+            it is plugged into; roots point at the extra slot ``2n``.
         free: ``(n, 2)`` True at free leaf ports (new numbering).
-        e_new: per connection of the compiled structure, the child's new number (so
-            ``S_out[e] = S_m[e_new[e]]``).
+        e_new: per connection, the child's new number (so ``S_out[e] = S_m[e_new[e]]``).
         levels: number of levels (the depth + 1).
         identity: the modules are numbered breadth-first already (``perm`` is the identity),
             so the passes read and write the arrays in place, without renumbering.
-        order, parent_slot: for small forests, the breadth-first order and each module's
-            parent slot (``-1`` for a root) as Python lists, in the compiled numbering.
+        order, parent_slot: the breadth-first order and each module's parent flat leaf
+            (``-1`` for a root) as Python lists, in the module numbering.
+        occupied: per level, the flat leaves (new numbering) that hold a child, i.e. the
+            next level's modules in order (a slice when there is one).
+        occupied_all: every level's ``occupied``, one after the other (``slot`` without the roots).
+        child: per flat leaf (new numbering), the new number of the module plugged into it
+            (``-1``: free).
+        free_leaves: the flat leaves (new numbering) of the free leaf ports, in module order
+            (leaf 1 before leaf 2).
+        ports: their names (``RPN2-1``) when the plan was made with the modules' ids.
     """
 
     perm: np.ndarray
@@ -60,13 +84,40 @@ class TreePlan:
     free: np.ndarray
     e_new: np.ndarray
     levels: int
-    identity: bool = False
-    order: tuple[int, ...] = ()
-    parent_slot: tuple[int, ...] = ()
+    identity: bool
+    order: tuple[int, ...]
+    parent_slot: tuple[int, ...]
+    occupied: tuple[np.ndarray | slice, ...]
+    occupied_all: np.ndarray
+    child: tuple[int, ...]
+    free_leaves: np.ndarray
+    ports: tuple[str, ...] = ()
 
     @classmethod
-    def build(cls, e_parent: np.ndarray, e_leaf: np.ndarray, e_child: np.ndarray, n: int) -> TreePlan:
-        """Plan the passes for a forest given by its connections (parent, leaf 0/1, child)."""
+    def build(
+        cls,
+        e_parent: np.ndarray,
+        e_leaf: np.ndarray,
+        e_child: np.ndarray,
+        n: int,
+        ids: Sequence[str] | None = None,
+    ) -> TreePlan:
+        """Plan the passes for a forest given by its connections (parent, leaf 0/1, child);
+        ``ids``: the modules' ids, for :attr:`ports`. Up to :data:`SMALL` modules the plan is
+        made by a plain loop over the modules (a few times faster there than numpy calls per
+        level), above by array operations level by level; both make the same plan.
+
+        Raises :class:`NotAForestError` when a module has several parents.
+        """
+        if n <= SMALL:
+            return cls._build_small(e_parent.tolist(), e_leaf.tolist(), e_child.tolist(), n, ids)
+        return cls._build_numpy(e_parent, e_leaf, e_child, n, ids)
+
+    @classmethod
+    def _build_numpy(
+        cls, e_parent: np.ndarray, e_leaf: np.ndarray, e_child: np.ndarray, n: int, ids: Sequence[str] | None
+    ) -> TreePlan:
+        """:meth:`build` by array operations, level by level (the same plan)."""
         if e_child.size and int(np.bincount(e_child, minlength=n).max()) > 1:
             raise NotAForestError("a module has several parents: the exact engine solves forests only")
         child = np.full((n, L), -1, dtype=np.int64)
@@ -80,6 +131,8 @@ class TreePlan:
             kids = child[frontier].ravel()
             frontier = kids[kids >= 0]
         perm = np.concatenate(levels) if levels else np.zeros(0, dtype=np.int64)
+        if perm.size != n:
+            raise ValueError("the links do not form a forest")
         inv = np.empty(n, dtype=np.int64)
         inv[perm] = np.arange(n)
         bounds = []
@@ -89,22 +142,120 @@ class TreePlan:
             start += lv.size
         slot = np.full(n, n * L, dtype=np.intp)
         slot[inv[e_child]] = inv[e_parent] * L + e_leaf
-        free = child[perm] < 0
-        identity = bool(np.array_equal(perm, np.arange(n)))
+        child_new = child[perm]  # rows in the new numbering, children still in the old one
+        free = child_new < 0
+        child_new[~free] = inv[child_new[~free]]
+        occupied_flat = np.flatnonzero(~free.ravel())
+        cut = np.searchsorted(occupied_flat, [L * b for _, b in bounds[:-1]])
+        free_old = np.flatnonzero(child.ravel() < 0)  # free leaves in module order
         pslot = np.full(n, -1, dtype=np.int64)
         pslot[e_child] = e_parent * L + e_leaf
         return cls(
-            perm,
-            inv,
-            tuple(bounds),
-            slot,
-            free,
-            inv[e_child],
-            len(levels),
-            identity,
-            tuple(perm.tolist()),
-            tuple(pslot.tolist()),
+            perm=perm,
+            inv=inv,
+            bounds=tuple(bounds),
+            slot=slot,
+            free=free,
+            e_new=inv[e_child],
+            levels=len(levels),
+            identity=bool(np.array_equal(perm, np.arange(n))),
+            order=tuple(perm.tolist()),
+            parent_slot=tuple(pslot.tolist()),
+            occupied=tuple(_level_index(occ.tolist()) for occ in np.split(occupied_flat, cut)),
+            occupied_all=slot[bounds[0][1] :] if bounds else slot,
+            child=tuple(child_new.ravel().tolist()),
+            free_leaves=(inv[free_old // L] * L + free_old % L).astype(np.intp),
+            ports=() if ids is None else tuple(f"{ids[k // L]}-{k % L + 1}" for k in free_old.tolist()),
         )
+
+    @classmethod
+    def _build_small(
+        cls, e_parent: list[int], e_leaf: list[int], e_child: list[int], n: int, ids: Sequence[str] | None
+    ) -> TreePlan:
+        """:meth:`build` as a loop over the modules (the same plan)."""
+        kids = [[-1, -1] for _ in range(n)]
+        pslot = [-1] * n
+        for p, leaf, c in zip(e_parent, e_leaf, e_child):
+            if pslot[c] >= 0:
+                raise NotAForestError("a module has several parents: the exact engine solves forests only")
+            pslot[c] = L * p + leaf
+            kids[p][leaf] = c
+        level = [i for i in range(n) if pslot[i] < 0]
+        order: list[int] = []
+        pos = [0] * n
+        bounds: list[tuple[int, int]] = []
+        occupied: list[list[int]] = []
+        slot = [L * n] * len(level)
+        while level:
+            lo = len(order)
+            for i in level:
+                pos[i] = len(order)
+                order.append(i)
+            bounds.append((lo, len(order)))
+            nxt, occ = [], []
+            for i in level:
+                for leaf in (0, 1):
+                    c = kids[i][leaf]
+                    if c >= 0:
+                        occ.append(L * pos[i] + leaf)
+                        nxt.append(c)
+            occupied.append(occ)
+            slot += occ
+            level = nxt
+        if len(order) != n:
+            raise ValueError("the links do not form a forest")
+        child = [-1] * (L * n)
+        free_leaves, ports = [], []
+        for i in range(n):
+            for leaf in (0, 1):
+                c = kids[i][leaf]
+                if c < 0:
+                    free_leaves.append(L * pos[i] + leaf)
+                    if ids is not None:
+                        ports.append(f"{ids[i]}-{leaf + 1}")
+                else:
+                    child[L * pos[i] + leaf] = pos[c]
+        inv = np.array(pos, dtype=np.int64)
+        slot_a = np.array(slot, dtype=np.intp)
+        return cls(
+            perm=np.array(order, dtype=np.int64),
+            inv=inv,
+            bounds=tuple(bounds),
+            slot=slot_a,
+            free=(np.array(child) < 0).reshape(n, L),
+            e_new=inv[np.array(e_child, dtype=np.int64)],
+            levels=len(bounds),
+            identity=order == list(range(n)),
+            order=tuple(order),
+            parent_slot=tuple(pslot),
+            occupied=tuple(_level_index(occ) for occ in occupied),
+            occupied_all=slot_a[bounds[0][1] :] if bounds else slot_a,
+            child=tuple(child),
+            free_leaves=np.array(free_leaves, dtype=np.intp),
+            ports=tuple(ports),
+        )
+
+    @classmethod
+    def of(cls, structure: Structure) -> TreePlan | None:
+        """The plan of a structure's forest (modules in the structure's order, connections
+        in the order a compiled structure numbers them), with the modules' ids; None when a
+        module has several parents."""
+        index: dict[str, int] = {}
+        ep, el, ec = [], [], []
+        for i, m in enumerate(structure):
+            index[m.id] = i
+            ps = m.parents
+            if ps:
+                if len(ps) > 1:
+                    return None
+                ep.append(index[ps[0].module])
+                el.append(ps[0].leaf - 1)
+                ec.append(i)
+        n = len(index)
+        if n <= SMALL:
+            return cls._build_small(ep, el, ec, n, list(index))
+        as_array = lambda x: np.array(x, dtype=np.int64)
+        return cls.build(as_array(ep), as_array(el), as_array(ec), n, list(index))
 
 
 @dataclass(slots=True)
@@ -123,11 +274,6 @@ class TreeArrays:
     R: np.ndarray
     S_m: np.ndarray
     S_out: np.ndarray
-
-
-#: up to this many modules the passes run as a plain loop over the modules (fewer
-#: operations than one numpy call per level; about 4 times faster at 20 modules)
-SMALL = 128
 
 
 def exact_tree(
@@ -162,15 +308,7 @@ def exact_tree(
         S_m[a:b] *= factor[a:b]
         S_flat[slot[a:b]] = S_m[a:b]
     # 2. vessels at steady state
-    beta = genome.beta
-    V = S_leaf * S_leaf if beta == 2.0 else np.power(S_leaf, beta)
-    total = V[:, 0] + V[:, 1]
-    pos = total > 0.0
-    if pos.all():
-        frac = V / total[:, None]
-    else:
-        frac = np.full((n, L), 1.0 / L)
-        frac[pos] = V[pos] / total[pos, None]
+    V = vessel_target(genome.beta, S_leaf)
     # 3. top-down: the roots generate R0
     R_flat = np.empty(n * L + 1)
     R_flat[n * L] = constants.R0
@@ -178,7 +316,7 @@ def exact_tree(
     R = np.empty(n)
     for a, b in plan.bounds:
         np.take(R_flat, slot[a:b], out=R[a:b])
-        np.multiply(frac[a:b], R[a:b, None], out=R_out[a:b])
+        resource_split(R[a:b], V[a:b, 0], V[a:b, 1], out1=R_out[a:b, 0], out2=R_out[a:b, 1])
     if plan.identity:
         return TreeArrays(V=V, R_out=R_out, S_leaf=S_leaf, R=R, S_m=S_m, S_out=S_m[plan.e_new])
     inv = plan.inv
@@ -213,19 +351,14 @@ def _exact_small(
         S_m[m] = s
         if pslot[m] >= 0:
             S[pslot[m]] = s
-    V = [x * x for x in S] if beta == 2.0 else [x**beta for x in S]  # 2. vessels
+    V = [vessel_target(beta, x) for x in S]  # 2. vessels
     R_out = [0.0] * (n * L)
     R = [0.0] * n
     R0 = constants.R0
     for m in plan.order:  # 3. top-down: parents before their children
         r = R0 if pslot[m] < 0 else R_out[pslot[m]]
         R[m] = r
-        v1, v2 = V[2 * m], V[2 * m + 1]
-        tot = v1 + v2
-        if tot > 0.0:
-            R_out[2 * m], R_out[2 * m + 1] = r * v1 / tot, r * v2 / tot
-        else:
-            R_out[2 * m] = R_out[2 * m + 1] = r / L
+        R_out[2 * m], R_out[2 * m + 1] = resource_split(r, V[2 * m], V[2 * m + 1])
     S_m_a = np.array(S_m)
     return TreeArrays(
         V=np.array(V).reshape(n, L),

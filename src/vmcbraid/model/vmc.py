@@ -41,25 +41,82 @@ def transfer_factor(genome: Genome, tilt_m: X, light_m: X) -> X:
     return clamp01(genome.rho_c + genome.rho_phi * tilt_m + genome.rho_lambda * light_m)
 
 
+def vessel_target(beta: float, success: X, out: np.ndarray | None = None) -> X:
+    """The vessel a success holds at steady state: ``S^β`` (the fixed point of :func:`vessel_update`).
+
+    With ``out`` (arrays only), the result is written there.
+    """
+    if out is not None:
+        if beta == 2.0:
+            return np.multiply(success, success, out=out)
+        return np.power(success, beta, out=out)
+    if beta == 2.0:
+        return success * success
+    return success**beta
+
+
 def vessel_update(genome: Genome, vessel: X, success: X, out: np.ndarray | None = None) -> X:
     """One vessel adaptation: ``V ← V + α·(S^β − V)``.
 
     With ``out`` (arrays only), the result is written there without temporaries.
     """
     if out is not None:
-        if genome.beta == 2.0:
-            np.multiply(success, success, out=out)
-        else:
-            np.power(success, genome.beta, out=out)
+        vessel_target(genome.beta, success, out=out)
         out -= vessel
         out *= genome.alpha
         out += vessel
         return out
-    if genome.beta == 2.0:
-        target = success * success
-    else:
-        target = success**genome.beta
-    return vessel + genome.alpha * (target - vessel)
+    return vessel + genome.alpha * (vessel_target(genome.beta, success) - vessel)
+
+
+def resource_split(R: X, V1: X, V2: X, out1: np.ndarray | None = None, out2: np.ndarray | None = None) -> tuple[X, X]:
+    """Resource a module sends on its two leaf ports: ``R_{m→i} = R_m · V_i / (V_1 + V_2)``,
+    ``R_m / 2`` each when ``V_1 + V_2 = 0``.
+
+    Floats or arrays of one shape (``R`` broadcast against the vessels); with ``out1`` and
+    ``out2`` (arrays only) the two results are written there.
+    """
+    if not isinstance(V1, np.ndarray):
+        total = V1 + V2
+        if total > 0.0:
+            return R * V1 / total, R * V2 / total  # type: ignore[return-value]
+        half = R / LEAVES_PER_MODULE
+        return half, half  # type: ignore[return-value]
+    total = np.add(V1, V2)
+    zero = total <= 0.0
+    empty = bool(zero.any())
+    if empty:
+        total[zero] = 1.0
+    a = np.multiply(R, V1, out=out1)
+    a /= total
+    b = np.multiply(R, V2, out=out2)
+    b /= total
+    if empty:
+        half = np.broadcast_to(np.divide(R, LEAVES_PER_MODULE), total.shape)[zero]
+        a[zero] = half
+        b[zero] = half
+    return a, b  # type: ignore[return-value]
+
+
+def success_split(S_m: X, R_p: X, R_m: X, parents: X | int) -> X:
+    """Success a module sends to one parent: ``S_{m→p} = S_m · R_{p→m} / R_m``, or ``S_m``
+    split equally over its ``parents`` connected parents when ``R_m = 0``.
+
+    Floats or arrays of one shape (elementwise).
+    """
+    if not isinstance(R_m, np.ndarray):
+        if R_m > 0.0:
+            return S_m * R_p / R_m  # type: ignore[no-any-return]
+        return S_m / parents  # type: ignore[no-any-return]
+    pos = R_m > 0.0
+    out = np.multiply(S_m, R_p)
+    if pos.all():
+        out /= R_m
+        return out  # type: ignore[return-value]
+    np.divide(out, R_m, out=out, where=pos)
+    eq = np.broadcast_to(np.divide(S_m, parents), out.shape)
+    out[~pos] = eq[~pos]
+    return out  # type: ignore[return-value]
 
 
 @dataclass(frozen=True, slots=True)
@@ -149,20 +206,13 @@ def step(
     V = tuple(float(vessel_update(genome, state.V[i], S[i])) for i in range(LEAVES_PER_MODULE))
 
     # 4. R out
-    total_V = sum(V)
-    if total_V > 0.0:
-        R_out = tuple(R_m * v / total_V for v in V)
-    else:
-        R_out = (R_m / LEAVES_PER_MODULE,) * LEAVES_PER_MODULE
+    R_out = resource_split(R_m, V[0], V[1])
 
     # 5. S out
     tilt_m = sum(tilt) / LEAVES_PER_MODULE
     light_m = sum(light) / LEAVES_PER_MODULE
     S_m = float(transfer_factor(genome, tilt_m, light_m)) * sum(S)
-    if R_m > 0.0:
-        S_out = tuple(None if r is None else S_m * r / R_m for r in inputs.R_in)
-    else:
-        S_out = tuple(None if r is None else S_m / len(connected) for r in inputs.R_in)
+    S_out = tuple(None if r is None else success_split(S_m, r, R_m, len(connected)) for r in inputs.R_in)
 
     return ModuleState(V), StepOutputs(
         R=R_m,

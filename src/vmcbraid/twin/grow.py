@@ -29,8 +29,9 @@ import numpy as np
 from ..model import ConfigError, Genome, RunConstants, Structure
 from ..model.advisor import LeafRank, natural_key, rank_free_leaves
 from ..model.structure import LEVELS, LeafPort
+from ..model.tree import TreePlan
 from .events import EVENTS
-from .linkstate import Forest, forest_link_state
+from .linkstate import forest_link_state
 from .scenario import SUGGESTED, AutoGrow, Event, ModuleDecl, Scenario
 from .sensors import leaf_noise
 from .world import Environment, Placement, World
@@ -284,7 +285,7 @@ def grow(
         if not needed:
             return []
         out.steps += 1
-        forest = Forest.of(structure) if links else None
+        forest = TreePlan.of(structure) if links else None
         if forest is None:  # the noise-free steady state (a module on several parents always)
             _set_sensors(structure, index, light, tilt)
             return rank_free_leaves(solver(structure, g, sc.constants))

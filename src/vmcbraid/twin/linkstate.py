@@ -36,7 +36,8 @@ from functools import lru_cache
 import numpy as np
 
 from ..model import Genome, RunConstants, Structure
-from ..model.vmc import tip_success, transfer_factor
+from ..model.tree import TreePlan
+from ..model.vmc import resource_split, tip_success, transfer_factor, vessel_target, vessel_update
 
 _PHI_X = np.linspace(-9.0, 9.0, 18001)
 _PHI = 0.5 * (1.0 + np.array([math.erf(x / math.sqrt(2.0)) for x in _PHI_X]))
@@ -120,112 +121,8 @@ def _reading_table(
     Returns ``x``, ``u``, the means and the logarithms of the vessels."""
     u = np.linspace(math.log(noise), math.log(1.0 + noise), 1201)
     x = np.unique(np.clip(np.concatenate([np.exp(u) - noise, np.linspace(1.0 - 12.0 * noise, 1.0, 193)]), 0.0, 1.0))
-    power = (lambda r: r * r) if beta == 2.0 else (lambda r: r**beta)
-    mean, vessel = expected_readings(x, noise, quantisation, [lambda r: r, power])
+    mean, vessel = expected_readings(x, noise, quantisation, [lambda r: r, lambda r: vessel_target(beta, r)])
     return x, np.log(x + noise), mean, np.log(np.maximum(vessel, 1e-300))
-
-
-@dataclass(frozen=True, slots=True)
-class Forest:
-    """A forest numbered breadth-first for the passes of :func:`link_state`.
-
-    Modules are renumbered level by level (roots first, then their children in the order
-    of their parents and leaves), so that every level is one contiguous slice and the
-    children of one level's occupied leaves are exactly the next level, in order: a pass
-    does a handful of array operations per level, none per module. A *flat leaf* is
-    ``2 · position + leaf`` (leaf 0 or 1).
-
-    Attributes:
-        order: the structure index (insertion order) of each position.
-        bounds: ``(start, stop)`` of each level's positions, roots first.
-        occupied: per level, the flat leaves that hold a child (the next level's modules;
-            a slice when there is one).
-        parent_leaf: the flat leaf of each position's parent (``-1`` for a root).
-        free: the flat leaves of the free leaves, in the structure's order (leaf 1 first).
-        ports: their names (``RPN2-1``).
-        child: per flat leaf, the position of the module plugged into it (``-1``: free).
-        occupied_all: every level's ``occupied``, one after the other.
-        in_order: positions are the structure's order (``order`` is 0, 1, 2, ...).
-    """
-
-    order: np.ndarray
-    bounds: tuple[tuple[int, int], ...]
-    occupied: tuple[np.ndarray | slice, ...]
-    parent_leaf: np.ndarray
-    free: np.ndarray
-    ports: tuple[str, ...]
-    child: tuple[int, ...]
-    occupied_all: np.ndarray
-    in_order: bool
-
-    @classmethod
-    def build(cls, ids: list[str], parents: list[tuple[int, int] | None]) -> Forest:
-        """From the modules' ids in structure order and each one's parent ``(structure
-        index, leaf 0 or 1)`` (None: a root). The links must form a forest."""
-        n = len(ids)
-        kids = [[-1, -1] for _ in range(n)]
-        for i, par in enumerate(parents):
-            if par is not None:
-                kids[par[0]][par[1]] = i
-        level = [i for i, par in enumerate(parents) if par is None]
-        order: list[int] = []
-        pos = [0] * n
-        bounds, occupied, parent_leaf = [], [], [-1] * len(level)
-        while level:
-            lo = len(order)
-            for i in level:
-                pos[i] = len(order)
-                order.append(i)
-            bounds.append((lo, len(order)))
-            nxt, occ = [], []
-            for i in level:
-                for leaf in (0, 1):
-                    c = kids[i][leaf]
-                    if c >= 0:
-                        occ.append(2 * pos[i] + leaf)
-                        nxt.append(c)
-            occupied.append(occ)
-            parent_leaf += occ
-            level = nxt
-        if len(order) != n:
-            raise ValueError("the links do not form a forest")
-        free, ports = [], []
-        child = [-1] * (2 * n)
-        for i in range(n):
-            for leaf in (0, 1):
-                if kids[i][leaf] < 0:
-                    free.append(2 * pos[i] + leaf)
-                    ports.append(f"{ids[i]}-{leaf + 1}")
-                else:
-                    child[2 * pos[i] + leaf] = pos[kids[i][leaf]]
-        roots = bounds[0][1] if bounds else 0
-        # a level with one occupied leaf (a chain) indexes it by a slice: no index array
-        occ_levels = tuple(
-            slice(occ[0], occ[0] + 1) if len(occ) == 1 else np.array(occ, dtype=np.intp) for occ in occupied
-        )
-        return cls(
-            np.array(order, dtype=np.intp),
-            tuple(bounds),
-            occ_levels,
-            np.array(parent_leaf, dtype=np.intp),
-            np.array(free, dtype=np.intp),
-            tuple(ports),
-            tuple(child),
-            np.array(parent_leaf[roots:], dtype=np.intp),
-            order == list(range(n)),
-        )
-
-    @classmethod
-    def of(cls, structure: Structure) -> Forest | None:
-        """The forest of a structure; None when a module has several parents."""
-        mods = list(structure)
-        index = {m.id: i for i, m in enumerate(mods)}
-        parents: list[tuple[int, int] | None] = []
-        for m in mods:
-            if len(m.parents) > 1:
-                return None
-            parents.append((index[m.parents[0].module], m.parents[0].leaf - 1) if m.parents else None)
-        return cls.build([m.id for m in mods], parents)
 
 
 def link_state(
@@ -243,7 +140,7 @@ def link_state(
     With noise the expected readings are interpolated in a table computed once per noise,
     quantisation and β (relative error below 10⁻⁵, ``tests/test_grow.py``); without noise
     they are exact."""
-    forest = Forest.of(structure)
+    forest = TreePlan.of(structure)
     if forest is None:
         return None
     mods = list(structure)
@@ -289,7 +186,7 @@ def _over_the_wire(x: np.ndarray, noise: np.ndarray, q: float) -> None:
 
 
 def forest_link_state(
-    forest: Forest,
+    forest: TreePlan,
     tilt: np.ndarray,
     light: np.ndarray,
     genome: Genome,
@@ -300,7 +197,8 @@ def forest_link_state(
     rng: np.random.Generator | None = None,
     sensor_noise: tuple[float, float] = (0.0, 0.0),
 ) -> LinkState:
-    """:func:`link_state` on a :class:`Forest` with each module's ``tilt`` and ``light``
+    """:func:`link_state` on a forest's :class:`~vmcbraid.model.tree.TreePlan` (made with the
+    modules' ids: :meth:`~vmcbraid.model.tree.TreePlan.of`) with each module's ``tilt`` and ``light``
     ``(n, 2)`` in the structure's order (the fast path of the growth evaluator).
     ``sensor_noise``: the standard deviations of a leaf's λ and φ as its sensors read them
     (:func:`vmcbraid.twin.sensors.leaf_noise`); each snapshot draws them afresh too, and a
@@ -310,18 +208,18 @@ def forest_link_state(
     few, and numpy's cost per call would be most of the time); the snapshots are one pass
     per level of the tree over arrays of all snapshots."""
     n = len(forest.order)
+    sink = 2 * n  # the parent slot of a root
     tilt = _clip(tilt, 0.0, 1.0)
     light = _clip(light, 0.0, 1.0)
     g = genome
-    beta, a = g.beta, g.alpha
-    square = beta == 2.0
-    order = forest.order
+    beta = g.beta
+    order = forest.perm
 
     def ordered(x: np.ndarray) -> np.ndarray:  # rows in the forest's order
-        return x if forest.in_order else x[order]
+        return x if forest.identity else x[order]
 
     tip = ordered(tip_success(g, constants.sigma, tilt, light)).reshape(2 * n)  # per flat leaf
-    vtip = tip * tip if square else tip**beta
+    vtip = vessel_target(beta, tip)
     factor = ordered(transfer_factor(g, (tilt[:, 0] + tilt[:, 1]) / 2.0, (light[:, 0] + light[:, 1]) / 2.0))
     q = quantisation
     # --- the expected state: tips to roots, then roots to tips
@@ -341,12 +239,12 @@ def forest_link_state(
                 else:
                     m = x if q <= 0.0 else min(1.0, max(0.0, round(x / q) * q))
                     S0[f] = m
-                    V0[f] = m * m if square else m**beta
+                    V0[f] = vessel_target(beta, m)
         Sm[i] = fac[i] * (S0[2 * i] + S0[2 * i + 1])
     R0 = float(constants.R0)
     out0 = [0.0] * (2 * n)
-    for i, pl in enumerate(forest.parent_leaf.tolist()):
-        if pl < 0:
+    for i, pl in enumerate(forest.slot.tolist()):
+        if pl == sink:
             r = R0
         else:
             x = out0[pl]
@@ -355,14 +253,8 @@ def forest_link_state(
                 r = _interp1(x, xs, mean_t)
             else:
                 r = x if q <= 0.0 else min(1.0, max(0.0, round(x / q) * q))
-        v1, v2 = V0[2 * i], V0[2 * i + 1]
-        total = v1 + v2
-        if total > 0.0:
-            r /= total
-            out0[2 * i], out0[2 * i + 1] = v1 * r, v2 * r
-        else:  # no vessel to follow: the resource is split equally
-            out0[2 * i] = out0[2 * i + 1] = r / 2.0
-    R = np.array([out0[f] for f in forest.free.tolist()])
+        out0[2 * i], out0[2 * i + 1] = resource_split(r, V0[2 * i], V0[2 * i + 1])
+    R = np.array([out0[f] for f in forest.free_leaves.tolist()])
     M = samples if noise > 0.0 or quantisation > 0.0 else 0
     if not M:
         return LinkState(list(forest.ports), R, np.zeros((0, len(R))))
@@ -372,15 +264,13 @@ def forest_link_state(
     # structure's order, used in the forest's)
     z_s = ordered(rng.standard_normal((n, M)) * noise)
     z_r = ordered(rng.standard_normal((n, M)) * noise)
-    held = ((1.0 - a) * np.array(V0))[:, None]  # a vessel mostly holds its latest reading
+    held = np.array(V0)[:, None]  # the expected vessels; one update towards the latest reading
     sl, st = sensor_noise
     if sl > 0.0 or st > 0.0:  # what each leaf's sensors read in this snapshot
         light_s = _clip(ordered(light)[:, :, None] + rng.standard_normal((n, 2, M)) * sl, 0.0, 1.0)
         tilt_s = _clip(ordered(tilt)[:, :, None] + rng.standard_normal((n, 2, M)) * st, 0.0, 1.0)
         S_in = tip_success(g, constants.sigma, tilt_s, light_s).reshape(2 * n, M)
-        V = S_in * S_in if square else S_in**beta
-        V *= a
-        V += held
+        V = vessel_update(g, held, S_in)
         factor = transfer_factor(g, (tilt_s[:, 0] + tilt_s[:, 1]) / 2.0, (light_s[:, 0] + light_s[:, 1]) / 2.0)
     else:
         S_in = np.repeat(tip[:, None], M, axis=1)
@@ -404,31 +294,14 @@ def forest_link_state(
         s *= factor[lo:hi]
     occ = forest.occupied_all  # the vessels towards the children hold their readings
     if len(occ):
-        r = S_in[occ]
-        pr = r * r if square else r**beta
-        pr *= a
-        pr += held[occ]
-        V[occ] = pr
+        V[occ] = vessel_update(g, held[occ], S_in[occ])
     R_out = np.empty((2 * n, M))
-    V3, R3 = V.reshape(n, 2, M), R_out.reshape(n, 2, M)  # (module, leaf, snapshot) views
-    totals = V[0::2] + V[1::2]
-    positive = bool((totals > 0.0).all())
     for d, (lo, hi) in enumerate(bounds):  # roots to tips
         if d == 0:
             Rl = np.full((hi - lo, M), R0)
         else:
             Rl = _clip(R_out[occupied[d - 1]], 0.0, 1.0)  # the parents' leaves of this level, in order
             _over_the_wire(Rl, z_r[lo:hi], q)
-        total = totals[lo:hi]
-        if positive or (total > 0.0).all():
-            Rl /= total
-            np.multiply(V3[lo:hi], Rl[:, None, :], out=R3[lo:hi])
-        else:  # no vessel to follow: the resource is split equally
-            V1, V2 = V[2 * lo : 2 * hi : 2], V[2 * lo + 1 : 2 * hi : 2]
-            out1, out2 = R_out[2 * lo : 2 * hi : 2], R_out[2 * lo + 1 : 2 * hi : 2]
-            pos = total > 0.0
-            split = Rl / np.where(pos, total, 1.0)
-            half = Rl / 2.0
-            out1[...] = np.where(pos, V1 * split, half)
-            out2[...] = np.where(pos, V2 * split, half)
-    return LinkState(list(forest.ports), R, R_out[forest.free].T.copy())
+        a, b = slice(2 * lo, 2 * hi, 2), slice(2 * lo + 1, 2 * hi, 2)
+        resource_split(Rl, V[a], V[b], out1=R_out[a], out2=R_out[b])
+    return LinkState(list(forest.ports), R, R_out[forest.free_leaves].T.copy())
