@@ -98,6 +98,24 @@ def _evolve(path: Path) -> str:
     return f"evolve config {cfg.name!r}, {n} parameters searched, {cfg.generations} generations of {pop}"
 
 
+def _checkpoint(path: Path) -> str:
+    from ..evolve.builtin import resolve_config
+    from ..evolve.checkpoint import CHECKPOINT
+    from ..evolve.config import load_evolve_config
+    from ..evolve.run import load_state, recorded_config
+
+    if path.name != CHECKPOINT:
+        raise ConfigError(
+            f"a checkpoint is read as {CHECKPOINT} in its run's folder, beside run.json", source=str(path)
+        )
+    cfg = load_evolve_config(resolve_config(recorded_config(path.parent)))
+    state = load_state(path.parent, cfg)
+    assert state is not None
+    return (
+        f"evolve checkpoint of {cfg.name!r}, {state.generation} generations replayed, {state.evaluations} evaluations"
+    )
+
+
 def _log(path: Path) -> str:
     from ..views.logs import read_log
 
@@ -116,6 +134,7 @@ CHECKERS: dict[str, Checker] = {
     "slots": _slots,
     "recording": _log,
     "evolve": _evolve,
+    "evolve-checkpoint": _checkpoint,
 }
 """Format kind → checker. Module and station CSVs (no ``format`` key) are told by their header."""
 

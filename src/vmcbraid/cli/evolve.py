@@ -32,7 +32,7 @@ def register(sub: argparse._SubParsersAction) -> None:
         help="run (or resume) a search",
         description=(
             "Run the search of CONFIG (format vmcbraid.evolve) into DIR: after every generation DIR gets "
-            "checkpoint.pickle, history.csv, evaluations.csv, best-genome.toml and summary.json. The same command on the same DIR "
+            "checkpoint.json, history.csv, evaluations.csv, best-genome.toml and summary.json. The same command on the same DIR "
             "resumes where it stopped (after a crash, a kill or Ctrl-C); with the same seed a resumed run ends as an "
             "uninterrupted one. Ctrl-C stops after the running generation is saved (twice: at once). Evaluations run "
             "on this machine's cores (--workers) or on an existing Dask cluster (--scheduler)."
@@ -221,22 +221,16 @@ def _objs(d: dict[str, float]) -> str:
 def check(args: argparse.Namespace) -> int:
     from ..evolve.check import check_genomes
     from ..evolve.config import load_evolve_config
-    from ..files import load_genome, read_text
+    from ..files import load_genome
 
     d = Path(args.dir)
     if args.seeds < 1:
         raise ConfigError(f"expected at least 1 seed, found {args.seeds}", key="--seeds")
     config = args.config
     if config is None:
-        rp = d / "run.json"
-        try:
-            config = json.loads(read_text(rp))["config"]
-        except ConfigError:
-            raise ConfigError(
-                "no run.json here; expected the --out folder of `vmcbraid evolve run` (or give --config)", source=str(d)
-            ) from None
-        except (ValueError, KeyError, TypeError):
-            raise ConfigError("not a run record (expected a 'config' key); give --config", source=str(rp)) from None
+        from ..evolve.run import recorded_config
+
+        config = recorded_config(d)
     from ..evolve.builtin import resolve_config
 
     cfg = load_evolve_config(resolve_config(config))

@@ -5,9 +5,10 @@ config's bounds), so one step size fits all; CMA-ES minimises, so it is told min
 fitness (and a large number for a failed evaluation). After every generation the run
 writes, into its folder:
 
-* ``checkpoint.pickle`` — the CMA-ES object, numpy's global random state (pycma draws its
-  samples from it), the history and the best so far: a resumed run continues exactly as an
-  uninterrupted one would;
+* ``checkpoint.json`` — what each generation asked (a digest) and was told (the fitness
+  values, the reasons of failures, the objectives and decisions of its best): a resumed run
+  builds CMA-ES afresh from the config and replays them (:mod:`.checkpoint`), so it
+  continues exactly as an uninterrupted one would, and nothing is unpickled;
 * ``history.csv`` — one row per generation;
 * ``evaluations.csv`` — one row per evaluation (generation 0: the start genome);
 * ``best-genome.toml`` — the best genome so far (``format = "vmcbraid.genome"``);
@@ -24,14 +25,12 @@ import io
 import json
 import math
 import os
-import pickle
 import signal
 import statistics
 import sys
-import tempfile
 import threading
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -39,12 +38,16 @@ from typing import Any
 import numpy as np
 
 from ..model import ConfigError, Genome
-from .config import EvolveConfig
+from ..model.reader import Table, check_number, read_json
+from .checkpoint import check_replay, points_digest, read_checkpoint, write_checkpoint
+from .config import MAX_GENERATIONS, MAX_PATH, EvolveConfig
 from .executors import Executor
-from .problem import Evaluation
+from .problem import FAILED, Evaluation
 
-CHECKPOINT = "checkpoint.pickle"
-CHECKPOINT_VERSION = 1
+CHECKPOINT_KIND = "cma-es"
+"""The ``kind`` of ``vmcbraid evolve run``'s checkpoints."""
+MAX_SAVED_TEXT = 100_000
+"""Longest failure reason a checkpoint may hold."""
 FAILED_LOSS = 1e12
 """What CMA-ES is told for a failed evaluation (it minimises minus the fitness)."""
 
@@ -63,11 +66,13 @@ HISTORY_COLUMNS = [
 
 @dataclass(slots=True)
 class RunState:
-    """Everything a run needs to continue: pickled whole as the checkpoint."""
+    """Everything a run needs to continue; its checkpoint saves ``start`` and ``journal``
+    (the rest follows from replaying them)."""
 
     fingerprint: str
     es: Any
     numpy_random: Any
+    journal: list[dict[str, Any]] = field(default_factory=list)
     generation: int = 0
     evaluations: int = 0
     failed: int = 0
@@ -80,7 +85,6 @@ class RunState:
     best_ports: list[str] = field(default_factory=list)
     start: Evaluation | None = None
     stop_reason: str | None = None
-    version: int = CHECKPOINT_VERSION
 
 
 class Stopper:
@@ -150,42 +154,107 @@ def _new_state(cfg: EvolveConfig) -> RunState:
 
 
 def load_state(out: Path, cfg: EvolveConfig) -> RunState | None:
-    """The checkpoint in ``out``, or None when there is none; refuse another config's run."""
-    p = out / CHECKPOINT
-    if not p.exists():
+    """The run saved in ``out``, rebuilt by replaying its checkpoint, or None when there is
+    none; another config's run, or a checkpoint that is not one, is a ConfigError."""
+    root = read_checkpoint(out, CHECKPOINT_KIND, cfg.fingerprint(), cfg.source)
+    if root is None:
         return None
-    try:
-        with p.open("rb") as f:
-            state = pickle.load(f)
-    except Exception as exc:
-        raise ConfigError(
-            f"cannot read the checkpoint ({type(exc).__name__}: {exc}); delete it to start afresh", source=str(p)
-        ) from None
-    if not isinstance(state, RunState) or state.version != CHECKPOINT_VERSION:
-        raise ConfigError("not a checkpoint of this vmcbraid version; use another --out", source=str(p))
-    if state.fingerprint != cfg.fingerprint():
-        raise ConfigError(
-            f"{out} holds a run of another config (or the config or its environment changed since); "
-            "use another --out, or delete the folder to start afresh",
-            source=cfg.source,
-        )
+    root.only({"format", "version", "kind", "fingerprint", "start", "generations"})
+    state = _new_state(cfg)
+    _apply_start(cfg, state, _saved_evaluation(root.table("start", required=True), cfg))
+    for g in root.tables("generations", high=MAX_GENERATIONS):
+        if state.es.stop():
+            raise g.error("CMA-ES, replayed from the config, stops before this generation; the checkpoint was changed")
+        _generation(cfg, state, lambda X, values, g=g: _replayed(cfg, g, X))
     return state
 
 
-def _atomic_bytes(path: Path, data: bytes) -> None:
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
-    try:
-        with os.fdopen(fd, "wb") as f:
-            f.write(data)
-            f.flush()
-            os.fsync(f.fileno())
-        os.replace(tmp, path)
-    except BaseException:
-        try:
-            os.unlink(tmp)
-        except FileNotFoundError:
-            pass
-        raise
+RUN_RECORD = "run.json"
+"""The file in a search's ``--out`` folder that names its config (for ``evolve check``)."""
+
+
+def recorded_config(out: Path) -> str:
+    """The config path that ``out``'s ``run.json`` records (read through the one reader)."""
+    from ..files import read_text
+
+    p = out / RUN_RECORD
+    if not os.path.lexists(p):
+        raise ConfigError(
+            f"no {RUN_RECORD} here; expected the --out folder of `vmcbraid evolve run` (or give --config)",
+            source=str(out),
+        )
+    root = read_json(read_text(p), str(p), "evolve-run", (1,)).root
+    root.only({"format", "version", "config", "fingerprint"})
+    return root.text("config", max_len=MAX_PATH, nonempty=True)
+
+
+def _saved_evaluation(t: Table, cfg: EvolveConfig) -> Evaluation:
+    """An evaluation as the checkpoint saved it (``start``, a generation's ``best``)."""
+    t.only({"fitness", "objectives", "ports", "error", "index"})
+    fitness = _saved_fitness(t, "fitness", t.get("fitness"))
+    error = t.text("error", max_len=MAX_SAVED_TEXT) if t.get("error") is not None else None
+    if (fitness == FAILED) != (error is not None):
+        raise t.error("expected a failure reason exactly when the fitness is null (failed)", "error")
+    ob = t.table("objectives")
+    objectives = {k: ob.number(k) for k in ob}
+    if objectives and set(objectives) != set(cfg.weights):
+        raise ob.error(f"expected the config's objectives ({', '.join(cfg.weights)}), found {', '.join(objectives)}")
+    ports = t.strings("ports", [], max_items=cfg.budget, what="leaf ports")
+    if any(len(p) > 200 for p in ports):
+        raise t.error("expected leaf ports of at most 200 characters", "ports")
+    return Evaluation(fitness, objectives, [], error, ports)
+
+
+def _saved_fitness(t: Table, key: str, v: Any) -> float:
+    if v is None:
+        return FAILED
+    return check_number(v, fail=lambda m: t.error(f"{m} (or null: a failed evaluation)", key))
+
+
+def _replayed(cfg: EvolveConfig, g: Table, X: Sequence[Sequence[float]]) -> list[Evaluation]:
+    """The results a replayed generation was told, once it is checked to ask the saved points."""
+    g.only({"asked", "fitness", "errors", "best"})
+    check_replay(g, X)
+    fits = g.get("fitness")
+    if not isinstance(fits, list) or len(fits) != len(X):
+        shown = f"{len(fits)} values" if isinstance(fits, list) else type(fits).__name__
+        raise g.error(f"expected a list of {len(X)} fitness values (the population), found {shown}", "fitness")
+    values = [_saved_fitness(g, f"fitness[{i}]", v) for i, v in enumerate(fits)]
+    errs = g.table("errors")
+    errors: dict[int, str] = {}
+    for k in errs:
+        if not (k.isascii() and k.isdigit()) or int(k) >= len(X):
+            raise errs.error(f"expected the index of an evaluation, 0..{len(X) - 1}", k)
+        errors[int(k)] = errs.text(k, max_len=MAX_SAVED_TEXT)
+    for i, f in enumerate(values):
+        if (f == FAILED) != (i in errors):
+            raise g.error(f"expected a failure reason in errors exactly when fitness[{i}] is null", "fitness")
+    bt = g.table("best", required=True)
+    best = _saved_evaluation(bt, cfg)
+    index = bt.integer("index", low=0, high=len(X) - 1)
+    if index != _best_index(values):
+        raise bt.error(f"expected the generation's best evaluation, {_best_index(values)}", "index")
+    if best.fitness != values[index] or best.error != errors.get(index):
+        raise bt.error(f"expected the fitness and error of evaluation {index}", "fitness")
+    return [best if i == index else Evaluation(f, error=errors.get(i)) for i, f in enumerate(values)]
+
+
+def _best_index(fits: Sequence[float]) -> int:
+    """The generation's best: the highest fitness, the first of equals; failed ones last."""
+    return min(range(len(fits)), key=lambda i: (-fits[i] if math.isfinite(fits[i]) else math.inf, i))
+
+
+def _saved(r: Evaluation, index: int | None = None) -> dict[str, Any]:
+    out: dict[str, Any] = {"fitness": _num(r.fitness), "objectives": r.objectives, "ports": r.ports, "error": r.error}
+    if index is not None:
+        out["index"] = index
+    return out
+
+
+def checkpoint_body(state: RunState) -> dict[str, Any]:
+    """What the checkpoint saves of a run (besides its format, kind and fingerprint)."""
+    assert state.start is not None
+    return {"start": _saved(state.start), "generations": state.journal}
 
 
 def history_csv(state: RunState) -> str:
@@ -287,7 +356,7 @@ def _save(cfg: EvolveConfig, state: RunState, out: Path, extra: dict[str, Any] |
     )
     atomic_write_text(out / "best-genome.toml", note + best.to_toml(name=f"{cfg.name}-best"))
     atomic_write_text(out / "summary.json", json.dumps(summary(cfg, state, out, extra), indent=2) + "\n")
-    _atomic_bytes(out / CHECKPOINT, pickle.dumps(state, protocol=pickle.HIGHEST_PROTOCOL))
+    write_checkpoint(out, CHECKPOINT_KIND, state.fingerprint, checkpoint_body(state))
 
 
 def run_search(
@@ -308,7 +377,7 @@ def run_search(
     from ..files import atomic_write_text
 
     atomic_write_text(
-        out / "run.json",
+        out / RUN_RECORD,
         json.dumps(
             {
                 "format": "vmcbraid.evolve-run",
@@ -353,15 +422,7 @@ def run_search(
     try:
         with Stopper() as stopper:
             if state.start is None:
-                state.start = executor.map([(_searched(cfg, cfg.start.to_dict()), 0)])[0]
-                _record(state, 0, 0, _searched(cfg, cfg.start.to_dict()), state.start)
-                state.evaluations += 1
-                state.failed += int(state.start.failed)
-                if math.isfinite(state.start.fitness):  # generation 0: the start genome
-                    state.best_fitness = state.start.fitness
-                    state.best_values = _searched(cfg, cfg.start.to_dict())
-                    state.best_objectives = state.start.objectives
-                    state.best_ports = state.start.ports
+                _apply_start(cfg, state, executor.map([(_searched(cfg, cfg.start.to_dict()), 0)])[0])
                 _save(cfg, state, out, extra())
             state.stop_reason = None
             while state.generation < cfg.generations:
@@ -371,7 +432,8 @@ def run_search(
                 if stopper.requested:
                     interrupted = True
                     break
-                _generation(cfg, state, executor)
+                gen = state.generation + 1
+                _generation(cfg, state, lambda X, values, gen=gen: executor.map([(v, gen) for v in values]))
                 _save(cfg, state, out, extra())
                 if bar is not None:
                     bar.update(1)
@@ -396,14 +458,33 @@ def _searched(cfg: EvolveConfig, values: dict[str, float]) -> dict[str, float]:
     return {k: float(values[k]) for k in cfg.searched}
 
 
-def _generation(cfg: EvolveConfig, state: RunState, executor: Executor) -> None:
+def _apply_start(cfg: EvolveConfig, state: RunState, start: Evaluation) -> None:
+    """Generation 0: the start genome's evaluation."""
+    state.start = start
+    _record(state, 0, 0, _searched(cfg, cfg.start.to_dict()), start)
+    state.evaluations += 1
+    state.failed += int(start.failed)
+    if math.isfinite(start.fitness):
+        state.best_fitness = start.fitness
+        state.best_values = _searched(cfg, cfg.start.to_dict())
+        state.best_objectives = start.objectives
+        state.best_ports = start.ports
+
+
+Results = Callable[[Sequence[Sequence[float]], list[dict[str, float]]], list[Evaluation]]
+"""A generation's evaluations, from its asked points (unit coordinates) and their genome values."""
+
+
+def _generation(cfg: EvolveConfig, state: RunState, results_for: Results) -> None:
+    """One generation: ask, evaluate (``results_for``: the executor, or a replayed
+    checkpoint), tell, and keep the books."""
     np.random.set_state(state.numpy_random)
     es = state.es
     X = es.ask()
     state.numpy_random = np.random.get_state()
     gen = state.generation + 1
     values = [from_unit(cfg, x) for x in X]
-    results = executor.map([(v, gen) for v in values])
+    results = results_for(X, values)
     losses = [-r.fitness if math.isfinite(r.fitness) else FAILED_LOSS for r in results]
     np.random.set_state(state.numpy_random)
     es.tell(X, losses)
@@ -411,8 +492,15 @@ def _generation(cfg: EvolveConfig, state: RunState, executor: Executor) -> None:
     for i, (v, r) in enumerate(zip(values, results)):
         _record(state, gen, i, v, r)
     fits = [r.fitness for r in results]
-    order = sorted(range(len(fits)), key=lambda i: (-fits[i] if math.isfinite(fits[i]) else math.inf, i))
-    ib = order[0]
+    ib = _best_index(fits)
+    state.journal.append(
+        {
+            "asked": points_digest(X),
+            "fitness": [_num(f) for f in fits],
+            "errors": {str(i): r.error for i, r in enumerate(results) if r.error is not None},
+            "best": _saved(results[ib], ib),
+        }
+    )
     state.generation = gen
     state.evaluations += len(results)
     n_failed = sum(r.failed for r in results)
