@@ -71,9 +71,9 @@ def main() -> None:
     print(f"{'modules':>8} {'build_plant ms':>15} {'elements+json ms':>17} {'JSON kB':>8} {'share of 1 s':>13}")
     for n in (5, 50, 500, 2000):
         snap = snapshot_of(n)
-        t_plant = best_of(lambda: build_plant(snap))
+        t_plant = best_of(lambda snap=snap: build_plant(snap))
         plant = build_plant(snap)
-        t_json = best_of(lambda: json.dumps(plant_elements(plant)))
+        t_json = best_of(lambda plant=plant: json.dumps(plant_elements(plant)))
         size = len(json.dumps(plant_elements(plant))) / 1000
         print(f"{n:>8} {1000 * t_plant:>15.2f} {1000 * t_json:>17.2f} {size:>8.0f} {100 * (t_plant + t_json):>12.1f}%")
 

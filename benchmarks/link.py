@@ -28,6 +28,8 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent / "src"))
 
+import contextlib
+
 from vmcbraid.hardware.interfaces import LightReading, TiltReading
 from vmcbraid.hardware.links import EdgeReceiver, PaperReceiver, PwmTransmitter
 from vmcbraid.hardware.mock import BraidMockFactory, JitterModel, MockWire, WirePin, open_mock_board
@@ -236,7 +238,7 @@ def main() -> int:
     import subprocess
 
     model = ""
-    try:
+    with contextlib.suppress(OSError):
         model = next(
             (
                 ln.split(":", 1)[1].strip()
@@ -245,8 +247,6 @@ def main() -> int:
             ),
             "",
         )
-    except OSError:
-        pass
     print(f"machine: {os.cpu_count()} CPUs, {model or platform.processor()}, Python {platform.python_version()}")
     bench_links(args.queue_len, args.quick, args.seed)
     bench_loop(args.quick)

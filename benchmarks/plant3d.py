@@ -181,7 +181,7 @@ def accuracy() -> None:
 
 def export() -> None:
     print("\n3. export (build the meshes and write the file, median of 3)")
-    w, ids, parents, levels = tree(500, 1)
+    w, ids, parents, _levels = tree(500, 1)
     snap = snapshot(w, ids, parents, np.random.default_rng(1))
     from vmcbraid.twin.worldlog import WorldState
 

@@ -65,10 +65,10 @@ def main() -> None:
             path = Path(tmp) / f"s{n}.toml"
             path.write_text(tree_text(n))
             conn = tree_text(n, "connectivity")
-            t_s = best(lambda: load_structure(path), args.repeat)
-            t_c = best(lambda: parse_connectivity(conn, "c.toml"), args.repeat)
+            t_s = best(lambda path=path: load_structure(path), args.repeat)
+            t_c = best(lambda conn=conn: parse_connectivity(conn, "c.toml"), args.repeat)
             text = path.read_text()
-            t_t = best(lambda: tomllib.loads(text), args.repeat)
+            t_t = best(lambda text=text: tomllib.loads(text), args.repeat)
             print(f"{n:>8} {path.stat().st_size:>10} {t_s:>17.3f} {t_t:>19.3f} {t_c:>15.3f}", flush=True)
             if max(t_s, t_c) > args.limit:
                 print("(larger sizes skipped)")

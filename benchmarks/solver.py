@@ -24,6 +24,7 @@ also plug a module into one or two more free leaves with probability ``--several
 from __future__ import annotations
 
 import argparse
+import contextlib
 import os
 import platform
 import sys
@@ -48,10 +49,8 @@ def machine() -> str:
     except OSError:
         pass
     load = ""
-    try:
+    with contextlib.suppress(OSError):
         load = f", load average {os.getloadavg()[0]:.1f}"
-    except OSError:
-        pass
     return f"{cpu}, {os.cpu_count()} cores, Python {platform.python_version()}, numpy {np.__version__}{load}"
 
 
@@ -107,11 +106,11 @@ def section_exact(sizes: list[int], args: argparse.Namespace) -> None:
         created = CompiledStructure.random_tree(n, np.random.default_rng(args.seed))
         c = _constants(created)
         for label, cs in (("created", created), ("breadth-first", created.breadth_first())):
-            t_plan = best_of(lambda: cs._cache.clear() or cs.tree_plan(), 1)  # noqa: B023
+            t_plan = best_of(lambda cs=cs: cs._cache.clear() or cs.tree_plan(), 1)
             repeat = 5 if n <= 100_000 else 3
-            t_exact = best_of(lambda: solve_arrays(cs, PAPER, c, engine="exact"), repeat)  # noqa: B023
+            t_exact = best_of(lambda cs=cs, c=c: solve_arrays(cs, PAPER, c, engine="exact"), repeat)
             it = solve_arrays(cs, PAPER, c, engine="vector")
-            t_iter = best_of(lambda: solve_arrays(cs, PAPER, c, engine="vector"), max(1, repeat - 2))  # noqa: B023
+            t_iter = best_of(lambda cs=cs, c=c: solve_arrays(cs, PAPER, c, engine="vector"), max(1, repeat - 2))
             ex = solve_arrays(cs, PAPER, c, engine="exact")
             dR = float(np.abs(ex.R_out - it.R_out).max())
             print(
@@ -206,9 +205,9 @@ def section_multi(args: argparse.Namespace) -> None:
         bp = cs.batch_plan(PAPER, c)
         kw = dict(free_slots=cs.free_slots(), share_tolerance=1e-12, max_iterations=2000)
         rep = 3 if m <= 1000 else 1
-        t_one = best_of(lambda: [iterate(bp, PAPER, V[k : k + 1], **kw) for k in range(K)], rep)  # noqa: B023
-        t_all = best_of(lambda: iterate(bp, PAPER, V, **kw), rep)  # noqa: B023
-        t_chunk = best_of(lambda: iterate_chunked(bp, PAPER, V, **kw), rep)  # noqa: B023
+        t_one = best_of(lambda bp=bp, V=V, kw=kw: [iterate(bp, PAPER, V[k : k + 1], **kw) for k in range(K)], rep)
+        t_all = best_of(lambda bp=bp, V=V, kw=kw: iterate(bp, PAPER, V, **kw), rep)
+        t_chunk = best_of(lambda bp=bp, V=V, kw=kw: iterate_chunked(bp, PAPER, V, **kw), rep)
         print(f"{m:>8} {t_one:>10.3f}s {t_all:>9.3f}s {t_chunk:>8.3f}s {t_one / t_chunk:>20.1f}x")
     print()
 

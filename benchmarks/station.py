@@ -354,7 +354,10 @@ def run_once(args: argparse.Namespace, label: str, bounds: dict) -> dict | None:
             rows.append(
                 f"  {'burst' if b else 'steady'} second {sec - t0:3d}: {len(ms):6d} msgs  p50 {_pct(ms, 0.5):8.2f} ms  p99 {_pct(ms, 0.99):8.2f} ms"
             )
-    n_csv = 0 if args.no_csv else sum(1 for _ in open(tmp / "station.csv")) - 1
+    n_csv = 0
+    if not args.no_csv:
+        with open(tmp / "station.csv") as f:
+            n_csv = sum(1 for _ in f) - 1
     steady_ms = [x * 1000 for x in lat[False]]
     summary = (
         f"setup {setup:.1f} s; station CPU in phase 1 {cpu:.1f} s ({cpu_main:.1f} s receiving thread); load average "
@@ -366,9 +369,10 @@ def run_once(args: argparse.Namespace, label: str, bounds: dict) -> dict | None:
 
 def _cpu_model() -> str:
     try:
-        for line in open("/proc/cpuinfo"):
-            if line.startswith("model name"):
-                return line.split(":", 1)[1].strip()
+        with open("/proc/cpuinfo") as f:
+            for line in f:
+                if line.startswith("model name"):
+                    return line.split(":", 1)[1].strip()
     except OSError:
         pass
     return platform.processor() or "unknown CPU"

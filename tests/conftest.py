@@ -10,6 +10,9 @@ import pytest
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
+# the fixtures of the node runtime (a wiring file, mock boards), for every test file that names them
+pytest_plugins = ["runtime_fixtures"]
+
 
 def free_port() -> int:
     with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:

@@ -157,7 +157,7 @@ def _cli(*args):
 
 @pytest.mark.parametrize("case", ["cycle", "not TOML", "unknown module"])
 def test_cli_exits_nonzero_without_traceback(tmp_path, case):
-    text, key, words = STRUCTURE_CASES[case]
+    text, _key, words = STRUCTURE_CASES[case]
     path = _write(tmp_path, "s.toml", text)
     r = _cli("solve", str(path))
     assert r.returncode == 2
@@ -192,8 +192,8 @@ def test_cli_table_and_help(tmp_path):
     r = _cli("solve", str(s))
     assert r.returncode == 0
     lines = r.stdout.splitlines()
-    assert any(l.startswith("add the next module at RPN") for l in lines)
-    rows = [l.split() for l in lines if l.strip()[:1].isdigit()]
+    assert any(line.startswith("add the next module at RPN") for line in lines)
+    rows = [line.split() for line in lines if line.strip()[:1].isdigit()]
     assert [row[0] for row in rows] == ["1", "2", "3", "4"]
     shares = [float(row[3].rstrip("%")) for row in rows]
     assert shares == sorted(shares, reverse=True) and abs(sum(shares) - 100) < 0.5

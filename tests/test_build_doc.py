@@ -5,7 +5,6 @@ from __future__ import annotations
 import re
 from pathlib import Path
 
-from runtime_fixtures import mock_boards, wiring  # noqa: F401  (fixtures)
 from vmcbraid.hardware.mock import MockFaults, connect
 from vmcbraid.hardware.pinout import plan_from_wiring, render_header, wiring_table_markdown
 from vmcbraid.hardware.selftest import FAULTS, run_selftest
@@ -20,7 +19,7 @@ def generated(title: str) -> str:
     return m[1]
 
 
-def test_wiring_drawing_and_table_are_the_shipped_wiring(wiring):  # noqa: F811
+def test_wiring_drawing_and_table_are_the_shipped_wiring(wiring):
     # the shipped file as `vmcbraid node pinout` reads it (same source name in the title)
     from vmcbraid.node.app import load_wiring
 
@@ -45,7 +44,7 @@ def test_every_selftest_fault_is_explained():
     assert used and used <= set(FAULTS)
 
 
-def test_sample_table_lines_are_what_the_selftest_prints(mock_boards, wiring):  # noqa: F811
+def test_sample_table_lines_are_what_the_selftest_prints(mock_boards, wiring):
     block = re.search(r"```text\n(part +where +result +detail\n.*?)```", DOC, re.S)[1]
     mb = mock_boards(wiring, faults=MockFaults(stuck_pins={wiring.parents[1].tx: False}))
     connect(mb, 1, mb, 1)

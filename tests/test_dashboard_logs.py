@@ -105,7 +105,7 @@ def test_bad_recording_names_line(run, tmp_path):
         read_log(p)
     assert exc.value.line == 5
     p.write_text('{"format": "something.else", "version": 1}\n')
-    with pytest.raises(ConfigError, match="vmcbraid.recording") as exc:
+    with pytest.raises(ConfigError, match=r"vmcbraid\.recording") as exc:
         read_log(p)
     assert exc.value.line == 1
 

@@ -105,7 +105,7 @@ def _wait_drawn(page, modules: int) -> dict:
 @pytest.mark.parametrize("modules", [8, 30])
 @pytest.mark.parametrize("size", SIZES, ids=lambda s: f"{s[0]}x{s[1]}")
 def test_dashboard_fills_the_window_and_labels_read(logs, browser, tmp_path, modules, size):
-    station, srv = _serve_end(logs[modules])
+    _station, srv = _serve_end(logs[modules])
     page = browser.new_page(viewport={"width": size[0], "height": size[1]})
     try:
         page.goto(srv.url)
@@ -153,7 +153,7 @@ def test_dashboard_fills_the_window_and_labels_read(logs, browser, tmp_path, mod
 
 def test_a_tilted_module_is_drawn_tilted(logs, browser, tmp_path):
     """In the interactive growth RPN3 is bent over by 120° at 30:00: its leaves hang below its root."""
-    station, srv = _serve_end(logs["tilt"])
+    _station, srv = _serve_end(logs["tilt"])
     page = browser.new_page(viewport={"width": 1280, "height": 720})
     try:
         page.goto(srv.url)

@@ -338,7 +338,7 @@ def test_objectives_of_one_upright_module():
 
 # --- the search on every executor ---------------------------------------------------------
 def test_search_improves_on_the_start_and_writes_its_outputs(reference):
-    tmp, state, info, out = reference
+    tmp, _state, info, _out = reference
     hist = pd.read_csv(tmp / "out" / "history.csv")
     assert list(hist["generation"]) == [1, 2, 3]
     assert list(hist["evaluations"]) == [7, 13, 19]
@@ -452,7 +452,7 @@ parent = ["RPN1-2", "RPN2-1"]
     p = p.replace("alpha = 0.9\n", "").replace(str(SHELF), str(env)).replace("budget = 5", "budget = 4")
     (tmp_path / "fail.toml").write_text(p)
     cfg = load_evolve_config(tmp_path / "fail.toml")
-    state, info = run_search(cfg, tmp_path / "o", SerialExecutor(Problem.from_config(cfg)), progress=False)
+    _state, info = run_search(cfg, tmp_path / "o", SerialExecutor(Problem.from_config(cfg)), progress=False)
     hist = pd.read_csv(tmp_path / "o" / "history.csv")
     assert list(hist["failed"]) == [4, 4] and info["failed"] == 8
     assert np.isneginf(hist["worst_fitness"]).all() and np.isneginf(hist["best_fitness"]).all()

@@ -104,7 +104,7 @@ def test_growth_figure_speaks_run_time(autogrow, tmp_path, capsys):
         == 0
     )
     assert "3 snapshots" in capsys.readouterr().out
-    w, h = struct.unpack(">II", out.read_bytes()[16:24])
+    w, _h = struct.unpack(">II", out.read_bytes()[16:24])
     assert w == pytest.approx(3.5 * 200, abs=2)  # one journal column at 200 dpi
     fig = growth_figure(read_log(autogrow / "station.csv"), [600.0, 1200.0])
     assert [ax.get_title().splitlines()[0] for ax in fig.axes[:2]] == ["t = 10:00 (600 s)", "t = 20:00 (1200 s)"]

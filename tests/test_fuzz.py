@@ -315,7 +315,7 @@ def _run_cli(argv: list[str]) -> tuple[int | None, str, str, BaseException | Non
 
 def _judge(case: str, path: Path, argv: list[str], must_fail: bool, problems: list[str]) -> None:
     t0 = time.perf_counter()
-    code, out, err, exc = _run_cli(argv)
+    code, _out, err, exc = _run_cli(argv)
     took = time.perf_counter() - t0
     FIGURES["inputs"] += 1
     if took > HANG_SECONDS:

@@ -439,8 +439,8 @@ def test_a_port_that_cannot_be_listened_on_is_one_clear_error() -> None:
     with socket.socket() as taken:
         taken.bind(("127.0.0.1", 0))
         taken.listen()
-        with pytest.raises(ConfigError, match="cannot listen on 127.0.0.1:.*Address already in use"):
+        with pytest.raises(ConfigError, match=r"cannot listen on 127\.0\.0\.1:.*Address already in use"):
             start_server(station, port=taken.getsockname()[1])
     for port in (-1, 70000):
-        with pytest.raises(ConfigError, match="expected a TCP port 0..65535"):
+        with pytest.raises(ConfigError, match=r"expected a TCP port 0\.\.65535"):
             start_server(station, port=port)

@@ -13,6 +13,7 @@ The figures (inputs, accepted, rejected by reason, crashes, the slowest input) a
 from __future__ import annotations
 
 import collections
+import contextlib
 import json
 import math
 import random
@@ -367,7 +368,7 @@ def test_seeded_corpus_through_a_real_station(seeded: list[bytes], endpoint: str
                 pub.send(data)
                 sent += 1
             wait_for(
-                lambda: (station.poll(0.02), station.counters["received"] >= sent)[1],
+                lambda sent=sent: (station.poll(0.02), station.counters["received"] >= sent)[1],
                 timeout=60,
                 what=f"the station taking {sent} messages",
             )
@@ -428,10 +429,8 @@ def envelopes(draw: st.DrawFn) -> bytes:
     obj = json.loads(json.dumps(base))
     paths = _paths(obj)
     for path in draw(st.lists(st.sampled_from(paths), min_size=1, max_size=4, unique=True)):
-        try:
+        with contextlib.suppress(KeyError, IndexError, TypeError):  # an earlier replacement changed the shape
             _set(obj, path, draw(st.one_of(json_value, wide_number)))
-        except (KeyError, IndexError, TypeError):
-            pass  # an earlier replacement changed the shape
     if (
         draw(st.booleans())
         and isinstance(obj.get("record"), dict)
@@ -454,7 +453,7 @@ def test_a_number_is_accepted_exactly_when_it_is_in_its_range(field: str, x: flo
     shape = SHAPES.get(field, ())
     target: Any = obj["record"]
     key: Any = field
-    for n in shape:  # the first element of a list field
+    for _ in shape:  # the first element of a list field
         target, key = (target[key], 0)
     target[key] = x
     outcome, _ = classify(json.dumps(obj).encode())

@@ -259,7 +259,7 @@ def test_tabulated_expected_readings_are_within_1e_5_of_the_exact_sums():
     x = np.concatenate([rng.random(3000), rng.random(2000) * 0.05, 1.0 - rng.random(1000) * 0.05, [0.0, 1.0]])
     for beta in (0.3, 1.0, 2.0, 8.0):
         xs, us, mean, log_vessel = _reading_table(0.003, 0.001, beta)
-        want_mean, want_vessel = expected_readings(x, 0.003, 0.001, [lambda r: r, lambda r: r**beta])
+        want_mean, want_vessel = expected_readings(x, 0.003, 0.001, [lambda r: r, lambda r, beta=beta: r**beta])
         got_mean = np.interp(x, xs, mean)
         got_vessel = np.exp(np.interp(np.log(x + 0.003), us, log_vessel))
         assert np.max(np.abs(got_mean - want_mean) / want_mean) < 1e-5

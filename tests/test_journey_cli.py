@@ -4,6 +4,7 @@ twin's own events."""
 
 from __future__ import annotations
 
+import importlib.util
 import json
 import os
 import re
@@ -250,11 +251,7 @@ def test_station_quiet_after_an_expected_change(endpoint, tmp_path, caplog):
 
 def test_node_run_on_a_pc_without_mock_is_one_line_and_creates_nothing(tmp_path):
     env = {k: v for k, v in ENV.items() if k != "GPIOZERO_PIN_FACTORY"}
-    try:
-        import lgpio  # noqa: F401
-    except ImportError:
-        pass
-    else:  # pragma: no cover - a machine with a GPIO library
+    if importlib.util.find_spec("lgpio") is not None:  # pragma: no cover - a machine with a GPIO library
         pytest.skip("lgpio is installed here: this is not a PC without GPIO")
     r = subprocess.run(
         _cli(

@@ -3,6 +3,7 @@ both decoders, plug and unplug."""
 
 from __future__ import annotations
 
+import itertools
 import time
 
 import pytest
@@ -81,8 +82,8 @@ class Rig:
         self.parts.append(rx)
         return rx
 
-    def plug(self, pin, jitter=JitterModel(), seed=0):
-        w = MockWire(self.tx.device.pin, self.fb.pin(pin), jitter=jitter, seed=seed)
+    def plug(self, pin, jitter=None, seed=0):
+        w = MockWire(self.tx.device.pin, self.fb.pin(pin), jitter=jitter or JitterModel(), seed=seed)
         self.wires.append(w)
         return w
 
@@ -122,7 +123,7 @@ def test_wire_level_follows_duty_in_time(rig):
     grid = [t_end - 0.1 + k * 1e-4 for k in range(1000)]
     levels = [wire.level_at(t) for t in grid]
     assert sum(levels) / len(levels) == pytest.approx(0.6, abs=0.01)
-    rises = sum(1 for a, b in zip(levels, levels[1:]) if b and not a)
+    rises = sum(1 for a, b in itertools.pairwise(levels) if b and not a)
     assert rises in (9, 10, 11)
     # and the pin reads it at the moment it is read (sampled at random moments)
     rnd = random.Random(5)

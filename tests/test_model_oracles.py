@@ -80,7 +80,7 @@ def test_steady_state_vessel_is_success_to_the_beta(genome):
     sol = solve(s, genome, RunConstants(sigma=0.25), max_iterations=100_000)
     assert sol.converged
     c = RunConstants(sigma=0.25)
-    S2 = [tip_success(genome, c.sigma, t, l) for t, l in zip((0.5, 1.0), (0.2, 0.9))]
+    S2 = [tip_success(genome, c.sigma, t, lam) for t, lam in zip((0.5, 1.0), (0.2, 0.9))]
     S1_1 = tip_success(genome, c.sigma, 0.9, 0.8)
     for port, S in (("RPN2-1", S2[0]), ("RPN2-2", S2[1]), ("RPN1-1", S1_1), ("RPN1-2", sol.S["RPN2"])):
         assert sol.V[port] == pytest.approx(S**genome.beta, rel=1e-9, abs=1e-15)

@@ -9,7 +9,6 @@ import time
 import pandas as pd
 import pytest
 
-from runtime_fixtures import mock_boards, wiring  # noqa: F401  (fixtures)
 from vmcbraid.hardware.interfaces import LightReading, SensorError, TiltReading
 from vmcbraid.model import ConfigError, Genome, ModuleState, RunConstants, StepInputs, step
 from vmcbraid.node import COLUMNS, Child, GenomeChanged, Node, NodeState, Parent

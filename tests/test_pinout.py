@@ -7,7 +7,7 @@ import subprocess
 
 import pytest
 
-from runtime_fixtures import VMCBRAID, wiring  # noqa: F401  (fixture)
+from runtime_fixtures import VMCBRAID
 from vmcbraid.hardware.pinout import (
     MARK_BUS,
     MARK_CONFLICT,
@@ -46,7 +46,7 @@ def test_header_layout_is_the_40_pin_one():
     assert [p.name for p in pins if p.physical in (1, 2, 6, 39)] == ["3V3", "5V", "GND", "GND"]
 
 
-def test_shipped_wiring_drawn_pin_by_pin(wiring):  # noqa: F811
+def test_shipped_wiring_drawn_pin_by_pin(wiring):
     text = render_header(plan_from_wiring(wiring))
     got = rows(text)
     assert len(got) == 40

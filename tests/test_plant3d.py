@@ -265,7 +265,7 @@ def test_figure_3d_is_the_same_figure_validated():
 
 
 def test_poses_only_are_the_poses_without_the_light():
-    w, ids, parents = _world(n=9, seed=5, environment=ROOM)
+    w, ids, _parents = _world(n=9, seed=5, environment=ROOM)
     fresh = _world(n=9, seed=5, environment=ROOM)[0]
     only = w.poses_only()
     full = fresh.poses()

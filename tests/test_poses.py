@@ -257,7 +257,7 @@ def test_estimated_tips_of_a_twin_run_are_within_the_documented_error(seed):
 
 
 def test_a_failed_accelerometer_in_a_twin_run_gives_the_design_pose_flagged():
-    twin, run = _run(4, fail={"RPN4": (True, True), "RPN5": (True, False)}, fail_at=150.0)
+    _twin, run = _run(4, fail={"RPN4": (True, True), "RPN5": (True, False)}, fail_at=150.0)
     scene = run.scene(170.0, "sensors")
     mods = {m.id: m for m in scene.modules}
     assert mods["RPN4"].pose == DESIGN and mods["RPN4"].flagged

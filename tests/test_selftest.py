@@ -9,7 +9,7 @@ import subprocess
 
 import pytest
 
-from runtime_fixtures import VMCBRAID, mock_boards, wiring  # noqa: F401  (fixtures)
+from runtime_fixtures import VMCBRAID
 from vmcbraid.hardware.mock import MockFaults, MockPerson, connect
 from vmcbraid.hardware.selftest import FAIL, OK, SKIP, run_selftest
 
@@ -27,7 +27,7 @@ PARTS = (
 )
 
 
-def selftest(mock_boards, wiring, faults=None, cable=True, ask=True, **kw):  # noqa: F811
+def selftest(mock_boards, wiring, faults=None, cable=True, ask=True, **kw):
     mb = mock_boards(wiring, faults=faults)
     if cable:
         connect(mb, 1, mb, 1)  # a loop-back cable: leaf plug 1 <-> parent plug 1
@@ -39,7 +39,7 @@ def status(result):
     return {c.part: c.status for c in result.checks}
 
 
-def test_a_good_board_passes_every_line(mock_boards, wiring):  # noqa: F811
+def test_a_good_board_passes_every_line(mock_boards, wiring):
     r = selftest(mock_boards, wiring)
     assert [c.part for c in r.checks] == PARTS
     assert r.passed and not r.failures()
@@ -101,7 +101,7 @@ FAULTS = {
 
 
 @pytest.mark.parametrize("name", list(FAULTS))
-def test_each_fault_is_named_in_the_table_and_the_json(mock_boards, wiring, name):  # noqa: F811
+def test_each_fault_is_named_in_the_table_and_the_json(mock_boards, wiring, name):
     faults, cable, expect = FAULTS[name]
     # the simulated person is needed only to tell the two arms apart (faster without)
     r = selftest(mock_boards, wiring, faults, cable=cable, ask=name == "swapped LIS3DH addresses")
@@ -118,7 +118,7 @@ def test_each_fault_is_named_in_the_table_and_the_json(mock_boards, wiring, name
     assert {c["part"]: c["fault"] for c in doc["checks"] if c["status"] == FAIL} == expect
 
 
-def test_fault_details_say_what_to_do(mock_boards, wiring):  # noqa: F811
+def test_fault_details_say_what_to_do(mock_boards, wiring):
     r = selftest(mock_boards, wiring, MockFaults(adc=False), cable=False, ask=False, loopback=False)
     by = {c.part: c for c in r.checks}
     assert "does not answer" in by["MCP3008"].detail and "/dev/spidev0.0" in by["MCP3008"].detail
@@ -128,7 +128,7 @@ def test_fault_details_say_what_to_do(mock_boards, wiring):  # noqa: F811
     assert "which arm: not checked (--no-ask)" in by["LIS3DH leaf 1"].detail
 
 
-def test_answers_from_a_terminal(mock_boards, wiring):  # noqa: F811
+def test_answers_from_a_terminal(mock_boards, wiring):
     from vmcbraid.cli.bringup import TerminalPerson
 
     mb = mock_boards(wiring)

@@ -6,8 +6,9 @@ import time
 
 import pytest
 from gpiozero import MCP3008
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
 
-from runtime_fixtures import mock_boards, wiring  # noqa: F401  (fixtures)
 from vmcbraid.hardware.interfaces import SensorError
 from vmcbraid.hardware.led import BlinkLed, blink_rate
 from vmcbraid.hardware.light import Mcp3008Light
@@ -169,9 +170,6 @@ def test_mock_environment_feeds_board(wiring, mock_boards):
     env.light[1] = [0.75] * 4
     assert mb.board.light[1].read().light == pytest.approx(0.75, abs=2e-3)
 
-
-from hypothesis import HealthCheck, given, settings  # noqa: E402
-from hypothesis import strategies as st  # noqa: E402
 
 unit = st.floats(min_value=-1.0, max_value=1.0, allow_nan=False)
 

@@ -5,6 +5,7 @@ out-of-range values, bad ids, a bad state file. Real ZeroMQ sockets on loopback 
 
 from __future__ import annotations
 
+import itertools
 import json
 import math
 import subprocess
@@ -184,7 +185,7 @@ def test_ten_thousand_forged_ids_neither_fill_the_disk_nor_the_memory(endpoint: 
                 raw.send(_message(f"FORGED{batch * 1000 + k}", 0, events=events))
             sent += 1000
             wait_for(
-                lambda: _state(state).get("counters", {}).get("received", 0) >= sent,
+                lambda sent=sent: _state(state).get("counters", {}).get("received", 0) >= sent,
                 timeout=60,
                 what=f"the station taking {sent} forged messages",
             )
@@ -508,7 +509,7 @@ def test_a_full_disk_never_leaves_a_torn_row_and_nothing_is_lost(tiny_fs: Path, 
     assert "Traceback" not in log and "row(s) lost" not in log
     # the intervals while the disk was full were kept and caught up: no hole in station_time
     times = sorted(set(df["station_time"]))
-    gaps = [b - a for a, b in zip(times, times[1:])]
+    gaps = [b - a for a, b in itertools.pairwise(times)]
     assert max(gaps) < 5.0, f"a hole of {max(gaps):.1f} s in the station CSV"
     assert df.groupby("station_time")["module"].count().max() == 3
 

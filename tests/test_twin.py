@@ -13,6 +13,8 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
 
 from vmcbraid.model import ConfigError, LeafPort, solve
 from vmcbraid.twin.engine import Twin, reference_structure
@@ -555,8 +557,6 @@ def test_autogrow_max_depth_and_remove_module():
 
 
 # --- invariants on random trees (hypothesis) ----------------------------------------------------
-from hypothesis import HealthCheck, given, settings  # noqa: E402
-from hypothesis import strategies as st  # noqa: E402
 
 
 @settings(max_examples=12, deadline=None, suppress_health_check=[HealthCheck.too_slow])

@@ -80,7 +80,7 @@ def test_unplug_then_replug_without_port(mode):
     records = []
     twin = run(mode, body, records=records)
     try:
-        start, unplugged, replugged = twin.phases
+        _start, unplugged, replugged = twin.phases
         assert unplugged.result == {"ports": ["RPN1-1"]} and replugged.result == {"port": "RPN1-1"}
         assert [str(p) for p in twin.structure.module("RPN2").parents] == ["RPN1-1"]
         summary = twin.summary()
@@ -93,11 +93,20 @@ def test_unplug_then_replug_without_port(mode):
         twin.close()
     # plugged, unplugged (both modules roots generating R0; RPN1-1 a free tip), plugged again
     for t0, t1, plugged in ((1.0, 2.5, True), (3.5, 5.0, False), (6.5, 8.0, True)):
-        assert mostly(records, "RPN2", t0, t1, lambda r: r.parent_connected[0] == plugged and r.generated != plugged), (
+        assert mostly(
+            records,
+            "RPN2",
+            t0,
+            t1,
+            lambda r, plugged=plugged: r.parent_connected[0] == plugged and r.generated != plugged,
+        ), (
             t0,
             plugged,
         )
-        assert mostly(records, "RPN1", t0, t1, lambda r: r.child_connected == [plugged, False]), (t0, plugged)
+        assert mostly(records, "RPN1", t0, t1, lambda r, plugged=plugged: r.child_connected == [plugged, False]), (
+            t0,
+            plugged,
+        )
     assert "RPN1-1" in unplugged.free_leaf_R and "RPN1-1" not in replugged.free_leaf_R
 
 

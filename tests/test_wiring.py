@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import pytest
 
-from runtime_fixtures import wiring  # noqa: F401  (fixture)
 from vmcbraid.hardware.wiring import default_wiring_text, parse_wiring, set_leaf_values
 from vmcbraid.model import ConfigError
 

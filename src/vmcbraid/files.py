@@ -11,6 +11,7 @@ end) and files larger than a bound (:data:`MAX_CONFIG_BYTES` for configuration a
 
 from __future__ import annotations
 
+import contextlib
 import json
 import os
 import secrets
@@ -166,10 +167,8 @@ def atomic_write_text(path: str | os.PathLike[str], text: str, fsync: bool = Tru
     folder = p.parent if str(p.parent) else Path(".")
     fd, tmp = _create_temp(folder, p.name)
     try:
-        try:
+        with contextlib.suppress(FileNotFoundError):  # a new file: nothing to keep
             os.fchmod(fd, stat.S_IMODE(os.stat(p).st_mode))  # a replaced file keeps its mode
-        except FileNotFoundError:
-            pass
         with os.fdopen(fd, "w", encoding="utf-8") as f:
             f.write(text)
             f.flush()
@@ -177,10 +176,8 @@ def atomic_write_text(path: str | os.PathLike[str], text: str, fsync: bool = Tru
                 os.fsync(f.fileno())
         os.replace(tmp, p)
     except BaseException:
-        try:
+        with contextlib.suppress(FileNotFoundError):
             os.unlink(tmp)
-        except FileNotFoundError:
-            pass
         raise
     if not fsync:
         return

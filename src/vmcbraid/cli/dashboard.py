@@ -100,7 +100,7 @@ def run(args: argparse.Namespace) -> int:
         args.host,
         args.port,
         prog="vmcbraid station dashboard",
-        interval_ms=int(round(args.interval * 1000)),
+        interval_ms=round(args.interval * 1000),
         genome=genome,
         world_log=world,
     )

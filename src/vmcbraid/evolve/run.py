@@ -19,6 +19,7 @@ last, and a resumed run rewrites the others from it.
 
 from __future__ import annotations
 
+import contextlib
 import csv
 import io
 import json
@@ -181,10 +182,8 @@ def _atomic_bytes(path: Path, data: bytes) -> None:
             os.fsync(f.fileno())
         os.replace(tmp, path)
     except BaseException:
-        try:
+        with contextlib.suppress(FileNotFoundError):
             os.unlink(tmp)
-        except FileNotFoundError:
-            pass
         raise
 
 

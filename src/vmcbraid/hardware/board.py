@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import contextlib
 import threading
 from dataclasses import dataclass, field
 from typing import Any
@@ -52,10 +53,8 @@ class Board:
     def close(self) -> None:
         for group in (self.parent_links, self.leaf_links, self.light, self.tilt, self.leds):
             for part in group:
-                try:
+                with contextlib.suppress(Exception):
                     part.close()
-                except Exception:
-                    pass
         for b in self.buttons:
             if b is not None:
                 b.close()
@@ -166,10 +165,8 @@ def open_board(wiring: Wiring, pin_factory: Any = None, i2c_bus: Any = None) -> 
         return board
     except BaseException:
         for part in reversed(opened):
-            try:
+            with contextlib.suppress(Exception):
                 part.close()
-            except Exception:
-                pass
         raise
 
 

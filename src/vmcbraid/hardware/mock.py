@@ -333,7 +333,7 @@ class FakeMCP3008(MockSPIDevice):
                 channel = d2 << 2 | d1 << 1 | d0
                 level = min(max(self.level(channel), 0.0), 1.0) if single else 0.0
                 self._last = level
-                code = min(1023, int(round(level * 1023)))
+                code = min(1023, round(level * 1023))
                 self.conversions += 1
                 # one sample clock, the null bit, then B9..B0
                 self.tx_word(code, 12)
@@ -389,11 +389,11 @@ class FakeLIS3DH:
                 g = 0.0
             g = max(-FULL_SCALE_G[fs], min(FULL_SCALE_G[fs], g))
             if hr:
-                digits = int(round(g * 1000.0 / SENSITIVITY_MG[fs]))
+                digits = round(g * 1000.0 / SENSITIVITY_MG[fs])
                 digits = max(-2048, min(2047, digits))
                 raw = (digits << 4) & 0xFFFF
             else:
-                digits = int(round(g * 1000.0 / (4 * SENSITIVITY_MG[fs])))
+                digits = round(g * 1000.0 / (4 * SENSITIVITY_MG[fs]))
                 digits = max(-512, min(511, digits))
                 raw = (digits << 6) & 0xFFFF
             self.regs[OUT_X_L + 2 * i] = raw & 0xFF

@@ -70,7 +70,7 @@ class PinPlan:
         for pin, label in SPI_PINS.get(self.spi_port, {}).items():
             if pin not in used:
                 out[pin] = f"{label} (reserved)"
-        for bus, pins in I2C_PINS.items():
+        for pins in I2C_PINS.values():
             for pin, label in pins.items():
                 if pin not in used:
                     out[pin] = f"{label} (reserved)"

@@ -16,7 +16,7 @@ from .errors import ConfigError
 MODULE_ID_MAX_CHARS = 32
 """The longest module id, in characters."""
 
-MODULE_ID_REGEX = r"\A[A-Za-z][A-Za-z0-9_.]{0,%d}\Z" % (MODULE_ID_MAX_CHARS - 1)
+MODULE_ID_REGEX = rf"\A[A-Za-z][A-Za-z0-9_.]{{0,{MODULE_ID_MAX_CHARS - 1}}}\Z"
 """The module-id pattern as a regular expression anchored at both ends (no trailing newline)."""
 
 MODULE_ID_RULE = f"a letter, then up to {MODULE_ID_MAX_CHARS - 1} letters, digits, '_' or '.'"

@@ -13,6 +13,7 @@ write it.
 
 from __future__ import annotations
 
+import contextlib
 import csv
 import errno
 import io
@@ -106,10 +107,8 @@ class CsvLog:
         self._size = os.fstat(self._fd).st_size
         self._need_header = self._size == 0
         self._pending: deque[bytes] = deque()
-        try:
+        with contextlib.suppress(OSError):  # a full disk: the header waits in memory with the rows
             self.flush()
-        except OSError:
-            pass  # a full disk: the header waits in memory with the rows
 
     def _repair(self) -> None:
         if not self.path.exists():
@@ -211,7 +210,5 @@ class CsvLog:
         """Close the file. Rows still held in memory are lost: call :meth:`flush` first."""
         if self._fd is not None:
             fd, self._fd = self._fd, None
-            try:
+            with contextlib.suppress(OSError):
                 os.close(fd)
-            except OSError:
-                pass

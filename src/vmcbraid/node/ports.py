@@ -36,7 +36,7 @@ class Neighbour:
         except Exception as exc:  # a link must never stop the loop
             events.append(f"link {self.name} failed: {exc}")
             value = None
-        if value is not None and not value == value:
+        if value is not None and value != value:
             value = None
         now = value is not None
         if now != self.connected:

@@ -8,6 +8,7 @@ state store and the log from paths.
 
 from __future__ import annotations
 
+import contextlib
 import logging
 import os
 import random
@@ -432,10 +433,8 @@ class Node:
                     self.clock.sleep(chunk)
                 remaining -= chunk
                 if remaining > 0:
-                    try:
+                    with contextlib.suppress(Exception):
                         self.publisher.heartbeat(self.module, self.boot_id, self.iteration, float(self.clock.now()))
-                    except Exception:
-                        pass
         return done
 
     def close(self) -> None:
@@ -466,15 +465,11 @@ class Node:
                     exc,
                 )
             self.log.close()
-        try:
+        with contextlib.suppress(Exception):
             self.publisher.close()
-        except Exception:
-            pass
         for port in [*self.parents, *self.children]:
-            try:
+            with contextlib.suppress(Exception):
                 port.close()
-            except Exception:
-                pass
         if self.store is not None:
             self.store.close()
 

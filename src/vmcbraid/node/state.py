@@ -8,6 +8,7 @@ little space in reserve for it on a full disk.
 
 from __future__ import annotations
 
+import contextlib
 import errno
 import json
 import os
@@ -234,10 +235,8 @@ class StateStore:
         """Release the lock (the reserve stays allocated for the next start)."""
         if self._lock_fd is not None:
             fd, self._lock_fd = self._lock_fd, None
-            try:
+            with contextlib.suppress(OSError):
                 os.close(fd)  # closing the descriptor drops the flock
-            except OSError:
-                pass
 
     # -- the reserve -----------------------------------------------------------------------
     @property
@@ -302,10 +301,8 @@ class StateStore:
         crash in the middle of a write are removed.
         """
         for stale in self.path.parent.glob(f".{self.path.name}.*.tmp"):
-            try:
+            with contextlib.suppress(OSError):
                 stale.unlink()
-            except OSError:
-                pass
         if not self.path.exists():
             return None, [f"state file {self.path} not found: starting fresh"]
         try:

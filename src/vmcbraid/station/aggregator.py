@@ -18,6 +18,7 @@ monotonic clock; steps of the wall clock are logged and written into the CSV.
 from __future__ import annotations
 
 import collections
+import contextlib
 import dataclasses
 import json
 import logging
@@ -923,16 +924,12 @@ class Station:
             writer.join(timeout=30)
         sub = getattr(self, "_sub", None)
         if sub is not None and self._monitor is not None:
-            try:
+            with contextlib.suppress(zmq.ZMQError):
                 sub.disable_monitor()
-            except zmq.ZMQError:  # pragma: no cover
-                pass
         for s in (sub, self._monitor):
             if s is not None:
-                try:
+                with contextlib.suppress(zmq.ZMQError):
                     s.close(linger=0)
-                except zmq.ZMQError:  # pragma: no cover
-                    pass
         if self._auth is not None:
             self._auth.stop()
         if self._csv is not None:

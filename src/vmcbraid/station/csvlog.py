@@ -11,6 +11,7 @@ header is appended to; a half-written last line (from a crash mid-write) is cut 
 from __future__ import annotations
 
 import collections
+import contextlib
 import csv
 import io
 import logging
@@ -217,10 +218,8 @@ class StationCsv:
                 self.path,
                 self.pending_rows,
             )
-        try:
+        with contextlib.suppress(OSError):
             os.close(self._fd)
-        except OSError:  # pragma: no cover
-            pass
         self._fd = -1
 
 

@@ -79,6 +79,7 @@ class FaithfulWiring:
 
     def __init__(self, scenario: Scenario, world: World, decoder: str = "edge") -> None:
         try:
+            # imported only to find out, before anything starts, whether gpiozero is installed
             from ..hardware.mock import MockEnvironment  # noqa: F401
         except ImportError as exc:
             raise ConfigError(

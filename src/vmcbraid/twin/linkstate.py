@@ -69,7 +69,7 @@ def expected_readings(
     if q <= 0.0:
         r = np.clip(x[..., None] + noise * _GH_Z, 0.0, 1.0)
         return [(f(r) * _GH_W).sum(axis=-1) for f in fs]
-    m = int(math.ceil(7.0 * noise / q)) + 1
+    m = math.ceil(7.0 * noise / q) + 1
     k = np.round(x / q)[..., None] + np.arange(-m - 1, m + 1)
     edges = _cdf(((k + 0.5) * q - x[..., None]) / noise)
     p = np.diff(edges, axis=-1)

@@ -600,9 +600,9 @@ class World:
                 self._poses[m] = self._pose_of(self.placements[m])
         first_seg = 0 if self._rays is None else len(self._rays.tubes)
         f = _frames_of(tuple(self.placements[m].level for m in ids))
-        O = np.array([self._poses[m].origin for m in ids], dtype=float).reshape(n, 3)
+        origin = np.array([self._poses[m].origin for m in ids], dtype=float).reshape(n, 3)
         R = np.array([self._poses[m].R for m in ids], dtype=float).reshape(n, 3, 3)
-        fork = O + R[:, :, 2] * f.stem
+        fork = origin + R[:, :, 2] * f.stem
         Rl = R[:, None] @ f.arms  # each arm's frame
         tip = fork[:, None, :] + Rl[..., 2] * f.arm  # (n, 2, 3)
         up = np.ascontiguousarray(Rl[..., 2, :])  # the world's z in each board's axes
@@ -610,7 +610,7 @@ class World:
         nrm = np.einsum("nlij,nlkj->nlki", Rl, f.normals)
         pos = tip[:, :, None, :] + np.einsum("nlij,nlkj->nlki", Rl, f.offsets)
         fork1 = fork[:, None, :]
-        segs_a = np.concatenate([O[:, None, :], fork1, fork1], axis=1).reshape(-1, 3)  # stem, arm 1, arm 2
+        segs_a = np.concatenate([origin[:, None, :], fork1, fork1], axis=1).reshape(-1, 3)  # stem, arm 1, arm 2
         segs_b = np.concatenate([fork1, tip], axis=1).reshape(-1, 3)
         own = first_seg + f.own
         radii = f.radii

@@ -26,6 +26,7 @@ and a request the app cannot serve answered 4xx with one log line (:func:`guard_
 from __future__ import annotations
 
 import collections
+import contextlib
 import errno
 import logging
 import os
@@ -207,7 +208,8 @@ def plant_elements(plant: Plant, canvas: tuple[float, float] | None = None) -> l
     roots = [n.label for n in plant.nodes if n.kind == "root"]
     longest = max((len(r) for r in roots), default=4)
     compact = 2 * leaf_gap_px < 0.68 * 1.25 * LABEL_PX * longest + size * zoom * 1.25 + 14
-    prefix = os.path.commonprefix(roots) if len(roots) > 1 else ""
+    # module ids, not paths: the prefix character by character is the one wanted
+    prefix = os.path.commonprefix(roots) if len(roots) > 1 else ""  # noqa: RUF071
     prefix = prefix.rstrip("0123456789")
     els: list[dict[str, Any]] = []
     labels = _leaf_labels(plant, zoom, fs, size, short, tiny)
@@ -871,10 +873,9 @@ class DashboardServer:
     def stop(self) -> None:
         """Stop serving: close every connection, wait for the thread and the workers."""
         srv = self._server
-        try:  # closing runs in the server's own loop (its sockets are not touched from here)
+        # closing runs in the server's own loop (its sockets are not touched from here)
+        with contextlib.suppress(OSError):  # already closed
             srv.trigger.pull_trigger(lambda: waitress.wasyncore.close_all(srv._map))
-        except OSError:  # pragma: no cover - already closed
-            pass
         self._thread.join(timeout=10)
         srv.task_dispatcher.shutdown(timeout=5)
 

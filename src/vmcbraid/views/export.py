@@ -108,7 +108,7 @@ def plant_parts(scene: Scene, environment: bool = False) -> list[MeshPart]:
             parts.append(_joined(f"lamp {lp.id}", pieces, (242, 180, 0, 255) if lp.on else (136, 136, 136, 255)))
         for sh in scene.shades:
             v, f = rectangle(sh.center, sh.normal, sh.size, thickness=0.01)
-            parts.append(_joined(f"shade {sh.id}", [(v, f)], (90, 90, 90, int(round(255 * max(0.15, sh.opacity))))))
+            parts.append(_joined(f"shade {sh.id}", [(v, f)], (90, 90, 90, round(255 * max(0.15, sh.opacity)))))
     return parts
 
 

@@ -560,7 +560,7 @@ def _growth_figure(log: Log, at: Sequence[float] | None, title: str | None, styl
             side.set_visible(False)
         sug = plant.suggestion
         mods = f"{len(plant.modules)} module{'s' if len(plant.modules) != 1 else ''}"
-        sub = f"{_t_text(T, start, short=narrow)}" + ("\n" if narrow else "\n") + mods
+        sub = f"{_t_text(T, start, short=narrow)}" + "\n" + mods
         if sug:
             sub += ("\n" if narrow else ", ") + f"★ {sug.port} {100 * sug.share:.0f}%"
         ax.set_title(sub)

@@ -21,6 +21,7 @@ from __future__ import annotations
 
 import csv
 import io
+import itertools
 import json
 import math
 import os
@@ -370,7 +371,7 @@ def with_breaks(t: list[float], records: Sequence[IterationRecord]) -> tuple[lis
         Times and records with a ``None`` record half-way into every gap longer than 2.5
         times the median interval.
     """
-    steps = sorted(b - a for a, b in zip(t, t[1:]) if b > a)
+    steps = sorted(b - a for a, b in itertools.pairwise(t) if b > a)
     if not steps:
         return t, list(records)
     limit = 2.5 * steps[len(steps) // 2]

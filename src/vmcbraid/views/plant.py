@@ -14,6 +14,7 @@ the snapshot (V itself spans orders of magnitude: ``V = S^β`` with ``S ≤ σ``
 
 from __future__ import annotations
 
+import itertools
 import math
 import re
 from dataclasses import dataclass, field
@@ -57,7 +58,7 @@ def _hex(c: str) -> tuple[int, int, int]:
 def resource_colour(R: float) -> str:
     """The colour of resource ``R`` (0..1, clamped) on the paper's scale, as ``#rrggbb``."""
     x = min(max(float(R), 0.0), 1.0)
-    for (x0, c0), (x1, c1) in zip(RESOURCE_SCALE, RESOURCE_SCALE[1:]):
+    for (x0, c0), (x1, c1) in itertools.pairwise(RESOURCE_SCALE):
         if x <= x1:
             f = 0.0 if x1 == x0 else (x - x0) / (x1 - x0)
             a, b = _hex(c0), _hex(c1)

@@ -9,6 +9,7 @@ the dashboard in tests and in ``vmcbraid station dashboard --replay FILE``.
 from __future__ import annotations
 
 import bisect
+import itertools
 import os
 import threading
 import time
@@ -84,7 +85,9 @@ class RecordedStation:
     def _default_stale_after(self) -> float:
         steps = []
         for idx in self._by_module.values():
-            steps += [self._times[b] - self._times[a] for a, b in zip(idx, idx[1:]) if self._times[b] > self._times[a]]
+            steps += [
+                self._times[b] - self._times[a] for a, b in itertools.pairwise(idx) if self._times[b] > self._times[a]
+            ]
         if not steps:
             return 10.0
         steps.sort()
