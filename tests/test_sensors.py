@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import gc
 import time
 
 import pytest
@@ -29,8 +30,8 @@ def spi():
     from gpiozero import Device
 
     f = BraidMockFactory()
-    # gpiozero's software SPI bus claims its pins on the default factory: a fresh one per test,
-    # so that a device another test left to the garbage collector cannot hold GPIO11
+    # gpiozero's software SPI bus asks for the default pin factory even when given its own
+    # (it claims no pin there): a mock one, as on a node run with --mock
     old = Device.pin_factory
     Device.pin_factory = BraidMockFactory()
     levels = [0.0, 0.1, 0.25, 0.5, 0.75, 0.9, 1.0, 0.333]
@@ -50,6 +51,29 @@ def test_fake_mcp3008_answers_gpiozero_on_every_channel(spi):
         finally:
             dev.close()
     assert adc.conversions >= len(levels)
+
+
+def test_a_closed_adc_taken_later_by_the_garbage_collector_leaves_its_successor_alone(spi):
+    """A closed light sensor is collected at some later moment; by then another one may share
+    the same bus (same factory, same pins). Collecting the first must not unregister the
+    second: the next sensor on the bus would build a second bus ("GPIO11 is already in use")."""
+    f, adc, _ = spi
+    adc.channels = [0.25] * 8
+    gc.collect()
+    gc.disable()  # the collector runs when the test says so
+    try:
+        first = Mcp3008Light(1, [0, 1, 2, 3], dark=[0.0] * 4, bright=[1.0] * 4, samples=1, pin_factory=f)
+        first.close()
+        second = Mcp3008Light(1, [0, 1], dark=[0.0] * 4, bright=[1.0] * 4, samples=1, pin_factory=f)
+        gc.collect()  # takes the first one's closed bus
+        third = Mcp3008Light(2, [2, 3], dark=[0.0] * 4, bright=[1.0] * 4, samples=1, pin_factory=f)
+    finally:
+        gc.enable()
+    try:
+        assert second.read_raw()[:2] == third.read_raw()[:2] == pytest.approx((0.25, 0.25), abs=1 / 1023)
+    finally:
+        second.close()
+        third.close()
 
 
 def test_light_is_calibrated_mean(spi):

@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import csv
 import json
+import threading
 
 import pytest
 
@@ -111,24 +112,63 @@ def test_crash_then_restart_resumes_from_the_state_file(mode, tmp_path):
     try:
         crash, restart = twin.phases[-2:]
         assert crash.action == "crash" and restart.action == "restart"
-        # down for 2 s: never sooner; in real time (faithful) a loaded machine may start it late
-        assert restart.at - crash.at >= 2.0 - 0.05
-        assert restart.at - crash.at <= 2.0 + (0.2 if mode == "fast" else 2.0), (crash.at, restart.at)
+        assert (crash.at, restart.at) == (2.5, 4.5)  # down for 2 s of the scenario's time
         k = crash.result["iteration"]
         assert k > 0 and restart.result == {"resumed_iteration": k, "boot": 2}
         assert "RPN1-1" in crash.free_leaf_R  # its parent saw it go: a free tip again
     finally:
         twin.close()
-    assert mostly(records, "RPN1", 3.0, 4.5, lambda r: r.child_connected == [False, False])
-    assert mostly(records, "RPN1", 5.5, 7.0, lambda r: r.child_connected == [True, False])
     rows = list(csv.DictReader((tmp_path / "RPN2.csv").open()))
     its = [int(r["iteration"]) for r in rows]
     assert its == list(range(1, len(its) + 1))  # continues after the crash: never repeats or skips
     first = rows[k]
     assert "boot 2" in first["events"] and f"resume iteration {k}" in first["events"]
-    assert float(first["time"]) >= 4.4  # the run's clock in both modes
+    assert float(first["time"]) >= 4.5  # the run's clock in both modes
     state = json.loads((tmp_path / "RPN2.state.json").read_text())
     assert state["boot_count"] == 2 and state["iteration"] == its[-1]  # the end of the run writes the last state
+    # its parent sees it gone while it is down and back once it runs again (from RPN2's own
+    # records: on a busy machine the crash is handled after its scenario time)
+    down_from = max(r.time for r in records if r.module == "RPN2" and r.iteration <= k)
+    up_from = min(r.time for r in records if r.module == "RPN2" and r.iteration > k)
+    assert mostly(records, "RPN1", down_from + 0.5, up_from, lambda r: r.child_connected == [False, False])
+    assert mostly(records, "RPN1", up_from + 1.0, 7.0, lambda r: r.child_connected == [True, False])
+
+
+@pytest.mark.slow
+@pytest.mark.timeout(120)
+def test_a_crash_in_the_middle_of_an_iteration_reports_the_iteration_the_state_file_holds(tmp_path, monkeypatch):
+    """Faithful wiring runs each node in its own thread: a crash can come while an iteration is
+    under way; the node ends that iteration, and its state file (what the restart resumes from)
+    holds it. The crash reports that iteration, not the one before (it did, on a busy machine)."""
+    from vmcbraid.node.runtime import Node
+
+    body = text(
+        [("RPN1", "L0", None), ("RPN2", "L1", "RPN1-1")], event(2.5, "crash", module="RPN2", down=1.0), duration=4.0
+    )
+    twin = Twin(parse_scenario(body, "modes.toml"), out_dir=tmp_path, wiring="faithful")
+    held, crashing = threading.Event(), threading.Event()
+    iterate, stop = Node.iterate, twin.wiring.stop
+
+    def iterate_held_by_the_crash(node, *args, **kwargs):
+        # RPN2's third iteration waits, in the middle, for the crash to come
+        if node.module == "RPN2" and node.iteration == 2 and not held.is_set():
+            held.set()
+            assert crashing.wait(60), "the crash never came"
+        return iterate(node, *args, **kwargs)
+
+    def stop_while_held(*modules):
+        crashing.set()
+        return stop(*modules)
+
+    monkeypatch.setattr(Node, "iterate", iterate_held_by_the_crash)
+    monkeypatch.setattr(twin.wiring, "stop", stop_while_held)
+    try:
+        twin.run()
+        crash, restart = twin.phases[-2:]
+    finally:
+        twin.close()
+    assert held.is_set() and crash.action == "crash"
+    assert crash.result == {"iteration": 3} and restart.result == {"resumed_iteration": 3, "boot": 2}
 
 
 @pytest.mark.parametrize("mode", MODES)

@@ -41,7 +41,25 @@ from gpiozero.pins.mock import MockFactory, MockPin, MockPWMPin, MockSPIDevice
 from gpiozero.pins.spi import SPISoftware, SPISoftwareBus
 
 
-class _FactorySPIBus(SPISoftwareBus):
+class _ClosedStaysClosed:
+    """For gpiozero's shared devices (``SharedMixin``): a closed one is not closed again when
+    the garbage collector takes it.
+
+    gpiozero keeps one shared instance per key and closes an instance from ``__del__``; that
+    close also removes the key. Each instance is in a reference cycle (through its own
+    ``close`` wrapper), so the collector takes a closed one at some later moment — by then a
+    newer instance may hold the same key (the same pins), and closing the old one again
+    would unregister the newer one: the next device would build a second bus on pins the
+    first still holds ("GPIO11 is already in use")."""
+
+    closed: bool
+
+    def __del__(self) -> None:
+        if not self.closed:
+            super().__del__()  # type: ignore[misc]
+
+
+class _FactorySPIBus(_ClosedStaysClosed, SPISoftwareBus):
     """gpiozero's software SPI bus, shared per pin factory (gpiozero shares it per pin
     numbers only, so two mock boards in one process would end up on one bus)."""
 
@@ -68,7 +86,7 @@ class _FactorySPI(SPISoftware):
             raise
 
 
-class _FactorySPIShared(SharedMixin, _FactorySPI):
+class _FactorySPIShared(_ClosedStaysClosed, SharedMixin, _FactorySPI):
     @classmethod
     def _shared_key(cls, clock_pin: Any, mosi_pin: Any, miso_pin: Any, select_pin: Any, pin_factory: Any) -> Any:
         return ("vmcbraid-spi", id(pin_factory), clock_pin, select_pin)

@@ -514,9 +514,11 @@ class Twin:
     def _stop(self, module: str) -> None:
         mod = self.modules[module]
         node = self.wiring.node(module)
-        if node is not None:
-            mod.last_iteration = node.iteration
         self.wiring.stop(module)
+        if node is not None:
+            # read once stopped: a node in its own thread (faithful wiring) ends the iteration
+            # it is in, and closing it writes that one to the state file a restart resumes from
+            mod.last_iteration = node.iteration
         mod.running = False
         with self._lock:
             self.latest.pop(module, None)
@@ -641,12 +643,13 @@ class Twin:
 
     def crash(self, module: str, down: float | None, ev: Event) -> int:
         """The module's Pi goes down (restarting after ``down`` seconds if given); returns the
-        iteration it had reached (the one its state file holds)."""
+        iteration it had reached (the one its state file holds). The restart is due ``down``
+        seconds after the crash's time in the scenario, however late a busy machine handled it."""
         mod = self.modules[module]
         if mod.running:
             self._stop(module)
         if down is not None:
-            t = self.now() + down
+            t = ev.at + down
             self._push(t, "event", Event(ev.index, t, "restart", {"module": module}, ev.label))
         return mod.last_iteration
 
