@@ -1,20 +1,13 @@
 """Shared fixtures of the runtime tests: wiring, mock boards (closed after each test).
 
-Imported by the test modules that use them (not a conftest.py, so other parts keep theirs).
+Registered for every test file by conftest.py (``pytest_plugins``).
 """
 
 from __future__ import annotations
 
-import sys
-from pathlib import Path
-
 import pytest
 
 from vmcbraid.hardware.wiring import default_wiring_text, parse_wiring
-
-ROOT = Path(__file__).resolve().parent.parent
-EXAMPLES = ROOT / "examples"
-VMCBRAID = [sys.executable, "-m", "vmcbraid"]
 
 
 @pytest.fixture

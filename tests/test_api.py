@@ -16,13 +16,11 @@ from pathlib import Path
 import pytest
 
 import vmcbraid
-from runtime_fixtures import VMCBRAID
+from conftest import EXAMPLES, ROOT, VMCBRAID
 from vmcbraid.cli import main
 from vmcbraid.model import ConfigError, Genome, Solution, Structure
 from vmcbraid.telemetry.schema import RECORD_COLUMNS, STATION_CSV_COLUMNS, TEXT_COLUMNS
 
-ROOT = Path(__file__).resolve().parents[1]
-EXAMPLES = ROOT / "examples"
 SESSION_MARK = "<!-- the notebook session: tests/test_api.py runs this block"
 API_NAMES = [
     "load_structure",

@@ -4,10 +4,10 @@ import json
 import subprocess
 import sys
 import textwrap
-from pathlib import Path
 
 import pytest
 
+from conftest import EXAMPLES, VMCBRAID
 from vmcbraid.files import load_genome, load_structure
 from vmcbraid.model import ConfigError, Genome
 
@@ -152,7 +152,7 @@ def test_missing_file(tmp_path):
 
 
 def _cli(*args):
-    return subprocess.run([sys.executable, "-m", "vmcbraid", *args], capture_output=True, text=True, timeout=60)
+    return subprocess.run([*VMCBRAID, *args], capture_output=True, text=True, timeout=60)
 
 
 @pytest.mark.parametrize("case", ["cycle", "not TOML", "unknown module"])
@@ -204,11 +204,9 @@ def test_cli_table_and_help(tmp_path):
 
 
 def test_shipped_examples_load_and_solve():
-    from pathlib import Path
-
     from vmcbraid.model import solve
 
-    root = Path(__file__).resolve().parents[1] / "examples"
+    root = EXAMPLES
     g = load_genome(root / "genome-paper.toml")
     assert g == Genome.PAPER
     st, c = load_structure(root / "paper-five-modules.toml")
@@ -217,7 +215,7 @@ def test_shipped_examples_load_and_solve():
     assert sol.converged and abs(sum(sol.free_leaf_R.values()) - 1.0) < 1e-9
 
 
-GENOME_PATH = str(Path(__file__).resolve().parents[1] / "examples" / "genome-paper.toml")
+GENOME_PATH = str(EXAMPLES / "genome-paper.toml")
 
 
 def test_a_missing_optional_package_is_one_clear_line(tmp_path):

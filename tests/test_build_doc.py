@@ -3,13 +3,12 @@
 from __future__ import annotations
 
 import re
-from pathlib import Path
 
+from conftest import ROOT
 from vmcbraid.hardware.mock import MockFaults, connect
 from vmcbraid.hardware.pinout import plan_from_wiring, render_header, wiring_table_markdown
 from vmcbraid.hardware.selftest import FAULTS, run_selftest
 
-ROOT = Path(__file__).resolve().parents[1]
 DOC = (ROOT / "docs" / "build.md").read_text()
 
 

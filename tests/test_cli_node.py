@@ -12,7 +12,7 @@ import time
 import pandas as pd
 import pytest
 
-from runtime_fixtures import EXAMPLES, VMCBRAID
+from conftest import EXAMPLES, VMCBRAID
 from vmcbraid.hardware.wiring import default_wiring_text, parse_wiring
 from vmcbraid.node.state import NodeState
 

@@ -4,12 +4,12 @@ from __future__ import annotations
 
 import logging
 import subprocess
-import sys
 from pathlib import Path
 
 import pytest
 
-from stationproc import publisher, wait_for
+from conftest import VMCBRAID, wait_for
+from stationproc import publisher
 from vmcbraid.model import ConfigError
 from vmcbraid.station.aggregator import Station, StationConfig
 from vmcbraid.telemetry.curve import load_public, load_secret, new_keypair
@@ -18,7 +18,7 @@ pytestmark = [pytest.mark.timeout(90)]
 
 
 def test_keys_new_command(tmp_path: Path) -> None:
-    run = [sys.executable, "-m", "vmcbraid", "keys", "new", "RPN1", "--dir", str(tmp_path)]
+    run = [*VMCBRAID, "keys", "new", "RPN1", "--dir", str(tmp_path)]
     out = subprocess.run(run, capture_output=True, text=True, timeout=30)
     assert out.returncode == 0, out.stderr
     public, (pub2, secret) = load_public(tmp_path / "RPN1.key"), load_secret(tmp_path / "RPN1.key_secret")

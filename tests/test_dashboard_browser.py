@@ -14,19 +14,16 @@ import subprocess
 import sys
 import time
 import urllib.request
-from pathlib import Path
 
 import pytest
 from playwright.sync_api import Page, sync_playwright
 
+from conftest import ARTIFACTS, ROOT
 from helpers.sample import run_sample
 from vmcbraid.model.advisor import rank_free_leaves
 from vmcbraid.views.dashboard import start_server
 from vmcbraid.views.plant import resource_colour
 from vmcbraid.views.replay import RecordedStation
-
-ROOT = Path(__file__).resolve().parents[1]
-ARTIFACTS = ROOT / "test-artifacts"
 
 pytestmark = [pytest.mark.slow, pytest.mark.timeout(180)]
 

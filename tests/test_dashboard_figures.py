@@ -7,6 +7,7 @@ from pathlib import Path
 
 import pytest
 
+from conftest import ROOT
 from vmcbraid.cli import main
 from vmcbraid.model.errors import ConfigError
 from vmcbraid.views.figures import (
@@ -21,7 +22,6 @@ from vmcbraid.views.figures import (
 )
 from vmcbraid.views.logs import read_log
 
-ROOT = Path(__file__).resolve().parents[1]
 LOGS = ROOT / "examples" / "logs"
 STATION = LOGS / "growth-station.csv"
 MODULE = LOGS / "growth-RPN1.csv"

@@ -3,10 +3,10 @@
 from __future__ import annotations
 
 import csv
-from pathlib import Path
 
 import pytest
 
+from conftest import ROOT
 from helpers.sample import run_sample
 from vmcbraid.model.errors import ConfigError
 from vmcbraid.telemetry.schema import RECORD_COLUMNS, STATION_CSV_COLUMNS
@@ -18,7 +18,6 @@ from vmcbraid.views.logs import (
 )
 from vmcbraid.views.replay import RecordedStation
 
-ROOT = Path(__file__).resolve().parents[1]
 EXAMPLES = ROOT / "examples" / "logs"
 
 

@@ -26,7 +26,8 @@ from pathlib import Path
 
 import pytest
 
-ROOT = Path(__file__).resolve().parents[1]
+from conftest import ROOT
+
 RUN_FOR = "3"  # seconds a command that runs until stopped is given
 NOT_RUN = re.compile(r"^<!--\s*not run:\s*(.+?)\s*-->\s*$")
 RUN = re.compile(r"^<!--\s*run\s*-->\s*$", re.M)

@@ -17,7 +17,7 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from runtime_fixtures import VMCBRAID
+from conftest import ROOT, VMCBRAID
 from vmcbraid.cli import main
 from vmcbraid.evolve.config import load_evolve_config, parse_evolve_config
 from vmcbraid.evolve.executors import DaskExecutor, PoolExecutor, SerialExecutor
@@ -28,7 +28,6 @@ from vmcbraid.files import load_genome
 from vmcbraid.model import ConfigError, Genome, Structure
 from vmcbraid.twin.world import Placement, World
 
-ROOT = Path(__file__).resolve().parents[1]
 SHELF = ROOT / "examples" / "scenarios" / "shelf.toml"
 OUTPUTS = ("history.csv", "evaluations.csv", "best-genome.toml")
 

@@ -5,7 +5,6 @@ from __future__ import annotations
 
 import json
 import subprocess
-import sys
 from pathlib import Path
 
 import networkx as nx
@@ -13,14 +12,11 @@ import numpy as np
 import pytest
 import trimesh
 
+from conftest import ARTIFACTS, ROOT, VMCBRAID
 from vmcbraid.twin.worldlog import WORLD_FILE, WorldLog
 from vmcbraid.views.export import Z_UP_TO_Y_UP
 from vmcbraid.views.mesh import sphere_counts, tube_counts
 from vmcbraid.views.run import load_run
-
-ROOT = Path(__file__).resolve().parents[1]
-ARTIFACTS = ROOT / "test-artifacts"
-VMCBRAID = [sys.executable, "-m", "vmcbraid"]
 
 
 def cli(*args: str) -> subprocess.CompletedProcess[str]:

@@ -31,7 +31,6 @@ import os
 import random
 import re
 import subprocess
-import sys
 import tempfile
 import time
 from collections import Counter
@@ -41,14 +40,13 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
+from conftest import EXAMPLES, ROOT, VMCBRAID
 from vmcbraid.cli import build_parser, main
 from vmcbraid.cli._args import parse_args
 from vmcbraid.hardware.wiring import default_wiring_text
 from vmcbraid.model import ConfigError, Genome
 from vmcbraid.node.state import NodeState
 
-ROOT = Path(__file__).resolve().parents[1]
-EXAMPLES = ROOT / "examples"
 SCALE = max(1, int(os.environ.get("VMCBRAID_FUZZ_SCALE", "1")))
 HANG_SECONDS = 10.0
 FIGURES: Counter[str] = Counter()
@@ -785,7 +783,7 @@ def test_every_numeric_option_has_a_documented_range_and_keeps_to_it():
 )
 def test_cli_values_through_a_real_process(argv, words):
     t0 = time.monotonic()
-    r = subprocess.run([sys.executable, "-m", "vmcbraid", *argv], capture_output=True, text=True, timeout=60, cwd=ROOT)
+    r = subprocess.run([*VMCBRAID, *argv], capture_output=True, text=True, timeout=60, cwd=ROOT)
     FIGURES["inputs"] += 1
     FIGURES["inputs: real processes"] += 1
     assert time.monotonic() - t0 < 30
@@ -826,7 +824,7 @@ def test_hostile_files_through_a_real_process(tmp_path):
             "cannot write the figure",
         ),
     ]:
-        r = subprocess.run([sys.executable, "-m", "vmcbraid", *argv], capture_output=True, text=True, timeout=60)
+        r = subprocess.run([*VMCBRAID, *argv], capture_output=True, text=True, timeout=60)
         FIGURES["inputs"] += 1
         FIGURES["inputs: real processes"] += 1
         assert r.returncode == 2 and "Traceback" not in r.stderr, (argv, r.stderr)

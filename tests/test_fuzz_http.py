@@ -17,22 +17,20 @@ import logging
 import random
 import socket
 import threading
-from pathlib import Path
 from typing import Any
 
 import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
+from conftest import ARTIFACTS, wait_for
 from helpers.sample import run_sample
-from stationproc import wait_for
 from vmcbraid.views.dashboard import SERVER_THREADS, start_server
 from vmcbraid.views.replay import RecordedStation
 
 pytestmark = [pytest.mark.timeout(300)]
 
 SEED = 20261214
-ARTIFACTS = Path(__file__).resolve().parents[1] / "test-artifacts"
 UPDATE = "/_dash-update-component"
 
 

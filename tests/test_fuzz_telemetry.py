@@ -19,7 +19,6 @@ import math
 import random
 import re
 import time
-from pathlib import Path
 from typing import Any
 
 import pytest
@@ -27,7 +26,7 @@ import zmq
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from stationproc import wait_for
+from conftest import ARTIFACTS, wait_for
 from telemetry_records import make_record
 from vmcbraid.station.aggregator import Station, StationConfig
 from vmcbraid.telemetry.codec import (
@@ -43,7 +42,6 @@ from vmcbraid.telemetry.codec import (
 pytestmark = pytest.mark.timeout(300)
 
 SEED = 20261214
-ARTIFACTS = Path(__file__).resolve().parents[1] / "test-artifacts"
 
 # --- the oracle: what docs/telemetry.md promises about an accepted message ---------------------
 

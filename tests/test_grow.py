@@ -6,11 +6,11 @@ from __future__ import annotations
 
 import dataclasses
 import random
-from pathlib import Path
 
 import numpy as np
 import pytest
 
+from conftest import ROOT
 from vmcbraid.model import ConfigError, Genome, RunConstants, Structure, solve, steady_state
 from vmcbraid.twin.engine import Twin
 from vmcbraid.twin.grow import grow, twin_decisions
@@ -19,7 +19,6 @@ from vmcbraid.twin.linkstate import expected_reading, link_steady_state
 from vmcbraid.twin.scenario import load_scenario, parse_scenario
 from vmcbraid.twin.world import Placement, World
 
-ROOT = Path(__file__).resolve().parents[1]
 SCENARIOS = ROOT / "examples" / "scenarios"
 NEAR_TIE = 0.005  # shares closer than half a point: link noise decides, not the model
 

@@ -11,11 +11,10 @@ from __future__ import annotations
 import json
 import shutil
 import subprocess
-import sys
-from pathlib import Path
 
 import pytest
 
+from conftest import ROOT, VMCBRAID
 from test_twin_bridge import SCENARIO
 from vmcbraid.model import Genome
 from vmcbraid.twin.engine import Twin
@@ -24,12 +23,11 @@ from vmcbraid.views.logs import LogEntry, write_station_csv
 from vmcbraid.views.plant import HistoryAdvisor, history_text
 from vmcbraid.views.replay import RecordedStation
 
-ROOT = Path(__file__).resolve().parents[1]
 TREE_CSV = ROOT / "examples" / "logs" / "growth-station.csv"
 
 
 def _cli(*args):
-    return subprocess.run([sys.executable, "-m", "vmcbraid", *args], capture_output=True, text=True, timeout=120)
+    return subprocess.run([*VMCBRAID, *args], capture_output=True, text=True, timeout=120)
 
 
 @pytest.fixture(scope="module")

@@ -18,16 +18,16 @@ from pathlib import Path
 import pandas as pd
 import pytest
 
+from conftest import ROOT, VMCBRAID, wait_for
 from vmcbraid.cli import main
 from vmcbraid.cli._story import describe
 from vmcbraid.cli.demo import fitting_speed
 
-ROOT = Path(__file__).resolve().parents[1]
 ENV = {**os.environ, "PYTHONUNBUFFERED": "1"}
 
 
 def _cli(*args: str) -> list[str]:
-    return [sys.executable, "-m", "vmcbraid", *args]
+    return [*VMCBRAID, *args]
 
 
 def test_twin_table_has_a_header_and_stays_aligned(capsys):
@@ -205,7 +205,6 @@ def test_station_quiet_after_an_expected_change(endpoint, tmp_path, caplog):
     """The twin's own change (Station.expect_change): no disagreement while values settle; a
     lasting one is reported once the settling time is over."""
     sys.path.insert(0, str(Path(__file__).parent))
-    from stationproc import wait_for
     from test_station_pure import EXAMPLE, records_of_structure
     from vmcbraid.station.aggregator import Station, StationConfig
     from vmcbraid.telemetry.zmqpub import ZmqPublisher

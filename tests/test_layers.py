@@ -6,7 +6,9 @@ from pathlib import Path
 
 import pytest
 
-SRC = Path(__file__).resolve().parents[1] / "src" / "vmcbraid"
+from conftest import ROOT
+
+SRC = ROOT / "src" / "vmcbraid"
 # lowest first; a module may import its own layer and any lower one
 LAYERS = ["model", "files", "telemetry", "hardware", "node", "twin", "views", "station", "evolve", "api", "cli"]
 PURE_ALLOWED = {

@@ -16,7 +16,7 @@ from pathlib import Path
 import pandas as pd
 import pytest
 
-from runtime_fixtures import EXAMPLES, VMCBRAID
+from conftest import EXAMPLES, VMCBRAID
 
 GENOME = str(EXAMPLES / "genome-paper.toml")
 pytestmark = pytest.mark.timeout(180)

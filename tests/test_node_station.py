@@ -13,12 +13,13 @@ from pathlib import Path
 import pandas as pd
 import pytest
 
-from stationproc import VMCBRAID, Proc, wait_for
+from conftest import EXAMPLES, VMCBRAID, wait_for
+from stationproc import Proc
 from vmcbraid.telemetry.curve import new_keypair
 
 pytestmark = [pytest.mark.timeout(150), pytest.mark.slow]
 
-GENOME = str(Path(__file__).resolve().parent.parent / "examples" / "genome-paper.toml")
+GENOME = str(EXAMPLES / "genome-paper.toml")
 
 
 def _latest(csv: Path) -> dict[str, dict]:

@@ -13,12 +13,11 @@ from pathlib import Path
 
 import pytest
 
-from runtime_fixtures import VMCBRAID
+from conftest import ROOT, VMCBRAID
 from vmcbraid.evolve.builtin import builtin_config_names, resolve_config
 from vmcbraid.model import ConfigError, Genome
 from vmcbraid.twin.builtin import builtin_genomes, builtin_scenario_names, load_builtin_scenario, resolve_scenario
 
-ROOT = Path(__file__).resolve().parents[1]
 DATA = ROOT / "src" / "vmcbraid" / "data"
 
 

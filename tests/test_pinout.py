@@ -7,7 +7,7 @@ import subprocess
 
 import pytest
 
-from runtime_fixtures import VMCBRAID
+from conftest import VMCBRAID
 from vmcbraid.hardware.pinout import (
     MARK_BUS,
     MARK_CONFLICT,

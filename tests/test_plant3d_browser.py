@@ -20,6 +20,7 @@ import pytest
 import trimesh
 from playwright.sync_api import Page, sync_playwright
 
+from conftest import ARTIFACTS, ROOT
 from vmcbraid.twin.engine import Twin
 from vmcbraid.twin.scenario import load_scenario
 from vmcbraid.views.dashboard import start_server
@@ -27,8 +28,6 @@ from vmcbraid.views.replay import RecordedStation
 from vmcbraid.views.run import load_run
 from vmcbraid.views.twinview import TwinStationView
 
-ROOT = Path(__file__).resolve().parents[1]
-ARTIFACTS = ROOT / "test-artifacts"
 ARGS = ["--no-sandbox", "--use-angle=swiftshader", "--enable-unsafe-swiftshader", "--disable-background-networking"]
 pytestmark = [pytest.mark.slow, pytest.mark.timeout(240)]
 

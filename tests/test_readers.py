@@ -8,7 +8,6 @@ import io
 import json
 import os
 import subprocess
-import sys
 import textwrap
 import threading
 import time
@@ -16,14 +15,13 @@ from pathlib import Path
 
 import pytest
 
+from conftest import ROOT, VMCBRAID, wait_for
 from vmcbraid.cli import main
 from vmcbraid.files import MAX_CONFIG_BYTES, load_structure, read_text
 from vmcbraid.model import ConfigError, Genome, RunConstants
 from vmcbraid.model.genome import DEFAULT_L_MAX, DEFAULT_SIGMA, leaves_warning
 from vmcbraid.model.reader import MAX_DEPTH, Locator, check_interval, path_of, read_json, read_toml
 from vmcbraid.twin.scenario import parse_scenario
-
-ROOT = Path(__file__).resolve().parents[1]
 
 STRUCTURE = textwrap.dedent(
     """\
@@ -431,9 +429,7 @@ def _run(argv: list[str]) -> _Out:
 def test_the_cli_refuses_a_fifo_through_a_real_process(tmp_path):
     fifo = tmp_path / "s.toml"
     os.mkfifo(fifo)
-    r = subprocess.run(
-        [sys.executable, "-m", "vmcbraid", "solve", str(fifo)], capture_output=True, text=True, timeout=30
-    )
+    r = subprocess.run([*VMCBRAID, "solve", str(fifo)], capture_output=True, text=True, timeout=30)
     assert (
         r.returncode == 2 and r.stderr == f"vmcbraid: error: {fifo}: is a FIFO (named pipe); expected a regular file\n"
     )
@@ -476,7 +472,7 @@ def test_watcher_keeps_the_last_good_connectivity_through_hostile_edits(tmp_path
 
 @pytest.mark.timeout(120)
 def test_a_running_station_survives_hostile_connectivity_edits_and_starts_with_a_bad_file(tmp_path, endpoint):
-    from stationproc import VMCBRAID, Proc, wait_for
+    from stationproc import Proc
 
     path = tmp_path / "c.toml"
     path.write_text(HOSTILE_EDITS[0])  # bad from the start: the station runs without connectivity

@@ -9,8 +9,8 @@ from pathlib import Path
 import pytest
 
 import vmcbraid
+from conftest import ROOT
 
-ROOT = Path(__file__).resolve().parents[1]
 DOCS = sorted([ROOT / "README.md", *(ROOT / "docs").glob("*.md")])
 LINK = re.compile(r"\[[^\]]*\]\(([^)\s]+)\)")
 

@@ -9,7 +9,7 @@ import subprocess
 
 import pytest
 
-from runtime_fixtures import VMCBRAID
+from conftest import VMCBRAID
 from vmcbraid.hardware.mock import MockFaults, MockPerson, connect
 from vmcbraid.hardware.selftest import FAIL, OK, SKIP, run_selftest
 

@@ -14,13 +14,11 @@ from pathlib import Path
 
 import pytest
 
-from conftest import free_port
-from runtime_fixtures import EXAMPLES, VMCBRAID
+from conftest import EXAMPLES, ROOT, VMCBRAID, free_port
 from vmcbraid.cli import main
 from vmcbraid.cli.service import quote
 
 pytestmark = pytest.mark.timeout(120)
-ROOT = Path(__file__).resolve().parents[1]
 SHIPPED = ROOT / "src" / "vmcbraid" / "data" / "systemd"
 EXE = str(Path(sys.executable).parent / "vmcbraid")  # this venv's program: exists, so the analyzer accepts it
 ANALYZER = shutil.which("systemd-analyze")

@@ -16,7 +16,8 @@ import pandas as pd
 import pytest
 import zmq
 
-from stationproc import VMCBRAID, Proc, publisher, wait_for
+from conftest import VMCBRAID, wait_for
+from stationproc import Proc, publisher
 from telemetry_records import make_record
 from vmcbraid.station.aggregator import Station, StationConfig
 from vmcbraid.telemetry.codec import encode, iteration_envelope

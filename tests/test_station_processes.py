@@ -16,7 +16,8 @@ from pathlib import Path
 import pandas as pd
 import pytest
 
-from stationproc import VMCBRAID, Proc, last_iteration, publisher, wait_for
+from conftest import VMCBRAID, wait_for
+from stationproc import Proc, last_iteration, publisher
 
 pytestmark = [pytest.mark.timeout(120), pytest.mark.slow]
 

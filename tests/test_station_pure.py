@@ -10,6 +10,7 @@ import numpy as np
 import pandas as pd
 import pytest
 
+from conftest import EXAMPLES
 from telemetry_records import make_record
 from vmcbraid.files import load_structure
 from vmcbraid.model import ConfigError, Genome
@@ -28,7 +29,7 @@ from vmcbraid.telemetry.schema import (
     row_to_record,
 )
 
-EXAMPLE = Path(__file__).resolve().parent.parent / "examples" / "paper-five-modules.toml"
+EXAMPLE = EXAMPLES / "paper-five-modules.toml"
 
 # --- health --------------------------------------------------------------------------------
 

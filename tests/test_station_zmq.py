@@ -11,7 +11,8 @@ import pandas as pd
 import pytest
 import zmq
 
-from stationproc import publisher, wait_for
+from conftest import wait_for
+from stationproc import publisher
 from telemetry_records import make_record
 from vmcbraid.station.aggregator import Station, StationConfig
 from vmcbraid.telemetry.codec import encode, iteration_envelope

@@ -10,14 +10,13 @@ from __future__ import annotations
 
 import json
 import subprocess
-import sys
-from pathlib import Path
 
 import numpy as np
 import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
+from conftest import ROOT, VMCBRAID
 from strategies import genomes, structures
 from vmcbraid.files import load_structure
 from vmcbraid.model import (
@@ -36,7 +35,6 @@ from vmcbraid.model import (
 from vmcbraid.model.multistart import InitialState, equation_residual, make_starts, steady_states
 from vmcbraid.node.state import NodeState, StateStore
 
-ROOT = Path(__file__).resolve().parents[1]
 TWO_PARENTS = ROOT / "examples" / "two-parents.toml"
 CYCLE = ROOT / "examples" / "cycle.toml"
 PAPER = Genome.PAPER
@@ -394,7 +392,7 @@ def test_symmetric_start_on_a_ladder_settles_on_an_unstable_state():
 
 # --- the command ------------------------------------------------------------------------------
 def _cli(*args):
-    return subprocess.run([sys.executable, "-m", "vmcbraid", *args], capture_output=True, text=True, timeout=120)
+    return subprocess.run([*VMCBRAID, *args], capture_output=True, text=True, timeout=120)
 
 
 def test_cli_prints_both_states_of_the_smallest_example():

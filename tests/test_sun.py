@@ -6,21 +6,18 @@ from __future__ import annotations
 import datetime as dt
 import math
 import subprocess
-import sys
-from pathlib import Path
 
 import numpy as np
 import pandas as pd
 import pvlib
 import pytest
 
+from conftest import ROOT, VMCBRAID
 from vmcbraid.model import ConfigError
 from vmcbraid.twin.engine import Twin
 from vmcbraid.twin.scenario import load_scenario, parse_scenario
 from vmcbraid.twin.sun import Sun, direct_factor, direction_from
 from vmcbraid.twin.world import Environment, Placement, Shade, World
-
-ROOT = Path(__file__).resolve().parents[1]
 
 PLACES = [  # latitude, longitude, utc offset
     (48.21, 16.37, 1.0),  # Vienna
@@ -146,7 +143,7 @@ def test_the_sun_table_is_read_and_a_bad_value_is_one_error_naming_the_key_and_l
         assert e.value.key == key and e.value.line == line, (key, str(e.value))
     f = tmp_path / "bad-sun.toml"
     f.write_text(bad[0][0], encoding="utf-8")
-    p = subprocess.run([sys.executable, "-m", "vmcbraid", "twin", "run", str(f)], capture_output=True, text=True)
+    p = subprocess.run([*VMCBRAID, "twin", "run", str(f)], capture_output=True, text=True)
     assert p.returncode == 2 and p.stderr.startswith("vmcbraid: error: ") and "environment.sun.latitude" in p.stderr
     assert "Traceback" not in p.stderr
 

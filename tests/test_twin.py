@@ -8,23 +8,20 @@ import json
 import math
 import random
 import subprocess
-import sys
-from pathlib import Path
 
 import numpy as np
 import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
+from conftest import ROOT, VMCBRAID, wait_for
 from vmcbraid.model import ConfigError, LeafPort, solve
 from vmcbraid.twin.engine import Twin, reference_structure
 from vmcbraid.twin.links import FastLink, LinkModel, VirtualClock
 from vmcbraid.twin.scenario import load_scenario, parse_scenario
 from vmcbraid.twin.world import Environment, Lamp, Placement, Shade, World
 
-ROOT = Path(__file__).resolve().parent.parent
 SCENARIOS = ROOT / "examples" / "scenarios"
-VMCBRAID = [sys.executable, "-m", "vmcbraid"]
 
 HEADER = """
 format = "vmcbraid.scenario"
@@ -579,7 +576,7 @@ def test_twin_without_link_noise_conserves_resource_and_stays_in_range(n, seed):
 @pytest.mark.slow
 @pytest.mark.timeout(120)
 def test_twin_run_publishes_to_a_station_listen_process_that_advises_the_same_leaf(tmp_path):
-    from stationproc import Proc, wait_for
+    from stationproc import Proc
     from vmcbraid.cli._twinstation import free_tcp_port
 
     port = free_tcp_port()

@@ -14,11 +14,11 @@ from __future__ import annotations
 
 import json
 import subprocess
-import sys
 
 import pytest
 
 import vmcbraid
+from conftest import VMCBRAID
 from vmcbraid.twin.engine import Twin, reference_structure
 from vmcbraid.twin.scenario import load_scenario
 
@@ -98,7 +98,7 @@ RUNS = [
 
 
 def _cli(*args):
-    return subprocess.run([sys.executable, "-m", "vmcbraid", *args], capture_output=True, text=True, timeout=120)
+    return subprocess.run([*VMCBRAID, *args], capture_output=True, text=True, timeout=120)
 
 
 def _starved(twin) -> list[str]:

@@ -10,17 +10,16 @@ from __future__ import annotations
 
 import shutil
 import threading
-from pathlib import Path
 
 import pytest
 from playwright.sync_api import sync_playwright
 
+from conftest import ROOT
 from vmcbraid.cli._twinstation import open_twin_station
 from vmcbraid.twin.engine import Twin, connectivity_toml
 from vmcbraid.twin.scenario import load_scenario
 from vmcbraid.views.dashboard import start_server
 
-ROOT = Path(__file__).resolve().parents[1]
 pytestmark = [pytest.mark.slow, pytest.mark.timeout(120)]
 
 NODES = """() => {
