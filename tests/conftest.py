@@ -12,9 +12,9 @@ from __future__ import annotations
 import socket
 import sys
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from pathlib import Path
-from typing import TypeVar
+from typing import Any, TypeVar
 
 import pytest
 
@@ -66,6 +66,37 @@ def wait_for(
         if time.monotonic() >= end:
             raise AssertionError(f"timed out after {timeout:g} s waiting for {what}")
         time.sleep(interval)
+
+
+def pwm_periods(edges: Sequence[tuple[Any, ...]]) -> list[tuple[float, float]]:
+    """``(period, duty)`` of each complete PWM period (rise, fall, next rise) of a recorded edge
+    history: ``(time, level, ...)`` tuples, oldest first, as ``WirePin.edge_history()`` gives them."""
+    out = []
+    for (t0, s0, *_), (t1, s1, *_), (t2, s2, *_) in zip(edges, edges[1:], edges[2:]):
+        if s0 and not s1 and s2:
+            out.append((t2 - t0, (t1 - t0) / (t2 - t0)))
+    return out
+
+
+def quiet_for(pin: Any, seconds: float) -> bool:
+    """Whether ``pin`` (a ``WirePin``) has delivered no edge for more than ``seconds`` (the
+    last edge counts from when its decoder had it), e.g. a decoder's timeout."""
+    return time.monotonic() - pin.quiet_since() > seconds
+
+
+def fresh_periods(pins: Sequence[Any], periods: int = 15, period: float = 0.01) -> None:
+    """Forget what ``pins`` (``WirePin``s) recorded, then wait until each has carried ``periods``
+    complete PWM periods since, or held one level for as long (a duty of 1, or no neighbour):
+    what an edge decoder on them needs to read values sent from now on (its window is 10
+    periods)."""
+    for pin in pins:
+        pin.clear_states()
+
+    def carried(pin: Any) -> bool:
+        return len(pwm_periods(pin.edge_history())) >= periods or quiet_for(pin, periods * period)
+
+    for pin in pins:
+        wait_for(lambda pin=pin: carried(pin), what=f"{periods} periods on {pin.info.name}")
 
 
 def free_port() -> int:

@@ -3,11 +3,13 @@ both decoders, plug and unplug."""
 
 from __future__ import annotations
 
+import bisect
 import itertools
 import time
 
 import pytest
 
+from conftest import pwm_periods, quiet_for, wait_for
 from vmcbraid.hardware.links import (
     WHOLE_PERCENT_FACTORIES,
     EdgeReceiver,
@@ -104,57 +106,82 @@ def rig():
 def test_transmitter_drives_pwm_pin_at_100hz(rig):
     pin = rig.tx.device.pin
     assert pin.frequency == 100
+    pin.clear_states()
     rig.tx.send(0.5)
-    assert pin.state == pytest.approx(0.6)
     rig.tx.send(2.0)
-    assert pin.state == pytest.approx(1.0)
+    rig.tx.send(7.0)  # the same duty again: the pin is not set again
+    assert [s.state for s in pin.states] == pytest.approx([0.2, 0.6, 1.0])
 
 
-def test_wire_level_follows_duty_in_time(rig):
-    import random
+def carried(pin, duty, periods, tolerance=0.01):
+    """Wait until ``pin`` has recorded ``periods`` complete PWM periods of ``duty`` since its
+    ``clear_states()``; return them."""
 
+    def seen():
+        got = [p for p in pwm_periods(pin.edge_history()) if abs(p[1] - duty) <= tolerance]
+        return got if len(got) >= periods else None
+
+    return wait_for(seen, what=f"{periods} periods of duty {duty:g} on {pin.info.name}")
+
+
+def test_the_wire_carries_the_duty_in_edges_one_period_apart(rig):
     rig.receiver("edge", 27)
-    wire = rig.plug(27, jitter=IDEAL)
-    rig.tx.send(0.5)  # duty 0.6
+    rig.plug(27, jitter=IDEAL)
     pin = rig.fb.pin(27)
-    time.sleep(0.15)
-    # the waveform as a function of time: exactly 60 % high, rising every 10 ms
-    t_end = time.monotonic() - 0.01
-    grid = [t_end - 0.1 + k * 1e-4 for k in range(1000)]
-    levels = [wire.level_at(t) for t in grid]
-    assert sum(levels) / len(levels) == pytest.approx(0.6, abs=0.01)
-    rises = sum(1 for a, b in itertools.pairwise(levels) if b and not a)
-    assert rises in (9, 10, 11)
-    # and the pin reads it at the moment it is read (sampled at random moments)
-    rnd = random.Random(5)
-    highs = []
-    for _ in range(300):
-        highs.append(bool(pin.state))
-        time.sleep(rnd.uniform(0, 0.002))
-    assert sum(highs) / len(highs) == pytest.approx(0.6, abs=0.12)
-
-
-def wait_value(rx, target, tol, timeout):
-    end = time.monotonic() + timeout
-    v = rx.receive()
-    while time.monotonic() < end:
-        v = rx.receive()
-        if v is not None and abs(v - target) <= tol:
-            return v
-        time.sleep(0.01)
-    return v
+    pin.clear_states()
+    rig.tx.send(0.5)  # duty 0.2 -> 0.6
+    carried(pin, 0.6, 20)
+    edges = pin.edge_history()
+    assert all(a.state != b.state for a, b in itertools.pairwise(edges))  # every edge changes the level
+    periods = pwm_periods(edges)
+    duties = [d for _, d in periods]
+    n_old = duties.index(next(d for d in duties if d != pytest.approx(0.2)))
+    # the old duty, then the new one from one period on: every period 10 ms long, none between
+    assert duties == pytest.approx([0.2] * n_old + [0.6] * (len(duties) - n_old), abs=1e-9)
+    assert [T for T, _ in periods] == pytest.approx([0.01] * len(periods), abs=1e-9)
+    # the line's level between two edges is the level of the first, at any moment
+    recent = pin.edge_history()[-20:]
+    wire = rig.wires[0]
+    for a, b in itertools.pairwise(recent):
+        mid = (a.timestamp + b.timestamp) / 2
+        assert [wire.level_at(a.timestamp), wire.level_at(mid)] == [a.state, a.state]
+    # and the pin reads it at the moment it is read: a read with no edge while it lasted
+    # gives the level of the edge before it
+    n = len(pin.edge_history())
+    reads = []
+    while len(pin.edge_history()) < n + 10:
+        t0 = time.monotonic()
+        level = bool(pin.state)
+        reads.append((t0, level, time.monotonic()))
+    wait_for(lambda: pin.edge_history()[-1].timestamp > reads[-1][2], what="the edges past the last read")
+    edges = pin.edge_history()
+    times = [e.timestamp for e in edges]
+    checked = 0
+    for t0, level, t1 in reads:
+        i = bisect.bisect_right(times, t0)
+        if i and i == bisect.bisect_right(times, t1):
+            assert level == edges[i - 1].state, (t0, t1, edges[i - 1])
+            checked += 1
+    assert checked >= 1
 
 
 @pytest.mark.parametrize("value", [0.0, 0.25, 0.5, 0.9, 1.0])
 def test_edge_decoder_round_trip(rig, value):
     rx = rig.receiver("edge", 27)
     rig.plug(27)
+    pin = rig.fb.pin(27)
+    pin.clear_states()
     rig.tx.send(value)
-    time.sleep(0.25)
-    got = [rx.receive() for _ in range(3)]
-    for g in got:
-        assert g is not None
-        assert g == pytest.approx(value, abs=0.01)
+    if value < 1.0:
+        # half a second of the new duty: more than the decoder keeps of the line
+        carried(pin, value_to_duty(value), int(0.5 / rx.period))
+    else:  # duty 1: the line rises once and stays high, longer than the decoder waits for an edge
+        wait_for(
+            lambda: (e := pin.edge_history()) and e[-1].state and quiet_for(pin, rx.timeout),
+            what="the line high for longer than the decoder's timeout",
+        )
+    for _ in range(3):
+        assert rx.receive() == pytest.approx(value, abs=0.01)
 
 
 def test_edge_decoder_rejects_late_edges(rig):
@@ -163,13 +190,23 @@ def test_edge_decoder_rejects_late_edges(rig):
     plain = rig.receiver("edge", 22, period_tolerance=1.0, min_spread=1.0)  # no rejection
     rig.plug(27, jitter=heavy, seed=3)
     rig.plug(22, jitter=heavy, seed=3)  # the same edges
+    pins = [rig.fb.pin(27), rig.fb.pin(22)]
+    for pin in pins:
+        pin.clear_states()
     rig.tx.send(0.4)
-    time.sleep(0.3)
+    duty = value_to_duty(0.4)
+    carried(pins[0], duty, int(0.5 / rx.period), tolerance=0.05)
     errors, plain_errors = [], []
     for _ in range(10):
         errors.append(abs(rx.receive() - 0.4))
         plain_errors.append(abs(plain.receive() - 0.4))
-        time.sleep(0.03)
+        # the next reading over a window of new periods
+        n = len(pwm_periods(pins[0].edge_history()))
+        wait_for(lambda n=n: len(pwm_periods(pins[0].edge_history())) >= n + 10, what="10 more periods")
+    # the line did carry late edges: periods off their 10 ms, high times off 3.36 ms
+    periods = pwm_periods(pins[0].edge_history())
+    late = [p for p in periods if abs(p[0] - rx.period) > 0.1 * rx.period or abs(p[1] - duty) > 0.05]
+    assert len(late) >= 0.05 * len(periods) and len(periods) >= 100
     assert max(errors) < 0.01
     assert sum(plain_errors) > 2 * sum(errors)
 
@@ -179,14 +216,13 @@ def test_paper_decoder_round_trip(rig):
     # the precision of the paper's 5000-sample setting is measured in benchmarks/link.py
     rx = rig.receiver("paper", 22, queue_len=2000, sample_wait=0.0002)
     rig.plug(22)
-    q = rx.device._queue
+    pin = rig.fb.pin(22)
     for value in (0.1, 0.7):
+        pin.clear_states()
         rig.tx.send(value)
-        time.sleep(0.02)
-        q.queue.clear()
-        end = time.monotonic() + 30
-        while len(q.queue) < q.queue.maxlen and time.monotonic() < end:
-            time.sleep(0.02)
+        carried(pin, value_to_duty(value), 2)  # the line carries the new value ...
+        rx.clear()  # ... and the decoder averages samples of it alone
+        wait_for(lambda: rx.samples >= rx.queue_len, what="a full queue of samples")
         assert rx.receive() == pytest.approx(value, abs=0.05)
 
 
@@ -196,21 +232,25 @@ def test_plug_and_unplug_are_detected(rig, kind):
     kw = {} if kind == "edge" else {"queue_len": 500, "sample_wait": 0.0002}
     rx = rig.receiver(kind, pin, **kw)
     rig.tx.send(0.0)  # the lowest value still shows a connection
-    time.sleep(0.1)
+    if kind == "paper":
+        wait_for(lambda: rx.samples >= rx.queue_len, what="a full queue of samples of the loose pin")
     assert rx.receive() is None
     wire = rig.plug(pin)
-    assert wait_value(rx, 0.0, 0.05, 10) == pytest.approx(0.0, abs=0.05)
+    # (just plugged, before its first edge came, the edge decoder may take the line for duty 1)
+    wait_for(lambda: (v := rx.receive()) is not None and abs(v) <= 0.05, what="the neighbour seen sending 0")
+    line = rig.fb.pin(pin)
+    assert pwm_periods(line.edge_history())[-1][1] == pytest.approx(0.2, abs=0.01)  # what it decoded
     wire.unplug()
     rig.wires.remove(wire)
-    end = time.monotonic() + 10
-    while rx.receive() is not None and time.monotonic() < end:
-        time.sleep(0.01)
-    assert rx.receive() is None
+    wait_for(lambda: rx.receive() is None, what="the neighbour gone")
+    edges = line.edge_history()
+    assert rx.receive() is None and not edges[-1].state  # the line fell with the wire ...
+    assert line.edge_history() == edges  # ... and no edge came after
 
 
 def test_port_logs_plug_and_unplug_events():
     fa, fb = BraidMockFactory(), BraidMockFactory()
-    fb.pin(27, pin_class=WirePin)
+    pin = fb.pin(27, pin_class=WirePin)
     fa.pin(6, pin_class=WirePin)
     here = PwmLink(PwmTransmitter(17, pin_factory=fb), EdgeReceiver(27, pin_factory=fb))
     there = PwmLink(PwmTransmitter(5, pin_factory=fa), EdgeReceiver(6, pin_factory=fa))
@@ -218,14 +258,13 @@ def test_port_logs_plug_and_unplug_events():
     try:
         events: list[str] = []
         assert port.receive_R(events) is None and events == []
-        wire = MockWire(there.tx.device.pin, fb.pin(27))
         there.send(0.8)
-        time.sleep(0.25)
+        wire = MockWire(there.tx.device.pin, pin)
+        carried(pin, value_to_duty(0.8), int(0.5 / here.rx.period))
         assert port.receive_R(events) == pytest.approx(0.8, abs=0.01)
         assert events == ["plug parent 1"]
         wire.unplug()
-        time.sleep(0.1)
-        assert port.receive_R(events) is None
+        wait_for(lambda: port.receive_R(events) is None, what="the unplugged port")
         assert events == ["plug parent 1", "unplug parent 1"]
     finally:
         here.close()

@@ -4,11 +4,11 @@ from __future__ import annotations
 
 import json
 import random
-import time
 
 import pandas as pd
 import pytest
 
+from conftest import fresh_periods, quiet_for, wait_for
 from vmcbraid.hardware.interfaces import LightReading, SensorError, TiltReading
 from vmcbraid.model import ConfigError, Genome, ModuleState, RunConstants, StepInputs, step
 from vmcbraid.node import COLUMNS, Child, GenomeChanged, Node, NodeState, Parent
@@ -413,7 +413,7 @@ def test_two_modules_settle_to_the_reference_solver(tmp_path, wiring, mock_board
     nb = node_for_board(b.board, Genome.PAPER, constants, "RPN2", None, None)
     for _ in range(25):
         ra, rb = na.iterate(), nb.iterate()
-        time.sleep(0.12)  # the edge decoders' window
+        fresh_periods([a.rx_pin("leaf", 1), b.rx_pin("parent", 1)])  # the values sent, on both wires
     st = Structure()
     st.add_module("RPN1", light=(0.7, 0.2), tilt=(1 - 30 / 180, 1 - 60 / 180))
     st.add_module("RPN2", light=(0.9, 0.5), tilt=(1 - 20 / 180, 1 - 45 / 180))
@@ -453,18 +453,20 @@ def test_plug_unplug_and_button_on_mock_hardware(tmp_path, wiring, mock_boards):
     nb = node_for_board(b.board, Genome.PAPER, CONSTANTS, "RPN2", None, None)
     assert na.iterate().child_connected == [False, False]
     wires = connect(b, 3, a, 2)  # RPN2's parent port 3 into leaf RPN1-2, while running
-    time.sleep(0.25)
+    down, up = a.rx_pin("leaf", 2), b.rx_pin("parent", 3)
+    fresh_periods([down, up])
     nb.iterate()
     rec = na.iterate()
     assert "plug leaf 2" in rec.events and rec.child_connected == [False, True]
     assert a.board.leds[1].rate == 0.0 and a.board.leds[0].rate > 0  # only the free leaf blinks
-    time.sleep(0.2)  # the decoder's window
+    fresh_periods([up])  # RPN1's R out of leaf 2, on the wire to RPN2
     rec_b = nb.iterate()
     assert rec_b.parent_connected == [False, False, True] and pytest.approx(rec.R_out[1], abs=0.01) == rec_b.R
     a.factory.pin(wiring.leaves[0].button).drive_low()  # press leaf 1's button
     a.factory.pin(wiring.leaves[0].button).drive_high()
     disconnect(wires)
-    time.sleep(0.15)
+    timeout = max(a.board.leaf_links[1].rx.timeout, b.board.parent_links[2].rx.timeout)
+    wait_for(lambda: quiet_for(down, timeout) and quiet_for(up, timeout), what="both lines quiet")
     rec = na.iterate()
     assert "unplug leaf 2" in rec.events and "button leaf 1" in rec.events
     assert "unplug parent 3" in nb.iterate().events

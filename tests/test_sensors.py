@@ -3,13 +3,14 @@
 from __future__ import annotations
 
 import gc
-import time
+import threading
 
 import pytest
 from gpiozero import MCP3008
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
+from conftest import wait_for
 from vmcbraid.hardware.interfaces import SensorError
 from vmcbraid.hardware.led import BlinkLed, blink_rate
 from vmcbraid.hardware.light import Mcp3008Light
@@ -163,23 +164,24 @@ def test_blink_rate_rises_with_resource():
 
 def test_led_blinks_at_rate():
     f = BraidMockFactory()
+    before = set(threading.enumerate())
     led = BlinkLed(12, pin_factory=f)
     try:
         pin = f.pin(12)
-        led.show_resource(1.0)  # 10 Hz: a change every 50 ms
         pin.clear_states()
-        # it keeps changing (no upper bound: how fast gpiozero's blink thread runs depends on
-        # the machine; the rate itself is tested in test_blink_rate_rises_with_resource)
-        deadline = time.monotonic() + 30
-        while len(pin.states) - 1 < 6 and time.monotonic() < deadline:
-            time.sleep(0.01)
-        assert len(pin.states) - 1 >= 6
+        led.show_resource(1.0)  # 10 Hz: a change every 50 ms
         assert led.rate == pytest.approx(blink_rate(1.0))
+        wait_for(lambda: len(pin.states) > 8, what="the LED's pin changing")
+        # on and off in turn, each for at least its half period (how much longer depends on how
+        # busy the machine is: no upper bound here; the rate is tested in the test above)
+        changes = list(pin.states)[1:]
+        assert [s.state for s in changes] == [1, 0] * (len(changes) // 2) + [1] * (len(changes) % 2)
+        assert all(s.timestamp >= 0.05 - 1e-3 for s in changes[1:])
         led.show_resource(None)
         assert led.rate == 0.0
-        pin.clear_states()
-        time.sleep(0.2)
-        assert len(pin.states) == 1 and not pin.state
+        # off, and the blinking thread stopped (gpiozero joins it): nothing is left to change the pin
+        assert not pin.state and list(pin.states)[-1].state == 0
+        assert set(threading.enumerate()) <= before
     finally:
         led.close()
 

@@ -143,6 +143,18 @@ class PaperReceiver:
         )
         self.device._queue.start()
         self.threshold = threshold
+        self.queue_len = queue_len
+
+    @property
+    def samples(self) -> int:
+        """How many pin samples the mean is over now (up to ``queue_len``: fewer just after
+        the start or :meth:`clear`)."""
+        return len(self.device._queue.queue)
+
+    def clear(self) -> None:
+        """Forget the samples taken so far: the mean is then over samples taken after this
+        call (e.g. once the neighbour has changed the value it sends)."""
+        self.device._queue.queue.clear()
 
     def mean(self) -> float:
         """Mean line level over the queue (the measured duty cycle, 0..1)."""

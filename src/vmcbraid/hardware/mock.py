@@ -11,6 +11,10 @@ Used by ``vmcbraid node run --mock``, the tests and the benchmarks; the real cla
   (``time.monotonic``) under a :class:`JitterModel`, and delivers its edges with their
   timestamps through gpiozero's ``when_changed``; the pin's ``state`` is the waveform at the
   moment it is read, so a ``SmoothedInputDevice`` samples the same signal.
+* Every pin records what happened to it as gpiozero's mock pins do (``states``, the last
+  :data:`HISTORY` changes); a :class:`WirePin` also keeps the edges it delivered at their own
+  times (:meth:`WirePin.edge_history`), so a test asserts on the edge history a decoder was given
+  instead of sampling the line at moments of its choosing.
 * :class:`FakeMCP3008` — the MCP3008 ADC at the SPI bit level (start bit, single-ended
   channel select, null bit, 10 data bits), answering gpiozero's software SPI.
 * :class:`FakeLIS3DH` / :class:`FakeI2CBus` — the LIS3DH accelerometer at register level
@@ -29,15 +33,16 @@ import random
 import threading
 import time
 import warnings
+from collections import deque
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
-from typing import Any
+from typing import Any, NamedTuple
 
 from gpiozero import Device, OutputDevice
 from gpiozero.exc import SPISoftwareFallback
 from gpiozero.mixins import SharedMixin
 from gpiozero.pins import SPI
-from gpiozero.pins.mock import MockFactory, MockPin, MockPWMPin, MockSPIDevice
+from gpiozero.pins.mock import MockFactory, MockPin, MockPWMPin, MockSPIDevice, PinState
 from gpiozero.pins.spi import SPISoftware, SPISoftwareBus
 
 
@@ -101,7 +106,7 @@ class BraidMockFactory(MockFactory):
     """
 
     def __init__(self, revision: str | None = None) -> None:
-        super().__init__(revision=revision, pin_class=MockPWMPin)
+        super().__init__(revision=revision, pin_class=RecordingPWMPin)
 
     def pin(self, name: Any, pin_class: Any = None, **kwargs: Any) -> Any:
         if pin_class is None:
@@ -141,10 +146,53 @@ class JitterModel:
 IDEAL = JitterModel(0.0, 0.0, 0.0)
 
 
-class WirePin(MockPin):
-    """The input pin of a link. Unplugged it reads its pull (low); plugged, the wire's level."""
+HISTORY = 20_000
+"""Level changes a mock pin keeps (about 100 s of a 100 Hz PWM line): a simulated board runs
+for hours (``node run --mock``, a faithful twin), its pins' records must not grow without end."""
+
+
+class _BoundedStates:
+    """gpiozero's ``MockPin.states`` (each change with the seconds since the one before), keeping
+    the last :data:`HISTORY` changes, so ``assert_states`` and ``assert_states_and_times`` work."""
+
+    _state: Any
+    _last_change: float
+    states: Any
+
+    def clear_states(self) -> None:
+        self._last_change = time.monotonic()
+        self.states = deque([PinState(0.0, self._state)], maxlen=HISTORY)
+
+
+class RecordingPWMPin(_BoundedStates, MockPWMPin):
+    """gpiozero's ``MockPWMPin`` (the pins of :class:`BraidMockFactory`): it records each duty or
+    level it is set to in ``states``, the last :data:`HISTORY` of them."""
+
+
+class Edge(NamedTuple):
+    """One edge a :class:`WirePin` delivered."""
+
+    timestamp: float
+    """When the level changed (monotonic seconds: the ticks handed to ``when_changed``)."""
+    state: bool
+    """The new level."""
+    delivered: float
+    """When its ``when_changed`` callback had returned (monotonic seconds; later than
+    ``timestamp`` by the wire's delivery lag): a decoder on the pin had it by then."""
+
+
+class WirePin(_BoundedStates, MockPin):
+    """The input pin of a link. Unplugged it reads its pull (low); plugged, the wire's level.
+
+    It records the edges it delivers, as gpiozero's mock pins record their changes: ``states``
+    (seconds since the change before, as ``MockPin.states``) and :meth:`edge_history` (each
+    :class:`Edge` at its own time): the edge history a decoder on this pin was given through
+    ``when_changed``, and when.
+    """
 
     def __init__(self, factory: Any, info: Any) -> None:
+        self._edge_lock = threading.Lock()
+        self._edge_log: deque[Edge] = deque(maxlen=HISTORY)
         super().__init__(factory, info)
         self.wire: MockWire | None = None
 
@@ -154,17 +202,41 @@ class WirePin(MockPin):
             return wire.level_at(time.monotonic())
         return self._state
 
+    def clear_states(self) -> None:
+        with self._edge_lock:
+            super().clear_states()
+            self._edge_log.clear()
+            self._cleared = time.monotonic()
+
+    def quiet_since(self) -> float:
+        """Since when (monotonic seconds) no edge came: the last edge's ``delivered`` time, or
+        the last ``clear_states()`` if none came since."""
+        with self._edge_lock:
+            return self._edge_log[-1].delivered if self._edge_log else self._cleared
+
+    def edge_history(self, since: float | None = None) -> list[Edge]:
+        """The edges delivered since the last ``clear_states()`` (the last :data:`HISTORY`),
+        oldest first; ``since``: only those with a timestamp at or after it."""
+        with self._edge_lock:
+            out = list(self._edge_log)
+        return out if since is None else [e for e in out if e.timestamp >= since]
+
     def deliver(self, ticks: float, state: bool) -> None:
-        """Change the pin's level as of ``ticks`` (monotonic seconds) and fire ``when_changed``."""
+        """Change the pin's level as of ``ticks`` (monotonic seconds), fire ``when_changed``
+        and record the edge."""
         if self._state == state:
             return
-        self._state = state
-        self._last_change = ticks
+        with self._edge_lock:
+            self.states.append(PinState(ticks - self._last_change, state))
+            self._state = state
+            self._last_change = ticks
         if self._when_changed is not None and self._edges in ("both", "rising" if state else "falling"):
             self._call_when_changed()
+        with self._edge_lock:
+            self._edge_log.append(Edge(ticks, state, time.monotonic()))
 
 
-class StuckPin(MockPWMPin):
+class StuckPin(RecordingPWMPin):
     """An output pin shorted to GND (``stuck=False``) or 3V3 (``stuck=True``): driving it
     changes nothing, reading it gives the stuck level, and a wire from it carries that level."""
 
