@@ -17,10 +17,11 @@ import random
 import time
 
 from vmcbraid.model import Genome, RunConstants, Structure, solve
+from vmcbraid.telemetry.health import ModuleStatus
 from vmcbraid.telemetry.schema import IterationRecord
 from vmcbraid.views.dashboard import plant_elements
 from vmcbraid.views.plant import build_plant
-from vmcbraid.views.view import ModuleStatus, StationSnapshot
+from vmcbraid.views.view import StationSnapshot
 
 
 def snapshot_of(n: int, seed: int = 1) -> StationSnapshot:

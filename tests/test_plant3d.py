@@ -16,6 +16,7 @@ import plotly.graph_objects as go
 import pytest
 from plotly.io.json import to_json_plotly
 
+from vmcbraid.telemetry.health import ModuleStatus
 from vmcbraid.telemetry.schema import IterationRecord
 from vmcbraid.twin.sun import Sun
 from vmcbraid.twin.world import Environment, Lamp, Placement, Shade, World
@@ -24,7 +25,7 @@ from vmcbraid.views import plant3d
 from vmcbraid.views.plant import resource_colour
 from vmcbraid.views.plant3d import NO_DATA, SIDES, figure_3d, figure_dict, plant_mesh
 from vmcbraid.views.scene import build_scene
-from vmcbraid.views.view import ModuleStatus, StationSnapshot
+from vmcbraid.views.view import StationSnapshot
 
 ROOM = Environment(
     ambient=0.1,

@@ -16,17 +16,18 @@ from vmcbraid.model import ConfigError, Genome
 from vmcbraid.model.solver import CompiledStructure, solve_arrays
 from vmcbraid.station.advice import rank_from_records
 from vmcbraid.station.connectivity import ConnectivityWatcher, parse_connectivity
-from vmcbraid.station.csvlog import StationCsv, read_latest, station_row
-from vmcbraid.station.health import ModuleHealth
 from vmcbraid.station.inference import compare_connectivity, infer_links, inferred_parents
 from vmcbraid.telemetry.codec import heartbeat_envelope, iteration_envelope
+from vmcbraid.telemetry.health import ModuleHealth
 from vmcbraid.telemetry.schema import (
     RECORD_COLUMNS,
     STATION_CSV_COLUMNS,
     STATION_EXTRA_COLUMNS,
     IterationRecord,
     row_to_record,
+    station_row,
 )
+from vmcbraid.telemetry.stationcsv import StationCsv, read_latest
 
 EXAMPLE = Path(__file__).resolve().parent.parent / "examples" / "paper-five-modules.toml"
 
@@ -230,6 +231,7 @@ def test_csv_rows_read_back_with_pandas_and_survive_a_half_written_line(tmp_path
     rows = [
         station_row(
             r,
+            station_time=100.0,
             parents=["RPN1-1"] if r.module == "RPN2" else [],
             inferred_parents=[],
             last_seen=5.0,
@@ -241,7 +243,7 @@ def test_csv_rows_read_back_with_pandas_and_survive_a_half_written_line(tmp_path
         )
         for r in recs
     ]
-    assert w.write_interval(100.0, rows) == 2
+    assert w.write_interval(rows) == 2
     w.close()
     with open(path, "a") as f:  # a crash in the middle of a row
         f.write("101.000,17650,RPN1,boot-a,")
@@ -252,7 +254,7 @@ def test_csv_rows_read_back_with_pandas_and_survive_a_half_written_line(tmp_path
     assert row_to_record(df.iloc[1].to_dict()) == recs[1]
     # reopening cuts the half row and appends cleanly
     w = StationCsv(path)
-    w.write_interval(102.0, rows[:1])
+    w.write_interval([{**rows[0], "station_time": 102.0}])
     w.close()
     df = pd.read_csv(path)
     assert df["station_time"].tolist() == [100.0, 100.0, 102.0]
@@ -318,11 +320,20 @@ def test_station_next_skips_a_row_no_station_writes(
     hostile = make_record("RPN2", R_in=[0.5, None, None], R=0.5, iteration=4)
     rows = [
         station_row(
-            r, parents=[], inferred_parents=[], last_seen=5.0, stale=False, gaps=0, restarts=0, seq=1, messages=1
+            r,
+            station_time=100.0,
+            parents=[],
+            inferred_parents=[],
+            last_seen=5.0,
+            stale=False,
+            gaps=0,
+            restarts=0,
+            seq=1,
+            messages=1,
         )
         for r in (good, hostile)
     ]
-    w.write_interval(100.0, rows)
+    w.write_interval(rows)
     w.close()
     df = pd.read_csv(path, dtype=str, keep_default_na=False)
     df.loc[1, column] = value  # a hand edit of RPN2's row

@@ -386,12 +386,12 @@ def read_log(path: PathLike) -> pandas.DataFrame:
     pd = _need("pandas", "read_log")
 
     from .telemetry.schema import STATION_CSV_COLUMNS, TEXT_COLUMNS
-    from .views.logs import station_row
+    from .views.logs import entry_row
 
     p, log = _read(path)
     if log.kind == "recording":
         blank = dict.fromkeys(TEXT_COLUMNS, "")  # what a recording does not carry, as an empty cell
-        df = pd.DataFrame([{**blank, **station_row(e)} for e in log.entries], columns=STATION_CSV_COLUMNS)
+        df = pd.DataFrame([{**blank, **entry_row(e)} for e in log.entries], columns=STATION_CSV_COLUMNS)
         for c in df.columns:
             if c not in TEXT_COLUMNS:  # as pandas reads the same rows from a CSV (None: NaN)
                 df[c] = pd.to_numeric(df[c])

@@ -20,9 +20,9 @@ from vmcbraid.model.advisor import suggestion
 from vmcbraid.model.genome import Genome, RunConstants
 from vmcbraid.model.structure import LEAVES_PER_MODULE, LeafPort, Structure
 from vmcbraid.model.vmc import ModuleState, StepInputs, StepOutputs, step
+from vmcbraid.telemetry.health import ModuleStatus
 from vmcbraid.telemetry.schema import N_PARENT_PORTS, IterationRecord
 from vmcbraid.views.logs import LogEntry
-from vmcbraid.views.view import ModuleStatus
 
 #: 2026-06-01 00:00:00 UTC, so example logs carry plausible wall-clock times.
 DEFAULT_START = 1_780_272_000.0

@@ -370,7 +370,7 @@ def run_next(args: argparse.Namespace) -> int:
     parents: dict[str, list[str]] = {}
     if args.csv:
         from ..files import check_input_file
-        from ..station.csvlog import read_latest
+        from ..telemetry.stationcsv import read_latest
 
         check_input_file(args.csv, "station CSV")
 

@@ -38,13 +38,13 @@ from ..model import ConfigError
 from ..model.advisor import LeafRank
 from ..model.genome import leaves_warning
 from ..telemetry.codec import MAX_MESSAGE_BYTES, MAX_TIME, REASONS, DecodeError, Envelope, decode
-from ..telemetry.schema import IterationRecord
+from ..telemetry.health import ModuleHealth
+from ..telemetry.schema import IterationRecord, format_rows, station_row
+from ..telemetry.stationcsv import StationCsv
 from ..views.view import StationSnapshot
 from . import bounds
 from .advice import rank_from_records
 from .connectivity import ConnectivityWatcher
-from .csvlog import StationCsv, format_rows, station_row
-from .health import ModuleHealth
 from .inference import DisagreementFilter, InferredLink, compare_connectivity, infer_links, inferred_parents
 
 log = logging.getLogger("vmcbraid.station")
@@ -787,7 +787,8 @@ class Station:
         yield
         parts: list[str] = []
         n_rows = 0
-        step = f"{clock_step:.3f}" if clock_step else 0
+        step = round(clock_step, 3) if clock_step else 0
+        stamp = round(now, 6)  # the station's clock readings to the µs (station_time) and the ms (last_seen)
         if self._csv is not None:
             parents = self.parents()
             inferred = inferred_parents(self._links)
@@ -802,9 +803,10 @@ class Station:
                     rows.append(
                         station_row(
                             self._records[m],
+                            station_time=stamp,
                             parents=parents.get(m, []),
                             inferred_parents=inferred.get(m, []),
-                            last_seen=st.last_seen,
+                            last_seen=round(st.last_seen, 3),
                             stale=st.stale,
                             gaps=st.gaps,
                             restarts=st.restarts,
@@ -814,7 +816,7 @@ class Station:
                             clock_step=step,
                         )
                     )
-                text, k = format_rows(now, rows, self._csv.columns)
+                text, k = format_rows(rows, self._csv.columns)
                 parts.append(text)
                 n_rows += k
                 yield

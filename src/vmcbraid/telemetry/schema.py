@@ -3,12 +3,24 @@
 Pure data; the codec (versioned envelope, bytes) builds on it. Lists are per port:
 3 parent ports (index 0..2 = parent port 1..3) and 2 leaf ports (index 0..1 = leaf 1..2).
 Values of S, V and R are in [0, 1]; ``None`` marks a port that is not connected.
+
+The flat rows of the module and station CSVs are defined here too: their columns, the range of
+every cell (:data:`CELL_RANGES`, what every reader accepts), and the one builder and formatter
+of station rows (:func:`station_row`, :func:`format_rows`) behind every station-CSV writer (the
+station, the twin, :func:`vmcbraid.views.logs.write_station_csv`).
 """
 
 from __future__ import annotations
 
+import csv
+import io
+import math
+from collections.abc import Iterable, Mapping, Sequence
 from dataclasses import asdict, dataclass, field
 from typing import Any
+
+from ..model.ids import MODULE_ID_RULE, is_module_id
+from ..model.reader import MAX_INT, short
 
 
 @dataclass(slots=True)
@@ -211,3 +223,157 @@ def row_to_record(row: dict[str, Any]) -> IterationRecord:
         events=[e for e in str(events).split(";") if e],
         dropped=int(float(row.get("dropped") or 0)),
     )
+
+
+# --- the cells of a module or station CSV: what every reader accepts -------------------------
+OPTIONAL_PREFIXES = ("R_in_", "S_out_")
+"""Columns whose empty cell is a value (a port not connected); every other numeric cell must hold a number."""
+TIME_LIMIT = 1e11
+"""Largest time in a log (seconds since the epoch, or virtual seconds): the year 5138."""
+_TOL = 1e-9
+
+
+def _cell_ranges() -> dict[str, tuple[float, float, bool]]:
+    """Per numeric column: (low, high, integer). What a node, the twin or the station writes."""
+    out: dict[str, tuple[float, float, bool]] = {}
+    for c in STATION_CSV_COLUMNS:
+        if c in ("time", "station_time", "last_seen"):
+            out[c] = (0.0, TIME_LIMIT, False)
+        elif c in ("iteration", "dropped", "gaps", "restarts"):
+            out[c] = (0.0, float(MAX_INT), True)
+        elif c == "stale" or c.startswith(("generated", "parent_connected_", "child_connected_")):
+            out[c] = (0.0, 1.0, True)
+        elif c == "R" or c.startswith("R_out_"):
+            out[c] = (0.0, 3.0, False)  # up to three parents' resource
+        elif c == "S_m" or c.startswith("S_out_"):
+            out[c] = (0.0, 2.0, False)  # two leaves' success
+        elif c.startswith(("R_in_", "S_", "V_", "light", "tilt_")):
+            out[c] = (0.0, 1.0, False)
+        elif c.startswith("accel_"):
+            out[c] = (-16.0, 16.0, False)  # g: the LIS3DH's largest full scale
+    return out
+
+
+CELL_RANGES = _cell_ranges()
+"""The documented range of every numeric column the log readers take (docs/security.md): what a
+node, the twin or the station writes."""
+
+
+def _fmt(x: float) -> str:
+    return str(int(x)) if x.is_integer() and abs(x) < 1e16 else f"{x:g}"
+
+
+def checked_cells(row: dict[str, Any], columns: Iterable[str]) -> dict[str, Any]:
+    """The numeric cells of ``row`` as floats, each finite and in its :data:`CELL_RANGES` range.
+
+    Raises:
+        ValueError: naming the column, the value and its range.
+    """
+    out: dict[str, Any] = {}
+    for c in columns:
+        rng = CELL_RANGES.get(c)
+        if rng is None:
+            continue
+        v = row[c]
+        if (v is None or v == "") and c.startswith(OPTIONAL_PREFIXES):
+            out[c] = ""
+            continue
+        if isinstance(v, str):
+            try:
+                x = float(v)
+            except ValueError:
+                raise ValueError(f"column {c!r}: expected a number, found {short(v)}") from None
+        elif isinstance(v, (int, float)):  # a recording's JSON numbers (a bool is 0/1)
+            x = float(v) if not (isinstance(v, int) and abs(v) > 1e300) else math.inf
+        else:
+            raise ValueError(f"column {c!r}: expected a number, found {short(v)}")
+        low, high, integer = rng
+        kind = "an integer" if integer else "a number"
+        if not math.isfinite(x) or not low - _TOL <= x <= high + _TOL or (integer and x != int(x)):
+            raise ValueError(
+                f"column {c!r}: {short(v)} is out of range; expected {kind} in [{_fmt(low)}, {_fmt(high)}]"
+            )
+        out[c] = x
+    if "module" in row and not is_module_id(row["module"]):
+        raise ValueError(f"column 'module': expected a module id ({MODULE_ID_RULE}), found {short(row['module'])}")
+    return out
+
+
+def check_cells(row: dict[str, Any]) -> dict[str, Any]:
+    """The numeric cells of a log row as floats, each in its :data:`CELL_RANGES` range, and
+    its module id checked (every column of the row).
+
+    Raises:
+        ValueError: naming the column, the value and its range.
+    """
+    return checked_cells(row, row.keys())
+
+
+# --- station CSV rows: the one row builder and formatter of every station-CSV writer ----------
+def station_row(
+    record: IterationRecord,
+    *,
+    station_time: float,
+    parents: Iterable[str],
+    last_seen: float,
+    stale: bool,
+    gaps: int,
+    restarts: int,
+    inferred_parents: Iterable[str] = (),
+    seq: int | None = None,
+    messages: int | None = None,
+    late: int | None = 0,
+    clock_step: float | None = 0,
+) -> dict[str, Any]:
+    """One station CSV row (keys :data:`STATION_CSV_COLUMNS`): the record's shared columns plus
+    the station's (docs/telemetry.md).
+
+    Args:
+        record: the module's latest record.
+        station_time: when the row was taken (seconds: the station's wall clock, or run time).
+        parents, inferred_parents: leaf ports (``RPN1-1``) from the connectivity file / inferred
+            from the values; ``;``-joined in the cell.
+        last_seen, stale, gaps, restarts: the module's :class:`~vmcbraid.telemetry.health.ModuleStatus`.
+        seq: the last sequence number received (None where the source has none, e.g. the twin).
+        messages, late: messages accepted by this station run / of those, sent before it started.
+        clock_step: the step of the station's wall clock seen since the previous interval
+            (seconds; 0 when none).
+
+    ``None`` is an empty cell: a value the writer's source does not know.
+    """
+    row = record_to_row(record)
+    row.update(
+        station_time=station_time,
+        parents=";".join(parents),
+        inferred_parents=";".join(inferred_parents),
+        last_seen=last_seen,
+        stale=int(stale),
+        gaps=gaps,
+        restarts=restarts,
+        seq=seq,
+        messages=messages,
+        late=late,
+        clock_step=clock_step,
+    )
+    return row
+
+
+def format_rows(rows: Iterable[Mapping[str, Any]], columns: Sequence[str] | None = None) -> tuple[str, int]:
+    """CSV text of station rows (without header) in :data:`STATION_CSV_COLUMNS` order (or
+    ``columns``, an earlier version's prefix of them), and the row count.
+
+    A cell is the value's ``str()`` (a float its shortest exact form), ``None`` or a missing key
+    an empty cell; writers round their clock readings before (the station to µs and ms).
+    """
+    buf = io.StringIO()
+    w = csv.DictWriter(buf, fieldnames=list(columns or STATION_CSV_COLUMNS), lineterminator="\n", extrasaction="ignore")
+    n = 0
+    for row in rows:
+        w.writerow(row)
+        n += 1
+    return buf.getvalue(), n
+
+
+def csv_header(columns: Sequence[str] | None = None) -> str:
+    """The header line of a station CSV (:data:`STATION_CSV_COLUMNS`, or ``columns``)."""
+    return ",".join(columns or STATION_CSV_COLUMNS) + "\n"

@@ -10,32 +10,27 @@ the dashboard's replay speak the run's time, in fast and faithful wiring alike.
 
 A module that stops sending (crashed) turns stale after ``stale_after`` seconds and gets
 rows for ``stale_rows_for`` more, as at a station; a removed module gets no more rows.
+
+The rows are the station's own: its health rule (:class:`~vmcbraid.telemetry.health.ModuleHealth`,
+records numbered within a boot by their iterations, as the twin has no message numbers, so
+``seq`` stays empty), its row builder and its file writer
+(:class:`~vmcbraid.telemetry.stationcsv.StationCsv`, without fsync: a twin crash never cuts the power).
 """
 
 from __future__ import annotations
 
-import csv
-import io
+import contextlib
 import os
 import threading
 from collections.abc import Callable
 from pathlib import Path
 
-from ..telemetry.schema import STATION_CSV_COLUMNS, IterationRecord, record_to_row
+from ..telemetry.health import ModuleHealth
+from ..telemetry.schema import IterationRecord, station_row
+from ..telemetry.stationcsv import StationCsv
 
 STATION_FILE = "station.csv"
 """The file name of a twin run's station CSV in its ``--out`` folder."""
-
-
-class _Seen:
-    __slots__ = ("boot_id", "gaps", "messages", "record", "restarts")
-
-    def __init__(self, rec: IterationRecord) -> None:
-        self.record = rec
-        self.boot_id = rec.boot_id
-        self.restarts = 0
-        self.gaps = 0
-        self.messages = 0
 
 
 class TwinStationLog:
@@ -69,87 +64,77 @@ class TwinStationLog:
         self._parents = parents
         self._present = present
         self._lock = threading.Lock()
-        self._seen: dict[str, _Seen] = {}
+        self._health: dict[str, ModuleHealth] = {}
+        self._latest: dict[str, IterationRecord] = {}
         self._next = self.interval
         self._last_row_time: float | None = None
         self.rows = 0
-        self._f = open(self.path, "w", encoding="utf-8", newline="")
-        self._w = csv.writer(self._f, lineterminator="\n")
-        self._w.writerow(STATION_CSV_COLUMNS)
-        self._f.flush()
+        with contextlib.suppress(FileNotFoundError):
+            self.path.unlink()  # one run per folder: the station's writer would append
+        self._csv: StationCsv | None = StationCsv(self.path, fsync=False)
 
     def record(self, rec: IterationRecord) -> None:
         """Take one record (as the station takes a message); rows are due before it."""
         with self._lock:
-            if self._f.closed:
+            if self._csv is None:
                 return
-            while rec.time >= self._next:
-                self._rows(self._next)
-                self._next += self.interval
-            s = self._seen.get(rec.module)
-            if s is None:
-                s = self._seen[rec.module] = _Seen(rec)
-            else:
-                if rec.boot_id != s.boot_id:
-                    s.restarts += 1
-                    s.boot_id = rec.boot_id
-                elif rec.iteration > s.record.iteration + 1:
-                    s.gaps += rec.iteration - s.record.iteration - 1
-                s.record = rec
-            s.messages += 1
+            self._rows_until(rec.time)
+            h = self._health.get(rec.module)
+            if h is None:
+                h = self._health[rec.module] = ModuleHealth.new(rec.module, rec.time)
+            h.observe_record(rec, rec.time)
+            self._latest[rec.module] = rec
+
+    def _rows_until(self, now: float) -> None:
+        while now >= self._next:
+            self._rows(self._next)
+            self._next += self.interval
 
     def _rows(self, t: float) -> None:
+        assert self._csv is not None
         present = self._present()
         parents = self._parents()
-        for m in [m for m in self._seen if m not in present]:  # removed from the structure
-            del self._seen[m]
-        buf = io.StringIO()
-        w = csv.writer(buf, lineterminator="\n")
-        n = 0
-        for m in sorted(self._seen):
-            s = self._seen[m]
-            age = t - s.record.time
-            if age > self.stale_after + self.stale_rows_for:
-                continue  # retired, as at a station
-            row = {"station_time": round(t, 6), **record_to_row(s.record)}
-            row.update(
-                parents=";".join(parents.get(m, [])),
-                inferred_parents="",
-                last_seen=s.record.time,
-                stale=int(age > self.stale_after),
-                gaps=s.gaps,
-                restarts=s.restarts,
-                seq="",
-                messages=s.messages,
-                late=0,
-                clock_step=0,
+        for m in [m for m in self._health if m not in present]:  # removed from the structure
+            del self._health[m], self._latest[m]
+        retire_after = self.stale_after + self.stale_rows_for
+        rows = []
+        for m in sorted(self._health):
+            h = self._health[m]
+            h.check_stale(t, self.stale_after)
+            h.check_retired(t, retire_after)
+            if h.retired:
+                continue  # as at a station
+            st = h.status
+            rows.append(
+                station_row(
+                    self._latest[m],
+                    station_time=round(t, 6),
+                    parents=parents.get(m, []),
+                    last_seen=st.last_seen,
+                    stale=st.stale,
+                    gaps=st.gaps,
+                    restarts=st.restarts,
+                    messages=h.messages,
+                )
             )
-            w.writerow(["" if row.get(c) is None else row.get(c, "") for c in STATION_CSV_COLUMNS])
-            n += 1
-        if n:
-            self._f.write(buf.getvalue())
-            self._f.flush()
-            self.rows += n
+        if rows:
+            self.rows += self._csv.write_interval(rows)
             self._last_row_time = t
 
     def flush(self, now: float) -> None:
         """Write the rows due up to run time ``now`` (e.g. when a run is interrupted)."""
         with self._lock:
-            if self._f.closed:
-                return
-            while now >= self._next:
-                self._rows(self._next)
-                self._next += self.interval
+            if self._csv is not None:
+                self._rows_until(now)
 
     def close(self, end: float | None = None) -> None:
         """Write the rows due up to ``end`` and a last set at ``end``; close the file."""
         with self._lock:
-            if self._f.closed:
+            if self._csv is None:
                 return
             if end is not None:
-                while end >= self._next:
-                    self._rows(self._next)
-                    self._next += self.interval
+                self._rows_until(end)
                 if self._last_row_time is None or end > self._last_row_time + 1e-9:
                     self._rows(end)
-            self._f.close()
+            self._csv.close()
+            self._csv = None

@@ -31,18 +31,22 @@ from typing import Any
 
 from ..files import MAX_LOG_BYTES, atomic_write_text, read_text
 from ..model.errors import ConfigError
-from ..model.ids import MODULE_ID_RULE, is_module_id
-from ..model.reader import MAX_INT, short
+from ..model.reader import short
+from ..telemetry.health import ModuleStatus
 from ..telemetry.schema import (
+    OPTIONAL_PREFIXES,
     RECORD_COLUMNS,
     STATION_CSV_COLUMNS,
     TEXT_COLUMNS,
     IterationRecord,
+    checked_cells,
+    csv_header,
+    format_rows,
     record_to_row,
     row_to_record,
+    station_row,
 )
 from .plant import natural_key
-from .view import ModuleStatus
 
 # the station columns this reader needs (a subset of STATION_EXTRA_COLUMNS; the others are optional)
 _NEEDED_STATION_COLUMNS = ["parents", "last_seen", "stale", "gaps", "restarts"]
@@ -109,87 +113,6 @@ def _float(row: dict[str, Any], key: str) -> float:
     return v
 
 
-_OPTIONAL_PREFIXES = ("R_in_", "S_out_")
-TIME_LIMIT = 1e11
-"""Largest time in a log (seconds since the epoch, or virtual seconds): the year 5138."""
-_TOL = 1e-9
-
-
-def _cell_ranges() -> dict[str, tuple[float, float, bool]]:
-    """Per numeric column: (low, high, integer). What a node, the twin or the station writes."""
-    out: dict[str, tuple[float, float, bool]] = {}
-    for c in STATION_CSV_COLUMNS:
-        if c in ("time", "station_time", "last_seen"):
-            out[c] = (0.0, TIME_LIMIT, False)
-        elif c in ("iteration", "dropped", "gaps", "restarts"):
-            out[c] = (0.0, float(MAX_INT), True)
-        elif c == "stale" or c.startswith(("generated", "parent_connected_", "child_connected_")):
-            out[c] = (0.0, 1.0, True)
-        elif c == "R" or c.startswith("R_out_"):
-            out[c] = (0.0, 3.0, False)  # up to three parents' resource
-        elif c == "S_m" or c.startswith("S_out_"):
-            out[c] = (0.0, 2.0, False)  # two leaves' success
-        elif c.startswith(("R_in_", "S_", "V_", "light", "tilt_")):
-            out[c] = (0.0, 1.0, False)
-        elif c.startswith("accel_"):
-            out[c] = (-16.0, 16.0, False)  # g: the LIS3DH's largest full scale
-    return out
-
-
-CELL_RANGES = _cell_ranges()
-"""The documented range of every numeric column the log readers take (docs/security.md)."""
-
-
-def _fmt(x: float) -> str:
-    return str(int(x)) if x.is_integer() and abs(x) < 1e16 else f"{x:g}"
-
-
-def _checked_cells(row: dict[str, Any], columns: Iterable[str]) -> dict[str, Any]:
-    """The numeric cells of ``row`` as floats, each finite and in its :data:`CELL_RANGES` range.
-
-    Raises:
-        ValueError: naming the column, the value and its range.
-    """
-    out: dict[str, Any] = {}
-    for c in columns:
-        rng = CELL_RANGES.get(c)
-        if rng is None:
-            continue
-        v = row[c]
-        if (v is None or v == "") and c.startswith(_OPTIONAL_PREFIXES):
-            out[c] = ""
-            continue
-        if isinstance(v, str):
-            try:
-                x = float(v)
-            except ValueError:
-                raise ValueError(f"column {c!r}: expected a number, found {short(v)}") from None
-        elif isinstance(v, (int, float)):  # a recording's JSON numbers (a bool is 0/1)
-            x = float(v) if not (isinstance(v, int) and abs(v) > 1e300) else math.inf
-        else:
-            raise ValueError(f"column {c!r}: expected a number, found {short(v)}")
-        low, high, integer = rng
-        kind = "an integer" if integer else "a number"
-        if not math.isfinite(x) or not low - _TOL <= x <= high + _TOL or (integer and x != int(x)):
-            raise ValueError(
-                f"column {c!r}: {short(v)} is out of range; expected {kind} in [{_fmt(low)}, {_fmt(high)}]"
-            )
-        out[c] = x
-    if "module" in row and not is_module_id(row["module"]):
-        raise ValueError(f"column 'module': expected a module id ({MODULE_ID_RULE}), found {short(row['module'])}")
-    return out
-
-
-def check_cells(row: dict[str, Any]) -> dict[str, Any]:
-    """The numeric cells of a log row as floats, each in its :data:`CELL_RANGES` range, and
-    its module id checked (for readers of log rows outside this module).
-
-    Raises:
-        ValueError: naming the column, the value and its range.
-    """
-    return _checked_cells(row, row.keys())
-
-
 def _row_error(exc: Exception, row: dict[str, Any] | None = None) -> str:
     if isinstance(exc, KeyError):
         return f"missing value for column {exc.args[0]!r}"
@@ -200,7 +123,7 @@ def _row_error(exc: Exception, row: dict[str, Any] | None = None) -> str:
             if key not in row:
                 continue
             value = row[key]
-            if key in TEXT_COLUMNS or (value == "" and key.startswith(_OPTIONAL_PREFIXES)):
+            if key in TEXT_COLUMNS or (value == "" and key.startswith(OPTIONAL_PREFIXES)):
                 continue
             try:
                 float(value)
@@ -266,7 +189,7 @@ def _read_csv(text: str, source: str) -> Log:
             )
         row = dict(zip(header, cells))
         try:
-            row.update(_checked_cells(row, header))
+            row.update(checked_cells(row, header))
             record = row_to_record(row)
             if station:
                 entry = LogEntry(
@@ -330,13 +253,13 @@ def _read_recording(text: str, source: str) -> Log:
             if not isinstance(given, dict):
                 raise TypeError(f"'record' is {short(given)}, expected an object")
             row = record_to_row(IterationRecord.from_dict(given))
-            row.update(_checked_cells(row, RECORD_COLUMNS))
+            row.update(checked_cells(row, RECORD_COLUMNS))
             record = row_to_record(row)
             status = doc.get("status")
             if status is not None and not isinstance(status, dict):
                 raise TypeError(f"'status' is {short(status)}, expected an object")
             st_time = doc.get("station_time", record.time)
-            stamp = _checked_cells({"station_time": st_time}, ["station_time"])["station_time"]
+            stamp = checked_cells({"station_time": st_time}, ["station_time"])["station_time"]
             parents = doc.get("parents")
             if parents is not None and (not isinstance(parents, list) or not all(isinstance(p, str) for p in parents)):
                 raise TypeError(f"'parents' is {short(parents)}, expected a list of leaf ports")
@@ -389,18 +312,21 @@ def with_breaks(t: list[float], records: Sequence[IterationRecord]) -> tuple[lis
 # --- writing (examples, tests, and the station's own format) ------------------------------
 
 
-def station_row(entry: LogEntry) -> dict[str, Any]:
-    """One station CSV row (keys :data:`STATION_CSV_COLUMNS`) for an entry."""
+def entry_row(entry: LogEntry) -> dict[str, Any]:
+    """One station CSV row (keys :data:`~vmcbraid.telemetry.schema.STATION_CSV_COLUMNS`) for an
+    entry; what the entry does not know (inferred parents, seq, messages) stays empty."""
     st = entry.status or ModuleStatus(entry.record.module, last_seen=entry.station_time)
-    row = {"station_time": entry.station_time, **record_to_row(entry.record)}
-    row.update(
-        parents=";".join(entry.parents or []),
+    return station_row(
+        entry.record,
+        station_time=entry.station_time,
+        parents=entry.parents or [],
         last_seen=st.last_seen,
-        stale=int(st.stale),
+        stale=st.stale,
         gaps=st.gaps,
         restarts=st.restarts,
+        late=None,
+        clock_step=None,
     )
-    return row
 
 
 def _csv_text(columns: list[str], rows: Iterable[dict[str, Any]]) -> str:
@@ -413,8 +339,9 @@ def _csv_text(columns: list[str], rows: Iterable[dict[str, Any]]) -> str:
 
 
 def write_station_csv(path: str | os.PathLike[str], entries: Iterable[LogEntry]) -> None:
-    """Write entries as a station CSV (atomically)."""
-    atomic_write_text(path, _csv_text(STATION_CSV_COLUMNS, (station_row(e) for e in entries)))
+    """Write entries as a station CSV (atomically), in the station's format (one row per entry)."""
+    text, _ = format_rows(entry_row(e) for e in entries)
+    atomic_write_text(path, csv_header() + text)
 
 
 def write_module_csv(path: str | os.PathLike[str], records: Iterable[IterationRecord]) -> None:

@@ -26,8 +26,9 @@ from ..model import ConfigError, Genome, Structure
 from ..model.advisor import LeafRank, rank_free_leaves
 from ..model.multistart import history_summary, plant_steady_states
 from ..model.structure import LEAVES_PER_MODULE, LeafPort
+from ..telemetry.health import ModuleStatus
 from ..telemetry.schema import IterationRecord
-from .view import ModuleStatus, StationSnapshot
+from .view import StationSnapshot
 
 #: The paper's resource scale: (position 0..1, colour), least resource first.
 RESOURCE_SCALE: tuple[tuple[float, str], ...] = (

@@ -16,9 +16,10 @@ import time
 from collections.abc import Callable, Sequence
 
 from ..model.errors import ConfigError
+from ..telemetry.health import ModuleHealth, ModuleStatus
 from ..telemetry.schema import IterationRecord
 from .logs import LogEntry, read_log
-from .view import ModuleStatus, StationSnapshot
+from .view import StationSnapshot
 
 
 class RecordedStation:
@@ -149,25 +150,14 @@ class RecordedStation:
                 restarts=st.restarts,
                 boot_id=st.boot_id or entry.record.boot_id,
             )
-        # a module CSV or a recording without status: count gaps and restarts ourselves
-        gaps = restarts = 0
-        prev: IterationRecord | None = None
+        # a module CSV or a recording without status: the station's health rule, records
+        # numbered within a boot by their iterations (a module CSV has no message numbers)
+        health = ModuleHealth.new(module, self._entries[upto[0]].station_time)
         for i in upto:
-            r = self._entries[i].record
-            if prev is not None:
-                if r.boot_id != prev.boot_id:
-                    restarts += 1
-                elif r.iteration > prev.iteration + 1:
-                    gaps += r.iteration - prev.iteration - 1
-            prev = r
-        return ModuleStatus(
-            module=module,
-            last_seen=entry.station_time,
-            stale=too_old,
-            gaps=gaps,
-            restarts=restarts,
-            boot_id=entry.record.boot_id,
-        )
+            e = self._entries[i]
+            health.observe_record(e.record, e.station_time)
+        health.status.stale = too_old
+        return health.status
 
     def history(self, module: str, limit: int = 600) -> list[IterationRecord]:
         """The module's records up to :meth:`now`, oldest first, one per iteration."""

@@ -22,11 +22,12 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from ..model.errors import ConfigError
+from ..telemetry.health import ModuleStatus
 from ..telemetry.schema import IterationRecord
 from ..twin.worldlog import WORLD_FILE, WorldLog
 from .logs import LogEntry, read_log
 from .scene import AVERAGE_READINGS, Scene, averaged_accel, build_scene, tilt_failures
-from .view import ModuleStatus, StationSnapshot
+from .view import StationSnapshot
 
 
 @dataclass

@@ -35,13 +35,14 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from ..model.advisor import LeafRank, rank_free_leaves
+from ..telemetry.health import ModuleStatus
 from ..telemetry.schema import IterationRecord
 from ..twin.sun import Sun
 from ..twin.world import LEVEL_GEOMETRY, Lamp, Shade, arm_rotation
 from ..twin.worldlog import WorldLog, WorldState
 from .plant import natural_key
 from .poses import DESIGN, DISAGREE, MEASURED, ONE_LEAF, estimate_poses
-from .view import ModuleStatus, StationSnapshot, StationView
+from .view import StationSnapshot, StationView
 
 V_SCALE_MIN = 1e-3
 """The thinnest vessel the tube radius tells apart; V spans orders of magnitude (V → S^β)."""

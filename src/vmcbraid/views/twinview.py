@@ -10,8 +10,9 @@ from __future__ import annotations
 import threading
 from collections import deque
 
+from ..telemetry.health import ModuleStatus
 from ..telemetry.schema import IterationRecord
-from .view import ModuleStatus, StationSnapshot
+from .view import StationSnapshot
 
 
 class TwinStationView:

@@ -1,7 +1,8 @@
 """What the dashboard and the advisor read from a running station.
 
 The station's aggregator implements :class:`StationView`; the dashboard and
-``vmcbraid station next`` only read through it.
+``vmcbraid station next`` only read through it. A module's health in a snapshot is a
+:class:`~vmcbraid.telemetry.health.ModuleStatus`.
 """
 
 from __future__ import annotations
@@ -9,28 +10,8 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 from typing import Protocol
 
+from ..telemetry.health import ModuleStatus
 from ..telemetry.schema import IterationRecord
-
-
-@dataclass(slots=True)
-class ModuleStatus:
-    """Health of one module as the station sees it.
-
-    Attributes:
-        module: module id.
-        last_seen: station wall-clock time of the last message (seconds since epoch).
-        stale: True when no message arrived for longer than the stale timeout.
-        gaps: messages missed, counted from sequence numbers.
-        restarts: boot-id changes seen.
-        boot_id: the current boot id.
-    """
-
-    module: str
-    last_seen: float
-    stale: bool = False
-    gaps: int = 0
-    restarts: int = 0
-    boot_id: str = ""
 
 
 @dataclass(slots=True)

@@ -1,11 +1,14 @@
-"""The station CSV: per interval, one row per module, flushed at the end of each interval.
+"""The one station-CSV file writer (the station's and the twin's), and the reader of its last rows.
 
 Columns: ``station_time``, then the shared :data:`~vmcbraid.telemetry.schema.RECORD_COLUMNS`
-(the module's latest record, as in the module CSV), then :data:`~vmcbraid.telemetry.schema.STATION_EXTRA_COLUMNS`. Each
-interval is written with one ``write`` and fsynced, so a crash loses at most the current
-interval and the file stays readable by pandas. A failed write (a full disk) is cut back to
-the last full row and retried with the next interval. An existing file with the same
-header is appended to; a half-written last line (from a crash mid-write) is cut off first.
+(the module's latest record, as in the module CSV), then
+:data:`~vmcbraid.telemetry.schema.STATION_EXTRA_COLUMNS`; rows are built by
+:func:`~vmcbraid.telemetry.schema.station_row` and formatted by
+:func:`~vmcbraid.telemetry.schema.format_rows`. Each interval is written with one ``write``
+(and fsynced, unless the writer is told not to), so a crash loses at most the current interval
+and the file stays readable by pandas. A failed write (a full disk) is cut back to the last full
+row and retried with the next interval. An existing file with the same header is appended to; a
+half-written last line (from a crash mid-write) is cut off first.
 """
 
 from __future__ import annotations
@@ -13,7 +16,6 @@ from __future__ import annotations
 import collections
 import contextlib
 import csv
-import io
 import logging
 import os
 import time
@@ -21,9 +23,18 @@ from collections.abc import Iterable, Mapping
 from pathlib import Path
 from typing import Any
 
+from ..files import check_input_file
 from ..model import ConfigError
-from ..telemetry.schema import STATION_CSV_COLUMNS, STATION_EXTRA_COLUMNS, IterationRecord, record_to_row, row_to_record
-from ..views.logs import TIME_LIMIT, check_cells
+from .schema import (
+    STATION_CSV_COLUMNS,
+    STATION_EXTRA_COLUMNS,
+    TIME_LIMIT,
+    IterationRecord,
+    check_cells,
+    csv_header,
+    format_rows,
+    row_to_record,
+)
 
 log = logging.getLogger("vmcbraid.station")
 
@@ -75,7 +86,7 @@ class StationCsv:
             self._fd = os.open(self.path, os.O_WRONLY | os.O_APPEND | os.O_CREAT, 0o644)
             self._size = os.fstat(self._fd).st_size
             if fresh:
-                self._append((",".join(self.columns) + "\n").encode("utf-8"))
+                self._append(csv_header(self.columns).encode("utf-8"))
         except OSError as exc:
             if self._fd >= 0:
                 os.close(self._fd)
@@ -83,6 +94,7 @@ class StationCsv:
 
     @property
     def pending_rows(self) -> int:
+        """Rows waiting for the disk (not in the file yet)."""
         return sum(n for _, n in self._pending)
 
     def _repair(self) -> None:
@@ -114,13 +126,13 @@ class StationCsv:
                 f.truncate(cut)
             log.warning("station CSV %s: cut off a half-written last line (%d bytes)", self.path, size - cut)
 
-    def write_interval(self, station_time: float, rows: Iterable[Mapping[str, Any]]) -> int:
-        """Write one interval's rows (dicts with record and station columns); flush.
+    def write_interval(self, rows: Iterable[Mapping[str, Any]]) -> int:
+        """Write one interval's rows (:func:`~vmcbraid.telemetry.schema.station_row` dicts); flush.
 
         Returns:
             The number of rows given (written now, or kept to be written when the disk lets).
         """
-        text, n = format_rows(station_time, rows, self.columns)
+        text, n = format_rows(rows, self.columns)
         self.write_text(text, n)
         return n
 
@@ -210,6 +222,7 @@ class StationCsv:
         self._size = start + len(data)
 
     def close(self) -> None:
+        """Write what waits (if the disk takes it) and close the file; a second call does nothing."""
         if self._fd < 0:
             return
         if self._pending and not self._write_pending():
@@ -223,55 +236,6 @@ class StationCsv:
         self._fd = -1
 
 
-def format_rows(
-    station_time: float, rows: Iterable[Mapping[str, Any]], columns: list[str] | None = None
-) -> tuple[str, int]:
-    """CSV text of rows (without header) in :data:`STATION_CSV_COLUMNS` order (or ``columns``), and the row count."""
-    buf = io.StringIO()
-    w = csv.DictWriter(buf, fieldnames=columns or STATION_CSV_COLUMNS, lineterminator="\n", extrasaction="ignore")
-    n = 0
-    stamp = f"{station_time:.6f}"
-    for row in rows:
-        w.writerow({"station_time": stamp, **row})
-        n += 1
-    return buf.getvalue(), n
-
-
-def station_row(
-    record: IterationRecord,
-    *,
-    parents: Iterable[str],
-    inferred_parents: Iterable[str],
-    last_seen: float,
-    stale: bool,
-    gaps: int,
-    restarts: int,
-    seq: int,
-    messages: int,
-    late: int = 0,
-    clock_step: float | str = 0,
-) -> dict[str, Any]:
-    """One CSV row: the record's shared columns plus the station columns.
-
-    ``clock_step`` is the step of the station's wall clock seen since the previous interval
-    (seconds; 0 when none).
-    """
-    row = record_to_row(record)
-    row.update(
-        parents=";".join(parents),
-        inferred_parents=";".join(inferred_parents),
-        last_seen=f"{last_seen:.3f}",
-        stale=int(stale),
-        gaps=gaps,
-        restarts=restarts,
-        seq=seq,
-        messages=messages,
-        late=late,
-        clock_step=clock_step,
-    )
-    return row
-
-
 def read_latest(path: str | os.PathLike[str]) -> tuple[float, dict[str, IterationRecord], dict[str, dict[str, str]]]:
     """The last row of every module in a station CSV (for ``station next``).
 
@@ -281,35 +245,16 @@ def read_latest(path: str | os.PathLike[str]) -> tuple[float, dict[str, Iteratio
     Raises:
         ConfigError: the file is missing or not a station CSV; a row cannot be read.
     """
-    p = Path(path)
+    p = check_input_file(path, "station CSV")  # a FIFO or a device is refused before it is opened
     try:
-        f = open(p, encoding="utf-8", newline="")
+        with open(p, encoding="utf-8", newline="") as f:  # row by row: the file may be larger than the memory
+            last_time, latest, lines = _last_rows(f, p)
     except OSError as exc:
-        raise ConfigError(f"cannot read: {exc.strerror}", source=str(p)) from None
-    latest: dict[str, dict[str, str]] = {}
-    last_time = 0.0
-    with f:
-        reader = csv.DictReader(f)
-        if reader.fieldnames is None or "station_time" not in reader.fieldnames or "module" not in reader.fieldnames:
-            raise ConfigError(
-                "not a station CSV (expected a header with station_time and module)", source=str(p), line=1
-            )
-        lines: dict[str, int] = {}
-        for row in reader:
-            if row.get("module") is None or row.get("station_time") in (None, ""):
-                continue
-            try:
-                t = float(row["station_time"])
-            except ValueError:
-                continue
-            if not 0.0 <= t <= TIME_LIMIT:  # NaN and inf too
-                log.warning(
-                    "%s:%d: station_time %r is out of range; row skipped", p, reader.line_num, row["station_time"]
-                )
-                continue
-            last_time = max(last_time, t)
-            latest[row["module"]] = row
-            lines[row["module"]] = reader.line_num
+        raise ConfigError(f"cannot read: {exc.strerror or exc}", source=str(p)) from None
+    except UnicodeDecodeError as exc:
+        raise ConfigError(f"not a UTF-8 text file ({exc.reason})", source=str(p)) from None
+    except csv.Error as exc:
+        raise ConfigError(f"malformed CSV ({exc})", source=str(p)) from None
     records: dict[str, IterationRecord] = {}
     extra: dict[str, dict[str, str]] = {}
     for m, row in latest.items():
@@ -322,3 +267,27 @@ def read_latest(path: str | os.PathLike[str]) -> tuple[float, dict[str, Iteratio
             continue
         extra[m] = {k: row.get(k) or "" for k in STATION_CSV_COLUMNS[:1] + STATION_EXTRA_COLUMNS}
     return last_time, records, extra
+
+
+def _last_rows(f: Iterable[str], p: Path) -> tuple[float, dict[str, dict[str, str]], dict[str, int]]:
+    """The latest station_time, and per module its last row and that row's line."""
+    reader = csv.DictReader(f)
+    if reader.fieldnames is None or "station_time" not in reader.fieldnames or "module" not in reader.fieldnames:
+        raise ConfigError("not a station CSV (expected a header with station_time and module)", source=str(p), line=1)
+    latest: dict[str, dict[str, str]] = {}
+    lines: dict[str, int] = {}
+    last_time = 0.0
+    for row in reader:
+        if row.get("module") is None or row.get("station_time") in (None, ""):
+            continue
+        try:
+            t = float(row["station_time"])
+        except ValueError:
+            continue
+        if not 0.0 <= t <= TIME_LIMIT:  # NaN and inf too
+            log.warning("%s:%d: station_time %r is out of range; row skipped", p, reader.line_num, row["station_time"])
+            continue
+        last_time = max(last_time, t)
+        latest[row["module"]] = row
+        lines[row["module"]] = reader.line_num
+    return last_time, latest, lines

@@ -1,10 +1,17 @@
-"""Per-module health as the station sees it: last seen, gaps, restarts, stale, retired.
+"""Per-module health, the one rule of the station and the twin: last seen, gaps, restarts, stale, retired.
 
-Pure bookkeeping: the caller passes the station's clock readings, the wall clock (``now``,
-for what is shown and saved) and a monotonic one (``mono``, for every duration: stale,
-retired, the rate limit), so a step of the wall clock changes no duration. Sequence numbers
-count every message of one boot of a node from 0, so a jump is a gap; a new boot id is a
-restart.
+Pure bookkeeping: the caller passes its clock readings, the wall clock (``now``, for what is
+shown and saved) and a monotonic one (``mono``, for every duration: stale, retired, the rate
+limit), so a step of the wall clock changes no duration.
+
+**Gaps are messages missed.** A node numbers every message of one boot from 0 (``seq``), so a
+jump in ``seq`` within one boot is a gap, and a new boot whose first message seen is not its
+first (``seq > 0``) missed that many; a new boot id is a restart. Iteration numbers are not
+message numbers: heartbeats are messages without an iteration of their own, and a node that
+resumes from its state file repeats or skips iterations on purpose, so an iteration that jumps
+across a restart is no loss. A source without message numbers (the twin's own station log, a
+module CSV replayed) numbers a module's records within a boot by their iterations
+(:meth:`ModuleHealth.observe_record`): there, a record missing within a boot is a gap.
 """
 
 from __future__ import annotations
@@ -14,8 +21,29 @@ from dataclasses import dataclass
 from typing import Any
 
 from ..model.ids import is_module_id
-from ..telemetry.codec import MAX_COUNT, MAX_TIME, Envelope
-from ..views.view import ModuleStatus
+from .codec import MAX_COUNT, MAX_TIME, Envelope, iteration_envelope
+from .schema import IterationRecord
+
+
+@dataclass(slots=True)
+class ModuleStatus:
+    """Health of one module as the station sees it.
+
+    Attributes:
+        module: module id.
+        last_seen: station wall-clock time of the last message (seconds since epoch).
+        stale: True when no message arrived for longer than the stale timeout.
+        gaps: messages missed, counted from sequence numbers.
+        restarts: boot-id changes seen.
+        boot_id: the current boot id.
+    """
+
+    module: str
+    last_seen: float
+    stale: bool = False
+    gaps: int = 0
+    restarts: int = 0
+    boot_id: str = ""
 
 
 @dataclass(slots=True)
@@ -36,6 +64,8 @@ class ModuleHealth:
         retired: stale for so long that it gets no more CSV rows until it sends again.
         tokens, token_time: the module's rate-limit bucket (messages, monotonic time).
         refused: messages of this module refused by the station's bounds (rate limit).
+        boot_start: for :meth:`observe_record`: the iteration of the first record seen of
+            the current boot (its message number 0).
     """
 
     status: ModuleStatus
@@ -50,6 +80,7 @@ class ModuleHealth:
     tokens: float = 0.0
     token_time: float = 0.0
     refused: int = 0
+    boot_start: int = 0
 
     def allow(self, mono: float, rate: float, burst: float) -> bool:
         """Take one message from the rate-limit bucket (``rate`` per second, ``burst`` at most)."""
@@ -110,6 +141,17 @@ class ModuleHealth:
         self.resumed = False
         return out
 
+    def observe_record(self, record: IterationRecord, now: float, mono: float | None = None) -> list[str]:
+        """Take one record from a source without message numbers (see the module docstring).
+
+        Within one boot a record's message number is its iteration counted from the boot's
+        first record seen, so a record missing within a boot is a gap; the first record of a
+        new boot is its message 0 (a restart, nothing missed). The message is sent at ``now``.
+        """
+        if record.boot_id != self.status.boot_id:
+            self.boot_start = record.iteration
+        return self.observe(iteration_envelope(record, record.iteration - self.boot_start, now), now, mono)
+
     def check_stale(self, mono: float, stale_after: float) -> str | None:
         """Mark the module stale after ``stale_after`` seconds of silence; return a log line.
 
@@ -135,6 +177,7 @@ class ModuleHealth:
 
     # --- station state file ----------------------------------------------------------------
     def to_state(self) -> dict[str, Any]:
+        """What the station state file keeps of this module (read back by :meth:`from_state`)."""
         st = self.status
         return {
             "boot_id": st.boot_id,
@@ -186,5 +229,6 @@ class ModuleHealth:
 
     @classmethod
     def new(cls, module: str, now: float, mono: float | None = None, burst: float = 0.0) -> ModuleHealth:
+        """A module seen for the first time at ``now`` (wall) / ``mono``, with a full rate-limit bucket of ``burst``."""
         mono = now if mono is None else mono
         return cls(status=ModuleStatus(module=module, last_seen=now), seen_mono=mono, tokens=burst, token_time=mono)
