@@ -378,7 +378,7 @@ def test_growth_figure_at_times_and_its_errors(tmp_path):
         assert [p.split("\n")[0] for p in panels] == ["t = 30 s", "t = 100 s", "t = 200 s"]
     with pytest.raises(ConfigError, match=r"growth-RPN1\.csv: the growth figure needs a station CSV"):
         vmcbraid.growth_figure(EXAMPLES / "logs" / "growth-RPN1.csv")
-    with pytest.raises(ConfigError, match=r"^at: expected seconds or mm:ss"):
+    with pytest.raises(ConfigError, match=r"^at: expected seconds, mm:ss or h:mm:ss"):
         vmcbraid.growth_figure(log, at="soon")
 
 

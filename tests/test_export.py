@@ -241,8 +241,9 @@ def test_export_from_a_station_csv_estimates_poses_from_the_accelerometers(tmp_p
     "args, words",
     [
         (["--at", "5000"], ["--at", "5000 s is outside the run", "since its first record"]),
-        (["--at", "-3"], ["--at", "outside the run"]),
+        (["--at", "-3"], ["--at", "a time of 0 or more"]),
         (["--at", "soon"], ["--at", "expected seconds"]),
+        (["--at", "99:99"], ["--at", "the seconds of '99:99' must be below 60"]),
     ],
 )
 def test_a_time_outside_the_run_is_one_clear_error(run_dir, tmp_path, args, words):

@@ -14,8 +14,9 @@ import pytest
 
 from vmcbraid.cli import main
 from vmcbraid.model.errors import ConfigError
-from vmcbraid.views.figures import FigureStyle, growth_figure, module_figure, module_records, parse_times, parse_width
+from vmcbraid.views.figures import FigureStyle, growth_figure, module_figure, module_records, parse_width
 from vmcbraid.views.logs import read_log
+from vmcbraid.views.timefmt import parse_times
 
 
 @pytest.fixture(scope="module")
@@ -187,8 +188,21 @@ def test_parse_width_and_times():
         with pytest.raises(ConfigError, match="1col"):
             parse_width(bad)
     assert parse_times("600, 20:00,1:00:00") == [600.0, 1200.0, 3600.0]
-    with pytest.raises(ConfigError, match="mm:ss"):
-        parse_times("10:xx")
+    assert parse_times("90.5,1:30.5,0:00") == [90.5, 90.5, 0.0]
+    for bad, why in [
+        ("10:xx", "mm:ss"),
+        ("99:99", "seconds of '99:99' must be below 60"),
+        ("1:75:00", "minutes of '1:75:00' must be below 60"),
+        ("1.5:00", "mm:ss"),
+        ("-5", "0 or more"),
+        ("1:-5", "0 or more"),
+        ("nan", "0 or more"),
+        ("1::2", "mm:ss"),
+        ("1:2:3:4", "mm:ss"),
+    ]:
+        with pytest.raises(ConfigError, match=why) as e:
+            parse_times(bad)
+        assert e.value.key == "--at"
 
 
 def test_twin_station_csv_is_on_the_run_clock(autogrow):

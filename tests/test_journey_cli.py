@@ -98,7 +98,8 @@ def _held_port() -> socket.socket:
     return s
 
 
-def test_a_busy_port_given_is_one_error(tmp_path, capsys):
+def test_a_busy_port_given_is_one_error(tmp_path, capsys, monkeypatch):
+    monkeypatch.chdir(tmp_path)  # where the demo would keep its run
     held = _held_port()
     port = str(held.getsockname()[1])
     try:
@@ -142,6 +143,7 @@ def test_a_busy_port_given_is_one_error(tmp_path, capsys):
         assert "vmcbraid: error: --port: cannot listen" in capsys.readouterr().err
         assert main(["demo", "--port", port, "--duration", "1", "--speed", "100"]) == 2
         assert "vmcbraid: error: --port: cannot listen" in capsys.readouterr().err
+        assert not (tmp_path / "runs").exists()  # the demo created no run folder before the error
     finally:
         held.close()
 
@@ -149,6 +151,7 @@ def test_a_busy_port_given_is_one_error(tmp_path, capsys):
 def test_a_busy_default_port_takes_a_free_one(monkeypatch, tmp_path, capsys):
     import vmcbraid.views.dashboard as dashboard
 
+    monkeypatch.chdir(tmp_path)  # where the demo keeps its run
     held = _held_port()
     busy = held.getsockname()[1]
     monkeypatch.setattr(dashboard, "DEFAULT_PORT", busy)  # the default port, held by another socket
@@ -179,25 +182,75 @@ def test_fitting_speed():
     assert fitting_speed(3000, 60, 10.0) == 10.0  # a speed given is kept
 
 
-def test_bounded_demo_shows_the_whole_story(capsys):
-    """`demo --duration 12` plays all of the interactive growth: the tilt (D) and the last module (E),
-    at the speed that fits 50 virtual minutes into the 12 s (no wall-clock assertion: a slow machine
-    only takes longer)."""
-    assert main(["demo", "--duration", "12", "--no-dashboard"]) == 0
+def test_bounded_demo_shows_the_whole_story(capsys, tmp_path, monkeypatch):
+    """The demo plays all of the interactive growth: the tilt (D) and the last module (E); without a
+    dashboard it ends with the scenario (a generous --duration: a loaded machine only takes longer).
+    It keeps the run in a fresh runs/demo-YYYYmmdd-HHMMSS/, says so at the start and the end, and
+    that folder opens as it is in plot, export and the dashboard's replay."""
+    monkeypatch.chdir(tmp_path)
+    assert main(["demo", "--speed", "1000", "--duration", "300", "--no-dashboard"]) == 0
     out = capsys.readouterr().out
-    speed = fitting_speed(3000, 12, None)
+    lines = out.splitlines()
+    assert lines[0] == "vmcbraid demo: scenario interactive-growth (50:00 of virtual time at 1e+03x: about 3 s)"
+    (folder,) = (tmp_path / "runs").iterdir()
+    assert re.fullmatch(r"demo-\d{8}-\d{6}", folder.name)
+    rel = f"runs/{folder.name}"
     assert (
-        out.splitlines()[0]
-        == f"vmcbraid demo: scenario interactive-growth (50:00 of virtual time at {speed:.0f}x: about {3000 / speed:.0f} s)"
+        f"vmcbraid demo: writing the run to {rel}/ (--out DIR for another folder, --no-out to keep nothing)"
+        in lines[:4]
     )
     assert "event D: tilt RPN3 by 120°" in out and "event E: add L2 module RPN4" in out
-    last = out.strip().splitlines()[-1]
-    assert last.startswith("vmcbraid demo: the whole scenario: RPN2 at RPN1-1 (suggested) 10:00")
+    decisions = next(ln for ln in lines if ln.startswith("vmcbraid demo: the whole scenario: "))
+    assert decisions.startswith("vmcbraid demo: the whole scenario: RPN2 at RPN1-1 (suggested) 10:00")
     assert (
-        "tilt RPN3 by 120° 30:00" in last
-        and "RPN4 at RPN2-1 (suggested) 40:00" in last
-        and "final suggestion RPN4-" in last
+        "tilt RPN3 by 120° 30:00" in decisions
+        and "RPN4 at RPN2-1 (suggested) 40:00" in decisions
+        and "final suggestion RPN4-" in decisions
     )
+    # the end says where the run is and how to open it; each command it names works on the folder
+    end = lines[lines.index(decisions) + 1 :]
+    assert end[0] == f"vmcbraid demo: the run is kept in {rel}/; open it with"
+    commands = [ln.strip() for ln in end[1:]]
+    assert [c.split()[1] for c in commands] == ["station", "plot", "export"]
+    names = {p.name for p in folder.iterdir()}
+    assert {"station.csv", "world.jsonl", "summary.json", "structure.toml", "connectivity.toml"} <= names
+    assert {f"RPN{i}.csv" for i in range(1, 5)} <= names
+    summary = json.loads((folder / "summary.json").read_text())
+    added = [e["result"]["module"] for e in summary["events"] if e["action"] == "add_module"]
+    assert added == ["RPN2", "RPN3", "RPN4"] and "interrupted" not in summary
+    for command in commands:
+        argv = command.split()[1:]
+        if argv[0] == "station":
+            argv += ["--port", "0", "--duration", "1"]
+        assert main(argv) == 0, command
+        printed = capsys.readouterr().out
+        if argv[0] == "plot":
+            assert (folder / "growth.png").stat().st_size > 10_000 and "4 snapshots" in printed
+        elif argv[0] == "export":
+            assert "4 modules" in printed and "poses from the twin" in printed
+        else:
+            assert "replaying 1 file" in printed and "world.jsonl" in printed and "stopped at" in printed
+
+
+def test_demo_no_out_keeps_nothing_and_out_chooses_the_folder(capsys, tmp_path, monkeypatch):
+    """--no-out keeps nothing, --out names the folder; --duration alone picks the speed that fits
+    the whole scenario into it (checked by the speed it announces, not by the time it took)."""
+    monkeypatch.chdir(tmp_path)
+    assert main(["demo", "--duration", "3", "--no-dashboard", "--no-out"]) == 0
+    out = capsys.readouterr().out
+    speed = fitting_speed(3000, 3, None)
+    assert out.splitlines()[0] == (
+        f"vmcbraid demo: scenario interactive-growth (50:00 of virtual time at {speed:.3g}x: about {3000 / speed:.0f} s)"
+    )
+    assert "vmcbraid demo: keeping nothing (--no-out)" in out and "kept in" not in out
+    assert list(tmp_path.iterdir()) == []
+    assert main(["demo", "--duration", "2", "--speed", "400", "--no-dashboard", "--out", "mine"]) == 0
+    out = capsys.readouterr().out
+    assert "writing the run to mine/" in out and "the run is kept in mine/" in out
+    assert (tmp_path / "mine" / "station.csv").is_file() and not (tmp_path / "runs").exists()
+    # --out and --no-out together are one error
+    assert main(["demo", "--out", "x", "--no-out"]) == 2
+    assert "not allowed with argument" in capsys.readouterr().err
 
 
 def test_station_quiet_after_an_expected_change(endpoint, tmp_path, caplog):
@@ -313,3 +366,30 @@ def test_keys_new_hints_name_the_real_paths(tmp_path, capsys):
     assert f"--curve-secret {keys / 'RPN1.key_secret'} --curve-server {keys / 'station.key'}" in out
     assert main(["keys", "new", "station", "--dir", str(keys)]) == 0
     assert f"--curve-secret {keys / 'station.key_secret'} --curve-admit admitted" in capsys.readouterr().out
+
+
+def test_main_commands_help_ends_with_examples_that_parse(capsys):
+    """Every main command's --help ends with two or three examples, each a command the parser
+    takes as it is written (the options exist, the values are in range)."""
+    import shlex
+
+    from vmcbraid.cli import EXAMPLES, build_parser
+
+    assert {(), ("solve",), ("twin", "run"), ("demo",), ("plot",), ("station",), ("evolve", "run")} <= set(EXAMPLES)
+    for path in EXAMPLES:
+        assert main([*path, "--help"]) == 0
+        help_text = capsys.readouterr().out.rstrip().splitlines()
+        start = max(i for i, ln in enumerate(help_text) if ln == "examples:")
+        shown = [ln.strip() for ln in help_text[start + 1 :]]
+        assert 2 <= len(shown) <= 3, (path, shown)
+        for example in shown:
+            argv = shlex.split(example, comments=True)
+            assert argv[: 1 + len(path)] == ["vmcbraid", *path], example
+            args = build_parser().parse_args(argv[1:])  # exits (fails the test) on an unknown option
+            assert callable(args.handler), example
+
+
+def test_counts_read_as_words(capsys):
+    assert main(["check", str(ROOT / "src/vmcbraid/data/scenarios/interactive-growth.toml")]) == 0
+    out = capsys.readouterr().out
+    assert "1 module, 5 events," in out and "1 modules" not in out

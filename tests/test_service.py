@@ -109,6 +109,9 @@ def test_shipped_units_are_the_documented_defaults(capsys):
         "/home/pi/vmcbraid-venv/bin/vmcbraid",
     )
     assert station == (SHIPPED / "vmcbraid-station.service").read_text()
+    # each unit's comments speak of its own program: the station's never of "the node"
+    assert "the node" not in station and "the station" in station
+    assert "the station" not in node and "the node: the current iteration" in node
     n = check_keys(node)
     assert n["Service"]["User"] == "pi" and n["Service"]["SupplementaryGroups"] == "gpio spi i2c"
     assert exec_argv(n) == [

@@ -386,12 +386,13 @@ def test_twin_run_json_summary_and_bad_scenario_exit_code(tmp_path):
 
 
 @pytest.mark.timeout(120)
-def test_demo_runs_headless_for_a_bounded_time_and_prints_suggestions():
+def test_demo_runs_headless_for_a_bounded_time_and_prints_suggestions(tmp_path):
     p = subprocess.run(
-        [*VMCBRAID, "demo", "--duration", "6", "--speed", "300", "--port", "0"],
+        [*VMCBRAID, "demo", "--duration", "6", "--speed", "300", "--port", "0", "--no-out"],
         capture_output=True,
         text=True,
         timeout=100,
+        cwd=tmp_path,
     )
     assert p.returncode == 0, p.stderr
     assert "http://127.0.0.1:" in p.stdout
@@ -503,21 +504,29 @@ def test_twin_modules_publish_to_a_station_on_loopback(tmp_path):
 
 
 @pytest.mark.timeout(60)
-def test_demo_serves_the_dashboard_and_stops_cleanly_on_ctrl_c():
+def test_demo_serves_the_dashboard_and_stops_cleanly_on_ctrl_c(tmp_path):
+    """A real SIGINT to a real demo: it said at the start where it writes, and at the end it says
+    the partial run is kept there (summary marked interrupted, the CSVs up to the stop)."""
     import signal
     import urllib.request
 
     p = subprocess.Popen(
-        [*VMCBRAID, "demo", "--port", "0", "--speed", "100"], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True
+        [*VMCBRAID, "demo", "--port", "0", "--speed", "100"],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+        cwd=tmp_path,
     )
     try:
-        url = None
+        url = folder = None
         for line in p.stdout:
+            if "writing the run to " in line:
+                folder = line.split("writing the run to ")[1].split("/ ")[0]
             if "live dashboard on " in line:
                 url = line.split("live dashboard on ")[1].split()[0]
             if "suggestion: grow at" in line:
                 break
-        assert url is not None
+        assert url is not None and folder is not None and folder.startswith("runs/demo-")
         with urllib.request.urlopen(url, timeout=10) as r:
             assert r.status == 200 and "vmc-braid" in r.read().decode()
         p.send_signal(signal.SIGINT)
@@ -527,6 +536,11 @@ def test_demo_serves_the_dashboard_and_stops_cleanly_on_ctrl_c():
             p.kill()
     assert p.returncode == 0, err
     assert "stopped" in out and "Traceback" not in err
+    assert f"the run is kept in {folder}/; open it with" in out
+    summary = json.loads((tmp_path / folder / "summary.json").read_text())
+    assert summary["interrupted"] is True
+    rows = list(csv.DictReader((tmp_path / folder / "station.csv").open()))
+    assert rows and float(rows[-1]["station_time"]) <= summary["time"] + 1.0
 
 
 def test_autogrow_max_depth_and_remove_module():

@@ -471,7 +471,7 @@ def growth_figure(
     """
     _need("matplotlib", "growth_figure")
     from .views.figures import growth_figure as _growth_figure
-    from .views.figures import parse_times
+    from .views.timefmt import parse_times
 
     times = parse_times(at, key="at") if isinstance(at, str) else (None if at is None else [float(t) for t in at])
     _, lg = _read(log)

@@ -32,7 +32,7 @@ from . import plot as _plot
 from . import solve as _solve
 from . import station as _station
 from . import twin as _twin
-from ._args import Parser, parse_args
+from ._args import Parser, examples, parse_args
 
 # optional packages and the extra of pyproject.toml that brings each
 _EXTRAS = {
@@ -53,6 +53,102 @@ _EXTRAS = {
 
 _COMMANDS = [_solve, _check, _node, _station, _keys, _plot, _export, _twin, _demo, _evolve]
 
+EXAMPLES: dict[tuple[str, ...], list[str]] = {
+    (): [
+        "vmcbraid demo                                   # the paper's growth experiment, live in the browser",
+        "vmcbraid solve examples/paper-five-modules.toml  # where to grow next on a structure",
+        "vmcbraid twin run interactive-growth --out runs/ig",
+    ],
+    ("solve",): [
+        "vmcbraid solve examples/paper-five-modules.toml",
+        "vmcbraid solve examples/two-parents.toml --starts 64 --seed 1",
+        "vmcbraid solve examples/paper-five-modules.toml --json",
+    ],
+    ("check",): [
+        "vmcbraid check examples/paper-five-modules.toml",
+        "vmcbraid check examples/scenarios/interactive-growth.toml examples/logs/growth-station.csv",
+    ],
+    ("node",): [
+        "vmcbraid node init config",
+        "vmcbraid node run --mock --genome config/genome.toml --wiring config/wiring.toml --state node/state.json "
+        "--log node/log --iterations 5",
+        "vmcbraid node selftest --mock --no-ask",
+    ],
+    ("node", "run"): [
+        "vmcbraid node run --mock --genome config/genome.toml --wiring config/wiring.toml --state node/state.json "
+        "--log node/log --iterations 5",
+        "vmcbraid node run --genome /etc/vmcbraid/genome.toml --wiring /etc/vmcbraid/wiring.toml "
+        "--state /var/lib/vmcbraid/state.json --log /var/lib/vmcbraid/log --station tcp://station.local:5556",
+    ],
+    ("station",): [
+        "vmcbraid station listen --endpoint 'tcp://*:5556' --csv station.csv --dashboard",
+        "vmcbraid station next --csv examples/logs/growth-station.csv",
+        "vmcbraid station dashboard --replay examples/logs/growth-station.csv",
+    ],
+    ("station", "listen"): [
+        "vmcbraid station listen --endpoint 'tcp://*:5556' --csv station.csv --connectivity connectivity.toml",
+        "vmcbraid station listen --endpoint 'tcp://*:5556' --csv station.csv --dashboard",
+    ],
+    ("station", "dashboard"): [
+        "vmcbraid station dashboard --replay examples/logs/growth-station.csv",
+        "vmcbraid station dashboard --replay runs/ig --speed 20",
+    ],
+    ("keys",): [
+        "vmcbraid keys new station --dir keys",
+        "vmcbraid keys new RPN1 --dir keys",
+    ],
+    ("plot",): [
+        "vmcbraid plot growth examples/logs/growth-station.csv -o growth.pdf",
+        "vmcbraid plot module examples/logs/growth-RPN1.csv --slots examples/logs/growth-slots.toml -o rpn1.png",
+        "vmcbraid plot evolution runs/reach -o evolution.png",
+    ],
+    ("plot", "growth"): [
+        "vmcbraid plot growth examples/logs/growth-station.csv -o growth.pdf",
+        "vmcbraid plot growth runs/ig --at 10:00,30:00,45:00 -o growth.png --width 1col",
+    ],
+    ("plot", "module"): [
+        "vmcbraid plot module examples/logs/growth-RPN1.csv --slots examples/logs/growth-slots.toml -o rpn1.png",
+        "vmcbraid plot module runs/ig --module RPN2 -o rpn2.pdf --width 1col",
+    ],
+    ("export",): [
+        "vmcbraid export runs/ig -o plant.glb",
+        "vmcbraid export examples/logs/growth-station.csv --at 2:00 -o plant.ply",
+    ],
+    ("twin",): [
+        "vmcbraid twin list",
+        "vmcbraid twin run interactive-growth --out runs/ig",
+        "vmcbraid twin run characterisation --json",
+    ],
+    ("twin", "run"): [
+        "vmcbraid twin run interactive-growth --out runs/ig",
+        "vmcbraid twin run autogrow --dashboard --linger 30",
+        "vmcbraid twin run shelf --genome runs/reach/best-genome.toml",
+    ],
+    ("demo",): [
+        "vmcbraid demo                       # live on http://127.0.0.1:8050/, kept in runs/demo-YYYYmmdd-HHMMSS/",
+        "vmcbraid demo --duration 60         # the whole experiment within a minute",
+        "vmcbraid demo --no-out --no-dashboard   # only print, keep nothing",
+    ],
+    ("evolve",): [
+        "vmcbraid evolve list",
+        "vmcbraid evolve run reach --out runs/reach",
+        "vmcbraid evolve check runs/reach",
+    ],
+    ("evolve", "run"): [
+        "vmcbraid evolve run reach --out runs/reach",
+        "vmcbraid evolve run examples/evolve/reach.toml --out runs/reach --workers 2",
+    ],
+}
+"""The examples each main command's ``--help`` ends with (as a user types them)."""
+
+
+def _subparser(parser: argparse.ArgumentParser, path: tuple[str, ...]) -> argparse.ArgumentParser:
+    """The parser of ``vmcbraid PATH...`` (e.g. ``("twin", "run")``)."""
+    for name in path:
+        action = next(a for a in parser._actions if isinstance(a, argparse._SubParsersAction))
+        parser = action.choices[name]
+    return parser
+
 
 def build_parser() -> argparse.ArgumentParser:
     parser = Parser(
@@ -68,6 +164,9 @@ def build_parser() -> argparse.ArgumentParser:
     sub = parser.add_subparsers(dest="command", metavar="COMMAND")
     for mod in _COMMANDS:
         mod.register(sub)
+    for path, commands in EXAMPLES.items():
+        p = _subparser(parser, path)
+        p.epilog = examples(*commands, before=p.epilog or "")
     return parser
 
 

@@ -31,8 +31,27 @@ SECONDS_LIMIT = 1e9
 """The longest duration any option takes (seconds, about 31 years)."""
 
 
+class HelpFormatter(argparse.HelpFormatter):
+    """argparse's formatter, except that a paragraph starting with ``examples:`` keeps its lines
+    (one command per line, see :func:`examples`); every other paragraph is wrapped as usual."""
+
+    def _fill_text(self, text: str, width: int, indent: str) -> str:
+        parts = []
+        for paragraph in text.split("\n\n"):
+            if paragraph.startswith("examples:"):
+                parts.append("\n".join(indent + line for line in paragraph.splitlines()))
+            else:
+                parts.append(super()._fill_text(paragraph, width, indent))
+        return "\n\n".join(parts)
+
+
 class Parser(argparse.ArgumentParser):
-    """An ArgumentParser whose errors are one line, ``vmcbraid: error: OPTION: message``, exit 2."""
+    """An ArgumentParser whose errors are one line, ``vmcbraid: error: OPTION: message``, exit 2;
+    its help ends with the command's examples as typed (:class:`HelpFormatter`)."""
+
+    def __init__(self, *args: Any, **kwargs: Any) -> None:
+        kwargs.setdefault("formatter_class", HelpFormatter)
+        super().__init__(*args, **kwargs)
 
     def error(self, message: str) -> NoReturn:
         message = re.sub(r"^argument ([^:]+): ", r"\1: ", message)
@@ -118,3 +137,9 @@ def parse_args(parser: argparse.ArgumentParser, argv: Any) -> argparse.Namespace
     except SystemExit as exc:
         code = exc.code
         return code if isinstance(code, int) else (0 if code is None else 2)
+
+
+def examples(*commands: str, before: str = "") -> str:
+    """A ``--help`` epilog: ``before`` (wrapped as usual), then ``commands``, one per line, as typed."""
+    block = "examples:\n" + "\n".join(f"  {c}" for c in commands)
+    return f"{before}\n\n{block}" if before else block

@@ -24,6 +24,7 @@ from collections.abc import Callable
 from pathlib import Path
 
 from ..model import ConfigError
+from ..model.words import count
 
 Checker = Callable[[Path], str]
 """Takes the path of a file of its kind; returns a one-line summary or raises ConfigError."""
@@ -41,7 +42,8 @@ def _structure(path: Path) -> str:
 
     st, c = load_structure(path)
     _warn(leaves_warning(st.free_leaf_count(), c.sigma), path)
-    return f"structure, {len(st)} modules, {st.free_leaf_count()} free leaves, sigma = {c.sigma:g}"
+    leaves = count(st.free_leaf_count(), "free leaf", "free leaves")
+    return f"structure, {count(len(st), 'module')}, {leaves}, sigma = {c.sigma:g}"
 
 
 def _wiring(path: Path) -> str:
@@ -57,7 +59,8 @@ def _scenario(path: Path) -> str:
     sc = load_scenario(path)
     for w in sc.warnings:
         _warn(w)
-    return f"scenario {sc.name!r}, {len(sc.modules)} modules, {len(sc.events)} events, {sc.duration:g} s, {sc.wiring} wiring"
+    parts = f"{count(len(sc.modules), 'module')}, {count(len(sc.events), 'event')}"
+    return f"scenario {sc.name!r}, {parts}, {sc.duration:g} s, {sc.wiring} wiring"
 
 
 def _connectivity(path: Path) -> str:
@@ -85,7 +88,7 @@ def _state(path: Path) -> str:
 def _slots(path: Path) -> str:
     from ..views.slots import load_slots
 
-    return f"slots, {len(load_slots(path))} slots"
+    return f"slots, {count(len(load_slots(path)), 'slot')}"
 
 
 def _evolve(path: Path) -> str:
@@ -95,14 +98,16 @@ def _evolve(path: Path) -> str:
     n = len(cfg.searched)
     # pycma's own default population when the config names none: 4 + floor(3 ln n)
     pop = cfg.population if cfg.population is not None else f"{4 + int(3 * math.log(max(n, 1)))} (CMA-ES's default)"
-    return f"evolve config {cfg.name!r}, {n} parameters searched, {cfg.generations} generations of {pop}"
+    return (
+        f"evolve config {cfg.name!r}, {count(n, 'parameter')} searched, {count(cfg.generations, 'generation')} of {pop}"
+    )
 
 
 def _log(path: Path) -> str:
     from ..views.logs import read_log
 
     log = read_log(path)
-    return f"{log.kind} log, {len(log.entries)} rows, modules {', '.join(log.modules)}"
+    return f"{log.kind} log, {count(len(log.entries), 'row')}, {'module' if len(log.modules) == 1 else 'modules'} {', '.join(log.modules)}"
 
 
 CHECKERS: dict[str, Checker] = {

@@ -24,7 +24,11 @@ def register(sub: argparse._SubParsersAction) -> None:
         ),
     )
     p.add_argument(
-        "--replay", required=True, nargs="+", metavar="FILE", help="station CSV, module CSV(s) or recording (.jsonl)"
+        "--replay",
+        required=True,
+        nargs="+",
+        metavar="FILE|DIR",
+        help="station CSV, module CSV(s), recording (.jsonl) or a run's folder (twin run --out, demo)",
     )
     p.add_argument(
         "--host", default="127.0.0.1", help="address to listen on (default 127.0.0.1: this PC only; 0.0.0.0 opens it)"
@@ -84,7 +88,10 @@ def run(args: argparse.Namespace) -> int:
 
     if args.duration is not None and not args.duration > 0:
         raise ConfigError(f"expected a duration > 0 seconds, found {args.duration:g}", key="--duration")
-    station = RecordedStation.from_files(args.replay, speed=args.speed, loop=args.loop)
+    from ..views.run import run_files
+
+    files = [f for item in args.replay for f in run_files(item)]
+    station = RecordedStation.from_files(files, speed=args.speed, loop=args.loop)
     if args.start:
         station.seek(station.start_time + args.start, pause=False)
     from pathlib import Path
@@ -93,24 +100,37 @@ def run(args: argparse.Namespace) -> int:
     from ..twin.worldlog import WORLD_FILE, WorldLog
 
     genome = load_genome(args.genome) if args.genome else None
-    found = Path(args.replay[0]).parent / WORLD_FILE
+    first = Path(args.replay[0])
+    found = (first if first.is_dir() else first.parent) / WORLD_FILE
     world = WorldLog.load(args.world) if args.world else WorldLog.load(found) if found.is_file() else None
     server = open_dashboard(
         station,
         args.host,
         args.port,
         prog="vmcbraid station dashboard",
-        interval_ms=int(round(args.interval * 1000)),
+        interval_ms=round(args.interval * 1000),
         genome=genome,
         world_log=world,
     )
-    print(f"vmcbraid station dashboard on {server.url} (Ctrl-C to stop)", flush=True)
+    span = station.end_time - station.start_time
+    print(
+        f"vmcbraid station dashboard on {server.url} (Ctrl-C to stop): replaying {len(files)} "
+        f"{'file' if len(files) == 1 else 'files'}, {span:.0f} s recorded at {args.speed:g}x"
+        + (f", 3D poses from {found if not args.world else args.world}" if world is not None else ""),
+        flush=True,
+    )
     stop = threading.Event()
     try:
         with stop_on_signals(stop):
             wait_until_stopped(stop, args.duration)
     finally:
         server.stop()
+    at = station.now() - station.start_time
+    print(
+        f"vmcbraid station dashboard: stopped at {at:.0f} s of {span:.0f} s recorded"
+        + (" (the replay had reached its end)" if at >= span and not args.loop else ""),
+        flush=True,
+    )
     return 0
 
 

@@ -22,7 +22,9 @@ def register(sub: argparse._SubParsersAction) -> None:
             "Run the interactive-growth scenario (lamp on the left; L0, then L1 and L2 modules at the suggested "
             "leaves, one branch bent over, another L2 at the new suggestion) in the digital twin at a speed a "
             "person can watch, with the station's live dashboard on this PC. Each suggestion is printed as it "
-            "appears; at the end one line sums up the decisions. Ctrl-C stops it."
+            "appears; at the end one line sums up the decisions. Ctrl-C stops it. The run is kept in a fresh "
+            "folder runs/demo-YYYYmmdd-HHMMSS/ (module CSVs, station.csv, world.jsonl, summary.json, "
+            "structure.toml, connectivity.toml), which plot, export and station dashboard --replay open as it is."
         ),
     )
     p.add_argument(
@@ -55,7 +57,13 @@ def register(sub: argparse._SubParsersAction) -> None:
         help="dashboard port 0..65535 (default 8050, or a free one when it "
         "is busy; a port given here that is busy is an error; 0 picks a free one)",
     )
-    p.add_argument("--out", metavar="DIR", help="also write the module CSVs and state files there")
+    keep = p.add_mutually_exclusive_group()
+    keep.add_argument(
+        "--out",
+        metavar="DIR",
+        help="the folder the run is written to (default: a fresh runs/demo-YYYYmmdd-HHMMSS/ under the current folder)",
+    )
+    keep.add_argument("--no-out", action="store_true", help="keep nothing: the run's files go to a temporary folder")
     p.add_argument("--no-dashboard", action="store_true", help="only print (no web server)")
     p.add_argument(
         "--in-process",
@@ -66,6 +74,30 @@ def register(sub: argparse._SubParsersAction) -> None:
 
 
 DEFAULT_SPEED = 25.0
+RUNS_FOLDER = "runs"
+"""Where ``vmcbraid demo`` keeps its runs by default (under the current folder)."""
+
+
+def fresh_run_folder(prefix: str = "demo", parent: str | Path = RUNS_FOLDER, now: float | None = None) -> Path:
+    """A folder name that does not exist yet: ``runs/demo-YYYYmmdd-HHMMSS`` (local time), with
+    ``-2``, ``-3``, ... when two runs start within one second. Nothing is created."""
+    stamp = time.strftime("%Y%m%d-%H%M%S", time.localtime(now))
+    base = Path(parent) / f"{prefix}-{stamp}"
+    path, n = base, 1
+    while path.exists():
+        n += 1
+        path = base.with_name(f"{base.name}-{n}")
+    return path
+
+
+def open_commands(folder: Path) -> list[str]:
+    """The commands that open a kept run's folder as it is (printed by the demo at its end)."""
+    f = str(folder)
+    return [
+        f"vmcbraid station dashboard --replay {f}",
+        f"vmcbraid plot growth {f} -o {Path(f) / 'growth.png'}",
+        f"vmcbraid export {f} -o {Path(f) / 'plant.glb'}",
+    ]
 
 
 def fitting_speed(scenario_seconds: float, duration: float | None, speed: float | None) -> float:
@@ -80,8 +112,9 @@ def fitting_speed(scenario_seconds: float, duration: float | None, speed: float 
 
 
 def run(args: argparse.Namespace) -> int:
+    from ..files import atomic_write_text
     from ..twin.builtin import resolve_scenario
-    from ..twin.engine import Twin, connectivity_toml
+    from ..twin.engine import Twin, connectivity_toml, write_run_files
     from ..twin.scenario import builtin_scenario_text, parse_scenario
     from ..views.timefmt import clock_text
     from ._serve import open_dashboard
@@ -99,13 +132,17 @@ def run(args: argparse.Namespace) -> int:
         print(f"vmcbraid: warning: {warning}", file=sys.stderr, flush=True)
     speed = fitting_speed(sc.duration, args.duration, args.speed)
 
+    # the station's connectivity file in a temporary folder, copied into the run's folder at the end:
+    # nothing is created in the run's folder before the dashboard's port is known to work
     tmp = tempfile.TemporaryDirectory(prefix="vmcbraid-demo-")
+    kept = not args.no_out
+    out = (Path(args.out) if args.out else fresh_run_folder()) if kept else Path(tmp.name) / "run"
     station = twin = server = None
     try:
-        conn = Path(args.out or tmp.name) / "connectivity.toml"
+        conn = Path(tmp.name) / "connectivity.toml"
         initial = connectivity_toml({m.id: list(m.parents) for m in sc.modules})
         station = open_twin_station(
-            3 * sc.constants.wait_max + 1.0, args.out, conn, initial, prefer_station=not args.in_process
+            3 * sc.constants.wait_max + 1.0, str(out), conn, initial, prefer_station=not args.in_process
         )
         view = station.view
         world_log = LateWorldLog()
@@ -135,7 +172,7 @@ def run(args: argparse.Namespace) -> int:
 
         twin = Twin(
             sc,
-            out_dir=args.out,
+            out_dir=out,
             publisher_factory=station.publisher_factory,
             on_record=station.on_record,
             on_suggestion=on_suggestion,
@@ -153,6 +190,13 @@ def run(args: argparse.Namespace) -> int:
             print(f"vmcbraid demo: the modules publish over ZeroMQ to a station on {station.endpoint}", flush=True)
         else:
             print("vmcbraid demo: the dashboard reads the twin's records in-process (no station)", flush=True)
+        if kept:
+            print(
+                f"vmcbraid demo: writing the run to {out}/ (--out DIR for another folder, --no-out to keep nothing)",
+                flush=True,
+            )
+        else:
+            print("vmcbraid demo: keeping nothing (--no-out)", flush=True)
         if server is not None:
             print(f"vmcbraid demo: live dashboard on {server.url}  (open it in a browser; Ctrl-C stops)", flush=True)
 
@@ -188,10 +232,18 @@ def run(args: argparse.Namespace) -> int:
         if not twin.finished:
             twin.finish()
         summary = twin.summary()
+        if not over:
+            summary["interrupted"] = True
+        write_run_files(twin, out, summary)
+        atomic_write_text(out / "connectivity.toml", conn.read_text(encoding="utf-8"))
         ended = (
             "the whole scenario" if over else f"stopped at {clock_text(summary['time'])} of {clock_text(sc.duration)}"
         )
         print(f"vmcbraid demo: {ended}: {decisions_line(summary, sc)}", flush=True)
+        if kept:
+            print(f"vmcbraid demo: the run is kept in {out}/; open it with", flush=True)
+            for command in open_commands(out):
+                print(f"  {command}", flush=True)
         return 0  # Ctrl-C is how a demo is stopped
     finally:
         if server is not None:

@@ -25,9 +25,9 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("run", metavar="RUN", help="a station CSV, module CSV, recording (.jsonl) or a twin --out folder")
     p.add_argument(
         "--at",
-        required=True,
+        default="end",
         metavar="T",
-        help="seconds since the run's first record (as `vmcbraid plot --at`), or 'end' for the last record",
+        help="seconds (or mm:ss) since the run's first record, or 'end' for the last record (default)",
     )
     p.add_argument(
         "-o", "--output", required=True, metavar="OUT", help="output file: .glb, .obj, .ply, .graphml or .json"
@@ -59,18 +59,9 @@ def run(args: argparse.Namespace) -> int:
         raise ConfigError(
             f"unknown output format {suffix or '(no suffix)'!r}; expected one of {', '.join(EXPORT_FORMATS)}", key="-o"
         )
-    at: float | None
-    if args.at.strip().lower() == "end":
-        at = None
-    else:
-        try:
-            at = float(args.at)
-        except ValueError:
-            raise ConfigError(
-                f"expected seconds since the run's first record (or 'end'), found {args.at!r}", key="--at"
-            ) from None
-        if at != at:
-            raise ConfigError("expected a number of seconds, found nan", key="--at")
+    from ..views.timefmt import parse_time
+
+    at = None if args.at.strip().lower() == "end" else parse_time(args.at, key="--at")
     r = load_run(args.run, args.world)
     t = r.end if at is None else r.time_of(at)
     scene = r.scene(t, args.poses)

@@ -62,12 +62,14 @@ def figure_style(args: argparse.Namespace) -> FigureStyle:
 def register(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser(
         "plot",
-        help="figures from logs: the single-module figure and the growth figure (PNG, SVG, PDF)",
+        help="three figures: one module over time, the growth of a structure, a genome search (PNG, SVG, PDF)",
         description=(
-            "Draw the paper's figures from a module CSV (written by a node) or the station CSV "
-            "(written by the station, or by 'twin run --out DIR' as DIR/station.csv), from hardware and twin runs "
-            "alike. Works headless. The output format follows the suffix of -o: .png, .svg or .pdf. Sized for a "
-            "journal: --width 1col or 2col, --dpi, --font-size, --style. Times are seconds since the run's start."
+            "Draw the paper's figures: the single-module figure (plot module) and the growth figure (plot growth) "
+            "from a module CSV (written by a node), the station CSV (written by the station, or by 'twin run --out "
+            "DIR' and 'demo' as DIR/station.csv) or a run's folder, from hardware and twin runs alike; and the "
+            "evolution figure (plot evolution) of an 'evolve run' folder. Works headless. The output format follows "
+            "the suffix of -o: .png, .svg or .pdf. Sized for a journal: --width 1col or 2col, --dpi, --font-size, "
+            "--style. Times are seconds since the run's start."
         ),
     )
     kinds = p.add_subparsers(dest="figure", metavar="FIGURE", required=True)
@@ -81,7 +83,11 @@ def register(sub: argparse._SubParsersAction) -> None:
             "given; notable events of the log (restarts, faults) are marked."
         ),
     )
-    m.add_argument("log", metavar="LOG.csv", help="a module CSV or the station CSV")
+    m.add_argument(
+        "log",
+        metavar="LOG",
+        help="a module CSV, the station CSV or a run's folder (twin run --out, demo: the module's CSV in it)",
+    )
     m.add_argument(
         "--module", type=module_id, help="which module (needed when the log holds several, e.g. the station CSV)"
     )
@@ -101,7 +107,9 @@ def register(sub: argparse._SubParsersAction) -> None:
         description="The growth figure: one graph of the structure per snapshot time, from the station CSV.",
     )
     g.add_argument(
-        "log", metavar="STATION.csv", help="the station CSV (it knows which leaf each module is plugged into)"
+        "log",
+        metavar="STATION.csv|DIR",
+        help="the station CSV (it knows which leaf each module is plugged into), or a run's folder holding one",
     )
     g.add_argument(
         "--at",
@@ -134,28 +142,39 @@ def _slots(spec: str | None, log_path: str) -> tuple[list[Slot], str]:
 def run_module(args: argparse.Namespace) -> int:
     from ..views.figures import module_figure, module_records, save_figure
     from ..views.logs import read_log
+    from ..views.run import module_log_file
 
     style = figure_style(args)
-    log = read_log(args.log)
+    path = module_log_file(args.log, args.module)
+    log = read_log(path)
     records = module_records(log, args.module)
-    slots, where = _slots(args.slots, args.log)
+    slots, where = _slots(args.slots, str(path))
     fig = module_figure(records, slots, title=args.title, start_time=log.run_start, style=style)
     out = save_figure(fig, args.output, style)
-    print(f"wrote {out}: {records[0].module}, {len(records)} iterations from {args.log}{where}")
+    print(f"wrote {out}: {records[0].module}, {len(records)} iterations from {path}{where}")
     return 0
 
 
 def run_growth(args: argparse.Namespace) -> int:
-    from ..views.figures import growth_figure, parse_times, save_figure
+    from ..views.figures import growth_figure, save_figure
     from ..views.logs import read_log
+    from ..views.run import run_files
+    from ..views.timefmt import parse_times
 
     style = figure_style(args)
     at = parse_times(args.at) if args.at else None
-    log = read_log(args.log)
+    files = run_files(args.log)
+    if len(files) > 1:
+        raise ConfigError(
+            "the growth figure needs the station CSV (it knows which leaf each module is plugged into); "
+            "this folder has only module CSVs",
+            source=args.log,
+        )
+    log = read_log(files[0])
     fig = growth_figure(log, at, title=args.title, style=style)
     out = save_figure(fig, args.output, style)
     panels = sum(1 for ax in fig.axes if ax.get_visible()) - 1  # less the colour bar
-    print(f"wrote {out}: {panels} snapshots from {args.log}")
+    print(f"wrote {out}: {panels} snapshots from {files[0]}")
     return 0
 
 

@@ -84,8 +84,12 @@ def render_unit(
     argv: Sequence[str],
     supplementary: Sequence[str] = (),
     after_network: bool = True,
+    on_stop: str = "its current step",
 ) -> str:
-    """The text of a service unit running ``argv`` as ``user``."""
+    """The text of a service unit running ``argv`` as ``user``.
+
+    ``on_stop`` says what the program finishes on SIGTERM before it exits (the unit's comment).
+    """
     if not _USER.match(user):
         raise ConfigError(f"expected a user name (letters, digits, _ . -), found {user!r}", key="--user")
     if group is not None and not _USER.match(group):
@@ -110,7 +114,7 @@ def render_unit(
         "# restart after a crash, a kill -9 or any other exit; the program resumes from its files",
         "Restart=always",
         "RestartSec=2",
-        "# SIGTERM ends the program after what it is doing (the node: the current iteration)",
+        f"# SIGTERM ends the program after what it is doing ({on_stop})",
         "KillSignal=SIGTERM",
         "TimeoutStopSec=20",
         "",
@@ -192,6 +196,7 @@ def node_unit(args: argparse.Namespace) -> Unit:
         args.group,
         argv,
         supplementary=("gpio", "spi", "i2c"),
+        on_stop="the node: the current iteration",
     )
     return Unit(f"{args.name}.service", text)
 
@@ -211,7 +216,11 @@ def station_unit(args: argparse.Namespace) -> Unit:
     argv += list(args.extra or [])
     _check_command(argv)
     text = render_unit(
-        "vmc-braid station (telemetry, station CSV, growth advice)", args.user or default_user(), args.group, argv
+        "vmc-braid station (telemetry, station CSV, growth advice)",
+        args.user or default_user(),
+        args.group,
+        argv,
+        on_stop="the station: a last CSV row, then its files closed",
     )
     return Unit(f"{args.name}.service", text)
 

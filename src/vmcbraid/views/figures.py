@@ -387,33 +387,6 @@ def snapshot_times(log: Log, count: int = 4) -> list[float]:
     return sorted({p - t0 for p in picks})
 
 
-def parse_times(text: str, key: str = "--at") -> list[float]:
-    """``600,1200,20:00`` as seconds: plain seconds or ``mm:ss`` / ``h:mm:ss`` of run time."""
-    out = []
-    for item in (x.strip() for x in text.split(",")):
-        if not item:
-            continue
-        try:
-            parts = [float(p) for p in item.split(":")]
-            if len(parts) > 3 or any(p < 0 or p != p for p in parts):
-                raise ValueError
-            v = 0.0
-            for p in parts:
-                v = v * 60 + p
-        except ValueError:
-            raise ConfigError(
-                f"expected seconds or mm:ss separated by commas, e.g. 600,1200,30:00; found {item!r}", key=key
-            ) from None
-        out.append(v)
-    if not out or len(out) > 100 or not all(0.0 <= t <= 1e11 for t in out):
-        raise ConfigError(
-            f"expected 1 to 100 times (seconds or mm:ss, 0..1e11) separated by commas, e.g. 600,1200; "
-            f"found {text[:60]!r}",
-            key=key,
-        )
-    return out
-
-
 def _t_text(T: float, origin: float, short: bool = False) -> str:
     if is_run_time(origin):
         return f"t = {clock_text(T)}" if short else f"t = {clock_text(T)} ({T:g} s)"

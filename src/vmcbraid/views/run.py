@@ -23,6 +23,7 @@ from pathlib import Path
 
 from ..model.errors import ConfigError
 from ..telemetry.schema import IterationRecord
+from ..twin.stationlog import STATION_FILE
 from ..twin.worldlog import WORLD_FILE, WorldLog
 from .logs import LogEntry, read_log
 from .scene import AVERAGE_READINGS, Scene, averaged_accel, build_scene, tilt_failures
@@ -109,6 +110,49 @@ class Run:
         return build_scene(snap, world=world, poses=poses, failed=failed, accel=accel, time=t, start=self.start)
 
 
+RUN_WHAT = "a station CSV, a module CSV, a recording (.jsonl) or a run's folder (twin run --out, demo)"
+
+
+def run_files(path: str | os.PathLike[str]) -> list[Path]:
+    """The log files of ``RUN``: the file itself, or in a run's folder its ``station.csv`` when
+    there is one, else its module CSVs (the one rule for ``export``, ``plot`` and the replay).
+
+    Raises:
+        ConfigError: nothing to read there.
+    """
+    p = Path(path)
+    if p.is_dir():
+        station = p / STATION_FILE
+        if station.is_file():
+            return [station]
+        files = sorted(x for x in p.glob("*.csv") if x.is_file())
+        if not files:
+            raise ConfigError(f"no {STATION_FILE} and no module CSV in this folder; expected {RUN_WHAT}", source=str(p))
+        return files
+    if p.exists():
+        return [p]
+    raise ConfigError(f"no such file or folder; expected {RUN_WHAT}", source=str(p))
+
+
+def module_log_file(path: str | os.PathLike[str], module: str | None = None) -> Path:
+    """The one log to draw one module from: the file itself, or in a run's folder the module's
+    own CSV (``DIR/RPN2.csv``, with ``module``), else the folder's ``station.csv``, else its only CSV.
+
+    Raises:
+        ConfigError: the folder holds several module CSVs and no module was named.
+    """
+    p = Path(path)
+    if not p.is_dir():
+        return run_files(p)[0]
+    if module is not None and (p / f"{module}.csv").is_file():
+        return p / f"{module}.csv"
+    files = run_files(p)
+    if len(files) > 1:
+        names = ", ".join(f.stem for f in files[:8])
+        raise ConfigError(f"the folder holds several module CSVs ({names}); name one with --module", source=str(p))
+    return files[0]
+
+
 def load_run(path: str | os.PathLike[str], world: str | os.PathLike[str] | None = None) -> Run:
     """Read ``RUN`` (a log file or a twin output folder, see the module docstring).
 
@@ -117,29 +161,11 @@ def load_run(path: str | os.PathLike[str], world: str | os.PathLike[str] | None 
         world: a world log to use instead of the one found beside the log.
     """
     p = Path(path)
-    if p.is_dir():
-        station = p / "station.csv"
-        if station.is_file():
-            files = [station]
-        else:
-            files = sorted(x for x in p.glob("*.csv") if x.is_file())
-        if not files:
-            raise ConfigError(
-                "no station.csv and no module CSV in this folder; expected a twin --out folder or a log file",
-                source=str(p),
-            )
-        entries: list[LogEntry] = []
-        for f in files:
-            entries.extend(read_log(f).entries)
-        found = p / WORLD_FILE
-    elif p.exists():
-        entries = read_log(p).entries
-        found = p.parent / WORLD_FILE
-    else:
-        raise ConfigError(
-            "no such file or folder; expected a station CSV, a module CSV, a recording or a twin --out folder",
-            source=str(p),
-        )
+    files = run_files(p)
+    entries: list[LogEntry] = []
+    for f in files:
+        entries.extend(read_log(f).entries)
+    found = (p if p.is_dir() else p.parent) / WORLD_FILE
     wl = None
     if world is not None:
         wl = WorldLog.load(world)

@@ -15,6 +15,8 @@ from __future__ import annotations
 
 import time as _time
 
+from ..model.errors import ConfigError
+
 RUN_TIME_LIMIT = 1e9
 """Times below this (seconds) are run time (since the run's start), above it wall time."""
 
@@ -50,3 +52,48 @@ def axis_label(origin: float) -> str:
         return "time (s) since the run's start"
     zone = _time.strftime("%Z", _time.localtime(origin))
     return f"time (s) since {clock_text(origin)}{' ' + zone if zone else ''}"
+
+
+_TIME_EXAMPLE = "e.g. 600, 20:00 or 1:05:00"
+
+
+def parse_time(text: str, key: str = "--at") -> float:
+    """One run time as seconds: ``600`` (seconds, may be fractional), ``mm:ss`` or ``h:mm:ss``.
+
+    Minutes and seconds after a colon must be below 60 (``99:99`` is no time); only the
+    last part may be fractional.
+
+    Raises:
+        ConfigError: naming ``key`` and what was expected.
+    """
+    item = text.strip()
+    parts = item.split(":")
+    if len(parts) > 3 or not all(parts):
+        raise ConfigError(f"expected seconds, mm:ss or h:mm:ss ({_TIME_EXAMPLE}); found {item!r}", key=key)
+    try:
+        last = float(parts[-1])
+        whole = [int(p) for p in parts[:-1]]
+    except ValueError:
+        raise ConfigError(f"expected seconds, mm:ss or h:mm:ss ({_TIME_EXAMPLE}); found {item!r}", key=key) from None
+    if not (last >= 0.0) or last == float("inf") or any(p < 0 for p in whole):
+        raise ConfigError(f"expected a time of 0 or more ({_TIME_EXAMPLE}); found {item!r}", key=key)
+    if whole and last >= 60:
+        raise ConfigError(f"the seconds of {item!r} must be below 60 ({_TIME_EXAMPLE})", key=key)
+    if len(whole) == 2 and whole[1] >= 60:
+        raise ConfigError(f"the minutes of {item!r} must be below 60 ({_TIME_EXAMPLE})", key=key)
+    value = 0.0
+    for p in whole:
+        value = value * 60 + p
+    return value * 60 + last if whole else last
+
+
+def parse_times(text: str, key: str = "--at") -> list[float]:
+    """``600,1200,20:00`` as seconds: 1 to 100 times, each as :func:`parse_time` reads it."""
+    out = [parse_time(item, key) for item in text.split(",") if item.strip()]
+    if not out or len(out) > 100 or not all(t <= 1e11 for t in out):
+        raise ConfigError(
+            f"expected 1 to 100 times (seconds or mm:ss, 0..1e11) separated by commas, e.g. 600,1200; "
+            f"found {text[:60]!r}",
+            key=key,
+        )
+    return out
