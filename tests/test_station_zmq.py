@@ -294,3 +294,60 @@ def test_station_says_when_the_plant_has_more_free_leaves_than_one_over_sigma(
     finally:
         pub.close()
         station.close()
+
+
+@pytest.mark.timeout(240)
+def test_a_correct_twin_run_replayed_through_a_station_raises_no_connectivity_alarm(endpoint, tmp_path, caplog):
+    """The interactive growth (modules braided on at the suggested leaves, one branch bent over)
+    run in the twin, then its module records published in their order over ZeroMQ to a real
+    station holding the twin's own connectivity file: the station infers every link the file
+    has and never reports a disagreement. (A leaf's R changes at every iteration, as its vessel
+    follows a noisy small S; matching each record with the parent's record nearest in time
+    raised a false alarm on RPN3 here.)"""
+    import vmcbraid
+    from vmcbraid.views.logs import read_log
+
+    run = vmcbraid.run_scenario("interactive-growth", out=tmp_path / "run")
+    records = sorted(
+        (e.record for f in sorted(run.out.glob("RPN*.csv")) for e in read_log(f).entries), key=lambda r: r.time
+    )
+    conn = run.out / "connectivity.toml"
+    assert "RPN4" in conn.read_text()
+    station = Station(
+        StationConfig(endpoint=endpoint, interval=0.2, infer_every=0.2, connectivity_path=conn, max_rate=0.0)
+    )
+    pubs = {m: ZmqPublisher(endpoint) for m in sorted({r.module for r in records})}
+    links_seen: set[tuple[str, str]] = set()
+    rpn3_from = min(r.time for r in records if r.module == "RPN3") + 60.0
+    rpn3_found: list[bool] = []  # per chunk once RPN3 has been on for a minute: its link inferred
+    try:
+        wait_for(
+            lambda: (
+                station.poll(0.05),
+                [p.heartbeat(m, "b", 0, 0.0) for m, p in pubs.items()],
+                all(p.subscribed for p in pubs.values()),
+            )[2],
+            what="subscriptions",
+        )
+        with caplog.at_level("WARNING", logger="vmcbraid.station"):
+            chunk = 120  # about 30 s of the run (4 modules, one record each per second or so)
+            for k in range(0, len(records), chunk):
+                for r in records[k : k + chunk]:
+                    pubs[r.module].publish(r)
+                end = time.monotonic() + 0.3  # at least one inference round (every 0.2 s) per chunk
+                while time.monotonic() < end:
+                    station.poll(0.05)
+                    assert station.disagreements == [], (records[k].time, station.disagreements)
+                links = {(link.child, link.leaf) for link in station.inferred_links()}
+                links_seen |= links
+                if records[k].time >= rpn3_from:
+                    rpn3_found.append(("RPN3", "RPN2-2") in links)
+        assert "connectivity:" not in caplog.text
+        assert len(rpn3_found) > 20 and sum(rpn3_found) >= 0.9 * len(rpn3_found)  # the inference kept running
+        final = {(link.child, link.leaf) for link in station.inferred_links()}
+        assert final == {("RPN2", "RPN1-1"), ("RPN3", "RPN2-2"), ("RPN4", "RPN2-1")}
+        assert links_seen == final  # never a link the file does not have
+    finally:
+        for p in pubs.values():
+            p.close()
+        station.close()

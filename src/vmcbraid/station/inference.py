@@ -6,7 +6,7 @@ sends to that parent, ``S_out[p]``, is what the parent reads at that leaf, ``S[i
 pass through the PWM wires (about ±0.01) and arrive a little later, so the match is made
 over a window of recent records aligned by time: the error of a candidate is the mean,
 over the child's records, of the larger of the two differences against the parent's
-record nearest in time. Candidates are paired one to one, best first, up to a tolerance.
+records around the child's (the best of them for each value, see :func:`_mismatch`). Candidates are paired one to one, best first, up to a tolerance.
 Pure: no I/O.
 """
 
@@ -73,14 +73,18 @@ def infer_links(
     # occupied leaf ports sorted by the R they send now
     leaves = sorted((r.R_out[i], m, i) for m, r in latest.items() for i in range(len(r.R_out)) if r.child_connected[i])
     values = [v for v, _, _ in leaves]
+    # candidates: leaves sending about what the child receives now. A leaf's R changes from one
+    # iteration to the next (its vessel follows a noisy S), and the parent may have iterated
+    # since the child read it: the band is wide, in proportion to R (few leaves carry a large R)
     wide = 3 * tolerance
     scored: list[tuple[float, str, int, str, int, int]] = []  # error, child, p, parent module, leaf, samples
     for m, r in latest.items():
         for p, connected in enumerate(r.parent_connected):
-            if not connected or r.R_in[p] is None:
+            r_in = r.R_in[p]
+            if not connected or r_in is None:
                 continue
-            lo = bisect.bisect_left(values, r.R_in[p] - wide)
-            hi = bisect.bisect_right(values, r.R_in[p] + wide)
+            lo = bisect.bisect_left(values, min(r_in - wide, r_in / 2))
+            hi = bisect.bisect_right(values, max(r_in + wide, 2 * r_in))
             for _, n, i in leaves[lo:hi]:
                 if n == m:
                     continue
@@ -110,22 +114,34 @@ def infer_links(
 def _mismatch(
     child: Sequence[IterationRecord], p: int, parent: Sequence[IterationRecord], parent_times: list[float], i: int
 ) -> tuple[float, int]:
+    """Mean mismatch of the child's parent port ``p`` against the parent's leaf ``i``.
+
+    A module reads its inputs and sends its outputs at its record's time, and a value takes a
+    moment to cross the wire (the PWM receiver's averaging). So the R the child read is what
+    the parent sent at one of its last records before the child's time, and the S the child
+    sent is what the parent read at one of its first records after it. Each child record is
+    compared with the parent's records around its time (two before and one after for R, one
+    before and two after for S, as the clocks of separate Pis are only roughly aligned) and
+    the best match of each value is taken: values change at every iteration (a vessel follows
+    a noisy small S), so the record merely nearest in time is often the wrong one. Child
+    records older than the parent's window are not compared.
+    """
     total, k = 0.0, 0
+    n = len(parent)
     for rc in child:
         r_in = rc.R_in[p]
         if r_in is None:
             continue
-        j = bisect.bisect_left(parent_times, rc.time)
-        # the parent record nearest in time
-        if j == len(parent_times) or (j > 0 and rc.time - parent_times[j - 1] <= parent_times[j] - rc.time):
-            j -= 1
-        rp = parent[j]
-        if not rp.child_connected[i]:
-            continue
-        e = abs(r_in - rp.R_out[i])
+        j = bisect.bisect_right(parent_times, rc.time)  # parent[j - 1] is the last at or before
+        if j == 0:
+            continue  # older than the parent's window: what it was sent then is not known
+        # a leaf sends its R whether or not a child is plugged in (the child just plugged in
+        # reads what went to the free tip); the S it reads is the child's only once it sees it
+        e = min(abs(r_in - parent[x].R_out[i]) for x in (j - 2, j - 1, j) if 0 <= x < n)
         s_out = rc.S_out[p]
-        if s_out is not None:
-            e = max(e, abs(s_out - rp.S[i]))
+        read = [parent[x].S[i] for x in (j - 1, j, j + 1) if x < n and parent[x].child_connected[i]]
+        if s_out is not None and read:
+            e = max(e, min(abs(s_out - v) for v in read))
         total += e
         k += 1
     return (total / k if k else 1.0), k
