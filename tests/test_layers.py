@@ -8,7 +8,7 @@ import pytest
 
 SRC = Path(__file__).resolve().parents[1] / "src" / "vmcbraid"
 # lowest first; a module may import its own layer and any lower one
-LAYERS = ["model", "files", "telemetry", "hardware", "node", "twin", "views", "station", "evolve", "api", "cli"]
+LAYERS = ["model", "files", "telemetry", "hardware", "node", "twin", "views", "station", "evolve", "calibrate", "api", "cli"]
 PURE_ALLOWED = {
     "__future__",
     "collections",

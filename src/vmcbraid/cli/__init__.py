@@ -49,6 +49,8 @@ _EXTRAS = {
     "astral": "twin",
     "cma": "evolve",
     "distributed": "evolve",
+    "scipy": "calibrate",
+    "threadpoolctl": "calibrate",
 }
 
 _COMMANDS = [_solve, _check, _node, _station, _keys, _plot, _export, _twin, _demo, _evolve]

@@ -107,6 +107,9 @@ def register(sub: argparse._SubParsersAction) -> None:
     )
     ls.add_argument("--json", action="store_true", help="print one JSON object (scenarios and genomes)")
     ls.set_defaults(handler=list_builtin)
+    from . import _calibrate
+
+    _calibrate.register(tsub)
     p.set_defaults(handler=lambda args: (p.print_help(), 2)[1])
 
 

@@ -97,7 +97,13 @@ class FaithfulWiring:
         self._wires: dict[tuple[str, int], Any] = {}  # the live wires of those (both boards up)
 
     def _environment(self, mid: str) -> tuple[list[list[float]], list[float]]:
-        light = np.clip(self.world.light(mid), 0.0, 1.0).tolist()
+        level = np.clip(self.world.light(mid), 0.0, 1.0)
+        sensors = self.scenario.sensors
+        for leaf in (1, 2):  # a response other than the calibrated one (the shipped wiring: dark 0, bright 1)
+            pr = sensors.photoresistor(f"{mid}-{leaf}")
+            if pr is not None:
+                level[leaf - 1] = np.clip(np.asarray(pr.offset) + np.asarray(pr.gain) * level[leaf - 1], 0.0, 1.0)
+        light = level.tolist()
         theta = [(1.0 - phi) * 180.0 for phi in self.world.tilt(mid)]
         return light, theta
 

@@ -107,11 +107,28 @@ class AutoGrow:
 
 
 @dataclass(frozen=True, slots=True)
+class Photoresistor:
+    """How a leaf's 4 photoresistors really respond, against the calibration the node uses:
+    ``raw = dark + offset + gain·level·(bright − dark)`` per sensor (the node still calibrates
+    with its ``dark`` and ``bright``, so a gain of 0.8 reads 80 % of the light). The default,
+    gain 1 and offset 0, is a perfectly calibrated sensor."""
+
+    gain: tuple[float, float, float, float] = (1.0, 1.0, 1.0, 1.0)
+    offset: tuple[float, float, float, float] = (0.0, 0.0, 0.0, 0.0)
+
+
+@dataclass(frozen=True, slots=True)
 class SensorModel:
-    """Sensor noise: ``light_noise`` on each raw ADC fraction, ``accel_noise`` in g per axis."""
+    """Sensor noise: ``light_noise`` on each raw ADC fraction, ``accel_noise`` in g per axis;
+    ``photoresistors``: per leaf port (``RPN1-2``), a response other than the calibrated one."""
 
     light_noise: float = 0.004
     accel_noise: float = 0.01
+    photoresistors: Mapping[str, Photoresistor] = field(default_factory=dict)
+
+    def photoresistor(self, port: str) -> Photoresistor | None:
+        """The response of the leaf port's sensors (None: calibrated exactly)."""
+        return self.photoresistors.get(port)
 
 
 @dataclass(slots=True)
@@ -278,11 +295,30 @@ def _link(t: Table) -> LinkModel:
     )
 
 
+GAIN_LIMIT = 10.0
+"""The largest photoresistor gain a scenario may give (``sensors.photoresistor.PORT.gain``)."""
+
+
 def _sensors(t: Table) -> SensorModel:
-    t.only({"light_noise", "accel_noise"})
+    t.only({"light_noise", "accel_noise", "photoresistor"})
+    responses: dict[str, Photoresistor] = {}
+    if "photoresistor" in t:
+        pt = t.table("photoresistor")
+        for port in pt:
+            try:
+                LeafPort.parse(port)
+            except StructureError as exc:
+                raise pt.error(f"the key must be a leaf port: {exc.message}", port) from None
+            lt = pt.table(port)
+            lt.only({"gain", "offset"})
+            responses[port] = Photoresistor(
+                gain=lt.numbers("gain", 4, (1.0,) * 4, low=0.0, high=GAIN_LIMIT, low_open=True),  # type: ignore[arg-type]
+                offset=lt.numbers("offset", 4, (0.0,) * 4, low=-1.0, high=1.0),  # type: ignore[arg-type]
+            )
     return SensorModel(
         light_noise=t.number("light_noise", 0.004, low=0.0, high=0.5),
         accel_noise=t.number("accel_noise", 0.01, low=0.0, high=0.5),
+        photoresistors=responses,
     )
 
 

@@ -42,6 +42,8 @@ class TwinLight:
         noise: standard deviation of the noise on each raw ADC fraction.
         dark, bright: per photoresistor, the ADC fraction in the dark and in full light
             (the calibration the module would have).
+        gain, offset: per photoresistor, how it really responds against that calibration
+            (``raw = dark + offset + gain·level·(bright − dark)``; None: exactly calibrated).
 
     Attributes:
         failed: make :meth:`read` raise :class:`SensorError` (a broken sensor).
@@ -56,6 +58,8 @@ class TwinLight:
         noise: float = 0.004,
         dark: tuple[float, float, float, float] = (DARK, DARK, DARK, DARK),
         bright: tuple[float, float, float, float] = (BRIGHT, BRIGHT, BRIGHT, BRIGHT),
+        gain: tuple[float, float, float, float] | None = None,
+        offset: tuple[float, float, float, float] | None = None,
     ) -> None:
         self.world = world
         self.module = module
@@ -64,6 +68,8 @@ class TwinLight:
         self.noise = noise
         self.dark = dark
         self.bright = bright
+        self.gain = gain
+        self.offset = offset
         self.failed = False
 
     def read(self) -> LightReading:
@@ -73,11 +79,15 @@ class TwinLight:
         raw = []
         cal = []
         gauss = self.rng.gauss
+        gain, offset = self.gain, self.offset
         for k in range(4):
             lv = levels[k]
             lv = 1.0 if lv > 1.0 else lv
             d, b = self.dark[k], self.bright[k]
-            r = d + lv * (b - d)
+            if gain is None and offset is None:
+                r = d + lv * (b - d)
+            else:
+                r = d + (offset[k] if offset else 0.0) + (gain[k] if gain else 1.0) * lv * (b - d)
             if self.noise > 0.0:
                 r += gauss(0.0, self.noise)
             r = round(min(max(r, 0.0), 1.0) * ADC_LEVELS) / ADC_LEVELS

@@ -111,6 +111,13 @@ class _FastModule:
     generation: int = 0  # bumped when the node stops, so its scheduled iterations are dropped
 
 
+def _response(sc: Scenario, port: str) -> dict[str, Any]:
+    """The keyword arguments of :class:`TwinLight` for the scenario's response of ``port``'s
+    photoresistors (none: calibrated exactly)."""
+    pr = sc.sensors.photoresistor(port)
+    return {} if pr is None else {"gain": pr.gain, "offset": pr.offset}
+
+
 class FastWiring:
     """Fast wiring: one :class:`VirtualClock`, :class:`FastLink` wires, a heap of iterations.
 
@@ -145,7 +152,10 @@ class FastWiring:
             parent_links = [FastLink(self.clock, sc.link, links_rng, f"{mid} parent {k}") for k in (1, 2, 3)]
             leaf_links = [FastLink(self.clock, sc.link, links_rng, f"{mid} leaf {k}") for k in (1, 2)]
             sens_rng = random.Random(f"{sc.seed}:{mid}:sensors")
-            lights = [TwinLight(self.world, mid, k, sens_rng, sc.sensors.light_noise) for k in (1, 2)]
+            lights = [
+                TwinLight(self.world, mid, k, sens_rng, sc.sensors.light_noise, **_response(sc, f"{mid}-{k}"))
+                for k in (1, 2)
+            ]
             tilts = [TwinTilt(self.world, mid, k, sens_rng, sc.sensors.accel_noise) for k in (1, 2)]
             m = self._modules[mid] = _FastModule(parent_links, leaf_links, lights, tilts, rng)
         return m

@@ -1,0 +1,113 @@
+"""``vmcbraid twin from-run``, ``twin fit`` and ``twin compare``: the twin from the plant's own logs (docs/calibrate.md)."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+
+from ._args import integer
+
+
+def register(tsub: argparse._SubParsersAction) -> None:
+    """Add the three subcommands to ``vmcbraid twin``."""
+    fr = tsub.add_parser(
+        "from-run",
+        help="turn a recorded run into a scenario that re-enacts it",
+        description=(
+            "Turn a recorded run -- a folder of module CSVs (the Pis' logs, or 'twin run --out'), or a station CSV with "
+            "its connectivity file -- into a scenario (a story): the recorded genome and constants, the modules at the "
+            "recorded times and leaves, unplugs, replugs, crashes, restarts and tilts as events, the room taken from "
+            "--environment. See docs/calibrate.md."
+        ),
+    )
+    fr.add_argument("run", metavar="RUN", help="the run's folder, or a module or station CSV")
+    fr.add_argument("-o", "--out", metavar="STORY.toml", required=True, help="the scenario to write")
+    fr.add_argument(
+        "--environment",
+        metavar="SCENARIO",
+        help="take the room (lamps, shades, room light, links, sensors, their events) from this scenario "
+        "(a file or a built-in name); default: an empty room",
+    )
+    fr.add_argument(
+        "--connectivity", metavar="FILE", help="the station's connectivity file (default: RUN's own, if any)"
+    )
+    fr.add_argument(
+        "--genome",
+        metavar="GENOME.toml",
+        help="the genome the run was grown with, if not the scenario's or the paper's",
+    )
+    fr.add_argument(
+        "--seed",
+        type=integer(0, 2**63 - 1),
+        default=None,
+        help="the story's seed (default: the environment scenario's; a re-enactment of a twin's run with its own "
+        "seed draws much of the same noise)",
+    )
+    fr.set_defaults(handler=from_run)
+
+    cp = tsub.add_parser(
+        "compare",
+        help="the reality gap between two runs of one story",
+        description=(
+            "Compare two runs of one story (a recording and the twin's re-enactment of it, or two twin runs): the "
+            "growth decisions that agree, the time between corresponding growths, the rank correlation of the free "
+            "leaves' R over time, each phase's shares side by side, the RMS of R and V per module, and the gap score "
+            "defined in docs/calibrate.md."
+        ),
+    )
+    cp.add_argument("a", metavar="A", help="a run's folder, or a module or station CSV")
+    cp.add_argument("b", metavar="B", help="the other run")
+    cp.add_argument("--json", action="store_true", help="print the gap as JSON (format vmcbraid.gap)")
+    cp.add_argument("-o", "--out", metavar="FIG", help="also draw the gap (PNG, SVG or PDF)")
+    cp.set_defaults(handler=compare)
+
+
+def from_run(args: argparse.Namespace) -> int:
+    from ..calibrate.recording import load_recording
+    from ..calibrate.story import build_story
+    from ..files import atomic_write_text
+    from ..twin.builtin import resolve_scenario
+
+    rec = load_recording(args.run, args.connectivity)
+    env = resolve_scenario(args.environment) if args.environment else None
+    story = build_story(rec, env, args.genome, seed=args.seed)
+    text = story.to_toml(Path(args.out).stem)
+    story.scenario()  # what is written must read back as a scenario
+    atomic_write_text(args.out, text)
+    for gap in rec.gaps:
+        print(
+            f"vmcbraid twin: {gap.where()}: {gap.module}: {gap.text} ({gap.start:.1f}-{gap.end:.1f} s)", file=sys.stderr
+        )
+    n_events = sum(1 for e in story.events if e.table is None)
+    print(
+        f"vmcbraid twin: {args.out}: {len(story.modules)} modules, {n_events} recorded events over {story.duration:.0f} s"
+        f" (genome {rec.genome_checksum})"
+    )
+    return 0
+
+
+def _view(path: str):  # type: ignore[no-untyped-def]
+    from ..calibrate.gap import view_of_recording
+    from ..calibrate.recording import load_recording
+
+    return view_of_recording(load_recording(path), path)
+
+
+def compare(args: argparse.Namespace) -> int:
+    from ..calibrate.gap import compare as gap_of
+    from ..calibrate.gap import gap_figure, gap_text
+
+    a, b = _view(args.a), _view(args.b)
+    gap = gap_of(a, b)
+    if args.out:
+        from ..views.figures import save_figure
+
+        save_figure(gap_figure(gap, a, b), args.out)
+    if args.json:
+        json.dump(gap.to_json(), sys.stdout, indent=2)
+        sys.stdout.write("\n")
+    else:
+        print(gap_text(gap))
+    return 0

@@ -1,0 +1,303 @@
+"""A recording becomes a story (``twin from-run``), bad recordings are located, and the
+reality gap (``twin compare``) between runs of one story."""
+
+from __future__ import annotations
+
+import json
+import shutil
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from vmcbraid.calibrate.gap import compare, view_of_recording
+from vmcbraid.calibrate.recording import load_recording
+from vmcbraid.calibrate.story import build_story
+from vmcbraid.cli import main
+from vmcbraid.model import ConfigError
+from vmcbraid.twin.engine import Twin, write_run_files
+from vmcbraid.twin.scenario import parse_scenario
+
+ROOM = """
+[link]
+latency = 0.05
+noise = 0.003
+quantisation = 0.001
+
+[environment]
+ambient = 0.25
+
+[[environment.lamp]]
+id = "left"
+position = [-1.5, 0.0, 1.2]
+direction = [1.0, 0.0, -0.2]
+intensity = 0.8
+beam_width = 70.0
+"""
+
+STORY = (
+    """
+format = "vmcbraid.scenario"
+version = 1
+name = "story-test"
+duration = 240.0
+seed = 11
+genome = "paper"
+
+[constants]
+l_max = 16
+wait_min = 0.5
+wait_max = 1.5
+"""
+    + ROOM
+    + """
+[[module]]
+id = "RPN1"
+level = "L0"
+
+[[module]]
+id = "RPN2"
+level = "L1"
+parent = "RPN1-1"
+
+[[event]]
+at = 60.0
+action = "add_module"
+id = "RPN3"
+level = "L2"
+parent = "RPN2-2"
+
+[[event]]
+at = 100.0
+action = "tilt"
+module = "RPN3"
+lean = 60.0
+lean_azimuth = 90.0
+
+[[event]]
+at = 130.0
+action = "unplug"
+module = "RPN3"
+
+[[event]]
+at = 150.0
+action = "replug"
+module = "RPN3"
+
+[[event]]
+at = 170.0
+action = "crash"
+module = "RPN2"
+down = 20.0
+"""
+)
+
+
+def run_scenario(text: str, out: Path, source: str = "story-test.toml") -> Twin:
+    sc = parse_scenario(text, source)
+    tw = Twin(sc, out_dir=out, connectivity_path=out / "connectivity.toml")
+    try:
+        tw.run()
+        write_run_files(tw, out, tw.summary())
+    finally:
+        tw.close()
+    return tw
+
+
+@pytest.fixture(scope="module")
+def recorded(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    out = tmp_path_factory.mktemp("run") / "run"
+    run_scenario(STORY, out)
+    return out
+
+
+def copy_run(src: Path, dst: Path) -> Path:
+    shutil.copytree(src, dst)
+    return dst
+
+
+def test_a_twin_run_becomes_the_story_that_made_it(recorded: Path) -> None:
+    rec = load_recording(recorded)
+    assert list(rec.modules) == ["RPN1", "RPN2", "RPN3"]
+    assert rec.genome_checksum == parse_scenario(STORY, "x").genome.checksum()
+    env = parse_scenario(STORY, "story-test.toml")
+    story = build_story(rec, env)
+    sc = story.scenario()
+    # constants as the scenario had them, read from the records alone
+    assert sc.constants.sigma == 1 / 16 and sc.constants.R0 == 1.0 and sc.constants.V0 == 1.0
+    assert 0.45 < sc.constants.wait_min < 0.55 and 1.45 < sc.constants.wait_max < 1.56
+    assert [m.id for m in sc.modules] == ["RPN1", "RPN2"]
+    assert sc.modules[1].parents == ["RPN1-1"] and sc.modules[1].level == "L1"
+    by_action: dict[str, list] = {}
+    for ev in sc.events:
+        by_action.setdefault(ev.action, []).append(ev)
+    add = by_action["add_module"][0]
+    assert add.params["id"] == "RPN3" and add.params["parent"] == ["RPN2-2"] and add.params["level"] == "L2"
+    assert 59.0 < add.at < 61.6
+    tilt = by_action["tilt"][0]
+    assert tilt.params["module"] == "RPN3" and 99.0 < tilt.at < 101.6
+    assert abs(tilt.params["lean"] - 60.0) < 1.0 and abs(tilt.params["lean_azimuth"] - 90.0) < 1.5
+    (unplug,) = by_action["unplug"]
+    (replug,) = by_action["replug"]
+    assert unplug.params == {"module": "RPN3", "port": "RPN2-2"} and 129.0 < unplug.at < 131.6
+    assert replug.params == {"module": "RPN3", "port": "RPN2-2"} and 149.0 < replug.at < 151.6
+    (crash,) = by_action["crash"]
+    assert crash.params["module"] == "RPN2" and 169.0 < crash.at < 171.6 and 18.0 < crash.params["down"] < 22.5
+    # the room's lamp came with the environment scenario
+    assert sc.environment.lamps["left"].position == (-1.5, 0.0, 1.2)
+
+
+def test_from_run_writes_a_scenario_that_reenacts_the_recording(recorded: Path, tmp_path: Path) -> None:
+    env = tmp_path / "room.toml"
+    env.write_text(STORY, encoding="utf-8")
+    story = tmp_path / "story.toml"
+    assert main(["twin", "from-run", str(recorded), "-o", str(story), "--environment", str(env), "--seed", "3"]) == 0
+    text = story.read_text(encoding="utf-8")
+    assert "recorded:" in text and "seed = 3" in text
+    again = tmp_path / "again"
+    assert main(["twin", "run", str(story), "--out", str(again), "--no-progress"]) == 0
+    a, b = view_of_recording(load_recording(recorded)), view_of_recording(load_recording(again))
+    gap = compare(a, b)
+    assert gap.agreement == 1.0 and [g[3] for g in gap.growths] == [g[4] for g in gap.growths] == ["RPN2-2"]
+    assert gap.score < 0.05
+
+
+def test_compare_a_run_with_itself_and_with_another_room(recorded: Path, tmp_path: Path, capsys) -> None:
+    view = view_of_recording(load_recording(recorded))
+    same = compare(view, view)
+    assert same.score == 0.0 and same.agreement == 1.0 and same.rank_correlation == 1.0
+    assert all(p.distance == 0.0 for p in same.phases) and all(v["R"] == 0.0 for v in same.rms.values())
+    other = tmp_path / "other"
+    run_scenario(
+        STORY.replace("position = [-1.5, 0.0, 1.2]", "position = [1.5, 0.0, 1.2]").replace(
+            "[1.0, 0.0, -0.2]", "[-1.0, 0.0, -0.2]"
+        ),
+        other,
+    )
+    fig = tmp_path / "gap.png"
+    assert main(["twin", "compare", str(recorded), str(other), "--json", "-o", str(fig)]) == 0
+    out = json.loads(capsys.readouterr().out)
+    assert out["format"] == "vmcbraid.gap" and fig.stat().st_size > 10_000
+    # the lamp on the other side: the leaves swap places, so the gap is far from 0
+    assert out["score"] > 0.1 and out["rank_correlation"]["mean"] < 0.5
+    assert out["phases"][0]["distance"] > 0.1
+
+
+# --- bad recordings: a located error or a stated gap, never a silent fit -------------------------
+
+
+def _rewrite(path: Path, edit) -> None:  # type: ignore[no-untyped-def]
+    lines = path.read_text(encoding="utf-8").splitlines(keepends=True)
+    path.write_text("".join(edit(lines)), encoding="utf-8")
+
+
+def test_a_missing_module_is_located(recorded: Path, tmp_path: Path) -> None:
+    run = copy_run(recorded, tmp_path / "run")
+    (run / "RPN2.csv").unlink()
+    (run / "connectivity.toml").unlink()
+    with pytest.raises(ConfigError) as err:
+        load_recording(run)
+    msg = str(err.value)
+    assert "RPN3.csv:" in msg and "missing" in msg and "parent_connected_1" in msg
+
+
+def test_a_module_the_connectivity_file_names_without_a_log(recorded: Path, tmp_path: Path) -> None:
+    run = copy_run(recorded, tmp_path / "run")
+    _rewrite(run / "connectivity.toml", lambda ls: ls + ['\n[[module]]\nid = "RPN7"\nparent = ["RPN1-2"]\n'])
+    with pytest.raises(ConfigError) as err:
+        load_recording(run)
+    assert "connectivity.toml" in str(err.value) and "RPN7" in str(err.value) and "no log" in str(err.value)
+
+
+def test_missing_rows_are_a_stated_gap(recorded: Path, tmp_path: Path) -> None:
+    run = copy_run(recorded, tmp_path / "run")
+    _rewrite(run / "RPN1.csv", lambda ls: ls[:40] + ls[60:])
+    rec = load_recording(run)
+    (gap,) = rec.gaps
+    assert gap.module == "RPN1" and gap.line == 41 and "20 iterations missing" in gap.text
+    assert gap.where().endswith("RPN1.csv:41")
+
+
+def test_a_restart_is_story_not_a_gap(recorded: Path) -> None:
+    rec = load_recording(recorded)
+    assert len(rec.modules["RPN2"].boots) == 2 and not rec.gaps
+
+
+def test_a_clock_step_is_located(recorded: Path, tmp_path: Path) -> None:
+    run = copy_run(recorded, tmp_path / "run")
+
+    def step(lines: list[str]) -> list[str]:
+        out = lines[:50]
+        for ln in lines[50:]:
+            t, rest = ln.split(",", 1)
+            out.append(f"{float(t) + 3600.0!r},{rest}")
+        return out
+
+    _rewrite(run / "RPN1.csv", step)
+    with pytest.raises(ConfigError) as err:
+        load_recording(run)
+    assert "RPN1.csv:51" in str(err.value) and "clock" in str(err.value)
+
+
+def test_an_unknown_id_is_located(recorded: Path, tmp_path: Path) -> None:
+    run = copy_run(recorded, tmp_path / "run")
+    (run / "RPN2.csv").rename(run / "RPN9.csv")
+    with pytest.raises(ConfigError) as err:
+        load_recording(run)
+    assert "RPN9.csv:2" in str(err.value) and "unknown id" in str(err.value)
+
+
+def test_a_connectivity_file_that_disagrees_is_located(recorded: Path, tmp_path: Path) -> None:
+    run = copy_run(recorded, tmp_path / "run")
+    _rewrite(run / "connectivity.toml", lambda ls: [ln.replace('"RPN2-2"', '"RPN2-1"') for ln in ls])
+    with pytest.raises(ConfigError) as err:
+        load_recording(run)
+    msg = str(err.value)
+    assert "connectivity.toml:" in msg and "RPN3" in msg and "RPN2-2" in msg and "disagrees" in msg
+
+
+def test_a_run_of_another_genome_is_refused(recorded: Path, tmp_path: Path) -> None:
+    other = tmp_path / "other"
+    genome = "[genome]\nomega_c = 0.1\nomega_phi = 0.4\nomega_lambda = 0.5\nrho_c = 0.9\nrho_phi = 0.1\nrho_lambda = 0.0\nalpha = 0.9\nbeta = 2.0\n"
+    run_scenario(STORY.replace('genome = "paper"\n', "").replace("[constants]", genome + "\n[constants]"), other)
+    env = parse_scenario(STORY, "story-test.toml")
+    with pytest.raises(ConfigError) as err:
+        build_story(load_recording(other), env)
+    assert "another genome" in str(err.value) and "--genome" in str(err.value)
+    # a run whose modules disagree on the genome is one no story tells
+    run = copy_run(recorded, tmp_path / "mixed")
+    shutil.copy(other / "RPN3.csv", run / "RPN3.csv")
+    with pytest.raises(ConfigError) as err:
+        load_recording(run)
+    assert "mixes genomes" in str(err.value)
+
+
+def test_the_photoresistors_response_in_a_scenario(tmp_path: Path) -> None:
+    base = STORY.replace("duration = 240.0", "duration = 30.0").split("[[event]]")[0]
+    plain = tmp_path / "plain"
+    run_scenario(base, plain)
+    same = tmp_path / "same"
+    run_scenario(
+        base.replace(
+            "[environment]",
+            "[sensors.photoresistor.RPN1-1]\ngain = [1, 1, 1, 1]\noffset = [0, 0, 0, 0]\n\n[environment]",
+        ),
+        same,
+    )
+    a = load_recording(plain).modules["RPN1"]
+    b = load_recording(same).modules["RPN1"]
+    assert np.array_equal(a.raw, b.raw) and np.array_equal(a.S, b.S)  # gain 1, offset 0: bit-identical
+    half = tmp_path / "half"
+    run_scenario(
+        base.replace("[environment]", "[sensors.photoresistor.RPN1-1]\ngain = [0.5, 1, 1, 1]\n\n[environment]"), half
+    )
+    c = load_recording(half).modules["RPN1"]
+    # the node still calibrates with 0.05..0.9, so sensor 1 of leaf 1 reads half the light
+    assert np.allclose((c.raw[:, 0, 0] - 0.05), 0.5 * (a.raw[:, 0, 0] - 0.05), atol=0.02)
+    assert np.array_equal(c.raw[:, 1], a.raw[:, 1])  # the other leaf's sensors as before
+    with pytest.raises(ConfigError) as err:
+        parse_scenario(base + "\n[sensors.photoresistor.lamp]\ngain = [1, 1, 1, 1]\n", "bad.toml")
+    assert "sensors.photoresistor.lamp" in str(err.value) and "leaf port" in str(err.value)
+    with pytest.raises(ConfigError) as err:
+        parse_scenario(base + "\n[sensors.photoresistor.RPN1-2]\ngain = [1, 1, 0, 1]\n", "bad.toml")
+    assert "gain" in str(err.value)
