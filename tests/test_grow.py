@@ -6,11 +6,11 @@ from __future__ import annotations
 
 import dataclasses
 import random
-from pathlib import Path
 
 import numpy as np
 import pytest
 
+from conftest import ROOT
 from vmcbraid.model import ConfigError, Genome, RunConstants, Structure, solve, steady_state
 from vmcbraid.twin.engine import Twin
 from vmcbraid.twin.grow import grow, twin_decisions
@@ -19,7 +19,6 @@ from vmcbraid.twin.linkstate import expected_reading, link_steady_state
 from vmcbraid.twin.scenario import load_scenario, parse_scenario
 from vmcbraid.twin.world import Placement, World
 
-ROOT = Path(__file__).resolve().parents[1]
 SCENARIOS = ROOT / "examples" / "scenarios"
 NEAR_TIE = 0.005  # shares closer than half a point: link noise decides, not the model
 
@@ -259,7 +258,7 @@ def test_tabulated_expected_readings_are_within_1e_5_of_the_exact_sums():
     x = np.concatenate([rng.random(3000), rng.random(2000) * 0.05, 1.0 - rng.random(1000) * 0.05, [0.0, 1.0]])
     for beta in (0.3, 1.0, 2.0, 8.0):
         xs, us, mean, log_vessel = _reading_table(0.003, 0.001, beta)
-        want_mean, want_vessel = expected_readings(x, 0.003, 0.001, [lambda r: r, lambda r: r**beta])
+        want_mean, want_vessel = expected_readings(x, 0.003, 0.001, [lambda r: r, lambda r, beta=beta: r**beta])
         got_mean = np.interp(x, xs, mean)
         got_vessel = np.exp(np.interp(np.log(x + 0.003), us, log_vessel))
         assert np.max(np.abs(got_mean - want_mean) / want_mean) < 1e-5
