@@ -281,6 +281,48 @@ def test_leaves_that_later_events_name_are_left_free_as_in_the_twin():
     assert all(abs(d.best_share - d.share) <= NEAR_TIE for d in followed.decisions if d.source == "autogrow")
 
 
+def _before_the_lamp_moves(events: str) -> str:
+    """autogrow.toml with ``events`` before its lamp event (at 1800 s)."""
+    text = (SCENARIOS / "autogrow.toml").read_text()
+    assert text.count("[[event]]\nat = 1800.0") == 1
+    return text.replace("[[event]]\nat = 1800.0", events + "[[event]]\nat = 1800.0")
+
+
+def test_unplug_and_replug_change_the_evaluators_structure_and_keep_the_port_as_in_the_twin():
+    """One growth policy: while RPN20 is unplugged, the port it waits at (a replug without a
+    port follows) is taken neither by the evaluator nor by the twin; the unplugged module
+    stands as a root of its own (its leaves get R from its own R0) and goes back at 1000 s."""
+    text = _before_the_lamp_moves(
+        '[[event]]\nat = 200.0\naction = "add_module"\nid = "RPN20"\nlevel = "L1"\nparent = "RPN1-1"\n\n'
+        '[[event]]\nat = 300.0\naction = "unplug"\nmodule = "RPN20"\n\n'
+        '[[event]]\nat = 1000.0\naction = "replug"\nmodule = "RPN20"\n\n'
+    )
+    g = grow(parse_scenario(text, "unplug.toml"))
+    assert [d.module for d in g.decisions if d.port == "RPN1-1"] == ["RPN20"]
+    assert [str(p) for p in g.structure.module("RPN20").parents] == ["RPN1-1"]  # replugged at 1000 s
+    between = [d.port for d in g.decisions if 300.0 < d.time < 1000.0]
+    assert any(p.startswith("RPN20-") for p in between)  # the unplugged module's leaves compete
+    twin = _twin_ports(parse_scenario(text, "unplug.toml"))
+    assert twin.count("RPN1-1") == 1 and twin[1] == "RPN1-1"
+    assert twin[: len(g.ports)] == g.ports  # (the link noise of this plant makes the evaluator's growth clock slow)
+
+
+def test_a_replug_port_is_reserved_by_the_evaluator_too():
+    """A later replug into a named leaf keeps that leaf free in the evaluator, as in the twin."""
+    events = (
+        '[[event]]\nat = 100.0\naction = "add_module"\nid = "RPN21"\nlevel = "L1"\nparent = "RPN1-2"\n\n'
+        '[[event]]\nat = 200.0\naction = "add_module"\nid = "RPN20"\nlevel = "L1"\nparent = "RPN1-1"\n\n'
+        '[[event]]\nat = 300.0\naction = "unplug"\nmodule = "RPN20"\n\n'
+        '[[event]]\nat = 1000.0\naction = "replug"\nmodule = "RPN20"\n'
+    )
+    back = grow(parse_scenario(_before_the_lamp_moves(events + "\n"), "back.toml"))
+    assert "RPN21-1" in [d.port for d in back.decisions if d.time < 1000.0]  # free while RPN20 is out
+    g = grow(parse_scenario(_before_the_lamp_moves(events + 'port = "RPN21-1"\n\n'), "replug.toml"))
+    assert "RPN21-1" not in [d.port for d in g.decisions]
+    assert [str(p) for p in g.structure.module("RPN20").parents] == ["RPN21-1"]
+    assert [str(p) for p in back.structure.module("RPN20").parents] == ["RPN1-1"]
+
+
 def test_the_sun_moves_in_the_evaluators_world_as_in_the_twin():
     """window-winter: the low sun comes in through the window and the plant grows towards it.
     The evaluator's world runs on the growth clock, so the sun stands where it stands in the

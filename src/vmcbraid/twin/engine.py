@@ -28,10 +28,11 @@ import numpy as np
 from ..model import ConfigError, Structure
 from ..model.advisor import LeafRank, rank_free_leaves
 from ..model.multistart import history_summary, plant_steady_states
-from ..model.structure import LEVELS, LeafPort
+from ..model.structure import LeafPort
 from ..node import Child, CsvLog, Node, Parent, StateStore
 from ..telemetry.publisher import Publisher
 from ..telemetry.schema import IterationRecord
+from . import policy
 from .events import AUTOGROW_NEEDS, EVENTS
 from .scenario import SUGGESTED, Event, ModuleDecl, Scenario
 from .stationlog import STATION_FILE, TwinStationLog
@@ -284,6 +285,7 @@ class Twin:
         self._seq = 0
         self._next_event = 0  # index of the first scenario event not applied yet
         self._reserved_at: tuple[int, frozenset[str]] = (-1, frozenset())
+        self._event_ids = policy.event_ids(scenario.events)  # ids auto-grow leaves to add_module events
         self._phase: Phase | None = None
         self._tmp: tempfile.TemporaryDirectory[str] | None = None
         self.station_log: TwinStationLog | None = None
@@ -631,9 +633,7 @@ class Twin:
     def replug(self, module: str, port: str | None) -> str:
         """Plug the module back into ``port`` (None: the first port it was unplugged from)."""
         waiting = self._unplugged.get(module, [])
-        port = port or (waiting[0] if waiting else None)
-        if port is None:
-            raise ConfigError(f"module {module!r} has not been unplugged: give the port to plug it into", key="port")
+        port = policy.replug_port(module, port, waiting)
         self._plug(module, port)
         if port in waiting:
             waiting.remove(port)
@@ -684,37 +684,19 @@ class Twin:
         return r[0].port if r else None
 
     def _reserved(self) -> frozenset[str]:
-        """Leaves that later events plug into (an explicit add_module parent or replug port,
-        or the port an unplugged module waits to be replugged into): auto-grow and a
-        suggested add never take them, so no event finds its leaf taken."""
-        if self._reserved_at[0] != self._next_event:
-            ports: set[str] = set()
-            for ev in self.scenario.events[self._next_event :]:
-                if ev.action == "add_module" and ev.params["parent"] != [SUGGESTED]:
-                    ports.update(ev.params["parent"])
-                elif ev.action == "replug" and ev.params.get("port"):
-                    ports.add(ev.params["port"])
-            self._reserved_at = (self._next_event, frozenset(ports))
-        reserved = set(self._reserved_at[1])
+        """Leaves that later events plug into (:func:`~vmcbraid.twin.policy.reserved_ports`):
+        auto-grow and a suggested add never take them, so no event finds its leaf taken."""
         later = self.scenario.events[self._next_event :]
-        for mid, waiting in self._unplugged.items():
-            if waiting and any(
-                e.action == "replug" and e.params["module"] == mid and not e.params.get("port") for e in later
-            ):
-                reserved.update(waiting)
-        return frozenset(reserved)
+        if self._reserved_at[0] != self._next_event:  # the named ports change only with the next event
+            self._reserved_at = (self._next_event, policy.event_ports(later))
+        return self._reserved_at[1] | policy.waiting_ports(later, self._unplugged)
 
     def _decision_ranking(self, depth_limit: bool) -> list[LeafRank]:
-        """The ranking where a module may be braided on: not a leaf that holds one (a crashed
-        module too), not one a later event needs (:meth:`_reserved`)."""
-        child_at = self.structure.child_at
-        reserved = self._reserved()
-        ranking = [r for r in self.ranking() if r.port not in reserved and child_at(r.port) is None]
+        """The ranking where a module may be braided on (:func:`~vmcbraid.twin.policy.candidates`);
+        with ``depth_limit`` and auto-grow on, within its ``max_depth``."""
         ag = self.scenario.autogrow
-        if depth_limit and ag.enabled and ag.max_depth is not None:
-            # only leaves where a module may still grow compete for the suggestion
-            ranking = [r for r in ranking if self._depth(LeafPort.parse(r.port).module) + 1 < ag.max_depth]
-        return ranking
+        max_depth = ag.max_depth if depth_limit and ag.enabled else None
+        return policy.candidates(self.ranking(), self.structure, self._reserved(), max_depth)
 
     def _decision(self, depth_limit: bool) -> str | None:
         r = self._decision_ranking(depth_limit)
@@ -731,12 +713,8 @@ class Twin:
         if not self._all_reported():
             return
         ranking = self._decision_ranking(depth_limit=True)
-        sug = ranking[0].port if ranking else None
-        if sug is not None and self._suggested is not None and sug != self._suggested:
-            # hysteresis: keep the current suggestion while it is within `margin` of the top
-            shares = {r.port: r.share for r in ranking}
-            if self._suggested in shares and shares[sug] - shares[self._suggested] <= ag.margin:
-                sug = self._suggested
+        top = policy.keep_with_margin(ranking, self._suggested, ag.margin)
+        sug = top.port if top is not None else None
         if sug != self._suggested:
             self._suggested = sug
             self._suggested_since = now
@@ -744,38 +722,18 @@ class Twin:
             self._announced = sug
             if self.on_suggestion is not None:
                 self.on_suggestion(now, ranking)
-        if not ag.enabled or sug is None or now < ag.start_after:
-            return
-        if len(self.modules) >= ag.max_modules:
+        if sug is None or not policy.may_grow(ag, now, len(self.modules)):
             return
         if now - max(self._suggested_since, self._last_growth) < ag.stable_for:
             return
-        parent_level = self.modules[LeafPort.parse(sug).module].level
-        level = LEVELS[min(LEVELS.index(parent_level) + 1, LEVELS.index(ag.max_level))]
-        mid = self._next_id()
+        level = policy.child_level(self.modules[LeafPort.parse(sug).module].level, ag.max_level)
+        mid = policy.next_id(self.modules, self._event_ids)
         self._add(ModuleDecl(mid, level, [sug]))
         self._start(mid)
         self._last_growth = now
         self._suggested = None
         self._write_connectivity()
         self.grown.append((now, mid, sug))
-
-    def _depth(self, module: str) -> int:
-        """Modules between ``module`` and a root (0 for a root), along first parents."""
-        d = 0
-        spec = self.structure.module(module)
-        while spec.parents and d <= len(self.modules):
-            spec = self.structure.module(spec.parents[0].module)
-            d += 1
-        return d
-
-    def _next_id(self) -> str:
-        """The next free ``RPNn`` for auto-grow, skipping ids that add_module events name."""
-        reserved = {e.params.get("id") for e in self.scenario.events if e.action == "add_module"}
-        n = len(self.modules) + 1
-        while f"RPN{n}" in self.modules or f"RPN{n}" in reserved:
-            n += 1
-        return f"RPN{n}"
 
     # --- events ------------------------------------------------------------------------------
     def _close_phase(self) -> None:

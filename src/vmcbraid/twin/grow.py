@@ -28,30 +28,67 @@ import numpy as np
 
 from ..model import ConfigError, Genome, RunConstants, Structure
 from ..model.advisor import LeafRank, natural_key, rank_free_leaves
-from ..model.structure import LEVELS, LeafPort
+from ..model.structure import LeafPort
+from . import policy
 from .events import EVENTS
 from .linkstate import Forest, forest_link_state
-from .scenario import SUGGESTED, AutoGrow, Event, ModuleDecl, Scenario
+from .policy import autogrow_settings
+from .scenario import SUGGESTED, Event, ModuleDecl, Scenario
 from .sensors import leaf_noise
 from .world import Environment, Placement, World
 
 WORLD_ACTIONS = frozenset(name for name, e in EVENTS.items() if isinstance(e.needs, frozenset) and not e.needs)
 """Events that change only the world (light, shades, placements): the twin's own event types
 that need nothing of a wiring back end."""
+STRUCTURE_ACTIONS = frozenset({"unplug", "replug", "remove_module"})
+"""Events that change what is plugged into what, which the evaluator applies to its structure
+as the twin does (an unplugged module stands as a root of its own, as a node with no parent
+does; its port is kept for a replug without a port)."""
+EVALUATED_ACTIONS = WORLD_ACTIONS | STRUCTURE_ACTIONS | {"add_module"}
+"""Every event the evaluator applies; the others (``crash``, ``restart``) need nodes that run."""
 
 
-class _WorldOnly:
-    """What a world event's :attr:`~vmcbraid.twin.events.EventType.run` needs of a twin."""
+class _Plant:
+    """What an event's :attr:`~vmcbraid.twin.events.EventType.run` needs of a twin, on the
+    evaluator's world and structure (``add_module`` is the evaluator's own: it records a decision)."""
 
-    def __init__(self, world: World) -> None:
+    def __init__(self, world: World, structure: Structure, levels: dict[str, str]) -> None:
         self.world = world
+        self.structure = structure
+        self.levels = levels
+        self.unplugged: dict[str, list[str]] = {}  # module -> leaf ports it was unplugged from
 
     def known(self, module: str) -> str:
-        if module not in self.world.placements:
+        if module not in self.structure:
             raise ConfigError(
-                f"unknown module {module!r} (modules now: {', '.join(self.world.placements) or 'none'})", key="module"
+                f"unknown module {module!r} (modules now: {', '.join(self.structure.ids) or 'none'})", key="module"
             )
         return module
+
+    def unplug(self, module: str, port: str | None) -> list[str]:
+        done = [str(p) for p in self.structure.module(module).parents if port is None or str(p) == port]
+        for p in done:
+            self.structure.detach(module, p)
+        self.unplugged.setdefault(module, []).extend(done)
+        return done
+
+    def replug(self, module: str, port: str | None) -> str:
+        waiting = self.unplugged.get(module, [])
+        port = policy.replug_port(module, port, waiting)
+        self.structure.attach(module, port)
+        if port in waiting:
+            waiting.remove(port)
+        return port
+
+    def remove_module(self, module: str) -> None:
+        for leaf, child in self.structure.children(module):
+            self.structure.detach(child, LeafPort(module, leaf))
+        for p in list(self.structure.module(module).parents):
+            self.structure.detach(module, p)
+        self.structure.remove_module(module)
+        self.levels.pop(module, None)
+        self.unplugged.pop(module, None)
+        self.world.remove(module)
 
 
 SteadyState = Callable[[Structure, Genome, RunConstants], dict[str, float]]
@@ -188,12 +225,6 @@ class Growth:
         return [d.port for d in self.decisions]
 
 
-def autogrow_settings(sc: Scenario, max_modules: int | None = None) -> AutoGrow:
-    """The scenario's auto-grow settings, enabled, with ``max_modules`` if given."""
-    ag = sc.autogrow
-    return replace(ag, enabled=True, max_modules=ag.max_modules if max_modules is None else max_modules)
-
-
 def grow(
     scenario: Scenario,
     genome: Genome | None = None,
@@ -261,8 +292,9 @@ def grow(
     for decl in sc.modules:
         for p in decl.parents:
             structure.attach(decl.id, p)
+    plant = _Plant(world, structure, levels)
     rng = np.random.default_rng(_seed_words(seed)) if noise > 0.0 else None
-    reserved_ids = {e.params.get("id") for e in sc.events if e.action == "add_module"}
+    reserved_ids = policy.event_ids(sc.events)
     out = Growth(sc, world, structure, levels)
     settle = clock.settle_for(sc)
 
@@ -306,27 +338,17 @@ def grow(
     def can_still_grow() -> bool:
         """Whether a ranking can still be used: auto-grow has not reached the budget, or a
         later add_module event braids onto the suggested leaf."""
-        return len(structure) < ag.max_modules or any(
+        return policy.within_budget(ag, len(structure)) or any(
             e.action == "add_module" and e.params["parent"] == [SUGGESTED] for e in pending
         )
 
-    def reserved() -> set[str]:
-        """Leaves that later add_module events name: neither auto-grow nor a suggested add
-        takes them (as in the twin)."""
-        return {
-            port
-            for e in pending
-            if e.action == "add_module" and e.params["parent"] != [SUGGESTED]
-            for port in e.params["parent"]
-        }
+    def reserved() -> frozenset[str]:
+        """Leaves that later events need (the policy's): neither auto-grow nor a suggested
+        add takes them, as in the twin."""
+        return policy.reserved_ports(pending, plant.unplugged)
 
     def candidates(r: list[LeafRank]) -> list[LeafRank]:
-        taken = reserved()
-        if taken:
-            r = [x for x in r if x.port not in taken]
-        if ag.max_depth is None:
-            return r
-        return [x for x in r if _depth(structure, LeafPort.parse(x.port).module) + 1 < ag.max_depth]
+        return policy.candidates(r, structure, reserved(), ag.max_depth)
 
     def survival(sug: LeafRank | None, allowed: list[LeafRank]) -> float:
         """The estimated chance that ``sug`` survives one of the twin's checks: the checks
@@ -375,15 +397,15 @@ def grow(
     def growth_time() -> float:
         length = max(0.0, (t_last - run_start) / c)
         extra = (_expected_checks(length, p_cur, n_checks) - (n_checks - length)) * c
-        return max(run_start + ag.stable_for + max(0.0, extra), ag.start_after)
+        return policy.earliest_growth(ag, run_start + ag.stable_for + max(0.0, extra))
 
     forced = None if follow is None else list(follow)
     pending = [e for e in sc.events if events]
     for e in pending:
-        if e.action not in WORLD_ACTIONS and e.action != "add_module":
+        if e.action not in EVALUATED_ACTIONS:
             raise ConfigError(
-                f"the growth evaluator applies world events and add_module; a {e.action!r} event needs the "
-                "asynchronous twin (vmcbraid twin run)",
+                f"the growth evaluator applies world events, add_module, remove_module, unplug and replug; a "
+                f"{e.action!r} event needs the asynchronous twin (vmcbraid twin run)",
                 source=sc.source,
                 key=f"event[{e.index}].action",
             )
@@ -405,7 +427,7 @@ def grow(
         return t
 
     while True:
-        can_grow = suggested is not None and len(structure) < ag.max_modules
+        can_grow = suggested is not None and policy.within_budget(ag, len(structure))
         t_grow = growth_time() if can_grow else math.inf
         t_event = pending[0].at if pending else math.inf
         # the sun moving on changes the light like a world event (growth first at equal times:
@@ -422,9 +444,12 @@ def grow(
                 if ev.action == "add_module":
                     _add_module_event(sc, ev, world, structure, levels, out, ranking, forced, reserved())
                 else:
-                    EVENTS[ev.action].run(_WorldOnly(world), ev)  # type: ignore[arg-type]
+                    try:
+                        EVENTS[ev.action].run(plant, ev)  # type: ignore[arg-type]
+                    except ConfigError as exc:
+                        raise sc.error(f"at {ev.at:g} s: {exc.message}", exc.key, ev.index) from None
             current = new = candidates(ranking(can_still_grow()))
-            top = _keep_with_margin(new, suggested, ag.margin)
+            top = policy.keep_with_margin(new, suggested.port if suggested is not None else None, ag.margin)
             if top is None or suggested is None or top.port != suggested.port:
                 establish(now, survival(top, new))
             else:
@@ -441,9 +466,8 @@ def grow(
                 break
             suggested = _forced(forced.pop(0), current, structure)
         port = LeafPort.parse(suggested.port)
-        parent_level = levels[port.module]
-        level = LEVELS[min(LEVELS.index(parent_level) + 1, LEVELS.index(ag.max_level))]
-        mid = _next_id(structure, reserved_ids)
+        level = policy.child_level(levels[port.module], ag.max_level)
+        mid = policy.next_id(structure, reserved_ids)
         _place(world, structure, levels, ModuleDecl(mid, level, [suggested.port]))
         structure.attach(mid, port)
         out.decisions.append(
@@ -505,19 +529,6 @@ def _seed_words(seed: int | Sequence[int] | None) -> list[int]:
     return [int(x) for x in seed]
 
 
-def _keep_with_margin(ranking: list[LeafRank], current: LeafRank | None, margin: float) -> LeafRank | None:
-    """The twin's hysteresis: keep the current suggestion while it is within ``margin`` of the top."""
-    if not ranking:
-        return None
-    top = ranking[0]
-    if current is None or top.port == current.port:
-        return top
-    for r in ranking:
-        if r.port == current.port:
-            return r if top.share - r.share <= margin else top
-    return top
-
-
 def _add_module_event(
     sc: Scenario,
     ev: Event,
@@ -527,7 +538,7 @@ def _add_module_event(
     out: Growth,
     ranking: Callable[[], list[LeafRank]],
     forced: list[str] | None,
-    reserved: set[str],
+    reserved: frozenset[str],
 ) -> None:
     p = ev.params
     parents = list(p["parent"])
@@ -535,7 +546,7 @@ def _add_module_event(
     best = None
     if parents == [SUGGESTED]:
         # the twin takes the suggestion of the moment, without max_depth or hysteresis
-        r = [x for x in ranking() if x.port not in reserved]
+        r = policy.candidates(ranking(), structure, reserved)
         if not r:
             raise GrowthError(f"event[{ev.index}] at {ev.at:g} s: no free leaf to braid onto")
         best, best_share = r[0].port, r[0].share
@@ -584,22 +595,6 @@ def _set_sensors(structure: Structure, index: dict[str, int], light: np.ndarray,
         i = index[m.id]
         m.light = (lt[i][0], lt[i][1])
         m.tilt = (tt[i][0], tt[i][1])
-
-
-def _depth(structure: Structure, module: str) -> int:
-    d = 0
-    spec = structure.module(module)
-    while spec.parents and d <= len(structure):
-        spec = structure.module(spec.parents[0].module)
-        d += 1
-    return d
-
-
-def _next_id(structure: Structure, reserved: set[Any]) -> str:
-    n = len(structure) + 1
-    while f"RPN{n}" in structure or f"RPN{n}" in reserved:
-        n += 1
-    return f"RPN{n}"
 
 
 def _copy_environment(env: Environment) -> Environment:
