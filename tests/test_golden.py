@@ -101,6 +101,11 @@ def csv_columns(text: str) -> dict[str, Any]:
 def file_summary(path: Path, folder: Path) -> dict[str, Any]:
     """A file's digest and line count (the run's folder in its text written as ``OUT``)."""
     data = path.read_bytes().replace(str(folder).encode(), b"OUT")
+    if path.name == "summary.json":  # where the checkout lies and how long the run took are no output of the twin
+        doc = json.loads(data)
+        for k in ("wall_seconds", "source"):
+            doc.pop(k, None)
+        data = (json.dumps(doc, indent=2, sort_keys=True) + "\n").encode()
     out: dict[str, Any] = {"sha256": hashlib.sha256(data).hexdigest(), "lines": data.count(b"\n")}
     if path.name == "station.csv":  # it holds every module's columns: what moved, when the digests differ
         out["columns"] = csv_columns(data.decode())
