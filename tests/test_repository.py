@@ -11,8 +11,8 @@ import pytest
 import yaml
 
 import vmcbraid
+from conftest import ROOT
 
-ROOT = Path(__file__).resolve().parents[1]
 DOCS = sorted([ROOT / "README.md", *(ROOT / "docs").glob("*.md")])
 LINK = re.compile(r"\[[^\]]*\]\(([^)\s]+)\)")
 
