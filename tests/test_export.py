@@ -5,7 +5,6 @@ from __future__ import annotations
 
 import json
 import subprocess
-import sys
 from pathlib import Path
 
 import networkx as nx
@@ -13,14 +12,11 @@ import numpy as np
 import pytest
 import trimesh
 
+from conftest import ARTIFACTS, ROOT, VMCBRAID
 from vmcbraid.twin.worldlog import WORLD_FILE, WorldLog
 from vmcbraid.views.export import Z_UP_TO_Y_UP
 from vmcbraid.views.mesh import sphere_counts, tube_counts
 from vmcbraid.views.run import load_run
-
-ROOT = Path(__file__).resolve().parents[1]
-ARTIFACTS = ROOT / "test-artifacts"
-VMCBRAID = [sys.executable, "-m", "vmcbraid"]
 
 
 def cli(*args: str) -> subprocess.CompletedProcess[str]:
@@ -241,8 +237,9 @@ def test_export_from_a_station_csv_estimates_poses_from_the_accelerometers(tmp_p
     "args, words",
     [
         (["--at", "5000"], ["--at", "5000 s is outside the run", "since its first record"]),
-        (["--at", "-3"], ["--at", "outside the run"]),
+        (["--at", "-3"], ["--at", "a time of 0 or more"]),
         (["--at", "soon"], ["--at", "expected seconds"]),
+        (["--at", "99:99"], ["--at", "the seconds of '99:99' must be below 60"]),
     ],
 )
 def test_a_time_outside_the_run_is_one_clear_error(run_dir, tmp_path, args, words):
