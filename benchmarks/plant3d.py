@@ -41,9 +41,10 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests"))
 import _plant3d_before as before
 from test_poses import path_length, random_world, true_tips
+from vmcbraid.model.geometry import Placement
 from vmcbraid.telemetry.schema import IterationRecord
 from vmcbraid.twin.sun import Sun
-from vmcbraid.twin.world import Environment, Lamp, Placement, Shade, World
+from vmcbraid.twin.world import Environment, Lamp, Shade, World
 from vmcbraid.views.export import export_scene
 from vmcbraid.views.plant3d import figure_dict
 from vmcbraid.views.poses import estimate_poses

@@ -26,7 +26,8 @@ from vmcbraid.evolve.problem import FAILED, Problem, evaluate
 from vmcbraid.evolve.run import run_search
 from vmcbraid.files import load_genome
 from vmcbraid.model import ConfigError, Genome, Structure
-from vmcbraid.twin.world import Placement, World
+from vmcbraid.model.geometry import Placement
+from vmcbraid.twin.world import World
 
 SHELF = ROOT / "examples" / "scenarios" / "shelf.toml"
 OUTPUTS = ("history.csv", "evaluations.csv", "best-genome.toml")

@@ -12,12 +12,13 @@ import pytest
 
 from conftest import ROOT
 from vmcbraid.model import ConfigError, Genome, RunConstants, Structure, solve, steady_state
+from vmcbraid.model.geometry import Placement
 from vmcbraid.twin.engine import Twin
 from vmcbraid.twin.grow import grow, twin_decisions
 from vmcbraid.twin.links import FastLink, LinkModel, VirtualClock
 from vmcbraid.twin.linkstate import expected_reading, link_steady_state
 from vmcbraid.twin.scenario import load_scenario, parse_scenario
-from vmcbraid.twin.world import Placement, World
+from vmcbraid.twin.world import World
 
 SCENARIOS = ROOT / "examples" / "scenarios"
 NEAR_TIE = 0.005  # shares closer than half a point: link noise decides, not the model

@@ -16,9 +16,10 @@ import plotly.graph_objects as go
 import pytest
 from plotly.io.json import to_json_plotly
 
+from vmcbraid.model.geometry import Placement
 from vmcbraid.telemetry.schema import IterationRecord
 from vmcbraid.twin.sun import Sun
-from vmcbraid.twin.world import Environment, Lamp, Placement, Shade, World
+from vmcbraid.twin.world import Environment, Lamp, Shade, World
 from vmcbraid.twin.worldlog import WorldState
 from vmcbraid.views import plant3d
 from vmcbraid.views.plant import resource_colour

@@ -9,9 +9,10 @@ import math
 import numpy as np
 import pytest
 
+from vmcbraid.model.geometry import LEVEL_GEOMETRY, Placement
 from vmcbraid.twin.engine import Twin
 from vmcbraid.twin.scenario import parse_scenario
-from vmcbraid.twin.world import LEVEL_GEOMETRY, Environment, Placement, World
+from vmcbraid.twin.world import Environment, World
 from vmcbraid.views.logs import LogEntry
 from vmcbraid.views.poses import DESIGN, DISAGREE, MEASURED, ONE_LEAF, depth_order, estimate_poses, lean_between
 from vmcbraid.views.run import Run

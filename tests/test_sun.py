@@ -14,10 +14,11 @@ import pytest
 
 from conftest import ROOT, VMCBRAID
 from vmcbraid.model import ConfigError
+from vmcbraid.model.geometry import Placement
 from vmcbraid.twin.engine import Twin
 from vmcbraid.twin.scenario import load_scenario, parse_scenario
 from vmcbraid.twin.sun import Sun, direct_factor, direction_from
-from vmcbraid.twin.world import Environment, Placement, Shade, World
+from vmcbraid.twin.world import Environment, Shade, World
 
 PLACES = [  # latitude, longitude, utc offset
     (48.21, 16.37, 1.0),  # Vienna

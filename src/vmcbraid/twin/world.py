@@ -1,14 +1,9 @@
-"""The twin's physical world: geometry of Y modules, light and gravity (pure numpy).
+"""The twin's physical world: where the modules are, the light at every photoresistor and
+gravity at every leaf (pure numpy).
 
-Coordinates are metres in a right-handed world frame: ``x`` to the right (as seen by the
-experimenter facing the structure), ``y`` away from the experimenter, ``z`` up.
-
-Each module has a local frame: ``z`` along its stem, ``-x`` towards leaf 1 (``RPN1-1``, the
-"left" arm when the module stands untilted) and ``+x`` towards leaf 2. The stem rises from the
-module's base to the fork; each arm leaves the fork at ``splay`` degrees from the stem, and its
-tip carries the leaf board (4 photoresistors around the tube, accelerometer, LED, child plug).
-A child module's base sits at a leaf tip and its stem follows that arm's direction; every
-module can also be leaned (tilted or bent over) relative to its mount.
+The modules' shape, frames and poses are :mod:`vmcbraid.model.geometry`'s (the names stay
+importable from here). Coordinates are metres, ``x`` right, ``y`` away from the
+experimenter, ``z`` up.
 
 Light at a photoresistor (calibrated units: 1 = the bright calibration level):
 
@@ -26,129 +21,53 @@ The result is cached per world :attr:`World.version`; sensors add noise on each 
 from __future__ import annotations
 
 import math
-from collections.abc import Callable, Sequence
+from collections.abc import Callable
 from dataclasses import dataclass, field
-from functools import cache, lru_cache
+from functools import lru_cache
 
 import numpy as np
 
+from ..model.geometry import (
+    LEVEL_FRAMES,
+    LEVEL_GEOMETRY,
+    PHOTORESISTOR_AZIMUTHS,
+    PHOTORESISTOR_ELEVATION,
+    LevelGeometry,
+    Placement,
+    Pose,
+    arm_rotation,
+    leaf_frame,
+    lean_rotation,
+    pose_of,
+    poses_of,
+    rotation,
+    shade_axes,
+    tip_of,
+)
 from .sun import Sun
+
+__all__ = [  # the module geometry lives in model/geometry.py; its names stay here for old imports
+    "LEVEL_GEOMETRY",
+    "PHOTORESISTOR_AZIMUTHS",
+    "PHOTORESISTOR_ELEVATION",
+    "Environment",
+    "Lamp",
+    "LevelGeometry",
+    "Placement",
+    "Pose",
+    "Shade",
+    "World",
+    "arm_rotation",
+    "lean_rotation",
+    "rotation",
+    "shade_axes",
+    "tip_of",
+]
 
 try:  # the ufunc behind np.clip, without its Python wrapper (a plant's arrays are small: calls cost)
     from numpy._core.umath import clip as _clip
 except ImportError:  # numpy 1.x
     from numpy.core.umath import clip as _clip  # type: ignore[no-redef]
-
-LEVEL_GEOMETRY: dict[str, LevelGeometry] = {}
-
-
-@dataclass(frozen=True, slots=True)
-class LevelGeometry:
-    """Shape of one module level (from the paper's description of the braided modules).
-
-    Attributes:
-        level: L0, L1 or L2.
-        yarns: number of braided yarns.
-        yarn_length: length of each yarn (metres).
-        stem: stem length from base to fork (metres).
-        arm: arm length from fork to leaf tip (metres).
-        splay: angle of each arm from the stem (degrees).
-        radius: tube radius (metres), used for self-shading.
-        base_radius: radius of the base (metres).
-    """
-
-    level: str
-    yarns: int
-    yarn_length: float
-    stem: float
-    arm: float
-    splay: float
-    radius: float
-    base_radius: float
-
-    @property
-    def height(self) -> float:
-        """Height of the untilted module, base to leaf tips (metres)."""
-        return self.stem + self.arm * math.cos(math.radians(self.splay))
-
-
-# L0: 48 yarns, about 45 cm base diameter, 70–100 cm high; L1: 24 yarns of 120 cm; L2: 12 of 80 cm.
-for _g in (
-    LevelGeometry("L0", 48, 1.6, 0.45, 0.45, 30.0, 0.05, 0.225),
-    LevelGeometry("L1", 24, 1.2, 0.35, 0.45, 30.0, 0.035, 0.05),
-    LevelGeometry("L2", 12, 0.8, 0.25, 0.30, 30.0, 0.02, 0.035),
-):
-    LEVEL_GEOMETRY[_g.level] = _g
-
-PHOTORESISTOR_AZIMUTHS = (45.0, 135.0, 225.0, 315.0)
-"""Directions (degrees) of a leaf's 4 photoresistors around the tube, in the leaf board's
-frame (0 = the board's x axis, which points away from the fork's centre line)."""
-PHOTORESISTOR_ELEVATION = 20.0
-"""Degrees each photoresistor faces towards the arm's tip (from the tube's surface normal)."""
-
-
-def rotation(axis: Sequence[float], angle_deg: float) -> np.ndarray:
-    """Rotation matrix about ``axis`` by ``angle_deg`` degrees (right hand rule)."""
-    a = np.asarray(axis, dtype=float)
-    n = np.linalg.norm(a)
-    if n == 0.0 or angle_deg == 0.0:
-        return np.eye(3)
-    x, y, z = a / n
-    t = math.radians(angle_deg)
-    c, s = math.cos(t), math.sin(t)
-    C = 1.0 - c
-    return np.array(
-        [
-            [c + x * x * C, x * y * C - z * s, x * z * C + y * s],
-            [y * x * C + z * s, c + y * y * C, y * z * C - x * s],
-            [z * x * C - y * s, z * y * C + x * s, c + z * z * C],
-        ]
-    )
-
-
-def lean_rotation(lean_deg: float, azimuth_deg: float) -> np.ndarray:
-    """Rotation that tips a frame's z axis by ``lean_deg`` towards ``azimuth_deg`` in its xy
-    plane (0 = +x, the leaf 2 side; 180 = -x, the leaf 1 side; 90 = +y)."""
-    az = math.radians(azimuth_deg)
-    return rotation((-math.sin(az), math.cos(az), 0.0), lean_deg)
-
-
-def arm_rotation(leaf: int, splay_deg: float) -> np.ndarray:
-    """Rotation from a module's frame to the frame of its arm ``leaf`` (1: -x side, 2: +x side)."""
-    return rotation((0.0, 1.0, 0.0), -splay_deg if leaf == 1 else splay_deg)
-
-
-@dataclass(frozen=True, slots=True)
-class _LevelFrames:
-    """What :meth:`World._append` needs of a level, computed once: stem and arm lengths,
-    tube radius, each arm's rotation ``(2, 3, 3)``, and each photoresistor's direction and
-    offset from the tip in its arm's frame ``(2, 4, 3)``."""
-
-    stem: float
-    arm: float
-    radius: float
-    arms: np.ndarray
-    normals: np.ndarray
-    offsets: np.ndarray
-
-
-@cache
-def _level_frames(level: str) -> _LevelFrames:
-    g = LEVEL_GEOMETRY[level]
-    normals = np.zeros((2, 4, 3))
-    offsets = np.zeros((2, 4, 3))
-    e = math.radians(PHOTORESISTOR_ELEVATION)
-    for leaf in (1, 2):
-        outward = -1.0 if leaf == 1 else 1.0  # the board's x axis points away from the module's centre line
-        for k, az in enumerate(PHOTORESISTOR_AZIMUTHS):
-            a = math.radians(az)
-            radial = np.array([outward * math.cos(a), math.sin(a), 0.0])
-            normals[leaf - 1, k] = math.cos(e) * radial + np.array([0.0, 0.0, math.sin(e)])
-            offsets[leaf - 1, k] = radial * g.radius * 1.2
-    arms = np.stack([arm_rotation(1, g.splay), arm_rotation(2, g.splay)])
-    for x in (arms, normals, offsets):
-        x.flags.writeable = False
-    return _LevelFrames(g.stem, g.arm, g.radius, arms, normals, offsets)
 
 
 @dataclass(frozen=True, slots=True)
@@ -169,7 +88,7 @@ class _ModuleFrames:
 @lru_cache(maxsize=64)
 def _frames_of(levels: tuple[str, ...]) -> _ModuleFrames:
     n = len(levels)
-    frames = [_level_frames(level) for level in levels]
+    frames = [LEVEL_FRAMES[level] for level in levels]
     out = _ModuleFrames(
         np.array([f.stem for f in frames]).reshape(n, 1),
         np.array([f.arm for f in frames]).reshape(n, 1, 1),
@@ -226,29 +145,6 @@ class Shade:
 
 
 @dataclass(slots=True)
-class Placement:
-    """How a module is placed: its level, mount and lean.
-
-    Attributes:
-        id: module id.
-        level: L0, L1 or L2.
-        mount: ``(module, leaf)`` of the leaf tip it grows from (None: stands on the floor).
-        position: base position on the floor (metres) when it has no mount.
-        lean: tilt or bend relative to its mount (degrees).
-        lean_azimuth: direction of the lean in its own frame (degrees; 180 = towards leaf 1).
-        turn: rotation about its own stem before leaning (degrees).
-    """
-
-    id: str
-    level: str = "L0"
-    mount: tuple[str, int] | None = None
-    position: tuple[float, float, float] = (0.0, 0.0, 0.0)
-    lean: float = 0.0
-    lean_azimuth: float = 180.0
-    turn: float = 0.0
-
-
-@dataclass(slots=True)
 class Environment:
     """Room light, lamps, shades and the sun. ``ambient`` is room light in calibrated units
     (0..1); ``sun`` (None: no sun) follows the world's clock."""
@@ -257,14 +153,6 @@ class Environment:
     lamps: dict[str, Lamp] = field(default_factory=dict)
     shades: dict[str, Shade] = field(default_factory=dict)
     sun: Sun | None = None
-
-
-@dataclass(slots=True)
-class Pose:
-    """Where a module is: origin (its base) and rotation (columns = its axes in the world)."""
-
-    origin: np.ndarray
-    R: np.ndarray
 
 
 def _append_rows(buffers: dict[str, np.ndarray], name: str, view: np.ndarray, rows: np.ndarray) -> np.ndarray:
@@ -476,29 +364,12 @@ class World:
             self._poses = cached
 
     def _compute_poses(self) -> dict[str, Pose]:
-        self._poses = poses = {}
-        pending = list(self.placements.values())
-        while pending:
-            progress = False
-            rest = []
-            for p in pending:
-                if p.mount is None or p.mount[0] not in self.placements or p.mount[0] in poses:
-                    poses[p.id] = self._pose_of(p)
-                    progress = True
-                else:
-                    rest.append(p)
-            if not progress:  # a mount cycle cannot happen through Structure; stand them up
-                for p in rest:
-                    poses[p.id] = Pose(np.asarray(p.position, dtype=float), np.eye(3))
-                break
-            pending = rest
+        self._poses = poses = poses_of(self.placements)
         return poses
 
     def leaf_frame(self, module: str, leaf: int) -> tuple[np.ndarray, np.ndarray]:
         """Position of the leaf board (tip) and its rotation (z = the arm's direction)."""
-        pose = self.poses()[module]
-        g = LEVEL_GEOMETRY[self.placements[module].level]
-        return tip_of(pose, g, leaf), pose.R @ arm_rotation(leaf, g.splay)
+        return leaf_frame(self.poses()[module], LEVEL_GEOMETRY[self.placements[module].level], leaf)
 
     # --- sensors -----------------------------------------------------------------------
     def light(self, module: str) -> np.ndarray:
@@ -650,19 +521,10 @@ class World:
         self._light = np.maximum(total, 0.0).reshape(-1, 2, 4)
 
     def _pose_of(self, p: Placement) -> Pose:
+        """``p``'s pose on the poses known (its mount's first, when it has one here)."""
         if p.mount is None or p.mount[0] not in self.placements:
-            base_R = np.eye(3)
-            origin = np.asarray(p.position, dtype=float)
-        else:
-            parent = self._poses[p.mount[0]]
-            pg = LEVEL_GEOMETRY[self.placements[p.mount[0]].level]
-            base_R = parent.R @ _level_frames(pg.level).arms[p.mount[1] - 1]
-            origin = tip_of(parent, pg, p.mount[1])
-        if p.turn:
-            base_R = base_R @ rotation((0, 0, 1), p.turn)
-        if p.lean:
-            base_R = base_R @ lean_rotation(p.lean, p.lean_azimuth)
-        return Pose(origin, base_R)
+            return pose_of(p)
+        return pose_of(p, self._poses[p.mount[0]], self.placements[p.mount[0]].level)
 
     def _rays_of(self, pos: np.ndarray, nrm: np.ndarray, own: np.ndarray, tubes: _Tubes) -> _Rays:
         """Every ray that brings light to the photoresistors at ``pos`` facing ``nrm``: the
@@ -791,18 +653,6 @@ class World:
         return np.where(hit & inside, transmit, 1.0).prod(axis=2)
 
 
-def shade_axes(normal: np.typing.ArrayLike) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """A shade's unit normal and its in-plane axes ``(n, u, v)``: ``v`` the world's up
-    projected onto the plane (+y where the shade lies flat), ``u = v × n``."""
-    n = np.asarray(normal, dtype=float)
-    n = n / (np.linalg.norm(n) or 1.0)
-    v_axis = np.array([0.0, 0.0, 1.0]) - n * n[2]
-    if np.linalg.norm(v_axis) < 1e-9:
-        v_axis = np.array([0.0, 1.0, 0.0]) - n * n[1]
-    v_axis /= np.linalg.norm(v_axis)
-    return n, np.cross(v_axis, n), v_axis
-
-
 @lru_cache(maxsize=256)
 def _shade_frames(
     shades: tuple[tuple[tuple[float, ...], tuple[float, ...], tuple[float, ...], float], ...],
@@ -817,13 +667,6 @@ def _shade_frames(
         ):
             lst.append(x)
     return tuple(np.array(x) for x in out)
-
-
-def tip_of(pose: Pose, g: LevelGeometry, leaf: int) -> np.ndarray:
-    """World position of a module's leaf tip."""
-    fork = pose.origin + pose.R[:, 2] * g.stem
-    arm = _level_frames(g.level).arms[leaf - 1] if LEVEL_GEOMETRY.get(g.level) is g else arm_rotation(leaf, g.splay)
-    return fork + (pose.R @ arm)[:, 2] * g.arm
 
 
 def _enclosing_sphere(tubes: _Tubes) -> tuple[np.ndarray, float]:

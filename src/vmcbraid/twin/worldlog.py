@@ -34,9 +34,10 @@ from pathlib import Path
 from typing import IO, Any
 
 from ..model import ConfigError
+from ..model.geometry import LEVEL_GEOMETRY, Placement, Pose, poses_of
 from ..model.reader import short
 from .sun import Sun
-from .world import LEVEL_GEOMETRY, Environment, Lamp, Placement, Pose, Shade, World
+from .world import Environment, Lamp, Shade, World
 
 WORLD_FORMAT = "vmcbraid.world"
 WORLD_VERSION = 1
@@ -84,9 +85,8 @@ class WorldState:
         return w
 
     def poses(self) -> dict[str, Pose]:
-        """Every module's pose (see :meth:`vmcbraid.twin.world.World.poses`; the light is not
-        computed)."""
-        return self.world().poses_only()
+        """Every module's pose (:func:`vmcbraid.model.geometry.poses_of`)."""
+        return poses_of({p.id: p for p in self.placements})
 
     def levels(self) -> dict[str, str]:
         return {p.id: p.level for p in self.placements}

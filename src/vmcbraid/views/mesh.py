@@ -11,7 +11,7 @@ import math
 
 import numpy as np
 
-from ..twin.world import shade_axes
+from ..model.geometry import shade_axes
 
 
 def _frames(axis: np.ndarray) -> tuple[np.ndarray, np.ndarray]:

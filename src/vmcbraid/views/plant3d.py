@@ -57,8 +57,8 @@ from typing import Any
 import numpy as np
 import plotly.graph_objects as go
 
+from ..model.geometry import LEVEL_GEOMETRY
 from ..twin.sun import direction_from
-from ..twin.world import LEVEL_GEOMETRY
 from .mesh import cone, discs, rectangle, tubes
 from .plant import RESOURCE_SCALE, resource_colour
 from .scene import V_SCALE_MIN, Scene

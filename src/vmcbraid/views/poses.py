@@ -2,7 +2,7 @@
 
 Every leaf board carries an accelerometer that, at rest, reads "up" (+1 g away from the
 ground) in the board's axes, whose ``z`` runs along the arm (see
-:mod:`vmcbraid.twin.world` for the frames). A module is rigid, so each of its two leaves
+:mod:`vmcbraid.model.geometry` for the frames). A module is rigid, so each of its two leaves
 tells the same thing: the world's "up" seen in the module's own frame,
 ``g = A_leaf · u_leaf`` (``A_leaf`` the arm's fixed rotation in the module, ``u_leaf`` the
 unit reading). Gravity fixes two of a module's three rotational degrees of freedom; the
@@ -40,7 +40,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from ..hardware.tilt import MAX_G, MIN_G
-from ..twin.world import LEVEL_GEOMETRY, arm_rotation
+from ..model.geometry import LEVEL_GEOMETRY, arm_rotation
 
 #: Status of a module's estimate.
 MEASURED = 0

@@ -35,9 +35,10 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from ..model.advisor import LeafRank, rank_free_leaves
+from ..model.geometry import LEVEL_GEOMETRY, arm_rotation
 from ..telemetry.schema import IterationRecord
 from ..twin.sun import Sun
-from ..twin.world import LEVEL_GEOMETRY, Lamp, Shade, arm_rotation
+from ..twin.world import Lamp, Shade
 from ..twin.worldlog import WorldLog, WorldState
 from .plant import natural_key
 from .poses import DESIGN, DISAGREE, MEASURED, ONE_LEAF, estimate_poses
