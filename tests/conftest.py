@@ -1,20 +1,106 @@
-"""Shared fixtures: free loopback ports."""
+"""What the tests share: the repository's paths, the command line, waiting for a condition,
+and free loopback ports.
+
+Import the helpers with ``from conftest import ROOT, wait_for`` (the tests folder is on the
+path). A test waits for what it needs to see (a file, a record, an edge on a pin) with
+:func:`wait_for`, never for a fixed time: how fast the machine is must not change what a test
+sees, only how long it takes.
+"""
 
 from __future__ import annotations
 
 import socket
 import sys
+import time
+from collections.abc import Callable, Sequence
 from pathlib import Path
+from typing import Any, TypeVar
 
 import pytest
 
-sys.path.insert(0, str(Path(__file__).resolve().parent))
+HERE = Path(__file__).resolve().parent
+sys.path.insert(0, str(HERE))
+
+ROOT = HERE.parent
+"""The repository (the folder of pyproject.toml)."""
+EXAMPLES = ROOT / "examples"
+ARTIFACTS = ROOT / "test-artifacts"
+"""Where tests leave what a person looks at after a run (screenshots, exported files)."""
+VMCBRAID = [sys.executable, "-m", "vmcbraid"]
+"""The command line of the package, for subprocesses (the same interpreter as the tests)."""
 
 # the fixtures of the node runtime (a wiring file, mock boards), for every test file that names them
 pytest_plugins = ["runtime_fixtures"]
 
+T = TypeVar("T")
+
+WAIT_TIMEOUT = 60.0
+"""Seconds :func:`wait_for` waits by default: a bound for a test that would hang, many times
+what the slowest machine needs; never a measure of speed."""
+
+
+def wait_for(
+    condition: Callable[[], T],
+    what: str = "the condition",
+    timeout: float = WAIT_TIMEOUT,
+    check: Callable[[], object] | None = None,
+    interval: float = 0.01,
+) -> T:
+    """Call ``condition`` until it returns something true and return that.
+
+    Args:
+        condition: what the test waits for (returns a false value while it is not there).
+        what: what is waited for, for the failure message.
+        timeout: seconds after which the test fails (see :data:`WAIT_TIMEOUT`).
+        check: called before every try; raise (e.g. ``AssertionError`` for a process that
+            exited) to stop waiting at once.
+        interval: seconds between tries.
+    """
+    end = time.monotonic() + timeout
+    while True:
+        if check is not None:
+            check()
+        value = condition()
+        if value:
+            return value
+        if time.monotonic() >= end:
+            raise AssertionError(f"timed out after {timeout:g} s waiting for {what}")
+        time.sleep(interval)
+
+
+def pwm_periods(edges: Sequence[tuple[Any, ...]]) -> list[tuple[float, float]]:
+    """``(period, duty)`` of each complete PWM period (rise, fall, next rise) of a recorded edge
+    history: ``(time, level, ...)`` tuples, oldest first, as ``WirePin.edge_history()`` gives them."""
+    out = []
+    for (t0, s0, *_), (t1, s1, *_), (t2, s2, *_) in zip(edges, edges[1:], edges[2:]):
+        if s0 and not s1 and s2:
+            out.append((t2 - t0, (t1 - t0) / (t2 - t0)))
+    return out
+
+
+def quiet_for(pin: Any, seconds: float) -> bool:
+    """Whether ``pin`` (a ``WirePin``) has delivered no edge for more than ``seconds`` (the
+    last edge counts from when its decoder had it), e.g. a decoder's timeout."""
+    return time.monotonic() - pin.quiet_since() > seconds
+
+
+def fresh_periods(pins: Sequence[Any], periods: int = 15, period: float = 0.01) -> None:
+    """Forget what ``pins`` (``WirePin``s) recorded, then wait until each has carried ``periods``
+    complete PWM periods since, or held one level for as long (a duty of 1, or no neighbour):
+    what an edge decoder on them needs to read values sent from now on (its window is 10
+    periods)."""
+    for pin in pins:
+        pin.clear_states()
+
+    def carried(pin: Any) -> bool:
+        return len(pwm_periods(pin.edge_history())) >= periods or quiet_for(pin, periods * period)
+
+    for pin in pins:
+        wait_for(lambda pin=pin: carried(pin), what=f"{periods} periods on {pin.info.name}")
+
 
 def free_port() -> int:
+    """A TCP port on 127.0.0.1 that was free a moment ago."""
     with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
         s.bind(("127.0.0.1", 0))
         return s.getsockname()[1]
