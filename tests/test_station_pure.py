@@ -63,6 +63,52 @@ def test_health_state_round_trip_reports_gap_after_station_restart() -> None:
     assert any("while the station was down" in x for x in lines)
 
 
+def test_records_without_message_numbers_are_numbered_by_iteration_within_a_boot() -> None:
+    """The twin's station log and a replayed module CSV have no seq: within a boot an iteration
+    is the message number, so a missing one is a gap; a node resuming from its state file (a
+    new boot, an earlier iteration) is a restart and nothing missed."""
+    h = ModuleHealth.new("RPN1", 0.0)
+    for it, t in ((40, 1.0), (41, 2.0), (44, 3.0)):
+        h.observe_record(make_record(boot_id="A", iteration=it), t)
+    assert h.status.gaps == 2 and h.seq == 4 and h.messages == 3
+    lines = h.observe_record(make_record(boot_id="B", iteration=42), 4.0)  # resumed 2 back
+    assert h.status.restarts == 1 and h.status.gaps == 2 and h.seq == 0
+    assert not any("missed" in x for x in lines)
+    h.observe_record(make_record(boot_id="B", iteration=45), 5.0)
+    assert h.status.gaps == 4 and h.status.last_seen == 5.0
+
+
+def test_the_twin_station_log_writes_the_station_health(tmp_path: Path) -> None:
+    """One rule: the twin's station CSV has the gaps, restarts, stale and retired rows that
+    ModuleHealth gives, and the station's columns and cells."""
+    from vmcbraid.twin.stationlog import TwinStationLog
+
+    path = tmp_path / "station.csv"
+    path.write_text("left over from an earlier run\n")
+    log = TwinStationLog(
+        path,
+        parents=lambda: {"RPN2": ["RPN1-1"]},
+        present=lambda: {"RPN1", "RPN2"},
+        stale_after=2.0,
+        stale_rows_for=3.0,
+    )
+    for t, it in ((0.5, 0), (1.5, 1), (2.5, 4)):  # RPN1: iterations 2 and 3 never arrive
+        log.record(make_record("RPN1", boot_id="A", iteration=it, time=t))
+    log.record(make_record("RPN2", boot_id="C", iteration=0, time=2.6))
+    log.record(make_record("RPN1", boot_id="B", iteration=3, time=3.5))  # a restart
+    log.close(12.0)  # RPN2 sends nothing after 2.6: stale after 4.6, no rows after 7.6
+    df = pd.read_csv(path, dtype={"parents": str}, keep_default_na=False)
+    assert list(df.columns) == STATION_CSV_COLUMNS
+    rpn1 = df[df.module == "RPN1"].set_index("station_time")
+    assert rpn1.loc[3.0, "gaps"] == 2 and rpn1.loc[3.0, "restarts"] == 0
+    assert rpn1.loc[4.0, "restarts"] == 1 and rpn1.loc[4.0, "gaps"] == 2 and rpn1.loc[4.0, "messages"] == 4
+    assert (rpn1["seq"] == "").all()  # the twin has no message numbers
+    rpn2 = df[df.module == "RPN2"].set_index("station_time")
+    assert rpn2.loc[3.0, "parents"] == "RPN1-1" and rpn2.loc[3.0, "stale"] == 0
+    assert rpn2.loc[5.0, "stale"] == 1 and rpn2.index.max() == 7.0  # retired as at a station
+    assert rpn1.loc[6.0, "stale"] == 1 and rpn1.index.max() == 8.0  # silent since 3.5 s: retired after 8.5 s
+
+
 # --- connectivity file -----------------------------------------------------------------------
 
 GOOD = """format = "vmcbraid.connectivity"
