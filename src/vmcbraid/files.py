@@ -179,13 +179,17 @@ def atomic_write_text(path: str | os.PathLike[str], text: str, fsync: bool = Tru
         with contextlib.suppress(FileNotFoundError):
             os.unlink(tmp)
         raise
-    if not fsync:
-        return
-    dir_fd = os.open(folder, os.O_RDONLY)
+    if fsync:
+        fsync_folder(folder)
+
+
+def fsync_folder(folder: str | os.PathLike[str]) -> None:
+    """fsync a folder, so that a rename or a new file in it survives a power cut."""
+    fd = os.open(folder, os.O_RDONLY)
     try:
-        os.fsync(dir_fd)
+        os.fsync(fd)
     finally:
-        os.close(dir_fd)
+        os.close(fd)
 
 
 def atomic_write_json(path: str | os.PathLike[str], data: Any, fsync: bool = True) -> None:

@@ -15,7 +15,6 @@ bad). A new format adds one entry here (or calls :func:`add_format` before ``che
 from __future__ import annotations
 
 import argparse
-import json
 import math
 import os
 import re
@@ -171,7 +170,7 @@ def register(sub: argparse._SubParsersAction) -> None:
 
 def kind_of(path: Path, text: str) -> str:
     """The format kind of a file's text: its ``format`` key, or ``log`` for a module/station CSV."""
-    from ..model.reader import format_of, read_json, read_toml
+    from ..model.reader import format_of, read_json, read_json_lines, read_toml
 
     head = text.lstrip()
     if head.startswith("{"):
@@ -179,8 +178,8 @@ def kind_of(path: Path, text: str) -> str:
             kind = format_of(read_json(text, str(path)).data)  # a JSON file (node state)
         except ConfigError as whole:
             try:  # a recording: JSON lines, the first one its header
-                kind = format_of(json.loads(head.split("\n", 1)[0]))
-            except (ValueError, AttributeError, RecursionError):
+                kind = next((format_of(d) for _, d in read_json_lines(head.split("\n", 1)[0], str(path))), None)
+            except ConfigError:
                 kind = None
             if kind != "recording":
                 raise whole from None

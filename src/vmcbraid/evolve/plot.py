@@ -2,13 +2,14 @@
 
 from __future__ import annotations
 
-import json
 import math
 import os
 from pathlib import Path
 from typing import Any
 
+from ..files import read_text
 from ..model import ConfigError, Genome
+from ..model.reader import read_json
 from .objectives import OBJECTIVES
 
 
@@ -55,8 +56,8 @@ def evolution_figure(out_dir: str | os.PathLike[str], title: str | None = None) 
     sp = Path(out_dir) / "summary.json"
     if sp.is_file():
         try:
-            info = json.loads(sp.read_text(encoding="utf-8"))
-        except (OSError, ValueError):
+            info = dict(read_json(read_text(sp), str(sp)).data)
+        except ConfigError:  # a summary that cannot be read: the figure goes without its bounds
             info = {}
     searched = [k for k in info.get("searched", Genome.KEYS) if k in df.columns]
     bounds = info.get("bounds", {})

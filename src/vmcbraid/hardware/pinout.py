@@ -13,7 +13,7 @@ from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from typing import Any
 
-from ..model.tomldoc import parse_toml
+from ..model.reader import parse_toml
 from .wiring import GPIO_PINS, I2C_PINS, RESERVED_PINS, SPI_PINS, Wiring
 
 UART_PINS = {14: "UART TXD", 15: "UART RXD"}

@@ -6,7 +6,8 @@ same error: one :class:`~vmcbraid.model.ConfigError` that reads
 ``FILE:LINE: KEY: what is wrong and what was expected``.
 
 * :func:`read_toml` / :func:`read_json` parse the text (a syntax error names its line), bound
-  the nesting depth, and check ``format = "vmcbraid.<kind>"`` and ``version``.
+  the nesting depth, and check ``format = "vmcbraid.<kind>"`` and ``version``;
+  :func:`read_json_lines` does the same per line for JSON lines (recordings, world logs).
 * :class:`Table` is a view of one table of the document. Its accessors (:meth:`Table.number`,
   :meth:`Table.integer`, :meth:`Table.text`, :meth:`Table.choice`, :meth:`Table.boolean`,
   :meth:`Table.numbers`, :meth:`Table.integers`, :meth:`Table.interval`, :meth:`Table.strings`,
@@ -141,6 +142,46 @@ def read_json(text: str, source: str, kind: str | None = None, versions: Iterabl
     if kind is not None:
         doc.check_format(kind, versions or (1,))
     return doc
+
+
+def read_json_lines(text: str, source: str, *, constants: bool = True) -> Iterator[tuple[int, dict[str, Any]]]:
+    """The JSON objects of JSON-lines text (a recording, a world log), one per non-blank line,
+    each with its 1-based line; ``constants=False`` refuses ``NaN`` and ``Infinity``.
+
+    Raises:
+        ConfigError: at the line that is not a JSON object, is nested deeper than
+            :data:`MAX_DEPTH`, or holds an integer of more digits than Python converts.
+    """
+    if not isinstance(text, str):
+        raise ConfigError(f"expected text, found {type(text).__name__}", source=source)
+    hook = None if constants else _no_constant
+    for n, line in enumerate(text.splitlines(), 1):
+        if not line.strip():
+            continue
+        try:
+            data = json.loads(line) if hook is None else json.loads(line, parse_constant=hook)
+        except json.JSONDecodeError as exc:
+            raise ConfigError(
+                f"truncated or malformed JSON line ({exc.msg}); expected one JSON object per line",
+                source=source,
+                line=n,
+            ) from None
+        except (ValueError, RecursionError) as exc:  # nested too deep, an integer of too many digits, NaN
+            what = "nested too deep" if isinstance(exc, RecursionError) else str(exc)[:80]
+            raise ConfigError(f"malformed JSON line ({what})", source=source, line=n) from None
+        if not isinstance(data, dict):
+            raise ConfigError(f"expected one JSON object per line, found {_found(data)}", source=source, line=n)
+        try:
+            _check_depth(data, line, source)
+        except ConfigError:
+            raise ConfigError(
+                f"malformed JSON line (nested deeper than {MAX_DEPTH} levels)", source=source, line=n
+            ) from None
+        yield n, data
+
+
+def _no_constant(name: str) -> Any:
+    raise ValueError(f"{name} is not a number")
 
 
 def document(data: Mapping[str, Any], source: str, text: str | None = None) -> Document:

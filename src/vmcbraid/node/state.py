@@ -19,7 +19,7 @@ from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any
 
-from ..files import atomic_write_text, read_text
+from ..files import atomic_write_text, fsync_folder, read_text
 from ..model import ConfigError
 from ..model.ids import check_module_id, is_module_id
 from ..model.reader import MAX_INT, Document, Table, check_number, found, read_json
@@ -289,7 +289,7 @@ class StateStore:
         else:  # the first state of this file
             os.replace(self.reserve_path, self.path)
         if self.fsync:
-            _fsync_folder(self.path.parent)
+            fsync_folder(self.path.parent)
         self._reserve_ok = False  # what is left of it is the old state's file
 
     # -- loading and saving ----------------------------------------------------------------
@@ -332,11 +332,10 @@ class StateStore:
         """The module id in the state file at ``path`` if it is a valid one, else None
         (never raises, takes no lock)."""
         try:
-            doc = json.loads(read_text(path, MAX_STATE_BYTES))
-            m = doc.get("module")
-            return m if is_module_id(m) else None
-        except Exception:
+            m = read_json(read_text(path, MAX_STATE_BYTES), str(path)).data.get("module")
+        except ConfigError:  # missing, not a regular file, too large, not a JSON object
             return None
+        return m if is_module_id(m) else None
 
     def save(self, state: NodeState) -> None:
         """Write atomically; on a full disk write into the reserve's space (see
@@ -379,11 +378,3 @@ def _exchange(a: Path, b: Path) -> None:
     if renameat2(AT_FDCWD, os.fsencode(a), AT_FDCWD, os.fsencode(b), RENAME_EXCHANGE) != 0:
         e = ctypes.get_errno()
         raise OSError(e, os.strerror(e))
-
-
-def _fsync_folder(folder: Path) -> None:
-    fd = os.open(folder, os.O_RDONLY)
-    try:
-        os.fsync(fd)
-    finally:
-        os.close(fd)

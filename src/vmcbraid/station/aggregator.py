@@ -33,10 +33,11 @@ from typing import Any
 
 import zmq
 
-from ..files import atomic_write_text
+from ..files import atomic_write_text, read_text
 from ..model import ConfigError
 from ..model.advisor import LeafRank
 from ..model.genome import leaves_warning
+from ..model.reader import read_json
 from ..telemetry.codec import MAX_MESSAGE_BYTES, MAX_TIME, REASONS, DecodeError, Envelope, decode
 from ..telemetry.health import ModuleHealth
 from ..telemetry.schema import IterationRecord, format_rows, station_row
@@ -329,21 +330,12 @@ class Station:
             return
         now, mono = self._clock(), self._mono()
         try:
-            if not path.is_file():
-                raise ValueError("not a regular file")
-            if path.stat().st_size > 64 * 1024 * 1024:
-                raise ValueError("larger than 64 MB")
-            doc = json.loads(path.read_text(encoding="utf-8"))
-            if not isinstance(doc, dict) or doc.get("format") != STATE_FORMAT or doc.get("version") != STATE_VERSION:
-                raise ValueError(f"expected format {STATE_FORMAT!r} version {STATE_VERSION}")
-            saved = doc.get("saved")
-            if type(saved) not in (int, float) or not 0 <= saved <= MAX_TIME:  # NaN fails both
-                raise ValueError(f"saved: expected seconds since the epoch, found {saved!r}"[:200])
-            mods = doc.get("modules")
-            if not isinstance(mods, dict):
-                raise ValueError("modules: expected an object")
+            # the one reader: a regular file of at most 64 MiB, JSON, format and version checked
+            doc = read_json(read_text(path), str(path), STATE_FORMAT.removeprefix("vmcbraid."), (STATE_VERSION,))
+            saved = doc.root.number("saved", low=0.0, high=MAX_TIME)
+            mods = doc.root.table("modules", required=True).data
             modules = {m: ModuleHealth.from_state(m, d, mono, now) for m, d in mods.items()}
-        except (OSError, ValueError, KeyError, TypeError, AttributeError, RecursionError, UnicodeDecodeError) as exc:
+        except (ConfigError, ValueError, KeyError, TypeError, AttributeError) as exc:
             aside = self._move_aside(path)
             where = f"moved aside to {aside.name}" if aside is not None else "left in place (cannot be moved)"
             log.warning(

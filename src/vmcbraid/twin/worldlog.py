@@ -35,7 +35,7 @@ from typing import IO, Any
 
 from ..model import ConfigError
 from ..model.geometry import LEVEL_GEOMETRY, Placement, Pose, poses_of
-from ..model.reader import short
+from ..model.reader import read_json_lines
 from .sun import Sun
 from .world import Environment, Lamp, Shade, World
 
@@ -257,37 +257,22 @@ class WorldLog:
         source = str(path)
         text = read_text(path)
         log = cls()
-        lines = text.splitlines()
-        if not lines:
+        if not text.strip():
             raise ConfigError(f"empty file; expected a {WORLD_FORMAT} log (JSON lines)", source=source, line=1)
-        for n, line in enumerate(lines, 1):
-            if not line.strip():
-                continue
-            try:
-                d = json.loads(line)
-            except json.JSONDecodeError as exc:
-                raise ConfigError(
-                    f"not JSON ({exc.msg}); expected one JSON object per line", source=source, line=n
-                ) from None
-            except (ValueError, RecursionError) as exc:  # nested too deep, an integer of too many digits
-                raise ConfigError(
-                    f"malformed JSON line ({type(exc).__name__}: {short(str(exc), 80)}); expected one JSON object per line",
-                    source=source,
-                    line=n,
-                ) from None
-            if n == 1:
-                if not isinstance(d, dict) or d.get("format") != WORLD_FORMAT:
-                    raise ConfigError(f"expected a header line with format = {WORLD_FORMAT!r}", source=source, line=1)
+        first = True
+        for n, d in read_json_lines(text, source):
+            if first:
+                first = False
+                if d.get("format") != WORLD_FORMAT:
+                    raise ConfigError(f"expected a header line with format = {WORLD_FORMAT!r}", source=source, line=n)
                 if d.get("version") != WORLD_VERSION:
                     raise ConfigError(
                         f"version {d.get('version')!r} of {WORLD_FORMAT} is not known; expected {WORLD_VERSION}",
                         source=source,
-                        line=1,
+                        line=n,
                     )
                 continue
             try:
-                if not isinstance(d, dict):
-                    raise TypeError("expected a JSON object")
                 log.append(WorldState.from_json(d))
             except (KeyError, TypeError, ValueError, IndexError) as exc:
                 what = f"missing key {exc.args[0]!r}" if isinstance(exc, KeyError) else str(exc)

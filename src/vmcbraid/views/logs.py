@@ -31,7 +31,7 @@ from typing import Any
 
 from ..files import MAX_LOG_BYTES, atomic_write_text, read_text
 from ..model.errors import ConfigError
-from ..model.reader import short
+from ..model.reader import read_json_lines, short
 from ..telemetry.health import ModuleStatus
 from ..telemetry.schema import (
     OPTIONAL_PREFIXES,
@@ -219,19 +219,7 @@ def _read_csv(text: str, source: str) -> Log:
 def _read_recording(text: str, source: str) -> Log:
     entries: list[LogEntry] = []
     header_seen = False
-    for line_no, line in enumerate(text.splitlines(), 1):
-        if not line.strip():
-            continue
-        try:
-            doc = json.loads(line, parse_constant=_no_constant)
-        except json.JSONDecodeError as exc:
-            raise ConfigError(f"truncated or malformed JSON line ({exc.msg})", source=source, line=line_no) from None
-        except (ValueError, RecursionError) as exc:
-            raise ConfigError(
-                f"malformed JSON line ({type(exc).__name__}: {short(str(exc), 80)})", source=source, line=line_no
-            ) from None
-        if not isinstance(doc, dict):
-            raise ConfigError("expected one JSON object per line", source=source, line=line_no)
+    for line_no, doc in read_json_lines(text, source, constants=False):  # NaN is no number a log may hold
         if not header_seen:
             if doc.get("format") != RECORDING_FORMAT:
                 raise ConfigError(
@@ -277,10 +265,6 @@ def _read_recording(text: str, source: str) -> Log:
     if not entries:
         raise ConfigError("the recording holds no messages", source=source, line=1)
     return Log(source, "recording", entries)
-
-
-def _no_constant(name: str) -> Any:
-    raise ValueError(f"{name} is not a number a log may hold")
 
 
 def with_breaks(t: list[float], records: Sequence[IterationRecord]) -> tuple[list[float], list[IterationRecord | None]]:
