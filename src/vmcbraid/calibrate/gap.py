@@ -17,7 +17,9 @@ defines each number; this module is that definition):
   seconds (at most half the phase), side by side; their distance is the total-variation
   distance ``½ Σ |a − b|`` (0: the same shares, 1: no leaf in common);
 * **RMS of R and V** per module — the root mean square difference of the module's R, and of its
-  two vessels, sampled every second while both runs have the module;
+  two vessels, sampled every second while both runs have the module, except for the
+  :data:`BEFORE` longest waits after each event and growth (there the runs differ in when
+  each module iterated next, not in what it did);
 * **the gap score** ``G = ((1 − agreement) + mean share distance + (1 − mean rank correlation)/2) / 3``:
   0 when the two runs advise the same leaves with the same shares all along, 1 at the most
   apart. A story with no growth counts agreement 1; one with no two common free leaves counts
@@ -337,6 +339,11 @@ def paired(a: RunView, b: RunView, module: str, step: float = 1.0) -> tuple[np.n
     grid = np.arange(lo, hi, step)
     ia, ib = _latest(ta, grid, a.stale), _latest(tb, grid, b.stale)
     ok = (ia >= 0) & (ib >= 0)
+    # right after a change the two runs' modules see it at their own next iterations: leave
+    # those seconds out (what differs there is when each iterated, not what it did)
+    settle = BEFORE * max(a.longest_wait, b.longest_wait)
+    for t in {t for t, _ in a.marks + b.marks} | {t for t, _, _ in a.growths + b.growths}:
+        ok &= ~((grid >= t) & (grid < t + settle))
     return grid[ok], ia[ok], ib[ok]
 
 

@@ -24,7 +24,9 @@ uncertainty reported at the end is that error scaled by the square root of the r
 when the fit leaves more than noise. Parameters enter in :data:`STAGES` — the room, then the gains, then the
 offsets — and after each fit the worst of those that are not identifiable (of the newest
 stage first) is set back to the scenario's value and the fit is done again, until every free
-parameter is identifiable. Finally an identifiable
+parameter is identifiable. (While stages are still to come, only parameters the data do not
+fix at all — :data:`DEGENERATE` — are left out: a parameter loosely fixed while a later
+stage's parameters are still at the scenario's values may be well fixed once they are free.) Finally an identifiable
 parameter whose estimate is within :data:`SIGNIFICANT` standard errors of the scenario's
 value is set back to it too (the data do not show a difference: noise is not fitted into a
 parameter), and the rest is fitted once more.
@@ -46,19 +48,23 @@ from .replay import Epoch
 SKIP_SECONDS = 3.0
 """Readings this close to the start or end of an epoch are left out (the story's event times
 are estimates within a wait)."""
-SIGNIFICANT = 2.0
+SIGNIFICANT = 3.0
 """An estimate within this many standard errors of the scenario's value keeps the scenario's value."""
 RESOLUTION = {
     "position": 0.01,  # metres
     "aim": 1.0,  # degrees
     "beam_width": 1.0,  # degrees
-    "intensity": 0.01,  # relative (log)
-    "ambient": 0.01,  # relative (log)
-    "gain": 0.01,  # relative (log)
+    "intensity": 0.015,  # relative (log)
+    "ambient": 0.015,  # relative (log)
+    "gain": 0.015,  # relative (log)
     "offset": 0.002,  # ADC fraction
 }
 """Per kind of parameter, the largest standard error (in its own unit) at which it is called
-identifiable: 1 cm, 1°, 1 %, 2 ADC counts. The fit works in these units."""
+identifiable: 1 cm, 1°, 1.5 %, 2 ADC counts — a third of what the fit is meant to get right
+(3 cm, 5 %). The fit works in these units."""
+DEGENERATE = 100.0
+"""A standard error above this many resolutions: the data do not fix the parameter at all (a
+degeneracy with others), and it is left out before the next stage enters."""
 KINDS = tuple(RESOLUTION)
 STAGES = (
     frozenset({"ambient", "position", "aim", "beam_width", "intensity"}),
@@ -504,12 +510,23 @@ def _fit_light(
     before = residual(nominal)
     inliers: set[int] | None = None
     free: list[int] = []
+    stages: list[list[int]] = []
     for stage in STAGES:
         new = [i for i, p in enumerate(params) if p.free and p.kind in stage]
-        if not new:
-            continue
-        free += new
+        if new:
+            stages.append(new)
+    # each stage in turn, dropping what the data cannot fix at all (a degeneracy: the offset of a
+    # photoresistor that saw one level only is its gain); then, with every stage in, the worst of
+    # those only loosely fixed, one by one, the newest stage's first
+    for depth in range(len(stages) + 1):
+        final = depth == len(stages)
+        if not final:
+            free += stages[depth]
+        newest = stages[min(depth, len(stages) - 1)] if stages else []
+        limit = 1.0 if final else DEGENERATE
         for _ in range(max_rounds):
+            if not free:
+                break
             for i, p in enumerate(params):
                 if i not in free:
                     p.value = float(nominal[i])
@@ -532,11 +549,14 @@ def _fit_light(
             std = standard_errors(J)
             for k, i in enumerate(free):
                 params[i].uncertainty = float(std[k] * params[i].resolution)
-            bad = [k for k in range(len(free)) if std[k] > 1.0]
+            bad = [k for k in range(len(free)) if std[k] > limit]
             if not bad:
                 break
-            mine = [k for k in bad if free[k] in new] or bad  # a later stage's parameter goes first
-            far = [k for k in mine if std[k] > 10.0]
+            later = [k for d in range(len(stages) - 1, -1, -1) for k in bad if free[k] in stages[d]]
+            order = [k for k in later if free[k] in newest] or later  # the newest stage's go first
+            first_stage = next(d for d in range(len(stages) - 1, -1, -1) if any(free[k] in stages[d] for k in order))
+            mine = [k for k in order if free[k] in stages[first_stage]]
+            far = [k for k in mine if std[k] > 10.0 * limit]
             drop = [free[k] for k in far] if len(far) > 1 else [free[max(mine, key=lambda k: std[k])]]
             for i in drop:
                 p = params[i]
@@ -546,28 +566,29 @@ def _fit_light(
                     f"(identifiable means at most {p.resolution:g})"
                 )
             free = [i for i in free if i not in drop]
-            new = [i for i in new if i not in drop]
-            if not free:
-                break
     for i in free:
         params[i].identifiable = True
-    # the identifiable ones that do not differ from the scenario keep its value; the rest once more
-    insignificant = [
-        i for i in free if abs(params[i].value - nominal[i]) <= SIGNIFICANT * (params[i].uncertainty or 0.0)
-    ]
-    for i in insignificant:
-        params[i].significant = False
-        params[
-            i
-        ].note = f"identifiable (±{params[i].uncertainty:.3g}), but within {SIGNIFICANT:g} standard errors of the scenario's value: kept"
-    keep_free = [i for i in free if i not in insignificant]
-    for i in insignificant:
-        params[i].value = float(nominal[i])
-    if keep_free:
+    # the identifiable ones that do not differ from the scenario keep its value; the rest is
+    # fitted once more (and so on, until no more fall back: at most a few rounds)
+    keep_free = list(free)
+    for _ in range(4):
+        insignificant = [
+            i for i in keep_free if abs(params[i].value - nominal[i]) <= SIGNIFICANT * (params[i].uncertainty or 0.0)
+        ]
+        for i in insignificant:
+            params[i].significant = False
+            params[i].value = float(nominal[i])
+            params[i].note = f"identifiable, but within {SIGNIFICANT:g} standard errors of the scenario's value: kept"
+        keep_free = [i for i in keep_free if i not in insignificant]
+        if not keep_free:
+            break
         gauge = gauge_of(keep_free, inliers)
         values, J, _ = solve(keep_free, gauge)
         r = residual(values)
-        scale = math.sqrt(max(1.0, float(np.sum(r**2)) / max(int(use.sum()) - len(keep_free), 1)))
+        dof = max(int(use.sum()) - len(keep_free), 1)
+        chi2 = float(np.sum(r**2))
+        # more than noise leaves (beyond three standard deviations of a χ²): the errors grow with it
+        scale = math.sqrt(chi2 / dof) if chi2 > dof + 3.0 * math.sqrt(2.0 * dof) else 1.0
         std = standard_errors(J) * scale
         for k, i in enumerate(keep_free):
             params[i].value = float(values[i])
@@ -576,6 +597,8 @@ def _fit_light(
             params[i].note = "fitted" + (
                 f" (uncertainty × {scale:.2g}: the fit leaves more than noise)" if scale > 1.05 else ""
             )
+        if not insignificant:
+            break
     values = np.array([p.value for p in params])
     after = residual(values)
     grid_before = np.zeros(data.mean.shape)
@@ -628,7 +651,7 @@ def _jacobian(
     gauge: list[int],
 ) -> np.ndarray:
     """The residuals' derivatives by the free parameters in resolution units: analytic for
-    the linear ones (room light, intensities, gains, offsets), central differences for the
+    the linear ones (room light, intensities, gains, offsets), forward differences for the
     lamps' geometry."""
     d = model.data
     params = model.params
@@ -658,13 +681,13 @@ def _jacobian(
         elif p.kind in ("position", "aim", "beam_width"):
             lid = p.target
             h = FD_STEP * p.resolution
-            up, down = values.copy(), values.copy()
+            up = values.copy()
             up[i] += h
-            down[i] -= h
             for e, l2 in model._lamp_worlds:
                 if l2 != lid:
                     continue
-                diff = (model.lamp_part(up, lid, e) - model.lamp_part(down, lid, e)) / (2 * h)  # type: ignore[arg-type]
+                # forward differences: the lamp's light at ``values`` is cached from the residuals
+                diff = (model.lamp_part(up, lid, e) - model.lamp_part(values, lid, e)) / h  # type: ignore[arg-type]
                 D[e] = dlevel[e] * model.intensity(values, lid, e) * diff  # type: ignore[arg-type]
         elif p.kind == "gain":
             c = col_of[p.target]  # type: ignore[index]

@@ -7,6 +7,7 @@ import json
 import sys
 from pathlib import Path
 
+from ..model import ConfigError
 from ._args import integer
 
 
@@ -47,6 +48,43 @@ def register(tsub: argparse._SubParsersAction) -> None:
     )
     fr.set_defaults(handler=from_run)
 
+    ft = tsub.add_parser(
+        "fit",
+        help="fit a scenario's room to a recorded run",
+        description=(
+            "Fit the scenario's physical parameters so that the twin re-enacts the recorded run: each lamp's "
+            "position, aim, beam width and intensity, the room light, each photoresistor's gain and offset (least "
+            "squares on the raw readings, with the poses from the accelerometers), the sensors' and accelerometers' "
+            "noise, the links' noise, quantisation and latency, the modules' waits (moments of the recording). A "
+            "parameter the recording cannot tell is reported and left as the scenario has it. Writes the scenario "
+            "with the fitted values (its layout and comments kept) and, with --report, the estimates, their "
+            "uncertainties, the residuals of λ, S, R and V before and after, and a figure. See docs/calibrate.md."
+        ),
+    )
+    ft.add_argument("run", metavar="RUN", help="the run's folder, or a module or station CSV")
+    ft.add_argument(
+        "--scenario", metavar="SCENARIO", required=True, help="the room to start from (a file or a built-in name)"
+    )
+    ft.add_argument("-o", "--out", metavar="FITTED.toml", required=True, help="the fitted scenario to write")
+    ft.add_argument(
+        "--params",
+        metavar="LIST",
+        help="what to fit, comma-separated, of: lamps (or position, aim, beam_width, intensity), ambient, gains, "
+        "offsets, sensor_noise, links, waits (default: all)",
+    )
+    ft.add_argument("--report", metavar="DIR", help="write report.json, report.md and traces.png there")
+    ft.add_argument(
+        "--connectivity", metavar="FILE", help="the station's connectivity file (default: RUN's own, if any)"
+    )
+    ft.add_argument(
+        "--seeds",
+        metavar="A,B",
+        help="the re-enactments' seeds (default: the scenario's seed + 1 and + 2; B re-enacts the fitted room "
+        "again, for the noise floor)",
+    )
+    ft.add_argument("--no-reenact", action="store_true", help="fit only: no re-enactment, no residuals of S, R, V")
+    ft.set_defaults(handler=fit)
+
     cp = tsub.add_parser(
         "compare",
         help="the reality gap between two runs of one story",
@@ -85,6 +123,60 @@ def from_run(args: argparse.Namespace) -> int:
         f"vmcbraid twin: {args.out}: {len(story.modules)} modules, {n_events} recorded events over {story.duration:.0f} s"
         f" (genome {rec.genome_checksum})"
     )
+    return 0
+
+
+def _seeds(text: str | None) -> tuple[int, int] | None:
+    if text is None:
+        return None
+    parts = text.split(",")
+    try:
+        a, b = (int(x) for x in parts)
+    except ValueError:
+        raise ConfigError(f"expected two seeds such as 3,4, found {text[:40]!r}", key="--seeds") from None
+    if not (0 <= a < 2**63 and 0 <= b < 2**63) or a == b:
+        raise ConfigError(f"expected two different seeds in [0, 2^63), found {text[:40]!r}", key="--seeds")
+    return a, b
+
+
+def fit(args: argparse.Namespace) -> int:
+    from ..calibrate.fit import fit_run, parse_params, write_report
+    from ..calibrate.recording import load_recording
+    from ..files import atomic_write_text
+    from ..twin.builtin import resolve_scenario
+
+    kinds = parse_params(args.params)
+    seeds = _seeds(args.seeds)
+    rec = load_recording(args.run, args.connectivity)
+    sc = resolve_scenario(args.scenario)
+    res = fit_run(
+        rec,
+        sc,
+        kinds,
+        seeds,
+        reenact_runs=not args.no_reenact,
+        progress=lambda s: print(f"vmcbraid twin: {s}", file=sys.stderr),
+    )
+    atomic_write_text(args.out, res.text)
+    for gap in rec.gaps:
+        print(
+            f"vmcbraid twin: {gap.where()}: {gap.module}: {gap.text} ({gap.start:.1f}-{gap.end:.1f} s)", file=sys.stderr
+        )
+    written = [r for r in res.reported if r.applied]
+    unknown = [r for r in res.reported if not r.identifiable and not r.key.startswith("sensors.photoresistor")]
+    print(f"vmcbraid twin: {args.out}: {len(written)} values fitted, {len(unknown)} not identifiable from this run")
+    for r in written:
+        unc = "" if r.uncertainty is None else f" ± {r.uncertainty:.2g}"
+        print(f"  {r.key}: {r.before} -> {r.after}{unc}")
+    if res.gaps:
+        g = res.gaps
+        print(
+            f"  gap score {g['before'].score:.3f} in the scenario's room, {g['after'].score:.3f} fitted "
+            f"(noise floor {g['floor'].score:.3f}); decisions agree {g['after'].agreement:.2f}"
+        )
+    if args.report:
+        for p in write_report(res, args.report):
+            print(f"vmcbraid twin: wrote {p}", file=sys.stderr)
     return 0
 
 
