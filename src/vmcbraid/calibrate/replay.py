@@ -16,11 +16,12 @@ import copy
 from dataclasses import dataclass, field, replace
 
 from ..model import ConfigError
+from ..model.geometry import Placement
 from ..telemetry.schema import IterationRecord
 from ..twin.engine import Twin
 from ..twin.events import EVENTS
 from ..twin.scenario import Scenario
-from ..twin.world import Environment, Placement, World
+from ..twin.world import Environment, World
 from .recording import ModuleTrack, track_of
 
 WORLD_CHANGES = frozenset(

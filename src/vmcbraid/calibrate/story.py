@@ -39,8 +39,8 @@ from typing import Any
 import numpy as np
 
 from ..model import ConfigError, Genome, RunConstants
+from ..model.geometry import LEVEL_GEOMETRY, arm_rotation, rotation
 from ..twin.scenario import Scenario, parse_scenario
-from ..twin.world import LEVEL_GEOMETRY, arm_rotation, rotation
 from ..views.poses import lean_between, usable
 from .noise import mean_wait, wait_estimate
 from .recording import GENOME_FILE, Recording
