@@ -4,6 +4,7 @@ resume, failed evaluations, the outputs and the check in the asynchronous twin."
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import os
 import random
@@ -328,8 +329,7 @@ def test_objectives_of_one_upright_module():
     assert v["spread"] == pytest.approx(2 * x)
     assert v["reach"] == pytest.approx(1.0 - x)
     assert v["light"] == 0.0 and v["light_per_module"] == 0.0  # a dark world
-    world.environment.ambient = 0.5
-    world.changed()
+    world.environment = dataclasses.replace(world.environment, ambient=0.5)
     lit = evaluate_objectives(st, world, ["light", "light_per_module"])
     assert lit["light"] > 0.3 and lit["light_per_module"] == lit["light"]
     assert fitness(v, {"reach": 2.0, "height": 1.0}) == pytest.approx(-2.0 * (1.0 - x) + z)

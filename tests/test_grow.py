@@ -198,10 +198,8 @@ def test_world_adds_modules_with_the_light_of_a_full_recomputation():
         flat.place(dataclasses.replace(p))
     assert any(not np.array_equal(flat.light(m), full.light(m)) for m in g.world.placements)
     # any other change recomputes everything: bending a module moves its children's sensors
-    inc.placements["RPN6"].lean = 60.0
-    inc.changed()
-    full.placements["RPN6"].lean = 60.0
-    full.changed()
+    inc.move("RPN6", lean=60.0)
+    full.move("RPN6", lean=60.0)
     fresh = World(g.world.environment, True)
     for p in inc.placements.values():
         fresh.place(dataclasses.replace(p))
@@ -232,19 +230,29 @@ def test_world_after_a_change_of_light_tests_only_the_changed_rays_with_the_ligh
     world = World(env, True)
     for p in placements:
         world.place(dataclasses.replace(p))
-    lamp = next(iter(env.lamps.values()))
+    lid = next(iter(env.lamps))
     before = {m: world.light(m).copy() for m in world.placements}
+
+    def lamp(**changes):
+        world.environment = world.environment.with_lamp(dataclasses.replace(world.environment.lamps[lid], **changes))
+
     changes = [
-        lambda: setattr(lamp, "position", (lamp.position[0] + 0.7, lamp.position[1] - 0.3, lamp.position[2] + 0.2)),
-        lambda: env.shades.__setitem__("s", Shade("s", (0.3, 0.4, 1.2), (0.0, 1.0, 0.0), (0.5, 0.5), 0.8)),
-        lambda: setattr(env, "ambient", env.ambient + 0.1),
-        lambda: setattr(lamp, "beam_width", 40.0),
-        lambda: setattr(world.placements["RPN6"], "lean", 50.0),
+        lambda: lamp(position=(lamp_at[0] + 0.7, lamp_at[1] - 0.3, lamp_at[2] + 0.2)),
+        lambda: setattr(
+            world,
+            "environment",
+            world.environment.with_shade(Shade("s", (0.3, 0.4, 1.2), (0.0, 1.0, 0.0), (0.5, 0.5), 0.8)),
+        ),
+        lambda: setattr(
+            world, "environment", dataclasses.replace(world.environment, ambient=world.environment.ambient + 0.1)
+        ),
+        lambda: lamp(beam_width=40.0),
+        lambda: world.move("RPN6", lean=50.0),
     ]
+    lamp_at = env.lamps[lid].position
     for change in changes:
         change()
-        world.changed()
-        fresh = World(env, True)
+        fresh = World(world.environment, True)
         for p in world.placements.values():
             fresh.place(dataclasses.replace(p))
         for m in world.placements:

@@ -10,7 +10,20 @@ from conftest import ROOT
 
 SRC = ROOT / "src" / "vmcbraid"
 # lowest first; a module may import its own layer and any lower one
-LAYERS = ["model", "files", "telemetry", "hardware", "node", "twin", "views", "station", "evolve", "calibrate", "api", "cli"]
+LAYERS = [
+    "model",
+    "files",
+    "telemetry",
+    "hardware",
+    "node",
+    "twin",
+    "views",
+    "station",
+    "evolve",
+    "calibrate",
+    "api",
+    "cli",
+]
 PURE_ALLOWED = {
     "__future__",
     "collections",

@@ -71,8 +71,8 @@ def _world(t_hours: float, shade: bool = False, leaf_turn: float = 0.0) -> World
     env = Environment(sun=sun)
     if shade:
         d = sun.direction(0.0)
-        env.shades["board"] = Shade(
-            "board", tuple((np.array([0.0, 0.0, 0.8]) + 0.6 * d).tolist()), tuple(d.tolist()), (1.5, 1.5)
+        env = env.with_shade(
+            Shade("board", tuple((np.array([0.0, 0.0, 0.8]) + 0.6 * d).tolist()), tuple(d.tolist()), (1.5, 1.5))
         )
     w = World(env, self_shading=True, clock=lambda: 0.0)
     w.place(Placement("RPN1", "L0", turn=leaf_turn))

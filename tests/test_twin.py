@@ -4,6 +4,7 @@ reference solver, the paper's growth decisions, crash/restart, the CLI."""
 from __future__ import annotations
 
 import csv
+import dataclasses
 import json
 import math
 import random
@@ -69,8 +70,7 @@ def test_upright_module_arms_read_30_degrees_and_tilting_left_makes_leaf_2_uprig
     w.place(Placement("RPN1"))
     assert w.tilt("RPN1") == pytest.approx((1 - 30 / 180, 1 - 30 / 180))
     assert np.linalg.norm(w.up("RPN1"), axis=1) == pytest.approx([1.0, 1.0])
-    w.placements["RPN1"].lean = 30.0  # towards leaf 1 (left)
-    w.changed()
+    w.move("RPN1", lean=30.0)  # towards leaf 1 (left)
     assert w.tilt("RPN1") == pytest.approx((1 - 60 / 180, 1.0))
 
 
@@ -83,8 +83,7 @@ def test_child_follows_its_arm_and_bending_over_lowers_its_tilt():
     assert pose2.origin == pytest.approx(pos1)
     assert pose2.R[:, 2] == pytest.approx(R1[:, 2])  # the child's stem continues the arm
     assert w.tilt("RPN2") == pytest.approx((1 - 60 / 180, 1.0))
-    w.placements["RPN2"].lean, w.placements["RPN2"].lean_azimuth = 120.0, 90.0
-    w.changed()
+    w.move("RPN2", lean=120.0, lean_azimuth=90.0)
     assert max(w.tilt("RPN2")) < 0.5
 
 
@@ -96,8 +95,7 @@ def test_lamp_on_the_left_lights_the_left_leaf_and_its_lamp_side_photoresistors(
     assert light[0].mean() > light[1].mean() > 0.0
     # the 4 photoresistors of a leaf face different ways: not all read the same
     assert light[0].max() - light[0].min() > 0.1
-    env.lamps["left"].on = False
-    w.changed()
+    w.environment = env.with_lamp(dataclasses.replace(env.lamps["left"], on=False))
     assert w.light("RPN1").max() == 0.0  # no ambient, no lamp: darkness
 
 
@@ -106,19 +104,15 @@ def test_shade_and_self_shading_block_light():
     w = World(env)
     w.place(Placement("RPN1"))
     lit = w.light("RPN1")[0].mean()
-    env.shades["s"] = Shade("s", (-0.8, 0.0, 0.85), (1.0, 0.0, 0.0), (1.0, 1.0))
-    w.changed()
+    w.environment = env.with_shade(Shade("s", (-0.8, 0.0, 0.85), (1.0, 0.0, 0.0), (1.0, 1.0)))
     assert w.light("RPN1")[0].mean() == pytest.approx(0.0)
-    env.shades["s"].opacity = 0.5
-    w.changed()
+    w.environment = w.environment.with_shade(dataclasses.replace(w.environment.shades["s"], opacity=0.5))
     assert w.light("RPN1")[0].mean() == pytest.approx(lit * 0.5)
     # a second module standing between the lamp and RPN1 shades its left leaf
-    del env.shades["s"]
+    w.environment = w.environment.without_shade("s")
     w.place(Placement("block", "L0", position=(-0.6, 0.0, 0.0)))
-    w.changed()
     shaded = w.light("RPN1")[0].mean()
     w.self_shading = False
-    w.changed()
     assert w.light("RPN1")[0].mean() == pytest.approx(lit)
     assert shaded < lit - 0.05
 

@@ -336,8 +336,7 @@ class LightModel:
         got = self._cache.get(key)
         if got is None:
             w = self._lamp_worlds[(e, lid)]
-            w.environment.lamps[lid] = lamp
-            w.changed()
+            w.environment = w.environment.with_lamp(lamp)
             got = self._cache[key] = self._read(w, e)
             if len(self._cache) > 20000:
                 self._cache.clear()

@@ -4,25 +4,89 @@ This table is the one place that defines an event type. The scenario reader take
 action's keys and required keys from it (``vmcbraid.twin.scenario.ACTIONS`` / ``REQUIRED``);
 the twin (:class:`vmcbraid.twin.engine.Twin`) checks before a run that its wiring back end
 can do what every event :attr:`EventType.needs`, and runs an event by calling its
-:attr:`EventType.run` with the twin — the same story in fast and in faithful wiring.
+:attr:`EventType.run` with the twin (an :class:`EventTarget`) — the same story in fast and
+in faithful wiring, and in the growth evaluator for the events it applies.
 
 Adding an event type is adding one :class:`EventType` to :data:`EVENTS`.
 """
 
 from __future__ import annotations
 
-from collections.abc import Callable
-from dataclasses import dataclass, field
-from typing import TYPE_CHECKING, Any
+from collections.abc import Callable, Mapping
+from dataclasses import dataclass, field, replace
+from typing import Any, Protocol
 
-if TYPE_CHECKING:  # pragma: no cover
-    from .engine import Twin
-    from .scenario import Event
+from .environment import Lamp, Shade
+from .world import World
 
 CAPABILITIES = frozenset({"start", "stop", "plug", "unplug", "remove"})
 """What a wiring back end may be able to do to a module (see :class:`vmcbraid.twin.wiring.Wiring`):
 boot its node, switch it off (crash), plug one of its parent ports into a leaf, pull it out,
 take the module away."""
+
+
+@dataclass(slots=True)
+class Event:
+    """A timed event of a scenario.
+
+    Attributes:
+        index: position in the file (0-based), used in messages as ``event[index]``.
+        at: virtual time (seconds from the start).
+        action: one of :data:`EVENTS`.
+        params: the action's keys (validated).
+        label: short name shown in summaries (e.g. the paper's state "A").
+    """
+
+    index: int
+    at: float
+    action: str
+    params: dict[str, Any]
+    label: str = ""
+
+
+class EventTarget(Protocol):
+    """What an event does its work on: the twin (:class:`vmcbraid.twin.engine.Twin`), or for
+    the events it applies, the growth evaluator's plant. World events need only ``world``
+    and ``known``."""
+
+    world: World
+
+    def known(self, module: str) -> str:
+        """``module`` if it is there now, else a ConfigError naming the modules there are."""
+        ...
+
+    def add_module(
+        self,
+        module: str,
+        level: str,
+        parents: list[str],
+        position: tuple[float, ...] = ...,
+        lean: float = ...,
+        lean_azimuth: float = ...,
+        turn: float = ...,
+    ) -> list[str]:
+        """Braid a module on; the leaf ports it went into."""
+        ...
+
+    def remove_module(self, module: str) -> None:
+        """Take a module away (its children stay, as roots)."""
+        ...
+
+    def unplug(self, module: str, port: str | None) -> list[str]:
+        """Pull the module's root out of ``port`` (None: all); the ports it left."""
+        ...
+
+    def replug(self, module: str, port: str | None) -> str:
+        """Plug it back (None: where it was); the port."""
+        ...
+
+    def crash(self, module: str, down: float | None, ev: Event) -> int:
+        """The module's Pi goes down; the iteration it had reached."""
+        ...
+
+    def restart(self, module: str) -> tuple[int, int]:
+        """Boot it again; (resumed iteration, boot count)."""
+        ...
 
 
 @dataclass(frozen=True)
@@ -44,7 +108,7 @@ class EventType:
 
     name: str
     keys: dict[str, str]
-    run: Callable[[Twin, Event], dict[str, Any]]
+    run: Callable[[EventTarget, Event], dict[str, Any]]
     required: tuple[str, ...] = ()
     needs: frozenset[str] | Callable[[Event], frozenset[str]] = field(default=frozenset())
     doc: str = ""
@@ -54,66 +118,52 @@ class EventType:
         return self.needs(ev) if callable(self.needs) else self.needs
 
 
-# --- the world -----------------------------------------------------------------------------
-def _set(obj: Any, p: dict[str, Any], keys: tuple[str, ...]) -> None:
-    for k in keys:
-        if k in p:
-            setattr(obj, k, tuple(p[k]) if isinstance(p[k], (list, tuple)) else p[k])
+# --- the world ----------------------------------------------------------------------------
+def _changes(p: Mapping[str, Any], keys: tuple[str, ...]) -> dict[str, Any]:
+    """The event's values of ``keys`` (lists as tuples), for ``dataclasses.replace``."""
+    return {k: tuple(p[k]) if isinstance(p[k], (list, tuple)) else p[k] for k in keys if k in p}
 
 
-def _ambient(tw: Twin, ev: Event) -> dict[str, Any]:
-    tw.world.environment.ambient = ev.params["value"]
-    tw.world.changed()
+def _ambient(tw: EventTarget, ev: Event) -> dict[str, Any]:
+    tw.world.environment = replace(tw.world.environment, ambient=ev.params["value"])
     return {}
 
 
-def _lamp(tw: Twin, ev: Event) -> dict[str, Any]:
-    from .world import Lamp
-
+def _lamp(tw: EventTarget, ev: Event) -> dict[str, Any]:
     p = ev.params
-    lamps = tw.world.environment.lamps
-    lamp = lamps.get(p["id"])
-    if lamp is None:
-        lamp = lamps[p["id"]] = Lamp(p["id"], tuple(p["position"]))  # type: ignore[arg-type]
-    _set(lamp, p, ("position", "direction", "intensity", "beam_width", "on"))
-    tw.world.changed()
+    env = tw.world.environment
+    lamp = env.lamps.get(p["id"]) or Lamp(p["id"], tuple(p["position"]))  # type: ignore[arg-type]
+    tw.world.environment = env.with_lamp(
+        replace(lamp, **_changes(p, ("position", "direction", "intensity", "beam_width", "on")))
+    )
     return {}
 
 
-def _remove_lamp(tw: Twin, ev: Event) -> dict[str, Any]:
-    tw.world.environment.lamps.pop(ev.params["id"], None)
-    tw.world.changed()
+def _remove_lamp(tw: EventTarget, ev: Event) -> dict[str, Any]:
+    tw.world.environment = tw.world.environment.without_lamp(ev.params["id"])
     return {}
 
 
-def _shade(tw: Twin, ev: Event) -> dict[str, Any]:
-    from .world import Shade
-
+def _shade(tw: EventTarget, ev: Event) -> dict[str, Any]:
     p = ev.params
-    shades = tw.world.environment.shades
-    shade = shades.get(p["id"])
-    if shade is None:
-        shade = shades[p["id"]] = Shade(p["id"], tuple(p["center"]))  # type: ignore[arg-type]
-    _set(shade, p, ("center", "normal", "size", "opacity"))
-    tw.world.changed()
+    env = tw.world.environment
+    shade = env.shades.get(p["id"]) or Shade(p["id"], tuple(p["center"]))  # type: ignore[arg-type]
+    tw.world.environment = env.with_shade(replace(shade, **_changes(p, ("center", "normal", "size", "opacity"))))
     return {}
 
 
-def _remove_shade(tw: Twin, ev: Event) -> dict[str, Any]:
-    tw.world.environment.shades.pop(ev.params["id"], None)
-    tw.world.changed()
+def _remove_shade(tw: EventTarget, ev: Event) -> dict[str, Any]:
+    tw.world.environment = tw.world.environment.without_shade(ev.params["id"])
     return {}
 
 
-def _tilt(tw: Twin, ev: Event) -> dict[str, Any]:
-    pl = tw.world.placements[tw.known(ev.params["module"])]
-    _set(pl, ev.params, ("lean", "lean_azimuth", "turn"))
-    tw.world.changed()
+def _tilt(tw: EventTarget, ev: Event) -> dict[str, Any]:
+    tw.world.move(tw.known(ev.params["module"]), **_changes(ev.params, ("lean", "lean_azimuth", "turn")))
     return {}
 
 
 # --- the structure and the modules ---------------------------------------------------------
-def _add_module(tw: Twin, ev: Event) -> dict[str, Any]:
+def _add_module(tw: EventTarget, ev: Event) -> dict[str, Any]:
     p = ev.params
     parents = tw.add_module(
         p["id"],
@@ -127,24 +177,24 @@ def _add_module(tw: Twin, ev: Event) -> dict[str, Any]:
     return {"module": p["id"], "port": parents[0] if len(parents) == 1 else parents}
 
 
-def _remove_module(tw: Twin, ev: Event) -> dict[str, Any]:
+def _remove_module(tw: EventTarget, ev: Event) -> dict[str, Any]:
     tw.remove_module(tw.known(ev.params["module"]))
     return {}
 
 
-def _unplug(tw: Twin, ev: Event) -> dict[str, Any]:
+def _unplug(tw: EventTarget, ev: Event) -> dict[str, Any]:
     return {"ports": tw.unplug(tw.known(ev.params["module"]), ev.params.get("port"))}
 
 
-def _replug(tw: Twin, ev: Event) -> dict[str, Any]:
+def _replug(tw: EventTarget, ev: Event) -> dict[str, Any]:
     return {"port": tw.replug(tw.known(ev.params["module"]), ev.params.get("port"))}
 
 
-def _crash(tw: Twin, ev: Event) -> dict[str, Any]:
+def _crash(tw: EventTarget, ev: Event) -> dict[str, Any]:
     return {"iteration": tw.crash(tw.known(ev.params["module"]), ev.params.get("down"), ev)}
 
 
-def _restart(tw: Twin, ev: Event) -> dict[str, Any]:
+def _restart(tw: EventTarget, ev: Event) -> dict[str, Any]:
     resumed, boot = tw.restart(tw.known(ev.params["module"]))
     return {"resumed_iteration": resumed, "boot": boot}
 

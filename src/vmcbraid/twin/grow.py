@@ -280,7 +280,7 @@ def grow(
     ag = autogrow_settings(sc, max_modules)
     if max_modules is None and not sc.autogrow.enabled:
         ag = replace(ag, enabled=False, max_modules=0)
-    env = _copy_environment(sc.environment if environment is None else environment)
+    env = (sc.environment if environment is None else environment).copy()
     # the world's clock is the growth clock's time: the sun (if any) stands where it stands then
     clock_now = [0.0]
     world = World(env, sc.self_shading, clock=(lambda: clock_now[0]) if env.sun is not None else None)
@@ -595,15 +595,6 @@ def _set_sensors(structure: Structure, index: dict[str, int], light: np.ndarray,
         i = index[m.id]
         m.light = (lt[i][0], lt[i][1])
         m.tilt = (tt[i][0], tt[i][1])
-
-
-def _copy_environment(env: Environment) -> Environment:
-    return Environment(
-        ambient=env.ambient,
-        lamps={k: replace(v) for k, v in env.lamps.items()},
-        shades={k: replace(v) for k, v in env.shades.items()},
-        sun=env.sun,  # frozen: shared
-    )
 
 
 def twin_decisions(twin: Any) -> list[tuple[float, str, str]]:

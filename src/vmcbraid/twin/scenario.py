@@ -23,10 +23,10 @@ from ..model.genome import DEFAULT_WAIT_MAX, DEFAULT_WAIT_MIN, leaves_warning
 from ..model.ids import check_module_id
 from ..model.reader import Document, Table, found, path_of, read_toml, short
 from ..model.structure import LEVELS, LeafPort
-from .events import EVENTS
+from .environment import Environment, Lamp, Shade
+from .events import EVENTS, Event
 from .links import LinkModel
 from .sun import Sun
-from .world import Environment, Lamp, Shade
 
 SCENARIO_FORMAT_VERSION = 1
 DEFAULT_WAIT = (DEFAULT_WAIT_MIN, DEFAULT_WAIT_MAX)  # seconds between iterations when the scenario gives no wait bounds
@@ -58,25 +58,6 @@ class ModuleDecl:
     lean: float = 0.0
     lean_azimuth: float = 180.0
     turn: float = 0.0
-
-
-@dataclass(slots=True)
-class Event:
-    """A timed event.
-
-    Attributes:
-        index: position in the file (0-based), used in messages as ``event[index]``.
-        at: virtual time (seconds from the start).
-        action: one of :data:`ACTIONS`.
-        params: the action's keys (validated).
-        label: short name shown in summaries (e.g. the paper's state "A").
-    """
-
-    index: int
-    at: float
-    action: str
-    params: dict[str, Any]
-    label: str = ""
 
 
 @dataclass(frozen=True, slots=True)
@@ -444,23 +425,24 @@ def _sun(t: Table, duration: float) -> Sun:
 
 def _environment(t: Table, duration: float = 1.0) -> tuple[Environment, bool]:
     t.only({"ambient", "self_shading", "lamp", "shade", "sun"})
-    env = Environment(ambient=t.number("ambient", 0.0, low=0.0, high=LAMP_LIMIT))
-    if "sun" in t:
-        env.sun = _sun(t.table("sun"), duration)
+    ambient = t.number("ambient", 0.0, low=0.0, high=LAMP_LIMIT)
+    sun = _sun(t.table("sun"), duration) if "sun" in t else None
     self_shading = t.boolean("self_shading", True)
+    lamps: dict[str, Lamp] = {}
     for lt in t.tables("lamp", high=1000):
         lt.only({"id", "position", "direction", "intensity", "beam_width", "on"})
         lamp = _lamp(lt)
-        if lamp.id in env.lamps:
+        if lamp.id in lamps:
             raise lt.error(f"lamp {lamp.id!r} is defined twice", "id")
-        env.lamps[lamp.id] = lamp
+        lamps[lamp.id] = lamp
+    shades: dict[str, Shade] = {}
     for st in t.tables("shade", high=1000):
         st.only({"id", "center", "normal", "size", "opacity"})
         shade = _shade(st)
-        if shade.id in env.shades:
+        if shade.id in shades:
             raise st.error(f"shade {shade.id!r} is defined twice", "id")
-        env.shades[shade.id] = shade
-    return env, self_shading
+        shades[shade.id] = shade
+    return Environment(ambient, lamps, shades, sun), self_shading
 
 
 def _placement_keys(t: Table) -> dict[str, Any]:

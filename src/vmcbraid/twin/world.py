@@ -5,24 +5,17 @@ The modules' shape, frames and poses are :mod:`vmcbraid.model.geometry`'s (the n
 importable from here). Coordinates are metres, ``x`` right, ``y`` away from the
 experimenter, ``z`` up.
 
-Light at a photoresistor (calibrated units: 1 = the bright calibration level):
-
-* ambient room light: ``ambient`` times a sum over fixed sky directions (more from above
-  than from the floor), each direction occluded by shades and by the structure's tubes;
-* lamps: point sources with intensity (calibrated units at 1 m, inverse-square), a beam
-  direction and a beam width (full width at half maximum, degrees), occluded likewise;
-* the sun (optional, :mod:`vmcbraid.twin.sun`): parallel light from its direction at the
-  world's clock time, and its sky light added to the room light, occluded likewise;
-* every photoresistor weights light by ``max(0, n·l)`` (Lambert), ``n`` its own direction.
-
-The result is cached per world :attr:`World.version`; sensors add noise on each reading.
+The light is :mod:`vmcbraid.twin.shading`'s (rays from the room light, the lamps and the
+sun, shades and the structure's own tubes in the way); the lamps, shades and sun are an
+:class:`~vmcbraid.twin.environment.Environment`. A world caches poses and light and
+invalidates them itself on every change made through it.
 """
 
 from __future__ import annotations
 
 import math
 from collections.abc import Callable
-from dataclasses import dataclass, field
+from dataclasses import dataclass, replace
 from functools import lru_cache
 
 import numpy as np
@@ -44,7 +37,8 @@ from ..model.geometry import (
     shade_axes,
     tip_of,
 )
-from .sun import Sun
+from . import shading
+from .environment import Environment, Lamp, Shade
 
 __all__ = [  # the module geometry lives in model/geometry.py; its names stay here for old imports
     "LEVEL_GEOMETRY",
@@ -64,15 +58,10 @@ __all__ = [  # the module geometry lives in model/geometry.py; its names stay he
     "tip_of",
 ]
 
-try:  # the ufunc behind np.clip, without its Python wrapper (a plant's arrays are small: calls cost)
-    from numpy._core.umath import clip as _clip
-except ImportError:  # numpy 1.x
-    from numpy.core.umath import clip as _clip  # type: ignore[no-redef]
-
 
 @dataclass(frozen=True, slots=True)
 class _ModuleFrames:
-    """:class:`_LevelFrames` of ``n`` modules stacked for :meth:`World._append`: stem ``(n, 1)``,
+    """:class:`~vmcbraid.model.geometry.LevelFrames` of ``n`` modules stacked for :meth:`World._append`: stem ``(n, 1)``,
     arm ``(n, 1, 1)``, arms ``(n, 2, 3, 3)``, normals and offsets ``(n, 2, 4, 3)``, each tube's
     radius ``(3n,)`` and each photoresistor pair's own arm relative to the first new tube ``(n, 2)``."""
 
@@ -103,195 +92,25 @@ def _frames_of(levels: tuple[str, ...]) -> _ModuleFrames:
     return out
 
 
-@dataclass(slots=True)
-class Lamp:
-    """A lamp: a point source with a beam.
-
-    Attributes:
-        id: name used by events.
-        position: (x, y, z) metres.
-        intensity: calibrated light units at 1 m on the beam axis (inverse-square).
-        direction: beam direction (any length; need not be unit).
-        beam_width: full width at half maximum of the beam (degrees; 360 = all around).
-        on: switched on.
-    """
-
-    id: str
-    position: tuple[float, float, float]
-    intensity: float = 1.0
-    direction: tuple[float, float, float] = (0.0, 0.0, -1.0)
-    beam_width: float = 90.0
-    on: bool = True
-
-
-@dataclass(slots=True)
-class Shade:
-    """An opaque (or partly transparent) rectangle.
-
-    Attributes:
-        id: name used by events.
-        center: (x, y, z) metres.
-        normal: direction the rectangle faces (any length).
-        size: (width, height) metres; height runs along the world's up direction projected
-            onto the rectangle (along +y when the shade lies flat).
-        opacity: fraction of light blocked (0..1).
-    """
-
-    id: str
-    center: tuple[float, float, float]
-    normal: tuple[float, float, float] = (1.0, 0.0, 0.0)
-    size: tuple[float, float] = (1.0, 1.0)
-    opacity: float = 1.0
-
-
-@dataclass(slots=True)
-class Environment:
-    """Room light, lamps, shades and the sun. ``ambient`` is room light in calibrated units
-    (0..1); ``sun`` (None: no sun) follows the world's clock."""
-
-    ambient: float = 0.0
-    lamps: dict[str, Lamp] = field(default_factory=dict)
-    shades: dict[str, Shade] = field(default_factory=dict)
-    sun: Sun | None = None
-
-
-def _append_rows(buffers: dict[str, np.ndarray], name: str, view: np.ndarray, rows: np.ndarray) -> np.ndarray:
-    """``view`` followed by ``rows``: written after ``view`` into its buffer (kept in
-    ``buffers[name]``) when that has room, into a new buffer of twice the size when not, so
-    that adding a module copies only its own rows."""
-    n, m = len(view), len(rows)
-    buf = buffers.get(name)
-    if buf is None or view.base is not buf or len(buf) < n + m:
-        buf = np.empty((max(2 * (n + m), 16), *rows.shape[1:]), dtype=rows.dtype)
-        buf[:n] = view
-        buffers[name] = buf
-    buf[n : n + m] = rows
-    return buf[: n + m]
-
-
-@dataclass(slots=True)
-class _Rays:
-    """Per photoresistor ``p`` and ray ``k`` (room-light directions, the sun, then lamps): the ray
-    ``start[p] + t·D[p, k]`` (t in 0..1), the light it brings when no tube blocks it, and
-    whether one does. A photoresistor's light is the sum over its unblocked rays."""
-
-    start: np.ndarray
-    D: np.ndarray
-    term: np.ndarray
-    blocked: np.ndarray
-    own: np.ndarray
-    dd: np.ndarray
-    """``|D[p, k]|²``."""
-    nrm: np.ndarray
-    """Each photoresistor's direction."""
-    sky_base: np.ndarray
-    """The room light's rays' light per unit of room light (when there is room light: the
-    first columns; a move of the sun changes only their scale and the sun's own column)."""
-    has_sun: bool
-    tubes: _Tubes
-    _buffers: dict[str, np.ndarray] = field(default_factory=dict)
-
-    ROWS = ("start", "D", "term", "blocked", "own", "dd", "nrm", "sky_base")
-
-    def extend(self, new: _Rays) -> None:
-        """Add ``new``'s photoresistors after these (in place)."""
-        for name in self.ROWS:
-            setattr(self, name, _append_rows(self._buffers, name, getattr(self, name), getattr(new, name)))
-
-
-@dataclass(slots=True)
-class _Tubes:
-    """The structure's tubes (each module's stem and two arms, consecutive) as segments
-    ``a + t·E`` (t in 0..1) of radius ``√r2``, with the bounding sphere of each (centre
-    ``mid``, ``|mid|²`` and the squared radius ``lim``, a little generous)."""
-
-    a: np.ndarray
-    E: np.ndarray
-    ee: np.ndarray
-    r2: np.ndarray
-    mid: np.ndarray
-    mm: np.ndarray
-    lim: np.ndarray
-    _buffers: dict[str, np.ndarray] = field(default_factory=dict)
-
-    FIELDS = ("a", "E", "ee", "r2", "mid", "mm", "lim")
-
-    @classmethod
-    def of(cls, seg_a: np.ndarray, seg_b: np.ndarray, radii: np.ndarray) -> _Tubes:
-        E = seg_b - seg_a
-        ee = np.einsum("ij,ij->i", E, E)
-        mid = seg_a + 0.5 * E
-        reach = 0.5 * np.sqrt(ee) + radii
-        return cls(
-            seg_a, E, ee, radii * radii, mid, np.einsum("ij,ij->i", mid, mid), reach * reach * (1.0 + 1e-9) + 1e-12
-        )
-
-    def __len__(self) -> int:
-        return len(self.a)
-
-    def extend(self, other: _Tubes) -> None:
-        """Add ``other``'s tubes after these (in place)."""
-        for name in self.FIELDS:
-            setattr(self, name, _append_rows(self._buffers, name, getattr(self, name), getattr(other, name)))
-
-
-def _sky_directions() -> tuple[np.ndarray, np.ndarray]:
-    """Directions of the ambient light and their weights (ceiling brighter than floor)."""
-    dirs = []
-    weights = []
-    for elev, n, w in ((90.0, 1, 1.0), (50.0, 6, 1.0), (15.0, 8, 0.8), (-30.0, 6, 0.25)):
-        for k in range(n):
-            az = math.radians(360.0 * k / n + (30.0 if elev == 50.0 else 0.0))
-            e = math.radians(elev)
-            dirs.append((math.cos(e) * math.cos(az), math.cos(e) * math.sin(az), math.sin(e)))
-            weights.append(w)
-    d = np.array(dirs)
-    w = np.array(weights)
-    # normalise: a photoresistor facing straight up in the open sees exactly `ambient`
-    w = w / float(np.sum(w * np.maximum(0.0, d[:, 2])))
-    return d, w
-
-
-SKY_DIRECTIONS, SKY_WEIGHTS = _sky_directions()
-AMBIENT_RAY_LENGTH = 20.0
-"""Metres along which an ambient (or sun) ray can be blocked."""
-_SKY_RAYS = SKY_DIRECTIONS * AMBIENT_RAY_LENGTH
-_SKY_RAYS.flags.writeable = False
-_OPEN = 1.0
-"""The shades' visibility when there are none."""
-
-
-@lru_cache(maxsize=64)
-def _sky_rays(P: int) -> np.ndarray:
-    """The room light's rays of ``P`` photoresistors, ``(P, K, 3)`` (one read-only array)."""
-    return np.broadcast_to(_SKY_RAYS, (P, *_SKY_RAYS.shape))
-
-
-@lru_cache(maxsize=64)
-def _unit(direction: tuple[float, ...]) -> np.ndarray | None:
-    """``direction`` divided by its length (None: of length 0)."""
-    d = np.asarray(direction, dtype=float)
-    dn = np.linalg.norm(d)
-    if dn == 0.0:
-        return None
-    u = d / dn
-    u.flags.writeable = False
-    return u
-
-
 class World:
     """Geometry, environment and the noise-free sensor values derived from them.
 
+    A world changes only through its own methods — :attr:`environment` (set a new one),
+    :meth:`place`, :meth:`move`, :meth:`remove` — and each of them invalidates what it
+    affects: the poses and the light are recomputed when next asked for (the light only for
+    what changed, the same as a full recomputation's to the last bit).
+
     Args:
-        environment: light sources and shades (changed in place by events; call
-            :meth:`changed` afterwards).
+        environment: light sources and shades (the world keeps it; a new one is set with
+            ``world.environment = env.with_lamp(...)``, never changed in place).
         self_shading: the structure's tubes block light.
         clock: the run's time in seconds (the twin's clock: virtual in fast wiring, real in
             faithful); the sun, if any, stands where it stands at that time (recomputed
             every :meth:`Sun.step` seconds).
 
     Attributes:
-        placements: per module id, its placement (insertion order).
+        placements: per module id, its placement (insertion order); read it, change it
+            through :meth:`place`, :meth:`move` and :meth:`remove`.
         version: bumped on every change; sensor caches compare it.
     """
 
@@ -301,8 +120,8 @@ class World:
         self_shading: bool = True,
         clock: Callable[[], float] | None = None,
     ) -> None:
-        self.environment = environment or Environment()
-        self.self_shading = self_shading
+        self._environment = environment or Environment()
+        self._self_shading = self_shading
         self.clock = clock
         self._sun_step = 0
         self._cache_sun_step = 0
@@ -318,11 +137,33 @@ class World:
         # then updated for the new tubes' shadows alone), or anything else (recomputed)
         self._appended: list[str] = []
         self._full = True
-        self._rays: _Rays | None = None
+        self._rays: shading.Rays | None = None
 
     # --- changes -----------------------------------------------------------------------
+    @property
+    def environment(self) -> Environment:
+        """The room light, lamps, shades and sun; set a new one to change them."""
+        return self._environment
+
+    @environment.setter
+    def environment(self, environment: Environment) -> None:
+        self._environment = environment
+        self.changed()
+
+    @property
+    def self_shading(self) -> bool:
+        """Whether the structure's tubes block light; set it to switch."""
+        return self._self_shading
+
+    @self_shading.setter
+    def self_shading(self, on: bool) -> None:
+        self._self_shading = bool(on)
+        self.changed()
+
     def changed(self) -> None:
-        """Mark the world as changed (after editing the environment or a placement)."""
+        """Mark the world as changed: everything is recomputed when next asked for. (The
+        world's own methods call it; changing a lamp or a placement in place and then calling
+        it is the old way, kept until every caller sets a new environment or calls :meth:`move`.)"""
         self.version += 1
         self._full = True
 
@@ -339,6 +180,25 @@ class World:
             self._appended.append(placement.id)
         else:
             self._full = True
+
+    def move(
+        self,
+        module: str,
+        *,
+        lean: float | None = None,
+        lean_azimuth: float | None = None,
+        turn: float | None = None,
+    ) -> Placement:
+        """Tilt, bend or turn a module (its children follow); the angles not given stay.
+        Returns its new placement."""
+        p = self.placements[module]
+        changes = {
+            k: float(v) for k, v in (("lean", lean), ("lean_azimuth", lean_azimuth), ("turn", turn)) if v is not None
+        }
+        moved = replace(p, **changes)
+        self.placements[module] = moved
+        self.changed()
+        return moved
 
     def remove(self, module: str) -> None:
         """Take a module away (its children, if any, keep their last pose's mount)."""
@@ -403,9 +263,11 @@ class World:
         φ ``(n, 2)`` (as :meth:`tilt`)."""
         self._refresh()
         light = (
-            np.add.reduce(_clip(self._light, 0.0, 1.0), axis=2) / 4 if len(self._light) else np.zeros((0, 2))
+            np.add.reduce(shading.clip(self._light, 0.0, 1.0), axis=2) / 4 if len(self._light) else np.zeros((0, 2))
         )  # the mean
-        tilt = 1.0 - np.arccos(_clip(self._up[:, :, 2], -1.0, 1.0)) / math.pi if len(self._up) else np.zeros((0, 2))
+        tilt = (
+            1.0 - np.arccos(shading.clip(self._up[:, :, 2], -1.0, 1.0)) / math.pi if len(self._up) else np.zeros((0, 2))
+        )
         return self._index, light, tilt
 
     def sun_time(self) -> float:
@@ -457,7 +319,7 @@ class World:
             p.mount is not None and p.mount[0] in added for m, p in self.placements.items() if m not in added
         )
 
-    def _append(self, ids: list[str], before: _Rays | None = None) -> None:
+    def _append(self, ids: list[str], before: shading.Rays | None = None) -> None:
         """Pose ``ids`` (after the modules already posed) and add their sensors and tubes.
 
         ``before``: the rays of the last refresh, when this one recomputes every module (the
@@ -489,36 +351,18 @@ class World:
         for i, m in enumerate(ids):
             self._index[m] = base + i
         self._up = np.concatenate([self._up, up]) if len(self._up) else up
-        tubes = _Tubes.of(segs_a, segs_b, radii)
-        new = self._rays_of(pos.reshape(-1, 3), nrm.reshape(-1, 3), np.repeat(own.reshape(-1), 4), tubes)
-        if self._rays is None:
-            rays = new
-            known = _known_blocked(before, rays)  # the same geometry as before: only changed rays are tested
-            needed = rays.term > 0.0
-            if known is not None:
-                needed &= ~known[0]
-        else:
-            known = None
-            rays = self._rays
-            lo = len(rays.start)
-            # the sensors there before: only their lit rays that pass the new tubes' bounding
-            # sphere can fall into the new shadows (still unblocked, they missed every older tube)
-            passing = (rays.term > 0.0) & ~rays.blocked
-            if self.self_shading and n:
-                passing &= _rays_near_sphere(rays.start, rays.D, rays.dd, *_enclosing_sphere(tubes))
-            rays.tubes.extend(tubes)
-            rays.extend(new)
-            needed = np.empty(rays.term.shape, dtype=bool)
-            needed[:lo] = passing
-            needed[lo:] = new.term > 0.0
-        if self.self_shading and n and len(rays.tubes):
-            # the new sensors' rays and those old ones against every tube (their own arm excepted)
-            rays.blocked |= _rays_hit_tubes(rays.start, rays.D, rays.dd, rays.own, rays.tubes, needed)
-            if known is not None:
-                rays.blocked |= known[1]
-        self._rays = rays
-        total = np.where(rays.blocked, 0.0, rays.term).sum(axis=1)
-        self._light = np.maximum(total, 0.0).reshape(-1, 2, 4)
+        self._rays = shading.add_sensors(
+            self._rays,
+            pos.reshape(-1, 3),
+            nrm.reshape(-1, 3),
+            np.repeat(own.reshape(-1), 4),
+            (segs_a, segs_b, radii),
+            self.environment,
+            self.sun_time(),
+            self.self_shading,
+            before,
+        )
+        self._light = shading.light_of(self._rays)
 
     def _pose_of(self, p: Placement) -> Pose:
         """``p``'s pose on the poses known (its mount's first, when it has one here)."""
@@ -526,268 +370,11 @@ class World:
             return pose_of(p)
         return pose_of(p, self._poses[p.mount[0]], self.placements[p.mount[0]].level)
 
-    def _rays_of(self, pos: np.ndarray, nrm: np.ndarray, own: np.ndarray, tubes: _Tubes) -> _Rays:
-        """Every ray that brings light to the photoresistors at ``pos`` facing ``nrm``: the
-        room light's directions (with the sun's sky light), the sun, then the lamps; each with
-        its contribution when no tube is in the way (Lambert, beam, distance and shades
-        included), with ``tubes`` (they are not tested here). The sun stands at :meth:`sun_time` (the same
-        for every ray of one refresh: a move of the sun recomputes them all)."""
-        env = self.environment
-        P = len(pos)
-        starts, terms = [], []
-        ambient, direct = env.ambient, 0.0
-        if env.sun is not None:
-            sun_dir, direct, sky = env.sun.light(self.sun_time())
-            ambient += sky
-        if ambient > 0.0:
-            lam = np.maximum(0.0, nrm @ SKY_DIRECTIONS.T)  # (P, K)
-            D = _sky_rays(P)
-            vis = self._shade_visibility(pos, D)
-            if vis is not _OPEN:  # (times 1 changes nothing)
-                lam = lam * vis
-            starts.append(D)
-            sky_base = lam * SKY_WEIGHTS[None, :]
-            terms.append(ambient * sky_base)
-        else:
-            sky_base = np.zeros((P, 0))
-        if direct > 0.0:  # parallel rays from the sun's direction
-            D, term = self._sun_rays(pos, nrm, sun_dir, direct)
-            starts.append(D)
-            terms.append(term)
-        lamps = [lp for lp in env.lamps.values() if lp.on and lp.intensity > 0.0]
-        if lamps:
-            lp_pos = np.array([lp.position for lp in lamps], dtype=float)  # (L, 3)
-            L = lp_pos[None, :, :] - pos[:, None, :]  # (P, L, 3)
-            r = np.maximum(np.sqrt(np.add.reduce(L * L, axis=2)), 0.05)  # np.linalg.norm's own arithmetic
-            ldir = L / r[:, :, None]
-            lam = np.maximum(0.0, np.einsum("pk,plk->pl", nrm, ldir))
-            beam = np.ones(lam.shape)
-            for j, lp in enumerate(lamps):
-                if lp.beam_width >= 360.0:
-                    continue
-                axis = _unit(tuple(lp.direction))
-                if axis is None:
-                    continue
-                cosg = _clip(-(ldir[:, j, :] @ axis), -1.0, 1.0)
-                gamma = np.degrees(np.arccos(cosg))
-                beam[:, j] = np.power(2.0, -((2.0 * gamma / max(lp.beam_width, 1e-6)) ** 2))
-            intensity = np.array([lp.intensity for lp in lamps])
-            vis = self._shade_visibility(pos, L)
-            light = intensity[None, :] * beam * lam
-            if vis is not _OPEN:
-                light = light * vis
-            starts.append(L)
-            terms.append(light / (r * r))
-        if not terms:
-            D = np.zeros((P, 0, 3))
-            term = np.zeros((P, 0))
-        else:
-            D = np.concatenate(starts, axis=1)
-            term = np.concatenate(terms, axis=1)
-        D = np.ascontiguousarray(D)
-        return _Rays(
-            start=pos,
-            D=D,
-            term=term,
-            blocked=np.zeros(term.shape, dtype=bool),
-            own=own,
-            dd=np.einsum("pkc,pkc->pk", D, D),
-            nrm=nrm,
-            sky_base=sky_base,
-            has_sun=direct > 0.0,
-            tubes=tubes,
-        )
-
-    def _sun_rays(
-        self, pos: np.ndarray, nrm: np.ndarray, sun_dir: np.ndarray, direct: float
-    ) -> tuple[np.ndarray, np.ndarray]:
-        """The sun's ray of each photoresistor, ``(P, 1, 3)``, and the light it brings, ``(P, 1)``."""
-        lam = np.maximum(0.0, nrm @ np.asarray(sun_dir, dtype=float))[:, None]  # (P, 1)
-        D = np.broadcast_to(np.asarray(sun_dir, dtype=float)[None, None, :] * AMBIENT_RAY_LENGTH, (len(pos), 1, 3))
-        return D, direct * lam * self._shade_visibility(pos, D)
-
     def _move_sun(self) -> bool:
-        """The light after the sun alone moved on, without recomputing the rest: the room
-        light's rays scaled to the new sky light, the sun's own rays anew (Lambert, shades,
-        tubes). The same light as a full recomputation (``tests/test_grow.py``). False when
-        the rays are not the same kind as before (the sun rose or set): recompute all."""
-        rays = self._rays
-        env = self.environment
-        if rays is None or env.sun is None:
+        """The light after the sun alone moved on (:func:`~vmcbraid.twin.shading.move_sun`);
+        False when everything must be recomputed."""
+        if not shading.move_sun(self._rays, self.environment, self.sun_time(), self.self_shading):
             return False
-        sun_dir, direct, sky = env.sun.light(self.sun_time())
-        ambient = env.ambient + sky
-        ks = rays.sky_base.shape[1]
-        if (ambient > 0.0) != (ks > 0) or (direct > 0.0) != rays.has_sun:
-            return False
-        if ks:
-            rays.term[:, :ks] = ambient * rays.sky_base
-        if rays.has_sun:
-            D, term = self._sun_rays(rays.start, rays.nrm, sun_dir, direct)
-            rays.D[:, ks] = D[:, 0]
-            rays.dd[:, ks] = np.einsum("pkc,pkc->pk", D, D)[:, 0]
-            rays.term[:, ks] = term[:, 0]
-            rays.blocked[:, ks] = False
-            if self.self_shading and len(rays.tubes):
-                rays.blocked[:, ks] = _rays_hit_tubes(
-                    rays.start, rays.D[:, ks : ks + 1], rays.dd[:, ks : ks + 1], rays.own, rays.tubes, term > 0.0
-                )[:, 0]
-        self._light = np.maximum(np.where(rays.blocked, 0.0, rays.term).sum(axis=1), 0.0).reshape(-1, 2, 4)
+        assert self._rays is not None
+        self._light = shading.light_of(self._rays)
         return True
-
-    def _shade_visibility(self, start: np.ndarray, D: np.ndarray) -> np.ndarray | float:
-        """Fraction (0..1) of light passing the shades along ``start[p] + t·D[p, k]``, ``(P, K)``
-        (every shade at once; 1.0 without shades)."""
-        shades = self.environment.shades.values()
-        if not shades:
-            return _OPEN
-        n, c, u, v, hu, hv, transmit = _shade_frames(
-            tuple((tuple(sh.center), tuple(sh.normal), tuple(sh.size), float(sh.opacity)) for sh in shades)
-        )
-        denom = D @ n.T  # (P, K, S)
-        with np.errstate(divide="ignore", invalid="ignore"):
-            t = np.einsum("psk,sk->ps", c[None, :, :] - start[:, None, :], n)[:, None, :] / denom
-        hit = (np.abs(denom) > 1e-12) & (t > 1e-9) & (t <= 1.0)
-        H = start[:, None, None, :] + D[:, :, None, :] * np.where(hit, t, 0.0)[..., None] - c  # (P, K, S, 3)
-        inside = (np.abs(np.einsum("pksj,sj->pks", H, u)) <= hu) & (np.abs(np.einsum("pksj,sj->pks", H, v)) <= hv)
-        return np.where(hit & inside, transmit, 1.0).prod(axis=2)
-
-
-@lru_cache(maxsize=256)
-def _shade_frames(
-    shades: tuple[tuple[tuple[float, ...], tuple[float, ...], tuple[float, ...], float], ...],
-) -> tuple[np.ndarray, ...]:
-    """Per shade (centre, normal, size, opacity): its unit normal, centre, in-plane axes
-    (v as near "up" as the plane allows), half sizes and the light it lets through."""
-    out: list[list[object]] = [[], [], [], [], [], [], []]
-    for center, normal, size, opacity in shades:
-        n, u_axis, v_axis = shade_axes(normal)
-        for lst, x in zip(
-            out, (n, np.asarray(center, dtype=float), u_axis, v_axis, size[0] / 2, size[1] / 2, 1.0 - opacity)
-        ):
-            lst.append(x)
-    return tuple(np.array(x) for x in out)
-
-
-def _enclosing_sphere(tubes: _Tubes) -> tuple[np.ndarray, float]:
-    """A sphere around every one of ``tubes``' bounding spheres (centre, squared radius, a
-    little generous): a ray that misses it misses all of them."""
-    c = np.add.reduce(tubes.mid, axis=0) / len(tubes)
-    off = tubes.mid - c
-    reach = np.sqrt(_dot(off, off)) + np.sqrt(tubes.lim)
-    r = float(np.maximum.reduce(reach)) * (1.0 + 1e-6) + 1e-9
-    return c, r * r
-
-
-def _rays_near_sphere(start: np.ndarray, D: np.ndarray, dd: np.ndarray, centre: np.ndarray, r2: float) -> np.ndarray:
-    """Whether each ray ``start[p] + t·D[p, k]`` (t in 0..1, ``dd = |D|²``) passes within
-    ``√r2`` of ``centre``, ``(P, K)``."""
-    w = centre - start  # (P, 3)
-    along = (D @ w[:, :, None])[..., 0]
-    dk = np.maximum(dd, 1e-12)
-    t = _clip(along / dk, 0.0, 1.0)
-    return np.einsum("pc,pc->p", w, w)[:, None] - t * (2.0 * along - t * dk) < r2
-
-
-def _known_blocked(before: _Rays | None, rays: _Rays) -> tuple[np.ndarray, np.ndarray] | None:
-    """Which of ``rays`` were tested against the same tubes in ``before`` (the same
-    photoresistor start, own arm and ray, and the ray brought light then) and whether each
-    was blocked, ``(P, K)`` each; None when the sensors or the tubes are not the same."""
-    if before is None or before.D.shape != rays.D.shape or len(before.tubes) != len(rays.tubes):
-        return None
-    t0, t1 = before.tubes, rays.tubes
-    if not (
-        np.array_equal(before.start, rays.start)
-        and np.array_equal(before.own, rays.own)
-        and np.array_equal(t0.a, t1.a)
-        and np.array_equal(t0.E, t1.E)
-        and np.array_equal(t0.r2, t1.r2)
-    ):
-        return None
-    tested = (before.D == rays.D).all(axis=2) & (before.term > 0.0)
-    return tested, before.blocked & tested
-
-
-def _nonzero2(mask: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """``mask.nonzero()`` of a 2-D array, by way of the flat indices (several times faster
-    for a few hits in a small array)."""
-    cols = max(mask.shape[1], 1)
-    flat = mask.ravel().nonzero()[0]
-    rows = flat // cols
-    return rows, flat - rows * cols
-
-
-def _dot(u: np.ndarray, v: np.ndarray) -> np.ndarray:
-    """Row-wise dot products of ``(M, 3)`` arrays."""
-    return np.einsum("ij,ij->i", u, v)
-
-
-def _rays_hit_tubes(
-    start: np.ndarray,
-    D: np.ndarray,
-    dd: np.ndarray,
-    own: np.ndarray,
-    tubes: _Tubes,
-    needed: np.ndarray,
-    chunk: int = 1_000_000,
-) -> np.ndarray:
-    """For each ray ``start[p] + t·D[p, k]`` (t in 0..1, ``dd = |D|²``) with ``needed[p, k]``,
-    whether it passes closer than a tube's radius to any of ``tubes`` other than the
-    photoresistor's own arm ``own[p]`` (an index into ``tubes``, or −1).
-
-    Only the pairs where the ray passes a tube's bounding sphere are measured exactly (the
-    segment distance decides). Both passes are a fixed number of array operations,
-    whatever the numbers of rays and tubes: for a plant's few hundred rays what costs time
-    is the number of numpy calls, not their size."""
-    P, K = D.shape[:2]
-    out = np.zeros((P, K), dtype=bool)
-    S = len(tubes)
-    pi, ki = _nonzero2(needed)
-    if S == 0 or len(pi) == 0:
-        return out
-    step = max(1, chunk // S)
-    for lo in range(0, len(pi), step):
-        p, k = pi[lo : lo + step], ki[lo : lo + step]
-        q, d, dk = start[p], D[p, k], np.maximum(dd[p, k], 1e-12)[:, None]
-        # distance² from each sphere's centre to the ray segment, (m, S)
-        along = d @ tubes.mid.T - _dot(d, q)[:, None]
-        t = _clip(along / dk, 0.0, 1.0)
-        d2 = (tubes.mm - 2.0 * (q @ tubes.mid.T)) + (_dot(q, q)[:, None] - t * (2.0 * along - t * dk))
-        near = d2 < tubes.lim
-        mine = (own[p] >= 0).nonzero()[0]
-        near[mine, own[p[mine]]] = False
-        a, sg = _nonzero2(near)
-        if len(a) == 0:
-            continue
-        hit = _segment_distance2(q[a], d[a], tubes.a[sg], tubes.E[sg], dk[a, 0], tubes.ee[sg]) < tubes.r2[sg]
-        out[p[a[hit]], k[a[hit]]] = True
-    return out
-
-
-def _segment_distance2(
-    p: np.ndarray,
-    d1: np.ndarray,
-    q: np.ndarray,
-    d2: np.ndarray,
-    a: np.ndarray | None = None,
-    e: np.ndarray | None = None,
-) -> np.ndarray:
-    """Squared distance between segments ``p + s·d1`` and ``q + t·d2`` (s, t in 0..1), ``(M, 3)``
-    each; ``a`` and ``e`` are ``|d1|²`` and ``|d2|²`` if known."""
-    r = p - q
-    a = _dot(d1, d1) if a is None else a
-    e = _dot(d2, d2) if e is None else e
-    f = _dot(d2, r)
-    c = _dot(d1, r)
-    b = _dot(d1, d2)
-    denom = a * e - b * b
-    s = _clip(np.divide(b * f - c * e, denom, out=np.zeros(denom.shape), where=denom > 1e-12), 0.0, 1.0)
-    bsf = b * s + f
-    t = np.divide(bsf, e, out=bsf, where=e > 1e-12)
-    t_cl = _clip(t, 0.0, 1.0)
-    redo = t != t_cl
-    if redo.any():
-        tbc = t_cl * b - c
-        s = np.where(redo, _clip(np.divide(tbc, a, out=tbc, where=a > 1e-12), 0.0, 1.0), s)
-    diff = r + d1 * s[:, None] - d2 * t_cl[:, None]
-    return _dot(diff, diff)
