@@ -11,7 +11,15 @@ import numpy as np
 from ..files import load_genome, load_structure
 from ..model import CompiledStructure, Genome
 from ..model.genome import leaves_warning
-from ..model.multistart import DEFAULT_STARTS, FoundCycle, FoundState, SteadyStates, steady_states
+from ..model.multistart import (
+    DEFAULT_STARTS,
+    DEFAULT_STARTS_LARGE,
+    LARGE,
+    FoundCycle,
+    FoundState,
+    SteadyStates,
+    steady_states,
+)
 from ..node.plantstate import initial_from_state
 from ._args import integer, number
 
@@ -20,6 +28,8 @@ from ._args import integer, number
 EXIT_SETTLED, EXIT_NOT_SETTLED, EXIT_BAD_INPUT, EXIT_CYCLE = 0, 1, 2, 4
 #: states shown side by side in the table (the rest are summarised)
 SIDE_BY_SIDE = 4
+#: states listed one per line (the rest are counted)
+LISTED = 12
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -32,9 +42,12 @@ def register(sub: argparse._SubParsersAction) -> None:
             "and the suggested leaf to braid the next module onto. On a tree (no module with "
             "several parents) the steady state is unique and computed exactly. With several "
             "parents there can be several stable steady states (which one a plant is in depends on "
-            "its history) or cycles: solve iterates from --starts starts (V0, extreme and seeded "
-            "random vessels), reports every distinct stable steady state with the share of starts "
-            "that reached it, and with --from the one that the plant's own vessels lead to."
+            "its history) or cycles: solve solves every pattern of flowing parent links exactly, "
+            "iterates from --starts starts (V0, extremes, seeded random vessels with nothing sent "
+            "and with their flows running, the extremes of every loop, every face, pushes around the "
+            "states found), reports every distinct stable steady state with the share of starts "
+            "that reached it and whether the list is complete, and with --from the state the "
+            "plant's own vessels are in or lead to."
         ),
         epilog=(
             "exit status: 0 settled; 1 did not settle within --max-iterations (no period found); "
@@ -58,9 +71,13 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument(
         "--starts",
         type=integer(1, 1_000_000),
-        default=DEFAULT_STARTS,
+        default=None,
         metavar="K",
-        help=f"starts for structures with several parents, 1..1e6: V0, one extreme per parent port, the rest random (default {DEFAULT_STARTS})",
+        help=(
+            "starts for structures with several parents, 1..1e6: V0, one extreme per parent port, the rest "
+            f"random, running, loop extremes and faces, and a fifth as many pushes (default {DEFAULT_STARTS}, "
+            f"{DEFAULT_STARTS_LARGE} above {LARGE} modules)"
+        ),
     )
     p.add_argument(
         "--seed", type=integer(0, 2**63 - 1), default=0, help="seed of the random starts, 0..2**63-1 (default 0)"
@@ -160,35 +177,39 @@ def report_lines(res: SteadyStates, cs: CompiledStructure, name: str, notes: lis
         out += ["", _advice(res.states)]
         return out
     out.append(_found_line(res))
+    out.append(_coverage_line(res))
+    sug = [s for s in dict.fromkeys(res.suggestions) if s]
+    same = res.suggestion_same_in_all
     if res.history_dependent:
-        same = res.suggestion_same_in_all
-        sug = {s for s in res.suggestions if s}
         n_out = len(res.states) + len(res.cycles)
         what = "stable steady states" if not res.cycles else "outcomes (steady states and cycles)"
+        if same is False:
+            tail = "The suggested leaf is not the same in all of them."
+        elif res.cycles:
+            tail = f"{sug[0]} has the most R in all of them (at every iteration of the cycles)."
+        else:
+            tail = f"The suggested leaf is {sug[0]} in all of them."
+        if same is None:
+            tail = tail[:-1] + " found; more states may exist (the list is not proved complete)."
         out.append(
-            f"WARNING: {n_out} {what}: the next growth depends on which one the plant is in (its history). "
-            + (
-                (
-                    f"The suggested leaf is {next(iter(sug))} in all of them."
-                    if not res.cycles
-                    else f"{next(iter(sug))} has the most R in all of them (at every iteration of the cycles)."
-                )
-                if same and sug
-                else "The suggested leaf is not the same in all of them."
-            )
+            f"WARNING: {n_out} {what}: the next growth depends on which one the plant is in (its history). " + tail
         )
     elif res.uniqueness == "sampled":
         out.append(
-            f"one steady state from all {len(res.start_kinds)} starts (sampled, not proved: more starts with --starts)"
+            "one steady state found, not proved unique: more may exist (the list is not proved complete; "
+            "more starts with --starts)"
         )
-    once = [s.label for s in res.states if len(s.starts) == 1]
-    if len(res.states) > 2 and len(once) > len(res.states) // 2:
-        out.append(f"{len(once)} states were reached by a single start: more --starts may find more states")
+    elif res.uniqueness == "proved":
+        out.append("one stable steady state: the list is complete, so the suggestion does not depend on history")
     out.append("")
     reached = res.reached
     out.append(f"{_outcome_name(reached)} is where the iteration from {_origin(res)} ends")
-    for s in res.states + res.unstable:
+    listed = res.states + res.unstable
+    shown_lines = [s for s in listed if s is reached or listed.index(s) < LISTED]
+    for s in shown_lines:
         out.append(_state_line(res, s))
+    if len(shown_lines) < len(listed):
+        out.append(f"… {len(listed) - len(shown_lines)} more states (see --json)")
     for c in res.cycles:
         out.append(_cycle_line(res, c))
     out.append("")
@@ -238,6 +259,18 @@ def _outcome_name(o: FoundState | FoundCycle) -> str:
     return f"state {o.label}" if isinstance(o, FoundState) and o.stable else o.label
 
 
+def _coverage_line(res: SteadyStates) -> str:
+    cov = res.coverage
+    pats = f"{cov.patterns_solved} of {cov.patterns} patterns of flowing parent links solved exactly"
+    faces = f"{cov.faces_started} of {cov.faces} faces started"
+    if cov.complete:
+        return f"{pats}, {faces}: the list of stable steady states is complete"
+    return (
+        f"{pats}, {faces}; {cov.new_in_last_half} state{'s' if cov.new_in_last_half != 1 else ''} first found "
+        f"in the last half of the starts: not proved complete ({cov.why_not})"
+    )
+
+
 def _found_line(res: SteadyStates) -> str:
     kinds: dict[str, int] = {}
     for k in res.start_kinds:
@@ -253,7 +286,10 @@ def _found_line(res: SteadyStates) -> str:
 
 def _state_line(res: SteadyStates, s: FoundState) -> str:
     name = f"state {s.label}" if s.stable else f"{s.label} (not stable)"
-    text = f"{name}: {_starts_text(res, s.starts)}; after {s.solution.iterations} iterations"
+    if s.starts:
+        text = f"{name}: {_starts_text(res, s.starts)}; after {s.solution.iterations} iterations"
+    else:
+        text = f"{name}: no start ended here (solved exactly from its pattern)"
     if len(s.parent_split) <= 3:
         feeds = []
         for child, split in s.parent_split.items():

@@ -326,6 +326,35 @@ def batch_step(p: BatchPlan, genome: Genome, V: np.ndarray, R_out: np.ndarray, S
     return w.result()
 
 
+def pack_state(p: BatchPlan, V: np.ndarray, R_out: np.ndarray, S_out: np.ndarray) -> np.ndarray:
+    """K states as the vectors the next iteration depends on, ``(K, 4n + E)`` at most: every V,
+    every R sent, the S each single-parent connection sends (its child's S), the S on every
+    connection into a module with several parents."""
+    K = V.shape[0]
+    S_out = np.asarray(S_out, dtype=float).reshape(K, p.E)
+    return np.concatenate(
+        [
+            np.asarray(V, dtype=float).reshape(K, -1),
+            np.asarray(R_out, dtype=float).reshape(K, -1),
+            S_out[:, p.single_edges],
+            S_out[:, p.split_edges],
+        ],
+        axis=1,
+    )
+
+
+def step_packed(p: BatchPlan, genome: Genome, X: np.ndarray) -> np.ndarray:
+    """One synchronous iteration of K packed states (:func:`pack_state`), packed again."""
+    K, n = X.shape[0], p.n
+    a, b, c = n * L, 2 * n * L, 2 * n * L + p.single_edges.size
+    S_out = np.zeros((K, p.E))
+    S_out[:, p.single_edges] = X[:, b:c]
+    S_out[:, p.split_edges] = X[:, c:]
+    w = _Work(p, X[:, :a].reshape(K, n, L), X[:, a:b].reshape(K, n, L), S_out)
+    w.step(genome)
+    return np.concatenate([w.V, w.R_out, w.S_m[:, p.single_child], w.S_split], axis=1)
+
+
 @dataclass(slots=True)
 class CycleRecord:
     """What one start's free-leaf R did over its cycle (or its last iterations).

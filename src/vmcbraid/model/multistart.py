@@ -1,14 +1,25 @@
-"""Every stable steady state of a structure, from several starts; cycles; a plant's own start.
+"""Every stable steady state of a structure, each once; cycles; a plant's own start.
 
 On a forest the steady state is unique (S does not depend on V there) and the exact engine
-gives it: the answer is *proved* unique. With several parents, β > 1 can make more than
-one steady state stable (a parent link that carries no flow stays starved), and which one
-a plant reaches depends on its history (docs/model.md, "Several parents"). Then
-:func:`steady_states` iterates synchronously from K starts at once — the documented V0,
-one *extreme* start per parent port (every module with several parents fed through that
-port only), and seeded random vessels — clusters where they end, and reports every distinct
-steady state with the fraction of starts that reached it, plus every cycle found. Given the
-plant's current vessels (:class:`InitialState`), it also says which state the plant reaches.
+gives it: the answer is *proved* unique. With several parents, β > 1 makes a parent link
+that carries no flow stable, so a structure has many stable steady states, and which one a
+plant is in depends on its history (docs/model.md, "Several parents"). :func:`steady_states`
+finds them in two ways (:mod:`vmcbraid.model.loops` has the equations):
+
+* **Patterns**: every choice of one flowing parent link per module with several parents
+  (all of them when there are at most :data:`PATTERN_LIMIT`, a sample otherwise) is solved
+  exactly in two passes; each consistent one is a stable steady state (β > 1).
+* **Starts**, iterated synchronously, K at once: V0, one extreme per parent port (nothing
+  sent yet), random vessels with nothing sent, random vessels with the flows they carry
+  already running, the extremes of every loop (each parent link of a module with several
+  parents nearly closed or fully open), every *face* (some parent links of each such module
+  closed, the others open with random vessels) and pushes around the states found. They
+  find the steady states where a module is fed through several links, and the cycles.
+
+End states are told apart by what can be observed (:func:`~vmcbraid.model.loops.signature`),
+stability is judged on the links that carry flow, and the claims say how complete the search
+was (:class:`Coverage`). Given the plant's current vessels (:class:`InitialState`), it also
+says which state the plant is in, or reaches.
 """
 
 from __future__ import annotations
@@ -20,24 +31,63 @@ from typing import Any
 import numpy as np
 
 from .genome import Genome, RunConstants
-from .iterate import batch_step, iterate_chunked
+from .iterate import BatchResult, batch_step, iterate_chunked
+from .loops import (
+    JACOBIAN_LIMIT,
+    STABLE_MARGIN,
+    FlowMasks,
+    Flows,
+    LoopPlan,
+    all_patterns,
+    equation_error,
+    flow_masks,
+    flowing_variables,
+    flows_from_sent,
+    flows_from_shares,
+    flows_from_vessels,
+    loop_plan,
+    pattern_shares,
+    random_patterns,
+    same_state,
+    shares_of,
+    signature,
+    spectral_radius,
+)
 from .solver import ArraySolution, CompiledStructure, Cycle, Solution, _row, _solve_exact, named_solution
 from .structure import LEAVES_PER_MODULE, Structure
 from .vmc import clamp01
 
 SOLUTION_FORMAT = "vmcbraid.solution"
-SOLUTION_VERSION = 2
-DEFAULT_STARTS = 16
-#: two end states are the same steady state when no share differs by more than this: the
-#: split V_1/(V_1+V_2) of any module, or the part of its R a module with several parents
-#: gets through any one of them (these fix every other value of a steady state)
-SAME_STATE = 1e-6
-#: relative size of the push that tells a stable steady state from an unstable one
+SOLUTION_VERSION = 3
+#: starts on plant-sized structures (up to :data:`LARGE` modules), and above
+DEFAULT_STARTS = 64
+DEFAULT_STARTS_LARGE = 16
+LARGE = 2000
+#: every pattern is solved when there are at most this many, a sample of them otherwise
+PATTERN_LIMIT = 4096
+#: every face gets a start when there are at most this many
+FACE_LIMIT = 512
+#: relative push that tells a stable steady state from an unstable one on large structures
 PUSH = 1e-6
-#: a parent link is starved when it carries less than this share of its child's R (all
-#: links of a module are starved when the module gets less than this share of all R)
-STARVED_SHARE = 1e-6
+#: a pattern's state is a steady state when one iteration moves no value by more than this
+#: part of itself (it is computed exactly: rounding only)
+CONSISTENT = 1e-9
+#: rounds of block starts (a state fed through several links, with every other pattern elsewhere)
+BLOCK_ROUNDS = 3
+#: block starts per round, shared by the blocks found (at least ``starts`` each)
+BLOCK_STARTS = 1024
+#: blocks (and unions of blocks) started per round
+BLOCK_COMBOS = 64
 L = LEAVES_PER_MODULE
+START_KINDS = ("V0", "extreme", "random", "running", "loop", "face", "block", "nearby", "plant")
+"""The kinds of start: V0 and ``extreme`` and ``random`` have nothing sent yet; ``running``,
+``loop``, ``face``, ``block`` and ``nearby`` start with the flows their vessels carry;
+``plant`` is the plant's own state (``--from``)."""
+
+
+def default_starts(n: int) -> int:
+    """The number of starts for a structure of ``n`` modules when none is given."""
+    return DEFAULT_STARTS if n <= LARGE else DEFAULT_STARTS_LARGE
 
 
 @dataclass(slots=True)
@@ -46,8 +96,12 @@ class InitialState:
 
     Attributes:
         V: ``(n, 2)`` vessel at each leaf port, in the compiled structure's module order.
-        R_out: ``(n, 2)`` resource last sent on each leaf port (None: nothing sent yet, 0).
-        S_out: per connection, success last sent up (None: 0).
+        R_out: ``(n, 2)`` resource last sent on each leaf port (None: not known; the R the
+            vessels send, one pass down from the roots).
+        S_out: per connection, success last sent up (None: not known).
+        S_known: per connection, whether ``S_out`` was reported (None: all of it, when
+            ``S_out`` is given); what was not is the S the vessels and ``R_out`` send, one
+            pass up from the tips (a plant's links always carry what its vessels let through).
         missing: modules that had no state (their vessels start at V0, nothing sent).
         source: where the state came from, for reports.
     """
@@ -57,6 +111,7 @@ class InitialState:
     S_out: np.ndarray | None = None
     missing: list[str] = field(default_factory=list)
     source: str = "plant"
+    S_known: np.ndarray | None = None
 
     @classmethod
     def from_modules(
@@ -78,11 +133,13 @@ class InitialState:
         V = np.full((n, L), constants.V0)
         R_out = np.zeros((n, L))
         S_out = np.zeros(cs.e_child.size)
+        known = np.zeros(cs.e_child.size, dtype=bool)
         missing = []
         for i, m in enumerate(cs.ids):
             st = modules.get(m)
             if st is None:
                 missing.append(m)
+                known[cs.in_edges[i]] = True  # nothing sent: 0
                 continue
             V[i] = _pair(st.get("V"), constants.V0)
             if st.get("R_out") is not None:
@@ -92,7 +149,8 @@ class InitialState:
                 for k, e in enumerate(cs.in_edges[i]):
                     if k < len(s_out) and s_out[k] is not None:
                         S_out[e] = float(s_out[k])  # type: ignore[arg-type]
-        return cls(V=V, R_out=R_out, S_out=S_out, missing=missing, source=source)
+                        known[e] = True
+        return cls(V=V, R_out=R_out, S_out=S_out, missing=missing, source=source, S_known=known)
 
 
 def _pair(v: Sequence[float | None] | None, default: float) -> list[float]:
@@ -103,19 +161,20 @@ def _pair(v: Sequence[float | None] | None, default: float) -> list[float]:
 
 @dataclass(slots=True)
 class FoundState:
-    """One stable steady state.
+    """One steady state.
 
     Attributes:
         label: ``A``, ``B``, … (most starts first).
         solution: its values (``Solution``); ``suggestion`` is where to braid next in it.
         starts: indices of the sampled starts that ended here.
         fraction: their share of the sampled starts (1.0 on a forest: proved).
-        starved: leaf ports holding a module with several parents that send it (almost)
-            no resource in this state: the parent links that carry no flow (less than
-            ``STARVED_SHARE`` of the module's R, or all its links when the module itself
-            gets less than that share of all R).
+        starved: leaf ports holding a module with several parents whose link carries no
+            flow in this state (it gets at most ``STARVED_SHARE`` of its parent's R or gives
+            at most that share of the module's R, or the module gets no resource at all).
         parent_split: module with several parents → ``{parent leaf port: share of its R}``.
-        stable: False when a small push away from it does not come back (see ``_stable``).
+        stable: False when the iteration linearised at it on its flowing links grows a push
+            (or, on large structures, a push does not come back).
+        found_by: ``"pattern"`` (solved exactly for its links without flow) or ``"start"``.
     """
 
     label: str
@@ -125,6 +184,7 @@ class FoundState:
     starved: list[str]
     parent_split: dict[str, dict[str, float]]
     stable: bool = True
+    found_by: str = "start"
 
     @property
     def suggestion(self) -> str | None:
@@ -135,6 +195,7 @@ class FoundState:
         return {
             "label": self.label,
             "stable": self.stable,
+            "found_by": self.found_by,
             "starts": len(self.starts),
             "fraction": self.fraction,
             "starved_links": self.starved,
@@ -168,20 +229,59 @@ Outcome = FoundState | FoundCycle
 
 
 @dataclass(slots=True)
+class Coverage:
+    """How far the search went, and whether the list of stable steady states is complete.
+
+    Attributes:
+        complete: every stable steady state is in the list (a forest: always).
+        why_not: when not complete, why (a sentence).
+        patterns, patterns_solved: patterns there are (one flowing parent link per module
+            with several parents) and how many were solved.
+        faces, faces_started: faces there are (a non-empty set of open parent links per such
+            module) and how many got a start.
+        kinds: sampled starts of each kind.
+        new_in_last_half: stable states that no pattern gave and no start of the first half
+            reached, first reached in the second half of the starts (0: the starts found
+            nothing new towards the end).
+    """
+
+    complete: bool
+    why_not: str | None = None
+    patterns: int = 1
+    patterns_solved: int = 0
+    faces: int = 1
+    faces_started: int = 0
+    kinds: dict[str, int] = field(default_factory=dict)
+    new_in_last_half: int = 0
+
+    def to_json(self) -> dict[str, Any]:
+        return {
+            "complete": self.complete,
+            "why_not": self.why_not,
+            "patterns": {"total": self.patterns, "solved": self.patterns_solved},
+            "faces": {"total": self.faces, "started": self.faces_started},
+            "starts": dict(self.kinds),
+            "new_in_last_half": self.new_in_last_half,
+        }
+
+
+@dataclass(slots=True)
 class SteadyStates:
     """Everything :func:`steady_states` found.
 
     Attributes:
-        method: ``"exact"`` (a forest: one state, proved) or ``"multi-start"``.
+        method: ``"exact"`` (a forest: one state, proved) or ``"search"``.
         states: the distinct stable steady states, most starts first.
         cycles: the cycles or non-settling iterations some starts end in.
-        unstable: steady states some starts settled on that a small push leaves.
-        start_kinds: per sampled start, ``"V0"``, ``"extreme"`` or ``"random"``.
+        unstable: steady states some starts settled on that grow a push (never a copy of a
+            stable one: states are told apart by what can be observed).
+        start_kinds: per sampled start, its kind (:data:`START_KINDS`).
         reached: the outcome of the documented start: from the plant's vessels when an
             :class:`InitialState` was given (``reached_from == "plant"``), else from V0.
         initial: the plant's state, when given.
         seed: the seed the random starts came from, when known (for reports).
         tolerance, max_iterations: the iteration's settings.
+        coverage: how far the search went (:class:`Coverage`).
         notes: what did not match when the plant's state was read (filled by the caller).
     """
 
@@ -196,23 +296,36 @@ class SteadyStates:
     tolerance: float = 1e-12
     max_iterations: int = 10_000
     unstable: list[FoundState] = field(default_factory=list)
+    coverage: Coverage = field(default_factory=lambda: Coverage(True))
     notes: list[str] = field(default_factory=list)
 
     @property
+    def complete(self) -> bool:
+        """Every stable steady state is listed (proved: a forest, or the exhaustive method)."""
+        return self.coverage.complete
+
+    @property
     def uniqueness(self) -> str:
-        """``"proved"`` (forest), ``"sampled"`` (one state, no cycle, from all starts) or ``"none"``."""
-        if self.method == "exact":
-            return "proved"
-        return "sampled" if len(self.states) == 1 and not self.cycles else "none"
+        """``"proved"`` (one stable state and the list is complete), ``"sampled"`` (one
+        outcome found, the list not proved complete) or ``"none"`` (several found)."""
+        outcomes = len(self.states) + len(self.cycles)
+        if outcomes > 1:
+            return "none"
+        return "proved" if self.complete and not self.cycles else "sampled"
 
     @property
-    def unique(self) -> bool:
-        return self.uniqueness != "none"
+    def unique(self) -> bool | None:
+        """True when proved unique, False when several outcomes were found, None otherwise."""
+        return {"proved": True, "none": False}.get(self.uniqueness)
 
     @property
-    def history_dependent(self) -> bool:
-        """More than one possible outcome: the plant's history decides which."""
-        return len(self.states) + len(self.cycles) > 1
+    def history_dependent(self) -> bool | None:
+        """More than one possible outcome (the plant's history decides which): True when
+        several were found, False when the list is complete and holds one, None otherwise
+        (one was found, more may exist)."""
+        if len(self.states) + len(self.cycles) > 1:
+            return True
+        return False if self.complete else None
 
     @property
     def suggestions(self) -> list[str | None]:
@@ -220,20 +333,23 @@ class SteadyStates:
         return [s.suggestion for s in self.states]
 
     @property
-    def suggestion_same_in_all(self) -> bool:
-        """True when every stable steady state suggests the same leaf and every cycle has
-        that leaf first at every iteration."""
+    def suggestion_same_in_all(self) -> bool | None:
+        """Every stable steady state suggests the same leaf and every cycle found has that
+        leaf first at every iteration: False when two found differ, True when none differ
+        and the list of states is complete, None when none differ but more may exist."""
         leads = set(self.suggestions)
         for c in self.cycles:
             leads.update(c.cycle.leaders or [None])
-        return len(leads) <= 1
+        if len(leads) > 1:
+            return False
+        return True if self.complete else None
 
     @property
     def converged(self) -> bool:
         return isinstance(self.reached, FoundState)
 
     def to_json(self) -> dict[str, Any]:
-        """The documented ``vmcbraid solve --json`` object, version 2 (docs/model.md)."""
+        """The documented ``vmcbraid solve --json`` object, version 3 (docs/model.md)."""
         kinds: dict[str, int] = {}
         for k in self.start_kinds:
             kinds[k] = kinds.get(k, 0) + 1
@@ -244,12 +360,14 @@ class SteadyStates:
             "format": SOLUTION_FORMAT,
             "version": SOLUTION_VERSION,
             "method": self.method,
+            "complete": self.complete,
             "uniqueness": self.uniqueness,
             "unique": self.unique,
             "history_dependent": self.history_dependent,
             "suggestion_same_in_all": self.suggestion_same_in_all,
             "suggestions": self.suggestions,
             "starts": {"count": len(self.start_kinds), "kinds": kinds, "seed": self.seed},
+            "coverage": self.coverage.to_json(),
             "reached_from": self.reached_from,
             "reached": r.label,
             "from": None if init is None else {"source": init.source, "missing": init.missing},
@@ -260,40 +378,177 @@ class SteadyStates:
         }
 
 
-def make_starts(
-    cs: CompiledStructure, constants: RunConstants, count: int, rng: np.random.Generator
-) -> tuple[np.ndarray, list[str]]:
-    """``count`` initial vessel states ``(count, n, 2)`` and their kinds.
+# --- starts -------------------------------------------------------------------------------------
+@dataclass(slots=True)
+class Starts:
+    """Initial states of the iteration: ``V, R_out (K, n, 2)``, ``S_out (K, E)`` and their kinds."""
 
-    Start 0 is V0 everywhere. Then one *extreme* start per parent port ``j`` (up to the most
-    parents any module has): every module with several parents gets vessel ``v`` on the link
-    into its parent port ``j`` (its last port if it has fewer) and 0 on its other parent
-    links; all other ports V0. The rest are *random*: every vessel uniform in ``[0, v]``.
-    ``v`` is V0, or 1 when V0 is 0.
+    V: np.ndarray
+    R_out: np.ndarray
+    S_out: np.ndarray
+    kinds: list[str]
+
+    def __len__(self) -> int:
+        return len(self.kinds)
+
+    @classmethod
+    def join(cls, parts: list[Starts]) -> Starts:
+        parts = [p for p in parts if len(p)]
+        return cls(
+            np.concatenate([p.V for p in parts]),
+            np.concatenate([p.R_out for p in parts]),
+            np.concatenate([p.S_out for p in parts]),
+            [k for p in parts for k in p.kinds],
+        )
+
+
+def _nothing_sent(plan: LoopPlan, V: np.ndarray, kind: str) -> Starts:
+    K = V.shape[0]
+    return Starts(V, np.zeros((K, plan.n, L)), np.zeros((K, plan.E)), [kind] * K)
+
+
+def _running(plan: LoopPlan, V: np.ndarray, kind: str) -> Starts:
+    f = flows_from_vessels(plan, V)
+    return Starts(f.V, f.R_out, f.S_out, [kind] * V.shape[0])
+
+
+def _spread(rng: np.random.Generator, v: float, shape: tuple[int, ...]) -> np.ndarray:
+    """Vessels of very different sizes: ``v · 10^u``, ``u`` uniform in [-4, 0]."""
+    return v * 10.0 ** rng.uniform(-4.0, 0.0, shape)
+
+
+def face_count(plan: LoopPlan) -> int:
+    """How many faces there are: per module with several parents, a non-empty set of open
+    parent links (``2^k − 1`` of them for ``k`` parents)."""
+    out = 1
+    for edges in plan.multi_edges:
+        out *= 2 ** len(edges) - 1
+    return out
+
+
+def _faces(plan: LoopPlan, count: int | None, rng: np.random.Generator) -> np.ndarray:
+    """``(F, E)`` True on the connections a face closes: every face (``count`` None) or
+    ``count`` drawn at random."""
+    per = [np.arange(1, 2 ** len(e)) for e in plan.multi_edges]
+    if count is None:
+        grids = np.meshgrid(*per, indexing="ij") if per else []
+        masks = np.stack([g.ravel() for g in grids], axis=1) if per else np.zeros((1, 0), dtype=np.int64)
+    else:
+        masks = np.stack([rng.integers(1, 2 ** len(e), count) for e in plan.multi_edges], axis=1)
+    closed = np.zeros((masks.shape[0], plan.E), dtype=bool)
+    for j, edges in enumerate(plan.multi_edges):
+        for b, e in enumerate(edges):
+            closed[:, e] = (masks[:, j] >> b) & 1 == 0
+    return closed
+
+
+def make_starts(
+    cs: CompiledStructure,
+    constants: RunConstants,
+    count: int,
+    rng: np.random.Generator,
+    plan: LoopPlan | None = None,
+    genome: Genome = Genome.PAPER,
+) -> tuple[Starts, int]:
+    """``count`` starts (and every face, when there are at most :data:`FACE_LIMIT`); returns
+    them and how many faces got one.
+
+    Start 0 is V0 everywhere, nothing sent. Then one *extreme* start per parent port ``j`` (up
+    to the most parents any module has): every module with several parents gets vessel ``v``
+    on the link into its parent port ``j`` (its last port if it has fewer) and 0 on its other
+    parent links, all other ports V0, nothing sent. The rest, in equal parts: *random* (every
+    vessel uniform in ``[0, v]``, nothing sent), *running* (vessels ``v · 10^u`` with ``u``
+    uniform in [-4, 0], and the flows they carry), *loop* (the same, each parent link of a
+    module with several parents then nearly closed, ``10⁻³ v``, or fully open, ``v``) and
+    *face* (some parent links of each such module closed, the others with random parts of
+    its R, and what those parts carry: the two passes of :func:`~vmcbraid.model.loops.flows_from_shares`,
+    so that a module that gets nothing starts with nothing; the loop extremes are each scaled by a random factor in [0.5, 1], as a
+    start with equal vessels on both links of a loop keeps that symmetry); when there are at most :data:`FACE_LIMIT` faces, every face gets one
+    start and the face part goes to *running*. ``v`` is V0, or 1 when V0 is 0. (The *nearby*
+    starts around the states found come later, in :func:`steady_states`.)
     """
     if count < 1:
         raise ValueError(f"expected at least 1 start, found {count}")
+    plan = plan if plan is not None else loop_plan(cs, genome, constants)
     n = cs.n
     v = constants.V0 if constants.V0 > 0 else 1.0
-    V = np.empty((count, n, L))
-    V[0] = constants.V0
-    kinds = ["V0"]
-    multi = cs.multi_parent()
+    parts = [_nothing_sent(plan, np.full((1, n, L), constants.V0), "V0")]
+    multi = list(plan.multi)
     n_ext = min(max((len(cs.in_edges[m]) for m in multi), default=0), count - 1)
     flat_in = (cs.e_parent * L + cs.e_leaf).tolist()
-    for j in range(n_ext):
-        Vj = np.full(n * L, constants.V0)
-        for m in multi:
-            edges = cs.in_edges[m]
-            keep = min(j, len(edges) - 1)
-            for k, e in enumerate(edges):
-                Vj[flat_in[e]] = v if k == keep else 0.0
-        V[1 + j] = Vj.reshape(n, L)
-        kinds.append("extreme")
-    for k in range(1 + n_ext, count):
-        V[k] = rng.uniform(0.0, v, (n, L))
-        kinds.append("random")
-    return V, kinds
+    if n_ext:
+        Vx = np.full((n_ext, n * L), constants.V0)
+        for j in range(n_ext):
+            for m in multi:
+                edges = cs.in_edges[m]
+                keep = min(j, len(edges) - 1)
+                for k, e in enumerate(edges):
+                    Vx[j, flat_in[e]] = v if k == keep else 0.0
+        parts.append(_nothing_sent(plan, Vx.reshape(n_ext, n, L), "extreme"))
+    rest = count - 1 - n_ext
+    every_face = face_count(plan) <= FACE_LIMIT
+    shares = [0, 0, 0, 0]  # random, running, loop, face
+    for i in range(rest):
+        shares[i % (3 if every_face else 4)] += 1
+    n_random, n_running, n_loop, n_face = shares
+    if n_random:
+        parts.append(_nothing_sent(plan, rng.uniform(0.0, v, (n_random, n, L)), "random"))
+    if n_running:
+        parts.append(_running(plan, _spread(rng, v, (n_running, n, L)), "running"))
+    multi_slots = np.array([flat_in[e] for edges in plan.multi_edges for e in edges], dtype=np.intp)
+    if n_loop:
+        V = _spread(rng, v, (n_loop, n, L)).reshape(n_loop, n * L)
+        open_ = rng.random((n_loop, multi_slots.size)) < 0.5
+        jitter = rng.uniform(0.5, 1.0, open_.shape)  # unequal: a symmetric start keeps its symmetry
+        V[:, multi_slots] = np.where(open_, v, 1e-3 * v) * jitter
+        parts.append(_running(plan, V.reshape(n_loop, n, L), "loop"))
+    closed = _faces(plan, None, rng) if every_face else _faces(plan, n_face, rng)
+    if closed.shape[0] and plan.multi:
+        # random parts of R on the open links of each face, and what they carry (the passes)
+        T = np.where(closed, 0.0, rng.uniform(0.05, 1.0, closed.shape))
+        for edges in plan.multi_edges:
+            e = np.asarray(edges, dtype=np.intp)
+            T[:, e] /= T[:, e].sum(axis=1, keepdims=True)
+        f = flows_from_shares(plan, genome, T)
+        parts.append(Starts(f.V, f.R_out, f.S_out, ["face"] * T.shape[0]))
+    else:
+        closed = closed[:0]
+    return Starts.join(parts), int(closed.shape[0])
+
+
+# --- the search -------------------------------------------------------------------------------------
+def _flows_of(b: BatchResult, rows: np.ndarray | list[int]) -> Flows:
+    return Flows(b.V[rows], b.R_out[rows], b.S_leaf[rows], b.S_out[rows], b.S_m[rows], b.R[rows])
+
+
+def _pattern_keys(plan: LoopPlan, masks: FlowMasks) -> list[tuple[int, ...] | None]:
+    """Per state, which parent link feeds each module with several parents (``-1``: the
+    module carries no flow); None when a module is fed through several links."""
+    like = masks.pattern_like(plan)
+    out: list[tuple[int, ...] | None] = []
+    for k in range(masks.alive.shape[0]):
+        if not like[k]:
+            out.append(None)
+            continue
+        key = []
+        for m, edges in zip(plan.multi, plan.multi_edges):
+            flowing = [j for j, e in enumerate(edges) if masks.link[k, e]]
+            key.append(flowing[0] if masks.alive[k, m] and flowing else -1)
+        out.append(tuple(key))
+    return out
+
+
+@dataclass(slots=True)
+class _Cluster:
+    """One state while the search runs."""
+
+    flows: Flows  # one state
+    sig: np.ndarray
+    masks: FlowMasks
+    found_by: str
+    starts: list[int] = field(default_factory=list)
+    iterations: int = 0
+    stable: bool | None = None
 
 
 def steady_states(
@@ -301,21 +556,23 @@ def steady_states(
     genome: Genome = Genome.PAPER,
     constants: RunConstants | None = None,
     *,
-    starts: int = DEFAULT_STARTS,
+    starts: int | None = None,
     rng: np.random.Generator | None = None,
     seed: int | None = None,
     initial: InitialState | None = None,
     tolerance: float = 1e-12,
     max_iterations: int = 10_000,
 ) -> SteadyStates:
-    """Every stable steady state reached from ``starts`` starts, and the plant's.
+    """Every stable steady state (patterns and starts, module docstring), and the plant's.
 
     Args:
         structure: a :class:`Structure` or a compiled one.
-        starts: sampled starts (:func:`make_starts`: V0, extremes, random); ignored on a
-            forest, whose one steady state is computed exactly.
-        rng: the generator for the random starts (default ``numpy.random.default_rng(seed)``,
-            seed 0 when not given): the same seed gives the same starts.
+        starts: sampled starts (:func:`make_starts`, and a fifth as many *nearby* ones around
+            the states found); default :func:`default_starts`. Ignored on a forest, whose one
+            steady state is computed exactly.
+        rng: the generator for the random starts and patterns (default
+            ``numpy.random.default_rng(seed)``, seed 0 when not given): the same seed gives
+            the same answer.
         initial: the plant's current state; its outcome becomes ``reached``.
         tolerance, max_iterations: as for :func:`vmcbraid.model.solve`.
     """
@@ -327,92 +584,327 @@ def steady_states(
     reached_from = "V0" if initial is None else "plant"
     if cs.is_forest():
         a = _solve_exact(cs, genome, constants, cs.tilt, cs.light, tolerance)
-        state = _found(cs, "A", named_solution(cs, a, engine="exact"), [], 1.0)
-        return SteadyStates("exact", [state], [], [], state, reached_from, initial, seed, tolerance, max_iterations)
+        state = _found(cs, "A", named_solution(cs, a, engine="exact"), [], 1.0, found_by="pattern")
+        cov = Coverage(True, patterns=1, patterns_solved=1)
+        return SteadyStates(
+            "exact", [state], [], [], state, reached_from, initial, seed, tolerance, max_iterations, coverage=cov
+        )
     if rng is None:
         rng = np.random.default_rng(0 if seed is None else seed)
         seed = 0 if seed is None else seed
-    V, kinds = make_starts(cs, constants, starts, rng)
-    K = V.shape[0]
-    R_out = np.zeros((K, cs.n, L))
-    S_out = np.zeros((K, cs.e_child.size))
-    if initial is not None:
-        V = np.concatenate([V, initial.V[None]])
-        if initial.R_out is not None:
-            R_out = np.concatenate([R_out, np.asarray(initial.R_out, dtype=float)[None]])
-        else:
-            R_out = np.concatenate([R_out, np.zeros((1, cs.n, L))])
-        if initial.S_out is not None:
-            S_out = np.concatenate([S_out, np.asarray(initial.S_out, dtype=float)[None]])
-        else:
-            S_out = np.concatenate([S_out, np.zeros((1, cs.e_child.size))])
+    count = default_starts(cs.n) if starts is None else starts
+    plan = loop_plan(cs, genome, constants)
     bp = cs.batch_plan(genome, constants)
-    free_slots = cs.free_slots()
-    free_ports = [cs.port_names()[k] for k in free_slots.tolist()]
-    b = iterate_chunked(
-        bp,
-        genome,
-        V,
-        R_out,
-        S_out,
-        tolerance=tolerance,
-        max_iterations=max_iterations,
-        free_slots=free_slots,
-        share_tolerance=tolerance,
+    beta_ok = genome.beta > 1.0
+    clusters: list[_Cluster] = []
+    by_key: dict[tuple[int, ...], int] = {}
+
+    def add_patterns(choices: np.ndarray) -> None:
+        """Solve patterns exactly; keep the consistent ones not known yet."""
+        if choices.shape[0] == 0:
+            return
+        f = flows_from_shares(plan, genome, pattern_shares(plan, choices))
+        ok = equation_error(bp, genome, f) <= CONSISTENT
+        masks = flow_masks(plan, f)
+        sig = signature(plan, f, masks)
+        keys = _pattern_keys(plan, masks)
+        for k in np.flatnonzero(ok).tolist():
+            key = keys[k]
+            if key is None or key in by_key:
+                continue
+            by_key[key] = len(clusters)
+            clusters.append(_Cluster(f.take([k]), sig[k], _take_masks(masks, k), "pattern", stable=beta_ok))
+
+    # 1. patterns
+    total_patterns = plan.patterns
+    if total_patterns <= PATTERN_LIMIT:
+        choices = all_patterns(plan)
+    else:
+        choices = random_patterns(plan, max(count, 16), rng)
+    add_patterns(choices)
+    solved = int(choices.shape[0])
+    run: dict[str, Any] = dict(
+        tolerance=tolerance, max_iterations=max_iterations, free_slots=cs.free_slots(), share_tolerance=tolerance
     )
-    total = V.shape[0]
-    # cluster the settled ends by their shares (which fix every other value)
-    settled = [k for k in range(total) if b.converged[k]]
-    groups: list[list[int]] = []
-    for k in settled:
-        for grp in groups:
-            if _same(b.shares[grp[0]], b.shares[k]):
-                grp.append(k)
-                break
-        else:
-            groups.append([k])
-    cyc_groups: list[list[int]] = []
-    for k in range(total):
-        if b.converged[k]:
-            continue
-        for grp in cyc_groups:
-            if _same_cycle(b, grp[0], k):
-                grp.append(k)
-                break
-        else:
-            cyc_groups.append([k])
-    stable = _stable(bp, genome, b, [g[0] for g in groups], rng, tolerance, max_iterations)
-    outcome_of: dict[int, Outcome] = {}
-    order = sorted(range(len(groups)), key=lambda i: (not stable[i], -len(_sampled(groups[i], K)), groups[i][0]))
-    states, unstable = [], []
+    outcome: dict[int, tuple[str, int]] = {}  # start index (-1: the plant) -> ("state" | "cycle", its index)
+    cyc_groups: list[list[tuple[BatchResult, int, int]]] = []  # per cycle: (batch, row, start index)
+
+    def absorb(batch: BatchResult, index: list[int]) -> None:
+        """Each settled end to the state it is in (what can be observed), the others to cycles."""
+        nonlocal solved
+        rows = [r for r in range(len(index)) if batch.converged[r]]
+        if rows:
+            f = _flows_of(batch, rows)
+            masks = flow_masks(plan, f)
+            sig = signature(plan, f, masks)
+            keys = _pattern_keys(plan, masks)
+            missing = sorted({key for key in keys if key is not None and key not in by_key})
+            if missing:  # patterns a sample did not have: solved exactly
+                add_patterns(np.array(missing, dtype=np.intp).reshape(len(missing), len(plan.multi)))
+                solved += len(missing)
+            for j, r in enumerate(rows):
+                key = keys[j]
+                c = by_key.get(key) if key is not None else None
+                if c is None or not same_state(clusters[c].sig, sig[j]):
+                    c = next((i for i, x in enumerate(clusters) if same_state(x.sig, sig[j])), None)
+                if c is None:
+                    c = len(clusters)
+                    clusters.append(_Cluster(f.take([j]), sig[j], _take_masks(masks, j), "start"))
+                x = clusters[c]
+                k = index[r]
+                if k >= 0:
+                    x.starts.append(k)
+                x.iterations = x.iterations or int(batch.iterations[r])
+                outcome[k] = ("state", c)
+        for r, k in enumerate(index):
+            if batch.converged[r]:
+                continue
+            for grp in cyc_groups:
+                if _same_cycle(grp[0][0].cycles[grp[0][1]], batch.cycles[r]):
+                    grp.append((batch, r, k))
+                    break
+            else:
+                cyc_groups.append([(batch, r, k)])
+
+    # 2. starts: V0, extremes, random, running, loop extremes, faces; the plant's
+    st, faces_started = make_starts(cs, constants, count, rng, plan, genome)
+    K1 = len(st)
+    index = list(range(K1))
+    if initial is not None:
+        st = Starts.join([st, _plant_start(plan, initial)])
+        index.append(-1)
+    absorb(iterate_chunked(bp, genome, st.V, st.R_out, st.S_out, **run), index)
+    kinds = st.kinds[:K1]
+    # 3. blocks: a state where modules are fed through several links starts the same modules'
+    # open links with every other choice of flowing link elsewhere (its faces)
+    judge = lambda: _judge(
+        plan, bp, genome, [x for x in clusters if x.stable is None], rng, tolerance, max_iterations, beta_ok
+    )
+    judge()
+    known: dict[tuple[tuple[int, tuple[int, ...]], ...], np.ndarray] = {}  # block -> its parts of R
+    explored: set[tuple[tuple[int, tuple[int, ...]], ...]] = set()
+    for _ in range(BLOCK_ROUNDS):
+        fresh = {}
+        for x in clusters:
+            block = _block(plan, x.masks)
+            if x.stable and block and block not in known:
+                fresh[block] = known[block] = shares_of(plan, x.flows)[0]
+        # each new block alone, and with every block of other modules found before (their union)
+        todo = {}
+        for block, T in fresh.items():
+            todo[block] = T
+            mods = {j for j, _ in block}
+            for other, U in known.items():
+                if mods.isdisjoint(j for j, _ in other):
+                    union = tuple(sorted(block + other))
+                    if union not in known and union not in todo:
+                        W = T.copy()
+                        for j, _ in other:
+                            edges = list(plan.multi_edges[j])
+                            W[edges] = U[edges]
+                        todo[union] = W
+        todo = {k: v for k, v in todo.items() if k not in explored}
+        if not todo:
+            break
+        explored.update(todo)
+        picked = list(todo.items())[:BLOCK_COMBOS]
+        each = max(count, BLOCK_STARTS // len(picked))
+        more = Starts.join([_block_starts(plan, genome, T, block, each, rng) for block, T in picked])
+        absorb(
+            iterate_chunked(bp, genome, more.V, more.R_out, more.S_out, **run),
+            list(range(len(kinds), len(kinds) + len(more))),
+        )
+        kinds = kinds + more.kinds
+        judge()
+    # 4. nearby: pushes around the states found so far
+    n_near = max(1, count // 5)
+    around = rng.integers(0, len(clusters), n_near) if clusters else np.zeros(0, dtype=np.intp)
+    if around.size:
+        V = np.concatenate([clusters[i].flows.V for i in around.tolist()])
+        near = _running(plan, V * np.exp(rng.normal(0.0, 0.5, V.shape)), "nearby")
+        absorb(
+            iterate_chunked(bp, genome, near.V, near.R_out, near.S_out, **run),
+            list(range(len(kinds), len(kinds) + len(near))),
+        )
+        kinds = kinds + near.kinds
+    K = len(kinds)
+    judge()
+    # 5. labels: stable states by the starts that reached them, then in the patterns' order
+    landed = {c for kind, c in outcome.values() if kind == "state"}
+    order = sorted(
+        range(len(clusters)), key=lambda i: (-len(clusters[i].starts), min(clusters[i].starts, default=K), i)
+    )
+    states: list[FoundState] = []
+    unstable: list[FoundState] = []
+    made: dict[int, FoundState] = {}
     for i in order:
-        grp = groups[i]
-        sol = named_solution(cs, _row(b, grp[0], tolerance), engine="vector")
-        into = states if stable[i] else unstable
-        label = _label(len(states)) if stable[i] else f"unstable {len(unstable) + 1}"
-        st = _found(cs, label, sol, _sampled(grp, K), len(_sampled(grp, K)) / K, stable=stable[i])
-        into.append(st)
-        outcome_of.update(dict.fromkeys(grp, st))
-    corder = sorted(range(len(cyc_groups)), key=lambda i: (-len(_sampled(cyc_groups[i], K)), cyc_groups[i][0]))
-    cycles = []
+        x = clusters[i]
+        if not x.stable and i not in landed:
+            continue  # an unstable steady state no start settled on
+        sol = named_solution(cs, _array_solution(x, tolerance), engine="exact" if x.found_by == "pattern" else "vector")
+        label = _label(len(states)) if x.stable else f"unstable {len(unstable) + 1}"
+        fs = _found(cs, label, sol, sorted(x.starts), len(x.starts) / K, bool(x.stable), x.found_by, x.masks.link[0])
+        (states if x.stable else unstable).append(fs)
+        made[i] = fs
+    cycles: list[FoundCycle] = []
+    free_ports = [cs.port_names()[k] for k in cs.free_slots().tolist()]
+    corder = sorted(
+        range(len(cyc_groups)),
+        key=lambda i: (-sum(k >= 0 for _, _, k in cyc_groups[i]), min(k if k >= 0 else K for _, _, k in cyc_groups[i])),
+    )
     for lab, i in enumerate(corder):
         grp = cyc_groups[i]
-        rec = b.cycles[grp[0]]
-        sol = named_solution(cs, _row(b, grp[0], tolerance), engine="vector")
+        bb, r, _ = grp[0]
+        rec = bb.cycles[r]
+        sol = named_solution(cs, _row(bb, r, tolerance), engine="vector")
         cyc = Cycle.from_record(rec, free_ports) if rec is not None else Cycle(None, 0, {}, [], [], 0.0)
         sol.cycle = cyc
-        fc = FoundCycle(f"cycle {lab + 1}", cyc, sol, _sampled(grp, K), len(_sampled(grp, K)) / K)
-        cycles.append(fc)
-        outcome_of.update(dict.fromkeys(grp, fc))
-    reached = outcome_of[K if initial is not None else 0]
+        members = sorted(k for _, _, k in grp if k >= 0)
+        cycles.append(FoundCycle(f"cycle {lab + 1}", cyc, sol, members, len(members) / K))
+        for _, _, k in grp:
+            outcome[k] = ("cycle", len(cycles) - 1)
+    kind, idx = outcome[-1 if initial is not None else 0]
+    reached: Outcome = made[idx] if kind == "state" else cycles[idx]
+    # 6. coverage
+    first = [min(x.starts) for x in clusters if x.stable and x.found_by == "start" and x.starts]
+    cov = Coverage(
+        complete=False,
+        why_not=_why_not(cs, genome),
+        patterns=total_patterns,
+        patterns_solved=solved,
+        faces=face_count(plan),
+        faces_started=faces_started,
+        kinds={k: kinds.count(k) for k in START_KINDS if k in kinds},
+        new_in_last_half=sum(1 for v in first if v >= K / 2),
+    )
     return SteadyStates(
-        "multi-start", states, cycles, kinds, reached, reached_from, initial, seed, tolerance, max_iterations, unstable
+        "search", states, cycles, kinds, reached, reached_from, initial, seed, tolerance, max_iterations, unstable, cov
     )
 
 
-def _sampled(grp: list[int], K: int) -> list[int]:
-    """The sampled starts of a group (the plant's start, index K, is not sampled)."""
-    return [k for k in grp if k < K]
+def _block(plan: LoopPlan, masks: FlowMasks) -> tuple[tuple[int, tuple[int, ...]], ...]:
+    """The modules of a state fed through several links, each with its flowing links (empty
+    for a pattern's state)."""
+    out = []
+    for j, edges in enumerate(plan.multi_edges):
+        flowing = tuple(e for e in edges if masks.link[0, e])
+        if len(flowing) > 1:
+            out.append((j, flowing))
+    return tuple(out)
+
+
+def _block_starts(
+    plan: LoopPlan,
+    genome: Genome,
+    shares: np.ndarray,
+    block: tuple[tuple[int, tuple[int, ...]], ...],
+    count: int,
+    rng: np.random.Generator,
+) -> Starts:
+    """Starts near a state whose ``block`` modules are fed through several links: those keep
+    their parts of R (``shares``, per connection), every other module with several parents
+    gets one flowing link, in every combination (at most ``count`` of them, drawn at random
+    beyond); each start is what those shares carry (the passes), so that a module that gets
+    nothing from them starts with nothing."""
+    fixed = {j for j, _ in block}
+    others = [j for j in range(len(plan.multi)) if j not in fixed]
+    sizes = [len(plan.multi_edges[j]) for j in others]
+    total = int(np.prod(sizes)) if sizes else 1
+    if total <= count:
+        grids = np.meshgrid(*[np.arange(k) for k in sizes], indexing="ij") if sizes else []
+        choice = np.stack([g.ravel() for g in grids], axis=1) if sizes else np.zeros((1, 0), dtype=np.intp)
+    else:
+        choice = (rng.random((count, len(sizes))) * np.array(sizes)).astype(np.intp)
+    T = np.repeat(shares.reshape(1, plan.E), choice.shape[0], axis=0)
+    for col, j in enumerate(others):
+        edges = np.asarray(plan.multi_edges[j], dtype=np.intp)
+        T[:, edges] = 0.0
+        T[np.arange(choice.shape[0]), edges[choice[:, col]]] = 1.0
+    f = flows_from_shares(plan, genome, T)
+    return Starts(f.V, f.R_out, f.S_out, ["block"] * choice.shape[0])
+
+
+def _why_not(cs: CompiledStructure, genome: Genome) -> str:
+    return "states where a module is fed through several links are searched by starts, not proved"
+
+
+def _take_masks(m: FlowMasks, k: int) -> FlowMasks:
+    return FlowMasks(m.link[k : k + 1], m.alive[k : k + 1], m.fed[k : k + 1])
+
+
+def _plant_start(plan: LoopPlan, initial: InitialState) -> Starts:
+    """The plant's own state as a start: its vessels and what its modules last sent; what
+    they did not report (S sent up, R sent) as those vessels carry it."""
+    V = np.asarray(initial.V, dtype=float)[None]
+    if initial.R_out is None:
+        return _running(plan, V, "plant")
+    R_out = np.asarray(initial.R_out, dtype=float)[None]
+    S_out = None if initial.S_out is None else np.asarray(initial.S_out, dtype=float)[None]
+    known = None if initial.S_known is None else np.asarray(initial.S_known, dtype=bool)[None]
+    f = flows_from_sent(plan, V, R_out, S_out, known)
+    return Starts(f.V, f.R_out, f.S_out, ["plant"])
+
+
+def _array_solution(x: _Cluster, tolerance: float) -> ArraySolution:
+    f = x.flows
+    return ArraySolution(
+        V=f.V[0],
+        R_out=f.R_out[0],
+        S_leaf=f.S_leaf[0],
+        R=f.R[0],
+        S_m=f.S_m[0],
+        S_out=f.S_out[0],
+        iterations=x.iterations,
+        converged=True,
+        residual=0.0,
+        tolerance=tolerance,
+    )
+
+
+def _judge(
+    plan: LoopPlan,
+    bp: Any,
+    genome: Genome,
+    xs: list[_Cluster],
+    rng: np.random.Generator,
+    tolerance: float,
+    max_iterations: int,
+    beta_ok: bool,
+) -> None:
+    """Whether each state found by starts is stable, judged on its links that carry flow."""
+    pushed = []
+    for x in xs:
+        closed = bool((~x.masks.link).any() or (~x.masks.alive).any())
+        if closed and not beta_ok:  # with β ≤ 1 a trickle into a link without flow grows (or stays)
+            x.stable = False
+            continue
+        flowing = flowing_variables(bp, plan, x.masks, 0)
+        if int(flowing.sum()) <= JACOBIAN_LIMIT:
+            x.stable = spectral_radius(bp, genome, x.flows, 0, flowing) < 1.0 - STABLE_MARGIN
+        else:
+            pushed.append(x)
+    if not pushed:
+        return
+    V = np.concatenate([x.flows.V for x in pushed])
+    local = V.sum(axis=2, keepdims=True)
+    V = V * (1.0 + PUSH * rng.uniform(-1.0, 1.0, V.shape)) + PUSH * local * rng.uniform(0.0, 1.0, V.shape)
+    alive = np.concatenate([x.masks.alive for x in pushed])
+    V[~alive] = np.concatenate([x.flows.V for x in pushed])[~alive]  # a module without flow is not pushed
+    near = _running(plan, V, "push")
+    c = iterate_chunked(
+        bp,
+        genome,
+        near.V,
+        near.R_out,
+        near.S_out,
+        tolerance=tolerance,
+        max_iterations=max_iterations,
+        share_tolerance=tolerance,
+    )
+    f = _flows_of(c, list(range(len(pushed))))
+    sig = signature(plan, f, flow_masks(plan, f))
+    for j, x in enumerate(pushed):
+        x.stable = bool(c.converged[j]) and same_state(x.sig, sig[j])
 
 
 def _label(i: int) -> str:
@@ -425,80 +917,44 @@ def _scale(x: np.ndarray) -> float:
     return m if m > 0 else 1.0
 
 
-def _same(a: np.ndarray, b: np.ndarray) -> bool:
-    return bool(np.abs(a - b).max(initial=0.0) <= SAME_STATE)
-
-
-def _same_cycle(b: Any, i: int, j: int) -> bool:
-    ci, cj = b.cycles[i], b.cycles[j]
+def _same_cycle(ci: Any, cj: Any) -> bool:
     if ci is None or cj is None or ci.period != cj.period or ci.period is None:
         return False
     s = _scale(np.concatenate([ci.R_max, cj.R_max]))
+    tol = 1e-6 * s
     return bool(
-        np.abs(ci.R_min - cj.R_min).max(initial=0.0) <= SAME_STATE * s
-        and np.abs(ci.R_max - cj.R_max).max(initial=0.0) <= SAME_STATE * s
+        np.abs(ci.R_min - cj.R_min).max(initial=0.0) <= tol and np.abs(ci.R_max - cj.R_max).max(initial=0.0) <= tol
     )
-
-
-def _stable(
-    bp: Any,
-    genome: Genome,
-    b: Any,
-    reps: list[int],
-    rng: np.random.Generator,
-    tolerance: float,
-    max_iterations: int,
-) -> list[bool]:
-    """Whether each settled end state comes back after a small push (``PUSH``, relative).
-
-    Every vessel ``V_i`` becomes ``V_i·(1 + PUSH·u) + PUSH·(V_1 + V_2)·w`` with ``u`` uniform in
-    [-1, 1] and ``w`` in [0, 1] (a starved link gets a share of about ``PUSH`` of its
-    module's vessels); the pushed state is iterated, and the state is stable when it settles
-    back on the same shares. A start
-    with symmetric vessels can settle on a symmetric steady state that is not stable (the
-    synchronous iteration keeps the symmetry); a real plant's noise leaves it.
-    """
-    if not reps:
-        return []
-    V = b.V[reps]
-    local = V.sum(axis=2, keepdims=True)  # each module's V_1 + V_2: its own scale
-    V = V * (1.0 + PUSH * rng.uniform(-1.0, 1.0, V.shape)) + PUSH * local * rng.uniform(0.0, 1.0, V.shape)
-    c = iterate_chunked(
-        bp,
-        genome,
-        V,
-        b.R_out[reps],
-        b.S_out[reps],
-        tolerance=tolerance,
-        max_iterations=max_iterations,
-        share_tolerance=tolerance,
-    )
-    return [bool(c.converged[j]) and _same(b.shares[k], c.shares[j]) for j, k in enumerate(reps)]
 
 
 def _found(
-    cs: CompiledStructure, label: str, sol: Solution, starts: list[int], fraction: float, stable: bool = True
+    cs: CompiledStructure,
+    label: str,
+    sol: Solution,
+    starts: list[int],
+    fraction: float,
+    stable: bool = True,
+    found_by: str = "start",
+    link_flow: np.ndarray | None = None,
 ) -> FoundState:
+    """A :class:`FoundState`; ``link_flow``: per connection, whether it carries flow
+    (:func:`~vmcbraid.model.loops.flow_masks`)."""
     a = sol.arrays
     assert a is not None
     names = cs.port_names()
     split: dict[str, dict[str, float]] = {}
     starved = []
-    is_root = np.ones(cs.n, dtype=bool)
-    is_root[cs.e_child] = False
-    R_total = float(a.R[is_root].sum())  # R0 times the number of roots
     for m in cs.multi_parent():
         R_m = float(a.R[m])
-        fed = R_m > STARVED_SHARE * R_total
         shares = {}
         for e in cs.in_edges[m]:
             slot = int(cs.e_parent[e]) * L + int(cs.e_leaf[e])
             r = float(a.R_out.ravel()[slot])
             shares[names[slot]] = r / R_m if R_m > 0 else 0.0
-            if not fed or r <= STARVED_SHARE * R_m:
+            if link_flow is not None and not link_flow[e]:
                 starved.append(names[slot])
         split[cs.ids[m]] = shares
-    return FoundState(label, sol, starts, fraction, starved, split, stable)
+    return FoundState(label, sol, starts, fraction, starved, split, stable, found_by)
 
 
 # --- a running plant: its records ------------------------------------------------------------
