@@ -30,6 +30,7 @@ from typing import Any
 
 import numpy as np
 
+from .exhaustive import EXHAUSTIVE_MODULES, interior_states
 from .genome import Genome, RunConstants
 from .iterate import BatchResult, batch_step, iterate_chunked
 from .loops import (
@@ -174,7 +175,9 @@ class FoundState:
         parent_split: module with several parents → ``{parent leaf port: share of its R}``.
         stable: False when the iteration linearised at it on its flowing links grows a push
             (or, on large structures, a push does not come back).
-        found_by: ``"pattern"`` (solved exactly for its links without flow) or ``"start"``.
+        found_by: ``"pattern"`` (solved exactly for its links without flow), ``"start"``
+            (an iteration ended there) or ``"exhaustive"`` (a fixed point the exhaustive method
+            proved, inside a face with a module fed through several links).
     """
 
     label: str
@@ -683,7 +686,7 @@ def steady_states(
     judge()
     known: dict[tuple[tuple[int, tuple[int, ...]], ...], np.ndarray] = {}  # block -> its parts of R
     explored: set[tuple[tuple[int, tuple[int, ...]], ...]] = set()
-    for _ in range(BLOCK_ROUNDS):
+    for _ in range(BLOCK_ROUNDS if cs.n <= LARGE else 0):
         fresh = {}
         for x in clusters:
             block = _block(plan, x.masks)
@@ -729,7 +732,9 @@ def steady_states(
         kinds = kinds + near.kinds
     K = len(kinds)
     judge()
-    # 5. labels: stable states by the starts that reached them, then in the patterns' order
+    # 5. small structures: every face with a module fed through several links, proved
+    complete, why_not = _prove(cs, plan, bp, genome, clusters, total_patterns, solved)
+    # 6. labels: stable states by the starts that reached them, then in the patterns' order
     landed = {c for kind, c in outcome.values() if kind == "state"}
     order = sorted(
         range(len(clusters)), key=lambda i: (-len(clusters[i].starts), min(clusters[i].starts, default=K), i)
@@ -765,11 +770,11 @@ def steady_states(
             outcome[k] = ("cycle", len(cycles) - 1)
     kind, idx = outcome[-1 if initial is not None else 0]
     reached: Outcome = made[idx] if kind == "state" else cycles[idx]
-    # 6. coverage
+    # 7. coverage
     first = [min(x.starts) for x in clusters if x.stable and x.found_by == "start" and x.starts]
     cov = Coverage(
-        complete=False,
-        why_not=_why_not(cs, genome),
+        complete=complete,
+        why_not=why_not,
         patterns=total_patterns,
         patterns_solved=solved,
         faces=face_count(plan),
@@ -777,8 +782,9 @@ def steady_states(
         kinds={k: kinds.count(k) for k in START_KINDS if k in kinds},
         new_in_last_half=sum(1 for v in first if v >= K / 2),
     )
+    method = "exhaustive" if complete else "search"
     return SteadyStates(
-        "search", states, cycles, kinds, reached, reached_from, initial, seed, tolerance, max_iterations, unstable, cov
+        method, states, cycles, kinds, reached, reached_from, initial, seed, tolerance, max_iterations, unstable, cov
     )
 
 
@@ -802,30 +808,80 @@ def _block_starts(
     rng: np.random.Generator,
 ) -> Starts:
     """Starts near a state whose ``block`` modules are fed through several links: those keep
-    their parts of R (``shares``, per connection), every other module with several parents
-    gets one flowing link, in every combination (at most ``count`` of them, drawn at random
-    beyond); each start is what those shares carry (the passes), so that a module that gets
-    nothing from them starts with nothing."""
+    their parts of R (``shares``, per connection); every other module with several parents
+    gets one flowing link, in every combination (at most half of ``count`` of them, drawn at
+    random beyond), and in the rest of the starts random parts of its R over a random set of
+    open links (a second block may form there). Each start is what those shares carry (the
+    passes), so that a module that gets nothing from them starts with nothing."""
     fixed = {j for j, _ in block}
     others = [j for j in range(len(plan.multi)) if j not in fixed]
     sizes = [len(plan.multi_edges[j]) for j in others]
     total = int(np.prod(sizes)) if sizes else 1
-    if total <= count:
+    half = max(1, count // 2)
+    if total <= half:
         grids = np.meshgrid(*[np.arange(k) for k in sizes], indexing="ij") if sizes else []
         choice = np.stack([g.ravel() for g in grids], axis=1) if sizes else np.zeros((1, 0), dtype=np.intp)
     else:
-        choice = (rng.random((count, len(sizes))) * np.array(sizes)).astype(np.intp)
-    T = np.repeat(shares.reshape(1, plan.E), choice.shape[0], axis=0)
+        choice = (rng.random((half, len(sizes))) * np.array(sizes)).astype(np.intp)
+    n_free = count - choice.shape[0] if others else 0
+    T = np.repeat(shares.reshape(1, plan.E), choice.shape[0] + n_free, axis=0)
+    rows = np.arange(choice.shape[0])
     for col, j in enumerate(others):
         edges = np.asarray(plan.multi_edges[j], dtype=np.intp)
-        T[:, edges] = 0.0
-        T[np.arange(choice.shape[0]), edges[choice[:, col]]] = 1.0
+        T[rows[:, None], edges[None, :]] = 0.0
+        T[rows, edges[choice[:, col]]] = 1.0
+        if n_free:  # random open links (at least one) with random parts
+            w = rng.uniform(0.05, 1.0, (n_free, edges.size)) * (rng.random((n_free, edges.size)) < 0.5)
+            w[np.arange(n_free), rng.integers(0, edges.size, n_free)] += rng.uniform(0.05, 1.0, n_free)
+            T[choice.shape[0] :, edges] = w / w.sum(axis=1, keepdims=True)
     f = flows_from_shares(plan, genome, T)
-    return Starts(f.V, f.R_out, f.S_out, ["block"] * choice.shape[0])
+    return Starts(f.V, f.R_out, f.S_out, ["block"] * T.shape[0])
 
 
-def _why_not(cs: CompiledStructure, genome: Genome) -> str:
-    return "states where a module is fed through several links are searched by starts, not proved"
+def _prove(
+    cs: CompiledStructure,
+    plan: LoopPlan,
+    bp: Any,
+    genome: Genome,
+    clusters: list[_Cluster],
+    patterns: int,
+    solved: int,
+) -> tuple[bool, str | None]:
+    """The exhaustive method (:mod:`vmcbraid.model.exhaustive`) on a small structure: every
+    steady state inside a face with a module fed through several links; the stable ones not
+    found yet join ``clusters``. Returns whether the list is complete, and why not."""
+    if cs.n > EXHAUSTIVE_MODULES:
+        return False, (
+            f"the exhaustive method runs on structures of at most {EXHAUSTIVE_MODULES} modules; here states "
+            "where a module is fed through several links are searched by starts"
+        )
+    if genome.beta <= 1.0:
+        return False, "with beta <= 1 no parent link without flow is stable, and the exhaustive method needs beta > 1"
+    if solved < patterns:
+        return False, f"{patterns - solved} patterns of flowing parent links were not solved"
+    inner = interior_states(plan, genome)
+    if not inner.decided:
+        return False, (
+            f"the exhaustive method could not decide every box within {inner.boxes} boxes (a corner of a face "
+            "where a module loses all its flow)"
+        )
+    if inner.shares.shape[0]:
+        f = flows_from_shares(plan, genome, inner.shares)
+        ok = equation_error(bp, genome, f) <= CONSISTENT * 1e3
+        masks = flow_masks(plan, f)
+        sig = signature(plan, f, masks)
+        for k in np.flatnonzero(ok).tolist():
+            if any(same_state(x.sig, sig[k]) for x in clusters):
+                continue
+            x = _Cluster(f.take([k]), sig[k], _take_masks(masks, k), "exhaustive")
+            fv = flowing_variables(bp, plan, x.masks, 0)
+            x.stable = spectral_radius(bp, genome, x.flows, 0, fv) < 1.0 - STABLE_MARGIN
+            clusters.append(x)
+    proved = [x for x in clusters if x.found_by != "start"]
+    for x in clusters:  # every stable state the starts found is one the proof knows
+        if x.found_by == "start" and x.stable and not any(same_state(x.sig, y.sig) for y in proved):
+            return False, "a state the starts found is not among those the exhaustive method found"
+    return True, None
 
 
 def _take_masks(m: FlowMasks, k: int) -> FlowMasks:
