@@ -21,3 +21,16 @@ def free_port() -> int:
 def endpoint() -> str:
     """A tcp endpoint on 127.0.0.1 with a port that was free a moment ago."""
     return f"tcp://127.0.0.1:{free_port()}"
+
+
+@pytest.fixture(scope="session")
+def dask_client():
+    """ONE real Dask cluster (2 worker processes) per test process, shared by every test file
+    (a cluster per test can hang pytest)."""
+    from distributed import Client, LocalCluster
+
+    cluster = LocalCluster(n_workers=2, threads_per_worker=1, processes=True, dashboard_address=None)
+    client = Client(cluster)
+    yield client
+    client.close()
+    cluster.close()

@@ -70,18 +70,6 @@ def outputs(d: Path) -> dict[str, str]:
     return {f: (d / f).read_text() for f in OUTPUTS}
 
 
-@pytest.fixture(scope="session")
-def dask_client():
-    """ONE real Dask cluster (2 worker processes) for the whole test session."""
-    from distributed import Client, LocalCluster
-
-    cluster = LocalCluster(n_workers=2, threads_per_worker=1, processes=True, dashboard_address=None)
-    client = Client(cluster)
-    yield client
-    client.close()
-    cluster.close()
-
-
 @pytest.fixture(scope="module")
 def reference(tmp_path_factory):
     """The small search run in this process: what every other executor must reproduce."""
@@ -399,8 +387,8 @@ def test_a_killed_pool_worker_is_replaced_and_its_evaluations_redone(reference, 
     killed: list[int] = []
     real_map = ex.map
 
-    def map_and_kill(tasks):
-        if tasks[0][1] == 2 and not killed:  # generation 2: kill a worker while it evaluates
+    def map_and_kill(batch):
+        if batch.generation == 2 and not killed:  # generation 2: kill a worker while it evaluates
 
             def kill():
                 time.sleep(0.02)
@@ -411,10 +399,10 @@ def test_a_killed_pool_worker_is_replaced_and_its_evaluations_redone(reference, 
             t = threading.Thread(target=kill)
             t.start()
             try:
-                return real_map(tasks)
+                return real_map(batch)
             finally:
                 t.join()
-        return real_map(tasks)
+        return real_map(batch)
 
     ex.map = map_and_kill  # type: ignore[method-assign]
     try:
@@ -500,13 +488,20 @@ def test_cli_outputs_plot_check_and_the_genome_loads_everywhere(reference, tmp_p
         assert (tmp_path / f"evo{suffix}").stat().st_size > 5000
     assert (tmp_path / "evo.png").read_bytes()[:4] == b"\x89PNG"
     capsys.readouterr()
-    assert main(["evolve", "check", str(out), "--json"]) == 0
+    assert main(["evolve", "check", str(out), "--json", "--heldout", "2"]) == 0
     check = json.loads(capsys.readouterr().out)
     names = [g["name"] for g in check["genomes"]]
     assert names == ["paper", "best"]
+    heldout = {r["seed"] for r in summary["report"]["rooms"]["heldout"][:2]}
     for g in check["genomes"]:
         assert len(g["twin"]) == 1 and g["twin"][0]["modules"] == 5 and len(g["fast"]["ports"]) == 4
         assert 0 <= g["twin"][0]["same_decisions_from_start"] <= 4
+        # the run's first two held-out rooms, grown both ways, and their spread
+        assert {h["room"]["seed"] for h in g["heldout"]} == heldout
+        assert all(len(h["twin"]) == 1 and h["twin"][0]["modules"] <= 5 for h in g["heldout"])
+        fast = [h["fast"]["fitness"] for h in g["heldout"]]
+        assert g["heldout_fitness"]["fast"]["spread"]["min"] == min(fast)
+        assert g["heldout_fitness"]["twin"]["spread"]["n"] == 2
     assert check["genomes"][1]["genome"] == info["best"]["genome"]
     # twin run --genome, a twin scenario and a node load the best genome as it is
     assert (

@@ -83,6 +83,13 @@ def register(sub: argparse._SubParsersAction) -> None:
         metavar="K",
         help="twin runs per genome, 1..10000: seeds 1..K after the scenario's (default 1)",
     )
+    c.add_argument(
+        "--heldout",
+        type=integer(0, 1000),
+        default=None,
+        metavar="K",
+        help="also grow the first K of the run's held-out rooms both ways (default: all of them; 0: none)",
+    )
     c.add_argument("--json", action="store_true", help="print the comparison as JSON on stdout")
     c.set_defaults(handler=check)
     ls = esub.add_parser(
@@ -161,6 +168,14 @@ def run(args: argparse.Namespace) -> int:
     from ..evolve.run import run_search
 
     cfg = load_evolve_config(resolve_config(args.config))
+    if not cfg.weights or not cfg.generations:
+        key = "objective.weights" if not cfg.weights else "optimiser.generations"
+        raise ConfigError(
+            "missing key; `evolve run` needs [objective] weights and optimiser.generations "
+            "(this config is for `evolve map` or `evolve front`)",
+            source=cfg.source,
+            key=key,
+        )
     out = Path(args.out)
     if out.exists() and not out.is_dir():
         raise ConfigError("exists and is not a folder", source=str(out), key="--out")
@@ -169,7 +184,8 @@ def run(args: argparse.Namespace) -> int:
     try:
         print(
             f"vmcbraid evolve: {cfg.name}: {len(cfg.searched)} parameters, {cfg.generations} generations, "
-            f"{len(problem.environments)} environment(s), on {executor.description}; output in {out}",
+            f"{len(problem.training_rooms(1))} training room(s) per generation ({cfg.rooms.draw}), "
+            f"{cfg.rooms.heldout} held-out, on {executor.description}; output in {out}",
             file=sys.stderr,
         )
         try:
@@ -211,7 +227,43 @@ def _print_run(info: dict[str, Any]) -> None:
     )
     print(f"  best (generation {best['generation']}): fitness {_fmt(best['fitness'])}  {_objs(best['objectives'])}")
     print("  best genome: " + ", ".join(f"{k} {v:.4g}" for k, v in best["genome"].items()))
-    print(f"  wrote {info['out']}/best-genome.toml, history.csv, summary.json")
+    if info.get("report"):
+        print_report(info["report"], info["weights"], info["rooms"])
+    print(f"  wrote {info['out']}/best-genome.toml, history.csv, rooms.csv, summary.json")
+
+
+def print_report(rep: dict[str, Any], weights: dict[str, float], rooms: dict[str, Any]) -> None:
+    """The test-set table: each genome in the training and the held-out rooms."""
+    from ..evolve.objectives import quantity
+    from ..evolve.plot import formula
+
+    how = rooms.get("aggregate", "mean")
+    agg = f"CVaR {rooms['cvar']:g}" if how == "cvar" else how
+    print(
+        f"  training rooms: {rooms.get('training')}; held-out rooms: {len(rep['rooms'].get('heldout') or [])}, "
+        f"never used by the search. fitness = {formula(weights)} ({agg} over the rooms, higher is better)"
+    )
+    for n in weights:
+        print(f"  {n} = {quantity(n)}")
+    names = list(weights)
+    print(
+        f"  {'genome':<18} {'rooms':<15} {'fitness':>9}  "
+        + "  ".join(f"{n + ' mean ± sd [min, max]':>34}" for n in names)
+    )
+    for which, label in (("training", "training"), ("heldout", "held-out")):
+        part = rep.get(which)
+        if not part:
+            continue
+        for g, r in part.items():
+            n_rooms = len(rep["rooms"][which])
+            if r.get("fitness") is None:
+                print(f"  {g:<18} {label + f' ({n_rooms})':<15} {'failed':>9}  {r.get('error') or ''}")
+                continue
+            cells = []
+            for n in names:
+                sp = r["objectives"][n]
+                cells.append(f"{sp['mean']:.4g} ± {sp['sd']:.2g} [{sp['min']:.4g}, {sp['max']:.4g}]".rjust(34))
+            print(f"  {g:<18} {label + f' ({n_rooms})':<15} {r['fitness']:>9.4g}  " + "  ".join(cells))
 
 
 def _objs(d: dict[str, float]) -> str:
@@ -249,7 +301,8 @@ def check(args: argparse.Namespace) -> int:
         if cfg.start == Genome.PAPER
         else {"paper": Genome.PAPER, f"start ({cfg.start_name})": cfg.start}
     )
-    checks = check_genomes(cfg, {**genomes, "best": best}, seeds)
+    checks = check_genomes(cfg, {**genomes, "best": best}, seeds, heldout=args.heldout)
+    how, cvar = cfg.rooms.aggregate, cfg.rooms.cvar
     if args.json:
         json.dump(
             {
@@ -258,7 +311,7 @@ def check(args: argparse.Namespace) -> int:
                 "config": str(config),
                 "weights": cfg.weights,
                 "budget": cfg.budget,
-                "genomes": [c.to_json() for c in checks],
+                "genomes": [dict(c.to_json(), heldout_fitness=c.heldout_fitness(how, cvar)) for c in checks],
             },
             sys.stdout,
             indent=2,
@@ -282,6 +335,28 @@ def check(args: argparse.Namespace) -> int:
             vals = " ".join(f"{r.objectives.get(n, float('nan')):10.4f}" for n in names)
             agree = "" if same is None else f"{same}/{len(c.fast.ports)}"
             print(f"{c.name:<16} {label:<18} {fit:>9} {vals}  {r.modules:>7}  {agree}")
+    if any(c.heldout for c in checks):
+        from ..evolve.objectives import quantity
+
+        print()
+        k = len(checks[0].heldout)
+        agg = f"CVaR {cvar:g}" if how == "cvar" else how
+        print(f"held-out rooms ({k}, never used by the search): fitness ({agg} over the rooms, higher is better)")
+        for n in names:
+            print(f"  {n} = {quantity(n)}")
+        print(f"{'genome':<16} {'where':<18} {'fitness':>9} {'mean ± sd':>18} {'[min, max]':>22}")
+        for c in checks:
+            hf = c.heldout_fitness(how, cvar)
+            for label, key in (("fast evaluator", "fast"), (f"twin, {len(seeds)} seed(s)", "twin")):
+                sp = hf[key]["spread"]
+                fit = hf[key]["fitness"]
+                if sp["mean"] is None:
+                    print(f"{c.name:<16} {label:<18} {'failed':>9}")
+                    continue
+                print(
+                    f"{c.name:<16} {label:<18} {'failed' if fit is None else f'{fit:.4f}':>9} "
+                    f"{sp['mean']:>9.4f} ± {sp['sd']:<6.3f} [{sp['min']:.4f}, {sp['max']:.4f}]".rstrip()
+                )
     print()
     for c in checks:
         print(f"{c.name} decisions:")

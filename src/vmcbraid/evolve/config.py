@@ -12,21 +12,29 @@ from __future__ import annotations
 
 import hashlib
 import json
+import math
 import os
 from collections.abc import Mapping
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
 from ..files import load_genome, read_text
 from ..model import Genome
 from ..model.genome import parameter_range
-from ..model.reader import Table, check_interval, found, parse_toml, read_toml, short
+from ..model.reader import REQUIRED, Table, check_interval, found, parse_toml, read_toml, short
 from ..twin.scenario import LAMP_LIMIT, MAX_MODULES, SEED_LIMIT, SPACE_LIMIT, Scenario, load_scenario
-from .objectives import OBJECTIVES
+from .objectives import MEASURES, OBJECTIVES, SHAPING
 
 EVOLVE_FORMAT_VERSION = 1
-AGGREGATES = ("mean", "worst")
+AGGREGATES = ("mean", "worst", "cvar")
+DRAWS = ("once", "generation")
+DEFAULT_HELDOUT = 10
+"""Held-out rooms when ``variants.heldout`` is not given and the rooms vary."""
+MAX_DESCRIPTORS = 2
+MAX_CELLS = 10_000
+"""Most cells of a quality-diversity map (the product over its descriptors)."""
+MAX_FRONT_OBJECTIVES = 3
 TOP_KEYS = (
     "format",
     "version",
@@ -38,6 +46,8 @@ TOP_KEYS = (
     "objective",
     "variants",
     "optimiser",
+    "map",
+    "front",
 )
 MAX_REPEATS = 1000
 """Most growths per genome and environment (``evaluation.repeats``)."""
@@ -93,6 +103,86 @@ class ShadeVariation:
     opacity: Range | None = None
 
 
+@dataclass(frozen=True, slots=True)
+class RoomDistribution:
+    """How rooms vary (``[variants]``): what is drawn, how many rooms, how they are scored.
+
+    Attributes:
+        count: training rooms besides the scenario's own.
+        draw: ``"once"`` (the same rooms for the whole run) or ``"generation"`` (drawn afresh
+            for every generation, the same for every candidate of it).
+        own: the scenario's own room is a training room too.
+        aggregate, cvar: ``"mean"``, ``"worst"`` or ``"cvar"`` (the mean of the worst
+            ``cvar`` fraction of the rooms).
+        heldout: held-out rooms, never used by the search, reported like a test set.
+        lamps, shades: how each listed lamp and shade moves.
+        ambient: the room light's range (None: the scenario's).
+        sun_days: days added to the sun's date (None: the scenario's date).
+        link_noise: the links' noise (None: the scenario's ``[link] noise``).
+    """
+
+    count: int = 0
+    draw: str = "once"
+    own: bool = True
+    aggregate: str = "mean"
+    cvar: float = 0.25
+    heldout: int = 0
+    lamps: tuple[LampVariation, ...] = ()
+    shades: tuple[ShadeVariation, ...] = ()
+    ambient: Range | None = None
+    sun_days: Range | None = None
+    link_noise: Range | None = None
+
+    @property
+    def varies(self) -> bool:
+        """Whether two rooms drawn from the distribution can differ."""
+        return bool(self.lamps or self.shades) or any(
+            r is not None for r in (self.ambient, self.sun_days, self.link_noise)
+        )
+
+
+@dataclass(frozen=True, slots=True)
+class Descriptor:
+    """One axis of the quality-diversity map: a measure of the grown structure, its range
+    and its number of cells."""
+
+    name: str
+    low: float
+    high: float
+    cells: int
+
+
+@dataclass(frozen=True, slots=True)
+class MapSettings:
+    """``[map]``: the archive's descriptors and pyribs' emitters.
+
+    Attributes:
+        descriptors: one or two axes.
+        iterations: ask/tell rounds of the scheduler.
+        emitters, batch: CMA-ES emitters and the genomes each asks per round.
+        sigma0: the emitters' initial step, a fraction of each parameter's range.
+        learning_rate, threshold_min: CMA-MAE's archive learning rate (1: CMA-ME, the
+            archive keeps the best of each cell) and its lowest threshold.
+    """
+
+    descriptors: tuple[Descriptor, ...]
+    iterations: int
+    emitters: int
+    batch: int
+    sigma0: float
+    learning_rate: float
+    threshold_min: float | None
+
+
+@dataclass(frozen=True, slots=True)
+class FrontSettings:
+    """``[front]``: the objectives traded off (each with its own direction) and NSGA-II's size."""
+
+    objectives: tuple[str, ...]
+    population: int
+    generations: int
+
+
 @dataclass(slots=True)
 class EvolveConfig:
     """A parsed, checked evolution config. See ``docs/evolve.md`` for every key."""
@@ -110,10 +200,7 @@ class EvolveConfig:
     noise: float
     weights: dict[str, float]
     target: tuple[float, float, float] | None
-    variants: int
-    aggregate: str
-    lamps: list[LampVariation]
-    shades: list[ShadeVariation]
+    rooms: RoomDistribution
     generations: int
     population: int | None
     sigma0: float
@@ -121,17 +208,52 @@ class EvolveConfig:
     start_name: str
     fixed: dict[str, float]
     bounds: dict[str, tuple[float, float]] = field(default_factory=dict)
+    shaping: str | None = None
+    shaping_weight: float = 0.0
+    map: MapSettings | None = None
+    front: FrontSettings | None = None
+
+    @property
+    def variants(self) -> int:
+        """Training rooms besides the scenario's own (``variants.count``)."""
+        return self.rooms.count
+
+    @property
+    def aggregate(self) -> str:
+        return self.rooms.aggregate
+
+    @property
+    def lamps(self) -> tuple[LampVariation, ...]:
+        return self.rooms.lamps
+
+    @property
+    def shades(self) -> tuple[ShadeVariation, ...]:
+        return self.rooms.shades
 
     @property
     def searched(self) -> tuple[str, ...]:
         """The genome parameters the search varies (in the genome's key order)."""
         return tuple(k for k in Genome.KEYS if k not in self.fixed)
 
-    def fingerprint(self) -> str:
-        """What makes two runs the same run: everything but ``optimiser.generations`` (so a
-        finished run can be extended), including the environment file's text."""
+    def fingerprint(self, command: str = "run") -> str:
+        """What makes two runs of ``command`` (``run``, ``map``, ``front``) the same run:
+        everything they read but the length (``optimiser.generations``, ``map.iterations``,
+        ``front.generations``: a finished run can be extended) and the held-out rooms
+        (``variants.heldout``: they never change the search), including the environment
+        file's text."""
         doc = parse_toml(self.text, self.source)
-        doc.get("optimiser", {}).pop("generations", None)
+        doc.get("variants", {}).pop("heldout", None)
+        opt = doc.get("optimiser", {})
+        if command == "run":
+            opt.pop("generations", None)
+        else:  # the search space (start, fixed, bounds) counts, CMA-ES's own settings do not
+            for k in ("generations", "population", "sigma0"):
+                opt.pop(k, None)
+        for other in ("map", "front"):
+            if other != command:
+                doc.pop(other, None)
+        doc.get("map", {}).pop("iterations", None)
+        doc.get("front", {}).pop("generations", None)
         data = {
             "config": doc,
             "scenario": hashlib.sha256((self.scenario.text or "").encode()).hexdigest(),
@@ -175,16 +297,16 @@ def parse_evolve_config(
     noise = ev.number("noise", 0.0, low=0.0, high=0.5)
 
     ob = root.table("objective")
-    ob.only({"weights", "target"})
+    ob.only({"weights", "target", "shaping"})
     wt = ob.table("weights")
-    if not wt:
+    if not wt and "front" not in root:
         raise ob.error(f"missing key; give at least one objective weight, from {', '.join(OBJECTIVES)}", "weights")
     weights: dict[str, float] = {}
     for k in wt:
         if k not in OBJECTIVES:
             raise wt.error(f"unknown objective {short(k)}; expected one of {', '.join(OBJECTIVES)}", k)
         weights[k] = wt.number(k, low=-WEIGHT_LIMIT, high=WEIGHT_LIMIT)
-    target = ob.numbers(
+    target: tuple[float, float, float] | None = ob.numbers(  # type: ignore[assignment]
         "target",
         3,
         None,
@@ -194,17 +316,16 @@ def parse_evolve_config(
     )
     if any(OBJECTIVES[k].needs_target for k in weights) and target is None:
         raise ob.error("missing key; the reach objective needs target = [x, y, z] (metres)", "target")
+    shaping, shaping_weight = _shaping(ob, target)
 
-    va = root.table("variants")
-    va.only({"count", "aggregate", "lamp", "shade"})
-    variants = va.integer("count", 0, low=0, high=MAX_VARIANTS)
-    aggregate = va.choice("aggregate", AGGREGATES, "mean")
-    lamps = [_lamp(t, scenario) for t in va.tables("lamp", high=MAX_VARIANTS)]
-    shades = [_shade(t, scenario) for t in va.tables("shade", high=MAX_VARIANTS)]
+    rooms = _rooms(root.table("variants"), scenario)
+    mapping = _map(root, target) if "map" in root else None
+    front = _front(root, target) if "front" in root else None
 
     op = root.table("optimiser")
     op.only({"generations", "population", "sigma0", "start", "fixed", "bounds"})
-    generations = op.integer("generations", low=1, high=MAX_GENERATIONS)
+    # a config for `evolve map` or `evolve front` alone needs no CMA-ES length (0: `evolve run` refuses it)
+    generations = op.integer("generations", 0 if (mapping or front) else REQUIRED, low=1, high=MAX_GENERATIONS)
     population = op.integer("population", None, low=2, high=MAX_POPULATION)
     sigma0 = op.number("sigma0", 0.3, low=0.0, high=1.0, low_open=True)
     start_name = op.text("start", "paper", max_len=MAX_PATH, nonempty=True)
@@ -230,36 +351,137 @@ def parse_evolve_config(
             raise bd.error(f"[{lo:g}, {hi:g}] leaves the genome's range for {k} ({_range_words(k)})", k)
         bounds[k] = (lo, hi)
     cfg = EvolveConfig(
-        source,
-        text,
-        name,
-        description,
-        seed,
-        Path(scenario.source),
-        scenario,
-        budget,
-        events,
-        repeats,
-        noise,
-        weights,
-        target,
-        variants,
-        aggregate,
-        lamps,
-        shades,
-        generations,
-        population,
-        sigma0,
-        start,
-        start_name,
-        fixed,
-        bounds,
+        source=source,
+        text=text,
+        name=name,
+        description=description,
+        seed=seed,
+        environment=Path(scenario.source),
+        scenario=scenario,
+        budget=budget,
+        events=events,
+        repeats=repeats,
+        noise=noise,
+        weights=weights,
+        target=target,
+        rooms=rooms,
+        generations=generations,
+        population=population,
+        sigma0=sigma0,
+        start=start,
+        start_name=start_name,
+        fixed=fixed,
+        bounds=bounds,
+        shaping=shaping,
+        shaping_weight=shaping_weight,
+        map=mapping,
+        front=front,
     )
     if len(cfg.searched) < 2:
         raise op.error(
             f"CMA-ES searches at least 2 parameters; {len(cfg.searched)} left after [optimiser.fixed]", "fixed"
         )
     return cfg
+
+
+def _shaping(ob: Table, target: tuple[float, float, float] | None) -> tuple[str | None, float]:
+    """``[objective.shaping]``: ``term`` (one of :data:`SHAPING`) and ``weight``."""
+    if "shaping" not in ob:
+        return None, 0.0
+    t = ob.table("shaping")
+    t.only({"term", "weight"})
+    term = t.choice("term", tuple(SHAPING))
+    weight = t.number("weight", low=0.0, high=WEIGHT_LIMIT, low_open=True)
+    if SHAPING[term].needs_target and target is None:
+        raise t.error(f"the {term} term needs [objective] target = [x, y, z] (metres)", "term")
+    return term, weight
+
+
+def _rooms(va: Table, scenario: Scenario) -> RoomDistribution:
+    """``[variants]``: the distribution of rooms."""
+    va.only(
+        {"count", "draw", "own", "aggregate", "cvar", "heldout", "lamp", "shade", "ambient", "sun_days", "link_noise"}
+    )
+    count = va.integer("count", 0, low=0, high=MAX_VARIANTS)
+    draw = va.choice("draw", DRAWS, "once")
+    own = va.boolean("own", True)
+    aggregate = va.choice("aggregate", AGGREGATES, "mean")
+    if "cvar" in va and aggregate != "cvar":
+        raise va.error('cvar is the fraction of worst rooms that aggregate = "cvar" averages; set aggregate', "cvar")
+    cvar = va.number("cvar", 0.25, low=0.0, high=1.0, low_open=True)
+    if not own and count == 0:
+        raise va.error("no training room: own = false needs count >= 1", "own")
+    lamps = tuple(_lamp(t, scenario) for t in va.tables("lamp", high=MAX_VARIANTS))
+    shades = tuple(_shade(t, scenario) for t in va.tables("shade", high=MAX_VARIANTS))
+    ambient = _range(va, "ambient", low=0.0, high=LAMP_LIMIT)
+    sun_days = _range(va, "sun_days", low=-366.0, high=366.0)
+    if sun_days is not None and scenario.environment.sun is None:
+        raise va.error("the environment has no [environment.sun]; sun_days moves its date", "sun_days")
+    link_noise = _range(va, "link_noise", low=0.0, high=0.5)
+    d = RoomDistribution(count, draw, own, aggregate, cvar, 0, lamps, shades, ambient, sun_days, link_noise)
+    heldout = va.integer("heldout", DEFAULT_HELDOUT if d.varies else 0, low=0, high=MAX_VARIANTS)
+    if draw == "generation" and not d.varies:
+        raise va.error("nothing varies between rooms: give [[variants.lamp]], [[variants.shade]], ambient, ...", "draw")
+    return replace(d, heldout=heldout)
+
+
+def _measure_names() -> str:
+    return ", ".join(MEASURES)
+
+
+def _map(root: Table, target: tuple[float, float, float] | None) -> MapSettings:
+    """``[map]`` and its ``[[map.descriptor]]`` tables."""
+    t = root.table("map")
+    t.only({"descriptor", "iterations", "emitters", "batch", "sigma0", "learning_rate", "threshold_min"})
+    descs = []
+    for d in t.tables("descriptor", low=1, high=MAX_DESCRIPTORS, what="the map's axes"):
+        d.only({"name", "range", "cells"})
+        name = d.choice("name", tuple(MEASURES))
+        if name == "reach" and target is None:
+            raise d.error("the reach measure needs [objective] target = [x, y, z] (metres)", "name")
+        lo, hi = d.interval("range", strict=True, low=-SPACE_LIMIT * 10, high=SPACE_LIMIT * 10)
+        descs.append(Descriptor(name, lo, hi, d.integer("cells", low=1, high=MAX_CELLS)))
+    if len({x.name for x in descs}) < len(descs):
+        raise t.error("the map's descriptors must differ", "descriptor")
+    total = math.prod(x.cells for x in descs)
+    if total > MAX_CELLS:
+        raise t.error(
+            f"{total} cells; expected at most {MAX_CELLS} (the product of the descriptors' cells)", "descriptor"
+        )
+    lr = t.number("learning_rate", 1.0, low=0.0, high=1.0, low_open=True)
+    thr = t.number("threshold_min", None, low=-WEIGHT_LIMIT, high=WEIGHT_LIMIT)
+    if lr < 1.0 and thr is None:
+        raise t.error(
+            "CMA-MAE (learning_rate < 1) needs threshold_min: the lowest fitness a cell starts at", "threshold_min"
+        )
+    return MapSettings(
+        tuple(descs),
+        t.integer("iterations", low=1, high=MAX_GENERATIONS),
+        t.integer("emitters", 2, low=1, high=100),
+        t.integer("batch", 8, low=2, high=MAX_POPULATION),
+        t.number("sigma0", 0.2, low=0.0, high=1.0, low_open=True),
+        lr,
+        thr,
+    )
+
+
+def _front(root: Table, target: tuple[float, float, float] | None) -> FrontSettings:
+    """``[front]``: the objectives NSGA-II trades off."""
+    t = root.table("front")
+    t.only({"objectives", "population", "generations"})
+    names = t.strings("objectives", max_items=MAX_FRONT_OBJECTIVES, what="objective names")
+    for n in names:
+        if n not in OBJECTIVES:
+            raise t.error(f"unknown objective {short(n)}; expected {', '.join(OBJECTIVES)}", "objectives")
+    if len(names) < 2 or len(set(names)) < len(names):
+        raise t.error(f"expected 2 or 3 different objectives, found {names}", "objectives")
+    if "reach" in names and target is None:
+        raise t.error("the reach objective needs [objective] target = [x, y, z] (metres)", "objectives")
+    return FrontSettings(
+        tuple(names),
+        t.integer("population", 16, low=4, high=MAX_POPULATION),
+        t.integer("generations", low=1, high=MAX_GENERATIONS),
+    )
 
 
 def _validation(key: str) -> dict[str, Any]:

@@ -1,8 +1,12 @@
 """Where evaluations run: in this process, in a pool of processes, or on a Dask cluster.
 
-Every executor maps :func:`~vmcbraid.evolve.problem.evaluate` over a generation's genomes
-and returns the results in the order asked, so the search sees the same numbers whichever
-executor ran them.
+Every executor evaluates a :class:`~vmcbraid.evolve.problem.Batch` (a generation's genomes,
+each in the same rooms) and returns the results in the order asked, so the search sees the
+same numbers whichever executor ran them. A pool or a cluster does not get one task per
+genome: the batch is cut into about ``chunks_per_worker`` tasks per worker, each a batch of
+its own that one call of :func:`~vmcbraid.evolve.problem.evaluate_batch` grows, so sending a
+task and its results costs little beside the growths it carries (the problem itself is sent
+once per worker).
 
 * :class:`SerialExecutor` — in this process (``--workers 1``).
 * :class:`PoolExecutor` — a pool of worker processes on this machine (``--workers N``, the
@@ -18,26 +22,35 @@ from __future__ import annotations
 import multiprocessing
 import os
 import signal
-from collections.abc import Sequence
 from concurrent.futures import FIRST_COMPLETED, Future, ProcessPoolExecutor, wait
 from concurrent.futures.process import BrokenProcessPool
 from typing import Any, Protocol
 
-from .problem import FAILED, Evaluation, Problem, evaluate
-
-Task = tuple[dict[str, float], int]
-"""One evaluation: the searched parameters' values and the generation."""
+from .problem import FAILED, Batch, Evaluation, Problem, evaluate_batch
 
 MAX_DEATHS = 3
+CHUNKS_PER_WORKER = 2
+"""Tasks per worker a batch is cut into: more balance the workers' loads at the end of a
+batch, fewer cost less to send."""
 
 
 class Executor(Protocol):
+    """Where batches of evaluations run."""
+
     description: str
     workers: int
 
-    def map(self, tasks: Sequence[Task]) -> list[Evaluation]: ...
+    def map(self, batch: Batch) -> list[Evaluation]:
+        """Every genome of ``batch`` in its rooms, in order."""
+        ...
 
-    def close(self) -> None: ...
+    def close(self) -> None:
+        """Stop the workers (a Dask cluster that was handed in stays)."""
+        ...
+
+
+def _failed_all(batch: Batch, error: str) -> list[Evaluation]:
+    return [Evaluation(FAILED, error=error) for _ in batch.genomes]
 
 
 def available_cores() -> int:
@@ -56,8 +69,8 @@ class SerialExecutor:
         self.workers = 1
         self.description = "this process"
 
-    def map(self, tasks: Sequence[Task]) -> list[Evaluation]:
-        return [evaluate(self.problem, v, g) for v, g in tasks]
+    def map(self, batch: Batch) -> list[Evaluation]:
+        return evaluate_batch(self.problem, batch)
 
     def close(self) -> None:
         return None
@@ -73,9 +86,9 @@ def _init_worker(problem: Problem) -> None:
     signal.signal(signal.SIGINT, signal.SIG_IGN)
 
 
-def _evaluate_in_worker(task: Task) -> Evaluation:
+def _evaluate_in_worker(batch: Batch) -> list[Evaluation]:
     assert _PROBLEM is not None
-    return evaluate(_PROBLEM, task[0], task[1])
+    return evaluate_batch(_PROBLEM, batch)
 
 
 class PoolExecutor:
@@ -86,9 +99,10 @@ class PoolExecutor:
         restarts: how often the pool was started again after a worker died.
     """
 
-    def __init__(self, problem: Problem, workers: int) -> None:
+    def __init__(self, problem: Problem, workers: int, chunks_per_worker: int = CHUNKS_PER_WORKER) -> None:
         self.problem = problem
         self.workers = workers
+        self.chunks_per_worker = chunks_per_worker
         self.description = f"{workers} worker processes"
         self.restarts = 0
         self._ctx = multiprocessing.get_context(
@@ -108,14 +122,17 @@ class PoolExecutor:
         procs = getattr(self._pool, "_processes", None) or {}
         return sorted(procs)
 
-    def map(self, tasks: Sequence[Task]) -> list[Evaluation]:
-        results: dict[int, Evaluation] = {}
+    def map(self, batch: Batch) -> list[Evaluation]:
+        tasks = batch.split(self.workers * self.chunks_per_worker)
+        results: dict[int, list[Evaluation]] = {}
         deaths = dict.fromkeys(range(len(tasks)), 0)
         while len(results) < len(tasks):
             todo = [i for i in range(len(tasks)) if i not in results]
             try:
                 pool = self._start()
-                futures: dict[Future[Evaluation], int] = {pool.submit(_evaluate_in_worker, tasks[i]): i for i in todo}
+                futures: dict[Future[list[Evaluation]], int] = {
+                    pool.submit(_evaluate_in_worker, tasks[i]): i for i in todo
+                }
                 pending = set(futures)
                 while pending:
                     done, pending = wait(pending, return_when=FIRST_COMPLETED)
@@ -127,8 +144,8 @@ class PoolExecutor:
                     if i not in results:
                         deaths[i] += 1
                         if deaths[i] >= MAX_DEATHS:
-                            results[i] = Evaluation(FAILED, error=f"the evaluation's worker died {MAX_DEATHS} times")
-        return [results[i] for i in range(len(tasks))]
+                            results[i] = _failed_all(tasks[i], f"the evaluation's worker died {MAX_DEATHS} times")
+        return [e for i in range(len(tasks)) for e in results[i]]
 
     def _restart(self) -> None:
         self.restarts += 1
@@ -142,8 +159,8 @@ class PoolExecutor:
             self._pool = None
 
 
-def _evaluate_on_dask(problem: Problem, values: dict[str, float], generation: int) -> Evaluation:
-    return evaluate(problem, values, generation)
+def _evaluate_on_dask(problem: Problem, batch: Batch) -> list[Evaluation]:
+    return evaluate_batch(problem, batch)
 
 
 class DaskExecutor:
@@ -153,10 +170,13 @@ class DaskExecutor:
         address: the scheduler, e.g. ``tcp://10.0.0.5:8786``; or an existing ``Client``.
     """
 
-    def __init__(self, problem: Problem, address: Any, timeout: float = 10.0) -> None:
+    def __init__(
+        self, problem: Problem, address: Any, timeout: float = 10.0, chunks_per_worker: int = CHUNKS_PER_WORKER
+    ) -> None:
         from distributed import Client
 
         self.problem = problem
+        self.chunks_per_worker = chunks_per_worker
         self._own = not isinstance(address, Client)
         try:
             self.client = Client(address, timeout=timeout) if self._own else address
@@ -173,16 +193,17 @@ class DaskExecutor:
         self.workers = max(1, len(self.client.scheduler_info(n_workers=-1).get("workers", {})))
         self.description = f"Dask cluster {self.address} ({self.workers} workers)"
 
-    def map(self, tasks: Sequence[Task]) -> list[Evaluation]:
+    def map(self, batch: Batch) -> list[Evaluation]:
         from distributed import KilledWorker
 
-        futures = [self.client.submit(_evaluate_on_dask, self._problem, v, g, pure=False) for v, g in tasks]
-        out = []
-        for f in futures:
+        tasks = batch.split(self.workers * self.chunks_per_worker)
+        futures = [self.client.submit(_evaluate_on_dask, self._problem, t, pure=False) for t in tasks]
+        out: list[Evaluation] = []
+        for t, f in zip(tasks, futures):
             try:
-                out.append(f.result())
+                out.extend(f.result())
             except KilledWorker as exc:
-                out.append(Evaluation(FAILED, error=f"Dask gave up on the evaluation: its workers kept dying ({exc})"))
+                out.extend(_failed_all(t, f"Dask gave up on the evaluation: its workers kept dying ({exc})"))
         return out
 
     def close(self) -> None:

@@ -112,6 +112,121 @@ OBJECTIVES: dict[str, Objective] = {
 }
 
 
+@dataclass(frozen=True, slots=True)
+class Measure:
+    """A quantity of a grown structure the quality-diversity map can sort genomes by (a
+    descriptor): every objective's value, and the number of modules grown."""
+
+    name: str
+    unit: str
+    description: str
+    function: Callable[[Structure, World, tuple[float, float, float] | None], float]
+
+
+def modules(structure: Structure, world: World, target: tuple[float, float, float] | None = None) -> float:
+    """The number of modules at the end of the growth."""
+    return float(len(structure))
+
+
+MEASURES: dict[str, Measure] = {
+    **{o.name: Measure(o.name, o.unit, o.description.split(" (")[0], o.function) for o in OBJECTIVES.values()},
+    "modules": Measure("modules", "modules", "modules grown by the end (the budget or the scenario's end)", modules),
+}
+
+
+def evaluate_measures(
+    structure: Structure, world: World, names: Sequence[str], target: tuple[float, float, float] | None = None
+) -> dict[str, float]:
+    """The values of the named measures (:data:`MEASURES`)."""
+    return {n: MEASURES[n].function(structure, world, target) for n in names}
+
+
+@dataclass(frozen=True, slots=True)
+class Shaping:
+    """A smooth companion term for the search (``[objective.shaping]``): it moves with the
+    genome even while the growth decisions stay the same, so the search can climb between
+    them. Only the search sees it; the reported fitness is the plain one.
+
+    Attributes:
+        name: its key in the config.
+        unit: of its value.
+        higher_is_better: the score is the value (True) or minus the value (False).
+        needs_target: it needs ``[objective] target``.
+        description: one line for the docs.
+        function: of the grown structure, its world and the free leaves' R at the end.
+    """
+
+    name: str
+    unit: str
+    higher_is_better: bool
+    needs_target: bool
+    description: str
+    function: Callable[[Structure, World, Mapping[str, float], tuple[float, float, float] | None], float]
+
+    def score(self, value: float) -> float:
+        return value if self.higher_is_better else -value
+
+
+def front_distance(
+    structure: Structure, world: World, R: Mapping[str, float], target: tuple[float, float, float] | None
+) -> float:
+    """The growth front's distance to the target: the tips' distances to it, weighted by
+    each tip's share of the resource at the end (metres). The next module grows where the
+    resource goes, so this says how near the plant's next growth would be."""
+    if target is None:
+        raise ValueError("the front shaping term needs a target point")
+    ports = structure.free_leaves()
+    if not ports:
+        return math.nan
+    w = np.array([max(0.0, float(R.get(str(p), 0.0))) for p in ports])
+    t = tips(structure, world)
+    d = np.linalg.norm(t - np.asarray(target, dtype=float), axis=1)
+    total = float(w.sum())
+    return float((w * d).sum() / total) if total > 0.0 else float(d.mean())
+
+
+def margin(
+    structure: Structure, world: World, R: Mapping[str, float], target: tuple[float, float, float] | None
+) -> float:
+    """The suggested leaf's lead at the end: its share of the free leaves' resource minus the
+    runner-up's (0..1). A large lead is a decision that link and sensor noise cannot topple."""
+    v = sorted((max(0.0, float(x)) for x in R.values()), reverse=True)
+    total = sum(v)
+    if len(v) < 2 or total <= 0.0:
+        return 0.0
+    return (v[0] - v[1]) / total
+
+
+SHAPING: dict[str, Shaping] = {
+    s.name: s
+    for s in (
+        Shaping(
+            "front",
+            "m",
+            False,
+            True,
+            "the tips' distance to the target, weighted by their share of the resource (lower is better)",
+            front_distance,
+        ),
+        Shaping(
+            "margin",
+            "share",
+            True,
+            False,
+            "the suggested leaf's share minus the runner-up's at the end (higher is better)",
+            margin,
+        ),
+    )
+}
+
+
+def quantity(name: str) -> str:
+    """An objective's quantity, unit and direction in words: ``distance from the nearest tip
+    to the target (reach, m, lower is better)``."""
+    o = OBJECTIVES[name]
+    return f"{o.description.split(' (')[0]} ({name}, {o.unit}, {'higher' if o.higher_is_better else 'lower'} is better)"
+
+
 def evaluate_objectives(
     structure: Structure, world: World, names: Sequence[str], target: tuple[float, float, float] | None = None
 ) -> dict[str, float]:

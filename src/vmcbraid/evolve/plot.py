@@ -63,8 +63,12 @@ def evolution_figure(out_dir: str | os.PathLike[str], title: str | None = None) 
     n = len(searched)
     cols = 4
     rows = math.ceil(n / cols) if n else 0
-    fig = plt.figure(figsize=(10, 3.6 + 2.0 * rows), layout="constrained")
-    grid = fig.add_gridspec(1 + rows, cols, height_ratios=[2.2] + [1.0] * rows)
+    rep = info.get("report") or {}
+    has_rep = bool(rep.get("training") or rep.get("heldout"))
+    fig = plt.figure(figsize=(10, 3.6 + 2.0 * rows + (2.6 if has_rep else 0.0)), layout="constrained")
+    grid = fig.add_gridspec(
+        1 + rows + int(has_rep), cols, height_ratios=[2.2] + ([1.8] if has_rep else []) + [1.0] * rows
+    )
     ax = fig.add_subplot(grid[0, :])
     g = df["generation"].to_numpy()
 
@@ -86,7 +90,7 @@ def evolution_figure(out_dir: str | os.PathLike[str], title: str | None = None) 
         )
     weights = info.get("weights") or {}
     what = formula(weights) if weights else "fitness"
-    ax.set_ylabel("fitness (higher is better)")
+    ax.set_ylabel(f"fitness{_unit(weights)} (higher is better)")
     ax.set_xlabel("generation")
     ax.set_title(title or f"{info.get('name', Path(out_dir).name)}: fitness = {what}", loc="left", fontsize=11)
     ax.grid(alpha=0.3)
@@ -96,8 +100,11 @@ def evolution_figure(out_dir: str | os.PathLike[str], title: str | None = None) 
     prev = np.concatenate([[-np.inf], bsf[:-1]])
     improved = (bsf > prev) & (df["best_fitness"].to_numpy(dtype=float) >= bsf)
     found = np.maximum.accumulate(np.where(improved, np.arange(len(df)), -1))
+    if has_rep:
+        _report_panel(fig.add_subplot(grid[1, :]), rep, weights, info.get("rooms") or {})
+    first = 1 + int(has_rep)
     for i, k in enumerate(searched):
-        a = fig.add_subplot(grid[1 + i // cols, i % cols])
+        a = fig.add_subplot(grid[first + i // cols, i % cols])
         v = df[k].to_numpy(dtype=float)
         a.plot(g, v, color="C2", lw=1.0, alpha=0.6, label="best of the generation")
         best = np.where(found >= 0, v[np.maximum(found, 0)], np.nan)
@@ -110,3 +117,48 @@ def evolution_figure(out_dir: str | os.PathLike[str], title: str | None = None) 
         a.tick_params(labelsize=7)
         a.grid(alpha=0.3)
     return fig
+
+
+def _unit(weights: dict[str, float]) -> str:
+    """The fitness's unit when every weighted objective has the same one (``, m``)."""
+    units = {OBJECTIVES[k].unit for k in weights if k in OBJECTIVES}
+    return f", {units.pop()}" if len(units) == 1 else ""
+
+
+def _report_panel(ax: Any, rep: dict[str, Any], weights: dict[str, float], rooms: dict[str, Any]) -> None:
+    """Each genome of the report in the training and the held-out rooms: one dot per room
+    and a bar from the lowest to the highest, the aggregate as a diamond. With one objective
+    its own value is shown (in its unit, with its direction); otherwise the fitness."""
+    import numpy as np
+
+    from .objectives import quantity
+
+    single = next(iter(weights)) if len(weights) == 1 else None
+    labels, pos = [], 0
+    sets = (("training", "training rooms", "C0"), ("heldout", "held-out rooms\n(never searched)", "C1"))
+    for g in rep.get("genomes") or []:
+        for which, label, colour in sets:
+            r = (rep.get(which) or {}).get(g)
+            n_rooms = len((rep.get("rooms") or {}).get(which) or [])
+            if not r or r.get("fitness") is None:
+                continue
+            vals = np.asarray(r["objectives_per_room"][single] if single else r["per_room"], dtype=float)
+            jitter = np.linspace(-0.15, 0.15, len(vals)) if len(vals) > 1 else np.zeros(1)
+            ax.scatter(pos + jitter, vals, s=14, color=colour, alpha=0.7, zorder=3)
+            ax.plot([pos, pos], [vals.min(), vals.max()], color=colour, lw=1.0)
+            if single is not None:
+                ax.scatter([pos], [float(np.mean(vals))], marker="_", s=300, color="k", zorder=4)
+            else:
+                ax.scatter([pos], [r["fitness"]], marker="D", s=24, color="k", zorder=4)
+            labels.append(f"{g}: {n_rooms} {label}")
+            pos += 1
+    ax.set_xticks(range(len(labels)), labels, fontsize=7)
+    how = rooms.get("aggregate", "mean")
+    if single is not None:
+        ax.set_ylabel(f"{single} ({OBJECTIVES[single].unit})", fontsize=8)
+        ax.set_title(f"{quantity(single)}: a dot per room, a bar the mean", loc="left", fontsize=9)
+    else:
+        ax.set_ylabel("fitness (higher is better)", fontsize=8)
+        ax.set_title(f"fitness per room, higher is better (diamond: the {how} over the rooms)", loc="left", fontsize=9)
+    ax.tick_params(labelsize=7)
+    ax.grid(alpha=0.3, axis="y")

@@ -19,6 +19,7 @@ last, and a resumed run rewrites the others from it.
 
 from __future__ import annotations
 
+import contextlib
 import csv
 import io
 import json
@@ -41,7 +42,7 @@ import numpy as np
 from ..model import ConfigError, Genome
 from .config import EvolveConfig
 from .executors import Executor
-from .problem import Evaluation
+from .problem import Batch, Evaluation, Problem, Room, aggregate, spread
 
 CHECKPOINT = "checkpoint.pickle"
 CHECKPOINT_VERSION = 1
@@ -81,6 +82,8 @@ class RunState:
     start: Evaluation | None = None
     stop_reason: str | None = None
     version: int = CHECKPOINT_VERSION
+    rooms: list[dict[str, Any]] = field(default_factory=list)
+    report: dict[str, Any] | None = None
 
 
 class Stopper:
@@ -181,10 +184,8 @@ def _atomic_bytes(path: Path, data: bytes) -> None:
             os.fsync(f.fileno())
         os.replace(tmp, path)
     except BaseException:
-        try:
+        with contextlib.suppress(FileNotFoundError):
             os.unlink(tmp)
-        except FileNotFoundError:
-            pass
         raise
 
 
@@ -217,6 +218,24 @@ def _record(state: RunState, generation: int, index: int, values: dict[str, floa
             **values,
         }
     )
+
+
+ROOM_COLUMNS = ["generation", "room", "seed"]
+
+
+def rooms_csv(state: RunState) -> str:
+    """Every training room the search judged genomes in: generation, the room's label and seed
+    (empty: the scenario's own room, or a variant drawn once from the run's stream)."""
+    buf = io.StringIO()
+    w = csv.DictWriter(buf, ROOM_COLUMNS, lineterminator="\n")
+    w.writeheader()
+    for row in state.rooms:
+        w.writerow({k: ("" if row[k] is None else row[k]) for k in ROOM_COLUMNS})
+    return buf.getvalue()
+
+
+def _note_rooms(state: RunState, generation: int, rooms: tuple[Room, ...]) -> None:
+    state.rooms.extend({"generation": generation, "room": r.label, "seed": r.seed} for r in rooms)
 
 
 def best_genome(cfg: EvolveConfig, state: RunState) -> Genome:
@@ -263,8 +282,28 @@ def summary(cfg: EvolveConfig, state: RunState, out: Path, extra: dict[str, Any]
             "ports": start.ports,
             "error": start.error,
         },
+        "rooms": {
+            "training": _training_words(cfg),
+            "aggregate": cfg.rooms.aggregate,
+            "cvar": cfg.rooms.cvar if cfg.rooms.aggregate == "cvar" else None,
+            "heldout": cfg.rooms.heldout,
+        },
+        "shaping": None if cfg.shaping is None else {"term": cfg.shaping, "weight": cfg.shaping_weight},
+        "report": state.report,
         **(extra or {}),
     }
+
+
+def _training_words(cfg: EvolveConfig) -> str:
+    d = cfg.rooms
+    own = "the scenario's own room" + (" and " if d.count else "") if d.own else ""
+    if not d.count:
+        return own
+    return own + (
+        f"{d.count} rooms drawn once for the run"
+        if d.draw == "once"
+        else f"{d.count} rooms drawn afresh each generation"
+    )
 
 
 def _num(x: float) -> float | None:
@@ -276,6 +315,7 @@ def _save(cfg: EvolveConfig, state: RunState, out: Path, extra: dict[str, Any] |
 
     atomic_write_text(out / "history.csv", history_csv(state))
     atomic_write_text(out / "evaluations.csv", evaluations_csv(cfg, state))
+    atomic_write_text(out / "rooms.csv", rooms_csv(state))
     best = best_genome(cfg, state)
     note = (
         (
@@ -349,11 +389,14 @@ def run_search(
             "evaluations_per_second": (n / dt) if dt > 0 and n else None,
         }
 
+    problem = Problem.from_config(cfg)
     interrupted = False
     try:
         with Stopper() as stopper:
             if state.start is None:
-                state.start = executor.map([(_searched(cfg, cfg.start.to_dict()), 0)])[0]
+                rooms = problem.training_rooms(0)
+                state.start = executor.map(Batch((_searched(cfg, cfg.start.to_dict()),), rooms, 0))[0]
+                _note_rooms(state, 0, rooms)
                 _record(state, 0, 0, _searched(cfg, cfg.start.to_dict()), state.start)
                 state.evaluations += 1
                 state.failed += int(state.start.failed)
@@ -371,7 +414,7 @@ def run_search(
                 if stopper.requested:
                     interrupted = True
                     break
-                _generation(cfg, state, executor)
+                _generation(cfg, problem, state, executor)
                 _save(cfg, state, out, extra())
                 if bar is not None:
                     bar.update(1)
@@ -387,6 +430,8 @@ def run_search(
         state.stop_reason = "interrupted"
     elif state.stop_reason is None:
         state.stop_reason = "generations"
+    if not interrupted and state.report is None:
+        state.report = report(cfg, problem, state, executor)
     info = summary(cfg, state, out, extra())
     _save(cfg, state, out, extra())
     return state, info
@@ -396,27 +441,46 @@ def _searched(cfg: EvolveConfig, values: dict[str, float]) -> dict[str, float]:
     return {k: float(values[k]) for k in cfg.searched}
 
 
-def _generation(cfg: EvolveConfig, state: RunState, executor: Executor) -> None:
+def _generation(cfg: EvolveConfig, problem: Problem, state: RunState, executor: Executor) -> None:
+    """One generation: CMA-ES asks, the executor grows every candidate in the generation's
+    rooms, CMA-ES is told the search's fitness (shaped, when configured). When the rooms are
+    drawn afresh, the best so far is judged again in this generation's rooms beside the
+    candidates (not told to CMA-ES; ``index`` -1 in evaluations.csv), so that the best is
+    chosen on the same rooms."""
     np.random.set_state(state.numpy_random)
     es = state.es
     X = es.ask()
     state.numpy_random = np.random.get_state()
     gen = state.generation + 1
     values = [from_unit(cfg, x) for x in X]
-    results = executor.map([(v, gen) for v in values])
-    losses = [-r.fitness if math.isfinite(r.fitness) else FAILED_LOSS for r in results]
+    rooms = problem.training_rooms(gen)
+    again = cfg.rooms.draw == "generation" and state.best_values is not None
+    asked = values + ([state.best_values] if state.best_values is not None and again else [])
+    everything = executor.map(Batch(tuple(asked), rooms, gen))
+    results, incumbent = everything[: len(values)], (everything[-1] if again else None)
+    losses = [-r.search if math.isfinite(r.search) else FAILED_LOSS for r in results]
     np.random.set_state(state.numpy_random)
     es.tell(X, losses)
     state.numpy_random = np.random.get_state()
+    _note_rooms(state, gen, rooms)
     for i, (v, r) in enumerate(zip(values, results)):
         _record(state, gen, i, v, r)
+    if incumbent is not None:
+        _record(state, gen, -1, state.best_values, incumbent)  # type: ignore[arg-type]
     fits = [r.fitness for r in results]
-    order = sorted(range(len(fits)), key=lambda i: (-fits[i] if math.isfinite(fits[i]) else math.inf, i))
+    order = sorted(
+        range(len(fits)),
+        key=lambda i: (-fits[i] if math.isfinite(fits[i]) else math.inf, -results[i].search, i),
+    )
     ib = order[0]
     state.generation = gen
-    state.evaluations += len(results)
-    n_failed = sum(r.failed for r in results)
+    state.evaluations += len(everything)
+    n_failed = sum(r.failed for r in everything)
     state.failed += n_failed
+    if incumbent is not None:  # the best so far, in this generation's rooms
+        state.best_fitness = incumbent.fitness
+        state.best_objectives = incumbent.objectives
+        state.best_ports = incumbent.ports
     if math.isfinite(fits[ib]) and fits[ib] > state.best_fitness:
         state.best_fitness = fits[ib]
         state.best_values = values[ib]
@@ -437,6 +501,38 @@ def _generation(cfg: EvolveConfig, state: RunState, executor: Executor) -> None:
             **genome,
         }
     )
+
+
+def report(cfg: EvolveConfig, problem: Problem, state: RunState, executor: Executor) -> dict[str, Any]:
+    """The test-set report: the best genome, the paper's (and the start genome when it is
+    another) in the training rooms (those of the last generation) and in the held-out rooms,
+    each with its aggregate, its spread over the rooms and each objective's spread."""
+    genomes: dict[str, dict[str, float]] = {"paper": Genome.PAPER.to_dict()}
+    if cfg.start != Genome.PAPER:
+        genomes[f"start ({cfg.start_name})"] = cfg.start.to_dict()
+    genomes["best"] = best_genome(cfg, state).to_dict()
+    sets = {"training": problem.training_rooms(state.generation), "heldout": problem.heldout_rooms()}
+    out: dict[str, Any] = {"genomes": list(genomes), "rooms": {}}
+    for which, rooms in sets.items():
+        out["rooms"][which] = [r.to_json() for r in rooms]
+        if not rooms:
+            out[which] = None
+            continue
+        res = executor.map(Batch(tuple(genomes.values()), rooms, state.generation))
+        out[which] = {name: _judged(cfg, r) for name, r in zip(genomes, res)}
+    return out
+
+
+def _judged(cfg: EvolveConfig, r: Evaluation) -> dict[str, Any]:
+    if r.failed:
+        return {"fitness": None, "error": r.error}
+    return {
+        "fitness": _num(aggregate(r.per_room, cfg.rooms.aggregate, cfg.rooms.cvar)),
+        "per_room": r.per_room,
+        "spread": spread(r.per_room),
+        "objectives": {n: spread(v) for n, v in r.values.items() if n in cfg.weights},
+        "objectives_per_room": {n: v for n, v in r.values.items() if n in cfg.weights},
+    }
 
 
 def _median(xs: list[float]) -> float:
