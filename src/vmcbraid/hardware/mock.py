@@ -41,7 +41,25 @@ from gpiozero.pins.mock import MockFactory, MockPin, MockPWMPin, MockSPIDevice
 from gpiozero.pins.spi import SPISoftware, SPISoftwareBus
 
 
-class _FactorySPIBus(SPISoftwareBus):
+class _ClosedStaysClosed:
+    """For gpiozero's shared devices (``SharedMixin``): a closed one is not closed again when
+    the garbage collector takes it.
+
+    gpiozero keeps one shared instance per key and closes an instance from ``__del__``; that
+    close also removes the key. Each instance is in a reference cycle (through its own
+    ``close`` wrapper), so the collector takes a closed one at some later moment — by then a
+    newer instance may hold the same key (the same pins), and closing the old one again
+    would unregister the newer one: the next device would build a second bus on pins the
+    first still holds ("GPIO11 is already in use")."""
+
+    closed: bool
+
+    def __del__(self) -> None:
+        if not self.closed:
+            super().__del__()  # type: ignore[misc]
+
+
+class _FactorySPIBus(_ClosedStaysClosed, SPISoftwareBus):
     """gpiozero's software SPI bus, shared per pin factory (gpiozero shares it per pin
     numbers only, so two mock boards in one process would end up on one bus)."""
 
@@ -68,7 +86,7 @@ class _FactorySPI(SPISoftware):
             raise
 
 
-class _FactorySPIShared(SharedMixin, _FactorySPI):
+class _FactorySPIShared(_ClosedStaysClosed, SharedMixin, _FactorySPI):
     @classmethod
     def _shared_key(cls, clock_pin: Any, mosi_pin: Any, miso_pin: Any, select_pin: Any, pin_factory: Any) -> Any:
         return ("vmcbraid-spi", id(pin_factory), clock_pin, select_pin)
@@ -333,7 +351,7 @@ class FakeMCP3008(MockSPIDevice):
                 channel = d2 << 2 | d1 << 1 | d0
                 level = min(max(self.level(channel), 0.0), 1.0) if single else 0.0
                 self._last = level
-                code = min(1023, int(round(level * 1023)))
+                code = min(1023, round(level * 1023))
                 self.conversions += 1
                 # one sample clock, the null bit, then B9..B0
                 self.tx_word(code, 12)
@@ -389,11 +407,11 @@ class FakeLIS3DH:
                 g = 0.0
             g = max(-FULL_SCALE_G[fs], min(FULL_SCALE_G[fs], g))
             if hr:
-                digits = int(round(g * 1000.0 / SENSITIVITY_MG[fs]))
+                digits = round(g * 1000.0 / SENSITIVITY_MG[fs])
                 digits = max(-2048, min(2047, digits))
                 raw = (digits << 4) & 0xFFFF
             else:
-                digits = int(round(g * 1000.0 / (4 * SENSITIVITY_MG[fs])))
+                digits = round(g * 1000.0 / (4 * SENSITIVITY_MG[fs]))
                 digits = max(-512, min(511, digits))
                 raw = (digits << 6) & 0xFFFF
             self.regs[OUT_X_L + 2 * i] = raw & 0xFF
