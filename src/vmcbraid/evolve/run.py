@@ -5,11 +5,13 @@ config's bounds), so one step size fits all; CMA-ES minimises, so it is told min
 fitness (and a large number for a failed evaluation). After every generation the run
 writes, into its folder:
 
-* ``checkpoint.pickle`` — the CMA-ES object, numpy's global random state (pycma draws its
-  samples from it), the history and the best so far: a resumed run continues exactly as an
-  uninterrupted one would;
+* ``checkpoint.json`` — what each generation asked (a digest) and was told (the fitness
+  values, the reasons of failures, the objectives and decisions of its best): a resumed run
+  builds CMA-ES afresh from the config and replays them (:mod:`.checkpoint`), so it
+  continues exactly as an uninterrupted one would, and nothing is unpickled;
 * ``history.csv`` — one row per generation;
 * ``evaluations.csv`` — one row per evaluation (generation 0: the start genome);
+* ``rooms.csv`` — the training rooms of every generation (label and seed);
 * ``best-genome.toml`` — the best genome so far (``format = "vmcbraid.genome"``);
 * ``summary.json`` — the run's summary (also what ``--json`` prints).
 
@@ -19,20 +21,17 @@ last, and a resumed run rewrites the others from it.
 
 from __future__ import annotations
 
-import contextlib
 import csv
 import io
 import json
 import math
 import os
-import pickle
 import signal
 import statistics
 import sys
-import tempfile
 import threading
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -40,12 +39,16 @@ from typing import Any
 import numpy as np
 
 from ..model import ConfigError, Genome
-from .config import EvolveConfig
+from ..model.reader import Table, check_number, read_json
+from .checkpoint import check_replay, points_digest, read_checkpoint, write_checkpoint
+from .config import MAX_GENERATIONS, MAX_PATH, EvolveConfig
 from .executors import Executor
-from .problem import Batch, Evaluation, Problem, Room, aggregate, spread
+from .problem import FAILED, Batch, Evaluation, Problem, Room, aggregate, spread
 
-CHECKPOINT = "checkpoint.pickle"
-CHECKPOINT_VERSION = 1
+CHECKPOINT_KIND = "cma-es"
+"""The ``kind`` of ``vmcbraid evolve run``'s checkpoints."""
+MAX_SAVED_TEXT = 100_000
+"""Longest failure reason a checkpoint may hold."""
 FAILED_LOSS = 1e12
 """What CMA-ES is told for a failed evaluation (it minimises minus the fitness)."""
 
@@ -64,11 +67,13 @@ HISTORY_COLUMNS = [
 
 @dataclass(slots=True)
 class RunState:
-    """Everything a run needs to continue: pickled whole as the checkpoint."""
+    """Everything a run needs to continue; its checkpoint saves ``start`` and ``journal``
+    (the rest follows from replaying them)."""
 
     fingerprint: str
     es: Any
     numpy_random: Any
+    journal: list[dict[str, Any]] = field(default_factory=list)
     generation: int = 0
     evaluations: int = 0
     failed: int = 0
@@ -81,7 +86,6 @@ class RunState:
     best_ports: list[str] = field(default_factory=list)
     start: Evaluation | None = None
     stop_reason: str | None = None
-    version: int = CHECKPOINT_VERSION
     rooms: list[dict[str, Any]] = field(default_factory=list)
     report: dict[str, Any] | None = None
 
@@ -153,40 +157,131 @@ def _new_state(cfg: EvolveConfig) -> RunState:
 
 
 def load_state(out: Path, cfg: EvolveConfig) -> RunState | None:
-    """The checkpoint in ``out``, or None when there is none; refuse another config's run."""
-    p = out / CHECKPOINT
-    if not p.exists():
+    """The run saved in ``out``, rebuilt by replaying its checkpoint, or None when there is
+    none; another config's run, or a checkpoint that is not one, is a ConfigError."""
+    root = read_checkpoint(out, CHECKPOINT_KIND, cfg.fingerprint(), cfg.source)
+    if root is None:
         return None
-    try:
-        with p.open("rb") as f:
-            state = pickle.load(f)
-    except Exception as exc:
-        raise ConfigError(
-            f"cannot read the checkpoint ({type(exc).__name__}: {exc}); delete it to start afresh", source=str(p)
-        ) from None
-    if not isinstance(state, RunState) or state.version != CHECKPOINT_VERSION:
-        raise ConfigError("not a checkpoint of this vmcbraid version; use another --out", source=str(p))
-    if state.fingerprint != cfg.fingerprint():
-        raise ConfigError(
-            f"{out} holds a run of another config (or the config or its environment changed since); "
-            "use another --out, or delete the folder to start afresh",
-            source=cfg.source,
-        )
+    root.only({"format", "version", "kind", "fingerprint", "start", "generations"})
+    state = _new_state(cfg)
+    problem = Problem.from_config(cfg)
+    _apply_start(cfg, state, _saved_evaluation(root.table("start", required=True), cfg))
+    _note_rooms(state, 0, problem.training_rooms(0))
+    for g in root.tables("generations", high=MAX_GENERATIONS):
+        if state.es.stop():
+            raise g.error("CMA-ES, replayed from the config, stops before this generation; the checkpoint was changed")
+        _generation(cfg, problem, state, lambda X, values, g=g: _replayed(cfg, g, X, len(values)))
     return state
 
 
-def _atomic_bytes(path: Path, data: bytes) -> None:
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
-    try:
-        with os.fdopen(fd, "wb") as f:
-            f.write(data)
-            f.flush()
-            os.fsync(f.fileno())
-        os.replace(tmp, path)
-    except BaseException:
-        with contextlib.suppress(FileNotFoundError):
-            os.unlink(tmp)
-        raise
+RUN_RECORD = "run.json"
+"""The file in a search's ``--out`` folder that names its config (for ``evolve check``)."""
+
+
+def recorded_config(out: Path) -> str:
+    """The config path that ``out``'s ``run.json`` records (read through the one reader)."""
+    from ..files import read_text
+
+    p = out / RUN_RECORD
+    if not os.path.lexists(p):
+        raise ConfigError(
+            f"no {RUN_RECORD} here; expected the --out folder of `vmcbraid evolve run` (or give --config)",
+            source=str(out),
+        )
+    root = read_json(read_text(p), str(p), "evolve-run", (1,)).root
+    root.only({"format", "version", "config", "fingerprint"})
+    return root.text("config", max_len=MAX_PATH, nonempty=True)
+
+
+def _saved_evaluation(t: Table, cfg: EvolveConfig) -> Evaluation:
+    """An evaluation as the checkpoint saved it (``start``, a generation's ``best``)."""
+    t.only({"fitness", "objectives", "ports", "error", "index", "search"})
+    fitness = _saved_fitness(t, "fitness", t.get("fitness"))
+    error = t.text("error", max_len=MAX_SAVED_TEXT) if t.get("error") is not None else None
+    if (fitness == FAILED) != (error is not None):
+        raise t.error("expected a failure reason exactly when the fitness is null (failed)", "error")
+    ob = t.table("objectives")
+    objectives = {k: ob.number(k) for k in ob}
+    if objectives and set(objectives) != set(cfg.weights):
+        raise ob.error(f"expected the config's objectives ({', '.join(cfg.weights)}), found {', '.join(objectives)}")
+    ports = t.strings("ports", [], max_items=cfg.budget, what="leaf ports")
+    if any(len(p) > 200 for p in ports):
+        raise t.error("expected leaf ports of at most 200 characters", "ports")
+    search = _saved_fitness(t, "search", t.get("search", t.get("fitness")))
+    return Evaluation(fitness, objectives, [], error, ports, search)
+
+
+def _saved_fitness(t: Table, key: str, v: Any) -> float:
+    if v is None:
+        return FAILED
+    return check_number(v, fail=lambda m: t.error(f"{m} (or null: a failed evaluation)", key))
+
+
+def _replayed(cfg: EvolveConfig, g: Table, X: Sequence[Sequence[float]], asked: int) -> list[Evaluation]:
+    """The results a replayed generation was told, once it is checked to ask the saved points:
+    the candidates', then (``asked`` > the population) the best so far judged again."""
+    g.only({"asked", "fitness", "search", "errors", "best", "again"})
+    check_replay(g, X)
+    values = _saved_list(g, "fitness", len(X))
+    search = _saved_list(g, "search", len(X)) if "search" in g else values
+    errs = g.table("errors")
+    errors: dict[int, str] = {}
+    for k in errs:
+        if not (k.isascii() and k.isdigit()) or int(k) >= len(X):
+            raise errs.error(f"expected the index of an evaluation, 0..{len(X) - 1}", k)
+        errors[int(k)] = errs.text(k, max_len=MAX_SAVED_TEXT)
+    for i, f in enumerate(values):
+        if (f == FAILED) != (i in errors):
+            raise g.error(f"expected a failure reason in errors exactly when fitness[{i}] is null", "fitness")
+    bt = g.table("best", required=True)
+    best = _saved_evaluation(bt, cfg)
+    index = bt.integer("index", low=0, high=len(X) - 1)
+    if index != _best_index(values, search):
+        raise bt.error(f"expected the generation's best evaluation, {_best_index(values, search)}", "index")
+    if best.fitness != values[index] or best.error != errors.get(index):
+        raise bt.error(f"expected the fitness and error of evaluation {index}", "fitness")
+    out = [
+        best if i == index else Evaluation(f, error=errors.get(i), search=s)
+        for i, (f, s) in enumerate(zip(values, search))
+    ]
+    if asked > len(X):
+        out.append(_saved_evaluation(g.table("again", required=True), cfg))
+    elif "again" in g:
+        raise g.error("this generation had no best so far to judge again", "again")
+    return out
+
+
+def _saved_list(g: Table, key: str, n: int) -> list[float]:
+    v = g.get(key)
+    if not isinstance(v, list) or len(v) != n:
+        shown = f"{len(v)} values" if isinstance(v, list) else type(v).__name__
+        raise g.error(f"expected a list of {n} fitness values (the population), found {shown}", key)
+    return [_saved_fitness(g, f"{key}[{i}]", x) for i, x in enumerate(v)]
+
+
+def _best_index(fits: Sequence[float], search: Sequence[float] | None = None) -> int:
+    """The generation's best: the highest fitness, then the highest shaped fitness, the first
+    of equals; failed ones last."""
+    sv = search if search is not None else fits
+    return min(
+        range(len(fits)),
+        key=lambda i: (-fits[i] if math.isfinite(fits[i]) else math.inf, -sv[i] if math.isfinite(sv[i]) else 0.0, i),
+    )
+
+
+def _saved(r: Evaluation, index: int | None = None) -> dict[str, Any]:
+    out: dict[str, Any] = {"fitness": _num(r.fitness), "objectives": r.objectives, "ports": r.ports, "error": r.error}
+    if r.search != r.fitness and math.isfinite(r.search):
+        out["search"] = r.search
+    if index is not None:
+        out["index"] = index
+    return out
+
+
+def checkpoint_body(state: RunState) -> dict[str, Any]:
+    """What the checkpoint saves of a run (besides its format, kind and fingerprint)."""
+    assert state.start is not None
+    return {"start": _saved(state.start), "generations": state.journal}
 
 
 def history_csv(state: RunState) -> str:
@@ -327,7 +422,7 @@ def _save(cfg: EvolveConfig, state: RunState, out: Path, extra: dict[str, Any] |
     )
     atomic_write_text(out / "best-genome.toml", note + best.to_toml(name=f"{cfg.name}-best"))
     atomic_write_text(out / "summary.json", json.dumps(summary(cfg, state, out, extra), indent=2) + "\n")
-    _atomic_bytes(out / CHECKPOINT, pickle.dumps(state, protocol=pickle.HIGHEST_PROTOCOL))
+    write_checkpoint(out, CHECKPOINT_KIND, state.fingerprint, checkpoint_body(state))
 
 
 def run_search(
@@ -348,7 +443,7 @@ def run_search(
     from ..files import atomic_write_text
 
     atomic_write_text(
-        out / "run.json",
+        out / RUN_RECORD,
         json.dumps(
             {
                 "format": "vmcbraid.evolve-run",
@@ -395,16 +490,8 @@ def run_search(
         with Stopper() as stopper:
             if state.start is None:
                 rooms = problem.training_rooms(0)
-                state.start = executor.map(Batch((_searched(cfg, cfg.start.to_dict()),), rooms, 0))[0]
+                _apply_start(cfg, state, executor.map(Batch((_searched(cfg, cfg.start.to_dict()),), rooms, 0))[0])
                 _note_rooms(state, 0, rooms)
-                _record(state, 0, 0, _searched(cfg, cfg.start.to_dict()), state.start)
-                state.evaluations += 1
-                state.failed += int(state.start.failed)
-                if math.isfinite(state.start.fitness):  # generation 0: the start genome
-                    state.best_fitness = state.start.fitness
-                    state.best_values = _searched(cfg, cfg.start.to_dict())
-                    state.best_objectives = state.start.objectives
-                    state.best_ports = state.start.ports
                 _save(cfg, state, out, extra())
             state.stop_reason = None
             while state.generation < cfg.generations:
@@ -414,7 +501,14 @@ def run_search(
                 if stopper.requested:
                     interrupted = True
                     break
-                _generation(cfg, problem, state, executor)
+                gen = state.generation + 1
+                rooms = problem.training_rooms(gen)
+                _generation(
+                    cfg,
+                    problem,
+                    state,
+                    lambda X, values, gen=gen, rooms=rooms: executor.map(Batch(tuple(values), rooms, gen)),
+                )
                 _save(cfg, state, out, extra())
                 if bar is not None:
                     bar.update(1)
@@ -430,7 +524,7 @@ def run_search(
         state.stop_reason = "interrupted"
     elif state.stop_reason is None:
         state.stop_reason = "generations"
-    if not interrupted and state.report is None:
+    if not interrupted:
         state.report = report(cfg, problem, state, executor)
     info = summary(cfg, state, out, extra())
     _save(cfg, state, out, extra())
@@ -441,38 +535,63 @@ def _searched(cfg: EvolveConfig, values: dict[str, float]) -> dict[str, float]:
     return {k: float(values[k]) for k in cfg.searched}
 
 
-def _generation(cfg: EvolveConfig, problem: Problem, state: RunState, executor: Executor) -> None:
-    """One generation: CMA-ES asks, the executor grows every candidate in the generation's
-    rooms, CMA-ES is told the search's fitness (shaped, when configured). When the rooms are
-    drawn afresh, the best so far is judged again in this generation's rooms beside the
-    candidates (not told to CMA-ES; ``index`` -1 in evaluations.csv), so that the best is
-    chosen on the same rooms."""
+def _apply_start(cfg: EvolveConfig, state: RunState, start: Evaluation) -> None:
+    """Generation 0: the start genome's evaluation."""
+    state.start = start
+    _record(state, 0, 0, _searched(cfg, cfg.start.to_dict()), start)
+    state.evaluations += 1
+    state.failed += int(start.failed)
+    if math.isfinite(start.fitness):
+        state.best_fitness = start.fitness
+        state.best_values = _searched(cfg, cfg.start.to_dict())
+        state.best_objectives = start.objectives
+        state.best_ports = start.ports
+
+
+Results = Callable[[Sequence[Sequence[float]], list[dict[str, float]]], list[Evaluation]]
+"""A generation's evaluations, from its asked points (unit coordinates) and the genome values
+to evaluate (the candidates', then possibly the best so far's)."""
+
+
+def _generation(cfg: EvolveConfig, problem: Problem, state: RunState, results_for: Results) -> None:
+    """One generation: ask, evaluate (``results_for``: the executor, or a replayed
+    checkpoint), tell the search's fitness (shaped, when configured), and keep the books.
+    When the rooms are drawn afresh, the best so far is judged again in this generation's
+    rooms beside the candidates (not told to CMA-ES; ``index`` -1 in evaluations.csv), so that
+    the best is chosen on the same rooms."""
     np.random.set_state(state.numpy_random)
     es = state.es
     X = es.ask()
     state.numpy_random = np.random.get_state()
     gen = state.generation + 1
     values = [from_unit(cfg, x) for x in X]
-    rooms = problem.training_rooms(gen)
-    again = cfg.rooms.draw == "generation" and state.best_values is not None
-    asked = values + ([state.best_values] if state.best_values is not None and again else [])
-    everything = executor.map(Batch(tuple(asked), rooms, gen))
-    results, incumbent = everything[: len(values)], (everything[-1] if again else None)
+    again = state.best_values if cfg.rooms.draw == "generation" else None
+    everything = results_for(X, values + ([again] if again is not None else []))
+    results = everything[: len(values)]
+    incumbent = everything[len(values)] if again is not None else None
     losses = [-r.search if math.isfinite(r.search) else FAILED_LOSS for r in results]
     np.random.set_state(state.numpy_random)
     es.tell(X, losses)
     state.numpy_random = np.random.get_state()
-    _note_rooms(state, gen, rooms)
+    _note_rooms(state, gen, problem.training_rooms(gen))
     for i, (v, r) in enumerate(zip(values, results)):
         _record(state, gen, i, v, r)
-    if incumbent is not None:
-        _record(state, gen, -1, state.best_values, incumbent)  # type: ignore[arg-type]
+    if incumbent is not None and again is not None:
+        _record(state, gen, -1, again, incumbent)
     fits = [r.fitness for r in results]
-    order = sorted(
-        range(len(fits)),
-        key=lambda i: (-fits[i] if math.isfinite(fits[i]) else math.inf, -results[i].search, i),
-    )
-    ib = order[0]
+    search = [r.search for r in results]
+    ib = _best_index(fits, search)
+    entry: dict[str, Any] = {
+        "asked": points_digest(X),
+        "fitness": [_num(f) for f in fits],
+        "errors": {str(i): r.error for i, r in enumerate(results) if r.error is not None},
+        "best": _saved(results[ib], ib),
+    }
+    if search != fits:
+        entry["search"] = [_num(f) for f in search]
+    if incumbent is not None:
+        entry["again"] = _saved(incumbent)
+    state.journal.append(entry)
     state.generation = gen
     state.evaluations += len(everything)
     n_failed = sum(r.failed for r in everything)
