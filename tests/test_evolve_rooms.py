@@ -309,3 +309,28 @@ def test_a_batch_is_sent_as_few_tasks_and_gives_the_same_values_everywhere(tmp_p
         dask.close()
     assert len(submitted) == 4 and all(isinstance(b, Batch) and b.rooms == batch.rooms for b in submitted)
     assert got_pool == want and got_dask == want
+
+
+def test_the_shipped_robust_winner_beats_the_plain_winner_on_held_out_rooms():
+    """The winners the shipped examples found (examples/results, from the runs docs/evolve.md
+    names) grown in reach-robust's 12 held-out rooms, which neither search saw."""
+    from vmcbraid.evolve.builtin import resolve_config
+    from vmcbraid.files import load_genome
+    from vmcbraid.model import Genome
+
+    cfg = load_evolve_config(resolve_config("reach-robust"))
+    problem = Problem.from_config(cfg)
+    rooms = problem.heldout_rooms()
+    assert len(rooms) == 12 and not {r.seed for r in rooms} & {
+        s for g in range(cfg.generations + 1) for s in room_seeds(cfg.seed, TRAINING, cfg.rooms.count, g)
+    }
+    results = {}
+    for name in ("reach", "reach-robust"):
+        genome = load_genome(ROOT / "examples" / "results" / name / "best-genome.toml")
+        results[name] = evaluate(problem, genome.to_dict(), rooms)
+    paper = evaluate(problem, Genome.PAPER.to_dict(), rooms)
+    robust, plain = results["reach-robust"], results["reach"]
+    # the config's own score (CVaR 0.5: the mean of the worst six rooms), and the mean and worst distance
+    assert robust.fitness > plain.fitness > paper.fitness
+    assert np.mean(robust.values["reach"]) < np.mean(plain.values["reach"])
+    assert max(robust.values["reach"]) < max(plain.values["reach"])

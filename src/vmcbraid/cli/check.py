@@ -95,7 +95,19 @@ def _evolve(path: Path) -> str:
     n = len(cfg.searched)
     # pycma's own default population when the config names none: 4 + floor(3 ln n)
     pop = cfg.population if cfg.population is not None else f"{4 + int(3 * math.log(max(n, 1)))} (CMA-ES's default)"
-    return f"evolve config {cfg.name!r}, {n} parameters searched, {cfg.generations} generations of {pop}"
+    parts = [f"evolve config {cfg.name!r}, {n} parameters searched"]
+    if cfg.generations:
+        parts.append(f"{cfg.generations} generations of {pop}")
+    if cfg.map is not None:
+        cells = "x".join(str(d.cells) for d in cfg.map.descriptors)
+        axes = ", ".join(d.name for d in cfg.map.descriptors)
+        parts.append(f"a map of {cells} cells over {axes}, {cfg.map.iterations} iterations")
+    if cfg.front is not None:
+        parts.append(
+            f"a front of {', '.join(cfg.front.objectives)}, {cfg.front.generations} generations of {cfg.front.population}"
+        )
+    parts.append(f"{cfg.rooms.heldout} held-out rooms")
+    return ", ".join(parts)
 
 
 def _checkpoint(path: Path) -> str:

@@ -12,7 +12,7 @@ from typing import Any
 from ..model import ConfigError
 from ._args import integer
 
-SUBCOMMANDS = ("run", "check", "list")
+SUBCOMMANDS = ("run", "check", "list", "map", "front", "explain")
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -38,28 +38,60 @@ def register(sub: argparse._SubParsersAction) -> None:
             "on this machine's cores (--workers) or on an existing Dask cluster (--scheduler)."
         ),
     )
-    r.add_argument(
-        "config",
-        metavar="CONFIG",
-        help="the evolution config: a file, or the name of a built-in one (vmcbraid evolve list), e.g. reach",
+    _search_arguments(r, "run")
+    r.set_defaults(handler=run)
+    mp = esub.add_parser(
+        "map",
+        help="a map of choices: the best genome per cell of the grown plant's descriptors (pyribs)",
+        description=(
+            "Quality-diversity with pyribs (CMA-ME, or CMA-MAE with map.learning_rate < 1): an archive over the "
+            "descriptors of the grown structure that [[map.descriptor]] chooses (height, spread, modules, light, "
+            "reach), the best genome of each cell. DIR gets archive.csv, genomes/cell-*.toml, history.csv, "
+            "summary.json, checkpoint.json and, at the end, map.png (the heat map); every elite is also grown in "
+            "the held-out rooms. The same command on the same DIR resumes."
+        ),
     )
-    r.add_argument(
-        "--out",
-        required=True,
-        metavar="DIR",
-        help="folder for the checkpoint and the outputs (resumed if it holds a run)",
+    _search_arguments(mp, "map")
+    mp.set_defaults(handler=map_command)
+    fr = esub.add_parser(
+        "front",
+        help="trade-offs: the Pareto front of the objectives [front] names (pymoo NSGA-II)",
+        description=(
+            "NSGA-II (pymoo) over the objectives of [front] objectives, each with its own direction: DIR gets "
+            "front.csv (the non-dominated genomes, training and held-out values), genomes/front-*.toml, "
+            "history.csv, summary.json, checkpoint.json and, at the end, front.png with the paper genome marked. "
+            "The same command on the same DIR resumes."
+        ),
     )
-    r.add_argument(
+    _search_arguments(fr, "front")
+    fr.set_defaults(handler=front_command)
+    ex = esub.add_parser(
+        "explain",
+        help="why the winner wins: the genomes side by side, a sensitivity on held-out rooms, the plants drawn",
+        description=(
+            "For the best genome of DIR (an `evolve run` folder) beside the paper's: both genomes parameter by "
+            "parameter; a one-at-a-time sensitivity on the run's held-out rooms (each searched parameter set to the "
+            "paper's value, and swept across its bounds, the rest at the winner's); the plant each grows in the "
+            "scenario's room drawn in 2D and exported to glTF. Writes explain.json, sensitivity.csv, explain.png, "
+            "best.glb and paper.glb into DIR/explain (or --out)."
+        ),
+    )
+    ex.add_argument("dir", metavar="DIR", help="the --out folder of `vmcbraid evolve run`")
+    ex.add_argument("--config", metavar="CONFIG", help="the run's config (default: the one the run recorded)")
+    ex.add_argument("--out", metavar="OUT", help="where to write (default: DIR/explain)")
+    ex.add_argument(
+        "--points", type=integer(2, 50), default=5, metavar="K", help="values per parameter sweep, 2..50 (default 5)"
+    )
+    ex.add_argument(
         "--workers",
         type=integer(1, 1024),
         default=None,
         metavar="N",
         help="worker processes on this machine, 1..1024 (default: every core this process may use; 1: no pool)",
     )
-    r.add_argument("--scheduler", metavar="tcp://HOST:8786", help="send the evaluations to this Dask scheduler instead")
-    r.add_argument("--json", action="store_true", help="print the run's summary as JSON on stdout")
-    r.add_argument("--no-progress", action="store_true", help="no progress bar")
-    r.set_defaults(handler=run)
+    ex.add_argument("--scheduler", metavar="tcp://HOST:8786", help="send the growths to this Dask scheduler instead")
+    ex.add_argument("--json", action="store_true", help="print explain.json on stdout")
+    ex.set_defaults(handler=explain_command)
     c = esub.add_parser(
         "check",
         help="replay the best genome and the paper's genome in the asynchronous twin",
@@ -113,6 +145,153 @@ def shorthand(argv: list[str]) -> list[str]:
     return argv
 
 
+def _search_arguments(r: argparse.ArgumentParser, what: str) -> None:
+    """CONFIG, --out, --workers, --scheduler, --json, --no-progress: the same for every search."""
+    r.add_argument(
+        "config",
+        metavar="CONFIG",
+        help="the evolution config: a file, or the name of a built-in one (vmcbraid evolve list), e.g. reach",
+    )
+    r.add_argument(
+        "--out",
+        required=True,
+        metavar="DIR",
+        help=f"folder for the checkpoint and the outputs (resumed if it holds a {what})",
+    )
+    r.add_argument(
+        "--workers",
+        type=integer(1, 1024),
+        default=None,
+        metavar="N",
+        help="worker processes on this machine, 1..1024 (default: every core this process may use; 1: no pool)",
+    )
+    r.add_argument("--scheduler", metavar="tcp://HOST:8786", help="send the evaluations to this Dask scheduler instead")
+    r.add_argument("--json", action="store_true", help="print the summary as JSON on stdout")
+    r.add_argument("--no-progress", action="store_true", help="no progress bar")
+
+
+def _search(args: argparse.Namespace, what: str, runner: Any) -> tuple[Any, dict[str, Any], Any] | int:
+    """Load the config, check --out, start the executor, run ``runner(cfg, out, executor)``."""
+    from ..evolve.builtin import resolve_config
+    from ..evolve.config import load_evolve_config
+    from ..evolve.problem import Problem
+
+    cfg = load_evolve_config(resolve_config(args.config))
+    table = {"map": cfg.map, "front": cfg.front}[what]
+    if table is None:
+        raise ConfigError(f"no [{what}] table; `evolve {what}` needs it (docs/evolve.md)", source=cfg.source, key=what)
+    out = Path(args.out)
+    if out.exists() and not out.is_dir():
+        raise ConfigError("exists and is not a folder", source=str(out), key="--out")
+    executor = _executor(args, Problem.from_config(cfg))
+    try:
+        print(f"vmcbraid evolve {what}: {cfg.name} on {executor.description}; output in {out}", file=sys.stderr)
+        try:
+            state, info = runner(cfg, out, executor, progress=not args.no_progress)
+        except KeyboardInterrupt:
+            print(f"vmcbraid evolve {what}: stopped; run the same command to resume", file=sys.stderr)
+            return 130
+    finally:
+        executor.close()
+    return state, info, cfg
+
+
+def map_command(args: argparse.Namespace) -> int:
+    from ..evolve.qd import run_map
+
+    got = _search(args, "map", run_map)
+    if isinstance(got, int):
+        return got
+    _, info, _ = got
+    if args.json:
+        json.dump(info, sys.stdout, indent=2)
+        sys.stdout.write("\n")
+    else:
+        _print_map(info)
+    return 130 if info.get("stopped") == "interrupted" else 0
+
+
+def _print_map(info: dict[str, Any]) -> None:
+    from ..evolve.plot import formula
+
+    axes = ", ".join(
+        f"{d['name']} ({d['unit']}, {d['cells']} cells in [{d['range'][0]:g}, {d['range'][1]:g}])"
+        for d in info["descriptors"]
+    )
+    print(
+        f"{info['name']}: {info['algorithm']}, iteration {info['iteration']}/{info['iterations']}, "
+        f"{info['evaluations']} evaluations ({info['failed']} failed); {info['filled']} of {info['cells']} cells "
+        f"filled ({100 * info['coverage']:.0f} %) over {axes}"
+    )
+    print(f"  fitness = {formula(info['weights'])} (higher is better)")
+    best, paper = info.get("best"), info.get("paper") or {}
+    held = info.get("heldout") or {}
+    if best:
+        h = (held.get("elites") or {}).get(best["cell"]) or {}
+        hf = h.get("fitness")
+        print(
+            f"  best cell {best['cell']}: fitness {best['fitness']:.4g} in the training rooms"
+            + ("" if hf is None else f", {hf:.4g} in the {len(held.get('rooms') or [])} held-out rooms")
+            + "; "
+            + ", ".join(f"{k} {v:.4g}" for k, v in best["measures"].items())
+        )
+    if paper.get("fitness") is not None:
+        hp = (held.get("paper") or {}).get("fitness")
+        print(
+            f"  paper genome: fitness {paper['fitness']:.4g}"
+            + ("" if hp is None else f" ({hp:.4g} held-out)")
+            + "; "
+            + ", ".join(f"{d['name']} {v:.4g}" for d, v in zip(info["descriptors"], paper["measures"]))
+        )
+    print(
+        f"  wrote {info['out']}/archive.csv, genomes/, history.csv, summary.json"
+        + (", map.png" if info.get("heldout") is not None else "")
+    )
+
+
+def front_command(args: argparse.Namespace) -> int:
+    from ..evolve.front import run_front
+
+    got = _search(args, "front", run_front)
+    if isinstance(got, int):
+        return got
+    _, info, _ = got
+    if args.json:
+        json.dump(info, sys.stdout, indent=2)
+        sys.stdout.write("\n")
+    else:
+        _print_front(info)
+    return 130 if info.get("stopped") == "interrupted" else 0
+
+
+def _print_front(info: dict[str, Any]) -> None:
+    from ..evolve.objectives import quantity
+
+    names = [o["name"] for o in info["objectives"]]
+    held = info.get("heldout") or {}
+    n_held = len(held.get("rooms") or [])
+    print(
+        f"{info['name']}: NSGA-II, generation {info['generation']}/{info['generations']} of {info['population']}, "
+        f"{info['evaluations']} evaluations ({info['failed']} failed); the front: {len(info['front'])} genomes "
+        f"({info['aggregate']} over the training rooms; held-out: {n_held} rooms never searched)"
+    )
+    for n in names:
+        print(f"  {n} = {quantity(n)}")
+    print(f"  {'genome':<10} " + " ".join(f"{n + ' train / held-out':>28}" for n in names))
+    rows = list(info["front"])
+    paper = (info.get("paper") or {}).get("values")
+    hp = (held.get("paper") or {}).get("values") or {}
+    if paper:
+        rows.append({"name": "paper", **paper, **{f"heldout_{n}": hp.get(n) for n in names}})
+    for r in rows:
+        cells = []
+        for n in names:
+            h = r.get(f"heldout_{n}")
+            cells.append((f"{r[n]:.4g} / " + ("-" if h is None else f"{h:.4g}")).rjust(28))
+        print(f"  {r['name']:<10} " + " ".join(cells))
+    print(f"  wrote {info['out']}/front.csv, genomes/, history.csv, summary.json, front.png")
+
+
 def _executor(args: argparse.Namespace, problem: Any) -> Any:
     from ..evolve.executors import DaskExecutor, PoolExecutor, SerialExecutor, available_cores
 
@@ -142,6 +321,9 @@ def list_configs(args: argparse.Namespace) -> int:
                 "environments": 1 + cfg.variants,
                 "fitness": formula(cfg.weights),
                 "generations": cfg.generations,
+                "commands": [
+                    c for c, ok in (("run", cfg.generations > 0), ("map", cfg.map), ("front", cfg.front)) if ok
+                ],
                 "description": cfg.description,
             }
         )
@@ -154,8 +336,10 @@ def list_configs(args: argparse.Namespace) -> int:
     print("built-in evolution configs (run one with 'vmcbraid evolve run NAME --out DIR'):")
     for c in configs:
         print(
-            f"  {c['name']:<{width}}  in {c['environment']} (+{c['environments'] - 1} variants), {c['budget']} modules, "
-            f"{c['generations']} generations, fitness = {c['fitness']}: {c['description']}"
+            f"  {c['name']:<{width}}  evolve {'/'.join(c['commands'])}, in {c['environment']} "
+            f"(+{c['environments'] - 1} rooms), {c['budget']} modules"
+            + (f", fitness = {c['fitness']}" if c["fitness"] else "")
+            + f": {c['description']}"
         )
     print(f"folder: {folder}")
     return 0
@@ -268,6 +452,61 @@ def print_report(rep: dict[str, Any], weights: dict[str, float], rooms: dict[str
 
 def _objs(d: dict[str, float]) -> str:
     return " ".join(f"{k} {v:.4g}" for k, v in d.items())
+
+
+def explain_command(args: argparse.Namespace) -> int:
+    from ..evolve.builtin import resolve_config
+    from ..evolve.config import load_evolve_config
+    from ..evolve.explain import explain
+    from ..evolve.objectives import quantity
+    from ..evolve.problem import Problem
+    from ..evolve.run import recorded_config
+    from ..files import load_genome
+
+    d = Path(args.dir)
+    cfg = load_evolve_config(resolve_config(args.config or recorded_config(d)))
+    best = load_genome(d / "best-genome.toml")
+    out = Path(args.out) if args.out else d / "explain"
+    executor = _executor(args, Problem.from_config(cfg))
+    try:
+        info = explain(cfg, best, executor, out, points=args.points)
+    finally:
+        executor.close()
+    if args.json:
+        json.dump(info, sys.stdout, indent=2)
+        sys.stdout.write("\n")
+        return 0
+    from ..evolve.plot import formula
+
+    fb, fp = info["fitness"]["best"], info["fitness"]["paper"]
+    print(f"{cfg.name}: the best genome of {d} beside the paper's; fitness = {formula(cfg.weights)} (higher is better)")
+    for n in cfg.weights:
+        print(f"  {n} = {quantity(n)}")
+    print(f"  in the {info['rooms']} rooms ({len(info['heldout_rooms'])}), {info['aggregate']} over them:")
+    for name, f in (("best", fb), ("paper", fp)):
+        sp = f.get("spread") or {}
+        print(
+            f"    {name:<6} fitness {_fmt(f.get('fitness'))}"
+            + (
+                ""
+                if sp.get("mean") is None
+                else f"  (per room {sp['mean']:.4g} ± {sp['sd']:.2g}, [{sp['min']:.4g}, {sp['max']:.4g}])"
+            )
+        )
+    print(f"  {'parameter':<14} {'best':>9} {'paper':>9}  held-out fitness with the paper's value (change)")
+    for s in info["sensitivity"]:
+        ch = s["change"]
+        print(
+            f"  {s['parameter']:<14} {s['best']:>9.4g} {s['paper']:>9.4g}  {_fmt(s['fitness_with_paper_value'])}"
+            + ("" if ch is None else f" ({ch:+.4g})")
+        )
+    fixed = [k for k in info["genomes"]["best"] if k not in cfg.searched]
+    if fixed:
+        print("  fixed: " + ", ".join(f"{k} {info['genomes']['best'][k]:.4g}" for k in fixed))
+    for name, p in info["plants"].items():
+        print(f"  {name} grows {p['modules']} modules in the scenario's room: {' '.join(p['ports'])}")
+    print(f"  wrote {out}/explain.json, sensitivity.csv, explain.png, best.glb, paper.glb")
+    return 0
 
 
 def check(args: argparse.Namespace) -> int:

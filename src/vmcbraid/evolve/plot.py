@@ -162,3 +162,141 @@ def _report_panel(ax: Any, rep: dict[str, Any], weights: dict[str, float], rooms
         ax.set_title(f"fitness per room, higher is better (diamond: the {how} over the rooms)", loc="left", fontsize=9)
     ax.tick_params(labelsize=7)
     ax.grid(alpha=0.3, axis="y")
+
+
+def _read_json(path: Path) -> dict[str, Any]:
+    from ..files import read_text
+
+    try:
+        data = json.loads(read_text(path))
+    except ValueError as exc:
+        raise ConfigError(f"not JSON ({exc})", source=str(path)) from None
+    if not isinstance(data, dict):
+        raise ConfigError("expected a JSON object", source=str(path))
+    return data
+
+
+def map_figure(out_dir: str | os.PathLike[str], title: str | None = None) -> Any:
+    """The quality-diversity map of ``vmcbraid evolve map``: each cell's elite coloured by its
+    fitness (one objective: by that objective's value, in its unit), empty cells blank, the
+    paper's genome marked where its plant falls."""
+    import matplotlib
+
+    matplotlib.use("Agg", force=False)
+    import matplotlib.pyplot as plt
+    import numpy as np
+    import pandas as pd
+
+    d = Path(out_dir)
+    info = _read_json(d / "summary.json")
+    if info.get("format") != "vmcbraid.evolve-map-summary":
+        raise ConfigError("not the summary of `vmcbraid evolve map`", source=str(d / "summary.json"))
+    df = pd.read_csv(d / "archive.csv")
+    desc = info["descriptors"]
+    weights = info.get("weights") or {}
+    single = next(iter(weights)) if len(weights) == 1 else None
+    sign = -1.0 if single is not None and not OBJECTIVES[single].higher_is_better else 1.0
+    w = weights.get(single, 1.0) if single else 1.0
+
+    def shown(fit: Any) -> Any:  # the fitness as the objective's own value (one objective)
+        return fit / (w * sign) if single else fit
+
+    from .objectives import quantity
+
+    label = f"{quantity(single)}" if single else f"fitness = {formula(weights)} (higher is better)"
+    cmap = "viridis_r" if single and sign < 0 else "viridis"
+    fig, ax = plt.subplots(figsize=(7.5, 5.6), layout="constrained")
+    paper = info.get("paper") or {}
+    if len(desc) == 2:
+        a, b = desc
+        grid = np.full((b["cells"], a["cells"]), np.nan)
+        for _, row in df.iterrows():
+            grid[int(row[f"{b['name']}_cell"]), int(row[f"{a['name']}_cell"])] = shown(row["fitness"])
+        im = ax.imshow(
+            grid,
+            origin="lower",
+            aspect="auto",
+            cmap=cmap,
+            extent=(a["range"][0], a["range"][1], b["range"][0], b["range"][1]),
+            interpolation="nearest",
+        )
+        fig.colorbar(im, ax=ax, label=label if len(label) < 60 else label.replace(" (", "\n("))
+        ax.set_xlabel(f"{a['name']}: {a['description']} ({a['unit']})")
+        ax.set_ylabel(f"{b['name']}: {b['description']} ({b['unit']})")
+        if paper.get("measures"):
+            px, py = paper["measures"]
+            ax.plot([px], [py], marker="*", ms=16, color="red", mec="white", ls="", label="paper genome")
+            ax.legend(loc="upper right", fontsize=8)
+        ax.set_xticks(np.linspace(a["range"][0], a["range"][1], a["cells"] + 1), minor=True)
+        ax.set_yticks(np.linspace(b["range"][0], b["range"][1], b["cells"] + 1), minor=True)
+        ax.grid(which="minor", color="w", lw=0.4, alpha=0.6)
+    else:
+        (a,) = desc
+        edges = np.linspace(a["range"][0], a["range"][1], a["cells"] + 1)
+        vals = np.full(a["cells"], np.nan)
+        for _, row in df.iterrows():
+            vals[int(row[f"{a['name']}_cell"])] = shown(row["fitness"])
+        ax.bar(edges[:-1], np.nan_to_num(vals), width=np.diff(edges), align="edge", color="C0", edgecolor="w")
+        ax.set_xlabel(f"{a['name']}: {a['description']} ({a['unit']})")
+        ax.set_ylabel(label)
+        if paper.get("measures") and paper.get("fitness") is not None:
+            ax.plot([paper["measures"][0]], [shown(paper["fitness"])], "r*", ms=14, label="paper genome")
+            ax.legend(fontsize=8)
+    ax.set_title(
+        title
+        or f"{info.get('name', d.name)}: the best genome per cell ({info['filled']} of {info['cells']} cells, "
+        f"{info['algorithm']}, {info['evaluations']} evaluations)",
+        loc="left",
+        fontsize=10,
+    )
+    return fig
+
+
+def front_figure(out_dir: str | os.PathLike[str], title: str | None = None) -> Any:
+    """The Pareto front of ``vmcbraid evolve front``: every genome evaluated (grey), the front
+    (the genomes no other beats on every objective, numbered as in front.csv), the paper's
+    genome (a red star); each axis an objective in its unit with its direction. Three
+    objectives: the three pairs side by side."""
+    import matplotlib
+
+    matplotlib.use("Agg", force=False)
+    import matplotlib.pyplot as plt
+    import pandas as pd
+
+    from .objectives import quantity
+
+    d = Path(out_dir)
+    info = _read_json(d / "summary.json")
+    if info.get("format") != "vmcbraid.evolve-front-summary":
+        raise ConfigError("not the summary of `vmcbraid evolve front`", source=str(d / "summary.json"))
+    names = [o["name"] for o in info["objectives"]]
+    front = pd.read_csv(d / "front.csv")
+    every = pd.read_csv(d / "evaluations.csv")
+    pairs = [(0, 1)] if len(names) == 2 else [(0, 1), (0, 2), (1, 2)]
+    fig, axes = plt.subplots(1, len(pairs), figsize=(6.4 * len(pairs), 5.2), layout="constrained", squeeze=False)
+    paper = (info.get("paper") or {}).get("values")
+    for ax, (i, j) in zip(axes[0], pairs):
+        a, b = names[i], names[j]
+        ax.scatter(every[a], every[b], s=8, color="0.75", label="every genome evaluated")
+        fr = front.sort_values(a)
+        ax.plot(fr[a], fr[b], "-o", color="C0", ms=5, lw=1.0, label=f"the front ({len(front)} genomes)")
+        for _, row in fr.iterrows():
+            ax.annotate(
+                str(row["name"]).split("-")[-1], (row[a], row[b]), fontsize=6, xytext=(3, 3), textcoords="offset points"
+            )
+        if paper:
+            ax.plot([paper[a]], [paper[b]], marker="*", ms=16, color="red", ls="", mec="white", label="paper genome")
+        ax.set_xlabel(quantity(a), fontsize=8)
+        ax.set_ylabel(quantity(b), fontsize=8)
+        ax.grid(alpha=0.3)
+        ax.legend(fontsize=7, loc="best")
+    agg = info.get("aggregate", "mean")
+    fig.suptitle(
+        title
+        or f"{info.get('name', d.name)}: Pareto front (NSGA-II, {info['generation']} generations of "
+        f"{info['population']}, {agg} over the training rooms)",
+        x=0.01,
+        ha="left",
+        fontsize=10,
+    )
+    return fig
