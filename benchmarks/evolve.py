@@ -12,14 +12,15 @@ second on 1 and 2 pool workers and on a Dask LocalCluster of 2 workers.
    process, on a process pool of 1 and of 2 workers, and on a Dask LocalCluster of 2 worker
    processes; the pools and the cluster are started and warmed up before the clock starts,
    and they take turns (each round runs every executor once; the best round counts).
-   Scaling efficiency = rate(2 workers) / (2 × rate(1 worker)). Then the cost of a task
-   itself: the same with a budget of 1 module (one steady state per environment), in the
-   process and on a pool of 1 worker.
+   Scaling efficiency = rate(2 workers) / (2 × rate(1 worker)). Each executor twice: with the
+   batch cut into about 2 tasks per worker, as the search sends it, and with one task per
+   genome (the way before batches). What sending costs: the pool of 1 worker against the
+   process itself on the same batch.
 
 Other processes on the machine take cores from the pool: the load average is printed
 before and after.
 
-    .venv/bin/python benchmarks/evolve.py [--genomes 48] [--repeat 3]
+    .venv/bin/python benchmarks/evolve.py [--genomes 48] [--repeat 3] [--skip-twin] [--json]
 """
 
 from __future__ import annotations
@@ -39,7 +40,7 @@ import numpy as np
 from vmcbraid.evolve.builtin import resolve_config
 from vmcbraid.evolve.config import load_evolve_config
 from vmcbraid.evolve.executors import DaskExecutor, PoolExecutor, SerialExecutor, available_cores
-from vmcbraid.evolve.problem import Problem
+from vmcbraid.evolve.problem import Batch, Problem
 from vmcbraid.twin.engine import Twin
 from vmcbraid.twin.grow import grow, twin_decisions
 from vmcbraid.twin.scenario import load_scenario
@@ -123,24 +124,29 @@ def growth_vs_twin(repeat: int) -> None:
     )
 
 
-def rates(genomes: int, repeat: int) -> None:
+def rates(genomes: int, repeat: int) -> dict:
+    """Evaluations per second of one batch of genomes on every executor, batched as the search
+    sends them (about 2 tasks per worker) and one genome per task (the way before batches)."""
     cfg = load_evolve_config(resolve_config("reach"))
     problem = Problem.from_config(cfg)
     rng = np.random.default_rng(12)
-    tasks = []
-    for _ in range(genomes):
-        v = {k: float(rng.uniform(*cfg.bounds[k])) for k in cfg.searched}
-        tasks.append((v, 1))
-    warm = tasks[:4]
+    values = tuple({k: float(rng.uniform(*cfg.bounds[k])) for k in cfg.searched} for _ in range(genomes))
+    rooms = problem.training_rooms(1)
+    batch = Batch(values, rooms, 1)
+    warm = Batch(values[:4], rooms, 1)
     from distributed import Client, LocalCluster
 
     cluster = LocalCluster(n_workers=2, threads_per_worker=1, processes=True, dashboard_address=None)
     client = Client(cluster)
+    one = genomes  # chunks per worker so large that every task is one genome: the way before batches
     executors = [
         ("this process (--workers 1)", SerialExecutor(problem), 1),
-        ("process pool, 1 worker", PoolExecutor(problem, 1), 1),
-        ("process pool, 2 workers", PoolExecutor(problem, 2), 2),
-        ("Dask LocalCluster, 2 workers", DaskExecutor(problem, client), 2),
+        ("pool, 1 worker, batched", PoolExecutor(problem, 1), 1),
+        ("pool, 2 workers, batched", PoolExecutor(problem, 2), 2),
+        ("Dask 2 workers, batched", DaskExecutor(problem, client), 2),
+        ("pool, 1 worker, a task per genome", PoolExecutor(problem, 1, chunks_per_worker=one), 1),
+        ("pool, 2 workers, a task per genome", PoolExecutor(problem, 2, chunks_per_worker=one), 2),
+        ("Dask 2 workers, a task per genome", DaskExecutor(problem, client, chunks_per_worker=one), 2),
     ]
     best: dict[str, float] = {}
     results: dict[str, list[float]] = {}
@@ -151,7 +157,7 @@ def rates(genomes: int, repeat: int) -> None:
         for _ in range(repeat):
             for name, ex, _ in executors:
                 t = time.perf_counter()
-                res = ex.map(tasks)
+                res = ex.map(batch)
                 dt = time.perf_counter() - t
                 best[name] = min(best.get(name, dt), dt)
                 results[name] = [r.fitness for r in res]
@@ -160,52 +166,69 @@ def rates(genomes: int, repeat: int) -> None:
             ex.close()
         client.close()
         cluster.close()
-    rows = [(name, w, len(tasks) / best[name], results[name]) for name, _, w in executors]
+    rate = {name: len(values) / best[name] for name, _, _ in executors}
     print(
-        f"\n2. evaluations per second: the built-in config reach ({cfg.budget} modules x "
-        f"{len(problem.environments)} environments per evaluation), {len(tasks)} genomes, best of {repeat}"
+        f"\n2. evaluations per second: the built-in config reach ({cfg.budget} modules x {len(rooms)} rooms per "
+        f"evaluation), a batch of {len(values)} genomes, best of {repeat}; tasks: batched = "
+        f"{executors[2][1].chunks_per_worker} per worker, else one per genome"
     )
-    print(f"   {'':34} {'eval/s':>8} {'speed-up':>9} {'efficiency':>11}")
-    base = rows[1][2]
-    for name, w, r, _ in rows:
-        print(f"   {name:34} {r:8.2f} {r / base:8.2f}x {r / base / w * 100:10.0f} %")
-    same = all(row[3] == rows[0][3] for row in rows)
+    print(f"   {'':36} {'eval/s':>8} {'vs pool 1':>10} {'efficiency':>11} {'tasks':>6}")
+    out: dict = {"executors": {}}
+    for name, ex, w in executors:
+        base = (
+            rate["pool, 1 worker, batched"]
+            if "batched" in name or name.startswith("this")
+            else rate["pool, 1 worker, a task per genome"]
+        )
+        tasks = (
+            1
+            if w == 1 and name.startswith("this")
+            else len(batch.split(ex.workers * getattr(ex, "chunks_per_worker", 1)))
+        )
+        eff = rate[name] / base / w
+        print(f"   {name:36} {rate[name]:8.2f} {rate[name] / base:9.2f}x {eff * 100:10.1f} % {tasks:>6}")
+        out["executors"][name] = {"eval_per_s": rate[name], "workers": w, "efficiency": eff, "tasks": tasks}
+    same = all(r == results[executors[0][0]] for r in results.values())
     print(f"   the same fitness values on every executor: {'yes' if same else 'NO'}")
-    # what a task costs besides its growths: a budget of 1 module is one steady state per environment
-    tiny = Problem.from_config(dataclasses.replace(cfg, budget=1))
-    cost = {}
-    for name, ex in (("this process", SerialExecutor(tiny)), ("process pool, 1 worker", PoolExecutor(tiny, 1))):
-        try:
-            ex.map(warm)
-            best = None
-            for _ in range(repeat):
-                t = time.perf_counter()
-                ex.map(tasks)
-                dt = time.perf_counter() - t
-                best = dt if best is None else min(best, dt)
-            cost[name] = best / len(tasks)
-        finally:
-            ex.close()
-    over = cost["process pool, 1 worker"] - cost["this process"]
-    print(
-        f"   a task with a budget of 1 module: {cost['this process'] * 1000:.2f} ms in the process, "
-        f"{cost['process pool, 1 worker'] * 1000:.2f} ms on the pool: {over * 1000:.2f} ms per task to send it and "
-        f"its result ({over / (1.0 / rows[1][2]) * 100:.1f} % of a reach evaluation)"
-    )
+    out["same_fitness"] = same
+    # what sending costs beside the work: the pool of 1 against the process itself, the same batch
+    serial = len(values) / rate["this process (--workers 1)"]
+    for label, key in (
+        ("batched", "pool, 1 worker, batched"),
+        ("a task per genome", "pool, 1 worker, a task per genome"),
+    ):
+        t = len(values) / rate[key]
+        share = (t - serial) / t * 100
+        tasks = out["executors"][key]["tasks"]
+        print(
+            f"   sending, {label}: {(t - serial) * 1000 / tasks:.2f} ms per task ({tasks} tasks), "
+            f"{share:.1f} % of the pool's time for the batch"
+        )
+        out[f"send_share_{'batched' if label == 'batched' else 'per_genome'}"] = share / 100
+    return out
 
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--genomes", type=int, default=48, help="genomes per measurement (default 48)")
     ap.add_argument("--repeat", type=int, default=3, help="repetitions, the best counts (default 3)")
+    ap.add_argument("--skip-twin", action="store_true", help="only the executors (part 2)")
+    ap.add_argument("--json", action="store_true", help="print one JSON object of the figures as the last line")
     args = ap.parse_args()
     print("vmcbraid benchmark: genome evolution")
     print("command:", " ".join([Path(sys.executable).name, *sys.argv]))
     print("machine:", machine())
-    print("load average before:", load())
-    growth_vs_twin(args.repeat)
-    rates(args.genomes, args.repeat)
-    print("\nload average after:", load())
+    before = load()
+    print("load average before:", before)
+    if not args.skip_twin:
+        growth_vs_twin(args.repeat)
+    figures = rates(args.genomes, args.repeat)
+    after = load()
+    print("\nload average after:", after)
+    if args.json:
+        import json
+
+        print(json.dumps({"benchmark": "evolve", "load_before": before, "load_after": after, **figures}))
 
 
 if __name__ == "__main__":

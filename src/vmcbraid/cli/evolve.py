@@ -118,9 +118,9 @@ def register(sub: argparse._SubParsersAction) -> None:
     c.add_argument(
         "--heldout",
         type=integer(0, 1000),
-        default=None,
+        default=3,
         metavar="K",
-        help="also grow the first K of the run's held-out rooms both ways (default: all of them; 0: none)",
+        help="also grow the first K of the run's held-out rooms both ways, 0..1000 (default 3; 0: none)",
     )
     c.add_argument("--json", action="store_true", help="print the comparison as JSON on stdout")
     c.set_defaults(handler=check)

@@ -22,11 +22,12 @@ from __future__ import annotations
 import multiprocessing
 import os
 import signal
+from collections.abc import Callable
 from concurrent.futures import FIRST_COMPLETED, Future, ProcessPoolExecutor, wait
 from concurrent.futures.process import BrokenProcessPool
 from typing import Any, Protocol
 
-from .problem import FAILED, Batch, Evaluation, Problem, evaluate_batch
+from .problem import FAILED, Batch, Evaluation, evaluate_batch
 
 MAX_DEATHS = 3
 CHUNKS_PER_WORKER = 2
@@ -53,6 +54,13 @@ def _failed_all(batch: Batch, error: str) -> list[Evaluation]:
     return [Evaluation(FAILED, error=error) for _ in batch.genomes]
 
 
+Work = Callable[[Any, Any], list[Any]]
+"""What a worker runs per task: ``work(problem, part) -> results`` (default
+:func:`~vmcbraid.evolve.problem.evaluate_batch`). A part is what ``batch.split(n)`` gives."""
+Failed = Callable[[Any, str], list[Any]]
+"""The results of a part whose worker kept dying: ``failed(part, reason)``."""
+
+
 def available_cores() -> int:
     """The cores this process may run on."""
     try:
@@ -64,31 +72,33 @@ def available_cores() -> int:
 class SerialExecutor:
     """Evaluations one after the other in this process."""
 
-    def __init__(self, problem: Problem) -> None:
+    def __init__(self, problem: Any, work: Work = evaluate_batch) -> None:
         self.problem = problem
+        self.work = work
         self.workers = 1
         self.description = "this process"
 
-    def map(self, batch: Batch) -> list[Evaluation]:
-        return evaluate_batch(self.problem, batch)
+    def map(self, batch: Any) -> list[Any]:
+        return self.work(self.problem, batch)
 
     def close(self) -> None:
         return None
 
 
-_PROBLEM: Problem | None = None
+_PROBLEM: Any = None
+_WORK: Work = evaluate_batch
 
 
-def _init_worker(problem: Problem) -> None:
-    global _PROBLEM
-    _PROBLEM = problem
+def _init_worker(problem: Any, work: Work = evaluate_batch) -> None:
+    global _PROBLEM, _WORK
+    _PROBLEM, _WORK = problem, work
     # Ctrl-C reaches the whole process group: the main process decides what to do
     signal.signal(signal.SIGINT, signal.SIG_IGN)
 
 
-def _evaluate_in_worker(batch: Batch) -> list[Evaluation]:
+def _evaluate_in_worker(batch: Any) -> list[Any]:
     assert _PROBLEM is not None
-    return evaluate_batch(_PROBLEM, batch)
+    return _WORK(_PROBLEM, batch)
 
 
 class PoolExecutor:
@@ -99,10 +109,18 @@ class PoolExecutor:
         restarts: how often the pool was started again after a worker died.
     """
 
-    def __init__(self, problem: Problem, workers: int, chunks_per_worker: int = CHUNKS_PER_WORKER) -> None:
+    def __init__(
+        self,
+        problem: Any,
+        workers: int,
+        chunks_per_worker: int = CHUNKS_PER_WORKER,
+        work: Work = evaluate_batch,
+        failed: Failed = _failed_all,
+    ) -> None:
         self.problem = problem
         self.workers = workers
         self.chunks_per_worker = chunks_per_worker
+        self.work, self.failed = work, failed
         self.description = f"{workers} worker processes"
         self.restarts = 0
         self._ctx = multiprocessing.get_context(
@@ -113,7 +131,7 @@ class PoolExecutor:
     def _start(self) -> ProcessPoolExecutor:
         if self._pool is None:
             self._pool = ProcessPoolExecutor(
-                self.workers, mp_context=self._ctx, initializer=_init_worker, initargs=(self.problem,)
+                self.workers, mp_context=self._ctx, initializer=_init_worker, initargs=(self.problem, self.work)
             )
         return self._pool
 
@@ -122,17 +140,15 @@ class PoolExecutor:
         procs = getattr(self._pool, "_processes", None) or {}
         return sorted(procs)
 
-    def map(self, batch: Batch) -> list[Evaluation]:
+    def map(self, batch: Any) -> list[Any]:
         tasks = batch.split(self.workers * self.chunks_per_worker)
-        results: dict[int, list[Evaluation]] = {}
+        results: dict[int, list[Any]] = {}
         deaths = dict.fromkeys(range(len(tasks)), 0)
         while len(results) < len(tasks):
             todo = [i for i in range(len(tasks)) if i not in results]
             try:
                 pool = self._start()
-                futures: dict[Future[list[Evaluation]], int] = {
-                    pool.submit(_evaluate_in_worker, tasks[i]): i for i in todo
-                }
+                futures: dict[Future[list[Any]], int] = {pool.submit(_evaluate_in_worker, tasks[i]): i for i in todo}
                 pending = set(futures)
                 while pending:
                     done, pending = wait(pending, return_when=FIRST_COMPLETED)
@@ -144,7 +160,7 @@ class PoolExecutor:
                     if i not in results:
                         deaths[i] += 1
                         if deaths[i] >= MAX_DEATHS:
-                            results[i] = _failed_all(tasks[i], f"the evaluation's worker died {MAX_DEATHS} times")
+                            results[i] = self.failed(tasks[i], f"the evaluation's worker died {MAX_DEATHS} times")
         return [e for i in range(len(tasks)) for e in results[i]]
 
     def _restart(self) -> None:
@@ -159,8 +175,8 @@ class PoolExecutor:
             self._pool = None
 
 
-def _evaluate_on_dask(problem: Problem, batch: Batch) -> list[Evaluation]:
-    return evaluate_batch(problem, batch)
+def _evaluate_on_dask(problem: Any, batch: Any, work: Work = evaluate_batch) -> list[Any]:
+    return work(problem, batch)
 
 
 class DaskExecutor:
@@ -171,12 +187,19 @@ class DaskExecutor:
     """
 
     def __init__(
-        self, problem: Problem, address: Any, timeout: float = 10.0, chunks_per_worker: int = CHUNKS_PER_WORKER
+        self,
+        problem: Any,
+        address: Any,
+        timeout: float = 10.0,
+        chunks_per_worker: int = CHUNKS_PER_WORKER,
+        work: Work = evaluate_batch,
+        failed: Failed = _failed_all,
     ) -> None:
         from distributed import Client
 
         self.problem = problem
         self.chunks_per_worker = chunks_per_worker
+        self.work, self.failed = work, failed
         self._own = not isinstance(address, Client)
         try:
             self.client = Client(address, timeout=timeout) if self._own else address
@@ -193,17 +216,17 @@ class DaskExecutor:
         self.workers = max(1, len(self.client.scheduler_info(n_workers=-1).get("workers", {})))
         self.description = f"Dask cluster {self.address} ({self.workers} workers)"
 
-    def map(self, batch: Batch) -> list[Evaluation]:
+    def map(self, batch: Any) -> list[Any]:
         from distributed import KilledWorker
 
         tasks = batch.split(self.workers * self.chunks_per_worker)
-        futures = [self.client.submit(_evaluate_on_dask, self._problem, t, pure=False) for t in tasks]
-        out: list[Evaluation] = []
+        futures = [self.client.submit(_evaluate_on_dask, self._problem, t, self.work, pure=False) for t in tasks]
+        out: list[Any] = []
         for t, f in zip(tasks, futures):
             try:
                 out.extend(f.result())
             except KilledWorker as exc:
-                out.extend(_failed_all(t, f"Dask gave up on the evaluation: its workers kept dying ({exc})"))
+                out.extend(self.failed(t, f"Dask gave up on the evaluation: its workers kept dying ({exc})"))
         return out
 
     def close(self) -> None:

@@ -100,6 +100,7 @@ def evolution_figure(out_dir: str | os.PathLike[str], title: str | None = None) 
     prev = np.concatenate([[-np.inf], bsf[:-1]])
     improved = (bsf > prev) & (df["best_fitness"].to_numpy(dtype=float) >= bsf)
     found = np.maximum.accumulate(np.where(improved, np.arange(len(df)), -1))
+    held = _incumbents(Path(out_dir), df, info)  # rooms drawn per generation: the best so far as judged again
     if has_rep:
         _report_panel(fig.add_subplot(grid[1, :]), rep, weights, info.get("rooms") or {})
     first = 1 + int(has_rep)
@@ -107,7 +108,7 @@ def evolution_figure(out_dir: str | os.PathLike[str], title: str | None = None) 
         a = fig.add_subplot(grid[first + i // cols, i % cols])
         v = df[k].to_numpy(dtype=float)
         a.plot(g, v, color="C2", lw=1.0, alpha=0.6, label="best of the generation")
-        best = np.where(found >= 0, v[np.maximum(found, 0)], np.nan)
+        best = held[k] if held is not None else np.where(found >= 0, v[np.maximum(found, 0)], np.nan)
         a.step(g, best, where="post", color="C3", lw=1.5, label="best so far")
         if i == 0:
             a.legend(fontsize=6, loc="best")
@@ -117,6 +118,38 @@ def evolution_figure(out_dir: str | os.PathLike[str], title: str | None = None) 
         a.tick_params(labelsize=7)
         a.grid(alpha=0.3)
     return fig
+
+
+def _incumbents(out_dir: Path, df: Any, info: dict[str, Any]) -> dict[str, Any] | None:
+    """With rooms drawn per generation the best so far is judged again in each generation's
+    rooms (``index`` -1 in evaluations.csv): after generation g it is the genome judged again
+    in generation g + 1, after the last the run's best. None when there are no such rows."""
+    import numpy as np
+    import pandas as pd
+
+    p = out_dir / "evaluations.csv"
+    best = (info.get("best") or {}).get("genome")
+    if not p.is_file() or not best:
+        return None
+    ev = pd.read_csv(p)
+    again = ev[ev["index"] == -1].set_index("generation")
+    if again.empty:
+        return None
+    out = {}
+    gens = df["generation"].to_numpy()
+    for k in df.columns:
+        if k not in best:
+            continue
+        vals = []
+        for gen in gens:
+            if gen + 1 in again.index and k in again.columns:
+                vals.append(float(again.loc[gen + 1, k]))
+            elif gen == gens.max():
+                vals.append(float(best[k]))
+            else:
+                vals.append(np.nan)
+        out[k] = np.asarray(vals)
+    return out
 
 
 def _unit(weights: dict[str, float]) -> str:
@@ -293,8 +326,8 @@ def front_figure(out_dir: str | os.PathLike[str], title: str | None = None) -> A
     agg = info.get("aggregate", "mean")
     fig.suptitle(
         title
-        or f"{info.get('name', d.name)}: Pareto front (NSGA-II, {info['generation']} generations of "
-        f"{info['population']}, {agg} over the training rooms)",
+        or f"{info.get('name', d.name)}: Pareto front\nNSGA-II, {info['generation']} generations of "
+        f"{info['population']}, {agg} over the training rooms",
         x=0.01,
         ha="left",
         fontsize=10,
