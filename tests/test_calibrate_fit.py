@@ -259,3 +259,33 @@ def test_params_and_bad_combinations_are_refused(recorded: Path, tmp_path: Path)
         fit_run(load_recording(recorded), parse_scenario(other, "other.toml"), reenact_runs=False)
     assert "other.toml" in str(err.value) and "RPN9" in str(err.value) and "unknown id" in str(err.value)
     assert main(["twin", "fit", str(recorded), "--scenario", "nowhere.toml", "-o", str(tmp_path / "x.toml")]) == 2
+
+
+def test_the_same_from_a_faithful_recording(tmp_path: Path) -> None:
+    """The node code on gpiozero's mock pins, asynchronous, in real time (30 s): the lamp
+    moved and brighter and one photoresistor off its calibration, recovered as from the fast twin."""
+    short = NOMINAL.replace("duration = 180.0", "duration = 30.0").replace("at = 60.0", "at = 10.0")
+    short = short.replace("at = 110.0", "at = 20.0").split("[[event]]\nat = 140.0")[0]
+    nominal = parse_scenario(short, "nominal.toml")
+    truth = short.replace("position = [-1.5, 0.0, 1.2]", f"position = {list(TRUE_POSITION)}")
+    truth = truth.replace("intensity = 0.8", f"intensity = {TRUE_INTENSITY}").replace("seed = 2018", "seed = 7")
+    truth = truth.replace(
+        "[environment]", "[sensors.photoresistor.RPN2-1]\ngain = [1.0, 0.75, 1.0, 1.0]\n\n[environment]"
+    )
+    run = record(truth, tmp_path / "run", wiring="faithful")
+    rec = load_recording(run)
+    assert rec.modules["RPN1"].calibration is not None  # the shipped wiring calibrates 0..1, read from the log
+    res = fit_run(rec, nominal, parse_params("lamps,ambient,gains,offsets,sensor_noise"), reenact_runs=False)
+    by_key = {r.key: r for r in res.reported}
+    pos = by_key["environment.lamp[left].position"]
+    assert pos.identifiable and pos.applied and math.dist(pos.after, TRUE_POSITION) <= 0.03, pos
+    inten = by_key["environment.lamp[left].intensity"]
+    assert inten.identifiable and inten.applied and abs(inten.after / TRUE_INTENSITY - 1) <= 0.05, inten
+    gain = by_key["sensors.photoresistor.RPN2-1.gain[1]"]
+    assert gain.identifiable and gain.applied and abs(gain.after / 0.75 - 1) <= 0.05, gain
+    wrong = [r for r in res.reported if r.applied and ".gain[" in r.key and r.key != gain.key]
+    assert wrong == []
+    assert res.light is not None and res.light.chi2_after <= res.light.dof + 4 * math.sqrt(2 * res.light.dof)
+    # the accelerometers read the world's "up" in faithful wiring too, with the scenario's noise on
+    # each sample; the LIS3DH class averages 4 samples a reading, so a reading's is half of it
+    assert abs(by_key["sensors.accel_noise"].after / (0.01 / 2) - 1) <= 0.2

@@ -23,8 +23,9 @@ the Jacobian at the solution, ``σ² (JᵀJ)⁻¹``) is at most its :data:`RESOL
 uncertainty reported at the end is that error scaled by the square root of the reduced χ²
 when the fit leaves more than noise. Parameters enter in :data:`STAGES` — the room, then the gains, then the
 offsets — and after each fit the worst of those that are not identifiable (of the newest
-stage first) is set back to the scenario's value and the fit is done again, until every free
-parameter is identifiable. (While stages are still to come, only parameters the data do not
+stage first; of several, the one whose estimate is nearest the scenario's value in standard
+errors, which the data least contradict) is set back to the scenario's value and the fit is
+done again, until every free parameter is identifiable. (While stages are still to come, only parameters the data do not
 fix at all — :data:`DEGENERATE` — are left out: a parameter loosely fixed while a later
 stage's parameters are still at the scenario's values may be well fixed once they are free.) Finally an identifiable
 parameter whose estimate is within :data:`SIGNIFICANT` standard errors of the scenario's
@@ -473,7 +474,7 @@ def _fit_light(
     def residual(values: np.ndarray) -> np.ndarray:
         return ((model.predict(values) - data.mean) * w)[use]
 
-    def solve(free: list[int], gauge: list[int]) -> tuple[np.ndarray, np.ndarray, object]:
+    def solve(free: list[int], gauge: list[int], robust: bool = False) -> tuple[np.ndarray, np.ndarray, object]:
         res = np.array([p.resolution for p in params])
         x0 = np.zeros(len(free))
         base = np.array([p.value for p in params])
@@ -496,6 +497,11 @@ def _fit_light(
             v = values_of(x)
             return _jacobian(model, v, free, res, w, use, gauge)
 
+        if robust:  # a few photoresistors far off their calibration must not pull the room after them
+            first = least_squares(
+                fun, x0, jac=jac, method="trf", x_scale=1.0, max_nfev=200, loss="soft_l1", f_scale=3.0
+            )
+            x0 = first.x
         out = least_squares(fun, x0, jac=jac, method="trf", x_scale=1.0, max_nfev=200)
         return values_of(out.x), out.jac, out
 
@@ -509,6 +515,7 @@ def _fit_light(
     before = residual(nominal)
     inliers: set[int] | None = None
     free: list[int] = []
+    res_ = np.array([p.resolution for p in params])
     stages: list[list[int]] = []
     for stage in STAGES:
         new = [i for i, p in enumerate(params) if p.free and p.kind in stage]
@@ -530,7 +537,8 @@ def _fit_light(
                 if i not in free:
                     p.value = float(nominal[i])
             gauge = gauge_of(free, inliers)
-            values, J, _ = solve(free, gauge)
+            # the room alone, with gains still to come: robustly (then the plain χ² from there)
+            values, J, _ = solve(free, gauge, robust=depth == 0 and len(stages) > 1)
             for i in free:
                 params[i].value = float(values[i])
             if gauge and inliers is None:
@@ -556,7 +564,12 @@ def _fit_light(
             first_stage = next(d for d in range(len(stages) - 1, -1, -1) if any(free[k] in stages[d] for k in order))
             mine = [k for k in order if free[k] in stages[first_stage]]
             far = [k for k in mine if std[k] > 10.0 * limit]
-            drop = [free[k] for k in far] if len(far) > 1 else [free[max(mine, key=lambda k: std[k])]]
+            # of those loosely fixed, the one the data least contradict at the scenario's value goes
+            # first (its estimate nearest the scenario's, in standard errors): a parameter the fit
+            # needs is kept while another one it can do without is left out
+            least = min(mine, key=lambda k: ((values[free[k]] - nominal[free[k]]) / (std[k] * res_[free[k]])) ** 2)
+            # (many at once only while stages are to come: then only what is not fixed at all goes)
+            drop = [free[k] for k in far] if len(far) > 1 and not final else [free[least]]
             for i in drop:
                 p = params[i]
                 p.free, p.identifiable, p.value = False, False, float(nominal[i])

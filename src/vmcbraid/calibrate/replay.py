@@ -63,22 +63,13 @@ class Epoch:
     set_by_events: dict[str, set[str]] = field(default_factory=dict)
 
 
-def _copy_env(env: Environment) -> Environment:
-    return Environment(
-        ambient=env.ambient,
-        lamps={k: replace(v) for k, v in env.lamps.items()},
-        shades={k: replace(v) for k, v in env.shades.items()},
-        sun=env.sun,
-    )
-
-
 def story_epochs(sc: Scenario) -> list[Epoch]:
     """The stretches of ``sc`` between two changes of its world, in order (see the module docstring).
 
     Raises:
         ConfigError: an ``add_module`` at the suggested leaf: only a run knows where it went.
     """
-    world = World(_copy_env(sc.environment), sc.self_shading)
+    world = World(sc.environment.copy(), sc.self_shading)
     for d in sc.modules:
         world.place(_placement(d.id, d.level, d.parents, d.position, d.lean, d.lean_azimuth, d.turn))
     shim = _WorldOnly(world)
@@ -88,9 +79,7 @@ def story_epochs(sc: Scenario) -> list[Epoch]:
 
     def close(t: float) -> None:
         if t > t0 or not out:
-            out.append(
-                Epoch(t0, t, copy.deepcopy(world.placements), _copy_env(world.environment), copy.deepcopy(set_by))
-            )
+            out.append(Epoch(t0, t, copy.deepcopy(world.placements), world.environment.copy(), copy.deepcopy(set_by)))
 
     for ev in sc.events:
         if ev.action not in WORLD_CHANGES:

@@ -558,7 +558,11 @@ class MockEnvironment:
     Attributes:
         light: per leaf, the 4 photoresistor levels as ADC fractions (0..1).
         theta: per leaf, the angle (degrees) between the arm and "up".
+        up: per leaf, "up" in the leaf board's axes (z along the arm; what its accelerometer
+            reads, in g), or None: the reading is made from ``theta`` alone (a tilt in the
+            sensor's x-z plane). The twin's faithful wiring gives the world's own.
         noise: standard deviation of Gaussian noise added to each light level.
+        accel_noise: standard deviation of Gaussian noise added to each accelerometer axis (g).
         seed: seed of that noise.
     """
 
@@ -568,11 +572,31 @@ class MockEnvironment:
         theta: Sequence[float] = (30.0, 30.0),
         noise: float = 0.0,
         seed: int = 0,
+        up: Sequence[Sequence[float]] | None = None,
+        accel_noise: float = 0.0,
     ) -> None:
         self.light = [list(x) for x in light]
         self.theta = list(theta)
+        self.up = None if up is None else [list(x) for x in up]
         self.noise = noise
+        self.accel_noise = accel_noise
         self._rng = random.Random(seed)
+        self._accel_rng = random.Random(f"{seed}:accel")
+
+    def accel(self, leaf: int, axis: Sequence[float] = (0.0, 0.0, 1.0)) -> tuple[float, float, float]:
+        """What leaf ``leaf``'s (0 or 1) accelerometer reads (g), its arm along ``axis`` in the
+        sensor's coordinates: :attr:`up` when given and the arm is along the sensor's z, else
+        the reading for :attr:`theta`; plus :attr:`accel_noise`."""
+        a = (0.0, 0.0, 1.0)
+        if self.up is not None and tuple(float(c) for c in axis) == a:
+            x, y, z = self.up[leaf]
+        else:
+            x, y, z = accel_for_tilt(self.theta[leaf], axis)
+        n = self.accel_noise
+        if n:
+            g = self._accel_rng.gauss
+            return (x + g(0.0, n), y + g(0.0, n), z + g(0.0, n))
+        return (x, y, z)
 
     def channel_levels(self, channel_map: Sequence[Sequence[int]]) -> Callable[[int], float]:
         """A function channel -> level for :class:`FakeMCP3008`, given each leaf's channels."""
@@ -697,7 +721,7 @@ def open_mock_board(
     devices: dict[int, FakeLIS3DH] = {}
     where = list(faults.accel_at) if faults.accel_at is not None else [lf.accel_address for lf in wiring.leaves]
     for i, lf in enumerate(wiring.leaves):
-        dev = FakeLIS3DH((lambda i=i, axis=lf.axis: accel_for_tilt(env.theta[i], axis)))
+        dev = FakeLIS3DH((lambda i=i, axis=lf.axis: env.accel(i, axis)))
         accels.append(dev)
         if accelerometers and where[i] is not None and where[i] not in devices:
             devices[where[i]] = dev

@@ -97,7 +97,7 @@ class FaithfulWiring:
         self._links: dict[tuple[str, int], LeafPort] = {}  # (child, parent port) -> leaf: what is plugged in
         self._wires: dict[tuple[str, int], Any] = {}  # the live wires of those (both boards up)
 
-    def _environment(self, mid: str) -> tuple[list[list[float]], list[float]]:
+    def _environment(self, mid: str) -> tuple[list[list[float]], list[float], list[list[float]]]:
         level = np.clip(self.world.light(mid), 0.0, 1.0)
         sensors = self.scenario.sensors
         for leaf in (1, 2):  # a response other than the calibrated one (the shipped wiring: dark 0, bright 1)
@@ -106,7 +106,7 @@ class FaithfulWiring:
                 level[leaf - 1] = np.clip(np.asarray(pr.offset) + np.asarray(pr.gain) * level[leaf - 1], 0.0, 1.0)
         light = level.tolist()
         theta = [(1.0 - phi) * 180.0 for phi in self.world.tilt(mid)]
-        return light, theta
+        return light, theta, self.world.up(mid).tolist()
 
     def _connect(self, key: tuple[str, int]) -> None:
         from ..hardware.mock import connect
@@ -129,9 +129,14 @@ class FaithfulWiring:
         from ..node.app import ports_for_board
 
         sc = self.scenario
-        light, theta = self._environment(module)
+        light, theta, up = self._environment(module)
         env = MockEnvironment(
-            light=light, theta=theta, noise=sc.sensors.light_noise, seed=zlib.crc32(f"{sc.seed}:{module}".encode())
+            light=light,
+            theta=theta,
+            noise=sc.sensors.light_noise,
+            seed=zlib.crc32(f"{sc.seed}:{module}".encode()),
+            up=up,  # the world's "up" in each board's axes, as the fast wiring's accelerometers read it
+            accel_noise=sc.sensors.accel_noise,
         )
         mock = open_mock_board(self.wiring, env)
         try:
@@ -201,9 +206,10 @@ class FaithfulWiring:
         """Wait in real time until ``t``, feeding the boards' sensors every 0.1 s."""
         while True:
             for mid, b in self._boards.items():
-                light, theta = self._environment(mid)
+                light, theta, up = self._environment(mid)
                 b.mock.environment.light = light
                 b.mock.environment.theta = theta
+                b.mock.environment.up = up
             if tick is not None:
                 tick()
             remaining = t - self.clock.now()
