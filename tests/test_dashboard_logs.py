@@ -8,6 +8,7 @@ import pytest
 
 from conftest import ROOT
 from helpers.sample import run_sample
+from vmcbraid.clock import VirtualClock
 from vmcbraid.model.errors import ConfigError
 from vmcbraid.telemetry.schema import RECORD_COLUMNS, STATION_CSV_COLUMNS
 from vmcbraid.views.logs import (
@@ -129,17 +130,17 @@ def test_replay_snapshot_and_history(run):
 
 
 def test_replay_plays_on_its_clock_and_holds_at_the_end(run):
-    now = [100.0]
-    st = RecordedStation(run.entries, speed=10.0, clock=lambda: now[0])
+    now = VirtualClock(100.0)
+    st = RecordedStation(run.entries, speed=10.0, clock=now)
     assert st.now() == st.start_time
     n0 = len(st.snapshot().records)
-    now[0] += 20.0  # 200 recorded seconds
+    now.sleep(20.0)  # 200 recorded seconds
     assert st.now() == pytest.approx(st.start_time + 200.0)
     assert len(st.snapshot().records) > n0
-    now[0] += 1000.0
+    now.sleep(1000.0)
     assert st.now() == st.end_time
-    looping = RecordedStation(run.entries, speed=10.0, loop=True, clock=lambda: now[0])
-    now[0] += (looping.end_time - looping.start_time) / 10.0 + 3.0
+    looping = RecordedStation(run.entries, speed=10.0, loop=True, clock=now)
+    now.sleep((looping.end_time - looping.start_time) / 10.0 + 3.0)
     assert looping.start_time <= looping.now() < looping.start_time + 31.0
 
 

@@ -11,11 +11,12 @@ import numpy as np
 import pytest
 
 from conftest import ROOT
+from vmcbraid.clock import VirtualClock
 from vmcbraid.model import ConfigError, Genome, RunConstants, Structure, solve, steady_state
 from vmcbraid.model.geometry import Placement
 from vmcbraid.twin.engine import Twin
 from vmcbraid.twin.grow import grow, twin_decisions
-from vmcbraid.twin.links import FastLink, LinkModel, VirtualClock
+from vmcbraid.twin.links import FastLink, LinkModel
 from vmcbraid.twin.linkstate import expected_reading, link_steady_state
 from vmcbraid.twin.scenario import load_scenario, parse_scenario
 from vmcbraid.twin.world import World

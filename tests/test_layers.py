@@ -12,6 +12,7 @@ SRC = ROOT / "src" / "vmcbraid"
 # lowest first; a module may import its own layer and any lower one
 LAYERS = [
     "model",
+    "clock",
     "files",
     "telemetry",
     "hardware",

@@ -9,6 +9,7 @@ import pandas as pd
 import pytest
 
 from conftest import fresh_periods, quiet_for, wait_for
+from vmcbraid.clock import VirtualClock
 from vmcbraid.hardware.interfaces import LightReading, SensorError, TiltReading
 from vmcbraid.model import ConfigError, Genome, ModuleState, RunConstants, StepInputs, step
 from vmcbraid.node import COLUMNS, Child, GenomeChanged, Node, NodeState, Parent
@@ -71,16 +72,16 @@ class MemoryTilt:
         pass
 
 
-class VirtualClock:
+class RecordingClock(VirtualClock):
+    """Virtual time from 1000 s that records every wait."""
+
     def __init__(self, t=1000.0):
-        self.t, self.sleeps = t, []
+        super().__init__(t)
+        self.sleeps = []
 
-    def now(self):
-        return self.t
-
-    def sleep(self, seconds):
+    def sleep(self, seconds, stop=None):
         self.sleeps.append(seconds)
-        self.t += seconds
+        super().sleep(seconds, stop)
 
 
 class ListPublisher:
@@ -108,7 +109,7 @@ class Parts:
     def node(self, genome=Genome.PAPER, constants=CONSTANTS, module="RPN1", state_path=None, log_dir=None, **kw):
         parents = [Parent(link, p + 1) for p, link in enumerate(self.plinks)]
         children = [Child(self.clinks[i], i + 1, self.lights[i], self.tilts[i]) for i in range(2)]
-        kw.setdefault("clock", VirtualClock())
+        kw.setdefault("clock", RecordingClock())
         kw.setdefault("rng", random.Random(1))
         if state_path is None and log_dir is None:
             return Node(genome, constants, module, parents, children, **kw)
@@ -174,7 +175,7 @@ def test_root_generates_R0_and_plug_events():
 
 def test_next_wait_and_run_on_a_virtual_clock():
     parts = Parts()
-    clock = VirtualClock()
+    clock = RecordingClock()
     pub = ListPublisher()
     node = parts.node(clock=clock, rng=random.Random(7), publisher=pub)
     waits = [node.next_wait() for _ in range(200)]
@@ -185,7 +186,7 @@ def test_next_wait_and_run_on_a_virtual_clock():
     assert done == 5 and node.iteration == 5
     assert len(pub.records) == 5
     assert [r.time for r in pub.records] == sorted(r.time for r in pub.records)
-    assert clock.t > 1000.0 + 4 * 0.5 - 1e-9
+    assert clock.now() > 1000.0 + 4 * 0.5 - 1e-9
     assert pub.heartbeats and all(h[0] == "RPN1" for h in pub.heartbeats)
     n = {"count": 0}
 
@@ -480,7 +481,7 @@ def test_run_hands_its_stop_event_to_any_clock():
     every wait, so a real-time clock can return at once when it is set."""
     import threading
 
-    class EventClock(VirtualClock):
+    class EventClock(RecordingClock):
         def __init__(self):
             super().__init__()
             self.events = []

@@ -19,6 +19,7 @@ import zmq
 from conftest import VMCBRAID, wait_for
 from stationproc import Proc, publisher
 from telemetry_records import make_record
+from vmcbraid.clock import SystemClock
 from vmcbraid.station.aggregator import Station, StationConfig
 from vmcbraid.telemetry.codec import encode, iteration_envelope
 from vmcbraid.telemetry.zmqpub import ZmqPublisher
@@ -67,13 +68,13 @@ class _Raw:
 # --- item 4: a step of the wall clock ----------------------------------------------------------
 
 
-class SteppedWall:
+class SteppedWall(SystemClock):
     """The wall clock as NTP would move it: the real time plus an offset the test steps."""
 
     def __init__(self) -> None:
         self.offset = 0.0
 
-    def __call__(self) -> float:
+    def now(self) -> float:
         return time.time() + self.offset
 
 
@@ -85,7 +86,6 @@ def test_a_wall_clock_step_neither_stalls_nor_hides_the_intervals(
     station = Station(
         StationConfig(endpoint=endpoint, csv_path=csv, interval=0.1, stale_after=2.0, infer_every=0),
         clock=wall,
-        monotonic=time.monotonic,
     )
     pub = ZmqPublisher(endpoint)
     i = 0
@@ -108,7 +108,7 @@ def test_a_wall_clock_step_neither_stalls_nor_hides_the_intervals(
         caplog.set_level("INFO", logger="vmcbraid.station")
         run_until(lambda: len(intervals()) >= 3, "rows before the step")
         before = intervals()
-        t_step = wall()
+        t_step = wall.now()
         wall.offset = -30.0  # as NTP does after a Pi boots without a real-time clock
         # the intervals go on at once (on main they stalled for the 30 s of the step)
         run_until(lambda: sum(t < t_step - 20 for t in intervals()) >= 5, "5 intervals after the backward step")
@@ -243,15 +243,15 @@ def test_ten_thousand_forged_ids_neither_fill_the_disk_nor_the_memory(endpoint: 
 
 
 def test_a_flooding_module_is_rate_limited_and_others_are_not(endpoint: str, caplog: pytest.LogCaptureFixture) -> None:
-    class Frozen:  # the monotonic clock stands still unless the test moves it
+    class Frozen(SystemClock):  # the monotonic clock stands still unless the test moves it
         t = 1000.0
 
-        def __call__(self) -> float:
+        def monotonic(self) -> float:
             return self.t
 
     mono = Frozen()
     station = Station(
-        StationConfig(endpoint=endpoint, interval=1.0, infer_every=0, max_rate=10, max_burst=20), monotonic=mono
+        StationConfig(endpoint=endpoint, interval=1.0, infer_every=0, max_rate=10, max_burst=20), clock=mono
     )
     flood, calm = ZmqPublisher(endpoint, sndhwm=10_000), ZmqPublisher(endpoint)
     try:

@@ -16,10 +16,11 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 from conftest import ROOT, VMCBRAID, wait_for
+from vmcbraid.clock import VirtualClock
 from vmcbraid.model import ConfigError, LeafPort, solve
 from vmcbraid.model.geometry import Placement
 from vmcbraid.twin.engine import Twin, reference_structure
-from vmcbraid.twin.links import FastLink, LinkModel, VirtualClock
+from vmcbraid.twin.links import FastLink, LinkModel
 from vmcbraid.twin.scenario import load_scenario, parse_scenario
 from vmcbraid.twin.world import Environment, Lamp, Shade, World
 

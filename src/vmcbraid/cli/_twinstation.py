@@ -16,6 +16,8 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+from ..clock import Clock, SystemClock
+
 
 def free_tcp_port() -> int:
     """A TCP port on 127.0.0.1 that is free right now."""
@@ -45,8 +47,8 @@ class TwinStation:
     _thread: threading.Thread | None = None
     _station: Any = None
     _context: Any = None
-    run_clock: Callable[[], float] = lambda: 0.0
-    """The run's clock (the twin's ``now``, set once the twin exists): the station's time."""
+    run_clock: Clock | None = None
+    """The run's clock (the twin's, set once the twin exists): the station's time."""
 
     def expect_change(self) -> None:
         """The twin made a change itself (an event, an auto-grown module): the station does
@@ -108,7 +110,7 @@ def open_twin_station(
                 clock_step=float("inf"),
             )
             holder: list[TwinStation] = []
-            station = Station(cfg, clock=lambda: holder[0].run_clock() if holder else 0.0)
+            station = Station(cfg, clock=_RunTime(holder))
             context = zmq.Context()
             endpoint = f"tcp://127.0.0.1:{port}"
             ts = TwinStation(station, "station", endpoint=endpoint)
@@ -123,6 +125,19 @@ def open_twin_station(
 
     view = TwinStationView(stale_after=stale_after)
     return TwinStation(view, "in-process", on_record=view.record)
+
+
+class _RunTime(SystemClock):
+    """The clock of a twin run's station: its ``now()`` is the run's time (0 until the twin
+    exists), its durations real ones (the station runs in real time beside a faster run)."""
+
+    def __init__(self, holder: list[TwinStation]) -> None:
+        self._holder = holder
+
+    def now(self) -> float:
+        """The run's time (seconds since its start)."""
+        run = self._holder[0].run_clock if self._holder else None
+        return run.now() if run is not None else 0.0
 
 
 class LateWorldLog:

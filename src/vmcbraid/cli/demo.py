@@ -179,7 +179,7 @@ def run(args: argparse.Namespace) -> int:
             on_event=on_event,
             connectivity_path=conn,
         )
-        station.run_clock = twin.now
+        station.run_clock = twin.clock
         world_log.target = twin.world_log  # the 3D tab's world
         print(
             f"vmcbraid demo: scenario {sc.name} ({clock_text(sc.duration)} of virtual time at {speed:.3g}x: "

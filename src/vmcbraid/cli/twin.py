@@ -227,7 +227,7 @@ def run(args: argparse.Namespace) -> int:
             on_event=on_event,
         )
         if station is not None:
-            station.run_clock = twin.now
+            station.run_clock = twin.clock
         if server is not None:
             world_log.target = twin.world_log  # the 3D tab's world
         if server is not None:

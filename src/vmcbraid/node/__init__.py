@@ -1,6 +1,6 @@
 """The module runtime: ports (Neighbour / Parent / Child), the loop, state file, CSV log."""
 
-from .clock import Clock, SystemClock
+from ..clock import Clock, SystemClock
 from .csvlog import COLUMNS, EXTRA_COLUMNS, CsvLog
 from .ports import Child, Neighbour, Parent
 from .runtime import GenomeChanged, Node, NodeFiles, open_node_files

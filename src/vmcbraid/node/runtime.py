@@ -19,10 +19,10 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
+from ..clock import Clock, SystemClock
 from ..model import ConfigError, Genome, ModuleState, RunConstants, StepInputs, check_module_id, step
 from ..telemetry.publisher import NullPublisher, Publisher
 from ..telemetry.schema import N_PARENT_PORTS, IterationRecord
-from .clock import Clock, SystemClock
 from .csvlog import CsvLog, clean_event
 from .ports import Child, Parent
 from .state import NodeState, StateStore
@@ -427,10 +427,7 @@ class Node:
             event = stop if isinstance(stop, threading.Event) else None
             while remaining > 0 and not stopped():
                 chunk = min(remaining, heartbeat_interval)
-                if event is not None:
-                    self.clock.sleep(chunk, event)  # a real clock returns early when stop is set
-                else:
-                    self.clock.sleep(chunk)
+                self.clock.sleep(chunk, event)  # a real clock returns early when stop is set
                 remaining -= chunk
                 if remaining > 0:
                     with contextlib.suppress(Exception):

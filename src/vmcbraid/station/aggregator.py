@@ -33,6 +33,7 @@ from typing import Any
 
 import zmq
 
+from ..clock import Clock, SystemClock
 from ..files import atomic_write_text, read_text
 from ..model import ConfigError
 from ..model.advisor import LeafRank
@@ -151,9 +152,9 @@ class Station:
     Args:
         config: see :class:`StationConfig`.
         context: ZeroMQ context (default: a new one, terminated by :meth:`close`).
-        clock: the station's wall clock (seconds since the Unix epoch): ``station_time``,
-            ``last_seen`` and the state file.
-        monotonic: the clock of every duration and schedule (intervals, stale, rate limits).
+        clock: the station's clock (default the system's): its ``now()`` (seconds since the
+            Unix epoch) gives ``station_time``, ``last_seen`` and the state file's times, its
+            ``monotonic()`` every duration and schedule (intervals, stale, rate limits).
         observer: called with every accepted envelope and its receive time (wall clock; benchmarks).
 
     Attributes:
@@ -168,14 +169,14 @@ class Station:
         config: StationConfig,
         *,
         context: zmq.Context[Any] | None = None,
-        clock: Callable[[], float] = _time.time,
-        monotonic: Callable[[], float] = _time.monotonic,
+        clock: Clock | None = None,
         observer: Observer | None = None,
     ) -> None:
         self.config = config
-        self._clock = clock
-        self._mono = monotonic
-        self._offset = clock() - monotonic()  # wall minus monotonic: a change is a wall-clock step
+        clock = clock if clock is not None else SystemClock()
+        self._clock = clock.now
+        self._mono = clock.monotonic
+        self._offset = clock.now() - clock.monotonic()  # wall minus monotonic: a change is a wall-clock step
         self._clock_step = 0.0  # steps seen since the last interval (seconds)
         self.clock_steps: list[tuple[float, float]] = []  # (wall time after, step), the latest 100
         self._retired: dict[str, None] = {}  # retired modules, oldest first (forgotten first)

@@ -18,13 +18,12 @@ the messages from then on.
 from __future__ import annotations
 
 import logging
-import time as _time
-from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
 import zmq
 
+from ..clock import Clock, SystemClock
 from .codec import EncodeError, encode, heartbeat_envelope, iteration_envelope
 from .schema import IterationRecord
 
@@ -44,7 +43,7 @@ class ZmqPublisher:
             then ``endpoint`` is still connected to.
         sndhwm: send high-water mark in messages.
         curve: optional CURVE client keys ``(public, secret, server_public)`` as z85 bytes.
-        clock: wall clock for the ``sent`` time (seconds since the Unix epoch).
+        clock: its ``now()`` is the ``sent`` time (seconds since the Unix epoch; default the system clock).
         linger: seconds :meth:`close` waits to flush queued messages.
 
     Attributes:
@@ -61,7 +60,7 @@ class ZmqPublisher:
         socket: zmq.Socket[Any] | None = None,
         sndhwm: int = DEFAULT_SNDHWM,
         curve: tuple[bytes, bytes, bytes] | None = None,
-        clock: Callable[[], float] = _time.time,
+        clock: Clock | None = None,
         linger: float = 0.5,
     ) -> None:
         self.endpoint = endpoint
@@ -69,7 +68,7 @@ class ZmqPublisher:
         self.sent = 0
         self.subscribed = False
         self._seq = 0
-        self._clock = clock
+        self._clock = (clock if clock is not None else SystemClock()).now
         self._genome_checksum = ""
         self._errors_logged: set[str] = set()
         self._own_context = context is None and socket is None

@@ -25,6 +25,7 @@ from typing import Any
 
 import numpy as np
 
+from ..clock import Clock
 from ..model import ConfigError, Structure
 from ..model.advisor import LeafRank, rank_free_leaves
 from ..model.multistart import history_summary, plant_steady_states
@@ -364,7 +365,7 @@ class Twin:
 
     # --- time --------------------------------------------------------------------------------
     @property
-    def clock(self) -> Any:
+    def clock(self) -> Clock:
         """The run's clock (virtual in fast wiring, real seconds since the start in faithful)."""
         return self.wiring.clock
 
@@ -531,7 +532,7 @@ class Twin:
         parents: Sequence[Parent],
         children: Sequence[Child],
         *,
-        clock: Any,
+        clock: Clock,
         rng: Any,
         boot_id: str | None = None,
         extra_events: Callable[[], list[str]] | None = None,

@@ -1,7 +1,8 @@
 """Virtual time and the fast in-memory value links of the twin.
 
-A :class:`VirtualClock` is the one clock of a fast-mode twin run: the scheduler moves it from
-event to event, and every node reads it through the runtime's ``Clock`` protocol.
+A :class:`~vmcbraid.clock.VirtualClock` is the one clock of a fast-mode twin run: the scheduler
+moves it from event to event, and every node reads it through the one
+:class:`~vmcbraid.clock.Clock` protocol.
 
 A :class:`FastLink` is one end of a 3-wire connection, implementing the runtime's
 ``ValueLink`` protocol. What one end sends reaches the other end after ``latency`` seconds
@@ -16,30 +17,9 @@ import random
 from collections import deque
 from dataclasses import dataclass
 
+from ..clock import VirtualClock
 
-class VirtualClock:
-    """Time that only moves when the scheduler says so (seconds, starting at ``start``).
-
-    ``sleep`` advances the clock (for code that sleeps on it directly); the fast-mode scheduler
-    uses :meth:`advance_to` instead and never lets a node sleep.
-    """
-
-    def __init__(self, start: float = 0.0) -> None:
-        self._now = float(start)
-
-    def now(self) -> float:
-        """Current virtual time (seconds)."""
-        return self._now
-
-    def sleep(self, seconds: float) -> None:
-        """Advance the clock by ``seconds`` (nothing else runs meanwhile)."""
-        if seconds > 0:
-            self._now += seconds
-
-    def advance_to(self, t: float) -> None:
-        """Move the clock to ``t`` (never backwards)."""
-        if t > self._now:
-            self._now = float(t)
+__all__ = ["FastLink", "LinkModel", "Transmitter", "VirtualClock"]
 
 
 @dataclass(frozen=True, slots=True)

@@ -21,6 +21,7 @@ from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any, Protocol
 
+from ..clock import Clock
 from ..model.structure import LeafPort
 from ..node import Child, Node, Parent
 from .events import CAPABILITIES
@@ -52,7 +53,7 @@ class Wiring(Protocol):
     name: str
     can: frozenset[str]
     virtual: bool
-    clock: Any
+    clock: Clock
 
     def start(self, module: str, make_node: NodeFactory) -> Node:
         """Boot ``module``'s node (a new module, or one resuming after a crash)."""

@@ -12,9 +12,9 @@ import bisect
 import itertools
 import os
 import threading
-import time
-from collections.abc import Callable, Sequence
+from collections.abc import Sequence
 
+from ..clock import Clock, SystemClock
 from ..model.errors import ConfigError
 from ..telemetry.health import ModuleHealth, ModuleStatus
 from ..telemetry.schema import IterationRecord
@@ -32,7 +32,7 @@ class RecordedStation:
         stale_after: a module is stale when its latest entry is older than this many
             recorded seconds (on top of the ``stale`` flag a station CSV carries).
             Default: 3 times the median interval between a module's entries.
-        clock: monotonic wall clock in seconds (injected for tests).
+        clock: the replay's pace follows its ``monotonic()`` (default the system clock).
 
     Attributes:
         start_time, end_time: station times of the first and last entry (seconds).
@@ -45,7 +45,7 @@ class RecordedStation:
         speed: float = 1.0,
         loop: bool = False,
         stale_after: float | None = None,
-        clock: Callable[[], float] = time.monotonic,
+        clock: Clock | None = None,
     ) -> None:
         if not entries:
             raise ValueError("a recorded station needs at least one entry")
@@ -61,9 +61,9 @@ class RecordedStation:
         self.speed = float(speed)
         self.loop = loop
         self.stale_after = self._default_stale_after() if stale_after is None else float(stale_after)
-        self._clock = clock
+        self._clock = (clock if clock is not None else SystemClock()).monotonic
         self._lock = threading.Lock()
-        self._anchor_wall = clock()
+        self._anchor_wall = self._clock()
         self._anchor_time = self.start_time
         self._paused = False
 
