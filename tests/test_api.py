@@ -16,13 +16,11 @@ from pathlib import Path
 import pytest
 
 import vmcbraid
-from runtime_fixtures import VMCBRAID
+from conftest import EXAMPLES, ROOT, VMCBRAID
 from vmcbraid.cli import main
 from vmcbraid.model import ConfigError, Genome, Solution, Structure
 from vmcbraid.telemetry.schema import RECORD_COLUMNS, STATION_CSV_COLUMNS, TEXT_COLUMNS
 
-ROOT = Path(__file__).resolve().parents[1]
-EXAMPLES = ROOT / "examples"
 SESSION_MARK = "<!-- the notebook session: tests/test_api.py runs this block"
 API_NAMES = [
     "load_structure",
@@ -378,7 +376,7 @@ def test_growth_figure_at_times_and_its_errors(tmp_path):
         assert [p.split("\n")[0] for p in panels] == ["t = 30 s", "t = 100 s", "t = 200 s"]
     with pytest.raises(ConfigError, match=r"growth-RPN1\.csv: the growth figure needs a station CSV"):
         vmcbraid.growth_figure(EXAMPLES / "logs" / "growth-RPN1.csv")
-    with pytest.raises(ConfigError, match=r"^at: expected seconds or mm:ss"):
+    with pytest.raises(ConfigError, match=r"^at: expected seconds, mm:ss or h:mm:ss"):
         vmcbraid.growth_figure(log, at="soon")
 
 

@@ -4,6 +4,7 @@ resume, failed evaluations, the outputs and the check in the asynchronous twin."
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import os
 import random
@@ -17,7 +18,7 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from runtime_fixtures import VMCBRAID
+from conftest import ROOT, VMCBRAID
 from vmcbraid.cli import main
 from vmcbraid.evolve.config import load_evolve_config, parse_evolve_config
 from vmcbraid.evolve.executors import DaskExecutor, PoolExecutor, SerialExecutor
@@ -26,9 +27,9 @@ from vmcbraid.evolve.problem import FAILED, Problem, evaluate
 from vmcbraid.evolve.run import run_search
 from vmcbraid.files import load_genome
 from vmcbraid.model import ConfigError, Genome, Structure
-from vmcbraid.twin.world import Placement, World
+from vmcbraid.model.geometry import Placement
+from vmcbraid.twin.world import World
 
-ROOT = Path(__file__).resolve().parents[1]
 SHELF = ROOT / "examples" / "scenarios" / "shelf.toml"
 OUTPUTS = ("history.csv", "evaluations.csv", "best-genome.toml")
 
@@ -316,8 +317,7 @@ def test_objectives_of_one_upright_module():
     assert v["spread"] == pytest.approx(2 * x)
     assert v["reach"] == pytest.approx(1.0 - x)
     assert v["light"] == 0.0 and v["light_per_module"] == 0.0  # a dark world
-    world.environment.ambient = 0.5
-    world.changed()
+    world.environment = dataclasses.replace(world.environment, ambient=0.5)
     lit = evaluate_objectives(st, world, ["light", "light_per_module"])
     assert lit["light"] > 0.3 and lit["light_per_module"] == lit["light"]
     assert fitness(v, {"reach": 2.0, "height": 1.0}) == pytest.approx(-2.0 * (1.0 - x) + z)

@@ -6,20 +6,21 @@ from __future__ import annotations
 
 import dataclasses
 import random
-from pathlib import Path
 
 import numpy as np
 import pytest
 
+from conftest import ROOT
+from vmcbraid.clock import VirtualClock
 from vmcbraid.model import ConfigError, Genome, RunConstants, Structure, solve, steady_state
+from vmcbraid.model.geometry import Placement
 from vmcbraid.twin.engine import Twin
 from vmcbraid.twin.grow import grow, twin_decisions
-from vmcbraid.twin.links import FastLink, LinkModel, VirtualClock
+from vmcbraid.twin.links import FastLink, LinkModel
 from vmcbraid.twin.linkstate import expected_reading, link_steady_state
 from vmcbraid.twin.scenario import load_scenario, parse_scenario
-from vmcbraid.twin.world import Placement, World
+from vmcbraid.twin.world import World
 
-ROOT = Path(__file__).resolve().parents[1]
 SCENARIOS = ROOT / "examples" / "scenarios"
 NEAR_TIE = 0.005  # shares closer than half a point: link noise decides, not the model
 
@@ -198,10 +199,8 @@ def test_world_adds_modules_with_the_light_of_a_full_recomputation():
         flat.place(dataclasses.replace(p))
     assert any(not np.array_equal(flat.light(m), full.light(m)) for m in g.world.placements)
     # any other change recomputes everything: bending a module moves its children's sensors
-    inc.placements["RPN6"].lean = 60.0
-    inc.changed()
-    full.placements["RPN6"].lean = 60.0
-    full.changed()
+    inc.move("RPN6", lean=60.0)
+    full.move("RPN6", lean=60.0)
     fresh = World(g.world.environment, True)
     for p in inc.placements.values():
         fresh.place(dataclasses.replace(p))
@@ -232,19 +231,29 @@ def test_world_after_a_change_of_light_tests_only_the_changed_rays_with_the_ligh
     world = World(env, True)
     for p in placements:
         world.place(dataclasses.replace(p))
-    lamp = next(iter(env.lamps.values()))
+    lid = next(iter(env.lamps))
     before = {m: world.light(m).copy() for m in world.placements}
+
+    def lamp(**changes):
+        world.environment = world.environment.with_lamp(dataclasses.replace(world.environment.lamps[lid], **changes))
+
     changes = [
-        lambda: setattr(lamp, "position", (lamp.position[0] + 0.7, lamp.position[1] - 0.3, lamp.position[2] + 0.2)),
-        lambda: env.shades.__setitem__("s", Shade("s", (0.3, 0.4, 1.2), (0.0, 1.0, 0.0), (0.5, 0.5), 0.8)),
-        lambda: setattr(env, "ambient", env.ambient + 0.1),
-        lambda: setattr(lamp, "beam_width", 40.0),
-        lambda: setattr(world.placements["RPN6"], "lean", 50.0),
+        lambda: lamp(position=(lamp_at[0] + 0.7, lamp_at[1] - 0.3, lamp_at[2] + 0.2)),
+        lambda: setattr(
+            world,
+            "environment",
+            world.environment.with_shade(Shade("s", (0.3, 0.4, 1.2), (0.0, 1.0, 0.0), (0.5, 0.5), 0.8)),
+        ),
+        lambda: setattr(
+            world, "environment", dataclasses.replace(world.environment, ambient=world.environment.ambient + 0.1)
+        ),
+        lambda: lamp(beam_width=40.0),
+        lambda: world.move("RPN6", lean=50.0),
     ]
+    lamp_at = env.lamps[lid].position
     for change in changes:
         change()
-        world.changed()
-        fresh = World(env, True)
+        fresh = World(world.environment, True)
         for p in world.placements.values():
             fresh.place(dataclasses.replace(p))
         for m in world.placements:
@@ -279,6 +288,48 @@ def test_leaves_that_later_events_name_are_left_free_as_in_the_twin():
     assert twin[0] == "RPN1-2" and twin[-1] == "RPN1-1" and "RPN1-1" not in twin[:-1]
     followed = grow(parse_scenario(text, "reserved.toml"), follow=twin)
     assert all(abs(d.best_share - d.share) <= NEAR_TIE for d in followed.decisions if d.source == "autogrow")
+
+
+def _before_the_lamp_moves(events: str) -> str:
+    """autogrow.toml with ``events`` before its lamp event (at 1800 s)."""
+    text = (SCENARIOS / "autogrow.toml").read_text()
+    assert text.count("[[event]]\nat = 1800.0") == 1
+    return text.replace("[[event]]\nat = 1800.0", events + "[[event]]\nat = 1800.0")
+
+
+def test_unplug_and_replug_change_the_evaluators_structure_and_keep_the_port_as_in_the_twin():
+    """One growth policy: while RPN20 is unplugged, the port it waits at (a replug without a
+    port follows) is taken neither by the evaluator nor by the twin; the unplugged module
+    stands as a root of its own (its leaves get R from its own R0) and goes back at 1000 s."""
+    text = _before_the_lamp_moves(
+        '[[event]]\nat = 200.0\naction = "add_module"\nid = "RPN20"\nlevel = "L1"\nparent = "RPN1-1"\n\n'
+        '[[event]]\nat = 300.0\naction = "unplug"\nmodule = "RPN20"\n\n'
+        '[[event]]\nat = 1000.0\naction = "replug"\nmodule = "RPN20"\n\n'
+    )
+    g = grow(parse_scenario(text, "unplug.toml"))
+    assert [d.module for d in g.decisions if d.port == "RPN1-1"] == ["RPN20"]
+    assert [str(p) for p in g.structure.module("RPN20").parents] == ["RPN1-1"]  # replugged at 1000 s
+    between = [d.port for d in g.decisions if 300.0 < d.time < 1000.0]
+    assert any(p.startswith("RPN20-") for p in between)  # the unplugged module's leaves compete
+    twin = _twin_ports(parse_scenario(text, "unplug.toml"))
+    assert twin.count("RPN1-1") == 1 and twin[1] == "RPN1-1"
+    assert twin[: len(g.ports)] == g.ports  # (the link noise of this plant makes the evaluator's growth clock slow)
+
+
+def test_a_replug_port_is_reserved_by_the_evaluator_too():
+    """A later replug into a named leaf keeps that leaf free in the evaluator, as in the twin."""
+    events = (
+        '[[event]]\nat = 100.0\naction = "add_module"\nid = "RPN21"\nlevel = "L1"\nparent = "RPN1-2"\n\n'
+        '[[event]]\nat = 200.0\naction = "add_module"\nid = "RPN20"\nlevel = "L1"\nparent = "RPN1-1"\n\n'
+        '[[event]]\nat = 300.0\naction = "unplug"\nmodule = "RPN20"\n\n'
+        '[[event]]\nat = 1000.0\naction = "replug"\nmodule = "RPN20"\n'
+    )
+    back = grow(parse_scenario(_before_the_lamp_moves(events + "\n"), "back.toml"))
+    assert "RPN21-1" in [d.port for d in back.decisions if d.time < 1000.0]  # free while RPN20 is out
+    g = grow(parse_scenario(_before_the_lamp_moves(events + 'port = "RPN21-1"\n\n'), "replug.toml"))
+    assert "RPN21-1" not in [d.port for d in g.decisions]
+    assert [str(p) for p in g.structure.module("RPN20").parents] == ["RPN21-1"]
+    assert [str(p) for p in back.structure.module("RPN20").parents] == ["RPN1-1"]
 
 
 def test_the_sun_moves_in_the_evaluators_world_as_in_the_twin():

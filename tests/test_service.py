@@ -14,13 +14,11 @@ from pathlib import Path
 
 import pytest
 
-from conftest import free_port
-from runtime_fixtures import EXAMPLES, VMCBRAID
+from conftest import EXAMPLES, ROOT, VMCBRAID, free_port
 from vmcbraid.cli import main
 from vmcbraid.cli.service import quote
 
 pytestmark = pytest.mark.timeout(120)
-ROOT = Path(__file__).resolve().parents[1]
 SHIPPED = ROOT / "src" / "vmcbraid" / "data" / "systemd"
 EXE = str(Path(sys.executable).parent / "vmcbraid")  # this venv's program: exists, so the analyzer accepts it
 ANALYZER = shutil.which("systemd-analyze")
@@ -109,6 +107,9 @@ def test_shipped_units_are_the_documented_defaults(capsys):
         "/home/pi/vmcbraid-venv/bin/vmcbraid",
     )
     assert station == (SHIPPED / "vmcbraid-station.service").read_text()
+    # each unit's comments speak of its own program: the station's never of "the node"
+    assert "the node" not in station and "the station" in station
+    assert "the station" not in node and "the node: the current iteration" in node
     n = check_keys(node)
     assert n["Service"]["User"] == "pi" and n["Service"]["SupplementaryGroups"] == "gpio spi i2c"
     assert exec_argv(n) == [

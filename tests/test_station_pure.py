@@ -10,25 +10,27 @@ import numpy as np
 import pandas as pd
 import pytest
 
+from conftest import EXAMPLES
 from telemetry_records import make_record
 from vmcbraid.files import load_structure
 from vmcbraid.model import ConfigError, Genome
 from vmcbraid.model.solver import CompiledStructure, solve_arrays
 from vmcbraid.station.advice import rank_from_records
 from vmcbraid.station.connectivity import ConnectivityWatcher, parse_connectivity
-from vmcbraid.station.csvlog import StationCsv, read_latest, station_row
-from vmcbraid.station.health import ModuleHealth
 from vmcbraid.station.inference import compare_connectivity, infer_links, inferred_parents
 from vmcbraid.telemetry.codec import heartbeat_envelope, iteration_envelope
+from vmcbraid.telemetry.health import ModuleHealth
 from vmcbraid.telemetry.schema import (
     RECORD_COLUMNS,
     STATION_CSV_COLUMNS,
     STATION_EXTRA_COLUMNS,
     IterationRecord,
     row_to_record,
+    station_row,
 )
+from vmcbraid.telemetry.stationcsv import StationCsv, read_latest
 
-EXAMPLE = Path(__file__).resolve().parent.parent / "examples" / "paper-five-modules.toml"
+EXAMPLE = EXAMPLES / "paper-five-modules.toml"
 
 # --- health --------------------------------------------------------------------------------
 
@@ -59,6 +61,52 @@ def test_health_state_round_trip_reports_gap_after_station_restart() -> None:
     lines = back.observe(iteration_envelope(make_record("RPN3", "A", 50), 50, 0.0), 9.0)
     assert back.status.gaps == 39
     assert any("while the station was down" in x for x in lines)
+
+
+def test_records_without_message_numbers_are_numbered_by_iteration_within_a_boot() -> None:
+    """The twin's station log and a replayed module CSV have no seq: within a boot an iteration
+    is the message number, so a missing one is a gap; a node resuming from its state file (a
+    new boot, an earlier iteration) is a restart and nothing missed."""
+    h = ModuleHealth.new("RPN1", 0.0)
+    for it, t in ((40, 1.0), (41, 2.0), (44, 3.0)):
+        h.observe_record(make_record(boot_id="A", iteration=it), t)
+    assert h.status.gaps == 2 and h.seq == 4 and h.messages == 3
+    lines = h.observe_record(make_record(boot_id="B", iteration=42), 4.0)  # resumed 2 back
+    assert h.status.restarts == 1 and h.status.gaps == 2 and h.seq == 0
+    assert not any("missed" in x for x in lines)
+    h.observe_record(make_record(boot_id="B", iteration=45), 5.0)
+    assert h.status.gaps == 4 and h.status.last_seen == 5.0
+
+
+def test_the_twin_station_log_writes_the_station_health(tmp_path: Path) -> None:
+    """One rule: the twin's station CSV has the gaps, restarts, stale and retired rows that
+    ModuleHealth gives, and the station's columns and cells."""
+    from vmcbraid.twin.stationlog import TwinStationLog
+
+    path = tmp_path / "station.csv"
+    path.write_text("left over from an earlier run\n")
+    log = TwinStationLog(
+        path,
+        parents=lambda: {"RPN2": ["RPN1-1"]},
+        present=lambda: {"RPN1", "RPN2"},
+        stale_after=2.0,
+        stale_rows_for=3.0,
+    )
+    for t, it in ((0.5, 0), (1.5, 1), (2.5, 4)):  # RPN1: iterations 2 and 3 never arrive
+        log.record(make_record("RPN1", boot_id="A", iteration=it, time=t))
+    log.record(make_record("RPN2", boot_id="C", iteration=0, time=2.6))
+    log.record(make_record("RPN1", boot_id="B", iteration=3, time=3.5))  # a restart
+    log.close(12.0)  # RPN2 sends nothing after 2.6: stale after 4.6, no rows after 7.6
+    df = pd.read_csv(path, dtype={"parents": str}, keep_default_na=False)
+    assert list(df.columns) == STATION_CSV_COLUMNS
+    rpn1 = df[df.module == "RPN1"].set_index("station_time")
+    assert rpn1.loc[3.0, "gaps"] == 2 and rpn1.loc[3.0, "restarts"] == 0
+    assert rpn1.loc[4.0, "restarts"] == 1 and rpn1.loc[4.0, "gaps"] == 2 and rpn1.loc[4.0, "messages"] == 4
+    assert (rpn1["seq"] == "").all()  # the twin has no message numbers
+    rpn2 = df[df.module == "RPN2"].set_index("station_time")
+    assert rpn2.loc[3.0, "parents"] == "RPN1-1" and rpn2.loc[3.0, "stale"] == 0
+    assert rpn2.loc[5.0, "stale"] == 1 and rpn2.index.max() == 7.0  # retired as at a station
+    assert rpn1.loc[6.0, "stale"] == 1 and rpn1.index.max() == 8.0  # silent since 3.5 s: retired after 8.5 s
 
 
 # --- connectivity file -----------------------------------------------------------------------
@@ -230,6 +278,7 @@ def test_csv_rows_read_back_with_pandas_and_survive_a_half_written_line(tmp_path
     rows = [
         station_row(
             r,
+            station_time=100.0,
             parents=["RPN1-1"] if r.module == "RPN2" else [],
             inferred_parents=[],
             last_seen=5.0,
@@ -241,7 +290,7 @@ def test_csv_rows_read_back_with_pandas_and_survive_a_half_written_line(tmp_path
         )
         for r in recs
     ]
-    assert w.write_interval(100.0, rows) == 2
+    assert w.write_interval(rows) == 2
     w.close()
     with open(path, "a") as f:  # a crash in the middle of a row
         f.write("101.000,17650,RPN1,boot-a,")
@@ -252,7 +301,7 @@ def test_csv_rows_read_back_with_pandas_and_survive_a_half_written_line(tmp_path
     assert row_to_record(df.iloc[1].to_dict()) == recs[1]
     # reopening cuts the half row and appends cleanly
     w = StationCsv(path)
-    w.write_interval(102.0, rows[:1])
+    w.write_interval([{**rows[0], "station_time": 102.0}])
     w.close()
     df = pd.read_csv(path)
     assert df["station_time"].tolist() == [100.0, 100.0, 102.0]
@@ -318,11 +367,20 @@ def test_station_next_skips_a_row_no_station_writes(
     hostile = make_record("RPN2", R_in=[0.5, None, None], R=0.5, iteration=4)
     rows = [
         station_row(
-            r, parents=[], inferred_parents=[], last_seen=5.0, stale=False, gaps=0, restarts=0, seq=1, messages=1
+            r,
+            station_time=100.0,
+            parents=[],
+            inferred_parents=[],
+            last_seen=5.0,
+            stale=False,
+            gaps=0,
+            restarts=0,
+            seq=1,
+            messages=1,
         )
         for r in (good, hostile)
     ]
-    w.write_interval(100.0, rows)
+    w.write_interval(rows)
     w.close()
     df = pd.read_csv(path, dtype=str, keep_default_na=False)
     df.loc[1, column] = value  # a hand edit of RPN2's row

@@ -4,27 +4,27 @@ reference solver, the paper's growth decisions, crash/restart, the CLI."""
 from __future__ import annotations
 
 import csv
+import dataclasses
 import json
 import math
 import random
 import subprocess
-import sys
-from pathlib import Path
 
 import numpy as np
 import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
+from conftest import ROOT, VMCBRAID, wait_for
+from vmcbraid.clock import VirtualClock
 from vmcbraid.model import ConfigError, LeafPort, solve
+from vmcbraid.model.geometry import Placement
 from vmcbraid.twin.engine import Twin, reference_structure
-from vmcbraid.twin.links import FastLink, LinkModel, VirtualClock
+from vmcbraid.twin.links import FastLink, LinkModel
 from vmcbraid.twin.scenario import load_scenario, parse_scenario
-from vmcbraid.twin.world import Environment, Lamp, Placement, Shade, World
+from vmcbraid.twin.world import Environment, Lamp, Shade, World
 
-ROOT = Path(__file__).resolve().parent.parent
 SCENARIOS = ROOT / "examples" / "scenarios"
-VMCBRAID = [sys.executable, "-m", "vmcbraid"]
 
 HEADER = """
 format = "vmcbraid.scenario"
@@ -71,8 +71,7 @@ def test_upright_module_arms_read_30_degrees_and_tilting_left_makes_leaf_2_uprig
     w.place(Placement("RPN1"))
     assert w.tilt("RPN1") == pytest.approx((1 - 30 / 180, 1 - 30 / 180))
     assert np.linalg.norm(w.up("RPN1"), axis=1) == pytest.approx([1.0, 1.0])
-    w.placements["RPN1"].lean = 30.0  # towards leaf 1 (left)
-    w.changed()
+    w.move("RPN1", lean=30.0)  # towards leaf 1 (left)
     assert w.tilt("RPN1") == pytest.approx((1 - 60 / 180, 1.0))
 
 
@@ -85,8 +84,7 @@ def test_child_follows_its_arm_and_bending_over_lowers_its_tilt():
     assert pose2.origin == pytest.approx(pos1)
     assert pose2.R[:, 2] == pytest.approx(R1[:, 2])  # the child's stem continues the arm
     assert w.tilt("RPN2") == pytest.approx((1 - 60 / 180, 1.0))
-    w.placements["RPN2"].lean, w.placements["RPN2"].lean_azimuth = 120.0, 90.0
-    w.changed()
+    w.move("RPN2", lean=120.0, lean_azimuth=90.0)
     assert max(w.tilt("RPN2")) < 0.5
 
 
@@ -98,8 +96,7 @@ def test_lamp_on_the_left_lights_the_left_leaf_and_its_lamp_side_photoresistors(
     assert light[0].mean() > light[1].mean() > 0.0
     # the 4 photoresistors of a leaf face different ways: not all read the same
     assert light[0].max() - light[0].min() > 0.1
-    env.lamps["left"].on = False
-    w.changed()
+    w.environment = env.with_lamp(dataclasses.replace(env.lamps["left"], on=False))
     assert w.light("RPN1").max() == 0.0  # no ambient, no lamp: darkness
 
 
@@ -108,19 +105,15 @@ def test_shade_and_self_shading_block_light():
     w = World(env)
     w.place(Placement("RPN1"))
     lit = w.light("RPN1")[0].mean()
-    env.shades["s"] = Shade("s", (-0.8, 0.0, 0.85), (1.0, 0.0, 0.0), (1.0, 1.0))
-    w.changed()
+    w.environment = env.with_shade(Shade("s", (-0.8, 0.0, 0.85), (1.0, 0.0, 0.0), (1.0, 1.0)))
     assert w.light("RPN1")[0].mean() == pytest.approx(0.0)
-    env.shades["s"].opacity = 0.5
-    w.changed()
+    w.environment = w.environment.with_shade(dataclasses.replace(w.environment.shades["s"], opacity=0.5))
     assert w.light("RPN1")[0].mean() == pytest.approx(lit * 0.5)
     # a second module standing between the lamp and RPN1 shades its left leaf
-    del env.shades["s"]
+    w.environment = w.environment.without_shade("s")
     w.place(Placement("block", "L0", position=(-0.6, 0.0, 0.0)))
-    w.changed()
     shaded = w.light("RPN1")[0].mean()
     w.self_shading = False
-    w.changed()
     assert w.light("RPN1")[0].mean() == pytest.approx(lit)
     assert shaded < lit - 0.05
 
@@ -388,12 +381,13 @@ def test_twin_run_json_summary_and_bad_scenario_exit_code(tmp_path):
 
 
 @pytest.mark.timeout(120)
-def test_demo_runs_headless_for_a_bounded_time_and_prints_suggestions():
+def test_demo_runs_headless_for_a_bounded_time_and_prints_suggestions(tmp_path):
     p = subprocess.run(
-        [*VMCBRAID, "demo", "--duration", "6", "--speed", "300", "--port", "0"],
+        [*VMCBRAID, "demo", "--duration", "6", "--speed", "300", "--port", "0", "--no-out"],
         capture_output=True,
         text=True,
         timeout=100,
+        cwd=tmp_path,
     )
     assert p.returncode == 0, p.stderr
     assert "http://127.0.0.1:" in p.stdout
@@ -505,21 +499,29 @@ def test_twin_modules_publish_to_a_station_on_loopback(tmp_path):
 
 
 @pytest.mark.timeout(60)
-def test_demo_serves_the_dashboard_and_stops_cleanly_on_ctrl_c():
+def test_demo_serves_the_dashboard_and_stops_cleanly_on_ctrl_c(tmp_path):
+    """A real SIGINT to a real demo: it said at the start where it writes, and at the end it says
+    the partial run is kept there (summary marked interrupted, the CSVs up to the stop)."""
     import signal
     import urllib.request
 
     p = subprocess.Popen(
-        [*VMCBRAID, "demo", "--port", "0", "--speed", "100"], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True
+        [*VMCBRAID, "demo", "--port", "0", "--speed", "100"],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+        cwd=tmp_path,
     )
     try:
-        url = None
+        url = folder = None
         for line in p.stdout:
+            if "writing the run to " in line:
+                folder = line.split("writing the run to ")[1].split("/ ")[0]
             if "live dashboard on " in line:
                 url = line.split("live dashboard on ")[1].split()[0]
             if "suggestion: grow at" in line:
                 break
-        assert url is not None
+        assert url is not None and folder is not None and folder.startswith("runs/demo-")
         with urllib.request.urlopen(url, timeout=10) as r:
             assert r.status == 200 and "vmc-braid" in r.read().decode()
         p.send_signal(signal.SIGINT)
@@ -529,6 +531,11 @@ def test_demo_serves_the_dashboard_and_stops_cleanly_on_ctrl_c():
             p.kill()
     assert p.returncode == 0, err
     assert "stopped" in out and "Traceback" not in err
+    assert f"the run is kept in {folder}/; open it with" in out
+    summary = json.loads((tmp_path / folder / "summary.json").read_text())
+    assert summary["interrupted"] is True
+    rows = list(csv.DictReader((tmp_path / folder / "station.csv").open()))
+    assert rows and float(rows[-1]["station_time"]) <= summary["time"] + 1.0
 
 
 def test_autogrow_max_depth_and_remove_module():
@@ -579,7 +586,7 @@ def test_twin_without_link_noise_conserves_resource_and_stays_in_range(n, seed):
 @pytest.mark.slow
 @pytest.mark.timeout(120)
 def test_twin_run_publishes_to_a_station_listen_process_that_advises_the_same_leaf(tmp_path):
-    from stationproc import Proc, wait_for
+    from stationproc import Proc
     from vmcbraid.cli._twinstation import free_tcp_port
 
     port = free_tcp_port()

@@ -15,7 +15,6 @@ bad). A new format adds one entry here (or calls :func:`add_format` before ``che
 from __future__ import annotations
 
 import argparse
-import json
 import math
 import os
 import re
@@ -24,6 +23,7 @@ from collections.abc import Callable
 from pathlib import Path
 
 from ..model import ConfigError
+from ..model.words import count
 
 Checker = Callable[[Path], str]
 """Takes the path of a file of its kind; returns a one-line summary or raises ConfigError."""
@@ -41,7 +41,8 @@ def _structure(path: Path) -> str:
 
     st, c = load_structure(path)
     _warn(leaves_warning(st.free_leaf_count(), c.sigma), path)
-    return f"structure, {len(st)} modules, {st.free_leaf_count()} free leaves, sigma = {c.sigma:g}"
+    leaves = count(st.free_leaf_count(), "free leaf", "free leaves")
+    return f"structure, {count(len(st), 'module')}, {leaves}, sigma = {c.sigma:g}"
 
 
 def _wiring(path: Path) -> str:
@@ -57,7 +58,8 @@ def _scenario(path: Path) -> str:
     sc = load_scenario(path)
     for w in sc.warnings:
         _warn(w)
-    return f"scenario {sc.name!r}, {len(sc.modules)} modules, {len(sc.events)} events, {sc.duration:g} s, {sc.wiring} wiring"
+    parts = f"{count(len(sc.modules), 'module')}, {count(len(sc.events), 'event')}"
+    return f"scenario {sc.name!r}, {parts}, {sc.duration:g} s, {sc.wiring} wiring"
 
 
 def _connectivity(path: Path) -> str:
@@ -85,7 +87,7 @@ def _state(path: Path) -> str:
 def _slots(path: Path) -> str:
     from ..views.slots import load_slots
 
-    return f"slots, {len(load_slots(path))} slots"
+    return f"slots, {count(len(load_slots(path)), 'slot')}"
 
 
 def _evolve(path: Path) -> str:
@@ -95,18 +97,19 @@ def _evolve(path: Path) -> str:
     n = len(cfg.searched)
     # pycma's own default population when the config names none: 4 + floor(3 ln n)
     pop = cfg.population if cfg.population is not None else f"{4 + int(3 * math.log(max(n, 1)))} (CMA-ES's default)"
-    parts = [f"evolve config {cfg.name!r}, {n} parameters searched"]
+    parts = [f"evolve config {cfg.name!r}, {count(n, 'parameter')} searched"]
     if cfg.generations:
-        parts.append(f"{cfg.generations} generations of {pop}")
+        parts.append(f"{count(cfg.generations, 'generation')} of {pop}")
     if cfg.map is not None:
         cells = "x".join(str(d.cells) for d in cfg.map.descriptors)
         axes = ", ".join(d.name for d in cfg.map.descriptors)
-        parts.append(f"a map of {cells} cells over {axes}, {cfg.map.iterations} iterations")
+        parts.append(f"a map of {cells} cells over {axes}, {count(cfg.map.iterations, 'iteration')}")
     if cfg.front is not None:
         parts.append(
-            f"a front of {', '.join(cfg.front.objectives)}, {cfg.front.generations} generations of {cfg.front.population}"
+            f"a front of {', '.join(cfg.front.objectives)}, {count(cfg.front.generations, 'generation')} "
+            f"of {cfg.front.population}"
         )
-    parts.append(f"{cfg.rooms.heldout} held-out rooms")
+    parts.append(f"{count(cfg.rooms.heldout, 'held-out room')}")
     return ", ".join(parts)
 
 
@@ -132,7 +135,7 @@ def _log(path: Path) -> str:
     from ..views.logs import read_log
 
     log = read_log(path)
-    return f"{log.kind} log, {len(log.entries)} rows, modules {', '.join(log.modules)}"
+    return f"{log.kind} log, {count(len(log.entries), 'row')}, {'module' if len(log.modules) == 1 else 'modules'} {', '.join(log.modules)}"
 
 
 CHECKERS: dict[str, Checker] = {
@@ -178,7 +181,7 @@ def register(sub: argparse._SubParsersAction) -> None:
 
 def kind_of(path: Path, text: str) -> str:
     """The format kind of a file's text: its ``format`` key, or ``log`` for a module/station CSV."""
-    from ..model.reader import format_of, read_json, read_toml
+    from ..model.reader import format_of, read_json, read_json_lines, read_toml
 
     head = text.lstrip()
     if head.startswith("{"):
@@ -186,8 +189,8 @@ def kind_of(path: Path, text: str) -> str:
             kind = format_of(read_json(text, str(path)).data)  # a JSON file (node state)
         except ConfigError as whole:
             try:  # a recording: JSON lines, the first one its header
-                kind = format_of(json.loads(head.split("\n", 1)[0]))
-            except (ValueError, AttributeError, RecursionError):
+                kind = next((format_of(d) for _, d in read_json_lines(head.split("\n", 1)[0], str(path))), None)
+            except ConfigError:
                 kind = None
             if kind != "recording":
                 raise whole from None

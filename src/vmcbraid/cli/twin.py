@@ -107,6 +107,9 @@ def register(sub: argparse._SubParsersAction) -> None:
     )
     ls.add_argument("--json", action="store_true", help="print one JSON object (scenarios and genomes)")
     ls.set_defaults(handler=list_builtin)
+    from . import _calibrate
+
+    _calibrate.register(tsub)
     p.set_defaults(handler=lambda args: (p.print_help(), 2)[1])
 
 
@@ -224,7 +227,7 @@ def run(args: argparse.Namespace) -> int:
             on_event=on_event,
         )
         if station is not None:
-            station.run_clock = twin.now
+            station.run_clock = twin.clock
         if server is not None:
             world_log.target = twin.world_log  # the 3D tab's world
         if server is not None:

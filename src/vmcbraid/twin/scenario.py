@@ -23,10 +23,10 @@ from ..model.genome import DEFAULT_WAIT_MAX, DEFAULT_WAIT_MIN, leaves_warning
 from ..model.ids import check_module_id
 from ..model.reader import Document, Table, found, path_of, read_toml, short
 from ..model.structure import LEVELS, LeafPort
-from .events import EVENTS
+from .environment import Environment, Lamp, Shade
+from .events import EVENTS, Event
 from .links import LinkModel
 from .sun import Sun
-from .world import Environment, Lamp, Shade
 
 SCENARIO_FORMAT_VERSION = 1
 DEFAULT_WAIT = (DEFAULT_WAIT_MIN, DEFAULT_WAIT_MAX)  # seconds between iterations when the scenario gives no wait bounds
@@ -60,25 +60,6 @@ class ModuleDecl:
     turn: float = 0.0
 
 
-@dataclass(slots=True)
-class Event:
-    """A timed event.
-
-    Attributes:
-        index: position in the file (0-based), used in messages as ``event[index]``.
-        at: virtual time (seconds from the start).
-        action: one of :data:`ACTIONS`.
-        params: the action's keys (validated).
-        label: short name shown in summaries (e.g. the paper's state "A").
-    """
-
-    index: int
-    at: float
-    action: str
-    params: dict[str, Any]
-    label: str = ""
-
-
 @dataclass(frozen=True, slots=True)
 class AutoGrow:
     """Auto-grow: add a module at the suggested leaf once the suggestion is stable.
@@ -107,11 +88,28 @@ class AutoGrow:
 
 
 @dataclass(frozen=True, slots=True)
+class Photoresistor:
+    """How a leaf's 4 photoresistors really respond, against the calibration the node uses:
+    ``raw = dark + offset + gain·level·(bright − dark)`` per sensor (the node still calibrates
+    with its ``dark`` and ``bright``, so a gain of 0.8 reads 80 % of the light). The default,
+    gain 1 and offset 0, is a perfectly calibrated sensor."""
+
+    gain: tuple[float, float, float, float] = (1.0, 1.0, 1.0, 1.0)
+    offset: tuple[float, float, float, float] = (0.0, 0.0, 0.0, 0.0)
+
+
+@dataclass(frozen=True, slots=True)
 class SensorModel:
-    """Sensor noise: ``light_noise`` on each raw ADC fraction, ``accel_noise`` in g per axis."""
+    """Sensor noise: ``light_noise`` on each raw ADC fraction, ``accel_noise`` in g per axis;
+    ``photoresistors``: per leaf port (``RPN1-2``), a response other than the calibrated one."""
 
     light_noise: float = 0.004
     accel_noise: float = 0.01
+    photoresistors: Mapping[str, Photoresistor] = field(default_factory=dict)
+
+    def photoresistor(self, port: str) -> Photoresistor | None:
+        """The response of the leaf port's sensors (None: calibrated exactly)."""
+        return self.photoresistors.get(port)
 
 
 @dataclass(slots=True)
@@ -278,11 +276,30 @@ def _link(t: Table) -> LinkModel:
     )
 
 
+GAIN_LIMIT = 10.0
+"""The largest photoresistor gain a scenario may give (``sensors.photoresistor.PORT.gain``)."""
+
+
 def _sensors(t: Table) -> SensorModel:
-    t.only({"light_noise", "accel_noise"})
+    t.only({"light_noise", "accel_noise", "photoresistor"})
+    responses: dict[str, Photoresistor] = {}
+    if "photoresistor" in t:
+        pt = t.table("photoresistor")
+        for port in pt:
+            try:
+                LeafPort.parse(port)
+            except StructureError as exc:
+                raise pt.error(f"the key must be a leaf port: {exc.message}", port) from None
+            lt = pt.table(port)
+            lt.only({"gain", "offset"})
+            responses[port] = Photoresistor(
+                gain=lt.numbers("gain", 4, (1.0,) * 4, low=0.0, high=GAIN_LIMIT, low_open=True),  # type: ignore[arg-type]
+                offset=lt.numbers("offset", 4, (0.0,) * 4, low=-1.0, high=1.0),  # type: ignore[arg-type]
+            )
     return SensorModel(
         light_noise=t.number("light_noise", 0.004, low=0.0, high=0.5),
         accel_noise=t.number("accel_noise", 0.01, low=0.0, high=0.5),
+        photoresistors=responses,
     )
 
 
@@ -408,23 +425,24 @@ def _sun(t: Table, duration: float) -> Sun:
 
 def _environment(t: Table, duration: float = 1.0) -> tuple[Environment, bool]:
     t.only({"ambient", "self_shading", "lamp", "shade", "sun"})
-    env = Environment(ambient=t.number("ambient", 0.0, low=0.0, high=LAMP_LIMIT))
-    if "sun" in t:
-        env.sun = _sun(t.table("sun"), duration)
+    ambient = t.number("ambient", 0.0, low=0.0, high=LAMP_LIMIT)
+    sun = _sun(t.table("sun"), duration) if "sun" in t else None
     self_shading = t.boolean("self_shading", True)
+    lamps: dict[str, Lamp] = {}
     for lt in t.tables("lamp", high=1000):
         lt.only({"id", "position", "direction", "intensity", "beam_width", "on"})
         lamp = _lamp(lt)
-        if lamp.id in env.lamps:
+        if lamp.id in lamps:
             raise lt.error(f"lamp {lamp.id!r} is defined twice", "id")
-        env.lamps[lamp.id] = lamp
+        lamps[lamp.id] = lamp
+    shades: dict[str, Shade] = {}
     for st in t.tables("shade", high=1000):
         st.only({"id", "center", "normal", "size", "opacity"})
         shade = _shade(st)
-        if shade.id in env.shades:
+        if shade.id in shades:
             raise st.error(f"shade {shade.id!r} is defined twice", "id")
-        env.shades[shade.id] = shade
-    return env, self_shading
+        shades[shade.id] = shade
+    return Environment(ambient, lamps, shades, sun), self_shading
 
 
 def _placement_keys(t: Table) -> dict[str, Any]:

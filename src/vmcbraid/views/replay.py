@@ -12,13 +12,14 @@ import bisect
 import itertools
 import os
 import threading
-import time
-from collections.abc import Callable, Sequence
+from collections.abc import Sequence
 
+from ..clock import Clock, SystemClock
 from ..model.errors import ConfigError
+from ..telemetry.health import ModuleHealth, ModuleStatus
 from ..telemetry.schema import IterationRecord
 from .logs import LogEntry, read_log
-from .view import ModuleStatus, StationSnapshot
+from .view import StationSnapshot
 
 
 class RecordedStation:
@@ -31,7 +32,7 @@ class RecordedStation:
         stale_after: a module is stale when its latest entry is older than this many
             recorded seconds (on top of the ``stale`` flag a station CSV carries).
             Default: 3 times the median interval between a module's entries.
-        clock: monotonic wall clock in seconds (injected for tests).
+        clock: the replay's pace follows its ``monotonic()`` (default the system clock).
 
     Attributes:
         start_time, end_time: station times of the first and last entry (seconds).
@@ -44,7 +45,7 @@ class RecordedStation:
         speed: float = 1.0,
         loop: bool = False,
         stale_after: float | None = None,
-        clock: Callable[[], float] = time.monotonic,
+        clock: Clock | None = None,
     ) -> None:
         if not entries:
             raise ValueError("a recorded station needs at least one entry")
@@ -60,9 +61,9 @@ class RecordedStation:
         self.speed = float(speed)
         self.loop = loop
         self.stale_after = self._default_stale_after() if stale_after is None else float(stale_after)
-        self._clock = clock
+        self._clock = (clock if clock is not None else SystemClock()).monotonic
         self._lock = threading.Lock()
-        self._anchor_wall = clock()
+        self._anchor_wall = self._clock()
         self._anchor_time = self.start_time
         self._paused = False
 
@@ -149,25 +150,14 @@ class RecordedStation:
                 restarts=st.restarts,
                 boot_id=st.boot_id or entry.record.boot_id,
             )
-        # a module CSV or a recording without status: count gaps and restarts ourselves
-        gaps = restarts = 0
-        prev: IterationRecord | None = None
+        # a module CSV or a recording without status: the station's health rule, records
+        # numbered within a boot by their iterations (a module CSV has no message numbers)
+        health = ModuleHealth.new(module, self._entries[upto[0]].station_time)
         for i in upto:
-            r = self._entries[i].record
-            if prev is not None:
-                if r.boot_id != prev.boot_id:
-                    restarts += 1
-                elif r.iteration > prev.iteration + 1:
-                    gaps += r.iteration - prev.iteration - 1
-            prev = r
-        return ModuleStatus(
-            module=module,
-            last_seen=entry.station_time,
-            stale=too_old,
-            gaps=gaps,
-            restarts=restarts,
-            boot_id=entry.record.boot_id,
-        )
+            e = self._entries[i]
+            health.observe_record(e.record, e.station_time)
+        health.status.stale = too_old
+        return health.status
 
     def history(self, module: str, limit: int = 600) -> list[IterationRecord]:
         """The module's records up to :meth:`now`, oldest first, one per iteration."""
