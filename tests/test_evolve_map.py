@@ -16,7 +16,7 @@ from pathlib import Path
 import pandas as pd
 import pytest
 
-from runtime_fixtures import VMCBRAID
+from conftest import VMCBRAID
 from vmcbraid.cli import main
 from vmcbraid.evolve.config import load_evolve_config, parse_evolve_config
 from vmcbraid.evolve.executors import DaskExecutor, PoolExecutor, SerialExecutor

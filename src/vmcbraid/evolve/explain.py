@@ -284,9 +284,7 @@ def explain_figure(cfg: EvolveConfig, info: dict[str, Any], scenes: dict[str, An
             if obj and obj.get("mean") is not None
             else f"held-out fitness {f.get('fitness')}"
         )
-        ax.set_title(
-            f"{name} genome, in the scenario's room: {len(sc.modules)} modules; {what}", loc="left", fontsize=9
-        )
+        ax.set_title(f"{name} genome in the scenario's room, {len(sc.modules)} modules\n{what}", loc="left", fontsize=9)
         ax.set_xlabel("x (m)")
         ax.set_ylabel("z, height (m)")
     pad = 0.3
