@@ -172,8 +172,11 @@ def test_a_map_killed_with_sigkill_and_resumed_equals_an_uninterrupted_one(tmp_p
         time.sleep(0.02)
     os.killpg(p.pid, signal.SIGKILL)
     p.wait(timeout=30)
-    saved = len(hist.read_text().splitlines()) - 1
-    assert json.loads((tmp_path / "o" / "checkpoint.json").read_text())["kind"] == "map-elites"
+    checkpoint = json.loads((tmp_path / "o" / "checkpoint.json").read_text())
+    assert checkpoint["kind"] == "map-elites"
+    # the checkpoint is written last: a kill between the outputs and it leaves one iteration more in history.csv
+    saved = len(checkpoint["iterations"])
+    assert saved <= len(hist.read_text().splitlines()) - 1 <= saved + 1
     p = start(tmp_path / "o")
     assert p.wait(timeout=300) == 0, p.stderr.read()
     assert files(tmp_path / "o", MAP_OUT) == want, f"killed after {saved} iterations"

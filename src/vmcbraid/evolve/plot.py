@@ -198,16 +198,13 @@ def _report_panel(ax: Any, rep: dict[str, Any], weights: dict[str, float], rooms
     ax.grid(alpha=0.3, axis="y")
 
 
-def _read_json(path: Path) -> dict[str, Any]:
-    from ..files import read_text
-
-    try:
-        data = json.loads(read_text(path))
-    except ValueError as exc:
-        raise ConfigError(f"not JSON ({exc})", source=str(path)) from None
-    if not isinstance(data, dict):
-        raise ConfigError("expected a JSON object", source=str(path))
-    return data
+def _read_summary(path: Path, kind: str, command: str) -> dict[str, Any]:
+    """A search's summary.json through the one reader, checked to be ``command``'s."""
+    if not path.is_file():
+        raise ConfigError(
+            f"no summary.json here; expected the --out folder of `vmcbraid evolve {command}`", source=str(path.parent)
+        )
+    return dict(read_json(read_text(path), str(path), kind, (1,)).data)
 
 
 def map_figure(out_dir: str | os.PathLike[str], title: str | None = None) -> Any:
@@ -222,9 +219,7 @@ def map_figure(out_dir: str | os.PathLike[str], title: str | None = None) -> Any
     import pandas as pd
 
     d = Path(out_dir)
-    info = _read_json(d / "summary.json")
-    if info.get("format") != "vmcbraid.evolve-map-summary":
-        raise ConfigError("not the summary of `vmcbraid evolve map`", source=str(d / "summary.json"))
+    info = _read_summary(d / "summary.json", "evolve-map-summary", "map")
     df = pd.read_csv(d / "archive.csv")
     desc = info["descriptors"]
     weights = info.get("weights") or {}
@@ -300,9 +295,7 @@ def front_figure(out_dir: str | os.PathLike[str], title: str | None = None) -> A
     from .objectives import quantity
 
     d = Path(out_dir)
-    info = _read_json(d / "summary.json")
-    if info.get("format") != "vmcbraid.evolve-front-summary":
-        raise ConfigError("not the summary of `vmcbraid evolve front`", source=str(d / "summary.json"))
+    info = _read_summary(d / "summary.json", "evolve-front-summary", "front")
     names = [o["name"] for o in info["objectives"]]
     front = pd.read_csv(d / "front.csv")
     every = pd.read_csv(d / "evaluations.csv")
