@@ -27,6 +27,8 @@ def test_examples_are_the_package_data_not_a_copy():
     assert (ROOT / "examples" / "scenarios").resolve() == (DATA / "scenarios").resolve()
     assert (ROOT / "examples" / "genome-paper.toml").resolve() == (DATA / "genome-paper.toml").resolve()
     assert (ROOT / "examples" / "evolve").resolve() == (DATA / "evolve").resolve()
+    for name in ("paper-five-modules", "two-parents", "cycle"):
+        assert (ROOT / "examples" / f"{name}.toml").resolve() == (DATA / "structures" / f"{name}.toml").resolve()
     assert builtin_config_names() == sorted(p.stem for p in (ROOT / "examples" / "evolve").glob("*.toml"))
     assert "reach" in builtin_config_names()
     assert {"characterisation", "interactive-growth", "autogrow"} <= set(builtin_scenario_names())
@@ -252,3 +254,58 @@ def test_wheel_installed_outside_the_checkout_runs_a_builtin_scenario(tmp_path):
     assert r.returncode == 0, r.stderr
     info = json.loads(r.stdout)
     assert info["evaluations"] == 5 and info["failed"] == 0 and (run_dir / "tiny" / "best-genome.toml").exists()
+
+
+def test_builtin_structures_and_genomes_by_name(tmp_path, monkeypatch):
+    from vmcbraid.files import builtin_files, load_genome, load_structure, resolve_file
+
+    monkeypatch.chdir(tmp_path)  # nothing relative to the checkout
+    assert list(builtin_files("structure")) == ["cycle", "paper-five-modules", "two-parents"]
+    assert list(builtin_files("genome")) == ["paper"]
+    st, _ = load_structure("paper-five-modules")
+    assert len(st) == 5 and st.free_leaf_count() == 6
+    assert load_genome("paper") == Genome.PAPER
+    (tmp_path / "paper").write_text("a file wins")
+    assert resolve_file("paper", "genome") == Path("paper")
+    with pytest.raises(ConfigError, match=r"nosuch: file not found; .*built-in structure \(cycle, paper-five-modules"):
+        load_structure("nosuch")
+    r = subprocess.run(VMCBRAID + ["solve", "--list", "--json"], capture_output=True, text=True, timeout=60)
+    doc = json.loads(r.stdout)
+    assert [s["name"] for s in doc["structures"]] == ["cycle", "paper-five-modules", "two-parents"]
+    assert doc["structures"][1]["modules"] == 5 and doc["genomes"][0]["name"] == "paper"
+
+
+def _without(package: str, argv: list[str], cwd: Path) -> subprocess.CompletedProcess[str]:
+    """``vmcbraid ARGV`` in a Python where ``package`` cannot be imported (as without its extra)."""
+    code = f"import sys; sys.modules[{package!r}] = None\nfrom vmcbraid.cli import main\nraise SystemExit(main({argv!r}))\n"
+    return subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120, cwd=cwd)
+
+
+@pytest.mark.parametrize(
+    "package, argv, extra",
+    [
+        ("cma", ["evolve", "run", "reach", "--out", "r"], "evolve"),
+        ("astral", ["twin", "run", "window-summer", "--out", "r"], "twin"),
+        ("astral", ["demo", "--scenario", "window-winter", "--out", "r", "--no-dashboard"], "twin"),
+        ("matplotlib", ["plot", "evolution", "r", "-o", "r/e.png"], "evolve"),
+        ("zmq", ["keys", "new", "station", "--dir", "r"], "station"),
+        ("dash", ["station", "listen", "--dashboard", "--csv", "r/station.csv"], "station"),
+    ],
+)
+def test_a_command_checks_its_extras_before_it_creates_anything(tmp_path, package, argv, extra):
+    r = _without(package, argv, tmp_path)
+    assert r.returncode == 2 and "Traceback" not in r.stderr, r.stderr
+    line = r.stderr.strip()
+    assert line.count("\n") == 0 and f"'{package}'" in line and f"pip install 'vmc-braid[{extra}]'" in line, line
+    assert r.stdout == "" and not (tmp_path / "r").exists()
+
+
+def test_twin_list_marks_the_scenarios_an_extra_is_missing_for(tmp_path):
+    r = _without("astral", ["twin", "list", "--json"], tmp_path)
+    assert r.returncode == 0, r.stderr
+    doc = {s["name"]: s for s in json.loads(r.stdout)["scenarios"]}
+    assert doc["window-summer"]["missing"] == ["astral"] and doc["window-summer"]["extra"] == "twin"
+    assert doc["interactive-growth"]["missing"] == [] and doc["interactive-growth"]["extra"] is None
+    r = _without("astral", ["twin", "list"], tmp_path)
+    marked = [ln.split()[0] for ln in r.stdout.splitlines() if "[needs astral: pip install 'vmc-braid[twin]']" in ln]
+    assert marked == ["window-summer", "window-winter"]

@@ -114,19 +114,65 @@ def read_text(path: str | os.PathLike[str], max_bytes: int = MAX_CONFIG_BYTES) -
         ) from None
 
 
+BUILTIN_FILES = {
+    "structure": (("data", "structures"), "", "vmcbraid solve --list"),
+    "genome": (("data",), "genome-", "vmcbraid solve --list"),
+}
+"""Built-in files by kind: their package folder, the prefix of their file names and the
+command that lists them (``data/structures/NAME.toml``, ``data/genome-NAME.toml``)."""
+
+
+def builtin_files(kind: str) -> dict[str, Traversable]:
+    """The built-in files of ``kind`` (``structure``, ``genome``) by name, sorted."""
+    folder_parts, prefix, _ = BUILTIN_FILES[kind]
+    folder = package_folder(*folder_parts)
+    if not folder.is_dir():
+        return {}
+    found = {
+        p.name[len(prefix) : -len(".toml")]: p
+        for p in folder.iterdir()
+        if p.name.startswith(prefix) and p.name.endswith(".toml") and p.is_file()
+    }
+    return dict(sorted(found.items()))
+
+
+def resolve_file(arg: str | os.PathLike[str], kind: str) -> Path:
+    """The file ``arg`` names: an existing file (a file always wins), else the built-in
+    ``kind`` file of that plain name (no folder, no ``.toml``), e.g. ``paper-five-modules``.
+
+    Raises:
+        ConfigError: neither; the message lists the built-in names.
+    """
+    files = builtin_files(kind)
+    path, name, names = builtin_choice(arg, _Names(files))
+    if path is not None:
+        return path
+    if name is not None:
+        return Path(str(files[name]))
+    listing = BUILTIN_FILES[kind][2]
+    raise ConfigError(
+        f"file not found; expected a {kind} file or the name of a built-in {kind} "
+        f"({', '.join(names) or 'none'}; see '{listing}')",
+        source=os.fspath(arg),
+    )
+
+
 def load_genome(path: str | os.PathLike[str]) -> Genome:
-    """Load a genome TOML file (format ``vmcbraid.genome``)."""
-    return Genome.from_toml(read_text(path), source=str(path))
+    """Load a genome TOML file (format ``vmcbraid.genome``), or a built-in genome by name (``paper``)."""
+    p = resolve_file(path, "genome")
+    return Genome.from_toml(read_text(p), source=str(p))
 
 
 def load_structure(path: str | os.PathLike[str]) -> tuple[Structure, RunConstants]:
-    """Load a structure TOML file and its optional ``[constants]`` table.
+    """Load a structure TOML file and its optional ``[constants]`` table, or a built-in
+    structure by name (``paper-five-modules``, ``two-parents``, ``cycle``).
 
     What ``[constants]`` does not give follows the one default rule of docs/model.md
     (σ = 1/16, from L_max = 16); :func:`vmcbraid.model.genome.leaves_warning` says when the
     structure has more free leaves than that.
     """
-    return parse_structure(read_text(path), source=str(path))
+    p = resolve_file(path, "structure")
+    return parse_structure(read_text(p), source=str(p))
 
 
 def load_experiment(path: str | os.PathLike[str]) -> Experiment:
@@ -206,13 +252,22 @@ def builtin_names(folder: Traversable) -> list[str]:
     return sorted(p.name[: -len(".toml")] for p in folder.iterdir() if p.name.endswith(".toml") and p.is_file())
 
 
-def builtin_choice(arg: str | os.PathLike[str], folder: Traversable) -> tuple[Path | None, str | None, list[str]]:
+class _Names:
+    """The names of built-in files already listed (for :func:`builtin_choice`)."""
+
+    def __init__(self, files: dict[str, Traversable]) -> None:
+        self.names = list(files)
+
+
+def builtin_choice(
+    arg: str | os.PathLike[str], folder: Traversable | _Names
+) -> tuple[Path | None, str | None, list[str]]:
     """How a command-line argument names a file: ``(path, None, names)`` when it is an
     existing file (a file always wins), ``(None, name, names)`` when it is a plain name (no
     folder, no ``.toml``) of a built-in file in ``folder``, else ``(None, None, names)``;
     ``names`` are the built-in ones, for the error."""
     text = os.fspath(arg)
-    names = builtin_names(folder)
+    names = folder.names if isinstance(folder, _Names) else builtin_names(folder)
     if Path(text).exists():
         return Path(text), None, names
     plain = os.sep not in text and "/" not in text and not text.endswith(".toml")

@@ -17,9 +17,10 @@ import os
 import signal
 import sys
 import threading
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 
 from .. import __version__
+from ..extras import DISTRIBUTION, extra_for, require
 from ..hardware.interfaces import HardwareError
 from ..model import ConfigError
 from . import check as _check
@@ -33,25 +34,7 @@ from . import solve as _solve
 from . import station as _station
 from . import twin as _twin
 from ._args import Parser, examples, parse_args
-
-# optional packages and the extra of pyproject.toml that brings each
-_EXTRAS = {
-    "gpiozero": "pi",
-    "smbus2": "pi",
-    "zmq": "station",
-    "pandas": "station",
-    "matplotlib": "station",
-    "dash": "station",
-    "dash_cytoscape": "station",
-    "plotly": "station",
-    "waitress": "station",
-    "trimesh": "station",
-    "astral": "twin",
-    "cma": "evolve",
-    "distributed": "evolve",
-    "scipy": "calibrate",
-    "threadpoolctl": "calibrate",
-}
+from ._serve import DASHBOARD
 
 _COMMANDS = [_solve, _check, _node, _station, _keys, _plot, _export, _twin, _demo, _evolve]
 
@@ -143,6 +126,34 @@ EXAMPLES: dict[tuple[str, ...], list[str]] = {
 }
 """The examples each main command's ``--help`` ends with (as a user types them)."""
 
+_DASHBOARD = DASHBOARD
+
+
+def _node_run_needs(a: argparse.Namespace) -> tuple[str, ...]:
+    return ("gpiozero",) + (() if a.mock else ("smbus2",)) + (("zmq",) if a.station else ())
+
+
+NEEDS: dict[tuple[str, ...], tuple[Callable[[argparse.Namespace], Sequence[str]], str]] = {
+    ("node", "run"): (_node_run_needs, "pi"),
+    ("node", "calibrate"): (lambda a: ("gpiozero",) if a.mock else ("gpiozero", "smbus2"), "pi"),
+    ("node", "selftest"): (lambda a: ("gpiozero",) if a.mock else ("gpiozero", "smbus2"), "pi"),
+    ("node", "pinout"): (lambda a: ("gpiozero",), "pi"),
+    ("station", "listen"): (lambda a: ("zmq", *(_DASHBOARD if a.dashboard else ())), "station"),
+    ("station", "next"): (lambda a: ("zmq",) if a.endpoint else (), "station"),
+    ("station", "dashboard"): (lambda a: _DASHBOARD, "station"),
+    ("keys",): (lambda a: ("zmq",), "station"),
+    ("plot", "module"): (lambda a: ("matplotlib",), "station"),
+    ("plot", "growth"): (lambda a: ("matplotlib",), "station"),
+    ("plot", "evolution"): (lambda a: ("matplotlib", "pandas"), "evolve"),
+    ("export",): (lambda a: () if str(a.output).lower().endswith((".graphml", ".json")) else ("trimesh",), "station"),
+    ("twin", "run"): (lambda a: (*(_DASHBOARD if a.dashboard else ()), *(("zmq",) if a.station else ())), "station"),
+    ("evolve", "run"): (lambda a: ("cma", *(("distributed",) if a.scheduler else ())), "evolve"),
+}
+"""What each command imports beyond the core (import names, from its options) and the extra
+that brings it: checked before the command runs, so it creates nothing it cannot finish
+(:func:`vmcbraid.extras.require`). What a scenario needs (the sun: astral) is checked by the
+commands that run one, once it is read."""
+
 
 def _subparser(parser: argparse.ArgumentParser, path: tuple[str, ...]) -> argparse.ArgumentParser:
     """The parser of ``vmcbraid PATH...`` (e.g. ``("twin", "run")``)."""
@@ -169,6 +180,8 @@ def build_parser() -> argparse.ArgumentParser:
     for path, commands in EXAMPLES.items():
         p = _subparser(parser, path)
         p.epilog = examples(*commands, before=p.epilog or "")
+    for path, (needs, extra) in NEEDS.items():
+        _subparser(parser, path).set_defaults(needs=needs, needs_extra=extra, command_path=" ".join(path))
     return parser
 
 
@@ -222,6 +235,9 @@ def main(argv: Sequence[str] | None = None) -> int:
         until_stopped = until_stopped(args)
     timer = _arm_run_for() if argv is None and until_stopped else None
     try:
+        needs = getattr(args, "needs", None)
+        if needs is not None:
+            require(needs(args), args.command_path, prefer=args.needs_extra)
         return int(args.handler(args) or 0)
     except ConfigError as exc:
         print(f"vmcbraid: error: {exc}", file=sys.stderr)
@@ -230,12 +246,14 @@ def main(argv: Sequence[str] | None = None) -> int:
         print(f"vmcbraid: error: hardware: {exc}", file=sys.stderr)
         return 3
     except ModuleNotFoundError as exc:
-        extra = _EXTRAS.get((exc.name or "").split(".")[0])
+        # a package the command's NEEDS did not name (a deeper or rarer path)
+        package = (exc.name or "").split(".")[0]
+        extra = extra_for([package])
         if extra is None:
             raise
         print(
-            f"vmcbraid: error: this command needs the Python package '{exc.name}', which is not installed: "
-            f"pip install 'vmc-braid[{extra}]'",
+            f"vmcbraid: error: this command needs the Python package '{package}', which is not installed: "
+            f"pip install '{DISTRIBUTION}[{extra}]'",
             file=sys.stderr,
         )
         return 2

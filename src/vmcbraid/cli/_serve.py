@@ -12,7 +12,11 @@ import sys
 import threading
 from typing import Any
 
+from ..extras import require
 from ..model import ConfigError
+
+DASHBOARD = ("dash", "dash_cytoscape", "plotly", "waitress")
+"""What the dashboard imports (the ``station`` extra)."""
 
 
 def open_dashboard(view: Any, host: str, port: int | None, *, prog: str, key: str = "--port", **app_kwargs: Any) -> Any:
@@ -26,10 +30,9 @@ def open_dashboard(view: Any, host: str, port: int | None, *, prog: str, key: st
     Raises:
         ConfigError: the dashboard's packages are missing; the given port is busy or cannot be used.
     """
-    try:
-        from ..views.dashboard import DEFAULT_PORT, PortInUse, start_server
-    except ImportError as exc:
-        raise ConfigError(f"the dashboard needs the station extra ({exc}); pip install 'vmc-braid[station]'") from None
+    require(DASHBOARD, "the dashboard", prefer="station")
+    from ..views.dashboard import DEFAULT_PORT, PortInUse, start_server
+
     app_kwargs.setdefault("interval_ms", 1000)
     want = DEFAULT_PORT if port is None else port
     try:

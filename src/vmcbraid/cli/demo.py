@@ -10,7 +10,6 @@ import time
 from pathlib import Path
 from typing import Any
 
-from ..model import ConfigError
 from ._args import port, positive_speed, seconds
 
 
@@ -112,12 +111,13 @@ def fitting_speed(scenario_seconds: float, duration: float | None, speed: float 
 
 
 def run(args: argparse.Namespace) -> int:
+    from ..extras import missing
     from ..files import atomic_write_text
-    from ..twin.builtin import resolve_scenario
+    from ..twin.builtin import require_scenario_extras, resolve_scenario
     from ..twin.engine import Twin, connectivity_toml, write_run_files
     from ..twin.scenario import builtin_scenario_text, parse_scenario
     from ..views.timefmt import clock_text
-    from ._serve import open_dashboard
+    from ._serve import DASHBOARD, open_dashboard
     from ._story import decisions_line, describe, stop_on_signals
     from ._twinstation import LateWorldLog, open_twin_station
     from .twin import _sync_view
@@ -128,6 +128,7 @@ def run(args: argparse.Namespace) -> int:
         sc = parse_scenario(
             builtin_scenario_text("interactive-growth"), "vmcbraid/data/scenarios/interactive-growth.toml"
         )
+    require_scenario_extras(sc)
     for warning in sc.warnings:
         print(f"vmcbraid: warning: {warning}", file=sys.stderr, flush=True)
     speed = fitting_speed(sc.duration, args.duration, args.speed)
@@ -147,15 +148,17 @@ def run(args: argparse.Namespace) -> int:
         view = station.view
         world_log = LateWorldLog()
         if not args.no_dashboard:
-            try:
+            gone = missing(DASHBOARD)
+            if gone and args.port is None:  # a port asked for is a dashboard asked for: then it is an error
+                print(
+                    f"vmcbraid demo: the live dashboard needs {', '.join(gone)} (pip install 'vmc-braid[station]'); "
+                    "running without the dashboard",
+                    file=sys.stderr,
+                )
+            else:
                 server = open_dashboard(
                     view, args.host, args.port, prog="vmcbraid demo", genome=sc.genome, world_log=world_log
                 )
-            except ConfigError as exc:
-                if args.port is None and "station extra" in str(exc):
-                    print(f"vmcbraid demo: {exc}; running without the dashboard", file=sys.stderr)
-                else:
-                    raise
 
         def on_suggestion(t: float, ranking: list[Any]) -> None:
             top = ranking[0]

@@ -159,8 +159,10 @@ def run(args: argparse.Namespace) -> int:
     from ..evolve.config import load_evolve_config
     from ..evolve.problem import Problem
     from ..evolve.run import run_search
+    from ..twin.builtin import require_scenario_extras
 
     cfg = load_evolve_config(resolve_config(args.config))
+    require_scenario_extras(cfg.scenario)
     out = Path(args.out)
     if out.exists() and not out.is_dir():
         raise ConfigError("exists and is not a folder", source=str(out), key="--out")
@@ -232,8 +234,10 @@ def check(args: argparse.Namespace) -> int:
 
         config = recorded_config(d)
     from ..evolve.builtin import resolve_config
+    from ..twin.builtin import require_scenario_extras
 
     cfg = load_evolve_config(resolve_config(config))
+    require_scenario_extras(cfg.scenario)
     best = load_genome(d / "best-genome.toml")
     seeds = [cfg.scenario.seed + k for k in range(args.seeds)]
     from ..model import Genome

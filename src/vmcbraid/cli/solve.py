@@ -4,14 +4,16 @@ from __future__ import annotations
 
 import argparse
 import json
+import re
 import sys
 
 import numpy as np
 
 from ..files import load_genome, load_structure
-from ..model import CompiledStructure, Genome
+from ..model import CompiledStructure, ConfigError, Genome
 from ..model.genome import leaves_warning
 from ..model.multistart import DEFAULT_STARTS, FoundCycle, FoundState, SteadyStates, steady_states
+from ..model.words import count
 from ..node.plantstate import initial_from_state
 from ._args import integer, number
 
@@ -42,8 +44,19 @@ def register(sub: argparse._SubParsersAction) -> None:
             "the start from V0, or from the plant's state with --from."
         ),
     )
-    p.add_argument("structure", metavar="STRUCTURE.toml", help="structure file (format vmcbraid.structure)")
-    p.add_argument("--genome", metavar="G.toml", help="genome file (default: the paper's preset)")
+    p.add_argument(
+        "structure",
+        metavar="STRUCTURE",
+        nargs="?",
+        help="structure file (format vmcbraid.structure), or the name of a built-in structure, e.g. "
+        "paper-five-modules (see --list)",
+    )
+    p.add_argument(
+        "--list", action="store_true", help="list the built-in structures and genomes (shipped in the package)"
+    )
+    p.add_argument(
+        "--genome", metavar="G.toml", help="genome file, or a built-in genome's name (default: paper, the paper's)"
+    )
     p.add_argument("--json", action="store_true", help="print one JSON object (documented in docs/model.md)")
     p.add_argument(
         "--from",
@@ -80,7 +93,43 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.set_defaults(handler=run)
 
 
+def list_builtin(as_json: bool = False) -> int:
+    """``solve --list``: the built-in structures (name, modules, free leaves, what the file's
+    first comment says) and genomes, as ``twin list`` shows the scenarios."""
+    from ..files import builtin_files, package_folder
+
+    structures = []
+    for name, file in builtin_files("structure").items():
+        st, _ = load_structure(str(file))  # the built-in file itself (a file of that name here would win)
+        head = []
+        for line in file.read_text(encoding="utf-8").splitlines():
+            if not line.startswith("#") or not line[1:].strip():
+                break
+            head.append(line[1:].strip())
+        first = re.split(r"(?<=\.)\s", " ".join(head), maxsplit=1)[0]  # the file's first sentence
+        structures.append({"name": name, "modules": len(st), "free_leaves": st.free_leaf_count(), "description": first})
+    genomes = [{"name": n, "checksum": load_genome(str(f)).checksum()} for n, f in builtin_files("genome").items()]
+    folder = str(package_folder("data", "structures"))
+    if as_json:
+        print(json.dumps({"structures": structures, "genomes": genomes, "folder": folder}, indent=2))
+        return 0
+    width = max([len(s["name"]) for s in structures + genomes] + [4])
+    print("built-in structures (solve one with 'vmcbraid solve NAME'):")
+    for s in structures:
+        size = f"{count(s['modules'], 'module')}, {count(s['free_leaves'], 'free leaf', 'free leaves')}"
+        print(f"  {s['name']:<{width}}  {size:<24}  {s['description']}")
+    print("built-in genomes ('vmcbraid solve NAME --genome GENOME', 'twin run --genome GENOME'):")
+    for g in genomes:
+        print(f"  {g['name']:<{width}}  checksum {g['checksum']}")
+    print(f"folder: {folder}")
+    return 0
+
+
 def run(args: argparse.Namespace) -> int:
+    if args.list:
+        return list_builtin(args.json)
+    if args.structure is None:
+        raise ConfigError("expected a structure file or a built-in structure's name (vmcbraid solve --list)")
     structure, constants = load_structure(args.structure)
     warning = leaves_warning(structure.free_leaf_count(), constants.sigma)
     if warning:

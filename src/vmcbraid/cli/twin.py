@@ -11,6 +11,7 @@ from pathlib import Path
 from typing import Any
 
 from ..model import ConfigError
+from ..model.words import count
 from ._args import port, positive_speed, seconds
 
 
@@ -116,11 +117,19 @@ def register(sub: argparse._SubParsersAction) -> None:
 def list_builtin(args: argparse.Namespace) -> int:
     from importlib import resources
 
-    from ..twin.builtin import SCENARIO_FOLDER, builtin_genomes, builtin_scenario_names, load_builtin_scenario
+    from ..extras import extra_for, missing
+    from ..twin.builtin import (
+        SCENARIO_FOLDER,
+        builtin_genomes,
+        builtin_scenario_names,
+        load_builtin_scenario,
+        scenario_needs,
+    )
 
     scenarios = []
     for name in builtin_scenario_names():
         sc = load_builtin_scenario(name)
+        gone = missing(scenario_needs(sc))
         scenarios.append(
             {
                 "name": name,
@@ -129,6 +138,9 @@ def list_builtin(args: argparse.Namespace) -> int:
                 "modules": len(sc.modules),
                 "events": len(sc.events),
                 "description": sc.description,
+                # what this installation lacks to run it, and the extra that brings it
+                "missing": gone,
+                "extra": extra_for(gone) if gone else None,
             }
         )
     genomes = [{"name": g.name, "file": g.resource} for g in builtin_genomes()]
@@ -140,8 +152,11 @@ def list_builtin(args: argparse.Namespace) -> int:
     width = max([len(s["name"]) for s in scenarios] + [4])
     print("built-in scenarios (run one with 'vmcbraid twin run NAME'):")
     for s in scenarios:
-        mods = f"{s['modules']} module{'s' if s['modules'] != 1 else ''}"
-        print(f"  {s['name']:<{width}}  {s['duration']:>6.0f} s  {s['wiring']:<8}  {mods:<10}  {s['description']}")
+        mods = count(s["modules"], "module")
+        lacks = f"  [needs {', '.join(s['missing'])}: pip install 'vmc-braid[{s['extra']}]']" if s["missing"] else ""
+        print(
+            f"  {s['name']:<{width}}  {s['duration']:>6.0f} s  {s['wiring']:<8}  {mods:<10}  {s['description']}{lacks}"
+        )
     print(
         "built-in genomes (the paper's is genome = \"paper\" in a scenario; 'vmcbraid node init DIR' copies it to edit):"
     )
@@ -152,7 +167,7 @@ def list_builtin(args: argparse.Namespace) -> int:
 
 
 def run(args: argparse.Namespace) -> int:
-    from ..twin.builtin import resolve_scenario
+    from ..twin.builtin import require_scenario_extras, resolve_scenario
     from ..twin.engine import Twin, write_run_files
     from . import interrupted_code
     from ._serve import open_dashboard, wait_until_stopped
@@ -163,6 +178,7 @@ def run(args: argparse.Namespace) -> int:
             "use either --station (an external station) or --dashboard (a station in this process)", key="--station"
         )
     sc = resolve_scenario(args.scenario)
+    require_scenario_extras(sc)
     if args.genome:
         import dataclasses
 

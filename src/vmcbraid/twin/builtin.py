@@ -69,6 +69,22 @@ def resolve_scenario(arg: str | os.PathLike[str]) -> Scenario:
     )
 
 
+def scenario_needs(sc: Scenario) -> tuple[str, ...]:
+    """The optional Python packages running ``sc`` needs (import names): the sun's
+    (astral, the ``twin`` extra) when its environment has one; none otherwise."""
+    from .sun import NEEDS
+
+    return NEEDS if sc.environment.sun is not None else ()
+
+
+def require_scenario_extras(sc: Scenario) -> None:
+    """:class:`ConfigError` naming the package and the extra when what ``sc`` needs is not
+    installed (called before a run creates anything)."""
+    from ..extras import require
+
+    require(scenario_needs(sc), f"the scenario {sc.name!r} (its [environment.sun])", prefer="twin")
+
+
 @dataclass(frozen=True, slots=True)
 class BuiltinGenome:
     """A genome file shipped in the package (``vmcbraid/data/genome-NAME.toml``)."""

@@ -30,6 +30,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
+NEEDS = ("astral",)
+"""The Python packages the sun's position needs (the ``twin`` extra)."""
+
 
 @dataclass(frozen=True, slots=True)
 class Sun:
