@@ -29,9 +29,10 @@ import numpy as np
 from ..model import ConfigError, Genome, RunConstants, Structure
 from ..model.advisor import LeafRank, natural_key, rank_free_leaves
 from ..model.structure import LeafPort
+from ..model.tree import TreePlan
 from . import policy
 from .events import EVENTS
-from .linkstate import Forest, forest_link_state
+from .linkstate import forest_link_state
 from .policy import autogrow_settings
 from .scenario import SUGGESTED, Event, ModuleDecl, Scenario
 from .sensors import leaf_noise
@@ -280,7 +281,7 @@ def grow(
     ag = autogrow_settings(sc, max_modules)
     if max_modules is None and not sc.autogrow.enabled:
         ag = replace(ag, enabled=False, max_modules=0)
-    env = _copy_environment(sc.environment if environment is None else environment)
+    env = (sc.environment if environment is None else environment).copy()
     # the world's clock is the growth clock's time: the sun (if any) stands where it stands then
     clock_now = [0.0]
     world = World(env, sc.self_shading, clock=(lambda: clock_now[0]) if env.sun is not None else None)
@@ -316,7 +317,7 @@ def grow(
         if not needed:
             return []
         out.steps += 1
-        forest = Forest.of(structure) if links else None
+        forest = TreePlan.of(structure) if links else None
         if forest is None:  # the noise-free steady state (a module on several parents always)
             _set_sensors(structure, index, light, tilt)
             return rank_free_leaves(solver(structure, g, sc.constants))
@@ -595,15 +596,6 @@ def _set_sensors(structure: Structure, index: dict[str, int], light: np.ndarray,
         i = index[m.id]
         m.light = (lt[i][0], lt[i][1])
         m.tilt = (tt[i][0], tt[i][1])
-
-
-def _copy_environment(env: Environment) -> Environment:
-    return Environment(
-        ambient=env.ambient,
-        lamps={k: replace(v) for k, v in env.lamps.items()},
-        shades={k: replace(v) for k, v in env.shades.items()},
-        sun=env.sun,  # frozen: shared
-    )
 
 
 def twin_decisions(twin: Any) -> list[tuple[float, str, str]]:
