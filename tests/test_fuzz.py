@@ -733,6 +733,8 @@ def test_every_numeric_option_has_a_documented_range_and_keeps_to_it():
         ("station", "next"): ["--csv", "x.csv"],
         ("evolve", "run"): ["c.toml", "--out", "o"],
         ("evolve", "check"): ["d"],
+        ("twin", "from-run"): ["r", "-o", "o.toml"],
+        ("twin", "fit"): ["r", "--scenario", "s.toml", "-o", "o.toml"],
     }
     for path, opt, help_text, _type in options:
         lo, hi, lo_open, hi_open = _documented_range(help_text)

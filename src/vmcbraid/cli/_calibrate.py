@@ -43,7 +43,7 @@ def register(tsub: argparse._SubParsersAction) -> None:
         "--seed",
         type=integer(0, 2**63 - 1),
         default=None,
-        help="the story's seed (default: the environment scenario's; a re-enactment of a twin's run with its own "
+        help="the story's seed, 0..2**63-1 (default: the environment scenario's; a re-enactment of a twin's run with its own "
         "seed draws much of the same noise)",
     )
     fr.set_defaults(handler=from_run)
