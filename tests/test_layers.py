@@ -2,6 +2,7 @@
 
 import ast
 import re
+import sys
 from pathlib import Path
 
 import pytest
@@ -172,4 +173,202 @@ def test_the_checkers_catch_violations(tmp_path):
         "views/door.py:1: imports vmcbraid.api",
         "views/door.py:2: imports vmcbraid.api",
         "views/door.py:3: imports vmcbraid.read_log",
+    ]
+
+
+# --- import circles and late imports --------------------------------------------------------------
+CIRCLE_EXEMPT: set[str] = {"twin"}
+"""Packages whose circles are not refused yet (twin/ is being taken apart into parts that do not
+import each other; it leaves this set when that is done)."""
+
+
+def _modules(src: Path) -> dict[str, Path]:
+    """Every module of the package by dotted name (a package by its ``__init__``)."""
+    out = {}
+    for p in sorted(src.rglob("*.py")):
+        parts = list(p.relative_to(src.parent).with_suffix("").parts)
+        if parts[-1] == "__init__":
+            parts.pop()
+        out[".".join(parts)] = p
+    return out
+
+
+def _is_type_checking(node: ast.If) -> bool:
+    return "TYPE_CHECKING" in ast.unparse(node.test)
+
+
+def import_edges(src: Path = SRC) -> dict[str, list[tuple[str, int, str]]]:
+    """Per module, the package's modules it imports: ``(module, line, where)`` with ``where`` one
+    of ``top`` (at import time), ``late`` (inside a function) or ``typing`` (under TYPE_CHECKING).
+
+    ``from .x import name`` is an edge to the module ``x.name`` when there is one, else to ``x``
+    (its ``__init__`` for a package): the module whose code the name comes from.
+    """
+    modules = _modules(src)
+
+    def known(name: str) -> str | None:
+        while name and name not in modules:
+            name = name.rpartition(".")[0]
+        return name or None
+
+    edges: dict[str, list[tuple[str, int, str]]] = {}
+    for mod, path in modules.items():
+        pkg = mod.split(".") if path.name == "__init__.py" else mod.split(".")[:-1]
+        out: list[tuple[str, int, str]] = []
+
+        def visit(node: ast.AST, where: str, pkg: list[str] = pkg, out: list[tuple[str, int, str]] = out) -> None:
+            for n in ast.iter_child_nodes(node):
+                w = where
+                if isinstance(n, (ast.FunctionDef, ast.AsyncFunctionDef, ast.Lambda)) and where == "top":
+                    w = "late"
+                elif isinstance(n, ast.If) and _is_type_checking(n):
+                    w = "typing"
+                if isinstance(n, ast.Import):
+                    for a in n.names:
+                        target = known(a.name) if a.name.split(".")[0] == "vmcbraid" else None
+                        if target:
+                            out.append((target, n.lineno, w))
+                elif isinstance(n, ast.ImportFrom):
+                    base = pkg[: len(pkg) - n.level + 1] if n.level else []
+                    name = ".".join(base + ([n.module] if n.module else []))
+                    if name.split(".")[0] == "vmcbraid":
+                        for a in n.names:
+                            target = known(f"{name}.{a.name}") if f"{name}.{a.name}" in modules else known(name)
+                            if target:
+                                out.append((target, n.lineno, w))
+                visit(n, w)
+
+        visit(ast.parse(path.read_text(), str(path)), "top")
+        edges[mod] = out
+    return edges
+
+
+def import_circles(src: Path = SRC, exempt: set[str] = frozenset()) -> list[str]:  # type: ignore[assignment]
+    """Every circle of imports between modules (late and TYPE_CHECKING imports count: they only
+    hide a circle), each as its modules and the imports that close it; none inside ``exempt``."""
+    edges = import_edges(src)
+    index: dict[str, int] = {}
+    low: dict[str, int] = {}
+    stack: list[str] = []
+    on: set[str] = set()
+    circles: list[list[str]] = []
+
+    def strong(v: str) -> None:  # Tarjan's strongly connected components
+        index[v] = low[v] = len(index)
+        stack.append(v)
+        on.add(v)
+        for w, _, _ in edges[v]:
+            if w == v:
+                continue
+            if w not in index:
+                strong(w)
+                low[v] = min(low[v], low[w])
+            elif w in on:
+                low[v] = min(low[v], index[w])
+        if low[v] == index[v]:
+            comp = []
+            while True:
+                w = stack.pop()
+                on.discard(w)
+                comp.append(w)
+                if w == v:
+                    break
+            if len(comp) > 1:
+                circles.append(sorted(comp))
+
+    for v in edges:
+        if v not in index:
+            strong(v)
+    out = []
+    for comp in sorted(circles):
+        if all(m.split(".")[1] in exempt for m in comp if "." in m):
+            continue
+        inside = set(comp)
+        how = [
+            f"{m.removeprefix('vmcbraid.')}:{line} imports {t.removeprefix('vmcbraid.')}"
+            + ("" if where == "top" else f" ({where})")
+            for m in comp
+            for t, line, where in edges[m]
+            if t in inside and t != m
+        ]
+        out.append(f"circle of {len(comp)} modules: " + "; ".join(how))
+    return out
+
+
+_PRAGMA = re.compile(r"#\s*(type:\s*ignore(\[[^\]]*\])?|noqa(:\s*[A-Z0-9, ]+)?|pragma:[^#]*)")
+
+
+def _says_why(line: str) -> bool:
+    """True when the line has a comment other than a tool's pragma (type: ignore, noqa)."""
+    _, hash_, comment = line.partition("#")
+    return bool(hash_) and bool(_PRAGMA.sub("", "#" + comment).strip(" #-"))
+
+
+def uncommented_lazy_imports(src: Path = SRC) -> list[str]:
+    """Imports of packages from outside the standard library inside functions (a heavy or
+    optional package loaded only when needed) without a comment saying why: on the import's
+    line or on the line above its group of imports."""
+    std = sys.stdlib_module_names
+    bad = []
+    for path in sorted(src.rglob("*.py")):
+        text = path.read_text()
+        lines = text.splitlines()
+
+        def commented(node: ast.stmt, body: list[ast.stmt], lines: list[str] = lines) -> bool:
+            first = node
+            for prev in reversed(body[: body.index(node)]):  # the group of imports it belongs to
+                if not isinstance(prev, (ast.Import, ast.ImportFrom)) or prev.end_lineno != first.lineno - 1:
+                    break
+                first = prev
+            spans = range(first.lineno - 1, (node.end_lineno or node.lineno))
+            if any(_says_why(lines[i]) for i in spans):
+                return True
+            above = lines[first.lineno - 2].strip() if first.lineno >= 2 else ""
+            return above.startswith("#") and _says_why(above)
+
+        def visit(node: ast.AST, late: bool, path: Path = path) -> None:
+            body = getattr(node, "body", None)
+            for n in ast.iter_child_nodes(node):
+                in_fn = late or isinstance(n, (ast.FunctionDef, ast.AsyncFunctionDef))
+                if late and isinstance(n, (ast.Import, ast.ImportFrom)) and isinstance(body, list) and n in body:
+                    names = [a.name for a in n.names] if isinstance(n, ast.Import) else [n.module or ""]
+                    outside = [m for m in names if not n.__dict__.get("level") and m.split(".")[0] not in std]
+                    outside = [m for m in outside if m.split(".")[0] != "vmcbraid"]
+                    if outside and not commented(n, body):
+                        bad.append(f"{path.relative_to(src)}:{n.lineno}: lazy import of {outside[0]} without a comment")
+                visit(n, in_fn)
+
+        visit(ast.parse(text, str(path)), False)
+    return bad
+
+
+def test_no_import_circle_inside_a_package():
+    assert import_circles(exempt=CIRCLE_EXEMPT) == []
+
+
+def test_every_lazy_import_of_an_optional_package_says_why():
+    assert uncommented_lazy_imports() == []
+
+
+def test_the_circle_and_lazy_import_checks_catch_violations(tmp_path):
+    src = tmp_path / "vmcbraid"
+    (src / "cli").mkdir(parents=True)
+    (src / "cli" / "__init__.py").write_text("from . import run\n")
+    (src / "cli" / "run.py").write_text(
+        "def go():\n    import numpy as np\n    from . import helper  # hides the circle\n\n    # plotly is heavy\n"
+        "    import plotly\n    import plotly.io\n\n    import scipy  # type: ignore[import-untyped]\n"
+        "    return helper, np, plotly, scipy\n"
+    )
+    (src / "cli" / "helper.py").write_text("from vmcbraid.cli import run\n")
+    (src / "model").mkdir()
+    (src / "model" / "a.py").write_text("from typing import TYPE_CHECKING\nif TYPE_CHECKING:\n    from .b import B\n")
+    (src / "model" / "b.py").write_text("from .a import A\n")
+    assert import_circles(src) == [
+        "circle of 2 modules: cli.helper:1 imports cli.run; cli.run:3 imports cli.helper (late)",
+        "circle of 2 modules: model.a:3 imports model.b (typing); model.b:1 imports model.a",
+    ]
+    assert import_circles(src, exempt={"model"}) == [import_circles(src)[0]]
+    assert uncommented_lazy_imports(src) == [
+        "cli/run.py:2: lazy import of numpy without a comment",
+        "cli/run.py:9: lazy import of scipy without a comment",  # a pragma says nothing of why
     ]

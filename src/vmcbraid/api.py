@@ -25,6 +25,8 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
+import numpy as np
+
 from .files import load_genome as _read_genome
 from .files import load_structure as _read_structure
 from .model import CompiledStructure, ConfigError, Genome, RunConstants, Solution, Structure
@@ -203,8 +205,6 @@ def steady_states(
     Raises:
         ConfigError: a bad structure or genome file, naming it.
     """
-    import numpy as np
-
     tolerance, max_iterations = _iteration(tolerance, max_iterations)
     starts = _integer(starts, "starts", 1, 1_000_000)  # the ranges of `vmcbraid solve --starts --seed`
     seed = _integer(seed, "seed", 0, 2**63 - 1)

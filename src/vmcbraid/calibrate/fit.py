@@ -298,6 +298,7 @@ def _one(p: Param, key: str, nominal: float, digits: int) -> Reported:
 
 def fitted_text(sc: Scenario, reported: Sequence[Reported], light: LightFit | None, rec: Recording) -> str:
     """``sc``'s text with the applied values, each with a comment saying what it was fitted from."""
+    # tomlkit only where a TOML file is edited in place, keeping its comments (not on every command's import)
     import tomlkit
 
     doc = tomlkit.parse(sc.text or "")
@@ -362,6 +363,7 @@ def _show(v: Any) -> str:
 
 
 def _array(values: Sequence[float]) -> Any:
+    # tomlkit only where a TOML file is edited in place, keeping its comments (not on every command's import)
     import tomlkit
 
     a = tomlkit.array()
@@ -379,6 +381,7 @@ def _lamp_table(doc: Any, lid: str) -> Any:
 
 def _locate(doc: Any, key: str) -> tuple[Any, str]:
     """The table holding ``key`` (created when missing) and the key's last part."""
+    # tomlkit only where a TOML file is edited in place, keeping its comments (not on every command's import)
     import tomlkit
 
     if key.startswith("environment.lamp["):
@@ -534,10 +537,11 @@ def _smooth(t: np.ndarray, y: np.ndarray, seconds: float) -> np.ndarray:
 
 def traces_figure(res: FitResult, max_modules: int = 8) -> Any:
     """Recorded against re-enacted traces: per module, λ and R (a running mean) at each leaf, over time."""
+    # matplotlib (an optional extra, slow to import) only when a figure is drawn
     import matplotlib
 
     matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    import matplotlib.pyplot as plt  # after the backend is chosen
 
     modules = list(res.recording.modules)[:max_modules]
     fig, axes = plt.subplots(len(modules), 2, figsize=(7.2, 1.5 * len(modules) + 1.0), squeeze=False, sharex=True)

@@ -413,10 +413,11 @@ def gap_text(gap: Gap) -> str:
 
 def gap_figure(gap: Gap, a: RunView, b: RunView) -> Any:
     """A figure of the gap: each phase's shares side by side, and each module's R over time in both runs."""
+    # matplotlib (an optional extra, slow to import) only when a figure is drawn
     import matplotlib
 
     matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    import matplotlib.pyplot as plt  # after the backend is chosen
 
     fig, (ax1, ax2) = plt.subplots(2, 1, figsize=(7.2, 6.4))
     x = 0.0

@@ -432,6 +432,7 @@ def fit_light(
         kinds: which kinds of parameter may be fitted (:data:`KINDS`).
         dark, bright: the calibration of modules whose logs do not give theirs.
     """
+    # threadpoolctl (the calibrate extra) only for a fit
     from threadpoolctl import threadpool_limits  # type: ignore[import-untyped]
 
     with threadpool_limits(1):  # small matrices: a BLAS's threads only fight over a shared machine's cores
@@ -449,6 +450,7 @@ def _fit_light(
     bright: float,
     max_rounds: int,
 ) -> LightFit:
+    # scipy (the calibrate extra) only for a fit
     from scipy.optimize import least_squares  # type: ignore[import-untyped]
 
     data = sensor_data(rec, epochs, dark, bright)

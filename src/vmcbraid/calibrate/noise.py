@@ -67,6 +67,7 @@ class Estimate:
 
 def wait_estimate(rec: Recording) -> tuple[Estimate, Estimate]:
     """``constants.wait_min`` and ``constants.wait_max`` from the iterations' spacing."""
+    # scipy (the calibrate extra) only for a fit
     from scipy.special import kolmogorov  # type: ignore[import-untyped]
 
     gap_ends = {(g.module, g.end) for g in rec.gaps}

@@ -661,6 +661,7 @@ def _boot_events(rec: Recording, m: str, wait: float) -> list[StoryEvent]:
 
 def _event_table(sc: Scenario, index: int) -> Any:
     """The environment scenario's ``[[event]]`` table number ``index``, as tomlkit has it."""
+    # tomlkit only where a TOML file is edited in place, keeping its comments (not on every command's import)
     import tomlkit
 
     doc = tomlkit.parse(sc.text or "")
@@ -671,6 +672,7 @@ def _event_table(sc: Scenario, index: int) -> Any:
 
 
 def _fmt_list(v: Any) -> Any:
+    # tomlkit only where a TOML file is edited in place, keeping its comments (not on every command's import)
     import tomlkit
 
     a = tomlkit.array()
@@ -680,6 +682,7 @@ def _fmt_list(v: Any) -> Any:
 
 
 def _render(story: Story, name: str | None) -> str:
+    # tomlkit only where a TOML file is edited in place, keeping its comments (not on every command's import)
     import tomlkit
 
     env = story.environment

@@ -13,10 +13,7 @@ README/docs command test sets it, so those commands can be shown as a user types
 from __future__ import annotations
 
 import argparse
-import os
-import signal
 import sys
-import threading
 from collections.abc import Sequence
 
 from .. import __version__
@@ -33,6 +30,7 @@ from . import solve as _solve
 from . import station as _station
 from . import twin as _twin
 from ._args import Parser, examples, parse_args
+from ._runfor import RUN_FOR, arm_run_for, interrupted_code, run_for_expired
 
 # optional packages and the extra of pyproject.toml that brings each
 _EXTRAS = {
@@ -153,6 +151,7 @@ def _subparser(parser: argparse.ArgumentParser, path: tuple[str, ...]) -> argpar
 
 
 def build_parser() -> argparse.ArgumentParser:
+    """The parser of the whole ``vmcbraid`` command line, with every subcommand and its examples."""
     parser = Parser(
         prog="vmcbraid",
         description=(
@@ -163,6 +162,8 @@ def build_parser() -> argparse.ArgumentParser:
         epilog="Run 'vmcbraid COMMAND --help' for the options of one command.",
     )
     parser.add_argument("--version", action="version", version=f"vmcbraid {__version__}")
+    # the whole command line, for a handler that checks one it writes (install-service)
+    parser.set_defaults(root_parser=parser)
     sub = parser.add_subparsers(dest="command", metavar="COMMAND")
     for mod in _COMMANDS:
         mod.register(sub)
@@ -172,44 +173,8 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
-RUN_FOR = "VMCBRAID_RUN_FOR"
-_run_for_expired = threading.Event()
-
-
-def run_for_expired() -> bool:
-    """True once the ``VMCBRAID_RUN_FOR`` bound has stopped this command (its Ctrl-C was expected)."""
-    return _run_for_expired.is_set()
-
-
-def interrupted_code() -> int:
-    """Exit code of a command stopped by Ctrl-C: 130, or 0 when ``VMCBRAID_RUN_FOR`` stopped it."""
-    return 0 if run_for_expired() else 130
-
-
-def _arm_run_for() -> threading.Timer | None:
-    text = os.environ.get(RUN_FOR)
-    if not text:
-        return None
-    try:
-        seconds = float(text)
-        if not 0 < seconds < 1e7:
-            raise ValueError
-    except ValueError:
-        print(f"vmcbraid: error: {RUN_FOR}: expected seconds > 0, found {text!r}", file=sys.stderr)
-        raise SystemExit(2) from None
-
-    def expire() -> None:
-        _run_for_expired.set()
-        print(f"vmcbraid: {RUN_FOR}={text}: stopping as by Ctrl-C", file=sys.stderr, flush=True)
-        os.kill(os.getpid(), signal.SIGINT)
-
-    timer = threading.Timer(seconds, expire)
-    timer.daemon = True
-    timer.start()
-    return timer
-
-
 def main(argv: Sequence[str] | None = None) -> int:
+    """Run the ``vmcbraid`` command with ``argv`` (default ``sys.argv[1:]``); return its exit code."""
     parser = build_parser()
     args = parse_args(parser, _evolve.shorthand(list(sys.argv[1:] if argv is None else argv)))
     if isinstance(args, int):  # --help, --version or a bad option (already printed)
@@ -220,7 +185,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     until_stopped = getattr(args, "until_stopped", False)
     if callable(until_stopped):
         until_stopped = until_stopped(args)
-    timer = _arm_run_for() if argv is None and until_stopped else None
+    timer = arm_run_for() if argv is None and until_stopped else None
     try:
         return int(args.handler(args) or 0)
     except ConfigError as exc:
@@ -251,3 +216,6 @@ def main(argv: Sequence[str] | None = None) -> int:
     finally:
         if timer is not None:
             timer.cancel()
+
+
+__all__ = ["EXAMPLES", "RUN_FOR", "build_parser", "interrupted_code", "main", "run_for_expired"]

@@ -86,6 +86,7 @@ def open_twin_station(
     """
     if prefer_station:
         try:
+            # pyzmq (the station and pi extras) only when there is a station to talk to
             import zmq
 
             from ..station.aggregator import Station, StationConfig
@@ -125,6 +126,12 @@ def open_twin_station(
 
     view = TwinStationView(stale_after=stale_after)
     return TwinStation(view, "in-process", on_record=view.record)
+
+
+def sync_view(view: Any, twin: Any) -> None:
+    """Tell an in-process view the twin's structure now: who is plugged into which leaf, which modules exist."""
+    parents = {m.id: [str(p) for p in m.parents] for m in twin.structure if m.parents}
+    view.update(twin.clock.now(), parents, set(twin.modules))
 
 
 class _RunTime(SystemClock):

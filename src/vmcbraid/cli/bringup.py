@@ -7,6 +7,7 @@ import argparse
 import sys
 
 from ..model import ConfigError
+from . import service as _service
 
 
 def register_node(nsub: argparse._SubParsersAction) -> None:
@@ -71,8 +72,6 @@ def register_node(nsub: argparse._SubParsersAction) -> None:
         help="print the result as one JSON object (format vmcbraid.selftest) instead of the table",
     )
     st.set_defaults(handler=selftest)
-
-    from . import service as _service
 
     _service.register_node(nsub)
 
@@ -181,6 +180,7 @@ class TerminalPerson:
 
 def _open_real_board(wiring: object) -> object:
     """The real board, or a :class:`HardwareError` saying why it cannot be opened."""
+    # gpiozero (the pi extra) only on real or mocked hardware
     from gpiozero.exc import BadPinFactory
 
     from ..hardware.board import open_board

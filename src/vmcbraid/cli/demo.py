@@ -119,8 +119,7 @@ def run(args: argparse.Namespace) -> int:
     from ..views.timefmt import clock_text
     from ._serve import open_dashboard
     from ._story import decisions_line, describe, stop_on_signals
-    from ._twinstation import LateWorldLog, open_twin_station
-    from .twin import _sync_view
+    from ._twinstation import LateWorldLog, open_twin_station, sync_view
 
     if args.scenario:
         sc = resolve_scenario(args.scenario)
@@ -210,14 +209,14 @@ def run(args: argparse.Namespace) -> int:
                 grown[0] = len(twin.grown)
                 station.expect_change()
             if station.kind != "station":
-                _sync_view(view, twin)
+                sync_view(view, twin)
             if deadline is not None and time.monotonic() >= deadline:
                 stop.set()
 
         with stop_on_signals(stop) as got:
             twin.run(speed=speed, stop=stop, progress=progress, progress_every=0.1)
             if station.kind != "station":
-                _sync_view(view, twin)
+                sync_view(view, twin)
             over = twin.finished
             if over and not got:
                 print(

@@ -14,6 +14,7 @@ from ..files import atomic_write_text, load_experiment, read_text
 from ..model import ConfigError, RunConstants, check_module_id
 from ..model.genome import DEFAULT_L_MAX, DEFAULT_WAIT_MAX, DEFAULT_WAIT_MIN, L_MAX_LIMIT, WAIT_LIMIT
 from ..telemetry.publisher import NullPublisher, Publisher
+from . import bringup as _bringup
 from ._args import integer, module_id, number, seconds
 
 
@@ -45,6 +46,7 @@ def make_publisher(
         if curve_secret is not None:
             raise ConfigError("--curve-secret needs --station", key="--curve-secret")
         return NullPublisher()
+    # pyzmq (the station and pi extras) only when there is a station to talk to
     import zmq
 
     from ..telemetry.zmqpub import ZmqPublisher, load_curve_client
@@ -165,8 +167,6 @@ def register(sub: argparse._SubParsersAction) -> None:
     c.add_argument("--mock", action="store_true", help="simulated hardware (for trying it out)")
     c.add_argument("--dry-run", action="store_true", help="print the readings, do not write the file")
     c.set_defaults(handler=calibrate)
-
-    from . import bringup as _bringup
 
     _bringup.register_node(nsub)
 

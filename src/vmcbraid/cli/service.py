@@ -124,15 +124,13 @@ def render_unit(
     return "\n".join(lines) + "\n"
 
 
-def _check_command(argv: Sequence[str]) -> None:
-    """Parse ``argv[1:]`` with the real command-line parser: a bad option is refused now,
-    not when systemd starts the unit."""
-    from . import build_parser
-
+def _check_command(argv: Sequence[str], parser: argparse.ArgumentParser) -> None:
+    """Parse ``argv[1:]`` with the real command-line parser (``vmcbraid``'s, handed in by the
+    command line as ``args.root_parser``): a bad option is refused now, not when systemd starts the unit."""
     err = io.StringIO()
     try:
         with contextlib.redirect_stderr(err):
-            build_parser().parse_args(list(argv[1:]))
+            parser.parse_args(list(argv[1:]))
     except SystemExit:
         message = (err.getvalue().strip().splitlines() or ["invalid options"])[-1]
         message = message.split(": error: ", 1)[-1]
@@ -189,7 +187,7 @@ def node_unit(args: argparse.Namespace) -> Unit:
             raise ConfigError("--curve-secret needs --station", key="--curve-secret")
         argv += ["--curve-secret", _abs(args.curve_secret), "--curve-server", _abs(args.curve_server)]
     argv += list(args.extra or [])
-    _check_command(argv)
+    _check_command(argv, args.root_parser)
     text = render_unit(
         "vmc-braid module runtime (VMC loop)",
         args.user or default_user(),
@@ -214,7 +212,7 @@ def station_unit(args: argparse.Namespace) -> Unit:
     if args.dashboard:
         argv += ["--dashboard", "--dashboard-host", args.dashboard_host, "--dashboard-port", str(args.dashboard_port)]
     argv += list(args.extra or [])
-    _check_command(argv)
+    _check_command(argv, args.root_parser)
     text = render_unit(
         "vmc-braid station (telemetry, station CSV, growth advice)",
         args.user or default_user(),

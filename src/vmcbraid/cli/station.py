@@ -18,6 +18,7 @@ from ..model import ConfigError, Genome
 from ..model.genome import leaves_warning
 from ..station import bounds
 from . import dashboard as _dashboard
+from . import service as _service
 from ._args import integer, number, port, seconds
 
 DEFAULT_ENDPOINT = "tcp://*:5556"
@@ -187,8 +188,6 @@ def register(sub: argparse._SubParsersAction) -> None:
     ci.add_argument("--base", default="RPN1", metavar="ID", help="the base module's id (default RPN1)")
     ci.set_defaults(handler=run_connectivity_init)
     cp.set_defaults(handler=lambda args: (cp.print_help(), 2)[1])
-
-    from . import service as _service
 
     _service.register_station(ssub)
 

@@ -154,7 +154,7 @@ def list_builtin(args: argparse.Namespace) -> int:
 def run(args: argparse.Namespace) -> int:
     from ..twin.builtin import resolve_scenario
     from ..twin.engine import Twin, write_run_files
-    from . import interrupted_code
+    from ._runfor import interrupted_code
     from ._serve import open_dashboard, wait_until_stopped
     from ._story import print_table, stop_on_signals
 
@@ -184,6 +184,7 @@ def run(args: argparse.Namespace) -> int:
     context = None
     if args.station:
         try:
+            # pyzmq (the station and pi extras) only when there is a station to talk to
             import zmq
 
             from ..telemetry.zmqpub import ZmqPublisher
@@ -199,7 +200,7 @@ def run(args: argparse.Namespace) -> int:
             import tempfile
 
             from ..twin.engine import connectivity_toml
-            from ._twinstation import LateWorldLog, open_twin_station
+            from ._twinstation import LateWorldLog, open_twin_station, sync_view
 
             tmp = tempfile.TemporaryDirectory(prefix="vmcbraid-twin-")
             # the station's connectivity file in a temporary folder (copied into --out at the end):
@@ -247,7 +248,7 @@ def run(args: argparse.Namespace) -> int:
                 grown[0] = len(twin.grown)
                 station.expect_change()  # the twin's own change: no connectivity alarm while values settle
             if station is not None and station.kind != "station":
-                _sync_view(view, twin)
+                sync_view(view, twin)
             if bar is not None:
                 bar.n = round(min(t, end), 1)
                 bar.refresh()
@@ -285,7 +286,7 @@ def run(args: argparse.Namespace) -> int:
             return interrupted_code()
         if server is not None and args.linger != 0:
             if station is not None and station.kind != "station":
-                _sync_view(view, twin)
+                sync_view(view, twin)
             how = f"for {args.linger:g} s" if args.linger is not None else "until Ctrl-C"
             print(
                 f"vmcbraid twin: the run is over; the dashboard on {server.url} stays up {how}",
@@ -313,6 +314,7 @@ def run(args: argparse.Namespace) -> int:
 def _progress(total: float, disabled: bool, desc: str = "virtual time") -> Any:
     if disabled:
         return None
+    # tqdm only when a progress bar is shown
     from tqdm import tqdm
 
     return tqdm(
@@ -324,11 +326,6 @@ def _progress(total: float, disabled: bool, desc: str = "virtual time") -> Any:
         disable=None,
         bar_format="{desc}: {percentage:3.0f}%|{bar}| {n:.0f}/{total:.0f} s [{elapsed}<{remaining}]",
     )
-
-
-def _sync_view(view: Any, twin: Any) -> None:
-    parents = {m.id: [str(p) for p in m.parents] for m in twin.structure if m.parents}
-    view.update(twin.clock.now(), parents, set(twin.modules))
 
 
 def start_dashboard(view: Any, host: str, port: int | None, **app_kwargs: Any) -> Any:

@@ -154,6 +154,7 @@ class DaskExecutor:
     """
 
     def __init__(self, problem: Problem, address: Any, timeout: float = 10.0) -> None:
+        # Dask (the evolve extra) only with a cluster
         from distributed import Client
 
         self.problem = problem
@@ -174,6 +175,7 @@ class DaskExecutor:
         self.description = f"Dask cluster {self.address} ({self.workers} workers)"
 
     def map(self, tasks: Sequence[Task]) -> list[Evaluation]:
+        # Dask (the evolve extra) only with a cluster
         from distributed import KilledWorker
 
         futures = [self.client.submit(_evaluate_on_dask, self._problem, v, g, pure=False) for v, g in tasks]

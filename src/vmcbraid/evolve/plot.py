@@ -7,6 +7,8 @@ import os
 from pathlib import Path
 from typing import Any
 
+import numpy as np
+
 from ..files import read_text
 from ..model import ConfigError, Genome
 from ..model.reader import read_json
@@ -24,6 +26,7 @@ def formula(weights: dict[str, float]) -> str:
 
 def read_history(out_dir: str | os.PathLike[str]) -> Any:
     """``DIR/history.csv`` as a pandas DataFrame (ConfigError when missing or malformed)."""
+    # pandas (an optional extra, slow to import) only when a table is read
     import pandas as pd
 
     p = Path(out_dir) / "history.csv"
@@ -45,11 +48,11 @@ def evolution_figure(out_dir: str | os.PathLike[str], title: str | None = None) 
     """Top: best, median and best-so-far fitness per generation (the start genome's as a
     dashed line). Below: each searched parameter of each generation's best, within its
     search bounds."""
+    # matplotlib (an optional extra, slow to import) only when a figure is drawn
     import matplotlib
 
     matplotlib.use("Agg", force=False)
-    import matplotlib.pyplot as plt
-    import numpy as np
+    import matplotlib.pyplot as plt  # after the backend is chosen
 
     df = read_history(out_dir)
     info: dict[str, Any] = {}

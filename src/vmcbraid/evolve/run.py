@@ -132,6 +132,7 @@ def from_unit(cfg: EvolveConfig, x: Any) -> dict[str, float]:
 
 
 def _new_state(cfg: EvolveConfig) -> RunState:
+    # pycma (the evolve extra) only when a search starts
     import cma
 
     x0 = to_unit(cfg, cfg.start.to_dict())
@@ -393,6 +394,7 @@ def run_search(
     evals_before = state.evaluations
     bar = None
     if progress:
+        # tqdm only when a progress bar is shown
         from tqdm import tqdm
 
         bar = tqdm(

@@ -107,6 +107,7 @@ def open_board(wiring: Wiring, pin_factory: Any = None, i2c_bus: Any = None) -> 
     problems: list[str] = []
     if i2c_bus is None:
         try:
+            # smbus2 (the pi extra) only on a real I2C bus
             import smbus2
 
             i2c_bus = smbus2.SMBus(wiring.i2c_bus)

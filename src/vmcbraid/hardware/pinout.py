@@ -174,6 +174,7 @@ class HeaderPin:
 
 def header_pins() -> list[HeaderPin]:
     """The 40 pins of header J8, physical order (gpiozero's data for a 40-pin Pi)."""
+    # gpiozero (the pi extra) only on real or mocked hardware
     from gpiozero.pins.pi import PiBoardInfo
 
     header = PiBoardInfo.from_revision(0xA02082).headers["J8"]  # any 40-pin Pi: J8 is the same

@@ -374,6 +374,7 @@ def set_leaf_values(text: str, leaf_index: int, key: str, values: list[float], s
     and the result is parsed again and validated, so a file that would become invalid
     raises :class:`ConfigError`.
     """
+    # tomlkit only where a TOML file is edited in place, keeping its comments (not on every command's import)
     import tomlkit
     from tomlkit.exceptions import TOMLKitError
     from tomlkit.items import AoT, Array, Table

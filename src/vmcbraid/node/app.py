@@ -74,6 +74,7 @@ def load_pin_factory(wiring: Wiring) -> None:
     """
     import warnings
 
+    # gpiozero (the pi extra) only on real or mocked hardware
     from gpiozero import Device
     from gpiozero.exc import BadPinFactory, PinFactoryFallback
 
@@ -93,6 +94,7 @@ def load_pin_factory(wiring: Wiring) -> None:
 
 def open_hardware(wiring: Wiring) -> Board:
     """Open the real board; a missing or unusable pin factory becomes a clear ConfigError."""
+    # gpiozero (the pi extra) only on real or mocked hardware
     from gpiozero.exc import GPIOZeroError
 
     load_pin_factory(wiring)

@@ -281,6 +281,7 @@ class Station:
         return sub
 
     def _setup_curve(self, sub: zmq.Socket[Any]) -> None:
+        # pyzmq (the station and pi extras) only when there is a station to talk to
         from zmq.auth.thread import ThreadAuthenticator
 
         from ..telemetry.curve import admitted_keys, curve_available, load_secret
@@ -655,6 +656,7 @@ class Station:
             }
 
     def _check_monitor(self) -> None:
+        # pyzmq (the station and pi extras) only when there is a station to talk to
         from zmq.utils.monitor import recv_monitor_message
 
         assert self._monitor is not None

@@ -232,6 +232,7 @@ def run_faithful(
     twin = Twin(scenario, out_dir=out_dir, wiring="faithful", decoder=decoder)
     bar = None
     if progress:
+        # tqdm only when a progress bar is shown
         from tqdm import tqdm
 
         end = scenario.duration if until is None else min(until, scenario.duration)

@@ -69,6 +69,7 @@ class Sun:
 
     def position(self, t: float) -> tuple[float, float]:
         """(apparent elevation, azimuth clockwise from north), degrees, at scenario time ``t``."""
+        # astral (the twin extra) only for a scenario with a sun
         from astral import Observer
         from astral.sun import azimuth, elevation
 

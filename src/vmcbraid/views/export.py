@@ -149,6 +149,7 @@ def export_bytes(scene: Scene, suffix: str, environment: bool = False) -> tuple[
         graph = structure_graph(scene)
         data = graphml(graph) if suffix == ".graphml" else (json.dumps(graph, indent=1) + "\n").encode("utf-8")
         return data, {**base, "nodes": len(graph["nodes"]), "edges": len(graph["edges"])}
+    # trimesh (the station extra) only for a mesh file
     import trimesh
 
     parts = plant_parts(scene, environment)

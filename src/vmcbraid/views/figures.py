@@ -24,11 +24,13 @@ from pathlib import Path
 from typing import Any
 
 import matplotlib
+import matplotlib.style as mstyle
 import matplotlib.transforms
 from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.cm import ScalarMappable
 from matplotlib.colors import LinearSegmentedColormap, Normalize
 from matplotlib.figure import Figure
+from matplotlib.lines import Line2D
 from matplotlib.patches import FancyArrowPatch
 
 from ..files import read_text
@@ -139,8 +141,6 @@ class FigureStyle:
         """A context in which figures are built and saved with this style."""
         stack = contextlib.ExitStack()
         if self.style:
-            import matplotlib.style as mstyle
-
             if self.style not in mstyle.available and not Path(self.style).is_file():
                 raise ConfigError(
                     f"unknown style {self.style!r}: expected a matplotlib style sheet file or one of "
@@ -542,8 +542,6 @@ def _growth_figure(log: Log, at: Sequence[float] | None, title: str | None, styl
     )
     bar.set_label("R (resource)")
     if V_max > 0:
-        from matplotlib.lines import Line2D
-
         keys = [V_max, V_max / 2, V_max / 10]
         handles = [
             Line2D([], [], color="#5b4a2f", lw=lw0 + (lw1 - lw0) * v / V_max, label=f"V = {v:.3g}") for v in keys

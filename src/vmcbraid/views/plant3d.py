@@ -56,6 +56,7 @@ from typing import Any
 
 import numpy as np
 import plotly.graph_objects as go
+from plotly.io.json import to_json_plotly
 
 from ..model.geometry import LEVEL_GEOMETRY
 from ..twin.sun import direction_from
@@ -464,8 +465,6 @@ def legend_text(scene: Scene) -> str:
 
 def figure_json_size(fig: go.Figure | dict[str, Any]) -> int:
     """Bytes of the figure as JSON (what the dashboard sends per update)."""
-    from plotly.io.json import to_json_plotly
-
     return len(fig.to_json() if isinstance(fig, go.Figure) else to_json_plotly(fig))
 
 
