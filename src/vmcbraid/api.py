@@ -25,6 +25,8 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
+import numpy as np
+
 from .files import load_genome as _read_genome
 from .files import load_structure as _read_structure
 from .model import CompiledStructure, ConfigError, Genome, RunConstants, Solution, Structure
@@ -203,8 +205,6 @@ def steady_states(
     Raises:
         ConfigError: a bad structure or genome file, naming it.
     """
-    import numpy as np
-
     tolerance, max_iterations = _iteration(tolerance, max_iterations)
     starts = _integer(starts, "starts", 1, 1_000_000)  # the ranges of `vmcbraid solve --starts --seed`
     seed = _integer(seed, "seed", 0, 2**63 - 1)
@@ -311,8 +311,10 @@ def run_scenario(
 
     Raises:
         ConfigError: a bad scenario or genome, or an event the scenario's wiring cannot do,
-            naming the file, line and key.
+            naming the file, line and key; a package the scenario needs (its sun: astral) is
+            not installed (before any file is written).
     """
+    from .twin.builtin import require_scenario_extras
     from .twin.engine import Twin, write_run_files
 
     if until is not None:  # the ranges of `twin run --until` and `--speed`
@@ -322,6 +324,7 @@ def run_scenario(
     sc = scenario if not isinstance(scenario, (str, os.PathLike)) else load_scenario(scenario)
     if genome is not None:
         sc = dataclasses.replace(sc, genome=_genome(genome))
+    require_scenario_extras(sc)
     for warning in sc.warnings:
         warnings.warn(warning, stacklevel=2)
     folder = Path(out) if out is not None else None

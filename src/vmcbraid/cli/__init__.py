@@ -13,13 +13,11 @@ README/docs command test sets it, so those commands can be shown as a user types
 from __future__ import annotations
 
 import argparse
-import os
-import signal
 import sys
-import threading
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 
 from .. import __version__
+from ..extras import DISTRIBUTION, extra_for, require
 from ..hardware.interfaces import HardwareError
 from ..model import ConfigError
 from . import check as _check
@@ -33,25 +31,8 @@ from . import solve as _solve
 from . import station as _station
 from . import twin as _twin
 from ._args import Parser, examples, parse_args
-
-# optional packages and the extra of pyproject.toml that brings each
-_EXTRAS = {
-    "gpiozero": "pi",
-    "smbus2": "pi",
-    "zmq": "station",
-    "pandas": "station",
-    "matplotlib": "station",
-    "dash": "station",
-    "dash_cytoscape": "station",
-    "plotly": "station",
-    "waitress": "station",
-    "trimesh": "station",
-    "astral": "twin",
-    "cma": "evolve",
-    "distributed": "evolve",
-    "scipy": "calibrate",
-    "threadpoolctl": "calibrate",
-}
+from ._runfor import RUN_FOR, arm_run_for, interrupted_code, run_for_expired
+from ._serve import DASHBOARD
 
 _COMMANDS = [_solve, _check, _node, _station, _keys, _plot, _export, _twin, _demo, _evolve]
 
@@ -143,6 +124,34 @@ EXAMPLES: dict[tuple[str, ...], list[str]] = {
 }
 """The examples each main command's ``--help`` ends with (as a user types them)."""
 
+_DASHBOARD = DASHBOARD
+
+
+def _node_run_needs(a: argparse.Namespace) -> tuple[str, ...]:
+    return ("gpiozero",) + (() if a.mock else ("smbus2",)) + (("zmq",) if a.station else ())
+
+
+NEEDS: dict[tuple[str, ...], tuple[Callable[[argparse.Namespace], Sequence[str]], str]] = {
+    ("node", "run"): (_node_run_needs, "pi"),
+    ("node", "calibrate"): (lambda a: ("gpiozero",) if a.mock else ("gpiozero", "smbus2"), "pi"),
+    ("node", "selftest"): (lambda a: ("gpiozero",) if a.mock else ("gpiozero", "smbus2"), "pi"),
+    ("node", "pinout"): (lambda a: ("gpiozero",), "pi"),
+    ("station", "listen"): (lambda a: ("zmq", *(_DASHBOARD if a.dashboard else ())), "station"),
+    ("station", "next"): (lambda a: ("zmq",) if a.endpoint else (), "station"),
+    ("station", "dashboard"): (lambda a: _DASHBOARD, "station"),
+    ("keys",): (lambda a: ("zmq",), "station"),
+    ("plot", "module"): (lambda a: ("matplotlib",), "station"),
+    ("plot", "growth"): (lambda a: ("matplotlib",), "station"),
+    ("plot", "evolution"): (lambda a: ("matplotlib", "pandas"), "evolve"),
+    ("export",): (lambda a: () if str(a.output).lower().endswith((".graphml", ".json")) else ("trimesh",), "station"),
+    ("twin", "run"): (lambda a: (*(_DASHBOARD if a.dashboard else ()), *(("zmq",) if a.station else ())), "station"),
+    ("evolve", "run"): (lambda a: ("cma", *(("distributed",) if a.scheduler else ())), "evolve"),
+}
+"""What each command imports beyond the core (import names, from its options) and the extra
+that brings it: checked before the command runs, so it creates nothing it cannot finish
+(:func:`vmcbraid.extras.require`). What a scenario needs (the sun: astral) is checked by the
+commands that run one, once it is read."""
+
 
 def _subparser(parser: argparse.ArgumentParser, path: tuple[str, ...]) -> argparse.ArgumentParser:
     """The parser of ``vmcbraid PATH...`` (e.g. ``("twin", "run")``)."""
@@ -153,6 +162,7 @@ def _subparser(parser: argparse.ArgumentParser, path: tuple[str, ...]) -> argpar
 
 
 def build_parser() -> argparse.ArgumentParser:
+    """The parser of the whole ``vmcbraid`` command line, with every subcommand and its examples."""
     parser = Parser(
         prog="vmcbraid",
         description=(
@@ -163,53 +173,21 @@ def build_parser() -> argparse.ArgumentParser:
         epilog="Run 'vmcbraid COMMAND --help' for the options of one command.",
     )
     parser.add_argument("--version", action="version", version=f"vmcbraid {__version__}")
+    # the whole command line, for a handler that checks one it writes (install-service)
+    parser.set_defaults(root_parser=parser)
     sub = parser.add_subparsers(dest="command", metavar="COMMAND")
     for mod in _COMMANDS:
         mod.register(sub)
     for path, commands in EXAMPLES.items():
         p = _subparser(parser, path)
         p.epilog = examples(*commands, before=p.epilog or "")
+    for path, (needs, extra) in NEEDS.items():
+        _subparser(parser, path).set_defaults(needs=needs, needs_extra=extra, command_path=" ".join(path))
     return parser
 
 
-RUN_FOR = "VMCBRAID_RUN_FOR"
-_run_for_expired = threading.Event()
-
-
-def run_for_expired() -> bool:
-    """True once the ``VMCBRAID_RUN_FOR`` bound has stopped this command (its Ctrl-C was expected)."""
-    return _run_for_expired.is_set()
-
-
-def interrupted_code() -> int:
-    """Exit code of a command stopped by Ctrl-C: 130, or 0 when ``VMCBRAID_RUN_FOR`` stopped it."""
-    return 0 if run_for_expired() else 130
-
-
-def _arm_run_for() -> threading.Timer | None:
-    text = os.environ.get(RUN_FOR)
-    if not text:
-        return None
-    try:
-        seconds = float(text)
-        if not 0 < seconds < 1e7:
-            raise ValueError
-    except ValueError:
-        print(f"vmcbraid: error: {RUN_FOR}: expected seconds > 0, found {text!r}", file=sys.stderr)
-        raise SystemExit(2) from None
-
-    def expire() -> None:
-        _run_for_expired.set()
-        print(f"vmcbraid: {RUN_FOR}={text}: stopping as by Ctrl-C", file=sys.stderr, flush=True)
-        os.kill(os.getpid(), signal.SIGINT)
-
-    timer = threading.Timer(seconds, expire)
-    timer.daemon = True
-    timer.start()
-    return timer
-
-
 def main(argv: Sequence[str] | None = None) -> int:
+    """Run the ``vmcbraid`` command with ``argv`` (default ``sys.argv[1:]``); return its exit code."""
     parser = build_parser()
     args = parse_args(parser, _evolve.shorthand(list(sys.argv[1:] if argv is None else argv)))
     if isinstance(args, int):  # --help, --version or a bad option (already printed)
@@ -220,8 +198,11 @@ def main(argv: Sequence[str] | None = None) -> int:
     until_stopped = getattr(args, "until_stopped", False)
     if callable(until_stopped):
         until_stopped = until_stopped(args)
-    timer = _arm_run_for() if argv is None and until_stopped else None
+    timer = arm_run_for() if argv is None and until_stopped else None
     try:
+        needs = getattr(args, "needs", None)
+        if needs is not None:
+            require(needs(args), args.command_path, prefer=args.needs_extra)
         return int(args.handler(args) or 0)
     except ConfigError as exc:
         print(f"vmcbraid: error: {exc}", file=sys.stderr)
@@ -230,12 +211,14 @@ def main(argv: Sequence[str] | None = None) -> int:
         print(f"vmcbraid: error: hardware: {exc}", file=sys.stderr)
         return 3
     except ModuleNotFoundError as exc:
-        extra = _EXTRAS.get((exc.name or "").split(".")[0])
+        # a package the command's NEEDS did not name (a deeper or rarer path)
+        package = (exc.name or "").split(".")[0]
+        extra = extra_for([package])
         if extra is None:
             raise
         print(
-            f"vmcbraid: error: this command needs the Python package '{exc.name}', which is not installed: "
-            f"pip install 'vmc-braid[{extra}]'",
+            f"vmcbraid: error: this command needs the Python package '{package}', which is not installed: "
+            f"pip install '{DISTRIBUTION}[{extra}]'",
             file=sys.stderr,
         )
         return 2
@@ -251,3 +234,6 @@ def main(argv: Sequence[str] | None = None) -> int:
     finally:
         if timer is not None:
             timer.cancel()
+
+
+__all__ = ["EXAMPLES", "RUN_FOR", "build_parser", "interrupted_code", "main", "run_for_expired"]

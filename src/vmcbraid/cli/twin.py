@@ -11,6 +11,7 @@ from pathlib import Path
 from typing import Any
 
 from ..model import ConfigError
+from ..model.words import count
 from ._args import port, positive_speed, seconds
 
 
@@ -116,11 +117,19 @@ def register(sub: argparse._SubParsersAction) -> None:
 def list_builtin(args: argparse.Namespace) -> int:
     from importlib import resources
 
-    from ..twin.builtin import SCENARIO_FOLDER, builtin_genomes, builtin_scenario_names, load_builtin_scenario
+    from ..extras import extra_for, missing
+    from ..twin.builtin import (
+        SCENARIO_FOLDER,
+        builtin_genomes,
+        builtin_scenario_names,
+        load_builtin_scenario,
+        scenario_needs,
+    )
 
     scenarios = []
     for name in builtin_scenario_names():
         sc = load_builtin_scenario(name)
+        gone = missing(scenario_needs(sc))
         scenarios.append(
             {
                 "name": name,
@@ -129,6 +138,9 @@ def list_builtin(args: argparse.Namespace) -> int:
                 "modules": len(sc.modules),
                 "events": len(sc.events),
                 "description": sc.description,
+                # what this installation lacks to run it, and the extra that brings it
+                "missing": gone,
+                "extra": extra_for(gone) if gone else None,
             }
         )
     genomes = [{"name": g.name, "file": g.resource} for g in builtin_genomes()]
@@ -140,8 +152,11 @@ def list_builtin(args: argparse.Namespace) -> int:
     width = max([len(s["name"]) for s in scenarios] + [4])
     print("built-in scenarios (run one with 'vmcbraid twin run NAME'):")
     for s in scenarios:
-        mods = f"{s['modules']} module{'s' if s['modules'] != 1 else ''}"
-        print(f"  {s['name']:<{width}}  {s['duration']:>6.0f} s  {s['wiring']:<8}  {mods:<10}  {s['description']}")
+        mods = count(s["modules"], "module")
+        lacks = f"  [needs {', '.join(s['missing'])}: pip install 'vmc-braid[{s['extra']}]']" if s["missing"] else ""
+        print(
+            f"  {s['name']:<{width}}  {s['duration']:>6.0f} s  {s['wiring']:<8}  {mods:<10}  {s['description']}{lacks}"
+        )
     print(
         "built-in genomes (the paper's is genome = \"paper\" in a scenario; 'vmcbraid node init DIR' copies it to edit):"
     )
@@ -152,9 +167,9 @@ def list_builtin(args: argparse.Namespace) -> int:
 
 
 def run(args: argparse.Namespace) -> int:
-    from ..twin.builtin import resolve_scenario
+    from ..twin.builtin import require_scenario_extras, resolve_scenario
     from ..twin.engine import Twin, write_run_files
-    from . import interrupted_code
+    from ._runfor import interrupted_code
     from ._serve import open_dashboard, wait_until_stopped
     from ._story import print_table, stop_on_signals
 
@@ -163,6 +178,7 @@ def run(args: argparse.Namespace) -> int:
             "use either --station (an external station) or --dashboard (a station in this process)", key="--station"
         )
     sc = resolve_scenario(args.scenario)
+    require_scenario_extras(sc)
     if args.genome:
         import dataclasses
 
@@ -184,6 +200,7 @@ def run(args: argparse.Namespace) -> int:
     context = None
     if args.station:
         try:
+            # pyzmq (the station and pi extras) only when there is a station to talk to
             import zmq
 
             from ..telemetry.zmqpub import ZmqPublisher
@@ -199,7 +216,7 @@ def run(args: argparse.Namespace) -> int:
             import tempfile
 
             from ..twin.engine import connectivity_toml
-            from ._twinstation import LateWorldLog, open_twin_station
+            from ._twinstation import LateWorldLog, open_twin_station, sync_view
 
             tmp = tempfile.TemporaryDirectory(prefix="vmcbraid-twin-")
             # the station's connectivity file in a temporary folder (copied into --out at the end):
@@ -247,7 +264,7 @@ def run(args: argparse.Namespace) -> int:
                 grown[0] = len(twin.grown)
                 station.expect_change()  # the twin's own change: no connectivity alarm while values settle
             if station is not None and station.kind != "station":
-                _sync_view(view, twin)
+                sync_view(view, twin)
             if bar is not None:
                 bar.n = round(min(t, end), 1)
                 bar.refresh()
@@ -285,7 +302,7 @@ def run(args: argparse.Namespace) -> int:
             return interrupted_code()
         if server is not None and args.linger != 0:
             if station is not None and station.kind != "station":
-                _sync_view(view, twin)
+                sync_view(view, twin)
             how = f"for {args.linger:g} s" if args.linger is not None else "until Ctrl-C"
             print(
                 f"vmcbraid twin: the run is over; the dashboard on {server.url} stays up {how}",
@@ -313,6 +330,7 @@ def run(args: argparse.Namespace) -> int:
 def _progress(total: float, disabled: bool, desc: str = "virtual time") -> Any:
     if disabled:
         return None
+    # tqdm only when a progress bar is shown
     from tqdm import tqdm
 
     return tqdm(
@@ -324,11 +342,6 @@ def _progress(total: float, disabled: bool, desc: str = "virtual time") -> Any:
         disable=None,
         bar_format="{desc}: {percentage:3.0f}%|{bar}| {n:.0f}/{total:.0f} s [{elapsed}<{remaining}]",
     )
-
-
-def _sync_view(view: Any, twin: Any) -> None:
-    parents = {m.id: [str(p) for p in m.parents] for m in twin.structure if m.parents}
-    view.update(twin.clock.now(), parents, set(twin.modules))
 
 
 def start_dashboard(view: Any, host: str, port: int | None, **app_kwargs: Any) -> Any:

@@ -195,6 +195,7 @@ class DaskExecutor:
         work: Work = evaluate_batch,
         failed: Failed = _failed_all,
     ) -> None:
+        # Dask (the evolve extra) only with a cluster
         from distributed import Client
 
         self.problem = problem
@@ -217,6 +218,7 @@ class DaskExecutor:
         self.description = f"Dask cluster {self.address} ({self.workers} workers)"
 
     def map(self, batch: Any) -> list[Any]:
+        # Dask (the evolve extra) only with a cluster
         from distributed import KilledWorker
 
         tasks = batch.split(self.workers * self.chunks_per_worker)
