@@ -192,6 +192,7 @@ def explain(cfg: EvolveConfig, winner: Genome, executor: Executor, out: Path, po
     atomic_write_text(out / "explain.json", json.dumps(info, indent=2) + "\n")
     fig = explain_figure(cfg, info, {k: v[1] for k, v in plants.items()})
     fig.savefig(out / "explain.png", dpi=150)
+    # matplotlib (the evolve extra, slow to import) only when a figure is drawn
     import matplotlib.pyplot as plt
 
     plt.close(fig)
@@ -208,9 +209,11 @@ def explain_figure(cfg: EvolveConfig, info: dict[str, Any], scenes: dict[str, An
     """Top: the two plants in the x–z plane (the room's lamps and shades, the target). Below:
     what setting each parameter to the paper's value does to the winner's held-out fitness,
     and each parameter swept across its bounds."""
+    # matplotlib (the evolve extra, slow to import) only when a figure is drawn
     import matplotlib
 
     matplotlib.use("Agg", force=False)
+    # matplotlib (the evolve extra, slow to import) only when a figure is drawn
     import matplotlib.pyplot as plt
     from matplotlib import colormaps
 

@@ -80,6 +80,7 @@ def _minimised(f: FrontSettings, values: dict[str, float] | None) -> list[float]
 
 
 def _new_state(cfg: EvolveConfig) -> FrontState:
+    # pymoo (the evolve extra) only for a Pareto front
     from pymoo.algorithms.moo.nsga2 import NSGA2
     from pymoo.core.problem import Problem as PymooProblem
     from pymoo.operators.sampling.rnd import FloatRandomSampling
@@ -96,6 +97,7 @@ def _new_state(cfg: EvolveConfig) -> FrontState:
 
 
 def _generation(cfg: EvolveConfig, state: FrontState, told: Any) -> None:
+    # pymoo (the evolve extra) only for a Pareto front
     from pymoo.core.evaluator import Evaluator
     from pymoo.problems.static import StaticProblem
 
@@ -200,6 +202,7 @@ def _front(state: FrontState) -> list[dict[str, Any]]:
     ok = [e for e in state.evaluated if e["values"] is not None]
     if not ok:
         return []
+    # pymoo (the evolve extra) only for a Pareto front
     from pymoo.util.nds.non_dominated_sorting import NonDominatedSorting
 
     names = list(ok[0]["values"])
@@ -367,6 +370,7 @@ def run_front(
 
     bar = None
     if progress:
+        # tqdm only when a progress bar is shown
         from tqdm import tqdm
 
         bar = tqdm(
@@ -396,6 +400,7 @@ def run_front(
     info = summary(cfg, state, out, extra())
     _save(cfg, state, out, extra())
     if not interrupted:
+        # matplotlib (the evolve extra, slow to import) only when a figure is drawn
         import matplotlib.pyplot as plt
 
         from .plot import front_figure

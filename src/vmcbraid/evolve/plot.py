@@ -128,6 +128,7 @@ def _incumbents(out_dir: Path, df: Any, info: dict[str, Any]) -> dict[str, Any] 
     """With rooms drawn per generation the best so far is judged again in each generation's
     rooms (``index`` -1 in evaluations.csv): after generation g it is the genome judged again
     in generation g + 1, after the last the run's best. None when there are no such rows."""
+    # numpy and pandas (the evolve extra) only when a figure is drawn
     import numpy as np
     import pandas as pd
 
@@ -166,6 +167,7 @@ def _report_panel(ax: Any, rep: dict[str, Any], weights: dict[str, float], rooms
     """Each genome of the report in the training and the held-out rooms: one dot per room
     and a bar from the lowest to the highest, the aggregate as a diamond. With one objective
     its own value is shown (in its unit, with its direction); otherwise the fitness."""
+    # numpy and pandas (the evolve extra) only when a figure is drawn
     import numpy as np
 
     from .objectives import quantity
@@ -214,9 +216,11 @@ def map_figure(out_dir: str | os.PathLike[str], title: str | None = None) -> Any
     """The quality-diversity map of ``vmcbraid evolve map``: each cell's elite coloured by its
     fitness (one objective: by that objective's value, in its unit), empty cells blank, the
     paper's genome marked where its plant falls."""
+    # matplotlib (the evolve extra, slow to import) only when a figure is drawn
     import matplotlib
 
     matplotlib.use("Agg", force=False)
+    # numpy and pandas (the evolve extra) only when a figure is drawn
     import matplotlib.pyplot as plt
     import numpy as np
     import pandas as pd
@@ -289,9 +293,11 @@ def front_figure(out_dir: str | os.PathLike[str], title: str | None = None) -> A
     (the genomes no other beats on every objective, numbered as in front.csv), the paper's
     genome (a red star); each axis an objective in its unit with its direction. Three
     objectives: the three pairs side by side."""
+    # matplotlib (the evolve extra, slow to import) only when a figure is drawn
     import matplotlib
 
     matplotlib.use("Agg", force=False)
+    # matplotlib (the evolve extra, slow to import) only when a figure is drawn
     import matplotlib.pyplot as plt
     import pandas as pd
 

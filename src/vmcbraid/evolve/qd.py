@@ -80,6 +80,7 @@ def measures_of(settings: MapSettings, r: Evaluation) -> list[float]:
 
 
 def _new_state(cfg: EvolveConfig) -> MapState:
+    # pyribs (the evolve extra) only for a quality-diversity map
     from ribs.archives import GridArchive
     from ribs.emitters import EvolutionStrategyEmitter
     from ribs.schedulers import Scheduler
@@ -385,6 +386,7 @@ def run_map(
 
     bar = None
     if progress:
+        # tqdm only when a progress bar is shown
         from tqdm import tqdm
 
         bar = tqdm(
@@ -423,6 +425,7 @@ def run_map(
 
         fig = map_figure(out)
         fig.savefig(out / "map.png", dpi=150)
+        # matplotlib (the evolve extra, slow to import) only when a figure is drawn
         import matplotlib.pyplot as plt
 
         plt.close(fig)
