@@ -23,6 +23,10 @@ from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 
 import numpy as np
+from numpy.typing import NDArray
+
+Array = NDArray[np.float64]
+"""Positions, directions and rotations in metres / unit vectors (float arrays)."""
 
 
 @dataclass(frozen=True, slots=True)
@@ -71,7 +75,7 @@ PHOTORESISTOR_ELEVATION = 20.0
 """Degrees each photoresistor faces towards the arm's tip (from the tube's surface normal)."""
 
 
-def rotation(axis: Sequence[float], angle_deg: float) -> np.ndarray:
+def rotation(axis: Sequence[float], angle_deg: float) -> Array:
     """Rotation matrix about ``axis`` by ``angle_deg`` degrees (right hand rule)."""
     a = np.asarray(axis, dtype=float)
     n = np.linalg.norm(a)
@@ -90,14 +94,14 @@ def rotation(axis: Sequence[float], angle_deg: float) -> np.ndarray:
     )
 
 
-def lean_rotation(lean_deg: float, azimuth_deg: float) -> np.ndarray:
+def lean_rotation(lean_deg: float, azimuth_deg: float) -> Array:
     """Rotation that tips a frame's z axis by ``lean_deg`` towards ``azimuth_deg`` in its xy
     plane (0 = +x, the leaf 2 side; 180 = -x, the leaf 1 side; 90 = +y)."""
     az = math.radians(azimuth_deg)
     return rotation((-math.sin(az), math.cos(az), 0.0), lean_deg)
 
 
-def arm_rotation(leaf: int, splay_deg: float) -> np.ndarray:
+def arm_rotation(leaf: int, splay_deg: float) -> Array:
     """Rotation from a module's frame to the frame of its arm ``leaf`` (1: -x side, 2: +x side)."""
     return rotation((0.0, 1.0, 0.0), -splay_deg if leaf == 1 else splay_deg)
 
@@ -111,9 +115,9 @@ class LevelFrames:
     stem: float
     arm: float
     radius: float
-    arms: np.ndarray
-    normals: np.ndarray
-    offsets: np.ndarray
+    arms: Array
+    normals: Array
+    offsets: Array
 
 
 def _frames(g: LevelGeometry) -> LevelFrames:
@@ -169,8 +173,8 @@ class Placement:
 class Pose:
     """Where a module is: origin (its base) and rotation (columns = its axes in the world)."""
 
-    origin: np.ndarray
-    R: np.ndarray
+    origin: Array
+    R: Array
 
 
 def pose_of(placement: Placement, mount: Pose | None = None, mount_level: str | None = None) -> Pose:
@@ -220,20 +224,20 @@ def poses_of(placements: Mapping[str, Placement]) -> dict[str, Pose]:
     return poses
 
 
-def leaf_frame(pose: Pose, g: LevelGeometry, leaf: int) -> tuple[np.ndarray, np.ndarray]:
+def leaf_frame(pose: Pose, g: LevelGeometry, leaf: int) -> tuple[Array, Array]:
     """Position of a module's leaf board (its tip) and the board's rotation (z = the arm's
     direction), for a module at ``pose`` of geometry ``g``."""
     return tip_of(pose, g, leaf), pose.R @ arm_rotation(leaf, g.splay)
 
 
-def tip_of(pose: Pose, g: LevelGeometry, leaf: int) -> np.ndarray:
+def tip_of(pose: Pose, g: LevelGeometry, leaf: int) -> Array:
     """World position of a module's leaf tip."""
     fork = pose.origin + pose.R[:, 2] * g.stem
     arm = LEVEL_FRAMES[g.level].arms[leaf - 1] if LEVEL_GEOMETRY.get(g.level) is g else arm_rotation(leaf, g.splay)
     return fork + (pose.R @ arm)[:, 2] * g.arm
 
 
-def shade_axes(normal: np.typing.ArrayLike) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+def shade_axes(normal: np.typing.ArrayLike) -> tuple[Array, Array, Array]:
     """A shade's unit normal and its in-plane axes ``(n, u, v)``: ``v`` the world's up
     projected onto the plane (+y where the shade lies flat), ``u = v × n``."""
     n = np.asarray(normal, dtype=float)

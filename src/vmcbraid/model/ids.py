@@ -32,7 +32,7 @@ def is_module_id(value: Any) -> bool:
 
 def check_module_id(value: Any, *, source: str | None = None, key: str | None = None, line: int | None = None) -> str:
     """Return ``value`` if it is a valid module id; raise :class:`ConfigError` otherwise."""
-    if not is_module_id(value):
-        shown = repr(value) if not isinstance(value, str) or len(value) <= 40 else repr(value[:40]) + "..."
-        raise ConfigError(f"expected a module id ({MODULE_ID_RULE}), found {shown}", source=source, key=key, line=line)
-    return value
+    if isinstance(value, str) and is_module_id(value):
+        return value
+    shown = repr(value) if not isinstance(value, str) or len(value) <= 40 else repr(value[:40]) + "..."
+    raise ConfigError(f"expected a module id ({MODULE_ID_RULE}), found {shown}", source=source, key=key, line=line)

@@ -316,7 +316,8 @@ class _Work:
 def _maxabs(a: np.ndarray, b: np.ndarray, buf: np.ndarray) -> np.ndarray:
     np.subtract(a, b, out=buf)
     np.abs(buf, out=buf)
-    return buf.max(axis=1, initial=0.0)
+    out: np.ndarray = buf.max(axis=1, initial=0.0)
+    return out
 
 
 def batch_step(p: BatchPlan, genome: Genome, V: np.ndarray, R_out: np.ndarray, S_out: np.ndarray) -> StepResult:
@@ -509,7 +510,7 @@ def iterate(
         done = resid <= tolerance
         if use_shares:
             moving = w.share_residual
-            done &= moving <= share_tolerance  # type: ignore[operator]
+            done &= moving <= share_tolerance
         else:
             moving = resid
         leave = done.copy()
@@ -526,9 +527,9 @@ def iterate(
                         leave[r] = rec.left <= 0
             if recorders:
                 for r, k in enumerate(rows.tolist()):
-                    rec = recorders.get(k)
-                    if rec is not None and not done[r] and k not in started:
-                        leave[r] = rec.add(w.R_out[r, free_slots], float(resid[r]))
+                    running = recorders.get(k)
+                    if running is not None and not done[r] and k not in started:
+                        leave[r] = running.add(w.R_out[r, free_slots], float(resid[r]))
             if it == next_snap:
                 snaps["brent"] = (it, w.state())
                 next_snap *= 2
@@ -608,7 +609,10 @@ def iterate_chunked(
         )
         for a in range(0, K, size)
     ]
-    cat = lambda name: np.concatenate([getattr(x, name) for x in parts])
+
+    def cat(name: str) -> np.ndarray:
+        return np.concatenate([getattr(x, name) for x in parts])
+
     return BatchResult(
         V=cat("V"),
         R_out=cat("R_out"),

@@ -363,10 +363,12 @@ def steady_states(
     total = V.shape[0]
     # cluster the settled ends by their shares (which fix every other value)
     settled = [k for k in range(total) if b.converged[k]]
+    shares = b.shares
+    assert shares is not None  # iterated with a share tolerance
     groups: list[list[int]] = []
     for k in settled:
         for grp in groups:
-            if _same(b.shares[grp[0]], b.shares[k]):
+            if _same(shares[grp[0]], shares[k]):
                 grp.append(k)
                 break
         else:
@@ -384,7 +386,8 @@ def steady_states(
     stable = _stable(bp, genome, b, [g[0] for g in groups], rng, tolerance, max_iterations)
     outcome_of: dict[int, Outcome] = {}
     order = sorted(range(len(groups)), key=lambda i: (not stable[i], -len(_sampled(groups[i], K)), groups[i][0]))
-    states, unstable = [], []
+    states: list[FoundState] = []
+    unstable: list[FoundState] = []
     for i in order:
         grp = groups[i]
         sol = named_solution(cs, _row(b, grp[0], tolerance), engine="vector")
@@ -473,7 +476,9 @@ def _stable(
         max_iterations=max_iterations,
         share_tolerance=tolerance,
     )
-    return [bool(c.converged[j]) and _same(b.shares[k], c.shares[j]) for j, k in enumerate(reps)]
+    before, after = b.shares, c.shares
+    assert before is not None and after is not None  # both iterated with a share tolerance
+    return [bool(c.converged[j]) and _same(before[k], after[j]) for j, k in enumerate(reps)]
 
 
 def _found(
@@ -606,7 +611,7 @@ def history_summary(res: SteadyStates) -> dict[str, Any]:
         "settled_share": None if sug is None else sug.share,
         "suggestions": res.suggestions,
         "suggestion_same_in_all": res.suggestion_same_in_all,
-        "starved_links": list(r.starved) if settled else [],
+        "starved_links": list(r.starved) if isinstance(r, FoundState) else [],
     }
 
 

@@ -33,7 +33,7 @@ import math
 import re
 import tomllib
 from collections.abc import Iterable, Iterator, Mapping
-from typing import Any
+from typing import Any, TypeVar
 
 from .errors import ConfigError
 
@@ -45,6 +45,9 @@ MAX_INT = 2**53
 
 REQUIRED: Any = object()
 """Default of an accessor whose key must be present."""
+
+D = TypeVar("D")
+"""The type of an accessor's default when the key is missing (``None``, or a value of the key's type)."""
 
 _TOML_LINE = re.compile(r"at line (\d+)")
 
@@ -348,14 +351,14 @@ class Table:
     def number(
         self,
         k: str,
-        default: Any = REQUIRED,
+        default: float | D = REQUIRED,
         *,
         low: float | None = None,
         high: float | None = None,
         low_open: bool = False,
         high_open: bool = False,
         unit: str = "",
-    ) -> float:
+    ) -> float | D:
         """A finite number (an integer is taken as a float) in the given range."""
         if k not in self.data:
             if default is REQUIRED:
@@ -373,7 +376,9 @@ class Table:
             fail=lambda m: self.error(m, k),
         )
 
-    def integer(self, k: str, default: Any = REQUIRED, *, low: int | None = None, high: int | None = None) -> int:
+    def integer(
+        self, k: str, default: int | D = REQUIRED, *, low: int | None = None, high: int | None = None
+    ) -> int | D:
         """An integer (not a boolean, not a float) in ``[low, high]``."""
         if k not in self.data:
             if default is REQUIRED:
@@ -381,7 +386,7 @@ class Table:
             return default
         return check_integer(self.data[k], low=low, high=high, fail=lambda m: self.error(m, k))
 
-    def text(self, k: str, default: Any = REQUIRED, *, max_len: int = 10_000, nonempty: bool = False) -> str:
+    def text(self, k: str, default: str | D = REQUIRED, *, max_len: int = 10_000, nonempty: bool = False) -> str | D:
         """A string of at most ``max_len`` characters."""
         if k not in self.data:
             if default is REQUIRED:
@@ -409,7 +414,7 @@ class Table:
             raise self.error(f"expected one of {shown}, found {_found(v)}", k)
         return v
 
-    def boolean(self, k: str, default: Any = REQUIRED) -> bool:
+    def boolean(self, k: str, default: bool | D = REQUIRED) -> bool | D:
         """``true`` or ``false``."""
         if k not in self.data:
             if default is REQUIRED:
@@ -425,13 +430,13 @@ class Table:
         self,
         k: str,
         n: int,
-        default: Any = REQUIRED,
+        default: tuple[float, ...] | D = REQUIRED,
         *,
         low: float | None = None,
         high: float | None = None,
         low_open: bool = False,
         what: str | None = None,
-    ) -> tuple[float, ...]:
+    ) -> tuple[float, ...] | D:
         """A list of exactly ``n`` finite numbers, each in the range (``what`` describes it in errors)."""
         what = what or f"a list of {n} numbers{_range_text(low, high, low_open)}"
         if k not in self.data:
@@ -456,12 +461,12 @@ class Table:
         self,
         k: str,
         n: int,
-        default: Any = REQUIRED,
+        default: tuple[int, ...] | D = REQUIRED,
         *,
         low: int | None = None,
         high: int | None = None,
         what: str | None = None,
-    ) -> tuple[int, ...]:
+    ) -> tuple[int, ...] | D:
         """A list of exactly ``n`` integers, each in ``[low, high]``."""
         if what is None:
             what = f"a list of {n} integers" + (
@@ -482,7 +487,7 @@ class Table:
     def interval(
         self,
         k: str,
-        default: Any = REQUIRED,
+        default: tuple[float, float] | D = REQUIRED,
         *,
         low: float | None = None,
         high: float | None = None,
@@ -491,7 +496,7 @@ class Table:
         strict: bool = False,
         single: bool = False,
         what: str | None = None,
-    ) -> tuple[float, float]:
+    ) -> tuple[float, float] | D:
         """``[low, high]``: two finite numbers in order, both in the range (:func:`check_interval`)."""
         if k not in self.data:
             if default is REQUIRED:
@@ -514,12 +519,12 @@ class Table:
     def strings(
         self,
         k: str,
-        default: Any = REQUIRED,
+        default: list[str] | D = REQUIRED,
         *,
         max_items: int | None = None,
         single: bool = False,
         what: str = "strings",
-    ) -> list[str]:
+    ) -> list[str] | D:
         """A list of strings (with ``single``, one string is taken as a list of one)."""
         most = f" (at most {max_items})" if max_items is not None else ""
         if k not in self.data:

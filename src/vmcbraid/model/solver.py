@@ -80,7 +80,8 @@ class CompiledStructure:
         key = (genome, constants.sigma, constants.R0)
         cached = self._cache.get("batch_plan")
         if cached is not None and cached[0] == key:
-            return cached[1]
+            plan: BatchPlan = cached[1]
+            return plan
         bp = BatchPlan.build(
             self.e_parent,
             self.e_leaf,
@@ -124,7 +125,9 @@ class CompiledStructure:
     def from_structure(cls, st: Structure) -> CompiledStructure:
         ids = st.ids
         index = {m: i for i, m in enumerate(ids)}
-        ep, el, ec = [], [], []
+        ep: list[int] = []
+        el: list[int] = []
+        ec: list[int] = []
         in_edges: list[list[int]] = [[] for _ in ids]
         leaf_edge = np.full((len(ids), LEAVES_PER_MODULE), -1, dtype=np.int64)
         for m in st:
@@ -165,7 +168,7 @@ class CompiledStructure:
             ep[child - 1], el[child - 1] = divmod(port, 2)
         ec = np.arange(1, n, dtype=np.int64)
         leaf_edge[ep, el] = np.arange(n - 1)
-        in_edges = [[]] + [[e] for e in range(n - 1)]
+        in_edges: list[list[int]] = [[]] + [[e] for e in range(n - 1)]
         return cls(
             ids=[f"M{i}" for i in range(n)],
             e_parent=ep,
@@ -576,7 +579,7 @@ def _solve_vector_forest(cs: CompiledStructure, g: Genome, c: RunConstants, tol:
     S_m = S_ext[:n]  # a view
     pidx = np.arange(n, n + n * L, dtype=np.intp).reshape(n, L)
     pidx[e_parent, cs.e_leaf] = e_child
-    pidx = pidx.ravel()
+    pidx_flat = pidx.ravel()
     factor = transfer_factor(g, tilt.mean(axis=1), light.mean(axis=1))
 
     V = np.full((n, L), c.V0, dtype=float)
@@ -592,7 +595,7 @@ def _solve_vector_forest(cs: CompiledStructure, g: Genome, c: RunConstants, tol:
     while it < max_it:
         it += 1
         np.take(R_ext, src, out=R)  # 1. R in
-        np.take(S_ext, pidx, out=S.ravel())  # 2. S in
+        np.take(S_ext, pidx_flat, out=S.ravel())  # 2. S in
         vessel_update(g, V, S, out=V_new)  # 3. vessels
         resource_split(R, V_new[:, 0], V_new[:, 1], out1=R_new[:, 0], out2=R_new[:, 1])  # 4. R out
         np.add(S[:, 0], S[:, 1], out=S_m_new)  # 5. S out
@@ -638,9 +641,9 @@ def _solve_step(cs: CompiledStructure, g: Genome, c: RunConstants, tol: float, m
     it = 0
     while it < max_it:
         it += 1
-        new_states = [None] * n
-        new_R_out = [None] * n
-        new_S_out = [0.0] * len(e_parent)
+        new_states: list[ModuleState] = list(states)
+        new_R_out: list[tuple[float, float]] = list(R_out)
+        new_S_out: list[float] = [0.0] * len(e_parent)
         residual = 0.0
         for m in range(n):
             inputs = StepInputs(
@@ -656,11 +659,13 @@ def _solve_step(cs: CompiledStructure, g: Genome, c: RunConstants, tol: float, m
             residual = max(residual, abs(out.S_m - S_m[m]))
             S_m[m] = out.S_m
             for k, e in enumerate(in_edges[m]):
-                new_S_out[e] = out.S_out[k]
-                residual = max(residual, abs(out.S_out[k] - S_out[e]))
+                sent = out.S_out[k]
+                assert sent is not None  # a parent port with an edge is connected: it always sends
+                new_S_out[e] = sent
+                residual = max(residual, abs(sent - S_out[e]))
             for i in range(LEAVES_PER_MODULE):
                 residual = max(residual, abs(st.V[i] - states[m].V[i]), abs(out.R_out[i] - R_out[m][i]))
-        states, R_out, S_out = new_states, new_R_out, new_S_out  # type: ignore[assignment]
+        states, R_out, S_out = new_states, new_R_out, new_S_out
         if residual <= tol:
             break
     return ArraySolution(

@@ -254,8 +254,11 @@ class TreePlan:
         n = len(index)
         if n <= SMALL:
             return cls._build_small(ep, el, ec, n, list(index))
-        as_array = lambda x: np.array(x, dtype=np.int64)
-        return cls.build(as_array(ep), as_array(el), as_array(ec), n, list(index))
+        return cls.build(_int64(ep), _int64(el), _int64(ec), n, list(index))
+
+
+def _int64(x: list[int]) -> np.ndarray:
+    return np.array(x, dtype=np.int64)
 
 
 @dataclass(slots=True)

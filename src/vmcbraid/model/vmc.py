@@ -7,21 +7,27 @@ compute with the very same formulas.
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from typing import TypeVar
 
 import numpy as np
+from numpy.typing import NDArray
 
 from .genome import Genome, RunConstants
 from .structure import LEAVES_PER_MODULE, MAX_PARENTS
 
-try:  # the ufunc behind np.clip, without its Python wrapper (the growth evaluator clamps small arrays often)
-    from numpy._core.umath import clip as _clip
-except ImportError:  # numpy 1.x
-    from numpy.core.umath import clip as _clip  # type: ignore[no-redef]
+Array = NDArray[np.float64]
+"""An array of values (resource, success, vessels, sensors: 0..1 or so), one per module or port."""
 
-X = TypeVar("X", float, np.ndarray)
+X = TypeVar("X", float, Array)
+"""A value or an array of values: every equation computes on either."""
+
+try:  # the ufunc behind np.clip, without its Python wrapper (the growth evaluator clamps small arrays often)
+    from numpy._core.umath import clip as _ufunc_clip  # type: ignore[attr-defined]  # numpy's stubs omit it
+except ImportError:  # numpy 1.x
+    from numpy.core.umath import clip as _ufunc_clip  # type: ignore[no-redef]  # the same ufunc, where 1.x kept it
+_clip: Callable[[Array, float, float], Array] = _ufunc_clip
 
 
 def clamp01(x: X) -> X:
@@ -41,26 +47,28 @@ def transfer_factor(genome: Genome, tilt_m: X, light_m: X) -> X:
     return clamp01(genome.rho_c + genome.rho_phi * tilt_m + genome.rho_lambda * light_m)
 
 
-def vessel_target(beta: float, success: X, out: np.ndarray | None = None) -> X:
+def vessel_target(beta: float, success: X, out: Array | None = None) -> X:
     """The vessel a success holds at steady state: ``S^β`` (the fixed point of :func:`vessel_update`).
 
-    With ``out`` (arrays only), the result is written there.
+    With ``out`` (arrays only; ignored for a float), the result is written there.
     """
-    if out is not None:
+    if out is not None and isinstance(success, np.ndarray):
         if beta == 2.0:
             return np.multiply(success, success, out=out)
         return np.power(success, beta, out=out)
     if beta == 2.0:
         return success * success
-    return success**beta
+    if isinstance(success, float):
+        return float(success**beta)  # S >= 0: a real power
+    return success**beta  # not np.power: numpy's ** takes sqrt for 0.5, square for 2 (other last bits)
 
 
-def vessel_update(genome: Genome, vessel: X, success: X, out: np.ndarray | None = None) -> X:
+def vessel_update(genome: Genome, vessel: X, success: X, out: Array | None = None) -> X:
     """One vessel adaptation: ``V ← V + α·(S^β − V)``.
 
-    With ``out`` (arrays only), the result is written there without temporaries.
+    With ``out`` (arrays only; ignored for a float), the result is written there without temporaries.
     """
-    if out is not None:
+    if out is not None and isinstance(vessel, np.ndarray):
         vessel_target(genome.beta, success, out=out)
         out -= vessel
         out *= genome.alpha
@@ -69,7 +77,7 @@ def vessel_update(genome: Genome, vessel: X, success: X, out: np.ndarray | None 
     return vessel + genome.alpha * (vessel_target(genome.beta, success) - vessel)
 
 
-def resource_split(R: X, V1: X, V2: X, out1: np.ndarray | None = None, out2: np.ndarray | None = None) -> tuple[X, X]:
+def resource_split(R: X, V1: X, V2: X, out1: Array | None = None, out2: Array | None = None) -> tuple[X, X]:
     """Resource a module sends on its two leaf ports: ``R_{m→i} = R_m · V_i / (V_1 + V_2)``,
     ``R_m / 2`` each when ``V_1 + V_2 = 0``.
 
@@ -79,9 +87,9 @@ def resource_split(R: X, V1: X, V2: X, out1: np.ndarray | None = None, out2: np.
     if not isinstance(V1, np.ndarray):
         total = V1 + V2
         if total > 0.0:
-            return R * V1 / total, R * V2 / total  # type: ignore[return-value]
+            return R * V1 / total, R * V2 / total
         half = R / LEAVES_PER_MODULE
-        return half, half  # type: ignore[return-value]
+        return half, half
     total = np.add(V1, V2)
     zero = total <= 0.0
     empty = bool(zero.any())
@@ -95,7 +103,7 @@ def resource_split(R: X, V1: X, V2: X, out1: np.ndarray | None = None, out2: np.
         half = np.broadcast_to(np.divide(R, LEAVES_PER_MODULE), total.shape)[zero]
         a[zero] = half
         b[zero] = half
-    return a, b  # type: ignore[return-value]
+    return a, b
 
 
 def success_split(S_m: X, R_p: X, R_m: X, parents: X | int) -> X:
@@ -106,17 +114,17 @@ def success_split(S_m: X, R_p: X, R_m: X, parents: X | int) -> X:
     """
     if not isinstance(R_m, np.ndarray):
         if R_m > 0.0:
-            return S_m * R_p / R_m  # type: ignore[no-any-return]
-        return S_m / parents  # type: ignore[no-any-return]
+            return S_m * R_p / R_m
+        return S_m / parents
     pos = R_m > 0.0
     out = np.multiply(S_m, R_p)
     if pos.all():
         out /= R_m
-        return out  # type: ignore[return-value]
+        return out
     np.divide(out, R_m, out=out, where=pos)
     eq = np.broadcast_to(np.divide(S_m, parents), out.shape)
     out[~pos] = eq[~pos]
-    return out  # type: ignore[return-value]
+    return out
 
 
 @dataclass(frozen=True, slots=True)
@@ -127,7 +135,8 @@ class ModuleState:
 
     @classmethod
     def initial(cls, constants: RunConstants) -> ModuleState:
-        return cls((constants.V0,) * LEAVES_PER_MODULE)
+        """The state a module starts with: ``V0`` on both leaf ports."""
+        return cls((constants.V0, constants.V0))
 
 
 @dataclass(frozen=True, slots=True)
@@ -197,13 +206,14 @@ def step(
     R_m = constants.R0 if generated else float(sum(connected))
 
     # 2. S in
-    S = tuple(
+    S1, S2 = (
         float(tip_success(genome, constants.sigma, tilt[i], light[i])) if s is None else float(s)
         for i, s in enumerate(inputs.S_child)
     )
+    S = (S1, S2)
 
     # 3. vessels
-    V = tuple(float(vessel_update(genome, state.V[i], S[i])) for i in range(LEAVES_PER_MODULE))
+    V = (float(vessel_update(genome, state.V[0], S1)), float(vessel_update(genome, state.V[1], S2)))
 
     # 4. R out
     R_out = resource_split(R_m, V[0], V[1])
@@ -217,9 +227,9 @@ def step(
     return ModuleState(V), StepOutputs(
         R=R_m,
         generated=generated,
-        S=S,  # type: ignore[arg-type]
-        V=V,  # type: ignore[arg-type]
-        R_out=R_out,  # type: ignore[arg-type]
+        S=S,
+        V=V,
+        R_out=R_out,
         S_m=S_m,
         S_out=S_out,
         tilt_m=tilt_m,

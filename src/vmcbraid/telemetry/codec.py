@@ -261,9 +261,10 @@ toward S**beta <= 1 (1000 leaves room for any V0 in use); light, raw light and t
 """
 
 
-def _num(name: str) -> Any:
+def _in(name: str) -> msgspec.Meta:
+    """The msgspec constraint of a numeric field: its :data:`RANGES` entry."""
     low, high = RANGES[name]
-    return Annotated[float, msgspec.Meta(ge=low, le=high)]
+    return msgspec.Meta(ge=low, le=high)
 
 
 Count = Annotated[int, msgspec.Meta(ge=0, le=MAX_COUNT)]
@@ -272,9 +273,18 @@ Ident = Annotated[str, msgspec.Meta(max_length=MAX_ID_CHARS)]
 Checksum = Annotated[str, msgspec.Meta(max_length=128)]
 Event = Annotated[str, msgspec.Meta(max_length=MAX_EVENT_CHARS)]
 
-Time = _num("time")
-RIn, R_, S_, V_, ROut, Sm, SOut = (_num(k) for k in ("R_in", "R", "S", "V", "R_out", "S_m", "S_out"))
-LightRaw, Light, Accel, Tilt = (_num(k) for k in ("light_raw", "light", "accel", "tilt"))
+Time = Annotated[float, _in("time")]
+RIn = Annotated[float, _in("R_in")]
+R_ = Annotated[float, _in("R")]
+S_ = Annotated[float, _in("S")]
+V_ = Annotated[float, _in("V")]
+ROut = Annotated[float, _in("R_out")]
+Sm = Annotated[float, _in("S_m")]
+SOut = Annotated[float, _in("S_out")]
+LightRaw = Annotated[float, _in("light_raw")]
+Light = Annotated[float, _in("light")]
+Accel = Annotated[float, _in("accel")]
+Tilt = Annotated[float, _in("tilt")]
 
 
 def _n(n: int) -> msgspec.Meta:
