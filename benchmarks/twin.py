@@ -22,6 +22,7 @@ from pathlib import Path
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "src"))
 
 from vmcbraid.twin.engine import Twin
+from vmcbraid.twin.runfiles import open_run_files
 from vmcbraid.twin.scenario import parse_scenario
 
 HEADER = """
@@ -64,7 +65,7 @@ def measure(n: int, seconds: float, files: bool) -> tuple[float, float, int]:
     sc = parse_scenario(tree_text(n, seconds), f"tree-{n}.toml")
     with tempfile.TemporaryDirectory() as tmp:
         t0 = time.perf_counter()
-        twin = Twin(sc, out_dir=tmp if files else None)
+        twin = Twin(sc, open_run_files(sc, tmp if files else None))
         setup = time.perf_counter() - t0
         t0 = time.perf_counter()
         twin.run()

@@ -15,7 +15,8 @@ from vmcbraid.calibrate.recording import load_recording
 from vmcbraid.calibrate.story import build_story
 from vmcbraid.cli import main
 from vmcbraid.model import ConfigError
-from vmcbraid.twin.engine import Twin, write_run_files
+from vmcbraid.twin.engine import Twin
+from vmcbraid.twin.run import run_to_end
 from vmcbraid.twin.scenario import parse_scenario
 
 ROOM = """
@@ -94,14 +95,7 @@ down = 20.0
 
 
 def run_scenario(text: str, out: Path, source: str = "story-test.toml") -> Twin:
-    sc = parse_scenario(text, source)
-    tw = Twin(sc, out_dir=out, connectivity_path=out / "connectivity.toml")
-    try:
-        tw.run()
-        write_run_files(tw, out, tw.summary())
-    finally:
-        tw.close()
-    return tw
+    return run_to_end(parse_scenario(text, source), out).twin
 
 
 @pytest.fixture(scope="module")

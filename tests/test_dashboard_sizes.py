@@ -15,6 +15,7 @@ import pytest
 from playwright.sync_api import sync_playwright
 
 from vmcbraid.twin.engine import Twin
+from vmcbraid.twin.runfiles import open_run_files
 from vmcbraid.twin.scenario import builtin_scenario_text, parse_scenario
 from vmcbraid.views.dashboard import start_server
 from vmcbraid.views.logs import read_log
@@ -35,7 +36,8 @@ LABELS = """() => { const el = document.getElementById('plant'); const cy = el._
 
 def _run(tmp: Path, name: str, text: str) -> Path:
     out = tmp / name
-    twin = Twin(parse_scenario(text, f"{name}.toml"), out_dir=out)
+    sc = parse_scenario(text, f"{name}.toml")
+    twin = Twin(sc, open_run_files(sc, out))
     twin.run()
     twin.close()
     return out / "station.csv"

@@ -81,9 +81,11 @@ lean = 90.0
 )
 def test_both_wirings_write_the_world_log_on_their_own_clock(wiring, tmp_path):
     from vmcbraid.twin.engine import Twin
+    from vmcbraid.twin.runfiles import open_run_files
     from vmcbraid.twin.scenario import parse_scenario
 
-    twin = Twin(parse_scenario(BOTH_WIRINGS, "both.toml"), out_dir=tmp_path, wiring=wiring)
+    sc = parse_scenario(BOTH_WIRINGS, "both.toml")
+    twin = Twin(sc, open_run_files(sc, tmp_path), wiring=wiring)
     try:
         # the world's clock is the back end's: the sun stands where it stands at the run's time
         assert twin.world.clock is not None and abs(twin.world.clock() - twin.now()) < 0.5

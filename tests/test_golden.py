@@ -99,8 +99,14 @@ def csv_columns(text: str) -> dict[str, Any]:
 
 
 def file_summary(path: Path, folder: Path) -> dict[str, Any]:
-    """A file's digest and line count (the run's folder in its text written as ``OUT``)."""
+    """A file's digest and line count (the run's folder in its text written as ``OUT``); a
+    summary by its content without the wall time it took."""
     data = path.read_bytes().replace(str(folder).encode(), b"OUT")
+    if path.name == "summary.json":
+        content = json.loads(data)
+        for k in ("wall_seconds", "source"):
+            content.pop(k, None)
+        return {"content": content}
     if path.name == "summary.json":  # where the checkout lies and how long the run took are no output of the twin
         doc = json.loads(data)
         for k in ("wall_seconds", "source"):

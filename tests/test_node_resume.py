@@ -7,6 +7,7 @@ import pytest
 
 from test_twin import scenario_text
 from vmcbraid.twin.engine import Twin
+from vmcbraid.twin.runfiles import open_run_files
 from vmcbraid.twin.scenario import parse_scenario
 
 CRASH = """
@@ -22,7 +23,7 @@ CHAIN = [("RPN1", "L0", None), ("RPN2", "L1", "RPN1-1"), ("RPN3", "L2", "RPN2-1"
 def lowest_parent_vessel(seed: int, events: str, tmp_path) -> float:
     """RPN1's vessel towards RPN2 at its lowest in the 30 s after t = 100 s, relative to t = 100 s."""
     sc = parse_scenario(scenario_text(CHAIN, duration=140.0, seed=seed, events=events), "restart.toml")
-    twin = Twin(sc, out_dir=tmp_path)
+    twin = Twin(sc, open_run_files(sc, tmp_path))
     try:
         twin.run(until=99.9)
         before = twin.latest["RPN1"].V[0]

@@ -20,6 +20,7 @@ from vmcbraid.model import ConfigError, LeafPort, solve
 from vmcbraid.model.geometry import Placement
 from vmcbraid.twin.engine import Twin, reference_structure
 from vmcbraid.twin.links import FastLink, LinkModel, VirtualClock
+from vmcbraid.twin.runfiles import open_run_files
 from vmcbraid.twin.scenario import load_scenario, parse_scenario
 from vmcbraid.twin.world import Environment, Lamp, Shade, World
 
@@ -253,7 +254,7 @@ module = "RPN2"
     sc = parse_scenario(
         scenario_text([("RPN1", "L0", None), ("RPN2", "L1", "RPN1-1")], duration=200.0, events=events), "crash.toml"
     )
-    twin = Twin(sc, out_dir=tmp_path)
+    twin = Twin(sc, open_run_files(sc, tmp_path))
     twin.run(until=99.9)
     before = twin.modules["RPN2"].node.iteration
     V_before = list(twin.latest["RPN2"].V)
@@ -398,7 +399,7 @@ def test_demo_runs_headless_for_a_bounded_time_and_prints_suggestions(tmp_path):
 @pytest.mark.slow
 @pytest.mark.timeout(90)
 def test_faithful_mode_runs_the_node_over_mockfactory_pwm_and_agrees_with_fast_mode(tmp_path):
-    from vmcbraid.twin.faithful import run_faithful
+    from vmcbraid.twin.run import run_faithful
 
     events = '[[event]]\nat = 0.0\naction = "mark"\n[[event]]\nat = 5.0\naction = "add_module"\nid = "RPN2"\nlevel = "L1"\nparent = "suggested"\n'
     text = (
@@ -477,7 +478,7 @@ def test_twin_modules_publish_to_a_station_on_loopback(tmp_path):
     conn = tmp_path / "connectivity.toml"
     station = open_twin_station(5.0, str(tmp_path), conn, connectivity_toml({m.id: m.parents for m in sc.modules}))
     assert station.kind == "station"
-    twin = Twin(sc, publisher_factory=station.publisher_factory, connectivity_path=conn)
+    twin = Twin(sc, open_run_files(sc, None, conn), publisher_factory=station.publisher_factory)
     try:
         twin.run(speed=60.0)  # 2 s of wall time: the station receives while the twin runs
         deadline = __import__("time").monotonic() + 5

@@ -20,6 +20,7 @@ import pytest
 import vmcbraid
 from conftest import VMCBRAID
 from vmcbraid.twin.engine import Twin, reference_structure
+from vmcbraid.twin.runfiles import open_run_files
 from vmcbraid.twin.scenario import load_scenario
 
 LINKS = ("RPN2-1", "RPN1-1")  # the two parent links of RPN3
@@ -124,7 +125,8 @@ def _run(folder, seed, later, read_at, end):
     (folder / "bridge.toml").write_text(text)
     out = folder / "out"
     tmp_path = folder
-    twin = Twin(load_scenario(folder / "bridge.toml"), out_dir=str(out))
+    sc = load_scenario(folder / "bridge.toml")
+    twin = Twin(sc, open_run_files(sc, out))
     try:
         # the structure file for solve: the twin's structure, its noise-free sensors, its constants
         ref = reference_structure(twin)

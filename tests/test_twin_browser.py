@@ -17,6 +17,7 @@ from playwright.sync_api import sync_playwright
 from conftest import ROOT
 from vmcbraid.cli._twinstation import open_twin_station
 from vmcbraid.twin.engine import Twin, connectivity_toml
+from vmcbraid.twin.runfiles import open_run_files
 from vmcbraid.twin.scenario import load_scenario
 from vmcbraid.views.dashboard import start_server
 
@@ -38,7 +39,9 @@ def test_dashboard_shows_the_twin_growing(tmp_path, prefer_station):
     )
     assert station.kind == ("station" if prefer_station else "in-process")
     view = station.view
-    twin = Twin(sc, publisher_factory=station.publisher_factory, on_record=station.on_record, connectivity_path=conn)
+    twin = Twin(
+        sc, open_run_files(sc, None, conn), publisher_factory=station.publisher_factory, on_record=station.on_record
+    )
     stop = threading.Event()
 
     def sync(_t: float) -> None:

@@ -13,6 +13,7 @@ import pytest
 from vmcbraid.model import ConfigError
 from vmcbraid.twin.engine import Twin
 from vmcbraid.twin.events import CAPABILITIES, EVENTS
+from vmcbraid.twin.runfiles import open_run_files
 from vmcbraid.twin.scenario import ACTIONS, REQUIRED, parse_scenario
 from vmcbraid.twin.wiring import FastWiring
 
@@ -55,7 +56,8 @@ def event(at, action, **keys):
 
 def run(mode, body, out_dir=None, name="modes.toml", records=None):
     on_record = records.append if records is not None else None
-    twin = Twin(parse_scenario(body, name), out_dir=out_dir, wiring=mode, on_record=on_record)
+    sc = parse_scenario(body, name)
+    twin = Twin(sc, open_run_files(sc, out_dir), wiring=mode, on_record=on_record)
     try:
         twin.run()
     except BaseException:
@@ -154,7 +156,8 @@ def test_a_crash_in_the_middle_of_an_iteration_reports_the_iteration_the_state_f
     body = text(
         [("RPN1", "L0", None), ("RPN2", "L1", "RPN1-1")], event(2.5, "crash", module="RPN2", down=1.0), duration=4.0
     )
-    twin = Twin(parse_scenario(body, "modes.toml"), out_dir=tmp_path, wiring="faithful")
+    sc = parse_scenario(body, "modes.toml")
+    twin = Twin(sc, open_run_files(sc, tmp_path), wiring="faithful")
     held, crashing = threading.Event(), threading.Event()
     iterate, stop = Node.iterate, twin.wiring.stop
 
@@ -334,7 +337,7 @@ def test_module_ids_of_a_scenario_are_never_paths(where, tmp_path):
 def test_run_faithful_replug_without_port_resumes_as_in_fast_mode():
     """run_faithful (the faithful entry point before the story was one) raised KeyError: 'port'
     on a replug without a port; its unplug returned {} where fast mode gave the ports."""
-    from vmcbraid.twin.faithful import run_faithful
+    from vmcbraid.twin.run import run_faithful
 
     body = text(
         [("RPN1", "L0", None), ("RPN2", "L1", "RPN1-1")],

@@ -313,7 +313,7 @@ def run_scenario(
         ConfigError: a bad scenario or genome, or an event the scenario's wiring cannot do,
             naming the file, line and key.
     """
-    from .twin.engine import Twin, write_run_files
+    from .twin.run import run_to_end
 
     if until is not None:  # the ranges of `twin run --until` and `--speed`
         until = require_number(until, key="until", source=None, low=0.0, high=1e9)
@@ -324,18 +324,8 @@ def run_scenario(
         sc = dataclasses.replace(sc, genome=_genome(genome))
     for warning in sc.warnings:
         warnings.warn(warning, stacklevel=2)
-    folder = Path(out) if out is not None else None
-    twin = Twin(sc, out_dir=folder, connectivity_path=folder / "connectivity.toml" if folder is not None else None)
-    try:
-        twin.run(until=until, speed=speed)
-        if not twin.finished:
-            twin.finish()  # the last phase's shares, every node's last state, the station CSV's last rows
-        summary = twin.summary()
-        if folder is not None:
-            write_run_files(twin, folder, summary)
-    finally:
-        twin.close()
-    return TwinRun(twin, summary, folder)
+    result = run_to_end(sc, out, until=until, speed=speed)
+    return TwinRun(result.twin, result.summary, result.folder)
 
 
 # --- logs ---------------------------------------------------------------------------------------

@@ -112,9 +112,10 @@ def fitting_speed(scenario_seconds: float, duration: float | None, speed: float 
 
 
 def run(args: argparse.Namespace) -> int:
-    from ..files import atomic_write_text
     from ..twin.builtin import resolve_scenario
-    from ..twin.engine import Twin, connectivity_toml, write_run_files
+    from ..twin.engine import Twin
+    from ..twin.run import RunResult, run_to_end
+    from ..twin.runfiles import connectivity_toml
     from ..twin.scenario import builtin_scenario_text, parse_scenario
     from ..views.timefmt import clock_text
     from ._serve import open_dashboard
@@ -137,7 +138,7 @@ def run(args: argparse.Namespace) -> int:
     tmp = tempfile.TemporaryDirectory(prefix="vmcbraid-demo-")
     kept = not args.no_out
     out = (Path(args.out) if args.out else fresh_run_folder()) if kept else Path(tmp.name) / "run"
-    station = twin = server = None
+    station = server = None
     try:
         conn = Path(tmp.name) / "connectivity.toml"
         initial = connectivity_toml({m.id: list(m.parents) for m in sc.modules})
@@ -170,42 +171,39 @@ def run(args: argparse.Namespace) -> int:
             print(f"[{clock_text(ev.at)}] event {ev.label + ': ' if ev.label else ''}{what}", flush=True)
             station.expect_change()  # the twin's own change: no connectivity alarm while values settle
 
-        twin = Twin(
-            sc,
-            out_dir=out,
-            publisher_factory=station.publisher_factory,
-            on_record=station.on_record,
-            on_suggestion=on_suggestion,
-            on_event=on_event,
-            connectivity_path=conn,
-        )
-        station.run_clock = twin.now
-        world_log.target = twin.world_log  # the 3D tab's world
-        print(
-            f"vmcbraid demo: scenario {sc.name} ({clock_text(sc.duration)} of virtual time at {speed:.3g}x: "
-            f"about {sc.duration / speed:.0f} s)",
-            flush=True,
-        )
-        if station.kind == "station":
-            print(f"vmcbraid demo: the modules publish over ZeroMQ to a station on {station.endpoint}", flush=True)
-        else:
-            print("vmcbraid demo: the dashboard reads the twin's records in-process (no station)", flush=True)
-        if kept:
-            print(
-                f"vmcbraid demo: writing the run to {out}/ (--out DIR for another folder, --no-out to keep nothing)",
-                flush=True,
-            )
-        else:
-            print("vmcbraid demo: keeping nothing (--no-out)", flush=True)
-        if server is not None:
-            print(f"vmcbraid demo: live dashboard on {server.url}  (open it in a browser; Ctrl-C stops)", flush=True)
-
         stop = threading.Event()
         deadline = None if args.duration is None else time.monotonic() + args.duration
+        shown: list[Twin] = []
+
+        def on_start(twin: Twin) -> None:
+            shown.append(twin)
+            station.run_clock = twin.now
+            world_log.target = twin.world_log  # the 3D tab's world
+            print(
+                f"vmcbraid demo: scenario {sc.name} ({clock_text(sc.duration)} of virtual time at {speed:.3g}x: "
+                f"about {sc.duration / speed:.0f} s)",
+                flush=True,
+            )
+            if station.kind == "station":
+                print(f"vmcbraid demo: the modules publish over ZeroMQ to a station on {station.endpoint}", flush=True)
+            else:
+                print("vmcbraid demo: the dashboard reads the twin's records in-process (no station)", flush=True)
+            if kept:
+                print(
+                    f"vmcbraid demo: writing the run to {out}/ (--out DIR for another folder, --no-out to keep nothing)",
+                    flush=True,
+                )
+            else:
+                print("vmcbraid demo: keeping nothing (--no-out)", flush=True)
+            if server is not None:
+                print(
+                    f"vmcbraid demo: live dashboard on {server.url}  (open it in a browser; Ctrl-C stops)", flush=True
+                )
 
         grown = [0]
 
         def progress(t: float) -> None:
+            twin = shown[0]
             if len(twin.grown) != grown[0]:
                 grown[0] = len(twin.grown)
                 station.expect_change()
@@ -214,14 +212,12 @@ def run(args: argparse.Namespace) -> int:
             if deadline is not None and time.monotonic() >= deadline:
                 stop.set()
 
-        with stop_on_signals(stop) as got:
-            twin.run(speed=speed, stop=stop, progress=progress, progress_every=0.1)
+        def after(result: RunResult) -> None:
             if station.kind != "station":
-                _sync_view(view, twin)
-            over = twin.finished
-            if over and not got:
+                _sync_view(view, result.twin)
+            if result.complete and not got:
                 print(
-                    f"vmcbraid demo: the scenario is over at {clock_text(twin.now())}"
+                    f"vmcbraid demo: the scenario is over at {clock_text(result.summary['time'])}"
                     + ("; the dashboard stays up until Ctrl-C" if server is not None and deadline is None else ""),
                     flush=True,
                 )
@@ -229,15 +225,28 @@ def run(args: argparse.Namespace) -> int:
                     if deadline is not None and time.monotonic() >= deadline:
                         break
                     stop.wait(0.2)
-        if not twin.finished:
-            twin.finish()
-        summary = twin.summary()
-        if not over:
-            summary["interrupted"] = True
-        write_run_files(twin, out, summary)
-        atomic_write_text(out / "connectivity.toml", conn.read_text(encoding="utf-8"))
+
+        with stop_on_signals(stop) as got:
+            result = run_to_end(
+                sc,
+                out,
+                connectivity_path=conn,
+                speed=speed,
+                stop=stop,
+                progress=progress,
+                progress_every=0.1,
+                publisher_factory=station.publisher_factory,
+                on_record=station.on_record,
+                on_suggestion=on_suggestion,
+                on_event=on_event,
+                on_start=on_start,
+                after=after,
+            )
+        summary = result.summary
         ended = (
-            "the whole scenario" if over else f"stopped at {clock_text(summary['time'])} of {clock_text(sc.duration)}"
+            "the whole scenario"
+            if result.complete
+            else f"stopped at {clock_text(summary['time'])} of {clock_text(sc.duration)}"
         )
         print(f"vmcbraid demo: {ended}: {decisions_line(summary, sc)}", flush=True)
         if kept:
@@ -248,8 +257,6 @@ def run(args: argparse.Namespace) -> int:
     finally:
         if server is not None:
             server.stop()
-        if twin is not None:
-            twin.close()
         if station is not None:
-            station.close()
+            station.close()  # after the twin closed the modules' publishers (run_to_end)
         tmp.cleanup()

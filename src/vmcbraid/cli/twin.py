@@ -6,7 +6,6 @@ import argparse
 import json
 import sys
 import threading
-import time
 from pathlib import Path
 from typing import Any
 
@@ -153,7 +152,8 @@ def list_builtin(args: argparse.Namespace) -> int:
 
 def run(args: argparse.Namespace) -> int:
     from ..twin.builtin import resolve_scenario
-    from ..twin.engine import Twin, write_run_files
+    from ..twin.engine import Twin
+    from ..twin.run import RunResult, run_to_end
     from . import interrupted_code
     from ._serve import open_dashboard, wait_until_stopped
     from ._story import print_table, stop_on_signals
@@ -193,12 +193,11 @@ def run(args: argparse.Namespace) -> int:
         endpoint = args.station
         publisher_factory = lambda module: ZmqPublisher(endpoint, context=context)
     stop = threading.Event()
-    twin = None
     try:
         if args.dashboard:
             import tempfile
 
-            from ..twin.engine import connectivity_toml
+            from ..twin.runfiles import connectivity_toml
             from ._twinstation import LateWorldLog, open_twin_station
 
             tmp = tempfile.TemporaryDirectory(prefix="vmcbraid-twin-")
@@ -214,35 +213,31 @@ def run(args: argparse.Namespace) -> int:
             server = open_dashboard(
                 view, args.host, args.port, prog="vmcbraid twin", genome=sc.genome, world_log=world_log
             )
-        if conn is None and args.out:
-            conn = Path(args.out) / "connectivity.toml"
         on_event = (lambda ev, result: station.expect_change()) if station is not None else None
-        twin = Twin(
-            sc,
-            out_dir=args.out,
-            publisher_factory=publisher_factory,
-            on_record=on_record,
-            connectivity_path=conn,
-            decoder=args.decoder,
-            on_event=on_event,
-        )
-        if station is not None:
-            station.run_clock = twin.now
-        if server is not None:
-            world_log.target = twin.world_log  # the 3D tab's world
-        if server is not None:
-            print(
-                f"vmcbraid twin: dashboard on {server.url} ({'station on ' + station.endpoint if station.kind == 'station' else 'in-process view'})",
-                file=sys.stderr,
-                flush=True,
-            )
         end = sc.duration if args.until is None else min(args.until, sc.duration)
-        bar = _progress(end, disabled=args.no_progress, desc="real time" if sc.wiring == "faithful" else "virtual time")
-        wall = time.perf_counter()
+        bar = None
+        shown: list[Twin] = []
+
+        def on_start(twin: Twin) -> None:
+            nonlocal bar
+            shown.append(twin)
+            if station is not None:
+                station.run_clock = twin.now
+            if server is not None:
+                world_log.target = twin.world_log  # the 3D tab's world
+                print(
+                    f"vmcbraid twin: dashboard on {server.url} ({'station on ' + station.endpoint if station.kind == 'station' else 'in-process view'})",
+                    file=sys.stderr,
+                    flush=True,
+                )
+            bar = _progress(
+                end, disabled=args.no_progress, desc="real time" if sc.wiring == "faithful" else "virtual time"
+            )
 
         grown = [0]
 
         def progress(t: float) -> None:
+            twin = shown[0]
             if station is not None and len(twin.grown) != grown[0]:
                 grown[0] = len(twin.grown)
                 station.expect_change()  # the twin's own change: no connectivity alarm while values settle
@@ -252,58 +247,66 @@ def run(args: argparse.Namespace) -> int:
                 bar.n = round(min(t, end), 1)
                 bar.refresh()
 
-        with stop_on_signals(stop):
-            try:
-                twin.run(until=end, speed=args.speed, stop=stop, progress=progress, progress_every=0.2)
-            finally:
-                if bar is not None:
-                    bar.close()
-        interrupted = stop.is_set()
-        wall = time.perf_counter() - wall
-        if not twin.finished:
-            twin.finish()  # the last phase's shares, every node's last state, the station CSV's last rows
-        summary = twin.summary(wall_seconds=wall)
-        if interrupted:
-            summary["interrupted"] = True
-        if args.out:
-            write_run_files(twin, args.out, summary)
-        if args.json:
-            json.dump(summary, sys.stdout, indent=2)
-            sys.stdout.write("\n")
-        else:
-            print_table(summary, sc, interrupted=interrupted)
-        sys.stdout.flush()
-        if interrupted:
-            kept = (
-                f"; {args.out} has what ran: module CSVs, station.csv, summary.json, structure.toml" if args.out else ""
-            )
-            print(
-                f"vmcbraid twin: interrupted at {summary['time']:.0f} s of {end:.0f} s{kept}",
-                file=sys.stderr,
-                flush=True,
-            )
-            return interrupted_code()
-        if server is not None and args.linger != 0:
-            if station is not None and station.kind != "station":
-                _sync_view(view, twin)
-            how = f"for {args.linger:g} s" if args.linger is not None else "until Ctrl-C"
-            print(
-                f"vmcbraid twin: the run is over; the dashboard on {server.url} stays up {how}",
-                file=sys.stderr,
-                flush=True,
-            )
-            with stop_on_signals(stop):
+        def after(result: RunResult) -> None:
+            if bar is not None:
+                bar.close()
+            summary = result.summary
+            if args.json:
+                json.dump(summary, sys.stdout, indent=2)
+                sys.stdout.write("\n")
+            else:
+                print_table(summary, sc, interrupted=result.interrupted)
+            sys.stdout.flush()
+            if result.interrupted:
+                kept = (
+                    f"; {args.out} has what ran: module CSVs, station.csv, summary.json, structure.toml"
+                    if args.out
+                    else ""
+                )
+                print(
+                    f"vmcbraid twin: interrupted at {summary['time']:.0f} s of {end:.0f} s{kept}",
+                    file=sys.stderr,
+                    flush=True,
+                )
+                return
+            if server is not None and args.linger != 0:
+                if station is not None and station.kind != "station":
+                    _sync_view(view, result.twin)
+                how = f"for {args.linger:g} s" if args.linger is not None else "until Ctrl-C"
+                print(
+                    f"vmcbraid twin: the run is over; the dashboard on {server.url} stays up {how}",
+                    file=sys.stderr,
+                    flush=True,
+                )
                 wait_until_stopped(stop, args.linger)
-        return 0
+
+        try:
+            with stop_on_signals(stop):
+                result = run_to_end(
+                    sc,
+                    args.out,
+                    connectivity_path=conn,
+                    decoder=args.decoder,
+                    until=end,
+                    speed=args.speed,
+                    stop=stop,
+                    progress=progress,
+                    progress_every=0.2,
+                    publisher_factory=publisher_factory,
+                    on_record=on_record,
+                    on_event=on_event,
+                    on_start=on_start,
+                    after=after,
+                )
+        finally:
+            if bar is not None:
+                bar.close()
+        return interrupted_code() if result.interrupted else 0
     finally:
         if server is not None:
             server.stop()
-        if twin is not None:
-            twin.close()  # closes the modules' publishers before the station's ZeroMQ context
-            if tmp is not None and args.out and conn is not None and conn.is_file():
-                (Path(args.out) / "connectivity.toml").write_text(conn.read_text(encoding="utf-8"), encoding="utf-8")
         if station is not None:
-            station.close()
+            station.close()  # after the twin closed the modules' publishers (run_to_end)
         if context is not None:
             context.term()
         if tmp is not None:

@@ -1,25 +1,30 @@
-"""The twin's story: a scenario told once, over either wiring back end.
+"""The twin: a scenario told once, over either wiring back end.
 
-:class:`Twin` is what a scenario means — the structure at the start, the timed events (the
-table of :mod:`vmcbraid.twin.events`), the free-leaf ranking and suggestion, auto-grow,
-module placement in the world, the phases and the run summary, the reference structure for
-the solver, the connectivity file — and it is the same whatever runs the modules. The
-modules themselves run on a wiring back end (:mod:`vmcbraid.twin.wiring`): fast (one virtual
-clock, in-memory links, far faster than real time) or faithful (real time, gpiozero
-``MockFactory`` PWM pins, a thread per node). Both run the runtime's own
-:class:`~vmcbraid.node.Node` with its state store, CSV log and publisher, so each module
-writes the same files as on a Pi and can be crashed and restarted from its state file.
+:class:`Twin` holds the structure and the modules and does to them what the story says; the
+parts it is made of have one job each:
+
+* the story — :mod:`vmcbraid.twin.story`: the agenda (events and checks by time), the phases
+  and the run's summary; the events themselves are the table of :mod:`vmcbraid.twin.events`;
+* the growth policy — :mod:`vmcbraid.twin.policy` (which leaf, which id, which level, what is
+  reserved), watched over time by :mod:`vmcbraid.twin.autogrow`;
+* the run's files — :mod:`vmcbraid.twin.runfiles`, opened by a factory and given to the twin;
+* the world — :mod:`vmcbraid.twin.world` (placements, light, gravity);
+* the wiring back end — :mod:`vmcbraid.twin.backend`: fast (one virtual clock, in-memory
+  links, :mod:`vmcbraid.twin.wiring`) or faithful (real time, gpiozero ``MockFactory`` PWM
+  pins, a thread per node, :mod:`vmcbraid.twin.faithful`). Both run the runtime's own
+  :class:`~vmcbraid.node.Node` with its state store, CSV log and publisher, so each module
+  writes the same files as on a Pi and can be crashed and restarted from its state file.
+
+:func:`vmcbraid.twin.run.run_to_end` runs a scenario to its end with its files; the command
+line, the Python API and the faithful mode all use it.
 """
 
 from __future__ import annotations
 
-import heapq
 import os
-import tempfile
 import threading
 import time as _time
 from collections.abc import Callable, Iterable, Sequence
-from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
@@ -27,18 +32,44 @@ import numpy as np
 
 from ..model import ConfigError, Structure
 from ..model.advisor import LeafRank, rank_free_leaves
-from ..model.multistart import history_summary, plant_steady_states
+from ..model.geometry import Placement
 from ..model.structure import LeafPort
-from ..node import Child, CsvLog, Node, Parent, StateStore
+from ..node import Child, Node, Parent
 from ..telemetry.publisher import Publisher
 from ..telemetry.schema import IterationRecord
 from . import policy
-from .events import AUTOGROW_NEEDS, EVENTS
-from .scenario import SUGGESTED, Event, ModuleDecl, Scenario
-from .stationlog import STATION_FILE, TwinStationLog
-from .wiring import FastWiring, Wiring
-from .world import Placement, World
-from .worldlog import WORLD_FILE, WorldLog
+from .autogrow import AutoGrowWatch
+from .backend import Backend
+from .events import AUTOGROW_NEEDS, EVENTS, Event
+from .faithful import FaithfulWiring
+from .runfiles import (
+    STRUCTURE_FILE,
+    SUMMARY_FILE,
+    RunFiles,
+    connectivity_toml,
+    open_run_files,
+    write_end_files,
+)
+from .scenario import SUGGESTED, ModuleDecl, Scenario
+from .story import CHECK, EVENT, Agenda, Phase, Story, close_phase, phase_history, run_summary
+from .wiring import FastWiring
+from .world import World
+from .worldlog import WorldLog
+
+__all__ = [  # names other modules took from here before the twin was split into parts
+    "STATE_EVERY",
+    "STRUCTURE_FILE",
+    "SUMMARY_FILE",
+    "Phase",
+    "Twin",
+    "TwinModule",
+    "connectivity_toml",
+    "open_backend",
+    "phase_history",
+    "reference_structure",
+    "run_summary",
+    "write_run_files",
+]
 
 PublisherFactory = Callable[[str], Publisher]
 
@@ -46,41 +77,6 @@ STATE_EVERY = 10.0
 """Seconds (of the run's clock) between two writes of a twin module's state file; it is also
 written whenever the node stops (crash, removal, end of the run), which is all a restart
 reads. (Writing it after every iteration made fast runs with files about four times slower.)"""
-
-
-def run_summary(
-    sc: Scenario,
-    time: float,
-    wall_seconds: float | None,
-    iterations: int,
-    structure: Structure,
-    levels: dict[str, str],
-    running: dict[str, bool],
-    grown: Iterable[tuple[float, str, str]],
-    phases: Iterable[Any],
-    wiring: str | None = None,
-) -> dict[str, Any]:
-    """The documented JSON summary of a run (docs/twin.md)."""
-    phases = list(phases)
-    return {
-        "format": "vmcbraid.twin-summary",
-        "version": 1,
-        "scenario": sc.name,
-        "source": sc.source,
-        "seed": sc.seed,
-        "wiring": wiring or sc.wiring,
-        "duration": sc.duration,
-        "time": time,
-        "wall_seconds": wall_seconds,
-        "iterations": iterations,
-        "modules": {
-            m: {"level": level, "parents": [str(x) for x in structure.module(m).parents], "running": running[m]}
-            for m, level in levels.items()
-        },
-        "grown": [{"time": t, "module": m, "port": p} for t, m, p in grown],
-        "history_dependent": any(bool(ph.history and ph.history.get("history_dependent")) for ph in phases),
-        "events": [ph.to_json() for ph in phases],
-    }
 
 
 class TwinModule:
@@ -112,66 +108,6 @@ class TwinModule:
     @property
     def alive(self) -> bool:
         return self.running
-
-
-@dataclass(slots=True)
-class Phase:
-    """What the run looked like at the end of one event's phase (until the next event).
-
-    Attributes:
-        index: event index (-1 for the start).
-        at: time of the event (seconds).
-        action, label: from the scenario.
-        result: what the event did (e.g. ``{"port": "RPN1-1"}`` for a suggested add).
-        end: time at which the shares were taken (seconds).
-        free_leaf_R: R at each free leaf then.
-        shares: each free leaf's share of the summed free-leaf R.
-        suggestion: the free leaf with the highest R.
-        history: whether that suggestion depends on the plant's history — with modules on
-            several parents the plant can settle in more than one steady state
-            (:func:`phase_history`: the steady states found from the modules' vessels then).
-    """
-
-    index: int
-    at: float
-    action: str
-    label: str
-    result: dict[str, Any]
-    end: float = 0.0
-    free_leaf_R: dict[str, float] = field(default_factory=dict)
-    shares: dict[str, float] = field(default_factory=dict)
-    suggestion: str | None = None
-    history: dict[str, Any] | None = None
-
-    def to_json(self) -> dict[str, Any]:
-        return {
-            "index": self.index,
-            "at": self.at,
-            "action": self.action,
-            "label": self.label,
-            "result": self.result,
-            "end": self.end,
-            "free_leaf_R": self.free_leaf_R,
-            "shares": self.shares,
-            "suggestion": self.suggestion,
-            "history": self.history,
-        }
-
-
-def phase_history(structure: Structure, records: dict[str, Any], genome: Any, constants: Any) -> dict[str, Any] | None:
-    """Whether the suggestion depends on the plant's history: the steady states of the
-    structure from the modules' latest records (vessels, sensors), with the run's genome and
-    constants; :func:`~vmcbraid.model.multistart.history_summary` plus ``several_parents``.
-    None before any module has reported."""
-    if not records or len(structure) == 0:
-        return None
-    multi = [m.id for m in structure if len(m.parents) > 1]
-    if not multi:
-        return {"history_dependent": False, "uniqueness": "proved", "several_parents": []}
-    res = plant_steady_states(structure, records, genome, constants, rng=np.random.default_rng(0))
-    out = history_summary(res)
-    out["several_parents"] = multi
-    return out
 
 
 class _StoryPublisher:
@@ -206,24 +142,24 @@ class Twin:
     """A scenario running in the twin, in the scenario's wiring (or the one given).
 
     Args:
-        scenario: the checked scenario.
-        out_dir: folder for the module CSVs and state files (None: no CSV; state files go to
-            a temporary folder only if the scenario crashes modules).
+        scenario: the checked scenario (never changed by the run).
+        files: the run's files (:func:`~vmcbraid.twin.runfiles.open_run_files`), closed by
+            :meth:`close`. None: no files (state files in a temporary folder when the scenario
+            crashes modules) — or, given ``out_dir`` or ``connectivity_path`` (the older way,
+            kept for callers outside this package), the files those name.
         publisher_factory: makes each module's publisher (default: none).
         on_record: called with every record (e.g. an in-process station view; in faithful
             wiring from the nodes' threads).
         on_suggestion: called ``(time, ranking)`` when the suggested leaf changes.
-        on_phase: called with each finished :class:`Phase`.
+        on_phase: called with each finished :class:`~vmcbraid.twin.story.Phase`.
         on_event: called ``(event, result)`` right after an event took effect.
         suggestion_settle: a new suggested leaf is announced (``on_suggestion``) once it
             has stayed the suggestion this long (seconds; hides the transients right after
             a change).
-        connectivity_path: keep a station connectivity file (``vmcbraid.connectivity``)
-            there, rewritten whenever a module is plugged in or out — what the person
-            braiding would keep up to date for the station.
         wiring: ``"fast"``, ``"faithful"`` (default: the scenario's ``wiring``), or a factory
-            ``(scenario, world) -> Wiring`` of another back end (:class:`~vmcbraid.twin.wiring.Wiring`).
+            ``(scenario, world) -> Backend`` of another back end (:class:`~vmcbraid.twin.backend.Backend`).
         decoder: faithful wiring's link decoder, ``edge`` or ``paper``.
+        out_dir, connectivity_path: see ``files``.
 
     Raises:
         ConfigError: the wiring cannot do one of the scenario's events (or auto-grow), named
@@ -238,24 +174,25 @@ class Twin:
         phases: finished phases so far (the run's summary).
         iterations: node iterations run.
         grown: modules added by auto-grow, as ``(time, module, port)``.
-        world_log: the world's states over the run (:class:`~vmcbraid.twin.worldlog.WorldLog`),
-            one per change (event, module placed or removed); with ``out_dir`` also written
-            to ``out_dir/world.jsonl``.
+        files: the run's files; ``files.world_log`` (also :attr:`world_log`) holds the
+            world's states over the run, one per change (event, module placed or removed).
     """
 
     def __init__(
         self,
         scenario: Scenario,
-        out_dir: str | os.PathLike[str] | None = None,
+        files: RunFiles | None = None,
         publisher_factory: PublisherFactory | None = None,
         on_record: Callable[[IterationRecord], None] | None = None,
         on_suggestion: Callable[[float, list[LeafRank]], None] | None = None,
         on_phase: Callable[[Phase], None] | None = None,
         on_event: Callable[[Event, dict[str, Any]], None] | None = None,
         suggestion_settle: float = 5.0,
-        connectivity_path: str | os.PathLike[str] | None = None,
-        wiring: str | Callable[[Scenario, World], Wiring] | None = None,
+        wiring: str | Callable[[Scenario, World], Backend] | None = None,
         decoder: str = "edge",
+        *,
+        out_dir: str | os.PathLike[str] | None = None,
+        connectivity_path: str | os.PathLike[str] | None = None,
     ) -> None:
         self.scenario = scenario
         # the world's clock (the sun's position) is the back end's, given once it exists below
@@ -263,7 +200,6 @@ class Twin:
         self.structure = Structure()
         self.modules: dict[str, TwinModule] = {}
         self.latest: dict[str, IterationRecord] = {}
-        self.phases: list[Phase] = []
         self.iterations = 0
         self.grown: list[tuple[float, str, str]] = []
         self.publisher_factory = publisher_factory
@@ -271,77 +207,31 @@ class Twin:
         self.on_suggestion = on_suggestion
         self.on_phase = on_phase
         self.on_event = on_event
-        self.suggestion_settle = suggestion_settle
-        self.connectivity_path = Path(connectivity_path) if connectivity_path is not None else None
         self.finished = False
         self._lock = threading.Lock()  # latest and iterations (faithful nodes publish from threads)
-        self._announced: str | None = None
-        self._suggested: str | None = None
-        self._suggested_since = 0.0
-        self._last_growth = 0.0
+        self.story = Story(scenario.events)
+        self.agenda = Agenda()
+        self.watch = AutoGrowWatch(scenario.autogrow, suggestion_settle)
         self._unplugged: dict[str, list[str]] = {}  # module -> leaf ports it was unplugged from
-        self._connectivity_written: str | None = None
-        self._agenda: list[tuple[float, int, int, str, Any]] = []
-        self._seq = 0
-        self._next_event = 0  # index of the first scenario event not applied yet
         self._reserved_at: tuple[int, frozenset[str]] = (-1, frozenset())
         self._event_ids = policy.event_ids(scenario.events)  # ids auto-grow leaves to add_module events
-        self._phase: Phase | None = None
-        self._tmp: tempfile.TemporaryDirectory[str] | None = None
-        self.station_log: TwinStationLog | None = None
-        self._parents_now: dict[str, list[str]] = {}  # copies for the station log (faithful nodes'
-        self._present_now: set[str] = set()  # threads read them while the story changes)
 
-        if wiring is None:
-            wiring = scenario.wiring
-        if wiring == "fast":
-            self.wiring: Wiring = FastWiring(scenario, self.world)
-        elif wiring == "faithful":
-            from .faithful import FaithfulWiring
-
-            self.wiring = FaithfulWiring(scenario, self.world, decoder)
-        elif callable(wiring):
-            self.wiring = wiring(scenario, self.world)
-        else:
-            raise ConfigError(
-                f"unknown wiring {wiring!r}; expected fast or faithful", source=scenario.source, key="wiring"
-            )
+        self.wiring = open_backend(scenario.wiring if wiring is None else wiring, scenario, self.world, decoder)
         self._check_wiring()
         # the sun stands where it stands at the run's time: virtual in fast wiring, real in faithful
         self.world.clock = self.wiring.clock.now
-
-        needs_state = any(e.action in ("crash", "restart") for e in scenario.events)
-        self.out_dir: Path | None = Path(out_dir) if out_dir is not None else None
-        if self.out_dir is not None:
-            self.out_dir.mkdir(parents=True, exist_ok=True)
-            self.state_dir: Path | None = self.out_dir
-            self.log_dir: Path | None = self.out_dir
-            # the station CSV on the run's clock, as a station would write it (no station needed)
-            self.station_log = TwinStationLog(
-                self.out_dir / STATION_FILE,
-                parents=lambda: self._parents_now,
-                present=lambda: self._present_now,
-                stale_after=3 * scenario.constants.wait_max + 1.0,
-            )
-        else:
-            self.log_dir = None
-            self.state_dir = None
-            if needs_state:
-                self._tmp = tempfile.TemporaryDirectory(prefix="vmcbraid-twin-")
-                self.state_dir = Path(self._tmp.name)
+        if files is None:
+            files = open_run_files(scenario, out_dir, connectivity_path)
+        self.files = files
         # place every starting module first (the light is computed once), then boot them
         for decl in scenario.modules:
             self._add(decl)
         for decl in scenario.modules:
             self._start(decl.id)
-        # the world's states over the run, for the 3D view and `vmcbraid export` (world.jsonl)
-        self.world_log = WorldLog(self.out_dir / WORLD_FILE if self.out_dir is not None else None)
-        self._write_connectivity()
-        if not (scenario.events and scenario.events[0].at == 0.0):
-            self._phase = Phase(-1, 0.0, "start", "", {})
+        self._structure_changed()
         for ev in scenario.events:
-            self._push(ev.at, "event", ev)
-        self._push(0.0, "check", None)
+            self.agenda.push(ev.at, EVENT, ev)
+        self.agenda.push(0.0, CHECK)
 
     def _check_wiring(self) -> None:
         """Refuse, before anything runs, an event (or auto-grow) the back end cannot do."""
@@ -362,6 +252,22 @@ class Twin:
                 "autogrow.enabled",
             )
 
+    # --- what the parts hold -------------------------------------------------------------------
+    @property
+    def phases(self) -> list[Phase]:
+        """The phases finished so far (:class:`~vmcbraid.twin.story.Story`)."""
+        return self.story.phases
+
+    @property
+    def world_log(self) -> WorldLog:
+        """The world's states over the run (the run files' world log)."""
+        return self.files.world_log
+
+    @property
+    def out_dir(self) -> Path | None:
+        """The run's folder (None: no files kept)."""
+        return self.files.out_dir
+
     # --- time --------------------------------------------------------------------------------
     @property
     def clock(self) -> Any:
@@ -371,11 +277,6 @@ class Twin:
     def now(self) -> float:
         """The run's time (seconds since its start)."""
         return float(self.wiring.clock.now())
-
-    def _push(self, t: float, kind: str, payload: Any) -> None:
-        # at equal times: events first (in file order), then the check; node iterations after both
-        self._seq += 1
-        heapq.heappush(self._agenda, (t, 0 if kind == "event" else 1, self._seq, kind, payload))
 
     def run(
         self,
@@ -427,14 +328,13 @@ class Twin:
                     last[0] = w
                     progress(self.now())
 
-        agenda = self._agenda
-        while agenda and agenda[0][0] <= end and not stopped():
-            t = agenda[0][0]
+        agenda = self.agenda
+        while (t := agenda.next_time()) is not None and t <= end and not stopped():
             self.wiring.advance(t, False, pace, stop, tick)
             if stopped() or (pace is not None and not pace(t)):
                 break
-            _, _, _, kind, payload = heapq.heappop(agenda)
-            if kind == "event":
+            kind, payload = agenda.pop()
+            if kind == EVENT:
                 self._apply_event(payload)
             else:
                 self._check()
@@ -450,27 +350,21 @@ class Twin:
     def finish(self) -> None:
         """End the run: close the last phase and stop every node (its last state written,
         its log and publisher closed). ``modules[m].node`` still shows the closed node."""
-        if self._phase is not None:
+        if self.story.phase is not None:
             self._close_phase()
-            self._phase = None
+            self.story.phase = None
         running = [mod for mod in self.modules.values() if mod.running]
         for mod in running:
             mod._final = self.wiring.node(mod.id)
         self.wiring.stop(*(mod.id for mod in running))
-        if self.station_log is not None:
-            self.station_log.close(self.now())
+        self.files.finish(self.now())
         self.finished = True
 
     def close(self) -> None:
-        """Stop every node and release the back end; close the world log; remove temporary
-        files. (An unfinished run's station CSV keeps the rows up to now.)"""
+        """Stop every node and release the back end; close the run's files. (An unfinished
+        run's station CSV keeps the rows up to now.)"""
         self.wiring.close()
-        self.world_log.close()
-        if self.station_log is not None:
-            self.station_log.close(self.now())
-        if self._tmp is not None:
-            self._tmp.cleanup()
-            self._tmp = None
+        self.files.close(self.now())
 
     # --- modules -----------------------------------------------------------------------------
     def _add(self, decl: ModuleDecl) -> TwinModule:
@@ -538,16 +432,13 @@ class Twin:
         startup_events: Sequence[str] = (),
     ) -> Node:
         """The runtime's node for ``module``, with the twin's state store, CSV log and publisher."""
-        store = log = None
+        log = None
         publisher = _StoryPublisher(
             self, self.publisher_factory(module) if self.publisher_factory is not None else None
         )
         try:
-            if self.state_dir is not None:
-                # a twin crash never cuts the power: no fsync; one run per folder: no lock
-                store = StateStore(self.state_dir / f"{module}.state.json", fsync=False, lock=False, reserve=0)
-            if self.log_dir is not None:
-                log = CsvLog(self.log_dir, module, fsync=False)
+            store = self.files.state_store(module)
+            log = self.files.csv_log(module)
             return Node(
                 self.scenario.genome,
                 self.scenario.constants,
@@ -574,8 +465,7 @@ class Twin:
         with self._lock:
             self.latest[rec.module] = rec
             self.iterations += 1
-        if self.station_log is not None:
-            self.station_log.record(rec)
+        self.files.record(rec)
         if self.on_record is not None:
             self.on_record(rec)
 
@@ -650,7 +540,7 @@ class Twin:
             self._stop(module)
         if down is not None:
             t = ev.at + down
-            self._push(t, "event", Event(ev.index, t, "restart", {"module": module}, ev.label))
+            self.agenda.push(t, EVENT, Event(ev.index, t, "restart", {"module": module}, ev.label))
         return mod.last_iteration
 
     def restart(self, module: str) -> tuple[int, int]:
@@ -689,9 +579,9 @@ class Twin:
     def _reserved(self) -> frozenset[str]:
         """Leaves that later events plug into (:func:`~vmcbraid.twin.policy.reserved_ports`):
         auto-grow and a suggested add never take them, so no event finds its leaf taken."""
-        later = self.scenario.events[self._next_event :]
-        if self._reserved_at[0] != self._next_event:  # the named ports change only with the next event
-            self._reserved_at = (self._next_event, policy.event_ports(later))
+        later = self.story.later()
+        if self._reserved_at[0] != self.story.next_event:  # the named ports change only with the next event
+            self._reserved_at = (self.story.next_event, policy.event_ports(later))
         return self._reserved_at[1] | policy.waiting_ports(later, self._unplugged)
 
     def _decision_ranking(self, depth_limit: bool) -> list[LeafRank]:
@@ -712,60 +602,43 @@ class Twin:
     def _check(self) -> None:
         now = self.now()
         ag = self.scenario.autogrow
-        self._push(now + (ag.check_every if ag.enabled else 1.0), "check", None)
+        self.agenda.push(now + (ag.check_every if ag.enabled else 1.0), CHECK)
         if not self._all_reported():
             return
         ranking = self._decision_ranking(depth_limit=True)
-        top = policy.keep_with_margin(ranking, self._suggested, ag.margin)
-        sug = top.port if top is not None else None
-        if sug != self._suggested:
-            self._suggested = sug
-            self._suggested_since = now
-        if sug is not None and sug != self._announced and now - self._suggested_since >= self.suggestion_settle:
-            self._announced = sug
-            if self.on_suggestion is not None:
-                self.on_suggestion(now, ranking)
-        if sug is None or not policy.may_grow(ag, now, len(self.modules)):
+        if self.watch.check(now, ranking) and self.on_suggestion is not None:
+            self.on_suggestion(now, ranking)
+        port = self.watch.due(now, len(self.modules))
+        if port is None:
             return
-        if now - max(self._suggested_since, self._last_growth) < ag.stable_for:
-            return
-        level = policy.child_level(self.modules[LeafPort.parse(sug).module].level, ag.max_level)
+        level = policy.child_level(self.modules[LeafPort.parse(port).module].level, ag.max_level)
         mid = policy.next_id(self.modules, self._event_ids)
-        self._add(ModuleDecl(mid, level, [sug]))
+        self._add(ModuleDecl(mid, level, [port]))
         self._start(mid)
-        self._last_growth = now
-        self._suggested = None
-        self._write_connectivity()
-        self.grown.append((now, mid, sug))
+        self.watch.grew(now)
+        self._structure_changed()
+        self.grown.append((now, mid, port))
 
     # --- events ------------------------------------------------------------------------------
     def _close_phase(self) -> None:
-        ph = self._phase
+        ph = self.story.phase
         if ph is None:
             return
-        ph.end = self.now()
-        ranking = self.ranking()
-        ph.free_leaf_R = {r.port: r.R for r in ranking}
-        ph.shares = {r.port: r.share for r in ranking}
-        ph.suggestion = ranking[0].port if ranking else None
         with self._lock:
             latest = dict(self.latest)
-        ph.history = phase_history(self.structure, latest, self.scenario.genome, self.scenario.constants)
-        self.phases.append(ph)
+        self.phases.append(close_phase(ph, self.now(), self.ranking(), self.structure, latest, self.scenario))
         if self.on_phase is not None:
             self.on_phase(ph)
 
     def _apply_event(self, ev: Event) -> None:
         self._close_phase()
-        events = self.scenario.events
-        if self._next_event < len(events) and events[self._next_event] is ev:
-            self._next_event += 1
+        self.story.applying(ev)
         try:
             result = EVENTS[ev.action].run(self, ev)
         except ConfigError as exc:
             raise self.scenario.error(f"at {ev.at:g} s: {exc.message}", exc.key, ev.index) from None
-        self._phase = Phase(ev.index, ev.at, ev.action, ev.label, result)
-        self._write_connectivity()
+        self.story.begin(ev, result)
+        self._structure_changed()
         if self.on_event is not None:
             self.on_event(ev, result)
 
@@ -773,19 +646,9 @@ class Twin:
         """The structure as a station connectivity file (``vmcbraid.connectivity``, version 1)."""
         return connectivity_toml({m.id: [str(p) for p in m.parents] for m in self.structure})
 
-    def _write_connectivity(self) -> None:
-        self._parents_now = {m.id: [str(p) for p in m.parents] for m in self.structure if m.parents}
-        self._present_now = set(self.modules)
-        # called after every event, auto-grow step and the start: the world log follows them too
-        self.world_log.observe(self.world, self.now())
-        if self.connectivity_path is None:
-            return
-        text = self.connectivity_toml()
-        if text != self._connectivity_written:
-            from ..files import atomic_write_text
-
-            atomic_write_text(self.connectivity_path, text)
-            self._connectivity_written = text
+    def _structure_changed(self) -> None:
+        # after every event, auto-grow step and the start: the run's files follow them
+        self.files.structure_changed(self.structure, set(self.modules), self.world, self.now())
 
     # --- summary -----------------------------------------------------------------------------
     def summary(self, wall_seconds: float | None = None) -> dict[str, Any]:
@@ -809,31 +672,25 @@ class Twin:
         return reference_structure(self).to_toml()
 
 
-SUMMARY_FILE = "summary.json"
-"""The run's summary in the output folder (format ``vmcbraid.twin-summary``, docs/twin.md)."""
-STRUCTURE_FILE = "structure.toml"
-"""The structure at the end of the run in the output folder (``vmcbraid.structure``)."""
+def open_backend(
+    wiring: str | Callable[[Scenario, World], Backend], scenario: Scenario, world: World, decoder: str = "edge"
+) -> Backend:
+    """The wiring back end ``wiring`` names (``fast`` or ``faithful``, or a factory of another)
+    for ``scenario`` over ``world``; a ConfigError naming the scenario's key for another name."""
+    if wiring == "fast":
+        return FastWiring(scenario, world)
+    if wiring == "faithful":
+        return FaithfulWiring(scenario, world, decoder)
+    if callable(wiring):
+        return wiring(scenario, world)
+    raise ConfigError(f"unknown wiring {wiring!r}; expected fast or faithful", source=scenario.source, key="wiring")
 
 
 def write_run_files(twin: Twin, out_dir: str | os.PathLike[str], summary: dict[str, Any]) -> None:
     """Write what ``twin run --out DIR`` keeps besides the CSVs: ``DIR/summary.json`` (``summary``)
-    and ``DIR/structure.toml`` (the structure as it stands, each leaf's light and tilt from the world)."""
-    import json
-
-    out = Path(out_dir)
-    (out / SUMMARY_FILE).write_text(json.dumps(summary, indent=2) + "\n", encoding="utf-8")
-    (out / STRUCTURE_FILE).write_text(twin.structure_toml(), encoding="utf-8")
-
-
-def connectivity_toml(parents: dict[str, list[str]]) -> str:
-    """A station connectivity file (``vmcbraid.connectivity``, version 1) for ``parents``
-    (per module, the leaf ports its root is plugged into)."""
-    out = ['format = "vmcbraid.connectivity"', "version = 1", "# written by the vmcbraid twin"]
-    for m, ports in parents.items():
-        out += ["", "[[module]]", f'id = "{m}"']
-        if ports:
-            out.append("parent = [" + ", ".join(f'"{p}"' for p in ports) + "]")
-    return "\n".join(out) + "\n"
+    and ``DIR/structure.toml`` (the structure as it stands, each leaf's light and tilt from the
+    world). (The older way: :func:`vmcbraid.twin.run.run_to_end` writes them through the run's files.)"""
+    write_end_files(Path(out_dir), summary, twin.structure_toml())
 
 
 def reference_structure(twin: Twin, ids: Iterable[str] | None = None) -> Structure:

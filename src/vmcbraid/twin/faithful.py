@@ -17,13 +17,11 @@ file, like a replaced Pi.
 from __future__ import annotations
 
 import random
-import sys
 import threading
 import time
 import zlib
 from collections.abc import Callable
 from dataclasses import dataclass
-from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -31,9 +29,9 @@ import numpy as np
 from ..model import ConfigError
 from ..model.structure import LeafPort
 from ..node import Node, SystemClock
+from .backend import NodeFactory, Pace
 from .events import CAPABILITIES
 from .scenario import Scenario
-from .wiring import NodeFactory, Pace
 from .world import World
 
 FEED_PERIOD = 0.1
@@ -79,19 +77,20 @@ class FaithfulWiring:
 
     def __init__(self, scenario: Scenario, world: World, decoder: str = "edge") -> None:
         try:
-            # imported only to find out, before anything starts, whether gpiozero is installed
-            from ..hardware.mock import MockEnvironment  # noqa: F401
+            # gpiozero (the optional [pi] extra) is loaded only when a run uses faithful wiring
+            from ..hardware import mock
+            from ..node import app
         except ImportError as exc:
             raise ConfigError(
                 f"faithful wiring needs gpiozero ({exc}); pip install 'vmc-braid[pi]'",
                 source=scenario.source,
                 key="wiring",
             ) from None
-        from ..node.app import load_wiring
-
+        self._hw = mock
+        self._app = app
         self.scenario = scenario
         self.world = world
-        self.wiring = load_wiring(None).with_decoder(decoder)
+        self.wiring = app.load_wiring(None).with_decoder(decoder)
         self.clock = RunClock()
         self._boards: dict[str, _Board] = {}
         self._links: dict[tuple[str, int], LeafPort] = {}  # (child, parent port) -> leaf: what is plugged in
@@ -109,33 +108,26 @@ class FaithfulWiring:
         return light, theta
 
     def _connect(self, key: tuple[str, int]) -> None:
-        from ..hardware.mock import connect
-
         child, k = key
         leaf = self._links[key]
         a, b = self._boards.get(child), self._boards.get(leaf.module)
         if a is not None and b is not None and key not in self._wires:
-            self._wires[key] = connect(a.mock, k, b.mock, leaf.leaf)
+            self._wires[key] = self._hw.connect(a.mock, k, b.mock, leaf.leaf)
 
     def _disconnect(self, key: tuple[str, int]) -> None:
-        from ..hardware.mock import disconnect
-
         wires = self._wires.pop(key, None)
         if wires is not None:
-            disconnect(wires)
+            self._hw.disconnect(wires)
 
     def start(self, module: str, make_node: NodeFactory) -> Node:
-        from ..hardware.mock import MockEnvironment, open_mock_board
-        from ..node.app import ports_for_board
-
         sc = self.scenario
         light, theta = self._environment(module)
-        env = MockEnvironment(
+        env = self._hw.MockEnvironment(
             light=light, theta=theta, noise=sc.sensors.light_noise, seed=zlib.crc32(f"{sc.seed}:{module}".encode())
         )
-        mock = open_mock_board(self.wiring, env)
+        mock = self._hw.open_mock_board(self.wiring, env)
         try:
-            parents, children = ports_for_board(mock.board, sc.constants.V0)
+            parents, children = self._app.ports_for_board(mock.board, sc.constants.V0)
             node = make_node(
                 module,
                 parents,
@@ -216,38 +208,3 @@ class FaithfulWiring:
 
     def close(self) -> None:
         self.stop(*reversed(list(self._boards)))
-
-
-def run_faithful(
-    scenario: Scenario,
-    out_dir: str | Path | None = None,
-    until: float | None = None,
-    progress: bool = True,
-    decoder: str = "edge",
-) -> dict[str, Any]:
-    """Run ``scenario`` in faithful wiring for ``until`` seconds (default: its duration);
-    return the summary. (The same as ``Twin(scenario, out_dir, wiring="faithful")``.)"""
-    from .engine import Twin
-
-    twin = Twin(scenario, out_dir=out_dir, wiring="faithful", decoder=decoder)
-    bar = None
-    if progress:
-        from tqdm import tqdm
-
-        end = scenario.duration if until is None else min(until, scenario.duration)
-        bar = tqdm(total=round(end), unit="s", desc="real time", file=sys.stderr, disable=None)
-    try:
-
-        def show(t: float) -> None:
-            if bar is not None:
-                bar.n = min(round(t), bar.total)
-                bar.refresh()
-
-        twin.run(until=until, progress=show if bar is not None else None)
-        if not twin.finished:
-            twin.finish()
-        return twin.summary()
-    finally:
-        if bar is not None:
-            bar.close()
-        twin.close()

@@ -26,7 +26,8 @@ from typing import Any
 
 import numpy as np
 
-from ..model import ConfigError, Genome, RunConstants, Structure
+from ..model import ConfigError, Genome, NotAForestError, RunConstants, Structure, solve
+from ..model import steady_state as exact
 from ..model.advisor import LeafRank, natural_key, rank_free_leaves
 from ..model.structure import LeafPort
 from . import policy
@@ -103,9 +104,6 @@ def steady_state(structure: Structure, genome: Genome, constants: RunConstants) 
     The one place where the growth evaluator calls the solver. Raises :class:`GrowthError`
     when the iteration does not converge (or cycles).
     """
-    from ..model import NotAForestError, solve
-    from ..model import steady_state as exact
-
     try:
         return exact(structure, genome, constants).free_leaf_R
     except NotAForestError:

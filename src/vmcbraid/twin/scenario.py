@@ -10,6 +10,7 @@ line, before anything runs. The format is documented in ``docs/twin.md``.
 
 from __future__ import annotations
 
+import datetime as dt
 import os
 from collections.abc import Mapping
 from dataclasses import dataclass, field
@@ -17,10 +18,12 @@ from importlib import resources
 from pathlib import Path
 from typing import Any
 
-from ..model import ConfigError, Genome, RunConstants
+from ..files import load_genome, read_text
+from ..model import ConfigError, Genome, RunConstants, Structure
 from ..model.errors import StructureError
 from ..model.genome import DEFAULT_WAIT_MAX, DEFAULT_WAIT_MIN, leaves_warning
 from ..model.ids import check_module_id
+from ..model.reader import REQUIRED as NO_DEFAULT
 from ..model.reader import Document, Table, found, path_of, read_toml, short
 from ..model.structure import LEVELS, LeafPort
 from .environment import Environment, Lamp, Shade
@@ -183,8 +186,6 @@ SPACE_LIMIT = 1000.0
 
 def load_scenario(path: str | os.PathLike[str]) -> Scenario:
     """Read and check a scenario file; raise :class:`ConfigError` naming file and key."""
-    from ..files import read_text
-
     p = Path(path)
     try:
         text = read_text(p)
@@ -256,8 +257,6 @@ def _genome(root: Table, base_dir: str | os.PathLike[str] | None) -> Genome:
         p = Path(v)
         if not p.is_absolute() and base_dir is not None:
             p = Path(base_dir) / p
-        from ..files import load_genome
-
         try:
             return load_genome(p)
         except ConfigError as exc:
@@ -306,12 +305,10 @@ def _sensors(t: Table) -> SensorModel:
 def _vector(
     t: Table, key: str, n: int, default: Any = None, *, low: float = -SPACE_LIMIT, nonzero: bool = False
 ) -> tuple[float, ...]:
-    from ..model.reader import REQUIRED
-
     v = t.numbers(
         key,
         n,
-        REQUIRED if default is None else default,
+        NO_DEFAULT if default is None else default,
         low=low,
         high=SPACE_LIMIT,
         what=f"a list of {n} numbers in [{low:g}, {SPACE_LIMIT:g}]",
@@ -366,8 +363,6 @@ _SUN_KEYS = {
 
 def _clock_hours(t: Table, key: str, default: str) -> float:
     """A local time of day (TOML time ``06:30:00`` or a string ``"06:30"``) as hours 0..24."""
-    import datetime as dt
-
     v = t.get(key, default)
     if isinstance(v, str):
         try:
@@ -382,8 +377,6 @@ def _clock_hours(t: Table, key: str, default: str) -> float:
 
 
 def _sun(t: Table, duration: float) -> Sun:
-    import datetime as dt
-
     t.only(_SUN_KEYS)
     lat = t.number("latitude", low=-90.0, high=90.0, unit=" degrees")
     lon = t.number("longitude", low=-180.0, high=180.0, unit=" degrees")
@@ -570,8 +563,6 @@ def _autogrow(t: Table) -> AutoGrow:
 def _check_story(sc: Scenario) -> None:
     """Walk the events in order against the structure they act on; raise on the first that
     names an unknown module, lamp or shade, or does something impossible."""
-    from ..model import Structure
-
     st = Structure()
     for i, m in enumerate(sc.modules):
         try:

@@ -33,6 +33,7 @@ from dataclasses import asdict, dataclass, replace
 from pathlib import Path
 from typing import IO, Any
 
+from ..files import read_text
 from ..model import ConfigError
 from ..model.geometry import LEVEL_GEOMETRY, Placement, Pose, poses_of
 from ..model.reader import short
@@ -252,8 +253,6 @@ class WorldLog:
     def load(cls, path: str | os.PathLike[str]) -> WorldLog:
         """Read a ``world.jsonl``; a foreign or broken file is one :class:`ConfigError`
         naming the file and line."""
-        from ..files import read_text
-
         source = str(path)
         text = read_text(path)
         log = cls()
