@@ -33,10 +33,12 @@ from typing import Any
 
 import zmq
 
-from ..files import atomic_write_text
+from ..clock import Clock, SystemClock
+from ..files import atomic_write_text, read_text
 from ..model import ConfigError
 from ..model.advisor import LeafRank
 from ..model.genome import leaves_warning
+from ..model.reader import read_json
 from ..telemetry.codec import MAX_MESSAGE_BYTES, MAX_TIME, REASONS, DecodeError, Envelope, decode
 from ..telemetry.health import ModuleHealth
 from ..telemetry.schema import IterationRecord, format_rows, station_row
@@ -150,9 +152,9 @@ class Station:
     Args:
         config: see :class:`StationConfig`.
         context: ZeroMQ context (default: a new one, terminated by :meth:`close`).
-        clock: the station's wall clock (seconds since the Unix epoch): ``station_time``,
-            ``last_seen`` and the state file.
-        monotonic: the clock of every duration and schedule (intervals, stale, rate limits).
+        clock: the station's clock (default the system's): its ``now()`` (seconds since the
+            Unix epoch) gives ``station_time``, ``last_seen`` and the state file's times, its
+            ``monotonic()`` every duration and schedule (intervals, stale, rate limits).
         observer: called with every accepted envelope and its receive time (wall clock; benchmarks).
 
     Attributes:
@@ -167,14 +169,14 @@ class Station:
         config: StationConfig,
         *,
         context: zmq.Context[Any] | None = None,
-        clock: Callable[[], float] = _time.time,
-        monotonic: Callable[[], float] = _time.monotonic,
+        clock: Clock | None = None,
         observer: Observer | None = None,
     ) -> None:
         self.config = config
-        self._clock = clock
-        self._mono = monotonic
-        self._offset = clock() - monotonic()  # wall minus monotonic: a change is a wall-clock step
+        clock = clock if clock is not None else SystemClock()
+        self._clock = clock.now
+        self._mono = clock.monotonic
+        self._offset = clock.now() - clock.monotonic()  # wall minus monotonic: a change is a wall-clock step
         self._clock_step = 0.0  # steps seen since the last interval (seconds)
         self.clock_steps: list[tuple[float, float]] = []  # (wall time after, step), the latest 100
         self._retired: dict[str, None] = {}  # retired modules, oldest first (forgotten first)
@@ -329,21 +331,12 @@ class Station:
             return
         now, mono = self._clock(), self._mono()
         try:
-            if not path.is_file():
-                raise ValueError("not a regular file")
-            if path.stat().st_size > 64 * 1024 * 1024:
-                raise ValueError("larger than 64 MB")
-            doc = json.loads(path.read_text(encoding="utf-8"))
-            if not isinstance(doc, dict) or doc.get("format") != STATE_FORMAT or doc.get("version") != STATE_VERSION:
-                raise ValueError(f"expected format {STATE_FORMAT!r} version {STATE_VERSION}")
-            saved = doc.get("saved")
-            if type(saved) not in (int, float) or not 0 <= saved <= MAX_TIME:  # NaN fails both
-                raise ValueError(f"saved: expected seconds since the epoch, found {saved!r}"[:200])
-            mods = doc.get("modules")
-            if not isinstance(mods, dict):
-                raise ValueError("modules: expected an object")
+            # the one reader: a regular file of at most 64 MiB, JSON, format and version checked
+            doc = read_json(read_text(path), str(path), STATE_FORMAT.removeprefix("vmcbraid."), (STATE_VERSION,))
+            saved = doc.root.number("saved", low=0.0, high=MAX_TIME)
+            mods = doc.root.table("modules", required=True).data
             modules = {m: ModuleHealth.from_state(m, d, mono, now) for m, d in mods.items()}
-        except (OSError, ValueError, KeyError, TypeError, AttributeError, RecursionError, UnicodeDecodeError) as exc:
+        except (ConfigError, ValueError, KeyError, TypeError, AttributeError) as exc:
             aside = self._move_aside(path)
             where = f"moved aside to {aside.name}" if aside is not None else "left in place (cannot be moved)"
             log.warning(

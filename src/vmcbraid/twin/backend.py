@@ -12,8 +12,9 @@ from __future__ import annotations
 
 import threading
 from collections.abc import Callable
-from typing import Any, Protocol
+from typing import Protocol
 
+from ..clock import Clock
 from ..model.structure import LeafPort
 from ..node import Node
 
@@ -40,7 +41,7 @@ class Backend(Protocol):
     name: str
     can: frozenset[str]
     virtual: bool
-    clock: Any
+    clock: Clock
 
     def start(self, module: str, make_node: NodeFactory) -> Node:
         """Boot ``module``'s node (a new module, or one resuming after a crash)."""
