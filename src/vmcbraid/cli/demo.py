@@ -120,8 +120,7 @@ def run(args: argparse.Namespace) -> int:
     from ..views.timefmt import clock_text
     from ._serve import DASHBOARD, open_dashboard
     from ._story import decisions_line, describe, stop_on_signals
-    from ._twinstation import LateWorldLog, open_twin_station
-    from .twin import _sync_view
+    from ._twinstation import LateWorldLog, open_twin_station, sync_view
 
     if args.scenario:
         sc = resolve_scenario(args.scenario)
@@ -211,13 +210,13 @@ def run(args: argparse.Namespace) -> int:
                 grown[0] = len(twin.grown)
                 station.expect_change()
             if station.kind != "station":
-                _sync_view(view, twin)
+                sync_view(view, twin)
             if deadline is not None and time.monotonic() >= deadline:
                 stop.set()
 
         def after(result: RunResult) -> None:
             if station.kind != "station":
-                _sync_view(view, result.twin)
+                sync_view(view, result.twin)
             if result.complete and not got:
                 print(
                     f"vmcbraid demo: the scenario is over at {clock_text(result.summary['time'])}"
