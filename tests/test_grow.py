@@ -377,3 +377,29 @@ def test_world_moves_the_sun_with_the_light_of_a_full_recomputation():
             assert np.array_equal(moving.light(m), fresh.light(m)), (t, m)
         seen.add(round(float(moving.light("RPN1").sum()), 6))
     assert len(seen) > 20  # the light did change with the sun
+
+
+def test_a_growth_run_asks_for_each_steady_state_and_can_be_stepped_beside_others():
+    """GrowthRun is grow() step by step: each steady state is a request the caller may solve
+    (here two runs interleaved, as a batching caller would); the growths are grow()'s."""
+    from vmcbraid.twin.grow import GrowthRun, SteadyStateRequest
+
+    sc = load_scenario(SCENARIOS / "autogrow.toml")
+    other = Genome(**{**Genome.PAPER.to_dict(), "beta": 1.5})
+    runs = [GrowthRun(sc, max_modules=6), GrowthRun(sc, other, max_modules=6)]
+    asked = [0, 0]
+    while not all(r.done for r in runs):
+        for i, r in enumerate(runs):
+            if not r.done:
+                assert isinstance(r.pending, SteadyStateRequest) and r.pending.structure is r.structure
+                r.answer(r.pending.solve())
+                asked[i] += 1
+    for r, g, n in zip(runs, (None, other), asked):
+        want = grow(sc, g, max_modules=6)
+        assert [d.to_json() for d in r.result.decisions] == [d.to_json() for d in want.decisions]
+        assert r.result.steps == want.steps == n and r.result.stability == want.stability
+    assert runs[0].result.ports != runs[1].result.ports  # the genome decides where it grows
+    with pytest.raises(RuntimeError, match="no request"):
+        runs[0].answer(None)
+    with pytest.raises(RuntimeError, match="not finished"):
+        _ = GrowthRun(sc, max_modules=6).result

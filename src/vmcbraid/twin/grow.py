@@ -14,15 +14,21 @@ same two growths as in the twin.
 Everything is deterministic; with ``noise`` a seeded Gaussian noise is added to each leaf's
 light and tilt at every step (an approximation of the twin's sensor noise, for studies of
 robustness). ``docs/evolve.md`` states how far the decisions agree with the twin's.
+
+Where to grow, with which id and level, what is reserved: the growth policy
+(:mod:`vmcbraid.twin.policy`), the same the twin uses. A growth is a :class:`GrowthRun`: it
+asks for one steady state at a time (a :class:`SteadyStateRequest`), so that many growths can
+be stepped side by side and their steady states solved together; :func:`grow` runs one to its
+end.
 """
 
 from __future__ import annotations
 
 import math
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Generator, Sequence
 from dataclasses import dataclass, field, replace
 from functools import lru_cache
-from typing import Any
+from typing import Any, TypeVar
 
 import numpy as np
 
@@ -33,9 +39,10 @@ from ..model.structure import LeafPort
 from ..model.tree import TreePlan
 from . import policy
 from .events import EVENTS
+from .links import LinkModel
 from .linkstate import forest_link_state
 from .policy import autogrow_settings
-from .scenario import SUGGESTED, Event, ModuleDecl, Scenario
+from .scenario import SUGGESTED, AutoGrow, Event, ModuleDecl, Scenario
 from .sensors import leaf_noise
 from .world import Environment, Placement, World
 
@@ -97,7 +104,7 @@ SteadyState = Callable[[Structure, Genome, RunConstants], dict[str, float]]
 """A function from a structure (with each leaf's light and tilt) to the R at its free leaves."""
 
 
-def steady_state(structure: Structure, genome: Genome, constants: RunConstants) -> dict[str, float]:
+def free_leaf_steady_state(structure: Structure, genome: Genome, constants: RunConstants) -> dict[str, float]:
     """R at every free leaf at the VMC's steady state: the model's exact engine on a forest,
     and on a structure with a module on several parents the state the iteration reaches from
     V0 (one of possibly several, as the plant's own start would).
@@ -117,6 +124,10 @@ def steady_state(structure: Structure, genome: Genome, constants: RunConstants) 
             f"the solver did not settle in {sol.iterations} iterations (residual {sol.residual:.3g}{cyc})"
         )
     return sol.free_leaf_R
+
+
+steady_state = free_leaf_steady_state
+"""The former name of :func:`free_leaf_steady_state` (the model's ``steady_state`` is another thing)."""
 
 
 class GrowthError(RuntimeError):
@@ -224,6 +235,418 @@ class Growth:
         return [d.port for d in self.decisions]
 
 
+@dataclass
+class SteadyStateRequest:
+    """What a :class:`GrowthRun` needs solved before it goes on: the steady state of its
+    structure in its world now. :meth:`solve` computes it; a caller that batches many runs
+    may compute the same from these fields and hand it to :meth:`GrowthRun.answer` (the
+    requests of one run in the order they come: they share its snapshots' rng).
+
+    Attributes:
+        structure: the structure (with each leaf's light and tilt filled in when ``plan`` is
+            None: the solver reads them there).
+        plan: the tree plan of a forest (None: a module on several parents, or links off:
+            the noise-free ``solver``).
+        tilt, light: with ``plan``, each module's φ and λ ``(n, 2)`` in the structure's order.
+        genome, constants, link, samples, rng, sensor_noise: what the link-aware steady state
+            takes (:func:`~vmcbraid.twin.linkstate.forest_link_state`).
+        solver: the noise-free steady state (without ``plan``).
+    """
+
+    structure: Structure
+    plan: TreePlan | None
+    tilt: np.ndarray | None
+    light: np.ndarray | None
+    genome: Genome
+    constants: RunConstants
+    link: LinkModel
+    samples: int
+    rng: np.random.Generator
+    sensor_noise: Any
+    solver: SteadyState
+
+    def solve(self) -> SolvedSteadyState:
+        """The steady state: R at every free leaf, and (through the links) its snapshots."""
+        if self.plan is None:
+            return SolvedSteadyState(self.solver(self.structure, self.genome, self.constants))
+        st = forest_link_state(
+            self.plan,
+            self.tilt,
+            self.light,
+            self.genome,
+            self.constants,
+            self.link.noise,
+            self.link.quantisation,
+            self.samples,
+            self.rng,
+            self.sensor_noise,
+        )
+        return SolvedSteadyState(st.free_leaf_R(), st)
+
+
+@dataclass(frozen=True, slots=True)
+class SolvedSteadyState:
+    """The answer to a :class:`SteadyStateRequest`.
+
+    Attributes:
+        free_leaf_R: R at every free leaf.
+        snapshots: through the links, the link-aware steady state with its noisy snapshots
+            (``ports``, ``samples``: what the growth clock's stability estimate reads); None
+            for the noise-free steady state.
+    """
+
+    free_leaf_R: dict[str, float]
+    snapshots: Any = None
+
+
+T = TypeVar("T")
+Steps = Generator[SteadyStateRequest, SolvedSteadyState, T]
+"""A part of a growth run: it asks for steady states (yields requests, is sent the answers)
+and returns ``T``."""
+
+
+@dataclass(slots=True)
+class _ChecksRun:
+    """The run of the twin's checks the current suggestion has survived (see
+    :class:`GrowthClock`): it starts at ``run_start``; ``p`` is the survival per check since
+    ``t_last`` (the last ranking)."""
+
+    settle: float
+    check_every: float
+    since: float = 0.0
+    run_start: float = 0.0
+    t_last: float = 0.0
+    p: float = 1.0
+
+    def establish(self, t: float, p: float) -> None:
+        """A new suggestion at ``t`` (a change, a growth, the start): its run starts once it settles."""
+        self.since = self.run_start = self.t_last = t + self.settle
+        self.p = p
+
+    def carry_on(self, t: float, p: float) -> None:
+        """The same suggestion ranked again at ``t``, now surviving a check with ``p``: the
+        run went on since the last ranking, toppled now and then with the chance before."""
+        c = self.check_every
+        a = max(self.t_last, self.run_start)
+        if t > a and self.p < 1.0:
+            pm = self.p ** ((t - a) / c)
+            length = pm * (a - self.run_start) / c + self.p * (1.0 - pm) / (1.0 - self.p)  # expected, in checks
+            self.run_start = t - length * c
+        self.t_last = max(t, self.t_last)
+        self.p = p
+
+    def growth_time(self, autogrow: AutoGrow, n_checks: int) -> float:
+        """When auto-grow grows if nothing changes before."""
+        c = self.check_every
+        length = max(0.0, (self.t_last - self.run_start) / c)
+        extra = (_expected_checks(length, self.p, n_checks) - (n_checks - length)) * c
+        return policy.earliest_growth(autogrow, self.run_start + autogrow.stable_for + max(0.0, extra))
+
+
+class GrowthRun:
+    """One growth of the fast evaluator, step by step (see the module docstring).
+
+    The run asks for one steady state at a time (:attr:`pending`, a
+    :class:`SteadyStateRequest`) and goes on when it is given the answer (:meth:`answer`);
+    :meth:`run` answers every request itself and returns the :class:`Growth`. Many runs
+    (genomes, environments) can be stepped side by side and their requests solved together.
+    ``grow(scenario, ...)`` is ``GrowthRun(scenario, ...).run()``.
+
+    Args: as :func:`grow`.
+
+    Raises:
+        ConfigError: an event the evaluator cannot apply (crash, restart), at construction.
+        GrowthError: the solver did not converge (from :meth:`SteadyStateRequest.solve`), or
+            no leaf to grow on.
+    """
+
+    def __init__(
+        self,
+        scenario: Scenario,
+        genome: Genome | None = None,
+        *,
+        max_modules: int | None = None,
+        events: bool = True,
+        environment: Environment | None = None,
+        noise: float = 0.0,
+        seed: int | None = None,
+        clock: GrowthClock = GrowthClock(),
+        solver: SteadyState = free_leaf_steady_state,
+        links: bool = True,
+        stability_samples: int = 128,
+        stability_seed: int | Sequence[int] = 0,
+        follow: Sequence[str] | None = None,
+    ) -> None:
+        sc = self.scenario = scenario if genome is None else replace(scenario, genome=genome)
+        ag = autogrow_settings(sc, max_modules)
+        if max_modules is None and not sc.autogrow.enabled:
+            ag = replace(ag, enabled=False, max_modules=0)
+        self.autogrow = ag
+        env = (sc.environment if environment is None else environment).copy()
+        # the world's clock is the growth clock's time: the sun (if any) stands where it stands then
+        self._now = 0.0
+        self.world = World(env, sc.self_shading, clock=(lambda: self._now) if env.sun is not None else None)
+        self._sun_step = env.sun.step() if env.sun is not None else math.inf
+        self.structure = Structure()
+        self.levels: dict[str, str] = {}
+        for decl in sc.modules:
+            _place(self.world, self.structure, self.levels, decl)
+        for decl in sc.modules:
+            for p in decl.parents:
+                self.structure.attach(decl.id, p)
+        self._plant = _Plant(self.world, self.structure, self.levels)
+        self.noise = noise
+        self._rng = np.random.default_rng(_seed_words(seed)) if noise > 0.0 else None
+        self._reserved_ids = policy.event_ids(sc.events)
+        self.growth = Growth(sc, self.world, self.structure, self.levels)
+        self.solver = solver
+        self.links = links
+        self.stability_samples = stability_samples
+        self._sensor_noise = leaf_noise(sc.sensors.light_noise, sc.sensors.accel_noise)
+        self._n_checks = max(1, math.ceil(ag.stable_for / ag.check_every - 1e-9))
+        self._snap_rng = np.random.default_rng([*_seed_words(stability_seed), 104729])
+        self._snapshot: Any = None
+        self._checks = _ChecksRun(clock.settle_for(sc), ag.check_every)
+        self._forced = None if follow is None else list(follow)
+        self._pending_events = [e for e in sc.events if events]
+        for e in self._pending_events:
+            if e.action not in EVALUATED_ACTIONS:
+                raise ConfigError(
+                    f"the growth evaluator applies world events, add_module, remove_module, unplug and replug; a "
+                    f"{e.action!r} event needs the asynchronous twin (vmcbraid twin run)",
+                    source=sc.source,
+                    key=f"event[{e.index}].action",
+                )
+        self._next_tick = math.inf
+        self._steps = self._story()
+        self.pending: SteadyStateRequest | None = None
+        self._go(None)
+
+    # --- driving the run -----------------------------------------------------------------------
+    @property
+    def done(self) -> bool:
+        """The growth is over (:attr:`result` is its outcome)."""
+        return self.pending is None
+
+    @property
+    def result(self) -> Growth:
+        """The growth, once :attr:`done`."""
+        if not self.done:
+            raise RuntimeError("the growth has not finished: answer its pending request first")
+        return self.growth
+
+    def answer(self, solved: SolvedSteadyState) -> None:
+        """Give the run the answer to :attr:`pending`; it goes on to its next request or its end."""
+        if self.pending is None:
+            raise RuntimeError("the growth has finished: it has no request to answer")
+        self._go(solved)
+
+    def run(self) -> Growth:
+        """Answer every request (:meth:`SteadyStateRequest.solve`) and return the growth."""
+        while self.pending is not None:
+            self._go(self.pending.solve())
+        return self.growth
+
+    def _go(self, solved: SolvedSteadyState | None) -> None:
+        try:
+            self.pending = self._steps.send(solved) if solved is not None else next(self._steps)
+        except StopIteration:
+            self.pending = None
+
+    # --- the steps ---------------------------------------------------------------------------
+    def _rank(self, needed: bool = True) -> Steps[list[LeafRank]]:
+        """The free leaves ranked by the steady state of the structure in the world now (a
+        generator: it asks for the steady state, then returns the ranking). Not ``needed``
+        (nothing can grow any more): only the sensor noise is drawn, so that the draws after
+        it stay the same."""
+        index, light, tilt = self.world.leaf_values()
+        if self._rng is not None:
+            light = np.clip(light + self._rng.normal(0.0, self.noise, light.shape), 0.0, 1.0)
+            tilt = np.clip(tilt + self._rng.normal(0.0, self.noise, tilt.shape), 0.0, 1.0)
+        self._snapshot = None
+        if not needed:
+            return []
+        self.growth.steps += 1
+        structure, sc = self.structure, self.scenario
+        plan = TreePlan.of(structure) if self.links else None
+        rows_tilt = rows_light = None
+        if plan is None:  # the noise-free steady state (a module on several parents always)
+            _set_sensors(structure, index, light, tilt)
+        else:
+            rows = np.fromiter((index[m.id] for m in structure), dtype=np.intp, count=len(structure))
+            rows_tilt, rows_light = tilt[rows], light[rows]
+        request = SteadyStateRequest(
+            structure,
+            plan,
+            rows_tilt,
+            rows_light,
+            sc.genome,
+            sc.constants,
+            sc.link,
+            self.stability_samples,
+            self._snap_rng,
+            self._sensor_noise,
+            self.solver,
+        )
+        solved = yield request
+        self._snapshot = solved.snapshots
+        if plan is None:
+            return rank_free_leaves(solved.free_leaf_R)
+        return rank_free_leaves(solved.free_leaf_R, _port_key)
+
+    def _can_still_grow(self) -> bool:
+        """Whether a ranking can still be used: auto-grow has not reached the budget, or a
+        later add_module event braids onto the suggested leaf."""
+        return policy.within_budget(self.autogrow, len(self.structure)) or any(
+            e.action == "add_module" and e.params["parent"] == [SUGGESTED] for e in self._pending_events
+        )
+
+    def _reserved(self) -> frozenset[str]:
+        """Leaves that later events need (the policy's): neither auto-grow nor a suggested
+        add takes them, as in the twin."""
+        return policy.reserved_ports(self._pending_events, self._plant.unplugged)
+
+    def _candidates(self, r: list[LeafRank]) -> list[LeafRank]:
+        return policy.candidates(r, self.structure, self._reserved(), self.autogrow.max_depth)
+
+    def _survival(self, sug: LeafRank | None, allowed: list[LeafRank]) -> float:
+        """The estimated chance that ``sug`` survives one of the twin's checks: the checks
+        see snapshots, and in each the suggestion survives only while no allowed leaf's
+        share beats it by more than ``margin``."""
+        st = self._snapshot
+        if sug is None or st is None or len(allowed) < 2 or st.samples.shape[0] == 0:
+            return 1.0
+        ports, R = st.ports, st.samples
+        total = np.add.reduce(R, axis=1, keepdims=True)
+        positive = total > 0.0
+        if positive.all():
+            shares = R / total
+        else:
+            shares = np.where(positive, R / np.where(positive, total, 1.0), 1.0 / R.shape[1])
+        col = {p: i for i, p in enumerate(ports)}
+        cols = [col[x.port] for x in allowed]
+        best = np.maximum.reduce(shares if len(cols) == len(ports) else shares[:, cols], axis=1)
+        ok = best - shares[:, col[sug.port]] <= self.autogrow.margin
+        p = np.count_nonzero(ok) / ok.size  # the mean
+        self.growth.stability.append(p)
+        return p
+
+    def _advance(self, t: float) -> float:
+        self._now = t
+        if t >= self._next_tick:
+            self._next_tick = _tick_after(t, self._sun_step)
+        return t
+
+    def _story(self) -> Steps[None]:
+        """The growth from the start to its end, asking for each steady state on the way."""
+        sc, ag, out, checks = self.scenario, self.autogrow, self.growth, self._checks
+        structure, levels, world, pending, forced = (
+            self.structure,
+            self.levels,
+            self.world,
+            self._pending_events,
+            self._forced,
+        )
+        end = sc.duration
+        current = self._candidates((yield from self._rank()))
+        suggested = current[0] if current else None
+        checks.establish(0.0, self._survival(suggested, current))  # established a moment after the start
+        now = 0.0
+        self._next_tick = _tick_after(0.0, self._sun_step)  # when the sun moves on (never without a sun)
+        while True:
+            can_grow = suggested is not None and policy.within_budget(ag, len(structure))
+            t_grow = checks.growth_time(ag, self._n_checks) if can_grow else math.inf
+            t_event = pending[0].at if pending else math.inf
+            # the sun moving on changes the light like a world event (growth first at equal times:
+            # the modules' records do not show the new light yet)
+            t_sun = (
+                self._next_tick
+                if self._next_tick < t_grow and self._next_tick < t_event and self._can_still_grow()
+                else math.inf
+            )
+            if (pending and t_event <= t_grow and t_event <= end) or t_sun <= end:  # events first at equal times
+                if t_sun < t_event:
+                    now = self._advance(t_sun)
+                else:
+                    ev = pending.pop(0)
+                    now = self._advance(ev.at)
+                    if ev.action == "add_module":
+                        yield from self._add_module_event(ev, self._reserved())
+                    else:
+                        try:
+                            EVENTS[ev.action].run(self._plant, ev)  # type: ignore[arg-type]
+                        except ConfigError as exc:
+                            raise sc.error(f"at {ev.at:g} s: {exc.message}", exc.key, ev.index) from None
+                current = new = self._candidates((yield from self._rank(self._can_still_grow())))
+                top = policy.keep_with_margin(new, suggested.port if suggested is not None else None, ag.margin)
+                if top is None or suggested is None or top.port != suggested.port:
+                    checks.establish(now, self._survival(top, new))
+                else:
+                    checks.carry_on(now, self._survival(top, new))
+                suggested = top
+                continue
+            if t_grow > end or not can_grow:
+                break
+            assert suggested is not None
+            now = self._advance(t_grow)
+            best = suggested
+            if forced is not None:
+                if not forced:
+                    break
+                suggested = _forced(forced.pop(0), current, structure)
+            port = LeafPort.parse(suggested.port)
+            level = policy.child_level(levels[port.module], ag.max_level)
+            mid = policy.next_id(structure, self._reserved_ids)
+            _place(world, structure, levels, ModuleDecl(mid, level, [suggested.port]))
+            structure.attach(mid, port)
+            out.decisions.append(
+                Decision(mid, level, suggested.port, now, "autogrow", suggested.share, best.port, best.share)
+            )
+            current = self._candidates((yield from self._rank(self._can_still_grow())))
+            suggested = current[0] if current else None
+            checks.establish(now, self._survival(suggested, current))
+        out.time = end
+        self._advance(end)  # the world as it is at the end (where the sun stands then)
+        _fill_sensors(world, structure)
+
+    def _add_module_event(self, ev: Event, reserved: frozenset[str]) -> Steps[None]:
+        """An ``add_module`` event: the module braided on where it says (or at the suggested
+        leaf of the moment: a ranking), recorded as a decision."""
+        sc, structure, forced = self.scenario, self.structure, self._forced
+        p = ev.params
+        parents = list(p["parent"])
+        share = best_share = float("nan")
+        best = None
+        if parents == [SUGGESTED]:
+            # the twin takes the suggestion of the moment, without max_depth or hysteresis
+            r = policy.candidates((yield from self._rank()), structure, reserved)
+            if not r:
+                raise GrowthError(f"event[{ev.index}] at {ev.at:g} s: no free leaf to braid onto")
+            best, best_share = r[0].port, r[0].share
+            chosen = r[0] if forced is None or not forced else _forced(forced.pop(0), r, structure)
+            parents, share = [chosen.port], chosen.share
+        elif forced:
+            forced.pop(0)
+        decl = ModuleDecl(
+            p["id"],
+            p["level"],
+            parents,
+            tuple(p.get("position", (0.0, 0.0, 0.0))),  # type: ignore[arg-type]
+            p.get("lean", 0.0),
+            p.get("lean_azimuth", 180.0),
+            p.get("turn", 0.0),
+        )
+        try:
+            _place(self.world, structure, self.levels, decl)
+            for port in parents:
+                structure.attach(decl.id, port)
+        except ConfigError as exc:
+            raise sc.error(f"at {ev.at:g} s: {exc.message}", "parent", ev.index) from None
+        self.growth.decisions.append(
+            Decision(decl.id, decl.level, parents[0], ev.at, "event", share, best or parents[0], best_share)
+        )
+
+
 def grow(
     scenario: Scenario,
     genome: Genome | None = None,
@@ -234,7 +657,7 @@ def grow(
     noise: float = 0.0,
     seed: int | None = None,
     clock: GrowthClock = GrowthClock(),
-    solver: SteadyState = steady_state,
+    solver: SteadyState = free_leaf_steady_state,
     links: bool = True,
     stability_samples: int = 128,
     stability_seed: int | Sequence[int] = 0,
@@ -255,7 +678,7 @@ def grow(
         noise: standard deviation of a Gaussian noise added to each leaf's light and tilt at
             every step (0: none). ``seed`` seeds it.
         clock: estimates when auto-grow grows (see :class:`GrowthClock`).
-        solver: the noise-free steady-state function (default :func:`steady_state`).
+        solver: the noise-free steady-state function (default :func:`free_leaf_steady_state`).
         links: take the steady state as the modules see it through the scenario's links
             (``[link]`` noise and quantisation, :mod:`vmcbraid.twin.linkstate`) rather than
             the noise-free one; both are the same when the links are ideal. Structures with
@@ -274,211 +697,21 @@ def grow(
         ConfigError: an event the evaluator cannot apply (crash, restart, unplug, replug).
         GrowthError: the solver did not converge.
     """
-    sc = scenario if genome is None else replace(scenario, genome=genome)
-    g = sc.genome
-    ag = autogrow_settings(sc, max_modules)
-    if max_modules is None and not sc.autogrow.enabled:
-        ag = replace(ag, enabled=False, max_modules=0)
-    env = (sc.environment if environment is None else environment).copy()
-    # the world's clock is the growth clock's time: the sun (if any) stands where it stands then
-    clock_now = [0.0]
-    world = World(env, sc.self_shading, clock=(lambda: clock_now[0]) if env.sun is not None else None)
-    sun_step = env.sun.step() if env.sun is not None else math.inf
-    structure = Structure()
-    levels: dict[str, str] = {}
-    for decl in sc.modules:
-        _place(world, structure, levels, decl)
-    for decl in sc.modules:
-        for p in decl.parents:
-            structure.attach(decl.id, p)
-    plant = _Plant(world, structure, levels)
-    rng = np.random.default_rng(_seed_words(seed)) if noise > 0.0 else None
-    reserved_ids = policy.event_ids(sc.events)
-    out = Growth(sc, world, structure, levels)
-    settle = clock.settle_for(sc)
-
-    link = sc.link
-    sensor_noise = leaf_noise(sc.sensors.light_noise, sc.sensors.accel_noise)
-    n_checks = max(1, math.ceil(ag.stable_for / ag.check_every - 1e-9))
-    snap_rng = np.random.default_rng([*_seed_words(stability_seed), 104729])
-    state: list[Any] = [None]
-
-    def ranking(needed: bool = True) -> list[LeafRank]:
-        """The free leaves ranked by the steady state of the structure in the world now.
-        Not ``needed`` (nothing can grow any more): only the sensor noise is drawn, so that
-        the draws after it stay the same."""
-        index, light, tilt = world.leaf_values()
-        if rng is not None:
-            light = np.clip(light + rng.normal(0.0, noise, light.shape), 0.0, 1.0)
-            tilt = np.clip(tilt + rng.normal(0.0, noise, tilt.shape), 0.0, 1.0)
-        state[0] = None
-        if not needed:
-            return []
-        out.steps += 1
-        forest = TreePlan.of(structure) if links else None
-        if forest is None:  # the noise-free steady state (a module on several parents always)
-            _set_sensors(structure, index, light, tilt)
-            return rank_free_leaves(solver(structure, g, sc.constants))
-        rows = np.fromiter((index[m.id] for m in structure), dtype=np.intp, count=len(structure))
-        st = state[0] = forest_link_state(
-            forest,
-            tilt[rows],
-            light[rows],
-            g,
-            sc.constants,
-            link.noise,
-            link.quantisation,
-            stability_samples,
-            snap_rng,
-            sensor_noise,
-        )
-        return rank_free_leaves(st.free_leaf_R(), _port_key)
-
-    def can_still_grow() -> bool:
-        """Whether a ranking can still be used: auto-grow has not reached the budget, or a
-        later add_module event braids onto the suggested leaf."""
-        return policy.within_budget(ag, len(structure)) or any(
-            e.action == "add_module" and e.params["parent"] == [SUGGESTED] for e in pending
-        )
-
-    def reserved() -> frozenset[str]:
-        """Leaves that later events need (the policy's): neither auto-grow nor a suggested
-        add takes them, as in the twin."""
-        return policy.reserved_ports(pending, plant.unplugged)
-
-    def candidates(r: list[LeafRank]) -> list[LeafRank]:
-        return policy.candidates(r, structure, reserved(), ag.max_depth)
-
-    def survival(sug: LeafRank | None, allowed: list[LeafRank]) -> float:
-        """The estimated chance that ``sug`` survives one of the twin's checks: the checks
-        see snapshots, and in each the suggestion survives only while no allowed leaf's
-        share beats it by more than ``margin``."""
-        st = state[0]
-        if sug is None or st is None or len(allowed) < 2 or st.samples.shape[0] == 0:
-            return 1.0
-        ports, R = st.ports, st.samples
-        total = np.add.reduce(R, axis=1, keepdims=True)
-        positive = total > 0.0
-        if positive.all():
-            shares = R / total
-        else:
-            shares = np.where(positive, R / np.where(positive, total, 1.0), 1.0 / R.shape[1])
-        col = {p: i for i, p in enumerate(ports)}
-        cols = [col[x.port] for x in allowed]
-        best = np.maximum.reduce(shares if len(cols) == len(ports) else shares[:, cols], axis=1)
-        ok = best - shares[:, col[sug.port]] <= ag.margin
-        p = np.count_nonzero(ok) / ok.size  # the mean
-        out.stability.append(p)
-        return p
-
-    # The run of checks the suggestion has survived (see GrowthClock): it starts at run_start;
-    # p_cur is the survival per check since t_last (the last ranking).
-    c = ag.check_every
-
-    def establish(t: float, p: float) -> None:
-        """A new suggestion at ``t`` (a change, a growth, the start): its run starts once it settles."""
-        nonlocal since, run_start, t_last, p_cur
-        since = run_start = t_last = t + settle
-        p_cur = p
-
-    def carry_on(t: float, p: float) -> None:
-        """The same suggestion ranked again at ``t``, now surviving a check with ``p``: the
-        run went on since the last ranking, toppled now and then with the chance before."""
-        nonlocal run_start, t_last, p_cur
-        a = max(t_last, run_start)
-        if t > a and p_cur < 1.0:
-            pm = p_cur ** ((t - a) / c)
-            length = pm * (a - run_start) / c + p_cur * (1.0 - pm) / (1.0 - p_cur)  # expected, in checks
-            run_start = t - length * c
-        t_last = max(t, t_last)
-        p_cur = p
-
-    def growth_time() -> float:
-        length = max(0.0, (t_last - run_start) / c)
-        extra = (_expected_checks(length, p_cur, n_checks) - (n_checks - length)) * c
-        return policy.earliest_growth(ag, run_start + ag.stable_for + max(0.0, extra))
-
-    forced = None if follow is None else list(follow)
-    pending = [e for e in sc.events if events]
-    for e in pending:
-        if e.action not in EVALUATED_ACTIONS:
-            raise ConfigError(
-                f"the growth evaluator applies world events, add_module, remove_module, unplug and replug; a "
-                f"{e.action!r} event needs the asynchronous twin (vmcbraid twin run)",
-                source=sc.source,
-                key=f"event[{e.index}].action",
-            )
-    end = sc.duration
-    suggested: LeafRank | None = None
-    since = run_start = t_last = 0.0
-    p_cur = 1.0
-    current = candidates(ranking())
-    suggested = current[0] if current else None
-    establish(0.0, survival(suggested, current))  # the suggestion is established a moment after the start
-    now = 0.0
-    next_tick = _tick_after(0.0, sun_step)  # when the sun moves on (never without a sun)
-
-    def advance(t: float) -> float:
-        nonlocal next_tick
-        clock_now[0] = t
-        if t >= next_tick:
-            next_tick = _tick_after(t, sun_step)
-        return t
-
-    while True:
-        can_grow = suggested is not None and policy.within_budget(ag, len(structure))
-        t_grow = growth_time() if can_grow else math.inf
-        t_event = pending[0].at if pending else math.inf
-        # the sun moving on changes the light like a world event (growth first at equal times:
-        # the modules' records do not show the new light yet)
-        t_sun = next_tick if next_tick < t_grow and next_tick < t_event and can_still_grow() else math.inf
-        if (
-            pending and t_event <= t_grow and t_event <= end
-        ) or t_sun <= end:  # events first at equal times, as in the twin
-            if t_sun < t_event:
-                now = advance(t_sun)
-            else:
-                ev = pending.pop(0)
-                now = advance(ev.at)
-                if ev.action == "add_module":
-                    _add_module_event(sc, ev, world, structure, levels, out, ranking, forced, reserved())
-                else:
-                    try:
-                        EVENTS[ev.action].run(plant, ev)  # type: ignore[arg-type]
-                    except ConfigError as exc:
-                        raise sc.error(f"at {ev.at:g} s: {exc.message}", exc.key, ev.index) from None
-            current = new = candidates(ranking(can_still_grow()))
-            top = policy.keep_with_margin(new, suggested.port if suggested is not None else None, ag.margin)
-            if top is None or suggested is None or top.port != suggested.port:
-                establish(now, survival(top, new))
-            else:
-                carry_on(now, survival(top, new))
-            suggested = top
-            continue
-        if t_grow > end or not can_grow:
-            break
-        assert suggested is not None
-        now = advance(t_grow)
-        best = suggested
-        if forced is not None:
-            if not forced:
-                break
-            suggested = _forced(forced.pop(0), current, structure)
-        port = LeafPort.parse(suggested.port)
-        level = policy.child_level(levels[port.module], ag.max_level)
-        mid = policy.next_id(structure, reserved_ids)
-        _place(world, structure, levels, ModuleDecl(mid, level, [suggested.port]))
-        structure.attach(mid, port)
-        out.decisions.append(
-            Decision(mid, level, suggested.port, now, "autogrow", suggested.share, best.port, best.share)
-        )
-        current = candidates(ranking(can_still_grow()))
-        suggested = current[0] if current else None
-        establish(now, survival(suggested, current))
-    out.time = end
-    advance(end)  # the world as it is at the end (where the sun stands then)
-    _fill_sensors(world, structure)
-    return out
+    return GrowthRun(
+        scenario,
+        genome,
+        max_modules=max_modules,
+        events=events,
+        environment=environment,
+        noise=noise,
+        seed=seed,
+        clock=clock,
+        solver=solver,
+        links=links,
+        stability_samples=stability_samples,
+        stability_seed=stability_seed,
+        follow=follow,
+    ).run()
 
 
 _port_key = lru_cache(maxsize=4096)(natural_key)
@@ -526,51 +759,6 @@ def _seed_words(seed: int | Sequence[int] | None) -> list[int]:
     if isinstance(seed, int):
         return [seed]
     return [int(x) for x in seed]
-
-
-def _add_module_event(
-    sc: Scenario,
-    ev: Event,
-    world: World,
-    structure: Structure,
-    levels: dict[str, str],
-    out: Growth,
-    ranking: Callable[[], list[LeafRank]],
-    forced: list[str] | None,
-    reserved: frozenset[str],
-) -> None:
-    p = ev.params
-    parents = list(p["parent"])
-    share = best_share = float("nan")
-    best = None
-    if parents == [SUGGESTED]:
-        # the twin takes the suggestion of the moment, without max_depth or hysteresis
-        r = policy.candidates(ranking(), structure, reserved)
-        if not r:
-            raise GrowthError(f"event[{ev.index}] at {ev.at:g} s: no free leaf to braid onto")
-        best, best_share = r[0].port, r[0].share
-        chosen = r[0] if forced is None or not forced else _forced(forced.pop(0), r, structure)
-        parents, share = [chosen.port], chosen.share
-    elif forced:
-        forced.pop(0)
-    decl = ModuleDecl(
-        p["id"],
-        p["level"],
-        parents,
-        tuple(p.get("position", (0.0, 0.0, 0.0))),  # type: ignore[arg-type]
-        p.get("lean", 0.0),
-        p.get("lean_azimuth", 180.0),
-        p.get("turn", 0.0),
-    )
-    try:
-        _place(world, structure, levels, decl)
-        for port in parents:
-            structure.attach(decl.id, port)
-    except ConfigError as exc:
-        raise sc.error(f"at {ev.at:g} s: {exc.message}", "parent", ev.index) from None
-    out.decisions.append(
-        Decision(decl.id, decl.level, parents[0], ev.at, "event", share, best or parents[0], best_share)
-    )
 
 
 def _place(world: World, structure: Structure, levels: dict[str, str], decl: ModuleDecl) -> None:
