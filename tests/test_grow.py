@@ -403,3 +403,125 @@ def test_a_growth_run_asks_for_each_steady_state_and_can_be_stepped_beside_other
         runs[0].answer(None)
     with pytest.raises(RuntimeError, match="not finished"):
         _ = GrowthRun(sc, max_modules=6).result
+
+
+# --- the sun's steps ranked together, the snapshots' tape (issue 23) ----------------------------
+def _step_by_step(monkeypatch):
+    """grow() ranking every step of the sun on its own, as before the steps were ranked in blocks."""
+    from vmcbraid.twin.grow import GrowthRun
+
+    monkeypatch.setattr(GrowthRun, "_sun_candidates", lambda self, now, horizon: None)
+
+
+@pytest.mark.parametrize(("name", "grown"), [("window-winter", 2), ("window-summer", 0)])
+def test_the_suns_steps_ranked_in_blocks_give_the_growth_step_by_step(name, grown, monkeypatch):
+    """A growth under the sun ranks its coming steps of the sun together (the sun's rays for
+    all of them in one go, the link-aware states and their snapshots too): the same decisions,
+    times, steps and stability estimates as ranking every step on its own — with the paper's
+    genome and with another (window-summer's plant waits all day: no leaf stays the suggestion
+    long enough)."""
+    from vmcbraid.twin import grow as growmod
+    from vmcbraid.twin.builtin import load_builtin_scenario
+
+    sc = dataclasses.replace(load_builtin_scenario(name), duration=2400.0)
+    other = Genome(**{**Genome.PAPER.to_dict(), "omega_lambda": 0.3, "beta": 1.5})
+    blocks = []
+    real = growmod.GrowthRun._new_sun_block
+
+    def counted(self, now, horizon):
+        b = real(self, now, horizon)
+        blocks.append(0 if b is None else len(b.times))
+        return b
+
+    monkeypatch.setattr(growmod.GrowthRun, "_new_sun_block", counted)
+    together = [grow(sc, g, stability_seed=7) for g in (None, other)]
+    monkeypatch.undo()
+    _step_by_step(monkeypatch)
+    alone = [grow(sc, g, stability_seed=7) for g in (None, other)]
+    for a, b in zip(together, alone):
+        assert [d.to_json() for d in a.decisions] == [d.to_json() for d in b.decisions]
+        assert (a.steps, a.stability, a.time) == (b.steps, b.stability, b.time)
+        assert a.structure.to_toml() == b.structure.to_toml()
+        assert len(a.decisions) >= grown and a.steps > 100
+    assert any(p < 1.0 for g in together for p in g.stability)  # the chances were counted, not all 1
+    assert sum(blocks) > 4 * len(blocks) > 0  # steps were ranked in blocks, several at a time
+
+
+def test_a_normal_tape_reads_what_the_generator_draws_and_shares_its_numbers():
+    from vmcbraid.twin.tape import NormalTape
+
+    shapes = [(3, 128), (3, 128), (3, 2, 128), 1, (7,), (40000,), (5, 33)]
+    gen = np.random.default_rng([4, 104729])
+    a, b = NormalTape([4, 104729]), NormalTape([4, 104729])
+    ahead = b.peek(200, offset=5)
+    for shape in shapes:
+        want = gen.standard_normal(shape)
+        got = a.standard_normal(shape)
+        assert got.shape == want.shape and np.array_equal(got, want)
+    assert a.position == sum(int(np.prod(s)) for s in shapes)
+    assert b.position == 0 and np.array_equal(ahead, a.peek(200, offset=5 - a.position))
+    assert not a.standard_normal((2, 2)).flags.writeable  # shared: nobody may change them
+    b.skip(7)
+    assert np.array_equal(b.standard_normal(3), np.random.default_rng([4, 104729]).standard_normal(10)[7:])
+    assert not np.array_equal(NormalTape([5, 104729]).standard_normal(4), NormalTape([4, 104729]).standard_normal(4))
+
+
+@pytest.mark.parametrize("sensor_noise", [(0.0, 0.0), (0.01, 0.02)])
+@pytest.mark.parametrize(("noise", "q"), [(0.003, 0.001), (0.0, 0.001), (0.05, 0.0)])
+def test_link_states_of_several_moments_at_once_are_each_moments_own(sensor_noise, noise, q):
+    from vmcbraid.model.tree import TreePlan
+    from vmcbraid.twin.linkstate import forest_link_block, forest_link_state, normals_per_state
+    from vmcbraid.twin.tape import NormalTape
+
+    s = Structure()
+    for i, (level, parent) in enumerate(
+        [("L0", None), ("L1", "RPN1-2"), ("L2", "RPN2-1"), ("L2", "RPN1-1"), ("L2", "RPN3-2")]
+    ):
+        s.add_module(f"RPN{i + 1}", level)
+        if parent:
+            s.attach(f"RPN{i + 1}", parent)
+    plan = TreePlan.of(s)
+    assert plan is not None and not plan.identity  # the renumbering is exercised
+    rng = np.random.default_rng(3)
+    n, T, M = len(s), 7, 16
+    tilt, lights = rng.uniform(0.3, 1.0, (n, 2)), rng.uniform(0.0, 1.0, (T, n, 2))
+    g, c = Genome.PAPER, RunConstants(sigma=1 / 16)
+    one, block = NormalTape([9, 1]), NormalTape([9, 1])
+    each = [forest_link_state(plan, tilt, lights[t], g, c, noise, q, M, one, sensor_noise) for t in range(T)]
+    k = normals_per_state(n, M, sensor_noise)
+    R, samples = forest_link_block(plan, tilt, lights, g, c, noise, q, M, block.peek(T * k).reshape(T, k), sensor_noise)
+    assert one.position == T * k
+    assert np.array_equal(R, np.array([st.R for st in each]))
+    assert np.array_equal(samples, np.concatenate([st.samples for st in each]))
+    assert samples.shape == (T * M, len(plan.ports)) and len(np.unique(samples[:, 0])) >= T  # the moments differ
+
+
+def test_world_light_with_the_sun_at_several_times_is_the_light_at_each():
+    """The light of several moments of the sun at once, from the world's rays as they are, is
+    what the world gives when its clock reaches each moment."""
+    from vmcbraid.twin.builtin import load_builtin_scenario
+
+    sc = load_builtin_scenario("window-winter")
+    now = [1500.0]
+    world = World(sc.environment, sc.self_shading, clock=lambda: now[0])
+    world.place(Placement("RPN1", "L0", None, turn=90.0))
+    world.place(Placement("RPN2", "L1", ("RPN1", 1)))
+    world.place(Placement("RPN3", "L2", ("RPN2", 0)))
+    times = [1500.0 + 6.0 * k for k in range(40)]
+    got = world.leaf_values_with_sun_at(times)
+    assert got is not None and got[1].shape == (40, 3, 2)
+    index, lights, tilt = got
+    for t, light in zip(times, lights):
+        now[0] = t
+        want = world.leaf_values()
+        assert want[0] == index and np.array_equal(want[2], tilt)
+        np.testing.assert_allclose(light, want[1], rtol=1e-12, atol=1e-15)
+    assert len({round(float(x.sum()), 9) for x in lights}) > 20  # the sun moved the light
+    # before sunrise (07:00 in December): the world's rays are the day's, the night needs its own
+    assert world.leaf_values_with_sun_at([0.0, 6.0]) is None
+    now[0] = 0.0
+    night = world.leaf_values()[1]
+    got = world.leaf_values_with_sun_at([0.0, 6.0, 3000.0])  # the sun rises on the way: the night's moments only
+    assert got is not None and len(got[1]) == 2 and np.array_equal(got[1][0], night)
+    dark = World(sc.environment, sc.self_shading, clock=lambda: 0.0)
+    assert dark.leaf_values_with_sun_at([0.0]) is None  # no module

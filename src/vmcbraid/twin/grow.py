@@ -40,10 +40,11 @@ from ..model.tree import TreePlan
 from . import policy
 from .events import EVENTS
 from .links import LinkModel
-from .linkstate import forest_link_state
+from .linkstate import LinkState, Normals, forest_link_block, forest_link_state, normals_per_state
 from .policy import autogrow_settings
 from .scenario import SUGGESTED, AutoGrow, Event, ModuleDecl, Scenario
 from .sensors import leaf_noise
+from .tape import NormalTape
 from .world import Environment, Placement, World
 
 WORLD_ACTIONS = frozenset(name for name, e in EVENTS.items() if isinstance(e.needs, frozenset) and not e.needs)
@@ -249,7 +250,8 @@ class SteadyStateRequest:
             the noise-free ``solver``).
         tilt, light: with ``plan``, each module's φ and λ ``(n, 2)`` in the structure's order.
         genome, constants, link, samples, rng, sensor_noise: what the link-aware steady state
-            takes (:func:`~vmcbraid.twin.linkstate.forest_link_state`).
+            takes (:func:`~vmcbraid.twin.linkstate.forest_link_state`); ``rng`` is the run's
+            :class:`~vmcbraid.twin.tape.NormalTape` (its ``standard_normal`` as a generator's).
         solver: the noise-free steady state (without ``plan``).
     """
 
@@ -261,7 +263,7 @@ class SteadyStateRequest:
     constants: RunConstants
     link: LinkModel
     samples: int
-    rng: np.random.Generator
+    rng: Normals
     sensor_noise: Any
     solver: SteadyState
 
@@ -343,6 +345,31 @@ class _ChecksRun:
         return policy.earliest_growth(autogrow, self.run_start + autogrow.stable_for + max(0.0, extra))
 
 
+SUN_BLOCK = 64
+"""At most this many steps of the sun are ranked together (:meth:`GrowthRun._sun_candidates`)."""
+
+
+@dataclass(slots=True)
+class _SunBlock:
+    """The coming steps of the sun ranked at once, on the structure and world of ``version``:
+    at each of ``times`` the expected R at the free leaves (``R``, a row per step) and the
+    snapshots (``samples``, ``samples_per`` rows per step), each step drawing ``normals``
+    numbers of the run's tape; the free leaves a module may be braided on (``allowed``) and,
+    per step, each one's chance to survive a check as the suggestion (``survive``; None:
+    :meth:`GrowthRun._survival` says 1 without counting); ``next`` is the next step to hand out."""
+
+    version: int
+    times: list[float]
+    ports: list[str]
+    R: np.ndarray
+    samples: np.ndarray
+    samples_per: int
+    normals: int
+    allowed: frozenset[str]
+    survive: list[dict[str, float]] | None
+    next: int = 0
+
+
 class GrowthRun:
     """One growth of the fast evaluator, step by step (see the module docstring).
 
@@ -404,7 +431,8 @@ class GrowthRun:
         self.stability_samples = stability_samples
         self._sensor_noise = leaf_noise(sc.sensors.light_noise, sc.sensors.accel_noise)
         self._n_checks = max(1, math.ceil(ag.stable_for / ag.check_every - 1e-9))
-        self._snap_rng = np.random.default_rng([*_seed_words(stability_seed), 104729])
+        # the snapshots' normals: the stream of default_rng(seed words), shared by every growth of the same seed
+        self._snap_rng = NormalTape([*_seed_words(stability_seed), 104729])
         self._snapshot: Any = None
         self._checks = _ChecksRun(clock.settle_for(sc), ag.check_every)
         self._forced = None if follow is None else list(follow)
@@ -418,6 +446,8 @@ class GrowthRun:
                     key=f"event[{e.index}].action",
                 )
         self._next_tick = math.inf
+        self._block: _SunBlock | None = None
+        self._survivals: dict[str, float] | None = None  # from a block: each leaf's chance as the suggestion
         self._steps = self._story()
         self.pending: SteadyStateRequest | None = None
         self._go(None)
@@ -459,6 +489,8 @@ class GrowthRun:
         generator: it asks for the steady state, then returns the ranking). Not ``needed``
         (nothing can grow any more): only the sensor noise is drawn, so that the draws after
         it stay the same."""
+        self._block = None  # the sun's steps ranked ahead were for the structure and world before
+        self._survivals = None
         index, light, tilt = self.world.leaf_values()
         if self._rng is not None:
             light = np.clip(light + self._rng.normal(0.0, self.noise, light.shape), 0.0, 1.0)
@@ -494,6 +526,90 @@ class GrowthRun:
             return rank_free_leaves(solved.free_leaf_R)
         return rank_free_leaves(solved.free_leaf_R, _port_key)
 
+    def _sun_candidates(self, now: float, horizon: float) -> list[LeafRank] | None:
+        """The candidates (:meth:`_candidates` of :meth:`_rank`) at a step of the sun (at
+        ``now``, nothing else changed since the last ranking), from a block of the sun's coming
+        steps ranked at once (before ``horizon`` seconds, when an event is due). Only the light
+        changes from one step to the next: the rays of the room light, the lamps and the tubes
+        stay, the sun's own rays are traced for all the steps in one go, the link-aware states
+        and their snapshots are solved for all of them together (each step's snapshots from the
+        numbers of the run's tape it would have drawn), and so are the chances that each leaf,
+        as the suggestion, survives a check (:meth:`_survival`). The same rankings, snapshots
+        and chances as step by step. None: rank as usual (a growth noise, no links, a module on
+        several parents, the sun rising or setting now)."""
+        b = self._block
+        if b is None or b.next >= len(b.times) or b.times[b.next] != now or b.version != self.world.version:
+            b = self._block = self._new_sun_block(now, horizon)
+            if b is None:
+                return None
+        i = b.next
+        b.next += 1
+        self.growth.steps += 1
+        self._snap_rng.skip(b.normals)
+        m = b.samples_per
+        self._snapshot = LinkState(b.ports, b.R[i], b.samples[i * m : (i + 1) * m])
+        self._survivals = b.survive[i] if b.survive is not None else None
+        allowed = b.allowed
+        return [r for r in rank_free_leaves(dict(zip(b.ports, b.R[i].tolist())), _port_key) if r.port in allowed]
+
+    def _new_sun_block(self, now: float, horizon: float) -> _SunBlock | None:
+        """Rank the sun's steps from ``now`` on (see :meth:`_sun_candidates`)."""
+        if self._rng is not None or not self.links:
+            return None
+        structure, sc = self.structure, self.scenario
+        plan = TreePlan.of(structure)
+        if plan is None:
+            return None
+        t_grow = self._checks.growth_time(self.autogrow, self._n_checks)
+        times, t = [now], now
+        while len(times) < SUN_BLOCK:
+            t = _tick_after(t, self._sun_step)
+            if t >= horizon or t > sc.duration:
+                break
+            if t > t_grow and len(times) >= 4:  # a growth is due: the steps after it would be wasted
+                break
+            times.append(t)
+        values = self.world.leaf_values_with_sun_at(times)
+        if values is None:
+            return None
+        index, lights, tilt = values
+        del times[len(lights) :]  # the sun rises or sets after these
+        T = len(times)
+        rows = np.fromiter((index[m.id] for m in structure), dtype=np.intp, count=len(structure))
+        link, M = sc.link, self.stability_samples
+        noisy = link.noise > 0.0 or link.quantisation > 0.0
+        k = normals_per_state(len(structure), M, self._sensor_noise) if noisy and M else 0
+        normals = self._snap_rng.peek(k * T).reshape(T, k) if k else None
+        R, samples = forest_link_block(
+            plan,
+            tilt[rows],
+            lights[:, rows],
+            sc.genome,
+            sc.constants,
+            link.noise,
+            link.quantisation,
+            M,
+            normals,
+            self._sensor_noise,
+        )
+        ports = list(plan.ports)
+        allowed = frozenset(r.port for r in self._candidates([LeafRank(p, 0.0, 0.0) for p in ports]))
+        survive = None
+        if len(samples) and len(allowed) >= 2:  # each leaf's chance to survive a check as the suggestion
+            F = len(ports)
+            total = np.add.reduce(samples, axis=1, keepdims=True)
+            positive = total > 0.0
+            if positive.all():
+                shares = samples / total
+            else:
+                shares = np.where(positive, samples / np.where(positive, total, 1.0), 1.0 / F)
+            cols = [i for i, p in enumerate(ports) if p in allowed]
+            best = np.maximum.reduce(shares if len(cols) == F else shares[:, cols], axis=1)
+            ok = (best[:, None] - shares <= self.autogrow.margin).reshape(T, M, F)
+            survive = (np.count_nonzero(ok, axis=1) / M).tolist()
+            survive = [dict(zip(ports, row)) for row in survive]
+        return _SunBlock(self.world.version, times, ports, R, samples, len(samples) // T, k, allowed, survive)
+
     def _can_still_grow(self) -> bool:
         """Whether a ranking can still be used: auto-grow has not reached the budget, or a
         later add_module event braids onto the suggested leaf."""
@@ -516,6 +632,10 @@ class GrowthRun:
         st = self._snapshot
         if sug is None or st is None or len(allowed) < 2 or st.samples.shape[0] == 0:
             return 1.0
+        if self._survivals is not None:  # counted for the block of the sun's steps
+            p = self._survivals[sug.port]
+            self.growth.stability.append(p)
+            return p
         ports, R = st.ports, st.samples
         total = np.add.reduce(R, axis=1, keepdims=True)
         positive = total > 0.0
@@ -567,6 +687,9 @@ class GrowthRun:
             if (pending and t_event <= t_grow and t_event <= end) or t_sun <= end:  # events first at equal times
                 if t_sun < t_event:
                     now = self._advance(t_sun)
+                    new = self._sun_candidates(now, t_event)
+                    if new is None:
+                        new = self._candidates((yield from self._rank(self._can_still_grow())))
                 else:
                     ev = pending.pop(0)
                     now = self._advance(ev.at)
@@ -577,7 +700,8 @@ class GrowthRun:
                             EVENTS[ev.action].run(self._plant, ev)  # type: ignore[arg-type]
                         except ConfigError as exc:
                             raise sc.error(f"at {ev.at:g} s: {exc.message}", exc.key, ev.index) from None
-                current = new = self._candidates((yield from self._rank(self._can_still_grow())))
+                    new = self._candidates((yield from self._rank(self._can_still_grow())))
+                current = new
                 top = policy.keep_with_margin(new, suggested.port if suggested is not None else None, ag.margin)
                 if top is None or suggested is None or top.port != suggested.port:
                     checks.establish(now, self._survival(top, new))

@@ -32,12 +32,22 @@ from bisect import bisect_right
 from collections.abc import Callable
 from dataclasses import dataclass
 from functools import lru_cache
+from typing import Protocol
 
 import numpy as np
 
 from ..model import Genome, RunConstants, Structure
 from ..model.tree import TreePlan
 from ..model.vmc import resource_split, tip_success, transfer_factor, vessel_target, vessel_update
+
+
+class Normals(Protocol):
+    """Where snapshots draw their noise: a numpy ``Generator`` or a :class:`~vmcbraid.twin.tape.NormalTape`."""
+
+    def standard_normal(self, size: tuple[int, ...]) -> np.ndarray:
+        """Standard normal numbers of shape ``size``."""
+        ...
+
 
 _PHI_X = np.linspace(-9.0, 9.0, 18001)
 _PHI = 0.5 * (1.0 + np.array([math.erf(x / math.sqrt(2.0)) for x in _PHI_X]))
@@ -194,7 +204,7 @@ def forest_link_state(
     noise: float,
     quantisation: float,
     samples: int = 0,
-    rng: np.random.Generator | None = None,
+    rng: Normals | None = None,
     sensor_noise: tuple[float, float] = (0.0, 0.0),
 ) -> LinkState:
     """:func:`link_state` on a forest's :class:`~vmcbraid.model.tree.TreePlan` (made with the
@@ -208,25 +218,66 @@ def forest_link_state(
     few, and numpy's cost per call would be most of the time); the snapshots are one pass
     per level of the tree over arrays of all snapshots."""
     n = len(forest.order)
-    sink = 2 * n  # the parent slot of a root
     tilt = _clip(tilt, 0.0, 1.0)
     light = _clip(light, 0.0, 1.0)
     g = genome
-    beta = g.beta
     order = forest.perm
 
     def ordered(x: np.ndarray) -> np.ndarray:  # rows in the forest's order
         return x if forest.identity else x[order]
 
     tip = ordered(tip_success(g, constants.sigma, tilt, light)).reshape(2 * n)  # per flat leaf
-    vtip = vessel_target(beta, tip)
+    vtip = vessel_target(g.beta, tip)
     factor = ordered(transfer_factor(g, (tilt[:, 0] + tilt[:, 1]) / 2.0, (light[:, 0] + light[:, 1]) / 2.0))
-    q = quantisation
-    # --- the expected state: tips to roots, then roots to tips
-    S0, V0, fac, child = tip.tolist(), vtip.tolist(), factor.tolist(), forest.child
+    R_list, V0 = _expected_state(
+        forest, tip.tolist(), vtip.tolist(), factor.tolist(), g.beta, constants, noise, quantisation
+    )
+    R = np.array(R_list)
+    M = samples if noise > 0.0 or quantisation > 0.0 else 0
+    if not M:
+        return LinkState(list(forest.ports), R, np.zeros((0, len(R))))
+    # --- the snapshots
+    assert rng is not None
+    # the reading of each module's S by its parent, and of its R from its parent (drawn in the
+    # structure's order, used in the forest's)
+    z_s = ordered(rng.standard_normal((n, M)) * noise)
+    z_r = ordered(rng.standard_normal((n, M)) * noise)
+    held = np.array(V0)[:, None]  # the expected vessels; one update towards the latest reading
+    sl, st = sensor_noise
+    if sl > 0.0 or st > 0.0:  # what each leaf's sensors read in this snapshot
+        light_s = _clip(ordered(light)[:, :, None] + rng.standard_normal((n, 2, M)) * sl, 0.0, 1.0)
+        tilt_s = _clip(ordered(tilt)[:, :, None] + rng.standard_normal((n, 2, M)) * st, 0.0, 1.0)
+        S_in = tip_success(g, constants.sigma, tilt_s, light_s).reshape(2 * n, M)
+        V = vessel_update(g, held, S_in)
+        factor = transfer_factor(g, (tilt_s[:, 0] + tilt_s[:, 1]) / 2.0, (light_s[:, 0] + light_s[:, 1]) / 2.0)
+    else:
+        S_in = np.repeat(tip[:, None], M, axis=1)
+        V = np.repeat(vtip[:, None], M, axis=1)
+        factor = factor[:, None]
+    snaps = _snapshot_pass(forest, g, float(constants.R0), quantisation, z_s, z_r, held, S_in, V, factor)
+    return LinkState(list(forest.ports), R, snaps)
+
+
+def _expected_state(
+    forest: TreePlan,
+    S0: list[float],
+    V0: list[float],
+    fac: list[float],
+    beta: float,
+    constants: RunConstants,
+    noise: float,
+    q: float,
+) -> tuple[list[float], list[float]]:
+    """The expected state, tips to roots, then roots to tips, from each flat leaf's tip
+    production ``S0`` and vessel ``V0`` and each module's transfer factor (the forest's order;
+    ``S0`` and ``V0`` are overwritten at the occupied leaves). Returns R at the free leaves
+    and the expected vessels."""
+    n = len(fac)
+    sink = 2 * n  # the parent slot of a root
+    child = forest.child
     Sm = [0.0] * n
     if noise > 0.0:
-        xs, us, mean_t, log_vessel_t = _reading_lists(noise, quantisation, beta)
+        xs, us, mean_t, log_vessel_t = _reading_lists(noise, q, beta)
     for i in range(n - 1, -1, -1):
         for f in (2 * i, 2 * i + 1):
             c = child[f]
@@ -254,29 +305,28 @@ def forest_link_state(
             else:
                 r = x if q <= 0.0 else min(1.0, max(0.0, round(x / q) * q))
         out0[2 * i], out0[2 * i + 1] = resource_split(r, V0[2 * i], V0[2 * i + 1])
-    R = np.array([out0[f] for f in forest.free_leaves.tolist()])
-    M = samples if noise > 0.0 or quantisation > 0.0 else 0
-    if not M:
-        return LinkState(list(forest.ports), R, np.zeros((0, len(R))))
-    # --- the snapshots
-    assert rng is not None
-    # the reading of each module's S by its parent, and of its R from its parent (drawn in the
-    # structure's order, used in the forest's)
-    z_s = ordered(rng.standard_normal((n, M)) * noise)
-    z_r = ordered(rng.standard_normal((n, M)) * noise)
-    held = np.array(V0)[:, None]  # the expected vessels; one update towards the latest reading
-    sl, st = sensor_noise
-    if sl > 0.0 or st > 0.0:  # what each leaf's sensors read in this snapshot
-        light_s = _clip(ordered(light)[:, :, None] + rng.standard_normal((n, 2, M)) * sl, 0.0, 1.0)
-        tilt_s = _clip(ordered(tilt)[:, :, None] + rng.standard_normal((n, 2, M)) * st, 0.0, 1.0)
-        S_in = tip_success(g, constants.sigma, tilt_s, light_s).reshape(2 * n, M)
-        V = vessel_update(g, held, S_in)
-        factor = transfer_factor(g, (tilt_s[:, 0] + tilt_s[:, 1]) / 2.0, (light_s[:, 0] + light_s[:, 1]) / 2.0)
-    else:
-        S_in = np.repeat(tip[:, None], M, axis=1)
-        V = np.repeat(vtip[:, None], M, axis=1)
-        factor = factor[:, None]
-    S_m = np.empty((n, M))
+    return [out0[f] for f in forest.free_leaves.tolist()], V0
+
+
+def _snapshot_pass(
+    forest: TreePlan,
+    g: Genome,
+    R0: float,
+    q: float,
+    z_s: np.ndarray,
+    z_r: np.ndarray,
+    held: np.ndarray,
+    S_in: np.ndarray,
+    V: np.ndarray,
+    factor: np.ndarray,
+) -> np.ndarray:
+    """The snapshots' R at the free leaves, ``(C, free leaves)``, from per flat leaf the
+    expected vessels ``held`` and the tips' success ``S_in`` and vessels ``V`` of each
+    snapshot ``(2n, C)`` (``S_in`` is overwritten at the occupied leaves), each module's
+    transfer factor ``(n, C)`` (or ``(n, 1)``) and the links' noise of each reading of S and R ``(n, C)``."""
+    n = len(forest.order)
+    C = S_in.shape[1]
+    S_m = np.empty((n, C))
     bounds, occupied = forest.bounds, forest.occupied
     for d in range(len(bounds) - 1, -1, -1):  # tips to roots
         lo, hi = bounds[d]
@@ -284,7 +334,7 @@ def forest_link_state(
             occ = occupied[d]
             clo, chi = bounds[d + 1]
             in_place = type(occ) is slice  # a chain's level: the readings go straight into S_in
-            r = S_in[occ] if in_place else np.empty((chi - clo, M))
+            r = S_in[occ] if in_place else np.empty((chi - clo, C))
             _clip(S_m[clo:chi], 0.0, 1.0, out=r)
             _over_the_wire(r, z_s[clo:chi], q)
             if not in_place:
@@ -295,13 +345,87 @@ def forest_link_state(
     occ = forest.occupied_all  # the vessels towards the children hold their readings
     if len(occ):
         V[occ] = vessel_update(g, held[occ], S_in[occ])
-    R_out = np.empty((2 * n, M))
+    R_out = np.empty((2 * n, C))
     for d, (lo, hi) in enumerate(bounds):  # roots to tips
         if d == 0:
-            Rl = np.full((hi - lo, M), R0)
+            Rl = np.full((hi - lo, C), R0)
         else:
             Rl = _clip(R_out[occupied[d - 1]], 0.0, 1.0)  # the parents' leaves of this level, in order
             _over_the_wire(Rl, z_r[lo:hi], q)
         a, b = slice(2 * lo, 2 * hi, 2), slice(2 * lo + 1, 2 * hi, 2)
         resource_split(Rl, V[a], V[b], out1=R_out[a], out2=R_out[b])
-    return LinkState(list(forest.ports), R, R_out[forest.free_leaves].T.copy())
+    return R_out[forest.free_leaves].T.copy()
+
+
+def normals_per_state(n: int, samples: int, sensor_noise: tuple[float, float]) -> int:
+    """How many standard normals :func:`forest_link_state` draws for ``n`` modules and
+    ``samples`` snapshots (with ``sensor_noise`` the sensors' too)."""
+    return (6 if sensor_noise[0] > 0.0 or sensor_noise[1] > 0.0 else 2) * n * samples
+
+
+def forest_link_block(
+    forest: TreePlan,
+    tilt: np.ndarray,
+    lights: np.ndarray,
+    genome: Genome,
+    constants: RunConstants,
+    noise: float,
+    quantisation: float,
+    samples: int,
+    normals: np.ndarray | None,
+    sensor_noise: tuple[float, float] = (0.0, 0.0),
+) -> tuple[np.ndarray, np.ndarray]:
+    """:func:`forest_link_state` for ``T`` moments of the same structure whose light alone
+    differs (the sun moving on): ``lights`` ``(T, n, 2)``, ``tilt`` ``(n, 2)``; ``normals``
+    ``(T, k)`` the ``k = normals_per_state(...)`` numbers each of them would draw, in the
+    order it draws them (None: no snapshots). Returns the expected R at the free leaves
+    ``(T, free leaves)`` and the snapshots ``(T · samples, free leaves)`` (moment after
+    moment), the same as ``T`` calls of :func:`forest_link_state` give."""
+    n = len(forest.order)
+    T = len(lights)
+    tilt = _clip(tilt, 0.0, 1.0)
+    lights = _clip(lights, 0.0, 1.0)
+    g = genome
+    order = forest.perm
+    ident = forest.identity
+    if not ident:
+        tilt, lights = tilt[order], lights[:, order]  # rows in the forest's order
+    tip = tip_success(g, constants.sigma, tilt[None], lights).reshape(T, 2 * n)
+    vtip = vessel_target(g.beta, tip)
+    factor = transfer_factor(g, ((tilt[:, 0] + tilt[:, 1]) / 2.0)[None], (lights[..., 0] + lights[..., 1]) / 2.0)
+    R = np.empty((T, len(forest.free_leaves)))
+    V0s = np.empty((T, 2 * n))
+    for t, (s0, v0, fac) in enumerate(zip(tip.tolist(), vtip.tolist(), factor.tolist())):
+        r, V0s[t] = _expected_state(forest, s0, v0, fac, g.beta, constants, noise, quantisation)
+        R[t] = r
+    M = samples if noise > 0.0 or quantisation > 0.0 else 0
+    if not M or normals is None:
+        return R, np.zeros((0, R.shape[1]))
+    C = T * M
+    nm = n * M
+
+    def links(z: np.ndarray) -> np.ndarray:  # (T, n·M) drawn in the structure's order -> (n, C) in the forest's
+        z = (z * noise).reshape(T, n, M)
+        if not ident:
+            z = z[:, order]
+        return z.transpose(1, 0, 2).reshape(n, C)
+
+    z_s, z_r = links(normals[:, :nm]), links(normals[:, nm : 2 * nm])
+    held = np.repeat(V0s.T, M, axis=1)  # the expected vessels of each moment, per snapshot
+    sl, st = sensor_noise
+    if sl > 0.0 or st > 0.0:
+
+        def sensors(x: np.ndarray, z: np.ndarray, sd: float) -> np.ndarray:  # (n, 2, C)
+            z = z.reshape(T, n, 2, M).transpose(1, 2, 0, 3)
+            return _clip(x[..., None] + z * sd, 0.0, 1.0).reshape(n, 2, C)
+
+        light_s = sensors(lights.transpose(1, 2, 0), normals[:, 2 * nm : 4 * nm], sl)
+        tilt_s = sensors(np.broadcast_to(tilt[:, :, None], (n, 2, T)), normals[:, 4 * nm : 6 * nm], st)
+        S_in = tip_success(g, constants.sigma, tilt_s, light_s).reshape(2 * n, C)
+        V = vessel_update(g, held, S_in)
+        fac_s = transfer_factor(g, (tilt_s[:, 0] + tilt_s[:, 1]) / 2.0, (light_s[:, 0] + light_s[:, 1]) / 2.0)
+    else:
+        S_in = np.repeat(tip.T, M, axis=1)
+        V = np.repeat(vtip.T, M, axis=1)
+        fac_s = np.repeat(factor.T, M, axis=1)
+    return R, _snapshot_pass(forest, g, float(constants.R0), quantisation, z_s, z_r, held, S_in, V, fac_s)

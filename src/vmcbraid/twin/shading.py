@@ -269,6 +269,49 @@ def move_sun(rays: Rays | None, environment: Environment, sun_time: float, self_
     return True
 
 
+def lights_with_sun_at(
+    rays: Rays | None, environment: Environment, sun_times: list[float], self_shading: bool
+) -> np.ndarray | None:
+    """Each photoresistor's light, ``(T, modules, 2, 4)``, with the sun where it stands at each
+    of ``sun_times`` and everything else as ``rays`` hold it — what :func:`move_sun` and
+    :func:`light_of` give moment after moment, computed for all the moments at once, with
+    ``rays`` left as they are. When the kind of rays changes on the way (the sun rises or
+    sets) only the moments before are computed (fewer rows); None when that is the first."""
+    env = environment
+    if rays is None or env.sun is None or not sun_times:
+        return None
+    ks = rays.sky_base.shape[1]
+    lights = []
+    for t in sun_times:
+        light = env.sun.light(t)
+        if (env.ambient + light[2] > 0.0) != (ks > 0) or (light[1] > 0.0) != rays.has_sun:
+            break
+        lights.append(light)
+    if not lights:
+        return None
+    T = len(lights)
+    term = np.repeat(rays.term[None], T, axis=0)  # (T, P, K)
+    blocked = np.repeat(rays.blocked[None], T, axis=0)
+    if ks:
+        ambient = np.array([env.ambient + sky for _, _, sky in lights])
+        np.multiply(ambient[:, None, None], rays.sky_base[None], out=term[:, :, :ks])
+    if rays.has_sun:
+        dirs = np.array([d for d, _, _ in lights], dtype=float)  # (T, 3)
+        direct = np.array([x for _, x, _ in lights])
+        P = len(rays.start)
+        lam = np.maximum(0.0, rays.nrm @ dirs.T)  # (P, T)
+        D = np.ascontiguousarray(np.broadcast_to(dirs[None] * AMBIENT_RAY_LENGTH, (P, T, 3)))
+        sun = direct[None, :] * lam * shade_visibility(env.shades.values(), rays.start, D)
+        term[:, :, ks] = sun.T
+        if self_shading and len(rays.tubes):
+            dd = np.einsum("pkc,pkc->pk", D, D)
+            blocked[:, :, ks] = _rays_hit_tubes(rays.start, D, dd, rays.own, rays.tubes, sun > 0.0).T
+        else:
+            blocked[:, :, ks] = False
+    total = np.where(blocked, 0.0, term).sum(axis=2)
+    return np.maximum(total, 0.0).reshape(T, -1, 2, 4)
+
+
 def shade_visibility(shades: Iterable[Shade], start: np.ndarray, D: np.ndarray) -> np.ndarray | float:
     """Fraction (0..1) of light passing the shades along ``start[p] + t·D[p, k]``, ``(P, K)``
     (every shade at once; 1.0 without shades)."""

@@ -27,6 +27,7 @@ from __future__ import annotations
 import datetime as _dt
 import math
 from dataclasses import dataclass
+from functools import lru_cache
 
 import numpy as np
 
@@ -85,13 +86,21 @@ class Sun:
         return direction_from(*self.position(t), self.north)
 
     def light(self, t: float) -> tuple[np.ndarray, float, float]:
-        """(direction, direct light, sky light) at scenario time ``t``."""
-        elev, az = self.position(t)
-        return (
-            direction_from(elev, az, self.north),
-            self.intensity * direct_factor(elev),
-            self.diffuse * sky_factor(elev),
-        )
+        """(direction, direct light, sky light) at scenario time ``t`` (the direction read-only:
+        the same sun at the same time is computed once in a process, :data:`SUN_CACHE`)."""
+        return _light(self, t)
+
+
+SUN_CACHE = 4096
+"""Moments of the sun kept once computed (every growth in one room asks for the same ones)."""
+
+
+@lru_cache(maxsize=SUN_CACHE)
+def _light(sun: Sun, t: float) -> tuple[np.ndarray, float, float]:
+    elev, az = sun.position(t)
+    d = direction_from(elev, az, sun.north)
+    d.flags.writeable = False
+    return d, sun.intensity * direct_factor(elev), sun.diffuse * sky_factor(elev)
 
 
 def direction_from(elevation_deg: float, azimuth_deg: float, north_deg: float) -> np.ndarray:

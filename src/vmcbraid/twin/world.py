@@ -270,6 +270,26 @@ class World:
         )
         return self._index, light, tilt
 
+    def leaf_values_with_sun_at(self, times: list[float]) -> tuple[dict[str, int], np.ndarray, np.ndarray] | None:
+        """:meth:`leaf_values` with the sun where it stands at each of ``times`` (seconds of the
+        clock) and nothing else changed: the row of each module, λ ``(T, n, 2)`` and φ ``(n, 2)``.
+        The world itself stays as it is (its own sun too). When the sun rises or sets on the
+        way, λ only for the times before (fewer rows); None without a sun, or when the first
+        time is already past it (ask :meth:`leaf_values` then)."""
+        sun = self.environment.sun
+        if sun is None or not self.placements:
+            return None
+        if not (self._cache_version == self.version and not self._full and not self._appended):
+            self._refresh()  # a change besides the sun's (the sun's own rays are traced below)
+        step = sun.step()
+        light = shading.lights_with_sun_at(
+            self._rays, self.environment, [int(t // step) * step for t in times], self.self_shading
+        )
+        if light is None:
+            return None
+        tilt = 1.0 - np.arccos(shading.clip(self._up[:, :, 2], -1.0, 1.0)) / math.pi
+        return self._index, np.add.reduce(shading.clip(light, 0.0, 1.0), axis=3) / 4, tilt  # as leaf_values
+
     def sun_time(self) -> float:
         """The time (seconds) at which the sun of the current light stands: the clock's time
         rounded down to the sun's step (0 without a sun or a clock)."""
@@ -281,10 +301,12 @@ class World:
             self._sun_step = int(self.clock() // sun.step())
         if self._cache_sun_step != self._sun_step:
             self._py = {}
-            if self._cache_version == self.version and not self._full and self._move_sun():
-                self._cache_sun_step = self._sun_step  # the sun alone moved on
-                return
-            self._full = True  # the sun moved: every ray's light changes
+            if not self._full and self._move_sun():  # the sun moved on: its own rays anew
+                self._cache_sun_step = self._sun_step
+                if self._cache_version == self.version:
+                    return  # the sun alone moved on
+            else:
+                self._full = True  # the sun rose or set: every ray's light changes
         elif self._cache_version == self.version:
             return
         self._py = {}
