@@ -220,7 +220,8 @@ def test_load_scenario_by_name_or_file_and_its_errors(tmp_path):
     assert sc.name == "autogrow" and [m.id for m in sc.modules] == ["RPN1"]
     assert vmcbraid.load_scenario(EXAMPLES / "scenarios" / "autogrow.toml").duration == sc.duration
     with pytest.raises(
-        ConfigError, match=r"^autogro: file not found; .*built-in scenario \(autogrow, characterisation"
+        ConfigError,
+        match=r"^autogro: file not found; .*built-in scenario \(autogrow, calibration-room, characterisation",
     ):
         vmcbraid.load_scenario("autogro")
     bad = tmp_path / "bad.toml"

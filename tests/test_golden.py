@@ -43,8 +43,10 @@ import pytest
 GOLDEN = Path(__file__).resolve().parent / "golden"
 UNTIL: dict[str, float] = {
     "autogrow": 1200.0,
+    "calibration-room": 300.0,
     "characterisation": 3000.0,
     "interactive-growth": 3000.0,
+    "interactive-growth-fitted": 3000.0,
     "shelf": 900.0,
     "window-summer": 2500.0,
     "window-winter": 2000.0,

@@ -112,7 +112,7 @@ def test_resolve_prefers_an_existing_file_and_names_the_choices(tmp_path, monkey
     assert resolve_scenario("characterisation").name == "autogrow"  # the file, not the built-in
     with pytest.raises(
         ConfigError,
-        match=r"nosuch: file not found; .*built-in scenario \(autogrow, characterisation, interactive-growth",
+        match=r"nosuch: file not found; .*built-in scenario \(autogrow, calibration-room, characterisation, interactive-growth",
     ):
         resolve_scenario("nosuch")
     with pytest.raises(ConfigError, match=r"nosuch.toml: file not found"):

@@ -594,7 +594,7 @@ def write_report(res: FitResult, folder: str | Path) -> list[Path]:
     atomic_write_text(out[0], json.dumps(report_json(res), indent=2) + "\n")
     atomic_write_text(out[1], report_text(res))
     if res.runs:
-        from ..views.figures import save_figure
+        from ..views.figures import FigureStyle, save_figure
 
-        out.append(save_figure(traces_figure(res), d / "traces.png"))
+        out.append(save_figure(traces_figure(res), d / "traces.png", FigureStyle(dpi=150.0)))
     return out

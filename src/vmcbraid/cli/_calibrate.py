@@ -61,7 +61,11 @@ def register(tsub: argparse._SubParsersAction) -> None:
             "uncertainties, the residuals of λ, S, R and V before and after, and a figure. See docs/calibrate.md."
         ),
     )
-    ft.add_argument("run", metavar="RUN", help="the run's folder, or a module or station CSV")
+    ft.add_argument(
+        "run",
+        metavar="RUN",
+        help="the run's folder, a module or station CSV, or a shares file (vmcbraid.shares: published shares as the target)",
+    )
     ft.add_argument(
         "--scenario", metavar="SCENARIO", required=True, help="the room to start from (a file or a built-in name)"
     )
@@ -83,6 +87,19 @@ def register(tsub: argparse._SubParsersAction) -> None:
         "again, for the noise floor)",
     )
     ft.add_argument("--no-reenact", action="store_true", help="fit only: no re-enactment, no residuals of S, R, V")
+    ft.add_argument(
+        "--generations",
+        type=integer(1, 100_000),
+        default=200,
+        help="with a shares target (RUN a vmcbraid.shares file): CMA-ES generations before the least-squares polish "
+        "(default 200)",
+    )
+    ft.add_argument(
+        "--repeats",
+        type=integer(1, 1000),
+        default=4,
+        help="with a shares target: twin runs of each room measuring its shares (default 4, seeds from the scenario's)",
+    )
     ft.set_defaults(handler=fit)
 
     cp = tsub.add_parser(
@@ -142,11 +159,14 @@ def _seeds(text: str | None) -> tuple[int, int] | None:
 def fit(args: argparse.Namespace) -> int:
     from ..calibrate.fit import fit_run, parse_params, write_report
     from ..calibrate.recording import load_recording
+    from ..calibrate.shares import is_shares_file
     from ..files import atomic_write_text
     from ..twin.builtin import resolve_scenario
 
-    kinds = parse_params(args.params)
     seeds = _seeds(args.seeds)
+    if is_shares_file(args.run):
+        return _fit_shares(args, seeds)
+    kinds = parse_params(args.params)
     rec = load_recording(args.run, args.connectivity)
     sc = resolve_scenario(args.scenario)
     res = fit_run(
@@ -177,6 +197,91 @@ def fit(args: argparse.Namespace) -> int:
     if args.report:
         for p in write_report(res, args.report):
             print(f"vmcbraid twin: wrote {p}", file=sys.stderr)
+    return 0
+
+
+def _fit_shares(args: argparse.Namespace, seeds: tuple[int, int] | None) -> int:
+    """``twin fit SHARES.toml --scenario S``: the room fitted to published shares."""
+    import json
+
+    from ..calibrate.shares import (
+        fit_shares,
+        fitted_shares_text,
+        load_shares,
+        measured_shares,
+        sensitivity,
+        shares_table,
+    )
+    from ..files import atomic_write_text
+    from ..twin.builtin import resolve_scenario
+    from ..twin.scenario import parse_scenario
+
+    if args.params is not None:
+        raise ConfigError("a shares target fits the room's light (room light and lamps) only", key="--params")
+    target = load_shares(args.run)
+    sc = resolve_scenario(args.scenario)
+    say = lambda s: print(f"vmcbraid twin: {s}", file=sys.stderr)
+    fit = fit_shares(target, sc, seed=sc.seed, generations=args.generations, progress=say)
+    text = fitted_shares_text(fit, sc, args.run, Path(args.out).stem)
+    fitted = parse_scenario(text, args.out, base_dir=Path(sc.source).parent if sc.source else None)
+    atomic_write_text(args.out, text)
+    print(f"vmcbraid twin: {args.out}: the room fitted to {args.run} ({fit.evaluations} predictions)")
+    print(
+        f"  RMS of the published shares, predicted: {fit.rms_before:.2f} points in the scenario's room, {fit.rms_after:.2f} fitted"
+    )
+    columns = {"scenario (predicted)": fit.before.shares, "fitted (predicted)": fit.after.shares}
+    if not args.no_reenact:
+        s1, s2 = seeds if seeds is not None else (sc.seed, sc.seed + 1)
+        runs = list(range(s1, s1 + args.repeats)) if seeds is None else [s1, s2]
+        say(f"measuring the shares in the twin: {len(runs)} runs of each room (seeds {runs[0]}..{runs[-1]})")
+        columns["scenario (twin)"] = measured_shares(sc, runs)
+        columns["fitted (twin)"] = measured_shares(fitted, runs)
+    rows = shares_table(target, columns)
+    moved = {
+        "scenario": sensitivity(target, sc, sc.environment),
+        "fitted": sensitivity(target, sc, fit.environment),
+    }
+    for k, r in enumerate(rows):
+        r["moved lamp: scenario"] = float(moved["scenario"][k])
+        r["moved lamp: fitted"] = float(moved["fitted"][k])
+    names = list(columns)
+    print("  phase  share                paper  " + "  ".join(f"{n:>20}" for n in names) + "  moved lamp ±")
+    for r in rows:
+        cells = "  ".join(f"{'-' if r[n] is None else format(r[n], '.1f'):>20}" for n in names)
+        ms = f"{r['moved lamp: scenario']:.1f} / {r['moved lamp: fitted']:.1f}"
+        print(f"  {r['phase']:<5}  {r['share']:<19}  {r['paper']:5.1f}  {cells}  {ms}")
+    print(
+        "  (moved lamp ±: the largest change of the predicted share, scenario's room / fitted room, when the lamp "
+        "moves by about 1.5 cm and 1.5 degrees: 20 such rooms)"
+    )
+    if args.report:
+        d = Path(args.report)
+        d.mkdir(parents=True, exist_ok=True)
+        doc = {
+            "format": "vmcbraid.fit-report",
+            "version": 1,
+            "target": str(args.run),
+            "scenario": sc.source,
+            "rms_predicted": {"before": fit.rms_before, "after": fit.rms_after},
+            "parameters": [
+                {"key": p.key, "scenario": p.nominal, "fitted": float(x), "low": p.low, "high": p.high}
+                for p, x in zip(fit.params, fit.x)
+            ],
+            "shares": rows,
+        }
+        atomic_write_text(d / "report.json", json.dumps(doc, indent=2) + "\n")
+        md = [
+            "| phase | share | paper | " + " | ".join(names) + " | moved lamp ± (scenario / fitted) |",
+            "|---" * (4 + len(names)) + "|",
+        ]
+        for r in rows:
+            md.append(
+                f"| {r['phase']} | {r['share']} | {r['paper']:.1f} | "
+                + " | ".join("–" if r[n] is None else f"{r[n]:.1f}" for n in names)
+                + f" | {r['moved lamp: scenario']:.1f} / {r['moved lamp: fitted']:.1f} |"
+            )
+        atomic_write_text(d / "report.md", "\n".join(md) + "\n")
+        say(f"wrote {d / 'report.json'}, {d / 'report.md'}")
     return 0
 
 

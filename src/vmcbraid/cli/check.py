@@ -90,6 +90,14 @@ def _slots(path: Path) -> str:
     return f"slots, {count(len(load_slots(path)), 'slot')}"
 
 
+def _shares(path: Path) -> str:
+    from ..calibrate.shares import load_shares
+
+    target = load_shares(path)
+    n = sum(len(t) for t in target.phases.values())
+    return f"shares, {count(len(target.phases), 'phase')}, {count(n, 'published share')}"
+
+
 def _evolve(path: Path) -> str:
     from ..evolve.config import load_evolve_config
 
@@ -138,6 +146,7 @@ CHECKERS: dict[str, Checker] = {
     "slots": _slots,
     "recording": _log,
     "evolve": _evolve,
+    "shares": _shares,
     "evolve-checkpoint": _checkpoint,
 }
 """Format kind → checker. Module and station CSVs (no ``format`` key) are told by their header."""

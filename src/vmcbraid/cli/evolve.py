@@ -84,6 +84,16 @@ def register(sub: argparse._SubParsersAction) -> None:
         help="twin runs per genome, 1..10000: seeds 1..K after the scenario's (default 1)",
     )
     c.add_argument("--json", action="store_true", help="print the comparison as JSON on stdout")
+    c.add_argument(
+        "--against",
+        metavar="RUN",
+        help="instead: compare a recorded run of the plant grown with the best genome (a folder of module CSVs, or a "
+        "station CSV) with the growth the twin predicts for it in the config's room, by the reality gap of "
+        "docs/calibrate.md",
+    )
+    c.add_argument(
+        "--connectivity", metavar="FILE", help="with --against: the run's connectivity file (default: its own)"
+    )
     c.set_defaults(handler=check)
     ls = esub.add_parser(
         "list",
@@ -235,6 +245,8 @@ def check(args: argparse.Namespace) -> int:
 
     cfg = load_evolve_config(resolve_config(config))
     best = load_genome(d / "best-genome.toml")
+    if args.against:
+        return _against(args, cfg, best)
     seeds = [cfg.scenario.seed + k for k in range(args.seeds)]
     from ..model import Genome
 
@@ -287,4 +299,29 @@ def check(args: argparse.Namespace) -> int:
                     f"  (the twin grew {r.modules} of {cfg.budget} modules by the end of the scenario, "
                     f"{r.time:g} s: a longer duration lets it reach the budget)"
                 )
+    return 0
+
+
+def _against(args: argparse.Namespace, cfg: Any, best: Any) -> int:
+    """``evolve check DIR --against RUN``: the best genome's predicted growth against the recorded one."""
+    from ..calibrate.against import check_against
+    from ..calibrate.gap import gap_text
+
+    res = check_against(cfg, best, args.against, args.connectivity)
+    if args.json:
+        json.dump(
+            {"format": "vmcbraid.evolve-against", "version": 1, "config": cfg.source, **res.to_json()},
+            sys.stdout,
+            indent=2,
+        )
+        sys.stdout.write("\n")
+        return 0
+    print(
+        f"{cfg.name}: the best genome ({best.checksum()}) grown in {cfg.environment} against the recording {args.against}"
+    )
+    print(f"  recorded decisions:       {' '.join(res.recorded_ports) or '-'}")
+    print(
+        f"  fast evaluator predicted: {' '.join(res.fast_ports) or '-'} ({res.same_from_start} the same from the start)"
+    )
+    print(gap_text(res.gap))
     return 0

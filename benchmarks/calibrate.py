@@ -1,0 +1,147 @@
+"""`twin fit` on a one-hour recording: 8 modules and 50 modules, wall time per step.
+
+A twin whose room differs from the nominal one (the lamp 20 cm off and 25 % brighter, one
+photoresistor 20 % low, three times the link noise) records one hour: a random tree of N
+modules (seeded) whose lamp goes off for ten minutes twice (so gains and the room light can
+be told apart). The fit then starts from the nominal room, as `vmcbraid twin fit RUN
+--scenario NOMINAL --report DIR` does: reading the recording, the story, the noise and the
+light fit, and the three re-enactments (the scenario's room, the fitted one, the fitted one
+again for the noise floor). Prints the time of each step, the machine and its load (the
+recording itself is made first and not timed).
+
+    .venv/bin/python benchmarks/calibrate.py [--sizes 8 50] [--seconds 3600] [--keep DIR]
+"""
+
+from __future__ import annotations
+
+import argparse
+import math
+import os
+import platform
+import random
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "src"))
+
+from vmcbraid.calibrate.fit import fit_run, write_report
+from vmcbraid.calibrate.recording import load_recording
+from vmcbraid.twin.engine import Twin, write_run_files
+from vmcbraid.twin.scenario import parse_scenario
+
+HEADER = """
+format = "vmcbraid.scenario"
+version = 1
+duration = {duration}
+seed = {seed}
+[constants]
+l_max = {l_max}
+wait_min = 0.5
+wait_max = 1.5
+[link]
+latency = 0.05
+noise = {noise}
+quantisation = 0.001
+{sensors}
+[environment]
+ambient = 0.25
+[[environment.lamp]]
+id = "left"
+position = {position}
+direction = [1.0, 0.0, -0.2]
+intensity = {intensity}
+beam_width = 70.0
+"""
+
+
+def scenario_text(n: int, duration: float, truth: bool) -> str:
+    rng = random.Random(n)
+    text = HEADER.format(
+        duration=duration,
+        seed=7 if truth else 2018,
+        l_max=n + 1,
+        noise=0.009 if truth else 0.003,
+        position="[-1.35, 0.1, 1.1]" if truth else "[-1.5, 0.0, 1.2]",
+        intensity=1.0 if truth else 0.8,
+        sensors="[sensors.photoresistor.RPN2-1]\ngain = [1.0, 0.8, 1.0, 1.0]" if truth else "",
+    )
+    text += '[[module]]\nid = "RPN1"\nlevel = "L0"\n'
+    free = ["RPN1-1", "RPN1-2"]
+    for k in range(2, n + 1):
+        port = free.pop(rng.randrange(len(free)))
+        level = "L1" if port.startswith("RPN1-") else "L2"
+        text += f'[[module]]\nid = "RPN{k}"\nlevel = "{level}"\nparent = "{port}"\n'
+        free += [f"RPN{k}-1", f"RPN{k}-2"]
+    for off, on in ((0.25, 0.42), (0.6, 0.77)):
+        text += f'[[event]]\nat = {off * duration:.1f}\naction = "lamp"\nid = "left"\non = false\n'
+        text += f'[[event]]\nat = {on * duration:.1f}\naction = "lamp"\nid = "left"\non = true\n'
+    return text
+
+
+def load() -> str:
+    try:
+        return " ".join(f"{x:.2f}" for x in os.getloadavg())
+    except OSError:
+        return "?"
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--sizes", type=int, nargs="+", default=[8, 50])
+    ap.add_argument("--seconds", type=float, default=3600.0)
+    ap.add_argument("--keep", help="keep the recordings and reports in this folder")
+    args = ap.parse_args()
+    print(
+        f"machine: {platform.processor() or platform.machine()}, {os.cpu_count()} cores, Python {platform.python_version()}"
+    )
+    print(f"command: {' '.join(sys.argv)}")
+    with tempfile.TemporaryDirectory() as tmp:
+        base = Path(args.keep or tmp)
+        for n in args.sizes:
+            run = base / f"rec-{n}"
+            t = time.perf_counter()
+            sc = parse_scenario(scenario_text(n, args.seconds, truth=True), "truth.toml")
+            tw = Twin(sc, out_dir=run, connectivity_path=run / "connectivity.toml")
+            try:
+                tw.run()
+                write_run_files(tw, run, tw.summary())
+            finally:
+                tw.close()
+            made = time.perf_counter() - t
+            nominal = parse_scenario(scenario_text(n, args.seconds, truth=False), "nominal.toml")
+            print(f"\n{n} modules, {args.seconds:.0f} s recorded ({tw.iterations} iterations; made in {made:.0f} s)")
+            print(f"  load before: {load()}")
+            steps: list[tuple[str, float]] = []
+            t0 = time.perf_counter()
+            rec = load_recording(run)
+            steps.append(("read the recording", time.perf_counter() - t0))
+            marks: list[tuple[str, float]] = []
+
+            def mark(line: str, marks: list[tuple[str, float]] = marks) -> None:
+                marks.append((line, time.perf_counter()))
+
+            res = fit_run(rec, nominal, progress=mark)
+            t_end = time.perf_counter()
+            # fit_run says a line after the story, before the light fit and before the re-enactments
+            edges = [t0 + steps[0][1]] + [m for _, m in marks] + [t_end]
+            names = ["story", "noise (moments)", "light fit", "re-enactments, gaps"]
+            for name, a, b in zip(names, edges, edges[1:]):
+                steps.append((name, b - a))
+            w = time.perf_counter()
+            write_report(res, base / f"report-{n}")
+            steps.append(("report files", time.perf_counter() - w))
+            total = time.perf_counter() - t0
+            for name, s in steps:
+                print(f"  {name:<22} {s:7.1f} s")
+            print(f"  {'total':<22} {total:7.1f} s   (load after: {load()})")
+            pos = next(r for r in res.reported if r.key == "environment.lamp[left].position")
+            err = math.dist(pos.after, (-1.35, 0.1, 1.1))
+            print(
+                f"  lamp position {pos.after} ({100 * err:.1f} cm from the truth); gap after {res.gaps['after'].score:.3f}"
+            )
+
+
+if __name__ == "__main__":
+    main()
