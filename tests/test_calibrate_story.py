@@ -301,3 +301,25 @@ def test_the_photoresistors_response_in_a_scenario(tmp_path: Path) -> None:
     with pytest.raises(ConfigError) as err:
         parse_scenario(base + "\n[sensors.photoresistor.RPN1-2]\ngain = [1, 1, 0, 1]\n", "bad.toml")
     assert "gain" in str(err.value)
+
+
+def test_a_link_that_flickers_is_a_stated_gap_not_an_unplug(recorded: Path, tmp_path: Path) -> None:
+    run = copy_run(recorded, tmp_path / "run")
+    header = (run / "RPN2.csv").read_text(encoding="utf-8").splitlines()[0].split(",")
+    cols = [header.index(c) for c in ("parent_connected_1", "R_in_1", "S_out_1")]
+
+    def flicker(lines: list[str]) -> list[str]:
+        out = list(lines)
+        for n in (80, 81):  # two records in the middle of RPN2's plugged stretch read nothing
+            cells = out[n].rstrip("\n").split(",")
+            cells[cols[0]], cells[cols[1]], cells[cols[2]] = "0", "", ""
+            out[n] = ",".join(cells) + "\n"
+        return out
+
+    _rewrite(run / "RPN2.csv", flicker)
+    rec = load_recording(run)
+    assert [p.leaf for p in rec.plugs_of("RPN2")] == ["RPN1-1", "RPN1-1"]  # before and after its crash
+    (gap,) = [g for g in rec.gaps if "flicker" in g.text]
+    assert gap.module == "RPN2" and gap.line == 83 and "2 records" in gap.text  # where it reads again
+    story = build_story(rec, parse_scenario(STORY, "story-test.toml")).scenario()
+    assert not [e for e in story.events if e.action in ("unplug", "replug") and e.params["module"] == "RPN2"]

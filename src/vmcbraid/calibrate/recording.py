@@ -17,7 +17,9 @@ What is checked, and what happens when it fails:
   module sends (a module's log is missing);
 * **stated gaps** (:attr:`Recording.gaps`, each with file and line; the fit leaves those
   times out and the report lists them): rows missing within a boot (the iteration count
-  jumps), or a pause of the records; restarts are not gaps but story (crash and restart).
+  jumps), or a pause of the records; a link that read nothing for a few records between two
+  connected stretches (a flicker); a short connected stretch whose values match no leaf.
+  Restarts are not gaps but story (crash and restart).
 
 Which leaf each module is plugged into, and when, comes from the values themselves: over
 each stretch in which a parent port is connected, what it receives is matched against what
@@ -61,6 +63,12 @@ is a stated gap, and so is any jump of the iteration count."""
 MATCH_TOLERANCE = 0.05
 """Largest mean mismatch of R and S (0..1) between what a parent port receives and what a
 leaf sends for the two to count as plugged together (link noise on hardware is about ±0.01)."""
+FLICKER_RECORDS = 3
+"""A parent port that reads nothing for at most this many records between two connected
+stretches flickered: one stretch (and a stated gap)."""
+SHORT_STRETCH = 20
+"""A connected stretch of fewer records whose values match no leaf is a stated gap, when the
+port has other stretches (settling values, a noisy moment of the link)."""
 MATCH_WINDOW = 200
 """Most records of a connected stretch compared when matching it to a leaf."""
 
@@ -276,7 +284,7 @@ def load_recording(path: str | os.PathLike[str], connectivity: str | os.PathLike
     for tr in tracks.values():
         tr.t = tr.t - origin
     gaps = [g for tr in tracks.values() for g in _check_clock(tr)]
-    plugs = _plugs(tracks)
+    plugs = _plugs(tracks, gaps)
     rec = Recording(
         str(p),
         tracks,
@@ -511,22 +519,65 @@ def _runs(flags: np.ndarray) -> list[tuple[int, int]]:
     return out
 
 
-def _plugs(tracks: dict[str, ModuleTrack]) -> list[Plug]:
-    """Every connected stretch of every parent port, matched to the leaf whose values it carries."""
+def _plugs(tracks: dict[str, ModuleTrack], gaps: list[Gap]) -> list[Plug]:
+    """Every connected stretch of every parent port, matched to the leaf whose values it carries.
+
+    A link that reads nothing for at most :data:`FLICKER_RECORDS` records between two
+    connected stretches flickered (a PWM receiver starved of samples, a loose plug): one
+    stretch, and a stated gap. A short stretch whose values match no leaf (settling, or a link
+    too noisy then) is a stated gap as well; a port none of whose stretches matches a leaf is
+    plugged into a module whose log is missing: an error (in :func:`_match`)."""
     out: list[Plug] = []
     for tr in tracks.values():
         for p in range(3):
+            stretches: list[tuple[int, int]] = []
             for b in tr.boots:
                 flags = tr.parent_connected[b.first : b.last + 1, p]
                 for i0, i1 in _runs(flags):
-                    i0 += b.first
-                    i1 += b.first
-                    out.append(_match(tracks, tr, p, i0, i1))
+                    i0, i1 = i0 + b.first, i1 + b.first
+                    if stretches and stretches[-1][1] >= b.first and i0 - stretches[-1][1] - 1 <= FLICKER_RECORDS:
+                        j0, j1 = stretches[-1]
+                        gaps.append(
+                            Gap(
+                                tr.id,
+                                float(tr.t[j1]),
+                                float(tr.t[i0]),
+                                tr.source,
+                                tr.lines[i0],
+                                f"parent port {p + 1} read nothing for {i0 - j1 - 1} records (a flicker of the link)",
+                            )
+                        )
+                        stretches[-1] = (j0, i1)
+                    else:
+                        stretches.append((i0, i1))
+            matched = []
+            for i0, i1 in stretches:
+                short = i1 - i0 + 1 < SHORT_STRETCH and len(stretches) > 1
+                plug = _match(tracks, tr, p, i0, i1, quiet=short)
+                if plug is None:
+                    gaps.append(
+                        Gap(
+                            tr.id,
+                            float(tr.t[i0]),
+                            float(tr.t[i1]),
+                            tr.source,
+                            tr.lines[i0],
+                            f"parent port {p + 1}: {i1 - i0 + 1} connected records whose values match no leaf (left out)",
+                        )
+                    )
+                else:
+                    matched.append(plug)
+            if stretches and not matched:  # every stretch was short and matched nothing
+                i0, i1 = max(stretches, key=lambda s: s[1] - s[0])
+                _match(tracks, tr, p, i0, i1, quiet=False)
+            out += matched
     out.sort(key=lambda x: (x.start, natural_key(x.module), x.parent_port))
     return out
 
 
-def _match(tracks: dict[str, ModuleTrack], tr: ModuleTrack, p: int, i0: int, i1: int) -> Plug:
+def _match(
+    tracks: dict[str, ModuleTrack], tr: ModuleTrack, p: int, i0: int, i1: int, quiet: bool = False
+) -> Plug | None:
     """The leaf that parent port ``p`` of ``tr`` was plugged into over records ``i0..i1``.
 
     Each occupied leaf is scored by how far what the port received (``R_in``) is from what the
@@ -556,6 +607,8 @@ def _match(tracks: dict[str, ModuleTrack], tr: ModuleTrack, p: int, i0: int, i1:
             e_s = float(np.median(np.abs(other.S[q[okq], leaf] - tr.S_out[k[okq], p]))) if okq.any() else e_r
             scores.append((max(e_r, e_s), f"{n}-{leaf + 1}"))
     scores.sort()
+    if (not scores or scores[0][0] > MATCH_TOLERANCE) and quiet:
+        return None
     if not scores or scores[0][0] > MATCH_TOLERANCE:
         best = f" (the closest, {scores[0][1]}, is off by {scores[0][0]:.3f})" if scores else ""
         raise ConfigError(

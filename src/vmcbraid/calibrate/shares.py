@@ -5,7 +5,7 @@ A paper reports what a plant did as a few shares per phase, not as logs. A **sha
 
     format = "vmcbraid.shares"
     version = 1
-    source = "Hofstadler et al. 2018, section 4"
+    source = "Hofstadler et al., ALIFE 2018, section 4"
     scenario = "interactive-growth"      # the story they belong to (optional)
 
     [[phase]]
