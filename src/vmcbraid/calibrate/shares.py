@@ -378,7 +378,7 @@ def fit_shares(
             candidate) that the second, local search judges a candidate by as well: the mean
             of their costs and the room's, averaged with the worst of them (0: none).
     """
-    import cma  # type: ignore[import-untyped]
+    import cma  # type: ignore[import-untyped]  # the calibrate extra: loaded only for a shares fit
 
     check_target(target, sc)
     params = room_params(sc.environment)
@@ -492,7 +492,7 @@ def measured_shares(sc: Scenario, seeds: Sequence[int]) -> dict[str, dict[str, f
 
 def fitted_shares_text(fit: SharesFit, sc: Scenario, target_path: str, name: str) -> str:
     """``sc``'s text with the fitted room, each value with a comment saying it was fitted to the shares."""
-    import tomlkit
+    import tomlkit  # only to write a fitted file, keeping its layout
 
     doc = tomlkit.parse(sc.text or "")
     vals = dict(zip((p.key for p in fit.params), fit.x.tolist()))
