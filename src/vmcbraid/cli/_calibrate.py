@@ -122,7 +122,6 @@ def register(tsub: argparse._SubParsersAction) -> None:
 def from_run(args: argparse.Namespace) -> int:
     from ..calibrate.recording import load_recording
     from ..calibrate.story import build_story
-    from ..files import atomic_write_text
     from ..twin.builtin import resolve_scenario
 
     rec = load_recording(args.run, args.connectivity)
@@ -130,7 +129,7 @@ def from_run(args: argparse.Namespace) -> int:
     story = build_story(rec, env, args.genome, seed=args.seed)
     text = story.to_toml(Path(args.out).stem)
     story.scenario()  # what is written must read back as a scenario
-    atomic_write_text(args.out, text)
+    _write(args.out, text)
     for gap in rec.gaps:
         print(
             f"vmcbraid twin: {gap.where()}: {gap.module}: {gap.text} ({gap.start:.1f}-{gap.end:.1f} s)", file=sys.stderr
@@ -141,6 +140,19 @@ def from_run(args: argparse.Namespace) -> int:
         f" (genome {rec.genome_checksum})"
     )
     return 0
+
+
+def _write(path: str | Path, text: str, key: str = "--out") -> None:
+    """Write ``text`` to ``path`` atomically, its folder made when missing; a path that cannot
+    be written is one error line."""
+    from ..files import atomic_write_text
+
+    p = Path(path)
+    try:
+        p.parent.mkdir(parents=True, exist_ok=True)
+        atomic_write_text(p, text)
+    except OSError as exc:
+        raise ConfigError(f"cannot write the file ({exc.strerror or exc})", source=str(p), key=key) from None
 
 
 def _seeds(text: str | None) -> tuple[int, int] | None:
@@ -160,7 +172,6 @@ def fit(args: argparse.Namespace) -> int:
     from ..calibrate.fit import fit_run, parse_params, write_report
     from ..calibrate.recording import load_recording
     from ..calibrate.shares import is_shares_file
-    from ..files import atomic_write_text
     from ..twin.builtin import resolve_scenario
 
     seeds = _seeds(args.seeds)
@@ -177,7 +188,7 @@ def fit(args: argparse.Namespace) -> int:
         reenact_runs=not args.no_reenact,
         progress=lambda s: print(f"vmcbraid twin: {s}", file=sys.stderr),
     )
-    atomic_write_text(args.out, res.text)
+    _write(args.out, res.text)
     for gap in rec.gaps:
         print(
             f"vmcbraid twin: {gap.where()}: {gap.module}: {gap.text} ({gap.start:.1f}-{gap.end:.1f} s)", file=sys.stderr
@@ -224,7 +235,7 @@ def _fit_shares(args: argparse.Namespace, seeds: tuple[int, int] | None) -> int:
     fit = fit_shares(target, sc, seed=sc.seed, generations=args.generations, progress=say)
     text = fitted_shares_text(fit, sc, args.run, Path(args.out).stem)
     fitted = parse_scenario(text, args.out, base_dir=Path(sc.source).parent if sc.source else None)
-    atomic_write_text(args.out, text)
+    _write(args.out, text)
     print(f"vmcbraid twin: {args.out}: the room fitted to {args.run} ({fit.evaluations} predictions)")
     print(
         f"  RMS of the published shares, predicted: {fit.rms_before:.2f} points in the scenario's room, {fit.rms_after:.2f} fitted"
