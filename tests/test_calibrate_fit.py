@@ -289,3 +289,18 @@ def test_the_same_from_a_faithful_recording(tmp_path: Path) -> None:
     # the accelerometers read the world's "up" in faithful wiring too, with the scenario's noise on
     # each sample; the LIS3DH class averages 4 samples a reading, so a reading's is half of it
     assert abs(by_key["sensors.accel_noise"].after / (0.01 / 2) - 1) <= 0.2
+
+
+def test_the_reenactments_run_the_same_on_the_pool_in_this_process_and_on_dask(
+    recorded: Path, nominal_file: Path, fitted: tuple[Path, Path], tmp_path: Path, dask_client
+) -> None:
+    """The fixture fitted with the default workers (a pool of the cores, up to 3); here in this
+    process and on a Dask cluster: the same residuals to the last digit (every run seeded)."""
+    pool = json.loads((fitted[1] / "report.json").read_text(encoding="utf-8"))
+    for name, extra in (("serial", ["--workers", "1"]), ("dask", ["--scheduler", dask_client.scheduler.address])):
+        report = tmp_path / name
+        args = ["twin", "fit", str(recorded), "--scenario", str(nominal_file), "-o", str(tmp_path / f"{name}.toml")]
+        assert main([*args, "--report", str(report), *extra]) == 0
+        doc = json.loads((report / "report.json").read_text(encoding="utf-8"))
+        assert doc["residuals"] == pool["residuals"] and doc["gap"] == pool["gap"], name
+    assert main([*args, "--workers", "2", "--scheduler", "tcp://127.0.0.1:1"]) == 2

@@ -13,6 +13,7 @@
 from __future__ import annotations
 
 import copy
+import itertools
 from dataclasses import dataclass, field, replace
 
 from ..model import ConfigError
@@ -187,3 +188,32 @@ def reenact(sc: Scenario, seed: int | None = None) -> Reenactment:
     }
     growths = sorted((tracks[m].first, m, p) for m, p in added if m in tracks)
     return Reenactment(sc, tracks, growths, sorted(marks), sc.duration)
+
+
+@dataclass(frozen=True, slots=True)
+class Reenactments:
+    """Re-enactments to run, ``(scenario, seed)`` each: a part of work for the executors of
+    :mod:`vmcbraid.evolve.executors` (``work=run_reenactments``), which cut it with
+    :meth:`split` and put the results back in order."""
+
+    jobs: tuple[tuple[Scenario, int], ...]
+
+    def split(self, parts: int) -> list[Reenactments]:
+        """The jobs in at most ``parts`` contiguous parts (in order)."""
+        n = len(self.jobs)
+        parts = max(1, min(parts, n))
+        bounds = [round(i * n / parts) for i in range(parts + 1)]
+        return [Reenactments(self.jobs[a:b]) for a, b in itertools.pairwise(bounds) if b > a]
+
+    def __len__(self) -> int:
+        return len(self.jobs)
+
+
+def run_reenactments(problem: object, part: Reenactments) -> list[Reenactment]:
+    """Run every job of ``part`` (``problem`` is unused: the jobs carry their scenarios)."""
+    return [reenact(sc, seed) for sc, seed in part.jobs]
+
+
+def failed_reenactments(part: Reenactments, reason: str) -> list[Reenactment]:
+    """What the executors give for a part whose worker kept dying: nothing to compare."""
+    raise RuntimeError(f"a re-enactment could not be run: {reason}")

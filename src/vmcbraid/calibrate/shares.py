@@ -468,17 +468,24 @@ def shares_table(target: SharesFile, columns: dict[str, dict[str, dict[str, floa
     return rows
 
 
-def measured_shares(sc: Scenario, seeds: Sequence[int]) -> dict[str, dict[str, float]]:
+def measured_shares(
+    sc: Scenario,
+    seeds: Sequence[int],
+    map_runs: Callable[[list[tuple[Scenario, int]]], list[Any]] | None = None,
+) -> dict[str, dict[str, float]]:
     """Each labelled phase's shares in the twin itself: the mean over the phase's last 120 s
-    (:data:`vmcbraid.calibrate.gap.SHARE_WINDOW`) of re-enactments with ``seeds``, averaged."""
+    (:data:`vmcbraid.calibrate.gap.SHARE_WINDOW`) of re-enactments with ``seeds``, averaged
+    (``map_runs``: runs ``[(scenario, seed), ...]`` elsewhere, in order; default here)."""
     from .gap import SHARE_WINDOW, _mean_shares, view_of_reenactment
     from .replay import reenact
 
+    jobs = [(sc, seed) for seed in seeds]
+    runs = map_runs(jobs) if map_runs is not None else [reenact(s, seed) for s, seed in jobs]
     acc: dict[str, dict[str, float]] = {}
     bounds = sorted({e.at for e in sc.events} | {sc.duration})
     labels = {e.at: e.label for e in sc.events if e.label}
-    for seed in seeds:
-        view = view_of_reenactment(reenact(sc, seed), f"seed {seed}")
+    for seed, run in zip(seeds, runs):
+        view = view_of_reenactment(run, f"seed {seed}")
         for a, b in itertools.pairwise(bounds):
             if a not in labels:
                 continue

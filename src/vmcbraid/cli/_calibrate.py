@@ -6,6 +6,7 @@ import argparse
 import json
 import sys
 from pathlib import Path
+from typing import Any
 
 from ..model import ConfigError
 from ._args import integer
@@ -88,6 +89,15 @@ def register(tsub: argparse._SubParsersAction) -> None:
     )
     ft.add_argument("--no-reenact", action="store_true", help="fit only: no re-enactment, no residuals of S, R, V")
     ft.add_argument(
+        "--workers",
+        type=integer(1, 4096),
+        default=None,
+        help="processes that run the re-enactments on this machine (default: up to 3, the cores there are)",
+    )
+    ft.add_argument(
+        "--scheduler", metavar="tcp://HOST:8786", help="run the re-enactments on this Dask scheduler instead"
+    )
+    ft.add_argument(
         "--generations",
         type=integer(1, 100_000),
         default=200,
@@ -155,6 +165,37 @@ def _write(path: str | Path, text: str, key: str = "--out") -> None:
         raise ConfigError(f"cannot write the file ({exc.strerror or exc})", source=str(p), key=key) from None
 
 
+REENACT = "re-enactments"
+"""The executors' "problem" for re-enactments: the jobs carry their scenarios, so it says only what the work is."""
+
+
+def _executor(args: argparse.Namespace, jobs: int) -> Any:
+    """Where re-enactments run: this process, a pool of processes or a Dask cluster (the
+    executors of ``vmcbraid evolve``)."""
+    from ..calibrate.replay import failed_reenactments, run_reenactments
+    from ..evolve.executors import DaskExecutor, PoolExecutor, SerialExecutor, available_cores
+
+    if args.scheduler:
+        if args.workers is not None:
+            raise ConfigError("give either --workers (this machine) or --scheduler (a Dask cluster)", key="--workers")
+        return DaskExecutor(
+            REENACT, args.scheduler, chunks_per_worker=1, work=run_reenactments, failed=failed_reenactments
+        )
+    workers = min(jobs, available_cores()) if args.workers is None else args.workers
+    if workers == 1:
+        return SerialExecutor(REENACT, work=run_reenactments)
+    return PoolExecutor(REENACT, workers, chunks_per_worker=1, work=run_reenactments, failed=failed_reenactments)
+
+
+def _mapper(executor: Any) -> Any:
+    """``map_runs`` for :func:`vmcbraid.calibrate.fit.fit_run` over ``executor`` (None: in this process)."""
+    if executor is None:
+        return None
+    from ..calibrate.replay import Reenactments
+
+    return lambda jobs: executor.map(Reenactments(tuple(jobs)))
+
+
 def _seeds(text: str | None) -> tuple[int, int] | None:
     if text is None:
         return None
@@ -180,14 +221,20 @@ def fit(args: argparse.Namespace) -> int:
     kinds = parse_params(args.params)
     rec = load_recording(args.run, args.connectivity)
     sc = resolve_scenario(args.scenario)
-    res = fit_run(
-        rec,
-        sc,
-        kinds,
-        seeds,
-        reenact_runs=not args.no_reenact,
-        progress=lambda s: print(f"vmcbraid twin: {s}", file=sys.stderr),
-    )
+    executor = None if args.no_reenact else _executor(args, jobs=3)
+    try:
+        res = fit_run(
+            rec,
+            sc,
+            kinds,
+            seeds,
+            reenact_runs=not args.no_reenact,
+            map_runs=_mapper(executor),
+            progress=lambda s: print(f"vmcbraid twin: {s}", file=sys.stderr),
+        )
+    finally:
+        if executor is not None:
+            executor.close()
     _write(args.out, res.text)
     for gap in rec.gaps:
         print(
@@ -245,8 +292,12 @@ def _fit_shares(args: argparse.Namespace, seeds: tuple[int, int] | None) -> int:
         s1, s2 = seeds if seeds is not None else (sc.seed, sc.seed + 1)
         runs = list(range(s1, s1 + args.repeats)) if seeds is None else [s1, s2]
         say(f"measuring the shares in the twin: {len(runs)} runs of each room (seeds {runs[0]}..{runs[-1]})")
-        columns["scenario (twin)"] = measured_shares(sc, runs)
-        columns["fitted (twin)"] = measured_shares(fitted, runs)
+        executor = _executor(args, jobs=len(runs))
+        try:
+            columns["scenario (twin)"] = measured_shares(sc, runs, _mapper(executor))
+            columns["fitted (twin)"] = measured_shares(fitted, runs, _mapper(executor))
+        finally:
+            executor.close()
     rows = shares_table(target, columns)
     moved = {
         "scenario": sensitivity(target, sc, sc.environment),
