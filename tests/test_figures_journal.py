@@ -72,7 +72,7 @@ def test_growth_labels_never_collide_on_the_8_module_autogrow_run(autogrow, widt
     style = FigureStyle(width=parse_width(width))
     fig = growth_figure(log, style=style)
     graphs = [ax for ax in fig.axes if ax.get_visible() and ax.get_label() != "<colorbar>"]
-    assert len(graphs) == 4
+    assert len(graphs) == 6  # the start, six modules grown, the lamp moved: 9 changes, at most 6 panels
     assert fig.get_figwidth() == pytest.approx(parse_width(width))
     assert _collisions(fig) == []
     # every module is named in every panel (labels are left out only for leaves that do not fit)

@@ -461,7 +461,7 @@ def growth_figure(
         log: a station CSV, a recording or a run's folder (its ``station.csv``): a log that
             says which leaf each module is plugged into.
         at: snapshot times in seconds since the run's start, or text as ``--at`` takes it
-            (``"600,1200,40:00"``); default: 4 spread over the log.
+            (``"600,1200,40:00"``); default: just after each change of the story (``plot growth``).
         title, style: as for :func:`module_figure`.
 
     Example::

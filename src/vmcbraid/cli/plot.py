@@ -115,7 +115,7 @@ def register(sub: argparse._SubParsersAction) -> None:
         "--at",
         metavar="T1,T2,...",
         help="snapshot times: seconds (or mm:ss) since the run's start, e.g. 600,1200,40:00 "
-        "(default: 4 spread over the log)",
+        "(default: just after each change of the story: a module braided on, a branch bent over, a lamp switched; at most 6)",
     )
     add_figure_options(g)
     g.set_defaults(handler=run_growth)
@@ -124,11 +124,11 @@ def register(sub: argparse._SubParsersAction) -> None:
         "evolution",
         help="a genome search: fitness over the generations and the searched parameters' traces",
         description="The evolution figure of a `vmcbraid evolve run` folder: best, median and best-so-far fitness per "
-        "generation (the start genome's dashed), and each searched parameter of each generation's best.",
+        "generation (the start genome's dashed), and each searched parameter of each generation's best and of the "
+        "best so far, with the paper genome's value dotted.",
     )
     e.add_argument("dir", metavar="DIR", help="the --out folder of `vmcbraid evolve run` (its history.csv)")
-    e.add_argument("-o", "--output", required=True, metavar="OUT", help="output file: .png, .svg or .pdf")
-    e.add_argument("--title", help="figure title")
+    add_figure_options(e)
     e.set_defaults(handler=run_evolution)
 
 
@@ -182,7 +182,8 @@ def run_evolution(args: argparse.Namespace) -> int:
     from ..evolve.plot import evolution_figure, read_history
     from ..views.figures import save_figure
 
-    fig = evolution_figure(args.dir, title=args.title)
-    out = save_figure(fig, args.output)
+    style = figure_style(args)
+    fig = evolution_figure(args.dir, title=args.title, style=style)
+    out = save_figure(fig, args.output, style)
     print(f"wrote {out}: {len(read_history(args.dir))} generations from {args.dir}")
     return 0

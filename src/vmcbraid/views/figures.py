@@ -33,6 +33,7 @@ from matplotlib.patches import FancyArrowPatch
 
 from ..files import read_text
 from ..model.errors import ConfigError
+from ..model.words import count
 from ..telemetry.schema import IterationRecord
 from .logs import Log, with_breaks
 from .plant import RESOURCE_SCALE, build_plant
@@ -254,6 +255,24 @@ def event_markers(records: Sequence[IterationRecord]) -> list[tuple[float, str]]
 
 # --- the single-module figure -------------------------------------------------------------------
 
+SETTLE_ITERATIONS = 5
+"""Iterations after a boot in which V is still on its way from V0 (the vessel rate α = 0.9
+closes 90 % of the gap per iteration: after 5, 1e-5 of it is left)."""
+
+
+def settled_records(records: Sequence[IterationRecord]) -> list[IterationRecord]:
+    """The records but the first :data:`SETTLE_ITERATIONS` of each boot (all of them when
+    that would leave none): what the single-module figure's S and V axes are scaled to."""
+    out = []
+    boot, n = None, 0
+    for r in records:
+        if r.boot_id != boot:
+            boot, n = r.boot_id, 0
+        n += 1
+        if n > SETTLE_ITERATIONS:
+            out.append(r)
+    return out or list(records)
+
 
 def module_figure(
     records: Sequence[IterationRecord],
@@ -323,10 +342,39 @@ def _module_figure(
             handles.append(ln)
         ax.set_ylabel(label)
         ax.grid(True, alpha=0.3)
-    positive = [v for r in records for v in r.V if v > 0]
-    if positive and max(positive) / min(positive) > 20:
-        axes[1].set_yscale("log")
-        axes[1].set_ylabel("V (vessel, log)")
+    # S and V: the axes show the settled data; the first iterations of each boot (V starts at
+    # V0, often far from S**beta) are drawn but may run off the axis, which says so
+    settled = settled_records(records)
+    for ax, key in ((axes[0], "S"), (axes[1], "V")):
+        values = [v for r in settled for v in getattr(r, key) if v == v]
+        every = [v for r in records for v in getattr(r, key) if v == v]
+        if not values:
+            continue
+        lo, hi = min(values), max(values)
+        log_scale = key == "V" and lo > 0 and hi / lo > 20
+        if log_scale:
+            ax.set_yscale("log")
+            ax.set_ylabel("V (vessel, log)")
+            ax.set_ylim(lo / 1.3, hi * 1.3)
+        else:
+            margin = 0.08 * (hi - lo) if hi > lo else 0.05 * max(abs(hi), 1e-6)
+            ax.set_ylim(lo - margin, hi + margin)
+        top = ax.get_ylim()[1]
+        off = max(every) if every else top
+        if off > top:
+            first = next(r for r in records if max(getattr(r, key)) > top)
+            ax.annotate(
+                f"↑ {max(getattr(first, key)):.2g} at the start (off the axis)",
+                (first.time - t0, 1.0),
+                xycoords=ax.get_xaxis_transform(),
+                xytext=(4, -2),
+                textcoords="offset points",
+                ha="left",
+                va="top",
+                fontsize=fs * 0.75,
+                color="#444444",
+                gid=f"off-axis:{key}",
+            )
     for ax in axes[2:]:
         ax.set_ylim(-0.03, 1.03)
     for j, s in enumerate(slots):
@@ -376,15 +424,88 @@ def _module_figure(
 # --- the growth figure ------------------------------------------------------------------------------
 
 
-def snapshot_times(log: Log, count: int = 4) -> list[float]:
-    """``count`` station snapshot times spread over the log (at 1/count, 2/count, ... of it,
-    the last at its end: the first moments are a transient), seconds since :attr:`Log.run_start`."""
+SETTLE = 60.0
+"""Seconds after a change of the story (a module braided on, a branch bent over, a lamp
+switched) at which the growth figure's default snapshot shows it: the values have settled."""
+MAX_SNAPSHOTS = 6
+"""Most default snapshots of the growth figure (the first, the last and evenly between)."""
+SENSOR_STEP = 0.1
+"""A step of a module's mean light or tilt (0..1) between two station intervals that is a
+change of the story (someone bent a branch, switched a lamp), not noise (about ±0.01)."""
+
+
+def story_changes(log: Log) -> list[float]:
+    """When the story of a station log changes (station times): its first interval; each
+    interval where a module appears, goes or is plugged elsewhere; each step of a module's
+    mean light or tilt by more than :data:`SENSOR_STEP`; and the events of the twin run's
+    ``summary.json`` beside the log, when there is one. Changes closer than a few seconds
+    (or 1 % of the log) count once."""
+    by_time: dict[float, list[Any]] = {}
+    for e in log.entries:
+        by_time.setdefault(e.station_time, []).append(e)
+    times = sorted(by_time)
+    changes = [times[0]]
+    prev_key: frozenset[tuple[str, tuple[str, ...]]] | None = None
+    prev_sense: dict[str, tuple[float, float]] = {}
+    for tm in times:
+        rows = by_time[tm]
+        key = frozenset((e.record.module, tuple(e.parents or ())) for e in rows)
+        sense = {
+            e.record.module: (sum(e.record.tilt) / len(e.record.tilt), sum(e.record.light) / len(e.record.light))
+            for e in rows
+        }
+        if prev_key is not None and (
+            key != prev_key
+            or any(
+                abs(a - b) > SENSOR_STEP
+                for m, now in sense.items()
+                if m in prev_sense
+                for a, b in zip(now, prev_sense[m])
+            )
+        ):
+            changes.append(tm)
+        prev_key, prev_sense = key, sense
+    found = find_summary(log.path) if log.path else None
+    if found is not None:
+        from ..model.reader import read_json
+
+        try:
+            doc = read_json(read_text(found), str(found)).data
+        except ConfigError:
+            doc = {}
+        start = log.run_start
+        changes += [
+            start + float(e["at"]) for e in doc.get("events", []) if times[0] <= start + float(e["at"]) <= times[-1]
+        ]
+    changes.sort()
+    gap = max(5.0, 0.01 * (times[-1] - times[0]))
+    merged: list[float] = []
+    for c in changes:
+        if not merged or c - merged[-1] > gap:
+            merged.append(c)
+    return merged
+
+
+def story_times(log: Log) -> list[float]:
+    """The growth figure's default snapshot times (seconds since :attr:`Log.run_start`): just
+    after each change of :func:`story_changes` (:data:`SETTLE` seconds, or half the way to the
+    next change when that comes sooner), the last at the log's end; at most
+    :data:`MAX_SNAPSHOTS` (the first, the last and evenly between)."""
     times = sorted({e.station_time for e in log.entries})
+    end = times[-1]
+    changes = story_changes(log)
+    picks = []
+    for i, c in enumerate(changes):
+        if i + 1 < len(changes):
+            picks.append(min(c + SETTLE, c + (changes[i + 1] - c) / 2))
+        else:
+            picks.append(end)
+    if len(picks) > MAX_SNAPSHOTS:
+        step = (len(picks) - 1) / (MAX_SNAPSHOTS - 1)
+        picks = [picks[round(k * step)] for k in range(MAX_SNAPSHOTS)]
     t0 = log.run_start
-    if count <= 1 or len(times) == 1:
-        return [times[-1] - t0]
-    picks = [times[round(k * (len(times) - 1) / count)] for k in range(1, count + 1)]
-    return sorted({p - t0 for p in picks})
+    # whole seconds of the run (titles read 11:00, not 11:00.4), within the log
+    return sorted({min(max(float(round(p - t0)), times[0] - t0), end - t0) for p in picks})
 
 
 def _t_text(T: float, origin: float, short: bool = False) -> str:
@@ -393,8 +514,41 @@ def _t_text(T: float, origin: float, short: bool = False) -> str:
     return f"t = {T:g} s"
 
 
+def panel_titles(T: float, origin: float, plant: Any) -> list[str]:
+    """A growth panel's title, longest form first: the time (run time and seconds), the
+    modules, the suggested leaf and its share; the shorter forms break lines and drop the
+    seconds, then the module count (the drawing shows the modules)."""
+    mods = count(len(plant.modules), "module")
+    sug = plant.suggestion
+    star = f"★ {sug.port} {100 * sug.share:.0f}%" if sug else ""
+    long_t, short_t = _t_text(T, origin), _t_text(T, origin, short=True)
+    forms = [
+        f"{long_t}\n{mods}" + (f", {star}" if star else ""),
+        f"{short_t}\n{mods}" + (f", {star}" if star else ""),
+        f"{short_t}\n{mods}" + (f"\n{star}" if star else ""),
+        f"{short_t}" + (f"\n{star}" if star else ""),
+        f"{clock_text(T) if is_run_time(origin) else f'{T:g} s'}" + (f"\n{star}" if star else ""),
+    ]
+    return list(dict.fromkeys(forms))
+
+
+def _plant_signature(plant: Any) -> tuple[Any, ...]:
+    """What a growth panel shows, to the percent: two panels with one signature look alike."""
+    sug = plant.suggestion
+    shares = tuple((r.port, round(100 * r.share)) for r in plant.ranking)
+    return (
+        tuple(sorted((nd.id, round(nd.x, 2), round(nd.z, 2)) for nd in plant.nodes)),
+        sug.port if sug else None,
+        shares,
+    )
+
+
 MIN_PANEL = 1.2
-"""Narrowest panel of the growth figure (inches); more snapshots wrap into rows."""
+"""Narrowest panel of the growth figure (inches) at two columns; more snapshots wrap into rows."""
+MIN_PANEL_NARROW = 0.95
+"""Narrowest panel of a figure narrower than 5 in (one journal column)."""
+ONE_COLUMN_HEIGHT = 5.0
+"""Tallest default height (inches) of a growth figure narrower than 5 in: it fits a column."""
 
 
 VESSEL_LW = (0.6, 5.0)
@@ -409,15 +563,18 @@ def growth_figure(
     Args:
         log: a station log (or recording) — it knows which leaf each module is plugged into.
         at: snapshot times in seconds since :attr:`Log.run_start` (the run's start for a twin
-            run; default: 4 spread over the log).
+            run; default: just after each change of the story, :func:`story_times`, leaving
+            out a panel that would look like the one before).
         title: figure title.
         style: size, dpi, fonts, style sheet (default two columns wide).
 
     Returns:
         A figure with one axis per snapshot: vessels as arrows whose width follows V on one
         scale for every panel (a key shows it), nodes coloured by R, modules and leaves
-        labelled where their labels fit without touching another (:func:`place_labels`), the
-        suggested leaf starred and named in the panel's title; one colour bar.
+        labelled where their labels fit without touching another label, a node or an arrow
+        (:func:`place_labels`), the suggested leaf ringed and named in the panel's title (in
+        the longest form that fits the panel, :func:`panel_titles`); one colour bar (below
+        the panels when the figure is narrower than 5 in).
 
     Raises:
         ConfigError: the log has no connectivity (a module CSV) or a time lies outside it.
@@ -437,7 +594,7 @@ def _growth_figure(log: Log, at: Sequence[float] | None, title: str | None, styl
     station = RecordedStation(log.entries)
     start = log.run_start
     first, last = station.start_time - start, station.end_time - start
-    times = list(at) if at else snapshot_times(log)
+    times = list(at) if at else story_times(log)
     for T in times:
         if not first - 1e-9 <= T <= last + 1e-9:
             since = "the run's start" if is_run_time(start) else f"its first record ({clock_text(start)})"
@@ -448,37 +605,55 @@ def _growth_figure(log: Log, at: Sequence[float] | None, title: str | None, styl
     plants = []
     for T in times:
         station.seek(start + T)
-        plants.append((T, build_plant(station.snapshot())))
+        plant = build_plant(station.snapshot())
+        if not at and plants and _plant_signature(plant) == _plant_signature(plants[-1][1]):
+            continue  # the default times: a panel like the one before tells nothing new
+        plants.append((T, plant))
     n = len(plants)
     V_max = max((e.V for _, p in plants for e in p.edges if e.kind == "vessel" and e.V is not None), default=0.0)
     fs = _fs()
     xs = [nd.x for _, plant in plants for nd in plant.nodes]
-    zs = [nd.z for _, plant in plants for nd in plant.nodes]
-    span_x, span_z = max(xs) - min(xs) + 1.4, max(zs) - min(zs) + 0.9
+    span_x = max(xs) - min(xs) + 1.4
     width = style.width if style.width is not None else WIDTH_PRESETS["2col"]
     narrow = width < 5.0
-    # panels at least MIN_PANEL wide: more snapshots than fit side by side wrap into rows
-    cols = max(1, min(n, int((width - 0.7) // MIN_PANEL)))
-    rows = -(-n // cols)
-    panel_w = (width - 0.7) / cols
-    panel_h = panel_w * span_z / span_x
-    height = (
-        style.height
-        if style.height is not None
-        else min(10.0, max(2.4, rows * (panel_h + 0.45 * fs / 8) + 0.9 * fs / 8 + 0.5))
-    )
+    # the colour bar beside the panels, or below them in one column (the width goes to the panels)
+    side = 0.2 if narrow else 0.7
+    min_panel = MIN_PANEL_NARROW if narrow else MIN_PANEL
+    most = max(1, min(n, int((width - side) // min_panel)))
+    rows = -(-n // most)
+    cols = -(-n // rows)  # rows as even as can be (6 panels: 3 + 3, not 5 + 1)
+    panel_w = (width - side) / cols
+    # one scale for every panel (metres per inch), each row as tall as its tallest plant needs
+    row_z = []
+    for r in range(rows):
+        zr = [nd.z for _, plant in plants[r * cols : (r + 1) * cols] for nd in plant.nodes]
+        row_z.append((min(zr) - 0.4, max(zr) + 0.5))
+    row_h = [panel_w * (hi - lo) / span_x for lo, hi in row_z]
+    title_h = 3 * 1.25 * fs / 72  # up to three lines
+    bottom = (1.25 if narrow else 0.9) * fs / 8
+    top = 0.35 * fs / 8
+    height = style.height
+    if height is None:
+        height = sum(row_h) + rows * title_h + bottom + top
+        if narrow and height > ONE_COLUMN_HEIGHT:  # the panels shrink to fit a column
+            shrink = max(0.2, (ONE_COLUMN_HEIGHT - bottom - top - rows * title_h) / sum(row_h))
+            row_h = [h * shrink for h in row_h]
+            height = ONE_COLUMN_HEIGHT
+        height = min(10.0, max(2.0, height))
     fig = Figure(figsize=(width, height), layout="constrained")
-    FigureCanvasAgg(fig)  # text extents for placing the labels
-    grid = fig.subplots(rows, cols, squeeze=False)
+    FigureCanvasAgg(fig)  # text extents for placing the labels and fitting the titles
+    grid = fig.subplots(rows, cols, squeeze=False, gridspec_kw={"height_ratios": row_h})
     axes = [grid[i // cols][i % cols] for i in range(n)]
     for extra in range(n, rows * cols):
         grid[extra // cols][extra % cols].set_visible(False)
     norm = Normalize(0.0, 1.0)
     lw0, lw1 = VESSEL_LW
     # nodes as large as the drawing's scale allows (points per layout unit of a panel)
-    per_unit = 72.0 * min(panel_w / span_x, max(panel_h, 0.5) / span_z)
+    per_unit = 72.0 * row_h[0] / (row_z[0][1] - row_z[0][0])
     marker_pt = max(2.5, min(0.9 * fs, 0.3 * per_unit))
     lw1 = max(1.5, min(lw1, 0.3 * per_unit))
+    renderer = fig.canvas.get_renderer()
+    room = (panel_w - 0.08) * fig.dpi  # a title's width in pixels: its panel's share of the figure
     for ax, (T, plant) in zip(axes, plants):
         pos = {nd.id: (nd.x, nd.z) for nd in plant.nodes}
         for e in plant.edges:
@@ -525,44 +700,72 @@ def _growth_figure(log: Log, at: Sequence[float] | None, title: str | None, styl
                 alpha=0.5 if nd.stale else 1.0,
             )
         ax.set_xlim(min(xs) - 0.7, max(xs) + 0.7)
-        ax.set_ylim(min(zs) - 0.4, max(zs) + 0.5)
+        ax.set_ylim(*row_z[axes.index(ax) // cols])
         ax.set_aspect("equal", adjustable="box")
         ax.set_xticks([])
         ax.set_yticks([])
-        for side in ax.spines.values():
-            side.set_visible(False)
-        sug = plant.suggestion
-        mods = f"{len(plant.modules)} module{'s' if len(plant.modules) != 1 else ''}"
-        sub = f"{_t_text(T, start, short=narrow)}" + "\n" + mods
-        if sug:
-            sub += ("\n" if narrow else ", ") + f"★ {sug.port} {100 * sug.share:.0f}%"
-        ax.set_title(sub)
-    bar = fig.colorbar(
-        ScalarMappable(norm=norm, cmap=RESOURCE_CMAP), ax=grid.ravel().tolist(), shrink=0.8, pad=0.02, aspect=25
-    )
+        for side_ in ax.spines.values():
+            side_.set_visible(False)
+        forms = panel_titles(T, start, plant)
+        title_text = ax.set_title(forms[0])
+        for form in forms:  # the longest form that fits the panel's width
+            title_text.set_text(form)
+            if title_text.get_window_extent(renderer).width <= room:
+                break
+        else:  # not even the shortest: smaller letters
+            size_ = fs
+            while title_text.get_window_extent(renderer).width > room and size_ > 4.0:
+                size_ -= 0.5
+                title_text.set_fontsize(size_)
+    if narrow:
+        bar = fig.colorbar(
+            ScalarMappable(norm=norm, cmap=RESOURCE_CMAP),
+            ax=grid.ravel().tolist(),
+            orientation="horizontal",
+            location="bottom",
+            shrink=0.6,
+            pad=0.02,
+            aspect=30,
+            fraction=0.05,
+        )
+    else:
+        bar = fig.colorbar(
+            ScalarMappable(norm=norm, cmap=RESOURCE_CMAP), ax=grid.ravel().tolist(), shrink=0.8, pad=0.02, aspect=25
+        )
     bar.set_label("R (resource)")
     if V_max > 0:
         from matplotlib.lines import Line2D
 
         keys = [V_max, V_max / 2, V_max / 10]
         handles = [
-            Line2D([], [], color="#5b4a2f", lw=lw0 + (lw1 - lw0) * v / V_max, label=f"V = {v:.3g}") for v in keys
+            Line2D(
+                [],
+                [],
+                color="#5b4a2f",
+                lw=lw0 + (lw1 - lw0) * v / V_max,
+                label=f"{v:.2g}" if narrow else f"V = {v:.3g}",
+            )
+            for v in keys
         ]
         fig.legend(
             handles=handles,
             loc="outside lower center",
             ncols=3,
             frameon=False,
+            handlelength=1.6 if narrow else 2.0,
+            columnspacing=1.0 if narrow else 2.0,
             title="arrow width: V (one scale)" if narrow else "arrow width follows V (one scale for all panels)",
         )
     since = "" if is_run_time(start) else f" (t since {clock_text(start)})"
     default = f"Growth{since}" if narrow else f"Growth of the structure{since}: colour R, width V, ★ suggested leaf"
-    fig.suptitle(title or default)
+    sup = fig.suptitle(title or default)
     # fix the layout, then place the labels where they touch nothing else
     fig.draw_without_rendering()
     fig.set_layout_engine("none")
+    renderer = fig.canvas.get_renderer()
+    titles = [a.title.get_window_extent(renderer) for a in axes] + [sup.get_window_extent(renderer)]
     for ax, (_, plant) in zip(axes, plants):
-        place_labels(fig, ax, plant, marker_pt)
+        place_labels(fig, ax, plant, marker_pt, avoid=titles)
     return fig
 
 
@@ -570,15 +773,20 @@ def _overlaps(a: Any, b: Any, pad: float = 3.0) -> bool:
     return not (a.x1 + pad <= b.x0 or b.x1 + pad <= a.x0 or a.y1 + pad <= b.y0 or b.y1 + pad <= a.y0)
 
 
-def place_labels(fig: Figure, ax: Any, plant: Any, marker_pt: float) -> list[Any]:
-    """Label a panel's modules and leaves so that no two labels touch, nor a label a node.
+def place_labels(fig: Figure, ax: Any, plant: Any, marker_pt: float, avoid: Sequence[Any] = ()) -> list[Any]:
+    """Label a panel's modules and leaves so that no two labels touch, nor a label a node or
+    an arrow.
 
     Labels are placed in order of importance — the roots (module ids, bold), the suggested
     leaf, the free leaves, then the other leaves — each at the first of a few positions
-    around its node where it touches no label placed before, no node and stays inside the
-    panel; a leaf label that does not fit in full is tried as its leaf number (``1``,
-    ``2``), and one that fits nowhere is left out. Returns the labels drawn.
+    around its node where it keeps a small gap to every label placed before, touches no node
+    and no arrow (vessels and plugs) and stays inside the panel; a leaf label that does not
+    fit in full is tried as its leaf number (``1``, ``2``), and one that fits nowhere is left
+    out. ``avoid`` are further boxes (display pixels) no label may touch: the panels' titles.
+    Returns the labels drawn.
     """
+    from matplotlib.path import Path as MplPath
+
     renderer = fig.canvas.get_renderer()
     fs = _fs()
     to_px = fig.dpi / 72.0
@@ -586,63 +794,77 @@ def place_labels(fig: Figure, ax: Any, plant: Any, marker_pt: float) -> list[Any
     trans = ax.transData
     obstacles = []
     r = marker_pt * to_px * 0.6
+    pos = {}
     for nd in plant.nodes:
         x, y = trans.transform((nd.x, nd.z))
+        pos[nd.id] = (x, y)
         obstacles.append(matplotlib.transforms.Bbox([[x - r, y - r], [x + r, y + r]]))
+    arrows = [MplPath([pos[e.source], pos[e.target]]) for e in plant.edges if e.source in pos and e.target in pos]
     order = sorted(plant.nodes, key=lambda nd: 0 if nd.kind == "root" else 1 if nd.suggested else 2 if nd.free else 3)
-    placed: list[Any] = []
+    placed: list[Any] = list(avoid)
     texts = []
     gap = marker_pt * 0.75 + 1.0
+    diag = gap * 0.8
+    pad = 1.5 * to_px  # the least gap between two labels (1.5 pt)
     for nd in order:
         if nd.kind == "root":
-            candidates = [(nd.module, dict(fontweight="bold"))]
+            bold = dict(fontweight="bold")
             spots = [
                 ((gap, 0), "left", "center"),
                 ((-gap, 0), "right", "center"),
                 ((0, -gap), "center", "top"),
                 ((0, gap), "center", "bottom"),
+                ((diag, -diag), "left", "top"),
+                ((-diag, -diag), "right", "top"),
             ]
+            # every module is named: where no spot clears the arrows, one clear of labels and nodes
+            tries = [(nd.module, bold, s, True) for s in spots] + [(nd.module, bold, s, False) for s in spots]
         else:
-            colour = "#8a6d00" if nd.suggested else "#222222"
-            candidates = [(nd.id, dict(color=colour)), (str(nd.leaf), dict(color=colour))]
-            spots = [
+            kw = dict(color="#8a6d00" if nd.suggested else "#222222")
+            out = -1 if nd.leaf == 1 else 1  # leaf 1 is the left arm
+            outward = [
                 ((0, gap), "center", "bottom"),
-                (((-1 if nd.leaf == 1 else 1) * gap, 0), "right" if nd.leaf == 1 else "left", "center"),
-                (((1 if nd.leaf == 1 else -1) * gap, 0), "left" if nd.leaf == 1 else "right", "center"),
+                ((out * gap, 0), "right" if out < 0 else "left", "center"),
+                ((out * diag, diag), "right" if out < 0 else "left", "bottom"),
+            ]
+            inward = [
+                ((-out * gap, 0), "left" if out < 0 else "right", "center"),
+                ((-out * diag, diag), "left" if out < 0 else "right", "bottom"),
                 ((0, -gap), "center", "top"),
             ]
-        done = False
-        for text, kw in candidates:
-            for (dx, dy), ha, va in spots:
-                t = ax.annotate(
-                    text,
-                    (nd.x, nd.z),
-                    xytext=(dx, dy),
-                    textcoords="offset points",
-                    ha=ha,
-                    va=va,
-                    fontsize=fs * (1.0 if nd.kind == "root" else 0.85),
-                    zorder=4,
-                    **kw,
-                )
-                t.set_in_layout(False)
-                bb = t.get_window_extent(renderer)
-                inside = (
-                    bb.x0 >= axbox.x0 - 2 and bb.x1 <= axbox.x1 + 2 and bb.y0 >= axbox.y0 - 2 and bb.y1 <= axbox.y1 + 2
-                )
-                if (
-                    inside
-                    and not any(_overlaps(bb, o) for o in placed)
-                    and not any(_overlaps(bb, o, 0.0) for o in obstacles)
-                ):
-                    placed.append(bb)
-                    t.set_gid(f"label:{nd.id}")
-                    texts.append(t)
-                    done = True
-                    break
-                t.remove()
-            if done:
+            # the full name away from the module, else the leaf number there, else towards it
+            tries = [
+                *((nd.id, kw, s, True) for s in outward),
+                *((str(nd.leaf), kw, s, True) for s in outward),
+                *((nd.id, kw, s, True) for s in inward),
+                *((str(nd.leaf), kw, s, True) for s in inward),
+            ]
+        for text, kw, ((dx, dy), ha, va), clear_of_arrows in tries:
+            t = ax.annotate(
+                text,
+                (nd.x, nd.z),
+                xytext=(dx, dy),
+                textcoords="offset points",
+                ha=ha,
+                va=va,
+                fontsize=fs * (1.0 if nd.kind == "root" else 0.85),
+                zorder=4,
+                **kw,
+            )
+            t.set_in_layout(False)
+            bb = t.get_window_extent(renderer)
+            inside = bb.x0 >= axbox.x0 - 2 and bb.x1 <= axbox.x1 + 2 and bb.y0 >= axbox.y0 - 2 and bb.y1 <= axbox.y1 + 2
+            if (
+                inside
+                and not any(_overlaps(bb, o, pad) for o in placed)
+                and not any(_overlaps(bb, o, 0.0) for o in obstacles)
+                and not (clear_of_arrows and any(a.intersects_bbox(bb, filled=False) for a in arrows))
+            ):
+                placed.append(bb)
+                t.set_gid(f"label:{nd.id}")
+                texts.append(t)
                 break
+            t.remove()
     return texts
 
 
