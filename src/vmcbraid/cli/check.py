@@ -90,6 +90,14 @@ def _slots(path: Path) -> str:
     return f"slots, {count(len(load_slots(path)), 'slot')}"
 
 
+def _shares(path: Path) -> str:
+    from ..calibrate.shares import load_shares
+
+    target = load_shares(path)
+    n = sum(len(t) for t in target.phases.values())
+    return f"shares, {count(len(target.phases), 'phase')}, {count(n, 'published share')}"
+
+
 def _evolve(path: Path) -> str:
     from ..evolve.config import load_evolve_config
 
@@ -97,9 +105,20 @@ def _evolve(path: Path) -> str:
     n = len(cfg.searched)
     # pycma's own default population when the config names none: 4 + floor(3 ln n)
     pop = cfg.population if cfg.population is not None else f"{4 + int(3 * math.log(max(n, 1)))} (CMA-ES's default)"
-    return (
-        f"evolve config {cfg.name!r}, {count(n, 'parameter')} searched, {count(cfg.generations, 'generation')} of {pop}"
-    )
+    parts = [f"evolve config {cfg.name!r}, {count(n, 'parameter')} searched"]
+    if cfg.generations:
+        parts.append(f"{count(cfg.generations, 'generation')} of {pop}")
+    if cfg.map is not None:
+        cells = "x".join(str(d.cells) for d in cfg.map.descriptors)
+        axes = ", ".join(d.name for d in cfg.map.descriptors)
+        parts.append(f"a map of {cells} cells over {axes}, {count(cfg.map.iterations, 'iteration')}")
+    if cfg.front is not None:
+        parts.append(
+            f"a front of {', '.join(cfg.front.objectives)}, {count(cfg.front.generations, 'generation')} "
+            f"of {cfg.front.population}"
+        )
+    parts.append(f"{count(cfg.rooms.heldout, 'held-out room')}")
+    return ", ".join(parts)
 
 
 def _checkpoint(path: Path) -> str:
@@ -138,6 +157,7 @@ CHECKERS: dict[str, Checker] = {
     "slots": _slots,
     "recording": _log,
     "evolve": _evolve,
+    "shares": _shares,
     "evolve-checkpoint": _checkpoint,
 }
 """Format kind → checker. Module and station CSVs (no ``format`` key) are told by their header."""
