@@ -168,7 +168,7 @@ def _evolution_figure(out_dir: str | os.PathLike[str], title: str | None, style:
     found = np.maximum.accumulate(np.where(improved, np.arange(len(df)), -1))
     held = _incumbents(Path(out_dir), df, info)  # rooms drawn per generation: the best so far as judged again
     if has_rep:
-        _report_panel(fig.add_subplot(grid[row, :]), rep, weights, info.get("rooms") or {})
+        _report_panel(fig.add_subplot(grid[row, :]), rep, weights, info.get("rooms") or {}, narrow=narrow)
         row += 1
     paper = Genome.PAPER.to_dict()
     for i, k in enumerate(searched):
@@ -235,7 +235,9 @@ def _unit(weights: dict[str, float]) -> str:
     return f", {units.pop()}" if len(units) == 1 else ""
 
 
-def _report_panel(ax: Any, rep: dict[str, Any], weights: dict[str, float], rooms: dict[str, Any]) -> None:
+def _report_panel(
+    ax: Any, rep: dict[str, Any], weights: dict[str, float], rooms: dict[str, Any], narrow: bool = False
+) -> None:
     """Each genome of the report in the training and the held-out rooms: one dot per room
     and a bar from the lowest to the highest, the aggregate as a diamond. With one objective
     its own value is shown (in its unit, with its direction); otherwise the fitness."""
@@ -261,17 +263,22 @@ def _report_panel(ax: Any, rep: dict[str, Any], weights: dict[str, float], rooms
                 ax.scatter([pos], [float(np.mean(vals))], marker="_", s=300, color="k", zorder=4)
             else:
                 ax.scatter([pos], [r["fitness"]], marker="D", s=24, color="k", zorder=4)
-            labels.append(f"{g}: {n_rooms} {label}")
+            labels.append(f"{g}:{chr(10) if narrow else ' '}{n_rooms} {label}")
             pos += 1
-    ax.set_xticks(range(len(labels)), labels, fontsize=7)
+    ax.set_xticks(range(len(labels)), labels, fontsize=7 if not narrow else 5.5)
     how = rooms.get("aggregate", "mean")
     if single is not None:
         ax.set_ylabel(f"{single} ({OBJECTIVES[single].unit})", fontsize=8)
-        ax.set_title(f"{quantity(single)}: a dot per room, a bar the mean", loc="left", fontsize=9)
+        head = f"{quantity(single)}: a dot per room, a bar the mean"
     else:
         ax.set_ylabel("fitness (higher is better)", fontsize=8)
-        ax.set_title(f"fitness per room, higher is better (diamond: the {how} over the rooms)", loc="left", fontsize=9)
-    ax.tick_params(labelsize=7)
+        head = f"fitness per room, higher is better (diamond: the {how} over the rooms)"
+    if narrow:  # one column: the title in lines that fit it
+        import textwrap
+
+        head = "\n".join(textwrap.wrap(head, 48))
+    ax.set_title(head, loc="left", fontsize=9 if not narrow else 7)
+    ax.tick_params(axis="y", labelsize=7)
     ax.grid(alpha=0.3, axis="y")
 
 
