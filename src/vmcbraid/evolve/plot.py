@@ -88,6 +88,7 @@ def evolution_figure(out_dir: str | os.PathLike[str], title: str | None = None, 
 
 
 def _evolution_figure(out_dir: str | os.PathLike[str], title: str | None, style: Any) -> Any:
+    # matplotlib (the evolve extra, slow to import) only when a figure is drawn
     from matplotlib.backends.backend_agg import FigureCanvasAgg
     from matplotlib.figure import Figure
     from matplotlib.lines import Line2D

@@ -32,6 +32,7 @@ from matplotlib.colors import LinearSegmentedColormap, Normalize
 from matplotlib.figure import Figure
 from matplotlib.lines import Line2D
 from matplotlib.patches import FancyArrowPatch
+from matplotlib.path import Path as MplPath
 
 from ..files import read_text
 from ..model.errors import ConfigError
@@ -783,8 +784,6 @@ def place_labels(fig: Figure, ax: Any, plant: Any, marker_pt: float, avoid: Sequ
     out. ``avoid`` are further boxes (display pixels) no label may touch: the panels' titles.
     Returns the labels drawn.
     """
-    from matplotlib.path import Path as MplPath
-
     renderer = fig.canvas.get_renderer()
     fs = _fs()
     to_px = fig.dpi / 72.0
