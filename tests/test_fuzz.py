@@ -735,6 +735,10 @@ def test_every_numeric_option_has_a_documented_range_and_keeps_to_it():
         ("evolve", "check"): ["d"],
         ("twin", "from-run"): ["r", "-o", "o.toml"],
         ("twin", "fit"): ["r", "--scenario", "s.toml", "-o", "o.toml"],
+        ("plot", "evolution"): ["d", "-o", "o.png"],
+        ("evolve", "explain"): ["d"],
+        ("evolve", "map"): ["c.toml", "--out", "o"],
+        ("evolve", "front"): ["c.toml", "--out", "o"],
     }
     for path, opt, help_text, _type in options:
         lo, hi, lo_open, hi_open = _documented_range(help_text)

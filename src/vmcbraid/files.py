@@ -272,7 +272,11 @@ def builtin_choice(
     ``names`` are the built-in ones, for the error."""
     text = os.fspath(arg)
     names = folder.names if isinstance(folder, _Names) else builtin_names(folder)
-    if Path(text).exists():
+    try:
+        exists = Path(text).exists()
+    except (OSError, ValueError):  # a name too long for the file system, a NUL byte: no such file
+        exists = False
+    if exists:
         return Path(text), None, names
     plain = os.sep not in text and "/" not in text and not text.endswith(".toml")
     return None, (text if plain and text in names else None), names

@@ -92,7 +92,7 @@ def register(tsub: argparse._SubParsersAction) -> None:
         "--workers",
         type=integer(1, 4096),
         default=None,
-        help="processes that run the re-enactments on this machine (default: up to 3, the cores there are)",
+        help="processes that run the re-enactments on this machine, 1..4096 (default: up to 3, the cores there are)",
     )
     ft.add_argument(
         "--scheduler", metavar="tcp://HOST:8786", help="run the re-enactments on this Dask scheduler instead"
@@ -101,14 +101,15 @@ def register(tsub: argparse._SubParsersAction) -> None:
         "--generations",
         type=integer(1, 100_000),
         default=200,
-        help="with a shares target (RUN a vmcbraid.shares file): CMA-ES generations before the least-squares polish "
-        "(default 200)",
+        help="with a shares target (RUN a vmcbraid.shares file): CMA-ES generations before the least-squares polish, "
+        "1..100000 (default 200)",
     )
     ft.add_argument(
         "--repeats",
         type=integer(1, 1000),
         default=4,
-        help="with a shares target: twin runs of each room measuring its shares (default 4, seeds from the scenario's)",
+        help="with a shares target: twin runs of each room measuring its shares, "
+        "1..1000 (default 4, seeds from the scenario's)",
     )
     ft.set_defaults(handler=fit)
 
