@@ -226,7 +226,8 @@ def test_bounded_demo_shows_the_whole_story(capsys, tmp_path, monkeypatch):
         assert main(argv) == 0, command
         printed = capsys.readouterr().out
         if argv[0] == "plot":
-            assert (folder / "growth.png").stat().st_size > 10_000 and "5 snapshots" in printed  # the start, each module braided on, the tilt
+            # the start, each module braided on, the tilt
+            assert (folder / "growth.png").stat().st_size > 10_000 and "5 snapshots" in printed
         elif argv[0] == "export":
             assert "4 modules" in printed and "poses from the twin" in printed
         else:
