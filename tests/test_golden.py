@@ -43,8 +43,10 @@ import pytest
 GOLDEN = Path(__file__).resolve().parent / "golden"
 UNTIL: dict[str, float] = {
     "autogrow": 1200.0,
+    "calibration-room": 300.0,
     "characterisation": 3000.0,
     "interactive-growth": 3000.0,
+    "interactive-growth-fitted": 3000.0,
     "shelf": 900.0,
     "window-summer": 2500.0,
     "window-winter": 2000.0,
@@ -99,8 +101,14 @@ def csv_columns(text: str) -> dict[str, Any]:
 
 
 def file_summary(path: Path, folder: Path) -> dict[str, Any]:
-    """A file's digest and line count (the run's folder in its text written as ``OUT``)."""
+    """A file's digest and line count (the run's folder in its text written as ``OUT``); a
+    summary by its content without the wall time it took."""
     data = path.read_bytes().replace(str(folder).encode(), b"OUT")
+    if path.name == "summary.json":
+        content = json.loads(data)
+        for k in ("wall_seconds", "source"):
+            content.pop(k, None)
+        return {"content": content}
     if path.name == "summary.json":  # where the checkout lies and how long the run took are no output of the twin
         doc = json.loads(data)
         for k in ("wall_seconds", "source"):
