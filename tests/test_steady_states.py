@@ -65,12 +65,12 @@ def _step_all(cs, g, c, V, R_out, S_out):
     return nV, nR, nS
 
 
-def _iterate_steps(cs, g, c, V, tol=1e-12, max_it=3000, min_it=0):
-    """Iterate from vessels V with nothing sent; settled when, after at least ``min_it``
-    iterations, no value changes by more than ``tol`` in one iteration."""
+def _iterate_steps(cs, g, c, V, tol=1e-12, max_it=3000, min_it=0, R_out=None, S_out=None):
+    """Iterate from vessels V with what was sent (default: nothing); settled when, after at
+    least ``min_it`` iterations, no value changes by more than ``tol`` in one iteration."""
     V = [list(v) for v in np.asarray(V).tolist()]
-    R_out = [[0.0, 0.0] for _ in range(cs.n)]
-    S_out = [0.0] * cs.e_child.size
+    R_out = [[0.0, 0.0] for _ in range(cs.n)] if R_out is None else np.asarray(R_out).tolist()
+    S_out = [0.0] * cs.e_child.size if S_out is None else np.asarray(S_out).tolist()
     for it in range(max_it):
         nV, nR, nS = _step_all(cs, g, c, V, R_out, S_out)
         change = max(
@@ -317,15 +317,25 @@ def test_every_reported_state_satisfies_the_equations_and_holds_every_start(s, g
     for x in res.states + res.unstable:
         assert _step_residual(cs, g, c, x.solution.arrays) <= 1e-10
         assert equation_residual(cs, g, c, x.solution.arrays) <= 1e-10
-    members = {k: o for o in res.states + res.unstable + res.cycles for k in o.starts}
-    assert sorted(members) == list(range(8))  # every start is accounted for, once
-    V0s, kinds = make_starts(cs, c, 8, np.random.default_rng(seed))
-    assert kinds == res.start_kinds
-    for k in (0, 1, 7):  # V0, an extreme start and a random one, iterated independently
+    members = {}
+    for o in res.states + res.unstable + res.cycles:
+        for k in o.starts:
+            assert k not in members  # every start is accounted for once
+            members[k] = o
+    K = len(res.start_kinds)
+    assert sorted(members) == list(range(K))
+    first, _ = make_starts(cs, c, 8, np.random.default_rng(seed), genome=g)
+    assert first.kinds == res.start_kinds[: len(first)]  # the later starts depend on what was found
+    # V0, an extreme start, and one of every other kind of the first starts (random vessels
+    # with nothing sent, with their flows running, loop extremes, faces), iterated independently
+    picks = [0, 1] + [first.kinds.index(k) for k in dict.fromkeys(first.kinds[2:])]
+    for k in picks:
         o = members[k]
         # an unstable state is left after a while by rounding alone: stop there at once
         at_least = 0 if o in res.unstable else 1500
-        V, R_out, _, settled = _iterate_steps(cs, g, c, V0s[k], max_it=3000, min_it=at_least)
+        V, R_out, _, settled = _iterate_steps(
+            cs, g, c, first.V[k], max_it=3000, min_it=at_least, R_out=first.R_out[k], S_out=first.S_out[k]
+        )
         if settled:
             assert o in res.states + res.unstable and _near(V, R_out, o.solution.arrays)
         else:
@@ -361,6 +371,26 @@ def test_cycling_structure_is_reported_as_a_cycle_not_a_steady_state():
     sol = solve(s, PAPER, c)
     assert not sol.converged and sol.cycle is not None and sol.cycle.period == 2
     assert sol.to_json()["suggestion"] is None
+
+
+def test_a_start_passing_near_an_unstable_cycle_is_not_a_cycle():
+    # M2 on both leaves of M1, beta < 1, alpha just below 1: from the extreme start (vessel 0
+    # on M1-2) the iteration swings with period 2 while 1e-16 on M1-2 grows (1e-8, 1e-4, ...)
+    # and then settles where both links feed M2; step() settles there too
+    s = Structure()
+    s.add_module("M1", light=(0.0, 0.0), tilt=(0.0, 0.0))
+    s.add_module("M2", light=(0.0, 0.0), tilt=(0.0, 0.0))
+    s.attach("M2", "M1-1")
+    s.attach("M2", "M1-2")
+    g = Genome(omega_c=1, omega_phi=0, omega_lambda=0, rho_c=1, rho_phi=0, rho_lambda=0, alpha=1 - 2**-53, beta=0.5)
+    c, cs = _constants(s), CompiledStructure.from_structure(s)
+    res = steady_states(cs, g, c, starts=8, rng=np.random.default_rng(0), max_iterations=3000)
+    assert res.start_kinds[1] == "extreme" and not res.cycles
+    o = next(x for x in res.states + res.unstable if 1 in x.starts)
+    first, _ = make_starts(cs, c, 8, np.random.default_rng(0), genome=g)
+    V, R_out, _, settled = _iterate_steps(cs, g, c, first.V[1], min_it=1500)
+    assert settled and _near(V, R_out, o.solution.arrays)
+    assert o.stable and o.parent_split["M2"]["M1-2"] == pytest.approx(0.5, abs=1e-6)
 
 
 def test_not_settling_within_max_iterations_without_a_period():
@@ -414,16 +444,22 @@ def test_cli_prints_both_states_of_the_smallest_example():
     assert float(m22[2]) == pytest.approx(0.3604, abs=1e-4) and float(m22[5]) == pytest.approx(0.4034, abs=1e-4)
 
 
-def test_cli_json_version_2_fields():
+def test_cli_json_version_3_fields():
     r = _cli("solve", str(TWO_PARENTS), "--json", "--starts", "8", "--seed", "3")
     assert r.returncode == 0, r.stderr
     doc = json.loads(r.stdout)
-    assert doc["format"] == "vmcbraid.solution" and doc["version"] == 2
-    assert doc["method"] == "multi-start" and doc["uniqueness"] == "none" and doc["history_dependent"] is True
+    assert doc["format"] == "vmcbraid.solution" and doc["version"] == 3
+    # 3 modules: every pattern solved and every face searched, so the list is complete
+    assert doc["method"] == "exhaustive" and doc["complete"] is True and doc["coverage"]["complete"] is True
+    assert doc["uniqueness"] == "none" and doc["history_dependent"] is True
     assert doc["suggestion_same_in_all"] is True and doc["reached_from"] == "V0" and doc["reached"] == "A"
-    assert doc["starts"] == {"count": 8, "kinds": {"V0": 1, "extreme": 2, "random": 5}, "seed": 3}
+    kinds = doc["starts"]["kinds"]
+    assert doc["starts"]["seed"] == 3 and doc["starts"]["count"] == sum(kinds.values())
+    # V0, one extreme per parent port, 5 sampled of three kinds, every face (3), a fifth as many pushes
+    assert kinds == {"V0": 1, "extreme": 2, "random": 2, "running": 2, "loop": 1, "face": 3, "nearby": 1}
+    assert doc["coverage"]["patterns"] == {"total": 2, "solved": 2} and doc["coverage"]["starts"] == kinds
     assert [x["label"] for x in doc["states"]] == ["A", "B"]
-    assert sum(x["starts"] for x in doc["states"]) == 8
+    assert sum(x["starts"] for x in doc["states"]) == doc["starts"]["count"]
     for x in doc["states"]:
         assert x["stable"] and x["converged"] and x["suggestion"]["port"] == "M3-1"
         assert abs(sum(x["free_leaf_R"].values()) - 1) < 1e-9

@@ -6,6 +6,7 @@ import argparse
 import json
 import re
 import sys
+from typing import Any
 
 import numpy as np
 
@@ -115,7 +116,7 @@ def list_builtin(as_json: bool = False) -> int:
     first comment says) and genomes, as ``twin list`` shows the scenarios."""
     from ..files import builtin_files, package_folder
 
-    structures = []
+    structures: list[dict[str, Any]] = []
     for name, file in builtin_files("structure").items():
         st, _ = load_structure(str(file))  # the built-in file itself (a file of that name here would win)
         head = []

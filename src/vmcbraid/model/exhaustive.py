@@ -31,6 +31,7 @@ module fed through one link (a module without flow is no difference).
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 
@@ -48,6 +49,8 @@ MIN_WIDTH = 1e-11
 #: where a box is cut (a share of its width): not a simple fraction, since a steady state at
 #: a simple share (the half-half split of a symmetric loop) on a cut could be in no box's interior
 SPLIT = 0.4142135623730951
+#: what :func:`_evaluate` returns: interval lists by name ("t", "S_m", "S_leaf", "V", "R", "R_out")
+_Eval = dict[str, Any]
 _EPS = 4.5e-16  # two units in the last place: outward rounding of every interval operation
 _TINY = 1e-300
 
@@ -101,7 +104,9 @@ class _I:
 def _times(xlo: np.ndarray, xhi: np.ndarray, dlo: np.ndarray, dhi: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """``[xlo, xhi] · [dlo, dhi]`` with ``x ≥ 0`` (x per box, d per box and unknown)."""
     a, b = xlo[:, None], xhi[:, None]
-    return np.minimum(a * dlo, b * dlo), np.maximum(a * dhi, b * dhi)
+    with np.errstate(invalid="ignore"):  # 0 · ∞: the end point 0 is exact, the other end is ±∞
+        p = [np.nan_to_num(x, nan=0.0, posinf=np.inf, neginf=-np.inf) for x in (a * dlo, b * dlo, a * dhi, b * dhi)]
+    return np.minimum(p[0], p[1]), np.maximum(p[2], p[3])
 
 
 def _share(x: _I, y: _I) -> _I:
@@ -245,7 +250,7 @@ def _face_maps(plan: LoopPlan, face: Face, D: int) -> tuple[np.ndarray, ...]:
     return A, b, var_edge >= 0, var_edge, group
 
 
-def _evaluate(plan: LoopPlan, genome: Genome, lo: np.ndarray, hi: np.ndarray, A: np.ndarray, b: np.ndarray) -> dict:
+def _evaluate(plan: LoopPlan, genome: Genome, lo: np.ndarray, hi: np.ndarray, A: np.ndarray, b: np.ndarray) -> _Eval:
     """The passes over boxes ``[lo, hi] (B, D)`` in interval arithmetic: every share ``t``,
     success, vessel and resource, and ``Φ`` (each connection's part of its child's R)."""
     B, D = lo.shape
@@ -263,39 +268,41 @@ def _evaluate(plan: LoopPlan, genome: Genome, lo: np.ndarray, hi: np.ndarray, A:
             S_m[m] = s
         for e in edges.tolist():
             c = int(plan.e_child[e])
-            S_leaf[int(plan.e_parent[e])][int(plan.e_leaf[e])] = S_m[c] * t[e]  # type: ignore[operator]
+            child = S_m[c]
+            assert child is not None  # a child's height is below its parent's
+            S_leaf[int(plan.e_parent[e])][int(plan.e_leaf[e])] = child * t[e]
     V = [[S_leaf[m][i].power(genome.beta) for i in range(L)] for m in range(n)]
     R: list[_I | None] = [None] * n
     R_out: list[list[_I | None]] = [[None, None] for _ in range(n)]
     for ms, _ in plan.down:
         for m in ms.tolist():
-            edges = plan.in_edges[m]
-            if not edges:
-                r = _I.const(B, D, plan.R0)
-            else:
-                r = R_out[int(plan.e_parent[edges[0]])][int(plan.e_leaf[edges[0]])]
-                for e in edges[1:]:
-                    r = r + R_out[int(plan.e_parent[e])][int(plan.e_leaf[e])]  # type: ignore[operator]
+            r = _I.const(B, D, plan.R0)
+            for k, e in enumerate(plan.in_edges[m]):
+                sent = R_out[int(plan.e_parent[e])][int(plan.e_leaf[e])]
+                assert sent is not None  # parents come at a lower depth
+                r = sent if k == 0 else r + sent
             R[m] = r
             for i in range(L):
-                R_out[m][i] = r * _share(V[m][i], V[m][1 - i])  # type: ignore[operator]
+                R_out[m][i] = r * _share(V[m][i], V[m][1 - i])
     return {"t": t, "S_m": S_m, "S_leaf": S_leaf, "V": V, "R": R, "R_out": R_out}
 
 
-def _phi(plan: LoopPlan, ev: dict, e: int) -> _I:
+def _phi(plan: LoopPlan, ev: _Eval, e: int) -> _I:
     """``Φ_e``: connection ``e``'s part of its child's R."""
     m = int(plan.e_child[e])
     R_out = ev["R_out"]
     mine = R_out[int(plan.e_parent[e])][int(plan.e_leaf[e])]
-    others = None
+    others: _I | None = None
     for f in plan.in_edges[m]:
         if f != e:
             x = R_out[int(plan.e_parent[f])][int(plan.e_leaf[f])]
             others = x if others is None else others + x
-    return _share(mine, others)
+    assert others is not None  # e goes into a module with several parents
+    out: _I = _share(mine, others)
+    return out
 
 
-def _conserved(plan: LoopPlan, ev: dict) -> np.ndarray:
+def _conserved(plan: LoopPlan, ev: _Eval) -> np.ndarray:
     """Per box, whether ``R_p = Σ_i R_{p→i}`` can hold at a fixed point, with ``R_{p→i} =
     t_e · R_c`` on a leaf holding a module with several parents (its share of that module's
     R): where a module's two vessels can both vanish, its split is unknown, but what it
@@ -374,7 +381,7 @@ def interior_states(plan: LoopPlan, genome: Genome, budget: int = BOX_BUDGET) ->
     return Interior(shares, decided, seen, F)
 
 
-def _equations(plan: LoopPlan, ev: dict, bt: _Batch) -> tuple[np.ndarray, ...]:
+def _equations(plan: LoopPlan, ev: _Eval, bt: _Batch) -> tuple[np.ndarray, ...]:
     """``g = Φ − t (B, D)`` of every unknown's connection and its Jacobian ``J (B, D, D)``, as
     intervals (twice, as the callers use both names)."""
     B, D = bt.lo.shape
@@ -529,7 +536,7 @@ def _relabel(plan: LoopPlan, bt: _Batch) -> None:
             bt.lo[r, jr], bt.hi[r, jr] = new_lo, new_hi
 
 
-def _phi_rows(plan: LoopPlan, ev: dict, e: int, rows: np.ndarray, j: int) -> tuple[np.ndarray, np.ndarray]:
+def _phi_rows(plan: LoopPlan, ev: _Eval, e: int, rows: np.ndarray, j: int) -> tuple[np.ndarray, np.ndarray]:
     """The derivative of ``Φ_e`` along unknown ``j`` over the boxes ``rows``, as an interval."""
     phi = _phi(plan, ev, e)
     return phi.dlo[rows, j], phi.dhi[rows, j]
@@ -559,7 +566,8 @@ def _polish(
         T = b + A @ v
         f = flows_from_shares(plan, genome, T[None])
         phi = shares_of(plan, f)[0]
-        return phi[var_edge[cols]] - T[var_edge[cols]]
+        out: np.ndarray = phi[var_edge[cols]] - T[var_edge[cols]]
+        return out
 
     v = x.copy()
     for _ in range(30):
@@ -577,7 +585,8 @@ def _polish(
         except np.linalg.LinAlgError:
             break
         v[cols] = np.clip(v[cols] + step, lo[cols], hi[cols])
-    return b + A @ v
+    shares: np.ndarray = b + A @ v
+    return shares
 
 
 __all__ = ["BOX_BUDGET", "EXHAUSTIVE_MODULES", "Face", "Interior", "interior_faces", "interior_states"]

@@ -13,8 +13,11 @@ is ≤ ``tolerance``.
 at iterations 1, 2, 4, 8, … (Brent's scheme) and every 64 iterations; when a later state of
 a start comes back within ``cycle_tolerance`` of a copy (every value and every share) while
 it still moves by more than ``100 · cycle_tolerance`` per iteration (its shares, with
-``share_tolerance``), the distance in iterations is its period. The start then runs one more period while the free-leaf R are
-recorded (their range, which leaves change rank, which leaves lead), and leaves the batch.
+``share_tolerance``), the distance in iterations is its period. The start then runs whole
+periods for at least :data:`CONFIRM_ITERATIONS` iterations while the free-leaf R are recorded
+(their range, which leaves change rank, which leaves lead), and leaves the batch as a cycle
+when it is back within ``cycle_tolerance`` of where the record began; otherwise it passed
+near an unstable cycle and left it, and it iterates on.
 
 **Not settling**: a start still moving after ``max_iterations`` without a period found runs
 ``min(256, max_iterations)`` more iterations while the same figures are recorded.
@@ -33,6 +36,10 @@ from .vmc import resource_split, success_split, tip_success, transfer_factor, ve
 L = LEAVES_PER_MODULE
 UNSETTLED_WINDOW = 256
 SHORT_WINDOW = 64
+#: a period found is recorded over whole periods for at least this many iterations, and is a
+#: cycle only when the start is then back where the record began (a start passing near an
+#: unstable cycle leaves it within that time)
+CONFIRM_ITERATIONS = 64
 
 
 @dataclass(slots=True)
@@ -289,6 +296,15 @@ class _Work:
             near &= dist <= eps
         return near
 
+    def back_at(self, r: int, snap: tuple[np.ndarray, ...], eps: float) -> bool:
+        """Whether start ``r`` is within ``eps`` of its own copy ``snap`` (every value and share)."""
+        return all(float(np.abs(x - y).max(initial=0.0)) <= eps for x, y in zip(self.row_state(r), snap))
+
+    def row_state(self, r: int) -> tuple[np.ndarray, ...]:
+        """Copies of :meth:`state` for start ``r`` alone."""
+        full = (self.V[r].copy(), self.R_out[r].copy(), self.S_m[r].copy(), self.S_split[r].copy())
+        return full + ((self.F[r].copy(), self.G[r].copy()) if self.shares else ())
+
     def keep(self, rows: np.ndarray) -> None:
         """Keep only the starts in ``rows`` (a boolean mask)."""
         self.V, self.R_ext, self.S_m = self.V[rows], self.R_ext[rows], self.S_m[rows]
@@ -411,8 +427,11 @@ class BatchResult:
 class _Recorder:
     """Free-leaf R over the iterations of one start's record (its cycle or window)."""
 
-    def __init__(self, period: int | None, length: int, fr: np.ndarray, amplitude: float) -> None:
+    def __init__(
+        self, period: int | None, length: int, fr: np.ndarray, amplitude: float, at: tuple[np.ndarray, ...] = ()
+    ) -> None:
         self.period = period
+        self.at = at  # the start's state where the record began (a cycle must come back to it)
         self.left = length - 1  # this first point counts
         self.length = length
         self.R_min = fr.copy()
@@ -551,14 +570,19 @@ def iterate(
                     k = int(rows[r])
                     if k not in recorders:
                         period = it - snap_it
-                        recorders[k] = rec = _Recorder(period, period, w.R_out[r, free_slots], float(resid[r]))
+                        length = period * -(-CONFIRM_ITERATIONS // period)  # whole periods
+                        at = w.row_state(r)
+                        recorders[k] = _Recorder(period, length, w.R_out[r, free_slots], float(resid[r]), at)
                         started.add(k)
-                        leave[r] = rec.left <= 0
             if recorders:
                 for r, k in enumerate(rows.tolist()):
                     running = recorders.get(k)
                     if running is not None and not done[r] and k not in started:
                         leave[r] = running.add(w.R_out[r, free_slots], float(resid[r]))
+                        if leave[r] and running.period is not None and not w.back_at(r, running.at, eps_c):
+                            # it passed near a cycle and left it (an unstable cycle): iterate on
+                            del recorders[k]
+                            leave[r] = False
             if it == next_snap:
                 snaps["brent"] = (it, w.state())
                 next_snap *= 2

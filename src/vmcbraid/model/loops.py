@@ -118,7 +118,8 @@ def loop_plan(cs: CompiledStructure, genome: Genome, constants: RunConstants) ->
     key = (genome, constants.sigma, constants.R0)
     cached = cs._cache.get("loop_plan")
     if cached is not None and cached[0] == key:
-        return cached[1]
+        known: LoopPlan = cached[1]
+        return known
     n, E = cs.n, cs.e_child.size
     e_parent, e_leaf, e_child = cs.e_parent.astype(np.intp), cs.e_leaf.astype(np.intp), cs.e_child.astype(np.intp)
     slot = e_parent * L + e_leaf
@@ -155,9 +156,9 @@ def loop_plan(cs: CompiledStructure, genome: Genome, constants: RunConstants) ->
     for m in range(n):
         by_height[height[m]].append(m)
     up = []
-    for ms in by_height:
-        edges = [e for m in ms for e in in_edges[m]]
-        up.append((np.array(ms, dtype=np.intp), np.array(edges, dtype=np.intp)))
+    for mods in by_height:
+        edges = [e for m in mods for e in in_edges[m]]
+        up.append((np.array(mods, dtype=np.intp), np.array(edges, dtype=np.intp)))
     multi = tuple(m for m in range(n) if parents[m] > 1)
     t, lt = np.clip(cs.tilt, 0.0, 1.0), np.clip(cs.light, 0.0, 1.0)
     plan = LoopPlan(
@@ -337,7 +338,8 @@ def equation_error(bp: BatchPlan, genome: Genome, f: Flows) -> np.ndarray:
     d = np.abs(y - x)
     scale = np.maximum(np.abs(x), np.abs(y))
     rel = np.where(scale > 0.0, d / np.where(scale > 0.0, scale, 1.0), 0.0)
-    return rel.max(axis=1, initial=0.0)
+    out: np.ndarray = rel.max(axis=1, initial=0.0)
+    return out
 
 
 @dataclass(slots=True)
@@ -360,7 +362,8 @@ class FlowMasks:
         if not plan.multi:
             return np.ones(self.alive.shape[0], dtype=bool)
         m = np.asarray(plan.multi, dtype=np.intp)
-        return ((self.fed[:, m] == 1) | ~self.alive[:, m]).all(axis=1)
+        out: np.ndarray = ((self.fed[:, m] == 1) | ~self.alive[:, m]).all(axis=1)
+        return out
 
 
 def flow_masks(plan: LoopPlan, f: Flows) -> FlowMasks:

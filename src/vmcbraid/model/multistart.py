@@ -431,7 +431,7 @@ def face_count(plan: LoopPlan) -> int:
 
 def _faces(plan: LoopPlan, count: int | None, rng: np.random.Generator) -> np.ndarray:
     """``(F, E)`` True on the connections a face closes: every face (``count`` None) or
-    ``count`` drawn at random."""
+    ``count`` of them drawn by ``rng``."""
     per = [np.arange(1, 2 ** len(e)) for e in plan.multi_edges]
     if count is None:
         grids = np.meshgrid(*per, indexing="ij") if per else []
@@ -509,9 +509,9 @@ def make_starts(
     if closed.shape[0] and plan.multi:
         # random parts of R on the open links of each face, and what they carry (the passes)
         T = np.where(closed, 0.0, rng.uniform(0.05, 1.0, closed.shape))
-        for edges in plan.multi_edges:
-            e = np.asarray(edges, dtype=np.intp)
-            T[:, e] /= T[:, e].sum(axis=1, keepdims=True)
+        for into in plan.multi_edges:
+            cols = np.asarray(into, dtype=np.intp)
+            T[:, cols] /= T[:, cols].sum(axis=1, keepdims=True)
         f = flows_from_shares(plan, genome, T)
         parts.append(Starts(f.V, f.R_out, f.S_out, ["face"] * T.shape[0]))
     else:
@@ -678,11 +678,12 @@ def steady_states(
         index.append(-1)
     absorb(iterate_chunked(bp, genome, st.V, st.R_out, st.S_out, **run), index)
     kinds = st.kinds[:K1]
+
     # 3. blocks: a state where modules are fed through several links starts the same modules'
     # open links with every other choice of flowing link elsewhere (its faces)
-    judge = lambda: _judge(
-        plan, bp, genome, [x for x in clusters if x.stable is None], rng, tolerance, max_iterations, beta_ok
-    )
+    def judge() -> None:
+        _judge(plan, bp, genome, [x for x in clusters if x.stable is None], rng, tolerance, max_iterations, beta_ok)
+
     judge()
     known: dict[tuple[tuple[int, tuple[int, ...]], ...], np.ndarray] = {}  # block -> its parts of R
     explored: set[tuple[tuple[int, tuple[int, ...]], ...]] = set()
@@ -1118,7 +1119,7 @@ def history_summary(res: SteadyStates) -> dict[str, Any]:
         "settled_share": None if sug is None else sug.share,
         "suggestions": res.suggestions,
         "suggestion_same_in_all": res.suggestion_same_in_all,
-        "starved_links": list(r.starved) if settled else [],
+        "starved_links": list(r.starved) if isinstance(r, FoundState) else [],
     }
 
 
