@@ -32,7 +32,7 @@ from .files import load_structure as _read_structure
 from .model import CompiledStructure, ConfigError, Genome, RunConstants, Solution, Structure
 from .model import solve as _solve
 from .model.genome import leaves_warning
-from .model.multistart import DEFAULT_STARTS, SteadyStates
+from .model.multistart import SteadyStates
 from .model.multistart import steady_states as _steady_states
 from .model.reader import check_integer, require_number
 
@@ -176,7 +176,7 @@ def steady_states(
     genome: Genome | PathLike | None = None,
     constants: RunConstants | None = None,
     *,
-    starts: int = DEFAULT_STARTS,
+    starts: int | None = None,
     seed: int = 0,
     tolerance: float = 1e-12,
     max_iterations: int = 10_000,
@@ -184,13 +184,17 @@ def steady_states(
 ) -> SteadyStates:
     """Every stable steady state and cycle, as ``vmcbraid solve`` finds them (``--json`` is ``.to_json()``).
 
-    A tree has one steady state (computed exactly); with several parents the iteration starts
-    from ``starts`` starts (V0, one extreme per parent port, seeded random vessels) and every
-    distinct outcome is reported with the share of starts that reached it.
+    A tree has one steady state (computed exactly); with several parents every pattern of
+    flowing parent links is solved exactly, the iteration runs from ``starts`` starts (V0, one
+    extreme per parent port, seeded random vessels with nothing sent and with their flows
+    running, loop extremes, faces, then pushes around what was found), every distinct outcome
+    is reported with the share of starts that reached it, and ``.complete`` says whether the
+    list is proved complete (the exhaustive method, up to 6 modules).
 
     Args:
         structure, genome, constants: as for :func:`solve`.
-        starts: sampled starts (structures with several parents). seed: of the random starts.
+        starts: sampled starts (structures with several parents; default 64, 16 above 2000
+            modules). seed: of the random starts.
         from_state: the plant's own saved state (``solve --from``): a node state file, a
             folder of them (a twin run's ``--out``), or a module or station CSV, or a list of
             these; ``.reached`` is then the state the plant's vessels lead to, and ``.notes``
@@ -206,7 +210,8 @@ def steady_states(
         ConfigError: a bad structure or genome file, naming it.
     """
     tolerance, max_iterations = _iteration(tolerance, max_iterations)
-    starts = _integer(starts, "starts", 1, 1_000_000)  # the ranges of `vmcbraid solve --starts --seed`
+    if starts is not None:
+        starts = _integer(starts, "starts", 1, 1_000_000)  # the ranges of `vmcbraid solve --starts --seed`
     seed = _integer(seed, "seed", 0, 2**63 - 1)
     st, constants = _structure(structure, constants)
     g = _genome(genome)
