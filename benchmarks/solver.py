@@ -201,13 +201,18 @@ def section_multi(args: argparse.Namespace) -> None:
     for m in args.batch_sizes:
         cs = CompiledStructure.random_braided(m, np.random.default_rng(args.seed), 0.01 if m >= 1000 else 0.1)
         c = _constants(cs)
-        V, _ = make_starts(cs, c, K, np.random.default_rng(0))
+        st, _ = make_starts(cs, c, K, np.random.default_rng(0))
+        V, R, S = st.V, st.R_out, st.S_out
         bp = cs.batch_plan(PAPER, c)
         kw = dict(free_slots=cs.free_slots(), share_tolerance=1e-12, max_iterations=2000)
         rep = 3 if m <= 1000 else 1
-        t_one = best_of(lambda bp=bp, V=V, kw=kw: [iterate(bp, PAPER, V[k : k + 1], **kw) for k in range(K)], rep)
-        t_all = best_of(lambda bp=bp, V=V, kw=kw: iterate(bp, PAPER, V, **kw), rep)
-        t_chunk = best_of(lambda bp=bp, V=V, kw=kw: iterate_chunked(bp, PAPER, V, **kw), rep)
+
+        def one_by_one(bp=bp, V=V, R=R, S=S, kw=kw):
+            return [iterate(bp, PAPER, V[k : k + 1], R[k : k + 1], S[k : k + 1], **kw) for k in range(K)]
+
+        t_one = best_of(one_by_one, rep)
+        t_all = best_of(lambda bp=bp, V=V, R=R, S=S, kw=kw: iterate(bp, PAPER, V, R, S, **kw), rep)
+        t_chunk = best_of(lambda bp=bp, V=V, R=R, S=S, kw=kw: iterate_chunked(bp, PAPER, V, R, S, **kw), rep)
         print(f"{m:>8} {t_one:>10.3f}s {t_all:>9.3f}s {t_chunk:>8.3f}s {t_one / t_chunk:>20.1f}x")
     print()
 
