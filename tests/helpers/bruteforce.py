@@ -263,3 +263,43 @@ def random_family(rng: np.random.Generator, kind: str | None = None) -> Structur
         for j in rng.permutation(len(free))[:k].tolist():
             s.attach(m, free[j])
     return s
+
+
+# --- the solver's answer against the brute force -----------------------------------------------------
+@dataclass
+class Comparison:
+    """How a solver's list of stable states compares with the brute force's.
+
+    Attributes:
+        brute: stable states the brute force found; missed: those no reported state matches
+            (every R sent and S sent within ``same_tol`` of the largest);
+        changes_suggestion: missed states whose suggested leaf no reported state suggests, or
+            that make a claim false (``suggestion_same_in_all`` true, ``unique`` true,
+            ``history_dependent`` false);
+        reported: stable states reported; spurious: reported states that fail the equations.
+    """
+
+    brute: int
+    missed: list[BruteState]
+    changes_suggestion: list[BruteState]
+    reported: int
+    claims_wrong: list[str]
+
+
+def compare(res, net: Net, brute: list[BruteState], same_tol: float = 1e-6) -> Comparison:
+    """Match the brute force's stable states with ``res.states`` (a ``SteadyStates``)."""
+    reported = [observed(s.solution.arrays.R_out[None], s.solution.arrays.S_out[None])[0] for s in res.states]
+    suggestions = {s.suggestion for s in res.states}
+    missed = [
+        b for b in brute if not any(same(observed(b.R_out[None], b.S_out[None])[0], r, same_tol) for r in reported)
+    ]
+    wrong = []
+    brute_sugs = {b.suggestion(net) for b in brute}
+    if len(brute_sugs | suggestions) > 1 and res.suggestion_same_in_all is True:
+        wrong.append("suggestion_same_in_all")
+    if len(brute) > 1 and res.unique is True:
+        wrong.append("unique")
+    if len(brute) > 1 and res.history_dependent is False:
+        wrong.append("history_dependent")
+    changes = [b for b in missed if b.suggestion(net) not in suggestions]
+    return Comparison(len(brute), missed, changes, len(res.states), wrong)

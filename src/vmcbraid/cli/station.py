@@ -16,6 +16,7 @@ from typing import Any
 from ..files import load_genome, read_text
 from ..model import ConfigError, Genome
 from ..model.genome import leaves_warning
+from ..model.multistart import history_words
 from ..station import bounds
 from . import dashboard as _dashboard
 from . import service as _service
@@ -455,14 +456,13 @@ def history_lines(h: dict[str, Any] | None) -> list[str]:
     if not h or not h.get("several_parents"):
         return []
     who = ", ".join(h["several_parents"])
+    count, leaf = history_words(h)
     if not h["history_dependent"]:
         return [
-            f"{who} on several parents: one steady state found ({h['uniqueness']}): the suggestion does not depend on history"
+            f"{who} on several parents: {count}"
+            + (": the suggestion does not depend on history" if h["history_dependent"] is False else "")
         ]
-    n = h["states"] + h["cycles"]
-    out = [
-        f"WARNING: {who} on several parents: {n} possible steady states; the next growth depends on which one the plant is in."
-    ]
+    out = [f"WARNING: {who} on several parents: {count}; the next growth depends on which one the plant is in."]
     if h["settled"]:
         share = f" ({100 * h['settled_share']:.1f}%)" if h.get("settled_share") is not None else ""
         out.append(
@@ -474,11 +474,10 @@ def history_lines(h: dict[str, Any] | None) -> list[str]:
         out.append(
             f"From the modules' current vessels the plant does not settle ({h['reached']}): no settled suggestion."
         )
-    out.append(
-        "The suggested leaf is the same in all of them."
-        if h["suggestion_same_in_all"]
-        else "The suggested leaf is not the same in all of them: " + ", ".join(str(x) for x in h["suggestions"]) + "."
-    )
+    text = leaf[0].upper() + leaf[1:]
+    if h["suggestion_same_in_all"] is False:
+        text += ": " + ", ".join(str(x) for x in h["suggestions"])
+    out.append(text + ".")
     return out
 
 

@@ -1102,7 +1102,8 @@ def history_summary(res: SteadyStates) -> dict[str, Any]:
     ``reached`` (label of the outcome of the plant's vessels, or of V0) and
     ``reached_from``; ``settled`` (that outcome is a steady state); ``settled_suggestion``
     (its suggested leaf, or null when it cycles); ``suggestions`` (per stable state);
-    ``suggestion_same_in_all``; ``starved_links`` of the outcome.
+    ``suggestion_same_in_all``; ``starved_links`` of the outcome; ``complete`` (the list
+    of stable states is proved complete) and ``searched`` (when not, why: what was searched).
     """
     r = res.reached
     settled = isinstance(r, FoundState)
@@ -1120,7 +1121,33 @@ def history_summary(res: SteadyStates) -> dict[str, Any]:
         "suggestions": res.suggestions,
         "suggestion_same_in_all": res.suggestion_same_in_all,
         "starved_links": list(r.starved) if isinstance(r, FoundState) else [],
+        "complete": res.complete,
+        "searched": None if res.complete else res.coverage.why_not,
     }
+
+
+def history_words(h: Mapping[str, Any]) -> tuple[str, str]:
+    """The two claims growth advice makes about history, in words, from a
+    :func:`history_summary`: how many outcomes (and whether that is all of them), and whether
+    the suggested leaf is the same in all — never stronger than the search (``None`` claims
+    say "found", and that more may exist)."""
+    n = int(h["states"]) + int(h["cycles"])
+    what = "possible steady states" if not h["cycles"] else "possible outcomes (steady states and cycles)"
+    dependent = h["history_dependent"]
+    if dependent is None:
+        count = "one steady state found, not proved unique: more may exist (the list is not proved complete)"
+    elif dependent:
+        count = f"{n} {what}" + ("" if h.get("complete") else " found (the list is not proved complete)")
+    else:
+        count = "one stable steady state (the list is complete)"
+    same = h["suggestion_same_in_all"]
+    if same is None:
+        leaf = "the suggested leaf is the same in every state found; more states may exist"
+    elif same:
+        leaf = "the suggested leaf is the same in all of them"
+    else:
+        leaf = "the suggested leaf is not the same in all of them"
+    return count, leaf
 
 
 def equation_residual(cs: CompiledStructure, genome: Genome, constants: RunConstants, a: ArraySolution) -> float:
@@ -1143,6 +1170,7 @@ __all__ = [
     "constants_from_records",
     "equation_residual",
     "history_summary",
+    "history_words",
     "make_starts",
     "plant_steady_states",
     "plant_structure",

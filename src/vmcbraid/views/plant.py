@@ -24,7 +24,7 @@ import numpy as np
 
 from ..model import ConfigError, Genome, Structure
 from ..model.advisor import LeafRank, rank_free_leaves
-from ..model.multistart import history_summary, plant_steady_states
+from ..model.multistart import history_summary, history_words, plant_steady_states
 from ..model.structure import LEAVES_PER_MODULE, LeafPort
 from ..telemetry.health import ModuleStatus
 from ..telemetry.schema import IterationRecord
@@ -556,18 +556,15 @@ class HistoryAdvisor:
 
 def history_text(h: dict[str, Any] | None) -> str:
     """One line for a person deciding where to braid (empty when history does not matter)."""
-    if not h or not h.get("history_dependent"):
+    if not h or h.get("history_dependent") is False or "states" not in h:
         return ""
-    n = h["states"] + h["cycles"]
+    count, leaf = history_words(h)
+    if not h.get("history_dependent"):  # one found, not proved unique
+        return f"⚠ {count} (modules on several parents)"
     if h.get("settled"):
         where = "the plant settles in state " + h["reached"]
         if h.get("starved_links"):
             where += f" (no flow from {', '.join(h['starved_links'])})"
     else:
         where = f"the plant is in {h['reached']}, not settled"
-    same = (
-        "the suggested leaf is the same in all of them"
-        if h.get("suggestion_same_in_all")
-        else "the suggested leaf differs between them"
-    )
-    return f"⚠ {n} possible steady states (modules on several parents): {where}; {same}"
+    return f"⚠ {count} (modules on several parents): {where}; {leaf}"
