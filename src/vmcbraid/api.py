@@ -210,7 +210,8 @@ def steady_states(
     seed = _integer(seed, "seed", 0, 2**63 - 1)
     st, constants = _structure(structure, constants)
     g = _genome(genome)
-    initial, notes = None, []
+    initial = None
+    notes: list[str] = []
     if from_state is not None:
         from .node.plantstate import initial_from_state
 

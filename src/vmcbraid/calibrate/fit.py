@@ -276,7 +276,7 @@ def _light_reported(light: LightFit, sc: Scenario) -> list[Reported]:
                 out.append(_one(p, f"{key}.intensity", lamp.intensity, 4))
     for p in params:
         if p.kind in ("gain", "offset") and (p.identifiable is not None or p.free):
-            port = f"{p.target[0]}-{p.target[1]}"  # type: ignore[index]
+            port = f"{p.sensor[0]}-{p.sensor[1]}"
             nominal = p.shown(p.nominal)
             pr = sc.sensors.photoresistor(port)
             if pr is not None:

@@ -101,7 +101,7 @@ class Param:
     kind: str
     nominal: float
     value: float
-    target: object = None
+    target: str | tuple[str, int, int] | None = None
     index: int = 0
     free: bool = True
     identifiable: bool | None = None
@@ -111,7 +111,15 @@ class Param:
 
     @property
     def resolution(self) -> float:
+        """The smallest change of this parameter that matters (own coordinates)."""
         return RESOLUTION[self.kind]
+
+    @property
+    def sensor(self) -> tuple[str, int, int]:
+        """The photoresistor ``(module, leaf, k)`` a gain or an offset belongs to."""
+        if not isinstance(self.target, tuple):
+            raise TypeError(f"{self.name} belongs to no photoresistor")
+        return self.target
 
     def shown(self, x: float | None = None) -> float:
         """The value in the scenario's own units (``x`` in the fit's coordinates; default the estimate)."""
@@ -334,7 +342,8 @@ class LightModel:
         if "beam_width" not in fixed and lid in self.base_lamps:
             beam = min(max(values[self.index[f"{key}.beam_width"]], 1.0), 360.0)
         geo = (*pos, *direction, beam)
-        return replace(lamp, position=tuple(pos), direction=tuple(direction), beam_width=beam, intensity=1.0), geo  # type: ignore[arg-type]
+        x, y, z = pos
+        return replace(lamp, position=(x, y, z), direction=direction, beam_width=beam, intensity=1.0), geo
 
     def lamp_part(self, values: np.ndarray, lid: str, e: int) -> np.ndarray:
         """The level each photoresistor gets from lamp ``lid`` at unit intensity in epoch ``e``."""
@@ -434,7 +443,7 @@ def fit_light(
         dark, bright: the calibration of modules whose logs do not give theirs.
     """
     # threadpoolctl (the calibrate extra) only for a fit
-    from threadpoolctl import threadpool_limits  # type: ignore[import-untyped]
+    from threadpoolctl import threadpool_limits
 
     with threadpool_limits(1):  # small matrices: a BLAS's threads only fight over a shared machine's cores
         return _fit_light(rec, epochs, env, self_shading, noise, kinds, dark, bright, max_rounds)
@@ -452,7 +461,7 @@ def _fit_light(
     max_rounds: int,
 ) -> LightFit:
     # scipy (the calibrate extra) only for a fit
-    from scipy.optimize import least_squares  # type: ignore[import-untyped]
+    from scipy.optimize import least_squares
 
     data = sensor_data(rec, epochs, dark, bright)
     params = light_params(env, rec, kinds)
@@ -465,7 +474,7 @@ def _fit_light(
     # a parameter nothing depends on (a lamp that is never on, a module's absent sensors) is out at once
     for p in params:
         if p.kind in ("gain", "offset"):
-            c = data.sensors.index(p.target)  # type: ignore[arg-type]
+            c = data.sensors.index(p.sensor)
             if not use[:, c].any():
                 p.free, p.identifiable, p.note = False, False, "no readings of this photoresistor"
         elif p.target is not None and not any(lid == p.target for (_, lid) in model._lamp_worlds):
@@ -690,8 +699,8 @@ def _jacobian(
         elif p.kind == "intensity":
             lid = p.target
             for e, l2 in model._lamp_worlds:
-                if l2 == lid and "intensity" not in model.lamp_fixed[e].get(lid, set()):  # type: ignore[arg-type]
-                    D[e] = dlevel[e] * model.intensity(values, lid, e) * model.lamp_part(values, lid, e)  # type: ignore[arg-type]
+                if l2 == lid and "intensity" not in model.lamp_fixed[e].get(lid, set()):
+                    D[e] = dlevel[e] * model.intensity(values, lid, e) * model.lamp_part(values, lid, e)
         elif p.kind in ("position", "aim", "beam_width"):
             lid = p.target
             h = FD_STEP * p.resolution
@@ -701,13 +710,13 @@ def _jacobian(
                 if l2 != lid:
                     continue
                 # forward differences: the lamp's light at ``values`` is cached from the residuals
-                diff = (model.lamp_part(up, lid, e) - model.lamp_part(values, lid, e)) / h  # type: ignore[arg-type]
-                D[e] = dlevel[e] * model.intensity(values, lid, e) * diff  # type: ignore[arg-type]
+                diff = (model.lamp_part(up, lid, e) - model.lamp_part(values, lid, e)) / h
+                D[e] = dlevel[e] * model.intensity(values, lid, e) * diff
         elif p.kind == "gain":
-            c = col_of[p.target]  # type: ignore[index]
+            c = col_of[p.sensor]
             D[:, c] = g[c] * lv[:, c] * span[c] * unclipped[:, c]
         elif p.kind == "offset":
-            c = col_of[p.target]  # type: ignore[index]
+            c = col_of[p.sensor]
             D[:, c] = unclipped[:, c].astype(float)
         cols.append((D * w)[use] * res[i])
     J = np.stack(cols, axis=1) if cols else np.zeros((int(use.sum()), 0))

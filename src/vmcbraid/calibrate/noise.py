@@ -68,7 +68,7 @@ class Estimate:
 def wait_estimate(rec: Recording) -> tuple[Estimate, Estimate]:
     """``constants.wait_min`` and ``constants.wait_max`` from the iterations' spacing."""
     # scipy (the calibrate extra) only for a fit
-    from scipy.special import kolmogorov  # type: ignore[import-untyped]
+    from scipy.special import kolmogorov
 
     gap_ends = {(g.module, g.end) for g in rec.gaps}
     parts = []
@@ -82,7 +82,7 @@ def wait_estimate(rec: Recording) -> tuple[Estimate, Estimate]:
     n = len(d)
     if n < MIN_VALUES:
         note = f"only {n} waits in the run (need {MIN_VALUES})"
-        return (Estimate("constants.wait_min", None, None, n, False, note),) * 2  # type: ignore[return-value]
+        return (Estimate("constants.wait_min", None, None, n, False, note),) * 2
     lo, hi = float(d.min()), float(d.max())
     spacing = (hi - lo) / (n - 1)
     a, b = max(0.0, lo - spacing), hi + spacing

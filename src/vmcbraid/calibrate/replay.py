@@ -109,7 +109,7 @@ def story_epochs(sc: Scenario) -> list[Epoch]:
         elif ev.action == "remove_module":
             world.remove(p["module"])
         else:
-            EVENTS[ev.action].run(shim, ev)  # type: ignore[arg-type]
+            EVENTS[ev.action].run(shim, ev)  # type: ignore[arg-type]  # a world event: it uses only .world and .known
             if ev.action == "ambient":
                 set_by.setdefault("ambient", set()).add("value")
             elif ev.action == "lamp":
@@ -136,7 +136,8 @@ def _placement(
     if parents:
         pm, _, leaf = parents[0].rpartition("-")
         mount = (pm, int(leaf))
-    return Placement(mid, level, mount, tuple(position), lean, azimuth, turn)  # type: ignore[arg-type]
+    x, y, z = position
+    return Placement(mid, level, mount, (x, y, z), lean, azimuth, turn)
 
 
 @dataclass(slots=True)

@@ -243,7 +243,8 @@ def recorded_constants(rec: Recording, genome: Genome) -> tuple[RunConstants, li
         notes.append("every module resumed from a state file: V0 = 1 as by default")
     wmin, wmax = wait_estimate(rec)
     if wmin.identifiable:
-        a, b = float(wmin.value), float(wmax.value)  # type: ignore[arg-type]
+        assert wmin.value is not None and wmax.value is not None  # identifiable: both estimated
+        a, b = float(wmin.value), float(wmax.value)
     else:
         a, b = 1.0, 3.0
         notes.append(f"waits: {wmin.note}; 1..3 s as by default")
@@ -480,7 +481,8 @@ def build_story(
         lv, lv_from = levels[m]
         d = declared.get(m, {})
         if "position" in d:
-            position = tuple(float(x) for x in d["position"])
+            x, y, z = (float(v) for v in d["position"])
+            position = (x, y, z)
         else:
             position = (float(roots_seen), 0.0, 0.0) if not first_parents[m] else (0.0, 0.0, 0.0)
             if not first_parents[m]:
@@ -496,7 +498,7 @@ def build_story(
             lv,
             first_parents[m],
             start,
-            position,  # type: ignore[arg-type]
+            position,
             turns[m],
             round(pose0.lean, 2),
             round(pose0.azimuth, 2),
@@ -665,7 +667,7 @@ def _event_table(sc: Scenario, index: int) -> Any:
     import tomlkit
 
     doc = tomlkit.parse(sc.text or "")
-    return doc["event"][index]  # type: ignore[index]
+    return doc["event"][index]
 
 
 # --- writing -----------------------------------------------------------------------------------

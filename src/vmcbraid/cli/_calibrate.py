@@ -6,9 +6,13 @@ import argparse
 import json
 import sys
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 from ..model import ConfigError
 from ._args import integer
+
+if TYPE_CHECKING:  # for its type only: the calibrate package loads when a command runs
+    from ..calibrate.gap import RunView
 
 
 def register(tsub: argparse._SubParsersAction) -> None:
@@ -180,7 +184,7 @@ def fit(args: argparse.Namespace) -> int:
     return 0
 
 
-def _view(path: str):  # type: ignore[no-untyped-def]
+def _view(path: str) -> RunView:
     from ..calibrate.gap import view_of_recording
     from ..calibrate.recording import load_recording
 

@@ -5,9 +5,16 @@ from __future__ import annotations
 
 import argparse
 import sys
+from typing import TYPE_CHECKING, TextIO
 
 from ..model import ConfigError
 from . import service as _service
+
+if TYPE_CHECKING:  # the hardware classes only for their types: `vmcbraid --help` does not load them
+    from ..hardware.board import Board
+    from ..hardware.mock import MockFaults
+    from ..hardware.selftest import Person
+    from ..hardware.wiring import Wiring
 
 
 def register_node(nsub: argparse._SubParsersAction) -> None:
@@ -119,45 +126,51 @@ MOCK_FAULTS = {
 }
 
 
-def mock_faults(names: list[str], wiring: object) -> object:
+def mock_faults(names: list[str], wiring: Wiring) -> MockFaults:
     """The :class:`~vmcbraid.hardware.mock.MockFaults` of the ``--mock-fault`` names."""
     from ..hardware.mock import MockFaults
 
-    w = wiring  # a Wiring
-    a1, a2 = (lf.accel_address for lf in w.leaves)  # type: ignore[attr-defined]
-    kw: dict[str, object] = {"floating_channels": set(), "shorted_channels": {}, "stuck_pins": {}}
+    w = wiring
+    a1, a2 = (lf.accel_address for lf in w.leaves)
+    adc = True
+    floating: set[int] = set()
+    shorted: dict[int, float] = {}
+    stuck: dict[int, bool] = {}
+    accel_at: tuple[int | None, int | None] | None = None
     for name in names:
         if name == "no-adc":
-            kw["adc"] = False
+            adc = False
         elif name == "floating-channel":
-            kw["floating_channels"].add(w.leaves[1].light_channels[1])  # type: ignore[attr-defined, union-attr]
+            floating.add(w.leaves[1].light_channels[1])
         elif name == "shorted-channel":
-            kw["shorted_channels"][w.leaves[0].light_channels[2]] = 0.0  # type: ignore[attr-defined, index]
+            shorted[w.leaves[0].light_channels[2]] = 0.0
         elif name == "no-accel":
-            kw["accel_at"] = (a1, None)
+            accel_at = (a1, None)
         elif name == "wrong-address":
-            kw["accel_at"] = (a1, a1)
+            accel_at = (a1, a1)
         elif name == "swapped-accel":
-            kw["accel_at"] = (a2, a1)
+            accel_at = (a2, a1)
         elif name == "stuck-tx":
-            kw["stuck_pins"][w.parents[1].tx] = False  # type: ignore[attr-defined, index]
+            stuck[w.parents[1].tx] = False
         elif name == "stuck-led":
-            kw["stuck_pins"][w.leaves[0].led] = False  # type: ignore[attr-defined, index]
-    return MockFaults(**kw)  # type: ignore[arg-type]
+            stuck[w.leaves[0].led] = False
+    return MockFaults(
+        adc=adc, floating_channels=frozenset(floating), shorted_channels=shorted, accel_at=accel_at, stuck_pins=stuck
+    )
 
 
 class TerminalPerson:
     """The person at the module, asked on stderr, answering on stdin (EOF: no answer)."""
 
-    def __init__(self, stdin: object = None, stderr: object = None) -> None:
+    def __init__(self, stdin: TextIO | None = None, stderr: TextIO | None = None) -> None:
         self.stdin = stdin or sys.stdin
         self.stderr = stderr or sys.stderr
 
     def _ask(self, text: str) -> str | None:
-        print(text, end=" ", file=self.stderr, flush=True)  # type: ignore[call-overload]
-        line = self.stdin.readline()  # type: ignore[attr-defined]
+        print(text, end=" ", file=self.stderr, flush=True)
+        line = self.stdin.readline()
         if not line:
-            print("(no answer)", file=self.stderr, flush=True)  # type: ignore[call-overload]
+            print("(no answer)", file=self.stderr, flush=True)
             return None
         return line.strip().lower()
 
@@ -178,7 +191,7 @@ class TerminalPerson:
                 return False
 
 
-def _open_real_board(wiring: object) -> object:
+def _open_real_board(wiring: Wiring) -> Board:
     """The real board, or a :class:`HardwareError` saying why it cannot be opened."""
     # gpiozero (the pi extra) only on real or mocked hardware
     from gpiozero.exc import BadPinFactory
@@ -187,7 +200,7 @@ def _open_real_board(wiring: object) -> object:
     from ..hardware.interfaces import HardwareError, SensorError
 
     try:
-        return open_board(wiring)  # type: ignore[arg-type]
+        return open_board(wiring)
     except BadPinFactory as exc:
         raise HardwareError(
             f"no GPIO pin factory could be loaded ({exc}); on a Raspberry Pi install lgpio (sudo apt install python3-lgpio), "
@@ -221,13 +234,17 @@ def selftest(args: argparse.Namespace) -> int:
     wiring = load_wiring(args.wiring)
     if args.mock_fault and not args.mock:
         raise ConfigError("--mock-fault needs --mock", key="--mock-fault")
-    say = lambda text: print(text, file=sys.stderr, flush=True)
+
+    def say(text: str) -> None:
+        print(text, file=sys.stderr, flush=True)
+
     mock = None
+    person: Person | None = None
     notes: list[str] = []
     if args.mock:
         from ..hardware.mock import MockPerson, connect, open_mock_board
 
-        mock = open_mock_board(wiring, faults=mock_faults(args.mock_fault, wiring))  # type: ignore[arg-type]
+        mock = open_mock_board(wiring, faults=mock_faults(args.mock_fault, wiring))
         if "no-cable" not in args.mock_fault:
             connect(mock, 1, mock, 1)  # the loop-back cable: leaf plug 1 <-> parent plug 1 of the same board
         board = mock.board
@@ -250,7 +267,7 @@ def selftest(args: argparse.Namespace) -> int:
         if mock is not None:
             mock.close()
         else:
-            board.close()  # type: ignore[attr-defined]
+            board.close()
     if args.json:
         json.dump(result.to_json(), sys.stdout, indent=2)
         sys.stdout.write("\n")

@@ -124,7 +124,7 @@ def list_configs(args: argparse.Namespace) -> int:
     from ..evolve.config import load_evolve_config
     from ..evolve.plot import formula
 
-    configs = []
+    configs: list[dict[str, Any]] = []
     for name in builtin_config_names():
         cfg = load_evolve_config(resolve_config(name))
         configs.append(

@@ -300,7 +300,7 @@ def calibrate(args: argparse.Namespace) -> int:
             sensor = board.light[leaf - 1]
             sums = [0.0] * 4
             for _ in range(args.samples):
-                raw = sensor.read_raw()  # type: ignore[attr-defined]
+                raw = sensor.read_raw()
                 sums = [s + r for s, r in zip(sums, raw)]
                 time.sleep(0.01)
             values[leaf] = [s / args.samples for s in sums]

@@ -6,6 +6,7 @@ import argparse
 import json
 import re
 import sys
+from typing import Any
 
 import numpy as np
 
@@ -98,7 +99,7 @@ def list_builtin(as_json: bool = False) -> int:
     first comment says) and genomes, as ``twin list`` shows the scenarios."""
     from ..files import builtin_files, package_folder
 
-    structures = []
+    structures: list[dict[str, Any]] = []
     for name, file in builtin_files("structure").items():
         st, _ = load_structure(str(file))  # the built-in file itself (a file of that name here would win)
         head = []
@@ -205,7 +206,8 @@ def report_lines(res: SteadyStates, cs: CompiledStructure, name: str, notes: lis
         out.append("exact steady state: a tree has exactly one, computed in two passes (no iteration)")
         if res.initial is not None:
             out.append("the plant's vessels do not change it: on a tree every history ends in this state")
-        out += ["", *_ranking_table([res.reached])]  # type: ignore[list-item]
+        assert isinstance(res.reached, FoundState)  # a tree's one steady state
+        out += ["", *_ranking_table([res.reached])]
         out += ["", _advice(res.states)]
         return out
     out.append(_found_line(res))

@@ -125,7 +125,7 @@ def list_builtin(args: argparse.Namespace) -> int:
         scenario_needs,
     )
 
-    scenarios = []
+    scenarios: list[dict[str, Any]] = []
     for name in builtin_scenario_names():
         sc = load_builtin_scenario(name)
         gone = missing(scenario_needs(sc))
@@ -243,7 +243,7 @@ def run(args: argparse.Namespace) -> int:
             if server is not None:
                 world_log.target = twin.world_log  # the 3D tab's world
                 print(
-                    f"vmcbraid twin: dashboard on {server.url} ({'station on ' + station.endpoint if station.kind == 'station' else 'in-process view'})",
+                    f"vmcbraid twin: dashboard on {server.url} ({_served_by(station)})",
                     file=sys.stderr,
                     flush=True,
                 )
@@ -360,3 +360,10 @@ def print_summary(summary: dict[str, Any], scenario: Any = None) -> None:
     from ._story import print_table
 
     print_table(summary, scenario)
+
+
+def _served_by(station: Any) -> str:
+    """What the dashboard of a twin run reads: a station on loopback or the in-process view."""
+    if station is not None and station.kind == "station" and station.endpoint:
+        return f"station on {station.endpoint}"
+    return "in-process view"

@@ -194,6 +194,7 @@ def parse_evolve_config(
     )
     if any(OBJECTIVES[k].needs_target for k in weights) and target is None:
         raise ob.error("missing key; the reach objective needs target = [x, y, z] (metres)", "target")
+    point = None if target is None else (target[0], target[1], target[2])  # the reader gave 3 numbers
 
     va = root.table("variants")
     va.only({"count", "aggregate", "lamp", "shade"})
@@ -242,7 +243,7 @@ def parse_evolve_config(
         repeats,
         noise,
         weights,
-        target,
+        point,
         variants,
         aggregate,
         lamps,
@@ -287,7 +288,7 @@ def _lamp(t: Table, sc: Scenario) -> LampVariation:
     if lid not in sc.environment.lamps:
         known = ", ".join(sc.environment.lamps) or "none"
         raise t.error(f"unknown lamp {short(lid)}; the environment's lamps: {known}", "id")
-    return LampVariation(lid, _coordinates(t, "position"), _range(t, "intensity", low=0.0, high=LAMP_LIMIT))  # type: ignore[arg-type]
+    return LampVariation(lid, _coordinates(t, "position"), _range(t, "intensity", low=0.0, high=LAMP_LIMIT))
 
 
 def _shade(t: Table, sc: Scenario) -> ShadeVariation:
@@ -296,7 +297,7 @@ def _shade(t: Table, sc: Scenario) -> ShadeVariation:
     if sid not in sc.environment.shades:
         known = ", ".join(sc.environment.shades) or "none"
         raise t.error(f"unknown shade {short(sid)}; the environment's shades: {known}", "id")
-    return ShadeVariation(sid, _coordinates(t, "center"), _range(t, "opacity", low=0.0, high=1.0))  # type: ignore[arg-type]
+    return ShadeVariation(sid, _coordinates(t, "center"), _range(t, "opacity", low=0.0, high=1.0))
 
 
 def _range(t: Table, k: str, low: float | None = None, high: float | None = None) -> Range | None:

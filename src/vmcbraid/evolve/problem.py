@@ -167,12 +167,12 @@ def environment_variants(cfg: EvolveConfig) -> list[Environment]:
         )
         for lv in cfg.lamps:
             lamp = env.lamps[lv.id]
-            lamp.position = _draw3(rng, lamp.position, lv.position)  # type: ignore[assignment]
+            lamp.position = _draw3(rng, lamp.position, lv.position)
             if lv.intensity is not None:
                 lamp.intensity = _draw(rng, lv.intensity)
         for sv in cfg.shades:
             shade = env.shades[sv.id]
-            shade.center = _draw3(rng, shade.center, sv.center)  # type: ignore[assignment]
+            shade.center = _draw3(rng, shade.center, sv.center)
             if sv.opacity is not None:
                 shade.opacity = _draw(rng, sv.opacity)
         out.append(env)
@@ -184,4 +184,5 @@ def _draw(rng: np.random.Generator, r: Range) -> float:
 
 
 def _draw3(rng: np.random.Generator, value: Any, ranges: tuple[Range | None, ...]) -> tuple[float, float, float]:
-    return tuple(float(v) if r is None else _draw(rng, r) for v, r in zip(value, ranges))  # type: ignore[return-value]
+    x, y, z = (float(v) if r is None else _draw(rng, r) for v, r in zip(value, ranges))
+    return x, y, z

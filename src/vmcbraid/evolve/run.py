@@ -166,7 +166,11 @@ def load_state(out: Path, cfg: EvolveConfig) -> RunState | None:
     for g in root.tables("generations", high=MAX_GENERATIONS):
         if state.es.stop():
             raise g.error("CMA-ES, replayed from the config, stops before this generation; the checkpoint was changed")
-        _generation(cfg, state, lambda X, values, g=g: _replayed(cfg, g, X))
+
+        def replayed(X: Sequence[Sequence[float]], values: list[dict[str, float]], g: Table = g) -> list[Evaluation]:
+            return _replayed(cfg, g, X)
+
+        _generation(cfg, state, replayed)
     return state
 
 
@@ -435,7 +439,13 @@ def run_search(
                     interrupted = True
                     break
                 gen = state.generation + 1
-                _generation(cfg, state, lambda X, values, gen=gen: executor.map([(v, gen) for v in values]))
+
+                def evaluated(
+                    X: Sequence[Sequence[float]], values: list[dict[str, float]], gen: int = gen
+                ) -> list[Evaluation]:
+                    return executor.map([(v, gen) for v in values])
+
+                _generation(cfg, state, evaluated)
                 _save(cfg, state, out, extra())
                 if bar is not None:
                     bar.update(1)

@@ -118,11 +118,15 @@ def open_board(wiring: Wiring, pin_factory: Any = None, i2c_bus: Any = None) -> 
             i2c_bus = _AbsentBus(wiring.i2c_bus)
     opened: list[Any] = []
     try:
-        parent_links = []
+        parent_links: list[ValueLink] = []
         for port in wiring.parents:
             parent_links.append(open_link(port, wiring, pin_factory))
             opened.append(parent_links[-1])
-        leaf_links, light, tilt, leds, buttons = [], [], [], [], []
+        leaf_links: list[ValueLink] = []
+        light: list[LightSensor] = []
+        tilt: list[TiltSensor] = []
+        leds: list[Led] = []
+        buttons: list[Any] = []  # gpiozero Buttons (untyped), None where a leaf has none
         board = Board(parent_links, leaf_links, light, tilt, leds, buttons, problems)
         for i, lw in enumerate(wiring.leaves, 1):
             leaf_links.append(open_link(lw.port, wiring, pin_factory))

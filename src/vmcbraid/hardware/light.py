@@ -71,7 +71,8 @@ class Mcp3008Light:
                     source=self._source,
                 ) from None
             out.append(sum(vals) / len(vals))
-        return tuple(out)  # type: ignore[return-value]
+        a, b, c, d = out  # one per photoresistor
+        return a, b, c, d
 
     def read_sensor(self, k: int) -> float:
         """One conversion of photoresistor ``k`` (0..3) as an ADC fraction (no averaging)."""
@@ -100,7 +101,8 @@ class Mcp3008Light:
                     source=self._source,
                 )
             cal.append(min(max(c, 0.0), 1.0))
-        return LightReading(raw=raw, calibrated=tuple(cal), light=sum(cal) / len(cal))  # type: ignore[arg-type]
+        a, b, c, d = cal
+        return LightReading(raw=raw, calibrated=(a, b, c, d), light=(a + b + c + d) / 4)
 
     def close(self) -> None:
         for adc in self._adcs:

@@ -92,14 +92,19 @@ class PwmTransmitter:
         self.device = PWMOutputDevice(
             pin, frequency=frequency, initial_value=value_to_duty(0.0), pin_factory=pin_factory
         )
-        self.duty_step = duty_step_of(self.device.pin_factory) if duty_step == "auto" else duty_step
+        if isinstance(duty_step, str):
+            if duty_step != "auto":
+                raise ValueError(f"duty_step: expected a number, None or 'auto', found {duty_step!r}")
+            self.duty_step = duty_step_of(self.device.pin_factory)
+        else:
+            self.duty_step = duty_step
         self._handed: float | None = None
         self.value = 0.0
         self.send(0.0)
 
     def send(self, value: float) -> None:
         """Send ``value`` (clamped into 0..1)."""
-        handed, sent = quantize_duty(value_to_duty(value), self.duty_step)  # type: ignore[arg-type]
+        handed, sent = quantize_duty(value_to_duty(value), self.duty_step)
         self.value = duty_to_value(sent)
         if handed != self._handed:
             self.device.value = handed

@@ -28,6 +28,7 @@ from __future__ import annotations
 
 import bisect
 import errno
+import functools
 import math
 import random
 import threading
@@ -61,7 +62,7 @@ class _ClosedStaysClosed:
 
     def __del__(self) -> None:
         if not self.closed:
-            super().__del__()  # type: ignore[misc]
+            super().__del__()  # type: ignore[misc]  # a mixin: the __del__ is SharedMixin's, next in the MRO
 
 
 class _FactorySPIBus(_ClosedStaysClosed, SPISoftwareBus):
@@ -721,10 +722,11 @@ def open_mock_board(
     devices: dict[int, FakeLIS3DH] = {}
     where = list(faults.accel_at) if faults.accel_at is not None else [lf.accel_address for lf in wiring.leaves]
     for i, lf in enumerate(wiring.leaves):
-        dev = FakeLIS3DH((lambda i=i, axis=lf.axis: env.accel(i, axis)))
+        dev = FakeLIS3DH(functools.partial(env.accel, i, lf.axis))
         accels.append(dev)
-        if accelerometers and where[i] is not None and where[i] not in devices:
-            devices[where[i]] = dev
+        address = where[i]
+        if accelerometers and address is not None and address not in devices:
+            devices[address] = dev
     bus = FakeI2CBus(wiring.i2c_bus, devices)
     with warnings.catch_warnings():
         # "failed to initialize hardware SPI, falling back to software": expected on mock pins

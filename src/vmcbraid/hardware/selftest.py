@@ -334,7 +334,7 @@ class Selftest:
                     **stats,
                 )
                 continue
-            self.add(part, at, OK, f"{means[(i, k)]:.3f} ({lo:.3f}..{hi:.3f})", **stats)
+            self.add(part, at, OK, f"{means[(i, k)]:.3f} ({lo:.3f}..{hi:.3f})", None, **stats)
 
     def _follows_previous(self, leaf: int, k: int, means: dict[tuple[int, int], float]) -> float:
         """How much sensor (leaf, k) reads higher after the brightest other channel than
@@ -455,6 +455,9 @@ class Selftest:
         if self.person is None:
             return
         w = self.wiring
+        rest = [r for r in self._rest if r is not None]
+        if len(rest) != len(w.leaves):  # a leaf without a reading at rest: nothing to compare with
+            return
         led = self.board.leds[0]
         led.device.on()  # shows which arm is leaf 1
         try:
@@ -464,7 +467,7 @@ class Selftest:
             after = [self.board.tilt[i].read_accel() for i in range(len(w.leaves))]
         finally:
             led.device.off()
-        moved = [_angle(self._rest[i], after[i]) for i in range(len(w.leaves))]  # type: ignore[arg-type]
+        moved = [_angle(rest[i], after[i]) for i in range(len(w.leaves))]
         checks = [c for c in self.checks if c.part.startswith("LIS3DH leaf")]
         if answered:
             self.person.untilt(1, "Put the arm of leaf 1 back")
@@ -734,7 +737,8 @@ class Selftest:
                 # the median of 5 readings: one stale reading (the decoder's callbacks late on
                 # a busy CPU) is not a fault of the wiring, a bad contact shows in most of them
                 err = sorted(errs)[len(errs) // 2]
-                if worst[rx][0] is not None and err > worst[rx][0]:
+                before = worst[rx][0]
+                if before is not None and err > before:
                     worst[rx] = (err, value)
         return worst
 

@@ -10,7 +10,7 @@ from __future__ import annotations
 import os
 from dataclasses import dataclass, field
 from importlib import resources
-from typing import Any
+from typing import Any, TypeVar
 
 from ..model import ConfigError
 from ..model.reader import Table, found, read_toml
@@ -194,6 +194,15 @@ def load_wiring(path: str | os.PathLike[str] | None = None) -> Wiring:
     return parse_wiring(read_text(path), str(path))
 
 
+T = TypeVar("T")
+
+
+def _four(values: tuple[T, ...]) -> tuple[T, T, T, T]:
+    """A value per photoresistor (the reader checked there are 4)."""
+    a, b, c, d = values
+    return a, b, c, d
+
+
 def parse_wiring(text: str, source: str = "wiring") -> Wiring:
     """Parse and validate a wiring document; raise one :class:`ConfigError` naming the key."""
     doc = read_toml(text, source, "wiring", (WIRING_FORMAT_VERSION,))
@@ -264,9 +273,9 @@ def parse_wiring(text: str, source: str = "wiring") -> Wiring:
     leaves = []
     for i, t in enumerate(root.tables("leaf", low=N_LEAF_PORTS, high=N_LEAF_PORTS, base=1)):
         t.only({"tx", "rx", "decoder", "led", "button", "light_channels", "dark", "bright", "accel_address", "axis"})
-        channels = t.integers("light_channels", N_LIGHT_SENSORS, low=0, high=7)
-        dark = t.numbers("dark", N_LIGHT_SENSORS, (0.0,) * N_LIGHT_SENSORS, low=0.0, high=1.0)
-        bright = t.numbers("bright", N_LIGHT_SENSORS, (1.0,) * N_LIGHT_SENSORS, low=0.0, high=1.0)
+        channels = _four(t.integers("light_channels", N_LIGHT_SENSORS, low=0, high=7))
+        dark = _four(t.numbers("dark", N_LIGHT_SENSORS, (0.0,) * N_LIGHT_SENSORS, low=0.0, high=1.0))
+        bright = _four(t.numbers("bright", N_LIGHT_SENSORS, (1.0,) * N_LIGHT_SENSORS, low=0.0, high=1.0))
         for k in range(N_LIGHT_SENSORS):
             if not bright[k] > dark[k]:
                 raise t.error(
@@ -276,7 +285,8 @@ def parse_wiring(text: str, source: str = "wiring") -> Wiring:
         address = t.get("accel_address", LIS3DH_ADDRESSES[i % 2])
         if isinstance(address, bool) or address not in LIS3DH_ADDRESSES:
             raise t.error(f"expected 0x18 or 0x19 (the LIS3DH address jumper), found {found(address)}", "accel_address")
-        axis = t.numbers("axis", 3, (0.0, 0.0, 1.0), low=-1.0, high=1.0)
+        ax, ay, az = t.numbers("axis", 3, (0.0, 0.0, 1.0), low=-1.0, high=1.0)
+        axis = (ax, ay, az)
         if sum(c * c for c in axis) < 1e-6:
             raise t.error("expected a non-zero vector (the arm's axis in the accelerometer's axes)", "axis")
         button = _pin(t, "button") if "button" in t else None
@@ -287,11 +297,11 @@ def parse_wiring(text: str, source: str = "wiring") -> Wiring:
                 ),
                 led=_pin(t, "led"),
                 button=button,
-                light_channels=channels,  # type: ignore[arg-type]
-                dark=dark,  # type: ignore[arg-type]
-                bright=bright,  # type: ignore[arg-type]
+                light_channels=channels,
+                dark=dark,
+                bright=bright,
                 accel_address=int(address),
-                axis=axis,  # type: ignore[arg-type]
+                axis=axis,
             )
         )
 

@@ -538,8 +538,8 @@ def iterate(
         if leave.any():
             idx = np.flatnonzero(leave)
             _store(out, rows[idx], w.result(idx), resid[idx], done[idx], it, recorders)
-            if use_shares:
-                out.shares[rows[idx]] = np.concatenate([w.F[idx], w.G[idx]], axis=1)  # type: ignore[index]
+            if out.shares is not None:
+                out.shares[rows[idx]] = np.concatenate([w.F[idx], w.G[idx]], axis=1)
             keep = ~leave
             rows = rows[keep]
             resid = resid[keep]
@@ -549,8 +549,8 @@ def iterate(
     if rows.size:
         # ran out of iterations (no cycle detection, or the record window ended)
         _store(out, rows, w.result(), resid, np.zeros(rows.size, dtype=bool), it, recorders)
-        if use_shares:
-            out.shares[rows] = np.concatenate([w.F, w.G], axis=1)  # type: ignore[index]
+        if out.shares is not None:
+            out.shares[rows] = np.concatenate([w.F, w.G], axis=1)
     return out
 
 
@@ -591,21 +591,39 @@ def iterate_chunked(
     S_out: np.ndarray | None = None,
     *,
     chunk_modules: int = CHUNK_MODULES,
-    **kwargs: object,
+    tolerance: float = 1e-12,
+    max_iterations: int = 10_000,
+    detect_cycles: bool = True,
+    free_slots: np.ndarray | None = None,
+    cycle_tolerance: float | None = None,
+    share_tolerance: float | None = None,
 ) -> BatchResult:
-    """:func:`iterate` over batches of at most ``max(1, chunk_modules // n)`` starts."""
+    """:func:`iterate` (the same options) over batches of at most ``max(1, chunk_modules // n)`` starts."""
     K = V.shape[0]
     size = max(1, chunk_modules // max(1, p.n))
-    if size >= K:
-        return iterate(p, genome, V, R_out, S_out, **kwargs)  # type: ignore[arg-type]
-    parts = [
-        iterate(
+
+    def run(V: np.ndarray, R_out: np.ndarray | None, S_out: np.ndarray | None) -> BatchResult:
+        return iterate(
             p,
             genome,
+            V,
+            R_out,
+            S_out,
+            tolerance=tolerance,
+            max_iterations=max_iterations,
+            detect_cycles=detect_cycles,
+            free_slots=free_slots,
+            cycle_tolerance=cycle_tolerance,
+            share_tolerance=share_tolerance,
+        )
+
+    if size >= K:
+        return run(V, R_out, S_out)
+    parts = [
+        run(
             V[a : a + size],
             None if R_out is None else R_out[a : a + size],
             None if S_out is None else S_out[a : a + size],
-            **kwargs,  # type: ignore[arg-type]
         )
         for a in range(0, K, size)
     ]

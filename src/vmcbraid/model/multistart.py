@@ -90,8 +90,9 @@ class InitialState:
             s_out = st.get("S_out")
             if s_out is not None:
                 for k, e in enumerate(cs.in_edges[i]):
-                    if k < len(s_out) and s_out[k] is not None:
-                        S_out[e] = float(s_out[k])  # type: ignore[arg-type]
+                    sent = s_out[k] if k < len(s_out) else None
+                    if sent is not None:
+                        S_out[e] = float(sent)
         return cls(V=V, R_out=R_out, S_out=S_out, missing=missing, source=source)
 
 

@@ -233,7 +233,8 @@ class Node:
             light=[c.light_value for c in self.children],
         )
         # 3. vessels (and 4., 5. computed) by the model
-        new_state, out = step(self.genome, self.constants, ModuleState(tuple(c.V for c in self.children)), inputs)  # type: ignore[arg-type]
+        leaf1, leaf2 = self.children
+        new_state, out = step(self.genome, self.constants, ModuleState((leaf1.V, leaf2.V)), inputs)
         for c, v in zip(self.children, new_state.V):
             c.V = v
         # 4. R out

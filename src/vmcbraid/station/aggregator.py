@@ -211,7 +211,7 @@ class Station:
         self._context = context if context is not None else zmq.Context()
         self._auth: Any = None
         self._monitor: zmq.Socket[Any] | None = None
-        self._keys_stamp: Any = None
+        self._keys_stamp: list[tuple[str, int]] | None = None
         self._csv: StationCsv | None = None
         self._watcher: ConnectivityWatcher | None = None
         try:
@@ -262,7 +262,7 @@ class Station:
         sub.setsockopt(zmq.MAXMSGSIZE, 2 * c.max_message_bytes)
         try:
             if c.curve_secret is not None:
-                self._setup_curve(sub)
+                self._setup_curve(sub, c.curve_secret)
             elif c.curve_admit is not None:
                 raise ConfigError("--curve-admit needs the station's secret key (--curve-secret) too")
             sub.setsockopt(zmq.SUBSCRIBE, b"")
@@ -280,7 +280,7 @@ class Station:
             raise
         return sub
 
-    def _setup_curve(self, sub: zmq.Socket[Any]) -> None:
+    def _setup_curve(self, sub: zmq.Socket[Any], secret_file: Path) -> None:
         # pyzmq (the station and pi extras) only when there is a station to talk to
         from zmq.auth.thread import ThreadAuthenticator
 
@@ -292,12 +292,12 @@ class Station:
         if c.curve_admit is None:
             raise ConfigError("CURVE needs a folder of admitted module keys (--curve-admit)")
         keys = admitted_keys(c.curve_admit)
-        public, secret = load_secret(c.curve_secret)  # type: ignore[arg-type]
-        self._load_key_ids()
+        public, secret = load_secret(secret_file)
+        self._load_key_ids(c.curve_admit)
         self._auth = ThreadAuthenticator(self._context, log=logging.getLogger("vmcbraid.station.auth"))
         self._auth.start()
         self._auth.configure_curve(domain="*", location=str(c.curve_admit))
-        self._keys_stamp = self._keys_state()
+        self._keys_stamp = self._keys_state(c.curve_admit)
         sub.curve_secretkey = secret
         sub.curve_publickey = public
         sub.curve_server = True
@@ -310,17 +310,18 @@ class Station:
             c.curve_admit,
         )
 
-    def _load_key_ids(self) -> None:
+    def _load_key_ids(self, folder: Path) -> None:
         """Read which module id each admitted key may publish as (its file name: ``RPN1.key``)."""
         from ..telemetry.curve import key_ids
 
-        ids, problems = key_ids(self.config.curve_admit)  # type: ignore[arg-type]
+        ids, problems = key_ids(folder)
         for line in problems:
             log.warning("CURVE: %s", line)
         self._key_ids = ids
 
-    def _keys_state(self) -> Any:
-        folder = Path(self.config.curve_admit)  # type: ignore[arg-type]
+    @staticmethod
+    def _keys_state(folder: Path) -> list[tuple[str, int]] | None:
+        """The admitted keys' names and modification times (None: the folder cannot be read)."""
         try:
             return sorted((p.name, p.stat().st_mtime_ns) for p in folder.glob("*.key"))
         except OSError:
@@ -475,7 +476,8 @@ class Station:
     def _step(self) -> None:
         """One slice of the interval's formatting work (a few milliseconds), between drains."""
         try:
-            next(self._job)  # type: ignore[arg-type]
+            if self._job is not None:
+                next(self._job)
         except StopIteration:
             self._job = None
         except Exception as exc:  # never let one interval stop the station
@@ -497,7 +499,8 @@ class Station:
             try:
                 if curve:  # the frame carries the peer's CURVE key (its ZAP User-Id)
                     frame = recv(zmq.NOBLOCK, copy=False)
-                    data, user = frame.bytes, frame.get("User-Id")
+                    key = frame.get("User-Id")
+                    data, user = frame.bytes, key if isinstance(key, str) else None
                 else:
                     data, user = recv(zmq.NOBLOCK), None
             except zmq.Again:
@@ -669,9 +672,8 @@ class Station:
                 return
             self.counters["rejected_handshake"] += 1
             if self.counters["rejected_handshake"] <= 5:
-                where = ev.get("endpoint", b"?")
-                if isinstance(where, bytes):
-                    where = where.decode("utf-8", "replace")
+                raw = ev.get("endpoint", b"?")
+                where = raw.decode("utf-8", "replace") if isinstance(raw, bytes) else str(raw)
                 log.warning("refused a publisher on %s: CURVE handshake failed (key not admitted, or no CURVE)", where)
 
     def tick(self) -> None:
@@ -693,12 +695,12 @@ class Station:
         self._log_bounds()
         if self._watcher is not None:
             self._watcher.check()
-        if self._auth is not None:
-            stamp = self._keys_state()
+        if self._auth is not None and c.curve_admit is not None:
+            stamp = self._keys_state(c.curve_admit)
             if stamp != self._keys_stamp:
                 self._keys_stamp = stamp
                 self._auth.configure_curve(domain="*", location=str(c.curve_admit))
-                self._load_key_ids()
+                self._load_key_ids(c.curve_admit)
                 log.info("CURVE: admitted keys re-read (%d key(s))", len(stamp or []))
         with self._lock:
             retire_after = c.stale_after + c.stale_rows_for

@@ -232,7 +232,7 @@ def grow(
     events: bool = True,
     environment: Environment | None = None,
     noise: float = 0.0,
-    seed: int | None = None,
+    seed: int | Sequence[int] | None = None,
     clock: GrowthClock = GrowthClock(),
     solver: SteadyState = steady_state,
     links: bool = True,

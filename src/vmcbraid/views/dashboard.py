@@ -688,7 +688,7 @@ def create_app(
             size = (float(canvas[0]), float(canvas[1]))
         # refit the view only when the structure or the window changed, so a user's zoom and pan stay put
         shape = [[e.source, e.target] for e in plant.edges] + [[str(size)]]
-        layout = dash.no_update
+        layout: object = dash.no_update
         if shape != drawn:
             layout = {"name": "preset", "fit": True, "padding": 40, "animate": False, "structure": len(shape)}
         _collect_events(view, snap, recent_events, seen_events)

@@ -28,7 +28,7 @@ from .scene import Timeline
 from .view import StationView
 
 HEIGHT = 640
-CONFIG = {"displaylogo": False, "scrollZoom": True, "plotGlPixelRatio": 1}
+CONFIG: dcc.Graph.Config = {"displaylogo": False, "scrollZoom": True, "plotGlPixelRatio": 1}
 """The graph's Plotly config; the browser replaces ``plotGlPixelRatio`` by its screen's pixel
 ratio when the page opens (:data:`~vmcbraid.views.plant3d.GL_PIXEL_RATIO_JS`)."""
 

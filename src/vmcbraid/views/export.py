@@ -164,17 +164,26 @@ def export_bytes(scene: Scene, suffix: str, environment: bool = False) -> tuple[
     }
     if suffix == ".ply":
         merged = trimesh.util.concatenate(meshes) if meshes else trimesh.Trimesh()
-        return bytes(merged.export(file_type="ply")), info
+        assert isinstance(merged, trimesh.Trimesh)  # meshes concatenate to a mesh
+        return _file_bytes(merged.export(file_type="ply")), info
     ts = trimesh.Scene()
     if suffix == ".glb":
         ts.graph.update(frame_from=ts.graph.base_frame, frame_to="plant", matrix=Z_UP_TO_Y_UP)
         for pt, mesh in zip(parts, meshes):
             ts.add_geometry(mesh, node_name=pt.name, geom_name=pt.name, parent_node_name="plant")
-        return bytes(ts.export(file_type="glb")), info
+        return _file_bytes(ts.export(file_type="glb")), info
     for pt, mesh in zip(parts, meshes):
         ts.add_geometry(mesh, node_name=pt.name, geom_name=pt.name)
-    text = ts.export(file_type="obj", include_color=True, include_normals=False)
-    return (text if isinstance(text, bytes) else text.encode("utf-8")), info
+    return _file_bytes(ts.export(file_type="obj", include_color=True, include_normals=False)), info
+
+
+def _file_bytes(data: bytes | str | dict[Any, Any]) -> bytes:
+    """What trimesh exported, as the file's bytes (a text format comes as str)."""
+    if isinstance(data, bytes):
+        return data
+    if isinstance(data, str):
+        return data.encode("utf-8")
+    raise TypeError(f"trimesh exported {type(data).__name__}, not the bytes of a file")
 
 
 def structure_graph(scene: Scene) -> dict[str, Any]:

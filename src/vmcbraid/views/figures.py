@@ -21,7 +21,7 @@ import re
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import matplotlib
 import matplotlib.style as mstyle
@@ -41,6 +41,9 @@ from .plant import RESOURCE_SCALE, build_plant
 from .replay import RecordedStation
 from .slots import Slot, load_slots, parse_slots
 from .timefmt import axis_label, axis_origin, clock_text, is_run_time
+
+if TYPE_CHECKING:
+    from matplotlib.typing import RcKeyType
 
 FORMATS = ("png", "svg", "pdf")
 
@@ -151,7 +154,7 @@ class FigureStyle:
                 stack.enter_context(mstyle.context(self.style))
             except (OSError, ValueError) as exc:
                 raise ConfigError(f"cannot use the style sheet: {exc}", source=self.style) from None
-        rc: dict[str, object] = {"svg.fonttype": "none", "pdf.fonttype": 42}
+        rc: dict[RcKeyType, object] = {"svg.fonttype": "none", "pdf.fonttype": 42}
         fs = self.font_size if self.font_size is not None else (None if self.style else 8.0)
         if fs is not None:
             rc.update(
@@ -208,7 +211,7 @@ def load_summary_slots(path: str | os.PathLike[str]) -> list[Slot]:
     doc = read_json(read_text(path), str(path)).data  # the one reader: syntax, nesting and huge numbers, located
     if doc.get("format") != "vmcbraid.twin-summary":
         raise ConfigError('expected a twin run summary (format "vmcbraid.twin-summary")', source=str(path))
-    return slots_from_summary(doc)
+    return slots_from_summary(dict(doc))
 
 
 def slots_for(spec: str | None, log_path: str | os.PathLike[str]) -> tuple[list[Slot], Path | None]:
@@ -577,7 +580,10 @@ def place_labels(fig: Figure, ax: Any, plant: Any, marker_pt: float) -> list[Any
     panel; a leaf label that does not fit in full is tried as its leaf number (``1``,
     ``2``), and one that fits nowhere is left out. Returns the labels drawn.
     """
-    renderer = fig.canvas.get_renderer()
+    canvas = fig.canvas
+    if not isinstance(canvas, FigureCanvasAgg):  # text extents need a renderer: the figures here draw on Agg
+        canvas = FigureCanvasAgg(fig)
+    renderer = canvas.get_renderer()
     fs = _fs()
     to_px = fig.dpi / 72.0
     axbox = ax.get_window_extent(renderer)

@@ -10,6 +10,7 @@ from __future__ import annotations
 import math
 
 import numpy as np
+from numpy.typing import ArrayLike
 
 from ..model.geometry import shade_axes
 
@@ -144,7 +145,7 @@ def sphere_counts() -> tuple[int, int]:
 
 
 def cone(
-    apex: np.ndarray, direction: np.ndarray, half_angle_deg: float, length: float, sides: int = 24
+    apex: ArrayLike, direction: ArrayLike, half_angle_deg: float, length: float, sides: int = 24
 ) -> tuple[np.ndarray, np.ndarray]:
     """An open cone (a lamp's beam): apex, axis ``direction``, half opening angle, slant length."""
     d = np.asarray(direction, dtype=float)
@@ -164,7 +165,7 @@ def cone(
 
 
 def rectangle(
-    center: np.ndarray, normal: np.ndarray, size: tuple[float, float], thickness: float = 0.0
+    center: ArrayLike, normal: ArrayLike, size: tuple[float, float], thickness: float = 0.0
 ) -> tuple[np.ndarray, np.ndarray]:
     """A shade: a rectangle (or a thin box when ``thickness`` > 0) as the twin's world
     places it (height along the world's up projected onto it, along +y when it lies flat)."""

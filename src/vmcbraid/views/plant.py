@@ -326,7 +326,8 @@ def module_leans(records: dict[str, IterationRecord], carrier: dict[str, str]) -
                 continue
             R = _arm(int(leaf))  # the child's frame is its parent's turned onto that arm
             pu = ups[parent]
-            design = tuple(sum(R[k][i] * pu[k] for k in range(3)) for i in range(3))  # R^T · up
+            dx, dy, dz = (sum(R[k][i] * pu[k] for k in range(3)) for i in range(3))  # R^T · up
+            design = (float(dx), float(dy), float(dz))
         cos = max(-1.0, min(1.0, sum(a * b for a, b in zip(up, design))))
         angle = math.degrees(math.acos(cos))
         out[m] = angle if up[0] - design[0] >= -1e-3 else -angle
@@ -392,9 +393,9 @@ def build_plant(snapshot: StationSnapshot, tilt: bool = True) -> Plant:
 
     free_R: dict[str, float] = {}
     for m in modules:
-        rec = records.get(m)
-        if rec is not None:
-            free_R.update(rec.free_leaf_R())
+        latest = records.get(m)
+        if latest is not None:
+            free_R.update(latest.free_leaf_R())
     ranking = rank_free_leaves(free_R) if free_R else []
     shares = {r.port: r.share for r in ranking}
     best = ranking[0].port if ranking else None

@@ -254,7 +254,7 @@ def figure_dict(
                 "name": f"suggested: {sug.port}",
             }
         )
-        annotations.append(_annotation(*p, label, "#7a5a00", 14))
+        annotations.append(_annotation(p[0], p[1], p[2], label, "#7a5a00", 14))
     flagged = [i for i, m in enumerate(scene.modules) if m.flagged]
     if flagged:
         forks = scene.forks()[flagged]
@@ -273,7 +273,7 @@ def figure_dict(
                 "hovertemplate": "%{text}<extra></extra>",
             }
         )
-        annotations += [_annotation(*f, label, FLAG, 12, right=True) for f, label in zip(forks, labels)]
+        annotations += [_annotation(f[0], f[1], f[2], label, FLAG, 12, right=True) for f, label in zip(forks, labels)]
     lo, hi = scene.bounds()
     centre = (lo + hi) / 2.0
     if environment:

@@ -68,20 +68,35 @@ class RecordedStation:
         self._paused = False
 
     @classmethod
-    def from_file(cls, path: str | os.PathLike[str], **kwargs: object) -> RecordedStation:
-        """Replay a station CSV, module CSV or recording file (see :func:`read_log`)."""
-        log = read_log(path)
-        return cls(log.entries, **kwargs)  # type: ignore[arg-type]
+    def from_file(
+        cls,
+        path: str | os.PathLike[str],
+        *,
+        speed: float = 1.0,
+        loop: bool = False,
+        stale_after: float | None = None,
+        clock: Clock | None = None,
+    ) -> RecordedStation:
+        """Replay a station CSV, module CSV or recording file (see :func:`read_log`); options as the class's."""
+        return cls.from_files([path], speed=speed, loop=loop, stale_after=stale_after, clock=clock)
 
     @classmethod
-    def from_files(cls, paths: Sequence[str | os.PathLike[str]], **kwargs: object) -> RecordedStation:
-        """Replay several files together (e.g. one module CSV per module)."""
+    def from_files(
+        cls,
+        paths: Sequence[str | os.PathLike[str]],
+        *,
+        speed: float = 1.0,
+        loop: bool = False,
+        stale_after: float | None = None,
+        clock: Clock | None = None,
+    ) -> RecordedStation:
+        """Replay several files together (e.g. one module CSV per module); options as the class's."""
         entries: list[LogEntry] = []
         for p in paths:
             entries.extend(read_log(p).entries)
         if not entries:
             raise ConfigError("nothing to replay", source=", ".join(map(str, paths)))
-        return cls(entries, **kwargs)  # type: ignore[arg-type]
+        return cls(entries, speed=speed, loop=loop, stale_after=stale_after, clock=clock)
 
     def _default_stale_after(self) -> float:
         steps = []

@@ -56,7 +56,7 @@ POSE_SOURCES = ("world", "sensors")
 
 _TILT_EVENT = re.compile(r"^sensor tilt leaf ([12]) (failed|recovered)")
 
-POSE_TEXT = {
+POSE_TEXT: dict[str | int, str] = {
     "world": "the twin's world",
     MEASURED: "from both accelerometers",
     ONE_LEAF: "from one accelerometer (the other failed)",
@@ -97,12 +97,12 @@ class ModuleView:
     V: list[float | None]
     stale: bool = False
     missing: bool = False
-    pose: object = "world"
+    pose: str | int = "world"
     flagged: bool = False
 
     @property
     def pose_text(self) -> str:
-        return POSE_TEXT.get(self.pose, str(self.pose))  # type: ignore[call-overload]
+        return POSE_TEXT.get(self.pose, str(self.pose))
 
 
 @dataclass(slots=True)
@@ -297,7 +297,7 @@ def build_scene(
             p = placed.get(m)
             if p is not None and p.mount is not None and not parents.get(m):
                 parents[m] = [f"{p.mount[0]}-{p.mount[1]}"]
-    wposes = world.poses() if use_world else {}  # poses do not depend on the time, the sun does
+    wposes = world.poses() if use_world and world is not None else {}  # poses do not depend on the time, the sun does
     need_estimate = [m for m in ids if m not in wposes]
     est = None
     if need_estimate:
@@ -336,13 +336,14 @@ def build_scene(
         if m in wposes:
             origin[i], R[i] = wposes[m].origin, wposes[m].R
             level = placed[m].level
-            pose: object = "world"
+            pose: str | int = "world"
             flagged = False
         else:
+            assert est is not None  # every module without a world pose was estimated
             j = eidx[m]
-            origin[i], R[i] = est.origin[j], est.R[j]  # type: ignore[union-attr]
-            level = est.levels[j]  # type: ignore[union-attr]
-            pose = int(est.status[j])  # type: ignore[union-attr]
+            origin[i], R[i] = est.origin[j], est.R[j]
+            level = est.levels[j]
+            pose = int(est.status[j])
             flagged = pose in (DESIGN, DISAGREE)
         mods.append(
             ModuleView(
