@@ -6,13 +6,10 @@ import argparse
 import json
 import sys
 from pathlib import Path
-from typing import TYPE_CHECKING
+from typing import Any
 
 from ..model import ConfigError
 from ._args import integer
-
-if TYPE_CHECKING:  # for its type only: the calibrate package loads when a command runs
-    from ..calibrate.gap import RunView
 
 
 def register(tsub: argparse._SubParsersAction) -> None:
@@ -65,7 +62,11 @@ def register(tsub: argparse._SubParsersAction) -> None:
             "uncertainties, the residuals of λ, S, R and V before and after, and a figure. See docs/calibrate.md."
         ),
     )
-    ft.add_argument("run", metavar="RUN", help="the run's folder, or a module or station CSV")
+    ft.add_argument(
+        "run",
+        metavar="RUN",
+        help="the run's folder, a module or station CSV, or a shares file (vmcbraid.shares: published shares as the target)",
+    )
     ft.add_argument(
         "--scenario", metavar="SCENARIO", required=True, help="the room to start from (a file or a built-in name)"
     )
@@ -87,6 +88,28 @@ def register(tsub: argparse._SubParsersAction) -> None:
         "again, for the noise floor)",
     )
     ft.add_argument("--no-reenact", action="store_true", help="fit only: no re-enactment, no residuals of S, R, V")
+    ft.add_argument(
+        "--workers",
+        type=integer(1, 4096),
+        default=None,
+        help="processes that run the re-enactments on this machine (default: up to 3, the cores there are)",
+    )
+    ft.add_argument(
+        "--scheduler", metavar="tcp://HOST:8786", help="run the re-enactments on this Dask scheduler instead"
+    )
+    ft.add_argument(
+        "--generations",
+        type=integer(1, 100_000),
+        default=200,
+        help="with a shares target (RUN a vmcbraid.shares file): CMA-ES generations before the least-squares polish "
+        "(default 200)",
+    )
+    ft.add_argument(
+        "--repeats",
+        type=integer(1, 1000),
+        default=4,
+        help="with a shares target: twin runs of each room measuring its shares (default 4, seeds from the scenario's)",
+    )
     ft.set_defaults(handler=fit)
 
     cp = tsub.add_parser(
@@ -109,7 +132,6 @@ def register(tsub: argparse._SubParsersAction) -> None:
 def from_run(args: argparse.Namespace) -> int:
     from ..calibrate.recording import load_recording
     from ..calibrate.story import build_story
-    from ..files import atomic_write_text
     from ..twin.builtin import resolve_scenario
 
     rec = load_recording(args.run, args.connectivity)
@@ -117,7 +139,7 @@ def from_run(args: argparse.Namespace) -> int:
     story = build_story(rec, env, args.genome, seed=args.seed)
     text = story.to_toml(Path(args.out).stem)
     story.scenario()  # what is written must read back as a scenario
-    atomic_write_text(args.out, text)
+    _write(args.out, text)
     for gap in rec.gaps:
         print(
             f"vmcbraid twin: {gap.where()}: {gap.module}: {gap.text} ({gap.start:.1f}-{gap.end:.1f} s)", file=sys.stderr
@@ -128,6 +150,50 @@ def from_run(args: argparse.Namespace) -> int:
         f" (genome {rec.genome_checksum})"
     )
     return 0
+
+
+def _write(path: str | Path, text: str, key: str = "--out") -> None:
+    """Write ``text`` to ``path`` atomically, its folder made when missing; a path that cannot
+    be written is one error line."""
+    from ..files import atomic_write_text
+
+    p = Path(path)
+    try:
+        p.parent.mkdir(parents=True, exist_ok=True)
+        atomic_write_text(p, text)
+    except OSError as exc:
+        raise ConfigError(f"cannot write the file ({exc.strerror or exc})", source=str(p), key=key) from None
+
+
+REENACT = "re-enactments"
+"""The executors' "problem" for re-enactments: the jobs carry their scenarios, so it says only what the work is."""
+
+
+def _executor(args: argparse.Namespace, jobs: int) -> Any:
+    """Where re-enactments run: this process, a pool of processes or a Dask cluster (the
+    executors of ``vmcbraid evolve``)."""
+    from ..calibrate.replay import failed_reenactments, run_reenactments
+    from ..evolve.executors import DaskExecutor, PoolExecutor, SerialExecutor, available_cores
+
+    if args.scheduler:
+        if args.workers is not None:
+            raise ConfigError("give either --workers (this machine) or --scheduler (a Dask cluster)", key="--workers")
+        return DaskExecutor(
+            REENACT, args.scheduler, chunks_per_worker=1, work=run_reenactments, failed=failed_reenactments
+        )
+    workers = min(jobs, available_cores()) if args.workers is None else args.workers
+    if workers == 1:
+        return SerialExecutor(REENACT, work=run_reenactments)
+    return PoolExecutor(REENACT, workers, chunks_per_worker=1, work=run_reenactments, failed=failed_reenactments)
+
+
+def _mapper(executor: Any) -> Any:
+    """``map_runs`` for :func:`vmcbraid.calibrate.fit.fit_run` over ``executor`` (None: in this process)."""
+    if executor is None:
+        return None
+    from ..calibrate.replay import Reenactments
+
+    return lambda jobs: executor.map(Reenactments(tuple(jobs)))
 
 
 def _seeds(text: str | None) -> tuple[int, int] | None:
@@ -146,22 +212,30 @@ def _seeds(text: str | None) -> tuple[int, int] | None:
 def fit(args: argparse.Namespace) -> int:
     from ..calibrate.fit import fit_run, parse_params, write_report
     from ..calibrate.recording import load_recording
-    from ..files import atomic_write_text
+    from ..calibrate.shares import is_shares_file
     from ..twin.builtin import resolve_scenario
 
-    kinds = parse_params(args.params)
     seeds = _seeds(args.seeds)
+    if is_shares_file(args.run):
+        return _fit_shares(args, seeds)
+    kinds = parse_params(args.params)
     rec = load_recording(args.run, args.connectivity)
     sc = resolve_scenario(args.scenario)
-    res = fit_run(
-        rec,
-        sc,
-        kinds,
-        seeds,
-        reenact_runs=not args.no_reenact,
-        progress=lambda s: print(f"vmcbraid twin: {s}", file=sys.stderr),
-    )
-    atomic_write_text(args.out, res.text)
+    executor = None if args.no_reenact else _executor(args, jobs=3)
+    try:
+        res = fit_run(
+            rec,
+            sc,
+            kinds,
+            seeds,
+            reenact_runs=not args.no_reenact,
+            map_runs=_mapper(executor),
+            progress=lambda s: print(f"vmcbraid twin: {s}", file=sys.stderr),
+        )
+    finally:
+        if executor is not None:
+            executor.close()
+    _write(args.out, res.text)
     for gap in rec.gaps:
         print(
             f"vmcbraid twin: {gap.where()}: {gap.module}: {gap.text} ({gap.start:.1f}-{gap.end:.1f} s)", file=sys.stderr
@@ -184,7 +258,96 @@ def fit(args: argparse.Namespace) -> int:
     return 0
 
 
-def _view(path: str) -> RunView:
+def _fit_shares(args: argparse.Namespace, seeds: tuple[int, int] | None) -> int:
+    """``twin fit SHARES.toml --scenario S``: the room fitted to published shares."""
+    import json
+
+    from ..calibrate.shares import (
+        fit_shares,
+        fitted_shares_text,
+        load_shares,
+        measured_shares,
+        sensitivity,
+        shares_table,
+    )
+    from ..files import atomic_write_text
+    from ..twin.builtin import resolve_scenario
+    from ..twin.scenario import parse_scenario
+
+    if args.params is not None:
+        raise ConfigError("a shares target fits the room's light (room light and lamps) only", key="--params")
+    target = load_shares(args.run)
+    sc = resolve_scenario(args.scenario)
+    say = lambda s: print(f"vmcbraid twin: {s}", file=sys.stderr)
+    fit = fit_shares(target, sc, seed=sc.seed, generations=args.generations, progress=say)
+    text = fitted_shares_text(fit, sc, args.run, Path(args.out).stem)
+    fitted = parse_scenario(text, args.out, base_dir=Path(sc.source).parent if sc.source else None)
+    _write(args.out, text)
+    print(f"vmcbraid twin: {args.out}: the room fitted to {args.run} ({fit.evaluations} predictions)")
+    print(
+        f"  RMS of the published shares, predicted: {fit.rms_before:.2f} points in the scenario's room, {fit.rms_after:.2f} fitted"
+    )
+    columns = {"scenario (predicted)": fit.before.shares, "fitted (predicted)": fit.after.shares}
+    if not args.no_reenact:
+        s1, s2 = seeds if seeds is not None else (sc.seed, sc.seed + 1)
+        runs = list(range(s1, s1 + args.repeats)) if seeds is None else [s1, s2]
+        say(f"measuring the shares in the twin: {len(runs)} runs of each room (seeds {runs[0]}..{runs[-1]})")
+        executor = _executor(args, jobs=len(runs))
+        try:
+            columns["scenario (twin)"] = measured_shares(sc, runs, _mapper(executor))
+            columns["fitted (twin)"] = measured_shares(fitted, runs, _mapper(executor))
+        finally:
+            executor.close()
+    rows = shares_table(target, columns)
+    moved = {
+        "scenario": sensitivity(target, sc, sc.environment),
+        "fitted": sensitivity(target, sc, fit.environment),
+    }
+    for k, r in enumerate(rows):
+        r["moved lamp: scenario"] = float(moved["scenario"][k])
+        r["moved lamp: fitted"] = float(moved["fitted"][k])
+    names = list(columns)
+    print("  phase  share                paper  " + "  ".join(f"{n:>20}" for n in names) + "  moved lamp ±")
+    for r in rows:
+        cells = "  ".join(f"{'-' if r[n] is None else format(r[n], '.1f'):>20}" for n in names)
+        ms = f"{r['moved lamp: scenario']:.1f} / {r['moved lamp: fitted']:.1f}"
+        print(f"  {r['phase']:<5}  {r['share']:<19}  {r['paper']:5.1f}  {cells}  {ms}")
+    print(
+        "  (moved lamp ±: the largest change of the predicted share, scenario's room / fitted room, when the lamp "
+        "moves by about 1.5 cm and 1.5 degrees: 20 such rooms)"
+    )
+    if args.report:
+        d = Path(args.report)
+        d.mkdir(parents=True, exist_ok=True)
+        doc = {
+            "format": "vmcbraid.fit-report",
+            "version": 1,
+            "target": str(args.run),
+            "scenario": sc.source,
+            "rms_predicted": {"before": fit.rms_before, "after": fit.rms_after},
+            "parameters": [
+                {"key": p.key, "scenario": p.nominal, "fitted": float(x), "low": p.low, "high": p.high}
+                for p, x in zip(fit.params, fit.x)
+            ],
+            "shares": rows,
+        }
+        atomic_write_text(d / "report.json", json.dumps(doc, indent=2) + "\n")
+        md = [
+            "| phase | share | paper | " + " | ".join(names) + " | moved lamp ± (scenario / fitted) |",
+            "|---" * (4 + len(names)) + "|",
+        ]
+        for r in rows:
+            md.append(
+                f"| {r['phase']} | {r['share']} | {r['paper']:.1f} | "
+                + " | ".join("–" if r[n] is None else f"{r[n]:.1f}" for n in names)
+                + f" | {r['moved lamp: scenario']:.1f} / {r['moved lamp: fitted']:.1f} |"
+            )
+        atomic_write_text(d / "report.md", "\n".join(md) + "\n")
+        say(f"wrote {d / 'report.json'}, {d / 'report.md'}")
+    return 0
+
+
+def _view(path: str):  # type: ignore[no-untyped-def]
     from ..calibrate.gap import view_of_recording
     from ..calibrate.recording import load_recording
 
