@@ -378,7 +378,7 @@ def fit_shares(
             candidate) that the second, local search judges a candidate by as well: the mean
             of their costs and the room's, averaged with the worst of them (0: none).
     """
-    import cma  # type: ignore[import-untyped]  # the calibrate extra: loaded only for a shares fit
+    import cma  # the calibrate extra: loaded only for a shares fit
 
     check_target(target, sc)
     params = room_params(sc.environment)

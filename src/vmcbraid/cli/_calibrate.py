@@ -6,10 +6,13 @@ import argparse
 import json
 import sys
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 from ..model import ConfigError
 from ._args import integer
+
+if TYPE_CHECKING:  # the calibrate package is imported lazily, when its subcommand runs
+    from ..calibrate.gap import RunView
 
 
 def register(tsub: argparse._SubParsersAction) -> None:
@@ -347,7 +350,8 @@ def _fit_shares(args: argparse.Namespace, seeds: tuple[int, int] | None) -> int:
     return 0
 
 
-def _view(path: str):  # type: ignore[no-untyped-def]
+def _view(path: str) -> RunView:
+    """A recording folder as the gap sees it."""
     from ..calibrate.gap import view_of_recording
     from ..calibrate.recording import load_recording
 

@@ -509,7 +509,7 @@ def _lamp(t: Table, sc: Scenario) -> LampVariation:
     if lid not in sc.environment.lamps:
         known = ", ".join(sc.environment.lamps) or "none"
         raise t.error(f"unknown lamp {short(lid)}; the environment's lamps: {known}", "id")
-    return LampVariation(lid, _coordinates(t, "position"), _range(t, "intensity", low=0.0, high=LAMP_LIMIT))  # type: ignore[arg-type]
+    return LampVariation(lid, _coordinates(t, "position"), _range(t, "intensity", low=0.0, high=LAMP_LIMIT))
 
 
 def _shade(t: Table, sc: Scenario) -> ShadeVariation:
@@ -518,7 +518,7 @@ def _shade(t: Table, sc: Scenario) -> ShadeVariation:
     if sid not in sc.environment.shades:
         known = ", ".join(sc.environment.shades) or "none"
         raise t.error(f"unknown shade {short(sid)}; the environment's shades: {known}", "id")
-    return ShadeVariation(sid, _coordinates(t, "center"), _range(t, "opacity", low=0.0, high=1.0))  # type: ignore[arg-type]
+    return ShadeVariation(sid, _coordinates(t, "center"), _range(t, "opacity", low=0.0, high=1.0))
 
 
 def _range(t: Table, k: str, low: float | None = None, high: float | None = None) -> Range | None:

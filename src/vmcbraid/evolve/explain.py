@@ -284,7 +284,7 @@ def explain_figure(cfg: EvolveConfig, info: dict[str, Any], scenes: dict[str, An
         obj = (f.get("objectives") or {}).get(single) if single else None
         what = (
             f"held-out {single} {obj['mean']:.3g} ± {obj['sd']:.2g} {OBJECTIVES[single].unit}"
-            if obj and obj.get("mean") is not None
+            if single and obj and obj.get("mean") is not None
             else f"held-out fitness {f.get('fitness')}"
         )
         ax.set_title(f"{name} genome in the scenario's room, {len(sc.modules)} modules\n{what}", loc="left", fontsize=9)

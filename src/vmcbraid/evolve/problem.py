@@ -272,7 +272,7 @@ def grow_in_room(
         events=problem.events,
         environment=room.environment,
         noise=problem.noise,
-        seed=seed,  # type: ignore[arg-type]
+        seed=seed,
         stability_seed=stability_seed,
     )
 

@@ -171,7 +171,11 @@ def load_state(out: Path, cfg: EvolveConfig) -> RunState | None:
     for g in root.tables("generations", high=MAX_GENERATIONS):
         if state.es.stop():
             raise g.error("CMA-ES, replayed from the config, stops before this generation; the checkpoint was changed")
-        _generation(cfg, problem, state, lambda X, values, g=g: _replayed(cfg, g, X, len(values)))
+
+        def replayed(X: Sequence[Sequence[float]], values: list[dict[str, float]], g: Table = g) -> list[Evaluation]:
+            return _replayed(cfg, g, X, len(values))
+
+        _generation(cfg, problem, state, replayed)
     return state
 
 
@@ -505,12 +509,16 @@ def run_search(
                     break
                 gen = state.generation + 1
                 rooms = problem.training_rooms(gen)
-                _generation(
-                    cfg,
-                    problem,
-                    state,
-                    lambda X, values, gen=gen, rooms=rooms: executor.map(Batch(tuple(values), rooms, gen)),
-                )
+
+                def evaluated(
+                    X: Sequence[Sequence[float]],
+                    values: list[dict[str, float]],
+                    gen: int = gen,
+                    rooms: tuple[Room, ...] = rooms,
+                ) -> list[Evaluation]:
+                    return executor.map(Batch(tuple(values), rooms, gen))
+
+                _generation(cfg, problem, state, evaluated)
                 _save(cfg, state, out, extra())
                 if bar is not None:
                     bar.update(1)

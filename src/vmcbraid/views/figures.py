@@ -26,7 +26,7 @@ from typing import TYPE_CHECKING, Any
 import matplotlib
 import matplotlib.style as mstyle
 import matplotlib.transforms
-from matplotlib.backends.backend_agg import FigureCanvasAgg
+from matplotlib.backends.backend_agg import FigureCanvasAgg, RendererAgg
 from matplotlib.cm import ScalarMappable
 from matplotlib.colors import LinearSegmentedColormap, Normalize
 from matplotlib.figure import Figure
@@ -39,7 +39,7 @@ from ..model.errors import ConfigError
 from ..model.words import count
 from ..telemetry.schema import IterationRecord
 from .logs import Log, with_breaks
-from .plant import RESOURCE_SCALE, build_plant
+from .plant import RESOURCE_SCALE, Plant, build_plant
 from .replay import RecordedStation
 from .slots import Slot, load_slots, parse_slots
 from .timefmt import axis_label, axis_origin, clock_text, is_run_time
@@ -606,7 +606,7 @@ def _growth_figure(log: Log, at: Sequence[float] | None, title: str | None, styl
                 f"snapshot time {T:g} s is outside the log: its station rows span {first:g} to {last:g} s since {since}",
                 source=log.path,
             )
-    plants = []
+    plants: list[tuple[float, Plant]] = []
     for T in times:
         station.seek(start + T)
         plant = build_plant(station.snapshot())
@@ -656,7 +656,7 @@ def _growth_figure(log: Log, at: Sequence[float] | None, title: str | None, styl
     per_unit = 72.0 * row_h[0] / (row_z[0][1] - row_z[0][0])
     marker_pt = max(2.5, min(0.9 * fs, 0.3 * per_unit))
     lw1 = max(1.5, min(lw1, 0.3 * per_unit))
-    renderer = fig.canvas.get_renderer()
+    renderer = _renderer(fig)
     room = (panel_w - 0.08) * fig.dpi  # a title's width in pixels: its panel's share of the figure
     for ax, (T, plant) in zip(axes, plants):
         pos = {nd.id: (nd.x, nd.z) for nd in plant.nodes}
@@ -764,7 +764,7 @@ def _growth_figure(log: Log, at: Sequence[float] | None, title: str | None, styl
     # fix the layout, then place the labels where they touch nothing else
     fig.draw_without_rendering()
     fig.set_layout_engine("none")
-    renderer = fig.canvas.get_renderer()
+    renderer = _renderer(fig)
     titles = [a.title.get_window_extent(renderer) for a in axes] + [sup.get_window_extent(renderer)]
     for ax, (_, plant) in zip(axes, plants):
         place_labels(fig, ax, plant, marker_pt, avoid=titles)
@@ -773,6 +773,14 @@ def _growth_figure(log: Log, at: Sequence[float] | None, title: str | None, styl
 
 def _overlaps(a: Any, b: Any, pad: float = 3.0) -> bool:
     return not (a.x1 + pad <= b.x0 or b.x1 + pad <= a.x0 or a.y1 + pad <= b.y0 or b.y1 + pad <= a.y0)
+
+
+def _renderer(fig: Figure) -> RendererAgg:
+    """The renderer of a figure's canvas, for text extents (the figures here draw on Agg)."""
+    canvas = fig.canvas
+    if not isinstance(canvas, FigureCanvasAgg):
+        canvas = FigureCanvasAgg(fig)
+    return canvas.get_renderer()
 
 
 def place_labels(fig: Figure, ax: Any, plant: Any, marker_pt: float, avoid: Sequence[Any] = ()) -> list[Any]:
@@ -787,10 +795,7 @@ def place_labels(fig: Figure, ax: Any, plant: Any, marker_pt: float, avoid: Sequ
     out. ``avoid`` are further boxes (display pixels) no label may touch: the panels' titles.
     Returns the labels drawn.
     """
-    canvas = fig.canvas
-    if not isinstance(canvas, FigureCanvasAgg):  # text extents need a renderer: the figures here draw on Agg
-        canvas = FigureCanvasAgg(fig)
-    renderer = canvas.get_renderer()
+    renderer = _renderer(fig)
     fs = _fs()
     to_px = fig.dpi / 72.0
     axbox = ax.get_window_extent(renderer)
