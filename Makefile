@@ -8,7 +8,7 @@ DEMO_ARGS ?=
 # test processes (pytest-xdist); a file's tests stay in one process. make test TEST_WORKERS=0 runs serially
 TEST_WORKERS ?= 3
 
-.PHONY: demo test bench venv clean
+.PHONY: demo test check bench venv clean
 
 $(VENV)/.installed: pyproject.toml
 	$(PYTHON) -m venv $(VENV)
@@ -21,7 +21,13 @@ venv: $(VENV)/.installed
 demo: $(VENV)/.installed
 	$(BIN)/vmcbraid demo $(DEMO_ARGS)
 
-test: $(VENV)/.installed
+# the static checks, before the tests: lint, format and types (mypy keeps its cache in .mypy_cache)
+check: $(VENV)/.installed
+	$(BIN)/ruff check src tests benchmarks
+	$(BIN)/ruff format --check src tests benchmarks
+	$(BIN)/mypy
+
+test: check
 	scripts/ensure-chromium
 	$(BIN)/python -m pytest -n $(TEST_WORKERS) --dist loadfile
 
@@ -29,4 +35,4 @@ bench: $(VENV)/.installed
 	$(BIN)/python benchmarks/solver.py
 
 clean:
-	rm -rf $(VENV) .pytest_cache .hypothesis
+	rm -rf $(VENV) .pytest_cache .hypothesis .mypy_cache .ruff_cache

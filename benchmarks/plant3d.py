@@ -281,11 +281,11 @@ def former(on: bool):
 
     current = WorldState.poses
     if on:
-        WorldState.poses = lambda self: self.world().poses()  # type: ignore[method-assign]
+        WorldState.poses = lambda self: self.world().poses()  # type: ignore[method-assign]  # the former code, for the comparison
     try:
         yield
     finally:
-        WorldState.poses = current  # type: ignore[method-assign]
+        WorldState.poses = current  # type: ignore[method-assign]  # today's code back
 
 
 def _new_json(scene) -> str:

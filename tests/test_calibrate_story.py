@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import json
 import shutil
+from collections.abc import Callable
 from pathlib import Path
 
 import numpy as np
@@ -180,7 +181,7 @@ def test_compare_a_run_with_itself_and_with_another_room(recorded: Path, tmp_pat
 # --- bad recordings: a located error or a stated gap, never a silent fit -------------------------
 
 
-def _rewrite(path: Path, edit) -> None:  # type: ignore[no-untyped-def]
+def _rewrite(path: Path, edit: Callable[[list[str]], list[str]]) -> None:
     lines = path.read_text(encoding="utf-8").splitlines(keepends=True)
     path.write_text("".join(edit(lines)), encoding="utf-8")
 

@@ -206,7 +206,7 @@ def _valid_record_value(field: str, value: object) -> bool:
     low, high = _RANGE.get(field, (None, None))
 
     def number(x: object) -> bool:
-        return type(x) in (int, float) and low <= x <= high  # type: ignore[operator]
+        return type(x) in (int, float) and low <= x <= high  # type: ignore[operator]  # type() has just said x is a number
 
     def element(kind: str, x: object) -> bool:
         if kind == "number":

@@ -404,7 +404,7 @@ def test_a_killed_pool_worker_is_replaced_and_its_evaluations_redone(reference, 
                 t.join()
         return real_map(batch)
 
-    ex.map = map_and_kill  # type: ignore[method-assign]
+    ex.map = map_and_kill  # type: ignore[method-assign]  # this executor kills a worker mid-batch
     try:
         run_search(cfg, tmp_path / "o", ex, progress=False)
     finally:

@@ -273,7 +273,7 @@ class CountingPool(PoolExecutor):
                 self.submitted += 1
                 return real(fn, *args)
 
-            pool.submit, pool._counted = submit, True  # type: ignore[method-assign]
+            pool.submit, pool._counted = submit, True  # type: ignore[method-assign]  # counts the submissions
         return pool
 
 

@@ -3,6 +3,7 @@
 import ast
 import re
 import sys
+from collections.abc import Collection
 from pathlib import Path
 
 import pytest
@@ -177,11 +178,6 @@ def test_the_checkers_catch_violations(tmp_path):
 
 
 # --- import circles and late imports --------------------------------------------------------------
-CIRCLE_EXEMPT: set[str] = {"twin"}
-"""Packages whose circles are not refused yet (twin/ is being taken apart into parts that do not
-import each other; it leaves this set when that is done)."""
-
-
 def _modules(src: Path) -> dict[str, Path]:
     """Every module of the package by dotted name (a package by its ``__init__``)."""
     out = {}
@@ -243,7 +239,7 @@ def import_edges(src: Path = SRC) -> dict[str, list[tuple[str, int, str]]]:
     return edges
 
 
-def import_circles(src: Path = SRC, exempt: set[str] = frozenset()) -> list[str]:  # type: ignore[assignment]
+def import_circles(src: Path = SRC, exempt: Collection[str] = ()) -> list[str]:
     """Every circle of imports between modules (late and TYPE_CHECKING imports count: they only
     hide a circle), each as its modules and the imports that close it; none inside ``exempt``."""
     edges = import_edges(src)
@@ -304,6 +300,35 @@ def _says_why(line: str) -> bool:
     return bool(hash_) and bool(_PRAGMA.sub("", "#" + comment).strip(" #-"))
 
 
+_SILENCER = re.compile(r"#\s*(type:\s*ignore|noqa)\b")
+
+PRAGMA_ROOTS = ("src", "tests", "benchmarks", "scripts")
+PRAGMA_EXEMPT: tuple[str, ...] = ("src/vmcbraid/twin/",)
+"""TEMPORARY: twin/'s type clean-up is under way (pyproject's mypy overrides for twin/ say the same);
+its ``type: ignore`` comments are reworked there and leave this tuple, and the overrides, together."""
+
+
+def silencers_without_reason(root: Path = ROOT, exempt: tuple[str, ...] = PRAGMA_EXEMPT) -> list[str]:
+    """Lines of the project's Python (``src``, ``tests``, ``benchmarks``, the Python ``scripts``)
+    that silence a checker (``# type: ignore``, ``# noqa``) without a comment saying why."""
+    bad = []
+    for top in PRAGMA_ROOTS:
+        for path in sorted((root / top).rglob("*")):
+            rel = path.relative_to(root).as_posix()
+            if not path.is_file() or rel.startswith(exempt) or "__pycache__" in rel:
+                continue
+            if path.suffix != ".py" and not path.read_bytes().startswith(b"#!/usr/bin/env python"):
+                continue
+            for i, line in enumerate(path.read_text().splitlines(), 1):
+                if _SILENCER.search(line) and not _says_why(line):
+                    bad.append(f"{rel}:{i}: {line.strip()}")
+    return bad
+
+
+def test_every_silenced_check_says_why():
+    assert silencers_without_reason() == []
+
+
 def uncommented_lazy_imports(src: Path = SRC) -> list[str]:
     """Imports of packages from outside the standard library inside functions (a heavy or
     optional package loaded only when needed) without a comment saying why: on the import's
@@ -343,7 +368,7 @@ def uncommented_lazy_imports(src: Path = SRC) -> list[str]:
 
 
 def test_no_import_circle_inside_a_package():
-    assert import_circles(exempt=CIRCLE_EXEMPT) == []
+    assert import_circles() == []
 
 
 def test_every_lazy_import_of_an_optional_package_says_why():
@@ -368,6 +393,18 @@ def test_the_circle_and_lazy_import_checks_catch_violations(tmp_path):
         "circle of 2 modules: model.a:3 imports model.b (typing); model.b:1 imports model.a",
     ]
     assert import_circles(src, exempt={"model"}) == [import_circles(src)[0]]
+    (tmp_path / "tests").mkdir()
+    (tmp_path / "tests" / "test_x.py").write_text(
+        "a = 1  # type: ignore[assignment]\nb = 2  # noqa: E501\nc = 3  # noqa: F401  # re-exported\n"
+        "d = 4  # type: ignore[misc]  # a decorator without hints\n"
+    )
+    (tmp_path / "scripts").mkdir()
+    (tmp_path / "scripts" / "tool").write_text("#!/usr/bin/env python3\nimport os  # noqa\n")
+    assert silencers_without_reason(tmp_path, exempt=("vmcbraid/cli/",)) == [
+        "tests/test_x.py:1: a = 1  # type: ignore[assignment]",
+        "tests/test_x.py:2: b = 2  # noqa: E501",
+        "scripts/tool:2: import os  # noqa",
+    ]
     assert uncommented_lazy_imports(src) == [
         "cli/run.py:2: lazy import of numpy without a comment",
         "cli/run.py:9: lazy import of scipy without a comment",  # a pragma says nothing of why

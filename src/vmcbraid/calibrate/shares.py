@@ -222,7 +222,7 @@ def predict(sc: Scenario, environment: Environment | None = None) -> Prediction:
             levels[p["id"]] = level
             parents[p["id"]] = ports
         elif ev.action in ("tilt", "lamp", "remove_lamp", "shade", "remove_shade", "ambient"):
-            EVENTS[ev.action].run(shim, ev)  # type: ignore[arg-type]
+            EVENTS[ev.action].run(shim, ev)  # type: ignore[arg-type]  # world events use only the world and known(), all the shim has
         elif ev.action not in ("mark",):
             raise sc.error(
                 f"a {ev.action} event: the shares prediction tells only growth and the world", "action", ev.index
@@ -289,8 +289,8 @@ def environment_of(env: Environment, params: Sequence[RoomParam], x: Sequence[fl
         out = out.with_lamp(
             replace(
                 lamp,
-                position=tuple(round(vals[f"{key}.position[{i}]"], 3) for i in range(3)),  # type: ignore[arg-type]
-                direction=tuple(round(c, 4) for c in direction),  # type: ignore[arg-type]
+                position=tuple(round(vals[f"{key}.position[{i}]"], 3) for i in range(3)),  # type: ignore[arg-type]  # 3 items; tuple() types them as any length
+                direction=tuple(round(c, 4) for c in direction),  # type: ignore[arg-type]  # 3 items, as above
                 beam_width=round(min(max(vals[f"{key}.beam_width"], 1.0), 360.0), 2),
                 intensity=round(max(vals[f"{key}.intensity"], 0.0), 4),
             )
@@ -315,7 +315,7 @@ def _jittered(env: Environment, rng: np.random.Generator) -> Environment:
         out = out.with_lamp(
             replace(
                 lamp,
-                position=tuple(float(c) for c in np.asarray(lamp.position) + rng.normal(0.0, JITTER[0], 3)),  # type: ignore[arg-type]
+                position=tuple(float(c) for c in np.asarray(lamp.position) + rng.normal(0.0, JITTER[0], 3)),  # type: ignore[arg-type]  # 3 items, as above
                 direction=_direction(az + d_az, el + d_el, length),
             )
         )

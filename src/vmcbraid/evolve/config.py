@@ -306,7 +306,7 @@ def parse_evolve_config(
         if k not in OBJECTIVES:
             raise wt.error(f"unknown objective {short(k)}; expected one of {', '.join(OBJECTIVES)}", k)
         weights[k] = wt.number(k, low=-WEIGHT_LIMIT, high=WEIGHT_LIMIT)
-    target: tuple[float, float, float] | None = ob.numbers(  # type: ignore[assignment]
+    target: tuple[float, float, float] | None = ob.numbers(  # type: ignore[assignment]  # numbers(k, 3) has 3 items
         "target",
         3,
         None,

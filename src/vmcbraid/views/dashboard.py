@@ -208,8 +208,7 @@ def plant_elements(plant: Plant, canvas: tuple[float, float] | None = None) -> l
     roots = [n.label for n in plant.nodes if n.kind == "root"]
     longest = max((len(r) for r in roots), default=4)
     compact = 2 * leaf_gap_px < 0.68 * 1.25 * LABEL_PX * longest + size * zoom * 1.25 + 14
-    # module ids, not paths: the prefix character by character is the one wanted
-    prefix = os.path.commonprefix(roots) if len(roots) > 1 else ""  # noqa: RUF071
+    prefix = os.path.commonprefix(roots) if len(roots) > 1 else ""  # noqa: RUF071  # module ids, not paths: char by char
     prefix = prefix.rstrip("0123456789")
     els: list[dict[str, Any]] = []
     labels = _leaf_labels(plant, zoom, fs, size, short, tiny)
