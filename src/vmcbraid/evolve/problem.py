@@ -386,27 +386,24 @@ def _draw_sequence(
     out = []
     base = sc.environment
     for _ in range(count):
-        env = Environment(
-            ambient=base.ambient,
-            lamps={k: replace(v) for k, v in base.lamps.items()},
-            shades={k: replace(v) for k, v in base.shades.items()},
-            sun=base.sun,
-        )
+        env = base  # a value: each draw gives a new one
         for lv in d.lamps:
             lamp = env.lamps[lv.id]
-            lamp.position = _draw3(rng, lamp.position, lv.position)  # type: ignore[assignment]
+            moved = replace(lamp, position=_draw3(rng, lamp.position, lv.position))
             if lv.intensity is not None:
-                lamp.intensity = _draw(rng, lv.intensity)
+                moved = replace(moved, intensity=_draw(rng, lv.intensity))
+            env = env.with_lamp(moved)
         for sv in d.shades:
             shade = env.shades[sv.id]
-            shade.center = _draw3(rng, shade.center, sv.center)  # type: ignore[assignment]
+            moved_shade = replace(shade, center=_draw3(rng, shade.center, sv.center))
             if sv.opacity is not None:
-                shade.opacity = _draw(rng, sv.opacity)
+                moved_shade = replace(moved_shade, opacity=_draw(rng, sv.opacity))
+            env = env.with_shade(moved_shade)
         if d.ambient is not None:
-            env.ambient = _draw(rng, d.ambient)
+            env = replace(env, ambient=_draw(rng, d.ambient))
         if d.sun_days is not None and env.sun is not None:
             days = round(_draw(rng, d.sun_days))
-            env.sun = replace(env.sun, date=env.sun.date + _dt.timedelta(days=days))
+            env = replace(env, sun=replace(env.sun, date=env.sun.date + _dt.timedelta(days=days)))
         noise = _draw(rng, d.link_noise) if d.link_noise is not None else None
         out.append((env, noise))
     return out

@@ -146,7 +146,7 @@ def level_frames(level: str) -> LevelFrames:
     return LEVEL_FRAMES[level]
 
 
-@dataclass(slots=True)
+@dataclass(frozen=True, slots=True)
 class Placement:
     """How a module is placed: its level, mount and lean.
 

@@ -7,12 +7,14 @@ turns it and the modules' placements into the light at every photoresistor
 
 from __future__ import annotations
 
+from collections.abc import Mapping
 from dataclasses import dataclass, field, replace
 
 from .sun import Sun
+from .values import FrozenMap, frozen
 
 
-@dataclass(slots=True)
+@dataclass(frozen=True, slots=True)
 class Lamp:
     """A lamp: a point source with a beam.
 
@@ -33,7 +35,7 @@ class Lamp:
     on: bool = True
 
 
-@dataclass(slots=True)
+@dataclass(frozen=True, slots=True)
 class Shade:
     """An opaque (or partly transparent) rectangle.
 
@@ -53,37 +55,40 @@ class Shade:
     opacity: float = 1.0
 
 
-@dataclass(slots=True)
+@dataclass(frozen=True, slots=True)
 class Environment:
-    """Room light, lamps, shades and the sun. ``ambient`` is room light in calibrated units
-    (0..1); ``sun`` (None: no sun) follows the world's clock."""
+    """Room light, lamps, shades and the sun, as a value: ``ambient`` is room light in
+    calibrated units (0..1); ``lamps`` and ``shades`` read-only mappings by id (given as any
+    mapping); ``sun`` (None: no sun) follows the world's clock. Change one with
+    :meth:`with_lamp`, :meth:`without_lamp`, :meth:`with_shade`, :meth:`without_shade` or
+    ``dataclasses.replace(env, ambient=...)``: each gives a new environment."""
 
     ambient: float = 0.0
-    lamps: dict[str, Lamp] = field(default_factory=dict)
-    shades: dict[str, Shade] = field(default_factory=dict)
+    lamps: Mapping[str, Lamp] = field(default_factory=FrozenMap)
+    shades: Mapping[str, Shade] = field(default_factory=FrozenMap)
     sun: Sun | None = None
 
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "lamps", frozen(self.lamps))
+        object.__setattr__(self, "shades", frozen(self.shades))
+
     def with_lamp(self, lamp: Lamp) -> Environment:
-        """This environment with ``lamp`` added, or in place of the lamp of its id (a copy)."""
-        return replace(self, lamps={**self.lamps, lamp.id: lamp}, shades=dict(self.shades))
+        """This environment with ``lamp`` added, or in place of the lamp of its id."""
+        return replace(self, lamps={**self.lamps, lamp.id: lamp})
 
     def without_lamp(self, lamp_id: str) -> Environment:
-        """This environment without the lamp ``lamp_id`` (a copy; no such lamp: the same lamps)."""
-        return replace(self, lamps={k: v for k, v in self.lamps.items() if k != lamp_id}, shades=dict(self.shades))
+        """This environment without the lamp ``lamp_id`` (no such lamp: the same lamps)."""
+        return replace(self, lamps={k: v for k, v in self.lamps.items() if k != lamp_id})
 
     def with_shade(self, shade: Shade) -> Environment:
-        """This environment with ``shade`` added, or in place of the shade of its id (a copy)."""
-        return replace(self, lamps=dict(self.lamps), shades={**self.shades, shade.id: shade})
+        """This environment with ``shade`` added, or in place of the shade of its id."""
+        return replace(self, shades={**self.shades, shade.id: shade})
 
     def without_shade(self, shade_id: str) -> Environment:
-        """This environment without the shade ``shade_id`` (a copy)."""
-        return replace(self, lamps=dict(self.lamps), shades={k: v for k, v in self.shades.items() if k != shade_id})
+        """This environment without the shade ``shade_id``."""
+        return replace(self, shades={k: v for k, v in self.shades.items() if k != shade_id})
 
     def copy(self) -> Environment:
-        """A copy whose lamps and shades can be changed without changing these."""
-        return Environment(
-            self.ambient,
-            {k: replace(v) for k, v in self.lamps.items()},
-            {k: replace(v) for k, v in self.shades.items()},
-            self.sun,
-        )
+        """The environment itself: a value is never changed, so it needs no copy (kept for
+        callers that copied environments before they were values)."""
+        return self

@@ -17,6 +17,7 @@ from dataclasses import dataclass, field, replace
 from typing import Any, Protocol
 
 from .environment import Lamp, Shade
+from .values import frozen
 from .world import World
 
 CAPABILITIES = frozenset({"start", "stop", "plug", "unplug", "remove"})
@@ -25,23 +26,26 @@ boot its node, switch it off (crash), plug one of its parent ports into a leaf, 
 take the module away."""
 
 
-@dataclass(slots=True)
+@dataclass(frozen=True, slots=True)
 class Event:
-    """A timed event of a scenario.
+    """A timed event of a scenario (a value: nothing changes it, nor its ``params``).
 
     Attributes:
         index: position in the file (0-based), used in messages as ``event[index]``.
         at: virtual time (seconds from the start).
         action: one of :data:`EVENTS`.
-        params: the action's keys (validated).
+        params: the action's keys (validated; a read-only mapping).
         label: short name shown in summaries (e.g. the paper's state "A").
     """
 
     index: int
     at: float
     action: str
-    params: dict[str, Any]
+    params: Mapping[str, Any]
     label: str = ""
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "params", frozen(self.params))
 
 
 class EventTarget(Protocol):

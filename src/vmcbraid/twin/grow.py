@@ -382,7 +382,7 @@ class GrowthRun:
         if max_modules is None and not sc.autogrow.enabled:
             ag = replace(ag, enabled=False, max_modules=0)
         self.autogrow = ag
-        env = (sc.environment if environment is None else environment).copy()
+        env = sc.environment if environment is None else environment  # a value: never changed
         # the world's clock is the growth clock's time: the sun (if any) stands where it stands then
         self._now = 0.0
         self.world = World(env, sc.self_shading, clock=(lambda: self._now) if env.sun is not None else None)

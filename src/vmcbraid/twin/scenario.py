@@ -13,7 +13,7 @@ from __future__ import annotations
 import datetime as dt
 import os
 from collections.abc import Mapping
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from importlib import resources
 from pathlib import Path
 from typing import Any
@@ -30,6 +30,7 @@ from .environment import Environment, Lamp, Shade
 from .events import EVENTS, Event
 from .links import LinkModel
 from .sun import Sun
+from .values import FrozenMap, frozen
 
 SCENARIO_FORMAT_VERSION = 1
 DEFAULT_WAIT = (DEFAULT_WAIT_MIN, DEFAULT_WAIT_MAX)  # seconds between iterations when the scenario gives no wait bounds
@@ -41,26 +42,30 @@ ACTIONS: dict[str, dict[str, str]] = {name: dict(e.keys) for name, e in EVENTS.i
 REQUIRED: dict[str, tuple[str, ...]] = {name: e.required for name, e in EVENTS.items() if e.required}
 
 
-@dataclass(slots=True)
+@dataclass(frozen=True, slots=True)
 class ModuleDecl:
-    """A module of the starting structure or of an ``add_module`` event.
+    """A module of the starting structure or of an ``add_module`` event (a value).
 
     Attributes:
         id: module id.
         level: L0, L1 or L2.
-        parents: leaf ports its root plugs into (empty: stands on the floor), or
-            ``["suggested"]`` for the suggested leaf at the time it is added.
+        parents: leaf ports its root plugs into (empty: stands on the floor); given as any
+            sequence, kept as a tuple.
         position: base position (metres) when it stands on the floor.
-        lean, lean_azimuth, turn: placement angles (degrees, see :class:`~vmcbraid.twin.world.Placement`).
+        lean, lean_azimuth, turn: placement angles (degrees, see :class:`~vmcbraid.model.geometry.Placement`).
     """
 
     id: str
     level: str = "L0"
-    parents: list[str] = field(default_factory=list)
+    parents: tuple[str, ...] = ()
     position: tuple[float, float, float] = (0.0, 0.0, 0.0)
     lean: float = 0.0
     lean_azimuth: float = 180.0
     turn: float = 0.0
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "parents", tuple(self.parents))
+        object.__setattr__(self, "position", tuple(self.position))
 
 
 @dataclass(frozen=True, slots=True)
@@ -108,16 +113,22 @@ class SensorModel:
 
     light_noise: float = 0.004
     accel_noise: float = 0.01
-    photoresistors: Mapping[str, Photoresistor] = field(default_factory=dict)
+    photoresistors: Mapping[str, Photoresistor] = field(default_factory=FrozenMap)
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "photoresistors", frozen(self.photoresistors))
 
     def photoresistor(self, port: str) -> Photoresistor | None:
         """The response of the leaf port's sensors (None: calibrated exactly)."""
         return self.photoresistors.get(port)
 
 
-@dataclass(slots=True)
+@dataclass(frozen=True, slots=True)
 class Scenario:
-    """A parsed, checked scenario. See the module docstring and ``docs/twin.md``."""
+    """A parsed, checked scenario, as a value: running it (a twin, a growth) never changes
+    it, and a variant is ``dataclasses.replace(scenario, genome=...)``. ``modules``,
+    ``events`` and ``warnings`` are kept as tuples (given as any sequence). See the module
+    docstring and ``docs/twin.md``."""
 
     name: str
     description: str
@@ -130,14 +141,20 @@ class Scenario:
     sensors: SensorModel
     environment: Environment
     self_shading: bool
-    modules: list[ModuleDecl]
-    events: list[Event]
+    modules: tuple[ModuleDecl, ...]
+    events: tuple[Event, ...]
     autogrow: AutoGrow
     source: str = "scenario"
-    text: str | None = None
-    document: Document | None = None
-    warnings: list[str] = field(default_factory=list)  # printed before a run (e.g. more free leaves than 1/sigma)
-    event_ports: set[str] = field(default_factory=set)  # leaf ports add_module events plug into by name
+    text: str | None = field(default=None, compare=False)
+    document: Document | None = field(default=None, compare=False)
+    warnings: tuple[str, ...] = ()  # printed before a run (e.g. more free leaves than 1/sigma)
+    event_ports: frozenset[str] = frozenset()  # leaf ports add_module events plug into by name
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "modules", tuple(self.modules))
+        object.__setattr__(self, "events", tuple(self.events))
+        object.__setattr__(self, "warnings", tuple(self.warnings))
+        object.__setattr__(self, "event_ports", frozenset(self.event_ports))
 
     def error(self, message: str, key: str | None = None, event: int | None = None) -> ConfigError:
         """A :class:`ConfigError` located in this scenario (``event`` = event index; ``key``
@@ -147,7 +164,7 @@ class Scenario:
         doc = self.document
         if doc is None and self.text:
             try:
-                doc = self.document = read_toml(self.text, self.source)
+                doc = read_toml(self.text, self.source)
             except ConfigError:
                 doc = None
         line = doc.line(path_of(key)) if doc is not None and key else None
@@ -243,8 +260,8 @@ def parse_scenario(text: str, source: str = "scenario", base_dir: str | os.PathL
         text,
         doc,
     )
-    _check_story(sc)
-    return sc
+    event_ports, warnings = _check_story(sc)
+    return replace(sc, event_ports=event_ports, warnings=warnings)
 
 
 def _genome(root: Table, base_dir: str | os.PathLike[str] | None) -> Genome:
@@ -560,9 +577,11 @@ def _autogrow(t: Table) -> AutoGrow:
     )
 
 
-def _check_story(sc: Scenario) -> None:
+def _check_story(sc: Scenario) -> tuple[frozenset[str], tuple[str, ...]]:
     """Walk the events in order against the structure they act on; raise on the first that
-    names an unknown module, lamp or shade, or does something impossible."""
+    names an unknown module, lamp or shade, or does something impossible. Returns the leaf
+    ports ``add_module`` events plug into by name, and the warnings to print before a run."""
+    event_ports: set[str] = set()
     st = Structure()
     for i, m in enumerate(sc.modules):
         try:
@@ -630,7 +649,7 @@ def _check_story(sc: Scenario) -> None:
             if p["parent"] == [SUGGESTED]:
                 uncertain = True
             else:
-                sc.event_ports.update(p["parent"])
+                event_ports.update(p["parent"])
                 for port in p["parent"]:
                     pm = LeafPort.parse(port).module
                     if pm not in st:
@@ -667,4 +686,5 @@ def _check_story(sc: Scenario) -> None:
     warning = leaves_warning(most_free, sc.constants.sigma)
     if warning:
         grown = " (counting auto-grow up to max_modules)" if sc.autogrow.enabled else ""
-        sc.warnings.append(f"{sc.source}: the structure can reach {warning}{grown}")
+        return frozenset(event_ports), (f"{sc.source}: the structure can reach {warning}{grown}",)
+    return frozenset(event_ports), ()

@@ -14,7 +14,7 @@ invalidates them itself on every change made through it.
 from __future__ import annotations
 
 import math
-from collections.abc import Callable
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass, replace
 from functools import lru_cache
 
@@ -39,6 +39,7 @@ from ..model.geometry import (
 )
 from . import shading
 from .environment import Environment, Lamp, Shade
+from .values import FrozenMap
 
 __all__ = [  # the module geometry lives in model/geometry.py; its names stay here for old imports
     "LEVEL_GEOMETRY",
@@ -125,7 +126,8 @@ class World:
         self.clock = clock
         self._sun_step = 0
         self._cache_sun_step = 0
-        self.placements: dict[str, Placement] = {}
+        self._placements: dict[str, Placement] = {}
+        self.placements: Mapping[str, Placement] = FrozenMap.view(self._placements)
         self.version = 0
         self._cache_version = -1
         self._index: dict[str, int] = {}
@@ -148,7 +150,7 @@ class World:
     @environment.setter
     def environment(self, environment: Environment) -> None:
         self._environment = environment
-        self.changed()
+        self._changed()
 
     @property
     def self_shading(self) -> bool:
@@ -158,12 +160,10 @@ class World:
     @self_shading.setter
     def self_shading(self, on: bool) -> None:
         self._self_shading = bool(on)
-        self.changed()
+        self._changed()
 
-    def changed(self) -> None:
-        """Mark the world as changed: everything is recomputed when next asked for. (The
-        world's own methods call it; changing a lamp or a placement in place and then calling
-        it is the old way, kept until every caller sets a new environment or calls :meth:`move`.)"""
+    def _changed(self) -> None:
+        """Everything is to be recomputed when next asked for (the world's own methods call it)."""
         self.version += 1
         self._full = True
 
@@ -173,8 +173,8 @@ class World:
         Adding a module to a world whose light is known updates only what the new module
         changes (its own sensors, and the shadows its tubes cast on the others); the light
         is the same as a full recomputation's (``tests/test_twin.py``)."""
-        new = placement.id not in self.placements
-        self.placements[placement.id] = placement
+        new = placement.id not in self._placements
+        self._placements[placement.id] = placement
         self.version += 1
         if new:
             self._appended.append(placement.id)
@@ -191,19 +191,19 @@ class World:
     ) -> Placement:
         """Tilt, bend or turn a module (its children follow); the angles not given stay.
         Returns its new placement."""
-        p = self.placements[module]
+        p = self._placements[module]
         changes = {
             k: float(v) for k, v in (("lean", lean), ("lean_azimuth", lean_azimuth), ("turn", turn)) if v is not None
         }
         moved = replace(p, **changes)
-        self.placements[module] = moved
-        self.changed()
+        self._placements[module] = moved
+        self._changed()
         return moved
 
     def remove(self, module: str) -> None:
         """Take a module away (its children, if any, keep their last pose's mount)."""
-        self.placements.pop(module, None)
-        self.changed()
+        self._placements.pop(module, None)
+        self._changed()
 
     # --- geometry ----------------------------------------------------------------------
     def poses(self) -> dict[str, Pose]:
@@ -224,12 +224,12 @@ class World:
             self._poses = cached
 
     def _compute_poses(self) -> dict[str, Pose]:
-        self._poses = poses = poses_of(self.placements)
+        self._poses = poses = poses_of(self._placements)
         return poses
 
     def leaf_frame(self, module: str, leaf: int) -> tuple[np.ndarray, np.ndarray]:
         """Position of the leaf board (tip) and its rotation (z = the arm's direction)."""
-        return leaf_frame(self.poses()[module], LEVEL_GEOMETRY[self.placements[module].level], leaf)
+        return leaf_frame(self.poses()[module], LEVEL_GEOMETRY[self._placements[module].level], leaf)
 
     # --- sensors -----------------------------------------------------------------------
     def light(self, module: str) -> np.ndarray:
@@ -296,7 +296,7 @@ class World:
             self._rays = None
             self._index = {}
             self._up = np.zeros((0, 2, 3))
-            self._append(list(self.placements), before)
+            self._append(list(self._placements), before)
         self._appended = []
         self._full = False
         self._cache_version = self.version
@@ -308,15 +308,15 @@ class World:
         before was waiting for one of them as its mount."""
         posed = set(self._poses)
         for m in self._appended:
-            p = self.placements.get(m)
+            p = self._placements.get(m)
             if p is None or m in posed:
                 return False
-            if p.mount is not None and p.mount[0] in self.placements and p.mount[0] not in posed:
+            if p.mount is not None and p.mount[0] in self._placements and p.mount[0] not in posed:
                 return False
             posed.add(m)
         added = set(self._appended)
         return not any(
-            p.mount is not None and p.mount[0] in added for m, p in self.placements.items() if m not in added
+            p.mount is not None and p.mount[0] in added for m, p in self._placements.items() if m not in added
         )
 
     def _append(self, ids: list[str], before: shading.Rays | None = None) -> None:
@@ -330,9 +330,9 @@ class World:
         n = len(ids)
         for m in ids:
             if m not in self._poses:
-                self._poses[m] = self._pose_of(self.placements[m])
+                self._poses[m] = self._pose_of(self._placements[m])
         first_seg = 0 if self._rays is None else len(self._rays.tubes)
-        f = _frames_of(tuple(self.placements[m].level for m in ids))
+        f = _frames_of(tuple(self._placements[m].level for m in ids))
         origin = np.array([self._poses[m].origin for m in ids], dtype=float).reshape(n, 3)
         R = np.array([self._poses[m].R for m in ids], dtype=float).reshape(n, 3, 3)
         fork = origin + R[:, :, 2] * f.stem
@@ -366,9 +366,9 @@ class World:
 
     def _pose_of(self, p: Placement) -> Pose:
         """``p``'s pose on the poses known (its mount's first, when it has one here)."""
-        if p.mount is None or p.mount[0] not in self.placements:
+        if p.mount is None or p.mount[0] not in self._placements:
             return pose_of(p)
-        return pose_of(p, self._poses[p.mount[0]], self.placements[p.mount[0]].level)
+        return pose_of(p, self._poses[p.mount[0]], self._placements[p.mount[0]].level)
 
     def _move_sun(self) -> bool:
         """The light after the sun alone moved on (:func:`~vmcbraid.twin.shading.move_sun`);
