@@ -121,7 +121,7 @@ def test_a_twin_run_becomes_the_story_that_made_it(recorded: Path) -> None:
     assert sc.constants.sigma == 1 / 16 and sc.constants.R0 == 1.0 and sc.constants.V0 == 1.0
     assert 0.45 < sc.constants.wait_min < 0.55 and 1.45 < sc.constants.wait_max < 1.56
     assert [m.id for m in sc.modules] == ["RPN1", "RPN2"]
-    assert sc.modules[1].parents == ["RPN1-1"] and sc.modules[1].level == "L1"
+    assert sc.modules[1].parents == ("RPN1-1",) and sc.modules[1].level == "L1"
     by_action: dict[str, list] = {}
     for ev in sc.events:
         by_action.setdefault(ev.action, []).append(ev)

@@ -48,8 +48,10 @@ def test_a_growth_after_a_twin_grows_in_the_scenarios_own_room(name):
     finally:
         tw.close()
     after = grow(sc)
+    again = grow(sc)  # and a growth after a growth
     fresh = grow(load_builtin_scenario(name))
     assert [d.to_json() for d in after.decisions] == [d.to_json() for d in fresh.decisions]
+    assert [d.to_json() for d in again.decisions] == [d.to_json() for d in fresh.decisions]
     assert after.world.environment == fresh.world.environment
     assert dict(after.world.placements) == dict(fresh.world.placements)
     assert sc.environment == load_builtin_scenario(name).environment

@@ -82,11 +82,10 @@ def check_against(
         genome=genome,
         seed=seed,
         wiring="fast",
-        environment=cfg.scenario.environment.copy(),
         autogrow=autogrow_settings(cfg.scenario, cfg.budget),
     )
     if not cfg.events:
-        sc = replace(sc, events=[])
+        sc = replace(sc, events=())
     predicted = reenact(sc)
     recorded = view_of_recording(rec, str(run))
     gap = compare(recorded, view_of_reenactment(predicted, f"the twin with the evolved genome (seed {seed})"))

@@ -14,10 +14,11 @@ from __future__ import annotations
 
 import copy
 import itertools
+from collections.abc import Sequence
 from dataclasses import dataclass, field, replace
 
 from ..model import ConfigError
-from ..model.geometry import Placement
+from ..model.geometry import Placement, vec3
 from ..telemetry.schema import IterationRecord
 from ..twin.engine import Twin
 from ..twin.events import EVENTS
@@ -50,8 +51,8 @@ class Epoch:
 
     Attributes:
         start, end: run time (seconds).
-        placements: every module's placement then (copies).
-        environment: the room then (a copy; events applied).
+        placements: every module's placement then (values).
+        environment: the room then (a value; events applied).
         set_by_events: what events have set by then, so that the scenario's own value no longer
             holds: ``"ambient"``, and per lamp id the keys an event gave (``lamp.left`` ->
             ``{"position"}``); a lamp added by an event has all of them.
@@ -70,7 +71,7 @@ def story_epochs(sc: Scenario) -> list[Epoch]:
     Raises:
         ConfigError: an ``add_module`` at the suggested leaf: only a run knows where it went.
     """
-    world = World(sc.environment.copy(), sc.self_shading)
+    world = World(sc.environment, sc.self_shading)
     for d in sc.modules:
         world.place(_placement(d.id, d.level, d.parents, d.position, d.lean, d.lean_azimuth, d.turn))
     shim = _WorldOnly(world)
@@ -80,7 +81,7 @@ def story_epochs(sc: Scenario) -> list[Epoch]:
 
     def close(t: float) -> None:
         if t > t0 or not out:
-            out.append(Epoch(t0, t, copy.deepcopy(world.placements), world.environment.copy(), copy.deepcopy(set_by)))
+            out.append(Epoch(t0, t, dict(world.placements), world.environment, copy.deepcopy(set_by)))
 
     for ev in sc.events:
         if ev.action not in WORLD_CHANGES:
@@ -126,7 +127,7 @@ def story_epochs(sc: Scenario) -> list[Epoch]:
 def _placement(
     mid: str,
     level: str,
-    parents: list[str],
+    parents: Sequence[str],
     position: tuple[float, ...],
     lean: float,
     azimuth: float,
@@ -137,7 +138,7 @@ def _placement(
     if parents:
         pm, _, leaf = parents[0].rpartition("-")
         mount = (pm, int(leaf))
-    return Placement(mid, level, mount, tuple(position), lean, azimuth, turn)  # type: ignore[arg-type]
+    return Placement(mid, level, mount, vec3(position), lean, azimuth, turn)
 
 
 @dataclass(slots=True)

@@ -177,7 +177,7 @@ def _structure(world: World, levels: dict[str, str], parents: dict[str, list[str
 def predict(sc: Scenario, environment: Environment | None = None) -> Prediction:
     """The shares at the end of every labelled phase of ``sc`` (in ``environment`` if given),
     from steady states (see the module docstring)."""
-    env = (environment or sc.environment).copy()
+    env = environment or sc.environment
     world = World(env, sc.self_shading)
     levels: dict[str, str] = {}
     parents: dict[str, list[str]] = {}
@@ -277,7 +277,7 @@ def room_params(env: Environment) -> list[RoomParam]:
 def environment_of(env: Environment, params: Sequence[RoomParam], x: Sequence[float]) -> Environment:
     """``env`` with the values ``x`` of ``params``, rounded as a fitted file writes them (mm,
     four decimals of a direction and an intensity), so what is predicted is what is written."""
-    out = env.copy()
+    out = env
     vals = dict(zip((p.key for p in params), x))
     out = replace(out, ambient=round(max(vals.get("environment.ambient", out.ambient), 0.0), 4))
     for lid, lamp in list(out.lamps.items()):
@@ -307,7 +307,7 @@ edge on a photoresistor) is no description of a real one."""
 
 
 def _jittered(env: Environment, rng: np.random.Generator) -> Environment:
-    out = env.copy()
+    out = env
     for lamp in list(out.lamps.values()):
         az, el = _aim_angles(lamp.direction)
         length = float(np.linalg.norm(lamp.direction))

@@ -19,7 +19,6 @@ from typing import Any
 from ..model import Genome
 from ..twin.engine import Twin
 from ..twin.grow import autogrow_settings, twin_decisions
-from ..twin.world import Environment
 from .config import EvolveConfig
 from .objectives import evaluate_objectives, fitness
 from .problem import Problem, Room, aggregate, grow_in_room, spread
@@ -110,15 +109,6 @@ class GenomeCheck:
         }
 
 
-def _copy_env(env: Environment) -> Environment:
-    return Environment(
-        ambient=env.ambient,
-        lamps={k: replace(v) for k, v in env.lamps.items()},
-        shades={k: replace(v) for k, v in env.shades.items()},
-        sun=env.sun,
-    )
-
-
 def check_genomes(
     cfg: EvolveConfig, genomes: dict[str, Genome], seeds: list[int] | None = None, heldout: int | None = 0
 ) -> list[GenomeCheck]:
@@ -159,11 +149,11 @@ def _both_ways(
             seed=seed,
             wiring="fast",
             link=link,
-            environment=_copy_env(room.environment),
+            environment=room.environment,
             autogrow=autogrow_settings(cfg.scenario, cfg.budget),
         )
         if not cfg.events:
-            sc = replace(sc, events=[])
+            sc = replace(sc, events=())
         t = time.perf_counter()
         tw = Twin(sc)
         try:

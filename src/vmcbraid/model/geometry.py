@@ -29,6 +29,22 @@ Array = NDArray[np.float64]
 """Positions, directions and rotations in metres / unit vectors (float arrays)."""
 
 
+Vec3 = tuple[float, float, float]
+"""A point or a direction as three floats (metres, or a direction's components)."""
+
+
+def vec3(values: Sequence[float]) -> Vec3:
+    """``values`` as a :data:`Vec3`; raises ValueError unless there are exactly three."""
+    x, y, z = (float(v) for v in values)
+    return (x, y, z)
+
+
+def vec2(values: Sequence[float]) -> tuple[float, float]:
+    """``values`` as two floats (a shade's size); raises ValueError unless there are exactly two."""
+    w, h = (float(v) for v in values)
+    return (w, h)
+
+
 @dataclass(frozen=True, slots=True)
 class LevelGeometry:
     """Shape of one module level (from the paper's description of the braided modules).

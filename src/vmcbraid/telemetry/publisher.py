@@ -14,7 +14,10 @@ class Publisher(Protocol):
         dropped: messages dropped so far (queue full, no station, ...).
     """
 
-    dropped: int
+    @property
+    def dropped(self) -> int:
+        """Messages dropped so far (read-only to a caller; the publisher counts them)."""
+        ...
 
     def publish(self, record: IterationRecord) -> None: ...
 

@@ -41,7 +41,11 @@ class Backend(Protocol):
     name: str
     can: frozenset[str]
     virtual: bool
-    clock: Clock
+
+    @property
+    def clock(self) -> Clock:
+        """The run's time (read-only: a back end keeps its own clock)."""
+        ...
 
     def start(self, module: str, make_node: NodeFactory) -> Node:
         """Boot ``module``'s node (a new module, or one resuming after a crash)."""

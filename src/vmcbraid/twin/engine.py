@@ -614,7 +614,7 @@ class Twin:
             return
         level = policy.child_level(self.modules[LeafPort.parse(port).module].level, ag.max_level)
         mid = policy.next_id(self.modules, self._event_ids)
-        self._add(ModuleDecl(mid, level, [port]))
+        self._add(ModuleDecl(mid, level, (port,)))
         self._start(mid)
         self.watch.grew(now)
         self._structure_changed()

@@ -87,8 +87,3 @@ class Environment:
     def without_shade(self, shade_id: str) -> Environment:
         """This environment without the shade ``shade_id``."""
         return replace(self, shades={k: v for k, v in self.shades.items() if k != shade_id})
-
-    def copy(self) -> Environment:
-        """The environment itself: a value is never changed, so it needs no copy (kept for
-        callers that copied environments before they were values)."""
-        return self

@@ -16,6 +16,7 @@ from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field, replace
 from typing import Any, Protocol
 
+from ..model.geometry import vec3
 from .environment import Lamp, Shade
 from .values import frozen
 from .world import World
@@ -136,7 +137,7 @@ def _ambient(tw: EventTarget, ev: Event) -> dict[str, Any]:
 def _lamp(tw: EventTarget, ev: Event) -> dict[str, Any]:
     p = ev.params
     env = tw.world.environment
-    lamp = env.lamps.get(p["id"]) or Lamp(p["id"], tuple(p["position"]))  # type: ignore[arg-type]
+    lamp = env.lamps.get(p["id"]) or Lamp(p["id"], vec3(p["position"]))
     tw.world.environment = env.with_lamp(
         replace(lamp, **_changes(p, ("position", "direction", "intensity", "beam_width", "on")))
     )
@@ -151,7 +152,7 @@ def _remove_lamp(tw: EventTarget, ev: Event) -> dict[str, Any]:
 def _shade(tw: EventTarget, ev: Event) -> dict[str, Any]:
     p = ev.params
     env = tw.world.environment
-    shade = env.shades.get(p["id"]) or Shade(p["id"], tuple(p["center"]))  # type: ignore[arg-type]
+    shade = env.shades.get(p["id"]) or Shade(p["id"], vec3(p["center"]))
     tw.world.environment = env.with_shade(replace(shade, **_changes(p, ("center", "normal", "size", "opacity"))))
     return {}
 

@@ -271,6 +271,7 @@ class SteadyStateRequest:
         """The steady state: R at every free leaf, and (through the links) its snapshots."""
         if self.plan is None:
             return SolvedSteadyState(self.solver(self.structure, self.genome, self.constants))
+        assert self.tilt is not None and self.light is not None, "a request with a plan has tilt and light"
         st = forest_link_state(
             self.plan,
             self.tilt,
@@ -721,7 +722,7 @@ class GrowthRun:
             port = LeafPort.parse(suggested.port)
             level = policy.child_level(levels[port.module], ag.max_level)
             mid = policy.next_id(structure, self._reserved_ids)
-            _place(world, structure, levels, ModuleDecl(mid, level, [suggested.port]))
+            _place(world, structure, levels, ModuleDecl(mid, level, (suggested.port,)))
             structure.attach(mid, port)
             out.decisions.append(
                 Decision(mid, level, suggested.port, now, "autogrow", suggested.share, best.port, best.share)
@@ -754,8 +755,8 @@ class GrowthRun:
         decl = ModuleDecl(
             p["id"],
             p["level"],
-            parents,
-            tuple(p.get("position", (0.0, 0.0, 0.0))),  # type: ignore[arg-type]
+            tuple(parents),
+            tuple(p.get("position", (0.0, 0.0, 0.0))),
             p.get("lean", 0.0),
             p.get("lean_azimuth", 180.0),
             p.get("turn", 0.0),

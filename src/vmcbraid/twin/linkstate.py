@@ -161,7 +161,7 @@ def link_state(
 
 
 try:  # the ufunc behind np.clip, without its Python wrapper
-    from numpy._core.umath import clip as _clip
+    from numpy._core.umath import clip as _clip  # type: ignore[attr-defined]  # numpy's stubs omit the ufunc
 except ImportError:  # numpy 1.x
     from numpy.core.umath import clip as _clip  # type: ignore[no-redef]
 

@@ -22,6 +22,7 @@ from __future__ import annotations
 
 from collections.abc import Collection, Iterable, Mapping, Sequence
 from dataclasses import replace
+from typing import Protocol
 
 from ..model import ConfigError, Structure
 from ..model.advisor import LeafRank
@@ -44,7 +45,16 @@ def event_ids(events: Iterable[Event]) -> frozenset[str]:
     return frozenset(e.params["id"] for e in events if e.action == "add_module")
 
 
-def next_id(taken: Collection[str], reserved: Collection[str] = ()) -> str:
+class Taken(Protocol):
+    """What :func:`next_id` needs of the modules there are: how many, and whether an id is one of
+    them (a :class:`~vmcbraid.model.Structure`, a dict by id, a set of ids)."""
+
+    def __len__(self) -> int: ...
+
+    def __contains__(self, item: object, /) -> bool: ...
+
+
+def next_id(taken: Taken, reserved: Collection[str] = ()) -> str:
     """The next free ``RPNn`` for auto-grow: from ``len(taken) + 1`` on, the first id that
     is neither in ``taken`` (the modules there are) nor ``reserved`` (:func:`event_ids`)."""
     n = len(taken) + 1

@@ -253,8 +253,8 @@ def parse_scenario(text: str, source: str = "scenario", base_dir: str | os.PathL
         sensors,
         env,
         self_shading,
-        modules,
-        events,
+        tuple(modules),
+        tuple(events),
         autogrow,
         source,
         text,
@@ -497,7 +497,7 @@ def _modules(root: Table) -> list[ModuleDecl]:
         mid = _module_id(t, "id")
         level = t.choice("level", LEVELS, "L0")
         parents = _parents(t, "parent", allow_suggested=False)
-        out.append(ModuleDecl(mid, level, parents, **_placement_keys(t)))
+        out.append(ModuleDecl(mid, level, tuple(parents), **_placement_keys(t)))
     return out
 
 
@@ -589,9 +589,9 @@ def _check_story(sc: Scenario) -> tuple[frozenset[str], tuple[str, ...]]:
         except StructureError as exc:
             raise sc.error(exc.message, f"module[{i}].id") from None
     for i, m in enumerate(sc.modules):
-        for p in m.parents:
+        for parent in m.parents:
             try:
-                st.attach(m.id, p)
+                st.attach(m.id, parent)
             except StructureError as exc:
                 raise sc.error(exc.message, f"module[{i}].parent") from None
     if not sc.modules:

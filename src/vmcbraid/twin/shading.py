@@ -27,7 +27,7 @@ from ..model.geometry import shade_axes
 from .environment import Environment, Shade
 
 try:  # the ufunc behind np.clip, without its Python wrapper (a plant's arrays are small: calls cost)
-    from numpy._core.umath import clip
+    from numpy._core.umath import clip  # type: ignore[attr-defined]  # numpy's stubs omit the ufunc
 except ImportError:  # numpy 1.x
     from numpy.core.umath import clip  # type: ignore[no-redef]
 
@@ -116,12 +116,12 @@ def _sky_directions() -> tuple[np.ndarray, np.ndarray]:
     """Directions of the ambient light and their weights (ceiling brighter than floor)."""
     dirs = []
     weights = []
-    for elev, n, w in ((90.0, 1, 1.0), (50.0, 6, 1.0), (15.0, 8, 0.8), (-30.0, 6, 0.25)):
+    for elev, n, weight in ((90.0, 1, 1.0), (50.0, 6, 1.0), (15.0, 8, 0.8), (-30.0, 6, 0.25)):
         for k in range(n):
             az = math.radians(360.0 * k / n + (30.0 if elev == 50.0 else 0.0))
             e = math.radians(elev)
             dirs.append((math.cos(e) * math.cos(az), math.cos(e) * math.sin(az), math.sin(e)))
-            weights.append(w)
+            weights.append(weight)
     d = np.array(dirs)
     w = np.array(weights)
     # normalise: a photoresistor facing straight up in the open sees exactly `ambient`

@@ -192,10 +192,12 @@ class World:
         """Tilt, bend or turn a module (its children follow); the angles not given stay.
         Returns its new placement."""
         p = self._placements[module]
-        changes = {
-            k: float(v) for k, v in (("lean", lean), ("lean_azimuth", lean_azimuth), ("turn", turn)) if v is not None
-        }
-        moved = replace(p, **changes)
+        moved = replace(
+            p,
+            lean=p.lean if lean is None else float(lean),
+            lean_azimuth=p.lean_azimuth if lean_azimuth is None else float(lean_azimuth),
+            turn=p.turn if turn is None else float(turn),
+        )
         self._placements[module] = moved
         self._changed()
         return moved

@@ -29,13 +29,13 @@ import json
 import os
 import threading
 from bisect import bisect_right
-from dataclasses import asdict, dataclass, replace
+from dataclasses import asdict, dataclass
 from pathlib import Path
 from typing import IO, Any
 
 from ..files import read_text
 from ..model import ConfigError
-from ..model.geometry import LEVEL_GEOMETRY, Placement, Pose, poses_of
+from ..model.geometry import LEVEL_GEOMETRY, Placement, Pose, poses_of, vec2, vec3
 from ..model.reader import read_json_lines
 from .sun import Sun
 from .world import Environment, Lamp, Shade, World
@@ -63,11 +63,11 @@ class WorldState:
         env = world.environment
         return cls(
             time=float(time),
-            placements=tuple(replace(p) for p in world.placements.values()),
+            placements=tuple(world.placements.values()),
             ambient=env.ambient,
             self_shading=world.self_shading,
-            lamps=tuple(replace(lp) for lp in env.lamps.values()),
-            shades=tuple(replace(sh) for sh in env.shades.values()),
+            lamps=tuple(env.lamps.values()),
+            shades=tuple(env.shades.values()),
             sun=env.sun,
         )
 
@@ -75,14 +75,14 @@ class WorldState:
         """A world with this state (its sun at ``time``, default this state's time)."""
         env = Environment(
             self.ambient,
-            {lp.id: replace(lp) for lp in self.lamps},
-            {sh.id: replace(sh) for sh in self.shades},
+            {lp.id: lp for lp in self.lamps},
+            {sh.id: sh for sh in self.shades},
             self.sun,
         )
         t = self.time if time is None else float(time)
         w = World(env, self.self_shading, clock=lambda: t)
         for p in self.placements:
-            w.place(replace(p))
+            w.place(p)
         return w
 
     def poses(self) -> dict[str, Pose]:
@@ -131,7 +131,7 @@ class WorldState:
                     str(m["id"]),
                     str(m["level"]),
                     (str(mount[0]), int(mount[1])) if mount else None,
-                    tuple(float(x) for x in m.get("position", (0, 0, 0))),  # type: ignore[arg-type]
+                    vec3(m.get("position", (0, 0, 0))),
                     float(m.get("lean", 0.0)),
                     float(m.get("lean_azimuth", 180.0)),
                     float(m.get("turn", 0.0)),
@@ -140,10 +140,10 @@ class WorldState:
         lamps = tuple(
             Lamp(
                 str(x["id"]),
-                tuple(map(float, x["position"])),
-                float(x.get("intensity", 1.0)),  # type: ignore[arg-type]
-                tuple(map(float, x.get("direction", (0, 0, -1)))),
-                float(x.get("beam_width", 90.0)),  # type: ignore[arg-type]
+                vec3(x["position"]),
+                float(x.get("intensity", 1.0)),
+                vec3(x.get("direction", (0, 0, -1))),
+                float(x.get("beam_width", 90.0)),
                 bool(x.get("on", True)),
             )
             for x in d.get("lamps", [])
@@ -151,11 +151,11 @@ class WorldState:
         shades = tuple(
             Shade(
                 str(x["id"]),
-                tuple(map(float, x["center"])),
-                tuple(map(float, x.get("normal", (1, 0, 0)))),  # type: ignore[arg-type]
-                tuple(map(float, x.get("size", (1, 1)))),
+                vec3(x["center"]),
+                vec3(x.get("normal", (1, 0, 0))),
+                vec2(x.get("size", (1, 1))),
                 float(x.get("opacity", 1.0)),
-            )  # type: ignore[arg-type]
+            )
             for x in d.get("shades", [])
         )
         s = d.get("sun")
