@@ -288,6 +288,10 @@ def test_a_batch_is_sent_as_few_tasks_and_gives_the_same_values_everywhere(tmp_p
     assert tuple(g for p in parts for g in p.genomes) == genomes and all(p.rooms == batch.rooms for p in parts)
     assert len(batch.split(50)) == 9
     want = [(e.fitness, e.per_room, e.ports) for e in evaluate_batch(problem, batch)]
+    # the batch's growths are stepped together, sharing their rooms' worlds: each genome as it grows alone
+    alone = [evaluate(problem, g, batch.rooms, batch.generation) for g in genomes]
+    assert want == [(e.fitness, e.per_room, e.ports) for e in alone]
+    assert len({tuple(e.ports) for e in alone}) > 1 and all(e.error is None for e in alone)
     pool = CountingPool(problem, 2)
     try:
         got_pool = [(e.fitness, e.per_room, e.ports) for e in pool.map(batch)]

@@ -525,3 +525,33 @@ def test_world_light_with_the_sun_at_several_times_is_the_light_at_each():
     assert got is not None and len(got[1]) == 2 and np.array_equal(got[1][0], night)
     dark = World(sc.environment, sc.self_shading, clock=lambda: 0.0)
     assert dark.leaf_values_with_sun_at([0.0]) is None  # no module
+
+
+def test_growths_stepped_together_sharing_their_worlds_are_each_growths_own():
+    """A population grown at once (grow_together): the growths of one room share the world
+    each history makes (SharedWorlds) and every growth is the one grow() gives alone — the
+    same decisions, times, steps, stability estimates and end light — and a world kept for
+    one is never changed by another's growth."""
+    from vmcbraid.twin.grow import GrowthRun, SharedWorlds, grow_together
+
+    sc = load_scenario(SCENARIOS / "autogrow.toml")  # its lamp moves at 1800 s: a world event, shared too
+    paper = Genome.PAPER
+    genomes = [paper, Genome(**{**paper.to_dict(), "beta": 1.5}), paper, Genome(**{**paper.to_dict(), "rho_c": 0.3})]
+    shared = SharedWorlds()
+    runs = [GrowthRun(sc, g, max_modules=6, stability_seed=3, worlds=shared) for g in genomes]
+    together = grow_together(runs)
+    alone = [grow(sc, g, max_modules=6, stability_seed=3) for g in genomes]
+    for a, b in zip(together, alone):
+        assert not isinstance(a, Exception)
+        assert [d.to_json() for d in a.decisions] == [d.to_json() for d in b.decisions]
+        assert (a.steps, a.stability, a.time) == (b.steps, b.stability, b.time)
+        assert a.structure.to_toml() == b.structure.to_toml()
+        ia, la, ta = a.world.leaf_values()
+        ib, lb, tb = b.world.leaf_values()
+        assert ia == ib and np.array_equal(la, lb) and np.array_equal(ta, tb)
+    assert together[0].world is together[2].world  # the same history: one world
+    assert together[0].ports != together[1].ports  # the genome decides: worlds of their own
+    placed = sum(len(g.decisions) for g in alone) + 2 * len(genomes)  # a world per module and per lamp move, alone
+    assert 0 < shared.kept < placed
+    with pytest.raises(ValueError, match="same room"):
+        GrowthRun(sc, max_modules=6, environment=dataclasses.replace(sc.environment, ambient=0.1), worlds=shared)

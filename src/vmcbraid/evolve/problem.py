@@ -21,14 +21,14 @@ import itertools
 import math
 import statistics
 import traceback
-from collections.abc import Mapping, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field, replace
 from typing import Any
 
 import numpy as np
 
 from ..model import Genome, Structure
-from ..twin.grow import Growth, grow, steady_state
+from ..twin.grow import Growth, GrowthRun, SharedWorlds, grow_together, steady_state
 from ..twin.scenario import Scenario
 from ..twin.world import Environment
 from .config import EvolveConfig, Range, RoomDistribution
@@ -261,11 +261,28 @@ def grow_in_room(
     seed: Sequence[int] | None = None,
     stability_seed: Sequence[int] | int = 0,
 ) -> Growth:
-    """Grow ``genome`` in ``room`` with the fast evaluator: the one place where evolve calls it."""
+    """Grow ``genome`` in ``room`` with the fast evaluator (:func:`evaluate_batch` grows many
+    at once with :func:`growth_in_room`)."""
+    return growth_in_room(problem, genome, room, seed=seed, stability_seed=stability_seed).run()
+
+
+def growth_in_room(
+    problem: Problem,
+    genome: Genome,
+    room: Room,
+    *,
+    seed: Sequence[int] | None = None,
+    stability_seed: Sequence[int] | int = 0,
+    worlds: SharedWorlds | None = None,
+) -> GrowthRun:
+    """The growth of ``genome`` in ``room``, not yet run: the one place where evolve calls
+    the twin's fast evaluator. ``worlds``: shared by the growths of one room.
+
+    Raises ConfigError: an event the evaluator cannot apply."""
     sc = problem.scenario
     if room.link_noise is not None:
         sc = replace(sc, link=replace(sc.link, noise=room.link_noise))
-    return grow(
+    return GrowthRun(
         sc,
         genome,
         max_modules=problem.budget,
@@ -274,6 +291,7 @@ def grow_in_room(
         noise=problem.noise,
         seed=seed,  # type: ignore[arg-type]
         stability_seed=stability_seed,
+        worlds=worlds,
     )
 
 
@@ -282,12 +300,20 @@ def final_free_leaf_R(structure: Structure, genome: Genome, problem: Problem) ->
     return steady_state(structure, genome, problem.scenario.constants)
 
 
+Grown = Callable[[int, int], Growth]
+"""The growth of an evaluation's genome in its room ``k``, repeat ``rep`` (raises what the growth raised)."""
+
+
 def evaluate(
-    problem: Problem, values: Mapping[str, float], rooms: Sequence[Room] | None = None, generation: int = 0
+    problem: Problem,
+    values: Mapping[str, float],
+    rooms: Sequence[Room] | None = None,
+    generation: int = 0,
+    grown: Grown | None = None,
 ) -> Evaluation:
     """Grow and score one genome in each room (default: the training rooms of
     ``generation``). Never raises: a failure is an :class:`Evaluation` with the worst fitness
-    and the reason."""
+    and the reason. ``grown``: the growths, grown already (by :func:`evaluate_batch`)."""
     if rooms is None:
         rooms = problem.training_rooms(generation)
     try:
@@ -303,12 +329,16 @@ def evaluate(
             fits, shapes = [], []
             vsum = dict.fromkeys(names, 0.0)
             for rep in range(problem.repeats):
-                g = grow_in_room(
-                    problem,
-                    genome,
-                    room,
-                    seed=_noise_seed(problem.seed, generation, k, rep),
-                    stability_seed=[problem.seed, k, rep],
+                g = (
+                    grown(k, rep)
+                    if grown is not None
+                    else grow_in_room(
+                        problem,
+                        genome,
+                        room,
+                        seed=_noise_seed(problem.seed, generation, k, rep),
+                        stability_seed=_stability_seed(problem.seed, k, rep),
+                    )
                 )
                 if k == 0 and rep == 0:
                     ports = g.ports
@@ -344,14 +374,62 @@ def evaluate(
 
 def evaluate_batch(problem: Problem, batch: Batch) -> list[Evaluation]:
     """Every genome of ``batch`` in every room of it, in order: the one evaluator call per
-    task (a batched evaluator grows them together here)."""
-    return [evaluate(problem, v, batch.rooms, batch.generation) for v in batch.genomes]
+    task. The growths of all genomes, rooms and repeats are stepped side by side
+    (:func:`~vmcbraid.twin.grow.grow_together`), those of one room sharing their worlds while
+    they braid the same modules (:class:`~vmcbraid.twin.grow.SharedWorlds`) and the snapshots'
+    numbers (one stream per room and repeat); each genome is then scored as :func:`evaluate`
+    scores it alone, with the same results."""
+    rooms, gen = batch.rooms, batch.generation
+    shared = [SharedWorlds() for _ in rooms]
+    runs: list[GrowthRun] = []
+    where: list[dict[tuple[int, int], int | Exception]] = []
+    for values in batch.genomes:
+        mine: dict[tuple[int, int], int | Exception] = {}
+        try:
+            genome = problem.genome(values)
+        except Exception:
+            genome = None  # evaluate() reports it
+        for k, room in enumerate(rooms):
+            for rep in range(problem.repeats if genome is not None else 0):
+                try:
+                    run = growth_in_room(
+                        problem,
+                        genome,  # type: ignore[arg-type]
+                        room,
+                        seed=_noise_seed(problem.seed, gen, k, rep),
+                        stability_seed=_stability_seed(problem.seed, k, rep),
+                        worlds=shared[k],
+                    )
+                except Exception as exc:  # raised again where evaluate() asks for the growth
+                    mine[k, rep] = exc
+                else:
+                    mine[k, rep] = len(runs)
+                    runs.append(run)
+        where.append(mine)
+    growths = grow_together(runs)
+
+    def grown_from(mine: dict[tuple[int, int], int | Exception]) -> Grown:
+        def grown(k: int, rep: int) -> Growth:
+            at = mine[k, rep]
+            g = at if isinstance(at, Exception) else growths[at]
+            if isinstance(g, Exception):
+                raise g
+            return g
+
+        return grown
+
+    return [evaluate(problem, v, rooms, gen, grown_from(mine)) for v, mine in zip(batch.genomes, where)]
 
 
 def _extra(values: Mapping[str, float], searched: tuple[str, ...]) -> dict[str, float]:
     if len(values) == len(searched):
         return {}
     return {k: float(v) for k, v in values.items() if k in Genome.KEYS}
+
+
+def _stability_seed(seed: int, room: int, repeat: int) -> list[int]:
+    # the growth clock's snapshots: the same for every candidate and generation in a room
+    return [seed, room, repeat]
 
 
 def _noise_seed(seed: int, generation: int, room: int, repeat: int) -> list[int]:

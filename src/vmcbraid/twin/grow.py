@@ -403,6 +403,7 @@ class GrowthRun:
         stability_samples: int = 128,
         stability_seed: int | Sequence[int] = 0,
         follow: Sequence[str] | None = None,
+        worlds: SharedWorlds | None = None,
     ) -> None:
         sc = self.scenario = scenario if genome is None else replace(scenario, genome=genome)
         ag = autogrow_settings(sc, max_modules)
@@ -412,12 +413,18 @@ class GrowthRun:
         env = (sc.environment if environment is None else environment).copy()
         # the world's clock is the growth clock's time: the sun (if any) stands where it stands then
         self._now = 0.0
-        self.world = World(env, sc.self_shading, clock=(lambda: self._now) if env.sun is not None else None)
         self._sun_step = env.sun.step() if env.sun is not None else math.inf
         self.structure = Structure()
         self.levels: dict[str, str] = {}
+        # growths in one room share their world while they place the same modules (not under a sun: its clock is the run's)
+        self._worlds = worlds.joined(env, sc) if worlds is not None and env.sun is None else None
+        self._world_key: tuple[Any, ...] = ("start",)
+        start = self._worlds.get(self._world_key) if self._worlds is not None else None
+        self.world = start or World(env, sc.self_shading, clock=(lambda: self._now) if env.sun is not None else None)
         for decl in sc.modules:
-            _place(self.world, self.structure, self.levels, decl)
+            _place(self.world if start is None else None, self.structure, self.levels, decl)
+        if self._worlds is not None and start is None:
+            self._worlds.put(self._world_key, self.world)
         for decl in sc.modules:
             for p in decl.parents:
                 self.structure.attach(decl.id, p)
@@ -451,6 +458,65 @@ class GrowthRun:
         self._steps = self._story()
         self.pending: SteadyStateRequest | None = None
         self._go(None)
+
+    # --- the world, shared with growths that placed the same modules -----------------------
+    def _set_world(self, world: World) -> None:
+        self.world = self._plant.world = self.growth.world = world
+
+    def _change_world(self, key: tuple[Any, ...], change: Callable[[World], None]) -> None:
+        """Change the world by ``change`` (``key`` names the change): in a world of its own,
+        or — shared — into the world that a growth with the same history made already, or
+        into a copy changed here and kept for the others."""
+        if self._worlds is None:
+            change(self.world)
+            return
+        key = (*self._world_key, key)
+        world = self._worlds.get(key)
+        if world is None:
+            world = self.world.copy()
+            change(world)
+            self._worlds.put(key, world)
+        self._set_world(world)
+        self._world_key = key
+
+    def _braid(self, decl: ModuleDecl) -> None:
+        """Add ``decl``'s module to the structure and place it in the world (not yet plugged in)."""
+        self.structure.add_module(decl.id, decl.level)
+        self.levels[decl.id] = decl.level
+        placement = _placement(decl)
+        self._change_world(
+            (
+                "place",
+                decl.id,
+                decl.level,
+                placement.mount,
+                tuple(decl.position),
+                decl.lean,
+                decl.lean_azimuth,
+                decl.turn,
+            ),
+            lambda w: w.place(placement),
+        )
+
+    def _event(self, ev: Event) -> None:
+        """Apply a timed event (not ``add_module``): a world event to the (shared) world, the
+        others to the structure (the world of its own from a removal on)."""
+        if self._worlds is not None and ev.action in WORLD_ACTIONS:
+            before = self.world
+
+            def change(world: World) -> None:
+                self._plant.world = world
+                try:
+                    EVENTS[ev.action].run(self._plant, ev)  # type: ignore[arg-type]
+                finally:
+                    self._plant.world = before
+
+            self._change_world(("event", ev.index), change)
+            return
+        if self._worlds is not None and ev.action not in ("unplug", "replug"):  # it changes the world its own way
+            self._set_world(self.world.copy())
+            self._worlds = None
+        EVENTS[ev.action].run(self._plant, ev)  # type: ignore[arg-type]
 
     # --- driving the run -----------------------------------------------------------------------
     @property
@@ -660,13 +726,7 @@ class GrowthRun:
     def _story(self) -> Steps[None]:
         """The growth from the start to its end, asking for each steady state on the way."""
         sc, ag, out, checks = self.scenario, self.autogrow, self.growth, self._checks
-        structure, levels, world, pending, forced = (
-            self.structure,
-            self.levels,
-            self.world,
-            self._pending_events,
-            self._forced,
-        )
+        structure, levels, pending, forced = (self.structure, self.levels, self._pending_events, self._forced)
         end = sc.duration
         current = self._candidates((yield from self._rank()))
         suggested = current[0] if current else None
@@ -697,7 +757,7 @@ class GrowthRun:
                         yield from self._add_module_event(ev, self._reserved())
                     else:
                         try:
-                            EVENTS[ev.action].run(self._plant, ev)  # type: ignore[arg-type]
+                            self._event(ev)
                         except ConfigError as exc:
                             raise sc.error(f"at {ev.at:g} s: {exc.message}", exc.key, ev.index) from None
                     new = self._candidates((yield from self._rank(self._can_still_grow())))
@@ -721,7 +781,7 @@ class GrowthRun:
             port = LeafPort.parse(suggested.port)
             level = policy.child_level(levels[port.module], ag.max_level)
             mid = policy.next_id(structure, self._reserved_ids)
-            _place(world, structure, levels, ModuleDecl(mid, level, [suggested.port]))
+            self._braid(ModuleDecl(mid, level, [suggested.port]))
             structure.attach(mid, port)
             out.decisions.append(
                 Decision(mid, level, suggested.port, now, "autogrow", suggested.share, best.port, best.share)
@@ -731,7 +791,7 @@ class GrowthRun:
             checks.establish(now, self._survival(suggested, current))
         out.time = end
         self._advance(end)  # the world as it is at the end (where the sun stands then)
-        _fill_sensors(world, structure)
+        _fill_sensors(self.world, structure)  # (the world may be one shared with other growths: see SharedWorlds)
 
     def _add_module_event(self, ev: Event, reserved: frozenset[str]) -> Steps[None]:
         """An ``add_module`` event: the module braided on where it says (or at the suggested
@@ -761,7 +821,7 @@ class GrowthRun:
             p.get("turn", 0.0),
         )
         try:
-            _place(self.world, structure, self.levels, decl)
+            self._braid(decl)
             for port in parents:
                 structure.attach(decl.id, port)
         except ConfigError as exc:
@@ -838,6 +898,46 @@ def grow(
     ).run()
 
 
+def solve_together(requests: Sequence[SteadyStateRequest]) -> list[SolvedSteadyState | Exception]:
+    """The answers to ``requests`` (of different runs), in order; a request that cannot be
+    solved gets its error in its place."""
+    out: list[SolvedSteadyState | Exception] = []
+    for r in requests:
+        try:
+            out.append(r.solve())
+        except Exception as exc:  # the run's own failure, for its caller
+            out.append(exc)
+    return out
+
+
+def grow_together(runs: Sequence[GrowthRun]) -> list[Growth | Exception]:
+    """Run ``runs`` side by side to their ends: at each round every unfinished run's pending
+    steady state is solved together (:func:`solve_together`) and answered. Returns each run's
+    growth, or the error that ended it (the same as its own :meth:`GrowthRun.run` raises).
+    Runs of one room given one :class:`SharedWorlds` share their worlds while their histories
+    are the same."""
+    out: list[Growth | Exception | None] = [r.growth if r.done else None for r in runs]
+    active = [i for i, r in enumerate(runs) if not r.done]
+    while active:
+        answers = solve_together([runs[i].pending for i in active])  # type: ignore[misc]
+        still = []
+        for i, a in zip(active, answers):
+            if isinstance(a, Exception):
+                out[i] = a
+                continue
+            try:
+                runs[i].answer(a)
+            except Exception as exc:  # the run's own failure, for its caller
+                out[i] = exc
+                continue
+            if runs[i].done:
+                out[i] = runs[i].growth
+            else:
+                still.append(i)
+        active = still
+    return out  # type: ignore[return-value]
+
+
 _port_key = lru_cache(maxsize=4096)(natural_key)
 """The ranking's order of port names, cached (a growth ranks the same names at every step)."""
 
@@ -885,14 +985,57 @@ def _seed_words(seed: int | Sequence[int] | None) -> list[int]:
     return [int(x) for x in seed]
 
 
-def _place(world: World, structure: Structure, levels: dict[str, str], decl: ModuleDecl) -> None:
+def _place(world: World | None, structure: Structure, levels: dict[str, str], decl: ModuleDecl) -> None:
+    """Add ``decl``'s module to the structure and (unless None) place it in ``world``."""
     structure.add_module(decl.id, decl.level)
     levels[decl.id] = decl.level
+    if world is not None:
+        world.place(_placement(decl))
+
+
+def _placement(decl: ModuleDecl) -> Placement:
     mount = None
     if decl.parents:
         first = LeafPort.parse(decl.parents[0])
         mount = (first.module, first.leaf)
-    world.place(Placement(decl.id, decl.level, mount, decl.position, decl.lean, decl.lean_azimuth, decl.turn))
+    return Placement(decl.id, decl.level, mount, decl.position, decl.lean, decl.lean_azimuth, decl.turn)
+
+
+class SharedWorlds:
+    """The worlds of growths in one room, shared while their histories are the same.
+
+    Growths of a population in one room braid the same first modules more often than not:
+    their worlds are then the same, and so is their light. Runs given one ``SharedWorlds``
+    (:class:`GrowthRun`'s ``worlds``) keep each world they make under the history that made it
+    (the modules placed and the world events applied, in order); a run whose history is one
+    seen before takes that world instead of computing it again, and a run that goes its own
+    way continues in a copy. A world once kept is never changed, so every growth sees the
+    world it would have had alone. Not under a sun (the sun stands where the run's own clock
+    says). ``kept``: how many worlds it holds.
+    """
+
+    def __init__(self) -> None:
+        self._worlds: dict[tuple[Any, ...], World] = {}
+        self._room: tuple[Environment, bool, tuple[ModuleDecl, ...]] | None = None
+
+    @property
+    def kept(self) -> int:
+        return len(self._worlds)
+
+    def joined(self, environment: Environment, scenario: Scenario) -> SharedWorlds:
+        """This, for a growth of ``scenario`` in ``environment`` (the room every growth given it must share)."""
+        room = (environment, scenario.self_shading, tuple(scenario.modules))
+        if self._room is None:
+            self._room = room
+        elif self._room != room:
+            raise ValueError("growths that share worlds must grow the same modules in the same room")
+        return self
+
+    def get(self, key: tuple[Any, ...]) -> World | None:
+        return self._worlds.get(key)
+
+    def put(self, key: tuple[Any, ...], world: World) -> None:
+        self._worlds[key] = world
 
 
 def _fill_sensors(world: World, structure: Structure) -> None:

@@ -121,18 +121,44 @@ def link_steady_state(
     return None if st is None else st.free_leaf_R()
 
 
-@lru_cache(maxsize=16)
+@lru_cache(maxsize=8)
+def _reading_grid(noise: float, quantisation: float) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """The grid of :func:`_reading_table` (the same for every β): ``x``, ``u``, and per grid
+    point the readings ``r`` it may give with their weights ``w`` (the sums of
+    :func:`expected_readings` are ``(f(r) · w).sum(-1)``), read-only."""
+    u = np.linspace(math.log(noise), math.log(1.0 + noise), 1201)
+    x = np.unique(np.clip(np.concatenate([np.exp(u) - noise, np.linspace(1.0 - 12.0 * noise, 1.0, 193)]), 0.0, 1.0))
+    q = quantisation
+    if q <= 0.0:
+        r = np.clip(x[..., None] + noise * _GH_Z, 0.0, 1.0)
+        w = _GH_W
+    else:  # expected_readings' own sums, kept for every β
+        m = math.ceil(7.0 * noise / q) + 1
+        k = np.round(x / q)[..., None] + np.arange(-m - 1, m + 1)
+        edges = _cdf(((k + 0.5) * q - x[..., None]) / noise)
+        w = np.diff(edges, axis=-1)
+        total = w.sum(axis=-1, keepdims=True)
+        w = w / np.where(total > 0.0, total, 1.0)
+        r = np.clip(k[..., 1:] * q, 0.0, 1.0)
+    out = (x, np.log(x + noise), r, w)
+    for a in out:
+        a.flags.writeable = False
+    return out
+
+
+@lru_cache(maxsize=256)
 def _reading_table(
     noise: float, quantisation: float, beta: float
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     """``E[reading]`` and ``log E[reading^β]`` on a grid of carried values ``x``, for
     interpolation: the grid is uniform in ``u = log(x + noise)`` (fine where the clamp at 0
     bends the readings, logarithmic above) plus fine points within 12 noise widths of 1.
-    Returns ``x``, ``u``, the means and the logarithms of the vessels."""
-    u = np.linspace(math.log(noise), math.log(1.0 + noise), 1201)
-    x = np.unique(np.clip(np.concatenate([np.exp(u) - noise, np.linspace(1.0 - 12.0 * noise, 1.0, 193)]), 0.0, 1.0))
-    mean, vessel = expected_readings(x, noise, quantisation, [lambda r: r, lambda r: vessel_target(beta, r)])
-    return x, np.log(x + noise), mean, np.log(np.maximum(vessel, 1e-300))
+    Returns ``x``, ``u``, the means and the logarithms of the vessels. The grid and the
+    readings' probabilities are computed once per noise and quantisation (a population's
+    genomes differ in β: each new β costs only its powers)."""
+    x, u, r, w = _reading_grid(noise, quantisation)
+    mean, vessel = ((r * w).sum(axis=-1), (vessel_target(beta, r) * w).sum(axis=-1))
+    return x, u, mean, np.log(np.maximum(vessel, 1e-300))
 
 
 def link_state(
@@ -166,7 +192,7 @@ except ImportError:  # numpy 1.x
     from numpy.core.umath import clip as _clip  # type: ignore[no-redef]
 
 
-@lru_cache(maxsize=16)
+@lru_cache(maxsize=64)
 def _reading_lists(noise: float, quantisation: float, beta: float) -> tuple[list[float], ...]:
     """:func:`_reading_table` as lists, for the expected state's scalar pass."""
     return tuple(t.tolist() for t in _reading_table(noise, quantisation, beta))

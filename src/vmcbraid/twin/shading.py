@@ -70,6 +70,16 @@ class Rays:
 
     ROWS = ("start", "D", "term", "blocked", "own", "dd", "nrm", "sky_base")
 
+    def copy(self) -> Rays:
+        """Rays of their own with the same values (a world's copy changes them in place)."""
+        return Rays(
+            *(getattr(self, name).copy() for name in self.ROWS[:6]),
+            nrm=self.nrm.copy(),
+            sky_base=self.sky_base.copy(),
+            has_sun=self.has_sun,
+            tubes=self.tubes.copy(),
+        )
+
     def extend(self, new: Rays) -> None:
         """Add ``new``'s photoresistors after these (in place)."""
         for name in self.ROWS:
@@ -105,6 +115,10 @@ class Tubes:
 
     def __len__(self) -> int:
         return len(self.a)
+
+    def copy(self) -> Tubes:
+        """The same tubes, extended on their own from now on (the arrays are never changed in place)."""
+        return Tubes(*(getattr(self, name) for name in self.FIELDS))
 
     def extend(self, other: Tubes) -> None:
         """Add ``other``'s tubes after these (in place)."""

@@ -139,6 +139,19 @@ class World:
         self._full = True
         self._rays: shading.Rays | None = None
 
+    def copy(self) -> World:
+        """A world of its own in the same state (placements, environment, clock, and the light
+        known so far with what is still to be refreshed): changing one never changes the other."""
+        w = World.__new__(World)
+        w.__dict__.update(self.__dict__)
+        w.placements = dict(self.placements)
+        w._index = dict(self._index)
+        w._poses = dict(self._poses)
+        w._py = dict(self._py)
+        w._appended = list(self._appended)
+        w._rays = None if self._rays is None else self._rays.copy()
+        return w
+
     # --- changes -----------------------------------------------------------------------
     @property
     def environment(self) -> Environment:
