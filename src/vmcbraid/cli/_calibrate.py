@@ -6,10 +6,13 @@ import argparse
 import json
 import sys
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 from ..model import ConfigError
 from ._args import integer
+
+if TYPE_CHECKING:  # the calibrate package is imported lazily, when its subcommand runs
+    from ..calibrate.gap import RunView
 
 
 def register(tsub: argparse._SubParsersAction) -> None:
@@ -92,7 +95,7 @@ def register(tsub: argparse._SubParsersAction) -> None:
         "--workers",
         type=integer(1, 4096),
         default=None,
-        help="processes that run the re-enactments on this machine (default: up to 3, the cores there are)",
+        help="processes that run the re-enactments on this machine, 1..4096 (default: up to 3, the cores there are)",
     )
     ft.add_argument(
         "--scheduler", metavar="tcp://HOST:8786", help="run the re-enactments on this Dask scheduler instead"
@@ -101,14 +104,15 @@ def register(tsub: argparse._SubParsersAction) -> None:
         "--generations",
         type=integer(1, 100_000),
         default=200,
-        help="with a shares target (RUN a vmcbraid.shares file): CMA-ES generations before the least-squares polish "
-        "(default 200)",
+        help="with a shares target (RUN a vmcbraid.shares file): CMA-ES generations before the least-squares polish, "
+        "1..100000 (default 200)",
     )
     ft.add_argument(
         "--repeats",
         type=integer(1, 1000),
         default=4,
-        help="with a shares target: twin runs of each room measuring its shares (default 4, seeds from the scenario's)",
+        help="with a shares target: twin runs of each room measuring its shares, "
+        "1..1000 (default 4, seeds from the scenario's)",
     )
     ft.set_defaults(handler=fit)
 
@@ -347,7 +351,8 @@ def _fit_shares(args: argparse.Namespace, seeds: tuple[int, int] | None) -> int:
     return 0
 
 
-def _view(path: str):  # type: ignore[no-untyped-def]
+def _view(path: str) -> RunView:
+    """A recording folder as the gap sees it."""
     from ..calibrate.gap import view_of_recording
     from ..calibrate.recording import load_recording
 
