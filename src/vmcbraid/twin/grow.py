@@ -396,7 +396,7 @@ class GrowthRun:
         events: bool = True,
         environment: Environment | None = None,
         noise: float = 0.0,
-        seed: int | None = None,
+        seed: int | Sequence[int] | None = None,
         clock: GrowthClock = GrowthClock(),
         solver: SteadyState = free_leaf_steady_state,
         links: bool = True,
