@@ -111,7 +111,7 @@ def story_epochs(sc: Scenario) -> list[Epoch]:
         elif ev.action == "remove_module":
             world.remove(p["module"])
         else:
-            EVENTS[ev.action].run(shim, ev)  # type: ignore[arg-type]
+            EVENTS[ev.action].run(shim, ev)  # type: ignore[arg-type]  # a world event: it uses only .world and .known
             if ev.action == "ambient":
                 set_by.setdefault("ambient", set()).add("value")
             elif ev.action == "lamp":

@@ -110,8 +110,8 @@ class World:
             every :meth:`Sun.step` seconds).
 
     Attributes:
-        placements: per module id, its placement (insertion order); read it, change it
-            through :meth:`place`, :meth:`move` and :meth:`remove`.
+        placements: per module id, its placement (insertion order); a read-only view,
+            changed through :meth:`place`, :meth:`move` and :meth:`remove`.
         version: bumped on every change; sensor caches compare it.
     """
 
@@ -140,6 +140,20 @@ class World:
         self._appended: list[str] = []
         self._full = True
         self._rays: shading.Rays | None = None
+
+    def copy(self) -> World:
+        """A world of its own in the same state (placements, environment, clock, and the light
+        known so far with what is still to be refreshed): changing one never changes the other."""
+        w = World.__new__(World)
+        w.__dict__.update(self.__dict__)
+        w._placements = dict(self._placements)
+        w.placements = FrozenMap.view(w._placements)
+        w._index = dict(self._index)
+        w._poses = dict(self._poses)
+        w._py = dict(self._py)
+        w._appended = list(self._appended)
+        w._rays = None if self._rays is None else self._rays.copy()
+        return w
 
     # --- changes -----------------------------------------------------------------------
     @property
