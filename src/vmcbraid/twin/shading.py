@@ -73,7 +73,12 @@ class Rays:
     def copy(self) -> Rays:
         """Rays of their own with the same values (a world's copy changes them in place)."""
         return Rays(
-            *(getattr(self, name).copy() for name in self.ROWS[:6]),
+            self.start.copy(),
+            self.D.copy(),
+            self.term.copy(),
+            self.blocked.copy(),
+            self.own.copy(),
+            self.dd.copy(),
             nrm=self.nrm.copy(),
             sky_base=self.sky_base.copy(),
             has_sun=self.has_sun,
