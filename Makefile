@@ -7,6 +7,7 @@ BIN := $(VENV)/bin
 DEMO_ARGS ?=
 # test processes (pytest-xdist); a file's tests stay in one process. make test TEST_WORKERS=0 runs serially
 TEST_WORKERS ?= 3
+BENCH_OUT ?= runs/bench.json
 
 .PHONY: demo test bench venv clean
 
@@ -25,8 +26,9 @@ test: $(VENV)/.installed
 	scripts/ensure-chromium
 	$(BIN)/python -m pytest -n $(TEST_WORKERS) --dist loadfile
 
+# every benchmark in a bounded form (<= 10 min), their figures into one file: make bench BENCH_OUT=runs/bench.json
 bench: $(VENV)/.installed
-	$(BIN)/python benchmarks/solver.py
+	$(BIN)/python benchmarks/all.py --out $(BENCH_OUT)
 
 clean:
 	rm -rf $(VENV) .pytest_cache .hypothesis

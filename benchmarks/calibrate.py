@@ -17,7 +17,6 @@ from __future__ import annotations
 import argparse
 import math
 import os
-import platform
 import random
 import sys
 import tempfile
@@ -26,6 +25,7 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "src"))
 
+from _report import Report, add_json_option  # beside this file
 from vmcbraid.calibrate.fit import fit_run, write_report
 from vmcbraid.calibrate.recording import load_recording
 from vmcbraid.twin.engine import Twin, write_run_files
@@ -92,11 +92,10 @@ def main() -> None:
     ap.add_argument("--sizes", type=int, nargs="+", default=[8, 50])
     ap.add_argument("--seconds", type=float, default=3600.0)
     ap.add_argument("--keep", help="keep the recordings and reports in this folder")
+    add_json_option(ap)
     args = ap.parse_args()
-    print(
-        f"machine: {platform.processor() or platform.machine()}, {os.cpu_count()} cores, Python {platform.python_version()}"
-    )
-    print(f"command: {' '.join(sys.argv)}")
+    report = Report("calibrate")
+    report.start("vmcbraid benchmark: twin fit on a recording")
     with tempfile.TemporaryDirectory() as tmp:
         base = Path(args.keep or tmp)
         for n in args.sizes:
@@ -141,6 +140,16 @@ def main() -> None:
             print(
                 f"  lamp position {pos.after} ({100 * err:.1f} cm from the truth); gap after {res.gaps['after'].score:.3f}"
             )
+            report.add(
+                "sizes",
+                modules=n,
+                recorded_s=args.seconds,
+                steps_s=dict(steps),
+                total_s=total,
+                lamp_error_cm=100 * err,
+                gap_after=res.gaps["after"].score,
+            )
+    report.finish(args.json)
 
 
 if __name__ == "__main__":

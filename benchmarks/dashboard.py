@@ -11,11 +11,12 @@ Usage: .venv/bin/python benchmarks/dashboard.py
 
 from __future__ import annotations
 
+import argparse
 import json
-import platform
 import random
 import time
 
+from _report import Report, add_json_option  # beside this file
 from vmcbraid.model import Genome, RunConstants, Structure, solve
 from vmcbraid.telemetry.health import ModuleStatus
 from vmcbraid.telemetry.schema import IterationRecord
@@ -68,15 +69,29 @@ def best_of(fn, repeat: int = 5) -> float:
 
 
 def main() -> None:
-    print(f"machine: {platform.machine()} {platform.processor() or ''} python {platform.python_version()}")
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--sizes", type=int, nargs="+", default=[5, 50, 500, 2000], help="modules (default 5 50 500 2000)")
+    add_json_option(ap)
+    args = ap.parse_args()
+    report = Report("dashboard")
+    report.start("vmcbraid benchmark: one dashboard refresh, server side")
     print(f"{'modules':>8} {'build_plant ms':>15} {'elements+json ms':>17} {'JSON kB':>8} {'share of 1 s':>13}")
-    for n in (5, 50, 500, 2000):
+    for n in args.sizes:
         snap = snapshot_of(n)
         t_plant = best_of(lambda snap=snap: build_plant(snap))
         plant = build_plant(snap)
         t_json = best_of(lambda plant=plant: json.dumps(plant_elements(plant)))
         size = len(json.dumps(plant_elements(plant))) / 1000
         print(f"{n:>8} {1000 * t_plant:>15.2f} {1000 * t_json:>17.2f} {size:>8.0f} {100 * (t_plant + t_json):>12.1f}%")
+        report.add(
+            "sizes",
+            modules=n,
+            build_plant_ms=1000 * t_plant,
+            elements_json_ms=1000 * t_json,
+            json_kB=size,
+            share_of_1s=t_plant + t_json,
+        )
+    report.finish(args.json)
 
 
 if __name__ == "__main__":

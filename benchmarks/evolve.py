@@ -16,19 +16,25 @@ second on 1 and 2 pool workers and on a Dask LocalCluster of 2 workers.
    batch cut into about 2 tasks per worker, as the search sends it, and with one task per
    genome (the way before batches). What sending costs: the pool of 1 worker against the
    process itself on the same batch.
+3. A population at once: ``--batch`` genomes near the paper's (each searched parameter of the
+   config reach drawn within 5 % of its range around the paper's value) grown in autogrow.toml
+   to 20 modules, one by one (``grow``) and all together (``grow_together``, the growths
+   sharing the world each history makes): milliseconds per growth and per step (CPU time of
+   this process and wall time), and whether every growth made the same decisions at the same
+   times. The same for evaluations of the config reach (``evaluate`` one genome at a time
+   against ``evaluate_batch``), the way the search's tasks run.
 
 Other processes on the machine take cores from the pool: the load average is printed
 before and after.
 
-    .venv/bin/python benchmarks/evolve.py [--genomes 48] [--repeat 3] [--skip-twin] [--json]
+    .venv/bin/python benchmarks/evolve.py [--genomes 48] [--repeat 3] [--batch 64] [--skip-twin]
+        [--skip-executors] [--json]
 """
 
 from __future__ import annotations
 
 import argparse
 import dataclasses
-import os
-import platform
 import sys
 import time
 from pathlib import Path
@@ -37,40 +43,21 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "src"))
 
 import numpy as np
 
+from _report import Report, add_json_option  # beside this file
 from vmcbraid.evolve.builtin import resolve_config
 from vmcbraid.evolve.config import load_evolve_config
-from vmcbraid.evolve.executors import DaskExecutor, PoolExecutor, SerialExecutor, available_cores
-from vmcbraid.evolve.problem import Batch, Problem
+from vmcbraid.evolve.executors import DaskExecutor, PoolExecutor, SerialExecutor
+from vmcbraid.evolve.problem import Batch, Problem, evaluate, evaluate_batch
+from vmcbraid.model import Genome
 from vmcbraid.twin.engine import Twin
-from vmcbraid.twin.grow import grow, twin_decisions
+from vmcbraid.twin.grow import GrowthRun, SharedWorlds, grow, grow_together, twin_decisions
 from vmcbraid.twin.scenario import load_scenario
 
 ROOT = Path(__file__).resolve().parents[1]
+REPORT = Report("evolve")
 
 
-def machine() -> str:
-    cpu = "?"
-    try:
-        for line in Path("/proc/cpuinfo").read_text().splitlines():
-            if line.startswith("model name"):
-                cpu = line.split(":", 1)[1].strip()
-                break
-    except OSError:
-        pass
-    return (
-        f"{platform.node()} · {cpu} · {os.cpu_count()} cores ({available_cores()} usable) · "
-        f"Python {platform.python_version()} · numpy {np.__version__}"
-    )
-
-
-def load() -> str:
-    try:
-        return " ".join(f"{x:.2f}" for x in os.getloadavg())
-    except OSError:
-        return "?"
-
-
-def _side_by_side(title: str, sc, repeat: int) -> None:
+def _side_by_side(title: str, sc, repeat: int) -> dict:
     """The evaluator (best of ``max(5, repeat)``) and the twin (best of ``max(1, repeat // 2)``)
     on the same scenario; the environment is copied by ``grow`` (never changed)."""
     fast_times = []
@@ -112,15 +99,29 @@ def _side_by_side(title: str, sc, repeat: int) -> None:
         f"   the evaluator is {slow / fast:.0f}x faster; decisions: {same} of {len(ports)} the same "
         f"(the same up to decision {first}; the evaluator made {len(g.ports)})"
     )
+    return {
+        "evaluator_s": fast,
+        "twin_s": slow,
+        "ratio": slow / fast,
+        "decisions": len(ports),
+        "same_decisions": same,
+        "evaluator_decisions": len(g.ports),
+    }
 
 
 def growth_vs_twin(repeat: int) -> None:
     sc = load_scenario(ROOT / "examples" / "scenarios" / "autogrow.toml")
     sc = dataclasses.replace(sc, duration=2600.0, autogrow=dataclasses.replace(sc.autogrow, max_modules=20))
-    _side_by_side("1. a 20-module auto-grow (autogrow.toml, max_modules 20, 2600 s virtual)", sc, repeat)
+    REPORT.set(
+        "autogrow_20",
+        _side_by_side("1. a 20-module auto-grow (autogrow.toml, max_modules 20, 2600 s virtual)", sc, repeat),
+    )
     winter = load_scenario(ROOT / "examples" / "scenarios" / "window-winter.toml")
-    _side_by_side(
-        "   a growth under the sun (window-winter.toml: 5 modules, a winter day in 3600 s virtual)", winter, repeat
+    REPORT.set(
+        "sun_window_winter",
+        _side_by_side(
+            "   a growth under the sun (window-winter.toml: 5 modules, a winter day in 3600 s virtual)", winter, repeat
+        ),
     )
 
 
@@ -208,27 +209,113 @@ def rates(genomes: int, repeat: int) -> dict:
     return out
 
 
+def _near_paper(cfg, count: int, rng: np.random.Generator) -> list[Genome]:
+    """``count`` genomes around the paper's: each searched parameter within 5 % of its range."""
+    paper = Genome.PAPER.to_dict()
+    out = []
+    for _ in range(count):
+        values = dict(paper)
+        for k in cfg.searched:
+            lo, hi = cfg.bounds[k]
+            values[k] = float(np.clip(paper[k] + rng.uniform(-0.05, 0.05) * (hi - lo), lo, hi))
+        out.append(Genome(**values))
+    return out
+
+
+def _timed(f, repeat: int):
+    """``f()``'s result and its best CPU and wall seconds over ``repeat`` runs."""
+    cpu = wall = float("inf")
+    for _ in range(repeat):
+        c, w = time.process_time(), time.perf_counter()
+        out = f()
+        cpu, wall = min(cpu, time.process_time() - c), min(wall, time.perf_counter() - w)
+    return out, cpu, wall
+
+
+def _same_growth(a, b) -> bool:
+    return (
+        not isinstance(a, Exception)
+        and not isinstance(b, Exception)
+        and [d.to_json() for d in a.decisions] == [d.to_json() for d in b.decisions]
+        and (a.steps, a.stability, a.time) == (b.steps, b.stability, b.time)
+    )
+
+
+def population(batch: int, repeat: int) -> dict:
+    """Part 3: a population grown one by one and at once (see the module docstring)."""
+    cfg = load_evolve_config(resolve_config("reach"))
+    sc = load_scenario(ROOT / "examples" / "scenarios" / "autogrow.toml")
+    sc = dataclasses.replace(sc, duration=2600.0, autogrow=dataclasses.replace(sc.autogrow, max_modules=20))
+    genomes = _near_paper(cfg, batch, np.random.default_rng(12))
+
+    def together():
+        shared = SharedWorlds()
+        return grow_together([GrowthRun(sc, g, worlds=shared) for g in genomes])
+
+    alone, cpu1, wall1 = _timed(lambda: [grow(sc, g) for g in genomes], repeat)
+    both, cpu2, wall2 = _timed(together, repeat)
+    same = sum(_same_growth(a, b) for a, b in zip(alone, both))
+    steps = sum(g.steps for g in alone)
+    full = sum(len(g.structure) == 20 for g in alone)
+    print(
+        f"\n3. a population at once: {batch} genomes near the paper's (each searched value within 5 % of its range), "
+        f"autogrow.toml to 20 modules ({full} of them reach 20; {steps / batch:.1f} steps per growth), best of {repeat}"
+    )
+    print(f"   {'':34} {'CPU ms/growth':>14} {'wall ms/growth':>15} {'CPU us/step':>12}")
+    rows = {}
+    for label, key, cpu, wall in (
+        ("one by one (grow)", "one_by_one", cpu1, wall1),
+        ("all at once (grow_together)", "together", cpu2, wall2),
+    ):
+        print(f"   {label:34} {cpu * 1000 / batch:14.2f} {wall * 1000 / batch:15.2f} {cpu * 1e6 / steps:12.0f}")
+        rows[key] = {"cpu_ms_per_growth": cpu * 1000 / batch, "wall_ms_per_growth": wall * 1000 / batch}
+    print(f"   at once {cpu1 / cpu2:.2f}x less CPU; the same decisions, times, steps and stability: {same} of {batch}")
+    out = {"batch": batch, "reach_20": full, "steps_per_growth": steps / batch, "same": same, **rows}
+    # the search's way: evaluations of the config reach (12 modules x 3 rooms each)
+    problem = Problem.from_config(cfg)
+    rng = np.random.default_rng(5)
+    values = tuple({k: float(rng.uniform(*cfg.bounds[k])) for k in cfg.searched} for _ in range(min(batch, 24)))
+    b = Batch(values, problem.training_rooms(1), 1)
+    one, cpu1, wall1 = _timed(lambda: [evaluate(problem, v, b.rooms, b.generation) for v in values], repeat)
+    many, cpu2, wall2 = _timed(lambda: evaluate_batch(problem, b), repeat)
+    same_fit = [e.fitness for e in one] == [e.fitness for e in many]
+    n = len(values)
+    print(
+        f"   config reach, {n} genomes x {len(b.rooms)} rooms: evaluate one at a time {cpu1 * 1000 / n:.1f} ms CPU per "
+        f"evaluation, evaluate_batch {cpu2 * 1000 / n:.1f} ms ({cpu1 / cpu2:.2f}x); the same fitness: "
+        f"{'yes' if same_fit else 'NO'}"
+    )
+    out["reach_evaluations"] = {
+        "genomes": n,
+        "rooms": len(b.rooms),
+        "one_at_a_time_cpu_ms": cpu1 * 1000 / n,
+        "batch_cpu_ms": cpu2 * 1000 / n,
+        "one_at_a_time_wall_ms": wall1 * 1000 / n,
+        "batch_wall_ms": wall2 * 1000 / n,
+        "same_fitness": same_fit,
+    }
+    return out
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    ap.add_argument("--genomes", type=int, default=48, help="genomes per measurement (default 48)")
+    ap.add_argument("--genomes", type=int, default=48, help="genomes per measurement of part 2 (default 48)")
     ap.add_argument("--repeat", type=int, default=3, help="repetitions, the best counts (default 3)")
-    ap.add_argument("--skip-twin", action="store_true", help="only the executors (part 2)")
-    ap.add_argument("--json", action="store_true", help="print one JSON object of the figures as the last line")
+    ap.add_argument("--batch", type=int, default=64, help="genomes grown at once in part 3 (default 64; 0: skip)")
+    ap.add_argument("--skip-twin", action="store_true", help="without part 1 (the evaluator against the twin)")
+    ap.add_argument("--skip-executors", action="store_true", help="without part 2 (the executors)")
+    add_json_option(ap)
     args = ap.parse_args()
-    print("vmcbraid benchmark: genome evolution")
-    print("command:", " ".join([Path(sys.executable).name, *sys.argv]))
-    print("machine:", machine())
-    before = load()
-    print("load average before:", before)
+    REPORT.start("vmcbraid benchmark: genome evolution")
     if not args.skip_twin:
         growth_vs_twin(args.repeat)
-    figures = rates(args.genomes, args.repeat)
-    after = load()
-    print("\nload average after:", after)
-    if args.json:
-        import json
-
-        print(json.dumps({"benchmark": "evolve", "load_before": before, "load_after": after, **figures}))
+    if not args.skip_executors:
+        for k, v in rates(args.genomes, args.repeat).items():
+            REPORT.set(k, v)
+    if args.batch > 0:
+        REPORT.set("population", population(args.batch, args.repeat))
+    print()
+    REPORT.finish(args.json)
 
 
 if __name__ == "__main__":

@@ -17,8 +17,6 @@ Usage: python benchmarks/link.py [--quick] [--queue-len N] [--seed S]
 from __future__ import annotations
 
 import argparse
-import os
-import platform
 import random
 import statistics
 import sys
@@ -28,8 +26,7 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent / "src"))
 
-import contextlib
-
+from _report import Report, add_json_option  # beside this file
 from vmcbraid.hardware.interfaces import LightReading, TiltReading
 from vmcbraid.hardware.links import EdgeReceiver, PaperReceiver, PwmTransmitter
 from vmcbraid.hardware.mock import BraidMockFactory, JitterModel, MockWire, WirePin, open_mock_board
@@ -39,6 +36,7 @@ from vmcbraid.node import Child, Node, Parent
 from vmcbraid.node.app import node_for_board
 
 STEPS = [(0.2, 0.7), (0.7, 0.1), (0.1, 0.55), (0.55, 0.9)]
+REPORT = Report("link")
 
 
 def settle_time(trace: list[tuple[float, float | None]], target: float, tol: float) -> float | None:
@@ -121,6 +119,22 @@ def bench_links(queue_len: int, quick: bool, seed: int) -> None:
             f"{'paper: t(±0.01)':>15} {'t(±0.002)':>9} {'mean err':>9} {'max|err|':>8}"
         )
         for v0, v1, tr_e, tr_p, ss_e, ss_p in rows:
+            REPORT.add(
+                "steps",
+                jitter=name,
+                step=[v0, v1],
+                paper_samples_per_s=queue_len / fill,
+                **{
+                    f"{who}_{what}": value
+                    for who, tr, ss in (("edge", tr_e, ss_e), ("paper", tr_p, ss_p))
+                    for what, value in (
+                        ("t_0.01_s", settle_time(tr, v1, 0.01)),
+                        ("t_0.002_s", settle_time(tr, v1, 0.002)),
+                        ("mean_err", statistics.fmean(ss)),
+                        ("max_abs_err", max(map(abs, ss))),
+                    )
+                },
+            )
             print(
                 f"{v0:4.2f}->{v1:4.2f} | {fmt(settle_time(tr_e, v1, 0.01)):>14} {fmt(settle_time(tr_e, v1, 0.002)):>9} "
                 f"{statistics.fmean(ss_e):+9.5f} {max(map(abs, ss_e)):8.5f} | {fmt(settle_time(tr_p, v1, 0.01)):>15} "
@@ -206,6 +220,7 @@ def bench_loop(quick: bool) -> None:
             node.close()
             label = "in-memory links and sensors" + (" + CSV + state (fsync)" if files else "")
             print(f"{label:<48} {cpu:10.3f} {wall:8.3f}")
+            REPORT.add("loop", parts=label, cpu_ms=cpu, wall_ms=wall)
         wiring = parse_wiring(default_wiring_text())
         for files in (False, True):
             mb = open_mock_board(wiring)
@@ -221,6 +236,7 @@ def bench_loop(quick: bool) -> None:
             mb.close()
             label = "mock hardware (edge decoders, soft-SPI ADC, I2C)" + (" + files" if files else "")
             print(f"{label:<48} {cpu:10.3f} {wall:8.3f}")
+            REPORT.add("loop", parts=label, cpu_ms=cpu, wall_ms=wall)
     print(
         "(mock hardware: 8 MCP3008 conversions x 2 samples bit-banged through Python mock pins per iteration;"
         " a Pi uses hardware SPI)"
@@ -234,22 +250,12 @@ def main() -> int:
         "--queue-len", type=int, default=5000, help="queue of the paper decoder (default 5000, the paper's)"
     )
     ap.add_argument("--seed", type=int, default=1)
+    add_json_option(ap)
     args = ap.parse_args()
-    import subprocess
-
-    model = ""
-    with contextlib.suppress(OSError):
-        model = next(
-            (
-                ln.split(":", 1)[1].strip()
-                for ln in subprocess.run(["lscpu"], capture_output=True, text=True).stdout.splitlines()
-                if ln.startswith("Model name")
-            ),
-            "",
-        )
-    print(f"machine: {os.cpu_count()} CPUs, {model or platform.processor()}, Python {platform.python_version()}")
+    REPORT.start("vmcbraid benchmark: the PWM links and the node loop")
     bench_links(args.queue_len, args.quick, args.seed)
     bench_loop(args.quick)
+    REPORT.finish(args.json)
     return 0
 
 

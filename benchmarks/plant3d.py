@@ -26,7 +26,6 @@ from __future__ import annotations
 
 import argparse
 import contextlib
-import os
 import platform
 import statistics
 import subprocess
@@ -40,6 +39,7 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests"))
 import _plant3d_before as before
+from _report import Report, add_json_option, load  # beside this file
 from test_poses import path_length, random_world, true_tips
 from vmcbraid.model.geometry import Placement
 from vmcbraid.telemetry.schema import IterationRecord
@@ -59,10 +59,7 @@ ROOM = Environment(
     sun=Sun(48.2, 16.4, date(2025, 6, 21), time=10.0, utc_offset=2.0),
 )
 """The environment of the second 3D-view measurement: a lamp with its beam, a shade, the sun."""
-
-
-def load() -> str:
-    return " ".join(f"{x:.2f}" for x in os.getloadavg())
+REPORT = Report("plant3d")
 
 
 def tree(n: int, seed: int = 0, environment: Environment | None = None) -> tuple[World, list[str], dict, dict]:
@@ -128,20 +125,21 @@ def main() -> int:
         description=__doc__.split("\n\n")[0], formatter_class=argparse.RawDescriptionHelpFormatter
     )
     ap.add_argument("--parts", default="1234", help="which of the parts 1-4 to run (default: 1234)")
-    parts = ap.parse_args().parts
-    print(
-        f"machine: {cpu_model()}, {os.cpu_count()} cores, {platform.system()} {platform.release()}, "
-        f"Python {platform.python_version()}"
-    )
-    print(f"command: {' '.join([Path(sys.executable).name, *sys.argv])}")
+    ap.add_argument("--quick", action="store_true", help="fewer trees, moments and clicks (a bounded run)")
+    add_json_option(ap)
+    args = ap.parse_args()
+    parts = args.parts
+    REPORT.start("vmcbraid benchmark: the plant in space")
+    print(f"system: {platform.system()} {platform.release()}")
     if "1" in parts:
         poses()
     if "2" in parts:
-        accuracy()
+        accuracy(100 if args.quick else 300)
     if "3" in parts:
         export()
     if "4" in parts:
-        view()
+        view(args.quick)
+    REPORT.finish(args.json)
     return 0
 
 
@@ -157,12 +155,13 @@ def poses() -> None:
             times.append(time.perf_counter() - t)
         err = float(np.abs(est.tips() - true_tips(w, ids)).max())
         print(f"   {n:5d} modules: {1000 * np.median(times):6.1f} ms   (max tip error noise-free {err:.1e} m)")
+        REPORT.add("poses", modules=n, ms=1000 * np.median(times), max_tip_error_m=err)
 
 
-def accuracy() -> None:
-    print("\n2. accuracy: tip error per metre of tube path, 300 random 8-module trees, leans <= 120°, no twist")
+def accuracy(count: int = 300) -> None:
+    print(f"\n2. accuracy: tip error per metre of tube path, {count} random 8-module trees, leans <= 120°, no twist")
     rng = np.random.default_rng(7)
-    trees = [random_world(rng, 8) for _ in range(300)]
+    trees = [random_world(rng, 8) for _ in range(count)]
     for noise, label in ((0.01, "single readings, 0.01 g"), (0.01 / np.sqrt(8), "mean of 8 readings")):
         nr = np.random.default_rng(3)
         ratios = []
@@ -177,6 +176,15 @@ def accuracy() -> None:
         print(
             f"   {label:26s} median {np.median(r):.2f}  p95 {np.percentile(r, 95):.2f}  p99 {np.percentile(r, 99):.2f}  "
             f"max {r.max():.1f} cm/m"
+        )
+        REPORT.add(
+            "accuracy_cm_per_m",
+            readings=label,
+            trees=count,
+            median=np.median(r),
+            p95=np.percentile(r, 95),
+            p99=np.percentile(r, 99),
+            max=r.max(),
         )
 
 
@@ -198,16 +206,20 @@ def export() -> None:
             print(
                 f"   500 modules {suffix}: {np.median(times):5.2f} s  ({info['vertices']} vertices, {size / 1e6:.1f} MB)"
             )
+            REPORT.add("export", modules=500, format=suffix, s=np.median(times), vertices=info["vertices"], bytes=size)
 
 
-def view() -> None:
+def view(quick: bool = False) -> None:
     print(
         f"\n4. the 3D view of 50 modules in Chromium ({chromium_version()}, SwiftShader), former figure vs current one"
     )
     print(f"   load average before: {load()}")
     results = {}
     for env_name, env in (("no environment", None), ("a lamp, a shade, the sun", ROOM)):
-        results[env_name] = pipeline(env), dashboard(env)
+        if quick:
+            results[env_name] = pipeline(env, moments=6, rounds=1), dashboard(env, clicks=6, rounds=1)
+        else:
+            results[env_name] = pipeline(env), dashboard(env)
     print(f"   load average after: {load()}\n")
     print("   ms per update (median), frames/s = 1000 / ms; former | current | speed-up")
     for env_name, (pipe, dash) in results.items():
@@ -226,16 +238,21 @@ def view() -> None:
         print(f"     {'dashboard: slider click to painted':42s} {a:6.0f} | {b:6.0f} ms | {a / b:4.1f}x")
         print(f"     {'  (9 in 10 updates within)':42s} {a90:6.0f} | {b90:6.0f} ms")
         print(f"     {'dashboard frames/s':42s} {1000 / a:6.1f} | {1000 / b:6.1f}")
-
-
-def cpu_model() -> str:
-    try:
-        for line in Path("/proc/cpuinfo").read_text().splitlines():
-            if line.startswith("model name"):
-                return line.split(":", 1)[1].strip()
-    except OSError:
-        pass
-    return platform.processor() or platform.machine()
+        for way in ("old", "new"):
+            REPORT.add(
+                "view",
+                modules=50,
+                environment=env_name,
+                figure="former" if way == "old" else "current",
+                server_ms=pipe[way]["server"],
+                browser_ms=pipe[way]["browser"],
+                pipeline_ms=pipe[way]["total"],
+                pipeline_frames_per_s=1000 / pipe[way]["total"],
+                figure_kB=pipe[way]["kB"],
+                dashboard_ms=dash[way][0],
+                dashboard_p90_ms=dash[way][1],
+                dashboard_frames_per_s=1000 / dash[way][0],
+            )
 
 
 def chromium_version() -> str:

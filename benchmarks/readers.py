@@ -12,8 +12,6 @@ standard library's TOML parser alone is timed on the same text for comparison.
 from __future__ import annotations
 
 import argparse
-import os
-import platform
 import random
 import sys
 import tempfile
@@ -23,6 +21,7 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "src"))
 
+from _report import Report, add_json_option  # beside this file
 from vmcbraid.files import load_structure
 from vmcbraid.station.connectivity import parse_connectivity
 
@@ -54,11 +53,10 @@ def main() -> None:
     ap.add_argument("--sizes", type=int, nargs="+", default=[1000, 4000, 20000])
     ap.add_argument("--repeat", type=int, default=3)
     ap.add_argument("--limit", type=float, default=120.0, help="skip larger sizes once one takes longer (s)")
+    add_json_option(ap)
     args = ap.parse_args()
-    print(
-        f"machine: {platform.machine()} {platform.processor() or ''} {os.cpu_count()} cores, Python {platform.python_version()}"
-    )
-    print(f"command: {' '.join([Path(sys.executable).name, *sys.argv])}")
+    report = Report("readers")
+    report.start("vmcbraid benchmark: reading structure and connectivity files")
     print(f"{'modules':>8} {'bytes':>10} {'load_structure s':>17} {'of which tomllib s':>19} {'connectivity s':>15}")
     with tempfile.TemporaryDirectory() as tmp:
         for n in args.sizes:
@@ -70,9 +68,18 @@ def main() -> None:
             text = path.read_text()
             t_t = best(lambda text=text: tomllib.loads(text), args.repeat)
             print(f"{n:>8} {path.stat().st_size:>10} {t_s:>17.3f} {t_t:>19.3f} {t_c:>15.3f}", flush=True)
+            report.add(
+                "sizes",
+                modules=n,
+                bytes=path.stat().st_size,
+                load_structure_s=t_s,
+                tomllib_s=t_t,
+                connectivity_s=t_c,
+            )
             if max(t_s, t_c) > args.limit:
                 print("(larger sizes skipped)")
                 break
+    report.finish(args.json)
 
 
 if __name__ == "__main__":

@@ -24,34 +24,16 @@ also plug a module into one or two more free leaves with probability ``--several
 from __future__ import annotations
 
 import argparse
-import contextlib
-import os
-import platform
-import sys
 import time
 
 import numpy as np
 
+from _report import Report, add_json_option  # beside this file
 from vmcbraid.model import CompiledStructure, Genome, RunConstants, solve, solve_arrays, steady_state
 from vmcbraid.model.multistart import steady_states
 
 PAPER = Genome.PAPER
-
-
-def machine() -> str:
-    cpu = platform.processor() or ""
-    try:
-        with open("/proc/cpuinfo") as f:
-            for line in f:
-                if line.startswith("model name"):
-                    cpu = line.split(":", 1)[1].strip()
-                    break
-    except OSError:
-        pass
-    load = ""
-    with contextlib.suppress(OSError):
-        load = f", load average {os.getloadavg()[0]:.1f}"
-    return f"{cpu}, {os.cpu_count()} cores, Python {platform.python_version()}, numpy {np.__version__}{load}"
+REPORT = Report("solver")
 
 
 def best_of(f, repeat: int) -> float:
@@ -90,6 +72,15 @@ def section_rate(sizes: list[int], args: argparse.Namespace) -> None:
         conv = solve_arrays(cs, PAPER, c, engine="vector", max_iterations=100_000)
         depth = cs.tree_plan().levels - 1
         print(f"{n:>10} {depth:>6} {v_rate:>14.3e} {l_rate:>12.3e} {v_rate / l_rate:>7.0f}x {conv.iterations:>8} its")
+        REPORT.add(
+            "rate",
+            modules=n,
+            depth=depth,
+            vector_updates_per_s=v_rate,
+            loop_updates_per_s=l_rate,
+            ratio=v_rate / l_rate,
+            iterations=conv.iterations,
+        )
     print()
 
 
@@ -116,6 +107,17 @@ def section_exact(sizes: list[int], args: argparse.Namespace) -> None:
             print(
                 f"{n:>10} {cs.tree_plan().levels - 1:>6} {label:>14} {1e3 * t_exact:>8.2f}ms {1e3 * t_iter:>8.1f}ms "
                 f"{it.iterations:>5} {t_iter / t_exact:>6.0f}x {dR:>9.1e} {1e3 * t_plan:>7.1f}ms"
+            )
+            REPORT.add(
+                "exact",
+                modules=n,
+                numbering=label,
+                exact_s=t_exact,
+                iterating_s=t_iter,
+                iterations=it.iterations,
+                ratio=t_iter / t_exact,
+                max_dR=dR,
+                plan_s=t_plan,
             )
     print("(exact: best of several calls, the breadth-first plan cached on the compiled structure;")
     print(" 'plan': building that plan once; iterating: the vector engine's forest path from V0)")
@@ -159,6 +161,7 @@ def section_small(args: argparse.Namespace) -> None:
     )
     print(f"exact, structure compiled again each call               : {1e6 * b:8.1f} us")
     print(f"iterating to 1e-12 ({its} iterations, vector engine)       : {1e6 * it:8.1f} us   ratio {it / a:.0f}x")
+    REPORT.add("small", modules=n, exact_reused_s=a, exact_compiled_each_s=b, iterating_s=it, iterations=its)
     print()
 
 
@@ -186,6 +189,16 @@ def section_multi(args: argparse.Namespace) -> None:
             f"{p:>8} {len(cs.multi_parent()):>12} {t_batch:>7.2f}s {len(r.states):>7} {len(r.cycles):>7} "
             f"{len(r.unstable):>9} {its_s:>11}"
         )
+        REPORT.add(
+            "multi",
+            modules=n,
+            several=p,
+            multi_parent=len(cs.multi_parent()),
+            seconds=t_batch,
+            states=len(r.states),
+            cycles=len(r.cycles),
+            unstable=len(r.unstable),
+        )
     tree = CompiledStructure.random_tree(n, np.random.default_rng(args.seed))
     c = _constants(tree)
     t_multi = best_of(lambda: steady_states(tree, PAPER, c, starts=K), 5)
@@ -195,6 +208,7 @@ def section_multi(args: argparse.Namespace) -> None:
         f"tree of {n} modules: steady_states(starts={K}) {1e3 * t_multi:.1f} ms (the exact pass {1e3 * t_exact:.2f} ms, "
         f"the rest naming the result); solve() iterating from V0, named too: {1e3 * t_iter:.1f} ms"
     )
+    REPORT.add("multi_tree", modules=n, steady_states_s=t_multi, exact_s=t_exact, solve_iterating_s=t_iter)
     print()
     print(f"## the same {K} starts iterated one by one, all in one batch, and in batches of K*n <= {CHUNK_MODULES}")
     print(f"{'modules':>8} {'one by one':>11} {'one batch':>10} {'chunked':>9} {'one by one / chunked':>21}")
@@ -209,6 +223,7 @@ def section_multi(args: argparse.Namespace) -> None:
         t_all = best_of(lambda bp=bp, V=V, kw=kw: iterate(bp, PAPER, V, **kw), rep)
         t_chunk = best_of(lambda bp=bp, V=V, kw=kw: iterate_chunked(bp, PAPER, V, **kw), rep)
         print(f"{m:>8} {t_one:>10.3f}s {t_all:>9.3f}s {t_chunk:>8.3f}s {t_one / t_chunk:>20.1f}x")
+        REPORT.add("batch", modules=m, one_by_one_s=t_one, one_batch_s=t_all, chunked_s=t_chunk)
     print()
 
 
@@ -224,10 +239,10 @@ def main() -> int:
     ap.add_argument("--several", type=lambda s: [float(x) for x in s.split(",")], default=[0.002, 0.01, 0.05])
     ap.add_argument("--batch-sizes", type=lambda s: [int(x) for x in s.split(",")], default=[20, 200, 2000, 10_000])
     ap.add_argument("--seed", type=int, default=1)
+    add_json_option(ap)
     args = ap.parse_args()
     sections = args.sections.split(",")
-    print(f"machine: {machine()}")
-    print(f"command: {' '.join([os.path.basename(sys.executable)] + sys.argv)}")
+    REPORT.start("vmcbraid benchmark: the reference solver")
     print()
     if "rate" in sections:
         section_rate([int(s) for s in args.sizes.split(",")], args)
@@ -237,6 +252,7 @@ def main() -> int:
         section_small(args)
     if "multi" in sections:
         section_multi(args)
+    REPORT.finish(args.json)
     return 0
 
 

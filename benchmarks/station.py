@@ -37,6 +37,7 @@ from pathlib import Path
 
 import zmq
 
+from _report import Report, add_json_option  # beside this file
 from vmcbraid.station.aggregator import Station, StationConfig
 from vmcbraid.telemetry.codec import Envelope
 from vmcbraid.telemetry.schema import IterationRecord
@@ -170,9 +171,11 @@ def main() -> int:
     ap.add_argument("--go", help=argparse.SUPPRESS)
     ap.add_argument("--ready", help=argparse.SUPPRESS)
     ap.add_argument("--result", help=argparse.SUPPRESS)
+    add_json_option(ap)
     args = ap.parse_args()
     if args.worker:
         return worker(args)
+    report = Report("station")
     import logging
 
     logging.basicConfig(level=logging.ERROR)  # the station's per-module log lines are not the point here
@@ -202,6 +205,9 @@ def main() -> int:
     print()
     for res in results:
         print(f"{res['label']}: {res['summary']}")
+        for fig in res["figures"]:
+            report.add("runs", run=res["label"], **fig)
+    report.finish(args.json)
     return 0
 
 
@@ -326,6 +332,7 @@ def run_once(args: argparse.Namespace, label: str, bounds: dict) -> dict | None:
     c = station.counters
     refused = c["rejected"]
     rows = []
+    figures = []
     for b, name in (
         (False, f"steady {args.rate:g} Hz x {args.duration:g} s"),
         (True, f"backlog {args.backlog} per publisher"),
@@ -337,12 +344,40 @@ def run_once(args: argparse.Namespace, label: str, bounds: dict) -> dict | None:
             span = (first_last[b][1] or 0) - (first_last[b][0] or 0)
             rate = got[b] / span if span > 0 else float("nan")
             ms = [x * 1000 for x in lat[b]]
+            figures.append(
+                {
+                    "phase": "steady",
+                    "publishers": args.publishers,
+                    "offered_per_s": args.publishers * args.rate,
+                    "ingested_per_s": rate,
+                    "p50_ms": _pct(ms, 0.5),
+                    "p99_ms": _pct(ms, 0.99),
+                    "max_ms": max(ms or [0]),
+                    "lost": lost,
+                    "publisher_dropped": dropped[b],
+                    "refused": refused,
+                    "station_cpu_s": cpu,
+                    "receiving_thread_cpu_s": cpu_main,
+                }
+            )
             rows.append(
                 f"{name:<28} {args.publishers * args.rate:>10.0f} {rate:>11.0f} {_pct(ms, 0.5):>8.2f} {_pct(ms, 0.99):>8.2f} "
                 f"{max(ms or [0]):>8.1f} {lost:>8d} {dropped[b]:>12d} {refused:>8d}"
             )
         else:
             rate = got[b] / drain if drain > 0 else float("nan")
+            figures.append(
+                {
+                    "phase": "backlog",
+                    "publishers": args.publishers,
+                    "backlog_per_publisher": args.backlog,
+                    "drained_per_s": rate,
+                    "drain_s": drain,
+                    "lost": lost,
+                    "publisher_dropped": dropped[b],
+                    "refused": refused,
+                }
+            )
             rows.append(
                 f"{name:<28} {'-':>10} {rate:>11.0f} {'-':>8} {'-':>8} {'-':>8} {lost:>8d} {dropped[b]:>12d} {refused:>8d}"
                 f"   ({got[b]} drained in {drain:.2f} s)"
@@ -364,7 +399,7 @@ def run_once(args: argparse.Namespace, label: str, bounds: dict) -> dict | None:
         f"{load:.1f}; {c['received']} received, {c['accepted']} accepted, {c['rejected']} rejected; CSV rows {n_csv}"
         + (f"; steady latency mean {statistics.fmean(steady_ms):.2f} ms" if steady_ms else "")
     )
-    return {"label": label, "rows": rows, "summary": summary}
+    return {"label": label, "rows": rows, "summary": summary, "figures": figures}
 
 
 def _cpu_model() -> str:

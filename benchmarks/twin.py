@@ -12,7 +12,6 @@ writing its CSV log and state file (as ``vmcbraid twin run --out DIR`` does). Th
 from __future__ import annotations
 
 import argparse
-import platform
 import random
 import sys
 import tempfile
@@ -21,6 +20,7 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "src"))
 
+from _report import Report, add_json_option  # beside this file
 from vmcbraid.twin.engine import Twin
 from vmcbraid.twin.runfiles import open_run_files
 from vmcbraid.twin.scenario import parse_scenario
@@ -80,17 +80,11 @@ def main() -> None:
     ap.add_argument("--sizes", type=int, nargs="+", default=[5, 50, 500])
     ap.add_argument("--seconds", type=float, default=120.0, help="simulated seconds per run (default 120)")
     ap.add_argument("--repeat", type=int, default=3, help="runs per figure; the best is shown (default 3)")
+    add_json_option(ap)
     args = ap.parse_args()
-    print(
-        f"machine: {platform.machine()} {platform.processor() or ''} · Python {platform.python_version()} · {platform.platform()}"
-    )
+    report = Report("twin")
+    report.start("vmcbraid benchmark: the asynchronous twin's speed")
     print(f"simulated {args.seconds:g} s per run, best of {args.repeat}; ratio = simulated seconds per wall second")
-    try:
-        import os
-
-        print(f"load average before: {os.getloadavg()[0]:.2f} on {os.cpu_count()} CPUs")
-    except OSError:
-        pass
     print(
         f"{'modules':>8} {'set-up s':>9} {'iterations':>11} {'no files':>10} {'CSV+state':>10} {'files/no files':>15}"
     )
@@ -101,6 +95,15 @@ def main() -> None:
         iters = runs[0][2]
         slow = max(measure(n, args.seconds, files=True)[1] for _ in range(args.repeat))
         print(f"{n:>8} {setup:>9.2f} {iters:>11} {fast:>9.0f}x {slow:>9.0f}x {slow / fast:>15.2f}")
+        report.add(
+            "sizes",
+            modules=n,
+            setup_s=setup,
+            iterations=iters,
+            realtime_ratio_no_files=fast,
+            realtime_ratio_files=slow,
+        )
+    report.finish(args.json)
 
 
 if __name__ == "__main__":
