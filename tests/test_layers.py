@@ -303,12 +303,9 @@ def _says_why(line: str) -> bool:
 _SILENCER = re.compile(r"#\s*(type:\s*ignore|noqa)\b")
 
 PRAGMA_ROOTS = ("src", "tests", "benchmarks", "scripts")
-PRAGMA_EXEMPT: tuple[str, ...] = ("src/vmcbraid/twin/",)
-"""TEMPORARY: twin/'s type clean-up is under way (pyproject's mypy overrides for twin/ say the same);
-its ``type: ignore`` comments are reworked there and leave this tuple, and the overrides, together."""
 
 
-def silencers_without_reason(root: Path = ROOT, exempt: tuple[str, ...] = PRAGMA_EXEMPT) -> list[str]:
+def silencers_without_reason(root: Path = ROOT, exempt: tuple[str, ...] = ()) -> list[str]:
     """Lines of the project's Python (``src``, ``tests``, ``benchmarks``, the Python ``scripts``)
     that silence a checker (``# type: ignore``, ``# noqa``) without a comment saying why."""
     bad = []

@@ -61,15 +61,15 @@ def test_values_refuse_to_be_changed_in_place():
     sc = load_builtin_scenario("characterisation")
     lamp = next(iter(sc.environment.lamps.values()))
     with pytest.raises(dataclasses.FrozenInstanceError):
-        lamp.intensity = 0.0  # type: ignore[misc]
+        lamp.intensity = 0.0  # type: ignore[misc]  # the change refused is the test
     with pytest.raises(TypeError):
-        sc.environment.lamps["new"] = lamp  # type: ignore[index]
+        sc.environment.lamps["new"] = lamp  # type: ignore[index]  # the change refused is the test
     with pytest.raises(dataclasses.FrozenInstanceError):
-        sc.duration = 1.0  # type: ignore[misc]
+        sc.duration = 1.0  # type: ignore[misc]  # the change refused is the test
     with pytest.raises(TypeError):
-        sc.events[0].params["value"] = 2.0  # type: ignore[index]
+        sc.events[0].params["value"] = 2.0  # type: ignore[index]  # the change refused is the test
     with pytest.raises(AttributeError):
-        sc.events.append(sc.events[0])  # type: ignore[attr-defined]
+        sc.events.append(sc.events[0])  # type: ignore[attr-defined]  # the change refused is the test
     # a variant is a new value; the old one stays as it was
     dimmer = dataclasses.replace(sc, environment=sc.environment.with_lamp(dataclasses.replace(lamp, intensity=0.1)))
     assert dimmer.environment.lamps[lamp.id].intensity == 0.1 and lamp.intensity != 0.1
@@ -82,7 +82,7 @@ def test_a_world_changes_only_through_its_methods_and_keeps_its_light_up_to_date
     w.place(Placement("RPN1"))
     lit = w.light("RPN1").copy()
     with pytest.raises(TypeError):
-        w.placements["RPN1"] = Placement("RPN1", lean=30.0)  # type: ignore[index]
+        w.placements["RPN1"] = Placement("RPN1", lean=30.0)  # type: ignore[index]  # the change refused is the test
     w.environment = w.environment.with_lamp(dataclasses.replace(lamp, on=False))
     assert w.light("RPN1").max() == 0.0  # recomputed without being told
     w.environment = w.environment.with_lamp(lamp)

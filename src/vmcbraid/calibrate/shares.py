@@ -45,6 +45,7 @@ from typing import Any
 import numpy as np
 
 from ..model import ConfigError, Structure
+from ..model.geometry import vec3
 from ..model.reader import read_toml
 from ..model.structure import LeafPort
 from ..twin.environment import Environment
@@ -289,8 +290,8 @@ def environment_of(env: Environment, params: Sequence[RoomParam], x: Sequence[fl
         out = out.with_lamp(
             replace(
                 lamp,
-                position=tuple(round(vals[f"{key}.position[{i}]"], 3) for i in range(3)),  # type: ignore[arg-type]  # 3 items; tuple() types them as any length
-                direction=tuple(round(c, 4) for c in direction),  # type: ignore[arg-type]  # 3 items, as above
+                position=vec3([round(vals[f"{key}.position[{i}]"], 3) for i in range(3)]),
+                direction=vec3([round(c, 4) for c in direction]),
                 beam_width=round(min(max(vals[f"{key}.beam_width"], 1.0), 360.0), 2),
                 intensity=round(max(vals[f"{key}.intensity"], 0.0), 4),
             )
@@ -315,7 +316,7 @@ def _jittered(env: Environment, rng: np.random.Generator) -> Environment:
         out = out.with_lamp(
             replace(
                 lamp,
-                position=tuple(float(c) for c in np.asarray(lamp.position) + rng.normal(0.0, JITTER[0], 3)),  # type: ignore[arg-type]  # 3 items, as above
+                position=vec3(np.asarray(lamp.position) + rng.normal(0.0, JITTER[0], 3)),
                 direction=_direction(az + d_az, el + d_el, length),
             )
         )

@@ -22,6 +22,7 @@ from typing import Any
 from ..files import load_genome, read_text
 from ..model import Genome
 from ..model.genome import parameter_range
+from ..model.geometry import vec3
 from ..model.reader import REQUIRED, Table, check_interval, found, parse_toml, read_toml, short
 from ..twin.scenario import LAMP_LIMIT, MAX_MODULES, SEED_LIMIT, SPACE_LIMIT, Scenario, load_scenario
 from .objectives import MEASURES, OBJECTIVES, SHAPING
@@ -306,7 +307,7 @@ def parse_evolve_config(
         if k not in OBJECTIVES:
             raise wt.error(f"unknown objective {short(k)}; expected one of {', '.join(OBJECTIVES)}", k)
         weights[k] = wt.number(k, low=-WEIGHT_LIMIT, high=WEIGHT_LIMIT)
-    target: tuple[float, float, float] | None = ob.numbers(  # type: ignore[assignment]  # numbers(k, 3) has 3 items
+    target_xyz = ob.numbers(
         "target",
         3,
         None,
@@ -314,6 +315,7 @@ def parse_evolve_config(
         high=SPACE_LIMIT,
         what=f"a list of 3 numbers [x, y, z] in [{-SPACE_LIMIT:g}, {SPACE_LIMIT:g}] (metres)",
     )
+    target = None if target_xyz is None else vec3(target_xyz)
     if any(OBJECTIVES[k].needs_target for k in weights) and target is None:
         raise ob.error("missing key; the reach objective needs target = [x, y, z] (metres)", "target")
     shaping, shaping_weight = _shaping(ob, target)

@@ -394,7 +394,7 @@ def evaluate_batch(problem: Problem, batch: Batch) -> list[Evaluation]:
                 try:
                     run = growth_in_room(
                         problem,
-                        genome,  # type: ignore[arg-type]
+                        genome,  # type: ignore[arg-type]  # not None: no repeats without one
                         room,
                         seed=_noise_seed(problem.seed, gen, k, rep),
                         stability_seed=_stability_seed(problem.seed, k, rep),

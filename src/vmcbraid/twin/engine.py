@@ -33,7 +33,7 @@ import numpy as np
 from ..clock import Clock
 from ..model import ConfigError, Structure
 from ..model.advisor import LeafRank, rank_free_leaves
-from ..model.geometry import Placement
+from ..model.geometry import Placement, vec3
 from ..model.structure import LeafPort
 from ..node import Child, Node, Parent
 from ..telemetry.publisher import Publisher
@@ -497,7 +497,7 @@ class Twin:
                 raise ConfigError("no free leaf has reported a resource yet: nothing to suggest", key="parent")
             parents = [sug]
         try:
-            self._add(ModuleDecl(module, level, parents, position, lean, lean_azimuth, turn))  # type: ignore[arg-type]
+            self._add(ModuleDecl(module, level, tuple(parents), vec3(position), lean, lean_azimuth, turn))
         except ConfigError as exc:
             raise ConfigError(exc.message, key="parent") from None
         self._start(module)

@@ -508,7 +508,7 @@ class GrowthRun:
             def change(world: World) -> None:
                 self._plant.world = world
                 try:
-                    EVENTS[ev.action].run(self._plant, ev)  # type: ignore[arg-type]
+                    EVENTS[ev.action].run(self._plant, ev)  # type: ignore[arg-type]  # the plant does the events it applies
                 finally:
                     self._plant.world = before
 
@@ -517,7 +517,7 @@ class GrowthRun:
         if self._worlds is not None and ev.action not in ("unplug", "replug"):  # it changes the world its own way
             self._set_world(self.world.copy())
             self._worlds = None
-        EVENTS[ev.action].run(self._plant, ev)  # type: ignore[arg-type]
+        EVENTS[ev.action].run(self._plant, ev)  # type: ignore[arg-type]  # as above
 
     # --- driving the run -----------------------------------------------------------------------
     @property
@@ -920,7 +920,7 @@ def grow_together(runs: Sequence[GrowthRun]) -> list[Growth | Exception]:
     out: list[Growth | Exception | None] = [r.growth if r.done else None for r in runs]
     active = [i for i, r in enumerate(runs) if not r.done]
     while active:
-        answers = solve_together([runs[i].pending for i in active])  # type: ignore[misc]
+        answers = solve_together([runs[i].pending for i in active])  # type: ignore[misc]  # an active run has one
         still = []
         for i, a in zip(active, answers):
             if isinstance(a, Exception):
@@ -936,7 +936,7 @@ def grow_together(runs: Sequence[GrowthRun]) -> list[Growth | Exception]:
             else:
                 still.append(i)
         active = still
-    return out  # type: ignore[return-value]
+    return out  # type: ignore[return-value]  # no None left: every run has ended
 
 
 _port_key = lru_cache(maxsize=4096)(natural_key)

@@ -189,7 +189,7 @@ def link_state(
 try:  # the ufunc behind np.clip, without its Python wrapper
     from numpy._core.umath import clip as _clip  # type: ignore[attr-defined]  # numpy's stubs omit the ufunc
 except ImportError:  # numpy 1.x
-    from numpy.core.umath import clip as _clip  # type: ignore[no-redef]
+    from numpy.core.umath import clip as _clip  # type: ignore[no-redef]  # the same ufunc, by its 1.x path
 
 
 @lru_cache(maxsize=64)

@@ -22,6 +22,7 @@ from ..files import load_genome, read_text
 from ..model import ConfigError, Genome, RunConstants, Structure
 from ..model.errors import StructureError
 from ..model.genome import DEFAULT_WAIT_MAX, DEFAULT_WAIT_MIN, leaves_warning
+from ..model.geometry import vec2, vec3
 from ..model.ids import check_module_id
 from ..model.reader import REQUIRED as NO_DEFAULT
 from ..model.reader import Document, Table, found, path_of, read_toml, short
@@ -309,8 +310,8 @@ def _sensors(t: Table) -> SensorModel:
             lt = pt.table(port)
             lt.only({"gain", "offset"})
             responses[port] = Photoresistor(
-                gain=lt.numbers("gain", 4, (1.0,) * 4, low=0.0, high=GAIN_LIMIT, low_open=True),  # type: ignore[arg-type]
-                offset=lt.numbers("offset", 4, (0.0,) * 4, low=-1.0, high=1.0),  # type: ignore[arg-type]
+                gain=lt.numbers("gain", 4, (1.0,) * 4, low=0.0, high=GAIN_LIMIT, low_open=True),  # type: ignore[arg-type]  # numbers(k, 4): 4 items
+                offset=lt.numbers("offset", 4, (0.0,) * 4, low=-1.0, high=1.0),  # type: ignore[arg-type]  # 4 items
             )
     return SensorModel(
         light_noise=t.number("light_noise", 0.004, low=0.0, high=0.5),
@@ -342,9 +343,9 @@ def _lamp(t: Table, existing: Lamp | None = None) -> Lamp:
         raise t.error(f"missing key; a new lamp {lamp_id!r} needs a position [x, y, z] (metres)", "position")
     return Lamp(
         id=lamp_id,
-        position=_vector(t, "position", 3, base.position),  # type: ignore[arg-type]
+        position=vec3(_vector(t, "position", 3, base.position)),
         intensity=t.number("intensity", base.intensity, low=0.0, high=LAMP_LIMIT),
-        direction=_vector(t, "direction", 3, base.direction, nonzero=True),  # type: ignore[arg-type]
+        direction=vec3(_vector(t, "direction", 3, base.direction, nonzero=True)),
         beam_width=t.number("beam_width", base.beam_width, low=0.0, high=360.0, low_open=True, unit=" degrees"),
         on=t.boolean("on", base.on),
     )
@@ -357,9 +358,9 @@ def _shade(t: Table, existing: Shade | None = None) -> Shade:
         raise t.error(f"missing key; a new shade {shade_id!r} needs a center [x, y, z] (metres)", "center")
     return Shade(
         id=shade_id,
-        center=_vector(t, "center", 3, base.center),  # type: ignore[arg-type]
-        normal=_vector(t, "normal", 3, base.normal, nonzero=True),  # type: ignore[arg-type]
-        size=_vector(t, "size", 2, base.size, low=0.0),  # type: ignore[arg-type]
+        center=vec3(_vector(t, "center", 3, base.center)),
+        normal=vec3(_vector(t, "normal", 3, base.normal, nonzero=True)),
+        size=vec2(_vector(t, "size", 2, base.size, low=0.0)),
         opacity=t.number("opacity", base.opacity, low=0.0, high=1.0),
     )
 

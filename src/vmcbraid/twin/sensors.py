@@ -94,7 +94,7 @@ class TwinLight:
             raw.append(r)
             c = (r - d) / (b - d)
             cal.append(0.0 if c < 0.0 else 1.0 if c > 1.0 else c)
-        return LightReading(raw=tuple(raw), calibrated=tuple(cal), light=sum(cal) / 4.0)  # type: ignore[arg-type]
+        return LightReading(raw=tuple(raw), calibrated=tuple(cal), light=sum(cal) / 4.0)  # type: ignore[arg-type]  # 4 channels each
 
     def close(self) -> None:
         return None

@@ -29,7 +29,7 @@ from .environment import Environment, Shade
 try:  # the ufunc behind np.clip, without its Python wrapper (a plant's arrays are small: calls cost)
     from numpy._core.umath import clip  # type: ignore[attr-defined]  # numpy's stubs omit the ufunc
 except ImportError:  # numpy 1.x
-    from numpy.core.umath import clip  # type: ignore[no-redef]
+    from numpy.core.umath import clip  # type: ignore[no-redef]  # the same ufunc, by its 1.x path
 
 
 def _append_rows(buffers: dict[str, np.ndarray], name: str, view: np.ndarray, rows: np.ndarray) -> np.ndarray:

@@ -271,7 +271,7 @@ class World:
     def tilt(self, module: str) -> tuple[float, float]:
         """φ of each leaf, ``1 − θ/180°`` (θ between the arm and up), noise-free."""
         u = self.up(module)
-        return tuple(1.0 - math.acos(max(-1.0, min(1.0, float(z)))) / math.pi for z in u[:, 2])  # type: ignore[return-value]
+        return tuple(1.0 - math.acos(max(-1.0, min(1.0, float(z)))) / math.pi for z in u[:, 2])  # type: ignore[return-value]  # two leaves: two rows
 
     def leaf_values(self) -> tuple[dict[str, int], np.ndarray, np.ndarray]:
         """Every module's noise-free λ and φ at once: the row of each module, λ ``(n, 2)``
