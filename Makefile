@@ -7,8 +7,9 @@ BIN := $(VENV)/bin
 DEMO_ARGS ?=
 # test processes (pytest-xdist); a file's tests stay in one process. make test TEST_WORKERS=0 runs serially
 TEST_WORKERS ?= 3
+BENCH_OUT ?= runs/bench.json
 
-.PHONY: demo test bench venv clean
+.PHONY: demo test check bench venv clean
 
 $(VENV)/.installed: pyproject.toml
 	$(PYTHON) -m venv $(VENV)
@@ -21,12 +22,19 @@ venv: $(VENV)/.installed
 demo: $(VENV)/.installed
 	$(BIN)/vmcbraid demo $(DEMO_ARGS)
 
-test: $(VENV)/.installed
+# the static checks, before the tests: lint, format and types (mypy keeps its cache in .mypy_cache)
+check: $(VENV)/.installed
+	$(BIN)/ruff check src tests benchmarks
+	$(BIN)/ruff format --check src tests benchmarks
+	$(BIN)/mypy
+
+test: check
 	scripts/ensure-chromium
 	$(BIN)/python -m pytest -n $(TEST_WORKERS) --dist loadfile
 
+# every benchmark in a bounded form (<= 10 min), their figures into one file: make bench BENCH_OUT=runs/bench.json
 bench: $(VENV)/.installed
-	$(BIN)/python benchmarks/solver.py
+	$(BIN)/python benchmarks/all.py --out $(BENCH_OUT)
 
 clean:
-	rm -rf $(VENV) .pytest_cache .hypothesis
+	rm -rf $(VENV) .pytest_cache .hypothesis .mypy_cache .ruff_cache

@@ -223,7 +223,8 @@ def report_lines(res: SteadyStates, cs: CompiledStructure, name: str, notes: lis
         out.append("exact steady state: a tree has exactly one, computed in two passes (no iteration)")
         if res.initial is not None:
             out.append("the plant's vessels do not change it: on a tree every history ends in this state")
-        out += ["", *_ranking_table([res.reached])]  # type: ignore[list-item]
+        assert isinstance(res.reached, FoundState)  # a tree's one steady state
+        out += ["", *_ranking_table([res.reached])]
         out += ["", _advice(res.states)]
         return out
     out.append(_found_line(res))

@@ -22,6 +22,7 @@ from typing import Any
 from ..files import load_genome, read_text
 from ..model import Genome
 from ..model.genome import parameter_range
+from ..model.geometry import vec3
 from ..model.reader import REQUIRED, Table, check_interval, found, parse_toml, read_toml, short
 from ..twin.scenario import LAMP_LIMIT, MAX_MODULES, SEED_LIMIT, SPACE_LIMIT, Scenario, load_scenario
 from .objectives import MEASURES, OBJECTIVES, SHAPING
@@ -306,7 +307,7 @@ def parse_evolve_config(
         if k not in OBJECTIVES:
             raise wt.error(f"unknown objective {short(k)}; expected one of {', '.join(OBJECTIVES)}", k)
         weights[k] = wt.number(k, low=-WEIGHT_LIMIT, high=WEIGHT_LIMIT)
-    target: tuple[float, float, float] | None = ob.numbers(  # type: ignore[assignment]
+    target_xyz = ob.numbers(
         "target",
         3,
         None,
@@ -314,6 +315,7 @@ def parse_evolve_config(
         high=SPACE_LIMIT,
         what=f"a list of 3 numbers [x, y, z] in [{-SPACE_LIMIT:g}, {SPACE_LIMIT:g}] (metres)",
     )
+    target = None if target_xyz is None else vec3(target_xyz)
     if any(OBJECTIVES[k].needs_target for k in weights) and target is None:
         raise ob.error("missing key; the reach objective needs target = [x, y, z] (metres)", "target")
     shaping, shaping_weight = _shaping(ob, target)
@@ -509,7 +511,7 @@ def _lamp(t: Table, sc: Scenario) -> LampVariation:
     if lid not in sc.environment.lamps:
         known = ", ".join(sc.environment.lamps) or "none"
         raise t.error(f"unknown lamp {short(lid)}; the environment's lamps: {known}", "id")
-    return LampVariation(lid, _coordinates(t, "position"), _range(t, "intensity", low=0.0, high=LAMP_LIMIT))  # type: ignore[arg-type]
+    return LampVariation(lid, _coordinates(t, "position"), _range(t, "intensity", low=0.0, high=LAMP_LIMIT))
 
 
 def _shade(t: Table, sc: Scenario) -> ShadeVariation:
@@ -518,7 +520,7 @@ def _shade(t: Table, sc: Scenario) -> ShadeVariation:
     if sid not in sc.environment.shades:
         known = ", ".join(sc.environment.shades) or "none"
         raise t.error(f"unknown shade {short(sid)}; the environment's shades: {known}", "id")
-    return ShadeVariation(sid, _coordinates(t, "center"), _range(t, "opacity", low=0.0, high=1.0))  # type: ignore[arg-type]
+    return ShadeVariation(sid, _coordinates(t, "center"), _range(t, "opacity", low=0.0, high=1.0))
 
 
 def _range(t: Table, k: str, low: float | None = None, high: float | None = None) -> Range | None:
