@@ -37,7 +37,7 @@ structures, by a push.
 
 from __future__ import annotations
 
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 from dataclasses import dataclass
 from typing import TYPE_CHECKING
 
@@ -222,7 +222,9 @@ def _resource_down(plan: LoopPlan, V: np.ndarray) -> tuple[np.ndarray, np.ndarra
     return R, R_out.copy()
 
 
-def _success_up(plan: LoopPlan, send: object, K: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+def _success_up(
+    plan: LoopPlan, send: Callable[[np.ndarray, np.ndarray], np.ndarray], K: int
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """S bottom-up: ``send(S_m, edges)`` says what each connection sends up given its child's
     S; returns ``S_leaf (K, n, 2)``, ``S_m (K, n)`` and ``S_out (K, E)``."""
     n = plan.n
@@ -234,7 +236,7 @@ def _success_up(plan: LoopPlan, send: object, K: int) -> tuple[np.ndarray, np.nd
     for ms, edges in plan.up:
         S_m[:, ms] = plan.factor[ms] * (S_leaf[:, ms, 0] + S_leaf[:, ms, 1])
         if edges.size:
-            s = send(S_m, edges)  # type: ignore[operator]
+            s = send(S_m, edges)
             S_out[:, edges] = s
             flat[:, plan.slot[edges]] = s
     return S_leaf, S_m, S_out
