@@ -105,7 +105,9 @@ def _times(xlo: np.ndarray, xhi: np.ndarray, dlo: np.ndarray, dhi: np.ndarray) -
     """``[xlo, xhi] · [dlo, dhi]`` with ``x ≥ 0`` (x per box, d per box and unknown)."""
     a, b = xlo[:, None], xhi[:, None]
     with np.errstate(invalid="ignore"):  # 0 · ∞: the end point 0 is exact, the other end is ±∞
-        p = [np.nan_to_num(x, nan=0.0, posinf=np.inf, neginf=-np.inf) for x in (a * dlo, b * dlo, a * dhi, b * dhi)]
+        p = [a * dlo, b * dlo, a * dhi, b * dhi]
+    for x in p:
+        x[np.isnan(x)] = 0.0
     return np.minimum(p[0], p[1]), np.maximum(p[2], p[3])
 
 

@@ -432,7 +432,9 @@ class _Recorder:
     ) -> None:
         self.period = period
         self.at = at  # the start's state where the record began (a cycle must come back to it)
-        self.left = length - 1  # this first point counts
+        # this first point counts; a period found is recorded one point more, where it is back
+        # at the first (whole periods later) and that return is checked
+        self.left = length - 1 if period is None else length
         self.length = length
         self.R_min = fr.copy()
         self.R_max = fr.copy()
