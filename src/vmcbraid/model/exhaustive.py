@@ -333,6 +333,45 @@ def _conserved(plan: LoopPlan, ev: _Eval) -> np.ndarray:
     return ok
 
 
+def _dying(plan: LoopPlan, genome: Genome, ev: _Eval) -> np.ndarray:
+    """Per box, whether it holds no fixed point because a module p loses all its flow there.
+
+    Take p with one parent q (on leaf j of q) and both leaves holding modules with several
+    parents, through links of shares ``t_1, t_2``; write ``u = t_1 + t_2``. All of p's success
+    comes through those links, ``S_p ≤ f_p · S_max · u``, so its vessel at q is at most
+    ``(f_p S_max u)^β`` and ``R_p ≤ K u^β`` with ``K = R_q · (f_p S_max)^β / V_{q,other}``. At a
+    fixed point p sends out what it gets, ``R_p = t_1 R_{c1} + t_2 R_{c2} ≥ u · R_min``. Both
+    hold with ``u > 0`` only where ``u^(β−1) ≥ R_min / K``: a box whose largest ``u`` is below
+    holds no fixed point inside the face (where every open share is above 0). A face that
+    closes both links has ``u = 0`` all over: p without flow is a fixed point there, so such a
+    box is never dropped by this."""
+    B = ev["R"][0].lo.shape[0]
+    drop = np.zeros(B, dtype=bool)
+    if genome.beta <= 1.0:
+        return drop
+    edge_at = {(int(plan.e_parent[e]), int(plan.e_leaf[e])): e for e in range(plan.E)}
+    for p in range(plan.n):
+        if plan.parents[p] != 1:
+            continue
+        found = [edge_at.get((p, i)) for i in range(L)]
+        out = [e for e in found if e is not None and plan.parents[int(plan.e_child[e])] >= 2]
+        if len(out) < L:
+            continue
+        (up,) = plan.in_edges[p]
+        q, j = int(plan.e_parent[up]), int(plan.e_leaf[up])
+        t = [ev["t"][e] for e in out]
+        kids = [int(plan.e_child[e]) for e in out]
+        u_hi = _up(t[0].hi + t[1].hi)
+        s_max = np.maximum(ev["S_m"][kids[0]].hi, ev["S_m"][kids[1]].hi)
+        v_other = ev["V"][q][1 - j].lo
+        r_min = np.minimum(ev["R"][kids[0]].lo, ev["R"][kids[1]].lo)
+        with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
+            K = _up(ev["R"][q].hi * (float(plan.factor[p]) * s_max) ** genome.beta / v_other)
+            bound = _up(K * u_hi ** (genome.beta - 1.0))
+        drop |= (u_hi > 0.0) & (v_other > 0.0) & (r_min > 0.0) & np.isfinite(bound) & (bound < r_min)
+    return drop
+
+
 @dataclass(slots=True)
 class Interior:
     """What the branch and bound found: the shares ``(k, E)`` of every fixed point inside a
@@ -420,6 +459,8 @@ def _round(plan: LoopPlan, genome: Genome, bt: _Batch) -> tuple[_Batch, list[np.
     # 2. conservation at a fixed point: a module's R is what its leaves send, and a leaf
     # holding a module with several parents sends it its share of that module's R
     keep &= _conserved(plan, ev)
+    # 2b. a corner where a module loses all its flow: no fixed point with its shares above 0
+    keep &= ~_dying(plan, genome, ev)
     # 3. a box on the face's boundary t_e = 0: Φ_e − t_e keeps one sign for t_e > 0 (from Φ_e
     # at t_e = 0 and its derivative: the mean value theorem along t_e)
     for j in range(D):

@@ -1,0 +1,174 @@
+"""Every stable steady state, each once, and claims only as strong as the search (issue 19).
+
+The oracle is the brute force of ``tests/helpers/bruteforce.py``: its own equations, its own
+iteration, its own starts (half with nothing sent, half with the flows their vessels carry
+already running) and its own idea of one state (every R sent and S sent alike). The large
+check with figures is ``benchmarks/steady_states.py``; here it runs bounded.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
+
+from helpers.bruteforce import brute_force, compare, random_family
+from vmcbraid.model import CompiledStructure, Genome, RunConstants, Structure
+from vmcbraid.model.multistart import InitialState, history_summary, history_words, steady_states
+
+PAPER = Genome.PAPER
+
+
+def _constants(s: Structure) -> RunConstants:
+    return RunConstants.for_max_leaves(max(1, s.free_leaf_count()))
+
+
+@settings(max_examples=6, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(st.integers(0, 2**32 - 1), st.sampled_from(["dag", "roots", "chain"]))
+def test_small_random_families_against_the_brute_force_on_both_kinds_of_starts(seed, family):
+    rng = np.random.default_rng(seed)
+    s = random_family(rng, family)
+    while len(s) > 6:  # bounded here (up to 6 modules: where the list can be proved complete)
+        s = random_family(rng, family)
+    c = _constants(s)
+    res = steady_states(s, PAPER, c)
+    net, brute, _ = brute_force(s, PAPER, c, starts=500, seed=seed % 1000)
+    cmp = compare(res, net, brute)
+    # no stable state the brute force reached is missed where it changes the suggestion, and
+    # no claim is stronger than what the brute force shows
+    assert cmp.changes_suggestion == [] and cmp.claims_wrong == []
+    if res.complete:
+        assert cmp.missed == []  # a complete list has every state the brute force reached
+    for x in res.states:
+        assert x.stable
+    # every start ends once: in a state, an unstable state or a cycle
+    ends = sorted(k for o in res.states + res.unstable + res.cycles for k in o.starts)
+    assert ends == list(range(len(res.start_kinds)))
+
+
+def _two_roots() -> Structure:
+    s = Structure()
+    s.add_module("R1", light=(0.6, 0.3), tilt=(0.8, 0.7))
+    s.add_module("R2", light=(0.2, 0.5), tilt=(0.9, 0.6))
+    s.add_module("M", light=(0.7, 0.4), tilt=(0.5, 0.9))
+    s.attach("M", "R1-1")
+    s.attach("M", "R2-1")
+    return s
+
+
+def test_two_roots_whose_states_suggest_leaves_of_different_roots():
+    # M hangs from both roots: fed through R1-1, R2's whole R goes to R2-2 (1.0), and the
+    # other way round; each state suggests the other root's free leaf
+    s = _two_roots()
+    c = _constants(s)
+    res = steady_states(s, PAPER, c)
+    assert res.complete and res.method == "exhaustive"
+    by_starved = {tuple(x.starved): x.suggestion for x in res.states}
+    assert by_starved == {("R2-1",): "R2-2", ("R1-1",): "R1-2"}
+    assert res.suggestion_same_in_all is False and res.history_dependent is True and res.unique is False
+    net, brute, _ = brute_force(s, PAPER, c, starts=500)
+    assert {b.suggestion(net) for b in brute} == {"R2-2", "R1-2"} and compare(res, net, brute).missed == []
+    count, leaf = history_words(history_summary(res))
+    assert count == "2 possible steady states" and leaf == "the suggested leaf is not the same in all of them"
+
+
+def _dead_leaves() -> Structure:
+    # D hangs from B-1 and C-1, E from B-2 and C-2: where D and E are fed through C, both
+    # leaves of B feed links without flow, B gets no R, and its vessels are no difference
+    s = Structure()
+    for m, light in (("A", (0.5, 0.5)), ("B", (0.3, 0.6)), ("C", (0.6, 0.2)), ("D", (0.4, 0.9)), ("E", (0.8, 0.1))):
+        s.add_module(m, light=light, tilt=(0.7, 0.6))
+    s.attach("B", "A-1")
+    s.attach("C", "A-2")
+    for child, leaf in (("D", 1), ("E", 2)):
+        s.attach(child, f"B-{leaf}")
+        s.attach(child, f"C-{leaf}")
+    return s
+
+
+def test_a_module_whose_two_leaves_feed_links_without_flow_is_one_state():
+    s = _dead_leaves()
+    c = _constants(s)
+    cs = CompiledStructure.from_structure(s)
+    res = steady_states(cs, PAPER, c)
+    dead = next(x for x in res.states if sorted(x.starved) == ["B-1", "B-2"])
+    assert dead.stable and dead.solution.R["B"] == 0.0
+    # the four ways to feed D and E (through B or C each) are the stable states, each once
+    assert sorted(tuple(sorted(x.starved)) for x in res.states) == [
+        ("B-1", "B-2"),
+        ("B-1", "C-2"),
+        ("B-2", "C-1"),
+        ("C-1", "C-2"),
+    ]
+    # no unstable state is a copy of a stable one: every unstable one has all four links flowing
+    assert all(x.starved == [] for x in res.unstable)
+    assert sum(x.fraction for x in res.states + res.unstable) + sum(x.fraction for x in res.cycles) == pytest.approx(1)
+    # a plant that settled there, with B's vessels in any ratio (decaying together), is in that
+    # state, a stable one: the plant's own start names it
+    a = dead.solution.arrays
+    for ratio in (0.1, 1.0, 7.0):
+        V = a.V.copy()
+        V[cs.ids.index("B")] = (1e-6 * ratio, 1e-6)
+        plant = steady_states(cs, PAPER, c, initial=InitialState(V=V, R_out=a.R_out, S_out=a.S_out))
+        assert plant.reached.label == dead.label and plant.reached.stable
+    net, brute, _ = brute_force(s, PAPER, c, starts=500)
+    assert compare(res, net, brute).missed == []
+
+
+def test_claims_are_no_stronger_than_the_search():
+    # beta < 1: a closed link is not stable, the exhaustive method does not apply, and the one
+    # stable state found (both links feed M2) is "found", not "proved"
+    s = Structure()
+    s.add_module("M1", light=(0.3, 0.6), tilt=(0.8, 0.4))
+    s.add_module("M2", light=(0.5, 0.2), tilt=(0.6, 0.9))
+    s.attach("M2", "M1-1")
+    s.attach("M2", "M1-2")
+    g = Genome(**{**PAPER.to_dict(), "beta": 0.5})
+    res = steady_states(s, g, _constants(s))
+    assert len(res.states) == 1 and not res.cycles and not res.complete and "beta" in res.coverage.why_not
+    assert res.uniqueness == "sampled" and res.unique is None and res.history_dependent is None
+    assert res.suggestion_same_in_all is None
+    count, leaf = history_words(history_summary(res))
+    assert "not proved unique" in count and "more states may exist" in leaf
+    doc = res.to_json()
+    assert doc["complete"] is False and doc["unique"] is None and doc["suggestion_same_in_all"] is None
+    assert sum(doc["coverage"]["starts"].values()) == doc["starts"]["count"]
+    # more than 6 modules: searched by starts, and the JSON says so
+    big = Structure()
+    big.add_module("R", light=(0.5, 0.5), tilt=(0.8, 0.8))
+    for i in range(7):
+        big.add_module(f"T{i}", light=(0.4, 0.6), tilt=(0.7, 0.7))
+        big.attach(f"T{i}", f"{'R' if i == 0 else f'T{i - 1}'}-1")
+    big.add_module("X", light=(0.9, 0.2), tilt=(0.6, 0.6))
+    big.attach("X", "T6-1")
+    big.attach("X", "R-2")
+    res = steady_states(big, PAPER, _constants(big))
+    assert not res.complete and res.method == "search" and "at most 6 modules" in res.coverage.why_not
+    assert len(res.states) == 2 and res.history_dependent is True  # both patterns, solved exactly
+
+
+def test_the_exhaustive_method_keeps_a_fixed_point_where_a_module_has_both_links_closed():
+    # B's two leaves feed D and E, which both have another parent C; F hangs from D and E. In
+    # the face where D and E are fed through C alone, B carries no flow (both its links closed)
+    # while F is fed through both of its links: a fixed point there, which a rule about a
+    # module losing its flow must not drop
+    from vmcbraid.model.exhaustive import interior_states
+    from vmcbraid.model.loops import flows_from_shares, loop_plan, shares_of
+
+    s = _dead_leaves()
+    s.add_module("F", light=(0.2, 0.3), tilt=(0.7, 0.6))
+    s.attach("F", "D-1")
+    s.attach("F", "E-1")
+    cs = CompiledStructure.from_structure(s)
+    plan = loop_plan(cs, PAPER, _constants(s))
+    inner = interior_states(plan, PAPER)
+    edge = {(cs.ids[int(plan.e_parent[e])], cs.ids[int(plan.e_child[e])]): e for e in range(plan.E)}
+    b_closed = [
+        t
+        for t in inner.shares
+        if t[edge["B", "D"]] == 0.0 and t[edge["B", "E"]] == 0.0 and 0.0 < t[edge["D", "F"]] < 1.0
+    ]
+    assert len(b_closed) == 1
+    back = shares_of(plan, flows_from_shares(plan, PAPER, b_closed[0][None]))[0]
+    assert np.abs(back - b_closed[0]).max() < 1e-12  # a fixed point of the equations
