@@ -18,8 +18,9 @@ second on 1 and 2 pool workers and on a Dask LocalCluster of 2 workers.
    process itself on the same batch.
 3. A population at once: ``--batch`` genomes near the paper's (each searched parameter of the
    config reach drawn within 5 % of its range around the paper's value) grown in autogrow.toml
-   to 20 modules, one by one (``grow``) and all together (``grow_together``, the growths
-   sharing the world each history makes): milliseconds per growth and per step (CPU time of
+   to 20 modules, one by one (``grow``) and all together (``grow_together``: the growths
+   share the world and tree plan each history makes, and the link-aware states of growths
+   with the same history are solved in one go): milliseconds per growth and per step (CPU time of
    this process and wall time), and whether every growth made the same decisions at the same
    times. The same for evaluations of the config reach (``evaluate`` one genome at a time
    against ``evaluate_batch``), the way the search's tasks run.

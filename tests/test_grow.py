@@ -496,6 +496,44 @@ def test_link_states_of_several_moments_at_once_are_each_moments_own(sensor_nois
     assert samples.shape == (T * M, len(plan.ports)) and len(np.unique(samples[:, 0])) >= T  # the moments differ
 
 
+@pytest.mark.parametrize("sensor_noise", [(0.0, 0.0), (0.01, 0.02)])
+@pytest.mark.parametrize(("noise", "q"), [(0.003, 0.001), (0.05, 0.0), (0.0, 0.0)])
+def test_link_states_of_several_genomes_at_once_are_each_genomes_own(sensor_noise, noise, q):
+    """A population's growths that braided alike, in one room: their link-aware states and
+    snapshots computed together (the same numbers drawn) are each genome's own, to the last
+    bit — genomes with β = 2 (squared), 0.5 (a square root), others (powers) and their own α."""
+    from vmcbraid.model.tree import TreePlan
+    from vmcbraid.twin.linkstate import forest_link_state, forest_link_states, normals_per_state
+    from vmcbraid.twin.tape import NormalTape
+
+    s = Structure()
+    for i, (level, parent) in enumerate([("L0", None), ("L1", "RPN1-2"), ("L2", "RPN2-1"), ("L2", "RPN1-1")]):
+        s.add_module(f"RPN{i + 1}", level)
+        if parent:
+            s.attach(f"RPN{i + 1}", parent)
+    plan = TreePlan.of(s)
+    assert plan is not None and not plan.identity  # the renumbering is exercised
+    rng = np.random.default_rng(4)
+    n, M = len(s), 16
+    tilt, light = rng.uniform(0.3, 1.0, (n, 2)), rng.uniform(0.0, 1.0, (n, 2))
+    paper = Genome.PAPER.to_dict()
+    genomes = [Genome.PAPER] + [
+        Genome(**{**paper, "beta": b, "alpha": a, "omega_lambda": w, "rho_c": r})
+        for b, a, w, r in ((0.5, 0.9, 0.3, 0.8), (1.7, 0.5, 0.6, 0.95), (3.1, 0.2, 0.5, 0.7))
+    ]
+    c = RunConstants(sigma=1 / 16)
+    each = [forest_link_state(plan, tilt, light, g, c, noise, q, M, NormalTape([5, 2]), sensor_noise) for g in genomes]
+    k = normals_per_state(n, M, sensor_noise) if noise > 0.0 or q > 0.0 else 0
+    together = forest_link_states(
+        plan, tilt, light, genomes, c, noise, q, M, NormalTape([5, 2]).peek(k) if k else None, sensor_noise
+    )
+    for a, b in zip(together, each):
+        assert a.ports == b.ports
+        assert np.array_equal(a.R, b.R) and np.array_equal(a.samples, b.samples)
+        assert a.samples.shape == ((M, len(a.ports)) if k else (0, len(a.ports)))
+    assert len({tuple(st.R) for st in together}) == len(genomes)  # the genomes differ
+
+
 def test_world_light_with_the_sun_at_several_times_is_the_light_at_each():
     """The light of several moments of the sun at once, from the world's rays as they are, is
     what the world gives when its clock reaches each moment."""

@@ -40,7 +40,14 @@ from ..model.tree import TreePlan
 from . import policy
 from .events import EVENTS
 from .links import LinkModel
-from .linkstate import LinkState, Normals, forest_link_block, forest_link_state, normals_per_state
+from .linkstate import (
+    LinkState,
+    Normals,
+    forest_link_block,
+    forest_link_state,
+    forest_link_states,
+    normals_per_state,
+)
 from .policy import autogrow_settings
 from .scenario import SUGGESTED, AutoGrow, Event, ModuleDecl, Scenario
 from .sensors import leaf_noise
@@ -253,6 +260,9 @@ class SteadyStateRequest:
             takes (:func:`~vmcbraid.twin.linkstate.forest_link_state`); ``rng`` is the run's
             :class:`~vmcbraid.twin.tape.NormalTape` (its ``standard_normal`` as a generator's).
         solver: the noise-free steady state (without ``plan``).
+        share: the same (not None) for requests of growths that share their world and
+            history (:class:`SharedWorlds`): the same structure in the same light, so that
+            :func:`solve_together` may solve them together.
     """
 
     structure: Structure
@@ -266,11 +276,13 @@ class SteadyStateRequest:
     rng: Normals
     sensor_noise: Any
     solver: SteadyState
+    share: Any = None
 
     def solve(self) -> SolvedSteadyState:
         """The steady state: R at every free leaf, and (through the links) its snapshots."""
         if self.plan is None:
             return SolvedSteadyState(self.solver(self.structure, self.genome, self.constants))
+        assert self.tilt is not None and self.light is not None  # given with a plan
         st = forest_link_state(
             self.plan,
             self.tilt,
@@ -463,18 +475,23 @@ class GrowthRun:
     def _set_world(self, world: World) -> None:
         self.world = self._plant.world = self.growth.world = world
 
-    def _change_world(self, key: tuple[Any, ...], change: Callable[[World], None]) -> None:
-        """Change the world by ``change`` (``key`` names the change): in a world of its own,
-        or — shared — into the world that a growth with the same history made already, or
-        into a copy changed here and kept for the others."""
+    def _change_world(self, key: tuple[Any, ...], change: Callable[[World], None] | None) -> None:
+        """Change the world by ``change`` (``key`` names the change; None: the world stays as
+        it is, the structure changed): in a world of its own, or — shared — into the world
+        that a growth with the same history made already, or into a copy changed here and
+        kept for the others."""
         if self._worlds is None:
-            change(self.world)
+            if change is not None:
+                change(self.world)
             return
         key = (*self._world_key, key)
         world = self._worlds.get(key)
         if world is None:
-            world = self.world.copy()
-            change(world)
+            if change is None:
+                world = self.world
+            else:
+                world = self.world.copy()
+                change(world)
             self._worlds.put(key, world)
         self._set_world(world)
         self._world_key = key
@@ -490,6 +507,7 @@ class GrowthRun:
                 decl.id,
                 decl.level,
                 placement.mount,
+                tuple(decl.parents),
                 tuple(decl.position),
                 decl.lean,
                 decl.lean_azimuth,
@@ -517,6 +535,8 @@ class GrowthRun:
             self._set_world(self.world.copy())
             self._worlds = None
         EVENTS[ev.action].run(self._plant, ev)  # type: ignore[arg-type]
+        if self._worlds is not None:  # the same world, another structure: part of the history
+            self._change_world(("event", ev.index), None)
 
     # --- driving the run -----------------------------------------------------------------------
     @property
@@ -566,7 +586,13 @@ class GrowthRun:
             return []
         self.growth.steps += 1
         structure, sc = self.structure, self.scenario
-        plan = TreePlan.of(structure) if self.links else None
+        share = None if self._worlds is None else (id(self._worlds), self._world_key)
+        if not self.links:
+            plan = None
+        elif self._worlds is not None:  # the plan of the structure this history made (one per history)
+            plan = self._worlds.plan(self._world_key, structure)
+        else:
+            plan = TreePlan.of(structure)
         rows_tilt = rows_light = None
         if plan is None:  # the noise-free steady state (a module on several parents always)
             _set_sensors(structure, index, light, tilt)
@@ -585,6 +611,7 @@ class GrowthRun:
             self._snap_rng,
             self._sensor_noise,
             self.solver,
+            share,
         )
         solved = yield request
         self._snapshot = solved.snapshots
@@ -900,14 +927,69 @@ def grow(
 
 def solve_together(requests: Sequence[SteadyStateRequest]) -> list[SolvedSteadyState | Exception]:
     """The answers to ``requests`` (of different runs), in order; a request that cannot be
-    solved gets its error in its place."""
-    out: list[SolvedSteadyState | Exception] = []
-    for r in requests:
+    solved gets its error in its place. Requests of growths that share their world and
+    history (:attr:`SteadyStateRequest.share`) and draw their snapshots from the same point
+    of the same stream are solved in one go (:func:`~vmcbraid.twin.linkstate.forest_link_states`),
+    each with the answer its own :meth:`~SteadyStateRequest.solve` gives."""
+    out: list[SolvedSteadyState | Exception | None] = [None] * len(requests)
+    groups: dict[tuple[Any, ...], list[int]] = {}
+    for i, r in enumerate(requests):
+        if r.share is not None and r.plan is not None and isinstance(r.rng, NormalTape):
+            key = (r.share, r.rng.stream_id, r.rng.position, r.samples, r.link, r.sensor_noise, r.constants)
+            groups.setdefault(key, []).append(i)
+    for idx in groups.values():
+        if len(idx) < 2:
+            continue
+        first = requests[idx[0]]
+        same = [
+            i
+            for i in idx
+            if np.array_equal(requests[i].light, first.light)  # type: ignore[arg-type]  # given with a plan
+            and np.array_equal(requests[i].tilt, first.tilt)  # type: ignore[arg-type]
+        ]
+        if len(same) < 2:
+            continue
         try:
-            out.append(r.solve())
-        except Exception as exc:  # the run's own failure, for its caller
-            out.append(exc)
-    return out
+            _solve_shared([requests[i] for i in same], out, same)
+        except Exception:  # solved one by one below, each with its own error
+            for i in same:
+                out[i] = None
+    for i, r in enumerate(requests):
+        if out[i] is None:
+            try:
+                out[i] = r.solve()
+            except Exception as exc:  # the run's own failure, for its caller
+                out[i] = exc
+    return out  # type: ignore[return-value]
+
+
+def _solve_shared(group: list[SteadyStateRequest], out: list[Any], where: list[int]) -> None:
+    """The requests of ``group`` (the same structure, light and snapshot numbers; genomes of
+    their own) solved together into ``out`` at ``where``; each run's tape moves on as its own
+    :meth:`SteadyStateRequest.solve` would move it."""
+    r = group[0]
+    assert r.plan is not None and r.tilt is not None and r.light is not None and isinstance(r.rng, NormalTape)
+    link, M = r.link, r.samples
+    noisy = (link.noise > 0.0 or link.quantisation > 0.0) and M > 0
+    k = normals_per_state(len(r.plan.order), M, r.sensor_noise) if noisy else 0
+    states = forest_link_states(
+        r.plan,
+        r.tilt,
+        r.light,
+        [q.genome for q in group],
+        r.constants,
+        link.noise,
+        link.quantisation,
+        M,
+        r.rng.peek(k) if k else None,
+        r.sensor_noise,
+    )
+    for q, i, st in zip(group, where, states):
+        if k:
+            tape = q.rng
+            assert isinstance(tape, NormalTape)
+            tape.skip(k)
+        out[i] = SolvedSteadyState(st.free_leaf_R(), st)
 
 
 def grow_together(runs: Sequence[GrowthRun]) -> list[Growth | Exception]:
@@ -1010,12 +1092,15 @@ class SharedWorlds:
     (the modules placed and the world events applied, in order); a run whose history is one
     seen before takes that world instead of computing it again, and a run that goes its own
     way continues in a copy. A world once kept is never changed, so every growth sees the
-    world it would have had alone. Not under a sun (the sun stands where the run's own clock
-    says). ``kept``: how many worlds it holds.
+    world it would have had alone. The structure's tree plan is made once per history too, and
+    the requests of runs with the same history carry the same :attr:`SteadyStateRequest.share`,
+    so that :func:`solve_together` solves their link-aware states in one go. Not under a sun
+    (the sun stands where the run's own clock says). ``kept``: how many worlds it holds.
     """
 
     def __init__(self) -> None:
         self._worlds: dict[tuple[Any, ...], World] = {}
+        self._plans: dict[tuple[Any, ...], TreePlan | None] = {}
         self._room: tuple[Environment, bool, tuple[ModuleDecl, ...]] | None = None
 
     @property
@@ -1036,6 +1121,12 @@ class SharedWorlds:
 
     def put(self, key: tuple[Any, ...], world: World) -> None:
         self._worlds[key] = world
+
+    def plan(self, key: tuple[Any, ...], structure: Structure) -> TreePlan | None:
+        """The tree plan of ``structure``, the structure of the history ``key`` (made once per history)."""
+        if key not in self._plans:
+            self._plans[key] = TreePlan.of(structure)
+        return self._plans[key]
 
 
 def _fill_sensors(world: World, structure: Structure) -> None:

@@ -29,7 +29,7 @@ from __future__ import annotations
 
 import math
 from bisect import bisect_right
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from functools import lru_cache
 from typing import Protocol
@@ -336,7 +336,7 @@ def _expected_state(
 
 def _snapshot_pass(
     forest: TreePlan,
-    g: Genome,
+    g: Genome | Sequence[Genome],
     R0: float,
     q: float,
     z_s: np.ndarray,
@@ -349,7 +349,8 @@ def _snapshot_pass(
     """The snapshots' R at the free leaves, ``(C, free leaves)``, from per flat leaf the
     expected vessels ``held`` and the tips' success ``S_in`` and vessels ``V`` of each
     snapshot ``(2n, C)`` (``S_in`` is overwritten at the occupied leaves), each module's
-    transfer factor ``(n, C)`` (or ``(n, 1)``) and the links' noise of each reading of S and R ``(n, C)``."""
+    transfer factor ``(n, C)`` (or ``(n, 1)``) and the links' noise of each reading of S and R ``(n, C)``.
+    ``g``: the genome, or one genome per block of ``C / len(g)`` columns (several genomes' snapshots at once)."""
     n = len(forest.order)
     C = S_in.shape[1]
     S_m = np.empty((n, C))
@@ -370,7 +371,16 @@ def _snapshot_pass(
         s *= factor[lo:hi]
     occ = forest.occupied_all  # the vessels towards the children hold their readings
     if len(occ):
-        V[occ] = vessel_update(g, held[occ], S_in[occ])
+        if isinstance(g, Genome):
+            V[occ] = vessel_update(g, held[occ], S_in[occ])
+        else:  # each genome's own α and β on its columns
+            h, s_occ = held[occ], S_in[occ]
+            m = C // len(g)
+            V_occ = np.empty_like(s_occ)
+            for k, gk in enumerate(g):
+                cols = slice(k * m, (k + 1) * m)
+                V_occ[:, cols] = vessel_update(gk, h[:, cols], s_occ[:, cols])
+            V[occ] = V_occ
     R_out = np.empty((2 * n, C))
     for d, (lo, hi) in enumerate(bounds):  # roots to tips
         if d == 0:
@@ -387,6 +397,92 @@ def normals_per_state(n: int, samples: int, sensor_noise: tuple[float, float]) -
     """How many standard normals :func:`forest_link_state` draws for ``n`` modules and
     ``samples`` snapshots (with ``sensor_noise`` the sensors' too)."""
     return (6 if sensor_noise[0] > 0.0 or sensor_noise[1] > 0.0 else 2) * n * samples
+
+
+def forest_link_states(
+    forest: TreePlan,
+    tilt: np.ndarray,
+    light: np.ndarray,
+    genomes: Sequence[Genome],
+    constants: RunConstants,
+    noise: float,
+    quantisation: float,
+    samples: int,
+    normals: np.ndarray | None,
+    sensor_noise: tuple[float, float] = (0.0, 0.0),
+) -> list[LinkState]:
+    """:func:`forest_link_state` for several genomes on the same structure in the same light
+    whose snapshots draw the same numbers — growths of a population in one room that braided
+    alike, each drawing from the same stream at the same point (common random numbers):
+    ``normals`` the ``k = normals_per_state(...)`` numbers each would draw, in its order
+    (None: no snapshots). The snapshots of all genomes are one pass over arrays of all of
+    them. Returns each genome's :class:`LinkState`, the same as its own call gives."""
+    n = len(forest.order)
+    G = len(genomes)
+    tilt = _clip(tilt, 0.0, 1.0)
+    light = _clip(light, 0.0, 1.0)
+    order = forest.perm
+
+    def ordered(x: np.ndarray) -> np.ndarray:  # rows in the forest's order
+        return x if forest.identity else x[order]
+
+    ports = list(forest.ports)
+    tilt_m, light_m = (tilt[:, 0] + tilt[:, 1]) / 2.0, (light[:, 0] + light[:, 1]) / 2.0
+    tips, vtips, factors, Rs, V0s = [], [], [], [], []
+    for g in genomes:
+        tip = ordered(tip_success(g, constants.sigma, tilt, light)).reshape(2 * n)
+        vtip = vessel_target(g.beta, tip)
+        factor = ordered(transfer_factor(g, tilt_m, light_m))
+        R_list, V0 = _expected_state(
+            forest, tip.tolist(), vtip.tolist(), factor.tolist(), g.beta, constants, noise, quantisation
+        )
+        tips.append(tip)
+        vtips.append(vtip)
+        factors.append(factor)
+        Rs.append(np.array(R_list))
+        V0s.append(V0)
+    M = samples if noise > 0.0 or quantisation > 0.0 else 0
+    if not M or normals is None:
+        return [LinkState(ports, R, np.zeros((0, len(R)))) for R in Rs]
+    C = G * M
+    nm = n * M
+
+    def every(x: np.ndarray) -> np.ndarray:  # the same numbers for every genome: (..., M) -> (..., G·M)
+        return np.tile(x, (1,) * (x.ndim - 1) + (G,))
+
+    z_s = every(ordered(normals[:nm].reshape(n, M) * noise))
+    z_r = every(ordered(normals[nm : 2 * nm].reshape(n, M) * noise))
+    held = np.repeat(np.array(V0s).T, M, axis=1)  # each genome's expected vessels, per snapshot
+    sl, st = sensor_noise
+    if sl > 0.0 or st > 0.0:  # what each leaf's sensors read in this snapshot (the same for every genome)
+        light_s = every(_clip(ordered(light)[:, :, None] + normals[2 * nm : 4 * nm].reshape(n, 2, M) * sl, 0.0, 1.0))
+        tilt_s = every(_clip(ordered(tilt)[:, :, None] + normals[4 * nm : 6 * nm].reshape(n, 2, M) * st, 0.0, 1.0))
+        cols = _Columns(genomes, M)
+        S_in = tip_success(cols, constants.sigma, tilt_s, light_s).reshape(2 * n, C)  # type: ignore[arg-type]
+        V = np.empty_like(S_in)
+        for k, g in enumerate(genomes):
+            c = slice(k * M, (k + 1) * M)
+            V[:, c] = vessel_update(g, held[:, c], S_in[:, c])
+        factor = transfer_factor(
+            cols,  # type: ignore[arg-type]
+            (tilt_s[:, 0] + tilt_s[:, 1]) / 2.0,
+            (light_s[:, 0] + light_s[:, 1]) / 2.0,
+        )
+    else:
+        S_in = np.repeat(np.array(tips).T, M, axis=1)
+        V = np.repeat(np.array(vtips).T, M, axis=1)
+        factor = np.repeat(np.array(factors).T, M, axis=1)
+    snaps = _snapshot_pass(forest, genomes, float(constants.R0), quantisation, z_s, z_r, held, S_in, V, factor)
+    return [LinkState(ports, R, snaps[k * M : (k + 1) * M]) for k, R in enumerate(Rs)]
+
+
+class _Columns:
+    """The genomes' parameters per column of snapshots (``M`` columns per genome), where the
+    equations take a genome: each column computes with its own genome's numbers."""
+
+    def __init__(self, genomes: Sequence[Genome], M: int) -> None:
+        for key in ("omega_c", "omega_phi", "omega_lambda", "rho_c", "rho_phi", "rho_lambda"):
+            setattr(self, key, np.repeat(np.array([getattr(g, key) for g in genomes], dtype=float), M))
 
 
 def forest_link_block(

@@ -97,6 +97,11 @@ class NormalTape:
         start = self.position + offset
         return self._stream.upto(start + count)[start : start + count]
 
+    @property
+    def stream_id(self) -> int:
+        """The same for tapes that read the same stream (the same seed, shared in this process)."""
+        return id(self._stream)
+
     def skip(self, count: int) -> None:
         """Move on by ``count`` numbers (those :meth:`peek` showed)."""
         self.position += count
