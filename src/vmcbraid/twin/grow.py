@@ -282,7 +282,7 @@ class SteadyStateRequest:
         """The steady state: R at every free leaf, and (through the links) its snapshots."""
         if self.plan is None:
             return SolvedSteadyState(self.solver(self.structure, self.genome, self.constants))
-        assert self.tilt is not None and self.light is not None  # given with a plan
+        assert self.tilt is not None and self.light is not None, "a request with a plan has tilt and light"
         st = forest_link_state(
             self.plan,
             self.tilt,
@@ -422,7 +422,7 @@ class GrowthRun:
         if max_modules is None and not sc.autogrow.enabled:
             ag = replace(ag, enabled=False, max_modules=0)
         self.autogrow = ag
-        env = (sc.environment if environment is None else environment).copy()
+        env = sc.environment if environment is None else environment  # a value: never changed
         # the world's clock is the growth clock's time: the sun (if any) stands where it stands then
         self._now = 0.0
         self._sun_step = env.sun.step() if env.sun is not None else math.inf
@@ -808,7 +808,7 @@ class GrowthRun:
             port = LeafPort.parse(suggested.port)
             level = policy.child_level(levels[port.module], ag.max_level)
             mid = policy.next_id(structure, self._reserved_ids)
-            self._braid(ModuleDecl(mid, level, [suggested.port]))
+            self._braid(ModuleDecl(mid, level, (suggested.port,)))
             structure.attach(mid, port)
             out.decisions.append(
                 Decision(mid, level, suggested.port, now, "autogrow", suggested.share, best.port, best.share)
@@ -841,8 +841,8 @@ class GrowthRun:
         decl = ModuleDecl(
             p["id"],
             p["level"],
-            parents,
-            tuple(p.get("position", (0.0, 0.0, 0.0))),  # type: ignore[arg-type]
+            tuple(parents),
+            tuple(p.get("position", (0.0, 0.0, 0.0))),
             p.get("lean", 0.0),
             p.get("lean_azimuth", 180.0),
             p.get("turn", 0.0),
