@@ -9,7 +9,7 @@ DEMO_ARGS ?=
 TEST_WORKERS ?= 3
 BENCH_OUT ?= runs/bench.json
 
-.PHONY: demo test bench venv clean
+.PHONY: demo test check bench venv clean
 
 $(VENV)/.installed: pyproject.toml
 	$(PYTHON) -m venv $(VENV)
@@ -22,7 +22,13 @@ venv: $(VENV)/.installed
 demo: $(VENV)/.installed
 	$(BIN)/vmcbraid demo $(DEMO_ARGS)
 
-test: $(VENV)/.installed
+# the static checks, before the tests: lint, format and types (mypy keeps its cache in .mypy_cache)
+check: $(VENV)/.installed
+	$(BIN)/ruff check src tests benchmarks
+	$(BIN)/ruff format --check src tests benchmarks
+	$(BIN)/mypy
+
+test: check
 	scripts/ensure-chromium
 	$(BIN)/python -m pytest -n $(TEST_WORKERS) --dist loadfile
 
@@ -31,4 +37,4 @@ bench: $(VENV)/.installed
 	$(BIN)/python benchmarks/all.py --out $(BENCH_OUT)
 
 clean:
-	rm -rf $(VENV) .pytest_cache .hypothesis
+	rm -rf $(VENV) .pytest_cache .hypothesis .mypy_cache .ruff_cache
