@@ -941,12 +941,7 @@ def solve_together(requests: Sequence[SteadyStateRequest]) -> list[SolvedSteadyS
         if len(idx) < 2:
             continue
         first = requests[idx[0]]
-        same = [
-            i
-            for i in idx
-            if np.array_equal(requests[i].light, first.light)  # type: ignore[arg-type]  # given with a plan
-            and np.array_equal(requests[i].tilt, first.tilt)  # type: ignore[arg-type]
-        ]
+        same = [i for i in idx if _same_light(requests[i], first)]
         if len(same) < 2:
             continue
         try:
@@ -954,13 +949,27 @@ def solve_together(requests: Sequence[SteadyStateRequest]) -> list[SolvedSteadyS
         except Exception:  # solved one by one below, each with its own error
             for i in same:
                 out[i] = None
-    for i, r in enumerate(requests):
-        if out[i] is None:
+    answers: list[SolvedSteadyState | Exception] = []
+    for r, a in zip(requests, out):
+        if a is None:
             try:
-                out[i] = r.solve()
+                a = r.solve()
             except Exception as exc:  # the run's own failure, for its caller
-                out[i] = exc
-    return out  # type: ignore[return-value]
+                a = exc
+        answers.append(a)
+    return answers
+
+
+def _same_light(a: SteadyStateRequest, b: SteadyStateRequest) -> bool:
+    """Whether the two requests (with plans) give their modules the same tilt and light."""
+    return (
+        a.tilt is not None
+        and b.tilt is not None
+        and a.light is not None
+        and b.light is not None
+        and np.array_equal(a.light, b.light)
+        and np.array_equal(a.tilt, b.tilt)
+    )
 
 
 def _solve_shared(group: list[SteadyStateRequest], out: list[Any], where: list[int]) -> None:

@@ -458,13 +458,13 @@ def forest_link_states(
         light_s = every(_clip(ordered(light)[:, :, None] + normals[2 * nm : 4 * nm].reshape(n, 2, M) * sl, 0.0, 1.0))
         tilt_s = every(_clip(ordered(tilt)[:, :, None] + normals[4 * nm : 6 * nm].reshape(n, 2, M) * st, 0.0, 1.0))
         cols = _Columns(genomes, M)
-        S_in = tip_success(cols, constants.sigma, tilt_s, light_s).reshape(2 * n, C)  # type: ignore[arg-type]
+        S_in = tip_success(cols, constants.sigma, tilt_s, light_s).reshape(2 * n, C)  # type: ignore[arg-type]  # per column
         V = np.empty_like(S_in)
         for k, g in enumerate(genomes):
             c = slice(k * M, (k + 1) * M)
             V[:, c] = vessel_update(g, held[:, c], S_in[:, c])
         factor = transfer_factor(
-            cols,  # type: ignore[arg-type]
+            cols,  # type: ignore[arg-type]  # the genomes' parameters per column, as a genome's are read
             (tilt_s[:, 0] + tilt_s[:, 1]) / 2.0,
             (light_s[:, 0] + light_s[:, 1]) / 2.0,
         )
