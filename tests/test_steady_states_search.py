@@ -172,3 +172,19 @@ def test_the_exhaustive_method_keeps_a_fixed_point_where_a_module_has_both_links
     assert len(b_closed) == 1
     back = shares_of(plan, flows_from_shares(plan, PAPER, b_closed[0][None]))[0]
     assert np.abs(back - b_closed[0]).max() < 1e-12  # a fixed point of the equations
+
+
+def test_the_smallest_plant_with_a_module_whose_leaves_both_feed_links_without_flow():
+    # docs/model.md: A the root, B on A-1, D on B-1 and A-2, E on B-2 and D-1, equal sensors
+    s = Structure()
+    for m in "ABDE":
+        s.add_module(m, light=(0.5, 0.5), tilt=(0.6, 0.6))
+    s.attach("B", "A-1")
+    for child, ports in (("D", ("B-1", "A-2")), ("E", ("B-2", "D-1"))):
+        for p in ports:
+            s.attach(child, p)
+    res = steady_states(s, PAPER, _constants(s))
+    assert res.complete and len(res.states) == 4 and res.unstable == [] and res.cycles == []
+    dead = [x for x in res.states if sorted(x.starved) == ["B-1", "B-2"]]
+    assert len(dead) == 1 and dead[0].stable and dead[0].solution.R["B"] == 0.0
+    assert len(dead[0].starts) > 1  # many starts, one state

@@ -64,7 +64,8 @@ def describe(action: str, params: dict[str, Any], result: dict[str, Any] | None 
 
 def print_table(summary: dict[str, Any], scenario: Any, interrupted: bool = False) -> None:
     """The run summary as a table: per event, when, what, the suggestion and the shares —
-    taken at the end of the event's phase (the "shares at" column), largest first."""
+    taken at the end of the event's phase (the "shares at" column), largest first; then, with
+    modules on several parents, what ``station next`` says about the plant's history at the end."""
     faithful = summary["wiring"] == "faithful"
     print(
         f"scenario {summary['scenario']} · seed {summary['seed']} · {summary['wiring']} wiring · "
@@ -88,6 +89,11 @@ def print_table(summary: dict[str, Any], scenario: Any, interrupted: bool = Fals
         print(fmt.format(*r).rstrip())
     for g in summary.get("grown", []):
         print(f"auto-grow: {g['module']} at {g['port']} ({clock_text(g['time'])})")
+    from ..views.plant import history_lines  # the words station next uses
+
+    last = summary["events"][-1].get("history") if summary["events"] else None
+    for line in history_lines(last):
+        print(line)
 
 
 def decisions_line(summary: dict[str, Any], scenario: Any) -> str:

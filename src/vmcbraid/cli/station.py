@@ -16,7 +16,6 @@ from typing import Any
 from ..files import load_genome, read_text
 from ..model import ConfigError, Genome
 from ..model.genome import leaves_warning
-from ..model.multistart import history_words
 from ..station import bounds
 from . import dashboard as _dashboard
 from . import service as _service
@@ -364,7 +363,7 @@ def _start_dashboard(args: argparse.Namespace, station: Any, stop: threading.Eve
 
 def run_next(args: argparse.Namespace) -> int:
     from ..station.advice import advice_lines, rank_from_records
-    from ..views.plant import HistoryAdvisor
+    from ..views.plant import HistoryAdvisor, history_lines
     from ..views.view import StationSnapshot
 
     parents: dict[str, list[str]] = {}
@@ -449,36 +448,6 @@ def run_next(args: argparse.Namespace) -> int:
     for n in notes:
         print(f"note: {n}")
     return 0 if ranking else 1
-
-
-def history_lines(h: dict[str, Any] | None) -> list[str]:
-    """What ``station next`` adds when modules hang from several parents."""
-    if not h or not h.get("several_parents"):
-        return []
-    who = ", ".join(h["several_parents"])
-    count, leaf = history_words(h)
-    if not h["history_dependent"]:
-        return [
-            f"{who} on several parents: {count}"
-            + (": the suggestion does not depend on history" if h["history_dependent"] is False else "")
-        ]
-    out = [f"WARNING: {who} on several parents: {count}; the next growth depends on which one the plant is in."]
-    if h["settled"]:
-        share = f" ({100 * h['settled_share']:.1f}%)" if h.get("settled_share") is not None else ""
-        out.append(
-            f"From the modules' current vessels the plant settles in state {h['reached']}"
-            + (f" (no flow from {', '.join(h['starved_links'])})" if h["starved_links"] else "")
-            + f", where the suggestion is {h['settled_suggestion']}{share}."
-        )
-    else:
-        out.append(
-            f"From the modules' current vessels the plant does not settle ({h['reached']}): no settled suggestion."
-        )
-    text = leaf[0].upper() + leaf[1:]
-    if h["suggestion_same_in_all"] is False:
-        text += ": " + ", ".join(str(x) for x in h["suggestions"])
-    out.append(text + ".")
-    return out
 
 
 def _fmt_time(t: float) -> str:

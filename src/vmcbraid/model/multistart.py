@@ -24,7 +24,7 @@ says which state the plant is in, or reaches.
 
 from __future__ import annotations
 
-from collections.abc import Mapping, Sequence
+from collections.abc import Iterable, Mapping, Sequence
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -125,10 +125,21 @@ class InitialState:
         """Build from each module's last values.
 
         Args:
-            modules: module id → ``{"V": [v1, v2], "R_out": [r1, r2], "S_out": [s1, s2, s3]}``
-                (``S_out`` per parent port 1..3 as a node reports it; ``R_out`` and ``S_out``
-                optional). Modules of the mapping that are not in the structure are ignored;
-                modules of the structure missing from it start at V0 with nothing sent.
+            modules: module id → ``{"V": [v1, v2], "R_out": [r1, r2], "S_out": [s1, s2, s3],
+                "R_in": [r1, r2, r3]}`` (``S_out`` and ``R_in`` per parent port 1..3 as a node
+                reports them, None where a port is not connected; ``R_out``, ``S_out`` and
+                ``R_in`` optional). Modules of the mapping that are not in the structure are
+                ignored; modules of the structure missing from it start at V0 with nothing sent.
+
+        Which parent port holds which parent link: a module's parent ports are physical and a
+        structure's parent list need not follow them (a link unplugged and plugged back is
+        listed last, a connectivity file lists them in any order). The connected ports (S_out
+        not None) are paired with the module's parent links by what each port received: the
+        pairing that puts every port's ``R_in`` closest to the R its parent reports sending on
+        that leaf (the structure's order where that does not tell them apart, or where
+        ``R_in`` is not given). A port left unpaired, or a module whose connected ports do not
+        match its parent links in number, has its S sent taken as unknown (what its vessels
+        and R sent carry).
         """
         n = cs.n
         V = np.full((n, L), constants.V0)
@@ -145,14 +156,55 @@ class InitialState:
             V[i] = _pair(st.get("V"), constants.V0)
             if st.get("R_out") is not None:
                 R_out[i] = _pair(st.get("R_out"), 0.0)
-            s_out = st.get("S_out")
-            if s_out is not None:
-                for k, e in enumerate(cs.in_edges[i]):
-                    sent = s_out[k] if k < len(s_out) else None
-                    if sent is not None:
-                        S_out[e] = float(sent)
-                        known[e] = True
+        for i, m in enumerate(cs.ids):
+            st = modules.get(m)
+            if st is None or st.get("S_out") is None:
+                continue
+            s_out = st["S_out"]
+            edges = cs.in_edges[i]
+            sent = {k: float(x) for k, x in enumerate(s_out) if x is not None}
+            if len(sent) != len(edges):
+                continue  # the structure and the module disagree on its links: S as carried
+            r_in = st.get("R_in")
+            got = None if r_in is None else {k: float(x) for k, x in enumerate(r_in) if x is not None}
+            for e, k in zip(edges, _pair_ports(cs, edges, sorted(sent), got, R_out, modules)):
+                S_out[e] = sent[k]
+                known[e] = True
         return cls(V=V, R_out=R_out, S_out=S_out, missing=missing, source=source, S_known=known)
+
+
+def _pair_ports(
+    cs: CompiledStructure,
+    edges: Sequence[int],
+    ports: list[int],
+    R_in: Mapping[int, float] | None,
+    R_out: np.ndarray,
+    modules: Mapping[str, Mapping[str, Any]],
+) -> tuple[int, ...]:
+    """The connected parent ports ``ports`` in the order of the parent links ``edges``: the
+    pairing whose ports received (``R_in``: port → R) closest to what each link's parent sent
+    on that leaf (:meth:`InitialState.from_modules`); the ports in order where that cannot tell."""
+    if len(edges) < 2 or R_in is None or any(k not in R_in for k in ports):
+        return tuple(ports)
+    sent = []
+    for e in edges:
+        p = int(cs.e_parent[e])
+        if cs.ids[p] not in modules or modules[cs.ids[p]].get("R_out") is None:
+            return tuple(ports)  # a parent that did not report: nothing to pair by
+        sent.append(float(R_out[p, int(cs.e_leaf[e])]))
+    best, best_cost = tuple(ports), np.inf
+    for order in _orders(tuple(ports)):
+        cost = sum(abs(R_in[k] - r) for k, r in zip(order, sent))
+        if cost < best_cost - 1e-12:
+            best, best_cost = order, cost
+    return best
+
+
+def _orders(items: tuple[int, ...]) -> list[tuple[int, ...]]:
+    """Every order of ``items`` (at most three parent ports), the given one first."""
+    if len(items) <= 1:
+        return [items]
+    return [(x, *rest) for i, x in enumerate(items) for rest in _orders(items[:i] + items[i + 1 :])]
 
 
 def _pair(v: Sequence[float | None] | None, default: float) -> list[float]:
@@ -1069,7 +1121,7 @@ def plant_steady_states(
     genome: Genome = Genome.PAPER,
     constants: RunConstants | None = None,
     *,
-    starts: int = DEFAULT_STARTS,
+    starts: int | None = None,
     rng: np.random.Generator | None = None,
     seed: int | None = None,
     tolerance: float = 1e-12,
@@ -1077,11 +1129,13 @@ def plant_steady_states(
 ) -> SteadyStates:
     """:func:`steady_states` of a running plant: its structure, the leaf sensors and the
     vessels, R sent and S sent of each module's latest record (``V``, ``R_out``, ``S_out``
-    per parent port). ``constants`` default to :func:`constants_from_records`."""
+    and ``R_in`` per parent port, paired with the parent links as
+    :meth:`InitialState.from_modules` says). ``constants`` default to
+    :func:`constants_from_records`; ``starts`` to :func:`default_starts`."""
     st = plant_structure(structure, records)
     c = constants if constants is not None else constants_from_records(st, records, genome)
     cs = CompiledStructure.from_structure(st)
-    modules = {m: {"V": r.V, "R_out": r.R_out, "S_out": r.S_out} for m, r in records.items()}
+    modules = {m: {"V": r.V, "R_out": r.R_out, "S_out": r.S_out, "R_in": r.R_in} for m, r in records.items()}
     initial = InitialState.from_modules(cs, modules, c, source="the modules' latest records")
     return steady_states(
         cs,
@@ -1094,6 +1148,41 @@ def plant_steady_states(
         tolerance=tolerance,
         max_iterations=max_iterations,
     )
+
+
+def plant_history(
+    structure: Structure,
+    records: Mapping[str, Any],
+    genome: Genome = Genome.PAPER,
+    constants: RunConstants | None = None,
+) -> dict[str, Any] | None:
+    """The one answer growth advice gives about a running plant's history (``station
+    next``, the dashboard's badge and the twin's summary alike): on a tree
+    ``{"history_dependent": False, "uniqueness": "proved", "several_parents": []}``; with
+    modules on several parents :func:`history_summary` of :func:`plant_steady_states` (the
+    default starts, the same random stream every time) plus ``several_parents``. None
+    before any module has reported."""
+    if not records or len(structure) == 0:
+        return None
+    multi = [m.id for m in structure if len(m.parents) > 1]
+    if not multi:
+        return {"history_dependent": False, "uniqueness": "proved", "several_parents": []}
+    res = plant_steady_states(structure, records, genome, constants, rng=np.random.default_rng(0))
+    out = history_summary(res)
+    out["several_parents"] = multi
+    return out
+
+
+def history_dependent_overall(answers: Iterable[Mapping[str, Any] | None]) -> bool | None:
+    """Whether advice over several moments (a run's phases) depended on history, never more
+    strongly than each answer: True when one of them is, False when every answer says
+    False (or there is none), None otherwise (one found a single state, not proved unique)."""
+    seen = [a.get("history_dependent") for a in answers if a]
+    if any(x is True for x in seen):
+        return True
+    if any(x is None for x in seen):
+        return None
+    return False
 
 
 def history_summary(res: SteadyStates) -> dict[str, Any]:
@@ -1170,9 +1259,11 @@ __all__ = [
     "SteadyStates",
     "constants_from_records",
     "equation_residual",
+    "history_dependent_overall",
     "history_summary",
     "history_words",
     "make_starts",
+    "plant_history",
     "plant_steady_states",
     "plant_structure",
     "steady_states",

@@ -37,7 +37,7 @@ class PlantState:
     """Each module's last vessels, resource sent and success sent.
 
     Attributes:
-        modules: module id → ``{"V": [..2], "R_out": [..2], "S_out": [..3 or None],
+        modules: module id → ``{"V": [..2], "R_out": [..2], "S_out": [..3 or None], "R_in": [..3 or None],
             "time": t, "iteration": i, "genome_checksum": c}``.
         sources: the paths read.
         origin: module id → the path its values came from.
@@ -108,6 +108,7 @@ def _add_state(out: PlantState, doc: Any, source: str) -> None:
             "V": list(st.V),
             "R_out": list(st.R_out),
             "S_out": list(st.S_out),
+            "R_in": list(st.R_in),
             "time": st.time,
             "iteration": st.iteration,
             "genome_checksum": st.genome_checksum,
@@ -150,6 +151,7 @@ def _add_csv(out: PlantState, text: str, source: str) -> None:
                 "V": r.V,
                 "R_out": r.R_out,
                 "S_out": r.S_out,
+                "R_in": r.R_in,
                 "time": r.time,
                 "iteration": r.iteration,
                 "genome_checksum": r.genome_checksum,

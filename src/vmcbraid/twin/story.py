@@ -15,11 +15,9 @@ from collections.abc import Iterable, Sequence
 from dataclasses import dataclass, field
 from typing import Any
 
-import numpy as np
-
 from ..model import Genome, RunConstants, Structure
 from ..model.advisor import LeafRank
-from ..model.multistart import history_summary, plant_steady_states
+from ..model.multistart import history_dependent_overall, plant_history
 from ..telemetry.schema import IterationRecord
 from .events import Event
 from .scenario import Scenario
@@ -104,17 +102,9 @@ def phase_history(
 ) -> dict[str, Any] | None:
     """Whether the suggestion depends on the plant's history: the steady states of the
     structure from the modules' latest records (vessels, sensors), with the run's genome and
-    constants; :func:`~vmcbraid.model.multistart.history_summary` plus ``several_parents``.
-    None before any module has reported."""
-    if not records or len(structure) == 0:
-        return None
-    multi = [m.id for m in structure if len(m.parents) > 1]
-    if not multi:
-        return {"history_dependent": False, "uniqueness": "proved", "several_parents": []}
-    res = plant_steady_states(structure, records, genome, constants, rng=np.random.default_rng(0))
-    out = history_summary(res)
-    out["several_parents"] = multi
-    return out
+    constants — :func:`~vmcbraid.model.multistart.plant_history`, the answer ``station next``
+    and the dashboard give. None before any module has reported."""
+    return plant_history(structure, records, genome, constants)
 
 
 def close_phase(
@@ -198,6 +188,6 @@ def run_summary(
             for m, level in levels.items()
         },
         "grown": [{"time": t, "module": m, "port": p} for t, m, p in grown],
-        "history_dependent": any(bool(ph.history and ph.history.get("history_dependent")) for ph in phases),
+        "history_dependent": history_dependent_overall(ph.history for ph in phases),
         "events": [ph.to_json() for ph in phases],
     }

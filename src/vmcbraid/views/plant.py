@@ -20,11 +20,9 @@ import re
 from dataclasses import dataclass, field
 from typing import Any
 
-import numpy as np
-
 from ..model import ConfigError, Genome, Structure
 from ..model.advisor import LeafRank, rank_free_leaves
-from ..model.multistart import history_summary, history_words, plant_steady_states
+from ..model.multistart import history_words, plant_history
 from ..model.structure import LEAVES_PER_MODULE, LeafPort
 from ..telemetry.health import ModuleStatus
 from ..telemetry.schema import IterationRecord
@@ -513,13 +511,11 @@ def snapshot_structure(snapshot: StationSnapshot) -> Structure | None:
 class HistoryAdvisor:
     """Whether the live suggestion depends on the plant's history, from snapshots.
 
-    On a plant with a module on several parents it runs
-    :func:`vmcbraid.model.multistart.plant_steady_states` from the modules' latest vessels
-    and sensors, at most every ``every`` seconds of station time for the same structure
-    (and at once when the structure changes). The answer is
-    :func:`~vmcbraid.model.multistart.history_summary` plus ``several_parents`` (the modules
-    with several parents) and ``genome_checksum`` (of the genome assumed); None when the
-    structure is unknown or no module has reported yet.
+    :func:`vmcbraid.model.multistart.plant_history` (the answer the twin's summary gives too)
+    from the modules' latest vessels and sensors, at most every ``every`` seconds of station
+    time for the same structure (and at once when the structure changes), plus
+    ``genome_checksum`` (of the genome assumed); None when the structure is unknown or no
+    module of it has reported yet.
 
     Args:
         genome: the genome the modules run (default: the paper's); the analysis needs it,
@@ -527,10 +523,9 @@ class HistoryAdvisor:
         every: seconds between analyses.
     """
 
-    def __init__(self, genome: Genome | None = None, every: float = HISTORY_EVERY, starts: int = 16) -> None:
+    def __init__(self, genome: Genome | None = None, every: float = HISTORY_EVERY) -> None:
         self.genome = genome or Genome.PAPER
         self.every = every
-        self.starts = starts
         self._key: object = None
         self._time = float("-inf")
         self._last: dict[str, Any] | None = None
@@ -539,18 +534,13 @@ class HistoryAdvisor:
         st = snapshot_structure(snapshot)
         if st is None or not snapshot.records:
             return None
-        multi = [m.id for m in st if len(m.parents) > 1]
         key = tuple((m.id, tuple(str(p) for p in m.parents)) for m in st)
         if key == self._key and snapshot.time - self._time < self.every:
             return self._last
-        if not multi:
-            out: dict[str, Any] = {"history_dependent": False, "uniqueness": "proved", "several_parents": []}
-        else:
-            records = {m: r for m, r in snapshot.records.items() if m in st}
-            res = plant_steady_states(st, records, self.genome, starts=self.starts, rng=np.random.default_rng(0))
-            out = history_summary(res)
-            out["several_parents"] = multi
-        out["genome_checksum"] = self.genome.checksum()
+        records = {m: r for m, r in snapshot.records.items() if m in st}
+        out = plant_history(st, records, self.genome)
+        if out is not None:
+            out["genome_checksum"] = self.genome.checksum()
         self._key, self._time, self._last = key, snapshot.time, out
         return out
 
@@ -569,3 +559,34 @@ def history_text(h: dict[str, Any] | None) -> str:
     else:
         where = f"the plant is in {h['reached']}, not settled"
     return f"⚠ {count} (modules on several parents): {where}; {leaf}"
+
+
+def history_lines(h: dict[str, Any] | None) -> list[str]:
+    """What ``station next`` and the table of ``twin run`` add when modules hang from several
+    parents (:func:`history_text` is the dashboard's one line of it)."""
+    if not h or not h.get("several_parents"):
+        return []
+    who = ", ".join(h["several_parents"])
+    count, leaf = history_words(h)
+    if not h["history_dependent"]:
+        return [
+            f"{who} on several parents: {count}"
+            + (": the suggestion does not depend on history" if h["history_dependent"] is False else "")
+        ]
+    out = [f"WARNING: {who} on several parents: {count}; the next growth depends on which one the plant is in."]
+    if h["settled"]:
+        share = f" ({100 * h['settled_share']:.1f}%)" if h.get("settled_share") is not None else ""
+        out.append(
+            f"From the modules' current vessels the plant settles in state {h['reached']}"
+            + (f" (no flow from {', '.join(h['starved_links'])})" if h["starved_links"] else "")
+            + f", where the suggestion is {h['settled_suggestion']}{share}."
+        )
+    else:
+        out.append(
+            f"From the modules' current vessels the plant does not settle ({h['reached']}): no settled suggestion."
+        )
+    text = leaf[0].upper() + leaf[1:]
+    if h["suggestion_same_in_all"] is False:
+        text += ": " + ", ".join(str(x) for x in h["suggestions"])
+    out.append(text + ".")
+    return out
