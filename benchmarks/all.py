@@ -60,6 +60,7 @@ BOUNDED: dict[str, list[str]] = {
     "dashboard": ["--sizes", "5", "50", "500"],
     "calibrate": ["--sizes", "8", "--seconds", "900"],
     "plant3d": ["--quick"],
+    "startup": ["--repeat", "3"],
 }
 """Each benchmark's bounded form: the arguments ``make bench`` gives it (besides ``--json``)."""
 

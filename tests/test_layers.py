@@ -32,6 +32,7 @@ PURE_ALLOWED = {
     "collections",
     "dataclasses",
     "hashlib",
+    "importlib",  # the package's lazy names (model/__init__) load its own modules by name
     "json",
     "math",
     "re",

@@ -15,7 +15,6 @@ import importlib.util
 import re
 from collections.abc import Iterable
 from functools import cache
-from importlib import metadata
 
 from .model.errors import ConfigError
 
@@ -41,6 +40,8 @@ def extra_packages() -> dict[str, frozenset[str]]:
     """Per extra, the import names of the packages it brings (an extra that names another
     extra of this project, e.g. ``vmc-braid[twin]``, brings that one's too). Empty when the
     metadata cannot be read (the source tree on ``sys.path`` without an installation)."""
+    from importlib import metadata  # read only when a message names an extra: it costs a command's start
+
     try:
         requirements = metadata.requires(DISTRIBUTION) or []
     except metadata.PackageNotFoundError:

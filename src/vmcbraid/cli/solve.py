@@ -6,17 +6,17 @@ import argparse
 import json
 import re
 import sys
-from typing import Any
-
-import numpy as np
+from typing import TYPE_CHECKING, Any
 
 from ..files import load_genome, load_structure
-from ..model import CompiledStructure, ConfigError, Genome
-from ..model.genome import leaves_warning
-from ..model.multistart import DEFAULT_STARTS, FoundCycle, FoundState, SteadyStates, steady_states
+from ..model import ConfigError
+from ..model.defaults import DEFAULT_STARTS
 from ..model.words import count
-from ..node.plantstate import initial_from_state
 from ._args import integer, number
+
+if TYPE_CHECKING:  # the solver (numpy) loads when solve runs, not when the command line is built
+    from ..model import CompiledStructure
+    from ..model.multistart import FoundCycle, FoundState, SteadyStates
 
 #: exit codes: settled; not settled within --max-iterations (no period found); bad input; a cycle
 #: (3 is taken by hardware errors, see vmcbraid.cli)
@@ -127,6 +127,15 @@ def list_builtin(as_json: bool = False) -> int:
 
 
 def run(args: argparse.Namespace) -> int:
+    """``vmcbraid solve``: the steady states of a structure, or the built-in files."""
+    # the solver and numpy, only for this command (every other one starts without them)
+    import numpy as np
+
+    from ..model import CompiledStructure, Genome
+    from ..model.genome import leaves_warning
+    from ..model.multistart import steady_states
+    from ..node.plantstate import initial_from_state
+
     if args.list:
         return list_builtin(args.json)
     if args.structure is None:
@@ -165,6 +174,8 @@ def run(args: argparse.Namespace) -> int:
 
 
 def _exit_code(res: SteadyStates) -> int:
+    from ..model.multistart import FoundState  # loaded by the solve that made res
+
     r = res.reached
     if isinstance(r, FoundState):
         return EXIT_SETTLED
@@ -188,6 +199,8 @@ def _origin(res: SteadyStates) -> str:
 
 
 def report_lines(res: SteadyStates, cs: CompiledStructure, name: str, notes: list[str]) -> list[str]:
+    from ..model.multistart import FoundState  # loaded by the solve that made res
+
     """The table ``vmcbraid solve`` prints."""
     sol = res.reached.solution
     multi = cs.multi_parent()
@@ -286,6 +299,8 @@ def report_lines(res: SteadyStates, cs: CompiledStructure, name: str, notes: lis
 
 
 def _outcome_name(o: FoundState | FoundCycle) -> str:
+    from ..model.multistart import FoundState  # loaded by the solve that made o
+
     return f"state {o.label}" if isinstance(o, FoundState) and o.stable else o.label
 
 

@@ -19,6 +19,7 @@ from typing import Any
 
 import numpy as np
 
+from .defaults import DEFAULT_STARTS
 from .genome import Genome, RunConstants
 from .iterate import batch_step, iterate_chunked
 from .solver import ArraySolution, CompiledStructure, Cycle, Solution, _row, _solve_exact, named_solution
@@ -27,7 +28,6 @@ from .vmc import clamp01
 
 SOLUTION_FORMAT = "vmcbraid.solution"
 SOLUTION_VERSION = 2
-DEFAULT_STARTS = 16
 #: two end states are the same steady state when no share differs by more than this: the
 #: split V_1/(V_1+V_2) of any module, or the part of its R a module with several parents
 #: gets through any one of them (these fix every other value of a steady state)

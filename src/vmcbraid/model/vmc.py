@@ -9,32 +9,53 @@ from __future__ import annotations
 
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
-from typing import TypeVar
-
-import numpy as np
-from numpy.typing import NDArray
+from typing import TYPE_CHECKING, TypeVar
 
 from .genome import Genome, RunConstants
 from .structure import LEAVES_PER_MODULE, MAX_PARENTS
 
-Array = NDArray[np.float64]
-"""An array of values (resource, success, vessels, sensors: 0..1 or so), one per module or port."""
+if TYPE_CHECKING:
+    import numpy as np
+    from numpy.typing import NDArray
 
-X = TypeVar("X", float, Array)
+    Array = NDArray[np.float64]
+    """An array of values (resource, success, vessels, sensors: 0..1 or so), one per module or port."""
+
+    _clip: Callable[[Array, float, float], Array]
+else:
+    # numpy and its clip ufunc, bound by _numpy_for on the first array: a module's own step computes
+    # on floats, so a Raspberry Pi module's runtime starts without loading numpy
+    np = _clip = None
+
+X = TypeVar("X", float, "Array")
 """A value or an array of values: every equation computes on either."""
 
-try:  # the ufunc behind np.clip, without its Python wrapper (the growth evaluator clamps small arrays often)
-    from numpy._core.umath import clip as _ufunc_clip  # type: ignore[attr-defined]  # numpy's stubs omit it
-except ImportError:  # numpy 1.x
-    from numpy.core.umath import clip as _ufunc_clip  # type: ignore[no-redef]  # the same ufunc, where 1.x kept it
-_clip: Callable[[Array, float, float], Array] = _ufunc_clip
+
+def _numpy_for(x: object) -> bool:
+    """False when ``x`` is a Python number and numpy is not bound here (then it is no array);
+    otherwise True, with numpy (and its clip) bound, for the ``isinstance(x, np.ndarray)`` that
+    follows. A value other than a number can be an array only once numpy is loaded."""
+    global np, _clip
+    if np is None:
+        if isinstance(x, (float, int)):
+            return False
+        # numpy, loaded already by whoever made x (nothing here loads it for the floats of a module's step)
+        import numpy
+
+        try:  # the ufunc behind np.clip, without its Python wrapper (the growth evaluator clamps small arrays often)
+            from numpy._core.umath import clip  # type: ignore[attr-defined]  # numpy's stubs omit it
+        except ImportError:  # numpy 1.x
+            from numpy.core.umath import clip  # type: ignore[no-redef]  # the same ufunc, where 1.x kept it
+        np, _clip = numpy, clip
+    return True
 
 
 def clamp01(x: X) -> X:
     """Clamp to [0, 1] (floats stay floats, arrays stay arrays)."""
-    if isinstance(x, np.ndarray):
-        return _clip(x, 0.0, 1.0)
-    return min(max(x, 0.0), 1.0)
+    if isinstance(x, (float, int)):
+        return min(max(x, 0.0), 1.0)
+    _numpy_for(x)  # an array (or a numpy number): numpy's clip
+    return _clip(x, 0.0, 1.0)
 
 
 def tip_success(genome: Genome, sigma: float, tilt: X, light: X) -> X:
@@ -52,7 +73,7 @@ def vessel_target(beta: float, success: X, out: Array | None = None) -> X:
 
     With ``out`` (arrays only; ignored for a float), the result is written there.
     """
-    if out is not None and isinstance(success, np.ndarray):
+    if out is not None and _numpy_for(success) and isinstance(success, np.ndarray):
         if beta == 2.0:
             return np.multiply(success, success, out=out)
         return np.power(success, beta, out=out)
@@ -68,7 +89,7 @@ def vessel_update(genome: Genome, vessel: X, success: X, out: Array | None = Non
 
     With ``out`` (arrays only; ignored for a float), the result is written there without temporaries.
     """
-    if out is not None and isinstance(vessel, np.ndarray):
+    if out is not None and _numpy_for(vessel) and isinstance(vessel, np.ndarray):
         vessel_target(genome.beta, success, out=out)
         out -= vessel
         out *= genome.alpha
@@ -84,7 +105,7 @@ def resource_split(R: X, V1: X, V2: X, out1: Array | None = None, out2: Array | 
     Floats or arrays of one shape (``R`` broadcast against the vessels); with ``out1`` and
     ``out2`` (arrays only) the two results are written there.
     """
-    if not isinstance(V1, np.ndarray):
+    if not (_numpy_for(V1) and isinstance(V1, np.ndarray)):
         total = V1 + V2
         if total > 0.0:
             return R * V1 / total, R * V2 / total
@@ -112,7 +133,7 @@ def success_split(S_m: X, R_p: X, R_m: X, parents: X | int) -> X:
 
     Floats or arrays of one shape (elementwise).
     """
-    if not isinstance(R_m, np.ndarray):
+    if not (_numpy_for(R_m) and isinstance(R_m, np.ndarray)):
         if R_m > 0.0:
             return S_m * R_p / R_m
         return S_m / parents
