@@ -3,5 +3,10 @@ no numpy (building the command line must not load the solver)."""
 
 from __future__ import annotations
 
-DEFAULT_STARTS = 16
-"""Starts of :func:`vmcbraid.model.multistart.steady_states` on a structure with several parents."""
+DEFAULT_STARTS = 64
+"""Starts of :func:`vmcbraid.model.multistart.steady_states` on a plant-sized structure with
+several parents (up to :data:`LARGE` modules)."""
+DEFAULT_STARTS_LARGE = 16
+"""Its starts on a larger structure."""
+LARGE = 2000
+"""Modules above which a structure is large (fewer default starts, no block starts)."""
