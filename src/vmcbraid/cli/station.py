@@ -16,7 +16,6 @@ from typing import Any
 from ..files import load_genome, read_text
 from ..model import ConfigError, Genome
 from ..model.genome import leaves_warning
-from ..model.multistart import history_words
 from ..station import bounds
 from . import dashboard as _dashboard
 from . import service as _service
@@ -455,6 +454,8 @@ def history_lines(h: dict[str, Any] | None) -> list[str]:
     """What ``station next`` adds when modules hang from several parents."""
     if not h or not h.get("several_parents"):
         return []
+    from ..model.multistart import history_words  # the solver's module (numpy): loaded when there is history to tell
+
     who = ", ".join(h["several_parents"])
     count, leaf = history_words(h)
     if not h["history_dependent"]:
