@@ -19,6 +19,7 @@ import math
 import os
 import platform
 import random
+import resource
 import sys
 import tempfile
 import time
@@ -28,6 +29,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "src"))
 
 from vmcbraid.calibrate.fit import fit_run, write_report
 from vmcbraid.calibrate.recording import load_recording
+from vmcbraid.calibrate.replay import mapper, reenactment_executor
 from vmcbraid.twin.engine import Twin, write_run_files
 from vmcbraid.twin.scenario import parse_scenario
 
@@ -80,6 +82,12 @@ def scenario_text(n: int, duration: float, truth: bool) -> str:
     return text
 
 
+def cpu_seconds() -> float:
+    """CPU seconds used so far by this process and its finished children (the pool's workers)."""
+    me, kids = resource.getrusage(resource.RUSAGE_SELF), resource.getrusage(resource.RUSAGE_CHILDREN)
+    return me.ru_utime + me.ru_stime + kids.ru_utime + kids.ru_stime
+
+
 def load() -> str:
     try:
         return " ".join(f"{x:.2f}" for x in os.getloadavg())
@@ -115,6 +123,7 @@ def main() -> None:
             print(f"  load before: {load()}")
             steps: list[tuple[str, float]] = []
             t0 = time.perf_counter()
+            cpu0 = cpu_seconds()
             rec = load_recording(run)
             steps.append(("read the recording", time.perf_counter() - t0))
             marks: list[tuple[str, float]] = []
@@ -122,7 +131,12 @@ def main() -> None:
             def mark(line: str, marks: list[tuple[str, float]] = marks) -> None:
                 marks.append((line, time.perf_counter()))
 
-            res = fit_run(rec, nominal, progress=mark)
+            # as `twin fit` does by default: the three re-enactments in a pool of up to 3 processes
+            pool = reenactment_executor(None, None, jobs=3)
+            try:
+                res = fit_run(rec, nominal, progress=mark, map_runs=mapper(pool))
+            finally:
+                pool.close()
             t_end = time.perf_counter()
             # fit_run says a line after the story, before the light fit and before the re-enactments
             edges = [t0 + steps[0][1]] + [m for _, m in marks] + [t_end]
@@ -133,9 +147,12 @@ def main() -> None:
             write_report(res, base / f"report-{n}")
             steps.append(("report files", time.perf_counter() - w))
             total = time.perf_counter() - t0
+            cpu = cpu_seconds() - cpu0
             for name, s in steps:
                 print(f"  {name:<22} {s:7.1f} s")
-            print(f"  {'total':<22} {total:7.1f} s   (load after: {load()})")
+            print(
+                f"  {'total':<22} {total:7.1f} s wall, {cpu:.1f} s of CPU (this process and its workers)   (load after: {load()})"
+            )
             pos = next(r for r in res.reported if r.key == "environment.lamp[left].position")
             err = math.dist(pos.after, (-1.35, 0.1, 1.1))
             print(

@@ -523,6 +523,8 @@ def report_text(res: FitResult) -> str:
     return "\n".join(lines) + "\n"
 
 
+MAX_POINTS = 2000
+"""Most points a trace of the figure is drawn with (a longer recording is thinned evenly)."""
 SMOOTH_SECONDS = 20.0
 """R is drawn as its mean over this many seconds (link noise moves it by hundredths every iteration)."""
 
@@ -557,13 +559,15 @@ def traces_figure(res: FitResult, max_modules: int = 8) -> Any:
                 )
                 if tr is None:
                     continue
+                every = max(1, len(tr.t) // MAX_POINTS)  # a line of a few thousand points draws the same
                 for leaf, colour in ((0, "tab:blue"), (1, "tab:red")):
                     y = getattr(tr, attr)[:, leaf]
                     if attr == "R_out":
                         y = _smooth(tr.t, y, SMOOTH_SECONDS)
+                    y = y[::every]
                     who = {"recording": "recorded", "before": "scenario's room", "after": "fitted room"}[name]
                     ax.plot(
-                        tr.t,
+                        tr.t[::every],
                         y,
                         ls=ls,
                         lw=lw,

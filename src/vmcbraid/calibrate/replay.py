@@ -15,6 +15,7 @@ from __future__ import annotations
 import copy
 import itertools
 from dataclasses import dataclass, field, replace
+from typing import Any
 
 from ..model import ConfigError
 from ..model.geometry import Placement
@@ -217,3 +218,34 @@ def run_reenactments(problem: object, part: Reenactments) -> list[Reenactment]:
 def failed_reenactments(part: Reenactments, reason: str) -> list[Reenactment]:
     """What the executors give for a part whose worker kept dying: nothing to compare."""
     raise RuntimeError(f"a re-enactment could not be run: {reason}")
+
+
+REENACT = "re-enactments"
+"""The executors' "problem" for re-enactments: the jobs carry their scenarios, so it says only what the work is."""
+
+
+def reenactment_executor(workers: int | None, scheduler: str | None, jobs: int) -> Any:
+    """Where ``jobs`` re-enactments run: on the Dask cluster at ``scheduler``, in this process
+    (``workers`` 1), or in a pool of ``workers`` processes (None: as many as there are jobs and
+    cores) -- the executors of ``vmcbraid evolve``. Close it when done.
+
+    Raises:
+        ConfigError: both ``workers`` and ``scheduler`` given.
+    """
+    from ..evolve.executors import DaskExecutor, PoolExecutor, SerialExecutor, available_cores
+
+    if scheduler:
+        if workers is not None:
+            raise ConfigError("give either --workers (this machine) or --scheduler (a Dask cluster)", key="--workers")
+        return DaskExecutor(REENACT, scheduler, chunks_per_worker=1, work=run_reenactments, failed=failed_reenactments)
+    n = min(jobs, available_cores()) if workers is None else workers
+    if n == 1:
+        return SerialExecutor(REENACT, work=run_reenactments)
+    return PoolExecutor(REENACT, n, chunks_per_worker=1, work=run_reenactments, failed=failed_reenactments)
+
+
+def mapper(executor: Any) -> Any:
+    """``map_runs`` for :func:`vmcbraid.calibrate.fit.fit_run` over ``executor`` (None: in this process)."""
+    if executor is None:
+        return None
+    return lambda jobs: executor.map(Reenactments(tuple(jobs)))

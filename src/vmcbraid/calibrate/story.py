@@ -53,6 +53,9 @@ accelerometers are noisier (:data:`CHANGE_SIGMAS` times their spread)."""
 CHANGE_SIGMAS = 8.0
 PERSIST = 3
 """Records a change of pose must last to count (a knock is not a tilt)."""
+ILL_POSED = 3.0
+"""A lean more than this many times (plus 1°) the angle its accelerometers' "up" moved off the
+design's is one they cannot tell (see :func:`lean_timeline`): none."""
 LEAN_DEGREES = 0.5
 """A lean below this (degrees) is taken as none: the accelerometers' mounting and the design's
 geometry are not known better."""
@@ -353,7 +356,15 @@ def lean_timeline(
             skip = min(2, len(idx) - 1)  # the records right after a change may be mid-move
             gm = g[idx[skip:]].mean(axis=0)
             gm /= np.linalg.norm(gm)
-            L = lean_between(gm[None, :], (D.T @ np.array([0.0, 0.0, 1.0]))[None, :])[0]
+            gd = D.T @ np.array([0.0, 0.0, 1.0])
+            L = lean_between(gm[None, :], gd[None, :])[0]
+            # a module lying nearly level with its "up" hardly off the design's: the lean's axis
+            # (across the stem and across the difference) is then set by the readings' noise and
+            # can need a large turn about an axis near "up" itself, which its accelerometers
+            # cannot see; no lean is told by them then
+            moved = math.degrees(math.acos(max(-1.0, min(1.0, float(gm @ gd)))))
+            if _rotation_angle(np.eye(3), L) > ILL_POSED * moved + 1.0:
+                L = np.eye(3)
             frames[m] = D @ L
             if out[m] and _rotation_angle(out[m][-1].rotation, L) <= TILT_DEGREES:
                 continue

@@ -165,35 +165,16 @@ def _write(path: str | Path, text: str, key: str = "--out") -> None:
         raise ConfigError(f"cannot write the file ({exc.strerror or exc})", source=str(p), key=key) from None
 
 
-REENACT = "re-enactments"
-"""The executors' "problem" for re-enactments: the jobs carry their scenarios, so it says only what the work is."""
-
-
 def _executor(args: argparse.Namespace, jobs: int) -> Any:
-    """Where re-enactments run: this process, a pool of processes or a Dask cluster (the
-    executors of ``vmcbraid evolve``)."""
-    from ..calibrate.replay import failed_reenactments, run_reenactments
-    from ..evolve.executors import DaskExecutor, PoolExecutor, SerialExecutor, available_cores
+    from ..calibrate.replay import reenactment_executor
 
-    if args.scheduler:
-        if args.workers is not None:
-            raise ConfigError("give either --workers (this machine) or --scheduler (a Dask cluster)", key="--workers")
-        return DaskExecutor(
-            REENACT, args.scheduler, chunks_per_worker=1, work=run_reenactments, failed=failed_reenactments
-        )
-    workers = min(jobs, available_cores()) if args.workers is None else args.workers
-    if workers == 1:
-        return SerialExecutor(REENACT, work=run_reenactments)
-    return PoolExecutor(REENACT, workers, chunks_per_worker=1, work=run_reenactments, failed=failed_reenactments)
+    return reenactment_executor(args.workers, args.scheduler, jobs)
 
 
 def _mapper(executor: Any) -> Any:
-    """``map_runs`` for :func:`vmcbraid.calibrate.fit.fit_run` over ``executor`` (None: in this process)."""
-    if executor is None:
-        return None
-    from ..calibrate.replay import Reenactments
+    from ..calibrate.replay import mapper
 
-    return lambda jobs: executor.map(Reenactments(tuple(jobs)))
+    return mapper(executor)
 
 
 def _seeds(text: str | None) -> tuple[int, int] | None:
