@@ -6,10 +6,10 @@ modules (seeded) whose lamp goes off for ten minutes twice (so gains and the roo
 be told apart). The fit then starts from the nominal room, as `vmcbraid twin fit RUN
 --scenario NOMINAL --report DIR` does: reading the recording, the story, the noise and the
 light fit, and the three re-enactments (the scenario's room, the fitted one, the fitted one
-again for the noise floor). Prints the time of each step, the machine and its load (the
+again for the noise floor). Prints the wall and CPU time of each step, the machine and its load (the
 recording itself is made first and not timed).
 
-    .venv/bin/python benchmarks/calibrate.py [--sizes 8 50] [--seconds 3600] [--keep DIR]
+    .venv/bin/python benchmarks/calibrate.py [--sizes 8 50] [--seconds 3600] [--keep DIR] [--workers N]
 """
 
 from __future__ import annotations
@@ -83,9 +83,9 @@ def scenario_text(n: int, duration: float, truth: bool) -> str:
 
 
 def cpu_seconds() -> float:
-    """CPU seconds used so far by this process and its finished children (the pool's workers)."""
-    me, kids = resource.getrusage(resource.RUSAGE_SELF), resource.getrusage(resource.RUSAGE_CHILDREN)
-    return me.ru_utime + me.ru_stime + kids.ru_utime + kids.ru_stime
+    """CPU seconds used so far by this process (with --workers 1 that is all of the fit's)."""
+    me = resource.getrusage(resource.RUSAGE_SELF)
+    return me.ru_utime + me.ru_stime
 
 
 def load() -> str:
@@ -100,6 +100,13 @@ def main() -> None:
     ap.add_argument("--sizes", type=int, nargs="+", default=[8, 50])
     ap.add_argument("--seconds", type=float, default=3600.0)
     ap.add_argument("--keep", help="keep the recordings and reports in this folder")
+    ap.add_argument(
+        "--workers",
+        type=int,
+        default=1,
+        help="processes for the re-enactments, 1..64 (default 1: every CPU second is this process's and counted; "
+        "`twin fit` itself uses a pool of up to 3)",
+    )
     args = ap.parse_args()
     print(
         f"machine: {platform.processor() or platform.machine()}, {os.cpu_count()} cores, Python {platform.python_version()}"
@@ -110,49 +117,48 @@ def main() -> None:
         for n in args.sizes:
             run = base / f"rec-{n}"
             t = time.perf_counter()
-            sc = parse_scenario(scenario_text(n, args.seconds, truth=True), "truth.toml")
-            tw = Twin(sc, out_dir=run, connectivity_path=run / "connectivity.toml")
-            try:
-                tw.run()
-                write_run_files(tw, run, tw.summary())
-            finally:
-                tw.close()
-            made = time.perf_counter() - t
+            if (run / "summary.json").is_file():  # kept from an earlier run of the benchmark (--keep)
+                made = "kept from before"
+            else:
+                sc = parse_scenario(scenario_text(n, args.seconds, truth=True), "truth.toml")
+                tw = Twin(sc, out_dir=run, connectivity_path=run / "connectivity.toml")
+                try:
+                    tw.run()
+                    write_run_files(tw, run, tw.summary())
+                finally:
+                    tw.close()
+                made = f"made in {time.perf_counter() - t:.0f} s"
             nominal = parse_scenario(scenario_text(n, args.seconds, truth=False), "nominal.toml")
-            print(f"\n{n} modules, {args.seconds:.0f} s recorded ({tw.iterations} iterations; made in {made:.0f} s)")
+            print(f"\n{n} modules, {args.seconds:.0f} s recorded ({made})")
             print(f"  load before: {load()}")
-            steps: list[tuple[str, float]] = []
-            t0 = time.perf_counter()
-            cpu0 = cpu_seconds()
+            steps: list[tuple[str, float, float]] = []  # (step, wall, CPU)
+            t0, c0 = time.perf_counter(), cpu_seconds()
             rec = load_recording(run)
-            steps.append(("read the recording", time.perf_counter() - t0))
-            marks: list[tuple[str, float]] = []
+            steps.append(("read the recording", time.perf_counter() - t0, cpu_seconds() - c0))
+            marks: list[tuple[float, float]] = []
 
-            def mark(line: str, marks: list[tuple[str, float]] = marks) -> None:
-                marks.append((line, time.perf_counter()))
+            def mark(line: str, marks: list[tuple[float, float]] = marks) -> None:
+                marks.append((time.perf_counter(), cpu_seconds()))
 
-            # as `twin fit` does by default: the three re-enactments in a pool of up to 3 processes
-            pool = reenactment_executor(None, None, jobs=3)
+            pool = reenactment_executor(args.workers, None, jobs=3)
             try:
                 res = fit_run(rec, nominal, progress=mark, map_runs=mapper(pool))
             finally:
                 pool.close()
-            t_end = time.perf_counter()
             # fit_run says a line after the story, before the light fit and before the re-enactments
-            edges = [t0 + steps[0][1]] + [m for _, m in marks] + [t_end]
+            edges = [(t0 + steps[0][1], c0 + steps[0][2]), *marks, (time.perf_counter(), cpu_seconds())]
             names = ["story", "noise (moments)", "light fit", "re-enactments, gaps"]
             for name, a, b in zip(names, edges, edges[1:]):
-                steps.append((name, b - a))
-            w = time.perf_counter()
+                steps.append((name, b[0] - a[0], b[1] - a[1]))
+            w, cw = time.perf_counter(), cpu_seconds()
             write_report(res, base / f"report-{n}")
-            steps.append(("report files", time.perf_counter() - w))
-            total = time.perf_counter() - t0
-            cpu = cpu_seconds() - cpu0
-            for name, s in steps:
-                print(f"  {name:<22} {s:7.1f} s")
-            print(
-                f"  {'total':<22} {total:7.1f} s wall, {cpu:.1f} s of CPU (this process and its workers)   (load after: {load()})"
-            )
+            steps.append(("report files", time.perf_counter() - w, cpu_seconds() - cw))
+            total, cpu = time.perf_counter() - t0, cpu_seconds() - c0
+            print(f"  {'step':<22} {'wall':>8} {'CPU':>8}")
+            for name, s_wall, s_cpu in steps:
+                print(f"  {name:<22} {s_wall:7.1f}s {s_cpu:7.1f}s")
+            whose = "this process" if args.workers == 1 else f"this process only, not its {args.workers} workers"
+            print(f"  {'total':<22} {total:7.1f}s {cpu:7.1f}s  (CPU: {whose}; load after: {load()})")
             pos = next(r for r in res.reported if r.key == "environment.lamp[left].position")
             err = math.dist(pos.after, (-1.35, 0.1, 1.1))
             print(

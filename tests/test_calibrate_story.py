@@ -10,7 +10,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from vmcbraid.calibrate.gap import compare, view_of_recording
+from vmcbraid.calibrate.gap import reality_gap, view_of_recording
 from vmcbraid.calibrate.recording import load_recording
 from vmcbraid.calibrate.story import build_story
 from vmcbraid.cli import main
@@ -151,14 +151,14 @@ def test_from_run_writes_a_scenario_that_reenacts_the_recording(recorded: Path, 
     again = tmp_path / "again"
     assert main(["twin", "run", str(story), "--out", str(again), "--no-progress"]) == 0
     a, b = view_of_recording(load_recording(recorded)), view_of_recording(load_recording(again))
-    gap = compare(a, b)
+    gap = reality_gap(a, b)
     assert gap.agreement == 1.0 and [g[3] for g in gap.growths] == [g[4] for g in gap.growths] == ["RPN2-2"]
     assert gap.score < 0.05
 
 
 def test_compare_a_run_with_itself_and_with_another_room(recorded: Path, tmp_path: Path, capsys) -> None:
     view = view_of_recording(load_recording(recorded))
-    same = compare(view, view)
+    same = reality_gap(view, view)
     assert same.score == 0.0 and same.agreement == 1.0 and same.rank_correlation == 1.0
     assert all(p.distance == 0.0 for p in same.phases) and all(v["R"] == 0.0 for v in same.rms.values())
     other = tmp_path / "other"
@@ -317,3 +317,73 @@ def test_a_link_that_flickers_is_a_stated_gap_not_an_unplug(recorded: Path, tmp_
     assert gap.module == "RPN2" and gap.line == 83 and "2 records" in gap.text  # where it reads again
     story = build_story(rec, parse_scenario(STORY, "story-test.toml")).scenario()
     assert not [e for e in story.events if e.action in ("unplug", "replug") and e.params["module"] == "RPN2"]
+
+
+LATE = """
+format = "vmcbraid.scenario"
+version = 1
+duration = 120
+seed = 3
+
+[environment]
+ambient = 0.25
+
+[[environment.lamp]]
+id = "left"
+position = [-1.5, 0.0, 1.2]
+direction = [1.0, 0.0, -0.2]
+intensity = 0.8
+beam_width = 70.0
+
+[[module]]
+id = "RPN1"
+level = "L0"
+
+[[event]]
+at = 40
+action = "add_module"
+id = "RPN2"
+level = "L1"
+parent = "RPN1-1"
+
+[[event]]
+at = 119.9
+action = "add_module"
+id = "RPN3"
+level = "L2"
+parent = "RPN2-2"
+"""
+
+
+def test_a_module_plugged_in_as_the_run_ends_is_left_out_with_a_note(tmp_path: Path, capsys) -> None:
+    """Its CSV has the header and no rows: every command reads the rest and says so; and a fit
+    from the very room that recorded the run writes none of the room's values (nothing invented)."""
+    from vmcbraid.calibrate.fit import fit_run
+
+    run = tmp_path / "run"
+    run_scenario(LATE, run)
+    assert len((run / "RPN3.csv").read_text(encoding="utf-8").splitlines()) == 1
+    rec = load_recording(run)
+    assert list(rec.modules) == ["RPN1", "RPN2"] and rec.unrecorded == ("RPN3",)
+    (gap,) = [g for g in rec.gaps if g.module == "RPN3"]
+    assert gap.where().endswith("RPN3.csv:2") and "no rows" in gap.text
+    capsys.readouterr()
+    assert main(["twin", "compare", str(run), str(run)]) == 0
+    out = capsys.readouterr()
+    assert "RPN3.csv:2" in out.err and "left out" in out.err and "gap score 0.000" in out.out
+    story = tmp_path / "story.toml"
+    assert main(["twin", "from-run", str(run), "-o", str(story), "--environment", str(_write(tmp_path, LATE))]) == 0
+    assert "RPN3.csv:2" in capsys.readouterr().err
+    told = parse_scenario(story.read_text(encoding="utf-8"), str(story))
+    added = [e.params["id"] for e in told.events if e.action == "add_module"]
+    assert [m.id for m in told.modules] == ["RPN1"] and added == ["RPN2"]
+    res = fit_run(rec, parse_scenario(LATE, "late.toml"), reenact_runs=False)
+    room = [r for r in res.reported if r.key.startswith(("environment.", "sensors.photoresistor."))]
+    assert room and not [r.key for r in room if r.applied]
+    assert res.light is not None and res.light.chi2_after <= res.light.chi2_before + 1e-9
+
+
+def _write(folder: Path, text: str) -> Path:
+    p = folder / "late.toml"
+    p.write_text(text, encoding="utf-8")
+    return p

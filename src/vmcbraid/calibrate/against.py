@@ -17,7 +17,7 @@ from typing import Any
 from ..evolve.config import EvolveConfig
 from ..model import ConfigError, Genome
 from ..twin.grow import autogrow_settings, grow
-from .gap import Gap, compare, view_of_recording, view_of_reenactment
+from .gap import RealityGap, reality_gap, view_of_recording, view_of_reenactment
 from .recording import Recording, load_recording
 from .replay import reenact
 
@@ -36,7 +36,7 @@ class Against:
     """
 
     recording: Recording
-    gap: Gap
+    gap: RealityGap
     fast_ports: list[str]
     recorded_ports: list[str]
     same_from_start: int
@@ -89,7 +89,7 @@ def check_against(
         sc = replace(sc, events=[])
     predicted = reenact(sc)
     recorded = view_of_recording(rec, str(run))
-    gap = compare(recorded, view_of_reenactment(predicted, f"the twin with the evolved genome (seed {seed})"))
+    gap = reality_gap(recorded, view_of_reenactment(predicted, f"the twin with the evolved genome (seed {seed})"))
     fast = grow(cfg.scenario, genome, max_modules=cfg.budget, events=cfg.events).ports
     ports = [p for _, _, p in recorded.growths]
     same = 0

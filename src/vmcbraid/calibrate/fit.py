@@ -30,7 +30,15 @@ import numpy as np
 
 from ..model import ConfigError
 from ..twin.scenario import Scenario, parse_scenario
-from .gap import Gap, compare, rms_per_leaf, view_of_recording, view_of_reenactment
+from .gap import (
+    SMOOTH_SECONDS,
+    RealityGap,
+    reality_gap,
+    rms_per_leaf,
+    running_mean,
+    view_of_recording,
+    view_of_reenactment,
+)
 from .light import KINDS, LightFit, Param, _direction, fit_light
 from .noise import Estimate, link_estimate, sensor_estimate, wait_estimate
 from .recording import Recording
@@ -105,7 +113,7 @@ class FitResult:
     text: str
     fitted: Scenario
     runs: dict[str, Reenactment] = field(default_factory=dict)
-    gaps: dict[str, Gap] = field(default_factory=dict)
+    gaps: dict[str, RealityGap] = field(default_factory=dict)
     residuals: dict[str, dict[str, dict[str, float]]] = field(default_factory=dict)
     seeds: tuple[int, int] = (0, 0)
 
@@ -211,8 +219,8 @@ def fit_run(
         result.runs = dict(zip(("before", "after", "floor"), runs))
         rv = view_of_recording(rec, "recording")
         views = {k: view_of_reenactment(r, k) for k, r in result.runs.items()}
-        result.gaps = {"before": compare(rv, views["before"]), "after": compare(rv, views["after"])}
-        result.gaps["floor"] = compare(views["after"], views["floor"])
+        result.gaps = {"before": reality_gap(rv, views["before"]), "after": reality_gap(rv, views["after"])}
+        result.gaps["floor"] = reality_gap(views["after"], views["floor"])
         result.residuals = {
             "before": rms_per_leaf(rv, views["before"]),
             "after": rms_per_leaf(rv, views["after"]),
@@ -525,20 +533,12 @@ def report_text(res: FitResult) -> str:
 
 MAX_POINTS = 2000
 """Most points a trace of the figure is drawn with (a longer recording is thinned evenly)."""
-SMOOTH_SECONDS = 20.0
-"""R is drawn as its mean over this many seconds (link noise moves it by hundredths every iteration)."""
-
-
-def _smooth(t: np.ndarray, y: np.ndarray, seconds: float) -> np.ndarray:
-    """The mean of ``y`` over the ``seconds`` around each time."""
-    c = np.concatenate([[0.0], np.cumsum(y)])
-    lo = np.searchsorted(t, t - seconds / 2, side="left")
-    hi = np.searchsorted(t, t + seconds / 2, side="right")
-    return (c[hi] - c[lo]) / np.maximum(hi - lo, 1)
+V_SETTLE_RECORDS = 10
+"""V's axis is scaled to the values after each track's first this many records (V starts at V0)."""
 
 
 def traces_figure(res: FitResult, max_modules: int = 8) -> Any:
-    """Recorded against re-enacted traces: per module, λ and R (a running mean) at each leaf, over time."""
+    """Recorded against re-enacted traces: per module, λ, S, R (a running mean) and V at each leaf, over time."""
     # matplotlib (an optional extra, slow to import) only when a figure is drawn
     import matplotlib
 
@@ -546,11 +546,14 @@ def traces_figure(res: FitResult, max_modules: int = 8) -> Any:
     import matplotlib.pyplot as plt  # after the backend is chosen
 
     modules = list(res.recording.modules)[:max_modules]
-    fig, axes = plt.subplots(len(modules), 2, figsize=(7.2, 1.5 * len(modules) + 1.0), squeeze=False, sharex=True)
+    height = 1.5 * len(modules) + 1.0
+    fig, axes = plt.subplots(len(modules), 4, figsize=(10.0, height), squeeze=False, sharex=True)
     styles = (("recording", "-", 1.0), ("before", ":", 1.0), ("after", "--", 1.0))
     for row, m in enumerate(modules):
-        for col, (attr, label) in enumerate((("light", "λ"), ("R_out", f"R ({SMOOTH_SECONDS:.0f} s mean)"))):
+        quantities = (("light", "λ"), ("S", "S"), ("R_out", f"R ({SMOOTH_SECONDS:.0f} s mean)"), ("V", "V"))
+        for col, (attr, label) in enumerate(quantities):
             ax = axes[row][col]
+            settled = 0.0  # V's largest value after each track's first records (V0 would flatten the rest)
             for name, ls, lw in styles:
                 tr = (
                     res.recording.modules[m]
@@ -563,7 +566,9 @@ def traces_figure(res: FitResult, max_modules: int = 8) -> Any:
                 for leaf, colour in ((0, "tab:blue"), (1, "tab:red")):
                     y = getattr(tr, attr)[:, leaf]
                     if attr == "R_out":
-                        y = _smooth(tr.t, y, SMOOTH_SECONDS)
+                        y = running_mean(tr.t, y, SMOOTH_SECONDS)
+                    if attr == "V" and len(y) > V_SETTLE_RECORDS:
+                        settled = max(settled, float(np.max(y[V_SETTLE_RECORDS:])))
                     y = y[::every]
                     who = {"recording": "recorded", "before": "scenario's room", "after": "fitted room"}[name]
                     ax.plot(
@@ -575,6 +580,9 @@ def traces_figure(res: FitResult, max_modules: int = 8) -> Any:
                         alpha=0.85,
                         label=f"{who}, leaf {leaf + 1}" if row == 0 and col == 0 else None,
                     )
+            if attr == "V" and settled > 0:
+                ax.set_ylim(0.0, 1.25 * settled)
+                label += " (V0 off the axis)"
             ax.set_ylabel(f"{m} {label}", fontsize=7)
             ax.tick_params(labelsize=6)
     for ax in axes[-1]:
@@ -584,9 +592,9 @@ def traces_figure(res: FitResult, max_modules: int = 8) -> Any:
         if len(modules) == len(res.recording.modules)
         else f", first {len(modules)} of {len(res.recording.modules)} modules"
     )
-    fig.suptitle(f"{res.recording.source}: recorded and re-enacted{shown}", fontsize=8)
-    fig.legend(loc="upper center", ncol=3, fontsize=6, bbox_to_anchor=(0.5, 0.975), frameon=False)
-    fig.tight_layout(rect=(0, 0, 1, 1.0 - 0.75 / (1.5 * len(modules) + 1.0)))
+    fig.suptitle(f"{res.recording.source}: recorded and re-enacted{shown}", fontsize=8, y=1.0 - 0.04 / height)
+    fig.legend(loc="upper center", ncol=6, fontsize=6, bbox_to_anchor=(0.5, 1.0 - 0.2 / height), frameon=False)
+    fig.tight_layout(rect=(0, 0, 1, 1.0 - 0.35 / height))
     return fig
 
 

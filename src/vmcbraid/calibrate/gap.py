@@ -38,6 +38,7 @@ import numpy as np
 
 from ..files import read_text
 from ..model import ConfigError
+from ..model.advisor import rank_free_leaves, suggestion
 from ..model.reader import read_json
 from ..views.plant import natural_key
 from .recording import SUMMARY_FILE, ModuleTrack, Recording
@@ -52,6 +53,8 @@ RANK_STEP = 10.0
 SHARE_WINDOW = 120.0
 """Seconds at the end of each phase over which its shares are averaged (as docs/experiments.md does)."""
 GAP_FORMAT = "vmcbraid.gap"
+SMOOTH_SECONDS = 20.0
+"""A trace of R is drawn as its mean over this many seconds (link noise moves it by hundredths every iteration)."""
 
 
 @dataclass(slots=True)
@@ -117,6 +120,14 @@ def _summary_marks(path: Path) -> list[tuple[float, str]] | None:
     return out or None
 
 
+def running_mean(t: np.ndarray, y: np.ndarray, seconds: float) -> np.ndarray:
+    """The mean of ``y`` over the ``seconds`` around each time ``t`` (sorted)."""
+    c = np.concatenate([[0.0], np.cumsum(y)])
+    lo = np.searchsorted(t, t - seconds / 2, side="left")
+    hi = np.searchsorted(t, t + seconds / 2, side="right")
+    return (c[hi] - c[lo]) / np.maximum(hi - lo, 1)
+
+
 # --- sampling ------------------------------------------------------------------------------------
 
 
@@ -141,24 +152,23 @@ def free_leaf_R(view: RunView, times: np.ndarray) -> list[dict[str, float]]:
     return out
 
 
-def suggestion(leaves: dict[str, float]) -> str | None:
-    """The free leaf with the highest R (ties: the first in natural order)."""
-    if not leaves:
-        return None
-    return min(leaves, key=lambda p: (-leaves[p], natural_key(p)))
+def _suggested(leaves: dict[str, float]) -> str | None:
+    """The leaf the advice suggests (:func:`vmcbraid.model.advisor.suggestion`: the free leaf
+    with the highest R, ties in natural order), or None with no free leaf."""
+    best = suggestion(leaves)
+    return None if best is None else best.port
 
 
-def shares(leaves: dict[str, float]) -> dict[str, float]:
-    """Each free leaf's share of the summed free-leaf R."""
-    total = sum(leaves.values())
-    return {p: (v / total if total > 0 else 1.0 / len(leaves)) for p, v in leaves.items()}
+def _shares(leaves: dict[str, float]) -> dict[str, float]:
+    """Each free leaf's share of the summed free-leaf R (the advice's shares)."""
+    return {r.port: r.share for r in rank_free_leaves(leaves)}
 
 
 # --- the gap ----------------------------------------------------------------------------------------
 
 
 @dataclass(slots=True)
-class Phase:
+class PhaseShares:
     """One phase of the story, both runs' shares at its end side by side."""
 
     label: str
@@ -175,7 +185,7 @@ class Phase:
 
 
 @dataclass(slots=True)
-class Gap:
+class RealityGap:
     """The reality gap between runs ``a`` and ``b`` (see the module docstring)."""
 
     a: str
@@ -184,7 +194,7 @@ class Gap:
     growths: list[tuple[int, float | None, float | None, str | None, str | None]]
     rank_correlation: float | None
     rank_samples: int
-    phases: list[Phase]
+    phases: list[PhaseShares]
     rms: dict[str, dict[str, float]]
 
     @property
@@ -242,7 +252,7 @@ class Gap:
         }
 
 
-def compare(a: RunView, b: RunView) -> Gap:
+def reality_gap(a: RunView, b: RunView) -> RealityGap:
     """The reality gap between two runs of one story (see the module docstring)."""
     # decisions at the moments a module was braided on
     before = BEFORE * max(a.longest_wait, b.longest_wait)
@@ -254,7 +264,7 @@ def compare(a: RunView, b: RunView) -> Gap:
     if times:
         at = np.array(times) - before
         sa, sb = free_leaf_R(a, at), free_leaf_R(b, at)
-        moments = [(float(t), suggestion(x), suggestion(y)) for t, x, y in zip(times, sa, sb)]
+        moments = [(float(t), _suggested(x), _suggested(y)) for t, x, y in zip(times, sa, sb)]
     growths = []
     for k in range(max(len(a.growths), len(b.growths))):
         ga = a.growths[k] if k < len(a.growths) else None
@@ -288,8 +298,8 @@ def compare(a: RunView, b: RunView) -> Gap:
             continue
         w = min(SHARE_WINDOW, 0.5 * (t1 - t0))
         sample = np.arange(t1 - w, t1, 1.0)
-        phases.append(Phase(labels[t0], t0, t1, _mean_shares(a, sample), _mean_shares(b, sample)))
-    return Gap(
+        phases.append(PhaseShares(labels[t0], t0, t1, mean_shares(a, sample), mean_shares(b, sample)))
+    return RealityGap(
         a.name,
         b.name,
         moments,
@@ -319,9 +329,10 @@ def _spearman(x: Sequence[float], y: Sequence[float]) -> float | None:
     return float(np.corrcoef(rx, ry)[0, 1])
 
 
-def _mean_shares(view: RunView, times: np.ndarray) -> dict[str, float]:
+def mean_shares(view: RunView, times: np.ndarray) -> dict[str, float]:
+    """Each free leaf's share of the summed free-leaf R, averaged over ``times`` (largest first)."""
     acc: dict[str, float] = {}
-    rows = [shares(x) for x in free_leaf_R(view, times) if x]
+    rows = [_shares(x) for x in free_leaf_R(view, times) if x]
     for row in rows:
         for p, v in row.items():
             acc[p] = acc.get(p, 0.0) + v / len(rows)
@@ -384,7 +395,7 @@ def rms_per_leaf(a: RunView, b: RunView) -> dict[str, dict[str, float]]:
 # --- output ---------------------------------------------------------------------------------------
 
 
-def gap_text(gap: Gap) -> str:
+def gap_text(gap: RealityGap) -> str:
     """The gap as a few lines and tables for the console."""
     lines = [
         f"A: {gap.a}",
@@ -411,7 +422,7 @@ def gap_text(gap: Gap) -> str:
     return "\n".join(lines)
 
 
-def gap_figure(gap: Gap, a: RunView, b: RunView) -> Any:
+def gap_figure(gap: RealityGap, a: RunView, b: RunView) -> Any:
     """A figure of the gap: each phase's shares side by side, and each module's R over time in both runs."""
     # matplotlib (an optional extra, slow to import) only when a figure is drawn
     import matplotlib
@@ -422,26 +433,52 @@ def gap_figure(gap: Gap, a: RunView, b: RunView) -> Any:
     fig, (ax1, ax2) = plt.subplots(2, 1, figsize=(7.2, 6.4))
     x = 0.0
     ticks, names = [], []
+    top = 100 * max([v for ph in gap.phases for v in (*ph.a.values(), *ph.b.values())] or [1.0])
     for ph in gap.phases:
         leaves = sorted(set(ph.a) | set(ph.b), key=natural_key)
+        first = x
         for p in leaves:
-            ax1.bar(x - 0.2, 100 * ph.a.get(p, 0.0), 0.4, color="tab:blue")
-            ax1.bar(x + 0.2, 100 * ph.b.get(p, 0.0), 0.4, color="tab:orange")
+            ax1.bar(x - 0.2, 100 * ph.a.get(p, 0.0), 0.4, color="tab:blue", label="A" if not ticks else None)
+            ax1.bar(x + 0.2, 100 * ph.b.get(p, 0.0), 0.4, color="tab:orange", label="B" if not ticks else None)
             ticks.append(x)
-            names.append(f"{ph.label}\n{p}")
+            names.append(p)
             x += 1.0
+        # the phase's label and its distance above its group of bars
+        ax1.text(
+            (first + x - 1.0) / 2,
+            1.04 * top,
+            f"{ph.label}\nd = {ph.distance:.3f}",
+            ha="center",
+            va="bottom",
+            fontsize=7,
+        )
         x += 0.6
-    ax1.set_xticks(ticks, names, fontsize=6)
+    ax1.set_ylim(0, 1.22 * top)
+    ax1.set_xticks(ticks, names, fontsize=6, rotation=60, ha="right", rotation_mode="anchor")
     ax1.set_ylabel("share of free-leaf R (%)")
-    ax1.set_title(f"gap score {gap.score:.3f}: shares at the end of each phase (A blue, B orange)", fontsize=9)
-    for k, m in enumerate(sorted(set(a.tracks) & set(b.tracks), key=natural_key)):
+    ax1.legend(fontsize=7, loc="upper right", ncol=2, frameon=False, bbox_to_anchor=(1.0, 1.16))
+    ax1.set_title(
+        f"gap score {gap.score:.3f}: agreement {gap.agreement:.2f}, each phase's shares at its end (d: their distance)",
+        fontsize=9,
+    )
+    both = sorted(set(a.tracks) & set(b.tracks), key=natural_key)
+    for k, m in enumerate(both):
         colour = f"C{k % 10}"
-        ax2.plot(a.tracks[m].t, a.tracks[m].R, color=colour, lw=0.8, label=f"{m} A")
-        ax2.plot(b.tracks[m].t, b.tracks[m].R, color=colour, lw=0.8, ls="--", label=f"{m} B")
+        for view, ls in ((a, "-"), (b, "--")):
+            tr = view.tracks[m]
+            ax2.plot(
+                tr.t,
+                running_mean(tr.t, tr.R, SMOOTH_SECONDS),
+                color=colour,
+                lw=0.8,
+                ls=ls,
+                label=m if ls == "-" else None,
+            )
     for t, x_, y_ in gap.moments:
         ax2.axvline(t, color="grey", lw=0.5, ls=":" if x_ == y_ else "-")
-    ax2.set_xlabel("time (s) since the run's start")
-    ax2.set_ylabel("module resource R")
-    ax2.legend(fontsize=6, ncol=4)
+    ax2.set_xlabel("time (s) since the run's start (dotted: a growth moment whose decisions agree, solid: differ)")
+    ax2.set_ylabel(f"module resource R, {SMOOTH_SECONDS:.0f} s mean\n(A solid, B dashed)")
+    ax2.set_ylim(0.0, 1.2)
+    ax2.legend(fontsize=6, ncol=min(len(both), 8) or 1, loc="upper center", frameon=False)
     fig.tight_layout()
     return fig

@@ -499,13 +499,24 @@ def _fit_light(
             v = values_of(x)
             return _jacobian(model, v, free, res, w, use, gauge)
 
-        if robust:  # a few photoresistors far off their calibration must not pull the room after them
-            first = least_squares(
-                fun, x0, jac=jac, method="trf", x_scale=1.0, max_nfev=200, loss="soft_l1", f_scale=3.0
-            )
-            x0 = first.x
-        out = least_squares(fun, x0, jac=jac, method="trf", x_scale=1.0, max_nfev=200)
-        return values_of(out.x), out.jac, out
+        # from where the fit stands and from the scenario's values: once parameters are left out,
+        # the others' values of the fit with them may be a start from which a saturated reading
+        # (a level above 1 has no slope) holds the search where it is
+        starts = [x0, (nominal[free] - base[free]) / res[free]]
+        if not np.any(starts[1]):
+            starts = starts[:1]
+        best = None
+        for x_start in starts:
+            if robust:  # a few photoresistors far off their calibration must not pull the room after them
+                first = least_squares(
+                    fun, x_start, jac=jac, method="trf", x_scale=1.0, max_nfev=200, loss="soft_l1", f_scale=3.0
+                )
+                x_start = first.x
+            out = least_squares(fun, x_start, jac=jac, method="trf", x_scale=1.0, max_nfev=200)
+            if best is None or out.cost < best.cost:
+                best = out
+        assert best is not None
+        return values_of(best.x), best.jac, best
 
     def gauge_of(free: list[int], inliers: set[int] | None) -> list[int]:
         gains = [i for i in free if params[i].kind == "gain"]

@@ -18,7 +18,9 @@ What is checked, and what happens when it fails:
 * **stated gaps** (:attr:`Recording.gaps`, each with file and line; the fit leaves those
   times out and the report lists them): rows missing within a boot (the iteration count
   jumps), or a pause of the records; a link that read nothing for a few records between two
-  connected stretches (a flicker); a short connected stretch whose values match no leaf.
+  connected stretches (a flicker); a short connected stretch whose values match no leaf; a
+  module CSV with its header and no rows (a module plugged in as the run ended, before its
+  first iteration: the module is left out, :attr:`Recording.unrecorded`).
   Restarts are not gaps but story (crash and restart).
 
 Which leaf each module is plugged into, and when, comes from the values themselves: over
@@ -205,6 +207,7 @@ class Recording:
         connectivity: the connectivity file, when there is one.
         station: the station CSV, when there is one.
         folder: the run's folder (None when a single file was given).
+        unrecorded: modules whose CSV has a header and no rows (left out; a stated gap each).
     """
 
     source: str
@@ -217,6 +220,7 @@ class Recording:
     connectivity: Connectivity | None = None
     station: Log | None = None
     folder: Path | None = None
+    unrecorded: tuple[str, ...] = ()
 
     def plugs_of(self, module: str) -> list[Plug]:
         """The stretches ``module`` was plugged in, in time order."""
@@ -245,13 +249,20 @@ def load_recording(path: str | os.PathLike[str], connectivity: str | os.PathLike
     p = Path(path)
     folder: Path | None = None
     logs: list[Log] = []
+    header_only: list[Log] = []
     station: Log | None = None
     if p.is_dir():
         folder = p
         csvs = sorted((f for f in p.glob("*.csv") if f.name != STATION_FILE), key=lambda f: natural_key(f.stem))
         module_csvs = [f for f in csvs if is_module_id(f.stem) and not _ROTATED.search(f.stem)]
         if module_csvs:  # every iteration; the station CSV only samples them
-            logs = [read_log(f) for f in module_csvs]
+            logs = [read_log(f, header_only_ok=True) for f in module_csvs]
+            header_only = [log for log in logs if not log.entries]
+            logs = [log for log in logs if log.entries]
+            if not logs:
+                raise ConfigError(
+                    "every module CSV has a header but no rows: the run recorded no iteration", source=str(p)
+                )
         elif (p / STATION_FILE).is_file():
             station = read_log(p / STATION_FILE)
             logs = [station]
@@ -285,17 +296,31 @@ def load_recording(path: str | os.PathLike[str], connectivity: str | os.PathLike
         tr.t = tr.t - origin
     gaps = [g for tr in tracks.values() for g in _check_clock(tr)]
     plugs = _plugs(tracks, gaps)
+    end = max(tr.last for tr in tracks.values())
+    for log in header_only:
+        gaps.append(
+            Gap(
+                Path(log.path).stem,
+                end,
+                end,
+                log.path,
+                2,
+                "the log has a header but no rows (plugged in as the run ended, before its first iteration): "
+                "the module is left out",
+            )
+        )
     rec = Recording(
         str(p),
         tracks,
         origin,
-        max(tr.last for tr in tracks.values()),
+        end,
         plugs,
         gaps,
         checksum,
         conn,
         station,
         folder,
+        tuple(Path(log.path).stem for log in header_only),
     )
     if conn is not None and conn_doc is not None:
         _check_connectivity(rec, conn, conn_doc)
@@ -635,7 +660,7 @@ def _check_connectivity(rec: Recording, conn: Connectivity, doc: object) -> None
         return doc.line(path_of(f"module[{index[m]}].{key}"))
 
     for m in conn.modules:
-        if m not in rec.modules:
+        if m not in rec.modules and m not in rec.unrecorded:
             raise ConfigError(
                 f"module {m!r} is in the connectivity file but the run has no log of it (a missing module: "
                 f"the run has {', '.join(rec.modules)})",
@@ -652,6 +677,8 @@ def _check_connectivity(rec: Recording, conn: Connectivity, doc: object) -> None
             )
     final = rec.final_parents()
     for m, ports in conn.parents().items():
+        if m in rec.unrecorded:
+            continue  # no record to tell where it is (a stated gap)
         got = sorted(final.get(m, []))
         if sorted(ports) != got:
             said = ", ".join(got) if got else "not plugged in"

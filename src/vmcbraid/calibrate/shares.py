@@ -476,7 +476,7 @@ def measured_shares(
     """Each labelled phase's shares in the twin itself: the mean over the phase's last 120 s
     (:data:`vmcbraid.calibrate.gap.SHARE_WINDOW`) of re-enactments with ``seeds``, averaged
     (``map_runs``: runs ``[(scenario, seed), ...]`` elsewhere, in order; default here)."""
-    from .gap import SHARE_WINDOW, _mean_shares, view_of_reenactment
+    from .gap import SHARE_WINDOW, mean_shares, view_of_reenactment
     from .replay import reenact
 
     jobs = [(sc, seed) for seed in seeds]
@@ -490,7 +490,7 @@ def measured_shares(
             if a not in labels:
                 continue
             w = min(SHARE_WINDOW, 0.5 * (b - a))
-            shares = _mean_shares(view, np.arange(b - w, b, 1.0))
+            shares = mean_shares(view, np.arange(b - w, b, 1.0))
             row = acc.setdefault(labels[a], {})
             for p, v in shares.items():
                 row[p] = row.get(p, 0.0) + v / len(seeds)

@@ -67,7 +67,7 @@ first record was there from the start."""
 
 
 @dataclass(slots=True)
-class Pose:
+class LeanStretch:
     """A module's lean relative to its mount over a stretch of time (degrees)."""
 
     start: float
@@ -139,7 +139,7 @@ class Story:
     seed: int
     modules: list[StoryModule]
     events: list[StoryEvent]
-    poses: dict[str, list[Pose]]
+    poses: dict[str, list[LeanStretch]]
     notes: list[str] = field(default_factory=list)
 
     def to_toml(self, name: str | None = None) -> str:
@@ -323,7 +323,7 @@ def lean_timeline(
     levels: dict[str, str],
     mounts: dict[str, tuple[str, int] | None],
     turns: dict[str, float],
-) -> dict[str, list[Pose]]:
+) -> dict[str, list[LeanStretch]]:
     """Each module's lean over time, relative to the leaf it stands on (``mounts``), from its
     accelerometers (see the module docstring); chained from the roots, as
     :mod:`vmcbraid.views.poses` does, with the turns given."""
@@ -335,7 +335,7 @@ def lean_timeline(
         times.update(_changes(tr.t, g, ok))
     epochs = sorted(times | {min(tr.first for tr in rec.modules.values())})
     order = _mount_order(mounts)
-    out: dict[str, list[Pose]] = {m: [] for m in rec.modules}
+    out: dict[str, list[LeanStretch]] = {m: [] for m in rec.modules}
     for k, t0 in enumerate(epochs):
         t1 = epochs[k + 1] if k + 1 < len(epochs) else math.inf
         frames: dict[str, np.ndarray] = {}
@@ -369,7 +369,7 @@ def lean_timeline(
             if out[m] and _rotation_angle(out[m][-1].rotation, L) <= TILT_DEGREES:
                 continue
             lean, az = _lean_of(L)
-            out[m].append(Pose(t0, lean, az, L))
+            out[m].append(LeanStretch(t0, lean, az, L))
     return out
 
 
@@ -498,9 +498,9 @@ def build_story(
                 notes.append(f"{m} stands on the floor where the recording cannot tell: at {list(position)} m")
         if not first_parents[m]:
             roots_seen += 1
-        pose0 = poses[m][0] if poses[m] else Pose(0.0, 0.0, 180.0, np.eye(3))
+        pose0 = poses[m][0] if poses[m] else LeanStretch(0.0, 0.0, 180.0, np.eye(3))
         if pose0.lean < LEAN_DEGREES:
-            pose0 = Pose(pose0.start, 0.0, 180.0, pose0.rotation)
+            pose0 = LeanStretch(pose0.start, 0.0, 180.0, pose0.rotation)
         start = 0.0 if tr.first - t_first <= START_WAITS * longest else max(0.0, tr.first - 0.5 * wait)
         sm = StoryModule(
             m,

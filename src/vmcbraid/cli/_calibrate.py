@@ -141,16 +141,21 @@ def from_run(args: argparse.Namespace) -> int:
     text = story.to_toml(Path(args.out).stem)
     story.scenario()  # what is written must read back as a scenario
     _write(args.out, text)
-    for gap in rec.gaps:
-        print(
-            f"vmcbraid twin: {gap.where()}: {gap.module}: {gap.text} ({gap.start:.1f}-{gap.end:.1f} s)", file=sys.stderr
-        )
+    _say_gaps(rec)
     n_events = sum(1 for e in story.events if e.table is None)
     print(
         f"vmcbraid twin: {args.out}: {len(story.modules)} modules, {n_events} recorded events over {story.duration:.0f} s"
         f" (genome {rec.genome_checksum})"
     )
     return 0
+
+
+def _say_gaps(rec: Any) -> None:
+    """Each stated gap of the recording ``rec`` as one line on stderr (file:line: module: what)."""
+    for gap in rec.gaps:
+        print(
+            f"vmcbraid twin: {gap.where()}: {gap.module}: {gap.text} ({gap.start:.1f}-{gap.end:.1f} s)", file=sys.stderr
+        )
 
 
 def _write(path: str | Path, text: str, key: str = "--out") -> None:
@@ -218,13 +223,15 @@ def fit(args: argparse.Namespace) -> int:
         if executor is not None:
             executor.close()
     _write(args.out, res.text)
-    for gap in rec.gaps:
-        print(
-            f"vmcbraid twin: {gap.where()}: {gap.module}: {gap.text} ({gap.start:.1f}-{gap.end:.1f} s)", file=sys.stderr
-        )
+    _say_gaps(rec)
     written = [r for r in res.reported if r.applied]
     unknown = [r for r in res.reported if not r.identifiable and not r.key.startswith("sensors.photoresistor")]
-    print(f"vmcbraid twin: {args.out}: {len(written)} values fitted, {len(unknown)} not identifiable from this run")
+    light = res.light.params if res.light is not None else []
+    n_sensors = sum(1 for r in light if r.kind in ("gain", "offset") and not r.identifiable)
+    print(
+        f"vmcbraid twin: {args.out}: {len(written)} values fitted; not identifiable from this run: {len(unknown)} of "
+        f"the room's, {n_sensors} photoresistor gains and offsets (left as the scenario has them; --report lists each)"
+    )
     for r in written:
         unc = "" if r.uncertainty is None else f" ± {r.uncertainty:.2g}"
         print(f"  {r.key}: {r.before} -> {r.after}{unc}")
@@ -333,15 +340,16 @@ def _view(path: str):  # type: ignore[no-untyped-def]
     from ..calibrate.gap import view_of_recording
     from ..calibrate.recording import load_recording
 
-    return view_of_recording(load_recording(path), path)
+    rec = load_recording(path)
+    _say_gaps(rec)
+    return view_of_recording(rec, path)
 
 
 def compare(args: argparse.Namespace) -> int:
-    from ..calibrate.gap import compare as gap_of
-    from ..calibrate.gap import gap_figure, gap_text
+    from ..calibrate.gap import gap_figure, gap_text, reality_gap
 
     a, b = _view(args.a), _view(args.b)
-    gap = gap_of(a, b)
+    gap = reality_gap(a, b)
     if args.out:
         from ..views.figures import save_figure
 

@@ -132,8 +132,11 @@ def _row_error(exc: Exception, row: dict[str, Any] | None = None) -> str:
     return str(exc)
 
 
-def read_log(path: str | os.PathLike[str]) -> Log:
+def read_log(path: str | os.PathLike[str], header_only_ok: bool = False) -> Log:
     """Read a module CSV, a station CSV or a recording (JSON lines), told apart by content.
+
+    ``header_only_ok``: a CSV with its header and no rows yet (a module that had not iterated
+    when the run ended) is a log of no entries instead of an error.
 
     Raises:
         ConfigError: naming the file and line when the file is empty, foreign (not the
@@ -143,10 +146,10 @@ def read_log(path: str | os.PathLike[str]) -> Log:
     text = read_text(path, MAX_LOG_BYTES)
     if text.lstrip().startswith("{"):
         return _read_recording(text, source)
-    return _read_csv(text, source)
+    return _read_csv(text, source, header_only_ok)
 
 
-def _read_csv(text: str, source: str) -> Log:
+def _read_csv(text: str, source: str, header_only_ok: bool = False) -> Log:
     reader = csv.reader(io.StringIO(text, newline=""))
     try:
         header = next(reader)
@@ -211,7 +214,7 @@ def _read_csv(text: str, source: str) -> Log:
         except (ValueError, KeyError, TypeError, OverflowError) as exc:
             raise ConfigError(f"bad row: {_row_error(exc, row)}", source=source, line=line) from None
         entries.append(entry)
-    if not entries:
+    if not entries and not header_only_ok:
         raise ConfigError("the log has a header but no rows", source=source, line=2)
     return Log(source, "station" if station else "module", entries)
 
