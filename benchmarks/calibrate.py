@@ -17,7 +17,6 @@ from __future__ import annotations
 import argparse
 import math
 import os
-import platform
 import random
 import resource
 import sys
@@ -27,6 +26,7 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "src"))
 
+from _report import Report, add_json_option, load  # beside this file
 from vmcbraid.calibrate.fit import fit_run, write_report
 from vmcbraid.calibrate.recording import load_recording
 from vmcbraid.calibrate.replay import mapper, reenactment_executor
@@ -88,13 +88,6 @@ def cpu_seconds() -> float:
     return me.ru_utime + me.ru_stime
 
 
-def load() -> str:
-    try:
-        return " ".join(f"{x:.2f}" for x in os.getloadavg())
-    except OSError:
-        return "?"
-
-
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--sizes", type=int, nargs="+", default=[8, 50])
@@ -107,11 +100,10 @@ def main() -> None:
         help="processes for the re-enactments, 1..64 (default 1: every CPU second is this process's and counted; "
         "`twin fit` itself uses a pool of up to 3)",
     )
+    add_json_option(ap)
     args = ap.parse_args()
-    print(
-        f"machine: {platform.processor() or platform.machine()}, {os.cpu_count()} cores, Python {platform.python_version()}"
-    )
-    print(f"command: {' '.join(sys.argv)}")
+    report = Report("calibrate")
+    report.start("vmcbraid benchmark: twin fit on a recording")
     with tempfile.TemporaryDirectory() as tmp:
         base = Path(args.keep or tmp)
         for n in args.sizes:
@@ -127,7 +119,7 @@ def main() -> None:
                     write_run_files(tw, run, tw.summary())
                 finally:
                     tw.close()
-                made = f"made in {time.perf_counter() - t:.0f} s"
+                made = f"{tw.iterations} iterations; made in {time.perf_counter() - t:.0f} s"
             nominal = parse_scenario(scenario_text(n, args.seconds, truth=False), "nominal.toml")
             print(f"\n{n} modules, {args.seconds:.0f} s recorded ({made})")
             print(f"  load before: {load()}")
@@ -164,6 +156,19 @@ def main() -> None:
             print(
                 f"  lamp position {pos.after} ({100 * err:.1f} cm from the truth); gap after {res.gaps['after'].score:.3f}"
             )
+            report.add(
+                "sizes",
+                modules=n,
+                recorded_s=args.seconds,
+                workers=args.workers,
+                steps_s={name: s_wall for name, s_wall, _ in steps},
+                steps_cpu_s={name: s_cpu for name, _, s_cpu in steps},
+                total_s=total,
+                total_cpu_s=cpu,
+                lamp_error_cm=100 * err,
+                gap_after=res.gaps["after"].score,
+            )
+    report.finish(args.json)
 
 
 if __name__ == "__main__":

@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import json
 import shutil
+from collections.abc import Callable
 from pathlib import Path
 
 import numpy as np
@@ -121,7 +122,7 @@ def test_a_twin_run_becomes_the_story_that_made_it(recorded: Path) -> None:
     assert sc.constants.sigma == 1 / 16 and sc.constants.R0 == 1.0 and sc.constants.V0 == 1.0
     assert 0.45 < sc.constants.wait_min < 0.55 and 1.45 < sc.constants.wait_max < 1.56
     assert [m.id for m in sc.modules] == ["RPN1", "RPN2"]
-    assert sc.modules[1].parents == ["RPN1-1"] and sc.modules[1].level == "L1"
+    assert sc.modules[1].parents == ("RPN1-1",) and sc.modules[1].level == "L1"
     by_action: dict[str, list] = {}
     for ev in sc.events:
         by_action.setdefault(ev.action, []).append(ev)
@@ -180,7 +181,7 @@ def test_compare_a_run_with_itself_and_with_another_room(recorded: Path, tmp_pat
 # --- bad recordings: a located error or a stated gap, never a silent fit -------------------------
 
 
-def _rewrite(path: Path, edit) -> None:  # type: ignore[no-untyped-def]
+def _rewrite(path: Path, edit: Callable[[list[str]], list[str]]) -> None:
     lines = path.read_text(encoding="utf-8").splitlines(keepends=True)
     path.write_text("".join(edit(lines)), encoding="utf-8")
 

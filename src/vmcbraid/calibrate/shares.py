@@ -45,6 +45,7 @@ from typing import Any
 import numpy as np
 
 from ..model import ConfigError, Structure
+from ..model.geometry import vec3
 from ..model.reader import read_toml
 from ..model.structure import LeafPort
 from ..twin.environment import Environment
@@ -177,7 +178,7 @@ def _structure(world: World, levels: dict[str, str], parents: dict[str, list[str
 def predict(sc: Scenario, environment: Environment | None = None) -> Prediction:
     """The shares at the end of every labelled phase of ``sc`` (in ``environment`` if given),
     from steady states (see the module docstring)."""
-    env = (environment or sc.environment).copy()
+    env = environment or sc.environment
     world = World(env, sc.self_shading)
     levels: dict[str, str] = {}
     parents: dict[str, list[str]] = {}
@@ -222,7 +223,7 @@ def predict(sc: Scenario, environment: Environment | None = None) -> Prediction:
             levels[p["id"]] = level
             parents[p["id"]] = ports
         elif ev.action in ("tilt", "lamp", "remove_lamp", "shade", "remove_shade", "ambient"):
-            EVENTS[ev.action].run(shim, ev)  # type: ignore[arg-type]
+            EVENTS[ev.action].run(shim, ev)  # type: ignore[arg-type]  # world events use only the world and known(), all the shim has
         elif ev.action not in ("mark",):
             raise sc.error(
                 f"a {ev.action} event: the shares prediction tells only growth and the world", "action", ev.index
@@ -277,7 +278,7 @@ def room_params(env: Environment) -> list[RoomParam]:
 def environment_of(env: Environment, params: Sequence[RoomParam], x: Sequence[float]) -> Environment:
     """``env`` with the values ``x`` of ``params``, rounded as a fitted file writes them (mm,
     four decimals of a direction and an intensity), so what is predicted is what is written."""
-    out = env.copy()
+    out = env
     vals = dict(zip((p.key for p in params), x))
     out = replace(out, ambient=round(max(vals.get("environment.ambient", out.ambient), 0.0), 4))
     for lid, lamp in list(out.lamps.items()):
@@ -289,8 +290,8 @@ def environment_of(env: Environment, params: Sequence[RoomParam], x: Sequence[fl
         out = out.with_lamp(
             replace(
                 lamp,
-                position=tuple(round(vals[f"{key}.position[{i}]"], 3) for i in range(3)),  # type: ignore[arg-type]
-                direction=tuple(round(c, 4) for c in direction),  # type: ignore[arg-type]
+                position=vec3([round(vals[f"{key}.position[{i}]"], 3) for i in range(3)]),
+                direction=vec3([round(c, 4) for c in direction]),
                 beam_width=round(min(max(vals[f"{key}.beam_width"], 1.0), 360.0), 2),
                 intensity=round(max(vals[f"{key}.intensity"], 0.0), 4),
             )
@@ -307,7 +308,7 @@ edge on a photoresistor) is no description of a real one."""
 
 
 def _jittered(env: Environment, rng: np.random.Generator) -> Environment:
-    out = env.copy()
+    out = env
     for lamp in list(out.lamps.values()):
         az, el = _aim_angles(lamp.direction)
         length = float(np.linalg.norm(lamp.direction))
@@ -315,7 +316,7 @@ def _jittered(env: Environment, rng: np.random.Generator) -> Environment:
         out = out.with_lamp(
             replace(
                 lamp,
-                position=tuple(float(c) for c in np.asarray(lamp.position) + rng.normal(0.0, JITTER[0], 3)),  # type: ignore[arg-type]
+                position=vec3(np.asarray(lamp.position) + rng.normal(0.0, JITTER[0], 3)),
                 direction=_direction(az + d_az, el + d_el, length),
             )
         )
@@ -378,7 +379,7 @@ def fit_shares(
             candidate) that the second, local search judges a candidate by as well: the mean
             of their costs and the room's, averaged with the worst of them (0: none).
     """
-    import cma  # type: ignore[import-untyped]  # the calibrate extra: loaded only for a shares fit
+    import cma  # the calibrate extra: loaded only for a shares fit
 
     check_target(target, sc)
     params = room_params(sc.environment)
