@@ -432,7 +432,8 @@ def gap_figure(gap: RealityGap, a: RunView, b: RunView) -> Any:
 
     fig, (ax1, ax2) = plt.subplots(2, 1, figsize=(7.2, 6.4))
     x = 0.0
-    ticks, names = [], []
+    ticks: list[float] = []
+    names: list[str] = []
     top = 100 * max([v for ph in gap.phases for v in (*ph.a.values(), *ph.b.values())] or [1.0])
     for ph in gap.phases:
         leaves = sorted(set(ph.a) | set(ph.b), key=natural_key)
