@@ -304,3 +304,35 @@ def test_the_reenactments_run_the_same_on_the_pool_in_this_process_and_on_dask(
         doc = json.loads((report / "report.json").read_text(encoding="utf-8"))
         assert doc["residuals"] == pool["residuals"] and doc["gap"] == pool["gap"], name
     assert main([*args, "--workers", "2", "--scheduler", "tcp://127.0.0.1:1"]) == 2
+
+
+def test_the_other_ends_of_the_ranges(tmp_path: Path) -> None:
+    """The lamp 10 cm off the other way and at 0.6 times the intensity, gains ×1.3 and ×0.7 on
+    other photoresistors: each value the report calls identifiable and writes is within the
+    stated tolerances, every other one is the scenario's (no re-enactment: the light and noise fits)."""
+    position, intensity = (-1.5, -0.1, 1.2), 0.48
+    gains = {("RPN2-1", 1): 1.3, ("RPN3-2", 2): 0.7}
+    text = NOMINAL.replace("position = [-1.5, 0.0, 1.2]", f"position = {list(position)}")
+    text = text.replace("intensity = 0.8", f"intensity = {intensity}").replace("noise = 0.003", "noise = 0.009")
+    text = text.replace("seed = 2018", "seed = 5")
+    tables = ""
+    for (port, k), g in gains.items():
+        row = [1.0] * 4
+        row[k] = g
+        tables += f"[sensors.photoresistor.{port}]\ngain = {row}\n\n"
+    run = record(text.replace("[environment]", tables + "[environment]"), tmp_path / "run")
+    res = fit_run(load_recording(run), parse_scenario(NOMINAL, "nominal.toml"), reenact_runs=False)
+    by_key = {r.key: r for r in res.reported}
+    pos = by_key["environment.lamp[left].position"]
+    assert pos.identifiable and pos.applied and math.dist(pos.after, position) <= 0.03, pos
+    inten = by_key["environment.lamp[left].intensity"]
+    assert inten.identifiable and inten.applied and abs(inten.after / intensity - 1) <= 0.05, inten
+    for (port, k), g in gains.items():
+        p = by_key[f"sensors.photoresistor.{port}.gain[{k}]"]
+        assert p.identifiable and p.applied and abs(p.after / g - 1) <= 0.05, p
+    assert abs(by_key["link.noise"].after / 0.009 - 1) <= 0.1
+    light = [r for k, r in by_key.items() if k.startswith(("environment.", "sensors.photoresistor."))]
+    true_keys = {"environment.lamp[left].position", "environment.lamp[left].intensity"} | {
+        f"sensors.photoresistor.{port}.gain[{k}]" for port, k in gains
+    }
+    assert all(r.after == r.before for r in light if r.key not in true_keys)

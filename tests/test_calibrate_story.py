@@ -213,6 +213,19 @@ def test_missing_rows_are_a_stated_gap(recorded: Path, tmp_path: Path) -> None:
     assert gap.where().endswith("RPN1.csv:41")
 
 
+def test_many_gaps_of_one_module_are_counted_on_the_console(recorded: Path, tmp_path: Path, capsys) -> None:
+    """Five holes in RPN1's log: the console names the first three (file:line) and counts the rest."""
+    run = copy_run(recorded, tmp_path / "run")
+    _rewrite(run / "RPN1.csv", lambda ls: ls[:20] + ls[25:40] + ls[45:60] + ls[65:80] + ls[85:100] + ls[105:])
+    assert len(load_recording(run).gaps) == 5
+    capsys.readouterr()
+    assert main(["twin", "compare", str(run), str(recorded)]) == 0
+    err = capsys.readouterr().err
+    named = [ln for ln in err.splitlines() if "RPN1.csv:" in ln and "iterations missing" in ln]
+    assert len(named) == 3 and "RPN1.csv:21" in named[0], err
+    assert "RPN1: 2 more stated gaps like these" in err
+
+
 def test_a_restart_is_story_not_a_gap(recorded: Path) -> None:
     rec = load_recording(recorded)
     assert len(rec.modules["RPN2"].boots) == 2 and not rec.gaps

@@ -153,12 +153,28 @@ def from_run(args: argparse.Namespace) -> int:
     return 0
 
 
+GAPS_SHOWN = 3
+"""Stated gaps shown per module on the console (a station CSV, which samples the modules' records,
+may miss hundreds of iterations); the rest are counted."""
+
+
 def _say_gaps(rec: Any) -> None:
-    """Each stated gap of the recording ``rec`` as one line on stderr (file:line: module: what)."""
+    """The stated gaps of the recording ``rec`` on stderr, one line each (file:line: module: what),
+    the first :data:`GAPS_SHOWN` of each module and a count of the rest."""
+    per_module: dict[str, list[Any]] = {}
     for gap in rec.gaps:
-        print(
-            f"vmcbraid twin: {gap.where()}: {gap.module}: {gap.text} ({gap.start:.1f}-{gap.end:.1f} s)", file=sys.stderr
-        )
+        per_module.setdefault(gap.module, []).append(gap)
+    for module, gaps in per_module.items():
+        for gap in gaps[:GAPS_SHOWN]:
+            print(
+                f"vmcbraid twin: {gap.where()}: {module}: {gap.text} ({gap.start:.1f}-{gap.end:.1f} s)", file=sys.stderr
+            )
+        if len(gaps) > GAPS_SHOWN:
+            print(
+                f"vmcbraid twin: {module}: {len(gaps) - GAPS_SHOWN} more stated gaps like these (twin fit --report "
+                "lists each)",
+                file=sys.stderr,
+            )
 
 
 def _write(path: str | Path, text: str, key: str = "--out") -> None:
