@@ -144,16 +144,37 @@ def from_run(args: argparse.Namespace) -> int:
     text = story.to_toml(Path(args.out).stem)
     story.scenario()  # what is written must read back as a scenario
     _write(args.out, text)
-    for gap in rec.gaps:
-        print(
-            f"vmcbraid twin: {gap.where()}: {gap.module}: {gap.text} ({gap.start:.1f}-{gap.end:.1f} s)", file=sys.stderr
-        )
+    _say_gaps(rec)
     n_events = sum(1 for e in story.events if e.table is None)
     print(
         f"vmcbraid twin: {args.out}: {len(story.modules)} modules, {n_events} recorded events over {story.duration:.0f} s"
         f" (genome {rec.genome_checksum})"
     )
     return 0
+
+
+GAPS_SHOWN = 3
+"""Stated gaps shown per module on the console (a station CSV, which samples the modules' records,
+may miss hundreds of iterations); the rest are counted."""
+
+
+def _say_gaps(rec: Any) -> None:
+    """The stated gaps of the recording ``rec`` on stderr, one line each (file:line: module: what),
+    the first :data:`GAPS_SHOWN` of each module and a count of the rest."""
+    per_module: dict[str, list[Any]] = {}
+    for gap in rec.gaps:
+        per_module.setdefault(gap.module, []).append(gap)
+    for module, gaps in per_module.items():
+        for gap in gaps[:GAPS_SHOWN]:
+            print(
+                f"vmcbraid twin: {gap.where()}: {module}: {gap.text} ({gap.start:.1f}-{gap.end:.1f} s)", file=sys.stderr
+            )
+        if len(gaps) > GAPS_SHOWN:
+            print(
+                f"vmcbraid twin: {module}: {len(gaps) - GAPS_SHOWN} more stated gaps like these (twin fit --report "
+                "lists each)",
+                file=sys.stderr,
+            )
 
 
 def _write(path: str | Path, text: str, key: str = "--out") -> None:
@@ -169,35 +190,16 @@ def _write(path: str | Path, text: str, key: str = "--out") -> None:
         raise ConfigError(f"cannot write the file ({exc.strerror or exc})", source=str(p), key=key) from None
 
 
-REENACT = "re-enactments"
-"""The executors' "problem" for re-enactments: the jobs carry their scenarios, so it says only what the work is."""
-
-
 def _executor(args: argparse.Namespace, jobs: int) -> Any:
-    """Where re-enactments run: this process, a pool of processes or a Dask cluster (the
-    executors of ``vmcbraid evolve``)."""
-    from ..calibrate.replay import failed_reenactments, run_reenactments
-    from ..evolve.executors import DaskExecutor, PoolExecutor, SerialExecutor, available_cores
+    from ..calibrate.replay import reenactment_executor
 
-    if args.scheduler:
-        if args.workers is not None:
-            raise ConfigError("give either --workers (this machine) or --scheduler (a Dask cluster)", key="--workers")
-        return DaskExecutor(
-            REENACT, args.scheduler, chunks_per_worker=1, work=run_reenactments, failed=failed_reenactments
-        )
-    workers = min(jobs, available_cores()) if args.workers is None else args.workers
-    if workers == 1:
-        return SerialExecutor(REENACT, work=run_reenactments)
-    return PoolExecutor(REENACT, workers, chunks_per_worker=1, work=run_reenactments, failed=failed_reenactments)
+    return reenactment_executor(args.workers, args.scheduler, jobs)
 
 
 def _mapper(executor: Any) -> Any:
-    """``map_runs`` for :func:`vmcbraid.calibrate.fit.fit_run` over ``executor`` (None: in this process)."""
-    if executor is None:
-        return None
-    from ..calibrate.replay import Reenactments
+    from ..calibrate.replay import mapper
 
-    return lambda jobs: executor.map(Reenactments(tuple(jobs)))
+    return mapper(executor)
 
 
 def _seeds(text: str | None) -> tuple[int, int] | None:
@@ -240,13 +242,15 @@ def fit(args: argparse.Namespace) -> int:
         if executor is not None:
             executor.close()
     _write(args.out, res.text)
-    for gap in rec.gaps:
-        print(
-            f"vmcbraid twin: {gap.where()}: {gap.module}: {gap.text} ({gap.start:.1f}-{gap.end:.1f} s)", file=sys.stderr
-        )
+    _say_gaps(rec)
     written = [r for r in res.reported if r.applied]
     unknown = [r for r in res.reported if not r.identifiable and not r.key.startswith("sensors.photoresistor")]
-    print(f"vmcbraid twin: {args.out}: {len(written)} values fitted, {len(unknown)} not identifiable from this run")
+    light = res.light.params if res.light is not None else []
+    n_sensors = sum(1 for r in light if r.kind in ("gain", "offset") and not r.identifiable)
+    print(
+        f"vmcbraid twin: {args.out}: {len(written)} values fitted; not identifiable from this run: {len(unknown)} of "
+        f"the room's, {n_sensors} photoresistor gains and offsets (left as the scenario has them; --report lists each)"
+    )
     for r in written:
         unc = "" if r.uncertainty is None else f" ± {r.uncertainty:.2g}"
         print(f"  {r.key}: {r.before} -> {r.after}{unc}")
@@ -356,15 +360,16 @@ def _view(path: str) -> RunView:
     from ..calibrate.gap import view_of_recording
     from ..calibrate.recording import load_recording
 
-    return view_of_recording(load_recording(path), path)
+    rec = load_recording(path)
+    _say_gaps(rec)
+    return view_of_recording(rec, path)
 
 
 def compare(args: argparse.Namespace) -> int:
-    from ..calibrate.gap import compare as gap_of
-    from ..calibrate.gap import gap_figure, gap_text
+    from ..calibrate.gap import gap_figure, gap_text, reality_gap
 
     a, b = _view(args.a), _view(args.b)
-    gap = gap_of(a, b)
+    gap = reality_gap(a, b)
     if args.out:
         from ..views.figures import save_figure
 

@@ -30,6 +30,7 @@ from typing import Any
 
 import numpy as np
 
+from .defaults import DEFAULT_STARTS, DEFAULT_STARTS_LARGE, LARGE
 from .exhaustive import EXHAUSTIVE_MODULES, interior_states
 from .genome import Genome, RunConstants
 from .iterate import BatchResult, batch_step, iterate_chunked
@@ -60,10 +61,6 @@ from .vmc import clamp01
 
 SOLUTION_FORMAT = "vmcbraid.solution"
 SOLUTION_VERSION = 3
-#: starts on plant-sized structures (up to :data:`LARGE` modules), and above
-DEFAULT_STARTS = 64
-DEFAULT_STARTS_LARGE = 16
-LARGE = 2000
 #: every pattern is solved when there are at most this many, a sample of them otherwise
 PATTERN_LIMIT = 4096
 #: every face gets a start when there are at most this many
