@@ -188,3 +188,23 @@ def test_the_smallest_plant_with_a_module_whose_leaves_both_feed_links_without_f
     dead = [x for x in res.states if sorted(x.starved) == ["B-1", "B-2"]]
     assert len(dead) == 1 and dead[0].stable and dead[0].solution.R["B"] == 0.0
     assert len(dead[0].starts) > 1  # many starts, one state
+
+
+def test_a_module_on_two_roots_whose_leaves_both_feed_one_module_is_proved_complete():
+    # M3 on both roots (M1-2, M2-2); M4 on M3-2, M1-1 and M3-1. Where M4 is fed through M1-1,
+    # M3 loses all its flow and its split between the roots is not defined: the boxes there are
+    # dropped because M3 cannot get back what it would have to send (it has two parents)
+    s = Structure()
+    sensors = {"M1": ((0.3, 0.7), (0.6, 0.4)), "M2": ((0.8, 0.2), (0.5, 0.5))}
+    sensors |= {"M3": ((0.4, 0.6), (0.7, 0.3)), "M4": ((0.6, 0.5), (0.4, 0.8))}
+    for m, (light, tilt) in sensors.items():
+        s.add_module(m, light=light, tilt=tilt)
+    s.attach("M3", "M1-2")
+    s.attach("M3", "M2-2")
+    for p in ("M3-2", "M1-1", "M3-1"):
+        s.attach("M4", p)
+    c = _constants(s)
+    res = steady_states(s, PAPER, c)
+    assert res.complete and res.method == "exhaustive" and len(res.states) == 3
+    net, brute, _ = brute_force(s, PAPER, c, starts=500)
+    assert compare(res, net, brute).missed == []

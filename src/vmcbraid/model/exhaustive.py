@@ -17,9 +17,11 @@ exactly one face (every open share above 0), so the steady states are found face
   outwards, and its derivatives), proves where the fixed points are. A box is dropped when
   ``Φ(t) − t`` cannot be 0 in one component; when it touches the face's boundary ``t_e = 0``
   and ``Φ_e / t_e`` stays below 1 (or above) in all of it (no fixed point with ``t_e > 0``
-  there: with β > 1 a link with a small share gets a smaller share still); or when the
-  Krawczyk operator maps it outside itself. A box is kept, with exactly one fixed point, when
-  the Krawczyk operator maps it into its own interior. Other boxes are halved.
+  there: with β > 1 a link with a small share gets a smaller share still); when a module
+  whose leaves both feed modules with several parents would have to send more R than it can
+  get (:func:`_dying`); or when the Krawczyk operator maps it outside itself. A box is kept,
+  with exactly one fixed point, when the Krawczyk operator maps it into its own interior.
+  Other boxes are halved.
 
 :func:`interior_states` returns the fixed point of every kept box, or says it could not
 decide (a box too small to halve, or too many boxes): the list is then not complete. Faces
@@ -336,39 +338,44 @@ def _conserved(plan: LoopPlan, ev: _Eval) -> np.ndarray:
 def _dying(plan: LoopPlan, genome: Genome, ev: _Eval) -> np.ndarray:
     """Per box, whether it holds no fixed point because a module p loses all its flow there.
 
-    Take p with one parent q (on leaf j of q) and both leaves holding modules with several
-    parents, through links of shares ``t_1, t_2``; write ``u = t_1 + t_2``. All of p's success
-    comes through those links, ``S_p ≤ f_p · S_max · u``, so its vessel at q is at most
-    ``(f_p S_max u)^β`` and ``R_p ≤ K u^β`` with ``K = R_q · (f_p S_max)^β / V_{q,other}``. At a
-    fixed point p sends out what it gets, ``R_p = t_1 R_{c1} + t_2 R_{c2} ≥ u · R_min``. Both
-    hold with ``u > 0`` only where ``u^(β−1) ≥ R_min / K``: a box whose largest ``u`` is below
-    holds no fixed point inside the face (where every open share is above 0). A face that
-    closes both links has ``u = 0`` all over: p without flow is a fixed point there, so such a
-    box is never dropped by this."""
+    Take p with both leaves holding modules with several parents, through links of shares
+    ``t_1, t_2``; write ``u = t_1 + t_2``. All of p's success comes through those links,
+    ``S_p ≤ f_p · S_max · u``, and p sends each parent q at most that, so its vessel at q is at
+    most ``(f_p S_max u)^β`` and q sends p at most ``R_q (f_p S_max u)^β / V_{q,other}``:
+    ``R_p ≤ K u^β`` with ``K = (f_p S_max)^β · Σ_q R_q / V_{q,other}``. At a fixed point p sends
+    out what it gets, ``R_p = t_1 R_{c1} + t_2 R_{c2} ≥ u · R_min``. Both hold with ``u > 0`` only
+    where ``u^(β−1) ≥ R_min / K``: a box whose largest ``u`` is below holds no fixed point inside
+    the face (where every open share is above 0). A face that closes both links has ``u = 0``
+    all over: p without flow is a fixed point there, so such a box is never dropped by this;
+    nor is one where some parent's other vessel can be 0 (no bound on what it sends p)."""
     B = ev["R"][0].lo.shape[0]
     drop = np.zeros(B, dtype=bool)
     if genome.beta <= 1.0:
         return drop
     edge_at = {(int(plan.e_parent[e]), int(plan.e_leaf[e])): e for e in range(plan.E)}
     for p in range(plan.n):
-        if plan.parents[p] != 1:
-            continue
+        if plan.parents[p] == 0:
+            continue  # a root generates its R
         found = [edge_at.get((p, i)) for i in range(L)]
         out = [e for e in found if e is not None and plan.parents[int(plan.e_child[e])] >= 2]
         if len(out) < L:
             continue
-        (up,) = plan.in_edges[p]
-        q, j = int(plan.e_parent[up]), int(plan.e_leaf[up])
         t = [ev["t"][e] for e in out]
         kids = [int(plan.e_child[e]) for e in out]
         u_hi = _up(t[0].hi + t[1].hi)
         s_max = np.maximum(ev["S_m"][kids[0]].hi, ev["S_m"][kids[1]].hi)
-        v_other = ev["V"][q][1 - j].lo
         r_min = np.minimum(ev["R"][kids[0]].lo, ev["R"][kids[1]].lo)
+        ratio = np.zeros(B)  # Σ_q R_q / V_{q,other}, bounded above
+        ok = np.ones(B, dtype=bool)
         with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
-            K = _up(ev["R"][q].hi * (float(plan.factor[p]) * s_max) ** genome.beta / v_other)
+            for up in plan.in_edges[p]:
+                q, j = int(plan.e_parent[up]), int(plan.e_leaf[up])
+                v_other = ev["V"][q][1 - j].lo
+                ok &= v_other > 0.0
+                ratio = _up(ratio + _up(ev["R"][q].hi / v_other))
+            K = _up(ratio * _up((float(plan.factor[p]) * s_max) ** genome.beta))
             bound = _up(K * u_hi ** (genome.beta - 1.0))
-        drop |= (u_hi > 0.0) & (v_other > 0.0) & (r_min > 0.0) & np.isfinite(bound) & (bound < r_min)
+        drop |= ok & (u_hi > 0.0) & (r_min > 0.0) & np.isfinite(bound) & (bound < r_min)
     return drop
 
 

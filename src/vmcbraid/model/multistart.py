@@ -913,8 +913,8 @@ def _prove(
     inner = interior_states(plan, genome)
     if not inner.decided:
         return False, (
-            f"the exhaustive method could not decide every box within {inner.boxes} boxes (a corner of a face "
-            "where a module loses all its flow)"
+            f"the exhaustive method could not decide every box within {inner.boxes} boxes; the states where a "
+            "module is fed through several links are searched by starts"
         )
     if inner.shares.shape[0]:
         f = flows_from_shares(plan, genome, inner.shares)
