@@ -421,7 +421,7 @@ def test_log_readers_under_hostile_cells(tmp_path, log, rows):
             _judge(
                 f"dashboard --replay {log}: {what}",
                 path,
-                ["station", "dashboard", "--replay", str(path), "--port", "0"],
+                ["station", "dashboard", "--replay", str(path), "--port", "1"],
                 True,
                 problems,
             )
@@ -767,7 +767,7 @@ def test_every_numeric_option_has_a_documented_range_and_keeps_to_it():
         (["station", "listen", "--duration", "inf", "--no-csv"], "--duration: expected a finite number"),
         (
             ["station", "dashboard", "--replay", "x.csv", "--port", "70000"],
-            "--port: 70000 is out of range; expected an integer in [0, 65535]",
+            "--port: 70000 is out of range; expected an integer in [1, 65535]",
         ),
         (["station", "dashboard", "--replay", "x.csv", "--port", "-1"], "--port: -1 is out of range"),
         (
@@ -821,7 +821,7 @@ def test_hostile_files_through_a_real_process(tmp_path):
         (["plot", "module", str(csv), "-o", str(tmp_path / "x.png")], "column 'iteration': 'inf' is out of range"),
         (
             ["plot", "module", str(EXAMPLES / "logs" / "growth-RPN1.csv"), "-o", "/proc/no/such/x.png"],
-            "cannot write the figure",
+            "/proc/no/such/x.png: -o: cannot be written",
         ),
     ]:
         r = subprocess.run([*VMCBRAID, *argv], capture_output=True, text=True, timeout=60)

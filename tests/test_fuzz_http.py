@@ -23,7 +23,7 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from conftest import ARTIFACTS, wait_for
+from conftest import ARTIFACTS
 from helpers.sample import run_sample
 from vmcbraid.views.dashboard import SERVER_THREADS, start_server
 from vmcbraid.views.replay import RecordedStation
@@ -402,6 +402,8 @@ def test_random_callback_payloads_never_get_a_5xx(server, data) -> None:
 
 
 def test_300_idle_connections_do_not_make_300_threads(log_text) -> None:
+    from vmcbraid.views.serving import CLIENT_CONNECTIONS
+
     station = RecordedStation(run_sample().entries)
     before = threading.active_count()
     srv = start_server(station, host="127.0.0.1", port=0, connections=100, idle_timeout=2)
@@ -411,19 +413,19 @@ def test_300_idle_connections_do_not_make_300_threads(log_text) -> None:
         assert serving == SERVER_THREADS + 1
         for _ in range(300):
             socks.append(socket.create_connection(("127.0.0.1", srv.port), timeout=10))
-        # the server has accepted what its cap allows and said so in the log
-        wait_for(lambda: any("connection limit" in x for x in log_text), what="the connection cap logged")
         assert threading.active_count() - before == serving  # 300 idle connections: not one thread more
-        # the idle ones are closed by the server after its idle timeout; the page is served again
-        assert wait_for(lambda: request(srv.port, http("GET", "/"), timeout=30) == "200", timeout=60, what="the page")
+        # one address keeps at most CLIENT_CONNECTIONS: the longest idle ones are closed for newer
+        # ones at once, so a request of that address is answered now, not after the idle timeout
+        assert request(srv.port, http("GET", "/"), timeout=30) == "200"
         closed = 0
-        for s in socks[:100]:
+        for s in socks:
             s.settimeout(10)
             try:
                 closed += s.recv(1) == b""
             except (TimeoutError, ConnectionResetError):
                 closed += 1
-        assert closed == 100  # every accepted idle connection was closed by the server
+        assert closed == 300  # shed at once, or closed after the idle timeout (2 s here)
+        assert srv._server.shed >= 300 - CLIENT_CONNECTIONS
     finally:
         for s in socks:
             s.close()

@@ -18,7 +18,7 @@ from pathlib import Path
 import pandas as pd
 import pytest
 
-from conftest import ROOT, VMCBRAID, wait_for
+from conftest import ROOT, VMCBRAID, free_port, wait_for
 from vmcbraid.cli import main
 from vmcbraid.cli._story import describe
 from vmcbraid.cli.demo import fitting_speed
@@ -222,7 +222,7 @@ def test_bounded_demo_shows_the_whole_story(capsys, tmp_path, monkeypatch):
     for command in commands:
         argv = command.split()[1:]
         if argv[0] == "station":
-            argv += ["--port", "0", "--duration", "1"]
+            argv += ["--port", str(free_port()), "--duration", "1"]
         assert main(argv) == 0, command
         printed = capsys.readouterr().out
         if argv[0] == "plot":

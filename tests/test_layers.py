@@ -31,6 +31,7 @@ PURE_ALLOWED = {
     "collections",
     "dataclasses",
     "hashlib",
+    "ipaddress",
     "json",
     "math",
     "re",

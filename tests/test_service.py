@@ -1,6 +1,7 @@
 """``node install-service`` / ``station install-service``: the systemd units, checked by
-systemd's own analyzer where it is installed, by their keys always, and by running their
-ExecStart command lines."""
+systemd's own analyzer where it is installed (syntax, and the exposure of their confinement),
+by their keys always, and by running their ExecStart command lines — in a sandbox built like
+their ``ProtectSystem=strict`` and ``ReadWritePaths=`` where this machine allows it."""
 
 from __future__ import annotations
 
@@ -16,7 +17,7 @@ import pytest
 
 from conftest import EXAMPLES, ROOT, VMCBRAID, free_port
 from vmcbraid.cli import main
-from vmcbraid.cli.service import quote
+from vmcbraid.cli.service import CONFINEMENT, quote
 
 pytestmark = pytest.mark.timeout(120)
 SHIPPED = ROOT / "src" / "vmcbraid" / "data" / "systemd"
@@ -28,6 +29,10 @@ def render(capsys, *args):
     assert main(list(args)) == 0
     out = capsys.readouterr()
     return out.out, out.err
+
+
+REPEATED = {"DeviceAllow", "SystemCallFilter"}
+"""Keys a unit may give more than once (their values joined by newlines here)."""
 
 
 def parse_unit(text: str) -> dict[str, dict[str, str]]:
@@ -43,8 +48,9 @@ def parse_unit(text: str) -> dict[str, dict[str, str]]:
             current = sections.setdefault(m[1], {})
             continue
         key, _, value = line.partition("=")
-        assert current is not None and key.strip() not in current, line
-        current[key.strip()] = value.strip()
+        key = key.strip()
+        assert current is not None and (key not in current or key in REPEATED), line
+        current[key] = (current[key] + "\n" if key in current else "") + value.strip()
     return sections
 
 
@@ -66,6 +72,13 @@ def check_keys(text: str) -> dict[str, dict[str, str]]:
         "RestartSec",
         "KillSignal",
         "TimeoutStopSec",
+        "WorkingDirectory",
+        "ReadWritePaths",
+        "PrivateDevices",
+        "PrivateUsers",
+        "DevicePolicy",
+        "DeviceAllow",
+        *(c.split("=", 1)[0] for c in CONFINEMENT),
     }
     assert set(unit["Service"]) <= known, set(unit["Service"]) - known
     s = unit["Service"]
@@ -316,6 +329,19 @@ def test_install_writes_the_unit_and_says_what_next(tmp_path):
         timeout=60,
     )
     assert r.returncode == 0 and (tmp_path / "station-a.service").exists()
+    # a name with systemd's suffix, and systemd's other characters, are taken as they are
+    r = subprocess.run(
+        VMCBRAID + ["node", "install-service", "--name", "lab:pi-2.service", "--exec", EXE, "--output", str(tmp_path)],
+        capture_output=True,
+        text=True,
+        timeout=60,
+    )
+    assert r.returncode == 0 and (tmp_path / "lab:pi-2.service").exists(), r.stderr
+    assert sorted(p.name for p in tmp_path.iterdir()) == [
+        "lab:pi-2.service",
+        "station-a.service",
+        "vmcbraid-node.service",
+    ]
 
 
 @pytest.mark.parametrize(
@@ -335,6 +361,13 @@ def test_install_writes_the_unit_and_says_what_next(tmp_path):
             ["station", "install-service", "--output", "/proc/no/such"],
             r"cannot write the unit .*run with sudo, or --dry-run",
         ),
+        (["node", "install-service", "--name", "../escaped"], r"--name: expected a unit name"),
+        (["station", "install-service", "--name", "a\nsudo rm -rf /"], r"--name: expected a unit name"),
+        (["node", "install-service", "--name", ""], r"--name: expected a unit name"),
+        (["node", "install-service", "--name=-x"], r"--name: expected a unit name"),
+        (["node", "install-service", "--name", "a b"], r"--name: expected a unit name"),
+        (["node", "install-service", "--name", "tpl@"], r"--name: expected a unit name"),
+        (["node", "install-service", "--name", "x" * 248], r"--name: expected a unit name.*at most 247"),
     ],
 )
 def test_bad_options_are_one_clear_line(args, expect):
@@ -349,3 +382,163 @@ def test_bad_options_are_one_clear_line(args, expect):
     errors = [ln for ln in r.stderr.splitlines() if ln.startswith("vmcbraid: error: ")]
     assert len(errors) == 1 and re.search(expect, errors[0]), r.stderr
     assert "Traceback" not in r.stderr and "[Service]" not in r.stdout
+
+
+# --- confinement ----------------------------------------------------------------------------
+def exposure(path: Path) -> float:
+    r = subprocess.run(
+        [ANALYZER, "security", "--offline=true", "--no-pager", str(path)], capture_output=True, text=True, timeout=60
+    )
+    m = re.search(r"Overall exposure level for \S+: ([0-9.]+)", r.stdout + r.stderr)
+    assert m, r.stdout + r.stderr
+    return float(m[1])
+
+
+@pytest.mark.skipif(ANALYZER is None, reason="systemd-analyze is not installed (Debian package systemd)")
+def test_the_units_are_confined_by_systemd_analyze_security(capsys, tmp_path):
+    node = render(capsys, "node", "install-service", "--dry-run", "--user", "pi", "--exec", EXE)[0]
+    station = render(capsys, "station", "install-service", "--dry-run", "--user", "pi", "--exec", EXE, "--dashboard")[0]
+    scores = {}
+    for name, text, most in (("vmcbraid-node.service", node, 3.0), ("vmcbraid-station.service", station, 2.0)):
+        (tmp_path / name).write_text(text)
+        scores[name] = exposure(tmp_path / name)
+        assert scores[name] <= most, (name, scores[name])
+        for shipped in SHIPPED.glob("*.service"):
+            assert exposure(shipped) <= (3.0 if "node" in shipped.name else 2.0)
+    # the same units without their confinement: what the score was before (so the check can fail)
+    bare = "\n".join(ln for ln in node.splitlines() if not ln.startswith(tuple(c.split("=")[0] for c in CONFINEMENT)))
+    bare = "\n".join(ln for ln in bare.splitlines() if not ln.startswith(("DeviceAllow", "DevicePolicy")))
+    (tmp_path / "bare.service").write_text(bare + "\n")
+    assert exposure(tmp_path / "bare.service") > 9.0, scores
+    unit = parse_unit(node)["Service"]
+    assert unit["DeviceAllow"].split("\n") == ["char-gpiochip rw", "/dev/gpiomem rw", "char-spi rw", "char-i2c rw"]
+    assert parse_unit(station)["Service"]["PrivateDevices"] == "yes"
+
+
+def _can_sandbox() -> bool:
+    if os.geteuid() != 0 or not shutil.which("unshare") or not shutil.which("setpriv"):
+        return False
+    r = subprocess.run(["unshare", "--mount", "true"], capture_output=True, timeout=30)
+    return r.returncode == 0
+
+
+SANDBOX = r"""
+set -e
+# ProtectSystem=strict: every mount read-only but the API file systems
+awk '{print $5}' /proc/self/mountinfo | while read -r m; do
+  case "$m" in /proc|/proc/*|/sys|/sys/*|/dev|/dev/*) ;; *) mount -o remount,bind,ro "$m" 2>/dev/null || true ;; esac
+done
+# ReadWritePaths=
+for w in $WRITABLE; do mount --bind "$w" "$w"; mount -o remount,bind,rw "$w"; done
+# PrivateTmp=yes
+mount -t tmpfs -o mode=1777 tmpfs /tmp
+cd "$WORKDIR"
+# NoNewPrivileges=yes, CapabilityBoundingSet= (empty)
+exec setpriv --no-new-privs --bounding-set=-all --inh-caps=-all -- "$@"
+"""
+
+
+def run_confined(unit_text: str, extra_argv: list[str] | None = None) -> subprocess.CompletedProcess:
+    """Run the unit's ExecStart (or ``extra_argv``) as its confinement would: a read-only
+    file system but ``ReadWritePaths=``, a fresh /tmp, its working folder, no capabilities,
+    no new privileges."""
+    unit = parse_unit(unit_text)["Service"]
+    writable = shlex.split(unit.get("ReadWritePaths", ""))
+    env = {
+        **os.environ,
+        "WRITABLE": " ".join(writable),
+        "WORKDIR": unit.get("WorkingDirectory", "/").replace("%%", "%"),
+        "PYTHONDONTWRITEBYTECODE": "1",
+    }
+    argv = extra_argv or exec_argv(parse_unit(unit_text))
+    return subprocess.run(
+        ["unshare", "--mount", "--propagation", "private", "sh", "-c", SANDBOX, "sandbox", *argv],
+        capture_output=True,
+        text=True,
+        timeout=90,
+        env=env,
+    )
+
+
+@pytest.fixture
+def outside_tmp():
+    """A folder outside /tmp (the sandbox puts a fresh /tmp over it)."""
+    import tempfile
+
+    d = Path(tempfile.mkdtemp(prefix="vmcbraid-unit-", dir="/var/tmp"))
+    yield d
+    shutil.rmtree(d, ignore_errors=True)
+
+
+@pytest.mark.skipif(not _can_sandbox(), reason="needs root and unshare/setpriv to build the sandbox")
+def test_the_confined_units_still_work_and_write_only_their_folders(capsys, outside_tmp):
+    from vmcbraid.hardware.wiring import default_wiring_text
+
+    base = outside_tmp
+    state, log, wiring = base / "state" / "state.json", base / "log", base / "etc" / "wiring.toml"
+    for d in (state.parent, log, wiring.parent):
+        d.mkdir(parents=True)
+    wiring.write_text(default_wiring_text())
+    node, _ = render(
+        capsys,
+        "node",
+        "install-service",
+        "--dry-run",
+        "--user",
+        "pi",
+        "--exec",
+        EXE,
+        "--genome",
+        str(EXAMPLES / "genome-paper.toml"),
+        "--wiring",
+        str(wiring),
+        "--state",
+        str(state),
+        "--log",
+        str(log),
+        "--module",
+        "RPN7",
+        "--",
+        "--mock",
+        "--iterations",
+        "3",
+        "--wait-min",
+        "0",
+        "--wait-max",
+        "0.01",
+    )
+    r = run_confined(node)
+    assert r.returncode == 0, r.stdout + r.stderr
+    assert "stopped after iteration 3" in r.stdout and (log / "RPN7.csv").exists() and state.exists()
+    assert not (wiring.parent / "RPN7.csv").exists()
+    # the sandbox is real: the same unit cannot write beside its wiring file
+    r = run_confined(node, ["touch", str(wiring.parent / "x")])
+    assert r.returncode != 0 and "Read-only file system" in r.stderr and not (wiring.parent / "x").exists()
+
+    csv = base / "st" / "station.csv"
+    csv.parent.mkdir()
+    station, _ = render(
+        capsys,
+        "station",
+        "install-service",
+        "--dry-run",
+        "--user",
+        "pi",
+        "--exec",
+        EXE,
+        "--endpoint",
+        f"tcp://127.0.0.1:{free_port()}",
+        "--csv",
+        str(csv),
+        "--dashboard",
+        "--dashboard-host",
+        "127.0.0.1",
+        "--dashboard-port",
+        str(free_port()),
+        "--",
+        "--duration",
+        "2",
+    )
+    r = run_confined(station)
+    assert r.returncode == 0, r.stdout + r.stderr
+    assert csv.exists() and csv.with_suffix(".state.json").exists()

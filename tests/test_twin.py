@@ -15,7 +15,7 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from conftest import ROOT, VMCBRAID, wait_for
+from conftest import ROOT, VMCBRAID, free_port, wait_for
 from vmcbraid.clock import VirtualClock
 from vmcbraid.model import ConfigError, LeafPort, solve
 from vmcbraid.model.geometry import Placement
@@ -383,7 +383,7 @@ def test_twin_run_json_summary_and_bad_scenario_exit_code(tmp_path):
 @pytest.mark.timeout(120)
 def test_demo_runs_headless_for_a_bounded_time_and_prints_suggestions(tmp_path):
     p = subprocess.run(
-        [*VMCBRAID, "demo", "--duration", "6", "--speed", "300", "--port", "0", "--no-out"],
+        [*VMCBRAID, "demo", "--duration", "6", "--speed", "300", "--port", str(free_port()), "--no-out"],
         capture_output=True,
         text=True,
         timeout=100,
@@ -506,7 +506,7 @@ def test_demo_serves_the_dashboard_and_stops_cleanly_on_ctrl_c(tmp_path):
     import urllib.request
 
     p = subprocess.Popen(
-        [*VMCBRAID, "demo", "--port", "0", "--speed", "100"],
+        [*VMCBRAID, "demo", "--port", str(free_port()), "--speed", "100"],
         stdout=subprocess.PIPE,
         stderr=subprocess.PIPE,
         text=True,

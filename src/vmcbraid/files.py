@@ -243,6 +243,199 @@ def atomic_write_json(path: str | os.PathLike[str], data: Any, fsync: bool = Tru
     atomic_write_text(path, json.dumps(data, indent=2, sort_keys=True) + "\n", fsync=fsync)
 
 
+# --- locks -----------------------------------------------------------------------------------
+class Locked(ConfigError):
+    """Another process holds the lock of a file this one would write (a second node or station)."""
+
+
+def lock_beside(path: str | os.PathLike[str], who: str, hint: str, what: str = "file") -> int:
+    """Take the lock ``PATH.lock`` (``flock``, exclusive, not waiting) for the file ``path``;
+    return its descriptor (closing it drops the lock; the kernel drops it when the process
+    dies, even by ``kill -9``). The lock file holds the holder's pid, for the message of a
+    second one: :class:`Locked` names ``path`` (a ``what``), the holder and ``hint`` (what to do)."""
+    import errno
+    import fcntl
+
+    p = Path(path)
+    lock = p.with_name(p.name + ".lock")
+    try:
+        if str(p.parent):
+            p.parent.mkdir(parents=True, exist_ok=True)
+        fd = os.open(lock, os.O_RDWR | os.O_CREAT | os.O_CLOEXEC | getattr(os, "O_NONBLOCK", 0), 0o644)
+    except OSError as exc:
+        raise ConfigError(
+            f"cannot create the lock file {lock.name} ({exc.strerror or exc}); the {who} needs a folder it can write in",
+            source=str(p),
+        ) from None
+    try:
+        if not stat.S_ISREG(os.fstat(fd).st_mode):
+            raise ConfigError(f"the lock file {lock.name} is {_describe(os.fstat(fd).st_mode)}", source=str(p))
+        fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+    except OSError as exc:
+        holder = ""
+        with contextlib.suppress(OSError):
+            pid = os.pread(fd, 32, 0).decode("ascii", "replace").strip()
+            holder = f" (pid {pid})" if pid.isdigit() else ""
+        os.close(fd)
+        if exc.errno in (errno.EWOULDBLOCK, errno.EAGAIN, errno.EACCES):
+            raise Locked(
+                f"another {who}{holder} is running on this {what} (it holds {lock.name}); {hint}", source=str(p)
+            ) from None
+        raise ConfigError(f"cannot lock {lock.name} ({exc.strerror or exc})", source=str(p)) from None
+    except BaseException:
+        os.close(fd)
+        raise
+    with contextlib.suppress(OSError):  # the pid is only for a second one's message; a full disk may refuse it
+        os.ftruncate(fd, 0)
+        os.pwrite(fd, f"{os.getpid()}\n".encode("ascii"), 0)
+    return fd
+
+
+# --- outputs ---------------------------------------------------------------------------------
+MAX_NAME_BYTES = 255
+"""The longest file or folder name (Linux's NAME_MAX)."""
+MAX_PATH_BYTES = 4096
+"""The longest path (Linux's PATH_MAX)."""
+
+
+def check_output(path: str | os.PathLike[str], *, key: str | None = None, folder: bool = False) -> Path:
+    """Refuse, before anything is made or opened, an output that cannot be written: one
+    :class:`ConfigError` naming the path (and the option ``key``) for an empty name, a NUL, a
+    name longer than :data:`MAX_NAME_BYTES` or a path longer than :data:`MAX_PATH_BYTES`, a
+    dangling symbolic link, a special file (FIFO, device, socket: refused, never opened), a
+    folder where a file goes (or a file where a folder goes, ``folder=True``), and a nearest
+    existing folder that is not a folder or that cannot be written in (permissions, a
+    read-only file system). Returns the path (a symbolic link to a file: its target)."""
+    text = os.fspath(path)
+
+    def fail(message: str, where: str | None = None) -> ConfigError:
+        shown = where if where is not None else text
+        return ConfigError(message, source=shown if len(shown) <= 300 else shown[:300] + "...", key=key)
+
+    if not text:
+        raise ConfigError("expected a file name, found an empty one", key=key)
+    if "\0" in text:
+        raise fail("a file name cannot hold a NUL character")
+    raw = os.fsencode(text)
+    if len(raw) > MAX_PATH_BYTES:
+        raise fail(f"the path is {len(raw)} bytes; a path has at most {MAX_PATH_BYTES}")
+    p = Path(text)
+    long = [part for part in p.parts if len(os.fsencode(part)) > MAX_NAME_BYTES]
+    if long:
+        raise fail(f"a name of {len(os.fsencode(long[0]))} bytes; a file or folder name has at most {MAX_NAME_BYTES}")
+    try:
+        st = os.lstat(p)
+    except (FileNotFoundError, NotADirectoryError):  # the folders are looked at below
+        st = None
+    except OSError as exc:
+        raise fail(f"cannot be written: {exc.strerror or exc}") from None
+    if st is not None and stat.S_ISLNK(st.st_mode):
+        try:
+            st = os.stat(p)
+        except FileNotFoundError:
+            raise fail(f"is a symbolic link to {short_path(os.readlink(p))}, which does not exist") from None
+        except OSError as exc:
+            raise fail(f"is a symbolic link that cannot be followed: {exc.strerror or exc}") from None
+        p = Path(os.path.realpath(p))
+    if st is not None:
+        if stat.S_ISDIR(st.st_mode) and not folder:
+            raise fail("is a folder; expected a file name")
+        if folder and not stat.S_ISDIR(st.st_mode):
+            raise fail(f"is {'a file' if stat.S_ISREG(st.st_mode) else _describe(st.st_mode)}; expected a folder")
+        if not folder and not stat.S_ISREG(st.st_mode):
+            raise fail(f"is {_describe(st.st_mode)}; only a regular file is written (it is not opened)")
+    here = p if (folder and st is not None) else p.parent
+    while True:
+        try:
+            hst = os.stat(here)
+            break
+        except (FileNotFoundError, NotADirectoryError):
+            if os.path.islink(here):
+                raise fail(
+                    f"{short_path(str(here))} is a symbolic link to {short_path(os.readlink(here))}, which does not exist"
+                ) from None
+            if here == here.parent:
+                break
+            here = here.parent
+        except OSError as exc:
+            raise fail(f"cannot be written: {here} {exc.strerror or exc}") from None
+    if not stat.S_ISDIR(hst.st_mode):
+        raise fail(f"cannot be written: {short_path(str(here))} is not a folder")
+    if not os.access(here, os.W_OK | os.X_OK):
+        ro = _read_only(here)
+        raise fail(
+            f"cannot be written: {'read-only file system' if ro else 'permission denied'} in {short_path(str(here))}"
+        )
+    return p
+
+
+def _read_only(folder: Path) -> bool:
+    try:
+        return bool(os.statvfs(folder).f_flag & os.ST_RDONLY)
+    except OSError:
+        return False
+
+
+def short_path(text: str, limit: int = 120) -> str:
+    """A path cut for an error message."""
+    return text if len(text) <= limit else text[: limit - 3] + "..."
+
+
+def make_output_folder(path: str | os.PathLike[str], *, key: str | None = None) -> Path:
+    """:func:`check_output` for a folder, then create it (and its parents); a located error
+    instead of an ``OSError``."""
+    p = check_output(path, key=key, folder=True)
+    try:
+        p.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise ConfigError(
+            f"cannot be written: cannot create the folder ({exc.strerror or exc})", source=str(p), key=key
+        ) from None
+    return p
+
+
+def write_output(path: str | os.PathLike[str], data: bytes | str, *, key: str | None = None) -> Path:
+    """Write an output file atomically (temp file beside it, rename) after :func:`check_output`;
+    its folders are created. Every failure is one :class:`ConfigError` naming the path."""
+    p = check_output(path, key=key)
+    try:
+        if str(p.parent):
+            p.parent.mkdir(parents=True, exist_ok=True)
+        if isinstance(data, str):
+            atomic_write_text(p, data)
+        else:
+            atomic_write_bytes(p, data)
+    except OSError as exc:
+        raise ConfigError(f"cannot be written: {exc.strerror or exc}", source=str(p), key=key) from None
+    return p
+
+
+def atomic_write_bytes(path: str | os.PathLike[str], data: bytes, fsync: bool = True) -> None:
+    """Write ``data`` as :func:`atomic_write_text` writes text."""
+    p = Path(path)
+    folder = p.parent if str(p.parent) else Path(".")
+    fd, tmp = _create_temp(folder, p.name)
+    try:
+        with contextlib.suppress(FileNotFoundError):
+            os.fchmod(fd, stat.S_IMODE(os.stat(p).st_mode))
+        with os.fdopen(fd, "wb") as f:
+            f.write(data)
+            f.flush()
+            if fsync:
+                os.fsync(f.fileno())
+        os.replace(tmp, p)
+    except BaseException:
+        with contextlib.suppress(FileNotFoundError):
+            os.unlink(tmp)
+        raise
+    if fsync:
+        dir_fd = os.open(folder, os.O_RDONLY)
+        try:
+            os.fsync(dir_fd)
+        finally:
+            os.close(dir_fd)
+
+
 # --- built-in files (package data) ------------------------------------------------------------
 def package_folder(*parts: str) -> Traversable:
     """A folder of the package's data, e.g. ``package_folder("data", "scenarios")``."""

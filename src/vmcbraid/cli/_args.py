@@ -4,7 +4,7 @@ Every numeric option of ``vmcbraid`` is parsed by one of the ``type=`` functions
 value outside its range (or ``inf``, ``nan``, ``1e400``, a port of 70000) is refused before
 anything runs with exactly one line on stderr::
 
-    vmcbraid: error: --port: 70000 is out of range; expected an integer in [0, 65535]
+    vmcbraid: error: --port: 70000 is out of range; expected an integer in [1, 65535]
 
 and exit code 2. :class:`Parser` gives every argparse error that form (argparse's own, e.g.
 a missing required option, too).
@@ -12,7 +12,7 @@ a missing required option, too).
 Usage in a command module::
 
     from ._args import integer, number, port, seconds
-    p.add_argument("--port", type=port(), default=8050, help="TCP port 0..65535 (default 8050)")
+    p.add_argument("--port", type=port(), default=8050, help="TCP port 1..65535 (default 8050)")
 """
 
 from __future__ import annotations
@@ -24,11 +24,10 @@ from collections.abc import Callable
 from typing import Any, NoReturn
 
 from ..model import ConfigError
+from ..model.addresses import PORT_RANGE, parse_address
 from ..model.ids import check_module_id
+from ..model.limits import MAX_SPEED, MIN_PERIOD, MIN_SPEED, SECONDS_LIMIT
 from ..model.reader import MAX_INT, check_integer, check_number, short
-
-SECONDS_LIMIT = 1e9
-"""The longest duration any option takes (seconds, about 31 years)."""
 
 
 class HelpFormatter(argparse.HelpFormatter):
@@ -112,9 +111,23 @@ def seconds(low: float = 0.0, high: float = SECONDS_LIMIT, *, low_open: bool = T
     return number(low, high, low_open=low_open, unit=" s")
 
 
-def port(low: int = 0) -> Callable[[str], int]:
-    """A ``type=`` for a TCP port in ``[low, 65535]`` (0: let the system pick a free one)."""
-    return integer(low, 65535)
+def port() -> Callable[[str], int]:
+    """A ``type=`` for a TCP port, 1..65535 (:data:`vmcbraid.model.addresses.PORT_RANGE`)."""
+    return integer(*PORT_RANGE)
+
+
+def address(*, bind: bool = False, example: str = "tcp://HOST:PORT") -> Callable[[str], str]:
+    """A ``type=`` for a ``tcp://HOST:PORT`` address (:func:`vmcbraid.model.addresses.parse_address`;
+    ``bind``: the host may be ``*``, every interface); the checked address as text."""
+
+    def parse(text: str) -> str:
+        try:
+            return str(parse_address(text, bind=bind, example=example))
+        except ConfigError as exc:
+            raise _fail(exc.message) from None
+
+    parse.__name__ = "address"
+    return parse
 
 
 def module_id(text: str) -> str:
@@ -126,8 +139,21 @@ def module_id(text: str) -> str:
 
 
 def positive_speed() -> Callable[[str], float]:
-    """Virtual (or recorded) seconds per real second: a number in (0, 1e6]."""
-    return number(0.0, 1e6, low_open=True)
+    """Virtual (or recorded) seconds per real second: a number in [1e-3, 1e6]
+    (:data:`vmcbraid.model.limits.MIN_SPEED`, :data:`~vmcbraid.model.limits.MAX_SPEED`)."""
+    return number(MIN_SPEED, MAX_SPEED)
+
+
+def period(high: float = SECONDS_LIMIT) -> Callable[[str], float]:
+    """A ``type=`` for the period of a repeating action: seconds in [0.01, ``high``]
+    (:data:`vmcbraid.model.limits.MIN_PERIOD`)."""
+    return seconds(MIN_PERIOD, high, low_open=False)
+
+
+def warn_all(warnings: list[str]) -> None:
+    """Print each warning as ``vmcbraid: warning: ...`` on stderr."""
+    for w in warnings:
+        print(f"vmcbraid: warning: {w}", file=sys.stderr)
 
 
 def parse_args(parser: argparse.ArgumentParser, argv: Any) -> argparse.Namespace | int:

@@ -40,7 +40,7 @@ def open_dashboard(view: Any, host: str, port: int | None, *, prog: str, key: st
     except PortInUse as exc:
         if port is not None:
             raise ConfigError(
-                f"{exc.message}: the port is in use by another program; pick another {key} (0 takes a free one)",
+                f"{exc.message}: the port is in use by another program; pick another {key} (or leave it out: a free one is taken when 8050 is busy)",
                 key=key,
             ) from None
         server = start_server(view, host, 0, **app_kwargs)

@@ -124,6 +124,8 @@ def _log(path: Path) -> str:
     from ..views.logs import read_log
 
     log = read_log(path)
+    for w in log.warnings:
+        _warn(w)
     return f"{log.kind} log, {count(len(log.entries), 'row')}, {'module' if len(log.modules) == 1 else 'modules'} {', '.join(log.modules)}"
 
 

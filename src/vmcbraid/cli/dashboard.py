@@ -10,7 +10,7 @@ import argparse
 import errno
 
 from ..model import ConfigError
-from ._args import number, port, positive_speed, seconds
+from ._args import number, port, positive_speed, seconds, warn_all
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -37,11 +37,13 @@ def register(sub: argparse._SubParsersAction) -> None:
         "--port",
         type=port(),
         default=None,
-        help="TCP port 0..65535 (default 8050, or a free one when it is busy; "
-        "a port given here that is busy is an error; 0 picks a free one)",
+        help="TCP port 1..65535 (default 8050, or a free one when it is busy; a port given here that is busy is an error)",
     )
     p.add_argument(
-        "--speed", type=positive_speed(), default=1.0, help="recorded seconds per real second, in (0, 1e6] (default 1)"
+        "--speed",
+        type=positive_speed(),
+        default=1.0,
+        help="recorded seconds per real second, in [0.001, 1e6] (default 1)",
     )
     p.add_argument("--loop", action="store_true", help="start over at the end (default: hold the last state)")
     p.add_argument(
@@ -92,6 +94,7 @@ def run(args: argparse.Namespace) -> int:
 
     files = [f for item in args.replay for f in run_files(item)]
     station = RecordedStation.from_files(files, speed=args.speed, loop=args.loop)
+    warn_all(station.warnings)
     if args.start:
         station.seek(station.start_time + args.start, pause=False)
     from pathlib import Path

@@ -10,6 +10,7 @@ import time
 from pathlib import Path
 from typing import Any
 
+from ..model.limits import MAX_SPEED, MIN_SPEED
 from ._args import port, positive_speed, seconds
 
 
@@ -37,7 +38,7 @@ def register(sub: argparse._SubParsersAction) -> None:
         default=None,
         metavar="X",
         help="virtual seconds per real second, in "
-        "(0, 1e6] (default 25: the 50 min experiment in 2 min; with --duration: the speed that fits the whole "
+        "[0.001, 1e6] (default 25: the 50 min experiment in 2 min; with --duration: the speed that fits the whole "
         "scenario into it)",
     )
     p.add_argument(
@@ -53,8 +54,7 @@ def register(sub: argparse._SubParsersAction) -> None:
         "--port",
         type=port(),
         default=None,
-        help="dashboard port 0..65535 (default 8050, or a free one when it "
-        "is busy; a port given here that is busy is an error; 0 picks a free one)",
+        help="dashboard port 1..65535 (default 8050, or a free one when it is busy; a port given here that is busy is an error)",
     )
     keep = p.add_mutually_exclusive_group()
     keep.add_argument(
@@ -107,12 +107,12 @@ def fitting_speed(scenario_seconds: float, duration: float | None, speed: float 
     if duration is None:
         return DEFAULT_SPEED
     usable = max(duration - 3.0, 0.8 * duration)
-    return scenario_seconds / usable
+    return min(MAX_SPEED, max(MIN_SPEED, scenario_seconds / usable))
 
 
 def run(args: argparse.Namespace) -> int:
     from ..extras import missing
-    from ..files import atomic_write_text
+    from ..files import atomic_write_text, check_output, make_output_folder
     from ..twin.builtin import require_scenario_extras, resolve_scenario
     from ..twin.engine import Twin, connectivity_toml, write_run_files
     from ..twin.scenario import builtin_scenario_text, parse_scenario
@@ -121,6 +121,8 @@ def run(args: argparse.Namespace) -> int:
     from ._story import decisions_line, describe, stop_on_signals
     from ._twinstation import LateWorldLog, open_twin_station, sync_view
 
+    if args.out is not None:  # checked now; made once everything else is (nothing written before an error)
+        check_output(args.out, key="--out", folder=True)
     if args.scenario:
         sc = resolve_scenario(args.scenario)
     else:
@@ -172,6 +174,8 @@ def run(args: argparse.Namespace) -> int:
             print(f"[{clock_text(ev.at)}] event {ev.label + ': ' if ev.label else ''}{what}", flush=True)
             station.expect_change()  # the twin's own change: no connectivity alarm while values settle
 
+        if args.out is not None:
+            make_output_folder(args.out, key="--out")
         twin = Twin(
             sc,
             out_dir=out,

@@ -10,7 +10,7 @@ from pathlib import Path
 from typing import Any
 
 from ..model import ConfigError
-from ._args import integer
+from ._args import address, integer
 
 SUBCOMMANDS = ("run", "check", "list")
 
@@ -56,7 +56,13 @@ def register(sub: argparse._SubParsersAction) -> None:
         metavar="N",
         help="worker processes on this machine, 1..1024 (default: every core this process may use; 1: no pool)",
     )
-    r.add_argument("--scheduler", metavar="tcp://HOST:8786", help="send the evaluations to this Dask scheduler instead")
+    r.add_argument(
+        "--scheduler",
+        metavar="tcp://HOST:8786",
+        type=address(example="tcp://HOST:8786"),
+        help="send the evaluations to this Dask scheduler instead, tcp://HOST:PORT with port 1..65535 "
+        "(a cluster you run: Dask moves Python objects between its machines)",
+    )
     r.add_argument("--json", action="store_true", help="print the run's summary as JSON on stdout")
     r.add_argument("--no-progress", action="store_true", help="no progress bar")
     r.set_defaults(handler=run)
@@ -109,7 +115,7 @@ def shorthand(argv: list[str]) -> list[str]:
 def _executor(args: argparse.Namespace, problem: Any) -> Any:
     from ..evolve.executors import DaskExecutor, PoolExecutor, SerialExecutor, available_cores
 
-    if args.scheduler:
+    if args.scheduler is not None:
         if args.workers is not None:
             raise ConfigError("give either --workers (this machine) or --scheduler (a Dask cluster)", key="--workers")
         return DaskExecutor(problem, args.scheduler)
@@ -159,16 +165,16 @@ def run(args: argparse.Namespace) -> int:
     from ..evolve.config import load_evolve_config
     from ..evolve.problem import Problem
     from ..evolve.run import run_search
+    from ..files import check_output, make_output_folder
     from ..twin.builtin import require_scenario_extras
 
     cfg = load_evolve_config(resolve_config(args.config))
     require_scenario_extras(cfg.scenario)
-    out = Path(args.out)
-    if out.exists() and not out.is_dir():
-        raise ConfigError("exists and is not a folder", source=str(out), key="--out")
+    out = check_output(args.out, key="--out", folder=True)
     problem = Problem.from_config(cfg)
-    executor = _executor(args, problem)
+    executor = _executor(args, problem)  # a scheduler is checked here: nothing is made for a bad one
     try:
+        make_output_folder(out, key="--out")
         print(
             f"vmcbraid evolve: {cfg.name}: {len(cfg.searched)} parameters, {cfg.generations} generations, "
             f"{len(problem.environments)} environment(s), on {executor.description}; output in {out}",

@@ -51,9 +51,11 @@ def register(sub: argparse._SubParsersAction) -> None:
 def run(args: argparse.Namespace) -> int:
     from pathlib import Path
 
+    from ..files import check_output
     from ..views.export import EXPORT_FORMATS, export_scene
     from ..views.run import load_run
 
+    check_output(args.output, key="-o")  # before anything: a FIFO, a device, a folder, a dangling link
     suffix = Path(args.output).suffix.lower()
     if suffix not in EXPORT_FORMATS:
         raise ConfigError(
@@ -62,7 +64,10 @@ def run(args: argparse.Namespace) -> int:
     from ..views.timefmt import parse_time
 
     at = None if args.at.strip().lower() == "end" else parse_time(args.at, key="--at")
+    from ._args import warn_all
+
     r = load_run(args.run, args.world)
+    warn_all(r.warnings)
     t = r.end if at is None else r.time_of(at)
     scene = r.scene(t, args.poses)
     info = export_scene(scene, args.output, environment=args.environment)

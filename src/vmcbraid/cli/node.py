@@ -15,7 +15,7 @@ from ..model import ConfigError, RunConstants, check_module_id
 from ..model.genome import DEFAULT_L_MAX, DEFAULT_WAIT_MAX, DEFAULT_WAIT_MIN, L_MAX_LIMIT, WAIT_LIMIT
 from ..telemetry.publisher import NullPublisher, Publisher
 from . import bringup as _bringup
-from ._args import integer, module_id, number, seconds
+from ._args import address, integer, module_id, number, seconds
 
 
 def make_publisher(
@@ -100,7 +100,12 @@ def register(sub: argparse._SubParsersAction) -> None:
         metavar="N",
         help="stop after N iterations, N >= 1 (default: run until stopped)",
     )
-    r.add_argument("--station", metavar="ENDPOINT", help="ZeroMQ endpoint of the station, e.g. tcp://station:5556")
+    r.add_argument(
+        "--station",
+        metavar="ENDPOINT",
+        type=address(example="tcp://STATION:5556"),
+        help="ZeroMQ endpoint of the station, tcp://HOST:PORT with port 1..65535, e.g. tcp://station:5556",
+    )
     r.add_argument("--curve-secret", metavar="FILE", help="this module's NAME.key_secret: CurveZMQ to the station")
     r.add_argument("--curve-server", metavar="FILE", help="the station's public .key file (with --curve-secret)")
     r.add_argument("--experiment", metavar="E.toml", help="read run constants from the [constants] table of this file")
@@ -197,12 +202,14 @@ def constants_from_args(args: argparse.Namespace) -> RunConstants:
 def run(args: argparse.Namespace) -> int:
     from pathlib import Path
 
-    from ..files import check_input_file
+    from ..files import check_input_file, check_output
     from ..node.app import default_module_id, open_node
 
-    for p in (args.curve_secret, args.curve_server, args.state):
+    for p in (args.curve_secret, args.curve_server):
         if p is not None and Path(p).exists():
             check_input_file(p)  # a FIFO or a device would block (a missing file is its reader's to report)
+    check_output(args.state, key="--state")  # read and written: a FIFO, a folder, a dangling link refused
+    check_output(args.log, key="--log", folder=True)
     if args.module is not None:
         check_module_id(args.module, key="--module")  # it names the CSV file: never a path
     constants = constants_from_args(args)
@@ -262,17 +269,17 @@ def run(args: argparse.Namespace) -> int:
 
 def init(args: argparse.Namespace) -> int:
     from importlib import resources
-    from pathlib import Path
 
-    folder = Path(args.dir)
-    folder.mkdir(parents=True, exist_ok=True)
+    from ..files import check_output, make_output_folder, write_output
+
+    folder = make_output_folder(args.dir, key="DIR")
     data = resources.files("vmcbraid").joinpath("data")
     for name, shipped in (("wiring.toml", "wiring-rn.toml"), ("genome.toml", "genome-paper.toml")):
-        target = folder / name
+        target = check_output(folder / name, key="DIR")
         if target.exists():
             print(f"kept {target} (exists)")
             continue
-        atomic_write_text(target, data.joinpath(shipped).read_text(encoding="utf-8"))
+        write_output(target, data.joinpath(shipped).read_text(encoding="utf-8"), key="DIR")
         print(f"wrote {target}")
     return 0
 

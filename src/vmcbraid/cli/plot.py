@@ -14,7 +14,7 @@ import argparse
 from typing import TYPE_CHECKING
 
 from ..model import ConfigError
-from ._args import module_id, number
+from ._args import module_id, number, warn_all
 
 if TYPE_CHECKING:
     from ..views.figures import FigureStyle, Slot
@@ -140,13 +140,16 @@ def _slots(spec: str | None, log_path: str) -> tuple[list[Slot], str]:
 
 
 def run_module(args: argparse.Namespace) -> int:
+    from ..files import check_output
     from ..views.figures import module_figure, module_records, save_figure
     from ..views.logs import read_log
     from ..views.run import module_log_file
 
+    check_output(args.output, key="-o")  # before the log is read: a FIFO, a device, a folder
     style = figure_style(args)
     path = module_log_file(args.log, args.module)
     log = read_log(path)
+    warn_all(log.warnings)
     records = module_records(log, args.module)
     slots, where = _slots(args.slots, str(path))
     fig = module_figure(records, slots, title=args.title, start_time=log.run_start, style=style)
@@ -156,11 +159,13 @@ def run_module(args: argparse.Namespace) -> int:
 
 
 def run_growth(args: argparse.Namespace) -> int:
+    from ..files import check_output
     from ..views.figures import growth_figure, save_figure
     from ..views.logs import read_log
     from ..views.run import run_files
     from ..views.timefmt import parse_times
 
+    check_output(args.output, key="-o")
     style = figure_style(args)
     at = parse_times(args.at) if args.at else None
     files = run_files(args.log)
@@ -171,6 +176,7 @@ def run_growth(args: argparse.Namespace) -> int:
             source=args.log,
         )
     log = read_log(files[0])
+    warn_all(log.warnings)
     fig = growth_figure(log, at, title=args.title, style=style)
     out = save_figure(fig, args.output, style)
     panels = sum(1 for ax in fig.axes if ax.get_visible()) - 1  # less the colour bar
@@ -180,8 +186,10 @@ def run_growth(args: argparse.Namespace) -> int:
 
 def run_evolution(args: argparse.Namespace) -> int:
     from ..evolve.plot import evolution_figure, read_history
+    from ..files import check_output
     from ..views.figures import save_figure
 
+    check_output(args.output, key="-o")
     fig = evolution_figure(args.dir, title=args.title)
     out = save_figure(fig, args.output)
     print(f"wrote {out}: {len(read_history(args.dir))} generations from {args.dir}")

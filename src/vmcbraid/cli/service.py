@@ -4,6 +4,14 @@ The units restart the program whenever it stops (``Restart=always``, 2 s later) 
 with SIGTERM, on which both the node and the station finish what they are doing (the node
 its current iteration) and exit; docs/pi.md explains. ``vmcbraid/data/systemd/*.service``
 are the units rendered with the documented defaults (a test keeps them equal).
+
+Both units are confined (:data:`CONFINEMENT`): the file system read-only but for the folders
+the command writes (``ReadWritePaths=``, found by parsing the command with the real parser),
+no capabilities, no new privileges, a private /tmp, Internet and local sockets only, the
+system calls of ``@system-service`` without ``@privileged``; the station gets no devices at
+all, the node only GPIO, SPI and I²C (:data:`NODE_DEVICES`). ``systemd-analyze security
+--offline=true`` rates them 1.3 (station) and 1.7 (node). ``--name`` follows systemd's
+unit-name rules (:func:`unit_name`).
 """
 
 from __future__ import annotations
@@ -21,7 +29,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from ..model import ConfigError
-from ._args import module_id, port
+from ._args import address, module_id, port
 
 UNIT_DIR = "/etc/systemd/system"
 DEFAULT_EXEC = "/home/pi/vmcbraid-venv/bin/vmcbraid"
@@ -35,6 +43,66 @@ STATION_DEFAULTS = {"endpoint": "tcp://*:5556", "csv": "/var/lib/vmcbraid-statio
 SHIPPED_STATION = "tcp://station.local:5556"
 """The ``--station`` of the shipped node unit (the station PC's name on the network)."""
 _USER = re.compile(r"^[A-Za-z_][A-Za-z0-9_.-]{0,31}$")
+UNIT_NAME_MAX = 255
+"""The longest unit file name systemd takes (``NAME.service``)."""
+_UNIT_NAME = re.compile(r"\A[A-Za-z0-9_.:][A-Za-z0-9_.:-]*\Z")
+CONFINEMENT = (
+    "NoNewPrivileges=yes",
+    "CapabilityBoundingSet=",
+    "AmbientCapabilities=",
+    "ProtectSystem=strict",
+    "ProtectHome=read-only",
+    "PrivateTmp=yes",
+    "PrivateMounts=yes",
+    "ProtectKernelTunables=yes",
+    "ProtectKernelModules=yes",
+    "ProtectKernelLogs=yes",
+    "ProtectControlGroups=yes",
+    "ProtectClock=yes",
+    "ProtectHostname=yes",
+    "ProtectProc=invisible",
+    "RestrictAddressFamilies=AF_UNIX AF_INET AF_INET6 AF_NETLINK",
+    "RestrictNamespaces=yes",
+    "RestrictRealtime=yes",
+    "RestrictSUIDSGID=yes",
+    "LockPersonality=yes",
+    "RemoveIPC=yes",
+    "KeyringMode=private",
+    "UMask=0027",
+    "SystemCallArchitectures=native",
+    "SystemCallFilter=@system-service",
+    "SystemCallFilter=~@privileged",
+    "SystemCallErrorNumber=EPERM",
+)
+"""The sandbox of both units (systemd.exec(5)); the devices follow per unit."""
+STATION_DEVICES = ("PrivateDevices=yes", "DevicePolicy=closed", "PrivateUsers=yes")
+"""The station reads no device, and sees no other user."""
+NODE_DEVICES = (
+    "DevicePolicy=closed",
+    "DeviceAllow=char-gpiochip rw",
+    "DeviceAllow=/dev/gpiomem rw",
+    "DeviceAllow=char-spi rw",
+    "DeviceAllow=char-i2c rw",
+)
+"""The node's devices: the GPIO chips (lgpio), /dev/gpiomem (RPi.GPIO), spidev (the
+MCP3008), i2c-dev (the LIS3DH); nothing else."""
+
+
+def unit_name(name: str) -> str:
+    """The unit's file name for ``--name`` (``NAME`` or ``NAME.service``): systemd's unit-name
+    characters (letters, digits, ``_ . : -``, not first ``-``), at most :data:`UNIT_NAME_MAX`
+    characters with ``.service``; no path, no template (``@``), no space or control character."""
+    base = name.removesuffix(".service")
+    if not base or not _UNIT_NAME.match(base) or len(base) + len(".service") > UNIT_NAME_MAX:
+        shown = repr(name if len(name) <= 40 else name[:40] + "...")
+        raise ConfigError(
+            f"expected a unit name: letters, digits, '_', '.', ':' and '-' (not first), at most "
+            f"{UNIT_NAME_MAX - len('.service')} characters, found {shown}",
+            key="--name",
+        )
+    return base + ".service"
+
+
 _PLAIN = re.compile(r"^[A-Za-z0-9_@%+=:,./*-]+$")
 
 
@@ -85,8 +153,13 @@ def render_unit(
     supplementary: Sequence[str] = (),
     after_network: bool = True,
     on_stop: str = "its current step",
+    *,
+    writable: Sequence[str] = (),
+    devices: Sequence[str] = STATION_DEVICES,
+    workdir: str | None = None,
 ) -> str:
-    """The text of a service unit running ``argv`` as ``user``.
+    """The text of a service unit running ``argv`` as ``user``, confined (:data:`CONFINEMENT`
+    and ``devices``), with the folders ``writable`` and the working folder ``workdir``.
 
     ``on_stop`` says what the program finishes on SIGTERM before it exits (the unit's comment).
     """
@@ -108,6 +181,8 @@ def render_unit(
         lines.append(f"Group={group}")
     if supplementary:
         lines.append("SupplementaryGroups=" + " ".join(supplementary))
+    if workdir:
+        lines.append("WorkingDirectory=" + _path_value(workdir))
     lines += [
         _exec_lines(argv),
         "Environment=PYTHONUNBUFFERED=1",
@@ -117,6 +192,16 @@ def render_unit(
         f"# SIGTERM ends the program after what it is doing ({on_stop})",
         "KillSignal=SIGTERM",
         "TimeoutStopSec=20",
+        "# confined: read-only system but for the folders it writes, no privileges, only its devices",
+        *CONFINEMENT,
+        *devices,
+    ]
+    folders = [
+        w for w in dict.fromkeys(writable) if not any(w != o and w.startswith(o.rstrip("/") + "/") for o in writable)
+    ]
+    if folders:
+        lines.append("ReadWritePaths=" + " ".join(quote(w) for w in folders))
+    lines += [
         "",
         "[Install]",
         "WantedBy=multi-user.target",
@@ -124,13 +209,21 @@ def render_unit(
     return "\n".join(lines) + "\n"
 
 
-def _check_command(argv: Sequence[str], parser: argparse.ArgumentParser) -> None:
+def _path_value(path: str) -> str:
+    """A path as the value of a one-path key (``WorkingDirectory=``): ``%`` doubled."""
+    if any(ord(c) < 32 or ord(c) == 127 for c in path):
+        raise ConfigError(f"{path!r}: control characters cannot go into a systemd unit", key="WorkingDirectory")
+    return path.replace("%", "%%")
+
+
+def _check_command(argv: Sequence[str], parser: argparse.ArgumentParser) -> argparse.Namespace:
     """Parse ``argv[1:]`` with the real command-line parser (``vmcbraid``'s, handed in by the
-    command line as ``args.root_parser``): a bad option is refused now, not when systemd starts the unit."""
+    command line as ``args.root_parser``): a bad option is refused now, not when systemd starts
+    the unit; the parsed options tell which folders it writes."""
     err = io.StringIO()
     try:
         with contextlib.redirect_stderr(err):
-            parser.parse_args(list(argv[1:]))
+            return parser.parse_args(list(argv[1:]))
     except SystemExit:
         message = (err.getvalue().strip().splitlines() or ["invalid options"])[-1]
         message = message.split(": error: ", 1)[-1]
@@ -187,7 +280,9 @@ def node_unit(args: argparse.Namespace) -> Unit:
             raise ConfigError("--curve-secret needs --station", key="--curve-secret")
         argv += ["--curve-secret", _abs(args.curve_secret), "--curve-server", _abs(args.curve_server)]
     argv += list(args.extra or [])
-    _check_command(argv, args.root_parser)
+    name = unit_name(args.name)
+    run = _check_command(argv, args.root_parser)
+    state_dir = os.path.dirname(_abs(run.state))
     text = render_unit(
         "vmc-braid module runtime (VMC loop)",
         args.user or default_user(),
@@ -195,8 +290,11 @@ def node_unit(args: argparse.Namespace) -> Unit:
         argv,
         supplementary=("gpio", "spi", "i2c"),
         on_stop="the node: the current iteration",
+        writable=[state_dir, _abs(run.log)],
+        devices=NODE_DEVICES,
+        workdir=state_dir,  # lgpio makes its notification pipes in the working folder
     )
-    return Unit(f"{args.name}.service", text)
+    return Unit(name, text)
 
 
 def station_unit(args: argparse.Namespace) -> Unit:
@@ -212,15 +310,19 @@ def station_unit(args: argparse.Namespace) -> Unit:
     if args.dashboard:
         argv += ["--dashboard", "--dashboard-host", args.dashboard_host, "--dashboard-port", str(args.dashboard_port)]
     argv += list(args.extra or [])
-    _check_command(argv, args.root_parser)
+    name = unit_name(args.name)
+    run = _check_command(argv, args.root_parser)
+    written = [_abs(p) for p in (run.csv, run.state) if p and not (p == run.csv and run.no_csv)]
     text = render_unit(
         "vmc-braid station (telemetry, station CSV, growth advice)",
         args.user or default_user(),
         args.group,
         argv,
         on_stop="the station: a last CSV row, then its files closed",
+        writable=[os.path.dirname(p) for p in written],
+        devices=STATION_DEVICES,
     )
-    return Unit(f"{args.name}.service", text)
+    return Unit(name, text)
 
 
 def _common(p: argparse.ArgumentParser, name: str) -> None:
@@ -229,7 +331,11 @@ def _common(p: argparse.ArgumentParser, name: str) -> None:
     p.add_argument(
         "--exec", metavar="PATH", help="absolute path of the vmcbraid program (default: the one of this installation)"
     )
-    p.add_argument("--name", default=name, help=f"unit name (default {name})")
+    p.add_argument(
+        "--name",
+        default=name,
+        help=f"unit name: letters, digits, _ . : - (not first), at most 247 characters (default {name})",
+    )
     p.add_argument(
         "--output", default=UNIT_DIR, metavar="DIR", help=f"folder the unit is written to (default {UNIT_DIR})"
     )
@@ -283,7 +389,8 @@ def register_node(nsub: argparse._SubParsersAction) -> None:
     p.add_argument(
         "--station",
         metavar="ENDPOINT",
-        help="the station's ZeroMQ endpoint, e.g. tcp://station.local:5556 (default: none)",
+        type=address(example="tcp://STATION:5556"),
+        help="the station's ZeroMQ endpoint, tcp://HOST:PORT with port 1..65535, e.g. tcp://station.local:5556 (default: none)",
     )
     p.add_argument("--curve-secret", metavar="FILE", help="this module's NAME.key_secret (CurveZMQ)")
     p.add_argument("--curve-server", metavar="FILE", help="the station's public .key file (CurveZMQ)")
@@ -303,8 +410,9 @@ def register_station(ssub: argparse._SubParsersAction) -> None:
     )
     p.add_argument(
         "--endpoint",
+        type=address(bind=True, example="tcp://*:5556"),
         default=STATION_DEFAULTS["endpoint"],
-        help=f"where to listen (default {STATION_DEFAULTS['endpoint']})",
+        help=f"where to listen, tcp://HOST:PORT with port 1..65535 (default {STATION_DEFAULTS['endpoint']})",
     )
     p.add_argument(
         "--csv",
@@ -317,7 +425,7 @@ def register_station(ssub: argparse._SubParsersAction) -> None:
     p.add_argument("--curve-admit", metavar="DIR", help="folder of admitted module public keys")
     p.add_argument("--dashboard", action="store_true", help="also serve the dashboard")
     p.add_argument("--dashboard-host", default="0.0.0.0", help="dashboard address (default 0.0.0.0: the lab network)")
-    p.add_argument("--dashboard-port", type=port(), default=8050, help="dashboard port 0..65535 (default 8050)")
+    p.add_argument("--dashboard-port", type=port(), default=8050, help="dashboard port 1..65535 (default 8050)")
     _common(p, "vmcbraid-station")
     p.set_defaults(handler=install_station)
 
@@ -341,15 +449,16 @@ def _install(unit: Unit, args: argparse.Namespace, notes: list[str]) -> int:
         sys.stdout.write(unit.text)
         print(f"dry run: {Path(args.output) / unit.name} not written", file=sys.stderr)
         return 0
-    from ..files import atomic_write_text
+    from ..files import write_output
 
     target = Path(args.output) / unit.name
     try:
-        atomic_write_text(target, unit.text)
-    except OSError as exc:
+        write_output(target, unit.text, key="--output")
+    except ConfigError as exc:
         raise ConfigError(
-            f"cannot write the unit ({exc.strerror or exc}); run with sudo, or --dry-run to print it",
-            source=str(target),
+            f"cannot write the unit ({exc.message}); run with sudo, or --dry-run to print it",
+            source=exc.source,
+            key=exc.key,
         ) from None
     name = unit.name.removesuffix(".service")
     print(f"wrote {target}")

@@ -19,7 +19,7 @@ from ..model.genome import leaves_warning
 from ..station import bounds
 from . import dashboard as _dashboard
 from . import service as _service
-from ._args import integer, number, port, seconds
+from ._args import address, integer, number, period, port, seconds
 
 DEFAULT_ENDPOINT = "tcp://*:5556"
 
@@ -42,7 +42,12 @@ def register(sub: argparse._SubParsersAction) -> None:
             "connectivity inferred from the values the modules exchange. Stops on Ctrl-C or SIGTERM."
         ),
     )
-    lp.add_argument("--endpoint", default=DEFAULT_ENDPOINT, help=f"where to listen (default {DEFAULT_ENDPOINT})")
+    lp.add_argument(
+        "--endpoint",
+        type=address(bind=True, example="tcp://*:5556"),
+        default=DEFAULT_ENDPOINT,
+        help=f"where to listen, tcp://HOST:PORT with HOST '*' (every interface) or an address of this PC, port 1..65535 (default {DEFAULT_ENDPOINT})",
+    )
     lp.add_argument(
         "--csv", default="station.csv", metavar="FILE", help="station CSV (default station.csv; appended to)"
     )
@@ -53,13 +58,13 @@ def register(sub: argparse._SubParsersAction) -> None:
         help="station state file used to report gaps across restarts (default: CSV name .state.json)",
     )
     lp.add_argument(
-        "--interval", type=seconds(high=3600.0), default=1.0, help="seconds between CSV rows, in (0, 3600] (default 1)"
+        "--interval", type=period(3600.0), default=1.0, help="seconds between CSV rows, in [0.01, 3600] (default 1)"
     )
     lp.add_argument(
         "--stale-after",
-        type=seconds(high=86400.0),
+        type=period(86400.0),
         default=5.0,
-        help="seconds of silence before a module is stale, in (0, 86400] (default 5)",
+        help="seconds of silence before a module is stale, in [0.01, 86400] (default 5)",
     )
     lp.add_argument(
         "--history",
@@ -70,9 +75,9 @@ def register(sub: argparse._SubParsersAction) -> None:
     lp.add_argument("--connectivity", metavar="FILE", help="hand-kept connectivity file (re-read when it changes)")
     lp.add_argument(
         "--infer-every",
-        type=seconds(high=86400.0),
+        type=period(86400.0),
         default=10.0,
-        help="seconds between connectivity inferences, in (0, 86400] (default 10)",
+        help="seconds between connectivity inferences, in [0.01, 86400] (default 10)",
     )
     lp.add_argument("--no-infer", action="store_true", help="do not infer the connectivity")
     lp.add_argument("--curve-secret", metavar="FILE", help="the station's NAME.key_secret: turns CURVE on")
@@ -128,8 +133,8 @@ def register(sub: argparse._SubParsersAction) -> None:
         "--dashboard-port",
         type=port(),
         default=None,
-        help="dashboard port 0..65535 (default 8050, or a free "
-        "one when it is busy; a port given here that is busy is an error; 0 picks a free one)",
+        help="dashboard port 1..65535 (default 8050, or a free "
+        "one when it is busy; a port given here that is busy is an error)",
     )
     lp.add_argument(
         "--genome",
@@ -153,7 +158,11 @@ def register(sub: argparse._SubParsersAction) -> None:
     )
     src = np_.add_mutually_exclusive_group(required=True)
     src.add_argument("--csv", metavar="FILE", help="read the last interval of this station CSV")
-    src.add_argument("--endpoint", help="listen here for --wait seconds, e.g. tcp://*:5556")
+    src.add_argument(
+        "--endpoint",
+        type=address(bind=True, example="tcp://*:5556"),
+        help="listen here for --wait seconds, e.g. tcp://*:5556 (port 1..65535)",
+    )
     np_.add_argument(
         "--wait",
         type=seconds(high=3600.0),
@@ -211,17 +220,17 @@ id = "{base}"                  # the base: no parent
 
 
 def run_connectivity_init(args: argparse.Namespace) -> int:
-    from ..files import atomic_write_text
+    from ..files import check_output, write_output
     from ..model import check_module_id
 
     check_module_id(args.base, key="--base")
-    path = Path(args.file)
+    path = check_output(args.file, key="FILE")
     if path.exists():
         print(f"kept {path} (exists)")
         return 0
     if not path.parent.is_dir():
         raise ConfigError("the folder does not exist", source=str(path.parent))
-    atomic_write_text(path, CONNECTIVITY_TEMPLATE.format(base=args.base))
+    write_output(path, CONNECTIVITY_TEMPLATE.format(base=args.base), key="FILE")
     print(f"wrote {path}: the base module {args.base}; add a [[module]] for each module braided on")
     return 0
 
@@ -280,7 +289,13 @@ def run_listen(args: argparse.Namespace) -> int:
     )
     from ..station.aggregator import Station
 
-    _refuse_non_regular(args.connectivity, args.curve_secret, args.state, None if args.no_csv else args.csv)
+    _refuse_non_regular(args.connectivity, args.curve_secret)
+    from ..files import check_output
+
+    if not args.no_csv:
+        check_output(args.csv, key="--csv")
+    if args.state is not None:
+        check_output(args.state, key="--state")
     config = _config(args)
     station = Station(config)
     stop = threading.Event()

@@ -12,7 +12,7 @@ from typing import Any
 
 from ..model import ConfigError
 from ..model.words import count
-from ._args import port, positive_speed, seconds
+from ._args import address, port, positive_speed, seconds
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -56,7 +56,7 @@ def register(sub: argparse._SubParsersAction) -> None:
         type=positive_speed(),
         default=None,
         metavar="X",
-        help="virtual seconds per real second, in (0, 1e6] (default: as fast as possible)",
+        help="virtual seconds per real second, in [0.001, 1e6] (default: as fast as possible)",
     )
     r.add_argument(
         "--json", action="store_true", help="print the JSON summary (format vmcbraid.twin-summary) on stdout"
@@ -74,8 +74,7 @@ def register(sub: argparse._SubParsersAction) -> None:
         "--port",
         type=port(),
         default=None,
-        help="dashboard port 0..65535 (default 8050, or a free one when it is busy; "
-        "a port given here that is busy is an error; 0 picks a free one)",
+        help="dashboard port 1..65535 (default 8050, or a free one when it is busy; a port given here that is busy is an error)",
     )
     r.add_argument(
         "--linger",
@@ -87,6 +86,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     r.add_argument(
         "--station",
         metavar="ENDPOINT",
+        type=address(example="tcp://STATION:5556"),
         help="also publish every record over ZeroMQ to a running station, e.g. tcp://127.0.0.1:5556 "
         "(the twin keeps DIR/connectivity.toml for `station listen --connectivity`: start the twin first, it writes the file at once)",
     )
@@ -177,6 +177,10 @@ def run(args: argparse.Namespace) -> int:
         raise ConfigError(
             "use either --station (an external station) or --dashboard (a station in this process)", key="--station"
         )
+    from ..files import check_output, make_output_folder
+
+    if args.out is not None:  # checked now; made once everything else is (nothing written before an error)
+        check_output(args.out, key="--out", folder=True)
     sc = resolve_scenario(args.scenario)
     require_scenario_extras(sc)
     if args.genome:
@@ -234,6 +238,8 @@ def run(args: argparse.Namespace) -> int:
         if conn is None and args.out:
             conn = Path(args.out) / "connectivity.toml"
         on_event = (lambda ev, result: station.expect_change()) if station is not None else None
+        if args.out is not None:
+            make_output_folder(args.out, key="--out")
         twin = Twin(
             sc,
             out_dir=args.out,

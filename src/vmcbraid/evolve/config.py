@@ -21,6 +21,7 @@ from typing import Any
 from ..files import load_genome, read_text
 from ..model import Genome
 from ..model.genome import parameter_range
+from ..model.ids import NAME_MAX_CHARS, NAME_RULE, is_name, name_from
 from ..model.reader import Table, check_interval, found, parse_toml, read_toml, short
 from ..twin.scenario import LAMP_LIMIT, MAX_MODULES, SEED_LIMIT, SPACE_LIMIT, Scenario, load_scenario
 from .objectives import OBJECTIVES
@@ -48,6 +49,9 @@ MAX_GENERATIONS = 1_000_000
 MAX_POPULATION = 10_000
 WEIGHT_LIMIT = 1e6
 """Largest objective weight, either sign (the genome's weights have the same bound)."""
+MIN_SIGMA0 = 1e-6
+"""Smallest initial step (a fraction of each range): pycma stops at once below its ``tolx`` of
+1e-11 and fails on steps near the smallest float (a negative variance, an assertion)."""
 MAX_PATH = 4096
 """Longest file name ``environment`` or ``optimiser.start`` may give (Linux's PATH_MAX)."""
 
@@ -158,7 +162,9 @@ def parse_evolve_config(
     root = read_toml(text, source, "evolve", (EVOLVE_FORMAT_VERSION,)).root
     base = Path(base_dir) if base_dir is not None else Path(".")
     root.only(TOP_KEYS)
-    name = root.text("name", Path(source).stem, max_len=200)
+    name = root.text("name", name_from(Path(source).stem), max_len=NAME_MAX_CHARS * 4)
+    if not is_name(name):
+        raise root.error(f"expected a name of {NAME_RULE}, found {found(name)}", "name")
     description = root.text("description", "")
     seed = root.integer("seed", 1, low=0, high=SEED_LIMIT)
     scenario = _environment(root, base)
@@ -206,7 +212,7 @@ def parse_evolve_config(
     op.only({"generations", "population", "sigma0", "start", "fixed", "bounds"})
     generations = op.integer("generations", low=1, high=MAX_GENERATIONS)
     population = op.integer("population", None, low=2, high=MAX_POPULATION)
-    sigma0 = op.number("sigma0", 0.3, low=0.0, high=1.0, low_open=True)
+    sigma0 = op.number("sigma0", 0.3, low=MIN_SIGMA0, high=1.0)
     start_name = op.text("start", "paper", max_len=MAX_PATH, nonempty=True)
     start = Genome.PAPER if start_name == "paper" else _start_genome(op, start_name, base)
     fx = op.table("fixed")

@@ -25,6 +25,27 @@ MODULE_ID_RULE = f"a letter, then up to {MODULE_ID_MAX_CHARS - 1} letters, digit
 _MODULE_ID = re.compile(MODULE_ID_REGEX)
 
 
+NAME_MAX_CHARS = 64
+"""The longest name of a run (an evolution config's ``name``), in characters."""
+
+NAME_RULE = f"1 to {NAME_MAX_CHARS} letters, digits, '_', '-' or '.', the first a letter or a digit"
+"""The name pattern in words: safe in a file name, a comment line and a TOML string."""
+
+_NAME = re.compile(rf"\A[A-Za-z0-9][A-Za-z0-9_.-]{{0,{NAME_MAX_CHARS - 1}}}\Z")
+
+
+def is_name(value: Any) -> bool:
+    """True when ``value`` is a string that follows :data:`NAME_RULE`."""
+    return isinstance(value, str) and _NAME.match(value) is not None
+
+
+def name_from(text: str) -> str:
+    """A name that follows :data:`NAME_RULE` made from ``text`` (a file name's stem): every
+    other character becomes ``-``, at most :data:`NAME_MAX_CHARS` kept; ``run`` if none is left."""
+    name = re.sub(r"[^A-Za-z0-9_.-]", "-", text).lstrip("._-")[:NAME_MAX_CHARS]
+    return name if is_name(name) else "run"
+
+
 def is_module_id(value: Any) -> bool:
     """True when ``value`` is a string that is a valid module id."""
     return isinstance(value, str) and _MODULE_ID.match(value) is not None

@@ -147,7 +147,8 @@ the disk is full, so that the state can still be written."""
 
 
 class StateLocked(ConfigError):
-    """Another process holds the lock of this state file (another node runs on it)."""
+    """Another process holds the lock of this state file (another node runs on it); the lock
+    is :func:`vmcbraid.files.lock_beside`'s."""
 
 
 class StateStore:
@@ -189,42 +190,14 @@ class StateStore:
 
     # -- the lock --------------------------------------------------------------------------
     def _acquire(self) -> None:
-        import fcntl
+        from ..files import Locked, lock_beside
 
         try:
-            self.path.parent.mkdir(parents=True, exist_ok=True)
-            fd = os.open(self.lock_path, os.O_RDWR | os.O_CREAT | os.O_CLOEXEC, 0o644)
-        except OSError as exc:
-            raise ConfigError(
-                f"cannot create the lock file {self.lock_path.name} ({exc.strerror or exc}); "
-                "the node needs a folder it can write its state in",
-                source=str(self.path),
-            ) from None
-        try:
-            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
-        except OSError as exc:
-            holder = ""
-            try:
-                pid = os.pread(fd, 32, 0).decode("ascii", "replace").strip()
-                holder = f" (pid {pid})" if pid.isdigit() else ""
-            except OSError:
-                pass
-            os.close(fd)
-            if exc.errno in (errno.EWOULDBLOCK, errno.EAGAIN, errno.EACCES):
-                raise StateLocked(
-                    f"another node{holder} is running on this state file (it holds {self.lock_path.name}); "
-                    "stop it first, or give this node its own --state",
-                    source=str(self.path),
-                ) from None
-            raise ConfigError(
-                f"cannot lock {self.lock_path.name} ({exc.strerror or exc})", source=str(self.path)
-            ) from None
-        try:
-            os.ftruncate(fd, 0)
-            os.pwrite(fd, f"{os.getpid()}\n".encode("ascii"), 0)
-        except OSError:
-            pass  # the pid is only for the message of a second node; a full disk may refuse it
-        self._lock_fd = fd
+            self._lock_fd = lock_beside(
+                self.path, "node", "stop it first, or give this node its own --state", what="state file"
+            )
+        except Locked as exc:
+            raise StateLocked(exc.message, source=exc.source) from None
 
     @property
     def locked(self) -> bool:

@@ -34,11 +34,13 @@ from typing import Any
 import zmq
 
 from ..clock import Clock, SystemClock
-from ..files import atomic_write_text, read_text
+from ..files import atomic_write_text, check_output, lock_beside, read_text
 from ..model import ConfigError
+from ..model.addresses import parse_address
 from ..model.advisor import LeafRank
 from ..model.genome import leaves_warning
-from ..model.reader import read_json
+from ..model.limits import MIN_PERIOD, SECONDS_LIMIT
+from ..model.reader import read_json, require_number
 from ..telemetry.codec import MAX_MESSAGE_BYTES, MAX_TIME, REASONS, DecodeError, Envelope, decode
 from ..telemetry.health import ModuleHealth
 from ..telemetry.schema import IterationRecord, format_rows, station_row
@@ -111,6 +113,18 @@ class StationConfig:
     clock_step: float = bounds.CLOCK_STEP
 
 
+def _check_periods(c: StationConfig) -> None:
+    """Every schedule of the station makes progress: its periods are at least MIN_PERIOD
+    (``infer_every`` may be 0: no inference)."""
+    for key, value, off in (
+        ("interval", c.interval, False),
+        ("stale_after", c.stale_after, False),
+        ("infer_every", c.infer_every, True),
+    ):
+        if not (off and value == 0):
+            require_number(value, key=key, source="station config", low=MIN_PERIOD, high=SECONDS_LIMIT)
+
+
 Observer = Callable[[Envelope, float], None]
 _ROWS_PER_SLICE = 100  # CSV rows formatted between two drains of the socket (a few ms)
 
@@ -172,6 +186,7 @@ class Station:
         clock: Clock | None = None,
         observer: Observer | None = None,
     ) -> None:
+        _check_periods(config)
         self.config = config
         clock = clock if clock is not None else SystemClock()
         self._clock = clock.now
@@ -214,6 +229,7 @@ class Station:
         self._keys_stamp: Any = None
         self._csv: StationCsv | None = None
         self._watcher: ConnectivityWatcher | None = None
+        self._locks: list[int] = []
         try:
             self._setup_files()
             self._sub = self._make_socket()
@@ -246,6 +262,11 @@ class Station:
             self._watcher.check()
         if c.state_path is None and c.csv_path is not None:
             c.state_path = Path(c.csv_path).with_suffix(".state.json")
+        hint = "stop it first, or give this station its own --csv and --state"
+        for key, path, what in (("csv_path", c.csv_path, "station CSV"), ("state_path", c.state_path, "state file")):
+            if path is not None:  # a special file refused, then one station per CSV and per state file
+                check_output(path, key=key)
+                self._locks.append(lock_beside(path, "station", hint, what=what))
         if c.state_path is not None:
             self._load_state(Path(c.state_path))
         if c.csv_path is not None:
@@ -253,6 +274,10 @@ class Station:
 
     def _make_socket(self) -> zmq.Socket[Any]:
         c = self.config
+        try:
+            parse_address(c.endpoint, bind=True, example="tcp://*:5556")
+        except ConfigError as exc:
+            raise ConfigError(exc.message, key="endpoint") from None
         sub = self._context.socket(zmq.SUB)
         sub.setsockopt(zmq.LINGER, 0)
         sub.setsockopt(zmq.RCVHWM, c.rcvhwm)
@@ -931,5 +956,9 @@ class Station:
             self._auth.stop()
         if self._csv is not None:
             self._csv.close()
+        for fd in self._locks:  # closing drops the lock
+            with contextlib.suppress(OSError):
+                os.close(fd)
+        self._locks.clear()
         if self._own_context:
             self._context.term()

@@ -44,13 +44,16 @@ def new_keypair(folder: str | os.PathLike[str], name: str) -> tuple[Path, Path]:
         )
     if not curve_available():
         raise ConfigError("this libzmq has no CURVE support (zmq.has('curve') is False)")
-    folder = Path(folder)
+    from ..files import check_output, make_output_folder
+
+    folder = check_output(folder, key="--dir", folder=True)
     public, secret = folder / f"{name}.key", folder / f"{name}.key_secret"
     for p in (public, secret):
-        if p.exists():
+        if os.path.lexists(p):
             raise ConfigError("exists already; refusing to overwrite a key (remove it first)", source=str(p))
+        check_output(p, key="--dir")
+    make_output_folder(folder, key="--dir")
     try:
-        folder.mkdir(parents=True, exist_ok=True)
         pub, sec = zmq.auth.create_certificates(str(folder), name)
         os.chmod(sec, 0o600)
     except OSError as exc:

@@ -24,6 +24,8 @@ from typing import Any
 import zmq
 
 from ..clock import Clock, SystemClock
+from ..model import ConfigError
+from ..model.addresses import parse_address
 from .codec import EncodeError, encode, heartbeat_envelope, iteration_envelope
 from .schema import IterationRecord
 
@@ -63,6 +65,10 @@ class ZmqPublisher:
         clock: Clock | None = None,
         linger: float = 0.5,
     ) -> None:
+        try:
+            parse_address(endpoint, example="tcp://STATION:5556")
+        except ConfigError as exc:
+            raise ConfigError(exc.message, key="endpoint") from None
         self.endpoint = endpoint
         self.dropped = 0
         self.sent = 0

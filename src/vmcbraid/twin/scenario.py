@@ -21,6 +21,7 @@ from ..model import ConfigError, Genome, RunConstants
 from ..model.errors import StructureError
 from ..model.genome import DEFAULT_WAIT_MAX, DEFAULT_WAIT_MIN, leaves_warning
 from ..model.ids import check_module_id
+from ..model.limits import MAX_SPEED, MIN_PERIOD, MIN_SPEED
 from ..model.reader import Document, Table, found, path_of, read_toml, short
 from ..model.structure import LEVELS, LeafPort
 from .environment import Environment, Lamp, Shade
@@ -213,9 +214,9 @@ def parse_scenario(text: str, source: str = "scenario", base_dir: str | os.PathL
     wiring = root.choice("wiring", WIRING_MODES, "fast")
     genome = _genome(root, base_dir)
     constants = RunConstants.from_table(root.table("constants"))
-    if constants.wait_max <= 0.0:
+    if constants.wait_max < MIN_PERIOD:
         raise root.table("constants").error(
-            "the twin needs a wait between iterations: set wait_max > 0 (seconds)", "wait_max"
+            f"the twin needs a wait between iterations: set wait_max >= {MIN_PERIOD:g} (seconds)", "wait_max"
         )
     link = _link(root.table("link"))
     sensors = _sensors(root.table("sensors"))
@@ -402,7 +403,7 @@ def _sun(t: Table, duration: float) -> Sun:
     start = _clock_hours(t, "time", "12:00")
     if "end_time" in t and "speed" in t:
         raise t.error("give either end_time (the day's course over the scenario) or speed, not both", "speed")
-    speed = t.number("speed", 1.0, low=0.0, low_open=True, high=1e6)
+    speed = t.number("speed", 1.0, low=MIN_SPEED, high=MAX_SPEED)
     if "end_time" in t:
         end = _clock_hours(t, "end_time", "12:00")
         if end <= start:
@@ -560,7 +561,7 @@ def _autogrow(t: Table) -> AutoGrow:
         stable_for=t.number("stable_for", 60.0, low=0.0, high=DURATION_LIMIT, low_open=True, unit=" s"),
         max_modules=t.integer("max_modules", 5, low=1, high=MAX_MODULES),
         max_level=t.choice("max_level", LEVELS, "L2"),
-        check_every=t.number("check_every", 1.0, low=0.0, high=DURATION_LIMIT, low_open=True, unit=" s"),
+        check_every=t.number("check_every", 1.0, low=MIN_PERIOD, high=DURATION_LIMIT, unit=" s"),
         start_after=t.number("start_after", 0.0, low=0.0, high=DURATION_LIMIT, unit=" s"),
         margin=t.number("margin", 0.01, low=0.0, high=1.0),
         max_depth=t.integer("max_depth", None, low=1, high=MAX_MODULES),

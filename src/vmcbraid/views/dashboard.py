@@ -47,6 +47,7 @@ from werkzeug.exceptions import HTTPException
 from ..model import ConfigError, Genome
 from ..model.genome import leaves_warning
 from ..telemetry.schema import IterationRecord
+from . import serving
 from .dashboard3d import layout_3d, register_3d
 from .logs import with_breaks
 from .plant import MAX_WIDTH, RESOURCE_SCALE, HistoryAdvisor, Plant, PlantNode, build_plant, history_text
@@ -739,24 +740,12 @@ def create_app(
 
 
 # --- serving -------------------------------------------------------------------------------------
-# waitress: a fixed pool of worker threads (idle connections cost no thread, they wait in its
-# event loop), a cap on open connections (beyond it new ones wait in the listen backlog),
-# idle connections closed, request sizes capped, malformed HTTP answered 400 by its parser.
-
-SERVER_THREADS = 8
-"""Worker threads answering requests (a browser's page polls once a second)."""
-
-SERVER_CONNECTIONS = 100
-"""Open connections at most; beyond, new connections wait in the kernel's listen queue."""
-
-SERVER_IDLE_TIMEOUT = 30
-"""Seconds after which a connection without a request in progress is closed."""
-
-SERVER_MAX_BODY = 32 * 1024 * 1024
-"""Largest request body (bytes): a callback carries the time-series figure back (~0.5 MB)."""
-
-SERVER_MAX_HEADER = 64 * 1024
-"""Largest request line plus headers (bytes)."""
+# waitress with the bounds of views/serving.py: a fixed pool of threads, caps on connections per
+# client address and in all (the longest-waiting one shed), header and body deadlines a trickle
+# cannot reset, bounded requests, malformed HTTP answered 400 by its parser.
+SERVER_THREADS = serving.SERVER_THREADS
+SERVER_CONNECTIONS = serving.SERVER_CONNECTIONS
+SERVER_IDLE_TIMEOUT = serving.IDLE_TIMEOUT
 
 _http_log = logging.getLogger("vmcbraid.dashboard")
 
@@ -824,20 +813,8 @@ def _make_server(
     if type(port) is not int or not 0 <= port <= 65535:
         raise ConfigError(f"expected a TCP port 0..65535, found {port!r}", key="port")
     try:
-        return waitress.create_server(
-            app.server,
-            host=host,
-            port=port,
-            threads=threads,
-            connection_limit=connections,
-            channel_timeout=idle_timeout,
-            cleanup_interval=max(1, min(10, idle_timeout)),
-            max_request_body_size=SERVER_MAX_BODY,
-            max_request_header_size=SERVER_MAX_HEADER,
-            asyncore_use_poll=True,
-            expose_tracebacks=False,
-            ident="vmcbraid",
-            clear_untrusted_proxy_headers=True,
+        return serving.make_server(
+            app.server, host, port, threads=threads, connections=connections, idle_timeout=idle_timeout
         )
     except (OSError, ValueError, OverflowError) as exc:
         why = exc.strerror if isinstance(exc, OSError) and exc.strerror else str(exc)

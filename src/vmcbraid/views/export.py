@@ -129,11 +129,12 @@ def export_scene(scene: Scene, path: str | os.PathLike[str], environment: bool =
         What was written: ``path``, ``format``, ``modules``, ``objects``, ``vertices``,
         ``faces`` (meshes) or ``nodes``, ``edges`` (graphs), ``bounds`` (metres, z up).
     """
-    p = Path(path)
+    from ..files import check_output, write_output
+
+    p = check_output(path, key="-o")
     data, info = export_bytes(scene, p.suffix.lower(), environment)
-    p.parent.mkdir(parents=True, exist_ok=True)
-    p.write_bytes(data)
-    return {"path": str(p), **info}
+    write_output(p, data, key="-o")
+    return {"path": str(Path(path)), **info}
 
 
 def export_bytes(scene: Scene, suffix: str, environment: bool = False) -> tuple[bytes, dict[str, Any]]:

@@ -651,16 +651,18 @@ def save_figure(fig: Figure, path: str | os.PathLike[str], style: FigureStyle | 
         ConfigError: the suffix is not one of .png, .svg, .pdf, or the file (or its folder)
             cannot be written.
     """
+    import io
+
+    from ..files import check_output, write_output
+
     p = Path(path)
+    check_output(path, key="-o")  # before anything: a FIFO, a device, a folder, a dangling link
     fmt = p.suffix.lower().lstrip(".")
     if fmt not in FORMATS:
         raise ConfigError(f"unknown figure format {p.suffix!r}; use .png, .svg or .pdf", source=str(p))
     style = style or FigureStyle()
-    try:
-        if str(p.parent):
-            p.parent.mkdir(parents=True, exist_ok=True)
-        with style.context():
-            fig.savefig(p, format=fmt, dpi=style.dpi)
-    except OSError as exc:
-        raise ConfigError(f"cannot write the figure: {exc.strerror or exc}", source=str(p)) from None
+    buf = io.BytesIO()
+    with style.context():
+        fig.savefig(buf, format=fmt, dpi=style.dpi)
+    write_output(p, buf.getvalue(), key="-o")
     return p

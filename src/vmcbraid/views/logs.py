@@ -26,12 +26,13 @@ import json
 import math
 import os
 from collections.abc import Iterable, Sequence
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, field
 from typing import Any
 
 from ..files import MAX_LOG_BYTES, atomic_write_text, read_text
-from ..model.errors import ConfigError
+from ..model.errors import ConfigError, StructureError
 from ..model.reader import read_json_lines, short
+from ..model.structure import MAX_PARENTS, LeafPort, Structure
 from ..telemetry.health import ModuleStatus
 from ..telemetry.schema import (
     OPTIONAL_PREFIXES,
@@ -81,11 +82,15 @@ class Log:
         path: the file.
         kind: ``"station"``, ``"module"`` or ``"recording"``.
         entries: its rows.
+        warnings: what was left out when it was read: a link of the ``parents`` column that
+            would make an impossible structure (:func:`check_parents`), one line each, at most
+            :data:`MAX_LOG_WARNINGS` and then a count.
     """
 
     path: str
     kind: str
     entries: list[LogEntry]
+    warnings: list[str] = field(default_factory=list)
 
     @property
     def start_time(self) -> float:
@@ -141,9 +146,82 @@ def read_log(path: str | os.PathLike[str]) -> Log:
     """
     source = str(path)
     text = read_text(path, MAX_LOG_BYTES)
-    if text.lstrip().startswith("{"):
-        return _read_recording(text, source)
-    return _read_csv(text, source)
+    log = _read_recording(text, source) if text.lstrip().startswith("{") else _read_csv(text, source)
+    check_parents(log)
+    return log
+
+
+MAX_LOG_WARNINGS = 20
+"""Warnings kept per log; the rest are counted in one more line."""
+
+
+def check_parents(log: Log) -> None:
+    """Check the ``parents`` of every row as a connectivity file's are checked
+    (:meth:`vmcbraid.model.Structure.attach`, in file order, each module's latest row standing):
+
+    * a leaf port that is no leaf port, a fourth parent, a module on itself or on the same
+      leaf twice in one row are errors (a station never writes them): one
+      :class:`ConfigError` at the row's line, column ``parents``;
+    * a parent module that is no module of the log, a leaf that another module holds at that
+      moment, or a link that would close a cycle (a log edited, or telemetry forged) are left
+      out of the row's parents, with one warning naming the file and line (:attr:`Log.warnings`):
+      the structure drawn from the log is always one that can be braided.
+    """
+    if log.kind == "module" or all(e.parents is None for e in log.entries):
+        return
+    st = Structure()
+    for m in log.modules:
+        st.add_module(m)
+    held: dict[str, tuple[str, ...]] = {}  # module -> its parents as last written, when all were kept
+    dropped = 0
+    for e in log.entries:
+        if e.parents is None:
+            continue
+        module = e.record.module
+        written = tuple(e.parents)
+        if held.get(module) == written:  # the same as the module's last row: nothing to check again
+            continue
+        ports = _row_ports(log.path, e, written)
+        for old in list(st.module(module).parents):
+            st.detach(module, old)
+        kept: list[str] = []
+        for port in ports:
+            try:
+                st.attach(module, port)
+            except StructureError as exc:
+                dropped += 1
+                if len(log.warnings) < MAX_LOG_WARNINGS:
+                    log.warnings.append(f"{log.path}:{e.line}: parents: {exc.message}; that link is left out")
+                continue
+            kept.append(str(port))
+        if len(kept) == len(ports):
+            held[module] = written
+        else:
+            held.pop(module, None)
+        e.parents = kept
+    if dropped > MAX_LOG_WARNINGS:
+        log.warnings.append(f"{log.path}: parents: {dropped - MAX_LOG_WARNINGS} more links left out")
+
+
+def _row_ports(source: str, e: LogEntry, written: tuple[str, ...]) -> list[LeafPort]:
+    def fail(message: str) -> ConfigError:
+        return ConfigError(f"bad row: column 'parents': {message}", source=source, line=e.line)
+
+    module = e.record.module
+    if len(written) > MAX_PARENTS:
+        raise fail(f"{len(written)} parents; a module has at most {MAX_PARENTS} parent ports")
+    ports = []
+    for text in written:
+        try:
+            port = LeafPort.parse(text)
+        except StructureError as exc:
+            raise fail(exc.message) from None
+        if port.module == module:
+            raise fail(f"{module} is plugged into its own leaf '{port}'")
+        if port in ports:
+            raise fail(f"leaf port '{port}' is listed twice")
+        ports.append(port)
+    return ports
 
 
 def _read_csv(text: str, source: str) -> Log:

@@ -66,22 +66,30 @@ class RecordedStation:
         self._anchor_wall = self._clock()
         self._anchor_time = self.start_time
         self._paused = False
+        self.warnings: list[str] = []  # what reading the logs left out (Log.warnings)
 
     @classmethod
     def from_file(cls, path: str | os.PathLike[str], **kwargs: object) -> RecordedStation:
         """Replay a station CSV, module CSV or recording file (see :func:`read_log`)."""
         log = read_log(path)
-        return cls(log.entries, **kwargs)  # type: ignore[arg-type]
+        station = cls(log.entries, **kwargs)  # type: ignore[arg-type]
+        station.warnings = list(log.warnings)
+        return station
 
     @classmethod
     def from_files(cls, paths: Sequence[str | os.PathLike[str]], **kwargs: object) -> RecordedStation:
         """Replay several files together (e.g. one module CSV per module)."""
         entries: list[LogEntry] = []
+        warnings: list[str] = []
         for p in paths:
-            entries.extend(read_log(p).entries)
+            log = read_log(p)
+            entries.extend(log.entries)
+            warnings += log.warnings
         if not entries:
             raise ConfigError("nothing to replay", source=", ".join(map(str, paths)))
-        return cls(entries, **kwargs)  # type: ignore[arg-type]
+        station = cls(entries, **kwargs)  # type: ignore[arg-type]
+        station.warnings = warnings
+        return station
 
     def _default_stale_after(self) -> float:
         steps = []

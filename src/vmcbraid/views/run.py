@@ -46,6 +46,7 @@ class Run:
     world: WorldLog | None
 
     def __post_init__(self) -> None:
+        self.warnings: list[str] = []  # what reading left out (Log.warnings)
         if not self.entries:
             raise ConfigError("no records in the run", source=self.source)
         self._by: dict[str, list[LogEntry]] = {}
@@ -164,12 +165,17 @@ def load_run(path: str | os.PathLike[str], world: str | os.PathLike[str] | None 
     p = Path(path)
     files = run_files(p)
     entries: list[LogEntry] = []
+    warnings: list[str] = []
     for f in files:
-        entries.extend(read_log(f).entries)
+        log = read_log(f)
+        entries.extend(log.entries)
+        warnings += log.warnings
     found = (p if p.is_dir() else p.parent) / WORLD_FILE
     wl = None
     if world is not None:
         wl = WorldLog.load(world)
     elif found.is_file():
         wl = WorldLog.load(found)
-    return Run(str(p), entries, wl)
+    run = Run(str(p), entries, wl)
+    run.warnings = warnings
+    return run
