@@ -590,15 +590,14 @@ def write_report(res: FitResult, folder: str | Path) -> list[Path]:
     """``report.json``, ``report.md`` and ``traces.png`` (when re-enacted) in ``folder``."""
     import json
 
-    from ..files import atomic_write_text
+    from ..files import make_output_folder, write_output
 
-    d = Path(folder)
-    d.mkdir(parents=True, exist_ok=True)
+    d = make_output_folder(folder, key="--report")
     out = [d / "report.json", d / "report.md"]
-    atomic_write_text(out[0], json.dumps(report_json(res), indent=2) + "\n")
-    atomic_write_text(out[1], report_text(res))
+    write_output(out[0], json.dumps(report_json(res), indent=2) + "\n", key="--report")
+    write_output(out[1], report_text(res), key="--report")
     if res.runs:
-        from ..views.figures import save_figure
+        from ..views.figures import FigureStyle, save_figure
 
-        out.append(save_figure(traces_figure(res), d / "traces.png"))
+        out.append(save_figure(traces_figure(res), d / "traces.png", FigureStyle(dpi=150.0)))
     return out

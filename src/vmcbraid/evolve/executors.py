@@ -1,8 +1,12 @@
 """Where evaluations run: in this process, in a pool of processes, or on a Dask cluster.
 
-Every executor maps :func:`~vmcbraid.evolve.problem.evaluate` over a generation's genomes
-and returns the results in the order asked, so the search sees the same numbers whichever
-executor ran them.
+Every executor evaluates a :class:`~vmcbraid.evolve.problem.Batch` (a generation's genomes,
+each in the same rooms) and returns the results in the order asked, so the search sees the
+same numbers whichever executor ran them. A pool or a cluster does not get one task per
+genome: the batch is cut into about ``chunks_per_worker`` tasks per worker, each a batch of
+its own that one call of :func:`~vmcbraid.evolve.problem.evaluate_batch` grows, so sending a
+task and its results costs little beside the growths it carries (the problem itself is sent
+once per worker).
 
 * :class:`SerialExecutor` — in this process (``--workers 1``).
 * :class:`PoolExecutor` — a pool of worker processes on this machine (``--workers N``, the
@@ -24,28 +28,45 @@ import struct
 import sys
 import threading
 import time
-from collections.abc import Sequence
+from collections.abc import Callable
 from concurrent.futures import FIRST_COMPLETED, CancelledError, Future, ProcessPoolExecutor, wait
 from concurrent.futures.process import BrokenProcessPool
 from typing import Any, Protocol
 
 from ..model import ConfigError
 from ..model.addresses import Address, parse_address
-from .problem import FAILED, Evaluation, Problem, evaluate
-
-Task = tuple[dict[str, float], int]
-"""One evaluation: the searched parameters' values and the generation."""
+from .problem import FAILED, Batch, Evaluation, evaluate_batch
 
 MAX_DEATHS = 3
+CHUNKS_PER_WORKER = 2
+"""Tasks per worker a batch is cut into: more balance the workers' loads at the end of a
+batch, fewer cost less to send."""
 
 
 class Executor(Protocol):
+    """Where batches of evaluations run."""
+
     description: str
     workers: int
 
-    def map(self, tasks: Sequence[Task]) -> list[Evaluation]: ...
+    def map(self, batch: Batch) -> list[Evaluation]:
+        """Every genome of ``batch`` in its rooms, in order."""
+        ...
 
-    def close(self) -> None: ...
+    def close(self) -> None:
+        """Stop the workers (a Dask cluster that was handed in stays)."""
+        ...
+
+
+def _failed_all(batch: Batch, error: str) -> list[Evaluation]:
+    return [Evaluation(FAILED, error=error) for _ in batch.genomes]
+
+
+Work = Callable[[Any, Any], list[Any]]
+"""What a worker runs per task: ``work(problem, part) -> results`` (default
+:func:`~vmcbraid.evolve.problem.evaluate_batch`). A part is what ``batch.split(n)`` gives."""
+Failed = Callable[[Any, str], list[Any]]
+"""The results of a part whose worker kept dying: ``failed(part, reason)``."""
 
 
 def available_cores() -> int:
@@ -59,31 +80,33 @@ def available_cores() -> int:
 class SerialExecutor:
     """Evaluations one after the other in this process."""
 
-    def __init__(self, problem: Problem) -> None:
+    def __init__(self, problem: Any, work: Work = evaluate_batch) -> None:
         self.problem = problem
+        self.work = work
         self.workers = 1
         self.description = "this process"
 
-    def map(self, tasks: Sequence[Task]) -> list[Evaluation]:
-        return [evaluate(self.problem, v, g) for v, g in tasks]
+    def map(self, batch: Any) -> list[Any]:
+        return self.work(self.problem, batch)
 
     def close(self) -> None:
         return None
 
 
-_PROBLEM: Problem | None = None
+_PROBLEM: Any = None
+_WORK: Work = evaluate_batch
 
 
-def _init_worker(problem: Problem) -> None:
-    global _PROBLEM
-    _PROBLEM = problem
+def _init_worker(problem: Any, work: Work = evaluate_batch) -> None:
+    global _PROBLEM, _WORK
+    _PROBLEM, _WORK = problem, work
     # Ctrl-C reaches the whole process group: the main process decides what to do
     signal.signal(signal.SIGINT, signal.SIG_IGN)
 
 
-def _evaluate_in_worker(task: Task) -> Evaluation:
+def _evaluate_in_worker(batch: Any) -> list[Any]:
     assert _PROBLEM is not None
-    return evaluate(_PROBLEM, task[0], task[1])
+    return _WORK(_PROBLEM, batch)
 
 
 class PoolExecutor:
@@ -94,9 +117,18 @@ class PoolExecutor:
         restarts: how often the pool was started again after a worker died.
     """
 
-    def __init__(self, problem: Problem, workers: int) -> None:
+    def __init__(
+        self,
+        problem: Any,
+        workers: int,
+        chunks_per_worker: int = CHUNKS_PER_WORKER,
+        work: Work = evaluate_batch,
+        failed: Failed = _failed_all,
+    ) -> None:
         self.problem = problem
         self.workers = workers
+        self.chunks_per_worker = chunks_per_worker
+        self.work, self.failed = work, failed
         self.description = f"{workers} worker processes"
         self.restarts = 0
         self._ctx = multiprocessing.get_context(
@@ -107,7 +139,7 @@ class PoolExecutor:
     def _start(self) -> ProcessPoolExecutor:
         if self._pool is None:
             self._pool = ProcessPoolExecutor(
-                self.workers, mp_context=self._ctx, initializer=_init_worker, initargs=(self.problem,)
+                self.workers, mp_context=self._ctx, initializer=_init_worker, initargs=(self.problem, self.work)
             )
         return self._pool
 
@@ -116,14 +148,15 @@ class PoolExecutor:
         procs = getattr(self._pool, "_processes", None) or {}
         return sorted(procs)
 
-    def map(self, tasks: Sequence[Task]) -> list[Evaluation]:
-        results: dict[int, Evaluation] = {}
+    def map(self, batch: Any) -> list[Any]:
+        tasks = batch.split(self.workers * self.chunks_per_worker)
+        results: dict[int, list[Any]] = {}
         deaths = dict.fromkeys(range(len(tasks)), 0)
         while len(results) < len(tasks):
             todo = [i for i in range(len(tasks)) if i not in results]
             try:
                 pool = self._start()
-                futures: dict[Future[Evaluation], int] = {pool.submit(_evaluate_in_worker, tasks[i]): i for i in todo}
+                futures: dict[Future[list[Any]], int] = {pool.submit(_evaluate_in_worker, tasks[i]): i for i in todo}
                 pending = set(futures)
                 while pending:
                     done, pending = wait(pending, return_when=FIRST_COMPLETED)
@@ -135,8 +168,8 @@ class PoolExecutor:
                     if i not in results:
                         deaths[i] += 1
                         if deaths[i] >= MAX_DEATHS:
-                            results[i] = Evaluation(FAILED, error=f"the evaluation's worker died {MAX_DEATHS} times")
-        return [results[i] for i in range(len(tasks))]
+                            results[i] = self.failed(tasks[i], f"the evaluation's worker died {MAX_DEATHS} times")
+        return [e for i in range(len(tasks)) for e in results[i]]
 
     def _restart(self) -> None:
         self.restarts += 1
@@ -150,8 +183,8 @@ class PoolExecutor:
             self._pool = None
 
 
-def _evaluate_on_dask(problem: Problem, values: dict[str, float], generation: int) -> Evaluation:
-    return evaluate(problem, values, generation)
+def _evaluate_on_dask(problem: Any, batch: Any, work: Work = evaluate_batch) -> list[Any]:
+    return work(problem, batch)
 
 
 SCHEDULER_TIMEOUT = 10.0
@@ -311,16 +344,21 @@ class DaskExecutor:
 
     def __init__(
         self,
-        problem: Problem,
+        problem: Any,
         address: Any,
         timeout: float = SCHEDULER_TIMEOUT,
         progress_timeout: float = PROGRESS_TIMEOUT,
+        chunks_per_worker: int = CHUNKS_PER_WORKER,
+        work: Work = evaluate_batch,
+        failed: Failed = _failed_all,
     ) -> None:
         # Dask (the evolve extra) only with a cluster
         from distributed import Client
 
         self.problem = problem
         self.progress_timeout = progress_timeout
+        self.chunks_per_worker = chunks_per_worker
+        self.work, self.failed = work, failed
         self._own = not isinstance(address, Client)
         if self._own:
             addr = _scheduler_address(address)
@@ -346,12 +384,13 @@ class DaskExecutor:
     def _where(self) -> str:
         return f"the Dask scheduler at {self.address}"
 
-    def map(self, tasks: Sequence[Task]) -> list[Evaluation]:
+    def map(self, batch: Any) -> list[Any]:
         # Dask (the evolve extra) only with a cluster
         from distributed import KilledWorker
         from distributed import wait as dask_wait
 
-        futures = [self.client.submit(_evaluate_on_dask, self._problem, v, g, pure=False) for v, g in tasks]
+        tasks = batch.split(self.workers * self.chunks_per_worker)
+        futures = [self.client.submit(_evaluate_on_dask, self._problem, t, self.work, pure=False) for t in tasks]
         pending = set(futures)
         try:
             while pending:
@@ -364,14 +403,12 @@ class DaskExecutor:
                         "again to resume",
                         key="--scheduler",
                     ) from None
-            out = []
-            for f in futures:
+            out: list[Any] = []
+            for t, f in zip(tasks, futures):
                 try:
-                    out.append(f.result(timeout=self.progress_timeout))
+                    out.extend(f.result(timeout=self.progress_timeout))
                 except KilledWorker as exc:
-                    out.append(
-                        Evaluation(FAILED, error=f"Dask gave up on the evaluation: its workers kept dying ({exc})")
-                    )
+                    out.extend(self.failed(t, f"Dask gave up on the evaluation: its workers kept dying ({exc})"))
             return out
         except (OSError, TimeoutError, CancelledError) as exc:
             # the scheduler's connection lost (CommClosedError is an OSError), or every worker

@@ -11,6 +11,7 @@ writes, into its folder:
   continues exactly as an uninterrupted one would, and nothing is unpickled;
 * ``history.csv`` — one row per generation;
 * ``evaluations.csv`` — one row per evaluation (generation 0: the start genome);
+* ``rooms.csv`` — the training rooms of every generation (label and seed);
 * ``best-genome.toml`` — the best genome so far (``format = "vmcbraid.genome"``);
 * ``summary.json`` — the run's summary (also what ``--json`` prints).
 
@@ -42,7 +43,7 @@ from ..model.reader import Table, check_number, read_json
 from .checkpoint import check_replay, points_digest, read_checkpoint, write_checkpoint
 from .config import MAX_GENERATIONS, MAX_PATH, EvolveConfig
 from .executors import Executor
-from .problem import FAILED, Evaluation
+from .problem import FAILED, Batch, Evaluation, Problem, Room, aggregate, spread
 
 CHECKPOINT_KIND = "cma-es"
 """The ``kind`` of ``vmcbraid evolve run``'s checkpoints."""
@@ -85,6 +86,8 @@ class RunState:
     best_ports: list[str] = field(default_factory=list)
     start: Evaluation | None = None
     stop_reason: str | None = None
+    rooms: list[dict[str, Any]] = field(default_factory=list)
+    report: dict[str, Any] | None = None
 
 
 class Stopper:
@@ -162,11 +165,13 @@ def load_state(out: Path, cfg: EvolveConfig) -> RunState | None:
         return None
     root.only({"format", "version", "kind", "fingerprint", "start", "generations"})
     state = _new_state(cfg)
+    problem = Problem.from_config(cfg)
     _apply_start(cfg, state, _saved_evaluation(root.table("start", required=True), cfg))
+    _note_rooms(state, 0, problem.training_rooms(0))
     for g in root.tables("generations", high=MAX_GENERATIONS):
         if state.es.stop():
             raise g.error("CMA-ES, replayed from the config, stops before this generation; the checkpoint was changed")
-        _generation(cfg, state, lambda X, values, g=g: _replayed(cfg, g, X))
+        _generation(cfg, problem, state, lambda X, values, g=g: _replayed(cfg, g, X, len(values)))
     return state
 
 
@@ -191,7 +196,7 @@ def recorded_config(out: Path) -> str:
 
 def _saved_evaluation(t: Table, cfg: EvolveConfig) -> Evaluation:
     """An evaluation as the checkpoint saved it (``start``, a generation's ``best``)."""
-    t.only({"fitness", "objectives", "ports", "error", "index"})
+    t.only({"fitness", "objectives", "ports", "error", "index", "search"})
     fitness = _saved_fitness(t, "fitness", t.get("fitness"))
     error = t.text("error", max_len=MAX_SAVED_TEXT) if t.get("error") is not None else None
     if (fitness == FAILED) != (error is not None):
@@ -203,7 +208,8 @@ def _saved_evaluation(t: Table, cfg: EvolveConfig) -> Evaluation:
     ports = t.strings("ports", [], max_items=cfg.budget, what="leaf ports")
     if any(len(p) > 200 for p in ports):
         raise t.error("expected leaf ports of at most 200 characters", "ports")
-    return Evaluation(fitness, objectives, [], error, ports)
+    search = _saved_fitness(t, "search", t.get("search", t.get("fitness")))
+    return Evaluation(fitness, objectives, [], error, ports, search)
 
 
 def _saved_fitness(t: Table, key: str, v: Any) -> float:
@@ -212,15 +218,13 @@ def _saved_fitness(t: Table, key: str, v: Any) -> float:
     return check_number(v, fail=lambda m: t.error(f"{m} (or null: a failed evaluation)", key))
 
 
-def _replayed(cfg: EvolveConfig, g: Table, X: Sequence[Sequence[float]]) -> list[Evaluation]:
-    """The results a replayed generation was told, once it is checked to ask the saved points."""
-    g.only({"asked", "fitness", "errors", "best"})
+def _replayed(cfg: EvolveConfig, g: Table, X: Sequence[Sequence[float]], asked: int) -> list[Evaluation]:
+    """The results a replayed generation was told, once it is checked to ask the saved points:
+    the candidates', then (``asked`` > the population) the best so far judged again."""
+    g.only({"asked", "fitness", "search", "errors", "best", "again"})
     check_replay(g, X)
-    fits = g.get("fitness")
-    if not isinstance(fits, list) or len(fits) != len(X):
-        shown = f"{len(fits)} values" if isinstance(fits, list) else type(fits).__name__
-        raise g.error(f"expected a list of {len(X)} fitness values (the population), found {shown}", "fitness")
-    values = [_saved_fitness(g, f"fitness[{i}]", v) for i, v in enumerate(fits)]
+    values = _saved_list(g, "fitness", len(X))
+    search = _saved_list(g, "search", len(X)) if "search" in g else values
     errs = g.table("errors")
     errors: dict[int, str] = {}
     for k in errs:
@@ -233,20 +237,43 @@ def _replayed(cfg: EvolveConfig, g: Table, X: Sequence[Sequence[float]]) -> list
     bt = g.table("best", required=True)
     best = _saved_evaluation(bt, cfg)
     index = bt.integer("index", low=0, high=len(X) - 1)
-    if index != _best_index(values):
-        raise bt.error(f"expected the generation's best evaluation, {_best_index(values)}", "index")
+    if index != _best_index(values, search):
+        raise bt.error(f"expected the generation's best evaluation, {_best_index(values, search)}", "index")
     if best.fitness != values[index] or best.error != errors.get(index):
         raise bt.error(f"expected the fitness and error of evaluation {index}", "fitness")
-    return [best if i == index else Evaluation(f, error=errors.get(i)) for i, f in enumerate(values)]
+    out = [
+        best if i == index else Evaluation(f, error=errors.get(i), search=s)
+        for i, (f, s) in enumerate(zip(values, search))
+    ]
+    if asked > len(X):
+        out.append(_saved_evaluation(g.table("again", required=True), cfg))
+    elif "again" in g:
+        raise g.error("this generation had no best so far to judge again", "again")
+    return out
 
 
-def _best_index(fits: Sequence[float]) -> int:
-    """The generation's best: the highest fitness, the first of equals; failed ones last."""
-    return min(range(len(fits)), key=lambda i: (-fits[i] if math.isfinite(fits[i]) else math.inf, i))
+def _saved_list(g: Table, key: str, n: int) -> list[float]:
+    v = g.get(key)
+    if not isinstance(v, list) or len(v) != n:
+        shown = f"{len(v)} values" if isinstance(v, list) else type(v).__name__
+        raise g.error(f"expected a list of {n} fitness values (the population), found {shown}", key)
+    return [_saved_fitness(g, f"{key}[{i}]", x) for i, x in enumerate(v)]
+
+
+def _best_index(fits: Sequence[float], search: Sequence[float] | None = None) -> int:
+    """The generation's best: the highest fitness, then the highest shaped fitness, the first
+    of equals; failed ones last."""
+    sv = search if search is not None else fits
+    return min(
+        range(len(fits)),
+        key=lambda i: (-fits[i] if math.isfinite(fits[i]) else math.inf, -sv[i] if math.isfinite(sv[i]) else 0.0, i),
+    )
 
 
 def _saved(r: Evaluation, index: int | None = None) -> dict[str, Any]:
     out: dict[str, Any] = {"fitness": _num(r.fitness), "objectives": r.objectives, "ports": r.ports, "error": r.error}
+    if r.search != r.fitness and math.isfinite(r.search):
+        out["search"] = r.search
     if index is not None:
         out["index"] = index
     return out
@@ -287,6 +314,24 @@ def _record(state: RunState, generation: int, index: int, values: dict[str, floa
             **values,
         }
     )
+
+
+ROOM_COLUMNS = ["generation", "room", "seed"]
+
+
+def rooms_csv(state: RunState) -> str:
+    """Every training room the search judged genomes in: generation, the room's label and seed
+    (empty: the scenario's own room, or a variant drawn once from the run's stream)."""
+    buf = io.StringIO()
+    w = csv.DictWriter(buf, ROOM_COLUMNS, lineterminator="\n")
+    w.writeheader()
+    for row in state.rooms:
+        w.writerow({k: ("" if row[k] is None else row[k]) for k in ROOM_COLUMNS})
+    return buf.getvalue()
+
+
+def _note_rooms(state: RunState, generation: int, rooms: tuple[Room, ...]) -> None:
+    state.rooms.extend({"generation": generation, "room": r.label, "seed": r.seed} for r in rooms)
 
 
 def best_genome(cfg: EvolveConfig, state: RunState) -> Genome:
@@ -333,8 +378,28 @@ def summary(cfg: EvolveConfig, state: RunState, out: Path, extra: dict[str, Any]
             "ports": start.ports,
             "error": start.error,
         },
+        "rooms": {
+            "training": _training_words(cfg),
+            "aggregate": cfg.rooms.aggregate,
+            "cvar": cfg.rooms.cvar if cfg.rooms.aggregate == "cvar" else None,
+            "heldout": cfg.rooms.heldout,
+        },
+        "shaping": None if cfg.shaping is None else {"term": cfg.shaping, "weight": cfg.shaping_weight},
+        "report": state.report,
         **(extra or {}),
     }
+
+
+def _training_words(cfg: EvolveConfig) -> str:
+    d = cfg.rooms
+    own = "the scenario's own room" + (" and " if d.count else "") if d.own else ""
+    if not d.count:
+        return own
+    return own + (
+        f"{d.count} rooms drawn once for the run"
+        if d.draw == "once"
+        else f"{d.count} rooms drawn afresh each generation"
+    )
 
 
 def _num(x: float) -> float | None:
@@ -346,6 +411,7 @@ def _save(cfg: EvolveConfig, state: RunState, out: Path, extra: dict[str, Any] |
 
     atomic_write_text(out / "history.csv", history_csv(state))
     atomic_write_text(out / "evaluations.csv", evaluations_csv(cfg, state))
+    atomic_write_text(out / "rooms.csv", rooms_csv(state))
     best = best_genome(cfg, state)
     note = (
         (
@@ -420,11 +486,14 @@ def run_search(
             "evaluations_per_second": (n / dt) if dt > 0 and n else None,
         }
 
+    problem = Problem.from_config(cfg)
     interrupted = False
     try:
         with Stopper() as stopper:
             if state.start is None:
-                _apply_start(cfg, state, executor.map([(_searched(cfg, cfg.start.to_dict()), 0)])[0])
+                rooms = problem.training_rooms(0)
+                _apply_start(cfg, state, executor.map(Batch((_searched(cfg, cfg.start.to_dict()),), rooms, 0))[0])
+                _note_rooms(state, 0, rooms)
                 _save(cfg, state, out, extra())
             state.stop_reason = None
             while state.generation < cfg.generations:
@@ -435,7 +504,13 @@ def run_search(
                     interrupted = True
                     break
                 gen = state.generation + 1
-                _generation(cfg, state, lambda X, values, gen=gen: executor.map([(v, gen) for v in values]))
+                rooms = problem.training_rooms(gen)
+                _generation(
+                    cfg,
+                    problem,
+                    state,
+                    lambda X, values, gen=gen, rooms=rooms: executor.map(Batch(tuple(values), rooms, gen)),
+                )
                 _save(cfg, state, out, extra())
                 if bar is not None:
                     bar.update(1)
@@ -451,6 +526,8 @@ def run_search(
         state.stop_reason = "interrupted"
     elif state.stop_reason is None:
         state.stop_reason = "generations"
+    if not interrupted:
+        state.report = report(cfg, problem, state, executor)
     info = summary(cfg, state, out, extra())
     _save(cfg, state, out, extra())
     return state, info
@@ -474,39 +551,57 @@ def _apply_start(cfg: EvolveConfig, state: RunState, start: Evaluation) -> None:
 
 
 Results = Callable[[Sequence[Sequence[float]], list[dict[str, float]]], list[Evaluation]]
-"""A generation's evaluations, from its asked points (unit coordinates) and their genome values."""
+"""A generation's evaluations, from its asked points (unit coordinates) and the genome values
+to evaluate (the candidates', then possibly the best so far's)."""
 
 
-def _generation(cfg: EvolveConfig, state: RunState, results_for: Results) -> None:
+def _generation(cfg: EvolveConfig, problem: Problem, state: RunState, results_for: Results) -> None:
     """One generation: ask, evaluate (``results_for``: the executor, or a replayed
-    checkpoint), tell, and keep the books."""
+    checkpoint), tell the search's fitness (shaped, when configured), and keep the books.
+    When the rooms are drawn afresh, the best so far is judged again in this generation's
+    rooms beside the candidates (not told to CMA-ES; ``index`` -1 in evaluations.csv), so that
+    the best is chosen on the same rooms."""
     np.random.set_state(state.numpy_random)
     es = state.es
     X = es.ask()
     state.numpy_random = np.random.get_state()
     gen = state.generation + 1
     values = [from_unit(cfg, x) for x in X]
-    results = results_for(X, values)
-    losses = [-r.fitness if math.isfinite(r.fitness) else FAILED_LOSS for r in results]
+    again = state.best_values if cfg.rooms.draw == "generation" else None
+    everything = results_for(X, values + ([again] if again is not None else []))
+    results = everything[: len(values)]
+    incumbent = everything[len(values)] if again is not None else None
+    losses = [-r.search if math.isfinite(r.search) else FAILED_LOSS for r in results]
     np.random.set_state(state.numpy_random)
     es.tell(X, losses)
     state.numpy_random = np.random.get_state()
+    _note_rooms(state, gen, problem.training_rooms(gen))
     for i, (v, r) in enumerate(zip(values, results)):
         _record(state, gen, i, v, r)
+    if incumbent is not None and again is not None:
+        _record(state, gen, -1, again, incumbent)
     fits = [r.fitness for r in results]
-    ib = _best_index(fits)
-    state.journal.append(
-        {
-            "asked": points_digest(X),
-            "fitness": [_num(f) for f in fits],
-            "errors": {str(i): r.error for i, r in enumerate(results) if r.error is not None},
-            "best": _saved(results[ib], ib),
-        }
-    )
+    search = [r.search for r in results]
+    ib = _best_index(fits, search)
+    entry: dict[str, Any] = {
+        "asked": points_digest(X),
+        "fitness": [_num(f) for f in fits],
+        "errors": {str(i): r.error for i, r in enumerate(results) if r.error is not None},
+        "best": _saved(results[ib], ib),
+    }
+    if search != fits:
+        entry["search"] = [_num(f) for f in search]
+    if incumbent is not None:
+        entry["again"] = _saved(incumbent)
+    state.journal.append(entry)
     state.generation = gen
-    state.evaluations += len(results)
-    n_failed = sum(r.failed for r in results)
+    state.evaluations += len(everything)
+    n_failed = sum(r.failed for r in everything)
     state.failed += n_failed
+    if incumbent is not None:  # the best so far, in this generation's rooms
+        state.best_fitness = incumbent.fitness
+        state.best_objectives = incumbent.objectives
+        state.best_ports = incumbent.ports
     if math.isfinite(fits[ib]) and fits[ib] > state.best_fitness:
         state.best_fitness = fits[ib]
         state.best_values = values[ib]
@@ -527,6 +622,38 @@ def _generation(cfg: EvolveConfig, state: RunState, results_for: Results) -> Non
             **genome,
         }
     )
+
+
+def report(cfg: EvolveConfig, problem: Problem, state: RunState, executor: Executor) -> dict[str, Any]:
+    """The test-set report: the best genome, the paper's (and the start genome when it is
+    another) in the training rooms (those of the last generation) and in the held-out rooms,
+    each with its aggregate, its spread over the rooms and each objective's spread."""
+    genomes: dict[str, dict[str, float]] = {"paper": Genome.PAPER.to_dict()}
+    if cfg.start != Genome.PAPER:
+        genomes[f"start ({cfg.start_name})"] = cfg.start.to_dict()
+    genomes["best"] = best_genome(cfg, state).to_dict()
+    sets = {"training": problem.training_rooms(state.generation), "heldout": problem.heldout_rooms()}
+    out: dict[str, Any] = {"genomes": list(genomes), "rooms": {}}
+    for which, rooms in sets.items():
+        out["rooms"][which] = [r.to_json() for r in rooms]
+        if not rooms:
+            out[which] = None
+            continue
+        res = executor.map(Batch(tuple(genomes.values()), rooms, state.generation))
+        out[which] = {name: _judged(cfg, r) for name, r in zip(genomes, res)}
+    return out
+
+
+def _judged(cfg: EvolveConfig, r: Evaluation) -> dict[str, Any]:
+    if r.failed:
+        return {"fitness": None, "error": r.error}
+    return {
+        "fitness": _num(aggregate(r.per_room, cfg.rooms.aggregate, cfg.rooms.cvar)),
+        "per_room": r.per_room,
+        "spread": spread(r.per_room),
+        "objectives": {n: spread(v) for n, v in r.values.items() if n in cfg.weights},
+        "objectives_per_room": {n: v for n, v in r.values.items() if n in cfg.weights},
+    }
 
 
 def _median(xs: list[float]) -> float:
