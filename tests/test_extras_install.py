@@ -18,7 +18,7 @@ from pathlib import Path
 
 import pytest
 
-from conftest import ROOT
+from conftest import ROOT, free_port
 
 pytestmark = [pytest.mark.slow]
 
@@ -174,7 +174,9 @@ def test_the_station_extra_listens_replays_plots_and_exports(wheel, tmp_path):
     _ok(_run(bin_, work, "plot", "module", "run", "--module", "RPN1", "-o", "rpn1.png"))
     assert "poses from the twin" in _ok(_run(bin_, work, "export", "run", "-o", "plant.glb"))
     assert (work / "growth.png").stat().st_size > 10_000 and (work / "plant.glb").stat().st_size > 1000
-    out = _ok(_run(bin_, work, "station", "dashboard", "--replay", "run", "--port", "0", "--duration", "3"))
+    out = _ok(
+        _run(bin_, work, "station", "dashboard", "--replay", "run", "--port", str(free_port()), "--duration", "3")
+    )
     assert "replaying 1 file" in out and "stopped at" in out
     _ok(_run(bin_, work, "station", "listen", "--endpoint", "tcp://127.0.0.1:*", "--csv", "st.csv", "--duration", "2"))
     _ok(_run(bin_, work, "keys", "new", "station", "--dir", "keys"))

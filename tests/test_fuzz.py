@@ -784,7 +784,7 @@ def test_every_numeric_option_has_a_documented_range_and_keeps_to_it():
             ["node", "run", "--genome", "g", "--state", "s", "--log", "l", "--module", "R" * 300],
             "--module: expected a module id",
         ),
-        (["twin", "run", "x.toml", "--speed", "nan"], "--speed: expected a finite number in (0, 1000000]"),
+        (["twin", "run", "x.toml", "--speed", "nan"], "--speed: expected a finite number in [0.001, 1000000]"),
     ],
 )
 def test_cli_values_through_a_real_process(argv, words):
