@@ -16,7 +16,9 @@ from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field, replace
 from typing import Any, Protocol
 
+from ..model.geometry import vec3
 from .environment import Lamp, Shade
+from .values import frozen
 from .world import World
 
 CAPABILITIES = frozenset({"start", "stop", "plug", "unplug", "remove"})
@@ -25,23 +27,26 @@ boot its node, switch it off (crash), plug one of its parent ports into a leaf, 
 take the module away."""
 
 
-@dataclass(slots=True)
+@dataclass(frozen=True, slots=True)
 class Event:
-    """A timed event of a scenario.
+    """A timed event of a scenario (a value: nothing changes it, nor its ``params``).
 
     Attributes:
         index: position in the file (0-based), used in messages as ``event[index]``.
         at: virtual time (seconds from the start).
         action: one of :data:`EVENTS`.
-        params: the action's keys (validated).
+        params: the action's keys (validated; a read-only mapping).
         label: short name shown in summaries (e.g. the paper's state "A").
     """
 
     index: int
     at: float
     action: str
-    params: dict[str, Any]
+    params: Mapping[str, Any]
     label: str = ""
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "params", frozen(self.params))
 
 
 class EventTarget(Protocol):
@@ -132,7 +137,7 @@ def _ambient(tw: EventTarget, ev: Event) -> dict[str, Any]:
 def _lamp(tw: EventTarget, ev: Event) -> dict[str, Any]:
     p = ev.params
     env = tw.world.environment
-    lamp = env.lamps.get(p["id"]) or Lamp(p["id"], tuple(p["position"]))  # type: ignore[arg-type]
+    lamp = env.lamps.get(p["id"]) or Lamp(p["id"], vec3(p["position"]))
     tw.world.environment = env.with_lamp(
         replace(lamp, **_changes(p, ("position", "direction", "intensity", "beam_width", "on")))
     )
@@ -147,7 +152,7 @@ def _remove_lamp(tw: EventTarget, ev: Event) -> dict[str, Any]:
 def _shade(tw: EventTarget, ev: Event) -> dict[str, Any]:
     p = ev.params
     env = tw.world.environment
-    shade = env.shades.get(p["id"]) or Shade(p["id"], tuple(p["center"]))  # type: ignore[arg-type]
+    shade = env.shades.get(p["id"]) or Shade(p["id"], vec3(p["center"]))
     tw.world.environment = env.with_shade(replace(shade, **_changes(p, ("center", "normal", "size", "opacity"))))
     return {}
 

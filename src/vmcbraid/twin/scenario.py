@@ -13,7 +13,7 @@ from __future__ import annotations
 import datetime as dt
 import os
 from collections.abc import Mapping
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from importlib import resources
 from pathlib import Path
 from typing import Any
@@ -22,6 +22,7 @@ from ..files import load_genome, read_text
 from ..model import ConfigError, Genome, RunConstants, Structure
 from ..model.errors import StructureError
 from ..model.genome import DEFAULT_WAIT_MAX, DEFAULT_WAIT_MIN, leaves_warning
+from ..model.geometry import vec2, vec3
 from ..model.ids import check_module_id
 from ..model.limits import MAX_SPEED, MIN_PERIOD, MIN_SPEED
 from ..model.reader import REQUIRED as NO_DEFAULT
@@ -31,6 +32,7 @@ from .environment import Environment, Lamp, Shade
 from .events import EVENTS, Event
 from .links import LinkModel
 from .sun import Sun
+from .values import FrozenMap, frozen
 
 SCENARIO_FORMAT_VERSION = 1
 DEFAULT_WAIT = (DEFAULT_WAIT_MIN, DEFAULT_WAIT_MAX)  # seconds between iterations when the scenario gives no wait bounds
@@ -42,26 +44,30 @@ ACTIONS: dict[str, dict[str, str]] = {name: dict(e.keys) for name, e in EVENTS.i
 REQUIRED: dict[str, tuple[str, ...]] = {name: e.required for name, e in EVENTS.items() if e.required}
 
 
-@dataclass(slots=True)
+@dataclass(frozen=True, slots=True)
 class ModuleDecl:
-    """A module of the starting structure or of an ``add_module`` event.
+    """A module of the starting structure or of an ``add_module`` event (a value).
 
     Attributes:
         id: module id.
         level: L0, L1 or L2.
-        parents: leaf ports its root plugs into (empty: stands on the floor), or
-            ``["suggested"]`` for the suggested leaf at the time it is added.
+        parents: leaf ports its root plugs into (empty: stands on the floor); given as any
+            sequence, kept as a tuple.
         position: base position (metres) when it stands on the floor.
-        lean, lean_azimuth, turn: placement angles (degrees, see :class:`~vmcbraid.twin.world.Placement`).
+        lean, lean_azimuth, turn: placement angles (degrees, see :class:`~vmcbraid.model.geometry.Placement`).
     """
 
     id: str
     level: str = "L0"
-    parents: list[str] = field(default_factory=list)
+    parents: tuple[str, ...] = ()
     position: tuple[float, float, float] = (0.0, 0.0, 0.0)
     lean: float = 0.0
     lean_azimuth: float = 180.0
     turn: float = 0.0
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "parents", tuple(self.parents))
+        object.__setattr__(self, "position", tuple(self.position))
 
 
 @dataclass(frozen=True, slots=True)
@@ -109,16 +115,22 @@ class SensorModel:
 
     light_noise: float = 0.004
     accel_noise: float = 0.01
-    photoresistors: Mapping[str, Photoresistor] = field(default_factory=dict)
+    photoresistors: Mapping[str, Photoresistor] = field(default_factory=FrozenMap)
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "photoresistors", frozen(self.photoresistors))
 
     def photoresistor(self, port: str) -> Photoresistor | None:
         """The response of the leaf port's sensors (None: calibrated exactly)."""
         return self.photoresistors.get(port)
 
 
-@dataclass(slots=True)
+@dataclass(frozen=True, slots=True)
 class Scenario:
-    """A parsed, checked scenario. See the module docstring and ``docs/twin.md``."""
+    """A parsed, checked scenario, as a value: running it (a twin, a growth) never changes
+    it, and a variant is ``dataclasses.replace(scenario, genome=...)``. ``modules``,
+    ``events`` and ``warnings`` are kept as tuples (given as any sequence). See the module
+    docstring and ``docs/twin.md``."""
 
     name: str
     description: str
@@ -131,14 +143,20 @@ class Scenario:
     sensors: SensorModel
     environment: Environment
     self_shading: bool
-    modules: list[ModuleDecl]
-    events: list[Event]
+    modules: tuple[ModuleDecl, ...]
+    events: tuple[Event, ...]
     autogrow: AutoGrow
     source: str = "scenario"
-    text: str | None = None
-    document: Document | None = None
-    warnings: list[str] = field(default_factory=list)  # printed before a run (e.g. more free leaves than 1/sigma)
-    event_ports: set[str] = field(default_factory=set)  # leaf ports add_module events plug into by name
+    text: str | None = field(default=None, compare=False)
+    document: Document | None = field(default=None, compare=False)
+    warnings: tuple[str, ...] = ()  # printed before a run (e.g. more free leaves than 1/sigma)
+    event_ports: frozenset[str] = frozenset()  # leaf ports add_module events plug into by name
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "modules", tuple(self.modules))
+        object.__setattr__(self, "events", tuple(self.events))
+        object.__setattr__(self, "warnings", tuple(self.warnings))
+        object.__setattr__(self, "event_ports", frozenset(self.event_ports))
 
     def error(self, message: str, key: str | None = None, event: int | None = None) -> ConfigError:
         """A :class:`ConfigError` located in this scenario (``event`` = event index; ``key``
@@ -148,7 +166,7 @@ class Scenario:
         doc = self.document
         if doc is None and self.text:
             try:
-                doc = self.document = read_toml(self.text, self.source)
+                doc = read_toml(self.text, self.source)
             except ConfigError:
                 doc = None
         line = doc.line(path_of(key)) if doc is not None and key else None
@@ -237,15 +255,15 @@ def parse_scenario(text: str, source: str = "scenario", base_dir: str | os.PathL
         sensors,
         env,
         self_shading,
-        modules,
-        events,
+        tuple(modules),
+        tuple(events),
         autogrow,
         source,
         text,
         doc,
     )
-    _check_story(sc)
-    return sc
+    event_ports, warnings = _check_story(sc)
+    return replace(sc, event_ports=event_ports, warnings=warnings)
 
 
 def _genome(root: Table, base_dir: str | os.PathLike[str] | None) -> Genome:
@@ -293,8 +311,8 @@ def _sensors(t: Table) -> SensorModel:
             lt = pt.table(port)
             lt.only({"gain", "offset"})
             responses[port] = Photoresistor(
-                gain=lt.numbers("gain", 4, (1.0,) * 4, low=0.0, high=GAIN_LIMIT, low_open=True),  # type: ignore[arg-type]
-                offset=lt.numbers("offset", 4, (0.0,) * 4, low=-1.0, high=1.0),  # type: ignore[arg-type]
+                gain=lt.numbers("gain", 4, (1.0,) * 4, low=0.0, high=GAIN_LIMIT, low_open=True),  # type: ignore[arg-type]  # numbers(k, 4): 4 items
+                offset=lt.numbers("offset", 4, (0.0,) * 4, low=-1.0, high=1.0),  # type: ignore[arg-type]  # 4 items
             )
     return SensorModel(
         light_noise=t.number("light_noise", 0.004, low=0.0, high=0.5),
@@ -326,9 +344,9 @@ def _lamp(t: Table, existing: Lamp | None = None) -> Lamp:
         raise t.error(f"missing key; a new lamp {lamp_id!r} needs a position [x, y, z] (metres)", "position")
     return Lamp(
         id=lamp_id,
-        position=_vector(t, "position", 3, base.position),  # type: ignore[arg-type]
+        position=vec3(_vector(t, "position", 3, base.position)),
         intensity=t.number("intensity", base.intensity, low=0.0, high=LAMP_LIMIT),
-        direction=_vector(t, "direction", 3, base.direction, nonzero=True),  # type: ignore[arg-type]
+        direction=vec3(_vector(t, "direction", 3, base.direction, nonzero=True)),
         beam_width=t.number("beam_width", base.beam_width, low=0.0, high=360.0, low_open=True, unit=" degrees"),
         on=t.boolean("on", base.on),
     )
@@ -341,9 +359,9 @@ def _shade(t: Table, existing: Shade | None = None) -> Shade:
         raise t.error(f"missing key; a new shade {shade_id!r} needs a center [x, y, z] (metres)", "center")
     return Shade(
         id=shade_id,
-        center=_vector(t, "center", 3, base.center),  # type: ignore[arg-type]
-        normal=_vector(t, "normal", 3, base.normal, nonzero=True),  # type: ignore[arg-type]
-        size=_vector(t, "size", 2, base.size, low=0.0),  # type: ignore[arg-type]
+        center=vec3(_vector(t, "center", 3, base.center)),
+        normal=vec3(_vector(t, "normal", 3, base.normal, nonzero=True)),
+        size=vec2(_vector(t, "size", 2, base.size, low=0.0)),
         opacity=t.number("opacity", base.opacity, low=0.0, high=1.0),
     )
 
@@ -481,7 +499,7 @@ def _modules(root: Table) -> list[ModuleDecl]:
         mid = _module_id(t, "id")
         level = t.choice("level", LEVELS, "L0")
         parents = _parents(t, "parent", allow_suggested=False)
-        out.append(ModuleDecl(mid, level, parents, **_placement_keys(t)))
+        out.append(ModuleDecl(mid, level, tuple(parents), **_placement_keys(t)))
     return out
 
 
@@ -561,9 +579,11 @@ def _autogrow(t: Table) -> AutoGrow:
     )
 
 
-def _check_story(sc: Scenario) -> None:
+def _check_story(sc: Scenario) -> tuple[frozenset[str], tuple[str, ...]]:
     """Walk the events in order against the structure they act on; raise on the first that
-    names an unknown module, lamp or shade, or does something impossible."""
+    names an unknown module, lamp or shade, or does something impossible. Returns the leaf
+    ports ``add_module`` events plug into by name, and the warnings to print before a run."""
+    event_ports: set[str] = set()
     st = Structure()
     for i, m in enumerate(sc.modules):
         try:
@@ -571,9 +591,9 @@ def _check_story(sc: Scenario) -> None:
         except StructureError as exc:
             raise sc.error(exc.message, f"module[{i}].id") from None
     for i, m in enumerate(sc.modules):
-        for p in m.parents:
+        for parent in m.parents:
             try:
-                st.attach(m.id, p)
+                st.attach(m.id, parent)
             except StructureError as exc:
                 raise sc.error(exc.message, f"module[{i}].parent") from None
     if not sc.modules:
@@ -631,7 +651,7 @@ def _check_story(sc: Scenario) -> None:
             if p["parent"] == [SUGGESTED]:
                 uncertain = True
             else:
-                sc.event_ports.update(p["parent"])
+                event_ports.update(p["parent"])
                 for port in p["parent"]:
                     pm = LeafPort.parse(port).module
                     if pm not in st:
@@ -668,4 +688,5 @@ def _check_story(sc: Scenario) -> None:
     warning = leaves_warning(most_free, sc.constants.sigma)
     if warning:
         grown = " (counting auto-grow up to max_modules)" if sc.autogrow.enabled else ""
-        sc.warnings.append(f"{sc.source}: the structure can reach {warning}{grown}")
+        return frozenset(event_ports), (f"{sc.source}: the structure can reach {warning}{grown}",)
+    return frozenset(event_ports), ()

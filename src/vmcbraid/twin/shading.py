@@ -27,9 +27,9 @@ from ..model.geometry import shade_axes
 from .environment import Environment, Shade
 
 try:  # the ufunc behind np.clip, without its Python wrapper (a plant's arrays are small: calls cost)
-    from numpy._core.umath import clip
+    from numpy._core.umath import clip  # type: ignore[attr-defined]  # numpy's stubs omit the ufunc
 except ImportError:  # numpy 1.x
-    from numpy.core.umath import clip  # type: ignore[no-redef]
+    from numpy.core.umath import clip  # type: ignore[no-redef]  # the same ufunc, by its 1.x path
 
 
 def _append_rows(buffers: dict[str, np.ndarray], name: str, view: np.ndarray, rows: np.ndarray) -> np.ndarray:
@@ -70,6 +70,21 @@ class Rays:
 
     ROWS = ("start", "D", "term", "blocked", "own", "dd", "nrm", "sky_base")
 
+    def copy(self) -> Rays:
+        """Rays of their own with the same values (a world's copy changes them in place)."""
+        return Rays(
+            self.start.copy(),
+            self.D.copy(),
+            self.term.copy(),
+            self.blocked.copy(),
+            self.own.copy(),
+            self.dd.copy(),
+            nrm=self.nrm.copy(),
+            sky_base=self.sky_base.copy(),
+            has_sun=self.has_sun,
+            tubes=self.tubes.copy(),
+        )
+
     def extend(self, new: Rays) -> None:
         """Add ``new``'s photoresistors after these (in place)."""
         for name in self.ROWS:
@@ -106,6 +121,10 @@ class Tubes:
     def __len__(self) -> int:
         return len(self.a)
 
+    def copy(self) -> Tubes:
+        """The same tubes, extended on their own from now on (the arrays are never changed in place)."""
+        return Tubes(*(getattr(self, name) for name in self.FIELDS))
+
     def extend(self, other: Tubes) -> None:
         """Add ``other``'s tubes after these (in place)."""
         for name in self.FIELDS:
@@ -116,12 +135,12 @@ def _sky_directions() -> tuple[np.ndarray, np.ndarray]:
     """Directions of the ambient light and their weights (ceiling brighter than floor)."""
     dirs = []
     weights = []
-    for elev, n, w in ((90.0, 1, 1.0), (50.0, 6, 1.0), (15.0, 8, 0.8), (-30.0, 6, 0.25)):
+    for elev, n, weight in ((90.0, 1, 1.0), (50.0, 6, 1.0), (15.0, 8, 0.8), (-30.0, 6, 0.25)):
         for k in range(n):
             az = math.radians(360.0 * k / n + (30.0 if elev == 50.0 else 0.0))
             e = math.radians(elev)
             dirs.append((math.cos(e) * math.cos(az), math.cos(e) * math.sin(az), math.sin(e)))
-            weights.append(w)
+            weights.append(weight)
     d = np.array(dirs)
     w = np.array(weights)
     # normalise: a photoresistor facing straight up in the open sees exactly `ambient`

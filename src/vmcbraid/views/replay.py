@@ -69,16 +69,29 @@ class RecordedStation:
         self.warnings: list[str] = []  # what reading the logs left out (Log.warnings)
 
     @classmethod
-    def from_file(cls, path: str | os.PathLike[str], **kwargs: object) -> RecordedStation:
-        """Replay a station CSV, module CSV or recording file (see :func:`read_log`)."""
-        log = read_log(path)
-        station = cls(log.entries, **kwargs)  # type: ignore[arg-type]
-        station.warnings = list(log.warnings)
-        return station
+    def from_file(
+        cls,
+        path: str | os.PathLike[str],
+        *,
+        speed: float = 1.0,
+        loop: bool = False,
+        stale_after: float | None = None,
+        clock: Clock | None = None,
+    ) -> RecordedStation:
+        """Replay a station CSV, module CSV or recording file (see :func:`read_log`); options as the class's."""
+        return cls.from_files([path], speed=speed, loop=loop, stale_after=stale_after, clock=clock)
 
     @classmethod
-    def from_files(cls, paths: Sequence[str | os.PathLike[str]], **kwargs: object) -> RecordedStation:
-        """Replay several files together (e.g. one module CSV per module)."""
+    def from_files(
+        cls,
+        paths: Sequence[str | os.PathLike[str]],
+        *,
+        speed: float = 1.0,
+        loop: bool = False,
+        stale_after: float | None = None,
+        clock: Clock | None = None,
+    ) -> RecordedStation:
+        """Replay several files together (e.g. one module CSV per module); options as the class's."""
         entries: list[LogEntry] = []
         warnings: list[str] = []
         for p in paths:
@@ -87,7 +100,7 @@ class RecordedStation:
             warnings += log.warnings
         if not entries:
             raise ConfigError("nothing to replay", source=", ".join(map(str, paths)))
-        station = cls(entries, **kwargs)  # type: ignore[arg-type]
+        station = cls(entries, speed=speed, loop=loop, stale_after=stale_after, clock=clock)
         station.warnings = warnings
         return station
 
