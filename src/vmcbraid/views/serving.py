@@ -142,10 +142,11 @@ class _Channel(HTTPChannel):
         return bool(super().readable())
 
     def received(self, data: bytes) -> bool:
-        if self.request is None and data:
+        request: Any = getattr(self, "request", None)  # waitress's, set as it parses (untyped)
+        if request is None and data:
             self.request_started = time.time()
         out = super().received(data)
-        if self.request is None:
+        if getattr(self, "request", None) is None:
             self.request_started = None
         if len(self.requests) > MAX_PIPELINED:
             with self.requests_lock:
@@ -190,7 +191,8 @@ class _Server(waitress.server.TcpWSGIServer):
         self.large_bodies = total
         # never stop accepting: at the caps a waiting connection is shed instead (handle_accept)
         now = time.time()
-        if now >= self.next_channel_cleanup:
+        cleanup: float = getattr(self, "next_channel_cleanup", 0.0)  # waitress's (untyped)
+        if now >= cleanup:
             self.next_channel_cleanup = now + self.adj.cleanup_interval
             self.maintenance(now)
         return bool(self.accepting)
@@ -286,7 +288,7 @@ def make_server(
         clear_untrusted_proxy_headers=True,
     )
     dispatcher = ThreadedTaskDispatcher()
-    dispatcher.queue = _FairQueue()  # type: ignore[assignment]
+    dispatcher.queue = _FairQueue()
     dispatcher.set_thread_count(adj.threads)
     # waitress warns at every request that has to wait: under a flood, once per request
     logging.getLogger("waitress.queue").setLevel(logging.ERROR)
