@@ -21,7 +21,7 @@ from test_evolve import small_config
 from vmcbraid.cli import main
 from vmcbraid.evolve.config import load_evolve_config
 from vmcbraid.evolve.executors import MAX_SCHEDULER_REPLY, DaskExecutor, check_scheduler
-from vmcbraid.evolve.problem import Problem
+from vmcbraid.evolve.problem import Batch, Problem
 from vmcbraid.model import ConfigError
 
 
@@ -235,8 +235,12 @@ def test_a_real_scheduler_is_recognised_and_one_without_workers_refused(schedule
     assert check_scheduler(addr, timeout=5) == 1
 
 
-def _stalled(problem, values, generation):
+def _stalled(problem, batch, work=None):
     time.sleep(20)
+
+
+def _batch(problem, cfg, value, generation):
+    return Batch((dict.fromkeys(cfg.searched, value),), problem.training_rooms(generation), generation)
 
 
 def test_a_cluster_that_stalls_or_loses_its_workers_mid_run_is_an_error_not_a_hang(
@@ -247,20 +251,21 @@ def test_a_cluster_that_stalls_or_loses_its_workers_mid_run_is_an_error_not_a_ha
     scheduler_only.scale(1)
     scheduler_only.wait_for_workers(1, timeout=30)
     cfg = load_evolve_config(small_config(tmp_path))
-    ex = DaskExecutor(Problem.from_config(cfg), scheduler_only.scheduler_address, progress_timeout=3)
+    problem = Problem.from_config(cfg)
+    ex = DaskExecutor(problem, scheduler_only.scheduler_address, progress_timeout=3)
     try:
-        assert ex.workers == 1 and len(ex.map([(dict.fromkeys(cfg.searched, 0.5), 1)])) == 1
+        assert ex.workers == 1 and len(ex.map(_batch(problem, cfg, 0.5, 1))) == 1
         # the workers run in this process: an evaluation that never ends stalls the generation
         monkeypatch.setattr(executors, "_evaluate_on_dask", _stalled)
         with pytest.raises(ConfigError, match=r"no evaluation came back for 3 s .* run the same command again"):
-            ex.map([(dict.fromkeys(cfg.searched, 0.4), 2)])
+            ex.map(_batch(problem, cfg, 0.4, 2))
         monkeypatch.undo()
         scheduler_only.scale(0)  # every worker leaves, and the problem they held with them
         deadline = time.monotonic() + 30
         while scheduler_only.workers and time.monotonic() < deadline:
             time.sleep(0.1)
         with pytest.raises(ConfigError, match=r"the evaluations were lost .* run the same command again") as e:
-            ex.map([(dict.fromkeys(cfg.searched, 0.3), 3)])
+            ex.map(_batch(problem, cfg, 0.3, 3))
         assert e.value.key == "--scheduler" and "\n" not in str(e.value)
     finally:
         ex.close()
