@@ -178,7 +178,20 @@ def test_the_station_extra_listens_replays_plots_and_exports(wheel, tmp_path):
         _run(bin_, work, "station", "dashboard", "--replay", "run", "--port", str(free_port()), "--duration", "3")
     )
     assert "replaying 1 file" in out and "stopped at" in out
-    _ok(_run(bin_, work, "station", "listen", "--endpoint", "tcp://127.0.0.1:*", "--csv", "st.csv", "--duration", "2"))
+    _ok(
+        _run(
+            bin_,
+            work,
+            "station",
+            "listen",
+            "--endpoint",
+            f"tcp://127.0.0.1:{free_port()}",
+            "--csv",
+            "st.csv",
+            "--duration",
+            "2",
+        )
+    )
     _ok(_run(bin_, work, "keys", "new", "station", "--dir", "keys"))
     _refused(_run(bin_, work, "evolve", "run", "reach", "--out", "r"), "cma", "evolve")
     assert not (work / "r").exists()
