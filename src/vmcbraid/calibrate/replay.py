@@ -235,7 +235,7 @@ def reenactment_executor(workers: int | None, scheduler: str | None, jobs: int) 
     """
     from ..evolve.executors import DaskExecutor, PoolExecutor, SerialExecutor, available_cores
 
-    if scheduler:
+    if scheduler is not None:  # an empty address is an error of the address's own check, not a local run
         if workers is not None:
             raise ConfigError("give either --workers (this machine) or --scheduler (a Dask cluster)", key="--workers")
         return DaskExecutor(REENACT, scheduler, chunks_per_worker=1, work=run_reenactments, failed=failed_reenactments)

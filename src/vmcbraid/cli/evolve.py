@@ -10,7 +10,7 @@ from pathlib import Path
 from typing import Any
 
 from ..model import ConfigError
-from ._args import integer
+from ._args import address, integer
 
 SUBCOMMANDS = ("run", "check", "list", "map", "front", "explain")
 
@@ -89,7 +89,7 @@ def register(sub: argparse._SubParsersAction) -> None:
         metavar="N",
         help="worker processes on this machine, 1..1024 (default: every core this process may use; 1: no pool)",
     )
-    ex.add_argument("--scheduler", metavar="tcp://HOST:8786", help="send the growths to this Dask scheduler instead")
+    _scheduler_argument(ex, "growths")
     ex.add_argument("--json", action="store_true", help="print explain.json on stdout")
     ex.set_defaults(handler=explain_command)
     c = esub.add_parser(
@@ -175,9 +175,20 @@ def _search_arguments(r: argparse.ArgumentParser, what: str) -> None:
         metavar="N",
         help="worker processes on this machine, 1..1024 (default: every core this process may use; 1: no pool)",
     )
-    r.add_argument("--scheduler", metavar="tcp://HOST:8786", help="send the evaluations to this Dask scheduler instead")
+    _scheduler_argument(r, "evaluations")
     r.add_argument("--json", action="store_true", help="print the summary as JSON on stdout")
     r.add_argument("--no-progress", action="store_true", help="no progress bar")
+
+
+def _scheduler_argument(r: argparse.ArgumentParser, what: str) -> None:
+    """--scheduler: a Dask scheduler's address, checked as it is parsed."""
+    r.add_argument(
+        "--scheduler",
+        metavar="tcp://HOST:8786",
+        type=address(example="tcp://HOST:8786"),
+        help=f"send the {what} to this Dask scheduler instead, tcp://HOST:PORT with port 1..65535 "
+        "(a cluster you run: Dask moves Python objects between its machines)",
+    )
 
 
 def _search(args: argparse.Namespace, what: str, runner: Any) -> tuple[Any, dict[str, Any], Any] | int:
@@ -185,16 +196,16 @@ def _search(args: argparse.Namespace, what: str, runner: Any) -> tuple[Any, dict
     from ..evolve.builtin import resolve_config
     from ..evolve.config import load_evolve_config
     from ..evolve.problem import Problem
+    from ..files import check_output, make_output_folder
 
     cfg = load_evolve_config(resolve_config(args.config))
     table = {"map": cfg.map, "front": cfg.front}[what]
     if table is None:
         raise ConfigError(f"no [{what}] table; `evolve {what}` needs it (docs/evolve.md)", source=cfg.source, key=what)
-    out = Path(args.out)
-    if out.exists() and not out.is_dir():
-        raise ConfigError("exists and is not a folder", source=str(out), key="--out")
-    executor = _executor(args, Problem.from_config(cfg))
+    out = check_output(args.out, key="--out", folder=True)
+    executor = _executor(args, Problem.from_config(cfg))  # a scheduler is checked here: nothing is made for a bad one
     try:
+        make_output_folder(out, key="--out")
         print(f"vmcbraid evolve {what}: {cfg.name} on {executor.description}; output in {out}", file=sys.stderr)
         try:
             state, info = runner(cfg, out, executor, progress=not args.no_progress)
@@ -305,7 +316,7 @@ def _print_front(info: dict[str, Any]) -> None:
 def _executor(args: argparse.Namespace, problem: Any) -> Any:
     from ..evolve.executors import DaskExecutor, PoolExecutor, SerialExecutor, available_cores
 
-    if args.scheduler:
+    if args.scheduler is not None:
         if args.workers is not None:
             raise ConfigError("give either --workers (this machine) or --scheduler (a Dask cluster)", key="--workers")
         return DaskExecutor(problem, args.scheduler)
@@ -360,6 +371,7 @@ def run(args: argparse.Namespace) -> int:
     from ..evolve.config import load_evolve_config
     from ..evolve.problem import Problem
     from ..evolve.run import run_search
+    from ..files import check_output, make_output_folder
     from ..twin.builtin import require_scenario_extras
 
     cfg = load_evolve_config(resolve_config(args.config))
@@ -372,12 +384,11 @@ def run(args: argparse.Namespace) -> int:
             key=key,
         )
     require_scenario_extras(cfg.scenario)
-    out = Path(args.out)
-    if out.exists() and not out.is_dir():
-        raise ConfigError("exists and is not a folder", source=str(out), key="--out")
+    out = check_output(args.out, key="--out", folder=True)
     problem = Problem.from_config(cfg)
-    executor = _executor(args, problem)
+    executor = _executor(args, problem)  # a scheduler is checked here: nothing is made for a bad one
     try:
+        make_output_folder(out, key="--out")
         print(
             f"vmcbraid evolve: {cfg.name}: {len(cfg.searched)} parameters, {cfg.generations} generations, "
             f"{len(problem.training_rooms(1))} training room(s) per generation ({cfg.rooms.draw}), "
@@ -473,14 +484,15 @@ def explain_command(args: argparse.Namespace) -> int:
     from ..evolve.objectives import quantity
     from ..evolve.problem import Problem
     from ..evolve.run import recorded_config
-    from ..files import load_genome
+    from ..files import check_output, load_genome, make_output_folder
 
     d = Path(args.dir)
     cfg = load_evolve_config(resolve_config(args.config or recorded_config(d)))
     best = load_genome(d / "best-genome.toml")
-    out = Path(args.out) if args.out else d / "explain"
+    out = check_output(args.out if args.out else d / "explain", key="--out", folder=True)
     executor = _executor(args, Problem.from_config(cfg))
     try:
+        make_output_folder(out, key="--out")
         info = explain(cfg, best, executor, out, points=args.points)
     finally:
         executor.close()

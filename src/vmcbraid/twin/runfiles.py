@@ -24,7 +24,7 @@ from collections.abc import Mapping
 from pathlib import Path
 from typing import Any
 
-from ..files import atomic_write_text
+from ..files import atomic_write_text, make_output_folder
 from ..model import Structure
 from ..node import CsvLog, StateStore
 from ..telemetry.schema import IterationRecord
@@ -180,7 +180,7 @@ def open_run_files(
     out = Path(out_dir) if out_dir is not None else None
     station_log = None
     if out is not None:
-        out.mkdir(parents=True, exist_ok=True)
+        make_output_folder(out)  # a located error for what cannot be made (a file, a FIFO, no right)
         state_dir: Path | None = out
         # the station CSV on the run's clock, as a station would write it (no station needed)
         files_ref: list[RunFiles] = []
