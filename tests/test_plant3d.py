@@ -132,7 +132,7 @@ def test_the_figure_is_a_valid_plotly_figure_with_everything_the_view_shows():
     # the suggestion's label is an annotation above its leaf's marker
     label = f"★ {sug.port} {100 * sug.share:.0f}%"
     ann = fig["layout"]["scene"]["annotations"]
-    assert [a["text"] for a in ann] == [label]
+    assert [a["text"] for a in ann] == [label, "lamp left"]  # and the lamp's name over its marker
     p = nodes["customdata"].index(sug.port)
     xyz = [_decode(nodes[c])[p] for c in "xyz"]
     assert [ann[0][c] for c in "xyz"] == pytest.approx(xyz, abs=1e-6)
@@ -253,8 +253,10 @@ def test_what_is_drawn_on_every_update_is_opaque_and_without_webgl_text():
             # Plotly's default for markers of several sizes is 70 % opaque
             assert t.get("opacity", 1.0) == 1.0 and t["marker"]["opacity"] == 1.0
     texts = [t for t in fig["data"] if "text" in t.get("mode", "")]
-    # only the lamps' names and the sun's symbol, which stay the same from moment to moment
-    assert sorted(t["text"][0] for t in texts) == ["lamp left", "☀"]
+    # only the sun's symbol, which stays the same from moment to moment; the lamps' names are
+    # drawn over the scene (a label in the scene is cut where it passes behind the axes' walls)
+    assert [t["text"][0] for t in texts] == ["☀"]
+    assert "lamp left" in [a["text"] for a in fig["layout"]["scene"]["annotations"]]
 
 
 def test_figure_3d_is_the_same_figure_validated():

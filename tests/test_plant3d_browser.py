@@ -20,12 +20,13 @@ import pytest
 import trimesh
 from playwright.sync_api import Page, sync_playwright
 
-from conftest import ARTIFACTS, ROOT
+from conftest import ARTIFACTS, BROWSER_WAIT_MS, ROOT
 from vmcbraid.twin.engine import Twin
 from vmcbraid.twin.scenario import load_scenario
 from vmcbraid.views.dashboard import start_server
 from vmcbraid.views.replay import RecordedStation
 from vmcbraid.views.run import load_run
+from vmcbraid.views.timefmt import clock_text
 from vmcbraid.views.twinview import TwinStationView
 
 ARGS = ["--no-sandbox", "--use-angle=swiftshader", "--enable-unsafe-swiftshader", "--disable-background-networking"]
@@ -44,7 +45,8 @@ FIGURE = """() => { const g = document.querySelector('#plant3d .js-plotly-plot')
           ratio: g._context.plotGlPixelRatio, screen: window.devicePixelRatio,
           transparent: g._fullLayout.scene._scene.glplot.objects.filter(o => o.isTransparent && o.isTransparent())
                          .map(o => o._trace.name),
-          caption: document.getElementById('plant3d-caption').textContent}; }"""
+          caption: document.getElementById('plant3d-caption').textContent,
+          seconds: (document.getElementById('plant3d-clock') || {}).title}; }"""
 
 
 def _node(fig: dict, node: str) -> tuple[float, float, float]:
@@ -90,7 +92,7 @@ def _wait_caption(page: Page, text: str) -> dict:
         "(t) => { const c = document.getElementById('plant3d-caption');"
         " return c && c.textContent.includes(t) && document.querySelector('#plant3d .js-plotly-plot'); }",
         arg=text,
-        timeout=30_000,
+        timeout=BROWSER_WAIT_MS,
     )
     page.wait_for_timeout(800)
     return page.evaluate(FIGURE)
@@ -132,13 +134,20 @@ def test_the_3d_tab_shows_the_bent_branch_replayed(run_dir, browser, tmp_path):
         page.wait_for_timeout(1000)
         page.screenshot(path=str(ARTIFACTS / "plant3d-side.png"))
 
-        # the time slider: back before the bend (1700 s since the first record), follow switches off
+        # the time slider: back before the bend (at 28:20 of run time), follow switches off
         span = run.end - run.start
-        _set_slider(page, 1700.0 / span)
-        fig2 = _wait_caption(page, "1")
-        page.wait_for_function("() => !document.querySelector('#plant3d-follow input').checked", timeout=10_000)
+        _set_slider(page, (1700.0 - run.start) / span)
+        page.wait_for_function("() => !document.querySelector('#plant3d-follow input').checked", timeout=BROWSER_WAIT_MS)
+        page.wait_for_function(
+            "() => { const c = document.getElementById('plant3d-clock'); return c && c.textContent < 'run time 30:00'; }",
+            timeout=BROWSER_WAIT_MS,
+        )
+        page.wait_for_timeout(800)
         fig2 = page.evaluate(FIGURE)
-        t_shown = float(fig2["caption"].split(" s since")[0])
+        # the caption reads as the header's clock, the seconds in its tooltip
+        clock = fig2["caption"].split(" · ")[0]
+        t_shown = float(fig2["seconds"].split(" s since the run's start")[0])
+        assert clock == f"run time {clock_text(t_shown)}", (clock, fig2["seconds"])
         assert t_shown < 1800.0 and "RPN4" not in fig2["ids"]
         base = _node(fig2, "RPN3")
         assert _node(fig2, "RPN3-1")[2] > base[2] and _node(fig2, "RPN3-2")[2] > base[2]  # upright before the bend
@@ -159,11 +168,11 @@ def test_the_3d_tab_shows_the_bent_branch_replayed(run_dir, browser, tmp_path):
                                               x: g._fullData[d].x[k], y: g._fullData[d].y[k], z: g._fullData[d].z[k]}]}); }""")
         page.wait_for_function(
             "() => { const t = document.getElementById('selected-title'); return t && t.textContent.includes('RPN3-2'); }",
-            timeout=10_000,
+            timeout=BROWSER_WAIT_MS,
         )
         page.wait_for_function(
             "() => { const g = document.querySelector('#timeseries .js-plotly-plot'); return g && g.data && g.data.length === 11; }",
-            timeout=10_000,
+            timeout=BROWSER_WAIT_MS,
         )
 
         # download the structure as GLB

@@ -49,8 +49,9 @@ from ..model.genome import leaves_warning
 from ..telemetry.schema import IterationRecord
 from .dashboard3d import layout_3d, register_3d
 from .logs import with_breaks
+from .pacing import answered, pace_stores, register_pace
 from .plant import MAX_WIDTH, RESOURCE_SCALE, HistoryAdvisor, Plant, PlantNode, build_plant, history_text
-from .timefmt import axis_label, axis_origin, clock_text, header_text
+from .timefmt import axis_origin, clock_axis_label, clock_text, clock_ticks, header_text, is_run_time, seconds_text
 from .view import StationSnapshot, StationView
 
 #: The badge shown when the suggestion depends on the plant's history.
@@ -263,6 +264,12 @@ def plant_elements(plant: Plant, canvas: tuple[float, float] | None = None) -> l
 
 
 _TAB = {"padding": "6px", "lineHeight": "20px"}
+
+DETAILS_IDLE = {"flex": "0 1 340px", "minWidth": "260px", "overflowY": "auto", "minHeight": "0"}
+"""The details column before anything is selected: the hint and the last events (the plant
+takes the rest of the width)."""
+DETAILS_OPEN = {**DETAILS_IDLE, "flex": "0 0 40%", "minWidth": "380px"}
+"""The details column once a module is selected: its time series and status."""
 _TAB_ON = {**_TAB, "fontWeight": "bold", "borderTop": "3px solid #7a5a00"}
 
 
@@ -375,7 +382,11 @@ def _timeseries(module: str, records: list[IterationRecord], focus_leaf: int) ->
             row=3,
             col=1,
         )
-        fig.update_xaxes(title_text=axis_label(t0), row=5, col=1)
+        # ticks read as the header's clock; hovering shows the seconds
+        times = [x for x in t if x is not None]
+        vals, texts = clock_ticks(min(times), max(times), t0)
+        fig.update_xaxes(tickvals=vals, ticktext=texts)
+        fig.update_xaxes(title_text=clock_axis_label(t0), row=5, col=1)
         for row in (3, 4, 5):
             fig.update_yaxes(range=[-0.03, 1.03], row=row, col=1)
     fig.update_layout(
@@ -542,11 +553,12 @@ def create_app(
                     html.Div(
                         id="plant-column",
                         style={
-                            "flex": "1 1 58%",
+                            "flex": "1 1 auto",
                             "minWidth": "420px",
                             "display": "flex",
                             "flexDirection": "column",
                             "minHeight": "0",
+                            "overflow": "hidden",
                         },
                         children=[
                             dcc.Tabs(
@@ -617,7 +629,8 @@ def create_app(
                         ],
                     ),
                     html.Div(
-                        style={"flex": "1 1 42%", "minWidth": "380px", "overflowY": "auto", "minHeight": "0"},
+                        id="details",
+                        style=DETAILS_IDLE,
                         children=[
                             html.Div("Click a module or leaf to see its time series and status.", id="hint"),
                             html.Div(id="recent", style={"fontSize": "13px", "margin": "4px 0"}),
@@ -626,6 +639,7 @@ def create_app(
                                 id="timeseries",
                                 figure=go.Figure(),
                                 config={"displaylogo": False},
+                                responsive=True,
                                 style={"display": "none"},
                             ),
                         ],
@@ -633,6 +647,8 @@ def create_app(
                 ],
             ),
             dcc.Store(id="selected"),
+            *pace_stores("details"),
+            dcc.Store(id="details-drawn"),
             dcc.Store(id="drawn"),
             dcc.Store(id="canvas"),
             dcc.Interval(id="tick", interval=interval_ms, n_intervals=0),
@@ -653,6 +669,7 @@ def create_app(
         Output("plant", "layout"),
         Output("drawn", "data"),
         Output("clock", "children"),
+        Output("clock", "title"),
         Output("suggestion", "children"),
         Output("history", "children"),
         Output("history", "style"),
@@ -701,6 +718,7 @@ def create_app(
             layout,
             shape,
             header_text(snap.time),
+            seconds_text(snap.time, 0.0) if is_run_time(snap.time) else None,
             text,
             badge,
             badge_style,
@@ -717,23 +735,34 @@ def create_app(
             return dash.no_update
         return {"module": data.get("module"), "node": data.get("id"), "leaf": data.get("leaf", 0)}
 
+    register_pace(app, "details")
+
     @app.callback(
         Output("timeseries", "figure"),
         Output("timeseries", "style"),
         Output("status", "children"),
-        Input("tick", "n_intervals"),
+        Output("details", "style"),
+        Output("details-drawn", "data"),
+        Output("details-done", "data"),
+        Input("details-ask", "data"),
         Input("selected", "data"),
-        State("timeseries", "figure"),
+        State("details-drawn", "data"),
     )
-    def _details(_n: int, sel: dict[str, Any] | None, _fig: Any) -> tuple[Any, Any, Any]:
+    def _details(ask: Any, sel: dict[str, Any] | None, drawn: Any) -> tuple[Any, ...]:
+        done = answered(ask)
         if not sel or not sel.get("module"):
-            return dash.no_update, dash.no_update, dash.no_update
+            return dash.no_update, dash.no_update, dash.no_update, dash.no_update, dash.no_update, done
         module = sel["module"]
         snap = view.snapshot()
-        records = view.history(module, history_limit)
-        fig = _timeseries(module, records, int(sel.get("leaf") or 0))
+        rec = snap.records.get(module)
+        # the figure again only when the selection or the module's newest record changed
+        key = [module, int(sel.get("leaf") or 0), None if rec is None else [rec.boot_id, rec.iteration]]
         head = html.H3(f"{sel.get('node')} (module {module})", id="selected-title", style={"margin": "6px 0"})
-        return fig, {"display": "block"}, [head, *_status_block(snap, module)]
+        status = [head, *_status_block(snap, module)]
+        if key == drawn:
+            return dash.no_update, dash.no_update, status, dash.no_update, dash.no_update, done
+        fig = _timeseries(module, view.history(module, history_limit), key[1])
+        return fig, {"display": "block", "width": "100%", "height": "640px"}, status, DETAILS_OPEN, key, done
 
     return app
 

@@ -6,8 +6,12 @@ refresh feeds a :class:`~vmcbraid.views.scene.Timeline` (the moments seen so far
 the tab is shown or not; the figure is only built while it is shown, and only when the
 moment or the poses' source changed.
 
-* The slider runs over the moments seen (seconds since the first); "follow" keeps it at
-  the newest moment, moving the slider turns it off.
+* The slider runs over the moments seen, in seconds on the run's time axis (since the run's
+  start; for wall time since the first record, as the time series count); its marks and the
+  caption's clock read as the header's (``28:05``), the seconds show in their tooltips.
+  "follow" keeps it at the newest moment, moving the slider turns it off.
+* The figure fills what the window leaves above the controls, which stay in view at any
+  window size (the page does not scroll).
 * "poses": the twin's world (twin runs) or the modules' accelerometers.
 * Click a root or leaf marker: the same time series and status as a click in the graph.
 * "download": the structure at the slider's moment as GLB, OBJ, PLY, GraphML or JSON
@@ -17,103 +21,122 @@ moment or the poses' source changed.
 from __future__ import annotations
 
 import json
+import math
 from typing import Any
 
 import dash
 from dash import Input, Output, State, dcc, html
 
 from ..twin.worldlog import WorldLog
+from .pacing import answered, pace_stores, register_pace
 from .plant3d import GL_PIXEL_RATIO_JS, figure_dict, legend_text
 from .scene import Timeline
+from .timefmt import axis_origin, clock_ticks, header_text, mark_text, seconds_text
 from .view import StationView
 
-HEIGHT = 640
 CONFIG = {"displaylogo": False, "scrollZoom": True, "plotGlPixelRatio": 1}
 """The graph's Plotly config; the browser replaces ``plotGlPixelRatio`` by its screen's pixel
 ratio when the page opens (:data:`~vmcbraid.views.plant3d.GL_PIXEL_RATIO_JS`)."""
 
+_ROW = {"display": "flex", "columnGap": "12px", "rowGap": "2px", "alignItems": "center", "flexWrap": "wrap"}
+
 
 def layout_3d(has_world: bool) -> html.Div:
-    """The tab's content (ids start with ``plant3d``)."""
+    """The tab's content (ids start with ``plant3d``): the figure fills what the window leaves
+    above two rows of controls, which always stay in view (the page never scrolls)."""
     options = [
         {"label": "the twin's world", "value": "world", "disabled": not has_world},
         {"label": "accelerometers", "value": "sensors"},
     ]
     return html.Div(
         id="plant3d-tab",
+        style={"flex": "1 1 auto", "display": "flex", "flexDirection": "column", "minHeight": "0", "height": "100%"},
         children=[
             dcc.Graph(
                 id="plant3d",
-                figure={"data": [], "layout": {"height": HEIGHT}},
+                figure={"data": [], "layout": {"autosize": True}},
                 config=CONFIG,
-                style={"height": f"{HEIGHT}px"},
+                responsive=True,
+                style={"flex": "1 1 auto", "minHeight": "200px", "height": "100%", "overflow": "hidden"},
             ),
             html.Div(
-                style={
-                    "display": "flex",
-                    "gap": "14px",
-                    "alignItems": "center",
-                    "flexWrap": "wrap",
-                    "fontSize": "13px",
-                },
+                id="plant3d-controls",
+                style={"flex": "0 0 auto", "fontSize": "13px", "paddingTop": "4px"},
                 children=[
                     html.Div(
-                        dcc.Slider(
-                            id="plant3d-time",
-                            min=0,
-                            max=1,
-                            value=1,
-                            step=None,
-                            marks={},
-                            updatemode="mouseup",
-                            tooltip={"placement": "bottom"},
-                        ),
-                        style={"flex": "1 1 320px", "minWidth": "260px"},
+                        style=_ROW,
+                        children=[
+                            html.Span("time", id="plant3d-time-label"),
+                            html.Div(
+                                dcc.Slider(
+                                    id="plant3d-time",
+                                    min=0,
+                                    max=1,
+                                    value=1,
+                                    step=None,
+                                    marks={},
+                                    updatemode="mouseup",
+                                    allow_direct_input=False,
+                                    tooltip={"placement": "top", "template": "{value} s"},
+                                ),
+                                id="plant3d-slider-box",
+                                style={"flex": "1 1 300px", "minWidth": "240px"},
+                            ),
+                            dcc.Checklist(
+                                id="plant3d-follow",
+                                options=[{"label": " follow", "value": "follow"}],
+                                value=["follow"],
+                                inline=True,
+                            ),
+                            html.Span(
+                                [
+                                    html.Span("poses:"),
+                                    dcc.RadioItems(
+                                        id="plant3d-poses",
+                                        options=options,
+                                        value="world" if has_world else "sensors",
+                                        inline=True,
+                                        inputStyle={"marginLeft": "6px"},
+                                        style={"display": "inline-block"},
+                                    ),
+                                ],
+                                style={"whiteSpace": "nowrap"},
+                            ),
+                        ],
                     ),
-                    dcc.Checklist(
-                        id="plant3d-follow",
-                        options=[{"label": " follow", "value": "follow"}],
-                        value=["follow"],
-                        inline=True,
+                    html.Div(
+                        style={**_ROW, "marginTop": "2px"},
+                        children=[
+                            html.Span(
+                                id="plant3d-export",
+                                style={"display": "flex", "gap": "8px", "alignItems": "center", "flex": "0 0 auto"},
+                                children=[
+                                    dcc.Dropdown(
+                                        id="plant3d-format",
+                                        clearable=False,
+                                        searchable=False,
+                                        value="glb",
+                                        style={"width": "100px"},
+                                        options=[
+                                            {"label": x, "value": x} for x in ("glb", "obj", "ply", "graphml", "json")
+                                        ],
+                                    ),
+                                    dcc.Checklist(
+                                        id="plant3d-env",
+                                        options=[{"label": " lamps and shades", "value": "env"}],
+                                        value=[],
+                                        inline=True,
+                                    ),
+                                    html.Button("download", id="plant3d-download-button"),
+                                ],
+                            ),
+                            html.Span(id="plant3d-caption", style={"flex": "1 1 300px", "fontSize": "12px"}),
+                            dcc.Download(id="plant3d-download"),
+                            dcc.Store(id="plant3d-drawn"),
+                            dcc.Store(id="plant3d-ui"),
+                            *pace_stores("plant3d"),
+                        ],
                     ),
-                    html.Span("poses:"),
-                    dcc.RadioItems(
-                        id="plant3d-poses",
-                        options=options,
-                        value="world" if has_world else "sensors",
-                        inline=True,
-                        inputStyle={"marginLeft": "6px"},
-                    ),
-                ],
-            ),
-            html.Div(
-                style={
-                    "display": "flex",
-                    "gap": "10px",
-                    "alignItems": "center",
-                    "flexWrap": "wrap",
-                    "fontSize": "13px",
-                    "marginTop": "4px",
-                },
-                children=[
-                    html.Span(id="plant3d-caption"),
-                    dcc.Dropdown(
-                        id="plant3d-format",
-                        clearable=False,
-                        value="glb",
-                        style={"width": "120px"},
-                        options=[{"label": x, "value": x} for x in ("glb", "obj", "ply", "graphml", "json")],
-                    ),
-                    dcc.Checklist(
-                        id="plant3d-env",
-                        options=[{"label": " lamps and shades", "value": "env"}],
-                        value=[],
-                        inline=True,
-                    ),
-                    html.Button("download", id="plant3d-download-button"),
-                    dcc.Download(id="plant3d-download"),
-                    dcc.Store(id="plant3d-drawn"),
-                    dcc.Store(id="plant3d-ui"),
                 ],
             ),
         ],
@@ -139,15 +162,24 @@ def _following(value: float | None, follow: bool, old_max: float, ui: Any) -> bo
     return follow
 
 
-def _marks(span: float) -> dict[float, str]:
-    if span <= 0:
-        return {0: "0 s"}
-    return {round(span * k / 4, 1): f"{span * k / 4:.0f} s" for k in range(5)}
+def _marks(lo: float, hi: float, origin: float) -> dict[float, str]:
+    """The slider's marks: whole minutes (or seconds, hours) of the run's clock as the header shows it."""
+    vals, texts = clock_ticks(lo, hi, origin)
+    return dict(zip(vals, texts)) or {round(lo, 1): mark_text(origin + lo)}
+
+
+def _caption(t: float, origin: float, scene_text: str) -> list[Any]:
+    """The moment shown as the header shows time (its seconds in a tooltip), then the legend."""
+    return [
+        html.Span(header_text(t), id="plant3d-clock", title=seconds_text(t, origin), style={"fontWeight": "bold"}),
+        " · " + scene_text,
+    ]
 
 
 def register_3d(app: dash.Dash, view: StationView, world_log: WorldLog | None = None) -> Timeline:
     """Add the 3D tab's callbacks to ``app``; returns the timeline it keeps."""
     timeline = Timeline(view, world_log)
+    register_pace(app, "plant3d")  # a large plant's figure may take longer than a tick
 
     # the WebGL canvas at the screen's pixel ratio (Plotly's default, 2, draws four times the
     # pixels of an ordinary screen: the slowest part of a redraw in software WebGL)
@@ -163,6 +195,7 @@ def register_3d(app: dash.Dash, view: StationView, world_log: WorldLog | None = 
 
     @app.callback(
         Output("plant3d", "figure"),
+        Output("plant3d-time", "min"),
         Output("plant3d-time", "max"),
         Output("plant3d-time", "marks"),
         Output("plant3d-time", "value"),
@@ -170,7 +203,8 @@ def register_3d(app: dash.Dash, view: StationView, world_log: WorldLog | None = 
         Output("plant3d-caption", "children"),
         Output("plant3d-drawn", "data"),
         Output("plant3d-ui", "data"),
-        Input("tick", "n_intervals"),
+        Output("plant3d-done", "data"),
+        Input("plant3d-ask", "data"),
         Input("plant-view", "value"),
         Input("plant3d-time", "value"),
         Input("plant3d-follow", "value"),
@@ -180,7 +214,7 @@ def register_3d(app: dash.Dash, view: StationView, world_log: WorldLog | None = 
         State("plant3d-ui", "data"),
     )
     def _update(
-        _n: int,
+        ask: Any,
         tab: str,
         value: float | None,
         follow: list[str] | None,
@@ -191,31 +225,44 @@ def register_3d(app: dash.Dash, view: StationView, world_log: WorldLog | None = 
     ) -> tuple[Any, ...]:
         timeline.update()
         if tab != "3d":
-            return (dash.no_update,) * 6 + (None, dash.no_update)  # redraw when the tab comes back
+            return (dash.no_update,) * 7 + (None, dash.no_update, answered(ask))  # redraw when the tab comes back
         span = timeline.span()
         if span is None:
-            return dash.no_update, 1, {}, 1, dash.no_update, "no module has reported yet", None, None
-        length = span[1] - span[0]
-        following = _following(value, bool(follow), old_max if old_max is not None else length, ui)
-        t = span[1] if following or value is None else span[0] + min(max(float(value), 0.0), length)
+            return dash.no_update, 0, 1, {}, 1, dash.no_update, "no module has reported yet", None, None, answered(ask)
+        # the slider counts seconds on the run's time axis (from its start, or for wall time
+        # from the first record), as the time series do; its marks read as the header's clock
+        origin = axis_origin(span[0])
+        # to a tenth of a second (the slider's tooltip), the first and last moment kept inside
+        lo, hi = math.floor((span[0] - origin) * 10) / 10, math.ceil((span[1] - origin) * 10) / 10
+        following = _following(value, bool(follow), old_max if old_max is not None else hi, ui)
+        t = span[1] if following or value is None else origin + min(max(float(value), lo), hi)
         frame = timeline.at(t)
         assert frame is not None
         key = [frame.time, poses]
-        out_value = length if following and (value is None or abs(float(value) - length) > 1e-9) else dash.no_update
+        out_value = hi if following and (value is None or abs(float(value) - hi) > 1e-9) else dash.no_update
         out_follow = (["follow"] if following else []) if following != bool(follow) else dash.no_update
-        shown = {"follow": following, "value": length if following else value}
+        shown = {"follow": following, "value": hi if following else value}
         out_ui = shown if shown != ui else dash.no_update
         # the slider's end and marks on the first answer and when the run grew (each new value
         # re-renders the slider)
-        same = old_max == length and drawn is not None
-        out_max, out_marks = (dash.no_update, dash.no_update) if same else (length, _marks(length))
+        same = old_max == hi and drawn is not None
+        out_ends = (dash.no_update,) * 3 if same else (lo, hi, _marks(lo, hi, origin))
         if drawn == key:  # this browser shows that moment already
-            return dash.no_update, out_max, out_marks, out_value, out_follow, dash.no_update, dash.no_update, out_ui
+            return (
+                dash.no_update,
+                *out_ends,
+                out_value,
+                out_follow,
+                dash.no_update,
+                dash.no_update,
+                out_ui,
+                answered(ask),
+            )
         scene = timeline.scene(frame.time, poses)
         assert scene is not None
-        fig = figure_dict(scene, height=HEIGHT)
-        caption = f"{scene.time - scene.start:.1f} s since the first record · " + legend_text(scene)
-        return fig, out_max, out_marks, out_value, out_follow, caption, key, out_ui
+        fig = figure_dict(scene, height=None)
+        caption = _caption(scene.time, origin, legend_text(scene))
+        return fig, *out_ends, out_value, out_follow, caption, key, out_ui, answered(ask)
 
     @app.callback(
         Output("selected", "data", allow_duplicate=True), Input("plant3d", "clickData"), prevent_initial_call=True
@@ -249,11 +296,12 @@ def register_3d(app: dash.Dash, view: StationView, world_log: WorldLog | None = 
         span = timeline.span()
         if span is None:
             return dash.no_update
-        t = span[1] if follow or value is None else span[0] + float(value)
+        origin = axis_origin(span[0])
+        t = span[1] if follow or value is None else origin + float(value)
         scene = timeline.scene(t, poses)
         if scene is None:
             return dash.no_update
         data, _ = export_bytes(scene, f".{fmt}", environment=bool(env))
-        return dcc.send_bytes(data, f"plant-{scene.time - scene.start:.0f}s.{fmt}")
+        return dcc.send_bytes(data, f"plant-{scene.time - origin:.0f}s.{fmt}")
 
     return timeline

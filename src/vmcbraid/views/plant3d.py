@@ -175,9 +175,12 @@ def _annotation(
 
 
 def figure_dict(
-    scene: Scene, *, height: int = 640, environment: bool = True, title: str | None = None
+    scene: Scene, *, height: int | None = 640, environment: bool = True, title: str | None = None
 ) -> dict[str, Any]:
-    """The figure of a scene (see the module docstring) as a plain dict: ``{"data", "layout"}``."""
+    """The figure of a scene (see the module docstring) as a plain dict: ``{"data", "layout"}``.
+
+    ``height=None`` leaves the height to the page (the dashboard's graph fills what the window
+    leaves it, ``autosize``)."""
     data: list[dict[str, Any]] = []
     annotations: list[dict[str, Any]] = []
     seg = scene.segments()
@@ -277,7 +280,9 @@ def figure_dict(
     lo, hi = scene.bounds()
     centre = (lo + hi) / 2.0
     if environment:
-        data += _environment(scene, centre)
+        env, labels = _environment(scene, centre)
+        data += env
+        annotations += labels
     # the colour scale of R, as the legend, hangs on a degenerate triangle (no pixels; opaque:
     # a transparent trace would send every object through Plotly's transparency pass) from
     # the lowest to the highest corner of the structure padded by the thickest tube there can
@@ -314,7 +319,6 @@ def figure_dict(
     )
     axis = {"type": "linear", **_AXIS_LOOK}
     layout: dict[str, Any] = {
-        "height": height,
         "margin": {"l": 0, "r": 0, "t": 30 if title else 6, "b": 0},
         "uirevision": "plant3d",
         "legend": {"x": 0.0, "y": 1.0, "bgcolor": "rgba(255,255,255,0.7)"},
@@ -323,26 +327,35 @@ def figure_dict(
             "xaxis": {**axis, "title": {"text": "x (m)"}, "backgroundcolor": "#f4f2ea"},
             "yaxis": {**axis, "title": {"text": "y (m)"}, "backgroundcolor": "#f4f2ea"},
             "zaxis": {**axis, "title": {"text": "z (m)"}, "backgroundcolor": "#ebe7da"},
-            "camera": {"eye": {"x": 1.1, "y": -1.7, "z": 0.7}, "up": {"x": 0, "y": 0, "z": 1}},
+            "camera": {"eye": {"x": 1.35, "y": -2.1, "z": 0.85}, "up": {"x": 0, "y": 0, "z": 1}},
             "annotations": annotations,
         },
         "paper_bgcolor": "#fbfaf5",
         "font": {"color": "#2a3f5f"},
         "hoverlabel": {"align": "left"},
     }
+    if height is None:
+        layout["autosize"] = True
+    else:
+        layout["height"] = height
     if title:
         layout["title"] = {"text": title, "x": 0.01}
     return {"data": data, "layout": layout}
 
 
-def figure_3d(scene: Scene, *, height: int = 640, environment: bool = True, title: str | None = None) -> go.Figure:
+def figure_3d(
+    scene: Scene, *, height: int | None = 640, environment: bool = True, title: str | None = None
+) -> go.Figure:
     """The figure of a scene as a validated ``go.Figure`` (for scripts: ``write_html``,
     ``update_layout``); the dashboard sends :func:`figure_dict` as it is."""
     return go.Figure(figure_dict(scene, height=height, environment=environment, title=title))
 
 
-def _environment(scene: Scene, centre: np.ndarray) -> list[dict[str, Any]]:
+def _environment(scene: Scene, centre: np.ndarray) -> tuple[list[dict[str, Any]], list[dict[str, Any]]]:
+    """The lamps, shades and sun as traces, and the lamps' labels as annotations (SVG over the
+    canvas: a label drawn in the scene is cut where it passes behind the axes' walls)."""
     out: list[dict[str, Any]] = []
+    labels: list[dict[str, Any]] = []
     for lp in scene.lamps:
         p = np.asarray(lp.position, dtype=float)
         d = np.asarray(lp.direction, dtype=float)
@@ -355,14 +368,13 @@ def _environment(scene: Scene, centre: np.ndarray) -> list[dict[str, Any]]:
                 "x": [p[0]],
                 "y": [p[1]],
                 "z": [p[2]],
-                "mode": "markers+text",
-                "text": [label],
-                "textposition": "top center",
+                "mode": "markers",
                 "marker": {"color": colour, "size": 9, "symbol": "diamond-open", "line": {"width": 3, "color": colour}},
                 "name": f"{label}: intensity {lp.intensity:g}, beam {lp.beam_width:g}°",
                 "hovertemplate": f"{label}<extra></extra>",
             }
         )
+        labels.append(_annotation(*p, label, "#7a5a00" if lp.on else "#555555", 12))
         if lp.beam_width < 360.0:
             end = p + 0.6 * d
             out.append(
@@ -450,7 +462,7 @@ def _environment(scene: Scene, centre: np.ndarray) -> list[dict[str, Any]]:
         for key in ("x", "y", "z"):
             if isinstance(t.get(key), list):
                 t[key] = [float(v) for v in t[key]]
-    return out
+    return out, labels
 
 
 def legend_text(scene: Scene) -> str:

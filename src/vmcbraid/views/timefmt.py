@@ -13,6 +13,7 @@ run lasts 30 years, so a time below :data:`RUN_TIME_LIMIT` is run time.
 
 from __future__ import annotations
 
+import math
 import time as _time
 
 from ..model.errors import ConfigError
@@ -40,6 +41,35 @@ def header_text(t: float) -> str:
     return f"run time {clock_text(t)}" if is_run_time(t) else f"station time {clock_text(t)}"
 
 
+def mark_text(t: float) -> str:
+    """A short clock for a slider's or an axis's marks: ``12:05`` (run time) or ``14:02:07``
+    (local wall time, without the date)."""
+    return clock_text(t) if is_run_time(t) else _time.strftime("%H:%M:%S", _time.localtime(t))
+
+
+def seconds_text(t: float, origin: float) -> str:
+    """The seconds behind a clock, for a tooltip: ``1685.1 s since the run's start`` or
+    ``35.0 s since 2026-05-01 14:02:07`` (``origin`` from :func:`axis_origin`)."""
+    since = "the run's start" if is_run_time(origin) else clock_text(origin)
+    return f"{t - origin:.1f} s since {since}"
+
+
+def clock_ticks(lo: float, hi: float, origin: float, count: int = 5) -> tuple[list[float], list[str]]:
+    """About ``count`` ticks on a time axis counting seconds from ``origin`` over ``lo``..``hi``:
+    their positions (whole steps of 1, 2, 5, 10, 15, 30 s, 1, 2, 5, 10, 15, 30 min or hours) and
+    their labels (:func:`mark_text` of the time they stand for)."""
+    span = max(hi - lo, 1e-9)
+    steps = (1, 2, 5, 10, 15, 30, 60, 120, 300, 600, 900, 1800, 3600, 7200, 10800, 21600, 43200, 86400)
+    step = next((s for s in steps if span / s <= count), steps[-1] * max(1, int(span / (steps[-1] * count)) + 1))
+    first = math.ceil((origin + lo) / step - 1e-9) * step - origin
+    vals = []
+    v = first
+    while v <= hi + 1e-9 * step:
+        vals.append(round(v, 6))
+        v += step
+    return vals, [mark_text(origin + v) for v in vals]
+
+
 def axis_origin(first: float) -> float:
     """Time 0 of a time axis whose first record is at ``first``: the run's start (0) for run
     time, the first record for wall time."""
@@ -52,6 +82,14 @@ def axis_label(origin: float) -> str:
         return "time (s) since the run's start"
     zone = _time.strftime("%Z", _time.localtime(origin))
     return f"time (s) since {clock_text(origin)}{' ' + zone if zone else ''}"
+
+
+def clock_axis_label(origin: float) -> str:
+    """The label of a time axis whose ticks read as the header's clock (:func:`clock_ticks`)
+    while the values (shown on hover) count seconds from ``origin``."""
+    if is_run_time(origin):
+        return "run time (hover: seconds since the run's start)"
+    return f"station time (hover: seconds {axis_label(origin).removeprefix('time (s) ')})"
 
 
 _TIME_EXAMPLE = "e.g. 600, 20:00 or 1:05:00"
