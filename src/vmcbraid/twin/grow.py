@@ -40,7 +40,14 @@ from ..model.tree import TreePlan
 from . import policy
 from .events import EVENTS
 from .links import LinkModel
-from .linkstate import LinkState, Normals, forest_link_block, forest_link_state, normals_per_state
+from .linkstate import (
+    LinkState,
+    Normals,
+    forest_link_block,
+    forest_link_state,
+    forest_link_states,
+    normals_per_state,
+)
 from .policy import autogrow_settings
 from .scenario import SUGGESTED, AutoGrow, Event, ModuleDecl, Scenario
 from .sensors import leaf_noise
@@ -253,6 +260,9 @@ class SteadyStateRequest:
             takes (:func:`~vmcbraid.twin.linkstate.forest_link_state`); ``rng`` is the run's
             :class:`~vmcbraid.twin.tape.NormalTape` (its ``standard_normal`` as a generator's).
         solver: the noise-free steady state (without ``plan``).
+        share: the same (not None) for requests of growths that share their world and
+            history (:class:`SharedWorlds`): the same structure in the same light, so that
+            :func:`solve_together` may solve them together.
     """
 
     structure: Structure
@@ -266,11 +276,13 @@ class SteadyStateRequest:
     rng: Normals
     sensor_noise: Any
     solver: SteadyState
+    share: Any = None
 
     def solve(self) -> SolvedSteadyState:
         """The steady state: R at every free leaf, and (through the links) its snapshots."""
         if self.plan is None:
             return SolvedSteadyState(self.solver(self.structure, self.genome, self.constants))
+        assert self.tilt is not None and self.light is not None, "a request with a plan has tilt and light"
         st = forest_link_state(
             self.plan,
             self.tilt,
@@ -396,28 +408,35 @@ class GrowthRun:
         events: bool = True,
         environment: Environment | None = None,
         noise: float = 0.0,
-        seed: int | None = None,
+        seed: int | Sequence[int] | None = None,
         clock: GrowthClock = GrowthClock(),
         solver: SteadyState = free_leaf_steady_state,
         links: bool = True,
         stability_samples: int = 128,
         stability_seed: int | Sequence[int] = 0,
         follow: Sequence[str] | None = None,
+        worlds: SharedWorlds | None = None,
     ) -> None:
         sc = self.scenario = scenario if genome is None else replace(scenario, genome=genome)
         ag = autogrow_settings(sc, max_modules)
         if max_modules is None and not sc.autogrow.enabled:
             ag = replace(ag, enabled=False, max_modules=0)
         self.autogrow = ag
-        env = (sc.environment if environment is None else environment).copy()
+        env = sc.environment if environment is None else environment  # a value: never changed
         # the world's clock is the growth clock's time: the sun (if any) stands where it stands then
         self._now = 0.0
-        self.world = World(env, sc.self_shading, clock=(lambda: self._now) if env.sun is not None else None)
         self._sun_step = env.sun.step() if env.sun is not None else math.inf
         self.structure = Structure()
         self.levels: dict[str, str] = {}
+        # growths in one room share their world while they place the same modules (not under a sun: its clock is the run's)
+        self._worlds = worlds.joined(env, sc) if worlds is not None and env.sun is None else None
+        self._world_key: tuple[Any, ...] = ("start",)
+        start = self._worlds.get(self._world_key) if self._worlds is not None else None
+        self.world = start or World(env, sc.self_shading, clock=(lambda: self._now) if env.sun is not None else None)
         for decl in sc.modules:
-            _place(self.world, self.structure, self.levels, decl)
+            _place(self.world if start is None else None, self.structure, self.levels, decl)
+        if self._worlds is not None and start is None:
+            self._worlds.put(self._world_key, self.world)
         for decl in sc.modules:
             for p in decl.parents:
                 self.structure.attach(decl.id, p)
@@ -451,6 +470,73 @@ class GrowthRun:
         self._steps = self._story()
         self.pending: SteadyStateRequest | None = None
         self._go(None)
+
+    # --- the world, shared with growths that placed the same modules -----------------------
+    def _set_world(self, world: World) -> None:
+        self.world = self._plant.world = self.growth.world = world
+
+    def _change_world(self, key: tuple[Any, ...], change: Callable[[World], None] | None) -> None:
+        """Change the world by ``change`` (``key`` names the change; None: the world stays as
+        it is, the structure changed): in a world of its own, or — shared — into the world
+        that a growth with the same history made already, or into a copy changed here and
+        kept for the others."""
+        if self._worlds is None:
+            if change is not None:
+                change(self.world)
+            return
+        key = (*self._world_key, key)
+        world = self._worlds.get(key)
+        if world is None:
+            if change is None:
+                world = self.world
+            else:
+                world = self.world.copy()
+                change(world)
+            self._worlds.put(key, world)
+        self._set_world(world)
+        self._world_key = key
+
+    def _braid(self, decl: ModuleDecl) -> None:
+        """Add ``decl``'s module to the structure and place it in the world (not yet plugged in)."""
+        self.structure.add_module(decl.id, decl.level)
+        self.levels[decl.id] = decl.level
+        placement = _placement(decl)
+        self._change_world(
+            (
+                "place",
+                decl.id,
+                decl.level,
+                placement.mount,
+                tuple(decl.parents),
+                tuple(decl.position),
+                decl.lean,
+                decl.lean_azimuth,
+                decl.turn,
+            ),
+            lambda w: w.place(placement),
+        )
+
+    def _event(self, ev: Event) -> None:
+        """Apply a timed event (not ``add_module``): a world event to the (shared) world, the
+        others to the structure (the world of its own from a removal on)."""
+        if self._worlds is not None and ev.action in WORLD_ACTIONS:
+            before = self.world
+
+            def change(world: World) -> None:
+                self._plant.world = world
+                try:
+                    EVENTS[ev.action].run(self._plant, ev)  # type: ignore[arg-type]  # the plant does the events it applies
+                finally:
+                    self._plant.world = before
+
+            self._change_world(("event", ev.index), change)
+            return
+        if self._worlds is not None and ev.action not in ("unplug", "replug"):  # it changes the world its own way
+            self._set_world(self.world.copy())
+            self._worlds = None
+        EVENTS[ev.action].run(self._plant, ev)  # type: ignore[arg-type]  # as above
+        if self._worlds is not None:  # the same world, another structure: part of the history
+            self._change_world(("event", ev.index), None)
 
     # --- driving the run -----------------------------------------------------------------------
     @property
@@ -500,7 +586,13 @@ class GrowthRun:
             return []
         self.growth.steps += 1
         structure, sc = self.structure, self.scenario
-        plan = TreePlan.of(structure) if self.links else None
+        share = None if self._worlds is None else (id(self._worlds), self._world_key)
+        if not self.links:
+            plan = None
+        elif self._worlds is not None:  # the plan of the structure this history made (one per history)
+            plan = self._worlds.plan(self._world_key, structure)
+        else:
+            plan = TreePlan.of(structure)
         rows_tilt = rows_light = None
         if plan is None:  # the noise-free steady state (a module on several parents always)
             _set_sensors(structure, index, light, tilt)
@@ -519,6 +611,7 @@ class GrowthRun:
             self._snap_rng,
             self._sensor_noise,
             self.solver,
+            share,
         )
         solved = yield request
         self._snapshot = solved.snapshots
@@ -660,13 +753,7 @@ class GrowthRun:
     def _story(self) -> Steps[None]:
         """The growth from the start to its end, asking for each steady state on the way."""
         sc, ag, out, checks = self.scenario, self.autogrow, self.growth, self._checks
-        structure, levels, world, pending, forced = (
-            self.structure,
-            self.levels,
-            self.world,
-            self._pending_events,
-            self._forced,
-        )
+        structure, levels, pending, forced = (self.structure, self.levels, self._pending_events, self._forced)
         end = sc.duration
         current = self._candidates((yield from self._rank()))
         suggested = current[0] if current else None
@@ -697,7 +784,7 @@ class GrowthRun:
                         yield from self._add_module_event(ev, self._reserved())
                     else:
                         try:
-                            EVENTS[ev.action].run(self._plant, ev)  # type: ignore[arg-type]
+                            self._event(ev)
                         except ConfigError as exc:
                             raise sc.error(f"at {ev.at:g} s: {exc.message}", exc.key, ev.index) from None
                     new = self._candidates((yield from self._rank(self._can_still_grow())))
@@ -721,7 +808,7 @@ class GrowthRun:
             port = LeafPort.parse(suggested.port)
             level = policy.child_level(levels[port.module], ag.max_level)
             mid = policy.next_id(structure, self._reserved_ids)
-            _place(world, structure, levels, ModuleDecl(mid, level, [suggested.port]))
+            self._braid(ModuleDecl(mid, level, (suggested.port,)))
             structure.attach(mid, port)
             out.decisions.append(
                 Decision(mid, level, suggested.port, now, "autogrow", suggested.share, best.port, best.share)
@@ -731,7 +818,7 @@ class GrowthRun:
             checks.establish(now, self._survival(suggested, current))
         out.time = end
         self._advance(end)  # the world as it is at the end (where the sun stands then)
-        _fill_sensors(world, structure)
+        _fill_sensors(self.world, structure)  # (the world may be one shared with other growths: see SharedWorlds)
 
     def _add_module_event(self, ev: Event, reserved: frozenset[str]) -> Steps[None]:
         """An ``add_module`` event: the module braided on where it says (or at the suggested
@@ -754,14 +841,14 @@ class GrowthRun:
         decl = ModuleDecl(
             p["id"],
             p["level"],
-            parents,
-            tuple(p.get("position", (0.0, 0.0, 0.0))),  # type: ignore[arg-type]
+            tuple(parents),
+            tuple(p.get("position", (0.0, 0.0, 0.0))),
             p.get("lean", 0.0),
             p.get("lean_azimuth", 180.0),
             p.get("turn", 0.0),
         )
         try:
-            _place(self.world, structure, self.levels, decl)
+            self._braid(decl)
             for port in parents:
                 structure.attach(decl.id, port)
         except ConfigError as exc:
@@ -779,7 +866,7 @@ def grow(
     events: bool = True,
     environment: Environment | None = None,
     noise: float = 0.0,
-    seed: int | None = None,
+    seed: int | Sequence[int] | None = None,
     clock: GrowthClock = GrowthClock(),
     solver: SteadyState = free_leaf_steady_state,
     links: bool = True,
@@ -838,6 +925,110 @@ def grow(
     ).run()
 
 
+def solve_together(requests: Sequence[SteadyStateRequest]) -> list[SolvedSteadyState | Exception]:
+    """The answers to ``requests`` (of different runs), in order; a request that cannot be
+    solved gets its error in its place. Requests of growths that share their world and
+    history (:attr:`SteadyStateRequest.share`) and draw their snapshots from the same point
+    of the same stream are solved in one go (:func:`~vmcbraid.twin.linkstate.forest_link_states`),
+    each with the answer its own :meth:`~SteadyStateRequest.solve` gives."""
+    out: list[SolvedSteadyState | Exception | None] = [None] * len(requests)
+    groups: dict[tuple[Any, ...], list[int]] = {}
+    for i, r in enumerate(requests):
+        if r.share is not None and r.plan is not None and isinstance(r.rng, NormalTape):
+            key = (r.share, r.rng.stream_id, r.rng.position, r.samples, r.link, r.sensor_noise, r.constants)
+            groups.setdefault(key, []).append(i)
+    for idx in groups.values():
+        if len(idx) < 2:
+            continue
+        first = requests[idx[0]]
+        same = [i for i in idx if _same_light(requests[i], first)]
+        if len(same) < 2:
+            continue
+        try:
+            _solve_shared([requests[i] for i in same], out, same)
+        except Exception:  # solved one by one below, each with its own error
+            for i in same:
+                out[i] = None
+    answers: list[SolvedSteadyState | Exception] = []
+    for r, a in zip(requests, out):
+        if a is None:
+            try:
+                a = r.solve()
+            except Exception as exc:  # the run's own failure, for its caller
+                a = exc
+        answers.append(a)
+    return answers
+
+
+def _same_light(a: SteadyStateRequest, b: SteadyStateRequest) -> bool:
+    """Whether the two requests (with plans) give their modules the same tilt and light."""
+    return (
+        a.tilt is not None
+        and b.tilt is not None
+        and a.light is not None
+        and b.light is not None
+        and np.array_equal(a.light, b.light)
+        and np.array_equal(a.tilt, b.tilt)
+    )
+
+
+def _solve_shared(group: list[SteadyStateRequest], out: list[Any], where: list[int]) -> None:
+    """The requests of ``group`` (the same structure, light and snapshot numbers; genomes of
+    their own) solved together into ``out`` at ``where``; each run's tape moves on as its own
+    :meth:`SteadyStateRequest.solve` would move it."""
+    r = group[0]
+    assert r.plan is not None and r.tilt is not None and r.light is not None and isinstance(r.rng, NormalTape)
+    link, M = r.link, r.samples
+    noisy = (link.noise > 0.0 or link.quantisation > 0.0) and M > 0
+    k = normals_per_state(len(r.plan.order), M, r.sensor_noise) if noisy else 0
+    states = forest_link_states(
+        r.plan,
+        r.tilt,
+        r.light,
+        [q.genome for q in group],
+        r.constants,
+        link.noise,
+        link.quantisation,
+        M,
+        r.rng.peek(k) if k else None,
+        r.sensor_noise,
+    )
+    for q, i, st in zip(group, where, states):
+        if k:
+            tape = q.rng
+            assert isinstance(tape, NormalTape)
+            tape.skip(k)
+        out[i] = SolvedSteadyState(st.free_leaf_R(), st)
+
+
+def grow_together(runs: Sequence[GrowthRun]) -> list[Growth | Exception]:
+    """Run ``runs`` side by side to their ends: at each round every unfinished run's pending
+    steady state is solved together (:func:`solve_together`) and answered. Returns each run's
+    growth, or the error that ended it (the same as its own :meth:`GrowthRun.run` raises).
+    Runs of one room given one :class:`SharedWorlds` share their worlds while their histories
+    are the same."""
+    out: list[Growth | Exception | None] = [r.growth if r.done else None for r in runs]
+    active = [i for i, r in enumerate(runs) if not r.done]
+    while active:
+        answers = solve_together([runs[i].pending for i in active])  # type: ignore[misc]  # an active run has one
+        still = []
+        for i, a in zip(active, answers):
+            if isinstance(a, Exception):
+                out[i] = a
+                continue
+            try:
+                runs[i].answer(a)
+            except Exception as exc:  # the run's own failure, for its caller
+                out[i] = exc
+                continue
+            if runs[i].done:
+                out[i] = runs[i].growth
+            else:
+                still.append(i)
+        active = still
+    return out  # type: ignore[return-value]  # no None left: every run has ended
+
+
 _port_key = lru_cache(maxsize=4096)(natural_key)
 """The ranking's order of port names, cached (a growth ranks the same names at every step)."""
 
@@ -885,14 +1076,66 @@ def _seed_words(seed: int | Sequence[int] | None) -> list[int]:
     return [int(x) for x in seed]
 
 
-def _place(world: World, structure: Structure, levels: dict[str, str], decl: ModuleDecl) -> None:
+def _place(world: World | None, structure: Structure, levels: dict[str, str], decl: ModuleDecl) -> None:
+    """Add ``decl``'s module to the structure and (unless None) place it in ``world``."""
     structure.add_module(decl.id, decl.level)
     levels[decl.id] = decl.level
+    if world is not None:
+        world.place(_placement(decl))
+
+
+def _placement(decl: ModuleDecl) -> Placement:
     mount = None
     if decl.parents:
         first = LeafPort.parse(decl.parents[0])
         mount = (first.module, first.leaf)
-    world.place(Placement(decl.id, decl.level, mount, decl.position, decl.lean, decl.lean_azimuth, decl.turn))
+    return Placement(decl.id, decl.level, mount, decl.position, decl.lean, decl.lean_azimuth, decl.turn)
+
+
+class SharedWorlds:
+    """The worlds of growths in one room, shared while their histories are the same.
+
+    Growths of a population in one room braid the same first modules more often than not:
+    their worlds are then the same, and so is their light. Runs given one ``SharedWorlds``
+    (:class:`GrowthRun`'s ``worlds``) keep each world they make under the history that made it
+    (the modules placed and the world events applied, in order); a run whose history is one
+    seen before takes that world instead of computing it again, and a run that goes its own
+    way continues in a copy. A world once kept is never changed, so every growth sees the
+    world it would have had alone. The structure's tree plan is made once per history too, and
+    the requests of runs with the same history carry the same :attr:`SteadyStateRequest.share`,
+    so that :func:`solve_together` solves their link-aware states in one go. Not under a sun
+    (the sun stands where the run's own clock says). ``kept``: how many worlds it holds.
+    """
+
+    def __init__(self) -> None:
+        self._worlds: dict[tuple[Any, ...], World] = {}
+        self._plans: dict[tuple[Any, ...], TreePlan | None] = {}
+        self._room: tuple[Environment, bool, tuple[ModuleDecl, ...]] | None = None
+
+    @property
+    def kept(self) -> int:
+        return len(self._worlds)
+
+    def joined(self, environment: Environment, scenario: Scenario) -> SharedWorlds:
+        """This, for a growth of ``scenario`` in ``environment`` (the room every growth given it must share)."""
+        room = (environment, scenario.self_shading, tuple(scenario.modules))
+        if self._room is None:
+            self._room = room
+        elif self._room != room:
+            raise ValueError("growths that share worlds must grow the same modules in the same room")
+        return self
+
+    def get(self, key: tuple[Any, ...]) -> World | None:
+        return self._worlds.get(key)
+
+    def put(self, key: tuple[Any, ...], world: World) -> None:
+        self._worlds[key] = world
+
+    def plan(self, key: tuple[Any, ...], structure: Structure) -> TreePlan | None:
+        """The tree plan of ``structure``, the structure of the history ``key`` (made once per history)."""
+        if key not in self._plans:
+            self._plans[key] = TreePlan.of(structure)
+        return self._plans[key]
 
 
 def _fill_sensors(world: World, structure: Structure) -> None:

@@ -209,8 +209,7 @@ def plant_elements(plant: Plant, canvas: tuple[float, float] | None = None) -> l
     roots = [n.label for n in plant.nodes if n.kind == "root"]
     longest = max((len(r) for r in roots), default=4)
     compact = 2 * leaf_gap_px < 0.68 * 1.25 * LABEL_PX * longest + size * zoom * 1.25 + 14
-    # module ids, not paths: the prefix character by character is the one wanted
-    prefix = os.path.commonprefix(roots) if len(roots) > 1 else ""  # noqa: RUF071
+    prefix = os.path.commonprefix(roots) if len(roots) > 1 else ""  # noqa: RUF071  # module ids, not paths: char by char
     prefix = prefix.rstrip("0123456789")
     els: list[dict[str, Any]] = []
     labels = _leaf_labels(plant, zoom, fs, size, short, tiny)
@@ -705,7 +704,7 @@ def create_app(
             size = (float(canvas[0]), float(canvas[1]))
         # refit the view only when the structure or the window changed, so a user's zoom and pan stay put
         shape = [[e.source, e.target] for e in plant.edges] + [[str(size)]]
-        layout = dash.no_update
+        layout: object = dash.no_update
         if shape != drawn:
             layout = {"name": "preset", "fit": True, "padding": 40, "animate": False, "structure": len(shape)}
         _collect_events(view, snap, recent_events, seen_events)

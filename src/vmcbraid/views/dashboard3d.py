@@ -34,7 +34,7 @@ from .scene import Timeline
 from .timefmt import axis_origin, clock_ticks, header_text, mark_text, seconds_text
 from .view import StationView
 
-CONFIG = {"displaylogo": False, "scrollZoom": True, "plotGlPixelRatio": 1}
+CONFIG: dcc.Graph.Config = {"displaylogo": False, "scrollZoom": True, "plotGlPixelRatio": 1}
 """The graph's Plotly config; the browser replaces ``plotGlPixelRatio`` by its screen's pixel
 ratio when the page opens (:data:`~vmcbraid.views.plant3d.GL_PIXEL_RATIO_JS`)."""
 
