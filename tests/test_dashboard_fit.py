@@ -49,7 +49,7 @@ BOXES = """(ids) => { const box = e => { if (!e) return null; const b = e.getBou
   out.graph = box(document.getElementById('plant3d'));
   out.column = box(document.getElementById('plant-column'));
   out.details = box(document.getElementById('details'));
-  out.labels = Array.from(document.querySelectorAll('#plant3d .annotation')).map(e => Object.assign(box(e),
+  out.labels = Array.from(document.querySelectorAll('#plant3d .annotation-scene')).map(e => Object.assign(box(e),
     {text: e.textContent}));
   out.legend = box(document.querySelector('#plant3d .legend'));
   out.colorbar = box(document.querySelector('#plant3d .colorbar'));
@@ -69,6 +69,17 @@ CORNERS = """() => { const g = document.querySelector('#plant3d .js-plotly-plot'
   return out; }"""
 """Where the eight corners of the scene's axes' box fall on the page (Plotly's own projection
 of a point of the scene, as it places the annotations)."""
+
+SETTLED = """() => { const g = document.querySelector('#plant3d .js-plotly-plot');
+  const fl = g && g._fullLayout, s = fl && fl.scene && fl.scene._scene;
+  if (!s || !s.glplot) return false;
+  const b = g.getBoundingClientRect(), c = s.glplot.canvas.getBoundingClientRect();
+  const key = [b.width, b.height, fl.width, fl.height, c.width, c.height].map(Math.round).join();
+  const same = window.__settled === key; window.__settled = key;
+  return same && Math.abs(fl.width - b.width) < 2 && Math.abs(fl.height - b.height) < 2; }"""
+"""The 3D figure has been laid out at the size of its box (Plotly's resize of a responsive graph
+comes after the page's own layout, later on a busy machine): the figure's size is its box's,
+and the box, the figure and the scene's canvas are as they were at the last poll."""
 
 MARGIN = 25
 """Pixels between a corner of the axes' box and the canvas's edge, for the tick labels and
@@ -166,10 +177,10 @@ def test_the_3d_tab_fits_the_window(server, browser, size):
         page.locator("#plant-view .tab", has_text="3D").click()
         page.wait_for_function(
             "() => { const c = document.getElementById('plant3d-caption'); return c && c.textContent.includes('poses from')"
-            " && document.getElementById('plant3d-format') && document.querySelector('#plant3d .annotation'); }",
+            " && document.getElementById('plant3d-format') && document.querySelector('#plant3d .annotation-scene'); }",
             timeout=BROWSER_WAIT_MS,
         )
-        page.wait_for_timeout(1000)  # Plotly's resize to the canvas it was given
+        page.wait_for_function(SETTLED, timeout=BROWSER_WAIT_MS, polling=500)
         boxes = _check_fits(page, size, selected=False)
         assert boxes["tabs"] == tabs  # the tabs stay where they were
 
@@ -207,7 +218,7 @@ def test_the_3d_tab_fits_the_window(server, browser, size):
             " return g && g.data && g.data.length === 11 && g.querySelector('.x5tick'); }",
             timeout=BROWSER_WAIT_MS,
         )
-        page.wait_for_timeout(1000)
+        page.wait_for_function(SETTLED, timeout=BROWSER_WAIT_MS, polling=500)
         assert "RPN2-1" in page.text_content("#selected-title")
         _check_fits(page, size, selected=True)
         ticks = [t for t in page.locator("#timeseries .x5tick text").all_text_contents() if t]  # the bottom axis

@@ -137,7 +137,9 @@ def test_the_3d_tab_shows_the_bent_branch_replayed(run_dir, browser, tmp_path):
         # the time slider: back before the bend (at 28:20 of run time), follow switches off
         span = run.end - run.start
         _set_slider(page, (1700.0 - run.start) / span)
-        page.wait_for_function("() => !document.querySelector('#plant3d-follow input').checked", timeout=BROWSER_WAIT_MS)
+        page.wait_for_function(
+            "() => !document.querySelector('#plant3d-follow input').checked", timeout=BROWSER_WAIT_MS
+        )
         page.wait_for_function(
             "() => { const c = document.getElementById('plant3d-clock'); return c && c.textContent < 'run time 30:00'; }",
             timeout=BROWSER_WAIT_MS,

@@ -515,7 +515,9 @@ def create_app(
     app = dash.Dash(__name__, title=title, serve_locally=True, update_title=None)
     app.scripts.config.serve_locally = True
     app.css.config.serve_locally = True
-    app.index_string = app.index_string.replace("{%css%}", "{%css%}<style>html, body {margin: 0}</style>")
+    # a slider's tooltip ("2998.9 s") on one line
+    css = 'html, body {margin: 0} [id$="-tooltip-1-content"] {white-space: nowrap}'
+    app.index_string = app.index_string.replace("{%css%}", "{%css%}<style>" + css + "</style>")
     # the page fills the window: the header on top, below it the plant (filling what is
     # left of the height, its legend under it) and the details column, which scrolls itself
     app.layout = html.Div(
@@ -551,8 +553,10 @@ def create_app(
                 children=[
                     html.Div(
                         id="plant-column",
+                        # all the width the details leave, whatever the tab shows (a basis of
+                        # 0: the column's width never follows its content's)
                         style={
-                            "flex": "1 1 auto",
+                            "flex": "1 1 0px",
                             "minWidth": "420px",
                             "display": "flex",
                             "flexDirection": "column",
@@ -755,12 +759,13 @@ def create_app(
         snap = view.snapshot()
         rec = snap.records.get(module)
         # the figure again only when the selection or the module's newest record changed
-        key = [module, int(sel.get("leaf") or 0), None if rec is None else [rec.boot_id, rec.iteration]]
+        leaf = int(sel.get("leaf") or 0)
+        key = [module, leaf, None if rec is None else [rec.boot_id, rec.iteration]]
         head = html.H3(f"{sel.get('node')} (module {module})", id="selected-title", style={"margin": "6px 0"})
         status = [head, *_status_block(snap, module)]
         if key == drawn:
             return dash.no_update, dash.no_update, status, dash.no_update, dash.no_update, done
-        fig = _timeseries(module, view.history(module, history_limit), key[1])
+        fig = _timeseries(module, view.history(module, history_limit), leaf)
         return fig, {"display": "block", "width": "100%", "height": "640px"}, status, DETAILS_OPEN, key, done
 
     return app

@@ -280,9 +280,9 @@ def figure_dict(
     lo, hi = scene.bounds()
     centre = (lo + hi) / 2.0
     if environment:
-        env, labels = _environment(scene, centre)
+        env, lamp_labels = _environment(scene, centre)
         data += env
-        annotations += labels
+        annotations += lamp_labels
     # the colour scale of R, as the legend, hangs on a degenerate triangle (no pixels; opaque:
     # a transparent trace would send every object through Plotly's transparency pass) from
     # the lowest to the highest corner of the structure padded by the thickest tube there can
@@ -374,7 +374,7 @@ def _environment(scene: Scene, centre: np.ndarray) -> tuple[list[dict[str, Any]]
                 "hovertemplate": f"{label}<extra></extra>",
             }
         )
-        labels.append(_annotation(*p, label, "#7a5a00" if lp.on else "#555555", 12))
+        labels.append(_annotation(p[0], p[1], p[2], label, "#7a5a00" if lp.on else "#555555", 12))
         if lp.beam_width < 360.0:
             end = p + 0.6 * d
             out.append(
