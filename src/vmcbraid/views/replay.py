@@ -66,6 +66,7 @@ class RecordedStation:
         self._anchor_wall = self._clock()
         self._anchor_time = self.start_time
         self._paused = False
+        self.warnings: list[str] = []  # what reading the logs left out (Log.warnings)
 
     @classmethod
     def from_file(
@@ -92,11 +93,16 @@ class RecordedStation:
     ) -> RecordedStation:
         """Replay several files together (e.g. one module CSV per module); options as the class's."""
         entries: list[LogEntry] = []
+        warnings: list[str] = []
         for p in paths:
-            entries.extend(read_log(p).entries)
+            log = read_log(p)
+            entries.extend(log.entries)
+            warnings += log.warnings
         if not entries:
             raise ConfigError("nothing to replay", source=", ".join(map(str, paths)))
-        return cls(entries, speed=speed, loop=loop, stale_after=stale_after, clock=clock)
+        station = cls(entries, speed=speed, loop=loop, stale_after=stale_after, clock=clock)
+        station.warnings = warnings
+        return station
 
     def _default_stale_after(self) -> float:
         steps = []
