@@ -172,21 +172,22 @@ def section_multi(args: argparse.Namespace) -> None:
 
     n = args.multi_size
     K = 16
-    print(f"## steady_states: {K} starts on {n} modules (V0, extremes, random)")
+    print(f"## steady_states: {K} starts on {n} modules (the default kinds: V0, extremes, random, running, loop, ...)")
     print(
-        f"{'several':>8} {'2-3 parents':>12} {'time':>8} {'states':>7} {'cycles':>7} {'unstable':>9} {'iterations':>11}"
+        f"{'several':>8} {'2-3 parents':>12} {'time':>8} {'CPU':>8} {'states':>7} {'cycles':>7} {'unstable':>9} "
+        f"{'iterations':>11}"
     )
     for p in args.several:
         cs = CompiledStructure.random_braided(n, np.random.default_rng(args.seed), p)
         c = _constants(cs)
         steady_states(cs, PAPER, c, starts=2)  # warm the plan
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), time.process_time()
         r = steady_states(cs, PAPER, c, starts=K, rng=np.random.default_rng(0))
-        t_batch = time.perf_counter() - t0
+        t_batch, cpu = time.perf_counter() - t0, time.process_time() - c0
         its = [s.solution.iterations for s in r.states]
         its_s = f"{min(its)}-{max(its)}" if its else "-"
         print(
-            f"{p:>8} {len(cs.multi_parent()):>12} {t_batch:>7.2f}s {len(r.states):>7} {len(r.cycles):>7} "
+            f"{p:>8} {len(cs.multi_parent()):>12} {t_batch:>7.2f}s {cpu:>7.2f}s {len(r.states):>7} {len(r.cycles):>7} "
             f"{len(r.unstable):>9} {its_s:>11}"
         )
         REPORT.add(
@@ -195,6 +196,7 @@ def section_multi(args: argparse.Namespace) -> None:
             several=p,
             multi_parent=len(cs.multi_parent()),
             seconds=t_batch,
+            cpu_seconds=cpu,
             states=len(r.states),
             cycles=len(r.cycles),
             unstable=len(r.unstable),
