@@ -292,17 +292,30 @@ def test_the_same_from_a_faithful_recording(tmp_path: Path) -> None:
 
 
 def test_the_reenactments_run_the_same_on_the_pool_in_this_process_and_on_dask(
-    recorded: Path, nominal_file: Path, fitted: tuple[Path, Path], tmp_path: Path, dask_client
+    recorded: Path, nominal_file: Path, tmp_path: Path, dask_client
 ) -> None:
-    """The fixture fitted with the default workers (a pool of the cores, up to 3); here in this
-    process and on a Dask cluster: the same residuals to the last digit (every run seeded)."""
-    pool = json.loads((fitted[1] / "report.json").read_text(encoding="utf-8"))
-    for name, extra in (("serial", ["--workers", "1"]), ("dask", ["--scheduler", dask_client.scheduler.address])):
-        report = tmp_path / name
-        args = ["twin", "fit", str(recorded), "--scenario", str(nominal_file), "-o", str(tmp_path / f"{name}.toml")]
-        assert main([*args, "--report", str(report), *extra]) == 0
-        doc = json.loads((report / "report.json").read_text(encoding="utf-8"))
-        assert doc["residuals"] == pool["residuals"] and doc["gap"] == pool["gap"], name
+    """The fixture's fit re-enacted on the CLI's default pool; here the re-enactments of one fit
+    (the links' only: where the runs run is what differs, not the light fit) in a pool of two
+    processes, in this process and on a Dask cluster: the same residuals and gaps to the last
+    digit (every run seeded)."""
+    from vmcbraid.calibrate.replay import mapper, reenactment_executor
+
+    rec, sc = load_recording(recorded), parse_scenario(NOMINAL, "nominal.toml")
+    seen = {}
+    for name, workers, scheduler in (
+        ("pool", 2, None),
+        ("serial", 1, None),
+        ("dask", None, dask_client.scheduler.address),
+    ):
+        executor = reenactment_executor(workers, scheduler, jobs=3)
+        try:
+            res = fit_run(rec, sc, parse_params("links"), map_runs=mapper(executor))
+        finally:
+            executor.close()
+        assert len(res.residuals["after"]) == 10, name
+        seen[name] = (res.residuals, {k: (g.score, g.agreement) for k, g in res.gaps.items()})
+    assert seen["serial"] == seen["pool"] and seen["dask"] == seen["pool"]
+    args = ["twin", "fit", str(recorded), "--scenario", str(nominal_file), "-o", str(tmp_path / "x.toml")]
     assert main([*args, "--workers", "2", "--scheduler", "tcp://127.0.0.1:1"]) == 2
 
 
