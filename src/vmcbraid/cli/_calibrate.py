@@ -9,7 +9,7 @@ from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 from ..model import ConfigError
-from ._args import integer
+from ._args import address, integer
 
 if TYPE_CHECKING:  # the calibrate package is imported lazily, when its subcommand runs
     from ..calibrate.gap import RunView
@@ -98,7 +98,11 @@ def register(tsub: argparse._SubParsersAction) -> None:
         help="processes that run the re-enactments on this machine, 1..4096 (default: up to 3, the cores there are)",
     )
     ft.add_argument(
-        "--scheduler", metavar="tcp://HOST:8786", help="run the re-enactments on this Dask scheduler instead"
+        "--scheduler",
+        metavar="tcp://HOST:8786",
+        type=address(example="tcp://HOST:8786"),
+        help="run the re-enactments on this Dask scheduler instead, tcp://HOST:PORT with port 1..65535 "
+        "(a cluster you run: Dask moves Python objects between its machines)",
     )
     ft.add_argument(
         "--generations",
@@ -179,15 +183,10 @@ def _say_gaps(rec: Any) -> None:
 
 def _write(path: str | Path, text: str, key: str = "--out") -> None:
     """Write ``text`` to ``path`` atomically, its folder made when missing; a path that cannot
-    be written is one error line."""
-    from ..files import atomic_write_text
+    be written is one error line (:func:`vmcbraid.files.write_output`)."""
+    from ..files import write_output
 
-    p = Path(path)
-    try:
-        p.parent.mkdir(parents=True, exist_ok=True)
-        atomic_write_text(p, text)
-    except OSError as exc:
-        raise ConfigError(f"cannot write the file ({exc.strerror or exc})", source=str(p), key=key) from None
+    write_output(path, text, key=key)
 
 
 def _executor(args: argparse.Namespace, jobs: int) -> Any:
@@ -278,7 +277,7 @@ def _fit_shares(args: argparse.Namespace, seeds: tuple[int, int] | None) -> int:
         sensitivity,
         shares_table,
     )
-    from ..files import atomic_write_text
+    from ..files import make_output_folder, write_output
     from ..twin.builtin import resolve_scenario
     from ..twin.scenario import parse_scenario
 
@@ -325,8 +324,7 @@ def _fit_shares(args: argparse.Namespace, seeds: tuple[int, int] | None) -> int:
         "moves by about 1.5 cm and 1.5 degrees: 20 such rooms)"
     )
     if args.report:
-        d = Path(args.report)
-        d.mkdir(parents=True, exist_ok=True)
+        d = make_output_folder(args.report, key="--report")
         doc = {
             "format": "vmcbraid.fit-report",
             "version": 1,
@@ -339,7 +337,7 @@ def _fit_shares(args: argparse.Namespace, seeds: tuple[int, int] | None) -> int:
             ],
             "shares": rows,
         }
-        atomic_write_text(d / "report.json", json.dumps(doc, indent=2) + "\n")
+        write_output(d / "report.json", json.dumps(doc, indent=2) + "\n", key="--report")
         md = [
             "| phase | share | paper | " + " | ".join(names) + " | moved lamp ± (scenario / fitted) |",
             "|---" * (4 + len(names)) + "|",
@@ -350,7 +348,7 @@ def _fit_shares(args: argparse.Namespace, seeds: tuple[int, int] | None) -> int:
                 + " | ".join("–" if r[n] is None else f"{r[n]:.1f}" for n in names)
                 + f" | {r['moved lamp: scenario']:.1f} / {r['moved lamp: fitted']:.1f} |"
             )
-        atomic_write_text(d / "report.md", "\n".join(md) + "\n")
+        write_output(d / "report.md", "\n".join(md) + "\n", key="--report")
         say(f"wrote {d / 'report.json'}, {d / 'report.md'}")
     return 0
 
