@@ -536,3 +536,72 @@ def test_history_is_bounded_in_messages_and_in_bytes(endpoint: str) -> None:
     finally:
         raw.close()
         station.close()
+
+
+# --- issue 21, item 3: forged ids never lock out a real module -----------------------------------
+
+
+def test_forged_ids_never_lock_out_a_real_module(
+    endpoint: str, tmp_path: Path, caplog: pytest.LogCaptureFixture
+) -> None:
+    """10,000 forged ids of one message each fill the 500 slots; a real newcomer among them
+    (its message numbers follow each other) still gets its slot and its rows. Then forgers that
+    keep a consistent sequence take every other slot: a module of the connectivity file still
+    gets one, and the newcomer, proven, keeps its own (the stated policy, docs/security.md)."""
+    conn = tmp_path / "connectivity.toml"
+    conn.write_text('format = "vmcbraid.connectivity"\nversion = 1\n\n[[module]]\nid = "RPN1"\n')
+    csv = tmp_path / "station.csv"
+    station = Station(
+        StationConfig(endpoint=endpoint, csv_path=csv, connectivity_path=conn, interval=1000.0, infer_every=0)
+    )
+    raw = _Raw(endpoint)
+    sent = 0
+
+    def take(n: int) -> None:
+        wait_for(lambda: (station.poll(0.02), station.counters["received"] >= n)[1], timeout=120, what=f"{n} messages")
+
+    try:
+        raw.wait_subscribed(lambda: station.poll(0.01))
+        with caplog.at_level("WARNING", logger="vmcbraid.station"):
+            newcomer = 0
+            for k in range(10_000):
+                raw.send(_message(f"FORGED{k}", 0))
+                sent += 1
+                if k % 500 == 499:  # a real module at its pace: one message per 500 forged ones
+                    raw.send(_message("NEW1", newcomer))
+                    newcomer += 1
+                    sent += 1
+                if k % 2000 == 1999:
+                    take(sent)
+            take(sent)
+            assert len(station.snapshot().status) == 500
+            assert station.counters["rejected_max_modules"] >= 10_000 - 500
+            h = station.health("NEW1")
+            assert h is not None and station.history("NEW1")[-1].iteration == newcomer - 1
+            assert "evicted FORGED0 (it never sent two messages in sequence) to make room for NEW1" in caplog.text
+            station.tick()  # an interval: NEW1 has its row
+            # forgers who keep a sequence going (two messages each) take every slot they can
+            for k in range(600):
+                raw.send(_message(f"SEQ{k}", 0))
+                raw.send(_message(f"SEQ{k}", 1))
+            sent += 1200
+            take(sent)
+            tracked = set(station.snapshot().status)
+            assert "NEW1" in tracked and not any(m.startswith("FORGED") for m in tracked)
+            # every other slot is now held by an id with a consistent sequence: a newcomer not in
+            # the connectivity file waits (the stated limit), RPN1 of the file gets its slot
+            for seq in range(3):
+                raw.send(_message("NEW2", seq))
+                raw.send(_message("RPN1", seq))
+            sent += 6
+            take(sent)
+        tracked = set(station.snapshot().status)
+        assert "RPN1" in tracked and "NEW2" not in tracked and "NEW1" in tracked and len(tracked) == 500
+        assert station.history("RPN1")[-1].iteration == 2
+        assert "to make room for RPN1 (it is in the connectivity file)" in caplog.text
+    finally:
+        raw.close()
+        station.close()
+    rows = pd.read_csv(csv)
+    assert {"NEW1", "RPN1"} <= set(rows["module"])
+    assert rows.groupby("station_time")["module"].count().max() <= 500

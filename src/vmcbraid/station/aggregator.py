@@ -47,6 +47,7 @@ from ..telemetry.schema import IterationRecord, format_rows, station_row
 from ..telemetry.stationcsv import StationCsv
 from ..views.view import StationSnapshot
 from . import bounds
+from .admission import Probation, follows
 from .advice import rank_from_records
 from .connectivity import ConnectivityWatcher
 from .inference import DisagreementFilter, InferredLink, compare_connectivity, infer_links, inferred_parents
@@ -81,9 +82,11 @@ class StationConfig:
         rcvhwm: messages libzmq queues per connected peer before it drops that peer's.
         max_message_bytes: larger messages are counted as oversized and dropped; libzmq
             disconnects a peer whose frame is larger than twice this.
-        max_modules: modules tracked at most (records, history, health); a message of a
-            new module id beyond this is dropped (``rejected_max_modules``), unless a
-            retired module can be forgotten to make room.
+        max_modules: modules tracked at most (records, history, health); beyond this a new
+            module id gets a slot by the policy of :mod:`~vmcbraid.station.admission` (a
+            retired module forgotten; the connectivity file's modules always, other ids once
+            they show a consistent sequence, by evicting an id that never did), else its
+            message is dropped (``rejected_max_modules``).
         stale_rows_for: seconds a stale module still gets CSV rows; then it is retired (no
             more rows until it sends again; one summary line in the log).
         max_rate, max_burst: per module id, messages per second and the burst above that
@@ -195,6 +198,10 @@ class Station:
         self._clock_step = 0.0  # steps seen since the last interval (seconds)
         self.clock_steps: list[tuple[float, float]] = []  # (wall time after, step), the latest 100
         self._retired: dict[str, None] = {}  # retired modules, oldest first (forgotten first)
+        # tracked ids that never showed a consistent sequence, oldest first (evicted first, admission.py)
+        self._unverified: dict[str, None] = {}
+        self._probation = Probation()
+        self._reserved: tuple[int, frozenset[str]] = (-1, frozenset())  # the connectivity file's ids
         self._key_ids: dict[str, frozenset[str]] | None = None  # CURVE key (z85) -> module ids
         self._identity_logged: set[tuple[str | None, str]] = set()
         self._state_failing = False
@@ -385,6 +392,8 @@ class Station:
             )
             modules = {m: modules[m] for m in keep}
         self._health.update(modules)
+        # resumed ones prove themselves again by continuing their saved sequence
+        self._unverified.update((m, None) for m in sorted(modules, key=lambda m: modules[m].status.last_seen))
         log.info(
             "resumed from %s: %d module(s); the station was down for %.1f s (last interval at %s). Messages the "
             "modules queued meanwhile arrive now; lost ones show as gaps",
@@ -589,9 +598,12 @@ class Station:
         m = env.module
         h = self._health.get(m)
         if h is None:
-            if not self._make_room(m):
+            proven = self._make_room(env)
+            if proven is None:
                 return False
             h = self._health[m] = ModuleHealth.new(m, now, mono, burst=c.max_burst)
+            if not proven:
+                self._unverified[m] = None
         elif h.retired:
             self._retired.pop(m, None)
         if not h.allow(mono, c.max_rate, c.max_burst):
@@ -599,6 +611,8 @@ class Station:
             self.counters["rejected"] += 1
             self._bound_notes[f"rate {m}"] += 1
             return False
+        if m in self._unverified and env.boot_id == h.status.boot_id and follows(h.seq, env.seq):
+            del self._unverified[m]
         if env.sent < self._started:
             h.late += 1
         lines = h.observe(env, now, mono)
@@ -624,10 +638,16 @@ class Station:
         self._history_bytes[m] = size
         return True
 
-    def _make_room(self, module: str) -> bool:
-        """Room for one more module: under the cap, or by forgetting the oldest retired one."""
-        if len(self._health) < self.config.max_modules:
-            return True
+    def _make_room(self, env: Envelope) -> bool | None:
+        """Room for one more module (the policy of :mod:`.admission`).
+
+        Returns:
+            None when the new id is refused; else whether it arrives having shown a
+            consistent sequence already.
+        """
+        c, module = self.config, env.module
+        if len(self._health) < c.max_modules:
+            return False
         if self._retired:
             old = next(iter(self._retired))
             self._forget(old)
@@ -636,25 +656,80 @@ class Station:
             if self.counters["forgotten"] <= _LOG_FIRST:
                 log.warning(
                     "bound: %d modules tracked (--max-modules); forgot %s (retired) to make room for %s",
-                    self.config.max_modules,
+                    c.max_modules,
                     old,
                     module,
                 )
-            return True
+            return False
+        reserved = self._connectivity_ids()
+        if module in reserved:
+            victim = self._victim(reserved, any_unreserved=True)
+            if victim is not None:
+                self._evict(victim, module, "it is in the connectivity file", always=True)
+            return False
+        if self._probation.shows_sequence(module, env.boot_id, env.seq):
+            victim = self._victim(reserved)
+            if victim is not None:
+                self._evict(victim, module, "its message numbers follow each other")
+                return True
         self.counters["rejected_max_modules"] += 1
         self.counters["rejected"] += 1
         if self._bound_notes["max_modules"] == 0 and self.counters["rejected_max_modules"] == 1:
             log.warning(
-                "bound hit: %d modules tracked (--max-modules), none retired; messages of new module ids "
-                "(first: %s) are dropped until a module is retired (stale for --stale-after + --stale-rows-for)",
-                self.config.max_modules,
+                "bound hit: %d modules tracked (--max-modules), none retired; a new module id (first: %s) gets a "
+                "slot once two of its messages follow each other, taking the slot of the oldest id that never sent "
+                "such a sequence (the connectivity file's modules always get one); until then its messages are "
+                "dropped",
+                c.max_modules,
                 module,
             )
         self._bound_notes["max_modules"] += 1
-        return False
+        return None
+
+    def _connectivity_ids(self) -> frozenset[str]:
+        w = self._watcher
+        if w is None or w.current is None:
+            return frozenset()
+        if self._reserved[0] != w.loads:
+            self._reserved = (w.loads, frozenset(w.current.modules))
+        return self._reserved[1]
+
+    def _victim(self, reserved: frozenset[str], any_unreserved: bool = False) -> str | None:
+        """The oldest tracked id without a consistent sequence, not in the connectivity file;
+        with ``any_unreserved``, else of those not in the file a stale one, then the one with
+        the fewest messages, then the one seen least recently."""
+        for m in self._unverified:
+            if m not in reserved:
+                return m
+        if not any_unreserved:
+            return None
+        others = [
+            (not h.status.stale, h.messages, h.seen_mono, m) for m, h in self._health.items() if m not in reserved
+        ]
+        return min(others)[3] if others else None
+
+    def _evict(self, victim: str, module: str, why: str, always: bool = False) -> None:
+        """Forget ``victim`` for ``module``; logged the first times (``always``: each time, the
+        connectivity file's modules, at most the file's count)."""
+        unproven = victim in self._unverified
+        self._forget(victim)
+        self.counters["evicted"] += 1
+        self._bound_notes["evicted"] += 1
+        if self.counters["evicted"] <= _LOG_FIRST or always:
+            log.warning(
+                "bound: %d modules tracked (--max-modules); evicted %s (%s) to make room for %s (%s)",
+                self.config.max_modules,
+                victim,
+                "it never sent two messages in sequence"
+                if unproven
+                else "not in the connectivity file, the fewest messages",
+                module,
+                why,
+            )
 
     def _forget(self, module: str) -> None:
         self._retired.pop(module, None)
+        self._unverified.pop(module, None)
         self._health.pop(module, None)
         self._records.pop(module, None)
         self._history.pop(module, None)
@@ -775,6 +850,11 @@ class Station:
                 c.max_modules,
                 notes["max_modules"],
             )
+        if notes["evicted"] > 1:
+            log.warning(
+                "bound: evicted %d module id(s) in the last interval to make room for new ids (admission policy)",
+                notes["evicted"],
+            )
         if notes["forgotten"] > 1:
             log.warning(
                 "bound: forgot %d retired module(s) in the last interval to make room for new ids", notes["forgotten"]
@@ -820,11 +900,13 @@ class Station:
             for i in range(0, len(modules), _ROWS_PER_SLICE):
                 rows = []
                 for m in modules[i : i + _ROWS_PER_SLICE]:
-                    h = self._health[m]
+                    h, rec = self._health.get(m), self._records.get(m)
+                    if h is None or rec is None:  # evicted between two slices (admission.py)
+                        continue
                     st = h.status
                     rows.append(
                         station_row(
-                            self._records[m],
+                            rec,
                             station_time=stamp,
                             parents=parents.get(m, []),
                             inferred_parents=inferred.get(m, []),

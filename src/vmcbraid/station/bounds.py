@@ -33,3 +33,11 @@ HISTORY_BYTES_EACH = 1024
 """History bytes per kept message on average: a module's history holds at most
 ``HISTORY * HISTORY_BYTES_EACH`` bytes (600 kB), so the histories of all modules hold at most
 ``MAX_MODULES`` times that (300 MB), whatever size the messages are."""
+
+PROBATION_SLOTS = 65536
+"""Entries of the table that remembers the last message of module ids the station could not
+take yet (``--max-modules`` reached): 16 bytes each, 1 MB in all, whatever the number of ids."""
+
+SEQUENCE_STEP = 1000
+"""The largest forward step in a module's message numbers (within one boot) that still counts
+as a consistent sequence (a publisher queues 1000 messages at most while the station is away)."""
