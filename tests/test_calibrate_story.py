@@ -142,6 +142,37 @@ def test_a_twin_run_becomes_the_story_that_made_it(recorded: Path) -> None:
     assert sc.environment.lamps["left"].position == (-1.5, 0.0, 1.2)
 
 
+def test_a_station_csv_tells_the_same_story(recorded: Path) -> None:
+    """The station's CSV (it samples the modules' records) with the connectivity file beside it:
+    the same modules, growth, tilt, unplug, replug and crash as from the module CSVs, each event
+    within a wait; the iterations the station missed are stated gaps at its lines."""
+    env = parse_scenario(STORY, "story-test.toml")
+    full = build_story(load_recording(recorded), env).scenario()
+    rec = load_recording(recorded / "station.csv")
+    assert list(rec.modules) == ["RPN1", "RPN2", "RPN3"] and rec.station is not None
+    assert rec.gaps and all(g.where().startswith(f"{recorded / 'station.csv'}:") for g in rec.gaps)
+    sampled = build_story(rec, env).scenario()
+    assert [(m.id, m.parents) for m in sampled.modules] == [(m.id, m.parents) for m in full.modules]
+    assert (
+        [e.action for e in sampled.events]
+        == [e.action for e in full.events]
+        == [
+            "add_module",
+            "tilt",
+            "unplug",
+            "replug",
+            "crash",
+        ]
+    )
+    for a, b in zip(full.events, sampled.events):
+        assert abs(a.at - b.at) <= 1.5 and set(a.params) == set(b.params), (a, b)
+        for key, value in a.params.items():
+            if isinstance(value, float):
+                assert abs(value - b.params[key]) <= (1.0 if key != "down" else 1.5), (key, a, b)
+            else:
+                assert value == b.params[key], (key, a, b)
+
+
 def test_from_run_writes_a_scenario_that_reenacts_the_recording(recorded: Path, tmp_path: Path) -> None:
     env = tmp_path / "room.toml"
     env.write_text(STORY, encoding="utf-8")
