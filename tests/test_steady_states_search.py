@@ -208,3 +208,18 @@ def test_a_module_on_two_roots_whose_leaves_both_feed_one_module_is_proved_compl
     assert res.complete and res.method == "exhaustive" and len(res.states) == 3
     net, brute, _ = brute_force(s, PAPER, c, starts=500)
     assert compare(res, net, brute).missed == []
+
+
+def test_running_flows_reach_the_state_that_starts_with_nothing_sent_miss():
+    # docs/model.md, "Why running flows matter": examples/two-parents.toml's state B (no flow
+    # from M1-1, where plants grown by hand settle) with the default starts
+    from collections import Counter
+
+    from conftest import ROOT
+    from vmcbraid.files import load_structure
+
+    s, c = load_structure(ROOT / "examples" / "two-parents.toml")
+    res = steady_states(s, PAPER, c)
+    b = next(x for x in res.states if x.starved == ["M1-1"])
+    kinds = Counter(res.start_kinds[k] for k in b.starts)
+    assert kinds["random"] == 0 and kinds["running"] == 5 and res.start_kinds.count("running") == 20
