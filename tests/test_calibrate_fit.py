@@ -204,7 +204,7 @@ def test_the_fitted_file_keeps_the_layout_and_says_what_was_fitted(fitted: tuple
 def test_the_fitted_room_reenacts_the_recording_at_the_noise_floor(fitted: tuple[Path, Path]) -> None:
     _, report = fitted
     doc = json.loads((report / "report.json").read_text(encoding="utf-8"))
-    assert doc["decisions"]["after"] == 1.0
+    assert doc["decisions"]["after"] == 1.0 and doc["growth_moments"]["after"] == 1  # RPN5's, at 140 s
     res = doc["residuals"]
     leaves = list(res["after"])
     assert len(leaves) == 10
@@ -217,7 +217,7 @@ def test_the_fitted_room_reenacts_the_recording_at_the_noise_floor(fitted: tuple
     assert moved >= 3  # the nominal room was visibly off at several leaves
     assert (report / "traces.png").stat().st_size > 20_000
     text = (report / "report.md").read_text(encoding="utf-8")
-    assert "| environment.lamp[left].position |" in text and "noise floor" in text
+    assert "| environment.lamp[left].position |" in text and "noise floor" in text and "growth moments" in text
 
 
 def test_the_leaning_module_comes_from_its_accelerometers(recorded: Path) -> None:

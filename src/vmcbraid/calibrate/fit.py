@@ -458,6 +458,7 @@ def report_json(res: FitResult) -> dict[str, Any]:
         out["seeds"] = list(res.seeds)
         out["gap"] = {k: g.score for k, g in res.gaps.items()}
         out["decisions"] = {k: g.agreement for k, g in res.gaps.items()}
+        out["growth_moments"] = {k: len(g.moments) for k, g in res.gaps.items()}  # what each agreement counts
         out["residuals"] = res.residuals
     return out
 
@@ -511,11 +512,16 @@ def report_text(res: FitResult) -> str:
             "",
             f"Seeds {res.seeds[0]} and {res.seeds[1]} (the noise floor: the fitted room twice).",
             "",
-            "| | gap score | decisions agree |",
-            "|---|---|---|",
-            f"| scenario's room vs recording | {g['before'].score:.3f} | {g['before'].agreement:.2f} |",
-            f"| fitted room vs recording | {g['after'].score:.3f} | {g['after'].agreement:.2f} |",
-            f"| fitted room vs itself (noise floor) | {g['floor'].score:.3f} | {g['floor'].agreement:.2f} |",
+            "| | gap score | decisions agree | growth moments |",
+            "|---|---|---|---|",
+            *(
+                f"| {what} | {g[k].score:.3f} | {g[k].agreement:.2f} | {len(g[k].moments)} |"
+                for k, what in (
+                    ("before", "scenario's room vs recording"),
+                    ("after", "fitted room vs recording"),
+                    ("floor", "fitted room vs itself (noise floor)"),
+                )
+            ),
             "",
             "RMS per leaf, before / after / noise floor:",
             "",

@@ -257,7 +257,8 @@ def fit(args: argparse.Namespace) -> int:
         g = res.gaps
         print(
             f"  gap score {g['before'].score:.3f} in the scenario's room, {g['after'].score:.3f} fitted "
-            f"(noise floor {g['floor'].score:.3f}); decisions agree {g['after'].agreement:.2f}"
+            f"(noise floor {g['floor'].score:.3f}); decisions agree {g['after'].agreement:.2f} at "
+            f"{len(g['after'].moments)} growth moments"
         )
     if args.report:
         for p in write_report(res, args.report):
