@@ -223,3 +223,22 @@ def test_running_flows_reach_the_state_that_starts_with_nothing_sent_miss():
     b = next(x for x in res.states if x.starved == ["M1-1"])
     kinds = Counter(res.start_kinds[k] for k in b.starts)
     assert kinds["random"] == 0 and kinds["running"] == 5 and res.start_kinds.count("running") == 20
+
+
+def test_a_chain_of_modules_each_on_both_leaves_of_the_one_before_is_proved_complete():
+    # every split of a module whose two leaves hold the same child is t_1^β / (t_1^β + t_2^β):
+    # with the child's success counted once, the boxes shrink and the list is proved complete
+    s = Structure()
+    sensors = [((0.92, 0.13), (0.07, 0.07)), ((0.87, 0.63), (0.5, 0.16))]
+    sensors += [((0.32, 0.71), (0.46, 0.51)), ((0.09, 0.58), (0.2, 0.81))]
+    for i, (light, tilt) in enumerate(sensors):
+        s.add_module(f"M{i + 1}", light=light, tilt=tilt)
+        if i:
+            s.attach(f"M{i + 1}", f"M{i}-1")
+            s.attach(f"M{i + 1}", f"M{i}-2")
+    c = _constants(s)
+    res = steady_states(s, PAPER, c)
+    assert res.complete and res.method == "exhaustive"
+    assert len(res.states) == 8 and all(len(x.starved) == 3 for x in res.states)  # 2^3 patterns
+    net, brute, _ = brute_force(s, PAPER, c, starts=500)
+    assert compare(res, net, brute).missed == []

@@ -276,6 +276,7 @@ def _evaluate(plan: LoopPlan, genome: Genome, lo: np.ndarray, hi: np.ndarray, A:
             assert child is not None  # a child's height is below its parent's
             S_leaf[int(plan.e_parent[e])][int(plan.e_leaf[e])] = child * t[e]
     V = [[S_leaf[m][i].power(genome.beta) for i in range(L)] for m in range(n)]
+    twin_edges, twin_child = _twin_leaves(plan)
     R: list[_I | None] = [None] * n
     R_out: list[list[_I | None]] = [[None, None] for _ in range(n)]
     for ms, _ in plan.down:
@@ -286,9 +287,42 @@ def _evaluate(plan: LoopPlan, genome: Genome, lo: np.ndarray, hi: np.ndarray, A:
                 assert sent is not None  # parents come at a lower depth
                 r = sent if k == 0 else r + sent
             R[m] = r
+            split = [_share(V[m][i], V[m][1 - i]) for i in range(L)]
+            c = twin_child.get(m)
+            if c is not None:
+                # both leaves hold the same child c: V_i = (S_c t_i)^β, so while S_c > 0 the
+                # split is t_i^β / (t_1^β + t_2^β) exactly, without S_c's width counted twice
+                pw = [t[e].power(genome.beta) for e in twin_edges[m]]
+                sc = S_m[c]
+                assert sc is not None  # every S_m is set by the pass up
+                fed = sc.lo > 0.0
+                split = [_meet(split[i], _share(pw[i], pw[1 - i]), fed) for i in range(L)]
             for i in range(L):
-                R_out[m][i] = r * _share(V[m][i], V[m][1 - i])
+                R_out[m][i] = r * split[i]
     return {"t": t, "S_m": S_m, "S_leaf": S_leaf, "V": V, "R": R, "R_out": R_out}
+
+
+def _twin_leaves(plan: LoopPlan) -> tuple[dict[int, tuple[int, int]], dict[int, int]]:
+    """The modules whose two leaves hold the same child: their two connections (leaf order)
+    and that child."""
+    edge_at = {(int(plan.e_parent[e]), int(plan.e_leaf[e])): e for e in range(plan.E)}
+    edges: dict[int, tuple[int, int]] = {}
+    child: dict[int, int] = {}
+    for m in range(plan.n):
+        a, b = edge_at.get((m, 0)), edge_at.get((m, 1))
+        if a is not None and b is not None and int(plan.e_child[a]) == int(plan.e_child[b]):
+            edges[m], child[m] = (a, b), int(plan.e_child[a])
+    return edges, child
+
+
+def _meet(x: _I, y: _I, rows: np.ndarray) -> _I:
+    """``x`` narrowed to ``x ∩ y`` where ``rows``: both enclose the same value (and
+    derivative) there. Where the two do not meet (rounding only), ``x`` as it is."""
+    lo, hi = np.maximum(x.lo, y.lo), np.minimum(x.hi, y.hi)
+    dlo, dhi = np.maximum(x.dlo, y.dlo), np.minimum(x.dhi, y.dhi)
+    ok = rows & (lo <= hi)
+    d_ok = ok[:, None] & (dlo <= dhi)
+    return _I(np.where(ok, lo, x.lo), np.where(ok, hi, x.hi), np.where(d_ok, dlo, x.dlo), np.where(d_ok, dhi, x.dhi))
 
 
 def _phi(plan: LoopPlan, ev: _Eval, e: int) -> _I:
