@@ -288,12 +288,12 @@ def _evaluate(plan: LoopPlan, genome: Genome, lo: np.ndarray, hi: np.ndarray, A:
                 r = sent if k == 0 else r + sent
             R[m] = r
             split = [_share(V[m][i], V[m][1 - i]) for i in range(L)]
-            c = twin_child.get(m)
-            if c is not None:
+            kid = twin_child.get(m)
+            if kid is not None:
                 # both leaves hold the same child c: V_i = (S_c t_i)^β, so while S_c > 0 the
                 # split is t_i^β / (t_1^β + t_2^β) exactly, without S_c's width counted twice
                 pw = [t[e].power(genome.beta) for e in twin_edges[m]]
-                sc = S_m[c]
+                sc = S_m[kid]
                 assert sc is not None  # every S_m is set by the pass up
                 fed = sc.lo > 0.0
                 split = [_meet(split[i], _share(pw[i], pw[1 - i]), fed) for i in range(L)]
