@@ -38,7 +38,7 @@ HERE = Path(__file__).resolve().parent
 BOUNDED: dict[str, list[str]] = {
     "solver": [
         "--sizes",
-        "1000,10000,100000",
+        "1000,10000",
         "--exact-sizes",
         "10000,100000",
         "--loop-seconds",

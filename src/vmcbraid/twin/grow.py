@@ -716,7 +716,19 @@ class GrowthRun:
         return policy.reserved_ports(self._pending_events, self._plant.unplugged)
 
     def _candidates(self, r: list[LeafRank]) -> list[LeafRank]:
-        return policy.candidates(r, self.structure, self._reserved(), self.autogrow.max_depth)
+        """The policy's candidates among ``r`` (with shared worlds: the leaves the policy allows
+        on the structure of this history, worked out once per history)."""
+        reserved, max_depth = self._reserved(), self.autogrow.max_depth
+        if self._worlds is None or not r:
+            return policy.candidates(r, self.structure, reserved, max_depth)
+        key = (self._world_key, reserved, max_depth)
+        known = self._worlds.allowed.get(key)
+        if known is None or not all(x.port in known[0] for x in r):
+            ok = policy.candidates(r, self.structure, reserved, max_depth)
+            self._worlds.allowed[key] = known = (frozenset(x.port for x in r), frozenset(x.port for x in ok))
+            return ok
+        allowed = known[1]
+        return [x for x in r if x.port in allowed]
 
     def _survival(self, sug: LeafRank | None, allowed: list[LeafRank]) -> float:
         """The estimated chance that ``sug`` survives one of the twin's checks: the checks
@@ -1110,6 +1122,8 @@ class SharedWorlds:
     def __init__(self) -> None:
         self._worlds: dict[tuple[Any, ...], World] = {}
         self._plans: dict[tuple[Any, ...], TreePlan | None] = {}
+        self.allowed: dict[tuple[Any, ...], tuple[frozenset[str], frozenset[str]]] = {}
+        """Per history, reserved leaves and depth limit: the leaves ranked and those the policy allows."""
         self._room: tuple[Environment, bool, tuple[ModuleDecl, ...]] | None = None
 
     @property
