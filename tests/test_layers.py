@@ -32,6 +32,8 @@ PURE_ALLOWED = {
     "collections",
     "dataclasses",
     "hashlib",
+    "importlib",  # the package's lazy names (model/__init__) load its own modules by name
+    "ipaddress",
     "json",
     "math",
     "re",

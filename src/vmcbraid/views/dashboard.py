@@ -47,10 +47,12 @@ from werkzeug.exceptions import HTTPException
 from ..model import ConfigError, Genome
 from ..model.genome import leaves_warning
 from ..telemetry.schema import IterationRecord
+from . import serving
 from .dashboard3d import layout_3d, register_3d
 from .logs import with_breaks
+from .pacing import answered, pace_stores, register_pace
 from .plant import MAX_WIDTH, RESOURCE_SCALE, HistoryAdvisor, Plant, PlantNode, build_plant, history_text
-from .timefmt import axis_label, axis_origin, clock_text, header_text
+from .timefmt import axis_origin, clock_axis_label, clock_text, clock_ticks, header_text, is_run_time, seconds_text
 from .view import StationSnapshot, StationView
 
 #: The badge shown when the suggestion depends on the plant's history.
@@ -262,6 +264,12 @@ def plant_elements(plant: Plant, canvas: tuple[float, float] | None = None) -> l
 
 
 _TAB = {"padding": "6px", "lineHeight": "20px"}
+
+DETAILS_IDLE = {"flex": "0 1 340px", "minWidth": "260px", "overflowY": "auto", "minHeight": "0"}
+"""The details column before anything is selected: the hint and the last events (the plant
+takes the rest of the width)."""
+DETAILS_OPEN = {**DETAILS_IDLE, "flex": "0 0 40%", "minWidth": "380px"}
+"""The details column once a module is selected: its time series and status."""
 _TAB_ON = {**_TAB, "fontWeight": "bold", "borderTop": "3px solid #7a5a00"}
 
 
@@ -374,7 +382,11 @@ def _timeseries(module: str, records: list[IterationRecord], focus_leaf: int) ->
             row=3,
             col=1,
         )
-        fig.update_xaxes(title_text=axis_label(t0), row=5, col=1)
+        # ticks read as the header's clock; hovering shows the seconds
+        times = [x for x in t if x is not None]
+        vals, texts = clock_ticks(min(times), max(times), t0)
+        fig.update_xaxes(tickvals=vals, ticktext=texts)
+        fig.update_xaxes(title_text=clock_axis_label(t0), row=5, col=1)
         for row in (3, 4, 5):
             fig.update_yaxes(range=[-0.03, 1.03], row=row, col=1)
     fig.update_layout(
@@ -504,7 +516,9 @@ def create_app(
     app = dash.Dash(__name__, title=title, serve_locally=True, update_title=None)
     app.scripts.config.serve_locally = True
     app.css.config.serve_locally = True
-    app.index_string = app.index_string.replace("{%css%}", "{%css%}<style>html, body {margin: 0}</style>")
+    # a slider's tooltip ("2998.9 s") on one line
+    css = 'html, body {margin: 0} [id$="-tooltip-1-content"] {white-space: nowrap}'
+    app.index_string = app.index_string.replace("{%css%}", "{%css%}<style>" + css + "</style>")
     # the page fills the window: the header on top, below it the plant (filling what is
     # left of the height, its legend under it) and the details column, which scrolls itself
     app.layout = html.Div(
@@ -540,12 +554,15 @@ def create_app(
                 children=[
                     html.Div(
                         id="plant-column",
+                        # all the width the details leave, whatever the tab shows (a basis of
+                        # 0: the column's width never follows its content's)
                         style={
-                            "flex": "1 1 58%",
+                            "flex": "1 1 0px",
                             "minWidth": "420px",
                             "display": "flex",
                             "flexDirection": "column",
                             "minHeight": "0",
+                            "overflow": "hidden",
                         },
                         children=[
                             dcc.Tabs(
@@ -616,7 +633,8 @@ def create_app(
                         ],
                     ),
                     html.Div(
-                        style={"flex": "1 1 42%", "minWidth": "380px", "overflowY": "auto", "minHeight": "0"},
+                        id="details",
+                        style=DETAILS_IDLE,
                         children=[
                             html.Div("Click a module or leaf to see its time series and status.", id="hint"),
                             html.Div(id="recent", style={"fontSize": "13px", "margin": "4px 0"}),
@@ -625,6 +643,7 @@ def create_app(
                                 id="timeseries",
                                 figure=go.Figure(),
                                 config={"displaylogo": False},
+                                responsive=True,
                                 style={"display": "none"},
                             ),
                         ],
@@ -632,6 +651,8 @@ def create_app(
                 ],
             ),
             dcc.Store(id="selected"),
+            *pace_stores("details"),
+            dcc.Store(id="details-drawn"),
             dcc.Store(id="drawn"),
             dcc.Store(id="canvas"),
             dcc.Interval(id="tick", interval=interval_ms, n_intervals=0),
@@ -652,6 +673,7 @@ def create_app(
         Output("plant", "layout"),
         Output("drawn", "data"),
         Output("clock", "children"),
+        Output("clock", "title"),
         Output("suggestion", "children"),
         Output("history", "children"),
         Output("history", "style"),
@@ -700,6 +722,7 @@ def create_app(
             layout,
             shape,
             header_text(snap.time),
+            seconds_text(snap.time, 0.0) if is_run_time(snap.time) else None,
             text,
             badge,
             badge_style,
@@ -716,46 +739,46 @@ def create_app(
             return dash.no_update
         return {"module": data.get("module"), "node": data.get("id"), "leaf": data.get("leaf", 0)}
 
+    register_pace(app, "details")
+
     @app.callback(
         Output("timeseries", "figure"),
         Output("timeseries", "style"),
         Output("status", "children"),
-        Input("tick", "n_intervals"),
+        Output("details", "style"),
+        Output("details-drawn", "data"),
+        Output("details-done", "data"),
+        Input("details-ask", "data"),
         Input("selected", "data"),
-        State("timeseries", "figure"),
+        State("details-drawn", "data"),
     )
-    def _details(_n: int, sel: dict[str, Any] | None, _fig: Any) -> tuple[Any, Any, Any]:
+    def _details(ask: Any, sel: dict[str, Any] | None, drawn: Any) -> tuple[Any, ...]:
+        done = answered(ask)
         if not sel or not sel.get("module"):
-            return dash.no_update, dash.no_update, dash.no_update
+            return dash.no_update, dash.no_update, dash.no_update, dash.no_update, dash.no_update, done
         module = sel["module"]
         snap = view.snapshot()
-        records = view.history(module, history_limit)
-        fig = _timeseries(module, records, int(sel.get("leaf") or 0))
+        rec = snap.records.get(module)
+        # the figure again only when the selection or the module's newest record changed
+        leaf = int(sel.get("leaf") or 0)
+        key = [module, leaf, None if rec is None else [rec.boot_id, rec.iteration]]
         head = html.H3(f"{sel.get('node')} (module {module})", id="selected-title", style={"margin": "6px 0"})
-        return fig, {"display": "block"}, [head, *_status_block(snap, module)]
+        status = [head, *_status_block(snap, module)]
+        if key == drawn:
+            return dash.no_update, dash.no_update, status, dash.no_update, dash.no_update, done
+        fig = _timeseries(module, view.history(module, history_limit), leaf)
+        return fig, {"display": "block", "width": "100%", "height": "640px"}, status, DETAILS_OPEN, key, done
 
     return app
 
 
 # --- serving -------------------------------------------------------------------------------------
-# waitress: a fixed pool of worker threads (idle connections cost no thread, they wait in its
-# event loop), a cap on open connections (beyond it new ones wait in the listen backlog),
-# idle connections closed, request sizes capped, malformed HTTP answered 400 by its parser.
-
-SERVER_THREADS = 8
-"""Worker threads answering requests (a browser's page polls once a second)."""
-
-SERVER_CONNECTIONS = 100
-"""Open connections at most; beyond, new connections wait in the kernel's listen queue."""
-
-SERVER_IDLE_TIMEOUT = 30
-"""Seconds after which a connection without a request in progress is closed."""
-
-SERVER_MAX_BODY = 32 * 1024 * 1024
-"""Largest request body (bytes): a callback carries the time-series figure back (~0.5 MB)."""
-
-SERVER_MAX_HEADER = 64 * 1024
-"""Largest request line plus headers (bytes)."""
+# waitress with the bounds of views/serving.py: a fixed pool of threads, caps on connections per
+# client address and in all (the longest-waiting one shed), header and body deadlines a trickle
+# cannot reset, bounded requests, malformed HTTP answered 400 by its parser.
+SERVER_THREADS = serving.SERVER_THREADS
+SERVER_CONNECTIONS = serving.SERVER_CONNECTIONS
+SERVER_IDLE_TIMEOUT = serving.IDLE_TIMEOUT
 
 _http_log = logging.getLogger("vmcbraid.dashboard")
 
@@ -823,20 +846,8 @@ def _make_server(
     if type(port) is not int or not 0 <= port <= 65535:
         raise ConfigError(f"expected a TCP port 0..65535, found {port!r}", key="port")
     try:
-        return waitress.create_server(
-            app.server,
-            host=host,
-            port=port,
-            threads=threads,
-            connection_limit=connections,
-            channel_timeout=idle_timeout,
-            cleanup_interval=max(1, min(10, idle_timeout)),
-            max_request_body_size=SERVER_MAX_BODY,
-            max_request_header_size=SERVER_MAX_HEADER,
-            asyncore_use_poll=True,
-            expose_tracebacks=False,
-            ident="vmcbraid",
-            clear_untrusted_proxy_headers=True,
+        return serving.make_server(
+            app.server, host, port, threads=threads, connections=connections, idle_timeout=idle_timeout
         )
     except (OSError, ValueError, OverflowError) as exc:
         why = exc.strerror if isinstance(exc, OSError) and exc.strerror else str(exc)
