@@ -61,6 +61,9 @@ STRUCTURE_ACTIONS = frozenset({"unplug", "replug", "remove_module"})
 """Events that change what is plugged into what, which the evaluator applies to its structure
 as the twin does (an unplugged module stands as a root of its own, as a node with no parent
 does; its port is kept for a replug without a port)."""
+INERT_ACTIONS = frozenset({"mark"})
+"""Events that change nothing the evaluator sees (a point for the summary): their ranking is one
+of the sun's steps ranked ahead (:meth:`GrowthRun._sun_candidates`), at the event's time."""
 EVALUATED_ACTIONS = WORLD_ACTIONS | STRUCTURE_ACTIONS | {"add_module"}
 """Every event the evaluator applies; the others (``crash``, ``restart``) need nodes that run."""
 
@@ -577,6 +580,9 @@ class GrowthRun:
         it stay the same."""
         self._block = None  # the sun's steps ranked ahead were for the structure and world before
         self._survivals = None
+        if not needed and self._rng is None:  # no ranking and no sensor noise to draw: the light is not read
+            self._snapshot = None
+            return []
         index, light, tilt = self.world.leaf_values()
         if self._rng is not None:
             light = np.clip(light + self._rng.normal(0.0, self.noise, light.shape), 0.0, 1.0)
@@ -647,16 +653,26 @@ class GrowthRun:
 
     def _new_sun_block(self, now: float, horizon: float) -> _SunBlock | None:
         """Rank the sun's steps from ``now`` on (see :meth:`_sun_candidates`)."""
-        if self._rng is not None or not self.links:
+        if self._rng is not None or not self.links or not math.isfinite(self._sun_step):
             return None
         structure, sc = self.structure, self.scenario
         plan = TreePlan.of(structure)
         if plan is None:
             return None
         t_grow = self._checks.growth_time(self.autogrow, self._n_checks)
-        times, t = [now], now
+        # the coming rankings: the sun's steps and the inert events before the horizon, in the
+        # order the story meets them (an event first at a step's time: it takes the step)
+        marks = [e.at for e in self._pending_events if e.action in INERT_ACTIONS and now <= e.at < horizon]
+        times, t, tick, j = [now], now, self._next_tick, 0
         while len(times) < SUN_BLOCK:
-            t = _tick_after(t, self._sun_step)
+            if j < len(marks) and marks[j] <= tick:
+                t = marks[j]
+                j += 1
+                if t >= tick:
+                    tick = _tick_after(t, self._sun_step)
+            else:
+                t = tick
+                tick = _tick_after(t, self._sun_step)
             if t >= horizon or t > sc.duration:
                 break
             if t > t_grow and len(times) >= 4:  # a growth is due: the steps after it would be wasted
@@ -702,6 +718,11 @@ class GrowthRun:
             survive = (np.count_nonzero(ok, axis=1) / M).tolist()
             survive = [dict(zip(ports, row)) for row in survive]
         return _SunBlock(self.world.version, times, ports, R, samples, len(samples) // T, k, allowed, survive)
+
+    def _horizon(self) -> float:
+        """The time of the next pending event that changes something (the sun's steps ranked
+        ahead end there)."""
+        return next((e.at for e in self._pending_events if e.action not in INERT_ACTIONS), math.inf)
 
     def _can_still_grow(self) -> bool:
         """Whether a ranking can still be used: auto-grow has not reached the budget, or a
@@ -786,12 +807,13 @@ class GrowthRun:
             if (pending and t_event <= t_grow and t_event <= end) or t_sun <= end:  # events first at equal times
                 if t_sun < t_event:
                     now = self._advance(t_sun)
-                    new = self._sun_candidates(now, t_event)
+                    new = self._sun_candidates(now, self._horizon())
                     if new is None:
                         new = self._candidates((yield from self._rank(self._can_still_grow())))
                 else:
                     ev = pending.pop(0)
                     now = self._advance(ev.at)
+                    new = None
                     if ev.action == "add_module":
                         yield from self._add_module_event(ev, self._reserved())
                     else:
@@ -799,7 +821,10 @@ class GrowthRun:
                             self._event(ev)
                         except ConfigError as exc:
                             raise sc.error(f"at {ev.at:g} s: {exc.message}", exc.key, ev.index) from None
-                    new = self._candidates((yield from self._rank(self._can_still_grow())))
+                        if ev.action in INERT_ACTIONS and self._can_still_grow():
+                            new = self._sun_candidates(now, self._horizon())
+                    if new is None:
+                        new = self._candidates((yield from self._rank(self._can_still_grow())))
                 current = new
                 top = policy.keep_with_margin(new, suggested.port if suggested is not None else None, ag.margin)
                 if top is None or suggested is None or top.port != suggested.port:

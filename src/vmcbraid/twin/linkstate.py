@@ -334,6 +334,68 @@ def _expected_state(
     return [out0[f] for f in forest.free_leaves.tolist()], V0
 
 
+def _interp_many(x: np.ndarray, xp: np.ndarray, fp: np.ndarray) -> np.ndarray:
+    """:func:`_interp1` of every number of ``x`` (elementwise, the same arithmetic: the same results)."""
+    last = len(xp) - 1
+    j = np.searchsorted(xp, x, side="right") - 1
+    jj = _clip(j, 0, last - 1)
+    x0, f0 = xp[jj], fp[jj]
+    out = (fp[jj + 1] - f0) / (xp[jj + 1] - x0) * (x - x0) + f0
+    out = np.where(x0 == x, f0, out)
+    out = np.where(j < 0, fp[0], out)
+    return np.where(j >= last, fp[last], out)
+
+
+def _expected_states(
+    forest: TreePlan,
+    S0: np.ndarray,
+    V0: np.ndarray,
+    fac: np.ndarray,
+    beta: float,
+    constants: RunConstants,
+    noise: float,
+    q: float,
+) -> tuple[np.ndarray, np.ndarray]:
+    """:func:`_expected_state` of ``T`` moments at once: ``S0`` and ``V0`` ``(2n, T)`` (overwritten
+    at the occupied leaves), ``fac`` ``(n, T)``; a pass over the modules with every moment's
+    numbers side by side, each the same as the scalar pass gives (the same arithmetic; the
+    logarithms, exponentials and powers of single numbers by ``math`` and Python, as there).
+    Returns R at the free leaves ``(free leaves, T)`` and the expected vessels ``(2n, T)``."""
+    n = len(fac)
+    sink = 2 * n
+    child = forest.child
+    Sm = np.empty_like(fac)
+    if noise > 0.0:
+        xs, us, mean_t, log_vessel_t = _reading_table(noise, q, beta)
+    for i in range(n - 1, -1, -1):
+        for f in (2 * i, 2 * i + 1):
+            c = child[f]
+            if c >= 0:
+                x = _clip(Sm[c], 0.0, 1.0)
+                if noise > 0.0:
+                    S0[f] = _interp_many(x, xs, mean_t)
+                    logs = np.array([math.log(v + noise) for v in x.tolist()])
+                    V0[f] = [math.exp(v) for v in _interp_many(logs, us, log_vessel_t).tolist()]
+                else:
+                    m = x if q <= 0.0 else _clip(np.rint(x / q) * q, 0.0, 1.0)
+                    S0[f] = m
+                    V0[f] = [vessel_target(beta, v) for v in m.tolist()]
+        Sm[i] = fac[i] * (S0[2 * i] + S0[2 * i + 1])
+    R0 = float(constants.R0)
+    out0 = np.empty_like(S0)
+    for i, pl in enumerate(forest.slot.tolist()):
+        if pl == sink:
+            r: float | np.ndarray = R0
+        else:
+            x = _clip(out0[pl], 0.0, 1.0)
+            if noise > 0.0:
+                r = _interp_many(x, xs, mean_t)
+            else:
+                r = x if q <= 0.0 else _clip(np.rint(x / q) * q, 0.0, 1.0)
+        resource_split(r, V0[2 * i], V0[2 * i + 1], out1=out0[2 * i], out2=out0[2 * i + 1])
+    return out0[forest.free_leaves], V0
+
+
 def _snapshot_pass(
     forest: TreePlan,
     g: Genome | Sequence[Genome],
@@ -515,11 +577,10 @@ def forest_link_block(
     tip = tip_success(g, constants.sigma, tilt[None], lights).reshape(T, 2 * n)
     vtip = vessel_target(g.beta, tip)
     factor = transfer_factor(g, ((tilt[:, 0] + tilt[:, 1]) / 2.0)[None], (lights[..., 0] + lights[..., 1]) / 2.0)
-    R = np.empty((T, len(forest.free_leaves)))
-    V0s = np.empty((T, 2 * n))
-    for t, (s0, v0, fac) in enumerate(zip(tip.tolist(), vtip.tolist(), factor.tolist())):
-        r, V0s[t] = _expected_state(forest, s0, v0, fac, g.beta, constants, noise, quantisation)
-        R[t] = r
+    R_free, V0_leaves = _expected_states(
+        forest, tip.T.copy(), vtip.T.copy(), factor.T.copy(), g.beta, constants, noise, quantisation
+    )
+    R, V0s = R_free.T, V0_leaves.T
     M = samples if noise > 0.0 or quantisation > 0.0 else 0
     if not M or normals is None:
         return R, np.zeros((0, R.shape[1]))

@@ -193,7 +193,7 @@ def rays_of(
     if ambient > 0.0:
         lam = np.maximum(0.0, nrm @ SKY_DIRECTIONS.T)  # (P, K)
         D = _sky_rays(P)
-        vis = shade_visibility(env.shades.values(), pos, D)
+        vis = parallel_visibility(env.shades.values(), pos, _SKY_RAYS)
         if vis is not _OPEN:  # (times 1 changes nothing)
             lam = lam * vis
         starts.append(D)
@@ -255,8 +255,9 @@ def sun_rays(
 ) -> tuple[np.ndarray, np.ndarray]:
     """The sun's ray of each photoresistor, ``(P, 1, 3)``, and the light it brings, ``(P, 1)``."""
     lam = np.maximum(0.0, nrm @ np.asarray(sun_dir, dtype=float))[:, None]  # (P, 1)
-    D = np.broadcast_to(np.asarray(sun_dir, dtype=float)[None, None, :] * AMBIENT_RAY_LENGTH, (len(pos), 1, 3))
-    return D, direct * lam * shade_visibility(shades, pos, D)
+    ray = np.asarray(sun_dir, dtype=float)[None, :] * AMBIENT_RAY_LENGTH
+    D = np.broadcast_to(ray[None], (len(pos), 1, 3))
+    return D, direct * lam * parallel_visibility(shades, pos, ray)
 
 
 def move_sun(rays: Rays | None, environment: Environment, sun_time: float, self_shading: bool) -> bool:
@@ -319,8 +320,9 @@ def lights_with_sun_at(
         direct = np.array([x for _, x, _ in lights])
         P = len(rays.start)
         lam = np.maximum(0.0, rays.nrm @ dirs.T)  # (P, T)
-        D = np.ascontiguousarray(np.broadcast_to(dirs[None] * AMBIENT_RAY_LENGTH, (P, T, 3)))
-        sun = direct[None, :] * lam * shade_visibility(env.shades.values(), rays.start, D)
+        ray = dirs * AMBIENT_RAY_LENGTH
+        D = np.ascontiguousarray(np.broadcast_to(ray[None], (P, T, 3)))
+        sun = direct[None, :] * lam * parallel_visibility(env.shades.values(), rays.start, ray)
         term[:, :, ks] = sun.T
         if self_shading and len(rays.tubes):
             dd = np.einsum("pkc,pkc->pk", D, D)
@@ -346,6 +348,36 @@ def shade_visibility(shades: Iterable[Shade], start: np.ndarray, D: np.ndarray) 
     hit = (np.abs(denom) > 1e-12) & (t > 1e-9) & (t <= 1.0)
     H = start[:, None, None, :] + D[:, :, None, :] * np.where(hit, t, 0.0)[..., None] - c  # (P, K, S, 3)
     inside = (np.abs(np.einsum("pksj,sj->pks", H, u)) <= hu) & (np.abs(np.einsum("pksj,sj->pks", H, v)) <= hv)
+    return np.where(hit & inside, transmit, 1.0).prod(axis=2)
+
+
+def parallel_visibility(shades: Iterable[Shade], start: np.ndarray, D: np.ndarray) -> np.ndarray | float:
+    """:func:`shade_visibility` of rays that are the same for every photoresistor (the sun's,
+    the room light's directions): ``start[p] + t·D[k]``, ``D`` ``(K, 3)``, ``(P, K)``. Each
+    number is worked out on its own, elementwise (the dot products written out), so a ray's
+    visibility is the same whichever other rays and moments are computed with it; the plane
+    crossing projected onto each shade's axes as ``th·(D·u) − (c − start)·u``, without the
+    ``(P, K, S, 3)`` crossing points."""
+    shades = tuple(shades)
+    if not shades:
+        return _OPEN
+    n, c, u, v, hu, hv, transmit = _shade_frames(
+        tuple((tuple(sh.center), tuple(sh.normal), tuple(sh.size), float(sh.opacity)) for sh in shades)
+    )
+    D = D.reshape(-1, 1, 3)
+    w = c[None, :, :] - start[:, None, :]  # (P, S, 3)
+
+    def dot(a: np.ndarray, b: np.ndarray) -> np.ndarray:  # over the last axis, written out
+        return a[..., 0] * b[:, 0] + a[..., 1] * b[:, 1] + a[..., 2] * b[:, 2]
+
+    denom = dot(D, n)  # (K, S)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        t = dot(w, n)[:, None, :] / denom  # (P, K, S)
+    hit = (np.abs(denom) > 1e-12) & (t > 1e-9) & (t <= 1.0)
+    th = np.where(hit, t, 0.0)
+    inside = (np.abs(th * dot(D, u) - dot(w, u)[:, None, :]) <= hu) & (
+        np.abs(th * dot(D, v) - dot(w, v)[:, None, :]) <= hv
+    )
     return np.where(hit & inside, transmit, 1.0).prod(axis=2)
 
 
