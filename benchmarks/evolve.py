@@ -5,8 +5,10 @@ second on 1 and 2 pool workers and on a Dask LocalCluster of 2 workers.
    lamp moving at 1800 s), once by the fast growth evaluator (twin/grow.py: steady states on
    the twin's World) and once by the asynchronous twin (every module's node code, link noise,
    random waits), side by side: wall time of each, the ratio, and whether they made the same
-   decisions. The same for a growth under the sun (window-winter: 5 modules over a winter
-   day, the sun moving every 2.5 virtual seconds).
+   decisions (wall and CPU time of this process). The same for a growth under the sun
+   (window-winter: 5 modules over a winter day, the sun moving every 6 virtual seconds), with
+   the evaluator also ranking every step of the sun on its own (the way before issue 23) beside
+   it: the time, and whether the decisions, times, steps and stability estimates are the same.
 2. Evaluations per second of the shipped example (the built-in config reach: a 12-module
    growth in each of 3 environments per evaluation) on a fixed set of genomes: in this
    process, on a process pool of 1 and of 2 workers, and on a Dask LocalCluster of 2 worker
@@ -58,15 +60,31 @@ ROOT = Path(__file__).resolve().parents[1]
 REPORT = Report("evolve")
 
 
-def _side_by_side(title: str, sc, repeat: int) -> dict:
+def _timed_growth(sc, runs: int, step_by_step: bool = False):
+    """The best wall and CPU time of ``runs`` growths of ``sc`` (and the last growth);
+    ``step_by_step``: every step of the sun ranked on its own (the way before the sun's
+    steps were ranked in blocks, issue 23)."""
+    real = GrowthRun._sun_candidates
+    if step_by_step:
+        GrowthRun._sun_candidates = lambda self, now, horizon: None  # type: ignore[method-assign]  # the way before, for the comparison
+    try:
+        walls, cpus = [], []
+        for _ in range(runs):
+            t, c = time.perf_counter(), time.process_time()
+            g = grow(sc)
+            walls.append(time.perf_counter() - t)
+            cpus.append(time.process_time() - c)
+    finally:
+        GrowthRun._sun_candidates = real  # type: ignore[method-assign]  # restored
+    return min(walls), min(cpus), g
+
+
+def _side_by_side(title: str, sc, repeat: int, step_by_step: bool = False) -> dict:
     """The evaluator (best of ``max(5, repeat)``) and the twin (best of ``max(1, repeat // 2)``)
-    on the same scenario; the environment is copied by ``grow`` (never changed)."""
-    fast_times = []
-    for _ in range(max(5, repeat)):
-        t = time.perf_counter()
-        g = grow(sc)
-        fast_times.append(time.perf_counter() - t)
-    twin_times = []
+    on the same scenario; the environment is copied by ``grow`` (never changed). With
+    ``step_by_step`` also the evaluator ranking every step of the sun on its own."""
+    fast, fast_cpu, g = _timed_growth(sc, max(5, repeat))
+    twin_times, twin_cpu = [], []
     for _ in range(max(1, repeat // 2)):
         s = dataclasses.replace(
             sc,
@@ -76,37 +94,59 @@ def _side_by_side(title: str, sc, repeat: int) -> dict:
                 shades={k: dataclasses.replace(v) for k, v in sc.environment.shades.items()},
             ),
         )
-        t = time.perf_counter()
+        t, c = time.perf_counter(), time.process_time()
         tw = Twin(s)
         tw.run()
         twin_times.append(time.perf_counter() - t)
+        twin_cpu.append(time.process_time() - c)
         decisions = twin_decisions(tw)
         tw.close()
     ports = [p for _, _, p in decisions]
-    fast, slow = min(fast_times), min(twin_times)
+    slow, slow_cpu = min(twin_times), min(twin_cpu)
     same = sum(a == b for a, b in zip(g.ports, ports))
     first = next((i for i, (a, b) in enumerate(zip(g.ports, ports)) if a != b), min(len(ports), len(g.ports)))
     print(f"\n{title}, best of the runs")
-    print(f"   {'':34} {'wall':>10} {'modules':>8}  decision times (s)")
+    print(f"   {'':42} {'wall':>10} {'CPU':>10} {'modules':>8}  decision times (s)")
     print(
-        f"   {'fast growth evaluator':34} {fast * 1000:8.1f} ms {len(g.structure):>8}  "
+        f"   {'fast growth evaluator':42} {fast * 1000:8.1f} ms {fast_cpu * 1000:7.1f} ms {len(g.structure):>8}  "
         + " ".join(f"{d.time:.0f}" for d in g.decisions)
     )
+    out = {}
+    if step_by_step:
+        old, old_cpu, h = _timed_growth(sc, max(3, repeat), step_by_step=True)
+        print(
+            f"   {'evaluator, every step of the sun alone':42} {old * 1000:8.1f} ms {old_cpu * 1000:7.1f} ms "
+            f"{len(h.structure):>8}  " + " ".join(f"{d.time:.0f}" for d in h.decisions)
+        )
+        alike = [d.to_json() for d in h.decisions] == [d.to_json() for d in g.decisions] and (
+            h.steps,
+            h.stability,
+        ) == (g.steps, g.stability)
+        out = {"step_by_step_s": old, "step_by_step_cpu_s": old_cpu, "same_as_step_by_step": alike}
     print(
-        f"   {'asynchronous twin (node code)':34} {slow * 1000:8.1f} ms {len(sc.modules) + len(ports):>8}  "
-        + " ".join(f"{t:.0f}" for t, _, _ in decisions)
+        f"   {'asynchronous twin (node code)':42} {slow * 1000:8.1f} ms {slow_cpu * 1000:7.1f} ms "
+        f"{len(sc.modules) + len(ports):>8}  " + " ".join(f"{t:.0f}" for t, _, _ in decisions)
     )
     print(
-        f"   the evaluator is {slow / fast:.0f}x faster; decisions: {same} of {len(ports)} the same "
-        f"(the same up to decision {first}; the evaluator made {len(g.ports)})"
+        f"   the evaluator is {slow / fast:.0f}x faster (CPU {slow_cpu / fast_cpu:.0f}x); decisions: {same} of "
+        f"{len(ports)} the same (the same up to decision {first}; the evaluator made {len(g.ports)})"
     )
+    if step_by_step:
+        print(
+            f"   ranked in blocks {out['step_by_step_cpu_s'] / fast_cpu:.1f}x faster (CPU) than step by step; the same "
+            f"decisions, times, steps and stability estimates: {'yes' if out['same_as_step_by_step'] else 'NO'}"
+        )
     return {
         "evaluator_s": fast,
+        "evaluator_cpu_s": fast_cpu,
         "twin_s": slow,
+        "twin_cpu_s": slow_cpu,
         "ratio": slow / fast,
+        "ratio_cpu": slow_cpu / fast_cpu,
         "decisions": len(ports),
         "same_decisions": same,
         "evaluator_decisions": len(g.ports),
+        **out,
     }
 
 
@@ -121,7 +161,10 @@ def growth_vs_twin(repeat: int) -> None:
     REPORT.set(
         "sun_window_winter",
         _side_by_side(
-            "   a growth under the sun (window-winter.toml: 5 modules, a winter day in 3600 s virtual)", winter, repeat
+            "   a growth under the sun (window-winter.toml: 5 modules, a winter day in 3600 s virtual)",
+            winter,
+            repeat,
+            step_by_step=True,
         ),
     )
 

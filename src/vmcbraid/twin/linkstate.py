@@ -588,10 +588,10 @@ def forest_link_block(
     nm = n * M
 
     def links(z: np.ndarray) -> np.ndarray:  # (T, n·M) drawn in the structure's order -> (n, C) in the forest's
-        z = (z * noise).reshape(T, n, M)
+        z = z.reshape(T, n, M)
         if not ident:
             z = z[:, order]
-        return z.transpose(1, 0, 2).reshape(n, C)
+        return np.multiply(z.transpose(1, 0, 2), noise, out=np.empty((n, T, M))).reshape(n, C)
 
     z_s, z_r = links(normals[:, :nm]), links(normals[:, nm : 2 * nm])
     held = np.repeat(V0s.T, M, axis=1)  # the expected vessels of each moment, per snapshot
@@ -599,8 +599,9 @@ def forest_link_block(
     if sl > 0.0 or st > 0.0:
 
         def sensors(x: np.ndarray, z: np.ndarray, sd: float) -> np.ndarray:  # (n, 2, C)
-            z = z.reshape(T, n, 2, M).transpose(1, 2, 0, 3)
-            return _clip(x[..., None] + z * sd, 0.0, 1.0).reshape(n, 2, C)
+            z = (z * sd).reshape(T, n, 2, M).transpose(1, 2, 0, 3)  # scaled where the numbers lie
+            out = np.add(x[..., None], z, out=np.empty((n, 2, T, M)))
+            return _clip(out, 0.0, 1.0, out=out).reshape(n, 2, C)
 
         light_s = sensors(lights.transpose(1, 2, 0), normals[:, 2 * nm : 4 * nm], sl)
         tilt_s = sensors(np.broadcast_to(tilt[:, :, None], (n, 2, T)), normals[:, 4 * nm : 6 * nm], st)
