@@ -385,7 +385,7 @@ def _expected_states(
     out0 = np.empty_like(S0)
     for i, pl in enumerate(forest.slot.tolist()):
         if pl == sink:
-            r: float | np.ndarray = R0
+            r = np.full(S0.shape[1], R0)
         else:
             x = _clip(out0[pl], 0.0, 1.0)
             if noise > 0.0:
