@@ -28,7 +28,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "src"))
 from _report import Report, add_json_option  # beside this file
 from vmcbraid.calibrate.fit import fit_run, write_report
 from vmcbraid.calibrate.recording import load_recording
-from vmcbraid.twin.engine import Twin, write_run_files
+from vmcbraid.twin.run import run_to_end
 from vmcbraid.twin.scenario import parse_scenario
 
 HEADER = """
@@ -102,12 +102,7 @@ def main() -> None:
             run = base / f"rec-{n}"
             t = time.perf_counter()
             sc = parse_scenario(scenario_text(n, args.seconds, truth=True), "truth.toml")
-            tw = Twin(sc, out_dir=run, connectivity_path=run / "connectivity.toml")
-            try:
-                tw.run()
-                write_run_files(tw, run, tw.summary())
-            finally:
-                tw.close()
+            tw = run_to_end(sc, run).twin
             made = time.perf_counter() - t
             nominal = parse_scenario(scenario_text(n, args.seconds, truth=False), "nominal.toml")
             print(f"\n{n} modules, {args.seconds:.0f} s recorded ({tw.iterations} iterations; made in {made:.0f} s)")

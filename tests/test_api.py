@@ -305,7 +305,7 @@ def test_read_log_keeps_every_column_with_text_as_text(session, tmp_path):
 
 
 def test_read_log_reads_a_recording_and_a_run_folder(session, tmp_path):
-    from vmcbraid.views.logs import read_log as entries
+    from vmcbraid.views.logs import load_log as entries
     from vmcbraid.views.logs import write_recording
 
     csv_path = EXAMPLES / "logs" / "growth-station.csv"
@@ -321,7 +321,7 @@ def test_read_log_reads_a_recording_and_a_run_folder(session, tmp_path):
 
 
 def test_bad_logs_give_the_readers_own_error(session, tmp_path):
-    from vmcbraid.views.logs import read_log as checked
+    from vmcbraid.views.logs import load_log as checked
 
     cut = tmp_path / "cut.csv"
     cut.write_bytes((session["folder"] / "run" / "station.csv").read_bytes()[:200_000])

@@ -20,7 +20,7 @@ def generated(title: str) -> str:
 
 def test_wiring_drawing_and_table_are_the_shipped_wiring(wiring):
     # the shipped file as `vmcbraid node pinout` reads it (same source name in the title)
-    from vmcbraid.node.app import load_wiring
+    from vmcbraid.hardware.wiring import load_wiring
 
     shipped = load_wiring(None)
     header = render_header(plan_from_wiring(shipped))

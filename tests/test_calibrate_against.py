@@ -11,7 +11,7 @@ import pytest
 from vmcbraid.cli import main
 from vmcbraid.evolve.config import load_evolve_config
 from vmcbraid.model import Genome
-from vmcbraid.twin.engine import Twin, write_run_files
+from vmcbraid.twin.run import run_to_end
 from vmcbraid.twin.scenario import parse_scenario
 
 ROOM = """
@@ -67,12 +67,7 @@ population = 4
 
 def record(text: str, out: Path) -> Path:
     sc = parse_scenario(text, "room.toml")
-    tw = Twin(sc, out_dir=out, connectivity_path=out / "connectivity.toml")
-    try:
-        tw.run()
-        write_run_files(tw, out, tw.summary())
-    finally:
-        tw.close()
+    run_to_end(sc, out)
     return out
 
 

@@ -14,7 +14,7 @@ from vmcbraid.calibrate.fit import fit_run, parse_params
 from vmcbraid.calibrate.recording import load_recording
 from vmcbraid.cli import main
 from vmcbraid.model import ConfigError
-from vmcbraid.twin.engine import Twin, write_run_files
+from vmcbraid.twin.run import run_to_end
 from vmcbraid.twin.scenario import parse_scenario
 
 NOMINAL = """
@@ -113,12 +113,7 @@ def truth_text(seed: int = 7) -> str:
 
 def record(text: str, out: Path, wiring: str | None = None) -> Path:
     sc = parse_scenario(text, "truth.toml")
-    tw = Twin(sc, out_dir=out, connectivity_path=out / "connectivity.toml", wiring=wiring)
-    try:
-        tw.run()
-        write_run_files(tw, out, tw.summary())
-    finally:
-        tw.close()
+    run_to_end(sc, out, wiring=wiring)
     return out
 
 

@@ -20,7 +20,7 @@ from vmcbraid.views.figures import (
     parse_slots,
     save_figure,
 )
-from vmcbraid.views.logs import read_log
+from vmcbraid.views.logs import load_log
 
 LOGS = ROOT / "examples" / "logs"
 STATION = LOGS / "growth-station.csv"
@@ -33,7 +33,7 @@ def _svg_texts(path: Path) -> list[str]:
 
 
 def test_module_figure_panels_and_slots(tmp_path):
-    log = read_log(MODULE)
+    log = load_log(MODULE)
     records = module_records(log)
     slots = load_slots(SLOTS)
     assert slots == [Slot("lamp left", 0.0, 140.0), Slot("lamp right", 140.0, 240.0)]
@@ -74,7 +74,7 @@ def test_module_figure_panels_and_slots(tmp_path):
 
 
 def test_module_figure_from_station_csv_needs_a_module():
-    log = read_log(STATION)
+    log = load_log(STATION)
     with pytest.raises(ConfigError, match="choose one with --module"):
         module_records(log)
     recs = module_records(log, "RPN3")
@@ -93,7 +93,7 @@ def test_module_figure_from_station_csv_needs_a_module():
 
 
 def test_growth_figure_one_graph_per_snapshot(tmp_path):
-    log = read_log(STATION)
+    log = load_log(STATION)
     at = [20.0, 100.0, 238.0]
     fig = growth_figure(log, at)
     graphs, bar = fig.axes[:-1], fig.axes[-1]

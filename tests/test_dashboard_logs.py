@@ -12,7 +12,7 @@ from vmcbraid.clock import VirtualClock
 from vmcbraid.model.errors import ConfigError
 from vmcbraid.telemetry.schema import RECORD_COLUMNS, STATION_CSV_COLUMNS
 from vmcbraid.views.logs import (
-    read_log,
+    load_log,
     write_module_csv,
     write_recording,
     write_station_csv,
@@ -32,7 +32,7 @@ def test_station_csv_round_trip(run, tmp_path):
     write_station_csv(p, run.entries)
     with open(p, newline="") as f:
         assert next(csv.reader(f)) == STATION_CSV_COLUMNS
-    log = read_log(p)
+    log = load_log(p)
     assert log.kind == "station"
     assert [e.record for e in log.entries] == [e.record for e in run.entries]
     assert [e.parents for e in log.entries] == [e.parents for e in run.entries]
@@ -47,14 +47,14 @@ def test_module_csv_with_extra_columns(run, tmp_path):
     assert lines[0].split(",") == RECORD_COLUMNS
     # a node may log more columns after the shared ones
     p.write_text("\n".join([lines[0] + ",wait_s,cpu_temp"] + [ln + ",1.5,48.2" for ln in lines[1:]]) + "\n")
-    log = read_log(p)
+    log = load_log(p)
     assert log.kind == "module" and [e.record for e in log.entries] == run.records["RPN1"]
 
 
 def test_recording_round_trip(run, tmp_path):
     p = tmp_path / "run.jsonl"
     write_recording(p, run.entries)
-    log = read_log(p)
+    log = load_log(p)
     assert log.kind == "recording"
     assert [(e.station_time, e.record, e.parents, e.status) for e in log.entries] == [
         (e.station_time, e.record, e.parents, e.status) for e in run.entries
@@ -91,7 +91,7 @@ def test_bad_csv_names_file_and_line(run, tmp_path, mutate, line, words):
     write_module_csv(p, run.records["RPN1"][:10])
     p.write_text("\n".join(mutate(p.read_text().splitlines())))
     with pytest.raises(ConfigError) as exc:
-        read_log(p)
+        load_log(p)
     assert exc.value.source == str(p) and exc.value.line == line
     assert words in str(exc.value) and str(exc.value).startswith(f"{p}:{line}: ")
 
@@ -102,11 +102,11 @@ def test_bad_recording_names_line(run, tmp_path):
     lines = p.read_text().splitlines()
     p.write_text("\n".join(lines[:4] + [lines[4][:50]]))
     with pytest.raises(ConfigError, match="truncated") as exc:
-        read_log(p)
+        load_log(p)
     assert exc.value.line == 5
     p.write_text('{"format": "something.else", "version": 1}\n')
     with pytest.raises(ConfigError, match=r"vmcbraid\.recording") as exc:
-        read_log(p)
+        load_log(p)
     assert exc.value.line == 1
 
 

@@ -14,11 +14,12 @@ from pathlib import Path
 import pytest
 from playwright.sync_api import sync_playwright
 
+from vmcbraid.twin.builtin import builtin_scenario_text
 from vmcbraid.twin.engine import Twin
 from vmcbraid.twin.runfiles import open_run_files
-from vmcbraid.twin.scenario import builtin_scenario_text, parse_scenario
+from vmcbraid.twin.scenario import parse_scenario
 from vmcbraid.views.dashboard import start_server
-from vmcbraid.views.logs import read_log
+from vmcbraid.views.logs import load_log
 from vmcbraid.views.replay import RecordedStation
 
 pytestmark = [pytest.mark.slow, pytest.mark.timeout(300)]
@@ -70,7 +71,7 @@ def browser():
 
 
 def _serve_end(csv: Path):
-    station = RecordedStation(read_log(csv).entries)
+    station = RecordedStation(load_log(csv).entries)
     station.seek(station.end_time)
     return station, start_server(station, host="127.0.0.1", port=0, interval_ms=300)
 

@@ -15,7 +15,7 @@ import pytest
 from vmcbraid.cli import main
 from vmcbraid.model.errors import ConfigError
 from vmcbraid.views.figures import FigureStyle, growth_figure, module_figure, module_records, parse_width
-from vmcbraid.views.logs import read_log
+from vmcbraid.views.logs import load_log
 from vmcbraid.views.timefmt import parse_times
 
 
@@ -68,7 +68,7 @@ def _collisions(fig):
 
 @pytest.mark.parametrize("width", ["2col", "1col", "120mm"])
 def test_growth_labels_never_collide_on_the_8_module_autogrow_run(autogrow, width):
-    log = read_log(autogrow / "station.csv")
+    log = load_log(autogrow / "station.csv")
     style = FigureStyle(width=parse_width(width))
     fig = growth_figure(log, style=style)
     graphs = [ax for ax in fig.axes if ax.get_visible() and ax.get_label() != "<colorbar>"]
@@ -107,7 +107,7 @@ def test_growth_figure_speaks_run_time(autogrow, tmp_path, capsys):
     assert "3 snapshots" in capsys.readouterr().out
     w, _h = struct.unpack(">II", out.read_bytes()[16:24])
     assert w == pytest.approx(3.5 * 200, abs=2)  # one journal column at 200 dpi
-    fig = growth_figure(read_log(autogrow / "station.csv"), [600.0, 1200.0])
+    fig = growth_figure(load_log(autogrow / "station.csv"), [600.0, 1200.0])
     assert [ax.get_title().splitlines()[0] for ax in fig.axes[:2]] == ["t = 10:00 (600 s)", "t = 20:00 (1200 s)"]
     # outside the run: named in run time
     assert main(["plot", "growth", str(autogrow / "station.csv"), "--at", "4000", "-o", str(out)]) == 2
@@ -119,7 +119,7 @@ def test_characterisation_in_two_commands(characterisation, tmp_path, capsys):
     a_j = tmp_path / "a-j.png"
     assert main(["plot", "module", str(characterisation / "RPN1.csv"), "-o", str(a_j)]) == 0
     assert "slots from" in capsys.readouterr().out
-    log = read_log(characterisation / "RPN1.csv")
+    log = load_log(characterisation / "RPN1.csv")
     fig = module_figure(module_records(log), _summary_slots(characterisation), start_time=log.run_start)
     slot_labels = [t.get_text() for t in fig.axes[0].texts if (t.get_gid() or "").startswith("slot:")]
     assert slot_labels == list("ABCDEFGHIJ")
@@ -148,7 +148,7 @@ def _summary_slots(run: Path):
 
 
 def test_module_figure_sizes_fonts_and_style(characterisation, tmp_path):
-    log = read_log(characterisation / "RPN1.csv")
+    log = load_log(characterisation / "RPN1.csv")
     recs = module_records(log)
     for width in ("1col", "2col"):
         style = FigureStyle(width=parse_width(width), font_size=7)

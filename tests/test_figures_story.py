@@ -32,7 +32,7 @@ from vmcbraid.views.figures import (
     story_changes,
     story_times,
 )
-from vmcbraid.views.logs import read_log
+from vmcbraid.views.logs import load_log
 
 EVOLVE_TINY = """format = "vmcbraid.evolve"
 version = 1
@@ -114,7 +114,7 @@ CASES = [*builtin_scenario_names(), "evolved"]
 @pytest.mark.parametrize("width", ["2col", "1col"])
 @pytest.mark.parametrize("case", CASES)
 def test_growth_defaults_tell_the_story_without_collisions(runs, case, width):
-    log = read_log(runs[case] / "station.csv")
+    log = load_log(runs[case] / "station.csv")
     fig = growth_figure(log, style=FigureStyle(width=parse_width(width), dpi=150))
     panels = _panels(fig)
     assert 1 <= len(panels) <= 6
@@ -138,7 +138,7 @@ def test_growth_defaults_tell_the_story_without_collisions(runs, case, width):
 def test_growth_snapshots_come_just_after_each_change_of_the_story(runs):
     """The interactive growth: the start, then L1 and L2 braided on (10:00, 20:00), the branch
     bent over (30:00), the last L2 (40:00): one panel just after each, the last at the end."""
-    log = read_log(runs["interactive-growth"] / "station.csv")
+    log = load_log(runs["interactive-growth"] / "station.csv")
     summary = json.loads((runs["interactive-growth"] / "summary.json").read_text())
     events = [e["at"] for e in summary["events"]]
     assert events == [0.0, 600.0, 1200.0, 1800.0, 2400.0]
@@ -155,14 +155,14 @@ def test_growth_snapshots_come_just_after_each_change_of_the_story(runs):
 
 
 def test_explicit_times_are_kept_even_when_alike(runs):
-    log = read_log(runs["shelf"] / "station.csv")
+    log = load_log(runs["shelf"] / "station.csv")
     fig = growth_figure(log, at=[1500.0, 1600.0, 1700.0])
     assert len(_panels(fig)) == 3
 
 
 def test_a_hardware_log_without_a_summary_takes_its_changes_from_the_rows():
     root = Path(__file__).resolve().parents[1]
-    log = read_log(root / "examples" / "logs" / "growth-station.csv")
+    log = load_log(root / "examples" / "logs" / "growth-station.csv")
     times = story_times(log)
     counts = []
     for T in times:
@@ -172,7 +172,7 @@ def test_a_hardware_log_without_a_summary_takes_its_changes_from_the_rows():
 
 
 def test_module_figure_axes_show_the_data_after_the_first_spike(runs):
-    log = read_log(runs["characterisation"] / "RPN1.csv")
+    log = load_log(runs["characterisation"] / "RPN1.csv")
     records = module_records(log)
     fig = module_figure(records, start_time=log.run_start)
     v_axis = fig.axes[1]

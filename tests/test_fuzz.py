@@ -429,10 +429,10 @@ def test_log_readers_under_hostile_cells(tmp_path, log, rows):
 
 
 def test_recordings_under_hostile_messages(tmp_path):
-    from vmcbraid.views.logs import read_log, write_recording
+    from vmcbraid.views.logs import load_log, write_recording
 
     good = tmp_path / "good.jsonl"
-    write_recording(good, read_log(EXAMPLES / "logs" / "growth-station.csv").entries[:10])
+    write_recording(good, load_log(EXAMPLES / "logs" / "growth-station.csv").entries[:10])
     lines = good.read_text().splitlines()
     problems: list[str] = []
     hostile = [

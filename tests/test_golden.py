@@ -285,18 +285,18 @@ def figure_outputs(runs: Path) -> dict[str, Any]:
     from matplotlib.figure import Figure
 
     from vmcbraid.views.figures import FigureStyle, growth_figure, module_figure, module_records, slots_for
-    from vmcbraid.views.logs import read_log
+    from vmcbraid.views.logs import load_log
     from vmcbraid.views.plant3d import figure_dict
     from vmcbraid.views.run import load_run
 
     style = FigureStyle(**STYLE)
     out: dict[str, Any] = {}
     log_path = runs / "characterisation" / "RPN1.csv"
-    log = read_log(log_path)
+    log = load_log(log_path)
     slots, _ = slots_for(None, log_path)
     fig: Figure = module_figure(module_records(log), slots, start_time=log.run_start, style=style)
     out["module"] = matplotlib_figure(fig)
-    fig = growth_figure(read_log(runs / "autogrow" / "station.csv"), at=GROWTH_FIGURE_AT, style=style)
+    fig = growth_figure(load_log(runs / "autogrow" / "station.csv"), at=GROWTH_FIGURE_AT, style=style)
     out["growth"] = matplotlib_figure(fig)
     run = load_run(runs / "interactive-growth")
     for poses in ("world", "sensors"):

@@ -20,7 +20,7 @@ import pytest
 
 from conftest import ROOT, VMCBRAID, wait_for
 from vmcbraid.cli import main
-from vmcbraid.cli._story import describe
+from vmcbraid.cli._story import describe_event
 from vmcbraid.cli.demo import fitting_speed
 
 ENV = {**os.environ, "PYTHONUNBUFFERED": "1"}
@@ -48,10 +48,10 @@ def test_twin_table_has_a_header_and_stays_aligned(capsys):
 
 
 def test_describe_events():
-    assert describe("tilt", {"module": "RPN3", "lean": 120.0}) == "tilt RPN3 by 120°"
-    assert describe("lamp", {"id": "left", "on": True}) == "lamp left on"
-    assert describe("ambient", {"value": 0.25}) == "room light 0.25"
-    assert describe("crash", {"module": "RPN2", "down": 30.0}) == "crash RPN2, back after 30 s"
+    assert describe_event("tilt", {"module": "RPN3", "lean": 120.0}) == "tilt RPN3 by 120°"
+    assert describe_event("lamp", {"id": "left", "on": True}) == "lamp left on"
+    assert describe_event("ambient", {"value": 0.25}) == "room light 0.25"
+    assert describe_event("crash", {"module": "RPN2", "down": 30.0}) == "crash RPN2, back after 30 s"
 
 
 def test_ctrl_c_on_twin_run_keeps_what_ran(tmp_path):

@@ -103,9 +103,9 @@ def test_station_collects_writes_csv_and_serves_snapshots(endpoint: str, tmp_pat
     assert last["gaps"] == 0 and last["restarts"] == 0 and last["messages"] >= 40
     assert df.groupby("station_time")["module"].count().max() == 2  # one row per module per interval
     # the dashboard's and figures' reader takes the station's CSV as it is
-    from vmcbraid.views.logs import read_log
+    from vmcbraid.views.logs import load_log
 
-    log = read_log(csv)
+    log = load_log(csv)
     assert log.kind == "station" and log.modules == ["RPN1", "RPN2"]
     last_rpn2 = [e for e in log.entries if e.record.module == "RPN2"][-1]
     assert last_rpn2.record == rec and last_rpn2.status is not None and last_rpn2.status.gaps == 0
@@ -306,11 +306,11 @@ def test_a_correct_twin_run_replayed_through_a_station_raises_no_connectivity_al
     follows a noisy small S; matching each record with the parent's record nearest in time
     raised a false alarm on RPN3 here.)"""
     import vmcbraid
-    from vmcbraid.views.logs import read_log
+    from vmcbraid.views.logs import load_log
 
     run = vmcbraid.run_scenario("interactive-growth", out=tmp_path / "run")
     records = sorted(
-        (e.record for f in sorted(run.out.glob("RPN*.csv")) for e in read_log(f).entries), key=lambda r: r.time
+        (e.record for f in sorted(run.out.glob("RPN*.csv")) for e in load_log(f).entries), key=lambda r: r.time
     )
     conn = run.out / "connectivity.toml"
     assert "RPN4" in conn.read_text()

@@ -473,7 +473,7 @@ module = "RPN2"
 @pytest.mark.timeout(60)
 def test_twin_modules_publish_to_a_station_on_loopback(tmp_path):
     from vmcbraid.cli._twinstation import open_twin_station
-    from vmcbraid.twin.engine import connectivity_toml
+    from vmcbraid.twin.runfiles import connectivity_toml
 
     sc = parse_scenario(scenario_text([("RPN1", "L0", None), ("RPN2", "L1", "RPN1-1")], duration=120.0), "pub.toml")
     conn = tmp_path / "connectivity.toml"

@@ -16,8 +16,8 @@ from playwright.sync_api import sync_playwright
 
 from conftest import ROOT
 from vmcbraid.cli._twinstation import open_twin_station
-from vmcbraid.twin.engine import Twin, connectivity_toml
-from vmcbraid.twin.runfiles import open_run_files
+from vmcbraid.twin.engine import Twin
+from vmcbraid.twin.runfiles import connectivity_toml, open_run_files
 from vmcbraid.twin.scenario import load_scenario
 from vmcbraid.views.dashboard import start_server
 

@@ -352,10 +352,10 @@ def _log_file(path: PathLike) -> Path:
 
 
 def _read(path: PathLike) -> tuple[Path, Log]:
-    from .views.logs import read_log as _read_log
+    from .views.logs import load_log
 
     p = _log_file(path)
-    return p, _read_log(p)
+    return p, load_log(p)
 
 
 def read_log(path: PathLike) -> pandas.DataFrame:

@@ -38,8 +38,8 @@ import numpy as np
 
 from ..files import read_text
 from ..model import ConfigError
+from ..model.advisor import natural_key
 from ..model.reader import read_json
-from ..views.plant import natural_key
 from .recording import SUMMARY_FILE, ModuleTrack, Recording
 from .replay import Reenactment
 

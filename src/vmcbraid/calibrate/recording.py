@@ -2,7 +2,7 @@
 
 A **run** is what a plant (or a twin) leaves behind: a folder of module CSVs (one per Pi, or
 ``twin run --out``), or a station CSV with the connectivity file kept beside it. Every file
-goes through the project's readers (:func:`vmcbraid.views.logs.read_log`, the connectivity
+goes through the project's readers (:func:`vmcbraid.views.logs.load_log`, the connectivity
 reader), so a bad cell is already a located error; this module then checks what a fit needs
 of the run as a whole and turns each module's log into arrays (:class:`ModuleTrack`).
 
@@ -40,12 +40,12 @@ import numpy as np
 
 from ..files import MAX_LOG_BYTES, read_text
 from ..model import ConfigError
+from ..model.advisor import natural_key
 from ..model.ids import is_module_id
 from ..model.reader import path_of, read_toml
 from ..station.connectivity import Connectivity, parse_connectivity
 from ..telemetry.schema import IterationRecord
-from ..views.logs import Log, read_log
-from ..views.plant import natural_key
+from ..views.logs import Log, load_log
 from ..views.timefmt import axis_origin
 
 STATION_FILE = "station.csv"
@@ -251,9 +251,9 @@ def load_recording(path: str | os.PathLike[str], connectivity: str | os.PathLike
         csvs = sorted((f for f in p.glob("*.csv") if f.name != STATION_FILE), key=lambda f: natural_key(f.stem))
         module_csvs = [f for f in csvs if is_module_id(f.stem) and not _ROTATED.search(f.stem)]
         if module_csvs:  # every iteration; the station CSV only samples them
-            logs = [read_log(f) for f in module_csvs]
+            logs = [load_log(f) for f in module_csvs]
         elif (p / STATION_FILE).is_file():
-            station = read_log(p / STATION_FILE)
+            station = load_log(p / STATION_FILE)
             logs = [station]
         else:
             raise ConfigError(
@@ -264,7 +264,7 @@ def load_recording(path: str | os.PathLike[str], connectivity: str | os.PathLike
         if connectivity is None and (p / CONNECTIVITY_FILE).is_file():
             connectivity = p / CONNECTIVITY_FILE
     elif p.is_file() or not p.exists():
-        log = read_log(p)
+        log = load_log(p)
         logs = [log]
         if log.kind == "station":
             station = log

@@ -8,14 +8,14 @@ from __future__ import annotations
 
 import signal
 import threading
-from collections.abc import Iterator
+from collections.abc import Iterator, Mapping
 from contextlib import contextmanager
 from typing import Any
 
 from ..views.timefmt import clock_text
 
 
-def describe(action: str, params: dict[str, Any], result: dict[str, Any] | None = None) -> str:
+def describe_event(action: str, params: Mapping[str, Any], result: dict[str, Any] | None = None) -> str:
     """One line for an event: ``tilt RPN3 by 120°``, ``lamp left on``, ``add L1 module RPN2 at RPN1-1 (suggested)``."""
     p, res = params, result or {}
     if action == "add_module":
@@ -76,7 +76,7 @@ def print_table(summary: dict[str, Any], scenario: Any, interrupted: bool = Fals
     rows = []
     for ev in summary["events"]:
         src = events.get(ev["index"])
-        what = describe(ev["action"], src.params if src is not None else {}, ev.get("result"))
+        what = describe_event(ev["action"], src.params if src is not None else {}, ev.get("result"))
         label = f"[{ev['label']}] " if ev.get("label") else ""
         shares = "  ".join(f"{p} {s * 100:4.1f}%" for p, s in list(ev["shares"].items())[:6])
         rows.append((clock_text(ev["at"]), clock_text(ev["end"]), label + what, ev["suggestion"] or "-", shares))
@@ -102,7 +102,7 @@ def decisions_line(summary: dict[str, Any], scenario: Any) -> str:
             how = " (suggested)" if src is not None and src.params.get("parent") == ["suggested"] else ""
             parts.append(f"{res.get('module')} at {res.get('port')}{how} {clock_text(ev['at'])}")
         elif ev["action"] in ("tilt", "crash", "remove_module", "unplug", "replug") and src is not None:
-            parts.append(f"{describe(ev['action'], src.params, ev.get('result'))} {clock_text(ev['at'])}")
+            parts.append(f"{describe_event(ev['action'], src.params, ev.get('result'))} {clock_text(ev['at'])}")
     for g in summary.get("grown", []):
         parts.append(f"{g['module']} grown at {g['port']} {clock_text(g['time'])}")
     last = summary["events"][-1] if summary["events"] else None

@@ -92,7 +92,7 @@ def pinout(args: argparse.Namespace) -> int:
         wiring_table_markdown,
         wiring_table_text,
     )
-    from ..node.app import load_wiring
+    from ..hardware.wiring import load_wiring
 
     try:
         wiring = load_wiring(args.wiring)
@@ -229,7 +229,7 @@ def selftest(args: argparse.Namespace) -> int:
     import warnings
 
     from ..hardware.selftest import run_selftest
-    from ..node.app import load_wiring
+    from ..hardware.wiring import load_wiring
 
     wiring = load_wiring(args.wiring)
     if args.mock_fault and not args.mock:

@@ -140,9 +140,9 @@ def _checkpoint(path: Path) -> str:
 
 
 def _log(path: Path) -> str:
-    from ..views.logs import read_log
+    from ..views.logs import load_log
 
-    log = read_log(path)
+    log = load_log(path)
     return f"{log.kind} log, {count(len(log.entries), 'row')}, {'module' if len(log.modules) == 1 else 'modules'} {', '.join(log.modules)}"
 
 

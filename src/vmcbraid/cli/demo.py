@@ -112,14 +112,14 @@ def fitting_speed(scenario_seconds: float, duration: float | None, speed: float 
 
 def run(args: argparse.Namespace) -> int:
     from ..extras import missing
-    from ..twin.builtin import require_scenario_extras, resolve_scenario
+    from ..twin.builtin import builtin_scenario_text, require_scenario_extras, resolve_scenario
     from ..twin.engine import Twin
     from ..twin.run import RunResult, run_to_end
     from ..twin.runfiles import connectivity_toml
-    from ..twin.scenario import builtin_scenario_text, parse_scenario
+    from ..twin.scenario import parse_scenario
     from ..views.timefmt import clock_text
     from ._serve import DASHBOARD, open_dashboard
-    from ._story import decisions_line, describe, stop_on_signals
+    from ._story import decisions_line, describe_event, stop_on_signals
     from ._twinstation import LateWorldLog, open_twin_station, sync_view
 
     if args.scenario:
@@ -169,7 +169,7 @@ def run(args: argparse.Namespace) -> int:
             )
 
         def on_event(ev: Any, result: dict[str, Any]) -> None:
-            what = "start" if ev.action == "mark" else describe(ev.action, ev.params, result)
+            what = "start" if ev.action == "mark" else describe_event(ev.action, ev.params, result)
             print(f"[{clock_text(ev.at)}] event {ev.label + ': ' if ev.label else ''}{what}", flush=True)
             station.expect_change()  # the twin's own change: no connectivity alarm while values settle
 

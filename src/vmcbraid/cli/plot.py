@@ -141,12 +141,12 @@ def _slots(spec: str | None, log_path: str) -> tuple[list[Slot], str]:
 
 def run_module(args: argparse.Namespace) -> int:
     from ..views.figures import module_figure, module_records, save_figure
-    from ..views.logs import read_log
+    from ..views.logs import load_log
     from ..views.run import module_log_file
 
     style = figure_style(args)
     path = module_log_file(args.log, args.module)
-    log = read_log(path)
+    log = load_log(path)
     records = module_records(log, args.module)
     slots, where = _slots(args.slots, str(path))
     fig = module_figure(records, slots, title=args.title, start_time=log.run_start, style=style)
@@ -157,7 +157,7 @@ def run_module(args: argparse.Namespace) -> int:
 
 def run_growth(args: argparse.Namespace) -> int:
     from ..views.figures import growth_figure, save_figure
-    from ..views.logs import read_log
+    from ..views.logs import load_log
     from ..views.run import run_files
     from ..views.timefmt import parse_times
 
@@ -170,7 +170,7 @@ def run_growth(args: argparse.Namespace) -> int:
             "this folder has only module CSVs",
             source=args.log,
         )
-    log = read_log(files[0])
+    log = load_log(files[0])
     fig = growth_figure(log, at, title=args.title, style=style)
     out = save_figure(fig, args.output, style)
     panels = sum(1 for ax in fig.axes if ax.get_visible()) - 1  # less the colour bar

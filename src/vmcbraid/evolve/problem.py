@@ -28,7 +28,7 @@ from typing import Any
 import numpy as np
 
 from ..model import Genome, Structure
-from ..twin.grow import Growth, GrowthRun, SharedWorlds, grow_together, steady_state
+from ..twin.grow import Growth, GrowthRun, SharedWorlds, free_leaf_steady_state, grow_together
 from ..twin.scenario import Scenario
 from ..twin.world import Environment
 from .config import EvolveConfig, Range, RoomDistribution
@@ -297,7 +297,7 @@ def growth_in_room(
 
 def final_free_leaf_R(structure: Structure, genome: Genome, problem: Problem) -> dict[str, float]:
     """R at the free leaves of a grown structure at its (noise-free) steady state."""
-    return steady_state(structure, genome, problem.scenario.constants)
+    return free_leaf_steady_state(structure, genome, problem.scenario.constants)
 
 
 Grown = Callable[[int, int], Growth]

@@ -50,6 +50,3 @@ _DIGITS = re.compile(r"(\d+)")
 def natural_key(name: str) -> list[object]:
     """Sort key of a port name in natural order (``RPN2-1`` before ``RPN10-1``)."""
     return [int(t) if t.isdigit() else t for t in _DIGITS.split(name)]
-
-
-_natural_key = natural_key

@@ -21,7 +21,7 @@ from typing import Any, Literal
 
 import numpy as np
 
-from .advisor import LeafRank, _natural_key
+from .advisor import LeafRank, natural_key
 from .genome import Genome, RunConstants
 from .iterate import BatchPlan, CycleRecord, iterate
 from .structure import LEAVES_PER_MODULE, Structure
@@ -111,7 +111,7 @@ class CompiledStructure:
         if slots is None:
             names = self.port_names()
             free = np.flatnonzero(self.leaf_edge.ravel() < 0)
-            slots = np.array(sorted(free.tolist(), key=lambda k: _natural_key(names[k])), dtype=np.intp)
+            slots = np.array(sorted(free.tolist(), key=lambda k: natural_key(names[k])), dtype=np.intp)
             self._cache["free_slots"] = slots
         return slots
 

@@ -8,21 +8,14 @@ import socket
 from dataclasses import dataclass
 from typing import Any
 
-from ..files import load_genome, read_text
+from ..files import load_genome
 from ..hardware.board import Board, open_board
-from ..hardware.wiring import Wiring, default_wiring_text, parse_wiring
+from ..hardware.wiring import Wiring, load_wiring
 from ..model import MODULE_ID_RULE, ConfigError, RunConstants, is_module_id
 from ..telemetry.publisher import NullPublisher, Publisher
 from .ports import Child, Parent
 from .runtime import Node, open_node_files
 from .state import StateStore
-
-
-def load_wiring(path: str | os.PathLike[str] | None) -> Wiring:
-    """The wiring file at ``path``, or the shipped RN board wiring for None."""
-    if path is None:
-        return parse_wiring(default_wiring_text(), "vmcbraid/data/wiring-rn.toml")
-    return parse_wiring(read_text(path), str(path))
 
 
 def ports_for_board(board: Board, V0: float = 1.0) -> tuple[list[Parent], list[Child]]:

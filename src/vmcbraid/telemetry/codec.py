@@ -271,7 +271,7 @@ Count = Annotated[int, msgspec.Meta(ge=0, le=MAX_COUNT)]
 ModuleId = Annotated[str, msgspec.Meta(pattern=MODULE_ID_REGEX, max_length=MODULE_ID_MAX_CHARS)]
 Ident = Annotated[str, msgspec.Meta(max_length=MAX_ID_CHARS)]
 Checksum = Annotated[str, msgspec.Meta(max_length=128)]
-Event = Annotated[str, msgspec.Meta(max_length=MAX_EVENT_CHARS)]
+EventText = Annotated[str, msgspec.Meta(max_length=MAX_EVENT_CHARS)]
 
 Time = Annotated[float, _in("time")]
 RIn = Annotated[float, _in("R_in")]
@@ -320,7 +320,7 @@ class _RecordV1(msgspec.Struct):
         default_factory=lambda: [[0.0, 0.0, 1.0] for _ in range(L)]
     )
     tilt: Annotated[list[Tilt], _n(L)] = msgspec.field(default_factory=lambda: [1.0] * L)
-    events: Annotated[list[Event], msgspec.Meta(max_length=MAX_EVENTS)] = msgspec.field(default_factory=list)
+    events: Annotated[list[EventText], msgspec.Meta(max_length=MAX_EVENTS)] = msgspec.field(default_factory=list)
     dropped: Count = 0
 
 

@@ -21,7 +21,6 @@ line, the Python API and the faithful mode all use it.
 
 from __future__ import annotations
 
-import os
 import threading
 import time as _time
 from collections.abc import Callable, Iterable, Sequence
@@ -43,34 +42,14 @@ from .autogrow import AutoGrowWatch
 from .backend import Backend
 from .events import AUTOGROW_NEEDS, EVENTS, Event
 from .faithful import FaithfulWiring
-from .runfiles import (
-    STRUCTURE_FILE,
-    SUMMARY_FILE,
-    RunFiles,
-    connectivity_toml,
-    open_run_files,
-    write_end_files,
-)
+from .runfiles import RunFiles, connectivity_toml, open_run_files
 from .scenario import SUGGESTED, ModuleDecl, Scenario
-from .story import CHECK, EVENT, Agenda, Phase, Story, close_phase, phase_history, run_summary
+from .story import CHECK, EVENT, Agenda, Phase, StoryProgress, close_phase, run_summary
 from .wiring import FastWiring
 from .world import World
 from .worldlog import WorldLog
 
-__all__ = [  # names other modules took from here before the twin was split into parts
-    "STATE_EVERY",
-    "STRUCTURE_FILE",
-    "SUMMARY_FILE",
-    "Phase",
-    "Twin",
-    "TwinModule",
-    "connectivity_toml",
-    "open_backend",
-    "phase_history",
-    "reference_structure",
-    "run_summary",
-    "write_run_files",
-]
+__all__ = ["STATE_EVERY", "PublisherFactory", "Twin", "TwinModule", "open_backend", "reference_structure"]
 
 PublisherFactory = Callable[[str], Publisher]
 
@@ -146,8 +125,8 @@ class Twin:
         scenario: the checked scenario (never changed by the run).
         files: the run's files (:func:`~vmcbraid.twin.runfiles.open_run_files`), closed by
             :meth:`close`. None: no files (state files in a temporary folder when the scenario
-            crashes modules) — or, given ``out_dir`` or ``connectivity_path`` (the older way,
-            kept for callers outside this package), the files those name.
+            crashes modules). :func:`~vmcbraid.twin.run.run_to_end` opens them, runs the twin
+            to its end and writes the summary.
         publisher_factory: makes each module's publisher (default: none).
         on_record: called with every record (e.g. an in-process station view; in faithful
             wiring from the nodes' threads).
@@ -160,7 +139,6 @@ class Twin:
         wiring: ``"fast"``, ``"faithful"`` (default: the scenario's ``wiring``), or a factory
             ``(scenario, world) -> Backend`` of another back end (:class:`~vmcbraid.twin.backend.Backend`).
         decoder: faithful wiring's link decoder, ``edge`` or ``paper``.
-        out_dir, connectivity_path: see ``files``.
 
     Raises:
         ConfigError: the wiring cannot do one of the scenario's events (or auto-grow), named
@@ -191,9 +169,6 @@ class Twin:
         suggestion_settle: float = 5.0,
         wiring: str | Callable[[Scenario, World], Backend] | None = None,
         decoder: str = "edge",
-        *,
-        out_dir: str | os.PathLike[str] | None = None,
-        connectivity_path: str | os.PathLike[str] | None = None,
     ) -> None:
         self.scenario = scenario
         # the world's clock (the sun's position) is the back end's, given once it exists below
@@ -210,7 +185,7 @@ class Twin:
         self.on_event = on_event
         self.finished = False
         self._lock = threading.Lock()  # latest and iterations (faithful nodes publish from threads)
-        self.story = Story(scenario.events)
+        self.story = StoryProgress(scenario.events)
         self.agenda = Agenda()
         self.watch = AutoGrowWatch(scenario.autogrow, suggestion_settle)
         self._unplugged: dict[str, list[str]] = {}  # module -> leaf ports it was unplugged from
@@ -221,9 +196,7 @@ class Twin:
         self._check_wiring()
         # the sun stands where it stands at the run's time: virtual in fast wiring, real in faithful
         self.world.clock = self.wiring.clock.now
-        if files is None:
-            files = open_run_files(scenario, out_dir, connectivity_path)
-        self.files = files
+        self.files = files if files is not None else open_run_files(scenario)
         # place every starting module first (the light is computed once), then boot them
         for decl in scenario.modules:
             self._add(decl)
@@ -256,7 +229,7 @@ class Twin:
     # --- what the parts hold -------------------------------------------------------------------
     @property
     def phases(self) -> list[Phase]:
-        """The phases finished so far (:class:`~vmcbraid.twin.story.Story`)."""
+        """The phases finished so far (:class:`~vmcbraid.twin.story.StoryProgress`)."""
         return self.story.phases
 
     @property
@@ -685,13 +658,6 @@ def open_backend(
     if callable(wiring):
         return wiring(scenario, world)
     raise ConfigError(f"unknown wiring {wiring!r}; expected fast or faithful", source=scenario.source, key="wiring")
-
-
-def write_run_files(twin: Twin, out_dir: str | os.PathLike[str], summary: dict[str, Any]) -> None:
-    """Write what ``twin run --out DIR`` keeps besides the CSVs: ``DIR/summary.json`` (``summary``)
-    and ``DIR/structure.toml`` (the structure as it stands, each leaf's light and tilt from the
-    world). (The older way: :func:`vmcbraid.twin.run.run_to_end` writes them through the run's files.)"""
-    write_end_files(Path(out_dir), summary, twin.structure_toml())
 
 
 def reference_structure(twin: Twin, ids: Iterable[str] | None = None) -> Structure:

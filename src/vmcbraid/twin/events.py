@@ -22,7 +22,7 @@ from .values import frozen
 from .world import World
 
 CAPABILITIES = frozenset({"start", "stop", "plug", "unplug", "remove"})
-"""What a wiring back end may be able to do to a module (see :class:`vmcbraid.twin.wiring.Wiring`):
+"""What a wiring back end may be able to do to a module (see :class:`vmcbraid.twin.backend.Backend`):
 boot its node, switch it off (crash), plug one of its parent ports into a leaf, pull it out,
 take the module away."""
 

@@ -26,6 +26,7 @@ from typing import Any
 
 import numpy as np
 
+from ..hardware.wiring import load_wiring
 from ..model import ConfigError
 from ..model.structure import LeafPort
 from ..node import Node, SystemClock
@@ -90,7 +91,7 @@ class FaithfulWiring:
         self._app = app
         self.scenario = scenario
         self.world = world
-        self.wiring = app.load_wiring(None).with_decoder(decoder)
+        self.wiring = load_wiring(None).with_decoder(decoder)
         self.clock = RunClock()
         self._boards: dict[str, _Board] = {}
         self._links: dict[tuple[str, int], LeafPort] = {}  # (child, parent port) -> leaf: what is plugged in

@@ -127,10 +127,6 @@ def free_leaf_steady_state(structure: Structure, genome: Genome, constants: RunC
     return sol.free_leaf_R
 
 
-steady_state = free_leaf_steady_state
-"""The former name of :func:`free_leaf_steady_state` (the model's ``steady_state`` is another thing)."""
-
-
 class GrowthError(RuntimeError):
     """A growth that cannot go on (the solver did not converge, no leaf to grow on, ...)."""
 

@@ -14,7 +14,6 @@ import datetime as dt
 import os
 from collections.abc import Mapping
 from dataclasses import dataclass, field, replace
-from importlib import resources
 from pathlib import Path
 from typing import Any
 
@@ -211,12 +210,6 @@ def load_scenario(path: str | os.PathLike[str]) -> Scenario:
             raise ConfigError("file not found; expected a scenario TOML file", source=str(p)) from None
         raise
     return parse_scenario(text, str(p), base_dir=p.parent)
-
-
-def builtin_scenario_text(name: str = "interactive-growth") -> str:
-    """The text of a scenario shipped inside the package (``vmcbraid/data/scenarios/NAME.toml``;
-    :mod:`vmcbraid.twin.builtin` lists them)."""
-    return resources.files("vmcbraid").joinpath("data", "scenarios", f"{name}.toml").read_text(encoding="utf-8")
 
 
 def parse_scenario(text: str, source: str = "scenario", base_dir: str | os.PathLike[str] | None = None) -> Scenario:

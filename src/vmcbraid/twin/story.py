@@ -135,7 +135,7 @@ def close_phase(
     return phase
 
 
-class Story:
+class StoryProgress:
     """Where a run is in its scenario's story: the events applied so far, the phase going on
     and the phases finished.
 

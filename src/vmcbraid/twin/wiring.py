@@ -23,15 +23,12 @@ from typing import Any
 
 from ..model.structure import LeafPort
 from ..node import Child, Node, Parent
-from .backend import Backend, NodeFactory, Pace
+from .backend import NodeFactory, Pace
 from .events import CAPABILITIES
 from .links import FastLink, VirtualClock
 from .scenario import Scenario
 from .sensors import TwinLight, TwinTilt
 from .world import World
-
-Wiring = Backend
-"""The back-end protocol's former name (now :class:`~vmcbraid.twin.backend.Backend`)."""
 
 
 @dataclass(slots=True)

@@ -30,6 +30,7 @@ from dataclasses import asdict, dataclass
 from typing import Any
 
 from ..files import MAX_LOG_BYTES, atomic_write_text, read_text
+from ..model.advisor import natural_key
 from ..model.errors import ConfigError
 from ..model.reader import read_json_lines, short
 from ..telemetry.health import ModuleStatus
@@ -46,7 +47,6 @@ from ..telemetry.schema import (
     row_to_record,
     station_row,
 )
-from .plant import natural_key
 
 # the station columns this reader needs (a subset of STATION_EXTRA_COLUMNS; the others are optional)
 _NEEDED_STATION_COLUMNS = ["parents", "last_seen", "stale", "gaps", "restarts"]
@@ -132,7 +132,7 @@ def _row_error(exc: Exception, row: dict[str, Any] | None = None) -> str:
     return str(exc)
 
 
-def read_log(path: str | os.PathLike[str]) -> Log:
+def load_log(path: str | os.PathLike[str]) -> Log:
     """Read a module CSV, a station CSV or a recording (JSON lines), told apart by content.
 
     Raises:

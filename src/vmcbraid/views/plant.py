@@ -16,14 +16,13 @@ from __future__ import annotations
 
 import itertools
 import math
-import re
 from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
 
 from ..model import ConfigError, Genome, Structure
-from ..model.advisor import LeafRank, rank_free_leaves
+from ..model.advisor import LeafRank, natural_key, rank_free_leaves
 from ..model.multistart import history_summary, plant_steady_states
 from ..model.structure import LEAVES_PER_MODULE, LeafPort
 from ..telemetry.health import ModuleStatus
@@ -73,11 +72,6 @@ def vessel_width(V: float, V_max: float) -> float:
     if V_max <= 0.0:
         return MIN_WIDTH
     return MIN_WIDTH + (MAX_WIDTH - MIN_WIDTH) * min(max(V / V_max, 0.0), 1.0)
-
-
-def natural_key(name: str) -> list[object]:
-    """Sort key that puts ``RPN2`` before ``RPN10``."""
-    return [int(t) if t.isdigit() else t for t in re.split(r"(\d+)", name)]
 
 
 @dataclass(slots=True)

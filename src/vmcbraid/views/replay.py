@@ -18,7 +18,7 @@ from ..clock import Clock, SystemClock
 from ..model.errors import ConfigError
 from ..telemetry.health import ModuleHealth, ModuleStatus
 from ..telemetry.schema import IterationRecord
-from .logs import LogEntry, read_log
+from .logs import LogEntry, load_log
 from .view import StationSnapshot
 
 
@@ -77,7 +77,7 @@ class RecordedStation:
         stale_after: float | None = None,
         clock: Clock | None = None,
     ) -> RecordedStation:
-        """Replay a station CSV, module CSV or recording file (see :func:`read_log`); options as the class's."""
+        """Replay a station CSV, module CSV or recording file (see :func:`load_log`); options as the class's."""
         return cls.from_files([path], speed=speed, loop=loop, stale_after=stale_after, clock=clock)
 
     @classmethod
@@ -93,7 +93,7 @@ class RecordedStation:
         """Replay several files together (e.g. one module CSV per module); options as the class's."""
         entries: list[LogEntry] = []
         for p in paths:
-            entries.extend(read_log(p).entries)
+            entries.extend(load_log(p).entries)
         if not entries:
             raise ConfigError("nothing to replay", source=", ".join(map(str, paths)))
         return cls(entries, speed=speed, loop=loop, stale_after=stale_after, clock=clock)

@@ -2,7 +2,7 @@
 
 ``RUN`` is either
 
-* **a log file** — a station CSV, a module CSV or a recording (:func:`~vmcbraid.views.logs.read_log`);
+* **a log file** — a station CSV, a module CSV or a recording (:func:`~vmcbraid.views.logs.load_log`);
   the twin's ``world.jsonl`` beside it is used when present (or the one given); or
 * **a twin output folder** (``vmcbraid twin run --out DIR``) — its ``station.csv`` when there
   is one (``twin run --dashboard --out``), else its module CSVs together, and its
@@ -26,7 +26,7 @@ from ..telemetry.health import ModuleStatus
 from ..telemetry.schema import IterationRecord
 from ..twin.stationlog import STATION_FILE
 from ..twin.worldlog import WORLD_FILE, WorldLog
-from .logs import LogEntry, read_log
+from .logs import LogEntry, load_log
 from .scene import AVERAGE_READINGS, Scene, averaged_accel, build_scene, tilt_failures
 from .view import StationSnapshot
 
@@ -165,7 +165,7 @@ def load_run(path: str | os.PathLike[str], world: str | os.PathLike[str] | None 
     files = run_files(p)
     entries: list[LogEntry] = []
     for f in files:
-        entries.extend(read_log(f).entries)
+        entries.extend(load_log(f).entries)
     found = (p if p.is_dir() else p.parent) / WORLD_FILE
     wl = None
     if world is not None:

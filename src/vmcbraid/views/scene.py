@@ -34,14 +34,13 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from ..model.advisor import LeafRank, rank_free_leaves
+from ..model.advisor import LeafRank, natural_key, rank_free_leaves
 from ..model.geometry import LEVEL_GEOMETRY, arm_rotation
 from ..telemetry.health import ModuleStatus
 from ..telemetry.schema import IterationRecord
 from ..twin.sun import Sun
 from ..twin.world import Lamp, Shade
 from ..twin.worldlog import WorldLog, WorldState
-from .plant import natural_key
 from .poses import DESIGN, DISAGREE, MEASURED, ONE_LEAF, estimate_poses
 from .view import StationSnapshot, StationView
 
