@@ -33,6 +33,7 @@ PURE_ALLOWED = {
     "dataclasses",
     "hashlib",
     "importlib",  # the package's lazy names (model/__init__) load its own modules by name
+    "ipaddress",
     "json",
     "math",
     "re",

@@ -172,3 +172,39 @@ def test_the_exhaustive_method_keeps_a_fixed_point_where_a_module_has_both_links
     assert len(b_closed) == 1
     back = shares_of(plan, flows_from_shares(plan, PAPER, b_closed[0][None]))[0]
     assert np.abs(back - b_closed[0]).max() < 1e-12  # a fixed point of the equations
+
+
+def test_the_smallest_plant_with_a_module_whose_leaves_both_feed_links_without_flow():
+    # docs/model.md: A the root, B on A-1, D on B-1 and A-2, E on B-2 and D-1, equal sensors
+    s = Structure()
+    for m in "ABDE":
+        s.add_module(m, light=(0.5, 0.5), tilt=(0.6, 0.6))
+    s.attach("B", "A-1")
+    for child, ports in (("D", ("B-1", "A-2")), ("E", ("B-2", "D-1"))):
+        for p in ports:
+            s.attach(child, p)
+    res = steady_states(s, PAPER, _constants(s))
+    assert res.complete and len(res.states) == 4 and res.unstable == [] and res.cycles == []
+    dead = [x for x in res.states if sorted(x.starved) == ["B-1", "B-2"]]
+    assert len(dead) == 1 and dead[0].stable and dead[0].solution.R["B"] == 0.0
+    assert len(dead[0].starts) > 1  # many starts, one state
+
+
+def test_a_module_on_two_roots_whose_leaves_both_feed_one_module_is_proved_complete():
+    # M3 on both roots (M1-2, M2-2); M4 on M3-2, M1-1 and M3-1. Where M4 is fed through M1-1,
+    # M3 loses all its flow and its split between the roots is not defined: the boxes there are
+    # dropped because M3 cannot get back what it would have to send (it has two parents)
+    s = Structure()
+    sensors = {"M1": ((0.3, 0.7), (0.6, 0.4)), "M2": ((0.8, 0.2), (0.5, 0.5))}
+    sensors |= {"M3": ((0.4, 0.6), (0.7, 0.3)), "M4": ((0.6, 0.5), (0.4, 0.8))}
+    for m, (light, tilt) in sensors.items():
+        s.add_module(m, light=light, tilt=tilt)
+    s.attach("M3", "M1-2")
+    s.attach("M3", "M2-2")
+    for p in ("M3-2", "M1-1", "M3-1"):
+        s.attach("M4", p)
+    c = _constants(s)
+    res = steady_states(s, PAPER, c)
+    assert res.complete and res.method == "exhaustive" and len(res.states) == 3
+    net, brute, _ = brute_force(s, PAPER, c, starts=500)
+    assert compare(res, net, brute).missed == []
