@@ -66,13 +66,13 @@ def test_a_closed_adc_taken_later_by_the_garbage_collector_leaves_its_successor_
     try:
         first = Mcp3008Light(1, [0, 1, 2, 3], dark=[0.0] * 4, bright=[1.0] * 4, samples=1, pin_factory=f)
         first.close()
-        second = Mcp3008Light(1, [0, 1], dark=[0.0] * 4, bright=[1.0] * 4, samples=1, pin_factory=f)
+        second = Mcp3008Light(1, [0, 1, 2, 3], dark=[0.0] * 4, bright=[1.0] * 4, samples=1, pin_factory=f)
         gc.collect()  # takes the first one's closed bus
-        third = Mcp3008Light(2, [2, 3], dark=[0.0] * 4, bright=[1.0] * 4, samples=1, pin_factory=f)
+        third = Mcp3008Light(2, [4, 5, 6, 7], dark=[0.0] * 4, bright=[1.0] * 4, samples=1, pin_factory=f)
     finally:
         gc.enable()
     try:
-        assert second.read_raw()[:2] == third.read_raw()[:2] == pytest.approx((0.25, 0.25), abs=1 / 1023)
+        assert second.read_raw() == third.read_raw() == pytest.approx((0.25,) * 4, abs=1 / 1023)
     finally:
         second.close()
         third.close()

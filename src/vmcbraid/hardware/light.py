@@ -47,6 +47,12 @@ class Mcp3008Light:
     ) -> None:
         self.leaf = leaf
         self.channels = tuple(channels)
+        if len(self.channels) != 4 or len(dark) != 4 or len(bright) != 4:
+            raise SensorError(
+                f"leaf {leaf}: 4 ADC channels, 4 dark and 4 bright levels expected (one per photoresistor), "
+                f"got {len(self.channels)}, {len(dark)} and {len(bright)}",
+                source=f"MCP3008 on SPI{spi_port}.{spi_device}",
+            )
         self.dark = tuple(float(x) for x in dark)
         self.bright = tuple(float(x) for x in bright)
         self.samples = samples
