@@ -2,10 +2,14 @@
 
     .venv/bin/python benchmarks/plant3d.py
 
-1. estimate_poses for random trees of 100 and 1000 modules (noise-free twin readings);
+1. estimate_poses for random trees of 100 and 1000 modules (noise-free twin readings),
+   without and with the poses' uncertainty;
 2. the accuracy of the estimate on 300 random 8-module trees (leans up to 120° in any
    direction, no twist), with the twin's accelerometer noise (0.01 g per axis) on single
    readings and averaged over 8 (the 3D view's default), as tip error per metre of path;
+   and how well the uncertainty tells it: the share of modules whose worse tip is within 3
+   times its uncertainty, and how many modules more than 10 cm off are flagged
+   ill-conditioned (and how many are flagged that are not);
 3. vmcbraid export of 500 modules to GLB, OBJ, PLY;
 4. the 3D view of a 50-module plant in headless Chromium (SwiftShader, the browser test's
    flags), the former figure (benchmarks/_plant3d_before.py, Plotly's default WebGL pixel
@@ -47,7 +51,7 @@ from vmcbraid.twin.sun import Sun
 from vmcbraid.twin.world import Environment, Lamp, Shade, World
 from vmcbraid.views.export import export_scene
 from vmcbraid.views.plant3d import figure_dict
-from vmcbraid.views.poses import estimate_poses
+from vmcbraid.views.poses import ILL_CONDITIONED_M, estimate_poses
 from vmcbraid.views.scene import build_scene
 from vmcbraid.views.view import StationSnapshot
 
@@ -149,13 +153,26 @@ def poses() -> None:
         w, ids, parents, levels = tree(n)
         acc = {m: w.up(m).tolist() for m in ids}
         times = []
+        with_unc = []
         for _ in range(20):
             t = time.perf_counter()
-            est = estimate_poses(parents, acc, levels, modules=ids)
+            est = estimate_poses(parents, acc, levels, modules=ids, uncertainty=False)
             times.append(time.perf_counter() - t)
+            t = time.perf_counter()
+            estimate_poses(parents, acc, levels, modules=ids)
+            with_unc.append(time.perf_counter() - t)
         err = float(np.abs(est.tips() - true_tips(w, ids)).max())
-        print(f"   {n:5d} modules: {1000 * np.median(times):6.1f} ms   (max tip error noise-free {err:.1e} m)")
-        REPORT.add("poses", modules=n, ms=1000 * np.median(times), max_tip_error_m=err)
+        print(
+            f"   {n:5d} modules: {1000 * np.median(times):6.1f} ms, with the uncertainty "
+            f"{1000 * np.median(with_unc):6.1f} ms   (max tip error noise-free {err:.1e} m)"
+        )
+        REPORT.add(
+            "poses",
+            modules=n,
+            ms=1000 * np.median(times),
+            ms_with_uncertainty=1000 * np.median(with_unc),
+            max_tip_error_m=err,
+        )
 
 
 def accuracy(count: int = 300) -> None:
@@ -165,6 +182,7 @@ def accuracy(count: int = 300) -> None:
     for noise, label in ((0.01, "single readings, 0.01 g"), (0.01 / np.sqrt(8), "mean of 8 readings")):
         nr = np.random.default_rng(3)
         ratios = []
+        off, unc, ill = [], [], []  # per module: its worse tip's error, its uncertainty, flagged
         for w, ids, parents, levels in trees:
             est = estimate_poses(
                 parents, {m: (w.up(m) + nr.normal(0, noise, (2, 3))).tolist() for m in ids}, levels, modules=ids
@@ -172,7 +190,26 @@ def accuracy(count: int = 300) -> None:
             err = np.linalg.norm(est.tips() - true_tips(w, ids), axis=2)
             for i, m in enumerate(ids):
                 ratios.extend(err[i] / path_length(m, parents, levels))
+            off.extend(err.max(axis=1))
+            unc.extend(est.uncertainty)
+            ill.extend(est.ill_conditioned())
         r = np.array(ratios) * 100
+        e, u, b = np.array(off), np.array(unc), np.array(ill, dtype=bool)
+        far = e > ILL_CONDITIONED_M
+        unc_line = (
+            f"   {'':26s} the uncertainty: error within 3x it for {100 * np.mean(e <= 3 * u):.1f} % of modules; "
+            f"{int(far.sum())} modules more than {100 * ILL_CONDITIONED_M:.0f} cm off, "
+            f"{int((far & b).sum())} of them flagged ill-conditioned; {int((b & ~far).sum())} flagged within it"
+        )
+        REPORT.add(
+            "uncertainty",
+            readings=label,
+            within_3x_share=float(np.mean(e <= 3 * u)),
+            off_modules=int(far.sum()),
+            off_flagged=int((far & b).sum()),
+            flagged_not_off=int((b & ~far).sum()),
+            modules=len(e),
+        )
         print(
             f"   {label:26s} median {np.median(r):.2f}  p95 {np.percentile(r, 95):.2f}  p99 {np.percentile(r, 99):.2f}  "
             f"max {r.max():.1f} cm/m"
@@ -186,6 +223,7 @@ def accuracy(count: int = 300) -> None:
             p99=np.percentile(r, 99),
             max=r.max(),
         )
+        print(unc_line)
 
 
 def export() -> None:

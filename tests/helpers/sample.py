@@ -16,8 +16,11 @@ import math
 import random
 from dataclasses import dataclass, field
 
+import numpy as np
+
 from vmcbraid.model.advisor import suggestion
 from vmcbraid.model.genome import Genome, RunConstants
+from vmcbraid.model.geometry import LEVEL_GEOMETRY, arm_rotation
 from vmcbraid.model.structure import LEAVES_PER_MODULE, LeafPort, Structure
 from vmcbraid.model.vmc import ModuleState, StepInputs, StepOutputs, step
 from vmcbraid.telemetry.health import ModuleStatus
@@ -70,6 +73,19 @@ class SampleRun:
     structure: Structure
     grown: list[tuple[int, str, str]]
     script: SampleScript
+
+
+def leaf_accel(level: str, tilt: float) -> list[list[float]]:
+    """What the two leaves' accelerometers of one rigid module read (g, each in its board's
+    axes, z along its arm) when the module stands so that both arms make the angle of the
+    tilt ``φ`` with "up": its stem leaned sideways, out of the plane of its arms, by the
+    angle α with ``cos(π(1 − φ)) = cos(splay) · cos α`` (an upright stem when ``φ`` is the
+    design's). Both leaves see the same "up", so the poses estimated from them are real."""
+    splay = math.radians(LEVEL_GEOMETRY[level].splay)
+    cos_a = min(1.0, math.cos(math.pi * (1.0 - tilt)) / math.cos(splay))
+    a = math.acos(cos_a)
+    up = np.array([0.0, math.sin(a), cos_a])  # "up" in the module's frame
+    return [(arm_rotation(leaf, LEVEL_GEOMETRY[level].splay).T @ up).tolist() for leaf in (1, 2)]
 
 
 def _light(leaf: int, lamp_left: bool, module_index: int) -> float:
@@ -139,7 +155,6 @@ def run_sample(script: SampleScript | None = None) -> SampleRun:
             tilt = [0.83 - 0.05 * (spec.level != "L0"), 0.83 - 0.05 * (spec.level != "L0")]
             state[m], out = step(sc.genome, sc.constants, state[m], StepInputs(R_in, S_child, tilt, light))
             new_out[m] = out
-            theta = [math.pi * (1.0 - phi) for phi in tilt]
             rec = IterationRecord(
                 module=m,
                 boot_id=boot[m],
@@ -158,7 +173,7 @@ def run_sample(script: SampleScript | None = None) -> SampleRun:
                 child_connected=[s is not None for s in S_child],
                 light_raw=[[min(1.0, max(0.0, lv + rng.gauss(0.0, 0.02))) for _ in range(4)] for lv in light],
                 light=light,
-                accel=[[math.sin(th), 0.0, math.cos(th)] for th in theta],
+                accel=leaf_accel(spec.level, tilt[0]),
                 tilt=tilt,
                 events=events.pop(m, []),
             )

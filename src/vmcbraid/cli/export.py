@@ -79,9 +79,7 @@ def run(args: argparse.Namespace) -> int:
     lo, hi = info["bounds"]
     print(
         f"wrote {info['path']}: {info['modules']} modules at {t - r.start:.1f} s ({what}; "
-        f"{hi[0] - lo[0]:.2f} × {hi[1] - lo[1]:.2f} × {hi[2] - lo[2]:.2f} m; poses from "
-        f"{'the twin' if scene.poses_from == 'world' else 'the accelerometers'})"
+        f"{hi[0] - lo[0]:.2f} × {hi[1] - lo[1]:.2f} × {hi[2] - lo[2]:.2f} m)"
     )
-    if scene.flagged:
-        print(f"note: no measured pose for {', '.join(scene.flagged)} (design pose or disagreeing accelerometers)")
+    print(scene.poses_text())  # as the 3D view's caption says it
     return 0

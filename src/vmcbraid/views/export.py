@@ -212,6 +212,8 @@ def structure_graph(scene: Scene) -> dict[str, Any]:
                 "z": float(o[2]),
                 "pose": m.pose_text,
                 "flagged": m.flagged,
+                "uncertainty": None if m.uncertainty is None else float(m.uncertainty),
+                "ill_conditioned": m.ill_conditioned,
                 "stale": m.stale,
             }
         )

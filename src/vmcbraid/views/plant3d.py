@@ -466,12 +466,11 @@ def _environment(scene: Scene, centre: np.ndarray) -> tuple[list[dict[str, Any]]
 
 
 def legend_text(scene: Scene) -> str:
-    """One line under the figure: what tube radius and colour mean, and the poses' source."""
-    src = "the twin's world" if scene.poses_from == "world" else "the modules' accelerometers (heading from the design)"
-    flagged = scene.flagged
+    """One line under the figure: what tube radius and colour mean, and where the poses come
+    from (:meth:`~vmcbraid.views.scene.Scene.poses_text`, as the export says it)."""
     return (
-        f"tube radius: V on a fixed log scale ({V_SCALE_MIN:g} … 1), colour: R (0 least … 1 most) · poses from {src}"
-        + (f" · ⚠ not measured: {', '.join(flagged)}" if flagged else "")
+        f"tube radius: V on a fixed log scale ({V_SCALE_MIN:g} … 1), colour: R (0 least … 1 most) · "
+        + scene.poses_text()
     )
 
 

@@ -28,14 +28,27 @@ leaf keeps its design pose and is flagged (:data:`DESIGN`), and so is a module w
 leaves disagree by more than :data:`DISAGREE_DEG` (flag :data:`DISAGREE`, the average is
 still used). Roots stand at given floor positions (default: side by side along ``x``).
 
+Every estimated pose carries its **uncertainty**: how far each module's leaf tips may be
+from where they are drawn, given the accelerometers' noise and how well the geometry
+conditions the estimate. The estimate is repeated :data:`UNCERTAINTY_SAMPLES` times with the
+readings disturbed by the noise (:data:`ACCEL_NOISE_G` per axis, or as much as the two
+leaves disagree, whichever is more; a fixed seed, so the same readings give the same
+figure), all at once as one forest; a tip's uncertainty is the root mean square of its
+displacement, in metres, including what the modules below it contribute. A pose that a
+reading's noise turns far (near a lean where the axis is ill-defined: a module measured
+upside down against its design, or a long chain of steep leans) is **ill-conditioned**:
+flagged when its uncertainty exceeds :data:`ILL_CONDITIONED_M`, even when its two leaves
+agree.
+
 The cost is a handful of numpy operations per depth of the tree (all modules at one depth
-at once): about 1 ms for 1000 modules (benchmarks/plant3d.py).
+at once); the uncertainty repeats them for up to :data:`UNCERTAINTY_SAMPLES` forests of the
+modules (at most :data:`UNCERTAINTY_MODULES` modules in all).
 """
 
 from __future__ import annotations
 
 from collections.abc import Mapping, Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 
@@ -62,6 +75,20 @@ STATUS_TEXT = {
 DISAGREE_DEG = 10.0
 """Angle between the two leaves' "up" (in the module frame) above which a module is flagged."""
 
+ACCEL_NOISE_G = 0.01
+"""Noise of an accelerometer reading at rest, per axis (g): the LIS3DH's at the modules'
+averaging, and the twin's default (``sensors.accel_noise``)."""
+
+UNCERTAINTY_SAMPLES = 16
+"""Disturbed estimates per pose uncertainty (each one a whole forest of the modules) up to
+:data:`UNCERTAINTY_MODULES` / 16 modules; fewer for larger plants, at least 4."""
+
+UNCERTAINTY_MODULES = 3200
+"""Modules estimated in all for one uncertainty (samples × modules), which bounds its cost."""
+
+ILL_CONDITIONED_M = 0.10
+"""A module whose leaf tips' uncertainty exceeds this (metres) has an ill-conditioned pose (flagged)."""
+
 ROOT_SPACING = 1.0
 """Metres between roots placed side by side along ``x`` when no positions are given."""
 
@@ -79,6 +106,8 @@ class PoseArrays:
         disagreement: ``(n,)`` degrees between the two leaves' estimates (NaN unless both used).
         parent: ``(n,)`` index of the module each one stands on (-1 for a root).
         mount_leaf: ``(n,)`` the parent's leaf it stands on (0 for a root).
+        uncertainty: ``(n,)`` metres its leaf tips may be off (see the module docstring; NaN
+            when not estimated; a design pose moves only with the modules it stands on).
     """
 
     ids: list[str]
@@ -89,13 +118,22 @@ class PoseArrays:
     disagreement: np.ndarray
     parent: np.ndarray
     mount_leaf: np.ndarray
+    uncertainty: np.ndarray = field(default_factory=lambda: np.zeros(0))
 
     def index(self) -> dict[str, int]:
         return {m: i for i, m in enumerate(self.ids)}
 
+    def ill_conditioned(self) -> np.ndarray:
+        """``(n,)`` whether each module's pose uncertainty exceeds :data:`ILL_CONDITIONED_M`."""
+        u = self.uncertainty if len(self.uncertainty) == len(self.ids) else np.full(len(self.ids), np.nan)
+        with np.errstate(invalid="ignore"):
+            return np.asarray(u > ILL_CONDITIONED_M)
+
     def flagged(self) -> list[str]:
-        """Modules whose pose is the design pose or whose accelerometers disagree."""
-        return [m for m, s in zip(self.ids, self.status) if s in (DESIGN, DISAGREE)]
+        """Modules whose pose is the design pose, whose accelerometers disagree, or whose
+        estimate is ill-conditioned."""
+        ill = self.ill_conditioned()
+        return [m for m, s, b in zip(self.ids, self.status, ill) if s in (DESIGN, DISAGREE) or b]
 
     def tips(self) -> np.ndarray:
         """``(n, 2, 3)`` world position of each module's two leaf tips."""
@@ -213,6 +251,7 @@ def estimate_arrays(
     ok: np.ndarray | None = None,
     root_positions: np.ndarray | None = None,
     measure: bool = True,
+    uncertainty: bool = True,
 ) -> PoseArrays:
     """Estimate every module's pose (see the module docstring).
 
@@ -224,6 +263,7 @@ def estimate_arrays(
         ok: ``(n, 2)`` False where the sensor is known to have failed (default: all True).
         root_positions: ``(n, 3)`` floor positions, read for roots (default: side by side).
         measure: False gives the design poses (every module continues its parent's arm).
+        uncertainty: also estimate each pose's uncertainty (:attr:`PoseArrays.uncertainty`).
 
     Returns:
         The poses and, per module, how they were obtained.
@@ -283,7 +323,39 @@ def estimate_arrays(
             Rd[m] = Rd[m] @ lean_between(g[group[m]], g_design)
         R[group] = Rd
         origin[group] = org
-    return PoseArrays(list(ids), list(levels), origin, R, status, disagreement, parent, mount_leaf)
+    out = PoseArrays(list(ids), list(levels), origin, R, status, disagreement, parent, mount_leaf)
+    out.uncertainty = np.full(n, np.nan)
+    if uncertainty and n:
+        out.uncertainty = _uncertainty(out, accel, use, rp)
+    return out
+
+
+def _uncertainty(est: PoseArrays, accel: np.ndarray, use: np.ndarray, rp: np.ndarray) -> np.ndarray:
+    """Per module, the RMS displacement of its leaf tips over estimates from disturbed readings
+    (all :data:`UNCERTAINTY_SAMPLES` of them as one forest of ``k · n`` modules)."""
+    n = len(est.ids)
+    k = max(4, min(UNCERTAINTY_SAMPLES, UNCERTAINTY_MODULES // n))
+    rng = np.random.default_rng(0)
+    # the noise per module: the sensors' own, or what the two leaves' disagreement shows
+    spread = np.where(np.isfinite(est.disagreement), np.radians(np.nan_to_num(est.disagreement)) / 2.0, 0.0)
+    sigma = np.maximum(ACCEL_NOISE_G, spread)
+    norm = np.linalg.norm(np.where(use[:, :, None], accel, 0.0), axis=2, keepdims=True)
+    noisy = accel[None] + rng.normal(size=(k, n, 2, 3)) * (sigma[None, :, None, None] * np.where(norm > 0, norm, 1.0))
+    offset = (np.arange(k) * n)[:, None]
+    parent = np.where(est.parent[None] >= 0, est.parent[None] + offset, -1).reshape(-1)
+    many = estimate_arrays(
+        est.ids * k,
+        est.levels * k,
+        parent,
+        np.tile(est.mount_leaf, k),
+        noisy.reshape(k * n, 2, 3),
+        np.tile(use, (k, 1)),
+        np.tile(rp, (k, 1)),
+        uncertainty=False,
+    )
+    d = many.tips().reshape(k, n, 2, 3) - est.tips()[None]
+    rms = np.sqrt(np.mean(np.sum(d * d, axis=3), axis=0))  # (n, 2)
+    return np.asarray(rms.max(axis=1))
 
 
 def levels_by_depth(parent: np.ndarray) -> list[str]:
@@ -306,6 +378,7 @@ def estimate_poses(
     positions: Mapping[str, Sequence[float]] | None = None,
     modules: Sequence[str] | None = None,
     measure: bool = True,
+    uncertainty: bool = True,
 ) -> PoseArrays:
     """:func:`estimate_arrays` for modules named by id.
 
@@ -320,6 +393,7 @@ def estimate_poses(
         positions: floor positions of roots (default: side by side along ``x``).
         modules: the ids, in order (default: every id named in ``parents`` and ``accel``).
         measure: False gives the design poses.
+        uncertainty: also estimate each pose's uncertainty.
     """
     if modules is None:
         seen: dict[str, None] = {}
@@ -359,4 +433,4 @@ def estimate_poses(
         roots = [i for i in range(n) if parent[i] < 0]
         for k, i in enumerate(roots):
             rp[i] = positions.get(ids[i], (k * ROOT_SPACING, 0.0, 0.0))
-    return estimate_arrays(ids, lv, parent, mount, acc, ok, rp, measure)
+    return estimate_arrays(ids, lv, parent, mount, acc, ok, rp, measure, uncertainty)

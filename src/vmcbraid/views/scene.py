@@ -87,7 +87,11 @@ class ModuleView:
         R: its resource (None without a record); R_out, V: per leaf.
         stale, missing: as the station says (missing: no record yet).
         pose: how its pose was obtained (a key of :data:`POSE_TEXT`).
-        flagged: the pose is a fallback or doubtful (design pose, disagreeing sensors).
+        flagged: the pose is a fallback or doubtful (design pose, disagreeing sensors, an
+            ill-conditioned estimate).
+        uncertainty: metres its leaf tips may be off (estimated poses; None for the twin's
+            world, which is exact).
+        ill_conditioned: the uncertainty exceeds :data:`~vmcbraid.views.poses.ILL_CONDITIONED_M`.
     """
 
     id: str
@@ -99,10 +103,18 @@ class ModuleView:
     missing: bool = False
     pose: str | int = "world"
     flagged: bool = False
+    uncertainty: float | None = None
+    ill_conditioned: bool = False
 
     @property
     def pose_text(self) -> str:
-        return POSE_TEXT.get(self.pose, str(self.pose))
+        """How the pose was obtained and, for an estimate, how far its tips may be off:
+        ``from both accelerometers, tips ± 2 cm`` or ``... ± 52 cm: ill-conditioned``."""
+        text = POSE_TEXT.get(self.pose, str(self.pose))
+        u = self.uncertainty
+        if u is None or not math.isfinite(u) or self.pose == DESIGN:  # a fallback, not an estimate
+            return text
+        return f"{text}, tips ± {100 * u:.0f} cm" + (": ill-conditioned" if self.ill_conditioned else "")
 
 
 @dataclass(slots=True)
@@ -143,6 +155,28 @@ class Scene:
     @property
     def flagged(self) -> list[str]:
         return [m.id for m in self.modules if m.flagged]
+
+    def poses_text(self) -> str:
+        """Where the poses come from, in one statement for the 3D view and the export: the
+        twin's world; the accelerometers (for how many modules, which are not measured and
+        why); or, when no module has a usable reading, a flat design layout."""
+        if self.poses_from == "world":
+            return "poses from the twin's world"
+        mods = self.modules
+        design = [m for m in mods if m.pose == DESIGN]
+        if mods and len(design) == len(mods):
+            return (
+                "no usable accelerometer reading: a flat design layout "
+                "(roots upright, each module continuing its parent's arm)"
+            )
+        measured = len(mods) - len(design)
+        text = "poses from the accelerometers (heading from the design)"
+        if design:
+            text += f" for {measured} of {len(mods)} modules"
+        doubtful = [m for m in mods if m.flagged]
+        if doubtful:
+            text += "; " + "; ".join(f"⚠ {m.id}: {m.pose_text}" for m in doubtful)
+        return text
 
     def forks(self) -> np.ndarray:
         """``(n, 3)`` each module's fork."""
@@ -325,6 +359,7 @@ def build_scene(
     origin = np.zeros((n, 3))
     R = np.tile(np.eye(3), (n, 1, 1))
     eidx = est.index() if est is not None else {}
+    ill_all = est.ill_conditioned() if est is not None else np.zeros(0, dtype=bool)
     free_R: dict[str, float] = {}
     for rec in records.values():
         free_R.update(rec.free_leaf_R())
@@ -337,14 +372,17 @@ def build_scene(
             origin[i], R[i] = wposes[m].origin, wposes[m].R
             level = placed[m].level
             pose: str | int = "world"
-            flagged = False
+            flagged = ill = False
+            unc = None
         else:
             assert est is not None  # every module without a world pose was estimated
             j = eidx[m]
             origin[i], R[i] = est.origin[j], est.R[j]
             level = est.levels[j]
             pose = int(est.status[j])
-            flagged = pose in (DESIGN, DISAGREE)
+            ill = bool(ill_all[j])
+            flagged = pose in (DESIGN, DISAGREE) or ill
+            unc = float(est.uncertainty[j]) if len(est.uncertainty) else None
         mods.append(
             ModuleView(
                 id=m,
@@ -356,6 +394,8 @@ def build_scene(
                 missing=rec is None,
                 pose=pose,
                 flagged=flagged,
+                uncertainty=unc,
+                ill_conditioned=ill,
             )
         )
     return Scene(
