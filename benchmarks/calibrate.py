@@ -29,7 +29,7 @@ from _report import Report, add_json_option, load  # beside this file
 from vmcbraid.calibrate.fit import fit_run, write_report
 from vmcbraid.calibrate.recording import load_recording
 from vmcbraid.calibrate.replay import mapper, reenactment_executor
-from vmcbraid.twin.engine import Twin, write_run_files
+from vmcbraid.twin.run import run_to_end
 from vmcbraid.twin.scenario import parse_scenario
 
 HEADER = """
@@ -112,12 +112,7 @@ def main() -> None:
                 made = "kept from before"
             else:
                 sc = parse_scenario(scenario_text(n, args.seconds, truth=True), "truth.toml")
-                tw = Twin(sc, out_dir=run, connectivity_path=run / "connectivity.toml")
-                try:
-                    tw.run()
-                    write_run_files(tw, run, tw.summary())
-                finally:
-                    tw.close()
+                tw = run_to_end(sc, run, connectivity_path=run / "connectivity.toml").twin
                 made = f"{tw.iterations} iterations; made in {time.perf_counter() - t:.0f} s"
             nominal = parse_scenario(scenario_text(n, args.seconds, truth=False), "nominal.toml")
             print(f"\n{n} modules, {args.seconds:.0f} s recorded ({made})")

@@ -18,7 +18,7 @@ from ..clock import Clock, SystemClock
 from ..model.errors import ConfigError
 from ..telemetry.health import ModuleHealth, ModuleStatus
 from ..telemetry.schema import IterationRecord
-from .logs import LogEntry, read_log
+from .logs import LogEntry, load_log
 from .view import StationSnapshot
 
 
@@ -78,7 +78,7 @@ class RecordedStation:
         stale_after: float | None = None,
         clock: Clock | None = None,
     ) -> RecordedStation:
-        """Replay a station CSV, module CSV or recording file (see :func:`read_log`); options as the class's."""
+        """Replay a station CSV, module CSV or recording file (see :func:`load_log`); options as the class's."""
         return cls.from_files([path], speed=speed, loop=loop, stale_after=stale_after, clock=clock)
 
     @classmethod
@@ -95,7 +95,7 @@ class RecordedStation:
         entries: list[LogEntry] = []
         warnings: list[str] = []
         for p in paths:
-            log = read_log(p)
+            log = load_log(p)
             entries.extend(log.entries)
             warnings += log.warnings
         if not entries:
