@@ -242,3 +242,24 @@ def test_a_chain_of_modules_each_on_both_leaves_of_the_one_before_is_proved_comp
     assert len(res.states) == 8 and all(len(x.starved) == 3 for x in res.states)  # 2^3 patterns
     net, brute, _ = brute_force(s, PAPER, c, starts=500)
     assert compare(res, net, brute).missed == []
+
+
+def test_a_stable_state_fed_through_two_links_found_by_starts_and_by_the_proof_is_complete():
+    # three roots; M4 on M1-2 and M3-2, M5 on M4-2 and M2-1, M6 on M4-1 and M3-1: a stable state
+    # where M4 is fed through both of its links, which the starts reach first and the exhaustive
+    # method proves too (the proof must count it as one it knows)
+    s = Structure()
+    rows = [("M1", (), (0.53, 0.5), (0.89, 0.02)), ("M2", (), (0.88, 0.83), (0.41, 0.35))]
+    rows += [("M3", (), (0.69, 0.35), (0.54, 0.55)), ("M4", ("M1-2", "M3-2"), (0.88, 0.31), (0.43, 0.62))]
+    rows += [("M5", ("M4-2", "M2-1"), (0.78, 0.85), (0.39, 0.32)), ("M6", ("M4-1", "M3-1"), (0.93, 0.15), (0.68, 0.87))]
+    for m, parents, light, tilt in rows:
+        s.add_module(m, light=light, tilt=tilt)
+        for p in parents:
+            s.attach(m, p)
+    c = _constants(s)
+    res = steady_states(s, PAPER, c)
+    assert res.complete and res.method == "exhaustive", res.coverage.why_not
+    both = [x for x in res.states if 0.0 < x.parent_split["M4"]["M1-2"] < 1.0]
+    assert len(both) == 1 and both[0].stable
+    net, brute, _ = brute_force(s, PAPER, c, starts=500)
+    assert compare(res, net, brute).missed == []

@@ -911,6 +911,7 @@ def _prove(
     if solved < patterns:
         return False, f"{patterns - solved} patterns of flowing parent links were not solved"
     inner = interior_states(plan, genome)
+    inner_sigs: list[np.ndarray] = []  # every steady state the exhaustive method found
     if not inner.decided:
         return False, (
             f"the exhaustive method could not decide every box within {inner.boxes} boxes; the states where a "
@@ -922,15 +923,16 @@ def _prove(
         masks = flow_masks(plan, f)
         sig = signature(plan, f, masks)
         for k in np.flatnonzero(ok).tolist():
+            inner_sigs.append(sig[k])
             if any(same_state(x.sig, sig[k]) for x in clusters):
-                continue
+                continue  # a start found it too: the proof knows it (inner_sigs)
             x = _Cluster(f.take([k]), sig[k], _take_masks(masks, k), "exhaustive")
             fv = flowing_variables(bp, plan, x.masks, 0)
             x.stable = spectral_radius(bp, genome, x.flows, 0, fv) < 1.0 - STABLE_MARGIN
             clusters.append(x)
-    proved = [x for x in clusters if x.found_by != "start"]
+    proved = [x.sig for x in clusters if x.found_by != "start"] + inner_sigs
     for x in clusters:  # every stable state the starts found is one the proof knows
-        if x.found_by == "start" and x.stable and not any(same_state(x.sig, y.sig) for y in proved):
+        if x.found_by == "start" and x.stable and not any(same_state(x.sig, y) for y in proved):
             return False, "a state the starts found is not among those the exhaustive method found"
     return True, None
 
