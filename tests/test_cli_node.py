@@ -12,7 +12,7 @@ import time
 import pandas as pd
 import pytest
 
-from conftest import EXAMPLES, VMCBRAID
+from conftest import EXAMPLES, VMCBRAID, wait_for
 from vmcbraid.hardware.wiring import default_wiring_text, parse_wiring
 from vmcbraid.node.state import NodeState
 
@@ -77,10 +77,11 @@ def test_sigterm_stops_cleanly(tmp_path):
     ]
     p = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     try:
-        deadline = time.monotonic() + 60
-        while not (tmp_path / "M.csv").exists() or len((tmp_path / "M.csv").read_text().splitlines()) < 3:
-            assert time.monotonic() < deadline and p.poll() is None
-            time.sleep(0.05)
+        wait_for(
+            lambda: (tmp_path / "M.csv").exists() and len((tmp_path / "M.csv").read_text().splitlines()) >= 3,
+            what="two rows of M.csv",
+            check=lambda: p.poll() is None or pytest.fail(f"the node exited: {p.stderr.read()}"),
+        )
         p.send_signal(signal.SIGTERM)
         out, err = p.communicate(timeout=20)
     finally:
@@ -267,18 +268,18 @@ def test_kill_9_fifty_times(tmp_path):
     assert df["boot_id"].nunique() >= 26  # those runs, the first and the last left rows
 
 
-def _wait_for_iteration_after(state, last: int, proc, timeout: float = 60.0) -> None:
-    end = time.monotonic() + timeout
-    while time.monotonic() < end:
+def _wait_for_iteration_after(state, last: int, proc) -> None:
+    def iterated() -> bool:
+        try:
+            return json.loads(state.read_text())["iteration"] > last
+        except (OSError, ValueError, KeyError):
+            return False  # not written yet
+
+    def running() -> None:
         if proc.poll() is not None:
             raise AssertionError(f"node exited early: {proc.stderr.read().decode()}")
-        try:
-            if json.loads(state.read_text())["iteration"] > last:
-                return
-        except (OSError, ValueError, KeyError):
-            pass  # not written yet
-        time.sleep(0.01)
-    raise AssertionError(f"node did not iterate past {last} within {timeout} s")
+
+    wait_for(iterated, what=f"the node iterating past {last}", check=running)
 
 
 @pytest.mark.timeout(60)

@@ -12,13 +12,12 @@ import shutil
 import socket
 import subprocess
 import sys
-import time
 import urllib.request
 
 import pytest
 from playwright.sync_api import Page, sync_playwright
 
-from conftest import ARTIFACTS, ROOT
+from conftest import ARTIFACTS, ROOT, wait_for
 from helpers.sample import run_sample
 from vmcbraid.model.advisor import rank_free_leaves
 from vmcbraid.views.dashboard import start_server
@@ -235,15 +234,18 @@ def test_dashboard_command_serves_a_replay(browser):
     )
     try:
         url = f"http://127.0.0.1:{port}/"
-        deadline = time.monotonic() + 30
-        while True:
+
+        def page_text() -> str | None:
             try:
-                html = urllib.request.urlopen(url, timeout=2).read().decode()
-                break
+                return urllib.request.urlopen(url, timeout=10).read().decode()
             except OSError:
-                assert proc.poll() is None, proc.stderr.read().decode()
-                assert time.monotonic() < deadline, "dashboard did not start"
-                time.sleep(0.2)
+                return None
+
+        html = wait_for(
+            page_text,
+            what="the dashboard's page",
+            check=lambda: proc.poll() is None or pytest.fail(proc.stderr.read().decode()),
+        )
         assert "https://" not in html and "cdn" not in html.lower()
         page = browser.new_page()
         page.goto(url)

@@ -17,7 +17,7 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from conftest import ROOT, VMCBRAID
+from conftest import ROOT, VMCBRAID, wait_for
 from vmcbraid.cli import main
 from vmcbraid.evolve.config import load_evolve_config, parse_evolve_config
 from vmcbraid.evolve.executors import DaskExecutor, PoolExecutor, SerialExecutor
@@ -579,22 +579,34 @@ def test_sigkill_at_a_random_moment_then_resume_ends_as_an_uninterrupted_run(tmp
     cfg = load_evolve_config(cfg_path)
     run_search(cfg, tmp_path / "whole", SerialExecutor(Problem.from_config(cfg)), progress=False)
     want = outputs(tmp_path / "whole")
-    t0 = time.monotonic()
     p = _run_cli(cfg_path, tmp_path / "full", "--workers", "2")
     assert p.wait(timeout=240) == 0, p.stderr.read()
-    full = time.monotonic() - t0
     assert outputs(tmp_path / "full") == want
-    delay = random.uniform(0.2, 0.9) * full
+    # killed in the generation after a random number of saved ones (wherever it is then:
+    # evaluating, or writing the checkpoint), not after a time: what is killed does not depend
+    # on how fast the machine is
+    saved = random.randint(0, 6)
     p = _run_cli(cfg_path, tmp_path / "o", "--workers", "2")
-    time.sleep(delay)
+    wait_for(
+        lambda: _generations_saved(tmp_path / "o") >= saved,
+        what=f"{saved} generations saved",
+        timeout=240,
+        check=lambda: p.poll() in (None, 0) or pytest.fail(p.stderr.read()),
+    )
     os.killpg(p.pid, signal.SIGKILL)  # the run and its pool workers, at once
     p.wait(timeout=30)
-    done = pd.read_csv(tmp_path / "o" / "history.csv") if (tmp_path / "o" / "history.csv").exists() else None
+    done = _generations_saved(tmp_path / "o")
     p = _run_cli(cfg_path, tmp_path / "o", "--workers", "2")
     assert p.wait(timeout=240) == 0, p.stderr.read()
-    assert outputs(tmp_path / "o") == want, (
-        f"killed after {delay:.2f} s ({0 if done is None else len(done)} generations saved)"
-    )
+    assert outputs(tmp_path / "o") == want, f"killed after {saved} generations were saved ({done} at the kill)"
+
+
+def _generations_saved(out: Path) -> int:
+    """Rows of the run's history.csv so far (0 before it exists)."""
+    try:
+        return max(0, len((out / "history.csv").read_text().splitlines()) - 1)
+    except FileNotFoundError:
+        return 0
 
 
 @pytest.mark.slow
@@ -605,12 +617,12 @@ def test_ctrl_c_stops_after_saving_and_the_same_command_resumes(tmp_path):
     run_search(cfg, tmp_path / "whole", SerialExecutor(Problem.from_config(cfg)), progress=False)
     want = outputs(tmp_path / "whole")
     p = _run_cli(cfg_path, tmp_path / "o", "--workers", "2")
-    deadline = time.monotonic() + 120
-    while time.monotonic() < deadline:
-        f = tmp_path / "o" / "history.csv"
-        if f.exists() and len(f.read_text().splitlines()) >= 3:
-            break
-        time.sleep(0.05)
+    wait_for(
+        lambda: _generations_saved(tmp_path / "o") >= 2,
+        what="2 generations saved",
+        timeout=120,
+        check=lambda: p.poll() is None or pytest.fail(p.stderr.read()),
+    )
     os.killpg(p.pid, signal.SIGINT)  # as a terminal does: the run and its workers
     assert p.wait(timeout=60) == 130
     err = p.stderr.read()

@@ -49,6 +49,8 @@ from vmcbraid.node.state import NodeState
 
 SCALE = max(1, int(os.environ.get("VMCBRAID_FUZZ_SCALE", "1")))
 HANG_SECONDS = 10.0
+"""A case still running after this long counts as a hang: about a thousand times what a case
+takes on a loaded machine, a bound for a case that never returns, not a measure of speed."""
 FIGURES: Counter[str] = Counter()
 FREE_TEXT_KEYS = {"description", "note"}  # the only keys where a 300-character text is valid
 
@@ -782,11 +784,9 @@ def test_every_numeric_option_has_a_documented_range_and_keeps_to_it():
     ],
 )
 def test_cli_values_through_a_real_process(argv, words):
-    t0 = time.monotonic()
-    r = subprocess.run([*VMCBRAID, *argv], capture_output=True, text=True, timeout=60, cwd=ROOT)
+    r = subprocess.run([*VMCBRAID, *argv], capture_output=True, text=True, timeout=60, cwd=ROOT)  # a hang raises
     FIGURES["inputs"] += 1
     FIGURES["inputs: real processes"] += 1
-    assert time.monotonic() - t0 < 30
     assert r.returncode == 2 and "Traceback" not in r.stderr, r.stderr
     lines = r.stderr.splitlines()
     assert len(lines) == 1 and lines[0].startswith("vmcbraid: error: ") and words in lines[0], r.stderr

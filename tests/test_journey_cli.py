@@ -66,14 +66,12 @@ def test_ctrl_c_on_twin_run_keeps_what_ran(tmp_path):
         cwd=tmp_path,
     )
     try:
-        deadline = time.monotonic() + 60
         station = out / "station.csv"
-        while time.monotonic() < deadline:  # wait until RPN2 (braided on at 10:00) has run a while
-            if station.exists() and station.read_text().count(",RPN2,") >= 30:
-                break
-            time.sleep(0.2)
-        else:
-            pytest.fail("the run did not reach RPN2")
+        wait_for(  # until RPN2 (braided on at 10:00) has run a while
+            lambda: station.exists() and station.read_text().count(",RPN2,") >= 30,
+            what="the run reaching RPN2",
+            check=lambda: proc.poll() is None or pytest.fail(f"the run ended: {proc.stderr.read()}"),
+        )
         proc.send_signal(signal.SIGINT)
         stdout, stderr = proc.communicate(timeout=60)
     finally:
@@ -270,8 +268,23 @@ def test_station_quiet_after_an_expected_change(endpoint, tmp_path, caplog):
         '[[module]]\nid = "RPN3"\nparent = ["RPN2-2"]\n[[module]]\nid = "RPN4"\nparent = ["RPN2-1"]\n'
         '[[module]]\nid = "RPN5"\nparent = ["RPN3-2"]\n'
     )
-    station = Station(StationConfig(endpoint=endpoint, interval=0.2, infer_every=0.3, connectivity_path=conn))
+    # the station's clocks are the test's: its seconds pass when the test says so, however
+    # long receiving takes on this machine
+    now = [1000.0]
+    wall0 = time.time() - now[0]
+    station = Station(
+        StationConfig(endpoint=endpoint, interval=0.2, infer_every=0.3, connectivity_path=conn),
+        clock=lambda: wall0 + now[0],
+        monotonic=lambda: now[0],
+    )
     pubs = {m: ZmqPublisher(endpoint) for m in hist}
+
+    def round_(seconds: float = 0.3) -> list[str]:
+        """One inference round later (0.3 s of the station's time)."""
+        now[0] += seconds
+        station.poll(0)
+        return station.disagreements
+
     try:
         wait_for(
             lambda: (
@@ -282,18 +295,25 @@ def test_station_quiet_after_an_expected_change(endpoint, tmp_path, caplog):
             what="subscriptions",
         )
         station.expect_change(settle=2.0)
-        quiet_until = time.monotonic() + 1.8
         for k in range(12):
             for m, p in pubs.items():
                 p.publish(hist[m][k])
-            station.poll(0.02)
+        wait_for(
+            lambda: (
+                station.poll(0.02),
+                all(
+                    m in (r := station.snapshot().records) and r[m].iteration == h[-1].iteration
+                    for m, h in hist.items()
+                ),
+            )[1],
+            what="every record received",
+        )
         with caplog.at_level("WARNING", logger="vmcbraid.station"):
-            while time.monotonic() < quiet_until:
-                station.poll(0.05)
-                assert station.disagreements == []
+            assert [round_() for _ in range(6)] == [[]] * 6  # 1.8 s: still settling
             assert station.inferred_links()  # it did infer meanwhile
             assert "connectivity:" not in caplog.text
-            wait_for(lambda: (station.poll(0.1), station.disagreements)[1], what="the lasting disagreement")
+            round_()  # 2.1 s: settled; one round sees the disagreement ...
+            assert round_()  # ... and the next confirms it
         assert "connectivity: RPN3: inferred plugged into RPN2-1" in caplog.text
     finally:
         for p in pubs.values():

@@ -10,13 +10,12 @@ import os
 import signal
 import subprocess
 import threading
-import time
 from pathlib import Path
 
 import pandas as pd
 import pytest
 
-from conftest import EXAMPLES, VMCBRAID
+from conftest import EXAMPLES, VMCBRAID, wait_for
 
 GENOME = str(EXAMPLES / "genome-paper.toml")
 pytestmark = pytest.mark.timeout(180)
@@ -48,11 +47,13 @@ class NodeProc:
                 self.iteration = int(line.split()[1][1:])
 
     def wait_for(self, what, timeout: float = 60.0, label: str = "") -> None:
-        end = time.monotonic() + timeout
-        while not what():
+        def running() -> None:
             assert self.p.poll() is None, f"node exited ({self.p.returncode}): {''.join(self.err)}"
-            assert time.monotonic() < end, f"timed out waiting for {label}; stderr: {''.join(self.err)}"
-            time.sleep(0.02)
+
+        try:
+            wait_for(what, what=label, timeout=timeout, check=running)
+        except AssertionError as exc:
+            raise AssertionError(f"{exc}; stderr: {''.join(self.err)}") from None
 
     def term(self) -> int:
         self.p.send_signal(signal.SIGTERM)

@@ -498,11 +498,13 @@ def test_a_running_station_survives_hostile_connectivity_edits_and_starts_with_a
         assert st.alive()
         path.write_text(CONNECTIVITY)
         wait_for(lambda: "connectivity: loaded" in st.text(), what="the good file")
-        for text in HOSTILE_EDITS:
-            path.write_text(text)
-            time.sleep(0.5)  # a few intervals: the station looks at the file every interval
-            assert st.alive(), st.text()
-        assert st.text().count("keeping the last good connectivity") >= 3
+        for n, text in enumerate(HOSTILE_EDITS, 1):
+            path.write_text(text)  # the station looks at the file every interval: each edit refused
+            wait_for(
+                lambda n=n: st.text().count("keeping the last good connectivity") >= n,
+                what=f"hostile edit {n} refused",
+                check=lambda: st.alive() or pytest.fail(st.text()),
+            )
         assert "Traceback" not in st.text()
     finally:
         code = st.term()

@@ -10,7 +10,6 @@ from __future__ import annotations
 
 import json
 import subprocess
-import time
 from pathlib import Path
 
 import pandas as pd
@@ -126,8 +125,9 @@ def test_station_and_publishers_survive_each_others_restarts(tmp_path: Path, end
         conn.write_text(CONNECTIVITY.replace('parent = ["RPN1-2"]', 'parent = ["RPN1-1"]'))  # port used twice
         wait_for(lambda: "keeping the last good connectivity" in station.text(), what="bad edit reported")
         assert f"{conn}:13" in station.text() and "used twice" in station.text()
-        time.sleep(0.5)
-        assert _latest(csv)["RPN3"]["parents"] == "RPN1-2"
+        rows = len(_rows(csv))
+        wait_for(lambda: len(_rows(csv)) >= rows + 6, what="two intervals' rows after the bad edit")
+        assert _latest(csv)["RPN3"]["parents"] == "RPN1-2"  # the last good connectivity
         conn.write_text(CONNECTIVITY.replace('id = "RPN3"\nparent = ["RPN1-2"]', 'id = "RPN3"\nparent = ["RPN2-2"]'))
         wait_for(lambda: _latest(csv)["RPN3"]["parents"] == "RPN2-2", what="good edit taken")
 

@@ -164,9 +164,14 @@ def test_two_stations_cannot_share_an_endpoint(endpoint: str) -> None:
 
 
 def test_station_outage_longer_than_the_queue_shows_as_drops_and_gaps(endpoint: str, tmp_path: Path) -> None:
+    from zmq.utils.monitor import recv_monitor_message
+
     cfg = dict(endpoint=endpoint, csv_path=tmp_path / "s.csv", interval=0.1, infer_every=0)
     first = Station(StationConfig(**cfg))
-    pub = ZmqPublisher(endpoint, sndhwm=5)
+    ctx = zmq.Context()
+    sock = ctx.socket(zmq.XPUB)
+    events = sock.get_monitor_socket(zmq.EVENT_DISCONNECTED)  # the publisher's side of the outage
+    pub = ZmqPublisher(endpoint, socket=sock, sndhwm=5)
     i = 0
 
     def seen() -> bool:
@@ -176,36 +181,39 @@ def test_station_outage_longer_than_the_queue_shows_as_drops_and_gaps(endpoint: 
         first.poll(0.02)
         return "RPN1" in first.snapshot().records
 
-    wait_for(seen, what="first message")
-    for _ in range(5):
-        first.poll(0.02)
-    first.close()  # the station goes away; the publisher's queue holds 5, the rest is dropped
-    time.sleep(0.3)
-    dropped0 = pub.dropped
-    for _ in range(50):
-        pub.publish(make_record(iteration=i, time=time.time()))
-        i += 1
-        time.sleep(0.002)
-    dropped = pub.dropped - dropped0
-    assert dropped >= 40  # counted on the publisher's side
-    time.sleep(0.2)
-    second = Station(StationConfig(**cfg))  # resumes from s.state.json
     try:
-
-        def caught_up() -> bool:
+        wait_for(seen, what="first message")
+        for _ in range(5):
+            first.poll(0.02)
+        first.close()  # the station goes away; the publisher's queue holds 5, the rest is dropped
+        # once ZeroMQ has seen the connection go (before, a message may still go into the socket)
+        assert events.poll(60_000) and recv_monitor_message(events)["event"] == zmq.EVENT_DISCONNECTED
+        dropped0 = pub.dropped
+        for _ in range(50):
             pub.publish(make_record(iteration=i, time=time.time()))
-            second.poll(0.05)
-            h = second.health("RPN1")
-            return h is not None and h.messages > h.late > 0  # the queued ones, then fresh ones
+            i += 1
+        dropped = pub.dropped - dropped0
+        assert dropped >= 40  # counted on the publisher's side
+        second = Station(StationConfig(**cfg))  # resumes from s.state.json
+        try:
 
-        wait_for(caught_up, what="the queued and then fresh messages")
-        h = second.health("RPN1")
-        assert h is not None
-        assert h.status.gaps >= dropped  # every dropped message is a gap in the sequence
-        assert h.late >= 1  # what the publisher queued arrived after the restart
+            def caught_up() -> bool:
+                pub.publish(make_record(iteration=i, time=time.time()))
+                second.poll(0.05)
+                h = second.health("RPN1")
+                return h is not None and h.messages > h.late > 0  # the queued ones, then fresh ones
+
+            wait_for(caught_up, what="the queued and then fresh messages")
+            h = second.health("RPN1")
+            assert h is not None
+            assert h.status.gaps >= dropped  # every dropped message is a gap in the sequence
+            assert h.late >= 1  # what the publisher queued arrived after the restart
+        finally:
+            second.close()
     finally:
-        second.close()
         pub.close()
+        events.close()
+        ctx.term()
 
 
 def test_station_infers_connectivity_and_reports_a_wrong_file(
@@ -314,10 +322,21 @@ def test_a_correct_twin_run_replayed_through_a_station_raises_no_connectivity_al
     )
     conn = run.out / "connectivity.toml"
     assert "RPN4" in conn.read_text()
+    # the station's clocks are the test's: an inference round per chunk of records, once the
+    # station has them all, however long receiving takes on this machine
+    now = [1000.0]
+    wall0 = time.time() - now[0]
     station = Station(
-        StationConfig(endpoint=endpoint, interval=0.2, infer_every=0.2, connectivity_path=conn, max_rate=0.0)
+        StationConfig(endpoint=endpoint, interval=0.2, infer_every=0.2, connectivity_path=conn, max_rate=0.0),
+        clock=lambda: wall0 + now[0],
+        monotonic=lambda: now[0],
     )
     pubs = {m: ZmqPublisher(endpoint) for m in sorted({r.module for r in records})}
+
+    def holds(latest: dict[str, int]) -> bool:
+        got = station.snapshot().records
+        return all(m in got and got[m].iteration == it for m, it in latest.items())
+
     links_seen: set[tuple[str, str]] = set()
     rpn3_from = min(r.time for r in records if r.module == "RPN3") + 60.0
     rpn3_found: list[bool] = []  # per chunk once RPN3 has been on for a minute: its link inferred
@@ -335,10 +354,11 @@ def test_a_correct_twin_run_replayed_through_a_station_raises_no_connectivity_al
             for k in range(0, len(records), chunk):
                 for r in records[k : k + chunk]:
                     pubs[r.module].publish(r)
-                end = time.monotonic() + 0.3  # at least one inference round (every 0.2 s) per chunk
-                while time.monotonic() < end:
-                    station.poll(0.05)
-                    assert station.disagreements == [], (records[k].time, station.disagreements)
+                latest = {r.module: r.iteration for r in records[k : k + chunk]}
+                wait_for(lambda latest=latest: (station.poll(0.02), holds(latest))[1], what="the chunk received")
+                now[0] += 0.25  # an inference round (every 0.2 s)
+                station.poll(0)
+                assert station.disagreements == [], (records[k].time, station.disagreements)
                 links = {(link.child, link.leaf) for link in station.inferred_links()}
                 links_seen |= links
                 if records[k].time >= rpn3_from:

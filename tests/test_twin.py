@@ -486,16 +486,16 @@ def test_twin_modules_publish_to_a_station_on_loopback(tmp_path):
     twin = Twin(sc, publisher_factory=station.publisher_factory, connectivity_path=conn)
     try:
         twin.run(speed=60.0)  # 2 s of wall time: the station receives while the twin runs
-        deadline = __import__("time").monotonic() + 5
-        while __import__("time").monotonic() < deadline:
+
+        def caught_up():
             snap = station.view.snapshot()
-            if (
+            done = (
                 set(snap.records) == {"RPN1", "RPN2"}
                 and snap.records["RPN2"].iteration >= twin.latest["RPN2"].iteration
-            ):
-                break
-            __import__("time").sleep(0.1)
-        snap = station.view.snapshot()
+            )
+            return snap if done else None
+
+        snap = wait_for(caught_up, what="the station holding the twin's last records")
         assert snap.records["RPN2"].iteration == twin.latest["RPN2"].iteration
         assert snap.parents.get("RPN2") == ["RPN1-1"]
     finally:
