@@ -39,6 +39,12 @@ WAIT_TIMEOUT = 60.0
 what the slowest machine needs; never a measure of speed."""
 
 
+BROWSER_WAIT_MS = 120_000
+"""Milliseconds a browser test waits for a page to show what it checks (Playwright's
+``timeout=``): as :data:`WAIT_TIMEOUT`, a bound for a page that never shows it. A busy machine
+takes seconds to serve the page's scripts and lay it out."""
+
+
 def wait_for(
     condition: Callable[[], T],
     what: str = "the condition",

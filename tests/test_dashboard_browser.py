@@ -17,14 +17,14 @@ import urllib.request
 import pytest
 from playwright.sync_api import Page, sync_playwright
 
-from conftest import ARTIFACTS, ROOT, wait_for
+from conftest import ARTIFACTS, BROWSER_WAIT_MS, ROOT, wait_for
 from helpers.sample import run_sample
 from vmcbraid.model.advisor import rank_free_leaves
 from vmcbraid.views.dashboard import start_server
 from vmcbraid.views.plant import resource_colour
 from vmcbraid.views.replay import RecordedStation
 
-pytestmark = [pytest.mark.slow, pytest.mark.timeout(180)]
+pytestmark = [pytest.mark.slow, pytest.mark.timeout(400)]
 
 CY_STATE = """() => {
   const cy = document.getElementById('plant')._cyreg.cy;
@@ -90,7 +90,7 @@ def _wait_for_time(page: Page, station: RecordedStation, t: float) -> dict:
           return Object.entries(want).every(([m, r]) => cy.$id(m + '-1').nonempty() && cy.$id(m + '-1').data('R') === r)
                  && cy.nodes().length === 3 * Object.keys(want).length; }""",
         arg=want,
-        timeout=15_000,
+        timeout=BROWSER_WAIT_MS,
     )
     return page.evaluate(CY_STATE)
 
@@ -158,11 +158,11 @@ def test_dashboard_in_chromium(run, station, server, browser):
     # 3. click a leaf: its module's time series and status appear
     target = nodes2["RPN2-1"]
     page.mouse.click(target["x"], target["y"])
-    page.wait_for_selector("#selected-title", timeout=10_000)
+    page.wait_for_selector("#selected-title", timeout=BROWSER_WAIT_MS)
     assert "RPN2-1" in page.text_content("#selected-title")
     page.wait_for_function(
         "() => { const g = document.querySelector('#timeseries .js-plotly-plot'); return g && g.data && g.data.length === 11; }",
-        timeout=10_000,
+        timeout=BROWSER_WAIT_MS,
     )
     plot = page.evaluate(
         """() => { const g = document.querySelector('#timeseries .js-plotly-plot');
@@ -189,7 +189,7 @@ def test_dashboard_in_chromium(run, station, server, browser):
             assert "stale" not in n["classes"] and n["opacity"] == 1.0, n
     assert "stale: RPN2" in page.text_content("#health")
     page.wait_for_function(
-        "() => document.getElementById('status-table').textContent.includes('STALE')", timeout=10_000
+        "() => document.getElementById('status-table').textContent.includes('STALE')", timeout=BROWSER_WAIT_MS
     )
 
     # back to live for the screenshot of the whole plant with a module selected
@@ -252,7 +252,7 @@ def test_dashboard_command_serves_a_replay(browser):
         # --start past the end holds the last state: 5 modules, 15 nodes, 14 edges
         page.wait_for_function(
             "() => { const el = document.getElementById('plant'); return el && el._cyreg && el._cyreg.cy.nodes().length === 15; }",
-            timeout=15_000,
+            timeout=BROWSER_WAIT_MS,
         )
         assert page.evaluate("() => document.getElementById('plant')._cyreg.cy.edges().length") == 14
         page.close()

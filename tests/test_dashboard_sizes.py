@@ -14,6 +14,7 @@ from pathlib import Path
 import pytest
 from playwright.sync_api import sync_playwright
 
+from conftest import BROWSER_WAIT_MS
 from vmcbraid.twin.engine import Twin
 from vmcbraid.twin.scenario import builtin_scenario_text, parse_scenario
 from vmcbraid.views.dashboard import start_server
@@ -87,7 +88,7 @@ def _wait_drawn(page, modules: int) -> dict:
         "(n) => { const el = document.getElementById('plant'); return el && el._cyreg && "
         "el._cyreg.cy.nodes().length === 3 * n; }",
         arg=modules,
-        timeout=20_000,
+        timeout=BROWSER_WAIT_MS,
     )
     # the canvas size is reported, then the labels are sized for it: wait until the drawing is stable
     # (three equal readings in a row: on a loaded machine one refresh can take longer than a reading's gap)

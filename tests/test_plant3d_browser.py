@@ -20,7 +20,7 @@ import pytest
 import trimesh
 from playwright.sync_api import Page, sync_playwright
 
-from conftest import ARTIFACTS, ROOT
+from conftest import ARTIFACTS, BROWSER_WAIT_MS, ROOT
 from vmcbraid.twin.engine import Twin
 from vmcbraid.twin.scenario import load_scenario
 from vmcbraid.views.dashboard import start_server
@@ -90,7 +90,7 @@ def _wait_caption(page: Page, text: str) -> dict:
         "(t) => { const c = document.getElementById('plant3d-caption');"
         " return c && c.textContent.includes(t) && document.querySelector('#plant3d .js-plotly-plot'); }",
         arg=text,
-        timeout=30_000,
+        timeout=BROWSER_WAIT_MS,
     )
     page.wait_for_timeout(800)
     return page.evaluate(FIGURE)
@@ -136,7 +136,9 @@ def test_the_3d_tab_shows_the_bent_branch_replayed(run_dir, browser, tmp_path):
         span = run.end - run.start
         _set_slider(page, 1700.0 / span)
         fig2 = _wait_caption(page, "1")
-        page.wait_for_function("() => !document.querySelector('#plant3d-follow input').checked", timeout=10_000)
+        page.wait_for_function(
+            "() => !document.querySelector('#plant3d-follow input').checked", timeout=BROWSER_WAIT_MS
+        )
         fig2 = page.evaluate(FIGURE)
         t_shown = float(fig2["caption"].split(" s since")[0])
         assert t_shown < 1800.0 and "RPN4" not in fig2["ids"]
@@ -159,15 +161,15 @@ def test_the_3d_tab_shows_the_bent_branch_replayed(run_dir, browser, tmp_path):
                                               x: g._fullData[d].x[k], y: g._fullData[d].y[k], z: g._fullData[d].z[k]}]}); }""")
         page.wait_for_function(
             "() => { const t = document.getElementById('selected-title'); return t && t.textContent.includes('RPN3-2'); }",
-            timeout=10_000,
+            timeout=BROWSER_WAIT_MS,
         )
         page.wait_for_function(
             "() => { const g = document.querySelector('#timeseries .js-plotly-plot'); return g && g.data && g.data.length === 11; }",
-            timeout=10_000,
+            timeout=BROWSER_WAIT_MS,
         )
 
         # download the structure as GLB
-        with page.expect_download(timeout=30_000) as dl:
+        with page.expect_download(timeout=BROWSER_WAIT_MS) as dl:
             page.click("#plant3d-download-button")
         path = tmp_path / "plant.glb"
         dl.value.save_as(path)
@@ -216,7 +218,7 @@ def test_the_3d_tab_follows_a_live_twin(browser):
             if (!g || !g._fullData) return false; const n = g._fullData.find(d => d.name === 'modules and leaves');
             if (!n) return false; const ids = Array.from(n.customdata); const k = ids.indexOf('RPN3'), a = ids.indexOf('RPN3-1');
             return k >= 0 && a >= 0 && n.z[a] < n.z[k] - 0.1; }""",
-            timeout=90_000,
+            timeout=BROWSER_WAIT_MS,
         )
         fig = page.evaluate(FIGURE)
         assert "the twin's world" in fig["caption"]

@@ -527,17 +527,13 @@ def test_cli_from_an_empty_folder_and_bad_starts(tmp_path):
 
 
 def test_small_tree_loop_equals_the_level_passes():
-    from vmcbraid.model import tree
+    from vmcbraid.model.tree import exact_tree
 
-    for n in (1, 2, 7, 60, 128):
+    for n in (1, 2, 7, 60, 128, 300):
         cs = CompiledStructure.random_tree(n, np.random.default_rng(n))
         c = RunConstants.for_max_leaves(n + 1)
         plan = cs.tree_plan()
-        small = tree._exact_small(plan, PAPER, c, cs.tilt, cs.light)
-        old, tree.SMALL = tree.SMALL, 0
-        try:
-            levels = tree.exact_tree(plan, PAPER, c, cs.tilt, cs.light)
-        finally:
-            tree.SMALL = old
+        small = exact_tree(plan, PAPER, c, cs.tilt, cs.light, loop_up_to=n)
+        levels = exact_tree(plan, PAPER, c, cs.tilt, cs.light, loop_up_to=0)
         for name in ("V", "R_out", "S_leaf", "R", "S_m", "S_out"):
             np.testing.assert_allclose(getattr(small, name), getattr(levels, name), rtol=0, atol=1e-15)

@@ -14,13 +14,13 @@ import threading
 import pytest
 from playwright.sync_api import sync_playwright
 
-from conftest import ROOT
+from conftest import BROWSER_WAIT_MS, ROOT
 from vmcbraid.cli._twinstation import open_twin_station
 from vmcbraid.twin.engine import Twin, connectivity_toml
 from vmcbraid.twin.scenario import load_scenario
 from vmcbraid.views.dashboard import start_server
 
-pytestmark = [pytest.mark.slow, pytest.mark.timeout(120)]
+pytestmark = [pytest.mark.slow, pytest.mark.timeout(300)]
 
 NODES = """() => {
   const reg = document.getElementById('plant') && document.getElementById('plant')._cyreg;
@@ -67,7 +67,7 @@ def test_dashboard_shows_the_twin_growing(tmp_path, prefer_station):
             page.wait_for_function(
                 "() => { const r = document.getElementById('plant') && document.getElementById('plant')._cyreg;"
                 " return !!r && r.cy.nodes().some(n => n.data('module') === 'RPN3'); }",
-                timeout=60_000,
+                timeout=BROWSER_WAIT_MS,
             )
             nodes = page.evaluate(NODES)
             modules = {n["module"] for n in nodes}

@@ -282,10 +282,13 @@ def exact_tree(
     constants: RunConstants,
     tilt: np.ndarray,
     light: np.ndarray,
+    loop_up_to: int = SMALL,
 ) -> TreeArrays:
     """The two passes on a planned forest; ``tilt``, ``light``: ``(n, 2)`` leaf sensors in
-    the compiled structure's module order (clamped into [0, 1] here)."""
-    if plan.perm.size <= SMALL:
+    the compiled structure's module order (clamped into [0, 1] here). A forest of up to
+    ``loop_up_to`` modules is passed as a loop over the modules, a larger one level by level
+    with array operations; both give the same arrays."""
+    if plan.perm.size <= loop_up_to:
         return _exact_small(plan, genome, constants, tilt, light)
     perm = plan.perm
     n = perm.size
