@@ -25,6 +25,8 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
+import numpy as np
+
 from .files import load_genome as _read_genome
 from .files import load_structure as _read_structure
 from .model import CompiledStructure, ConfigError, Genome, RunConstants, Solution, Structure
@@ -203,8 +205,6 @@ def steady_states(
     Raises:
         ConfigError: a bad structure or genome file, naming it.
     """
-    import numpy as np
-
     tolerance, max_iterations = _iteration(tolerance, max_iterations)
     starts = _integer(starts, "starts", 1, 1_000_000)  # the ranges of `vmcbraid solve --starts --seed`
     seed = _integer(seed, "seed", 0, 2**63 - 1)
@@ -315,7 +315,7 @@ def run_scenario(
             not installed (before any file is written).
     """
     from .twin.builtin import require_scenario_extras
-    from .twin.engine import Twin, write_run_files
+    from .twin.run import run_to_end
 
     if until is not None:  # the ranges of `twin run --until` and `--speed`
         until = require_number(until, key="until", source=None, low=0.0, high=1e9)
@@ -327,18 +327,8 @@ def run_scenario(
     require_scenario_extras(sc)
     for warning in sc.warnings:
         warnings.warn(warning, stacklevel=2)
-    folder = Path(out) if out is not None else None
-    twin = Twin(sc, out_dir=folder, connectivity_path=folder / "connectivity.toml" if folder is not None else None)
-    try:
-        twin.run(until=until, speed=speed)
-        if not twin.finished:
-            twin.finish()  # the last phase's shares, every node's last state, the station CSV's last rows
-        summary = twin.summary()
-        if folder is not None:
-            write_run_files(twin, folder, summary)
-    finally:
-        twin.close()
-    return TwinRun(twin, summary, folder)
+    result = run_to_end(sc, out, until=until, speed=speed)
+    return TwinRun(result.twin, result.summary, result.folder)
 
 
 # --- logs ---------------------------------------------------------------------------------------
