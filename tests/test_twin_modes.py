@@ -5,16 +5,19 @@ seconds each); auto-grow next to add_module and replug events; events a back end
 from __future__ import annotations
 
 import csv
+import itertools
 import json
+import re
 import threading
 
 import pytest
 
+from conftest import ROOT
 from vmcbraid.model import ConfigError
 from vmcbraid.twin.engine import Twin
 from vmcbraid.twin.events import CAPABILITIES, EVENTS
 from vmcbraid.twin.runfiles import open_run_files
-from vmcbraid.twin.scenario import ACTIONS, REQUIRED, parse_scenario
+from vmcbraid.twin.scenario import parse_scenario
 from vmcbraid.twin.wiring import FastWiring
 
 MODES = ["fast", pytest.param("faithful", marks=[pytest.mark.slow, pytest.mark.timeout(120)])]
@@ -307,15 +310,47 @@ def test_a_wiring_that_cannot_do_an_event_says_so_before_the_run():
     Twin(sc, wiring=FastWiring).close()  # the full back end takes it
 
 
-def test_every_action_of_the_scenario_format_has_one_definition():
-    assert set(ACTIONS) == set(EVENTS)
+def _documented_events() -> dict[str, tuple[set[str], set[str]]]:
+    """docs/twin.md's table of events: action -> (its keys, the required ones, in bold)."""
+    doc = (ROOT / "docs" / "twin.md").read_text()
+    lines = doc[doc.index("Events (`action` and its keys") :].splitlines()
+    start = next(i for i, ln in enumerate(lines) if ln.startswith("| action |"))
+    out = {}
+    for ln in itertools.takewhile(lambda ln: ln.startswith("|"), lines[start + 2 :]):
+        action, keys = re.match(r"\| `(\w+)` \| ([^|]*) \|", ln).groups()
+        items = [] if keys.strip() == "—" else [k.strip() for k in keys.split(",")]
+        names = {re.match(r"\**(\w+)", k)[1] for k in items}
+        out[action] = (names, {re.match(r"\*\*(\w+)\*\*", k)[1] for k in items if k.startswith("**")})
+    return out
+
+
+def test_the_scenario_reader_takes_the_event_keys_the_docs_give():
+    """The events table of docs/twin.md against what parse_scenario does: for every action it
+    names the documented keys when it refuses another one, and a missing bold key is refused."""
+    documented = _documented_events()
+    assert set(documented) == set(EVENTS) and len(documented) >= 13
+    given = {"id": "B9", "parent": "RPN1-1", "value": 0.5, "module": "RPN1"}
+    for action, (keys, required) in documented.items():
+        with pytest.raises(ConfigError) as exc:
+            parse_scenario(text([("RPN1", "L0", None)], event(1.0, action, bogus=1)), "keys.toml")
+        assert exc.value.key == "event[0].bogus", action
+        taken = exc.value.message.split("expected one of ", 1)[1].split(", ")
+        assert set(taken) == keys | {"action", "at", "label"}, action
+        for key in required:
+            others = {k: given[k] for k in required - {key}}
+            with pytest.raises(ConfigError) as exc:
+                parse_scenario(text([("RPN1", "L0", None)], event(1.0, action, **others)), "keys.toml")
+            assert exc.value.key == f"event[0].{key}" and "missing key" in exc.value.message, action
+
+
+def test_every_event_needs_only_what_a_wiring_can_do():
     from vmcbraid.twin.scenario import Event
 
-    for name, e in EVENTS.items():
-        assert ACTIONS[name] == e.keys and REQUIRED.get(name, ()) == e.required
+    for e in EVENTS.values():
         for params in ({"module": "RPN1"}, {"module": "RPN1", "down": 1.0}):
-            assert e.needs_of(Event(0, 0.0, name, params)) <= CAPABILITIES
+            assert e.needs_of(Event(0, 0.0, e.name, params)) <= CAPABILITIES
     assert EVENTS["crash"].needs_of(Event(0, 0.0, "crash", {"module": "RPN1", "down": 1.0})) == {"stop", "start"}
+    assert EVENTS["crash"].needs_of(Event(0, 0.0, "crash", {"module": "RPN1"})) == {"stop"}
 
 
 @pytest.mark.parametrize("where", ["module", "event"])
