@@ -18,6 +18,8 @@ from typing import Any, TypeVar
 
 import pytest
 
+from vmcbraid.clock import VirtualClock
+
 HERE = Path(__file__).resolve().parent
 sys.path.insert(0, str(HERE))
 
@@ -43,6 +45,21 @@ BROWSER_WAIT_MS = 120_000
 """Milliseconds a browser test waits for a page to show what it checks (Playwright's
 ``timeout=``): as :data:`WAIT_TIMEOUT`, a bound for a page that never shows it. A busy machine
 takes seconds to serve the page's scripts and lay it out."""
+
+
+class StepClock(VirtualClock):
+    """A :class:`vmcbraid.clock.Clock` whose seconds pass only when the test says so
+    (:meth:`sleep`, :meth:`advance_to`), however long the machine takes meanwhile. Its
+    ``monotonic()`` starts at 1000 s; its ``now()`` is near today's wall clock (for records
+    stamped with ``time.time()``) and steps with it."""
+
+    def __init__(self) -> None:
+        super().__init__(1000.0)
+        self._wall0 = time.time() - 1000.0
+
+    def now(self) -> float:
+        """Wall-clock seconds: today's at the start, then moved as :meth:`monotonic` is."""
+        return self._wall0 + self._now
 
 
 def wait_for(

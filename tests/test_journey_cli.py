@@ -18,7 +18,7 @@ from pathlib import Path
 import pandas as pd
 import pytest
 
-from conftest import ROOT, VMCBRAID, wait_for
+from conftest import ROOT, VMCBRAID, StepClock, wait_for
 from vmcbraid.cli import main
 from vmcbraid.cli._story import describe
 from vmcbraid.cli.demo import fitting_speed
@@ -271,18 +271,15 @@ def test_station_quiet_after_an_expected_change(endpoint, tmp_path, caplog):
     )
     # the station's clocks are the test's: its seconds pass when the test says so, however
     # long receiving takes on this machine
-    now = [1000.0]
-    wall0 = time.time() - now[0]
+    clock = StepClock()
     station = Station(
-        StationConfig(endpoint=endpoint, interval=0.2, infer_every=0.3, connectivity_path=conn),
-        clock=lambda: wall0 + now[0],
-        monotonic=lambda: now[0],
+        StationConfig(endpoint=endpoint, interval=0.2, infer_every=0.3, connectivity_path=conn), clock=clock
     )
     pubs = {m: ZmqPublisher(endpoint) for m in hist}
 
     def round_(seconds: float = 0.3) -> list[str]:
         """One inference round later (0.3 s of the station's time)."""
-        now[0] += seconds
+        clock.sleep(seconds)
         station.poll(0)
         return station.disagreements
 

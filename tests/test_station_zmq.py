@@ -11,7 +11,7 @@ import pandas as pd
 import pytest
 import zmq
 
-from conftest import wait_for
+from conftest import StepClock, wait_for
 from stationproc import publisher
 from telemetry_records import make_record
 from vmcbraid.station.aggregator import Station, StationConfig
@@ -324,12 +324,10 @@ def test_a_correct_twin_run_replayed_through_a_station_raises_no_connectivity_al
     assert "RPN4" in conn.read_text()
     # the station's clocks are the test's: an inference round per chunk of records, once the
     # station has them all, however long receiving takes on this machine
-    now = [1000.0]
-    wall0 = time.time() - now[0]
+    clock = StepClock()
     station = Station(
         StationConfig(endpoint=endpoint, interval=0.2, infer_every=0.2, connectivity_path=conn, max_rate=0.0),
-        clock=lambda: wall0 + now[0],
-        monotonic=lambda: now[0],
+        clock=clock,
     )
     pubs = {m: ZmqPublisher(endpoint) for m in sorted({r.module for r in records})}
 
@@ -356,7 +354,7 @@ def test_a_correct_twin_run_replayed_through_a_station_raises_no_connectivity_al
                     pubs[r.module].publish(r)
                 latest = {r.module: r.iteration for r in records[k : k + chunk]}
                 wait_for(lambda latest=latest: (station.poll(0.02), holds(latest))[1], what="the chunk received")
-                now[0] += 0.25  # an inference round (every 0.2 s)
+                clock.sleep(0.25)  # an inference round (every 0.2 s)
                 station.poll(0)
                 assert station.disagreements == [], (records[k].time, station.disagreements)
                 links = {(link.child, link.leaf) for link in station.inferred_links()}
