@@ -496,6 +496,44 @@ def test_link_states_of_several_moments_at_once_are_each_moments_own(sensor_nois
     assert samples.shape == (T * M, len(plan.ports)) and len(np.unique(samples[:, 0])) >= T  # the moments differ
 
 
+@pytest.mark.parametrize("sensor_noise", [(0.0, 0.0), (0.01, 0.02)])
+@pytest.mark.parametrize(("noise", "q"), [(0.003, 0.001), (0.05, 0.0), (0.0, 0.0)])
+def test_link_states_of_several_genomes_at_once_are_each_genomes_own(sensor_noise, noise, q):
+    """A population's growths that braided alike, in one room: their link-aware states and
+    snapshots computed together (the same numbers drawn) are each genome's own, to the last
+    bit — genomes with β = 2 (squared), 0.5 (a square root), others (powers) and their own α."""
+    from vmcbraid.model.tree import TreePlan
+    from vmcbraid.twin.linkstate import forest_link_state, forest_link_states, normals_per_state
+    from vmcbraid.twin.tape import NormalTape
+
+    s = Structure()
+    for i, (level, parent) in enumerate([("L0", None), ("L1", "RPN1-2"), ("L2", "RPN2-1"), ("L2", "RPN1-1")]):
+        s.add_module(f"RPN{i + 1}", level)
+        if parent:
+            s.attach(f"RPN{i + 1}", parent)
+    plan = TreePlan.of(s)
+    assert plan is not None and not plan.identity  # the renumbering is exercised
+    rng = np.random.default_rng(4)
+    n, M = len(s), 16
+    tilt, light = rng.uniform(0.3, 1.0, (n, 2)), rng.uniform(0.0, 1.0, (n, 2))
+    paper = Genome.PAPER.to_dict()
+    genomes = [Genome.PAPER] + [
+        Genome(**{**paper, "beta": b, "alpha": a, "omega_lambda": w, "rho_c": r})
+        for b, a, w, r in ((0.5, 0.9, 0.3, 0.8), (1.7, 0.5, 0.6, 0.95), (3.1, 0.2, 0.5, 0.7))
+    ]
+    c = RunConstants(sigma=1 / 16)
+    each = [forest_link_state(plan, tilt, light, g, c, noise, q, M, NormalTape([5, 2]), sensor_noise) for g in genomes]
+    k = normals_per_state(n, M, sensor_noise) if noise > 0.0 or q > 0.0 else 0
+    together = forest_link_states(
+        plan, tilt, light, genomes, c, noise, q, M, NormalTape([5, 2]).peek(k) if k else None, sensor_noise
+    )
+    for a, b in zip(together, each):
+        assert a.ports == b.ports
+        assert np.array_equal(a.R, b.R) and np.array_equal(a.samples, b.samples)
+        assert a.samples.shape == ((M, len(a.ports)) if k else (0, len(a.ports)))
+    assert len({tuple(st.R) for st in together}) == len(genomes)  # the genomes differ
+
+
 def test_world_light_with_the_sun_at_several_times_is_the_light_at_each():
     """The light of several moments of the sun at once, from the world's rays as they are, is
     what the world gives when its clock reaches each moment."""
@@ -525,3 +563,33 @@ def test_world_light_with_the_sun_at_several_times_is_the_light_at_each():
     assert got is not None and len(got[1]) == 2 and np.array_equal(got[1][0], night)
     dark = World(sc.environment, sc.self_shading, clock=lambda: 0.0)
     assert dark.leaf_values_with_sun_at([0.0]) is None  # no module
+
+
+def test_growths_stepped_together_sharing_their_worlds_are_each_growths_own():
+    """A population grown at once (grow_together): the growths of one room share the world
+    each history makes (SharedWorlds) and every growth is the one grow() gives alone — the
+    same decisions, times, steps, stability estimates and end light — and a world kept for
+    one is never changed by another's growth."""
+    from vmcbraid.twin.grow import GrowthRun, SharedWorlds, grow_together
+
+    sc = load_scenario(SCENARIOS / "autogrow.toml")  # its lamp moves at 1800 s: a world event, shared too
+    paper = Genome.PAPER
+    genomes = [paper, Genome(**{**paper.to_dict(), "beta": 1.5}), paper, Genome(**{**paper.to_dict(), "rho_c": 0.3})]
+    shared = SharedWorlds()
+    runs = [GrowthRun(sc, g, max_modules=6, stability_seed=3, worlds=shared) for g in genomes]
+    together = grow_together(runs)
+    alone = [grow(sc, g, max_modules=6, stability_seed=3) for g in genomes]
+    for a, b in zip(together, alone):
+        assert not isinstance(a, Exception)
+        assert [d.to_json() for d in a.decisions] == [d.to_json() for d in b.decisions]
+        assert (a.steps, a.stability, a.time) == (b.steps, b.stability, b.time)
+        assert a.structure.to_toml() == b.structure.to_toml()
+        ia, la, ta = a.world.leaf_values()
+        ib, lb, tb = b.world.leaf_values()
+        assert ia == ib and np.array_equal(la, lb) and np.array_equal(ta, tb)
+    assert together[0].world is together[2].world  # the same history: one world
+    assert together[0].ports != together[1].ports  # the genome decides: worlds of their own
+    placed = sum(len(g.decisions) for g in alone) + 2 * len(genomes)  # a world per module and per lamp move, alone
+    assert 0 < shared.kept < placed
+    with pytest.raises(ValueError, match="same room"):
+        GrowthRun(sc, max_modules=6, environment=dataclasses.replace(sc.environment, ambient=0.1), worlds=shared)

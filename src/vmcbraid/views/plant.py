@@ -24,7 +24,7 @@ import numpy as np
 
 from ..model import ConfigError, Genome, Structure
 from ..model.advisor import LeafRank, rank_free_leaves
-from ..model.multistart import history_summary, plant_steady_states
+from ..model.multistart import history_summary, history_words, plant_steady_states
 from ..model.structure import LEAVES_PER_MODULE, LeafPort
 from ..telemetry.health import ModuleStatus
 from ..telemetry.schema import IterationRecord
@@ -326,7 +326,8 @@ def module_leans(records: dict[str, IterationRecord], carrier: dict[str, str]) -
                 continue
             R = _arm(int(leaf))  # the child's frame is its parent's turned onto that arm
             pu = ups[parent]
-            design = tuple(sum(R[k][i] * pu[k] for k in range(3)) for i in range(3))  # R^T · up
+            dx, dy, dz = (sum(R[k][i] * pu[k] for k in range(3)) for i in range(3))  # R^T · up
+            design = (float(dx), float(dy), float(dz))
         cos = max(-1.0, min(1.0, sum(a * b for a, b in zip(up, design))))
         angle = math.degrees(math.acos(cos))
         out[m] = angle if up[0] - design[0] >= -1e-3 else -angle
@@ -392,9 +393,9 @@ def build_plant(snapshot: StationSnapshot, tilt: bool = True) -> Plant:
 
     free_R: dict[str, float] = {}
     for m in modules:
-        rec = records.get(m)
-        if rec is not None:
-            free_R.update(rec.free_leaf_R())
+        latest = records.get(m)
+        if latest is not None:
+            free_R.update(latest.free_leaf_R())
     ranking = rank_free_leaves(free_R) if free_R else []
     shares = {r.port: r.share for r in ranking}
     best = ranking[0].port if ranking else None
@@ -556,18 +557,15 @@ class HistoryAdvisor:
 
 def history_text(h: dict[str, Any] | None) -> str:
     """One line for a person deciding where to braid (empty when history does not matter)."""
-    if not h or not h.get("history_dependent"):
+    if not h or h.get("history_dependent") is False or "states" not in h:
         return ""
-    n = h["states"] + h["cycles"]
+    count, leaf = history_words(h)
+    if not h.get("history_dependent"):  # one found, not proved unique
+        return f"⚠ {count} (modules on several parents)"
     if h.get("settled"):
         where = "the plant settles in state " + h["reached"]
         if h.get("starved_links"):
             where += f" (no flow from {', '.join(h['starved_links'])})"
     else:
         where = f"the plant is in {h['reached']}, not settled"
-    same = (
-        "the suggested leaf is the same in all of them"
-        if h.get("suggestion_same_in_all")
-        else "the suggested leaf differs between them"
-    )
-    return f"⚠ {n} possible steady states (modules on several parents): {where}; {same}"
+    return f"⚠ {count} (modules on several parents): {where}; {leaf}"
