@@ -282,10 +282,10 @@ def test_warning_when_a_structure_has_more_free_leaves_than_l_max(tmp_path, caps
 
 def test_scenario_warns_about_free_leaves_auto_grow_can_reach():
     base = 'format = "vmcbraid.scenario"\nversion = 1\nduration = 100.0\n[[module]]\nid = "RPN1"\n'
-    assert parse_scenario(base, "s.toml").warnings == []
+    assert parse_scenario(base, "s.toml").warnings == ()
     grow = parse_scenario(base + "[autogrow]\nmax_modules = 20\n", "s.toml")
     assert len(grow.warnings) == 1 and "21 free leaves" in grow.warnings[0] and "auto-grow" in grow.warnings[0]
-    assert parse_scenario(base + "[constants]\nl_max = 21\n[autogrow]\nmax_modules = 20\n", "s.toml").warnings == []
+    assert parse_scenario(base + "[constants]\nl_max = 21\n[autogrow]\nmax_modules = 20\n", "s.toml").warnings == ()
 
 
 def test_scenario_lists_the_ports_its_events_plug_into():
