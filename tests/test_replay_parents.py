@@ -15,7 +15,7 @@ import pytest
 
 from vmcbraid.cli import main
 from vmcbraid.model import Structure
-from vmcbraid.views.logs import MAX_LOG_WARNINGS, read_log
+from vmcbraid.views.logs import MAX_LOG_WARNINGS, load_log
 from vmcbraid.views.replay import RecordedStation
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -107,7 +107,7 @@ WARNINGS = [
 @pytest.mark.parametrize("change,words,kept", [w[1:] for w in WARNINGS], ids=[w[0] for w in WARNINGS])
 def test_what_no_plant_can_be_is_left_out_with_a_warning_per_row(tmp_path, capsys, change, words, kept):
     p, lines = _write(tmp_path, change)
-    log = read_log(p)
+    log = load_log(p)
     assert log.warnings == [f"{p}:{lines[0]}: parents: {words}; that link is left out"]
     module, parents = kept
     last = [e for e in log.entries if e.record.module == module][-1]
@@ -148,7 +148,7 @@ def test_a_link_left_out_comes_back_once_it_can_be(tmp_path):
         return [i4[0]]
 
     p, _ = _write(tmp_path, change)
-    log = read_log(p)
+    log = load_log(p)
     rpn4 = [e.parents for e in log.entries if e.record.module == "RPN4"]
     assert rpn4[0] == [] and rpn4[-1] == ["RPN2-1"] and log.warnings
 
@@ -161,6 +161,6 @@ def test_warnings_are_bounded(tmp_path):
         return idx
 
     p, lines = _write(tmp_path, change)
-    log = read_log(p)
+    log = load_log(p)
     assert len(log.warnings) == MAX_LOG_WARNINGS + 1
     assert log.warnings[-1] == f"{p}: parents: {len(lines) - MAX_LOG_WARNINGS} more links left out"

@@ -61,6 +61,9 @@ STRUCTURE_ACTIONS = frozenset({"unplug", "replug", "remove_module"})
 """Events that change what is plugged into what, which the evaluator applies to its structure
 as the twin does (an unplugged module stands as a root of its own, as a node with no parent
 does; its port is kept for a replug without a port)."""
+INERT_ACTIONS = frozenset({"mark"})
+"""Events that change nothing the evaluator sees (a point for the summary): their ranking is one
+of the sun's steps ranked ahead (:meth:`GrowthRun._sun_candidates`), at the event's time."""
 EVALUATED_ACTIONS = WORLD_ACTIONS | STRUCTURE_ACTIONS | {"add_module"}
 """Every event the evaluator applies; the others (``crash``, ``restart``) need nodes that run."""
 
@@ -132,10 +135,6 @@ def free_leaf_steady_state(structure: Structure, genome: Genome, constants: RunC
             f"the solver did not settle in {sol.iterations} iterations (residual {sol.residual:.3g}{cyc})"
         )
     return sol.free_leaf_R
-
-
-steady_state = free_leaf_steady_state
-"""The former name of :func:`free_leaf_steady_state` (the model's ``steady_state`` is another thing)."""
 
 
 class GrowthError(RuntimeError):
@@ -577,6 +576,9 @@ class GrowthRun:
         it stay the same."""
         self._block = None  # the sun's steps ranked ahead were for the structure and world before
         self._survivals = None
+        if not needed and self._rng is None:  # no ranking and no sensor noise to draw: the light is not read
+            self._snapshot = None
+            return []
         index, light, tilt = self.world.leaf_values()
         if self._rng is not None:
             light = np.clip(light + self._rng.normal(0.0, self.noise, light.shape), 0.0, 1.0)
@@ -647,16 +649,26 @@ class GrowthRun:
 
     def _new_sun_block(self, now: float, horizon: float) -> _SunBlock | None:
         """Rank the sun's steps from ``now`` on (see :meth:`_sun_candidates`)."""
-        if self._rng is not None or not self.links:
+        if self._rng is not None or not self.links or not math.isfinite(self._sun_step):
             return None
         structure, sc = self.structure, self.scenario
         plan = TreePlan.of(structure)
         if plan is None:
             return None
         t_grow = self._checks.growth_time(self.autogrow, self._n_checks)
-        times, t = [now], now
+        # the coming rankings: the sun's steps and the inert events before the horizon, in the
+        # order the story meets them (an event first at a step's time: it takes the step)
+        marks = [e.at for e in self._pending_events if e.action in INERT_ACTIONS and now <= e.at < horizon]
+        times, t, tick, j = [now], now, self._next_tick, 0
         while len(times) < SUN_BLOCK:
-            t = _tick_after(t, self._sun_step)
+            if j < len(marks) and marks[j] <= tick:
+                t = marks[j]
+                j += 1
+                if t >= tick:
+                    tick = _tick_after(t, self._sun_step)
+            else:
+                t = tick
+                tick = _tick_after(t, self._sun_step)
             if t >= horizon or t > sc.duration:
                 break
             if t > t_grow and len(times) >= 4:  # a growth is due: the steps after it would be wasted
@@ -703,6 +715,11 @@ class GrowthRun:
             survive = [dict(zip(ports, row)) for row in survive]
         return _SunBlock(self.world.version, times, ports, R, samples, len(samples) // T, k, allowed, survive)
 
+    def _horizon(self) -> float:
+        """The time of the next pending event that changes something (the sun's steps ranked
+        ahead end there)."""
+        return next((e.at for e in self._pending_events if e.action not in INERT_ACTIONS), math.inf)
+
     def _can_still_grow(self) -> bool:
         """Whether a ranking can still be used: auto-grow has not reached the budget, or a
         later add_module event braids onto the suggested leaf."""
@@ -716,7 +733,19 @@ class GrowthRun:
         return policy.reserved_ports(self._pending_events, self._plant.unplugged)
 
     def _candidates(self, r: list[LeafRank]) -> list[LeafRank]:
-        return policy.candidates(r, self.structure, self._reserved(), self.autogrow.max_depth)
+        """The policy's candidates among ``r`` (with shared worlds: the leaves the policy allows
+        on the structure of this history, worked out once per history)."""
+        reserved, max_depth = self._reserved(), self.autogrow.max_depth
+        if self._worlds is None or not r:
+            return policy.candidates(r, self.structure, reserved, max_depth)
+        key = (self._world_key, reserved, max_depth)
+        known = self._worlds.allowed.get(key)
+        if known is None or not all(x.port in known[0] for x in r):
+            ok = policy.candidates(r, self.structure, reserved, max_depth)
+            self._worlds.allowed[key] = known = (frozenset(x.port for x in r), frozenset(x.port for x in ok))
+            return ok
+        allowed = known[1]
+        return [x for x in r if x.port in allowed]
 
     def _survival(self, sug: LeafRank | None, allowed: list[LeafRank]) -> float:
         """The estimated chance that ``sug`` survives one of the twin's checks: the checks
@@ -774,12 +803,13 @@ class GrowthRun:
             if (pending and t_event <= t_grow and t_event <= end) or t_sun <= end:  # events first at equal times
                 if t_sun < t_event:
                     now = self._advance(t_sun)
-                    new = self._sun_candidates(now, t_event)
+                    new = self._sun_candidates(now, self._horizon())
                     if new is None:
                         new = self._candidates((yield from self._rank(self._can_still_grow())))
                 else:
                     ev = pending.pop(0)
                     now = self._advance(ev.at)
+                    new = None
                     if ev.action == "add_module":
                         yield from self._add_module_event(ev, self._reserved())
                     else:
@@ -787,7 +817,10 @@ class GrowthRun:
                             self._event(ev)
                         except ConfigError as exc:
                             raise sc.error(f"at {ev.at:g} s: {exc.message}", exc.key, ev.index) from None
-                    new = self._candidates((yield from self._rank(self._can_still_grow())))
+                        if ev.action in INERT_ACTIONS and self._can_still_grow():
+                            new = self._sun_candidates(now, self._horizon())
+                    if new is None:
+                        new = self._candidates((yield from self._rank(self._can_still_grow())))
                 current = new
                 top = policy.keep_with_margin(new, suggested.port if suggested is not None else None, ag.margin)
                 if top is None or suggested is None or top.port != suggested.port:
@@ -1110,6 +1143,8 @@ class SharedWorlds:
     def __init__(self) -> None:
         self._worlds: dict[tuple[Any, ...], World] = {}
         self._plans: dict[tuple[Any, ...], TreePlan | None] = {}
+        self.allowed: dict[tuple[Any, ...], tuple[frozenset[str], frozenset[str]]] = {}
+        """Per history, reserved leaves and depth limit: the leaves ranked and those the policy allows."""
         self._room: tuple[Environment, bool, tuple[ModuleDecl, ...]] | None = None
 
     @property
