@@ -38,10 +38,11 @@ from pathlib import Path
 import zmq
 
 from _report import Report, add_json_option  # beside this file
+from vmcbraid.station import bounds
 from vmcbraid.station.aggregator import Station, StationConfig
 from vmcbraid.telemetry.codec import Envelope
 from vmcbraid.telemetry.schema import IterationRecord
-from vmcbraid.telemetry.zmqpub import ZmqPublisher
+from vmcbraid.telemetry.zmqpub import DEFAULT_SNDHWM, ZmqPublisher
 
 BURST_BASE = 1_000_000_000  # iteration numbers of the burst phase start here
 
@@ -77,7 +78,7 @@ def worker(args: argparse.Namespace) -> int:
     pubs, recs = [], []
     for k in range(args.count):
         m = f"SIM{args.first + k}"
-        pubs.append(ZmqPublisher(args.endpoint, context=ctx, linger=2.0))
+        pubs.append(ZmqPublisher(args.endpoint, context=ctx, linger=2.0, sndhwm=args.sndhwm))
         recs.append(_record(m, uuid.uuid4().hex))
     go = Path(args.go)
     # warm-up: heartbeats until every socket has seen the station's subscription
@@ -159,6 +160,42 @@ def main() -> int:
     ap.add_argument("--per-second", action="store_true", help="also print p50/p99 latency per second")
     ap.add_argument("--no-csv", action="store_true", help="write no station CSV (to compare)")
     ap.add_argument(
+        "--rcvhwm",
+        type=int,
+        default=bounds.RCVHWM,
+        help=f"messages libzmq queues per publisher at the station, 1..1000000 (default {bounds.RCVHWM}, the station's)",
+    )
+    ap.add_argument(
+        "--max-modules",
+        type=int,
+        default=None,
+        help="modules the station tracks, 1..1000000 (default: 2000 with the bounds on, so every publisher is tracked)",
+    )
+    ap.add_argument(
+        "--rcvbuf",
+        type=int,
+        default=bounds.RCVBUF,
+        help=f"kernel receive buffer per connection at the station, bytes, 0..1e9 (default {bounds.RCVBUF}; -1: the "
+        "kernel's own, growing)",
+    )
+    ap.add_argument(
+        "--sndhwm",
+        type=int,
+        default=DEFAULT_SNDHWM,
+        help=f"messages each publisher queues, 1..1000000 (default {DEFAULT_SNDHWM}, a module's); smaller makes losses",
+    )
+    ap.add_argument(
+        "--zero-copy",
+        action="store_true",
+        help="leave libzmq's zero-copy receive on (its default; the station turns it off) to compare memory",
+    )
+    ap.add_argument(
+        "--history",
+        type=int,
+        default=60,
+        help=f"messages kept per module, 1..100000 (default 60; the station's own default is {bounds.HISTORY})",
+    )
+    ap.add_argument(
         "--bounds",
         choices=["on", "off", "both"],
         default="both",
@@ -190,7 +227,10 @@ def main() -> int:
     )
     results = []
     for label in labels:
-        res = run_once(args, label, BOUNDS[label])
+        limits = dict(BOUNDS[label])
+        if args.max_modules is not None:
+            limits["max_modules"] = args.max_modules
+        res = run_once(args, label, limits)
         if res is None:
             return 1
         results.append(res)
@@ -211,7 +251,15 @@ def main() -> int:
     return 0
 
 
-def run_once(args: argparse.Namespace, label: str, bounds: dict) -> dict | None:
+def _rss_mb() -> float:
+    """This process's resident memory (the station's, with libzmq's queues), MB."""
+    for line in Path("/proc/self/status").read_text().splitlines():
+        if line.startswith("VmRSS:"):
+            return int(line.split()[1]) / 1024
+    return float("nan")
+
+
+def run_once(args: argparse.Namespace, label: str, limits: dict) -> dict | None:
     """One station, fresh publishers: phase 1 (steady) and phase 2 (backlog)."""
     import socket
 
@@ -240,6 +288,9 @@ def run_once(args: argparse.Namespace, label: str, bounds: dict) -> dict | None:
             fl[0] = t
         fl[1] = t
 
+    ctx = None
+    if args.zero_copy:  # a context of the benchmark's: the station leaves a given context's options alone
+        ctx = zmq.Context()
     station = Station(
         StationConfig(
             endpoint=endpoint,
@@ -247,10 +298,13 @@ def run_once(args: argparse.Namespace, label: str, bounds: dict) -> dict | None:
             state_path=tmp / "station.state.json",
             interval=1.0,
             stale_after=5.0,
-            history=60,
+            history=args.history,
             infer_every=10.0,
-            **bounds,
+            rcvhwm=args.rcvhwm,
+            rcvbuf=args.rcvbuf,
+            **limits,
         ),
+        context=ctx,
         observer=observe,
     )
     per = [
@@ -279,13 +333,15 @@ def run_once(args: argparse.Namespace, label: str, bounds: dict) -> dict | None:
             str(tmp / f"result{k}.json"),
             "--backlog",
             str(args.backlog),
+            "--sndhwm",
+            str(args.sndhwm),
         ]
         procs.append(subprocess.Popen(cmd))
         first += count
     t_setup = time.monotonic()
     while not all((tmp / f"ready{k}").exists() for k in range(len(per))):
         station.poll(0.05)
-        if time.monotonic() - t_setup > 60 or any(p.poll() not in (None, 0) for p in procs):
+        if time.monotonic() - t_setup > 120 or any(p.poll() not in (None, 0) for p in procs):
             print("workers did not get ready", file=sys.stderr)
             for p in procs:
                 p.kill()
@@ -294,15 +350,27 @@ def run_once(args: argparse.Namespace, label: str, bounds: dict) -> dict | None:
     setup = time.monotonic() - t_setup
     start = time.time() + 1.0
     go.write_text(json.dumps({"start": start, "duration": args.duration, "rate": args.rate}))
+    rss0 = _rss_mb()
+    peak = {"rss": rss0, "at": 0.0}
+
+    def poll(timeout: float) -> int:
+        n = station.poll(timeout)
+        now = time.monotonic()
+        if now >= peak["at"]:  # the station's resident memory, twice a second
+            peak["at"] = now + 0.5
+            peak["rss"] = max(peak["rss"], _rss_mb())
+        return n
+
     cpu0, main0 = time.process_time(), time.thread_time()
     # phase 1: receive while the publishers send at their rate
     t_end = start + args.duration + 0.5
     while time.time() < t_end or (
         time.time() < t_end + 10 and got[False] < args.publishers * args.rate * args.duration
     ):
-        station.poll(0.05)
+        poll(0.05)
     for _ in range(10):  # stragglers
-        station.poll(0.02)
+        poll(0.02)
+    rss_steady = peak["rss"]
     cpu, cpu_main = time.process_time() - cpu0, time.thread_time() - main0
     load = os.getloadavg()[0]
     # phase 2: stop reading; let the publishers queue a backlog; then drain it
@@ -312,11 +380,12 @@ def run_once(args: argparse.Namespace, label: str, bounds: dict) -> dict | None:
         while not all((tmp / f"result{k}.json").exists() for k in range(len(per))):
             time.sleep(0.05)
         time.sleep(1.0)  # let libzmq move what it can while nobody reads
+        peak["rss"] = max(peak["rss"], _rss_mb())
         want = args.publishers * args.backlog
         t0 = time.perf_counter()
         t_last = t0
         while got[True] < want and time.perf_counter() - t_last < 2.0:
-            if station.poll(0.05):
+            if poll(0.05):
                 t_last = time.perf_counter()
         drain = t_last - t0
     for p in procs:
@@ -326,7 +395,10 @@ def run_once(args: argparse.Namespace, label: str, bounds: dict) -> dict | None:
             p.kill()
             raise
     results = [json.loads((tmp / f"result{k}.json").read_text()) for k in range(len(per))]
+    station_lost = station.lost()
     station.close()
+    if ctx is not None:
+        ctx.term()
     sent = {b: sum(r["burst" if b else "steady"]["sent"] for r in results) for b in (False, True)}
     dropped = {b: sum(r["burst" if b else "steady"]["dropped"] for r in results) for b in (False, True)}
     c = station.counters
@@ -358,6 +430,9 @@ def run_once(args: argparse.Namespace, label: str, bounds: dict) -> dict | None:
                     "refused": refused,
                     "station_cpu_s": cpu,
                     "receiving_thread_cpu_s": cpu_main,
+                    "rss_before_mb": rss0,
+                    "rss_peak_mb": rss_steady,
+                    "load": load,
                 }
             )
             rows.append(
@@ -376,6 +451,8 @@ def run_once(args: argparse.Namespace, label: str, bounds: dict) -> dict | None:
                     "lost": lost,
                     "publisher_dropped": dropped[b],
                     "refused": refused,
+                    "rss_peak_mb": peak["rss"],
+                    "station_counted_lost": station_lost,
                 }
             )
             rows.append(
@@ -396,7 +473,11 @@ def run_once(args: argparse.Namespace, label: str, bounds: dict) -> dict | None:
     steady_ms = [x * 1000 for x in lat[False]]
     summary = (
         f"setup {setup:.1f} s; station CPU in phase 1 {cpu:.1f} s ({cpu_main:.1f} s receiving thread); load average "
-        f"{load:.1f}; {c['received']} received, {c['accepted']} accepted, {c['rejected']} rejected; CSV rows {n_csv}"
+        f"{load:.1f}; {c['received']} received, {c['accepted']} accepted, {c['rejected']} rejected; CSV rows {n_csv}; "
+        f"max_modules {station.config.max_modules}, rcvhwm {args.rcvhwm}, rcvbuf {args.rcvbuf}, sndhwm {args.sndhwm}, zero-copy receive {'on' if args.zero_copy else 'off'}, history {args.history}; station resident memory {rss0:.0f} MB before, peak "
+        f"{rss_steady:.0f} MB in phase 1, {peak['rss']:.0f} MB with the backlog; lost by the station's count (gaps) "
+        f"{station_lost}, by the publishers' count {sum(sent.values()) - sum(got.values())} "
+        f"(+{sum(dropped.values())} dropped at the publishers)"
         + (f"; steady latency mean {statistics.fmean(steady_ms):.2f} ms" if steady_ms else "")
     )
     return {"label": label, "rows": rows, "summary": summary, "figures": figures}

@@ -605,3 +605,46 @@ def test_forged_ids_never_lock_out_a_real_module(
     rows = pd.read_csv(csv)
     assert {"NEW1", "RPN1"} <= set(rows["module"])
     assert rows.groupby("station_time")["module"].count().max() <= 500
+
+
+# --- issue 21, item 11: the station's memory under saturation ------------------------------------
+
+
+def test_a_saturated_station_keeps_its_queues_small_and_counts_what_was_lost(endpoint: str) -> None:
+    """The station's socket queues a bounded number of messages per publisher, copied out of
+    libzmq's read buffers (docs/security.md, "Bounds"); a publisher that outruns a station which
+    does not read drops what it cannot queue, and the station counts every one of them as lost."""
+    from vmcbraid.station import bounds
+
+    station = Station(StationConfig(endpoint=endpoint, interval=1000.0, infer_every=0, max_rate=0))
+    pub = ZmqPublisher(endpoint, sndhwm=10)
+    try:
+        assert station._context.get(10) == 0  # ZMQ_ZERO_COPY_RECV off
+        assert station._sub.getsockopt(zmq.RCVHWM) == bounds.RCVHWM
+        assert station._sub.getsockopt(zmq.RCVBUF) == bounds.RCVBUF
+        wait_for(lambda: (station.poll(0.02), pub.heartbeat("RPN1", "b", 0, 1.0), pub.subscribed)[2], what="subscribed")
+        wait_for(lambda: (station.poll(0.02), station.health("RPN1") is not None)[1], what="RPN1 known")
+        wait_for(lambda: station.poll(0.05) == 0, what="the heartbeats taken")
+        r0, s0, d0 = station.counters["received"], pub.sent, pub.dropped  # (drops before the subscription)
+        # the station stops reading; the publisher sends 20,000 records (15 MB) as fast as it can
+        for k in range(20_000):
+            pub.publish(make_record("RPN1", "b", k + 1, 1.0))
+        assert pub.dropped > d0  # its queue, the kernel's buffers and the station's queue are full
+        flood = pub.sent
+        # the station reads again; one more record gets through once there is room: the drops
+        # before it show as a gap
+        wait_for(
+            lambda: (station.poll(0.02), pub.publish(make_record("RPN1", "b", 99_999, 1.0)), pub.sent > flood)[2],
+            timeout=120,
+            what="room at the publisher",
+        )
+        wait_for(
+            lambda: (station.poll(0.02), station.counters["received"] - r0 >= pub.sent - s0)[1],
+            timeout=120,
+            what="every message sent",
+        )
+        assert station.counters["received"] - r0 == pub.sent - s0
+        assert station.lost() == pub.dropped - d0 == station.health("RPN1").status.gaps
+    finally:
+        pub.close()
+        station.close()

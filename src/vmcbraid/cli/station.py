@@ -337,11 +337,13 @@ def run_listen(args: argparse.Namespace) -> int:
     why = ", ".join(f"{k} {v}" for k, v in rej["reasons"].items())
     fields = ", ".join(f"{k} {v}" for k, v in list(rej["fields"].items())[:10])
     log.info(
-        "stopped: %d messages received, %d accepted, %d rejected%s, %d modules%s",
+        "stopped: %d messages received, %d accepted, %d rejected%s, %d lost on the way (gaps in the modules' "
+        "message numbers), %d modules%s",
         c["received"],
         c["accepted"],
         rej["total"],
         f" ({why})" if why else "",
+        station.lost(),
         len(station.snapshot().status),
         f"; refused fields: {fields}" if fields else "",
     )

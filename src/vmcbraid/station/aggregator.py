@@ -79,7 +79,9 @@ class StationConfig:
         curve_secret: the station's ``.key_secret`` file; turns CURVE on.
         curve_admit: folder of admitted module public keys, one ``MODULE.key`` per module:
             the file name is the module id the key may publish as. Needed with CURVE.
-        rcvhwm: messages libzmq queues per connected peer before it drops that peer's.
+        rcvhwm: messages libzmq queues per connected peer; then it stops reading that peer
+            (which then queues, and drops what it cannot: gaps).
+        rcvbuf: bytes of the kernel's receive buffer per connection (``SO_RCVBUF``).
         max_message_bytes: larger messages are counted as oversized and dropped; libzmq
             disconnects a peer whose frame is larger than twice this.
         max_modules: modules tracked at most (records, history, health); beyond this a new
@@ -108,6 +110,7 @@ class StationConfig:
     curve_secret: Path | None = None
     curve_admit: Path | None = None
     rcvhwm: int = bounds.RCVHWM
+    rcvbuf: int = bounds.RCVBUF
     max_message_bytes: int = MAX_MESSAGE_BYTES
     max_modules: int = bounds.MAX_MODULES
     stale_rows_for: float = bounds.STALE_ROWS_FOR
@@ -126,6 +129,23 @@ def _check_periods(c: StationConfig) -> None:
     ):
         if not (off and value == 0):
             require_number(value, key=key, source="station config", low=MIN_PERIOD, high=SECONDS_LIMIT)
+
+
+_ZERO_COPY_RECV = 10  # libzmq's context option ZMQ_ZERO_COPY_RECV (zmq.h; pyzmq names it only in draft builds)
+
+
+def _copy_small_messages(context: zmq.Context[Any]) -> None:
+    """Make the context's sockets copy each received message into its own allocation.
+
+    By default libzmq's decoder reads a connection in 8 kB buffers and a message keeps the
+    buffer it was read into: a publisher sending one 0.75 kB message at a time makes every
+    queued message hold 8 kB (measured: 30,000 queued messages of 300 publishers, 224 MB
+    resident against 48 MB copied). The copy costs a memcpy per message.
+    """
+    try:
+        context.set(_ZERO_COPY_RECV, 0)
+    except zmq.ZMQError:  # a libzmq without the option: the queues hold more, as they always did
+        log.debug("this libzmq has no ZMQ_ZERO_COPY_RECV; queued messages keep their 8 kB read buffers")
 
 
 Observer = Callable[[Envelope, float], None]
@@ -231,6 +251,8 @@ class Station:
         self._job: Iterator[None] | None = None
         self._own_context = context is None
         self._context = context if context is not None else zmq.Context()
+        if self._own_context:
+            _copy_small_messages(self._context)
         self._auth: Any = None
         self._monitor: zmq.Socket[Any] | None = None
         self._keys_stamp: list[tuple[str, int]] | None = None
@@ -288,6 +310,7 @@ class Station:
         sub = self._context.socket(zmq.SUB)
         sub.setsockopt(zmq.LINGER, 0)
         sub.setsockopt(zmq.RCVHWM, c.rcvhwm)
+        sub.setsockopt(zmq.RCVBUF, c.rcvbuf)
         # libzmq cuts the connection of a peer that sends a frame larger than this (a memory
         # guard: at most rcvhwm frames of this size queue per peer); frames between
         # max_message_bytes and this are counted as oversized.
@@ -727,10 +750,18 @@ class Station:
                 why,
             )
 
+    def lost(self) -> int:
+        """Messages lost on the way so far: the gaps in the message numbers of every module
+        seen, forgotten ones included (queues full at a publisher or in between)."""
+        with self._lock:
+            return self.counters["gaps_of_forgotten"] + sum(h.status.gaps for h in self._health.values())
+
     def _forget(self, module: str) -> None:
         self._retired.pop(module, None)
         self._unverified.pop(module, None)
-        self._health.pop(module, None)
+        gone = self._health.pop(module, None)
+        if gone is not None:
+            self.counters["gaps_of_forgotten"] += gone.status.gaps
         self._records.pop(module, None)
         self._history.pop(module, None)
         self._history_bytes.pop(module, None)

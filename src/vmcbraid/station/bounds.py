@@ -20,8 +20,20 @@ MAX_RATE = 50.0
 MAX_BURST = 1500.0
 """Messages per module id accepted at once above the rate (a module's queue after an outage)."""
 
-RCVHWM = 2000
-"""Messages libzmq queues per connected peer before dropping that peer's."""
+RCVHWM = 100
+"""Messages libzmq queues per connected peer (10 s of a module at 10 Hz). When a peer's queue
+is full libzmq stops reading its connection: the rest wait in TCP's buffers (the kernel's, not
+the station's) and then in the publisher's own queue (its SNDHWM, 1000), whose overflow the
+publisher drops and the station counts as gaps. So the station's process holds at most
+``peers * RCVHWM`` messages in libzmq: 1000 publishers of real messages (0.75 kB) about 75 MB
+(it was 2000: 2.2-2.6 GB measured with 1000 publishers at 10 Hz on a machine that could not
+keep up)."""
+
+RCVBUF = 65536
+"""Bytes of the kernel's receive buffer per publisher connection (``SO_RCVBUF``; Linux keeps up
+to twice this): about 85 real messages. Without it the kernel grows each buffer to several MB
+(``net.ipv4.tcp_rmem``) and a station that cannot keep up hides a minute of backlog there
+instead of letting the publishers' queues fill and their overflow show as gaps."""
 
 CLOCK_STEP = 1.0
 """A wall-clock step larger than this (seconds) is logged and written into the CSV."""
