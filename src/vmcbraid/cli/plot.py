@@ -142,13 +142,13 @@ def _slots(spec: str | None, log_path: str) -> tuple[list[Slot], str]:
 def run_module(args: argparse.Namespace) -> int:
     from ..files import check_output
     from ..views.figures import module_figure, module_records, save_figure
-    from ..views.logs import read_log
+    from ..views.logs import load_log
     from ..views.run import module_log_file
 
     check_output(args.output, key="-o")  # before the log is read: a FIFO, a device, a folder
     style = figure_style(args)
     path = module_log_file(args.log, args.module)
-    log = read_log(path)
+    log = load_log(path)
     warn_all(log.warnings)
     records = module_records(log, args.module)
     slots, where = _slots(args.slots, str(path))
@@ -161,7 +161,7 @@ def run_module(args: argparse.Namespace) -> int:
 def run_growth(args: argparse.Namespace) -> int:
     from ..files import check_output
     from ..views.figures import growth_figure, save_figure
-    from ..views.logs import read_log
+    from ..views.logs import load_log
     from ..views.run import run_files
     from ..views.timefmt import parse_times
 
@@ -175,7 +175,7 @@ def run_growth(args: argparse.Namespace) -> int:
             "this folder has only module CSVs",
             source=args.log,
         )
-    log = read_log(files[0])
+    log = load_log(files[0])
     warn_all(log.warnings)
     fig = growth_figure(log, at, title=args.title, style=style)
     out = save_figure(fig, args.output, style)
