@@ -191,7 +191,8 @@ def _create_temp(folder: Path, name: str) -> tuple[int, str]:
     """A new temporary file beside the target, created with mode 0666 less the umask (the
     kernel applies it, as for any new file; ``tempfile.mkstemp`` would make it 0600)."""
     for _ in range(100):
-        tmp = str(folder / f".{name}.{secrets.token_hex(6)}.tmp")
+        # at most 218 characters: a target of the longest name (255) still has a temporary one
+        tmp = str(folder / f".{name[:200]}.{secrets.token_hex(6)}.tmp")
         try:
             return os.open(tmp, os.O_WRONLY | os.O_CREAT | os.O_EXCL | getattr(os, "O_CLOEXEC", 0), 0o666), tmp
         except FileExistsError:
