@@ -358,6 +358,9 @@ def run_once(args: argparse.Namespace, label: str, bounds: dict) -> dict | None:
                     "refused": refused,
                     "station_cpu_s": cpu,
                     "receiving_thread_cpu_s": cpu_main,
+                    # the stable figure on a shared machine: what one message costs the receiving thread
+                    "receiving_thread_us_per_message": cpu_main / got[b] * 1e6 if got[b] else float("nan"),
+                    "load_during": load,
                 }
             )
             rows.append(
@@ -395,7 +398,8 @@ def run_once(args: argparse.Namespace, label: str, bounds: dict) -> dict | None:
             n_csv = sum(1 for _ in f) - 1
     steady_ms = [x * 1000 for x in lat[False]]
     summary = (
-        f"setup {setup:.1f} s; station CPU in phase 1 {cpu:.1f} s ({cpu_main:.1f} s receiving thread); load average "
+        f"setup {setup:.1f} s; station CPU in phase 1 {cpu:.1f} s ({cpu_main:.1f} s receiving thread, "
+        f"{cpu_main / got[False] * 1e6 if got[False] else float('nan'):.0f} us per message); load average "
         f"{load:.1f}; {c['received']} received, {c['accepted']} accepted, {c['rejected']} rejected; CSV rows {n_csv}"
         + (f"; steady latency mean {statistics.fmean(steady_ms):.2f} ms" if steady_ms else "")
     )
