@@ -378,6 +378,9 @@ class _SunBlock:
     normals: int
     allowed: frozenset[str]
     survive: list[dict[str, float]] | None
+    rows: list[list[float]]
+    order: list[list[int]]
+    totals: list[float]
     next: int = 0
 
 
@@ -644,8 +647,12 @@ class GrowthRun:
         m = b.samples_per
         self._snapshot = LinkState(b.ports, b.R[i], b.samples[i * m : (i + 1) * m])
         self._survivals = b.survive[i] if b.survive is not None else None
-        allowed = b.allowed
-        return [r for r in rank_free_leaves(dict(zip(b.ports, b.R[i].tolist())), _port_key) if r.port in allowed]
+        # rank_free_leaves' ranking of the step, its order worked out for the block (the same shares)
+        row, total, ports = b.rows[i], b.totals[i], b.ports
+        if total > 0:
+            return [LeafRank(ports[j], row[j], row[j] / total) for j in b.order[i]]
+        even = 1.0 / len(ports)
+        return [LeafRank(ports[j], row[j], even) for j in b.order[i]]
 
     def _new_sun_block(self, now: float, horizon: float) -> _SunBlock | None:
         """Rank the sun's steps from ``now`` on (see :meth:`_sun_candidates`)."""
@@ -713,7 +720,27 @@ class GrowthRun:
             ok = (best[:, None] - shares <= self.autogrow.margin).reshape(T, M, F)
             survive = (np.count_nonzero(ok, axis=1) / M).tolist()
             survive = [dict(zip(ports, row)) for row in survive]
-        return _SunBlock(self.world.version, times, ports, R, samples, len(samples) // T, k, allowed, survive)
+        # each step's ranking (rank_free_leaves: most R first, ties in the ports' natural order) for the block,
+        # as positions among the ports of the allowed ones, and each step's sum of R in the ports' order
+        rows = R.tolist()
+        rank = np.empty(len(ports), dtype=np.intp)
+        rank[sorted(range(len(ports)), key=lambda j: _port_key(ports[j]))] = np.arange(len(ports))
+        ok = [p in allowed for p in ports]
+        order = [[j for j in o if ok[j]] for o in np.lexsort((np.broadcast_to(rank, R.shape), -R), axis=-1).tolist()]
+        return _SunBlock(
+            self.world.version,
+            times,
+            ports,
+            R,
+            samples,
+            len(samples) // T,
+            k,
+            allowed,
+            survive,
+            rows,
+            order,
+            [sum(r) for r in rows],
+        )
 
     def _horizon(self) -> float:
         """The time of the next pending event that changes something (the sun's steps ranked
