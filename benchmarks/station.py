@@ -433,6 +433,8 @@ def run_once(args: argparse.Namespace, label: str, limits: dict) -> dict | None:
                     "rss_before_mb": rss0,
                     "rss_peak_mb": rss_steady,
                     "load": load,
+                    # the stable figure on a shared machine: what one message costs the receiving thread
+                    "receiving_thread_us_per_message": cpu_main / got[b] * 1e6 if got[b] else float("nan"),
                 }
             )
             rows.append(
@@ -472,7 +474,8 @@ def run_once(args: argparse.Namespace, label: str, limits: dict) -> dict | None:
             n_csv = sum(1 for _ in f) - 1
     steady_ms = [x * 1000 for x in lat[False]]
     summary = (
-        f"setup {setup:.1f} s; station CPU in phase 1 {cpu:.1f} s ({cpu_main:.1f} s receiving thread); load average "
+        f"setup {setup:.1f} s; station CPU in phase 1 {cpu:.1f} s ({cpu_main:.1f} s receiving thread, "
+        f"{cpu_main / got[False] * 1e6 if got[False] else float('nan'):.0f} us per message); load average "
         f"{load:.1f}; {c['received']} received, {c['accepted']} accepted, {c['rejected']} rejected; CSV rows {n_csv}; "
         f"max_modules {station.config.max_modules}, rcvhwm {args.rcvhwm}, rcvbuf {args.rcvbuf}, sndhwm {args.sndhwm}, zero-copy receive {'on' if args.zero_copy else 'off'}, history {args.history}; station resident memory {rss0:.0f} MB before, peak "
         f"{rss_steady:.0f} MB in phase 1, {peak['rss']:.0f} MB with the backlog; lost by the station's count (gaps) "
