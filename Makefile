@@ -9,7 +9,7 @@ DEMO_ARGS ?=
 TEST_WORKERS ?= 3
 BENCH_OUT ?= runs/bench.json
 
-.PHONY: demo test check bench venv clean
+.PHONY: demo test test-fast check bench venv clean
 
 $(VENV)/.installed: pyproject.toml
 	$(PYTHON) -m venv $(VENV)
@@ -28,9 +28,14 @@ check: $(VENV)/.installed
 	$(BIN)/ruff format --check src tests benchmarks
 	$(BIN)/mypy
 
+# all tests, after the static checks (the CI command); the 15 slowest are listed at the end
 test: check
 	scripts/ensure-chromium
-	$(BIN)/python -m pytest -n $(TEST_WORKERS) --dist loadfile
+	$(BIN)/python -m pytest -n $(TEST_WORKERS) --dist loadfile --durations=15
+
+# the edit loop's quick check: the tests not marked slow (no browser, no whole scenario runs)
+test-fast: $(VENV)/.installed
+	$(BIN)/python -m pytest -n $(TEST_WORKERS) --dist loadfile -m "not slow" -q --durations=5
 
 # every benchmark in a bounded form (<= 10 min), their figures into one file: make bench BENCH_OUT=runs/bench.json
 bench: $(VENV)/.installed

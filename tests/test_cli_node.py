@@ -204,6 +204,7 @@ def test_calibrate_writes_dark_and_bright(tmp_path):
     assert "# Wiring of the RN root board" in w.read_text()  # comments kept
 
 
+@pytest.mark.slow
 @pytest.mark.timeout(240)
 def test_kill_9_fifty_times(tmp_path):
     """Kill the node at random moments, restart: state always loads, the iteration count never

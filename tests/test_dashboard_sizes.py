@@ -23,7 +23,8 @@ from vmcbraid.views.dashboard import start_server
 from vmcbraid.views.logs import load_log
 from vmcbraid.views.replay import RecordedStation
 
-pytestmark = [pytest.mark.slow, pytest.mark.timeout(300)]
+# the timeout bounds a hang: the module's three twin runs (one to 30 modules) take minutes on a busy machine
+pytestmark = [pytest.mark.slow, pytest.mark.timeout(900)]
 
 SIZES = [(1280, 720), (1920, 1080)]
 

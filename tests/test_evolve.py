@@ -414,6 +414,7 @@ def test_a_killed_pool_worker_is_replaced_and_its_evaluations_redone(reference, 
     assert outputs(tmp_path / "o") == want
 
 
+@pytest.mark.slow
 def test_failed_growths_get_the_worst_fitness_and_are_counted(tmp_path):
     env = tmp_path / "two-parents.toml"
     env.write_text(
@@ -434,15 +435,16 @@ parent = ["RPN1-2", "RPN2-1"]
         )
     )
     fixed = "\n".join(f"{k} = {getattr(Genome.PAPER, k)}" for k in Genome.KEYS if k not in ("alpha", "beta"))
+    # each failed growth runs the solver to its iteration limit: the smallest population
     p = small_config(
-        tmp_path, generations=2, population=4, extra=f"{fixed}\n[optimiser.bounds]\nalpha = [0.000001, 0.00001]\n"
+        tmp_path, generations=2, population=2, extra=f"{fixed}\n[optimiser.bounds]\nalpha = [0.000001, 0.00001]\n"
     ).read_text()
     p = p.replace("alpha = 0.9\n", "").replace(str(SHELF), str(env)).replace("budget = 5", "budget = 4")
     (tmp_path / "fail.toml").write_text(p)
     cfg = load_evolve_config(tmp_path / "fail.toml")
     _state, info = run_search(cfg, tmp_path / "o", SerialExecutor(Problem.from_config(cfg)), progress=False)
     hist = pd.read_csv(tmp_path / "o" / "history.csv")
-    assert list(hist["failed"]) == [4, 4] and info["failed"] == 8
+    assert list(hist["failed"]) == [2, 2] and info["failed"] == 4
     assert np.isneginf(hist["worst_fitness"]).all() and np.isneginf(hist["best_fitness"]).all()
     assert info["best"]["fitness"] == info["start"]["fitness"] is not None  # the start genome grows
     evals = pd.read_csv(tmp_path / "o" / "evaluations.csv")
@@ -451,6 +453,7 @@ parent = ["RPN1-2", "RPN2-1"]
 
 
 # --- the command line, resume, kill --------------------------------------------------------
+@pytest.mark.slow
 def test_cli_outputs_plot_check_and_the_genome_loads_everywhere(reference, tmp_path, capsys):
     ref_tmp, _, info, want = reference
     out = tmp_path / "o"

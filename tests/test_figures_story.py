@@ -6,6 +6,7 @@ outside the data and the paper genome marked on every parameter."""
 
 from __future__ import annotations
 
+import functools
 import json
 from itertools import combinations
 from pathlib import Path
@@ -33,6 +34,9 @@ from vmcbraid.views.figures import (
     story_times,
 )
 from vmcbraid.views.logs import load_log
+
+# every shipped scenario run in the twin, then drawn: left out of make test-fast
+pytestmark = pytest.mark.slow
 
 EVOLVE_TINY = """format = "vmcbraid.evolve"
 version = 1
@@ -69,6 +73,12 @@ def runs(tmp_path_factory) -> dict[str, Path]:
     assert main(args) == 0
     out["evolution"] = tmp / "evolved"
     return out
+
+
+@pytest.fixture(scope="module")
+def station_log(runs):
+    """The station log of a case's run, read once for the module (a figure only reads it)."""
+    return functools.cache(lambda case: load_log(runs[case] / "station.csv"))
 
 
 def _texts(fig) -> list[tuple[str, object]]:
@@ -113,8 +123,8 @@ CASES = [*builtin_scenario_names(), "evolved"]
 
 @pytest.mark.parametrize("width", ["2col", "1col"])
 @pytest.mark.parametrize("case", CASES)
-def test_growth_defaults_tell_the_story_without_collisions(runs, case, width):
-    log = load_log(runs[case] / "station.csv")
+def test_growth_defaults_tell_the_story_without_collisions(station_log, case, width):
+    log = station_log(case)
     fig = growth_figure(log, style=FigureStyle(width=parse_width(width), dpi=150))
     panels = _panels(fig)
     assert 1 <= len(panels) <= 6
@@ -135,10 +145,10 @@ def test_growth_defaults_tell_the_story_without_collisions(runs, case, width):
         assert fig.get_figheight() <= ONE_COLUMN_HEIGHT + 1e-9  # fits a column
 
 
-def test_growth_snapshots_come_just_after_each_change_of_the_story(runs):
+def test_growth_snapshots_come_just_after_each_change_of_the_story(runs, station_log):
     """The interactive growth: the start, then L1 and L2 braided on (10:00, 20:00), the branch
     bent over (30:00), the last L2 (40:00): one panel just after each, the last at the end."""
-    log = load_log(runs["interactive-growth"] / "station.csv")
+    log = station_log("interactive-growth")
     summary = json.loads((runs["interactive-growth"] / "summary.json").read_text())
     events = [e["at"] for e in summary["events"]]
     assert events == [0.0, 600.0, 1200.0, 1800.0, 2400.0]
@@ -154,8 +164,8 @@ def test_growth_snapshots_come_just_after_each_change_of_the_story(runs):
     assert titles[2].split("★")[1] != titles[3].split("★")[1]
 
 
-def test_explicit_times_are_kept_even_when_alike(runs):
-    log = load_log(runs["shelf"] / "station.csv")
+def test_explicit_times_are_kept_even_when_alike(station_log):
+    log = station_log("shelf")
     fig = growth_figure(log, at=[1500.0, 1600.0, 1700.0])
     assert len(_panels(fig)) == 3
 

@@ -48,6 +48,8 @@ from vmcbraid.model import ConfigError, Genome
 from vmcbraid.node.state import NodeState
 
 SCALE = max(1, int(os.environ.get("VMCBRAID_FUZZ_SCALE", "1")))
+# thousands of hostile inputs and real processes: left out of make test-fast
+pytestmark = pytest.mark.slow
 HANG_SECONDS = 10.0
 """A case still running after this long counts as a hang: about a thousand times what a case
 takes on a loaded machine, a bound for a case that never returns, not a measure of speed."""
@@ -742,6 +744,7 @@ def test_every_numeric_option_has_a_documented_range_and_keeps_to_it():
         ("evolve", "map"): ["c.toml", "--out", "o"],
         ("evolve", "front"): ["c.toml", "--out", "o"],
     }
+    parser = build_parser()  # one parser for every case: parsing never changes it
     for path, opt, help_text, _type in options:
         lo, hi, lo_open, hi_open = _documented_range(help_text)
         for value in HOSTILE_NUMBERS:
@@ -750,7 +753,7 @@ def test_every_numeric_option_has_a_documented_range_and_keeps_to_it():
             FIGURES["inputs"] += 1
             FIGURES["inputs: command-line values"] += 1
             with contextlib.redirect_stderr(err), contextlib.redirect_stdout(io.StringIO()):
-                parsed = parse_args(build_parser(), argv)
+                parsed = parse_args(parser, argv)
             if isinstance(parsed, int):
                 lines = err.getvalue().splitlines()
                 ok = parsed == 2 and len(lines) == 1 and lines[0].startswith(f"vmcbraid: error: {opt}: ")

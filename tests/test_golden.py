@@ -40,6 +40,9 @@ from typing import Any
 import numpy as np
 import pytest
 
+# every built-in scenario run in the twin and the evolve example searched: left out of make test-fast
+pytestmark = pytest.mark.slow
+
 GOLDEN = Path(__file__).resolve().parent / "golden"
 UNTIL: dict[str, float] = {
     "autogrow": 1200.0,

@@ -181,6 +181,7 @@ def test_fitting_speed():
     assert fitting_speed(3000, 60, 10.0) == 10.0  # a speed given is kept
 
 
+@pytest.mark.slow
 def test_bounded_demo_shows_the_whole_story(capsys, tmp_path, monkeypatch):
     """The demo plays all of the interactive growth: the tilt (D) and the last module (E); without a
     dashboard it ends with the scenario (a generous --duration: a loaded machine only takes longer).

@@ -305,6 +305,7 @@ def test_station_says_when_the_plant_has_more_free_leaves_than_one_over_sigma(
         station.close()
 
 
+@pytest.mark.slow
 @pytest.mark.timeout(240)
 def test_a_correct_twin_run_replayed_through_a_station_raises_no_connectivity_alarm(endpoint, tmp_path, caplog):
     """The interactive growth (modules braided on at the suggested leaves, one branch bent over)

@@ -149,6 +149,7 @@ def test_exact_tree_engine_agrees_with_iterating_to_1e_12(s, g, R0):
         np.testing.assert_allclose(x, y, rtol=0, atol=1e-12)
 
 
+@pytest.mark.slow
 def test_exact_tree_engine_on_a_large_random_tree_and_a_long_chain():
     cs = CompiledStructure.random_tree(5000, np.random.default_rng(3))
     c = RunConstants.for_max_leaves(5001)
@@ -164,7 +165,9 @@ def test_exact_tree_engine_on_a_large_random_tree_and_a_long_chain():
     cc = CompiledStructure.from_structure(chain)
     assert cc.tree_plan().levels == 200
     e = solve_arrays(cc, PAPER, _constants(chain), engine="exact")
-    v = solve_arrays(cc, PAPER, _constants(chain), engine="step", tolerance=1e-15, max_iterations=5000)
+    # a step moves the news one level down the chain: 200 steps, then rounding keeps the changes
+    # near 1e-15 (the step engine's difference from the exact one: 8e-4 after 300, 1e-15 after 500)
+    v = solve_arrays(cc, PAPER, _constants(chain), engine="step", tolerance=1e-15, max_iterations=1000)
     np.testing.assert_allclose(e.R_out, v.R_out, rtol=0, atol=1e-12)
 
 
@@ -305,6 +308,7 @@ loop_genomes = st.builds(
 )
 
 
+@pytest.mark.slow
 @settings(max_examples=25, deadline=None, suppress_health_check=[HealthCheck.too_slow])
 @given(structures(max_modules=7, multi_parent=True).map(_rounded), loop_genomes, st.integers(0, 2**32 - 1))
 def test_every_reported_state_satisfies_the_equations_and_holds_every_start(s, g, seed):
@@ -343,6 +347,7 @@ def test_every_reported_state_satisfies_the_equations_and_holds_every_start(s, g
 
 
 # --- B. cycles --------------------------------------------------------------------------------
+@pytest.mark.slow
 def test_cycling_structure_is_reported_as_a_cycle_not_a_steady_state():
     s, c = load_structure(CYCLE)
     cs = CompiledStructure.from_structure(s)
@@ -469,6 +474,7 @@ def test_cli_json_version_3_fields():
     assert tree["engine"] == "exact" and len(tree["states"]) == 1 and tree["starts"]["count"] == 0
 
 
+@pytest.mark.slow
 def test_cli_cycle_exits_4_with_no_suggestion():
     r = _cli("solve", str(CYCLE), "--json")
     assert r.returncode == 4, r.stderr
@@ -482,6 +488,7 @@ def test_cli_cycle_exits_4_with_no_suggestion():
     assert "add the next module" not in t.stdout
 
 
+@pytest.mark.slow
 def test_cli_from_node_state_files_and_a_csv_log(tmp_path):
     s, c = load_structure(TWO_PARENTS)
     res = steady_states(s, PAPER, c)

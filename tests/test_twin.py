@@ -381,6 +381,7 @@ def test_twin_run_json_summary_and_bad_scenario_exit_code(tmp_path):
     assert f"{bad}:" in p.stderr and "event[0].module" in p.stderr and "unknown module 'RPN5'" in p.stderr
 
 
+@pytest.mark.slow
 @pytest.mark.timeout(120)
 def test_demo_runs_headless_for_a_bounded_time_and_prints_suggestions(tmp_path):
     p = subprocess.run(

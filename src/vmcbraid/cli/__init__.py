@@ -13,6 +13,7 @@ README/docs command test sets it, so those commands can be shown as a user types
 from __future__ import annotations
 
 import argparse
+import functools
 import sys
 from collections.abc import Callable, Sequence
 
@@ -186,9 +187,17 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
+@functools.cache
+def _parser() -> argparse.ArgumentParser:
+    """:func:`build_parser`, built once per process for :func:`main`: parsing never changes a
+    parser, and building one takes about 20 ms (argparse looks up a translation for every
+    option), which a process calling ``main`` many times (the API, the tests) pays once."""
+    return build_parser()
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     """Run the ``vmcbraid`` command with ``argv`` (default ``sys.argv[1:]``); return its exit code."""
-    parser = build_parser()
+    parser = _parser()
     args = parse_args(parser, _evolve.shorthand(list(sys.argv[1:] if argv is None else argv)))
     if isinstance(args, int):  # --help, --version or a bad option (already printed)
         return args
