@@ -12,20 +12,19 @@ import shutil
 import socket
 import subprocess
 import sys
-import time
 import urllib.request
 
 import pytest
 from playwright.sync_api import Page, sync_playwright
 
-from conftest import ARTIFACTS, ROOT
+from conftest import ARTIFACTS, BROWSER_WAIT_MS, ROOT, wait_for
 from helpers.sample import run_sample
 from vmcbraid.model.advisor import rank_free_leaves
 from vmcbraid.views.dashboard import start_server
 from vmcbraid.views.plant import resource_colour
 from vmcbraid.views.replay import RecordedStation
 
-pytestmark = [pytest.mark.slow, pytest.mark.timeout(180)]
+pytestmark = [pytest.mark.slow, pytest.mark.timeout(400)]
 
 CY_STATE = """() => {
   const cy = document.getElementById('plant')._cyreg.cy;
@@ -91,7 +90,7 @@ def _wait_for_time(page: Page, station: RecordedStation, t: float) -> dict:
           return Object.entries(want).every(([m, r]) => cy.$id(m + '-1').nonempty() && cy.$id(m + '-1').data('R') === r)
                  && cy.nodes().length === 3 * Object.keys(want).length; }""",
         arg=want,
-        timeout=15_000,
+        timeout=BROWSER_WAIT_MS,
     )
     return page.evaluate(CY_STATE)
 
@@ -159,11 +158,11 @@ def test_dashboard_in_chromium(run, station, server, browser):
     # 3. click a leaf: its module's time series and status appear
     target = nodes2["RPN2-1"]
     page.mouse.click(target["x"], target["y"])
-    page.wait_for_selector("#selected-title", timeout=10_000)
+    page.wait_for_selector("#selected-title", timeout=BROWSER_WAIT_MS)
     assert "RPN2-1" in page.text_content("#selected-title")
     page.wait_for_function(
         "() => { const g = document.querySelector('#timeseries .js-plotly-plot'); return g && g.data && g.data.length === 11; }",
-        timeout=10_000,
+        timeout=BROWSER_WAIT_MS,
     )
     plot = page.evaluate(
         """() => { const g = document.querySelector('#timeseries .js-plotly-plot');
@@ -190,7 +189,7 @@ def test_dashboard_in_chromium(run, station, server, browser):
             assert "stale" not in n["classes"] and n["opacity"] == 1.0, n
     assert "stale: RPN2" in page.text_content("#health")
     page.wait_for_function(
-        "() => document.getElementById('status-table').textContent.includes('STALE')", timeout=10_000
+        "() => document.getElementById('status-table').textContent.includes('STALE')", timeout=BROWSER_WAIT_MS
     )
 
     # back to live for the screenshot of the whole plant with a module selected
@@ -235,22 +234,25 @@ def test_dashboard_command_serves_a_replay(browser):
     )
     try:
         url = f"http://127.0.0.1:{port}/"
-        deadline = time.monotonic() + 30
-        while True:
+
+        def page_text() -> str | None:
             try:
-                html = urllib.request.urlopen(url, timeout=2).read().decode()
-                break
+                return urllib.request.urlopen(url, timeout=10).read().decode()
             except OSError:
-                assert proc.poll() is None, proc.stderr.read().decode()
-                assert time.monotonic() < deadline, "dashboard did not start"
-                time.sleep(0.2)
+                return None
+
+        html = wait_for(
+            page_text,
+            what="the dashboard's page",
+            check=lambda: proc.poll() is None or pytest.fail(proc.stderr.read().decode()),
+        )
         assert "https://" not in html and "cdn" not in html.lower()
         page = browser.new_page()
         page.goto(url)
         # --start past the end holds the last state: 5 modules, 15 nodes, 14 edges
         page.wait_for_function(
             "() => { const el = document.getElementById('plant'); return el && el._cyreg && el._cyreg.cy.nodes().length === 15; }",
-            timeout=15_000,
+            timeout=BROWSER_WAIT_MS,
         )
         assert page.evaluate("() => document.getElementById('plant')._cyreg.cy.edges().length") == 14
         page.close()

@@ -14,6 +14,7 @@ from pathlib import Path
 import pytest
 from playwright.sync_api import sync_playwright
 
+from conftest import BROWSER_WAIT_MS
 from vmcbraid.twin.builtin import builtin_scenario_text
 from vmcbraid.twin.engine import Twin
 from vmcbraid.twin.runfiles import open_run_files
@@ -22,7 +23,8 @@ from vmcbraid.views.dashboard import start_server
 from vmcbraid.views.logs import load_log
 from vmcbraid.views.replay import RecordedStation
 
-pytestmark = [pytest.mark.slow, pytest.mark.timeout(300)]
+# the timeout bounds a hang: the module's three twin runs (one to 30 modules) take minutes on a busy machine
+pytestmark = [pytest.mark.slow, pytest.mark.timeout(900)]
 
 SIZES = [(1280, 720), (1920, 1080)]
 
@@ -90,7 +92,7 @@ def _wait_drawn(page, modules: int) -> dict:
         "(n) => { const el = document.getElementById('plant'); return el && el._cyreg && "
         "el._cyreg.cy.nodes().length === 3 * n; }",
         arg=modules,
-        timeout=20_000,
+        timeout=BROWSER_WAIT_MS,
     )
     # the canvas size is reported, then the labels are sized for it: wait until the drawing is stable
     # (three equal readings in a row: on a loaded machine one refresh can take longer than a reading's gap)

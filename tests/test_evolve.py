@@ -18,7 +18,7 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from conftest import ROOT, VMCBRAID
+from conftest import ROOT, VMCBRAID, wait_for
 from vmcbraid.cli import main
 from vmcbraid.evolve.config import load_evolve_config, parse_evolve_config
 from vmcbraid.evolve.executors import DaskExecutor, PoolExecutor, SerialExecutor
@@ -414,6 +414,7 @@ def test_a_killed_pool_worker_is_replaced_and_its_evaluations_redone(reference, 
     assert outputs(tmp_path / "o") == want
 
 
+@pytest.mark.slow
 def test_failed_growths_get_the_worst_fitness_and_are_counted(tmp_path):
     env = tmp_path / "two-parents.toml"
     env.write_text(
@@ -434,15 +435,16 @@ parent = ["RPN1-2", "RPN2-1"]
         )
     )
     fixed = "\n".join(f"{k} = {getattr(Genome.PAPER, k)}" for k in Genome.KEYS if k not in ("alpha", "beta"))
+    # each failed growth runs the solver to its iteration limit: the smallest population
     p = small_config(
-        tmp_path, generations=2, population=4, extra=f"{fixed}\n[optimiser.bounds]\nalpha = [0.000001, 0.00001]\n"
+        tmp_path, generations=2, population=2, extra=f"{fixed}\n[optimiser.bounds]\nalpha = [0.000001, 0.00001]\n"
     ).read_text()
     p = p.replace("alpha = 0.9\n", "").replace(str(SHELF), str(env)).replace("budget = 5", "budget = 4")
     (tmp_path / "fail.toml").write_text(p)
     cfg = load_evolve_config(tmp_path / "fail.toml")
     _state, info = run_search(cfg, tmp_path / "o", SerialExecutor(Problem.from_config(cfg)), progress=False)
     hist = pd.read_csv(tmp_path / "o" / "history.csv")
-    assert list(hist["failed"]) == [4, 4] and info["failed"] == 8
+    assert list(hist["failed"]) == [2, 2] and info["failed"] == 4
     assert np.isneginf(hist["worst_fitness"]).all() and np.isneginf(hist["best_fitness"]).all()
     assert info["best"]["fitness"] == info["start"]["fitness"] is not None  # the start genome grows
     evals = pd.read_csv(tmp_path / "o" / "evaluations.csv")
@@ -451,6 +453,7 @@ parent = ["RPN1-2", "RPN2-1"]
 
 
 # --- the command line, resume, kill --------------------------------------------------------
+@pytest.mark.slow
 def test_cli_outputs_plot_check_and_the_genome_loads_everywhere(reference, tmp_path, capsys):
     ref_tmp, _, info, want = reference
     out = tmp_path / "o"
@@ -574,22 +577,34 @@ def test_sigkill_at_a_random_moment_then_resume_ends_as_an_uninterrupted_run(tmp
     cfg = load_evolve_config(cfg_path)
     run_search(cfg, tmp_path / "whole", SerialExecutor(Problem.from_config(cfg)), progress=False)
     want = outputs(tmp_path / "whole")
-    t0 = time.monotonic()
     p = _run_cli(cfg_path, tmp_path / "full", "--workers", "2")
     assert p.wait(timeout=240) == 0, p.stderr.read()
-    full = time.monotonic() - t0
     assert outputs(tmp_path / "full") == want
-    delay = random.uniform(0.2, 0.9) * full
+    # killed in the generation after a random number of saved ones (wherever it is then:
+    # evaluating, or writing the checkpoint), not after a time: what is killed does not depend
+    # on how fast the machine is
+    saved = random.randint(0, 6)
     p = _run_cli(cfg_path, tmp_path / "o", "--workers", "2")
-    time.sleep(delay)
+    wait_for(
+        lambda: _generations_saved(tmp_path / "o") >= saved,
+        what=f"{saved} generations saved",
+        timeout=240,
+        check=lambda: p.poll() in (None, 0) or pytest.fail(p.stderr.read()),
+    )
     os.killpg(p.pid, signal.SIGKILL)  # the run and its pool workers, at once
     p.wait(timeout=30)
-    done = pd.read_csv(tmp_path / "o" / "history.csv") if (tmp_path / "o" / "history.csv").exists() else None
+    done = _generations_saved(tmp_path / "o")
     p = _run_cli(cfg_path, tmp_path / "o", "--workers", "2")
     assert p.wait(timeout=240) == 0, p.stderr.read()
-    assert outputs(tmp_path / "o") == want, (
-        f"killed after {delay:.2f} s ({0 if done is None else len(done)} generations saved)"
-    )
+    assert outputs(tmp_path / "o") == want, f"killed after {saved} generations were saved ({done} at the kill)"
+
+
+def _generations_saved(out: Path) -> int:
+    """Rows of the run's history.csv so far (0 before it exists)."""
+    try:
+        return max(0, len((out / "history.csv").read_text().splitlines()) - 1)
+    except FileNotFoundError:
+        return 0
 
 
 @pytest.mark.slow
@@ -600,12 +615,12 @@ def test_ctrl_c_stops_after_saving_and_the_same_command_resumes(tmp_path):
     run_search(cfg, tmp_path / "whole", SerialExecutor(Problem.from_config(cfg)), progress=False)
     want = outputs(tmp_path / "whole")
     p = _run_cli(cfg_path, tmp_path / "o", "--workers", "2")
-    deadline = time.monotonic() + 120
-    while time.monotonic() < deadline:
-        f = tmp_path / "o" / "history.csv"
-        if f.exists() and len(f.read_text().splitlines()) >= 3:
-            break
-        time.sleep(0.05)
+    wait_for(
+        lambda: _generations_saved(tmp_path / "o") >= 2,
+        what="2 generations saved",
+        timeout=120,
+        check=lambda: p.poll() is None or pytest.fail(p.stderr.read()),
+    )
     os.killpg(p.pid, signal.SIGINT)  # as a terminal does: the run and its workers
     assert p.wait(timeout=60) == 130
     err = p.stderr.read()

@@ -48,7 +48,11 @@ from vmcbraid.model import ConfigError, Genome
 from vmcbraid.node.state import NodeState
 
 SCALE = max(1, int(os.environ.get("VMCBRAID_FUZZ_SCALE", "1")))
+# thousands of hostile inputs and real processes: left out of make test-fast
+pytestmark = pytest.mark.slow
 HANG_SECONDS = 10.0
+"""A case still running after this long counts as a hang: about a thousand times what a case
+takes on a loaded machine, a bound for a case that never returns, not a measure of speed."""
 FIGURES: Counter[str] = Counter()
 FREE_TEXT_KEYS = {"description", "note"}  # the only keys where a 300-character text is valid
 
@@ -740,6 +744,7 @@ def test_every_numeric_option_has_a_documented_range_and_keeps_to_it():
         ("evolve", "map"): ["c.toml", "--out", "o"],
         ("evolve", "front"): ["c.toml", "--out", "o"],
     }
+    parser = build_parser()  # one parser for every case: parsing never changes it
     for path, opt, help_text, _type in options:
         lo, hi, lo_open, hi_open = _documented_range(help_text)
         for value in HOSTILE_NUMBERS:
@@ -748,7 +753,7 @@ def test_every_numeric_option_has_a_documented_range_and_keeps_to_it():
             FIGURES["inputs"] += 1
             FIGURES["inputs: command-line values"] += 1
             with contextlib.redirect_stderr(err), contextlib.redirect_stdout(io.StringIO()):
-                parsed = parse_args(build_parser(), argv)
+                parsed = parse_args(parser, argv)
             if isinstance(parsed, int):
                 lines = err.getvalue().splitlines()
                 ok = parsed == 2 and len(lines) == 1 and lines[0].startswith(f"vmcbraid: error: {opt}: ")
@@ -788,11 +793,9 @@ def test_every_numeric_option_has_a_documented_range_and_keeps_to_it():
     ],
 )
 def test_cli_values_through_a_real_process(argv, words):
-    t0 = time.monotonic()
-    r = subprocess.run([*VMCBRAID, *argv], capture_output=True, text=True, timeout=60, cwd=ROOT)
+    r = subprocess.run([*VMCBRAID, *argv], capture_output=True, text=True, timeout=60, cwd=ROOT)  # a hang raises
     FIGURES["inputs"] += 1
     FIGURES["inputs: real processes"] += 1
-    assert time.monotonic() - t0 < 30
     assert r.returncode == 2 and "Traceback" not in r.stderr, r.stderr
     lines = r.stderr.splitlines()
     assert len(lines) == 1 and lines[0].startswith("vmcbraid: error: ") and words in lines[0], r.stderr

@@ -178,7 +178,7 @@ def test_the_3d_tab_shows_the_bent_branch_replayed(run_dir, browser, tmp_path):
         )
 
         # download the structure as GLB
-        with page.expect_download(timeout=30_000) as dl:
+        with page.expect_download(timeout=BROWSER_WAIT_MS) as dl:
             page.click("#plant3d-download-button")
         path = tmp_path / "plant.glb"
         dl.value.save_as(path)
@@ -227,7 +227,7 @@ def test_the_3d_tab_follows_a_live_twin(browser):
             if (!g || !g._fullData) return false; const n = g._fullData.find(d => d.name === 'modules and leaves');
             if (!n) return false; const ids = Array.from(n.customdata); const k = ids.indexOf('RPN3'), a = ids.indexOf('RPN3-1');
             return k >= 0 && a >= 0 && n.z[a] < n.z[k] - 0.1; }""",
-            timeout=90_000,
+            timeout=BROWSER_WAIT_MS,
         )
         fig = page.evaluate(FIGURE)
         assert "the twin's world" in fig["caption"]

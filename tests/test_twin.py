@@ -381,6 +381,7 @@ def test_twin_run_json_summary_and_bad_scenario_exit_code(tmp_path):
     assert f"{bad}:" in p.stderr and "event[0].module" in p.stderr and "unknown module 'RPN5'" in p.stderr
 
 
+@pytest.mark.slow
 @pytest.mark.timeout(120)
 def test_demo_runs_headless_for_a_bounded_time_and_prints_suggestions(tmp_path):
     p = subprocess.run(
@@ -482,16 +483,16 @@ def test_twin_modules_publish_to_a_station_on_loopback(tmp_path):
     twin = Twin(sc, open_run_files(sc, None, conn), publisher_factory=station.publisher_factory)
     try:
         twin.run(speed=60.0)  # 2 s of wall time: the station receives while the twin runs
-        deadline = __import__("time").monotonic() + 5
-        while __import__("time").monotonic() < deadline:
+
+        def caught_up():
             snap = station.view.snapshot()
-            if (
+            done = (
                 set(snap.records) == {"RPN1", "RPN2"}
                 and snap.records["RPN2"].iteration >= twin.latest["RPN2"].iteration
-            ):
-                break
-            __import__("time").sleep(0.1)
-        snap = station.view.snapshot()
+            )
+            return snap if done else None
+
+        snap = wait_for(caught_up, what="the station holding the twin's last records")
         assert snap.records["RPN2"].iteration == twin.latest["RPN2"].iteration
         assert snap.parents.get("RPN2") == ["RPN1-1"]
     finally:
