@@ -207,16 +207,15 @@ def test_read_only_file_system_is_one_clear_error(tiny_fs, tmp_path):
     r = subprocess.run(node_cmd(state, log, *FAST, "--iterations", "2"), capture_output=True, text=True, timeout=60)
     assert r.returncode == 2 and "Traceback" not in r.stderr, r.stderr
     lines = r.stderr.strip().splitlines()
-    assert len(lines) == 1 and lines[0].startswith(f"vmcbraid: error: {state}: cannot create the lock file")
-    assert "Read-only file system" in lines[0]
+    assert len(lines) == 1 and lines[0].startswith(
+        f"vmcbraid: error: {state}: --state: cannot be written: read-only file system"
+    )
     # a writable state folder but a read-only log folder
     r = subprocess.run(
         node_cmd(tmp_path / "state.json", log, *FAST, "--iterations", "2"), capture_output=True, text=True, timeout=60
     )
     assert r.returncode == 2 and "Traceback" not in r.stderr, r.stderr
-    assert r.stderr.startswith(
-        f"vmcbraid: error: {log / 'RPN1.csv'}: cannot write the CSV log here (Read-only file system)"
-    )
+    assert r.stderr == f"vmcbraid: error: {log}: --log: cannot be written: read-only file system in {log}\n"
     assert state_iteration(state) == 2  # untouched
 
 

@@ -173,7 +173,10 @@ def test_node_with_curve_keys(tmp_path: Path, endpoint: str) -> None:
 @pytest.mark.parametrize(
     ("extra", "words"),
     [
-        (["--station", "nonsense"], "cannot connect to the station at 'nonsense'"),
+        (
+            ["--station", "nonsense"],
+            "--station: expected an address tcp://STATION:5556 (with its scheme, tcp://), found 'nonsense'",
+        ),
         (
             ["--station", "tcp://127.0.0.1:9", "--curve-secret", "x.key_secret"],
             "needs both --curve-secret and --curve-server",

@@ -474,6 +474,10 @@ def outside_tmp():
 def test_the_confined_units_still_work_and_write_only_their_folders(capsys, outside_tmp):
     from vmcbraid.hardware.wiring import default_wiring_text
 
+    if Path(EXE).resolve().is_relative_to("/tmp"):
+        pytest.skip(
+            "the unit's PrivateTmp puts a fresh /tmp over this checkout's program: run from a checkout outside /tmp"
+        )
     base = outside_tmp
     state, log, wiring = base / "state" / "state.json", base / "log", base / "etc" / "wiring.toml"
     for d in (state.parent, log, wiring.parent):
