@@ -17,6 +17,9 @@ from vmcbraid.model import ConfigError
 from vmcbraid.twin.run import run_to_end
 from vmcbraid.twin.scenario import parse_scenario
 
+# recordings made in the twin, then fitted (minutes): left out of make test-fast
+pytestmark = pytest.mark.slow
+
 NOMINAL = """
 format = "vmcbraid.scenario"
 version = 1

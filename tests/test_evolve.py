@@ -342,6 +342,7 @@ def test_search_improves_on_the_start_and_writes_its_outputs(reference):
     assert evals["fitness"].max() == pytest.approx(info["best"]["fitness"])
 
 
+@pytest.mark.slow
 def test_same_seed_same_search_on_a_pool_and_on_dask(reference, dask_client, tmp_path):
     ref_tmp, _, _, want = reference
     cfg = load_evolve_config(small_config(ref_tmp))
@@ -354,6 +355,7 @@ def test_same_seed_same_search_on_a_pool_and_on_dask(reference, dask_client, tmp
         assert outputs(tmp_path / name) == want, name
 
 
+@pytest.mark.slow
 @pytest.mark.timeout(300)
 def test_cli_runs_on_a_dask_scheduler(reference, dask_client, tmp_path):
     ref_tmp, _, info, want = reference

@@ -88,6 +88,7 @@ def reference(tmp_path_factory):
     return tmp, cfg, minfo, finfo, files(tmp / "map", MAP_OUT), files(tmp / "front", FRONT_OUT)
 
 
+@pytest.mark.slow
 def test_the_map_fills_cells_with_their_best_genome_and_writes_what_pandas_reads(reference):
     tmp, _cfg, info, _, _, _ = reference
     d = tmp / "map"
@@ -111,6 +112,7 @@ def test_the_map_fills_cells_with_their_best_genome_and_writes_what_pandas_reads
     assert (d / "map.png").stat().st_size > 20000
 
 
+@pytest.mark.slow
 def test_map_and_front_are_reproducible_for_a_seed_on_the_pool_and_on_dask(reference, tmp_path, dask_client):
     _tmp, cfg, _, _, want_map, want_front = reference
     problem = Problem.from_config(cfg)
@@ -124,6 +126,7 @@ def test_map_and_front_are_reproducible_for_a_seed_on_the_pool_and_on_dask(refer
         assert files(tmp_path / name / "front", FRONT_OUT) == want_front, name
 
 
+@pytest.mark.slow
 def test_the_front_is_non_dominated_and_marks_the_paper_genome(reference):
     tmp, _cfg, _, info, _, _ = reference
     d = tmp / "front"
@@ -184,6 +187,7 @@ def test_a_map_killed_with_sigkill_and_resumed_equals_an_uninterrupted_one(tmp_p
     assert summary["resumed_from"] == saved and summary["iteration"] == 8
 
 
+@pytest.mark.slow
 def test_a_finished_map_extends_and_another_config_is_refused(reference, tmp_path, capsys):
     tmp, _cfg, _, _, want, _ = reference
     out = tmp_path / "m"
@@ -279,6 +283,7 @@ def test_a_config_without_map_or_front_says_so(tmp_path, capsys):
     assert "objective.weights" in capsys.readouterr().err
 
 
+@pytest.mark.slow
 def test_explain_compares_the_winner_with_the_paper_on_held_out_rooms(tmp_path, capsys):
     import trimesh
 

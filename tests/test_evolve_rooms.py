@@ -277,6 +277,7 @@ class CountingPool(PoolExecutor):
         return pool
 
 
+@pytest.mark.slow
 def test_a_batch_is_sent_as_few_tasks_and_gives_the_same_values_everywhere(tmp_path, dask_client, monkeypatch):
     cfg = load_evolve_config(rooms_config(tmp_path))
     problem = Problem.from_config(cfg)

@@ -24,6 +24,7 @@ def _constants(s: Structure) -> RunConstants:
     return RunConstants.for_max_leaves(max(1, s.free_leaf_count()))
 
 
+@pytest.mark.slow
 @settings(max_examples=6, deadline=None, suppress_health_check=[HealthCheck.too_slow])
 @given(st.integers(0, 2**32 - 1), st.sampled_from(["dag", "roots", "chain"]))
 def test_small_random_families_against_the_brute_force_on_both_kinds_of_starts(seed, family):
