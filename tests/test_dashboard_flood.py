@@ -99,6 +99,7 @@ def _up(port: int) -> bool:
         return False
 
 
+@pytest.mark.slow
 def test_a_normal_client_is_served_during_a_flood_of_400_and_memory_comes_back(dashboard):
     proc, port, err = dashboard
     for _ in range(5):  # warm: the page, its layout and assets

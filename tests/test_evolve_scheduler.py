@@ -203,6 +203,7 @@ def test_a_bad_address_is_refused_before_anything_is_made(tmp_path, capsys, addr
     assert not out.exists()
 
 
+@pytest.mark.slow
 def test_the_cli_names_a_silent_server_in_one_line_and_creates_no_run(tmp_path, capsys):
     srv = FakeServer(_silent)
     try:
@@ -243,6 +244,7 @@ def _batch(problem, cfg, value, generation):
     return Batch((dict.fromkeys(cfg.searched, value),), problem.training_rooms(generation), generation)
 
 
+@pytest.mark.slow
 def test_a_cluster_that_stalls_or_loses_its_workers_mid_run_is_an_error_not_a_hang(
     scheduler_only, tmp_path, monkeypatch
 ):

@@ -66,6 +66,7 @@ def _collisions(fig):
     return [(a, b) for (a, ba), (b, bb) in combinations(boxes, 2) if ba.overlaps(bb)]
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("width", ["2col", "1col", "120mm"])
 def test_growth_labels_never_collide_on_the_8_module_autogrow_run(autogrow, width):
     log = load_log(autogrow / "station.csv")
@@ -84,6 +85,7 @@ def test_growth_labels_never_collide_on_the_8_module_autogrow_run(autogrow, widt
     assert "★ RPN" in last.get_title() and not any("★" in t.get_text() for t in last.texts)
 
 
+@pytest.mark.slow
 def test_growth_figure_speaks_run_time(autogrow, tmp_path, capsys):
     out = tmp_path / "g.png"
     assert (
