@@ -116,6 +116,7 @@ def test_growth_figure_speaks_run_time(autogrow, tmp_path, capsys):
     assert "since the run's start" in capsys.readouterr().err
 
 
+@pytest.mark.slow
 def test_characterisation_in_two_commands(characterisation, tmp_path, capsys):
     """From `twin run ... --out run` to the A-J figure and a growth figure, nothing written by hand."""
     a_j = tmp_path / "a-j.png"
@@ -207,6 +208,7 @@ def test_parse_width_and_times():
         assert e.value.key == "--at"
 
 
+@pytest.mark.slow
 def test_twin_station_csv_is_on_the_run_clock(autogrow):
     df = pd.read_csv(autogrow / "station.csv", dtype={"events": str})  # as docs/telemetry.md shows
     summary = json.loads((autogrow / "summary.json").read_text())

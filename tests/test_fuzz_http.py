@@ -28,7 +28,8 @@ from helpers.sample import run_sample
 from vmcbraid.views.dashboard import SERVER_THREADS, start_server
 from vmcbraid.views.replay import RecordedStation
 
-pytestmark = [pytest.mark.timeout(300)]
+# hypothesis runs against a real server: left out of make test-fast
+pytestmark = [pytest.mark.timeout(300), pytest.mark.slow]
 
 SEED = 20261214
 UPDATE = "/_dash-update-component"

@@ -39,7 +39,8 @@ from vmcbraid.telemetry.codec import (
     iteration_envelope,
 )
 
-pytestmark = pytest.mark.timeout(300)
+# seeded corpora and hypothesis runs of the codec: left out of make test-fast
+pytestmark = [pytest.mark.timeout(300), pytest.mark.slow]
 
 SEED = 20261214
 

@@ -29,6 +29,9 @@ from vmcbraid.views.logs import LogEntry, write_station_csv
 from vmcbraid.views.plant import HistoryAdvisor, history_lines, history_text
 from vmcbraid.views.replay import RecordedStation
 
+# a plant grown and settled in the twin, then asked (module fixture): left out of make test-fast
+pytestmark = pytest.mark.slow
+
 MODULES = """
 [[module]]
 id = "RPN1"

@@ -109,6 +109,7 @@ def _starved(twin) -> list[str]:
     return [p for p in LINKS if R[p] < 1e-3 * total]
 
 
+@pytest.mark.slow
 def test_twin_lands_in_a_reported_state_and_in_the_predicted_one(tmp_path):
     landed_all = {}
     for name, seed, later, read_at, end in RUNS:
