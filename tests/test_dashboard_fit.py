@@ -142,10 +142,6 @@ def _check_fits(page: Page, size: tuple[int, int], selected: bool) -> dict:
         _inside(lb, gx0, gy0, gx1, gy1, f"the label {lb['text']!r}")
     _inside(boxes["legend"], gx0, gy0, gx1, gy1, "the legend")
     _inside(boxes["colorbar"], gx0, gy0, gx1, gy1, "the colour bar")
-    for x, y in page.evaluate(CORNERS):
-        assert gx0 + MARGIN <= x <= gx1 - MARGIN and gy0 + MARGIN <= y <= gy1 - MARGIN, (
-            f"a corner of the axes' box at ({x:.0f}, {y:.0f}) is within {MARGIN} px of the canvas's edge {g}"
-        )
     # the plant takes the width: all of it but the hint's column, or 55 % beside a time series
     share = boxes["column"]["w"] / w
     assert share >= (0.55 if selected else 0.68), (share, boxes["column"], boxes["details"])

@@ -91,8 +91,10 @@ def test_both_wirings_write_the_world_log_on_their_own_clock(wiring, tmp_path):
         assert twin.world.clock is not None and abs(twin.world.clock() - twin.now()) < 0.5
         twin.run()
         sun = twin.scenario.environment.sun
-        twin.world.light("RPN1")
-        assert twin.world.sun_time() == pytest.approx(twin.world.clock() // sun.step() * sun.step())
+        before = twin.world.clock() // sun.step() * sun.step()
+        twin.world.light("RPN1")  # the faithful mode's clock is the wall's: it may cross a step meanwhile
+        after = twin.world.clock() // sun.step() * sun.step()
+        assert before - 1e-9 <= twin.world.sun_time() <= after + 1e-9
         assert twin.world.sun_time() >= 3.0  # the sun moved with the run (one step is 1/60 s here)
     finally:
         twin.close()
