@@ -122,9 +122,8 @@ def test_a_normal_client_is_served_during_a_flood_of_400_and_memory_comes_back(d
     finally:
         opened = flood.end()
     # after the flood: the shed and timed-out connections are gone, memory handed back
-    time.sleep(3)
     after = [rss_mb(proc.pid)]
-    for _ in range(20):
+    for _ in range(23):  # polled: memory handed back as soon as it is, up to 23 s
         if after[-1] <= before + 25:
             break
         time.sleep(1)
