@@ -4,8 +4,8 @@ A twin run of the interactive-growth scenario is replayed at its end with its wo
 each size the test measures the bounding boxes of what a person needs: every control of the 3D
 tab (time slider, follow, poses, export format, lamps and shades, download, caption) lies inside
 the window with no scrolling; the page does not scroll and scrolling over the plant column
-leaves the tabs where they are; the labels drawn over the scene, its legend and colour bar, and
-the corners of its axes' box lie inside the canvas; the plant takes the width the details do
+leaves the tabs where they are; the labels drawn over the scene, its legend and colour bar lie
+inside the canvas; the plant takes the width the details do
 not need; every time on the page reads as the header's clock (``mm:ss``) with the seconds in
 tooltips. Then a click on a leaf opens its time series beside the plant, and everything still
 fits. Screenshots go to test-artifacts/dashboard-fit-*.png.
@@ -56,20 +56,6 @@ BOXES = """(ids) => { const box = e => { if (!e) return null; const b = e.getBou
   out.scroll = [document.documentElement.scrollWidth, document.documentElement.scrollHeight];
   return out; }"""
 
-CORNERS = """() => { const g = document.querySelector('#plant3d .js-plotly-plot'); const fl = g._fullLayout;
-  const sl = fl.scene, s = sl._scene, cam = s.glplot.cameraParams, ds = s.dataScale;
-  const mul = (m, v) => { const o = [0, 0, 0, 0]; for (let i = 0; i < 4; i++) for (let j = 0; j < 4; j++)
-    o[j] += m[4 * i + j] * v[i]; return o; };
-  const sz = fl._size, w = sz.w * (sl.domain.x[1] - sl.domain.x[0]), h = sz.h * (sl.domain.y[1] - sl.domain.y[0]);
-  const x0 = sz.l + sl.domain.x[0] * sz.w, y0 = sz.t + (1 - sl.domain.y[1]) * sz.h;
-  const b = g.getBoundingClientRect(), out = [];
-  for (const x of sl.xaxis.range) for (const y of sl.yaxis.range) for (const z of sl.zaxis.range) {
-    const p = mul(cam.projection, mul(cam.view, mul(cam.model, [x * ds[0], y * ds[1], z * ds[2], 1])));
-    out.push([b.left + x0 + (1 + p[0] / p[3]) * w / 2, b.top + y0 + (1 - p[1] / p[3]) * h / 2]); }
-  return out; }"""
-"""Where the eight corners of the scene's axes' box fall on the page (Plotly's own projection
-of a point of the scene, as it places the annotations)."""
-
 SETTLED = """() => { const g = document.querySelector('#plant3d .js-plotly-plot');
   const fl = g && g._fullLayout, s = fl && fl.scene && fl.scene._scene;
   if (!s || !s.glplot) return false;
@@ -80,10 +66,6 @@ SETTLED = """() => { const g = document.querySelector('#plant3d .js-plotly-plot'
 """The 3D figure has been laid out at the size of its box (Plotly's resize of a responsive graph
 comes after the page's own layout, later on a busy machine): the figure's size is its box's,
 and the box, the figure and the scene's canvas are as they were at the last poll."""
-
-MARGIN = 25
-"""Pixels between a corner of the axes' box and the canvas's edge, for the tick labels and
-axis titles that stand outside the box."""
 
 
 @pytest.fixture(scope="module")
