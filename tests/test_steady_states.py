@@ -32,6 +32,8 @@ from vmcbraid.model import (
     steady_state,
     step,
 )
+from vmcbraid.model.iterate import moving_away
+from vmcbraid.model.iterate import settled as settled_rule
 from vmcbraid.model.multistart import InitialState, equation_residual, make_starts, steady_states
 from vmcbraid.node.state import NodeState, StateStore
 
@@ -397,6 +399,85 @@ def test_a_start_passing_near_an_unstable_cycle_is_not_a_cycle():
     V, R_out, _, settled = _iterate_steps(cs, g, c, first.V[1], min_it=1500)
     assert settled and _near(V, R_out, o.solution.arrays)
     assert o.stable and o.parent_split["M2"]["M1-2"] == pytest.approx(0.5, abs=1e-6)
+
+
+def test_a_start_slowly_leaving_an_unstable_cycle_is_not_a_cycle():
+    # the same plant with beta = 1.5: from both extreme starts the iteration swings with period
+    # 2 while M1's split drifts from half-half by 1e-15, 1e-13, 1e-11 (about a sixth more every
+    # iteration): after the 64 iterations that confirm a period it is still within 1e-9 of
+    # where the record began, but its shares move away from one period to the next; step()
+    # settles where M2 is fed through one link
+    s = Structure()
+    s.add_module("M1", light=(0.0, 0.0), tilt=(0.0, 0.0))
+    s.add_module("M2", light=(0.0, 0.0), tilt=(0.0, 0.0))
+    s.attach("M2", "M1-1")
+    s.attach("M2", "M1-2")
+    g = Genome(omega_c=1, omega_phi=0, omega_lambda=0, rho_c=1, rho_phi=0, rho_lambda=0, alpha=1 - 2**-53, beta=1.5)
+    c, cs = _constants(s), CompiledStructure.from_structure(s)
+    res = steady_states(cs, g, c, starts=8, rng=np.random.default_rng(0), max_iterations=3000)
+    assert res.start_kinds[1:3] == ["extreme", "extreme"] and not res.cycles
+    first, _ = make_starts(cs, c, 8, np.random.default_rng(0), genome=g)
+    for k in (1, 2):
+        o = next(x for x in res.states if k in x.starts)
+        V, R_out, _, settled = _iterate_steps(cs, g, c, first.V[k], min_it=1500)
+        assert settled and _near(V, R_out, o.solution.arrays)
+        assert len(o.starved) == 1
+
+
+def _chain_of_six():
+    """RPN2 on both leaves of RPN1, RPN3 on RPN2-1, RPN4 on RPN3-1, RPN2-2 and RPN3-2, RPN5 on
+    both leaves of RPN4, RPN6 on both leaves of RPN5."""
+    s = Structure()
+    for i in range(1, 7):
+        s.add_module(f"RPN{i}", "L0" if i == 1 else "L1")
+    for child, ports in (
+        ("RPN2", ("RPN1-1", "RPN1-2")),
+        ("RPN3", ("RPN2-1",)),
+        ("RPN4", ("RPN3-1", "RPN2-2", "RPN3-2")),
+        ("RPN5", ("RPN4-1", "RPN4-2")),
+        ("RPN6", ("RPN5-1", "RPN5-2")),
+    ):
+        for port in ports:
+            s.attach(child, port)
+    return s
+
+
+def test_a_start_is_not_settled_while_a_trickle_into_a_link_grows():
+    # with rho_c = 0.001 every value is tiny: from the extreme starts 1 and 3 RPN2 still sends
+    # a few 1e-12 of its R down RPN2-2 when no value changes by 1e-12 any more, and that
+    # trickle grows by about a third every iteration until RPN4 is fed through RPN2-2; the
+    # start ends in the state the step() iteration run on for 1500 iterations ends in
+    s = _chain_of_six()
+    g = Genome(omega_c=0.9299, omega_phi=0, omega_lambda=0, rho_c=0.001, rho_phi=0, rho_lambda=0, alpha=0.5, beta=1.3151)
+    c, cs = _constants(s), CompiledStructure.from_structure(s)
+    assert c.sigma == 0.5
+    res = steady_states(cs, g, c, starts=8, rng=np.random.default_rng(0), max_iterations=3000)
+    first, _ = make_starts(cs, c, 8, np.random.default_rng(0), genome=g)
+    for k in (1, 3):
+        assert first.kinds[k] == "extreme"
+        o = next(x for x in res.states + res.unstable + res.cycles if k in x.starts)
+        V, R_out, _, settled = _iterate_steps(cs, g, c, first.V[k], max_it=3000, min_it=1500)
+        assert settled and o in res.states and _near(V, R_out, o.solution.arrays)
+
+
+def test_the_settled_rule_waits_for_a_trickle_that_grows_not_for_one_that_shrinks():
+    # one module whose leaf 2 gets 2.7e-12 of its R, then 3.5e-12: every value and share
+    # changes by less than 1e-12, yet the link is opening
+    none = np.zeros((1, 0))
+    V_old = np.array([[[1.0, 2.7e-12]]])
+    grows = np.array([[[1.0, 3.5e-12]]])
+    shrinks = np.array([[[1.0, 2.0e-12]]])
+    assert moving_away(V_old, grows, none, none, none, 1e-12).tolist() == [True]
+    assert settled_rule(np.array([8e-13]), 1e-12, V_old, grows, none, none, none).tolist() == [False]
+    assert settled_rule(np.array([7e-13]), 1e-12, V_old, shrinks, none, none, none).tolist() == [True]
+    # the same for a link's part of its child's R, unless what it brings is below what
+    # floating point resolves
+    G_old, G_new = np.array([[1 - 2.7e-12, 2.7e-12]]), np.array([[1 - 3.5e-12, 3.5e-12]])
+    same = np.array([[[0.5, 0.5]]])
+    assert settled_rule(np.array([0.0]), 1e-12, same, same, G_old, G_new, np.array([[1.0, 1.0]])).tolist() == [False]
+    assert settled_rule(np.array([0.0]), 1e-12, same, same, G_old, G_new, np.array([[1e-299, 1e-299]])).tolist() == [True]
+    # a value that changes by more is not settled, however the shares move
+    assert settled_rule(np.array([2e-12]), 1e-12, same, same, none, none, none).tolist() == [False]
 
 
 def test_not_settling_within_max_iterations_without_a_period():

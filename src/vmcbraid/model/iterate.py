@@ -6,8 +6,13 @@ arrays carry a leading axis of K *starts* (initial vessel states), so multi-star
 set of array operations per iteration, not one per start. A start leaves the batch when it
 has settled or when its cycle has been recorded; the others go on.
 
-**Settled**: the largest change of any V, R sent, S of a module or S sent in one iteration
-is ≤ ``tolerance``.
+**Settled** (:func:`settled`, the one rule the engines share): the largest change of any V,
+R sent, S of a module or S sent in one iteration is ≤ ``tolerance``, and with
+``share_tolerance`` so is the largest change of any share (each leaf's part
+``V_i/(V_1+V_2)`` of its module's R, each parent link's part of its child's R), and no share
+is *moving away*: none grows by more than ``share_tolerance`` times itself. A link without
+flow may carry a trickle of a few 1e-12 that grows by a third every iteration: its absolute
+change is below the tolerance while the start is leaving that state.
 
 **Cycle**: the state (V, R sent, S sent, and with ``share_tolerance`` the shares) is copied
 at iterations 1, 2, 4, 8, … (Brent's scheme) and every 64 iterations; when a later state of
@@ -16,8 +21,9 @@ it still moves by more than ``100 · cycle_tolerance`` per iteration (its shares
 ``share_tolerance``), the distance in iterations is its period. The start then runs whole
 periods for at least :data:`CONFIRM_ITERATIONS` iterations while the free-leaf R are recorded
 (their range, which leaves change rank, which leaves lead), and leaves the batch as a cycle
-when it is back within ``cycle_tolerance`` of where the record began; otherwise it passed
-near an unstable cycle and left it, and it iterates on.
+when it is back within ``cycle_tolerance`` of where the record began and no share moved away
+over the last period (:func:`moving_away`, one period apart); otherwise it passed near an
+unstable cycle and is leaving it, and it iterates on.
 
 **Not settling**: a start still moving after ``max_iterations`` without a period found runs
 ``min(256, max_iterations)`` more iterations while the same figures are recorded.
@@ -40,6 +46,77 @@ SHORT_WINDOW = 64
 #: cycle only when the start is then back where the record began (a start passing near an
 #: unstable cycle leaves it within that time)
 CONFIRM_ITERATIONS = 64
+#: shares whose numerator (a vessel, or the R a link brings) is below this are not checked for
+#: growth: floating point rounds there in steps of 5e-324, much coarser than any tolerance
+SHARE_FLOOR = 1e-300
+
+
+def leaf_shares(V: np.ndarray) -> np.ndarray:
+    """Each leaf's part ``V_i / (V_1 + V_2)`` of its module's R, ``(k, n, 2)`` from ``(k, n, 2)``
+    vessels (half each when both are 0). Each part is computed from its own vessel, so a part
+    near 0 keeps its precision also when the other is near 1."""
+    tot = V[..., 0] + V[..., 1]
+    pos = tot > 0.0
+    out = np.full(V.shape, 0.5)
+    np.divide(V, np.where(pos, tot, 1.0)[..., None], out=out, where=pos[..., None])
+    return out
+
+
+def moving_away(
+    V_old: np.ndarray,
+    V_new: np.ndarray,
+    G_old: np.ndarray,
+    G_new: np.ndarray,
+    Rc_new: np.ndarray,
+    tolerance: float,
+) -> np.ndarray:
+    """Per start, whether some share grows by more than ``tolerance`` times itself from one
+    state to the next (one iteration apart, or one period of a cycle).
+
+    Args:
+        V_old, V_new: ``(k, n, 2)`` vessels; their leaf shares (:func:`leaf_shares`).
+        G_old, G_new: ``(k, splits)`` each link into a module with several parents: its part
+            of the child's R. Rc_new: ``(k, splits)`` that child's R (the part times it is
+            what the link brings, checked against :data:`SHARE_FLOOR`).
+
+    A share that shrinks, however fast, is a link closing (the state it goes to is the one it
+    is in); one that grows from a trickle is a link opening, whose absolute change can be far
+    below any tolerance while the plant is leaving that state.
+    """
+    s_old, s_new = leaf_shares(V_old), leaf_shares(V_new)
+    up = (s_new - s_old > tolerance * s_old) & (V_new >= SHARE_FLOOR)
+    away: np.ndarray = up.reshape(up.shape[0], -1).any(axis=1)
+    if G_new.shape[1]:
+        away |= ((G_new - G_old > tolerance * G_old) & (G_new * Rc_new >= SHARE_FLOOR)).any(axis=1)
+    return away
+
+
+def settled(
+    change: np.ndarray,
+    tolerance: float,
+    V_old: np.ndarray,
+    V_new: np.ndarray,
+    G_old: np.ndarray,
+    G_new: np.ndarray,
+    Rc_new: np.ndarray,
+    share_tolerance: float | None = None,
+) -> np.ndarray:
+    """The rule every engine stops on, per start: the largest change of any value (``change``,
+    ``(k,)``) is ≤ ``tolerance``, so is the largest change of any share, and no share is
+    moving away (:func:`moving_away`); ``share_tolerance`` defaults to ``tolerance``.
+
+    V_old, V_new, G_old, G_new, Rc_new: as for :func:`moving_away` (the state before and after
+    the iteration whose ``change`` it is).
+    """
+    st = tolerance if share_tolerance is None else share_tolerance
+    ok: np.ndarray = np.asarray(change) <= tolerance
+    s_old, s_new = leaf_shares(V_old), leaf_shares(V_new)
+    k = s_new.shape[0]
+    ok &= np.abs(s_new - s_old).reshape(k, -1).max(axis=1, initial=0.0) <= st
+    if G_new.shape[1]:
+        ok &= np.abs(G_new - G_old).max(axis=1) <= st
+    ok &= ~moving_away(V_old, V_new, G_old, G_new, Rc_new, st)
+    return ok
 
 
 @dataclass(slots=True)
@@ -305,6 +382,24 @@ class _Work:
         full = (self.V[r].copy(), self.R_out[r].copy(), self.S_m[r].copy(), self.S_split[r].copy())
         return full + ((self.F[r].copy(), self.G[r].copy()) if self.shares else ())
 
+    def share_state(self, rows: np.ndarray | int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """What the shares of some starts follow from, as :func:`moving_away` takes it: their
+        vessels ``(k, n, 2)``, each split link's part of its child's R and that child's R
+        (copies; the parts are empty without shares)."""
+        p = self.p
+        idx = np.atleast_1d(np.asarray(rows))
+        V = self.V[idx].reshape(idx.size, p.n, L)
+        if not self.shares:
+            return V, np.zeros((idx.size, 0)), np.zeros((idx.size, 0))
+        return V, self.G[idx], self.R[idx][:, p.split_child]
+
+    def settled_rows(self, rows: np.ndarray, resid: np.ndarray, tolerance: float, share_tolerance: float) -> np.ndarray:
+        """:func:`settled` for the starts ``rows`` after the iteration just run."""
+        V_new, G_new, Rc = self.share_state(rows)
+        V_old = self.V2[rows].reshape(V_new.shape)  # the buffers were swapped: V2 is the state before
+        G_old = self.G2[rows] if self.shares else G_new
+        return settled(resid[rows], tolerance, V_old, V_new, G_old, G_new, Rc, share_tolerance)
+
     def keep(self, rows: np.ndarray) -> None:
         """Keep only the starts in ``rows`` (a boolean mask)."""
         self.V, self.R_ext, self.S_m = self.V[rows], self.R_ext[rows], self.S_m[rows]
@@ -428,7 +523,13 @@ class _Recorder:
     """Free-leaf R over the iterations of one start's record (its cycle or window)."""
 
     def __init__(
-        self, period: int | None, length: int, fr: np.ndarray, amplitude: float, at: tuple[np.ndarray, ...] = ()
+        self,
+        period: int | None,
+        length: int,
+        fr: np.ndarray,
+        amplitude: float,
+        at: tuple[np.ndarray, ...] = (),
+        before: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None,
     ) -> None:
         self.period = period
         self.at = at  # the start's state where the record began (a cycle must come back to it)
@@ -443,6 +544,8 @@ class _Recorder:
         self.pos_max = pos
         self.leaders: list[int] = [int(np.argmin(pos))] if fr.size else []
         self.amplitude = amplitude
+        # the shares' state one period before the end of the record (at first, its beginning)
+        self.before = before
 
     def add(self, fr: np.ndarray, amplitude: float) -> bool:
         np.minimum(self.R_min, fr, out=self.R_min)
@@ -462,6 +565,15 @@ class _Recorder:
         return CycleRecord(
             self.period, self.length, self.R_min, self.R_max, self.pos_min, self.pos_max, self.leaders, self.amplitude
         )
+
+
+def _moved_away(
+    before: tuple[np.ndarray, np.ndarray, np.ndarray] | None, now: tuple[np.ndarray, np.ndarray, np.ndarray], tol: float
+) -> bool:
+    """:func:`moving_away` from ``before`` to ``now`` (one start's :meth:`_Work.share_state`)."""
+    if before is None:
+        return False
+    return bool(moving_away(before[0], now[0], before[1], now[1], now[2], tol)[0])
 
 
 def _positions(fr: np.ndarray) -> np.ndarray:
@@ -516,6 +628,7 @@ def iterate(
     eps_c = max(1e-9, 1e3 * tolerance) if cycle_tolerance is None else cycle_tolerance
     move_min = 100.0 * eps_c
     use_shares = share_tolerance is not None
+    share_tol = tolerance if share_tolerance is None else share_tolerance
     w = _Work(p, V, R_out, S_out, shares=use_shares)
     n_split = p.split_edges.size
     out = BatchResult(
@@ -561,6 +674,9 @@ def iterate(
         if use_shares:
             moving = w.share_residual
             done &= moving <= share_tolerance
+            cand = np.flatnonzero(done)
+            if cand.size:  # the whole rule (no share moving away) where the quick part holds
+                done[cand] = w.settled_rows(cand, resid, tolerance, share_tol)
         else:
             moving = resid
         leave = done.copy()
@@ -574,17 +690,26 @@ def iterate(
                         period = it - snap_it
                         length = period * -(-CONFIRM_ITERATIONS // period)  # whole periods
                         at = w.row_state(r)
-                        recorders[k] = _Recorder(period, length, w.R_out[r, free_slots], float(resid[r]), at)
+                        recorders[k] = _Recorder(
+                            period, length, w.R_out[r, free_slots], float(resid[r]), at, w.share_state(r)
+                        )
                         started.add(k)
             if recorders:
                 for r, k in enumerate(rows.tolist()):
                     running = recorders.get(k)
                     if running is not None and not done[r] and k not in started:
                         leave[r] = running.add(w.R_out[r, free_slots], float(resid[r]))
-                        if leave[r] and running.period is not None and not w.back_at(r, running.at, eps_c):
-                            # it passed near a cycle and left it (an unstable cycle): iterate on
+                        if running.period is None:
+                            continue
+                        if leave[r] and (
+                            not w.back_at(r, running.at, eps_c)
+                            or _moved_away(running.before, w.share_state(r), share_tol)
+                        ):
+                            # it passed near a cycle and is leaving it (an unstable cycle): iterate on
                             del recorders[k]
                             leave[r] = False
+                        elif running.left == running.period:  # one period before the end
+                            running.before = w.share_state(r)
             if it == next_snap:
                 snaps["brent"] = (it, w.state())
                 next_snap *= 2

@@ -23,7 +23,7 @@ import numpy as np
 
 from .advisor import LeafRank, natural_key
 from .genome import Genome, RunConstants
-from .iterate import BatchPlan, CycleRecord, iterate
+from .iterate import BatchPlan, CycleRecord, iterate, settled
 from .structure import LEAVES_PER_MODULE, Structure
 from .tree import TreePlan, exact_tree
 from .vmc import ModuleState, StepInputs, resource_split, step, tip_success, transfer_factor, vessel_update
@@ -546,11 +546,16 @@ def _row(b: Any, k: int, tol: float) -> ArraySolution:
     )
 
 
+#: no links into modules with several parents (a forest), for :func:`settled`
+NO_PARTS = np.zeros((1, 0))
+
+
 def _solve_vector(cs: CompiledStructure, g: Genome, c: RunConstants, tol: float, max_it: int) -> ArraySolution:
     """The batched iteration (:mod:`vmcbraid.model.iterate`) with one start, V = V0."""
     bp = cs.batch_plan(g, c)
     V = np.full((1, cs.n, LEAVES_PER_MODULE), c.V0)
-    return _row(iterate(bp, g, V, tolerance=tol, max_iterations=max_it, detect_cycles=False), 0, tol)
+    b = iterate(bp, g, V, tolerance=tol, max_iterations=max_it, detect_cycles=False, share_tolerance=tol)
+    return _row(b, 0, tol)
 
 
 def _solve_vector_forest(cs: CompiledStructure, g: Genome, c: RunConstants, tol: float, max_it: int) -> ArraySolution:
@@ -591,6 +596,7 @@ def _solve_vector_forest(cs: CompiledStructure, g: Genome, c: RunConstants, tol:
     diff2 = np.empty_like(V)
     diff1 = np.empty(n)
     residual = np.inf
+    done = False
     it = 0
     while it < max_it:
         it += 1
@@ -608,7 +614,10 @@ def _solve_vector_forest(cs: CompiledStructure, g: Genome, c: RunConstants, tol:
         V, V_new = V_new, V
         R_out[...] = R_new
         S_m[...] = S_m_new
-        if residual <= tol:
+        done = residual <= tol and bool(
+            settled(np.array([residual]), tol, V_new[None], V[None], NO_PARTS, NO_PARTS, NO_PARTS)[0]
+        )
+        if done:
             break
     return ArraySolution(
         V=V[inv],
@@ -618,7 +627,7 @@ def _solve_vector_forest(cs: CompiledStructure, g: Genome, c: RunConstants, tol:
         S_m=S_m[inv],
         S_out=S_m[e_child],
         iterations=it,
-        converged=bool(residual <= tol),
+        converged=done,
         residual=float(residual),
         tolerance=tol,
     )
@@ -638,9 +647,17 @@ def _solve_step(cs: CompiledStructure, g: Genome, c: RunConstants, tol: float, m
     outs: list[Any] = [None] * n
     S_m = [0.0] * n
     residual = float("inf")
+    # the links into modules with several parents: each one's part of its child's R (for settled())
+    split = [e for e in range(len(e_parent)) if len(in_edges[cs.e_child[e]]) > 1]
+    equal = np.array([[1.0 / len(in_edges[cs.e_child[e]]) for e in split]])
+    G = equal
+    done = False
     it = 0
     while it < max_it:
         it += 1
+        R_in = [R_out[e_parent[e]][e_leaf[e]] for e in split]
+        Rc = np.array([[sum(R_out[e_parent[f]][e_leaf[f]] for f in in_edges[cs.e_child[e]]) for e in split]])
+        G_new = np.divide(np.array([R_in]), Rc, out=equal.copy(), where=Rc > 0.0)  # equal parts when R is 0
         new_states: list[ModuleState] = list(states)
         new_R_out: list[tuple[float, float]] = list(R_out)
         new_S_out: list[float] = [0.0] * len(e_parent)
@@ -665,8 +682,11 @@ def _solve_step(cs: CompiledStructure, g: Genome, c: RunConstants, tol: float, m
                 residual = max(residual, abs(sent - S_out[e]))
             for i in range(LEAVES_PER_MODULE):
                 residual = max(residual, abs(st.V[i] - states[m].V[i]), abs(out.R_out[i] - R_out[m][i]))
-        states, R_out, S_out = new_states, new_R_out, new_S_out
         if residual <= tol:
+            V_old, V_new = (np.array([[x.V for x in y]], dtype=float) for y in (states, new_states))
+            done = bool(settled(np.array([residual]), tol, V_old, V_new, G, G_new, Rc)[0])
+        states, R_out, S_out, G = new_states, new_R_out, new_S_out, G_new
+        if done:
             break
     return ArraySolution(
         V=np.array([s.V for s in states], dtype=float).reshape(n, LEAVES_PER_MODULE),
@@ -676,7 +696,7 @@ def _solve_step(cs: CompiledStructure, g: Genome, c: RunConstants, tol: float, m
         S_m=np.array([o.S_m for o in outs], dtype=float),
         S_out=np.array(S_out, dtype=float),
         iterations=it,
-        converged=residual <= tol,
+        converged=done,
         residual=float(residual),
         tolerance=tol,
     )
