@@ -448,7 +448,9 @@ def test_a_start_is_not_settled_while_a_trickle_into_a_link_grows():
     # trickle grows by about a third every iteration until RPN4 is fed through RPN2-2; the
     # start ends in the state the step() iteration run on for 1500 iterations ends in
     s = _chain_of_six()
-    g = Genome(omega_c=0.9299, omega_phi=0, omega_lambda=0, rho_c=0.001, rho_phi=0, rho_lambda=0, alpha=0.5, beta=1.3151)
+    g = Genome(
+        omega_c=0.9299, omega_phi=0, omega_lambda=0, rho_c=0.001, rho_phi=0, rho_lambda=0, alpha=0.5, beta=1.3151
+    )
     c, cs = _constants(s), CompiledStructure.from_structure(s)
     assert c.sigma == 0.5
     res = steady_states(cs, g, c, starts=8, rng=np.random.default_rng(0), max_iterations=3000)
@@ -474,8 +476,9 @@ def test_the_settled_rule_waits_for_a_trickle_that_grows_not_for_one_that_shrink
     # floating point resolves
     G_old, G_new = np.array([[1 - 2.7e-12, 2.7e-12]]), np.array([[1 - 3.5e-12, 3.5e-12]])
     same = np.array([[[0.5, 0.5]]])
-    assert settled_rule(np.array([0.0]), 1e-12, same, same, G_old, G_new, np.array([[1.0, 1.0]])).tolist() == [False]
-    assert settled_rule(np.array([0.0]), 1e-12, same, same, G_old, G_new, np.array([[1e-299, 1e-299]])).tolist() == [True]
+    big, tiny = np.array([[1.0, 1.0]]), np.array([[1e-299, 1e-299]])
+    assert settled_rule(np.array([0.0]), 1e-12, same, same, G_old, G_new, big).tolist() == [False]
+    assert settled_rule(np.array([0.0]), 1e-12, same, same, G_old, G_new, tiny).tolist() == [True]
     # a value that changes by more is not settled, however the shares move
     assert settled_rule(np.array([2e-12]), 1e-12, same, same, none, none, none).tolist() == [False]
 
