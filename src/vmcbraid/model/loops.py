@@ -374,17 +374,20 @@ def flow_masks(plan: LoopPlan, f: Flows) -> FlowMasks:
     R_flat = f.R_out.reshape(K, n * L)
     alive = np.zeros((K, n), dtype=bool)
     link = np.zeros((K, plan.E), dtype=bool)
-    for ms, _ in plan.down:
-        for m in ms.tolist():
-            edges = plan.in_edges[m]
-            if not edges:
-                alive[:, m] = True
-                continue
-            for e in edges:
-                p = int(plan.e_parent[e])
-                r = R_flat[:, plan.slot[e]]
-                link[:, e] = alive[:, p] & (r > STARVED_SHARE * f.R[:, p]) & (r > STARVED_SHARE * f.R[:, m])
-            alive[:, m] = link[:, list(edges)].any(axis=1)
+    least = STARVED_SHARE * f.R
+    for ms, _ in plan.down:  # depth by depth (every parent is higher up), parent port by port
+        level = ms.tolist()
+        roots = [m for m in level if not plan.in_edges[m]]
+        if roots:
+            alive[:, roots] = True
+        for j in range(max(len(plan.in_edges[m]) for m in level)):
+            mods = np.array([m for m in level if len(plan.in_edges[m]) > j], dtype=np.intp)
+            edges = np.array([plan.in_edges[m][j] for m in mods.tolist()], dtype=np.intp)
+            p = plan.e_parent[edges]
+            r = R_flat[:, plan.slot[edges]]
+            through = alive[:, p] & (r > least[:, p]) & (r > least[:, mods])
+            link[:, edges] = through
+            alive[:, mods] = through if j == 0 else alive[:, mods] | through
     fed = np.zeros((K, n), dtype=np.int64)
     np.add.at(fed.T, plan.e_child, link.T)
     return FlowMasks(link, alive, fed)
