@@ -142,6 +142,24 @@ def test_a_twin_run_becomes_the_story_that_made_it(recorded: Path) -> None:
     assert sc.environment.lamps["left"].position == (-1.5, 0.0, 1.2)
 
 
+def test_a_change_of_light_moves_no_accelerometer() -> None:
+    """The accelerometer noise's stretches of a still pose (what ``twin fit`` pools the spread
+    over) run on through a lamp going off and a module added elsewhere; a tilt ends the
+    tilted module's and those of the modules mounted on it, not its parent's."""
+    from vmcbraid.calibrate.light import pose_stretches
+    from vmcbraid.calibrate.replay import story_epochs
+
+    lamp_off = '[[event]]\nat = 80.0\naction = "lamp"\nid = "left"\non = false\n\n'
+    tilt_rpn2 = '[[event]]\nat = 120.0\naction = "tilt"\nmodule = "RPN2"\nlean = 10.0\n\n'
+    text = STORY.replace("[[event]]\nat = 100.0", lamp_off + "[[event]]\nat = 100.0")
+    text = text.replace("[[event]]\nat = 130.0", tilt_rpn2 + "[[event]]\nat = 130.0")
+    epochs = story_epochs(parse_scenario(text, "story-test.toml"))
+    assert [(e.start, e.end) for e in epochs] == [(0, 60), (60, 80), (80, 100), (100, 120), (120, 240)]
+    assert pose_stretches(epochs, "RPN1") == [(0, 240)]
+    assert pose_stretches(epochs, "RPN2") == [(0, 120), (120, 240)]
+    assert pose_stretches(epochs, "RPN3") == [(60, 100), (100, 120), (120, 240)]
+
+
 def test_a_station_csv_tells_the_same_story(recorded: Path) -> None:
     """The station's CSV (it samples the modules' records) with the connectivity file beside it:
     the same modules, growth, tilt, unplug, replug and crash as from the module CSVs, each event

@@ -41,6 +41,7 @@ from dataclasses import dataclass, field, replace
 
 import numpy as np
 
+from ..model.geometry import Placement
 from ..twin.world import Environment, Lamp, World
 from .noise import ADC_STEP
 from .recording import Recording
@@ -137,7 +138,8 @@ class SensorData:
         mean, count: ``(E, P)`` mean raw reading and number of readings (0: none).
         dark, bright: ``(P,)`` the node's calibration of each.
         groups: the readings of each photoresistor and epoch (for the noise estimate).
-        accel_groups: each accelerometer axis's readings per epoch.
+        accel_groups: each accelerometer axis's readings per stretch of a still pose
+            (:func:`pose_stretches`: a lamp, a shade or the room light moves no accelerometer).
     """
 
     sensors: list[tuple[str, int, int]]
@@ -148,6 +150,43 @@ class SensorData:
     bright: np.ndarray
     groups: list[np.ndarray] = field(default_factory=list)
     accel_groups: list[np.ndarray] = field(default_factory=list)
+
+
+def _mount_chain(placements: dict[str, Placement], module: str) -> tuple[Placement, ...] | None:
+    """``module``'s placement and those of the modules it is mounted on, down to the floor
+    (None: not placed)."""
+    chain: list[Placement] = []
+    p = placements.get(module)
+    while p is not None and len(chain) <= len(placements):
+        chain.append(p)
+        p = placements.get(p.mount[0]) if p.mount is not None else None
+    return tuple(chain) if chain else None
+
+
+def pose_stretches(epochs: Sequence[Epoch], module: str) -> list[tuple[float, float]]:
+    """The stretches (start, end) of ``epochs`` during which ``module``'s accelerometers read
+    one "up": consecutive epochs in which it and every module it is mounted on are placed
+    alike, merged (an epoch ends at any change of the world; a lamp, a shade or the room light
+    moves no accelerometer)."""
+    out: list[tuple[float, float]] = []
+    last = None
+    for ep in epochs:
+        chain = _mount_chain(ep.placements, module)
+        if chain is not None and chain == last and out and out[-1][1] == ep.start:
+            out[-1] = (out[-1][0], ep.end)
+        elif chain is not None:
+            out.append((ep.start, ep.end))
+        last = chain
+    return out
+
+
+def _within(t: np.ndarray, start: float, end: float, gaps: Sequence[tuple[float, float]]) -> np.ndarray:
+    """Which of the times ``t`` lie within ``start..end``, :data:`SKIP_SECONDS` from either end
+    and outside the stated ``gaps``."""
+    sel = (t > start + SKIP_SECONDS) & (t < end - SKIP_SECONDS)
+    for a, b in gaps:
+        sel &= ~((t >= a) & (t <= b))
+    return sel
 
 
 def sensor_data(rec: Recording, epochs: Sequence[Epoch], dark: float, bright: float) -> SensorData:
@@ -175,10 +214,16 @@ def sensor_data(rec: Recording, epochs: Sequence[Epoch], dark: float, bright: fl
     accel_groups: list[np.ndarray] = []
     col = 0
     for m, tr in rec.modules.items():
+        gaps = gap_spans.get(m, [])
+        for start, end in pose_stretches(epochs, m):
+            sel = _within(tr.t, start, end, gaps)
+            for leaf in (1, 2):
+                okt = sel & tr.tilt_ok[:, leaf - 1]
+                if okt.sum() > 1:
+                    for axis in range(3):
+                        accel_groups.append(tr.accel[okt, leaf - 1, axis])
         for e, ep in enumerate(epochs):
-            sel = (tr.t > ep.start + SKIP_SECONDS) & (tr.t < ep.end - SKIP_SECONDS)
-            for a, b in gap_spans.get(m, []):
-                sel &= ~((tr.t >= a) & (tr.t <= b))
+            sel = _within(tr.t, ep.start, ep.end, gaps)
             if m not in ep.placements or not sel.any():
                 continue
             for leaf in (1, 2):
@@ -191,10 +236,6 @@ def sensor_data(rec: Recording, epochs: Sequence[Epoch], dark: float, bright: fl
                         mean[e, c] = v.mean()
                         count[e, c] = len(v)
                         groups.append(v)
-                okt = sel & tr.tilt_ok[:, leaf - 1]
-                if okt.sum() > 1:
-                    for axis in range(3):
-                        accel_groups.append(tr.accel[okt, leaf - 1, axis])
         col += 8
     return SensorData(sensors, list(epochs), mean, count, np.array(cal_d), np.array(cal_b), groups, accel_groups)
 

@@ -15,9 +15,11 @@ None of these needs the room: each compares the recording with itself.
   lattice of the links' quantisation step; the noise is the standard deviation of the
   differences (without those beyond five robust deviations: a value caught in flight is not
   noise) less the quantisation's own share, ``step²/12``.
-* **Sensors** (:func:`sensor_estimate`): the spread of each photoresistor's raw reading and
-  each accelerometer axis while nothing in the world changed (the same bins as the light
-  fit), pooled; the ADC's own step (1/1023) is taken out the same way.
+* **Sensors** (:func:`sensor_estimate`): the spread of each photoresistor's raw reading while
+  nothing in the world changed (the same bins as the light fit) and of each accelerometer axis
+  while the module's pose stood still (:func:`vmcbraid.calibrate.light.pose_stretches`: a
+  change of light moves no accelerometer, so its stretches are longer), pooled; the ADC's own
+  step (1/1023) is taken out the same way.
 
 Each estimate says from how many values it came; one with too few is not identifiable and
 the scenario keeps its own value.
