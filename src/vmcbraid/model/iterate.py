@@ -582,9 +582,9 @@ def _moved_away(
 
 def _ranking(fr: np.ndarray, last: np.ndarray | None = None) -> np.ndarray:
     """The free leaves from most to least R, ties in index order. ``last``: the order one
-    iteration before; sorted in that order the R are nearly sorted already, which a stable
-    sort (timsort) does in about linear time, 50 times faster at 10⁴ leaves than from
-    scratch. Where that leaves a tie out of index order, it sorts from scratch."""
+    iteration before; in that order most R are in place already, which a stable sort
+    (timsort) uses (at 10⁴ free leaves of a cycling plant, 0.26 ms instead of 0.6–0.8 ms from
+    scratch). Where that leaves a tie out of index order, it sorts from scratch."""
     if last is None:
         return np.argsort(-fr, kind="stable")
     order = last[np.argsort(-fr[last], kind="stable")]
