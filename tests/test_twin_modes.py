@@ -7,12 +7,14 @@ from __future__ import annotations
 import csv
 import itertools
 import json
+import math
 import re
 import threading
+from dataclasses import dataclass, field
 
 import pytest
 
-from conftest import ROOT
+from conftest import ROOT, wait_for
 from vmcbraid.model import ConfigError
 from vmcbraid.twin.engine import Twin
 from vmcbraid.twin.events import CAPABILITIES, EVENTS
@@ -57,6 +59,58 @@ def event(at, action, **keys):
     return out
 
 
+BOUND = 60.0
+"""The duration of a scenario told step by step (:func:`go_on`): a bound, not the time its story
+needs; the test finishes the run once it has seen what it checks."""
+
+
+@dataclass
+class Told:
+    """A twin and what its run showed: every record, and the run time each event took effect at."""
+
+    twin: Twin | None = None
+    records: list = field(default_factory=list)
+    applied: dict = field(default_factory=dict)  # the event's time in the scenario -> the run's time then
+
+    def at(self, t):
+        """The run time the event of scenario time ``t`` took effect at (later than ``t`` when
+        the machine was busy; 0 for the start)."""
+        return self.applied[t] if t > 0 else 0.0
+
+
+def tell(mode, body, out_dir=None, name="modes.toml", **kwargs):
+    """A twin of ``body`` (not run yet) whose records and events the returned :class:`Told` keeps."""
+    sc = parse_scenario(body, name)
+    told = Told()
+
+    def applied(ev, result):
+        told.applied.setdefault(ev.at, told.twin.now())
+
+    told.twin = Twin(
+        sc, open_run_files(sc, out_dir), wiring=mode, on_record=told.records.append, on_event=applied, **kwargs
+    )
+    return told
+
+
+def go_on(told, seen, what, before=math.inf):
+    """Run the story on until ``seen()`` holds, never past ``before`` (the next event's time: the
+    event waits for it, as a busy machine would have handled it late anyway). In fast wiring
+    virtual time moves only with the run, so what is waited for must come before then; in
+    faithful wiring the nodes go on in real time in their own threads meanwhile."""
+    twin = told.twin
+
+    def step():
+        if twin.finished:
+            raise AssertionError(f"the run ended ({BOUND:g} s) before {what}")
+        now = twin.now()
+        if now < before - 1e-3:
+            twin.run(until=min(now + 0.25, before - 1e-3))
+        elif twin.wiring.virtual:
+            raise AssertionError(f"{what}: not by {before:g} s of virtual time")
+
+    wait_for(lambda: seen(), what, check=step, interval=0.0 if twin.wiring.virtual else 0.05)
+
+
 def run(mode, body, out_dir=None, name="modes.toml", records=None):
     on_record = records.append if records is not None else None
     sc = parse_scenario(body, name)
@@ -69,10 +123,25 @@ def run(mode, body, out_dir=None, name="modes.toml", records=None):
     return twin
 
 
+def settled(records, module, t0, test):
+    """``module``'s records after ``t0`` (an event took effect), from the first that passes
+    ``test`` on (before it the change is still on its way: a link's decoder reading the old
+    waveform, an iteration under way)."""
+    got = [r for r in list(records) if r.module == module and r.time > t0]
+    first = next((i for i, r in enumerate(got) if test(r)), len(got))
+    return got[first:]
+
+
+def passing(records, module, t0, test):
+    """How many of ``module``'s records after ``t0`` pass ``test``."""
+    return sum(1 for r in settled(records, module, t0, test) if test(r))
+
+
 def mostly(records, module, t0, t1, test, share=0.8):
-    """``test`` holds for at least ``share`` of ``module``'s records between t0 and t1 (real
-    time under a loaded CPU may make a PWM link read as unplugged for an iteration)."""
-    got = [test(r) for r in records if r.module == module and t0 <= r.time <= t1]
+    """``test`` holds for at least ``share`` of ``module``'s records from the first after ``t0``
+    that passes it up to ``t1`` (at least 3 of them; real time under a loaded CPU may make a PWM
+    link read as unplugged for an iteration)."""
+    got = [test(r) for r in settled(records, module, t0, test) if r.time <= t1]
     return len(got) >= 3 and sum(got) >= share * len(got)
 
 
@@ -82,10 +151,32 @@ def test_unplug_then_replug_without_port(mode):
     body = text(
         [("RPN1", "L0", None), ("RPN2", "L1", "RPN1-1")],
         event(2.5, "unplug", module="RPN2") + event(5.0, "replug", module="RPN2"),
+        duration=BOUND,
     )
-    records = []
-    twin = run(mode, body, records=records)
+    told = tell(mode, body)
+    twin, records = told.twin, told.records
+
+    def leaf(plugged):  # RPN2 as RPN1's child, or a root generating R0 (RPN1-1 a free tip)
+        return lambda r: r.parent_connected[0] == plugged and r.generated != plugged
+
+    def tip(plugged):
+        return lambda r: r.child_connected == [plugged, False]
+
+    # plugged, unplugged, plugged again: each seen by both modules before the next event
+    stretches = ((0.0, True, 2.5), (2.5, False, 5.0), (5.0, True, math.inf))
     try:
+        for at, plugged, before in stretches:
+            twin.run(until=at)
+            t0 = told.at(at)
+            go_on(
+                told,
+                lambda t0=t0, plugged=plugged: (
+                    passing(records, "RPN2", t0, leaf(plugged)) >= 3 and passing(records, "RPN1", t0, tip(plugged)) >= 3
+                ),
+                f"both modules seeing RPN2 {'plugged' if plugged else 'unplugged'} after {at:g} s",
+                before,
+            )
+        twin.finish()
         _start, unplugged, replugged = twin.phases
         assert unplugged.result == {"ports": ["RPN1-1"]} and replugged.result == {"port": "RPN1-1"}
         assert [str(p) for p in twin.structure.module("RPN2").parents] == ["RPN1-1"]
@@ -97,33 +188,39 @@ def test_unplug_then_replug_without_port(mode):
         }
     finally:
         twin.close()
-    # plugged, unplugged (both modules roots generating R0; RPN1-1 a free tip), plugged again
-    for t0, t1, plugged in ((1.0, 2.5, True), (3.5, 5.0, False), (6.5, 8.0, True)):
-        assert mostly(
-            records,
-            "RPN2",
-            t0,
-            t1,
-            lambda r, plugged=plugged: r.parent_connected[0] == plugged and r.generated != plugged,
-        ), (
-            t0,
-            plugged,
-        )
-        assert mostly(records, "RPN1", t0, t1, lambda r, plugged=plugged: r.child_connected == [plugged, False]), (
-            t0,
-            plugged,
-        )
+    for at, plugged, before in stretches:  # from each event's effect to the next one's
+        t0, t1 = told.at(at), told.applied.get(before, math.inf)
+        assert mostly(records, "RPN2", t0, t1, leaf(plugged)), (at, plugged)
+        assert mostly(records, "RPN1", t0, t1, tip(plugged)), (at, plugged)
     assert "RPN1-1" in unplugged.free_leaf_R and "RPN1-1" not in replugged.free_leaf_R
 
 
 @pytest.mark.parametrize("mode", MODES)
 def test_crash_then_restart_resumes_from_the_state_file(mode, tmp_path):
     body = text(
-        [("RPN1", "L0", None), ("RPN2", "L1", "RPN1-1")], event(2.5, "crash", module="RPN2", down=2.0), duration=7.0
+        [("RPN1", "L0", None), ("RPN2", "L1", "RPN1-1")],
+        event(2.5, "crash", module="RPN2", down=2.0),
+        duration=BOUND,
     )
-    records = []
-    twin = run(mode, body, tmp_path, records=records)
+    told = tell(mode, body, tmp_path)
+    twin, records = told.twin, told.records
+
+    def child(connected):
+        return lambda r: r.child_connected == [connected, False]
+
     try:
+        twin.run(until=2.5)
+        go_on(told, lambda: passing(records, "RPN1", told.at(2.5), child(False)) >= 3, "RPN1 seeing RPN2 gone", 4.5)
+        twin.run(until=4.5)
+        go_on(
+            told,
+            lambda: (
+                passing(records, "RPN1", told.at(4.5), child(True)) >= 3
+                and sum(r.module == "RPN2" and r.time > told.at(4.5) for r in records) >= 3
+            ),
+            "RPN2 running again and RPN1 seeing it",
+        )
+        twin.finish()
         crash, restart = twin.phases[-2:]
         assert crash.action == "crash" and restart.action == "restart"
         assert (crash.at, restart.at) == (2.5, 4.5)  # down for 2 s of the scenario's time
@@ -144,8 +241,8 @@ def test_crash_then_restart_resumes_from_the_state_file(mode, tmp_path):
     # records: on a busy machine the crash is handled after its scenario time)
     down_from = max(r.time for r in records if r.module == "RPN2" and r.iteration <= k)
     up_from = min(r.time for r in records if r.module == "RPN2" and r.iteration > k)
-    assert mostly(records, "RPN1", down_from + 0.5, up_from, lambda r: r.child_connected == [False, False])
-    assert mostly(records, "RPN1", up_from + 1.0, 7.0, lambda r: r.child_connected == [True, False])
+    assert mostly(records, "RPN1", down_from, up_from, child(False))
+    assert mostly(records, "RPN1", up_from, math.inf, child(True))
 
 
 @pytest.mark.slow
@@ -191,10 +288,21 @@ def test_remove_module_leaves_its_children_as_roots(mode):
     body = text(
         [("RPN1", "L0", None), ("RPN2", "L1", "RPN1-1"), ("RPN3", "L2", "RPN2-1")],
         event(2.5, "remove_module", module="RPN2"),
-        duration=5.0,
+        duration=BOUND,
     )
-    twin = run(mode, body)
+    told = tell(mode, body)
+    twin, records = told.twin, told.records
     try:
+        twin.run(until=2.5)
+        go_on(
+            told,
+            lambda: (
+                passing(records, "RPN1", told.at(2.5), lambda r: r.child_connected == [False, False]) >= 3
+                and passing(records, "RPN3", told.at(2.5), lambda r: r.generated) >= 3
+            ),
+            "RPN1 seeing RPN2 gone and RPN3 a root",
+        )
+        twin.finish()
         assert twin.phases[-1].result == {}
         assert "RPN2" not in twin.modules and "RPN2" not in twin.structure
         assert twin.structure.roots() == ["RPN1", "RPN3"]
@@ -210,29 +318,39 @@ def test_add_module_at_the_suggested_leaf_and_auto_grow(mode):
     body = text(
         [("RPN1", "L0", None)],
         event(0.0, "mark") + event(2.5, "add_module", id="B1", level="L1", parent="suggested"),
-        duration=8.0,
+        duration=BOUND,
         extra=grow,
     )
-    announced, records = [], []
-    twin = Twin(
-        parse_scenario(body, "grow.toml"),
-        wiring=mode,
+    announced = []
+    told = tell(
+        mode,
+        body,
+        name="grow.toml",
         suggestion_settle=1.0,
-        on_record=records.append,
         on_suggestion=lambda t, r: announced.append((t, r[0].port)),
     )
+    twin, records = told.twin, told.records
+
+    def in_place(r):  # on its leaf, not a root
+        return r.parent_connected[0] and not r.generated
+
     try:
-        twin.run()
+        twin.run(until=0.0)
+        go_on(told, lambda: sum(r.module == "RPN1" for r in records) >= 3, "RPN1's first records", 2.5)
+        twin.run(until=2.5)
+        go_on(told, lambda: twin.grown, "auto-grow")
+        t, mid, port = twin.grown[0]
+        go_on(told, lambda: passing(records, mid, t, in_place) >= 3, f"{mid} running on its leaf")
+        twin.finish()
         mark, added = twin.phases
         assert mark.suggestion == "RPN1-1"  # the lamp side
         assert added.result == {"module": "B1", "port": "RPN1-1"}
         assert len(twin.modules) == 3 and len(twin.grown) == 1
-        t, mid, port = twin.grown[0]
         assert mid == "RPN3" and port.startswith("B1-") and t >= 3.0  # the new branch takes the resource
         assert [str(p) for p in twin.structure.module(mid).parents] == [port]
         assert announced and announced[0][1] == "RPN1-1"
         assert set(twin.latest) == {"RPN1", "B1", "RPN3"}
-        assert mostly(records, "RPN3", t + 1.0, 8.0, lambda r: r.parent_connected[0] and not r.generated)
+        assert mostly(records, "RPN3", t, math.inf, in_place)
     finally:
         twin.close()
 

@@ -66,10 +66,12 @@ class TwinModule:
         id, level: module id and level.
         plugged: parent port (1..3) -> the leaf port it is plugged into.
         running: its node is up (False after a crash, until a restart).
+        booted: ``(iteration, boot count)`` its latest node started from (the state file's
+            iteration), read before the node ran one (faithful wiring: in its own thread).
         node: its node (None while crashed; after the end of the run, the closed node).
     """
 
-    __slots__ = ("_final", "_twin", "id", "last_iteration", "level", "plugged", "running")
+    __slots__ = ("_final", "_twin", "booted", "id", "last_iteration", "level", "plugged", "running")
 
     def __init__(self, id: str, level: str, twin: Twin) -> None:
         self.id = id
@@ -77,6 +79,7 @@ class TwinModule:
         self.plugged: dict[int, str] = {}
         self.running = False
         self.last_iteration = 0
+        self.booted = (0, 0)
         self._twin = twin
         self._final: Node | None = None
 
@@ -413,7 +416,7 @@ class Twin:
         try:
             store = self.files.state_store(module)
             log = self.files.csv_log(module)
-            return Node(
+            node = Node(
                 self.scenario.genome,
                 self.scenario.constants,
                 module,
@@ -434,6 +437,8 @@ class Twin:
                 log.close()
             publisher.close()
             raise
+        self.modules[module].booted = (node.iteration, node.boot_count)
+        return node
 
     def _record(self, rec: IterationRecord) -> None:
         with self._lock:
@@ -520,10 +525,12 @@ class Twin:
     def restart(self, module: str) -> tuple[int, int]:
         """Boot the module again (it resumes from its state file); returns
         ``(resumed iteration, boot count)``."""
-        node = self.wiring.node(module) if self.modules[module].running else None
-        if node is None:
-            node = self._start(module)
-        return node.iteration, node.boot_count
+        mod = self.modules[module]
+        node = self.wiring.node(module) if mod.running else None
+        if node is not None:
+            return node.iteration, node.boot_count
+        self._start(module)
+        return mod.booted  # not node.iteration: a node in its own thread may be iterating already
 
     # --- suggestion and auto-grow ------------------------------------------------------------
     def free_leaf_R(self) -> dict[str, float]:
