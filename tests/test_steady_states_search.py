@@ -245,6 +245,25 @@ def test_a_chain_of_modules_each_on_both_leaves_of_the_one_before_is_proved_comp
     assert compare(res, net, brute).missed == []
 
 
+def test_a_ladder_of_five_modules_is_proved_complete_through_its_half_half_fixed_points():
+    # M2 on both leaves of M1, M3 on both of M2, ... M5 on both of M4: wherever a module is fed
+    # through both links, its half-half split solves its equation exactly, and Krawczyk's
+    # X ∩ K shrank that side of the box to the point 1/2, where K never lies strictly inside:
+    # the box was cut until too small and the list was not proved (a thin side is widened now)
+    s = Structure()
+    sensors = [((0.92, 0.13), (0.07, 0.07)), ((0.87, 0.63), (0.5, 0.16)), ((0.32, 0.71), (0.46, 0.51))]
+    sensors += [((0.09, 0.58), (0.2, 0.81)), ((0.61, 0.27), (0.35, 0.94))]
+    for i, (light, tilt) in enumerate(sensors):
+        s.add_module(f"M{i + 1}", light=light, tilt=tilt)
+        if i:
+            s.attach(f"M{i + 1}", f"M{i}-1")
+            s.attach(f"M{i + 1}", f"M{i}-2")
+    c = _constants(s)
+    res = steady_states(s, PAPER, c)
+    assert res.complete and res.method == "exhaustive"
+    assert len(res.states) == 16 and all(len(x.starved) == 4 for x in res.states)  # 2^4 patterns
+
+
 def test_a_stable_state_fed_through_two_links_found_by_starts_and_by_the_proof_is_complete():
     # three roots; M4 on M1-2 and M3-2, M5 on M4-2 and M2-1, M6 on M4-1 and M3-1: a stable state
     # where M4 is fed through both of its links, which the starts reach first and the exhaustive

@@ -21,7 +21,8 @@ exactly one face (every open share above 0), so the steady states are found face
   whose leaves both feed modules with several parents would have to send more R than it can
   get (:func:`_dying`); or when the Krawczyk operator maps it outside itself. A box is kept,
   with exactly one fixed point, when the Krawczyk operator maps it into its own interior.
-  Other boxes are halved.
+  Other boxes are shrunk to their intersection with the operator's image (a side shrunk to
+  nearly a point widened again by :data:`THIN`, inside the box) and cut in two.
 
 :func:`interior_states` returns the fixed point of every kept box, or says it could not
 decide (a box too small to halve, or too many boxes): the list is then not complete. Faces
@@ -45,9 +46,11 @@ L = LEAVES_PER_MODULE
 #: structures up to this many modules are solved exhaustively
 EXHAUSTIVE_MODULES = 6
 #: the most boxes the branch and bound looks at, over every face of a structure
-BOX_BUDGET = 10_000
+BOX_BUDGET = 40_000
 #: a box narrower than this in every unknown, still undecided, ends the proof
 MIN_WIDTH = 1e-11
+#: a side of a box that X ∩ K (Krawczyk) narrows below this is widened to this each way
+THIN = 1e-9
 #: where a box is cut (a share of its width): not a simple fraction, since a steady state at
 #: a simple share (the half-half split of a symmetric loop) on a cut could be in no box's interior
 SPLIT = 0.4142135623730951
@@ -566,6 +569,17 @@ def _round(plan: LoopPlan, genome: Genome, bt: _Batch) -> tuple[_Batch, list[np.
     # shrink to X ∩ K where Krawczyk applied, then cut the widest unknown
     lo2 = np.where(ok[:, None] & a, np.maximum(lo, K_lo), lo)[rest]
     hi2 = np.where(ok[:, None] & a, np.minimum(hi, K_hi), hi)[rest]
+    # a side X ∩ K shrank to (nearly) a point: there K can never lie strictly inside, and the
+    # box is cut forever around a fixed point it holds (where one equation of a symmetric plant
+    # is solved exactly, as the half-half split of a module on both leaves of another). Widen it
+    # again by THIN each way, inside X: sound, every fixed point in X is in X ∩ K and the wider
+    # box is still part of X
+    a_r, lo_r, hi_r = a[rest], lo[rest], hi[rest]
+    thin = a_r & (hi2 - lo2 < THIN) & (hi2 >= lo2)
+    if thin.any():
+        centre = 0.5 * (lo2 + hi2)
+        lo2 = np.where(thin, np.maximum(lo_r, centre - THIN), lo2)
+        hi2 = np.where(thin, np.minimum(hi_r, centre + THIN), hi2)
     empty = (lo2 > hi2).any(axis=1)
     lo2, hi2 = lo2[~empty], hi2[~empty]
     nxt = sb.take(np.flatnonzero(rest)[~empty])
