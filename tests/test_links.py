@@ -211,19 +211,56 @@ def test_edge_decoder_rejects_late_edges(rig):
     assert sum(plain_errors) > 2 * sum(errors)
 
 
+class SampledPin(WirePin):
+    """A :class:`WirePin` that records every read of its level (monotonic time, level): the
+    samples a polling decoder took, as the pin records the edges it delivered."""
+
+    def __init__(self, factory, info):
+        super().__init__(factory, info)
+        self.reads = []
+
+    def _get_state(self):
+        wire = self.wire
+        t = time.monotonic()
+        level = wire.level_at(t) if wire is not None else self._state
+        self.reads.append((t, bool(level)))
+        return level
+
+
+def level_from_edges(edges, t):
+    """The line's level at ``t`` from a recorded edge history (None before its first edge)."""
+    i = bisect.bisect_right([e.timestamp for e in edges], t)
+    return edges[i - 1].state if i else None
+
+
 def test_paper_decoder_round_trip(rig):
-    # samples spread out (sample_wait) so the queue spans many PWM periods at random phases;
-    # the precision of the paper's 5000-sample setting is measured in benchmarks/link.py
+    """The paper's decoder averages its samples of the line: its value is the share of its
+    samples that found the line high, decoded; each sample is the level the line's recorded
+    edges had then. (How close that share comes to the duty depends on when the sampling
+    thread ran: on a busy machine its wake-ups line up with the kernel's timer tick and alias
+    with the 100 Hz PWM; its precision is measured in benchmarks/link.py.)"""
+    # samples spread out (sample_wait) so the queue spans many PWM periods
+    pin = rig.fb.pin(22, pin_class=SampledPin)
     rx = rig.receiver("paper", 22, queue_len=2000, sample_wait=0.0002)
     rig.plug(22)
-    pin = rig.fb.pin(22)
     for value in (0.1, 0.7):
         pin.clear_states()
         rig.tx.send(value)
-        carried(pin, value_to_duty(value), 2)  # the line carries the new value ...
+        periods = carried(pin, value_to_duty(value), 2)  # the line carries the new value ...
+        assert all(abs(d - value_to_duty(value)) <= 0.01 for _, d in periods)
         rx.clear()  # ... and the decoder averages samples of it alone
+        n0 = len(pin.reads)
         wait_for(lambda: rx.samples >= rx.queue_len, what="a full queue of samples")
-        assert rx.receive() == pytest.approx(value, abs=0.05)
+        got = rx.receive()
+        taken = pin.reads[n0:]
+        assert len(taken) >= rx.queue_len and taken[-1][0] - taken[0][0] >= 0.2  # >= 20 periods
+        edges = pin.edge_history()  # (the reads after its last edge: edges the wire still had to deliver)
+        checked = [(t, level) for t, level in taken if edges[0].timestamp < t < edges[-1].timestamp]
+        wrong = [(t, level) for t, level in checked if level != level_from_edges(edges, t)]
+        assert len(checked) >= rx.queue_len // 2 and not wrong, (len(checked), wrong[:5], edges[:3])
+        # the queue is the last queue_len samples; the thread may have taken one more meanwhile
+        share = sum(level for _, level in taken[-rx.queue_len :]) / rx.queue_len
+        assert got == pytest.approx(duty_to_value(share), abs=2 / rx.queue_len / 0.8)
 
 
 @pytest.mark.parametrize("kind", ["edge", "paper"])

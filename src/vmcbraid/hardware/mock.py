@@ -334,8 +334,10 @@ class MockWire:
     def level_at(self, t: float) -> bool:
         """The line level at monotonic time ``t``."""
         with self._lock:
-            if t > self._laid_until:
-                self._lay_out(t)
+            if t + self.tick > self._laid_until:
+                # a tick ahead, as the thread lays it out: the period starting just after t
+                # may have its first edge, jittered early, before t
+                self._lay_out(t + self.tick)
             i = bisect.bisect_right(self._times, t)
             return self._levels[i - 1] if i else self._level0
 
