@@ -25,8 +25,10 @@ from __future__ import annotations
 
 import argparse
 import json
+import dataclasses
 import os
 import platform
+import re
 import statistics
 import subprocess
 import sys
@@ -40,7 +42,7 @@ import zmq
 from _report import Report, add_json_option  # beside this file
 from vmcbraid.station import bounds
 from vmcbraid.station.aggregator import Station, StationConfig
-from vmcbraid.telemetry.codec import Envelope
+from vmcbraid.telemetry.codec import Envelope, encode, iteration_envelope
 from vmcbraid.telemetry.schema import IterationRecord
 from vmcbraid.telemetry.zmqpub import DEFAULT_SNDHWM, ZmqPublisher
 
@@ -72,14 +74,54 @@ def _record(module: str, boot: str) -> IterationRecord:
     )
 
 
+# stand-ins for the numbers that change from message to message (found in the encoded bytes)
+_MARKS = {b"987654321098": "seq", b"8765432109.5": "sent", b"876543210987": "iteration", b"7654321098.25": "time"}
+
+
+class SimPublisher(ZmqPublisher):
+    """A real :class:`ZmqPublisher` (its XPUB socket, queue and drop counting) that sends the bytes
+    its ``publish`` would send without encoding each record: 2,000 modules encode on 2,000 Pis,
+    not on the station's 2 cores. The bytes come from a template of the module's encoded record
+    with its message number, send time, iteration and time filled in (``_wire``), checked equal
+    to :func:`~vmcbraid.telemetry.codec.encode`'s on the first message of every publisher."""
+
+    def setup(self, record: IterationRecord) -> None:
+        marked = dataclasses.replace(record, iteration=876543210987, time=7654321098.25)
+        data = encode(iteration_envelope(marked, 987654321098, 8765432109.5))
+        pieces = re.split(b"(" + b"|".join(re.escape(k) for k in _MARKS) + b")", data)
+        self._fields = [_MARKS[x] for x in pieces[1::2]]
+        self._format = b"%r".join(x.replace(b"%", b"%%") for x in pieces[0::2])
+        self._record = record
+        self._checked = False
+
+    def _wire(self, iteration: int, t: float, sent: float) -> bytes:
+        values = {"seq": self._seq, "sent": sent, "iteration": iteration, "time": t}
+        return self._format % tuple(values[f] for f in self._fields)
+
+    def publish_at(self, iteration: int, t: float) -> None:
+        """What ``publish`` of the record at ``iteration`` and time ``t`` sends."""
+        sent = self._clock()
+        data = self._wire(iteration, t, sent)
+        if not self._checked:
+            self._checked = True
+            want = encode(iteration_envelope(dataclasses.replace(self._record, iteration=iteration, time=t), self._seq, sent))
+            if data != want:
+                raise SystemExit(f"the benchmark's message template differs from encode():\n{data!r}\n{want!r}")
+        self._send(data)
+        self._seq += 1
+
+
 def worker(args: argparse.Namespace) -> int:
     """One worker process: ``count`` publishers, ids ``SIM<first>``..."""
     ctx = zmq.Context()
-    pubs, recs = [], []
+    pubs: list[SimPublisher] = []
+    recs = []
     for k in range(args.count):
         m = f"SIM{args.first + k}"
-        pubs.append(ZmqPublisher(args.endpoint, context=ctx, linger=2.0, sndhwm=args.sndhwm))
+        pubs.append(SimPublisher(args.endpoint, context=ctx, linger=2.0, sndhwm=args.sndhwm))
         recs.append(_record(m, uuid.uuid4().hex))
+        pubs[-1].setup(recs[-1])
+    each = args.encode_each
     go = Path(args.go)
     # warm-up: heartbeats until every socket has seen the station's subscription
     while not all(p.subscribed for p in pubs) or not go.exists():
@@ -91,6 +133,7 @@ def worker(args: argparse.Namespace) -> int:
             Path(args.ready).touch()
     start, duration, rate = json.loads(go.read_text()).values()
     base = [(p.sent, p.dropped) for p in pubs]
+    cpu0 = time.process_time()  # this process's CPU in phase 1 (its libzmq I/O thread included)
     n = len(pubs)
     period = 1.0 / rate
     # phase 1: each publisher at `rate` Hz, spread evenly over the period
@@ -102,14 +145,18 @@ def worker(args: argparse.Namespace) -> int:
         if delay > 0.001:  # send what is due in batches of about 1 ms, sleep in between
             time.sleep(delay)
         k = i % n
-        r = recs[k]
-        r.iteration = i // n
-        r.time = time.time()
-        pubs[k].publish(r)
+        if each:
+            r = recs[k]
+            r.iteration = i // n
+            r.time = time.time()
+            pubs[k].publish(r)
+        else:
+            pubs[k].publish_at(i // n, time.time())
         i += 1
     steady = {
         "sent": sum(p.sent - s for p, (s, _) in zip(pubs, base)),
         "dropped": sum(p.dropped - d for p, (_, d) in zip(pubs, base)),
+        "cpu_s": time.process_time() - cpu0,
     }
     # phase 2: when told, queue `backlog` messages per publisher as fast as possible
     burst_go = Path(args.go + ".backlog")
@@ -119,9 +166,12 @@ def worker(args: argparse.Namespace) -> int:
     base = [(p.sent, p.dropped) for p in pubs]
     for it in range(BURST_BASE, BURST_BASE + args.backlog):
         for p, r in zip(pubs, recs):
-            r.iteration = it
-            r.time = time.time()
-            p.publish(r)
+            if each:
+                r.iteration = it
+                r.time = time.time()
+                p.publish(r)
+            else:
+                p.publish_at(it, time.time())
     burst = {
         "sent": sum(p.sent - s for p, (s, _) in zip(pubs, base)),
         "dropped": sum(p.dropped - d for p, (_, d) in zip(pubs, base)),
@@ -200,6 +250,12 @@ def main() -> int:
         choices=["on", "off", "both"],
         default="both",
         help="run with the station's bounds (rate limit, module cap) on, off, or both side by side (default)",
+    )
+    ap.add_argument(
+        "--encode-each",
+        action="store_true",
+        help="the publishers encode every record (ZmqPublisher.publish) instead of filling in a template of its "
+        "bytes; they then take as much CPU as the station",
     )
     ap.add_argument("--worker", action="store_true", help=argparse.SUPPRESS)
     ap.add_argument("--endpoint", help=argparse.SUPPRESS)
@@ -335,6 +391,7 @@ def run_once(args: argparse.Namespace, label: str, limits: dict) -> dict | None:
             str(args.backlog),
             "--sndhwm",
             str(args.sndhwm),
+            *(["--encode-each"] if args.encode_each else []),
         ]
         procs.append(subprocess.Popen(cmd))
         first += count
@@ -401,6 +458,7 @@ def run_once(args: argparse.Namespace, label: str, limits: dict) -> dict | None:
         ctx.term()
     sent = {b: sum(r["burst" if b else "steady"]["sent"] for r in results) for b in (False, True)}
     dropped = {b: sum(r["burst" if b else "steady"]["dropped"] for r in results) for b in (False, True)}
+    pub_cpu = sum(r["steady"]["cpu_s"] for r in results)  # the publisher processes' CPU in phase 1
     c = station.counters
     refused = c["rejected"]
     rows = []
@@ -430,6 +488,7 @@ def run_once(args: argparse.Namespace, label: str, limits: dict) -> dict | None:
                     "refused": refused,
                     "station_cpu_s": cpu,
                     "receiving_thread_cpu_s": cpu_main,
+                    "publishers_cpu_s": pub_cpu,
                     "rss_before_mb": rss0,
                     "rss_peak_mb": rss_steady,
                     "load": load,
@@ -475,7 +534,8 @@ def run_once(args: argparse.Namespace, label: str, limits: dict) -> dict | None:
     steady_ms = [x * 1000 for x in lat[False]]
     summary = (
         f"setup {setup:.1f} s; station CPU in phase 1 {cpu:.1f} s ({cpu_main:.1f} s receiving thread, "
-        f"{cpu_main / got[False] * 1e6 if got[False] else float('nan'):.0f} us per message); load average "
+        f"{cpu_main / got[False] * 1e6 if got[False] else float('nan'):.0f} us per message); publisher processes' CPU "
+        f"{pub_cpu:.1f} s; load average "
         f"{load:.1f}; {c['received']} received, {c['accepted']} accepted, {c['rejected']} rejected; CSV rows {n_csv}; "
         f"max_modules {station.config.max_modules}, rcvhwm {args.rcvhwm}, rcvbuf {args.rcvbuf}, sndhwm {args.sndhwm}, zero-copy receive {'on' if args.zero_copy else 'off'}, history {args.history}; station resident memory {rss0:.0f} MB before, peak "
         f"{rss_steady:.0f} MB in phase 1, {peak['rss']:.0f} MB with the backlog; lost by the station's count (gaps) "
