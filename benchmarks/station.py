@@ -24,8 +24,8 @@ timing. Bounded: about 2 x (D + 20) s.
 from __future__ import annotations
 
 import argparse
-import json
 import dataclasses
+import json
 import os
 import platform
 import re
@@ -104,7 +104,9 @@ class SimPublisher(ZmqPublisher):
         data = self._wire(iteration, t, sent)
         if not self._checked:
             self._checked = True
-            want = encode(iteration_envelope(dataclasses.replace(self._record, iteration=iteration, time=t), self._seq, sent))
+            want = encode(
+                iteration_envelope(dataclasses.replace(self._record, iteration=iteration, time=t), self._seq, sent)
+            )
             if data != want:
                 raise SystemExit(f"the benchmark's message template differs from encode():\n{data!r}\n{want!r}")
         self._send(data)
@@ -332,7 +334,7 @@ def run_once(args: argparse.Namespace, label: str, limits: dict) -> dict | None:
     first_last = {False: [None, None], True: [None, None]}
 
     def observe(env: Envelope, t: float) -> None:
-        if env.record is None:
+        if env.kind == "heartbeat":
             return
         b = env.iteration >= BURST_BASE
         got[b] += 1

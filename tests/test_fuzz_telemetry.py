@@ -133,8 +133,13 @@ def classify(data: bytes) -> tuple[str, Envelope | None]:
     try:
         env = decode(data)
     except DecodeError as exc:
+        # the station's check without building the record refuses it the same way
+        with pytest.raises(DecodeError) as same:
+            decode(data, build_record=False)
+        assert (same.value.reason, same.value.field, str(same.value)) == (exc.reason, exc.field, str(exc))
         return exc.reason, None
     check_accepted(env)
+    assert decode(data, build_record=False) == env._replace(record=None)
     return "accepted", env
 
 

@@ -1,6 +1,7 @@
 """Analytic oracles for the VMC equations (docs/model.md)."""
 
 import math
+import random
 
 import pytest
 
@@ -13,6 +14,7 @@ from vmcbraid.model import (
     rank_free_leaves,
     solve,
     step,
+    suggestion,
     tip_success,
     vessel_update,
 )
@@ -139,6 +141,16 @@ def test_ranking_orders_by_resource_then_name():
     assert [r.port for r in ranks] == ["RPN1-2", "RPN2-1", "RPN10-1"]
     assert math.isclose(sum(r.share for r in ranks), 1.0)
     assert ranks[0].share == pytest.approx(0.6)
+
+
+def test_suggestion_is_the_first_of_the_ranking():
+    rng = random.Random(7)
+    for n in range(60):
+        # few distinct values, so that ties (ordered by the port's natural name) are common
+        values = [0.0, 0.1, 0.25, 0.5] if n % 2 else [rng.random() for _ in range(4)]
+        free = {f"RPN{rng.randrange(1, 40)}-{rng.randrange(1, 3)}": rng.choice(values) for _ in range(n)}
+        first = rank_free_leaves(free)[0] if free else None
+        assert suggestion(free) == first, free
 
 
 def test_genome_toml_round_trip_and_checksum():

@@ -39,9 +39,15 @@ def rank_free_leaves(free_leaf_R: Mapping[str, float], port_key: Callable[[str],
 
 
 def suggestion(free_leaf_R: Mapping[str, float]) -> LeafRank | None:
-    """The free leaf with the highest R, or None when there is no free leaf."""
-    ranks = rank_free_leaves(free_leaf_R)
-    return ranks[0] if ranks else None
+    """The free leaf with the highest R, or None when there is no free leaf: the first of
+    :func:`rank_free_leaves`, without ranking the others (the station asks every second for
+    thousands of leaves)."""
+    if not free_leaf_R:
+        return None
+    top = max(float(r) for r in free_leaf_R.values())
+    port = min((p for p, r in free_leaf_R.items() if float(r) == top), key=natural_key)
+    total = sum(free_leaf_R.values())
+    return LeafRank(port, top, top / total if total > 0 else (1.0 / len(free_leaf_R)))
 
 
 _DIGITS = re.compile(r"(\d+)")

@@ -26,7 +26,7 @@ import os
 import queue
 import threading
 import time as _time
-from collections.abc import Callable, Iterator, Mapping
+from collections.abc import Callable, Iterable, Iterator, Mapping
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -37,7 +37,7 @@ from ..clock import Clock, SystemClock
 from ..files import atomic_write_text, check_output, lock_beside, read_text
 from ..model import ConfigError
 from ..model.addresses import parse_address
-from ..model.advisor import LeafRank
+from ..model.advisor import LeafRank, suggestion
 from ..model.genome import leaves_warning
 from ..model.limits import MIN_PERIOD, SECONDS_LIMIT
 from ..model.reader import read_json, require_number
@@ -152,16 +152,21 @@ Observer = Callable[[Envelope, float], None]
 _ROWS_PER_SLICE = 100  # CSV rows formatted between two drains of the socket (a few ms)
 
 
-def _records_of(raw: list[bytes]) -> list[IterationRecord]:
-    out = []
-    for data in raw:
-        try:
-            rec = decode(data).record
-        except DecodeError:  # pragma: no cover - the bytes were decoded once already
-            continue
-        if rec is not None:
-            out.append(rec)
-    return out
+def _record_of(data: bytes) -> IterationRecord | None:
+    """The record of message bytes the station checked and kept (None: cannot be, they passed)."""
+    try:
+        return decode(data, max(len(data), MAX_MESSAGE_BYTES)).record
+    except DecodeError:  # pragma: no cover - the bytes were checked once already
+        return None
+
+
+def _records_of(raw: Iterable[bytes]) -> list[IterationRecord]:
+    return [rec for data in raw if (rec := _record_of(data)) is not None]
+
+
+def _latest_of(raw: Mapping[str, bytes]) -> dict[str, IterationRecord]:
+    """Each module's record from the bytes of its latest message."""
+    return {m: rec for m, data in raw.items() if (rec := _record_of(data)) is not None}
 
 
 class _LazyHistories(Mapping[str, list[IterationRecord]]):
@@ -229,9 +234,12 @@ class Station:
         self._refused_fields: collections.Counter[str] = collections.Counter()  # range/id per field
         self._observer = observer
         self._lock = threading.RLock()
-        self._records: dict[str, IterationRecord] = {}
         # history as the messages' bytes: not tracked by Python's cyclic GC (a million small
-        # lists of decoded records made every full collection stall the station for 0.3 s)
+        # lists of decoded records made every full collection stall the station for 0.3 s).
+        # A module's latest record is the last of them, decoded when it is read (each message
+        # is checked in full as it arrives): 2,000 modules' decoded records, replaced 10 times
+        # a second, kept Python's full collections running (a quarter of the receiving
+        # thread's time at 20,000 messages/s)
         self._history: dict[str, collections.deque[bytes]] = {}
         self._history_bytes: dict[str, int] = {}
         self._health: dict[str, ModuleHealth] = {}
@@ -444,12 +452,16 @@ class Station:
     def snapshot(self) -> StationSnapshot:
         """A consistent copy of the latest records, health and parents."""
         with self._lock:
-            return StationSnapshot(
-                time=self._clock(),
-                records=dict(self._records),
-                status={m: dataclasses.replace(h.status) for m, h in self._health.items()},
-                parents={m: list(p) for m, p in self.parents().items()},
-            )
+            t = self._clock()
+            raw = self._latest_raw()
+            status = {m: dataclasses.replace(h.status) for m, h in self._health.items()}
+            parents = {m: list(p) for m, p in self.parents().items()}
+        return StationSnapshot(time=t, records=_latest_of(raw), status=status, parents=parents)
+
+    def _latest_raw(self, skip: Iterable[str] = ()) -> dict[str, bytes]:
+        """The bytes of each module's latest message with a record (call with the lock held)."""
+        skip = set(skip)
+        return {m: h[-1] for m, h in self._history.items() if m not in skip}
 
     def history(self, module: str, limit: int = 600) -> list[IterationRecord]:
         """The module's latest records, oldest first (at most ``limit``)."""
@@ -478,7 +490,8 @@ class Station:
         """Free leaves of the live (not stale) modules ranked by R."""
         with self._lock:
             stale = {m for m, h in self._health.items() if h.status.stale}
-            return rank_from_records(self._records, exclude=stale)
+            raw = self._latest_raw(stale)
+        return rank_from_records(_latest_of(raw))
 
     def health(self, module: str) -> ModuleHealth | None:
         with self._lock:
@@ -577,7 +590,7 @@ class Station:
         key_ids = self._key_ids
         for data, t, user in frames:
             try:
-                env = decode(data, max_bytes)
+                env = decode(data, max_bytes, build_record=False)  # checked in full; built when read
             except DecodeError as exc:
                 if exc.field and exc.reason in ("range", "id"):
                     self._refused_fields[f"{exc.reason} {exc.field}"] += 1
@@ -642,11 +655,9 @@ class Station:
         if lines:
             for line in lines:
                 (log.info if "first message" in line or "back after" in line else log.warning)(line)
-        record = env.record
-        if record is None:
+        if env.kind == "heartbeat":
             self.counters["heartbeats"] += 1
             return True
-        self._records[m] = record
         hist = self._history.get(m)
         if hist is None:
             hist = self._history[m] = collections.deque()
@@ -762,7 +773,6 @@ class Station:
         gone = self._health.pop(module, None)
         if gone is not None:
             self.counters["gaps_of_forgotten"] += gone.status.gaps
-        self._records.pop(module, None)
         self._history.pop(module, None)
         self._history_bytes.pop(module, None)
 
@@ -896,12 +906,57 @@ class Station:
         """The work of one interval in slices of a few ms; ends by handing the text to the writer.
 
         Runs in the receiving thread (the only one that changes the station's state), so it
-        reads records and health without the lock; a row shows its module as it was when the
-        row was formatted, within milliseconds of ``now``. Retired modules get no row.
+        reads the kept messages and health without the lock; a row shows its module as it was
+        when the row was formatted, within milliseconds of ``now``. Retired modules get no row.
+        Each module's latest record is decoded once, for its row and the advice (of the modules
+        not stale).
         """
-        ranking = rank_from_records(self._records, exclude=stale)
-        if ranking and ranking[0].port != self._last_advice:
-            best = ranking[0]
+        parts: list[str] = []
+        n_rows = 0
+        step = round(clock_step, 3) if clock_step else 0
+        stamp = round(now, 6)  # the station's clock readings to the µs (station_time) and the ms (last_seen)
+        csv = self._csv
+        parents = self.parents() if csv is not None else {}
+        inferred = inferred_parents(self._links) if csv is not None else {}
+        retired = self._retired
+        modules = sorted(m for m in self._history if m not in retired or m not in stale)
+        free: dict[str, float] = {}  # R at the free leaves of the modules not stale
+        yield
+        for i in range(0, len(modules), _ROWS_PER_SLICE):
+            rows = []
+            for m in modules[i : i + _ROWS_PER_SLICE]:
+                h, hist = self._health.get(m), self._history.get(m)
+                rec = _record_of(hist[-1]) if h is not None and hist else None
+                if h is None or rec is None:  # evicted between two slices (admission.py)
+                    continue
+                if m not in stale:
+                    free.update(rec.free_leaf_R())
+                if csv is None or m in retired:
+                    continue
+                st = h.status
+                rows.append(
+                    station_row(
+                        rec,
+                        station_time=stamp,
+                        parents=parents.get(m, []),
+                        inferred_parents=inferred.get(m, []),
+                        last_seen=round(st.last_seen, 3),
+                        stale=st.stale,
+                        gaps=st.gaps,
+                        restarts=st.restarts,
+                        seq=h.seq,
+                        messages=h.messages,
+                        late=h.late,
+                        clock_step=step,
+                    )
+                )
+            if csv is not None:
+                text, k = format_rows(rows, csv.columns)
+                parts.append(text)
+                n_rows += k
+            yield
+        best = suggestion(free)
+        if best is not None and best.port != self._last_advice:
             self._last_advice = best.port
             log.info(
                 "advice: add the next module at %s (R %.4f, %.1f%% of the resource)",
@@ -910,51 +965,13 @@ class Station:
                 100 * best.share,
             )
         # more growing tips than 1/sigma: said when it starts, and when it is over
-        warning = leaves_warning(len(ranking)) if ranking else None
+        warning = leaves_warning(len(free)) if free else None
         if (warning is None) != (self._leaves_warning is None):
             if warning:
                 log.warning("%s", warning)
             else:
-                log.info("free leaves: %d, within 1/sigma again", len(ranking))
+                log.info("free leaves: %d, within 1/sigma again", len(free))
         self._leaves_warning = warning
-        yield
-        parts: list[str] = []
-        n_rows = 0
-        step = round(clock_step, 3) if clock_step else 0
-        stamp = round(now, 6)  # the station's clock readings to the µs (station_time) and the ms (last_seen)
-        if self._csv is not None:
-            parents = self.parents()
-            inferred = inferred_parents(self._links)
-            retired = self._retired
-            modules = sorted(m for m in self._records if m not in retired)
-            yield
-            for i in range(0, len(modules), _ROWS_PER_SLICE):
-                rows = []
-                for m in modules[i : i + _ROWS_PER_SLICE]:
-                    h, rec = self._health.get(m), self._records.get(m)
-                    if h is None or rec is None:  # evicted between two slices (admission.py)
-                        continue
-                    st = h.status
-                    rows.append(
-                        station_row(
-                            rec,
-                            station_time=stamp,
-                            parents=parents.get(m, []),
-                            inferred_parents=inferred.get(m, []),
-                            last_seen=round(st.last_seen, 3),
-                            stale=st.stale,
-                            gaps=st.gaps,
-                            restarts=st.restarts,
-                            seq=h.seq,
-                            messages=h.messages,
-                            late=h.late,
-                            clock_step=step,
-                        )
-                    )
-                text, k = format_rows(rows, self._csv.columns)
-                parts.append(text)
-                n_rows += k
-                yield
         state_text = None
         if self.config.state_path is not None:
             state = {m: h.to_state() for m, h in self._health.items()}
@@ -1026,7 +1043,8 @@ class Station:
         with self._lock:
             window = 30
             hists = _LazyHistories({m: list(h)[-window:] for m, h in self._history.items()})
-            latest = {m: r for m, r in self._records.items() if m not in stale}
+            raw = self._latest_raw(stale)
+        latest = _latest_of(raw)
         links = infer_links(hists, tolerance=self.config.infer_tolerance, window=window, latest=latest)
         file_parents = {}
         if self._watcher is not None and self._watcher.current is not None:

@@ -26,8 +26,8 @@ from __future__ import annotations
 
 import json
 import re
-from dataclasses import dataclass, fields
-from typing import Annotated, Any, Literal
+from dataclasses import fields
+from typing import Annotated, Any, Literal, NamedTuple
 
 import msgspec
 
@@ -73,9 +73,9 @@ class EncodeError(ValueError):
     """A record cannot be encoded (e.g. a NaN value or an oversized event list)."""
 
 
-@dataclass(frozen=True, slots=True)
-class Envelope:
-    """One decoded telemetry message.
+class Envelope(NamedTuple):
+    """One decoded telemetry message (immutable; a named tuple, as the station makes one for
+    every message it receives: a frozen dataclass took 1.6 µs to build, this 0.4 µs).
 
     Attributes:
         kind: ``"iteration"`` or ``"heartbeat"``.
@@ -86,7 +86,8 @@ class Envelope:
         genome_checksum: checksum of the node's genome.
         iteration: the node's iteration count.
         time: time of the iteration (the record's ``time``; for a heartbeat, when it was made).
-        record: the iteration's record (None for a heartbeat).
+        record: the iteration's record (None for a heartbeat, and when :func:`decode` was told
+            not to build it).
         version: envelope version the message was written in.
     """
 
@@ -153,7 +154,7 @@ def encode(env: Envelope) -> bytes:
     return data
 
 
-def decode(data: bytes, max_bytes: int = MAX_MESSAGE_BYTES) -> Envelope:
+def decode(data: bytes, max_bytes: int = MAX_MESSAGE_BYTES, *, build_record: bool = True) -> Envelope:
     """Decode and validate one message frame.
 
     Parsing and type checking is done by msgspec against :class:`_EnvelopeV1`; only when
@@ -162,9 +163,15 @@ def decode(data: bytes, max_bytes: int = MAX_MESSAGE_BYTES) -> Envelope:
     Args:
         data: the frame's bytes.
         max_bytes: larger frames are rejected without parsing.
+        build_record: False checks the record exactly as fully (the same errors) but leaves
+            the envelope's ``record`` None, its ``kind`` still saying whether there is one: the
+            station checks every message as it arrives and builds a module's record from the
+            kept bytes only when it is read (a third of the cost of a message, and no decoded
+            records for Python's garbage collector to go through).
 
     Returns:
-        The envelope, with a validated :class:`IterationRecord` for kind ``iteration``.
+        The envelope, with a validated :class:`IterationRecord` for kind ``iteration``
+        (unless ``build_record`` is False).
 
     Raises:
         DecodeError: for any message that is not a valid envelope of a supported version.
@@ -178,7 +185,7 @@ def decode(data: bytes, max_bytes: int = MAX_MESSAGE_BYTES) -> Envelope:
     except Exception as exc:  # msgspec.DecodeError / ValidationError, or anything unexpected
         raise _why(data, exc) from None
     try:
-        return _envelope_v1(env)
+        return _envelope_v1(env, build_record)
     except DecodeError:
         raise
     except Exception as exc:  # defensive: never crash the caller
@@ -346,7 +353,7 @@ def _short(v: Any) -> str:
     return text if len(text) <= 60 else text[:57] + "..."
 
 
-def _envelope_v1(e: _EnvelopeV1) -> Envelope:
+def _envelope_v1(e: _EnvelopeV1, build_record: bool = True) -> Envelope:
     # control characters (a newline would forge a line of the station's log) and other
     # unprintable characters are refused in every string; module ids are checked by pattern
     if not (e.boot_id.isprintable() and e.genome_checksum.isprintable()):
@@ -369,6 +376,8 @@ def _envelope_v1(e: _EnvelopeV1) -> Envelope:
             raise DecodeError("record: module, boot_id, iteration, time or genome_checksum differ from the envelope")
         if r.events and not all(ev.isprintable() for ev in r.events):
             raise DecodeError("record.events: control or unprintable characters", "invalid", "record.events")
+        if not build_record:
+            return Envelope(e.kind, e.module, e.boot_id, e.seq, e.sent, e.genome_checksum, e.iteration, e.time, None, 1)
         record = IterationRecord(
             r.module,
             r.boot_id,

@@ -147,6 +147,15 @@ TEXT_COLUMNS: frozenset[str] = frozenset(
 and leaf ports); every other column is a number (an empty cell: no value)."""
 
 
+_R_IN_COLS = _parent_cols("R_in")
+_PARENT_CONNECTED_COLS = _parent_cols("parent_connected")
+_S_OUT_COLS = _parent_cols("S_out")
+_LEAF_COLS = [(_leaf_cols(name), name) for name in ("S", "V", "R_out", "light", "tilt")]
+_CHILD_CONNECTED_COLS = _leaf_cols("child_connected")
+_LIGHT_RAW_COLS = [[f"light_raw_{i + 1}_{k + 1}" for k in range(N_LIGHT_SENSORS)] for i in range(N_LEAF_PORTS)]
+_ACCEL_COLS = [[f"accel_{i + 1}_{a}" for a in "xyz"] for i in range(N_LEAF_PORTS)]
+
+
 def record_to_row(r: IterationRecord) -> dict[str, Any]:
     """Flatten a record into one CSV row keyed by :data:`RECORD_COLUMNS` (None → empty cell)."""
     row: dict[str, Any] = {
@@ -161,21 +170,21 @@ def record_to_row(r: IterationRecord) -> dict[str, Any]:
         "dropped": r.dropped,
         "events": ";".join(r.events),
     }
+    # (column names made once: this runs for every row the station writes, 2,000 a second)
     for p in range(N_PARENT_PORTS):
-        row[f"R_in_{p + 1}"] = r.R_in[p]
-        row[f"parent_connected_{p + 1}"] = int(r.parent_connected[p])
-        row[f"S_out_{p + 1}"] = r.S_out[p]
+        row[_R_IN_COLS[p]] = r.R_in[p]
+        row[_PARENT_CONNECTED_COLS[p]] = int(r.parent_connected[p])
+        row[_S_OUT_COLS[p]] = r.S_out[p]
+    for cols, name in _LEAF_COLS:
+        values = getattr(r, name)
+        for i in range(N_LEAF_PORTS):
+            row[cols[i]] = values[i]
     for i in range(N_LEAF_PORTS):
-        row[f"S_{i + 1}"] = r.S[i]
-        row[f"V_{i + 1}"] = r.V[i]
-        row[f"R_out_{i + 1}"] = r.R_out[i]
-        row[f"child_connected_{i + 1}"] = int(r.child_connected[i])
-        row[f"light_{i + 1}"] = r.light[i]
-        row[f"tilt_{i + 1}"] = r.tilt[i]
+        row[_CHILD_CONNECTED_COLS[i]] = int(r.child_connected[i])
+        raw, cols = r.light_raw[i], _LIGHT_RAW_COLS[i]
         for k in range(N_LIGHT_SENSORS):
-            row[f"light_raw_{i + 1}_{k + 1}"] = r.light_raw[i][k]
-        for a, v in zip("xyz", r.accel[i]):
-            row[f"accel_{i + 1}_{a}"] = v
+            row[cols[k]] = raw[k]
+        row.update(zip(_ACCEL_COLS[i], r.accel[i]))
     return row
 
 
@@ -366,12 +375,10 @@ def format_rows(rows: Iterable[Mapping[str, Any]], columns: Sequence[str] | None
     an empty cell; writers round their clock readings before (the station to µs and ms).
     """
     buf = io.StringIO()
-    w = csv.DictWriter(buf, fieldnames=list(columns or STATION_CSV_COLUMNS), lineterminator="\n", extrasaction="ignore")
-    n = 0
-    for row in rows:
-        w.writerow(row)
-        n += 1
-    return buf.getvalue(), n
+    keys = list(columns or STATION_CSV_COLUMNS)
+    cells = [[row.get(k) for k in keys] for row in rows]  # (csv.DictWriter's per-row checks cost as much again)
+    csv.writer(buf, lineterminator="\n").writerows(cells)
+    return buf.getvalue(), len(cells)
 
 
 def csv_header(columns: Sequence[str] | None = None) -> str:
