@@ -562,24 +562,24 @@ class Station:
         """Take up to ``limit`` waiting messages: receive all, decode all, apply under one lock."""
         frames: list[tuple[bytes, float, str | None]] = []
         sub, mono, recv, append = self._sub, self._mono, self._sub.recv, frames.append
-        more, RCVMORE = sub.getsockopt, zmq.RCVMORE  # (the .rcvmore property is slow)
+        more, RCVMORE = sub.getsockopt, zmq.RCVMORE
         curve = self._key_ids is not None
         multipart = 0
         for _ in range(limit):
             try:
-                if curve:  # the frame carries the peer's CURVE key (its ZAP User-Id)
-                    frame = recv(zmq.NOBLOCK, copy=False)
-                    key = frame.get("User-Id")
-                    data, user = frame.bytes, key if isinstance(key, str) else None
-                else:
-                    data, user = recv(zmq.NOBLOCK), None
+                # a frame, not bytes: its .more is a field (getsockopt(RCVMORE) costs 1 µs a message)
+                frame = recv(zmq.NOBLOCK, copy=False)
             except zmq.Again:
                 break
-            if more(RCVMORE):  # not one of ours: drain and count the whole multipart message
+            if frame.more:  # not one of ours: drain and count the whole multipart message
                 while more(RCVMORE):
                     recv(zmq.NOBLOCK)
                 multipart += 1
                 continue
+            data, user = frame.bytes, None
+            if curve:  # the frame carries the peer's CURVE key (its ZAP User-Id)
+                key = frame.get("User-Id")
+                user = key if isinstance(key, str) else None
             append((data, mono(), user))
         n = len(frames) + multipart
         self.counters["received"] += n
