@@ -19,6 +19,7 @@ from vmcbraid.twin.grow import grow, twin_decisions
 from vmcbraid.twin.links import FastLink, LinkModel
 from vmcbraid.twin.linkstate import expected_reading, link_steady_state
 from vmcbraid.twin.scenario import load_scenario, parse_scenario
+from vmcbraid.twin.shading import max_last, sum_last
 from vmcbraid.twin.world import World
 
 SCENARIOS = ROOT / "examples" / "scenarios"
@@ -593,3 +594,15 @@ def test_growths_stepped_together_sharing_their_worlds_are_each_growths_own():
     assert 0 < shared.kept < placed
     with pytest.raises(ValueError, match="same room"):
         GrowthRun(sc, max_modules=6, environment=dataclasses.replace(sc.environment, ambient=0.1), worlds=shared)
+
+
+def test_short_reductions_give_numpys_numbers():
+    """sum_last and max_last (the light of a leaf's 4 photoresistors, the free leaves' shares
+    in the stability estimates) give exactly what numpy's reductions give, for every length."""
+    rng = np.random.default_rng(11)
+    for shape in [(1, 4), (5120, 4), (40, 5, 2, 4), (3, 7, 2, 4), (128, 7), (2, 3, 4, 6), (64, 9), (10, 21)]:
+        for n in range(1, 13):
+            x = rng.random(shape[:-1] + (n,)) * 10.0 ** rng.uniform(-3, 3, shape[:-1] + (n,))
+            for a in (x, np.asfortranarray(x), x[..., ::-1]):
+                assert np.array_equal(sum_last(a), np.add.reduce(a, axis=-1)), (shape, n)
+                assert np.array_equal(max_last(a), np.maximum.reduce(a, axis=-1)), (shape, n)

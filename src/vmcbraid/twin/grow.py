@@ -51,6 +51,7 @@ from .linkstate import (
 from .policy import autogrow_settings
 from .scenario import SUGGESTED, AutoGrow, Event, ModuleDecl, Scenario
 from .sensors import leaf_noise
+from .shading import max_last, sum_last
 from .tape import NormalTape
 from .world import Environment, Placement, World
 
@@ -708,18 +709,8 @@ class GrowthRun:
         allowed = frozenset(r.port for r in self._candidates([LeafRank(p, 0.0, 0.0) for p in ports]))
         survive = None
         if len(samples) and len(allowed) >= 2:  # each leaf's chance to survive a check as the suggestion
-            F = len(ports)
-            total = np.add.reduce(samples, axis=1, keepdims=True)
-            positive = total > 0.0
-            if positive.all():
-                shares = samples / total
-            else:
-                shares = np.where(positive, samples / np.where(positive, total, 1.0), 1.0 / F)
             cols = [i for i, p in enumerate(ports) if p in allowed]
-            best = np.maximum.reduce(shares if len(cols) == F else shares[:, cols], axis=1)
-            ok = (best[:, None] - shares <= self.autogrow.margin).reshape(T, M, F)
-            survive = (np.count_nonzero(ok, axis=1) / M).tolist()
-            survive = [dict(zip(ports, row)) for row in survive]
+            survive = [dict(zip(ports, row)) for row in _chances(samples, cols, self.autogrow.margin, T).tolist()]
         # each step's ranking (rank_free_leaves: most R first, ties in the ports' natural order) for the block,
         # as positions among the ports of the allowed ones, and each step's sum of R in the ports' order
         rows = R.tolist()
@@ -785,18 +776,8 @@ class GrowthRun:
             p = self._survivals[sug.port]
             self.growth.stability.append(p)
             return p
-        ports, R = st.ports, st.samples
-        total = np.add.reduce(R, axis=1, keepdims=True)
-        positive = total > 0.0
-        if positive.all():
-            shares = R / total
-        else:
-            shares = np.where(positive, R / np.where(positive, total, 1.0), 1.0 / R.shape[1])
-        col = {p: i for i, p in enumerate(ports)}
-        cols = [col[x.port] for x in allowed]
-        best = np.maximum.reduce(shares if len(cols) == len(ports) else shares[:, cols], axis=1)
-        ok = best - shares[:, col[sug.port]] <= self.autogrow.margin
-        p = np.count_nonzero(ok) / ok.size  # the mean
+        col = {p: i for i, p in enumerate(st.ports)}
+        p = float(_chances(st.samples, [col[x.port] for x in allowed], self.autogrow.margin, 1)[0, col[sug.port]])
         self.growth.stability.append(p)
         return p
 
@@ -1091,6 +1072,25 @@ def grow_together(runs: Sequence[GrowthRun]) -> list[Growth | Exception]:
 
 _port_key = lru_cache(maxsize=4096)(natural_key)
 """The ranking's order of port names, cached (a growth ranks the same names at every step)."""
+
+
+def _chances(samples: np.ndarray, cols: list[int], margin: float, T: int) -> np.ndarray:
+    """Each free leaf's chance to survive a check as the suggestion, ``(T, F)``, from ``T``
+    moments' snapshots (``samples``, ``(T · M, F)``, moment after moment): the share of the
+    ``M`` snapshots of its moment in which no allowed leaf (``cols``) beats its share of the
+    summed R by more than ``margin``."""
+    F = samples.shape[1]
+    total = sum_last(samples)[:, None]
+    positive = total > 0.0
+    if positive.all():
+        shares = samples / total
+    else:
+        shares = np.where(positive, samples / np.where(positive, total, 1.0), 1.0 / F)
+    best = max_last(shares if len(cols) == F else shares[:, cols])
+    ok = (best[:, None] - shares <= margin).reshape(T, -1, F)
+    M = ok.shape[1]
+    # counted along the snapshots laid out last (numpy counts along a short middle axis slowly)
+    return np.count_nonzero(np.ascontiguousarray(ok.transpose(0, 2, 1)), axis=2) / M
 
 
 def _expected_checks(length: float, p: float, n: int) -> float:

@@ -32,6 +32,28 @@ except ImportError:  # numpy 1.x
     from numpy.core.umath import clip  # type: ignore[no-redef]  # the same ufunc, by its 1.x path
 
 
+def sum_last(x: np.ndarray) -> np.ndarray:
+    """``np.add.reduce(x, axis=-1)``, the same numbers, faster when the last axis is short (a
+    leaf's 4 photoresistors, a few free leaves): numpy adds fewer than 8 numbers one after
+    another, as this does column by column (from 8 on it adds in pairs: then numpy's own);
+    reducing a short axis row by row costs numpy 20 ns a row."""
+    n = x.shape[-1]
+    if n >= 8 or n == 0:
+        return np.add.reduce(x, axis=-1)
+    out = x[..., 0].copy()
+    for j in range(1, n):
+        out += x[..., j]
+    return out
+
+
+def max_last(x: np.ndarray) -> np.ndarray:
+    """``np.maximum.reduce(x, axis=-1)`` column by column (exact in any order; see :func:`sum_last`)."""
+    out = x[..., 0].copy()
+    for j in range(1, x.shape[-1]):
+        np.maximum(out, x[..., j], out=out)
+    return out
+
+
 def _append_rows(buffers: dict[str, np.ndarray], name: str, view: np.ndarray, rows: np.ndarray) -> np.ndarray:
     """``view`` followed by ``rows``: written after ``view`` into its buffer (kept in
     ``buffers[name]``) when that has room, into a new buffer of twice the size when not, so

@@ -279,7 +279,7 @@ class World:
         φ ``(n, 2)`` (as :meth:`tilt`)."""
         self._refresh()
         light = (
-            np.add.reduce(shading.clip(self._light, 0.0, 1.0), axis=2) / 4 if len(self._light) else np.zeros((0, 2))
+            shading.sum_last(shading.clip(self._light, 0.0, 1.0)) / 4 if len(self._light) else np.zeros((0, 2))
         )  # the mean
         tilt = (
             1.0 - np.arccos(shading.clip(self._up[:, :, 2], -1.0, 1.0)) / math.pi if len(self._up) else np.zeros((0, 2))
@@ -304,7 +304,7 @@ class World:
         if light is None:
             return None
         tilt = 1.0 - np.arccos(shading.clip(self._up[:, :, 2], -1.0, 1.0)) / math.pi
-        return self._index, np.add.reduce(shading.clip(light, 0.0, 1.0), axis=3) / 4, tilt  # as leaf_values
+        return self._index, shading.sum_last(shading.clip(light, 0.0, 1.0)) / 4, tilt  # as leaf_values
 
     def sun_time(self) -> float:
         """The time (seconds) at which the sun of the current light stands: the clock's time
