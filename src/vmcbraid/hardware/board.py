@@ -80,6 +80,8 @@ def open_link(port: PortWiring, wiring: Wiring, pin_factory: Any = None) -> PwmL
                 port.rx,
                 frequency=wiring.frequency,
                 window=e.window,
+                max_window=e.max_window,
+                change_z=e.change_z,
                 timeout_periods=e.timeout_periods,
                 period_tolerance=e.period_tolerance,
                 threshold=e.threshold,

@@ -37,7 +37,7 @@ import warnings
 from collections import deque
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
-from typing import Any, NamedTuple
+from typing import Any, NamedTuple, Protocol
 
 from gpiozero import Device, OutputDevice
 from gpiozero.exc import SPISoftwareFallback
@@ -145,6 +145,91 @@ class JitterModel:
 
 
 IDEAL = JitterModel(0.0, 0.0, 0.0)
+JITTER_MODELS = {
+    "typical": JitterModel(edge_sd=5e-6, late_probability=0.01, late_max=2e-3),
+    "rough": JitterModel(edge_sd=20e-6, late_probability=0.01, late_max=2e-3),
+}
+"""The jitter models of docs/performance.md: every edge displaced by N(0, 5 µs) (typical) or
+N(0, 20 µs) (rough, the default :class:`JitterModel`), 1 % of edges late by up to 2 ms (a
+hiccup of the sender's software PWM)."""
+
+
+def period_edges(
+    start: float, duty: float, period: float, level: bool, jitter: JitterModel, rng: random.Random
+) -> list[tuple[float, bool]]:
+    """The edges ``(time, new level)`` of one PWM period of ``duty`` that starts at ``start`` on
+    a line now at ``level``: a rise at the start (unless the line is high) and a fall after
+    ``duty·period``, each displaced by ``jitter``; a duty of 0 or 1 is a steady level (one edge
+    at most). The caller keeps the times increasing (:class:`MockWire` moves an edge to 1 µs
+    after the one before)."""
+    if duty <= 0.0 or duty >= 1.0:
+        high = duty >= 1.0
+        return [] if high == level else [(start + jitter.offset(rng), high)]
+    rise = start + jitter.offset(rng)
+    fall = start + duty * period + jitter.offset(rng)
+    return [(fall, False)] if level else [(rise, True), (fall, False)]
+
+
+def pwm_edge_history(
+    duties: Sequence[tuple[float, float]],
+    until: float,
+    frequency: float = 100.0,
+    jitter: JitterModel = JitterModel(),
+    seed: int = 0,
+) -> list[tuple[float, bool]]:
+    """The edges ``(time, new level)`` of a PWM line as a :class:`WirePin` records them, laid
+    out at once instead of in real time: the same periods and jitter as :class:`MockWire`.
+
+    Args:
+        duties: ``(from_time, duty)`` in time order: each period starting at or after
+            ``from_time`` carries ``duty`` (until the next entry); the line starts low at the
+            first ``from_time``.
+        until: periods are laid out while they start before this time (seconds).
+        frequency: PWM frequency (Hz).
+        jitter: timing errors of the edges.
+        seed: seed of the jitter's random numbers.
+    """
+    if not duties:
+        return []
+    rng = random.Random(seed)
+    period = 1.0 / frequency
+    out: list[tuple[float, bool]] = []
+    level = False
+    j, k = 0, 0
+    while (start := duties[0][0] + j / frequency) < until:
+        while k + 1 < len(duties) and duties[k + 1][0] <= start:
+            k += 1
+        for t, new in period_edges(start, duties[k][1], period, level, jitter, rng):
+            if out and t <= out[-1][0]:
+                t = out[-1][0] + 1e-6
+            out.append((t, new))
+            level = new
+        j += 1
+    return out
+
+
+class _Decoder(Protocol):
+    def add(self, t: float, level: bool) -> None: ...
+
+    def estimate(self) -> Any: ...
+
+
+def replay(
+    decoder: _Decoder, edges: Sequence[tuple[float, bool]], until: float, every: float = 0.005
+) -> list[tuple[float, Any]]:
+    """Feed a recorded edge history to an edge decoder (``add(t, level)``, ``estimate()``) as a
+    :class:`MockWire` delivers it: every ``every`` seconds (its tick) the edges due by then; after
+    each delivery the decoder's ``estimate()``. Returns ``(time, estimate)`` of each delivery
+    up to ``until``: a run in virtual time, with no thread and no clock."""
+    out: list[tuple[float, Any]] = []
+    i, k = 0, 1
+    while (t := k * every) <= until:
+        while i < len(edges) and edges[i][0] <= t:
+            decoder.add(*edges[i])
+            i += 1
+        out.append((t, decoder.estimate()))
+        k += 1
+    return out
 
 
 HISTORY = 20_000
@@ -311,17 +396,8 @@ class MockWire:
                 self._next_period = start + self.tick
                 continue
             period = 1.0 / freq
-            if duty <= 0.0 or duty >= 1.0:
-                level = duty >= 1.0
-                if level != last:
-                    self._append(start + self.jitter.offset(self._rng), level)
-            else:
-                rise = start + self.jitter.offset(self._rng)
-                fall = start + duty * period + self.jitter.offset(self._rng)
-                if not last:
-                    self._append(rise, True)
-                fall = max(fall, self._times[-1] + 1e-6) if self._times else fall
-                self._append(fall, False)
+            for t, level in period_edges(start, duty, period, last, self.jitter, self._rng):
+                self._append(t, level)
             self._next_period = start + period
         self._laid_until = until
 

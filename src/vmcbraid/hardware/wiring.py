@@ -51,13 +51,19 @@ class EdgeDecoderConfig:
     """Settings of the edge-timing decoder.
 
     Attributes:
-        window: seconds of PWM periods averaged.
+        window: seconds within which a step of the value is followed at the latest (the
+            shortest window of the change test).
+        max_window: seconds of PWM periods averaged at most while the value is steady.
+        change_z: standard errors by which the newest periods' mean must differ from the
+            older ones' to be a step.
         timeout_periods: periods without an edge after which the line level decides.
         period_tolerance: accepted relative deviation of a period from 1/frequency.
         threshold: mean duty below which no neighbour is connected (0.1).
     """
 
     window: float = 0.1
+    max_window: float = 8.0
+    change_z: float = 5.0
     timeout_periods: float = 5.0
     period_tolerance: float = 0.1
     threshold: float = 0.1
@@ -240,9 +246,17 @@ def parse_wiring(text: str, source: str = "wiring") -> Wiring:
         sample_wait=pt.number("sample_wait", 0.0, low=0.0, high=1.0, unit=" s"),
     )
     et = dec.table("edge")
-    et.only({"window", "timeout_periods", "period_tolerance", "threshold"})
+    et.only({"window", "max_window", "change_z", "timeout_periods", "period_tolerance", "threshold"})
+    window = et.number("window", 0.1, low=0.0, high=10.0, low_open=True, unit=" s")
+    max_window = et.number("max_window", max(8.0, window), low=0.0, high=600.0, low_open=True, unit=" s")
+    if max_window < window:
+        raise et.error(
+            f"{max_window:g} s is shorter than window ({window:g} s); expected at least window", "max_window"
+        )
     edge = EdgeDecoderConfig(
-        window=et.number("window", 0.1, low=0.0, high=10.0, low_open=True, unit=" s"),
+        window=window,
+        max_window=max_window,
+        change_z=et.number("change_z", 5.0, low=1.0, high=100.0),
         timeout_periods=et.number("timeout_periods", 5.0, low=1.0, high=1000.0),
         period_tolerance=et.number("period_tolerance", 0.1, low=0.0, high=1.0, low_open=True),
         threshold=et.number("threshold", 0.1, low=0.0, high=1.0),
