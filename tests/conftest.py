@@ -110,8 +110,9 @@ def quiet_for(pin: Any, seconds: float) -> bool:
 def fresh_periods(pins: Sequence[Any], periods: int = 15, period: float = 0.01) -> None:
     """Forget what ``pins`` (``WirePin``s) recorded, then wait until each has carried ``periods``
     complete PWM periods since, or held one level for as long (a duty of 1, or no neighbour):
-    what an edge decoder on them needs to read values sent from now on (its window is 10
-    periods)."""
+    what an edge decoder on them needs to read values sent from now on (a step of the value
+    leaves its window within 10 periods; a step too small to tell from the jitter's noise is
+    read within that noise: docs/pi.md, "The links")."""
     for pin in pins:
         pin.clear_states()
 
