@@ -28,14 +28,19 @@ check: $(VENV)/.installed
 	$(BIN)/ruff format --check src tests benchmarks
 	$(BIN)/mypy
 
+# Python writes its bytecode caches (__pycache__/, ignored by git) during the tests even where
+# PYTHONDONTWRITEBYTECODE is set: the suite starts hundreds of vmcbraid processes, and each would
+# compile the package's sources again (and each pytest worker rewrite every test file again)
+TEST_ENV := PYTHONDONTWRITEBYTECODE=
+
 # all tests, after the static checks (the CI command); the 15 slowest are listed at the end
 test: check
 	scripts/ensure-chromium
-	$(BIN)/python -m pytest -n $(TEST_WORKERS) --dist loadfile --durations=15
+	$(TEST_ENV) $(BIN)/python -m pytest -n $(TEST_WORKERS) --dist loadfile --durations=15
 
 # the edit loop's quick check: the tests not marked slow (no browser, no whole scenario runs)
 test-fast: $(VENV)/.installed
-	$(BIN)/python -m pytest -n $(TEST_WORKERS) --dist loadfile -m "not slow" -q --durations=5
+	$(TEST_ENV) $(BIN)/python -m pytest -n $(TEST_WORKERS) --dist loadfile -m "not slow" -q --durations=5
 
 # every benchmark in a bounded form (<= 10 min), their figures into one file: make bench BENCH_OUT=runs/bench.json
 bench: $(VENV)/.installed

@@ -2,16 +2,17 @@
 
 The convention (also at the top of README.md, and in docs/architecture.md):
 
-* every ```` ```sh ```` block of README.md is run, in order, on a fresh copy of the repository;
-  a block right after a line ``<!-- not run: REASON -->`` is not (it needs a Pi, root, the
-  network, or minutes);
-* a ```` ```sh ```` block of a docs/*.md file is run only right after a line ``<!-- run -->``
-  (each file on its own fresh copy, its blocks in order);
+* every ```` ```sh ```` block of README.md is run; a block right after a line
+  ``<!-- not run: REASON -->`` is not (it needs a Pi, root, the network, or minutes);
+* a ```` ```sh ```` block of a docs/*.md file is run only right after a line ``<!-- run -->``;
+* each block runs on its own fresh copy of the repository, its commands in order (a block uses
+  only what its own commands make, as a reader who copies that one block has); the blocks of a
+  file run side by side (:data:`BLOCKS_AT_ONCE` at a time);
 * each command line (``\\`` continuations joined) runs with ``bash -c`` in the copy and must
   exit 0. Commands that run until stopped (``demo``, ``station listen``, ``station dashboard``)
   are bounded by ``VMCBRAID_RUN_FOR`` (set here; they stop as by Ctrl-C and exit 0); the
-  fixed ports 5556 and 8050 in a command are replaced by free ones (tests never bind a fixed
-  port).
+  fixed ports 5556 and 8050 in a command are replaced by free ones, other ones for each block
+  (tests never bind a fixed port).
 """
 
 from __future__ import annotations
@@ -22,6 +23,8 @@ import shutil
 import socket
 import subprocess
 import sys
+from concurrent.futures import ThreadPoolExecutor
+from contextlib import ExitStack
 from pathlib import Path
 
 import pytest
@@ -29,6 +32,10 @@ import pytest
 from conftest import ROOT
 
 RUN_FOR = "3"  # seconds a command that runs until stopped is given
+BLOCKS_AT_ONCE = 3
+"""Blocks of one file run side by side: most of a block's time is its commands waiting (a
+command bounded by RUN_FOR, an evolve run's worker processes), and the README's blocks one
+after another would be the suite's longest test."""
 NOT_RUN = re.compile(r"^<!--\s*not run:\s*(.+?)\s*-->\s*$")
 RUN = re.compile(r"^<!--\s*run\s*-->\s*$", re.M)
 # never run, whatever the marks say: they would change the environment the test runs in (an
@@ -73,10 +80,13 @@ def shell_blocks(text: str, default_run: bool) -> list[tuple[int, list[tuple[int
     return out
 
 
-def _free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return int(s.getsockname()[1])
+def _free_ports(n: int) -> list[int]:
+    """``n`` different free ports (all held open until all are found)."""
+    with ExitStack() as stack:
+        socks = [stack.enter_context(socket.socket()) for _ in range(n)]
+        for s in socks:
+            s.bind(("127.0.0.1", 0))
+        return [int(s.getsockname()[1]) for s in socks]
 
 
 def _fresh_copy(dest: Path) -> Path:
@@ -94,10 +104,33 @@ def _fresh_copy(dest: Path) -> Path:
     return dest
 
 
+def _run_block(doc: str, cmds: list[tuple[int, str]], copy: Path, env: dict[str, str], ports: dict[str, str]):
+    """Run one block's commands in order in ``copy``: ``(commands run, failures)``."""
+    failures = []
+    ran = 0
+    for line, cmd in cmds:
+        if NEVER.search(cmd):
+            failures.append(
+                f"{doc}:{line}: {cmd}\n  installs packages, needs root or runs make: put it in a block "
+                "marked <!-- not run: REASON -->"
+            )
+            continue
+        run = re.sub(r"\b(5556|8050)\b", lambda m: ports[m.group(1)], cmd)
+        try:
+            r = subprocess.run(["bash", "-c", run], cwd=copy, env=env, capture_output=True, text=True, timeout=240)
+        except subprocess.TimeoutExpired:
+            failures.append(f"{doc}:{line}: {cmd}\n  did not finish in 240 s")
+            continue
+        ran += 1
+        if r.returncode != 0 or "Traceback" in r.stderr:
+            tail = "\n  ".join((r.stderr or r.stdout).strip().splitlines()[-6:])
+            failures.append(f"{doc}:{line}: {cmd}\n  exit {r.returncode}\n  {tail}")
+    return ran, failures
+
+
 def _run_file(doc: str, default_run: bool, tmp_path: Path) -> list[str]:
     text = (ROOT / doc).read_text(encoding="utf-8")
-    blocks = shell_blocks(text, default_run)
-    copy = _fresh_copy(tmp_path / "repo")
+    blocks = [(line, cmds) for line, cmds, why in shell_blocks(text, default_run) if why is None]
     env = {
         **os.environ,
         "VMCBRAID_RUN_FOR": RUN_FOR,
@@ -105,31 +138,15 @@ def _run_file(doc: str, default_run: bool, tmp_path: Path) -> list[str]:
         "PYTHONUNBUFFERED": "1",
         "MPLBACKEND": "Agg",
     }
-    ports = {"5556": str(_free_port()), "8050": str(_free_port())}
-    failures = []
-    ran = 0
-    for _, cmds, why in blocks:
-        if why is not None:
-            continue
-        for line, cmd in cmds:
-            if NEVER.search(cmd):
-                failures.append(
-                    f"{doc}:{line}: {cmd}\n  installs packages, needs root or runs make: put it in a block "
-                    "marked <!-- not run: REASON -->"
-                )
-                continue
-            run = re.sub(r"\b(5556|8050)\b", lambda m: ports[m.group(1)], cmd)
-            try:
-                r = subprocess.run(["bash", "-c", run], cwd=copy, env=env, capture_output=True, text=True, timeout=240)
-            except subprocess.TimeoutExpired:
-                failures.append(f"{doc}:{line}: {cmd}\n  did not finish in 240 s")
-                continue
-            ran += 1
-            if r.returncode != 0 or "Traceback" in r.stderr:
-                tail = "\n  ".join((r.stderr or r.stdout).strip().splitlines()[-6:])
-                failures.append(f"{doc}:{line}: {cmd}\n  exit {r.returncode}\n  {tail}")
-    assert ran, f"{doc}: no command ran"
-    return failures
+    free = iter(_free_ports(2 * len(blocks)))
+    jobs = [
+        (doc, cmds, _fresh_copy(tmp_path / f"block-{line}"), env, {"5556": str(next(free)), "8050": str(next(free))})
+        for line, cmds in blocks
+    ]
+    with ThreadPoolExecutor(BLOCKS_AT_ONCE) as pool:
+        done = list(pool.map(lambda job: _run_block(*job), jobs))
+    assert sum(ran for ran, _ in done), f"{doc}: no command ran"
+    return [f for _, failures in done for f in failures]
 
 
 def test_shell_blocks_parse_the_convention():
