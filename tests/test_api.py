@@ -78,6 +78,7 @@ def session(tmp_path_factory):
 # --- the session of docs/api.md -----------------------------------------------------------------
 
 
+@pytest.mark.slow
 def test_the_notebook_session_of_docs_api_md_runs_and_makes_what_it_says(session):
     block, folder, ns = session["block"], session["folder"], session["ns"]
     code = [ln for ln in block.splitlines() if ln.strip()]
@@ -381,6 +382,7 @@ def test_growth_figure_at_times_and_its_errors(tmp_path):
         vmcbraid.growth_figure(log, at="soon")
 
 
+@pytest.mark.slow
 def test_save_figure_writes_each_format_and_refuses_others(tmp_path):
     fig = vmcbraid.growth_figure(
         EXAMPLES / "logs" / "growth-station.csv", style=vmcbraid.FigureStyle(width=3.5, dpi=100)

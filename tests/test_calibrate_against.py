@@ -83,6 +83,7 @@ def evolved(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, Path]:
     return run, d / "config.toml"
 
 
+@pytest.mark.slow
 def test_a_recording_in_the_predicted_room_has_a_small_gap(evolved: tuple[Path, Path], tmp_path: Path, capsys) -> None:
     run, config = evolved
     rec = record(ROOM.replace("seed = 5", "seed = 9"), tmp_path / "plant")  # the plant: the same room, other noise

@@ -55,6 +55,7 @@ def test_the_prediction_is_what_the_twin_measures() -> None:
     assert max(abs(residuals(target, pred))) > 8.0
 
 
+@pytest.mark.slow
 def test_the_fitted_room_gives_the_papers_shares_within_three_points() -> None:
     target = load_shares(PAPER)
     sc = resolve_scenario("interactive-growth-fitted")

@@ -20,6 +20,9 @@ from vmcbraid.twin.engine import Twin
 from vmcbraid.twin.run import run_to_end
 from vmcbraid.twin.scenario import parse_scenario
 
+# recordings replayed, fitted and compared in the twin: left out of make test-fast
+pytestmark = pytest.mark.slow
+
 ROOM = """
 [link]
 latency = 0.05

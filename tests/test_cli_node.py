@@ -152,6 +152,7 @@ def _write(path, text):
     return str(path)
 
 
+@pytest.mark.slow
 @pytest.mark.timeout(60)
 def test_changed_genome_refused_then_accepted(tmp_path):
     assert node_run(tmp_path, "--module", "M", "--iterations", "1", *FAST).returncode == 0
@@ -283,6 +284,7 @@ def _wait_for_iteration_after(state, last: int, proc) -> None:
     wait_for(iterated, what=f"the node iterating past {last}", check=running)
 
 
+@pytest.mark.slow
 @pytest.mark.timeout(60)
 def test_init_writes_shipped_files_that_run(tmp_path):
     from vmcbraid.files import load_genome

@@ -89,6 +89,7 @@ def test_random_bytes_rejected_cleanly(data: bytes) -> None:
         pytest.fail(f"accepted random bytes {data!r}")
 
 
+@pytest.mark.slow
 @settings(max_examples=300, deadline=None)
 @given(
     st.recursive(

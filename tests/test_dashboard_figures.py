@@ -132,6 +132,7 @@ def test_growth_figure_one_graph_per_snapshot(tmp_path):
     assert any(re.search(r"★ RPN\d-\d \d+%", t) for t in texts)
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("suffix, magic", [(".png", b"\x89PNG"), (".pdf", b"%PDF"), (".svg", b"<?xml")])
 def test_cli_plot_formats(tmp_path, suffix, magic, capsys):
     out = tmp_path / f"m{suffix}"

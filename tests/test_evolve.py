@@ -382,6 +382,7 @@ def test_cli_runs_on_a_dask_scheduler(reference, dask_client, tmp_path):
     assert outputs(tmp_path / "o") == want
 
 
+@pytest.mark.slow
 def test_a_killed_pool_worker_is_replaced_and_its_evaluations_redone(reference, tmp_path):
     ref_tmp, _, _, want = reference
     cfg = load_evolve_config(small_config(ref_tmp))

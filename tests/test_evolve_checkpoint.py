@@ -58,6 +58,7 @@ def _error(cfg, out: Path) -> ConfigError:
     return e.value
 
 
+@pytest.mark.slow
 def test_the_checkpoint_is_json_and_a_resume_replays_it_to_the_same_state(saved, tmp_path):
     _, cfg, out, _ = saved
     doc = json.loads((out / CHECKPOINT).read_text())
@@ -211,6 +212,7 @@ def _leaves(v, path=()):
     yield path
 
 
+@pytest.mark.slow
 def test_a_bounded_fuzz_corpus_over_every_value_of_a_checkpoint(saved, tmp_path):
     """Every value and table of a real checkpoint replaced by each hostile value, plus
     truncations and flipped bytes: each ends in a located error of the checkpoint (or of the

@@ -105,6 +105,7 @@ def test_held_out_rooms_are_never_used_by_the_search_and_every_generation_has_it
     assert list(ev[ev["index"] == -1]["generation"]) == [1, 2, 3]
 
 
+@pytest.mark.slow
 def test_report_in_summary_console_and_figure(tmp_path, capsys):
     cfg_path = rooms_config(tmp_path, generations=2)
     out = tmp_path / "o"

@@ -18,6 +18,9 @@ from vmcbraid.views.export import Z_UP_TO_Y_UP
 from vmcbraid.views.mesh import sphere_counts, tube_counts
 from vmcbraid.views.run import load_run
 
+# every test runs the twin or exports a run's meshes: left out of make test-fast
+pytestmark = pytest.mark.slow
+
 
 def cli(*args: str) -> subprocess.CompletedProcess[str]:
     return subprocess.run([*VMCBRAID, *map(str, args)], capture_output=True, text=True, timeout=120)

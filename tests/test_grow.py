@@ -34,6 +34,7 @@ def _twin_ports(sc):
         tw.close()
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("name", ["autogrow.toml", "interactive-growth.toml"])
 def test_fast_growth_makes_the_twins_decisions(name):
     """Both ways on the shipped environment: the same decisions in the same order up to the
@@ -65,6 +66,7 @@ def test_interactive_growth_decisions_are_the_papers():
     assert g.world.placements["RPN3"].lean == 120.0
 
 
+@pytest.mark.slow
 def test_timed_events_fall_between_the_same_growths_as_in_the_twin():
     text = (SCENARIOS / "autogrow.toml").read_text().replace("at = 1800.0", "at = 400.0")
     sc = parse_scenario(text, "autogrow-400.toml")
@@ -81,6 +83,7 @@ def test_timed_events_fall_between_the_same_growths_as_in_the_twin():
     assert without.ports != g.ports  # the moved lamp changes where it grows
 
 
+@pytest.mark.slow
 def test_low_signal_genome_the_link_model_predicts_the_twin():
     """A genome whose tips produce almost no success: through noisy, quantised links the
     twin grows the newest branch every time; the noise-free steady state would not, the
@@ -275,6 +278,7 @@ def test_tabulated_expected_readings_are_within_1e_5_of_the_exact_sums():
         assert np.max(np.abs(got_vessel - want_vessel) / want_vessel) < 1e-5
 
 
+@pytest.mark.slow
 def test_leaves_that_later_events_name_are_left_free_as_in_the_twin():
     text = (SCENARIOS / "autogrow.toml").read_text() + (
         '\n[[event]]\nat = 2000.0\naction = "add_module"\nid = "RPN30"\nlevel = "L2"\nparent = "RPN1-1"\n'
@@ -297,6 +301,7 @@ def _before_the_lamp_moves(events: str) -> str:
     return text.replace("[[event]]\nat = 1800.0", events + "[[event]]\nat = 1800.0")
 
 
+@pytest.mark.slow
 def test_unplug_and_replug_change_the_evaluators_structure_and_keep_the_port_as_in_the_twin():
     """One growth policy: while RPN20 is unplugged, the port it waits at (a replug without a
     port follows) is taken neither by the evaluator nor by the twin; the unplugged module
@@ -332,6 +337,7 @@ def test_a_replug_port_is_reserved_by_the_evaluator_too():
     assert [str(p) for p in back.structure.module("RPN20").parents] == ["RPN1-1"]
 
 
+@pytest.mark.slow
 def test_the_sun_moves_in_the_evaluators_world_as_in_the_twin():
     """window-winter: the low sun comes in through the window and the plant grows towards it.
     The evaluator's world runs on the growth clock, so the sun stands where it stands in the
@@ -413,6 +419,7 @@ def _step_by_step(monkeypatch):
     monkeypatch.setattr(GrowthRun, "_sun_candidates", lambda self, now, horizon: None)
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize(("name", "grown"), [("window-winter", 2), ("window-summer", 0)])
 def test_the_suns_steps_ranked_in_blocks_give_the_growth_step_by_step(name, grown, monkeypatch):
     """A growth under the sun ranks its coming steps of the sun together (the sun's rays for

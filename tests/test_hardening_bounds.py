@@ -29,6 +29,7 @@ def _station(tmp_path, name, csv, *extra):
     )
 
 
+@pytest.mark.slow
 @pytest.mark.timeout(120)
 def test_a_second_station_on_the_same_csv_or_state_file_is_refused(tmp_path):
     csv = tmp_path / "log" / "station.csv"

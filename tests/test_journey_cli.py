@@ -23,6 +23,9 @@ from vmcbraid.cli import main
 from vmcbraid.cli._story import describe_event
 from vmcbraid.cli.demo import fitting_speed
 
+# whole journeys through the CLI in real processes: left out of make test-fast
+pytestmark = pytest.mark.slow
+
 ENV = {**os.environ, "PYTHONUNBUFFERED": "1"}
 
 

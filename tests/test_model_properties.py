@@ -26,6 +26,7 @@ def test_free_leaf_resource_sums_to_R0_on_trees(s, g):
     assert sum(sol.free_leaf_R.values()) == pytest.approx(0.8, abs=1e-9)
 
 
+@pytest.mark.slow
 @settings(max_examples=60, deadline=None)
 @given(structures(max_modules=15, multi_parent=True), genomes)
 def test_resource_is_conserved_with_several_parents_at_steady_state(s, g):

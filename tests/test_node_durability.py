@@ -18,7 +18,8 @@ import pytest
 from conftest import EXAMPLES, VMCBRAID, wait_for
 
 GENOME = str(EXAMPLES / "genome-paper.toml")
-pytestmark = pytest.mark.timeout(180)
+# real node processes killed, on full and read-only disks: left out of make test-fast
+pytestmark = [pytest.mark.slow, pytest.mark.timeout(180)]
 
 
 def node_cmd(state: Path, log: Path, *extra: str) -> list[str]:

@@ -17,6 +17,9 @@ from test_evolve import small_config
 from vmcbraid.cli import main
 from vmcbraid.files import check_output
 
+# every command's unwritable outputs, in real processes: left out of make test-fast
+pytestmark = pytest.mark.slow
+
 ROOT = Path(__file__).resolve().parents[1]
 LOGS = ROOT / "examples" / "logs"
 MODULE_CSV = LOGS / "growth-RPN1.csv"

@@ -18,6 +18,9 @@ from vmcbraid.evolve.builtin import builtin_config_names, resolve_config
 from vmcbraid.model import ConfigError, Genome
 from vmcbraid.twin.builtin import builtin_genomes, builtin_scenario_names, load_builtin_scenario, resolve_scenario
 
+# the wheel built and run in real processes: left out of make test-fast
+pytestmark = pytest.mark.slow
+
 DATA = ROOT / "src" / "vmcbraid" / "data"
 
 

@@ -385,6 +385,7 @@ def _tree(n: int) -> str:
     return "".join(out)
 
 
+@pytest.mark.slow
 def test_structure_loader_is_linear_and_errors_still_name_the_line(tmp_path):
     # a work count, not a timing: the number of lines the reader looks at stays proportional
     text = _tree(4000)

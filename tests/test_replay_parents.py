@@ -18,6 +18,9 @@ from vmcbraid.model import Structure
 from vmcbraid.views.logs import MAX_LOG_WARNINGS, load_log
 from vmcbraid.views.replay import RecordedStation
 
+# twin runs replayed as recordings: left out of make test-fast
+pytestmark = pytest.mark.slow
+
 ROOT = Path(__file__).resolve().parents[1]
 STATION = ROOT / "examples" / "logs" / "growth-station.csv"
 

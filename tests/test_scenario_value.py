@@ -28,6 +28,7 @@ def _outcome(result) -> tuple:
     return summary, twin_decisions(result.twin)
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("name", STORIES)
 def test_the_same_scenario_object_runs_twice_as_a_fresh_load(name):
     sc = load_builtin_scenario(name)

@@ -157,6 +157,7 @@ def run_cli(*args, timeout=120):
     return subprocess.run(VMCBRAID + ["node", "selftest", *args], capture_output=True, text=True, timeout=timeout)
 
 
+@pytest.mark.slow
 def test_cli_mock_passes_and_reports_faults_with_exit_codes():
     r = run_cli("--mock", "--no-ask", "--json")
     assert r.returncode == 0, r.stderr

@@ -19,7 +19,8 @@ from conftest import EXAMPLES, ROOT, VMCBRAID, free_port
 from vmcbraid.cli import main
 from vmcbraid.cli.service import CONFINEMENT, quote
 
-pytestmark = pytest.mark.timeout(120)
+# the systemd units' confinement in real processes: left out of make test-fast
+pytestmark = [pytest.mark.slow, pytest.mark.timeout(120)]
 SHIPPED = ROOT / "src" / "vmcbraid" / "data" / "systemd"
 EXE = str(Path(sys.executable).parent / "vmcbraid")  # this venv's program: exists, so the analyzer accepts it
 ANALYZER = shutil.which("systemd-analyze")

@@ -541,6 +541,7 @@ def test_history_is_bounded_in_messages_and_in_bytes(endpoint: str) -> None:
 # --- issue 21, item 3: forged ids never lock out a real module -----------------------------------
 
 
+@pytest.mark.slow
 def test_forged_ids_never_lock_out_a_real_module(
     endpoint: str, tmp_path: Path, caplog: pytest.LogCaptureFixture
 ) -> None:

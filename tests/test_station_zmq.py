@@ -35,6 +35,7 @@ def test_publisher_without_station_drops_and_counts(endpoint: str) -> None:
     assert pub.dropped == 1001
 
 
+@pytest.mark.slow
 def test_publisher_counts_drops_at_the_high_water_mark(endpoint: str) -> None:
     # a station that binds but never reads: queues fill up and sends start to fail
     ctx = zmq.Context()

@@ -129,6 +129,7 @@ def _rounded(s):
     return s
 
 
+@pytest.mark.slow
 @settings(max_examples=80, deadline=None)
 @given(structures(max_modules=25).map(_rounded), practical_genomes, st.floats(min_value=0.0, max_value=1.0))
 def test_exact_tree_engine_agrees_with_iterating_to_1e_12(s, g, R0):
@@ -563,6 +564,7 @@ def test_cli_from_bad_state_is_one_clear_line(tmp_path, make, words):
     assert r.stderr.startswith("vmcbraid: error: ") and str(p) in r.stderr and words in r.stderr
 
 
+@pytest.mark.slow
 def test_cli_from_an_empty_folder_and_bad_starts(tmp_path):
     r = _cli("solve", str(TWO_PARENTS), "--from", str(tmp_path))
     assert r.returncode == 2 and "no node state files" in r.stderr

@@ -88,6 +88,7 @@ def _dead_leaves() -> Structure:
     return s
 
 
+@pytest.mark.slow
 def test_a_module_whose_two_leaves_feed_links_without_flow_is_one_state():
     s = _dead_leaves()
     c = _constants(s)

@@ -149,6 +149,7 @@ def test_the_sun_table_is_read_and_a_bad_value_is_one_error_naming_the_key_and_l
     assert "Traceback" not in p.stderr
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("name", ["window-summer", "window-winter"])
 def test_the_window_examples_run_and_grow_towards_the_light(name):
     sc = load_scenario(ROOT / "examples" / "scenarios" / f"{name}.toml")

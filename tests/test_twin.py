@@ -161,7 +161,16 @@ def random_tree(rng: random.Random, n: int) -> list[tuple[str, str, str | None]]
     return mods
 
 
-@pytest.mark.parametrize("n, seed", [(1, 11), (3, 12), (8, 13), (20, 14), (50, 15)])
+@pytest.mark.parametrize(
+    "n, seed",
+    [
+        (1, 11),
+        (3, 12),
+        (8, 13),
+        pytest.param(20, 14, marks=pytest.mark.slow),
+        pytest.param(50, 15, marks=pytest.mark.slow),
+    ],
+)
 def test_async_twin_with_link_noise_settles_to_reference_shares(n, seed):
     # sigma = 1/(leaves): a tip's S is about 0.01 here, so the link noise must be well below
     # that: noise on S is squared into the vessels and biases them by (noise/S)^2
@@ -203,6 +212,7 @@ def test_same_seed_same_run_other_seed_other_noise():
 
 
 # --- the paper's experiments ---------------------------------------------------------------
+@pytest.mark.slow
 def test_shipped_growth_scenario_makes_the_papers_decisions_in_order():
     sc = load_scenario(SCENARIOS / "interactive-growth.toml")
     twin = Twin(sc)
@@ -341,6 +351,7 @@ def test_scenario_errors_at_the_top():
 
 
 # --- the CLI -----------------------------------------------------------------------------------
+@pytest.mark.slow
 @pytest.mark.timeout(120)
 def test_twin_run_json_summary_and_bad_scenario_exit_code(tmp_path):
     p = subprocess.run(
@@ -500,6 +511,7 @@ def test_twin_modules_publish_to_a_station_on_loopback(tmp_path):
         station.close()
 
 
+@pytest.mark.slow
 @pytest.mark.timeout(60)
 def test_demo_serves_the_dashboard_and_stops_cleanly_on_ctrl_c(tmp_path):
     """A real SIGINT to a real demo: it said at the start where it writes, and at the end it says

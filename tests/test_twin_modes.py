@@ -250,6 +250,7 @@ def _long(modules, events="", seed=1, duration=200.0, grow=FAST_HEADER_GROW):
     )
 
 
+@pytest.mark.slow
 def test_auto_grow_and_an_add_module_at_the_same_moment_never_share_a_leaf():
     # on main, seeds 3, 17 and 19 stopped mid-run: "leaf port 'RPN1-1' is used twice" (no file, no line)
     for seed in range(1, 21):
