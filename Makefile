@@ -36,11 +36,11 @@ TEST_ENV := PYTHONDONTWRITEBYTECODE=
 # all tests, after the static checks (the CI command); the 15 slowest are listed at the end
 test: check
 	scripts/ensure-chromium
-	$(TEST_ENV) $(BIN)/python -m pytest -n $(TEST_WORKERS) --dist loadfile --durations=15
+	$(TEST_ENV) $(BIN)/python -m pytest -n $(TEST_WORKERS) --dist loadfile --no-loadscope-reorder --durations=15
 
 # the edit loop's quick check: the tests not marked slow (no browser, no whole scenario runs)
 test-fast: $(VENV)/.installed
-	$(TEST_ENV) $(BIN)/python -m pytest -n $(TEST_WORKERS) --dist loadfile -m "not slow" -q --durations=5
+	$(TEST_ENV) $(BIN)/python -m pytest -n $(TEST_WORKERS) --dist loadfile --no-loadscope-reorder -m "not slow" -q --durations=5
 
 # every benchmark in a bounded form (<= 10 min), their figures into one file: make bench BENCH_OUT=runs/bench.json
 bench: $(VENV)/.installed

@@ -47,6 +47,19 @@ BROWSER_WAIT_MS = 120_000
 takes seconds to serve the page's scripts and lay it out."""
 
 
+def _whole_file_slow(item: pytest.Item) -> bool:
+    marks = getattr(getattr(item, "module", None), "pytestmark", [])
+    return any(m.name == "slow" for m in (marks if isinstance(marks, list) else [marks]))
+
+
+def pytest_collection_modifyitems(items: list[pytest.Item]) -> None:
+    """The files marked slow as a whole run first, the other files after them (each file's tests
+    in their order). ``make test`` runs the files in three processes: a long file started last
+    would run alone at the end. (It passes ``--no-loadscope-reorder``: by default pytest-xdist
+    starts the files with the most tests first, and the longest files have few.)"""
+    items.sort(key=lambda item: not _whole_file_slow(item))
+
+
 class StepClock(VirtualClock):
     """A :class:`vmcbraid.clock.Clock` whose seconds pass only when the test says so
     (:meth:`sleep`, :meth:`advance_to`), however long the machine takes meanwhile. Its
