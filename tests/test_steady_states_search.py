@@ -265,6 +265,26 @@ def test_a_ladder_of_five_modules_is_proved_complete_through_its_half_half_fixed
     assert len(res.states) == 16 and all(len(x.starved) == 4 for x in res.states)  # 2^4 patterns
 
 
+def test_a_module_on_three_parents_two_of_them_one_modules_leaves_is_proved_complete():
+    # M3 on M1-1, M2-2 and M2-1 (M2 on M1-2), M4 on both leaves of M3, M5 on both of M4, M6 on
+    # M5-1: a link from one of M2's leaves brings split_i · R_2 of M3's R_2 + R_1-1; evaluated
+    # as that (R_2's width counted once) the boxes shrink and the list is proved complete
+    s = Structure()
+    rows = [("M1", (), (0.99, 0.18), (0.96, 0.8)), ("M2", ("M1-2",), (0.48, 0.81), (0.6, 0.66))]
+    rows += [("M3", ("M1-1", "M2-2", "M2-1"), (0.07, 0.83), (0.38, 0.33))]
+    rows += [("M4", ("M3-1", "M3-2"), (0.49, 0.42), (0.88, 0.09)), ("M5", ("M4-2", "M4-1"), (0.79, 0.8), (0.32, 0.8))]
+    rows += [("M6", ("M5-1",), (0.36, 0.42), (0.54, 0.11))]
+    for m, parents, light, tilt in rows:
+        s.add_module(m, light=light, tilt=tilt)
+        for p in parents:
+            s.attach(m, p)
+    c = _constants(s)
+    res = steady_states(s, PAPER, c)
+    assert res.complete and res.method == "exhaustive"
+    net, brute, _ = brute_force(s, PAPER, c, starts=500)
+    assert compare(res, net, brute).missed == []
+
+
 def test_a_stable_state_fed_through_two_links_found_by_starts_and_by_the_proof_is_complete():
     # three roots; M4 on M1-2 and M3-2, M5 on M4-2 and M2-1, M6 on M4-1 and M3-1: a stable state
     # where M4 is fed through both of its links, which the starts reach first and the exhaustive

@@ -282,6 +282,7 @@ def _evaluate(plan: LoopPlan, genome: Genome, lo: np.ndarray, hi: np.ndarray, A:
     twin_edges, twin_child = _twin_leaves(plan)
     R: list[_I | None] = [None] * n
     R_out: list[list[_I | None]] = [[None, None] for _ in range(n)]
+    splits: list[list[_I] | None] = [None] * n
     for ms, _ in plan.down:
         for m in ms.tolist():
             r = _I.const(B, D, plan.R0)
@@ -300,9 +301,10 @@ def _evaluate(plan: LoopPlan, genome: Genome, lo: np.ndarray, hi: np.ndarray, A:
                 assert sc is not None  # every S_m is set by the pass up
                 fed = sc.lo > 0.0
                 split = [_meet(split[i], _share(pw[i], pw[1 - i]), fed) for i in range(L)]
+            splits[m] = split
             for i in range(L):
                 R_out[m][i] = r * split[i]
-    return {"t": t, "S_m": S_m, "S_leaf": S_leaf, "V": V, "R": R, "R_out": R_out}
+    return {"t": t, "S_m": S_m, "S_leaf": S_leaf, "V": V, "R": R, "R_out": R_out, "split": splits}
 
 
 def _twin_leaves(plan: LoopPlan) -> tuple[dict[int, tuple[int, int]], dict[int, int]]:
@@ -330,14 +332,23 @@ def _meet(x: _I, y: _I, rows: np.ndarray) -> _I:
 
 def _phi(plan: LoopPlan, ev: _Eval, e: int) -> _I:
     """``Φ_e``: connection ``e``'s part of its child's R."""
-    m = int(plan.e_child[e])
+    m, p = int(plan.e_child[e]), int(plan.e_parent[e])
     R_out = ev["R_out"]
-    mine = R_out[int(plan.e_parent[e])][int(plan.e_leaf[e])]
+    mine = R_out[p][int(plan.e_leaf[e])]
+    both = sum(int(plan.e_parent[f]) == p for f in plan.in_edges[m]) == L
     others: _I | None = None
     for f in plan.in_edges[m]:
-        if f != e:
+        if f != e and not (both and int(plan.e_parent[f]) == p):
             x = R_out[int(plan.e_parent[f])][int(plan.e_leaf[f])]
             others = x if others is None else others + x
+    if both:
+        # both of p's leaves hold m: they bring all of R_p, so Φ_e = split_i · R_p / (R_p + the
+        # rest), with R_p's width counted once, not in both parts of the share
+        split: _I = ev["split"][p][int(plan.e_leaf[e])]
+        if others is None:
+            return split
+        shared: _I = split * _share(ev["R"][p], others)
+        return shared
     assert others is not None  # e goes into a module with several parents
     out: _I = _share(mine, others)
     return out
