@@ -46,7 +46,7 @@ L = LEAVES_PER_MODULE
 #: structures up to this many modules are solved exhaustively
 EXHAUSTIVE_MODULES = 6
 #: the most boxes the branch and bound looks at, over every face of a structure
-BOX_BUDGET = 35_000
+BOX_BUDGET = 25_000
 #: a box narrower than this in every unknown, still undecided, ends the proof
 MIN_WIDTH = 1e-11
 #: a side of a box that X ∩ K (Krawczyk) narrows below this is widened to this each way
