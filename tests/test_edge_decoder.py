@@ -99,19 +99,15 @@ def test_a_step_is_never_smeared_longer_than_the_fixed_window(model):
 def test_a_step_too_small_to_tell_from_noise_stays_within_its_bound_of_the_fixed_window():
     # rough jitter: a step of 0.003 is less than 5 standard errors of the 0.1 s window's mean
     # (5 × 0.0035/√10 = 0.0056); the adaptive window follows it slowly, but never strays
-    # further than that bound from what today's window reads
+    # further than 5 standard errors of today's reading (σ/√n of its n periods) from it
     for seed in range(4):
         for v0, v1 in [(0.5, 0.503), (0.5, 0.497)]:
             adaptive = step_run(EdgeDecoder(), "rough", v0, v1, seed)
             today = step_run(fixed(), "rough", v0, v1, seed)
-            bound = 5 * adaptive[-1][2].sigma / DUTY_SPAN_SQRT10
-            gaps = [abs(a[1] - b[1]) for a, b in zip(adaptive, today, strict=True) if a[0] >= 0.0]
-            assert max(gaps) <= bound
+            for (t, a, ea), (_, b, eb) in zip(adaptive, today, strict=True):
+                if t >= 0.0:
+                    assert abs(a - b) <= 5 * ea.sigma / (0.8 * eb.periods**0.5), (seed, v1, t)
             assert abs(adaptive[-1][1] - v1) <= 0.001  # 1.5 s after: the new value, precisely
-
-
-DUTY_SPAN_SQRT10 = 0.8 * 10**0.5
-"""A duty's standard error over the 10 periods of 0.1 s, in value units, is σ / (0.8·√10)."""
 
 
 def test_the_typical_model_is_no_worse_than_today():

@@ -314,6 +314,9 @@ class EdgeDecoder:
             med = median(self._lengths)
             self._median_T = med
             self._sigma_T = 1.4826 * median(abs(x - med) for x in self._lengths)
+        sigma = self._sigma()
+        if sigma is not None and abs(T - self._median_T) > SPREAD_SIGMAS * sigma * self.period:
+            return  # a rise early or late: both periods it bounds are off the common length
         self._raw.append((start, T, duty))
         self._pending += 1
         if self._pending > 2:
@@ -338,18 +341,16 @@ class EdgeDecoder:
         return max(self._sigma_T, TICK_RESOLUTION) / self.period
 
     def _accepted(self, k: int, final: bool = True) -> bool:
-        """Whether the raw period ``k`` is no outlier: within the spread of the median of its
+        """Whether the period ``k`` is no outlier: within the spread of the median of seven
         neighbours, itself included (final: the four before and the two after; before the two
-        after came: the four before)."""
+        after came: the six before)."""
         raw = self._raw
-        hood = [raw[i][2] for i in range(max(0, k - 4), min(len(raw), k + 3 if final else k + 1))]
+        lo = k - 4 if final else k - 6
+        hood = [raw[i][2] for i in range(max(0, lo), min(len(raw), lo + 7))]
         sigma = self._sigma()
         if sigma is None:
             return True
-        _, T, duty = raw[k]
-        if abs(T - self._median_T) > SPREAD_SIGMAS * sigma * self.period:
-            return False  # a rise early or late: its two periods are off the common length
-        return abs(duty - median(hood)) <= max(self.min_spread, SPREAD_SIGMAS * sigma)
+        return abs(raw[k][2] - median(hood)) <= max(self.min_spread, SPREAD_SIGMAS * sigma)
 
     def _judge(self, k: int) -> None:
         """The final verdict on the raw period ``k``: kept for the estimate, or dropped."""
@@ -380,12 +381,12 @@ class EdgeDecoder:
                 break
             # a step: the window starts at its most likely moment, and the rest is tested again
             self._before = max(self._segment, floor)
-            self._segment = w.start(max(range(1, n), key=w.z))
+            self._segment = w.start(max(range(1, n - m_min + 1), key=w.z))
         if self._before is not None and n < self.RELOCATE * self._short:
             # a young window: place its start again with the periods that came since
             both = _Window(self._starts, self._cum, max(self._before, floor), provisional)
             c = both.index(self._segment)
-            candidates = range(max(1, c - self._short), min(both.n - 1, c + self._short) + 1)
+            candidates = range(max(1, c - self._short), min(both.n - m_min, c + self._short) + 1)
             best = max(candidates, key=both.z) if candidates else c
             if 0 < best < both.n and both.z(best) > limit:
                 self._segment = both.start(best)
