@@ -179,9 +179,9 @@ class PaperReceiver:
 
 
 SPREAD_SIGMAS = 5.0
-"""A period's duty is an outlier (a late edge) when it lies more than this many standard
-deviations of a period's duty (or ``min_spread``, if larger) from the median of its five
-neighbours, itself included."""
+"""A period is an outlier (an early or late edge) when its length lies more than this many σ_T
+from the median length, or its duty more than this many σ (or ``min_spread``, if larger) from
+the median of its seven neighbours, itself included."""
 TICK_RESOLUTION = 1e-6
 """Smallest standard deviation of a period's length the change test assumes (seconds): the
 resolution of the coarsest tick source of gpiozero's pin factories (pigpio's microseconds), so
@@ -210,9 +210,11 @@ class EdgeDecoder:
 
     * **Periods.** Every rise, fall and next rise make a period of length ``T`` and duty
       ``high/T``. Periods more than ``period_tolerance`` off ``1/frequency`` are rejected (a
-      missed or late edge), then duties more than ``max(min_spread, 5·σ)`` from the median of
-      their five neighbours (two before, two after: a late falling edge). A period's verdict is
-      final once its two successors came; until then it is judged on the neighbours it has.
+      missed or late edge), then those whose length is more than 5·σ_T off the median length
+      (an early or late rise spoils both periods it bounds), then duties more than
+      ``max(min_spread, 5·σ)`` from the median of seven neighbours, itself included (four
+      before, two after: a late falling edge). A period's verdict is final once its two
+      successors came; until then it is judged on the six before it.
     * **Jitter.** σ, the standard deviation of one period's duty, comes from the spread of the
       period lengths: ``σ = σ_T/T`` (σ_T: 1.4826 × the median absolute deviation of the last
       256 lengths, at least :data:`TICK_RESOLUTION`). Every edge displaced by N(0, s) gives
@@ -225,14 +227,17 @@ class EdgeDecoder:
       (10 periods at 0.1 s) and a geometric ladder between and beyond (ratio 1.5):
       ``|mean_new − mean_old| > change_z·σ·√(1/m + 1/(n−m))``. On a step, the window starts
       at the most likely change point (the split of the window with the largest such
-      statistic: the maximum-likelihood change point of a shift in the mean) and the test is
-      repeated on what is left.
+      statistic, at least 3 periods after it: the maximum-likelihood change point of a shift
+      in the mean) and the test is repeated on what is left. While the window is younger than
+      ``RELOCATE`` × ``window``, its start is placed again (within ``window`` of where it is)
+      with the periods that came since, and the step is dropped if no longer significant
+      (a false alarm).
     * **Silence.** A pause of ``gap_periods`` periods without an edge also starts a new window.
 
     Hence a step larger than ``change_z`` standard errors of the ``window``'s mean is out of
     the window at the latest once ``window`` seconds of the new level came (much sooner for a
-    large step: 3 periods); a smaller one cannot be told from noise, and the estimate then
-    never differs from the mean of the last ``window`` seconds by more than that bound.
+    large step: about 5 periods); a smaller one cannot be told from noise, and the estimate
+    then never differs from the mean of the last ``window`` seconds by more than that bound.
     """
 
     MIN_SEGMENT = 3
