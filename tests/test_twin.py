@@ -395,17 +395,41 @@ def test_twin_run_json_summary_and_bad_scenario_exit_code(tmp_path):
 @pytest.mark.slow
 @pytest.mark.timeout(120)
 def test_demo_runs_headless_for_a_bounded_time_and_prints_suggestions(tmp_path):
-    p = subprocess.run(
-        [*VMCBRAID, "demo", "--duration", "6", "--speed", "300", "--port", str(free_port()), "--no-out"],
-        capture_output=True,
-        text=True,
-        timeout=100,
-        cwd=tmp_path,
-    )
+    """--duration bounds a demo in real seconds: it stops by itself however far it got (here
+    at a speed that gets nowhere in them), with the dashboard up meanwhile. Unpaced and without
+    the dashboard it plays the whole scenario and ends, printing each suggestion and event as
+    it comes (the virtual times are the scenario's: the same on any machine; --duration only
+    a bound)."""
+    args = [*VMCBRAID, "demo", "--no-out"]
+    kw = {"capture_output": True, "text": True, "timeout": 300, "cwd": tmp_path}
+    p = subprocess.run([*args, "--duration", "2", "--speed", "0.001", "--port", str(free_port())], **kw)
     assert p.returncode == 0, p.stderr
-    assert "http://127.0.0.1:" in p.stdout
-    assert "suggestion: grow at RPN1-1" in p.stdout
-    assert "event B: add L1 module RPN2 at RPN1-1" in p.stdout
+    assert "http://127.0.0.1:" in p.stdout and "vmcbraid demo: stopped at 00:00 of 50:00" in p.stdout
+    p = subprocess.run([*args, "--duration", "250", "--speed", "1e6", "--no-dashboard"], **kw)
+    assert p.returncode == 0, p.stderr
+    assert "] suggestion: grow at RPN1-1" in p.stdout
+    assert "[10:00] event B: add L1 module RPN2 at RPN1-1" in p.stdout
+    assert "vmcbraid demo: the whole scenario: RPN2 at RPN1-1 (suggested) 10:00" in p.stdout
+
+
+def test_a_slow_run_reports_progress_while_it_waits_for_its_next_moment():
+    """At a speed slower than its nodes' waits, a run waits minutes of real time for a node's
+    next iteration: its progress (what stops a demo at its --duration) goes on meanwhile."""
+    import threading
+
+    twin = Twin(parse_scenario(scenario_text(BASE, duration=100.0), "slow.toml"))
+    stop, seen = threading.Event(), []
+
+    def progress(t):
+        seen.append(t)
+        if len(seen) >= 3:
+            stop.set()
+
+    try:
+        twin.run(speed=0.001, stop=stop, progress=progress, progress_every=0.05)
+    finally:
+        twin.close()
+    assert len(seen) >= 3 and twin.now() < 1.0  # stopped at the third report, long before 1 s of the run
 
 
 # --- faithful mode -----------------------------------------------------------------------------

@@ -281,6 +281,15 @@ class Twin:
         def stopped() -> bool:
             return stop is not None and stop.is_set()
 
+        tick = None
+        if progress is not None:
+
+            def tick() -> None:
+                w = _time.monotonic()
+                if w - last[0] >= progress_every:
+                    last[0] = w
+                    progress(self.now())
+
         pace = None
         if speed is not None and self.wiring.virtual:
 
@@ -294,16 +303,9 @@ class Twin:
                         stop.wait(min(delay, 0.1))
                     else:
                         _time.sleep(min(delay, 0.1))
+                    if tick is not None:  # a slow run waits long for its next moment: progress goes on
+                        tick()
                 return not stopped()
-
-        tick = None
-        if progress is not None:
-
-            def tick() -> None:
-                w = _time.monotonic()
-                if w - last[0] >= progress_every:
-                    last[0] = w
-                    progress(self.now())
 
         agenda = self.agenda
         while (t := agenda.next_time()) is not None and t <= end and not stopped():
