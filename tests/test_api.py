@@ -234,6 +234,7 @@ def test_load_scenario_by_name_or_file_and_its_errors(tmp_path):
     assert str(err.value).startswith(f"{bad}:8: duration:")
 
 
+@pytest.mark.slow
 def test_run_scenario_writes_what_twin_run_writes(session, tmp_path):
     r = subprocess.run(
         VMCBRAID + ["twin", "run", "autogrow", "--until", "600", "--out", "cli", "--json", "--no-progress"],

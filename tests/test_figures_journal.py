@@ -150,6 +150,7 @@ def _summary_slots(run: Path):
     return slots_from_summary(json.loads((run / "summary.json").read_text()))
 
 
+@pytest.mark.slow
 def test_module_figure_sizes_fonts_and_style(characterisation, tmp_path):
     log = load_log(characterisation / "RPN1.csv")
     recs = module_records(log)
