@@ -9,6 +9,9 @@ sees, only how long it takes.
 
 from __future__ import annotations
 
+import fcntl
+import os
+import shutil
 import socket
 import sys
 import time
@@ -159,3 +162,28 @@ def dask_client():
     yield client
     client.close()
     cluster.close()
+
+
+@pytest.fixture(scope="session")
+def builtin_run(tmp_path_factory) -> Callable[[str], Path]:
+    """``builtin_run(name)``: the folder ``vmcbraid twin run NAME --out DIR --no-progress --json``
+    writes for a built-in scenario, run once for the whole suite: the test processes of
+    ``make test`` share it (the first that needs it runs it, the others wait for it and read
+    it). Tests read it and write elsewhere."""
+    from vmcbraid.cli import main
+
+    base = tmp_path_factory.getbasetemp()
+    shared = (base.parent if os.environ.get("PYTEST_XDIST_WORKER") else base) / "builtin-runs"
+    shared.mkdir(exist_ok=True)
+
+    def run(name: str) -> Path:
+        out = shared / name
+        with open(shared / f"{name}.lock", "w") as lock:
+            fcntl.flock(lock, fcntl.LOCK_EX)  # released when the file closes
+            if not (shared / f"{name}.done").exists():
+                shutil.rmtree(out, ignore_errors=True)  # a run cut short by a crashed process
+                assert main(["twin", "run", name, "--out", str(out), "--no-progress", "--json"]) == 0
+                (shared / f"{name}.done").touch()
+        return out
+
+    return run

@@ -47,7 +47,7 @@ def _run(tmp: Path, name: str, text: str) -> Path:
 
 
 @pytest.fixture(scope="module")
-def logs(tmp_path_factory):
+def logs(tmp_path_factory, builtin_run):
     tmp = tmp_path_factory.mktemp("sizes")
     grow8 = builtin_scenario_text("autogrow")
     grow30 = (
@@ -56,9 +56,9 @@ def logs(tmp_path_factory):
         .replace('name = "autogrow"', 'name = "autogrow30"')
     )
     return {
-        8: _run(tmp, "grow8", grow8),
+        8: builtin_run("autogrow") / "station.csv",
         30: _run(tmp, "grow30", grow30),
-        "tilt": _run(tmp, "tilt", builtin_scenario_text("interactive-growth")),
+        "tilt": builtin_run("interactive-growth") / "station.csv",
     }
 
 

@@ -20,17 +20,13 @@ from vmcbraid.views.timefmt import parse_times
 
 
 @pytest.fixture(scope="module")
-def autogrow(tmp_path_factory) -> Path:
-    out = tmp_path_factory.mktemp("grow")
-    assert main(["twin", "run", "autogrow", "--out", str(out), "--no-progress", "--json"]) == 0
-    return out
+def autogrow(builtin_run) -> Path:
+    return builtin_run("autogrow")
 
 
 @pytest.fixture(scope="module")
-def characterisation(tmp_path_factory) -> Path:
-    out = tmp_path_factory.mktemp("char") / "run"
-    assert main(["twin", "run", "characterisation", "--out", str(out), "--no-progress", "--json"]) == 0
-    return out
+def characterisation(builtin_run) -> Path:
+    return builtin_run("characterisation")
 
 
 def _text_boxes(fig):

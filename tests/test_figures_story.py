@@ -55,14 +55,11 @@ population = 4
 
 
 @pytest.fixture(scope="module")
-def runs(tmp_path_factory) -> dict[str, Path]:
+def runs(tmp_path_factory, builtin_run) -> dict[str, Path]:
     """Every shipped scenario run in the twin, and the shelf grown by an evolved genome."""
     tmp = tmp_path_factory.mktemp("story")
-    out = {}
-    for name in builtin_scenario_names():
-        out[name] = tmp / name
-        assert main(["twin", "run", name, "--out", str(out[name]), "--no-progress", "--json"]) == 0
-    config = tmp / "config" / "tiny.toml"  # apart from the runs: a folder named "shelf" beside it would win
+    out = {name: builtin_run(name) for name in builtin_scenario_names()}
+    config = tmp / "config" / "tiny.toml"  # in a folder of its own: a folder named "shelf" beside it would win
     config.parent.mkdir()
     config.write_text(EVOLVE_TINY)
     assert main(["evolve", "run", str(config), "--out", str(tmp / "evolved"), "--workers", "1", "--no-progress"]) == 0
