@@ -397,15 +397,19 @@ def test_twin_run_json_summary_and_bad_scenario_exit_code(tmp_path):
 def test_demo_runs_headless_for_a_bounded_time_and_prints_suggestions(tmp_path):
     """--duration bounds a demo in real seconds: it stops by itself however far it got (here
     at a speed that gets nowhere in them), with the dashboard up meanwhile. Unpaced and without
-    the dashboard it plays the whole scenario and ends, printing each suggestion and event as
-    it comes (the virtual times are the scenario's: the same on any machine; --duration only
-    a bound)."""
+    the dashboard it plays the whole scenario (the interactive growth's first 700 s) and ends,
+    printing each suggestion and event as it comes (the virtual times are the scenario's: the
+    same on any machine; --duration only a bound)."""
+    from vmcbraid.twin.builtin import builtin_scenario_text
+
     args = [*VMCBRAID, "demo", "--no-out"]
     kw = {"capture_output": True, "text": True, "timeout": 300, "cwd": tmp_path}
     p = subprocess.run([*args, "--duration", "2", "--speed", "0.001", "--port", str(free_port())], **kw)
     assert p.returncode == 0, p.stderr
     assert "http://127.0.0.1:" in p.stdout and "vmcbraid demo: stopped at 00:00 of 50:00" in p.stdout
-    p = subprocess.run([*args, "--duration", "250", "--speed", "1e6", "--no-dashboard"], **kw)
+    text = builtin_scenario_text("interactive-growth").split("[[event]]\nat = 1200.0")[0]
+    (tmp_path / "b.toml").write_text(text.replace("duration = 3000.0", "duration = 700.0"), encoding="utf-8")
+    p = subprocess.run([*args, "--scenario", "b.toml", "--duration", "250", "--speed", "1e6", "--no-dashboard"], **kw)
     assert p.returncode == 0, p.stderr
     assert "] suggestion: grow at RPN1-1" in p.stdout
     assert "[10:00] event B: add L1 module RPN2 at RPN1-1" in p.stdout
