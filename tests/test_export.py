@@ -88,10 +88,13 @@ def test_both_wirings_write_the_world_log_on_their_own_clock(wiring, tmp_path):
     from vmcbraid.twin.scenario import parse_scenario
 
     sc = parse_scenario(BOTH_WIRINGS, "both.toml")
-    twin = Twin(sc, open_run_files(sc, tmp_path), wiring=wiring)
+    took_effect = []  # the run's time right after each event (its world state written by then)
+    twin = Twin(sc, open_run_files(sc, tmp_path), wiring=wiring, on_event=lambda ev, r: took_effect.append(twin.now()))
     try:
         # the world's clock is the back end's: the sun stands where it stands at the run's time
-        assert twin.world.clock is not None and abs(twin.world.clock() - twin.now()) < 0.5
+        assert twin.world.clock is not None
+        t0, clock, t1 = twin.now(), twin.world.clock(), twin.now()
+        assert t0 <= clock <= t1
         twin.run()
         sun = twin.scenario.environment.sun
         before = twin.world.clock() // sun.step() * sun.step()
@@ -106,8 +109,10 @@ def test_both_wirings_write_the_world_log_on_their_own_clock(wiring, tmp_path):
     assert [len(s.placements) for s in states] == [1, 2, 2]  # start, +RPN2, the tilt
     assert [{p.id: p.lean for p in s.placements}.get("RPN2") for s in states] == [None, 0.0, 90.0]
     assert states[0].time < 0.5 and states[0].sun is not None and states[0].sun.speed == 3600.0
-    # times are the run's clock: virtual exactly at the events, real at or just after them
-    assert 1.5 <= states[1].time < 2.5 and 2.5 <= states[2].time < 3.5
+    # times are the run's clock: virtual exactly at the events, real at or after them (as late as
+    # the run took to get there: the world state is written before the event's on_event)
+    assert [e.at for e in sc.events] == [1.5, 2.5] and len(took_effect) == 2
+    assert all(e.at <= s.time <= t for e, s, t in zip(sc.events, states[1:], took_effect, strict=True))
     if wiring == "fast":
         assert [s.time for s in states] == [0.0, 1.5, 2.5]
     assert twin.world_log.states == states  # the file holds what the run kept in memory
