@@ -20,17 +20,13 @@ from vmcbraid.views.timefmt import parse_times
 
 
 @pytest.fixture(scope="module")
-def autogrow(tmp_path_factory) -> Path:
-    out = tmp_path_factory.mktemp("grow")
-    assert main(["twin", "run", "autogrow", "--out", str(out), "--no-progress", "--json"]) == 0
-    return out
+def autogrow(builtin_run) -> Path:
+    return builtin_run("autogrow")
 
 
 @pytest.fixture(scope="module")
-def characterisation(tmp_path_factory) -> Path:
-    out = tmp_path_factory.mktemp("char") / "run"
-    assert main(["twin", "run", "characterisation", "--out", str(out), "--no-progress", "--json"]) == 0
-    return out
+def characterisation(builtin_run) -> Path:
+    return builtin_run("characterisation")
 
 
 def _text_boxes(fig):
@@ -150,6 +146,7 @@ def _summary_slots(run: Path):
     return slots_from_summary(json.loads((run / "summary.json").read_text()))
 
 
+@pytest.mark.slow
 def test_module_figure_sizes_fonts_and_style(characterisation, tmp_path):
     log = load_log(characterisation / "RPN1.csv")
     recs = module_records(log)
