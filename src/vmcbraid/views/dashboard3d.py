@@ -33,10 +33,17 @@ from .plant3d import GL_PIXEL_RATIO_JS, figure_dict, legend_text
 from .scene import Timeline
 from .timefmt import axis_origin, clock_ticks, header_text, mark_text, seconds_text
 from .view import StationView
+from .view3d import frame_of_figure
 
 CONFIG: dcc.Graph.Config = {"displaylogo": False, "scrollZoom": True, "plotGlPixelRatio": 1}
 """The graph's Plotly config; the browser replaces ``plotGlPixelRatio`` by its screen's pixel
 ratio when the page opens (:data:`~vmcbraid.views.plant3d.GL_PIXEL_RATIO_JS`)."""
+
+RENDERER = "webgl"
+"""Who draws the tab's scene: ``"webgl"``, the dashboard's own WebGL view
+(:mod:`vmcbraid.views.view3d` and ``assets/plant3d.js``: a new moment replaces only its
+buffers), or ``"plotly"``, the Plotly figure in a ``dcc.Graph`` (what the tab drew before;
+``benchmarks/plant3d.py`` measures the two side by side). Read when the app is built."""
 
 _ROW = {"display": "flex", "columnGap": "12px", "rowGap": "2px", "alignItems": "center", "flexWrap": "wrap"}
 
@@ -52,13 +59,7 @@ def layout_3d(has_world: bool) -> html.Div:
         id="plant3d-tab",
         style={"flex": "1 1 auto", "display": "flex", "flexDirection": "column", "minHeight": "0", "height": "100%"},
         children=[
-            dcc.Graph(
-                id="plant3d",
-                figure={"data": [], "layout": {"autosize": True}},
-                config=CONFIG,
-                responsive=True,
-                style={"flex": "1 1 auto", "minHeight": "200px", "height": "100%", "overflow": "hidden"},
-            ),
+            _graph(),
             html.Div(
                 id="plant3d-controls",
                 style={"flex": "0 0 auto", "fontSize": "13px", "paddingTop": "4px"},
@@ -133,6 +134,9 @@ def layout_3d(has_world: bool) -> html.Div:
                             html.Span(id="plant3d-caption", style={"flex": "1 1 300px", "fontSize": "12px"}),
                             dcc.Download(id="plant3d-download"),
                             dcc.Store(id="plant3d-drawn"),
+                            dcc.Store(id="plant3d-frame"),
+                            dcc.Store(id="plant3d-shown"),
+                            dcc.Store(id="plant3d-click"),
                             dcc.Store(id="plant3d-ui"),
                             *pace_stores("plant3d"),
                         ],
@@ -140,6 +144,16 @@ def layout_3d(has_world: bool) -> html.Div:
                 ],
             ),
         ],
+    )
+
+
+def _graph() -> Any:
+    """The scene's element: the WebGL view's box (``plant3d.js`` fills it) or the Plotly graph."""
+    style = {"flex": "1 1 auto", "minHeight": "200px", "height": "100%", "overflow": "hidden"}
+    if RENDERER == "webgl":
+        return html.Div(id="plant3d", style={**style, "position": "relative", "userSelect": "none"})
+    return dcc.Graph(
+        id="plant3d", figure={"data": [], "layout": {"autosize": True}}, config=CONFIG, responsive=True, style=style
     )
 
 
@@ -181,20 +195,29 @@ def register_3d(app: dash.Dash, view: StationView, world_log: WorldLog | None = 
     timeline = Timeline(view, world_log)
     register_pace(app, "plant3d")  # a large plant's figure may take longer than a tick
 
-    # the WebGL canvas at the screen's pixel ratio (Plotly's default, 2, draws four times the
-    # pixels of an ordinary screen: the slowest part of a redraw in software WebGL)
-    app.clientside_callback(
-        "function(_id) { return Object.assign({}, "
-        + json.dumps(CONFIG)
-        + ", {plotGlPixelRatio: "
-        + GL_PIXEL_RATIO_JS
-        + "}); }",
-        Output("plant3d", "config"),
-        Input("plant3d-tab", "id"),
-    )
+    webgl = RENDERER == "webgl"
+    if webgl:
+        # the frame drawn by assets/plant3d.js in the browser (only its buffers change)
+        app.clientside_callback(
+            "function(frame) { return window.vmcbraid3d.show('plant3d', frame); }",
+            Output("plant3d-shown", "data"),
+            Input("plant3d-frame", "data"),
+        )
+    else:
+        # the WebGL canvas at the screen's pixel ratio (Plotly's default, 2, draws four times the
+        # pixels of an ordinary screen: the slowest part of a redraw in software WebGL)
+        app.clientside_callback(
+            "function(_id) { return Object.assign({}, "
+            + json.dumps(CONFIG)
+            + ", {plotGlPixelRatio: "
+            + GL_PIXEL_RATIO_JS
+            + "}); }",
+            Output("plant3d", "config"),
+            Input("plant3d-tab", "id"),
+        )
 
     @app.callback(
-        Output("plant3d", "figure"),
+        Output("plant3d-frame", "data") if webgl else Output("plant3d", "figure"),
         Output("plant3d-time", "min"),
         Output("plant3d-time", "max"),
         Output("plant3d-time", "marks"),
@@ -261,11 +284,15 @@ def register_3d(app: dash.Dash, view: StationView, world_log: WorldLog | None = 
         scene = timeline.scene(frame.time, poses)
         assert scene is not None
         fig = figure_dict(scene, height=None)
+        if webgl:
+            fig = frame_of_figure(fig, key=key)
         caption = _caption(scene.time, origin, legend_text(scene))
         return fig, *out_ends, out_value, out_follow, caption, key, out_ui, answered(ask)
 
     @app.callback(
-        Output("selected", "data", allow_duplicate=True), Input("plant3d", "clickData"), prevent_initial_call=True
+        Output("selected", "data", allow_duplicate=True),
+        Input("plant3d-click", "data") if webgl else Input("plant3d", "clickData"),
+        prevent_initial_call=True,
     )
     def _click(data: dict[str, Any] | None) -> Any:
         if not data or not data.get("points"):
