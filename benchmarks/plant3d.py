@@ -11,25 +11,26 @@
    times its uncertainty, and how many modules more than 10 cm off are flagged
    ill-conditioned (and how many are flagged that are not);
 3. vmcbraid export of 500 modules to GLB, OBJ, PLY;
-4. the 3D view of a 50-module plant in headless Chromium (SwiftShader, the browser test's
-   flags), the former figure (benchmarks/_plant3d_before.py, Plotly's default WebGL pixel
-   ratio 2) and the current one (vmcbraid.views.plant3d, the dashboard's pixel ratio 1 on
-   this headless screen) side by side, taking turns so that the machine's other load falls on
-   both alike; once without and once with an environment (a lamp, a shade, the sun):
+4. the 3D view in headless Chromium (SwiftShader, the browser test's flags): the Plotly
+   figure in a dcc.Graph (vmcbraid.views.plant3d, what the 3D tab drew until 2026-12-22) and
+   the dashboard's own WebGL view (vmcbraid.views.view3d and views/assets/plant3d.js, what it
+   draws now) side by side, taking turns so that the machine's other load falls on both
+   alike; for 50 modules without and with an environment (a lamp, a shade, the sun) and for
+   500 modules with it:
    a. the pipeline, frame after frame over 12 different moments: the server's part (build
-      the scene, the figure, its JSON) and the browser's (JSON.parse, Plotly.react, and
-      waiting until the frame is painted: the next animation frame, Plotly's picking pass,
-      the WebGL work finished — a one-pixel readPixels — and one more animation frame);
+      the scene, the figure or frame, its JSON) and the browser's (JSON.parse, Plotly.react
+      or the view's show, and waiting until the frame is painted: the next animation frame,
+      a timeout (Plotly's picking pass), the WebGL work finished — a one-pixel readPixels —
+      and one more animation frame);
    b. the dashboard itself, end to end: a replay of 40 moments, the 3D tab open, the time
       slider clicked to another moment 12 times; from the click (pointerdown) to the new
-      figure painted, through the Dash callback, HTTP, dash-renderer and dcc.Graph.
+      picture painted, through the Dash callback, HTTP, dash-renderer and the view.
    Frames per second = 1000 / (ms per update).
 """
 
 from __future__ import annotations
 
 import argparse
-import contextlib
 import platform
 import statistics
 import subprocess
@@ -42,7 +43,6 @@ from pathlib import Path
 import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests"))
-import _plant3d_before as before
 from _report import Report, add_json_option, load  # beside this file
 from test_poses import path_length, random_world, true_tips
 from vmcbraid.model.geometry import Placement
@@ -247,46 +247,50 @@ def export() -> None:
             REPORT.add("export", modules=500, format=suffix, s=np.median(times), vertices=info["vertices"], bytes=size)
 
 
+CASES = [(50, "no environment", None), (50, "a lamp, a shade, the sun", ROOM), (500, "a lamp, a shade, the sun", ROOM)]
+"""Part 4's plants: modules and environment."""
+WAYS = {"plotly": "Plotly figure (dcc.Graph)", "webgl": "own WebGL view (plant3d.js)"}
+
+
 def view(quick: bool = False) -> None:
-    print(
-        f"\n4. the 3D view of 50 modules in Chromium ({chromium_version()}, SwiftShader), former figure vs current one"
-    )
+    print(f"\n4. the 3D view in Chromium ({chromium_version()}, SwiftShader): the Plotly figure vs the own WebGL view")
     print(f"   load average before: {load()}")
     results = {}
-    for env_name, env in (("no environment", None), ("a lamp, a shade, the sun", ROOM)):
+    for n, env_name, env in CASES:
+        big = n > 100
         if quick:
-            results[env_name] = pipeline(env, moments=6, rounds=1), dashboard(env, clicks=6, rounds=1)
+            results[n, env_name] = pipeline(n, env, moments=4, rounds=1), dashboard(n, env, clicks=4, rounds=1)
         else:
-            results[env_name] = pipeline(env), dashboard(env)
+            results[n, env_name] = pipeline(n, env, rounds=2 if big else 3), dashboard(n, env, rounds=1 if big else 2)
     print(f"   load average after: {load()}\n")
-    print("   ms per update (median), frames/s = 1000 / ms; former | current | speed-up")
-    for env_name, (pipe, dash) in results.items():
-        print(f"   50 modules, {env_name}:")
+    print("   ms per update (median), frames/s = 1000 / ms; Plotly figure | own WebGL view | speed-up")
+    for (n, env_name), (pipe, dash) in results.items():
+        print(f"   {n} modules, {env_name}:")
         for label, key in (
-            ("server: scene + figure + JSON", "server"),
-            ("browser: parse + Plotly.react + painted", "browser"),
+            ("server: scene + figure/frame + JSON", "server"),
+            ("browser: parse + draw + painted", "browser"),
             ("pipeline, both", "total"),
         ):
-            a, b = pipe["old"][key], pipe["new"][key]
+            a, b = pipe["plotly"][key], pipe["webgl"][key]
             print(f"     {label:42s} {a:6.0f} | {b:6.0f} ms | {a / b:4.1f}x")
-        a, b = pipe["old"]["total"], pipe["new"]["total"]
+        a, b = pipe["plotly"]["total"], pipe["webgl"]["total"]
         print(f"     {'pipeline frames/s':42s} {1000 / a:6.1f} | {1000 / b:6.1f}")
-        print(f"     {'figure JSON (kB)':42s} {pipe['old']['kB']:6.0f} | {pipe['new']['kB']:6.0f}")
-        (a, a90), (b, b90) = dash["old"], dash["new"]
+        print(f"     {'JSON per update (kB)':42s} {pipe['plotly']['kB']:6.0f} | {pipe['webgl']['kB']:6.0f}")
+        (a, a90), (b, b90) = dash["plotly"], dash["webgl"]
         print(f"     {'dashboard: slider click to painted':42s} {a:6.0f} | {b:6.0f} ms | {a / b:4.1f}x")
         print(f"     {'  (9 in 10 updates within)':42s} {a90:6.0f} | {b90:6.0f} ms")
         print(f"     {'dashboard frames/s':42s} {1000 / a:6.1f} | {1000 / b:6.1f}")
-        for way in ("old", "new"):
+        for way in WAYS:
             REPORT.add(
                 "view",
-                modules=50,
+                modules=n,
                 environment=env_name,
-                figure="former" if way == "old" else "current",
+                view=way,
                 server_ms=pipe[way]["server"],
                 browser_ms=pipe[way]["browser"],
                 pipeline_ms=pipe[way]["total"],
                 pipeline_frames_per_s=1000 / pipe[way]["total"],
-                figure_kB=pipe[way]["kB"],
+                update_kB=pipe[way]["kB"],
                 dashboard_ms=dash[way][0],
                 dashboard_p90_ms=dash[way][1],
                 dashboard_frames_per_s=1000 / dash[way][0],
@@ -305,109 +309,102 @@ SYNC_JS = """
 window.__raf = () => new Promise(r => requestAnimationFrame(() => r()));
 window.__painted = async (gd) => {
   // the next animation frame (Plotly's WebGL redraw), its picking pass (a timeout), the WebGL
-  // work finished (a one-pixel readPixels waits for it), and the frame after that on screen
+  // work finished (a one-pixel readPixels waits for it), and the frame after that on screen;
+  // the own view (gd.__plant3d) has drawn already when its show() returns
   await window.__raf(); await new Promise(r => setTimeout(r, 0));
   const s = gd._fullLayout && gd._fullLayout.scene && gd._fullLayout.scene._scene;
-  if (s && s.glplot) { const gl = s.glplot.gl; gl.bindFramebuffer(gl.FRAMEBUFFER, null);
-                       gl.readPixels(0, 0, 1, 1, gl.RGBA, gl.UNSIGNED_BYTE, new Uint8Array(4)); }
+  const gl = gd.__plant3d ? gd.__plant3d.gl : (s && s.glplot ? s.glplot.gl : null);
+  if (gl) { gl.bindFramebuffer(gl.FRAMEBUFFER, null);
+            gl.readPixels(0, 0, 1, 1, gl.RGBA, gl.UNSIGNED_BYTE, new Uint8Array(4)); }
   await window.__raf();
 };
 """
 
-FRAMES_JS = """async ([frames, config]) => {
+FRAMES_JS = {
+    "plotly": """async ([frames, config]) => {
   const gd = document.getElementById('g'); const out = [];
   for (const f of frames) { const t0 = performance.now(); const d = JSON.parse(f);
     await Plotly.react(gd, d.data, d.layout, config); await window.__painted(gd); out.push(performance.now() - t0); }
-  return out; }"""
-
-PATHS = {
-    # former: the go.Figure of benchmarks/_plant3d_before.py, Plotly's default config
-    "old": (lambda scene: before.figure_3d(scene).to_json(), {}),
-    # current: the dict the dashboard sends, at the pixel ratio the dashboard asks for here
-    "new": (None, {"plotGlPixelRatio": 1}),
+  return out; }""",
+    "webgl": """async ([frames, config]) => {
+  const gd = document.getElementById('g'); const out = [];
+  for (const f of frames) { const t0 = performance.now();
+    window.vmcbraid3d.show('g', JSON.parse(f)); await window.__painted(gd); out.push(performance.now() - t0); }
+  return out; }""",
 }
+FIRST_JS = {
+    "plotly": "([f, c]) => { const d = JSON.parse(f); return Plotly.newPlot('g', d.data, d.layout, c); }",
+    "webgl": "([f, c]) => { window.vmcbraid3d.show('g', JSON.parse(f)); }",
+}
+CONFIG = {"plotGlPixelRatio": 1}
+"""The Plotly config of the pipeline: the pixel ratio the dashboard asks for on this headless screen."""
 
 
-@contextlib.contextmanager
-def former(on: bool):
-    """The former scene building (``on``): the twin's poses came from ``World.poses``, which
-    brings the sensors' light up to date first (now ``World.poses_only``)."""
-    from vmcbraid.twin.worldlog import WorldState
-
-    current = WorldState.poses
-    if on:
-        WorldState.poses = lambda self: self.world().poses()  # type: ignore[method-assign]  # the former code, for the comparison
-    try:
-        yield
-    finally:
-        WorldState.poses = current  # type: ignore[method-assign]  # today's code back
-
-
-def _new_json(scene) -> str:
+def _json(way: str, scene) -> str:
+    """An update as the dashboard sends it: the Plotly figure or the own view's frame."""
     from plotly.io.json import to_json_plotly
 
-    return to_json_plotly(figure_dict(scene))
+    from vmcbraid.views.view3d import frame_of_figure
+
+    fig = figure_dict(scene)
+    return to_json_plotly(fig if way == "plotly" else frame_of_figure(fig))
 
 
-def pipeline(env: Environment | None, moments: int = 12, rounds: int = 3) -> dict[str, dict[str, float]]:
-    """4a: server and browser ms per frame (medians), the two paths taking turns."""
+def pipeline(n: int, env: Environment | None, moments: int = 12, rounds: int = 3) -> dict[str, dict[str, float]]:
+    """4a: server and browser ms per frame (medians), the two ways taking turns."""
     import plotly.offline
     from playwright.sync_api import sync_playwright
 
     from vmcbraid.twin.worldlog import WorldState
 
-    w, ids, parents, _ = tree(50, 2, env)
+    w, ids, parents, _ = tree(n, 2, env)
     world = WorldState.of(w, 0.0)
     snaps = [snapshot(w, ids, parents, np.random.default_rng(100 + k), k + 1) for k in range(moments + 1)]
-    server: dict[str, list[float]] = {"old": [], "new": []}
-    frames: dict[str, list[str]] = {}
-    for name, (build, _cfg) in PATHS.items():
-        build = build or _new_json
-        frames[name] = []
-        for snap in snaps:
-            with former(name == "old"):
-                t = time.perf_counter()
-                js = build(build_scene(snap, world=world))
-                server[name].append(time.perf_counter() - t)
-            frames[name].append(js)
-    browser: dict[str, list[float]] = {"old": [], "new": []}
+    server: dict[str, list[float]] = {way: [] for way in WAYS}
+    frames: dict[str, list[str]] = {way: [] for way in WAYS}
+    for snap in snaps:
+        for way in WAYS:
+            t = time.perf_counter()
+            js = _json(way, build_scene(snap, world=world))
+            server[way].append(time.perf_counter() - t)
+            frames[way].append(js)
+    browser: dict[str, list[float]] = {way: [] for way in WAYS}
+    own = (Path(__file__).resolve().parents[1] / "src/vmcbraid/views/assets/plant3d.js").read_text(encoding="utf-8")
     with tempfile.TemporaryDirectory() as tmp, sync_playwright() as p:
         page_file = Path(tmp) / "p.html"
         page_file.write_text(
-            "<html><head><script>" + plotly.offline.get_plotlyjs() + "</script><script>" + SYNC_JS + "</script></head>"
-            "<body><div id='g' style='width:900px;height:640px'></div></body></html>",
+            "<html><head><script>" + plotly.offline.get_plotlyjs() + "</script><script>" + own + "</script>"
+            "<script>" + SYNC_JS + "</script></head>"
+            "<body style='margin:0'><div id='g' style='width:900px;height:640px'></div></body></html>",
             encoding="utf-8",
         )
         b = p.chromium.launch(executable_path="/usr/bin/chromium", args=ARGS)
         pages = {}
-        for name, (_build, cfg) in PATHS.items():
+        for way in WAYS:
             page = b.new_page(viewport={"width": 1000, "height": 700})
-            page.goto(page_file.as_uri())
-            page.evaluate(
-                "([f, c]) => { const d = JSON.parse(f); return Plotly.newPlot('g', d.data, d.layout, c); }",
-                [frames[name][0], cfg],
-            )
-            pages[name] = page
+            page.goto(page_file.as_uri(), timeout=180_000)
+            page.evaluate(FIRST_JS[way], [frames[way][0], CONFIG])
+            pages[way] = page
         for _ in range(rounds):
-            for name, (_build, cfg) in PATHS.items():
-                pages[name].bring_to_front()
-                browser[name] += pages[name].evaluate(FRAMES_JS, [frames[name][1:], cfg])
+            for way in WAYS:
+                pages[way].bring_to_front()
+                browser[way] += pages[way].evaluate(FRAMES_JS[way], [frames[way][1:], CONFIG])
         b.close()
     out = {}
-    for name in PATHS:
-        s_ms = 1000 * statistics.median(server[name][1:])
-        b_ms = statistics.median(browser[name])
-        out[name] = {"server": s_ms, "browser": b_ms, "total": s_ms + b_ms, "kB": len(frames[name][1]) / 1e3}
+    for way in WAYS:
+        s_ms = 1000 * statistics.median(server[way][1:])
+        b_ms = statistics.median(browser[way])
+        out[way] = {"server": s_ms, "browser": b_ms, "total": s_ms + b_ms, "kB": len(frames[way][1]) / 1e3}
     return out
 
 
-def _replay(env: Environment | None, moments: int):
-    """A replay of ``moments`` seconds of a 50-module plant, and its world log."""
+def _replay(n: int, env: Environment | None, moments: int):
+    """A replay of ``moments`` seconds of an ``n``-module plant, and its world log."""
     from vmcbraid.twin.worldlog import WorldLog
     from vmcbraid.views.logs import LogEntry
     from vmcbraid.views.replay import RecordedStation
 
-    w, ids, parents, _ = tree(50, 2, env)
+    w, ids, parents, _ = tree(n, 2, env)
     entries = []
     for k in range(1, moments + 1):
         snap = snapshot(w, ids, parents, np.random.default_rng(300 + k), k)
@@ -419,68 +416,73 @@ def _replay(env: Environment | None, moments: int):
     return station, log
 
 
-MEASURE_JS = """() => { const gd = document.querySelector('#plant3d .js-plotly-plot');
+MEASURE_JS = {
+    "plotly": """() => { const gd = document.querySelector('#plant3d .js-plotly-plot');
   window.__update = new Promise(resolve => { let t0 = null;
     document.addEventListener('pointerdown', () => { t0 = performance.now(); }, {capture: true, once: true});
     const done = async () => { gd.removeListener('plotly_afterplot', done); await window.__painted(gd);
                                resolve(performance.now() - t0); };
-    gd.on('plotly_afterplot', done); }); }"""
+    gd.on('plotly_afterplot', done); }); }""",
+    "webgl": """() => { const gd = document.getElementById('plant3d');
+  window.__update = new Promise(resolve => { let t0 = null;
+    document.addEventListener('pointerdown', () => { t0 = performance.now(); }, {capture: true, once: true});
+    const done = async () => { gd.removeEventListener('plant3d-drawn', done); await window.__painted(gd);
+                               resolve(performance.now() - t0); };
+    gd.addEventListener('plant3d-drawn', done); }); }""",
+}
+READY_JS = {
+    "plotly": "() => { const g = document.querySelector('#plant3d .js-plotly-plot');"
+    " return g && g._fullData && g._fullData.length > 3; }",
+    "webgl": "() => { const g = document.getElementById('plant3d'); return g && g.__plant3d && g.__plant3d.frame; }",
+}
 
 
-def dashboard(env: Environment | None, clicks: int = 12, rounds: int = 2) -> dict[str, tuple[float, float]]:
-    """4b: the dashboard, slider click to the new figure painted (median and 90th percentile
-    ms), the two paths taking turns."""
+def dashboard(n: int, env: Environment | None, clicks: int = 12, rounds: int = 2) -> dict[str, tuple[float, float]]:
+    """4b: the dashboard, slider click to the new picture painted (median and 90th percentile
+    ms), the two ways taking turns."""
     from playwright.sync_api import sync_playwright
 
     from vmcbraid.views import dashboard3d
     from vmcbraid.views.dashboard import start_server
 
-    paths = {
-        "old": (before.figure_3d, {"displaylogo": False, "scrollZoom": True}, "2"),
-        "new": (dashboard3d.figure_dict, dashboard3d.CONFIG, dashboard3d.GL_PIXEL_RATIO_JS),
-    }
-    times: dict[str, list[float]] = {"old": [], "new": []}
+    times: dict[str, list[float]] = {way: [] for way in WAYS}
     # the slider snaps to its five marks; every click moves it to another one (two to warm up)
     fractions = [0.25, 0.75] + [0.5, 0.0, 0.75, 0.25, 1.0, 0.5, 0.25, 0.75, 0.0, 1.0, 0.25, 0.5][:clicks]
 
-    def run(browser, name: str) -> None:
-        station, log = _replay(env, 40)
+    def run(browser, way: str) -> None:
+        station, log = _replay(n, env, 40)
+        dashboard3d.RENDERER = way
         server = start_server(station, host="127.0.0.1", port=0, interval_ms=1000, world_log=log)
         page = browser.new_page(viewport={"width": 1500, "height": 1000})
         try:
-            page.goto(server.url)
+            page.goto(server.url, timeout=180_000)
             page.add_script_tag(content=SYNC_JS)
             page.locator("#plant-view .tab", has_text="3D").click()
-            page.wait_for_function(
-                "() => { const g = document.querySelector('#plant3d .js-plotly-plot');"
-                " return g && g._fullData && g._fullData.length > 3; }",
-                timeout=60_000,
-            )
+            page.wait_for_function(READY_JS[way], timeout=180_000)
             box = page.locator("#plant3d-time").bounding_box()
             assert box is not None
             for k, f in enumerate(fractions):
-                page.evaluate(MEASURE_JS)
+                page.evaluate(MEASURE_JS[way])
                 page.mouse.click(box["x"] + 8 + f * (box["width"] - 16), box["y"] + box["height"] / 2)
                 ms = page.evaluate("() => window.__update")
                 if k >= 2:
-                    times[name].append(ms)
+                    times[way].append(ms)
                 page.wait_for_timeout(100)
         finally:
             page.close()
             server.stop()
 
+    default = dashboard3d.RENDERER
     with sync_playwright() as p:
         b = p.chromium.launch(executable_path="/usr/bin/chromium", args=ARGS)
         try:
             for _ in range(rounds):
-                for name, (fig, config, ratio) in paths.items():
-                    dashboard3d.figure_dict, dashboard3d.CONFIG, dashboard3d.GL_PIXEL_RATIO_JS = fig, config, ratio
-                    with former(name == "old"):
-                        run(b, name)
+                for way in WAYS:
+                    run(b, way)
         finally:
-            dashboard3d.figure_dict, dashboard3d.CONFIG, dashboard3d.GL_PIXEL_RATIO_JS = paths["new"]
+            dashboard3d.RENDERER = default
             b.close()
-    return {name: (statistics.median(v), float(np.percentile(v, 90))) for name, v in times.items()}
+    return {way: (statistics.median(v), float(np.percentile(v, 90))) for way, v in times.items()}
 
 
 if __name__ == "__main__":

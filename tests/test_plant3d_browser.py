@@ -32,21 +32,22 @@ from vmcbraid.views.twinview import TwinStationView
 ARGS = ["--no-sandbox", "--use-angle=swiftshader", "--enable-unsafe-swiftshader", "--disable-background-networking"]
 pytestmark = [pytest.mark.slow, pytest.mark.timeout(240)]
 
-FIGURE = """() => { const g = document.querySelector('#plant3d .js-plotly-plot');
-  if (!g || !g._fullData || !g._fullData.length) return null;
-  const nodes = g._fullData.find(d => d.name === 'modules and leaves');
-  const mesh = g._fullData.find(d => d.type === 'mesh3d' && d.name === 'modules');
-  const arr = a => a ? Array.from(a) : [];
-  return {names: g._fullData.map(d => d.name), types: g._fullData.map(d => d.type),
-          ids: nodes ? arr(nodes.customdata) : [], x: nodes ? arr(nodes.x) : [], y: nodes ? arr(nodes.y) : [],
-          z: nodes ? arr(nodes.z) : [], vertices: mesh ? mesh.x.length : 0,
-          intensity: mesh && mesh.intensity ? arr(mesh.intensity) : [],
-          labels: Array.from(document.querySelectorAll('#plant3d .annotation-text')).map(e => e.textContent),
-          ratio: g._context.plotGlPixelRatio, screen: window.devicePixelRatio,
-          transparent: g._fullLayout.scene._scene.glplot.objects.filter(o => o.isTransparent && o.isTransparent())
-                         .map(o => o._trace.name),
-          caption: document.getElementById('plant3d-caption').textContent,
-          seconds: (document.getElementById('plant3d-clock') || {}).title}; }"""
+FIGURE = """() => { const e = document.getElementById('plant3d'); const v = e && e.__plant3d;
+  const st = v && v.state(); if (!st || !st.names.length) return null;
+  return Object.assign(st, {caption: document.getElementById('plant3d-caption').textContent,
+                            seconds: (document.getElementById('plant3d-clock') || {}).title,
+                            camera: Object.assign({}, v.camera)}); }"""
+"""What the 3D view draws (``plant3d.js``'s ``state()``: object names and kinds, the markers'
+ids and positions, the tubes' values per vertex, the see-through objects, the labels drawn
+over the canvas, the legend, the pixel ratio, the frame's key), the caption and the camera."""
+
+
+SCREEN = """(node) => { const v = document.getElementById('plant3d').__plant3d;
+  const o = v.objects.find(o => o.kind === 'points' && o.spec.name === 'modules and leaves');
+  const i = o.spec.customdata.indexOf(node); const b = v.canvas.getBoundingClientRect();
+  const s = v.project(v.mvp, [o.pos[3 * i], o.pos[3 * i + 1], o.pos[3 * i + 2]]);
+  return [b.left + s[0], b.top + s[1]]; }"""
+"""Where a node's marker is on the page (x, y), as the view projects it."""
 
 
 def _node(fig: dict, node: str) -> tuple[float, float, float]:
@@ -90,7 +91,8 @@ def browser():
 def _wait_caption(page: Page, text: str) -> dict:
     page.wait_for_function(
         "(t) => { const c = document.getElementById('plant3d-caption');"
-        " return c && c.textContent.includes(t) && document.querySelector('#plant3d .js-plotly-plot'); }",
+        " const v = document.getElementById('plant3d').__plant3d;"
+        " return c && c.textContent.includes(t) && v && v.frame; }",
         arg=text,
         timeout=BROWSER_WAIT_MS,
     )
@@ -111,7 +113,7 @@ def test_the_3d_tab_shows_the_bent_branch_replayed(run_dir, browser, tmp_path):
         page.wait_for_selector("#plant-view")
         page.locator("#plant-view .tab", has_text="3D").click()
         fig = _wait_caption(page, "poses from the twin's world")
-        assert "mesh3d" in fig["types"] and fig["vertices"] > 0
+        assert "mesh" in fig["types"] and fig["vertices"] > 0
         assert {"RPN1", "RPN2-1", "RPN3", "RPN4-2"} <= set(fig["ids"])
         assert any(n and n.startswith("suggested: ") for n in fig["names"])
         # the tubes' R, one value per vertex, on the R scale; the suggestion's label drawn as SVG
@@ -126,12 +128,33 @@ def test_the_3d_tab_shows_the_bent_branch_replayed(run_dir, browser, tmp_path):
         assert _node(fig, "RPN3-1")[2] < base[2] - 0.1 and _node(fig, "RPN3-2")[2] < base[2] - 0.1
         ARTIFACTS.mkdir(exist_ok=True)
         page.screenshot(path=str(ARTIFACTS / "plant3d-front.png"))
-        # orbit: look from the side, where the bend is plain to see
-        page.evaluate(
-            "() => Plotly.relayout(document.querySelector('#plant3d .js-plotly-plot'),"
-            " {'scene.camera': {eye: {x: 2.0, y: 0.2, z: 0.4}}})"
+        assert "shades" not in " ".join(n or "" for n in fig["names"])  # this run has none
+        assert fig["legend"][0].startswith("suggested: ") and any(n.startswith("lamp left") for n in fig["legend"])
+        # hover over a leaf: its text (R_out, V) in the hover box
+        leaf = page.evaluate(SCREEN, "RPN4-2")
+        page.mouse.move(leaf[0], leaf[1])
+        page.wait_for_function(
+            "() => { const h = document.querySelector('#plant3d .plant3d-hover');"
+            " return h && h.style.display === 'block' && h.textContent.startsWith('RPN4-2'); }",
+            timeout=BROWSER_WAIT_MS,
         )
-        page.wait_for_timeout(1000)
+        assert "R_out" in page.text_content("#plant3d .plant3d-hover")
+        # the legend hides and shows the lamp
+        lamp = next(n for n in fig["names"] if n and n.startswith("lamp left"))
+        page.locator("#plant3d .plant3d-legend-item", has_text="lamp left").click()
+        assert lamp not in page.evaluate(FIGURE)["drawn"]
+        page.locator("#plant3d .plant3d-legend-item", has_text="lamp left").click()
+        assert lamp in page.evaluate(FIGURE)["drawn"]
+        # orbit: drag to look from the side, where the bend is plain to see
+        box = page.locator("#plant3d canvas").bounding_box()
+        assert box is not None
+        page.mouse.move(box["x"] + box["width"] / 2, box["y"] + box["height"] / 2)
+        page.mouse.down()
+        page.mouse.move(box["x"] + box["width"] / 2 - 150, box["y"] + box["height"] / 2, steps=5)
+        page.mouse.up()
+        turned = page.evaluate(FIGURE)["camera"]
+        assert abs(turned["azimuth"] - fig["camera"]["azimuth"]) > 1.0, (turned, fig["camera"])
+        page.wait_for_timeout(300)
         page.screenshot(path=str(ARTIFACTS / "plant3d-side.png"))
 
         # the time slider: back before the bend (at 28:20 of run time), follow switches off
@@ -146,6 +169,7 @@ def test_the_3d_tab_shows_the_bent_branch_replayed(run_dir, browser, tmp_path):
         )
         page.wait_for_timeout(800)
         fig2 = page.evaluate(FIGURE)
+        assert fig2["camera"] == turned  # a new moment keeps the camera
         # the caption reads as the header's clock, the seconds in its tooltip
         clock = fig2["caption"].split(" · ")[0]
         t_shown = float(fig2["seconds"].split(" s since the run's start")[0])
@@ -153,6 +177,42 @@ def test_the_3d_tab_shows_the_bent_branch_replayed(run_dir, browser, tmp_path):
         assert t_shown < 1800.0 and "RPN4" not in fig2["ids"]
         base = _node(fig2, "RPN3")
         assert _node(fig2, "RPN3-1")[2] > base[2] and _node(fig2, "RPN3-2")[2] > base[2]  # upright before the bend
+
+        # scrubbing from the browser's store of the slider's marks: with the server's answers
+        # held back, a click on another mark draws its moment and its clock at once
+        marks = page.evaluate("() => Array.from(document.querySelectorAll('#plant3d-time .dash-slider-mark')).length")
+        page.wait_for_function(
+            "(n) => { const v = document.getElementById('plant3d').__plant3d;"
+            " return v.store && Object.keys(v.store.frames).length === n; }",
+            arg=marks,
+            timeout=BROWSER_WAIT_MS,
+        )
+        held: list = []
+        holding = [True]
+        page.route(
+            lambda url: "_dash-update-component" in url,
+            lambda route: held.append(route) if holding[0] else route.continue_(),
+        )
+        try:
+            _set_slider(page, 0.0)
+            page.wait_for_function(
+                "(k) => { const v = document.getElementById('plant3d').__plant3d;"
+                " return v.frame.key[0] !== k && v.frame.key[0] < k; }",
+                arg=fig2["key"][0],
+                timeout=BROWSER_WAIT_MS,
+            )
+            early = page.evaluate(FIGURE)
+            assert early["caption"].split(" · ")[0] < fig2["caption"].split(" · ")[0], (early["caption"], fig2["caption"])
+            for _ in range(BROWSER_WAIT_MS // 100):  # the move goes to the server too (follow, the slider's end)
+                if held:
+                    break
+                page.wait_for_timeout(100)
+            assert held, "the slider's move never reached the server"
+        finally:
+            holding[0] = False
+            for route in held:
+                route.continue_()
+            page.unroute_all()
 
         # poses from the accelerometers: the same bend (within the documented error)
         page.get_by_text("accelerometers").click()
@@ -163,11 +223,9 @@ def test_the_3d_tab_shows_the_bent_branch_replayed(run_dir, browser, tmp_path):
             assert sum((p - q) ** 2 for p, q in zip(a, b)) ** 0.5 < 0.03 * 2.5, node
 
         # click-through: a click on a leaf marker shows the module's time series, as in the graph
-        page.evaluate("""() => { const g = document.querySelector('#plant3d .js-plotly-plot');
-            const d = g._fullData.findIndex(t => t.name === 'modules and leaves');
-            const k = Array.from(g._fullData[d].customdata).indexOf('RPN3-2');
-            g.emit('plotly_click', {points: [{curveNumber: d, pointNumber: k, customdata: 'RPN3-2',
-                                              x: g._fullData[d].x[k], y: g._fullData[d].y[k], z: g._fullData[d].z[k]}]}); }""")
+        page.evaluate(FIGURE)  # the camera back where the test left it: a person's click on RPN3-2
+        at = page.evaluate(SCREEN, "RPN3-2")
+        page.mouse.click(at[0], at[1])
         page.wait_for_function(
             "() => { const t = document.getElementById('selected-title'); return t && t.textContent.includes('RPN3-2'); }",
             timeout=BROWSER_WAIT_MS,
@@ -223,9 +281,8 @@ def test_the_3d_tab_follows_a_live_twin(browser):
         page.locator("#plant-view .tab", has_text="3D").click()
         # after the bend at 1800 s (9 s real): RPN3's tips hang below its base, live
         page.wait_for_function(
-            """() => { const g = document.querySelector('#plant3d .js-plotly-plot');
-            if (!g || !g._fullData) return false; const n = g._fullData.find(d => d.name === 'modules and leaves');
-            if (!n) return false; const ids = Array.from(n.customdata); const k = ids.indexOf('RPN3'), a = ids.indexOf('RPN3-1');
+            """() => { const v = document.getElementById('plant3d').__plant3d; const n = v && v.state();
+            if (!n) return false; const k = n.ids.indexOf('RPN3'), a = n.ids.indexOf('RPN3-1');
             return k >= 0 && a >= 0 && n.z[a] < n.z[k] - 0.1; }""",
             timeout=BROWSER_WAIT_MS,
         )

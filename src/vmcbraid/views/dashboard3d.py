@@ -39,6 +39,9 @@ CONFIG: dcc.Graph.Config = {"displaylogo": False, "scrollZoom": True, "plotGlPix
 """The graph's Plotly config; the browser replaces ``plotGlPixelRatio`` by its screen's pixel
 ratio when the page opens (:data:`~vmcbraid.views.plant3d.GL_PIXEL_RATIO_JS`)."""
 
+STORE_PER_ANSWER = 2
+"""Frames at most added to the browser's store of the slider's marks per answer (a large
+plant's frames take a while to build; the store fills over a few refreshes)."""
 RENDERER = "webgl"
 """Who draws the tab's scene: ``"webgl"``, the dashboard's own WebGL view
 (:mod:`vmcbraid.views.view3d` and ``assets/plant3d.js``: a new moment replaces only its
@@ -137,6 +140,10 @@ def layout_3d(has_world: bool) -> html.Div:
                             dcc.Store(id="plant3d-frame"),
                             dcc.Store(id="plant3d-shown"),
                             dcc.Store(id="plant3d-click"),
+                            dcc.Store(id="plant3d-frames"),
+                            dcc.Store(id="plant3d-sent"),
+                            dcc.Store(id="plant3d-kept"),
+                            dcc.Store(id="plant3d-scrubbed"),
                             dcc.Store(id="plant3d-ui"),
                             *pace_stores("plant3d"),
                         ],
@@ -203,6 +210,33 @@ def register_3d(app: dash.Dash, view: StationView, world_log: WorldLog | None = 
             Output("plant3d-shown", "data"),
             Input("plant3d-frame", "data"),
         )
+        app.clientside_callback(
+            "function(store) { return window.vmcbraid3d.keep('plant3d', store); }",
+            Output("plant3d-kept", "data"),
+            Input("plant3d-frames", "data"),
+        )
+        # scrubbing: a moment the store holds is drawn at once, with its caption, without
+        # waiting for the server (which still answers: follow, the slider's end). It follows
+        # the slider's drag_value (as it is dragged, and where a click puts it): the page holds
+        # a callback back while a pending server call may set one of its inputs (the server
+        # sets the slider's value), and for the same reason the caption is set directly
+        # (set_props), not as an output
+        app.clientside_callback(
+            """function(value, poses) {
+              const f = window.vmcbraid3d.scrub('plant3d', value, poses);
+              if (!f) return window.dash_clientside.no_update;
+              const c = f.caption;
+              window.dash_clientside.set_props('plant3d-caption', {children: [
+                {namespace: 'dash_html_components', type: 'Span',
+                 props: {id: 'plant3d-clock', children: c.clock, title: c.seconds, style: {fontWeight: 'bold'}}},
+                c.text]});
+              return f.key;
+            }""",
+            Output("plant3d-scrubbed", "data"),
+            Input("plant3d-time", "drag_value"),
+            State("plant3d-poses", "value"),
+            prevent_initial_call=True,
+        )
     else:
         # the WebGL canvas at the screen's pixel ratio (Plotly's default, 2, draws four times the
         # pixels of an ordinary screen: the slowest part of a redraw in software WebGL)
@@ -216,7 +250,7 @@ def register_3d(app: dash.Dash, view: StationView, world_log: WorldLog | None = 
             Input("plant3d-tab", "id"),
         )
 
-    @app.callback(
+    outputs = [
         Output("plant3d-frame", "data") if webgl else Output("plant3d", "figure"),
         Output("plant3d-time", "min"),
         Output("plant3d-time", "max"),
@@ -227,6 +261,8 @@ def register_3d(app: dash.Dash, view: StationView, world_log: WorldLog | None = 
         Output("plant3d-drawn", "data"),
         Output("plant3d-ui", "data"),
         Output("plant3d-done", "data"),
+    ]
+    inputs = [
         Input("plant3d-ask", "data"),
         Input("plant-view", "value"),
         Input("plant3d-time", "value"),
@@ -235,7 +271,59 @@ def register_3d(app: dash.Dash, view: StationView, world_log: WorldLog | None = 
         State("plant3d-time", "max"),
         State("plant3d-drawn", "data"),
         State("plant3d-ui", "data"),
-    )
+    ]
+    if webgl:  # the frames at the slider's marks, kept in the browser (see _store)
+        outputs += [Output("plant3d-frames", "data"), Output("plant3d-sent", "data")]
+        inputs += [State("plant3d-sent", "data")]
+
+    def _frame(t: float, poses: str, origin: float) -> tuple[Any, Any, Any] | None:
+        """The figure (or the WebGL view's frame) of the moment at ``t``, its key and caption."""
+        frame = timeline.at(t)
+        scene = timeline.scene(frame.time, poses) if frame is not None else None
+        if frame is None or scene is None:
+            return None
+        key = [frame.time, poses]
+        fig = figure_dict(scene, height=None)
+        caption = _caption(scene.time, origin, legend_text(scene))
+        if webgl:
+            fig = frame_of_figure(fig, key=key)
+            fig["caption"] = {
+                "clock": header_text(scene.time),
+                "seconds": seconds_text(scene.time, origin),
+                "text": " · " + legend_text(scene),
+            }
+        return fig, key, caption
+
+    def _store(lo: float, hi: float, origin: float, poses: str, sent: Any) -> tuple[Any, Any]:
+        """The browser's store of frames at the slider's marks (the moments the slider can be
+        moved to): frames at marks it lacks (at most :data:`STORE_PER_ANSWER` per answer),
+        those of marks gone dropped; a new store when the poses' source changed. Returns the
+        store's update and what it then holds (``{"poses", "keys"}``, keys in tenths of a
+        second on the slider)."""
+        want = {str(round(v * 10)): v for v in _marks(lo, hi, origin)}
+        fresh = not isinstance(sent, dict) or sent.get("poses") != poses
+        have = [] if fresh else [k for k in sent.get("keys", []) if k in want]
+        new: dict[str, Any] = {}
+        for k, v in want.items():
+            if k in have or len(new) >= STORE_PER_ANSWER:
+                continue
+            made = _frame(origin + v, poses, origin)
+            if made is not None:
+                new[k] = made[0]
+        held = {"poses": poses, "keys": have + list(new)}
+        if fresh:
+            return {"poses": poses, "frames": new}, held
+        if not new and held["keys"] == sent.get("keys"):
+            return dash.no_update, dash.no_update
+        patch = dash.Patch()
+        for k in sent.get("keys", []):
+            if k not in want:
+                del patch["frames"][k]
+        for k, f in new.items():
+            patch["frames"][k] = f
+        return patch, held
+
+    @app.callback(*outputs, *inputs)
     def _update(
         ask: Any,
         tab: str,
@@ -245,13 +333,26 @@ def register_3d(app: dash.Dash, view: StationView, world_log: WorldLog | None = 
         old_max: float | None,
         drawn: Any,
         ui: Any,
+        *stored: Any,
     ) -> tuple[Any, ...]:
+        extra = (dash.no_update,) * (2 if webgl else 0)
         timeline.update()
-        if tab != "3d":
-            return (dash.no_update,) * 7 + (None, dash.no_update, answered(ask))  # redraw when the tab comes back
+        if tab != "3d":  # redraw when the tab comes back
+            return (dash.no_update,) * 7 + (None, dash.no_update, answered(ask)) + extra
         span = timeline.span()
         if span is None:
-            return dash.no_update, 0, 1, {}, 1, dash.no_update, "no module has reported yet", None, None, answered(ask)
+            return (
+                dash.no_update,
+                0,
+                1,
+                {},
+                1,
+                dash.no_update,
+                "no module has reported yet",
+                None,
+                None,
+                answered(ask),
+            ) + extra
         # the slider counts seconds on the run's time axis (from its start, or for wall time
         # from the first record), as the time series do; its marks read as the header's clock
         origin = axis_origin(span[0])
@@ -270,6 +371,28 @@ def register_3d(app: dash.Dash, view: StationView, world_log: WorldLog | None = 
         # re-renders the slider)
         same = old_max == hi and drawn is not None
         out_ends = (dash.no_update,) * 3 if same else (lo, hi, _marks(lo, hi, origin))
+        if webgl:
+            extra = _store(lo, hi, origin, poses, stored[0])
+            sent = stored[0] if extra[1] is dash.no_update else extra[1]
+            # a moment of the store, drawn by the browser from it as the slider moved there
+            if (
+                not following
+                and value is not None
+                and isinstance(sent, dict)
+                and sent.get("poses") == poses
+                and str(round(float(value) * 10)) in sent.get("keys", [])
+                and drawn != key
+            ):
+                return (
+                    dash.no_update,
+                    *out_ends,
+                    out_value,
+                    out_follow,
+                    dash.no_update,
+                    key,
+                    out_ui,
+                    answered(ask),
+                ) + extra
         if drawn == key:  # this browser shows that moment already
             return (
                 dash.no_update,
@@ -280,14 +403,11 @@ def register_3d(app: dash.Dash, view: StationView, world_log: WorldLog | None = 
                 dash.no_update,
                 out_ui,
                 answered(ask),
-            )
-        scene = timeline.scene(frame.time, poses)
-        assert scene is not None
-        fig = figure_dict(scene, height=None)
-        if webgl:
-            fig = frame_of_figure(fig, key=key)
-        caption = _caption(scene.time, origin, legend_text(scene))
-        return fig, *out_ends, out_value, out_follow, caption, key, out_ui, answered(ask)
+            ) + extra
+        made = _frame(frame.time, poses, origin)
+        assert made is not None
+        fig, key, caption = made
+        return (fig, *out_ends, out_value, out_follow, caption, key, out_ui, answered(ask)) + extra
 
     @app.callback(
         Output("selected", "data", allow_duplicate=True),

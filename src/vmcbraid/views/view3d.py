@@ -13,6 +13,7 @@ fixed cost per update was most of the 3D tab's time: docs/performance.md).
 from __future__ import annotations
 
 import base64
+import itertools
 import math
 from typing import Any
 
@@ -120,8 +121,8 @@ def frame_of_figure(fig: dict[str, Any], key: Any = None) -> dict[str, Any]:
                 a, b = xyz[:-1], xyz[1:]
                 if dashed:  # every line piece cut into dashes with gaps between them
                     f = np.linspace(0.0, 1.0, 2 * _DASHES)
-                    a = np.concatenate([p + np.outer(f[0::2], q - p) for p, q in zip(xyz[:-1], xyz[1:])])
-                    b = np.concatenate([p + np.outer(f[1::2], q - p) for p, q in zip(xyz[:-1], xyz[1:])])
+                    a = np.concatenate([p + np.outer(f[0::2], q - p) for p, q in itertools.pairwise(xyz)])
+                    b = np.concatenate([p + np.outer(f[1::2], q - p) for p, q in itertools.pairwise(xyz)])
                 verts, faces = tubes(a, b, np.full(len(a), width / 2.0 * diagonal / _LINE_PX), sides=6, caps=False)
                 meshes.append(
                     {

@@ -547,6 +547,7 @@ void main() {
       const xyz = k => nodes ? Array.from(nodes.pos.filter((_, i) => i % 3 === k)) : [];
       return {
         names: this.objects.filter(o => o.spec).map(o => o.spec.name),
+        drawn: this.objects.filter(o => o.spec && !this.hidden.has(o.spec.group)).map(o => o.spec.name),
         types: this.objects.filter(o => o.spec).map(o => o.kind),
         ids: nodes ? nodes.spec.customdata.slice() : [],
         x: xyz(0), y: xyz(1), z: xyz(2),
@@ -560,13 +561,36 @@ void main() {
     }
   }
 
+  function view(id) {
+    const el = document.getElementById(id);
+    if (!el) return null;
+    if (!el.__plant3d) el.__plant3d = new View(el);
+    return el.__plant3d;
+  }
+
   window.vmcbraid3d = {
+    // draw a frame sent by the server; returns its key
     show(id, frame) {
-      const el = document.getElementById(id);
-      if (!el || !frame) return null;
-      if (!el.__plant3d) el.__plant3d = new View(el);
-      el.__plant3d.show(frame);
+      const v = view(id);
+      if (!v || !frame) return null;
+      v.show(frame);
       return frame.key;
+    },
+    // keep the store of frames at the slider's marks ({poses, frames: {tenths: frame}})
+    keep(id, store) {
+      const v = view(id);
+      if (v) v.store = store;
+      return store && store.frames ? Object.keys(store.frames).length : 0;
+    },
+    // the slider moved to ``value`` (seconds): draw its frame from the store if it is there;
+    // returns the frame (its key and caption) or null
+    scrub(id, value, poses) {
+      const v = view(id), s = v && v.store;
+      if (value == null || !s || s.poses !== poses || !s.frames) return null;
+      const f = s.frames[String(Math.round(value * 10))];
+      if (!f) return null;
+      v.show(f);
+      return f;
     },
   };
 })();
