@@ -13,7 +13,7 @@
 3. vmcbraid export of 500 modules to GLB, OBJ, PLY;
 4. the 3D view in headless Chromium (SwiftShader, the browser test's flags): the Plotly
    figure in a dcc.Graph (vmcbraid.views.plant3d, what the 3D tab drew until 2026-12-22) and
-   the dashboard's own WebGL view (vmcbraid.views.view3d and views/assets/plant3d.js, what it
+   the three.js view (vmcbraid.views.view3d and views/assets/plant3d.js, what it
    draws now) side by side, taking turns so that the machine's other load falls on both
    alike; for 50 modules without and with an environment (a lamp, a shade, the sun) and for
    500 modules with it:
@@ -31,7 +31,9 @@
 from __future__ import annotations
 
 import argparse
+import contextlib
 import platform
+import shutil
 import statistics
 import subprocess
 import sys
@@ -49,6 +51,7 @@ from vmcbraid.model.geometry import Placement
 from vmcbraid.telemetry.schema import IterationRecord
 from vmcbraid.twin.sun import Sun
 from vmcbraid.twin.world import Environment, Lamp, Shade, World
+from vmcbraid.views.dashboard3d import head_3d
 from vmcbraid.views.export import export_scene
 from vmcbraid.views.plant3d import figure_dict
 from vmcbraid.views.poses import ILL_CONDITIONED_M, estimate_poses
@@ -249,11 +252,11 @@ def export() -> None:
 
 CASES = [(50, "no environment", None), (50, "a lamp, a shade, the sun", ROOM), (500, "a lamp, a shade, the sun", ROOM)]
 """Part 4's plants: modules and environment."""
-WAYS = {"plotly": "Plotly figure (dcc.Graph)", "webgl": "own WebGL view (plant3d.js)"}
+WAYS = {"plotly": "Plotly figure (dcc.Graph)", "three": "three.js view (plant3d.js)"}
 
 
 def view(quick: bool = False) -> None:
-    print(f"\n4. the 3D view in Chromium ({chromium_version()}, SwiftShader): the Plotly figure vs the own WebGL view")
+    print(f"\n4. the 3D view in Chromium ({chromium_version()}, SwiftShader): the Plotly figure vs the three.js view")
     print(f"   load average before: {load()}")
     results = {}
     for n, env_name, env in CASES:
@@ -263,7 +266,7 @@ def view(quick: bool = False) -> None:
         else:
             results[n, env_name] = pipeline(n, env, rounds=2 if big else 3), dashboard(n, env, rounds=1 if big else 2)
     print(f"   load average after: {load()}\n")
-    print("   ms per update (median), frames/s = 1000 / ms; Plotly figure | own WebGL view | speed-up")
+    print("   ms per update (median), frames/s = 1000 / ms; Plotly figure | three.js view | speed-up")
     for (n, env_name), (pipe, dash) in results.items():
         print(f"   {n} modules, {env_name}:")
         for label, key in (
@@ -271,12 +274,12 @@ def view(quick: bool = False) -> None:
             ("browser: parse + draw + painted", "browser"),
             ("pipeline, both", "total"),
         ):
-            a, b = pipe["plotly"][key], pipe["webgl"][key]
+            a, b = pipe["plotly"][key], pipe["three"][key]
             print(f"     {label:42s} {a:6.0f} | {b:6.0f} ms | {a / b:4.1f}x")
-        a, b = pipe["plotly"]["total"], pipe["webgl"]["total"]
+        a, b = pipe["plotly"]["total"], pipe["three"]["total"]
         print(f"     {'pipeline frames/s':42s} {1000 / a:6.1f} | {1000 / b:6.1f}")
-        print(f"     {'JSON per update (kB)':42s} {pipe['plotly']['kB']:6.0f} | {pipe['webgl']['kB']:6.0f}")
-        (a, a90), (b, b90) = dash["plotly"], dash["webgl"]
+        print(f"     {'JSON per update (kB)':42s} {pipe['plotly']['kB']:6.0f} | {pipe['three']['kB']:6.0f}")
+        (a, a90), (b, b90) = dash["plotly"], dash["three"]
         print(f"     {'dashboard: slider click to painted':42s} {a:6.0f} | {b:6.0f} ms | {a / b:4.1f}x")
         print(f"     {'  (9 in 10 updates within)':42s} {a90:6.0f} | {b90:6.0f} ms")
         print(f"     {'dashboard frames/s':42s} {1000 / a:6.1f} | {1000 / b:6.1f}")
@@ -310,7 +313,7 @@ window.__raf = () => new Promise(r => requestAnimationFrame(() => r()));
 window.__painted = async (gd) => {
   // the next animation frame (Plotly's WebGL redraw), its picking pass (a timeout), the WebGL
   // work finished (a one-pixel readPixels waits for it), and the frame after that on screen;
-  // the own view (gd.__plant3d) has drawn already when its show() returns
+  // the three.js view (gd.__plant3d) has drawn already when its show() returns
   await window.__raf(); await new Promise(r => setTimeout(r, 0));
   const s = gd._fullLayout && gd._fullLayout.scene && gd._fullLayout.scene._scene;
   const gl = gd.__plant3d ? gd.__plant3d.gl : (s && s.glplot ? s.glplot.gl : null);
@@ -326,7 +329,7 @@ FRAMES_JS = {
   for (const f of frames) { const t0 = performance.now(); const d = JSON.parse(f);
     await Plotly.react(gd, d.data, d.layout, config); await window.__painted(gd); out.push(performance.now() - t0); }
   return out; }""",
-    "webgl": """async ([frames, config]) => {
+    "three": """async ([frames, config]) => {
   const gd = document.getElementById('g'); const out = [];
   for (const f of frames) { const t0 = performance.now();
     window.vmcbraid3d.show('g', JSON.parse(f)); await window.__painted(gd); out.push(performance.now() - t0); }
@@ -334,14 +337,14 @@ FRAMES_JS = {
 }
 FIRST_JS = {
     "plotly": "([f, c]) => { const d = JSON.parse(f); return Plotly.newPlot('g', d.data, d.layout, c); }",
-    "webgl": "([f, c]) => { window.vmcbraid3d.show('g', JSON.parse(f)); }",
+    "three": "([f, c]) => { window.vmcbraid3d.show('g', JSON.parse(f)); }",
 }
 CONFIG = {"plotGlPixelRatio": 1}
 """The Plotly config of the pipeline: the pixel ratio the dashboard asks for on this headless screen."""
 
 
 def _json(way: str, scene) -> str:
-    """An update as the dashboard sends it: the Plotly figure or the own view's frame."""
+    """An update as the dashboard sends it: the Plotly figure or the three.js view's frame."""
     from plotly.io.json import to_json_plotly
 
     from vmcbraid.views.view3d import frame_of_figure
@@ -369,11 +372,15 @@ def pipeline(n: int, env: Environment | None, moments: int = 12, rounds: int = 3
             server[way].append(time.perf_counter() - t)
             frames[way].append(js)
     browser: dict[str, list[float]] = {way: [] for way in WAYS}
-    own = (Path(__file__).resolve().parents[1] / "src/vmcbraid/views/assets/plant3d.js").read_text(encoding="utf-8")
-    with tempfile.TemporaryDirectory() as tmp, sync_playwright() as p:
-        page_file = Path(tmp) / "p.html"
-        page_file.write_text(
-            "<html><head><script>" + plotly.offline.get_plotlyjs() + "</script><script>" + own + "</script>"
+    with tempfile.TemporaryDirectory() as tmp, _serve(Path(tmp)) as url, sync_playwright() as p:
+        # over HTTP (ES modules do not load from file:), the dashboard's assets beside the page
+        shutil.copytree(ASSETS, Path(tmp) / "assets")
+        (Path(tmp) / "p.html").write_text(
+            "<html><head>"
+            + head_3d(lambda f: "/assets/" + f)
+            + "<script>"
+            + plotly.offline.get_plotlyjs()
+            + "</script>"
             "<script>" + SYNC_JS + "</script></head>"
             "<body style='margin:0'><div id='g' style='width:900px;height:640px'></div></body></html>",
             encoding="utf-8",
@@ -382,7 +389,8 @@ def pipeline(n: int, env: Environment | None, moments: int = 12, rounds: int = 3
         pages = {}
         for way in WAYS:
             page = b.new_page(viewport={"width": 1000, "height": 700})
-            page.goto(page_file.as_uri(), timeout=180_000)
+            page.goto(url + "/p.html", timeout=180_000)
+            page.wait_for_function("() => window.vmcbraid3d && !window.vmcbraid3d.pending", timeout=180_000)
             page.evaluate(FIRST_JS[way], [frames[way][0], CONFIG])
             pages[way] = page
         for _ in range(rounds):
@@ -396,6 +404,31 @@ def pipeline(n: int, env: Environment | None, moments: int = 12, rounds: int = 3
         b_ms = statistics.median(browser[way])
         out[way] = {"server": s_ms, "browser": b_ms, "total": s_ms + b_ms, "kB": len(frames[way][1]) / 1e3}
     return out
+
+
+ASSETS = Path(__file__).resolve().parents[1] / "src" / "vmcbraid" / "views" / "assets"
+
+
+@contextlib.contextmanager
+def _serve(folder: Path):
+    """``folder`` served on the loopback (a thread); yields its URL."""
+    import functools
+    import http.server
+    import threading
+
+    class Quiet(http.server.SimpleHTTPRequestHandler):
+        def log_message(self, *args: object) -> None:  # no line per request
+            pass
+
+    handler = functools.partial(Quiet, directory=str(folder))
+    server = http.server.ThreadingHTTPServer(("127.0.0.1", 0), handler)
+    thread = threading.Thread(target=server.serve_forever, daemon=True)
+    thread.start()
+    try:
+        yield f"http://127.0.0.1:{server.server_address[1]}"
+    finally:
+        server.shutdown()
+        thread.join()
 
 
 def _replay(n: int, env: Environment | None, moments: int):
@@ -423,7 +456,7 @@ MEASURE_JS = {
     const done = async () => { gd.removeListener('plotly_afterplot', done); await window.__painted(gd);
                                resolve(performance.now() - t0); };
     gd.on('plotly_afterplot', done); }); }""",
-    "webgl": """() => { const gd = document.getElementById('plant3d');
+    "three": """() => { const gd = document.getElementById('plant3d');
   window.__update = new Promise(resolve => { let t0 = null;
     document.addEventListener('pointerdown', () => { t0 = performance.now(); }, {capture: true, once: true});
     const done = async () => { gd.removeEventListener('plant3d-drawn', done); await window.__painted(gd);
@@ -433,7 +466,10 @@ MEASURE_JS = {
 READY_JS = {
     "plotly": "() => { const g = document.querySelector('#plant3d .js-plotly-plot');"
     " return g && g._fullData && g._fullData.length > 3; }",
-    "webgl": "() => { const g = document.getElementById('plant3d'); return g && g.__plant3d && g.__plant3d.frame; }",
+    # and the store of the slider's marks filled (as a few seconds after the tab was opened)
+    "three": "() => { const g = document.getElementById('plant3d'); const v = g && g.__plant3d;"
+    " const marks = document.querySelectorAll('#plant3d-time .dash-slider-mark').length;"
+    " return v && v.frame && v.store && marks && Object.keys(v.store.frames).length === marks; }",
 }
 
 

@@ -48,7 +48,7 @@ from ..model import ConfigError, Genome
 from ..model.genome import leaves_warning
 from ..telemetry.schema import IterationRecord
 from . import serving
-from .dashboard3d import layout_3d, register_3d
+from .dashboard3d import ASSETS_IGNORE, head_3d, layout_3d, register_3d
 from .logs import with_breaks
 from .pacing import answered, pace_stores, register_pace
 from .plant import MAX_WIDTH, RESOURCE_SCALE, HistoryAdvisor, Plant, PlantNode, build_plant, history_text
@@ -513,12 +513,14 @@ def create_app(
         The Dash app; its Flask server is ``app.server``.
     """
     advisor = HistoryAdvisor(genome)
-    app = dash.Dash(__name__, title=title, serve_locally=True, update_title=None)
+    app = dash.Dash(__name__, title=title, serve_locally=True, update_title=None, **ASSETS_IGNORE)
     app.scripts.config.serve_locally = True
     app.css.config.serve_locally = True
     # a slider's tooltip ("2998.9 s") on one line
     css = 'html, body {margin: 0} [id$="-tooltip-1-content"] {white-space: nowrap}'
-    app.index_string = app.index_string.replace("{%css%}", "{%css%}<style>" + css + "</style>")
+    app.index_string = app.index_string.replace(
+        "{%css%}", "{%css%}<style>" + css + "</style>" + head_3d(app.get_asset_url)
+    )
     # the page fills the window: the header on top, below it the plant (filling what is
     # left of the height, its legend under it) and the details column, which scrolls itself
     app.layout = html.Div(

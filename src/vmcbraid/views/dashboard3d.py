@@ -13,6 +13,10 @@ moment or the poses' source changed.
 * The figure fills what the window leaves above the controls, which stay in view at any
   window size (the page does not scroll).
 * "poses": the twin's world (twin runs) or the modules' accelerometers.
+* The scene is drawn by three.js in the browser (``assets/plant3d.js``, fed frames of
+  :mod:`vmcbraid.views.view3d`); the frames at the slider's marks are kept in the browser
+  (a store the server fills a few at a time), so moving the slider to a mark draws that
+  moment at once, without waiting for the server (which still answers: follow, the ends).
 * Click a root or leaf marker: the same time series and status as a click in the graph.
 * "download": the structure at the slider's moment as GLB, OBJ, PLY, GraphML or JSON
   (:mod:`vmcbraid.views.export`).
@@ -22,6 +26,7 @@ from __future__ import annotations
 
 import json
 import math
+from collections.abc import Callable
 from typing import Any
 
 import dash
@@ -39,13 +44,40 @@ CONFIG: dcc.Graph.Config = {"displaylogo": False, "scrollZoom": True, "plotGlPix
 """The graph's Plotly config; the browser replaces ``plotGlPixelRatio`` by its screen's pixel
 ratio when the page opens (:data:`~vmcbraid.views.plant3d.GL_PIXEL_RATIO_JS`)."""
 
+ASSETS_IGNORE: dict[str, Any] = {"assets_ignore": r"^plant3d\.js$", "assets_path_ignore": ["^vendor$"]}
+"""The dashboard's assets Dash must not include as classic scripts (its arguments): three.js
+(vendored, see ``assets/vendor/three/README.md``) and the view are ES modules, loaded by
+:func:`head_3d`."""
+
+_STUB = (
+    "window.vmcbraid3d = window.vmcbraid3d || {pending: [],"
+    " show(id, f) { this.pending.push(['show', id, f]); return f ? f.key : null; },"
+    " keep(id, s) { this.pending.push(['keep', id, s]); return 0; }, scrub() { return null; }};"
+)
+"""Until the view's module has loaded, its calls wait in a queue (the module replays them)."""
+
+
+def head_3d(asset_url: Callable[[str], str]) -> str:
+    """What the page's head needs for the 3D view: an import map for three.js (served from
+    the package, no network), the view's module and the queue its calls wait in until then.
+    ``asset_url`` gives the URL of a file of ``assets/`` (the dashboard's ``app.get_asset_url``)."""
+    imports = {
+        "three": asset_url("vendor/three/three.module.js"),
+        "three/addons/": asset_url("vendor/three/addons/"),
+    }
+    return (
+        f'<script type="importmap">{json.dumps({"imports": imports})}</script>'
+        f"<script>{_STUB}</script>"
+        f'<script type="module" src="{asset_url("plant3d.js")}"></script>'
+    )
+
+
 STORE_PER_ANSWER = 2
 """Frames at most added to the browser's store of the slider's marks per answer (a large
 plant's frames take a while to build; the store fills over a few refreshes)."""
-RENDERER = "webgl"
-"""Who draws the tab's scene: ``"webgl"``, the dashboard's own WebGL view
-(:mod:`vmcbraid.views.view3d` and ``assets/plant3d.js``: a new moment replaces only its
-buffers), or ``"plotly"``, the Plotly figure in a ``dcc.Graph`` (what the tab drew before;
+RENDERER = "three"
+"""Who draws the tab's scene: ``"three"``, the three.js view (:mod:`vmcbraid.views.view3d`
+and ``assets/plant3d.js``: a new moment replaces only its buffers), or ``"plotly"``, the Plotly figure in a ``dcc.Graph`` (what the tab drew before;
 ``benchmarks/plant3d.py`` measures the two side by side). Read when the app is built."""
 
 _ROW = {"display": "flex", "columnGap": "12px", "rowGap": "2px", "alignItems": "center", "flexWrap": "wrap"}
@@ -155,9 +187,9 @@ def layout_3d(has_world: bool) -> html.Div:
 
 
 def _graph() -> Any:
-    """The scene's element: the WebGL view's box (``plant3d.js`` fills it) or the Plotly graph."""
+    """The scene's element: the three.js view's box (``plant3d.js`` fills it) or the Plotly graph."""
     style = {"flex": "1 1 auto", "minHeight": "200px", "height": "100%", "overflow": "hidden"}
-    if RENDERER == "webgl":
+    if RENDERER == "three":
         return html.Div(id="plant3d", style={**style, "position": "relative", "userSelect": "none"})
     return dcc.Graph(
         id="plant3d", figure={"data": [], "layout": {"autosize": True}}, config=CONFIG, responsive=True, style=style
@@ -202,8 +234,8 @@ def register_3d(app: dash.Dash, view: StationView, world_log: WorldLog | None = 
     timeline = Timeline(view, world_log)
     register_pace(app, "plant3d")  # a large plant's figure may take longer than a tick
 
-    webgl = RENDERER == "webgl"
-    if webgl:
+    three = RENDERER == "three"
+    if three:
         # the frame drawn by assets/plant3d.js in the browser (only its buffers change)
         app.clientside_callback(
             "function(frame) { return window.vmcbraid3d.show('plant3d', frame); }",
@@ -251,7 +283,7 @@ def register_3d(app: dash.Dash, view: StationView, world_log: WorldLog | None = 
         )
 
     outputs = [
-        Output("plant3d-frame", "data") if webgl else Output("plant3d", "figure"),
+        Output("plant3d-frame", "data") if three else Output("plant3d", "figure"),
         Output("plant3d-time", "min"),
         Output("plant3d-time", "max"),
         Output("plant3d-time", "marks"),
@@ -272,12 +304,12 @@ def register_3d(app: dash.Dash, view: StationView, world_log: WorldLog | None = 
         State("plant3d-drawn", "data"),
         State("plant3d-ui", "data"),
     ]
-    if webgl:  # the frames at the slider's marks, kept in the browser (see _store)
+    if three:  # the frames at the slider's marks, kept in the browser (see _store)
         outputs += [Output("plant3d-frames", "data"), Output("plant3d-sent", "data")]
         inputs += [State("plant3d-sent", "data")]
 
     def _frame(t: float, poses: str, origin: float) -> tuple[Any, Any, Any] | None:
-        """The figure (or the WebGL view's frame) of the moment at ``t``, its key and caption."""
+        """The figure (or the three.js view's frame) of the moment at ``t``, its key and caption."""
         frame = timeline.at(t)
         scene = timeline.scene(frame.time, poses) if frame is not None else None
         if frame is None or scene is None:
@@ -285,7 +317,7 @@ def register_3d(app: dash.Dash, view: StationView, world_log: WorldLog | None = 
         key = [frame.time, poses]
         fig = figure_dict(scene, height=None)
         caption = _caption(scene.time, origin, legend_text(scene))
-        if webgl:
+        if three:
             fig = frame_of_figure(fig, key=key)
             fig["caption"] = {
                 "clock": header_text(scene.time),
@@ -335,7 +367,7 @@ def register_3d(app: dash.Dash, view: StationView, world_log: WorldLog | None = 
         ui: Any,
         *stored: Any,
     ) -> tuple[Any, ...]:
-        extra = (dash.no_update,) * (2 if webgl else 0)
+        extra = (dash.no_update,) * (2 if three else 0)
         timeline.update()
         if tab != "3d":  # redraw when the tab comes back
             return (dash.no_update,) * 7 + (None, dash.no_update, answered(ask)) + extra
@@ -371,7 +403,7 @@ def register_3d(app: dash.Dash, view: StationView, world_log: WorldLog | None = 
         # re-renders the slider)
         same = old_max == hi and drawn is not None
         out_ends = (dash.no_update,) * 3 if same else (lo, hi, _marks(lo, hi, origin))
-        if webgl:
+        if three:
             extra = _store(lo, hi, origin, poses, stored[0])
             sent = stored[0] if extra[1] is dash.no_update else extra[1]
             # a moment of the store, drawn by the browser from it as the slider moved there
@@ -411,7 +443,7 @@ def register_3d(app: dash.Dash, view: StationView, world_log: WorldLog | None = 
 
     @app.callback(
         Output("selected", "data", allow_duplicate=True),
-        Input("plant3d-click", "data") if webgl else Input("plant3d", "clickData"),
+        Input("plant3d-click", "data") if three else Input("plant3d", "clickData"),
         prevent_initial_call=True,
     )
     def _click(data: dict[str, Any] | None) -> Any:

@@ -1,4 +1,4 @@
-"""The dashboard's 3D view drawn by its own WebGL code (``assets/plant3d.js``): one frame per moment.
+"""The dashboard's 3D view drawn by three.js in the browser (``assets/plant3d.js``): one frame per moment.
 
 :func:`scene_frame` turns the figure of a scene (:func:`vmcbraid.views.plant3d.figure_dict`,
 the one description of what the view shows: tubes, markers and their hover texts, the
