@@ -56,16 +56,16 @@ BOXES = """(ids) => { const box = e => { if (!e) return null; const b = e.getBou
   out.scroll = [document.documentElement.scrollWidth, document.documentElement.scrollHeight];
   return out; }"""
 
-SETTLED = """() => { const g = document.querySelector('#plant3d .js-plotly-plot');
-  const fl = g && g._fullLayout, s = fl && fl.scene && fl.scene._scene;
-  if (!s || !s.glplot) return false;
-  const b = g.getBoundingClientRect(), c = s.glplot.canvas.getBoundingClientRect();
-  const key = [b.width, b.height, fl.width, fl.height, c.width, c.height].map(Math.round).join();
+SETTLED = """() => { const e = document.getElementById('plant3d'), v = e && e.__plant3d;
+  if (!v || !v.frame || !v.size) return false;
+  const b = e.getBoundingClientRect(), c = v.canvas.getBoundingClientRect();
+  const key = [b.width, b.height, v.size.w, v.size.h, c.width, c.height].map(Math.round).join();
   const same = window.__settled === key; window.__settled = key;
-  return same && Math.abs(fl.width - b.width) < 2 && Math.abs(fl.height - b.height) < 2; }"""
-"""The 3D figure has been laid out at the size of its box (Plotly's resize of a responsive graph
-comes after the page's own layout, later on a busy machine): the figure's size is its box's,
-and the box, the figure and the scene's canvas are as they were at the last poll."""
+  return same && Math.abs(v.size.w - b.width) < 2 && Math.abs(v.size.h - b.height) < 2
+    && Math.abs(c.width - b.width) < 2 && Math.abs(c.height - b.height) < 2; }"""
+"""The 3D view has been drawn at the size of its box (it redraws when the box is resized, which
+comes after the page's own layout, later on a busy machine): the size it drew at and its
+canvas's are its box's, and the box, that size and the canvas are as they were at the last poll."""
 
 
 @pytest.fixture(scope="module")
@@ -187,10 +187,7 @@ def test_the_3d_tab_fits_the_window(server, browser, size):
         _shot(page, f"dashboard-fit-3d-{w}x{h}.png")
 
         # a click on a leaf: its time series beside the plant, whose ticks read as the clock too
-        page.evaluate("""() => { const g = document.querySelector('#plant3d .js-plotly-plot');
-            const d = g._fullData.findIndex(t => t.name === 'modules and leaves');
-            const k = Array.from(g._fullData[d].customdata).indexOf('RPN2-1');
-            g.emit('plotly_click', {points: [{curveNumber: d, pointNumber: k, customdata: 'RPN2-1'}]}); }""")
+        page.evaluate("() => document.getElementById('plant3d').__plant3d.select({points: [{customdata: 'RPN2-1'}]})")
         page.wait_for_function(
             "() => { const g = document.querySelector('#timeseries .js-plotly-plot');"
             " return g && g.data && g.data.length === 11 && g.querySelector('.x5tick'); }",

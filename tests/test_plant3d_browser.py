@@ -35,8 +35,7 @@ pytestmark = [pytest.mark.slow, pytest.mark.timeout(240)]
 FIGURE = """() => { const e = document.getElementById('plant3d'); const v = e && e.__plant3d;
   const st = v && v.state(); if (!st || !st.names.length) return null;
   return Object.assign(st, {caption: document.getElementById('plant3d-caption').textContent,
-                            seconds: (document.getElementById('plant3d-clock') || {}).title,
-                            camera: Object.assign({}, v.camera)}); }"""
+                            seconds: (document.getElementById('plant3d-clock') || {}).title}); }"""
 """What the 3D view draws (``plant3d.js``'s ``state()``: object names and kinds, the markers'
 ids and positions, the tubes' values per vertex, the see-through objects, the labels drawn
 over the canvas, the legend, the pixel ratio, the frame's key), the caption and the camera."""
@@ -45,7 +44,7 @@ over the canvas, the legend, the pixel ratio, the frame's key), the caption and 
 SCREEN = """(node) => { const v = document.getElementById('plant3d').__plant3d;
   const o = v.objects.find(o => o.kind === 'points' && o.spec.name === 'modules and leaves');
   const i = o.spec.customdata.indexOf(node); const b = v.canvas.getBoundingClientRect();
-  const s = v.project(v.mvp, [o.pos[3 * i], o.pos[3 * i + 1], o.pos[3 * i + 2]]);
+  const s = v.project([o.pos[3 * i], o.pos[3 * i + 1], o.pos[3 * i + 2]]);
   return [b.left + s[0], b.top + s[1]]; }"""
 """Where a node's marker is on the page (x, y), as the view projects it."""
 
@@ -150,7 +149,7 @@ def test_the_3d_tab_shows_the_bent_branch_replayed(run_dir, browser, tmp_path):
         assert box is not None
         page.mouse.move(box["x"] + box["width"] / 2, box["y"] + box["height"] / 2)
         page.mouse.down()
-        page.mouse.move(box["x"] + box["width"] / 2 - 150, box["y"] + box["height"] / 2, steps=5)
+        page.mouse.move(box["x"] + box["width"] / 2 - 200, box["y"] + box["height"] / 2, steps=5)
         page.mouse.up()
         turned = page.evaluate(FIGURE)["camera"]
         assert abs(turned["azimuth"] - fig["camera"]["azimuth"]) > 1.0, (turned, fig["camera"])
@@ -202,7 +201,10 @@ def test_the_3d_tab_shows_the_bent_branch_replayed(run_dir, browser, tmp_path):
                 timeout=BROWSER_WAIT_MS,
             )
             early = page.evaluate(FIGURE)
-            assert early["caption"].split(" · ")[0] < fig2["caption"].split(" · ")[0], (early["caption"], fig2["caption"])
+            assert early["caption"].split(" · ")[0] < fig2["caption"].split(" · ")[0], (
+                early["caption"],
+                fig2["caption"],
+            )
             for _ in range(BROWSER_WAIT_MS // 100):  # the move goes to the server too (follow, the slider's end)
                 if held:
                     break

@@ -57,10 +57,13 @@ def nice_ticks(lo: float, hi: float, target: int = 7) -> list[float]:
 
 
 def tick_text(v: float, values: list[float]) -> str:
-    """A tick's label as Plotly writes it: as few decimals as the ticks' step needs, a real minus."""
+    """A tick's label as Plotly writes it: at most the decimals the ticks' step needs, no
+    trailing zeros, a real minus."""
     step = values[1] - values[0] if len(values) > 1 else 1.0
-    decimals = max(0, -math.floor(math.log10(step) + 1e-9))
+    decimals = next(d for d in range(7) if d == 6 or abs(step * 10**d - round(step * 10**d)) < 1e-6)
     text = f"{v:.{decimals}f}"
+    if "." in text:
+        text = text.rstrip("0").rstrip(".")
     return ("−" + text[1:]) if text.startswith("-") and float(text) != 0.0 else text.lstrip("-")
 
 
