@@ -390,8 +390,9 @@ def pipeline(n: int, env: Environment | None, moments: int = 12, rounds: int = 3
         for way in WAYS:
             page = b.new_page(viewport={"width": 1000, "height": 700})
             page.goto(url + "/p.html", timeout=180_000)
-            page.wait_for_function("() => window.vmcbraid3d && !window.vmcbraid3d.pending", timeout=180_000)
             page.evaluate(FIRST_JS[way], [frames[way][0], CONFIG])
+            if way == "three":  # its module loaded
+                page.wait_for_function("() => !window.vmcbraid3d.pending", timeout=180_000)
             pages[way] = page
         for _ in range(rounds):
             for way in WAYS:

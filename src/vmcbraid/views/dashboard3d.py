@@ -47,28 +47,29 @@ ratio when the page opens (:data:`~vmcbraid.views.plant3d.GL_PIXEL_RATIO_JS`).""
 ASSETS_IGNORE: dict[str, Any] = {"assets_ignore": r"^plant3d\.js$", "assets_path_ignore": ["^vendor$"]}
 """The dashboard's assets Dash must not include as classic scripts (its arguments): three.js
 (vendored, see ``assets/vendor/three/README.md``) and the view are ES modules, loaded by
-:func:`head_3d`."""
+the stand-in of :func:`head_3d`."""
 
-_STUB = (
-    "window.vmcbraid3d = window.vmcbraid3d || {pending: [],"
-    " show(id, f) { this.pending.push(['show', id, f]); return f ? f.key : null; },"
-    " keep(id, s) { this.pending.push(['keep', id, s]); return 0; }, scrub() { return null; }};"
-)
-"""Until the view's module has loaded, its calls wait in a queue (the module replays them)."""
+_STUB = """window.vmcbraid3d = window.vmcbraid3d || {pending: [],
+  load() { if (!this.loading) this.loading = import(%s); },
+  show(id, f) { if (!f) return null; this.pending.push(['show', id, f]); this.load(); return f.key; },
+  keep(id, s) { if (!s) return 0; this.pending.push(['keep', id, s]); this.load(); return 0; },
+  scrub() { return null; }};"""
+"""The view's stand-in until its module has loaded: the module (and three.js with it) is
+loaded when the tab first has something to draw, and replays the calls queued meanwhile."""
 
 
 def head_3d(asset_url: Callable[[str], str]) -> str:
     """What the page's head needs for the 3D view: an import map for three.js (served from
-    the package, no network), the view's module and the queue its calls wait in until then.
-    ``asset_url`` gives the URL of a file of ``assets/`` (the dashboard's ``app.get_asset_url``)."""
+    the package, no network) and the view's stand-in, which loads the view's module when the
+    tab first draws. ``asset_url`` gives the URL of a file of ``assets/`` (the dashboard's
+    ``app.get_asset_url``)."""
     imports = {
         "three": asset_url("vendor/three/three.module.js"),
         "three/addons/": asset_url("vendor/three/addons/"),
     }
     return (
         f'<script type="importmap">{json.dumps({"imports": imports})}</script>'
-        f"<script>{_STUB}</script>"
-        f'<script type="module" src="{asset_url("plant3d.js")}"></script>'
+        f"<script>{_STUB % json.dumps(asset_url('plant3d.js'))}</script>"
     )
 
 
