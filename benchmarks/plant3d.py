@@ -257,18 +257,14 @@ WAYS = {"plotly": "Plotly figure (dcc.Graph)", "three": "three.js view (plant3d.
 
 def view(quick: bool = False) -> None:
     print(f"\n4. the 3D view in Chromium ({chromium_version()}, SwiftShader): the Plotly figure vs the three.js view")
-    print(f"   load average before: {load()}")
-    results = {}
+    print("   ms per update (median), frames/s = 1000 / ms; Plotly figure | three.js view | speed-up")
     for n, env_name, env in CASES:
         big = n > 100
-        if quick:
-            results[n, env_name] = pipeline(n, env, moments=4, rounds=1), dashboard(n, env, clicks=4, rounds=1)
+        print(f"   {n} modules, {env_name} (load average before: {load()}):", flush=True)
+        if quick:  # the large plant's pipeline only: its dashboard takes minutes to fill its store here
+            pipe, dash = pipeline(n, env, moments=4, rounds=1), None if big else dashboard(n, env, clicks=4, rounds=1)
         else:
-            results[n, env_name] = pipeline(n, env, rounds=2 if big else 3), dashboard(n, env, rounds=1 if big else 2)
-    print(f"   load average after: {load()}\n")
-    print("   ms per update (median), frames/s = 1000 / ms; Plotly figure | three.js view | speed-up")
-    for (n, env_name), (pipe, dash) in results.items():
-        print(f"   {n} modules, {env_name}:")
+            pipe, dash = pipeline(n, env, rounds=2 if big else 3), dashboard(n, env, rounds=1 if big else 2)
         for label, key in (
             ("server: scene + figure/frame + JSON", "server"),
             ("browser: parse + draw + painted", "browser"),
@@ -279,25 +275,25 @@ def view(quick: bool = False) -> None:
         a, b = pipe["plotly"]["total"], pipe["three"]["total"]
         print(f"     {'pipeline frames/s':42s} {1000 / a:6.1f} | {1000 / b:6.1f}")
         print(f"     {'JSON per update (kB)':42s} {pipe['plotly']['kB']:6.0f} | {pipe['three']['kB']:6.0f}")
-        (a, a90), (b, b90) = dash["plotly"], dash["three"]
-        print(f"     {'dashboard: slider click to painted':42s} {a:6.0f} | {b:6.0f} ms | {a / b:4.1f}x")
-        print(f"     {'  (9 in 10 updates within)':42s} {a90:6.0f} | {b90:6.0f} ms")
-        print(f"     {'dashboard frames/s':42s} {1000 / a:6.1f} | {1000 / b:6.1f}")
+        if dash is not None:
+            (a, a90), (b, b90) = dash["plotly"], dash["three"]
+            print(f"     {'dashboard: slider click to painted':42s} {a:6.0f} | {b:6.0f} ms | {a / b:4.1f}x")
+            print(f"     {'  (9 in 10 updates within)':42s} {a90:6.0f} | {b90:6.0f} ms")
+            print(f"     {'dashboard frames/s':42s} {1000 / a:6.1f} | {1000 / b:6.1f}")
+        print(f"     (load average after: {load()})", flush=True)
         for way in WAYS:
-            REPORT.add(
-                "view",
-                modules=n,
-                environment=env_name,
-                view=way,
-                server_ms=pipe[way]["server"],
-                browser_ms=pipe[way]["browser"],
-                pipeline_ms=pipe[way]["total"],
-                pipeline_frames_per_s=1000 / pipe[way]["total"],
-                update_kB=pipe[way]["kB"],
-                dashboard_ms=dash[way][0],
-                dashboard_p90_ms=dash[way][1],
-                dashboard_frames_per_s=1000 / dash[way][0],
-            )
+            figures = {
+                "server_ms": pipe[way]["server"],
+                "browser_ms": pipe[way]["browser"],
+                "pipeline_ms": pipe[way]["total"],
+                "pipeline_frames_per_s": 1000 / pipe[way]["total"],
+                "update_kB": pipe[way]["kB"],
+            }
+            if dash is not None:
+                figures.update(
+                    dashboard_ms=dash[way][0], dashboard_p90_ms=dash[way][1], dashboard_frames_per_s=1000 / dash[way][0]
+                )
+            REPORT.add("view", modules=n, environment=env_name, view=way, **figures)
 
 
 def chromium_version() -> str:
