@@ -179,9 +179,9 @@ class PaperReceiver:
 
 
 SPREAD_SIGMAS = 5.0
-"""A period's duty is an outlier (a late edge) when it lies more than this many standard
-deviations of a period's duty (or ``min_spread``, if larger) from the median of its five
-neighbours, itself included."""
+"""A period is an outlier (an early or late edge) when its length lies more than this many σ_T
+from the median length, or its duty more than this many σ (or ``min_spread``, if larger) from
+the median of its seven neighbours, itself included."""
 TICK_RESOLUTION = 1e-6
 """Smallest standard deviation of a period's length the change test assumes (seconds): the
 resolution of the coarsest tick source of gpiozero's pin factories (pigpio's microseconds), so
@@ -210,9 +210,11 @@ class EdgeDecoder:
 
     * **Periods.** Every rise, fall and next rise make a period of length ``T`` and duty
       ``high/T``. Periods more than ``period_tolerance`` off ``1/frequency`` are rejected (a
-      missed or late edge), then duties more than ``max(min_spread, 5·σ)`` from the median of
-      their five neighbours (two before, two after: a late falling edge). A period's verdict is
-      final once its two successors came; until then it is judged on the neighbours it has.
+      missed or late edge), then those whose length is more than 5·σ_T off the median length
+      (an early or late rise spoils both periods it bounds), then duties more than
+      ``max(min_spread, 5·σ)`` from the median of seven neighbours, itself included (four
+      before, two after: a late falling edge). A period's verdict is final once its two
+      successors came; until then it is judged on the six before it.
     * **Jitter.** σ, the standard deviation of one period's duty, comes from the spread of the
       period lengths: ``σ = σ_T/T`` (σ_T: 1.4826 × the median absolute deviation of the last
       256 lengths, at least :data:`TICK_RESOLUTION`). Every edge displaced by N(0, s) gives
@@ -225,14 +227,17 @@ class EdgeDecoder:
       (10 periods at 0.1 s) and a geometric ladder between and beyond (ratio 1.5):
       ``|mean_new − mean_old| > change_z·σ·√(1/m + 1/(n−m))``. On a step, the window starts
       at the most likely change point (the split of the window with the largest such
-      statistic: the maximum-likelihood change point of a shift in the mean) and the test is
-      repeated on what is left.
+      statistic, at least 3 periods after it: the maximum-likelihood change point of a shift
+      in the mean) and the test is repeated on what is left. While the window is younger than
+      ``RELOCATE`` × ``window``, its start is placed again (within ``window`` of where it is)
+      with the periods that came since, and the step is dropped if no longer significant
+      (a false alarm).
     * **Silence.** A pause of ``gap_periods`` periods without an edge also starts a new window.
 
     Hence a step larger than ``change_z`` standard errors of the ``window``'s mean is out of
     the window at the latest once ``window`` seconds of the new level came (much sooner for a
-    large step: 3 periods); a smaller one cannot be told from noise, and the estimate then
-    never differs from the mean of the last ``window`` seconds by more than that bound.
+    large step: about 5 periods); a smaller one cannot be told from noise, and the estimate
+    then never differs from the mean of the last ``window`` seconds by more than that bound.
     """
 
     MIN_SEGMENT = 3
@@ -314,6 +319,9 @@ class EdgeDecoder:
             med = median(self._lengths)
             self._median_T = med
             self._sigma_T = 1.4826 * median(abs(x - med) for x in self._lengths)
+        sigma = self._sigma()
+        if sigma is not None and abs(T - self._median_T) > SPREAD_SIGMAS * sigma * self.period:
+            return  # a rise early or late: both periods it bounds are off the common length
         self._raw.append((start, T, duty))
         self._pending += 1
         if self._pending > 2:
@@ -338,18 +346,16 @@ class EdgeDecoder:
         return max(self._sigma_T, TICK_RESOLUTION) / self.period
 
     def _accepted(self, k: int, final: bool = True) -> bool:
-        """Whether the raw period ``k`` is no outlier: within the spread of the median of its
+        """Whether the period ``k`` is no outlier: within the spread of the median of seven
         neighbours, itself included (final: the four before and the two after; before the two
-        after came: the four before)."""
+        after came: the six before)."""
         raw = self._raw
-        hood = [raw[i][2] for i in range(max(0, k - 4), min(len(raw), k + 3 if final else k + 1))]
+        lo = k - 4 if final else k - 6
+        hood = [raw[i][2] for i in range(max(0, lo), min(len(raw), lo + 7))]
         sigma = self._sigma()
         if sigma is None:
             return True
-        _, T, duty = raw[k]
-        if abs(T - self._median_T) > SPREAD_SIGMAS * sigma * self.period:
-            return False  # a rise early or late: its two periods are off the common length
-        return abs(duty - median(hood)) <= max(self.min_spread, SPREAD_SIGMAS * sigma)
+        return abs(raw[k][2] - median(hood)) <= max(self.min_spread, SPREAD_SIGMAS * sigma)
 
     def _judge(self, k: int) -> None:
         """The final verdict on the raw period ``k``: kept for the estimate, or dropped."""
@@ -380,12 +386,12 @@ class EdgeDecoder:
                 break
             # a step: the window starts at its most likely moment, and the rest is tested again
             self._before = max(self._segment, floor)
-            self._segment = w.start(max(range(1, n), key=w.z))
+            self._segment = w.start(max(range(1, n - m_min + 1), key=w.z))
         if self._before is not None and n < self.RELOCATE * self._short:
             # a young window: place its start again with the periods that came since
             both = _Window(self._starts, self._cum, max(self._before, floor), provisional)
             c = both.index(self._segment)
-            candidates = range(max(1, c - self._short), min(both.n - 1, c + self._short) + 1)
+            candidates = range(max(1, c - self._short), min(both.n - m_min, c + self._short) + 1)
             best = max(candidates, key=both.z) if candidates else c
             if 0 < best < both.n and both.z(best) > limit:
                 self._segment = both.start(best)

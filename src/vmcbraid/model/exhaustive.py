@@ -21,7 +21,8 @@ exactly one face (every open share above 0), so the steady states are found face
   whose leaves both feed modules with several parents would have to send more R than it can
   get (:func:`_dying`); or when the Krawczyk operator maps it outside itself. A box is kept,
   with exactly one fixed point, when the Krawczyk operator maps it into its own interior.
-  Other boxes are halved.
+  Other boxes are shrunk to their intersection with the operator's image (a side shrunk to
+  nearly a point widened again by :data:`THIN`, inside the box) and cut in two.
 
 :func:`interior_states` returns the fixed point of every kept box, or says it could not
 decide (a box too small to halve, or too many boxes): the list is then not complete. Faces
@@ -45,9 +46,11 @@ L = LEAVES_PER_MODULE
 #: structures up to this many modules are solved exhaustively
 EXHAUSTIVE_MODULES = 6
 #: the most boxes the branch and bound looks at, over every face of a structure
-BOX_BUDGET = 10_000
+BOX_BUDGET = 25_000
 #: a box narrower than this in every unknown, still undecided, ends the proof
 MIN_WIDTH = 1e-11
+#: a side of a box that X ∩ K (Krawczyk) narrows below this is widened to this each way
+THIN = 1e-9
 #: where a box is cut (a share of its width): not a simple fraction, since a steady state at
 #: a simple share (the half-half split of a symmetric loop) on a cut could be in no box's interior
 SPLIT = 0.4142135623730951
@@ -279,6 +282,7 @@ def _evaluate(plan: LoopPlan, genome: Genome, lo: np.ndarray, hi: np.ndarray, A:
     twin_edges, twin_child = _twin_leaves(plan)
     R: list[_I | None] = [None] * n
     R_out: list[list[_I | None]] = [[None, None] for _ in range(n)]
+    splits: list[list[_I] | None] = [None] * n
     for ms, _ in plan.down:
         for m in ms.tolist():
             r = _I.const(B, D, plan.R0)
@@ -297,9 +301,10 @@ def _evaluate(plan: LoopPlan, genome: Genome, lo: np.ndarray, hi: np.ndarray, A:
                 assert sc is not None  # every S_m is set by the pass up
                 fed = sc.lo > 0.0
                 split = [_meet(split[i], _share(pw[i], pw[1 - i]), fed) for i in range(L)]
+            splits[m] = split
             for i in range(L):
                 R_out[m][i] = r * split[i]
-    return {"t": t, "S_m": S_m, "S_leaf": S_leaf, "V": V, "R": R, "R_out": R_out}
+    return {"t": t, "S_m": S_m, "S_leaf": S_leaf, "V": V, "R": R, "R_out": R_out, "split": splits}
 
 
 def _twin_leaves(plan: LoopPlan) -> tuple[dict[int, tuple[int, int]], dict[int, int]]:
@@ -327,14 +332,23 @@ def _meet(x: _I, y: _I, rows: np.ndarray) -> _I:
 
 def _phi(plan: LoopPlan, ev: _Eval, e: int) -> _I:
     """``Φ_e``: connection ``e``'s part of its child's R."""
-    m = int(plan.e_child[e])
+    m, p = int(plan.e_child[e]), int(plan.e_parent[e])
     R_out = ev["R_out"]
-    mine = R_out[int(plan.e_parent[e])][int(plan.e_leaf[e])]
+    mine = R_out[p][int(plan.e_leaf[e])]
+    both = sum(int(plan.e_parent[f]) == p for f in plan.in_edges[m]) == L
     others: _I | None = None
     for f in plan.in_edges[m]:
-        if f != e:
+        if f != e and not (both and int(plan.e_parent[f]) == p):
             x = R_out[int(plan.e_parent[f])][int(plan.e_leaf[f])]
             others = x if others is None else others + x
+    if both:
+        # both of p's leaves hold m: they bring all of R_p, so Φ_e = split_i · R_p / (R_p + the
+        # rest), with R_p's width counted once, not in both parts of the share
+        split: _I = ev["split"][p][int(plan.e_leaf[e])]
+        if others is None:
+            return split
+        shared: _I = split * _share(ev["R"][p], others)
+        return shared
     assert others is not None  # e goes into a module with several parents
     out: _I = _share(mine, others)
     return out
@@ -566,6 +580,17 @@ def _round(plan: LoopPlan, genome: Genome, bt: _Batch) -> tuple[_Batch, list[np.
     # shrink to X ∩ K where Krawczyk applied, then cut the widest unknown
     lo2 = np.where(ok[:, None] & a, np.maximum(lo, K_lo), lo)[rest]
     hi2 = np.where(ok[:, None] & a, np.minimum(hi, K_hi), hi)[rest]
+    # a side X ∩ K shrank to (nearly) a point: there K can never lie strictly inside, and the
+    # box is cut forever around a fixed point it holds (where one equation of a symmetric plant
+    # is solved exactly, as the half-half split of a module on both leaves of another). Widen it
+    # again by THIN each way, inside X: sound, every fixed point in X is in X ∩ K and the wider
+    # box is still part of X
+    a_r, lo_r, hi_r = a[rest], lo[rest], hi[rest]
+    thin = a_r & (hi2 - lo2 < THIN) & (hi2 >= lo2)
+    if thin.any():
+        centre = 0.5 * (lo2 + hi2)
+        lo2 = np.where(thin, np.maximum(lo_r, centre - THIN), lo2)
+        hi2 = np.where(thin, np.minimum(hi_r, centre + THIN), hi2)
     empty = (lo2 > hi2).any(axis=1)
     lo2, hi2 = lo2[~empty], hi2[~empty]
     nxt = sb.take(np.flatnonzero(rest)[~empty])
