@@ -111,18 +111,6 @@ def go_on(told, seen, what, before=math.inf):
     wait_for(lambda: seen(), what, check=step, interval=0.0 if twin.wiring.virtual else 0.05)
 
 
-def run(mode, body, out_dir=None, name="modes.toml", records=None):
-    on_record = records.append if records is not None else None
-    sc = parse_scenario(body, name)
-    twin = Twin(sc, open_run_files(sc, out_dir), wiring=mode, on_record=on_record)
-    try:
-        twin.run()
-    except BaseException:
-        twin.close()
-        raise
-    return twin
-
-
 def settled(records, module, t0, test):
     """``module``'s records after ``t0`` (an event took effect), from the first that passes
     ``test`` on (before it the change is still on its way: a link's decoder reading the old
