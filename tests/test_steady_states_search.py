@@ -13,7 +13,7 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from helpers.bruteforce import brute_force, compare, random_family
+from helpers.bruteforce import brute_force, compare, observed, random_family, running_flows, same, settle
 from vmcbraid.model import CompiledStructure, Genome, RunConstants, Structure
 from vmcbraid.model.multistart import InitialState, history_summary, history_words, steady_states
 
@@ -283,6 +283,62 @@ def test_a_module_on_three_parents_two_of_them_one_modules_leaves_is_proved_comp
     assert res.complete and res.method == "exhaustive"
     net, brute, _ = brute_force(s, PAPER, c, starts=500)
     assert compare(res, net, brute).missed == []
+
+
+def _proved_and_equal_to_the_brute_force(
+    rows: list[tuple[str, tuple[str, ...], tuple[float, float], tuple[float, float]]],
+) -> None:
+    s = Structure()
+    for m, parents, light, tilt in rows:
+        s.add_module(m, light=light, tilt=tilt)
+        for p in parents:
+            s.attach(m, p)
+    c = _constants(s)
+    res = steady_states(s, PAPER, c)
+    assert res.complete and res.method == "exhaustive", res.coverage.why_not
+    net, brute, _ = brute_force(s, PAPER, c, starts=500)
+    cmp = compare(res, net, brute)
+    assert cmp.missed == [] and cmp.claims_wrong == []
+    # a reported state the brute force's starts did not reach is one of its stable states
+    # too: its own iteration, started near it (vessels pushed by 1e-4), comes back to it
+    seen = [observed(b.R_out[None], b.S_out[None])[0] for b in brute]
+    extra = [x.solution.arrays for x in res.states]
+    extra = [a for a in extra if not any(same(observed(a.R_out[None], a.S_out[None])[0], o, 1e-6) for o in seen)]
+    assert len(extra) == cmp.reported - cmp.brute
+    for a in extra:
+        V = a.V[None] * (1.0 + 1e-4 * np.random.default_rng(1).uniform(-1.0, 1.0, (1, *a.V.shape)))
+        R_out, S_out = running_flows(net, c, V)
+        _, R_end, S_end, done = settle(net, PAPER, c, V, R_out, S_out)
+        assert done[0] and same(observed(R_end, S_end)[0], observed(a.R_out[None], a.S_out[None])[0], 1e-4)
+
+
+def test_a_module_on_both_leaves_of_one_parent_and_a_third_twice_in_a_row_is_proved_complete():
+    # M3 on M2-1, M2-2 and M1-2; M5 on M4-2, M3-2 and M4-1: where both of M2's links into M3
+    # carry flow their shares are equal at every fixed point (Φ_a / Φ_b = (t_a / t_b)^β), so
+    # the pair is one unknown; with two such modules the boxes never shrank before
+    _proved_and_equal_to_the_brute_force(
+        [
+            ("M1", (), (0.9819, 0.5714), (0.0064, 0.7726)),
+            ("M2", ("M1-1",), (0.9783, 0.5899), (0.3197, 0.1875)),
+            ("M3", ("M2-1", "M2-2", "M1-2"), (0.1951, 0.5777), (0.6022, 0.9624)),
+            ("M4", ("M3-1",), (0.7441, 0.1772), (0.3881, 0.0629)),
+            ("M5", ("M4-2", "M3-2", "M4-1"), (0.0878, 0.3951), (0.8735, 0.4723)),
+        ]
+    )
+
+
+def test_three_roots_and_a_module_on_both_leaves_of_one_parent_and_a_root_is_proved_complete():
+    # M4 on M1-2 and M2-2, M5 on M3-1 and M4-2, M6 on M5-2, M1-1 and M5-1 (both of M5's leaves)
+    _proved_and_equal_to_the_brute_force(
+        [
+            ("M1", (), (0.0251, 0.4592), (0.0112, 0.4637)),
+            ("M2", (), (0.223, 0.57), (0.6487, 0.659)),
+            ("M3", (), (0.1324, 0.4333), (0.7751, 0.4202)),
+            ("M4", ("M1-2", "M2-2"), (0.795, 0.0695), (0.8771, 0.3772)),
+            ("M5", ("M3-1", "M4-2"), (0.471, 0.5085), (0.8018, 0.4355)),
+            ("M6", ("M5-2", "M1-1", "M5-1"), (0.1421, 0.2867), (0.3523, 0.6305)),
+        ]
+    )
 
 
 def test_a_stable_state_fed_through_two_links_found_by_starts_and_by_the_proof_is_complete():

@@ -12,14 +12,16 @@ exactly one face (every open share above 0), so the steady states are found face
   passes' result, computed exactly (:func:`~vmcbraid.model.multistart.steady_states` solves
   every pattern);
 * **a module with two open links or more**: its shares are unknowns (``k − 1`` of them for
-  ``k`` open links, the last is 1 minus the others). A branch and bound over boxes of them,
+  ``k`` open links, the last is 1 minus the others; the two links from both leaves of one
+  parent are one unknown where other links are open too, :func:`_classes`). A branch and bound over boxes of them,
   with interval arithmetic (every value an interval bounding it over the whole box, rounded
   outwards, and its derivatives), proves where the fixed points are. A box is dropped when
   ``Φ(t) − t`` cannot be 0 in one component; when it touches the face's boundary ``t_e = 0``
   and ``Φ_e / t_e`` stays below 1 (or above) in all of it (no fixed point with ``t_e > 0``
   there: with β > 1 a link with a small share gets a smaller share still); when a module
   whose leaves both feed modules with several parents would have to send more R than it can
-  get (:func:`_dying`); or when the Krawczyk operator maps it outside itself. A box is kept,
+  get (:func:`_dying`); when a link's share is so small that its vessel must shrink
+  (:func:`_shrinking`); or when the Krawczyk operator maps it outside itself. A box is kept,
   with exactly one fixed point, when the Krawczyk operator maps it into its own interior.
   Other boxes are shrunk to their intersection with the operator's image (a side shrunk to
   nearly a point widened again by :data:`THIN`, inside the box) and cut in two.
@@ -151,8 +153,9 @@ class Face:
     Attributes:
         open_links: per module with several parents (in ``LoopPlan.multi`` order), its open
             connections.
-        unknowns: the connections whose share is an unknown: every open link of a module
-            with two or more but one, whose share is 1 minus theirs.
+        unknowns: the connections whose share is an unknown: one per class of open links
+            (:func:`_classes`) of a module with two or more but the last, whose share is 1
+            minus theirs.
     """
 
     open_links: tuple[tuple[int, ...], ...]
@@ -172,9 +175,29 @@ def interior_faces(plan: LoopPlan) -> list[Face]:
             continue
         if _dead_feeding(plan, combo):
             continue
-        unknowns = tuple(e for o in combo if len(o) > 1 for e in o[:-1])
+        unknowns = tuple(c[0] for o in combo if len(o) > 1 for c in _classes(plan, o)[:-1])
         out.append(Face(tuple(combo), unknowns))
     return out
+
+
+def _classes(plan: LoopPlan, open_links: tuple[int, ...]) -> list[tuple[int, ...]]:
+    """A module's open links in classes whose shares are equal at every fixed point inside the
+    face: the two links from both leaves of one parent p form one class, the others are one
+    each (singletons first, the pairs last).
+
+    Why: both of p's leaves hold the module m, so ``Φ_a / Φ_b = V_a / V_b = (t_a / t_b)^β``
+    while ``S_m > 0`` (and 1 when ``S_m = 0``: both vessels empty, the equal split); at a fixed
+    point with ``t_a, t_b > 0``, ``t_a / t_b = (t_a / t_b)^β`` with ``β > 1`` gives ``t_a = t_b``.
+    A module fed through that pair alone keeps the pair apart (one unknown, the other 1 minus
+    it): its half-half fixed point is found as before."""
+    pairs: dict[int, list[int]] = {}
+    for e in open_links:
+        pairs.setdefault(int(plan.e_parent[e]), []).append(e)
+    single = [(e,) for e in open_links if len(pairs[int(plan.e_parent[e])]) == 1]
+    twins = [tuple(v) for v in pairs.values() if len(v) == L]
+    if len(single) + len(twins) < 2:
+        return [(e,) for e in open_links]
+    return single + twins
 
 
 def _product(per: list[list[tuple[int, ...]]]) -> list[list[tuple[int, ...]]]:
@@ -246,14 +269,19 @@ def _face_maps(plan: LoopPlan, face: Face, D: int) -> tuple[np.ndarray, ...]:
     for j, o in enumerate(face.open_links):
         if len(o) < 2:
             continue
-        cols = list(range(col, col + len(o) - 1))
-        for e, c in zip(o[:-1], cols):
-            A[e, c] = 1.0
-            var_edge[c] = e
+        classes = _classes(plan, o)
+        cols = list(range(col, col + len(classes) - 1))
+        for cl, c in zip(classes[:-1], cols):
+            A[list(cl), c] = 1.0
+            var_edge[c] = cl[0]
             group[c] = j
-        b[o[-1]] = 1.0
-        A[o[-1], cols] = -1.0
-        col += len(o) - 1
+        # the last class: 1 minus the others, split equally between its links
+        last = classes[-1]
+        for e in last:
+            b[e] = 1.0 / len(last)
+            for cl, c in zip(classes[:-1], cols):
+                A[e, c] = -len(cl) / len(last)
+        col += len(classes) - 1
     return A, b, var_edge >= 0, var_edge, group
 
 
@@ -427,6 +455,45 @@ def _dying(plan: LoopPlan, genome: Genome, ev: _Eval) -> np.ndarray:
     return drop
 
 
+def _shrinking(plan: LoopPlan, genome: Genome, ev: _Eval, bt: _Batch) -> np.ndarray:
+    """Per box, whether it holds no fixed point because a link's share is below the level at
+    which its vessel must shrink.
+
+    Take an unknown share ``t_e`` of the link from leaf ``i`` of ``p`` into ``m`` (p's other
+    leaf holding something else). Its vessel is ``V_{p,i} = (S_m t_e)^β``, so ``Φ_e = R_p
+    V_{p,i} / ((V_{p,i} + V_{p,other}) R_m) ≤ R_p S_m^β t_e^β / (V_{p,other} R_m)`` and
+    ``Φ_e / t_e ≤ R_p S_m^β t_e^(β−1) / (V_{p,other} R_m)``, each factor bounded over the box.
+    Where that bound, at the box's largest ``t_e``, is below 1, every point of the box with
+    ``t_e > 0`` has ``Φ_e < t_e``: no fixed point inside the face (``t_e = 0`` is another face)."""
+    B, D = bt.lo.shape
+    drop = np.zeros(B, dtype=bool)
+    if genome.beta <= 1.0:
+        return drop
+    for j in range(D):
+        edges = bt.var_edge[:, j]
+        for e in np.unique(edges[edges >= 0]).tolist():
+            p, i, m = int(plan.e_parent[e]), int(plan.e_leaf[e]), int(plan.e_child[e])
+            rows = (edges == e) & bt.active[:, j]
+            t_hi = ev["t"][e].hi
+            with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
+                if sum(int(plan.e_parent[f]) == p for f in plan.in_edges[m]) == L:
+                    # both of p's leaves hold m: while S_m > 0, Φ_e ≤ split_i = t_e^β / (t_e^β +
+                    # t_o^β), so Φ_e / t_e ≤ t_e^(β−1) / t_o^β
+                    o = next(f for f in plan.in_edges[m] if f != e and int(plan.e_parent[f]) == p)
+                    below = np.maximum(_down(ev["t"][o].lo ** genome.beta), 0.0)
+                    bound = _up(_up(t_hi ** (genome.beta - 1.0)) / below)
+                    ok = (below > 0.0) & (ev["S_m"][m].lo > 0.0)
+                else:
+                    below = np.maximum(_down(ev["V"][p][1 - i].lo * ev["R"][m].lo), 0.0)
+                    top = _up(
+                        _up(ev["R"][p].hi * _up(ev["S_m"][m].hi ** genome.beta)) * _up(t_hi ** (genome.beta - 1.0))
+                    )
+                    bound = _up(top / below)
+                    ok = below > 0.0
+            drop |= rows & ok & np.isfinite(bound) & (bound < 1.0)
+    return drop
+
+
 @dataclass(slots=True)
 class Interior:
     """What the branch and bound found: the shares ``(k, E)`` of every fixed point inside a
@@ -516,6 +583,8 @@ def _round(plan: LoopPlan, genome: Genome, bt: _Batch) -> tuple[_Batch, list[np.
     keep &= _conserved(plan, ev)
     # 2b. a corner where a module loses all its flow: no fixed point with its shares above 0
     keep &= ~_dying(plan, genome, ev)
+    # 2c. a box where a link's share is so small that its vessel must shrink: no fixed point
+    keep &= ~_shrinking(plan, genome, ev, bt)
     # 3. a box on the face's boundary t_e = 0: Φ_e − t_e keeps one sign for t_e > 0 (from Φ_e
     # at t_e = 0 and its derivative: the mean value theorem along t_e)
     for j in range(D):
