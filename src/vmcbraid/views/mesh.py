@@ -1,8 +1,9 @@
 """Triangle meshes of the plant in space (pure numpy): tubes, node spheres, lamp cones, shades.
 
-Shared by the dashboard's 3D view (Plotly ``Mesh3d``) and ``vmcbraid export`` (trimesh), so
-both draw the same geometry: metres, world frame (``z`` up). Every builder takes many
-pieces at once and returns one vertex array and one face array (indices into it).
+Shared by the 3D view (the figure's ``Mesh3d`` traces, drawn by three.js in the dashboard)
+and ``vmcbraid export`` (trimesh), so both draw the same geometry: metres, world frame (``z``
+up). Every builder takes many pieces at once and returns one vertex array and one face array
+(indices into it).
 """
 
 from __future__ import annotations

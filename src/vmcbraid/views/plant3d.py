@@ -1,4 +1,5 @@
-"""The plant in space as a Plotly 3D figure (the dashboard's "3D" tab).
+"""The plant in space as a Plotly 3D figure: what the dashboard's "3D" tab shows (drawn there by
+three.js from this figure: :mod:`vmcbraid.views.view3d`), for scripts and the golden figures.
 
 One :class:`~vmcbraid.views.scene.Scene` becomes one figure:
 
@@ -44,8 +45,9 @@ of the axes. So
   is drawn at the whole degrees of elevation and azimuth its label shows, so it moves the
   bounds only when those change;
 * the axes are declared linear (Plotly does not scan every vertex to guess their type);
-* the dashboard draws the WebGL canvas at the screen's pixel ratio (``plotGlPixelRatio``;
-  Plotly's own default is 2, four times the pixels on an ordinary screen).
+* drawn by Plotly (scripts; the dashboard's ``RENDERER = "plotly"``), the WebGL canvas is at
+  the screen's pixel ratio (``plotGlPixelRatio``; Plotly's own default is 2, four times the
+  pixels on an ordinary screen).
 """
 
 from __future__ import annotations
@@ -71,7 +73,7 @@ SIDES = 6
 """Sides of a tube in the view (the export draws 16): at the view's size a hexagon reads as a
 round tube; the software renderer's cost grows with the triangles."""
 GL_PIXEL_RATIO_JS = "Math.max(1, Math.min(2, window.devicePixelRatio || 1))"
-"""The WebGL canvas's pixel ratio the dashboard asks Plotly for: the screen's own."""
+"""The WebGL canvas's pixel ratio the dashboard asks for (Plotly's and three.js's): the screen's own."""
 
 _COLORSCALE = [[x, c] for x, c in RESOURCE_SCALE]
 _NO_DATA_AT = -0.25
@@ -347,7 +349,7 @@ def figure_3d(
     scene: Scene, *, height: int | None = 640, environment: bool = True, title: str | None = None
 ) -> go.Figure:
     """The figure of a scene as a validated ``go.Figure`` (for scripts: ``write_html``,
-    ``update_layout``); the dashboard sends :func:`figure_dict` as it is."""
+    ``update_layout``); the dashboard uses :func:`figure_dict` as it is."""
     return go.Figure(figure_dict(scene, height=height, environment=environment, title=title))
 
 
@@ -475,7 +477,7 @@ def legend_text(scene: Scene) -> str:
 
 
 def figure_json_size(fig: go.Figure | dict[str, Any]) -> int:
-    """Bytes of the figure as JSON (what the dashboard sends per update)."""
+    """Bytes of the figure as JSON (what the Plotly tab sent per update)."""
     return len(fig.to_json() if isinstance(fig, go.Figure) else to_json_plotly(fig))
 
 
