@@ -41,7 +41,10 @@ def test_the_frame_holds_every_trace_of_the_figure_with_its_data():
     assert np.array_equal(_decode(tubes["indices"]).reshape(-1, 3), faces)
     assert tubes["values"] == mt["intensity"] and tubes["colorscale"] == mt["colorscale"]
     assert meshes["stale modules"]["opacity"] == 0.3 and meshes["beam left"]["opacity"] < 1
-    assert any(n.startswith("shades") for n in meshes)
+    shade = next(n for n in meshes if n.startswith("shades"))
+    hover = next(m for n, m in markers.items() if n.startswith(shade + ": hover"))  # hover text at its middle
+    assert hover["hover_only"] and hover["text"].startswith("shade screen (opacity 0.8)")
+    assert np.allclose(_decode(hover["positions"]), _decode(meshes[shade]["positions"]).reshape(-1, 3).mean(axis=0))
     # markers: the nodes with their ids, colours, sizes and hover texts; the suggestion, the lamp, the sun
     nodes, nt = markers["modules and leaves"], _trace(fig, "modules and leaves")
     assert nodes["customdata"] == nt["customdata"] == [x for m in ids for x in (m, f"{m}-1", f"{m}-2")]

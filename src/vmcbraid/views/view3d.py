@@ -115,6 +115,22 @@ def frame_of_figure(fig: dict[str, Any], key: Any = None) -> dict[str, Any]:
             if "intensity" in t:
                 m.update(values=t["intensity"], colorscale=t["colorscale"], cmin=t["cmin"], cmax=t["cmax"])
             meshes.append(m)
+            hover = t.get("hovertemplate", "")
+            if hover and t.get("hoverinfo") != "skip":  # a shade: its hover text at its middle
+                markers.append(
+                    {
+                        "name": f"{name}: hover {n}",
+                        "group": group,
+                        "positions": typed_array(xyz.mean(axis=0)),
+                        "color": m["color"],
+                        "size": 0,
+                        "symbol": 1,
+                        "line": None,
+                        "customdata": None,
+                        "text": hover.replace("<extra></extra>", ""),
+                        "hover_only": True,
+                    }
+                )
             colour = m["color"]
         else:
             mode = t.get("mode", "markers")

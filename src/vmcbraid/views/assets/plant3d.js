@@ -203,9 +203,11 @@ class View {
     g.setAttribute("symbol", new THREE.BufferAttribute(sym, 1));
     if (!o) {
       const lc = hex(s.line ? s.line.color : "#333333");
+      // (a hover-only point, a shade's middle, is picked but not drawn)
       const mat = new THREE.ShaderMaterial({ vertexShader: POINT_VS, fragmentShader: POINT_FS,
         uniforms: { ratio: { value: this.ratio }, line: { value: new THREE.Vector4(...lc, s.line ? s.line.width : 0) } } });
       o = { kind: "points", obj: new THREE.Points(g, mat) };
+      o.obj.userData.hoverOnly = !!s.hover_only;
       this.scene.add(o.obj);
     } else {
       o.obj.geometry.dispose();
@@ -370,7 +372,7 @@ class View {
       const a = c.userData.axis;
       c.visible = c.userData.side === (eye[a] > (lo[a] + hi[a]) / 2 ? 0 : 1);
     }
-    for (const o of this.objects) o.obj.visible = !this.hidden.has(o.spec.group);
+    for (const o of this.objects) o.obj.visible = !this.hidden.has(o.spec.group) && !o.obj.userData.hoverOnly;
     this.renderer.render(this.scene, this.camera);
     this.labels();
     this.el.dispatchEvent(new CustomEvent("plant3d-drawn"));
