@@ -355,7 +355,15 @@ class EdgeDecoder:
         sigma = self._sigma()
         if sigma is None:
             return True
-        return abs(raw[k][2] - median(hood)) <= max(self.min_spread, SPREAD_SIGMAS * sigma)
+        spread = max(self.min_spread, SPREAD_SIGMAS * sigma)
+        if abs(raw[k][2] - median(hood)) <= spread:
+            return True
+        # or the start of a new level: three successive periods with it, within the spread
+        for a in range(max(0, k - 2), min(k, len(raw) - 3) + 1):
+            run = [raw[i][2] for i in range(a, a + 3)]
+            if max(run) - min(run) <= spread:
+                return True
+        return False
 
     def _judge(self, k: int) -> None:
         """The final verdict on the raw period ``k``: kept for the estimate, or dropped."""
