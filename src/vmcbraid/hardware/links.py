@@ -213,8 +213,9 @@ class EdgeDecoder:
       missed or late edge), then those whose length is more than 5·σ_T off the median length
       (an early or late rise spoils both periods it bounds), then duties more than
       ``max(min_spread, 5·σ)`` from the median of seven neighbours, itself included (four
-      before, two after: a late falling edge). A period's verdict is final once its two
-      successors came; until then it is judged on the six before it.
+      before, two after: a late falling edge), unless it is one of three successive periods
+      within that spread of each other (the start of a new level). A period's verdict is
+      final once its two successors came; until then it is judged on the six before it.
     * **Jitter.** σ, the standard deviation of one period's duty, comes from the spread of the
       period lengths: ``σ = σ_T/T`` (σ_T: 1.4826 × the median absolute deviation of the last
       256 lengths, at least :data:`TICK_RESOLUTION`). Every edge displaced by N(0, s) gives
@@ -236,7 +237,7 @@ class EdgeDecoder:
 
     Hence a step larger than ``change_z`` standard errors of the ``window``'s mean is out of
     the window at the latest once ``window`` seconds of the new level came (much sooner for a
-    large step: about 5 periods); a smaller one cannot be told from noise, and the estimate
+    large step: 3–4 periods); a smaller one cannot be told from noise, and the estimate
     then never differs from the mean of the last ``window`` seconds by more than that bound.
     """
 
@@ -348,7 +349,8 @@ class EdgeDecoder:
     def _accepted(self, k: int, final: bool = True) -> bool:
         """Whether the period ``k`` is no outlier: within the spread of the median of seven
         neighbours, itself included (final: the four before and the two after; before the two
-        after came: the six before)."""
+        after came: the six before), or one of three successive periods within the spread of
+        each other."""
         raw = self._raw
         lo = k - 4 if final else k - 6
         hood = [raw[i][2] for i in range(max(0, lo), min(len(raw), lo + 7))]
