@@ -13,6 +13,10 @@ moment or the poses' source changed.
 * The figure fills what the window leaves above the controls, which stay in view at any
   window size (the page does not scroll).
 * "poses": the twin's world (twin runs) or the modules' accelerometers.
+* The scene is drawn by three.js in the browser (``assets/plant3d.js``, fed frames of
+  :mod:`vmcbraid.views.view3d`); the frames at the slider's marks are kept in the browser
+  (a store the server fills a few at a time), so moving the slider to a mark draws that
+  moment at once, without waiting for the server (which still answers: follow, the ends).
 * Click a root or leaf marker: the same time series and status as a click in the graph.
 * "download": the structure at the slider's moment as GLB, OBJ, PLY, GraphML or JSON
   (:mod:`vmcbraid.views.export`).
@@ -22,6 +26,7 @@ from __future__ import annotations
 
 import json
 import math
+from collections.abc import Callable
 from typing import Any
 
 import dash
@@ -33,10 +38,48 @@ from .plant3d import GL_PIXEL_RATIO_JS, figure_dict, legend_text
 from .scene import Timeline
 from .timefmt import axis_origin, clock_ticks, header_text, mark_text, seconds_text
 from .view import StationView
+from .view3d import frame_of_figure
 
 CONFIG: dcc.Graph.Config = {"displaylogo": False, "scrollZoom": True, "plotGlPixelRatio": 1}
 """The graph's Plotly config; the browser replaces ``plotGlPixelRatio`` by its screen's pixel
 ratio when the page opens (:data:`~vmcbraid.views.plant3d.GL_PIXEL_RATIO_JS`)."""
+
+ASSETS_IGNORE: dict[str, Any] = {"assets_ignore": r"^plant3d\.js$", "assets_path_ignore": ["^vendor$"]}
+"""The dashboard's assets Dash must not include as classic scripts (its arguments): three.js
+(vendored, see ``assets/vendor/three/README.md``) and the view are ES modules, loaded by
+the stand-in of :func:`head_3d`."""
+
+_STUB = """window.vmcbraid3d = window.vmcbraid3d || {pending: [],
+  load() { if (!this.loading) this.loading = import(%s); },
+  show(id, f) { if (!f) return null; this.pending.push(['show', id, f]); this.load(); return f.key; },
+  keep(id, s) { if (!s) return 0; this.pending.push(['keep', id, s]); this.load(); return 0; },
+  scrub() { return null; }};"""
+"""The view's stand-in until its module has loaded: the module (and three.js with it) is
+loaded when the tab first has something to draw, and replays the calls queued meanwhile."""
+
+
+def head_3d(asset_url: Callable[[str], str]) -> str:
+    """What the page's head needs for the 3D view: an import map for three.js (served from
+    the package, no network) and the view's stand-in, which loads the view's module when the
+    tab first draws. ``asset_url`` gives the URL of a file of ``assets/`` (the dashboard's
+    ``app.get_asset_url``)."""
+    imports = {
+        "three": asset_url("vendor/three/three.module.js"),
+        "three/addons/": asset_url("vendor/three/addons/"),
+    }
+    return (
+        f'<script type="importmap">{json.dumps({"imports": imports})}</script>'
+        f"<script>{_STUB % json.dumps(asset_url('plant3d.js'))}</script>"
+    )
+
+
+STORE_PER_ANSWER = 2
+"""Frames at most added to the browser's store of the slider's marks per answer (a large
+plant's frames take a while to build; the store fills over a few refreshes)."""
+RENDERER = "three"
+"""Who draws the tab's scene: ``"three"``, the three.js view (:mod:`vmcbraid.views.view3d`
+and ``assets/plant3d.js``: a new moment replaces only its buffers), or ``"plotly"``, the Plotly figure in a ``dcc.Graph`` (what the tab drew before;
+``benchmarks/plant3d.py`` measures the two side by side). Read when the app is built."""
 
 _ROW = {"display": "flex", "columnGap": "12px", "rowGap": "2px", "alignItems": "center", "flexWrap": "wrap"}
 
@@ -52,13 +95,7 @@ def layout_3d(has_world: bool) -> html.Div:
         id="plant3d-tab",
         style={"flex": "1 1 auto", "display": "flex", "flexDirection": "column", "minHeight": "0", "height": "100%"},
         children=[
-            dcc.Graph(
-                id="plant3d",
-                figure={"data": [], "layout": {"autosize": True}},
-                config=CONFIG,
-                responsive=True,
-                style={"flex": "1 1 auto", "minHeight": "200px", "height": "100%", "overflow": "hidden"},
-            ),
+            _graph(),
             html.Div(
                 id="plant3d-controls",
                 style={"flex": "0 0 auto", "fontSize": "13px", "paddingTop": "4px"},
@@ -133,6 +170,13 @@ def layout_3d(has_world: bool) -> html.Div:
                             html.Span(id="plant3d-caption", style={"flex": "1 1 300px", "fontSize": "12px"}),
                             dcc.Download(id="plant3d-download"),
                             dcc.Store(id="plant3d-drawn"),
+                            dcc.Store(id="plant3d-frame"),
+                            dcc.Store(id="plant3d-shown"),
+                            dcc.Store(id="plant3d-click"),
+                            dcc.Store(id="plant3d-frames"),
+                            dcc.Store(id="plant3d-sent"),
+                            dcc.Store(id="plant3d-kept"),
+                            dcc.Store(id="plant3d-scrubbed"),
                             dcc.Store(id="plant3d-ui"),
                             *pace_stores("plant3d"),
                         ],
@@ -140,6 +184,16 @@ def layout_3d(has_world: bool) -> html.Div:
                 ],
             ),
         ],
+    )
+
+
+def _graph() -> Any:
+    """The scene's element: the three.js view's box (``plant3d.js`` fills it) or the Plotly graph."""
+    style = {"flex": "1 1 auto", "minHeight": "200px", "height": "100%", "overflow": "hidden"}
+    if RENDERER == "three":
+        return html.Div(id="plant3d", style={**style, "position": "relative", "userSelect": "none"})
+    return dcc.Graph(
+        id="plant3d", figure={"data": [], "layout": {"autosize": True}}, config=CONFIG, responsive=True, style=style
     )
 
 
@@ -181,20 +235,56 @@ def register_3d(app: dash.Dash, view: StationView, world_log: WorldLog | None = 
     timeline = Timeline(view, world_log)
     register_pace(app, "plant3d")  # a large plant's figure may take longer than a tick
 
-    # the WebGL canvas at the screen's pixel ratio (Plotly's default, 2, draws four times the
-    # pixels of an ordinary screen: the slowest part of a redraw in software WebGL)
-    app.clientside_callback(
-        "function(_id) { return Object.assign({}, "
-        + json.dumps(CONFIG)
-        + ", {plotGlPixelRatio: "
-        + GL_PIXEL_RATIO_JS
-        + "}); }",
-        Output("plant3d", "config"),
-        Input("plant3d-tab", "id"),
-    )
+    three = RENDERER == "three"
+    if three:
+        # the frame drawn by assets/plant3d.js in the browser (only its buffers change)
+        app.clientside_callback(
+            "function(frame) { return window.vmcbraid3d.show('plant3d', frame); }",
+            Output("plant3d-shown", "data"),
+            Input("plant3d-frame", "data"),
+        )
+        app.clientside_callback(
+            "function(store) { return window.vmcbraid3d.keep('plant3d', store); }",
+            Output("plant3d-kept", "data"),
+            Input("plant3d-frames", "data"),
+        )
+        # scrubbing: a moment the store holds is drawn at once, with its caption, without
+        # waiting for the server (which still answers: follow, the slider's end). It follows
+        # the slider's drag_value (as it is dragged, and where a click puts it): the page holds
+        # a callback back while a pending server call may set one of its inputs (the server
+        # sets the slider's value), and for the same reason the caption is set directly
+        # (set_props), not as an output
+        app.clientside_callback(
+            """function(value, poses) {
+              const f = window.vmcbraid3d.scrub('plant3d', value, poses);
+              if (!f) return window.dash_clientside.no_update;
+              const c = f.caption;
+              window.dash_clientside.set_props('plant3d-caption', {children: [
+                {namespace: 'dash_html_components', type: 'Span',
+                 props: {id: 'plant3d-clock', children: c.clock, title: c.seconds, style: {fontWeight: 'bold'}}},
+                c.text]});
+              return f.key;
+            }""",
+            Output("plant3d-scrubbed", "data"),
+            Input("plant3d-time", "drag_value"),
+            State("plant3d-poses", "value"),
+            prevent_initial_call=True,
+        )
+    else:
+        # the WebGL canvas at the screen's pixel ratio (Plotly's default, 2, draws four times the
+        # pixels of an ordinary screen: the slowest part of a redraw in software WebGL)
+        app.clientside_callback(
+            "function(_id) { return Object.assign({}, "
+            + json.dumps(CONFIG)
+            + ", {plotGlPixelRatio: "
+            + GL_PIXEL_RATIO_JS
+            + "}); }",
+            Output("plant3d", "config"),
+            Input("plant3d-tab", "id"),
+        )
 
-    @app.callback(
-        Output("plant3d", "figure"),
+    outputs = [
+        Output("plant3d-frame", "data") if three else Output("plant3d", "figure"),
         Output("plant3d-time", "min"),
         Output("plant3d-time", "max"),
         Output("plant3d-time", "marks"),
@@ -204,6 +294,8 @@ def register_3d(app: dash.Dash, view: StationView, world_log: WorldLog | None = 
         Output("plant3d-drawn", "data"),
         Output("plant3d-ui", "data"),
         Output("plant3d-done", "data"),
+    ]
+    inputs = [
         Input("plant3d-ask", "data"),
         Input("plant-view", "value"),
         Input("plant3d-time", "value"),
@@ -212,7 +304,59 @@ def register_3d(app: dash.Dash, view: StationView, world_log: WorldLog | None = 
         State("plant3d-time", "max"),
         State("plant3d-drawn", "data"),
         State("plant3d-ui", "data"),
-    )
+    ]
+    if three:  # the frames at the slider's marks, kept in the browser (see _store)
+        outputs += [Output("plant3d-frames", "data"), Output("plant3d-sent", "data")]
+        inputs += [State("plant3d-sent", "data")]
+
+    def _frame(t: float, poses: str, origin: float) -> tuple[Any, Any, Any] | None:
+        """The figure (or the three.js view's frame) of the moment at ``t``, its key and caption."""
+        frame = timeline.at(t)
+        scene = timeline.scene(frame.time, poses) if frame is not None else None
+        if frame is None or scene is None:
+            return None
+        key = [frame.time, poses]
+        fig = figure_dict(scene, height=None)
+        caption = _caption(scene.time, origin, legend_text(scene))
+        if three:
+            fig = frame_of_figure(fig, key=key)
+            fig["caption"] = {
+                "clock": header_text(scene.time),
+                "seconds": seconds_text(scene.time, origin),
+                "text": " · " + legend_text(scene),
+            }
+        return fig, key, caption
+
+    def _store(lo: float, hi: float, origin: float, poses: str, sent: Any) -> tuple[Any, Any]:
+        """The browser's store of frames at the slider's marks (the moments the slider can be
+        moved to): frames at marks it lacks (at most :data:`STORE_PER_ANSWER` per answer),
+        those of marks gone dropped; a new store when the poses' source changed. Returns the
+        store's update and what it then holds (``{"poses", "keys"}``, keys in tenths of a
+        second on the slider)."""
+        want = {str(round(v * 10)): v for v in _marks(lo, hi, origin)}
+        fresh = not isinstance(sent, dict) or sent.get("poses") != poses
+        have = [] if fresh else [k for k in sent.get("keys", []) if k in want]
+        new: dict[str, Any] = {}
+        for k, v in want.items():
+            if k in have or len(new) >= STORE_PER_ANSWER:
+                continue
+            made = _frame(origin + v, poses, origin)
+            if made is not None:
+                new[k] = made[0]
+        held = {"poses": poses, "keys": have + list(new)}
+        if fresh:
+            return {"poses": poses, "frames": new}, held
+        if not new and held["keys"] == sent.get("keys"):
+            return dash.no_update, dash.no_update
+        patch = dash.Patch()
+        for k in sent.get("keys", []):
+            if k not in want:
+                del patch["frames"][k]
+        for k, f in new.items():
+            patch["frames"][k] = f
+        return patch, held
+
+    @app.callback(*outputs, *inputs)
     def _update(
         ask: Any,
         tab: str,
@@ -222,13 +366,26 @@ def register_3d(app: dash.Dash, view: StationView, world_log: WorldLog | None = 
         old_max: float | None,
         drawn: Any,
         ui: Any,
+        *stored: Any,
     ) -> tuple[Any, ...]:
+        extra = (dash.no_update,) * (2 if three else 0)
         timeline.update()
-        if tab != "3d":
-            return (dash.no_update,) * 7 + (None, dash.no_update, answered(ask))  # redraw when the tab comes back
+        if tab != "3d":  # redraw when the tab comes back
+            return (dash.no_update,) * 7 + (None, dash.no_update, answered(ask)) + extra
         span = timeline.span()
         if span is None:
-            return dash.no_update, 0, 1, {}, 1, dash.no_update, "no module has reported yet", None, None, answered(ask)
+            return (
+                dash.no_update,
+                0,
+                1,
+                {},
+                1,
+                dash.no_update,
+                "no module has reported yet",
+                None,
+                None,
+                answered(ask),
+            ) + extra
         # the slider counts seconds on the run's time axis (from its start, or for wall time
         # from the first record), as the time series do; its marks read as the header's clock
         origin = axis_origin(span[0])
@@ -247,6 +404,28 @@ def register_3d(app: dash.Dash, view: StationView, world_log: WorldLog | None = 
         # re-renders the slider)
         same = old_max == hi and drawn is not None
         out_ends = (dash.no_update,) * 3 if same else (lo, hi, _marks(lo, hi, origin))
+        if three:
+            extra = _store(lo, hi, origin, poses, stored[0])
+            sent = stored[0] if extra[1] is dash.no_update else extra[1]
+            # a moment of the store, drawn by the browser from it as the slider moved there
+            if (
+                not following
+                and value is not None
+                and isinstance(sent, dict)
+                and sent.get("poses") == poses
+                and str(round(float(value) * 10)) in sent.get("keys", [])
+                and drawn != key
+            ):
+                return (
+                    dash.no_update,
+                    *out_ends,
+                    out_value,
+                    out_follow,
+                    dash.no_update,
+                    key,
+                    out_ui,
+                    answered(ask),
+                ) + extra
         if drawn == key:  # this browser shows that moment already
             return (
                 dash.no_update,
@@ -257,15 +436,16 @@ def register_3d(app: dash.Dash, view: StationView, world_log: WorldLog | None = 
                 dash.no_update,
                 out_ui,
                 answered(ask),
-            )
-        scene = timeline.scene(frame.time, poses)
-        assert scene is not None
-        fig = figure_dict(scene, height=None)
-        caption = _caption(scene.time, origin, legend_text(scene))
-        return fig, *out_ends, out_value, out_follow, caption, key, out_ui, answered(ask)
+            ) + extra
+        made = _frame(frame.time, poses, origin)
+        assert made is not None
+        fig, key, caption = made
+        return (fig, *out_ends, out_value, out_follow, caption, key, out_ui, answered(ask)) + extra
 
     @app.callback(
-        Output("selected", "data", allow_duplicate=True), Input("plant3d", "clickData"), prevent_initial_call=True
+        Output("selected", "data", allow_duplicate=True),
+        Input("plant3d-click", "data") if three else Input("plant3d", "clickData"),
+        prevent_initial_call=True,
     )
     def _click(data: dict[str, Any] | None) -> Any:
         if not data or not data.get("points"):
