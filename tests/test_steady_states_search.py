@@ -327,6 +327,22 @@ def test_a_module_on_both_leaves_of_one_parent_and_a_third_twice_in_a_row_is_pro
     )
 
 
+def test_a_module_losing_its_flow_through_a_parent_holding_it_on_both_leaves_is_proved_complete():
+    # M4 on M1-2, M3-1 and M3-2; M6 on M5-2, M4-2 and M4-1: where M4's links into M6 carry
+    # little, M4 and M3 (both of whose leaves hold M4, so all its success comes from M4) lose
+    # their flow together; bounded through M3's own parents, the boxes there are dropped
+    _proved_and_equal_to_the_brute_force(
+        [
+            ("M1", (), (0.4298, 0.4888), (0.9765, 0.7757)),
+            ("M2", ("M1-1",), (0.3089, 0.2698), (0.8631, 0.8813)),
+            ("M3", ("M2-1",), (0.3443, 0.9949), (0.3159, 0.1827)),
+            ("M4", ("M1-2", "M3-1", "M3-2"), (0.6679, 0.9584), (0.9257, 0.7482)),
+            ("M5", ("M2-2",), (0.1412, 0.6701), (0.7146, 0.1671)),
+            ("M6", ("M5-2", "M4-2", "M4-1"), (0.9103, 0.5614), (0.5783, 0.1941)),
+        ]
+    )
+
+
 def test_three_roots_and_a_module_on_both_leaves_of_one_parent_and_a_root_is_proved_complete():
     # M4 on M1-2 and M2-2, M5 on M3-1 and M4-2, M6 on M5-2, M1-1 and M5-1 (both of M5's leaves)
     _proved_and_equal_to_the_brute_force(

@@ -423,7 +423,10 @@ def _dying(plan: LoopPlan, genome: Genome, ev: _Eval) -> np.ndarray:
     where ``u^(β−1) ≥ R_min / K``: a box whose largest ``u`` is below holds no fixed point inside
     the face (where every open share is above 0). A face that closes both links has ``u = 0``
     all over: p without flow is a fixed point there, so such a box is never dropped by this;
-    nor is one where some parent's other vessel can be 0 (no bound on what it sends p)."""
+    nor is one where some parent's other vessel can be 0 (no bound on what it sends p), but
+    for a parent q whose two leaves both hold p: q sends p all of R_q, and all of q's success
+    comes from p, ``S_q ≤ f_q S_p``, so ``R_q ≤ (f_q S_p)^β Σ_r R_r / V_{r,other}`` over q's
+    parents r, and q adds ``f_q^β Σ_r R_r / V_{r,other}`` to that sum (once)."""
     B = ev["R"][0].lo.shape[0]
     drop = np.zeros(B, dtype=bool)
     if genome.beta <= 1.0:
@@ -444,8 +447,26 @@ def _dying(plan: LoopPlan, genome: Genome, ev: _Eval) -> np.ndarray:
         ratio = np.zeros(B)  # Σ_q R_q / V_{q,other}, bounded above
         ok = np.ones(B, dtype=bool)
         with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
+            twins_done: set[int] = set()
             for up in plan.in_edges[p]:
                 q, j = int(plan.e_parent[up]), int(plan.e_leaf[up])
+                if edge_at.get((q, 1 - j)) is not None and int(plan.e_child[edge_at[(q, 1 - j)]]) == p:
+                    # both of q's leaves hold p: q sends p all of R_q, and all of q's success
+                    # comes from p, S_q ≤ f_q S_p, so R_q ≤ (f_q S_p)^β Σ_r R_r / V_{r,other}
+                    if q in twins_done:
+                        continue
+                    twins_done.add(q)
+                    if plan.parents[q] == 0:
+                        ok &= False
+                        continue
+                    inner = np.zeros(B)
+                    for up_q in plan.in_edges[q]:
+                        r, k = int(plan.e_parent[up_q]), int(plan.e_leaf[up_q])
+                        v_r = ev["V"][r][1 - k].lo
+                        ok &= v_r > 0.0
+                        inner = _up(inner + _up(ev["R"][r].hi / v_r))
+                    ratio = _up(ratio + _up(inner * float(plan.factor[q]) ** genome.beta))
+                    continue
                 v_other = ev["V"][q][1 - j].lo
                 ok &= v_other > 0.0
                 ratio = _up(ratio + _up(ev["R"][q].hi / v_other))
