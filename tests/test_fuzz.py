@@ -50,9 +50,10 @@ from vmcbraid.node.state import NodeState
 SCALE = max(1, int(os.environ.get("VMCBRAID_FUZZ_SCALE", "1")))
 # thousands of hostile inputs and real processes: left out of make test-fast
 pytestmark = pytest.mark.slow
-HANG_SECONDS = 10.0
-"""A case still running after this long counts as a hang: about a thousand times what a case
-takes on a loaded machine, a bound for a case that never returns, not a measure of speed."""
+HANG_SECONDS = 120.0
+"""A case still running after this long counts as a hang: a bound for a case that never returns,
+not a measure of speed (a `plot growth` case takes 2.4 s on an idle machine and took 16.2 s in
+a full suite at load 20)."""
 FIGURES: Counter[str] = Counter()
 FREE_TEXT_KEYS = {"description", "note"}  # the only keys where a 300-character text is valid
 
