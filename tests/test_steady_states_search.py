@@ -13,7 +13,7 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from helpers.bruteforce import brute_force, compare, random_family
+from helpers.bruteforce import brute_force, compare, observed, random_family, running_flows, same, settle
 from vmcbraid.model import CompiledStructure, Genome, RunConstants, Structure
 from vmcbraid.model.multistart import InitialState, history_summary, history_words, steady_states
 
@@ -244,6 +244,117 @@ def test_a_chain_of_modules_each_on_both_leaves_of_the_one_before_is_proved_comp
     assert len(res.states) == 8 and all(len(x.starved) == 3 for x in res.states)  # 2^3 patterns
     net, brute, _ = brute_force(s, PAPER, c, starts=500)
     assert compare(res, net, brute).missed == []
+
+
+def test_a_ladder_of_five_modules_is_proved_complete_through_its_half_half_fixed_points():
+    # M2 on both leaves of M1, M3 on both of M2, ... M5 on both of M4: wherever a module is fed
+    # through both links, its half-half split solves its equation exactly, and Krawczyk's
+    # X ∩ K shrank that side of the box to the point 1/2, where K never lies strictly inside:
+    # the box was cut until too small and the list was not proved (a thin side is widened now)
+    s = Structure()
+    sensors = [((0.92, 0.13), (0.07, 0.07)), ((0.87, 0.63), (0.5, 0.16)), ((0.32, 0.71), (0.46, 0.51))]
+    sensors += [((0.09, 0.58), (0.2, 0.81)), ((0.61, 0.27), (0.35, 0.94))]
+    for i, (light, tilt) in enumerate(sensors):
+        s.add_module(f"M{i + 1}", light=light, tilt=tilt)
+        if i:
+            s.attach(f"M{i + 1}", f"M{i}-1")
+            s.attach(f"M{i + 1}", f"M{i}-2")
+    c = _constants(s)
+    res = steady_states(s, PAPER, c)
+    assert res.complete and res.method == "exhaustive"
+    assert len(res.states) == 16 and all(len(x.starved) == 4 for x in res.states)  # 2^4 patterns
+
+
+def test_a_module_on_three_parents_two_of_them_one_modules_leaves_is_proved_complete():
+    # M3 on M1-1, M2-2 and M2-1 (M2 on M1-2), M4 on both leaves of M3, M5 on both of M4, M6 on
+    # M5-1: a link from one of M2's leaves brings split_i · R_2 of M3's R_2 + R_1-1; evaluated
+    # as that (R_2's width counted once) the boxes shrink and the list is proved complete
+    s = Structure()
+    rows = [("M1", (), (0.99, 0.18), (0.96, 0.8)), ("M2", ("M1-2",), (0.48, 0.81), (0.6, 0.66))]
+    rows += [("M3", ("M1-1", "M2-2", "M2-1"), (0.07, 0.83), (0.38, 0.33))]
+    rows += [("M4", ("M3-1", "M3-2"), (0.49, 0.42), (0.88, 0.09)), ("M5", ("M4-2", "M4-1"), (0.79, 0.8), (0.32, 0.8))]
+    rows += [("M6", ("M5-1",), (0.36, 0.42), (0.54, 0.11))]
+    for m, parents, light, tilt in rows:
+        s.add_module(m, light=light, tilt=tilt)
+        for p in parents:
+            s.attach(m, p)
+    c = _constants(s)
+    res = steady_states(s, PAPER, c)
+    assert res.complete and res.method == "exhaustive"
+    net, brute, _ = brute_force(s, PAPER, c, starts=500)
+    assert compare(res, net, brute).missed == []
+
+
+def _proved_and_equal_to_the_brute_force(
+    rows: list[tuple[str, tuple[str, ...], tuple[float, float], tuple[float, float]]],
+) -> None:
+    s = Structure()
+    for m, parents, light, tilt in rows:
+        s.add_module(m, light=light, tilt=tilt)
+        for p in parents:
+            s.attach(m, p)
+    c = _constants(s)
+    res = steady_states(s, PAPER, c)
+    assert res.complete and res.method == "exhaustive", res.coverage.why_not
+    net, brute, _ = brute_force(s, PAPER, c, starts=500)
+    cmp = compare(res, net, brute)
+    assert cmp.missed == [] and cmp.claims_wrong == []
+    # a reported state the brute force's starts did not reach is one of its stable states
+    # too: its own iteration, started near it (vessels pushed by 1e-4), comes back to it
+    seen = [observed(b.R_out[None], b.S_out[None])[0] for b in brute]
+    extra = [x.solution.arrays for x in res.states]
+    extra = [a for a in extra if not any(same(observed(a.R_out[None], a.S_out[None])[0], o, 1e-6) for o in seen)]
+    assert len(extra) == cmp.reported - cmp.brute
+    for a in extra:
+        V = a.V[None] * (1.0 + 1e-4 * np.random.default_rng(1).uniform(-1.0, 1.0, (1, *a.V.shape)))
+        R_out, S_out = running_flows(net, c, V)
+        _, R_end, S_end, done = settle(net, PAPER, c, V, R_out, S_out)
+        assert done[0] and same(observed(R_end, S_end)[0], observed(a.R_out[None], a.S_out[None])[0], 1e-4)
+
+
+def test_a_module_on_both_leaves_of_one_parent_and_a_third_twice_in_a_row_is_proved_complete():
+    # M3 on M2-1, M2-2 and M1-2; M5 on M4-2, M3-2 and M4-1: where both of M2's links into M3
+    # carry flow their shares are equal at every fixed point (Φ_a / Φ_b = (t_a / t_b)^β), so
+    # the pair is one unknown; with two such modules the boxes never shrank before
+    _proved_and_equal_to_the_brute_force(
+        [
+            ("M1", (), (0.9819, 0.5714), (0.0064, 0.7726)),
+            ("M2", ("M1-1",), (0.9783, 0.5899), (0.3197, 0.1875)),
+            ("M3", ("M2-1", "M2-2", "M1-2"), (0.1951, 0.5777), (0.6022, 0.9624)),
+            ("M4", ("M3-1",), (0.7441, 0.1772), (0.3881, 0.0629)),
+            ("M5", ("M4-2", "M3-2", "M4-1"), (0.0878, 0.3951), (0.8735, 0.4723)),
+        ]
+    )
+
+
+def test_a_module_losing_its_flow_through_a_parent_holding_it_on_both_leaves_is_proved_complete():
+    # M4 on M1-2, M3-1 and M3-2; M6 on M5-2, M4-2 and M4-1: where M4's links into M6 carry
+    # little, M4 and M3 (both of whose leaves hold M4, so all its success comes from M4) lose
+    # their flow together; bounded through M3's own parents, the boxes there are dropped
+    _proved_and_equal_to_the_brute_force(
+        [
+            ("M1", (), (0.4298, 0.4888), (0.9765, 0.7757)),
+            ("M2", ("M1-1",), (0.3089, 0.2698), (0.8631, 0.8813)),
+            ("M3", ("M2-1",), (0.3443, 0.9949), (0.3159, 0.1827)),
+            ("M4", ("M1-2", "M3-1", "M3-2"), (0.6679, 0.9584), (0.9257, 0.7482)),
+            ("M5", ("M2-2",), (0.1412, 0.6701), (0.7146, 0.1671)),
+            ("M6", ("M5-2", "M4-2", "M4-1"), (0.9103, 0.5614), (0.5783, 0.1941)),
+        ]
+    )
+
+
+def test_three_roots_and_a_module_on_both_leaves_of_one_parent_and_a_root_is_proved_complete():
+    # M4 on M1-2 and M2-2, M5 on M3-1 and M4-2, M6 on M5-2, M1-1 and M5-1 (both of M5's leaves)
+    _proved_and_equal_to_the_brute_force(
+        [
+            ("M1", (), (0.0251, 0.4592), (0.0112, 0.4637)),
+            ("M2", (), (0.223, 0.57), (0.6487, 0.659)),
+            ("M3", (), (0.1324, 0.4333), (0.7751, 0.4202)),
+            ("M4", ("M1-2", "M2-2"), (0.795, 0.0695), (0.8771, 0.3772)),
+            ("M5", ("M3-1", "M4-2"), (0.471, 0.5085), (0.8018, 0.4355)),
+            ("M6", ("M5-2", "M1-1", "M5-1"), (0.1421, 0.2867), (0.3523, 0.6305)),
+        ]
+    )
 
 
 def test_a_stable_state_fed_through_two_links_found_by_starts_and_by_the_proof_is_complete():

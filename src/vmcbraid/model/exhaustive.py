@@ -12,16 +12,19 @@ exactly one face (every open share above 0), so the steady states are found face
   passes' result, computed exactly (:func:`~vmcbraid.model.multistart.steady_states` solves
   every pattern);
 * **a module with two open links or more**: its shares are unknowns (``k − 1`` of them for
-  ``k`` open links, the last is 1 minus the others). A branch and bound over boxes of them,
+  ``k`` open links, the last is 1 minus the others; the two links from both leaves of one
+  parent are one unknown where other links are open too, :func:`_classes`). A branch and bound over boxes of them,
   with interval arithmetic (every value an interval bounding it over the whole box, rounded
   outwards, and its derivatives), proves where the fixed points are. A box is dropped when
   ``Φ(t) − t`` cannot be 0 in one component; when it touches the face's boundary ``t_e = 0``
   and ``Φ_e / t_e`` stays below 1 (or above) in all of it (no fixed point with ``t_e > 0``
   there: with β > 1 a link with a small share gets a smaller share still); when a module
   whose leaves both feed modules with several parents would have to send more R than it can
-  get (:func:`_dying`); or when the Krawczyk operator maps it outside itself. A box is kept,
+  get (:func:`_dying`); when a link's share is so small that its vessel must shrink
+  (:func:`_shrinking`); or when the Krawczyk operator maps it outside itself. A box is kept,
   with exactly one fixed point, when the Krawczyk operator maps it into its own interior.
-  Other boxes are halved.
+  Other boxes are shrunk to their intersection with the operator's image (a side shrunk to
+  nearly a point widened again by :data:`THIN`, inside the box) and cut in two.
 
 :func:`interior_states` returns the fixed point of every kept box, or says it could not
 decide (a box too small to halve, or too many boxes): the list is then not complete. Faces
@@ -45,9 +48,11 @@ L = LEAVES_PER_MODULE
 #: structures up to this many modules are solved exhaustively
 EXHAUSTIVE_MODULES = 6
 #: the most boxes the branch and bound looks at, over every face of a structure
-BOX_BUDGET = 10_000
+BOX_BUDGET = 25_000
 #: a box narrower than this in every unknown, still undecided, ends the proof
 MIN_WIDTH = 1e-11
+#: a side of a box that X ∩ K (Krawczyk) narrows below this is widened to this each way
+THIN = 1e-9
 #: where a box is cut (a share of its width): not a simple fraction, since a steady state at
 #: a simple share (the half-half split of a symmetric loop) on a cut could be in no box's interior
 SPLIT = 0.4142135623730951
@@ -148,8 +153,9 @@ class Face:
     Attributes:
         open_links: per module with several parents (in ``LoopPlan.multi`` order), its open
             connections.
-        unknowns: the connections whose share is an unknown: every open link of a module
-            with two or more but one, whose share is 1 minus theirs.
+        unknowns: the connections whose share is an unknown: one per class of open links
+            (:func:`_classes`) of a module with two or more but the last, whose share is 1
+            minus theirs.
     """
 
     open_links: tuple[tuple[int, ...], ...]
@@ -169,9 +175,29 @@ def interior_faces(plan: LoopPlan) -> list[Face]:
             continue
         if _dead_feeding(plan, combo):
             continue
-        unknowns = tuple(e for o in combo if len(o) > 1 for e in o[:-1])
+        unknowns = tuple(c[0] for o in combo if len(o) > 1 for c in _classes(plan, o)[:-1])
         out.append(Face(tuple(combo), unknowns))
     return out
+
+
+def _classes(plan: LoopPlan, open_links: tuple[int, ...]) -> list[tuple[int, ...]]:
+    """A module's open links in classes whose shares are equal at every fixed point inside the
+    face: the two links from both leaves of one parent p form one class, the others are one
+    each (singletons first, the pairs last).
+
+    Why: both of p's leaves hold the module m, so ``Φ_a / Φ_b = V_a / V_b = (t_a / t_b)^β``
+    while ``S_m > 0`` (and 1 when ``S_m = 0``: both vessels empty, the equal split); at a fixed
+    point with ``t_a, t_b > 0``, ``t_a / t_b = (t_a / t_b)^β`` with ``β > 1`` gives ``t_a = t_b``.
+    A module fed through that pair alone keeps the pair apart (one unknown, the other 1 minus
+    it): its half-half fixed point is found as before."""
+    pairs: dict[int, list[int]] = {}
+    for e in open_links:
+        pairs.setdefault(int(plan.e_parent[e]), []).append(e)
+    single = [(e,) for e in open_links if len(pairs[int(plan.e_parent[e])]) == 1]
+    twins = [tuple(v) for v in pairs.values() if len(v) == L]
+    if len(single) + len(twins) < 2:
+        return [(e,) for e in open_links]
+    return single + twins
 
 
 def _product(per: list[list[tuple[int, ...]]]) -> list[list[tuple[int, ...]]]:
@@ -243,14 +269,19 @@ def _face_maps(plan: LoopPlan, face: Face, D: int) -> tuple[np.ndarray, ...]:
     for j, o in enumerate(face.open_links):
         if len(o) < 2:
             continue
-        cols = list(range(col, col + len(o) - 1))
-        for e, c in zip(o[:-1], cols):
-            A[e, c] = 1.0
-            var_edge[c] = e
+        classes = _classes(plan, o)
+        cols = list(range(col, col + len(classes) - 1))
+        for cl, c in zip(classes[:-1], cols):
+            A[list(cl), c] = 1.0
+            var_edge[c] = cl[0]
             group[c] = j
-        b[o[-1]] = 1.0
-        A[o[-1], cols] = -1.0
-        col += len(o) - 1
+        # the last class: 1 minus the others, split equally between its links
+        last = classes[-1]
+        for e in last:
+            b[e] = 1.0 / len(last)
+            for cl, c in zip(classes[:-1], cols):
+                A[e, c] = -len(cl) / len(last)
+        col += len(classes) - 1
     return A, b, var_edge >= 0, var_edge, group
 
 
@@ -279,6 +310,7 @@ def _evaluate(plan: LoopPlan, genome: Genome, lo: np.ndarray, hi: np.ndarray, A:
     twin_edges, twin_child = _twin_leaves(plan)
     R: list[_I | None] = [None] * n
     R_out: list[list[_I | None]] = [[None, None] for _ in range(n)]
+    splits: list[list[_I] | None] = [None] * n
     for ms, _ in plan.down:
         for m in ms.tolist():
             r = _I.const(B, D, plan.R0)
@@ -297,9 +329,10 @@ def _evaluate(plan: LoopPlan, genome: Genome, lo: np.ndarray, hi: np.ndarray, A:
                 assert sc is not None  # every S_m is set by the pass up
                 fed = sc.lo > 0.0
                 split = [_meet(split[i], _share(pw[i], pw[1 - i]), fed) for i in range(L)]
+            splits[m] = split
             for i in range(L):
                 R_out[m][i] = r * split[i]
-    return {"t": t, "S_m": S_m, "S_leaf": S_leaf, "V": V, "R": R, "R_out": R_out}
+    return {"t": t, "S_m": S_m, "S_leaf": S_leaf, "V": V, "R": R, "R_out": R_out, "split": splits}
 
 
 def _twin_leaves(plan: LoopPlan) -> tuple[dict[int, tuple[int, int]], dict[int, int]]:
@@ -327,14 +360,23 @@ def _meet(x: _I, y: _I, rows: np.ndarray) -> _I:
 
 def _phi(plan: LoopPlan, ev: _Eval, e: int) -> _I:
     """``Φ_e``: connection ``e``'s part of its child's R."""
-    m = int(plan.e_child[e])
+    m, p = int(plan.e_child[e]), int(plan.e_parent[e])
     R_out = ev["R_out"]
-    mine = R_out[int(plan.e_parent[e])][int(plan.e_leaf[e])]
+    mine = R_out[p][int(plan.e_leaf[e])]
+    both = sum(int(plan.e_parent[f]) == p for f in plan.in_edges[m]) == L
     others: _I | None = None
     for f in plan.in_edges[m]:
-        if f != e:
+        if f != e and not (both and int(plan.e_parent[f]) == p):
             x = R_out[int(plan.e_parent[f])][int(plan.e_leaf[f])]
             others = x if others is None else others + x
+    if both:
+        # both of p's leaves hold m: they bring all of R_p, so Φ_e = split_i · R_p / (R_p + the
+        # rest), with R_p's width counted once, not in both parts of the share
+        split: _I = ev["split"][p][int(plan.e_leaf[e])]
+        if others is None:
+            return split
+        shared: _I = split * _share(ev["R"][p], others)
+        return shared
     assert others is not None  # e goes into a module with several parents
     out: _I = _share(mine, others)
     return out
@@ -381,7 +423,10 @@ def _dying(plan: LoopPlan, genome: Genome, ev: _Eval) -> np.ndarray:
     where ``u^(β−1) ≥ R_min / K``: a box whose largest ``u`` is below holds no fixed point inside
     the face (where every open share is above 0). A face that closes both links has ``u = 0``
     all over: p without flow is a fixed point there, so such a box is never dropped by this;
-    nor is one where some parent's other vessel can be 0 (no bound on what it sends p)."""
+    nor is one where some parent's other vessel can be 0 (no bound on what it sends p), but
+    for a parent q whose two leaves both hold p: q sends p all of R_q, and all of q's success
+    comes from p, ``S_q ≤ f_q S_p``, so ``R_q ≤ (f_q S_p)^β Σ_r R_r / V_{r,other}`` over q's
+    parents r, and q adds ``f_q^β Σ_r R_r / V_{r,other}`` to that sum (once)."""
     B = ev["R"][0].lo.shape[0]
     drop = np.zeros(B, dtype=bool)
     if genome.beta <= 1.0:
@@ -402,14 +447,71 @@ def _dying(plan: LoopPlan, genome: Genome, ev: _Eval) -> np.ndarray:
         ratio = np.zeros(B)  # Σ_q R_q / V_{q,other}, bounded above
         ok = np.ones(B, dtype=bool)
         with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
+            twins_done: set[int] = set()
             for up in plan.in_edges[p]:
                 q, j = int(plan.e_parent[up]), int(plan.e_leaf[up])
+                if edge_at.get((q, 1 - j)) is not None and int(plan.e_child[edge_at[(q, 1 - j)]]) == p:
+                    # both of q's leaves hold p: q sends p all of R_q, and all of q's success
+                    # comes from p, S_q ≤ f_q S_p, so R_q ≤ (f_q S_p)^β Σ_r R_r / V_{r,other}
+                    if q in twins_done:
+                        continue
+                    twins_done.add(q)
+                    if plan.parents[q] == 0:
+                        ok &= False
+                        continue
+                    inner = np.zeros(B)
+                    for up_q in plan.in_edges[q]:
+                        r, k = int(plan.e_parent[up_q]), int(plan.e_leaf[up_q])
+                        v_r = ev["V"][r][1 - k].lo
+                        ok &= v_r > 0.0
+                        inner = _up(inner + _up(ev["R"][r].hi / v_r))
+                    ratio = _up(ratio + _up(inner * float(plan.factor[q]) ** genome.beta))
+                    continue
                 v_other = ev["V"][q][1 - j].lo
                 ok &= v_other > 0.0
                 ratio = _up(ratio + _up(ev["R"][q].hi / v_other))
             K = _up(ratio * _up((float(plan.factor[p]) * s_max) ** genome.beta))
             bound = _up(K * u_hi ** (genome.beta - 1.0))
         drop |= ok & (u_hi > 0.0) & (r_min > 0.0) & np.isfinite(bound) & (bound < r_min)
+    return drop
+
+
+def _shrinking(plan: LoopPlan, genome: Genome, ev: _Eval, bt: _Batch) -> np.ndarray:
+    """Per box, whether it holds no fixed point because a link's share is below the level at
+    which its vessel must shrink.
+
+    Take an unknown share ``t_e`` of the link from leaf ``i`` of ``p`` into ``m`` (p's other
+    leaf holding something else). Its vessel is ``V_{p,i} = (S_m t_e)^β``, so ``Φ_e = R_p
+    V_{p,i} / ((V_{p,i} + V_{p,other}) R_m) ≤ R_p S_m^β t_e^β / (V_{p,other} R_m)`` and
+    ``Φ_e / t_e ≤ R_p S_m^β t_e^(β−1) / (V_{p,other} R_m)``, each factor bounded over the box.
+    Where that bound, at the box's largest ``t_e``, is below 1, every point of the box with
+    ``t_e > 0`` has ``Φ_e < t_e``: no fixed point inside the face (``t_e = 0`` is another face)."""
+    B, D = bt.lo.shape
+    drop = np.zeros(B, dtype=bool)
+    if genome.beta <= 1.0:
+        return drop
+    for j in range(D):
+        edges = bt.var_edge[:, j]
+        for e in np.unique(edges[edges >= 0]).tolist():
+            p, i, m = int(plan.e_parent[e]), int(plan.e_leaf[e]), int(plan.e_child[e])
+            rows = (edges == e) & bt.active[:, j]
+            t_hi = ev["t"][e].hi
+            with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
+                if sum(int(plan.e_parent[f]) == p for f in plan.in_edges[m]) == L:
+                    # both of p's leaves hold m: while S_m > 0, Φ_e ≤ split_i = t_e^β / (t_e^β +
+                    # t_o^β), so Φ_e / t_e ≤ t_e^(β−1) / t_o^β
+                    o = next(f for f in plan.in_edges[m] if f != e and int(plan.e_parent[f]) == p)
+                    below = np.maximum(_down(ev["t"][o].lo ** genome.beta), 0.0)
+                    bound = _up(_up(t_hi ** (genome.beta - 1.0)) / below)
+                    ok = (below > 0.0) & (ev["S_m"][m].lo > 0.0)
+                else:
+                    below = np.maximum(_down(ev["V"][p][1 - i].lo * ev["R"][m].lo), 0.0)
+                    top = _up(
+                        _up(ev["R"][p].hi * _up(ev["S_m"][m].hi ** genome.beta)) * _up(t_hi ** (genome.beta - 1.0))
+                    )
+                    bound = _up(top / below)
+                    ok = below > 0.0
+            drop |= rows & ok & np.isfinite(bound) & (bound < 1.0)
     return drop
 
 
@@ -502,6 +604,8 @@ def _round(plan: LoopPlan, genome: Genome, bt: _Batch) -> tuple[_Batch, list[np.
     keep &= _conserved(plan, ev)
     # 2b. a corner where a module loses all its flow: no fixed point with its shares above 0
     keep &= ~_dying(plan, genome, ev)
+    # 2c. a box where a link's share is so small that its vessel must shrink: no fixed point
+    keep &= ~_shrinking(plan, genome, ev, bt)
     # 3. a box on the face's boundary t_e = 0: Φ_e − t_e keeps one sign for t_e > 0 (from Φ_e
     # at t_e = 0 and its derivative: the mean value theorem along t_e)
     for j in range(D):
@@ -566,6 +670,17 @@ def _round(plan: LoopPlan, genome: Genome, bt: _Batch) -> tuple[_Batch, list[np.
     # shrink to X ∩ K where Krawczyk applied, then cut the widest unknown
     lo2 = np.where(ok[:, None] & a, np.maximum(lo, K_lo), lo)[rest]
     hi2 = np.where(ok[:, None] & a, np.minimum(hi, K_hi), hi)[rest]
+    # a side X ∩ K shrank to (nearly) a point: there K can never lie strictly inside, and the
+    # box is cut forever around a fixed point it holds (where one equation of a symmetric plant
+    # is solved exactly, as the half-half split of a module on both leaves of another). Widen it
+    # again by THIN each way, inside X: sound, every fixed point in X is in X ∩ K and the wider
+    # box is still part of X
+    a_r, lo_r, hi_r = a[rest], lo[rest], hi[rest]
+    thin = a_r & (hi2 - lo2 < THIN) & (hi2 >= lo2)
+    if thin.any():
+        centre = 0.5 * (lo2 + hi2)
+        lo2 = np.where(thin, np.maximum(lo_r, centre - THIN), lo2)
+        hi2 = np.where(thin, np.minimum(hi_r, centre + THIN), hi2)
     empty = (lo2 > hi2).any(axis=1)
     lo2, hi2 = lo2[~empty], hi2[~empty]
     nxt = sb.take(np.flatnonzero(rest)[~empty])
