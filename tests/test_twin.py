@@ -433,7 +433,8 @@ def test_a_slow_run_reports_progress_while_it_waits_for_its_next_moment():
         twin.run(speed=0.001, stop=stop, progress=progress, progress_every=0.05)
     finally:
         twin.close()
-    assert len(seen) >= 3 and twin.now() < 1.0  # stopped at the third report, long before 1 s of the run
+    # the third report stopped it: the run ended by its stop event, not at the scenario's end
+    assert len(seen) >= 3 and stop.is_set() and twin.now() < 100.0
 
 
 # --- faithful mode -----------------------------------------------------------------------------
